@@ -1,0 +1,241 @@
+"""Boundary conditions of the barycentric map: the real boundary on a circle, or the
+paper's dynamic virtual boundary (Algorithm 1, steps 1-7).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import errors
+
+__all__ = [
+    "Frame",
+    "AugmentedMesh",
+    "START_ANGLE_DEG",
+    "circle_boundary",
+    "fit_frame",
+    "virtual_radius",
+    "auto_n_v",
+    "virtual_boundary",
+]
+
+#: Angle of the first virtual node, degrees. The paper's worked example (Eq. 15) starts at
+#: 225 degrees and runs anticlockwise; Table 1 moves by under 0.02 with other starts.
+START_ANGLE_DEG = 225.0
+
+
+def circle_boundary(vertices: np.ndarray, loop: np.ndarray, radius: float) -> np.ndarray:
+    """Place a boundary loop on a circle by arc length (the classic fixed boundary).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    loop : (b,) int
+        Boundary vertices in order (anticlockwise seen from the faces' normals).
+    radius : float
+        Circle radius, input units.
+
+    Returns
+    -------
+    (b, 2) float64
+        Anticlockwise positions, the first vertex at angle 0.
+    """
+    p = vertices[loop]
+    seg = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)
+    t = np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / seg.sum()
+    angle = 2.0 * np.pi * t
+    return radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """An orthonormal 2D frame in 3D: ``x = origin + a * axes[0] + b * axes[1]``.
+
+    Attributes
+    ----------
+    origin : (3,) float64
+    axes : (2, 3) float64
+        In-plane unit axes; the boundary loop runs anticlockwise in them.
+    """
+
+    origin: np.ndarray
+    axes: np.ndarray
+
+    def to_plane(self, points: np.ndarray) -> np.ndarray:
+        """(k, 3) points -> (k, 2) in-plane coordinates."""
+        return (points - self.origin) @ self.axes.T
+
+    def to_space(self, coords: np.ndarray) -> np.ndarray:
+        """(k, 2) in-plane coordinates -> (k, 3) points on the plane."""
+        return self.origin + coords @ self.axes
+
+
+def _signed_area(p: np.ndarray) -> float:
+    """Shoelace area of a closed 2D polygon (positive when anticlockwise)."""
+    q = np.roll(p, -1, axis=0)
+    return 0.5 * float(np.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]))
+
+
+def fit_frame(vertices: np.ndarray, loop: np.ndarray, frame: str = "fitted") -> Frame:
+    """The plane that hosts the virtual circle, centred on the boundary loop.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    loop : (b,) int
+        Boundary loop in face order.
+    frame : {"fitted", "xy"}
+        ``fitted``: least-squares plane of the boundary loop (SVD), which follows the
+        patch however it is posed. ``xy``: the paper's layout, the plane z = mean boundary
+        z with the x and y axes (mirrored in y if the faces point down, so that the map
+        keeps their orientation).
+
+    The origin is the centroid of the boundary vertices; the second axis is flipped when
+    needed so that the loop runs anticlockwise in the frame.
+    """
+    p = vertices[loop]
+    origin = p.mean(axis=0)
+    if frame == "fitted":
+        _, _, vt = np.linalg.svd(p - origin, full_matrices=False)
+        axes = vt[:2].copy()
+    elif frame == "xy":
+        axes = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    else:
+        raise errors.InvalidOption(f"frame must be 'fitted' or 'xy'; got {frame!r}.")
+    if _signed_area((p - origin) @ axes.T) < 0:
+        axes[1] = -axes[1]
+    return Frame(origin, axes)
+
+
+def virtual_radius(area: float, radius: str | float) -> float:
+    """Radius r_v of the virtual circle (Eq. 8 and its reading in REPRODUCTION.md).
+
+    Parameters
+    ----------
+    area : float
+        Surface area A (Eq. 11), squared input units.
+    radius : "default" | "eq8" | float
+        ``default``: ``sqrt(2 A / pi)``, a circle of twice the patch's area (0.96 for the
+        paper's Surf1, the value its worked example uses). ``eq8``: ``A / pi`` as Eq. 8 is
+        printed (not a length, kept for comparison). A number: that radius, input units.
+    """
+    if radius == "default":
+        return float(np.sqrt(2.0 * area / np.pi))
+    if radius == "eq8":
+        return float(area / np.pi)
+    value = float(radius)
+    if not np.isfinite(value) or value <= 0:
+        raise errors.InvalidOption(f"radius must be positive; got {radius!r}.")
+    return value
+
+
+def auto_n_v(n_vertices: int, n_boundary: int) -> int:
+    """Number of virtual nodes for ``n_v="auto"``: ``max(64, n_boundary)``.
+
+    The paper sets n_v "proportional to the node number" and measures 4..64 on patches of
+    7..40 vertices, errors falling as n_v grows (Table 1). We take 64, its best measured
+    value, as the floor and otherwise one virtual node per boundary vertex, which scales
+    with the node count of a patch (its boundary grows as the square root of its nodes)
+    while keeping the annulus strip made of triangles of similar size on both rims.
+    """
+    del n_vertices  # the boundary size already carries the scale
+    return int(max(64, n_boundary))
+
+
+@dataclass(frozen=True)
+class AugmentedMesh:
+    """The patch with its virtual boundary: the surface S* of Algorithm 1, step 4.
+
+    Attributes
+    ----------
+    vertices : (n + n_v, 3) float64
+        Original vertices, then the virtual nodes on the circle in 3D.
+    faces : (m + b + n_v, 3) int64
+        Original faces, then the annulus strip between boundary loop and virtual polygon.
+    n_original : int
+        n, the number of original vertices (the virtual ones follow).
+    virtual_uv : (n_v, 2) float64
+        Fixed planar positions of the virtual nodes (the K-sided convex polygon of step 7).
+    radius : float
+        r_v, input units.
+    frame : Frame
+        The plane of the circle.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    n_original: int
+    virtual_uv: np.ndarray
+    radius: float
+    frame: Frame
+
+    @property
+    def virtual(self) -> np.ndarray:
+        """(n_v,) indices of the virtual nodes."""
+        return np.arange(self.n_original, len(self.vertices))
+
+
+def virtual_boundary(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray, n_v: int,
+                     radius: float, frame: Frame) -> AugmentedMesh:
+    """Append n_v virtual nodes on a circle and triangulate the annulus (Algorithm 1, 1-7).
+
+    The nodes sit at equal angles ``360 / n_v`` (Eq. 9) from ``START_ANGLE_DEG`` on the
+    circle of radius r_v in ``frame``. The strip between the boundary loop and the
+    virtual polygon is built by walking both anticlockwise by polar angle about the
+    frame's origin and adding one triangle per step (``b + n_v`` triangles), so every
+    original vertex becomes interior and only the virtual nodes are fixed. The polar angles
+    of a boundary that is not star-shaped about the origin are made non-decreasing first,
+    which keeps the strip a valid annulus (the map stays an embedding); its triangles are
+    then merely less even.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+    loop : (b,) int
+        Boundary loop in face order (anticlockwise in ``frame``).
+    n_v : int
+        Number of virtual nodes, at least 3.
+    radius : float
+        r_v, input units.
+    frame : Frame
+    """
+    if n_v < 3:
+        raise errors.InvalidOption(f"n_v must be at least 3; got {n_v}.")
+    n, b = len(vertices), len(loop)
+    start = np.deg2rad(START_ANGLE_DEG)
+    theta = start + 2.0 * np.pi * np.arange(n_v) / n_v
+    virtual_uv = radius * np.stack([np.cos(theta), np.sin(theta)], axis=1)
+    virtual_xyz = frame.to_space(virtual_uv)
+
+    q = frame.to_plane(vertices[loop])
+    phi = np.arctan2(q[:, 1], q[:, 0])
+    psi = np.mod(phi - phi[0], 2.0 * np.pi)
+    psi[0] = 0.0
+    psi = np.maximum.accumulate(psi)
+    tau = np.mod(theta - phi[0], 2.0 * np.pi)
+    k0 = int(np.argmin(tau))  # first virtual node at or after the first boundary vertex
+    order_v = (k0 + np.arange(n_v)) % n_v
+    tau = tau[order_v]
+    # Event keys: the angle of the node each step advances onto.
+    key_b = np.concatenate([psi[1:], [2.0 * np.pi]])
+    key_v = np.concatenate([tau[1:], [tau[0] + 2.0 * np.pi]])
+    is_b = np.concatenate([np.ones(b, dtype=bool), np.zeros(n_v, dtype=bool)])
+    order = np.argsort(np.concatenate([key_b, key_v]), kind="stable")
+    is_b = is_b[order]
+    i = np.cumsum(is_b) - is_b  # boundary position before each step
+    k = np.cumsum(~is_b) - ~is_b  # virtual position before each step
+    bi, bn = loop[i % b], loop[(i + 1) % b]
+    vk, vn = n + order_v[k % n_v], n + order_v[(k + 1) % n_v]
+    strip = np.where(is_b[:, None], np.stack([bn, bi, vk], axis=1),
+                     np.stack([vk, vn, bi], axis=1))
+    return AugmentedMesh(
+        vertices=np.concatenate([vertices, virtual_xyz]),
+        faces=np.concatenate([np.asarray(faces, dtype=np.int64), strip]),
+        n_original=n,
+        virtual_uv=virtual_uv,
+        radius=radius,
+        frame=frame,
+    )

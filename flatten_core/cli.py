@@ -1,0 +1,135 @@
+"""``flatten-mesh``: the command-line front, with the same option names as the API.
+
+Exit status 0 on success, 2 on bad input (the error's code and sentence on stderr, no
+traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any, get_args
+
+from . import __version__, errors
+from .io import FORMATS, load_mesh
+from .mesh import Mesh
+from .pipeline import FlattenOptions, FlattenResult, FrameName, Method, Relax, Weights, flatten
+
+__all__ = ["build_parser", "main", "options_from_args"]
+
+_DEFAULTS = FlattenOptions()
+
+
+def _n_v(text: str) -> int | str:
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer or 'auto', got {text!r}") \
+            from None
+
+
+def _radius(text: str) -> float | str:
+    if text in ("default", "eq8"):
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'default', 'eq8' or a length, got {text!r}") from None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser; each option's dest is the :class:`FlattenOptions` field of that name."""
+    p = argparse.ArgumentParser(
+        prog="flatten-mesh",
+        description="Flatten a disk-topology triangle mesh into a planar pattern.")
+    p.add_argument("input", help=f"mesh file ({', '.join(FORMATS)}) or a JSON file "
+                   '{"vertices": [[x,y,z],...], "faces": [[i,j,k],...], "index_base": 0|1}')
+    p.add_argument("--method", choices=get_args(Method), default=_DEFAULTS.method)
+    p.add_argument("--weights", choices=get_args(Weights), default=_DEFAULTS.weights)
+    p.add_argument("--n-v", dest="n_v", type=_n_v, default=_DEFAULTS.n_v,
+                   help="virtual boundary nodes: an integer >= 3 or 'auto' (default)")
+    p.add_argument("--radius", type=_radius, default=_DEFAULTS.radius,
+                   help="virtual circle radius: 'default' (sqrt(2A/pi)), 'eq8' (A/pi) "
+                   "or a length in input units")
+    p.add_argument("--frame", choices=get_args(FrameName), default=_DEFAULTS.frame)
+    p.add_argument("--relax", choices=get_args(Relax), default=_DEFAULTS.relax)
+    p.add_argument("--repair", action="store_true", default=_DEFAULTS.repair,
+                   help="merge zero-length edges, drop degenerate/duplicate faces and "
+                   "unreferenced vertices, reorient faces; reports what changed")
+    p.add_argument("-o", "--output", help="output file, or '-' for stdout (JSON)")
+    p.add_argument("--format", choices=["json"], default="json")
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    return p
+
+
+def options_from_args(args: argparse.Namespace) -> FlattenOptions:
+    """The :class:`FlattenOptions` named by parsed arguments (same field names)."""
+    return FlattenOptions(**{name: getattr(args, name) for name in FlattenOptions.field_names()})
+
+
+def _read_input(path: str, repair: bool) -> Mesh:
+    if path.lower().endswith(".json"):
+        try:
+            with open(path, encoding="utf-8") as fh:
+                doc = json.load(fh)
+        except OSError as exc:
+            raise errors.UnreadableFile(f"Cannot open {path!r}: {exc.strerror}.") from None
+        except json.JSONDecodeError as exc:
+            raise errors.UnreadableFile(f"{path} is not valid JSON ({exc}).") from None
+        if not isinstance(doc, dict) or "vertices" not in doc or "faces" not in doc:
+            raise errors.UnreadableFile(
+                'A JSON input must be an object with "vertices" and "faces" arrays.')
+        return Mesh.from_arrays(doc["vertices"], doc["faces"],
+                                index_base=doc.get("index_base", 0), repair=repair)
+    return load_mesh(path, repair=repair)
+
+
+def _summary(result: FlattenResult) -> str:
+    m = result.metrics
+    o = result.options
+    lines = [
+        f"{result.mesh.n_vertices} vertices, {result.mesh.n_faces} faces, "
+        f"boundary of {len(result.mesh.boundary_loop)} vertices",
+        f"method {o['method']} ({o['weights']} weights"
+        + (f", n_v={o['n_v']}, radius={o['radius']:.6g}" if o["n_v"] else "") + ")",
+        f"area error E_S  {m.area_error:.4f}",
+        f"shape error E_C {m.shape_error:.4f}",
+        f"flipped faces   {m.flipped_faces}",
+        f"edge strain     max {m.strain_max:.4f}, p95 {m.strain_p95:.4f}",
+        f"time            {result.timings_ms.get('total', 0.0):.1f} ms",
+    ]
+    lines += [f"repair: {c}" for c in result.mesh.repairs]
+    lines += [f"warning: {w}" for w in result.warnings]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        options = options_from_args(args)
+        mesh = _read_input(args.input, options.repair)
+        result = flatten(mesh, options)
+    except errors.FlattenError as exc:
+        print(f"flatten-mesh: error [{exc.code}]: {exc.message}", file=sys.stderr)
+        return 2
+    doc: dict[str, Any] = result.to_dict()
+    if args.output is None:
+        print(_summary(result))
+    elif args.output == "-":
+        json.dump(doc, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        with open(args.output, "w", encoding="utf-8") as fh:
+            json.dump(doc, fh)
+        print(_summary(result))
+        print(f"wrote {args.output}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

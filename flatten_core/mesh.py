@@ -1,0 +1,340 @@
+"""The validated input: a triangle mesh with disk topology.
+
+:meth:`Mesh.from_arrays` is the only door in. It coerces the arrays once, checks every
+defect that would make a flattening fail or lie (each a :class:`~flatten_core.errors.MeshError`
+subclass with a stable code), optionally repairs what can be repaired safely, and returns a
+frozen :class:`Mesh` whose arrays are read-only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from . import errors, topology
+from .constants import TOL
+
+__all__ = ["Mesh", "triangle_areas", "validate", "repair_arrays"]
+
+_SHOW = 5  # offending indices quoted in a message
+
+
+def triangle_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unsigned triangle areas.
+
+    Parameters
+    ----------
+    points : (n, 2) or (n, 3) float
+        Coordinates (any unit).
+    faces : (m, 3) int
+
+    Returns
+    -------
+    (m,) float64
+        Area of each face, in the squared unit of ``points``.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    a, b, c = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
+    if p.shape[1] == 2:
+        return 0.5 * np.abs(_cross2(b - a, c - a))
+    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+
+
+def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+
+
+def _first(idx: np.ndarray) -> list[int]:
+    return [int(i) for i in np.asarray(idx).reshape(-1)[:_SHOW]]
+
+
+def _coerce(vertices, faces, index_base) -> tuple[np.ndarray, np.ndarray]:
+    """Shapes, dtypes, finiteness, index base and range; returns float64 / int64 copies."""
+    try:
+        v = np.array(vertices, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise errors.InvalidArrayShape(
+            "vertices must be a list of [x, y, z] numbers.", reason=str(exc)) from None
+    try:
+        f_raw = np.array(faces)
+    except (TypeError, ValueError) as exc:
+        raise errors.InvalidArrayShape(
+            "faces must be a list of [i, j, k] vertex indices.", reason=str(exc)) from None
+    if v.ndim != 2 or v.shape[1] != 3:
+        raise errors.InvalidArrayShape(
+            f"vertices must have shape (n, 3); got {tuple(v.shape)}.", shape=list(v.shape))
+    if f_raw.ndim != 2 or f_raw.shape[1] != 3:
+        raise errors.InvalidArrayShape(
+            f"faces must have shape (m, 3) (triangles only); got {tuple(f_raw.shape)}.",
+            shape=list(f_raw.shape))
+    if len(v) == 0 or len(f_raw) == 0:
+        raise errors.EmptyMesh(
+            f"The mesh is empty ({len(v)} vertices, {len(f_raw)} faces); "
+            "a patch needs at least one triangle.", n_vertices=len(v), n_faces=len(f_raw))
+    if f_raw.dtype.kind == "f":
+        if not np.all(np.isfinite(f_raw)) or np.any(f_raw != np.round(f_raw)):
+            raise errors.InvalidArrayShape("faces must hold whole-number vertex indices.")
+    elif f_raw.dtype.kind not in "iu":
+        raise errors.InvalidArrayShape("faces must hold whole-number vertex indices.")
+    f = f_raw.astype(np.int64)
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        idx = np.flatnonzero(bad)
+        raise errors.NonFiniteCoordinates(
+            f"{len(idx)} vertices have NaN or infinite coordinates "
+            f"(0-based rows {_first(idx)}).", count=len(idx), vertices=_first(idx))
+    if index_base not in (0, 1):
+        raise errors.InvalidIndexBase(
+            f"index_base must be 0 or 1; got {index_base!r}.", index_base=str(index_base))
+    f = f - index_base
+    out = (f < 0) | (f >= len(v))
+    if out.any():
+        rows = np.flatnonzero(out.any(axis=1))
+        lo, hi = index_base, len(v) - 1 + index_base
+        raise errors.IndexOutOfRange(
+            f"{len(rows)} faces use vertex indices outside {lo}..{hi} for {len(v)} vertices "
+            f"with index_base={index_base} (face rows {_first(rows)}).",
+            count=len(rows), faces=_first(rows), index_base=index_base)
+    return v, f
+
+
+def _degenerate(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """(m,) bool: a repeated index, or ``2 area / longest_edge^2 < TOL.degenerate_sine``."""
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    longest = np.max(np.stack([np.sum((b - a) ** 2, 1), np.sum((c - b) ** 2, 1),
+                               np.sum((a - c) ** 2, 1)]), axis=0)
+    double_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sine = np.where(longest > 0, double_area / longest, 0.0)
+    return repeated | (sine < TOL.degenerate_sine)
+
+
+def _short_edges(v: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(k,) bool: edges shorter than ``TOL.duplicate_distance`` x bounding-box diagonal."""
+    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    length = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
+    return length <= TOL.duplicate_distance * max(diag, np.finfo(float).tiny)
+
+
+def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Raise the first :class:`~flatten_core.errors.MeshError` that makes the mesh no disk.
+
+    The order goes from data defects to topology, so the message names the most basic
+    problem: degenerate faces, unreferenced vertices, duplicate vertices (a zero-length
+    edge), non-manifold edges then vertices, several components, no boundary, several
+    boundary loops, non-orientable, handles (Euler characteristic not 1), and last an
+    orientation that is fixable but inconsistent.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64, 0-based, in range
+    """
+    v, f = vertices, faces
+    n = len(v)
+    deg = _degenerate(v, f)
+    if deg.any():
+        idx = np.flatnonzero(deg)
+        raise errors.DegenerateFaces(
+            f"{len(idx)} faces have zero area or a repeated vertex (face rows {_first(idx)}); "
+            "remove them or pass repair=true.", count=len(idx), faces=_first(idx))
+    used = np.zeros(n, dtype=bool)
+    used[f.reshape(-1)] = True
+    if not used.all():
+        idx = np.flatnonzero(~used)
+        raise errors.UnreferencedVertices(
+            f"{len(idx)} vertices are used by no face (rows {_first(idx)}); "
+            "remove them or pass repair=true.", count=len(idx), vertices=_first(idx))
+    table = topology.edge_table(f)
+    short = _short_edges(v, table.edges)
+    if short.any():
+        pairs = table.edges[short]
+        raise errors.DuplicateVertices(
+            f"{len(pairs)} edges join vertices at the same position (first pair "
+            f"{_first(pairs[0])}); a zero-length edge has no inverse-distance weight. "
+            "Merge them or pass repair=true.", count=len(pairs), pairs=pairs[:_SHOW].tolist())
+    over = table.face_count > 2
+    if over.any():
+        bad = table.edges[over]
+        raise errors.NonManifoldEdges(
+            f"{len(bad)} edges are shared by more than two faces (first {_first(bad[0])}); "
+            "a flat pattern needs a surface, not a junction of sheets.",
+            count=len(bad), edges=bad[:_SHOW].tolist())
+    fans = topology.vertex_fan_counts(f, n, table)
+    if (fans > 1).any():
+        idx = np.flatnonzero(fans > 1)
+        raise errors.NonManifoldVertices(
+            f"{len(idx)} vertices join separate fans of faces (a bow tie; rows {_first(idx)}); "
+            "split those vertices.", count=len(idx), vertices=_first(idx))
+    n_comp, _ = topology.face_components(f, table)
+    if n_comp > 1:
+        raise errors.SeveralComponents(
+            f"The mesh has {n_comp} separate pieces; flatten one patch at a time "
+            "(an unwelded triangle soup also looks like this).", count=int(n_comp))
+    loops = topology.boundary_loops(f, table)
+    if not loops:
+        raise errors.MeshClosed(
+            "The mesh is closed (no boundary); cut it open along a seam into a disk first.")
+    if len(loops) > 1:
+        raise errors.MeshHasHoles(
+            f"The mesh has {len(loops)} boundary loops (an outline and {len(loops) - 1} "
+            f"holes, lengths {[len(x) for x in loops[:_SHOW]]}); fill the holes or cut them "
+            "to the outline so that one loop remains.",
+            count=len(loops), loop_sizes=[len(x) for x in loops])
+    orientable, _, inconsistent = topology.orientation_classes(f, table)
+    if not orientable:
+        raise errors.MeshNonOrientable(
+            "The surface is non-orientable (like a Moebius strip) and has no flat pattern "
+            "without a cut.", inconsistent_edges=inconsistent)
+    chi = topology.euler_characteristic(f, table)
+    if chi != 1:
+        genus = (1 - chi) // 2
+        raise errors.MeshNotDisk(
+            f"The mesh has one boundary but Euler characteristic {chi} (a disk has 1): "
+            f"it has {genus} handle(s); cut them open first.", euler_characteristic=chi,
+            handles=int(genus))
+    if inconsistent:
+        raise errors.InconsistentOrientation(
+            f"{inconsistent} interior edges are traversed the same way by both their faces; "
+            "reorient the faces consistently or pass repair=true.", count=inconsistent)
+
+
+def repair_arrays(vertices: np.ndarray,
+                  faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Fix what can be fixed without changing the surface, and say what changed.
+
+    Merges vertices joined by a zero-length edge (not every coincident pair: that would
+    zip a cut seam shut), drops faces that became or were degenerate and duplicate faces,
+    drops unreferenced vertices, and reorients faces consistently when the surface is
+    orientable. Topology defects (holes, handles, several pieces) are left to
+    :func:`validate`.
+
+    Returns
+    -------
+    vertices : (n', 3) float64
+    faces : (m', 3) int64
+    changes : list of str
+        One sentence per kind of change made; empty when nothing changed.
+    """
+    v, f = vertices, faces
+    changes: list[str] = []
+    table = topology.edge_table(f)
+    short = _short_edges(v, table.edges)
+    if short.any():
+        e = table.edges[short]
+        g = sp.csr_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(len(v), len(v)))
+        _, label = csgraph.connected_components(g, directed=False)
+        first = np.full(label.max() + 1, len(v))
+        np.minimum.at(first, label, np.arange(len(v)))
+        f = first[label][f]
+        changes.append(f"merged {int(len(v) - len(np.unique(first[label])))} vertices joined "
+                       "by zero-length edges into their neighbours")
+    deg = _degenerate(v, f)
+    if deg.any():
+        f = f[~deg]
+        changes.append(f"dropped {int(deg.sum())} degenerate faces (zero area or a repeated "
+                       "vertex)")
+    key = np.sort(f, axis=1)
+    _, keep = np.unique(key, axis=0, return_index=True)
+    if len(keep) < len(f):
+        changes.append(f"dropped {len(f) - len(keep)} duplicate faces")
+        f = f[np.sort(keep)]
+    if len(f) == 0:
+        raise errors.EmptyMesh("Repair removed every face: nothing is left to flatten.")
+    used = np.zeros(len(v), dtype=bool)
+    used[f.reshape(-1)] = True
+    if not used.all():
+        remap = np.cumsum(used) - 1
+        changes.append(f"dropped {int((~used).sum())} unreferenced vertices")
+        v, f = v[used], remap[f]
+    table = topology.edge_table(f)
+    if not (table.face_count > 2).any():
+        orientable, flip, inconsistent = topology.orientation_classes(f, table)
+        if orientable and inconsistent:
+            f = f.copy()
+            f[flip] = f[flip][:, ::-1]
+            changes.append(f"reoriented {int(flip.sum())} faces consistently")
+    return v, f, changes
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A validated disk-topology triangle mesh; arrays are read-only.
+
+    Attributes
+    ----------
+    vertices : (n, 3) float64
+        Positions in the input's units.
+    faces : (m, 3) int64
+        0-based vertex indices, consistently oriented.
+    repairs : tuple of str
+        What :func:`repair_arrays` changed (empty when not asked or nothing to do).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    repairs: tuple[str, ...] = field(default=())
+
+    @classmethod
+    def from_arrays(cls, vertices, faces, index_base: int = 0, repair: bool = False) -> Mesh:
+        """Validate arrays (optionally repair them) and build a :class:`Mesh`.
+
+        Parameters
+        ----------
+        vertices : (n, 3) array_like of float
+        faces : (m, 3) array_like of int
+            Vertex indices starting at ``index_base`` (the paper's data is 1-based).
+        index_base : {0, 1}
+        repair : bool
+            Apply :func:`repair_arrays` before validating; what it changed is in ``repairs``.
+
+        Raises
+        ------
+        MeshError
+            The first defect found, with its ``code``.
+        """
+        v, f = _coerce(vertices, faces, index_base)
+        changes: list[str] = []
+        if repair:
+            v, f, changes = repair_arrays(v, f)
+        validate(v, f)
+        v.setflags(write=False)
+        f.setflags(write=False)
+        return cls(v, f, tuple(changes))
+
+    @property
+    def n_vertices(self) -> int:
+        return len(self.vertices)
+
+    @property
+    def n_faces(self) -> int:
+        return len(self.faces)
+
+    @cached_property
+    def edge_table(self) -> topology.EdgeTable:
+        return topology.edge_table(self.faces)
+
+    @cached_property
+    def edges(self) -> np.ndarray:
+        """(k, 2) int64 unique undirected edges."""
+        return self.edge_table.edges
+
+    @cached_property
+    def boundary_loop(self) -> np.ndarray:
+        """(b,) int64 the boundary loop, anticlockwise seen from the faces' normal side."""
+        return topology.boundary_loops(self.faces, self.edge_table)[0]
+
+    @cached_property
+    def face_areas(self) -> np.ndarray:
+        """(m,) float64 triangle areas, in squared input units."""
+        return triangle_areas(self.vertices, self.faces)
+
+    @cached_property
+    def area(self) -> float:
+        """Total surface area A = sum of triangle areas (paper Eq. 11)."""
+        return float(self.face_areas.sum())

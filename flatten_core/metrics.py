@@ -1,0 +1,164 @@
+"""Accuracy of a planar development: the paper's E_S and E_C (Section 5) and local distortion.
+
+All functions compare the 3D triangles ``vertices[faces]`` with the planar ones
+``uv[faces]``; lower is better for both errors (the paper calls them "accuracies").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .mesh import triangle_areas
+from .topology import edge_table
+
+__all__ = [
+    "Metrics",
+    "area_error",
+    "shape_error",
+    "shape_error_unique_edges",
+    "signed_areas",
+    "flipped_faces",
+    "face_area_ratio",
+    "edge_strain",
+    "measure",
+]
+
+
+def signed_areas(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m,) signed planar areas; positive for faces that keep their orientation."""
+    a, b, c = uv[faces[:, 0]], uv[faces[:, 1]], uv[faces[:, 2]]
+    u, v = b - a, c - a
+    return 0.5 * (u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
+
+
+def area_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> float:
+    """E_S = sum_t |A_t - A'_t| / sum_t A_t over the triangles (Eq. 10, A by Eq. 11)."""
+    a3 = triangle_areas(vertices, faces)
+    a2 = triangle_areas(uv, faces)
+    return float(np.abs(a3 - a2).sum() / a3.sum())
+
+
+def _triangle_edge_lengths(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    p = points[faces]
+    return np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2)  # (m, 3)
+
+
+def shape_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> float:
+    """E_C = sum |L - L'| / sum L over each triangle's three edges (Eqs. 12-13).
+
+    Eq. 13 sums edge lengths triangle by triangle, so an interior edge counts twice; this
+    reading reproduces Table 1 (see :func:`shape_error_unique_edges` for the other).
+    """
+    l3 = _triangle_edge_lengths(vertices, faces)
+    l2 = _triangle_edge_lengths(uv, faces)
+    return float(np.abs(l3 - l2).sum() / l3.sum())
+
+
+def _edge_lengths(vertices, uv, edges) -> tuple[np.ndarray, np.ndarray]:
+    l3 = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+    l2 = np.linalg.norm(uv[edges[:, 0]] - uv[edges[:, 1]], axis=1)
+    return l3, l2
+
+
+def shape_error_unique_edges(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+                             edges: np.ndarray | None = None) -> float:
+    """E_C with every mesh edge counted once (the reading that does not reproduce Table 1)."""
+    edges = edge_table(faces).edges if edges is None else edges
+    l3, l2 = _edge_lengths(vertices, uv, edges)
+    return float(np.abs(l3 - l2).sum() / l3.sum())
+
+
+def flipped_faces(uv: np.ndarray, faces: np.ndarray) -> int:
+    """Number of faces whose planar image is inverted or collapsed (signed area <= 0)."""
+    return int(np.count_nonzero(signed_areas(uv, faces) <= 0))
+
+
+def face_area_ratio(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(m,) A'_t / A_t: 1 is exact, above 1 the pattern is stretched there, below shrunk."""
+    return triangle_areas(uv, faces) / triangle_areas(vertices, faces)
+
+
+def edge_strain(vertices: np.ndarray, uv: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(k,) engineering strain (L' - L) / L of each unique edge (dimensionless)."""
+    l3, l2 = _edge_lengths(vertices, uv, edges)
+    return (l2 - l3) / l3
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Summary of a flattening's accuracy, plus the per-element fields behind it.
+
+    Attributes
+    ----------
+    area_error : float
+        E_S (Eq. 10).
+    shape_error : float
+        E_C (Eqs. 12-13, per-triangle edges).
+    shape_error_unique_edges : float
+        E_C over unique edges.
+    flipped_faces : int
+        Faces with signed planar area <= 0.
+    area_ratio_min, area_ratio_max : float
+        Extremes of A'/A.
+    strain_max, strain_p95 : float
+        Maximum and 95th percentile of |edge strain|.
+    face_area_ratio : (m,) float64
+        A'/A per face.
+    edges : (k, 2) int64
+        Unique edges, for ``edge_strain``.
+    edge_strain : (k,) float64
+        (L' - L) / L per unique edge.
+    """
+
+    area_error: float
+    shape_error: float
+    shape_error_unique_edges: float
+    flipped_faces: int
+    area_ratio_min: float
+    area_ratio_max: float
+    strain_max: float
+    strain_p95: float
+    face_area_ratio: np.ndarray
+    edges: np.ndarray
+    edge_strain: np.ndarray
+
+    def summary(self) -> dict[str, float | int]:
+        """The scalar figures, for JSON."""
+        return {
+            "area_error": self.area_error,
+            "shape_error": self.shape_error,
+            "shape_error_unique_edges": self.shape_error_unique_edges,
+            "flipped_faces": self.flipped_faces,
+            "area_ratio_min": self.area_ratio_min,
+            "area_ratio_max": self.area_ratio_max,
+            "strain_max": self.strain_max,
+            "strain_p95": self.strain_p95,
+        }
+
+
+def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+            edges: np.ndarray | None = None) -> Metrics:
+    """All metrics of a planar map ``uv : (n, 2)`` of the mesh ``(vertices, faces)``."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    uv = np.asarray(uv, dtype=np.float64)
+    edges = edge_table(faces).edges if edges is None else edges
+    a3 = triangle_areas(vertices, faces)
+    a2 = triangle_areas(uv, faces)
+    ratio = a2 / a3
+    strain = edge_strain(vertices, uv, edges)
+    abs_strain = np.abs(strain)
+    return Metrics(
+        area_error=float(np.abs(a3 - a2).sum() / a3.sum()),
+        shape_error=shape_error(vertices, faces, uv),
+        shape_error_unique_edges=shape_error_unique_edges(vertices, faces, uv, edges),
+        flipped_faces=flipped_faces(uv, faces),
+        area_ratio_min=float(ratio.min()),
+        area_ratio_max=float(ratio.max()),
+        strain_max=float(abs_strain.max()),
+        strain_p95=float(np.percentile(abs_strain, 95)),
+        face_area_ratio=ratio,
+        edges=edges,
+        edge_strain=strain,
+    )

@@ -1,0 +1,122 @@
+"""Edge weights of the barycentric (convex combination) map, as sparse matrices.
+
+Each function returns ``W : (N, N) csr`` with ``W[i, j] > 0`` the weight of neighbour j in
+vertex i's combination (paper Eq. 2, before normalisation). Row-normalising gives the
+paper's ``lambda_ij = W_ij / sum_k W_ik``; :func:`laplacian` gives ``L = D - W`` whose
+interior rows are the paper's system (Eqs. 3, 5-7) multiplied by each row's weight sum.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .topology import edge_table, half_edges
+
+__all__ = [
+    "WEIGHTS",
+    "uniform",
+    "inverse_distance",
+    "mean_value",
+    "cotangent",
+    "edge_weight_matrix",
+    "laplacian",
+    "barycentric_matrix",
+    "is_symmetric_kind",
+]
+
+#: Weightings offered to users (every one positive, so the map cannot fold).
+WEIGHTS = ("inverse_distance", "uniform", "mean_value")
+
+
+def _symmetric(n: int, edges: np.ndarray, w: np.ndarray) -> sp.csr_matrix:
+    i, j = edges[:, 0], edges[:, 1]
+    return sp.csr_matrix((np.concatenate([w, w]), (np.concatenate([i, j]),
+                                                   np.concatenate([j, i]))), shape=(n, n))
+
+
+def uniform(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """Tutte's weights ``W_ij = 1``: ``lambda_ij = 1 / d_i`` (the paper's basic method)."""
+    edges = edge_table(faces).edges
+    return _symmetric(len(vertices), edges, np.ones(len(edges)))
+
+
+def inverse_distance(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """``W_ij = 1 / |x_i - x_j|`` in 3D (Algorithm 1, steps 10-11: the paper's proposed method)."""
+    edges = edge_table(faces).edges
+    length = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+    return _symmetric(len(vertices), edges, 1.0 / length)
+
+
+def _corner_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m, 3) interior angle (radians) at each corner of each face."""
+    p = vertices[faces]  # (m, 3, 3)
+    e_next = np.roll(p, -1, axis=1) - p  # corner c -> c+1
+    e_prev = np.roll(p, 1, axis=1) - p  # corner c -> c-1
+    cos = np.einsum("mcd,mcd->mc", e_next, e_prev)
+    sin = np.linalg.norm(np.cross(e_next, e_prev), axis=2)
+    return np.arctan2(sin, cos)
+
+
+def mean_value(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """Floater's mean value weights (2003): ``W_ij = (tan(a/2) + tan(b/2)) / |x_i - x_j|``.
+
+    ``a`` and ``b`` are the angles at vertex i of the two faces beside edge ij. Positive
+    for any mesh, but not symmetric (``W_ij != W_ji``).
+    """
+    angles = _corner_angles(vertices, faces)
+    he = half_edges(faces)  # row 3f+c: corner c -> c+1
+    prev = np.stack([faces, np.roll(faces, 1, axis=1)], axis=2).reshape(-1, 2)  # c -> c-1
+    t = np.tan(angles.reshape(-1) / 2.0)
+    rows = np.concatenate([he[:, 0], prev[:, 0]])
+    cols = np.concatenate([he[:, 1], prev[:, 1]])
+    length = np.linalg.norm(vertices[rows] - vertices[cols], axis=1)
+    w = np.concatenate([t, t]) / length
+    return sp.csr_matrix((w, (rows, cols)), shape=(len(vertices), len(vertices)))
+
+
+def cotangent(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """Cotangent (harmonic) weights ``W_ij = (cot a + cot b) / 2``, may be negative.
+
+    Used by the energy release (ARAP) and as libigl's ``harmonic`` peer; not offered as a
+    map weighting because negative weights can fold the map.
+    """
+    angles = _corner_angles(vertices, faces)
+    cot = 0.5 / np.tan(angles)  # weight of the edge opposite each corner
+    opp = np.stack([np.roll(faces, -1, axis=1), np.roll(faces, 1, axis=1)], axis=2)
+    i, j = opp[..., 0].reshape(-1), opp[..., 1].reshape(-1)
+    w = cot.reshape(-1)
+    return sp.csr_matrix((np.concatenate([w, w]), (np.concatenate([i, j]),
+                                                   np.concatenate([j, i]))),
+                         shape=(len(vertices), len(vertices)))
+
+
+_KINDS = {
+    "uniform": uniform,
+    "inverse_distance": inverse_distance,
+    "mean_value": mean_value,
+    "cotangent": cotangent,
+}
+
+
+def is_symmetric_kind(kind: str) -> bool:
+    """Whether ``kind`` gives ``W_ij == W_ji`` (then the system is SPD: Cholesky applies)."""
+    return kind != "mean_value"
+
+
+def edge_weight_matrix(vertices: np.ndarray, faces: np.ndarray, kind: str) -> sp.csr_matrix:
+    """``W`` of the named weighting (one of ``uniform``, ``inverse_distance``,
+    ``mean_value``, ``cotangent``)."""
+    return _KINDS[kind](np.asarray(vertices, dtype=np.float64), np.asarray(faces))
+
+
+def laplacian(weights: sp.spmatrix) -> sp.csr_matrix:
+    """``L = diag(W 1) - W``: row i reads ``sum_j W_ij (u_i - u_j)``."""
+    d = np.asarray(weights.sum(axis=1)).reshape(-1)
+    return (sp.diags(d) - weights).tocsr()
+
+
+def barycentric_matrix(weights: sp.spmatrix) -> sp.csr_matrix:
+    """Row-normalised weights ``Lambda``: ``lambda_ij = W_ij / sum_k W_ik`` (Eq. 2, step 11)."""
+    d = np.asarray(weights.sum(axis=1)).reshape(-1)
+    return (sp.diags(1.0 / d) @ weights).tocsr()

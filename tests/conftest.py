@@ -1,0 +1,35 @@
+"""Shared fixtures: the paper's Surf1, the repo's own meshes, and ../shared when present."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "tests" / "data"
+SHARED_MESHES = ROOT.parent / "shared" / "data" / "meshes"
+
+#: The paper's Surf1 (Eq. 14): 7 vertices, 7 faces, 1-based indices.
+SURF1_VERTICES = np.array([
+    [0.3, 0.4, 1.0], [0.6, 0.5, 1.0], [0.2, 0.2, 0.0], [0.1, 0.6, 0.0],
+    [0.4, 0.9, 0.0], [0.8, 0.7, 0.0], [0.7, 0.3, 0.0],
+])
+SURF1_FACES = np.array([
+    [6, 5, 2], [6, 2, 7], [1, 5, 4], [1, 2, 5], [4, 3, 1], [3, 7, 1], [1, 7, 2],
+])
+
+
+@pytest.fixture
+def surf1() -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces) of Surf1, faces 1-based as printed."""
+    return SURF1_VERTICES.copy(), SURF1_FACES.copy()
+
+
+def shared_mesh(name: str) -> Path:
+    """Path of a mesh in ../shared/data/meshes, skipping the test when it is absent."""
+    path = SHARED_MESHES / name
+    if not path.exists():
+        pytest.skip(f"{path} is not available (../shared is absent)")
+    return path
