@@ -118,17 +118,18 @@ def _short_edges(v: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """(k,) bool: edges shorter than ``TOL.duplicate_distance`` x bounding-box diagonal."""
     diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
     length = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
-    return length <= TOL.duplicate_distance * max(diag, np.finfo(float).tiny)
+    distinct = edges[:, 0] != edges[:, 1]  # a repeated index is a degenerate face instead
+    return distinct & (length <= TOL.duplicate_distance * max(diag, np.finfo(float).tiny))
 
 
 def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
     """Raise the first :class:`~flatten_core.errors.MeshError` that makes the mesh no disk.
 
     The order goes from data defects to topology, so the message names the most basic
-    problem: degenerate faces, unreferenced vertices, duplicate vertices (a zero-length
-    edge), non-manifold edges then vertices, several components, no boundary, several
-    boundary loops, non-orientable, handles (Euler characteristic not 1), and last an
-    orientation that is fixable but inconsistent.
+    problem: duplicate vertices (a zero-length edge, which also makes its faces
+    degenerate), degenerate faces, unreferenced vertices, non-manifold edges then vertices,
+    several components, no boundary, several boundary loops, non-orientable, handles
+    (Euler characteristic not 1), and last an orientation that is fixable but inconsistent.
 
     Parameters
     ----------
@@ -137,6 +138,14 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
     """
     v, f = vertices, faces
     n = len(v)
+    table = topology.edge_table(f)
+    short = _short_edges(v, table.edges)
+    if short.any():
+        pairs = table.edges[short]
+        raise errors.DuplicateVertices(
+            f"{len(pairs)} edges join vertices at the same position (first pair "
+            f"{_first(pairs[0])}); a zero-length edge has no inverse-distance weight. "
+            "Merge them or pass repair=true.", count=len(pairs), pairs=pairs[:_SHOW].tolist())
     deg = _degenerate(v, f)
     if deg.any():
         idx = np.flatnonzero(deg)
@@ -150,14 +159,6 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
         raise errors.UnreferencedVertices(
             f"{len(idx)} vertices are used by no face (rows {_first(idx)}); "
             "remove them or pass repair=true.", count=len(idx), vertices=_first(idx))
-    table = topology.edge_table(f)
-    short = _short_edges(v, table.edges)
-    if short.any():
-        pairs = table.edges[short]
-        raise errors.DuplicateVertices(
-            f"{len(pairs)} edges join vertices at the same position (first pair "
-            f"{_first(pairs[0])}); a zero-length edge has no inverse-distance weight. "
-            "Merge them or pass repair=true.", count=len(pairs), pairs=pairs[:_SHOW].tolist())
     over = table.face_count > 2
     if over.any():
         bad = table.edges[over]
@@ -223,6 +224,7 @@ def repair_arrays(vertices: np.ndarray,
     """
     v, f = vertices, faces
     changes: list[str] = []
+    merged = np.zeros(len(v), dtype=bool)
     table = topology.edge_table(f)
     short = _short_edges(v, table.edges)
     if short.any():
@@ -232,6 +234,7 @@ def repair_arrays(vertices: np.ndarray,
         first = np.full(label.max() + 1, len(v))
         np.minimum.at(first, label, np.arange(len(v)))
         f = first[label][f]
+        merged = first[label] != np.arange(len(v))
         changes.append(f"merged {int(len(v) - len(np.unique(first[label])))} vertices joined "
                        "by zero-length edges into their neighbours")
     deg = _degenerate(v, f)
@@ -250,7 +253,8 @@ def repair_arrays(vertices: np.ndarray,
     used[f.reshape(-1)] = True
     if not used.all():
         remap = np.cumsum(used) - 1
-        changes.append(f"dropped {int((~used).sum())} unreferenced vertices")
+        if (~used & ~merged).any():
+            changes.append(f"dropped {int((~used & ~merged).sum())} unreferenced vertices")
         v, f = v[used], remap[f]
     table = topology.edge_table(f)
     if not (table.face_count > 2).any():

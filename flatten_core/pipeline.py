@@ -96,6 +96,7 @@ class FlattenOptions:
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
+        """The option names, in declaration order (the CLI and API use exactly these)."""
         return tuple(f.name for f in fields(cls))
 
 

@@ -84,7 +84,7 @@ class Factorization:
 
 
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,
-                    symmetric: bool) -> tuple[np.ndarray, Factorization]:
+                    symmetric: bool) -> tuple[np.ndarray, Factorization | None]:
     """Solve ``L U = 0`` on the free vertices with ``U[fixed] = fixed_values``.
 
     Parameters
@@ -102,19 +102,21 @@ def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarra
     -------
     uv : (N, 2) float64
         All positions, fixed ones included.
-    factor : Factorization
-        Of ``L_II``, for reuse.
+    factor : Factorization or None
+        Of ``L_II``, for reuse; None when no vertex is free.
     """
     lap = sp.csr_matrix(lap)
     n = lap.shape[0]
     is_free = np.ones(n, dtype=bool)
     is_free[fixed] = False
     free = np.flatnonzero(is_free)
+    uv = np.zeros((n, 2))
+    uv[fixed] = fixed_values
+    if len(free) == 0:  # every vertex is on the boundary: nothing to solve
+        return uv, None
     l_ii = lap[free][:, free]
     l_ib = lap[free][:, fixed]
     rhs = -(l_ib @ fixed_values)
     factor = Factorization(l_ii, symmetric=symmetric)
-    uv = np.zeros((n, 2))
-    uv[fixed] = fixed_values
     uv[free] = factor.solve(rhs)
     return uv, factor

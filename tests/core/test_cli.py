@@ -1,0 +1,83 @@
+"""flatten-mesh: summary, JSON output, exit status 2 with the error's sentence."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from flatten_core import FlattenOptions, Mesh, flatten
+from flatten_core.cli import build_parser, main, options_from_args
+from tests.conftest import DATA, SURF1_FACES, SURF1_VERTICES
+
+
+@pytest.fixture
+def surf1_json(tmp_path):
+    path = tmp_path / "surf1.json"
+    path.write_text(json.dumps({"vertices": SURF1_VERTICES.tolist(),
+                                "faces": SURF1_FACES.tolist(), "index_base": 1}))
+    return path
+
+
+def test_cli_json_to_stdout_matches_library(surf1_json, capsys):
+    assert main([str(surf1_json), "--n-v", "64", "--frame", "xy", "-o", "-"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    ref = flatten(Mesh.from_arrays(SURF1_VERTICES, SURF1_FACES, index_base=1),
+                  FlattenOptions(n_v=64, frame="xy"))
+    assert np.asarray(doc["uv"]).shape == (7, 2)
+    np.testing.assert_allclose(doc["uv"], ref.uv)
+    assert doc["metrics"]["area_error"] == pytest.approx(ref.metrics.area_error)
+    assert {"area_error", "shape_error", "flipped_faces"} <= set(doc["metrics"])
+    assert doc["faces"] == (SURF1_FACES - 1).tolist()
+    assert doc["method"]["n_v"] == 64
+
+
+def test_cli_summary_and_output_file(tmp_path, capsys):
+    out = tmp_path / "out.json"
+    assert main([str(DATA / "nefertiti.off"), "--method", "fixed_circle",
+                 "--weights", "mean_value", "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "area error E_S" in text and "flipped faces   0" in text
+    doc = json.loads(out.read_text())
+    assert len(doc["uv"]) == 299 and doc["method"]["method"] == "fixed_circle"
+
+
+def test_cli_bad_mesh_exit_2_no_traceback():
+    proc = subprocess.run([sys.executable, "-m", "flatten_core.cli", str(DATA / "holes.off")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "error [mesh_has_holes]" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("args, code", [
+    (["missing.obj"], "unreadable_file"),
+    (["mesh.step"], "unsupported_format"),
+])
+def test_cli_bad_file(args, code, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mesh.step").write_text("ISO-10303-21;")
+    assert main(args) == 2
+    assert f"[{code}]" in capsys.readouterr().err
+
+
+def test_cli_bad_json(tmp_path, capsys):
+    path = tmp_path / "bad.json"
+    path.write_text('{"vertices": [[0, 0, 0]], "faces": [[0, 1, 2]]}')
+    assert main([str(path)]) == 2
+    assert "[index_out_of_range]" in capsys.readouterr().err
+
+
+def test_cli_bad_n_v_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as info:
+        main([str(DATA / "nefertiti.off"), "--n-v", "many"])
+    assert info.value.code == 2
+
+
+def test_cli_option_names_are_flatten_options_fields():
+    """One name per option: every FlattenOptions field is a CLI dest, with its default."""
+    args = build_parser().parse_args(["x.obj"])
+    assert options_from_args(args) == FlattenOptions()

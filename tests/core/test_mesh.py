@@ -1,0 +1,255 @@
+"""Validation: every defect is fed in and comes back with its code and a useful sentence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flatten_core import errors
+from flatten_core.mesh import Mesh
+from tests.meshgen import bent_strip, grid_patch, polar_disk
+
+
+def square():
+    """Two triangles of the unit square, a valid disk."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    return v, f
+
+
+def raises(code, vertices, faces, match=None, **kw):
+    with pytest.raises(errors.FlattenError) as info:
+        Mesh.from_arrays(vertices, faces, **kw)
+    assert info.value.code == code, info.value.message
+    if match:
+        assert match in info.value.message
+    assert info.value.message.endswith(".")
+    return info.value
+
+
+def test_from_arrays_valid_square_read_only():
+    m = Mesh.from_arrays(*square())
+    assert m.vertices.dtype == np.float64 and m.faces.dtype == np.int64
+    assert not m.vertices.flags.writeable and not m.faces.flags.writeable
+    assert m.area == pytest.approx(1.0)
+    assert sorted(m.boundary_loop.tolist()) == [0, 1, 2, 3]
+
+
+def test_from_arrays_does_not_write_inputs():
+    v, f = square()
+    f1 = f + 1
+    Mesh.from_arrays(v, f1, index_base=1)
+    assert f1.min() == 1 and v.flags.writeable
+
+
+def test_from_arrays_one_based(surf1):
+    m = Mesh.from_arrays(*surf1, index_base=1)
+    assert m.faces.min() == 0 and m.faces.max() == 6
+
+
+def test_invalid_array_shape_vertices():
+    v, f = square()
+    raises("invalid_array_shape", v[:, :2], f, match="(n, 3)")
+
+
+def test_invalid_array_shape_faces_quads():
+    v, _ = square()
+    raises("invalid_array_shape", v, [[0, 1, 2, 3]], match="triangles")
+
+
+def test_invalid_array_shape_ragged():
+    raises("invalid_array_shape", [[0, 0, 0], [1, 0]], [[0, 1, 2]])
+
+
+def test_invalid_array_shape_fractional_index():
+    v, _ = square()
+    raises("invalid_array_shape", v, [[0, 1, 2.5]], match="whole-number")
+
+
+def test_empty_mesh():
+    raises("empty_mesh", np.zeros((0, 3)), np.zeros((0, 3), int))
+
+
+def test_non_finite_coordinates():
+    v, f = square()
+    v[2, 1] = np.nan
+    e = raises("non_finite_coordinates", v, f, match="NaN")
+    assert e.details["vertices"] == [2]
+
+
+def test_invalid_index_base():
+    raises("invalid_index_base", *square(), index_base=2)
+
+
+def test_index_out_of_range():
+    v, f = square()
+    e = raises("index_out_of_range", v, f + 1, match="index_base=0")
+    assert e.details["faces"] == [1]
+
+
+def test_index_out_of_range_one_based_zero():
+    v, f = square()
+    raises("index_out_of_range", v, f, index_base=1)
+
+
+def test_degenerate_faces_repeated_vertex():
+    v, f = square()
+    f = np.vstack([f, [[0, 0, 1]]])
+    raises("degenerate_faces", v, f, match="zero area")
+
+
+def test_degenerate_faces_collinear():
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [1, 1, 0]], float)
+    f = np.array([[0, 1, 3], [1, 2, 3], [0, 2, 1]])
+    e = raises("degenerate_faces", v, f)
+    assert e.details["faces"] == [2]
+
+
+def test_needle_faces_are_not_degenerate():
+    """A 0.01-degree needle (real scans have them) is kept."""
+    eps = np.tan(np.deg2rad(0.01))
+    v = np.array([[0, 0, 0], [1, 0, 0], [0.5, eps, 0], [0.5, -1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 3, 1]])
+    Mesh.from_arrays(v, f)
+
+
+def test_unreferenced_vertices():
+    v, f = square()
+    v = np.vstack([v, [[5, 5, 5]]])
+    e = raises("unreferenced_vertices", v, f)
+    assert e.details["vertices"] == [4]
+
+
+def test_duplicate_vertices_zero_length_edge():
+    v, f = square()
+    v = np.vstack([v, v[2:3]])  # vertex 4 sits on vertex 2 ...
+    f = np.array([[0, 1, 4], [4, 2, 3], [0, 4, 3]])  # ... and edge 4-2 joins them
+    raises("duplicate_vertices", v, f, match="same position")
+
+
+def test_duplicate_positions_without_edge_are_allowed():
+    """A cut seam (as in bull_1.obj): an annulus slit along a ray has its slit vertices
+    twice at one position, joined by no edge; it is a disk and must be accepted."""
+    v, f = bent_strip(8, 3, sweep_deg=360.0)
+    assert len(np.unique(np.round(v, 12), axis=0)) < len(v)
+    m = Mesh.from_arrays(v, f)
+    assert len(m.boundary_loop) == 2 * (8 + 3)
+
+
+def test_non_manifold_edge():
+    v, f = square()
+    v = np.vstack([v, [[0.5, 0.5, 1.0]]])
+    f = np.vstack([f, [[0, 2, 4]]])
+    e = raises("mesh_non_manifold_edge", v, f, match="more than two faces")
+    assert e.details["edges"] == [[0, 2]]
+
+
+def test_non_manifold_vertex_bow_tie():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]], float)
+    f = np.array([[0, 1, 2], [0, 3, 4]])
+    e = raises("mesh_non_manifold_vertex", v, f, match="bow tie")
+    assert e.details["vertices"] == [0]
+
+
+def test_several_components():
+    v, f = square()
+    v2 = np.vstack([v, v + [3, 0, 0]])
+    f2 = np.vstack([f, f + 4])
+    e = raises("mesh_several_components", v2, f2, match="2 separate pieces")
+    assert e.details["count"] == 2
+
+
+def test_mesh_closed_tetrahedron():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    f = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+    raises("mesh_closed", v, f, match="closed")
+
+
+def test_mesh_has_holes_annulus():
+    v, f = polar_disk(3, 12)
+    keep = ~np.any(f == 0, axis=1)  # remove the centre fan: an annulus
+    f = f[keep]
+    v = v[1:]
+    e = raises("mesh_has_holes", v, f - 1, match="2 boundary loops")
+    assert e.details["count"] == 2
+
+
+def test_mesh_non_orientable_moebius():
+    n = 12
+    t = 2 * np.pi * np.arange(n) / n
+    w = np.array([-0.3, 0.3])
+    pts = [[(1 + s * np.cos(a / 2)) * np.cos(a), (1 + s * np.cos(a / 2)) * np.sin(a),
+            s * np.sin(a / 2)] for a in t for s in w]
+    v = np.array(pts)
+    f = []
+    for i in range(n):
+        a, b = 2 * i, 2 * i + 1
+        if i < n - 1:
+            c, d = 2 * i + 2, 2 * i + 3
+        else:  # the half twist: the far edge joins reversed
+            c, d = 1, 0
+        f += [[a, c, b], [b, c, d]]
+    raises("mesh_non_orientable", v, np.array(f), match="non-orientable")
+
+
+def test_mesh_not_disk_handle():
+    """A torus with one face removed: one boundary loop, Euler characteristic -1."""
+    n, k = 8, 6
+    u, w = np.meshgrid(2 * np.pi * np.arange(n) / n, 2 * np.pi * np.arange(k) / k,
+                       indexing="ij")
+    v = np.stack([(2 + np.cos(w)) * np.cos(u), (2 + np.cos(w)) * np.sin(u), np.sin(w)],
+                 -1).reshape(-1, 3)
+    idx = np.arange(n * k).reshape(n, k)
+    a = idx.reshape(-1)
+    b = np.roll(idx, -1, 0).reshape(-1)
+    c = np.roll(np.roll(idx, -1, 0), -1, 1).reshape(-1)
+    d = np.roll(idx, -1, 1).reshape(-1)
+    f = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])[1:]
+    e = raises("mesh_not_disk", v, f, match="Euler characteristic -1")
+    assert e.details["handles"] == 1
+
+
+def test_inconsistent_orientation():
+    v, f = grid_patch(3, 3)
+    f = f.copy()
+    f[4] = f[4][::-1]
+    raises("mesh_inconsistent_orientation", v, f, match="repair=true")
+
+
+def test_repair_reorients_and_reports():
+    v, f = grid_patch(3, 3)
+    f = f.copy()
+    f[4] = f[4][::-1]
+    m = Mesh.from_arrays(v, f, repair=True)
+    assert m.repairs == ("reoriented 1 faces consistently",)
+    np.testing.assert_array_equal(m.faces[4], f[4][::-1])
+
+
+def test_repair_drops_degenerate_and_unreferenced():
+    v, f = square()
+    v = np.vstack([v, [[9, 9, 9]]])
+    f = np.vstack([f, [[1, 1, 2]]])
+    m = Mesh.from_arrays(v, f, repair=True)
+    assert m.n_faces == 2 and m.n_vertices == 4
+    assert any("degenerate" in r for r in m.repairs)
+    assert any("unreferenced" in r for r in m.repairs)
+
+
+def test_repair_merges_zero_length_edge():
+    v, f = square()
+    v = np.vstack([v, v[2:3]])
+    f = np.array([[0, 1, 4], [4, 2, 3], [0, 4, 3], [1, 2, 4]])
+    m = Mesh.from_arrays(v, f, repair=True)
+    assert m.n_vertices == 4
+    assert any("merged 1 vertices" in r for r in m.repairs)
+
+
+def test_repair_nothing_to_do_reports_nothing():
+    assert Mesh.from_arrays(*square(), repair=True).repairs == ()
+
+
+def test_repair_cannot_fix_topology():
+    v, f = polar_disk(3, 12)
+    f = f[~np.any(f == 0, axis=1)] - 1
+    with pytest.raises(errors.MeshHasHoles):
+        Mesh.from_arrays(v[1:], f, repair=True)

@@ -1,0 +1,57 @@
+"""E_S, E_C and local distortion against maps whose answer is known analytically."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flatten_core import metrics
+from tests.meshgen import grid_patch
+
+
+def test_identity_map_has_zero_error():
+    v, f = grid_patch(5, 4, rng=np.random.default_rng(0), jitter=0.2)
+    m = metrics.measure(v, f, v[:, :2])
+    assert m.area_error == pytest.approx(0, abs=1e-14)
+    assert m.shape_error == pytest.approx(0, abs=1e-14)
+    assert m.strain_max == pytest.approx(0, abs=1e-14)
+    assert m.flipped_faces == 0
+
+
+@pytest.mark.parametrize("s", [0.5, 1.3])
+def test_uniform_scaling(s):
+    """Scaling by s: every area by s^2, every length by s."""
+    v, f = grid_patch(4, 4)
+    m = metrics.measure(v, f, s * v[:, :2])
+    assert m.area_error == pytest.approx(abs(s * s - 1))
+    assert m.shape_error == pytest.approx(abs(s - 1))
+    assert m.shape_error_unique_edges == pytest.approx(abs(s - 1))
+    np.testing.assert_allclose(m.face_area_ratio, s * s)
+    np.testing.assert_allclose(m.edge_strain, s - 1)
+    assert m.strain_p95 == pytest.approx(abs(s - 1))
+
+
+def test_shape_error_counts_interior_edges_twice():
+    """Two triangles sharing one edge; only the shared edge is stretched (by 0.5 of 1)."""
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
+    f = np.array([[0, 1, 2], [1, 3, 2]])
+    uv = v[:, :2].copy()
+    uv[[1, 2]] += [[0.25, -0.25], [-0.25, 0.25]]  # diagonal 1-2: sqrt2 -> 1.5 sqrt2
+    l_sum_tri = 4 + 2 * np.sqrt(2)
+    l_sum_unique = 4 + np.sqrt(2)
+    d = 0.5 * np.sqrt(2)
+    # Edges 0-1, 0-2, 1-3, 2-3 change too; compute them.
+    moved = np.array([np.linalg.norm(uv[a] - uv[b]) for a, b in [(0, 1), (0, 2), (1, 3),
+                                                                  (2, 3)]])
+    rest = np.abs(moved - 1).sum()
+    m = metrics.measure(v, f, uv)
+    assert m.shape_error == pytest.approx((2 * d + rest) / l_sum_tri)
+    assert m.shape_error_unique_edges == pytest.approx((d + rest) / l_sum_unique)
+
+
+def test_flipped_faces_counted():
+    v, f = grid_patch(2, 2)
+    uv = v[:, :2].copy()
+    uv[:, 0] *= -1  # a mirror flips every face
+    assert metrics.flipped_faces(uv, f) == len(f)
+    assert metrics.flipped_faces(v[:, :2], f) == 0

@@ -1,0 +1,51 @@
+"""Edge weights: positivity, symmetry, row sums and the precision each one promises."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flatten_core import weights
+from flatten_core.solve import solve_dirichlet
+from tests.meshgen import delaunay_disk, grid_patch
+
+
+@pytest.mark.parametrize("kind", ["uniform", "inverse_distance", "mean_value"])
+def test_weights_positive_and_rows_normalise(kind):
+    v, f = delaunay_disk(40, 16, np.random.default_rng(3), height=lambda x, y: x * y)
+    w = weights.edge_weight_matrix(v, f, kind)
+    assert w.min() >= 0 and np.all(w.data > 0)
+    lam = weights.barycentric_matrix(w)
+    np.testing.assert_allclose(np.asarray(lam.sum(axis=1)).ravel(), 1.0)
+    assert weights.is_symmetric_kind(kind) == (abs(w - w.T).max() < 1e-12)
+
+
+def test_inverse_distance_values():
+    v = np.array([[0, 0, 0], [2, 0, 0], [0, 4, 0]], float)
+    w = weights.inverse_distance(v, np.array([[0, 1, 2]])).toarray()
+    assert w[0, 1] == pytest.approx(0.5) and w[0, 2] == pytest.approx(0.25)
+    assert w[1, 2] == pytest.approx(1 / np.sqrt(20))
+
+
+def test_laplacian_rows_sum_to_zero():
+    v, f = grid_patch(4, 4)
+    lap = weights.laplacian(weights.edge_weight_matrix(v, f, "cotangent"))
+    np.testing.assert_allclose(np.asarray(lap.sum(axis=1)).ravel(), 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["mean_value", "cotangent"])
+def test_linear_precision_on_planar_mesh(kind):
+    """Mean value and cotangent weights reproduce a planar mesh from its own boundary."""
+    v, f = delaunay_disk(60, 24, np.random.default_rng(5))
+    lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind))
+    rim = np.arange(24)
+    uv, _ = solve_dirichlet(lap, rim, v[rim, :2], weights.is_symmetric_kind(kind))
+    np.testing.assert_allclose(uv, v[:, :2], atol=1e-9)
+
+
+def test_uniform_has_no_linear_precision():
+    """The basic method moves interior vertices of an irregular planar mesh."""
+    v, f = delaunay_disk(60, 24, np.random.default_rng(5))
+    lap = weights.laplacian(weights.edge_weight_matrix(v, f, "uniform"))
+    uv, _ = solve_dirichlet(lap, np.arange(24), v[:24, :2], True)
+    assert np.abs(uv - v[:, :2]).max() > 1e-3
