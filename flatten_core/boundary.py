@@ -136,9 +136,12 @@ def auto_n_v(n_vertices: int, n_boundary: int) -> int:
 
     The paper sets n_v "proportional to the node number" and measures 4..64 on patches of
     7..40 vertices, errors falling as n_v grows (Table 1). We take 64, its best measured
-    value, as the floor and otherwise one virtual node per boundary vertex, which scales
-    with the node count of a patch (its boundary grows as the square root of its nodes)
-    while keeping the annulus strip made of triangles of similar size on both rims.
+    value, as the floor and otherwise one virtual node per boundary vertex: that scales
+    with the patch (a boundary grows as the square root of the node count) and keeps the
+    annulus strip made of triangles of similar size on both rims. Measured E_S at
+    n_v = 16 / 64 / b / 4b (b boundary vertices): mountain (b = 636) 0.46 / 0.38 / 0.16 /
+    0.48, three_peaks (b = 141) 0.63 / 0.49 / 0.40 / 0.55, face (b = 96) 0.93 / 0.87 /
+    0.84 / 0.97; too many nodes crowd the rim and errors rise again.
     """
     del n_vertices  # the boundary size already carries the scale
     return int(max(64, n_boundary))
