@@ -1,0 +1,310 @@
+"""Durable job records: SQLite (WAL) for state, files beside it for inputs and results.
+
+A job is accepted only once its record and its input file are on disk, so a service killed
+at any moment loses nothing it answered ``202`` for. Workers take jobs under a lease that
+the running service renews; a job whose lease ran out (its service died) goes back to the
+queue, so after a restart every accepted job is finished or re-queued and then finished.
+Several service processes may share one data directory on one host (SQLite locking);
+the lease keeps them from stealing each other's running jobs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sqlite3
+import tempfile
+import threading
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+__all__ = ["JobStatus", "Job", "JobStore", "write_atomic", "FINAL_STATUSES"]
+
+JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+FINAL_STATUSES: frozenset[str] = frozenset({"succeeded", "failed", "cancelled"})
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY,
+    status TEXT NOT NULL,
+    idempotency_key TEXT UNIQUE,
+    request_digest TEXT,
+    params TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    started_at REAL,
+    finished_at REAL,
+    expires_at REAL,
+    lease_until REAL,
+    owner TEXT,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    progress REAL,
+    error TEXT,
+    cancel_requested INTEGER NOT NULL DEFAULT 0
+);
+CREATE INDEX IF NOT EXISTS jobs_queue ON jobs (status, created_at);
+"""
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that a reader sees the old file or the whole new one.
+
+    The bytes go to a temporary file in the same folder, are flushed to disk (fsync),
+    then renamed over ``path``; the folder is synced so the rename survives a crash.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+@dataclass(frozen=True)
+class Job:
+    """One job's record (timestamps are Unix seconds).
+
+    Attributes
+    ----------
+    id : str
+    status : {"queued", "running", "succeeded", "failed", "cancelled"}
+    params : dict
+        The request's options and input description (format, index_base, ...).
+    created_at, started_at, finished_at, expires_at : float or None
+    attempts : int
+        How many times a worker took it (more than 1 after a recovery).
+    progress : float or None
+        Fraction done, where the method reports it.
+    error : dict or None
+        ``{"code", "title", "status", "detail", ...}`` of a failed job (problem+json shape).
+    idempotency_key : str or None
+    cancel_requested : bool
+    """
+
+    id: str
+    status: JobStatus
+    params: dict[str, Any]
+    created_at: float
+    started_at: float | None
+    finished_at: float | None
+    expires_at: float | None
+    attempts: int
+    progress: float | None
+    error: dict[str, Any] | None
+    idempotency_key: str | None
+    cancel_requested: bool
+    request_digest: str | None = None
+
+
+def _job(row: sqlite3.Row) -> Job:
+    return Job(
+        id=row["id"], status=row["status"], params=json.loads(row["params"]),
+        created_at=row["created_at"], started_at=row["started_at"],
+        finished_at=row["finished_at"], expires_at=row["expires_at"],
+        attempts=row["attempts"], progress=row["progress"],
+        error=json.loads(row["error"]) if row["error"] else None,
+        idempotency_key=row["idempotency_key"], cancel_requested=bool(row["cancel_requested"]),
+        request_digest=row["request_digest"],
+    )
+
+
+class JobStore:
+    """Job records in ``<data_dir>/jobs.sqlite3``, files in ``<data_dir>/jobs/<id>/``.
+
+    Parameters
+    ----------
+    data_dir : path
+        Created if missing.
+    result_ttl_s : float
+        Seconds a finished job (and its files) is kept before :meth:`expire` removes it.
+    lease_s : float
+        How long a running job stays claimed without a :meth:`renew`; past it the job is
+        taken to be orphaned (its service died) and :meth:`requeue_orphans` re-queues it.
+    """
+
+    INPUT = "input.bin"
+    RESULT = "result.bin"
+
+    def __init__(self, data_dir: str | os.PathLike, result_ttl_s: float = 86400.0,
+                 lease_s: float = 30.0) -> None:
+        self.data_dir = Path(data_dir)
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        self.result_ttl_s = result_ttl_s
+        self.lease_s = lease_s
+        self.owner = uuid.uuid4().hex
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.data_dir / "jobs.sqlite3", timeout=30.0,
+                                   isolation_level=None, check_same_thread=False)
+        self._db.row_factory = sqlite3.Row
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.executescript(_SCHEMA)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    # -- files ------------------------------------------------------------------------
+    def job_dir(self, job_id: str) -> Path:
+        return self.data_dir / "jobs" / job_id
+
+    def read_input(self, job_id: str) -> bytes:
+        return (self.job_dir(job_id) / self.INPUT).read_bytes()
+
+    def read_result(self, job_id: str) -> bytes:
+        return (self.job_dir(job_id) / self.RESULT).read_bytes()
+
+    # -- state ------------------------------------------------------------------------
+    def _one(self, sql: str, args: tuple = ()) -> Job | None:
+        with self._lock:
+            row = self._db.execute(sql, args).fetchone()
+        return _job(row) if row else None
+
+    def get(self, job_id: str) -> Job | None:
+        """The job, or None when unknown (or expired)."""
+        return self._one("SELECT * FROM jobs WHERE id = ?", (job_id,))
+
+    def create(self, data: bytes, params: dict[str, Any], idempotency_key: str | None = None,
+               request_digest: str | None = None) -> tuple[Job, bool]:
+        """Store the input, then the record (``queued``); returns ``(job, created)``.
+
+        With an ``idempotency_key`` already used, nothing is stored and the earlier job is
+        returned with ``created=False`` (the caller compares ``request_digest`` to refuse a
+        different request under the same key).
+        """
+        if idempotency_key is not None:
+            existing = self._one("SELECT * FROM jobs WHERE idempotency_key = ?",
+                                 (idempotency_key,))
+            if existing is not None:
+                return existing, False
+        job_id = uuid.uuid4().hex
+        write_atomic(self.job_dir(job_id) / self.INPUT, data)
+        now = time.time()
+        try:
+            with self._lock:
+                self._db.execute(
+                    "INSERT INTO jobs (id, status, idempotency_key, request_digest, params, "
+                    "created_at) VALUES (?, 'queued', ?, ?, ?, ?)",
+                    (job_id, idempotency_key, request_digest, json.dumps(params), now))
+        except sqlite3.IntegrityError:  # the same key raced in from another request
+            shutil.rmtree(self.job_dir(job_id), ignore_errors=True)
+            existing = self._one("SELECT * FROM jobs WHERE idempotency_key = ?",
+                                 (idempotency_key,))
+            assert existing is not None
+            return existing, False
+        job = self.get(job_id)
+        assert job is not None
+        return job, True
+
+    def claim(self) -> Job | None:
+        """Take the oldest queued job (``running``, leased to this store), or None."""
+        now = time.time()
+        with self._lock:
+            row = self._db.execute(
+                "UPDATE jobs SET status = 'running', started_at = ?, owner = ?, "
+                "lease_until = ?, attempts = attempts + 1 WHERE id = (SELECT id FROM jobs "
+                "WHERE status = 'queued' ORDER BY created_at LIMIT 1) AND status = 'queued' "
+                "RETURNING *", (now, self.owner, now + self.lease_s)).fetchone()
+        return _job(row) if row else None
+
+    def renew(self, job_ids: list[str]) -> None:
+        """Extend the lease of this store's running jobs (call well within ``lease_s``)."""
+        if not job_ids:
+            return
+        until = time.time() + self.lease_s
+        marks = ",".join("?" * len(job_ids))
+        with self._lock:
+            self._db.execute(
+                f"UPDATE jobs SET lease_until = ? WHERE owner = ? AND status = 'running' "
+                f"AND id IN ({marks})", (until, self.owner, *job_ids))
+
+    def set_progress(self, job_id: str, progress: float) -> None:
+        with self._lock:
+            self._db.execute("UPDATE jobs SET progress = ? WHERE id = ? AND status = "
+                             "'running'", (progress, job_id))
+
+    def _finish(self, job_id: str, status: str, error: dict[str, Any] | None) -> Job | None:
+        now = time.time()
+        with self._lock:
+            row = self._db.execute(
+                "UPDATE jobs SET status = ?, finished_at = ?, expires_at = ?, error = ?, "
+                "lease_until = NULL, progress = CASE WHEN ? = 'succeeded' THEN 1.0 ELSE "
+                "progress END WHERE id = ? AND status IN ('queued', 'running') RETURNING *",
+                (status, now, now + self.result_ttl_s, json.dumps(error) if error else None,
+                 status, job_id)).fetchone()
+        return _job(row) if row else None
+
+    def succeed(self, job_id: str, result: bytes) -> Job | None:
+        """Write the result file, then mark the job ``succeeded``."""
+        write_atomic(self.job_dir(job_id) / self.RESULT, result)
+        return self._finish(job_id, "succeeded", None)
+
+    def fail(self, job_id: str, error: dict[str, Any]) -> Job | None:
+        """Mark the job ``failed`` with a problem+json-shaped ``error``."""
+        return self._finish(job_id, "failed", error)
+
+    def cancel(self, job_id: str) -> Job | None:
+        """A queued job is cancelled at once; a running one is flagged for its runner
+        (which stops the work and then calls :meth:`mark_cancelled`). Returns the job."""
+        with self._lock:
+            self._db.execute(
+                "UPDATE jobs SET status = 'cancelled', finished_at = ?, expires_at = ? "
+                "WHERE id = ? AND status = 'queued'",
+                (time.time(), time.time() + self.result_ttl_s, job_id))
+            self._db.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND "
+                             "status = 'running'", (job_id,))
+        return self.get(job_id)
+
+    def mark_cancelled(self, job_id: str) -> Job | None:
+        return self._finish(job_id, "cancelled", None)
+
+    def delete(self, job_id: str) -> bool:
+        """Remove a finished job's record and files; False if unknown or not finished."""
+        with self._lock:
+            cur = self._db.execute(
+                "DELETE FROM jobs WHERE id = ? AND status IN ('succeeded', 'failed', "
+                "'cancelled')", (job_id,))
+        if cur.rowcount:
+            shutil.rmtree(self.job_dir(job_id), ignore_errors=True)
+        return bool(cur.rowcount)
+
+    def requeue_orphans(self) -> int:
+        """Put running jobs whose lease ran out back in the queue; returns how many."""
+        with self._lock:
+            cur = self._db.execute(
+                "UPDATE jobs SET status = 'queued', owner = NULL, lease_until = NULL, "
+                "progress = NULL WHERE status = 'running' AND lease_until < ?",
+                (time.time(),))
+        return cur.rowcount
+
+    def expire(self, now: float | None = None) -> int:
+        """Delete finished jobs past ``expires_at`` with their files; returns how many."""
+        now = time.time() if now is None else now
+        with self._lock:
+            rows = self._db.execute(
+                "DELETE FROM jobs WHERE expires_at IS NOT NULL AND expires_at < ? "
+                "RETURNING id", (now,)).fetchall()
+        for row in rows:
+            shutil.rmtree(self.job_dir(row["id"]), ignore_errors=True)
+        return len(rows)
+
+    def counts(self) -> dict[str, int]:
+        """Jobs by status (for /metrics)."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT status, COUNT(*) AS n FROM jobs GROUP BY status").fetchall()
+        return {row["status"]: row["n"] for row in rows}

@@ -1,0 +1,139 @@
+"""The durable job store: states, leases and recovery, idempotency, expiry, atomic files."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+
+import pytest
+
+from service.jobs import JobStore, write_atomic
+
+
+@pytest.fixture
+def store(tmp_path):
+    s = JobStore(tmp_path / "data", result_ttl_s=60.0, lease_s=0.2)
+    yield s
+    s.close()
+
+
+def test_create_claim_succeed(store):
+    job, created = store.create(b"input", {"method": "virtual_boundary"})
+    assert created and job.status == "queued" and job.attempts == 0
+    assert store.read_input(job.id) == b"input"
+    claimed = store.claim()
+    assert claimed.id == job.id and claimed.status == "running" and claimed.attempts == 1
+    assert store.claim() is None
+    done = store.succeed(job.id, b"result")
+    assert done.status == "succeeded" and done.progress == 1.0
+    assert store.read_result(job.id) == b"result"
+    assert done.expires_at == pytest.approx(done.finished_at + 60.0)
+
+
+def test_claim_takes_oldest_first(store):
+    ids = [store.create(bytes([i]), {})[0].id for i in range(3)]
+    assert [store.claim().id for _ in range(3)] == ids
+
+
+def test_fail_keeps_problem(store):
+    job, _ = store.create(b"x", {})
+    store.claim()
+    failed = store.fail(job.id, {"code": "mesh_not_disk", "status": 422})
+    assert failed.status == "failed" and failed.error["code"] == "mesh_not_disk"
+    assert store.succeed(job.id, b"late") is None  # a final state does not change
+
+
+def test_cancel_queued_and_running(store):
+    queued, _ = store.create(b"a", {})
+    running, _ = store.create(b"b", {})
+    assert store.cancel(queued.id).status == "cancelled"
+    assert store.claim().id == running.id
+    flagged = store.cancel(running.id)
+    assert flagged.status == "running" and flagged.cancel_requested
+    assert store.mark_cancelled(running.id).status == "cancelled"
+
+
+def test_idempotency_key_returns_same_job(store):
+    first, created = store.create(b"a", {"n_v": 8}, idempotency_key="k1", request_digest="d")
+    again, created_again = store.create(b"a", {"n_v": 8}, idempotency_key="k1")
+    assert created and not created_again and again.id == first.id
+    assert len(list((store.data_dir / "jobs").iterdir())) == 1
+
+
+def test_orphaned_running_job_is_requeued_after_lease(store):
+    job, _ = store.create(b"a", {})
+    store.claim()
+    assert store.requeue_orphans() == 0  # lease still valid
+    time.sleep(0.3)
+    assert store.requeue_orphans() == 1
+    again = store.claim()
+    assert again.id == job.id and again.attempts == 2
+
+
+def test_renew_keeps_lease(store):
+    job, _ = store.create(b"a", {})
+    store.claim()
+    for _ in range(3):
+        time.sleep(0.1)
+        store.renew([job.id])
+    assert store.requeue_orphans() == 0
+
+
+def test_state_survives_reopen(tmp_path):
+    s1 = JobStore(tmp_path, lease_s=0.0)
+    job, _ = s1.create(b"a", {"x": 1})
+    s1.claim()
+    s1.close()
+    s2 = JobStore(tmp_path, lease_s=0.0)  # a restarted service on the same directory
+    assert s2.get(job.id).status == "running"
+    assert s2.requeue_orphans() == 1
+    assert s2.claim().params == {"x": 1}
+    s2.close()
+
+
+def test_expire_removes_records_and_files(store):
+    job, _ = store.create(b"a", {})
+    store.claim()
+    store.succeed(job.id, b"r")
+    assert store.expire(now=time.time()) == 0
+    assert store.expire(now=time.time() + 61) == 1
+    assert store.get(job.id) is None and not store.job_dir(job.id).exists()
+
+
+def test_delete_only_finished(store):
+    job, _ = store.create(b"a", {})
+    assert not store.delete(job.id)
+    store.cancel(job.id)
+    assert store.delete(job.id) and store.get(job.id) is None
+
+
+def _claim_all(path, out):
+    s = JobStore(path)
+    got = []
+    while (job := s.claim()) is not None:
+        got.append(job.id)
+    out.put(got)
+
+
+def test_two_processes_never_claim_the_same_job(tmp_path):
+    s = JobStore(tmp_path)
+    ids = {s.create(b"x", {})[0].id for _ in range(40)}
+    ctx = mp.get_context("spawn")
+    out = ctx.Queue()
+    procs = [ctx.Process(target=_claim_all, args=(tmp_path, out)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    got = [out.get(timeout=60) for _ in procs]
+    for p in procs:
+        p.join(timeout=60)
+    assert sorted(got[0] + got[1]) == sorted(ids)
+    assert not set(got[0]) & set(got[1])
+
+
+def test_write_atomic_replaces_whole_file(tmp_path):
+    path = tmp_path / "a" / "f.bin"
+    write_atomic(path, b"one")
+    write_atomic(path, b"two")
+    assert path.read_bytes() == b"two"
+    assert os.listdir(path.parent) == ["f.bin"]
