@@ -1,7 +1,9 @@
 """``flatten-mesh``: the command-line front, with the same option names as the API.
 
-Exit status 0 on success, 2 on bad input (the error's code and sentence on stderr, no
-traceback).
+Flattening options are the fields of :class:`FlattenOptions`, export options the fields
+of :class:`~flatten_core.export.options.ExportOptions`, ``--format`` one of
+:data:`~flatten_core.export.formats.FORMATS`. Exit status 0 on success, 2 on bad input
+(the error's code and sentence on stderr, no traceback).
 """
 
 from __future__ import annotations
@@ -12,13 +14,18 @@ import sys
 from typing import Any, get_args
 
 from . import __version__, errors
+from .export.formats import EXTENSIONS
+from .export.formats import FORMATS as OUTPUT_FORMATS
+from .export.formats import write as write_format
+from .export.options import COLOUR_BY, UNITS, ExportOptions
 from .io import FORMATS, load_mesh
 from .mesh import Mesh
 from .pipeline import FlattenOptions, FlattenResult, FrameName, Method, Relax, Weights, flatten
 
-__all__ = ["build_parser", "main", "options_from_args"]
+__all__ = ["build_parser", "main", "options_from_args", "export_options_from_args"]
 
 _DEFAULTS = FlattenOptions()
+_EXPORT_DEFAULTS = ExportOptions()
 
 
 def _n_v(text: str) -> int | str:
@@ -60,8 +67,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repair", action="store_true", default=_DEFAULTS.repair,
                    help="merge zero-length edges, drop degenerate/duplicate faces and "
                    "unreferenced vertices, reorient faces; reports what changed")
-    p.add_argument("-o", "--output", help="output file, or '-' for stdout (JSON)")
-    p.add_argument("--format", choices=["json"], default="json")
+    p.add_argument("-o", "--output",
+                   help="output file, or '-' for stdout; needed for every format but json")
+    p.add_argument("--format", choices=OUTPUT_FORMATS, default="json",
+                   help="json: coordinates and metrics; dxf / svg: cut pattern at true "
+                   "scale; png: distortion picture; glb: 3D mesh with UVs and the planar "
+                   "mesh (default json)")
+    e = p.add_argument_group("export options (dxf, svg, png)")
+    e.add_argument("--units", choices=UNITS, default=_EXPORT_DEFAULTS.units,
+                   help="what one input unit is: sets DXF $INSUNITS and the SVG's mm scale "
+                   "(default unitless)")
+    e.add_argument("--seam-allowance", dest="seam_allowance", type=float,
+                   default=_EXPORT_DEFAULTS.seam_allowance,
+                   help="offset outline this far outside the pattern, input units (0: none)")
+    e.add_argument("--internal-edges", dest="internal_edges", action="store_true",
+                   default=_EXPORT_DEFAULTS.internal_edges,
+                   help="also draw the interior mesh edges, on their own layer")
+    e.add_argument("--label", action=argparse.BooleanOptionalAction,
+                   default=_EXPORT_DEFAULTS.label,
+                   help="text label with the metrics (default on)")
+    e.add_argument("--colour-by", dest="colour_by", choices=COLOUR_BY,
+                   default=_EXPORT_DEFAULTS.colour_by,
+                   help="picture colour: area ratio A'/A or edge strain (default area_ratio)")
+    e.add_argument("--image-width", dest="image_width", type=int,
+                   default=_EXPORT_DEFAULTS.image_width, help="picture width, pixels")
+    e.add_argument("--image-height", dest="image_height", type=int,
+                   default=_EXPORT_DEFAULTS.image_height, help="picture height, pixels")
+    e.add_argument("--show-3d", dest="show_3d", action="store_true",
+                   default=_EXPORT_DEFAULTS.show_3d,
+                   help="draw the 3D patch beside the planar one in the picture")
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     return p
 
@@ -69,6 +103,11 @@ def build_parser() -> argparse.ArgumentParser:
 def options_from_args(args: argparse.Namespace) -> FlattenOptions:
     """The :class:`FlattenOptions` named by parsed arguments (same field names)."""
     return FlattenOptions(**{name: getattr(args, name) for name in FlattenOptions.field_names()})
+
+
+def export_options_from_args(args: argparse.Namespace) -> ExportOptions:
+    """The :class:`ExportOptions` named by parsed arguments (same field names)."""
+    return ExportOptions(**{name: getattr(args, name) for name in ExportOptions.field_names()})
 
 
 def _read_input(path: str, repair: bool) -> Mesh:
@@ -109,25 +148,40 @@ def _summary(result: FlattenResult) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit status."""
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.format != "json" and args.output is None:
+        parser.error(f"--format {args.format} writes a file: give -o FILE "
+                     f"(e.g. -o pattern{EXTENSIONS[args.format]}) or -o - for stdout")
     try:
         options = options_from_args(args)
+        export_options = export_options_from_args(args)
         mesh = _read_input(args.input, options.repair)
         result = flatten(mesh, options)
+        if args.format == "json":
+            doc: dict[str, Any] = result.to_dict()
+            data = (json.dumps(doc) + "\n").encode("utf-8")
+        elif args.output is not None:
+            data = write_format(result, args.format, export_options)
     except errors.FlattenError as exc:
         print(f"flatten-mesh: error [{exc.code}]: {exc.message}", file=sys.stderr)
         return 2
-    doc: dict[str, Any] = result.to_dict()
     if args.output is None:
         print(_summary(result))
     elif args.output == "-":
-        json.dump(doc, sys.stdout)
-        sys.stdout.write("\n")
+        sys.stdout.flush()
+        sys.stdout.buffer.write(data)
+        sys.stdout.buffer.flush()
     else:
-        with open(args.output, "w", encoding="utf-8") as fh:
-            json.dump(doc, fh)
+        try:
+            with open(args.output, "wb") as fh:
+                fh.write(data)
+        except OSError as exc:
+            print(f"flatten-mesh: error [unwritable_file]: cannot write {args.output!r}: "
+                  f"{exc.strerror}.", file=sys.stderr)
+            return 2
         print(_summary(result))
-        print(f"wrote {args.output}")
+        print(f"wrote {args.output} ({args.format}, {len(data)} bytes)")
     return 0
 
 

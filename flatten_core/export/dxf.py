@@ -1,0 +1,100 @@
+"""DXF cut pattern (ezdxf): the planar outline at true scale, for any CAD or cutting tool.
+
+Layers (see :mod:`flatten_core.export.pattern`): ``OUTLINE`` one closed LWPOLYLINE;
+``SEAM_ALLOWANCE`` the outline offset outward by ``seam_allowance`` (optional);
+``INTERNAL_EDGES`` one LINE per interior mesh edge (optional); ``LABEL`` one MTEXT with
+the metrics below the pattern. Coordinates are ``result.uv`` unchanged, in input units;
+``$INSUNITS`` says what a unit is (from the explicit ``units`` option, never guessed).
+"""
+
+from __future__ import annotations
+
+import io
+
+import ezdxf
+from ezdxf.enums import MTextEntityAlignment
+
+from flatten_core.export.options import INSUNITS, ExportOptions
+from flatten_core.export.pattern import (
+    EDGES_LAYER,
+    LABEL_LAYER,
+    OUTLINE_LAYER,
+    SEAM_LAYER,
+    Pattern,
+    pattern_of,
+)
+from flatten_core.pipeline import FlattenResult
+
+__all__ = ["DXF_VERSION", "LAYER_COLOURS", "pattern_document", "write_dxf"]
+
+#: AutoCAD 2010 format: UTF-8 text, LWPOLYLINE and MTEXT, read by every current CAD tool.
+DXF_VERSION = "R2010"
+
+#: AutoCAD colour index of each layer: white/black outline, red seam (the cut line when
+#: present), blue interior edges, green label.
+LAYER_COLOURS = {OUTLINE_LAYER: 7, SEAM_LAYER: 1, EDGES_LAYER: 5, LABEL_LAYER: 3}
+
+#: Label text height as a share of the pattern's larger side.
+_LABEL_HEIGHT = 0.025
+
+
+def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
+    """An ezdxf drawing of ``pattern``, one layer per part, in the pattern's units."""
+    doc = ezdxf.new(DXF_VERSION)
+    doc.units = INSUNITS[pattern.units]  # sets $INSUNITS
+    # $MEASUREMENT picks metric (1) or imperial (0) hatch/linetype defaults.
+    doc.header["$MEASUREMENT"] = 0 if pattern.units in ("in", "ft") else 1
+    msp = doc.modelspace()
+    used = [OUTLINE_LAYER]
+    if pattern.seam is not None:
+        used.append(SEAM_LAYER)
+    if pattern.interior_edges is not None:
+        used.append(EDGES_LAYER)
+    if pattern.label:
+        used.append(LABEL_LAYER)
+    for name in used:
+        doc.layers.add(name, color=LAYER_COLOURS[name])
+
+    msp.add_lwpolyline(pattern.outline.tolist(), format="xy", close=True,
+                       dxfattribs={"layer": OUTLINE_LAYER})
+    if pattern.seam is not None:
+        msp.add_lwpolyline(pattern.seam.tolist(), format="xy", close=True,
+                           dxfattribs={"layer": SEAM_LAYER})
+    if pattern.interior_edges is not None:
+        # ezdxf builds one entity object per LINE; there is no bulk call.
+        attribs = {"layer": EDGES_LAYER}
+        for start, end in pattern.interior_edges.tolist():
+            msp.add_line(start, end, dxfattribs=attribs)
+    if pattern.label:
+        umin, vmin, umax, vmax = pattern.bounds()
+        height = _LABEL_HEIGHT * max(umax - umin, vmax - vmin)
+        text = msp.add_mtext("\\P".join(_mtext_escape(line) for line in pattern.label),
+                             dxfattribs={"layer": LABEL_LAYER, "char_height": height})
+        text.set_location((umin, vmin - height), attachment_point=MTextEntityAlignment.TOP_LEFT)
+    return doc
+
+
+def _mtext_escape(line: str) -> str:
+    """Escape MTEXT's control characters (backslash, braces) so a line prints as written."""
+    return line.replace("\\", "\\\\").replace("{", "\\{").replace("}", "\\}")
+
+
+def write_dxf(result: FlattenResult, options: ExportOptions | None = None) -> bytes:
+    """The DXF cut pattern of a flattening, as UTF-8 bytes.
+
+    Parameters
+    ----------
+    result : FlattenResult
+        Its ``uv`` (n, 2) float64 along ``mesh.boundary_loop`` is the outline.
+    options : ExportOptions, optional
+        Reads ``units``, ``seam_allowance``, ``internal_edges`` and ``label``.
+
+    Returns
+    -------
+    bytes
+        A DXF R2010 document; ``ezdxf.read`` or any CAD tool reads it back.
+    """
+    pattern = pattern_of(result, options)
+    stream = io.StringIO()
+    pattern_document(pattern).write(stream)
+    return stream.getvalue().encode("utf-8")

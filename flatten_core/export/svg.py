@@ -1,0 +1,120 @@
+"""SVG cut pattern: the DXF's layers in a millimetre viewBox, so that it prints at 1:1.
+
+The document's ``width``/``height`` are in ``mm`` and its viewBox spans the same number
+of user units, so one user unit is one millimetre on paper, a plotter or a laser cutter.
+Coordinates are ``result.uv`` times :data:`~flatten_core.export.options.MM_PER_UNIT`,
+with v flipped (SVG's y runs down) so the pattern is not mirrored. Each layer is a
+``<g>`` with the layer's name as ``id`` and as an Inkscape layer label.
+"""
+
+from __future__ import annotations
+
+from xml.sax.saxutils import escape
+
+import numpy as np
+
+from flatten_core.export.options import MM_PER_UNIT, ExportOptions
+from flatten_core.export.pattern import (
+    EDGES_LAYER,
+    LABEL_LAYER,
+    OUTLINE_LAYER,
+    SEAM_LAYER,
+    Pattern,
+    pattern_of,
+)
+from flatten_core.pipeline import FlattenResult
+
+__all__ = ["SVG_NS", "INKSCAPE_NS", "LAYER_STROKES", "pattern_svg", "write_svg"]
+
+SVG_NS = "http://www.w3.org/2000/svg"
+INKSCAPE_NS = "http://www.inkscape.org/namespaces/inkscape"
+
+#: Stroke colour of each layer, matching the DXF's colour indices.
+LAYER_STROKES = {OUTLINE_LAYER: "#000000", SEAM_LAYER: "#ff0000", EDGES_LAYER: "#0000ff",
+                 LABEL_LAYER: "#008000"}
+
+#: Hairline width in mm (laser cutters read thin strokes as cut lines).
+STROKE_MM = 0.1
+#: Margin around the drawing, mm.
+MARGIN_MM = 5.0
+#: Label font size as a share of the pattern's larger side, clamped to [2, 10] mm.
+_LABEL_SHARE = 0.025
+#: Advance of one character as a share of the font size (a sans-serif average).
+_CHAR_WIDTH = 0.6
+_FMT = "%.9g"
+
+
+def _points(xy: np.ndarray) -> str:
+    """``"x,y x,y ..."`` for a polygon's ``points`` attribute, in one format call."""
+    return " ".join([f"{_FMT},{_FMT}"] * len(xy)) % tuple(xy.ravel())
+
+
+def _layer(name: str, body: str, fill: str = "none") -> str:
+    return (f'<g id="{name}" inkscape:groupmode="layer" inkscape:label="{name}" '
+            f'fill="{fill}" stroke="{LAYER_STROKES[name]}" stroke-width="{STROKE_MM}" '
+            f'stroke-linejoin="round">\n{body}\n</g>')
+
+
+def pattern_svg(pattern: Pattern) -> str:
+    """The SVG text of ``pattern``: layers in millimetres, one user unit per mm."""
+    scale = MM_PER_UNIT[pattern.units]
+    flip = np.array([scale, -scale])
+
+    def mm(points: np.ndarray) -> np.ndarray:
+        return points * flip
+
+    umin, vmin, umax, vmax = pattern.bounds()
+    x0, x1 = umin * scale, umax * scale
+    y0, y1 = -vmax * scale, -vmin * scale  # flipped: top of the pattern is vmax
+    extent = max(x1 - x0, y1 - y0)
+    parts = []
+    if pattern.interior_edges is not None:
+        seg = mm(pattern.interior_edges.reshape(-1, 2)).ravel()
+        d = ("M%s %sL%s %s" % ((_FMT,) * 4)) * (len(seg) // 4) % tuple(seg)
+        parts.append(_layer(EDGES_LAYER, f'<path d="{d}"/>'))
+    parts.append(_layer(OUTLINE_LAYER, f'<polygon points="{_points(mm(pattern.outline))}"/>'))
+    if pattern.seam is not None:
+        parts.append(_layer(SEAM_LAYER, f'<polygon points="{_points(mm(pattern.seam))}"/>'))
+    width_right = x1
+    bottom = y1
+    if pattern.label:
+        size = min(10.0, max(2.0, _LABEL_SHARE * extent))
+        lines = "".join(f'<tspan x="{x0:.6g}" dy="{1.25 * size:.6g}">{escape(line)}</tspan>'
+                        for line in pattern.label)
+        text = (f'<text x="{x0:.6g}" y="{y1 + 0.5 * size:.6g}" font-family="sans-serif" '
+                f'font-size="{size:.6g}" stroke="none">{lines}</text>')
+        parts.append(_layer(LABEL_LAYER, text, fill=LAYER_STROKES[LABEL_LAYER]))
+        bottom = y1 + (0.5 + 1.25 * len(pattern.label) + 0.5) * size
+        width_right = max(x1, x0 + _CHAR_WIDTH * size * max(map(len, pattern.label)))
+    vx, vy = x0 - MARGIN_MM, y0 - MARGIN_MM
+    vw, vh = width_right - x0 + 2 * MARGIN_MM, bottom - y0 + 2 * MARGIN_MM
+    unit_note = ("input units unknown (units=unitless): drawn at one unit per millimetre"
+                 if pattern.units == "unitless"
+                 else f"input units {pattern.units}: drawn at 1:1, one user unit per mm")
+    head = (f'<?xml version="1.0" encoding="UTF-8"?>\n'
+            f'<svg xmlns="{SVG_NS}" xmlns:inkscape="{INKSCAPE_NS}" version="1.1" '
+            f'width="{vw:.6f}mm" height="{vh:.6f}mm" '
+            f'viewBox="{vx:.6f} {vy:.6f} {vw:.6f} {vh:.6f}">\n'
+            f'<desc>{escape(unit_note)}</desc>\n')
+    title = f"<title>{escape(pattern.label[0])}</title>\n" if pattern.label else ""
+    return head + title + "\n".join(parts) + "\n</svg>\n"
+
+
+def write_svg(result: FlattenResult, options: ExportOptions | None = None) -> bytes:
+    """The SVG cut pattern of a flattening, as UTF-8 bytes.
+
+    Parameters
+    ----------
+    result : FlattenResult
+        Its ``uv`` (n, 2) float64 along ``mesh.boundary_loop`` is the outline.
+    options : ExportOptions, optional
+        Reads ``units`` (the scale to mm), ``seam_allowance``, ``internal_edges``,
+        ``label``.
+
+    Returns
+    -------
+    bytes
+        An SVG 1.1 document whose user unit is one millimetre.
+    """
+    return pattern_svg(pattern_of(result, options)).encode("utf-8")
+
