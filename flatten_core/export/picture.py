@@ -155,7 +155,8 @@ def _draw(result: FlattenResult, options: ExportOptions, font_pt: float) -> Figu
         v = patch_on_table(result.mesh.vertices, faces)
         face_rgba = matplotlib.colormaps[cmap](norm(values))
         ax3.add_collection3d(Poly3DCollection(v[faces], facecolors=face_rgba, linewidths=0,
-                                              edgecolors=face_rgba, shade=True))
+                                              edgecolors=face_rgba, shade=True,
+                                              antialiased=False))
         lo, hi = v.min(axis=0), v.max(axis=0)
         ax3.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), zlim=(lo[2], hi[2]))
         ax3.set_title("3D patch (mean normal up)")
