@@ -133,13 +133,17 @@ def distortion_figure(result: FlattenResult, options: ExportOptions | None = Non
         Reads ``colour_by``, ``image_width``, ``image_height`` and ``show_3d``.
     """
     options = ExportOptions() if options is None else options
-    scale = float(np.clip(min(options.image_width / 1200, options.image_height / 750),
-                          0.5, 2.0))
-    with matplotlib.rc_context({"font.size": 10.0 * scale}):
-        return _draw(result, options, font_pt=10.0 * scale)
+    with matplotlib.rc_context({"font.size": _font_pt(options)}):
+        return _draw(result, options)
 
 
-def _draw(result: FlattenResult, options: ExportOptions, font_pt: float) -> Figure:
+def _font_pt(options: ExportOptions) -> float:
+    """Base font size: 10 pt at 1200 x 750 px, scaled with the picture (5 to 20 pt)."""
+    return 10.0 * float(np.clip(min(options.image_width / 1200,
+                                    options.image_height / 750), 0.5, 2.0))
+
+
+def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
     uv = np.asarray(result.uv, dtype=np.float64)
     faces = result.mesh.faces
     values = face_values(result, options.colour_by)
@@ -165,8 +169,8 @@ def _draw(result: FlattenResult, options: ExportOptions, font_pt: float) -> Figu
         ax3.set_axis_off()
     else:
         ax2 = fig.add_subplot(1, 1, 1)
-    mesh = ax2.tripcolor(uv[:, 0], uv[:, 1], faces, facecolors=values, cmap=cmap, norm=norm,
-                         edgecolors="none")
+    coloured = ax2.tripcolor(uv[:, 0], uv[:, 1], faces, facecolors=values, cmap=cmap,
+                             norm=norm, edgecolors="none")
     bad = faces[signed_areas(uv, faces) <= 0]
     if len(bad):
         ax2.triplot(uv[:, 0], uv[:, 1], bad, color="black", linewidth=0.6,
@@ -177,7 +181,7 @@ def _draw(result: FlattenResult, options: ExportOptions, font_pt: float) -> Figu
     ax2.set_aspect("equal")
     ax2.set(xlabel="u (input units)", ylabel="v (input units)", title="planar pattern")
     # The bar hangs off the plot itself, so it stays beside the pattern whatever its aspect.
-    bar = fig.colorbar(mesh, cax=ax2.inset_axes((1.04, 0.0, 0.035, 1.0)), extend=extend)
+    bar = fig.colorbar(coloured, cax=ax2.inset_axes((1.04, 0.0, 0.035, 1.0)), extend=extend)
     bar.set_label("A'/A (log scale; 1 = exact)" if options.colour_by == "area_ratio"
                   else "(L' - L) / L (0 = exact)")
     if options.colour_by == "area_ratio":
@@ -186,7 +190,7 @@ def _draw(result: FlattenResult, options: ExportOptions, font_pt: float) -> Figu
         bar.set_ticks(ticks, labels=[f"{t:.3g}" for t in ticks])
         bar.ax.minorticks_off()
     # Wrap the title to the picture's width (a character is about 0.55 em wide).
-    title_pt = 1.1 * font_pt
+    title_pt = 1.1 * _font_pt(options)
     chars = max(24, int(options.image_width / (0.55 * title_pt * DPI / 72)))
     title = "\n".join(textwrap.fill(line, chars) for line in _title(result, options).split("\n"))
     fig.suptitle(title, fontsize=title_pt)
@@ -211,7 +215,9 @@ def write_picture(result: FlattenResult, options: ExportOptions | None = None,
     if image_format not in ("png", "svg"):
         raise errors.UnsupportedFormat(
             f"The distortion picture is written as 'png' or 'svg', not {image_format!r}.")
-    fig = distortion_figure(result, options)
+    options = ExportOptions() if options is None else options
     buf = io.BytesIO()
-    fig.savefig(buf, format=image_format, dpi=DPI)
+    # Ticks and their labels are made while drawing: draw under the same font size.
+    with matplotlib.rc_context({"font.size": _font_pt(options)}):
+        _draw(result, options).savefig(buf, format=image_format, dpi=DPI)
     return buf.getvalue()

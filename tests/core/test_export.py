@@ -8,6 +8,7 @@ reproduces exactly, so its outline is a 50 x 30 rectangle up to a rigid motion).
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import io
 import json
@@ -25,7 +26,8 @@ from flatten_core.export.dxf import write_dxf
 from flatten_core.export.options import ExportOptions
 from flatten_core.export.svg import write_svg
 from flatten_core.io import load_mesh
-from tests.conftest import DATA
+from flatten_core.metrics import measure
+from tests.conftest import DATA, shared_mesh
 
 SVG = "{http://www.w3.org/2000/svg}"
 #: AutoCAD's $INSUNITS codes (DXF reference, HEADER section), written out independently.
@@ -172,6 +174,18 @@ def test_dxf_label_carries_metrics(nefertiti):
     assert len(none.modelspace().query("MTEXT")) == 0
 
 
+def test_dxf_and_svg_of_a_real_scan_match_its_boundary():
+    result = flatten(load_mesh(shared_mesh("mountain.obj")))  # 50k faces, 636 on the rim
+    expected = _outline(result)
+    pts = _polyline(_read_dxf(write_dxf(result, ExportOptions(units="mm"))), "OUTLINE")
+    assert len(pts) == len(result.mesh.boundary_loop) == 636
+    assert _length(pts) == pytest.approx(_length(expected), rel=1e-12)
+    assert _shoelace(pts) == pytest.approx(_shoelace(expected), rel=1e-12)
+    svg_pts = _svg_polygon(_svg(write_svg(result, ExportOptions(units="mm"))), "OUTLINE")
+    np.testing.assert_allclose(np.c_[svg_pts[:, 0], -svg_pts[:, 1]], expected,
+                               rtol=1e-8, atol=1e-7)
+
+
 # --- SVG --------------------------------------------------------------------------------
 
 def _svg(data: bytes) -> ET.Element:
@@ -257,6 +271,21 @@ def test_picture_png_with_3d_patch(nefertiti):
     assert image.size == (900, 500)
     fig = picture.distortion_figure(nefertiti, opts)
     assert sum(ax.name == "3d" for ax in fig.axes) == 1
+
+
+def test_picture_outlines_flipped_faces(rectangle):
+    uv = rectangle.uv.copy()
+    inner = np.setdiff1d(np.arange(len(uv)), rectangle.mesh.boundary_loop)[0]
+    uv[inner] += (4 * RECT_W, 0.0)  # dragged far past the boundary: its fan folds over
+    metrics = measure(rectangle.mesh.vertices, rectangle.mesh.faces, uv, rectangle.mesh.edges)
+    assert metrics.flipped_faces > 0
+    folded = dataclasses.replace(rectangle, uv=uv, metrics=metrics)
+    fig = picture.distortion_figure(folded, ExportOptions(image_width=400, image_height=300))
+    legend = fig.axes[0].get_legend()
+    assert [t.get_text() for t in legend.get_texts()] == \
+        [f"flipped faces ({metrics.flipped_faces})"]
+    assert f"flipped {metrics.flipped_faces}" in fig.get_suptitle()
+    assert picture.distortion_figure(rectangle).axes[0].get_legend() is None
 
 
 def test_picture_svg_parses(nefertiti):
