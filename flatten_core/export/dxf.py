@@ -39,7 +39,19 @@ _LABEL_HEIGHT = 0.025
 
 
 def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
-    """An ezdxf drawing of ``pattern``, one layer per part, in the pattern's units."""
+    """An ezdxf drawing of ``pattern``, one layer per part, in the pattern's units.
+
+    Parameters
+    ----------
+    pattern : Pattern
+        Outline, optional seam and interior edges, label lines; input units.
+
+    Returns
+    -------
+    ezdxf.document.Drawing
+        Only the layers that have entities are created. The label's text height is
+        2.5 % of the pattern's larger side, its top-left corner one height below it.
+    """
     doc = ezdxf.new(DXF_VERSION)
     doc.units = INSUNITS[pattern.units]  # sets $INSUNITS
     # $MEASUREMENT picks metric (1) or imperial (0) hatch/linetype defaults.

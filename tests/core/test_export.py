@@ -12,6 +12,7 @@ import dataclasses
 import importlib.util
 import io
 import json
+import re
 import xml.etree.ElementTree as ET
 
 import ezdxf
@@ -24,10 +25,11 @@ from flatten_core.cli import build_parser, export_options_from_args, main
 from flatten_core.export import formats, picture
 from flatten_core.export.dxf import write_dxf
 from flatten_core.export.options import ExportOptions
+from flatten_core.export.pattern import seam_outline
 from flatten_core.export.svg import write_svg
 from flatten_core.io import load_mesh
 from flatten_core.metrics import measure
-from tests.conftest import DATA, shared_mesh
+from tests.conftest import DATA, ROOT, shared_mesh
 
 SVG = "{http://www.w3.org/2000/svg}"
 #: AutoCAD's $INSUNITS codes (DXF reference, HEADER section), written out independently.
@@ -158,6 +160,18 @@ def test_dxf_seam_allowance_keeps_its_distance(nefertiti):
     assert dist.max() <= 2 * d * (1 + 1e-9)
     # ... and it encloses at least the outline's area plus a band of width d along it.
     assert _shoelace(seam) >= _shoelace(outline) + 0.9 * d * _length(outline)
+
+
+def test_seam_outline_of_clockwise_and_folded_outlines():
+    clockwise = np.array([[0, 0], [0, 1], [1, 1], [1, 0]], dtype=float)
+    seam = seam_outline(clockwise, 0.1)
+    assert _shoelace(seam) == pytest.approx(1.2 ** 2)  # anticlockwise, mitred square
+    np.testing.assert_allclose(seam.min(axis=0), [-0.1, -0.1])
+    # A bow tie (a folded boundary) is split into its two lobes and offset as one piece.
+    bow_tie = np.array([[0, 0], [2, 2], [2, 0], [0, 2]], dtype=float)
+    seam = seam_outline(bow_tie, 0.1)
+    assert _shoelace(seam) > 2.0  # both lobes (area 1 each) plus the band
+    assert _point_segment_distance(seam, bow_tie).min() >= 0.1 * (1 - 1e-9)
 
 
 def test_dxf_label_carries_metrics(nefertiti):
@@ -344,6 +358,18 @@ def test_patch_on_table_is_rigid_and_faces_up(nefertiti):
     q = turned[f]
     normal = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]).sum(axis=0)
     assert normal[2] > 0 and np.allclose(normal[:2], 0, atol=1e-9 * np.abs(normal).max())
+
+
+def test_readme_picture_matches_its_command():
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    command = re.search(r"flatten-mesh (\S+) --format png([^`]*?)-o (docs/\S+\.png)", readme)
+    assert command is not None, "README shows the command that made its picture"
+    args = command.group(2)
+    width = int(re.search(r"--image-width (\d+)", args).group(1))
+    height = int(re.search(r"--image-height (\d+)", args).group(1))
+    assert f"]({command.group(3)})" in readme  # the picture shown is the one it makes
+    image = Image.open(ROOT / command.group(3))
+    assert image.size == (width, height)
 
 
 # --- options and the format table -----------------------------------------------------
