@@ -84,6 +84,9 @@ def write(result: FlattenResult, format: OutputFormat = "json",
         return json.dumps(result.to_dict()).encode("utf-8")
     module = _module(format)
     if format == "glb":
+        # The glTF module's result-level writer; its write_glb takes arrays.
+        if hasattr(module, "flatten_result_glb"):
+            return module.flatten_result_glb(result)
         return module.write_glb(result)
     if format == "dxf":
         return module.write_dxf(result, options)
