@@ -13,6 +13,8 @@ import importlib.util
 import io
 import json
 import re
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 
 import ezdxf
@@ -460,3 +462,52 @@ def test_cli_bad_export_option_exits_2(tmp_path, capsys):
                  "-o", str(tmp_path / "x.png")]) == 2
     assert "[invalid_option]" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+# --- docs and imports -------------------------------------------------------------------
+
+EXPORT_MODULES = ["flatten_core.export.options", "flatten_core.export.pattern",
+                  "flatten_core.export.dxf", "flatten_core.export.svg",
+                  "flatten_core.export.picture", "flatten_core.export.formats"]
+
+
+def _export_callables():
+    import inspect
+
+    for name in EXPORT_MODULES:
+        mod = importlib.import_module(name)
+        for attr in mod.__all__:
+            obj = getattr(mod, attr)
+            if inspect.isfunction(obj):
+                yield f"{name}.{attr}", obj
+            elif inspect.isclass(obj):
+                for meth_name, meth in vars(obj).items():
+                    if isinstance(meth, classmethod):
+                        meth = meth.__func__
+                    if inspect.isfunction(meth) and not meth_name.startswith("_"):
+                        yield f"{name}.{attr}.{meth_name}", meth
+
+
+@pytest.mark.parametrize("qualname", sorted(dict(_export_callables())))
+def test_export_docstrings_match_signatures(qualname):
+    import inspect
+
+    from tests.test_docs import _documented
+
+    fn = dict(_export_callables())[qualname]
+    doc = inspect.getdoc(fn)
+    assert doc, f"{qualname} has no docstring"
+    documented = _documented(doc)
+    if documented is not None:
+        actual = [p for p in inspect.signature(fn).parameters if p not in ("self", "cls")]
+        assert documented == actual, f"{qualname}: documented {documented}, got {actual}"
+
+
+def test_cli_import_does_not_load_export_libraries():
+    # flatten_core and its CLI stay usable without the export extra: the writers and
+    # their libraries are imported only when a format needs them.
+    code = ("import sys, flatten_core.cli, flatten_core.export.formats; "
+            "print(sorted(m for m in ('ezdxf', 'shapely', 'matplotlib') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=ROOT).stdout
+    assert out.strip() == "[]"
