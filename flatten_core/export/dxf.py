@@ -2,9 +2,10 @@
 
 Layers (see :mod:`flatten_core.export.pattern`): ``OUTLINE`` one closed LWPOLYLINE;
 ``SEAM_ALLOWANCE`` the outline offset outward by ``seam_allowance`` (optional);
-``INTERNAL_EDGES`` one LINE per interior mesh edge (optional); ``LABEL`` one MTEXT with
-the metrics below the pattern. Coordinates are ``result.uv`` unchanged, in input units;
-``$INSUNITS`` says what a unit is (from the explicit ``units`` option, never guessed).
+``INTERNAL_EDGES`` open LWPOLYLINEs that draw every interior mesh edge once (optional);
+``LABEL`` one MTEXT with the metrics below the pattern. Coordinates are ``result.uv``
+unchanged, in input units; ``$INSUNITS`` says what a unit is (from the explicit
+``units`` option, never guessed).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import io
 
 import ezdxf
+import numpy as np
 from ezdxf.enums import MTextEntityAlignment
 
 from flatten_core.export.options import INSUNITS, ExportOptions
@@ -60,23 +62,21 @@ def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
     used = [OUTLINE_LAYER]
     if pattern.seam is not None:
         used.append(SEAM_LAYER)
-    if pattern.interior_edges is not None:
+    if pattern.interior_trails is not None:
         used.append(EDGES_LAYER)
     if pattern.label:
         used.append(LABEL_LAYER)
     for name in used:
         doc.layers.add(name, color=LAYER_COLOURS[name])
 
-    msp.add_lwpolyline(pattern.outline.tolist(), format="xy", close=True,
-                       dxfattribs={"layer": OUTLINE_LAYER})
+    _add_polyline(msp, pattern.outline, True, OUTLINE_LAYER)
     if pattern.seam is not None:
-        msp.add_lwpolyline(pattern.seam.tolist(), format="xy", close=True,
-                           dxfattribs={"layer": SEAM_LAYER})
-    if pattern.interior_edges is not None:
-        # ezdxf builds one entity object per LINE; there is no bulk call.
-        attribs = {"layer": EDGES_LAYER}
-        for start, end in pattern.interior_edges.tolist():
-            msp.add_line(start, end, dxfattribs=attribs)
+        _add_polyline(msp, pattern.seam, True, SEAM_LAYER)
+    if pattern.interior_trails is not None:
+        # One open polyline per trail rather than one LINE per edge: ezdxf builds a
+        # Python object per entity (a 50k-face mesh has 75k interior edges).
+        for trail in pattern.interior_trails:
+            _add_polyline(msp, trail, False, EDGES_LAYER)
     if pattern.label:
         umin, vmin, umax, vmax = pattern.bounds()
         height = _LABEL_HEIGHT * max(umax - umin, vmax - vmin)
@@ -84,6 +84,19 @@ def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
                              dxfattribs={"layer": LABEL_LAYER, "char_height": height})
         text.set_location((umin, vmin - height), attachment_point=MTextEntityAlignment.TOP_LEFT)
     return doc
+
+
+def _add_polyline(msp, points: np.ndarray, closed: bool, layer: str) -> None:
+    """Add an LWPOLYLINE through ``points (p, 2)`` in one array assignment.
+
+    ``add_lwpolyline(points)`` appends point by point, concatenating the whole array
+    each time (quadratic: 5 s for one 75k-point trail); ``lwpoints.set`` takes the
+    packed (x, y, start width, end width, bulge) rows at once.
+    """
+    line = msp.add_lwpolyline([], close=closed, dxfattribs={"layer": layer})
+    packed = np.zeros((len(points), 5), dtype=np.float64)
+    packed[:, :2] = points
+    line.lwpoints.set(packed)
 
 
 def _mtext_escape(line: str) -> str:

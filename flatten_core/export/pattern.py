@@ -15,7 +15,8 @@ from flatten_core.export.options import ExportOptions
 from flatten_core.pipeline import FlattenResult
 
 __all__ = ["OUTLINE_LAYER", "SEAM_LAYER", "EDGES_LAYER", "LABEL_LAYER", "Pattern",
-           "pattern_of", "outline_of", "interior_edges_of", "seam_outline", "label_lines",
+           "pattern_of", "outline_of", "edge_trails", "interior_trails_of", "seam_outline",
+           "label_lines",
            "polygon_area", "polygon_perimeter"]
 
 #: Layer names, the same in DXF (layers) and SVG (``<g>`` ids / Inkscape layers).
@@ -34,8 +35,9 @@ class Pattern:
     outline : (b, 2) float64
         The boundary loop in ``result.uv``, anticlockwise when the map keeps orientation;
         closed implicitly (the last point joins the first).
-    interior_edges : (k_i, 2, 2) float64 or None
-        Start and end point of every interior mesh edge, when asked for.
+    interior_trails : tuple of (p_i, 2) float64, or None
+        Open polylines that together draw every interior mesh edge exactly once (see
+        :func:`edge_trails`), when asked for.
     seam : (s, 2) float64 or None
         The outline offset outward by ``seam_allowance``, closed implicitly.
     label : tuple of str
@@ -45,7 +47,7 @@ class Pattern:
     """
 
     outline: np.ndarray
-    interior_edges: np.ndarray | None
+    interior_trails: tuple[np.ndarray, ...] | None
     seam: np.ndarray | None
     label: tuple[str, ...]
     units: str
@@ -73,11 +75,93 @@ def outline_of(result: FlattenResult) -> np.ndarray:
     return np.array(result.uv[result.mesh.boundary_loop], dtype=np.float64)
 
 
-def interior_edges_of(result: FlattenResult) -> np.ndarray:
-    """(k_i, 2, 2) float64 planar end points of the edges shared by two faces."""
+def _pointer_steps(n: int) -> int:
+    """Doubling steps after which a pointer chain of n nodes has reached its end."""
+    return max(1, int(np.ceil(np.log2(max(n, 2))))) + 1
+
+
+def edge_trails(edges: np.ndarray) -> list[np.ndarray]:
+    """Cover undirected edges by trails (walks that use each edge once), as vertex lists.
+
+    A cutter or plotter draws a trail without lifting the tool, and a CAD file holds
+    one polyline per trail instead of one line per edge (ezdxf spends ~60 us per
+    entity). At every vertex the edge ends are paired up in sorted order; a trail
+    enters a vertex by one end of a pair and leaves by the other, so trails stop only
+    at vertices of odd degree, and closed walks are opened at their smallest end.
+    Ordering uses pointer doubling (list ranking), O(k log k), no loop over edges.
+
+    Parameters
+    ----------
+    edges : (k, 2) int
+        Vertex indices of each edge; each edge appears once.
+
+    Returns
+    -------
+    list of (p_i + 1,) int64
+        The vertices along each trail; trail i draws p_i edges, and the p_i add up to k.
+    """
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    k = len(edges)
+    if k == 0:
+        return []
+    n_end = 2 * k
+    ends = np.arange(n_end)
+    vertex = edges.ravel()  # end 2 e + s sits at edges[e, s]; end ^ 1 is the other end
+    order = np.argsort(vertex, kind="stable")
+    first = np.r_[0, np.flatnonzero(np.diff(vertex[order])) + 1]
+    count = np.diff(np.r_[first, n_end])
+    rank = ends - np.repeat(first, count)  # place of order[i] among its vertex's ends
+    paired = (rank % 2 == 0) & (rank + 1 < np.repeat(count, count))
+    partner = np.full(n_end, -1, dtype=np.int64)
+    a, b = order[paired], order[np.flatnonzero(paired) + 1]
+    partner[a], partner[b] = b, a
+    # An "entry" x walks its edge from vertex[x] to vertex[x ^ 1]; the walk goes on
+    # through the end paired with x ^ 1 there, or stops if that end has no partner.
+    succ = partner[ends ^ 1]
+    steps = _pointer_steps(n_end)
+
+    jump = succ.copy()  # after the doubling, only entries on closed walks still point on
+    for _ in range(steps):
+        live = jump >= 0
+        jump[live] = jump[jump[live]]
+    closed = jump >= 0
+    if closed.any():  # open each closed walk just before its smallest entry
+        smallest = np.where(closed, ends, n_end)
+        hop = np.where(closed, succ, ends)
+        for _ in range(steps):
+            smallest = np.minimum(smallest, smallest[hop])
+            hop = hop[hop]
+        on = np.flatnonzero(closed)
+        succ[on[succ[on] == smallest[succ[on]]]] = -1
+
+    to_end = (succ >= 0).astype(np.int64)  # list ranking: steps to the walk's last entry
+    last = np.where(succ >= 0, succ, ends)
+    nxt = succ.copy()
+    for _ in range(steps):
+        live = nxt >= 0
+        if not live.any():
+            break
+        to_end[live] += to_end[nxt[live]]
+        last[live] = last[nxt[live]]
+        nxt[live] = nxt[nxt[live]]
+    has_pred = np.zeros(n_end, dtype=bool)
+    has_pred[succ[succ >= 0]] = True
+    heads = np.flatnonzero(~has_pred)
+    head_of_last = np.full(n_end, -1, dtype=np.int64)
+    head_of_last[last[heads]] = heads
+    head = head_of_last[last]
+    # Every walk was found twice, once per direction: keep the one with the smaller head.
+    kept = np.where(head[0::2] < head[1::2], ends[0::2], ends[1::2])
+    kept = kept[np.lexsort((-to_end[kept], head[kept]))]
+    cuts = np.flatnonzero(np.diff(head[kept])) + 1
+    return [np.r_[vertex[run[0]], vertex[run ^ 1]] for run in np.split(kept, cuts)]
+
+
+def interior_trails_of(result: FlattenResult) -> tuple[np.ndarray, ...]:
+    """Planar polylines (p_i, 2) float64 drawing each edge shared by two faces once."""
     table = result.mesh.edge_table
-    inner = table.edges[table.face_count == 2]
-    return np.asarray(result.uv, dtype=np.float64)[inner]
+    uv = np.asarray(result.uv, dtype=np.float64)
+    return tuple(uv[t] for t in edge_trails(table.edges[table.face_count == 2]))
 
 
 def seam_outline(outline: np.ndarray, allowance: float) -> np.ndarray:
@@ -143,7 +227,7 @@ def pattern_of(result: FlattenResult, options: ExportOptions | None = None) -> P
     outline = outline_of(result)
     return Pattern(
         outline=outline,
-        interior_edges=interior_edges_of(result) if options.internal_edges else None,
+        interior_trails=interior_trails_of(result) if options.internal_edges else None,
         seam=seam_outline(outline, options.seam_allowance)
         if options.seam_allowance > 0 else None,
         label=label_lines(result, options) if options.label else (),

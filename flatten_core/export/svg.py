@@ -68,9 +68,8 @@ def pattern_svg(pattern: Pattern) -> str:
     y0, y1 = -vmax * scale, -vmin * scale  # flipped: top of the pattern is vmax
     extent = max(x1 - x0, y1 - y0)
     parts = []
-    if pattern.interior_edges is not None:
-        seg = mm(pattern.interior_edges.reshape(-1, 2)).ravel()
-        d = ("M%s %sL%s %s" % ((_FMT,) * 4)) * (len(seg) // 4) % tuple(seg)
+    if pattern.interior_trails is not None:
+        d = "".join(f"M{_points(mm(trail))}" for trail in pattern.interior_trails)
         parts.append(_layer(EDGES_LAYER, f'<path d="{d}"/>'))
     parts.append(_layer(OUTLINE_LAYER, f'<polygon points="{_points(mm(pattern.outline))}"/>'))
     if pattern.seam is not None:

@@ -21,13 +21,14 @@ import ezdxf
 import numpy as np
 import pytest
 from PIL import Image
+from scipy.spatial import cKDTree
 
 from flatten_core import FlattenOptions, Mesh, errors, flatten
 from flatten_core.cli import build_parser, export_options_from_args, main
 from flatten_core.export import formats, picture
 from flatten_core.export.dxf import write_dxf
 from flatten_core.export.options import ExportOptions
-from flatten_core.export.pattern import seam_outline
+from flatten_core.export.pattern import edge_trails, seam_outline
 from flatten_core.export.svg import write_svg
 from flatten_core.io import load_mesh
 from flatten_core.metrics import measure
@@ -119,17 +120,36 @@ def test_dxf_insunits_from_units(rectangle, units):
     assert doc.header["$INSUNITS"] == AUTOCAD_INSUNITS[units]
 
 
+def _segments(paths: list[np.ndarray]) -> np.ndarray:
+    """(k, 2, 2) the straight pieces of open polylines ``paths[i] (p_i, 2)``."""
+    return np.concatenate([np.stack([p[:-1], p[1:]], axis=1) for p in paths])
+
+
+def _drawn_edges(segments: np.ndarray, uv: np.ndarray, atol: float) -> np.ndarray:
+    """(k, 2) sorted vertex pairs of drawn segments, each end snapped to its uv vertex."""
+    dist, idx = cKDTree(uv).query(segments.reshape(-1, 2))
+    assert dist.max() <= atol  # every drawn end is a planar vertex
+    pairs = np.sort(idx.reshape(-1, 2), axis=1)
+    return pairs[np.lexsort(pairs.T[::-1])]
+
+
+def _interior_edges(result) -> np.ndarray:
+    table = result.mesh.edge_table
+    inner = table.edges[table.face_count == 2]  # rows sorted ascending
+    return inner[np.lexsort(inner.T[::-1])]
+
+
 def test_dxf_internal_edges_on_own_layer(nefertiti):
     plain = _read_dxf(write_dxf(nefertiti))
-    assert len(plain.modelspace().query("LINE")) == 0
+    assert len(plain.modelspace().query('*[layer=="INTERNAL_EDGES"]')) == 0
     doc = _read_dxf(write_dxf(nefertiti, ExportOptions(internal_edges=True)))
-    lines = doc.modelspace().query('LINE[layer=="INTERNAL_EDGES"]')
-    assert len(lines) == _interior_edge_count(nefertiti)
-    # Every line joins two planar vertices of one interior edge.
-    uv = nefertiti.uv
-    ends = np.array([[tuple(ln.dxf.start)[:2], tuple(ln.dxf.end)[:2]] for ln in lines])
-    tree = {tuple(p) for p in np.round(uv, 9)}
-    assert all(tuple(p) in tree for p in np.round(ends.reshape(-1, 2), 9))
+    polylines = doc.modelspace().query('LWPOLYLINE[layer=="INTERNAL_EDGES"]')
+    assert all(not p.closed for p in polylines)
+    drawn = _segments([np.array(p.get_points("xy")) for p in polylines])
+    # Every interior edge is drawn, exactly once (a cutter scores each line once).
+    assert len(drawn) == _interior_edge_count(nefertiti)
+    np.testing.assert_array_equal(_drawn_edges(drawn, nefertiti.uv, atol=1e-12),
+                                  _interior_edges(nefertiti))
     assert "INTERNAL_EDGES" in doc.layers
 
 
@@ -162,6 +182,46 @@ def test_dxf_seam_allowance_keeps_its_distance(nefertiti):
     assert dist.max() <= 2 * d * (1 + 1e-9)
     # ... and it encloses at least the outline's area plus a band of width d along it.
     assert _shoelace(seam) >= _shoelace(outline) + 0.9 * d * _length(outline)
+
+
+def _check_trails(edges: np.ndarray, trails: list[np.ndarray]) -> None:
+    """Trails are walks that together use every edge exactly once."""
+    if len(edges) == 0:
+        assert trails == []
+        return
+    steps = np.concatenate([np.c_[t[:-1], t[1:]] for t in trails])
+    assert all(len(t) >= 2 for t in trails)
+    np.testing.assert_array_equal(np.unique(np.sort(steps, axis=1), axis=0),
+                                  np.unique(np.sort(edges, axis=1), axis=0))
+    assert len(steps) == len(edges)
+
+
+@pytest.mark.parametrize("case", ["triangle", "star", "path", "two_cycles", "empty"])
+def test_edge_trails_small_graphs(case):
+    edges = {
+        "triangle": [[0, 1], [1, 2], [2, 0]],            # one closed walk
+        "star": [[0, 1], [0, 2], [0, 3], [0, 4]],        # 4 odd leaves: 2 trails
+        "path": [[3, 2], [1, 2], [0, 1]],
+        "two_cycles": [[0, 1], [1, 2], [2, 0], [5, 6], [6, 7], [7, 5]],
+        "empty": np.zeros((0, 2), dtype=int),
+    }[case]
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    trails = edge_trails(edges)
+    _check_trails(edges, trails)
+    expected = {"triangle": 1, "star": 2, "path": 1, "two_cycles": 2, "empty": 0}[case]
+    assert len(trails) == expected
+    if case == "triangle":
+        assert trails[0][0] == trails[0][-1]  # a closed walk comes back to its start
+
+
+def test_edge_trails_cover_mesh_edges(nefertiti):
+    edges = nefertiti.mesh.edges
+    trails = edge_trails(edges)
+    _check_trails(edges, trails)
+    # Trails stop only at odd-degree vertices, so there are at least odd / 2 of them.
+    degree = np.bincount(edges.ravel())
+    assert len(trails) >= np.count_nonzero(degree % 2) // 2
+    assert len(trails) < len(edges) / 4
 
 
 def test_seam_outline_of_clockwise_and_folded_outlines():
@@ -252,7 +312,12 @@ def test_svg_layers_follow_options(nefertiti, rectangle):
     ids = [g.get("id") for g in root.findall(f"{SVG}g")]
     assert ids == ["INTERNAL_EDGES", "OUTLINE", "SEAM_ALLOWANCE", "LABEL"]
     path = root.find(f"{SVG}g[@id='INTERNAL_EDGES']/{SVG}path").get("d")
-    assert path.count("M") == _interior_edge_count(nefertiti)
+    # "M x,y x,y ..." per polyline (implicit lineto), millimetres with y down.
+    paths = [np.array([[float(c) for c in pair.split(",")] for pair in run.split()])
+             for run in path.split("M")[1:]]
+    drawn = _segments([np.c_[p[:, 0], -p[:, 1]] for p in paths])  # units are mm
+    np.testing.assert_array_equal(_drawn_edges(drawn, nefertiti.uv, atol=1e-6),
+                                  _interior_edges(nefertiti))
     label = "".join(root.find(f"{SVG}g[@id='LABEL']").itertext())
     assert f"E_S {nefertiti.metrics.area_error:.4f}" in label
     bare = _svg(write_svg(nefertiti, ExportOptions(label=False)))
