@@ -161,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.format == "json":
             doc: dict[str, Any] = result.to_dict()
             data = (json.dumps(doc) + "\n").encode("utf-8")
-        elif args.output is not None:
+        else:
             data = write_format(result, args.format, export_options)
     except errors.FlattenError as exc:
         print(f"flatten-mesh: error [{exc.code}]: {exc.message}", file=sys.stderr)
@@ -177,8 +177,8 @@ def main(argv: list[str] | None = None) -> int:
             with open(args.output, "wb") as fh:
                 fh.write(data)
         except OSError as exc:
-            print(f"flatten-mesh: error [unwritable_file]: cannot write {args.output!r}: "
-                  f"{exc.strerror}.", file=sys.stderr)
+            print(f"flatten-mesh: error: cannot write {args.output!r}: {exc.strerror}.",
+                  file=sys.stderr)
             return 2
         print(_summary(result))
         print(f"wrote {args.output} ({args.format}, {len(data)} bytes)")

@@ -576,3 +576,9 @@ def test_cli_import_does_not_load_export_libraries():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=ROOT).stdout
     assert out.strip() == "[]"
+
+
+def test_cli_unwritable_output_exits_2(tmp_path, capsys):
+    target = tmp_path / "missing" / "pattern.svg"
+    assert main([str(DATA / "nefertiti.off"), "--format", "svg", "-o", str(target)]) == 2
+    assert "cannot write" in capsys.readouterr().err
