@@ -21,8 +21,13 @@ test: $(STAMP)
 	$(PY) -m ruff check flatten_core service tests benchmarks
 	$(PY) -m pytest -q
 
+# The REST service on $(HOST):$(PORT); FLATTEN_* variables configure it (see README).
 serve: $(STAMP)
-	$(PY) -m flatten_core.cli tests/data/nefertiti.off
+	$(VENV)/bin/uvicorn --factory service.app:create_app --host $(HOST) --port $(PORT)
+
+# Regenerate openapi/openapi.json from the app (tests/service/test_openapi.py checks it).
+openapi: $(STAMP)
+	$(PY) -m service.openapi
 
 lint: $(STAMP)
 	$(PY) -m ruff check flatten_core service tests benchmarks

@@ -1,0 +1,99 @@
+"""The FastAPI application: ``create_app(settings)`` wires routers, middleware, the pool.
+
+Run it with ``uvicorn --factory service.app:create_app`` (``make serve``); settings come
+from ``FLATTEN_*`` environment variables unless passed in.
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.openapi.utils import get_openapi
+from flatten_core import __version__
+
+from .errors import PROBLEM_MEDIA_TYPE, install_handlers
+from .executor import make_executor
+from .limits import BodyLimitMiddleware
+from .metrics import MetricsMiddleware, ServiceMetrics
+from .routes import flatten, health, methods
+from .schemas import FlattenRequest
+from .settings import Settings
+
+__all__ = ["create_app", "build_openapi"]
+
+DESCRIPTION = """\
+Flattens 3D disk-topology triangle meshes into 2D blank patterns: planar coordinates
+that keep areas and edge lengths as close to the surface as possible (the virtual-boundary
+barycentric map of the paper, and the classic fixed-circle maps).
+
+Send arrays to `POST /v1/flatten` or a mesh file to `POST /v1/flatten/file`; ask for
+`model/gltf-binary` to get a GLB. Options and their defaults: `GET /v1/methods`.
+Errors are RFC 9457 problem+json with a stable `code`.
+"""
+
+
+def build_openapi(app: FastAPI) -> dict[str, Any]:
+    """The OpenAPI document: FastAPI's, plus the JSON request schema (the route reads its
+    body raw) and problem+json as the media type of every error response."""
+    if app.openapi_schema:
+        return app.openapi_schema
+    doc = get_openapi(title=app.title, version=app.version, description=app.description,
+                      routes=app.routes, tags=app.openapi_tags)
+    schemas = doc.setdefault("components", {}).setdefault("schemas", {})
+    request_schema = FlattenRequest.model_json_schema(
+        ref_template="#/components/schemas/{model}")
+    schemas.update(request_schema.pop("$defs", {}))
+    schemas["FlattenRequest"] = request_schema
+    for path in doc.get("paths", {}).values():
+        for operation in path.values():
+            for status, response in operation.get("responses", {}).items():
+                content = response.get("content", {})
+                if status[:1] in "45" and "application/json" in content:
+                    content[PROBLEM_MEDIA_TYPE] = content.pop("application/json")
+    app.openapi_schema = doc
+    return doc
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The service app; ``settings`` default to the ``FLATTEN_*`` environment."""
+    settings = Settings() if settings is None else settings
+    service_metrics = ServiceMetrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        executor = make_executor(settings)
+        await executor.start()
+        app.state.executor = executor
+        service_metrics.watch(lambda: executor.stats().queued,
+                              lambda: executor.stats().running,
+                              lambda: executor.stats().alive)
+        try:
+            yield
+        finally:
+            await executor.close()
+
+    app = FastAPI(
+        title="flatten-service", version=__version__, description=DESCRIPTION,
+        lifespan=lifespan,
+        openapi_tags=[{"name": "flatten", "description": "Meshes in, patterns out."},
+                      {"name": "methods", "description": "What can be asked for."},
+                      {"name": "health", "description": "For the orchestrator."}])
+    app.state.settings = settings
+    app.state.metrics = service_metrics
+    install_handlers(app)
+    app.include_router(flatten.router)
+    app.include_router(methods.router)
+    app.include_router(health.router)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes,
+                       type_base=settings.problem_type_base)
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
+                           allow_methods=["GET", "POST"], allow_headers=["*"],
+                           expose_headers=["Retry-After"])
+    app.add_middleware(MetricsMiddleware, metrics=service_metrics)
+    app.openapi = lambda: build_openapi(app)  # type: ignore[method-assign]
+    return app

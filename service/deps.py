@@ -1,0 +1,102 @@
+"""Shared dependencies: settings, the executor, the API key check, response negotiation."""
+
+from __future__ import annotations
+
+import hmac
+from typing import Annotated
+
+from fastapi import Depends, Query, Request, Security
+from fastapi.security import APIKeyHeader
+
+from .errors import NotAcceptable, Unauthorized
+from .executor import Executor
+from .metrics import ServiceMetrics
+from .settings import Settings
+from .work import OutputFormat
+
+__all__ = ["SettingsDep", "ExecutorDep", "MetricsDep", "FormatDep", "require_api_key",
+           "GLB_MEDIA_TYPE", "JSON_MEDIA_TYPE"]
+
+GLB_MEDIA_TYPE = "model/gltf-binary"
+JSON_MEDIA_TYPE = "application/json"
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_executor(request: Request) -> Executor:
+    return request.app.state.executor
+
+
+def get_metrics(request: Request) -> ServiceMetrics:
+    return request.app.state.metrics
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+ExecutorDep = Annotated[Executor, Depends(get_executor)]
+MetricsDep = Annotated[ServiceMetrics, Depends(get_metrics)]
+
+_api_key = APIKeyHeader(name="X-API-Key", auto_error=False,
+                        description="Needed when the service sets FLATTEN_API_KEYS.")
+
+
+async def require_api_key(settings: SettingsDep,
+                          key: Annotated[str | None, Security(_api_key)] = None) -> None:
+    """401 unless ``X-API-Key`` is one of ``FLATTEN_API_KEYS`` (no keys: open)."""
+    if not settings.api_keys:
+        return
+    if key is not None and any(hmac.compare_digest(key.encode(), k.encode())
+                               for k in settings.api_keys):
+        return
+    raise Unauthorized("A valid X-API-Key header is required." if key is None
+                       else "The X-API-Key is not valid.")
+
+
+def _accepted(accept: str) -> dict[str, float]:
+    """``{media_range: q}`` of an Accept header."""
+    out: dict[str, float] = {}
+    for item in accept.split(","):
+        parts = [p.strip() for p in item.split(";")]
+        if not parts[0]:
+            continue
+        q = 1.0
+        for p in parts[1:]:
+            if p.startswith("q="):
+                try:
+                    q = float(p[2:])
+                except ValueError:
+                    q = 0.0
+        out[parts[0].lower()] = max(q, out.get(parts[0].lower(), 0.0))
+    return out
+
+
+def negotiate(fmt: OutputFormat | None, accept: str | None) -> OutputFormat:
+    """``?format=`` wins; else the Accept header's preference; JSON by default."""
+    if fmt is not None:
+        return fmt
+    if not accept:
+        return "json"
+    ranges = _accepted(accept)
+
+    def q(media: str) -> float:
+        major = media.split("/")[0]
+        return max(ranges.get(media, 0.0), ranges.get(f"{major}/*", 0.0) * 0.99,
+                   ranges.get("*/*", 0.0) * 0.98)
+
+    q_json, q_glb = q(JSON_MEDIA_TYPE), q(GLB_MEDIA_TYPE)
+    if q_json <= 0 and q_glb <= 0:
+        if "application/problem+json" in ranges:
+            return "json"
+        raise NotAcceptable("This route answers application/json or model/gltf-binary; "
+                            f"the Accept header {accept!r} allows neither.")
+    return "glb" if q_glb > q_json else "json"
+
+
+async def get_format(request: Request, format: Annotated[OutputFormat | None, Query(
+        description="Response format; overrides the Accept header (application/json or "
+        "model/gltf-binary).")] = None) -> OutputFormat:
+    return negotiate(format, request.headers.get("accept"))
+
+
+FormatDep = Annotated[OutputFormat, Depends(get_format)]

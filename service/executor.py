@@ -1,0 +1,307 @@
+"""Where flattening runs: one small interface, and a pool of local worker processes.
+
+:class:`Executor` is all the routes know: ``await run(fn, *args, timeout=...)`` runs a
+picklable module-level function away from the event loop and returns its (picklable)
+result, re-raising a :class:`~flatten_core.errors.FlattenError` the function raised. It
+raises :class:`~service.errors.Overloaded` at once when running + queued jobs reach the
+admission bound, :class:`~service.errors.ComputeTimeout` when the call overruns (the work
+is stopped), and :class:`~service.errors.WorkerCrashed` when the process running it died.
+Another backend (a Dask cluster, say) is a subclass in this file, chosen by
+``Settings.executor`` in :func:`make_executor`.
+
+:class:`LocalProcessExecutor` keeps its own processes rather than a
+``concurrent.futures.ProcessPoolExecutor``, which can neither stop one stuck task nor
+survive a killed worker (it breaks the whole pool). Each worker has a pipe; a job is sent
+to an idle worker and a thread waits on the pipe and on the process's sentinel, so a
+timeout kills that one worker and a death is seen at once; either way a fresh worker takes
+its place before the next job.
+"""
+
+from __future__ import annotations
+
+import abc
+import asyncio
+import logging
+import multiprocessing as mp
+import signal
+import threading
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from typing import Any
+
+from flatten_core.errors import FlattenError
+
+from .errors import ComputeTimeout, InternalError, Overloaded, WorkerCrashed, error_from_parts
+from .settings import Settings
+
+__all__ = ["ExecutorStats", "Executor", "LocalProcessExecutor", "make_executor"]
+
+log = logging.getLogger("service.executor")
+
+
+@dataclass(frozen=True)
+class ExecutorStats:
+    """A snapshot of a pool: sizes and the jobs in it."""
+
+    workers: int
+    alive: int
+    running: int
+    queued: int
+    max_jobs: int
+
+
+class Executor(abc.ABC):
+    """Runs picklable calls off the event loop, with admission control and a time limit."""
+
+    @abc.abstractmethod
+    async def start(self) -> None:
+        """Bring the workers up (called once, from the app's lifespan)."""
+
+    @abc.abstractmethod
+    async def close(self) -> None:
+        """Stop the workers; pending calls fail."""
+
+    @abc.abstractmethod
+    async def run(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
+        """``fn(*args)`` in a worker, within ``timeout`` seconds.
+
+        Raises
+        ------
+        Overloaded
+            Running + queued jobs are at the bound (raised before any waiting).
+        ComputeTimeout
+            The call did not finish in time; it was stopped.
+        WorkerCrashed
+            The worker died while running it.
+        FlattenError
+            Whatever ``fn`` raised on purpose, rebuilt from its code.
+        InternalError
+            ``fn`` failed unexpectedly (the worker's traceback is logged).
+        """
+
+    @abc.abstractmethod
+    def stats(self) -> ExecutorStats:
+        """Current sizes, for /readyz and /metrics."""
+
+    def ready(self) -> bool:
+        """Whether a new job would be admitted and has a live worker to run on."""
+        s = self.stats()
+        return s.alive > 0 and s.running + s.queued < s.max_jobs
+
+
+def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> None:
+    """A worker's loop: receive ``(fn, args)``, send back ``(status, payload)``."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when workers stop
+    if initializer is not None:
+        try:
+            initializer()
+        except Exception:  # noqa: BLE001 - a failed warm-up only costs the first job time
+            log.exception("worker initializer failed")
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        fn, args = msg
+        try:
+            out: tuple[str, Any] = ("ok", fn(*args))
+        except FlattenError as exc:
+            out = ("error", (exc.code, exc.message, dict(exc.details)))
+        except Exception:  # noqa: BLE001 - reported to the parent, which logs it
+            out = ("exception", traceback.format_exc())
+        try:
+            conn.send(out)
+        except (BrokenPipeError, OSError):
+            return
+        except Exception:  # noqa: BLE001 - e.g. an unpicklable result
+            conn.send(("exception", traceback.format_exc()))
+
+
+class _Worker:
+    def __init__(self, ctx: Any, initializer: Callable[[], None] | None) -> None:
+        self.conn, child = ctx.Pipe(duplex=True)
+        self.process = ctx.Process(target=_worker_main, args=(child, initializer), daemon=True,
+                                   name="flatten-worker")
+        self.process.start()
+        child.close()
+
+    def kill(self) -> None:
+        if self.process.is_alive():
+            self.process.kill()
+        self.process.join(timeout=5)
+        self.conn.close()
+
+    def stop(self) -> None:
+        try:
+            self.conn.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self.process.join(timeout=2)
+        self.kill()
+
+
+class LocalProcessExecutor(Executor):
+    """A fixed number of local worker processes, each replaced when it dies or overruns.
+
+    Parameters
+    ----------
+    workers : int
+        Processes to keep alive.
+    max_jobs : int
+        Admission bound on running + queued jobs.
+    start_method : {"forkserver", "spawn"}
+        ``forkserver`` forks workers from a server that has imported ``preload`` once, so a
+        replacement starts in milliseconds.
+    preload : sequence of str
+        Modules the fork server imports.
+    initializer : callable, optional
+        Picklable function each new worker runs once before taking jobs (a warm-up).
+    """
+
+    def __init__(self, workers: int, max_jobs: int, start_method: str = "forkserver",
+                 preload: Sequence[str] = ("service.work",),
+                 initializer: Callable[[], None] | None = None) -> None:
+        self._initializer = initializer
+        self.workers = workers
+        self.max_jobs = max_jobs
+        self._ctx = mp.get_context(start_method)
+        if start_method == "forkserver":
+            self._ctx.set_forkserver_preload(list(preload))
+        self._idle: asyncio.Queue[_Worker] | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._threads: ThreadPoolExecutor | None = None
+        self._all: set[_Worker] = set()
+        self._lock = threading.Lock()
+        self._queued = 0
+        self._running = 0
+        self._closed = False
+
+    async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._idle = asyncio.Queue()
+        self._threads = ThreadPoolExecutor(max_workers=self.workers + 1,
+                                           thread_name_prefix="flatten-pool")
+        fresh = await self._loop.run_in_executor(
+            self._threads, lambda: [self._new_worker() for _ in range(self.workers)])
+        for worker in fresh:
+            self._idle.put_nowait(worker)
+
+    async def close(self) -> None:
+        self._closed = True
+        with self._lock:
+            workers = list(self._all)
+            self._all.clear()
+        if self._loop is not None and self._threads is not None:
+            await self._loop.run_in_executor(
+                self._threads, lambda: [w.stop() for w in workers])
+            self._threads.shutdown(wait=False, cancel_futures=True)
+
+    def _new_worker(self) -> _Worker:
+        worker = _Worker(self._ctx, self._initializer)
+        with self._lock:
+            self._all.add(worker)
+        return worker
+
+    def _replace(self, worker: _Worker) -> _Worker | None:
+        worker.kill()
+        with self._lock:
+            self._all.discard(worker)
+        if self._closed:
+            return None
+        try:
+            return self._new_worker()
+        except Exception:  # noqa: BLE001 - the pool shrinks; readyz shows it
+            log.exception("could not start a replacement worker")
+            return None
+
+    def stats(self) -> ExecutorStats:
+        with self._lock:
+            alive = sum(1 for w in self._all if w.process.is_alive())
+        return ExecutorStats(workers=self.workers, alive=alive, running=self._running,
+                             queued=self._queued, max_jobs=self.max_jobs)
+
+    def _give_back(self, worker: _Worker | None) -> None:
+        self._running -= 1
+        if worker is not None and self._idle is not None and not self._closed:
+            self._idle.put_nowait(worker)
+
+    def _call(self, worker: _Worker, fn: Callable[..., Any], args: tuple,
+              timeout: float) -> tuple[str, Any]:
+        """In a pool thread: run one job on ``worker``; always hands a worker back."""
+        keep: _Worker | None = worker
+        try:
+            if not worker.process.is_alive():  # died while idle
+                keep = worker = self._replace(worker) or worker
+            deadline = time.monotonic() + timeout
+            try:
+                worker.conn.send((fn, args))
+            except (BrokenPipeError, OSError):
+                keep = self._replace(worker)
+                return "crashed", None
+            ready = wait([worker.conn, worker.process.sentinel],
+                         max(0.0, deadline - time.monotonic()))
+            if worker.conn in ready:
+                try:
+                    return worker.conn.recv()
+                except (EOFError, OSError):
+                    keep = self._replace(worker)
+                    return "crashed", worker.process.exitcode
+            if ready:  # only the sentinel: the process ended
+                code = worker.process.exitcode
+                keep = self._replace(worker)
+                return "crashed", code
+            keep = self._replace(worker)
+            return "timeout", None
+        finally:
+            assert self._loop is not None
+            self._loop.call_soon_threadsafe(self._give_back, keep)
+
+    async def run(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
+        if self._idle is None or self._loop is None or self._threads is None:
+            raise InternalError("The worker pool is not started.")
+        if self._running + self._queued >= self.max_jobs:
+            raise Overloaded(
+                f"All {self.max_jobs} job slots are taken (running and queued); "
+                "retry shortly.", max_jobs=self.max_jobs)
+        self._queued += 1
+        try:
+            worker = await self._idle.get()
+        finally:
+            self._queued -= 1
+        self._running += 1
+        future = self._loop.run_in_executor(self._threads, self._call, worker, fn, args,
+                                            timeout)
+        status, payload = await asyncio.shield(future)
+        if status == "ok":
+            return payload
+        if status == "error":
+            raise error_from_parts(*payload)
+        if status == "timeout":
+            raise ComputeTimeout(
+                f"The work took longer than the {timeout:g} s limit and was stopped "
+                "(FLATTEN_COMPUTE_TIMEOUT_S); send a smaller mesh or ask the operator "
+                "for a longer limit.", limit_s=timeout)
+        if status == "crashed":
+            raise WorkerCrashed(
+                "The worker process running this request died (killed, or out of "
+                "memory); it was replaced and the service goes on. Retrying may work; "
+                "a mesh that kills workers repeatedly is too large for them.",
+                exitcode=payload)
+        log.error("worker raised unexpectedly:\n%s", payload)
+        raise InternalError("The flattening failed unexpectedly; the error was logged.")
+
+
+def make_executor(settings: Settings) -> Executor:
+    """The executor ``settings.executor`` names, sized by the settings."""
+    if settings.executor == "local":
+        from . import work
+
+        return LocalProcessExecutor(settings.resolved_workers, settings.resolved_max_jobs,
+                                    settings.start_method, initializer=work.warm_up)
+    raise ValueError(f"unknown executor {settings.executor!r}")  # pragma: no cover

@@ -1,0 +1,1 @@
+"""One router per concern: flatten, methods, health."""

@@ -1,0 +1,118 @@
+"""``POST /v1/flatten`` (JSON arrays) and ``POST /v1/flatten/file`` (a mesh upload).
+
+Both hand the raw bytes to a worker (:mod:`service.work`), which parses, validates,
+flattens and encodes; the event loop only checks limits and moves bytes.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, File, Form, Request, UploadFile
+from fastapi.responses import Response
+from flatten_core.errors import FlattenError
+from flatten_core.io import FORMATS, file_type_of
+
+from service import work
+from service.deps import (
+    GLB_MEDIA_TYPE,
+    JSON_MEDIA_TYPE,
+    ExecutorDep,
+    FormatDep,
+    MetricsDep,
+    SettingsDep,
+    require_api_key,
+)
+from service.errors import UnsupportedMediaType, problem_responses
+from service.executor import Executor
+from service.metrics import ServiceMetrics
+from service.schemas import SURF1_EXAMPLE, FileParams, FlattenResponse
+from service.settings import Settings
+
+router = APIRouter(prefix="/v1", tags=["flatten"], dependencies=[Depends(require_api_key)])
+
+_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {"content": {GLB_MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}}},
+          "description": "The pattern as JSON, or as binary glTF (the surface with the "
+          "UVs as TEXCOORD_0 and area distortion as COLOR_0, and the planar mesh as a "
+          "second node) with `Accept: model/gltf-binary` or `?format=glb`."},
+    **problem_responses(400, 401, 406, 413, 415, 422, 500, 503, 504),
+}
+
+_JSON_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {JSON_MEDIA_TYPE: {
+            "schema": {"$ref": "#/components/schemas/FlattenRequest"},
+            "examples": {"surf1": {"summary": "The paper's Surf1 (Eq. 14), 1-based, n_v=64",
+                                   "value": SURF1_EXAMPLE}},
+        }},
+    }
+}
+
+
+def _limits(settings: Settings) -> work.Limits:
+    return work.Limits(settings.max_vertices, settings.max_faces)
+
+
+def _answer(content: bytes, fmt: work.OutputFormat) -> Response:
+    if fmt == "glb":
+        return Response(content, media_type=GLB_MEDIA_TYPE,
+                        headers={"Content-Disposition": 'attachment; filename="pattern.glb"'})
+    return Response(content, media_type=JSON_MEDIA_TYPE)
+
+
+async def _run(executor: Executor, metrics: ServiceMetrics, settings: Settings, fn: Any,
+               *args: Any) -> bytes:
+    try:
+        content = await executor.run(fn, *args, timeout=settings.compute_timeout_s)
+    except FlattenError as exc:
+        metrics.jobs.labels(exc.code).inc()
+        if exc.code == "overloaded":
+            exc.headers = {"Retry-After": str(settings.retry_after_s)}
+        raise
+    metrics.jobs.labels("ok").inc()
+    return content
+
+
+@router.post("/flatten", operation_id="flatten", response_model=FlattenResponse,
+             summary="Flatten a mesh given as JSON arrays",
+             responses=_RESPONSES, openapi_extra=_JSON_BODY)
+async def flatten(request: Request, settings: SettingsDep, executor: ExecutorDep,
+                  metrics: MetricsDep, fmt: FormatDep) -> Response:
+    """Flatten `vertices`/`faces` (index base `index_base`) with the given options.
+
+    Every option defaults as in the core (see `GET /v1/methods`). Errors are
+    problem+json with a stable `code`: a mesh that cannot be flattened is 422
+    (`mesh_not_disk`, `non_finite_coordinates`, ...).
+    """
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if ctype != JSON_MEDIA_TYPE and not ctype.endswith("+json"):
+        raise UnsupportedMediaType(
+            f"Send the mesh as application/json (got {ctype or 'no content type'!r}); "
+            "mesh files go to POST /v1/flatten/file.")
+    body = await request.body()
+    content = await _run(executor, metrics, settings, work.flatten_json, body, fmt,
+                         _limits(settings))
+    return _answer(content, fmt)
+
+
+@router.post("/flatten/file", operation_id="flatten_file", response_model=FlattenResponse,
+             summary="Flatten an uploaded mesh file (OBJ, STL, PLY, OFF, GLB)",
+             responses=_RESPONSES)
+async def flatten_file(settings: SettingsDep, executor: ExecutorDep, metrics: MetricsDep,
+                       fmt: FormatDep,
+                       file: Annotated[UploadFile, File(description="The mesh file: "
+                                                        f"{', '.join(FORMATS)} (.gz ok).")],
+                       params: Annotated[FileParams, Form()]) -> Response:
+    """Flatten an uploaded mesh; the options are form fields with the JSON route's names.
+
+    An unsupported file type is 415 (`unsupported_format`), an unreadable file 400
+    (`unreadable_file`).
+    """
+    file_type = params.file_type or file_type_of(file.filename or "")
+    options = work.options_of(params)
+    data = await file.read()
+    content = await _run(executor, metrics, settings, work.flatten_file, data, file_type,
+                         options, params.index_base, fmt, _limits(settings))
+    return _answer(content, fmt)

@@ -1,0 +1,224 @@
+"""Request and response models: the one source of the OpenAPI schema.
+
+The options are not restated here: :class:`FlattenParams` is built from the fields of
+:class:`flatten_core.pipeline.FlattenOptions` (names, ``Literal`` choices, defaults and the
+descriptions of its docstring), so a method or value added to the core appears in the API
+and its documentation without an edit here. This module adds only the transport: the
+arrays, ``index_base``, and documentation of the numeric ranges that the core enforces.
+This module imports pydantic only (the worker processes use it to validate).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import re
+import typing
+from typing import Annotated, Any, Literal
+
+from flatten_core.metrics import Metrics
+from flatten_core.pipeline import METHODS, FlattenOptions
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
+__all__ = [
+    "SURF1_EXAMPLE",
+    "option_descriptions",
+    "method_descriptions",
+    "FlattenParams",
+    "JsonParams",
+    "FlattenRequest",
+    "FileParams",
+    "PlanarMesh",
+    "MetricsSummary",
+    "MethodUsed",
+    "FlattenResponse",
+    "MethodInfo",
+    "MethodsResponse",
+    "Health",
+    "Readiness",
+    "Problem",
+]
+
+#: The paper's Surf1 (Eq. 14), 1-based as printed: the Swagger example.
+SURF1_EXAMPLE: dict[str, Any] = {
+    "vertices": [[0.3, 0.4, 1.0], [0.6, 0.5, 1.0], [0.2, 0.2, 0.0], [0.1, 0.6, 0.0],
+                 [0.4, 0.9, 0.0], [0.8, 0.7, 0.0], [0.7, 0.3, 0.0]],
+    "faces": [[6, 5, 2], [6, 2, 7], [1, 5, 4], [1, 2, 5], [4, 3, 1], [3, 7, 1], [1, 7, 2]],
+    "index_base": 1,
+    "n_v": 64,
+}
+
+#: Numeric ranges :class:`FlattenOptions` enforces, documented as JSON Schema keywords
+#: (they constrain only the numeric branch); ``tests/service/test_schemas.py`` checks the
+#: core rejects values just outside them.
+OPTION_RANGES: dict[str, dict[str, Any]] = {
+    "n_v": {"minimum": 3},
+    "radius": {"exclusiveMinimum": 0},
+}
+
+
+def _attribute_docs(cls: type) -> dict[str, str]:
+    """``{name: description}`` of a numpydoc ``Attributes`` section."""
+    doc = inspect.cleandoc(cls.__doc__ or "")
+    out: dict[str, str] = {}
+    section = doc.split("Attributes\n----------", 1)
+    if len(section) < 2:
+        return out
+    name = None
+    for line in section[1].splitlines():
+        head = re.match(r"^(\w+)(?:, \w+)* :", line)
+        if head:
+            name = head.group(1)
+            out[name] = ""
+        elif line.startswith(" ") and name:
+            out[name] = (out[name] + " " + line.strip()).strip()
+        elif line.strip() and not line.startswith(" "):
+            break
+    return out
+
+
+def option_descriptions() -> dict[str, str]:
+    """Each option's description, from the :class:`FlattenOptions` docstring."""
+    return _attribute_docs(FlattenOptions)
+
+
+def method_descriptions() -> dict[str, str]:
+    """Each method's sentence from the ``method`` attribute (``name``: text ...)."""
+    text = option_descriptions().get("method", "")
+    parts = re.split(r"``(\w+)``:\s*", text)
+    found = {parts[i]: parts[i + 1].strip() for i in range(1, len(parts) - 1, 2)}
+    return {m: found.get(m, "") for m in METHODS}
+
+
+def _option_fields() -> dict[str, Any]:
+    hints = typing.get_type_hints(FlattenOptions)
+    docs = option_descriptions()
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(FlattenOptions):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        out[f.name] = (hints[f.name], Field(default, description=docs.get(f.name) or None,
+                                            json_schema_extra=OPTION_RANGES.get(f.name)))
+    return out
+
+
+#: Every :class:`FlattenOptions` field, same name, type and default.
+FlattenParams = create_model(
+    "FlattenParams", __config__=ConfigDict(extra="forbid"), **_option_fields())
+FlattenParams.__doc__ = "The flattening options (the fields of FlattenOptions)."
+
+_IndexBase = Annotated[Literal[0, 1], Field(
+    description="Index of the first vertex in `faces`: 0 or 1 (the paper's Surf1 is "
+    "1-based). The response's `planar_mesh.faces` use the same base.")]
+_Point3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+_Tri = Annotated[list[int], Field(min_length=3, max_length=3)]
+_Point2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+
+
+class JsonParams(FlattenParams):
+    """What a JSON request holds besides its arrays (validated on their own)."""
+
+    index_base: _IndexBase = 0
+
+
+class FlattenRequest(JsonParams):
+    """A mesh as arrays, and the options (each defaults as in the core)."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [SURF1_EXAMPLE]})
+
+    vertices: list[_Point3] = Field(description="(n, 3) vertex positions, model units.")
+    faces: list[_Tri] = Field(description="(m, 3) triangles as vertex indices, counted "
+                              "from `index_base`; a disk (one boundary loop).")
+
+
+class FileParams(FlattenParams):
+    """The options of an upload (form fields), plus the upload's own fields."""
+
+    model_config = ConfigDict(extra="ignore")
+
+    index_base: _IndexBase = Field(0, description="Index base of `planar_mesh.faces` in "
+                                   "the response (the file's own indexing is its format's).")
+    file_type: str | None = Field(None, description="obj, off, ply, stl, glb or gltf; "
+                                  "default: the file name's extension (.gz accepted).")
+
+
+class PlanarMesh(BaseModel):
+    vertices: list[list[float]] = Field(description="(n, 3) planar vertices `[u, v, 0]`, "
+                                        "model units (true scale).")
+    faces: list[list[int]] = Field(description="(m, 3) triangles, using the request's "
+                                   "`index_base`.")
+    index_base: Literal[0, 1] = Field(description="Index base of `faces` (the request's).")
+
+
+def _metric_fields() -> dict[str, Any]:
+    hints = typing.get_type_hints(Metrics)
+    docs = _attribute_docs(Metrics)
+    return {f.name: (hints[f.name], Field(description=docs.get(f.name) or None))
+            for f in dataclasses.fields(Metrics) if hints[f.name] in (float, int)}
+
+
+#: The scalar fields of :class:`flatten_core.metrics.Metrics` (its ``summary()``).
+MetricsSummary = create_model("MetricsSummary", **_metric_fields())
+MetricsSummary.__doc__ = "Accuracy of the pattern (Metrics.summary(); lower is better)."
+
+#: The options as used: same names, ``n_v`` a count and ``radius`` a length.
+MethodUsed = create_model("MethodUsed", **{
+    name: (Any, Field(description=f"As used. {text}".strip()))
+    for name, text in option_descriptions().items()
+    if name in FlattenOptions.field_names()})
+MethodUsed.__doc__ = ("The options actually used: n_v resolved to a count and radius to a "
+                      "length (null where the method has none).")
+
+
+class FlattenResponse(BaseModel):
+    """The planar pattern of the request's mesh, and how good it is."""
+
+    uv: list[_Point2] = Field(description="(n, 2) planar coordinates per vertex, model "
+                              "units; rows follow the vertices (after `repair`, the "
+                              "repaired ones).")
+    planar_mesh: PlanarMesh
+    metrics: MetricsSummary  # type: ignore[valid-type]
+    method: MethodUsed  # type: ignore[valid-type]
+    timings_ms: dict[str, float] = Field(description="Wall time of each stage, ms "
+                                         "(`parse` is the service's; the rest the core's).")
+    repairs: list[str] = Field(description="What `repair` changed, one sentence each.")
+    warnings: list[str]
+
+
+class MethodInfo(BaseModel):
+    name: str
+    description: str
+
+
+class MethodsResponse(BaseModel):
+    """The methods, and each option as a JSON Schema (type, choices, default, range)."""
+
+    methods: list[MethodInfo]
+    parameters: dict[str, dict[str, Any]]
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+
+
+class Readiness(BaseModel):
+    status: Literal["ready", "not_ready"]
+    workers: int = Field(description="Worker processes configured.")
+    alive: int = Field(description="Worker processes alive.")
+    running: int = Field(description="Jobs running now.")
+    queued: int = Field(description="Jobs waiting for a worker.")
+    max_jobs: int = Field(description="Admission bound on running + queued jobs.")
+
+
+class Problem(BaseModel):
+    """An error (RFC 9457 problem details) with the stable `code` to branch on."""
+
+    type: str = Field(description="URI naming the problem; it ends in `code`.")
+    title: str
+    status: int
+    detail: str = Field(description="What is wrong and what to do, for a person.")
+    instance: str = Field(description="The request path.")
+    code: str = Field(description="Stable machine-readable code (`mesh_not_disk`, ...).")
+    details: dict[str, Any] | None = Field(None, description="Small facts (counts, first "
+                                           "offending indices).")
+    errors: list[dict[str, Any]] | None = Field(None, description="Field errors of a "
+                                                "request that failed validation.")

@@ -1,0 +1,75 @@
+"""Service configuration from ``FLATTEN_*`` environment variables (pydantic-settings).
+
+No instance is built at import: :func:`service.app.create_app` takes one, or builds one
+from the environment when it starts.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Annotated, Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+__all__ = ["Settings", "available_cores"]
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity, not the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+class Settings(BaseSettings):
+    """Limits, pool size and access control; each field is ``FLATTEN_<NAME>`` in the env.
+
+    Lists (``api_keys``, ``cors_origins``) are comma-separated in the environment.
+    """
+
+    model_config = SettingsConfigDict(env_prefix="FLATTEN_", extra="ignore")
+
+    executor: Literal["local"] = Field(
+        "local", description="Where flattening runs: 'local' = a pool of local processes.")
+    workers: int | None = Field(
+        None, ge=1, description="Worker processes; unset = the cores available.")
+    max_jobs: int | None = Field(
+        None, ge=1, description="Admission bound on running + queued jobs; beyond it "
+        "requests get 503 at once. Unset = 16 per worker.")
+    compute_timeout_s: float = Field(
+        60.0, gt=0, description="Per-request compute limit, seconds: the work is stopped, "
+        "its worker replaced and the client gets 504.")
+    max_body_bytes: int = Field(
+        128 * 1024 * 1024, ge=1, description="Largest request body, bytes (413 beyond).")
+    max_vertices: int = Field(1_000_000, ge=3, description="Largest mesh, vertices (413).")
+    max_faces: int = Field(2_000_000, ge=1, description="Largest mesh, faces (413).")
+    retry_after_s: int = Field(
+        1, ge=0, description="Retry-After of a 503 when the pool is full, seconds.")
+    start_method: Literal["forkserver", "spawn"] = Field(
+        "forkserver", description="How worker processes start (multiprocessing).")
+    api_keys: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="Accepted X-API-Key values; empty = open.")
+    cors_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="Origins allowed by CORS; empty = none.")
+    problem_type_base: str = Field(
+        "urn:flatten-service:problem:", description="Prefix of problem+json 'type' URIs; "
+        "the error code is appended.")
+
+    @field_validator("api_keys", "cors_origins", mode="before")
+    @classmethod
+    def _split_commas(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [part.strip() for part in value.split(",") if part.strip()]
+        return value
+
+    @property
+    def resolved_workers(self) -> int:
+        """Worker processes to start."""
+        return self.workers or available_cores()
+
+    @property
+    def resolved_max_jobs(self) -> int:
+        """Running + queued jobs admitted at once."""
+        return self.max_jobs or 16 * self.resolved_workers
