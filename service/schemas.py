@@ -106,7 +106,7 @@ FlattenParams = create_model(
     "FlattenParams", __config__=ConfigDict(extra="forbid"), **_option_fields())
 FlattenParams.__doc__ = "The flattening options (the fields of FlattenOptions)."
 
-_IndexBase = Annotated[Literal[0, 1], Field(
+_IndexBase = Annotated[int, Field(ge=0, le=1,
     description="Index of the first vertex in `faces`: 0 or 1 (the paper's Surf1 is "
     "1-based). The response's `planar_mesh.faces` use the same base.")]
 _Point3 = Annotated[list[float], Field(min_length=3, max_length=3)]

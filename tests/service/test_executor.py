@@ -1,0 +1,134 @@
+"""The local process pool: time limits kill, deaths cost one call, admission is bounded."""
+
+from __future__ import annotations
+
+import asyncio
+import operator
+import os
+import signal
+import time
+
+import pytest
+
+from flatten_core import errors as core_errors
+from flatten_core.mesh import Mesh
+from service.errors import ComputeTimeout, InternalError, Overloaded, WorkerCrashed
+from service.executor import LocalProcessExecutor
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(") ", 1)[1][0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+async def _until(condition, limit: float = 10.0) -> None:
+    deadline = time.monotonic() + limit
+    while not condition():
+        assert time.monotonic() < deadline, "condition not reached"
+        await asyncio.sleep(0.01)
+
+
+def _run(coro_fn, workers: int = 1, max_jobs: int = 4):
+    async def main():
+        pool = LocalProcessExecutor(workers, max_jobs)
+        await pool.start()
+        try:
+            return await coro_fn(pool)
+        finally:
+            await pool.close()
+
+    return asyncio.run(main())
+
+
+def test_executor_runs_in_other_processes():
+    async def body(pool):
+        pids = {await pool.run(os.getpid, timeout=10) for _ in range(6)}
+        assert os.getpid() not in pids
+        assert await pool.run(operator.add, 2, 3, timeout=10) == 5
+        return pids
+
+    assert 1 <= len(_run(body, workers=2)) <= 2
+
+
+def test_executor_timeout_stops_work_and_replaces_worker():
+    async def body(pool):
+        old = await pool.run(os.getpid, timeout=10)
+        with pytest.raises(ComputeTimeout) as info:
+            await pool.run(time.sleep, 60, timeout=0.3)
+        assert info.value.details["limit_s"] == 0.3
+        assert not _alive(old)
+        new = await pool.run(os.getpid, timeout=10)
+        assert new != old
+        assert pool.stats().alive == 1 and pool.stats().running == 0
+
+    _run(body)
+
+
+def test_executor_worker_exit_costs_one_call():
+    async def body(pool):
+        with pytest.raises(WorkerCrashed) as info:
+            await pool.run(os._exit, 3, timeout=10)
+        assert info.value.details["exitcode"] == 3
+        assert await pool.run(operator.mul, 6, 7, timeout=10) == 42
+
+    _run(body)
+
+
+def test_executor_killed_worker_mid_call_costs_one_call():
+    async def body(pool):
+        pid = await pool.run(os.getpid, timeout=10)
+        task = asyncio.ensure_future(pool.run(time.sleep, 60, timeout=60))
+        await _until(lambda: pool.stats().running == 1)
+        os.kill(pid, signal.SIGKILL)
+        with pytest.raises(WorkerCrashed) as info:
+            await task
+        assert info.value.details["exitcode"] == -signal.SIGKILL
+        assert await pool.run(os.getpid, timeout=10) != pid
+
+    _run(body)
+
+
+def test_executor_replaces_worker_that_died_idle():
+    async def body(pool):
+        pid = await pool.run(os.getpid, timeout=10)
+        os.kill(pid, signal.SIGKILL)
+        await _until(lambda: pool.stats().alive == 0)
+        assert await pool.run(operator.add, 1, 1, timeout=10) == 2
+
+    _run(body)
+
+
+def test_executor_overloaded_at_admission_bound():
+    async def body(pool):
+        tasks = [asyncio.ensure_future(pool.run(time.sleep, 0.5, timeout=10))
+                 for _ in range(2)]
+        await _until(lambda: pool.stats().running + pool.stats().queued == 2)
+        assert not pool.ready()
+        with pytest.raises(Overloaded):
+            await pool.run(os.getpid, timeout=10)
+        await asyncio.gather(*tasks)
+        assert pool.ready()
+
+    _run(body, workers=1, max_jobs=2)
+
+
+def test_executor_reraises_flatten_errors_with_details():
+    async def body(pool):
+        with pytest.raises(core_errors.IndexOutOfRange) as info:
+            await pool.run(Mesh.from_arrays, [[0, 0, 0], [1, 0, 0], [0, 1, 0]],
+                           [[0, 1, 3]], timeout=10)
+        assert info.value.details["count"] == 1
+
+    _run(body)
+
+
+def test_executor_unexpected_exception_is_internal_error():
+    async def body(pool):
+        with pytest.raises(InternalError):
+            await pool.run(operator.truediv, 1, 0, timeout=10)
+        assert await pool.run(operator.add, 1, 2, timeout=10) == 3
+
+    _run(body)

@@ -1,0 +1,247 @@
+"""POST /v1/flatten and /v1/flatten/file against the app: results equal the core's."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import trimesh
+
+from flatten_core import FlattenOptions, Mesh, flatten, flatten_arrays
+from flatten_core.io import load_mesh
+from service.errors import STATUS_BY_CODE
+from service.schemas import SURF1_EXAMPLE
+from tests.conftest import DATA
+from tests.service.conftest import make_client
+from tests.service.meshes import bad_inputs, sheet
+
+PROBLEM = "application/problem+json"
+
+
+def _core_surf1(surf1, **options):
+    vertices, faces = surf1
+    return flatten(Mesh.from_arrays(vertices, faces, index_base=1), FlattenOptions(**options))
+
+
+def test_flatten_surf1_json_matches_core(client, surf1):
+    r = client.post("/v1/flatten", json={**SURF1_EXAMPLE, "n_v": 32})
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "application/json"
+    body = r.json()
+    core = _core_surf1(surf1, n_v=32)
+    for name, value in core.metrics.summary().items():
+        assert body["metrics"][name] == pytest.approx(value, rel=1e-12, abs=1e-15), name
+    np.testing.assert_allclose(body["uv"], core.uv, rtol=0, atol=1e-12)
+    assert body["method"] == {**core.options, "radius": pytest.approx(core.options["radius"])}
+    assert body["method"]["n_v"] == 32
+
+
+def test_flatten_planar_mesh_uses_request_index_base(client, surf1):
+    vertices, faces = surf1
+    for base, sent in ((1, faces), (0, faces - 1)):
+        r = client.post("/v1/flatten", json={"vertices": vertices.tolist(),
+                                              "faces": sent.tolist(), "index_base": base})
+        assert r.status_code == 200, r.text
+        planar = r.json()["planar_mesh"]
+        assert planar["index_base"] == base
+        assert planar["faces"] == sent.tolist()
+        pv = np.array(planar["vertices"])
+        np.testing.assert_array_equal(pv[:, :2], np.array(r.json()["uv"]))
+        assert np.all(pv[:, 2] == 0)
+
+
+def test_flatten_defaults_are_the_core_defaults(client, surf1):
+    r = client.post("/v1/flatten", json={k: SURF1_EXAMPLE[k]
+                                         for k in ("vertices", "faces", "index_base")})
+    assert r.status_code == 200
+    core = _core_surf1(surf1)
+    assert r.json()["method"]["method"] == FlattenOptions().method
+    assert r.json()["metrics"]["area_error"] == pytest.approx(core.metrics.area_error)
+
+
+def test_flatten_file_obj_upload_matches_core(client):
+    path = DATA / "hand_lowres.obj"
+    with open(path, "rb") as fh:
+        r = client.post("/v1/flatten/file", files={"file": ("hand.obj", fh)},
+                        data={"weights": "uniform", "n_v": "48"})
+    assert r.status_code == 200, r.text
+    core = flatten(load_mesh(path), FlattenOptions(weights="uniform", n_v=48))
+    body = r.json()
+    assert body["metrics"]["shape_error"] == pytest.approx(core.metrics.shape_error)
+    np.testing.assert_allclose(body["uv"], core.uv, atol=1e-12)
+    assert body["planar_mesh"]["faces"] == core.faces.tolist()  # index_base 0 by default
+
+
+def test_flatten_file_type_field_overrides_name(client):
+    data = (DATA / "nefertiti.off").read_bytes()
+    r = client.post("/v1/flatten/file", files={"file": ("upload.bin", data)},
+                    data={"file_type": "off", "index_base": "1"})
+    assert r.status_code == 200, r.text
+    assert min(min(f) for f in r.json()["planar_mesh"]["faces"]) == 1
+
+
+@pytest.mark.parametrize("how", ["accept", "query"])
+def test_flatten_glb_uvs_match_json(client, how):
+    vertices, faces = sheet(12)
+    body = {"vertices": vertices.tolist(), "faces": faces.tolist(), "n_v": 40}
+    as_json = client.post("/v1/flatten", json=body).json()
+    if how == "accept":
+        r = client.post("/v1/flatten", json=body, headers={"Accept": "model/gltf-binary"})
+    else:
+        r = client.post("/v1/flatten?format=glb", json=body)
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"] == "model/gltf-binary"
+    scene = trimesh.load(io.BytesIO(r.content), file_type="glb", process=False)
+    surface, pattern = scene.geometry["surface"], scene.geometry["pattern"]
+    uv = np.array(as_json["uv"])
+    np.testing.assert_allclose(surface.visual.uv, uv, atol=1e-6)
+    np.testing.assert_allclose(pattern.visual.uv, uv, atol=1e-6)
+    np.testing.assert_allclose(surface.vertices, vertices, atol=1e-6)
+    np.testing.assert_allclose(pattern.vertices[:, :2], uv, atol=1e-6)
+    np.testing.assert_array_equal(surface.faces, faces)
+
+
+def test_flatten_file_glb_roundtrip_input(client):
+    """A GLB the service wrote can be sent back as an upload (its surface node)."""
+    vertices, faces = sheet(8)
+    glb = client.post("/v1/flatten?format=glb",
+                      json={"vertices": vertices.tolist(), "faces": faces.tolist()}).content
+    surface = trimesh.load(io.BytesIO(glb), file_type="glb", process=False).geometry["surface"]
+    out = io.BytesIO()
+    trimesh.Trimesh(surface.vertices, surface.faces, process=False).export(out, "glb")
+    r = client.post("/v1/flatten/file", files={"file": ("s.glb", out.getvalue())})
+    assert r.status_code == 200, r.text
+    # GLB positions are float32: compare with the core on the same rounded coordinates
+    # (the fitted frame of this symmetric sheet is sensitive to them).
+    core = flatten_arrays(vertices.astype(np.float32).astype(np.float64), faces)
+    assert r.json()["metrics"]["area_error"] == pytest.approx(core.metrics.area_error,
+                                                              rel=1e-9)
+
+
+@pytest.mark.parametrize("code", sorted(bad_inputs()))
+def test_flatten_bad_input_returns_code_and_status(client, code):
+    r = client.post("/v1/flatten", json=bad_inputs()[code])
+    assert r.status_code == 422, r.text
+    assert r.headers["content-type"] == PROBLEM
+    problem = r.json()
+    assert problem["code"] == code
+    assert problem["status"] == 422 == STATUS_BY_CODE[code]
+    assert problem["type"].endswith(code)
+    assert problem["instance"] == "/v1/flatten"
+    assert problem["detail"] and "Traceback" not in r.text
+
+
+def test_flatten_overflowing_number_is_non_finite(client):
+    text = '{"vertices": [[0,0,0],[1,0,0],[0,1e999,0]], "faces": [[0,1,2]]}'
+    r = client.post("/v1/flatten", content=text,
+                    headers={"Content-Type": "application/json"})
+    assert (r.status_code, r.json()["code"]) == (422, "non_finite_coordinates")
+
+
+def test_flatten_file_nan_coordinate_is_non_finite(client):
+    obj = b"v 0 0 0\nv 1 0 0\nv 0 nan 0\nf 1 2 3\n"
+    r = client.post("/v1/flatten/file", files={"file": ("t.obj", obj)})
+    assert (r.status_code, r.json()["code"]) == (422, "non_finite_coordinates")
+
+
+def test_flatten_file_with_holes_is_422(client):
+    with open(DATA / "holes.off", "rb") as fh:
+        r = client.post("/v1/flatten/file", files={"file": ("holes.off", fh)})
+    assert (r.status_code, r.json()["code"]) == (422, "mesh_has_holes")
+    assert r.json()["details"]["count"] == 7
+
+
+def test_flatten_file_unsupported_format_is_415(client):
+    r = client.post("/v1/flatten/file", files={"file": ("mesh.xyz", b"1 2 3\n")})
+    assert (r.status_code, r.json()["code"]) == (415, "unsupported_format")
+
+
+def test_flatten_file_unreadable_is_400(client):
+    r = client.post("/v1/flatten/file", files={"file": ("mesh.off", b"OFF\n3 1 0\n0 0\n")})
+    assert (r.status_code, r.json()["code"]) == (400, "unreadable_file")
+
+
+def test_flatten_file_bad_option_is_invalid_option(client):
+    r = client.post("/v1/flatten/file", files={"file": ("m.off", b"OFF\n")},
+                    data={"n_v": "many"})
+    assert (r.status_code, r.json()["code"]) == (422, "invalid_option")
+    assert r.json()["errors"][0]["loc"][:2] == ["body", "n_v"]
+
+
+def test_flatten_invalid_json_is_400(client):
+    r = client.post("/v1/flatten", content=b"{not json",
+                    headers={"Content-Type": "application/json"})
+    assert (r.status_code, r.json()["code"]) == (400, "invalid_json")
+
+
+def test_flatten_unknown_field_is_rejected(client):
+    r = client.post("/v1/flatten", json={**SURF1_EXAMPLE, "nv": 64})
+    assert (r.status_code, r.json()["code"]) == (422, "invalid_request")
+    assert r.json()["errors"][0]["loc"] == ["body", "nv"]
+
+
+def test_flatten_missing_faces_is_invalid_array_shape(client):
+    r = client.post("/v1/flatten", json={"vertices": SURF1_EXAMPLE["vertices"]})
+    assert (r.status_code, r.json()["code"]) == (422, "invalid_array_shape")
+
+
+def test_flatten_wrong_content_type_is_415(client):
+    r = client.post("/v1/flatten", content=b"v 0 0 0", headers={"Content-Type": "text/plain"})
+    assert (r.status_code, r.json()["code"]) == (415, "unsupported_media_type")
+
+
+def test_flatten_unacceptable_accept_is_406(client):
+    r = client.post("/v1/flatten", json=SURF1_EXAMPLE, headers={"Accept": "text/csv"})
+    assert (r.status_code, r.json()["code"]) == (406, "not_acceptable")
+
+
+def test_flatten_limits_body_and_mesh_size():
+    vertices, faces = sheet(10)  # 100 vertices, 162 faces
+    body = {"vertices": vertices.tolist(), "faces": faces.tolist()}
+    with make_client(workers=1, max_body_bytes=2000, max_vertices=99, max_faces=161) as c:
+        r = c.post("/v1/flatten", json=body)
+        assert (r.status_code, r.json()["code"]) == (413, "body_too_large")
+        r = c.post("/v1/flatten", json=SURF1_EXAMPLE)  # small enough
+        assert r.status_code == 200
+        chunks = (b" " * 500 for _ in range(5))  # no Content-Length: counted as it streams
+        r = c.post("/v1/flatten", content=chunks, headers={"Content-Type": "application/json"})
+        assert (r.status_code, r.json()["code"]) == (413, "body_too_large")
+    with make_client(workers=1, max_vertices=99) as c:
+        r = c.post("/v1/flatten", json=body)
+        assert (r.status_code, r.json()["code"]) == (413, "mesh_too_large")
+        assert r.json()["details"] == {"n_vertices": 100, "limit": 99}
+    with make_client(workers=1, max_faces=161) as c:
+        r = c.post("/v1/flatten", json=body)
+        assert (r.status_code, r.json()["code"]) == (413, "mesh_too_large")
+
+
+def test_flatten_api_keys_required_when_set():
+    with make_client(workers=1, api_keys=["k1", "k2"]) as c:
+        r = c.post("/v1/flatten", json=SURF1_EXAMPLE)
+        assert (r.status_code, r.json()["code"]) == (401, "unauthorized")
+        assert "WWW-Authenticate" in r.headers
+        assert c.get("/v1/methods", headers={"X-API-Key": "nope"}).status_code == 401
+        assert c.post("/v1/flatten", json=SURF1_EXAMPLE,
+                      headers={"X-API-Key": "k2"}).status_code == 200
+        assert c.get("/healthz").status_code == 200  # not a /v1 route
+
+
+def test_flatten_open_without_keys(client):
+    assert client.get("/v1/methods").status_code == 200
+
+
+def test_cors_origins_configurable():
+    with make_client(workers=1, cors_origins=["https://cad.example"]) as c:
+        r = c.options("/v1/flatten", headers={"Origin": "https://cad.example",
+                                              "Access-Control-Request-Method": "POST"})
+        assert r.headers["access-control-allow-origin"] == "https://cad.example"
+        r = c.options("/v1/flatten", headers={"Origin": "https://other.example",
+                                              "Access-Control-Request-Method": "POST"})
+        assert "access-control-allow-origin" not in r.headers
+
+
+def test_unknown_route_is_problem_json(client):
+    r = client.get("/v2/nothing")
+    assert (r.status_code, r.headers["content-type"]) == (404, PROBLEM)
+    assert r.json()["code"] == "not_found"

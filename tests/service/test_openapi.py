@@ -1,0 +1,51 @@
+"""openapi/openapi.json is the app's document; every /v1 route is fully described."""
+
+from __future__ import annotations
+
+from service.openapi import DEFAULT_PATH, openapi_document, render
+
+EXPECTED_OPERATIONS = {
+    ("post", "/v1/flatten"): "flatten",
+    ("post", "/v1/flatten/file"): "flatten_file",
+    ("get", "/v1/methods"): "list_methods",
+    ("get", "/healthz"): "healthz",
+    ("get", "/readyz"): "readyz",
+    ("get", "/metrics"): "metrics",
+}
+
+
+def test_openapi_committed_file_is_current():
+    committed = DEFAULT_PATH.read_text(encoding="utf-8")
+    assert committed == render(openapi_document()), \
+        "openapi/openapi.json is stale: run `make openapi` and commit it"
+
+
+def test_openapi_operation_ids_are_stable():
+    doc = openapi_document()
+    found = {(method, path): op["operationId"]
+             for path, item in doc["paths"].items() for method, op in item.items()}
+    assert found == EXPECTED_OPERATIONS
+
+
+def test_openapi_v1_routes_have_models_and_problem_errors():
+    doc = openapi_document()
+    for path, item in doc["paths"].items():
+        if not path.startswith("/v1"):
+            continue
+        for op in item.values():
+            ok = op["responses"]["200"]["content"]["application/json"]["schema"]
+            assert ok["$ref"].startswith("#/components/schemas/"), path
+            assert "401" in op["responses"], path
+            for status, response in op["responses"].items():
+                if status[0] in "45":
+                    assert list(response["content"]) == ["application/problem+json"]
+    request = doc["paths"]["/v1/flatten"]["post"]["requestBody"]["content"]["application/json"]
+    assert request["schema"] == {"$ref": "#/components/schemas/FlattenRequest"}
+    assert request["examples"]["surf1"]["value"]["index_base"] == 1
+    assert "FlattenRequest" in doc["components"]["schemas"]
+    assert "HTTPValidationError" not in doc["components"]["schemas"]
+
+
+def test_openapi_served_by_app_and_docs_page(client):
+    assert client.get("/openapi.json").json() == openapi_document()
+    assert "swagger-ui" in client.get("/docs").text
