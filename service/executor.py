@@ -241,18 +241,18 @@ class LocalProcessExecutor(Executor):
             deadline = time.monotonic() + timeout
             try:
                 worker.conn.send((fn, args))
-            except (BrokenPipeError, OSError):
-                keep = self._replace(worker)
-                return "crashed", None
-            ready = wait([worker.conn, worker.process.sentinel],
-                         max(0.0, deadline - time.monotonic()))
+            except (BrokenPipeError, OSError):  # died while taking the job in
+                ready = [worker.process.sentinel]
+            else:
+                ready = wait([worker.conn, worker.process.sentinel],
+                             max(0.0, deadline - time.monotonic()))
             if worker.conn in ready:
                 try:
                     return worker.conn.recv()
-                except (EOFError, OSError):
-                    keep = self._replace(worker)
-                    return "crashed", worker.process.exitcode
-            if ready:  # only the sentinel: the process ended
+                except (EOFError, OSError):  # the pipe closed: the process is ending
+                    pass
+            if ready:  # the process ended (its sentinel, or its pipe closed)
+                worker.process.join(timeout=5)
                 code = worker.process.exitcode
                 keep = self._replace(worker)
                 return "crashed", code

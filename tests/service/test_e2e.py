@@ -1,0 +1,210 @@
+"""End to end against real uvicorn processes on 127.0.0.1 (free ports, stopped after).
+
+Two servers, one worker each: ``strict`` has a short compute limit and a small admission
+bound (timeouts, 503s, 413s); ``patient`` has a long limit so a job can be killed while it
+runs.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import numpy as np
+import orjson
+import pytest
+from flatten_core import FlattenOptions, Mesh, flatten
+from service.schemas import SURF1_EXAMPLE
+
+from tests.conftest import DATA, ROOT
+from tests.service.meshes import sheet
+
+STARTUP_S = 60.0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """``uvicorn --factory service.app:create_app`` with ``FLATTEN_*`` settings."""
+
+    def __init__(self, **settings: object) -> None:
+        self.port = _free_port()
+        env = {**os.environ, **{f"FLATTEN_{k.upper()}": str(v) for k, v in settings.items()}}
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "--factory", "service.app:create_app",
+             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"],
+            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.client = httpx.Client(base_url=self.url, timeout=60.0)
+        deadline = time.monotonic() + STARTUP_S
+        while True:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"server exited: {self.process.stderr.read().decode()}")
+            try:
+                if self.client.get("/readyz").status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError("server did not become ready")
+            time.sleep(0.05)
+
+    def stop(self) -> None:
+        self.client.close()
+        self.process.send_signal(signal.SIGTERM)
+        try:
+            self.process.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            self.process.wait()
+
+    def workers(self) -> list[int]:
+        """Pids of the worker processes (children of the server's fork server)."""
+        children = _children()
+        servers = [p for p in children.get(self.process.pid, [])
+                   if b"forkserver" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        return [w for s in servers for w in children.get(s, [])]
+
+    def running(self) -> int:
+        r = self.client.get("/readyz").json()
+        return r["running"] + r["queued"]
+
+
+def _children() -> dict[int, list[int]]:
+    out: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(") ", 1)[1].split()[1])
+        out.setdefault(ppid, []).append(int(entry.name))
+    return out
+
+
+def _until(condition, limit: float = 20.0) -> None:
+    deadline = time.monotonic() + limit
+    while not condition():
+        assert time.monotonic() < deadline, "condition not reached in time"
+        time.sleep(0.01)
+
+
+@pytest.fixture(scope="module")
+def strict() -> Iterator[Server]:
+    server = Server(workers=1, max_jobs=2, compute_timeout_s=0.4, max_body_bytes=16_000_000)
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def patient() -> Iterator[Server]:
+    server = Server(workers=1, compute_timeout_s=60)
+    yield server
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def big_body() -> bytes:
+    """About 200k faces (a ~10 MB body): seconds of work, far past the strict limit."""
+    vertices, faces = sheet(317)
+    return orjson.dumps({"vertices": vertices, "faces": faces},
+                        option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def _post_json(server: Server, body: bytes, **kw) -> httpx.Response:
+    return server.client.post("/v1/flatten", content=body,
+                              headers={"Content-Type": "application/json"}, **kw)
+
+
+def test_e2e_surf1_json_matches_core(strict, surf1):
+    r = strict.client.post("/v1/flatten", json=SURF1_EXAMPLE)
+    assert r.status_code == 200, r.text
+    vertices, faces = surf1
+    core = flatten(Mesh.from_arrays(vertices, faces, index_base=1), FlattenOptions(n_v=64))
+    for name, value in core.metrics.summary().items():
+        assert r.json()["metrics"][name] == pytest.approx(value, rel=1e-12, abs=1e-15)
+    assert r.json()["planar_mesh"]["faces"] == SURF1_EXAMPLE["faces"]
+
+
+def test_e2e_obj_upload(strict):
+    with open(DATA / "hand_lowres.obj", "rb") as fh:
+        r = strict.client.post("/v1/flatten/file", files={"file": ("hand.obj", fh)},
+                               data={"method": "fixed_circle"})
+    assert r.status_code == 200, r.text
+    assert len(r.json()["uv"]) == 810
+    assert r.json()["method"]["method"] == "fixed_circle"
+
+
+def test_e2e_body_over_limit_is_413(strict):
+    r = _post_json(strict, b" " * 16_000_001)
+    assert r.status_code == 413
+    assert r.json()["code"] == "body_too_large"
+    assert strict.client.get("/healthz").status_code == 200
+
+
+def test_e2e_timeout_is_504_and_next_request_succeeds(strict, big_body):
+    before = strict.workers()
+    r = _post_json(strict, big_body)
+    assert r.status_code == 504, r.text[:300]
+    assert r.headers["content-type"] == "application/problem+json"
+    assert r.json()["code"] == "compute_timeout"
+    assert "0.4 s" in r.json()["detail"]
+    after = strict.workers()
+    assert len(after) == 1 and after != before  # the overrunning worker was replaced
+    assert strict.client.post("/v1/flatten", json=SURF1_EXAMPLE).status_code == 200
+
+
+def test_e2e_full_pool_answers_503_with_retry_after(strict, big_body):
+    results: list[int] = []
+
+    def occupy() -> None:
+        results.append(_post_json(strict, big_body).status_code)
+
+    threads = [threading.Thread(target=occupy) for _ in range(2)]
+    for t in threads:
+        t.start()
+    _until(lambda: strict.running() == 2)
+    assert strict.client.get("/readyz").status_code == 503
+    r = strict.client.post("/v1/flatten", json=SURF1_EXAMPLE)
+    assert r.status_code == 503
+    assert r.json()["code"] == "overloaded"
+    assert r.headers["retry-after"] == "1"
+    for t in threads:
+        t.join()
+    assert sorted(results) == [504, 504]
+    _until(lambda: strict.running() == 0)
+    assert strict.client.post("/v1/flatten", json=SURF1_EXAMPLE).status_code == 200
+
+
+def test_e2e_killed_worker_costs_one_request(patient, big_body):
+    out: dict[str, httpx.Response] = {}
+    thread = threading.Thread(target=lambda: out.setdefault("r", _post_json(patient,
+                                                                            big_body)))
+    thread.start()
+    _until(lambda: patient.running() == 1)
+    (pid,) = patient.workers()
+    os.kill(pid, signal.SIGKILL)
+    thread.join()
+    r = out["r"]
+    assert r.status_code == 500
+    assert r.json()["code"] == "worker_crashed"
+    assert r.json()["details"]["exitcode"] == -signal.SIGKILL
+    ok = patient.client.post("/v1/flatten", json=SURF1_EXAMPLE)
+    assert ok.status_code == 200
+    assert np.isfinite(ok.json()["metrics"]["area_error"])
+    assert patient.workers() and patient.workers() != [pid]
