@@ -1,0 +1,30 @@
+# flatten-service: the REST API (uvicorn) with its pool of flattening worker processes.
+#   docker build -t flatten-service .
+#   docker run --init -p 8000:8000 flatten-service
+# One uvicorn process is right: it owns the worker pool (FLATTEN_WORKERS, default: the
+# container's cores); uvicorn --workers N would start N pools.
+
+FROM python:3.11-slim AS build
+ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+WORKDIR /src
+COPY pyproject.toml README.md ./
+COPY flatten_core ./flatten_core
+COPY service ./service
+RUN python -m venv /opt/venv \
+ && /opt/venv/bin/pip install --upgrade pip \
+ && /opt/venv/bin/pip install ".[fast,service]"
+
+FROM python:3.11-slim
+ENV PATH=/opt/venv/bin:$PATH \
+    PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1
+RUN groupadd --system flatten \
+ && useradd --system --gid flatten --no-create-home --shell /usr/sbin/nologin flatten
+COPY --from=build /opt/venv /opt/venv
+USER flatten
+WORKDIR /tmp
+EXPOSE 8000
+# Liveness only: /readyz answers 503 while the pool is full, which is load, not ill health.
+HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
+  CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=4).status != 200)"]
+CMD ["uvicorn", "--factory", "service.app:create_app", "--host", "0.0.0.0", "--port", "8000", "--timeout-graceful-shutdown", "30"]

@@ -1,0 +1,252 @@
+"""Service benchmark on loopback: throughput and latency, and HTTP overhead vs the core.
+
+Starts ``uvicorn --factory service.app:create_app`` on 127.0.0.1 (a free port), then
+
+1. a 1k-face sheet at 1, 8 and 32 concurrent clients: requests/s, p50 and p99 latency
+   (each level bounded by a request count and a time budget), against the core's own
+   time for the same mesh in this process;
+2. a 100k-face sheet uploaded end to end (JSON body, and an OBJ file) against the core's
+   time for the same mesh (validate + flatten; for OBJ also reading the file): the HTTP
+   overhead as a ratio;
+3. the parse/serialise step for that mesh: orjson + numpy (what the service does) against
+   pydantic validation of the same body, and json.dumps of ``FlattenResult.to_dict()``.
+
+Run: ``.venv/bin/python benchmarks/bench_service.py`` (about a minute on 2 cores; the
+client shares the cores with the server, so absolute rates are a lower bound).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import io
+import json
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import orjson
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from flatten_core import FlattenOptions, flatten_arrays  # noqa: E402
+from flatten_core.io import read_arrays  # noqa: E402
+from service.schemas import FlattenRequest  # noqa: E402
+from service.work import encode_json  # noqa: E402
+
+
+def sheet(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """A k x k grid on a paraboloid cap: a disk with 2 (k - 1)^2 faces."""
+    x, y = np.meshgrid(np.linspace(-1.0, 1.0, k), np.linspace(-1.0, 1.0, k))
+    v = np.column_stack([x.ravel(), y.ravel(), 0.3 * (x.ravel() ** 2 + y.ravel() ** 2)])
+    i = np.arange(k * k).reshape(k, k)
+    a, b, c, d = i[:-1, :-1].ravel(), i[:-1, 1:].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel()
+    return v, np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+
+
+def obj_bytes(v: np.ndarray, f: np.ndarray) -> bytes:
+    out = io.BytesIO()
+    np.savetxt(out, v, fmt="v %.17g %.17g %.17g")
+    np.savetxt(out, f + 1, fmt="f %d %d %d")
+    return out.getvalue()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    def __init__(self, **settings: object) -> None:
+        self.port = free_port()
+        env = {**os.environ, **{f"FLATTEN_{k.upper()}": str(v) for k, v in settings.items()}}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "--factory", "service.app:create_app",
+             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning",
+             "--no-access-log"], cwd=ROOT, env=env)
+        self.url = f"http://127.0.0.1:{self.port}"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                if httpx.get(self.url + "/readyz", timeout=2).status_code == 200:
+                    return
+            except httpx.TransportError:
+                time.sleep(0.05)
+        self.stop()
+        raise RuntimeError("server did not start")
+
+    def stop(self) -> None:
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+def pct(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q)) if values else float("nan")
+
+
+def _flatten_small(_: int) -> int:
+    v, f = sheet(24)
+    return len(flatten_arrays(v, f, 0, FlattenOptions()).uv)
+
+
+def bare_pool_rps(processes: int, count: int) -> float:
+    """Meshes/s of ``processes`` bare processes flattening the 1k mesh (no HTTP, no JSON)."""
+    import multiprocessing as mp
+
+    with mp.get_context("forkserver").Pool(processes) as pool:
+        pool.map(_flatten_small, range(2 * processes))  # warm-up
+        t = time.perf_counter()
+        pool.map(_flatten_small, range(count), chunksize=1)
+        return count / (time.perf_counter() - t)
+
+
+def core_ms(v, f, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        flatten_arrays(v, f, 0, FlattenOptions())
+        times.append(1000 * (time.perf_counter() - t))
+    return statistics.median(times)
+
+
+async def load(url: str, body: bytes, clients: int, max_requests: int,
+               budget_s: float) -> dict:
+    latencies: list[float] = []
+    statuses: dict[int, int] = {}
+    sent = 0
+    stop_at = time.monotonic() + budget_s
+    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
+    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=60) as client:
+        async def one_client() -> None:
+            nonlocal sent
+            while sent < max_requests and time.monotonic() < stop_at:
+                sent += 1
+                t = time.perf_counter()
+                r = await client.post("/v1/flatten", content=body,
+                                      headers={"Content-Type": "application/json"})
+                await r.aread()
+                latencies.append(time.perf_counter() - t)
+                statuses[r.status_code] = statuses.get(r.status_code, 0) + 1
+
+        for _ in range(min(4, clients)):  # warm-up: connections and workers
+            await client.post("/v1/flatten", content=body,
+                              headers={"Content-Type": "application/json"})
+        t0 = time.perf_counter()
+        await asyncio.gather(*(one_client() for _ in range(clients)))
+        wall = time.perf_counter() - t0
+    ok = statuses.get(200, 0)
+    return {"clients": clients, "requests": len(latencies), "ok": ok, "wall_s": wall,
+            "rps": ok / wall, "p50_ms": 1000 * pct(latencies, 50),
+            "p99_ms": 1000 * pct(latencies, 99), "statuses": statuses}
+
+
+def upload_ms(base_url: str, repeat: int, **kw) -> tuple[float, httpx.Response]:
+    times, r = [], None
+    with httpx.Client(base_url=base_url, timeout=300) as client:
+        for _ in range(repeat):
+            t = time.perf_counter()
+            r = client.post(**kw)
+            r.read()
+            times.append(1000 * (time.perf_counter() - t))
+            assert r.status_code == 200, r.text[:300]
+    return statistics.median(times), r
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--requests", type=int, default=600, help="per concurrency level")
+    p.add_argument("--budget", type=float, default=12.0, help="seconds per level")
+    p.add_argument("--repeat", type=int, default=3, help="100k-face repetitions")
+    args = p.parse_args()
+
+    small_v, small_f = sheet(24)  # 1058 faces
+    big_v, big_f = sheet(224)  # 99458 faces
+    small_body = orjson.dumps({"vertices": small_v, "faces": small_f},
+                              option=orjson.OPT_SERIALIZE_NUMPY)
+    big_body = orjson.dumps({"vertices": big_v, "faces": big_f},
+                            option=orjson.OPT_SERIALIZE_NUMPY)
+    big_obj = obj_bytes(big_v, big_f)
+    print(f"cores {len(os.sched_getaffinity(0))}; 1k mesh {len(small_f)} faces "
+          f"({len(small_body)} B JSON); 100k mesh {len(big_f)} faces "
+          f"({len(big_body) / 1e6:.1f} MB JSON, {len(big_obj) / 1e6:.1f} MB OBJ)")
+
+    # 3. parse / serialise paths, in this process
+    t = time.perf_counter()
+    d = orjson.loads(big_body)
+    np.asarray(d["vertices"], dtype=np.float64)
+    np.asarray(d["faces"], dtype=np.int64)
+    fast_parse = 1000 * (time.perf_counter() - t)
+    t = time.perf_counter()
+    m = FlattenRequest.model_validate_json(big_body)
+    np.asarray(m.vertices, dtype=np.float64)
+    np.asarray(m.faces, dtype=np.int64)
+    pyd_parse = 1000 * (time.perf_counter() - t)
+    t = time.perf_counter()
+    m = FlattenRequest.model_validate(json.loads(big_body))
+    fastapi_parse = 1000 * (time.perf_counter() - t)
+    result = flatten_arrays(big_v, big_f)
+    t = time.perf_counter()
+    encode_json(result, 0, {})
+    fast_dump = 1000 * (time.perf_counter() - t)
+    t = time.perf_counter()
+    json.dumps(result.to_dict())
+    std_dump = 1000 * (time.perf_counter() - t)
+    print("\n100k-face JSON, parse to numpy (ms): "
+          f"orjson+numpy {fast_parse:.0f} | pydantic model_validate_json {pyd_parse:.0f} "
+          f"| json.loads+pydantic (FastAPI's body path) {fastapi_parse:.0f}")
+    print(f"100k-face JSON, serialise the response (ms): orjson from numpy {fast_dump:.0f} "
+          f"| json.dumps(to_dict()) {std_dump:.0f}")
+
+    small_core = core_ms(small_v, small_f, 50)
+    big_core = core_ms(big_v, big_f, args.repeat)
+    t = time.perf_counter()
+    for _ in range(args.repeat):
+        rv, rf = read_arrays(big_obj, "obj")
+        flatten_arrays(rv, rf)
+    big_core_obj = 1000 * (time.perf_counter() - t) / args.repeat
+
+    workers = len(os.sched_getaffinity(0))
+    bare = bare_pool_rps(workers, 300)
+    server = Server(max_jobs=256, workers=workers)
+    try:
+        print(f"\n1k-face mesh, POST /v1/flatten with {workers} workers. Peers: core alone "
+              f"{small_core:.1f} ms/mesh ({1000 / small_core:.0f}/s on one core); "
+              f"{workers} bare processes (no HTTP) {bare:.0f} meshes/s")
+        print(f"{'clients':>7} {'requests':>8} {'ok':>5} {'req/s':>7} {'p50 ms':>7} "
+              f"{'p99 ms':>7}  statuses")
+        for clients in (1, 8, 32):
+            s = asyncio.run(load(server.url, small_body, clients, args.requests, args.budget))
+            print(f"{s['clients']:>7} {s['requests']:>8} {s['ok']:>5} {s['rps']:>7.1f} "
+                  f"{s['p50_ms']:>7.1f} {s['p99_ms']:>7.1f}  {s['statuses']}  "
+                  f"(req/s / bare {s['rps'] / bare:.2f})")
+
+        json_ms, r = upload_ms(server.url, args.repeat, url="/v1/flatten", content=big_body,
+                               headers={"Content-Type": "application/json"})
+        inner = r.json()["timings_ms"]
+        obj_ms, _ = upload_ms(server.url, args.repeat, url="/v1/flatten/file",
+                              files={"file": ("sheet.obj", big_obj)})
+        print(f"\n100k-face upload, end to end (median of {args.repeat}):")
+        print(f"  JSON body : {json_ms:7.0f} ms vs core {big_core:7.0f} ms -> ratio "
+              f"{json_ms / big_core:.2f} (worker parse {inner['parse']:.0f} ms, core total "
+              f"in worker {inner['total']:.0f} ms)")
+        print(f"  OBJ upload: {obj_ms:7.0f} ms vs core read+flatten {big_core_obj:7.0f} ms "
+              f"-> ratio {obj_ms / big_core_obj:.2f}")
+    finally:
+        server.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
