@@ -13,6 +13,7 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
+
 from flatten_core import __version__
 
 from .errors import PROBLEM_MEDIA_TYPE, install_handlers

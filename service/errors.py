@@ -17,9 +17,10 @@ import orjson
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
 from flatten_core.errors import ERROR_CLASSES, FlattenError, MeshError
 from flatten_core.pipeline import FlattenOptions
-from starlette.exceptions import HTTPException as StarletteHTTPException
 
 __all__ = [
     "PROBLEM_MEDIA_TYPE",

@@ -16,9 +16,10 @@ import re
 import typing
 from typing import Annotated, Any, Literal
 
+from pydantic import BaseModel, ConfigDict, Field, create_model
+
 from flatten_core.metrics import Metrics
 from flatten_core.pipeline import METHODS, FlattenOptions
-from pydantic import BaseModel, ConfigDict, Field, create_model
 
 __all__ = [
     "SURF1_EXAMPLE",

@@ -14,11 +14,12 @@ from typing import Any, Literal
 
 import numpy as np
 import orjson
+from pydantic import ValidationError
+
 from flatten_core import errors as core_errors
 from flatten_core.export import flatten_result_glb
 from flatten_core.io import read_arrays
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
-from pydantic import ValidationError
 
 from .errors import (
     InvalidJson,
@@ -43,6 +44,7 @@ class Limits:
     max_faces: int
 
     def check(self, n_vertices: int, n_faces: int) -> None:
+        """Raise :class:`MeshTooLarge` (413) when a count is over its limit."""
         if n_vertices > self.max_vertices:
             raise MeshTooLarge(
                 f"The mesh has {n_vertices} vertices; this service takes at most "

@@ -10,9 +10,9 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, File, Form, Request, UploadFile
 from fastapi.responses import Response
+
 from flatten_core.errors import FlattenError
 from flatten_core.io import FORMATS, file_type_of
-
 from service import work
 from service.deps import (
     GLB_MEDIA_TYPE,
