@@ -33,6 +33,7 @@ __all__ = [
     "UnsupportedMediaType",
     "Unauthorized",
     "Overloaded",
+    "NoWorkers",
     "ComputeTimeout",
     "WorkerCrashed",
     "InternalError",
@@ -93,6 +94,10 @@ class Overloaded(ServiceError):
     code = "overloaded"
 
 
+class NoWorkers(ServiceError):
+    code = "no_workers"
+
+
 class ComputeTimeout(ServiceError):
     code = "compute_timeout"
 
@@ -108,7 +113,7 @@ class InternalError(ServiceError):
 SERVICE_ERROR_CLASSES: dict[str, type[ServiceError]] = {
     cls.code: cls for cls in [InvalidJson, InvalidRequest, BodyTooLarge, MeshTooLarge,
                               NotAcceptable, UnsupportedMediaType, Unauthorized, Overloaded,
-                              ComputeTimeout, WorkerCrashed, InternalError]
+                              NoWorkers, ComputeTimeout, WorkerCrashed, InternalError]
 }
 
 #: HTTP status of every code. Mesh defects are 422 (the request is well-formed but the mesh
@@ -128,6 +133,7 @@ STATUS_BY_CODE: dict[str, int] = {
     "unsupported_media_type": 415,
     "unauthorized": 401,
     "overloaded": 503,
+    "no_workers": 503,
     "compute_timeout": 504,
     "worker_crashed": 500,
     "internal_error": 500,

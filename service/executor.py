@@ -4,8 +4,9 @@
 picklable module-level function away from the event loop and returns its (picklable)
 result, re-raising a :class:`~flatten_core.errors.FlattenError` the function raised. It
 raises :class:`~service.errors.Overloaded` at once when running + queued jobs reach the
-admission bound, :class:`~service.errors.ComputeTimeout` when the call overruns (the work
-is stopped), and :class:`~service.errors.WorkerCrashed` when the process running it died.
+admission bound (:class:`~service.errors.NoWorkers` when no worker can be started),
+:class:`~service.errors.ComputeTimeout` when the call overruns (the work is stopped), and
+:class:`~service.errors.WorkerCrashed` when the process running it died.
 Another backend (a Dask cluster, say) is a subclass in this file, chosen by
 ``Settings.executor`` in :func:`make_executor`.
 
@@ -35,7 +36,14 @@ from typing import Any
 
 from flatten_core.errors import FlattenError
 
-from .errors import ComputeTimeout, InternalError, Overloaded, WorkerCrashed, error_from_parts
+from .errors import (
+    ComputeTimeout,
+    InternalError,
+    NoWorkers,
+    Overloaded,
+    WorkerCrashed,
+    error_from_parts,
+)
 from .settings import Settings
 
 __all__ = ["ExecutorStats", "Executor", "LocalProcessExecutor", "make_executor"]
@@ -178,6 +186,7 @@ class LocalProcessExecutor(Executor):
         self._threads: ThreadPoolExecutor | None = None
         self._all: set[_Worker] = set()
         self._lock = threading.Lock()
+        self._topping = asyncio.Lock()
         self._queued = 0
         self._running = 0
         self._closed = False
@@ -209,16 +218,31 @@ class LocalProcessExecutor(Executor):
         return worker
 
     def _replace(self, worker: _Worker) -> _Worker | None:
+        """Kill ``worker`` and start its successor (None if that fails, or when closed)."""
         worker.kill()
-        with self._lock:
+        fresh = None
+        if not self._closed:
+            try:
+                fresh = _Worker(self._ctx, self._initializer)
+            except Exception:  # noqa: BLE001 - the pool shrinks; run() tops it up again
+                log.exception("could not start a replacement worker")
+        with self._lock:  # swap in one step, so the pool never looks short meanwhile
             self._all.discard(worker)
-        if self._closed:
-            return None
-        try:
-            return self._new_worker()
-        except Exception:  # noqa: BLE001 - the pool shrinks; readyz shows it
-            log.exception("could not start a replacement worker")
-            return None
+            if fresh is not None:
+                self._all.add(fresh)
+        return fresh
+
+    async def _top_up(self) -> None:
+        """Start the workers the pool lacks (after failed replacements)."""
+        assert self._loop is not None and self._idle is not None
+        async with self._topping:
+            while len(self._all) < self.workers and not self._closed:
+                try:
+                    worker = await self._loop.run_in_executor(self._threads, self._new_worker)
+                except Exception:  # noqa: BLE001 - reported as no_workers if none is left
+                    log.exception("could not start a worker")
+                    return
+                self._idle.put_nowait(worker)
 
     def stats(self) -> ExecutorStats:
         with self._lock:
@@ -269,6 +293,11 @@ class LocalProcessExecutor(Executor):
             raise Overloaded(
                 f"All {self.max_jobs} job slots are taken (running and queued); "
                 "retry shortly.", max_jobs=self.max_jobs)
+        if len(self._all) < self.workers:
+            await self._top_up()
+            if not self._all:
+                raise NoWorkers("No worker process could be started (the error is logged); "
+                                "retry later.")
         self._queued += 1
         try:
             worker = await self._idle.get()

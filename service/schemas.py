@@ -78,15 +78,21 @@ def _attribute_docs(cls: type) -> dict[str, str]:
     return out
 
 
+def _plain(text: str) -> str:
+    """Sphinx markup to Markdown: ``x`` and :func:`x` become `x`."""
+    text = re.sub(r":\w+:`~?([^`]+)`", r"`\1`", text)
+    return text.replace("``", "`")
+
+
 def option_descriptions() -> dict[str, str]:
     """Each option's description, from the :class:`FlattenOptions` docstring."""
-    return _attribute_docs(FlattenOptions)
+    return {name: _plain(text) for name, text in _attribute_docs(FlattenOptions).items()}
 
 
 def method_descriptions() -> dict[str, str]:
     """Each method's sentence from the ``method`` attribute (``name``: text ...)."""
     text = option_descriptions().get("method", "")
-    parts = re.split(r"``(\w+)``:\s*", text)
+    parts = re.split(r"`(\w+)`:\s*", text)
     found = {parts[i]: parts[i + 1].strip() for i in range(1, len(parts) - 1, 2)}
     return {m: found.get(m, "") for m in METHODS}
 
@@ -97,7 +103,8 @@ def _option_fields() -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in dataclasses.fields(FlattenOptions):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        out[f.name] = (hints[f.name], Field(default, description=docs.get(f.name) or None,
+        out[f.name] = (hints[f.name], Field(default, title=f.name,
+                                            description=docs.get(f.name) or None,
                                             json_schema_extra=OPTION_RANGES.get(f.name)))
     return out
 
@@ -152,7 +159,7 @@ class PlanarMesh(BaseModel):
 
 def _metric_fields() -> dict[str, Any]:
     hints = typing.get_type_hints(Metrics)
-    docs = _attribute_docs(Metrics)
+    docs = {k: _plain(v) for k, v in _attribute_docs(Metrics).items()}
     return {f.name: (hints[f.name], Field(description=docs.get(f.name) or None))
             for f in dataclasses.fields(Metrics) if hints[f.name] in (float, int)}
 
@@ -163,9 +170,9 @@ MetricsSummary.__doc__ = "Accuracy of the pattern (Metrics.summary(); lower is b
 
 #: The options as used: same names, ``n_v`` a count and ``radius`` a length.
 MethodUsed = create_model("MethodUsed", **{
-    name: (Any, Field(description=f"As used. {text}".strip()))
-    for name, text in option_descriptions().items()
-    if name in FlattenOptions.field_names()})
+    name: (Any, Field(title=name, description=f"As used. {option_descriptions().get(name, '')}"
+                      .strip()))
+    for name in FlattenOptions.field_names()})
 MethodUsed.__doc__ = ("The options actually used: n_v resolved to a count and radius to a "
                       "length (null where the method has none).")
 

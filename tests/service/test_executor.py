@@ -12,7 +12,7 @@ import pytest
 
 from flatten_core import errors as core_errors
 from flatten_core.mesh import Mesh
-from service.errors import ComputeTimeout, InternalError, Overloaded, WorkerCrashed
+from service.errors import ComputeTimeout, InternalError, NoWorkers, Overloaded, WorkerCrashed
 from service.executor import LocalProcessExecutor
 
 
@@ -130,5 +130,29 @@ def test_executor_unexpected_exception_is_internal_error():
         with pytest.raises(InternalError):
             await pool.run(operator.truediv, 1, 0, timeout=10)
         assert await pool.run(operator.add, 1, 2, timeout=10) == 3
+
+    _run(body)
+
+
+def test_executor_without_startable_workers_fails_fast_then_recovers(monkeypatch):
+    import service.executor as executor_module
+
+    real = executor_module._Worker
+
+    class Broken:
+        def __init__(self, *args, **kwargs):
+            raise OSError("no process for you")
+
+    async def body(pool):
+        pid = await pool.run(os.getpid, timeout=10)
+        monkeypatch.setattr(executor_module, "_Worker", Broken)
+        with pytest.raises(WorkerCrashed):  # its replacement cannot start
+            await pool.run(os._exit, 1, timeout=10)
+        assert pool.stats().alive == 0
+        with pytest.raises(NoWorkers):  # an error at once, not a wait without end
+            await pool.run(os.getpid, timeout=10)
+        monkeypatch.setattr(executor_module, "_Worker", real)
+        assert await pool.run(os.getpid, timeout=10) != pid
+        assert pool.stats().alive == 1
 
     _run(body)

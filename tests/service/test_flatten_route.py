@@ -245,3 +245,23 @@ def test_unknown_route_is_problem_json(client):
     r = client.get("/v2/nothing")
     assert (r.status_code, r.headers["content-type"]) == (404, PROBLEM)
     assert r.json()["code"] == "not_found"
+
+
+def test_unexpected_error_is_500_problem_without_traceback():
+    from service.deps import get_executor
+
+    class Exploding:
+        async def run(self, fn, *args, timeout):
+            raise RuntimeError("secret internals")
+
+    with make_client(workers=1) as c:
+        c.app.dependency_overrides[get_executor] = lambda: Exploding()
+        r = c.post("/v1/flatten", json=SURF1_EXAMPLE)
+    assert (r.status_code, r.headers["content-type"]) == (500, PROBLEM)
+    assert r.json()["code"] == "internal_error"
+    assert "secret" not in r.text and "Traceback" not in r.text
+
+
+def test_wrong_method_is_405_problem(client):
+    r = client.get("/v1/flatten")
+    assert (r.status_code, r.json()["code"]) == (405, "method_not_allowed")
