@@ -216,7 +216,7 @@ def _respond(request: Request, code: str, detail: str, status: int | None = None
     base = getattr(request.app.state, "settings", None)
     type_base = base.problem_type_base if base is not None else "urn:flatten-service:problem:"
     body = problem_body(code, detail, request.url.path, type_base, status, **extensions)
-    if body["status"] >= 500:
+    if body["status"] >= 500 and body["status"] != 503:  # 503 is load, not a fault
         log.error("%s %s -> %s %s: %s", request.method, request.url.path, body["status"],
                   code, detail)
     return Response(orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY),

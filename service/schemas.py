@@ -16,7 +16,8 @@ import re
 import typing
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, create_model
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from pydantic_core import PydanticCustomError
 
 from flatten_core.metrics import Metrics
 from flatten_core.pipeline import METHODS, FlattenOptions
@@ -147,6 +148,17 @@ class FileParams(FlattenParams):
                                    "the response (the file's own indexing is its format's).")
     file_type: str | None = Field(None, description="obj, off, ply, stl, glb or gltf; "
                                   "default: the file name's extension (.gz accepted).")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _known_fields_only(cls, data: Any) -> Any:
+        """A misspelt option is an error, not silently the default (``file`` is the upload)."""
+        if isinstance(data, dict):
+            unknown = sorted(set(data) - set(cls.model_fields) - {"file"})
+            if unknown:
+                raise PydanticCustomError("extra_forbidden", "Unknown form fields: {names}",
+                                          {"names": ", ".join(unknown)})
+        return data
 
 
 class PlanarMesh(BaseModel):

@@ -21,9 +21,9 @@ import httpx
 import numpy as np
 import orjson
 import pytest
+
 from flatten_core import FlattenOptions, Mesh, flatten
 from service.schemas import SURF1_EXAMPLE
-
 from tests.conftest import DATA, ROOT
 from tests.service.meshes import sheet
 
@@ -106,7 +106,7 @@ def _until(condition, limit: float = 20.0) -> None:
 
 @pytest.fixture(scope="module")
 def strict() -> Iterator[Server]:
-    server = Server(workers=1, max_jobs=2, compute_timeout_s=0.4, max_body_bytes=16_000_000)
+    server = Server(workers=1, max_jobs=2, compute_timeout_s=1.0, max_body_bytes=32_000_000)
     yield server
     server.stop()
 
@@ -120,8 +120,9 @@ def patient() -> Iterator[Server]:
 
 @pytest.fixture(scope="module")
 def big_body() -> bytes:
-    """About 200k faces (a ~10 MB body): seconds of work, far past the strict limit."""
-    vertices, faces = sheet(317)
+    """About 450k faces (a ~23 MB body): parsing alone is near the strict 1 s limit and
+    flattening takes several times longer; the limit stops it, so it costs about 1 s."""
+    vertices, faces = sheet(475)
     return orjson.dumps({"vertices": vertices, "faces": faces},
                         option=orjson.OPT_SERIALIZE_NUMPY)
 
@@ -151,7 +152,7 @@ def test_e2e_obj_upload(strict):
 
 
 def test_e2e_body_over_limit_is_413(strict):
-    r = _post_json(strict, b" " * 16_000_001)
+    r = _post_json(strict, b" " * 32_000_001)
     assert r.status_code == 413
     assert r.json()["code"] == "body_too_large"
     assert strict.client.get("/healthz").status_code == 200
@@ -163,7 +164,7 @@ def test_e2e_timeout_is_504_and_next_request_succeeds(strict, big_body):
     assert r.status_code == 504, r.text[:300]
     assert r.headers["content-type"] == "application/problem+json"
     assert r.json()["code"] == "compute_timeout"
-    assert "0.4 s" in r.json()["detail"]
+    assert "1 s limit" in r.json()["detail"]
     after = strict.workers()
     assert len(after) == 1 and after != before  # the overrunning worker was replaced
     assert strict.client.post("/v1/flatten", json=SURF1_EXAMPLE).status_code == 200

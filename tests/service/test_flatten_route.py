@@ -265,3 +265,10 @@ def test_unexpected_error_is_500_problem_without_traceback():
 def test_wrong_method_is_405_problem(client):
     r = client.get("/v1/flatten")
     assert (r.status_code, r.json()["code"]) == (405, "method_not_allowed")
+
+
+def test_flatten_file_unknown_form_field_is_rejected(client):
+    data = (DATA / "nefertiti.off").read_bytes()
+    r = client.post("/v1/flatten/file", files={"file": ("n.off", data)}, data={"nv": "64"})
+    assert (r.status_code, r.json()["code"]) == (422, "invalid_request")
+    assert "nv" in r.json()["detail"]
