@@ -11,7 +11,7 @@ import trimesh
 from flatten_core import FlattenOptions, Mesh, flatten, flatten_arrays
 from flatten_core.io import load_mesh
 from service.errors import STATUS_BY_CODE
-from service.schemas import SURF1_EXAMPLE
+from service.schemas import SURF1_EXAMPLE, FlattenResponse
 from tests.conftest import DATA
 from tests.service.conftest import make_client
 from tests.service.meshes import bad_inputs, sheet
@@ -35,6 +35,9 @@ def test_flatten_surf1_json_matches_core(client, surf1):
     np.testing.assert_allclose(body["uv"], core.uv, rtol=0, atol=1e-12)
     assert body["method"] == {**core.options, "radius": pytest.approx(core.options["radius"])}
     assert body["method"]["n_v"] == 32
+    parsed = FlattenResponse.model_validate(body)  # the documented model is the answer
+    assert set(body) == set(FlattenResponse.model_fields)
+    assert set(body["method"]) == set(type(parsed.method).model_fields)
 
 
 def test_flatten_planar_mesh_uses_request_index_base(client, surf1):
