@@ -92,6 +92,33 @@ class Server:
             self.proc.kill()
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of one process (Linux /proc)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(") ", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def server_cpu(pid: int) -> tuple[float, float]:
+    """CPU seconds of the server process, and of all its descendants (the workers)."""
+    children: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                ppid = int((entry / "stat").read_text().rsplit(") ", 1)[1].split()[1])
+            except OSError:
+                continue
+            children.setdefault(ppid, []).append(int(entry.name))
+    todo, rest = list(children.get(pid, [])), 0.0
+    while todo:
+        p = todo.pop()
+        todo += children.get(p, [])
+        try:
+            rest += _cpu_s(p)
+        except OSError:
+            pass
+    return _cpu_s(pid), rest
+
+
 def pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
@@ -225,12 +252,16 @@ def main() -> int:
               f"{small_core:.1f} ms/mesh ({1000 / small_core:.0f}/s on one core); "
               f"{workers} bare processes (no HTTP) {bare:.0f} meshes/s")
         print(f"{'clients':>7} {'requests':>8} {'ok':>5} {'req/s':>7} {'p50 ms':>7} "
-              f"{'p99 ms':>7}  statuses")
+              f"{'p99 ms':>7} {'cpu ms/req: server':>19} {'workers':>8}  req/s / bare")
         for clients in (1, 8, 32):
+            main0, work0 = server_cpu(server.proc.pid)
             s = asyncio.run(load(server.url, small_body, clients, args.requests, args.budget))
+            main1, work1 = server_cpu(server.proc.pid)
+            n = max(s["requests"], 1)
             print(f"{s['clients']:>7} {s['requests']:>8} {s['ok']:>5} {s['rps']:>7.1f} "
-                  f"{s['p50_ms']:>7.1f} {s['p99_ms']:>7.1f}  {s['statuses']}  "
-                  f"(req/s / bare {s['rps'] / bare:.2f})")
+                  f"{s['p50_ms']:>7.1f} {s['p99_ms']:>7.1f} {1000 * (main1 - main0) / n:>19.2f} "
+                  f"{1000 * (work1 - work0) / n:>8.2f}  {s['rps'] / bare:.2f}"
+                  + ("" if set(s["statuses"]) == {200} else f"  {s['statuses']}"))
 
         json_ms, r = upload_ms(server.url, args.repeat, url="/v1/flatten", content=big_body,
                                headers={"Content-Type": "application/json"})
