@@ -275,3 +275,17 @@ def test_flatten_file_unknown_form_field_is_rejected(client):
     r = client.post("/v1/flatten/file", files={"file": ("n.off", data)}, data={"nv": "64"})
     assert (r.status_code, r.json()["code"]) == (422, "invalid_request")
     assert "nv" in r.json()["detail"]
+
+
+@pytest.mark.parametrize("file_type", ["stl", "ply"])
+def test_flatten_file_stl_and_ply_uploads_match_core(client, file_type):
+    from flatten_core.io import read_arrays
+
+    vertices, faces = sheet(9)
+    data = trimesh.Trimesh(vertices, faces, process=False).export(file_type=file_type)
+    r = client.post("/v1/flatten/file", files={"file": (f"sheet.{file_type}", data)})
+    assert r.status_code == 200, r.text
+    core = flatten_arrays(*read_arrays(data, file_type))
+    assert len(r.json()["uv"]) == len(vertices)
+    assert r.json()["metrics"]["area_error"] == pytest.approx(core.metrics.area_error,
+                                                              rel=1e-12)
