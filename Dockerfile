@@ -1,6 +1,7 @@
 # flatten-service: the REST API (uvicorn) with its pool of flattening worker processes.
 #   docker build -t flatten-service .
 #   docker run --init -p 8000:8000 flatten-service
+# Extras: fast (CHOLMOD), service (FastAPI, uvicorn), export (DXF/SVG/PNG writers).
 # One uvicorn process is right: it owns the worker pool (FLATTEN_WORKERS, default: the
 # container's cores); uvicorn --workers N would start N pools.
 
@@ -12,7 +13,7 @@ COPY flatten_core ./flatten_core
 COPY service ./service
 RUN python -m venv /opt/venv \
  && /opt/venv/bin/pip install --upgrade pip \
- && /opt/venv/bin/pip install ".[fast,service]"
+ && /opt/venv/bin/pip install ".[fast,service,export]"
 
 FROM python:3.11-slim
 ENV PATH=/opt/venv/bin:$PATH \

@@ -8,17 +8,18 @@ from typing import Annotated
 from fastapi import Depends, Query, Request, Security
 from fastapi.security import APIKeyHeader
 
+from flatten_core.export.formats import FORMATS, MEDIA_TYPES, OutputFormat
+
 from .errors import NotAcceptable, Unauthorized
 from .executor import Executor
 from .metrics import ServiceMetrics
 from .settings import Settings
-from .work import OutputFormat
 
 __all__ = ["SettingsDep", "ExecutorDep", "MetricsDep", "FormatDep", "require_api_key",
            "GLB_MEDIA_TYPE", "JSON_MEDIA_TYPE"]
 
-GLB_MEDIA_TYPE = "model/gltf-binary"
-JSON_MEDIA_TYPE = "application/json"
+GLB_MEDIA_TYPE = MEDIA_TYPES["glb"]
+JSON_MEDIA_TYPE = MEDIA_TYPES["json"]
 
 
 def get_settings(request: Request) -> Settings:
@@ -72,30 +73,39 @@ def _accepted(accept: str) -> dict[str, float]:
 
 
 def negotiate(fmt: OutputFormat | None, accept: str | None) -> OutputFormat:
-    """``?format=`` wins; else the Accept header's preference; JSON by default."""
+    """``?format=`` wins; else the Accept header's preference; JSON by default.
+
+    An exact media type outranks ``type/*``, which outranks ``*/*``; ties go to the
+    earlier format of :data:`~flatten_core.export.formats.FORMATS` (JSON first).
+    """
     if fmt is not None:
         return fmt
     if not accept:
         return "json"
     ranges = _accepted(accept)
 
-    def q(media: str) -> float:
+    def rank(name: str) -> tuple[float, int]:
+        media = MEDIA_TYPES[name]
         major = media.split("/")[0]
-        return max(ranges.get(media, 0.0), ranges.get(f"{major}/*", 0.0) * 0.99,
-                   ranges.get("*/*", 0.0) * 0.98)
+        for specificity, key in ((2, media), (1, f"{major}/*"), (0, "*/*")):
+            if key in ranges:
+                return ranges[key], specificity
+        return 0.0, 0
 
-    q_json, q_glb = q(JSON_MEDIA_TYPE), q(GLB_MEDIA_TYPE)
-    if q_json <= 0 and q_glb <= 0:
+    best = max(FORMATS, key=lambda name: (rank(name), -FORMATS.index(name)))
+    if rank(best)[0] <= 0:
         if "application/problem+json" in ranges:
             return "json"
-        raise NotAcceptable("This route answers application/json or model/gltf-binary; "
-                            f"the Accept header {accept!r} allows neither.")
-    return "glb" if q_glb > q_json else "json"
+        raise NotAcceptable(
+            f"This route answers {', '.join(MEDIA_TYPES[f] for f in FORMATS)}; the Accept "
+            f"header {accept!r} allows none of them.")
+    return best
 
 
 async def get_format(request: Request, format: Annotated[OutputFormat | None, Query(
-        description="Response format; overrides the Accept header (application/json or "
-        "model/gltf-binary).")] = None) -> OutputFormat:
+        description="Response format; overrides the Accept header: json, glb "
+        "(model/gltf-binary), dxf and svg (cut patterns), png (distortion picture).")]
+        = None) -> OutputFormat:
     return negotiate(format, request.headers.get("accept"))
 
 

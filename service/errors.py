@@ -20,6 +20,7 @@ from fastapi.responses import Response
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from flatten_core.errors import ERROR_CLASSES, FlattenError, MeshError
+from flatten_core.export.options import ExportOptions
 from flatten_core.pipeline import FlattenOptions
 
 __all__ = [
@@ -178,7 +179,7 @@ def error_from_parts(code: str, message: str, details: dict[str, Any]) -> Flatte
     return cls(message, **details)
 
 
-_OPTION_FIELDS = frozenset(FlattenOptions.field_names())
+_OPTION_FIELDS = frozenset(FlattenOptions.field_names()) | frozenset(ExportOptions.field_names())
 _ARRAY_FIELDS = frozenset({"vertices", "faces"})
 
 

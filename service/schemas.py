@@ -19,6 +19,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 from pydantic_core import PydanticCustomError
 
+from flatten_core.export.options import MAX_IMAGE_SIDE, MIN_IMAGE_SIDE, ExportOptions
 from flatten_core.metrics import Metrics
 from flatten_core.pipeline import METHODS, FlattenOptions
 
@@ -27,6 +28,8 @@ __all__ = [
     "option_descriptions",
     "method_descriptions",
     "FlattenParams",
+    "ExportParams",
+    "export_descriptions",
     "JsonParams",
     "FlattenRequest",
     "FileParams",
@@ -56,6 +59,13 @@ SURF1_EXAMPLE: dict[str, Any] = {
 OPTION_RANGES: dict[str, dict[str, Any]] = {
     "n_v": {"minimum": 3},
     "radius": {"exclusiveMinimum": 0},
+}
+
+#: The same for :class:`ExportOptions` (its bounds are the core's constants).
+EXPORT_RANGES: dict[str, dict[str, Any]] = {
+    "seam_allowance": {"minimum": 0},
+    "image_width": {"minimum": MIN_IMAGE_SIDE, "maximum": MAX_IMAGE_SIDE},
+    "image_height": {"minimum": MIN_IMAGE_SIDE, "maximum": MAX_IMAGE_SIDE},
 }
 
 
@@ -98,22 +108,39 @@ def method_descriptions() -> dict[str, str]:
     return {m: found.get(m, "") for m in METHODS}
 
 
-def _option_fields() -> dict[str, Any]:
-    hints = typing.get_type_hints(FlattenOptions)
-    docs = option_descriptions()
+def export_descriptions() -> dict[str, str]:
+    """Each export option's description, from the :class:`ExportOptions` docstring."""
+    docs = {name: _plain(text) for name, text in _attribute_docs(ExportOptions).items()}
+    if "image_width" in docs:  # documented together as "image_width, image_height"
+        docs.setdefault("image_height", docs["image_width"])
+    return docs
+
+
+def _dataclass_fields(cls: type, docs: dict[str, str],
+                      ranges: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """pydantic field definitions of a frozen options dataclass: names, types, defaults."""
+    hints = typing.get_type_hints(cls)
     out: dict[str, Any] = {}
-    for f in dataclasses.fields(FlattenOptions):
+    for f in dataclasses.fields(cls):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         out[f.name] = (hints[f.name], Field(default, title=f.name,
                                             description=docs.get(f.name) or None,
-                                            json_schema_extra=OPTION_RANGES.get(f.name)))
+                                            json_schema_extra=ranges.get(f.name)))
     return out
 
 
 #: Every :class:`FlattenOptions` field, same name, type and default.
 FlattenParams = create_model(
-    "FlattenParams", __config__=ConfigDict(extra="forbid"), **_option_fields())
+    "FlattenParams", __config__=ConfigDict(extra="forbid"),
+    **_dataclass_fields(FlattenOptions, option_descriptions(), OPTION_RANGES))
 FlattenParams.__doc__ = "The flattening options (the fields of FlattenOptions)."
+
+#: Every :class:`ExportOptions` field (DXF, SVG and PNG output; JSON and GLB ignore them).
+ExportParams = create_model(
+    "ExportParams", __config__=ConfigDict(extra="forbid"),
+    **_dataclass_fields(ExportOptions, export_descriptions(), EXPORT_RANGES))
+ExportParams.__doc__ = ("The export options (the fields of ExportOptions), for "
+                        "format=dxf, svg or png.")
 
 _IndexBase = Annotated[int, Field(ge=0, le=1,
     description="Index of the first vertex in `faces`: 0 or 1 (the paper's Surf1 is "
@@ -123,7 +150,7 @@ _Tri = Annotated[list[int], Field(min_length=3, max_length=3)]
 _Point2 = Annotated[list[float], Field(min_length=2, max_length=2)]
 
 
-class JsonParams(FlattenParams):
+class JsonParams(ExportParams, FlattenParams):
     """What a JSON request holds besides its arrays (validated on their own)."""
 
     index_base: _IndexBase = 0
@@ -139,7 +166,7 @@ class FlattenRequest(JsonParams):
                               "from `index_base`; a disk (one boundary loop).")
 
 
-class FileParams(FlattenParams):
+class FileParams(ExportParams, FlattenParams):
     """The options of an upload (form fields), plus the upload's own fields."""
 
     model_config = ConfigDict(extra="ignore")
@@ -213,7 +240,9 @@ class MethodsResponse(BaseModel):
     """The methods, and each option as a JSON Schema (type, choices, default, range)."""
 
     methods: list[MethodInfo]
-    parameters: dict[str, dict[str, Any]]
+    parameters: dict[str, dict[str, Any]] = Field(description="The flattening options.")
+    export_parameters: dict[str, dict[str, Any]] = Field(
+        description="The export options (format=dxf, svg or png).")
 
 
 class Health(BaseModel):

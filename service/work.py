@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import orjson
 from pydantic import ValidationError
 
 from flatten_core import errors as core_errors
-from flatten_core.export import flatten_result_glb
+from flatten_core.export import flatten_result_glb, formats
+from flatten_core.export.formats import OutputFormat
+from flatten_core.export.options import ExportOptions
 from flatten_core.io import read_arrays
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
 
@@ -31,9 +33,7 @@ from .errors import (
 from .schemas import JsonParams
 
 __all__ = ["Limits", "OutputFormat", "flatten_json", "flatten_file", "encode_json", "options_of",
-           "warm_up"]
-
-OutputFormat = Literal["json", "glb"]
+           "export_options_of", "warm_up"]
 
 
 @dataclass(frozen=True)
@@ -73,6 +73,12 @@ def options_of(params: Any) -> FlattenOptions:
                              for name in FlattenOptions.field_names()})
 
 
+def export_options_of(params: Any) -> ExportOptions:
+    """The :class:`ExportOptions` of a validated params model (same field names)."""
+    return ExportOptions(**{name: getattr(params, name)
+                            for name in ExportOptions.field_names()})
+
+
 def encode_json(result: FlattenResult, index_base: int, extra_ms: dict[str, float]) -> bytes:
     """The ``FlattenResponse`` document, serialised from the arrays by orjson."""
     uv = np.ascontiguousarray(result.uv, dtype=np.float64)
@@ -92,10 +98,11 @@ def encode_json(result: FlattenResult, index_base: int, extra_ms: dict[str, floa
 
 
 def _encode(result: FlattenResult, fmt: OutputFormat, index_base: int,
-            extra_ms: dict[str, float]) -> bytes:
-    if fmt == "glb":
-        return flatten_result_glb(result)
-    return encode_json(result, index_base, extra_ms)
+            extra_ms: dict[str, float], export: ExportOptions) -> bytes:
+    """JSON by :func:`encode_json`; every other format by the core's format table."""
+    if fmt == "json":
+        return encode_json(result, index_base, extra_ms)
+    return formats.write(result, fmt, export)
 
 
 def _count(value: Any) -> int:
@@ -145,15 +152,15 @@ def flatten_json(body: bytes, fmt: OutputFormat, limits: Limits) -> bytes:
         params = JsonParams.model_validate(doc)
     except ValidationError as exc:
         raise _field_errors(exc) from None
-    options = options_of(params)
+    options, export = options_of(params), export_options_of(params)
     limits.check(_count(vertices), _count(faces))
     parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
     result = flatten_arrays(vertices, faces, params.index_base, options)
-    return _encode(result, fmt, params.index_base, {"parse": parse_ms})
+    return _encode(result, fmt, params.index_base, {"parse": parse_ms}, export)
 
 
-def flatten_file(data: bytes, file_type: str, options: FlattenOptions, index_base: int,
-                 fmt: OutputFormat, limits: Limits) -> bytes:
+def flatten_file(data: bytes, file_type: str, options: FlattenOptions, export: ExportOptions,
+                 index_base: int, fmt: OutputFormat, limits: Limits) -> bytes:
     """``POST /v1/flatten/file``: read the mesh file, flatten, encode.
 
     Raises
@@ -165,4 +172,4 @@ def flatten_file(data: bytes, file_type: str, options: FlattenOptions, index_bas
     limits.check(len(vertices), len(faces))
     parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
     result = flatten_arrays(vertices, faces, 0, options)
-    return _encode(result, fmt, index_base, {"parse": parse_ms})
+    return _encode(result, fmt, index_base, {"parse": parse_ms}, export)

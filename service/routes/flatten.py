@@ -12,10 +12,11 @@ from fastapi import APIRouter, Depends, File, Form, Request, UploadFile
 from fastapi.responses import Response
 
 from flatten_core.errors import FlattenError
-from flatten_core.io import FORMATS, file_type_of
+from flatten_core.export.formats import EXTENSIONS, FORMATS, MEDIA_TYPES
+from flatten_core.io import FORMATS as FILE_FORMATS
+from flatten_core.io import file_type_of
 from service import work
 from service.deps import (
-    GLB_MEDIA_TYPE,
     JSON_MEDIA_TYPE,
     ExecutorDep,
     FormatDep,
@@ -32,10 +33,12 @@ from service.settings import Settings
 router = APIRouter(prefix="/v1", tags=["flatten"], dependencies=[Depends(require_api_key)])
 
 _RESPONSES: dict[int | str, dict[str, Any]] = {
-    200: {"content": {GLB_MEDIA_TYPE: {"schema": {"type": "string", "format": "binary"}}},
-          "description": "The pattern as JSON, or as binary glTF (the surface with the "
-          "UVs as TEXCOORD_0 and area distortion as COLOR_0, and the planar mesh as a "
-          "second node) with `Accept: model/gltf-binary` or `?format=glb`."},
+    200: {"content": {MEDIA_TYPES[f]: {"schema": {"type": "string", "format": "binary"}}
+                      for f in FORMATS if f != "json"},
+          "description": "The pattern as JSON; or, with `?format=` or the Accept header, "
+          "binary glTF (`glb`: the surface with the UVs as TEXCOORD_0 and area distortion "
+          "as COLOR_0, and the planar mesh as a second node), a DXF or SVG cut pattern, or "
+          "a PNG distortion picture (these three take the export options)."},
     **problem_responses(400, 401, 406, 413, 415, 422, 500, 503, 504),
 }
 
@@ -56,10 +59,11 @@ def _limits(settings: Settings) -> work.Limits:
 
 
 def _answer(content: bytes, fmt: work.OutputFormat) -> Response:
-    if fmt == "glb":
-        return Response(content, media_type=GLB_MEDIA_TYPE,
-                        headers={"Content-Disposition": 'attachment; filename="pattern.glb"'})
-    return Response(content, media_type=JSON_MEDIA_TYPE)
+    if fmt == "json":
+        return Response(content, media_type=JSON_MEDIA_TYPE)
+    disposition = f'attachment; filename="pattern{EXTENSIONS[fmt]}"'
+    return Response(content, media_type=MEDIA_TYPES[fmt],
+                    headers={"Content-Disposition": disposition})
 
 
 async def _run(executor: Executor, metrics: ServiceMetrics, settings: Settings, fn: Any,
@@ -103,7 +107,7 @@ async def flatten(request: Request, settings: SettingsDep, executor: ExecutorDep
 async def flatten_file(settings: SettingsDep, executor: ExecutorDep, metrics: MetricsDep,
                        fmt: FormatDep,
                        file: Annotated[UploadFile, File(description="The mesh file: "
-                                                        f"{', '.join(FORMATS)} (.gz ok).")],
+                                                        f"{', '.join(FILE_FORMATS)} (.gz ok).")],
                        params: Annotated[FileParams, Form()]) -> Response:
     """Flatten an uploaded mesh; the options are form fields with the JSON route's names.
 
@@ -111,8 +115,8 @@ async def flatten_file(settings: SettingsDep, executor: ExecutorDep, metrics: Me
     (`unreadable_file`).
     """
     file_type = params.file_type or file_type_of(file.filename or "")
-    options = work.options_of(params)
+    options, export = work.options_of(params), work.export_options_of(params)
     data = await file.read()
     content = await _run(executor, metrics, settings, work.flatten_file, data, file_type,
-                         options, params.index_base, fmt, _limits(settings))
+                         options, export, params.index_base, fmt, _limits(settings))
     return _answer(content, fmt)

@@ -289,3 +289,45 @@ def test_flatten_file_stl_and_ply_uploads_match_core(client, file_type):
     assert len(r.json()["uv"]) == len(vertices)
     assert r.json()["metrics"]["area_error"] == pytest.approx(core.metrics.area_error,
                                                               rel=1e-12)
+
+
+def test_flatten_svg_and_png_formats(client):
+    r = client.post("/v1/flatten?format=svg", json={**SURF1_EXAMPLE, "units": "mm",
+                                                     "seam_allowance": 0.05})
+    assert r.status_code == 200, r.text
+    assert r.headers["content-type"].startswith("image/svg+xml")
+    assert b"<svg" in r.content
+    assert 'filename="pattern.svg"' in r.headers["content-disposition"]
+    r = client.post("/v1/flatten", json={**SURF1_EXAMPLE, "image_width": 400,
+                                         "image_height": 300}, headers={"Accept": "image/png"})
+    assert (r.status_code, r.headers["content-type"]) == (200, "image/png")
+    assert r.content[:8] == b"\x89PNG\r\n\x1a\n"
+    width, height = int.from_bytes(r.content[16:20], "big"), int.from_bytes(r.content[20:24],
+                                                                             "big")
+    assert (width, height) == (400, 300)
+
+
+def test_flatten_file_dxf_has_units_and_outline(client):
+    ezdxf = pytest.importorskip("ezdxf")
+    with open(DATA / "nefertiti.off", "rb") as fh:
+        r = client.post("/v1/flatten/file?format=dxf", files={"file": ("n.off", fh)},
+                        data={"units": "mm"})
+    assert (r.status_code, r.headers["content-type"]) == (200, "image/vnd.dxf"), r.text
+    doc = ezdxf.read(io.StringIO(r.content.decode("utf-8")))
+    assert doc.header["$INSUNITS"] == 4  # millimetres
+    assert len(doc.modelspace()) > 0
+
+
+def test_flatten_export_option_out_of_range_is_invalid_option(client):
+    r = client.post("/v1/flatten?format=png", json={**SURF1_EXAMPLE, "image_width": 10})
+    assert (r.status_code, r.json()["code"]) == (422, "invalid_option")
+    r = client.post("/v1/flatten", json={**SURF1_EXAMPLE, "units": "furlong"})
+    assert (r.status_code, r.json()["code"]) == (422, "invalid_option")
+
+
+def test_flatten_accept_prefers_exact_media_type(client):
+    r = client.post("/v1/flatten", json=SURF1_EXAMPLE,
+                    headers={"Accept": "application/json;q=0.5, model/gltf-binary"})
+    assert r.headers["content-type"] == "model/gltf-binary"
+    r = client.post("/v1/flatten", json=SURF1_EXAMPLE, headers={"Accept": "*/*"})
+    assert r.headers["content-type"] == "application/json"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from flatten_core.export.options import ExportOptions
 from flatten_core.pipeline import METHODS, FlattenOptions
 
 
@@ -19,3 +20,7 @@ def test_methods_lists_core_methods_and_parameters(client):
         assert params[name]["default"] == default
     assert params["method"]["enum"] == list(METHODS)
     assert params["n_v"]["minimum"] == 3
+    export = body["export_parameters"]
+    assert list(export) == list(ExportOptions.field_names())
+    for name, default in dataclasses.asdict(ExportOptions()).items():
+        assert export[name]["default"] == default

@@ -11,11 +11,14 @@ import pytest
 
 from flatten_core import errors, flatten_arrays
 from flatten_core.cli import build_parser
+from flatten_core.export.options import ExportOptions
 from flatten_core.metrics import Metrics
 from flatten_core.pipeline import METHODS, FlattenOptions
 from service.schemas import (
+    EXPORT_RANGES,
     OPTION_RANGES,
     SURF1_EXAMPLE,
+    ExportParams,
     FileParams,
     FlattenParams,
     FlattenRequest,
@@ -36,24 +39,33 @@ def _literal_values(tp) -> set:
 
 def test_params_fields_equal_flatten_options_fields():
     names = list(FlattenOptions.field_names())
+    export = list(ExportOptions.field_names())
+    assert not set(names) & set(export)  # one name, one option
     assert list(FlattenParams.model_fields) == names
-    assert set(JsonParams.model_fields) == set(names) | {"index_base"}
-    assert set(FlattenRequest.model_fields) == set(names) | {"index_base", "vertices", "faces"}
-    assert set(FileParams.model_fields) == set(names) | {"index_base", "file_type"}
+    assert list(ExportParams.model_fields) == export
+    both = set(names) | set(export)
+    assert set(JsonParams.model_fields) == both | {"index_base"}
+    assert set(FlattenRequest.model_fields) == both | {"index_base", "vertices", "faces"}
+    assert set(FileParams.model_fields) == both | {"index_base", "file_type"}
     assert list(MethodUsed.model_fields) == names
 
 
-def test_params_defaults_equal_flatten_options_defaults():
-    defaults = dataclasses.asdict(FlattenOptions())
-    assert FlattenParams().model_dump() == defaults
-    schema = FlattenParams.model_json_schema()["properties"]
+@pytest.mark.parametrize("core, params", [(FlattenOptions, FlattenParams),
+                                          (ExportOptions, ExportParams)])
+def test_params_defaults_equal_core_defaults(core, params):
+    defaults = dataclasses.asdict(core())
+    assert params().model_dump() == defaults
+    schema = params.model_json_schema()["properties"]
     for name, value in defaults.items():
         assert schema[name]["default"] == value, name
+        assert schema[name].get("description"), name
 
 
-def test_params_choices_equal_core_literals():
-    hints = typing.get_type_hints(FlattenOptions)
-    schema = FlattenParams.model_json_schema()["properties"]
+@pytest.mark.parametrize("core, params", [(FlattenOptions, FlattenParams),
+                                          (ExportOptions, ExportParams)])
+def test_params_choices_equal_core_literals(core, params):
+    hints = typing.get_type_hints(core)
+    schema = params.model_json_schema()["properties"]
     for name, tp in hints.items():
         choices = _literal_values(tp)
         if not choices:
@@ -63,7 +75,10 @@ def test_params_choices_equal_core_literals():
             documented |= set(branch.get("enum", [])) | (
                 {branch["const"]} if "const" in branch else set())
         assert documented == choices, name
-    assert set(get_args(hints["method"])) == set(METHODS)
+
+
+def test_params_methods_are_the_core_methods():
+    assert set(get_args(typing.get_type_hints(FlattenOptions)["method"])) == set(METHODS)
 
 
 def test_params_agree_with_cli_options():
@@ -90,6 +105,19 @@ def test_option_ranges_match_core_validation():
     schema = FlattenParams.model_json_schema()["properties"]
     assert schema["n_v"]["minimum"] == 3
     assert schema["radius"]["exclusiveMinimum"] == 0
+
+
+def test_export_ranges_match_core_validation():
+    lo, hi = EXPORT_RANGES["image_width"]["minimum"], EXPORT_RANGES["image_width"]["maximum"]
+    for name in ("image_width", "image_height"):
+        ExportOptions(**{name: lo})
+        ExportOptions(**{name: hi})
+        for bad in (lo - 1, hi + 1):
+            with pytest.raises(errors.InvalidOption):
+                ExportOptions(**{name: bad})
+    ExportOptions(seam_allowance=0.0)
+    with pytest.raises(errors.InvalidOption):
+        ExportOptions(seam_allowance=-1e-9)
 
 
 def test_method_descriptions_cover_every_method():
