@@ -106,7 +106,7 @@ def _until(condition, limit: float = 20.0) -> None:
 
 @pytest.fixture(scope="module")
 def strict() -> Iterator[Server]:
-    server = Server(workers=1, max_jobs=2, compute_timeout_s=1.0, max_body_bytes=32_000_000)
+    server = Server(workers=1, max_jobs=2, compute_timeout_s=2.0, max_body_bytes=32_000_000)
     yield server
     server.stop()
 
@@ -120,8 +120,8 @@ def patient() -> Iterator[Server]:
 
 @pytest.fixture(scope="module")
 def big_body() -> bytes:
-    """About 450k faces (a ~23 MB body): parsing alone is near the strict 1 s limit and
-    flattening takes several times longer; the limit stops it, so it costs about 1 s."""
+    """About 450k faces (a ~23 MB body): parsing alone takes about 1 s and
+    flattening ten more; the strict 2 s limit stops it, so it costs about 2 s."""
     vertices, faces = sheet(475)
     return orjson.dumps({"vertices": vertices, "faces": faces},
                         option=orjson.OPT_SERIALIZE_NUMPY)
@@ -164,7 +164,7 @@ def test_e2e_timeout_is_504_and_next_request_succeeds(strict, big_body):
     assert r.status_code == 504, r.text[:300]
     assert r.headers["content-type"] == "application/problem+json"
     assert r.json()["code"] == "compute_timeout"
-    assert "1 s limit" in r.json()["detail"]
+    assert "2 s limit" in r.json()["detail"]
     after = strict.workers()
     assert len(after) == 1 and after != before  # the overrunning worker was replaced
     assert strict.client.post("/v1/flatten", json=SURF1_EXAMPLE).status_code == 200
