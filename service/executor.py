@@ -181,7 +181,8 @@ class LocalProcessExecutor(Executor):
         self._ctx = mp.get_context(start_method)
         if start_method == "forkserver":
             self._ctx.set_forkserver_preload(list(preload))
-        self._idle: asyncio.Queue[_Worker] | None = None
+        self._idle: asyncio.Queue[_Worker | None] | None = None
+        self._tasks: set[asyncio.Task] = set()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._threads: ThreadPoolExecutor | None = None
         self._all: set[_Worker] = set()
@@ -252,8 +253,22 @@ class LocalProcessExecutor(Executor):
 
     def _give_back(self, worker: _Worker | None) -> None:
         self._running -= 1
-        if worker is not None and self._idle is not None and not self._closed:
+        if self._idle is None or self._closed:
+            return
+        if worker is not None:
             self._idle.put_nowait(worker)
+        else:  # lost, and not replaced: recover now, not at the next admission
+            task = asyncio.ensure_future(self._recover())
+            self._tasks.add(task)
+            task.add_done_callback(self._tasks.discard)
+
+    async def _recover(self) -> None:
+        """Top the pool up; if no worker at all can start, fail the waiting jobs now."""
+        assert self._idle is not None
+        await self._top_up()
+        if not self._all:
+            for _ in range(self._queued):
+                self._idle.put_nowait(None)  # each waiter raises NoWorkers
 
     def _call(self, worker: _Worker, fn: Callable[..., Any], args: tuple,
               timeout: float) -> tuple[str, Any]:
@@ -293,16 +308,19 @@ class LocalProcessExecutor(Executor):
             raise Overloaded(
                 f"All {self.max_jobs} job slots are taken (running and queued); "
                 "retry shortly.", max_jobs=self.max_jobs)
+        no_workers = NoWorkers("No worker process could be started (the error is logged); "
+                               "retry later.")
         if len(self._all) < self.workers:
             await self._top_up()
             if not self._all:
-                raise NoWorkers("No worker process could be started (the error is logged); "
-                                "retry later.")
+                raise no_workers
         self._queued += 1
         try:
             worker = await self._idle.get()
         finally:
             self._queued -= 1
+        if worker is None:
+            raise no_workers
         self._running += 1
         future = self._loop.run_in_executor(self._threads, self._call, worker, fn, args,
                                             timeout)

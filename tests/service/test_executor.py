@@ -156,3 +156,30 @@ def test_executor_without_startable_workers_fails_fast_then_recovers(monkeypatch
         assert pool.stats().alive == 1
 
     _run(body)
+
+
+def _sleep_then_exit(seconds: float) -> None:
+    time.sleep(seconds)
+    os._exit(1)
+
+
+def test_executor_waiting_job_fails_fast_when_last_worker_is_lost(monkeypatch):
+    import service.executor as executor_module
+
+    class Broken:
+        def __init__(self, *args, **kwargs):
+            raise OSError("no process for you")
+
+    async def body(pool):
+        await pool.run(os.getpid, timeout=10)
+        monkeypatch.setattr(executor_module, "_Worker", Broken)
+        dying = asyncio.ensure_future(pool.run(_sleep_then_exit, 0.3, timeout=10))
+        await _until(lambda: pool.stats().running == 1)
+        waiting = asyncio.ensure_future(pool.run(os.getpid, timeout=10))
+        await _until(lambda: pool.stats().queued == 1)
+        with pytest.raises(WorkerCrashed):
+            await dying
+        with pytest.raises(NoWorkers):  # woken, not left waiting for a worker that never comes
+            await asyncio.wait_for(waiting, 10)
+
+    _run(body)
