@@ -81,6 +81,8 @@ class Executor(abc.ABC):
         ------
         Overloaded
             Running + queued jobs are at the bound (raised before any waiting).
+        NoWorkers
+            No worker is alive and none can be started.
         ComputeTimeout
             The call did not finish in time; it was stopped.
         WorkerCrashed
