@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import io
 import json
 import os
@@ -235,6 +236,10 @@ def main() -> int:
           f"| json.loads+pydantic (FastAPI's body path) {fastapi_parse:.0f}")
     print(f"100k-face JSON, serialise the response (ms): orjson from numpy {fast_dump:.0f} "
           f"| json.dumps(to_dict()) {std_dump:.0f}")
+    # The parsed documents hold ~10^6 Python objects: drop them, or every later allocation-
+    # heavy step here (the OBJ reader) pays for the garbage collector walking them.
+    del d, m, result
+    gc.collect()
 
     small_core = core_ms(small_v, small_f, 50)
     big_core = core_ms(big_v, big_f, args.repeat)
