@@ -250,12 +250,13 @@ def main() -> int:
     big_core_obj = 1000 * (time.perf_counter() - t) / args.repeat
 
     workers = len(os.sched_getaffinity(0))
-    bare = bare_pool_rps(workers, 300)
+    bare_before = bare_pool_rps(workers, 300)
     server = Server(max_jobs=256, workers=workers)
     try:
         print(f"\n1k-face mesh, POST /v1/flatten with {workers} workers. Peers: core alone "
               f"{small_core:.1f} ms/mesh ({1000 / small_core:.0f}/s on one core); "
-              f"{workers} bare processes (no HTTP) {bare:.0f} meshes/s")
+              f"{workers} bare processes (no HTTP) {bare_before:.0f} meshes/s")
+        bare = bare_before
         print(f"{'clients':>7} {'requests':>8} {'ok':>5} {'req/s':>7} {'p50 ms':>7} "
               f"{'p99 ms':>7} {'cpu ms/req: server':>19} {'workers':>8}  req/s / bare")
         for clients in (1, 8, 32):
@@ -268,6 +269,9 @@ def main() -> int:
                   f"{1000 * (work1 - work0) / n:>8.2f}  {s['rps'] / bare:.2f}"
                   + ("" if set(s["statuses"]) == {200} else f"  {s['statuses']}"))
 
+        bare_after = bare_pool_rps(workers, 300)
+        print(f"  (bare processes again after the runs: {bare_after:.0f} meshes/s; the "
+              "machine's other load moves both)")
         json_ms, r = upload_ms(server.url, args.repeat, url="/v1/flatten", content=big_body,
                                headers={"Content-Type": "application/json"})
         inner = r.json()["timings_ms"]
