@@ -279,8 +279,9 @@ def main() -> int:
                               files={"file": ("sheet.obj", big_obj)})
         print(f"\n100k-face upload, end to end (median of {args.repeat}):")
         print(f"  JSON body : {json_ms:7.0f} ms vs core {big_core:7.0f} ms -> ratio "
-              f"{json_ms / big_core:.2f} (worker parse {inner['parse']:.0f} ms, core total "
-              f"in worker {inner['total']:.0f} ms)")
+              f"{json_ms / big_core:.2f}: worker parse {inner['parse']:.0f} ms + core in the "
+              f"worker {inner['total']:.0f} ms + the rest (HTTP both ways, IPC, encoding) "
+              f"{json_ms - inner['parse'] - inner['total']:.0f} ms (last request)")
         print(f"  OBJ upload: {obj_ms:7.0f} ms vs core read+flatten {big_core_obj:7.0f} ms "
               f"-> ratio {obj_ms / big_core_obj:.2f}")
     finally:
