@@ -180,7 +180,8 @@ async def load(url: str, body: bytes, clients: int, max_requests: int,
             "p99_ms": 1000 * pct(latencies, 99), "statuses": statuses}
 
 
-def upload_ms(base_url: str, repeat: int, **kw) -> tuple[float, httpx.Response]:
+def upload_ms(base_url: str, repeat: int, **kw) -> tuple[float, float, httpx.Response]:
+    """Median and last end-to-end time of ``repeat`` POSTs, ms, and the last response."""
     times, r = [], None
     with httpx.Client(base_url=base_url, timeout=300) as client:
         for _ in range(repeat):
@@ -189,7 +190,7 @@ def upload_ms(base_url: str, repeat: int, **kw) -> tuple[float, httpx.Response]:
             r.read()
             times.append(1000 * (time.perf_counter() - t))
             assert r.status_code == 200, r.text[:300]
-    return statistics.median(times), r
+    return statistics.median(times), times[-1], r
 
 
 def main() -> int:
@@ -272,16 +273,18 @@ def main() -> int:
         bare_after = bare_pool_rps(workers, 300)
         print(f"  (bare processes again after the runs: {bare_after:.0f} meshes/s; the "
               "machine's other load moves both)")
-        json_ms, r = upload_ms(server.url, args.repeat, url="/v1/flatten", content=big_body,
-                               headers={"Content-Type": "application/json"})
+        json_ms, last_ms, r = upload_ms(server.url, args.repeat, url="/v1/flatten",
+                                        content=big_body,
+                                        headers={"Content-Type": "application/json"})
         inner = r.json()["timings_ms"]
-        obj_ms, _ = upload_ms(server.url, args.repeat, url="/v1/flatten/file",
+        obj_ms, _, _ = upload_ms(server.url, args.repeat, url="/v1/flatten/file",
                               files={"file": ("sheet.obj", big_obj)})
         print(f"\n100k-face upload, end to end (median of {args.repeat}):")
         print(f"  JSON body : {json_ms:7.0f} ms vs core {big_core:7.0f} ms -> ratio "
               f"{json_ms / big_core:.2f}: worker parse {inner['parse']:.0f} ms + core in the "
               f"worker {inner['total']:.0f} ms + the rest (HTTP both ways, IPC, encoding) "
-              f"{json_ms - inner['parse'] - inner['total']:.0f} ms (last request)")
+              f"{last_ms - inner['parse'] - inner['total']:.0f} ms (of the last, "
+              f"{last_ms:.0f} ms)")
         print(f"  OBJ upload: {obj_ms:7.0f} ms vs core read+flatten {big_core_obj:7.0f} ms "
               f"-> ratio {obj_ms / big_core_obj:.2f}")
     finally:
