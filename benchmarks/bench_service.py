@@ -243,12 +243,6 @@ def main() -> int:
     gc.collect()
 
     small_core = core_ms(small_v, small_f, 50)
-    big_core = core_ms(big_v, big_f, args.repeat)
-    t = time.perf_counter()
-    for _ in range(args.repeat):
-        rv, rf = read_arrays(big_obj, "obj")
-        flatten_arrays(rv, rf)
-    big_core_obj = 1000 * (time.perf_counter() - t) / args.repeat
 
     workers = len(os.sched_getaffinity(0))
     bare_before = bare_pool_rps(workers, 300)
@@ -273,20 +267,32 @@ def main() -> int:
         bare_after = bare_pool_rps(workers, 300)
         print(f"  (bare processes again after the runs: {bare_after:.0f} meshes/s; the "
               "machine's other load moves both)")
-        json_ms, last_ms, r = upload_ms(server.url, args.repeat, url="/v1/flatten",
-                                        content=big_body,
-                                        headers={"Content-Type": "application/json"})
-        inner = r.json()["timings_ms"]
-        obj_ms, _, _ = upload_ms(server.url, args.repeat, url="/v1/flatten/file",
-                              files={"file": ("sheet.obj", big_obj)})
-        print(f"\n100k-face upload, end to end (median of {args.repeat}):")
-        print(f"  JSON body : {json_ms:7.0f} ms vs core {big_core:7.0f} ms -> ratio "
-              f"{json_ms / big_core:.2f}: worker parse {inner['parse']:.0f} ms + core in the "
-              f"worker {inner['total']:.0f} ms + the rest (HTTP both ways, IPC, encoding) "
-              f"{last_ms - inner['parse'] - inner['total']:.0f} ms (of the last, "
-              f"{last_ms:.0f} ms)")
-        print(f"  OBJ upload: {obj_ms:7.0f} ms vs core read+flatten {big_core_obj:7.0f} ms "
-              f"-> ratio {obj_ms / big_core_obj:.2f}")
+        # Interleaved (core, upload, core, upload, ...) so that both sides of each ratio
+        # see the same load from whatever else runs on the machine.
+        rows: dict[str, list[float]] = {k: [] for k in
+                                        ("core", "json", "core_obj", "obj", "worker", "rest")}
+        for _ in range(args.repeat):
+            rows["core"].append(core_ms(big_v, big_f, 1))
+            json_ms, _, r = upload_ms(server.url, 1, url="/v1/flatten", content=big_body,
+                                      headers={"Content-Type": "application/json"})
+            inner = r.json()["timings_ms"]
+            rows["json"].append(json_ms)
+            rows["worker"].append(inner["parse"] + inner["total"])
+            rows["rest"].append(json_ms - inner["parse"] - inner["total"])
+            t = time.perf_counter()
+            flatten_arrays(*read_arrays(big_obj, "obj"))
+            rows["core_obj"].append(1000 * (time.perf_counter() - t))
+            obj_ms, _, _ = upload_ms(server.url, 1, url="/v1/flatten/file",
+                                     files={"file": ("sheet.obj", big_obj)})
+            rows["obj"].append(obj_ms)
+        med = {k: statistics.median(v) for k, v in rows.items()}
+        print(f"\n100k-face upload, end to end (medians of {args.repeat}, interleaved):")
+        print(f"  JSON body : {med['json']:7.0f} ms vs core {med['core']:7.0f} ms -> ratio "
+              f"{med['json'] / med['core']:.2f}; in the worker: parse + core "
+              f"{med['worker']:.0f} ms, so HTTP both ways + IPC + encoding "
+              f"{med['rest']:.0f} ms")
+        print(f"  OBJ upload: {med['obj']:7.0f} ms vs core read+flatten {med['core_obj']:7.0f} "
+              f"ms -> ratio {med['obj'] / med['core_obj']:.2f}")
     finally:
         server.stop()
     return 0
