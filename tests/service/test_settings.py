@@ -1,0 +1,45 @@
+"""Settings come from FLATTEN_* variables when the app is built, never at import."""
+
+from __future__ import annotations
+
+import pytest
+
+from service.settings import Settings, available_cores
+
+
+def test_settings_read_prefixed_environment(monkeypatch):
+    monkeypatch.setenv("FLATTEN_API_KEYS", "alpha, beta,,")
+    monkeypatch.setenv("FLATTEN_CORS_ORIGINS", "https://a.example")
+    monkeypatch.setenv("FLATTEN_WORKERS", "3")
+    monkeypatch.setenv("FLATTEN_COMPUTE_TIMEOUT_S", "2.5")
+    monkeypatch.setenv("WORKERS", "99")  # unprefixed: not ours
+    s = Settings(_env_file=None)
+    assert s.api_keys == ["alpha", "beta"]
+    assert s.cors_origins == ["https://a.example"]
+    assert (s.resolved_workers, s.resolved_max_jobs) == (3, 48)
+    assert s.compute_timeout_s == 2.5
+
+
+def test_settings_defaults_follow_the_machine(monkeypatch):
+    for name in ("FLATTEN_WORKERS", "FLATTEN_MAX_JOBS", "FLATTEN_API_KEYS"):
+        monkeypatch.delenv(name, raising=False)
+    s = Settings(_env_file=None)
+    assert s.resolved_workers == available_cores() >= 1
+    assert s.resolved_max_jobs == 16 * available_cores()
+    assert s.api_keys == []
+
+
+def test_settings_reject_nonsense(monkeypatch):
+    monkeypatch.setenv("FLATTEN_WORKERS", "0")
+    with pytest.raises(ValueError):
+        Settings(_env_file=None)
+
+
+def test_no_settings_instance_at_import():
+    import service.deps
+    import service.executor
+    import service.routes.flatten
+
+    for module in (service.settings, service.app, service.deps, service.executor,
+                   service.routes.flatten):
+        assert not any(isinstance(v, Settings) for v in vars(module).values()), module
