@@ -13,6 +13,7 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.openapi.utils import get_openapi
+from fastapi_offline import FastAPIOffline
 
 from flatten_core import __version__
 
@@ -77,7 +78,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             await executor.close()
 
-    app = FastAPI(
+    # FastAPIOffline: Swagger UI and ReDoc served from the package, not a CDN, so /docs
+    # works on a plant network without internet.
+    app = FastAPIOffline(
         title="flatten-service", version=__version__, description=DESCRIPTION,
         lifespan=lifespan,
         openapi_tags=[{"name": "flatten", "description": "Meshes in, patterns out."},
