@@ -29,6 +29,19 @@ serve: $(STAMP)
 openapi: $(STAMP)
 	$(PY) -m service.openapi
 
+# Benchmarks: never part of `make test`. The bench extra goes into the same .venv; CHOLMOD
+# through scikit-sparse 0.4.16 is measured too when it builds (it needs the system
+# SuiteSparse: apt-get install libsuitesparse-dev, and libopenblas0-pthread to be fast).
+BENCH_STAMP := $(VENV)/.bench-stamp
+$(BENCH_STAMP): pyproject.toml $(STAMP)
+	$(PY) -m pip install --quiet -e '.[bench]'
+	$(PY) -m pip install --quiet 'scikit-sparse==0.4.16' \
+	  || echo "scikit-sparse did not build (needs libsuitesparse-dev); its rows are skipped"
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
+	$(PY) benchmarks/bench_speed.py
+
 lint: $(STAMP)
 	$(PY) -m ruff check flatten_core service tests benchmarks
 

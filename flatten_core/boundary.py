@@ -19,6 +19,7 @@ __all__ = [
     "virtual_radius",
     "auto_n_v",
     "virtual_boundary",
+    "augmented_edges",
 ]
 
 #: Angle of the first virtual node, degrees. The paper's worked example (Eq. 15) starts at
@@ -242,3 +243,25 @@ def virtual_boundary(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray, 
         radius=radius,
         frame=frame,
     )
+
+
+def augmented_edges(augmented: AugmentedMesh, edges: np.ndarray) -> np.ndarray:
+    """Unique edges of the augmented mesh from the patch's own, without a global sort.
+
+    Parameters
+    ----------
+    augmented : AugmentedMesh
+    edges : (k, 2) int
+        Unique edges of the original faces (``Mesh.edges``).
+
+    Returns
+    -------
+    (k + b + 2 n_v, 2) int64
+        ``edges``, then the strip's new edges (those touching a virtual node; its rim
+        edges are the patch's boundary edges, already in ``edges``), each row ascending.
+    """
+    n = augmented.n_original
+    strip = augmented.faces[augmented.faces.max(axis=1) >= n]
+    sides = np.stack([strip, np.roll(strip, -1, axis=1)], axis=2).reshape(-1, 2)
+    sides = np.sort(sides[(sides >= n).any(axis=1)], axis=1)
+    return np.concatenate([np.asarray(edges, dtype=np.int64), np.unique(sides, axis=0)])

@@ -12,6 +12,7 @@ from __future__ import annotations
 import gzip
 import io as _io
 import os
+import re
 from collections.abc import Callable
 from typing import IO
 
@@ -38,11 +39,48 @@ def _fan(polygons: list[list[int]]) -> np.ndarray:
     return np.array(tris, dtype=np.int64).reshape(-1, 3)
 
 
+_SLASH_TAIL = re.compile(r"/\S*")
+
+
+def _uniform_rows(lines: list[str], skip: int, dtype) -> np.ndarray | None:
+    """Parse lines of equally many numbers (after ``skip`` characters) in one numpy call.
+
+    Returns None when the lines do not all have the same number of fields, so the caller
+    can fall back to its line-by-line reading.
+    """
+    if not lines:
+        return None
+    width = len(lines[0].split()) - (1 if skip else 0)
+    tokens = " ".join(ln[skip:] for ln in lines).split()
+    if width <= 0 or len(tokens) != width * len(lines):
+        return None
+    return np.array(tokens, dtype=dtype).reshape(len(lines), width)
+
+
 def _read_obj(data: bytes) -> Arrays:
-    """``v`` and ``f`` lines; a corner ``i/t/n`` keeps ``i`` (1-based, negatives relative)."""
+    """``v`` and ``f`` lines; a corner ``i/t/n`` keeps ``i`` (1-based, negatives relative).
+
+    The common file (every face a triangle, positive indices, every ``v`` line of one
+    width) is parsed in a few numpy calls; anything else line by line.
+    """
+    lines = _text(data).splitlines()
+    v_lines = [ln for ln in lines if ln.startswith("v ")]
+    f_lines = [ln for ln in lines if ln.startswith("f ")]
+    verts = _uniform_rows(v_lines, 2, np.float64)
+    if verts is not None and verts.shape[1] >= 3 and f_lines:
+        corners = _SLASH_TAIL.sub("", " ".join(ln[2:] for ln in f_lines)).split()
+        # Equal totals could still hide a quad beside a 2-gon: check each line's width.
+        if len(corners) == 3 * len(f_lines) and all(len(ln.split()) == 4 for ln in f_lines):
+            faces = np.array(corners, dtype=np.int64).reshape(-1, 3)
+            if faces.min() > 0:
+                return np.ascontiguousarray(verts[:, :3]), faces - 1
+    return _read_obj_lines(lines)
+
+
+def _read_obj_lines(lines: list[str]) -> Arrays:
     verts: list[list[float]] = []
     polys: list[list[int]] = []
-    for line in _text(data).splitlines():
+    for line in lines:
         if line.startswith("v "):
             verts.append([float(x) for x in line.split()[1:4]])
         elif line.startswith("f "):
@@ -68,15 +106,23 @@ def _read_off(data: bytes) -> Arrays:
     else:
         counts, rest = lines[1].split(), lines[2:]
     n_v, n_f = int(counts[0]), int(counts[1])
-    vert = np.array([ln.split()[:3] for ln in rest[:n_v]], dtype=np.float64).reshape(-1, 3)
-    rows = [ln.split() for ln in rest[n_v:n_v + n_f]]
-    if rows and all(r[0] == "3" for r in rows):
-        faces = np.array([r[1:4] for r in rows], dtype=np.int64).reshape(-1, 3)
-    else:
-        faces = _fan([[int(x) for x in r[1:1 + int(r[0])]] for r in rows])
-    if len(vert) != n_v or len(rows) != n_f:
+    if len(rest) < n_v + n_f:
         raise errors.UnreadableFile(
             f"The OFF file declares {n_v} vertices and {n_f} faces but holds fewer.")
+    vert = _uniform_rows(rest[:n_v], 0, np.float64)
+    if vert is None or vert.shape[1] < 3:
+        vert = np.array([ln.split()[:3] for ln in rest[:n_v]],
+                        dtype=np.float64).reshape(-1, 3)
+    vert = np.ascontiguousarray(vert[:, :3])
+    rows = _uniform_rows(rest[n_v:n_v + n_f], 0, np.int64) if n_f else None
+    if rows is not None and rows.shape[1] == 4 and np.all(rows[:, 0] == 3):
+        faces = np.ascontiguousarray(rows[:, 1:4])
+    else:
+        split = [ln.split() for ln in rest[n_v:n_v + n_f]]
+        if split and all(r[0] == "3" for r in split):
+            faces = np.array([r[1:4] for r in split], dtype=np.int64).reshape(-1, 3)
+        else:
+            faces = _fan([[int(x) for x in r[1:1 + int(r[0])]] for r in split])
     return vert, faces
 
 

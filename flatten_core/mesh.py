@@ -38,10 +38,11 @@ def triangle_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
         Area of each face, in the squared unit of ``points``.
     """
     p = np.asarray(points, dtype=np.float64)
-    a, b, c = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
+    f0, f1, f2 = np.ascontiguousarray(np.asarray(faces).T)
     if p.shape[1] == 2:
+        a, b, c = p[f0], p[f1], p[f2]
         return 0.5 * np.abs(_cross2(b - a, c - a))
-    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    return 0.5 * _double_areas(np.ascontiguousarray(p.T), f0, f1, f2)
 
 
 def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -104,21 +105,52 @@ def _coerce(vertices, faces, index_base) -> tuple[np.ndarray, np.ndarray]:
 
 def _degenerate(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """(m,) bool: a repeated index, or ``2 area / longest_edge^2 < TOL.degenerate_sine``."""
-    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    longest = np.max(np.stack([np.sum((b - a) ** 2, 1), np.sum((c - b) ** 2, 1),
-                               np.sum((a - c) ** 2, 1)]), axis=0)
-    double_area = np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sine = np.where(longest > 0, double_area / longest, 0.0)
-    return repeated | (sine < TOL.degenerate_sine)
+    return _degenerate_and_areas(v, f)[0]
+
+
+def _edge_sq(cols: np.ndarray, fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
+    """Squared lengths ``|p[fb] - p[fa]|^2`` from coordinate rows ``cols : (d, n)``.
+
+    One coordinate at a time on contiguous 1D arrays: about twice as fast as gathering
+    (k, 3) rows, and with a third of the temporaries.
+    """
+    out = np.zeros(len(fa))
+    for c in cols:
+        d = c[fb] - c[fa]
+        out += d * d
+    return out
+
+
+def _double_areas(cols: np.ndarray, f0: np.ndarray, f1: np.ndarray,
+                  f2: np.ndarray) -> np.ndarray:
+    """(m,) twice the triangle areas, from coordinate rows ``cols : (3, n)``."""
+    u = [c[f1] - c[f0] for c in cols]
+    w = [c[f2] - c[f0] for c in cols]
+    cx = u[1] * w[2] - u[2] * w[1]
+    cy = u[2] * w[0] - u[0] * w[2]
+    cz = u[0] * w[1] - u[1] * w[0]
+    return np.sqrt(cx * cx + cy * cy + cz * cz)
+
+
+def _degenerate_and_areas(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_degenerate` and the (m,) triangle areas it computes on the way."""
+    f0, f1, f2 = np.ascontiguousarray(f.T)
+    cols = np.ascontiguousarray(v.T)
+    repeated = (f0 == f1) | (f1 == f2) | (f0 == f2)
+    longest = np.maximum(np.maximum(_edge_sq(cols, f0, f1), _edge_sq(cols, f1, f2)),
+                         _edge_sq(cols, f2, f0))
+    double_area = _double_areas(cols, f0, f1, f2)
+    # sine < tol  <=>  double_area < tol * longest (longest == 0 counts as degenerate).
+    degenerate = repeated | ~(double_area >= TOL.degenerate_sine * longest) | (longest <= 0)
+    return degenerate, 0.5 * double_area
 
 
 def _short_edges(v: np.ndarray, edges: np.ndarray) -> np.ndarray:
     """(k,) bool: edges shorter than ``TOL.duplicate_distance`` x bounding-box diagonal."""
     diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
-    length = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
-    distinct = edges[:, 0] != edges[:, 1]  # a repeated index is a degenerate face instead
+    i, j = np.ascontiguousarray(edges.T)
+    length = np.sqrt(_edge_sq(np.ascontiguousarray(v.T), i, j))
+    distinct = i != j  # a repeated index is a degenerate face instead
     return distinct & (length <= TOL.duplicate_distance * max(diag, np.finfo(float).tiny))
 
 
@@ -136,7 +168,12 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
     vertices : (n, 3) float64
     faces : (m, 3) int64, 0-based, in range
     """
-    v, f = vertices, faces
+    _validate(vertices, faces)
+
+
+def _validate(v: np.ndarray,
+              f: np.ndarray) -> tuple[topology.EdgeTable, np.ndarray, np.ndarray]:
+    """:func:`validate`, returning what it built: edge table, boundary loop, face areas."""
     n = len(v)
     table = topology.edge_table(f)
     short = _short_edges(v, table.edges)
@@ -146,7 +183,7 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
             f"{len(pairs)} edges join vertices at the same position (first pair "
             f"{_first(pairs[0])}); a zero-length edge has no inverse-distance weight. "
             "Merge them or pass repair=true.", count=len(pairs), pairs=pairs[:_SHOW].tolist())
-    deg = _degenerate(v, f)
+    deg, areas = _degenerate_and_areas(v, f)
     if deg.any():
         idx = np.flatnonzero(deg)
         raise errors.DegenerateFaces(
@@ -166,18 +203,27 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
             f"{len(bad)} edges are shared by more than two faces (first {_first(bad[0])}); "
             "a flat pattern needs a surface, not a junction of sheets.",
             count=len(bad), edges=bad[:_SHOW].tolist())
-    fans = topology.vertex_fan_counts(f, n, table)
-    if (fans > 1).any():
-        idx = np.flatnonzero(fans > 1)
-        raise errors.NonManifoldVertices(
-            f"{len(idx)} vertices join separate fans of faces (a bow tie; rows {_first(idx)}); "
-            "split those vertices.", count=len(idx), vertices=_first(idx))
+    # The fan count (a graph labelling of all 3 m corners) is the dearest check, and it
+    # is implied by the others: splitting a non-manifold vertex into its k fans gives a
+    # connected, edge-manifold, orientable surface with a boundary and chi + k - 1, yet
+    # such a surface has chi <= 1. So when one component, one loop, orientable and
+    # chi == 1 all hold, no vertex is a bow tie; otherwise it runs first, to keep the
+    # order of the errors.
     n_comp, _ = topology.face_components(f, table)
+    loops = topology.boundary_loops(f, table)
+    orientable, _, inconsistent = topology.orientation_classes(f, table)
+    chi = topology.euler_characteristic(f, table)
+    if not (n_comp == 1 and len(loops) == 1 and orientable and chi == 1):
+        fans = topology.vertex_fan_counts(f, n, table)
+        if (fans > 1).any():
+            idx = np.flatnonzero(fans > 1)
+            raise errors.NonManifoldVertices(
+                f"{len(idx)} vertices join separate fans of faces (a bow tie; rows {_first(idx)}); "
+                "split those vertices.", count=len(idx), vertices=_first(idx))
     if n_comp > 1:
         raise errors.SeveralComponents(
             f"The mesh has {n_comp} separate pieces; flatten one patch at a time "
             "(an unwelded triangle soup also looks like this).", count=int(n_comp))
-    loops = topology.boundary_loops(f, table)
     if not loops:
         raise errors.MeshClosed(
             "The mesh is closed (no boundary); cut it open along a seam into a disk first.")
@@ -187,12 +233,10 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
             f"holes, lengths {[len(x) for x in loops[:_SHOW]]}); fill the holes or cut them "
             "to the outline so that one loop remains.",
             count=len(loops), loop_sizes=[len(x) for x in loops])
-    orientable, _, inconsistent = topology.orientation_classes(f, table)
     if not orientable:
         raise errors.MeshNonOrientable(
             "The surface is non-orientable (like a Moebius strip) and has no flat pattern "
             "without a cut.", inconsistent_edges=inconsistent)
-    chi = topology.euler_characteristic(f, table)
     if chi != 1:
         genus = (1 - chi) // 2
         raise errors.MeshNotDisk(
@@ -203,6 +247,7 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
         raise errors.InconsistentOrientation(
             f"{inconsistent} interior edges are traversed the same way by both their faces; "
             "reorient the faces consistently or pass repair=true.", count=inconsistent)
+    return table, loops[0], areas
 
 
 def repair_arrays(vertices: np.ndarray,
@@ -306,10 +351,19 @@ class Mesh:
         changes: list[str] = []
         if repair:
             v, f, changes = repair_arrays(v, f)
-        validate(v, f)
+        table, loop, areas = _validate(v, f)
         v.setflags(write=False)
         f.setflags(write=False)
-        return cls(v, f, tuple(changes))
+        mesh = cls(v, f, tuple(changes))
+        # What validation built is the mesh's own derived data: keep the small parts
+        # (cached_property reads the instance dict first, so these pre-fill its caches).
+        # The full edge table (about 260 MB at a million vertices) is let go: the map needs
+        # only the edges, and ``edge_table`` rebuilds it on demand.
+        mesh.__dict__["edges"] = table.edges
+        mesh.__dict__["boundary_loop"] = loop
+        areas.setflags(write=False)
+        mesh.__dict__["face_areas"] = areas
+        return mesh
 
     @property
     def n_vertices(self) -> int:
@@ -325,7 +379,7 @@ class Mesh:
 
     @cached_property
     def edges(self) -> np.ndarray:
-        """(k, 2) int64 unique undirected edges."""
+        """(k, 2) int64 unique undirected edges, sorted (as in ``edge_table.edges``)."""
         return self.edge_table.edges
 
     @cached_property

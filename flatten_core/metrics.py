@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .mesh import triangle_areas
+from .mesh import _double_areas, _edge_sq, triangle_areas
 from .topology import edge_table
 
 __all__ = [
@@ -57,9 +57,10 @@ def shape_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> floa
 
 
 def _edge_lengths(vertices, uv, edges) -> tuple[np.ndarray, np.ndarray]:
-    l3 = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
-    l2 = np.linalg.norm(uv[edges[:, 0]] - uv[edges[:, 1]], axis=1)
-    return l3, l2
+    i, j = np.ascontiguousarray(edges.T)
+    d3 = np.take(vertices, i, axis=0) - np.take(vertices, j, axis=0)
+    d2 = np.take(uv, i, axis=0) - np.take(uv, j, axis=0)
+    return np.sqrt(np.einsum("ij,ij->i", d3, d3)), np.sqrt(np.einsum("ij,ij->i", d2, d2))
 
 
 def shape_error_unique_edges(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
@@ -139,21 +140,56 @@ class Metrics:
 
 
 def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
-            edges: np.ndarray | None = None) -> Metrics:
-    """All metrics of a planar map ``uv : (n, 2)`` of the mesh ``(vertices, faces)``."""
+            edges: np.ndarray | None = None,
+            face_areas: np.ndarray | None = None) -> Metrics:
+    """All metrics of a planar map ``uv : (n, 2)`` of the mesh ``(vertices, faces)``.
+
+    One pass over the faces' edges, coordinate by coordinate on contiguous arrays, reads
+    off every figure (E_S, both E_C, flips, area ratios, strain).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+    uv : (n, 2) float
+    edges : (k, 2) int, optional
+        Unique edges (``Mesh.edges``); computed when absent.
+    face_areas : (m,) float, optional
+        3D triangle areas (``Mesh.face_areas``); computed when absent.
+    """
     vertices = np.asarray(vertices, dtype=np.float64)
     uv = np.asarray(uv, dtype=np.float64)
+    faces = np.asarray(faces)
     edges = edge_table(faces).edges if edges is None else edges
-    a3 = triangle_areas(vertices, faces)
-    a2 = triangle_areas(uv, faces)
+    f0, f1, f2 = np.ascontiguousarray(faces.T)
+    cols3 = np.ascontiguousarray(vertices.T)
+    cols2 = np.ascontiguousarray(uv.T)
+    if face_areas is None:
+        a3 = 0.5 * _double_areas(cols3, f0, f1, f2)
+    else:
+        a3 = np.asarray(face_areas, dtype=np.float64)
+    ux, uy = cols2[0][f1] - cols2[0][f0], cols2[1][f1] - cols2[1][f0]
+    wx, wy = cols2[0][f2] - cols2[0][f0], cols2[1][f2] - cols2[1][f0]
+    signed = 0.5 * (ux * wy - uy * wx)
+    del ux, uy, wx, wy
+    a2 = np.abs(signed)
+    len_sum = 0.0
+    abs_dl_sum = 0.0
+    for fa, fb in ((f0, f1), (f1, f2), (f2, f0)):  # the three edges of every triangle
+        l3 = np.sqrt(_edge_sq(cols3, fa, fb))
+        len_sum += float(l3.sum())
+        abs_dl_sum += float(np.abs(np.sqrt(_edge_sq(cols2, fa, fb)) - l3).sum())
     ratio = a2 / a3
-    strain = edge_strain(vertices, uv, edges)
+    i, j = np.ascontiguousarray(edges.T)
+    l3e = np.sqrt(_edge_sq(cols3, i, j))
+    l2e = np.sqrt(_edge_sq(cols2, i, j))
+    strain = (l2e - l3e) / l3e
     abs_strain = np.abs(strain)
     return Metrics(
         area_error=float(np.abs(a3 - a2).sum() / a3.sum()),
-        shape_error=shape_error(vertices, faces, uv),
-        shape_error_unique_edges=shape_error_unique_edges(vertices, faces, uv, edges),
-        flipped_faces=flipped_faces(uv, faces),
+        shape_error=abs_dl_sum / len_sum,
+        shape_error_unique_edges=float(np.abs(l3e - l2e).sum() / l3e.sum()),
+        flipped_faces=int(np.count_nonzero(signed <= 0)),
         area_ratio_min=float(ratio.min()),
         area_ratio_max=float(ratio.max()),
         strain_max=float(abs_strain.max()),

@@ -197,11 +197,13 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
                             "annulus folds in 3D and the map distorts more")
         augmented = boundary.virtual_boundary(v, f, loop, n_v, r_v, frame)
         clock.lap("boundary")
-        w = weights.edge_weight_matrix(augmented.vertices, augmented.faces, options.weights)
-        lap = weights.laplacian(w)
+        lap = weights.laplacian(weights.edge_weight_matrix(
+            augmented.vertices, augmented.faces, options.weights,
+            edges=boundary.augmented_edges(augmented, mesh.edges)))
         clock.lap("assemble")
-        augmented_uv, _ = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
-                                          symmetric)
+        # [0]: the factor is freed here, before the metrics allocate (peak memory).
+        augmented_uv = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
+                                       symmetric)[0]
         clock.lap("solve")
         uv = augmented_uv[: augmented.n_original]
         used.update(n_v=n_v, radius=r_v)
@@ -209,14 +211,15 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
         r = float(np.sqrt(mesh.area / np.pi))
         fixed_uv = boundary.circle_boundary(v, loop, r)
         clock.lap("boundary")
-        lap = weights.laplacian(weights.edge_weight_matrix(v, f, options.weights))
+        lap = weights.laplacian(weights.edge_weight_matrix(v, f, options.weights,
+                                                           edges=mesh.edges))
         clock.lap("assemble")
-        uv, _ = solve_dirichlet(lap, loop, fixed_uv, symmetric)
+        uv = solve_dirichlet(lap, loop, fixed_uv, symmetric)[0]
         clock.lap("solve")
         used.update(n_v=None, radius=r, frame=None)
     if not np.all(np.isfinite(uv)):
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
-    metrics = measure(v, f, uv, mesh.edges)
+    metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas)
     clock.lap("metrics")
     clock.times["total"] = round(sum(clock.times.values()), 3)
     return FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=used,

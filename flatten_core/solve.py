@@ -3,11 +3,31 @@
 The paper inverts ``A = I - Lambda`` iteratively (Eqs. 5-7). Multiplying row i by its
 weight sum turns it into the interior block of the graph Laplacian, ``L_II U_I = -L_IB U_B``,
 which is symmetric positive definite for symmetric weights: a sparse Cholesky (CHOLMOD)
-solves it exactly, with SuperLU as the fallback that every scipy install has. The factor
+solves it exactly, and SuperLU (which every scipy install has) is the fallback. The factor
 is kept so that later iterative steps (the energy release) reuse it.
+
+Backends, and the order ``backend="auto"`` tries them in for a symmetric matrix (the
+order is the measured one: ``benchmarks/bench_speed.py``, ``docs/performance.md``):
+
+``sksparse_minimal``
+    CHOLMOD from the self-contained ``sksparse-minimal`` wheel (``pip install
+    'flatten-service[fast]'``), AMD ordering, supernodal.
+``sksparse``
+    CHOLMOD from scikit-sparse 0.4.16 built against the system SuiteSparse
+    (``apt-get install libsuitesparse-dev``); as fast as the wheel only with an optimised
+    system BLAS (``libopenblas0-pthread``), twice as slow with the reference BLAS.
+``superlu``
+    scipy's SuperLU, ``MMD_AT_PLUS_A`` ordering for symmetric matrices, ``COLAMD``
+    otherwise; always available; the only choice for a non-symmetric matrix.
+``amg``
+    pyamg smoothed-aggregation preconditioned CG (symmetric only, explicit choice; it
+    needs ``pyamg``). Measured slower than CHOLMOD here, kept for the benchmark and for
+    meshes whose factor would not fit in memory.
 """
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 import scipy.sparse as sp
@@ -16,58 +36,176 @@ import scipy.sparse.linalg as spla
 from . import errors
 from .constants import TOL
 
-__all__ = ["Factorization", "cholmod_available", "solve_dirichlet"]
+__all__ = [
+    "BACKENDS",
+    "AUTO_ORDER",
+    "Factorization",
+    "available_backends",
+    "cholmod_available",
+    "solve_dirichlet",
+]
+
+#: Every backend name :class:`Factorization` knows.
+BACKENDS: tuple[str, ...] = ("sksparse_minimal", "sksparse", "superlu", "amg", "cholmod")
+
+#: What ``backend="auto"`` tries for a symmetric matrix, first available wins.
+AUTO_ORDER: tuple[str, ...] = ("sksparse_minimal", "sksparse", "superlu")
 
 try:  # CHOLMOD as a self-contained wheel (pip install sksparse-minimal)
-    from sksparse_minimal import SparseCholesky as _Cholesky
+    from sksparse_minimal import SparseCholesky as _MinimalCholesky
 except ImportError:  # pragma: no cover - depends on the install
-    _Cholesky = None
+    _MinimalCholesky = None
+
+try:  # CHOLMOD through scikit-sparse, linked to the system SuiteSparse
+    from sksparse import cholmod as _sksparse_cholmod
+except ImportError:  # pragma: no cover - depends on the install
+    _sksparse_cholmod = None
+
+try:
+    import pyamg as _pyamg
+except ImportError:  # pragma: no cover - depends on the install
+    _pyamg = None
+
+
+def available_backends() -> tuple[str, ...]:
+    """Backends usable in this install (``superlu`` always), in :data:`BACKENDS` order."""
+    present = {
+        "sksparse_minimal": _MinimalCholesky is not None,
+        "sksparse": _sksparse_cholmod is not None,
+        "superlu": True,
+        "amg": _pyamg is not None,
+        "cholmod": _MinimalCholesky is not None or _sksparse_cholmod is not None,
+    }
+    return tuple(b for b in BACKENDS if present[b])
 
 
 def cholmod_available() -> bool:
-    """Whether the CHOLMOD backend can be used in this install."""
-    return _Cholesky is not None
+    """Whether some CHOLMOD binding (the wheel or scikit-sparse) can be used."""
+    return _MinimalCholesky is not None or _sksparse_cholmod is not None
+
+
+def _resolve(backend: str, symmetric: bool) -> str:
+    if backend not in BACKENDS and backend != "auto":
+        raise errors.InvalidOption(
+            f"backend must be 'auto' or one of {', '.join(map(repr, BACKENDS))}; "
+            f"got {backend!r}.", option="backend", allowed=["auto", *BACKENDS])
+    if backend == "auto":
+        if not symmetric:
+            return "superlu"
+        return next(b for b in AUTO_ORDER if b in available_backends())
+    if backend == "cholmod":  # any CHOLMOD binding, in the auto order
+        backend = "sksparse_minimal" if _MinimalCholesky is not None else "sksparse"
+    if backend != "superlu" and not symmetric:
+        raise errors.InvalidOption(
+            f"The {backend} backend needs a symmetric positive definite matrix; use "
+            "'superlu' or 'auto' for a non-symmetric one.", option="backend")
+    if backend not in available_backends():
+        raise errors.InvalidOption(
+            f"The {backend} backend is not installed here (available: "
+            f"{', '.join(available_backends())}); see the README, section Solver.",
+            option="backend")
+    return backend
+
+
+class _AmgSolver:
+    """Smoothed-aggregation AMG hierarchy used as a CG preconditioner, one column at a time."""
+
+    def __init__(self, matrix: sp.csr_matrix) -> None:
+        self._matrix = matrix
+        self._ml = _pyamg.smoothed_aggregation_solver(matrix, symmetry="hermitian")
+
+    def __call__(self, b: np.ndarray) -> np.ndarray:
+        cols = b.reshape(len(b), -1)
+        # pyamg's tol is relative to |b|; keep it well inside TOL.residual. Its warnings
+        # (indefinite preconditioner, overflow) are left to the residual check to judge.
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            x = np.stack([self._ml.solve(cols[:, k], tol=1e-2 * TOL.residual, accel="cg",
+                                         maxiter=1000) for k in range(cols.shape[1])], axis=1)
+        return x.reshape(b.shape)
 
 
 class Factorization:
     """A square sparse matrix factorised once; :meth:`solve` takes any ``(n,)`` or ``(n, k)``.
 
+    Setup (ordering, factorisation) happens here, once; :meth:`solve` is cheap and may be
+    called every iteration of a later step with new right-hand sides.
+
     Parameters
     ----------
     matrix : (n, n) sparse
+        For ``symmetric=True`` the full symmetric matrix (both triangles).
     symmetric : bool
         The matrix is symmetric positive definite: use Cholesky when available.
-    backend : {"auto", "cholmod", "superlu"}
+    backend : {"auto", "sksparse_minimal", "sksparse", "superlu", "amg", "cholmod"}
+        ``auto``: the first available of :data:`AUTO_ORDER` for a symmetric matrix,
+        ``superlu`` (COLAMD) otherwise. ``cholmod``: whichever CHOLMOD binding is
+        installed. The one chosen is in :attr:`backend`.
+
+    Attributes
+    ----------
+    backend : str
+        The backend actually used (never ``auto`` or ``cholmod``).
+    matrix : (n, n) csc_matrix
+    residual : float
+        Relative residual of the last :meth:`solve` (NaN before the first).
+
+    Raises
+    ------
+    InvalidOption
+        Unknown or uninstalled backend, or a Cholesky backend for a non-symmetric matrix.
+    SolverFailed
+        The matrix could not be factorised (singular or not positive definite).
     """
 
     def __init__(self, matrix: sp.spmatrix, symmetric: bool, backend: str = "auto") -> None:
-        self.matrix = sp.csc_matrix(matrix)
-        if backend == "auto":
-            backend = "cholmod" if symmetric and cholmod_available() else "superlu"
-        if backend == "cholmod" and not (symmetric and cholmod_available()):
-            raise errors.InvalidOption("The cholmod backend needs a symmetric matrix and "
-                                       "the sksparse-minimal package.")
-        self.backend = backend
+        if symmetric and sp.issparse(matrix) and matrix.format == "csr":
+            # A symmetric CSR matrix is its own CSC transpose: reuse its arrays, no copy.
+            m = matrix if matrix.has_sorted_indices else matrix.sorted_indices()
+            self.matrix = sp.csc_matrix((m.data, m.indices, m.indptr), shape=m.shape)
+        else:
+            self.matrix = sp.csc_matrix(matrix)
+        self.backend = _resolve(backend, symmetric)
+        self.residual = float("nan")
         try:
-            if backend == "cholmod":
-                self._factor = _Cholesky(self.matrix)
+            if self.backend == "sksparse_minimal":
+                self._factor = _MinimalCholesky(self.matrix)
                 self._solve = self._factor.solve_A
+            elif self.backend == "sksparse":
+                self._factor = _sksparse_cholmod.cholesky(self.matrix)
+                self._solve = self._factor.solve_A
+            elif self.backend == "amg":
+                self._factor = _AmgSolver(self.matrix.tocsr())
+                self._solve = self._factor
             else:
                 spec = "MMD_AT_PLUS_A" if symmetric else "COLAMD"
                 self._factor = spla.splu(self.matrix, permc_spec=spec)
                 self._solve = self._factor.solve
-        except RuntimeError as exc:
+        except (RuntimeError, ValueError, ArithmeticError) as exc:
             raise errors.SolverFailed(
                 f"The linear system could not be factorised ({exc}); the mesh may have "
                 "vertices that no boundary reaches.") from None
+        except Exception as exc:  # CholmodNotPositiveDefiniteError and kin
+            if type(exc).__module__.startswith(("sksparse", "pyamg")):
+                raise errors.SolverFailed(
+                    f"The linear system could not be factorised ({exc}).") from None
+            raise
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """Solve ``matrix @ x = rhs``; one refinement step if the residual is too large.
 
-        Raises :class:`~flatten_core.errors.SolverFailed` when the relative residual stays
-        above ``TOL.residual``.
+        Parameters
+        ----------
+        rhs : (n,) or (n, k) float
+
+        Returns
+        -------
+        x : same shape as ``rhs``, float64
+
+        Raises :class:`~flatten_core.errors.SolverFailed` when the relative residual
+        ``|b - A x| / |b|`` stays above ``TOL.residual``.
         """
-        b = np.asarray(rhs, dtype=np.float64)
+        b = np.ascontiguousarray(rhs, dtype=np.float64)
         x = self._solve(b)
         scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
         r = b - self.matrix @ x
@@ -84,7 +222,8 @@ class Factorization:
 
 
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,
-                    symmetric: bool) -> tuple[np.ndarray, Factorization | None]:
+                    symmetric: bool,
+                    backend: str = "auto") -> tuple[np.ndarray, Factorization | None]:
     """Solve ``L U = 0`` on the free vertices with ``U[fixed] = fixed_values``.
 
     Parameters
@@ -97,6 +236,8 @@ def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarra
         Their planar positions.
     symmetric : bool
         ``lap`` is symmetric (then ``L_II`` is SPD).
+    backend : str
+        See :class:`Factorization`.
 
     Returns
     -------
@@ -107,16 +248,27 @@ def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarra
     """
     lap = sp.csr_matrix(lap)
     n = lap.shape[0]
+    fixed = np.asarray(fixed, dtype=np.int64)
     is_free = np.ones(n, dtype=bool)
     is_free[fixed] = False
-    free = np.flatnonzero(is_free)
+    n_free = n - int(np.count_nonzero(~is_free))
+    if n_free == 0:  # every vertex is on the boundary: nothing to solve
+        uv = np.zeros((n, 2))
+        uv[fixed] = fixed_values
+        return uv, None
+    if len(fixed) == n - n_free and np.all(is_free[:n_free]):
+        # The fixed vertices are the last ones (the virtual boundary): slices, no gather.
+        l_ii = lap[:n_free, :n_free]
+        values_by_index = np.asarray(fixed_values, dtype=np.float64)[np.argsort(fixed)]
+        rhs = -(lap[:n_free, n_free:] @ values_by_index)
+        free = slice(0, n_free)
+    else:
+        free = np.flatnonzero(is_free)
+        rows = lap[free]
+        l_ii = rows[:, free]
+        rhs = -(rows[:, fixed] @ np.asarray(fixed_values, dtype=np.float64))
+    factor = Factorization(l_ii, symmetric=symmetric, backend=backend)
     uv = np.zeros((n, 2))
     uv[fixed] = fixed_values
-    if len(free) == 0:  # every vertex is on the boundary: nothing to solve
-        return uv, None
-    l_ii = lap[free][:, free]
-    l_ib = lap[free][:, fixed]
-    rhs = -(l_ib @ fixed_values)
-    factor = Factorization(l_ii, symmetric=symmetric)
     uv[free] = factor.solve(rhs)
     return uv, factor

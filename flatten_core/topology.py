@@ -53,22 +53,21 @@ class EdgeTable:
     half_edges : (3 m, 2) int64
         Directed half-edges in face order (see :func:`half_edges`).
     edges : (k, 2) int64
-        Unique undirected edges, each row sorted ascending.
+        Unique undirected edges, each row sorted ascending, rows sorted lexicographically.
     edge_of_half : (3 m,) int64
         Index into ``edges`` of every half-edge.
     face_count : (k,) int64
         Number of faces using each edge: 1 on the boundary, 2 inside, more is non-manifold.
+    half_edges_by_edge : (3 m,) int64
+        Half-edge ids grouped by edge (in face order within an edge), with ``edge_start``
+        as offsets: the permutation of the one sort that built the table.
     """
 
     half_edges: np.ndarray
     edges: np.ndarray
     edge_of_half: np.ndarray
     face_count: np.ndarray
-
-    @cached_property
-    def half_edges_by_edge(self) -> np.ndarray:
-        """(3 m,) half-edge ids grouped by edge (stable), with ``edge_start`` as offsets."""
-        return np.argsort(self.edge_of_half, kind="stable")
+    half_edges_by_edge: np.ndarray
 
     @cached_property
     def edge_start(self) -> np.ndarray:
@@ -88,9 +87,40 @@ class EdgeTable:
         """(b,) ids of the half-edges whose edge has a single face."""
         return np.flatnonzero(self.face_count[self.edge_of_half] == 1)
 
+    @cached_property
+    def consistent_pairs(self) -> np.ndarray:
+        """(k_i,) bool: the two faces of each interior edge traverse it in opposite ways."""
+        h1, h2 = self.interior_pairs[:, 0], self.interior_pairs[:, 1]
+        return self.half_edges[h1, 0] == self.half_edges[h2, 1]
+
+    @cached_property
+    def orientation_cover(self) -> np.ndarray:
+        """(2 m,) component labels of the orientation double cover (see
+        :func:`orientation_classes`): node ``f`` is face f as is, ``f + m`` flipped.
+
+        Computed once per table: it also gives the face components (each component of
+        faces is one or two components of the cover), so validation labels one graph.
+        """
+        m = len(self.half_edges) // 3
+        h1, h2 = self.interior_pairs[:, 0], self.interior_pairs[:, 1]
+        consistent = self.consistent_pairs
+        f1, f2 = h1 // 3, h2 // 3
+        rows = np.concatenate([f1, f1 + m])
+        cols = np.concatenate([np.where(consistent, f2, f2 + m),
+                               np.where(consistent, f2 + m, f2)])
+        graph = sp.coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)),
+                              shape=(2 * m, 2 * m)).tocsr()
+        _, label = csgraph.connected_components(graph, directed=False)
+        return label
+
 
 def edge_table(faces: np.ndarray) -> EdgeTable:
-    """Build the :class:`EdgeTable` of a triangle list in one sort.
+    """Build the :class:`EdgeTable` of a triangle list in one (stable) sort.
+
+    The sort of the ``3 m`` edge keys gives the unique edges, the inverse map, the face
+    counts and the grouping of half-edges by edge at once. A stable sort is used because
+    it is also the fastest on the nearly ordered keys of real meshes (scans and grids list
+    neighbouring faces together).
 
     Parameters
     ----------
@@ -98,13 +128,21 @@ def edge_table(faces: np.ndarray) -> EdgeTable:
         Triangle vertex indices, 0-based.
     """
     he = half_edges(faces)
-    lo = he.min(axis=1)
-    hi = he.max(axis=1)
-    n = int(hi.max()) + 1 if he.size else 1
-    key = lo * n + hi
-    unique_key, edge_of_half, count = np.unique(key, return_inverse=True, return_counts=True)
+    a, b = he[:, 0], he[:, 1]
+    lo = np.minimum(a, b)
+    n = int(max(a.max(), 0)) + 1 if he.size else 1
+    key = lo * n + (a + b - lo)
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    new = np.ones(len(key), dtype=bool)
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=new[1:])
+    starts = np.flatnonzero(new)
+    unique_key = sorted_key[starts]
+    edge_of_half = np.zeros(len(key), dtype=np.int64)
+    edge_of_half[order] = np.cumsum(new) - 1
+    count = np.diff(np.append(starts, len(key)))
     edges = np.stack([unique_key // n, unique_key % n], axis=1)
-    return EdgeTable(he, edges, edge_of_half.reshape(-1), count.astype(np.int64))
+    return EdgeTable(he, edges, edge_of_half, count.astype(np.int64), order)
 
 
 def boundary_loops(faces: np.ndarray, table: EdgeTable | None = None) -> list[np.ndarray]:
@@ -151,17 +189,23 @@ def boundary_loops(faces: np.ndarray, table: EdgeTable | None = None) -> list[np
 def face_components(faces: np.ndarray, table: EdgeTable | None = None) -> tuple[int, np.ndarray]:
     """Connected components of faces joined through shared (manifold) edges.
 
+    Read off the orientation double cover (``EdgeTable.orientation_cover``): a component
+    of faces is the pair of cover components {as is, flipped} of any of its faces.
+
     Returns
     -------
     count : int
     label : (m,) int32
-        Component of each face.
+        Component of each face, numbered from 0 in order of first appearance.
     """
     table = edge_table(faces) if table is None else table
-    m = len(faces)
-    pairs = table.interior_pairs // 3
-    graph = sp.csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(m, m))
-    return csgraph.connected_components(graph, directed=False)
+    m = len(table.half_edges) // 3
+    cover = table.orientation_cover
+    key = np.minimum(cover[:m], cover[m:])
+    present = np.zeros(2 * m, dtype=bool)
+    present[key] = True
+    rank = np.cumsum(present) - 1
+    return int(present.sum()), rank[key].astype(np.int32)
 
 
 def vertex_fan_counts(faces: np.ndarray, n_vertices: int,
@@ -181,22 +225,25 @@ def vertex_fan_counts(faces: np.ndarray, n_vertices: int,
     faces = np.asarray(faces, dtype=np.int64)
     pairs = table.interior_pairs  # (k, 2) half-edge ids; half-edge h starts at corner h
     h1, h2 = pairs[:, 0], pairs[:, 1]
-    f1, f2 = h1 // 3, h2 // 3
-    he = table.half_edges
-    # The corner of face f at vertex v is 3 f + (position of v in f).
-    def corner(f: np.ndarray, v: np.ndarray) -> np.ndarray:
-        pos = np.argmax(faces[f] == v[:, None], axis=1)
-        return 3 * f + pos
+    consistent = table.consistent_pairs
 
-    a, b = he[h1, 0], he[h1, 1]
-    rows = np.concatenate([corner(f1, a), corner(f1, b)])
-    cols = np.concatenate([corner(f2, a), corner(f2, b)])
+    def next_corner(h: np.ndarray) -> np.ndarray:
+        return h - h % 3 + (h % 3 + 1) % 3
+
+    # h1 runs a -> b: its face's corners at a and b are h1 and next(h1). h2 runs b -> a
+    # when the pair is consistent (corners next(h2) at a, h2 at b), else a -> b.
+    n1, n2 = next_corner(h1), next_corner(h2)
+    rows = np.concatenate([h1, n1])
+    cols = np.concatenate([np.where(consistent, n2, h2), np.where(consistent, h2, n2)])
     nc = 3 * len(faces)
-    graph = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(nc, nc))
-    _, label = csgraph.connected_components(graph, directed=False)
-    vertex_of_corner = faces.reshape(-1)
-    fans = np.unique(np.stack([vertex_of_corner, label], axis=1), axis=0)
-    return np.bincount(fans[:, 0], minlength=n_vertices).astype(np.int64)
+    graph = sp.coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)),
+                          shape=(nc, nc)).tocsr()
+    n_fans, label = csgraph.connected_components(graph, directed=False)
+    # Corners are only ever joined to corners of the same vertex, so each fan (component)
+    # belongs to one vertex: count fans per vertex without sorting pairs.
+    vertex_of_fan = np.zeros(n_fans, dtype=np.int64)
+    vertex_of_fan[label] = faces.reshape(-1)
+    return np.bincount(vertex_of_fan, minlength=n_vertices).astype(np.int64)
 
 
 def orientation_classes(faces: np.ndarray,
@@ -218,15 +265,8 @@ def orientation_classes(faces: np.ndarray,
     """
     table = edge_table(faces) if table is None else table
     m = len(faces)
-    h1, h2 = table.interior_pairs[:, 0], table.interior_pairs[:, 1]
-    he = table.half_edges
-    consistent = he[h1, 0] == he[h2, 1]
-    f1, f2 = h1 // 3, h2 // 3
-    other = np.where(consistent, f2, f2 + m)
-    rows = np.concatenate([f1, f1 + m])
-    cols = np.concatenate([other, np.where(consistent, f2 + m, f2)])
-    graph = sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(2 * m, 2 * m))
-    _, label = csgraph.connected_components(graph, directed=False)
+    consistent = table.consistent_pairs
+    label = table.orientation_cover
     same, flipped = label[:m], label[m:]
     orientable = bool(np.all(same != flipped))
     keep_class = np.minimum(same, flipped)
@@ -243,5 +283,8 @@ def orientation_classes(faces: np.ndarray,
 def euler_characteristic(faces: np.ndarray, table: EdgeTable | None = None) -> int:
     """chi = V - E + F over the referenced vertices (1 for a disk)."""
     table = edge_table(faces) if table is None else table
-    n_vertices = len(np.unique(np.asarray(faces)))
+    faces = np.asarray(faces)
+    used = np.zeros(int(faces.max()) + 1, dtype=bool)
+    used[faces.reshape(-1)] = True
+    n_vertices = int(np.count_nonzero(used))
     return int(n_vertices - len(table.edges) + len(faces))

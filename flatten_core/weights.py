@@ -30,22 +30,33 @@ WEIGHTS = ("inverse_distance", "uniform", "mean_value")
 
 
 def _symmetric(n: int, edges: np.ndarray, w: np.ndarray) -> sp.csr_matrix:
-    i, j = edges[:, 0], edges[:, 1]
-    return sp.csr_matrix((np.concatenate([w, w]), (np.concatenate([i, j]),
-                                                   np.concatenate([j, i]))), shape=(n, n))
+    """``W`` with ``W_ij = W_ji = w_e`` for each undirected edge ``e = (i, j)``, ``i != j``."""
+    i, j = np.ascontiguousarray(edges.T)
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    upper = sp.csr_matrix((w, (lo, hi)), shape=(n, n))
+    return (upper + upper.T).tocsr()
 
 
-def uniform(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
-    """Tutte's weights ``W_ij = 1``: ``lambda_ij = 1 / d_i`` (the paper's basic method)."""
-    edges = edge_table(faces).edges
+def uniform(vertices: np.ndarray, faces: np.ndarray,
+            edges: np.ndarray | None = None) -> sp.csr_matrix:
+    """Tutte's weights ``W_ij = 1``: ``lambda_ij = 1 / d_i`` (the paper's basic method).
+
+    ``edges : (k, 2) int``, when given, are the unique edges of ``faces`` (saves a sort).
+    """
+    edges = edge_table(faces).edges if edges is None else edges
     return _symmetric(len(vertices), edges, np.ones(len(edges)))
 
 
-def inverse_distance(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
-    """``W_ij = 1 / |x_i - x_j|`` in 3D (Algorithm 1, steps 10-11: the paper's proposed method)."""
-    edges = edge_table(faces).edges
-    length = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
-    return _symmetric(len(vertices), edges, 1.0 / length)
+def inverse_distance(vertices: np.ndarray, faces: np.ndarray,
+                     edges: np.ndarray | None = None) -> sp.csr_matrix:
+    """``W_ij = 1 / |x_i - x_j|`` in 3D (Algorithm 1, steps 10-11: the paper's proposed method).
+
+    ``edges : (k, 2) int``, when given, are the unique edges of ``faces`` (saves a sort).
+    """
+    edges = edge_table(faces).edges if edges is None else edges
+    i, j = np.ascontiguousarray(edges.T)
+    d = np.take(vertices, i, axis=0) - np.take(vertices, j, axis=0)
+    return _symmetric(len(vertices), edges, 1.0 / np.sqrt(np.einsum("ij,ij->i", d, d)))
 
 
 def _corner_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -104,16 +115,32 @@ def is_symmetric_kind(kind: str) -> bool:
     return kind != "mean_value"
 
 
-def edge_weight_matrix(vertices: np.ndarray, faces: np.ndarray, kind: str) -> sp.csr_matrix:
+def edge_weight_matrix(vertices: np.ndarray, faces: np.ndarray, kind: str,
+                       edges: np.ndarray | None = None) -> sp.csr_matrix:
     """``W`` of the named weighting (one of ``uniform``, ``inverse_distance``,
-    ``mean_value``, ``cotangent``)."""
-    return _KINDS[kind](np.asarray(vertices, dtype=np.float64), np.asarray(faces))
+    ``mean_value``, ``cotangent``).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+    kind : str
+    edges : (k, 2) int, optional
+        The unique edges of ``faces`` when the caller has them (``Mesh.edges``,
+        ``AugmentedMesh.edges``); the edge-based weightings then skip their edge sort.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces)
+    if kind in ("uniform", "inverse_distance"):
+        return _KINDS[kind](vertices, faces, edges)
+    return _KINDS[kind](vertices, faces)
 
 
 def laplacian(weights: sp.spmatrix) -> sp.csr_matrix:
     """``L = diag(W 1) - W``: row i reads ``sum_j W_ij (u_i - u_j)``."""
-    d = np.asarray(weights.sum(axis=1)).reshape(-1)
-    return (sp.diags(d) - weights).tocsr()
+    w = sp.csr_matrix(weights)
+    d = np.asarray(w.sum(axis=1)).reshape(-1)
+    return (sp.diags(d, format="csr") - w).tocsr()
 
 
 def barycentric_matrix(weights: sp.spmatrix) -> sp.csr_matrix:

@@ -1,0 +1,153 @@
+"""Accuracy of every installed solver backend, symmetric and not, and their agreement."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from flatten_core import errors, weights
+from flatten_core.solve import (
+    AUTO_ORDER,
+    BACKENDS,
+    Factorization,
+    available_backends,
+    solve_dirichlet,
+)
+from flatten_core.topology import boundary_loops
+
+SYMMETRIC = [b for b in available_backends() if b != "cholmod"]
+
+
+def _grid(side: int, jitter: float = 0.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Planar triangulated grid on [0, 1]^2 (z = 0), interior vertices optionally jittered."""
+    t = np.linspace(0.0, 1.0, side)
+    x, y = np.meshgrid(t, t, indexing="xy")
+    v = np.stack([x.ravel(), y.ravel(), np.zeros(side * side)], axis=1)
+    if jitter:
+        inner = (x.ravel() > 0) & (x.ravel() < 1) & (y.ravel() > 0) & (y.ravel() < 1)
+        rng = np.random.default_rng(seed)
+        v[inner, :2] += jitter / side * rng.uniform(-1, 1, (int(inner.sum()), 2))
+    idx = np.arange(side * side).reshape(side, side)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    f = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)]).astype(np.int64)
+    return v, f
+
+
+def _interior_system(kind: str, side: int = 24, jitter: float = 0.0):
+    v, f = _grid(side, jitter)
+    lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind))
+    loop = boundary_loops(f)[0]
+    return v, f, lap, loop
+
+
+def _spd(side: int = 24) -> tuple[sp.csc_matrix, np.ndarray]:
+    v, f, lap, loop = _interior_system("inverse_distance", side, jitter=0.3)
+    free = np.setdiff1d(np.arange(len(v)), loop)
+    a = sp.csc_matrix(lap[free][:, free])
+    rhs = -(lap[free][:, loop] @ v[loop, :2])
+    return a, rhs
+
+
+def _rel_residual(a, x, b) -> float:
+    return float(np.linalg.norm(b - a @ x) / np.linalg.norm(b))
+
+
+@pytest.mark.parametrize("backend", SYMMETRIC)
+def test_factorization_symmetric_residual_small(backend):
+    a, rhs = _spd()
+    fac = Factorization(a, symmetric=True, backend=backend)
+    x = fac.solve(rhs)
+    assert fac.backend == backend
+    assert x.shape == rhs.shape
+    assert _rel_residual(a, x, rhs) <= 1e-10
+    assert fac.residual <= 1e-10
+
+
+@pytest.mark.parametrize("backend", SYMMETRIC)
+def test_factorization_backends_agree(backend):
+    a, rhs = _spd()
+    reference = Factorization(a, symmetric=True, backend="superlu").solve(rhs)
+    x = Factorization(a, symmetric=True, backend=backend).solve(rhs)
+    assert np.max(np.abs(x - reference)) <= 1e-9 * np.max(np.abs(reference))
+
+
+@pytest.mark.parametrize("backend", SYMMETRIC)
+def test_factorization_reused_for_new_rhs(backend):
+    a, rhs = _spd()
+    fac = Factorization(a, symmetric=True, backend=backend)
+    rng = np.random.default_rng(3)
+    for b in (rhs[:, 0], rng.standard_normal(a.shape[0]), rng.standard_normal((a.shape[0], 3))):
+        x = fac.solve(b)
+        assert x.shape == b.shape
+        assert _rel_residual(a, x, b) <= 1e-10
+
+
+def test_factorization_nonsymmetric_superlu_residual_small():
+    v, f, lap, loop = _interior_system("mean_value", jitter=0.3)
+    free = np.setdiff1d(np.arange(len(v)), loop)
+    a = lap[free][:, free]
+    assert abs(a - a.T).max() > 1e-3  # really non-symmetric
+    rhs = -(lap[free][:, loop] @ v[loop, :2])
+    fac = Factorization(a, symmetric=False)
+    assert fac.backend == "superlu"
+    assert _rel_residual(a, fac.solve(rhs), rhs) <= 1e-10
+
+
+@pytest.mark.parametrize("backend", [b for b in SYMMETRIC if b != "superlu"])
+def test_factorization_cholesky_rejects_nonsymmetric(backend):
+    a, _ = _spd(8)
+    with pytest.raises(errors.InvalidOption):
+        Factorization(a, symmetric=False, backend=backend)
+
+
+def test_factorization_unknown_backend_rejected():
+    a, _ = _spd(8)
+    with pytest.raises(errors.InvalidOption) as info:
+        Factorization(a, symmetric=True, backend="umfpack")
+    assert info.value.code == "invalid_option"
+
+
+def test_factorization_auto_is_first_available():
+    a, _ = _spd(8)
+    expected = next(b for b in AUTO_ORDER if b in available_backends())
+    assert Factorization(a, symmetric=True).backend == expected
+    assert set(available_backends()) <= set(BACKENDS)
+    assert "superlu" in available_backends()
+
+
+@pytest.mark.parametrize("backend", SYMMETRIC)
+def test_factorization_singular_raises_solver_failed(backend):
+    # Two vertices joined to each other only: a Laplacian block with a null vector.
+    a = sp.csc_matrix(np.array([[1.0, -1.0, 0.0], [-1.0, 1.0, 0.0], [0.0, 0.0, 2.0]]))
+    with pytest.raises(errors.SolverFailed):
+        Factorization(a, symmetric=True, backend=backend).solve(np.array([1.0, 0.0, 1.0]))
+
+
+@pytest.mark.parametrize("kind, backend", [("uniform", b) for b in SYMMETRIC]
+                         + [("mean_value", "auto")])
+def test_solve_dirichlet_linear_precision(kind, backend):
+    # Uniform weights on the regular grid, and mean value weights on any planar mesh,
+    # reproduce linear functions: boundary at (x, y) gives uv == (x, y) everywhere.
+    jitter = 0.3 if kind == "mean_value" else 0.0
+    v, f, lap, loop = _interior_system(kind, side=20, jitter=jitter)
+    uv, fac = solve_dirichlet(lap, loop, v[loop, :2], symmetric=kind == "uniform",
+                              backend=backend)
+    assert np.max(np.abs(uv - v[:, :2])) <= 1e-10
+    assert np.array_equal(uv[loop], v[loop, :2])
+    assert fac.residual <= 1e-10
+
+
+def test_solve_dirichlet_trailing_fixed_matches_general_path():
+    # The fast path (fixed vertices last, in any order) equals the general one.
+    v, f, lap, loop = _interior_system("inverse_distance", side=16, jitter=0.2)
+    n = len(v)
+    order = np.concatenate([np.setdiff1d(np.arange(n), loop), loop[::-1]])
+    p = sp.csr_matrix((np.ones(n), (np.arange(n), order)), shape=(n, n))
+    lap_last = p @ lap @ p.T  # vertex k of the new numbering is order[k]
+    fixed_last = np.arange(n - len(loop), n)[::-1]  # in reverse: order must not matter
+    values = v[order[fixed_last], :2]
+    uv_last, _ = solve_dirichlet(lap_last, fixed_last, values, symmetric=True)
+    uv, _ = solve_dirichlet(lap, loop, v[loop, :2], symmetric=True)
+    assert np.max(np.abs(uv_last - uv[order])) <= 1e-12
