@@ -9,13 +9,15 @@ is kept so that later iterative steps (the energy release) reuse it.
 Backends, and the order ``backend="auto"`` tries them in for a symmetric matrix (the
 order is the measured one: ``benchmarks/bench_speed.py``, ``docs/performance.md``):
 
-``sksparse_minimal``
-    CHOLMOD from the self-contained ``sksparse-minimal`` wheel (``pip install
-    'flatten-service[fast]'``), AMD ordering, supernodal.
 ``sksparse``
     CHOLMOD from scikit-sparse 0.4.16 built against the system SuiteSparse
-    (``apt-get install libsuitesparse-dev``); as fast as the wheel only with an optimised
-    system BLAS (``libopenblas0-pthread``), twice as slow with the reference BLAS.
+    (``apt-get install libsuitesparse-dev``). First when the system BLAS it loaded is an
+    optimised one (OpenBLAS, MKL, BLIS: about 2x faster than the wheel at a million
+    unknowns); with Debian's reference BLAS it is 2x slower than the wheel and comes
+    after it.
+``sksparse_minimal``
+    CHOLMOD from the self-contained ``sksparse-minimal`` wheel (``pip install
+    'flatten-service[fast]'``): AMD ordering, supernodal, its own reference BLAS.
 ``superlu``
     scipy's SuperLU, ``MMD_AT_PLUS_A`` ordering for symmetric matrices, ``COLAMD``
     otherwise; always available; the only choice for a non-symmetric matrix.
@@ -43,13 +45,11 @@ __all__ = [
     "available_backends",
     "cholmod_available",
     "solve_dirichlet",
+    "system_blas_optimised",
 ]
 
 #: Every backend name :class:`Factorization` knows.
 BACKENDS: tuple[str, ...] = ("sksparse_minimal", "sksparse", "superlu", "amg", "cholmod")
-
-#: What ``backend="auto"`` tries for a symmetric matrix, first available wins.
-AUTO_ORDER: tuple[str, ...] = ("sksparse_minimal", "sksparse", "superlu")
 
 try:  # CHOLMOD as a self-contained wheel (pip install sksparse-minimal)
     from sksparse_minimal import SparseCholesky as _MinimalCholesky
@@ -65,6 +65,31 @@ try:
     import pyamg as _pyamg
 except ImportError:  # pragma: no cover - depends on the install
     _pyamg = None
+
+_FAST_BLAS = ("openblas", "mkl", "blis")
+
+
+def system_blas_optimised() -> bool:
+    """Whether a system (not wheel-bundled) optimised BLAS is loaded in this process.
+
+    scikit-sparse's CHOLMOD uses the system ``libblas.so.3``; Debian points it at the
+    reference BLAS unless OpenBLAS (or BLIS, MKL) is installed. Read from the process's
+    memory map (Linux); False where that is not available.
+    """
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = {ln.split()[-1] for ln in fh if ".so" in ln}
+    except OSError:  # pragma: no cover - not Linux
+        return False
+    system = [p for p in paths if "site-packages" not in p and ".libs/" not in p]
+    return any(tag in p.lower() for p in system for tag in _FAST_BLAS)
+
+
+#: What ``backend="auto"`` tries for a symmetric matrix, first available wins.
+AUTO_ORDER: tuple[str, ...] = (
+    ("sksparse", "sksparse_minimal", "superlu")
+    if _sksparse_cholmod is not None and system_blas_optimised()
+    else ("sksparse_minimal", "sksparse", "superlu"))
 
 
 def available_backends() -> tuple[str, ...]:
@@ -94,7 +119,8 @@ def _resolve(backend: str, symmetric: bool) -> str:
             return "superlu"
         return next(b for b in AUTO_ORDER if b in available_backends())
     if backend == "cholmod":  # any CHOLMOD binding, in the auto order
-        backend = "sksparse_minimal" if _MinimalCholesky is not None else "sksparse"
+        backend = next((b for b in AUTO_ORDER if b in ("sksparse", "sksparse_minimal")
+                        and b in available_backends()), "cholmod")
     if backend != "superlu" and not symmetric:
         raise errors.InvalidOption(
             f"The {backend} backend needs a symmetric positive definite matrix; use "

@@ -151,3 +151,20 @@ def test_solve_dirichlet_trailing_fixed_matches_general_path():
     uv_last, _ = solve_dirichlet(lap_last, fixed_last, values, symmetric=True)
     uv, _ = solve_dirichlet(lap, loop, v[loop, :2], symmetric=True)
     assert np.max(np.abs(uv_last - uv[order])) <= 1e-12
+
+
+def test_factorization_cholmod_alias_is_a_cholmod_binding():
+    a, rhs = _spd(8)
+    if not any(b in available_backends() for b in ("sksparse", "sksparse_minimal")):
+        with pytest.raises(errors.InvalidOption):
+            Factorization(a, symmetric=True, backend="cholmod")
+        return
+    fac = Factorization(a, symmetric=True, backend="cholmod")
+    assert fac.backend in ("sksparse", "sksparse_minimal")
+    assert _rel_residual(a, fac.solve(rhs), rhs) <= 1e-10
+
+
+def test_auto_order_ends_in_superlu():
+    # Whatever is installed, the chain ends in the backend every scipy has.
+    assert AUTO_ORDER[-1] == "superlu"
+    assert set(AUTO_ORDER) == {"sksparse", "sksparse_minimal", "superlu"}
