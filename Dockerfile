@@ -1,21 +1,33 @@
 # flatten-service: the REST API (uvicorn) with its pool of flattening worker processes.
 #   docker build -t flatten-service .
 #   docker run --init -p 8000:8000 flatten-service
-# Extras: fast (CHOLMOD), service (FastAPI, uvicorn), export (DXF/SVG/PNG writers).
+# Extras: fast (CHOLMOD wheel), service (FastAPI, uvicorn), export (DXF/SVG/PNG writers),
+# plus the fastest solver measured (docs/performance.md): CHOLMOD through scikit-sparse
+# 0.4.16 on Debian bookworm's SuiteSparse with OpenBLAS, about 2x the wheel at 1M unknowns.
+# The base is pinned to bookworm: scikit-sparse 0.4.16 builds against its SuiteSparse 5.12.
 # One uvicorn process is right: it owns the worker pool (FLATTEN_WORKERS, default: the
 # container's cores); uvicorn --workers N would start N pools.
 
-FROM python:3.11-slim AS build
+FROM python:3.11-slim-bookworm AS build
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends build-essential libsuitesparse-dev \
+ && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
 COPY pyproject.toml README.md ./
 COPY flatten_core ./flatten_core
 COPY service ./service
 RUN python -m venv /opt/venv \
  && /opt/venv/bin/pip install --upgrade pip \
- && /opt/venv/bin/pip install ".[fast,service,export]"
+ && /opt/venv/bin/pip install ".[fast,service,export]" \
+ && /opt/venv/bin/pip install "scikit-sparse==0.4.16"
 
-FROM python:3.11-slim
+FROM python:3.11-slim-bookworm
+# The run-time halves of the build's system libraries: CHOLMOD and an optimised BLAS
+# (flatten_core.solve picks scikit-sparse first only when that BLAS is loaded).
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends libcholmod3 libopenblas0-pthread \
+ && rm -rf /var/lib/apt/lists/*
 ENV PATH=/opt/venv/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1
