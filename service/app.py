@@ -19,9 +19,11 @@ from flatten_core import __version__
 
 from .errors import PROBLEM_MEDIA_TYPE, install_handlers
 from .executor import make_executor
+from .job_runner import JobRunner
+from .jobs import JobStore
 from .limits import BodyLimitMiddleware
 from .metrics import MetricsMiddleware, ServiceMetrics
-from .routes import flatten, health, methods
+from .routes import flatten, health, jobs, methods
 from .schemas import FlattenRequest
 from .settings import Settings
 
@@ -34,6 +36,9 @@ barycentric map of the paper, and the classic fixed-circle maps).
 
 Send arrays to `POST /v1/flatten` or a mesh file to `POST /v1/flatten/file`; ask for
 `model/gltf-binary` to get a GLB. Options and their defaults: `GET /v1/methods`.
+Big meshes and batches go to `POST /v1/jobs` / `POST /v1/jobs/file` (same bodies): `202`
+at once, then poll `GET /v1/jobs/{id}` and fetch `GET /v1/jobs/{id}/result`. Jobs are on
+disk and survive a restart of the service.
 Errors are RFC 9457 problem+json with a stable `code`.
 """
 
@@ -73,10 +78,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         service_metrics.watch(lambda: executor.stats().queued,
                               lambda: executor.stats().running,
                               lambda: executor.stats().alive)
+        store = JobStore(settings.data_dir, result_ttl_s=settings.result_ttl_s,
+                         lease_s=settings.lease_s)
+        runner = JobRunner(store, executor, settings, service_metrics)
+        app.state.job_store, app.state.job_runner = store, runner
+        service_metrics.watch_jobs(store.counts)
+        await runner.start()
         try:
             yield
         finally:
+            await runner.close()
             await executor.close()
+            store.close()
 
     # FastAPIOffline: Swagger UI and ReDoc served from the package, not a CDN, so /docs
     # works on a plant network without internet.
@@ -84,20 +97,23 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         title="flatten-service", version=__version__, description=DESCRIPTION,
         lifespan=lifespan,
         openapi_tags=[{"name": "flatten", "description": "Meshes in, patterns out."},
+                      {"name": "jobs", "description": "Asynchronous flattening: submit, "
+                       "poll, fetch; durable across restarts."},
                       {"name": "methods", "description": "What can be asked for."},
                       {"name": "health", "description": "For the orchestrator."}])
     app.state.settings = settings
     app.state.metrics = service_metrics
     install_handlers(app)
     app.include_router(flatten.router)
+    app.include_router(jobs.router)
     app.include_router(methods.router)
     app.include_router(health.router)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes,
                        type_base=settings.problem_type_base)
     if settings.cors_origins:
         app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins,
-                           allow_methods=["GET", "POST"], allow_headers=["*"],
-                           expose_headers=["Retry-After"])
+                           allow_methods=["GET", "POST", "DELETE"], allow_headers=["*"],
+                           expose_headers=["Retry-After", "Location"])
     app.add_middleware(MetricsMiddleware, metrics=service_metrics)
     app.openapi = lambda: build_openapi(app)  # type: ignore[method-assign]
     return app

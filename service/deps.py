@@ -12,11 +12,13 @@ from flatten_core.export.formats import FORMATS, MEDIA_TYPES, OutputFormat
 
 from .errors import NotAcceptable, Unauthorized
 from .executor import Executor
+from .job_runner import JobRunner
+from .jobs import JobStore
 from .metrics import ServiceMetrics
 from .settings import Settings
 
-__all__ = ["SettingsDep", "ExecutorDep", "MetricsDep", "FormatDep", "require_api_key",
-           "GLB_MEDIA_TYPE", "JSON_MEDIA_TYPE"]
+__all__ = ["SettingsDep", "ExecutorDep", "MetricsDep", "FormatDep", "JobStoreDep",
+           "JobRunnerDep", "require_api_key", "GLB_MEDIA_TYPE", "JSON_MEDIA_TYPE"]
 
 GLB_MEDIA_TYPE = MEDIA_TYPES["glb"]
 JSON_MEDIA_TYPE = MEDIA_TYPES["json"]
@@ -34,7 +36,17 @@ def get_metrics(request: Request) -> ServiceMetrics:
     return request.app.state.metrics
 
 
+def get_job_store(request: Request) -> JobStore:
+    return request.app.state.job_store
+
+
+def get_job_runner(request: Request) -> JobRunner:
+    return request.app.state.job_runner
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+JobStoreDep = Annotated[JobStore, Depends(get_job_store)]
+JobRunnerDep = Annotated[JobRunner, Depends(get_job_runner)]
 ExecutorDep = Annotated[Executor, Depends(get_executor)]
 MetricsDep = Annotated[ServiceMetrics, Depends(get_metrics)]
 

@@ -38,6 +38,10 @@ __all__ = [
     "ComputeTimeout",
     "WorkerCrashed",
     "InternalError",
+    "JobNotFound",
+    "JobNotFinished",
+    "JobCancelled",
+    "IdempotencyKeyReused",
     "SERVICE_ERROR_CLASSES",
     "STATUS_BY_CODE",
     "status_of",
@@ -111,10 +115,35 @@ class InternalError(ServiceError):
     code = "internal_error"
 
 
+class JobNotFound(ServiceError):
+    """No such job: never submitted, deleted, or expired (FLATTEN_RESULT_TTL_S)."""
+
+    code = "job_not_found"
+
+
+class JobNotFinished(ServiceError):
+    """The job is queued or running: its result is not there yet."""
+
+    code = "job_not_finished"
+
+
+class JobCancelled(ServiceError):
+    """The job was cancelled: it has no result."""
+
+    code = "job_cancelled"
+
+
+class IdempotencyKeyReused(ServiceError):
+    """The Idempotency-Key was used before for a different request."""
+
+    code = "idempotency_key_reused"
+
+
 SERVICE_ERROR_CLASSES: dict[str, type[ServiceError]] = {
     cls.code: cls for cls in [InvalidJson, InvalidRequest, BodyTooLarge, MeshTooLarge,
                               NotAcceptable, UnsupportedMediaType, Unauthorized, Overloaded,
-                              NoWorkers, ComputeTimeout, WorkerCrashed, InternalError]
+                              NoWorkers, ComputeTimeout, WorkerCrashed, InternalError,
+                              JobNotFound, JobNotFinished, JobCancelled, IdempotencyKeyReused]
 }
 
 #: HTTP status of every code. Mesh defects are 422 (the request is well-formed but the mesh
@@ -138,6 +167,10 @@ STATUS_BY_CODE: dict[str, int] = {
     "compute_timeout": 504,
     "worker_crashed": 500,
     "internal_error": 500,
+    "job_not_found": 404,
+    "job_not_finished": 409,
+    "job_cancelled": 409,
+    "idempotency_key_reused": 422,
     "not_found": 404,
     "method_not_allowed": 405,
 }

@@ -7,8 +7,9 @@ raises :class:`~service.errors.Overloaded` at once when running + queued jobs re
 admission bound (:class:`~service.errors.NoWorkers` when no worker can be started),
 :class:`~service.errors.ComputeTimeout` when the call overruns (the work is stopped), and
 :class:`~service.errors.WorkerCrashed` when the process running it died.
-Another backend (a Dask cluster, say) is a subclass in this file, chosen by
-``Settings.executor`` in :func:`make_executor`.
+Cancelling the task that awaits ``run`` stops the work: the local pool kills the worker
+running it and starts a fresh one. :class:`DaskExecutor` sends the same calls to a Dask
+distributed cluster; :func:`make_executor` picks it when ``FLATTEN_DASK_SCHEDULER`` is set.
 
 :class:`LocalProcessExecutor` keeps its own processes rather than a
 ``concurrent.futures.ProcessPoolExecutor``, which can neither stop one stuck task nor
@@ -46,7 +47,8 @@ from .errors import (
 )
 from .settings import Settings
 
-__all__ = ["ExecutorStats", "Executor", "LocalProcessExecutor", "make_executor"]
+__all__ = ["ExecutorStats", "Executor", "LocalProcessExecutor", "DaskExecutor",
+           "make_executor"]
 
 log = logging.getLogger("service.executor")
 
@@ -96,6 +98,10 @@ class Executor(abc.ABC):
     @abc.abstractmethod
     def stats(self) -> ExecutorStats:
         """Current sizes, for /readyz and /metrics."""
+
+    def capacity(self) -> int:
+        """Calls that can run at once (the job runner claims up to this many jobs)."""
+        return max(1, self.stats().workers)
 
     def ready(self) -> bool:
         """Whether a new job would be admitted and has a live worker to run on."""
@@ -272,13 +278,19 @@ class LocalProcessExecutor(Executor):
             for _ in range(self._queued):
                 self._idle.put_nowait(None)  # each waiter raises NoWorkers
 
-    def _call(self, worker: _Worker, fn: Callable[..., Any], args: tuple,
+    def _call(self, slot: list[_Worker], fn: Callable[..., Any], args: tuple,
               timeout: float) -> tuple[str, Any]:
-        """In a pool thread: run one job on ``worker``; always hands a worker back."""
+        """In a pool thread: run one job on ``slot[0]``; always hands a worker back.
+
+        ``slot[0]`` is the worker running the job (a replacement, if the one handed in had
+        died while idle), so that :meth:`run` can kill it when the job is cancelled.
+        """
+        worker = slot[0]
         keep: _Worker | None = worker
         try:
             if not worker.process.is_alive():  # died while idle
                 keep = worker = self._replace(worker) or worker
+                slot[0] = worker
             deadline = time.monotonic() + timeout
             try:
                 worker.conn.send((fn, args))
@@ -324,9 +336,15 @@ class LocalProcessExecutor(Executor):
         if worker is None:
             raise no_workers
         self._running += 1
-        future = self._loop.run_in_executor(self._threads, self._call, worker, fn, args,
+        slot = [worker]
+        future = self._loop.run_in_executor(self._threads, self._call, slot, fn, args,
                                             timeout)
-        status, payload = await asyncio.shield(future)
+        try:
+            status, payload = await asyncio.shield(future)
+        except asyncio.CancelledError:  # the caller gave up: stop the work, free the slot
+            slot[0].process.kill()
+            await asyncio.wait([future])  # the thread sees the death and replaces it
+            raise
         if status == "ok":
             return payload
         if status == "error":
@@ -346,8 +364,110 @@ class LocalProcessExecutor(Executor):
         raise InternalError("The flattening failed unexpectedly; the error was logged.")
 
 
+def _guarded(fn: Callable[..., Any], *args: Any) -> tuple[str, Any]:
+    """Run ``fn`` on a Dask worker; a deliberate FlattenError comes back as a value, so Dask
+    never retries a request whose data is at fault (only lost workers are retried)."""
+    try:
+        return "ok", fn(*args)
+    except FlattenError as exc:
+        return "error", (exc.code, exc.message, dict(exc.details))
+
+
+class DaskExecutor(Executor):
+    """Work sent to an existing Dask distributed cluster (``FLATTEN_DASK_SCHEDULER``).
+
+    Several service replicas may share one cluster: each is a client of the scheduler.
+    The scheduler re-runs the task of a worker that dies mid-job on another worker (up to
+    its ``distributed.scheduler.allowed-failures``, 3 by default), so a lost worker costs
+    no request; past that the request fails with ``worker_crashed``. A task that overruns
+    the time limit, or whose caller is cancelled, is released; Dask cannot stop a running
+    Python call, so the worker finishes it in the background and drops the result.
+
+    Parameters
+    ----------
+    address : str
+        Scheduler address, ``tcp://host:port``.
+    max_jobs : int
+        Admission bound on this service's calls in the cluster (running + queued).
+    connect_timeout_s : float
+        How long :meth:`start` waits for the scheduler.
+    """
+
+    def __init__(self, address: str, max_jobs: int, connect_timeout_s: float = 30.0) -> None:
+        self.address = address
+        self.max_jobs = max_jobs
+        self.connect_timeout_s = connect_timeout_s
+        self._client: Any = None
+        self._in_flight = 0
+
+    async def start(self) -> None:
+        from distributed import Client
+
+        self._client = await Client(self.address, asynchronous=True, name="flatten-service",
+                                    timeout=self.connect_timeout_s)
+
+    async def close(self) -> None:
+        if self._client is not None:
+            await self._client.close()
+            self._client = None
+
+    def _workers(self) -> dict[str, Any]:
+        if self._client is None:
+            return {}
+        return self._client.scheduler_info().get("workers", {})
+
+    def stats(self) -> ExecutorStats:
+        workers = len(self._workers())
+        return ExecutorStats(workers=workers, alive=workers, running=self._in_flight,
+                             queued=0, max_jobs=self.max_jobs)
+
+    def capacity(self) -> int:
+        """Threads of the cluster's workers (all replicas share them)."""
+        return max(1, sum(int(w.get("nthreads", 1)) for w in self._workers().values()))
+
+    async def run(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
+        from distributed import KilledWorker
+
+        if self._client is None:
+            raise InternalError("The Dask client is not started.")
+        if self._in_flight >= self.max_jobs:
+            raise Overloaded(f"All {self.max_jobs} job slots are taken; retry shortly.",
+                             max_jobs=self.max_jobs)
+        if not self._workers():
+            raise NoWorkers(f"The Dask cluster at {self.address} has no workers; retry "
+                            "later.")
+        self._in_flight += 1
+        future = self._client.submit(_guarded, fn, *args, pure=False)
+        try:
+            status, payload = await asyncio.wait_for(future, timeout)
+        except asyncio.TimeoutError:
+            await future.cancel()
+            raise ComputeTimeout(
+                f"The work took longer than the {timeout:g} s limit and was released "
+                "(FLATTEN_COMPUTE_TIMEOUT_S).", limit_s=timeout) from None
+        except asyncio.CancelledError:
+            await future.cancel()
+            raise
+        except KilledWorker as exc:
+            raise WorkerCrashed(
+                "Every Dask worker that tried this request died (killed, or out of "
+                "memory); the cluster goes on. A mesh that kills workers repeatedly is too "
+                f"large for them ({exc}).") from None
+        except Exception:  # noqa: BLE001 - anything else is a bug on the worker side
+            log.exception("the Dask task failed unexpectedly")
+            raise InternalError("The flattening failed unexpectedly; the error was "
+                                "logged.") from None
+        finally:
+            self._in_flight -= 1
+        if status == "error":
+            raise error_from_parts(*payload)
+        return payload
+
+
 def make_executor(settings: Settings) -> Executor:
-    """The executor ``settings.executor`` names, sized by the settings."""
+    """The Dask executor when ``settings.dask_scheduler`` is set, else the local pool."""
+    if settings.dask_scheduler:
+        return DaskExecutor(settings.dask_scheduler, settings.resolved_max_jobs)
     if settings.executor == "local":
         from . import work
 

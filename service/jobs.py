@@ -282,6 +282,31 @@ class JobStore:
             shutil.rmtree(self.job_dir(job_id), ignore_errors=True)
         return bool(cur.rowcount)
 
+    def release(self, job_id: str) -> Job | None:
+        """Put this store's running job back in the queue (the pool was full, its worker
+        died, or the service is stopping); its ``attempts`` count stays."""
+        with self._lock:
+            row = self._db.execute(
+                "UPDATE jobs SET status = 'queued', owner = NULL, lease_until = NULL, "
+                "progress = NULL WHERE id = ? AND status = 'running' AND owner = ? "
+                "RETURNING *", (job_id, self.owner)).fetchone()
+        return _job(row) if row else None
+
+    def cancel_requested(self, job_ids: list[str]) -> list[str]:
+        """Those of ``job_ids`` (running here) whose cancellation was asked for."""
+        if not job_ids:
+            return []
+        marks = ",".join("?" * len(job_ids))
+        with self._lock:
+            rows = self._db.execute(
+                f"SELECT id FROM jobs WHERE cancel_requested = 1 AND status = 'running' "
+                f"AND id IN ({marks})", tuple(job_ids)).fetchall()
+        return [row["id"] for row in rows]
+
+    def artifact_path(self, job_id: str, name: str) -> Path:
+        """Where a file derived from the result lives (``result.<format>``, say)."""
+        return self.job_dir(job_id) / name
+
     def requeue_orphans(self) -> int:
         """Put running jobs whose lease ran out back in the queue; returns how many."""
         with self._lock:

@@ -18,6 +18,7 @@ from prometheus_client import (
     disable_created_metrics,
     generate_latest,
 )
+from prometheus_client.core import GaugeMetricFamily
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 __all__ = ["ServiceMetrics", "MetricsMiddleware", "CONTENT_TYPE"]
@@ -49,6 +50,16 @@ class ServiceMetrics:
             "flatten_jobs_running", "Jobs running in workers.", registry=self.registry)
         self.workers_alive = Gauge(
             "flatten_workers_alive", "Worker processes alive.", registry=self.registry)
+        self.async_jobs = Counter(
+            "flatten_async_jobs_finished", "Asynchronous jobs this process finished, by "
+            "outcome (ok, cancelled, or the error code).", ["outcome"],
+            registry=self.registry)
+        self._job_counts: Callable[[], dict[str, int]] | None = None
+        self.registry.register(_JobRecords(self))
+
+    def watch_jobs(self, counts: Callable[[], dict[str, int]]) -> None:
+        """Report ``counts()`` (job records by status, of the store) at each scrape."""
+        self._job_counts = counts
 
     def watch(self, queued: Callable[[], float], running: Callable[[], float],
               alive: Callable[[], float]) -> None:
@@ -60,6 +71,30 @@ class ServiceMetrics:
     def render(self) -> bytes:
         """The registry in the Prometheus text format."""
         return generate_latest(self.registry)
+
+
+class _JobRecords:
+    """``flatten_job_records{status}``: the store's jobs by status, read at each scrape."""
+
+    STATUSES = ("queued", "running", "succeeded", "failed", "cancelled")
+
+    def __init__(self, metrics: ServiceMetrics) -> None:
+        self.metrics = metrics
+
+    def describe(self):
+        return [GaugeMetricFamily("flatten_job_records", "Job records by status (all "
+                                  "replicas sharing the data directory).", labels=["status"])]
+
+    def collect(self):
+        family = GaugeMetricFamily("flatten_job_records", "Job records by status (all "
+                                   "replicas sharing the data directory).",
+                                   labels=["status"])
+        reader = self.metrics._job_counts
+        if reader is not None:
+            counts = reader()
+            for status in self.STATUSES:
+                family.add_metric([status], counts.get(status, 0))
+        yield family
 
 
 class MetricsMiddleware:

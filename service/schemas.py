@@ -11,6 +11,7 @@ This module imports pydantic only (the worker processes use it to validate).
 from __future__ import annotations
 
 import dataclasses
+import datetime as dt
 import inspect
 import re
 import typing
@@ -42,6 +43,7 @@ __all__ = [
     "Health",
     "Readiness",
     "Problem",
+    "JobInfo",
 ]
 
 #: The paper's Surf1 (Eq. 14), 1-based as printed: the Swagger example.
@@ -271,3 +273,29 @@ class Problem(BaseModel):
                                            "offending indices).")
     errors: list[dict[str, Any]] | None = Field(None, description="Field errors of a "
                                                 "request that failed validation.")
+
+
+class JobInfo(BaseModel):
+    """An asynchronous job: where it is, and where its result will be."""
+
+    id: str = Field(description="The job's id (in its URLs).")
+    status: Literal["queued", "running", "succeeded", "failed", "cancelled"] = Field(
+        description="`queued` until a worker takes it, `running`, then one of "
+        "`succeeded`, `failed` (see `error`) or `cancelled`.")
+    kind: Literal["json", "file"] = Field(description="`json` (arrays, POST /v1/jobs) or "
+                                          "`file` (an upload, POST /v1/jobs/file).")
+    progress: float | None = Field(None, description="Fraction done, 0 to 1: 1 when it "
+                                   "succeeded; null while the method does not report it "
+                                   "(no current method does).")
+    created_at: dt.datetime = Field(description="When it was accepted (UTC).")
+    started_at: dt.datetime | None = Field(None, description="When a worker last took it.")
+    finished_at: dt.datetime | None = None
+    expires_at: dt.datetime | None = Field(None, description="When the finished job and "
+                                           "its result are deleted (FLATTEN_RESULT_TTL_S).")
+    attempts: int = Field(description="Times a worker took it (more than 1 after its "
+                          "service or worker died and it was re-queued).")
+    cancel_requested: bool = Field(description="DELETE asked to stop it while running.")
+    error: Problem | None = Field(None, description="Why it failed (problem+json, as the "
+                                  "synchronous route would have answered).")
+    status_url: str = Field(description="This document's URL.")
+    result_url: str = Field(description="GET it for the result once `succeeded`.")

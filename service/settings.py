@@ -7,12 +7,13 @@ from the environment when it starts.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-__all__ = ["Settings", "available_cores"]
+__all__ = ["Settings", "available_cores", "default_data_dir"]
 
 
 def available_cores() -> int:
@@ -21,6 +22,14 @@ def available_cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         return os.cpu_count() or 1
+
+
+def default_data_dir() -> Path:
+    """``$XDG_DATA_HOME/flatten-service``, else ``~/.local/share/flatten-service``: the
+    user's data folder, independent of where the repository is checked out."""
+    base = os.environ.get("XDG_DATA_HOME") or os.path.join(os.path.expanduser("~"), ".local",
+                                                          "share")
+    return Path(base) / "flatten-service"
 
 
 class Settings(BaseSettings):
@@ -32,7 +41,11 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="FLATTEN_", extra="ignore")
 
     executor: Literal["local"] = Field(
-        "local", description="Where flattening runs: 'local' = a pool of local processes.")
+        "local", description="Where flattening runs: 'local' = a pool of local processes "
+        "(unless dask_scheduler is set).")
+    dask_scheduler: str | None = Field(
+        None, description="Address of a Dask distributed scheduler (tcp://host:port): when "
+        "set, the work runs on that cluster instead of the local pool.")
     workers: int | None = Field(
         None, ge=1, description="Worker processes; unset = the cores available.")
     max_jobs: int | None = Field(
@@ -53,6 +66,21 @@ class Settings(BaseSettings):
         default_factory=list, description="Accepted X-API-Key values; empty = open.")
     cors_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="Origins allowed by CORS; empty = none.")
+    data_dir: Path = Field(
+        default_factory=default_data_dir, description="Where job records (jobs.sqlite3) "
+        "and their input and result files live; default $XDG_DATA_HOME/flatten-service or "
+        "~/.local/share/flatten-service. Replicas on one host may share it.")
+    result_ttl_s: float = Field(
+        86400.0, gt=0, description="Seconds a finished job and its files are kept.")
+    lease_s: float = Field(
+        30.0, gt=0, description="Seconds a running job stays claimed without a renewal; a "
+        "job whose service died goes back to the queue after this long.")
+    job_timeout_s: float = Field(
+        3600.0, gt=0, description="Compute limit of one asynchronous job, seconds (the "
+        "synchronous routes use compute_timeout_s).")
+    job_max_attempts: int = Field(
+        3, ge=1, description="Tries of a job whose worker died before it is failed with "
+        "worker_crashed.")
     problem_type_base: str = Field(
         "urn:flatten-service:problem:", description="Prefix of problem+json 'type' URIs; "
         "the error code is appended.")

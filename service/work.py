@@ -8,8 +8,9 @@ response is written by orjson straight from the numpy arrays.
 
 from __future__ import annotations
 
+import io
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,8 @@ from flatten_core.export import flatten_result_glb, formats
 from flatten_core.export.formats import OutputFormat
 from flatten_core.export.options import ExportOptions
 from flatten_core.io import read_arrays
+from flatten_core.mesh import Mesh
+from flatten_core.metrics import measure
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
 
 from .errors import (
@@ -33,7 +36,8 @@ from .errors import (
 from .schemas import JsonParams
 
 __all__ = ["Limits", "OutputFormat", "flatten_json", "flatten_file", "encode_json", "options_of",
-           "export_options_of", "warm_up"]
+           "export_options_of", "warm_up", "flatten_job", "encode_stored", "pack_result",
+           "unpack_result"]
 
 
 @dataclass(frozen=True)
@@ -118,13 +122,8 @@ def warm_up() -> None:
     flatten_result_glb(result)
 
 
-def flatten_json(body: bytes, fmt: OutputFormat, limits: Limits) -> bytes:
-    """``POST /v1/flatten``: parse the JSON body, validate, flatten, encode.
-
-    Raises
-    ------
-    InvalidJson, InvalidRequest, MeshTooLarge, FlattenError
-    """
+def _parse_json(body: bytes, limits: Limits) -> tuple[Any, Any, Any, float]:
+    """``(vertices, faces, params, parse_ms)`` of a JSON request body (see flatten_json)."""
     t0 = time.perf_counter()
     try:
         doc = orjson.loads(body)
@@ -152,9 +151,19 @@ def flatten_json(body: bytes, fmt: OutputFormat, limits: Limits) -> bytes:
         params = JsonParams.model_validate(doc)
     except ValidationError as exc:
         raise _field_errors(exc) from None
-    options, export = options_of(params), export_options_of(params)
     limits.check(_count(vertices), _count(faces))
-    parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
+    return vertices, faces, params, round(1000.0 * (time.perf_counter() - t0), 3)
+
+
+def flatten_json(body: bytes, fmt: OutputFormat, limits: Limits) -> bytes:
+    """``POST /v1/flatten``: parse the JSON body, validate, flatten, encode.
+
+    Raises
+    ------
+    InvalidJson, InvalidRequest, MeshTooLarge, FlattenError
+    """
+    vertices, faces, params, parse_ms = _parse_json(body, limits)
+    options, export = options_of(params), export_options_of(params)
     result = flatten_arrays(vertices, faces, params.index_base, options)
     return _encode(result, fmt, params.index_base, {"parse": parse_ms}, export)
 
@@ -173,3 +182,81 @@ def flatten_file(data: bytes, file_type: str, options: FlattenOptions, export: E
     parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
     result = flatten_arrays(vertices, faces, 0, options)
     return _encode(result, fmt, index_base, {"parse": parse_ms}, export)
+
+
+# -- asynchronous jobs: a compact result now, any output format later --------------------
+
+def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
+                extra_ms: dict[str, float]) -> bytes:
+    """A job's stored result: the arrays (``.npz``, no pickle) and a small JSON header.
+
+    ``vertices (n, 3) float64`` and ``faces (m, 3) int64`` of the validated (repaired)
+    mesh, ``uv (n, 2) float64``, and as ``meta`` the options used, timings, repairs,
+    warnings, the response's ``index_base`` and the export options: everything every
+    output format needs, in about half the bytes of the JSON answer.
+    """
+    meta = {"index_base": index_base, "export": asdict(export), "options": result.options,
+            "timings_ms": {**extra_ms, **result.timings_ms},
+            "repairs": list(result.mesh.repairs), "warnings": list(result.warnings)}
+    out = io.BytesIO()
+    np.savez(out, vertices=result.mesh.vertices, faces=result.mesh.faces, uv=result.uv,
+             meta=np.frombuffer(orjson.dumps(meta), dtype=np.uint8))
+    return out.getvalue()
+
+
+def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[str, float]]:
+    """``(result, index_base, export, timings_ms)`` of :func:`pack_result`'s bytes.
+
+    The mesh was validated when the job ran, so it is rebuilt without re-validation; the
+    metrics are re-measured from the same arrays (:func:`flatten_core.metrics.measure`,
+    deterministic), so every format matches what the synchronous route answers.
+    """
+    with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+        vertices, faces, uv = npz["vertices"], npz["faces"], npz["uv"]
+        meta = orjson.loads(npz["meta"].tobytes())
+    vertices.setflags(write=False)
+    faces.setflags(write=False)
+    mesh = Mesh(vertices, faces, tuple(meta["repairs"]))
+    metrics = measure(vertices, faces, uv, mesh.edges)
+    result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=meta["options"],
+                           timings_ms=meta["timings_ms"], warnings=tuple(meta["warnings"]))
+    return result, meta["index_base"], ExportOptions(**meta["export"]), meta["timings_ms"]
+
+
+def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: Limits) -> bytes:
+    """An asynchronous job: the stored input in, :func:`pack_result`'s bytes out.
+
+    Parameters
+    ----------
+    kind : {"json", "file"}
+        ``json``: ``data`` is a ``POST /v1/jobs`` body (arrays and options, as
+        ``/v1/flatten``). ``file``: ``data`` is a mesh file and ``params`` holds
+        ``file_type``, ``index_base``, ``options`` and ``export`` (the form fields).
+
+    Raises
+    ------
+    InvalidJson, InvalidRequest, MeshTooLarge, UnsupportedFormat, UnreadableFile,
+    FlattenError
+    """
+    if kind == "json":
+        vertices, faces, body_params, parse_ms = _parse_json(data, limits)
+        options, export = options_of(body_params), export_options_of(body_params)
+        index_base, read_base = body_params.index_base, body_params.index_base
+    else:
+        t0 = time.perf_counter()
+        vertices, faces = read_arrays(data, params["file_type"])
+        limits.check(len(vertices), len(faces))
+        parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
+        options = FlattenOptions(**params["options"])
+        export = ExportOptions(**params["export"])
+        index_base, read_base = params["index_base"], 0
+    result = flatten_arrays(vertices, faces, read_base, options)
+    return pack_result(result, index_base, export, {"parse": parse_ms})
+
+
+def encode_stored(data: bytes, fmt: OutputFormat) -> bytes:
+    """One output format of a stored job result (the bytes ``/v1/flatten`` would answer)."""
+    result, index_base, export, _ = unpack_result(data)
+    if fmt == "json":
+        return encode_json(result, index_base, {})
+    return formats.write(result, fmt, export)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import atexit
+import shutil
+import tempfile
 from collections.abc import Iterator
 
 import pytest
@@ -11,9 +14,17 @@ from service.app import create_app
 from service.settings import Settings
 
 
+def _data_dir() -> str:
+    """A fresh data directory (job store), removed when the test session ends."""
+    path = tempfile.mkdtemp(prefix="flatten-test-data-")
+    atexit.register(shutil.rmtree, path, ignore_errors=True)
+    return path
+
+
 def make_client(**settings) -> TestClient:
-    """A TestClient of an app with these settings (use as a context manager)."""
-    base = {"workers": 2, "compute_timeout_s": 30.0}
+    """A TestClient of an app with these settings (use as a context manager); its job
+    store is in a fresh temporary directory unless ``data_dir`` is given."""
+    base = {"workers": 2, "compute_timeout_s": 30.0, "data_dir": _data_dir()}
     return TestClient(create_app(Settings(_env_file=None, **{**base, **settings})),
                       raise_server_exceptions=False)
 

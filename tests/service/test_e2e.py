@@ -8,10 +8,12 @@ runs.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -41,6 +43,8 @@ class Server:
 
     def __init__(self, **settings: object) -> None:
         self.port = _free_port()
+        self.data_dir = tempfile.mkdtemp(prefix="flatten-e2e-data-")  # its own job store
+        settings.setdefault("data_dir", self.data_dir)
         env = {**os.environ, **{f"FLATTEN_{k.upper()}": str(v) for k, v in settings.items()}}
         self.process = subprocess.Popen(
             [sys.executable, "-m", "uvicorn", "--factory", "service.app:create_app",
@@ -63,6 +67,7 @@ class Server:
             time.sleep(0.05)
 
     def stop(self) -> None:
+        shutil.rmtree(self.data_dir, ignore_errors=True)
         self.client.close()
         self.process.send_signal(signal.SIGTERM)
         try:

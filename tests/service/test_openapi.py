@@ -7,6 +7,11 @@ from service.openapi import DEFAULT_PATH, openapi_document, render
 EXPECTED_OPERATIONS = {
     ("post", "/v1/flatten"): "flatten",
     ("post", "/v1/flatten/file"): "flatten_file",
+    ("post", "/v1/jobs"): "submit_job",
+    ("post", "/v1/jobs/file"): "submit_job_file",
+    ("get", "/v1/jobs/{job_id}"): "get_job",
+    ("delete", "/v1/jobs/{job_id}"): "delete_job",
+    ("get", "/v1/jobs/{job_id}/result"): "get_job_result",
     ("get", "/v1/methods"): "list_methods",
     ("get", "/healthz"): "healthz",
     ("get", "/readyz"): "readyz",
@@ -33,7 +38,8 @@ def test_openapi_v1_routes_have_models_and_problem_errors():
         if not path.startswith("/v1"):
             continue
         for op in item.values():
-            ok = op["responses"]["200"]["content"]["application/json"]["schema"]
+            success = min(s for s in op["responses"] if s.startswith("2"))  # 200, or 202
+            ok = op["responses"][success]["content"]["application/json"]["schema"]
             assert ok["$ref"].startswith("#/components/schemas/"), path
             assert "401" in op["responses"], path
             for status, response in op["responses"].items():

@@ -1,0 +1,185 @@
+"""The job runner: takes queued jobs from the :class:`~service.jobs.JobStore` and runs them
+through the app's :class:`~service.executor.Executor`.
+
+One runner per service process, started in the app's lifespan. It claims jobs while the
+executor has free capacity (so synchronous requests still get workers), renews the
+leases of the jobs it runs, re-queues the jobs of services that died (at start and every
+tick), stops the jobs cancelled through ``DELETE /v1/jobs/{id}`` (by any replica sharing
+the store), and deletes expired results. A job whose worker died is re-queued up to
+``job_max_attempts`` tries; an overloaded or workerless pool puts it back in the queue.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from typing import Any
+
+from flatten_core.errors import FlattenError
+
+from . import work
+from .errors import problem_body
+from .executor import Executor
+from .jobs import JobStore
+from .metrics import ServiceMetrics
+from .settings import Settings
+
+__all__ = ["JobRunner", "job_problem"]
+
+log = logging.getLogger("service.jobs")
+
+#: Codes that say "not now", not "this job is bad": the job goes back to the queue.
+_RETRY_LATER = frozenset({"overloaded", "no_workers"})
+
+
+def job_problem(exc: FlattenError, job_id: str, type_base: str) -> dict[str, Any]:
+    """The problem+json document of a failed job (its ``instance`` is the job's URL)."""
+    details = dict(exc.details)
+    errors = details.pop("errors", None)
+    return problem_body(exc.code, exc.message, f"/v1/jobs/{job_id}", type_base,
+                        details=details or None, errors=errors)
+
+
+class JobRunner:
+    """Claims, runs, renews, cancels and expires jobs (see the module docstring).
+
+    Parameters
+    ----------
+    store : JobStore
+    executor : Executor
+    settings : Settings
+        ``job_timeout_s``, ``job_max_attempts``, the mesh limits and ``problem_type_base``.
+    metrics : ServiceMetrics, optional
+        Jobs by outcome are counted in its ``jobs`` counter.
+    tick_s : float, optional
+        Period of lease renewal, orphan re-queueing, cancellation checks and expiry;
+        default a third of the lease (at most 5 s).
+    """
+
+    def __init__(self, store: JobStore, executor: Executor, settings: Settings,
+                 metrics: ServiceMetrics | None = None, tick_s: float | None = None) -> None:
+        self.store = store
+        self.executor = executor
+        self.settings = settings
+        self.metrics = metrics
+        self.tick_s = tick_s if tick_s is not None else min(store.lease_s / 3.0, 5.0)
+        self.limits = work.Limits(settings.max_vertices, settings.max_faces)
+        self._running: dict[str, asyncio.Task] = {}
+        self._wake = asyncio.Event()
+        self._tasks: list[asyncio.Task] = []
+        self._closing = False
+
+    async def start(self) -> None:
+        """Re-queue the orphans of a previous run, then start the loops."""
+        n = await asyncio.to_thread(self.store.requeue_orphans)
+        if n:
+            log.warning("re-queued %d job(s) whose service stopped while running them", n)
+        self._tasks = [asyncio.create_task(self._claim_loop(), name="jobs-claim"),
+                       asyncio.create_task(self._tick_loop(), name="jobs-tick")]
+
+    async def close(self) -> None:
+        """Stop the loops; running jobs are stopped and left to be re-queued by the lease
+        (by this store at its next start, or by another replica)."""
+        self._closing = True
+        for task in [*self._tasks, *self._running.values()]:
+            task.cancel()
+        for task in [*self._tasks, *self._running.values()]:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+
+    def wake(self) -> None:
+        """A job was queued: look for work now rather than at the next poll."""
+        self._wake.set()
+
+    @property
+    def running(self) -> int:
+        return len(self._running)
+
+    async def _claim_loop(self) -> None:
+        poll = min(self.tick_s, 0.5)
+        while not self._closing:
+            while len(self._running) < self.executor.capacity():
+                job = await asyncio.to_thread(self.store.claim)
+                if job is None:
+                    break
+                task = asyncio.create_task(self._run(job.id, job.params, job.attempts),
+                                           name=f"job-{job.id}")
+                self._running[job.id] = task
+                task.add_done_callback(lambda _t, i=job.id: self._done(i))
+            self._wake.clear()
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._wake.wait(), poll)
+
+    def _done(self, job_id: str) -> None:
+        self._running.pop(job_id, None)
+        self._wake.set()  # a slot is free
+
+    async def _run(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
+        store = self.store
+        try:
+            data = await asyncio.to_thread(store.read_input, job_id)
+            result = await self.executor.run(work.flatten_job, params["kind"], data, params,
+                                             self.limits, timeout=self.settings.job_timeout_s)
+        except asyncio.CancelledError:
+            if self._closing:  # the service stops: the job waits for the next start
+                await asyncio.to_thread(store.release, job_id)
+            else:  # cancelled by DELETE (see _tick and cancel_now)
+                await asyncio.to_thread(store.mark_cancelled, job_id)
+                self._count("cancelled")
+            raise
+        except FlattenError as exc:
+            if exc.code in _RETRY_LATER:
+                await asyncio.to_thread(store.release, job_id)
+                await asyncio.sleep(self.tick_s)  # give the pool a moment
+                return
+            if exc.code == "worker_crashed" and attempts < self.settings.job_max_attempts:
+                log.warning("job %s: worker died (try %d of %d); re-queued", job_id,
+                            attempts, self.settings.job_max_attempts)
+                await asyncio.to_thread(store.release, job_id)
+                return
+            problem = job_problem(exc, job_id, self.settings.problem_type_base)
+            await asyncio.to_thread(store.fail, job_id, problem)
+            self._count(exc.code)
+            return
+        except Exception:  # noqa: BLE001 - e.g. the input file vanished; never kill the loop
+            log.exception("job %s failed unexpectedly", job_id)
+            problem = problem_body("internal_error", "The job failed unexpectedly; the error "
+                                   "was logged.", f"/v1/jobs/{job_id}",
+                                   self.settings.problem_type_base)
+            await asyncio.to_thread(store.fail, job_id, problem)
+            self._count("internal_error")
+            return
+        await asyncio.to_thread(store.succeed, job_id, result)
+        self._count("ok")
+
+    def _count(self, outcome: str) -> None:
+        if self.metrics is not None:
+            self.metrics.async_jobs.labels(outcome).inc()
+
+    async def _tick_loop(self) -> None:
+        while not self._closing:
+            await asyncio.sleep(self.tick_s)
+            try:
+                await self._tick()
+            except Exception:  # noqa: BLE001 - a locked database now and then: next tick
+                log.exception("job runner tick failed")
+
+    async def _tick(self) -> None:
+        """Renew leases, stop cancelled jobs, re-queue orphans, expire old results."""
+        ids = list(self._running)
+        await asyncio.to_thread(self.store.renew, ids)
+        for job_id in await asyncio.to_thread(self.store.cancel_requested, ids):
+            task = self._running.get(job_id)
+            if task is not None:
+                task.cancel()
+        if await asyncio.to_thread(self.store.requeue_orphans):
+            self.wake()
+        await asyncio.to_thread(self.store.expire)
+
+    async def cancel_now(self, job_id: str) -> None:
+        """Stop a job this runner is running (the DELETE route calls it for speed; other
+        replicas see the flag at their next tick)."""
+        task = self._running.get(job_id)
+        if task is not None:
+            task.cancel()

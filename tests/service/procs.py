@@ -1,0 +1,129 @@
+"""Real processes for the jobs and Dask tests: a uvicorn service and a Dask cluster on
+127.0.0.1, each in its own process group so that everything it started is killed with it
+(even when a test fails)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+
+from tests.conftest import ROOT
+
+STARTUP_S = 60.0
+VENV_BIN = Path(sys.executable).parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def kill_group(process: subprocess.Popen, sig: int = signal.SIGKILL) -> None:
+    """Send ``sig`` to the process group of ``process`` (its children too) and reap it."""
+    try:
+        os.killpg(process.pid, sig)
+    except ProcessLookupError:
+        pass
+    try:
+        process.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait()
+
+
+def until(condition, limit: float = 30.0, what: str = "condition") -> None:
+    """Poll ``condition`` until true; fail after ``limit`` seconds (never hang)."""
+    deadline = time.monotonic() + limit
+    while not condition():
+        assert time.monotonic() < deadline, f"{what} not reached in {limit} s"
+        time.sleep(0.05)
+
+
+class Service:
+    """``uvicorn --factory service.app:create_app`` with ``FLATTEN_*`` settings."""
+
+    def __init__(self, **settings: object) -> None:
+        self.port = free_port()
+        env = {**os.environ, **{f"FLATTEN_{k.upper()}": str(v) for k, v in settings.items()}}
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "uvicorn", "--factory", "service.app:create_app",
+             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"],
+            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            start_new_session=True)
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.client = httpx.Client(base_url=self.url, timeout=60.0)
+        try:
+            deadline = time.monotonic() + STARTUP_S
+            while True:
+                if self.process.poll() is not None:
+                    raise RuntimeError(f"service exited: {self.process.stderr.read().decode()}")
+                try:
+                    if self.client.get("/readyz").status_code == 200:
+                        break
+                except httpx.TransportError:
+                    pass
+                if time.monotonic() > deadline:
+                    raise RuntimeError("service did not become ready")
+                time.sleep(0.05)
+        except BaseException:
+            self.kill()
+            raise
+
+    def kill(self) -> None:
+        """SIGKILL the service and everything it started (its pool, its fork server)."""
+        self.client.close()
+        kill_group(self.process)
+
+    def stop(self) -> None:
+        """SIGTERM (a clean shutdown), then make sure the whole group is gone."""
+        self.client.close()
+        try:
+            os.killpg(self.process.pid, signal.SIGTERM)
+            self.process.wait(timeout=15)
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            pass
+        kill_group(self.process)
+
+
+class DaskCluster:
+    """``dask scheduler`` and ``workers`` ``dask worker`` processes (one thread each)."""
+
+    def __init__(self, folder: Path, workers: int = 2) -> None:
+        self.scheduler_file = folder / "scheduler.json"
+        self.processes: list[subprocess.Popen] = []
+        dask = str(VENV_BIN / "dask")
+        common = {"cwd": ROOT, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
+                  "start_new_session": True}
+        try:
+            self.processes.append(subprocess.Popen(
+                [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--scheduler-file",
+                 str(self.scheduler_file), "--no-dashboard"], **common))
+            until(self._read_address, STARTUP_S, "scheduler file")
+            for _ in range(workers):
+                self.processes.append(subprocess.Popen(
+                    [dask, "worker", "--scheduler-file", str(self.scheduler_file),
+                     "--nthreads", "1", "--nworkers", "1", "--no-dashboard", "--host",
+                     "127.0.0.1"], **common))
+            self.address = self._read_address()
+        except BaseException:
+            self.stop()
+            raise
+
+    def _read_address(self) -> str | None:
+        try:
+            return json.loads(self.scheduler_file.read_text())["address"]
+        except (OSError, ValueError, KeyError):
+            return None
+
+    def stop(self) -> None:
+        for process in reversed(self.processes):
+            kill_group(process)
