@@ -411,19 +411,26 @@ class DaskExecutor(Executor):
             await self._client.close()
             self._client = None
 
-    def _workers(self) -> dict[str, Any]:
+    def _totals(self) -> tuple[int, int]:
+        """``(workers, threads)`` of the cluster, from the client's copy of the scheduler's
+        identity (refreshed every few seconds; an asynchronous client keeps only totals)."""
         if self._client is None:
-            return {}
-        return self._client.scheduler_info().get("workers", {})
+            return 0, 0
+        info = self._client.scheduler_info()
+        workers = info.get("workers") or {}
+        n = int(info.get("n_workers", len(workers)))
+        threads = int(info.get("total_threads", sum(int(w.get("nthreads", 1))
+                                                    for w in workers.values())))
+        return n, threads
 
     def stats(self) -> ExecutorStats:
-        workers = len(self._workers())
+        workers, _ = self._totals()
         return ExecutorStats(workers=workers, alive=workers, running=self._in_flight,
                              queued=0, max_jobs=self.max_jobs)
 
     def capacity(self) -> int:
         """Threads of the cluster's workers (all replicas share them)."""
-        return max(1, sum(int(w.get("nthreads", 1)) for w in self._workers().values()))
+        return max(1, self._totals()[1])
 
     async def run(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
         from distributed import KilledWorker
@@ -433,7 +440,7 @@ class DaskExecutor(Executor):
         if self._in_flight >= self.max_jobs:
             raise Overloaded(f"All {self.max_jobs} job slots are taken; retry shortly.",
                              max_jobs=self.max_jobs)
-        if not self._workers():
+        if not self._totals()[0]:
             raise NoWorkers(f"The Dask cluster at {self.address} has no workers; retry "
                             "later.")
         self._in_flight += 1

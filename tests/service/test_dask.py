@@ -1,0 +1,114 @@
+"""The service on a real Dask cluster (a scheduler and two one-thread workers as processes
+on 127.0.0.1): same results as the local pool; a data error is not retried; a worker
+killed mid-job costs no job."""
+
+from __future__ import annotations
+
+import os
+import signal
+from collections.abc import Iterator
+
+import orjson
+import pytest
+
+from tests.service.meshes import bad_inputs, sheet
+from tests.service.procs import DaskCluster, Service, until
+
+distributed = pytest.importorskip("distributed")
+
+JSON = {"Content-Type": "application/json"}
+
+
+def _body(k: int, **options) -> bytes:
+    vertices, faces = sheet(k)
+    return orjson.dumps({"vertices": vertices, "faces": faces, **options},
+                        option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def _without_timings(content: bytes) -> dict:
+    doc = orjson.loads(content)
+    doc.pop("timings_ms")
+    return doc
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory) -> Iterator[DaskCluster]:
+    c = DaskCluster(tmp_path_factory.mktemp("dask"), workers=2)
+    try:
+        with distributed.Client(c.address, timeout=60) as probe:
+            until(lambda: len(probe.scheduler_info()["workers"]) == 2, 60, "two workers")
+        yield c
+    finally:
+        c.stop()
+
+
+@pytest.fixture(scope="module")
+def on_dask(cluster, tmp_path_factory) -> Iterator[Service]:
+    service = Service(dask_scheduler=cluster.address,
+                      data_dir=tmp_path_factory.mktemp("dask-data"))
+    try:
+        yield service
+    finally:
+        service.stop()
+
+
+def _final(service: Service, job_id: str, limit: float = 90.0) -> dict:
+    state = {}
+
+    def done() -> bool:
+        state.update(service.client.get(f"/v1/jobs/{job_id}").json())
+        return state["status"] in ("succeeded", "failed", "cancelled")
+
+    until(done, limit, f"job {job_id} finished")
+    return state
+
+
+def test_dask_results_identical_to_local_pool(on_dask, client):
+    r = on_dask.client.get("/readyz").json()
+    assert r["status"] == "ready" and r["workers"] == 2
+    for body in (_body(14, n_v=30), _body(9, method="fixed_circle", weights="mean_value")):
+        via_dask = on_dask.client.post("/v1/flatten", content=body, headers=JSON)
+        local = client.post("/v1/flatten", content=body, headers=JSON)
+        assert via_dask.status_code == local.status_code == 200, via_dask.text
+        assert _without_timings(via_dask.content) == _without_timings(local.content)
+        for fmt in ("glb", "svg"):
+            a = on_dask.client.post("/v1/flatten", content=body, headers=JSON,
+                                    params={"format": fmt})
+            b = client.post("/v1/flatten", content=body, headers=JSON, params={"format": fmt})
+            assert a.content == b.content, fmt
+        job = on_dask.client.post("/v1/jobs", content=body, headers=JSON).json()["id"]
+        assert _final(on_dask, job)["status"] == "succeeded"
+        result = on_dask.client.get(f"/v1/jobs/{job}/result")
+        assert _without_timings(result.content) == _without_timings(local.content)
+
+
+def test_dask_data_error_is_a_problem_not_a_retry(on_dask):
+    body = orjson.dumps(bad_inputs()["mesh_not_disk"])
+    r = on_dask.client.post("/v1/flatten", content=body, headers=JSON)
+    assert r.status_code == 422 and r.json()["code"] == "mesh_not_disk"
+    job = on_dask.client.post("/v1/jobs", content=body, headers=JSON).json()["id"]
+    state = _final(on_dask, job)
+    assert state["status"] == "failed" and state["error"]["code"] == "mesh_not_disk"
+    assert state["attempts"] == 1
+
+
+def test_dask_worker_killed_mid_job_costs_no_job(on_dask, cluster):
+    body = _body(230, n_v=48)  # ~100k faces: seconds on one worker
+    job = on_dask.client.post("/v1/jobs", content=body, headers=JSON).json()["id"]
+    with distributed.Client(cluster.address, timeout=60) as probe:
+        busy: list[str] = []
+
+        def running_somewhere() -> bool:
+            busy[:] = [w for w, tasks in probe.processing().items() if tasks]
+            return bool(busy)
+
+        until(running_somewhere, 60, "the job on a worker")
+        pid = probe.run(os.getpid, workers=busy[:1])[busy[0]]
+        os.kill(pid, signal.SIGKILL)  # the worker process, mid-task (its nanny restarts it)
+        state = _final(on_dask, job, 120)
+        assert state["status"] == "succeeded", state
+        assert state["attempts"] == 1  # Dask moved the task; the service never saw a loss
+        until(lambda: len(probe.scheduler_info()["workers"]) == 2, 60, "worker back")
+    got = on_dask.client.get(f"/v1/jobs/{job}/result")
+    want = on_dask.client.post("/v1/flatten", content=body, headers=JSON)
+    assert _without_timings(got.content) == _without_timings(want.content)
