@@ -2,6 +2,8 @@
 #   docker build -t flatten-service .
 #   docker run --init -p 8000:8000 flatten-service
 # Extras: fast (CHOLMOD wheel), service (FastAPI, uvicorn), export (DXF/SVG/PNG writers),
+# distributed (the Dask client, and the `dask` CLI: the same image runs the scheduler and
+# the workers of compose.yaml),
 # plus the fastest solver measured (docs/performance.md): CHOLMOD through scikit-sparse
 # 0.4.16 on Debian bookworm's SuiteSparse with OpenBLAS, about 2x the wheel at 1M unknowns.
 # The base is pinned to bookworm: scikit-sparse 0.4.16 builds against its SuiteSparse 5.12.
@@ -19,7 +21,7 @@ COPY flatten_core ./flatten_core
 COPY service ./service
 RUN python -m venv /opt/venv \
  && /opt/venv/bin/pip install --upgrade pip \
- && /opt/venv/bin/pip install ".[fast,service,export]" \
+ && /opt/venv/bin/pip install ".[fast,service,export,distributed]" \
  && /opt/venv/bin/pip install "scikit-sparse==0.4.16"
 
 FROM python:3.11-slim-bookworm
@@ -30,9 +32,12 @@ RUN apt-get update \
  && rm -rf /var/lib/apt/lists/*
 ENV PATH=/opt/venv/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
-    PYTHONUNBUFFERED=1
+    PYTHONUNBUFFERED=1 \
+    FLATTEN_DATA_DIR=/data
 RUN groupadd --system flatten \
- && useradd --system --gid flatten --no-create-home --shell /usr/sbin/nologin flatten
+ && useradd --system --gid flatten --no-create-home --shell /usr/sbin/nologin flatten \
+ && mkdir /data && chown flatten:flatten /data
+VOLUME /data
 COPY --from=build /opt/venv /opt/venv
 USER flatten
 WORKDIR /tmp

@@ -99,7 +99,8 @@ class JobRunner:
     async def _claim_loop(self) -> None:
         poll = min(self.tick_s, 0.5)
         while not self._closing:
-            while len(self._running) < self.executor.capacity():
+            while (len(self._running) < self.executor.capacity()
+                   and self.executor.ready()):
                 job = await asyncio.to_thread(self.store.claim)
                 if job is None:
                     break
@@ -123,14 +124,14 @@ class JobRunner:
                                              self.limits, timeout=self.settings.job_timeout_s)
         except asyncio.CancelledError:
             if self._closing:  # the service stops: the job waits for the next start
-                await asyncio.to_thread(store.release, job_id)
+                await asyncio.to_thread(store.release, job_id, False)
             else:  # cancelled by DELETE (see _tick and cancel_now)
                 await asyncio.to_thread(store.mark_cancelled, job_id)
                 self._count("cancelled")
             raise
         except FlattenError as exc:
             if exc.code in _RETRY_LATER:
-                await asyncio.to_thread(store.release, job_id)
+                await asyncio.to_thread(store.release, job_id, False)
                 await asyncio.sleep(self.tick_s)  # give the pool a moment
                 return
             if exc.code == "worker_crashed" and attempts < self.settings.job_max_attempts:

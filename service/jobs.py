@@ -282,14 +282,16 @@ class JobStore:
             shutil.rmtree(self.job_dir(job_id), ignore_errors=True)
         return bool(cur.rowcount)
 
-    def release(self, job_id: str) -> Job | None:
-        """Put this store's running job back in the queue (the pool was full, its worker
-        died, or the service is stopping); its ``attempts`` count stays."""
+    def release(self, job_id: str, count_attempt: bool = True) -> Job | None:
+        """Put this store's running job back in the queue (its worker died, the pool was
+        full, or the service is stopping). With ``count_attempt=False`` the claim is not
+        counted in ``attempts`` (the job never reached a worker)."""
         with self._lock:
             row = self._db.execute(
                 "UPDATE jobs SET status = 'queued', owner = NULL, lease_until = NULL, "
-                "progress = NULL WHERE id = ? AND status = 'running' AND owner = ? "
-                "RETURNING *", (job_id, self.owner)).fetchone()
+                "progress = NULL, attempts = attempts - ? WHERE id = ? AND status = "
+                "'running' AND owner = ? RETURNING *",
+                (0 if count_attempt else 1, job_id, self.owner)).fetchone()
         return _job(row) if row else None
 
     def cancel_requested(self, job_ids: list[str]) -> list[str]:

@@ -137,3 +137,23 @@ def test_write_atomic_replaces_whole_file(tmp_path):
     write_atomic(path, b"two")
     assert path.read_bytes() == b"two"
     assert os.listdir(path.parent) == ["f.bin"]
+
+
+def test_release_requeues_own_running_job(store):
+    job, _ = store.create(b"x", {})
+    store.claim()
+    back = store.release(job.id)
+    assert back.status == "queued" and back.attempts == 1
+    store.claim()
+    assert store.release(job.id, count_attempt=False).attempts == 1  # this claim uncounted
+    assert store.release(job.id) is None  # not running any more
+    assert store.claim().attempts == 2
+
+
+def test_cancel_requested_lists_flagged_running_jobs(store):
+    a, _ = store.create(b"a", {})
+    b, _ = store.create(b"b", {})
+    store.claim(), store.claim()
+    store.cancel(b.id)
+    assert store.cancel_requested([a.id, b.id]) == [b.id]
+    assert store.cancel_requested([]) == []

@@ -43,3 +43,30 @@ def test_no_settings_instance_at_import():
     for module in (service.settings, service.app, service.deps, service.executor,
                    service.routes.flatten):
         assert not any(isinstance(v, Settings) for v in vars(module).values()), module
+
+
+def test_settings_data_dir_defaults_to_user_data_folder(monkeypatch, tmp_path):
+    monkeypatch.delenv("FLATTEN_DATA_DIR", raising=False)
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path))
+    assert Settings(_env_file=None).data_dir == tmp_path / "flatten-service"
+    monkeypatch.setenv("FLATTEN_DATA_DIR", str(tmp_path / "jobs"))
+    assert Settings(_env_file=None).data_dir == tmp_path / "jobs"
+
+
+def test_settings_dask_scheduler_picks_the_dask_executor(monkeypatch):
+    from service.executor import DaskExecutor, LocalProcessExecutor, make_executor
+
+    monkeypatch.delenv("FLATTEN_DASK_SCHEDULER", raising=False)
+    assert isinstance(make_executor(Settings(_env_file=None)), LocalProcessExecutor)
+    monkeypatch.setenv("FLATTEN_DASK_SCHEDULER", "tcp://127.0.0.1:8786")
+    executor = make_executor(Settings(_env_file=None, max_jobs=5))
+    assert isinstance(executor, DaskExecutor)
+    assert (executor.address, executor.max_jobs) == ("tcp://127.0.0.1:8786", 5)
+
+
+def test_settings_every_field_is_in_the_readme():
+    from tests.conftest import ROOT
+
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    missing = [name for name in Settings.model_fields if f"`FLATTEN_{name.upper()}`" not in readme]
+    assert not missing, f"README's settings table lacks {missing}"

@@ -1,0 +1,38 @@
+# flatten-service on a Dask cluster: one scheduler, worker containers, two API replicas
+# that share the cluster and one job store (a volume on this host).
+#   docker build -t flatten-service .
+#   docker compose up --scale worker=2
+#   curl -s localhost:8000/readyz; curl -s localhost:8001/readyz
+# Size: one worker process per core (--nthreads 1: the solver is single-threaded, and
+# one thread per process keeps one big mesh from starving another), memory-limit from the
+# README's "Sizing" (about 1.4 GB per million faces of the largest mesh accepted).
+services:
+  scheduler:
+    image: flatten-service
+    command: ["dask", "scheduler", "--host", "0.0.0.0", "--port", "8786", "--no-dashboard"]
+    expose: ["8786"]
+
+  worker:
+    image: flatten-service
+    command: ["dask", "worker", "tcp://scheduler:8786", "--nworkers", "2", "--nthreads", "1",
+              "--memory-limit", "4GiB", "--no-dashboard"]
+    depends_on: [scheduler]
+    deploy:
+      replicas: 2
+
+  api:
+    image: flatten-service
+    environment:
+      FLATTEN_DASK_SCHEDULER: tcp://scheduler:8786
+      FLATTEN_DATA_DIR: /data
+      FLATTEN_API_KEYS: change-me
+      FLATTEN_RESULT_TTL_S: "86400"
+      FLATTEN_LEASE_S: "30"
+    volumes: ["jobs:/data"]
+    ports: ["8000-8001:8000"]
+    depends_on: [scheduler]
+    deploy:
+      replicas: 2
+
+volumes:
+  jobs:
