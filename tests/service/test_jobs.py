@@ -42,7 +42,7 @@ def _final(client, job_id: str, limit: float = 60.0) -> dict:
 
 def _comparable(fmt: str, content: bytes):
     """The bytes of a format without what differs from run to run (JSON timings; the
-    GUIDs and creation times ezdxf writes in every DXF)."""
+    GUIDs, version stamps and $TD* header dates ezdxf writes in every DXF)."""
     if fmt == "json":
         doc = orjson.loads(content)
         doc.pop("timings_ms")
@@ -50,6 +50,7 @@ def _comparable(fmt: str, content: bytes):
     if fmt == "dxf":
         text = content.decode()
         text = re.sub(r"\{[0-9A-F-]{36}\}", "{GUID}", text)
+        text = re.sub(r"(\$TD\w+\n *\d+\n)[^\n]*", r"\1DATE", text)
         return re.sub(r"\d+\.\d+\.\d+ @ \S+", "VERSION @ TIME", text)
     return content
 
