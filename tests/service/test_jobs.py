@@ -209,3 +209,23 @@ def test_job_metrics_count_records_by_status(tmp_path):
         assert 'flatten_job_records{status="failed"} 1.0' in text
         assert 'flatten_async_jobs_finished_total{outcome="mesh_closed"} 1.0' in text
 
+
+
+def test_job_replicas_share_one_store(tmp_path):
+    """Two apps on one data directory: a job accepted by one is seen by the other, and a
+    DELETE on the other stops it where it runs (the runner sees the flag at its tick)."""
+    shared = {"data_dir": str(tmp_path), "workers": 1, "lease_s": 1.5}
+    with make_client(**shared) as a, make_client(**shared) as b:
+        slow = _submit(a, _body(260)).json()["id"]
+        until(lambda: b.get(f"/v1/jobs/{slow}").json()["status"] == "running", 30,
+              "slow job running")
+        runner = next(c for c in (a, b) if slow in c.app.state.job_runner._running)
+        other = b if runner is a else a
+        pids = {w.process.pid for w in runner.app.state.executor._all}
+        r = other.delete(f"/v1/jobs/{slow}")
+        assert r.status_code == 202 and r.json()["cancel_requested"] is True
+        assert _final(other, slow, 30)["status"] == "cancelled"
+        until(lambda: runner.app.state.executor.stats().alive == 1, 30, "replacement")
+        assert not pids & {w.process.pid for w in runner.app.state.executor._all}
+        quick = _submit(other, _body(6)).json()["id"]
+        assert _final(runner, quick)["status"] == "succeeded"
