@@ -112,3 +112,17 @@ def test_dask_worker_killed_mid_job_costs_no_job(on_dask, cluster):
     got = on_dask.client.get(f"/v1/jobs/{job}/result")
     want = on_dask.client.post("/v1/flatten", content=body, headers=JSON)
     assert _without_timings(got.content) == _without_timings(want.content)
+
+
+def test_dask_cancel_running_job_releases_it(on_dask, cluster):
+    job = on_dask.client.post("/v1/jobs", content=_body(200), headers=JSON).json()["id"]
+    with distributed.Client(cluster.address, timeout=60) as probe:
+        until(lambda: any(probe.processing().values()), 60, "the job on a worker")
+    r = on_dask.client.delete(f"/v1/jobs/{job}")
+    assert r.status_code == 202 and r.json()["cancel_requested"] is True
+    state = _final(on_dask, job, 30)
+    assert state["status"] == "cancelled"
+    gone = on_dask.client.get(f"/v1/jobs/{job}/result")
+    assert gone.status_code == 409 and gone.json()["code"] == "job_cancelled"
+    quick = on_dask.client.post("/v1/jobs", content=_body(6), headers=JSON).json()["id"]
+    assert _final(on_dask, quick)["status"] == "succeeded"  # the cluster goes on
