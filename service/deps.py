@@ -10,7 +10,7 @@ from fastapi.security import APIKeyHeader
 
 from flatten_core.export.formats import FORMATS, MEDIA_TYPES, OutputFormat
 
-from .errors import NotAcceptable, Unauthorized
+from .errors import NotAcceptable, Unauthorized, UnsupportedMediaType
 from .executor import Executor
 from .job_runner import JobRunner
 from .jobs import JobStore
@@ -18,7 +18,8 @@ from .metrics import ServiceMetrics
 from .settings import Settings
 
 __all__ = ["SettingsDep", "ExecutorDep", "MetricsDep", "FormatDep", "JobStoreDep",
-           "JobRunnerDep", "require_api_key", "GLB_MEDIA_TYPE", "JSON_MEDIA_TYPE"]
+           "JobRunnerDep", "require_api_key", "GLB_MEDIA_TYPE", "JSON_MEDIA_TYPE",
+           "json_body"]
 
 GLB_MEDIA_TYPE = MEDIA_TYPES["glb"]
 JSON_MEDIA_TYPE = MEDIA_TYPES["json"]
@@ -122,3 +123,16 @@ async def get_format(request: Request, format: Annotated[OutputFormat | None, Qu
 
 
 FormatDep = Annotated[OutputFormat, Depends(get_format)]
+
+
+async def json_body(request: Request, file_route: str) -> bytes:
+    """The raw body of a JSON route; 415 naming ``file_route`` for anything else.
+
+    The arrays are parsed in the worker, so the event loop only checks the media type.
+    """
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if ctype != JSON_MEDIA_TYPE and not ctype.endswith("+json"):
+        raise UnsupportedMediaType(
+            f"Send the mesh as application/json (got {ctype or 'no content type'!r}); "
+            f"mesh files go to {file_route}.")
+    return await request.body()

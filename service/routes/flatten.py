@@ -22,9 +22,10 @@ from service.deps import (
     FormatDep,
     MetricsDep,
     SettingsDep,
+    json_body,
     require_api_key,
 )
-from service.errors import UnsupportedMediaType, problem_responses
+from service.errors import problem_responses
 from service.executor import Executor
 from service.metrics import ServiceMetrics
 from service.schemas import SURF1_EXAMPLE, FileParams, FlattenResponse
@@ -90,12 +91,7 @@ async def flatten(request: Request, settings: SettingsDep, executor: ExecutorDep
     problem+json with a stable `code`: a mesh that cannot be flattened is 422
     (`mesh_not_disk`, `non_finite_coordinates`, ...).
     """
-    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    if ctype != JSON_MEDIA_TYPE and not ctype.endswith("+json"):
-        raise UnsupportedMediaType(
-            f"Send the mesh as application/json (got {ctype or 'no content type'!r}); "
-            "mesh files go to POST /v1/flatten/file.")
-    body = await request.body()
+    body = await json_body(request, "POST /v1/flatten/file")
     content = await _run(executor, metrics, settings, work.flatten_json, body, fmt,
                          _limits(settings))
     return _answer(content, fmt)

@@ -33,6 +33,7 @@ from service.deps import (
     JobRunnerDep,
     JobStoreDep,
     SettingsDep,
+    json_body,
     require_api_key,
 )
 from service.errors import (
@@ -41,7 +42,6 @@ from service.errors import (
     JobCancelled,
     JobNotFinished,
     JobNotFound,
-    UnsupportedMediaType,
     problem_responses,
 )
 from service.jobs import Job, JobStore, write_atomic
@@ -126,12 +126,7 @@ async def submit_job(request: Request, store: JobStoreDep, runner: JobRunnerDep,
     in any format. The body is validated when the job runs: a bad mesh or option makes a
     `failed` job whose `error` is the problem `/v1/flatten` would have answered.
     """
-    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    if ctype != JSON_MEDIA_TYPE and not ctype.endswith("+json"):
-        raise UnsupportedMediaType(
-            f"Send the mesh as application/json (got {ctype or 'no content type'!r}); "
-            "mesh files go to POST /v1/jobs/file.")
-    body = await request.body()
+    body = await json_body(request, "POST /v1/jobs/file")
     return await _submit(request, store, runner, body, {"kind": "json"}, idempotency_key)
 
 

@@ -10,12 +10,8 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
-import subprocess
-import sys
 import tempfile
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -26,55 +22,22 @@ import pytest
 
 from flatten_core import FlattenOptions, Mesh, flatten
 from service.schemas import SURF1_EXAMPLE
-from tests.conftest import DATA, ROOT
+from tests.conftest import DATA
 from tests.service.meshes import sheet
-
-STARTUP_S = 60.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.service.procs import Service, until
 
 
-class Server:
-    """``uvicorn --factory service.app:create_app`` with ``FLATTEN_*`` settings."""
+class Server(Service):
+    """A :class:`~tests.service.procs.Service` with a job store of its own, torn down after."""
 
     def __init__(self, **settings: object) -> None:
-        self.port = _free_port()
-        self.data_dir = tempfile.mkdtemp(prefix="flatten-e2e-data-")  # its own job store
+        self.data_dir = tempfile.mkdtemp(prefix="flatten-e2e-data-")
         settings.setdefault("data_dir", self.data_dir)
-        env = {**os.environ, **{f"FLATTEN_{k.upper()}": str(v) for k, v in settings.items()}}
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "uvicorn", "--factory", "service.app:create_app",
-             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"],
-            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.client = httpx.Client(base_url=self.url, timeout=60.0)
-        deadline = time.monotonic() + STARTUP_S
-        while True:
-            if self.process.poll() is not None:
-                raise RuntimeError(f"server exited: {self.process.stderr.read().decode()}")
-            try:
-                if self.client.get("/readyz").status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                self.stop()
-                raise RuntimeError("server did not become ready")
-            time.sleep(0.05)
+        super().__init__(**settings)
 
     def stop(self) -> None:
+        super().stop()
         shutil.rmtree(self.data_dir, ignore_errors=True)
-        self.client.close()
-        self.process.send_signal(signal.SIGTERM)
-        try:
-            self.process.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait()
 
     def workers(self) -> list[int]:
         """Pids of the worker processes (children of the server's fork server)."""
@@ -100,13 +63,6 @@ def _children() -> dict[int, list[int]]:
         ppid = int(stat.rsplit(") ", 1)[1].split()[1])
         out.setdefault(ppid, []).append(int(entry.name))
     return out
-
-
-def _until(condition, limit: float = 20.0) -> None:
-    deadline = time.monotonic() + limit
-    while not condition():
-        assert time.monotonic() < deadline, "condition not reached in time"
-        time.sleep(0.01)
 
 
 @pytest.fixture(scope="module")
@@ -184,7 +140,7 @@ def test_e2e_full_pool_answers_503_with_retry_after(strict, big_body):
     threads = [threading.Thread(target=occupy) for _ in range(2)]
     for t in threads:
         t.start()
-    _until(lambda: strict.running() == 2)
+    until(lambda: strict.running() == 2)
     assert strict.client.get("/readyz").status_code == 503
     r = strict.client.post("/v1/flatten", json=SURF1_EXAMPLE)
     assert r.status_code == 503
@@ -193,7 +149,7 @@ def test_e2e_full_pool_answers_503_with_retry_after(strict, big_body):
     for t in threads:
         t.join()
     assert sorted(results) == [504, 504]
-    _until(lambda: strict.running() == 0)
+    until(lambda: strict.running() == 0)
     assert strict.client.post("/v1/flatten", json=SURF1_EXAMPLE).status_code == 200
 
 
@@ -202,7 +158,7 @@ def test_e2e_killed_worker_costs_one_request(patient, big_body):
     thread = threading.Thread(target=lambda: out.setdefault("r", _post_json(patient,
                                                                             big_body)))
     thread.start()
-    _until(lambda: patient.running() == 1)
+    until(lambda: patient.running() == 1)
     (pid,) = patient.workers()
     os.kill(pid, signal.SIGKILL)
     thread.join()
