@@ -214,9 +214,11 @@ def test_job_metrics_count_records_by_status(tmp_path):
 def test_job_replicas_share_one_store(tmp_path):
     """Two apps on one data directory: a job accepted by one is seen by the other, and a
     DELETE on the other stops it where it runs (the runner sees the flag at its tick)."""
-    shared = {"data_dir": str(tmp_path), "workers": 1, "lease_s": 1.5}
+    # A short lease makes the runners tick every 0.3 s; ~320k faces run for seconds, so
+    # the other replica's DELETE reaches the job long before it could finish.
+    shared = {"data_dir": str(tmp_path), "workers": 1, "lease_s": 0.9}
     with make_client(**shared) as a, make_client(**shared) as b:
-        slow = _submit(a, _body(260)).json()["id"]
+        slow = _submit(a, _body(400)).json()["id"]
         until(lambda: b.get(f"/v1/jobs/{slow}").json()["status"] == "running", 30,
               "slow job running")
         runner = next(c for c in (a, b) if slow in c.app.state.job_runner._running)
