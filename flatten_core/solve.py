@@ -193,6 +193,10 @@ class Factorization:
             self.matrix = sp.csc_matrix(matrix)
         self.backend = _resolve(backend, symmetric)
         self.residual = float("nan")
+        if self.matrix.shape[0] == 0:  # nothing to factorise (CHOLMOD crashes on 0 x 0)
+            self._factor = None
+            self._solve = np.zeros_like
+            return
         try:
             if self.backend == "sksparse_minimal":
                 self._factor = _MinimalCholesky(self.matrix)

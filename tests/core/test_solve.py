@@ -168,3 +168,14 @@ def test_auto_order_ends_in_superlu():
     # Whatever is installed, the chain ends in the backend every scipy has.
     assert AUTO_ORDER[-1] == "superlu"
     assert set(AUTO_ORDER) == {"sksparse", "sksparse_minimal", "superlu"}
+
+
+def test_factorization_of_empty_system_solves_to_empty():
+    """A 0 x 0 system (every vertex fixed) must not reach CHOLMOD, which corrupts the heap."""
+    from flatten_core.solve import Factorization, available_backends
+
+    for backend in available_backends():
+        if backend == "cholmod":
+            continue
+        f = Factorization(sp.csr_matrix((0, 0)), symmetric=True, backend=backend)
+        assert f.solve(np.zeros((0, 2))).shape == (0, 2)
