@@ -12,9 +12,10 @@ from typing import Any, Literal, get_args
 
 import numpy as np
 
-from . import boundary, errors, weights
+from . import boundary, errors, free, weights
 from .mesh import Mesh
 from .metrics import Metrics, measure
+from .relax import RelaxReport, relax
 from .solve import solve_dirichlet
 
 __all__ = [
@@ -26,16 +27,22 @@ __all__ = [
     "METHODS",
     "FlattenOptions",
     "FlattenResult",
+    "AUTO_RADIUS_FACTORS",
+    "choose_virtual_boundary",
     "flatten",
     "flatten_arrays",
 ]
 
-Method = Literal["virtual_boundary", "fixed_circle"]
+Method = Literal["virtual_boundary", "fixed_circle", "lscm"]
 Weights = Literal["inverse_distance", "uniform", "mean_value"]
-RadiusRule = Literal["default", "eq8"]
+RadiusRule = Literal["default", "eq8", "auto"]
 Radius = RadiusRule | float
 FrameName = Literal["fitted", "xy"]
-Relax = Literal["none"]
+Relax = Literal["none", "arap", "spring"]
+
+#: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
+#: circle of the patch's area): from barely enclosing to four times the area.
+AUTO_RADIUS_FACTORS = (1.2, 2.0 ** 0.5, 2.0)
 
 METHODS: tuple[str, ...] = get_args(Method)
 
@@ -46,21 +53,34 @@ class FlattenOptions:
 
     Attributes
     ----------
-    method : {"virtual_boundary", "fixed_circle"}
+    method : {"virtual_boundary", "fixed_circle", "lscm"}
         ``virtual_boundary``: the paper's map with a dynamic virtual boundary (Algorithm 1).
         ``fixed_circle``: the classic map with the real boundary on a circle of the patch's
         area, by arc length.
+        ``lscm``: least-squares conformal map with a free boundary, at true scale
+        (:func:`free.lscm`); best on nearly developable patches, can fold on strongly
+        curved ones.
     weights : {"inverse_distance", "uniform", "mean_value"}
         Convex combination weights: the paper's proposed 1/distance, its basic uniform
         (Tutte), or Floater's mean value.
     n_v : int >= 3 or "auto"
-        Virtual nodes (virtual_boundary only); ``auto`` is :func:`boundary.auto_n_v`.
-    radius : "default" | "eq8" | float
-        Virtual circle radius rule (see :func:`boundary.virtual_radius`), input units.
+        Virtual nodes (virtual_boundary only). ``auto`` measures: it solves with
+        ``n_v`` in {max(16, b/2), max(64, b), 2 max(64, b)} (b boundary vertices) and keeps
+        the one with the least E_S + E_C (see :func:`choose_virtual_boundary`).
+    radius : "default" | "eq8" | "auto" | float
+        Virtual circle radius rule (see :func:`boundary.virtual_radius`), input units;
+        ``auto`` measures ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi) like ``n_v``.
     frame : {"fitted", "xy"}
         Plane of the virtual circle (see :func:`boundary.fit_frame`).
-    relax : {"none"}
-        Energy release after the initial map (only ``none`` so far).
+    relax : {"none", "arap", "spring"}
+        Energy release after the initial map, flip-free (:mod:`flatten_core.relax`):
+        ``arap`` as-rigid-as-possible (Liu et al. 2008), ``spring`` the edge-length
+        energy behind E_C (Wang et al. 2002), warm-started by ``arap``.
+    relax_iterations : int >= 0
+        Cap on release iterations (both stages of ``spring`` together).
+    relax_tolerance : float > 0
+        The release stops when the energy falls by less than this fraction in an
+        iteration.
     repair : bool
         Repair the mesh before validating (see :func:`mesh.repair_arrays`).
     """
@@ -70,7 +90,9 @@ class FlattenOptions:
     n_v: int | Literal["auto"] = "auto"
     radius: Radius = "default"
     frame: FrameName = "fitted"
-    relax: Relax = "none"
+    relax: Relax = "spring"
+    relax_iterations: int = 500
+    relax_tolerance: float = 1e-6
     repair: bool = False
 
     def __post_init__(self) -> None:
@@ -88,8 +110,19 @@ class FlattenOptions:
             if isinstance(self.radius, bool) or not isinstance(self.radius, (int, float)) \
                     or not np.isfinite(self.radius) or self.radius <= 0:
                 raise errors.InvalidOption(
-                    "radius must be 'default', 'eq8' or a positive length; "
+                    "radius must be 'default', 'eq8', 'auto' or a positive length; "
                     f"got {self.radius!r}.", option="radius")
+        if isinstance(self.relax_iterations, bool) or not isinstance(
+                self.relax_iterations, (int, np.integer)) or self.relax_iterations < 0:
+            raise errors.InvalidOption(
+                "relax_iterations must be a whole number of at least 0; "
+                f"got {self.relax_iterations!r}.", option="relax_iterations")
+        if isinstance(self.relax_tolerance, bool) or not isinstance(
+                self.relax_tolerance, (int, float)) or not np.isfinite(self.relax_tolerance) \
+                or not 0 < self.relax_tolerance < 1:
+            raise errors.InvalidOption(
+                "relax_tolerance must be a number between 0 and 1 (exclusive); "
+                f"got {self.relax_tolerance!r}.", option="relax_tolerance")
         if not isinstance(self.repair, bool):
             raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",
                                        option="repair")
@@ -124,10 +157,13 @@ class FlattenResult:
     augmented : AugmentedMesh or None
         For virtual_boundary: the mesh with its virtual nodes and annulus, and
     augmented_uv : (N, 2) float64 or None
-        its planar map, virtual nodes included.
+        its initial planar map, virtual nodes included (before any release).
     timings_ms : dict
         Wall time of each stage, milliseconds.
     warnings : tuple of str
+    relax : RelaxReport or None
+        What the energy release did (iterations, final energy, stop reason, boundary
+        self-overlap); None with ``relax="none"``.
     """
 
     uv: np.ndarray
@@ -138,6 +174,7 @@ class FlattenResult:
     augmented_uv: np.ndarray | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
+    relax: RelaxReport | None = None
 
     @property
     def faces(self) -> np.ndarray:
@@ -154,6 +191,7 @@ class FlattenResult:
             "timings_ms": self.timings_ms,
             "repairs": list(self.mesh.repairs),
             "warnings": list(self.warnings),
+            "relax": None if self.relax is None else self.relax.summary(),
         }
 
 
@@ -168,14 +206,75 @@ class _Clock:
         self._t = now
 
 
+def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
+                 kind: str) -> tuple[boundary.AugmentedMesh, np.ndarray]:
+    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv."""
+    augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, mesh.boundary_loop,
+                                          n_v, r_v, frame)
+    lap = weights.laplacian(weights.edge_weight_matrix(augmented.vertices, augmented.faces,
+                                                       kind))
+    augmented_uv, _ = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
+                                      weights.is_symmetric_kind(kind))
+    return augmented, augmented_uv
+
+
+def _score(mesh: Mesh, uv: np.ndarray) -> float:
+    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges)
+    return np.inf if m.flipped_faces else m.area_error + m.shape_error
+
+
+def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary.Frame,
+                            ) -> tuple[int, float, boundary.AugmentedMesh, np.ndarray,
+                                       dict[str, float]]:
+    """Resolve ``n_v`` and ``radius`` (``auto`` by measurement) and solve the paper's map.
+
+    ``radius="auto"`` first tries ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi); then
+    ``n_v="auto"`` tries ``max(16, b // 2)``, ``max(64, b)`` and twice that (b boundary
+    vertices) at the chosen radius. Each candidate is one sparse solve; the one with the
+    least E_S + E_C (and no flipped face) wins, a few solves in all.
+
+    Returns
+    -------
+    n_v, radius, augmented, augmented_uv, tried
+        ``tried`` maps each candidate (``"n_v=..,radius=.."``) to its E_S + E_C.
+    """
+    b = len(mesh.boundary_loop)
+    base_n_v = boundary.auto_n_v(mesh.n_vertices, b)
+    n_v = base_n_v if options.n_v == "auto" else int(options.n_v)
+    if options.radius == "auto":
+        base = float(np.sqrt(mesh.area / np.pi))
+        radii = [f * base for f in AUTO_RADIUS_FACTORS]
+    else:
+        radii = [boundary.virtual_radius(mesh.area, options.radius)]
+    tried: dict[str, float] = {}
+    best: tuple[float, int, float, Any, Any] | None = None
+
+    def attempt(k: int, r: float) -> None:
+        nonlocal best
+        aug, auv = _virtual_map(mesh, k, r, frame, options.weights)
+        score = _score(mesh, auv[: aug.n_original])
+        tried[f"n_v={k},radius={r:.6g}"] = score
+        if best is None or score < best[0]:
+            best = (score, k, r, aug, auv)
+
+    for r in radii:
+        attempt(n_v, r)
+    if options.n_v == "auto":
+        r = best[2]
+        for k in sorted({max(16, b // 2), 2 * base_n_v}):
+            attempt(k, r)
+    _, n_v, r_v, augmented, augmented_uv = best
+    return n_v, r_v, augmented, augmented_uv, tried
+
+
 def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
-    """Flatten a validated disk mesh.
+    """Flatten a validated disk mesh: initial map, then the optional energy release.
 
     Parameters
     ----------
     mesh : Mesh
     options : FlattenOptions, optional
-        Defaults to ``FlattenOptions()``.
+        Defaults to ``FlattenOptions()`` (the best pipeline measured in docs/accuracy.md).
     """
     options = FlattenOptions() if options is None else options
     clock = _Clock()
@@ -184,47 +283,61 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
     used = asdict(options)
     warnings: list[str] = []
     augmented = augmented_uv = None
-    symmetric = weights.is_symmetric_kind(options.weights)
     if options.method == "virtual_boundary":
-        r_v = boundary.virtual_radius(mesh.area, options.radius)
-        n_v = (boundary.auto_n_v(len(v), len(loop)) if options.n_v == "auto"
-               else int(options.n_v))
         frame = boundary.fit_frame(v, loop, options.frame)
+        clock.lap("boundary")
+        n_v, r_v, augmented, augmented_uv, tried = choose_virtual_boundary(mesh, options,
+                                                                            frame)
+        clock.lap("solve")
         reach = float(np.linalg.norm(frame.to_plane(v[loop]), axis=1).max())
         if reach >= r_v:
             warnings.append(f"the virtual circle (radius {r_v:.6g}) does not enclose the "
                             f"boundary (which reaches {reach:.6g} from its centre): the "
                             "annulus folds in 3D and the map distorts more")
-        augmented = boundary.virtual_boundary(v, f, loop, n_v, r_v, frame)
-        clock.lap("boundary")
-        lap = weights.laplacian(weights.edge_weight_matrix(
-            augmented.vertices, augmented.faces, options.weights,
-            edges=boundary.augmented_edges(augmented, mesh.edges)))
-        clock.lap("assemble")
-        # [0]: the factor is freed here, before the metrics allocate (peak memory).
-        augmented_uv = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
-                                       symmetric)[0]
-        clock.lap("solve")
         uv = augmented_uv[: augmented.n_original]
         used.update(n_v=n_v, radius=r_v)
-    else:
+        if len(tried) > 1:
+            used["auto_tried"] = tried
+    elif options.method == "fixed_circle":
         r = float(np.sqrt(mesh.area / np.pi))
         fixed_uv = boundary.circle_boundary(v, loop, r)
         clock.lap("boundary")
         lap = weights.laplacian(weights.edge_weight_matrix(v, f, options.weights,
                                                            edges=mesh.edges))
         clock.lap("assemble")
-        uv = solve_dirichlet(lap, loop, fixed_uv, symmetric)[0]
+        uv, _ = solve_dirichlet(lap, loop, fixed_uv, weights.is_symmetric_kind(options.weights))
         clock.lap("solve")
         used.update(n_v=None, radius=r, frame=None)
+    else:  # lscm
+        uv = free.lscm(v, f, loop)
+        clock.lap("solve")
+        used.update(n_v=None, radius=None, frame=None, weights=None)
     if not np.all(np.isfinite(uv)):
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
-    metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas)
+    report = None
+    if options.relax != "none":
+        initial_flips = int(np.count_nonzero(_signed(uv, f) <= 0))
+        if initial_flips:
+            warnings.append(f"the initial map flips {initial_flips} faces; the release "
+                            "keeps every other face positive but cannot unflip those")
+        uv, report = relax(v, f, uv, options.relax, max_iterations=options.relax_iterations,
+                           tolerance=options.relax_tolerance, loop=loop,
+                           warm_start=options.relax == "spring")
+        if report.boundary_overlaps:
+            warnings.append("the released pattern's boundary crosses itself: the pattern "
+                            "overlaps itself; try relax='none' or another method")
+        clock.lap("relax")
+    metrics = measure(v, f, uv, mesh.edges)
     clock.lap("metrics")
     clock.times["total"] = round(sum(clock.times.values()), 3)
     return FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=used,
                          augmented=augmented, augmented_uv=augmented_uv,
-                         timings_ms=clock.times, warnings=tuple(warnings))
+                         timings_ms=clock.times, warnings=tuple(warnings), relax=report)
+
+
+def _signed(uv: np.ndarray, f: np.ndarray) -> np.ndarray:
+    a, b, c = uv[f[:, 0]], uv[f[:, 1]], uv[f[:, 2]]
+    return (b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]
 
 
 def flatten_arrays(vertices, faces, index_base: int = 0,

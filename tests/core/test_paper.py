@@ -27,7 +27,7 @@ def test_table1_surf1_reproduced(surf1, frame):
     for n_v, (e_s, e_c) in TABLE1_SURF1.items():
         result = flatten(mesh, FlattenOptions(method="virtual_boundary",
                                               weights="inverse_distance", n_v=n_v,
-                                              frame=frame))
+                                              frame=frame, relax="none"))
         m = result.metrics
         assert m.flipped_faces == 0
         assert abs(m.area_error - e_s) <= 0.05, (n_v, m.area_error, e_s)
@@ -55,7 +55,7 @@ def test_surf1_augmented_mesh_matches_worked_example(surf1):
     """n_v = 8: F* has 7 + 13 faces; the radius is the example's 0.96."""
     vertices, faces = surf1
     result = flatten(Mesh.from_arrays(vertices, faces, index_base=1),
-                     FlattenOptions(n_v=8, frame="xy"))
+                     FlattenOptions(n_v=8, frame="xy", relax="none"))
     aug = result.augmented
     assert aug.faces.shape == (20, 3)
     assert aug.vertices.shape == (15, 3)

@@ -1,0 +1,110 @@
+"""Free-boundary initial map: least-squares conformal (LSCM) at true scale.
+
+Lévy, Petitjean, Ray and Maillot, "Least squares conformal maps" (SIGGRAPH 2002), in the
+form of Mullen, Tong, Alliez and Desbrun (2008): the conformal energy of a map
+``(u, v)`` is its Dirichlet energy minus its signed area,
+``E_C = 1/2 (u^T K u + v^T K v) - A(u, v)``, with ``K`` the cotangent stiffness matrix and
+``A`` the shoelace area of the boundary polygon. Two boundary vertices, the farthest apart
+in 3D, are pinned at their 3D distance (otherwise the minimiser collapses to a point); the
+result is then scaled so that its area equals the surface's, which puts it at true scale.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import errors
+from .mesh import triangle_areas
+from .relax import local_frames
+from .solve import Factorization
+
+__all__ = ["stiffness_matrix", "farthest_boundary_pair", "lscm"]
+
+
+def stiffness_matrix(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """``K = sum_t A_t G_t^T G_t``: ``u^T K u`` is the Dirichlet integral of ``u``.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+
+    Returns
+    -------
+    (n, n) csr, symmetric positive semi-definite (the cotangent Laplacian).
+    """
+    areas = triangle_areas(vertices, faces)
+    _, g = local_frames(vertices, faces)
+    vals = areas[:, None, None] * np.einsum("mid,mjd->mij", g, g)
+    rows = np.repeat(faces, 3, axis=1).reshape(-1)
+    cols = np.tile(faces, (1, 3)).reshape(-1)
+    n = len(vertices)
+    return sp.csr_matrix((vals.reshape(-1), (rows, cols)), shape=(n, n))
+
+
+def farthest_boundary_pair(vertices: np.ndarray, loop: np.ndarray) -> tuple[int, int]:
+    """Two boundary vertices far apart (two sweeps of farthest-point search)."""
+    p = vertices[loop]
+    a = int(np.argmax(np.linalg.norm(p - p[0], axis=1)))
+    b = int(np.argmax(np.linalg.norm(p - p[a], axis=1)))
+    return int(loop[a]), int(loop[b])
+
+
+def _face_orientation(faces: np.ndarray, loop: np.ndarray) -> bool:
+    """Whether ``loop[0] -> loop[1]`` is a half-edge of some face (loop runs with faces)."""
+    i, j = loop[0], loop[1]
+    f = faces
+    he = np.stack([f, np.roll(f, -1, axis=1)], axis=2).reshape(-1, 2)
+    return bool(np.any((he[:, 0] == i) & (he[:, 1] == j)))
+
+
+def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray) -> np.ndarray:
+    """Least-squares conformal map, free boundary, at true scale.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+        A disk, consistently oriented.
+    loop : (b,) int64
+        Its boundary loop in order.
+
+    Returns
+    -------
+    (n, 2) float64
+        Planar coordinates with the same total area as the surface (input units),
+        oriented like the faces. Faces can invert on strongly curved patches (LSCM does not
+        guarantee an embedding); the metrics report them.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    loop = np.asarray(loop, dtype=np.int64)
+    if not _face_orientation(faces, loop):
+        loop = loop[::-1]
+    n = len(vertices)
+    k = stiffness_matrix(vertices, faces)
+    # A(u, v) = u^T B v with B_ij = 1/2 on each boundary half-edge i -> j, -1/2 reversed
+    i, j = loop, np.roll(loop, -1)
+    half = np.full(len(loop), 0.5)
+    b = sp.csr_matrix((np.concatenate([half, -half]),
+                       (np.concatenate([i, j]), np.concatenate([j, i]))), shape=(n, n))
+    q = sp.bmat([[k, -b], [-b.T, k]], format="csr")  # x^T Q x = 2 E_C, x = [u; v]
+    p0, p1 = farthest_boundary_pair(vertices, loop)
+    dist = float(np.linalg.norm(vertices[p0] - vertices[p1]))
+    fixed = np.array([p0, p1, n + p0, n + p1])
+    fixed_values = np.array([0.0, dist, 0.0, 0.0])
+    is_free = np.ones(2 * n, dtype=bool)
+    is_free[fixed] = False
+    free = np.flatnonzero(is_free)
+    q_ff = q[free][:, free]
+    rhs = -(q[free][:, fixed] @ fixed_values)
+    x = np.zeros(2 * n)
+    x[fixed] = fixed_values
+    x[free] = Factorization(q_ff, symmetric=True).solve(rhs)
+    uv = np.stack([x[:n], x[n:]], axis=1)
+    area2 = triangle_areas(uv, faces).sum()
+    if not np.isfinite(area2) or area2 <= 0:
+        raise errors.SolverFailed("The conformal map collapsed (zero planar area).")
+    uv -= uv.mean(axis=0)
+    return uv * np.sqrt(triangle_areas(vertices, faces).sum() / area2)

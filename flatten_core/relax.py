@@ -1,0 +1,439 @@
+"""Energy release of a planar map: as-rigid-as-possible or spring local/global iterations
+that never invert a face.
+
+Both energies are minimised by alternating a local step (the best rigid motion of every
+element for the current map) and a global step (one sparse linear solve whose matrix
+depends only on the 3D mesh, so it is factorised once and reused every iteration):
+
+* ``arap``: Liu, Zhang, Xu, Gotsman and Gortler, "A local/global approach to mesh
+  parameterization" (SGP 2008), ``E = sum_t A_t |J_t - R_t|_F^2 / sum_t A_t`` with ``J_t``
+  the 2x2 Jacobian of triangle t from its isometric 2D frame and ``R_t`` its closest
+  rotation.
+* ``spring``: the edge-length energy behind the paper's E_C (Wang, Smith and Yuen,
+  "Surface flattening based on energy model", CAD 34, 2002), ``E = sum_e (l'_e - l_e)^2 /
+  l_e / sum_e l_e``, in the local/global form of Liu et al., "Fast simulation of
+  mass-spring systems" (2013): the local step fixes each edge's direction.
+
+Every step moves along ``d = u_global - u`` by ``t <= 1``, capped below the first ``t`` at
+which a face's signed area reaches zero (Smith and Schaefer 2015's injectivity bound), so a
+map that starts without flipped faces never gets one. For fixed local rotations the global
+energy is a convex quadratic in ``t`` minimised at ``t = 1``, so any ``t`` in ``(0, 1]``
+lowers it, and the next local step lowers it again: the energy decreases monotonically.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import errors
+from .mesh import triangle_areas
+from .solve import Factorization
+from .topology import edge_table
+
+__all__ = [
+    "Energy",
+    "ENERGIES",
+    "RelaxReport",
+    "Relaxer",
+    "relax",
+    "local_frames",
+    "max_flip_free_step",
+    "boundary_self_overlaps",
+]
+
+Energy = Literal["arap", "spring"]
+ENERGIES: tuple[str, ...] = ("arap", "spring")
+
+#: Fraction of the largest flip-free step taken when it is below 1 (stays off the bound).
+STEP_SAFETY = 0.8
+#: Energy below which a map counts as exact (relative to the energy's unit scale).
+ENERGY_FLOOR = 1e-15
+
+
+@dataclass(frozen=True)
+class RelaxReport:
+    """What an energy release did.
+
+    Attributes
+    ----------
+    energy : {"arap", "spring"}
+    iterations : int
+        Local/global iterations run.
+    initial_energy, final_energy : float
+        Dimensionless energy before and after (see the module docstring).
+    converged : bool
+        Stopped on the relative energy change after a full step (or on an exact map).
+    stop : {"tolerance", "exact", "iterations", "flip_guard"}
+        Why it stopped: the relative energy change fell below the tolerance with a full
+        step, the energy reached zero, the iteration cap, or the flip guard shrank the
+        steps until the energy stopped changing (a face is pressed against inversion; the
+        energy has no barrier there).
+    boundary_overlaps : bool
+        The boundary polygon of the result crosses itself (then the pattern overlaps
+        itself even though no face is flipped).
+    min_step : float
+        Smallest step fraction taken (1 when the flip guard never limited a step).
+    warm_start_iterations : int
+        ARAP iterations run before this energy's (``relax(..., warm_start=True)``); they
+        are included in ``iterations``.
+    energies : tuple of float
+        Energy after every iteration of this energy, first entry its initial energy.
+    """
+
+    energy: str
+    iterations: int
+    initial_energy: float
+    final_energy: float
+    converged: bool
+    stop: str
+    boundary_overlaps: bool
+    min_step: float
+    warm_start_iterations: int = 0
+    energies: tuple[float, ...] = field(repr=False, default=())
+
+    def summary(self) -> dict[str, object]:
+        """The scalar figures, for JSON."""
+        return {
+            "energy": self.energy,
+            "iterations": self.iterations,
+            "initial_energy": self.initial_energy,
+            "final_energy": self.final_energy,
+            "converged": self.converged,
+            "stop": self.stop,
+            "boundary_overlaps": self.boundary_overlaps,
+            "min_step": self.min_step,
+            "warm_start_iterations": self.warm_start_iterations,
+        }
+
+
+def local_frames(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each triangle laid isometrically in its own plane, and its hat-function gradients.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+
+    Returns
+    -------
+    frames : (m, 3, 2) float64
+        Corner positions: corner 0 at the origin, corner 1 on the +x axis.
+    gradients : (m, 3, 2) float64
+        ``g_k`` with ``J_t = sum_k u_k g_k^T`` the Jacobian of any planar map ``u``.
+    """
+    p = vertices[faces]
+    e1 = p[:, 1] - p[:, 0]
+    e2 = p[:, 2] - p[:, 0]
+    l1 = np.linalg.norm(e1, axis=1)
+    x2 = np.einsum("ij,ij->i", e1, e2) / l1
+    y2 = np.linalg.norm(np.cross(e1, e2), axis=1) / l1
+    frames = np.zeros((len(faces), 3, 2))
+    frames[:, 1, 0] = l1
+    frames[:, 2, 0] = x2
+    frames[:, 2, 1] = y2
+    # inverse of X = [[l1, x2], [0, y2]] (columns are the edge vectors)
+    inv = np.zeros((len(faces), 2, 2))
+    inv[:, 0, 0] = 1.0 / l1
+    inv[:, 0, 1] = -x2 / (l1 * y2)
+    inv[:, 1, 1] = 1.0 / y2
+    g = np.zeros((len(faces), 3, 2))
+    g[:, 1] = inv[:, 0, :]
+    g[:, 2] = inv[:, 1, :]
+    g[:, 0] = -(g[:, 1] + g[:, 2])
+    return frames, g
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def max_flip_free_step(uv: np.ndarray, direction: np.ndarray, faces: np.ndarray,
+                       guarded: np.ndarray | None = None) -> float:
+    """Largest ``t`` such that ``uv + s * direction`` inverts no face for all ``s < t``.
+
+    Twice the signed area of a face is a quadratic ``c0 + c1 t + c2 t^2`` in the step; the
+    bound is its smallest positive root over the faces (``inf`` when none has one).
+
+    Parameters
+    ----------
+    uv, direction : (n, 2) float64
+    faces : (m, 3) int64
+    guarded : (m,) bool, optional
+        Faces to keep positive (default: all). Faces already inverted cannot be guarded.
+    """
+    f = faces if guarded is None else faces[guarded]
+    a1 = uv[f[:, 1]] - uv[f[:, 0]]
+    a2 = uv[f[:, 2]] - uv[f[:, 0]]
+    b1 = direction[f[:, 1]] - direction[f[:, 0]]
+    b2 = direction[f[:, 2]] - direction[f[:, 0]]
+    c0 = _cross(a1, a2)
+    c1 = _cross(a1, b2) + _cross(b1, a2)
+    c2 = _cross(b1, b2)
+    scale = np.abs(c0) + np.abs(c1) + np.abs(c2)
+    small = np.abs(c2) <= 1e-12 * np.maximum(scale, np.finfo(float).tiny)
+    t = np.full(len(f), np.inf)
+    # linear case: c0 + c1 t = 0
+    lin = small & (c1 < 0)
+    t[lin] = -c0[lin] / c1[lin]
+    quad = ~small
+    disc = c1 * c1 - 4.0 * c2 * c0
+    real = quad & (disc >= 0)
+    sq = np.sqrt(np.where(real, disc, 0.0))
+    # numerically stable roots: q = -(c1 + sign(c1) sq) / 2, roots q / c2 and c0 / q
+    q = -0.5 * (c1 + np.where(c1 >= 0, sq, -sq))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r1 = np.where(real, q / c2, np.inf)
+        r2 = np.where(real & (q != 0), c0 / q, np.inf)
+    r1 = np.where(r1 > 0, r1, np.inf)
+    r2 = np.where(r2 > 0, r2, np.inf)
+    t[quad] = np.minimum(r1, r2)[quad]
+    return float(t.min()) if len(t) else float("inf")
+
+
+def _segments_cross(p: np.ndarray, q: np.ndarray, r: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Whether segments pq and rs properly cross (arrays of shape (k, 2))."""
+    d1 = _cross(q - p, r - p)
+    d2 = _cross(q - p, s - p)
+    d3 = _cross(s - r, p - r)
+    d4 = _cross(s - r, q - r)
+    return (d1 * d2 < 0) & (d3 * d4 < 0)
+
+
+def boundary_self_overlaps(uv: np.ndarray, loop: np.ndarray, chunk: int = 2_000_000) -> bool:
+    """Whether the planar boundary polygon crosses itself (all non-adjacent segment pairs).
+
+    With every face positively oriented, a disk's map is one-to-one exactly when its
+    boundary is a simple polygon, so this decides whether the pattern overlaps itself.
+
+    Parameters
+    ----------
+    uv : (n, 2) float64
+    loop : (b,) int64
+        Boundary vertices in order.
+    chunk : int
+        Segment pairs tested per vectorised batch (bounds memory).
+    """
+    pts = uv[loop]
+    b = len(loop)
+    if b < 4:
+        return False
+    a, c = pts, np.roll(pts, -1, axis=0)
+    lo = np.minimum(a, c)
+    hi = np.maximum(a, c)
+    rows = max(1, chunk // b)
+    for start in range(0, b, rows):
+        i = np.arange(start, min(b, start + rows))
+        ii, jj = np.meshgrid(i, np.arange(b), indexing="ij")
+        keep = (jj > ii + 1) & ~((ii == 0) & (jj == b - 1))
+        ii, jj = ii[keep], jj[keep]
+        box = np.all((lo[ii] <= hi[jj]) & (lo[jj] <= hi[ii]), axis=1)
+        ii, jj = ii[box], jj[box]
+        if np.any(_segments_cross(a[ii], c[ii], a[jj], c[jj])):
+            return True
+    return False
+
+
+class Relaxer:
+    """The release of one mesh with one energy: the global matrix built and factorised once.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+        The 3D surface (its triangles are the rest shape).
+    faces : (m, 3) int64
+    energy : {"arap", "spring"}
+    pin : int
+        Vertex held in place (both energies are invariant under translation).
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, energy: str = "arap",
+                 pin: int = 0) -> None:
+        if energy not in ENERGIES:
+            raise errors.InvalidOption(
+                f"relax energy must be one of {', '.join(ENERGIES)}; got {energy!r}.")
+        self.vertices = np.asarray(vertices, dtype=np.float64)
+        self.faces = np.asarray(faces, dtype=np.int64)
+        self.energy = energy
+        n = len(self.vertices)
+        self.pin = int(pin)
+        if energy == "arap":
+            self.areas = triangle_areas(self.vertices, self.faces)
+            self.total = float(self.areas.sum())
+            self.frames, self.grads = local_frames(self.vertices, self.faces)
+            ag = self.areas[:, None, None] * self.grads  # (m, 3, 2)
+            vals = np.einsum("mid,mjd->mij", ag, self.grads)
+            rows = np.repeat(self.faces, 3, axis=1)
+            cols = np.tile(self.faces, (1, 3))
+            k = sp.csr_matrix((vals.reshape(-1), (rows.reshape(-1), cols.reshape(-1))),
+                              shape=(n, n))
+            self._ag = ag
+        else:
+            self.edges = edge_table(self.faces).edges
+            d = self.vertices[self.edges[:, 0]] - self.vertices[self.edges[:, 1]]
+            self.lengths = np.linalg.norm(d, axis=1)
+            self.total = float(self.lengths.sum())
+            self.w = 1.0 / self.lengths
+            i, j = self.edges[:, 0], self.edges[:, 1]
+            w = self.w
+            k = sp.csr_matrix((np.concatenate([w, w, -w, -w]),
+                               (np.concatenate([i, j, i, j]), np.concatenate([i, j, j, i]))),
+                              shape=(n, n))
+        self.matrix = k
+        free = np.ones(n, dtype=bool)
+        free[self.pin] = False
+        self.free = np.flatnonzero(free)
+        self._k_fp = k[self.free][:, [self.pin]]
+        self.factor = Factorization(k[self.free][:, self.free], symmetric=True)
+
+    # ---- local step and energy -------------------------------------------------------
+    def _rotations(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Jacobians (m, 2, 2) and their closest rotations (m, 2, 2)."""
+        j = np.einsum("mkr,mkd->mrd", uv[self.faces], self.grads)
+        ang = np.arctan2(j[:, 1, 0] - j[:, 0, 1], j[:, 0, 0] + j[:, 1, 1])
+        c, s = np.cos(ang), np.sin(ang)
+        r = np.stack([np.stack([c, -s], axis=1), np.stack([s, c], axis=1)], axis=1)
+        return j, r
+
+    def _directions(self, uv: np.ndarray) -> np.ndarray:
+        """Rest-length edge vectors along the current edges (spring local step)."""
+        d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
+        n = np.linalg.norm(d, axis=1)
+        # a collapsed edge keeps an arbitrary direction (it cannot occur without a flip)
+        unit = np.where(n[:, None] > 0, d / np.where(n > 0, n, 1.0)[:, None],
+                        np.array([1.0, 0.0]))
+        return unit * self.lengths[:, None]
+
+    def energy_of(self, uv: np.ndarray) -> float:
+        """The dimensionless energy of a map ``uv : (n, 2)`` (local step already optimal)."""
+        uv = np.asarray(uv, dtype=np.float64)
+        if self.energy == "arap":
+            j, r = self._rotations(uv)
+            return float((self.areas * ((j - r) ** 2).sum(axis=(1, 2))).sum() / self.total)
+        d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
+        stretch = np.linalg.norm(d, axis=1) - self.lengths
+        return float((self.w * stretch * stretch).sum() / self.total)
+
+    # ---- global step -----------------------------------------------------------------
+    def global_step(self, uv: np.ndarray) -> np.ndarray:
+        """The map minimising the energy with the local rigid motions of ``uv`` fixed."""
+        n = len(uv)
+        if self.energy == "arap":
+            _, r = self._rotations(uv)
+            contrib = np.einsum("mkd,mrd->mkr", self._ag, r)  # (m, 3, 2)
+            rhs = np.zeros((n, 2))
+            for c in range(2):
+                rhs[:, c] = np.bincount(self.faces.reshape(-1),
+                                        weights=contrib[..., c].reshape(-1), minlength=n)
+        else:
+            wd = self.w[:, None] * self._directions(uv)
+            rhs = np.zeros((n, 2))
+            for c in range(2):
+                rhs[:, c] = (np.bincount(self.edges[:, 0], weights=wd[:, c], minlength=n)
+                             - np.bincount(self.edges[:, 1], weights=wd[:, c], minlength=n))
+        out = np.array(uv, dtype=np.float64, copy=True)
+        b = rhs[self.free] - self._k_fp @ uv[[self.pin]]
+        out[self.free] = self.factor.solve(b)
+        return out
+
+    def step(self, uv: np.ndarray, guarded: np.ndarray) -> tuple[np.ndarray, float]:
+        """One local/global iteration with the flip guard; returns the new map and ``t``."""
+        target = self.global_step(uv)
+        d = target - uv
+        t_max = max_flip_free_step(uv, d, self.faces, guarded)
+        t = 1.0 if t_max > 1.0 / STEP_SAFETY else min(1.0, STEP_SAFETY * t_max)
+        new = uv + t * d
+        # guard against round-off at the bound: halve until every guarded face is positive
+        for _ in range(30):
+            if np.all(_signed2(new, self.faces[guarded]) > 0):
+                break
+            t *= 0.5
+            new = uv + t * d
+        else:  # pragma: no cover - the bound above makes this unreachable
+            return uv, 0.0
+        return new, t
+
+
+def _signed2(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    return _cross(uv[faces[:, 1]] - uv[faces[:, 0]], uv[faces[:, 2]] - uv[faces[:, 0]])
+
+
+def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str = "arap",
+          max_iterations: int = 100, tolerance: float = 1e-6,
+          loop: np.ndarray | None = None, relaxer: Relaxer | None = None,
+          warm_start: bool = False) -> tuple[np.ndarray, RelaxReport]:
+    """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+    uv : (n, 2) float64
+        Initial map, input units (any map: virtual boundary, LSCM, ...). Faces it already
+        inverts are not guarded (and reported by the metrics); all others stay positive.
+    energy : {"arap", "spring"}
+    max_iterations : int
+        Cap on local/global iterations.
+    tolerance : float
+        Stop when ``(E_prev - E) / E_prev`` falls below this.
+    loop : (b,) int64, optional
+        Boundary loop, for the self-overlap report (skipped when absent).
+    relaxer : Relaxer, optional
+        A prebuilt one for this mesh and energy (reuses its factorisation).
+    warm_start : bool
+        For ``spring``: run an ARAP release first (same cap and tolerance) and start from
+        its result. ARAP's rotations converge in far fewer iterations than the springs'
+        directions, which then only refine (measured in docs/accuracy.md).
+
+    Returns
+    -------
+    uv : (n, 2) float64
+        The released map, true scale (input units).
+    report : RelaxReport
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    uv = np.array(uv, dtype=np.float64, copy=True)
+    warm = 0
+    if warm_start and energy != "arap":
+        uv, first = relax(vertices, faces, uv, "arap", max_iterations, tolerance)
+        warm = first.iterations
+        max_iterations = max(0, max_iterations - warm)
+    if relaxer is None:
+        relaxer = Relaxer(vertices, faces, energy)
+    guarded = _signed2(uv, faces) > 0
+    energies = [relaxer.energy_of(uv)]
+    stop = "exact" if energies[0] <= ENERGY_FLOOR else ""
+    min_step = 1.0
+    it = 0
+    while not stop:
+        if it >= max_iterations:
+            stop = "iterations"
+            break
+        new, t = relaxer.step(uv, guarded)
+        e = relaxer.energy_of(new)
+        it += 1
+        if t == 0.0 or e > energies[-1]:  # no admissible progress (round-off only)
+            stop = "flip_guard" if t < 1.0 else "tolerance"
+            break
+        min_step = min(min_step, t)
+        uv = new
+        change = (energies[-1] - e) / max(energies[-1], np.finfo(float).tiny)
+        energies.append(e)
+        if e <= ENERGY_FLOOR:
+            stop = "exact"
+        elif change < tolerance:
+            stop = "tolerance" if t == 1.0 else "flip_guard"
+    if not np.all(np.isfinite(uv)):
+        raise errors.SolverFailed("The energy release produced non-finite coordinates.")
+    overlaps = bool(boundary_self_overlaps(uv, loop)) if loop is not None else False
+    report = RelaxReport(energy=relaxer.energy, iterations=it + warm,
+                         initial_energy=energies[0], final_energy=energies[-1],
+                         converged=stop in ("tolerance", "exact"), stop=stop,
+                         boundary_overlaps=overlaps,
+                         min_step=float(min_step), warm_start_iterations=warm,
+                         energies=tuple(energies))
+    return uv, report
