@@ -39,13 +39,13 @@ def _n_v(text: str) -> int | str:
 
 
 def _radius(text: str) -> float | str:
-    if text in ("default", "eq8"):
+    if text in ("default", "eq8", "auto"):
         return text
     try:
         return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"expected 'default', 'eq8' or a length, got {text!r}") from None
+            f"expected 'default', 'eq8', 'auto' or a length, got {text!r}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,12 +58,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=get_args(Method), default=_DEFAULTS.method)
     p.add_argument("--weights", choices=get_args(Weights), default=_DEFAULTS.weights)
     p.add_argument("--n-v", dest="n_v", type=_n_v, default=_DEFAULTS.n_v,
-                   help="virtual boundary nodes: an integer >= 3 or 'auto' (default)")
+                   help="virtual boundary nodes: an integer >= 3 or 'auto' (default: "
+                   "the best of three measured)")
     p.add_argument("--radius", type=_radius, default=_DEFAULTS.radius,
-                   help="virtual circle radius: 'default' (sqrt(2A/pi)), 'eq8' (A/pi) "
-                   "or a length in input units")
+                   help="virtual circle radius: 'default' (sqrt(2A/pi)), 'eq8' (A/pi), "
+                   "'auto' (the best of three measured) or a length in input units")
     p.add_argument("--frame", choices=get_args(FrameName), default=_DEFAULTS.frame)
-    p.add_argument("--relax", choices=get_args(Relax), default=_DEFAULTS.relax)
+    p.add_argument("--relax", choices=get_args(Relax), default=_DEFAULTS.relax,
+                   help=f"flip-free energy release (default {_DEFAULTS.relax})")
+    p.add_argument("--relax-iterations", dest="relax_iterations", type=int,
+                   default=_DEFAULTS.relax_iterations,
+                   help=f"cap on release iterations (default {_DEFAULTS.relax_iterations})")
+    p.add_argument("--relax-tolerance", dest="relax_tolerance", type=float,
+                   default=_DEFAULTS.relax_tolerance,
+                   help="stop when the energy falls by less than this fraction "
+                   f"(default {_DEFAULTS.relax_tolerance:g})")
     p.add_argument("--repair", action="store_true", default=_DEFAULTS.repair,
                    help="merge zero-length edges, drop degenerate/duplicate faces and "
                    "unreferenced vertices, reorient faces; reports what changed")
@@ -133,14 +142,21 @@ def _summary(result: FlattenResult) -> str:
     lines = [
         f"{result.mesh.n_vertices} vertices, {result.mesh.n_faces} faces, "
         f"boundary of {len(result.mesh.boundary_loop)} vertices",
-        f"method {o['method']} ({o['weights']} weights"
-        + (f", n_v={o['n_v']}, radius={o['radius']:.6g}" if o["n_v"] else "") + ")",
+        f"method {o['method']}"
+        + (f" ({o['weights']} weights" if o["weights"] else "")
+        + (f", n_v={o['n_v']}, radius={o['radius']:.6g}" if o["n_v"] else "")
+        + (")" if o["weights"] else ""),
         f"area error E_S  {m.area_error:.4f}",
         f"shape error E_C {m.shape_error:.4f}",
         f"flipped faces   {m.flipped_faces}",
         f"edge strain     max {m.strain_max:.4f}, p95 {m.strain_p95:.4f}",
         f"time            {result.timings_ms.get('total', 0.0):.1f} ms",
     ]
+    if result.relax is not None:
+        r = result.relax
+        lines.insert(2, f"relax {r.energy}: {r.iterations} iterations, energy "
+                     f"{r.initial_energy:.4g} -> {r.final_energy:.4g} (stop: {r.stop}), "
+                     f"boundary overlaps itself: {'yes' if r.boundary_overlaps else 'no'}")
     lines += [f"repair: {c}" for c in result.mesh.repairs]
     lines += [f"warning: {w}" for w in result.warnings]
     return "\n".join(lines)

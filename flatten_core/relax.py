@@ -64,7 +64,8 @@ class RelaxReport:
     iterations : int
         Local/global iterations run.
     initial_energy, final_energy : float
-        Dimensionless energy before and after (see the module docstring).
+        Dimensionless energy of the initial map and of the result (see the module
+        docstring), both in this report's energy.
     converged : bool
         Stopped on the relative energy change after a full step (or on an exact map).
     stop : {"tolerance", "exact", "iterations", "flip_guard"}
@@ -81,7 +82,8 @@ class RelaxReport:
         ARAP iterations run before this energy's (``relax(..., warm_start=True)``); they
         are included in ``iterations``.
     energies : tuple of float
-        Energy after every iteration of this energy, first entry its initial energy.
+        Energy after every iteration of this energy, first entry its value at the start
+        of those iterations (after any warm start).
     """
 
     energy: str
@@ -397,13 +399,14 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     uv = np.array(uv, dtype=np.float64, copy=True)
+    if relaxer is None:
+        relaxer = Relaxer(vertices, faces, energy)
+    initial_energy = relaxer.energy_of(uv)
     warm = 0
-    if warm_start and energy != "arap":
+    if warm_start and relaxer.energy != "arap":
         uv, first = relax(vertices, faces, uv, "arap", max_iterations, tolerance)
         warm = first.iterations
         max_iterations = max(0, max_iterations - warm)
-    if relaxer is None:
-        relaxer = Relaxer(vertices, faces, energy)
     guarded = _signed2(uv, faces) > 0
     energies = [relaxer.energy_of(uv)]
     stop = "exact" if energies[0] <= ENERGY_FLOOR else ""
@@ -431,7 +434,7 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
         raise errors.SolverFailed("The energy release produced non-finite coordinates.")
     overlaps = bool(boundary_self_overlaps(uv, loop)) if loop is not None else False
     report = RelaxReport(energy=relaxer.energy, iterations=it + warm,
-                         initial_energy=energies[0], final_energy=energies[-1],
+                         initial_energy=initial_energy, final_energy=energies[-1],
                          converged=stop in ("tolerance", "exact"), stop=stop,
                          boundary_overlaps=overlaps,
                          min_step=float(min_step), warm_start_iterations=warm,

@@ -1,0 +1,47 @@
+"""FlattenOptions validation and the pipeline's auto parameters and relax report."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
+from flatten_core.pipeline import AUTO_RADIUS_FACTORS
+
+
+@pytest.mark.parametrize("bad", [
+    dict(relax="stretch"), dict(relax_iterations=-1), dict(relax_iterations=2.5),
+    dict(relax_iterations=True), dict(relax_tolerance=0.0), dict(relax_tolerance=1.5),
+    dict(relax_tolerance=float("nan")), dict(method="slim"), dict(radius="big"),
+])
+def test_options_reject_bad_values(bad):
+    with pytest.raises(errors.InvalidOption) as info:
+        FlattenOptions(**bad)
+    assert info.value.details["option"] == next(iter(bad))
+
+
+def test_auto_picks_the_measured_best_candidate():
+    mesh = Mesh.from_arrays(*shapes.sphere_cap(n=12))
+    result = flatten(mesh, FlattenOptions(n_v="auto", radius="auto", relax="none"))
+    tried = result.options["auto_tried"]
+    assert len(tried) == len(AUTO_RADIUS_FACTORS) + 2
+    best = min(tried, key=tried.get)
+    assert best == f"n_v={result.options['n_v']},radius={result.options['radius']:.6g}"
+    m = result.metrics
+    assert m.area_error + m.shape_error == pytest.approx(tried[best])
+    # a fixed n_v and radius solve once
+    fixed = flatten(mesh, FlattenOptions(n_v=32, radius="default", relax="none"))
+    assert "auto_tried" not in fixed.options
+
+
+def test_to_dict_carries_the_relax_report():
+    mesh = Mesh.from_arrays(*shapes.saddle(n=8))
+    doc = json.loads(json.dumps(flatten(mesh).to_dict()))
+    rep = doc["relax"]
+    assert rep["energy"] == "spring" and rep["iterations"] >= 1
+    assert rep["final_energy"] < rep["initial_energy"]
+    assert rep["boundary_overlaps"] is False
+    assert doc["metrics"]["flipped_faces"] == 0
+    none = flatten(mesh, FlattenOptions(relax="none")).to_dict()
+    assert none["relax"] is None
