@@ -20,7 +20,16 @@ from .export.formats import write as write_format
 from .export.options import COLOUR_BY, UNITS, ExportOptions
 from .io import FORMATS, load_mesh
 from .mesh import Mesh
-from .pipeline import FlattenOptions, FlattenResult, FrameName, Method, Relax, Weights, flatten
+from .pipeline import (
+    FlattenOptions,
+    FlattenResult,
+    FrameName,
+    Method,
+    Relax,
+    RelaxStart,
+    Weights,
+    flatten,
+)
 
 __all__ = ["build_parser", "main", "options_from_args", "export_options_from_args"]
 
@@ -66,6 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frame", choices=get_args(FrameName), default=_DEFAULTS.frame)
     p.add_argument("--relax", choices=get_args(Relax), default=_DEFAULTS.relax,
                    help=f"flip-free energy release (default {_DEFAULTS.relax})")
+    p.add_argument("--relax-start", dest="relax_start", choices=get_args(RelaxStart),
+                   default=_DEFAULTS.relax_start,
+                   help="start the release from the best measured initial map (method's, "
+                   "fixed circle's, LSCM's) or from the method's own")
     p.add_argument("--relax-iterations", dest="relax_iterations", type=int,
                    default=_DEFAULTS.relax_iterations,
                    help=f"cap on release iterations (default {_DEFAULTS.relax_iterations})")
@@ -154,7 +167,9 @@ def _summary(result: FlattenResult) -> str:
     ]
     if result.relax is not None:
         r = result.relax
-        lines.insert(2, f"relax {r.energy}: {r.iterations} iterations, energy "
+        start = o.get("relax_started_from", o["method"])
+        lines.insert(2, f"relax {r.energy} from the {start} map: {r.iterations} iterations, "
+                     f"energy "
                      f"{r.initial_energy:.4g} -> {r.final_energy:.4g} (stop: {r.stop}), "
                      f"boundary overlaps itself: {'yes' if r.boundary_overlaps else 'no'}")
     lines += [f"repair: {c}" for c in result.mesh.repairs]

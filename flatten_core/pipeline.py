@@ -24,6 +24,7 @@ __all__ = [
     "Radius",
     "FrameName",
     "Relax",
+    "RelaxStart",
     "METHODS",
     "FlattenOptions",
     "FlattenResult",
@@ -38,7 +39,8 @@ Weights = Literal["inverse_distance", "uniform", "mean_value"]
 RadiusRule = Literal["default", "eq8", "auto"]
 Radius = RadiusRule | float
 FrameName = Literal["fitted", "xy"]
-Relax = Literal["none", "arap", "spring"]
+Relax = Literal["none", "arap", "symmetric_dirichlet", "spring"]
+RelaxStart = Literal["best", "method"]
 
 #: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
 #: circle of the patch's area): from barely enclosing to four times the area.
@@ -72,10 +74,17 @@ class FlattenOptions:
         ``auto`` measures ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi) like ``n_v``.
     frame : {"fitted", "xy"}
         Plane of the virtual circle (see :func:`boundary.fit_frame`).
-    relax : {"none", "arap", "spring"}
+    relax : {"none", "arap", "symmetric_dirichlet", "spring"}
         Energy release after the initial map, flip-free (:mod:`flatten_core.relax`):
-        ``arap`` as-rigid-as-possible (Liu et al. 2008), ``spring`` the edge-length
-        energy behind E_C (Wang et al. 2002), warm-started by ``arap``.
+        ``arap`` as-rigid-as-possible (Liu et al. 2008); ``symmetric_dirichlet`` SLIM's
+        energy (Rabinovich et al. 2017), which resists inversion; ``spring`` the
+        edge-length energy behind E_C (Wang et al. 2002), warm-started by up to 20
+        symmetric Dirichlet iterations (the default: best E_S and E_C measured, see
+        docs/accuracy.md).
+    relax_start : {"best", "method"}
+        Where the release starts: ``best`` the initial map with the least E_S + E_C
+        among the method's own, the fixed circle's and LSCM's (flip-free ones first; a
+        few extra solves), ``method`` the method's own map.
     relax_iterations : int >= 0
         Cap on release iterations (both stages of ``spring`` together).
     relax_tolerance : float > 0
@@ -93,6 +102,7 @@ class FlattenOptions:
     relax: Relax = "spring"
     relax_iterations: int = 500
     relax_tolerance: float = 1e-6
+    relax_start: RelaxStart = "best"
     repair: bool = False
 
     def __post_init__(self) -> None:
@@ -100,6 +110,7 @@ class FlattenOptions:
         _check_choice("weights", self.weights, Weights)
         _check_choice("frame", self.frame, FrameName)
         _check_choice("relax", self.relax, Relax)
+        _check_choice("relax_start", self.relax_start, RelaxStart)
         if self.n_v != "auto":
             if isinstance(self.n_v, bool) or not isinstance(self.n_v, (int, np.integer)) \
                     or self.n_v < 3:
@@ -153,7 +164,9 @@ class FlattenResult:
         The (validated, possibly repaired) input.
     metrics : Metrics
     options : dict
-        The options actually used: ``n_v`` resolved to a number, ``radius`` to a length.
+        The options actually used: ``n_v`` resolved to a number, ``radius`` to a length;
+        ``auto_tried`` (E_S + E_C of each auto candidate) and ``relax_started_from`` (the
+        initial map the release started from) when they apply.
     augmented : AugmentedMesh or None
         For virtual_boundary: the mesh with its virtual nodes and annulus, and
     augmented_uv : (N, 2) float64 or None
@@ -315,6 +328,9 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
     if not np.all(np.isfinite(uv)):
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
+    if options.relax != "none" and options.relax_start == "best":
+        uv, start = _best_start(mesh, options, uv)
+        used["relax_started_from"] = start
     if options.relax != "none":
         initial_flips = int(np.count_nonzero(_signed(uv, f) <= 0))
         if initial_flips:
@@ -333,6 +349,32 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
     return FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=used,
                          augmented=augmented, augmented_uv=augmented_uv,
                          timings_ms=clock.times, warnings=tuple(warnings), relax=report)
+
+
+def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
+                ) -> tuple[np.ndarray, str]:
+    """The initial map with the least E_S + E_C among the method's, fixed circle's and
+    LSCM's; maps that flip faces only when all do. Returns (uv, name of the winner)."""
+    v, f, loop = mesh.vertices, mesh.faces, mesh.boundary_loop
+    candidates = {options.method: uv}
+    if options.method != "fixed_circle":
+        r = float(np.sqrt(mesh.area / np.pi))
+        kind = options.weights
+        lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind))
+        candidates["fixed_circle"], _ = solve_dirichlet(
+            lap, loop, boundary.circle_boundary(v, loop, r), weights.is_symmetric_kind(kind))
+    if options.method != "lscm":
+        try:
+            candidates["lscm"] = free.lscm(v, f, loop)
+        except errors.SolverFailed:
+            pass
+
+    def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
+        m = measure(v, f, item[1], mesh.edges)
+        return (m.flipped_faces > 0, m.area_error + m.shape_error)
+
+    name, best = min(candidates.items(), key=key)
+    return best, name
 
 
 def _signed(uv: np.ndarray, f: np.ndarray) -> np.ndarray:

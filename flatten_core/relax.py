@@ -39,17 +39,27 @@ __all__ = [
     "ENERGIES",
     "RelaxReport",
     "Relaxer",
+    "SymmetricDirichletRelaxer",
+    "make_relaxer",
     "relax",
     "local_frames",
     "max_flip_free_step",
     "boundary_self_overlaps",
 ]
 
-Energy = Literal["arap", "spring"]
-ENERGIES: tuple[str, ...] = ("arap", "spring")
+Energy = Literal["arap", "spring", "symmetric_dirichlet"]
+ENERGIES: tuple[str, ...] = ("arap", "spring", "symmetric_dirichlet")
 
 #: Fraction of the largest flip-free step taken when it is below 1 (stays off the bound).
 STEP_SAFETY = 0.8
+#: Cap on SLIM's per-face weights (singular values below about 1e-5 saturate).
+MAX_SLIM_WEIGHT = 1e8
+#: Relative ridge added to SLIM's proxy when round-off makes it indefinite.
+RIDGE = 1e-12
+#: SLIM iterations of the warm start of ``spring`` (it converges in a few dozen).
+WARM_START_ITERATIONS = 20
+#: Relative energy change that ends the warm start.
+WARM_START_TOLERANCE = 1e-4
 #: Energy below which a map counts as exact (relative to the energy's unit scale).
 ENERGY_FLOOR = 1e-15
 
@@ -254,9 +264,10 @@ class Relaxer:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, energy: str = "arap",
                  pin: int = 0) -> None:
-        if energy not in ENERGIES:
+        if energy not in ("arap", "spring"):
             raise errors.InvalidOption(
-                f"relax energy must be one of {', '.join(ENERGIES)}; got {energy!r}.")
+                f"relax energy must be one of {', '.join(ENERGIES)}; got {energy!r} "
+                "(symmetric_dirichlet is SymmetricDirichletRelaxer).")
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         self.energy = energy
@@ -359,6 +370,128 @@ class Relaxer:
         return new, t
 
 
+def _svd2(j: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed-form signed SVD of (m, 2, 2) Jacobians: angles phi, theta and (m, 2) sigma
+    with ``J = Rot(phi) diag(sigma) Rot(theta)``, sigma_2 < 0 for an inverted face."""
+    e = 0.5 * (j[:, 0, 0] + j[:, 1, 1])
+    f = 0.5 * (j[:, 0, 0] - j[:, 1, 1])
+    g = 0.5 * (j[:, 1, 0] + j[:, 0, 1])
+    h = 0.5 * (j[:, 1, 0] - j[:, 0, 1])
+    q, r = np.hypot(e, h), np.hypot(f, g)
+    a1, a2 = np.arctan2(g, f), np.arctan2(h, e)
+    return 0.5 * (a2 + a1), 0.5 * (a2 - a1), np.stack([q + r, q - r], axis=1)
+
+
+def _rot(angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([np.stack([c, -s], axis=1), np.stack([s, c], axis=1)], axis=1)
+
+
+class SymmetricDirichletRelaxer:
+    """SLIM iterations on the symmetric Dirichlet energy (see the module docstring).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+    pin : int
+        Vertex held in place.
+    """
+
+    energy = "symmetric_dirichlet"
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, pin: int = 0) -> None:
+        self.vertices = np.asarray(vertices, dtype=np.float64)
+        self.faces = np.asarray(faces, dtype=np.int64)
+        self.areas = triangle_areas(self.vertices, self.faces)
+        self.total = float(self.areas.sum())
+        _, self.grads = local_frames(self.vertices, self.faces)
+        n, m = len(self.vertices), len(self.faces)
+        self.n = n
+        self.pin = int(pin)
+        free = np.ones(2 * n, dtype=bool)
+        free[[self.pin, n + self.pin]] = False
+        self.free = np.flatnonzero(free)
+        # residual row (t, i, d) = sum_{k, r} W[i, r] g_k[d] u_k^(r) - (W R)[i, d]
+        t = np.arange(m)
+        rows = (4 * t[:, None, None, None, None] + 2 * np.arange(2)[None, :, None, None, None]
+                + np.arange(2)[None, None, :, None, None])
+        cols = self.faces[:, None, None, :, None] + n * np.arange(2)[None, None, None, None, :]
+        self._rows = np.broadcast_to(rows, (m, 2, 2, 3, 2)).reshape(-1)
+        self._cols = np.broadcast_to(cols, (m, 2, 2, 3, 2)).reshape(-1)
+        self._sqrt_a = np.sqrt(self.areas)
+
+    def jacobians(self, uv: np.ndarray) -> np.ndarray:
+        """(m, 2, 2) Jacobians of the map on each face."""
+        return np.einsum("mkr,mkd->mrd", uv[self.faces], self.grads)
+
+    def energy_of(self, uv: np.ndarray) -> float:
+        """Dimensionless symmetric Dirichlet energy (``inf`` if a face is inverted)."""
+        _, _, sig = _svd2(self.jacobians(np.asarray(uv, dtype=np.float64)))
+        if np.any(sig[:, 1] <= 0):
+            return float("inf")
+        per = (sig ** 2 + sig ** -2.0).sum(axis=1) - 4.0
+        return float((self.areas * per).sum() / self.total)
+
+    def global_step(self, uv: np.ndarray) -> np.ndarray:
+        """The minimiser of SLIM's weighted proxy ``sum A_t |W_t (J_t - R_t)|^2``."""
+        phi, theta, sig = _svd2(self.jacobians(uv))
+        s = np.maximum(sig, 1e-8)
+        w = np.sqrt((s + 1.0) * (s * s + 1.0) / s ** 3)  # SLIM's weights for sym. Dirichlet
+        w = np.minimum(w, MAX_SLIM_WEIGHT)  # bounds the proxy's conditioning
+        u_rot = _rot(phi)
+        weight = np.einsum("mij,mj,mkj->mik", u_rot, w, u_rot)  # U diag(w) U^T
+        target = np.einsum("mij,mjk->mik", weight, _rot(phi + theta))  # W R
+        coef = np.einsum("mir,mkd->midkr", weight, self.grads)  # (m, i, d, k, r)
+        coef = coef * self._sqrt_a[:, None, None, None, None]
+        a = sp.csr_matrix((coef.reshape(-1), (self._rows, self._cols)),
+                          shape=(4 * len(self.faces), 2 * self.n))
+        b = (target * self._sqrt_a[:, None, None]).reshape(-1)
+        x0 = np.concatenate([uv[:, 0], uv[:, 1]])
+        fixed = np.array([self.pin, self.n + self.pin])
+        a_f = a[:, self.free]
+        rhs = a_f.T @ (b - a[:, fixed] @ x0[fixed])
+        x = x0.copy()
+        normal = (a_f.T @ a_f).tocsc()
+        ridge = 0.0
+        scale = float(normal.diagonal().max())
+        eye = sp.identity(normal.shape[0], format="csc")
+        for _ in range(4):
+            try:
+                x[self.free] = Factorization(normal + ridge * eye, symmetric=True).solve(rhs)
+                break
+            except (errors.SolverFailed, ValueError):
+                # round-off made the proxy indefinite: a relative ridge restores it (it
+                # only shortens the step; the line search still guarantees a decrease)
+                ridge = RIDGE * scale if ridge == 0.0 else 1e3 * ridge
+        else:
+            raise errors.SolverFailed("The symmetric Dirichlet proxy could not be "
+                                      "factorised; the initial map is nearly collapsed.")
+        return np.stack([x[: self.n], x[self.n:]], axis=1)
+
+    def step(self, uv: np.ndarray, guarded: np.ndarray) -> tuple[np.ndarray, float]:
+        """One SLIM iteration: flip-capped, then halved until the energy decreases."""
+        target = self.global_step(uv)
+        d = target - uv
+        t_max = max_flip_free_step(uv, d, self.faces, guarded)
+        t = 1.0 if t_max > 1.0 / STEP_SAFETY else min(1.0, STEP_SAFETY * t_max)
+        e0 = self.energy_of(uv) if np.all(guarded) else np.inf
+        for _ in range(40):
+            new = uv + t * d
+            if np.all(_signed2(new, self.faces[guarded]) > 0) and (
+                    not np.isfinite(e0) or self.energy_of(new) <= e0):
+                return new, t
+            t *= 0.5
+        return uv, 0.0
+
+
+def make_relaxer(vertices: np.ndarray, faces: np.ndarray, energy: str):
+    """The relaxer of the named energy (one of ``ENERGIES``) for this mesh."""
+    if energy == "symmetric_dirichlet":
+        return SymmetricDirichletRelaxer(vertices, faces)
+    return Relaxer(vertices, faces, energy)
+
+
 def _signed2(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return _cross(uv[faces[:, 1]] - uv[faces[:, 0]], uv[faces[:, 2]] - uv[faces[:, 0]])
 
@@ -366,7 +499,8 @@ def _signed2(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str = "arap",
           max_iterations: int = 100, tolerance: float = 1e-6,
           loop: np.ndarray | None = None, relaxer: Relaxer | None = None,
-          warm_start: bool = False) -> tuple[np.ndarray, RelaxReport]:
+          warm_start: bool = False, warm_arap: bool = False,
+          ) -> tuple[np.ndarray, RelaxReport]:
     """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
 
     Parameters
@@ -400,12 +534,17 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
     faces = np.asarray(faces, dtype=np.int64)
     uv = np.array(uv, dtype=np.float64, copy=True)
     if relaxer is None:
-        relaxer = Relaxer(vertices, faces, energy)
+        relaxer = make_relaxer(vertices, faces, energy)
     initial_energy = relaxer.energy_of(uv)
     warm = 0
-    if warm_start and relaxer.energy != "arap":
-        uv, first = relax(vertices, faces, uv, "arap", max_iterations, tolerance)
+    if warm_start and relaxer.energy == "spring":
+        uv, first = relax(vertices, faces, uv, "symmetric_dirichlet",
+                          min(max_iterations, WARM_START_ITERATIONS),
+                          max(tolerance, WARM_START_TOLERANCE))
         warm = first.iterations
+        if warm_arap:
+            uv, second = relax(vertices, faces, uv, "arap", max_iterations - warm, tolerance)
+            warm += second.iterations
         max_iterations = max(0, max_iterations - warm)
     guarded = _signed2(uv, faces) > 0
     energies = [relaxer.energy_of(uv)]

@@ -12,6 +12,7 @@ from flatten_core.metrics import measure, signed_areas
 from flatten_core.relax import (
     Relaxer,
     boundary_self_overlaps,
+    make_relaxer,
     max_flip_free_step,
     relax,
 )
@@ -23,7 +24,7 @@ def _initial(vertices, faces):
     return mesh, result.uv
 
 
-@pytest.mark.parametrize("energy", ["arap", "spring"])
+@pytest.mark.parametrize("energy", ["arap", "spring", "symmetric_dirichlet"])
 def test_relax_energy_decreases_monotonically(energy):
     mesh, uv0 = _initial(*shapes.sphere_cap(n=14))
     uv, report = relax(mesh.vertices, mesh.faces, uv0, energy, max_iterations=60,
@@ -32,15 +33,15 @@ def test_relax_energy_decreases_monotonically(energy):
     assert len(e) == report.iterations + 1 >= 5
     assert np.all(np.diff(e) <= 1e-15 * e[0]), e
     assert report.final_energy < 0.5 * report.initial_energy
-    assert report.final_energy == pytest.approx(Relaxer(mesh.vertices, mesh.faces,
-                                                        energy).energy_of(uv))
+    assert report.final_energy == pytest.approx(make_relaxer(mesh.vertices, mesh.faces,
+                                                             energy).energy_of(uv))
 
 
 @settings(max_examples=25, deadline=None)
 @given(nu=st.integers(4, 10), nv=st.integers(4, 10),
        amp=st.floats(0.0, 1.5), freq=st.floats(0.5, 3.0),
        jitter=st.floats(0.0, 0.3), seed=st.integers(0, 2 ** 31 - 1),
-       energy=st.sampled_from(["arap", "spring"]))
+       energy=st.sampled_from(["arap", "spring", "symmetric_dirichlet"]))
 def test_relax_never_inverts_a_face(nu, nv, amp, freq, jitter, seed, energy):
     rng = np.random.default_rng(seed)
     x, y = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nv), indexing="ij")
@@ -53,7 +54,7 @@ def test_relax_never_inverts_a_face(nu, nv, amp, freq, jitter, seed, energy):
     faces = shapes.grid_faces(nu, nv)
     mesh, uv = _initial(np.stack([x, y, z], 1), faces)
     assert np.all(signed_areas(uv, mesh.faces) > 0)
-    relaxer = Relaxer(mesh.vertices, mesh.faces, energy)
+    relaxer = make_relaxer(mesh.vertices, mesh.faces, energy)
     guarded = np.ones(len(mesh.faces), dtype=bool)
     energy_before = relaxer.energy_of(uv)
     for _ in range(15):
@@ -84,11 +85,29 @@ def test_relax_flat_patch_comes_back_congruent(relax_kind):
     vertices = np.concatenate([xy, np.zeros((len(xy), 1))], 1)
     mesh = Mesh.from_arrays(vertices, shapes.grid_faces(n, n))
     result = flatten(mesh, FlattenOptions(relax=relax_kind, relax_tolerance=1e-12,
-                                          relax_iterations=2000))
+                                          relax_iterations=2000, relax_start="method"))
     # the initial (virtual boundary) map is far from congruent; the release makes it so
     assert result.relax.initial_energy > 1e-3
     assert _procrustes_error(xy, result.uv) < 1e-5
     assert result.metrics.area_error < 1e-5 and result.metrics.shape_error < 1e-5
+    assert result.metrics.flipped_faces == 0
+
+
+def test_relax_start_best_takes_the_exact_lscm_map_on_a_flat_patch():
+    x, y = np.meshgrid(np.linspace(0, 2.0, 7), np.linspace(0, 1.0, 5), indexing="ij")
+    v = np.stack([x.reshape(-1), y.reshape(-1), 0 * x.reshape(-1)], 1)
+    result = flatten(Mesh.from_arrays(v, shapes.grid_faces(7, 5)))
+    assert result.options["relax_started_from"] == "lscm"
+    assert result.relax.initial_energy < 1e-20
+    assert _procrustes_error(v[:, :2], result.uv) < 1e-9
+
+
+@pytest.mark.parametrize("make", [shapes.cylinder_strip, shapes.cone_sector])
+@pytest.mark.parametrize("start", ["best", "method"])
+def test_flatten_developable_below_1e4(make, start):
+    result = flatten(Mesh.from_arrays(*make()), FlattenOptions(relax_start=start))
+    assert result.metrics.area_error < 1e-4
+    assert result.metrics.shape_error < 1e-4
     assert result.metrics.flipped_faces == 0
 
 

@@ -1,0 +1,207 @@
+"""Accuracy study: our maps and releases beside libigl's LSCM, ARAP and SLIM, same run.
+
+Writes ``docs/accuracy.md`` (tables) and ``docs/accuracy_<mesh>.png`` (patterns coloured by
+area distortion) and prints the table as it goes::
+
+    .venv/bin/python benchmarks/bench_accuracy.py            # all meshes present
+    .venv/bin/python benchmarks/bench_accuracy.py --only nefertiti hand_lowres
+
+Peers (PyPI ``libigl``, the ``bench`` extra) start from libigl's tutorial map (harmonic,
+circle boundary) scaled to the surface's area: ``igl.lscm`` (two pins, scaled to true area),
+``igl.arap_solve`` (``max_iter`` = its default 10) and ``igl.slim_solve`` (symmetric
+Dirichlet, 5 iterations).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import peers  # noqa: E402
+
+from flatten_core import FlattenOptions, Mesh, flatten, shapes  # noqa: E402
+from flatten_core.io import load_mesh  # noqa: E402
+from flatten_core.metrics import measure  # noqa: E402
+from flatten_core.relax import boundary_self_overlaps  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data" / "meshes"
+DOCS = ROOT / "docs"
+
+DISKS = ["nefertiti.off", "hand_lowres.obj", "three_peaks.off", "camelhead.off",
+         "mannequin-devil.off", "bull_1.obj", "mountain.obj", "face.obj", "bimba_i.obj",
+         "igea_neckcut_DERIVED.ply"]
+
+SURF1_V = np.array([[0.3, 0.4, 1.0], [0.6, 0.5, 1.0], [0.2, 0.2, 0.0], [0.1, 0.6, 0.0],
+                    [0.4, 0.9, 0.0], [0.8, 0.7, 0.0], [0.7, 0.3, 0.0]])
+SURF1_F = np.array([[6, 5, 2], [6, 2, 7], [1, 5, 4], [1, 2, 5], [4, 3, 1], [3, 7, 1],
+                    [1, 7, 2]]) - 1
+
+SYNTHETIC = {
+    "height_field": lambda: shapes.height_field(n=60),
+    "surf1": lambda: (SURF1_V, SURF1_F),
+    "sphere_cap": lambda: shapes.sphere_cap(n=20),
+    "saddle": lambda: shapes.saddle(n=20),
+    "cylinder_strip": lambda: shapes.cylinder_strip(),
+    "cone_sector": lambda: shapes.cone_sector(),
+}
+
+#: (label, options) of our methods; the first is the default pipeline.
+OURS = [
+    ("default (vb + spring)", FlattenOptions()),
+    ("fixed_circle", FlattenOptions(method="fixed_circle", relax="none")),
+    ("virtual_boundary 1/d", FlattenOptions(relax="none")),
+    ("virtual_boundary uniform", FlattenOptions(weights="uniform", relax="none")),
+    ("virtual_boundary auto radius", FlattenOptions(radius="auto", relax="none")),
+    ("lscm", FlattenOptions(method="lscm", relax="none")),
+    ("vb + arap", FlattenOptions(relax="arap")),
+    ("lscm + arap", FlattenOptions(method="lscm", relax="arap")),
+    ("lscm + spring", FlattenOptions(method="lscm", relax="spring")),
+]
+
+
+def load(name: str) -> Mesh | None:
+    if name in SYNTHETIC:
+        return Mesh.from_arrays(*SYNTHETIC[name]())
+    path = SHARED / name
+    return load_mesh(path) if path.exists() else None
+
+
+def row(label, mesh, uv, seconds, extra=""):
+    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges)
+    overlap = boundary_self_overlaps(uv, mesh.boundary_loop)
+    return dict(method=label, es=m.area_error, ec=m.shape_error, flips=m.flipped_faces,
+                smax=m.strain_max, sp95=m.strain_p95, seconds=seconds,
+                overlap=overlap, extra=extra, ratio=m.face_area_ratio, uv=uv)
+
+
+def run_mesh(name: str, mesh: Mesh) -> list[dict]:
+    rows = []
+    for label, opts in OURS:
+        t0 = time.perf_counter()
+        r = flatten(mesh, opts)
+        dt = time.perf_counter() - t0
+        extra = ""
+        if r.relax is not None:
+            extra = f"{r.relax.iterations} it, {r.relax.stop}"
+        if r.options.get("n_v"):
+            extra = (extra + "; " if extra else "") + f"n_v {r.options['n_v']}"
+        rows.append(row(label, mesh, r.uv, dt, extra))
+        print(_fmt(name, rows[-1]), flush=True)
+    v, f = mesh.vertices, mesh.faces
+    for label, fn in [("libigl lscm", lambda: peers.igl_lscm(v, f)),
+                      ("libigl arap (10 it)", lambda: peers.igl_arap(v, f, 10)),
+                      ("libigl slim (5 it)", lambda: peers.igl_slim(v, f, 5))]:
+        uv, dt = fn()
+        rows.append(row(label, mesh, uv, dt))
+        print(_fmt(name, rows[-1]), flush=True)
+    return rows
+
+
+def _fmt(name, r):
+    return (f"{name:26s} {r['method']:30s} E_S {r['es']:.4g}  E_C {r['ec']:.4g}  "
+            f"flips {r['flips']}  strain max {r['smax']:.3g} p95 {r['sp95']:.3g}  "
+            f"overlap {'yes' if r['overlap'] else 'no'}  {r['seconds']:.3f} s  {r['extra']}")
+
+
+def figure(name: str, mesh: Mesh, rows: list[dict]) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import TwoSlopeNorm
+
+    pick = [r for r in rows if r["method"].startswith(("default", "libigl arap",
+                                                       "libigl slim", "virtual_boundary 1"))]
+    fig, axes = plt.subplots(1, len(pick), figsize=(4.2 * len(pick), 4.4))
+    norm = TwoSlopeNorm(vmin=-2.0, vcenter=0.0, vmax=2.0)
+    for ax, r in zip(np.atleast_1d(axes), pick, strict=True):
+        log_ratio = np.log2(np.clip(r["ratio"], 1e-12, None))
+        tpc = ax.tripcolor(r["uv"][:, 0], r["uv"][:, 1], mesh.faces,
+                           facecolors=np.clip(log_ratio, -2, 2), cmap="coolwarm", norm=norm,
+                           edgecolors="none")
+        ax.set_aspect("equal")
+        ax.set_axis_off()
+        ax.set_title(f"{r['method']}\nE_S {r['es']:.3g}  E_C {r['ec']:.3g}  "
+                     f"flips {r['flips']}", fontsize=9)
+    fig.colorbar(tpc, ax=axes, shrink=0.7, label="log2(planar area / 3D area)")
+    fig.suptitle(f"{name}: {mesh.n_vertices} vertices, {mesh.n_faces} faces")
+    out = DOCS / f"accuracy_{Path(name).stem}.png"
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return out.name
+
+
+def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path) -> None:
+    lines = ["# Accuracy study", "",
+             "Generated by `.venv/bin/python benchmarks/bench_accuracy.py` (do not edit by "
+             "hand). E_S is the area error (paper Eq. 10), E_C the shape error (Eqs. 12-13, "
+             "per-triangle edges); lower is better, 0 is an exact development. Strain is "
+             "|L' - L| / L per unique edge. Times are wall seconds on this machine (2 cores, "
+             "shared), one run, so compare them within a row set only.", "",
+             "Peers start from libigl's tutorial map (harmonic, circle boundary) scaled to "
+             "the surface's area; `libigl arap` runs its default `max_iter` = 10, `libigl "
+             "slim` 5 iterations of symmetric Dirichlet.", "",
+             "## Targets (issue 3) per mesh", "",
+             "Default pipeline versus the peers: `<=slim` means E_S and E_C both no worse "
+             "than libigl SLIM's; `<=arap/2` both at most half of libigl ARAP's.", "",
+             "| mesh | default E_S | default E_C | flips | slim E_S | slim E_C | arap E_S | "
+             "arap E_C | <=slim | <=arap/2 |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+    for name, (_, rows, _) in results.items():
+        d = rows[0]
+        s = next(r for r in rows if r["method"].startswith("libigl slim"))
+        a = next(r for r in rows if r["method"].startswith("libigl arap"))
+        ok_s = d["es"] <= s["es"] and d["ec"] <= s["ec"]
+        ok_a = d["es"] <= 0.5 * a["es"] and d["ec"] <= 0.5 * a["ec"]
+        lines.append(f"| {name} | {d['es']:.4g} | {d['ec']:.4g} | {d['flips']} | "
+                     f"{s['es']:.4g} | {s['ec']:.4g} | {a['es']:.4g} | {a['ec']:.4g} | "
+                     f"{'yes' if ok_s else 'no'} | {'yes' if ok_a else 'no'} |")
+    for name, (mesh, rows, fig) in results.items():
+        lines += ["", f"## {name}", "",
+                  f"{mesh.n_vertices} vertices, {mesh.n_faces} faces, boundary of "
+                  f"{len(mesh.boundary_loop)} vertices.", "",
+                  "| method | E_S | E_C | flipped | strain max | strain p95 | boundary "
+                  "overlaps | s | notes |",
+                  "|---|---:|---:|---:|---:|---:|---|---:|---|"]
+        for r in rows:
+            lines.append(f"| {r['method']} | {r['es']:.4g} | {r['ec']:.4g} | {r['flips']} | "
+                         f"{r['smax']:.3g} | {r['sp95']:.3g} | "
+                         f"{'yes' if r['overlap'] else 'no'} | {r['seconds']:.3f} | "
+                         f"{r['extra']} |")
+        if fig:
+            lines += ["", f"![{name}]({fig})"]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="*", help="mesh names (stems) to run")
+    ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument("--out", default=str(DOCS / "accuracy.md"))
+    args = ap.parse_args()
+    names = DISKS + list(SYNTHETIC)
+    if args.only:
+        names = [n for n in names if Path(n).stem in args.only]
+    DOCS.mkdir(exist_ok=True)
+    results = {}
+    for name in names:
+        mesh = load(name)
+        if mesh is None:
+            print(f"skip {name}: not present")
+            continue
+        rows = run_mesh(name, mesh)
+        fig = "" if args.no_figures else figure(name, mesh, rows)
+        results[name] = (mesh, rows, fig)
+    write_markdown(results, Path(args.out))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
