@@ -54,15 +54,18 @@ SYNTHETIC = {
 
 #: (label, options) of our methods; the first is the default pipeline.
 OURS = [
-    ("default (vb + spring)", FlattenOptions()),
+    ("default (best start + sd + spring)", FlattenOptions()),
     ("fixed_circle", FlattenOptions(method="fixed_circle", relax="none")),
     ("virtual_boundary 1/d", FlattenOptions(relax="none")),
     ("virtual_boundary uniform", FlattenOptions(weights="uniform", relax="none")),
     ("virtual_boundary auto radius", FlattenOptions(radius="auto", relax="none")),
     ("lscm", FlattenOptions(method="lscm", relax="none")),
-    ("vb + arap", FlattenOptions(relax="arap")),
-    ("lscm + arap", FlattenOptions(method="lscm", relax="arap")),
-    ("lscm + spring", FlattenOptions(method="lscm", relax="spring")),
+    ("vb + arap", FlattenOptions(relax="arap", relax_start="method")),
+    ("vb + symmetric_dirichlet (20 it)", FlattenOptions(relax="symmetric_dirichlet",
+                                                        relax_iterations=20,
+                                                        relax_start="method")),
+    ("vb + spring", FlattenOptions(relax_start="method")),
+    ("lscm + arap", FlattenOptions(method="lscm", relax="arap", relax_start="method")),
 ]
 
 
@@ -105,7 +108,7 @@ def run_mesh(name: str, mesh: Mesh) -> list[dict]:
 
 
 def _fmt(name, r):
-    return (f"{name:26s} {r['method']:30s} E_S {r['es']:.4g}  E_C {r['ec']:.4g}  "
+    return (f"{name:26s} {r['method']:34s} E_S {r['es']:.4g}  E_C {r['ec']:.4g}  "
             f"flips {r['flips']}  strain max {r['smax']:.3g} p95 {r['sp95']:.3g}  "
             f"overlap {'yes' if r['overlap'] else 'no'}  {r['seconds']:.3f} s  {r['extra']}")
 

@@ -178,13 +178,15 @@ def max_flip_free_step(uv: np.ndarray, direction: np.ndarray, faces: np.ndarray,
         Faces to keep positive (default: all). Faces already inverted cannot be guarded.
     """
     f = faces if guarded is None else faces[guarded]
-    a1 = uv[f[:, 1]] - uv[f[:, 0]]
-    a2 = uv[f[:, 2]] - uv[f[:, 0]]
-    b1 = direction[f[:, 1]] - direction[f[:, 0]]
-    b2 = direction[f[:, 2]] - direction[f[:, 0]]
-    c0 = _cross(a1, a2)
-    c1 = _cross(a1, b2) + _cross(b1, a2)
-    c2 = _cross(b1, b2)
+    f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
+    ux, uy, dx, dy = uv[:, 0], uv[:, 1], direction[:, 0], direction[:, 1]
+    a1x, a1y = ux[f1] - ux[f0], uy[f1] - uy[f0]
+    a2x, a2y = ux[f2] - ux[f0], uy[f2] - uy[f0]
+    b1x, b1y = dx[f1] - dx[f0], dy[f1] - dy[f0]
+    b2x, b2y = dx[f2] - dx[f0], dy[f2] - dy[f0]
+    c0 = a1x * a2y - a1y * a2x
+    c1 = a1x * b2y - a1y * b2x + b1x * a2y - b1y * a2x
+    c2 = b1x * b2y - b1y * b2x
     scale = np.abs(c0) + np.abs(c1) + np.abs(c2)
     small = np.abs(c2) <= 1e-12 * np.maximum(scale, np.finfo(float).tiny)
     t = np.full(len(f), np.inf)
@@ -283,7 +285,12 @@ class Relaxer:
             cols = np.tile(self.faces, (1, 3))
             k = sp.csr_matrix((vals.reshape(-1), (rows.reshape(-1), cols.reshape(-1))),
                               shape=(n, n))
-            self._ag = ag
+            self._fc = [np.ascontiguousarray(self.faces[:, k]) for k in range(3)]
+            self._fcat = np.concatenate(self._fc)
+            self._gc = [(np.ascontiguousarray(self.grads[:, k, 0]),
+                         np.ascontiguousarray(self.grads[:, k, 1])) for k in range(3)]
+            self._agc = [(np.ascontiguousarray(ag[:, k, 0]),
+                          np.ascontiguousarray(ag[:, k, 1])) for k in range(3)]
         else:
             self.edges = edge_table(self.faces).edges
             d = self.vertices[self.edges[:, 0]] - self.vertices[self.edges[:, 1]]
@@ -296,6 +303,7 @@ class Relaxer:
                                (np.concatenate([i, j, i, j]), np.concatenate([i, j, j, i]))),
                               shape=(n, n))
         self.matrix = k
+        self._cache: tuple | None = None
         free = np.ones(n, dtype=bool)
         free[self.pin] = False
         self.free = np.flatnonzero(free)
@@ -303,13 +311,33 @@ class Relaxer:
         self.factor = Factorization(k[self.free][:, self.free], symmetric=True)
 
     # ---- local step and energy -------------------------------------------------------
-    def _rotations(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Jacobians (m, 2, 2) and their closest rotations (m, 2, 2)."""
-        j = np.einsum("mkr,mkd->mrd", uv[self.faces], self.grads)
-        ang = np.arctan2(j[:, 1, 0] - j[:, 0, 1], j[:, 0, 0] + j[:, 1, 1])
-        c, s = np.cos(ang), np.sin(ang)
-        r = np.stack([np.stack([c, -s], axis=1), np.stack([s, c], axis=1)], axis=1)
-        return j, r
+    def _rotations(self, uv: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Per face: cos and sin of the closest rotation to the Jacobian, and the energy
+        density ``|J - R|_F^2 = |J|_F^2 - 2 h + 2`` (h = |(j00 + j11, j10 - j01)|).
+
+        Computed column by column (no (m, 2, 2) temporaries); the last map's result is
+        cached, since :func:`relax` evaluates the energy of the map it steps from next.
+        """
+        if self._cache is not None and self._cache[0] is uv:
+            return self._cache[1]
+        ux, uy = uv[:, 0], uv[:, 1]
+        j00 = j01 = j10 = j11 = 0.0
+        for k in range(3):
+            a, b = ux[self._fc[k]], uy[self._fc[k]]
+            gx, gy = self._gc[k]
+            j00 = j00 + a * gx
+            j01 = j01 + a * gy
+            j10 = j10 + b * gx
+            j11 = j11 + b * gy
+        p, q = j00 + j11, j10 - j01
+        h = np.hypot(p, q)
+        safe = np.where(h > 0, h, 1.0)
+        c = np.where(h > 0, p / safe, 1.0)
+        sn = np.where(h > 0, q / safe, 0.0)
+        density = j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11 - 2.0 * h + 2.0
+        out = (c, sn, density)
+        self._cache = (uv, out)
+        return out
 
     def _directions(self, uv: np.ndarray) -> np.ndarray:
         """Rest-length edge vectors along the current edges (spring local step)."""
@@ -324,8 +352,8 @@ class Relaxer:
         """The dimensionless energy of a map ``uv : (n, 2)`` (local step already optimal)."""
         uv = np.asarray(uv, dtype=np.float64)
         if self.energy == "arap":
-            j, r = self._rotations(uv)
-            return float((self.areas * ((j - r) ** 2).sum(axis=(1, 2))).sum() / self.total)
+            _, _, density = self._rotations(uv)
+            return float(np.dot(self.areas, density) / self.total)
         d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
         stretch = np.linalg.norm(d, axis=1) - self.lengths
         return float((self.w * stretch * stretch).sum() / self.total)
@@ -335,12 +363,12 @@ class Relaxer:
         """The map minimising the energy with the local rigid motions of ``uv`` fixed."""
         n = len(uv)
         if self.energy == "arap":
-            _, r = self._rotations(uv)
-            contrib = np.einsum("mkd,mrd->mkr", self._ag, r)  # (m, 3, 2)
-            rhs = np.zeros((n, 2))
-            for c in range(2):
-                rhs[:, c] = np.bincount(self.faces.reshape(-1),
-                                        weights=contrib[..., c].reshape(-1), minlength=n)
+            c, sn, _ = self._rotations(uv)
+            # rhs_k += A_t R_t g_k: x gets c gx - s gy, y gets s gx + c gy
+            wx = np.concatenate([c * ax - sn * ay for ax, ay in self._agc])
+            wy = np.concatenate([sn * ax + c * ay for ax, ay in self._agc])
+            rhs = np.stack([np.bincount(self._fcat, weights=wx, minlength=n),
+                            np.bincount(self._fcat, weights=wy, minlength=n)], axis=1)
         else:
             wd = self.w[:, None] * self._directions(uv)
             rhs = np.zeros((n, 2))
@@ -356,12 +384,14 @@ class Relaxer:
         """One local/global iteration with the flip guard; returns the new map and ``t``."""
         target = self.global_step(uv)
         d = target - uv
-        t_max = max_flip_free_step(uv, d, self.faces, guarded)
+        every = bool(guarded.all())
+        t_max = max_flip_free_step(uv, d, self.faces, None if every else guarded)
         t = 1.0 if t_max > 1.0 / STEP_SAFETY else min(1.0, STEP_SAFETY * t_max)
         new = uv + t * d
+        kept = self.faces if every else self.faces[guarded]
         # guard against round-off at the bound: halve until every guarded face is positive
         for _ in range(30):
-            if np.all(_signed2(new, self.faces[guarded]) > 0):
+            if np.all(_signed2(new, kept) > 0):
                 break
             t *= 0.5
             new = uv + t * d
@@ -493,7 +523,11 @@ def make_relaxer(vertices: np.ndarray, faces: np.ndarray, energy: str):
 
 
 def _signed2(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    return _cross(uv[faces[:, 1]] - uv[faces[:, 0]], uv[faces[:, 2]] - uv[faces[:, 0]])
+    """Twice the signed area of each face."""
+    ux, uy = uv[:, 0], uv[:, 1]
+    f0, f1, f2 = faces[:, 0], faces[:, 1], faces[:, 2]
+    return ((ux[f1] - ux[f0]) * (uy[f2] - uy[f0])
+            - (uy[f1] - uy[f0]) * (ux[f2] - ux[f0]))
 
 
 def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str = "arap",

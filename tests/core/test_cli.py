@@ -81,3 +81,29 @@ def test_cli_option_names_are_flatten_options_fields():
     """One name per option: every FlattenOptions field is a CLI dest, with its default."""
     args = build_parser().parse_args(["x.obj"])
     assert options_from_args(args) == FlattenOptions()
+
+
+def test_cli_relax_flags_reach_the_options():
+    args = build_parser().parse_args([
+        "mesh.off", "--method", "lscm", "--relax", "arap", "--relax-iterations", "7",
+        "--relax-tolerance", "1e-3", "--relax-start", "method", "--radius", "auto"])
+    opts = options_from_args(args)
+    assert (opts.method, opts.relax, opts.relax_iterations, opts.relax_tolerance,
+            opts.relax_start, opts.radius) == ("lscm", "arap", 7, 1e-3, "method", "auto")
+
+
+def test_cli_json_output_carries_the_relax_report(tmp_path, capsys):
+    src = tmp_path / "patch.json"
+    src.write_text(json.dumps({
+        "vertices": [[0, 0, 0], [1, 0, 0.2], [1, 1, 0], [0, 1, 0.1], [0.5, 0.5, 0.4]],
+        "faces": [[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]]}))
+    assert main([str(src), "--relax", "arap", "-o", "-"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["relax"]["energy"] == "arap"
+    assert doc["relax"]["final_energy"] <= doc["relax"]["initial_energy"]
+    assert doc["metrics"]["flipped_faces"] == 0
+
+
+def test_cli_bad_relax_tolerance_exits_2(tmp_path, capsys):
+    assert main(["missing.off", "--relax-tolerance", "2"]) == 2
+    assert "relax_tolerance" in capsys.readouterr().err
