@@ -166,6 +166,20 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path)
         lines.append(f"| {name} | {d['es']:.4g} | {d['ec']:.4g} | {d['flips']} | "
                      f"{s['es']:.4g} | {s['ec']:.4g} | {a['es']:.4g} | {a['ec']:.4g} | "
                      f"{'yes' if ok_s else 'no'} | {'yes' if ok_a else 'no'} |")
+    lines += ["", "## Which method when", "",
+              "Lowest E_S + E_C among flip-free rows of each mesh (ours and peers):", "",
+              "| mesh | best | E_S | E_C | default's E_S + E_C |", "|---|---|---:|---:|---:|"]
+    for name, (_, rows, _) in results.items():
+        ok = [r for r in rows if r["flips"] == 0] or rows
+        b = min(ok, key=lambda r: r["es"] + r["ec"])
+        lines.append(f"| {name} | {b['method']} | {b['es']:.4g} | {b['ec']:.4g} | "
+                     f"{rows[0]['es'] + rows[0]['ec']:.4g} |")
+    lines += ["", "In words (see also the README's \"Choosing a method\"): pass nothing for "
+              "the best pattern; `method=lscm, relax=arap` when the patch is nearly "
+              "developable and time matters; `relax=none` only to see the paper's initial "
+              "map. `boundary overlaps` = yes means the pattern's outline crosses itself "
+              "(no face is flipped, but two parts of the pattern cover the same spot): "
+              "the mesh needs another cut there."]
     for name, (mesh, rows, fig) in results.items():
         lines += ["", f"## {name}", "",
                   f"{mesh.n_vertices} vertices, {mesh.n_faces} faces, boundary of "

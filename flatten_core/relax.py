@@ -1,7 +1,7 @@
-"""Energy release of a planar map: as-rigid-as-possible or spring local/global iterations
-that never invert a face.
+"""Energy release of a planar map: ARAP, spring or symmetric Dirichlet local/global
+iterations that never invert a face.
 
-Both energies are minimised by alternating a local step (the best rigid motion of every
+The first two energies are minimised by alternating a local step (the best rigid motion of every
 element for the current map) and a global step (one sparse linear solve whose matrix
 depends only on the 3D mesh, so it is factorised once and reused every iteration):
 
@@ -13,12 +13,18 @@ depends only on the 3D mesh, so it is factorised once and reused every iteration
   "Surface flattening based on energy model", CAD 34, 2002), ``E = sum_e (l'_e - l_e)^2 /
   l_e / sum_e l_e``, in the local/global form of Liu et al., "Fast simulation of
   mass-spring systems" (2013): the local step fixes each edge's direction.
+* ``symmetric_dirichlet``: ``E = sum_t A_t (|J_t|_F^2 + |J_t^-1|_F^2 - 4) / sum_t A_t``,
+  infinite at an inverted face, minimised by SLIM's reweighted local/global step (Rabinovich,
+  Poranne, Panozzo and Sorkine-Hornung, "Scalable locally injective mappings", TOG 2017):
+  its weights depend on the map, so its matrix is refactorised every iteration, and a
+  backtracking line search keeps the energy decreasing.
 
 Every step moves along ``d = u_global - u`` by ``t <= 1``, capped below the first ``t`` at
 which a face's signed area reaches zero (Smith and Schaefer 2015's injectivity bound), so a
 map that starts without flipped faces never gets one. For fixed local rotations the global
 energy is a convex quadratic in ``t`` minimised at ``t = 1``, so any ``t`` in ``(0, 1]``
-lowers it, and the next local step lowers it again: the energy decreases monotonically.
+lowers it, and the next local step lowers it again: the energy decreases monotonically
+(for ``symmetric_dirichlet`` the line search enforces it).
 """
 
 from __future__ import annotations
@@ -89,8 +95,8 @@ class RelaxReport:
     min_step : float
         Smallest step fraction taken (1 when the flip guard never limited a step).
     warm_start_iterations : int
-        ARAP iterations run before this energy's (``relax(..., warm_start=True)``); they
-        are included in ``iterations``.
+        Symmetric Dirichlet iterations run before this energy's (``relax(...,
+        warm_start=True)``); they are included in ``iterations``.
     energies : tuple of float
         Energy after every iteration of this energy, first entry its value at the start
         of those iterations (after any warm start).
@@ -533,8 +539,7 @@ def _signed2(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str = "arap",
           max_iterations: int = 100, tolerance: float = 1e-6,
           loop: np.ndarray | None = None, relaxer: Relaxer | None = None,
-          warm_start: bool = False, warm_arap: bool = False,
-          ) -> tuple[np.ndarray, RelaxReport]:
+          warm_start: bool = False) -> tuple[np.ndarray, RelaxReport]:
     """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
 
     Parameters
@@ -554,9 +559,12 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
     relaxer : Relaxer, optional
         A prebuilt one for this mesh and energy (reuses its factorisation).
     warm_start : bool
-        For ``spring``: run an ARAP release first (same cap and tolerance) and start from
-        its result. ARAP's rotations converge in far fewer iterations than the springs'
-        directions, which then only refine (measured in docs/accuracy.md).
+        For ``spring``: run up to ``WARM_START_ITERATIONS`` symmetric Dirichlet (SLIM)
+        iterations first (tolerance ``max(tolerance, WARM_START_TOLERANCE)``) and start
+        from their result. The springs alone, like ARAP, stall against the flip guard on
+        a strongly compressed start (a deep patch); the symmetric Dirichlet energy, infinite
+        at inversion, opens it up first (measured in docs/accuracy.md). The warm start's
+        iterations count against ``max_iterations``.
 
     Returns
     -------
@@ -576,9 +584,6 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
                           min(max_iterations, WARM_START_ITERATIONS),
                           max(tolerance, WARM_START_TOLERANCE))
         warm = first.iterations
-        if warm_arap:
-            uv, second = relax(vertices, faces, uv, "arap", max_iterations - warm, tolerance)
-            warm += second.iterations
         max_iterations = max(0, max_iterations - warm)
     guarded = _signed2(uv, faces) > 0
     energies = [relaxer.energy_of(uv)]
