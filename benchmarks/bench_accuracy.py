@@ -61,9 +61,8 @@ OURS = [
     ("virtual_boundary auto radius", FlattenOptions(radius="auto", relax="none")),
     ("lscm", FlattenOptions(method="lscm", relax="none")),
     ("vb + arap", FlattenOptions(relax="arap", relax_start="method")),
-    ("vb + symmetric_dirichlet (20 it)", FlattenOptions(relax="symmetric_dirichlet",
-                                                        relax_iterations=20,
-                                                        relax_start="method")),
+    ("vb + symmetric_dirichlet", FlattenOptions(relax="symmetric_dirichlet",
+                                                relax_start="method")),
     ("vb + spring", FlattenOptions(relax_start="method")),
     ("lscm + arap", FlattenOptions(method="lscm", relax="arap", relax_start="method")),
 ]

@@ -42,15 +42,16 @@ def igl_lscm(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, float]:
 
 def igl_arap(v: np.ndarray, f: np.ndarray, iterations: int = 10,
              init: np.ndarray | None = None) -> tuple[np.ndarray, float]:
-    """``igl.arap_precomputation`` + ``igl.arap_solve`` (2D, no constraints); (uv, seconds
-    for precomputation and solve, the start excluded)."""
+    """``igl.arap_precomputation`` + ``igl.arap_solve`` (2D, one vertex held at its start
+    position as ours does: without it Eigen's factorisation of the singular system fails
+    on some meshes); (uv, seconds for precomputation and solve, the start excluded)."""
     init = harmonic_init(v, f) if init is None else init
     t0 = time.perf_counter()
     data = igl.ARAPData()
     data.max_iter = iterations
-    b = np.zeros(0, dtype=np.int32)
+    b = np.zeros(1, dtype=np.int32)
     igl.arap_precomputation(v, f, 2, b, data)
-    uv = igl.arap_solve(np.zeros((0, 2)), data, np.ascontiguousarray(init))
+    uv = igl.arap_solve(np.ascontiguousarray(init[:1]), data, np.ascontiguousarray(init))
     return uv, time.perf_counter() - t0
 
 

@@ -78,7 +78,7 @@ class FlattenOptions:
         Energy release after the initial map, flip-free (:mod:`flatten_core.relax`):
         ``arap`` as-rigid-as-possible (Liu et al. 2008); ``symmetric_dirichlet`` SLIM's
         energy (Rabinovich et al. 2017), which resists inversion; ``spring`` the
-        edge-length energy behind E_C (Wang et al. 2002), warm-started by up to 20
+        edge-length energy behind E_C (Wang et al. 2002), warm-started by up to 100
         symmetric Dirichlet iterations (the default: best E_S and E_C measured, see
         docs/accuracy.md).
     relax_start : {"best", "method"}

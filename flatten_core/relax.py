@@ -16,8 +16,9 @@ depends only on the 3D mesh, so it is factorised once and reused every iteration
 * ``symmetric_dirichlet``: ``E = sum_t A_t (|J_t|_F^2 + |J_t^-1|_F^2 - 4) / sum_t A_t``,
   infinite at an inverted face, minimised by SLIM's reweighted local/global step (Rabinovich,
   Poranne, Panozzo and Sorkine-Hornung, "Scalable locally injective mappings", TOG 2017):
-  its weights depend on the map, so its matrix is refactorised every iteration, and a
-  backtracking line search keeps the energy decreasing.
+  its weights depend on the map, so its matrix is refactorised every iteration (isotropic
+  weights, see ``SymmetricDirichletRelaxer.global_step``), and a backtracking line search
+  keeps the energy decreasing.
 
 Every step moves along ``d = u_global - u`` by ``t <= 1``, capped below the first ``t`` at
 which a face's signed area reaches zero (Smith and Schaefer 2015's injectivity bound), so a
@@ -58,14 +59,14 @@ ENERGIES: tuple[str, ...] = ("arap", "spring", "symmetric_dirichlet")
 
 #: Fraction of the largest flip-free step taken when it is below 1 (stays off the bound).
 STEP_SAFETY = 0.8
-#: Cap on SLIM's per-face weights (singular values below about 1e-5 saturate).
-MAX_SLIM_WEIGHT = 1e8
+#: Cap on SLIM's squared per-face weights (singular values below about 1e-5 saturate).
+MAX_SLIM_WEIGHT = 1e16
 #: Relative ridge added to SLIM's proxy when round-off makes it indefinite.
 RIDGE = 1e-12
-#: SLIM iterations of the warm start of ``spring`` (it converges in a few dozen).
-WARM_START_ITERATIONS = 20
+#: Symmetric Dirichlet iterations of the warm start of ``spring`` (at most).
+WARM_START_ITERATIONS = 100
 #: Relative energy change that ends the warm start.
-WARM_START_TOLERANCE = 1e-4
+WARM_START_TOLERANCE = 1e-5
 #: Energy below which a map counts as exact (relative to the energy's unit scale).
 ENERGY_FLOOR = 1e-15
 
@@ -442,20 +443,16 @@ class SymmetricDirichletRelaxer:
         self.areas = triangle_areas(self.vertices, self.faces)
         self.total = float(self.areas.sum())
         _, self.grads = local_frames(self.vertices, self.faces)
-        n, m = len(self.vertices), len(self.faces)
+        n = len(self.vertices)
         self.n = n
         self.pin = int(pin)
-        free = np.ones(2 * n, dtype=bool)
-        free[[self.pin, n + self.pin]] = False
+        free = np.ones(n, dtype=bool)
+        free[self.pin] = False
         self.free = np.flatnonzero(free)
-        # residual row (t, i, d) = sum_{k, r} W[i, r] g_k[d] u_k^(r) - (W R)[i, d]
-        t = np.arange(m)
-        rows = (4 * t[:, None, None, None, None] + 2 * np.arange(2)[None, :, None, None, None]
-                + np.arange(2)[None, None, :, None, None])
-        cols = self.faces[:, None, None, :, None] + n * np.arange(2)[None, None, None, None, :]
-        self._rows = np.broadcast_to(rows, (m, 2, 2, 3, 2)).reshape(-1)
-        self._cols = np.broadcast_to(cols, (m, 2, 2, 3, 2)).reshape(-1)
-        self._sqrt_a = np.sqrt(self.areas)
+        self._gg = np.einsum("mid,mjd->mij", self.grads, self.grads).reshape(len(faces), 9)
+        self._rows = np.repeat(self.faces, 3, axis=1).reshape(-1)
+        self._cols = np.tile(self.faces, (1, 3)).reshape(-1)
+        self._fcat = self.faces.T.reshape(-1)  # corner-major, matching the rhs below
 
     def jacobians(self, uv: np.ndarray) -> np.ndarray:
         """(m, 2, 2) Jacobians of the map on each face."""
@@ -470,40 +467,48 @@ class SymmetricDirichletRelaxer:
         return float((self.areas * per).sum() / self.total)
 
     def global_step(self, uv: np.ndarray) -> np.ndarray:
-        """The minimiser of SLIM's weighted proxy ``sum A_t |W_t (J_t - R_t)|^2``."""
+        """The minimiser of SLIM's reweighted proxy, with isotropic per-face weights.
+
+        SLIM weighs ``|W_t (J_t - R_t)|^2`` with ``W_t = U diag(w) U^T``, ``w_i^2 =
+        (s_i + 1)(s_i^2 + 1) / s_i^3`` for the symmetric Dirichlet energy; we use the
+        isotropic ``wbar_t^2 = (w_1^2 + w_2^2) / 2``, which keeps the two coordinates
+        uncoupled: an n x n weighted Laplacian with two right-hand sides, factorised by
+        CHOLMOD every iteration. (The coupled 2n x 2n proxy, factorised by
+        sksparse-minimal's CHOLMOD, corrupted the heap in the test suite, and SuperLU on
+        it was several times slower.) The line search on the true energy makes any such
+        proxy a descent method.
+        """
+        n = self.n
         phi, theta, sig = _svd2(self.jacobians(uv))
         s = np.maximum(sig, 1e-8)
-        w = np.sqrt((s + 1.0) * (s * s + 1.0) / s ** 3)  # SLIM's weights for sym. Dirichlet
-        w = np.minimum(w, MAX_SLIM_WEIGHT)  # bounds the proxy's conditioning
-        u_rot = _rot(phi)
-        weight = np.einsum("mij,mj,mkj->mik", u_rot, w, u_rot)  # U diag(w) U^T
-        target = np.einsum("mij,mjk->mik", weight, _rot(phi + theta))  # W R
-        coef = np.einsum("mir,mkd->midkr", weight, self.grads)  # (m, i, d, k, r)
-        coef = coef * self._sqrt_a[:, None, None, None, None]
-        a = sp.csr_matrix((coef.reshape(-1), (self._rows, self._cols)),
-                          shape=(4 * len(self.faces), 2 * self.n))
-        b = (target * self._sqrt_a[:, None, None]).reshape(-1)
-        x0 = np.concatenate([uv[:, 0], uv[:, 1]])
-        fixed = np.array([self.pin, self.n + self.pin])
-        a_f = a[:, self.free]
-        rhs = a_f.T @ (b - a[:, fixed] @ x0[fixed])
-        x = x0.copy()
-        normal = (a_f.T @ a_f).tocsc()
+        w2 = np.minimum((s + 1.0) * (s * s + 1.0) / s ** 3, MAX_SLIM_WEIGHT)
+        weight = self.areas * w2.mean(axis=1)
+        k = sp.csr_matrix(((weight[:, None] * self._gg).reshape(-1),
+                           (self._rows, self._cols)), shape=(n, n))
+        ang = phi + theta  # the closest rotation R = U V^T
+        c, sn = np.cos(ang), np.sin(ang)
+        agx = weight[:, None] * self.grads[:, :, 0]  # (m, 3)
+        agy = weight[:, None] * self.grads[:, :, 1]
+        wx = (c[:, None] * agx - sn[:, None] * agy).T.reshape(-1)
+        wy = (sn[:, None] * agx + c[:, None] * agy).T.reshape(-1)
+        rhs = np.stack([np.bincount(self._fcat, weights=wx, minlength=n),
+                        np.bincount(self._fcat, weights=wy, minlength=n)], axis=1)
+        k_ff = k[self.free][:, self.free]
+        b = rhs[self.free] - k[self.free][:, [self.pin]] @ uv[[self.pin]]
+        out = np.array(uv, dtype=np.float64, copy=True)
         ridge = 0.0
-        scale = float(normal.diagonal().max())
-        eye = sp.identity(normal.shape[0], format="csc")
+        eye = sp.identity(len(self.free), format="csr")
+        scale = float(k_ff.diagonal().max())
         for _ in range(4):
             try:
-                x[self.free] = Factorization(normal + ridge * eye, symmetric=True).solve(rhs)
-                break
+                out[self.free] = Factorization(k_ff + ridge * eye, symmetric=True).solve(b)
+                return out
             except (errors.SolverFailed, ValueError):
                 # round-off made the proxy indefinite: a relative ridge restores it (it
                 # only shortens the step; the line search still guarantees a decrease)
                 ridge = RIDGE * scale if ridge == 0.0 else 1e3 * ridge
-        else:
-            raise errors.SolverFailed("The symmetric Dirichlet proxy could not be "
-                                      "factorised; the initial map is nearly collapsed.")
-        return np.stack([x[: self.n], x[self.n:]], axis=1)
+        raise errors.SolverFailed("The symmetric Dirichlet proxy could not be factorised; "
+                                  "the initial map is nearly collapsed.")
 
     def step(self, uv: np.ndarray, guarded: np.ndarray) -> tuple[np.ndarray, float]:
         """One SLIM iteration: flip-capped, then halved until the energy decreases."""

@@ -71,7 +71,9 @@ def rectangle():
 
 @pytest.fixture(scope="module")
 def nefertiti():
-    return flatten(load_mesh(DATA / "nefertiti.off"))
+    # the paper's initial map at n_v = 64 (relax="none"): its A'/A spans 0.1..2, which
+    # the picture tests below rely on; the default release brings it much closer to 1
+    return flatten(load_mesh(DATA / "nefertiti.off"), FlattenOptions(relax="none", n_v=64))
 
 
 def _outline(result) -> np.ndarray:
