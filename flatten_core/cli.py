@@ -167,7 +167,7 @@ def _summary(result: FlattenResult) -> str:
     ]
     if result.relax is not None:
         r = result.relax
-        start = o.get("relax_started_from", o["method"])
+        start = r.start
         lines.insert(2, f"relax {r.energy} from the {start} map: {r.iterations} iterations, "
                      f"energy "
                      f"{r.initial_energy:.4g} -> {r.final_energy:.4g} (stop: {r.stop}), "

@@ -164,9 +164,8 @@ class FlattenResult:
         The (validated, possibly repaired) input.
     metrics : Metrics
     options : dict
-        The options actually used: ``n_v`` resolved to a number, ``radius`` to a length;
-        ``auto_tried`` (E_S + E_C of each auto candidate) and ``relax_started_from`` (the
-        initial map the release started from) when they apply.
+        The options actually used (the FlattenOptions fields): ``n_v`` resolved to a
+        number, ``radius`` to a length.
     augmented : AugmentedMesh or None
         For virtual_boundary: the mesh with its virtual nodes and annulus, and
     augmented_uv : (N, 2) float64 or None
@@ -175,8 +174,10 @@ class FlattenResult:
         Wall time of each stage, milliseconds.
     warnings : tuple of str
     relax : RelaxReport or None
-        What the energy release did (iterations, final energy, stop reason, boundary
-        self-overlap); None with ``relax="none"``.
+        What the energy release did (the initial map it started from, iterations, final
+        energy, stop reason, boundary self-overlap); None with ``relax="none"``.
+    auto_tried : dict or None
+        E_S + E_C of each candidate ``"n_v=..,radius=.."`` that ``auto`` measured.
     """
 
     uv: np.ndarray
@@ -188,6 +189,7 @@ class FlattenResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
     relax: RelaxReport | None = None
+    auto_tried: dict[str, float] | None = None
 
     @property
     def faces(self) -> np.ndarray:
@@ -205,6 +207,7 @@ class FlattenResult:
             "repairs": list(self.mesh.repairs),
             "warnings": list(self.warnings),
             "relax": None if self.relax is None else self.relax.summary(),
+            "auto_tried": self.auto_tried,
         }
 
 
@@ -224,15 +227,17 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv."""
     augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, mesh.boundary_loop,
                                           n_v, r_v, frame)
-    lap = weights.laplacian(weights.edge_weight_matrix(augmented.vertices, augmented.faces,
-                                                       kind))
-    augmented_uv, _ = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
-                                      weights.is_symmetric_kind(kind))
+    lap = weights.laplacian(weights.edge_weight_matrix(
+        augmented.vertices, augmented.faces, kind,
+        edges=boundary.augmented_edges(augmented, mesh.edges)))
+    # [0]: the factor is freed here, before the metrics allocate (peak memory).
+    augmented_uv = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
+                                   weights.is_symmetric_kind(kind))[0]
     return augmented, augmented_uv
 
 
 def _score(mesh: Mesh, uv: np.ndarray) -> float:
-    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges)
+    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges, face_areas=mesh.face_areas)
     return np.inf if m.flipped_faces else m.area_error + m.shape_error
 
 
@@ -296,6 +301,8 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
     used = asdict(options)
     warnings: list[str] = []
     augmented = augmented_uv = None
+    auto_tried = None
+    start = options.method
     if options.method == "virtual_boundary":
         frame = boundary.fit_frame(v, loop, options.frame)
         clock.lap("boundary")
@@ -310,7 +317,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
         uv = augmented_uv[: augmented.n_original]
         used.update(n_v=n_v, radius=r_v)
         if len(tried) > 1:
-            used["auto_tried"] = tried
+            auto_tried = tried
     elif options.method == "fixed_circle":
         r = float(np.sqrt(mesh.area / np.pi))
         fixed_uv = boundary.circle_boundary(v, loop, r)
@@ -318,7 +325,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
         lap = weights.laplacian(weights.edge_weight_matrix(v, f, options.weights,
                                                            edges=mesh.edges))
         clock.lap("assemble")
-        uv, _ = solve_dirichlet(lap, loop, fixed_uv, weights.is_symmetric_kind(options.weights))
+        uv = solve_dirichlet(lap, loop, fixed_uv, weights.is_symmetric_kind(options.weights))[0]
         clock.lap("solve")
         used.update(n_v=None, radius=r, frame=None)
     else:  # lscm
@@ -330,7 +337,6 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
     report = None
     if options.relax != "none" and options.relax_start == "best":
         uv, start = _best_start(mesh, options, uv)
-        used["relax_started_from"] = start
     if options.relax != "none":
         initial_flips = int(np.count_nonzero(_signed(uv, f) <= 0))
         if initial_flips:
@@ -338,17 +344,18 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
                             "keeps every other face positive but cannot unflip those")
         uv, report = relax(v, f, uv, options.relax, max_iterations=options.relax_iterations,
                            tolerance=options.relax_tolerance, loop=loop,
-                           warm_start=options.relax == "spring")
+                           warm_start=options.relax == "spring", start=start)
         if report.boundary_overlaps:
             warnings.append("the released pattern's boundary crosses itself: the pattern "
                             "overlaps itself; try relax='none' or another method")
         clock.lap("relax")
-    metrics = measure(v, f, uv, mesh.edges)
+    metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas)
     clock.lap("metrics")
     clock.times["total"] = round(sum(clock.times.values()), 3)
     return FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=used,
                          augmented=augmented, augmented_uv=augmented_uv,
-                         timings_ms=clock.times, warnings=tuple(warnings), relax=report)
+                         timings_ms=clock.times, warnings=tuple(warnings), relax=report,
+                         auto_tried=auto_tried)
 
 
 def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
@@ -360,9 +367,9 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
     if options.method != "fixed_circle":
         r = float(np.sqrt(mesh.area / np.pi))
         kind = options.weights
-        lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind))
-        candidates["fixed_circle"], _ = solve_dirichlet(
-            lap, loop, boundary.circle_boundary(v, loop, r), weights.is_symmetric_kind(kind))
+        lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind, edges=mesh.edges))
+        candidates["fixed_circle"] = solve_dirichlet(
+            lap, loop, boundary.circle_boundary(v, loop, r), weights.is_symmetric_kind(kind))[0]
     if options.method != "lscm":
         try:
             candidates["lscm"] = free.lscm(v, f, loop)
@@ -370,7 +377,7 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
             pass
 
     def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
-        m = measure(v, f, item[1], mesh.edges)
+        m = measure(v, f, item[1], mesh.edges, face_areas=mesh.face_areas)
         return (m.flipped_faces > 0, m.area_error + m.shape_error)
 
     name, best = min(candidates.items(), key=key)

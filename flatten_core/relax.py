@@ -77,7 +77,9 @@ class RelaxReport:
 
     Attributes
     ----------
-    energy : {"arap", "spring"}
+    energy : {"arap", "spring", "symmetric_dirichlet"}
+    start : str
+        The initial map the release started from (``virtual_boundary``, ``lscm``, ...).
     iterations : int
         Local/global iterations run.
     initial_energy, final_energy : float
@@ -104,6 +106,7 @@ class RelaxReport:
     """
 
     energy: str
+    start: str
     iterations: int
     initial_energy: float
     final_energy: float
@@ -118,6 +121,7 @@ class RelaxReport:
         """The scalar figures, for JSON."""
         return {
             "energy": self.energy,
+            "start": self.start,
             "iterations": self.iterations,
             "initial_energy": self.initial_energy,
             "final_energy": self.final_energy,
@@ -472,11 +476,10 @@ class SymmetricDirichletRelaxer:
         SLIM weighs ``|W_t (J_t - R_t)|^2`` with ``W_t = U diag(w) U^T``, ``w_i^2 =
         (s_i + 1)(s_i^2 + 1) / s_i^3`` for the symmetric Dirichlet energy; we use the
         isotropic ``wbar_t^2 = (w_1^2 + w_2^2) / 2``, which keeps the two coordinates
-        uncoupled: an n x n weighted Laplacian with two right-hand sides, factorised by
-        CHOLMOD every iteration. (The coupled 2n x 2n proxy, factorised by
-        sksparse-minimal's CHOLMOD, corrupted the heap in the test suite, and SuperLU on
-        it was several times slower.) The line search on the true energy makes any such
-        proxy a descent method.
+        uncoupled: an n x n weighted Laplacian with two right-hand sides, factorised every
+        iteration (by SuperLU, see below; the coupled 2n x 2n proxy was several times
+        slower with it). The line search on the true energy makes any such proxy a descent
+        method.
         """
         n = self.n
         phi, theta, sig = _svd2(self.jacobians(uv))
@@ -501,7 +504,13 @@ class SymmetricDirichletRelaxer:
         scale = float(k_ff.diagonal().max())
         for _ in range(4):
             try:
-                out[self.free] = Factorization(k_ff + ridge * eye, symmetric=True).solve(b)
+                # SuperLU with COLAMD (symmetric=False picks it; MMD was 40x slower here):
+                # sksparse-minimal's CHOLMOD, refactorising this changing matrix every
+                # iteration, corrupted the heap (reproduced on the paper's Surf1:
+                # ``realloc(): invalid next size`` at the second factorisation); the same
+                # matrices factorised once each in isolation do not, and SuperLU never did
+                out[self.free] = Factorization(k_ff + ridge * eye, symmetric=False,
+                                               backend="superlu").solve(b)
                 return out
             except (errors.SolverFailed, ValueError):
                 # round-off made the proxy indefinite: a relative ridge restores it (it
@@ -544,7 +553,8 @@ def _signed2(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str = "arap",
           max_iterations: int = 100, tolerance: float = 1e-6,
           loop: np.ndarray | None = None, relaxer: Relaxer | None = None,
-          warm_start: bool = False) -> tuple[np.ndarray, RelaxReport]:
+          warm_start: bool = False, start: str = "given",
+          ) -> tuple[np.ndarray, RelaxReport]:
     """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
 
     Parameters
@@ -563,6 +573,8 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
         Boundary loop, for the self-overlap report (skipped when absent).
     relaxer : Relaxer, optional
         A prebuilt one for this mesh and energy (reuses its factorisation).
+    start : str
+        Name of the initial map, for the report.
     warm_start : bool
         For ``spring``: run up to ``WARM_START_ITERATIONS`` symmetric Dirichlet (SLIM)
         iterations first (tolerance ``max(tolerance, WARM_START_TOLERANCE)``) and start
@@ -616,7 +628,7 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
     if not np.all(np.isfinite(uv)):
         raise errors.SolverFailed("The energy release produced non-finite coordinates.")
     overlaps = bool(boundary_self_overlaps(uv, loop)) if loop is not None else False
-    report = RelaxReport(energy=relaxer.energy, iterations=it + warm,
+    report = RelaxReport(energy=relaxer.energy, start=start, iterations=it + warm,
                          initial_energy=initial_energy, final_energy=energies[-1],
                          converged=stop in ("tolerance", "exact"), stop=stop,
                          boundary_overlaps=overlaps,

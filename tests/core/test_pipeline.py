@@ -24,7 +24,7 @@ def test_options_reject_bad_values(bad):
 def test_auto_picks_the_measured_best_candidate():
     mesh = Mesh.from_arrays(*shapes.sphere_cap(n=12))
     result = flatten(mesh, FlattenOptions(n_v="auto", radius="auto", relax="none"))
-    tried = result.options["auto_tried"]
+    tried = result.auto_tried
     assert len(tried) == len(AUTO_RADIUS_FACTORS) + 2
     best = min(tried, key=tried.get)
     assert best == f"n_v={result.options['n_v']},radius={result.options['radius']:.6g}"
@@ -32,7 +32,7 @@ def test_auto_picks_the_measured_best_candidate():
     assert m.area_error + m.shape_error == pytest.approx(tried[best])
     # a fixed n_v and radius solve once
     fixed = flatten(mesh, FlattenOptions(n_v=32, radius="default", relax="none"))
-    assert "auto_tried" not in fixed.options
+    assert fixed.auto_tried is None
 
 
 def test_to_dict_carries_the_relax_report():
@@ -40,6 +40,8 @@ def test_to_dict_carries_the_relax_report():
     doc = json.loads(json.dumps(flatten(mesh).to_dict()))
     rep = doc["relax"]
     assert rep["energy"] == "spring" and rep["iterations"] >= 1
+    assert rep["start"] in ("virtual_boundary", "fixed_circle", "lscm")
+    assert set(doc["method"]) == set(FlattenOptions.field_names())
     assert rep["final_energy"] < rep["initial_energy"]
     assert rep["boundary_overlaps"] is False
     assert doc["metrics"]["flipped_faces"] == 0

@@ -58,8 +58,12 @@ def test_relax_never_inverts_a_face(nu, nv, amp, freq, jitter, seed, energy):
     guarded = np.ones(len(mesh.faces), dtype=bool)
     energy_before = relaxer.energy_of(uv)
     for _ in range(15):
+        before = uv
         uv, t = relaxer.step(uv, guarded)
-        assert 0 < t <= 1
+        assert 0 <= t <= 1
+        if t == 0:  # no admissible decrease (symmetric Dirichlet's proxy can stall)
+            assert uv is before
+            break
         assert np.all(signed_areas(uv, mesh.faces) > 0)
         energy_now = relaxer.energy_of(uv)
         assert energy_now <= energy_before * (1 + 1e-12) + 1e-300
@@ -97,7 +101,7 @@ def test_relax_start_best_takes_the_exact_lscm_map_on_a_flat_patch():
     x, y = np.meshgrid(np.linspace(0, 2.0, 7), np.linspace(0, 1.0, 5), indexing="ij")
     v = np.stack([x.reshape(-1), y.reshape(-1), 0 * x.reshape(-1)], 1)
     result = flatten(Mesh.from_arrays(v, shapes.grid_faces(7, 5)))
-    assert result.options["relax_started_from"] == "lscm"
+    assert result.relax.start == "lscm"
     assert result.relax.initial_energy < 1e-20
     assert _procrustes_error(v[:, :2], result.uv) < 1e-9
 
