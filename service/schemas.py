@@ -218,6 +218,21 @@ MethodUsed.__doc__ = ("The options actually used: n_v resolved to a count and ra
                       "length (null where the method has none).")
 
 
+class RelaxSummary(BaseModel):
+    """What the energy release did (``flatten_core.relax.RelaxReport``)."""
+
+    energy: str = Field(description="The energy released last (`arap`, `spring`, ...).")
+    start: str = Field(description="The initial map it started from.")
+    iterations: int
+    initial_energy: float
+    final_energy: float
+    converged: bool
+    stop: str = Field(description="`tolerance`, `exact`, `iterations` or `flip_guard`.")
+    boundary_overlaps: bool = Field(description="The pattern's outline crosses itself.")
+    min_step: float
+    warm_start_iterations: int
+
+
 class FlattenResponse(BaseModel):
     """The planar pattern of the request's mesh, and how good it is."""
 
@@ -231,6 +246,11 @@ class FlattenResponse(BaseModel):
                                          "(`parse` is the service's; the rest the core's).")
     repairs: list[str] = Field(description="What `repair` changed, one sentence each.")
     warnings: list[str]
+    relax: RelaxSummary | None = Field(
+        None, description="The energy release's report (null with `relax=none`).")
+    auto_tried: dict[str, float] | None = Field(
+        None, description="With `n_v`/`radius` `auto`: each candidate tried and its "
+        "E_S + E_C (the least was kept).")
 
 
 class MethodInfo(BaseModel):

@@ -25,6 +25,7 @@ from flatten_core.io import read_arrays
 from flatten_core.mesh import Mesh
 from flatten_core.metrics import measure
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
+from flatten_core.relax import RelaxReport
 
 from .errors import (
     InvalidJson,
@@ -97,6 +98,8 @@ def encode_json(result: FlattenResult, index_base: int, extra_ms: dict[str, floa
         "timings_ms": {**extra_ms, **result.timings_ms},
         "repairs": list(result.mesh.repairs),
         "warnings": list(result.warnings),
+        "relax": None if result.relax is None else result.relax.summary(),
+        "auto_tried": result.auto_tried,
     }
     return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_SERIALIZE_DATACLASS)
 
@@ -197,7 +200,9 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
     """
     meta = {"index_base": index_base, "export": asdict(export), "options": result.options,
             "timings_ms": {**extra_ms, **result.timings_ms},
-            "repairs": list(result.mesh.repairs), "warnings": list(result.warnings)}
+            "repairs": list(result.mesh.repairs), "warnings": list(result.warnings),
+            "relax": None if result.relax is None else result.relax.summary(),
+            "auto_tried": result.auto_tried}
     out = io.BytesIO()
     np.savez(out, vertices=result.mesh.vertices, faces=result.mesh.faces, uv=result.uv,
              meta=np.frombuffer(orjson.dumps(meta), dtype=np.uint8))
@@ -218,8 +223,10 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
     faces.setflags(write=False)
     mesh = Mesh(vertices, faces, tuple(meta["repairs"]))
     metrics = measure(vertices, faces, uv, mesh.edges)
+    relax = None if meta.get("relax") is None else RelaxReport(**meta["relax"])
     result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=meta["options"],
-                           timings_ms=meta["timings_ms"], warnings=tuple(meta["warnings"]))
+                           timings_ms=meta["timings_ms"], warnings=tuple(meta["warnings"]),
+                           relax=relax, auto_tried=meta.get("auto_tried"))
     return result, meta["index_base"], ExportOptions(**meta["export"]), meta["timings_ms"]
 
 

@@ -331,3 +331,16 @@ def test_flatten_accept_prefers_exact_media_type(client):
     assert r.headers["content-type"] == "model/gltf-binary"
     r = client.post("/v1/flatten", json=SURF1_EXAMPLE, headers={"Accept": "*/*"})
     assert r.headers["content-type"] == "application/json"
+
+
+def test_flatten_reports_the_release_like_the_core(client):
+    """The default pipeline releases strain: the response carries the core's report."""
+    vertices, faces = sheet(8)
+    body = {"vertices": vertices.tolist(), "faces": faces.tolist()}
+    got = client.post("/v1/flatten", json=body).json()
+    ref = flatten_arrays(vertices, faces, 0, FlattenOptions())
+    assert ref.relax is not None
+    assert got["relax"] == pytest.approx(ref.relax.summary())
+    assert got["auto_tried"] == pytest.approx(ref.auto_tried)
+    none = client.post("/v1/flatten", json={**body, "relax": "none"}).json()
+    assert none["relax"] is None
