@@ -57,7 +57,7 @@ def _mesh(spec: dict) -> tuple[np.ndarray, np.ndarray]:
 def _ours(v, f, method):
     from flatten_core.pipeline import FlattenOptions, flatten_arrays
 
-    options = FlattenOptions(method=method, weights="inverse_distance", n_v=64)
+    options = FlattenOptions(method=method, weights="inverse_distance", n_v=64, relax="none")
     result = flatten_arrays(v, f, 0, options)
     t = result.timings_ms
     return {"solve_ms": t["solve"], "total_ms": t["total"],
