@@ -48,10 +48,6 @@ def _module(format: str):
         return importlib.import_module(f"{__package__}.{name}")
     except ModuleNotFoundError as exc:
         missing = exc.name or "?"
-        if missing == f"{__package__}.{name}":
-            raise errors.UnsupportedFormat(
-                f"The {format} format is not available in this build: "
-                f"{missing} is not part of it yet.", format=format) from None
         raise errors.UnsupportedFormat(
             f"The {format} format needs {needs}; module {missing!r} is missing.",
             format=format, missing=missing) from None
@@ -84,10 +80,7 @@ def write(result: FlattenResult, format: OutputFormat = "json",
         return json.dumps(result.to_dict()).encode("utf-8")
     module = _module(format)
     if format == "glb":
-        # The glTF module's result-level writer; its write_glb takes arrays.
-        if hasattr(module, "flatten_result_glb"):
-            return module.flatten_result_glb(result)
-        return module.write_glb(result)
+        return module.flatten_result_glb(result)  # write_glb is its array-level form
     if format == "dxf":
         return module.write_dxf(result, options)
     if format == "svg":
