@@ -14,33 +14,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from . import errors
+from . import errors, weights
 from .mesh import triangle_areas
-from .relax import local_frames
 from .solve import Factorization
 
-__all__ = ["stiffness_matrix", "farthest_boundary_pair", "lscm"]
-
-
-def stiffness_matrix(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
-    """``K = sum_t A_t G_t^T G_t``: ``u^T K u`` is the Dirichlet integral of ``u``.
-
-    Parameters
-    ----------
-    vertices : (n, 3) float64
-    faces : (m, 3) int64
-
-    Returns
-    -------
-    (n, n) csr, symmetric positive semi-definite (the cotangent Laplacian).
-    """
-    areas = triangle_areas(vertices, faces)
-    _, g = local_frames(vertices, faces)
-    vals = areas[:, None, None] * np.einsum("mid,mjd->mij", g, g)
-    rows = np.repeat(faces, 3, axis=1).reshape(-1)
-    cols = np.tile(faces, (1, 3)).reshape(-1)
-    n = len(vertices)
-    return sp.csr_matrix((vals.reshape(-1), (rows, cols)), shape=(n, n))
+__all__ = ["farthest_boundary_pair", "lscm"]
 
 
 def farthest_boundary_pair(vertices: np.ndarray, loop: np.ndarray) -> tuple[int, int]:
@@ -83,7 +61,7 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray) -> np.ndarra
     if not _face_orientation(faces, loop):
         loop = loop[::-1]
     n = len(vertices)
-    k = stiffness_matrix(vertices, faces)
+    k = weights.laplacian(weights.cotangent(vertices, faces))  # u^T K u: Dirichlet energy
     # A(u, v) = u^T B v with B_ij = 1/2 on each boundary half-edge i -> j, -1/2 reversed
     i, j = loop, np.roll(loop, -1)
     half = np.full(len(loop), 0.5)

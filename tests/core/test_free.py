@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatten_core import FlattenOptions, Mesh, flatten, shapes
-from flatten_core.free import farthest_boundary_pair, lscm, stiffness_matrix
+from flatten_core import FlattenOptions, Mesh, flatten, shapes, weights
+from flatten_core.free import farthest_boundary_pair, lscm
 from flatten_core.metrics import measure, signed_areas
 
 
@@ -57,14 +57,15 @@ def test_lscm_reversed_loop_gives_the_same_orientation():
     assert np.all(signed_areas(b, mesh.faces) > 0)
 
 
-def test_stiffness_matrix_is_the_cotangent_laplacian():
+def test_cotangent_laplacian_is_the_dirichlet_stiffness():
+    """LSCM's conformal energy is built on it: u^T K u is the Dirichlet integral of u."""
     v, f = shapes.saddle(n=6)
-    k = stiffness_matrix(v, f)
+    k = weights.laplacian(weights.cotangent(v, f))
     np.testing.assert_allclose(np.asarray(k.sum(axis=1)).ravel(), 0.0, atol=1e-12)
     np.testing.assert_allclose((k - k.T).toarray(), 0.0, atol=1e-14)
     # u = x on a planar patch: Dirichlet integral = area
     xy = np.stack([v[:, 0], v[:, 1], 0 * v[:, 0]], 1)
-    kp = stiffness_matrix(xy, f)
+    kp = weights.laplacian(weights.cotangent(xy, f))
     assert xy[:, 0] @ kp @ xy[:, 0] == pytest.approx(4.0)  # [-1, 1]^2
 
 
