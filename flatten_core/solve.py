@@ -199,7 +199,14 @@ class Factorization:
             return
         try:
             if self.backend == "sksparse_minimal":
-                self._factor = _MinimalCholesky(self.matrix)
+                # Its own copy of the arrays, alive as long as the factor: handing it arrays
+                # shared with a caller's temporary matrix corrupted the heap once the factor
+                # was freed (reproduced on Surf1's symmetric Dirichlet proxy, MALLOC_CHECK_=3).
+                self._owned = sp.csc_matrix((self.matrix.data.copy(),
+                                             self.matrix.indices.copy(),
+                                             self.matrix.indptr.copy()),
+                                            shape=self.matrix.shape)
+                self._factor = _MinimalCholesky(self._owned)
                 self._solve = self._factor.solve_A
             elif self.backend == "sksparse":
                 self._factor = _sksparse_cholmod.cholesky(self.matrix)

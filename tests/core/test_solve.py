@@ -179,3 +179,46 @@ def test_factorization_of_empty_system_solves_to_empty():
             continue
         f = Factorization(sp.csr_matrix((0, 0)), symmetric=True, backend=backend)
         assert f.solve(np.zeros((0, 2))).shape == (0, 2)
+
+
+_REFACTORISE = """
+import numpy as np
+import scipy.sparse as sp
+from flatten_core.solve import Factorization
+from flatten_core.free import lscm
+from flatten_core.mesh import Mesh
+import flatten_core.relax as relax
+
+X = [[0.3, 0.4, 1], [0.6, 0.5, 1], [0.2, 0.2, 0], [0.1, 0.6, 0], [0.4, 0.9, 0],
+     [0.8, 0.7, 0], [0.7, 0.3, 0]]
+F = [[6, 5, 2], [6, 2, 7], [1, 5, 4], [1, 2, 5], [4, 3, 1], [3, 7, 1], [1, 7, 2]]
+m = Mesh.from_arrays(X, F, 1)
+
+class Cholmod(Factorization):  # the proxy's changing matrix, on the CHOLMOD wheel
+    def __init__(self, matrix, symmetric, backend="auto"):
+        super().__init__(matrix, True, "sksparse_minimal")
+
+relax.Factorization = Cholmod
+uv = lscm(m.vertices, m.faces, m.boundary_loop)
+proxy = relax.SymmetricDirichletRelaxer(m.vertices, m.faces)
+for _ in range(100):
+    uv = proxy.global_step(uv)
+print("ok")
+"""
+
+
+def test_sksparse_minimal_refactorised_every_iteration_keeps_the_heap_intact():
+    """A new factor per iteration of temporary matrices, freed at once: with glibc's heap
+    checks on, this aborted (``realloc(): invalid next size``) while the wheel was handed
+    arrays shared with the caller's temporaries."""
+    import os
+    import subprocess
+    import sys
+
+    from flatten_core.solve import available_backends
+
+    if "sksparse_minimal" not in available_backends():
+        pytest.skip("sksparse-minimal is not installed")
+    proc = subprocess.run([sys.executable, "-c", _REFACTORISE], capture_output=True,
+                          text=True, env={**os.environ, "MALLOC_CHECK_": "3"}, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
