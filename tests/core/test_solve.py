@@ -73,6 +73,20 @@ def test_factorization_backends_agree(backend):
     assert np.max(np.abs(x - reference)) <= 1e-9 * np.max(np.abs(reference))
 
 
+@pytest.mark.parametrize("backend", [b for b in SYMMETRIC if b != "amg"])
+def test_factorization_refactorise_solves_the_new_values(backend):
+    a, rhs = _spd()
+    fac = Factorization(a, symmetric=True, backend=backend)
+    assert _rel_residual(a, fac.solve(rhs), rhs) <= 1e-10
+    d = sp.diags(np.linspace(1.0, 3.0, a.shape[0]))
+    b = sp.csc_matrix(d @ a @ d)  # same pattern, other values, still SPD
+    fac.refactorise(b)
+    assert fac.backend == backend
+    x = fac.solve(rhs)
+    assert _rel_residual(b, x, rhs) <= 1e-10
+    assert _rel_residual(a, x, rhs) > 1e-3  # it is the new matrix's solution
+
+
 @pytest.mark.parametrize("backend", SYMMETRIC)
 def test_factorization_reused_for_new_rhs(backend):
     a, rhs = _spd()
