@@ -16,9 +16,9 @@ depends only on the 3D mesh, so it is factorised once and reused every iteration
 * ``symmetric_dirichlet``: ``E = sum_t A_t (|J_t|_F^2 + |J_t^-1|_F^2 - 4) / sum_t A_t``,
   infinite at an inverted face, minimised by SLIM's reweighted local/global step (Rabinovich,
   Poranne, Panozzo and Sorkine-Hornung, "Scalable locally injective mappings", TOG 2017):
-  its weights depend on the map, so its matrix is refactorised every iteration (isotropic
-  weights, see ``SymmetricDirichletRelaxer.global_step``), and a backtracking line search
-  keeps the energy decreasing.
+  its anisotropic weights depend on the map, so its ``2n x 2n`` matrix (the two
+  coordinates coupled) is refactorised every iteration on a fixed pattern, and a
+  backtracking line search keeps the energy decreasing.
 
 Every step moves along ``d = u_global - u`` by ``t <= 1``, capped below the first ``t`` at
 which a face's signed area reaches zero (Smith and Schaefer 2015's injectivity bound), so a
@@ -54,8 +54,8 @@ __all__ = [
     "boundary_self_overlaps",
 ]
 
-Energy = Literal["arap", "spring", "symmetric_dirichlet"]
-ENERGIES: tuple[str, ...] = ("arap", "spring", "symmetric_dirichlet")
+Energy = Literal["arap", "spring", "symmetric_dirichlet", "metric"]
+ENERGIES: tuple[str, ...] = ("arap", "spring", "symmetric_dirichlet", "metric")
 
 #: Fraction of the largest flip-free step taken when it is below 1 (stays off the bound).
 STEP_SAFETY = 0.8
@@ -431,12 +431,18 @@ def _rot(angle: np.ndarray) -> np.ndarray:
 class SymmetricDirichletRelaxer:
     """SLIM iterations on the symmetric Dirichlet energy (see the module docstring).
 
+    The proxy of every iteration is a ``2(n-1) x 2(n-1)`` system coupling the two planar
+    coordinates (SLIM's anisotropic weights); its sparsity pattern is fixed, so the
+    pattern and the map from per-face entries to it are built here once, and the
+    factorisation reuses its symbolic analysis where the backend allows
+    (:meth:`~flatten_core.solve.Factorization.refactorise`).
+
     Parameters
     ----------
     vertices : (n, 3) float64
     faces : (m, 3) int64
     pin : int
-        Vertex held in place.
+        Vertex held in place (the energy is invariant under translation).
     """
 
     energy = "symmetric_dirichlet"
@@ -447,16 +453,40 @@ class SymmetricDirichletRelaxer:
         self.areas = triangle_areas(self.vertices, self.faces)
         self.total = float(self.areas.sum())
         _, self.grads = local_frames(self.vertices, self.faces)
-        n = len(self.vertices)
+        n, m = len(self.vertices), len(self.faces)
         self.n = n
         self.pin = int(pin)
         free = np.ones(n, dtype=bool)
         free[self.pin] = False
         self.free = np.flatnonzero(free)
-        self._gg = np.einsum("mid,mjd->mij", self.grads, self.grads).reshape(len(faces), 9)
-        self._rows = np.repeat(self.faces, 3, axis=1).reshape(-1)
-        self._cols = np.tile(self.faces, (1, 3)).reshape(-1)
+        # per face, G_kl = g_k . g_l: the Hessian block of corner pair (k, l) and coordinate
+        # pair (s, s') is A_t (W_t^2)_ss' G_kl
+        self._gg = np.einsum("mid,mjd->mij", self.grads, self.grads).reshape(m, 9)
+        rows = np.repeat(self.faces, 3, axis=1).reshape(-1)
+        cols = np.tile(self.faces, (1, 3)).reshape(-1)
+        # the n x n pattern shared by the three blocks (uu, uv = vu, vv) ...
+        key, self._inv = np.unique(rows * n + cols, return_inverse=True)
+        self._inv = self._inv.astype(np.intp).reshape(-1)
+        nnz = len(key)
+        self._nnz = nnz
+        block = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64),
+                               (key // n, key % n)), shape=(n, n))
+        # ... laid out as [[uu, uv], [uv, vv]] with the pinned vertex's two rows and
+        # columns removed; ``_take`` maps the free system's entries to the blocks' values
+        full = sp.bmat([[block, block + nnz * _pattern(block)],
+                        [block + nnz * _pattern(block), block + 2 * nnz * _pattern(block)]],
+                       format="csr")
+        dofs = np.concatenate([self.free, n + self.free])
+        pinned = np.array([self.pin, n + self.pin])
+        rows_f = full[dofs]
+        k_ff = rows_f[:, dofs]
+        k_fp = rows_f[:, pinned]
+        self._k_ff = k_ff
+        self._take = np.rint(k_ff.data).astype(np.intp) - 1
+        self._k_fp = k_fp
+        self._take_fp = np.rint(k_fp.data).astype(np.intp) - 1
         self._fcat = self.faces.T.reshape(-1)  # corner-major, matching the rhs below
+        self._factor: Factorization | None = None
 
     def jacobians(self, uv: np.ndarray) -> np.ndarray:
         """(m, 2, 2) Jacobians of the map on each face."""
@@ -471,50 +501,61 @@ class SymmetricDirichletRelaxer:
         return float((self.areas * per).sum() / self.total)
 
     def global_step(self, uv: np.ndarray) -> np.ndarray:
-        """The minimiser of SLIM's reweighted proxy, with isotropic per-face weights.
+        """The minimiser of SLIM's reweighted proxy ``sum_t A_t |W_t (J_t - R_t)|_F^2``.
 
-        SLIM weighs ``|W_t (J_t - R_t)|^2`` with ``W_t = U diag(w) U^T``, ``w_i^2 =
-        (s_i + 1)(s_i^2 + 1) / s_i^3`` for the symmetric Dirichlet energy; we use the
-        isotropic ``wbar_t^2 = (w_1^2 + w_2^2) / 2``, which keeps the two coordinates
-        uncoupled: an n x n weighted Laplacian with two right-hand sides, factorised every
-        iteration (by SuperLU, see below; the coupled 2n x 2n proxy was several times
-        slower with it). The line search on the true energy makes any such proxy a descent
-        method.
+        With ``J_t = U diag(s) V^T``, ``R_t = U V^T`` and ``W_t = U diag(w) U^T``,
+        ``w_i^2 = (s_i + 1)(s_i^2 + 1) / s_i^3`` for the symmetric Dirichlet energy
+        (Rabinovich et al. 2017, Sec. 4-5): its Hessian couples the coordinates through
+        ``W_t^2``, so the system is the ``2n`` one built in ``__init__``, refactorised
+        every iteration. The line search in :meth:`step` on the true energy makes it a
+        descent method.
         """
         n = self.n
         phi, theta, sig = _svd2(self.jacobians(uv))
         s = np.maximum(sig, 1e-8)
         w2 = np.minimum((s + 1.0) * (s * s + 1.0) / s ** 3, MAX_SLIM_WEIGHT)
-        weight = self.areas * w2.mean(axis=1)
-        k = sp.csr_matrix(((weight[:, None] * self._gg).reshape(-1),
-                           (self._rows, self._cols)), shape=(n, n))
-        ang = phi + theta  # the closest rotation R = U V^T
-        c, sn = np.cos(ang), np.sin(ang)
-        agx = weight[:, None] * self.grads[:, :, 0]  # (m, 3)
-        agy = weight[:, None] * self.grads[:, :, 1]
-        wx = (c[:, None] * agx - sn[:, None] * agy).T.reshape(-1)
-        wy = (sn[:, None] * agx + c[:, None] * agy).T.reshape(-1)
-        rhs = np.stack([np.bincount(self._fcat, weights=wx, minlength=n),
-                        np.bincount(self._fcat, weights=wy, minlength=n)], axis=1)
-        k_ff = k[self.free][:, self.free]
-        b = rhs[self.free] - k[self.free][:, [self.pin]] @ uv[[self.pin]]
+        c, sn = np.cos(phi), np.sin(phi)
+        # A_t W_t^2 = A_t U diag(w^2) U^T, U = Rot(phi)
+        a00 = self.areas * (c * c * w2[:, 0] + sn * sn * w2[:, 1])
+        a01 = self.areas * (c * sn * (w2[:, 0] - w2[:, 1]))
+        a11 = self.areas * (sn * sn * w2[:, 0] + c * c * w2[:, 1])
+        vals = np.concatenate([np.bincount(self._inv, weights=(a[:, None] * self._gg).reshape(-1),
+                                           minlength=self._nnz) for a in (a00, a01, a11)])
+        k_ff = sp.csr_matrix((vals[self._take], self._k_ff.indices, self._k_ff.indptr),
+                             shape=self._k_ff.shape)
+        k_fp = sp.csr_matrix((vals[self._take_fp], self._k_fp.indices, self._k_fp.indptr),
+                             shape=self._k_fp.shape)
+        # rhs of corner k, coordinate r: (A_t W_t^2 R_t g_k)_r, R_t = Rot(phi + theta)
+        ang = phi + theta
+        rc, rs = np.cos(ang), np.sin(ang)
+        m00, m01 = a00 * rc + a01 * rs, -a00 * rs + a01 * rc  # (A W^2 R), row 0
+        m10, m11 = a01 * rc + a11 * rs, -a01 * rs + a11 * rc  # row 1
+        gx, gy = self.grads[:, :, 0], self.grads[:, :, 1]  # (m, 3)
+        wx = (m00[:, None] * gx + m01[:, None] * gy).T.reshape(-1)
+        wy = (m10[:, None] * gx + m11[:, None] * gy).T.reshape(-1)
+        rhs = np.concatenate([np.bincount(self._fcat, weights=wx, minlength=n)[self.free],
+                              np.bincount(self._fcat, weights=wy, minlength=n)[self.free]])
+        b = rhs - k_fp @ uv[self.pin]
         out = np.array(uv, dtype=np.float64, copy=True)
         ridge = 0.0
-        eye = sp.identity(len(self.free), format="csr")
+        eye = sp.identity(k_ff.shape[0], format="csr")
         scale = float(k_ff.diagonal().max())
+        nf = len(self.free)
         for _ in range(4):
             try:
-                # SuperLU with COLAMD (symmetric=False picks it; MMD was 40x slower here):
-                # sksparse-minimal's CHOLMOD, refactorising this changing matrix every
-                # iteration, corrupted the heap (reproduced on the paper's Surf1:
-                # ``realloc(): invalid next size`` at the second factorisation); the same
-                # matrices factorised once each in isolation do not, and SuperLU never did
-                out[self.free] = Factorization(k_ff + ridge * eye, symmetric=False,
-                                               backend="superlu").solve(b)
+                matrix = k_ff if ridge == 0.0 else k_ff + ridge * eye
+                if ridge == 0.0 and self._factor is not None:
+                    self._factor.refactorise(matrix)
+                else:
+                    self._factor = Factorization(matrix, symmetric=True)
+                x = self._factor.solve(b)
+                out[self.free, 0] = x[:nf]
+                out[self.free, 1] = x[nf:]
                 return out
             except (errors.SolverFailed, ValueError):
                 # round-off made the proxy indefinite: a relative ridge restores it (it
                 # only shortens the step; the line search still guarantees a decrease)
+                self._factor = None
                 ridge = RIDGE * scale if ridge == 0.0 else 1e3 * ridge
         raise errors.SolverFailed("The symmetric Dirichlet proxy could not be factorised; "
                                   "the initial map is nearly collapsed.")
@@ -535,8 +576,15 @@ class SymmetricDirichletRelaxer:
         return uv, 0.0
 
 
+def _pattern(matrix: sp.csr_matrix) -> sp.csr_matrix:
+    """The same sparsity pattern with every stored value 1."""
+    return sp.csr_matrix((np.ones_like(matrix.data), matrix.indices, matrix.indptr),
+                         shape=matrix.shape)
+
+
 def make_relaxer(vertices: np.ndarray, faces: np.ndarray, energy: str):
-    """The relaxer of the named energy (one of ``ENERGIES``) for this mesh."""
+    """The local/global relaxer of ``arap``, ``spring`` or ``symmetric_dirichlet`` for this
+    mesh (``metric`` is :class:`flatten_core.metric_release.MetricRelaxer`)."""
     if energy == "symmetric_dirichlet":
         return SymmetricDirichletRelaxer(vertices, faces)
     return Relaxer(vertices, faces, energy)
@@ -564,9 +612,11 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
     uv : (n, 2) float64
         Initial map, input units (any map: virtual boundary, LSCM, ...). Faces it already
         inverts are not guarded (and reported by the metrics); all others stay positive.
-    energy : {"arap", "spring"}
+    energy : {"arap", "spring", "symmetric_dirichlet", "metric"}
+        ``metric``: see :func:`flatten_core.metric_release.relax_metric` (``relaxer``
+        and ``warm_start`` do not apply).
     max_iterations : int
-        Cap on local/global iterations.
+        Cap on iterations.
     tolerance : float
         Stop when ``(E_prev - E) / E_prev`` falls below this.
     loop : (b,) int64, optional
@@ -589,6 +639,10 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
         The released map, true scale (input units).
     report : RelaxReport
     """
+    if energy == "metric":  # L-BFGS on E_S + E_C after the balanced releases
+        from .metric_release import relax_metric
+
+        return relax_metric(vertices, faces, uv, max_iterations, tolerance, loop, start)
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     uv = np.array(uv, dtype=np.float64, copy=True)

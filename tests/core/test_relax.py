@@ -11,6 +11,7 @@ from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
 from flatten_core.metrics import measure, signed_areas
 from flatten_core.relax import (
     Relaxer,
+    SymmetricDirichletRelaxer,
     boundary_self_overlaps,
     make_relaxer,
     max_flip_free_step,
@@ -102,7 +103,8 @@ def test_relax_start_best_takes_the_exact_lscm_map_on_a_flat_patch():
     v = np.stack([x.reshape(-1), y.reshape(-1), 0 * x.reshape(-1)], 1)
     result = flatten(Mesh.from_arrays(v, shapes.grid_faces(7, 5)))
     assert result.relax.start == "lscm"
-    assert result.relax.initial_energy < 1e-20
+    assert result.relax.initial_energy < 1e-11  # E_S + E_C (sums of absolute errors)
+    assert result.relax.stop == "exact"
     assert _procrustes_error(v[:, :2], result.uv) < 1e-9
 
 
@@ -155,3 +157,30 @@ def test_relaxer_rejects_unknown_energy():
     v, f = shapes.saddle(n=4)
     with pytest.raises(errors.InvalidOption, match="relax energy"):
         Relaxer(v, f, "stretchy")
+
+
+def test_symmetric_dirichlet_global_step_minimises_slims_coupled_proxy():
+    """The step solves SLIM's anisotropic proxy sum_t A_t |W_t (J_t - R_t)|^2, W_t =
+    U diag(w) U^T: written here from the SVD with explicit 2x2 matrices, no perturbation
+    of the returned map lowers it, and it lowers the proxy of the map it started from."""
+    v, f = shapes.height_field(n=12)
+    mesh, uv = _initial(v, f)
+    sd = SymmetricDirichletRelaxer(mesh.vertices, mesh.faces)
+    j = sd.jacobians(uv)
+    u, s, vt = np.linalg.svd(j)
+    w = np.sqrt((s + 1) * (s * s + 1) / s ** 3)
+    weight = np.einsum("mij,mj,mkj->mik", u, w, u)
+    rot = u @ vt
+
+    def proxy(x):
+        d = np.einsum("mij,mjk->mik", weight, sd.jacobians(x) - rot)
+        return float((sd.areas * (d ** 2).sum(axis=(1, 2))).sum())
+
+    target = sd.global_step(uv)
+    best = proxy(target)
+    assert best < proxy(uv)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        d = 1e-4 * rng.normal(size=uv.shape)
+        assert proxy(target + d) >= best
+    assert np.allclose(target[sd.pin], uv[sd.pin])  # the pinned vertex stays

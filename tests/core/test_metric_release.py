@@ -1,0 +1,116 @@
+"""The E_S + E_C release: exact gradient, flip-free, strain-capped, lower paper errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from flatten_core import FlattenOptions, Mesh, flatten, shapes
+from flatten_core.io import load_mesh
+from flatten_core.metric_release import MetricRelaxer, release_metric
+from flatten_core.metrics import measure, signed_areas
+from tests.conftest import DATA
+
+
+def _start(vertices, faces, relax="none"):
+    mesh = Mesh.from_arrays(vertices, faces)
+    return mesh, flatten(mesh, FlattenOptions(relax=relax, n_v=64)).uv
+
+
+@pytest.mark.parametrize("bounded", [False, True])
+@pytest.mark.parametrize("max_strain", [None, 2.0])
+@pytest.mark.parametrize("delta", [1e-2, 1e-3])
+def test_metric_gradient_matches_finite_differences(max_strain, delta, bounded):
+    mesh, uv = _start(*shapes.sphere_cap(n=10))
+    obj = MetricRelaxer(mesh.vertices, mesh.faces, max_strain=max_strain)
+    if bounded:  # both penalties active: bounds under the errors at uv
+        obj.evaluate(uv, delta, gradient=False)
+        obj.bounds = (0.5 * obj.smoothed[0], 0.8 * obj.smoothed[1])
+    _, g = obj.evaluate(uv, delta)
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        d = rng.normal(size=uv.shape)
+        h = 1e-8 * np.sqrt(obj.total_area)  # |x| smoothed over 1e-2: sharp curvature
+        up = obj.evaluate(uv + h * d, delta, gradient=False)[0]
+        down = obj.evaluate(uv - h * d, delta, gradient=False)[0]
+        assert (up - down) / (2 * h) == pytest.approx(float(np.vdot(g, d)), rel=1e-5)
+
+
+def test_metric_exact_errors_are_the_papers():
+    mesh, uv = _start(*shapes.saddle(n=8))
+    m = measure(mesh.vertices, mesh.faces, uv)
+    obj = MetricRelaxer(mesh.vertices, mesh.faces)
+    es, ec = obj.errors_of(uv)
+    assert (es, ec) == pytest.approx((m.area_error, m.shape_error), rel=1e-12)
+    obj.evaluate(uv, 1e-3, gradient=False)
+    assert obj.exact == pytest.approx((es, ec), rel=1e-12)
+
+
+@pytest.mark.parametrize("make", [shapes.sphere_cap, shapes.saddle])
+def test_release_metric_bounds_stop_trading_one_error_for_the_other(make):
+    """Unbounded, the sum buys E_S with E_C (E_C rises above the spring map's); with the
+    default bounds both fall, E_S by at least a third."""
+    mesh, uv0 = _start(*make(n=14), relax="spring")
+    es0, ec0 = MetricRelaxer.exact_errors(mesh.vertices, mesh.faces, uv0)
+    uv, _ = release_metric(mesh.vertices, mesh.faces, uv0, 300, keep="last")
+    assert MetricRelaxer.exact_errors(mesh.vertices, mesh.faces, uv)[1] > ec0
+    uv, _ = release_metric(mesh.vertices, mesh.faces, uv0, 300)
+    es, ec = MetricRelaxer.exact_errors(mesh.vertices, mesh.faces, uv)
+    assert es < 0.67 * es0 and ec < ec0
+
+
+@pytest.mark.parametrize("make", [shapes.sphere_cap, shapes.saddle, shapes.height_field])
+def test_release_metric_never_worse_than_its_start_and_caps_strain(make):
+    """From the spring release of a smooth patch: neither error rises, no edge stretches
+    beyond the start's worst strain, no face flips."""
+    mesh, uv0 = _start(*make(n=14))
+    m0 = measure(mesh.vertices, mesh.faces, uv0)
+    uv, report = release_metric(mesh.vertices, mesh.faces, uv0, max_iterations=300)
+    m = measure(mesh.vertices, mesh.faces, uv)
+    assert m.flipped_faces == 0
+    assert m.area_error <= m0.area_error and m.shape_error <= m0.shape_error
+    assert m.strain_max <= 1.001 * m0.strain_max + 1e-9
+    assert report.energy == "metric" and report.iterations > 0
+    assert report.final_energy == pytest.approx(m.area_error + m.shape_error)
+    assert report.initial_energy == pytest.approx(m0.area_error + m0.shape_error)
+
+
+@pytest.mark.parametrize("name", ["three_peaks.off", "hand_lowres.obj"])
+def test_relax_metric_lowers_both_errors_on_real_meshes(name):
+    mesh = load_mesh(DATA / name)
+    spring = flatten(mesh, FlattenOptions(relax="spring")).metrics
+    result = flatten(mesh, FlattenOptions(relax="metric"))
+    m = result.metrics
+    assert m.flipped_faces == 0
+    assert m.area_error < spring.area_error and m.shape_error < spring.shape_error
+    assert m.area_error + m.shape_error < 0.8 * (spring.area_error + spring.shape_error)
+    assert m.strain_max <= 1.001 * spring.strain_max + 1e-9
+    assert result.relax.energy == "metric" and result.relax.warm_start_iterations > 0
+
+
+def test_release_metric_without_cap_may_exceed_the_start_strain_but_not_flip():
+    v, f = shapes.sphere_cap(n=14, half_angle=1.2)
+    mesh, uv0 = _start(v, f, relax="spring")
+    uv, _ = release_metric(mesh.vertices, mesh.faces, uv0, max_iterations=300,
+                           cap_strain=False)
+    assert np.all(signed_areas(uv, mesh.faces) > 0)
+
+
+@settings(max_examples=15, deadline=None)
+@given(nu=st.integers(4, 9), nv=st.integers(4, 9), amp=st.floats(0.0, 1.5),
+       freq=st.floats(0.5, 3.0), seed=st.integers(0, 2 ** 31 - 1))
+def test_release_metric_never_inverts_a_face(nu, nv, amp, freq, seed):
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nv), indexing="ij")
+    x, y = x.reshape(-1), y.reshape(-1)
+    z = amp * np.sin(freq * 3 * x) * np.cos(freq * 2 * y) + rng.uniform(0, 0.05, x.shape)
+    mesh = Mesh.from_arrays(np.stack([x, y, z], 1), shapes.grid_faces(nu, nv))
+    # Tutte's theorem: convex boundary, positive weights, so the start is an embedding
+    uv0 = flatten(mesh, FlattenOptions(method="fixed_circle", relax="none")).uv
+    assert np.all(signed_areas(uv0, mesh.faces) > 0)
+    uv, report = release_metric(mesh.vertices, mesh.faces, uv0, max_iterations=60,
+                                cap_strain=bool(seed % 2))
+    assert np.all(signed_areas(uv, mesh.faces) > 0)
+    assert report.final_energy <= report.initial_energy * (1 + 1e-9)
