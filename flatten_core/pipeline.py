@@ -39,7 +39,7 @@ Weights = Literal["inverse_distance", "uniform", "mean_value"]
 RadiusRule = Literal["default", "eq8", "auto"]
 Radius = RadiusRule | float
 FrameName = Literal["fitted", "xy"]
-Relax = Literal["none", "arap", "symmetric_dirichlet", "spring"]
+Relax = Literal["none", "arap", "symmetric_dirichlet", "spring", "metric"]
 RelaxStart = Literal["best", "method"]
 
 #: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
@@ -74,19 +74,22 @@ class FlattenOptions:
         ``auto`` measures ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi) like ``n_v``.
     frame : {"fitted", "xy"}
         Plane of the virtual circle (see :func:`boundary.fit_frame`).
-    relax : {"none", "arap", "symmetric_dirichlet", "spring"}
+    relax : {"none", "arap", "symmetric_dirichlet", "spring", "metric"}
         Energy release after the initial map, flip-free (:mod:`flatten_core.relax`):
         ``arap`` as-rigid-as-possible (Liu et al. 2008); ``symmetric_dirichlet`` SLIM's
         energy (Rabinovich et al. 2017), which resists inversion; ``spring`` the
         edge-length energy behind E_C (Wang et al. 2002), warm-started by up to 100
-        symmetric Dirichlet iterations (the default: best E_S and E_C measured, see
+        symmetric Dirichlet iterations; ``metric`` (the default) those two, then the
+        paper's own errors E_S + E_C minimised directly
+        (:mod:`flatten_core.metric_release`), never raising either error nor the worst
+        edge strain of the balanced map (lowest E_S and E_C measured, see
         docs/accuracy.md).
     relax_start : {"best", "method"}
         Where the release starts: ``best`` the initial map with the least E_S + E_C
         among the method's own, the fixed circle's and LSCM's (flip-free ones first; a
         few extra solves), ``method`` the method's own map.
     relax_iterations : int >= 0
-        Cap on release iterations (both stages of ``spring`` together).
+        Cap on release iterations (all stages of ``spring`` and ``metric`` together).
     relax_tolerance : float > 0
         The release stops when the energy falls by less than this fraction in an
         iteration.
@@ -99,7 +102,7 @@ class FlattenOptions:
     n_v: int | Literal["auto"] = "auto"
     radius: Radius = "default"
     frame: FrameName = "fitted"
-    relax: Relax = "spring"
+    relax: Relax = "metric"
     relax_iterations: int = 500
     relax_tolerance: float = 1e-6
     relax_start: RelaxStart = "best"

@@ -39,7 +39,7 @@ def test_to_dict_carries_the_relax_report():
     mesh = Mesh.from_arrays(*shapes.saddle(n=8))
     doc = json.loads(json.dumps(flatten(mesh).to_dict()))
     rep = doc["relax"]
-    assert rep["energy"] == "spring" and rep["iterations"] >= 1
+    assert rep["energy"] == "metric" and rep["iterations"] >= 1
     assert rep["start"] in ("virtual_boundary", "fixed_circle", "lscm")
     assert set(doc["method"]) == set(FlattenOptions.field_names())
     assert rep["final_energy"] < rep["initial_energy"]

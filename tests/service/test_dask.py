@@ -93,7 +93,7 @@ def test_dask_data_error_is_a_problem_not_a_retry(on_dask):
 
 
 def test_dask_worker_killed_mid_job_costs_no_job(on_dask, cluster):
-    body = _body(230, n_v=48)  # ~100k faces: seconds on one worker
+    body = _body(230, n_v=48, relax="spring")  # ~100k faces: seconds on one worker
     job = on_dask.client.post("/v1/jobs", content=body, headers=JSON).json()["id"]
     with distributed.Client(cluster.address, timeout=60) as probe:
         busy: list[str] = []
@@ -115,7 +115,8 @@ def test_dask_worker_killed_mid_job_costs_no_job(on_dask, cluster):
 
 
 def test_dask_cancel_running_job_releases_it(on_dask, cluster):
-    job = on_dask.client.post("/v1/jobs", content=_body(200), headers=JSON).json()["id"]
+    job = on_dask.client.post("/v1/jobs", content=_body(200, relax="spring"),
+                              headers=JSON).json()["id"]
     with distributed.Client(cluster.address, timeout=60) as probe:
         until(lambda: any(probe.processing().values()), 60, "the job on a worker")
     r = on_dask.client.delete(f"/v1/jobs/{job}")

@@ -106,10 +106,11 @@ def test_e2e_surf1_json_matches_core(strict, surf1):
 def test_e2e_obj_upload(strict):
     with open(DATA / "hand_lowres.obj", "rb") as fh:
         r = strict.client.post("/v1/flatten/file", files={"file": ("hand.obj", fh)},
-                               data={"method": "fixed_circle"})
-    assert r.status_code == 200, r.text
+                               data={"method": "fixed_circle", "relax": "arap"})
+    assert r.status_code == 200, r.text  # arap: well inside the 2 s limit, unlike metric
     assert len(r.json()["uv"]) == 810
     assert r.json()["method"]["method"] == "fixed_circle"
+    assert r.json()["relax"]["energy"] == "arap"
 
 
 def test_e2e_body_over_limit_is_413(strict):

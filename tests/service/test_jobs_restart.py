@@ -20,7 +20,8 @@ def _status(service: Service, job_id: str) -> dict:
 def test_jobs_survive_sigkill_and_restart(tmp_path):
     settings = {"data_dir": tmp_path, "workers": 1, "lease_s": 1.5}
     sizes = [220, 9, 10, 11]  # the first (~100k faces) runs for seconds; the rest wait
-    bodies = {k: orjson.dumps({"vertices": sheet(k)[0], "faces": sheet(k)[1], "n_v": 40},
+    options = {"n_v": 40, "relax": "spring"}  # seconds, not the metric polish's minutes
+    bodies = {k: orjson.dumps({"vertices": sheet(k)[0], "faces": sheet(k)[1], **options},
                               option=orjson.OPT_SERIALIZE_NUMPY) for k in sizes}
     first = Service(**settings)
     try:
@@ -47,7 +48,7 @@ def test_jobs_survive_sigkill_and_restart(tmp_path):
         for k in sizes:
             got = second.client.get(f"/v1/jobs/{ids[k]}/result").json()
             vertices, faces = sheet(k)
-            core = flatten_arrays(vertices, faces, 0, FlattenOptions(n_v=40))
+            core = flatten_arrays(vertices, faces, 0, FlattenOptions(**options))
             np.testing.assert_array_equal(np.array(got["uv"]), core.uv)
         counts = second.client.get("/metrics").text
         assert 'flatten_job_records{status="running"} 0.0' in counts
