@@ -174,33 +174,44 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def max_flip_free_step(uv: np.ndarray, direction: np.ndarray, faces: np.ndarray,
-                       guarded: np.ndarray | None = None) -> float:
-    """Largest ``t`` such that ``uv + s * direction`` inverts no face for all ``s < t``.
+def _edge_vectors(uv: np.ndarray, corners: tuple[np.ndarray, ...]
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Per face, the planar edges from corner 0 to corners 1 and 2 as complex numbers
+    ``x + iy``: two (m,) complex128 arrays. ``uv`` is (n, 2); ``corners`` are the faces'
+    three (m,) vertex columns."""
+    w = np.ascontiguousarray(uv, dtype=np.float64).view(np.complex128).reshape(-1)
+    f0, f1, f2 = corners
+    w0 = w[f0]
+    return w[f1] - w0, w[f2] - w0
 
-    Twice the signed area of a face is a quadratic ``c0 + c1 t + c2 t^2`` in the step; the
-    bound is its smallest positive root over the faces (``inf`` when none has one).
 
-    Parameters
-    ----------
-    uv, direction : (n, 2) float64
-    faces : (m, 3) int64
-    guarded : (m,) bool, optional
-        Faces to keep positive (default: all). Faces already inverted cannot be guarded.
+def _area_coefficients(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Twice the signed area of each face of ``uv + t d``, ``Im(conj(e1) e2)``, as
+    ``c0 + c1 t + c2 t^2``, from the edges ``a`` of ``uv`` and ``b`` of ``d``
+    (:func:`_edge_vectors`)."""
+    (a1, a2), (b1, b2) = a, b
+    c0 = a1.real * a2.imag - a1.imag * a2.real
+    c1 = (a1.real * b2.imag - a1.imag * b2.real + b1.real * a2.imag - b1.imag * a2.real)
+    c2 = b1.real * b2.imag - b1.imag * b2.real
+    return c0, c1, c2
+
+
+def _first_root(c0: np.ndarray, c1: np.ndarray, c2: np.ndarray,
+                below: float = np.inf) -> float:
+    """Smallest positive root of ``c0 + c1 t + c2 t^2`` over all faces (each (k,) float64).
+
+    A finite ``below`` skips the faces that provably stay positive on ``[0, below]``
+    (``c0 + below min(c1, 0) + below^2 min(c2, 0) > 0``): the result is then exact when it
+    is at most ``below``, and otherwise only known to exceed it (most faces are skipped).
     """
-    f = faces if guarded is None else faces[guarded]
-    f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
-    ux, uy, dx, dy = uv[:, 0], uv[:, 1], direction[:, 0], direction[:, 1]
-    a1x, a1y = ux[f1] - ux[f0], uy[f1] - uy[f0]
-    a2x, a2y = ux[f2] - ux[f0], uy[f2] - uy[f0]
-    b1x, b1y = dx[f1] - dx[f0], dy[f1] - dy[f0]
-    b2x, b2y = dx[f2] - dx[f0], dy[f2] - dy[f0]
-    c0 = a1x * a2y - a1y * a2x
-    c1 = a1x * b2y - a1y * b2x + b1x * a2y - b1y * a2x
-    c2 = b1x * b2y - b1y * b2x
+    if np.isfinite(below):
+        low = c0 + below * np.minimum(c1, 0.0) + (below * below) * np.minimum(c2, 0.0)
+        maybe = np.flatnonzero(low <= 0)
+        c0, c1, c2 = c0[maybe], c1[maybe], c2[maybe]
     scale = np.abs(c0) + np.abs(c1) + np.abs(c2)
     small = np.abs(c2) <= 1e-12 * np.maximum(scale, np.finfo(float).tiny)
-    t = np.full(len(f), np.inf)
+    t = np.full(len(c0), np.inf)
     # linear case: c0 + c1 t = 0
     lin = small & (c1 < 0)
     t[lin] = -c0[lin] / c1[lin]
@@ -217,6 +228,26 @@ def max_flip_free_step(uv: np.ndarray, direction: np.ndarray, faces: np.ndarray,
     r2 = np.where(r2 > 0, r2, np.inf)
     t[quad] = np.minimum(r1, r2)[quad]
     return float(t.min()) if len(t) else float("inf")
+
+
+def max_flip_free_step(uv: np.ndarray, direction: np.ndarray, faces: np.ndarray,
+                       guarded: np.ndarray | None = None) -> float:
+    """Largest ``t`` such that ``uv + s * direction`` inverts no face for all ``s < t``.
+
+    Twice the signed area of a face is a quadratic ``c0 + c1 t + c2 t^2`` in the step; the
+    bound is its smallest positive root over the faces (``inf`` when none has one).
+
+    Parameters
+    ----------
+    uv, direction : (n, 2) float64
+    faces : (m, 3) int64
+    guarded : (m,) bool, optional
+        Faces to keep positive (default: all). Faces already inverted cannot be guarded.
+    """
+    f = faces if guarded is None else faces[guarded]
+    corners = (f[:, 0], f[:, 1], f[:, 2])
+    return _first_root(*_area_coefficients(_edge_vectors(uv, corners),
+                                           _edge_vectors(direction, corners)))
 
 
 def _segments_cross(p: np.ndarray, q: np.ndarray, r: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -286,22 +317,9 @@ class Relaxer:
         self.energy = energy
         n = len(self.vertices)
         self.pin = int(pin)
+        self._corners = tuple(np.ascontiguousarray(self.faces[:, k]) for k in range(3))
         if energy == "arap":
-            self.areas = triangle_areas(self.vertices, self.faces)
-            self.total = float(self.areas.sum())
-            self.frames, self.grads = local_frames(self.vertices, self.faces)
-            ag = self.areas[:, None, None] * self.grads  # (m, 3, 2)
-            vals = np.einsum("mid,mjd->mij", ag, self.grads)
-            rows = np.repeat(self.faces, 3, axis=1)
-            cols = np.tile(self.faces, (1, 3))
-            k = sp.csr_matrix((vals.reshape(-1), (rows.reshape(-1), cols.reshape(-1))),
-                              shape=(n, n))
-            self._fc = [np.ascontiguousarray(self.faces[:, k]) for k in range(3)]
-            self._fcat = np.concatenate(self._fc)
-            self._gc = [(np.ascontiguousarray(self.grads[:, k, 0]),
-                         np.ascontiguousarray(self.grads[:, k, 1])) for k in range(3)]
-            self._agc = [(np.ascontiguousarray(ag[:, k, 0]),
-                          np.ascontiguousarray(ag[:, k, 1])) for k in range(3)]
+            k = self._arap_setup()
         else:
             self.edges = edge_table(self.faces).edges
             d = self.vertices[self.edges[:, 0]] - self.vertices[self.edges[:, 1]]
@@ -314,6 +332,7 @@ class Relaxer:
                                (np.concatenate([i, j, i, j]), np.concatenate([i, j, j, i]))),
                               shape=(n, n))
         self.matrix = k
+        # (map, its edges, ARAP's (rotations, energy) or None): the last map seen
         self._cache: tuple | None = None
         free = np.ones(n, dtype=bool)
         free[self.pin] = False
@@ -321,33 +340,93 @@ class Relaxer:
         self._k_fp = k[self.free][:, [self.pin]]
         self.factor = Factorization(k[self.free][:, self.free], symmetric=True)
 
-    # ---- local step and energy -------------------------------------------------------
-    def _rotations(self, uv: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Per face: cos and sin of the closest rotation to the Jacobian, and the energy
-        density ``|J - R|_F^2 = |J|_F^2 - 2 h + 2`` (h = |(j00 + j11, j10 - j01)|).
+    def _arap_setup(self) -> sp.csr_matrix:
+        """Per-face constants of the local step, the rhs operator and the (n, n) cotangent
+        matrix.
 
-        Computed column by column (no (m, 2, 2) temporaries); the last map's result is
-        cached, since :func:`relax` evaluates the energy of the map it steps from next.
+        Each triangle in its isometric frame has corners 0, ``l1`` and ``x2 + i y2``
+        (complex); its area-weighted hat gradients ``A G_k`` (complex ``gx + i gy``) are
+        ``(-y2 + i (x2 - l1)) / 2``, ``(y2 - i x2) / 2`` and ``i l1 / 2``. A planar map
+        acts on the frame as ``v -> a v + b conj(v)`` with ``a = sum_k u_k conj(G_k) / 2``
+        (its closest rotation is ``a / |a|``) and ``b = sum_k u_k G_k / 2``.
         """
-        if self._cache is not None and self._cache[0] is uv:
-            return self._cache[1]
-        ux, uy = uv[:, 0], uv[:, 1]
-        j00 = j01 = j10 = j11 = 0.0
-        for k in range(3):
-            a, b = ux[self._fc[k]], uy[self._fc[k]]
-            gx, gy = self._gc[k]
-            j00 = j00 + a * gx
-            j01 = j01 + a * gy
-            j10 = j10 + b * gx
-            j11 = j11 + b * gy
-        p, q = j00 + j11, j10 - j01
-        h = np.hypot(p, q)
-        safe = np.where(h > 0, h, 1.0)
-        c = np.where(h > 0, p / safe, 1.0)
-        sn = np.where(h > 0, q / safe, 0.0)
-        density = j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11 - 2.0 * h + 2.0
-        out = (c, sn, density)
-        self._cache = (uv, out)
+        f0, f1, f2 = self._corners
+        n, m = len(self.vertices), len(self.faces)
+        v = [np.ascontiguousarray(self.vertices[:, c]) for c in range(3)]
+        e1 = [c[f1] - c[f0] for c in v]
+        e2 = [c[f2] - c[f0] for c in v]
+        l1 = np.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+        dot = e1[0] * e2[0] + e1[1] * e2[1] + e1[2] * e2[2]
+        cross = np.sqrt((e1[1] * e2[2] - e1[2] * e2[1]) ** 2
+                        + (e1[2] * e2[0] - e1[0] * e2[2]) ** 2
+                        + (e1[0] * e2[1] - e1[1] * e2[0]) ** 2)
+        x2, y2 = dot / l1, cross / l1
+        self.areas = 0.5 * cross
+        self.total = float(self.areas.sum())
+        self._weight = 2.0 * self.areas / self.total  # energy = sum w ((|a| - 1)^2 + |b|^2)
+        # a, b from the planar edges: (e1 (y2 +- i x2) -+ i l1 e2) / 4A
+        quarter = 0.5 / cross
+        self._ky, self._kx, self._kl = y2 * quarter, x2 * quarter, l1 * quarter
+        # complex rhs operator (n, m): column t holds A_t G_k at its corners' rows
+        ag = np.stack([0.5 * (-y2 + 1j * (x2 - l1)), 0.5 * (y2 - 1j * x2), 0.5j * l1], axis=1)
+        self._rhs_operator = sp.csc_matrix(
+            (ag.ravel(), self.faces.astype(np.int32).ravel(),
+             np.arange(0, 3 * m + 1, 3, dtype=np.int32)), shape=(n, m))
+        # K_ij = sum_t Re(A G_i conj(A G_j)) / A over the faces' corner pairs; rows sum to 0
+        inv = 1.0 / self.areas
+        w = np.concatenate([(ag[:, i] * ag[:, j].conj()).real * inv
+                            for i, j in ((0, 1), (1, 2), (2, 0))])
+        i = np.concatenate([f0, f1, f2]).astype(np.int32)
+        j = np.concatenate([f1, f2, f0]).astype(np.int32)
+        diag = -(np.bincount(i, weights=w, minlength=n) + np.bincount(j, weights=w, minlength=n))
+        every = np.arange(n, dtype=np.int32)
+        # one COO -> CSR conversion: duplicates summed, exact zeros kept (the pattern, and so
+        # CHOLMOD's choice of ordering, is that of all corner pairs)
+        return sp.csr_matrix((np.concatenate([w, w, diag]),
+                              (np.concatenate([i, j, every]), np.concatenate([j, i, every]))),
+                             shape=(n, n))
+
+    # ---- local step and energy -------------------------------------------------------
+    def _edges(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Edges of the map ``uv`` (:func:`_edge_vectors`), cached for the last map."""
+        if self._cache is None or self._cache[0] is not uv:
+            self._cache = (uv, _edge_vectors(uv, self._corners), None)
+        return self._cache[1]
+
+    def _rotations(self, uv: np.ndarray) -> tuple[np.ndarray, float]:
+        """Per face the closest rotation ``a / |a|`` as a unit complex number ((m,)
+        complex128), and the energy ``sum_t A_t |J_t - R_t|_F^2 / sum_t A_t`` with
+        ``|J - R|_F^2 = 2 (|a| - 1)^2 + 2 |b|^2`` (see :meth:`_arap_setup`).
+
+        Cached with the map's edges, since :func:`relax` evaluates the energy of the map
+        it steps from next.
+        """
+        e1, e2 = self._edges(uv)
+        if self._cache[2] is not None:
+            return self._cache[2]
+        p1, q1, p2, q2 = e1.real, e1.imag, e2.real, e2.imag
+        br, bi = p1 * self._ky, q1 * self._ky
+        u = q2 * self._kl
+        u -= q1 * self._kx
+        v = p1 * self._kx
+        v -= p2 * self._kl
+        a = np.zeros(len(p1), dtype=np.complex128)
+        ar, ai = a.real, a.imag
+        np.add(br, u, out=ar)
+        np.add(bi, v, out=ai)
+        br -= u
+        bi -= v
+        h = np.abs(a)
+        br *= br
+        bi *= bi
+        br += bi
+        energy = float(np.dot(self._weight, (h - 1.0) ** 2) + np.dot(self._weight, br))
+        if not h.all():  # a = 0 (a degenerate or inverted face): any rotation is closest
+            ar[h == 0], h[h == 0] = 1.0, 1.0
+        ar /= h
+        ai /= h
+        out = (a, energy)
+        self._cache = (uv, self._cache[1], out)
         return out
 
     def _directions(self, uv: np.ndarray) -> np.ndarray:
@@ -363,8 +442,7 @@ class Relaxer:
         """The dimensionless energy of a map ``uv : (n, 2)`` (local step already optimal)."""
         uv = np.asarray(uv, dtype=np.float64)
         if self.energy == "arap":
-            _, _, density = self._rotations(uv)
-            return float(np.dot(self.areas, density) / self.total)
+            return self._rotations(uv)[1]
         d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
         stretch = np.linalg.norm(d, axis=1) - self.lengths
         return float((self.w * stretch * stretch).sum() / self.total)
@@ -374,12 +452,8 @@ class Relaxer:
         """The map minimising the energy with the local rigid motions of ``uv`` fixed."""
         n = len(uv)
         if self.energy == "arap":
-            c, sn, _ = self._rotations(uv)
-            # rhs_k += A_t R_t g_k: x gets c gx - s gy, y gets s gx + c gy
-            wx = np.concatenate([c * ax - sn * ay for ax, ay in self._agc])
-            wy = np.concatenate([sn * ax + c * ay for ax, ay in self._agc])
-            rhs = np.stack([np.bincount(self._fcat, weights=wx, minlength=n),
-                            np.bincount(self._fcat, weights=wy, minlength=n)], axis=1)
+            # rhs_k += A_t R_t g_k, in complex numbers A_t G_k z_t with z_t the rotation
+            rhs = (self._rhs_operator @ self._rotations(uv)[0]).view(np.float64).reshape(n, 2)
         else:
             wd = self.w[:, None] * self._directions(uv)
             rhs = np.zeros((n, 2))
@@ -395,20 +469,22 @@ class Relaxer:
         """One local/global iteration with the flip guard; returns the new map and ``t``."""
         target = self.global_step(uv)
         d = target - uv
+        coeffs = _area_coefficients(self._edges(uv), _edge_vectors(d, self._corners))
         every = bool(guarded.all())
-        t_max = max_flip_free_step(uv, d, self.faces, None if every else guarded)
+        if not every:
+            coeffs = tuple(c[guarded] for c in coeffs)
+        t_max = _first_root(*coeffs, below=1.0 / STEP_SAFETY)
         t = 1.0 if t_max > 1.0 / STEP_SAFETY else min(1.0, STEP_SAFETY * t_max)
-        new = uv + t * d
-        kept = self.faces if every else self.faces[guarded]
         # guard against round-off at the bound: halve until every guarded face is positive
         for _ in range(30):
-            if np.all(_signed2(new, kept) > 0):
-                break
-            t *= 0.5
             new = uv + t * d
-        else:  # pragma: no cover - the bound above makes this unreachable
-            return uv, 0.0
-        return new, t
+            e1, e2 = edges = _edge_vectors(new, self._corners)
+            signed2 = e1.real * e2.imag - e1.imag * e2.real
+            if np.all(signed2 > 0) if every else np.all(signed2[guarded] > 0):
+                self._cache = (new, edges, None)  # relax() asks for its energy next
+                return new, t
+            t *= 0.5
+        return uv, 0.0  # pragma: no cover - the bound above makes this unreachable
 
 
 def _svd2(j: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
