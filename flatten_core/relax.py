@@ -293,6 +293,32 @@ def boundary_self_overlaps(uv: np.ndarray, loop: np.ndarray, chunk: int = 2_000_
     return False
 
 
+def _symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
+                   diag: np.ndarray) -> sp.csr_matrix:
+    """The (n, n) CSR matrix ``sum_k w_k (E_ij + E_ji) + diag(diag)`` (``i != j``, (k,) int32;
+    n = len(diag)), duplicates summed, sorted, exact zeros kept.
+
+    Built as the strict upper triangle (half the entries to sort) merged row by row with its
+    transpose and the diagonal; scipy's ``U + U.T`` would drop exact zeros, and a different
+    pattern can change CHOLMOD's ordering (AMD, or METIS at 5 s more on the 1M height field).
+    """
+    n = len(diag)
+    up = sp.csr_matrix((w, (np.minimum(i, j), np.maximum(i, j))), shape=(n, n))
+    low = up.T.tocsr()
+    n_low, n_up = np.diff(low.indptr), np.diff(up.indptr)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(n_low + n_up + 1, out=indptr[1:])
+    at_diag = indptr[:-1] + n_low  # row r: its lower part, the diagonal, its upper part
+    at_low = np.repeat(indptr[:-1] - low.indptr[:-1], n_low) + np.arange(low.nnz)
+    at_up = np.repeat(at_diag + 1 - up.indptr[:-1], n_up) + np.arange(up.nnz)
+    indices = np.zeros(indptr[-1], dtype=np.int32)
+    data = np.zeros(indptr[-1])
+    indices[at_low], data[at_low] = low.indices, low.data
+    indices[at_diag], data[at_diag] = np.arange(n), diag
+    indices[at_up], data[at_up] = up.indices, up.data
+    return sp.csr_matrix((data, indices, indptr.astype(np.int32)), shape=(n, n))
+
+
 class Relaxer:
     """The release of one mesh with one energy: the global matrix built and factorised once.
 
@@ -337,8 +363,9 @@ class Relaxer:
         free = np.ones(n, dtype=bool)
         free[self.pin] = False
         self.free = np.flatnonzero(free)
-        self._k_fp = k[self.free][:, [self.pin]]
-        self.factor = Factorization(k[self.free][:, self.free], symmetric=True)
+        rows = k[self.free]
+        self._k_fp = rows[:, [self.pin]]
+        self.factor = Factorization(rows[:, self.free], symmetric=True)
 
     def _arap_setup(self) -> sp.csr_matrix:
         """Per-face constants of the local step, the rhs operator and the (n, n) cotangent
@@ -368,23 +395,21 @@ class Relaxer:
         quarter = 0.5 / cross
         self._ky, self._kx, self._kl = y2 * quarter, x2 * quarter, l1 * quarter
         # complex rhs operator (n, m): column t holds A_t G_k at its corners' rows
-        ag = np.stack([0.5 * (-y2 + 1j * (x2 - l1)), 0.5 * (y2 - 1j * x2), 0.5j * l1], axis=1)
+        g0y, g1y, g2y = 0.5 * (x2 - l1), -0.5 * x2, 0.5 * l1  # imaginary parts of A G_k
+        h = 0.5 * y2  # real parts: -h, h, 0
+        ag = np.zeros((m, 3), dtype=np.complex128)
+        ag.real[:, 0], ag.real[:, 1] = -h, h
+        ag.imag[:, 0], ag.imag[:, 1], ag.imag[:, 2] = g0y, g1y, g2y
         self._rhs_operator = sp.csc_matrix(
-            (ag.ravel(), self.faces.astype(np.int32).ravel(),
+            (ag.reshape(-1), self.faces.astype(np.int32).reshape(-1),
              np.arange(0, 3 * m + 1, 3, dtype=np.int32)), shape=(n, m))
-        # K_ij = sum_t Re(A G_i conj(A G_j)) / A over the faces' corner pairs; rows sum to 0
+        # K_ij = sum_t (A g_i . A g_j) / A over the faces' corner pairs; rows sum to 0
         inv = 1.0 / self.areas
-        w = np.concatenate([(ag[:, i] * ag[:, j].conj()).real * inv
-                            for i, j in ((0, 1), (1, 2), (2, 0))])
+        w = np.concatenate([(g0y * g1y - h * h) * inv, g1y * g2y * inv, g2y * g0y * inv])
         i = np.concatenate([f0, f1, f2]).astype(np.int32)
         j = np.concatenate([f1, f2, f0]).astype(np.int32)
         diag = -(np.bincount(i, weights=w, minlength=n) + np.bincount(j, weights=w, minlength=n))
-        every = np.arange(n, dtype=np.int32)
-        # one COO -> CSR conversion: duplicates summed, exact zeros kept (the pattern, and so
-        # CHOLMOD's choice of ordering, is that of all corner pairs)
-        return sp.csr_matrix((np.concatenate([w, w, diag]),
-                              (np.concatenate([i, j, every]), np.concatenate([j, i, every]))),
-                             shape=(n, n))
+        return _symmetric_csr(i, j, w, diag)
 
     # ---- local step and energy -------------------------------------------------------
     def _edges(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -466,10 +491,17 @@ class Relaxer:
         return out
 
     def step(self, uv: np.ndarray, guarded: np.ndarray) -> tuple[np.ndarray, float]:
-        """One local/global iteration with the flip guard; returns the new map and ``t``."""
-        target = self.global_step(uv)
-        d = target - uv
-        coeffs = _area_coefficients(self._edges(uv), _edge_vectors(d, self._corners))
+        """One local/global iteration with the flip guard; returns the new map and ``t``.
+
+        The full step's edges give the direction's (``e(uv + d) - e(uv)``, exact up to
+        round-off, which only moves the bound by as much) and, when the bound allows the
+        full step, the new map's edges for its positivity check and next local step.
+        """
+        e = self._edges(uv)
+        d = self.global_step(uv) - uv
+        new = uv + d
+        e_new = _edge_vectors(new, self._corners)
+        coeffs = _area_coefficients(e, (e_new[0] - e[0], e_new[1] - e[1]))
         every = bool(guarded.all())
         if not every:
             coeffs = tuple(c[guarded] for c in coeffs)
@@ -477,11 +509,12 @@ class Relaxer:
         t = 1.0 if t_max > 1.0 / STEP_SAFETY else min(1.0, STEP_SAFETY * t_max)
         # guard against round-off at the bound: halve until every guarded face is positive
         for _ in range(30):
-            new = uv + t * d
-            e1, e2 = edges = _edge_vectors(new, self._corners)
-            signed2 = e1.real * e2.imag - e1.imag * e2.real
+            if t < 1.0:
+                new = uv + t * d
+                e_new = _edge_vectors(new, self._corners)
+            signed2 = e_new[0].real * e_new[1].imag - e_new[0].imag * e_new[1].real
             if np.all(signed2 > 0) if every else np.all(signed2[guarded] > 0):
-                self._cache = (new, edges, None)  # relax() asks for its energy next
+                self._cache = (new, e_new, None)  # relax() asks for its energy next
                 return new, t
             t *= 0.5
         return uv, 0.0  # pragma: no cover - the bound above makes this unreachable
