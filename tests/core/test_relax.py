@@ -155,3 +155,40 @@ def test_relaxer_rejects_unknown_energy():
     v, f = shapes.saddle(n=4)
     with pytest.raises(errors.InvalidOption, match="relax energy"):
         Relaxer(v, f, "stretchy")
+
+
+def test_arap_energy_and_matrix_match_the_textbook_forms():
+    """The complex local step and merged assembly agree with sum_t A_t |J_t - R_t|^2 from
+    the SVD and with the stiffness sum_t A_t G_t G_t^T assembled as 9 entries per face."""
+    import scipy.sparse as sp
+
+    from flatten_core.mesh import triangle_areas
+    from flatten_core.relax import _svd2, local_frames
+
+    mesh, uv = _initial(*shapes.sphere_cap(n=10))
+    v, f = mesh.vertices, mesh.faces
+    relaxer = Relaxer(v, f, "arap")
+    areas = triangle_areas(v, f)
+    _, grads = local_frames(v, f)
+    jac = np.einsum("mkr,mkd->mrd", uv[f], grads)
+    _, _, sig = _svd2(jac)
+    expected = float((areas * ((sig - 1.0) ** 2).sum(axis=1)).sum() / areas.sum())
+    assert relaxer.energy_of(uv) == pytest.approx(expected, rel=1e-10)
+    vals = np.einsum("mid,mjd->mij", areas[:, None, None] * grads, grads).reshape(-1)
+    rows, cols = np.repeat(f, 3, axis=1).reshape(-1), np.tile(f, (1, 3)).reshape(-1)
+    textbook = sp.csr_matrix((vals, (rows, cols)), shape=(len(v), len(v)))
+    assert relaxer.matrix.has_sorted_indices
+    assert np.array_equal(relaxer.matrix.indptr, textbook.indptr)  # same pattern,
+    assert np.array_equal(relaxer.matrix.indices, textbook.indices)  # zeros included
+    assert abs(relaxer.matrix - textbook).max() < 1e-12 * abs(textbook).max()
+
+
+def test_symmetric_csr_keeps_exact_zeros():
+    from flatten_core.relax import _symmetric_csr
+
+    i = np.array([0, 1, 2, 1], dtype=np.int32)
+    j = np.array([1, 2, 0, 0], dtype=np.int32)
+    w = np.array([1.0, 0.0, 2.0, -1.0])  # (0, 1) and (1, 0) cancel to an exact zero
+    k = _symmetric_csr(i, j, w, np.array([5.0, 6.0, 7.0]))
+    assert k.nnz == 9 and k.has_sorted_indices
+    np.testing.assert_array_equal(k.toarray(), [[5, 0, 2], [0, 6, 0], [2, 0, 7]])
