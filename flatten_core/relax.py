@@ -445,7 +445,10 @@ class Relaxer:
         br *= br
         bi *= bi
         br += bi
-        energy = float(np.dot(self._weight, (h - 1.0) ** 2) + np.dot(self._weight, br))
+        # einsum, not np.dot: OpenBLAS's threaded ddot costs more than it saves on a shared
+        # machine (this call: 65 instead of 79 ms CPU at 2M faces)
+        energy = float(np.einsum("i,i->", self._weight, (h - 1.0) ** 2)
+                       + np.einsum("i,i->", self._weight, br))
         if not h.all():  # a = 0 (a degenerate or inverted face): any rotation is closest
             ar[h == 0], h[h == 0] = 1.0, 1.0
         ar /= h
