@@ -3,7 +3,11 @@
 The 1M-vertex height field ``z = 0.3 sin(x) cos(y)`` (1000 x 1000 grid, 2M faces); both
 start from the same fixed-circle map and run the same number of local/global iterations.
 Times include each side's precomputation (matrix build and factorisation) and exclude the
-start. Heavy (a few GiB, minutes): run it once::
+start. The machine is shared, so the two sides alternate ``--rounds`` times (the best time
+of each counts) and CPU seconds (user + system, this process) are reported beside them.
+numpy's transparent-huge-page advice is off for the whole run (both sides) unless
+``NUMPY_MADVISE_HUGEPAGE`` is set: on this VM a huge-page fault costs about twice the
+4 KiB faults it replaces, seconds of the release's setup. Heavy (a few GiB, minutes)::
 
     .venv/bin/python benchmarks/bench_release.py --write    # n = 1000, 10 iterations
     .venv/bin/python benchmarks/bench_release.py --n 300    # a quick look
@@ -12,9 +16,12 @@ start. Heavy (a few GiB, minutes): run it once::
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
+
+os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")  # read when numpy is imported
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -27,10 +34,35 @@ from flatten_core.relax import Relaxer, relax  # noqa: E402
 DOC = Path(__file__).resolve().parents[1] / "docs" / "release_speed.md"
 
 
+def _ours(mesh: Mesh, start, iterations: int) -> dict:
+    """Our ARAP release (Relaxer built inside the timing): seconds, CPU, setup, map, report."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    relaxer = Relaxer(mesh.vertices, mesh.faces, "arap")
+    t_pre = time.perf_counter() - t0
+    uv, report = relax(mesh.vertices, mesh.faces, start, "arap",
+                       max_iterations=iterations, tolerance=1e-300, relaxer=relaxer)
+    t, c = time.perf_counter() - t0, time.process_time() - c0
+    per = 1000 * (t - t_pre) / report.iterations
+    print(f"ours   arap: {report.iterations} iterations, {t:.2f} s (precompute {t_pre:.2f} s, "
+          f"{per:.0f} ms/iteration; CPU {c:.2f} s)", flush=True)
+    return {"t": t, "cpu": c, "pre": t_pre, "per": per, "uv": uv}
+
+
+def _igl(mesh: Mesh, start, iterations: int) -> dict:
+    """libigl's ARAP (peers.igl_arap times precomputation and solve): seconds, CPU, map."""
+    c0 = time.process_time()
+    uv, t = peers.igl_arap(mesh.vertices, mesh.faces, iterations, init=start)
+    c = time.process_time() - c0
+    print(f"libigl arap: {iterations} iterations, {t:.2f} s (CPU {c:.2f} s)", flush=True)
+    return {"t": t, "cpu": c, "uv": uv}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=1000, help="grid side (n x n vertices)")
     ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="alternate ours and libigl this many times; the best of each counts")
     ap.add_argument("--write", action="store_true", help=f"write {DOC.name}")
     args = ap.parse_args()
     v, f = shapes.height_field(n=args.n)
@@ -39,43 +71,40 @@ def main() -> None:
     t0 = time.perf_counter()
     start = flatten(mesh, FlattenOptions(method="fixed_circle", relax="none")).uv
     print(f"start (fixed circle): {time.perf_counter() - t0:.2f} s", flush=True)
-
-    t0 = time.perf_counter()
-    relaxer = Relaxer(mesh.vertices, mesh.faces, "arap")
-    t_pre = time.perf_counter() - t0
-    uv, report = relax(mesh.vertices, mesh.faces, start, "arap",
-                       max_iterations=args.iterations, tolerance=1e-300, relaxer=relaxer)
-    t_ours = time.perf_counter() - t0
-    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges)
-    print(f"ours   arap: {report.iterations} iterations, {t_ours:.2f} s "
-          f"(precompute {t_pre:.2f} s, {1000 * (t_ours - t_pre) / report.iterations:.0f} "
-          f"ms/iteration), E_S {m.area_error:.4g} E_C {m.shape_error:.4g} "
-          f"flips {m.flipped_faces}", flush=True)
-
-    t0 = time.perf_counter()
-    uv_igl, t_igl = peers.igl_arap(mesh.vertices, mesh.faces, args.iterations, init=start)
-    m2 = measure(mesh.vertices, mesh.faces, uv_igl, mesh.edges)
-    print(f"libigl arap: {args.iterations} iterations, {t_igl:.2f} s, "
-          f"E_S {m2.area_error:.4g} E_C {m2.shape_error:.4g} flips {m2.flipped_faces}",
-          flush=True)
-    ratio = t_ours / t_igl
-    print(f"ratio ours / libigl: {ratio:.3f} (target <= 0.25)")
+    rounds = [(_ours(mesh, start, args.iterations), _igl(mesh, start, args.iterations))
+              for _ in range(args.rounds)]
+    ours = min((r[0] for r in rounds), key=lambda x: x["t"])
+    igl = min((r[1] for r in rounds), key=lambda x: x["t"])
+    m = measure(mesh.vertices, mesh.faces, ours["uv"], mesh.edges)
+    m2 = measure(mesh.vertices, mesh.faces, igl["uv"], mesh.edges)
+    print(f"ours   E_S {m.area_error:.4g} E_C {m.shape_error:.4g} flips {m.flipped_faces}; "
+          f"libigl E_S {m2.area_error:.4g} E_C {m2.shape_error:.4g} flips {m2.flipped_faces}")
+    ratio = ours["t"] / igl["t"]
+    cpu_ratio = min(r[0]["cpu"] for r in rounds) / min(r[1]["cpu"] for r in rounds)
+    each = ", ".join(f"{a['t']:.2f} / {b['t']:.2f} s = {a['t'] / b['t']:.3f}" for a, b in rounds)
+    print(f"ratio ours / libigl (best of {args.rounds}): {ratio:.3f} (target <= 0.25); "
+          f"CPU {cpu_ratio:.3f}; rounds: {each}")
     if args.write:
         DOC.write_text("\n".join([
             "# Release speed", "",
             "Generated by `.venv/bin/python benchmarks/bench_release.py --write` (one run, "
-            "this machine: 2 shared cores). Height field z = 0.3 sin(x) cos(y), "
-            f"{mesh.n_vertices} vertices, {mesh.n_faces} faces; both start from the same "
-            f"fixed-circle map and run {args.iterations} ARAP local/global iterations; "
-            "times include each side's precomputation, not the start.", "",
-            "| | seconds | ms / iteration | E_S | E_C | flipped |",
-            "|---|---:|---:|---:|---:|---:|",
-            f"| ours (`relax='arap'`) | {t_ours:.2f} | "
-            f"{1000 * (t_ours - t_pre) / report.iterations:.0f} (+ {t_pre:.2f} s setup) | "
+            "this machine: 2 cores shared with other jobs). Height field z = 0.3 sin(x) "
+            f"cos(y), {mesh.n_vertices} vertices, {mesh.n_faces} faces; both start from the "
+            f"same fixed-circle map and run {args.iterations} ARAP local/global iterations; "
+            "times include each side's precomputation, not the start. The two sides "
+            f"alternate {args.rounds} times and the best time of each is shown; CPU is this "
+            "process's user + system time over the same span. NUMPY_MADVISE_HUGEPAGE="
+            f"{os.environ['NUMPY_MADVISE_HUGEPAGE']} for the whole run (see the script).", "",
+            "| | seconds | CPU s | ms / iteration | E_S | E_C | flipped |",
+            "|---|---:|---:|---:|---:|---:|---:|",
+            f"| ours (`relax='arap'`) | {ours['t']:.2f} | {ours['cpu']:.2f} | "
+            f"{ours['per']:.0f} (+ {ours['pre']:.2f} s setup) | "
             f"{m.area_error:.4g} | {m.shape_error:.4g} | {m.flipped_faces} |",
-            f"| libigl `arap_precomputation` + `arap_solve` | {t_igl:.2f} | | "
-            f"{m2.area_error:.4g} | {m2.shape_error:.4g} | {m2.flipped_faces} |", "",
-            f"Ratio ours / libigl: **{ratio:.3f}** (issue 3's target: at most 0.25).", ""]),
+            f"| libigl `arap_precomputation` + `arap_solve` | {igl['t']:.2f} | "
+            f"{igl['cpu']:.2f} | | {m2.area_error:.4g} | {m2.shape_error:.4g} | "
+            f"{m2.flipped_faces} |", "",
+            f"Ratio ours / libigl: **{ratio:.3f}** (issue 3's target: at most 0.25); in CPU "
+            f"time {cpu_ratio:.3f}. Each round (ours / libigl): {each}.", ""]),
             encoding="utf-8")
         print(f"wrote {DOC}")
 
