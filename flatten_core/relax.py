@@ -174,33 +174,11 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def max_flip_free_step(uv: np.ndarray, direction: np.ndarray, faces: np.ndarray,
-                       guarded: np.ndarray | None = None) -> float:
-    """Largest ``t`` such that ``uv + s * direction`` inverts no face for all ``s < t``.
-
-    Twice the signed area of a face is a quadratic ``c0 + c1 t + c2 t^2`` in the step; the
-    bound is its smallest positive root over the faces (``inf`` when none has one).
-
-    Parameters
-    ----------
-    uv, direction : (n, 2) float64
-    faces : (m, 3) int64
-    guarded : (m,) bool, optional
-        Faces to keep positive (default: all). Faces already inverted cannot be guarded.
-    """
-    f = faces if guarded is None else faces[guarded]
-    f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
-    ux, uy, dx, dy = uv[:, 0], uv[:, 1], direction[:, 0], direction[:, 1]
-    a1x, a1y = ux[f1] - ux[f0], uy[f1] - uy[f0]
-    a2x, a2y = ux[f2] - ux[f0], uy[f2] - uy[f0]
-    b1x, b1y = dx[f1] - dx[f0], dy[f1] - dy[f0]
-    b2x, b2y = dx[f2] - dx[f0], dy[f2] - dy[f0]
-    c0 = a1x * a2y - a1y * a2x
-    c1 = a1x * b2y - a1y * b2x + b1x * a2y - b1y * a2x
-    c2 = b1x * b2y - b1y * b2x
+def _first_roots(c0: np.ndarray, c1: np.ndarray, c2: np.ndarray) -> np.ndarray:
+    """Smallest positive root of ``c0 + c1 t + c2 t^2`` per face (``inf`` when none)."""
     scale = np.abs(c0) + np.abs(c1) + np.abs(c2)
     small = np.abs(c2) <= 1e-12 * np.maximum(scale, np.finfo(float).tiny)
-    t = np.full(len(f), np.inf)
+    t = np.full(len(c0), np.inf)
     # linear case: c0 + c1 t = 0
     lin = small & (c1 < 0)
     t[lin] = -c0[lin] / c1[lin]
@@ -216,7 +194,95 @@ def max_flip_free_step(uv: np.ndarray, direction: np.ndarray, faces: np.ndarray,
     r1 = np.where(r1 > 0, r1, np.inf)
     r2 = np.where(r2 > 0, r2, np.inf)
     t[quad] = np.minimum(r1, r2)[quad]
+    return t
+
+
+def _face_edges(uv: np.ndarray, corners: list[np.ndarray]) -> tuple[np.ndarray, ...]:
+    """``(e1x, e1y, e2x, e2y, s)`` of a map ``uv : (n, 2)``: per face ``u_1 - u_0``,
+    ``u_2 - u_0`` and twice the signed area, with ``corners`` the faces' (m,) columns."""
+    f0, f1, f2 = corners
+    out = []
+    for col in (np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])):
+        base = col[f0]
+        out.append((col[f1] - base, col[f2] - base))
+    (e1x, e2x), (e1y, e2y) = out
+    return e1x, e1y, e2x, e2y, e1x * e2y - e1y * e2x
+
+
+def _flip_free_bound(a1x, a1y, a2x, a2y, b1x, b1y, b2x, b2y,
+                     guarded: np.ndarray | None = None, limit: float = np.inf,
+                     c0: np.ndarray | None = None) -> float:
+    """:func:`max_flip_free_step` from the edge vectors of the map (a) and the step (b).
+
+    With a finite ``limit`` only faces that can reach zero area for some ``t`` in ``[0,
+    2 limit]`` get their roots solved (the others are bounded below there by ``c0 +
+    min(c1, 0) 2 limit + min(c2, 0) (2 limit)^2 > 0``); the result is the same whenever
+    it is at most ``limit``, and some value above ``limit`` otherwise. ``c0``, when
+    given, is ``a1x * a2y - a1y * a2x`` already computed.
+    """
+    c0 = a1x * a2y - a1y * a2x if c0 is None else c0
+    c1 = a1x * b2y - a1y * b2x + b1x * a2y - b1y * a2x
+    c2 = b1x * b2y - b1y * b2x
+    if np.isfinite(limit):
+        reach = 2.0 * limit
+        keep = ~(c0 + np.minimum(c1, 0.0) * reach + np.minimum(c2, 0.0) * (reach * reach)
+                 > 0)
+        if guarded is not None:
+            keep &= guarded
+        c0, c1, c2 = c0[keep], c1[keep], c2[keep]
+    elif guarded is not None:
+        c0, c1, c2 = c0[guarded], c1[guarded], c2[guarded]
+    t = _first_roots(c0, c1, c2)
     return float(t.min()) if len(t) else float("inf")
+
+
+def max_flip_free_step(uv: np.ndarray, direction: np.ndarray, faces: np.ndarray,
+                       guarded: np.ndarray | None = None, limit: float = np.inf) -> float:
+    """Largest ``t`` such that ``uv + s * direction`` inverts no face for all ``s < t``.
+
+    Twice the signed area of a face is a quadratic ``c0 + c1 t + c2 t^2`` in the step; the
+    bound is its smallest positive root over the faces (``inf`` when none has one).
+
+    Parameters
+    ----------
+    uv, direction : (n, 2) float64
+    faces : (m, 3) int64
+    guarded : (m,) bool, optional
+        Faces to keep positive (default: all). Faces already inverted cannot be guarded.
+    limit : float, optional
+        Only bounds up to this matter to the caller: a bound above it may be reported as
+        any value above it (``inf``), which spares solving the quadratics of faces that
+        stay far from inversion. Bounds at most ``limit`` are exact.
+    """
+    f = faces if guarded is None else faces[guarded]
+    f0, f1, f2 = f[:, 0], f[:, 1], f[:, 2]
+    ux, uy, dx, dy = uv[:, 0], uv[:, 1], direction[:, 0], direction[:, 1]
+    return _flip_free_bound(ux[f1] - ux[f0], uy[f1] - uy[f0], ux[f2] - ux[f0],
+                            uy[f2] - uy[f0], dx[f1] - dx[f0], dy[f1] - dy[f0],
+                            dx[f2] - dx[f0], dy[f2] - dy[f0], limit=limit)
+
+
+def _gradient_columns(vertices: np.ndarray,
+                      corners: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`local_frames`' gradients as contiguous columns ``[(g_kx, g_ky)]``, k = 0..2.
+
+    The same arithmetic on (m,) columns instead of (m, 3) rows (no strided temporaries).
+    """
+    cols = np.ascontiguousarray(vertices.T)
+    f0, f1, f2 = corners
+    e1 = [c[f1] - c[f0] for c in cols]
+    e2 = [c[f2] - c[f0] for c in cols]
+    l1 = np.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+    x2 = (e1[0] * e2[0] + e1[1] * e2[1] + e1[2] * e2[2]) / l1
+    cx = e1[1] * e2[2] - e1[2] * e2[1]
+    cy = e1[2] * e2[0] - e1[0] * e2[2]
+    cz = e1[0] * e2[1] - e1[1] * e2[0]
+    y2 = np.sqrt(cx * cx + cy * cy + cz * cz) / l1
+    # inverse of X = [[l1, x2], [0, y2]]: its rows are g_1 and g_2; g_0 = -(g_1 + g_2)
+    g1 = (1.0 / l1, -x2 / (l1 * y2))
+    g2 = (np.zeros_like(l1), 1.0 / y2)
+    g0 = (-g1[0], -(g1[1] + g2[1]))
+    return [g0, g1, g2]
 
 
 def _segments_cross(p: np.ndarray, q: np.ndarray, r: np.ndarray, s: np.ndarray) -> np.ndarray:
@@ -265,6 +331,12 @@ def boundary_self_overlaps(uv: np.ndarray, loop: np.ndarray, chunk: int = 2_000_
 class Relaxer:
     """The release of one mesh with one energy: the global matrix built and factorised once.
 
+    Built for a million faces: the matrix is assembled without the pinned vertex's row
+    and column (ids shifted past it, so the free system keeps the free vertices' order),
+    the ARAP right-hand side is one sparse product with a matrix built here, and a map's
+    per-face edge vectors are gathered once and shared by the local step, the flip bound,
+    the orientation check and the energy (cached for the map :func:`relax` steps from).
+
     Parameters
     ----------
     vertices : (n, 3) float64
@@ -284,42 +356,77 @@ class Relaxer:
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         self.energy = energy
-        n = len(self.vertices)
+        n, m = len(self.vertices), len(self.faces)
         self.pin = int(pin)
+        free = np.ones(n, dtype=bool)
+        free[self.pin] = False
+        self.free = np.flatnonzero(free)
+        # ids with the pin moved last: the free system is the leading (n - 1) block
+        index = np.int32 if max(n, 2 * m) < 2 ** 31 - 1 else np.int64
+        ids = np.arange(n, dtype=index)
+        last = ids - (ids > self.pin).astype(index)
+        last[self.pin] = n - 1
+        self._fc = [np.ascontiguousarray(self.faces[:, k]) for k in range(3)]
         if energy == "arap":
             self.areas = triangle_areas(self.vertices, self.faces)
             self.total = float(self.areas.sum())
-            self.frames, self.grads = local_frames(self.vertices, self.faces)
-            ag = self.areas[:, None, None] * self.grads  # (m, 3, 2)
-            vals = np.einsum("mid,mjd->mij", ag, self.grads)
-            rows = np.repeat(self.faces, 3, axis=1)
-            cols = np.tile(self.faces, (1, 3))
-            k = sp.csr_matrix((vals.reshape(-1), (rows.reshape(-1), cols.reshape(-1))),
-                              shape=(n, n))
-            self._fc = [np.ascontiguousarray(self.faces[:, k]) for k in range(3)]
-            self._fcat = np.concatenate(self._fc)
-            self._gc = [(np.ascontiguousarray(self.grads[:, k, 0]),
-                         np.ascontiguousarray(self.grads[:, k, 1])) for k in range(3)]
-            self._agc = [(np.ascontiguousarray(ag[:, k, 0]),
-                          np.ascontiguousarray(ag[:, k, 1])) for k in range(3)]
+            g = _gradient_columns(self.vertices, self._fc)  # [(g_kx, g_ky)], g_2x = 0
+            # J_t = [e_1 e_2] X^-1 and X^-1 = [[g_1x, g_1y], [0, g_2y]] (local_frames)
+            self._inv = (g[1][0], g[1][1], g[2][1])
+            ag = [(self.areas * gx, self.areas * gy) for gx, gy in g]
+            fl = [last[f] for f in self._fc]
+            # K = sum_t A_t G_t^T G_t: entry (k, l) of face t is A_t g_k . g_l (ARAP's
+            # cotangent Laplacian); each off-diagonal value serves both triangles
+            off = [ag[k][0] * g[q][0] + ag[k][1] * g[q][1] for k, q in ((0, 1), (1, 2), (2, 0))]
+            diag = np.bincount(np.concatenate(fl), minlength=n, weights=np.concatenate(
+                [ag[k][0] * g[k][0] + ag[k][1] * g[k][1] for k in range(3)]))
+            rows = [fl[0], fl[1], fl[1], fl[2], fl[2], fl[0]]
+            cols = [fl[1], fl[0], fl[2], fl[1], fl[0], fl[2]]
+            vals = [off[0], off[0], off[1], off[1], off[2], off[2]]
+            # rhs = sum_t A_t R_t g_k at corner k = B [c; s] (x) and B [-s; c] (y) with
+            # B = [A g_kx | A g_ky]: column t holds face t's corners (g_2x = 0 left out),
+            # laid out as CSC directly (no sort)
+            self._rhs_matrix = sp.csc_matrix(
+                (np.concatenate([np.stack([ag[0][0], ag[1][0]], axis=1).reshape(-1),
+                                 np.stack([ag[0][1], ag[1][1], ag[2][1]], axis=1).reshape(-1)]),
+                 np.concatenate([np.stack(fl[:2], axis=1).reshape(-1),
+                                 np.stack(fl, axis=1).reshape(-1)]),
+                 np.concatenate([np.arange(0, 2 * m, 2, dtype=index),
+                                 np.arange(2 * m, 5 * m + 1, 3, dtype=index)])),
+                shape=(n, 2 * m))
         else:
             self.edges = edge_table(self.faces).edges
             d = self.vertices[self.edges[:, 0]] - self.vertices[self.edges[:, 1]]
             self.lengths = np.linalg.norm(d, axis=1)
             self.total = float(self.lengths.sum())
             self.w = 1.0 / self.lengths
-            i, j = self.edges[:, 0], self.edges[:, 1]
+            i, j = last[self.edges[:, 0]], last[self.edges[:, 1]]
+            self._ends = (i, j)
             w = self.w
-            k = sp.csr_matrix((np.concatenate([w, w, -w, -w]),
-                               (np.concatenate([i, j, i, j]), np.concatenate([i, j, j, i]))),
-                              shape=(n, n))
-        self.matrix = k
+            diag = np.bincount(i, weights=w, minlength=n) + np.bincount(j, weights=w,
+                                                                       minlength=n)
+            rows, cols, vals = [i, j], [j, i], [-w, -w]
+        k = sp.csr_matrix((np.concatenate([*vals, diag]),
+                           (np.concatenate([*rows, ids]), np.concatenate([*cols, ids]))),
+                          shape=(n, n))
+        self._k_fp = k[: n - 1, n - 1:]
         self._cache: tuple | None = None
-        free = np.ones(n, dtype=bool)
-        free[self.pin] = False
-        self.free = np.flatnonzero(free)
-        self._k_fp = k[self.free][:, [self.pin]]
-        self.factor = Factorization(k[self.free][:, self.free], symmetric=True)
+        self._edge_cache: tuple | None = None
+        self.factor = Factorization(k[: n - 1, : n - 1], symmetric=True)
+
+    # ---- per-face edge vectors -------------------------------------------------------
+    def _edge_vectors(self, uv: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(e1x, e1y, e2x, e2y, s)``: the edge vectors ``u_1 - u_0``, ``u_2 - u_0`` of
+        every face and twice its signed area (:func:`_signed2`, bit for bit).
+
+        The last map's are cached (by identity): :func:`relax` steps from the map whose
+        energy it just evaluated, and :meth:`step` leaves the new map's here.
+        """
+        if self._edge_cache is not None and self._edge_cache[0] is uv:
+            return self._edge_cache[1]
+        out = _face_edges(uv, self._fc)
+        self._edge_cache = (uv, out)
+        return out
 
     # ---- local step and energy -------------------------------------------------------
     def _rotations(self, uv: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -331,20 +438,17 @@ class Relaxer:
         """
         if self._cache is not None and self._cache[0] is uv:
             return self._cache[1]
-        ux, uy = uv[:, 0], uv[:, 1]
-        j00 = j01 = j10 = j11 = 0.0
-        for k in range(3):
-            a, b = ux[self._fc[k]], uy[self._fc[k]]
-            gx, gy = self._gc[k]
-            j00 = j00 + a * gx
-            j01 = j01 + a * gy
-            j10 = j10 + b * gx
-            j11 = j11 + b * gy
+        e1x, e1y, e2x, e2y, _ = self._edge_vectors(uv)
+        i00, i01, i11 = self._inv
+        j00 = e1x * i00
+        j01 = e1x * i01 + e2x * i11
+        j10 = e1y * i00
+        j11 = e1y * i01 + e2y * i11
         p, q = j00 + j11, j10 - j01
-        h = np.hypot(p, q)
-        safe = np.where(h > 0, h, 1.0)
-        c = np.where(h > 0, p / safe, 1.0)
-        sn = np.where(h > 0, q / safe, 0.0)
+        h = np.sqrt(p * p + q * q)
+        positive = h > 0
+        c = np.divide(p, h, out=np.ones_like(h), where=positive)
+        sn = np.divide(q, h, out=np.zeros_like(h), where=positive)
         density = j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11 - 2.0 * h + 2.0
         out = (c, sn, density)
         self._cache = (uv, out)
@@ -375,20 +479,28 @@ class Relaxer:
         n = len(uv)
         if self.energy == "arap":
             c, sn, _ = self._rotations(uv)
+            m = len(c)
             # rhs_k += A_t R_t g_k: x gets c gx - s gy, y gets s gx + c gy
-            wx = np.concatenate([c * ax - sn * ay for ax, ay in self._agc])
-            wy = np.concatenate([sn * ax + c * ay for ax, ay in self._agc])
-            rhs = np.stack([np.bincount(self._fcat, weights=wx, minlength=n),
-                            np.bincount(self._fcat, weights=wy, minlength=n)], axis=1)
+            rot = np.zeros((2 * m, 2))
+            rot[:m, 0] = c
+            rot[:m, 1] = sn
+            rot[m:, 0] = -sn
+            rot[m:, 1] = c
+            rhs = (self._rhs_matrix @ rot)[: n - 1]
         else:
             wd = self.w[:, None] * self._directions(uv)
+            i, j = self._ends
             rhs = np.zeros((n, 2))
             for c in range(2):
-                rhs[:, c] = (np.bincount(self.edges[:, 0], weights=wd[:, c], minlength=n)
-                             - np.bincount(self.edges[:, 1], weights=wd[:, c], minlength=n))
-        out = np.array(uv, dtype=np.float64, copy=True)
-        b = rhs[self.free] - self._k_fp @ uv[[self.pin]]
-        out[self.free] = self.factor.solve(b)
+                rhs[:, c] = (np.bincount(i, weights=wd[:, c], minlength=n)
+                             - np.bincount(j, weights=wd[:, c], minlength=n))
+            rhs = rhs[: n - 1]
+        # row n - 1 is the pinned vertex's (see __init__)
+        x = self.factor.solve(rhs - self._k_fp @ uv[self.pin: self.pin + 1])
+        out = np.zeros((n, 2))
+        out[: self.pin] = x[: self.pin]
+        out[self.pin] = uv[self.pin]
+        out[self.pin + 1:] = x[self.pin:]
         return out
 
     def step(self, uv: np.ndarray, guarded: np.ndarray) -> tuple[np.ndarray, float]:
@@ -396,18 +508,23 @@ class Relaxer:
         target = self.global_step(uv)
         d = target - uv
         every = bool(guarded.all())
-        t_max = max_flip_free_step(uv, d, self.faces, None if every else guarded)
+        e1x, e1y, e2x, e2y, s = self._edge_vectors(uv)
+        d1x, d1y, d2x, d2y, _ = _face_edges(d, self._fc)
+        t_max = _flip_free_bound(e1x, e1y, e2x, e2y, d1x, d1y, d2x, d2y,
+                                 None if every else guarded, limit=1.0 / STEP_SAFETY, c0=s)
+        del d1x, d1y, d2x, d2y
         t = 1.0 if t_max > 1.0 / STEP_SAFETY else min(1.0, STEP_SAFETY * t_max)
-        new = uv + t * d
-        kept = self.faces if every else self.faces[guarded]
         # guard against round-off at the bound: halve until every guarded face is positive
         for _ in range(30):
-            if np.all(_signed2(new, kept) > 0):
+            new = uv + t * d
+            edges = _face_edges(new, self._fc)
+            s = edges[4]
+            if np.all(s > 0) if every else np.all(s[guarded] > 0):
                 break
             t *= 0.5
-            new = uv + t * d
         else:  # pragma: no cover - the bound above makes this unreachable
             return uv, 0.0
+        self._edge_cache = (new, edges)
         return new, t
 
 

@@ -8,10 +8,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
+from flatten_core.mesh import triangle_areas
 from flatten_core.metrics import measure, signed_areas
 from flatten_core.relax import (
     Relaxer,
     boundary_self_overlaps,
+    local_frames,
     make_relaxer,
     max_flip_free_step,
     relax,
@@ -155,3 +157,59 @@ def test_relaxer_rejects_unknown_energy():
     v, f = shapes.saddle(n=4)
     with pytest.raises(errors.InvalidOption, match="relax energy"):
         Relaxer(v, f, "stretchy")
+
+
+@pytest.mark.parametrize("energy", ["arap", "spring"])
+@pytest.mark.parametrize("pin", [0, 7, -1])
+def test_relaxer_global_step_solves_the_pinned_system(energy, pin):
+    # the global step from the textbook assembly (dense, every face's 3 x 3 block, the
+    # pinned vertex's row and column deleted) against the relaxer's
+    v, f = shapes.saddle(n=6)
+    n = len(v)
+    pin = pin % n
+    mesh, uv = _initial(v, f)
+    relaxer = Relaxer(mesh.vertices, mesh.faces, energy, pin=pin)
+    k, rhs = np.zeros((n, n)), np.zeros((n, 2))
+    if energy == "arap":
+        _, grads = local_frames(mesh.vertices, mesh.faces)
+        areas = triangle_areas(mesh.vertices, mesh.faces)
+        for t, face in enumerate(mesh.faces):
+            g = grads[t]  # (3, 2)
+            k[np.ix_(face, face)] += areas[t] * g @ g.T
+            u, s, wt = np.linalg.svd(uv[face].T @ g)  # Jacobian (2, 2)
+            r = u @ wt
+            if np.linalg.det(r) < 0:
+                r = u @ np.diag([1.0, -1.0]) @ wt
+            rhs[face] += areas[t] * g @ r.T
+    else:
+        for i, j in mesh.edges:
+            length = np.linalg.norm(mesh.vertices[i] - mesh.vertices[j])
+            w = 1.0 / length
+            k[[i, j, i, j], [i, j, j, i]] += [w, w, -w, -w]
+            d = uv[i] - uv[j]
+            rhs[i] += w * length * d / np.linalg.norm(d)
+            rhs[j] -= w * length * d / np.linalg.norm(d)
+    free = np.delete(np.arange(n), pin)
+    want = uv.copy()
+    want[free] = np.linalg.solve(k[np.ix_(free, free)],
+                                 rhs[free] - k[np.ix_(free, [pin])] @ uv[[pin]])
+    got = relaxer.global_step(uv)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-9 * np.abs(want).max())
+    assert got[pin].tolist() == uv[pin].tolist()
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1), scale=st.floats(0.01, 3.0))
+def test_max_flip_free_step_limit_keeps_bounds_below_it_exact(seed, scale):
+    rng = np.random.default_rng(seed)
+    x, y = np.meshgrid(np.linspace(0, 1, 6), np.linspace(0, 1, 6), indexing="ij")
+    uv = np.stack([x.reshape(-1), y.reshape(-1)], 1)
+    faces = shapes.grid_faces(6, 6)
+    d = scale * rng.standard_normal(uv.shape) / 6
+    exact = max_flip_free_step(uv, d, faces)
+    for limit in (0.5, 1.25, 4.0):
+        got = max_flip_free_step(uv, d, faces, limit=limit)
+        if exact <= limit:
+            assert got == exact
+        else:
+            assert got > limit
