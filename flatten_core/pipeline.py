@@ -254,7 +254,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     Returns
     -------
     n_v, radius, augmented, augmented_uv, tried
-        ``tried`` maps each candidate (``"n_v=..,radius=.."``) to its E_S + E_C.
+        ``tried`` maps each candidate (``"n_v=..,radius=.."``) to its E_S + E_C; empty
+        when neither is ``auto`` (the one candidate is not scored).
     """
     b = len(mesh.boundary_loop)
     base_n_v = boundary.auto_n_v(mesh.n_vertices, b)
@@ -266,10 +267,16 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
         radii = [boundary.virtual_radius(mesh.area, options.radius)]
     tried: dict[str, float] = {}
     best: tuple[float, int, float, Any, Any] | None = None
+    # One candidate wins unmeasured: its metrics would only be computed twice (they are
+    # the result's own, measured once by the caller; 0.5 s of 6 at a million vertices).
+    lone = len(radii) == 1 and options.n_v != "auto"
 
     def attempt(k: int, r: float) -> None:
         nonlocal best
         aug, auv = _virtual_map(mesh, k, r, frame, options.weights)
+        if lone:
+            best = (0.0, k, r, aug, auv)
+            return
         score = _score(mesh, auv[: aug.n_original])
         tried[f"n_v={k},radius={r:.6g}"] = score
         if best is None or score < best[0]:
