@@ -82,18 +82,18 @@ def _coerce(vertices, faces, index_base) -> tuple[np.ndarray, np.ndarray]:
     elif f_raw.dtype.kind not in "iu":
         raise errors.InvalidArrayShape("faces must hold whole-number vertex indices.")
     f = f_raw.astype(np.int64)
-    bad = ~np.isfinite(v).all(axis=1)
-    if bad.any():
-        idx = np.flatnonzero(bad)
+    if not np.isfinite(v).all():  # (the per-row reduction only when something is wrong)
+        idx = np.flatnonzero(~np.isfinite(v).all(axis=1))
         raise errors.NonFiniteCoordinates(
             f"{len(idx)} vertices have NaN or infinite coordinates "
             f"(0-based rows {_first(idx)}).", count=len(idx), vertices=_first(idx))
     if index_base not in (0, 1):
         raise errors.InvalidIndexBase(
             f"index_base must be 0 or 1; got {index_base!r}.", index_base=str(index_base))
-    f = f - index_base
-    out = (f < 0) | (f >= len(v))
-    if out.any():
+    if index_base:
+        f -= index_base  # f is astype's own copy
+    if f.min() < 0 or f.max() >= len(v):  # (the per-face mask only when something is wrong)
+        out = (f < 0) | (f >= len(v))
         rows = np.flatnonzero(out.any(axis=1))
         lo, hi = index_base, len(v) - 1 + index_base
         raise errors.IndexOutOfRange(
@@ -124,32 +124,50 @@ def _edge_sq(cols: np.ndarray, fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
 def _double_areas(cols: np.ndarray, f0: np.ndarray, f1: np.ndarray,
                   f2: np.ndarray) -> np.ndarray:
     """(m,) twice the triangle areas, from coordinate rows ``cols : (3, n)``."""
-    u = [c[f1] - c[f0] for c in cols]
-    w = [c[f2] - c[f0] for c in cols]
+    base = [c[f0] for c in cols]  # gathered once per coordinate
+    u = [c[f1] - b for c, b in zip(cols, base, strict=True)]
+    w = [c[f2] - b for c, b in zip(cols, base, strict=True)]
     cx = u[1] * w[2] - u[2] * w[1]
     cy = u[2] * w[0] - u[0] * w[2]
     cz = u[0] * w[1] - u[1] * w[0]
     return np.sqrt(cx * cx + cy * cy + cz * cz)
 
 
-def _degenerate_and_areas(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_degenerate` and the (m,) triangle areas it computes on the way."""
+def _degenerate_and_areas(v: np.ndarray, f: np.ndarray,
+                          face_edge_sq: np.ndarray | None = None,
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_degenerate` and the (m,) triangle areas it computes on the way.
+
+    ``face_edge_sq : (m, 3)``, when given, holds each face's squared edge lengths (any
+    order; :func:`_validate` gathers them from the unique edges' instead of recomputing).
+    """
     f0, f1, f2 = np.ascontiguousarray(f.T)
     cols = np.ascontiguousarray(v.T)
     repeated = (f0 == f1) | (f1 == f2) | (f0 == f2)
-    longest = np.maximum(np.maximum(_edge_sq(cols, f0, f1), _edge_sq(cols, f1, f2)),
-                         _edge_sq(cols, f2, f0))
+    if face_edge_sq is None:
+        longest = np.maximum(np.maximum(_edge_sq(cols, f0, f1), _edge_sq(cols, f1, f2)),
+                             _edge_sq(cols, f2, f0))
+    else:
+        # column by column: 4x faster than a reduction along the short axis
+        longest = np.maximum(np.maximum(face_edge_sq[:, 0], face_edge_sq[:, 1]),
+                             face_edge_sq[:, 2])
     double_area = _double_areas(cols, f0, f1, f2)
     # sine < tol  <=>  double_area < tol * longest (longest == 0 counts as degenerate).
     degenerate = repeated | ~(double_area >= TOL.degenerate_sine * longest) | (longest <= 0)
     return degenerate, 0.5 * double_area
 
 
-def _short_edges(v: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """(k,) bool: edges shorter than ``TOL.duplicate_distance`` x bounding-box diagonal."""
+def _short_edges(v: np.ndarray, edges: np.ndarray,
+                 edge_sq: np.ndarray | None = None) -> np.ndarray:
+    """(k,) bool: edges shorter than ``TOL.duplicate_distance`` x bounding-box diagonal.
+
+    ``edge_sq : (k,)``, when given, are the edges' squared lengths (:func:`_edge_sq`).
+    """
     diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
     i, j = np.ascontiguousarray(edges.T)
-    length = np.sqrt(_edge_sq(np.ascontiguousarray(v.T), i, j))
+    if edge_sq is None:
+        edge_sq = _edge_sq(np.ascontiguousarray(v.T), i, j)
+    length = np.sqrt(edge_sq)
     distinct = i != j  # a repeated index is a degenerate face instead
     return distinct & (length <= TOL.duplicate_distance * max(diag, np.finfo(float).tiny))
 
@@ -171,19 +189,24 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
     _validate(vertices, faces)
 
 
-def _validate(v: np.ndarray,
-              f: np.ndarray) -> tuple[topology.EdgeTable, np.ndarray, np.ndarray]:
-    """:func:`validate`, returning what it built: edge table, boundary loop, face areas."""
+def _validate(v: np.ndarray, f: np.ndarray,
+              ) -> tuple[topology.EdgeTable, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`validate`, returning what it built: edge table, boundary loop, face areas and
+    the squared lengths of the table's edges."""
     n = len(v)
     table = topology.edge_table(f)
-    short = _short_edges(v, table.edges)
+    # Squared lengths once per unique edge: the duplicate check's, and (gathered through
+    # the half-edges) every face's for the degeneracy check; |b - a|^2 == |a - b|^2 exactly.
+    i, j = np.ascontiguousarray(table.edges.T)
+    edge_sq = _edge_sq(np.ascontiguousarray(v.T), i, j)
+    short = _short_edges(v, table.edges, edge_sq)
     if short.any():
         pairs = table.edges[short]
         raise errors.DuplicateVertices(
             f"{len(pairs)} edges join vertices at the same position (first pair "
             f"{_first(pairs[0])}); a zero-length edge has no inverse-distance weight. "
             "Merge them or pass repair=true.", count=len(pairs), pairs=pairs[:_SHOW].tolist())
-    deg, areas = _degenerate_and_areas(v, f)
+    deg, areas = _degenerate_and_areas(v, f, edge_sq[table.edge_of_half].reshape(-1, 3))
     if deg.any():
         idx = np.flatnonzero(deg)
         raise errors.DegenerateFaces(
@@ -247,7 +270,7 @@ def _validate(v: np.ndarray,
         raise errors.InconsistentOrientation(
             f"{inconsistent} interior edges are traversed the same way by both their faces; "
             "reorient the faces consistently or pass repair=true.", count=inconsistent)
-    return table, loops[0], areas
+    return table, loops[0], areas, edge_sq
 
 
 def repair_arrays(vertices: np.ndarray,
@@ -351,7 +374,7 @@ class Mesh:
         changes: list[str] = []
         if repair:
             v, f, changes = repair_arrays(v, f)
-        table, loop, areas = _validate(v, f)
+        table, loop, areas, edge_sq = _validate(v, f)
         v.setflags(write=False)
         f.setflags(write=False)
         mesh = cls(v, f, tuple(changes))
@@ -363,6 +386,14 @@ class Mesh:
         mesh.__dict__["boundary_loop"] = loop
         areas.setflags(write=False)
         mesh.__dict__["face_areas"] = areas
+        # 3D edge lengths and faces per edge: what the weights and metrics need of the
+        # table (27 MB at a million vertices instead of recomputing 0.2 s of gathers)
+        lengths = np.sqrt(edge_sq, out=edge_sq)
+        lengths.setflags(write=False)
+        mesh.__dict__["edge_lengths"] = lengths
+        counts = table.face_count.astype(np.uint8)  # 1 or 2 once validated
+        counts.setflags(write=False)
+        mesh.__dict__["edge_face_counts"] = counts
         return mesh
 
     @property
@@ -381,6 +412,17 @@ class Mesh:
     def edges(self) -> np.ndarray:
         """(k, 2) int64 unique undirected edges, sorted (as in ``edge_table.edges``)."""
         return self.edge_table.edges
+
+    @cached_property
+    def edge_lengths(self) -> np.ndarray:
+        """(k,) float64 3D length of each of :attr:`edges`, input units."""
+        i, j = np.ascontiguousarray(self.edges.T)
+        return np.sqrt(_edge_sq(np.ascontiguousarray(self.vertices.T), i, j))
+
+    @cached_property
+    def edge_face_counts(self) -> np.ndarray:
+        """(k,) uint8 faces using each of :attr:`edges`: 1 on the boundary, 2 inside."""
+        return self.edge_table.face_count.astype(np.uint8)
 
     @cached_property
     def boundary_loop(self) -> np.ndarray:

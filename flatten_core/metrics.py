@@ -141,7 +141,9 @@ class Metrics:
 
 def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             edges: np.ndarray | None = None,
-            face_areas: np.ndarray | None = None) -> Metrics:
+            face_areas: np.ndarray | None = None,
+            edge_lengths: np.ndarray | None = None,
+            edge_face_counts: np.ndarray | None = None) -> Metrics:
     """All metrics of a planar map ``uv : (n, 2)`` of the mesh ``(vertices, faces)``.
 
     One pass over the faces' edges, coordinate by coordinate on contiguous arrays, reads
@@ -156,6 +158,12 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         Unique edges (``Mesh.edges``); computed when absent.
     face_areas : (m,) float, optional
         3D triangle areas (``Mesh.face_areas``); computed when absent.
+    edge_lengths : (k,) float, optional
+        3D lengths of ``edges`` (``Mesh.edge_lengths``); computed when absent.
+    edge_face_counts : (k,) int, optional
+        Faces using each of ``edges`` (``Mesh.edge_face_counts``). With it E_C's sums
+        over the faces' edges (Eq. 13) are read off the unique edges, each weighted by
+        its count: the same sums without a second pass over the 3 m face edges.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     uv = np.asarray(uv, dtype=np.float64)
@@ -173,16 +181,24 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     signed = 0.5 * (ux * wy - uy * wx)
     del ux, uy, wx, wy
     a2 = np.abs(signed)
-    len_sum = 0.0
-    abs_dl_sum = 0.0
-    for fa, fb in ((f0, f1), (f1, f2), (f2, f0)):  # the three edges of every triangle
-        l3 = np.sqrt(_edge_sq(cols3, fa, fb))
-        len_sum += float(l3.sum())
-        abs_dl_sum += float(np.abs(np.sqrt(_edge_sq(cols2, fa, fb)) - l3).sum())
-    ratio = a2 / a3
     i, j = np.ascontiguousarray(edges.T)
-    l3e = np.sqrt(_edge_sq(cols3, i, j))
+    if edge_lengths is None:
+        l3e = np.sqrt(_edge_sq(cols3, i, j))
+    else:
+        l3e = np.asarray(edge_lengths, dtype=np.float64)
     l2e = np.sqrt(_edge_sq(cols2, i, j))
+    if edge_face_counts is None:
+        len_sum = 0.0
+        abs_dl_sum = 0.0
+        for fa, fb in ((f0, f1), (f1, f2), (f2, f0)):  # the three edges of every triangle
+            l3 = np.sqrt(_edge_sq(cols3, fa, fb))
+            len_sum += float(l3.sum())
+            abs_dl_sum += float(np.abs(np.sqrt(_edge_sq(cols2, fa, fb)) - l3).sum())
+    else:
+        count = np.asarray(edge_face_counts, dtype=np.float64)
+        len_sum = float(np.dot(count, l3e))
+        abs_dl_sum = float(np.dot(count, np.abs(l2e - l3e)))
+    ratio = a2 / a3
     strain = (l2e - l3e) / l3e
     abs_strain = np.abs(strain)
     return Metrics(

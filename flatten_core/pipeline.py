@@ -227,17 +227,30 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv."""
     augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, mesh.boundary_loop,
                                           n_v, r_v, frame)
+    edges = boundary.augmented_edges(augmented, mesh.edges)
+    lengths = None
+    if kind == "inverse_distance":  # the patch's edges come first: their lengths are known
+        strip = edges[len(mesh.edges):].T
+        lengths = np.concatenate([mesh.edge_lengths, np.linalg.norm(
+            augmented.vertices[strip[0]] - augmented.vertices[strip[1]], axis=1)])
+        del strip
     lap = weights.laplacian(weights.edge_weight_matrix(
-        augmented.vertices, augmented.faces, kind,
-        edges=boundary.augmented_edges(augmented, mesh.edges)))
+        augmented.vertices, augmented.faces, kind, edges=edges, lengths=lengths))
+    del edges, lengths  # freed before the factorisation allocates (peak memory)
     # [0]: the factor is freed here, before the metrics allocate (peak memory).
     augmented_uv = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
                                    weights.is_symmetric_kind(kind))[0]
     return augmented, augmented_uv
 
 
+def _mesh_edge_data(mesh: Mesh) -> dict[str, np.ndarray]:
+    """What :func:`~flatten_core.metrics.measure` can reuse of the mesh's edges."""
+    return {"edge_lengths": mesh.edge_lengths, "edge_face_counts": mesh.edge_face_counts}
+
+
 def _score(mesh: Mesh, uv: np.ndarray) -> float:
-    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges, face_areas=mesh.face_areas)
+    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges, face_areas=mesh.face_areas,
+                **_mesh_edge_data(mesh))
     return np.inf if m.flipped_faces else m.area_error + m.shape_error
 
 
@@ -329,8 +342,8 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
         r = float(np.sqrt(mesh.area / np.pi))
         fixed_uv = boundary.circle_boundary(v, loop, r)
         clock.lap("boundary")
-        lap = weights.laplacian(weights.edge_weight_matrix(v, f, options.weights,
-                                                           edges=mesh.edges))
+        lap = weights.laplacian(weights.edge_weight_matrix(
+            v, f, options.weights, edges=mesh.edges, lengths=mesh.edge_lengths))
         clock.lap("assemble")
         uv = solve_dirichlet(lap, loop, fixed_uv, weights.is_symmetric_kind(options.weights))[0]
         clock.lap("solve")
@@ -356,7 +369,8 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
             warnings.append("the released pattern's boundary crosses itself: the pattern "
                             "overlaps itself; try relax='none' or another method")
         clock.lap("relax")
-    metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas)
+    metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas,
+                      **_mesh_edge_data(mesh))
     clock.lap("metrics")
     clock.times["total"] = round(sum(clock.times.values()), 3)
     return FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=used,
@@ -374,7 +388,8 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
     if options.method != "fixed_circle":
         r = float(np.sqrt(mesh.area / np.pi))
         kind = options.weights
-        lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind, edges=mesh.edges))
+        lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind, edges=mesh.edges,
+                                                           lengths=mesh.edge_lengths))
         candidates["fixed_circle"] = solve_dirichlet(
             lap, loop, boundary.circle_boundary(v, loop, r), weights.is_symmetric_kind(kind))[0]
     if options.method != "lscm":
@@ -384,7 +399,8 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
             pass
 
     def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
-        m = measure(v, f, item[1], mesh.edges, face_areas=mesh.face_areas)
+        m = measure(v, f, item[1], mesh.edges, face_areas=mesh.face_areas,
+                    **_mesh_edge_data(mesh))
         return (m.flipped_faces > 0, m.area_error + m.shape_error)
 
     name, best = min(candidates.items(), key=key)

@@ -105,6 +105,13 @@ class EdgeTable:
         h1, h2 = self.interior_pairs[:, 0], self.interior_pairs[:, 1]
         consistent = self.consistent_pairs
         f1, f2 = h1 // 3, h2 // 3
+        if consistent.all():
+            # Consistently oriented (the usual input): the cover is two copies of the face
+            # graph, so label the m faces once and number the flipped copies after them.
+            graph = sp.coo_matrix((np.ones(len(f1), dtype=np.int8), (f1, f2)),
+                                  shape=(m, m)).tocsr()
+            count, label = csgraph.connected_components(graph, directed=False)
+            return np.concatenate([label, label + count])
         rows = np.concatenate([f1, f1 + m])
         cols = np.concatenate([np.where(consistent, f2, f2 + m),
                                np.where(consistent, f2 + m, f2)])

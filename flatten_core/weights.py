@@ -48,15 +48,19 @@ def uniform(vertices: np.ndarray, faces: np.ndarray,
 
 
 def inverse_distance(vertices: np.ndarray, faces: np.ndarray,
-                     edges: np.ndarray | None = None) -> sp.csr_matrix:
+                     edges: np.ndarray | None = None,
+                     lengths: np.ndarray | None = None) -> sp.csr_matrix:
     """``W_ij = 1 / |x_i - x_j|`` in 3D (Algorithm 1, steps 10-11: the paper's proposed method).
 
-    ``edges : (k, 2) int``, when given, are the unique edges of ``faces`` (saves a sort).
+    ``edges : (k, 2) int``, when given, are the unique edges of ``faces`` (saves a sort);
+    ``lengths : (k,) float``, when given, their 3D lengths (``Mesh.edge_lengths``).
     """
     edges = edge_table(faces).edges if edges is None else edges
-    i, j = np.ascontiguousarray(edges.T)
-    d = np.take(vertices, i, axis=0) - np.take(vertices, j, axis=0)
-    return _symmetric(len(vertices), edges, 1.0 / np.sqrt(np.einsum("ij,ij->i", d, d)))
+    if lengths is None:
+        i, j = np.ascontiguousarray(edges.T)
+        d = np.take(vertices, i, axis=0) - np.take(vertices, j, axis=0)
+        lengths = np.sqrt(np.einsum("ij,ij->i", d, d))
+    return _symmetric(len(vertices), edges, 1.0 / np.asarray(lengths, dtype=np.float64))
 
 
 def _corner_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -116,7 +120,8 @@ def is_symmetric_kind(kind: str) -> bool:
 
 
 def edge_weight_matrix(vertices: np.ndarray, faces: np.ndarray, kind: str,
-                       edges: np.ndarray | None = None) -> sp.csr_matrix:
+                       edges: np.ndarray | None = None,
+                       lengths: np.ndarray | None = None) -> sp.csr_matrix:
     """``W`` of the named weighting (one of ``uniform``, ``inverse_distance``,
     ``mean_value``, ``cotangent``).
 
@@ -128,11 +133,15 @@ def edge_weight_matrix(vertices: np.ndarray, faces: np.ndarray, kind: str,
     edges : (k, 2) int, optional
         The unique edges of ``faces`` when the caller has them (``Mesh.edges``,
         ``AugmentedMesh.edges``); the edge-based weightings then skip their edge sort.
+    lengths : (k,) float, optional
+        3D lengths of ``edges``, reused by ``inverse_distance`` (ignored by the others).
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces)
-    if kind in ("uniform", "inverse_distance"):
-        return _KINDS[kind](vertices, faces, edges)
+    if kind == "inverse_distance":
+        return inverse_distance(vertices, faces, edges, lengths)
+    if kind == "uniform":
+        return uniform(vertices, faces, edges)
     return _KINDS[kind](vertices, faces)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatten_core import errors
+from flatten_core import errors, shapes
 from flatten_core.mesh import Mesh
 from tests.meshgen import bent_strip, grid_patch, polar_disk
 
@@ -253,3 +253,18 @@ def test_repair_cannot_fix_topology():
     f = f[~np.any(f == 0, axis=1)] - 1
     with pytest.raises(errors.MeshHasHoles):
         Mesh.from_arrays(v[1:], f, repair=True)
+
+
+def test_mesh_edge_data_from_validation_matches_recomputed():
+    # lengths and face counts kept from validation equal what the properties compute
+    v, f = shapes.sphere_cap(n=10)
+    mesh = Mesh.from_arrays(v, f)
+    fresh = Mesh(mesh.vertices, mesh.faces)  # no pre-filled caches
+    np.testing.assert_array_equal(mesh.edges, fresh.edges)
+    np.testing.assert_allclose(mesh.edge_lengths, fresh.edge_lengths, rtol=1e-15)
+    d = mesh.vertices[mesh.edges[:, 0]] - mesh.vertices[mesh.edges[:, 1]]
+    np.testing.assert_allclose(mesh.edge_lengths, np.linalg.norm(d, axis=1), rtol=1e-14)
+    np.testing.assert_array_equal(mesh.edge_face_counts, fresh.edge_face_counts)
+    assert set(np.unique(mesh.edge_face_counts)) == {1, 2}
+    boundary = mesh.edges[mesh.edge_face_counts == 1]
+    assert len(boundary) == len(mesh.boundary_loop)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatten_core import metrics
+from flatten_core import Mesh, metrics, shapes
+from flatten_core.metrics import measure, shape_error
 from tests.meshgen import grid_patch
 
 
@@ -55,3 +56,20 @@ def test_flipped_faces_counted():
     uv[:, 0] *= -1  # a mirror flips every face
     assert metrics.flipped_faces(uv, f) == len(f)
     assert metrics.flipped_faces(v[:, :2], f) == 0
+
+
+def test_measure_from_edge_counts_matches_the_face_edge_sums():
+    # E_C's sums over every face's three edges, read off the unique edges weighted by
+    # their face counts (what the pipeline passes), equal the direct sums
+    v, f = shapes.sphere_cap(n=12)
+    mesh = Mesh.from_arrays(v, f)
+    rng = np.random.default_rng(5)
+    uv = mesh.vertices[:, :2] * rng.uniform(0.8, 1.2, (mesh.n_vertices, 2))
+    direct = measure(mesh.vertices, mesh.faces, uv, mesh.edges)
+    reused = measure(mesh.vertices, mesh.faces, uv, mesh.edges, face_areas=mesh.face_areas,
+                     edge_lengths=mesh.edge_lengths, edge_face_counts=mesh.edge_face_counts)
+    assert reused.shape_error == pytest.approx(direct.shape_error, rel=1e-12)
+    assert reused.shape_error == pytest.approx(shape_error(mesh.vertices, mesh.faces, uv),
+                                               rel=1e-12)
+    for name, value in direct.summary().items():
+        assert reused.summary()[name] == pytest.approx(value, rel=1e-12), name

@@ -68,3 +68,18 @@ def test_mesh_boundary_loop_cached_and_ccw(surf1):
     m = Mesh.from_arrays(*surf1, index_base=1)
     assert m.boundary_loop is m.boundary_loop
     assert sorted(m.boundary_loop.tolist()) == [2, 3, 4, 5, 6]
+
+
+def test_face_components_and_orientation_of_consistent_pieces():
+    # two consistently oriented squares sharing only a corner (a bow tie): two face
+    # components, orientable, nothing to flip (the cover's consistent fast path)
+    faces = np.array([[0, 1, 2], [0, 2, 3], [2, 4, 5], [2, 5, 6]])
+    count, label = topology.face_components(faces)
+    assert count == 2
+    assert label.tolist() == [0, 0, 1, 1]
+    orientable, flip, inconsistent = topology.orientation_classes(faces)
+    assert orientable and inconsistent == 0 and not flip.any()
+    cover = topology.edge_table(faces).orientation_cover
+    m = len(faces)
+    assert np.all(cover[:m] != cover[m:])  # a face and its flip never meet
+    assert len(np.unique(cover)) == 4
