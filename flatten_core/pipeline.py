@@ -239,7 +239,8 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     del edges, lengths  # freed before the factorisation allocates (peak memory)
     # [0]: the factor is freed here, before the metrics allocate (peak memory).
     augmented_uv = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
-                                   weights.is_symmetric_kind(kind))[0]
+                                   weights.is_symmetric_kind(kind),
+                                   points=augmented.vertices)[0]
     return augmented, augmented_uv
 
 
@@ -345,7 +346,8 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
         lap = weights.laplacian(weights.edge_weight_matrix(
             v, f, options.weights, edges=mesh.edges, lengths=mesh.edge_lengths))
         clock.lap("assemble")
-        uv = solve_dirichlet(lap, loop, fixed_uv, weights.is_symmetric_kind(options.weights))[0]
+        uv = solve_dirichlet(lap, loop, fixed_uv, weights.is_symmetric_kind(options.weights),
+                             points=v)[0]
         clock.lap("solve")
         used.update(n_v=None, radius=r, frame=None)
     else:  # lscm

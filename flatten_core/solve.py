@@ -14,7 +14,8 @@ order is the measured one: ``benchmarks/bench_speed.py``, ``docs/performance.md`
     (``apt-get install libsuitesparse-dev``). First when the system BLAS it loaded is an
     optimised one (OpenBLAS, MKL, BLIS: about 2x faster than the wheel at a million
     unknowns); with Debian's reference BLAS it is 2x slower than the wheel and comes
-    after it.
+    after it. Given the unknowns' positions it is ordered by :func:`nested_dissection`
+    instead of AMD (CHOLMOD's own METIS ordering costs more than it saves here).
 ``sksparse_minimal``
     CHOLMOD from the self-contained ``sksparse-minimal`` wheel (``pip install
     'flatten-service[fast]'``): AMD ordering, supernodal, its own reference BLAS.
@@ -44,6 +45,7 @@ __all__ = [
     "Factorization",
     "available_backends",
     "cholmod_available",
+    "nested_dissection",
     "solve_dirichlet",
     "system_blas_optimised",
 ]
@@ -109,6 +111,97 @@ def cholmod_available() -> bool:
     return _MinimalCholesky is not None or _sksparse_cholmod is not None
 
 
+_ND_LEAF = 64  # vertices of a part that is not split further
+_ND_MAX_LEVELS = 39  # base-3 keys of 39 digits fit in int64
+_BASE3 = np.array([sum(((b >> k) & 1) * 3 ** k for k in range(8)) for b in range(256)],
+                  dtype=np.int64)
+
+
+def _base3(bits: np.ndarray) -> np.ndarray:
+    """(k,) int64: the binary digits of ``bits`` (each below 2**40) read in base 3."""
+    out = np.zeros(len(bits), dtype=np.int64)
+    for k in range(5):
+        out += _BASE3[(bits >> (8 * k)) & 255] * 3 ** (8 * k)
+    return out
+
+
+def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
+                      leaf: int = _ND_LEAF) -> np.ndarray:
+    """Fill-reducing ordering of a symmetric matrix whose unknowns have positions.
+
+    Each part is split at the midpoint of its bounding box's longest side until it has at
+    most ``leaf`` vertices; of every matrix edge a split cuts, the endpoint on the lower
+    side joins that split's separator, and the order is left part, right part, separator,
+    recursively. On the 1M-vertex height field its Cholesky factor has 67M entries
+    against AMD's 78M (METIS: 61M, but CHOLMOD's METIS takes 5 s to order), and the
+    ordering, factorisation and solve take 3.9 s against AMD's 5.7 s (CPU, medians of 4).
+
+    Parameters
+    ----------
+    points : (n, d) float
+        Position of each unknown (any unit).
+    matrix : (n, n) sparse
+        Symmetric pattern (both triangles).
+    leaf : int
+
+    Returns
+    -------
+    perm : (n,) int64
+        New order: row ``k`` of the permuted matrix is row ``perm[k]``.
+    """
+    seg = np.ascontiguousarray(np.asarray(points, dtype=np.float32).T)  # by position
+    n = seg.shape[1]
+    order = np.arange(n)  # vertex at each position: every part is a contiguous run
+    code = np.zeros(n, dtype=np.int64)  # by position: the sides taken, one bit a level
+    sizes = np.array([n])  # of the parts, in position order
+    done = sizes <= leaf
+    ramp = np.arange(n)
+    levels = 0
+    while not done.all() and levels < _ND_MAX_LEVELS:
+        starts = np.cumsum(sizes) - sizes
+        lo = np.minimum.reduceat(seg, starts, axis=1)
+        hi = np.maximum.reduceat(seg, starts, axis=1)
+        axis = np.argmax(hi - lo, axis=0)
+        mid = 0.5 * (lo[axis, np.arange(len(sizes))] + hi[axis, np.arange(len(sizes))])
+        mid[done] = np.inf
+        right = seg.reshape(-1)[np.repeat(axis * n, sizes) + ramp] > np.repeat(mid, sizes)
+        csum = np.cumsum(right)
+        before = csum[starts] - right[starts]  # right-side vertices before each part
+        n_right = np.diff(np.append(before, csum[-1]))
+        n_left = sizes - n_right
+        stuck = ~done & ((n_left == 0) | (n_right == 0))  # coincident points
+        # stable partition of every part: its left vertices, then its right ones
+        pos = np.where(right, csum + np.repeat(starts + n_left - before - 1, sizes),
+                       ramp - csum + np.repeat(before, sizes))
+        code <<= 1
+        code += right
+        moved = [np.empty_like(a) for a in (order, code, *seg)]
+        for dst, src in zip(moved, (order, code, *seg), strict=True):
+            dst[pos] = src
+        order, code, seg = moved[0], moved[1], np.stack(moved[2:])
+        child_sizes = np.stack([n_left, n_right], axis=1).reshape(-1)
+        child_done = np.repeat(done | stuck, 2) | (child_sizes <= leaf)
+        keep = child_sizes > 0
+        sizes, done = child_sizes[keep], child_done[keep]
+        levels += 1
+    code[order] = code.copy()  # by vertex
+    # An edge is first cut at the level of its endpoints' first differing bit; a vertex
+    # joins the earliest separator it is the lower endpoint of a cut edge for.
+    m = sp.csc_matrix(matrix)
+    x = code[m.indices] ^ np.repeat(code, np.diff(m.indptr))
+    cut = np.flatnonzero(x)
+    i, j = m.indices[cut], np.searchsorted(m.indptr, cut, side="right") - 1
+    depth = levels - np.frexp(x[cut].astype(np.float64))[1]
+    sep = np.full(n, levels, dtype=np.int64)
+    np.minimum.at(sep, np.where(code[i] < code[j], i, j), depth)
+    # Left part, right part, separator: digits 0, 1, 2 of a base-3 key.
+    key = _base3(code)
+    s = np.flatnonzero(sep < levels)
+    top = sep[s]
+    key[s] = (_base3(code[s] >> (levels - top)) * 3 + 2) * 3 ** (levels - 1 - top)
+    return order[np.argsort(key[order], kind="stable")]
+
+
 def _resolve(backend: str, symmetric: bool) -> str:
     if backend not in BACKENDS and backend != "auto":
         raise errors.InvalidOption(
@@ -167,6 +260,9 @@ class Factorization:
         ``auto``: the first available of :data:`AUTO_ORDER` for a symmetric matrix,
         ``superlu`` (COLAMD) otherwise. ``cholmod``: whichever CHOLMOD binding is
         installed. The one chosen is in :attr:`backend`.
+    points : (n, d) float, optional
+        Positions of the unknowns (mesh vertices): the ``sksparse`` backend then orders
+        the matrix by :func:`nested_dissection` of them; the other backends ignore them.
 
     Attributes
     ----------
@@ -184,7 +280,8 @@ class Factorization:
         The matrix could not be factorised (singular or not positive definite).
     """
 
-    def __init__(self, matrix: sp.spmatrix, symmetric: bool, backend: str = "auto") -> None:
+    def __init__(self, matrix: sp.spmatrix, symmetric: bool, backend: str = "auto",
+                 points: np.ndarray | None = None) -> None:
         if symmetric and sp.issparse(matrix) and matrix.format == "csr":
             # A symmetric CSR matrix is its own CSC transpose: reuse its arrays, no copy.
             m = matrix if matrix.has_sorted_indices else matrix.sorted_indices()
@@ -208,6 +305,11 @@ class Factorization:
                                             shape=self.matrix.shape)
                 self._factor = _MinimalCholesky(self._owned)
                 self._solve = self._factor.solve_A
+            elif self.backend == "sksparse" and points is not None:
+                perm = nested_dissection(points, self.matrix)
+                self._factor = _sksparse_cholmod.cholesky(
+                    self.matrix[perm][:, perm], ordering_method="natural")
+                self._solve = lambda b: _unpermute(self._factor.solve_A(b[perm]), perm)
             elif self.backend == "sksparse":
                 self._factor = _sksparse_cholmod.cholesky(self.matrix)
                 self._solve = self._factor.solve_A
@@ -258,9 +360,17 @@ class Factorization:
         return x
 
 
+def _unpermute(y: np.ndarray, perm: np.ndarray) -> np.ndarray:
+    """``x`` with ``x[perm] = y``: a solution of the permuted system in the original order."""
+    x = np.empty_like(y)
+    x[perm] = y
+    return x
+
+
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,
-                    symmetric: bool,
-                    backend: str = "auto") -> tuple[np.ndarray, Factorization | None]:
+                    symmetric: bool, backend: str = "auto",
+                    points: np.ndarray | None = None,
+                    ) -> tuple[np.ndarray, Factorization | None]:
     """Solve ``L U = 0`` on the free vertices with ``U[fixed] = fixed_values``.
 
     Parameters
@@ -275,6 +385,8 @@ def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarra
         ``lap`` is symmetric (then ``L_II`` is SPD).
     backend : str
         See :class:`Factorization`.
+    points : (N, d) float, optional
+        Vertex positions, for the ordering (see :class:`Factorization`).
 
     Returns
     -------
@@ -299,12 +411,14 @@ def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarra
         values_by_index = np.asarray(fixed_values, dtype=np.float64)[np.argsort(fixed)]
         rhs = -(lap[:n_free, n_free:] @ values_by_index)
         free = slice(0, n_free)
+        points = None if points is None else points[:n_free]
     else:
         free = np.flatnonzero(is_free)
         rows = lap[free]
         l_ii = rows[:, free]
         rhs = -(rows[:, fixed] @ np.asarray(fixed_values, dtype=np.float64))
-    factor = Factorization(l_ii, symmetric=symmetric, backend=backend)
+        points = None if points is None else points[free]
+    factor = Factorization(l_ii, symmetric=symmetric, backend=backend, points=points)
     uv = np.zeros((n, 2))
     uv[fixed] = fixed_values
     uv[free] = factor.solve(rhs)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from flatten_core import errors, weights
 from flatten_core.solve import (
@@ -12,6 +13,7 @@ from flatten_core.solve import (
     BACKENDS,
     Factorization,
     available_backends,
+    nested_dissection,
     solve_dirichlet,
 )
 from flatten_core.topology import boundary_loops
@@ -222,3 +224,46 @@ def test_sksparse_minimal_refactorised_every_iteration_keeps_the_heap_intact():
     proc = subprocess.run([sys.executable, "-c", _REFACTORISE], capture_output=True,
                           text=True, env={**os.environ, "MALLOC_CHECK_": "3"}, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip() == "ok", proc.stderr[-2000:]
+
+
+def _is_permutation(perm: np.ndarray, n: int) -> bool:
+    return perm.shape == (n,) and np.array_equal(np.sort(perm), np.arange(n))
+
+
+def _natural_fill(a: sp.spmatrix) -> int:
+    """Entries of the Cholesky factor of ``a`` in the given order (SuperLU, no pivoting)."""
+    lu = spla.splu(sp.csc_matrix(a), permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                   options={"SymmetricMode": True})
+    return lu.L.nnz
+
+
+def test_nested_dissection_cuts_fill_against_the_natural_order():
+    v, _, lap, _ = _interior_system("uniform", side=100)
+    perm = nested_dissection(v, lap)
+    assert _is_permutation(perm, len(v))
+    natural = _natural_fill(lap)
+    nested = _natural_fill(lap[perm][:, perm])
+    # Row-major order is banded (fill ~ n^1.5); the dissection's is ~ n log n.
+    assert nested < 0.5 * natural
+
+
+def test_nested_dissection_on_small_and_coincident_points():
+    a, _ = _spd(6)
+    n = a.shape[0]
+    assert _is_permutation(nested_dissection(np.zeros((n, 3)), a, leaf=4), n)  # no split
+    assert np.array_equal(nested_dissection(np.ones((n, 2)), a), np.arange(n))  # one leaf
+    assert _is_permutation(nested_dissection(np.zeros((0, 3)), sp.csc_matrix((0, 0))), 0)
+
+
+@pytest.mark.parametrize("backend", SYMMETRIC)
+def test_factorization_with_points_solves_the_original_order(backend):
+    v, f, lap, loop = _interior_system("inverse_distance", side=40, jitter=0.3)
+    free = np.setdiff1d(np.arange(len(v)), loop)
+    a = sp.csc_matrix(lap[free][:, free])
+    rhs = -(lap[free][:, loop] @ v[loop, :2])
+    reference = Factorization(a, symmetric=True, backend="superlu").solve(rhs)
+    fac = Factorization(a, symmetric=True, backend=backend, points=v[free])
+    x = fac.solve(rhs)
+    assert _rel_residual(a, x, rhs) <= 1e-10
+    assert np.max(np.abs(x - reference)) <= 1e-9 * np.max(np.abs(reference))
+    assert _rel_residual(a, fac.solve(rhs[:, 0]), rhs[:, 0]) <= 1e-10  # (n,) too
