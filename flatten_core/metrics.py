@@ -155,20 +155,27 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     faces : (m, 3) int
     uv : (n, 2) float
     edges : (k, 2) int, optional
-        Unique edges (``Mesh.edges``); computed when absent.
+        Unique edges (``Mesh.edges``, the order of ``edge_table(faces).edges``);
+        computed when absent.
     face_areas : (m,) float, optional
         3D triangle areas (``Mesh.face_areas``); computed when absent.
     edge_lengths : (k,) float, optional
         3D lengths of ``edges`` (``Mesh.edge_lengths``); computed when absent.
     edge_face_counts : (k,) int, optional
-        Faces using each of ``edges`` (``Mesh.edge_face_counts``). With it E_C's sums
-        over the faces' edges (Eq. 13) are read off the unique edges, each weighted by
-        its count: the same sums without a second pass over the 3 m face edges.
+        Faces using each of ``edges`` (``Mesh.edge_face_counts``); computed when absent.
+        E_C's sums over the faces' edges (Eq. 13) are read off the unique edges, each
+        weighted by its count, so the figures are the same to the last bit whether or
+        not the cached edge data is passed (the service re-measures without it).
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     uv = np.asarray(uv, dtype=np.float64)
     faces = np.asarray(faces)
-    edges = edge_table(faces).edges if edges is None else edges
+    if edge_face_counts is None:
+        table = edge_table(faces)
+        if edges is not None and not np.array_equal(edges, table.edges):
+            raise ValueError("edges must be edge_table(faces).edges when "
+                             "edge_face_counts is not given")
+        edges, edge_face_counts = table.edges, table.face_count
     f0, f1, f2 = np.ascontiguousarray(faces.T)
     cols3 = np.ascontiguousarray(vertices.T)
     cols2 = np.ascontiguousarray(uv.T)
@@ -187,17 +194,9 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     else:
         l3e = np.asarray(edge_lengths, dtype=np.float64)
     l2e = np.sqrt(_edge_sq(cols2, i, j))
-    if edge_face_counts is None:
-        len_sum = 0.0
-        abs_dl_sum = 0.0
-        for fa, fb in ((f0, f1), (f1, f2), (f2, f0)):  # the three edges of every triangle
-            l3 = np.sqrt(_edge_sq(cols3, fa, fb))
-            len_sum += float(l3.sum())
-            abs_dl_sum += float(np.abs(np.sqrt(_edge_sq(cols2, fa, fb)) - l3).sum())
-    else:
-        count = np.asarray(edge_face_counts, dtype=np.float64)
-        len_sum = float(np.dot(count, l3e))
-        abs_dl_sum = float(np.dot(count, np.abs(l2e - l3e)))
+    count = np.asarray(edge_face_counts, dtype=np.float64)
+    len_sum = float(np.dot(count, l3e))
+    abs_dl_sum = float(np.dot(count, np.abs(l2e - l3e)))
     ratio = a2 / a3
     strain = (l2e - l3e) / l3e
     abs_strain = np.abs(strain)

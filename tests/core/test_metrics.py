@@ -60,7 +60,9 @@ def test_flipped_faces_counted():
 
 def test_measure_from_edge_counts_matches_the_face_edge_sums():
     # E_C's sums over every face's three edges, read off the unique edges weighted by
-    # their face counts (what the pipeline passes), equal the direct sums
+    # their face counts, equal the direct sums; with or without the mesh's cached edge
+    # data (the pipeline passes it, the service's job results re-measure without) the
+    # figures are identical to the last bit.
     v, f = shapes.sphere_cap(n=12)
     mesh = Mesh.from_arrays(v, f)
     rng = np.random.default_rng(5)
@@ -71,5 +73,7 @@ def test_measure_from_edge_counts_matches_the_face_edge_sums():
     assert reused.shape_error == pytest.approx(direct.shape_error, rel=1e-12)
     assert reused.shape_error == pytest.approx(shape_error(mesh.vertices, mesh.faces, uv),
                                                rel=1e-12)
-    for name, value in direct.summary().items():
-        assert reused.summary()[name] == pytest.approx(value, rel=1e-12), name
+    assert reused.summary() == direct.summary()
+    assert measure(mesh.vertices, mesh.faces, uv).summary() == direct.summary()
+    with pytest.raises(ValueError):
+        measure(mesh.vertices, mesh.faces, uv, mesh.edges[::-1])
