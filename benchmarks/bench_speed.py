@@ -313,7 +313,9 @@ def _report(results: list[dict], machine: dict, elapsed: float, args) -> dict:
           "read before the clock starts), *peak RSS* of that process (Python, numpy, scipy "
           "and libigl included). Ours is end to end: arrays in, validation, boundary, "
           "assembly, solve, UV and metrics out; libigl's peers do no validation and no "
-          "metrics. The ratio is ours / libigl harmonic on the same mesh, in the same run.",
+          "metrics. The ratio is ours / libigl harmonic on the same mesh, in the same run. "
+          "The solve share is the pipeline's `solve` stage (sparse ordering, factorisation "
+          "and solve of the one system) over its total; assembly is not in it.",
           "", "## Machine", ""]
     for k, val in machine.items():
         md.append(f"- {k}: {val}")

@@ -171,7 +171,10 @@ class FlattenResult:
     augmented_uv : (N, 2) float64 or None
         its initial planar map, virtual nodes included (before any release).
     timings_ms : dict
-        Wall time of each stage, milliseconds.
+        Wall time of each stage, milliseconds: ``boundary``, ``assemble`` (the
+        Laplacian, and the virtual nodes and annulus), ``solve`` (the sparse
+        factorisation and solve), ``score`` (measuring ``auto``'s candidates), ``relax``,
+        ``metrics``, ``total`` (``validate`` too from :func:`flatten_arrays`).
     warnings : tuple of str
     relax : RelaxReport or None
         What the energy release did (the initial map it started from, iterations, final
@@ -212,19 +215,26 @@ class FlattenResult:
 
 
 class _Clock:
+    """Wall time per stage, ms: each lap adds the time since the previous one to ``name``."""
+
     def __init__(self) -> None:
         self.times: dict[str, float] = {}
         self._t = time.perf_counter()
 
     def lap(self, name: str) -> None:
         now = time.perf_counter()
-        self.times[name] = round(1000.0 * (now - self._t), 3)
+        self.times[name] = round(self.times.get(name, 0.0) + 1000.0 * (now - self._t), 3)
         self._t = now
 
 
 def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
-                 kind: str) -> tuple[boundary.AugmentedMesh, np.ndarray]:
-    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv."""
+                 kind: str, clock: _Clock | None = None,
+                 ) -> tuple[boundary.AugmentedMesh, np.ndarray]:
+    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv.
+
+    ``clock`` gets the laps ``assemble`` (virtual nodes, annulus, Laplacian) and ``solve``
+    (the sparse factorisation and solve).
+    """
     augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, mesh.boundary_loop,
                                           n_v, r_v, frame)
     edges = boundary.augmented_edges(augmented, mesh.edges)
@@ -237,10 +247,14 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     lap = weights.laplacian(weights.edge_weight_matrix(
         augmented.vertices, augmented.faces, kind, edges=edges, lengths=lengths))
     del edges, lengths  # freed before the factorisation allocates (peak memory)
+    if clock is not None:
+        clock.lap("assemble")
     # [0]: the factor is freed here, before the metrics allocate (peak memory).
     augmented_uv = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
                                    weights.is_symmetric_kind(kind),
                                    points=augmented.vertices)[0]
+    if clock is not None:
+        clock.lap("solve")
     return augmented, augmented_uv
 
 
@@ -256,6 +270,7 @@ def _score(mesh: Mesh, uv: np.ndarray) -> float:
 
 
 def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary.Frame,
+                            clock: _Clock | None = None,
                             ) -> tuple[int, float, boundary.AugmentedMesh, np.ndarray,
                                        dict[str, float]]:
     """Resolve ``n_v`` and ``radius`` (``auto`` by measurement) and solve the paper's map.
@@ -263,7 +278,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     ``radius="auto"`` first tries ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi); then
     ``n_v="auto"`` tries ``max(16, b // 2)``, ``max(64, b)`` and twice that (b boundary
     vertices) at the chosen radius. Each candidate is one sparse solve; the one with the
-    least E_S + E_C (and no flipped face) wins, a few solves in all.
+    least E_S + E_C (and no flipped face) wins, a few solves in all. ``clock`` (the
+    pipeline's) gets the laps ``assemble``, ``solve`` and ``score``, summed over them.
 
     Returns
     -------
@@ -287,11 +303,13 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 
     def attempt(k: int, r: float) -> None:
         nonlocal best
-        aug, auv = _virtual_map(mesh, k, r, frame, options.weights)
+        aug, auv = _virtual_map(mesh, k, r, frame, options.weights, clock)
         if lone:
             best = (0.0, k, r, aug, auv)
             return
         score = _score(mesh, auv[: aug.n_original])
+        if clock is not None:
+            clock.lap("score")
         tried[f"n_v={k},radius={r:.6g}"] = score
         if best is None or score < best[0]:
             best = (score, k, r, aug, auv)
@@ -328,8 +346,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
         frame = boundary.fit_frame(v, loop, options.frame)
         clock.lap("boundary")
         n_v, r_v, augmented, augmented_uv, tried = choose_virtual_boundary(mesh, options,
-                                                                            frame)
-        clock.lap("solve")
+                                                                            frame, clock)
         reach = float(np.linalg.norm(frame.to_plane(v[loop]), axis=1).max())
         if reach >= r_v:
             warnings.append(f"the virtual circle (radius {r_v:.6g}) does not enclose the "

@@ -47,3 +47,14 @@ def test_to_dict_carries_the_relax_report():
     assert doc["metrics"]["flipped_faces"] == 0
     none = flatten(mesh, FlattenOptions(relax="none")).to_dict()
     assert none["relax"] is None
+
+
+def test_timings_split_assembly_from_the_solve():
+    # The benchmark's solve share reads "solve" alone: the sparse factorisation and solve.
+    mesh = Mesh.from_arrays(*shapes.sphere_cap(n=12))
+    one = flatten(mesh, FlattenOptions(n_v=32, relax="none")).timings_ms
+    assert {"boundary", "assemble", "solve", "metrics"} <= set(one) and "score" not in one
+    assert one["total"] == pytest.approx(sum(v for k, v in one.items() if k != "total"),
+                                         abs=1e-2)
+    auto = flatten(mesh, FlattenOptions(n_v="auto", radius="auto", relax="none")).timings_ms
+    assert {"assemble", "solve", "score"} <= set(auto)
