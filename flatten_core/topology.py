@@ -136,19 +136,19 @@ def edge_table(faces: np.ndarray) -> EdgeTable:
     """
     he = half_edges(faces)
     a, b = he[:, 0], he[:, 1]
-    lo = np.minimum(a, b)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
     n = int(max(a.max(), 0)) + 1 if he.size else 1
-    key = lo * n + (a + b - lo)
+    key = lo * n + hi
     order = np.argsort(key, kind="stable")
     sorted_key = key[order]
     new = np.ones(len(key), dtype=bool)
     np.not_equal(sorted_key[1:], sorted_key[:-1], out=new[1:])
     starts = np.flatnonzero(new)
-    unique_key = sorted_key[starts]
     edge_of_half = np.zeros(len(key), dtype=np.int64)
     edge_of_half[order] = np.cumsum(new) - 1
     count = np.diff(np.append(starts, len(key)))
-    edges = np.stack([unique_key // n, unique_key % n], axis=1)
+    first = order[starts]  # one half-edge of each edge: gathers, not a 64-bit division
+    edges = np.stack([lo[first], hi[first]], axis=1)
     return EdgeTable(he, edges, edge_of_half, count.astype(np.int64), order)
 
 
