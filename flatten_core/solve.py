@@ -175,7 +175,7 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
                        ramp - csum + np.repeat(before, sizes))
         code <<= 1
         code += right
-        moved = [np.empty_like(a) for a in (order, code, *seg)]
+        moved = [np.zeros_like(a) for a in (order, code, *seg)]
         for dst, src in zip(moved, (order, code, *seg), strict=True):
             dst[pos] = src
         order, code, seg = moved[0], moved[1], np.stack(moved[2:])
@@ -307,9 +307,11 @@ class Factorization:
                 self._solve = self._factor.solve_A
             elif self.backend == "sksparse" and points is not None:
                 perm = nested_dissection(points, self.matrix)
-                self._factor = _sksparse_cholmod.cholesky(
-                    self.matrix[perm][:, perm], ordering_method="natural")
-                self._solve = lambda b: _unpermute(self._factor.solve_A(b[perm]), perm)
+                factor = _sksparse_cholmod.cholesky(self.matrix[perm][:, perm],
+                                                    ordering_method="natural")
+                self._factor = factor
+                # (no reference to self: the factor goes as soon as the caller drops it)
+                self._solve = lambda b: _unpermute(factor.solve_A(b[perm]), perm)
             elif self.backend == "sksparse":
                 self._factor = _sksparse_cholmod.cholesky(self.matrix)
                 self._solve = self._factor.solve_A
@@ -362,7 +364,7 @@ class Factorization:
 
 def _unpermute(y: np.ndarray, perm: np.ndarray) -> np.ndarray:
     """``x`` with ``x[perm] = y``: a solution of the permuted system in the original order."""
-    x = np.empty_like(y)
+    x = np.zeros_like(y)
     x[perm] = y
     return x
 

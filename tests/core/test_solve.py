@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import gc
+import weakref
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -267,3 +270,19 @@ def test_factorization_with_points_solves_the_original_order(backend):
     assert _rel_residual(a, x, rhs) <= 1e-10
     assert np.max(np.abs(x - reference)) <= 1e-9 * np.max(np.abs(reference))
     assert _rel_residual(a, fac.solve(rhs[:, 0]), rhs[:, 0]) <= 1e-10  # (n,) too
+
+
+@pytest.mark.parametrize("backend", SYMMETRIC)
+def test_factorization_is_freed_without_the_cycle_collector(backend):
+    # The pipeline drops the factor before the metrics allocate; a reference cycle would
+    # keep it (600 MB at a million unknowns) until the collector ran.
+    v, f, lap, loop = _interior_system("inverse_distance", side=12, jitter=0.3)
+    free = np.setdiff1d(np.arange(len(v)), loop)
+    a = sp.csc_matrix(lap[free][:, free])
+    gc.disable()
+    try:
+        for points in (None, v[free]):
+            ref = weakref.ref(Factorization(a, symmetric=True, backend=backend, points=points))
+            assert ref() is None, points
+    finally:
+        gc.enable()
