@@ -167,9 +167,9 @@ def _short_edges(v: np.ndarray, edges: np.ndarray,
     i, j = np.ascontiguousarray(edges.T)
     if edge_sq is None:
         edge_sq = _edge_sq(np.ascontiguousarray(v.T), i, j)
-    length = np.sqrt(edge_sq)
     distinct = i != j  # a repeated index is a degenerate face instead
-    return distinct & (length <= TOL.duplicate_distance * max(diag, np.finfo(float).tiny))
+    limit = TOL.duplicate_distance * max(diag, np.finfo(float).tiny)
+    return distinct & (edge_sq <= limit * limit)  # squared: no square root of every edge
 
 
 def validate(vertices: np.ndarray, faces: np.ndarray) -> None:

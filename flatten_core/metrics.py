@@ -177,7 +177,9 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
                              "edge_face_counts is not given")
         edges, edge_face_counts = table.edges, table.face_count
     f0, f1, f2 = np.ascontiguousarray(faces.T)
-    cols3 = np.ascontiguousarray(vertices.T)
+    cols3 = vertices.T  # made contiguous only if something is computed from it
+    if face_areas is None or edge_lengths is None:
+        cols3 = np.ascontiguousarray(cols3)
     cols2 = np.ascontiguousarray(uv.T)
     if face_areas is None:
         a3 = 0.5 * _double_areas(cols3, f0, f1, f2)
@@ -194,16 +196,18 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     else:
         l3e = np.asarray(edge_lengths, dtype=np.float64)
     l2e = np.sqrt(_edge_sq(cols2, i, j))
+    dl = l2e - l3e
+    abs_dl = np.abs(dl)
     count = np.asarray(edge_face_counts, dtype=np.float64)
     len_sum = float(np.dot(count, l3e))
-    abs_dl_sum = float(np.dot(count, np.abs(l2e - l3e)))
+    abs_dl_sum = float(np.dot(count, abs_dl))
     ratio = a2 / a3
-    strain = (l2e - l3e) / l3e
-    abs_strain = np.abs(strain)
+    strain = dl / l3e
+    abs_strain = abs_dl / l3e  # == |strain| exactly: l3e > 0
     return Metrics(
         area_error=float(np.abs(a3 - a2).sum() / a3.sum()),
         shape_error=abs_dl_sum / len_sum,
-        shape_error_unique_edges=float(np.abs(l3e - l2e).sum() / l3e.sum()),
+        shape_error_unique_edges=float(abs_dl.sum() / l3e.sum()),
         flipped_faces=int(np.count_nonzero(signed <= 0)),
         area_ratio_min=float(ratio.min()),
         area_ratio_max=float(ratio.max()),
