@@ -16,7 +16,9 @@ igl_harmonic libigl ``boundary_loop`` + ``map_vertices_to_circle`` + ``harmonic(
 igl_tutte    libigl uniform Tutte: ``adjacency_matrix`` Laplacian + ``min_quad_with_fixed``.
 solver:NAME  factorise + solve (2 right-hand sides) of the virtual-boundary system
              ``L_II`` of the height field, with ``flatten_core.solve.Factorization``
-             (``superlu_colamd`` calls SuperLU with the COLAMD ordering directly).
+             (``superlu_colamd`` calls SuperLU with the COLAMD ordering directly;
+             ``sksparse_nd`` is ``sksparse`` given the vertex positions, ordered by
+             nested dissection as the pipeline does, ``sksparse`` is its AMD).
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from meshes import DISK_MESHES, SHARED_MESHES, height_field  # noqa: E402
 
 ROOT = HERE.parent
 TOOLS = ("ours_vb", "ours_fc", "igl_harmonic", "igl_tutte")
-SOLVERS = ("sksparse_minimal", "sksparse", "superlu", "superlu_colamd", "amg")
+SOLVERS = ("sksparse_minimal", "sksparse", "sksparse_nd", "superlu", "superlu_colamd", "amg")
 #: Height-field grid sides: about 10k, 100k and 1M vertices.
 SIDES = (100, 316, 1000)
 
@@ -100,10 +102,10 @@ def _system(v, f):
         aug.vertices, aug.faces, "inverse_distance",
         edges=boundary.augmented_edges(aug, mesh.edges)))
     n = aug.n_original
-    return lap[:n, :n].tocsc(), -(lap[:n, n:] @ aug.virtual_uv)
+    return lap[:n, :n].tocsc(), -(lap[:n, n:] @ aug.virtual_uv), v
 
 
-def _solver(name, a, rhs):
+def _solver(name, a, rhs, points):
     import scipy.sparse.linalg as spla
 
     from flatten_core.solve import Factorization
@@ -114,7 +116,8 @@ def _solver(name, a, rhs):
         t1 = time.perf_counter()
         x = lu.solve(rhs)
     else:
-        fac = Factorization(a, symmetric=True, backend=name)
+        fac = (Factorization(a, symmetric=True, backend="sksparse", points=points)
+               if name == "sksparse_nd" else Factorization(a, symmetric=True, backend=name))
         t1 = time.perf_counter()
         x = fac.solve(rhs)
     t2 = time.perf_counter()
@@ -127,9 +130,9 @@ def run_case(spec: dict) -> dict:
     v, f = _mesh(spec)
     tool = spec["tool"]
     if tool.startswith("solver:"):
-        a, rhs = _system(v, f)
-        v = f = None  # only the system stays in memory
-        fn = lambda: _solver(tool.split(":", 1)[1], a, rhs)  # noqa: E731
+        a, rhs, points = _system(v, f)
+        v = f = None  # only the system (and the positions) stay in memory
+        fn = lambda: _solver(tool.split(":", 1)[1], a, rhs, points)  # noqa: E731
         n_v, n_f = spec["n_vertices"], spec["n_faces"]
     else:
         n_v, n_f = len(v), len(f)
@@ -268,8 +271,8 @@ def main(argv: list[str] | None = None) -> int:
         print("height field, solvers on L_II (virtual boundary, inverse distance):")
         from flatten_core.solve import available_backends
 
-        backends = [s for s in SOLVERS
-                    if s == "superlu_colamd" or s in available_backends()]
+        backends = [s for s in SOLVERS if s == "superlu_colamd" or s in available_backends()
+                    or (s == "sksparse_nd" and "sksparse" in available_backends())]
         for side in args.sides:
             reps = args.solver_repeats_1m if side >= 1000 else args.repeats
             for name in backends:
