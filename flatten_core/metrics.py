@@ -141,7 +141,9 @@ class Metrics:
 
 def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             edges: np.ndarray | None = None,
-            face_areas: np.ndarray | None = None) -> Metrics:
+            face_areas: np.ndarray | None = None,
+            edge_lengths: np.ndarray | None = None,
+            edge_face_counts: np.ndarray | None = None) -> Metrics:
     """All metrics of a planar map ``uv : (n, 2)`` of the mesh ``(vertices, faces)``.
 
     One pass over the faces' edges, coordinate by coordinate on contiguous arrays, reads
@@ -153,16 +155,31 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     faces : (m, 3) int
     uv : (n, 2) float
     edges : (k, 2) int, optional
-        Unique edges (``Mesh.edges``); computed when absent.
+        Unique edges (``Mesh.edges``, the order of ``edge_table(faces).edges``);
+        computed when absent.
     face_areas : (m,) float, optional
         3D triangle areas (``Mesh.face_areas``); computed when absent.
+    edge_lengths : (k,) float, optional
+        3D lengths of ``edges`` (``Mesh.edge_lengths``); computed when absent.
+    edge_face_counts : (k,) int, optional
+        Faces using each of ``edges`` (``Mesh.edge_face_counts``); computed when absent.
+        E_C's sums over the faces' edges (Eq. 13) are read off the unique edges, each
+        weighted by its count, so the figures are the same to the last bit whether or
+        not the cached edge data is passed (the service re-measures without it).
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     uv = np.asarray(uv, dtype=np.float64)
     faces = np.asarray(faces)
-    edges = edge_table(faces).edges if edges is None else edges
+    if edge_face_counts is None:
+        table = edge_table(faces)
+        if edges is not None and not np.array_equal(edges, table.edges):
+            raise ValueError("edges must be edge_table(faces).edges when "
+                             "edge_face_counts is not given")
+        edges, edge_face_counts = table.edges, table.face_count
     f0, f1, f2 = np.ascontiguousarray(faces.T)
-    cols3 = np.ascontiguousarray(vertices.T)
+    cols3 = vertices.T  # made contiguous only if something is computed from it
+    if face_areas is None or edge_lengths is None:
+        cols3 = np.ascontiguousarray(cols3)
     cols2 = np.ascontiguousarray(uv.T)
     if face_areas is None:
         a3 = 0.5 * _double_areas(cols3, f0, f1, f2)
@@ -173,22 +190,24 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     signed = 0.5 * (ux * wy - uy * wx)
     del ux, uy, wx, wy
     a2 = np.abs(signed)
-    len_sum = 0.0
-    abs_dl_sum = 0.0
-    for fa, fb in ((f0, f1), (f1, f2), (f2, f0)):  # the three edges of every triangle
-        l3 = np.sqrt(_edge_sq(cols3, fa, fb))
-        len_sum += float(l3.sum())
-        abs_dl_sum += float(np.abs(np.sqrt(_edge_sq(cols2, fa, fb)) - l3).sum())
-    ratio = a2 / a3
     i, j = np.ascontiguousarray(edges.T)
-    l3e = np.sqrt(_edge_sq(cols3, i, j))
+    if edge_lengths is None:
+        l3e = np.sqrt(_edge_sq(cols3, i, j))
+    else:
+        l3e = np.asarray(edge_lengths, dtype=np.float64)
     l2e = np.sqrt(_edge_sq(cols2, i, j))
-    strain = (l2e - l3e) / l3e
-    abs_strain = np.abs(strain)
+    dl = l2e - l3e
+    abs_dl = np.abs(dl)
+    count = np.asarray(edge_face_counts, dtype=np.float64)
+    len_sum = float(np.dot(count, l3e))
+    abs_dl_sum = float(np.dot(count, abs_dl))
+    ratio = a2 / a3
+    strain = dl / l3e
+    abs_strain = abs_dl / l3e  # == |strain| exactly: l3e > 0
     return Metrics(
         area_error=float(np.abs(a3 - a2).sum() / a3.sum()),
         shape_error=abs_dl_sum / len_sum,
-        shape_error_unique_edges=float(np.abs(l3e - l2e).sum() / l3e.sum()),
+        shape_error_unique_edges=float(abs_dl.sum() / l3e.sum()),
         flipped_faces=int(np.count_nonzero(signed <= 0)),
         area_ratio_min=float(ratio.min()),
         area_ratio_max=float(ratio.max()),

@@ -174,7 +174,10 @@ class FlattenResult:
     augmented_uv : (N, 2) float64 or None
         its initial planar map, virtual nodes included (before any release).
     timings_ms : dict
-        Wall time of each stage, milliseconds.
+        Wall time of each stage, milliseconds: ``boundary``, ``assemble`` (the
+        Laplacian, and the virtual nodes and annulus), ``solve`` (the sparse
+        factorisation and solve), ``score`` (measuring ``auto``'s candidates), ``relax``,
+        ``metrics``, ``total`` (``validate`` too from :func:`flatten_arrays`).
     warnings : tuple of str
     relax : RelaxReport or None
         What the energy release did (the initial map it started from, iterations, final
@@ -215,36 +218,62 @@ class FlattenResult:
 
 
 class _Clock:
+    """Wall time per stage, ms: each lap adds the time since the previous one to ``name``."""
+
     def __init__(self) -> None:
         self.times: dict[str, float] = {}
         self._t = time.perf_counter()
 
     def lap(self, name: str) -> None:
         now = time.perf_counter()
-        self.times[name] = round(1000.0 * (now - self._t), 3)
+        self.times[name] = round(self.times.get(name, 0.0) + 1000.0 * (now - self._t), 3)
         self._t = now
 
 
 def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
-                 kind: str) -> tuple[boundary.AugmentedMesh, np.ndarray]:
-    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv."""
+                 kind: str, clock: _Clock | None = None,
+                 ) -> tuple[boundary.AugmentedMesh, np.ndarray]:
+    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv.
+
+    ``clock`` gets the laps ``assemble`` (virtual nodes, annulus, Laplacian) and ``solve``
+    (the sparse factorisation and solve).
+    """
     augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, mesh.boundary_loop,
                                           n_v, r_v, frame)
+    edges = boundary.augmented_edges(augmented, mesh.edges)
+    lengths = None
+    if kind == "inverse_distance":  # the patch's edges come first: their lengths are known
+        strip = edges[len(mesh.edges):].T
+        lengths = np.concatenate([mesh.edge_lengths, np.linalg.norm(
+            augmented.vertices[strip[0]] - augmented.vertices[strip[1]], axis=1)])
+        del strip
     lap = weights.laplacian(weights.edge_weight_matrix(
-        augmented.vertices, augmented.faces, kind,
-        edges=boundary.augmented_edges(augmented, mesh.edges)))
+        augmented.vertices, augmented.faces, kind, edges=edges, lengths=lengths))
+    del edges, lengths  # freed before the factorisation allocates (peak memory)
+    if clock is not None:
+        clock.lap("assemble")
     # [0]: the factor is freed here, before the metrics allocate (peak memory).
     augmented_uv = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
-                                   weights.is_symmetric_kind(kind))[0]
+                                   weights.is_symmetric_kind(kind),
+                                   points=augmented.vertices)[0]
+    if clock is not None:
+        clock.lap("solve")
     return augmented, augmented_uv
 
 
+def _mesh_edge_data(mesh: Mesh) -> dict[str, np.ndarray]:
+    """What :func:`~flatten_core.metrics.measure` can reuse of the mesh's edges."""
+    return {"edge_lengths": mesh.edge_lengths, "edge_face_counts": mesh.edge_face_counts}
+
+
 def _score(mesh: Mesh, uv: np.ndarray) -> float:
-    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges, face_areas=mesh.face_areas)
+    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges, face_areas=mesh.face_areas,
+                **_mesh_edge_data(mesh))
     return np.inf if m.flipped_faces else m.area_error + m.shape_error
 
 
 def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary.Frame,
+                            clock: _Clock | None = None,
                             ) -> tuple[int, float, boundary.AugmentedMesh, np.ndarray,
                                        dict[str, float]]:
     """Resolve ``n_v`` and ``radius`` (``auto`` by measurement) and solve the paper's map.
@@ -252,12 +281,14 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     ``radius="auto"`` first tries ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi); then
     ``n_v="auto"`` tries ``max(16, b // 2)``, ``max(64, b)`` and twice that (b boundary
     vertices) at the chosen radius. Each candidate is one sparse solve; the one with the
-    least E_S + E_C (and no flipped face) wins, a few solves in all.
+    least E_S + E_C (and no flipped face) wins, a few solves in all. ``clock`` (the
+    pipeline's) gets the laps ``assemble``, ``solve`` and ``score``, summed over them.
 
     Returns
     -------
     n_v, radius, augmented, augmented_uv, tried
-        ``tried`` maps each candidate (``"n_v=..,radius=.."``) to its E_S + E_C.
+        ``tried`` maps each candidate (``"n_v=..,radius=.."``) to its E_S + E_C; empty
+        when neither is ``auto`` (the one candidate is not scored).
     """
     b = len(mesh.boundary_loop)
     base_n_v = boundary.auto_n_v(mesh.n_vertices, b)
@@ -269,11 +300,19 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
         radii = [boundary.virtual_radius(mesh.area, options.radius)]
     tried: dict[str, float] = {}
     best: tuple[float, int, float, Any, Any] | None = None
+    # One candidate wins unmeasured: its metrics would only be computed twice (they are
+    # the result's own, measured once by the caller; 0.5 s of 6 at a million vertices).
+    lone = len(radii) == 1 and options.n_v != "auto"
 
     def attempt(k: int, r: float) -> None:
         nonlocal best
-        aug, auv = _virtual_map(mesh, k, r, frame, options.weights)
+        aug, auv = _virtual_map(mesh, k, r, frame, options.weights, clock)
+        if lone:
+            best = (0.0, k, r, aug, auv)
+            return
         score = _score(mesh, auv[: aug.n_original])
+        if clock is not None:
+            clock.lap("score")
         tried[f"n_v={k},radius={r:.6g}"] = score
         if best is None or score < best[0]:
             best = (score, k, r, aug, auv)
@@ -310,8 +349,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
         frame = boundary.fit_frame(v, loop, options.frame)
         clock.lap("boundary")
         n_v, r_v, augmented, augmented_uv, tried = choose_virtual_boundary(mesh, options,
-                                                                            frame)
-        clock.lap("solve")
+                                                                            frame, clock)
         reach = float(np.linalg.norm(frame.to_plane(v[loop]), axis=1).max())
         if reach >= r_v:
             warnings.append(f"the virtual circle (radius {r_v:.6g}) does not enclose the "
@@ -325,10 +363,11 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
         r = float(np.sqrt(mesh.area / np.pi))
         fixed_uv = boundary.circle_boundary(v, loop, r)
         clock.lap("boundary")
-        lap = weights.laplacian(weights.edge_weight_matrix(v, f, options.weights,
-                                                           edges=mesh.edges))
+        lap = weights.laplacian(weights.edge_weight_matrix(
+            v, f, options.weights, edges=mesh.edges, lengths=mesh.edge_lengths))
         clock.lap("assemble")
-        uv = solve_dirichlet(lap, loop, fixed_uv, weights.is_symmetric_kind(options.weights))[0]
+        uv = solve_dirichlet(lap, loop, fixed_uv, weights.is_symmetric_kind(options.weights),
+                             points=v)[0]
         clock.lap("solve")
         used.update(n_v=None, radius=r, frame=None)
     else:  # lscm
@@ -352,7 +391,8 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
             warnings.append("the released pattern's boundary crosses itself: the pattern "
                             "overlaps itself; try relax='none' or another method")
         clock.lap("relax")
-    metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas)
+    metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas,
+                      **_mesh_edge_data(mesh))
     clock.lap("metrics")
     clock.times["total"] = round(sum(clock.times.values()), 3)
     return FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=used,
@@ -370,7 +410,8 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
     if options.method != "fixed_circle":
         r = float(np.sqrt(mesh.area / np.pi))
         kind = options.weights
-        lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind, edges=mesh.edges))
+        lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind, edges=mesh.edges,
+                                                           lengths=mesh.edge_lengths))
         candidates["fixed_circle"] = solve_dirichlet(
             lap, loop, boundary.circle_boundary(v, loop, r), weights.is_symmetric_kind(kind))[0]
     if options.method != "lscm":
@@ -380,7 +421,8 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
             pass
 
     def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
-        m = measure(v, f, item[1], mesh.edges, face_areas=mesh.face_areas)
+        m = measure(v, f, item[1], mesh.edges, face_areas=mesh.face_areas,
+                    **_mesh_edge_data(mesh))
         return (m.flipped_faces > 0, m.area_error + m.shape_error)
 
     name, best = min(candidates.items(), key=key)
