@@ -27,6 +27,7 @@ import peers  # noqa: E402
 
 from flatten_core import FlattenOptions, Mesh, flatten, shapes  # noqa: E402
 from flatten_core.io import load_mesh  # noqa: E402
+from flatten_core.metric_release import MetricRelaxer, release_metric  # noqa: E402
 from flatten_core.metrics import measure  # noqa: E402
 from flatten_core.relax import boundary_self_overlaps  # noqa: E402
 
@@ -54,7 +55,8 @@ SYNTHETIC = {
 
 #: (label, options) of our methods; the first is the default pipeline.
 OURS = [
-    ("default (best start + sd + spring)", FlattenOptions()),
+    ("default (best start + metric)", FlattenOptions()),
+    ("best start + spring", FlattenOptions(relax="spring")),
     ("fixed_circle", FlattenOptions(method="fixed_circle", relax="none")),
     ("virtual_boundary 1/d", FlattenOptions(relax="none")),
     ("virtual_boundary uniform", FlattenOptions(weights="uniform", relax="none")),
@@ -63,9 +65,14 @@ OURS = [
     ("vb + arap", FlattenOptions(relax="arap", relax_start="method")),
     ("vb + symmetric_dirichlet", FlattenOptions(relax="symmetric_dirichlet",
                                                 relax_start="method")),
-    ("vb + spring", FlattenOptions(relax_start="method")),
+    ("vb + spring", FlattenOptions(relax="spring", relax_start="method")),
     ("lscm + arap", FlattenOptions(method="lscm", relax="arap", relax_start="method")),
 ]
+
+#: Label of the E_C floor row: E_C alone minimised from the default's map, no strain cap.
+FLOOR = "E_C floor (E_C alone, no cap)"
+#: Iteration cap of the floor search.
+FLOOR_ITERATIONS = 1000
 
 
 def load(name: str) -> Mesh | None:
@@ -97,6 +104,14 @@ def run_mesh(name: str, mesh: Mesh) -> list[dict]:
         rows.append(row(label, mesh, r.uv, dt, extra))
         print(_fmt(name, rows[-1]), flush=True)
     v, f = mesh.vertices, mesh.faces
+    # the lowest E_C our optimiser finds: is "E_C at most half of ARAP's" reachable at all?
+    t0 = time.perf_counter()
+    floor = MetricRelaxer(v, f, area_weight=0.0)
+    uv, rep = release_metric(v, f, rows[0]["uv"], FLOOR_ITERATIONS, relaxer=floor,
+                             keep="last")
+    rows.append(row(FLOOR, mesh, uv, time.perf_counter() - t0 + rows[0]["seconds"],
+                    f"{rep.iterations} it from the default, {rep.stop}"))
+    print(_fmt(name, rows[-1]), flush=True)
     for label, fn in [("libigl lscm", lambda: peers.igl_lscm(v, f)),
                       ("libigl arap (10 it)", lambda: peers.igl_arap(v, f, 10)),
                       ("libigl slim (5 it)", lambda: peers.igl_slim(v, f, 5))]:
@@ -152,33 +167,42 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path)
              "slim` 5 iterations of symmetric Dirichlet.", "",
              "## Targets (issue 3) per mesh", "",
              "Default pipeline versus the peers: `<=slim` means E_S and E_C both no worse "
-             "than libigl SLIM's; `<=arap/2` both at most half of libigl ARAP's.", "",
+             "than libigl SLIM's; `<=arap/2` both at most half of libigl ARAP's. `E_C "
+             f"floor` is the lowest E_C found by minimising E_C alone ({FLOOR_ITERATIONS} "
+             "L-BFGS iterations from the default's map, no strain cap, E_S ignored): where "
+             "it is above half of ARAP's E_C, no flip-free map we can find meets that "
+             "target.", "",
              "| mesh | default E_S | default E_C | flips | slim E_S | slim E_C | arap E_S | "
-             "arap E_C | <=slim | <=arap/2 |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+             "arap E_C | E_C floor | <=slim | <=arap/2 |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|"]
     for name, (_, rows, _) in results.items():
         d = rows[0]
         s = next(r for r in rows if r["method"].startswith("libigl slim"))
         a = next(r for r in rows if r["method"].startswith("libigl arap"))
+        fl = next(r for r in rows if r["method"] == FLOOR)
         ok_s = d["es"] <= s["es"] and d["ec"] <= s["ec"]
         ok_a = d["es"] <= 0.5 * a["es"] and d["ec"] <= 0.5 * a["ec"]
         lines.append(f"| {name} | {d['es']:.4g} | {d['ec']:.4g} | {d['flips']} | "
                      f"{s['es']:.4g} | {s['ec']:.4g} | {a['es']:.4g} | {a['ec']:.4g} | "
-                     f"{'yes' if ok_s else 'no'} | {'yes' if ok_a else 'no'} |")
+                     f"{fl['ec']:.4g} | {'yes' if ok_s else 'no'} | "
+                     f"{'yes' if ok_a else 'no'} |")
     lines += ["", "## Which method when", "",
               "Lowest E_S + E_C among flip-free rows of each mesh (ours and peers):", "",
               "| mesh | best | E_S | E_C | default's E_S + E_C |", "|---|---|---:|---:|---:|"]
     for name, (_, rows, _) in results.items():
-        ok = [r for r in rows if r["flips"] == 0] or rows
+        ok = [r for r in rows if r["flips"] == 0 and r["method"] != FLOOR] or rows
         b = min(ok, key=lambda r: r["es"] + r["ec"])
         lines.append(f"| {name} | {b['method']} | {b['es']:.4g} | {b['ec']:.4g} | "
                      f"{rows[0]['es'] + rows[0]['ec']:.4g} |")
     lines += ["", "In words (see also the README's \"Choosing a method\"): pass nothing for "
-              "the best pattern; `method=lscm, relax=arap` when the patch is nearly "
-              "developable and time matters; `relax=none` only to see the paper's initial "
-              "map. `boundary overlaps` = yes means the pattern's outline crosses itself "
-              "(no face is flipped, but two parts of the pattern cover the same spot): "
-              "the mesh needs another cut there."]
+              "the lowest E_S and E_C; `relax=spring` when the spread of strain matters "
+              "more than its total (the default's polish never raises the worst edge "
+              "strain, but it concentrates the misfit: the 95th percentile of strain "
+              "rises on deep patches, see the tables); `method=lscm, relax=arap` when the "
+              "patch is nearly developable and time matters; `relax=none` only to see the "
+              "paper's initial map. `boundary overlaps` = yes means the pattern's outline "
+              "crosses itself (no face is flipped, but two parts of the pattern cover the "
+              "same spot): the mesh needs another cut there."]
     for name, (mesh, rows, fig) in results.items():
         lines += ["", f"## {name}", "",
                   f"{mesh.n_vertices} vertices, {mesh.n_faces} faces, boundary of "
