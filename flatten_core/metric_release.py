@@ -74,6 +74,9 @@ class MetricRelaxer:
     area_weight : float
         Weight of the E_S term (1: E_S + E_C; 0: E_C alone, for the E_C floor of
         ``benchmarks/bench_accuracy.py``). The barrier keeps its weight.
+    spring : Relaxer, optional
+        The spring relaxer of this mesh, whose factorised Laplacian preconditions
+        (built here, holding ``pin``, when absent; ``pin`` is then ignored).
 
     Attributes
     ----------
@@ -90,7 +93,8 @@ class MetricRelaxer:
     energy = "metric"
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, pin: int = 0,
-                 max_strain: float | None = None, area_weight: float = 1.0) -> None:
+                 max_strain: float | None = None, area_weight: float = 1.0,
+                 spring: Relaxer | None = None) -> None:
         self.max_strain = None if max_strain is None else float(max_strain)
         self.area_weight = float(area_weight)
         self.vertices = np.asarray(vertices, dtype=np.float64)
@@ -101,7 +105,8 @@ class MetricRelaxer:
         p = self.vertices[self.faces]
         self.lengths = np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2)  # (m, 3)
         self.total_length = float(self.lengths.sum())
-        self._spring = Relaxer(self.vertices, self.faces, "spring", pin)
+        self._spring = spring if spring is not None else Relaxer(self.vertices, self.faces,
+                                                                  "spring", pin)
         self._corners = self.faces.reshape(-1)
         self.bounds: tuple[float, float] | None = None
         self.smoothed = self.exact = (np.nan, np.nan)
@@ -227,7 +232,8 @@ def release_metric(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
                    max_iterations: int = 2000, tolerance: float = 1e-6,
                    loop: np.ndarray | None = None, relaxer: MetricRelaxer | None = None,
                    start: str = "given", cap_strain: bool = True,
-                   keep: str = "dominant") -> tuple[np.ndarray, RelaxReport]:
+                   keep: str = "dominant", spring: Relaxer | None = None,
+                   ) -> tuple[np.ndarray, RelaxReport]:
     """Minimise E_S + E_C from ``uv`` (see the module docstring); returns (uv, report).
 
     Parameters
@@ -253,6 +259,8 @@ def release_metric(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     keep : {"dominant", "last"}
         Which iterate to return: see Returns (``last``: the final one, whatever its
         errors; for studies of the objective itself).
+    spring : Relaxer, optional
+        For a new ``relaxer``: a spring relaxer of this mesh already factorised.
 
     Returns
     -------
@@ -279,7 +287,7 @@ def release_metric(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             q = uv[faces]
             now = np.linalg.norm(np.roll(q, -1, axis=1) - q, axis=2)
             cap = STRAIN_CAP_SLACK * float(np.abs(now / rest - 1.0).max()) + 1e-9
-        relaxer = MetricRelaxer(vertices, faces, max_strain=cap)
+        relaxer = MetricRelaxer(vertices, faces, max_strain=cap, spring=spring)
     guarded = _signed2(uv, faces) > 0
     every = bool(guarded.all())
     kept = faces if every else faces[guarded]
@@ -374,13 +382,14 @@ def relax_metric(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     first, r1 = relax(vertices, faces, uv, "symmetric_dirichlet",
                       min(max_iterations, WARM_START_ITERATIONS),
                       max(tolerance, WARM_START_TOLERANCE))
+    spring = Relaxer(vertices, faces, "spring")  # factorised once: springs and polish
     second, r2 = relax(vertices, faces, first, "spring",
-                       max(0, max_iterations - r1.iterations), tolerance)
+                       max(0, max_iterations - r1.iterations), tolerance, relaxer=spring)
     used = r1.iterations + r2.iterations
     score = MetricRelaxer.exact_errors
     best = min((first, second), key=lambda x: sum(score(vertices, faces, x)))
     out, report = release_metric(vertices, faces, best, max(0, max_iterations - used),
-                                 tolerance, loop=loop, start=start)
+                                 tolerance, loop=loop, start=start, spring=spring)
     report = RelaxReport(**{**report.__dict__, "iterations": report.iterations + used,
                             "warm_start_iterations": used,
                             "initial_energy": sum(score(vertices, faces, uv))})
