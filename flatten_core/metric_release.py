@@ -23,7 +23,7 @@ import numpy as np
 
 from . import errors
 from .mesh import triangle_areas
-from .metrics import area_error, shape_error
+from .metrics import _triangle_edge_lengths, area_error, shape_error
 from .relax import (
     STEP_SAFETY,
     Relaxer,
@@ -102,8 +102,7 @@ class MetricRelaxer:
         self.n = len(self.vertices)
         self.areas = triangle_areas(self.vertices, self.faces)
         self.total_area = float(self.areas.sum())
-        p = self.vertices[self.faces]
-        self.lengths = np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2)  # (m, 3)
+        self.lengths = _triangle_edge_lengths(self.vertices, self.faces)  # (m, 3)
         self.total_length = float(self.lengths.sum())
         self._spring = spring if spring is not None else Relaxer(self.vertices, self.faces,
                                                                   "spring", pin)
@@ -280,14 +279,10 @@ def release_metric(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     faces = np.asarray(faces, dtype=np.int64)
     uv = np.array(uv, dtype=np.float64, copy=True)
     if relaxer is None:
-        cap = None
-        if cap_strain:
-            p = vertices[faces]
-            rest = np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2)
-            q = uv[faces]
-            now = np.linalg.norm(np.roll(q, -1, axis=1) - q, axis=2)
-            cap = STRAIN_CAP_SLACK * float(np.abs(now / rest - 1.0).max()) + 1e-9
-        relaxer = MetricRelaxer(vertices, faces, max_strain=cap, spring=spring)
+        relaxer = MetricRelaxer(vertices, faces, spring=spring)
+        if cap_strain:  # the start's worst edge strain, from the rest lengths just built
+            strain = _triangle_edge_lengths(uv, faces) / relaxer.lengths - 1.0
+            relaxer.max_strain = STRAIN_CAP_SLACK * float(np.abs(strain).max()) + 1e-9
     guarded = _signed2(uv, faces) > 0
     every = bool(guarded.all())
     kept = faces if every else faces[guarded]
