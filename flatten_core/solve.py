@@ -35,6 +35,7 @@ import warnings
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.spatial import cKDTree
 
 from . import errors
 from .constants import TOL
@@ -125,16 +126,52 @@ def _base3(bits: np.ndarray) -> np.ndarray:
     return out
 
 
+def _kd_parts(points: np.ndarray, leaf: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Recursive bisection of ``points : (n, d)`` by scipy's k-d tree (sliding midpoint).
+
+    Each node splits at the midpoint of its points' bounding box along the longest side,
+    until at most ``leaf`` points remain (coincident points stay together).
+
+    Returns
+    -------
+    order : (n,) int64
+        The points grouped by part (every part, at every level, is a contiguous run).
+    code : (n,) int64
+        By position in ``order``: the sides taken from the root, one bit a level (1 for
+        the upper side), left-aligned to ``levels`` bits.
+    levels : int
+        Depth of the deepest part, at most ``_ND_MAX_LEVELS`` (deeper ones are not split).
+    """
+    tree = cKDTree(points, leafsize=leaf, balanced_tree=False, compact_nodes=True,
+                   copy_data=False)
+    sizes, paths, depths = [], [], []
+    stack = [(tree.tree, 0, 0)]
+    while stack:  # one Python step per node: 2 n / leaf of them (33k at 1M points)
+        node, path, depth = stack.pop()
+        if node.split_dim < 0 or depth == _ND_MAX_LEVELS:  # a part not split further
+            sizes.append(node.children)
+            paths.append(path)
+            depths.append(depth)
+        else:  # upper side pushed first: the parts come out in position order
+            stack.append((node.greater, 2 * path + 1, depth + 1))
+            stack.append((node.lesser, 2 * path, depth + 1))
+    depth = np.array(depths, dtype=np.int64)
+    levels = int(depth.max())
+    code = np.repeat(np.array(paths, dtype=np.int64) << (levels - depth), sizes)
+    return tree.indices.astype(np.int64), code, levels
+
+
 def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
                       leaf: int = _ND_LEAF) -> np.ndarray:
     """Fill-reducing ordering of a symmetric matrix whose unknowns have positions.
 
-    Each part is split at the midpoint of its bounding box's longest side until it has at
-    most ``leaf`` vertices; of every matrix edge a split cuts, the endpoint on the lower
-    side joins that split's separator, and the order is left part, right part, separator,
-    recursively. On the 1M-vertex height field its Cholesky factor has 67M entries
-    against AMD's 78M (METIS: 61M, but CHOLMOD's METIS takes 5 s to order), and the
-    ordering, factorisation and solve take 3.9 s against AMD's 5.7 s (CPU, medians of 4).
+    The points are bisected recursively (:func:`_kd_parts`: midpoint of each part's
+    bounding box along its longest side, down to ``leaf`` points); of every matrix edge a
+    split cuts, the endpoint on the lower side joins that split's separator, and the order
+    is left part, right part, separator, recursively. On the 1M-vertex height field its
+    Cholesky factor has 64M entries against AMD's 78M (METIS: 61M, but CHOLMOD's METIS
+    takes 5 s to order), and it takes 0.35 s (0.13 s of it the k-d tree) against the
+    factorisation's 2.1-2.7 s.
 
     Parameters
     ----------
@@ -149,42 +186,13 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
     perm : (n,) int64
         New order: row ``k`` of the permuted matrix is row ``perm[k]``.
     """
-    seg = np.ascontiguousarray(np.asarray(points, dtype=np.float32).T)  # by position
-    n = seg.shape[1]
-    order = np.arange(n)  # vertex at each position: every part is a contiguous run
-    code = np.zeros(n, dtype=np.int64)  # by position: the sides taken, one bit a level
-    sizes = np.array([n])  # of the parts, in position order
-    done = sizes <= leaf
-    ramp = np.arange(n)
-    levels = 0
-    while not done.all() and levels < _ND_MAX_LEVELS:
-        starts = np.cumsum(sizes) - sizes
-        lo = np.minimum.reduceat(seg, starts, axis=1)
-        hi = np.maximum.reduceat(seg, starts, axis=1)
-        axis = np.argmax(hi - lo, axis=0)
-        mid = 0.5 * (lo[axis, np.arange(len(sizes))] + hi[axis, np.arange(len(sizes))])
-        mid[done] = np.inf
-        right = seg.reshape(-1)[np.repeat(axis * n, sizes) + ramp] > np.repeat(mid, sizes)
-        csum = np.cumsum(right)
-        before = csum[starts] - right[starts]  # right-side vertices before each part
-        n_right = np.diff(np.append(before, csum[-1]))
-        n_left = sizes - n_right
-        stuck = ~done & ((n_left == 0) | (n_right == 0))  # coincident points
-        # stable partition of every part: its left vertices, then its right ones
-        pos = np.where(right, csum + np.repeat(starts + n_left - before - 1, sizes),
-                       ramp - csum + np.repeat(before, sizes))
-        code <<= 1
-        code += right
-        moved = [np.zeros_like(a) for a in (order, code, *seg)]
-        for dst, src in zip(moved, (order, code, *seg), strict=True):
-            dst[pos] = src
-        order, code, seg = moved[0], moved[1], np.stack(moved[2:])
-        child_sizes = np.stack([n_left, n_right], axis=1).reshape(-1)
-        child_done = np.repeat(done | stuck, 2) | (child_sizes <= leaf)
-        keep = child_sizes > 0
-        sizes, done = child_sizes[keep], child_done[keep]
-        levels += 1
-    code[order] = code.copy()  # by vertex
+    pts = np.asarray(points, dtype=np.float64)
+    n = len(pts)
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    order, code_by_position, levels = _kd_parts(pts, leaf)
+    code = np.empty(n, dtype=np.int64)
+    code[order] = code_by_position  # by vertex
     # An edge is first cut at the level of its endpoints' first differing bit; a vertex
     # joins the earliest separator it is the lower endpoint of a cut edge for.
     m = sp.csc_matrix(matrix)
