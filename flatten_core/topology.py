@@ -50,8 +50,9 @@ class EdgeTable:
 
     Attributes
     ----------
-    half_edges : (3 m, 2) int64
-        Directed half-edges in face order (see :func:`half_edges`).
+    faces : (m, 3) int64
+        The triangles the table was built from (half-edge ``h`` runs from
+        ``faces.flat[h]`` to the next corner of its face).
     edges : (k, 2) int64
         Unique undirected edges, each row sorted ascending, rows sorted lexicographically.
     edge_of_half : (3 m,) int64
@@ -63,11 +64,20 @@ class EdgeTable:
         as offsets: the permutation of the one sort that built the table.
     """
 
-    half_edges: np.ndarray
+    faces: np.ndarray
     edges: np.ndarray
     edge_of_half: np.ndarray
     face_count: np.ndarray
     half_edges_by_edge: np.ndarray
+
+    @cached_property
+    def half_edges(self) -> np.ndarray:
+        """(3 m, 2) int64 directed half-edges in face order (see :func:`half_edges`)."""
+        return half_edges(self.faces)
+
+    def heads(self, h: np.ndarray) -> np.ndarray:
+        """(k,) the vertex each half-edge ``h : (k,)`` points to (its face's next corner)."""
+        return self.faces.reshape(-1)[h - h % 3 + (h % 3 + 1) % 3]
 
     @cached_property
     def edge_start(self) -> np.ndarray:
@@ -91,7 +101,7 @@ class EdgeTable:
     def consistent_pairs(self) -> np.ndarray:
         """(k_i,) bool: the two faces of each interior edge traverse it in opposite ways."""
         h1, h2 = self.interior_pairs[:, 0], self.interior_pairs[:, 1]
-        return self.half_edges[h1, 0] == self.half_edges[h2, 1]
+        return self.faces.reshape(-1)[h1] == self.heads(h2)
 
     @cached_property
     def orientation_cover(self) -> np.ndarray:
@@ -101,7 +111,7 @@ class EdgeTable:
         Computed once per table: it also gives the face components (each component of
         faces is one or two components of the cover), so validation labels one graph.
         """
-        m = len(self.half_edges) // 3
+        m = len(self.faces)
         h1, h2 = self.interior_pairs[:, 0], self.interior_pairs[:, 1]
         consistent = self.consistent_pairs
         f1, f2 = h1 // 3, h2 // 3
@@ -134,22 +144,32 @@ def edge_table(faces: np.ndarray) -> EdgeTable:
     faces : (m, 3) int
         Triangle vertex indices, 0-based.
     """
-    he = half_edges(faces)
-    a, b = he[:, 0], he[:, 1]
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    n = int(max(a.max(), 0)) + 1 if he.size else 1
-    key = lo * n + hi
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    tail = faces.reshape(-1)  # half-edge h runs tail[h] -> head[h]
+    head = np.empty_like(faces)
+    head[:, :2], head[:, 2] = faces[:, 1:], faces[:, 0]
+    head = head.reshape(-1)
+    n = int(max(tail.max(), 0)) + 1 if tail.size else 1
+    # Every (3 m,) temporary is 48 MB at a million vertices and fresh memory costs page
+    # faults (on this VM as much as the arithmetic), so buffers are reused in place.
+    key = np.minimum(tail, head)
+    key *= n
+    key += np.maximum(tail, head)
     order = np.argsort(key, kind="stable")
     sorted_key = key[order]
     new = np.ones(len(key), dtype=bool)
     np.not_equal(sorted_key[1:], sorted_key[:-1], out=new[1:])
     starts = np.flatnonzero(new)
-    edge_of_half = np.zeros(len(key), dtype=np.int64)
-    edge_of_half[order] = np.cumsum(new) - 1
+    ids = np.cumsum(new, out=sorted_key)  # the edge of each sorted half-edge, plus one
+    ids -= 1
+    edge_of_half = key  # (no longer needed as a key)
+    edge_of_half[order] = ids
+    del ids, sorted_key
     count = np.diff(np.append(starts, len(key)))
     first = order[starts]  # one half-edge of each edge: gathers, not a 64-bit division
-    edges = np.stack([lo[first], hi[first]], axis=1)
-    return EdgeTable(he, edges, edge_of_half, count.astype(np.int64), order)
+    a, b = tail[first], head[first]
+    edges = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
+    return EdgeTable(faces, edges, edge_of_half, count.astype(np.int64), order)
 
 
 def boundary_loops(faces: np.ndarray, table: EdgeTable | None = None) -> list[np.ndarray]:
@@ -173,9 +193,10 @@ def boundary_loops(faces: np.ndarray, table: EdgeTable | None = None) -> list[np
         One array per loop, longest first.
     """
     table = edge_table(faces) if table is None else table
-    bhe = table.half_edges[table.boundary_half_edges]
-    if len(bhe) == 0:
+    h = table.boundary_half_edges
+    if len(h) == 0:
         return []
+    bhe = np.stack([table.faces.reshape(-1)[h], table.heads(h)], axis=1)
     n = int(max(bhe.max(), np.asarray(faces).max())) + 1
     graph = sp.csr_matrix((np.ones(len(bhe)), (bhe[:, 0], bhe[:, 1])), shape=(n, n))
     _, label = csgraph.connected_components(graph, directed=True, connection="weak")
@@ -206,7 +227,7 @@ def face_components(faces: np.ndarray, table: EdgeTable | None = None) -> tuple[
         Component of each face, numbered from 0 in order of first appearance.
     """
     table = edge_table(faces) if table is None else table
-    m = len(table.half_edges) // 3
+    m = len(table.faces)
     cover = table.orientation_cover
     key = np.minimum(cover[:m], cover[m:])
     present = np.zeros(2 * m, dtype=bool)
