@@ -81,7 +81,7 @@ def _coerce(vertices, faces, index_base) -> tuple[np.ndarray, np.ndarray]:
             raise errors.InvalidArrayShape("faces must hold whole-number vertex indices.")
     elif f_raw.dtype.kind not in "iu":
         raise errors.InvalidArrayShape("faces must hold whole-number vertex indices.")
-    f = f_raw.astype(np.int64)
+    f = f_raw.astype(np.int64, copy=False)  # f_raw is already np.array's own copy
     if not np.isfinite(v).all():  # (the per-row reduction only when something is wrong)
         idx = np.flatnonzero(~np.isfinite(v).all(axis=1))
         raise errors.NonFiniteCoordinates(
@@ -164,10 +164,10 @@ def _short_edges(v: np.ndarray, edges: np.ndarray,
     ``edge_sq : (k,)``, when given, are the edges' squared lengths (:func:`_edge_sq`).
     """
     diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
-    i, j = np.ascontiguousarray(edges.T)
     if edge_sq is None:
+        i, j = np.ascontiguousarray(edges.T)
         edge_sq = _edge_sq(np.ascontiguousarray(v.T), i, j)
-    distinct = i != j  # a repeated index is a degenerate face instead
+    distinct = edges[:, 0] != edges[:, 1]  # a repeated index is a degenerate face instead
     limit = TOL.duplicate_distance * max(diag, np.finfo(float).tiny)
     return distinct & (edge_sq <= limit * limit)  # squared: no square root of every edge
 
@@ -234,8 +234,11 @@ def _validate(v: np.ndarray, f: np.ndarray,
     # order of the errors.
     n_comp, _ = topology.face_components(f, table)
     loops = topology.boundary_loops(f, table)
-    orientable, _, inconsistent = topology.orientation_classes(f, table)
-    chi = topology.euler_characteristic(f, table)
+    if table.consistent_pairs.all():  # the usual input: orientable as it is
+        orientable, inconsistent = True, 0
+    else:
+        orientable, _, inconsistent = topology.orientation_classes(f, table)
+    chi = n - len(table.edges) + len(f)  # V - E + F: every vertex is referenced (above)
     if not (n_comp == 1 and len(loops) == 1 and orientable and chi == 1):
         fans = topology.vertex_fan_counts(f, n, table)
         if (fans > 1).any():

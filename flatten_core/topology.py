@@ -94,8 +94,9 @@ class EdgeTable:
 
     @cached_property
     def boundary_half_edges(self) -> np.ndarray:
-        """(b,) ids of the half-edges whose edge has a single face."""
-        return np.flatnonzero(self.face_count[self.edge_of_half] == 1)
+        """(b,) ids of the half-edges whose edge has a single face, ascending."""
+        single = np.flatnonzero(self.face_count == 1)  # (k,) pass, not a (3 m,) gather
+        return np.sort(self.half_edges_by_edge[self.edge_start[single]])
 
     @cached_property
     def consistent_pairs(self) -> np.ndarray:
