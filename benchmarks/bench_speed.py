@@ -126,7 +126,18 @@ def _solver(name, a, rhs, points):
 
 
 def run_case(spec: dict) -> dict:
-    """Run one case ``spec["repeats"]`` times in this process; figures and peak RSS."""
+    """Run one case ``spec["repeats"]`` times in this process; figures and peak RSS.
+
+    Every case, ours and libigl's alike, runs with the allocator settings of the
+    service's worker processes (``service.executor.tune_allocator``, and
+    ``release_memory`` between runs) unless ``spec["allocator"] == "default"``.
+    """
+    tuned = spec.get("allocator", "service") == "service"
+    if tuned:
+        from service.executor import release_memory, tune_allocator
+
+        if not tune_allocator():
+            raise RuntimeError("the worker allocator settings did not take (glibc only)")
     v, f = _mesh(spec)
     tool = spec["tool"]
     if tool.startswith("solver:"):
@@ -149,11 +160,14 @@ def run_case(spec: dict) -> dict:
          "igl_harmonic": _igl_harmonic, "igl_tutte": _igl_tutte}[tool](*height_field(12))
     times, extras = [], []
     for _ in range(spec["repeats"]):
+        if tuned:
+            release_memory()  # as a worker does after each call
         t0 = time.perf_counter()
         extras.append(fn())
         times.append(time.perf_counter() - t0)
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    out = {"mesh": spec["mesh"], "tool": tool, "n_vertices": n_v, "n_faces": n_f,
+    out = {"mesh": spec["mesh"], "tool": tool, "allocator": spec.get("allocator", "service"),
+           "n_vertices": n_v, "n_faces": n_f,
            "times_s": times, "median_s": float(np.median(times)), "peak_rss_mb": rss_mb}
     median_run = extras[int(np.argsort(times)[len(times) // 2])]
     out.update(median_run)
@@ -259,7 +273,8 @@ def main(argv: list[str] | None = None) -> int:
         if "error" in r:
             print(f"  {spec['mesh']:<40} {spec['tool']:<24} ERROR {r['error']}", flush=True)
         else:
-            print(f"  {_label(r['mesh'], r['n_vertices']):<40} {r['tool']:<24} "
+            tag = r["tool"] + ("" if r["allocator"] == "service" else " (default malloc)")
+            print(f"  {_label(r['mesh'], r['n_vertices']):<40} {tag:<24} "
                   f"{r['median_s']:8.3f} s  {r['peak_rss_mb']:7.0f} MB", flush=True)
         return r
 
@@ -267,6 +282,9 @@ def main(argv: list[str] | None = None) -> int:
     for side in args.sides:
         for tool in TOOLS:
             run({"mesh": f"height_field:{side}", "tool": tool, "repeats": args.repeats})
+    print("largest height field, ours with glibc's default allocator settings:")
+    run({"mesh": f"height_field:{max(args.sides)}", "tool": "ours_vb", "repeats": args.repeats,
+         "allocator": "default"})
     if not args.no_solvers:
         print("height field, solvers on L_II (virtual boundary, inverse distance):")
         from flatten_core.solve import available_backends
@@ -299,9 +317,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _by(results, mesh, tool):
+def _by(results, mesh, tool, allocator="service"):
     for r in results:
-        if r["mesh"] == mesh and r["tool"] == tool and "error" not in r:
+        if (r["mesh"] == mesh and r["tool"] == tool and "error" not in r
+                and r.get("allocator", "service") == allocator):
             return r
     return None
 
@@ -318,7 +337,13 @@ def _report(results: list[dict], machine: dict, elapsed: float, args) -> dict:
           "assembly, solve, UV and metrics out; libigl's peers do no validation and no "
           "metrics. The ratio is ours / libigl harmonic on the same mesh, in the same run. "
           "The solve share is the pipeline's `solve` stage (sparse ordering, factorisation "
-          "and solve of the one system) over its total; assembly is not in it.",
+          "and solve of the one system) over its total; assembly is not in it.", "",
+          "Every case, libigl's included, runs with the glibc malloc settings of the "
+          "service's worker processes (`service.executor.tune_allocator`: blocks up to "
+          "1 GiB from the heap, up to 1 GiB of freed memory kept, `malloc_trim` between "
+          "runs). The row *ours_vb, default malloc* is the same pipeline with glibc's "
+          "defaults, as a program calling `flatten_core` gets it: each freed temporary "
+          "over 32 MB goes back to the system, and its next allocation page-faults again.",
           "", "## Machine", ""]
     for k, val in machine.items():
         md.append(f"- {k}: {val}")
@@ -332,8 +357,11 @@ def _report(results: list[dict], machine: dict, elapsed: float, args) -> dict:
     meshes = list(dict.fromkeys(r["mesh"] for r in results if not r["tool"].startswith("s")))
     for mesh in meshes:
         igl_h = _by(results, mesh, "igl_harmonic")
-        for tool in TOOLS:
-            r = _by(results, mesh, tool)
+        cases = [(tool, "service") for tool in TOOLS]
+        if _by(results, mesh, "ours_vb", "default"):
+            cases.insert(1, ("ours_vb", "default"))
+        for tool, allocator in cases:
+            r = _by(results, mesh, tool, allocator)
             if r is None:
                 err = next((x.get("error") for x in results
                             if x["mesh"] == mesh and x["tool"] == tool), "missing")
@@ -345,8 +373,9 @@ def _report(results: list[dict], machine: dict, elapsed: float, args) -> dict:
             notes = ""
             if tool.startswith("ours"):
                 notes = f"backend {r['backend']}, E_S {r['area_error']:.3f}, flips {r['flipped']}"
+            name = tool if allocator == "service" else f"{tool}, default malloc"
             md.append(f"| {_label(mesh, r['n_vertices'])} | {r['n_vertices']} | "
-                      f"{r['n_faces']} | {tool} | {len(r['times_s'])} | "
+                      f"{r['n_faces']} | {name} | {len(r['times_s'])} | "
                       f"{_fmt_s(r['median_s'])} | {r['peak_rss_mb']:.0f} | {ratio} | "
                       f"{share} | {notes} |")
 
@@ -379,6 +408,13 @@ def _report(results: list[dict], machine: dict, elapsed: float, args) -> dict:
             checks.append((f"{vb['n_vertices']} vertices, ours_vb / igl_harmonic <= 0.25",
                            f"{ratio:.2f} ({vb['median_s']:.2f} s vs {ih['median_s']:.2f} s)",
                            ratio <= 0.25))
+            plain = _by(results, big, "ours_vb", "default")
+            if plain:
+                checks.append((f"{vb['n_vertices']} vertices, the same with glibc's default "
+                               "malloc settings (not the target's case)",
+                               f"{plain['median_s'] / ih['median_s']:.2f} "
+                               f"({plain['median_s']:.2f} s, stages ms {plain['stages_ms']})",
+                               None))
         if vb:
             checks.append((f"{vb['n_vertices']} vertices, ours_vb peak RSS <= 1500 MB",
                            f"{vb['peak_rss_mb']:.0f} MB", vb["peak_rss_mb"] <= 1500))

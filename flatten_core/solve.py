@@ -191,7 +191,7 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
     if n == 0:
         return np.zeros(0, dtype=np.int64)
     order, code_by_position, levels = _kd_parts(pts, leaf)
-    code = np.empty(n, dtype=np.int64)
+    code = np.zeros(n, dtype=np.int64)
     code[order] = code_by_position  # by vertex
     # An edge is first cut at the level of its endpoints' first differing bit; a vertex
     # joins the earliest separator it is the lower endpoint of a cut edge for.

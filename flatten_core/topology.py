@@ -147,7 +147,7 @@ def edge_table(faces: np.ndarray) -> EdgeTable:
     """
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     tail = faces.reshape(-1)  # half-edge h runs tail[h] -> head[h]
-    head = np.empty_like(faces)
+    head = np.zeros_like(faces)
     head[:, :2], head[:, 2] = faces[:, 1:], faces[:, 0]
     head = head.reshape(-1)
     n = int(max(tail.max(), 0)) + 1 if tail.size else 1

@@ -23,6 +23,9 @@ from __future__ import annotations
 
 import abc
 import asyncio
+import ctypes
+import ctypes.util
+import functools
 import logging
 import multiprocessing as mp
 import signal
@@ -109,9 +112,47 @@ class Executor(abc.ABC):
         return s.alive > 0 and s.running + s.queued < s.max_jobs
 
 
+#: glibc malloc settings of a worker process (bytes): blocks up to this size come from the
+#: heap rather than fresh mappings, and up to this much freed memory stays in it. A
+#: flattening frees and reallocates many 16-48 MB temporaries; fresh pages cost page
+#: faults that on this VM took as long as the arithmetic (validation of the 1M-vertex
+#: height field: 0.27-0.83 s default, 0.22 s steady with these; docs/performance.md).
+MALLOC_KEEP_BYTES = 1 << 30
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameters (malloc.h)
+
+
+@functools.cache
+def _libc() -> Any:
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.mallopt, libc.malloc_trim  # noqa: B018 - glibc only (not musl, not macOS)
+    except (OSError, AttributeError):
+        return None
+    return libc
+
+
+def tune_allocator() -> bool:
+    """Keep freed memory for reuse inside one call (:data:`MALLOC_KEEP_BYTES`); glibc only.
+
+    Returns whether the settings took (False elsewhere: the defaults stay).
+    """
+    libc = _libc()
+    return libc is not None and all(libc.mallopt(p, MALLOC_KEEP_BYTES) == 1
+                                    for p in (_M_MMAP_THRESHOLD, _M_TRIM_THRESHOLD))
+
+
+def release_memory() -> None:
+    """Give the heap's free pages back to the system between calls (glibc malloc_trim,
+    about 2 ms): an idle worker does not keep the peak of its last mesh."""
+    libc = _libc()
+    if libc is not None:
+        libc.malloc_trim(0)
+
+
 def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> None:
     """A worker's loop: receive ``(fn, args)``, send back ``(status, payload)``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when workers stop
+    tune_allocator()
     if initializer is not None:
         try:
             initializer()
@@ -137,6 +178,8 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> No
             return
         except Exception:  # noqa: BLE001 - e.g. an unpicklable result
             conn.send(("exception", traceback.format_exc()))
+        del msg, fn, args, out
+        release_memory()
 
 
 class _Worker:

@@ -127,3 +127,18 @@ class DaskCluster:
     def stop(self) -> None:
         for process in reversed(self.processes):
             kill_group(process)
+
+
+def refault_pages(nbytes: int = 64 << 20) -> int:
+    """Page faults of allocating and touching ``nbytes`` again right after freeing them:
+    about ``nbytes`` / page size when the allocator handed the block back to the system."""
+    import resource
+
+    import numpy as np
+
+    block = np.ones(nbytes // 8)
+    del block
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    block = np.ones(nbytes // 8)
+    del block
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before

@@ -6,6 +6,7 @@ import asyncio
 import operator
 import os
 import signal
+import sys
 import time
 
 import pytest
@@ -14,6 +15,7 @@ from flatten_core import errors as core_errors
 from flatten_core.mesh import Mesh
 from service.errors import ComputeTimeout, InternalError, NoWorkers, Overloaded, WorkerCrashed
 from service.executor import LocalProcessExecutor
+from tests.service.procs import refault_pages
 
 
 def _alive(pid: int) -> bool:
@@ -183,3 +185,17 @@ def test_executor_waiting_job_fails_fast_when_last_worker_is_lost(monkeypatch):
             await asyncio.wait_for(waiting, 10)
 
     _run(body)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc malloc settings")
+def test_executor_workers_reuse_freed_memory():
+    # A 64 MB block is beyond glibc's largest dynamic mmap threshold (32 MB): freed, it
+    # goes back to the system and its next allocation faults every page in again. The
+    # workers keep it (tune_allocator), which is what makes validation steady at 1M.
+    here = refault_pages()
+    assert here > 0
+
+    async def body(pool):
+        return await pool.run(refault_pages, timeout=30)
+
+    assert _run(body) < max(1, here // 4)
