@@ -135,14 +135,16 @@ def _double_areas(cols: np.ndarray, f0: np.ndarray, f1: np.ndarray,
 
 def _degenerate_and_areas(v: np.ndarray, f: np.ndarray,
                           face_edge_sq: np.ndarray | None = None,
+                          cols: np.ndarray | None = None,
                           ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_degenerate` and the (m,) triangle areas it computes on the way.
 
     ``face_edge_sq : (m, 3)``, when given, holds each face's squared edge lengths (any
-    order; :func:`_validate` gathers them from the unique edges' instead of recomputing).
+    order; :func:`_validate` gathers them from the unique edges' instead of recomputing);
+    ``cols : (3, n)``, when given, is ``v.T`` made contiguous.
     """
     f0, f1, f2 = np.ascontiguousarray(f.T)
-    cols = np.ascontiguousarray(v.T)
+    cols = np.ascontiguousarray(v.T) if cols is None else cols
     repeated = (f0 == f1) | (f1 == f2) | (f0 == f2)
     if face_edge_sq is None:
         longest = np.maximum(np.maximum(_edge_sq(cols, f0, f1), _edge_sq(cols, f1, f2)),
@@ -157,16 +159,19 @@ def _degenerate_and_areas(v: np.ndarray, f: np.ndarray,
     return degenerate, 0.5 * double_area
 
 
-def _short_edges(v: np.ndarray, edges: np.ndarray,
-                 edge_sq: np.ndarray | None = None) -> np.ndarray:
+def _short_edges(v: np.ndarray, edges: np.ndarray, edge_sq: np.ndarray | None = None,
+                 cols: np.ndarray | None = None) -> np.ndarray:
     """(k,) bool: edges shorter than ``TOL.duplicate_distance`` x bounding-box diagonal.
 
-    ``edge_sq : (k,)``, when given, are the edges' squared lengths (:func:`_edge_sq`).
+    ``edge_sq : (k,)``, when given, are the edges' squared lengths (:func:`_edge_sq`);
+    ``cols : (3, n)``, when given, is ``v.T`` made contiguous.
     """
-    diag = float(np.linalg.norm(v.max(axis=0) - v.min(axis=0)))
+    cols = np.ascontiguousarray(v.T) if cols is None else cols
+    # along the rows of (3, n): 1 ms, where v.max(axis=0) on (n, 3) takes 22 ms at 1M
+    diag = float(np.linalg.norm(cols.max(axis=1) - cols.min(axis=1)))
     if edge_sq is None:
         i, j = np.ascontiguousarray(edges.T)
-        edge_sq = _edge_sq(np.ascontiguousarray(v.T), i, j)
+        edge_sq = _edge_sq(cols, i, j)
     distinct = edges[:, 0] != edges[:, 1]  # a repeated index is a degenerate face instead
     limit = TOL.duplicate_distance * max(diag, np.finfo(float).tiny)
     return distinct & (edge_sq <= limit * limit)  # squared: no square root of every edge
@@ -198,15 +203,18 @@ def _validate(v: np.ndarray, f: np.ndarray,
     # Squared lengths once per unique edge: the duplicate check's, and (gathered through
     # the half-edges) every face's for the degeneracy check; |b - a|^2 == |a - b|^2 exactly.
     i, j = np.ascontiguousarray(table.edges.T)
-    edge_sq = _edge_sq(np.ascontiguousarray(v.T), i, j)
-    short = _short_edges(v, table.edges, edge_sq)
+    cols = np.ascontiguousarray(v.T)
+    edge_sq = _edge_sq(cols, i, j)
+    del i, j
+    short = _short_edges(v, table.edges, edge_sq, cols)
     if short.any():
         pairs = table.edges[short]
         raise errors.DuplicateVertices(
             f"{len(pairs)} edges join vertices at the same position (first pair "
             f"{_first(pairs[0])}); a zero-length edge has no inverse-distance weight. "
             "Merge them or pass repair=true.", count=len(pairs), pairs=pairs[:_SHOW].tolist())
-    deg, areas = _degenerate_and_areas(v, f, edge_sq[table.edge_of_half].reshape(-1, 3))
+    deg, areas = _degenerate_and_areas(v, f, edge_sq[table.edge_of_half].reshape(-1, 3), cols)
+    del cols
     if deg.any():
         idx = np.flatnonzero(deg)
         raise errors.DegenerateFaces(

@@ -62,6 +62,8 @@ class EdgeTable:
     half_edges_by_edge : (3 m,) int64
         Half-edge ids grouped by edge (in face order within an edge), with ``edge_start``
         as offsets: the permutation of the one sort that built the table.
+    edge_start : (k,) int64
+        Offset of each edge's first half-edge in ``half_edges_by_edge``.
     """
 
     faces: np.ndarray
@@ -69,6 +71,7 @@ class EdgeTable:
     edge_of_half: np.ndarray
     face_count: np.ndarray
     half_edges_by_edge: np.ndarray
+    edge_start: np.ndarray
 
     @cached_property
     def half_edges(self) -> np.ndarray:
@@ -78,11 +81,6 @@ class EdgeTable:
     def heads(self, h: np.ndarray) -> np.ndarray:
         """(k,) the vertex each half-edge ``h : (k,)`` points to (its face's next corner)."""
         return self.faces.reshape(-1)[h - h % 3 + (h % 3 + 1) % 3]
-
-    @cached_property
-    def edge_start(self) -> np.ndarray:
-        """(k,) offset of each edge's first half-edge in ``half_edges_by_edge``."""
-        return np.cumsum(self.face_count) - self.face_count
 
     @cached_property
     def interior_pairs(self) -> np.ndarray:
@@ -100,9 +98,14 @@ class EdgeTable:
 
     @cached_property
     def consistent_pairs(self) -> np.ndarray:
-        """(k_i,) bool: the two faces of each interior edge traverse it in opposite ways."""
-        h1, h2 = self.interior_pairs[:, 0], self.interior_pairs[:, 1]
-        return self.faces.reshape(-1)[h1] == self.heads(h2)
+        """(k_i,) bool: the two faces of each interior edge traverse it in opposite ways.
+
+        Both half-edges join the same two vertices, so they run opposite ways exactly when
+        they start at different ones (an edge of two distinct vertices; validation
+        rejects a face with a repeated vertex before it asks).
+        """
+        tail = self.faces.reshape(-1)
+        return tail[self.interior_pairs[:, 0]] != tail[self.interior_pairs[:, 1]]
 
     @cached_property
     def orientation_cover(self) -> np.ndarray:
@@ -170,7 +173,7 @@ def edge_table(faces: np.ndarray) -> EdgeTable:
     first = order[starts]  # one half-edge of each edge: gathers, not a 64-bit division
     a, b = tail[first], head[first]
     edges = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
-    return EdgeTable(faces, edges, edge_of_half, count.astype(np.int64), order)
+    return EdgeTable(faces, edges, edge_of_half, count.astype(np.int64), order, starts)
 
 
 def boundary_loops(faces: np.ndarray, table: EdgeTable | None = None) -> list[np.ndarray]:
