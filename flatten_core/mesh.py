@@ -8,6 +8,7 @@ frozen :class:`Mesh` whose arrays are read-only.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -194,12 +195,15 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
     _validate(vertices, faces)
 
 
-def _validate(v: np.ndarray, f: np.ndarray,
-              ) -> tuple[topology.EdgeTable, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`validate`, returning what it built: edge table, boundary loop, face areas and
-    the squared lengths of the table's edges."""
-    n = len(v)
-    table = topology.edge_table(f)
+#: From this many faces, validation's geometric half runs in a thread beside its topology
+#: (numpy and csgraph release the GIL): 0.48 -> 0.33 s for both at 1M faces, 2 cores.
+_THREADED_FACES = 100_000
+
+
+def _geometry(v: np.ndarray, f: np.ndarray, table: topology.EdgeTable,
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Validation's geometric half: ``(k,)`` squared edge lengths, ``(k,)`` short-edge
+    mask, ``(m,)`` degenerate-face mask and ``(m,)`` face areas."""
     # Squared lengths once per unique edge: the duplicate check's, and (gathered through
     # the half-edges) every face's for the degeneracy check; |b - a|^2 == |a - b|^2 exactly.
     i, j = np.ascontiguousarray(table.edges.T)
@@ -207,14 +211,41 @@ def _validate(v: np.ndarray, f: np.ndarray,
     edge_sq = _edge_sq(cols, i, j)
     del i, j
     short = _short_edges(v, table.edges, edge_sq, cols)
+    deg, areas = _degenerate_and_areas(v, f, edge_sq[table.edge_of_half].reshape(-1, 3), cols)
+    return edge_sq, short, deg, areas
+
+
+def _topology(f: np.ndarray, table: topology.EdgeTable) -> tuple[int, list[np.ndarray], bool]:
+    """Validation's topological half: face components, boundary loops, and whether every
+    interior edge is already consistently oriented. Meaningful only on a mesh that passed
+    the checks before it in :func:`validate` (it is computed early, beside the geometry)."""
+    n_comp, _ = topology.face_components(f, table)
+    return n_comp, topology.boundary_loops(f, table), bool(table.consistent_pairs.all())
+
+
+def _validate(v: np.ndarray, f: np.ndarray,
+              ) -> tuple[topology.EdgeTable, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`validate`, returning what it built: edge table, boundary loop, face areas and
+    the squared lengths of the table's edges."""
+    n = len(v)
+    table = topology.edge_table(f)
+    early = None
+    if len(f) >= _THREADED_FACES:
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            geometry = pool.submit(_geometry, v, f, table)
+            try:
+                early = _topology(f, table)
+            except Exception:  # noqa: BLE001 - a defect checked first; recomputed in order
+                early = None
+            edge_sq, short, deg, areas = geometry.result()
+    else:
+        edge_sq, short, deg, areas = _geometry(v, f, table)
     if short.any():
         pairs = table.edges[short]
         raise errors.DuplicateVertices(
             f"{len(pairs)} edges join vertices at the same position (first pair "
             f"{_first(pairs[0])}); a zero-length edge has no inverse-distance weight. "
             "Merge them or pass repair=true.", count=len(pairs), pairs=pairs[:_SHOW].tolist())
-    deg, areas = _degenerate_and_areas(v, f, edge_sq[table.edge_of_half].reshape(-1, 3), cols)
-    del cols
     if deg.any():
         idx = np.flatnonzero(deg)
         raise errors.DegenerateFaces(
@@ -240,9 +271,8 @@ def _validate(v: np.ndarray, f: np.ndarray,
     # such a surface has chi <= 1. So when one component, one loop, orientable and
     # chi == 1 all hold, no vertex is a bow tie; otherwise it runs first, to keep the
     # order of the errors.
-    n_comp, _ = topology.face_components(f, table)
-    loops = topology.boundary_loops(f, table)
-    if table.consistent_pairs.all():  # the usual input: orientable as it is
+    n_comp, loops, consistent = _topology(f, table) if early is None else early
+    if consistent:  # the usual input: orientable as it is
         orientable, inconsistent = True, 0
     else:
         orientable, _, inconsistent = topology.orientation_classes(f, table)

@@ -118,7 +118,7 @@ class Executor(abc.ABC):
 #: faults that on this VM took as long as the arithmetic (validation of the 1M-vertex
 #: height field: 0.27-0.83 s default, 0.22 s steady with these; docs/performance.md).
 MALLOC_KEEP_BYTES = 1 << 30
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _M_ARENA_MAX = -1, -3, -8  # mallopt (malloc.h)
 
 
 @functools.cache
@@ -132,13 +132,17 @@ def _libc() -> Any:
 
 
 def tune_allocator() -> bool:
-    """Keep freed memory for reuse inside one call (:data:`MALLOC_KEEP_BYTES`); glibc only.
+    """Keep freed memory for reuse inside one call (:data:`MALLOC_KEEP_BYTES`), in one
+    arena (validation's helper thread would otherwise get a fresh arena of its own, whose
+    pages fault in every call); glibc only.
 
     Returns whether the settings took (False elsewhere: the defaults stay).
     """
     libc = _libc()
-    return libc is not None and all(libc.mallopt(p, MALLOC_KEEP_BYTES) == 1
-                                    for p in (_M_MMAP_THRESHOLD, _M_TRIM_THRESHOLD))
+    settings = {_M_MMAP_THRESHOLD: MALLOC_KEEP_BYTES, _M_TRIM_THRESHOLD: MALLOC_KEEP_BYTES,
+                _M_ARENA_MAX: 1}
+    return libc is not None and all(libc.mallopt(p, value) == 1
+                                    for p, value in settings.items())
 
 
 def release_memory() -> None:

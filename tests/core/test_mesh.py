@@ -5,9 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatten_core import errors, shapes
+from flatten_core import errors, mesh, shapes
 from flatten_core.mesh import Mesh
 from tests.meshgen import bent_strip, grid_patch, polar_disk
+
+
+@pytest.fixture(autouse=True, params=["sequential", "threaded"])
+def validation_path(request, monkeypatch):
+    """Every test here runs twice: big meshes validate their geometry in a thread beside
+    the topology, and must find the same first defect as small ones."""
+    if request.param == "threaded":
+        monkeypatch.setattr(mesh, "_THREADED_FACES", 0)
+    return request.param
 
 
 def square():
