@@ -176,9 +176,9 @@ def run_case(spec: dict) -> dict:
         out["solve_s"] = float(np.median([e["solve_ms"] for e in extras])) / 1000
     if tool.startswith("ours"):
         out["solve_share"] = float(np.median([e["solve_ms"] / e["total_ms"] for e in extras]))
-        from flatten_core.solve import AUTO_ORDER, available_backends
+        from flatten_core.solve import auto_backend
 
-        out["backend"] = next(b for b in AUTO_ORDER if b in available_backends())
+        out["backend"] = auto_backend(n_v)  # the virtual-boundary map solves for all n_v
     return out
 
 
@@ -224,10 +224,11 @@ def _machine() -> dict:
             info[dist] = version(dist)
         except Exception:  # noqa: BLE001 - absent or broken: say so
             info[dist] = "not installed"
-    from flatten_core.solve import AUTO_ORDER, available_backends
+    from flatten_core.solve import SMALL_SYSTEM, auto_backend, available_backends
 
     info["solver_backends"] = list(available_backends())
-    info["auto_backend"] = next(b for b in AUTO_ORDER if b in available_backends())
+    info["auto_backend"] = (f"{auto_backend(SMALL_SYSTEM - 1)} below {SMALL_SYSTEM} unknowns, "
+                            f"{auto_backend(SMALL_SYSTEM)} from there")
     return info
 
 

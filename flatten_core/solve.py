@@ -19,6 +19,9 @@ order is the measured one: ``benchmarks/bench_speed.py``, ``docs/performance.md`
 ``sksparse_minimal``
     CHOLMOD from the self-contained ``sksparse-minimal`` wheel (``pip install
     'flatten-service[fast]'``): AMD ordering, supernodal, its own reference BLAS.
+    First below :data:`SMALL_SYSTEM` unknowns whatever the BLAS, where the threaded
+    BLAS costs more to wake than it saves (the whole pipeline on 11k-26k-vertex scans:
+    44-97 ms against 120-160 ms).
 ``superlu``
     scipy's SuperLU, ``MMD_AT_PLUS_A`` ordering for symmetric matrices, ``COLAMD``
     otherwise; always available; the only choice for a non-symmetric matrix.
@@ -43,7 +46,9 @@ from .constants import TOL
 __all__ = [
     "BACKENDS",
     "AUTO_ORDER",
+    "SMALL_SYSTEM",
     "Factorization",
+    "auto_backend",
     "available_backends",
     "cholmod_available",
     "nested_dissection",
@@ -210,7 +215,19 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
     return order[np.argsort(key[order], kind="stable")]
 
 
-def _resolve(backend: str, symmetric: bool) -> str:
+#: Below this many unknowns ``auto`` takes the self-contained wheel first: with no BLAS
+#: threads to wake it factorises 10k unknowns in 13-17 ms against 38-109 ms for
+#: scikit-sparse with OpenBLAS, and 62k in 163 ms against 199 ms; from about 80k the
+#: threaded BLAS wins (100k: 266 against 322 ms; 1M: 3.0 against 8.8 s).
+SMALL_SYSTEM = 50_000
+
+
+def auto_backend(n: int | None = None, symmetric: bool = True) -> str:
+    """The backend ``backend="auto"`` uses here for an ``(n, n)`` matrix."""
+    return _resolve("auto", symmetric, n)
+
+
+def _resolve(backend: str, symmetric: bool, n: int | None = None) -> str:
     if backend not in BACKENDS and backend != "auto":
         raise errors.InvalidOption(
             f"backend must be 'auto' or one of {', '.join(map(repr, BACKENDS))}; "
@@ -218,6 +235,8 @@ def _resolve(backend: str, symmetric: bool) -> str:
     if backend == "auto":
         if not symmetric:
             return "superlu"
+        if n is not None and n < SMALL_SYSTEM and "sksparse_minimal" in available_backends():
+            return "sksparse_minimal"
         return next(b for b in AUTO_ORDER if b in available_backends())
     if backend == "cholmod":  # any CHOLMOD binding, in the auto order
         backend = next((b for b in AUTO_ORDER if b in ("sksparse", "sksparse_minimal")
@@ -265,7 +284,8 @@ class Factorization:
     symmetric : bool
         The matrix is symmetric positive definite: use Cholesky when available.
     backend : {"auto", "sksparse_minimal", "sksparse", "superlu", "amg", "cholmod"}
-        ``auto``: the first available of :data:`AUTO_ORDER` for a symmetric matrix,
+        ``auto``: for a symmetric matrix ``sksparse_minimal`` below :data:`SMALL_SYSTEM`
+        unknowns when installed, else the first available of :data:`AUTO_ORDER`;
         ``superlu`` (COLAMD) otherwise. ``cholmod``: whichever CHOLMOD binding is
         installed. The one chosen is in :attr:`backend`.
     points : (n, d) float, optional
@@ -296,7 +316,7 @@ class Factorization:
             self.matrix = sp.csc_matrix((m.data, m.indices, m.indptr), shape=m.shape)
         else:
             self.matrix = sp.csc_matrix(matrix)
-        self.backend = _resolve(backend, symmetric)
+        self.backend = _resolve(backend, symmetric, self.matrix.shape[0])
         self.residual = float("nan")
         if self.matrix.shape[0] == 0:  # nothing to factorise (CHOLMOD crashes on 0 x 0)
             self._factor = None

@@ -14,6 +14,7 @@ from flatten_core import errors, weights
 from flatten_core.solve import (
     AUTO_ORDER,
     BACKENDS,
+    SMALL_SYSTEM,
     Factorization,
     available_backends,
     nested_dissection,
@@ -129,9 +130,13 @@ def test_factorization_unknown_backend_rejected():
 
 
 def test_factorization_auto_is_first_available():
-    a, _ = _spd(8)
+    big = sp.diags([-np.ones(SMALL_SYSTEM - 1), 2.5 * np.ones(SMALL_SYSTEM),
+                    -np.ones(SMALL_SYSTEM - 1)], [-1, 0, 1], format="csc")
     expected = next(b for b in AUTO_ORDER if b in available_backends())
-    assert Factorization(a, symmetric=True).backend == expected
+    assert Factorization(big, symmetric=True).backend == expected
+    a, _ = _spd(8)  # small: the wheel first (no BLAS threads to wake)
+    small = "sksparse_minimal" if "sksparse_minimal" in available_backends() else expected
+    assert Factorization(a, symmetric=True).backend == small
     assert set(available_backends()) <= set(BACKENDS)
     assert "superlu" in available_backends()
 
