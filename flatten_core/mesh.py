@@ -8,7 +8,8 @@ frozen :class:`Mesh` whose arrays are read-only.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -155,9 +156,14 @@ def _degenerate_and_areas(v: np.ndarray, f: np.ndarray,
         longest = np.maximum(np.maximum(face_edge_sq[:, 0], face_edge_sq[:, 1]),
                              face_edge_sq[:, 2])
     double_area = _double_areas(cols, f0, f1, f2)
-    # sine < tol  <=>  double_area < tol * longest (longest == 0 counts as degenerate).
-    degenerate = repeated | ~(double_area >= TOL.degenerate_sine * longest) | (longest <= 0)
-    return degenerate, 0.5 * double_area
+    return _degenerate_mask(repeated, double_area, longest), 0.5 * double_area
+
+
+def _degenerate_mask(repeated: np.ndarray, double_area: np.ndarray,
+                     longest: np.ndarray) -> np.ndarray:
+    """(m,) bool from a face's repeated-index flag, twice its area and its longest squared
+    edge: sine < tol  <=>  double_area < tol * longest (longest == 0 is degenerate too)."""
+    return repeated | ~(double_area >= TOL.degenerate_sine * longest) | (longest <= 0)
 
 
 def _short_edges(v: np.ndarray, edges: np.ndarray, edge_sq: np.ndarray | None = None,
@@ -200,19 +206,31 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
 _THREADED_FACES = 100_000
 
 
-def _geometry(v: np.ndarray, f: np.ndarray, table: topology.EdgeTable,
+def _geometry(v: np.ndarray, f: np.ndarray, table_of: Callable[[], topology.EdgeTable],
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Validation's geometric half: ``(k,)`` squared edge lengths, ``(k,)`` short-edge
-    mask, ``(m,)`` degenerate-face mask and ``(m,)`` face areas."""
+    mask, ``(m,)`` degenerate-face mask and ``(m,)`` face areas.
+
+    ``table_of()`` gives the edge table; the areas are computed before it is asked for, so
+    that in a thread they overlap the table's sort.
+    """
+    cols = np.ascontiguousarray(v.T)
+    f0, f1, f2 = np.ascontiguousarray(f.T)
+    double_area = _double_areas(cols, f0, f1, f2)
+    repeated = (f0 == f1) | (f1 == f2) | (f0 == f2)
+    del f0, f1, f2
+    table = table_of()
     # Squared lengths once per unique edge: the duplicate check's, and (gathered through
     # the half-edges) every face's for the degeneracy check; |b - a|^2 == |a - b|^2 exactly.
     i, j = np.ascontiguousarray(table.edges.T)
-    cols = np.ascontiguousarray(v.T)
     edge_sq = _edge_sq(cols, i, j)
     del i, j
     short = _short_edges(v, table.edges, edge_sq, cols)
-    deg, areas = _degenerate_and_areas(v, f, edge_sq[table.edge_of_half].reshape(-1, 3), cols)
-    return edge_sq, short, deg, areas
+    face_sq = edge_sq[table.edge_of_half].reshape(-1, 3)
+    # column by column: 4x faster than a reduction along the short axis
+    longest = np.maximum(np.maximum(face_sq[:, 0], face_sq[:, 1]), face_sq[:, 2])
+    del face_sq
+    return edge_sq, short, _degenerate_mask(repeated, double_area, longest), 0.5 * double_area
 
 
 def _topology(f: np.ndarray, table: topology.EdgeTable) -> tuple[int, list[np.ndarray], bool]:
@@ -228,18 +246,25 @@ def _validate(v: np.ndarray, f: np.ndarray,
     """:func:`validate`, returning what it built: edge table, boundary loop, face areas and
     the squared lengths of the table's edges."""
     n = len(v)
-    table = topology.edge_table(f)
     early = None
     if len(f) >= _THREADED_FACES:
         with ThreadPoolExecutor(max_workers=1) as pool:
-            geometry = pool.submit(_geometry, v, f, table)
+            table_ready: Future[topology.EdgeTable] = Future()
+            geometry = pool.submit(_geometry, v, f, table_ready.result)
+            try:
+                table = topology.edge_table(f)
+            except BaseException as exc:  # the thread waits for the table: release it
+                table_ready.set_exception(exc)
+                raise
+            table_ready.set_result(table)
             try:
                 early = _topology(f, table)
             except Exception:  # noqa: BLE001 - a defect checked first; recomputed in order
                 early = None
             edge_sq, short, deg, areas = geometry.result()
     else:
-        edge_sq, short, deg, areas = _geometry(v, f, table)
+        table = topology.edge_table(f)
+        edge_sq, short, deg, areas = _geometry(v, f, lambda: table)
     if short.any():
         pairs = table.edges[short]
         raise errors.DuplicateVertices(
