@@ -201,9 +201,13 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
     # An edge is first cut at the level of its endpoints' first differing bit; a vertex
     # joins the earliest separator it is the lower endpoint of a cut edge for.
     m = sp.csc_matrix(matrix)
-    x = code[m.indices] ^ np.repeat(code, np.diff(m.indptr))
+    col = np.repeat(np.arange(n), np.diff(m.indptr))
+    lower = m.indices > col  # each edge once (the pattern is symmetric)
+    i, j = m.indices[lower], col[lower]
+    del col, lower
+    x = code[i] ^ code[j]
     cut = np.flatnonzero(x)
-    i, j = m.indices[cut], np.searchsorted(m.indptr, cut, side="right") - 1
+    i, j = i[cut], j[cut]
     depth = levels - np.frexp(x[cut].astype(np.float64))[1]
     sep = np.full(n, levels, dtype=np.int64)
     np.minimum.at(sep, np.where(code[i] < code[j], i, j), depth)
