@@ -107,7 +107,12 @@ def _coerce(vertices, faces, index_base) -> tuple[np.ndarray, np.ndarray]:
 
 def _degenerate(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """(m,) bool: a repeated index, or ``2 area / longest_edge^2 < TOL.degenerate_sine``."""
-    return _degenerate_and_areas(v, f)[0]
+    f0, f1, f2 = np.ascontiguousarray(f.T)
+    cols = np.ascontiguousarray(v.T)
+    repeated = (f0 == f1) | (f1 == f2) | (f0 == f2)
+    longest = np.maximum(np.maximum(_edge_sq(cols, f0, f1), _edge_sq(cols, f1, f2)),
+                         _edge_sq(cols, f2, f0))
+    return _degenerate_mask(repeated, _double_areas(cols, f0, f1, f2), longest)
 
 
 def _edge_sq(cols: np.ndarray, fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
@@ -133,30 +138,6 @@ def _double_areas(cols: np.ndarray, f0: np.ndarray, f1: np.ndarray,
     cy = u[2] * w[0] - u[0] * w[2]
     cz = u[0] * w[1] - u[1] * w[0]
     return np.sqrt(cx * cx + cy * cy + cz * cz)
-
-
-def _degenerate_and_areas(v: np.ndarray, f: np.ndarray,
-                          face_edge_sq: np.ndarray | None = None,
-                          cols: np.ndarray | None = None,
-                          ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_degenerate` and the (m,) triangle areas it computes on the way.
-
-    ``face_edge_sq : (m, 3)``, when given, holds each face's squared edge lengths (any
-    order; :func:`_validate` gathers them from the unique edges' instead of recomputing);
-    ``cols : (3, n)``, when given, is ``v.T`` made contiguous.
-    """
-    f0, f1, f2 = np.ascontiguousarray(f.T)
-    cols = np.ascontiguousarray(v.T) if cols is None else cols
-    repeated = (f0 == f1) | (f1 == f2) | (f0 == f2)
-    if face_edge_sq is None:
-        longest = np.maximum(np.maximum(_edge_sq(cols, f0, f1), _edge_sq(cols, f1, f2)),
-                             _edge_sq(cols, f2, f0))
-    else:
-        # column by column: 4x faster than a reduction along the short axis
-        longest = np.maximum(np.maximum(face_edge_sq[:, 0], face_edge_sq[:, 1]),
-                             face_edge_sq[:, 2])
-    double_area = _double_areas(cols, f0, f1, f2)
-    return _degenerate_mask(repeated, double_area, longest), 0.5 * double_area
 
 
 def _degenerate_mask(repeated: np.ndarray, double_area: np.ndarray,

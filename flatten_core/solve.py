@@ -175,7 +175,7 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
     split cuts, the endpoint on the lower side joins that split's separator, and the order
     is left part, right part, separator, recursively. On the 1M-vertex height field its
     Cholesky factor has 64M entries against AMD's 78M (METIS: 61M, but CHOLMOD's METIS
-    takes 5 s to order), and it takes 0.35 s (0.13 s of it the k-d tree) against the
+    takes 5 s to order), and it takes 0.28 s (0.13 s of it the k-d tree) against the
     factorisation's 2.1-2.7 s.
 
     Parameters
