@@ -15,7 +15,7 @@ from flatten_core import errors as core_errors
 from flatten_core.mesh import Mesh
 from service.errors import ComputeTimeout, InternalError, NoWorkers, Overloaded, WorkerCrashed
 from service.executor import LocalProcessExecutor
-from tests.service.procs import refault_pages
+from tests.service.procs import heap_after_free, refault_pages
 
 
 def _alive(pid: int) -> bool:
@@ -187,13 +187,31 @@ def test_executor_waiting_job_fails_fast_when_last_worker_is_lost(monkeypatch):
     _run(body)
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc malloc settings")
+GLIBC = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc malloc settings")
+
+
+@GLIBC
+def test_executor_workers_keep_freed_memory():
+    # A 64 MB block is beyond glibc's largest dynamic mmap threshold (32 MB): by default it
+    # is a mapping of its own, handed back to the system when freed. The workers take it
+    # from the heap and keep it there when freed (tune_allocator).
+    nbytes = 64 << 20
+
+    async def body(pool):
+        return await pool.run(heap_after_free, nbytes, timeout=30)
+
+    mapped, kept = _run(body)
+    assert mapped < nbytes and kept >= nbytes
+
+
+@GLIBC
 def test_executor_workers_reuse_freed_memory():
-    # A 64 MB block is beyond glibc's largest dynamic mmap threshold (32 MB): freed, it
-    # goes back to the system and its next allocation faults every page in again. The
-    # workers keep it (tune_allocator), which is what makes validation steady at 1M.
+    # What the kept block is for: allocating it again faults no page in, which is what makes
+    # validation steady at 1M. Needs a kernel that counts minor faults (some sandboxes
+    # report none at all).
     here = refault_pages()
-    assert here > 0
+    if here == 0:
+        pytest.skip("this system reports no page faults for a fresh 64 MB block")
 
     async def body(pool):
         return await pool.run(refault_pages, timeout=30)
