@@ -16,6 +16,10 @@ services:
     image: flatten-service
     command: ["dask", "worker", "tcp://scheduler:8786", "--nworkers", "2", "--nthreads", "1",
               "--memory-limit", "4GiB", "--no-dashboard"]
+    environment:
+      # CHOLMOD's OpenMP loops ignore OMP_NUM_THREADS (set by Dask's nanny); this caps
+      # them at one thread per worker process (README, Solver, "Threads").
+      OMP_THREAD_LIMIT: "1"
     depends_on: [scheduler]
     deploy:
       replicas: 2

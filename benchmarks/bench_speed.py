@@ -43,6 +43,10 @@ from meshes import DISK_MESHES, SHARED_MESHES, height_field  # noqa: E402
 ROOT = HERE.parent
 TOOLS = ("ours_vb", "ours_fc", "igl_harmonic", "igl_tutte")
 SOLVERS = ("sksparse_minimal", "sksparse", "sksparse_nd", "superlu", "superlu_colamd", "amg")
+#: How a case's process is set up: as the service's workers (their allocator settings and
+#: ``service.executor.worker_environ(1)``), with glibc's default allocator, or with the
+#: numeric libraries' default threads (OpenMP, OpenBLAS).
+VARIANTS = ("service", "default malloc", "default threads")
 #: Height-field grid sides: about 10k, 100k and 1M vertices.
 SIDES = (100, 316, 1000)
 
@@ -130,9 +134,9 @@ def run_case(spec: dict) -> dict:
 
     Every case, ours and libigl's alike, runs with the allocator settings of the
     service's worker processes (``service.executor.tune_allocator``, and
-    ``release_memory`` between runs) unless ``spec["allocator"] == "default"``.
+    ``release_memory`` between runs) unless ``spec["variant"] == "default malloc"``.
     """
-    tuned = spec.get("allocator", "service") == "service"
+    tuned = spec.get("variant", "service") != "default malloc"
     if tuned:
         from service.executor import release_memory, tune_allocator
 
@@ -166,7 +170,7 @@ def run_case(spec: dict) -> dict:
         extras.append(fn())
         times.append(time.perf_counter() - t0)
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    out = {"mesh": spec["mesh"], "tool": tool, "allocator": spec.get("allocator", "service"),
+    out = {"mesh": spec["mesh"], "tool": tool, "variant": spec.get("variant", "service"),
            "n_vertices": n_v, "n_faces": n_f,
            "times_s": times, "median_s": float(np.median(times)), "peak_rss_mb": rss_mb}
     median_run = extras[int(np.argsort(times)[len(times) // 2])]
@@ -184,10 +188,16 @@ def run_case(spec: dict) -> dict:
 
 # ---------------------------------------------------------------------------- parent side
 def _spawn(spec: dict, timeout: float) -> dict:
+    from service.executor import worker_environ
+
     cmd = [sys.executable, str(Path(__file__).resolve()), "--case", json.dumps(spec)]
+    threads = worker_environ(1)
+    env = {k: v for k, v in os.environ.items() if k not in threads}
+    if spec.get("variant", "service") != "default threads":
+        env.update(threads)
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                              cwd=str(ROOT))
+                              cwd=str(ROOT), env=env)
     except subprocess.TimeoutExpired:
         return {**spec, "error": f"timed out after {timeout:.0f} s"}
     if proc.returncode != 0:
@@ -274,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
         if "error" in r:
             print(f"  {spec['mesh']:<40} {spec['tool']:<24} ERROR {r['error']}", flush=True)
         else:
-            tag = r["tool"] + ("" if r["allocator"] == "service" else " (default malloc)")
+            tag = r["tool"] + ("" if r["variant"] == "service" else f" ({r['variant']})")
             print(f"  {_label(r['mesh'], r['n_vertices']):<40} {tag:<24} "
                   f"{r['median_s']:8.3f} s  {r['peak_rss_mb']:7.0f} MB", flush=True)
         return r
@@ -283,9 +293,11 @@ def main(argv: list[str] | None = None) -> int:
     for side in args.sides:
         for tool in TOOLS:
             run({"mesh": f"height_field:{side}", "tool": tool, "repeats": args.repeats})
-    print("largest height field, ours with glibc's default allocator settings:")
-    run({"mesh": f"height_field:{max(args.sides)}", "tool": "ours_vb", "repeats": args.repeats,
-         "allocator": "default"})
+    print("largest height field, ours with glibc's default allocator, then with the "
+          "libraries' default threads:")
+    for variant in VARIANTS[1:]:
+        run({"mesh": f"height_field:{max(args.sides)}", "tool": "ours_vb",
+             "repeats": args.repeats, "variant": variant})
     if not args.no_solvers:
         print("height field, solvers on L_II (virtual boundary, inverse distance):")
         from flatten_core.solve import available_backends
@@ -318,10 +330,10 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _by(results, mesh, tool, allocator="service"):
+def _by(results, mesh, tool, variant="service"):
     for r in results:
         if (r["mesh"] == mesh and r["tool"] == tool and "error" not in r
-                and r.get("allocator", "service") == allocator):
+                and r.get("variant", "service") == variant):
             return r
     return None
 
@@ -342,9 +354,13 @@ def _report(results: list[dict], machine: dict, elapsed: float, args) -> dict:
           "Every case, libigl's included, runs with the glibc malloc settings of the "
           "service's worker processes (`service.executor.tune_allocator`: blocks up to "
           "1 GiB from the heap, up to 1 GiB of freed memory kept, `malloc_trim` between "
-          "runs). The row *ours_vb, default malloc* is the same pipeline with glibc's "
-          "defaults, as a program calling `flatten_core` gets it: each freed temporary "
-          "over 32 MB goes back to the system, and its next allocation page-faults again.",
+          "runs) and their thread limits (`service.executor.worker_environ(1)`: one "
+          "OpenMP, OpenBLAS and MKL thread). The row *ours_vb, default malloc* is the "
+          "same pipeline with glibc's defaults: each freed temporary over 32 MB goes back "
+          "to the system, and its next allocation page-faults again. The row *ours_vb, "
+          "default threads* is the same with the libraries' default threads (OpenBLAS "
+          "one per core, CHOLMOD's supernodal loops 4 OpenMP threads). A program calling "
+          "`flatten_core` gets both defaults unless it sets them.",
           "", "## Machine", ""]
     for k, val in machine.items():
         md.append(f"- {k}: {val}")
@@ -359,10 +375,9 @@ def _report(results: list[dict], machine: dict, elapsed: float, args) -> dict:
     for mesh in meshes:
         igl_h = _by(results, mesh, "igl_harmonic")
         cases = [(tool, "service") for tool in TOOLS]
-        if _by(results, mesh, "ours_vb", "default"):
-            cases.insert(1, ("ours_vb", "default"))
-        for tool, allocator in cases:
-            r = _by(results, mesh, tool, allocator)
+        cases[1:1] = [("ours_vb", v) for v in VARIANTS[1:] if _by(results, mesh, "ours_vb", v)]
+        for tool, variant in cases:
+            r = _by(results, mesh, tool, variant)
             if r is None:
                 err = next((x.get("error") for x in results
                             if x["mesh"] == mesh and x["tool"] == tool), "missing")
@@ -374,7 +389,7 @@ def _report(results: list[dict], machine: dict, elapsed: float, args) -> dict:
             notes = ""
             if tool.startswith("ours"):
                 notes = f"backend {r['backend']}, E_S {r['area_error']:.3f}, flips {r['flipped']}"
-            name = tool if allocator == "service" else f"{tool}, default malloc"
+            name = tool if variant == "service" else f"{tool}, {variant}"
             md.append(f"| {_label(mesh, r['n_vertices'])} | {r['n_vertices']} | "
                       f"{r['n_faces']} | {name} | {len(r['times_s'])} | "
                       f"{_fmt_s(r['median_s'])} | {r['peak_rss_mb']:.0f} | {ratio} | "
@@ -409,13 +424,14 @@ def _report(results: list[dict], machine: dict, elapsed: float, args) -> dict:
             checks.append((f"{vb['n_vertices']} vertices, ours_vb / igl_harmonic <= 0.25",
                            f"{ratio:.2f} ({vb['median_s']:.2f} s vs {ih['median_s']:.2f} s)",
                            ratio <= 0.25))
-            plain = _by(results, big, "ours_vb", "default")
-            if plain:
-                checks.append((f"{vb['n_vertices']} vertices, the same with glibc's default "
-                               "malloc settings (not the target's case)",
-                               f"{plain['median_s'] / ih['median_s']:.2f} "
-                               f"({plain['median_s']:.2f} s, stages ms {plain['stages_ms']})",
-                               None))
+            for variant in VARIANTS[1:]:
+                plain = _by(results, big, "ours_vb", variant)
+                if plain:
+                    checks.append((f"{vb['n_vertices']} vertices, the same with {variant} "
+                                   "(not the target's case)",
+                                   f"{plain['median_s'] / ih['median_s']:.2f} "
+                                   f"({plain['median_s']:.2f} s, stages ms "
+                                   f"{plain['stages_ms']})", None))
         if vb:
             checks.append((f"{vb['n_vertices']} vertices, ours_vb peak RSS <= 1500 MB",
                            f"{vb['peak_rss_mb']:.0f} MB", vb["peak_rss_mb"] <= 1500))

@@ -19,9 +19,10 @@ order is the measured one: ``benchmarks/bench_speed.py``, ``docs/performance.md`
 ``sksparse_minimal``
     CHOLMOD from the self-contained ``sksparse-minimal`` wheel (``pip install
     'flatten-service[fast]'``): AMD ordering, supernodal, its own reference BLAS.
-    First below :data:`SMALL_SYSTEM` unknowns whatever the BLAS, where the threaded
-    BLAS costs more to wake than it saves (the whole pipeline on 11k-26k-vertex scans:
-    44-97 ms against 120-160 ms).
+    First below :data:`SMALL_SYSTEM` unknowns whatever the BLAS: with the libraries'
+    default threads scikit-sparse's OpenMP and BLAS threads cost more to wake than they
+    save (the whole pipeline on 11k-26k-vertex scans: 44-97 ms against 120-160 ms); with
+    one thread each, as in the service's workers, the two are within 10 ms there.
 ``superlu``
     scipy's SuperLU, ``MMD_AT_PLUS_A`` ordering for symmetric matrices, ``COLAMD``
     otherwise; always available; the only choice for a non-symmetric matrix.
@@ -219,10 +220,11 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
     return order[np.argsort(key[order], kind="stable")]
 
 
-#: Below this many unknowns ``auto`` takes the self-contained wheel first: with no BLAS
-#: threads to wake it factorises 10k unknowns in 13-17 ms against 38-109 ms for
-#: scikit-sparse with OpenBLAS, and 62k in 163 ms against 199 ms; from about 80k the
-#: threaded BLAS wins (100k: 266 against 322 ms; 1M: 3.0 against 8.8 s).
+#: Below this many unknowns ``auto`` takes the self-contained wheel first: with no threads
+#: to wake it factorises 10k unknowns in 13-17 ms against 38-109 ms for scikit-sparse with
+#: the default OpenMP and OpenBLAS threads (17 ms with one thread each), and 62k in 163 ms
+#: against 199 ms; from about 80k scikit-sparse wins (100k: 266 against 322 ms; 1M: 3.0
+#: against 8.8 s).
 SMALL_SYSTEM = 50_000
 
 

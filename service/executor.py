@@ -23,16 +23,18 @@ from __future__ import annotations
 
 import abc
 import asyncio
+import contextlib
 import ctypes
 import ctypes.util
 import functools
 import logging
 import multiprocessing as mp
+import os
 import signal
 import threading
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
@@ -153,6 +155,41 @@ def release_memory() -> None:
         libc.malloc_trim(0)
 
 
+def worker_environ(threads: int) -> dict[str, str]:
+    """Environment a worker process starts with: ``threads`` threads for each numeric
+    library (OpenMP, OpenBLAS, MKL), read when the library loads.
+
+    ``OMP_THREAD_LIMIT`` is the one that matters most: CHOLMOD's supernodal loops ask
+    OpenMP for 4 threads whatever ``OMP_NUM_THREADS`` says (a ``num_threads`` clause
+    compiled into SuiteSparse), so on 2 cores 4 OpenMP and 2 OpenBLAS threads fought
+    over every supernode (100k-vertex height field: 0.61 s with the defaults, 0.40 s
+    with one thread each; README "Threads").
+    """
+    n = str(threads)
+    return {"OMP_THREAD_LIMIT": n, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n,
+            "MKL_NUM_THREADS": n}
+
+
+_ENVIRON_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _environ(updates: dict[str, str]) -> Iterator[None]:
+    """``os.environ`` with ``updates`` for the duration (a child started meanwhile, or
+    the fork server it is the first to need, inherits them); restored after."""
+    with _ENVIRON_LOCK:
+        saved = {key: os.environ.get(key) for key in updates}
+        os.environ.update(updates)
+        try:
+            yield
+        finally:
+            for key, value in saved.items():
+                if value is None:
+                    os.environ.pop(key, None)
+                else:
+                    os.environ[key] = value
+
+
 def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> None:
     """A worker's loop: receive ``(fn, args)``, send back ``(status, payload)``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when workers stop
@@ -187,11 +224,13 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> No
 
 
 class _Worker:
-    def __init__(self, ctx: Any, initializer: Callable[[], None] | None) -> None:
+    def __init__(self, ctx: Any, initializer: Callable[[], None] | None,
+                 environ: dict[str, str]) -> None:
         self.conn, child = ctx.Pipe(duplex=True)
         self.process = ctx.Process(target=_worker_main, args=(child, initializer), daemon=True,
                                    name="flatten-worker")
-        self.process.start()
+        with _environ(environ):
+            self.process.start()
         child.close()
 
     def kill(self) -> None:
@@ -225,12 +264,17 @@ class LocalProcessExecutor(Executor):
         Modules the fork server imports.
     initializer : callable, optional
         Picklable function each new worker runs once before taking jobs (a warm-up).
+    threads : int
+        Threads of each worker's numeric libraries (:func:`worker_environ`). With
+        ``forkserver`` they are read once, when the first worker starts the fork server
+        (one per process, shared by every pool in it).
     """
 
     def __init__(self, workers: int, max_jobs: int, start_method: str = "forkserver",
                  preload: Sequence[str] = ("service.work",),
-                 initializer: Callable[[], None] | None = None) -> None:
+                 initializer: Callable[[], None] | None = None, threads: int = 1) -> None:
         self._initializer = initializer
+        self._environ = worker_environ(threads)
         self.workers = workers
         self.max_jobs = max_jobs
         self._ctx = mp.get_context(start_method)
@@ -268,7 +312,7 @@ class LocalProcessExecutor(Executor):
             self._threads.shutdown(wait=False, cancel_futures=True)
 
     def _new_worker(self) -> _Worker:
-        worker = _Worker(self._ctx, self._initializer)
+        worker = _Worker(self._ctx, self._initializer, self._environ)
         with self._lock:
             self._all.add(worker)
         return worker
@@ -279,7 +323,7 @@ class LocalProcessExecutor(Executor):
         fresh = None
         if not self._closed:
             try:
-                fresh = _Worker(self._ctx, self._initializer)
+                fresh = _Worker(self._ctx, self._initializer, self._environ)
             except Exception:  # noqa: BLE001 - the pool shrinks; run() tops it up again
                 log.exception("could not start a replacement worker")
         with self._lock:  # swap in one step, so the pool never looks short meanwhile
@@ -526,5 +570,6 @@ def make_executor(settings: Settings) -> Executor:
         from . import work
 
         return LocalProcessExecutor(settings.resolved_workers, settings.resolved_max_jobs,
-                                    settings.start_method, initializer=work.warm_up)
+                                    settings.start_method, initializer=work.warm_up,
+                                    threads=settings.worker_threads)
     raise ValueError(f"unknown executor {settings.executor!r}")  # pragma: no cover

@@ -48,6 +48,10 @@ class Settings(BaseSettings):
         "set, the work runs on that cluster instead of the local pool.")
     workers: int | None = Field(
         None, ge=1, description="Worker processes; unset = the cores available.")
+    worker_threads: int = Field(
+        1, ge=1, description="Threads each local worker process's numeric libraries may use "
+        "(OpenMP, OpenBLAS, MKL). One worker per core with one thread each was the fastest "
+        "measured, even for a single 1M-vertex mesh.")
     max_jobs: int | None = Field(
         None, ge=1, description="Admission bound on running + queued jobs; beyond it "
         "requests get 503 at once. Unset = 16 per worker.")

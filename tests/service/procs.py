@@ -163,3 +163,19 @@ def heap_after_free(nbytes: int = 64 << 20) -> tuple[int, int]:
     mapped = libc.mallinfo2().hblkhd
     del block
     return mapped, libc.mallinfo2().fordblks
+
+
+def threads_after_factorising(side: int = 150) -> int:
+    """Threads of this process after a sparse Cholesky of a ``side`` x ``side`` grid
+    Laplacian (scikit-sparse's CHOLMOD when installed: its OpenMP and OpenBLAS threads,
+    else whichever backend ``auto`` picks; numpy's OpenBLAS threads either way)."""
+    import numpy as np
+    import scipy.sparse as sp
+
+    from flatten_core import solve
+
+    path = sp.diags([-np.ones(side - 1), 2.0 * np.ones(side), -np.ones(side - 1)], [-1, 0, 1])
+    lap = sp.kronsum(path, path, format="csc") + sp.identity(side * side, format="csc")
+    backend = "sksparse" if "sksparse" in solve.available_backends() else "auto"
+    solve.Factorization(lap, symmetric=True, backend=backend).solve(np.ones(side * side))
+    return len(os.listdir("/proc/self/task"))

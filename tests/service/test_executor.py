@@ -15,7 +15,7 @@ from flatten_core import errors as core_errors
 from flatten_core.mesh import Mesh
 from service.errors import ComputeTimeout, InternalError, NoWorkers, Overloaded, WorkerCrashed
 from service.executor import LocalProcessExecutor
-from tests.service.procs import heap_after_free, refault_pages
+from tests.service.procs import heap_after_free, refault_pages, threads_after_factorising
 
 
 def _alive(pid: int) -> bool:
@@ -217,3 +217,13 @@ def test_executor_workers_reuse_freed_memory():
         return await pool.run(refault_pages, timeout=30)
 
     assert _run(body) < max(1, here // 4)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/self/task")
+def test_executor_workers_use_one_numeric_thread():
+    # Unlimited, a factorisation leaves OpenBLAS's threads (numpy's and the system's, one
+    # per extra core) and CHOLMOD's OpenMP team of 4 behind; a worker keeps to its own.
+    async def body(pool):
+        return await pool.run(threads_after_factorising, timeout=60)
+
+    assert _run(body) == 1

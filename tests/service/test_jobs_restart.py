@@ -49,7 +49,9 @@ def test_jobs_survive_sigkill_and_restart(tmp_path):
             got = second.client.get(f"/v1/jobs/{ids[k]}/result").json()
             vertices, faces = sheet(k)
             core = flatten_arrays(vertices, faces, 0, FlattenOptions(**options))
-            np.testing.assert_array_equal(np.array(got["uv"]), core.uv)
+            # The worker runs CHOLMOD and BLAS on one thread, this process on the libraries'
+            # defaults: the same solution up to summation order (measured 2e-10).
+            np.testing.assert_allclose(np.array(got["uv"]), core.uv, rtol=0, atol=1e-8)
         counts = second.client.get("/metrics").text
         assert 'flatten_job_records{status="running"} 0.0' in counts
         assert 'flatten_job_records{status="queued"} 0.0' in counts
