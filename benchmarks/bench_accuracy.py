@@ -6,15 +6,17 @@ area distortion) and prints the table as it goes::
     .venv/bin/python benchmarks/bench_accuracy.py            # all meshes present
     .venv/bin/python benchmarks/bench_accuracy.py --only nefertiti hand_lowres
 
-Peers (PyPI ``libigl``, the ``bench`` extra) start from libigl's tutorial map (harmonic,
-circle boundary) scaled to the surface's area: ``igl.lscm`` (two pins, scaled to true area),
-``igl.arap_solve`` (``max_iter`` = its default 10) and ``igl.slim_solve`` (symmetric
-Dirichlet, 5 iterations).
+It runs, peers included, with the thread limits and allocator settings of the service's
+worker processes. Peers (PyPI ``libigl``, the ``bench`` extra) start from libigl's tutorial
+map (harmonic, circle boundary) scaled to the surface's area: ``igl.lscm`` (two pins,
+scaled to true area), ``igl.arap_solve`` (``max_iter`` = its default 10) and
+``igl.slim_solve`` (symmetric Dirichlet, 5 iterations).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -220,7 +222,19 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path)
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
+def _as_a_worker() -> None:
+    """Run as the service's workers do: their thread limits (read by the libraries when
+    they load, so this process starts again with them) and allocator settings."""
+    from service.executor import tune_allocator, worker_environ
+
+    env = worker_environ(1)
+    if any(os.environ.get(k) != v for k, v in env.items()):
+        os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **env})
+    tune_allocator()
+
+
 def main() -> None:
+    _as_a_worker()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", help="mesh names (stems) to run")
     ap.add_argument("--no-figures", action="store_true")
