@@ -6,6 +6,7 @@ import asyncio
 import operator
 import os
 import signal
+import subprocess
 import sys
 import time
 
@@ -15,6 +16,7 @@ from flatten_core import errors as core_errors
 from flatten_core.mesh import Mesh
 from service.errors import ComputeTimeout, InternalError, NoWorkers, Overloaded, WorkerCrashed
 from service.executor import LocalProcessExecutor
+from tests.conftest import ROOT
 from tests.service.procs import heap_after_free, refault_pages, threads_after_factorising
 
 
@@ -207,9 +209,13 @@ def test_executor_workers_keep_freed_memory():
 @GLIBC
 def test_executor_workers_reuse_freed_memory():
     # What the kept block is for: allocating it again faults no page in, which is what makes
-    # validation steady at 1M. Needs a kernel that counts minor faults (some sandboxes
-    # report none at all).
-    here = refault_pages()
+    # validation steady at 1M. The control runs in a fresh process with glibc's defaults:
+    # in this one, after the suite's large meshes, a freed 64 MB hole in the heap can
+    # serve the block with its pages still in (0 faults: seen after tests/core/test_io.py).
+    here = int(subprocess.run(
+        [sys.executable, "-c", "from tests.service.procs import refault_pages; "
+         "print(refault_pages())"], cwd=ROOT, capture_output=True, text=True, check=True,
+        timeout=60).stdout)
     if here == 0:
         pytest.skip("this system reports no page faults for a fresh 64 MB block")
 
