@@ -148,16 +148,17 @@ def heap_after_free(nbytes: int = 64 << 20) -> tuple[int, int]:
     """glibc's own account (``mallinfo2``) of a freed ``nbytes`` block: (bytes in mapped
     blocks while it was alive, free bytes the heap keeps after it is freed). glibc only."""
     import ctypes
-    import ctypes.util
 
     import numpy as np
+
+    from service.executor import _libc  # the glibc the workers' settings go through
 
     class Mallinfo2(ctypes.Structure):
         _fields_ = [(name, ctypes.c_size_t) for name in
                     ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks",
                      "uordblks", "fordblks", "keepcost")]
 
-    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    libc = _libc()
     libc.mallinfo2.restype = Mallinfo2
     block = np.ones(nbytes // 8)
     mapped = libc.mallinfo2().hblkhd
