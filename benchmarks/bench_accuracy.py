@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import peers  # noqa: E402
 
 from flatten_core import FlattenOptions, Mesh, flatten, shapes  # noqa: E402
-from flatten_core.io import load_mesh  # noqa: E402
+from flatten_core.mesh.io import load_mesh  # noqa: E402
 from flatten_core.metric_release import MetricRelaxer, release_metric  # noqa: E402
 from flatten_core.metrics import measure  # noqa: E402
 from flatten_core.relax import boundary_self_overlaps  # noqa: E402

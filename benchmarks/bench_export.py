@@ -17,7 +17,7 @@ from pathlib import Path
 from flatten_core import flatten
 from flatten_core.export import formats
 from flatten_core.export.options import ExportOptions
-from flatten_core.io import load_mesh
+from flatten_core.mesh.io import load_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = [ROOT / "tests" / "data" / "nefertiti.off",

@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flatten_core import FlattenOptions, flatten_arrays  # noqa: E402
-from flatten_core.io import read_arrays  # noqa: E402
+from flatten_core.mesh.io import read_arrays  # noqa: E402
 from service.schemas import FlattenRequest  # noqa: E402
 from service.work import encode_json  # noqa: E402
 

@@ -55,7 +55,7 @@ SIDES = (100, 316, 1000)
 def _mesh(spec: dict) -> tuple[np.ndarray, np.ndarray]:
     if spec["mesh"].startswith("height_field:"):
         return height_field(int(spec["mesh"].split(":")[1]))
-    from flatten_core.io import read_arrays
+    from flatten_core.mesh.io import read_arrays
 
     return read_arrays(SHARED_MESHES / spec["mesh"])
 
@@ -95,7 +95,7 @@ def _igl_tutte(v, f):
 
 def _system(v, f):
     """L_II and the right-hand side of the virtual-boundary map (as the pipeline builds it)."""
-    from flatten_core import boundary, weights
+    from flatten_core.maps import boundary, weights
     from flatten_core.mesh import Mesh
 
     mesh = Mesh.from_arrays(v, f)

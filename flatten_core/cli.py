@@ -18,8 +18,8 @@ from .export.formats import EXTENSIONS
 from .export.formats import FORMATS as OUTPUT_FORMATS
 from .export.formats import write as write_format
 from .export.options import COLOUR_BY, UNITS, ExportOptions
-from .io import FORMATS, load_mesh
 from .mesh import Mesh
+from .mesh.io import FORMATS, load_mesh
 from .pipeline import (
     FlattenOptions,
     FlattenResult,

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .mesh import _double_areas, _edge_sq, triangle_areas
-from .topology import edge_table
+from .mesh.base import _double_areas, _edge_sq, triangle_areas
+from .mesh.topology import edge_table
 
 __all__ = [
     "Metrics",

@@ -12,7 +12,8 @@ from typing import Any, Literal, get_args
 
 import numpy as np
 
-from . import boundary, errors, free, weights
+from . import errors
+from .maps import boundary, lscm, weights
 from .mesh import Mesh
 from .metrics import Metrics, measure
 from .relax import RelaxReport, relax
@@ -60,7 +61,7 @@ class FlattenOptions:
         ``fixed_circle``: the classic map with the real boundary on a circle of the patch's
         area, by arc length.
         ``lscm``: least-squares conformal map with a free boundary, at true scale
-        (:func:`free.lscm`); best on nearly developable patches, can fold on strongly
+        (:func:`maps.lscm.lscm`); best on nearly developable patches, can fold on strongly
         curved ones.
     weights : {"inverse_distance", "uniform", "mean_value"}
         Convex combination weights: the paper's proposed 1/distance, its basic uniform
@@ -371,7 +372,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
         clock.lap("solve")
         used.update(n_v=None, radius=r, frame=None)
     else:  # lscm
-        uv = free.lscm(v, f, loop)
+        uv = lscm.lscm(v, f, loop)
         clock.lap("solve")
         used.update(n_v=None, radius=None, frame=None, weights=None)
     if not np.all(np.isfinite(uv)):
@@ -416,7 +417,7 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
             lap, loop, boundary.circle_boundary(v, loop, r), weights.is_symmetric_kind(kind))[0]
     if options.method != "lscm":
         try:
-            candidates["lscm"] = free.lscm(v, f, loop)
+            candidates["lscm"] = lscm.lscm(v, f, loop)
         except errors.SolverFailed:
             pass
 

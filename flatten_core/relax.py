@@ -38,8 +38,8 @@ import scipy.sparse as sp
 
 from . import errors
 from .mesh import triangle_areas
+from .mesh.topology import edge_table
 from .solve import Factorization
-from .topology import edge_table
 
 __all__ = [
     "Energy",

@@ -21,8 +21,8 @@ from flatten_core import errors as core_errors
 from flatten_core.export import flatten_result_glb, formats
 from flatten_core.export.formats import OutputFormat
 from flatten_core.export.options import ExportOptions
-from flatten_core.io import read_arrays
 from flatten_core.mesh import Mesh
+from flatten_core.mesh.io import read_arrays
 from flatten_core.metrics import measure
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
 from flatten_core.relax import RelaxReport

@@ -8,9 +8,9 @@ import re
 
 import pytest
 
-MODULES = ["flatten_core.mesh", "flatten_core.topology", "flatten_core.boundary",
-           "flatten_core.weights", "flatten_core.metrics", "flatten_core.solve",
-           "flatten_core.pipeline", "flatten_core.io"]
+MODULES = ["flatten_core.mesh", "flatten_core.mesh.topology", "flatten_core.maps.boundary",
+           "flatten_core.maps.weights", "flatten_core.metrics", "flatten_core.solve",
+           "flatten_core.pipeline", "flatten_core.mesh.io"]
 
 
 def _documented(doc: str) -> list[str] | None:

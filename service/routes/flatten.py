@@ -13,8 +13,8 @@ from fastapi.responses import Response
 
 from flatten_core.errors import FlattenError
 from flatten_core.export.formats import EXTENSIONS, FORMATS, MEDIA_TYPES
-from flatten_core.io import FORMATS as FILE_FORMATS
-from flatten_core.io import file_type_of
+from flatten_core.mesh.io import FORMATS as FILE_FORMATS
+from flatten_core.mesh.io import file_type_of
 from service import work
 from service.deps import (
     JSON_MEDIA_TYPE,

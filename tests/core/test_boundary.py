@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatten_core import FlattenOptions, Mesh, boundary, errors, flatten
+from flatten_core import FlattenOptions, Mesh, errors, flatten
+from flatten_core.maps import boundary
 from flatten_core.metrics import signed_areas
 from tests.meshgen import bent_strip, polar_disk, sphere_cap
 

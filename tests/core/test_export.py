@@ -30,7 +30,7 @@ from flatten_core.export.dxf import write_dxf
 from flatten_core.export.options import ExportOptions
 from flatten_core.export.pattern import edge_trails, seam_outline
 from flatten_core.export.svg import write_svg
-from flatten_core.io import load_mesh
+from flatten_core.mesh.io import load_mesh
 from flatten_core.metrics import measure
 from tests.conftest import DATA, ROOT, shared_mesh
 

@@ -10,7 +10,7 @@ import pytest
 import trimesh
 
 from flatten_core import FlattenOptions, errors, flatten
-from flatten_core.io import file_type_of, load_mesh, read_arrays
+from flatten_core.mesh.io import file_type_of, load_mesh, read_arrays
 from tests.conftest import DATA, shared_mesh
 from tests.meshgen import grid_patch
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatten_core import errors, mesh, shapes
+from flatten_core import errors, shapes
 from flatten_core.mesh import Mesh
+from flatten_core.mesh import base as mesh
 from tests.meshgen import bent_strip, grid_patch, polar_disk
 
 

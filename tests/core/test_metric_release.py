@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from flatten_core import FlattenOptions, Mesh, flatten, shapes
-from flatten_core.io import load_mesh
+from flatten_core.mesh.io import load_mesh
 from flatten_core.metric_release import MetricRelaxer, release_metric
 from flatten_core.metrics import measure, signed_areas
 from tests.conftest import DATA

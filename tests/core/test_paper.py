@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatten_core import FlattenOptions, Mesh, flatten, weights
+from flatten_core import FlattenOptions, Mesh, flatten
+from flatten_core.maps import weights
 
 #: Table 1, Surf1: n_v -> (E_S, E_C) as printed.
 TABLE1_SURF1 = {

@@ -10,7 +10,9 @@ import pytest
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from flatten_core import errors, weights
+from flatten_core import errors
+from flatten_core.maps import weights
+from flatten_core.mesh.topology import boundary_loops
 from flatten_core.solve import (
     AUTO_ORDER,
     BACKENDS,
@@ -20,7 +22,6 @@ from flatten_core.solve import (
     nested_dissection,
     solve_dirichlet,
 )
-from flatten_core.topology import boundary_loops
 
 SYMMETRIC = [b for b in available_backends() if b != "cholmod"]
 
@@ -209,7 +210,7 @@ _REFACTORISE = """
 import numpy as np
 import scipy.sparse as sp
 from flatten_core.solve import Factorization
-from flatten_core.free import lscm
+from flatten_core.maps.lscm import lscm
 from flatten_core.mesh import Mesh
 import flatten_core.relax as relax
 

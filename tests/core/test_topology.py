@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from flatten_core import topology
-from flatten_core.mesh import Mesh
+from flatten_core.mesh import Mesh, topology
 from tests.meshgen import grid_patch, polar_disk
 
 

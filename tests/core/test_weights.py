@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatten_core import weights
+from flatten_core.maps import weights
 from flatten_core.solve import solve_dirichlet
 from tests.meshgen import delaunay_disk, grid_patch
 

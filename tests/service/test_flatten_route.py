@@ -9,7 +9,7 @@ import pytest
 import trimesh
 
 from flatten_core import FlattenOptions, Mesh, flatten, flatten_arrays
-from flatten_core.io import load_mesh
+from flatten_core.mesh.io import load_mesh
 from service.errors import STATUS_BY_CODE
 from service.schemas import SURF1_EXAMPLE, FlattenResponse
 from tests.conftest import DATA
@@ -279,7 +279,7 @@ def test_flatten_file_unknown_form_field_is_rejected(client):
 
 @pytest.mark.parametrize("file_type", ["stl", "ply"])
 def test_flatten_file_stl_and_ply_uploads_match_core(client, file_type):
-    from flatten_core.io import read_arrays
+    from flatten_core.mesh.io import read_arrays
 
     vertices, faces = sheet(9)
     data = trimesh.Trimesh(vertices, faces, process=False).export(file_type=file_type)

@@ -14,9 +14,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from . import errors, weights
-from .mesh import triangle_areas
-from .solve import Factorization
+from flatten_core import errors
+from flatten_core.mesh import triangle_areas
+from flatten_core.solve import Factorization
+
+from . import weights
 
 __all__ = ["farthest_boundary_pair", "lscm"]
 

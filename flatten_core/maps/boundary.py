@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import errors
+from flatten_core import errors
 
 __all__ = [
     "Frame",

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatten_core import FlattenOptions, Mesh, flatten, shapes, weights
-from flatten_core.free import farthest_boundary_pair, lscm
+from flatten_core import FlattenOptions, Mesh, flatten, shapes
+from flatten_core.maps import weights
+from flatten_core.maps.lscm import farthest_boundary_pair, lscm
 from flatten_core.metrics import measure, signed_areas
 
 

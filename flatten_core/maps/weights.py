@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .topology import edge_table, half_edges
+from flatten_core.mesh.topology import edge_table, half_edges
 
 __all__ = [
     "WEIGHTS",

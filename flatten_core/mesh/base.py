@@ -17,8 +17,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
-from . import errors, topology
-from .constants import TOL
+from flatten_core import errors
+from flatten_core.constants import TOL
+
+from . import topology
 
 __all__ = ["Mesh", "triangle_areas", "validate", "repair_arrays"]
 

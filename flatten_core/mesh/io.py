@@ -18,8 +18,9 @@ from typing import IO
 
 import numpy as np
 
-from . import errors
-from .mesh import Mesh
+from flatten_core import errors
+
+from .base import Mesh
 
 __all__ = ["LOADERS", "FORMATS", "read_arrays", "load_mesh", "file_type_of"]
 

@@ -1,0 +1,3 @@
+"""Initial planar maps: the fixed circle and the dynamic virtual boundary
+(:mod:`.boundary`), their convex-combination weights (:mod:`.weights`), and the free-boundary
+least-squares conformal map (:mod:`.lscm`)."""
