@@ -29,9 +29,10 @@ import peers  # noqa: E402
 
 from flatten_core import FlattenOptions, Mesh, flatten, shapes  # noqa: E402
 from flatten_core.mesh.io import load_mesh  # noqa: E402
-from flatten_core.metric_release import MetricRelaxer, release_metric  # noqa: E402
 from flatten_core.metrics import measure  # noqa: E402
-from flatten_core.relax import boundary_self_overlaps  # noqa: E402
+from flatten_core.release.budget import Budget  # noqa: E402
+from flatten_core.release.flip_guard import boundary_self_overlaps  # noqa: E402
+from flatten_core.release.metric import MetricRelease, polish  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "data" / "meshes"
@@ -108,11 +109,10 @@ def run_mesh(name: str, mesh: Mesh) -> list[dict]:
     v, f = mesh.vertices, mesh.faces
     # the lowest E_C our optimiser finds: is "E_C at most half of ARAP's" reachable at all?
     t0 = time.perf_counter()
-    floor = MetricRelaxer(v, f, area_weight=0.0)
-    uv, rep = release_metric(v, f, rows[0]["uv"], FLOOR_ITERATIONS, relaxer=floor,
-                             keep="last")
+    floor = MetricRelease(v, f, area_weight=0.0)
+    uv, rep = polish(floor, rows[0]["uv"], Budget(FLOOR_ITERATIONS), keep="last")
     rows.append(row(FLOOR, mesh, uv, time.perf_counter() - t0 + rows[0]["seconds"],
-                    f"{rep.iterations} it from the default, {rep.stop}"))
+                    f"{rep['iterations']} it from the default, {rep['stop']}"))
     print(_fmt(name, rows[-1]), flush=True)
     for label, fn in [("libigl lscm", lambda: peers.igl_lscm(v, f)),
                       ("libigl arap (10 it)", lambda: peers.igl_arap(v, f, 10)),

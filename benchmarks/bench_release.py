@@ -29,21 +29,22 @@ import peers  # noqa: E402
 
 from flatten_core import FlattenOptions, Mesh, flatten, shapes  # noqa: E402
 from flatten_core.metrics import measure  # noqa: E402
-from flatten_core.relax import Relaxer, relax  # noqa: E402
+from flatten_core.release.budget import Budget  # noqa: E402
+from flatten_core.release.local_global import ArapRelease  # noqa: E402
+from flatten_core.release.recipes import iterate  # noqa: E402
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "release_speed.md"
 
 
 def _ours(mesh: Mesh, start, iterations: int) -> dict:
-    """Our ARAP release (Relaxer built inside the timing): seconds, CPU, setup, map, report."""
+    """Our ARAP release (its factorisation inside the timing): seconds, CPU, setup, map."""
     t0, c0 = time.perf_counter(), time.process_time()
-    relaxer = Relaxer(mesh.vertices, mesh.faces, "arap")
+    arap = ArapRelease(mesh.vertices, mesh.faces)
     t_pre = time.perf_counter() - t0
-    uv, report = relax(mesh.vertices, mesh.faces, start, "arap",
-                       max_iterations=iterations, tolerance=1e-300, relaxer=relaxer)
+    uv, info = iterate(arap, start, Budget(iterations), tolerance=1e-300)
     t, c = time.perf_counter() - t0, time.process_time() - c0
-    per = 1000 * (t - t_pre) / report.iterations
-    print(f"ours   arap: {report.iterations} iterations, {t:.2f} s (precompute {t_pre:.2f} s, "
+    per = 1000 * (t - t_pre) / info["iterations"]
+    print(f"ours   arap: {info['iterations']} iterations, {t:.2f} s (precompute {t_pre:.2f} s, "
           f"{per:.0f} ms/iteration; CPU {c:.2f} s)", flush=True)
     return {"t": t, "cpu": c, "pre": t_pre, "per": per, "uv": uv}
 

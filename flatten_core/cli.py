@@ -9,8 +9,10 @@ of :class:`~flatten_core.export.options.ExportOptions`, ``--format`` one of
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
+from collections.abc import Callable, Iterator
 from typing import Any, get_args
 
 from . import __version__, errors
@@ -32,6 +34,9 @@ from .pipeline import (
 )
 
 __all__ = ["build_parser", "main", "options_from_args", "export_options_from_args"]
+
+#: Seconds of work before the progress bar shows (short runs stay silent).
+PROGRESS_DELAY_S = 1.0
 
 _DEFAULTS = FlattenOptions()
 _EXPORT_DEFAULTS = ExportOptions()
@@ -86,6 +91,13 @@ def build_parser() -> argparse.ArgumentParser:
                    default=_DEFAULTS.relax_tolerance,
                    help="stop when the energy falls by less than this fraction "
                    f"(default {_DEFAULTS.relax_tolerance:g})")
+    p.add_argument("--relax-time-limit", dest="relax_time_limit", type=float,
+                   default=_DEFAULTS.relax_time_limit,
+                   help="seconds the release may take; it then returns its best map so "
+                   "far (default: no limit)")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress bar (there is none either when stderr is not a "
+                   "terminal)")
     p.add_argument("--repair", action="store_true", default=_DEFAULTS.repair,
                    help="merge zero-length edges, drop degenerate/duplicate faces and "
                    "unreferenced vertices, reorient faces; reports what changed")
@@ -177,6 +189,24 @@ def _summary(result: FlattenResult) -> str:
     return "\n".join(lines)
 
 
+@contextlib.contextmanager
+def _progress_bar(quiet: bool) -> Iterator[Callable[[str, float], None] | None]:
+    """A ``progress(stage, fraction)`` drawing a bar on stderr, shown only on a terminal,
+    without ``--quiet``, and once the work has taken over ``PROGRESS_DELAY_S``."""
+    if quiet or not sys.stderr.isatty():
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=1.0, delay=PROGRESS_DELAY_S, file=sys.stderr, leave=False,
+              bar_format="{desc:<20} {percentage:3.0f}% |{bar}| {elapsed}") as bar:
+        def progress(stage: str, fraction: float) -> None:
+            bar.set_description_str(stage, refresh=False)
+            bar.update(max(0.0, fraction - bar.n))
+
+        yield progress
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit status."""
     parser = build_parser()
@@ -188,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
         options = options_from_args(args)
         export_options = export_options_from_args(args)
         mesh = _read_input(args.input, options.repair)
-        result = flatten(mesh, options)
+        with _progress_bar(args.quiet) as progress:
+            result = flatten(mesh, options, progress)
         if args.format == "json":
             doc: dict[str, Any] = result.to_dict()
             data = (json.dumps(doc) + "\n").encode("utf-8")

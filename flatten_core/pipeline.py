@@ -16,7 +16,8 @@ from . import errors
 from .maps import boundary, lscm, weights
 from .mesh import Mesh
 from .metrics import Metrics, measure
-from .relax import RelaxReport, relax
+from .release import ReleaseReport, release
+from .release.budget import Progress
 from .solve import solve_dirichlet
 
 __all__ = [
@@ -42,6 +43,11 @@ Radius = RadiusRule | float
 FrameName = Literal["fitted", "xy"]
 Relax = Literal["none", "arap", "symmetric_dirichlet", "spring", "metric"]
 RelaxStart = Literal["best", "method"]
+
+#: Share of :func:`flatten`'s progress given to the initial map when a release follows.
+MAP_SHARE = 0.1
+#: ``relax_time_limit="auto"``: the release's seconds as a multiple of the initial map's.
+AUTO_RELEASE_FACTOR = 4.0
 
 #: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
 #: circle of the patch's area): from barely enclosing to four times the area.
@@ -76,13 +82,13 @@ class FlattenOptions:
     frame : {"fitted", "xy"}
         Plane of the virtual circle (see :func:`boundary.fit_frame`).
     relax : {"none", "arap", "symmetric_dirichlet", "spring", "metric"}
-        Energy release after the initial map, flip-free (:mod:`flatten_core.relax`):
+        Energy release after the initial map, flip-free (:mod:`flatten_core.release`):
         ``arap`` as-rigid-as-possible (Liu et al. 2008); ``symmetric_dirichlet`` SLIM's
         energy (Rabinovich et al. 2017), which resists inversion; ``spring`` the
         edge-length energy behind E_C (Wang et al. 2002), warm-started by up to 100
         symmetric Dirichlet iterations; ``metric`` (the default) those two, then the
         paper's own errors E_S + E_C minimised directly
-        (:mod:`flatten_core.metric_release`), never raising either error nor the worst
+        (:mod:`flatten_core.release.metric`), never raising either error nor the worst
         edge strain of the balanced map (lowest E_S and E_C measured, see
         docs/accuracy.md).
     relax_start : {"best", "method"}
@@ -94,6 +100,13 @@ class FlattenOptions:
     relax_tolerance : float > 0
         The release stops when the energy falls by less than this fraction in an
         iteration.
+    relax_time_limit : float > 0 | "auto" | None
+        Seconds the release may take; at the limit it stops and returns its best map so
+        far, never worse than its start (``relax.stop = "time_limit"``). ``auto``:
+        ``AUTO_RELEASE_FACTOR`` times the initial map's own time, less what the best start
+        took, so the whole call takes about five times ``relax="none"``. A limit makes the
+        result depend on the machine's speed. None (the default): no limit, the full
+        release (``relax_iterations``), the same result on any machine.
     repair : bool
         Repair the mesh before validating (see :func:`mesh.repair_arrays`).
     """
@@ -105,7 +118,8 @@ class FlattenOptions:
     frame: FrameName = "fitted"
     relax: Relax = "metric"
     relax_iterations: int = 500
-    relax_tolerance: float = 1e-6
+    relax_tolerance: float = 1e-4
+    relax_time_limit: float | Literal["auto"] | None = None
     relax_start: RelaxStart = "best"
     repair: bool = False
 
@@ -138,6 +152,13 @@ class FlattenOptions:
             raise errors.InvalidOption(
                 "relax_tolerance must be a number between 0 and 1 (exclusive); "
                 f"got {self.relax_tolerance!r}.", option="relax_tolerance")
+        if self.relax_time_limit not in (None, "auto") and (
+                isinstance(self.relax_time_limit, bool)
+                or not isinstance(self.relax_time_limit, (int, float))
+                or not np.isfinite(self.relax_time_limit) or self.relax_time_limit <= 0):
+            raise errors.InvalidOption(
+                "relax_time_limit must be 'auto', a positive number of seconds or null; "
+                f"got {self.relax_time_limit!r}.", option="relax_time_limit")
         if not isinstance(self.repair, bool):
             raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",
                                        option="repair")
@@ -180,7 +201,7 @@ class FlattenResult:
         factorisation and solve), ``score`` (measuring ``auto``'s candidates), ``relax``,
         ``metrics``, ``total`` (``validate`` too from :func:`flatten_arrays`).
     warnings : tuple of str
-    relax : RelaxReport or None
+    relax : ReleaseReport or None
         What the energy release did (the initial map it started from, iterations, final
         energy, stop reason, boundary self-overlap); None with ``relax="none"``.
     auto_tried : dict or None
@@ -195,7 +216,7 @@ class FlattenResult:
     augmented_uv: np.ndarray | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
-    relax: RelaxReport | None = None
+    relax: ReleaseReport | None = None
     auto_tried: dict[str, float] | None = None
 
     @property
@@ -328,7 +349,9 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     return n_v, r_v, augmented, augmented_uv, tried
 
 
-def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
+def flatten(mesh: Mesh, options: FlattenOptions | None = None,
+            progress: Progress | None = None,
+            time_ceiling: float | None = None) -> FlattenResult:
     """Flatten a validated disk mesh: initial map, then the optional energy release.
 
     Parameters
@@ -336,8 +359,20 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
     mesh : Mesh
     options : FlattenOptions, optional
         Defaults to ``FlattenOptions()`` (the best pipeline measured in docs/accuracy.md).
+    progress : callable, optional
+        ``progress(stage, fraction)``: the stage (``map``, then the release's stages, then
+        ``metrics``) and the fraction of the whole done, in [0, 1], never decreasing;
+        1 once the result is ready.
+    time_ceiling : float, optional
+        Seconds the release may take whatever ``relax_time_limit`` says (a service's
+        deadline).
     """
     options = FlattenOptions() if options is None else options
+    released = options.relax != "none"
+    # the map is a fixed share of the whole: small beside a release, everything without
+    map_share = MAP_SHARE if released else 0.9
+    if progress is not None:
+        progress("map", 0.0)
     clock = _Clock()
     v, f = mesh.vertices, mesh.faces
     loop = mesh.boundary_loop
@@ -378,16 +413,35 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
     if not np.all(np.isfinite(uv)):
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
+    t_best = time.perf_counter()
     if options.relax != "none" and options.relax_start == "best":
         uv, start = _best_start(mesh, options, uv)
+    best_seconds = time.perf_counter() - t_best
+    map_seconds = sum(clock.times.values()) / 1000.0
+    if progress is not None:
+        progress("map", map_share)
     if options.relax != "none":
         initial_flips = int(np.count_nonzero(_signed(uv, f) <= 0))
         if initial_flips:
             warnings.append(f"the initial map flips {initial_flips} faces; the release "
                             "keeps every other face positive but cannot unflip those")
-        uv, report = relax(v, f, uv, options.relax, max_iterations=options.relax_iterations,
-                           tolerance=options.relax_tolerance, loop=loop,
-                           warm_start=options.relax == "spring", start=start)
+        inner = None if progress is None else (
+            lambda stage, x: progress(stage, map_share + (0.99 - map_share) * x))
+        limit = options.relax_time_limit
+        if limit == "auto":
+            limit = max(AUTO_RELEASE_FACTOR * map_seconds - best_seconds,
+                        0.5 * map_seconds)
+        if time_ceiling is not None:
+            limit = time_ceiling if limit is None else min(limit, time_ceiling)
+        uv, report = release(v, f, uv, options.relax, iterations=options.relax_iterations,
+                             tolerance=options.relax_tolerance, time_limit=limit,
+                             loop=loop, start=start, progress=inner)
+        used["relax_time_limit"] = None if limit is None else round(limit, 6)
+        if report.stop == "time_limit" and options.relax_time_limit != "auto":
+            warnings.append(f"the release stopped at its time limit ({limit:g} s) after "
+                            f"{report.iterations} iterations: this is its best map so far; "
+                            "allow more time (relax_time_limit) or run it as a job for the "
+                            "full release")
         if report.boundary_overlaps:
             warnings.append("the released pattern's boundary crosses itself: the pattern "
                             "overlaps itself; try relax='none' or another method")
@@ -396,6 +450,8 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
                       **_mesh_edge_data(mesh))
     clock.lap("metrics")
     clock.times["total"] = round(sum(clock.times.values()), 3)
+    if progress is not None:
+        progress("metrics", 1.0)
     return FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=used,
                          augmented=augmented, augmented_uv=augmented_uv,
                          timings_ms=clock.times, warnings=tuple(warnings), relax=report,
@@ -436,13 +492,16 @@ def _signed(uv: np.ndarray, f: np.ndarray) -> np.ndarray:
 
 
 def flatten_arrays(vertices, faces, index_base: int = 0,
-                   options: FlattenOptions | None = None) -> FlattenResult:
-    """Validate ``vertices (n, 3)`` / ``faces (m, 3)`` and flatten them (see :func:`flatten`)."""
+                   options: FlattenOptions | None = None,
+                   progress: Progress | None = None,
+                   time_ceiling: float | None = None) -> FlattenResult:
+    """Validate ``vertices (n, 3)`` / ``faces (m, 3)`` and flatten them (see :func:`flatten`,
+    which gets ``progress`` and ``time_ceiling``)."""
     options = FlattenOptions() if options is None else options
     t0 = time.perf_counter()
     mesh = Mesh.from_arrays(vertices, faces, index_base=index_base, repair=options.repair)
     validate_ms = round(1000.0 * (time.perf_counter() - t0), 3)
-    result = flatten(mesh, options)
+    result = flatten(mesh, options, progress, time_ceiling)
     result.timings_ms["validate"] = validate_ms
     result.timings_ms["total"] = round(result.timings_ms["total"] + validate_ms, 3)
     return result

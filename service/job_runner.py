@@ -31,6 +31,8 @@ log = logging.getLogger("service.jobs")
 
 #: Codes that say "not now", not "this job is bad": the job goes back to the queue.
 _RETRY_LATER = frozenset({"overloaded", "no_workers"})
+#: Seconds between two reads of a running job's progress file.
+PROGRESS_POLL_S = 0.5
 
 
 def job_problem(exc: FlattenError, job_id: str, type_base: str) -> dict[str, Any]:
@@ -118,10 +120,13 @@ class JobRunner:
 
     async def _run(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
         store = self.store
+        progress_path = store.progress_path(job_id)
+        watcher = asyncio.create_task(self._watch_progress(job_id, progress_path))
         try:
             data = await asyncio.to_thread(store.read_input, job_id)
             result = await self.executor.run(work.flatten_job, params["kind"], data, params,
-                                             self.limits, timeout=self.settings.job_timeout_s)
+                                             self.limits, str(progress_path),
+                                             timeout=self.settings.job_timeout_s)
         except asyncio.CancelledError:
             if self._closing:  # the service stops: the job waits for the next start
                 await asyncio.to_thread(store.release, job_id, False)
@@ -151,8 +156,24 @@ class JobRunner:
             await asyncio.to_thread(store.fail, job_id, problem)
             self._count("internal_error")
             return
+        finally:
+            watcher.cancel()
+            with contextlib.suppress(OSError):
+                progress_path.unlink(missing_ok=True)
         await asyncio.to_thread(store.succeed, job_id, result)
         self._count("ok")
+
+    async def _watch_progress(self, job_id: str, path: Any) -> None:
+        """Copy the progress the worker writes to ``path`` into the store while it runs."""
+        seen = None
+        while True:
+            await asyncio.sleep(PROGRESS_POLL_S)
+            report = await asyncio.to_thread(work.read_progress, path)
+            if report is not None and report != seen:
+                seen = report
+                with contextlib.suppress(Exception):  # a busy database: the next poll
+                    await asyncio.to_thread(self.store.set_progress, job_id, report[1],
+                                            report[0])
 
     def _count(self, outcome: str) -> None:
         if self.metrics is not None:

@@ -42,6 +42,7 @@ CREATE TABLE IF NOT EXISTS jobs (
     owner TEXT,
     attempts INTEGER NOT NULL DEFAULT 0,
     progress REAL,
+    stage TEXT,
     error TEXT,
     cancel_requested INTEGER NOT NULL DEFAULT 0
 );
@@ -88,7 +89,10 @@ class Job:
     attempts : int
         How many times a worker took it (more than 1 after a recovery).
     progress : float or None
-        Fraction done, where the method reports it.
+        Fraction done, 0 to 1, reported by the running work.
+    stage : str or None
+        The stage the work reported last (``map``, ``symmetric_dirichlet``, ``spring``,
+        ``polish``, ``metrics``...).
     error : dict or None
         ``{"code", "title", "status", "detail", ...}`` of a failed job (problem+json shape).
     idempotency_key : str or None
@@ -108,6 +112,7 @@ class Job:
     idempotency_key: str | None
     cancel_requested: bool
     request_digest: str | None = None
+    stage: str | None = None
 
 
 def _job(row: sqlite3.Row) -> Job:
@@ -118,7 +123,7 @@ def _job(row: sqlite3.Row) -> Job:
         attempts=row["attempts"], progress=row["progress"],
         error=json.loads(row["error"]) if row["error"] else None,
         idempotency_key=row["idempotency_key"], cancel_requested=bool(row["cancel_requested"]),
-        request_digest=row["request_digest"],
+        request_digest=row["request_digest"], stage=row["stage"],
     )
 
 
@@ -153,6 +158,9 @@ class JobStore:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(_SCHEMA)
+        columns = {r["name"] for r in self._db.execute("PRAGMA table_info(jobs)")}
+        if "stage" not in columns:  # a data directory from before the stage column
+            self._db.execute("ALTER TABLE jobs ADD COLUMN stage TEXT")
 
     def close(self) -> None:
         with self._lock:
@@ -232,10 +240,16 @@ class JobStore:
                 f"UPDATE jobs SET lease_until = ? WHERE owner = ? AND status = 'running' "
                 f"AND id IN ({marks})", (until, self.owner, *job_ids))
 
-    def set_progress(self, job_id: str, progress: float) -> None:
+    def progress_path(self, job_id: str) -> Path:
+        """Where the worker running ``job_id`` writes its progress (see
+        :func:`service.work.progress_writer`)."""
+        return self.job_dir(job_id) / "progress.json"
+
+    def set_progress(self, job_id: str, progress: float, stage: str | None = None) -> None:
+        """Record a running job's fraction done (0 to 1) and stage."""
         with self._lock:
-            self._db.execute("UPDATE jobs SET progress = ? WHERE id = ? AND status = "
-                             "'running'", (progress, job_id))
+            self._db.execute("UPDATE jobs SET progress = ?, stage = ? WHERE id = ? AND "
+                             "status = 'running'", (progress, stage, job_id))
 
     def _finish(self, job_id: str, status: str, error: dict[str, Any] | None) -> Job | None:
         now = time.time()

@@ -61,6 +61,7 @@ SURF1_EXAMPLE: dict[str, Any] = {
 OPTION_RANGES: dict[str, dict[str, Any]] = {
     "n_v": {"minimum": 3},
     "radius": {"exclusiveMinimum": 0},
+    "relax_time_limit": {"exclusiveMinimum": 0},
 }
 
 #: The same for :class:`ExportOptions` (its bounds are the core's constants).
@@ -219,7 +220,7 @@ MethodUsed.__doc__ = ("The options actually used: n_v resolved to a count and ra
 
 
 class RelaxSummary(BaseModel):
-    """What the energy release did (``flatten_core.relax.RelaxReport``)."""
+    """What the energy release did."""
 
     energy: str = Field(description="The energy released last (`arap`, `spring`, ...).")
     start: str = Field(description="The initial map it started from.")
@@ -227,10 +228,13 @@ class RelaxSummary(BaseModel):
     initial_energy: float
     final_energy: float
     converged: bool
-    stop: str = Field(description="`tolerance`, `exact`, `iterations` or `flip_guard`.")
+    stop: str = Field(description="Why it stopped: `tolerance` (converged), `exact`, "
+                      "`iterations` (the cap), `flip_guard` (steps shrank against "
+                      "inversion) or `time_limit` (the best map found in time).")
     boundary_overlaps: bool = Field(description="The pattern's outline crosses itself.")
     min_step: float
     warm_start_iterations: int
+    seconds: float = Field(description="Wall time of the release, seconds.")
 
 
 class FlattenResponse(BaseModel):
@@ -304,9 +308,12 @@ class JobInfo(BaseModel):
         "`succeeded`, `failed` (see `error`) or `cancelled`.")
     kind: Literal["json", "file"] = Field(description="`json` (arrays, POST /v1/jobs) or "
                                           "`file` (an upload, POST /v1/jobs/file).")
-    progress: float | None = Field(None, description="Fraction done, 0 to 1: 1 when it "
-                                   "succeeded; null while the method does not report it "
-                                   "(no current method does).")
+    progress: float | None = Field(None, description="Fraction done, 0 to 1, growing "
+                                   "while it runs; 1 when it succeeded; null before a "
+                                   "worker reports.")
+    stage: str | None = Field(None, description="What the worker is doing: `map` (the "
+                              "initial map), the release's stages (`symmetric_dirichlet`, "
+                              "`spring`, `polish`, ...), `metrics`.")
     created_at: dt.datetime = Field(description="When it was accepted (UTC).")
     started_at: dt.datetime | None = Field(None, description="When a worker last took it.")
     finished_at: dt.datetime | None = None

@@ -9,8 +9,11 @@ response is written by orjson straight from the numpy arrays.
 from __future__ import annotations
 
 import io
+import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,7 +28,7 @@ from flatten_core.mesh import Mesh
 from flatten_core.mesh.io import read_arrays
 from flatten_core.metrics import measure
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
-from flatten_core.relax import RelaxReport
+from flatten_core.release import ReleaseReport
 
 from .errors import (
     InvalidJson,
@@ -43,10 +46,12 @@ __all__ = ["Limits", "OutputFormat", "flatten_json", "flatten_file", "encode_jso
 
 @dataclass(frozen=True)
 class Limits:
-    """Mesh size limits of one request (``FLATTEN_MAX_VERTICES`` / ``_MAX_FACES``)."""
+    """Mesh size limits of one request (``FLATTEN_MAX_VERTICES`` / ``_MAX_FACES``), and the
+    seconds its release may take at most (``release_seconds``; None: what it asks for)."""
 
     max_vertices: int
     max_faces: int
+    release_seconds: float | None = None
 
     def check(self, n_vertices: int, n_faces: int) -> None:
         """Raise :class:`MeshTooLarge` (413) when a count is over its limit."""
@@ -167,7 +172,8 @@ def flatten_json(body: bytes, fmt: OutputFormat, limits: Limits) -> bytes:
     """
     vertices, faces, params, parse_ms = _parse_json(body, limits)
     options, export = options_of(params), export_options_of(params)
-    result = flatten_arrays(vertices, faces, params.index_base, options)
+    result = flatten_arrays(vertices, faces, params.index_base, options,
+                            time_ceiling=limits.release_seconds)
     return _encode(result, fmt, params.index_base, {"parse": parse_ms}, export)
 
 
@@ -183,7 +189,7 @@ def flatten_file(data: bytes, file_type: str, options: FlattenOptions, export: E
     vertices, faces = read_arrays(data, file_type)
     limits.check(len(vertices), len(faces))
     parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
-    result = flatten_arrays(vertices, faces, 0, options)
+    result = flatten_arrays(vertices, faces, 0, options, time_ceiling=limits.release_seconds)
     return _encode(result, fmt, index_base, {"parse": parse_ms}, export)
 
 
@@ -223,15 +229,55 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
     faces.setflags(write=False)
     mesh = Mesh(vertices, faces, tuple(meta["repairs"]))
     metrics = measure(vertices, faces, uv, mesh.edges)
-    relax = None if meta.get("relax") is None else RelaxReport(**meta["relax"])
+    relax = None if meta.get("relax") is None else ReleaseReport(**meta["relax"])
     result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=meta["options"],
                            timings_ms=meta["timings_ms"], warnings=tuple(meta["warnings"]),
                            relax=relax, auto_tried=meta.get("auto_tried"))
     return result, meta["index_base"], ExportOptions(**meta["export"]), meta["timings_ms"]
 
 
-def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: Limits) -> bytes:
-    """An asynchronous job: the stored input in, :func:`pack_result`'s bytes out.
+#: Least seconds between two progress writes of a job.
+PROGRESS_INTERVAL_S = 0.2
+
+
+def progress_writer(path: str | None) -> Callable[[str, float], None] | None:
+    """A :func:`flatten_arrays` ``progress`` callback that writes ``[stage, fraction]`` to
+    ``path`` (JSON, replaced atomically, at most every ``PROGRESS_INTERVAL_S`` and always at
+    the end); None without a path. A path it cannot write (a remote worker without the
+    service's data directory) only loses the reports."""
+    if path is None:
+        return None
+    last = [0.0]
+
+    def write(stage: str, fraction: float) -> None:
+        now = time.monotonic()
+        if fraction < 1.0 and now - last[0] < PROGRESS_INTERVAL_S:
+            return
+        last[0] = now
+        tmp = f"{path}.tmp"
+        try:
+            with open(tmp, "wb") as out:
+                out.write(orjson.dumps([stage, round(float(fraction), 4)]))
+            os.replace(tmp, path)
+        except OSError:
+            pass
+
+    return write
+
+
+def read_progress(path: str | os.PathLike) -> tuple[str, float] | None:
+    """The ``(stage, fraction)`` last written by :func:`progress_writer`, or None."""
+    try:
+        stage, fraction = orjson.loads(Path(path).read_bytes())
+        return str(stage), float(fraction)
+    except (OSError, ValueError, TypeError):
+        return None
+
+
+def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: Limits,
+                progress_path: str | None = None) -> bytes:
+    """An asynchronous job: the stored input in, :func:`pack_result`'s bytes out; the
+    progress goes to ``progress_path`` (:func:`progress_writer`) while it runs.
 
     Parameters
     ----------
@@ -257,7 +303,8 @@ def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: Limits) 
         options = FlattenOptions(**params["options"])
         export = ExportOptions(**params["export"])
         index_base, read_base = params["index_base"], 0
-    result = flatten_arrays(vertices, faces, read_base, options)
+    result = flatten_arrays(vertices, faces, read_base, options,
+                            progress=progress_writer(progress_path))
     return pack_result(result, index_base, export, {"parse": parse_ms})
 
 

@@ -10,7 +10,9 @@ import pytest
 
 MODULES = ["flatten_core.mesh", "flatten_core.mesh.topology", "flatten_core.maps.boundary",
            "flatten_core.maps.weights", "flatten_core.metrics", "flatten_core.solve",
-           "flatten_core.pipeline", "flatten_core.mesh.io"]
+           "flatten_core.pipeline", "flatten_core.mesh.io", "flatten_core.release.recipes",
+           "flatten_core.release.flip_guard", "flatten_core.release.metric",
+           "flatten_core.release.budget", "flatten_core.release.local_global"]
 
 
 def _documented(doc: str) -> list[str] | None:

@@ -55,8 +55,15 @@ _JSON_BODY = {
 }
 
 
+#: Share of ``FLATTEN_COMPUTE_TIMEOUT_S`` a synchronous request's release may take (the
+#: rest is for the map, the metrics and the encoding): it then answers its best pattern
+#: in time rather than 504.
+RELEASE_SHARE = 0.6
+
+
 def _limits(settings: Settings) -> work.Limits:
-    return work.Limits(settings.max_vertices, settings.max_faces)
+    return work.Limits(settings.max_vertices, settings.max_faces,
+                       release_seconds=RELEASE_SHARE * settings.compute_timeout_s)
 
 
 def _answer(content: bytes, fmt: work.OutputFormat) -> Response:

@@ -75,7 +75,8 @@ def job_info(job: Job) -> JobInfo:
     """The ``JobInfo`` document of a stored job."""
     url = f"/v1/jobs/{job.id}"
     return JobInfo(id=job.id, status=job.status, kind=job.params.get("kind", "json"),
-                   progress=job.progress, created_at=_when(job.created_at),
+                   progress=job.progress, stage=job.stage,
+                   created_at=_when(job.created_at),
                    started_at=_when(job.started_at), finished_at=_when(job.finished_at),
                    expires_at=_when(job.expires_at), attempts=job.attempts,
                    cancel_requested=job.cancel_requested,

@@ -212,7 +212,7 @@ import scipy.sparse as sp
 from flatten_core.solve import Factorization
 from flatten_core.maps.lscm import lscm
 from flatten_core.mesh import Mesh
-import flatten_core.relax as relax
+from flatten_core.release import symmetric_dirichlet
 
 X = [[0.3, 0.4, 1], [0.6, 0.5, 1], [0.2, 0.2, 0], [0.1, 0.6, 0], [0.4, 0.9, 0],
      [0.8, 0.7, 0], [0.7, 0.3, 0]]
@@ -223,9 +223,9 @@ class Cholmod(Factorization):  # the proxy's changing matrix, on the CHOLMOD whe
     def __init__(self, matrix, symmetric, backend="auto"):
         super().__init__(matrix, True, "sksparse_minimal")
 
-relax.Factorization = Cholmod
+symmetric_dirichlet.Factorization = Cholmod
 uv = lscm(m.vertices, m.faces, m.boundary_loop)
-proxy = relax.SymmetricDirichletRelaxer(m.vertices, m.faces)
+proxy = symmetric_dirichlet.SymmetricDirichletRelease(m.vertices, m.faces)
 for _ in range(100):
     uv = proxy.global_step(uv)
 print("ok")

@@ -344,3 +344,31 @@ def test_flatten_reports_the_release_like_the_core(client):
     assert got["auto_tried"] == pytest.approx(ref.auto_tried)
     none = client.post("/v1/flatten", json={**body, "relax": "none"}).json()
     assert none["relax"] is None
+
+
+def test_flatten_release_stops_in_time_rather_than_504():
+    """A release that would outlast the synchronous limit answers 200 with its best pattern
+    in time (relax.stop = time_limit, a warning), not 504; a shorter limit of the
+    request's own is kept."""
+    import orjson
+
+    from tests.service.conftest import make_client
+    from tests.service.meshes import sheet
+
+    vertices, faces = sheet(40)
+    doc = {"vertices": vertices, "faces": faces, "relax_iterations": 100000,
+           "relax_tolerance": 1e-12}
+    with make_client(compute_timeout_s=6.0) as c:
+        r = c.post("/v1/flatten", content=orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY),
+                   headers={"Content-Type": "application/json"})
+        assert r.status_code == 200, r.text
+        body = r.json()
+        assert body["relax"]["stop"] == "time_limit"
+        assert body["relax"]["seconds"] <= 0.6 * 6.0 + 2.0  # the last iteration may end late
+        assert any("time limit" in w for w in body["warnings"])
+        assert body["metrics"]["flipped_faces"] == 0
+        doc["relax_time_limit"] = 0.5
+        r = c.post("/v1/flatten", content=orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY),
+                   headers={"Content-Type": "application/json"})
+        assert r.status_code == 200 and r.json()["method"]["relax_time_limit"] == 0.5
+        assert r.json()["relax"]["seconds"] < 2.5

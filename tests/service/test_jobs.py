@@ -231,3 +231,45 @@ def test_job_replicas_share_one_store(tmp_path):
         assert not pids & {w.process.pid for w in runner.app.state.executor._all}
         quick = _submit(other, _body(6)).json()["id"]
         assert _final(runner, quick)["status"] == "succeeded"
+
+
+def test_job_reports_growing_progress_and_its_stage(client):
+    """A job long enough to be watched: while it runs its status shows a stage and a
+    fraction strictly between 0 and 1, the fractions never go down, and it ends at 1."""
+    import time
+
+    body = _body(40, relax="metric", relax_iterations=3000, relax_tolerance=1e-12)
+    job_id = _submit(client, body).json()["id"]
+    seen = []
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        state = client.get(f"/v1/jobs/{job_id}").json()
+        if state["status"] == "running" and state["progress"] is not None:
+            seen.append((state["progress"], state["stage"]))
+        if state["status"] in ("succeeded", "failed", "cancelled"):
+            break
+        time.sleep(0.05)
+    assert state["status"] == "succeeded", state
+    assert state["progress"] == 1.0
+    running = [(p, s) for p, s in seen if 0 < p < 1]
+    assert running, seen
+    assert all(s in ("map", "symmetric_dirichlet", "spring", "polish", "metrics")
+               for _, s in running)
+    fractions = [p for p, _ in seen]
+    assert fractions == sorted(fractions)
+
+
+def test_progress_file_round_trip(tmp_path):
+    from service import work
+
+    path = str(tmp_path / "progress.json")
+    assert work.read_progress(path) is None
+    write = work.progress_writer(path)
+    write("map", 0.0)
+    assert work.read_progress(path) == ("map", 0.0)
+    write("polish", 0.5)  # within the interval: skipped
+    assert work.read_progress(path) == ("map", 0.0)
+    write("metrics", 1.0)  # the end is always written
+    assert work.read_progress(path) == ("metrics", 1.0)
+    assert work.progress_writer(None) is None
+    work.progress_writer(str(tmp_path / "missing" / "p.json"))("map", 1.0)  # no raise

@@ -9,14 +9,17 @@ from hypothesis import strategies as st
 
 from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
 from flatten_core.metrics import measure, signed_areas
-from flatten_core.relax import (
-    Relaxer,
-    SymmetricDirichletRelaxer,
-    boundary_self_overlaps,
-    make_relaxer,
-    max_flip_free_step,
-    relax,
-)
+from flatten_core.release import release
+from flatten_core.release.flip_guard import boundary_self_overlaps, max_flip_free_step
+from flatten_core.release.local_global import ArapRelease, SpringRelease
+from flatten_core.release.symmetric_dirichlet import SymmetricDirichletRelease
+
+STEPPERS = {"arap": ArapRelease, "spring": SpringRelease,
+            "symmetric_dirichlet": SymmetricDirichletRelease}
+
+
+def make_stepper(vertices, faces, energy):
+    return STEPPERS[energy](vertices, faces)
 
 
 def _initial(vertices, faces):
@@ -28,13 +31,13 @@ def _initial(vertices, faces):
 @pytest.mark.parametrize("energy", ["arap", "spring", "symmetric_dirichlet"])
 def test_relax_energy_decreases_monotonically(energy):
     mesh, uv0 = _initial(*shapes.sphere_cap(n=14))
-    uv, report = relax(mesh.vertices, mesh.faces, uv0, energy, max_iterations=60,
-                       tolerance=1e-9, loop=mesh.boundary_loop)
+    uv, report = release(mesh.vertices, mesh.faces, uv0, energy, iterations=60,
+                         tolerance=1e-9, loop=mesh.boundary_loop)
     e = np.array(report.energies)
-    assert len(e) == report.iterations + 1 >= 5
+    assert len(e) == report.iterations - report.warm_start_iterations + 1 >= 5
     assert np.all(np.diff(e) <= 1e-15 * e[0]), e
     assert report.final_energy < 0.5 * report.initial_energy
-    assert report.final_energy == pytest.approx(make_relaxer(mesh.vertices, mesh.faces,
+    assert report.final_energy == pytest.approx(make_stepper(mesh.vertices, mesh.faces,
                                                              energy).energy_of(uv))
 
 
@@ -55,18 +58,18 @@ def test_relax_never_inverts_a_face(nu, nv, amp, freq, jitter, seed, energy):
     faces = shapes.grid_faces(nu, nv)
     mesh, uv = _initial(np.stack([x, y, z], 1), faces)
     assert np.all(signed_areas(uv, mesh.faces) > 0)
-    relaxer = make_relaxer(mesh.vertices, mesh.faces, energy)
+    stepper = make_stepper(mesh.vertices, mesh.faces, energy)
     guarded = np.ones(len(mesh.faces), dtype=bool)
-    energy_before = relaxer.energy_of(uv)
+    energy_before = stepper.energy_of(uv)
     for _ in range(15):
         before = uv
-        uv, t = relaxer.step(uv, guarded)
+        uv, t = stepper.step(uv, guarded)
         assert 0 <= t <= 1
         if t == 0:  # no admissible decrease (symmetric Dirichlet's proxy can stall)
             assert uv is before
             break
         assert np.all(signed_areas(uv, mesh.faces) > 0)
-        energy_now = relaxer.energy_of(uv)
+        energy_now = stepper.energy_of(uv)
         assert energy_now <= energy_before * (1 + 1e-12) + 1e-300
         energy_before = energy_now
 
@@ -129,7 +132,7 @@ def test_flatten_default_developable_below_1e4(make):
 def test_relax_keeps_true_scale_on_curved_patch():
     mesh, uv0 = _initial(*shapes.sphere_cap(n=14))
     uv0 = 3.0 * uv0  # a start three times too large
-    uv, _ = relax(mesh.vertices, mesh.faces, uv0, "arap", max_iterations=300)
+    uv, _ = release(mesh.vertices, mesh.faces, uv0, "arap", iterations=300)
     planar = measure(mesh.vertices, mesh.faces, uv)
     ratio = planar.face_area_ratio
     assert np.average(ratio, weights=mesh.face_areas) == pytest.approx(1.0, abs=0.05)
@@ -153,10 +156,10 @@ def test_boundary_self_overlaps_detects_a_crossing():
     assert boundary_self_overlaps(bowtie, loop)
 
 
-def test_relaxer_rejects_unknown_energy():
+def test_release_rejects_unknown_energy():
     v, f = shapes.saddle(n=4)
-    with pytest.raises(errors.InvalidOption, match="relax energy"):
-        Relaxer(v, f, "stretchy")
+    with pytest.raises(errors.InvalidOption, match="relax must be one of"):
+        release(v, f, v[:, :2], "stretchy")
 
 
 def test_symmetric_dirichlet_global_step_minimises_slims_coupled_proxy():
@@ -165,7 +168,7 @@ def test_symmetric_dirichlet_global_step_minimises_slims_coupled_proxy():
     of the returned map lowers it, and it lowers the proxy of the map it started from."""
     v, f = shapes.height_field(n=12)
     mesh, uv = _initial(v, f)
-    sd = SymmetricDirichletRelaxer(mesh.vertices, mesh.faces)
+    sd = SymmetricDirichletRelease(mesh.vertices, mesh.faces)
     j = sd.jacobians(uv)
     u, s, vt = np.linalg.svd(j)
     w = np.sqrt((s + 1) * (s * s + 1) / s ** 3)
@@ -192,32 +195,83 @@ def test_arap_energy_and_matrix_match_the_textbook_forms():
     import scipy.sparse as sp
 
     from flatten_core.mesh import triangle_areas
-    from flatten_core.relax import _svd2, local_frames
+    from flatten_core.release.local_global import local_frames
+    from flatten_core.release.symmetric_dirichlet import _svd2
 
     mesh, uv = _initial(*shapes.sphere_cap(n=10))
     v, f = mesh.vertices, mesh.faces
-    relaxer = Relaxer(v, f, "arap")
+    arap = ArapRelease(v, f)
     areas = triangle_areas(v, f)
     _, grads = local_frames(v, f)
     jac = np.einsum("mkr,mkd->mrd", uv[f], grads)
     _, _, sig = _svd2(jac)
     expected = float((areas * ((sig - 1.0) ** 2).sum(axis=1)).sum() / areas.sum())
-    assert relaxer.energy_of(uv) == pytest.approx(expected, rel=1e-10)
+    assert arap.energy_of(uv) == pytest.approx(expected, rel=1e-10)
     vals = np.einsum("mid,mjd->mij", areas[:, None, None] * grads, grads).reshape(-1)
     rows, cols = np.repeat(f, 3, axis=1).reshape(-1), np.tile(f, (1, 3)).reshape(-1)
     textbook = sp.csr_matrix((vals, (rows, cols)), shape=(len(v), len(v)))
-    assert relaxer.matrix.has_sorted_indices
-    assert np.array_equal(relaxer.matrix.indptr, textbook.indptr)  # same pattern,
-    assert np.array_equal(relaxer.matrix.indices, textbook.indices)  # zeros included
-    assert abs(relaxer.matrix - textbook).max() < 1e-12 * abs(textbook).max()
+    assert arap.matrix.has_sorted_indices
+    assert np.array_equal(arap.matrix.indptr, textbook.indptr)  # same pattern,
+    assert np.array_equal(arap.matrix.indices, textbook.indices)  # zeros included
+    assert abs(arap.matrix - textbook).max() < 1e-12 * abs(textbook).max()
 
 
 def test_symmetric_csr_keeps_exact_zeros():
-    from flatten_core.relax import _symmetric_csr
+    from flatten_core.release.local_global import symmetric_csr
 
     i = np.array([0, 1, 2, 1], dtype=np.int32)
     j = np.array([1, 2, 0, 0], dtype=np.int32)
     w = np.array([1.0, 0.0, 2.0, -1.0])  # (0, 1) and (1, 0) cancel to an exact zero
-    k = _symmetric_csr(i, j, w, np.array([5.0, 6.0, 7.0]))
+    k = symmetric_csr(i, j, w, np.array([5.0, 6.0, 7.0]))
     assert k.nnz == 9 and k.has_sorted_indices
     np.testing.assert_array_equal(k.toarray(), [[5, 0, 2], [0, 6, 0], [2, 0, 7]])
+
+
+@pytest.mark.parametrize("energy", ["arap", "spring", "metric"])
+def test_release_time_limit_returns_the_best_map_so_far(energy):
+    """A limit that ends the release early: stop says so, the map is flip-free and no worse
+    than the start in the recipe's energy; a limit already passed returns the start."""
+    mesh, uv0 = _initial(*shapes.sphere_cap(n=24))
+    v, f = mesh.vertices, mesh.faces
+    full = release(v, f, uv0, energy, iterations=400, tolerance=1e-12)[1]
+    uv, report = release(v, f, uv0, energy, iterations=400, tolerance=1e-12,
+                         time_limit=0.3 * full.seconds)
+    assert report.stop == "time_limit" and not report.converged
+    assert 0 < report.iterations < full.iterations
+    assert np.all(signed_areas(uv, f) > 0)
+    assert report.final_energy <= report.initial_energy
+    uv, report = release(v, f, uv0, energy, iterations=400, time_limit=1e-9)
+    assert report.stop == "time_limit"
+    assert report.final_energy <= report.initial_energy
+
+
+def test_flatten_time_limit_warns_and_reports():
+    mesh = Mesh.from_arrays(*shapes.sphere_cap(n=24))
+    result = flatten(mesh, FlattenOptions(relax_time_limit=1e-6))
+    assert result.relax.stop == "time_limit"
+    assert any("time limit" in w for w in result.warnings)
+    assert result.metrics.flipped_faces == 0
+
+
+@pytest.mark.parametrize("relax_kind", ["none", "arap", "metric"])
+def test_flatten_progress_grows_to_one_through_named_stages(relax_kind):
+    seen = []
+    mesh = Mesh.from_arrays(*shapes.sphere_cap(n=16))
+    flatten(mesh, FlattenOptions(relax=relax_kind), lambda s, x: seen.append((s, x)))
+    fractions = [x for _, x in seen]
+    assert fractions[0] == 0.0 and fractions[-1] == 1.0
+    assert all(0.0 <= x <= 1.0 for x in fractions)
+    assert all(b >= a for a, b in zip(fractions, fractions[1:], strict=False))
+    stages = {s for s, _ in seen}
+    assert {"map", "metrics"} <= stages
+    if relax_kind == "metric":
+        assert {"symmetric_dirichlet", "polish"} <= stages
+        assert len(seen) > 10  # one report per iteration
+    elif relax_kind == "arap":
+        assert "arap" in stages
+
+
+def test_flatten_rejects_a_bad_time_limit():
+    for bad in (0, -1.0, float("nan"), True, "soon"):
+        with pytest.raises(errors.InvalidOption, match="relax_time_limit"):
+            FlattenOptions(relax_time_limit=bad)

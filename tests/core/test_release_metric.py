@@ -9,9 +9,18 @@ from hypothesis import strategies as st
 
 from flatten_core import FlattenOptions, Mesh, flatten, shapes
 from flatten_core.mesh.io import load_mesh
-from flatten_core.metric_release import MetricRelaxer, release_metric
 from flatten_core.metrics import measure, signed_areas
+from flatten_core.release.budget import Budget
+from flatten_core.release.metric import STRAIN_CAP_SLACK, MetricRelease, polish, strain_cap
 from tests.conftest import DATA
+
+
+def release_metric(vertices, faces, uv, max_iterations, keep="dominant", cap_strain=True):
+    """The polish alone from ``uv``, strain capped at the start's worst edge (or not)."""
+    obj = MetricRelease(vertices, faces)
+    obj.max_strain = strain_cap(obj, uv) if cap_strain else None
+    out, info = polish(obj, uv, Budget(max_iterations), keep=keep)
+    return out, info
 
 
 def _start(vertices, faces, relax="none"):
@@ -24,7 +33,7 @@ def _start(vertices, faces, relax="none"):
 @pytest.mark.parametrize("delta", [1e-2, 1e-3])
 def test_metric_gradient_matches_finite_differences(max_strain, delta, bounded):
     mesh, uv = _start(*shapes.sphere_cap(n=10))
-    obj = MetricRelaxer(mesh.vertices, mesh.faces, max_strain=max_strain)
+    obj = MetricRelease(mesh.vertices, mesh.faces, max_strain=max_strain)
     if bounded:  # both penalties active: bounds under the errors at uv
         obj.evaluate(uv, delta, gradient=False)
         obj.bounds = (0.5 * obj.smoothed[0], 0.8 * obj.smoothed[1])
@@ -41,7 +50,7 @@ def test_metric_gradient_matches_finite_differences(max_strain, delta, bounded):
 def test_metric_exact_errors_are_the_papers():
     mesh, uv = _start(*shapes.saddle(n=8))
     m = measure(mesh.vertices, mesh.faces, uv)
-    obj = MetricRelaxer(mesh.vertices, mesh.faces)
+    obj = MetricRelease(mesh.vertices, mesh.faces)
     es, ec = obj.errors_of(uv)
     assert (es, ec) == pytest.approx((m.area_error, m.shape_error), rel=1e-12)
     obj.evaluate(uv, 1e-3, gradient=False)
@@ -53,28 +62,28 @@ def test_release_metric_bounds_stop_trading_one_error_for_the_other(make):
     """Unbounded, the sum buys E_S with E_C (E_C rises above the spring map's); with the
     default bounds both fall, E_S by at least a third."""
     mesh, uv0 = _start(*make(n=14), relax="spring")
-    es0, ec0 = MetricRelaxer.exact_errors(mesh.vertices, mesh.faces, uv0)
+    es0, ec0 = MetricRelease.exact_errors(mesh.vertices, mesh.faces, uv0)
     uv, _ = release_metric(mesh.vertices, mesh.faces, uv0, 300, keep="last")
-    assert MetricRelaxer.exact_errors(mesh.vertices, mesh.faces, uv)[1] > ec0
+    assert MetricRelease.exact_errors(mesh.vertices, mesh.faces, uv)[1] > ec0
     uv, _ = release_metric(mesh.vertices, mesh.faces, uv0, 300)
-    es, ec = MetricRelaxer.exact_errors(mesh.vertices, mesh.faces, uv)
+    es, ec = MetricRelease.exact_errors(mesh.vertices, mesh.faces, uv)
     assert es < 0.67 * es0 and ec < ec0
 
 
 @pytest.mark.parametrize("make", [shapes.sphere_cap, shapes.saddle, shapes.height_field])
 def test_release_metric_never_worse_than_its_start_and_caps_strain(make):
     """From the spring release of a smooth patch: neither error rises, no edge stretches
-    beyond the start's worst strain, no face flips."""
+    beyond the cap (STRAIN_CAP_SLACK times the start's worst strain), no face flips."""
     mesh, uv0 = _start(*make(n=14))
     m0 = measure(mesh.vertices, mesh.faces, uv0)
     uv, report = release_metric(mesh.vertices, mesh.faces, uv0, max_iterations=300)
     m = measure(mesh.vertices, mesh.faces, uv)
     assert m.flipped_faces == 0
     assert m.area_error <= m0.area_error and m.shape_error <= m0.shape_error
-    assert m.strain_max <= 1.001 * m0.strain_max + 1e-9
-    assert report.energy == "metric" and report.iterations > 0
-    assert report.final_energy == pytest.approx(m.area_error + m.shape_error)
-    assert report.initial_energy == pytest.approx(m0.area_error + m0.shape_error)
+    assert m.strain_max <= STRAIN_CAP_SLACK * m0.strain_max + 1e-8
+    assert report["iterations"] > 0
+    assert report["final"] == pytest.approx(m.area_error + m.shape_error)
+    assert report["energies"][0] == pytest.approx(m0.area_error + m0.shape_error)
 
 
 @pytest.mark.parametrize("name", ["three_peaks.off", "hand_lowres.obj"])
@@ -86,7 +95,7 @@ def test_relax_metric_lowers_both_errors_on_real_meshes(name):
     assert m.flipped_faces == 0
     assert m.area_error < spring.area_error and m.shape_error < spring.shape_error
     assert m.area_error + m.shape_error < 0.8 * (spring.area_error + spring.shape_error)
-    assert m.strain_max <= 1.001 * spring.strain_max + 1e-9
+    assert m.strain_max <= STRAIN_CAP_SLACK * spring.strain_max + 1e-8
     assert result.relax.energy == "metric" and result.relax.warm_start_iterations > 0
 
 
@@ -113,4 +122,4 @@ def test_release_metric_never_inverts_a_face(nu, nv, amp, freq, seed):
     uv, report = release_metric(mesh.vertices, mesh.faces, uv0, max_iterations=60,
                                 cap_strain=bool(seed % 2))
     assert np.all(signed_areas(uv, mesh.faces) > 0)
-    assert report.final_energy <= report.initial_energy * (1 + 1e-9)
+    assert report["final"] <= report["energies"][0] * (1 + 1e-9)

@@ -1,0 +1,73 @@
+"""The iterations and wall time a release may spend, shared by its stages, and the progress
+it reports: :class:`Budget`."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+__all__ = ["Budget", "Progress"]
+
+#: ``progress(stage, fraction)``: the stage's name and the release's fraction done, in
+#: [0, 1], never decreasing.
+Progress = Callable[[str, float], None]
+
+
+class Budget:
+    """Iterations (``iterations``) and seconds (``time_limit``, None: no limit) left to a
+    release; every stage spends from the same budget, and each iteration reports progress.
+
+    Parameters
+    ----------
+    iterations : int
+        Cap on iterations, all stages together.
+    time_limit : float or None
+        Seconds from now after which no new iteration starts.
+    progress : Progress, optional
+    """
+
+    def __init__(self, iterations: int, time_limit: float | None = None,
+                 progress: Progress | None = None) -> None:
+        self.cap = int(iterations)
+        self.used = 0
+        self.time_limit = None if time_limit is None else float(time_limit)
+        self.started = time.perf_counter()
+        self.progress = progress
+        self._reported = 0.0
+
+    @property
+    def seconds(self) -> float:
+        """Wall seconds since the budget was made."""
+        return time.perf_counter() - self.started
+
+    def left(self) -> int:
+        """Iterations left."""
+        return max(0, self.cap - self.used)
+
+    def expired(self) -> bool:
+        """Whether the time limit has passed."""
+        return self.time_limit is not None and self.seconds >= self.time_limit
+
+    def exhausted(self) -> str:
+        """``"time_limit"`` or ``"iterations"`` when no iteration may start, else ``""``."""
+        if self.expired():
+            return "time_limit"
+        return "iterations" if self.used >= self.cap else ""
+
+    def fraction(self) -> float:
+        """Fraction of the budget spent: iterations or time, whichever is further."""
+        f = self.used / self.cap if self.cap else 1.0
+        if self.time_limit:
+            f = max(f, self.seconds / self.time_limit)
+        return min(1.0, f)
+
+    def spend(self, stage: str) -> None:
+        """Count one iteration of ``stage`` and report progress."""
+        self.used += 1
+        self.report(stage)
+
+    def report(self, stage: str) -> None:
+        """Report the fraction spent (never less than the last reported)."""
+        if self.progress is not None:
+            self._reported = max(self._reported, self.fraction())
+            self.progress(stage, self._reported)

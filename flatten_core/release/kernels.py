@@ -1,0 +1,237 @@
+"""Compiled per-face loops of the metric polish (numba): one pass for the objective's sums,
+one for its gradient, one for the flip-free step bound.
+
+Each replaces some twenty numpy passes over (m,) temporaries with one loop over the
+faces; the formulas are those of :meth:`.metric.MetricRelease.evaluate` and
+:func:`.flip_guard.max_flip_free_step`, which document them. Compiled on first use and
+cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["metric_sums", "metric_gradient", "flip_free_bound", "all_positive",
+           "lbfgs_first_loop", "lbfgs_second_loop", "warm"]
+
+
+@njit(cache=True, fastmath=False)
+def metric_sums(uv, faces, areas, lengths, delta, barrier_ratio, max_strain):  # pragma: no cover
+    """Sums over the faces of ``uv (n, 2)``: ``(es, ec, barrier, exact_es, exact_ec,
+    strain_barrier, feasible)``, each un-normalised (divide by the total area or length);
+    ``max_strain <= 0`` means no strain cap; ``feasible`` is 0 when an edge is past the cap.
+    """
+    m = faces.shape[0]
+    es = 0.0
+    ec = 0.0
+    bar = 0.0
+    xes = 0.0
+    xec = 0.0
+    sbar = 0.0
+    feasible = 1.0
+    near_at = 0.1 * max_strain
+    for t in range(m):
+        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+        x0, y0 = uv[i0, 0], uv[i0, 1]
+        x1, y1 = uv[i1, 0], uv[i1, 1]
+        x2, y2 = uv[i2, 0], uv[i2, 1]
+        a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
+        at = areas[t]
+        xes += abs(abs(a) - at)
+        if a > 0:
+            da = a - at
+            eps = delta * at
+            es += math.sqrt(da * da + eps * eps) - eps
+            r = a / at
+        else:
+            r = 1.0
+        if r < barrier_ratio:
+            lg = math.log(r / barrier_ratio)
+            bar += at * lg * lg
+        for k in range(3):
+            if k == 0:
+                ex, ey = x1 - x0, y1 - y0
+            elif k == 1:
+                ex, ey = x2 - x1, y2 - y1
+            else:
+                ex, ey = x0 - x2, y0 - y2
+            length = math.sqrt(ex * ex + ey * ey)
+            l0 = lengths[t, k]
+            dl = length - l0
+            eps = delta * l0
+            ec += math.sqrt(dl * dl + eps * eps) - eps
+            xec += abs(dl)
+            if max_strain > 0:
+                margin = max_strain - abs(dl) / l0
+                if margin <= 0:
+                    feasible = 0.0
+                elif margin < near_at:
+                    lm = math.log(margin / near_at)
+                    sbar += l0 * lm * lm
+    return es, ec, bar, xes, xec, sbar, feasible
+
+
+@njit(cache=True, fastmath=False)
+def metric_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_strain,
+                    wa, wl, wb, ws):  # pragma: no cover
+    """(n, 2) gradient of ``wa * es_sum + wb * barrier_sum + wl * ec_sum + ws *
+    strain_barrier_sum`` (the sums of :func:`metric_sums`) at ``uv``."""
+    n = uv.shape[0]
+    g = np.zeros((n, 2))
+    m = faces.shape[0]
+    near_at = 0.1 * max_strain
+    tiny = 1e-300
+    for t in range(m):
+        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+        x0, y0 = uv[i0, 0], uv[i0, 1]
+        x1, y1 = uv[i1, 0], uv[i1, 1]
+        x2, y2 = uv[i2, 0], uv[i2, 1]
+        a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
+        at = areas[t]
+        ga = 0.0
+        if a > 0:
+            da = a - at
+            eps = delta * at
+            ga = wa * da / math.sqrt(da * da + eps * eps)
+            r = a / at
+            if r < barrier_ratio:
+                ga += wb * 2.0 * at * math.log(r / barrier_ratio) / a
+        if ga != 0.0:  # d area / d corner i = 0.5 * perp(p[i+2] - p[i+1])
+            g[i0, 0] += -0.5 * ga * (y2 - y1)
+            g[i0, 1] += 0.5 * ga * (x2 - x1)
+            g[i1, 0] += -0.5 * ga * (y0 - y2)
+            g[i1, 1] += 0.5 * ga * (x0 - x2)
+            g[i2, 0] += -0.5 * ga * (y1 - y0)
+            g[i2, 1] += 0.5 * ga * (x1 - x0)
+        for k in range(3):
+            if k == 0:
+                ia, ib, ex, ey = i0, i1, x1 - x0, y1 - y0
+            elif k == 1:
+                ia, ib, ex, ey = i1, i2, x2 - x1, y2 - y1
+            else:
+                ia, ib, ex, ey = i2, i0, x0 - x2, y0 - y2
+            length = math.sqrt(ex * ex + ey * ey)
+            l0 = lengths[t, k]
+            dl = length - l0
+            eps = delta * l0
+            dv = wl * dl / math.sqrt(dl * dl + eps * eps)
+            if max_strain > 0:
+                margin = max_strain - abs(dl) / l0
+                if 0 < margin < near_at:
+                    s = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
+                    dv -= ws * 2.0 * math.log(margin / near_at) / margin * s
+            c = dv / max(length, tiny)
+            g[ib, 0] += c * ex
+            g[ib, 1] += c * ey
+            g[ia, 0] -= c * ex
+            g[ia, 1] -= c * ey
+    return g
+
+
+@njit(cache=True, fastmath=False)
+def flip_free_bound(uv, d, faces, guarded, below):  # pragma: no cover
+    """Smallest positive root over the guarded faces of twice the signed area of ``uv + t
+    d`` (``c0 + c1 t + c2 t^2``), or ``inf``; faces that provably stay positive on ``[0,
+    below]`` are skipped, so a result above ``below`` only says the bound exceeds it."""
+    best = math.inf
+    for t in range(faces.shape[0]):
+        if not guarded[t]:
+            continue
+        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+        a1x, a1y = uv[i1, 0] - uv[i0, 0], uv[i1, 1] - uv[i0, 1]
+        a2x, a2y = uv[i2, 0] - uv[i0, 0], uv[i2, 1] - uv[i0, 1]
+        b1x, b1y = d[i1, 0] - d[i0, 0], d[i1, 1] - d[i0, 1]
+        b2x, b2y = d[i2, 0] - d[i0, 0], d[i2, 1] - d[i0, 1]
+        c0 = a1x * a2y - a1y * a2x
+        c1 = a1x * b2y - a1y * b2x + b1x * a2y - b1y * a2x
+        c2 = b1x * b2y - b1y * b2x
+        if c0 + below * min(c1, 0.0) + below * below * min(c2, 0.0) > 0:
+            continue
+        scale = abs(c0) + abs(c1) + abs(c2)
+        if abs(c2) <= 1e-12 * max(scale, 1e-300):
+            if c1 < 0:
+                r = -c0 / c1
+                if 0 < r < best:
+                    best = r
+            continue
+        disc = c1 * c1 - 4.0 * c2 * c0
+        if disc < 0:
+            continue
+        sq = math.sqrt(disc)
+        q = -0.5 * (c1 + sq if c1 >= 0 else c1 - sq)
+        r1 = q / c2
+        if 0 < r1 < best:
+            best = r1
+        if q != 0:
+            r2 = c0 / q
+            if 0 < r2 < best:
+                best = r2
+    return best
+
+
+@njit(cache=True, fastmath=False)
+def all_positive(uv, faces, guarded):  # pragma: no cover
+    """Whether every guarded face of ``uv`` has a positive signed area."""
+    for t in range(faces.shape[0]):
+        if not guarded[t]:
+            continue
+        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+        if ((uv[i1, 0] - uv[i0, 0]) * (uv[i2, 1] - uv[i0, 1])
+                - (uv[i1, 1] - uv[i0, 1]) * (uv[i2, 0] - uv[i0, 0])) <= 0:
+            return False
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def lbfgs_first_loop(q, s, y, rho, order):  # pragma: no cover
+    """The first loop of L-BFGS's two-loop recursion, in place on ``q (n, 2)``: for the
+    pairs ``s[k], y[k] ((memory, n, 2))`` in ``order`` (newest first), ``a_k = rho_k
+    s_k.q``, ``q -= a_k y_k``; returns the ``a_k`` (by pair index)."""
+    alphas = np.zeros(s.shape[0])
+    n = q.shape[0]
+    for k in order:
+        a = 0.0
+        for i in range(n):
+            a += s[k, i, 0] * q[i, 0] + s[k, i, 1] * q[i, 1]
+        a *= rho[k]
+        alphas[k] = a
+        for i in range(n):
+            q[i, 0] -= a * y[k, i, 0]
+            q[i, 1] -= a * y[k, i, 1]
+    return alphas
+
+
+@njit(cache=True, fastmath=False)
+def lbfgs_second_loop(r, s, y, rho, alphas, order):  # pragma: no cover
+    """The second loop, in place on ``r (n, 2)``: for the pairs in ``order`` (oldest
+    first), ``b = rho_k y_k.r``, ``r += (a_k - b) s_k``."""
+    n = r.shape[0]
+    for k in order:
+        b = 0.0
+        for i in range(n):
+            b += y[k, i, 0] * r[i, 0] + y[k, i, 1] * r[i, 1]
+        b = alphas[k] - rho[k] * b
+        for i in range(n):
+            r[i, 0] += b * s[k, i, 0]
+            r[i, 1] += b * s[k, i, 1]
+
+
+def warm() -> None:
+    """Compile (or load from the disk cache) every kernel on a one-face map, so that a
+    timed release does not pay for it."""
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    faces = np.array([[0, 1, 2]], dtype=np.int64)
+    areas = np.array([0.5])
+    lengths = np.ones((1, 3))
+    guarded = np.ones(1, dtype=np.bool_)
+    metric_sums(uv, faces, areas, lengths, 1e-3, 0.2, 1.0)
+    metric_gradient(uv, faces, areas, lengths, 1e-3, 0.2, 1.0, 1.0, 1.0, 1.0, 1.0)
+    flip_free_bound(uv, uv, faces, guarded, 1.25)
+    all_positive(uv, faces, guarded)
+    pairs = np.zeros((2, 3, 2))
+    order = np.array([1, 0], dtype=np.int64)
+    alphas = lbfgs_first_loop(uv.copy(), pairs, pairs, np.ones(2), order)
+    lbfgs_second_loop(uv.copy(), pairs, pairs, np.ones(2), alphas, order)

@@ -1,0 +1,328 @@
+"""Local/global releases with one factorisation: ARAP and springs.
+
+Each iteration alternates a local step (the best rigid motion of every element for the
+current map) and a global step (one sparse solve whose matrix depends only on the 3D mesh,
+so it is factorised once and reused every iteration):
+
+* :class:`ArapRelease`: Liu, Zhang, Xu, Gotsman and Gortler, "A local/global approach to
+  mesh parameterization" (SGP 2008), ``E = sum_t A_t |J_t - R_t|_F^2 / sum_t A_t`` with
+  ``J_t`` the 2x2 Jacobian of triangle t from its isometric 2D frame and ``R_t`` its
+  closest rotation.
+* :class:`SpringRelease`: the edge-length energy behind the paper's E_C (Wang, Smith and
+  Yuen, "Surface flattening based on energy model", CAD 34, 2002), ``E = sum_e (l'_e -
+  l_e)^2 / l_e / sum_e l_e``, in the local/global form of Liu et al., "Fast simulation of
+  mass-spring systems" (2013): the local step fixes each edge's direction.
+
+A step moves along ``d = u_global - u`` by ``t <= 1`` within the flip guard
+(:mod:`.flip_guard`). For fixed local rotations the global energy is a convex quadratic in
+``t`` minimised at ``t = 1``, so any ``t`` in ``(0, 1]`` lowers it, and the next local step
+lowers it again: the energy decreases monotonically.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from flatten_core.mesh.topology import edge_table
+from flatten_core.solve import Factorization
+
+from .flip_guard import STEP_SAFETY, area_coefficients, edge_vectors, first_root, safe_step
+
+__all__ = ["LocalGlobalRelease", "ArapRelease", "SpringRelease", "local_frames",
+           "symmetric_csr"]
+
+
+def local_frames(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each triangle laid isometrically in its own plane, and its hat-function gradients.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+
+    Returns
+    -------
+    frames : (m, 3, 2) float64
+        Corner positions: corner 0 at the origin, corner 1 on the +x axis.
+    gradients : (m, 3, 2) float64
+        ``g_k`` with ``J_t = sum_k u_k g_k^T`` the Jacobian of any planar map ``u``.
+    """
+    p = vertices[faces]
+    e1 = p[:, 1] - p[:, 0]
+    e2 = p[:, 2] - p[:, 0]
+    l1 = np.linalg.norm(e1, axis=1)
+    x2 = np.einsum("ij,ij->i", e1, e2) / l1
+    y2 = np.linalg.norm(np.cross(e1, e2), axis=1) / l1
+    frames = np.zeros((len(faces), 3, 2))
+    frames[:, 1, 0] = l1
+    frames[:, 2, 0] = x2
+    frames[:, 2, 1] = y2
+    # inverse of X = [[l1, x2], [0, y2]] (columns are the edge vectors)
+    inv = np.zeros((len(faces), 2, 2))
+    inv[:, 0, 0] = 1.0 / l1
+    inv[:, 0, 1] = -x2 / (l1 * y2)
+    inv[:, 1, 1] = 1.0 / y2
+    g = np.zeros((len(faces), 3, 2))
+    g[:, 1] = inv[:, 0, :]
+    g[:, 2] = inv[:, 1, :]
+    g[:, 0] = -(g[:, 1] + g[:, 2])
+    return frames, g
+
+
+
+def symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
+                   diag: np.ndarray) -> sp.csr_matrix:
+    """The (n, n) CSR matrix ``sum_k w_k (E_ij + E_ji) + diag(diag)`` (``i != j``, (k,) int32;
+    n = len(diag)), duplicates summed, sorted, exact zeros kept.
+
+    Built as the strict upper triangle (half the entries to sort) merged row by row with its
+    transpose and the diagonal; scipy's ``U + U.T`` would drop exact zeros, and a different
+    pattern can change CHOLMOD's ordering (AMD, or METIS at 5 s more on the 1M height field).
+    """
+    n = len(diag)
+    up = sp.csr_matrix((w, (np.minimum(i, j), np.maximum(i, j))), shape=(n, n))
+    low = up.T.tocsr()
+    n_low, n_up = np.diff(low.indptr), np.diff(up.indptr)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(n_low + n_up + 1, out=indptr[1:])
+    at_diag = indptr[:-1] + n_low  # row r: its lower part, the diagonal, its upper part
+    at_low = np.repeat(indptr[:-1] - low.indptr[:-1], n_low) + np.arange(low.nnz)
+    at_up = np.repeat(at_diag + 1 - up.indptr[:-1], n_up) + np.arange(up.nnz)
+    indices = np.zeros(indptr[-1], dtype=np.int32)
+    data = np.zeros(indptr[-1])
+    indices[at_low], data[at_low] = low.indices, low.data
+    indices[at_diag], data[at_diag] = np.arange(n), diag
+    indices[at_up], data[at_up] = up.indices, up.data
+    return sp.csr_matrix((data, indices, indptr.astype(np.int32)), shape=(n, n))
+
+
+
+class LocalGlobalRelease:
+    """One mesh's local/global release: the global matrix (``matrix``, (n, n)) built by the
+    subclass, factorised once with ``pin`` held.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+        The 3D surface (its triangles are the rest shape).
+    faces : (m, 3) int64
+    pin : int
+        Vertex held in place (the energies are invariant under translation).
+    """
+
+    energy = ""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, pin: int = 0) -> None:
+        self.vertices = np.asarray(vertices, dtype=np.float64)
+        self.faces = np.asarray(faces, dtype=np.int64)
+        n = len(self.vertices)
+        self.pin = int(pin)
+        self._corners = tuple(np.ascontiguousarray(self.faces[:, k]) for k in range(3))
+        k = self._setup()
+        self.matrix = k
+        # (map, its edges, ARAP's (rotations, energy) or None): the last map seen
+        self._cache: tuple | None = None
+        free = np.ones(n, dtype=bool)
+        free[self.pin] = False
+        self.free = np.flatnonzero(free)
+        rows = k[self.free]
+        self._k_fp = rows[:, [self.pin]]
+        # ordered by a nested dissection of the 3D positions, as the initial maps are
+        self.factor = Factorization(rows[:, self.free], symmetric=True,
+                                    points=self.vertices[self.free])
+
+    def _setup(self) -> sp.csr_matrix:
+        """Per-mesh constants; returns the (n, n) global matrix."""
+        raise NotImplementedError
+
+    def _rhs(self, uv: np.ndarray) -> np.ndarray:
+        """(n, 2) right-hand side of the global step for the local step of ``uv``."""
+        raise NotImplementedError
+
+    def energy_of(self, uv: np.ndarray) -> float:
+        """The dimensionless energy of a map ``uv : (n, 2)`` (local step already optimal)."""
+        raise NotImplementedError
+
+    def _edges(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Edges of the map ``uv`` (:func:`.flip_guard.edge_vectors`), cached for the last
+        map."""
+        if self._cache is None or self._cache[0] is not uv:
+            self._cache = (uv, edge_vectors(uv, self._corners), None)
+        return self._cache[1]
+
+    def global_step(self, uv: np.ndarray) -> np.ndarray:
+        """The map minimising the energy with the local rigid motions of ``uv`` fixed."""
+        out = np.array(uv, dtype=np.float64, copy=True)
+        b = self._rhs(uv)[self.free] - self._k_fp @ uv[[self.pin]]
+        out[self.free] = self.factor.solve(b)
+        return out
+
+    def step(self, uv: np.ndarray, guarded: np.ndarray) -> tuple[np.ndarray, float]:
+        """One local/global iteration with the flip guard; returns the new map and ``t``.
+
+        The full step's edges give the direction's (``e(uv + d) - e(uv)``, exact up to
+        round-off, which only moves the bound by as much) and, when the bound allows the
+        full step, the new map's edges for its positivity check and next local step.
+        """
+        e = self._edges(uv)
+        d = self.global_step(uv) - uv
+        new = uv + d
+        e_new = edge_vectors(new, self._corners)
+        coeffs = area_coefficients(e, (e_new[0] - e[0], e_new[1] - e[1]))
+        every = bool(guarded.all())
+        if not every:
+            coeffs = tuple(c[guarded] for c in coeffs)
+        t_max = first_root(*coeffs, below=1.0 / STEP_SAFETY)
+        t = safe_step(t_max)
+        # guard against round-off at the bound: halve until every guarded face is positive
+        for _ in range(30):
+            if t < 1.0:
+                new = uv + t * d
+                e_new = edge_vectors(new, self._corners)
+            signed2 = e_new[0].real * e_new[1].imag - e_new[0].imag * e_new[1].real
+            if np.all(signed2 > 0) if every else np.all(signed2[guarded] > 0):
+                self._cache = (new, e_new, None)  # the driver asks for its energy next
+                return new, t
+            t *= 0.5
+        return uv, 0.0  # pragma: no cover - the bound above makes this unreachable
+
+
+class ArapRelease(LocalGlobalRelease):
+    """As-rigid-as-possible: cotangent matrix, closest rotation per face."""
+
+    energy = "arap"
+
+    def _setup(self) -> sp.csr_matrix:
+        """Per-face constants of the local step, the rhs operator and the (n, n) cotangent
+        matrix.
+
+        Each triangle in its isometric frame has corners 0, ``l1`` and ``x2 + i y2``
+        (complex); its area-weighted hat gradients ``A G_k`` (complex ``gx + i gy``) are
+        ``(-y2 + i (x2 - l1)) / 2``, ``(y2 - i x2) / 2`` and ``i l1 / 2``. A planar map
+        acts on the frame as ``v -> a v + b conj(v)`` with ``a = sum_k u_k conj(G_k) / 2``
+        (its closest rotation is ``a / |a|``) and ``b = sum_k u_k G_k / 2``.
+        """
+        f0, f1, f2 = self._corners
+        n, m = len(self.vertices), len(self.faces)
+        v = [np.ascontiguousarray(self.vertices[:, c]) for c in range(3)]
+        e1 = [c[f1] - c[f0] for c in v]
+        e2 = [c[f2] - c[f0] for c in v]
+        l1 = np.sqrt(e1[0] * e1[0] + e1[1] * e1[1] + e1[2] * e1[2])
+        dot = e1[0] * e2[0] + e1[1] * e2[1] + e1[2] * e2[2]
+        cross = np.sqrt((e1[1] * e2[2] - e1[2] * e2[1]) ** 2
+                        + (e1[2] * e2[0] - e1[0] * e2[2]) ** 2
+                        + (e1[0] * e2[1] - e1[1] * e2[0]) ** 2)
+        x2, y2 = dot / l1, cross / l1
+        self.areas = 0.5 * cross
+        self.total = float(self.areas.sum())
+        self._weight = 2.0 * self.areas / self.total  # energy = sum w ((|a| - 1)^2 + |b|^2)
+        # a, b from the planar edges: (e1 (y2 +- i x2) -+ i l1 e2) / 4A
+        quarter = 0.5 / cross
+        self._ky, self._kx, self._kl = y2 * quarter, x2 * quarter, l1 * quarter
+        # complex rhs operator (n, m): column t holds A_t G_k at its corners' rows
+        g0y, g1y, g2y = 0.5 * (x2 - l1), -0.5 * x2, 0.5 * l1  # imaginary parts of A G_k
+        h = 0.5 * y2  # real parts: -h, h, 0
+        ag = np.zeros((m, 3), dtype=np.complex128)
+        ag.real[:, 0], ag.real[:, 1] = -h, h
+        ag.imag[:, 0], ag.imag[:, 1], ag.imag[:, 2] = g0y, g1y, g2y
+        self._rhs_operator = sp.csc_matrix(
+            (ag.reshape(-1), self.faces.astype(np.int32).reshape(-1),
+             np.arange(0, 3 * m + 1, 3, dtype=np.int32)), shape=(n, m))
+        # K_ij = sum_t (A g_i . A g_j) / A over the faces' corner pairs; rows sum to 0
+        inv = 1.0 / self.areas
+        w = np.concatenate([(g0y * g1y - h * h) * inv, g1y * g2y * inv, g2y * g0y * inv])
+        i = np.concatenate([f0, f1, f2]).astype(np.int32)
+        j = np.concatenate([f1, f2, f0]).astype(np.int32)
+        diag = -(np.bincount(i, weights=w, minlength=n) + np.bincount(j, weights=w, minlength=n))
+        return symmetric_csr(i, j, w, diag)
+
+    def _rotations(self, uv: np.ndarray) -> tuple[np.ndarray, float]:
+        """Per face the closest rotation ``a / |a|`` as a unit complex number ((m,)
+        complex128), and the energy ``sum_t A_t |J_t - R_t|_F^2 / sum_t A_t`` with
+        ``|J - R|_F^2 = 2 (|a| - 1)^2 + 2 |b|^2`` (see :meth:`_setup`).
+
+        Cached with the map's edges, since :func:`relax` evaluates the energy of the map
+        it steps from next.
+        """
+        e1, e2 = self._edges(uv)
+        if self._cache[2] is not None:
+            return self._cache[2]
+        p1, q1, p2, q2 = e1.real, e1.imag, e2.real, e2.imag
+        br, bi = p1 * self._ky, q1 * self._ky
+        u = q2 * self._kl
+        u -= q1 * self._kx
+        v = p1 * self._kx
+        v -= p2 * self._kl
+        a = np.zeros(len(p1), dtype=np.complex128)
+        ar, ai = a.real, a.imag
+        np.add(br, u, out=ar)
+        np.add(bi, v, out=ai)
+        br -= u
+        bi -= v
+        h = np.abs(a)
+        br *= br
+        bi *= bi
+        br += bi
+        # einsum, not np.dot: OpenBLAS's threaded ddot costs more than it saves on a shared
+        # machine (this call: 65 instead of 79 ms CPU at 2M faces)
+        energy = float(np.einsum("i,i->", self._weight, (h - 1.0) ** 2)
+                       + np.einsum("i,i->", self._weight, br))
+        if not h.all():  # a = 0 (a degenerate or inverted face): any rotation is closest
+            ar[h == 0], h[h == 0] = 1.0, 1.0
+        ar /= h
+        ai /= h
+        out = (a, energy)
+        self._cache = (uv, self._cache[1], out)
+        return out
+
+    def energy_of(self, uv: np.ndarray) -> float:
+        return self._rotations(np.asarray(uv, dtype=np.float64))[1]
+
+    def _rhs(self, uv: np.ndarray) -> np.ndarray:
+        # rhs_k += A_t R_t g_k, in complex numbers A_t G_k z_t with z_t the rotation
+        n = len(uv)
+        return (self._rhs_operator @ self._rotations(uv)[0]).view(np.float64).reshape(n, 2)
+
+
+class SpringRelease(LocalGlobalRelease):
+    """Springs on the unique edges, stiffness 1 / rest length."""
+
+    energy = "spring"
+
+    def _setup(self) -> sp.csr_matrix:
+        n = len(self.vertices)
+        self.edges = edge_table(self.faces).edges
+        d = self.vertices[self.edges[:, 0]] - self.vertices[self.edges[:, 1]]
+        self.lengths = np.linalg.norm(d, axis=1)
+        self.total = float(self.lengths.sum())
+        self.w = 1.0 / self.lengths
+        i, j = self.edges[:, 0], self.edges[:, 1]
+        w = self.w
+        return sp.csr_matrix((np.concatenate([w, w, -w, -w]),
+                              (np.concatenate([i, j, i, j]), np.concatenate([i, j, j, i]))),
+                             shape=(n, n))
+
+    def _directions(self, uv: np.ndarray) -> np.ndarray:
+        """Rest-length edge vectors along the current edges (spring local step)."""
+        d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
+        n = np.linalg.norm(d, axis=1)
+        # a collapsed edge keeps an arbitrary direction (it cannot occur without a flip)
+        unit = np.where(n[:, None] > 0, d / np.where(n > 0, n, 1.0)[:, None],
+                        np.array([1.0, 0.0]))
+        return unit * self.lengths[:, None]
+
+    def energy_of(self, uv: np.ndarray) -> float:
+        uv = np.asarray(uv, dtype=np.float64)
+        d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
+        stretch = np.linalg.norm(d, axis=1) - self.lengths
+        return float((self.w * stretch * stretch).sum() / self.total)
+
+    def _rhs(self, uv: np.ndarray) -> np.ndarray:
+        n = len(uv)
+        wd = self.w[:, None] * self._directions(uv)
+        rhs = np.zeros((n, 2))
+        for c in range(2):
+            rhs[:, c] = (np.bincount(self.edges[:, 0], weights=wd[:, c], minlength=n)
+                         - np.bincount(self.edges[:, 1], weights=wd[:, c], minlength=n))
+        return rhs

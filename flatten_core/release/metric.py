@@ -1,0 +1,334 @@
+"""Release that minimises the paper's own errors, E_S + E_C, directly and without flips.
+
+The local/global energies of :mod:`.local_global` are squared (L2) measures; the
+paper's accuracies are sums of absolute errors (L1): E_S = sum_t |A'_t - A_t| / sum_t A_t
+(Eq. 10) and E_C = sum over each triangle's edges |L' - L| / sum L (Eqs. 12-13). An L1
+error prefers to leave most triangles exact and put the misfit a surface's curvature
+forces into few elements (as a dart or a gusset does), so its minimiser differs from the
+L2 ones and scores much lower on E_S and E_C; the price is a larger maximum strain, which
+:mod:`flatten_core.metrics` reports beside them.
+
+The objective is ``E_S + E_C`` with ``|x|`` smoothed to ``sqrt(x^2 + d^2) - d`` (``d`` a
+fraction ``delta`` of each triangle's area or edge's length, ``1e-3``), plus a barrier
+``(ln(r / r0))^2`` on the faces whose area ratio ``r = A'/A``
+falls below ``r0`` (it keeps them from collapsing, which the L1 terms alone would allow).
+It is minimised by L-BFGS preconditioned with the spring Laplacian (factorised once, as in
+:class:`.local_global.SpringRelease`) and an Armijo line search capped below the first step
+that would invert a face (Smith and Schaefer 2015), so a flip-free map stays flip-free.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flatten_core.mesh import triangle_areas
+from flatten_core.metrics import _triangle_edge_lengths, area_error, shape_error
+
+from .budget import Budget
+from .flip_guard import STEP_SAFETY, safe_step, signed_double_areas
+from .local_global import SpringRelease
+
+__all__ = ["MetricRelease", "polish", "SMOOTHING", "BARRIER_RATIO", "STRAIN_CAP_SLACK"]
+
+#: Smoothing of |x| per stage, relative to each element's area or length (one stage: a
+#: coarser first stage spent most of the iterations on a minimum the finer one then left).
+SMOOTHING: tuple[float, ...] = (1e-3,)
+#: Area ratio A'/A below which the barrier acts.
+BARRIER_RATIO = 0.2
+#: L-BFGS memory (pairs of steps and gradient changes kept).
+MEMORY = 10
+#: Iterations over which the relative decrease is compared with the tolerance.
+WINDOW = 10
+#: The strain cap, as a multiple of the start's largest edge strain (a cap at the start's
+#: own worst edge is a barrier the line search keeps hitting: many infinite evaluations
+#: and short steps).
+STRAIN_CAP_SLACK = 1.5
+#: E_S + E_C below which a map counts as exact (round-off of an exact development is
+#: about 1e-14: these errors are sums of absolute values, not squares).
+EXACT_ERRORS = 1e-11
+#: Armijo sufficient-decrease constant.
+ARMIJO = 1e-4
+#: With ``keep="dominant"``, each smoothed error is held below this fraction of the
+#: start's by a quadratic penalty of weight ``PENALTY`` (see :class:`MetricRelease`).
+BOUND_FRACTION = 0.99
+PENALTY = 100.0
+
+
+class MetricRelease:
+    """The smoothed ``E_S + E_C`` of one mesh, its gradient, and the preconditioner.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+    pin : int
+        Vertex the preconditioner holds (the objective is invariant under translation).
+    max_strain : float, optional
+        Bound on every edge's ``|L' - L| / L``: a barrier ``(ln(m / (0.1 s)))^2`` acts on
+        the edges whose margin ``m = s - |strain|`` is under a tenth of the bound ``s``,
+        and the line search never crosses it. :func:`polish` sets it to the
+        start's largest strain, so the polish never stretches an edge beyond the worst of
+        the map it started from.
+    area_weight : float
+        Weight of the E_S term (1: E_S + E_C; 0: E_C alone, for the E_C floor of
+        ``benchmarks/bench_accuracy.py``). The barrier keeps its weight.
+    spring : SpringRelease, optional
+        The spring release of this mesh, whose factorised Laplacian preconditions
+        (built here, holding ``pin``, when absent; ``pin`` is then ignored).
+
+    Attributes
+    ----------
+    bounds : (float, float) or None
+        Bounds ``(b_S, b_C)`` on the smoothed E_S and E_C: each adds
+        ``PENALTY * b * (max(0, E - b) / b)^2``, so the sum cannot buy one error's fall
+        with the other's rise (a deep patch trades E_C for E_S; measured on a paraboloid
+        sheet: E_S 0.020 -> 0.003 for E_C 0.0100 -> 0.0117 without them).
+    smoothed, exact : (float, float)
+        The smoothed (penalties excluded) and the exact E_S and E_C at the last
+        :meth:`evaluate` (the exact ones as :meth:`errors_of`, at no extra pass).
+    """
+
+    energy = "metric"
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, pin: int = 0,
+                 max_strain: float | None = None, area_weight: float = 1.0,
+                 spring: SpringRelease | None = None) -> None:
+        self.max_strain = None if max_strain is None else float(max_strain)
+        self.area_weight = float(area_weight)
+        self.vertices = np.asarray(vertices, dtype=np.float64)
+        self.faces = np.ascontiguousarray(faces, dtype=np.int64)
+        self.n = len(self.vertices)
+        self.areas = triangle_areas(self.vertices, self.faces)
+        self.total_area = float(self.areas.sum())
+        self.lengths = np.ascontiguousarray(  # (m, 3), edge k from corner k to k + 1
+            _triangle_edge_lengths(self.vertices, self.faces))
+        self.total_length = float(self.lengths.sum())
+        self._spring = spring if spring is not None else SpringRelease(self.vertices,
+                                                                        self.faces, pin)
+        self.bounds: tuple[float, float] | None = None
+        self.smoothed = self.exact = (np.nan, np.nan)
+
+    def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
+        """The exact (unsmoothed) E_S and E_C of ``uv : (n, 2)``."""
+        return self.exact_errors(self.vertices, self.faces, uv)
+
+    @staticmethod
+    def exact_errors(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+                     ) -> tuple[float, float]:
+        """E_S (Eq. 10) and E_C (Eqs. 12-13) of ``uv : (n, 2)``, as in :mod:`.metrics`."""
+        return area_error(vertices, faces, uv), shape_error(vertices, faces, uv)
+
+    def evaluate(self, uv: np.ndarray, delta: float, gradient: bool = True,
+                 ) -> tuple[float, np.ndarray | None]:
+        """Smoothed objective at ``uv : (n, 2)`` and its ``(n, 2)`` gradient (``inf`` and
+        None past the strain cap).
+
+        Faces with signed area <= 0 (inverted by the start, never guarded) get neither
+        area term nor barrier; the line search keeps all others positive. One compiled
+        pass over the faces for the value, one for the gradient (:mod:`.kernels`).
+        """
+        from . import kernels
+
+        uv = np.ascontiguousarray(uv, dtype=np.float64)
+        cap = -1.0 if self.max_strain is None else self.max_strain
+        es, ec, bar, xes, xec, sbar, feasible = kernels.metric_sums(
+            uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap)
+        es /= self.total_area
+        ec /= self.total_length
+        value = self.area_weight * es + bar / self.total_area + ec
+        self.smoothed = (es, ec)
+        self.exact = (xes / self.total_area, xec / self.total_length)
+        ws, wc = self.area_weight, 1.0  # d value / d es, d value / d ec
+        if self.bounds is not None:
+            for k, (x, b) in enumerate(zip((es, ec), self.bounds, strict=True)):
+                over = max(0.0, x - b) / b
+                value += PENALTY * b * over * over
+                if k:
+                    wc += 2.0 * PENALTY * over
+                else:
+                    ws += 2.0 * PENALTY * over
+        if not feasible:
+            return np.inf, None
+        value += sbar / self.total_length
+        if not gradient:
+            return value, None
+        grad = kernels.metric_gradient(
+            uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap,
+            ws / self.total_area, wc / self.total_length, 1.0 / self.total_area,
+            1.0 / self.total_length)
+        return value, grad
+
+    def stiffness_norm(self, s: np.ndarray) -> float:
+        """``s . K s`` for ``s : (n, 2)``, K the spring Laplacian with the pin held."""
+        k = self._spring
+        x = s[k.free]
+        return _dot(x, k.factor.matrix @ x)
+
+    def precondition(self, g: np.ndarray) -> np.ndarray:
+        """``K^-1 g`` for ``g : (n, 2)``, K the spring Laplacian with the pin held."""
+        out = np.zeros_like(g)
+        s = self._spring
+        out[s.free] = s.factor.solve(np.ascontiguousarray(g[s.free]))
+        return out
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """Sum of ``a * b`` over ``(n, 2)`` arrays, without BLAS (OpenBLAS threads its dot
+    product, which costs more than it saves on shared cores)."""
+    return float(np.einsum("ij,ij->", a, b))
+
+
+class _Memory:
+    """The last ``MEMORY`` L-BFGS pairs ``(s, y)`` of an ``(n, 2)`` problem, in a ring."""
+
+    def __init__(self, n: int) -> None:
+        self.s = np.zeros((MEMORY, n, 2))
+        self.y = np.zeros((MEMORY, n, 2))
+        self.rho = np.zeros(MEMORY)
+        self.order: list[int] = []  # slots, oldest first
+
+    def __bool__(self) -> bool:
+        return bool(self.order)
+
+    def clear(self) -> None:
+        self.order.clear()
+
+    def add(self, s: np.ndarray, y: np.ndarray, sy: float) -> None:
+        slot = self.order.pop(0) if len(self.order) == MEMORY else len(self.order)
+        self.s[slot], self.y[slot], self.rho[slot] = s, y, 1.0 / sy
+        self.order.append(slot)
+
+    def newest(self) -> tuple[np.ndarray, np.ndarray]:
+        k = self.order[-1]
+        return self.s[k], self.y[k]
+
+
+def _direction(g: np.ndarray, pairs: _Memory, objective: MetricRelease) -> np.ndarray:
+    """L-BFGS two-loop recursion with the spring Laplacian as the initial inverse Hessian
+    (the loops compiled: :func:`.kernels.lbfgs_first_loop`)."""
+    from . import kernels
+
+    q = np.array(g, dtype=np.float64, order="C", copy=True)
+    newest_first = np.array(pairs.order[::-1], dtype=np.int64)
+    alphas = kernels.lbfgs_first_loop(q, pairs.s, pairs.y, pairs.rho, newest_first)
+    r = np.ascontiguousarray(objective.precondition(q))
+    if pairs:  # H0 = gamma K^-1, gamma = s.Ks / s.y (exact if the Hessian is c K): no solve
+        s, y = pairs.newest()
+        r *= objective.stiffness_norm(s) / _dot(s, y)
+    kernels.lbfgs_second_loop(r, pairs.s, pairs.y, pairs.rho, alphas, newest_first[::-1].copy())
+    return -r
+
+
+def strain_cap(objective: MetricRelease, uv: np.ndarray, slack: float = STRAIN_CAP_SLACK,
+               ) -> float:
+    """``slack`` times the largest edge strain ``|L' - L| / L`` of ``uv : (n, 2)`` (plus a
+    hair, so the start itself is strictly inside)."""
+    strain = _triangle_edge_lengths(uv, objective.faces) / objective.lengths - 1.0
+    return slack * float(np.abs(strain).max()) + 1e-9
+
+
+def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
+           tolerance: float = 1e-6, keep: str = "dominant",
+           smoothing: tuple[float, ...] = SMOOTHING) -> tuple[np.ndarray, dict]:
+    """Minimise the smoothed E_S + E_C from ``uv`` (see the module docstring).
+
+    Parameters
+    ----------
+    objective : MetricRelease
+        With its ``max_strain`` set (or None for no cap).
+    uv : (n, 2) float64
+        Start, input units; faces it inverts stay unguarded, all others stay positive.
+    budget : Budget
+        Iterations and time left.
+    tolerance : float
+        A stage ends when the smoothed objective falls by less than ``WINDOW *
+        tolerance`` (relative) over ``WINDOW`` iterations.
+    keep : {"dominant", "last"}
+        ``dominant``: of all the iterates with E_S and E_C both no worse than the start's,
+        the one with the least E_S + E_C (the start itself if none is; the smoothed
+        objective trades one error for the other, and a user comparing patterns by either
+        should never see it get worse), and each smoothed error is held under the start's
+        by a penalty (:class:`MetricRelease` ``bounds``). ``last``: the final iterate,
+        no bounds (for studies of the objective itself).
+    smoothing : tuple of float
+        The stages' ``delta`` (relative smoothing of ``|x|``), in order.
+
+    Returns
+    -------
+    uv : (n, 2) float64
+    info : dict
+        ``stop`` (``tolerance``, ``exact``, ``iterations``, ``time_limit`` or
+        ``flip_guard``), ``iterations``, ``min_step``, ``energies`` (exact E_S + E_C of
+        every iterate, the start's first), ``final`` (the returned one's).
+    """
+    if keep not in ("dominant", "last"):
+        raise ValueError(f"keep must be 'dominant' or 'last'; got {keep!r}.")
+    from . import kernels
+
+    faces = objective.faces
+    uv = np.array(uv, dtype=np.float64, copy=True)
+    guarded = signed_double_areas(uv, faces) > 0
+    scale = np.sqrt(objective.total_area)
+    start_errors = objective.errors_of(uv)
+    energies = [sum(start_errors)]
+    best_uv, best_sum = uv, energies[0]
+    it = 0
+    min_step = 1.0
+    stop = "exact" if energies[0] <= EXACT_ERRORS else "tolerance"
+    start_uv = uv
+    for delta in smoothing if stop != "exact" else ():
+        objective.bounds = None
+        if keep == "dominant":  # hold both smoothed errors under the start's
+            objective.evaluate(start_uv, delta, gradient=False)
+            objective.bounds = tuple(BOUND_FRACTION * max(x, np.finfo(float).tiny)
+                                     for x in objective.smoothed)
+        pairs = _Memory(len(uv))
+        value, g = objective.evaluate(uv, delta)
+        history = [value]
+        while True:
+            out = budget.exhausted()
+            if out:
+                stop = out
+                break
+            d = _direction(g, pairs, objective)
+            slope = _dot(g, d)
+            if not pairs or slope >= 0:  # first step, or memory lost descent: scaled K^-1 g
+                pairs.clear()
+                d = -objective.precondition(g)
+                d *= 1e-2 * scale / max(float(np.abs(d).max()), np.finfo(float).tiny)
+                slope = _dot(g, d)
+            if slope >= 0:  # zero gradient
+                break
+            t = safe_step(kernels.flip_free_bound(uv, d, faces, guarded, 1.0 / STEP_SAFETY))
+            for _ in range(40):
+                new = uv + t * d
+                if kernels.all_positive(new, faces, guarded):
+                    new_value, new_g = objective.evaluate(new, delta)
+                    if new_g is not None and new_value <= value + ARMIJO * t * slope:
+                        break
+                t *= 0.5
+            else:
+                stop = "flip_guard"
+                break
+            it += 1
+            budget.spend("polish")
+            min_step = min(min_step, t)
+            s, y = new - uv, new_g - g
+            sy = _dot(s, y)
+            if sy > 1e-12 * _dot(y, y):
+                pairs.add(s, y, sy)
+            uv, value, g = new, new_value, new_g
+            history.append(value)
+            es, ec = objective.exact  # of ``new``, the line search's last evaluation
+            energies.append(es + ec)
+            if keep == "last" or (es + ec < best_sum and es <= start_errors[0]
+                                  and ec <= start_errors[1]):
+                best_uv, best_sum = uv, es + ec
+            if len(history) > WINDOW:
+                old = history[-1 - WINDOW]
+                if (old - value) / max(old, np.finfo(float).tiny) < WINDOW * tolerance:
+                    break
+        if stop != "tolerance":
+            break
+    return best_uv, {"stop": stop, "iterations": it, "min_step": float(min_step),
+                     "energies": tuple(energies), "final": best_sum}

@@ -1,0 +1,191 @@
+"""``release()``: every recipe of the flip-free energy release, one function.
+
+A recipe is a sequence of stages that share one :class:`.budget.Budget` (iterations and
+time) and report progress through it:
+
+* ``arap``, ``symmetric_dirichlet``: that energy's iterations alone.
+* ``spring``: symmetric Dirichlet iterations open a compressed start up first (springs alone,
+  like ARAP, stall against the flip guard on a deep patch; the symmetric Dirichlet energy,
+  infinite at inversion, does not), then springs.
+* ``metric``: those two, then the polish of the paper's own errors E_S + E_C
+  (:mod:`.metric`) from whichever of the two maps has the lower E_S + E_C, strain capped.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, get_args
+
+import numpy as np
+
+from flatten_core import errors
+
+from .budget import Budget, Progress
+from .flip_guard import boundary_self_overlaps, signed_double_areas
+from .local_global import ArapRelease, LocalGlobalRelease, SpringRelease
+from .metric import MetricRelease, polish, strain_cap
+from .report import ReleaseReport
+from .symmetric_dirichlet import SymmetricDirichletRelease
+
+__all__ = ["Energy", "ENERGIES", "release", "iterate", "WARM_START_ITERATIONS",
+           "WARM_START_TOLERANCE", "ENERGY_FLOOR"]
+
+Energy = Literal["arap", "spring", "symmetric_dirichlet", "metric"]
+ENERGIES: tuple[str, ...] = get_args(Energy)
+
+#: Symmetric Dirichlet iterations that open the start of ``spring`` and ``metric`` (at most).
+WARM_START_ITERATIONS = 100
+#: Relative energy change that ends the opening (it only has to open the map up; the
+#: polish does the rest).
+WARM_START_TOLERANCE = 1e-2
+#: Energy below which a map counts as exact (relative to the energy's unit scale).
+ENERGY_FLOOR = 1e-15
+#: Fractions of the budget (iterations or time) by which the opening and the springs of
+#: ``metric`` end at the latest: the polish always gets the rest.
+OPENING_SHARE, SPRING_SHARE = 0.35, 0.5
+
+Stepper = LocalGlobalRelease | SymmetricDirichletRelease
+
+
+def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
+            cap: int | None = None, share: float = 1.0) -> tuple[np.ndarray, dict]:
+    """Run ``stepper``'s flip-guarded iterations from ``uv`` until the relative energy
+    change falls below ``tolerance``, the energy is exact, ``cap`` iterations (default: the
+    budget's), the budget is spent or ``share`` of it (a stage's part of a recipe).
+
+    Returns
+    -------
+    uv : (n, 2) float64
+    info : dict
+        ``stop``, ``iterations``, ``min_step``, ``energies`` (the start's first).
+    """
+    faces = stepper.faces
+    guarded = signed_double_areas(uv, faces) > 0
+    energies = [stepper.energy_of(uv)]
+    stop = "exact" if energies[0] <= ENERGY_FLOOR else ""
+    min_step = 1.0
+    it = 0
+    cap = budget.left() if cap is None else min(cap, budget.left())
+    while not stop:
+        if it >= cap:
+            stop = budget.exhausted() or "iterations"
+            break
+        if budget.expired():
+            stop = "time_limit"
+            break
+        if budget.fraction() >= share:
+            stop = "iterations"
+            break
+        new, t = stepper.step(uv, guarded)
+        e = stepper.energy_of(new)
+        it += 1
+        budget.spend(stepper.energy)
+        if t == 0.0 or e > energies[-1]:  # no admissible progress (round-off only)
+            stop = "flip_guard" if t < 1.0 else "tolerance"
+            break
+        min_step = min(min_step, t)
+        uv = new
+        change = (energies[-1] - e) / max(energies[-1], np.finfo(float).tiny)
+        energies.append(e)
+        if e <= ENERGY_FLOOR:
+            stop = "exact"
+        elif change < tolerance:
+            stop = "tolerance" if t == 1.0 else "flip_guard"
+    return uv, {"stop": stop, "iterations": it, "min_step": float(min_step),
+                "energies": tuple(energies)}
+
+
+def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+            energy: str = "metric", *, iterations: int = 500, tolerance: float = 1e-6,
+            time_limit: float | None = None, loop: np.ndarray | None = None,
+            start: str = "given", progress: Progress | None = None,
+            ) -> tuple[np.ndarray, ReleaseReport]:
+    """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+    uv : (n, 2) float64
+        Initial map, input units (any map: virtual boundary, LSCM, ...). Faces it already
+        inverts are not guarded (and reported by the metrics); all others stay positive.
+    energy : {"arap", "spring", "symmetric_dirichlet", "metric"}
+        The recipe (see the module docstring).
+    iterations : int
+        Cap on iterations, all stages together.
+    tolerance : float
+        A stage ends when an iteration lowers its energy by less than this fraction.
+    time_limit : float, optional
+        Seconds: no iteration starts after it; the best map so far is returned (``stop =
+        "time_limit"``), never worse than ``uv`` in the recipe's energy.
+    loop : (b,) int64, optional
+        Boundary loop, for the self-overlap report (skipped when absent).
+    start : str
+        Name of the initial map, for the report.
+    progress : callable, optional
+        ``progress(stage, fraction)`` after every iteration (see :class:`.budget.Budget`).
+
+    Returns
+    -------
+    uv : (n, 2) float64
+        The released map, true scale (input units).
+    report : ReleaseReport
+    """
+    if energy not in ENERGIES:
+        raise errors.InvalidOption(
+            f"relax must be one of {', '.join(map(repr, ENERGIES))}; got {energy!r}.",
+            option="relax", allowed=list(ENERGIES))
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    uv = np.array(uv, dtype=np.float64, copy=True)
+    if energy == "metric":  # compile or load the polish's kernels outside the time limit
+        from . import kernels
+
+        kernels.warm()
+    budget = Budget(iterations, time_limit, progress)
+    warm = 0
+    if energy in ("arap", "symmetric_dirichlet"):
+        stepper = (ArapRelease(vertices, faces) if energy == "arap"
+                   else SymmetricDirichletRelease(vertices, faces))
+        initial = stepper.energy_of(uv)
+        out, info = iterate(stepper, uv, budget, tolerance)
+        final = info["energies"][-1]
+    else:
+        polished = energy == "metric"
+        opened, first = iterate(SymmetricDirichletRelease(vertices, faces), uv, budget,
+                                max(tolerance, WARM_START_TOLERANCE), WARM_START_ITERATIONS,
+                                share=OPENING_SHARE if polished else 1.0)
+        spring = SpringRelease(vertices, faces)  # factorised once: springs and polish
+        if energy == "spring":
+            initial = spring.energy_of(uv)
+            out, info = iterate(spring, opened, budget, tolerance)
+            warm = first["iterations"]
+            final = info["energies"][-1]
+        else:
+            sprung, second = iterate(spring, opened, budget, tolerance, share=SPRING_SHARE)
+            warm = first["iterations"] + second["iterations"]
+            objective = MetricRelease(vertices, faces, spring=spring)
+            score = {id(x): sum(objective.errors_of(x)) for x in (uv, opened, sprung)}
+            best = min((sprung, opened), key=lambda x: score[id(x)])
+            objective.max_strain = strain_cap(objective, best)
+            out, info = polish(objective, best, budget, tolerance)
+            initial = score[id(uv)]
+            final = info["final"]
+            if final > initial:  # the opening made it worse and the polish had no time
+                out, final = uv, initial
+            if info["stop"] != "time_limit" and budget.expired():
+                info["stop"] = "time_limit"
+    if not np.all(np.isfinite(out)):
+        raise errors.SolverFailed("The energy release produced non-finite coordinates.")
+    overlaps = bool(boundary_self_overlaps(out, loop)) if loop is not None else False
+    stop = info["stop"]
+    report = ReleaseReport(energy=energy, start=start,
+                           iterations=info["iterations"] + warm,
+                           initial_energy=float(initial), final_energy=float(final),
+                           converged=stop in ("tolerance", "exact"), stop=stop,
+                           boundary_overlaps=overlaps, min_step=info["min_step"],
+                           warm_start_iterations=warm, seconds=round(budget.seconds, 6),
+                           energies=info["energies"])
+    budget.report(energy)
+    return out, report
+
+

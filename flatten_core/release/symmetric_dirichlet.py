@@ -1,0 +1,199 @@
+"""Symmetric Dirichlet release: SLIM's reweighted local/global iterations.
+
+``E = sum_t A_t (|J_t|_F^2 + |J_t^-1|_F^2 - 4) / sum_t A_t``, infinite at an inverted
+face, minimised by SLIM's reweighted proxy (Rabinovich, Poranne, Panozzo and
+Sorkine-Hornung, "Scalable locally injective mappings", TOG 2017): its anisotropic weights
+depend on the map, so its ``2n x 2n`` matrix (the two coordinates coupled) is refactorised
+every iteration on a fixed pattern, and a backtracking line search within the flip guard
+keeps the energy decreasing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from flatten_core import errors
+from flatten_core.mesh import triangle_areas
+from flatten_core.solve import Factorization
+
+from .flip_guard import max_flip_free_step, safe_step, signed_double_areas
+from .local_global import local_frames
+
+__all__ = ["SymmetricDirichletRelease", "MAX_SLIM_WEIGHT", "RIDGE"]
+
+#: Cap on SLIM's squared per-face weights (singular values below about 1e-5 saturate).
+MAX_SLIM_WEIGHT = 1e16
+#: Relative ridge added to SLIM's proxy when round-off makes it indefinite.
+RIDGE = 1e-12
+
+
+def _svd2(j: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Closed-form signed SVD of (m, 2, 2) Jacobians: angles phi, theta and (m, 2) sigma
+    with ``J = Rot(phi) diag(sigma) Rot(theta)``, sigma_2 < 0 for an inverted face."""
+    e = 0.5 * (j[:, 0, 0] + j[:, 1, 1])
+    f = 0.5 * (j[:, 0, 0] - j[:, 1, 1])
+    g = 0.5 * (j[:, 1, 0] + j[:, 0, 1])
+    h = 0.5 * (j[:, 1, 0] - j[:, 0, 1])
+    q, r = np.hypot(e, h), np.hypot(f, g)
+    a1, a2 = np.arctan2(g, f), np.arctan2(h, e)
+    return 0.5 * (a2 + a1), 0.5 * (a2 - a1), np.stack([q + r, q - r], axis=1)
+
+
+def _rot(angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([np.stack([c, -s], axis=1), np.stack([s, c], axis=1)], axis=1)
+
+
+class SymmetricDirichletRelease:
+    """SLIM iterations on the symmetric Dirichlet energy (see the module docstring).
+
+    The proxy of every iteration is a ``2(n-1) x 2(n-1)`` system coupling the two planar
+    coordinates (SLIM's anisotropic weights); its sparsity pattern is fixed, so the
+    pattern and the map from per-face entries to it are built here once, and the
+    factorisation reuses its symbolic analysis where the backend allows
+    (:meth:`~flatten_core.solve.Factorization.refactorise`).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+    pin : int
+        Vertex held in place (the energy is invariant under translation).
+    """
+
+    energy = "symmetric_dirichlet"
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, pin: int = 0) -> None:
+        self.vertices = np.asarray(vertices, dtype=np.float64)
+        self.faces = np.asarray(faces, dtype=np.int64)
+        self.areas = triangle_areas(self.vertices, self.faces)
+        self.total = float(self.areas.sum())
+        _, self.grads = local_frames(self.vertices, self.faces)
+        n, m = len(self.vertices), len(self.faces)
+        self.n = n
+        self.pin = int(pin)
+        free = np.ones(n, dtype=bool)
+        free[self.pin] = False
+        self.free = np.flatnonzero(free)
+        # per face, G_kl = g_k . g_l: the Hessian block of corner pair (k, l) and coordinate
+        # pair (s, s') is A_t (W_t^2)_ss' G_kl
+        self._gg = np.einsum("mid,mjd->mij", self.grads, self.grads).reshape(m, 9)
+        rows = np.repeat(self.faces, 3, axis=1).reshape(-1)
+        cols = np.tile(self.faces, (1, 3)).reshape(-1)
+        # the n x n pattern shared by the three blocks (uu, uv = vu, vv) ...
+        key, self._inv = np.unique(rows * n + cols, return_inverse=True)
+        self._inv = self._inv.astype(np.intp).reshape(-1)
+        nnz = len(key)
+        self._nnz = nnz
+        block = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64),
+                               (key // n, key % n)), shape=(n, n))
+        # ... laid out as [[uu, uv], [uv, vv]] with the pinned vertex's two rows and
+        # columns removed; ``_take`` maps the free system's entries to the blocks' values
+        full = sp.bmat([[block, block + nnz * _pattern(block)],
+                        [block + nnz * _pattern(block), block + 2 * nnz * _pattern(block)]],
+                       format="csr")
+        dofs = np.concatenate([self.free, n + self.free])
+        pinned = np.array([self.pin, n + self.pin])
+        rows_f = full[dofs]
+        k_ff = rows_f[:, dofs]
+        k_fp = rows_f[:, pinned]
+        self._k_ff = k_ff
+        self._take = np.rint(k_ff.data).astype(np.intp) - 1
+        self._k_fp = k_fp
+        self._take_fp = np.rint(k_fp.data).astype(np.intp) - 1
+        self._fcat = self.faces.T.reshape(-1)  # corner-major, matching the rhs below
+        self._factor: Factorization | None = None
+
+    def jacobians(self, uv: np.ndarray) -> np.ndarray:
+        """(m, 2, 2) Jacobians of the map on each face."""
+        return np.einsum("mkr,mkd->mrd", uv[self.faces], self.grads)
+
+    def energy_of(self, uv: np.ndarray) -> float:
+        """Dimensionless symmetric Dirichlet energy (``inf`` if a face is inverted)."""
+        _, _, sig = _svd2(self.jacobians(np.asarray(uv, dtype=np.float64)))
+        if np.any(sig[:, 1] <= 0):
+            return float("inf")
+        per = (sig ** 2 + sig ** -2.0).sum(axis=1) - 4.0
+        return float((self.areas * per).sum() / self.total)
+
+    def global_step(self, uv: np.ndarray) -> np.ndarray:
+        """The minimiser of SLIM's reweighted proxy ``sum_t A_t |W_t (J_t - R_t)|_F^2``.
+
+        With ``J_t = U diag(s) V^T``, ``R_t = U V^T`` and ``W_t = U diag(w) U^T``,
+        ``w_i^2 = (s_i + 1)(s_i^2 + 1) / s_i^3`` for the symmetric Dirichlet energy
+        (Rabinovich et al. 2017, Sec. 4-5): its Hessian couples the coordinates through
+        ``W_t^2``, so the system is the ``2n`` one built in ``__init__``, refactorised
+        every iteration. The line search in :meth:`step` on the true energy makes it a
+        descent method.
+        """
+        n = self.n
+        phi, theta, sig = _svd2(self.jacobians(uv))
+        s = np.maximum(sig, 1e-8)
+        w2 = np.minimum((s + 1.0) * (s * s + 1.0) / s ** 3, MAX_SLIM_WEIGHT)
+        c, sn = np.cos(phi), np.sin(phi)
+        # A_t W_t^2 = A_t U diag(w^2) U^T, U = Rot(phi)
+        a00 = self.areas * (c * c * w2[:, 0] + sn * sn * w2[:, 1])
+        a01 = self.areas * (c * sn * (w2[:, 0] - w2[:, 1]))
+        a11 = self.areas * (sn * sn * w2[:, 0] + c * c * w2[:, 1])
+        vals = np.concatenate([np.bincount(self._inv, weights=(a[:, None] * self._gg).reshape(-1),
+                                           minlength=self._nnz) for a in (a00, a01, a11)])
+        k_ff = sp.csr_matrix((vals[self._take], self._k_ff.indices, self._k_ff.indptr),
+                             shape=self._k_ff.shape)
+        k_fp = sp.csr_matrix((vals[self._take_fp], self._k_fp.indices, self._k_fp.indptr),
+                             shape=self._k_fp.shape)
+        # rhs of corner k, coordinate r: (A_t W_t^2 R_t g_k)_r, R_t = Rot(phi + theta)
+        ang = phi + theta
+        rc, rs = np.cos(ang), np.sin(ang)
+        m00, m01 = a00 * rc + a01 * rs, -a00 * rs + a01 * rc  # (A W^2 R), row 0
+        m10, m11 = a01 * rc + a11 * rs, -a01 * rs + a11 * rc  # row 1
+        gx, gy = self.grads[:, :, 0], self.grads[:, :, 1]  # (m, 3)
+        wx = (m00[:, None] * gx + m01[:, None] * gy).T.reshape(-1)
+        wy = (m10[:, None] * gx + m11[:, None] * gy).T.reshape(-1)
+        rhs = np.concatenate([np.bincount(self._fcat, weights=wx, minlength=n)[self.free],
+                              np.bincount(self._fcat, weights=wy, minlength=n)[self.free]])
+        b = rhs - k_fp @ uv[self.pin]
+        out = np.array(uv, dtype=np.float64, copy=True)
+        ridge = 0.0
+        eye = sp.identity(k_ff.shape[0], format="csr")
+        scale = float(k_ff.diagonal().max())
+        nf = len(self.free)
+        for _ in range(4):
+            try:
+                matrix = k_ff if ridge == 0.0 else k_ff + ridge * eye
+                if ridge == 0.0 and self._factor is not None:
+                    self._factor.refactorise(matrix)
+                else:
+                    self._factor = Factorization(matrix, symmetric=True)
+                x = self._factor.solve(b)
+                out[self.free, 0] = x[:nf]
+                out[self.free, 1] = x[nf:]
+                return out
+            except (errors.SolverFailed, ValueError):
+                # round-off made the proxy indefinite: a relative ridge restores it (it
+                # only shortens the step; the line search still guarantees a decrease)
+                self._factor = None
+                ridge = RIDGE * scale if ridge == 0.0 else 1e3 * ridge
+        raise errors.SolverFailed("The symmetric Dirichlet proxy could not be factorised; "
+                                  "the initial map is nearly collapsed.")
+
+    def step(self, uv: np.ndarray, guarded: np.ndarray) -> tuple[np.ndarray, float]:
+        """One SLIM iteration: flip-capped, then halved until the energy decreases."""
+        target = self.global_step(uv)
+        d = target - uv
+        t_max = max_flip_free_step(uv, d, self.faces, guarded)
+        t = safe_step(t_max)
+        e0 = self.energy_of(uv) if np.all(guarded) else np.inf
+        for _ in range(40):
+            new = uv + t * d
+            if np.all(signed_double_areas(new, self.faces[guarded]) > 0) and (
+                    not np.isfinite(e0) or self.energy_of(new) <= e0):
+                return new, t
+            t *= 0.5
+        return uv, 0.0
+
+
+def _pattern(matrix: sp.csr_matrix) -> sp.csr_matrix:
+    """The same sparsity pattern with every stored value 1."""
+    return sp.csr_matrix((np.ones_like(matrix.data), matrix.indices, matrix.indptr),
+                         shape=matrix.shape)
