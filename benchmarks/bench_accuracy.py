@@ -1,7 +1,9 @@
 """Accuracy study: our maps and releases beside libigl's LSCM, ARAP and SLIM, same run.
 
-Writes ``docs/accuracy.md`` (tables) and ``docs/accuracy_<mesh>.png`` (patterns coloured by
-area distortion) and prints the table as it goes::
+Writes ``docs/accuracy.md`` (tables), ``docs/accuracy_<mesh>.png`` (patterns coloured by
+area distortion) and ``docs/accuracy_time.png`` (E_S + E_C against time, ours under time
+limits of 1 to 16 times the map's, libigl's SLIM and ARAP iteration by iteration) and
+prints the table as it goes::
 
     .venv/bin/python benchmarks/bench_accuracy.py            # all meshes present
     .venv/bin/python benchmarks/bench_accuracy.py --only nefertiti hand_lowres
@@ -56,9 +58,27 @@ SYNTHETIC = {
     "cone_sector": lambda: shapes.cone_sector(),
 }
 
+#: E_S and E_C of the default pipeline in docs/accuracy.md at c946e68 (500 iterations of
+#: the earlier metric schedule): the quality the fast release is held to (issue 12).
+BASELINE = {
+    "nefertiti.off": (0.01312, 0.03774), "hand_lowres.obj": (0.2694, 0.5412),
+    "three_peaks.off": (0.02963, 0.2107), "camelhead.off": (0.06025, 0.2889),
+    "mannequin-devil.off": (0.06039, 0.3613), "bull_1.obj": (0.009376, 0.03941),
+    "mountain.obj": (0.01502, 0.05073), "face.obj": (0.2988, 0.2332),
+    "bimba_i.obj": (0.05105, 0.4335), "igea_neckcut_DERIVED.ply": (0.02724, 0.4466),
+    "height_field": (0.002901, 0.003225), "surf1": (0.05209, 0.3736),
+    "sphere_cap": (0.01997, 0.01889), "saddle": (0.01433, 0.02511),
+    "cylinder_strip": (1.394e-12, 6.984e-13), "cone_sector": (4.223e-13, 2.163e-13),
+}
+#: Time limits of our release in the time plot, as multiples of ``relax="none"``'s time.
+TIME_MULTIPLES = (1, 2, 4, 8, 16)
+#: libigl SLIM and ARAP iterations recorded for the time plot.
+PEER_ITERATIONS = 10
+
 #: (label, options) of our methods; the first is the default pipeline.
 OURS = [
     ("default (best start + metric)", FlattenOptions()),
+    ("default, 5x the map (relax_time_limit=auto)", FlattenOptions(relax_time_limit="auto")),
     ("best start + spring", FlattenOptions(relax="spring")),
     ("fixed_circle", FlattenOptions(method="fixed_circle", relax="none")),
     ("virtual_boundary 1/d", FlattenOptions(relax="none")),
@@ -93,7 +113,7 @@ def row(label, mesh, uv, seconds, extra=""):
                 overlap=overlap, extra=extra, ratio=m.face_area_ratio, uv=uv)
 
 
-def run_mesh(name: str, mesh: Mesh) -> list[dict]:
+def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], dict]:
     rows = []
     for label, opts in OURS:
         t0 = time.perf_counter()
@@ -107,20 +127,96 @@ def run_mesh(name: str, mesh: Mesh) -> list[dict]:
         rows.append(row(label, mesh, r.uv, dt, extra))
         print(_fmt(name, rows[-1]), flush=True)
     v, f = mesh.vertices, mesh.faces
-    # the lowest E_C our optimiser finds: is "E_C at most half of ARAP's" reachable at all?
-    t0 = time.perf_counter()
-    floor = MetricRelease(v, f, area_weight=0.0)
-    uv, rep = polish(floor, rows[0]["uv"], Budget(FLOOR_ITERATIONS), keep="last")
-    rows.append(row(FLOOR, mesh, uv, time.perf_counter() - t0 + rows[0]["seconds"],
-                    f"{rep['iterations']} it from the default, {rep['stop']}"))
-    print(_fmt(name, rows[-1]), flush=True)
+    if floor:  # the lowest E_C our optimiser finds: is "E_C <= ARAP's / 2" reachable at all?
+        t0 = time.perf_counter()
+        objective = MetricRelease(v, f, area_weight=0.0)
+        uv, rep = polish(objective, rows[0]["uv"], Budget(FLOOR_ITERATIONS), keep="last")
+        rows.append(row(FLOOR, mesh, uv, time.perf_counter() - t0 + rows[0]["seconds"],
+                        f"{rep['iterations']} it from the default, {rep['stop']}"))
+        print(_fmt(name, rows[-1]), flush=True)
     for label, fn in [("libigl lscm", lambda: peers.igl_lscm(v, f)),
                       ("libigl arap (10 it)", lambda: peers.igl_arap(v, f, 10)),
                       ("libigl slim (5 it)", lambda: peers.igl_slim(v, f, 5))]:
         uv, dt = fn()
         rows.append(row(label, mesh, uv, dt))
         print(_fmt(name, rows[-1]), flush=True)
-    return rows
+    return rows, time_series(mesh, rows)
+
+
+def _score(mesh: Mesh, uv: np.ndarray) -> float:
+    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges)
+    return m.area_error + m.shape_error
+
+
+def time_series(mesh: Mesh, rows: list[dict]) -> dict[str, list[tuple[float, float]]]:
+    """(seconds, E_S + E_C) points: ours under time limits of ``TIME_MULTIPLES`` times the
+    map's (``relax="none"``) time, and our full default; libigl SLIM and ARAP after each of
+    ``PEER_ITERATIONS`` iterations (one precomputation, one iteration a call)."""
+    import igl
+
+    v, f = mesh.vertices, mesh.faces
+    none = next(r for r in rows if r["method"] == "virtual_boundary 1/d")
+    ours = [(none["seconds"], none["es"] + none["ec"])]
+    for k in TIME_MULTIPLES:
+        t0 = time.perf_counter()
+        r = flatten(mesh, FlattenOptions(relax_time_limit=max(1e-3, (k - 1) * none["seconds"])))
+        ours.append((time.perf_counter() - t0, r.metrics.area_error + r.metrics.shape_error))
+    ours.append((rows[0]["seconds"], rows[0]["es"] + rows[0]["ec"]))
+    init = peers.harmonic_init(v, f)
+    slim, arap = [], []
+    t0 = time.perf_counter()
+    data = igl.slim_precompute(np.asfortranarray(v), np.asfortranarray(f, dtype=np.int32),
+                               np.asfortranarray(init),
+                               igl.MappingEnergyType.SYMMETRIC_DIRICHLET,
+                               np.zeros(0, dtype=np.int32),
+                               np.asfortranarray(np.zeros((0, 2))), 0.0)
+    spent = time.perf_counter() - t0
+    for _ in range(PEER_ITERATIONS):
+        t0 = time.perf_counter()
+        uv = igl.slim_solve(data, 1)
+        spent += time.perf_counter() - t0
+        slim.append((spent, _score(mesh, np.ascontiguousarray(uv[:, :2]))))
+    uv, spent = peers.igl_arap(v, f, 1, init=init)
+    arap.append((spent, _score(mesh, uv)))
+    for _ in range(PEER_ITERATIONS - 1):
+        uv, dt = peers.igl_arap(v, f, 1, init=np.ascontiguousarray(uv))
+        spent += dt  # (each call repeats the precomputation: an upper bound on its time)
+        arap.append((spent, _score(mesh, uv)))
+    return {"ours (time limit)": ours, "libigl slim": slim, "libigl arap": arap}
+
+
+def time_figure(series: dict[str, dict[str, list[tuple[float, float]]]]) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(series)
+    cols = 4
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+    for ax in axes.ravel()[len(names):]:
+        ax.set_axis_off()
+    for ax, name in zip(axes.ravel(), names, strict=False):
+        for label, style in (("ours (time limit)", "o-"), ("libigl slim", "s--"),
+                             ("libigl arap", "^:")):
+            pts = series[name][label]
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], style, ms=3, label=label)
+        none_t = series[name]["ours (time limit)"][0][0]
+        ax.axvline(5 * none_t, color="grey", lw=0.8)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("seconds", fontsize=8)
+        ax.set_ylabel("E_S + E_C", fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes.ravel()[0].legend(fontsize=7)
+    fig.suptitle("E_S + E_C against time (grey line: 5x the map's time)")
+    fig.tight_layout()
+    out = DOCS / "accuracy_time.png"
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return out.name
 
 
 def _fmt(name, r):
@@ -157,7 +253,8 @@ def figure(name: str, mesh: Mesh, rows: list[dict]) -> str:
     return out.name
 
 
-def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path) -> None:
+def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
+                   time_fig: str = "") -> None:
     lines = ["# Accuracy study", "",
              "Generated by `.venv/bin/python benchmarks/bench_accuracy.py` (do not edit by "
              "hand). E_S is the area error (paper Eq. 10), E_C the shape error (Eqs. 12-13, "
@@ -167,7 +264,33 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path)
              "Peers start from libigl's tutorial map (harmonic, circle boundary) scaled to "
              "the surface's area; `libigl arap` runs its default `max_iter` = 10, `libigl "
              "slim` 5 iterations of symmetric Dirichlet.", "",
-             "## Targets (issue 3) per mesh", "",
+             "## Speed with quality (issue 12) per mesh", "",
+             "The default (no time limit) and the default held to 5x the map "
+             "(`relax_time_limit=\"auto\"`) against `relax=\"none\"` and libigl SLIM-5 on "
+             "the same mesh, and against the quality of the earlier default "
+             "(docs/accuracy.md at c946e68): `x none` is the wall time over `relax=none`'s, "
+             "`E_S / before` and `E_C / before` the errors over that baseline's (targets: "
+             "<= 5, <= 1.10, <= 1.02), `strain / slim` the worst edge strain over SLIM-5's "
+             "(<= 3).", "",
+             "| mesh | faces | default s | x none | x slim-5 | E_S / before | E_C / before | "
+             "strain / slim | 5x: s | 5x: x none | 5x: E_S / before | 5x: E_C / before |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, (mesh, rows, _) in results.items():
+        d, five = rows[0], rows[1]
+        none = next(r for r in rows if r["method"] == "virtual_boundary 1/d")
+        s5 = next(r for r in rows if r["method"].startswith("libigl slim"))
+        base = BASELINE.get(name, (float("nan"), float("nan")))
+        q = lambda x, b: f"{x / b:.3g}" if b > 1e-9 else ("=" if x <= 1e-9 else f"{x:.2g}")  # noqa: E731
+        lines.append(
+            f"| {name} | {mesh.n_faces} | {d['seconds']:.3f} | "
+            f"{d['seconds'] / none['seconds']:.1f} | {d['seconds'] / s5['seconds']:.2f} | "
+            f"{q(d['es'], base[0])} | {q(d['ec'], base[1])} | "
+            f"{d['smax'] / max(s5['smax'], 1e-12):.2f} | {five['seconds']:.3f} | "
+            f"{five['seconds'] / none['seconds']:.1f} | {q(five['es'], base[0])} | "
+            f"{q(five['ec'], base[1])} |")
+    if time_fig:
+        lines += ["", f"![E_S + E_C against time]({time_fig})"]
+    lines += ["", "## Targets (issue 3) per mesh", "",
              "Default pipeline versus the peers: `<=slim` means E_S and E_C both no worse "
              "than libigl SLIM's; `<=arap/2` both at most half of libigl ARAP's. `E_C "
              f"floor` is the lowest E_C found by minimising E_C alone ({FLOOR_ITERATIONS} "
@@ -181,7 +304,7 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path)
         d = rows[0]
         s = next(r for r in rows if r["method"].startswith("libigl slim"))
         a = next(r for r in rows if r["method"].startswith("libigl arap"))
-        fl = next(r for r in rows if r["method"] == FLOOR)
+        fl = next((r for r in rows if r["method"] == FLOOR), {"ec": float("nan")})
         ok_s = d["es"] <= s["es"] and d["ec"] <= s["ec"]
         ok_a = d["es"] <= 0.5 * a["es"] and d["ec"] <= 0.5 * a["ec"]
         lines.append(f"| {name} | {d['es']:.4g} | {d['ec']:.4g} | {d['flips']} | "
@@ -235,25 +358,32 @@ def _as_a_worker() -> None:
 
 def main() -> None:
     _as_a_worker()
+    from flatten_core.release import kernels
+
+    kernels.warm()  # compiled (or loaded from numba's cache) before anything is timed
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", help="mesh names (stems) to run")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--out", default=str(DOCS / "accuracy.md"))
+    ap.add_argument("--floor", action="store_true",
+                    help=f"also the E_C floor ({FLOOR_ITERATIONS} iterations of E_C alone)")
     args = ap.parse_args()
     names = DISKS + list(SYNTHETIC)
     if args.only:
         names = [n for n in names if Path(n).stem in args.only]
     DOCS.mkdir(exist_ok=True)
     results = {}
+    series = {}
     for name in names:
         mesh = load(name)
         if mesh is None:
             print(f"skip {name}: not present")
             continue
-        rows = run_mesh(name, mesh)
+        rows, series[name] = run_mesh(name, mesh, args.floor)
         fig = "" if args.no_figures else figure(name, mesh, rows)
         results[name] = (mesh, rows, fig)
-    write_markdown(results, Path(args.out))
+    time_fig = "" if args.no_figures or not series else time_figure(series)
+    write_markdown(results, Path(args.out), time_fig)
     print(f"wrote {args.out}")
 
 

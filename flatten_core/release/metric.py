@@ -9,8 +9,8 @@ L2 ones and scores much lower on E_S and E_C; the price is a larger maximum stra
 :mod:`flatten_core.metrics` reports beside them.
 
 The objective is ``E_S + E_C`` with ``|x|`` smoothed to ``sqrt(x^2 + d^2) - d`` (``d`` a
-fraction ``delta`` of each triangle's area or edge's length, ``1e-3``), plus a barrier
-``(ln(r / r0))^2`` on the faces whose area ratio ``r = A'/A``
+fraction ``delta`` of each triangle's area or edge's length, first ``1e-2`` then
+``1e-3``), plus a barrier ``(ln(r / r0))^2`` on the faces whose area ratio ``r = A'/A``
 falls below ``r0`` (it keeps them from collapsing, which the L1 terms alone would allow).
 It is minimised by L-BFGS preconditioned with the spring Laplacian (factorised once, as in
 :class:`.local_global.SpringRelease`) and an Armijo line search capped below the first step
@@ -30,9 +30,10 @@ from .local_global import SpringRelease
 
 __all__ = ["MetricRelease", "polish", "SMOOTHING", "BARRIER_RATIO", "STRAIN_CAP_SLACK"]
 
-#: Smoothing of |x| per stage, relative to each element's area or length (one stage: a
-#: coarser first stage spent most of the iterations on a minimum the finer one then left).
-SMOOTHING: tuple[float, ...] = (1e-3,)
+#: Smoothing of |x| per stage, relative to each element's area or length: the coarse stage
+#: moves fast, the fine one finishes (each ends on ``tolerance``, so the coarse one does not
+#: linger on a minimum the fine one then leaves).
+SMOOTHING: tuple[float, ...] = (1e-2, 1e-3)
 #: Area ratio A'/A below which the barrier acts.
 BARRIER_RATIO = 0.2
 #: L-BFGS memory (pairs of steps and gradient changes kept).

@@ -39,6 +39,9 @@ WARM_START_ITERATIONS = 100
 WARM_START_TOLERANCE = 1e-2
 #: Energy below which a map counts as exact (relative to the energy's unit scale).
 ENERGY_FLOOR = 1e-15
+#: Relative energy change that ends the springs of ``metric`` at the latest: they are cheap
+#: (one solve each), and the polish holds E_C under theirs.
+SPRING_TOLERANCE = 1e-6
 #: Fractions of the budget (iterations or time) by which the opening and the springs of
 #: ``metric`` end at the latest: the polish always gets the rest.
 OPENING_SHARE, SPRING_SHARE = 0.35, 0.5
@@ -161,7 +164,8 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             warm = first["iterations"]
             final = info["energies"][-1]
         else:
-            sprung, second = iterate(spring, opened, budget, tolerance, share=SPRING_SHARE)
+            sprung, second = iterate(spring, opened, budget, min(tolerance, SPRING_TOLERANCE),
+                                     share=SPRING_SHARE)
             warm = first["iterations"] + second["iterations"]
             objective = MetricRelease(vertices, faces, spring=spring)
             score = {id(x): sum(objective.errors_of(x)) for x in (uv, opened, sprung)}
