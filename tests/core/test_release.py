@@ -275,3 +275,40 @@ def test_flatten_rejects_a_bad_time_limit():
     for bad in (0, -1.0, float("nan"), True, "soon"):
         with pytest.raises(errors.InvalidOption, match="relax_time_limit"):
             FlattenOptions(relax_time_limit=bad)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1), scale=st.floats(0.01, 3.0))
+def test_compiled_flip_bound_equals_the_numpy_one(seed, scale):
+    """The polish's compiled bound (one loop) is the flip guard's: the same first root of
+    every face's signed-area quadratic, including the second root of a quadratic."""
+    from flatten_core.release import kernels
+
+    mesh, uv = _initial(*shapes.sphere_cap(n=8))
+    rng = np.random.default_rng(seed)
+    d = scale * rng.normal(size=uv.shape)
+    guarded = np.ones(len(mesh.faces), dtype=bool)
+    expected = max_flip_free_step(uv, d, mesh.faces)
+    got = kernels.flip_free_bound(uv, d, mesh.faces, guarded, np.inf)
+    assert got == pytest.approx(expected, rel=1e-9) or (np.isinf(got) and np.isinf(expected))
+    t = min(got, 1.0)
+    assert kernels.all_positive(uv + 0.999 * t * d, mesh.faces, guarded)
+    if np.isfinite(got):
+        assert not kernels.all_positive(uv + 1.001 * got * d, mesh.faces, guarded)
+
+
+def test_first_root_takes_the_smaller_root_of_a_quadratic():
+    """c(t) = (t - 0.5)(t - 2) = 1 - 2.5 t + t^2: positive until 0.5; and a quadratic whose
+    roots are 3 and -1 (c = -(t - 3)(t + 1)) gives 3."""
+    from flatten_core.release import kernels
+    from flatten_core.release.flip_guard import first_root
+
+    assert first_root(np.array([1.0]), np.array([-2.5]), np.array([1.0])) == pytest.approx(0.5)
+    assert first_root(np.array([3.0]), np.array([2.0]), np.array([-1.0])) == pytest.approx(3.0)
+    # one face whose signed area is 1 - 2.5 t + t^2 along d: corners (0,0), (1,0), (0,1)
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    faces = np.array([[0, 1, 2]])
+    d = np.array([[0.0, 0.0], [-1.0, 0.0], [0.0, -1.5]])  # (1 - t)(1 - 1.5 t): roots 2/3, 1
+    bound = kernels.flip_free_bound(uv, d, faces, np.ones(1, dtype=bool), np.inf)
+    assert bound == pytest.approx(2.0 / 3.0)
+    assert max_flip_free_step(uv, d, faces) == pytest.approx(2.0 / 3.0)
