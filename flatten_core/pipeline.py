@@ -190,7 +190,7 @@ class FlattenResult:
     metrics : Metrics
     options : dict
         The options actually used (the FlattenOptions fields): ``n_v`` resolved to a
-        number, ``radius`` to a length.
+        number, ``radius`` to a length, ``relax_time_limit="auto"`` to seconds.
     augmented : AugmentedMesh or None
         For virtual_boundary: the mesh with its virtual nodes and annulus, and
     augmented_uv : (N, 2) float64 or None
@@ -427,16 +427,17 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
                             "keeps every other face positive but cannot unflip those")
         inner = None if progress is None else (
             lambda stage, x: progress(stage, map_share + (0.99 - map_share) * x))
-        limit = options.relax_time_limit
-        if limit == "auto":
-            limit = max(AUTO_RELEASE_FACTOR * map_seconds - best_seconds,
-                        0.5 * map_seconds)
+        asked = options.relax_time_limit
+        if asked == "auto":
+            asked = round(max(AUTO_RELEASE_FACTOR * map_seconds - best_seconds,
+                              0.5 * map_seconds), 6)
+            used["relax_time_limit"] = asked
+        limit = asked
         if time_ceiling is not None:
             limit = time_ceiling if limit is None else min(limit, time_ceiling)
         uv, report = release(v, f, uv, options.relax, iterations=options.relax_iterations,
                              tolerance=options.relax_tolerance, time_limit=limit,
                              loop=loop, start=start, progress=inner)
-        used["relax_time_limit"] = None if limit is None else round(limit, 6)
         if report.stop == "time_limit" and options.relax_time_limit != "auto":
             warnings.append(f"the release stopped at its time limit ({limit:g} s) after "
                             f"{report.iterations} iterations: this is its best map so far; "

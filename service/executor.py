@@ -190,6 +190,13 @@ def _environ(updates: dict[str, str]) -> Iterator[None]:
                     os.environ[key] = value
 
 
+#: What a worker sends once its warm-up is done.
+_READY = ("ready", None)
+#: Seconds a new worker may take to warm up (imports, compiled kernels) before it counts
+#: as dead.
+WARM_UP_LIMIT_S = 300.0
+
+
 def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> None:
     """A worker's loop: receive ``(fn, args)``, send back ``(status, payload)``."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when workers stop
@@ -199,6 +206,10 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> No
             initializer()
         except Exception:  # noqa: BLE001 - a failed warm-up only costs the first job time
             log.exception("worker initializer failed")
+    try:
+        conn.send(_READY)  # the parent starts a job's clock only now
+    except (BrokenPipeError, OSError):
+        return
     while True:
         try:
             msg = conn.recv()
@@ -227,6 +238,7 @@ class _Worker:
     def __init__(self, ctx: Any, initializer: Callable[[], None] | None,
                  environ: dict[str, str]) -> None:
         self.conn, child = ctx.Pipe(duplex=True)
+        self.ready = False  # its warm-up is done (it sent _READY)
         self.process = ctx.Process(target=_worker_main, args=(child, initializer), daemon=True,
                                    name="flatten-worker")
         with _environ(environ):
@@ -382,6 +394,18 @@ class LocalProcessExecutor(Executor):
             if not worker.process.is_alive():  # died while idle
                 keep = worker = self._replace(worker) or worker
                 slot[0] = worker
+            if not worker.ready:  # a job's time starts when the worker can take it
+                up = wait([worker.conn, worker.process.sentinel], WARM_UP_LIMIT_S)
+                if worker.conn in up:
+                    try:
+                        worker.ready = worker.conn.recv() == _READY
+                    except (EOFError, OSError):
+                        pass
+                if not worker.ready:
+                    worker.process.join(timeout=5)
+                    code = worker.process.exitcode
+                    keep = self._replace(worker)
+                    return "crashed", code
             deadline = time.monotonic() + timeout
             try:
                 worker.conn.send((fn, args))

@@ -234,7 +234,6 @@ class RelaxSummary(BaseModel):
     boundary_overlaps: bool = Field(description="The pattern's outline crosses itself.")
     min_step: float
     warm_start_iterations: int
-    seconds: float = Field(description="Wall time of the release, seconds.")
 
 
 class FlattenResponse(BaseModel):

@@ -97,7 +97,7 @@ class MetricRelease:
         self.max_strain = None if max_strain is None else float(max_strain)
         self.area_weight = float(area_weight)
         self.vertices = np.asarray(vertices, dtype=np.float64)
-        self.faces = np.ascontiguousarray(faces, dtype=np.int64)
+        self.faces = np.array(faces, dtype=np.int64, order="C")  # writable: one numba type
         self.n = len(self.vertices)
         self.areas = triangle_areas(self.vertices, self.faces)
         self.total_area = float(self.areas.sum())

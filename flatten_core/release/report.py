@@ -40,7 +40,8 @@ class ReleaseReport:
         Iterations of the stages before the last (symmetric Dirichlet, springs); included
         in ``iterations``.
     seconds : float
-        Wall time of the release, every stage together.
+        Wall time of the release, every stage together (not in :meth:`summary`: results
+        are compared whole, and the pipeline's ``timings_ms`` has it).
     energies : tuple of float
         Energy after every iteration of the last stage, first entry its value at the start
         of that stage.
@@ -72,5 +73,4 @@ class ReleaseReport:
             "boundary_overlaps": self.boundary_overlaps,
             "min_step": self.min_step,
             "warm_start_iterations": self.warm_start_iterations,
-            "seconds": self.seconds,
         }

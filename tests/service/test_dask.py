@@ -44,7 +44,9 @@ def cluster(tmp_path_factory) -> Iterator[DaskCluster]:
 
 @pytest.fixture(scope="module")
 def on_dask(cluster, tmp_path_factory) -> Iterator[Service]:
-    service = Service(dask_scheduler=cluster.address,
+    # a long synchronous limit: the results compared with jobs' must not stop on the
+    # release's share of it on a loaded machine
+    service = Service(dask_scheduler=cluster.address, compute_timeout_s=300,
                       data_dir=tmp_path_factory.mktemp("dask-data"))
     try:
         yield service

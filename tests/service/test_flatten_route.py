@@ -364,11 +364,11 @@ def test_flatten_release_stops_in_time_rather_than_504():
         assert r.status_code == 200, r.text
         body = r.json()
         assert body["relax"]["stop"] == "time_limit"
-        assert body["relax"]["seconds"] <= 0.6 * 6.0 + 2.0  # the last iteration may end late
+        assert body["timings_ms"]["relax"] <= 1000 * (0.6 * 6.0 + 2.0)  # the last may end late
         assert any("time limit" in w for w in body["warnings"])
         assert body["metrics"]["flipped_faces"] == 0
         doc["relax_time_limit"] = 0.5
         r = c.post("/v1/flatten", content=orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY),
                    headers={"Content-Type": "application/json"})
         assert r.status_code == 200 and r.json()["method"]["relax_time_limit"] == 0.5
-        assert r.json()["relax"]["seconds"] < 2.5
+        assert r.json()["timings_ms"]["relax"] < 2500
