@@ -94,17 +94,19 @@ class Metrics:
     Attributes
     ----------
     area_error : float
-        E_S (Eq. 10).
+        E_S (Eq. 10): the faces' area changes sum |A - A'| over their area sum A; 0 when
+        every face keeps its area.
     shape_error : float
-        E_C (Eqs. 12-13, per-triangle edges).
+        E_C (Eqs. 12-13, per-triangle edges): the edges' length changes sum |L - L'| over
+        their length sum L; 0 when every edge keeps its length.
     shape_error_unique_edges : float
-        E_C over unique edges.
+        E_C with each edge counted once.
     flipped_faces : int
-        Faces with signed planar area <= 0.
+        Faces turned over or collapsed in the pattern (signed planar area <= 0).
     area_ratio_min, area_ratio_max : float
-        Extremes of A'/A.
+        Extremes of A'/A, a face's pattern area over its surface area (1 is exact).
     strain_max, strain_p95 : float
-        Maximum and 95th percentile of |edge strain|.
+        Maximum and 95th percentile of |edge strain| |L' - L| / L (0 is exact).
     face_area_ratio : (m,) float64
         A'/A per face.
     edges : (k, 2) int64

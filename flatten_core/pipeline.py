@@ -70,10 +70,15 @@ class FlattenOptions:
         ``n_v`` in {max(16, b/2), max(64, b), 2 max(64, b)} (b boundary vertices) and keeps
         the one with the least E_S + E_C (see :func:`choose_virtual_boundary`).
     radius : "default" | "eq8" | "auto" | float
-        Virtual circle radius rule (see :func:`boundary.virtual_radius`), input units;
-        ``auto`` measures ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi) like ``n_v``.
+        Radius of the virtual circle (see :func:`boundary.virtual_radius`), input units:
+        ``default`` a circle of twice the patch's area A, sqrt(2 A / pi); ``eq8`` A / pi
+        as the paper's Eq. 8 prints it (not a length, for comparison); ``auto`` measures
+        a few radii from just enclosing the patch's area to twice it, like ``n_v``
+        (:data:`AUTO_RADIUS_FACTORS`); a number: that radius.
     frame : {"fitted", "xy"}
-        Plane of the virtual circle (see :func:`boundary.fit_frame`).
+        Plane of the virtual circle (see :func:`boundary.fit_frame`): ``fitted`` the
+        least-squares plane of the boundary, whatever the patch's pose; ``xy`` the paper's
+        layout, the plane z = mean boundary z.
     relax : {"none", "arap", "symmetric_dirichlet", "spring", "metric"}
         Energy release after the initial map, flip-free (:mod:`flatten_core.relax`):
         ``arap`` as-rigid-as-possible (Liu et al. 2008); ``symmetric_dirichlet`` SLIM's
@@ -94,7 +99,9 @@ class FlattenOptions:
         The release stops when the energy falls by less than this fraction in an
         iteration.
     repair : bool
-        Repair the mesh before validating (see :func:`mesh.repair_arrays`).
+        Repair the mesh before validating (see :func:`mesh.repair_arrays`): merge
+        vertices joined by a zero-length edge, drop degenerate and duplicate faces and
+        unused vertices, orient the faces alike; the result lists what changed.
     """
 
     method: Method = "virtual_boundary"

@@ -17,10 +17,11 @@ import re
 import typing
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model, model_validator
 from pydantic_core import PydanticCustomError
 
 from flatten_core.export.options import MAX_IMAGE_SIDE, MIN_IMAGE_SIDE, ExportOptions
+from flatten_core.io import FORMATS as FILE_FORMATS
 from flatten_core.metrics import Metrics
 from flatten_core.pipeline import METHODS, FlattenOptions
 
@@ -78,21 +79,24 @@ def _attribute_docs(cls: type) -> dict[str, str]:
     section = doc.split("Attributes\n----------", 1)
     if len(section) < 2:
         return out
-    name = None
+    names: list[str] = []
     for line in section[1].splitlines():
-        head = re.match(r"^(\w+)(?:, \w+)* :", line)
+        head = re.match(r"^(\w+(?:, \w+)*) :", line)
         if head:
-            name = head.group(1)
-            out[name] = ""
-        elif line.startswith(" ") and name:
-            out[name] = (out[name] + " " + line.strip()).strip()
+            names = head.group(1).split(", ")  # "a, b : ..." documents both
+            out.update(dict.fromkeys(names, ""))
+        elif line.startswith(" ") and names:
+            for name in names:
+                out[name] = (out[name] + " " + line.strip()).strip()
         elif line.strip() and not line.startswith(" "):
             break
     return out
 
 
 def _plain(text: str) -> str:
-    """Sphinx markup to Markdown: ``x`` and :func:`x` become `x`."""
+    """Sphinx markup to Markdown for people: ``x`` becomes `x`; the code references in
+    parentheses (``(see :func:`x`)``, for developers) are dropped."""
+    text = re.sub(r"\s*\((?:see )?:\w+:`~?[^`]+`\)", "", text)
     text = re.sub(r":\w+:`~?([^`]+)`", r"`\1`", text)
     return text.replace("``", "`")
 
@@ -112,10 +116,7 @@ def method_descriptions() -> dict[str, str]:
 
 def export_descriptions() -> dict[str, str]:
     """Each export option's description, from the :class:`ExportOptions` docstring."""
-    docs = {name: _plain(text) for name, text in _attribute_docs(ExportOptions).items()}
-    if "image_width" in docs:  # documented together as "image_width, image_height"
-        docs.setdefault("image_height", docs["image_width"])
-    return docs
+    return {name: _plain(text) for name, text in _attribute_docs(ExportOptions).items()}
 
 
 def _dataclass_fields(cls: type, docs: dict[str, str],
@@ -135,14 +136,13 @@ def _dataclass_fields(cls: type, docs: dict[str, str],
 FlattenParams = create_model(
     "FlattenParams", __config__=ConfigDict(extra="forbid"),
     **_dataclass_fields(FlattenOptions, option_descriptions(), OPTION_RANGES))
-FlattenParams.__doc__ = "The flattening options (the fields of FlattenOptions)."
+FlattenParams.__doc__ = "The flattening options."
 
 #: Every :class:`ExportOptions` field (DXF, SVG and PNG output; JSON and GLB ignore them).
 ExportParams = create_model(
     "ExportParams", __config__=ConfigDict(extra="forbid"),
     **_dataclass_fields(ExportOptions, export_descriptions(), EXPORT_RANGES))
-ExportParams.__doc__ = ("The export options (the fields of ExportOptions), for "
-                        "format=dxf, svg or png.")
+ExportParams.__doc__ = "The export options, for format=dxf, svg or png."
 
 _IndexBase = Annotated[int, Field(ge=0, le=1,
     description="Index of the first vertex in `faces`: 0 or 1 (the paper's Surf1 is "
@@ -168,6 +168,21 @@ class FlattenRequest(JsonParams):
                               "from `index_base`; a disk (one boundary loop).")
 
 
+def _format_name(value: Any) -> Any:
+    """``.OFF``, ``off.gz`` and ``off`` alike name the format ``off``; blank is ``auto``."""
+    if value is None:
+        return "auto"
+    if isinstance(value, str):
+        value = value.strip().lower().lstrip(".")
+        return (value[:-3] if value.endswith(".gz") else value) or "auto"
+    return value
+
+
+#: A mesh file's format, or ``auto`` (its name's extension): a choice with a valid
+#: default, so Swagger's "Try it out" offers a list instead of pre-filling a wrong value.
+_FileType = Annotated[Literal[("auto", *FILE_FORMATS)], BeforeValidator(_format_name)]
+
+
 class FileParams(ExportParams, FlattenParams):
     """The options of an upload (form fields), plus the upload's own fields."""
 
@@ -175,8 +190,8 @@ class FileParams(ExportParams, FlattenParams):
 
     index_base: _IndexBase = Field(0, description="Index base of `planar_mesh.faces` in "
                                    "the response (the file's own indexing is its format's).")
-    file_type: str | None = Field(None, description="obj, off, ply, stl, glb or gltf; "
-                                  "default: the file name's extension (.gz accepted).")
+    file_type: _FileType = Field("auto", description="The file's format; `auto`: the "
+                                 "file name's extension (a gzipped file may end in .gz).")
 
     @model_validator(mode="before")
     @classmethod
@@ -207,7 +222,7 @@ def _metric_fields() -> dict[str, Any]:
 
 #: The scalar fields of :class:`flatten_core.metrics.Metrics` (its ``summary()``).
 MetricsSummary = create_model("MetricsSummary", **_metric_fields())
-MetricsSummary.__doc__ = "Accuracy of the pattern (Metrics.summary(); lower is better)."
+MetricsSummary.__doc__ = "Accuracy of the pattern (lower is better)."
 
 #: The options as used: same names, ``n_v`` a count and ``radius`` a length.
 MethodUsed = create_model("MethodUsed", **{
@@ -219,7 +234,7 @@ MethodUsed.__doc__ = ("The options actually used: n_v resolved to a count and ra
 
 
 class RelaxSummary(BaseModel):
-    """What the energy release did (``flatten_core.relax.RelaxReport``)."""
+    """What the energy release did."""
 
     energy: str = Field(description="The energy released last (`arap`, `spring`, ...).")
     start: str = Field(description="The initial map it started from.")

@@ -110,7 +110,8 @@ async def flatten_file(settings: SettingsDep, executor: ExecutorDep, metrics: Me
     An unsupported file type is 415 (`unsupported_format`), an unreadable file 400
     (`unreadable_file`).
     """
-    file_type = params.file_type or file_type_of(file.filename or "")
+    file_type = (file_type_of(file.filename or "") if params.file_type == "auto"
+                 else params.file_type)
     options, export = work.options_of(params), work.export_options_of(params)
     data = await file.read()
     content = await _run(executor, metrics, settings, work.flatten_file, data, file_type,

@@ -143,7 +143,8 @@ async def submit_job_file(request: Request, store: JobStoreDep, runner: JobRunne
     An unknown file type is refused now (415 `unsupported_format`); the file is read when
     the job runs (an unreadable one makes a `failed` job with `unreadable_file`).
     """
-    file_type = (params.file_type or file_type_of(file.filename or "")).lower().lstrip(".")
+    file_type = (file_type_of(file.filename or "") if params.file_type == "auto"
+                 else params.file_type).lower().lstrip(".")
     file_type = file_type[:-3] if file_type.endswith(".gz") else file_type
     if file_type not in FILE_FORMATS:
         raise UnsupportedFormat(

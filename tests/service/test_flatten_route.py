@@ -84,6 +84,21 @@ def test_flatten_file_type_field_overrides_name(client):
     assert min(min(f) for f in r.json()["planar_mesh"]["faces"]) == 1
 
 
+@pytest.mark.parametrize(("name", "file_type", "status"), [
+    ("nefertiti.off", "auto", 200), ("upload.bin", ".OFF", 200), ("upload.bin", "off.gz", 200),
+    ("upload.bin", "", 415), ("nefertiti.off", "xyz", 422)])
+def test_flatten_file_type_auto_or_a_format(client, name, file_type, status):
+    """``auto`` (Swagger's pre-filled value) reads the name's extension; a format's name
+    may be spelt as an extension; anything else is refused naming the choices."""
+    data = (DATA / "nefertiti.off").read_bytes()
+    r = client.post("/v1/flatten/file", files={"file": (name, data)},
+                    data={"file_type": file_type, "relax": "none"})
+    assert r.status_code == status, r.text
+    if status == 422:
+        assert r.json()["errors"][0]["loc"][-1] == "file_type"
+        assert "'obj'" in r.json()["detail"]
+
+
 @pytest.mark.parametrize("how", ["accept", "query"])
 def test_flatten_glb_uvs_match_json(client, how):
     vertices, faces = sheet(12)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 from service.openapi import DEFAULT_PATH, openapi_document, render
 
 EXPECTED_OPERATIONS = {
@@ -55,3 +57,37 @@ def test_openapi_v1_routes_have_models_and_problem_errors():
 def test_openapi_served_by_app_and_docs_page(client):
     assert client.get("/openapi.json").json() == openapi_document()
     assert "swagger-ui" in client.get("/docs").text
+
+
+def _descriptions(node, where=""):
+    """Every ``description`` of the document, with where it is."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if key == "description" and isinstance(value, str):
+                yield where, value
+            else:
+                yield from _descriptions(value, f"{where}/{key}")
+    elif isinstance(node, list):
+        for i, value in enumerate(node):
+            yield from _descriptions(value, f"{where}[{i}]")
+
+
+def test_openapi_descriptions_name_no_code():
+    """Swagger and ReDoc are read by people: no module, function or constant of ours."""
+    import pkgutil
+
+    import flatten_core
+    import service
+
+    modules = {m.name.rsplit(".", 1)[-1] for pkg in (flatten_core, service)
+               for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + ".")}
+    constants = {name for pkg in (flatten_core, service)
+                 for m in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + ".")
+                 for name in dir(__import__(m.name, fromlist=["_"]))
+                 if re.fullmatch(r"[A-Z][A-Z0-9_]{3,}", name)}
+    # A DXF header variable ($INSUNITS) is the user's word, even where a constant shares it.
+    code = re.compile(r"flatten_core|\bservice\.\w|:\w+:`|\b(?:%s)\.\w|(?<![$\w])(?:%s)\b" % (
+        "|".join(sorted(modules)), "|".join(sorted(constants))))
+    found = [(where, text) for where, text in _descriptions(openapi_document())
+             if code.search(text)]
+    assert not found, found
