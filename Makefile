@@ -7,7 +7,7 @@ HOST   ?= 127.0.0.1
 PORT   ?= 8000
 EXTRAS ?= fast,service,export,distributed,test
 
-.PHONY: install test serve lint bench openapi clean
+.PHONY: install test serve lint bench openapi clean vendor page-screenshot
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -41,6 +41,31 @@ $(BENCH_STAMP): pyproject.toml $(STAMP)
 
 bench: $(BENCH_STAMP)
 	$(PY) benchmarks/bench_speed.py
+
+# The page's 3D library, committed under service/static/vendor/three (the wheel carries
+# it; nothing else needs npm): three.js from npm with its licence. `make vendor` fetches it
+# again at THREE_VERSION (tests/browser/test_page_route.py checks the two agree).
+THREE_VERSION := 0.187.0
+THREE_DIR     := service/static/vendor/three
+THREE_FILES   := LICENSE build/three.module.js build/three.core.js \
+  examples/jsm/controls/OrbitControls.js examples/jsm/loaders/GLTFLoader.js \
+  examples/jsm/loaders/OBJLoader.js examples/jsm/loaders/PLYLoader.js \
+  examples/jsm/loaders/STLLoader.js examples/jsm/utils/BufferGeometryUtils.js \
+  examples/jsm/utils/SkeletonUtils.js
+
+vendor:
+	rm -rf $(THREE_DIR) && mkdir -p $(THREE_DIR)
+	tmp=$$(mktemp -d) && (cd $$tmp && npm pack --silent three@$(THREE_VERSION) >/dev/null) \
+	  && tar xzf $$tmp/three-$(THREE_VERSION).tgz -C $$tmp $(addprefix package/,$(THREE_FILES)) \
+	  && cp $$tmp/package/LICENSE $$tmp/package/build/three.module.js \
+	     $$tmp/package/build/three.core.js $(THREE_DIR)/ \
+	  && cp -r $$tmp/package/examples/jsm $(THREE_DIR)/addons && rm -rf $$tmp
+	echo "three@$(THREE_VERSION) from npm, MIT (LICENSE); build/ files at the top, examples/jsm as addons/" \
+	  > $(THREE_DIR)/VERSION
+
+# docs/page.png, the README's picture of the page (Chromium at /usr/bin/chromium).
+page-screenshot: $(STAMP)
+	$(PY) benchmarks/page_screenshot.py docs/page.png
 
 lint: $(STAMP)
 	$(PY) -m ruff check flatten_core service tests benchmarks

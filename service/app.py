@@ -23,7 +23,7 @@ from .job_runner import JobRunner
 from .jobs import JobStore
 from .limits import BodyLimitMiddleware
 from .metrics import MetricsMiddleware, ServiceMetrics
-from .routes import flatten, health, jobs, methods
+from .routes import flatten, health, jobs, methods, page
 from .schemas import FlattenRequest
 from .settings import Settings
 
@@ -39,7 +39,8 @@ Send arrays to `POST /v1/flatten` or a mesh file to `POST /v1/flatten/file`; ask
 Big meshes and batches go to `POST /v1/jobs` / `POST /v1/jobs/file` (same bodies): `202`
 at once, then poll `GET /v1/jobs/{id}` and fetch `GET /v1/jobs/{id}/result`. Jobs are on
 disk and survive a restart of the service.
-Errors are RFC 9457 problem+json with a stable `code`.
+Errors are RFC 9457 problem+json with a stable `code`. To try a mesh by hand, open the
+page at `/`.
 """
 
 
@@ -108,6 +109,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(jobs.router)
     app.include_router(methods.router)
     app.include_router(health.router)
+    app.include_router(page.router)
+    app.mount("/static", page.static_files(), name="static")
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes,
                        type_base=settings.problem_type_base)
     if settings.cors_origins:

@@ -1,0 +1,232 @@
+"""The page at ``/`` in a real browser: a mesh in, the API's answer shown, the downloads
+readable; errors shown and recovered from; the API key asked for; Swagger's "Try it out"."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import ezdxf
+import numpy as np
+import pytest
+import trimesh
+
+from flatten_core.io import read_arrays
+from flatten_core.metrics import face_area_ratio
+from tests.browser.conftest import non_background, open_page, saturated, start_service
+from tests.conftest import DATA
+from tests.meshgen import grid_patch
+
+pytestmark = pytest.mark.timeout(120)
+
+NEFERTITI = DATA / "nefertiti.off"
+#: Fast options for the tests (the page's defaults come from GET /v1/methods).
+FAST = {"relax": "spring"}
+WAIT_MS = 60_000
+
+
+def choose(page, options: dict[str, str]) -> None:
+    """Set options in the page's form (each one's control is #opt-<name>)."""
+    for name, value in options.items():
+        control = page.locator(f"#opt-{name}")
+        if control.evaluate("e => e.tagName") == "SELECT":
+            control.select_option(value)
+        else:
+            control.fill(value)
+
+
+def run(page) -> None:
+    """Click Flatten and wait until the job has ended (metrics or the error box)."""
+    page.get_by_test_id("run").click()
+    page.wait_for_function(
+        "() => !document.querySelector('#results').hidden || "
+        "!document.querySelector('[data-testid=error]').hidden", timeout=WAIT_MS)
+
+
+def drawn(page, testid: str, faces: int) -> None:
+    """Wait until a view's last frame drew ``faces`` triangles."""
+    page.wait_for_function(
+        f"() => document.querySelector('[data-testid={testid}]').dataset.drawn === '{faces}'",
+        timeout=WAIT_MS)
+
+
+def api_flatten(service, path, **form) -> dict:
+    with open(path, "rb") as fh:
+        r = service.client.post("/v1/flatten/file", files={"file": (path.name, fh)}, data=form)
+    return r.json()
+
+
+def face_strain(vertices, uv, faces) -> np.ndarray:
+    """(m,) signed strain of each face's most strained edge (the picture's colouring)."""
+    p3, p2 = vertices[faces], uv[faces]
+    l3 = np.linalg.norm(np.roll(p3, -1, axis=1) - p3, axis=2)
+    l2 = np.linalg.norm(np.roll(p2, -1, axis=1) - p2, axis=2)
+    s = (l2 - l3) / l3
+    return s[np.arange(len(s)), np.abs(s).argmax(axis=1)]
+
+
+def test_page_shows_the_apis_answer_and_downloads_it(page, service):
+    want = api_flatten(service, NEFERTITI, **FAST)
+    page.goto("/")
+    choose(page, FAST)
+    page.get_by_test_id("mesh-file").set_input_files(NEFERTITI)
+    drawn(page, "view-3d", 562)  # the surface shows before any run
+    run(page)
+    assert page.get_by_test_id("error").is_hidden()
+
+    for name, value in want["metrics"].items():
+        cell = page.get_by_test_id(f"metric-{name}")
+        assert float(cell.get_attribute("data-value")) == pytest.approx(value, rel=1e-12), name
+        assert float(cell.inner_text()) == pytest.approx(value, rel=1e-3), name
+    for name in ("area_error", "shape_error", "flipped_faces"):
+        assert page.get_by_test_id(f"metric-{name}").is_visible()
+    vertices, faces = read_arrays(NEFERTITI.read_bytes(), "off")
+    uv = np.array(want["uv"])
+    area3 = float(trimesh.triangles.area(vertices[faces]).sum())
+    assert float(page.get_by_test_id("metric-area_3d").get_attribute("data-value")) \
+        == pytest.approx(area3, rel=1e-5)
+
+    drawn(page, "view-3d", 562)
+    drawn(page, "view-pattern", 562)
+    for testid in ("view-3d", "view-pattern"):
+        shot = page.get_by_test_id(testid).screenshot()
+        assert non_background(shot) > 0.05, testid
+        assert saturated(shot) > 20, testid  # coloured by A'/A, not plain grey
+
+    # Hovering a face of the pattern reads its A'/A and strain, as measured from the API's uv.
+    box = page.get_by_test_id("view-pattern").bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.wait_for_function("() => /^face \\d+/.test(document.querySelector('#hover').textContent)")
+    text = page.locator("#hover").inner_text()
+    face, ratio, strain = re.match(r"face (\d+): A'/A ([\d.e+-]+), strain ([\d.e+-]+)",
+                                   text).groups()
+    f = int(face)
+    assert float(ratio) == pytest.approx(face_area_ratio(vertices, faces, uv)[f], rel=2e-3)
+    assert float(strain) == pytest.approx(face_strain(vertices, uv, faces)[f], rel=1e-2, abs=1e-4)
+
+    # Downloads, named after the input file.
+    files = {}
+    for fmt in ("dxf", "svg", "png", "glb", "json"):
+        with page.expect_download() as info:
+            page.get_by_test_id(f"download-{fmt}").click()
+        download = info.value
+        assert download.suggested_filename == f"nefertiti.{fmt}"
+        files[fmt] = download.path()
+    doc = ezdxf.readfile(files["dxf"])
+    outline = [e for e in doc.modelspace() if e.dxftype() == "LWPOLYLINE"
+               and e.dxf.layer == "OUTLINE"]
+    assert len(outline) == 1 and outline[0].closed
+    points = np.array(outline[0].get_points("xy"))
+    np.testing.assert_allclose(points.min(axis=0), uv.min(axis=0), atol=1e-9)
+    np.testing.assert_allclose(points.max(axis=0), uv.max(axis=0), atol=1e-9)
+    assert files["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert b"<svg" in files["svg"].read_bytes()[:2000]
+    assert files["glb"].read_bytes()[:4] == b"glTF"
+    assert json.loads(files["json"].read_bytes())["metrics"] == want["metrics"]
+
+    # colour_by (an export option) recolours the views by edge strain, 0 in the middle.
+    page.locator("#opt-colour_by").select_option("edge_strain")
+    page.wait_for_function("() => document.querySelector('#colour-label').textContent"
+                           ".startsWith('strain')")
+    ticks = [float(t) for t in page.locator("#colour-ticks span").all_inner_texts()]
+    assert ticks[1] == 0 and ticks[0] == -ticks[2] < 0
+
+
+def test_page_shows_a_bad_meshs_problem_and_stays_usable(page, service, tmp_path):
+    bad = tmp_path / "bad.off"
+    bad.write_text("OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 nan\n1 1 0\n3 0 1 3\n3 0 3 2\n")
+    problem = api_flatten(service, bad)
+    assert problem["code"] == "non_finite_coordinates"
+    # large_faces: draw the result as a large one (the 1M-face path) to test it on a small mesh.
+    page.goto("/?large_faces=100")
+    page.get_by_test_id("mesh-file").set_input_files(bad)
+    run(page)
+    error = page.get_by_test_id("error")
+    assert error.is_visible()
+    assert page.locator("#error-title").inner_text() == problem["title"]
+    assert page.locator("#error-detail").inner_text() == problem["detail"]
+    assert page.locator("#results").is_hidden()
+
+    # Still usable: a bundled sample runs, and the error goes away.
+    page.get_by_test_id("sample-nefertiti.off").click()
+    page.wait_for_function("() => document.querySelector('#file-info').textContent"
+                           ".startsWith('nefertiti.off')")
+    assert error.is_hidden()
+    choose(page, FAST)
+    run(page)
+    assert error.is_hidden()
+    want = api_flatten(service, NEFERTITI, **FAST)
+    assert float(page.get_by_test_id("metric-area_error").get_attribute("data-value")) \
+        == pytest.approx(want["metrics"]["area_error"], rel=1e-12)
+    note = page.get_by_test_id("view-note").inner_text()
+    shown = int(re.search(r"Large mesh \(562 faces\): drawn simplified to ([\d,]+) faces",
+                          note).group(1).replace(",", ""))
+    assert 50 < shown < 562
+    for testid in ("view-3d", "view-pattern"):
+        drawn(page, testid, shown)
+        assert non_background(page.get_by_test_id(testid).screenshot()) > 0.05
+    # The hover reads a face of the full mesh, after the pointer rests.
+    box = page.get_by_test_id("view-pattern").bounding_box()
+    page.mouse.move(box["x"] + box["width"] / 2, box["y"] + box["height"] / 2)
+    page.wait_for_function("() => /^face \\d+/.test(document.querySelector('#hover').textContent)")
+    assert int(re.match(r"face (\d+)", page.locator("#hover").inner_text()).group(1)) < 562
+
+
+def test_page_asks_for_the_api_key(chromium, tmp_path_factory):
+    keyed = start_service(tmp_path_factory, api_keys="page-secret")
+    context, page = open_page(chromium, keyed.url)
+    try:
+        page.goto("/")
+        key = page.get_by_test_id("api-key")
+        key.wait_for()
+        key.fill("wrong")
+        page.get_by_test_id("api-key-submit").click()
+        page.wait_for_function("() => document.querySelector('#key-reason').textContent"
+                               ".includes('not valid')")
+        assert page.locator("#key-box").is_visible()
+        key.fill("page-secret")
+        page.get_by_test_id("api-key-submit").click()
+        page.locator("#opt-relax").wait_for()
+        assert page.locator("#key-box").is_hidden()
+        assert page.evaluate("() => sessionStorage.getItem('flatten-api-key')") == "page-secret"
+        choose(page, FAST)
+        page.get_by_test_id("mesh-file").set_input_files(NEFERTITI)
+        run(page)
+        assert page.get_by_test_id("error").is_hidden()
+        assert page.get_by_test_id("metric-flipped_faces").inner_text() == "0"
+        assert not page.script_errors
+    finally:
+        context.close()
+        keyed.stop()
+
+
+def test_swagger_upload_try_it_out_as_prefilled_answers_200(page):
+    page.goto("/docs")
+    op = page.locator("#operations-flatten-flatten_file")
+    op.locator(".opblock-summary").click()
+    op.locator("button.try-out__btn").click()
+    op.locator("input[type=file]").set_input_files(NEFERTITI)
+    op.locator("button.execute").click()
+    code = op.locator(".live-responses-table tbody .response-col_status").first
+    code.wait_for(timeout=WAIT_MS)
+    assert code.inner_text().strip() == "200"
+
+
+def test_page_cancels_a_running_job(page, tmp_path):
+    vertices, faces = grid_patch(100, 100, height=lambda x, y: 0.3 * np.sin(3 * x) * np.cos(2 * y))
+    big = tmp_path / "sheet.off"
+    big.write_bytes(trimesh.Trimesh(vertices, faces, process=False).export(file_type="off")
+                    .encode())
+    page.goto("/")
+    page.locator("#opt-relax").wait_for()  # the defaults: the slow, best release
+    page.get_by_test_id("mesh-file").set_input_files(big)
+    page.get_by_test_id("run").click()
+    page.wait_for_function("() => document.querySelector('#status').textContent"
+                           ".startsWith('running')", timeout=WAIT_MS)
+    assert page.get_by_test_id("progress").is_visible()
+    page.get_by_test_id("cancel").click()
+    page.wait_for_function("() => document.querySelector('#status').textContent === "
+                           "'cancelled'", timeout=WAIT_MS)
+    assert page.get_by_test_id("error").is_hidden()
+    assert page.get_by_test_id("run").is_enabled()
+    assert page.get_by_test_id("cancel").is_hidden()
