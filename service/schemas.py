@@ -21,7 +21,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, create_model
 from pydantic_core import PydanticCustomError
 
 from flatten_core.export.options import MAX_IMAGE_SIDE, MIN_IMAGE_SIDE, ExportOptions
-from flatten_core.io import FORMATS as FILE_FORMATS
+from flatten_core.mesh.io import FORMATS as FILE_FORMATS
 from flatten_core.metrics import Metrics
 from flatten_core.pipeline import METHODS, FlattenOptions
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from flatten_core.io import read_arrays
+from flatten_core.mesh.io import read_arrays
 from flatten_core.metrics import face_area_ratio
 from tests.browser.conftest import non_background, open_page, saturated, start_service
 from tests.conftest import DATA
