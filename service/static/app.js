@@ -343,6 +343,7 @@ function setBusy(busy) {
   $('cancel').hidden = !busy;
   $('cancel').disabled = false;
   $('mesh-file').disabled = busy;
+  for (const sample of $('samples').querySelectorAll('button')) sample.disabled = busy;
   $('progress').hidden = !busy;
 }
 

@@ -39,9 +39,11 @@ def _missing() -> str | None:
     return None
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def chromium() -> Iterator[object]:
-    """A Playwright Browser on Debian's Chromium, for the whole session."""
+    """A Playwright Browser on Debian's Chromium, for one test module: Playwright's sync
+    API runs an event loop in this thread until it closes, and later tests call
+    asyncio.run."""
     reason = _missing()
     if reason:
         if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
@@ -63,9 +65,9 @@ def start_service(tmp_path_factory, **settings) -> Service:
     return service
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def service(tmp_path_factory, chromium) -> Iterator[Service]:
-    """The open service (no API keys), started once for the browser tests."""
+    """The open service (no API keys), started once per test module."""
     s = start_service(tmp_path_factory)
     yield s
     s.stop()

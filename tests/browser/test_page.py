@@ -230,3 +230,4 @@ def test_page_cancels_a_running_job(page, tmp_path):
     assert page.get_by_test_id("error").is_hidden()
     assert page.get_by_test_id("run").is_enabled()
     assert page.get_by_test_id("cancel").is_hidden()
+

@@ -119,3 +119,12 @@ def test_page_needs_no_api_key_but_the_api_does():
 def test_page_routes_stay_out_of_the_openapi_document(client):
     paths = client.get("/openapi.json").json()["paths"]
     assert not {"/", "/samples", "/samples/{name}"} & set(paths)
+
+
+def test_page_browser_tests_leave_no_event_loop_behind():
+    """Later tests call asyncio.run: once test_page.py's module ended (it runs first),
+    Playwright's event loop must be gone from this thread."""
+    import asyncio
+
+    with pytest.raises(RuntimeError, match="no running event loop"):
+        asyncio.get_running_loop()
