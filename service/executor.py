@@ -16,7 +16,10 @@ distributed cluster; :func:`make_executor` picks it when ``FLATTEN_DASK_SCHEDULE
 survive a killed worker (it breaks the whole pool). Each worker has a pipe; a job is sent
 to an idle worker and a thread waits on the pipe and on the process's sentinel, so a
 timeout kills that one worker and a death is seen at once; either way a fresh worker takes
-its place before the next job.
+its place before the next job. The same thread watches the busy worker's resident memory:
+past the pool's ceiling (``FLATTEN_WORKER_MEMORY_MB``) the worker is killed and replaced,
+and the call fails with 413 ``mesh_too_large``, as does one whose worker ran out of memory
+(a ``MemoryError``).
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from flatten_core.errors import FlattenError
 from .errors import (
     ComputeTimeout,
     InternalError,
+    MeshTooLarge,
     NoWorkers,
     Overloaded,
     WorkerCrashed,
@@ -53,7 +57,7 @@ from .errors import (
 from .settings import Settings
 
 __all__ = ["ExecutorStats", "Executor", "LocalProcessExecutor", "DaskExecutor",
-           "make_executor"]
+           "make_executor", "memory_exceeded", "rss_bytes"]
 
 log = logging.getLogger("service.executor")
 
@@ -155,6 +159,32 @@ def release_memory() -> None:
         libc.malloc_trim(0)
 
 
+#: Seconds between two looks at a busy worker's resident memory (``/proc/<pid>/statm``,
+#: some microseconds each). Pages are touched at a few GB/s at most, so a worker passes its
+#: ceiling by tens of MB at most before it is stopped.
+MEMORY_POLL_S = 0.02
+_PAGE_BYTES = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+
+
+def rss_bytes(pid: int) -> int | None:
+    """Resident memory of process ``pid``, bytes (None where /proc is not available)."""
+    try:
+        with open(f"/proc/{pid}/statm", "rb") as fh:
+            return int(fh.read().split()[1]) * _PAGE_BYTES
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def memory_exceeded(limit_bytes: int | None, setting: str) -> MeshTooLarge:
+    """The 413 of a request that needed more memory than a worker may use."""
+    limit = "the memory" if limit_bytes is None else f"the {limit_bytes >> 20} MB"
+    return MeshTooLarge(
+        f"The request needed more than {limit} a worker may use ({setting}); it was "
+        "stopped and its worker replaced. Send a smaller mesh (about 1.4 GB per million "
+        "faces) or ask the operator for more memory per worker.",
+        memory_limit_mb=None if limit_bytes is None else limit_bytes >> 20)
+
+
 def worker_environ(threads: int) -> dict[str, str]:
     """Environment a worker process starts with: ``threads`` threads for each numeric
     library (OpenMP, OpenBLAS, MKL), read when the library loads.
@@ -211,6 +241,8 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> No
             out: tuple[str, Any] = ("ok", fn(*args))
         except FlattenError as exc:
             out = ("error", (exc.code, exc.message, dict(exc.details)))
+        except MemoryError:  # the parent answers 413 and replaces this worker
+            out = ("memory", None)
         except Exception:  # noqa: BLE001 - reported to the parent, which logs it
             out = ("exception", traceback.format_exc())
         try:
@@ -268,11 +300,15 @@ class LocalProcessExecutor(Executor):
         Threads of each worker's numeric libraries (:func:`worker_environ`). With
         ``forkserver`` they are read once, when the first worker starts the fork server
         (one per process, shared by every pool in it).
+    memory_bytes : int, optional
+        Ceiling of each worker's resident memory while it runs a call; None = none.
     """
 
     def __init__(self, workers: int, max_jobs: int, start_method: str = "forkserver",
                  preload: Sequence[str] = ("service.work",),
-                 initializer: Callable[[], None] | None = None, threads: int = 1) -> None:
+                 initializer: Callable[[], None] | None = None, threads: int = 1,
+                 memory_bytes: int | None = None) -> None:
+        self.memory_bytes = memory_bytes
         self._initializer = initializer
         self._environ = worker_environ(threads)
         self.workers = workers
@@ -388,13 +424,19 @@ class LocalProcessExecutor(Executor):
             except (BrokenPipeError, OSError):  # died while taking the job in
                 ready = [worker.process.sentinel]
             else:
-                ready = wait([worker.conn, worker.process.sentinel],
-                             max(0.0, deadline - time.monotonic()))
+                ready = self._wait(worker, deadline)
+            if ready is None:  # past the memory ceiling
+                keep = self._replace(worker)
+                return "memory", None
             if worker.conn in ready:
                 try:
-                    return worker.conn.recv()
+                    out = worker.conn.recv()
                 except (EOFError, OSError):  # the pipe closed: the process is ending
                     pass
+                else:
+                    if out[0] == "memory":  # its heap is at the limit: start afresh
+                        keep = self._replace(worker)
+                    return out
             if ready:  # the process ended (its sentinel, or its pipe closed)
                 worker.process.join(timeout=5)
                 code = worker.process.exitcode
@@ -405,6 +447,23 @@ class LocalProcessExecutor(Executor):
         finally:
             assert self._loop is not None
             self._loop.call_soon_threadsafe(self._give_back, keep)
+
+    def _wait(self, worker: _Worker, deadline: float) -> list[Any] | None:
+        """Wait for ``worker``'s answer or death until ``deadline``, looking at its
+        resident memory every :data:`MEMORY_POLL_S`; None when it passed the ceiling."""
+        watched = [worker.conn, worker.process.sentinel]
+        if self.memory_bytes is None:
+            return wait(watched, max(0.0, deadline - time.monotonic()))
+        while True:
+            left = deadline - time.monotonic()
+            ready = wait(watched, max(0.0, min(MEMORY_POLL_S, left)))
+            if ready or left <= MEMORY_POLL_S:
+                return ready
+            rss = rss_bytes(worker.process.pid)
+            if rss is not None and rss > self.memory_bytes:
+                log.warning("worker %s passed its %d MB memory ceiling (%d MB); stopped",
+                            worker.process.pid, self.memory_bytes >> 20, rss >> 20)
+                return None
 
     async def run(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
         if self._idle is None or self._loop is None or self._threads is None:
@@ -440,6 +499,8 @@ class LocalProcessExecutor(Executor):
             return payload
         if status == "error":
             raise error_from_parts(*payload)
+        if status == "memory":
+            raise memory_exceeded(self.memory_bytes, "FLATTEN_WORKER_MEMORY_MB")
         if status == "timeout":
             raise ComputeTimeout(
                 f"The work took longer than the {timeout:g} s limit and was stopped "
@@ -571,5 +632,6 @@ def make_executor(settings: Settings) -> Executor:
 
         return LocalProcessExecutor(settings.resolved_workers, settings.resolved_max_jobs,
                                     settings.start_method, initializer=work.warm_up,
-                                    threads=settings.worker_threads)
+                                    threads=settings.worker_threads,
+                                    memory_bytes=settings.resolved_worker_memory_mb << 20)
     raise ValueError(f"unknown executor {settings.executor!r}")  # pragma: no cover

@@ -13,7 +13,12 @@ from typing import Annotated, Literal
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-__all__ = ["Settings", "available_cores", "default_data_dir"]
+__all__ = ["Settings", "available_cores", "default_data_dir", "machine_memory_bytes",
+           "MEMORY_SHARE"]
+
+#: Share of the machine's memory (or the container's limit) the workers get by default,
+#: split evenly among them; the rest is for the service process and the system.
+MEMORY_SHARE = 0.8
 
 
 def available_cores() -> int:
@@ -22,6 +27,20 @@ def available_cores() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         return os.cpu_count() or 1
+
+
+def machine_memory_bytes() -> int:
+    """Physical memory, or the cgroup's (v2 ``memory.max``, v1 ``memory.limit_in_bytes``)
+    limit when that is lower: what a container may really use."""
+    total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = Path(path).read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit():
+            total = min(total, int(text))
+    return total
 
 
 def default_data_dir() -> Path:
@@ -52,6 +71,11 @@ class Settings(BaseSettings):
         1, ge=1, description="Threads each local worker process's numeric libraries may use "
         "(OpenMP, OpenBLAS, MKL). One worker per core with one thread each was the fastest "
         "measured, even for a single 1M-vertex mesh.")
+    worker_memory_mb: int | None = Field(
+        None, ge=64, description="Ceiling of each local worker's resident memory, MB: a "
+        "request that would pass it is stopped, answered 413 mesh_too_large, and its worker "
+        "replaced. Unset = 80% of the machine's memory (or the container's limit) shared "
+        "among the workers.")
     max_jobs: int | None = Field(
         None, ge=1, description="Admission bound on running + queued jobs; beyond it "
         "requests get 503 at once. Unset = 16 per worker.")
@@ -100,6 +124,13 @@ class Settings(BaseSettings):
     def resolved_workers(self) -> int:
         """Worker processes to start."""
         return self.workers or available_cores()
+
+    @property
+    def resolved_worker_memory_mb(self) -> int:
+        """Memory ceiling of one local worker, MB."""
+        if self.worker_memory_mb is not None:
+            return self.worker_memory_mb
+        return int(MEMORY_SHARE * machine_memory_bytes() / self.resolved_workers) >> 20
 
     @property
     def resolved_max_jobs(self) -> int:

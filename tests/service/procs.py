@@ -180,3 +180,12 @@ def threads_after_factorising(side: int = 150) -> int:
     backend = "sksparse" if "sksparse" in solve.available_backends() else "auto"
     solve.Factorization(lap, symmetric=True, backend=backend).solve(np.ones(side * side))
     return len(os.listdir("/proc/self/task"))
+
+
+def grow_memory(step_mb: int, total_mb: int) -> int:
+    """Allocate and touch ``total_mb`` MB in blocks of ``step_mb`` (a call whose memory
+    grows as it runs, as a flattening's does); returns the MB it held at the end."""
+    import numpy as np
+
+    blocks = [np.ones(step_mb << 17) for _ in range(total_mb // step_mb)]  # 8-byte floats
+    return sum(b.nbytes for b in blocks) >> 20

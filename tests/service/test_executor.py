@@ -14,10 +14,22 @@ import pytest
 
 from flatten_core import errors as core_errors
 from flatten_core.mesh import Mesh
-from service.errors import ComputeTimeout, InternalError, NoWorkers, Overloaded, WorkerCrashed
-from service.executor import LocalProcessExecutor
+from service.errors import (
+    ComputeTimeout,
+    InternalError,
+    MeshTooLarge,
+    NoWorkers,
+    Overloaded,
+    WorkerCrashed,
+)
+from service.executor import LocalProcessExecutor, rss_bytes
 from tests.conftest import ROOT
-from tests.service.procs import heap_after_free, refault_pages, threads_after_factorising
+from tests.service.procs import (
+    grow_memory,
+    heap_after_free,
+    refault_pages,
+    threads_after_factorising,
+)
 
 
 def _alive(pid: int) -> bool:
@@ -35,9 +47,10 @@ async def _until(condition, limit: float = 10.0) -> None:
         await asyncio.sleep(0.01)
 
 
-def _run(coro_fn, workers: int = 1, max_jobs: int = 4):
+def _run(coro_fn, workers: int = 1, max_jobs: int = 4, memory_mb: int | None = None):
     async def main():
-        pool = LocalProcessExecutor(workers, max_jobs)
+        pool = LocalProcessExecutor(workers, max_jobs,
+                                    memory_bytes=None if memory_mb is None else memory_mb << 20)
         await pool.start()
         try:
             return await coro_fn(pool)
@@ -233,3 +246,55 @@ def test_executor_workers_use_one_numeric_thread():
         return await pool.run(threads_after_factorising, timeout=60)
 
     assert _run(body) == 1
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="/proc")
+def test_executor_memory_ceiling_stops_the_call_and_replaces_its_worker():
+    async def body(pool):
+        pids = {await pool.run(os.getpid, timeout=10) for _ in range(4)}
+        assert len(pids) == 2
+        # The other worker holds 100 MB meanwhile, under the ceiling: it is left alone.
+        sleeper = asyncio.ensure_future(pool.run(_hold_memory, 100, 1.5, timeout=30))
+        await _until(lambda: pool.stats().running == 1)
+        with pytest.raises(MeshTooLarge) as info:
+            await pool.run(grow_memory, 20, 4000, timeout=60)  # 4 GB, 20 MB at a time
+        assert info.value.details == {"memory_limit_mb": 250}
+        assert "250 MB" in info.value.message and "FLATTEN_WORKER_MEMORY_MB" in info.value.message
+        pid_mb = await sleeper
+        assert pid_mb[1] == 100 and pid_mb[0] in pids  # the other call finished normally
+        after = {await pool.run(os.getpid, timeout=10) for _ in range(4)}
+        assert len(after) == 2 and len(after & pids) == 1  # the one that grew was replaced
+        assert await pool.run(grow_memory, 20, 100, timeout=30) == 100  # under it: fine
+        assert pool.stats().alive == 2
+
+    _run(body, workers=2, memory_mb=250)
+
+
+def _hold_memory(mb: int, seconds: float) -> tuple[int, int]:
+    held = grow_memory(10, mb)
+    time.sleep(seconds)
+    return os.getpid(), held
+
+
+def test_executor_memory_error_is_mesh_too_large_and_replaces_the_worker():
+    import numpy as np
+
+    async def body(pool):
+        pid = await pool.run(os.getpid, timeout=10)
+        with pytest.raises(MeshTooLarge) as info:  # 8 PB: refused by the kernel at once
+            await pool.run(np.ones, 1 << 50, timeout=30)
+        assert info.value.details == {"memory_limit_mb": None}
+        assert await pool.run(os.getpid, timeout=10) != pid
+
+    _run(body)
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="/proc")
+def test_rss_bytes_reads_resident_memory():
+    import numpy as np
+
+    before = rss_bytes(os.getpid())
+    block = np.ones(64 << 17)  # 64 MB, touched
+    assert rss_bytes(os.getpid()) - before >= 60 << 20
+    del block
+    assert rss_bytes(2**22 + 12345) is None  # no such process
