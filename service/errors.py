@@ -42,6 +42,8 @@ __all__ = [
     "JobNotFinished",
     "JobCancelled",
     "IdempotencyKeyReused",
+    "InsufficientStorage",
+    "StoreBusy",
     "SERVICE_ERROR_CLASSES",
     "STATUS_BY_CODE",
     "status_of",
@@ -139,11 +141,24 @@ class IdempotencyKeyReused(ServiceError):
     code = "idempotency_key_reused"
 
 
+class InsufficientStorage(ServiceError):
+    """The data directory is full: the job store cannot write (ENOSPC, SQLITE_FULL)."""
+
+    code = "insufficient_storage"
+
+
+class StoreBusy(ServiceError):
+    """The job store stayed locked by another writer past its busy timeout."""
+
+    code = "store_busy"
+
+
 SERVICE_ERROR_CLASSES: dict[str, type[ServiceError]] = {
     cls.code: cls for cls in [InvalidJson, InvalidRequest, BodyTooLarge, MeshTooLarge,
                               NotAcceptable, UnsupportedMediaType, Unauthorized, Overloaded,
                               NoWorkers, ComputeTimeout, WorkerCrashed, InternalError,
-                              JobNotFound, JobNotFinished, JobCancelled, IdempotencyKeyReused]
+                              JobNotFound, JobNotFinished, JobCancelled, IdempotencyKeyReused,
+                              InsufficientStorage, StoreBusy]
 }
 
 #: HTTP status of every code. Mesh defects are 422 (the request is well-formed but the mesh
@@ -171,6 +186,8 @@ STATUS_BY_CODE: dict[str, int] = {
     "job_not_finished": 409,
     "job_cancelled": 409,
     "idempotency_key_reused": 422,
+    "insufficient_storage": 507,
+    "store_busy": 503,
     "not_found": 404,
     "method_not_allowed": 405,
 }
@@ -190,6 +207,7 @@ _TITLES = {
     "invalid_json": "Body is not valid JSON",
     "overloaded": "Service is at capacity",
     "compute_timeout": "Compute time limit exceeded",
+    "insufficient_storage": "The service's storage is full",
 }
 
 
@@ -250,6 +268,9 @@ def _respond(request: Request, code: str, detail: str, status: int | None = None
     base = getattr(request.app.state, "settings", None)
     type_base = base.problem_type_base if base is not None else "urn:flatten-service:problem:"
     body = problem_body(code, detail, request.url.path, type_base, status, **extensions)
+    if body["status"] == 503:  # every 503 says when to come back (FLATTEN_RETRY_AFTER_S)
+        headers = {"Retry-After": str(base.retry_after_s if base is not None else 1),
+                   **(headers or {})}
     if body["status"] >= 500 and body["status"] != 503:  # 503 is load, not a fault
         log.error("%s %s -> %s %s: %s", request.method, request.url.path, body["status"],
                   code, detail)

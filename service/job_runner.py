@@ -7,6 +7,10 @@ leases of the jobs it runs, re-queues the jobs of services that died (at start a
 tick), stops the jobs cancelled through ``DELETE /v1/jobs/{id}`` (by any replica sharing
 the store), and deletes expired results. A job whose worker died is re-queued up to
 ``job_max_attempts`` tries; an overloaded or workerless pool puts it back in the queue.
+A store that cannot be written (a full disk, a lock held too long) never stops the loops:
+the claim waits for the next poll; a finished job whose result cannot be stored keeps it
+and tries again every tick, still running under its lease (the work is not redone); any
+other state that cannot be recorded is left to the lease, which re-queues the job.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from typing import Any
 from flatten_core.errors import FlattenError
 
 from . import work
-from .errors import problem_body
+from .errors import InsufficientStorage, StoreBusy, problem_body
 from .executor import Executor
 from .jobs import JobStore
 from .metrics import ServiceMetrics
@@ -101,10 +105,14 @@ class JobRunner:
         while not self._closing:
             while (len(self._running) < self.executor.capacity()
                    and self.executor.ready()):
-                job = await asyncio.to_thread(self.store.claim)
+                try:
+                    job = await asyncio.to_thread(self.store.claim)
+                except FlattenError as exc:  # full or locked store: try at the next poll
+                    log.warning("could not claim a job: %s", exc.message)
+                    break
                 if job is None:
                     break
-                task = asyncio.create_task(self._run(job.id, job.params, job.attempts),
+                task = asyncio.create_task(self._run_recorded(job.id, job.params, job.attempts),
                                            name=f"job-{job.id}")
                 self._running[job.id] = task
                 task.add_done_callback(lambda _t, i=job.id: self._done(i))
@@ -116,12 +124,21 @@ class JobRunner:
         self._running.pop(job_id, None)
         self._wake.set()  # a slot is free
 
+    async def _run_recorded(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
+        try:
+            await self._run(job_id, params, attempts)
+        except FlattenError as exc:  # the outcome could not be recorded (full or locked)
+            log.error("job %s: could not record its state (%s); its lease will put it "
+                      "back in the queue", job_id, exc.message)
+            await asyncio.sleep(self.tick_s)
+
     async def _run(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
         store = self.store
         try:
             data = await asyncio.to_thread(store.read_input, job_id)
             result = await self.executor.run(work.flatten_job, params["kind"], data, params,
                                              self.limits, timeout=self.settings.job_timeout_s)
+            await self._store_result(job_id, result)
         except asyncio.CancelledError:
             if self._closing:  # the service stops: the job waits for the next start
                 await asyncio.to_thread(store.release, job_id, False)
@@ -151,8 +168,19 @@ class JobRunner:
             await asyncio.to_thread(store.fail, job_id, problem)
             self._count("internal_error")
             return
-        await asyncio.to_thread(store.succeed, job_id, result)
         self._count("ok")
+
+    async def _store_result(self, job_id: str, result: bytes) -> None:
+        """Write the result and mark the job succeeded; while the disk is full or the store
+        locked, try again every tick (the job stays running, its lease renewed)."""
+        while True:
+            try:
+                await asyncio.to_thread(self.store.succeed, job_id, result)
+                return
+            except (InsufficientStorage, StoreBusy) as exc:
+                log.warning("job %s: result not stored yet (%s); trying again", job_id,
+                            exc.message)
+                await asyncio.sleep(self.tick_s)
 
     def _count(self, outcome: str) -> None:
         if self.metrics is not None:

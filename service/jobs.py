@@ -10,19 +10,25 @@ the lease keeps them from stealing each other's running jobs.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import os
+import secrets
 import shutil
 import sqlite3
 import tempfile
 import threading
 import time
 import uuid
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-__all__ = ["JobStatus", "Job", "JobStore", "write_atomic", "FINAL_STATUSES"]
+from .errors import InsufficientStorage, StoreBusy
+
+__all__ = ["JobStatus", "Job", "JobStore", "write_atomic", "storage_errors", "FINAL_STATUSES"]
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 FINAL_STATUSES: frozenset[str] = frozenset({"succeeded", "failed", "cancelled"})
@@ -43,18 +49,71 @@ CREATE TABLE IF NOT EXISTS jobs (
     attempts INTEGER NOT NULL DEFAULT 0,
     progress REAL,
     error TEXT,
-    cancel_requested INTEGER NOT NULL DEFAULT 0
+    cancel_requested INTEGER NOT NULL DEFAULT 0,
+    client TEXT
 );
 CREATE INDEX IF NOT EXISTS jobs_queue ON jobs (status, created_at);
 """
+
+#: errno values of a full file system (no space, or the user's quota used up).
+_FULL = frozenset({errno.ENOSPC, errno.EDQUOT})
+
+
+@contextlib.contextmanager
+def storage_errors(what: str) -> Iterator[None]:
+    """Translate a full disk (``ENOSPC``, ``EDQUOT``, ``SQLITE_FULL``) into
+    :class:`InsufficientStorage` (507) and a store locked past its busy timeout
+    (``SQLITE_BUSY``, ``SQLITE_LOCKED``) into :class:`StoreBusy` (503)."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno not in _FULL:
+            raise
+        raise InsufficientStorage(
+            f"The service's data directory is full ({what}: {exc.strerror}); retry later "
+            "or ask the operator to free space.") from None
+    except sqlite3.OperationalError as exc:
+        code = getattr(exc, "sqlite_errorcode", None)
+        if code == sqlite3.SQLITE_FULL:
+            raise InsufficientStorage(
+                f"The service's data directory is full ({what}: {exc}); retry later or ask "
+                "the operator to free space.") from None
+        if code in (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED) or "locked" in str(exc):
+            raise StoreBusy(f"The job store is busy ({what}); retry shortly.") from None
+        raise
+
+
+class _Connection:
+    """A SQLite connection whose errors of a full disk or a held lock become the
+    service's :class:`InsufficientStorage` / :class:`StoreBusy`."""
+
+    def __init__(self, db: sqlite3.Connection) -> None:
+        self.db = db
+
+    def execute(self, sql: str, args: tuple = ()) -> sqlite3.Cursor:
+        with storage_errors("job record"):
+            return self.db.execute(sql, args)
+
+    def executescript(self, sql: str) -> None:
+        with storage_errors("job records"):
+            self.db.executescript(sql)
+
+    def close(self) -> None:
+        self.db.close()
 
 
 def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` so that a reader sees the old file or the whole new one.
 
     The bytes go to a temporary file in the same folder, are flushed to disk (fsync),
-    then renamed over ``path``; the folder is synced so the rename survives a crash.
+    then renamed over ``path``; the folder is synced so the rename survives a crash. A full
+    disk raises :class:`InsufficientStorage` and leaves no temporary file.
     """
+    with storage_errors(path.name):
+        _write_atomic(path, data)
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -108,6 +167,7 @@ class Job:
     idempotency_key: str | None
     cancel_requested: bool
     request_digest: str | None = None
+    client: str | None = None
 
 
 def _job(row: sqlite3.Row) -> Job:
@@ -118,7 +178,7 @@ def _job(row: sqlite3.Row) -> Job:
         attempts=row["attempts"], progress=row["progress"],
         error=json.loads(row["error"]) if row["error"] else None,
         idempotency_key=row["idempotency_key"], cancel_requested=bool(row["cancel_requested"]),
-        request_digest=row["request_digest"],
+        request_digest=row["request_digest"], client=row["client"],
     )
 
 
@@ -134,25 +194,33 @@ class JobStore:
     lease_s : float
         How long a running job stays claimed without a :meth:`renew`; past it the job is
         taken to be orphaned (its service died) and :meth:`requeue_orphans` re-queues it.
+    busy_timeout_s : float
+        How long a write waits for another writer's lock before :class:`StoreBusy`.
+
+    A full disk raises :class:`InsufficientStorage` from any method that writes.
     """
 
     INPUT = "input.bin"
     RESULT = "result.bin"
 
     def __init__(self, data_dir: str | os.PathLike, result_ttl_s: float = 86400.0,
-                 lease_s: float = 30.0) -> None:
+                 lease_s: float = 30.0, busy_timeout_s: float = 30.0) -> None:
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
         self.result_ttl_s = result_ttl_s
         self.lease_s = lease_s
         self.owner = uuid.uuid4().hex
         self._lock = threading.Lock()
-        self._db = sqlite3.connect(self.data_dir / "jobs.sqlite3", timeout=30.0,
-                                   isolation_level=None, check_same_thread=False)
-        self._db.row_factory = sqlite3.Row
+        db = sqlite3.connect(self.data_dir / "jobs.sqlite3", timeout=busy_timeout_s,
+                             isolation_level=None, check_same_thread=False)
+        db.row_factory = sqlite3.Row
+        self._db = _Connection(db)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
         self._db.executescript(_SCHEMA)
+        columns = {row["name"] for row in self._db.execute("PRAGMA table_info(jobs)")}
+        if "client" not in columns:  # a store made before jobs had owners
+            self._db.execute("ALTER TABLE jobs ADD COLUMN client TEXT")
 
     def close(self) -> None:
         with self._lock:
@@ -179,27 +247,35 @@ class JobStore:
         return self._one("SELECT * FROM jobs WHERE id = ?", (job_id,))
 
     def create(self, data: bytes, params: dict[str, Any], idempotency_key: str | None = None,
-               request_digest: str | None = None) -> tuple[Job, bool]:
+               request_digest: str | None = None,
+               client: str | None = None) -> tuple[Job, bool]:
         """Store the input, then the record (``queued``); returns ``(job, created)``.
 
         With an ``idempotency_key`` already used, nothing is stored and the earlier job is
         returned with ``created=False`` (the caller compares ``request_digest`` to refuse a
-        different request under the same key).
+        different request under the same key). ``client`` names who made the job (a digest
+        of its API key); the routes show a job to that client only. The id is 128 random
+        bits (:func:`secrets.token_hex`): knowing one job's id tells nothing of another's.
+        A full disk raises :class:`InsufficientStorage` and leaves nothing behind.
         """
         if idempotency_key is not None:
             existing = self._one("SELECT * FROM jobs WHERE idempotency_key = ?",
                                  (idempotency_key,))
             if existing is not None:
                 return existing, False
-        job_id = uuid.uuid4().hex
-        write_atomic(self.job_dir(job_id) / self.INPUT, data)
+        job_id = secrets.token_hex(16)
         now = time.time()
         try:
+            write_atomic(self.job_dir(job_id) / self.INPUT, data)
             with self._lock:
                 self._db.execute(
                     "INSERT INTO jobs (id, status, idempotency_key, request_digest, params, "
-                    "created_at) VALUES (?, 'queued', ?, ?, ?, ?)",
-                    (job_id, idempotency_key, request_digest, json.dumps(params), now))
+                    "created_at, client) VALUES (?, 'queued', ?, ?, ?, ?, ?)",
+                    (job_id, idempotency_key, request_digest, json.dumps(params), now,
+                     client))
+        except (InsufficientStorage, StoreBusy):  # refused: no input without a record
+            shutil.rmtree(self.job_dir(job_id), ignore_errors=True)
+            raise
         except sqlite3.IntegrityError:  # the same key raced in from another request
             shutil.rmtree(self.job_dir(job_id), ignore_errors=True)
             existing = self._one("SELECT * FROM jobs WHERE idempotency_key = ?",
