@@ -25,6 +25,7 @@ from .limits import BodyLimitMiddleware
 from .metrics import MetricsMiddleware, ServiceMetrics
 from .routes import flatten, health, jobs, methods
 from .schemas import FlattenRequest
+from .security import SecurityHeadersMiddleware
 from .settings import Settings
 
 __all__ = ["create_app", "build_openapi"]
@@ -115,5 +116,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                            allow_methods=["GET", "POST", "DELETE"], allow_headers=["*"],
                            expose_headers=["Retry-After", "Location"])
     app.add_middleware(MetricsMiddleware, metrics=service_metrics)
+    app.add_middleware(SecurityHeadersMiddleware)  # outermost: every answer has them
     app.openapi = lambda: build_openapi(app)  # type: ignore[method-assign]
     return app

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import hmac
 from typing import Annotated
 
@@ -18,8 +19,8 @@ from .metrics import ServiceMetrics
 from .settings import Settings
 
 __all__ = ["SettingsDep", "ExecutorDep", "MetricsDep", "FormatDep", "JobStoreDep",
-           "JobRunnerDep", "require_api_key", "GLB_MEDIA_TYPE", "JSON_MEDIA_TYPE",
-           "json_body"]
+           "JobRunnerDep", "ClientDep", "client_of", "require_api_key", "GLB_MEDIA_TYPE",
+           "JSON_MEDIA_TYPE", "json_body"]
 
 GLB_MEDIA_TYPE = MEDIA_TYPES["glb"]
 JSON_MEDIA_TYPE = MEDIA_TYPES["json"]
@@ -65,6 +66,22 @@ async def require_api_key(settings: SettingsDep,
         return
     raise Unauthorized("A valid X-API-Key header is required." if key is None
                        else "The X-API-Key is not valid.")
+
+
+def client_of(settings: Settings, key: str | None) -> str | None:
+    """Who a caller is, for owning jobs: a digest of its API key (the key itself is never
+    stored); None on an open service, where every job is everybody's."""
+    if not settings.api_keys or key is None:
+        return None
+    return hashlib.sha256(key.encode()).hexdigest()
+
+
+async def get_client(settings: SettingsDep,
+                     key: Annotated[str | None, Security(_api_key)] = None) -> str | None:
+    return client_of(settings, key)
+
+
+ClientDep = Annotated[str | None, Depends(get_client)]
 
 
 def _accepted(accept: str) -> dict[str, float]:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import datetime as dt
 import hashlib
+import logging
 from typing import Annotated, Any
 
 import orjson
@@ -28,6 +29,7 @@ from flatten_core.mesh.io import file_type_of
 from service import work
 from service.deps import (
     JSON_MEDIA_TYPE,
+    ClientDep,
     ExecutorDep,
     FormatDep,
     JobRunnerDep,
@@ -39,6 +41,7 @@ from service.deps import (
 from service.errors import (
     PROBLEM_MEDIA_TYPE,
     IdempotencyKeyReused,
+    InsufficientStorage,
     JobCancelled,
     JobNotFinished,
     JobNotFound,
@@ -49,6 +52,8 @@ from service.routes.flatten import _JSON_BODY, _RESPONSES, _answer
 from service.schemas import FileParams, FlattenResponse, JobInfo, Problem
 
 __all__ = ["router", "job_info"]
+
+log = logging.getLogger("service.jobs")
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"], dependencies=[Depends(require_api_key)])
 
@@ -61,7 +66,7 @@ _IdempotencyKey = Annotated[str | None, Header(
 _SUBMIT_RESPONSES: dict[int | str, dict[str, Any]] = {
     202: {"description": "Accepted: the job is queued. `Location` is its status URL; a "
           "replayed `Idempotency-Key` answers the earlier job (`Idempotent-Replayed: true`)."},
-    **problem_responses(401, 413, 415, 422, 500),
+    **problem_responses(401, 413, 415, 422, 500, 503, 507),
 }
 
 _FAILED_STATUSES = (400, 413, 415, 422, 500, 503, 504)
@@ -88,21 +93,20 @@ def _json_response(job: Job, status: int, headers: dict[str, str] | None = None)
                     media_type=JSON_MEDIA_TYPE, headers=headers)
 
 
-def _scoped_key(request: Request, key: str | None) -> str | None:
-    """The key as stored: prefixed by a digest of the caller's API key, so two clients'
-    keys never collide."""
+def _scoped_key(client: str | None, key: str | None) -> str | None:
+    """The key as stored: prefixed by the caller's client id, so two clients' keys never
+    collide."""
     if key is None:
         return None
-    api_key = request.headers.get("x-api-key", "")
-    return hashlib.sha256(api_key.encode()).hexdigest()[:16] + ":" + key
+    return (client or "")[:16] + ":" + key
 
 
-async def _submit(request: Request, store: JobStore, runner: Any, data: bytes,
-                  params: dict[str, Any], key: str | None) -> Response:
+async def _submit(store: JobStore, runner: Any, data: bytes, params: dict[str, Any],
+                  key: str | None, client: str | None) -> Response:
     digest = hashlib.sha256(orjson.dumps(params, option=orjson.OPT_SORT_KEYS) + b"\0"
                             + data).hexdigest()
     job, created = await asyncio.to_thread(store.create, data, params,
-                                           _scoped_key(request, key), digest)
+                                           _scoped_key(client, key), digest, client)
     if not created and job.request_digest != digest:
         raise IdempotencyKeyReused(
             "This Idempotency-Key was used for a different request; use a new key for a "
@@ -119,7 +123,7 @@ async def _submit(request: Request, store: JobStore, runner: Any, data: bytes,
              summary="Queue a flattening of a mesh given as JSON arrays",
              responses=_SUBMIT_RESPONSES, openapi_extra=_JSON_BODY)
 async def submit_job(request: Request, store: JobStoreDep, runner: JobRunnerDep,
-                     idempotency_key: _IdempotencyKey = None) -> Response:
+                     client: ClientDep, idempotency_key: _IdempotencyKey = None) -> Response:
     """The body of `POST /v1/flatten`; answers `202` with the job at once.
 
     Poll `status_url` until the job is `succeeded` (or `failed`), then fetch `result_url`
@@ -127,13 +131,13 @@ async def submit_job(request: Request, store: JobStoreDep, runner: JobRunnerDep,
     `failed` job whose `error` is the problem `/v1/flatten` would have answered.
     """
     body = await json_body(request, "POST /v1/jobs/file")
-    return await _submit(request, store, runner, body, {"kind": "json"}, idempotency_key)
+    return await _submit(store, runner, body, {"kind": "json"}, idempotency_key, client)
 
 
 @router.post("/file", operation_id="submit_job_file", status_code=202,
              response_model=JobInfo, responses=_SUBMIT_RESPONSES,
              summary="Queue a flattening of an uploaded mesh file (OBJ, STL, PLY, OFF, GLB)")
-async def submit_job_file(request: Request, store: JobStoreDep, runner: JobRunnerDep,
+async def submit_job_file(store: JobStoreDep, runner: JobRunnerDep, client: ClientDep,
                           file: Annotated[UploadFile, File(description="The mesh file: "
                                           f"{', '.join(FILE_FORMATS)} (.gz ok).")],
                           params: Annotated[FileParams, Form()],
@@ -155,12 +159,14 @@ async def submit_job_file(request: Request, store: JobStoreDep, runner: JobRunne
                   "options": {k: getattr(options, k) for k in options.field_names()},
                   "export": {k: getattr(export, k) for k in export.field_names()}}
     data = await file.read()
-    return await _submit(request, store, runner, data, job_params, idempotency_key)
+    return await _submit(store, runner, data, job_params, idempotency_key, client)
 
 
-async def _job(store: JobStore, job_id: str) -> Job:
+async def _job(store: JobStore, job_id: str, client: str | None) -> Job:
+    """The job, if it is the caller's: another client's job is as unknown as a missing one
+    (the same 404, so its existence is not given away)."""
     job = await asyncio.to_thread(store.get, job_id)
-    if job is None:
+    if job is None or job.client != client:
         raise JobNotFound(f"There is no job {job_id!r} (never submitted, deleted, or "
                           "expired).", job_id=job_id)
     return job
@@ -169,10 +175,10 @@ async def _job(store: JobStore, job_id: str) -> Job:
 @router.get("/{job_id}", operation_id="get_job", response_model=JobInfo,
             summary="A job's status, timestamps and error",
             responses=problem_responses(401, 404, 422))
-async def get_job(job_id: str, store: JobStoreDep) -> Response:
+async def get_job(job_id: str, store: JobStoreDep, client: ClientDep) -> Response:
     """Status (`queued`, `running`, `succeeded`, `failed`, `cancelled`), progress where
     known, timestamps, and the problem+json `error` of a failed job."""
-    return _json_response(await _job(store, job_id), 200)
+    return _json_response(await _job(store, job_id, client), 200)
 
 
 @router.get("/{job_id}/result", operation_id="get_job_result",
@@ -180,12 +186,12 @@ async def get_job(job_id: str, store: JobStoreDep) -> Response:
             responses={200: _RESPONSES[200],
                        **problem_responses(401, 404, 406, 409, *_FAILED_STATUSES)})
 async def get_job_result(job_id: str, store: JobStoreDep, executor: ExecutorDep,
-                         settings: SettingsDep, fmt: FormatDep) -> Response:
+                         settings: SettingsDep, fmt: FormatDep, client: ClientDep) -> Response:
     """What `POST /v1/flatten` would have answered, in the format asked for (`?format=`
     or Accept, as there). 409 `job_not_finished` while it is queued or running (with
     `Retry-After`), 409 `job_cancelled`; a failed job answers its own problem (status and
     `code` as the synchronous route)."""
-    job = await _job(store, job_id)
+    job = await _job(store, job_id, client)
     if job.status in ("queued", "running"):
         exc = JobNotFinished(f"The job is {job.status}; poll /v1/jobs/{job_id} until it "
                              "has succeeded.", job_id=job_id, status=job.status)
@@ -208,7 +214,10 @@ async def get_job_result(job_id: str, store: JobStoreDep, executor: ExecutorDep,
                               job_id=job_id) from None
         content = await executor.run(work.encode_stored, compact, fmt,
                                      timeout=settings.compute_timeout_s)
-        await asyncio.to_thread(write_atomic, cached, content)
+        try:
+            await asyncio.to_thread(write_atomic, cached, content)
+        except InsufficientStorage as exc:  # answered all the same, encoded again next time
+            log.warning("job %s: %s not kept: %s", job_id, cached.name, exc.message)
     return _answer(content, fmt)
 
 
@@ -219,11 +228,12 @@ async def get_job_result(job_id: str, store: JobStoreDep, executor: ExecutorDep,
                           204: {"description": "The finished job and its files are "
                                 "removed."},
                           **problem_responses(401, 404, 422)})
-async def delete_job(job_id: str, store: JobStoreDep, runner: JobRunnerDep) -> Response:
+async def delete_job(job_id: str, store: JobStoreDep, runner: JobRunnerDep,
+                     client: ClientDep) -> Response:
     """A queued job is cancelled at once (200, `cancelled`); a running one is stopped, its
     worker replaced (202, then `cancelled` within a moment); a finished job is removed
     with its result (204)."""
-    job = await _job(store, job_id)
+    job = await _job(store, job_id, client)
     if job.status in ("succeeded", "failed", "cancelled"):
         await asyncio.to_thread(store.delete, job_id)
         return Response(status_code=204)

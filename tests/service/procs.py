@@ -51,21 +51,26 @@ def until(condition, limit: float = 30.0, what: str = "condition") -> None:
 class Service:
     """``uvicorn --factory service.app:create_app`` with ``FLATTEN_*`` settings."""
 
-    def __init__(self, **settings: object) -> None:
+    def __init__(self, log_level: str = "warning", **settings: object) -> None:
         self.port = free_port()
         env = {**os.environ, **{f"FLATTEN_{k.upper()}": str(v) for k, v in settings.items()}}
         self.process = subprocess.Popen(
             [sys.executable, "-m", "uvicorn", "--factory", "service.app:create_app",
-             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", "warning"],
-            cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-            start_new_session=True)
+             "--host", "127.0.0.1", "--port", str(self.port), "--log-level", log_level],
+            cwd=ROOT, env=env, start_new_session=True,
+            # uvicorn's access log goes to stdout: kept (with stderr) only when asked for
+            **({"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE}
+               if log_level == "warning" else
+               {"stdout": subprocess.PIPE, "stderr": subprocess.STDOUT}))
+        #: What the service printed (stderr; with stdout too below log level "warning").
+        self.output = self.process.stderr or self.process.stdout
         self.url = f"http://127.0.0.1:{self.port}"
         self.client = httpx.Client(base_url=self.url, timeout=60.0)
         try:
             deadline = time.monotonic() + STARTUP_S
             while True:
                 if self.process.poll() is not None:
-                    raise RuntimeError(f"service exited: {self.process.stderr.read().decode()}")
+                    raise RuntimeError(f"service exited: {self.output.read().decode()}")
                 try:
                     if self.client.get("/readyz").status_code == 200:
                         break

@@ -181,7 +181,8 @@ def test_job_idempotency_key_is_per_api_key():
         b = _submit(c, body, **{"Idempotency-Key": "k", "X-API-Key": "beta"}).json()["id"]
         assert a != b
         assert c.get(f"/v1/jobs/{a}").status_code == 401
-        assert c.get(f"/v1/jobs/{a}", headers={"X-API-Key": "beta"}).status_code == 200
+        assert c.get(f"/v1/jobs/{a}", headers={"X-API-Key": "alpha"}).status_code == 200
+        assert c.get(f"/v1/jobs/{a}", headers={"X-API-Key": "beta"}).status_code == 404
 
 
 def test_job_results_expire_and_files_are_removed(tmp_path):
