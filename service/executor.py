@@ -220,8 +220,17 @@ def _environ(updates: dict[str, str]) -> Iterator[None]:
                     os.environ[key] = value
 
 
-def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> None:
-    """A worker's loop: receive ``(fn, args)``, send back ``(status, payload)``."""
+#: A worker retires (exits between calls; the pool starts a fresh one) once its idle RSS
+#: is this much above what it was after its first call: native memory some libraries never
+#: give back (the CHOLMOD wheel loses about 8 bytes per unknown per factorisation,
+#: docs/reliability.md) does not pile up in a long-lived worker.
+RETIRE_GROWTH_BYTES = 128 << 20
+
+
+def _worker_main(conn: Connection, initializer: Callable[[], None] | None,
+                 retire_growth: int | None = RETIRE_GROWTH_BYTES) -> None:
+    """A worker's loop: receive ``(fn, args)``, send back ``(status, payload)``; retire
+    past ``retire_growth`` bytes of idle RSS growth (None: never)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when workers stop
     tune_allocator()
     if initializer is not None:
@@ -229,6 +238,7 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> No
             initializer()
         except Exception:  # noqa: BLE001 - a failed warm-up only costs the first job time
             log.exception("worker initializer failed")
+    baseline: int | None = None  # idle RSS after the first call
     while True:
         try:
             msg = conn.recv()
@@ -253,13 +263,22 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> No
             conn.send(("exception", traceback.format_exc()))
         del msg, fn, args, out
         release_memory()
+        rss = rss_bytes(os.getpid()) if retire_growth is not None else None
+        if rss is not None:
+            baseline = rss if baseline is None else baseline
+            if rss - baseline > retire_growth:  # the pool replaces it (see _call)
+                with contextlib.suppress(BrokenPipeError, OSError):
+                    conn.send(("retire", None))
+                return
 
 
 class _Worker:
     def __init__(self, ctx: Any, initializer: Callable[[], None] | None,
-                 environ: dict[str, str]) -> None:
+                 environ: dict[str, str], retire_growth: int | None = RETIRE_GROWTH_BYTES
+                 ) -> None:
         self.conn, child = ctx.Pipe(duplex=True)
-        self.process = ctx.Process(target=_worker_main, args=(child, initializer), daemon=True,
+        self.process = ctx.Process(target=_worker_main,
+                                   args=(child, initializer, retire_growth), daemon=True,
                                    name="flatten-worker")
         with _environ(environ):
             self.process.start()
@@ -302,13 +321,18 @@ class LocalProcessExecutor(Executor):
         (one per process, shared by every pool in it).
     memory_bytes : int, optional
         Ceiling of each worker's resident memory while it runs a call; None = none.
+    retire_growth_bytes : int, optional
+        A worker whose idle RSS grew this much since its first call retires and is
+        replaced (:data:`RETIRE_GROWTH_BYTES`); None = never.
     """
 
     def __init__(self, workers: int, max_jobs: int, start_method: str = "forkserver",
                  preload: Sequence[str] = ("service.work",),
                  initializer: Callable[[], None] | None = None, threads: int = 1,
-                 memory_bytes: int | None = None) -> None:
+                 memory_bytes: int | None = None,
+                 retire_growth_bytes: int | None = RETIRE_GROWTH_BYTES) -> None:
         self.memory_bytes = memory_bytes
+        self._retire = retire_growth_bytes
         self._initializer = initializer
         self._environ = worker_environ(threads)
         self.workers = workers
@@ -348,7 +372,7 @@ class LocalProcessExecutor(Executor):
             self._threads.shutdown(wait=False, cancel_futures=True)
 
     def _new_worker(self) -> _Worker:
-        worker = _Worker(self._ctx, self._initializer, self._environ)
+        worker = _Worker(self._ctx, self._initializer, self._environ, self._retire)
         with self._lock:
             self._all.add(worker)
         return worker
@@ -359,7 +383,7 @@ class LocalProcessExecutor(Executor):
         fresh = None
         if not self._closed:
             try:
-                fresh = _Worker(self._ctx, self._initializer, self._environ)
+                fresh = _Worker(self._ctx, self._initializer, self._environ, self._retire)
             except Exception:  # noqa: BLE001 - the pool shrinks; run() tops it up again
                 log.exception("could not start a replacement worker")
         with self._lock:  # swap in one step, so the pool never looks short meanwhile
@@ -415,35 +439,42 @@ class LocalProcessExecutor(Executor):
         worker = slot[0]
         keep: _Worker | None = worker
         try:
-            if not worker.process.is_alive():  # died while idle
-                keep = worker = self._replace(worker) or worker
-                slot[0] = worker
             deadline = time.monotonic() + timeout
-            try:
-                worker.conn.send((fn, args))
-            except (BrokenPipeError, OSError):  # died while taking the job in
-                ready = [worker.process.sentinel]
-            else:
-                ready = self._wait(worker, deadline)
-            if ready is None:  # past the memory ceiling
-                keep = self._replace(worker)
-                return "memory", None
-            if worker.conn in ready:
+            while True:  # once more only after a worker retired before taking the job
+                if not worker.process.is_alive():  # died (or retired) while idle
+                    keep = worker = self._replace(worker) or worker
+                    slot[0] = worker
                 try:
-                    out = worker.conn.recv()
-                except (EOFError, OSError):  # the pipe closed: the process is ending
-                    pass
+                    worker.conn.send((fn, args))
+                except (BrokenPipeError, OSError):  # ended as the job came: a "retire"?
+                    ready = [worker.conn]
                 else:
-                    if out[0] == "memory":  # its heap is at the limit: start afresh
-                        keep = self._replace(worker)
-                    return out
-            if ready:  # the process ended (its sentinel, or its pipe closed)
-                worker.process.join(timeout=5)
-                code = worker.process.exitcode
+                    ready = self._wait(worker, deadline)
+                if ready is None:  # past the memory ceiling
+                    keep = self._replace(worker)
+                    return "memory", None
+                if worker.conn in ready:
+                    try:
+                        out = worker.conn.recv()
+                    except (EOFError, OSError):  # the pipe closed: the process is ending
+                        pass
+                    else:
+                        if out[0] == "retire":  # it left before taking this job
+                            keep = fresh = self._replace(worker)
+                            if fresh is None:
+                                return "crashed", None
+                            worker = slot[0] = fresh
+                            continue
+                        if out[0] == "memory":  # its heap is at the limit: start afresh
+                            keep = self._replace(worker)
+                        return out
+                if ready:  # the process ended (its sentinel, or its pipe closed)
+                    worker.process.join(timeout=5)
+                    code = worker.process.exitcode
+                    keep = self._replace(worker)
+                    return "crashed", code
                 keep = self._replace(worker)
-                return "crashed", code
-            keep = self._replace(worker)
-            return "timeout", None
+                return "timeout", None
         finally:
             assert self._loop is not None
             self._loop.call_soon_threadsafe(self._give_back, keep)
@@ -517,12 +548,17 @@ class LocalProcessExecutor(Executor):
 
 
 def _guarded(fn: Callable[..., Any], *args: Any) -> tuple[str, Any]:
-    """Run ``fn`` on a Dask worker; a deliberate FlattenError comes back as a value, so Dask
-    never retries a request whose data is at fault (only lost workers are retried)."""
+    """Run ``fn`` on a Dask worker; a deliberate FlattenError, or a MemoryError, comes back
+    as a value, so Dask never retries a request whose data is at fault (only lost workers
+    are retried)."""
     try:
         return "ok", fn(*args)
     except FlattenError as exc:
         return "error", (exc.code, exc.message, dict(exc.details))
+    except MemoryError:
+        from distributed import get_worker
+
+        return "memory", get_worker().memory_manager.memory_limit
 
 
 class DaskExecutor(Executor):
@@ -531,9 +567,14 @@ class DaskExecutor(Executor):
     Several service replicas may share one cluster: each is a client of the scheduler.
     The scheduler re-runs the task of a worker that dies mid-job on another worker (up to
     its ``distributed.scheduler.allowed-failures``, 3 by default), so a lost worker costs
-    no request; past that the request fails with ``worker_crashed``. A task that overruns
-    the time limit, or whose caller is cancelled, is released; Dask cannot stop a running
-    Python call, so the worker finishes it in the background and drops the result.
+    no request; past that the request fails with ``worker_crashed``, or with 413
+    ``mesh_too_large`` when the last worker was restarted by its nanny for passing its
+    memory limit (``--memory-limit``: the nanny's ``worker-restart-memory`` event), as when
+    the task itself runs out of memory. A task that overruns the time limit, or whose
+    caller is cancelled, is released; Dask cannot stop a running Python call, so the
+    worker finishes it in the background and drops the result. While the scheduler is
+    unreachable, calls fail at once with 503 ``no_workers`` (those in flight too); the
+    client reconnects in the background, every second, until it is back.
 
     Parameters
     ----------
@@ -542,8 +583,12 @@ class DaskExecutor(Executor):
     max_jobs : int
         Admission bound on this service's calls in the cluster (running + queued).
     connect_timeout_s : float
-        How long :meth:`start` waits for the scheduler.
+        How long :meth:`start` waits for the scheduler, and how long a lost connection
+        is retried before the client is replaced by a fresh one.
     """
+
+    #: Seconds between two looks at the connection to the scheduler.
+    WATCH_S = 1.0
 
     def __init__(self, address: str, max_jobs: int, connect_timeout_s: float = 30.0) -> None:
         self.address = address
@@ -551,22 +596,51 @@ class DaskExecutor(Executor):
         self.connect_timeout_s = connect_timeout_s
         self._client: Any = None
         self._in_flight = 0
+        self._watch: asyncio.Task | None = None
 
     async def start(self) -> None:
+        self._client = await self._connect(self.connect_timeout_s)
+        self._watch = asyncio.create_task(self._keep_connected(), name="dask-watch")
+
+    async def _connect(self, timeout: float) -> Any:
         from distributed import Client
 
-        self._client = await Client(self.address, asynchronous=True, name="flatten-service",
-                                    timeout=self.connect_timeout_s)
+        return await Client(self.address, asynchronous=True, name="flatten-service",
+                            timeout=timeout)
+
+    async def _keep_connected(self) -> None:
+        """Replace a client that gave up reconnecting (the scheduler was away longer than
+        its timeout) by a fresh one as soon as the scheduler answers again."""
+        while True:
+            await asyncio.sleep(self.WATCH_S)
+            if self._client is not None and self._client.status in ("running", "connecting"):
+                continue
+            try:
+                fresh = await self._connect(min(self.connect_timeout_s, 5.0))
+            except (OSError, asyncio.TimeoutError):
+                continue
+            old, self._client = self._client, fresh
+            if old is not None:
+                with contextlib.suppress(Exception):
+                    await old.close()
+            log.warning("reconnected to the Dask scheduler at %s", self.address)
 
     async def close(self) -> None:
+        if self._watch is not None:
+            self._watch.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._watch
         if self._client is not None:
             await self._client.close()
             self._client = None
 
+    def _connected(self) -> bool:
+        return self._client is not None and self._client.status == "running"
+
     def _totals(self) -> tuple[int, int]:
         """``(workers, threads)`` of the cluster, from the client's copy of the scheduler's
         identity (refreshed every few seconds; an asynchronous client keeps only totals)."""
-        if self._client is None:
+        if not self._connected():
             return 0, 0
         info = self._client.scheduler_info()
         workers = info.get("workers") or {}
@@ -584,18 +658,35 @@ class DaskExecutor(Executor):
         """Threads of the cluster's workers (all replicas share them)."""
         return max(1, self._totals()[1])
 
+    def _unreachable(self) -> NoWorkers:
+        return NoWorkers(f"The Dask scheduler at {self.address} is unreachable; retry "
+                         "later.")
+
+    async def _restarted_for_memory(self, address: str, since: float) -> bool:
+        """Whether the nanny of the worker at ``address`` restarted it for passing its
+        memory limit after ``since`` (Unix seconds)."""
+        try:
+            events = await self._client.get_events("worker-restart-memory")
+        except Exception:  # noqa: BLE001 - no answer: the death stays unexplained
+            return False
+        return any(t >= since and msg.get("worker") == address for t, msg in events)
+
     async def run(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
         from distributed import KilledWorker
+        from distributed.client import FutureCancelledError
 
         if self._client is None:
             raise InternalError("The Dask client is not started.")
         if self._in_flight >= self.max_jobs:
             raise Overloaded(f"All {self.max_jobs} job slots are taken; retry shortly.",
                              max_jobs=self.max_jobs)
+        if not self._connected():
+            raise self._unreachable()
         if not self._totals()[0]:
             raise NoWorkers(f"The Dask cluster at {self.address} has no workers; retry "
                             "later.")
         self._in_flight += 1
+        submitted = time.time()
         future = self._client.submit(_guarded, fn, *args, pure=False)
         try:
             status, payload = await asyncio.wait_for(future, timeout)
@@ -607,12 +698,20 @@ class DaskExecutor(Executor):
         except asyncio.CancelledError:
             await future.cancel()
             raise
+        except FutureCancelledError:  # the scheduler went away with the task
+            raise self._unreachable() from None
         except KilledWorker as exc:
+            last = exc.last_worker
+            if await self._restarted_for_memory(last.address, submitted):
+                raise memory_exceeded(last.memory_limit or None,
+                                      "the Dask workers' --memory-limit") from None
             raise WorkerCrashed(
                 "Every Dask worker that tried this request died (killed, or out of "
                 "memory); the cluster goes on. A mesh that kills workers repeatedly is too "
                 f"large for them ({exc}).") from None
         except Exception:  # noqa: BLE001 - anything else is a bug on the worker side
+            if not self._connected():
+                raise self._unreachable() from None
             log.exception("the Dask task failed unexpectedly")
             raise InternalError("The flattening failed unexpectedly; the error was "
                                 "logged.") from None
@@ -620,6 +719,8 @@ class DaskExecutor(Executor):
             self._in_flight -= 1
         if status == "error":
             raise error_from_parts(*payload)
+        if status == "memory":
+            raise memory_exceeded(payload or None, "the Dask workers' --memory-limit")
         return payload
 
 

@@ -100,28 +100,54 @@ class Service:
 
 
 class DaskCluster:
-    """``dask scheduler`` and ``workers`` ``dask worker`` processes (one thread each)."""
+    """``dask scheduler`` and ``workers`` ``dask worker`` processes (one thread each).
 
-    def __init__(self, folder: Path, workers: int = 2) -> None:
+    ``port`` 0 lets the scheduler pick one; a fixed port lets :meth:`restart_scheduler`
+    bring it back at the same address. ``memory_limit`` is each worker's ``--memory-limit``
+    and ``environ`` extra environment of every process (Dask's ``DASK_*`` settings).
+    """
+
+    def __init__(self, folder: Path, workers: int = 2, port: int = 0,
+                 memory_limit: str = "auto", environ: dict[str, str] | None = None) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
         self.scheduler_file = folder / "scheduler.json"
         self.processes: list[subprocess.Popen] = []
-        dask = str(VENV_BIN / "dask")
-        common = {"cwd": ROOT, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL,
-                  "start_new_session": True}
+        self.port, self.memory_limit, self.workers = port, memory_limit, workers
+        self._common = {"cwd": ROOT, "stdout": subprocess.DEVNULL,
+                        "stderr": subprocess.DEVNULL, "start_new_session": True,
+                        "env": {**os.environ, **(environ or {})}}
         try:
-            self.processes.append(subprocess.Popen(
-                [dask, "scheduler", "--host", "127.0.0.1", "--port", "0", "--scheduler-file",
-                 str(self.scheduler_file), "--no-dashboard"], **common))
-            until(self._read_address, STARTUP_S, "scheduler file")
-            for _ in range(workers):
-                self.processes.append(subprocess.Popen(
-                    [dask, "worker", "--scheduler-file", str(self.scheduler_file),
-                     "--nthreads", "1", "--nworkers", "1", "--no-dashboard", "--host",
-                     "127.0.0.1"], **common))
+            self._start_scheduler()
+            self.start_workers()
             self.address = self._read_address()
         except BaseException:
             self.stop()
             raise
+
+    def _start_scheduler(self) -> None:
+        self.scheduler_file.unlink(missing_ok=True)
+        self.scheduler = subprocess.Popen(
+            [str(VENV_BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port",
+             str(self.port), "--scheduler-file", str(self.scheduler_file), "--no-dashboard"],
+            **self._common)
+        self.processes.append(self.scheduler)
+        until(self._read_address, STARTUP_S, "scheduler file")
+
+    def start_workers(self) -> None:
+        for _ in range(self.workers):
+            self.processes.append(subprocess.Popen(
+                [str(VENV_BIN / "dask"), "worker", "--scheduler-file",
+                 str(self.scheduler_file), "--nthreads", "1", "--nworkers", "1",
+                 "--no-dashboard", "--host", "127.0.0.1", "--memory-limit",
+                 self.memory_limit], **self._common))
+
+    def kill_scheduler(self) -> None:
+        kill_group(self.scheduler)
+
+    def restart_scheduler(self) -> None:
+        """A new scheduler at the same address (``port`` must be fixed)."""
+        assert self.port, "a scheduler on port 0 cannot come back at the same address"
+        self._start_scheduler()
 
     def _read_address(self) -> str | None:
         try:
@@ -194,3 +220,15 @@ def grow_memory(step_mb: int, total_mb: int) -> int:
 
     blocks = [np.ones(step_mb << 17) for _ in range(total_mb // step_mb)]  # 8-byte floats
     return sum(b.nbytes for b in blocks) >> 20
+
+
+_KEPT: list = []
+
+
+def leak_memory(mb: int) -> int:
+    """Keep ``mb`` MB more, touched, for good (a library that never frees); returns the
+    process id."""
+    import numpy as np
+
+    _KEPT.append(np.ones(mb << 17))
+    return os.getpid()

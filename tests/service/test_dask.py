@@ -127,3 +127,79 @@ def test_dask_cancel_running_job_releases_it(on_dask, cluster):
     assert gone.status_code == 409 and gone.json()["code"] == "job_cancelled"
     quick = on_dask.client.post("/v1/jobs", content=_body(6), headers=JSON).json()["id"]
     assert _final(on_dask, quick)["status"] == "succeeded"  # the cluster goes on
+
+
+def _flatten_in_thread(service: Service, body: bytes) -> dict:
+    """POST /v1/flatten from a thread: ``out["response"]`` once answered."""
+    import threading
+
+    out: dict = {}
+
+    def send() -> None:
+        out["response"] = service.client.post("/v1/flatten", content=body, headers=JSON)
+
+    out["thread"] = threading.Thread(target=send, daemon=True)
+    out["thread"].start()
+    return out
+
+
+def test_dask_scheduler_gone_mid_request_is_503_and_recovers(tmp_path):
+    from tests.service.procs import free_port
+
+    cluster = DaskCluster(tmp_path / "dask", workers=1, port=free_port())
+    service = None
+    try:
+        service = Service(dask_scheduler=cluster.address, data_dir=tmp_path / "data",
+                          retry_after_s=3)
+        until(lambda: service.client.get("/readyz").status_code == 200, 60, "ready")
+        pending = _flatten_in_thread(service, _body(200, relax="spring"))  # seconds
+        with distributed.Client(cluster.address, timeout=60) as probe:
+            until(lambda: any(probe.processing().values()), 60, "the request on a worker")
+        cluster.kill_scheduler()
+        pending["thread"].join(60)
+        r = pending["response"]
+        assert (r.status_code, r.json()["code"]) == (503, "no_workers"), r.text
+        assert r.headers["retry-after"] == "3"
+        again = service.client.post("/v1/flatten", content=_body(6), headers=JSON)
+        assert (again.status_code, again.json()["code"]) == (503, "no_workers")
+        assert service.client.get("/readyz").status_code == 503
+        job = service.client.post("/v1/jobs", content=_body(7), headers=JSON)
+        assert job.status_code == 202  # accepted: the store does not need the cluster
+
+        cluster.restart_scheduler()
+        cluster.start_workers()  # (the old worker may have given up on its scheduler)
+        until(lambda: service.client.get("/readyz").status_code == 200, 90, "ready again")
+        ok = service.client.post("/v1/flatten", content=_body(6), headers=JSON)
+        assert ok.status_code == 200, ok.text
+        assert _final(service, job.json()["id"])["status"] == "succeeded"
+    finally:
+        if service is not None:
+            service.stop()
+        cluster.stop()
+
+
+def test_dask_worker_past_its_memory_limit_is_413_not_a_crash(tmp_path):
+    """One try (allowed-failures 0): the nanny restarts the worker for its memory, and the
+    request is answered mesh_too_large, as a job is (failed, not retried)."""
+    cluster = DaskCluster(tmp_path / "dask", workers=1, memory_limit="300MiB",
+                          environ={"DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"})
+    service = None
+    try:
+        service = Service(dask_scheduler=cluster.address, data_dir=tmp_path / "data")
+        until(lambda: service.client.get("/readyz").status_code == 200, 60, "ready")
+        big = _body(300, relax="none")  # 180k faces: about 0.25 GB on top of the worker's
+        r = service.client.post("/v1/flatten", content=big, headers=JSON)
+        assert (r.status_code, r.json()["code"]) == (413, "mesh_too_large"), r.text
+        assert "--memory-limit" in r.json()["detail"]
+        until(lambda: service.client.get("/readyz").status_code == 200, 60, "worker back")
+        job = service.client.post("/v1/jobs", content=big, headers=JSON).json()["id"]
+        state = _final(service, job, 120)
+        assert state["status"] == "failed" and state["attempts"] == 1, state
+        assert state["error"]["code"] == "mesh_too_large"
+        until(lambda: service.client.get("/readyz").status_code == 200, 60, "worker back")
+        assert service.client.post("/v1/flatten", content=_body(6),
+                                   headers=JSON).status_code == 200
+    finally:
+        if service is not None:
+            service.stop()
+        cluster.stop()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import operator
 import os
 import signal
@@ -27,6 +28,7 @@ from tests.conftest import ROOT
 from tests.service.procs import (
     grow_memory,
     heap_after_free,
+    leak_memory,
     refault_pages,
     threads_after_factorising,
 )
@@ -298,3 +300,22 @@ def test_rss_bytes_reads_resident_memory():
     assert rss_bytes(os.getpid()) - before >= 60 << 20
     del block
     assert rss_bytes(2**22 + 12345) is None  # no such process
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="/proc")
+def test_executor_worker_that_keeps_memory_retires_between_calls():
+    async def main():
+        pool = LocalProcessExecutor(1, 4, retire_growth_bytes=100 << 20)
+        await pool.start()
+        try:
+            pids = [await pool.run(leak_memory, 30, timeout=30) for _ in range(12)]
+            assert pool.stats().alive == 1
+            return pids
+        finally:
+            await pool.close()
+
+    pids = asyncio.run(main())
+    # 30 MB kept per call: past 100 MB above its first call's RSS a worker retires (after
+    # its 5th call) and a fresh one takes the next; no call failed meanwhile.
+    runs = [len(list(group)) for _, group in itertools.groupby(pids)]
+    assert len(runs) >= 2 and runs[0] == 5, runs
