@@ -22,11 +22,26 @@ class Tolerances:
         times the bounding-box diagonal (its inverse distance weight would blow up).
     residual : float
         Largest accepted relative residual ``|A x - b| / |b|`` of a linear solve.
+    max_coordinate : float
+        Largest accepted absolute coordinate. Validation squares cross products of edge
+        vectors (the fourth power of the coordinates); past 1e77 that overflows a double,
+        and the release squares more: 1e30 leaves every stage a wide margin.
+    min_extent : float
+        Smallest accepted bounding-box diagonal: below about 1e-77 the same fourth powers
+        underflow to zero and every face looks degenerate.
+    max_offset_ratio : float
+        Largest accepted ratio of the largest absolute coordinate to the bounding-box
+        diagonal. Coordinates are rounded to about 1.1e-16 of their magnitude, so past
+        1e9 the shape keeps fewer than 7 significant digits of its own size (a small part
+        placed far from the origin); translating it near the origin restores them.
     """
 
     degenerate_sine: float = 1e-12
     duplicate_distance: float = 1e-12
     residual: float = 1e-10
+    max_coordinate: float = 1e30
+    min_extent: float = 1e-30
+    max_offset_ratio: float = 1e9
 
 
 TOL = Tolerances()

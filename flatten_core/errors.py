@@ -15,6 +15,8 @@ __all__ = [
     "InvalidIndexBase",
     "EmptyMesh",
     "NonFiniteCoordinates",
+    "CoordinatesOutOfRange",
+    "CoordinatesImprecise",
     "IndexOutOfRange",
     "DegenerateFaces",
     "UnreferencedVertices",
@@ -29,6 +31,8 @@ __all__ = [
     "InconsistentOrientation",
     "UnsupportedFormat",
     "UnreadableFile",
+    "FileTooLarge",
+    "MeshTooLarge",
     "InvalidOption",
     "SolverFailed",
     "ERROR_CLASSES",
@@ -80,6 +84,20 @@ class EmptyMesh(MeshError):
 
 class NonFiniteCoordinates(MeshError):
     code = "non_finite_coordinates"
+
+
+class CoordinatesOutOfRange(MeshError):
+    """Coordinates so large, or a mesh so small, that squared lengths and cross products
+    overflow or underflow a double (see ``TOL.max_coordinate`` / ``TOL.min_extent``)."""
+
+    code = "coordinates_out_of_range"
+
+
+class CoordinatesImprecise(MeshError):
+    """The mesh sits so far from the origin, for its size, that its coordinates keep too
+    few significant digits of its shape (see ``TOL.max_offset_ratio``)."""
+
+    code = "coordinates_imprecise"
 
 
 class IndexOutOfRange(MeshError):
@@ -138,6 +156,18 @@ class UnreadableFile(FlattenError):
     code = "unreadable_file"
 
 
+class FileTooLarge(FlattenError):
+    """A mesh file (after decompression) is larger than the reader was allowed to take."""
+
+    code = "file_too_large"
+
+
+class MeshTooLarge(FlattenError):
+    """A mesh has, or a file declares, more vertices or faces than allowed."""
+
+    code = "mesh_too_large"
+
+
 class InvalidOption(FlattenError):
     code = "invalid_option"
 
@@ -156,6 +186,8 @@ ERROR_CLASSES: dict[str, type[FlattenError]] = {
         InvalidIndexBase,
         EmptyMesh,
         NonFiniteCoordinates,
+        CoordinatesOutOfRange,
+        CoordinatesImprecise,
         IndexOutOfRange,
         DegenerateFaces,
         UnreferencedVertices,
@@ -170,6 +202,8 @@ ERROR_CLASSES: dict[str, type[FlattenError]] = {
         InconsistentOrientation,
         UnsupportedFormat,
         UnreadableFile,
+        FileTooLarge,
+        MeshTooLarge,
         InvalidOption,
         SolverFailed,
     ]

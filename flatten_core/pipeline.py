@@ -30,6 +30,7 @@ __all__ = [
     "FlattenOptions",
     "FlattenResult",
     "AUTO_RADIUS_FACTORS",
+    "MAX_N_V",
     "choose_virtual_boundary",
     "flatten",
     "flatten_arrays",
@@ -49,6 +50,10 @@ AUTO_RADIUS_FACTORS = (1.2, 2.0 ** 0.5, 2.0)
 
 METHODS: tuple[str, ...] = get_args(Method)
 
+#: Most virtual nodes ``n_v`` accepted: each adds a vertex and a face to the system solved
+#: (``auto`` stays far below it; it never exceeds twice the boundary's vertex count).
+MAX_N_V = 100_000
+
 
 @dataclass(frozen=True)
 class FlattenOptions:
@@ -66,7 +71,7 @@ class FlattenOptions:
     weights : {"inverse_distance", "uniform", "mean_value"}
         Convex combination weights: the paper's proposed 1/distance, its basic uniform
         (Tutte), or Floater's mean value.
-    n_v : int >= 3 or "auto"
+    n_v : int from 3 to MAX_N_V, or "auto"
         Virtual nodes (virtual_boundary only). ``auto`` measures: it solves with
         ``n_v`` in {max(16, b/2), max(64, b), 2 max(64, b)} (b boundary vertices) and keeps
         the one with the least E_S + E_C (see :func:`choose_virtual_boundary`).
@@ -117,10 +122,10 @@ class FlattenOptions:
         _check_choice("relax_start", self.relax_start, RelaxStart)
         if self.n_v != "auto":
             if isinstance(self.n_v, bool) or not isinstance(self.n_v, (int, np.integer)) \
-                    or self.n_v < 3:
+                    or not 3 <= self.n_v <= MAX_N_V:
                 raise errors.InvalidOption(
-                    f"n_v must be an integer of at least 3 or 'auto'; got {self.n_v!r}.",
-                    option="n_v")
+                    f"n_v must be an integer from 3 to {MAX_N_V} or 'auto'; got "
+                    f"{self.n_v!r}.", option="n_v")
         if self.radius not in get_args(RadiusRule):
             if isinstance(self.radius, bool) or not isinstance(self.radius, (int, float)) \
                     or not np.isfinite(self.radius) or self.radius <= 0:

@@ -15,6 +15,7 @@ from typing import Any, Literal, get_args
 import numpy as np
 
 from flatten_core import errors
+from flatten_core.constants import TOL
 
 __all__ = [
     "Units",
@@ -25,6 +26,8 @@ __all__ = [
     "MM_PER_UNIT",
     "MIN_IMAGE_SIDE",
     "MAX_IMAGE_SIDE",
+    "MAX_IMAGE_PIXELS",
+    "MAX_SEAM_ALLOWANCE",
     "ExportOptions",
 ]
 
@@ -47,6 +50,10 @@ MM_PER_UNIT: dict[str, float] = {"unitless": 1.0, "mm": 1.0, "cm": 10.0, "m": 10
 MIN_IMAGE_SIDE = 200
 #: Largest picture side in pixels (a 16k PNG is already ~1 GiB of RGBA while drawing).
 MAX_IMAGE_SIDE = 8192
+#: Most pixels of a picture, width times height (4096 x 4096, or 8192 x 2048).
+MAX_IMAGE_PIXELS = 4096 * 4096
+#: Widest seam allowance, input units: the largest coordinate validation accepts.
+MAX_SEAM_ALLOWANCE = TOL.max_coordinate
 
 
 @dataclass(frozen=True)
@@ -59,7 +66,7 @@ class ExportOptions:
         What one input unit is. It sets the DXF's ``$INSUNITS`` and the SVG's scale to
         millimetres; the coordinates themselves stay in input units (true scale).
         ``unitless`` writes ``$INSUNITS = 0`` and draws one unit per millimetre in SVG.
-    seam_allowance : float >= 0
+    seam_allowance : float from 0 to MAX_SEAM_ALLOWANCE
         Width of the seam (or cutting) allowance in input units: an outline offset
         outward by this much goes on its own layer. 0 leaves it out.
     internal_edges : bool
@@ -71,7 +78,8 @@ class ExportOptions:
         What the picture colours each planar face by: its area ratio A'/A, or the
         engineering strain (L' - L) / L of its most strained edge.
     image_width, image_height : int
-        Picture size in pixels (PNG) or in pixels at 100 dpi (SVG picture).
+        Picture size in pixels (PNG) or in pixels at 100 dpi (SVG picture), each side
+        from MIN_IMAGE_SIDE to MAX_IMAGE_SIDE and at most MAX_IMAGE_PIXELS in all.
     show_3d : bool
         Draw the 3D patch, coloured alike, beside the planar one in the picture.
     """
@@ -90,10 +98,10 @@ class ExportOptions:
         _check_choice("colour_by", self.colour_by, COLOUR_BY)
         if isinstance(self.seam_allowance, bool) \
                 or not isinstance(self.seam_allowance, (int, float, np.floating, np.integer)) \
-                or not np.isfinite(self.seam_allowance) or self.seam_allowance < 0:
+                or not 0 <= self.seam_allowance <= MAX_SEAM_ALLOWANCE:
             raise errors.InvalidOption(
-                "seam_allowance must be a length of 0 or more in input units; "
-                f"got {self.seam_allowance!r}.", option="seam_allowance")
+                f"seam_allowance must be a length from 0 to {MAX_SEAM_ALLOWANCE:g} in input "
+                f"units; got {self.seam_allowance!r}.", option="seam_allowance")
         for name in ("internal_edges", "label", "show_3d"):
             if not isinstance(getattr(self, name), bool):
                 raise errors.InvalidOption(
@@ -106,6 +114,11 @@ class ExportOptions:
                     f"{name} must be a whole number of pixels from {MIN_IMAGE_SIDE} to "
                     f"{MAX_IMAGE_SIDE}; "
                     f"got {value!r}.", option=name)
+        if self.image_width * self.image_height > MAX_IMAGE_PIXELS:
+            raise errors.InvalidOption(
+                f"image_width x image_height must be at most {MAX_IMAGE_PIXELS} pixels "
+                f"({MAX_IMAGE_PIXELS >> 12} x 4096); got {self.image_width} x "
+                f"{self.image_height}.", option="image_height")
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:

@@ -91,6 +91,7 @@ def _coerce(vertices, faces, index_base) -> tuple[np.ndarray, np.ndarray]:
         raise errors.NonFiniteCoordinates(
             f"{len(idx)} vertices have NaN or infinite coordinates "
             f"(0-based rows {_first(idx)}).", count=len(idx), vertices=_first(idx))
+    _check_range(v)
     if index_base not in (0, 1):
         raise errors.InvalidIndexBase(
             f"index_base must be 0 or 1; got {index_base!r}.", index_base=str(index_base))
@@ -105,6 +106,40 @@ def _coerce(vertices, faces, index_base) -> tuple[np.ndarray, np.ndarray]:
             f"with index_base={index_base} (face rows {_first(rows)}).",
             count=len(rows), faces=_first(rows), index_base=index_base)
     return v, f
+
+
+def _digits(ratio: float) -> int:
+    """Significant decimal digits of a shape ``ratio`` times smaller than its coordinates."""
+    return round(-np.log10(np.finfo(np.float64).eps * ratio))
+
+
+def _check_range(v: np.ndarray) -> None:
+    """Refuse finite coordinates that break the arithmetic: too large (their squared cross
+    products overflow), a mesh too small (they underflow), or a mesh so far from the origin
+    for its size that its coordinates lose its shape's digits (see :data:`TOL`)."""
+    cols = np.ascontiguousarray(v.T)  # reductions along rows of (3, n) are the fast ones
+    hi, lo = cols.max(axis=1), cols.min(axis=1)
+    largest = float(max(np.abs(hi).max(), np.abs(lo).max()))
+    if largest > TOL.max_coordinate:
+        raise errors.CoordinatesOutOfRange(
+            f"A coordinate reaches {largest:.3g}; at most {TOL.max_coordinate:.0e} in "
+            "absolute value is accepted (squared lengths and areas would overflow): scale "
+            "the mesh to other units.", largest=largest, limit=TOL.max_coordinate)
+    diagonal = float(np.sqrt(np.sum((hi - lo) ** 2)))
+    if diagonal == 0.0:  # every vertex at one point: the duplicate check says so
+        return
+    if diagonal < TOL.min_extent:
+        raise errors.CoordinatesOutOfRange(
+            f"The mesh is {diagonal:.3g} across; at least {TOL.min_extent:.0e} is accepted "
+            "(squared lengths and areas would underflow to zero): scale the mesh to other "
+            "units.", diagonal=diagonal, limit=TOL.min_extent)
+    if largest > TOL.max_offset_ratio * diagonal:
+        raise errors.CoordinatesImprecise(
+            f"The mesh is {diagonal:.3g} across but lies {largest:.3g} from the origin: its "
+            f"coordinates keep fewer than {_digits(TOL.max_offset_ratio)} "
+            "significant digits of its shape. Subtract a point of the mesh from every "
+            "vertex (move it near the origin) and send it again.", diagonal=diagonal,
+            largest=largest, limit=TOL.max_offset_ratio)
 
 
 def _degenerate(v: np.ndarray, f: np.ndarray) -> np.ndarray:

@@ -1,130 +1,77 @@
-"""Reading meshes from files without changing their connectivity.
+"""Reading meshes from files without changing their connectivity, within size limits.
 
-OBJ and OFF are read here by their vertex indices only: trimesh's OBJ reader splits
-vertices wherever ``vt``/``vn`` indices differ and its default processing welds coincident
-vertices, both of which change the topology (a cut seam zips shut). PLY, STL and glTF go
-through trimesh with ``process=False``. STL stores no shared vertices, so its exactly
-coincident corners are merged: that is the format's connectivity, not a repair.
+OBJ, OFF and PLY are read by :mod:`.readers` (numpy passes over the text or the binary
+records), by their vertex indices only: trimesh's OBJ reader splits vertices wherever
+``vt``/``vn`` indices differ and its default processing welds coincident vertices, both of
+which change the topology (a cut seam zips shut). STL and glTF go through trimesh with
+``process=False``. STL stores no shared vertices, so its exactly coincident corners are
+merged: that is the format's connectivity, not a repair.
+
+Every limit of :class:`SizeLimits` applies before its cost: a gzip stream is inflated
+piece by piece and stopped at ``max_bytes``; the counts a file declares (PLY and OFF
+headers, STL's triangle count, glTF's accessors) or holds (OBJ lines) are checked before
+arrays of that size are built.
 """
 
 from __future__ import annotations
 
-import gzip
 import io as _io
+import json
 import os
-import re
+import struct
+import zlib
 from collections.abc import Callable
-from typing import IO
+from typing import IO, Any
 
 import numpy as np
 
 from flatten_core import errors
 
 from .base import Mesh
+from .readers import NO_LIMITS, SizeLimits, read_obj, read_off, read_ply
 
-__all__ = ["LOADERS", "FORMATS", "read_arrays", "load_mesh", "file_type_of"]
+__all__ = ["LOADERS", "FORMATS", "SizeLimits", "read_arrays", "load_mesh", "file_type_of",
+           "normalise_file_type", "inflate"]
 
 Arrays = tuple[np.ndarray, np.ndarray]
 
+_GZIP_MAGIC = b"\x1f\x8b"
+_PIECE = 16 * 1024 * 1024  # bytes inflated per step
 
-def _text(data: bytes) -> str:
+
+def inflate(data: bytes, max_bytes: int | None = None) -> bytes:
+    """The content of a gzip stream (all its members), refused past ``max_bytes``.
+
+    Inflated in pieces of at most 16 MiB, so a stream that inflates past the limit
+    costs no more than the limit (and one piece) before it is refused.
+
+    Raises
+    ------
+    FileTooLarge, UnreadableFile
+    """
+    out: list[bytes] = []
+    size = 0
+    rest = data
     try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError:
-        return data.decode("latin-1")
-
-
-def _fan(polygons: list[list[int]]) -> np.ndarray:
-    """Triangulate polygons as fans around their first corner."""
-    tris = [(p[0], p[k], p[k + 1]) for p in polygons for k in range(1, len(p) - 1)]
-    return np.array(tris, dtype=np.int64).reshape(-1, 3)
-
-
-_SLASH_TAIL = re.compile(r"/\S*")
-
-
-def _uniform_rows(lines: list[str], skip: int, dtype) -> np.ndarray | None:
-    """Parse lines of equally many numbers (after ``skip`` characters) in one numpy call.
-
-    Returns None when the lines do not all have the same number of fields, so the caller
-    can fall back to its line-by-line reading.
-    """
-    if not lines:
-        return None
-    width = len(lines[0].split()) - (1 if skip else 0)
-    tokens = " ".join(ln[skip:] for ln in lines).split()
-    if width <= 0 or len(tokens) != width * len(lines):
-        return None
-    return np.array(tokens, dtype=dtype).reshape(len(lines), width)
-
-
-def _read_obj(data: bytes) -> Arrays:
-    """``v`` and ``f`` lines; a corner ``i/t/n`` keeps ``i`` (1-based, negatives relative).
-
-    The common file (every face a triangle, positive indices, every ``v`` line of one
-    width) is parsed in a few numpy calls; anything else line by line.
-    """
-    lines = _text(data).splitlines()
-    v_lines = [ln for ln in lines if ln.startswith("v ")]
-    f_lines = [ln for ln in lines if ln.startswith("f ")]
-    verts = _uniform_rows(v_lines, 2, np.float64)
-    if verts is not None and verts.shape[1] >= 3 and f_lines:
-        corners = _SLASH_TAIL.sub("", " ".join(ln[2:] for ln in f_lines)).split()
-        # Equal totals could still hide a quad beside a 2-gon: check each line's width.
-        if len(corners) == 3 * len(f_lines) and all(len(ln.split()) == 4 for ln in f_lines):
-            faces = np.array(corners, dtype=np.int64).reshape(-1, 3)
-            if faces.min() > 0:
-                return np.ascontiguousarray(verts[:, :3]), faces - 1
-    return _read_obj_lines(lines)
-
-
-def _read_obj_lines(lines: list[str]) -> Arrays:
-    verts: list[list[float]] = []
-    polys: list[list[int]] = []
-    for line in lines:
-        if line.startswith("v "):
-            verts.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("f "):
-            idx = [int(c.split("/", 1)[0]) for c in line.split()[1:]]
-            n = len(verts)
-            polys.append([i - 1 if i > 0 else n + i for i in idx])
-    if polys and all(len(p) == 3 for p in polys):
-        faces = np.array(polys, dtype=np.int64)
-    else:
-        faces = _fan(polys)
-    return np.array(verts, dtype=np.float64).reshape(-1, 3), faces
-
-
-def _read_off(data: bytes) -> Arrays:
-    """OFF (and COFF/NOFF headers): counts line, vertex lines, ``k i0 .. ik-1`` face lines."""
-    lines = [ln.split("#", 1)[0].strip() for ln in _text(data).splitlines()]
-    lines = [ln for ln in lines if ln]
-    first = lines[0].split() if lines else [""]
-    if not first[0].upper().endswith("OFF"):
-        raise errors.UnreadableFile("The file does not start with an OFF header.")
-    if len(first) > 1:  # "OFF n_v n_f n_e" on one line
-        counts, rest = first[1:], lines[1:]
-    else:
-        counts, rest = lines[1].split(), lines[2:]
-    n_v, n_f = int(counts[0]), int(counts[1])
-    if len(rest) < n_v + n_f:
-        raise errors.UnreadableFile(
-            f"The OFF file declares {n_v} vertices and {n_f} faces but holds fewer.")
-    vert = _uniform_rows(rest[:n_v], 0, np.float64)
-    if vert is None or vert.shape[1] < 3:
-        vert = np.array([ln.split()[:3] for ln in rest[:n_v]],
-                        dtype=np.float64).reshape(-1, 3)
-    vert = np.ascontiguousarray(vert[:, :3])
-    rows = _uniform_rows(rest[n_v:n_v + n_f], 0, np.int64) if n_f else None
-    if rows is not None and rows.shape[1] == 4 and np.all(rows[:, 0] == 3):
-        faces = np.ascontiguousarray(rows[:, 1:4])
-    else:
-        split = [ln.split() for ln in rest[n_v:n_v + n_f]]
-        if split and all(r[0] == "3" for r in split):
-            faces = np.array([r[1:4] for r in split], dtype=np.int64).reshape(-1, 3)
-        else:
-            faces = _fan([[int(x) for x in r[1:1 + int(r[0])]] for r in split])
-    return vert, faces
+        while rest[:2] == _GZIP_MAGIC:
+            stream = zlib.decompressobj(16 + zlib.MAX_WBITS)
+            pending = rest
+            while not stream.eof:
+                room = _PIECE if max_bytes is None else min(_PIECE, max_bytes - size + 1)
+                piece = stream.decompress(pending, room)
+                pending = stream.unconsumed_tail
+                size += len(piece)
+                out.append(piece)
+                if max_bytes is not None and size > max_bytes:
+                    raise errors.FileTooLarge(
+                        f"The file inflates to more than {max_bytes} bytes, the limit of a "
+                        "mesh file; send a smaller mesh.", limit=max_bytes)
+                if not piece and not pending:
+                    raise errors.UnreadableFile("The gzip stream ends early (truncated).")
+            rest = stream.unused_data
+    except zlib.error as exc:
+        raise errors.UnreadableFile(f"The gzip stream is corrupt ({exc}).") from None
+    return b"".join(out)
 
 
 def _read_trimesh(data: bytes, file_type: str) -> Arrays:
@@ -137,19 +84,71 @@ def _read_trimesh(data: bytes, file_type: str) -> Arrays:
     return verts, faces
 
 
-def _read_stl(data: bytes) -> Arrays:
+def _read_stl(data: bytes, limits: SizeLimits) -> Arrays:
+    if len(data) >= 84 and len(data) == 84 + 50 * struct.unpack_from("<I", data, 80)[0]:
+        n_faces = struct.unpack_from("<I", data, 80)[0]  # binary: its header's count
+    else:
+        n_faces = data.count(b"endfacet")
+    limits.check(n_faces=n_faces, source="The file holds")
     verts, faces = _read_trimesh(data, "stl")
     unique, inverse = np.unique(verts, axis=0, return_inverse=True)
     return unique, inverse.reshape(-1)[faces]
 
 
-LOADERS: dict[str, Callable[[bytes], Arrays]] = {
-    "obj": _read_obj,
-    "off": _read_off,
-    "ply": lambda d: _read_trimesh(d, "ply"),
+def _gltf_json(data: bytes, file_type: str) -> tuple[dict[str, Any], bytes]:
+    """The JSON document of a glTF or GLB file, and the GLB's binary chunk."""
+    if file_type == "gltf":
+        return json.loads(data), b""
+    if data[:4] != b"glTF" or len(data) < 20:
+        raise errors.UnreadableFile("The GLB file does not start with a glTF header.",
+                                    file_type="glb")
+    length, kind = struct.unpack_from("<I4s", data, 12)
+    if kind != b"JSON" or 20 + length > len(data):
+        raise errors.UnreadableFile("The GLB file has no JSON chunk.", file_type="glb")
+    return json.loads(data[20:20 + length]), data[20 + length:]
+
+
+def _read_gltf(data: bytes, limits: SizeLimits, file_type: str) -> Arrays:
+    """glTF and GLB through trimesh, once the accessors' counts (times the nodes that
+    instance each mesh) are within the limits; images, textures and materials are
+    dropped first (only the geometry is read, so no picture is ever decoded)."""
+    doc, rest = _gltf_json(data, file_type)
+    accessors = doc.get("accessors", [])
+
+    def count(index: Any) -> int:
+        return int(accessors[index].get("count", 0)) if isinstance(index, int) else 0
+
+    uses = [0] * len(doc.get("meshes", []))
+    for node in doc.get("nodes", []):
+        if isinstance(node.get("mesh"), int) and node["mesh"] < len(uses):
+            uses[node["mesh"]] += 1
+    n_vertices = n_faces = 0
+    for mesh, times in zip(doc.get("meshes", []), uses, strict=True):
+        for prim in mesh.get("primitives", []):
+            n = count(prim.get("attributes", {}).get("POSITION"))
+            n_vertices += max(times, 1) * n
+            n_faces += max(times, 1) * (count(prim.get("indices")) or n) // 3
+    limits.check(n_vertices, n_faces, "The file declares")
+    for key in ("images", "textures", "samplers", "materials"):
+        doc.pop(key, None)
+    for mesh in doc.get("meshes", []):
+        for prim in mesh.get("primitives", []):
+            prim.pop("material", None)
+    text = json.dumps(doc).encode()
+    if file_type == "gltf":
+        return _read_trimesh(text, "gltf")
+    text += b" " * (-len(text) % 4)
+    head = struct.pack("<4sII", b"glTF", 2, 12 + 8 + len(text) + len(rest))
+    return _read_trimesh(head + struct.pack("<I4s", len(text), b"JSON") + text + rest, "glb")
+
+
+LOADERS: dict[str, Callable[[bytes, SizeLimits], Arrays]] = {
+    "obj": read_obj,
+    "off": read_off,
+    "ply": read_ply,
     "stl": _read_stl,
-    "glb": lambda d: _read_trimesh(d, "glb"),
-    "gltf": lambda d: _read_trimesh(d, "gltf"),
+    "glb": lambda d, lim: _read_gltf(d, lim, "glb"),
+    "gltf": lambda d, lim: _read_gltf(d, lim, "gltf"),
 }
 
 #: File types accepted, by extension (a trailing ``.gz`` is also accepted).
@@ -162,8 +161,32 @@ def file_type_of(name: str) -> str:
     return os.path.splitext(base)[1].lstrip(".").lower()
 
 
-def read_arrays(file: str | os.PathLike | IO[bytes] | bytes,
-                file_type: str | None = None) -> Arrays:
+def normalise_file_type(file_type: str | None, name: str | None = None) -> str:
+    """The one spelling of a mesh file type, checked: ``"PLY"``, ``".ply"``, ``"ply.gz"``,
+    or else the extension of the file ``name`` (``"mesh.PLY.gz"``), all give ``"ply"``.
+
+    Raises
+    ------
+    UnsupportedFormat
+        Neither names a type of :data:`FORMATS`.
+    """
+    kind = (file_type or "").strip().lower().lstrip(".")
+    kind = kind[:-3] if kind.endswith(".gz") else kind
+    if not kind and name:
+        kind = file_type_of(name)
+    if not kind:
+        raise errors.UnsupportedFormat(
+            "The file type is unknown: name the file with its extension "
+            f"({', '.join(FORMATS)}) or pass file_type.", supported=list(FORMATS))
+    if kind not in LOADERS:
+        raise errors.UnsupportedFormat(
+            f"Mesh files of type {kind[:32]!r} are not supported; use one of "
+            f"{', '.join(FORMATS)}.", file_type=kind[:32], supported=list(FORMATS))
+    return kind
+
+
+def read_arrays(file: str | os.PathLike | IO[bytes] | bytes, file_type: str | None = None,
+                limits: SizeLimits = NO_LIMITS) -> Arrays:
     """Vertices ``(n, 3) float64`` and 0-based faces ``(m, 3) int64`` as stored in a file.
 
     Parameters
@@ -171,43 +194,35 @@ def read_arrays(file: str | os.PathLike | IO[bytes] | bytes,
     file : path, binary stream or bytes
         Gzip-compressed content is recognised by its magic bytes.
     file_type : str, optional
-        ``obj``, ``off``, ``ply``, ``stl``, ``glb`` or ``gltf``; required for streams and
-        bytes, taken from the extension for paths.
+        ``obj``, ``off``, ``ply``, ``stl``, ``glb`` or ``gltf`` (any case, ``.gz``
+        allowed); required for streams and bytes, taken from the extension for paths.
+    limits : SizeLimits, optional
+        Largest file after decompression, and most vertices and faces (triangles).
 
     Raises
     ------
-    UnsupportedFormat, UnreadableFile
+    UnsupportedFormat, UnreadableFile, FileTooLarge, MeshTooLarge
     """
-    if isinstance(file, (str, os.PathLike)):
-        file_type = file_type or file_type_of(os.fspath(file))
+    name = os.fspath(file) if isinstance(file, (str, os.PathLike)) else None
+    file_type = normalise_file_type(file_type, name)
+    if name is not None:
         try:
-            with open(file, "rb") as fh:
+            with open(name, "rb") as fh:
                 data = fh.read()
         except OSError as exc:
-            raise errors.UnreadableFile(f"Cannot open {os.fspath(file)!r}: {exc.strerror}.")\
-                from None
-    elif isinstance(file, (bytes, bytearray)):
+            raise errors.UnreadableFile(f"Cannot open {name!r}: {exc.strerror}.") from None
+    elif isinstance(file, (bytes, bytearray, memoryview)):
         data = bytes(file)
     else:
         data = file.read()
-    if not file_type:
-        raise errors.UnsupportedFormat(
-            "The file type is unknown: name the file with its extension "
-            f"({', '.join(FORMATS)}) or pass file_type.")
-    file_type = file_type.lower().lstrip(".")
-    if file_type.endswith(".gz"):
-        file_type = file_type[:-3]
-    if file_type not in LOADERS:
-        raise errors.UnsupportedFormat(
-            f"Mesh files of type {file_type!r} are not supported; use one of "
-            f"{', '.join(FORMATS)}.", file_type=file_type, supported=list(FORMATS))
-    if data[:2] == b"\x1f\x8b":
-        try:
-            data = gzip.decompress(data)
-        except (OSError, EOFError) as exc:
-            raise errors.UnreadableFile(f"The gzip stream is corrupt ({exc}).") from None
+    if data[:2] == _GZIP_MAGIC:
+        data = inflate(data, limits.max_bytes)
+    elif limits.max_bytes is not None and len(data) > limits.max_bytes:
+        raise errors.FileTooLarge(
+            f"The file has {len(data)} bytes, more than the {limits.max_bytes}-byte limit "
+            "of a mesh file; send a smaller mesh.", limit=limits.max_bytes)
     try:
-        verts, faces = LOADERS[file_type](data)
+        verts, faces = LOADERS[file_type](data, limits)
     except errors.FlattenError:
         raise
     except Exception as exc:  # noqa: BLE001 - any parser failure is the file's fault
@@ -218,11 +233,12 @@ def read_arrays(file: str | os.PathLike | IO[bytes] | bytes,
         raise errors.UnreadableFile(
             f"The {file_type.upper()} file holds no triangles (point clouds, lines and "
             "triangle strips are not read).", file_type=file_type)
+    limits.check(len(verts), len(faces))
     return verts, faces
 
 
 def load_mesh(file: str | os.PathLike | IO[bytes] | bytes, file_type: str | None = None,
-              repair: bool = False) -> Mesh:
+              repair: bool = False, limits: SizeLimits = NO_LIMITS) -> Mesh:
     """Read a mesh file and validate it as a disk (see :meth:`Mesh.from_arrays`)."""
-    verts, faces = read_arrays(file, file_type)
+    verts, faces = read_arrays(file, file_type, limits)
     return Mesh.from_arrays(verts, faces, index_base=0, repair=repair)
