@@ -24,7 +24,7 @@ from .jobs import JobStore
 from .limits import BodyLimitMiddleware
 from .metrics import MetricsMiddleware, ServiceMetrics
 from .routes import flatten, health, jobs, methods
-from .schemas import FlattenRequest
+from .schemas import FileUpload, FlattenRequest
 from .settings import Settings
 
 __all__ = ["create_app", "build_openapi"]
@@ -44,17 +44,18 @@ Errors are RFC 9457 problem+json with a stable `code`.
 
 
 def build_openapi(app: FastAPI) -> dict[str, Any]:
-    """The OpenAPI document: FastAPI's, plus the JSON request schema (the route reads its
-    body raw) and problem+json as the media type of every error response."""
+    """The OpenAPI document: FastAPI's, plus the JSON and upload request schemas (the
+    routes read their bodies themselves) and problem+json as the media type of every error
+    response."""
     if app.openapi_schema:
         return app.openapi_schema
     doc = get_openapi(title=app.title, version=app.version, description=app.description,
                       routes=app.routes, tags=app.openapi_tags)
     schemas = doc.setdefault("components", {}).setdefault("schemas", {})
-    request_schema = FlattenRequest.model_json_schema(
-        ref_template="#/components/schemas/{model}")
-    schemas.update(request_schema.pop("$defs", {}))
-    schemas["FlattenRequest"] = request_schema
+    for model in (FlattenRequest, FileUpload):  # the bodies the routes read themselves
+        request_schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        schemas.update(request_schema.pop("$defs", {}))
+        schemas[model.__name__] = request_schema
     for path in doc.get("paths", {}).values():
         for operation in path.values():
             for status, response in operation.get("responses", {}).items():

@@ -28,8 +28,8 @@ __all__ = [
     "ServiceError",
     "InvalidJson",
     "InvalidRequest",
+    "InvalidForm",
     "BodyTooLarge",
-    "MeshTooLarge",
     "NotAcceptable",
     "UnsupportedMediaType",
     "Unauthorized",
@@ -74,12 +74,15 @@ class InvalidRequest(ServiceError):
     code = "invalid_request"
 
 
+class InvalidForm(ServiceError):
+    """A multipart/form-data body that cannot be read as one (malformed, or more parts
+    than an upload has)."""
+
+    code = "invalid_form"
+
+
 class BodyTooLarge(ServiceError):
     code = "body_too_large"
-
-
-class MeshTooLarge(ServiceError):
-    code = "mesh_too_large"
 
 
 class NotAcceptable(ServiceError):
@@ -140,25 +143,29 @@ class IdempotencyKeyReused(ServiceError):
 
 
 SERVICE_ERROR_CLASSES: dict[str, type[ServiceError]] = {
-    cls.code: cls for cls in [InvalidJson, InvalidRequest, BodyTooLarge, MeshTooLarge,
+    cls.code: cls for cls in [InvalidJson, InvalidRequest, InvalidForm, BodyTooLarge,
                               NotAcceptable, UnsupportedMediaType, Unauthorized, Overloaded,
                               NoWorkers, ComputeTimeout, WorkerCrashed, InternalError,
                               JobNotFound, JobNotFinished, JobCancelled, IdempotencyKeyReused]
 }
 
 #: HTTP status of every code. Mesh defects are 422 (the request is well-formed but the mesh
-#: cannot be flattened); an unreadable file is 400, an unsupported one 415.
+#: cannot be flattened), coordinates that break the arithmetic among them
+#: (``coordinates_out_of_range``, ``coordinates_imprecise``); an unreadable file is 400, an
+#: unsupported one 415; a body, file or mesh over its size limit 413.
 STATUS_BY_CODE: dict[str, int] = {
     **{code: 422 for code, cls in ERROR_CLASSES.items() if issubclass(cls, MeshError)},
     "flatten_error": 500,
     "unsupported_format": 415,
     "unreadable_file": 400,
+    "file_too_large": 413,
+    "mesh_too_large": 413,
     "invalid_option": 422,
     "solver_failed": 422,
     "invalid_json": 400,
+    "invalid_form": 400,
     "invalid_request": 422,
     "body_too_large": 413,
-    "mesh_too_large": 413,
     "not_acceptable": 406,
     "unsupported_media_type": 415,
     "unauthorized": 401,
@@ -188,6 +195,10 @@ _TITLES = {
     "mesh_non_orientable": "Mesh is not orientable",
     "mesh_inconsistent_orientation": "Mesh orientation is inconsistent",
     "invalid_json": "Body is not valid JSON",
+    "coordinates_out_of_range": "Coordinates are out of range",
+    "coordinates_imprecise": "Coordinates are too imprecise",
+    "file_too_large": "Mesh file is too large",
+    "mesh_too_large": "Mesh is too large",
     "overloaded": "Service is at capacity",
     "compute_timeout": "Compute time limit exceeded",
 }

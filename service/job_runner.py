@@ -64,7 +64,7 @@ class JobRunner:
         self.settings = settings
         self.metrics = metrics
         self.tick_s = tick_s if tick_s is not None else min(store.lease_s / 3.0, 5.0)
-        self.limits = work.Limits(settings.max_vertices, settings.max_faces)
+        self.limits = work.limits_of(settings)
         self._running: dict[str, asyncio.Task] = {}
         self._wake = asyncio.Event()
         self._tasks: list[asyncio.Task] = []

@@ -14,18 +14,37 @@ import dataclasses
 import datetime as dt
 import inspect
 import re
+import types
 import typing
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    create_model,
+    field_validator,
+)
 from pydantic_core import PydanticCustomError
 
-from flatten_core.export.options import MAX_IMAGE_SIDE, MIN_IMAGE_SIDE, ExportOptions
+from flatten_core.constants import TOL
+from flatten_core.export.options import (
+    MAX_IMAGE_PIXELS,
+    MAX_IMAGE_SIDE,
+    MAX_SEAM_ALLOWANCE,
+    MIN_IMAGE_SIDE,
+    ExportOptions,
+)
+from flatten_core.mesh.io import FORMATS as FILE_FORMATS
 from flatten_core.metrics import Metrics
-from flatten_core.pipeline import METHODS, FlattenOptions
+from flatten_core.pipeline import MAX_N_V, METHODS, FlattenOptions
 
 __all__ = [
     "SURF1_EXAMPLE",
+    "MAX_RELAX_ITERATIONS",
+    "OPTION_BOUNDS",
+    "EXPORT_BOUNDS",
     "option_descriptions",
     "method_descriptions",
     "FlattenParams",
@@ -34,6 +53,7 @@ __all__ = [
     "JsonParams",
     "FlattenRequest",
     "FileParams",
+    "FileUpload",
     "PlanarMesh",
     "MetricsSummary",
     "MethodUsed",
@@ -55,20 +75,44 @@ SURF1_EXAMPLE: dict[str, Any] = {
     "n_v": 64,
 }
 
-#: Numeric ranges :class:`FlattenOptions` enforces, documented as JSON Schema keywords
-#: (they constrain only the numeric branch); ``tests/service/test_schemas.py`` checks the
-#: core rejects values just outside them.
-OPTION_RANGES: dict[str, dict[str, Any]] = {
-    "n_v": {"minimum": 3},
-    "radius": {"exclusiveMinimum": 0},
+#: Most release iterations accepted (the compute time limit stops a long release anyway).
+MAX_RELAX_ITERATIONS = 100_000
+
+#: Bounds of every numeric option (pydantic constraints on its number branch, so they are
+#: in the OpenAPI schema and ``GET /v1/methods``): those the core enforces, and the
+#: transport's own caps; ``tests/service/test_schemas.py`` checks both sides.
+OPTION_BOUNDS: dict[str, dict[str, float]] = {
+    "n_v": {"ge": 3, "le": MAX_N_V},
+    "radius": {"gt": 0, "le": TOL.max_coordinate},
+    "relax_iterations": {"ge": 0, "le": MAX_RELAX_ITERATIONS},
+    "relax_tolerance": {"gt": 0, "lt": 1},
 }
 
-#: The same for :class:`ExportOptions` (its bounds are the core's constants).
-EXPORT_RANGES: dict[str, dict[str, Any]] = {
-    "seam_allowance": {"minimum": 0},
-    "image_width": {"minimum": MIN_IMAGE_SIDE, "maximum": MAX_IMAGE_SIDE},
-    "image_height": {"minimum": MIN_IMAGE_SIDE, "maximum": MAX_IMAGE_SIDE},
+#: The same for :class:`ExportOptions` (its bounds are the core's constants); besides,
+#: ``image_width * image_height <= MAX_IMAGE_PIXELS``.
+EXPORT_BOUNDS: dict[str, dict[str, float]] = {
+    "seam_allowance": {"ge": 0, "le": MAX_SEAM_ALLOWANCE},
+    "image_width": {"ge": MIN_IMAGE_SIDE, "le": MAX_IMAGE_SIDE},
+    "image_height": {"ge": MIN_IMAGE_SIDE, "le": MAX_IMAGE_SIDE},
 }
+
+#: Longest ``file_type`` form field (``"gltf.gz"`` and a dot fit easily).
+MAX_FILE_TYPE_LENGTH = 16
+
+
+def _bounded(tp: Any, bounds: dict[str, float] | None) -> Any:
+    """The core's type hint with its ``int`` or ``float`` branch constrained by ``bounds``
+    (finite floats only); other branches (``Literal`` choices) are kept as they are."""
+    if bounds is None:
+        return tp
+    if tp in (int, float):
+        extra = {"allow_inf_nan": False} if tp is float else {}
+        return Annotated[tp, Field(**bounds, **extra)]
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return typing.Union[tuple(_bounded(a, bounds) if a in (int, float) else a
+                                  for a in args)]
+    raise TypeError(f"no number branch in {tp!r} to bound")
 
 
 def _attribute_docs(cls: type) -> dict[str, str]:
@@ -119,28 +163,39 @@ def export_descriptions() -> dict[str, str]:
 
 
 def _dataclass_fields(cls: type, docs: dict[str, str],
-                      ranges: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """pydantic field definitions of a frozen options dataclass: names, types, defaults."""
+                      bounds: dict[str, dict[str, float]]) -> dict[str, Any]:
+    """pydantic field definitions of a frozen options dataclass: names, types (numbers
+    bounded), defaults."""
     hints = typing.get_type_hints(cls)
     out: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        out[f.name] = (hints[f.name], Field(default, title=f.name,
-                                            description=docs.get(f.name) or None,
-                                            json_schema_extra=ranges.get(f.name)))
+        out[f.name] = (_bounded(hints[f.name], bounds.get(f.name)),
+                       Field(default, title=f.name, description=docs.get(f.name) or None))
     return out
+
+
+def _pixels(cls: type, height: int, info: ValidationInfo) -> int:
+    """``image_width * image_height`` within ``MAX_IMAGE_PIXELS``."""
+    width = info.data.get("image_width")
+    if isinstance(width, int) and width * height > MAX_IMAGE_PIXELS:
+        raise PydanticCustomError(
+            "too_many_pixels", "image_width x image_height must be at most {limit} pixels",
+            {"limit": MAX_IMAGE_PIXELS})
+    return height
 
 
 #: Every :class:`FlattenOptions` field, same name, type and default.
 FlattenParams = create_model(
     "FlattenParams", __config__=ConfigDict(extra="forbid"),
-    **_dataclass_fields(FlattenOptions, option_descriptions(), OPTION_RANGES))
+    **_dataclass_fields(FlattenOptions, option_descriptions(), OPTION_BOUNDS))
 FlattenParams.__doc__ = "The flattening options (the fields of FlattenOptions)."
 
 #: Every :class:`ExportOptions` field (DXF, SVG and PNG output; JSON and GLB ignore them).
 ExportParams = create_model(
     "ExportParams", __config__=ConfigDict(extra="forbid"),
-    **_dataclass_fields(ExportOptions, export_descriptions(), EXPORT_RANGES))
+    __validators__={"pixels": field_validator("image_height")(_pixels)},
+    **_dataclass_fields(ExportOptions, export_descriptions(), EXPORT_BOUNDS))
 ExportParams.__doc__ = ("The export options (the fields of ExportOptions), for "
                         "format=dxf, svg or png.")
 
@@ -168,26 +223,25 @@ class FlattenRequest(JsonParams):
                               "from `index_base`; a disk (one boundary loop).")
 
 
-class FileParams(ExportParams, FlattenParams):
-    """The options of an upload (form fields), plus the upload's own fields."""
-
-    model_config = ConfigDict(extra="ignore")
+class FileParams(JsonParams):
+    """The form fields of an upload besides ``file``: the options, ``index_base`` of the
+    response and ``file_type``."""
 
     index_base: _IndexBase = Field(0, description="Index base of `planar_mesh.faces` in "
                                    "the response (the file's own indexing is its format's).")
-    file_type: str | None = Field(None, description="obj, off, ply, stl, glb or gltf; "
-                                  "default: the file name's extension (.gz accepted).")
+    file_type: str | None = Field(None, max_length=MAX_FILE_TYPE_LENGTH, description=(
+        f"{', '.join(FILE_FORMATS)} (any case; `.gz` allowed); default: the extension of "
+        "the file's name."))
 
-    @model_validator(mode="before")
-    @classmethod
-    def _known_fields_only(cls, data: Any) -> Any:
-        """A misspelt option is an error, not silently the default (``file`` is the upload)."""
-        if isinstance(data, dict):
-            unknown = sorted(set(data) - set(cls.model_fields) - {"file"})
-            if unknown:
-                raise PydanticCustomError("extra_forbidden", "Unknown form fields: {names}",
-                                          {"names": ", ".join(unknown)})
-        return data
+
+class FileUpload(FileParams):
+    """A mesh file upload (multipart/form-data): the file, and the options as form fields
+    with the JSON route's names (numbers and booleans as text)."""
+
+    file: bytes = Field(description=f"The mesh file: {', '.join(FILE_FORMATS)}; gzip "
+                        "accepted (by its content), also as `.gz` in its name.",
+                        json_schema_extra={"format": "binary",
+                                           "contentMediaType": "application/octet-stream"})
 
 
 class PlanarMesh(BaseModel):

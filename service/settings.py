@@ -60,6 +60,9 @@ class Settings(BaseSettings):
         "its worker replaced and the client gets 504.")
     max_body_bytes: int = Field(
         128 * 1024 * 1024, ge=1, description="Largest request body, bytes (413 beyond).")
+    max_file_bytes: int = Field(
+        512 * 1024 * 1024, ge=1, description="Largest mesh file after decompression "
+        "(a gzip upload is inflated piece by piece and refused past it), bytes (413).")
     max_vertices: int = Field(1_000_000, ge=3, description="Largest mesh, vertices (413).")
     max_faces: int = Field(2_000_000, ge=1, description="Largest mesh, faces (413).")
     retry_after_s: int = Field(

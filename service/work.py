@@ -2,14 +2,18 @@
 
 Parsing, validation, flattening and encoding all happen here, in the worker, so the event
 loop only moves bytes. The arrays are parsed by orjson and handed to numpy whole (no
-pydantic per element); only the scalar fields go through the pydantic schema. The JSON
-response is written by orjson straight from the numpy arrays.
+pydantic per element); only the scalar fields go through the pydantic schema, by
+:func:`parse_params`, the one options parser of every route (JSON body, upload form,
+stored job). The JSON response is written by orjson straight from the numpy arrays.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import io
+import json
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -22,7 +26,7 @@ from flatten_core.export import flatten_result_glb, formats
 from flatten_core.export.formats import OutputFormat
 from flatten_core.export.options import ExportOptions
 from flatten_core.mesh import Mesh
-from flatten_core.mesh.io import read_arrays
+from flatten_core.mesh.io import SizeLimits, read_arrays
 from flatten_core.metrics import measure
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
 from flatten_core.relax import RelaxReport
@@ -30,36 +34,21 @@ from flatten_core.relax import RelaxReport
 from .errors import (
     InvalidJson,
     InvalidRequest,
-    MeshTooLarge,
     code_for_field_errors,
     error_from_parts,
 )
-from .schemas import JsonParams
+from .schemas import FileParams, JsonParams
+from .settings import Settings
 
-__all__ = ["Limits", "OutputFormat", "flatten_json", "flatten_file", "encode_json", "options_of",
-           "export_options_of", "warm_up", "flatten_job", "encode_stored", "pack_result",
-           "unpack_result"]
+__all__ = ["limits_of", "OutputFormat", "RequestParams", "parse_params", "flatten_json",
+           "flatten_file", "encode_json", "options_of", "export_options_of", "warm_up",
+           "flatten_job", "encode_stored", "pack_result", "unpack_result"]
 
 
-@dataclass(frozen=True)
-class Limits:
-    """Mesh size limits of one request (``FLATTEN_MAX_VERTICES`` / ``_MAX_FACES``)."""
-
-    max_vertices: int
-    max_faces: int
-
-    def check(self, n_vertices: int, n_faces: int) -> None:
-        """Raise :class:`MeshTooLarge` (413) when a count is over its limit."""
-        if n_vertices > self.max_vertices:
-            raise MeshTooLarge(
-                f"The mesh has {n_vertices} vertices; this service takes at most "
-                f"{self.max_vertices} (FLATTEN_MAX_VERTICES).", n_vertices=n_vertices,
-                limit=self.max_vertices)
-        if n_faces > self.max_faces:
-            raise MeshTooLarge(
-                f"The mesh has {n_faces} faces; this service takes at most "
-                f"{self.max_faces} (FLATTEN_MAX_FACES).", n_faces=n_faces,
-                limit=self.max_faces)
+def limits_of(settings: Settings) -> SizeLimits:
+    """What one request may hold: ``FLATTEN_MAX_FILE_BYTES`` (a mesh file, inflated),
+    ``FLATTEN_MAX_VERTICES`` and ``FLATTEN_MAX_FACES``."""
+    return SizeLimits(settings.max_file_bytes, settings.max_vertices, settings.max_faces)
 
 
 def _field_errors(exc: ValidationError, prefix: tuple[str, ...] = ("body",)) -> Exception:
@@ -70,6 +59,45 @@ def _field_errors(exc: ValidationError, prefix: tuple[str, ...] = ("body",)) -> 
     where = ".".join(str(p) for p in first["loc"][len(prefix):]) or "body"
     return error_from_parts(code_for_field_errors(errors), f"{where}: {first['msg']}",
                             {"errors": errors})
+
+
+@dataclass(frozen=True)
+class RequestParams:
+    """A request's options, parsed: the flattening and export options, the response's
+    ``index_base``, and an upload's ``file_type`` field (None when absent)."""
+
+    options: FlattenOptions
+    export: ExportOptions
+    index_base: int
+    file_type: str | None = None
+
+    def stored(self) -> dict[str, Any]:
+        """The fields as a job stores them (``parse_params`` reads them back)."""
+        return {"index_base": self.index_base, "options": asdict(self.options),
+                "export": asdict(self.export)}
+
+
+def parse_params(fields: Mapping[str, Any], upload: bool = False) -> RequestParams:
+    """The one options parser: the fields of a JSON body (its arrays taken out), of an
+    upload form (text values; ``upload`` adds ``file_type``) or of a stored job.
+
+    Raises
+    ------
+    InvalidOption, InvalidIndexBase, InvalidRequest
+        422 with the field errors (see :func:`~service.errors.code_for_field_errors`).
+    """
+    try:
+        params = (FileParams if upload else JsonParams).model_validate(dict(fields))
+    except ValidationError as exc:
+        raise _field_errors(exc) from None
+    return RequestParams(options_of(params), export_options_of(params), params.index_base,
+                         getattr(params, "file_type", None))
+
+
+def _stored_params(params: Mapping[str, Any]) -> RequestParams:
+    """:func:`parse_params` of a job's stored fields (see :meth:`RequestParams.stored`)."""
+    return parse_params({**params["options"], **params["export"],
+                         "index_base": params["index_base"]})
 
 
 def options_of(params: Any) -> FlattenOptions:
@@ -125,17 +153,42 @@ def warm_up() -> None:
     flatten_result_glb(result)
 
 
-def _parse_json(body: bytes, limits: Limits) -> tuple[Any, Any, Any, float]:
+def _loads(body: bytes) -> Any:
+    """The JSON document of a body. A number that overflows a double (``1e999``), which
+    orjson refuses, is read as infinity by the standard parser instead, so that the check
+    of the array or option holding it names it."""
+    try:
+        return orjson.loads(body)
+    except orjson.JSONDecodeError as exc:
+        if "infinity" not in str(exc):
+            raise InvalidJson(f"The body is not valid JSON: {exc}.") from None
+    try:
+        return json.loads(body, parse_constant=_no_constant)
+    except ValueError as exc:
+        raise InvalidJson(f"The body is not valid JSON: {exc}.") from None
+
+
+def _no_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _sized(rows: Any, name: str) -> Any:
+    """``rows`` unchanged, once its first row is known to hold 3 values: numpy would build
+    an (m, k) array of any width before the shape check could refuse it. A JSON ``[]``
+    has no column count: it is read as the empty (0, 3) array it means here."""
+    if isinstance(rows, list) and rows == []:
+        return np.zeros((0, 3), dtype=np.int64 if name == "faces" else np.float64)
+    if isinstance(rows, list) and isinstance(rows[0], list) and len(rows[0]) != 3:
+        raise core_errors.InvalidArrayShape(
+            f"{name} must have shape ({'m' if name == 'faces' else 'n'}, 3); its first row "
+            f"holds {len(rows[0])} values.", shape=[len(rows), len(rows[0])])
+    return rows
+
+
+def _parse_json(body: bytes, limits: SizeLimits) -> tuple[Any, Any, RequestParams, float]:
     """``(vertices, faces, params, parse_ms)`` of a JSON request body (see flatten_json)."""
     t0 = time.perf_counter()
-    try:
-        doc = orjson.loads(body)
-    except orjson.JSONDecodeError as exc:
-        if "infinity" in str(exc):
-            raise core_errors.NonFiniteCoordinates(
-                f"A number in the body overflows a double ({exc}); coordinates must be "
-                "finite.") from None
-        raise InvalidJson(f"The body is not valid JSON: {exc}.") from None
+    doc = _loads(body)
     if not isinstance(doc, dict):
         raise InvalidRequest("The body must be a JSON object with vertices and faces.",
                              errors=[{"loc": ["body"], "msg": "expected an object",
@@ -147,18 +200,13 @@ def _parse_json(body: bytes, limits: Limits) -> tuple[Any, Any, Any, float]:
         raise error_from_parts("invalid_array_shape", f"{missing[0]}: Field required",
                                {"errors": errors})
     vertices, faces = doc.pop("vertices"), doc.pop("faces")
-    # A JSON [] has no column count; read it as the empty (0, 3) array it means here.
-    vertices = np.zeros((0, 3)) if vertices == [] else vertices
-    faces = np.zeros((0, 3), dtype=np.int64) if faces == [] else faces
-    try:
-        params = JsonParams.model_validate(doc)
-    except ValidationError as exc:
-        raise _field_errors(exc) from None
+    params = parse_params(doc)
     limits.check(_count(vertices), _count(faces))
+    vertices, faces = _sized(vertices, "vertices"), _sized(faces, "faces")
     return vertices, faces, params, round(1000.0 * (time.perf_counter() - t0), 3)
 
 
-def flatten_json(body: bytes, fmt: OutputFormat, limits: Limits) -> bytes:
+def flatten_json(body: bytes, fmt: OutputFormat, limits: SizeLimits) -> bytes:
     """``POST /v1/flatten``: parse the JSON body, validate, flatten, encode.
 
     Raises
@@ -166,25 +214,23 @@ def flatten_json(body: bytes, fmt: OutputFormat, limits: Limits) -> bytes:
     InvalidJson, InvalidRequest, MeshTooLarge, FlattenError
     """
     vertices, faces, params, parse_ms = _parse_json(body, limits)
-    options, export = options_of(params), export_options_of(params)
-    result = flatten_arrays(vertices, faces, params.index_base, options)
-    return _encode(result, fmt, params.index_base, {"parse": parse_ms}, export)
+    result = flatten_arrays(vertices, faces, params.index_base, params.options)
+    return _encode(result, fmt, params.index_base, {"parse": parse_ms}, params.export)
 
 
-def flatten_file(data: bytes, file_type: str, options: FlattenOptions, export: ExportOptions,
-                 index_base: int, fmt: OutputFormat, limits: Limits) -> bytes:
-    """``POST /v1/flatten/file``: read the mesh file, flatten, encode.
+def flatten_file(data: bytes, file_type: str, params: RequestParams, fmt: OutputFormat,
+                 limits: SizeLimits) -> bytes:
+    """``POST /v1/flatten/file``: read the mesh file (within ``limits``), flatten, encode.
 
     Raises
     ------
-    UnsupportedFormat, UnreadableFile, MeshTooLarge, FlattenError
+    UnsupportedFormat, UnreadableFile, FileTooLarge, MeshTooLarge, FlattenError
     """
     t0 = time.perf_counter()
-    vertices, faces = read_arrays(data, file_type)
-    limits.check(len(vertices), len(faces))
+    vertices, faces = read_arrays(data, file_type, limits)
     parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
-    result = flatten_arrays(vertices, faces, 0, options)
-    return _encode(result, fmt, index_base, {"parse": parse_ms}, export)
+    result = flatten_arrays(vertices, faces, 0, params.options)
+    return _encode(result, fmt, params.index_base, {"parse": parse_ms}, params.export)
 
 
 # -- asynchronous jobs: a compact result now, any output format later --------------------
@@ -212,16 +258,17 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
 def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[str, float]]:
     """``(result, index_base, export, timings_ms)`` of :func:`pack_result`'s bytes.
 
-    The mesh was validated when the job ran, so it is rebuilt without re-validation; the
-    metrics are re-measured from the same arrays (:func:`flatten_core.metrics.measure`,
-    deterministic), so every format matches what the synchronous route answers.
+    The mesh is rebuilt by :meth:`Mesh.from_arrays` (it passed the same validation when
+    the job ran); the metrics are re-measured from the same arrays
+    (:func:`flatten_core.metrics.measure`, deterministic), so every format matches what
+    the synchronous route answers.
     """
     with np.load(io.BytesIO(data), allow_pickle=False) as npz:
         vertices, faces, uv = npz["vertices"], npz["faces"], npz["uv"]
         meta = orjson.loads(npz["meta"].tobytes())
-    vertices.setflags(write=False)
-    faces.setflags(write=False)
-    mesh = Mesh(vertices, faces, tuple(meta["repairs"]))
+    mesh = Mesh.from_arrays(vertices, faces)  # validated again: the one door in
+    if meta["repairs"]:  # the stored arrays are repair's output; keep what it changed
+        mesh = dataclasses.replace(mesh, repairs=tuple(meta["repairs"]))
     metrics = measure(vertices, faces, uv, mesh.edges)
     relax = None if meta.get("relax") is None else RelaxReport(**meta["relax"])
     result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=meta["options"],
@@ -230,7 +277,7 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
     return result, meta["index_base"], ExportOptions(**meta["export"]), meta["timings_ms"]
 
 
-def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: Limits) -> bytes:
+def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: SizeLimits) -> bytes:
     """An asynchronous job: the stored input in, :func:`pack_result`'s bytes out.
 
     Parameters
@@ -238,27 +285,24 @@ def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: Limits) 
     kind : {"json", "file"}
         ``json``: ``data`` is a ``POST /v1/jobs`` body (arrays and options, as
         ``/v1/flatten``). ``file``: ``data`` is a mesh file and ``params`` holds
-        ``file_type``, ``index_base``, ``options`` and ``export`` (the form fields).
+        ``file_type`` and the form fields as :meth:`RequestParams.stored` wrote them.
 
     Raises
     ------
-    InvalidJson, InvalidRequest, MeshTooLarge, UnsupportedFormat, UnreadableFile,
-    FlattenError
+    InvalidJson, InvalidRequest, MeshTooLarge, FileTooLarge, UnsupportedFormat,
+    UnreadableFile, FlattenError
     """
     if kind == "json":
-        vertices, faces, body_params, parse_ms = _parse_json(data, limits)
-        options, export = options_of(body_params), export_options_of(body_params)
-        index_base, read_base = body_params.index_base, body_params.index_base
+        vertices, faces, parsed, parse_ms = _parse_json(data, limits)
+        read_base = parsed.index_base
     else:
         t0 = time.perf_counter()
-        vertices, faces = read_arrays(data, params["file_type"])
-        limits.check(len(vertices), len(faces))
+        parsed = _stored_params(params)
+        vertices, faces = read_arrays(data, params["file_type"], limits)
         parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
-        options = FlattenOptions(**params["options"])
-        export = ExportOptions(**params["export"])
-        index_base, read_base = params["index_base"], 0
-    result = flatten_arrays(vertices, faces, read_base, options)
-    return pack_result(result, index_base, export, {"parse": parse_ms})
+        read_base = 0
+    result = flatten_arrays(vertices, faces, read_base, parsed.options)
+    return pack_result(result, parsed.index_base, parsed.export, {"parse": parse_ms})
 
 
 def encode_stored(data: bytes, fmt: OutputFormat) -> bytes:

@@ -6,15 +6,15 @@ flattens and encodes; the event loop only checks limits and moves bytes.
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Any
 
-from fastapi import APIRouter, Depends, File, Form, Request, UploadFile
+from fastapi import APIRouter, Depends, Request
 from fastapi.responses import Response
+from starlette.datastructures import UploadFile
 
 from flatten_core.errors import FlattenError
 from flatten_core.export.formats import EXTENSIONS, FORMATS, MEDIA_TYPES
-from flatten_core.mesh.io import FORMATS as FILE_FORMATS
-from flatten_core.mesh.io import file_type_of
+from flatten_core.mesh.io import normalise_file_type
 from service import work
 from service.deps import (
     JSON_MEDIA_TYPE,
@@ -25,11 +25,13 @@ from service.deps import (
     json_body,
     require_api_key,
 )
-from service.errors import problem_responses
+from service.errors import InvalidForm, InvalidRequest, UnsupportedMediaType, problem_responses
 from service.executor import Executor
 from service.metrics import ServiceMetrics
 from service.schemas import SURF1_EXAMPLE, FileParams, FlattenResponse
 from service.settings import Settings
+
+__all__ = ["router", "read_upload"]
 
 router = APIRouter(prefix="/v1", tags=["flatten"], dependencies=[Depends(require_api_key)])
 
@@ -55,8 +57,65 @@ _JSON_BODY = {
 }
 
 
-def _limits(settings: Settings) -> work.Limits:
-    return work.Limits(settings.max_vertices, settings.max_faces)
+#: The upload routes' body: described by the FileUpload schema, read by read_upload.
+_UPLOAD_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {"multipart/form-data": {
+            "schema": {"$ref": "#/components/schemas/FileUpload"},
+            "encoding": {"file": {"contentType": "application/octet-stream"}},
+        }},
+    }
+}
+
+_FORM_FIELDS = len(FileParams.model_fields)
+
+
+def _field_error(name: str, msg: str, kind: str) -> InvalidRequest:
+    return InvalidRequest(f"{name}: {msg}", errors=[{"loc": ["body", name], "msg": msg,
+                                                     "type": kind}])
+
+
+async def read_upload(request: Request, json_route: str,
+                      ) -> tuple[bytes, str, work.RequestParams]:
+    """``(file bytes, file type, options)`` of an upload: the one reading of both upload
+    routes. The form is parsed with at most one file and as many fields as
+    :class:`FileParams` has; the options go through :func:`service.work.parse_params` (as
+    a JSON body's do), the file type through ``normalise_file_type`` (415 when unknown).
+    """
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if ctype != "multipart/form-data":
+        raise UnsupportedMediaType(
+            f"Send the mesh file as multipart/form-data (got {ctype or 'no content type'!r}) "
+            f"with the file in the field 'file'; arrays go to {json_route}.")
+    try:
+        form = await request.form(max_files=1, max_fields=_FORM_FIELDS)
+    except Exception as exc:  # noqa: BLE001 - starlette wraps a multipart error in a 400
+        if isinstance(exc, FlattenError):  # the body limit, as the body streams in
+            raise
+        detail = getattr(exc, "detail", None) or str(exc)
+        raise InvalidForm(f"The multipart body cannot be read: {detail}.") from None
+    try:
+        fields: dict[str, str] = {}
+        upload: UploadFile | None = None
+        for name, value in form.multi_items():
+            if name in fields or (name == "file" and upload is not None):
+                raise _field_error(name, "given more than once", "duplicate")
+            if name == "file":
+                if not isinstance(value, UploadFile):
+                    raise _field_error(name, "must be a file part", "file_type")
+                upload = value
+            elif isinstance(value, UploadFile):
+                raise _field_error(name, "must be a text field, not a file", "string_type")
+            else:
+                fields[name] = value
+        if upload is None:
+            raise _field_error("file", "Field required", "missing")
+        params = work.parse_params(fields, upload=True)
+        file_type = normalise_file_type(params.file_type, upload.filename)
+        return await upload.read(), file_type, params
+    finally:
+        await form.close()
 
 
 def _answer(content: bytes, fmt: work.OutputFormat) -> Response:
@@ -93,26 +152,22 @@ async def flatten(request: Request, settings: SettingsDep, executor: ExecutorDep
     """
     body = await json_body(request, "POST /v1/flatten/file")
     content = await _run(executor, metrics, settings, work.flatten_json, body, fmt,
-                         _limits(settings))
+                         work.limits_of(settings))
     return _answer(content, fmt)
 
 
 @router.post("/flatten/file", operation_id="flatten_file", response_model=FlattenResponse,
              summary="Flatten an uploaded mesh file (OBJ, STL, PLY, OFF, GLB)",
-             responses=_RESPONSES)
-async def flatten_file(settings: SettingsDep, executor: ExecutorDep, metrics: MetricsDep,
-                       fmt: FormatDep,
-                       file: Annotated[UploadFile, File(description="The mesh file: "
-                                                        f"{', '.join(FILE_FORMATS)} (.gz ok).")],
-                       params: Annotated[FileParams, Form()]) -> Response:
+             responses=_RESPONSES, openapi_extra=_UPLOAD_BODY)
+async def flatten_file(request: Request, settings: SettingsDep, executor: ExecutorDep,
+                       metrics: MetricsDep, fmt: FormatDep) -> Response:
     """Flatten an uploaded mesh; the options are form fields with the JSON route's names.
 
     An unsupported file type is 415 (`unsupported_format`), an unreadable file 400
-    (`unreadable_file`).
+    (`unreadable_file`), a file or mesh over the size limits 413 (`file_too_large`,
+    `mesh_too_large`).
     """
-    file_type = params.file_type or file_type_of(file.filename or "")
-    options, export = work.options_of(params), work.export_options_of(params)
-    data = await file.read()
+    data, file_type, params = await read_upload(request, "POST /v1/flatten")
     content = await _run(executor, metrics, settings, work.flatten_file, data, file_type,
-                         options, export, params.index_base, fmt, _limits(settings))
+                         params, fmt, work.limits_of(settings))
     return _answer(content, fmt)

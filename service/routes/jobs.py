@@ -19,12 +19,9 @@ import hashlib
 from typing import Annotated, Any
 
 import orjson
-from fastapi import APIRouter, Depends, File, Form, Header, Request, UploadFile
+from fastapi import APIRouter, Depends, Header, Request
 from fastapi.responses import Response
 
-from flatten_core.errors import UnsupportedFormat
-from flatten_core.mesh.io import FORMATS as FILE_FORMATS
-from flatten_core.mesh.io import file_type_of
 from service import work
 from service.deps import (
     JSON_MEDIA_TYPE,
@@ -45,8 +42,8 @@ from service.errors import (
     problem_responses,
 )
 from service.jobs import Job, JobStore, write_atomic
-from service.routes.flatten import _JSON_BODY, _RESPONSES, _answer
-from service.schemas import FileParams, FlattenResponse, JobInfo, Problem
+from service.routes.flatten import _JSON_BODY, _RESPONSES, _UPLOAD_BODY, _answer, read_upload
+from service.schemas import FlattenResponse, JobInfo, Problem
 
 __all__ = ["router", "job_info"]
 
@@ -131,30 +128,18 @@ async def submit_job(request: Request, store: JobStoreDep, runner: JobRunnerDep,
 
 
 @router.post("/file", operation_id="submit_job_file", status_code=202,
-             response_model=JobInfo, responses=_SUBMIT_RESPONSES,
+             response_model=JobInfo, responses=_SUBMIT_RESPONSES, openapi_extra=_UPLOAD_BODY,
              summary="Queue a flattening of an uploaded mesh file (OBJ, STL, PLY, OFF, GLB)")
 async def submit_job_file(request: Request, store: JobStoreDep, runner: JobRunnerDep,
-                          file: Annotated[UploadFile, File(description="The mesh file: "
-                                          f"{', '.join(FILE_FORMATS)} (.gz ok).")],
-                          params: Annotated[FileParams, Form()],
                           idempotency_key: _IdempotencyKey = None) -> Response:
     """The upload and form fields of `POST /v1/flatten/file`; answers `202` at once.
 
-    An unknown file type is refused now (415 `unsupported_format`); the file is read when
-    the job runs (an unreadable one makes a `failed` job with `unreadable_file`).
+    An unknown file type (415 `unsupported_format`) or option (422) is refused now; the
+    file is read when the job runs (an unreadable one makes a `failed` job with
+    `unreadable_file`, a too large one `file_too_large` or `mesh_too_large`).
     """
-    file_type = (params.file_type or file_type_of(file.filename or "")).lower().lstrip(".")
-    file_type = file_type[:-3] if file_type.endswith(".gz") else file_type
-    if file_type not in FILE_FORMATS:
-        raise UnsupportedFormat(
-            f"Mesh files of type {file_type or 'unknown'!r} are not supported; use one of "
-            f"{', '.join(FILE_FORMATS)} (name the file with its extension or pass "
-            "file_type).", file_type=file_type, supported=list(FILE_FORMATS))
-    options, export = work.options_of(params), work.export_options_of(params)
-    job_params = {"kind": "file", "file_type": file_type, "index_base": params.index_base,
-                  "options": {k: getattr(options, k) for k in options.field_names()},
-                  "export": {k: getattr(export, k) for k in export.field_names()}}
-    data = await file.read()
+    data, file_type, params = await read_upload(request, "POST /v1/jobs")
+    job_params = {"kind": "file", "file_type": file_type, **params.stored()}
     return await _submit(request, store, runner, data, job_params, idempotency_key)
 
 

@@ -168,6 +168,7 @@ def _sheet():
     (1e200, "coordinates_out_of_range"),  # was duplicate_vertices (inf edge limit)
     (1e-31, "coordinates_out_of_range"),  # areas underflow
     (1e-100, "coordinates_out_of_range"),  # was degenerate_faces
+    (1e-200, "coordinates_out_of_range"),  # squared extents underflow too
 ])
 def test_coordinates_out_of_range(scale, code):
     v, f = _sheet()

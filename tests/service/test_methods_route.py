@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from flatten_core.export.options import ExportOptions
-from flatten_core.pipeline import METHODS, FlattenOptions
+from flatten_core.export.options import MAX_IMAGE_SIDE, MAX_SEAM_ALLOWANCE, ExportOptions
+from flatten_core.pipeline import MAX_N_V, METHODS, FlattenOptions
+from service.schemas import MAX_RELAX_ITERATIONS
 
 
 def test_methods_lists_core_methods_and_parameters(client):
@@ -19,8 +20,12 @@ def test_methods_lists_core_methods_and_parameters(client):
     for name, default in dataclasses.asdict(FlattenOptions()).items():
         assert params[name]["default"] == default
     assert params["method"]["enum"] == list(METHODS)
-    assert params["n_v"]["minimum"] == 3
+    number = next(b for b in params["n_v"]["anyOf"] if b.get("type") == "integer")
+    assert (number["minimum"], number["maximum"]) == (3, MAX_N_V)
+    assert params["relax_iterations"]["maximum"] == MAX_RELAX_ITERATIONS
     export = body["export_parameters"]
     assert list(export) == list(ExportOptions.field_names())
     for name, default in dataclasses.asdict(ExportOptions()).items():
         assert export[name]["default"] == default
+    assert export["image_width"]["maximum"] == MAX_IMAGE_SIDE
+    assert export["seam_allowance"]["maximum"] == MAX_SEAM_ALLOWANCE

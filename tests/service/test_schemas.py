@@ -15,11 +15,12 @@ from flatten_core.export.options import ExportOptions
 from flatten_core.metrics import Metrics
 from flatten_core.pipeline import METHODS, FlattenOptions
 from service.schemas import (
-    EXPORT_RANGES,
-    OPTION_RANGES,
+    EXPORT_BOUNDS,
+    OPTION_BOUNDS,
     SURF1_EXAMPLE,
     ExportParams,
     FileParams,
+    FileUpload,
     FlattenParams,
     FlattenRequest,
     JsonParams,
@@ -47,6 +48,7 @@ def test_params_fields_equal_flatten_options_fields():
     assert set(JsonParams.model_fields) == both | {"index_base"}
     assert set(FlattenRequest.model_fields) == both | {"index_base", "vertices", "faces"}
     assert set(FileParams.model_fields) == both | {"index_base", "file_type"}
+    assert set(FileUpload.model_fields) == both | {"index_base", "file_type", "file"}
     assert list(MethodUsed.model_fields) == names
 
 
@@ -93,31 +95,88 @@ def test_params_every_value_the_core_accepts_validates():
             assert FlattenOptions(**params.model_dump()).n_v == n_v
 
 
-def test_option_ranges_match_core_validation():
-    assert OPTION_RANGES["n_v"] == {"minimum": 3}
-    FlattenOptions(n_v=3)
-    with pytest.raises(errors.InvalidOption):
-        FlattenOptions(n_v=2)
-    FlattenOptions(radius=1e-9)
-    for bad in (0.0, -1.0):
-        with pytest.raises(errors.InvalidOption):
-            FlattenOptions(radius=bad)
-    schema = FlattenParams.model_json_schema()["properties"]
-    assert schema["n_v"]["minimum"] == 3
-    assert schema["radius"]["exclusiveMinimum"] == 0
+def _number_schema(schema: dict) -> dict:
+    """The numeric branch of an option's JSON Schema (``anyOf`` with its choices)."""
+    branches = schema.get("anyOf", [schema])
+    return next(b for b in branches if b.get("type") in ("integer", "number"))
 
 
-def test_export_ranges_match_core_validation():
-    lo, hi = EXPORT_RANGES["image_width"]["minimum"], EXPORT_RANGES["image_width"]["maximum"]
-    for name in ("image_width", "image_height"):
-        ExportOptions(**{name: lo})
-        ExportOptions(**{name: hi})
-        for bad in (lo - 1, hi + 1):
-            with pytest.raises(errors.InvalidOption):
-                ExportOptions(**{name: bad})
-    ExportOptions(seam_allowance=0.0)
-    with pytest.raises(errors.InvalidOption):
-        ExportOptions(seam_allowance=-1e-9)
+_KEYWORDS = {"ge": "minimum", "le": "maximum", "gt": "exclusiveMinimum",
+             "lt": "exclusiveMaximum"}
+
+
+@pytest.mark.parametrize("core, params, bounds", [
+    (FlattenOptions, FlattenParams, OPTION_BOUNDS), (ExportOptions, ExportParams, EXPORT_BOUNDS)])
+def test_every_numeric_option_is_bounded_on_both_sides(core, params, bounds):
+    schema = params.model_json_schema()["properties"]
+    hints = typing.get_type_hints(core)
+    numeric = {name for name, tp in hints.items()
+               if tp in (int, float) or {int, float} & set(get_args(tp))}
+    assert numeric == set(bounds)
+    for name in numeric:
+        branch = _number_schema(schema[name])
+        assert {"minimum", "exclusiveMinimum"} & set(branch), name
+        assert {"maximum", "exclusiveMaximum"} & set(branch), name
+        for key, value in bounds[name].items():
+            assert branch[_KEYWORDS[key]] == value, (name, key)
+
+
+def _outside(bound: dict[str, float], integral: bool) -> list[tuple[str, float]]:
+    """``(bound keyword, value just outside it)`` for each side of ``bound``."""
+    out = []
+    for key, value in bound.items():
+        if key in ("gt", "lt"):
+            out.append((key, value))
+        elif integral:
+            out.append((key, value - 1 if key == "ge" else value + 1))
+        else:
+            out.append((key, value - 1e-9 if key == "ge" else value * (1 + 1e-6)))
+    return out
+
+
+#: Caps of the transport alone (the core accepts more: the CLI is not a shared service).
+SCHEMA_ONLY = {("relax_iterations", "le"), ("radius", "le")}
+
+
+@pytest.mark.parametrize("core, params, bounds", [
+    (FlattenOptions, FlattenParams, OPTION_BOUNDS), (ExportOptions, ExportParams, EXPORT_BOUNDS)])
+def test_bounds_are_enforced_by_schema_and_core(core, params, bounds):
+    """Values just outside each bound fail the schema, and the core's own validation
+    (except :data:`SCHEMA_ONLY`); the bounds themselves pass both."""
+    hints = typing.get_type_hints(core)
+    for name, bound in bounds.items():
+        integral = hints[name] is int or int in get_args(hints[name])
+        for key, value in _outside(bound, integral):
+            with pytest.raises(ValueError):
+                params.model_validate({name: value})
+            if (name, key) not in SCHEMA_ONLY:
+                with pytest.raises(errors.InvalidOption):
+                    core(**{name: value})
+        for value in (v for k, v in bound.items() if k in ("ge", "le")):
+            assert getattr(params.model_validate({name: value}), name) == value
+            core(**{name: value})
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), "nan", "-inf"])
+def test_float_options_refuse_nan_and_infinity(value):
+    for name in ("radius", "relax_tolerance"):
+        with pytest.raises(ValueError):
+            FlattenParams.model_validate({name: value})
+    with pytest.raises(ValueError):
+        ExportParams.model_validate({"seam_allowance": value})
+
+
+def test_picture_pixels_are_capped():
+    from flatten_core.export.options import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
+
+    side = MAX_IMAGE_SIDE
+    assert side * side > MAX_IMAGE_PIXELS
+    with pytest.raises(ValueError, match="pixels"):
+        ExportParams.model_validate({"image_width": side, "image_height": side})
+    with pytest.raises(errors.InvalidOption, match="pixels"):
+        ExportOptions(image_width=side, image_height=side)
+    ExportOptions(image_width=side, image_height=MAX_IMAGE_PIXELS // side)
+    ExportParams.model_validate({"image_width": side, "image_height": MAX_IMAGE_PIXELS // side})
 
 
 def test_method_descriptions_cover_every_method():
