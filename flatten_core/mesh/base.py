@@ -8,6 +8,7 @@ frozen :class:`Mesh` whose arrays are read-only.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -125,7 +126,7 @@ def _check_range(v: np.ndarray) -> None:
             f"A coordinate reaches {largest:.3g}; at most {TOL.max_coordinate:.0e} in "
             "absolute value is accepted (squared lengths and areas would overflow): scale "
             "the mesh to other units.", largest=largest, limit=TOL.max_coordinate)
-    diagonal = float(np.sqrt(np.sum((hi - lo) ** 2)))
+    diagonal = math.hypot(*(hi - lo).tolist())  # scaled: no underflow of the squares
     if diagonal == 0.0:  # every vertex at one point: the duplicate check says so
         return
     if diagonal < TOL.min_extent:
