@@ -9,7 +9,7 @@ Starts ``uvicorn --factory service.app:create_app`` on 127.0.0.1 (a free port), 
    time for the same mesh (validate + flatten; for OBJ also reading the file): the HTTP
    overhead as a ratio;
 3. the parse/serialise step for that mesh: orjson + numpy (what the service does) against
-   pydantic validation of the same body, and json.dumps of ``FlattenResult.to_dict()``.
+   pydantic validation of the same body, and json.dumps of ``flatten_core.document``'s dict.
 
 Run: ``.venv/bin/python benchmarks/bench_service.py`` (about a minute on 2 cores; the
 client shares the cores with the server, so absolute rates are a lower bound).
@@ -39,9 +39,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from flatten_core import FlattenOptions, flatten_arrays  # noqa: E402
+from flatten_core.document import document  # noqa: E402
+from flatten_core.document import encode as document_encode  # noqa: E402
 from flatten_core.mesh.io import read_arrays  # noqa: E402
 from service.schemas import FlattenRequest  # noqa: E402
-from service.work import encode_json  # noqa: E402
 
 
 def sheet(k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -227,16 +228,16 @@ def main() -> int:
     fastapi_parse = 1000 * (time.perf_counter() - t)
     result = flatten_arrays(big_v, big_f)
     t = time.perf_counter()
-    encode_json(result, 0, {})
+    document_encode(result)
     fast_dump = 1000 * (time.perf_counter() - t)
     t = time.perf_counter()
-    json.dumps(result.to_dict())
+    json.dumps(document(result), default=np.ndarray.tolist)
     std_dump = 1000 * (time.perf_counter() - t)
     print("\n100k-face JSON, parse to numpy (ms): "
           f"orjson+numpy {fast_parse:.0f} | pydantic model_validate_json {pyd_parse:.0f} "
           f"| json.loads+pydantic (FastAPI's body path) {fastapi_parse:.0f}")
     print(f"100k-face JSON, serialise the response (ms): orjson from numpy {fast_dump:.0f} "
-          f"| json.dumps(to_dict()) {std_dump:.0f}")
+          f"| json.dumps(document()) {std_dump:.0f}")
     # The parsed documents hold ~10^6 Python objects: drop them, or every later allocation-
     # heavy step here (the OBJ reader) pays for the garbage collector walking them.
     del d, m, result

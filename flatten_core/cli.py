@@ -4,32 +4,29 @@ Flattening options are the fields of :class:`FlattenOptions`, export options the
 of :class:`~flatten_core.export.options.ExportOptions`, ``--format`` one of
 :data:`~flatten_core.export.formats.FORMATS`. Exit status 0 on success, 2 on bad input
 (the error's code and sentence on stderr, no traceback).
+
+Building the parser imports only the option tables (no scipy, no solver, no reader), so
+``--help`` and a bad option answer at once; the pipeline, the reader and the writer of
+the format asked for are imported when a mesh is flattened. JSON is the core's one
+document (:mod:`flatten_core.document`, as the API answers it), written by orjson.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from typing import Any, get_args
+from typing import TYPE_CHECKING, get_args
 
 from . import __version__, errors
 from .export.formats import EXTENSIONS
 from .export.formats import FORMATS as OUTPUT_FORMATS
-from .export.formats import write as write_format
 from .export.options import COLOUR_BY, UNITS, ExportOptions
-from .mesh import Mesh
-from .mesh.io import FORMATS, load_mesh
-from .pipeline import (
-    FlattenOptions,
-    FlattenResult,
-    FrameName,
-    Method,
-    Relax,
-    RelaxStart,
-    Weights,
-    flatten,
-)
+from .mesh.io import FORMATS
+from .options import FlattenOptions, FrameName, Method, Relax, RelaxStart, Weights
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .mesh import Mesh
+    from .pipeline import FlattenResult
 
 __all__ = ["build_parser", "main", "options_from_args", "export_options_from_args"]
 
@@ -133,19 +130,25 @@ def export_options_from_args(args: argparse.Namespace) -> ExportOptions:
 
 
 def _read_input(path: str, repair: bool) -> Mesh:
+    from .mesh import Mesh
+
     if path.lower().endswith(".json"):
+        import orjson
+
         try:
-            with open(path, encoding="utf-8") as fh:
-                doc = json.load(fh)
+            with open(path, "rb") as fh:
+                doc = orjson.loads(fh.read())
         except OSError as exc:
             raise errors.UnreadableFile(f"Cannot open {path!r}: {exc.strerror}.") from None
-        except json.JSONDecodeError as exc:
+        except orjson.JSONDecodeError as exc:
             raise errors.UnreadableFile(f"{path} is not valid JSON ({exc}).") from None
         if not isinstance(doc, dict) or "vertices" not in doc or "faces" not in doc:
             raise errors.UnreadableFile(
                 'A JSON input must be an object with "vertices" and "faces" arrays.')
         return Mesh.from_arrays(doc["vertices"], doc["faces"],
                                 index_base=doc.get("index_base", 0), repair=repair)
+    from .mesh.io import load_mesh
+
     return load_mesh(path, repair=repair)
 
 
@@ -188,12 +191,13 @@ def main(argv: list[str] | None = None) -> int:
         options = options_from_args(args)
         export_options = export_options_from_args(args)
         mesh = _read_input(args.input, options.repair)
+        from .export.formats import write
+        from .pipeline import flatten
+
         result = flatten(mesh, options)
+        data = write(result, args.format, export_options)
         if args.format == "json":
-            doc: dict[str, Any] = result.to_dict()
-            data = (json.dumps(doc) + "\n").encode("utf-8")
-        else:
-            data = write_format(result, args.format, export_options)
+            data += b"\n"
     except errors.FlattenError as exc:
         print(f"flatten-mesh: error [{exc.code}]: {exc.message}", file=sys.stderr)
         return 2

@@ -10,7 +10,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .mesh.base import _double_areas, _edge_sq, triangle_areas
+from .mesh.geometry import (
+    double_areas,
+    edge_lengths,
+    signed_areas,
+    squared_lengths,
+    triangle_areas,
+    triangle_edge_lengths,
+)
 from .mesh.topology import edge_table
 
 __all__ = [
@@ -26,13 +33,6 @@ __all__ = [
 ]
 
 
-def signed_areas(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(m,) signed planar areas; positive for faces that keep their orientation."""
-    a, b, c = uv[faces[:, 0]], uv[faces[:, 1]], uv[faces[:, 2]]
-    u, v = b - a, c - a
-    return 0.5 * (u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
-
-
 def area_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> float:
     """E_S = sum_t |A_t - A'_t| / sum_t A_t over the triangles (Eq. 10, A by Eq. 11)."""
     a3 = triangle_areas(vertices, faces)
@@ -40,9 +40,9 @@ def area_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> float
     return float(np.abs(a3 - a2).sum() / a3.sum())
 
 
-def _triangle_edge_lengths(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    p = points[faces]
-    return np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2)  # (m, 3)
+#: metric_release's name for :func:`~flatten_core.mesh.geometry.triangle_edge_lengths`
+#: (it moves to the geometry module with the release rewrite).
+_triangle_edge_lengths = triangle_edge_lengths
 
 
 def shape_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> float:
@@ -51,16 +51,13 @@ def shape_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> floa
     Eq. 13 sums edge lengths triangle by triangle, so an interior edge counts twice; this
     reading reproduces Table 1 (see :func:`shape_error_unique_edges` for the other).
     """
-    l3 = _triangle_edge_lengths(vertices, faces)
-    l2 = _triangle_edge_lengths(uv, faces)
+    l3 = triangle_edge_lengths(vertices, faces)
+    l2 = triangle_edge_lengths(uv, faces)
     return float(np.abs(l3 - l2).sum() / l3.sum())
 
 
 def _edge_lengths(vertices, uv, edges) -> tuple[np.ndarray, np.ndarray]:
-    i, j = np.ascontiguousarray(edges.T)
-    d3 = np.take(vertices, i, axis=0) - np.take(vertices, j, axis=0)
-    d2 = np.take(uv, i, axis=0) - np.take(uv, j, axis=0)
-    return np.sqrt(np.einsum("ij,ij->i", d3, d3)), np.sqrt(np.einsum("ij,ij->i", d2, d2))
+    return edge_lengths(vertices, edges), edge_lengths(uv, edges)
 
 
 def shape_error_unique_edges(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
@@ -182,7 +179,7 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         cols3 = np.ascontiguousarray(cols3)
     cols2 = np.ascontiguousarray(uv.T)
     if face_areas is None:
-        a3 = 0.5 * _double_areas(cols3, f0, f1, f2)
+        a3 = 0.5 * double_areas(cols3, f0, f1, f2)
     else:
         a3 = np.asarray(face_areas, dtype=np.float64)
     ux, uy = cols2[0][f1] - cols2[0][f0], cols2[1][f1] - cols2[1][f0]
@@ -192,10 +189,10 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     a2 = np.abs(signed)
     i, j = np.ascontiguousarray(edges.T)
     if edge_lengths is None:
-        l3e = np.sqrt(_edge_sq(cols3, i, j))
+        l3e = np.sqrt(squared_lengths(cols3, i, j))
     else:
         l3e = np.asarray(edge_lengths, dtype=np.float64)
-    l2e = np.sqrt(_edge_sq(cols2, i, j))
+    l2e = np.sqrt(squared_lengths(cols2, i, j))
     dl = l2e - l3e
     abs_dl = np.abs(dl)
     count = np.asarray(edge_face_counts, dtype=np.float64)

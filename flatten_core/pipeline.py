@@ -1,21 +1,32 @@
 """One call from a mesh to its planar pattern: options in, result out.
 
-:class:`FlattenOptions` owns every option's name, allowed values and default; the CLI and
-the HTTP API reuse these names unchanged.
+:class:`FlattenOptions` (in :mod:`flatten_core.options`, re-exported here) owns every
+option's name, allowed values and default; the CLI and the HTTP API reuse these names.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, fields
-from typing import Any, Literal, get_args
+from dataclasses import asdict, dataclass, field
+from typing import Any
 
 import numpy as np
 
 from . import errors
 from .maps import boundary, lscm, weights
 from .mesh import Mesh
+from .mesh.geometry import edge_lengths, signed_areas
 from .metrics import Metrics, measure
+from .options import (
+    METHODS,
+    FlattenOptions,
+    FrameName,
+    Method,
+    Radius,
+    Relax,
+    RelaxStart,
+    Weights,
+)
 from .relax import RelaxReport, relax
 from .solve import solve_dirichlet
 
@@ -35,125 +46,9 @@ __all__ = [
     "flatten_arrays",
 ]
 
-Method = Literal["virtual_boundary", "fixed_circle", "lscm"]
-Weights = Literal["inverse_distance", "uniform", "mean_value"]
-RadiusRule = Literal["default", "eq8", "auto"]
-Radius = RadiusRule | float
-FrameName = Literal["fitted", "xy"]
-Relax = Literal["none", "arap", "symmetric_dirichlet", "spring", "metric"]
-RelaxStart = Literal["best", "method"]
-
 #: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
 #: circle of the patch's area): from barely enclosing to four times the area.
 AUTO_RADIUS_FACTORS = (1.2, 2.0 ** 0.5, 2.0)
-
-METHODS: tuple[str, ...] = get_args(Method)
-
-
-@dataclass(frozen=True)
-class FlattenOptions:
-    """How to flatten; every field has the same name in the CLI and the JSON API.
-
-    Attributes
-    ----------
-    method : {"virtual_boundary", "fixed_circle", "lscm"}
-        ``virtual_boundary``: the paper's map with a dynamic virtual boundary (Algorithm 1).
-        ``fixed_circle``: the classic map with the real boundary on a circle of the patch's
-        area, by arc length.
-        ``lscm``: least-squares conformal map with a free boundary, at true scale
-        (:func:`maps.lscm.lscm`); best on nearly developable patches, can fold on strongly
-        curved ones.
-    weights : {"inverse_distance", "uniform", "mean_value"}
-        Convex combination weights: the paper's proposed 1/distance, its basic uniform
-        (Tutte), or Floater's mean value.
-    n_v : int >= 3 or "auto"
-        Virtual nodes (virtual_boundary only). ``auto`` measures: it solves with
-        ``n_v`` in {max(16, b/2), max(64, b), 2 max(64, b)} (b boundary vertices) and keeps
-        the one with the least E_S + E_C (see :func:`choose_virtual_boundary`).
-    radius : "default" | "eq8" | "auto" | float
-        Virtual circle radius rule (see :func:`boundary.virtual_radius`), input units;
-        ``auto`` measures ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi) like ``n_v``.
-    frame : {"fitted", "xy"}
-        Plane of the virtual circle (see :func:`boundary.fit_frame`).
-    relax : {"none", "arap", "symmetric_dirichlet", "spring", "metric"}
-        Energy release after the initial map, flip-free (:mod:`flatten_core.relax`):
-        ``arap`` as-rigid-as-possible (Liu et al. 2008); ``symmetric_dirichlet`` SLIM's
-        energy (Rabinovich et al. 2017), which resists inversion; ``spring`` the
-        edge-length energy behind E_C (Wang et al. 2002), warm-started by up to 100
-        symmetric Dirichlet iterations; ``metric`` (the default) those two, then the
-        paper's own errors E_S + E_C minimised directly
-        (:mod:`flatten_core.metric_release`), never raising either error nor the worst
-        edge strain of the balanced map (lowest E_S and E_C measured, see
-        docs/accuracy.md).
-    relax_start : {"best", "method"}
-        Where the release starts: ``best`` the initial map with the least E_S + E_C
-        among the method's own, the fixed circle's and LSCM's (flip-free ones first; a
-        few extra solves), ``method`` the method's own map.
-    relax_iterations : int >= 0
-        Cap on release iterations (all stages of ``spring`` and ``metric`` together).
-    relax_tolerance : float > 0
-        The release stops when the energy falls by less than this fraction in an
-        iteration.
-    repair : bool
-        Repair the mesh before validating (see :func:`mesh.repair_arrays`).
-    """
-
-    method: Method = "virtual_boundary"
-    weights: Weights = "inverse_distance"
-    n_v: int | Literal["auto"] = "auto"
-    radius: Radius = "default"
-    frame: FrameName = "fitted"
-    relax: Relax = "metric"
-    relax_iterations: int = 500
-    relax_tolerance: float = 1e-6
-    relax_start: RelaxStart = "best"
-    repair: bool = False
-
-    def __post_init__(self) -> None:
-        _check_choice("method", self.method, Method)
-        _check_choice("weights", self.weights, Weights)
-        _check_choice("frame", self.frame, FrameName)
-        _check_choice("relax", self.relax, Relax)
-        _check_choice("relax_start", self.relax_start, RelaxStart)
-        if self.n_v != "auto":
-            if isinstance(self.n_v, bool) or not isinstance(self.n_v, (int, np.integer)) \
-                    or self.n_v < 3:
-                raise errors.InvalidOption(
-                    f"n_v must be an integer of at least 3 or 'auto'; got {self.n_v!r}.",
-                    option="n_v")
-        if self.radius not in get_args(RadiusRule):
-            if isinstance(self.radius, bool) or not isinstance(self.radius, (int, float)) \
-                    or not np.isfinite(self.radius) or self.radius <= 0:
-                raise errors.InvalidOption(
-                    "radius must be 'default', 'eq8', 'auto' or a positive length; "
-                    f"got {self.radius!r}.", option="radius")
-        if isinstance(self.relax_iterations, bool) or not isinstance(
-                self.relax_iterations, (int, np.integer)) or self.relax_iterations < 0:
-            raise errors.InvalidOption(
-                "relax_iterations must be a whole number of at least 0; "
-                f"got {self.relax_iterations!r}.", option="relax_iterations")
-        if isinstance(self.relax_tolerance, bool) or not isinstance(
-                self.relax_tolerance, (int, float)) or not np.isfinite(self.relax_tolerance) \
-                or not 0 < self.relax_tolerance < 1:
-            raise errors.InvalidOption(
-                "relax_tolerance must be a number between 0 and 1 (exclusive); "
-                f"got {self.relax_tolerance!r}.", option="relax_tolerance")
-        if not isinstance(self.repair, bool):
-            raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",
-                                       option="repair")
-
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        """The option names, in declaration order (the CLI and API use exactly these)."""
-        return tuple(f.name for f in fields(cls))
-
-
-def _check_choice(name: str, value: Any, literal: Any) -> None:
-    allowed = get_args(literal)
-    if value not in allowed:
-        raise errors.InvalidOption(
-            f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}.",
-            option=name, allowed=list(allowed))
 
 
 @dataclass(frozen=True)
@@ -203,20 +98,6 @@ class FlattenResult:
         """(m, 3) int64 faces, 0-based (the same as the input's)."""
         return self.mesh.faces
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: ``uv``, ``faces``, ``metrics``, ``method``, ``timings_ms`` ..."""
-        return {
-            "uv": self.uv.tolist(),
-            "faces": self.mesh.faces.tolist(),
-            "metrics": self.metrics.summary(),
-            "method": self.options,
-            "timings_ms": self.timings_ms,
-            "repairs": list(self.mesh.repairs),
-            "warnings": list(self.warnings),
-            "relax": None if self.relax is None else self.relax.summary(),
-            "auto_tried": self.auto_tried,
-        }
-
 
 class _Clock:
     """Wall time per stage, ms: each lap adds the time since the previous one to ``name``."""
@@ -244,10 +125,8 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     edges = boundary.augmented_edges(augmented, mesh.edges)
     lengths = None
     if kind == "inverse_distance":  # the patch's edges come first: their lengths are known
-        strip = edges[len(mesh.edges):].T
-        lengths = np.concatenate([mesh.edge_lengths, np.linalg.norm(
-            augmented.vertices[strip[0]] - augmented.vertices[strip[1]], axis=1)])
-        del strip
+        lengths = np.concatenate([mesh.edge_lengths, edge_lengths(augmented.vertices,
+                                                                  edges[len(mesh.edges):])])
     lap = weights.laplacian(weights.edge_weight_matrix(
         augmented.vertices, augmented.faces, kind, edges=edges, lengths=lengths))
     del edges, lengths  # freed before the factorisation allocates (peak memory)
@@ -381,7 +260,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
     if options.relax != "none" and options.relax_start == "best":
         uv, start = _best_start(mesh, options, uv)
     if options.relax != "none":
-        initial_flips = int(np.count_nonzero(_signed(uv, f) <= 0))
+        initial_flips = int(np.count_nonzero(signed_areas(uv, f) <= 0))
         if initial_flips:
             warnings.append(f"the initial map flips {initial_flips} faces; the release "
                             "keeps every other face positive but cannot unflip those")
@@ -428,11 +307,6 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
 
     name, best = min(candidates.items(), key=key)
     return best, name
-
-
-def _signed(uv: np.ndarray, f: np.ndarray) -> np.ndarray:
-    a, b, c = uv[f[:, 0]], uv[f[:, 1]], uv[f[:, 2]]
-    return (b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]
 
 
 def flatten_arrays(vertices, faces, index_base: int = 0,

@@ -3,7 +3,7 @@
 Parsing, validation, flattening and encoding all happen here, in the worker, so the event
 loop only moves bytes. The arrays are parsed by orjson and handed to numpy whole (no
 pydantic per element); only the scalar fields go through the pydantic schema. The JSON
-response is written by orjson straight from the numpy arrays.
+response is the core's one document (:mod:`flatten_core.document`, as the CLI writes it).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import numpy as np
 import orjson
 from pydantic import ValidationError
 
+from flatten_core import document
 from flatten_core import errors as core_errors
 from flatten_core.export import flatten_result_glb, formats
 from flatten_core.export.formats import OutputFormat
@@ -36,7 +37,7 @@ from .errors import (
 )
 from .schemas import JsonParams
 
-__all__ = ["Limits", "OutputFormat", "flatten_json", "flatten_file", "encode_json", "options_of",
+__all__ = ["Limits", "OutputFormat", "flatten_json", "flatten_file", "options_of",
            "export_options_of", "warm_up", "flatten_job", "encode_stored", "pack_result",
            "unpack_result"]
 
@@ -84,31 +85,12 @@ def export_options_of(params: Any) -> ExportOptions:
                             for name in ExportOptions.field_names()})
 
 
-def encode_json(result: FlattenResult, index_base: int, extra_ms: dict[str, float]) -> bytes:
-    """The ``FlattenResponse`` document, serialised from the arrays by orjson."""
-    uv = np.ascontiguousarray(result.uv, dtype=np.float64)
-    planar = np.column_stack([uv, np.zeros(len(uv))])
-    doc = {
-        "uv": uv,
-        "planar_mesh": {"vertices": planar,
-                        "faces": np.ascontiguousarray(result.faces + index_base),
-                        "index_base": index_base},
-        "metrics": result.metrics.summary(),
-        "method": result.options,
-        "timings_ms": {**extra_ms, **result.timings_ms},
-        "repairs": list(result.mesh.repairs),
-        "warnings": list(result.warnings),
-        "relax": None if result.relax is None else result.relax.summary(),
-        "auto_tried": result.auto_tried,
-    }
-    return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_SERIALIZE_DATACLASS)
-
-
 def _encode(result: FlattenResult, fmt: OutputFormat, index_base: int,
             extra_ms: dict[str, float], export: ExportOptions) -> bytes:
-    """JSON by :func:`encode_json`; every other format by the core's format table."""
+    """JSON by :func:`flatten_core.document.encode` (the request's ``index_base`` and the
+    parse time); every other format by the core's format table."""
     if fmt == "json":
-        return encode_json(result, index_base, extra_ms)
+        return document.encode(result, index_base, extra_ms)
     return formats.write(result, fmt, export)
 
 
@@ -121,7 +103,7 @@ def warm_up() -> None:
     vertices = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.1], [0.0, 1.0, 0.1], [1.0, 1.0, 0.3]]
     faces = [[0, 1, 3], [0, 3, 2]]
     result = flatten_arrays(vertices, faces, 0, FlattenOptions(n_v=8))
-    encode_json(result, 0, {})
+    document.encode(result)
     flatten_result_glb(result)
 
 
@@ -194,15 +176,13 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
     """A job's stored result: the arrays (``.npz``, no pickle) and a small JSON header.
 
     ``vertices (n, 3) float64`` and ``faces (m, 3) int64`` of the validated (repaired)
-    mesh, ``uv (n, 2) float64``, and as ``meta`` the options used, timings, repairs,
-    warnings, the response's ``index_base`` and the export options: everything every
-    output format needs, in about half the bytes of the JSON answer.
+    mesh, ``uv (n, 2) float64``, and as ``meta`` the document's header
+    (:func:`flatten_core.document.header`: options used, timings, repairs, warnings ...),
+    the response's ``index_base`` and the export options: everything every output format
+    needs, in about half the bytes of the JSON answer.
     """
-    meta = {"index_base": index_base, "export": asdict(export), "options": result.options,
-            "timings_ms": {**extra_ms, **result.timings_ms},
-            "repairs": list(result.mesh.repairs), "warnings": list(result.warnings),
-            "relax": None if result.relax is None else result.relax.summary(),
-            "auto_tried": result.auto_tried}
+    meta = {"index_base": index_base, "export": asdict(export),
+            **document.header(result, extra_ms)}
     out = io.BytesIO()
     np.savez(out, vertices=result.mesh.vertices, faces=result.mesh.faces, uv=result.uv,
              meta=np.frombuffer(orjson.dumps(meta), dtype=np.uint8))
@@ -224,7 +204,9 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
     mesh = Mesh(vertices, faces, tuple(meta["repairs"]))
     metrics = measure(vertices, faces, uv, mesh.edges)
     relax = None if meta.get("relax") is None else RelaxReport(**meta["relax"])
-    result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=meta["options"],
+    # "options": the key of results stored before the header was the document's
+    options = meta["method"] if "method" in meta else meta["options"]
+    result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=options,
                            timings_ms=meta["timings_ms"], warnings=tuple(meta["warnings"]),
                            relax=relax, auto_tried=meta.get("auto_tried"))
     return result, meta["index_base"], ExportOptions(**meta["export"]), meta["timings_ms"]
@@ -265,5 +247,5 @@ def encode_stored(data: bytes, fmt: OutputFormat) -> bytes:
     """One output format of a stored job result (the bytes ``/v1/flatten`` would answer)."""
     result, index_base, export, _ = unpack_result(data)
     if fmt == "json":
-        return encode_json(result, index_base, {})
+        return document.encode(result, index_base)
     return formats.write(result, fmt, export)

@@ -3,18 +3,21 @@
 The CLI's ``--format`` and the API's ``?format=`` take the same names
 (:data:`OutputFormat`). Writers are imported on first use, so ``flatten_core`` stays
 importable without the ``export`` extra; a format whose writer is missing raises
-``unsupported_format`` with the reason instead of failing at import.
+``unsupported_format`` with the reason instead of failing at import. Importing this module
+costs no numpy: the CLI's ``--help`` reads :data:`FORMATS`.
 """
 
 from __future__ import annotations
 
 import importlib
-import json
-from typing import Literal, get_args
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Literal, get_args
 
 from flatten_core import errors
 from flatten_core.export.options import ExportOptions
-from flatten_core.pipeline import FlattenResult
+
+if TYPE_CHECKING:  # pragma: no cover - the CLI reads FORMATS without importing the pipeline
+    from flatten_core.pipeline import FlattenResult
 
 __all__ = ["OutputFormat", "FORMATS", "MEDIA_TYPES", "EXTENSIONS", "write"]
 
@@ -33,24 +36,28 @@ MEDIA_TYPES: dict[str, str] = {
 #: File name extension of each format, with the dot.
 EXTENSIONS: dict[str, str] = {name: f".{name}" for name in FORMATS}
 
-#: format -> (its module under flatten_core.export, what that module needs).
-_WRITERS: dict[str, tuple[str, str]] = {
-    "glb": ("gltf", "the glTF writer"),
-    "dxf": ("dxf", "ezdxf and shapely (pip install 'flatten-service[export]')"),
-    "svg": ("svg", "shapely (pip install 'flatten-service[export]')"),
-    "png": ("picture", "matplotlib (pip install 'flatten-service[export]')"),
+#: format -> (module under flatten_core, its writer ``(result, options) -> bytes``, what
+#: that module needs). Imported on first use.
+_WRITERS: dict[str, tuple[str, str, str]] = {
+    "json": ("document", "write_json", "orjson"),
+    "glb": ("export.gltf", "flatten_result_glb", "the glTF writer"),
+    "dxf": ("export.dxf", "write_dxf", "ezdxf and shapely (pip install 'flatten-service[export]')"),
+    "svg": ("export.svg", "write_svg", "shapely (pip install 'flatten-service[export]')"),
+    "png": ("export.picture", "write_png",
+            "matplotlib (pip install 'flatten-service[export]')"),
 }
 
 
-def _module(format: str):
-    name, needs = _WRITERS[format]
+def _writer(format: str) -> Callable[[FlattenResult, ExportOptions], bytes]:
+    name, function, needs = _WRITERS[format]
     try:
-        return importlib.import_module(f"{__package__}.{name}")
+        module = importlib.import_module(f"flatten_core.{name}")
     except ModuleNotFoundError as exc:
         missing = exc.name or "?"
         raise errors.UnsupportedFormat(
             f"The {format} format needs {needs}; module {missing!r} is missing.",
             format=format, missing=missing) from None
+    return getattr(module, function)
 
 
 def write(result: FlattenResult, format: OutputFormat = "json",
@@ -61,7 +68,8 @@ def write(result: FlattenResult, format: OutputFormat = "json",
     ----------
     result : FlattenResult
     format : {"json", "glb", "dxf", "svg", "png"}
-        ``svg`` is the cut pattern; ``png`` the distortion picture (its SVG form is
+        ``json`` is :mod:`flatten_core.document` (0-based faces); ``svg`` the cut
+        pattern; ``png`` the distortion picture (its SVG form is
         :func:`flatten_core.export.picture.write_picture` with ``image_format="svg"``).
     options : ExportOptions, optional
         Export options; ``json`` and ``glb`` ignore them.
@@ -71,18 +79,8 @@ def write(result: FlattenResult, format: OutputFormat = "json",
     UnsupportedFormat
         Unknown ``format``, or its writer or a library it needs is not installed.
     """
-    if format not in FORMATS:
+    if format not in _WRITERS:
         raise errors.UnsupportedFormat(
             f"format must be one of {', '.join(FORMATS)}; got {format!r}.",
             format=format, allowed=list(FORMATS))
-    options = ExportOptions() if options is None else options
-    if format == "json":
-        return json.dumps(result.to_dict()).encode("utf-8")
-    module = _module(format)
-    if format == "glb":
-        return module.flatten_result_glb(result)  # write_glb is its array-level form
-    if format == "dxf":
-        return module.write_dxf(result, options)
-    if format == "svg":
-        return module.write_svg(result, options)
-    return module.write_picture(result, options, image_format="png")
+    return _writer(format)(result, ExportOptions() if options is None else options)

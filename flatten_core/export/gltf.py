@@ -21,7 +21,7 @@ import struct
 
 import numpy as np
 
-from flatten_core.mesh import triangle_areas
+from flatten_core.mesh.geometry import triangle_areas
 
 __all__ = ["distortion_colors", "write_glb", "flatten_result_glb"]
 
@@ -181,8 +181,9 @@ def write_glb(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
                      struct.pack("<II", len(binary), _CHUNK_BIN), binary])
 
 
-def flatten_result_glb(result) -> bytes:
-    """GLB of a :class:`~flatten_core.pipeline.FlattenResult`, coloured by area distortion."""
+def flatten_result_glb(result, options=None) -> bytes:
+    """GLB of a :class:`~flatten_core.pipeline.FlattenResult`, coloured by area distortion
+    (``options``, the format table's export options, has nothing for a GLB)."""
     mesh = result.mesh
     colors = distortion_colors(mesh.vertices, mesh.faces, result.metrics.face_area_ratio)
     return write_glb(mesh.vertices, mesh.faces, result.uv, colors)

@@ -9,10 +9,10 @@ picture ...).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
+from numbers import Integral, Real
 from typing import Any, Literal, get_args
-
-import numpy as np
 
 from flatten_core import errors
 
@@ -89,8 +89,8 @@ class ExportOptions:
         _check_choice("units", self.units, UNITS)
         _check_choice("colour_by", self.colour_by, COLOUR_BY)
         if isinstance(self.seam_allowance, bool) \
-                or not isinstance(self.seam_allowance, (int, float, np.floating, np.integer)) \
-                or not np.isfinite(self.seam_allowance) or self.seam_allowance < 0:
+                or not isinstance(self.seam_allowance, Real) \
+                or not math.isfinite(self.seam_allowance) or self.seam_allowance < 0:
             raise errors.InvalidOption(
                 "seam_allowance must be a length of 0 or more in input units; "
                 f"got {self.seam_allowance!r}.", option="seam_allowance")
@@ -100,7 +100,7 @@ class ExportOptions:
                     f"{name} must be true or false; got {getattr(self, name)!r}.", option=name)
         for name in ("image_width", "image_height"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) \
+            if isinstance(value, bool) or not isinstance(value, Integral) \
                     or not MIN_IMAGE_SIDE <= value <= MAX_IMAGE_SIDE:
                 raise errors.InvalidOption(
                     f"{name} must be a whole number of pixels from {MIN_IMAGE_SIDE} to "

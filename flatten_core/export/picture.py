@@ -23,11 +23,11 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from flatten_core import errors
 from flatten_core.export.options import ExportOptions
-from flatten_core.metrics import signed_areas
+from flatten_core.mesh.geometry import signed_areas
 from flatten_core.pipeline import FlattenResult
 
 __all__ = ["DPI", "ImageFormat", "face_values", "face_edge_strain", "colour_norm",
-           "patch_on_table", "distortion_figure", "write_picture"]
+           "patch_on_table", "distortion_figure", "write_picture", "write_png"]
 
 ImageFormat = Literal["png", "svg"]
 
@@ -221,3 +221,14 @@ def write_picture(result: FlattenResult, options: ExportOptions | None = None,
     with matplotlib.rc_context({"font.size": _font_pt(options)}):
         _draw(result, options).savefig(buf, format=image_format, dpi=DPI)
     return buf.getvalue()
+
+
+def write_png(result: FlattenResult, options: ExportOptions | None = None) -> bytes:
+    """The distortion picture as PNG: the ``png`` entry of the format table.
+
+    Parameters
+    ----------
+    result : FlattenResult
+    options : ExportOptions, optional
+    """
+    return write_picture(result, options, image_format="png")

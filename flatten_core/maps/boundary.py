@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flatten_core import errors
+from flatten_core.mesh.geometry import edge_lengths
 
 __all__ = [
     "Frame",
@@ -43,8 +44,7 @@ def circle_boundary(vertices: np.ndarray, loop: np.ndarray, radius: float) -> np
     (b, 2) float64
         Anticlockwise positions, the first vertex at angle 0.
     """
-    p = vertices[loop]
-    seg = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)
+    seg = edge_lengths(vertices, np.stack([loop, np.roll(loop, -1)], axis=1))
     t = np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / seg.sum()
     angle = 2.0 * np.pi * t
     return radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)

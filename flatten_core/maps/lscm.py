@@ -15,7 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from flatten_core import errors
-from flatten_core.mesh import triangle_areas
+from flatten_core.mesh.geometry import triangle_areas
 from flatten_core.solve import Factorization
 
 from . import weights

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from flatten_core.mesh.geometry import edge_lengths
 from flatten_core.mesh.topology import edge_table, half_edges
 
 __all__ = [
@@ -57,9 +58,7 @@ def inverse_distance(vertices: np.ndarray, faces: np.ndarray,
     """
     edges = edge_table(faces).edges if edges is None else edges
     if lengths is None:
-        i, j = np.ascontiguousarray(edges.T)
-        d = np.take(vertices, i, axis=0) - np.take(vertices, j, axis=0)
-        lengths = np.sqrt(np.einsum("ij,ij->i", d, d))
+        lengths = edge_lengths(vertices, edges)
     return _symmetric(len(vertices), edges, 1.0 / np.asarray(lengths, dtype=np.float64))
 
 
@@ -85,7 +84,7 @@ def mean_value(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     t = np.tan(angles.reshape(-1) / 2.0)
     rows = np.concatenate([he[:, 0], prev[:, 0]])
     cols = np.concatenate([he[:, 1], prev[:, 1]])
-    length = np.linalg.norm(vertices[rows] - vertices[cols], axis=1)
+    length = edge_lengths(vertices, np.stack([rows, cols], axis=1))
     w = np.concatenate([t, t]) / length
     return sp.csr_matrix((w, (rows, cols)), shape=(len(vertices), len(vertices)))
 

@@ -21,36 +21,11 @@ from flatten_core import errors
 from flatten_core.constants import TOL
 
 from . import topology
+from .geometry import double_areas, squared_lengths, triangle_areas
 
-__all__ = ["Mesh", "triangle_areas", "validate", "repair_arrays"]
+__all__ = ["Mesh", "validate", "repair_arrays"]
 
 _SHOW = 5  # offending indices quoted in a message
-
-
-def triangle_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unsigned triangle areas.
-
-    Parameters
-    ----------
-    points : (n, 2) or (n, 3) float
-        Coordinates (any unit).
-    faces : (m, 3) int
-
-    Returns
-    -------
-    (m,) float64
-        Area of each face, in the squared unit of ``points``.
-    """
-    p = np.asarray(points, dtype=np.float64)
-    f0, f1, f2 = np.ascontiguousarray(np.asarray(faces).T)
-    if p.shape[1] == 2:
-        a, b, c = p[f0], p[f1], p[f2]
-        return 0.5 * np.abs(_cross2(b - a, c - a))
-    return 0.5 * _double_areas(np.ascontiguousarray(p.T), f0, f1, f2)
-
-
-def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
 
 
 def _first(idx: np.ndarray) -> list[int]:
@@ -112,34 +87,9 @@ def _degenerate(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     f0, f1, f2 = np.ascontiguousarray(f.T)
     cols = np.ascontiguousarray(v.T)
     repeated = (f0 == f1) | (f1 == f2) | (f0 == f2)
-    longest = np.maximum(np.maximum(_edge_sq(cols, f0, f1), _edge_sq(cols, f1, f2)),
-                         _edge_sq(cols, f2, f0))
-    return _degenerate_mask(repeated, _double_areas(cols, f0, f1, f2), longest)
-
-
-def _edge_sq(cols: np.ndarray, fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
-    """Squared lengths ``|p[fb] - p[fa]|^2`` from coordinate rows ``cols : (d, n)``.
-
-    One coordinate at a time on contiguous 1D arrays: about twice as fast as gathering
-    (k, 3) rows, and with a third of the temporaries.
-    """
-    out = np.zeros(len(fa))
-    for c in cols:
-        d = c[fb] - c[fa]
-        out += d * d
-    return out
-
-
-def _double_areas(cols: np.ndarray, f0: np.ndarray, f1: np.ndarray,
-                  f2: np.ndarray) -> np.ndarray:
-    """(m,) twice the triangle areas, from coordinate rows ``cols : (3, n)``."""
-    base = [c[f0] for c in cols]  # gathered once per coordinate
-    u = [c[f1] - b for c, b in zip(cols, base, strict=True)]
-    w = [c[f2] - b for c, b in zip(cols, base, strict=True)]
-    cx = u[1] * w[2] - u[2] * w[1]
-    cy = u[2] * w[0] - u[0] * w[2]
-    cz = u[0] * w[1] - u[1] * w[0]
-    return np.sqrt(cx * cx + cy * cy + cz * cz)
+    longest = np.maximum(np.maximum(squared_lengths(cols, f0, f1),
+                                    squared_lengths(cols, f1, f2)), squared_lengths(cols, f2, f0))
+    return _degenerate_mask(repeated, double_areas(cols, f0, f1, f2), longest)
 
 
 def _degenerate_mask(repeated: np.ndarray, double_area: np.ndarray,
@@ -153,7 +103,8 @@ def _short_edges(v: np.ndarray, edges: np.ndarray, edge_sq: np.ndarray | None = 
                  cols: np.ndarray | None = None) -> np.ndarray:
     """(k,) bool: edges shorter than ``TOL.duplicate_distance`` x bounding-box diagonal.
 
-    ``edge_sq : (k,)``, when given, are the edges' squared lengths (:func:`_edge_sq`);
+    ``edge_sq : (k,)``, when given, are the edges' squared lengths
+    (:func:`~.geometry.squared_lengths`);
     ``cols : (3, n)``, when given, is ``v.T`` made contiguous.
     """
     cols = np.ascontiguousarray(v.T) if cols is None else cols
@@ -161,7 +112,7 @@ def _short_edges(v: np.ndarray, edges: np.ndarray, edge_sq: np.ndarray | None = 
     diag = float(np.linalg.norm(cols.max(axis=1) - cols.min(axis=1)))
     if edge_sq is None:
         i, j = np.ascontiguousarray(edges.T)
-        edge_sq = _edge_sq(cols, i, j)
+        edge_sq = squared_lengths(cols, i, j)
     distinct = edges[:, 0] != edges[:, 1]  # a repeated index is a degenerate face instead
     limit = TOL.duplicate_distance * max(diag, np.finfo(float).tiny)
     return distinct & (edge_sq <= limit * limit)  # squared: no square root of every edge
@@ -199,14 +150,14 @@ def _geometry(v: np.ndarray, f: np.ndarray, table_of: Callable[[], topology.Edge
     """
     cols = np.ascontiguousarray(v.T)
     f0, f1, f2 = np.ascontiguousarray(f.T)
-    double_area = _double_areas(cols, f0, f1, f2)
+    double_area = double_areas(cols, f0, f1, f2)
     repeated = (f0 == f1) | (f1 == f2) | (f0 == f2)
     del f0, f1, f2
     table = table_of()
     # Squared lengths once per unique edge: the duplicate check's, and (gathered through
     # the half-edges) every face's for the degeneracy check; |b - a|^2 == |a - b|^2 exactly.
     i, j = np.ascontiguousarray(table.edges.T)
-    edge_sq = _edge_sq(cols, i, j)
+    edge_sq = squared_lengths(cols, i, j)
     del i, j
     short = _short_edges(v, table.edges, edge_sq, cols)
     face_sq = edge_sq[table.edge_of_half].reshape(-1, 3)
@@ -466,7 +417,7 @@ class Mesh:
     def edge_lengths(self) -> np.ndarray:
         """(k,) float64 3D length of each of :attr:`edges`, input units."""
         i, j = np.ascontiguousarray(self.edges.T)
-        return np.sqrt(_edge_sq(np.ascontiguousarray(self.vertices.T), i, j))
+        return np.sqrt(squared_lengths(np.ascontiguousarray(self.vertices.T), i, j))
 
     @cached_property
     def edge_face_counts(self) -> np.ndarray:

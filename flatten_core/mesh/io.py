@@ -14,13 +14,14 @@ import io as _io
 import os
 import re
 from collections.abc import Callable
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 import numpy as np
 
 from flatten_core import errors
 
-from .base import Mesh
+if TYPE_CHECKING:  # pragma: no cover - imported where used: FORMATS costs no scipy (CLI)
+    from .base import Mesh
 
 __all__ = ["LOADERS", "FORMATS", "read_arrays", "load_mesh", "file_type_of"]
 
@@ -224,5 +225,7 @@ def read_arrays(file: str | os.PathLike | IO[bytes] | bytes,
 def load_mesh(file: str | os.PathLike | IO[bytes] | bytes, file_type: str | None = None,
               repair: bool = False) -> Mesh:
     """Read a mesh file and validate it as a disk (see :meth:`Mesh.from_arrays`)."""
+    from .base import Mesh
+
     verts, faces = read_arrays(file, file_type)
     return Mesh.from_arrays(verts, faces, index_base=0, repair=repair)

@@ -31,7 +31,8 @@ def test_cli_json_to_stdout_matches_library(surf1_json, capsys):
     np.testing.assert_allclose(doc["uv"], ref.uv)
     assert doc["metrics"]["area_error"] == pytest.approx(ref.metrics.area_error)
     assert {"area_error", "shape_error", "flipped_faces"} <= set(doc["metrics"])
-    assert doc["faces"] == (SURF1_FACES - 1).tolist()
+    assert doc["planar_mesh"]["faces"] == (SURF1_FACES - 1).tolist()
+    assert doc["planar_mesh"]["index_base"] == 0
     assert doc["method"]["n_v"] == 64
 
 

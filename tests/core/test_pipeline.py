@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
+from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
 from flatten_core.pipeline import AUTO_RADIUS_FACTORS
 
 
@@ -35,9 +35,9 @@ def test_auto_picks_the_measured_best_candidate():
     assert fixed.auto_tried is None
 
 
-def test_to_dict_carries_the_relax_report():
+def test_document_carries_the_relax_report():
     mesh = Mesh.from_arrays(*shapes.saddle(n=8))
-    doc = json.loads(json.dumps(flatten(mesh).to_dict()))
+    doc = json.loads(document.encode(flatten(mesh)))
     rep = doc["relax"]
     assert rep["energy"] == "metric" and rep["iterations"] >= 1
     assert rep["start"] in ("virtual_boundary", "fixed_circle", "lscm")
@@ -45,7 +45,7 @@ def test_to_dict_carries_the_relax_report():
     assert rep["final_energy"] < rep["initial_energy"]
     assert rep["boundary_overlaps"] is False
     assert doc["metrics"]["flipped_faces"] == 0
-    none = flatten(mesh, FlattenOptions(relax="none")).to_dict()
+    none = json.loads(document.encode(flatten(mesh, FlattenOptions(relax="none"))))
     assert none["relax"] is None
 
 

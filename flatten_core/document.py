@@ -1,0 +1,96 @@
+"""The one JSON document of a flattening: what the CLI writes, ``POST /v1/flatten``
+answers and a job's result returns (the API's ``FlattenResponse``).
+
+``uv (n, 2)``, ``planar_mesh`` (the pattern as a mesh: vertices ``(n, 3)`` with z = 0,
+faces ``(m, 3)`` in the caller's ``index_base``), ``metrics``, ``method`` (the options as
+used), ``timings_ms``, ``repairs``, ``warnings``, ``relax`` and ``auto_tried``. The arrays
+stay numpy arrays until orjson writes them (no ``tolist()``).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import orjson
+
+if TYPE_CHECKING:  # pragma: no cover - the writers import no pipeline at run time
+    from flatten_core.export.options import ExportOptions
+    from flatten_core.pipeline import FlattenResult
+
+__all__ = ["header", "document", "encode", "write_json"]
+
+_ORJSON = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_SERIALIZE_DATACLASS
+
+
+def header(result: FlattenResult, extra_ms: dict[str, float] | None = None) -> dict[str, Any]:
+    """The document's fields other than the arrays (small; a job stores them as they are).
+
+    Parameters
+    ----------
+    result : FlattenResult
+    extra_ms : dict, optional
+        Timings of stages outside the core (the service's ``parse``), milliseconds; they
+        come first in ``timings_ms``.
+    """
+    return {
+        "metrics": result.metrics.summary(),
+        "method": result.options,
+        "timings_ms": {**(extra_ms or {}), **result.timings_ms},
+        "repairs": list(result.mesh.repairs),
+        "warnings": list(result.warnings),
+        "relax": None if result.relax is None else result.relax.summary(),
+        "auto_tried": result.auto_tried,
+    }
+
+
+def document(result: FlattenResult, index_base: int = 0,
+             extra_ms: dict[str, float] | None = None) -> dict[str, Any]:
+    """The document as a dict whose arrays are numpy arrays.
+
+    Parameters
+    ----------
+    result : FlattenResult
+    index_base : {0, 1}
+        Base of ``planar_mesh.faces`` (the request's; the core's faces are 0-based).
+    extra_ms : dict, optional
+        See :func:`header`.
+    """
+    uv = np.ascontiguousarray(result.uv, dtype=np.float64)
+    planar = np.zeros((len(uv), 3))
+    planar[:, :2] = uv
+    faces = np.ascontiguousarray(result.faces, dtype=np.int64)
+    return {
+        "uv": uv,
+        "planar_mesh": {"vertices": planar,
+                        "faces": faces + index_base if index_base else faces,
+                        "index_base": index_base},
+        **header(result, extra_ms),
+    }
+
+
+def encode(result: FlattenResult, index_base: int = 0,
+           extra_ms: dict[str, float] | None = None) -> bytes:
+    """The document as JSON bytes (orjson, straight from the arrays).
+
+    Parameters
+    ----------
+    result : FlattenResult
+    index_base : {0, 1}
+    extra_ms : dict, optional
+        See :func:`document`.
+    """
+    return orjson.dumps(document(result, index_base, extra_ms), option=_ORJSON)
+
+
+def write_json(result: FlattenResult, options: ExportOptions | None = None) -> bytes:
+    """The ``json`` entry of the format table: :func:`encode` with 0-based faces.
+
+    Parameters
+    ----------
+    result : FlattenResult
+    options : ExportOptions, optional
+        Unused: the document has no export options (the table gives every writer them).
+    """
+    del options
+    return encode(result)
