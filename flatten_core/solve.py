@@ -58,12 +58,20 @@ __all__ = [
 ]
 
 #: Every backend name :class:`Factorization` knows.
-BACKENDS: tuple[str, ...] = ("sksparse_minimal", "sksparse", "superlu", "amg", "cholmod")
+BACKENDS: tuple[str, ...] = ("cvxopt", "sksparse_minimal", "sksparse", "superlu", "amg",
+                             "cholmod")
 
 try:  # CHOLMOD as a self-contained wheel (pip install sksparse-minimal)
     from sksparse_minimal import SparseCholesky as _MinimalCholesky
 except ImportError:  # pragma: no cover - depends on the install
     _MinimalCholesky = None
+
+try:  # CHOLMOD inside cvxopt's self-contained wheel (pip install cvxopt)
+    from cvxopt import cholmod as _cvxopt_cholmod
+    from cvxopt import matrix as _cvxopt_dense
+    from cvxopt import spmatrix as _cvxopt_sparse
+except ImportError:  # pragma: no cover - depends on the install
+    _cvxopt_cholmod = _cvxopt_dense = _cvxopt_sparse = None
 
 try:  # CHOLMOD through scikit-sparse, linked to the system SuiteSparse
     from sksparse import cholmod as _sksparse_cholmod
@@ -104,6 +112,7 @@ AUTO_ORDER: tuple[str, ...] = (
 def available_backends() -> tuple[str, ...]:
     """Backends usable in this install (``superlu`` always), in :data:`BACKENDS` order."""
     present = {
+        "cvxopt": _cvxopt_cholmod is not None,
         "sksparse_minimal": _MinimalCholesky is not None,
         "sksparse": _sksparse_cholmod is not None,
         "superlu": True,
@@ -277,6 +286,36 @@ class _AmgSolver:
         return x.reshape(b.shape)
 
 
+class _CvxoptCholesky:
+    """CHOLMOD through cvxopt: the lower triangle, ordered by :func:`nested_dissection` of
+    the unknowns' positions when they are given, by CHOLMOD's AMD otherwise."""
+
+    def __init__(self, matrix: sp.csc_matrix, points: np.ndarray | None) -> None:
+        self._shape = matrix.shape
+        perm = None
+        if points is not None:
+            perm = _cvxopt_dense(nested_dissection(points, matrix).astype(np.int64))
+        self._a = self._lower(matrix)
+        self._factor = (_cvxopt_cholmod.symbolic(self._a) if perm is None
+                        else _cvxopt_cholmod.symbolic(self._a, p=perm))
+        _cvxopt_cholmod.numeric(self._a, self._factor)
+
+    def _lower(self, matrix: sp.spmatrix):
+        low = sp.tril(matrix, format="coo")
+        return _cvxopt_sparse(_cvxopt_dense(low.data), _cvxopt_dense(low.row.astype(np.int64)),
+                              _cvxopt_dense(low.col.astype(np.int64)), self._shape)
+
+    def refactorise(self, matrix: sp.spmatrix) -> None:
+        """New values, same pattern: CHOLMOD's numeric step on the kept analysis."""
+        self._a = self._lower(matrix)
+        _cvxopt_cholmod.numeric(self._a, self._factor)
+
+    def __call__(self, b: np.ndarray) -> np.ndarray:
+        x = _cvxopt_dense(b.reshape(len(b), -1))
+        _cvxopt_cholmod.solve(self._factor, x)
+        return np.array(x).reshape(b.shape)
+
+
 class Factorization:
     """A square sparse matrix factorised once; :meth:`solve` takes any ``(n,)`` or ``(n, k)``.
 
@@ -339,6 +378,9 @@ class Factorization:
                                             shape=self.matrix.shape)
                 self._factor = _MinimalCholesky(self._owned)
                 self._solve = self._factor.solve_A
+            elif self.backend == "cvxopt":
+                self._factor = _CvxoptCholesky(self.matrix, points)
+                self._solve = self._factor
             elif self.backend == "sksparse" and points is not None:
                 perm = nested_dissection(points, self.matrix)
                 factor = _sksparse_cholmod.cholesky(self.matrix[perm][:, perm],
@@ -386,6 +428,15 @@ class Factorization:
         SolverFailed
             When it is not positive definite (the factor is then unusable).
         """
+        if self.backend == "cvxopt" and self._factor is not None:
+            self.matrix = sp.csc_matrix(matrix)
+            self.residual = float("nan")
+            try:
+                self._factor.refactorise(self.matrix)
+            except ArithmeticError as exc:
+                raise errors.SolverFailed(
+                    f"The linear system could not be factorised ({exc}).") from None
+            return
         if self.backend != "sksparse" or self._factor is None:
             fresh = Factorization(matrix, symmetric=True, backend=self.backend)
             self.__dict__.update(fresh.__dict__)
