@@ -7,22 +7,26 @@ solves it exactly, and SuperLU (which every scipy install has) is the fallback. 
 is kept so that later iterative steps (the energy release) reuse it.
 
 Backends, and the order ``backend="auto"`` tries them in for a symmetric matrix (the
-order is the measured one: ``benchmarks/bench_speed.py``, ``docs/performance.md``):
+order is the measured one: ``benchmarks/bench_wheel_solvers.py``, ``benchmarks/
+bench_speed.py``; figures in ``docs/performance.md`` and ``docs/cli_speed.md``):
 
+``cvxopt``
+    CHOLMOD inside cvxopt's self-contained wheel (``pip install 'flatten-service[fast]'``,
+    what ``make install`` gets), ordered by :func:`nested_dissection` when the pipeline
+    hands it the vertex positions: the fastest solver that installs from wheels alone,
+    first on such an install at every size.
 ``sksparse``
     CHOLMOD from scikit-sparse 0.4.16 built against the system SuiteSparse
-    (``apt-get install libsuitesparse-dev``). First when the system BLAS it loaded is an
-    optimised one (OpenBLAS, MKL, BLIS: about 2x faster than the wheel at a million
-    unknowns); with Debian's reference BLAS it is 2x slower than the wheel and comes
-    after it. Given the unknowns' positions it is ordered by :func:`nested_dissection`
-    instead of AMD (CHOLMOD's own METIS ordering costs more than it saves here).
+    (``apt-get install libsuitesparse-dev``), ordered by :func:`nested_dissection` too
+    (CHOLMOD's own METIS ordering costs more than it saves here).
+    First from :data:`SMALL_SYSTEM` unknowns when the system BLAS it loaded is an
+    optimised one (OpenBLAS, MKL, BLIS); with Debian's reference BLAS it comes after the
+    wheels. Below :data:`SMALL_SYSTEM` the wheels come first whatever the BLAS: with the
+    libraries' default threads scikit-sparse's OpenMP and BLAS threads cost more to wake
+    than they save.
 ``sksparse_minimal``
-    CHOLMOD from the self-contained ``sksparse-minimal`` wheel (``pip install
-    'flatten-service[fast]'``): AMD ordering, supernodal, its own reference BLAS.
-    First below :data:`SMALL_SYSTEM` unknowns whatever the BLAS: with the libraries'
-    default threads scikit-sparse's OpenMP and BLAS threads cost more to wake than they
-    save (the whole pipeline on 11k-26k-vertex scans: 44-97 ms against 120-160 ms); with
-    one thread each, as in the service's workers, the two are within 10 ms there.
+    CHOLMOD from the self-contained ``sksparse-minimal`` wheel: AMD ordering, its own
+    reference BLAS; after cvxopt.
 ``superlu``
     scipy's SuperLU, ``MMD_AT_PLUS_A`` ordering for symmetric matrices, ``COLAMD``
     otherwise; always available; the only choice for a non-symmetric matrix.
@@ -102,11 +106,15 @@ def system_blas_optimised() -> bool:
     return any(tag in p.lower() for p in system for tag in _FAST_BLAS)
 
 
-#: What ``backend="auto"`` tries for a symmetric matrix, first available wins.
+#: What ``backend="auto"`` tries for a symmetric matrix from :data:`SMALL_SYSTEM`
+#: unknowns, first available wins.
 AUTO_ORDER: tuple[str, ...] = (
-    ("sksparse", "sksparse_minimal", "superlu")
+    ("sksparse", "cvxopt", "sksparse_minimal", "superlu")
     if _sksparse_cholmod is not None and system_blas_optimised()
-    else ("sksparse_minimal", "sksparse", "superlu"))
+    else ("cvxopt", "sksparse_minimal", "sksparse", "superlu"))
+
+#: The self-contained wheels, in the order ``auto`` takes them below :data:`SMALL_SYSTEM`.
+_WHEELS = ("cvxopt", "sksparse_minimal")
 
 
 def available_backends() -> tuple[str, ...]:
@@ -117,14 +125,15 @@ def available_backends() -> tuple[str, ...]:
         "sksparse": _sksparse_cholmod is not None,
         "superlu": True,
         "amg": _pyamg is not None,
-        "cholmod": _MinimalCholesky is not None or _sksparse_cholmod is not None,
+        "cholmod": cholmod_available(),
     }
     return tuple(b for b in BACKENDS if present[b])
 
 
 def cholmod_available() -> bool:
-    """Whether some CHOLMOD binding (the wheel or scikit-sparse) can be used."""
-    return _MinimalCholesky is not None or _sksparse_cholmod is not None
+    """Whether some CHOLMOD binding (cvxopt, sksparse-minimal or scikit-sparse) is here."""
+    return (_cvxopt_cholmod is not None or _MinimalCholesky is not None
+            or _sksparse_cholmod is not None)
 
 
 _ND_LEAF = 64  # vertices of a part that is not split further
@@ -183,10 +192,9 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
     The points are bisected recursively (:func:`_kd_parts`: midpoint of each part's
     bounding box along its longest side, down to ``leaf`` points); of every matrix edge a
     split cuts, the endpoint on the lower side joins that split's separator, and the order
-    is left part, right part, separator, recursively. On the 1M-vertex height field its
-    Cholesky factor has 64M entries against AMD's 78M (METIS: 61M, but CHOLMOD's METIS
-    takes 5 s to order), and it takes 0.28 s (0.13 s of it the k-d tree) against the
-    factorisation's 2.1-2.7 s.
+    is left part, right part, separator, recursively: a factor with fewer entries than
+    AMD's on mesh-like systems, for a small part of the factorisation's time (figures in
+    docs/methods.md, "Solver").
 
     Parameters
     ----------
@@ -229,11 +237,9 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
     return order[np.argsort(key[order], kind="stable")]
 
 
-#: Below this many unknowns ``auto`` takes the self-contained wheel first: with no threads
-#: to wake it factorises 10k unknowns in 13-17 ms against 38-109 ms for scikit-sparse with
-#: the default OpenMP and OpenBLAS threads (17 ms with one thread each), and 62k in 163 ms
-#: against 199 ms; from about 80k scikit-sparse wins (100k: 266 against 322 ms; 1M: 3.0
-#: against 8.8 s).
+#: Below this many unknowns ``auto`` takes a self-contained wheel first: scikit-sparse's
+#: OpenMP and BLAS threads cost more to wake than they save on small systems (measured
+#: by ``benchmarks/bench_speed.py``; docs/methods.md, "Solver").
 SMALL_SYSTEM = 50_000
 
 
@@ -250,11 +256,14 @@ def _resolve(backend: str, symmetric: bool, n: int | None = None) -> str:
     if backend == "auto":
         if not symmetric:
             return "superlu"
-        if n is not None and n < SMALL_SYSTEM and "sksparse_minimal" in available_backends():
-            return "sksparse_minimal"
-        return next(b for b in AUTO_ORDER if b in available_backends())
+        present = available_backends()
+        if n is not None and n < SMALL_SYSTEM:
+            wheel = next((b for b in _WHEELS if b in present), None)
+            if wheel is not None:
+                return wheel
+        return next(b for b in AUTO_ORDER if b in present)
     if backend == "cholmod":  # any CHOLMOD binding, in the auto order
-        backend = next((b for b in AUTO_ORDER if b in ("sksparse", "sksparse_minimal")
+        backend = next((b for b in AUTO_ORDER if b in ("sksparse", "cvxopt", "sksparse_minimal")
                         and b in available_backends()), "cholmod")
     if backend != "superlu" and not symmetric:
         raise errors.InvalidOption(
@@ -328,14 +337,15 @@ class Factorization:
         For ``symmetric=True`` the full symmetric matrix (both triangles).
     symmetric : bool
         The matrix is symmetric positive definite: use Cholesky when available.
-    backend : {"auto", "sksparse_minimal", "sksparse", "superlu", "amg", "cholmod"}
-        ``auto``: for a symmetric matrix ``sksparse_minimal`` below :data:`SMALL_SYSTEM`
-        unknowns when installed, else the first available of :data:`AUTO_ORDER`;
-        ``superlu`` (COLAMD) otherwise. ``cholmod``: whichever CHOLMOD binding is
-        installed. The one chosen is in :attr:`backend`.
+    backend : {"auto", "cvxopt", "sksparse_minimal", "sksparse", "superlu", "amg", "cholmod"}
+        ``auto``: for a symmetric matrix the first installed wheel (``cvxopt``,
+        ``sksparse_minimal``) below :data:`SMALL_SYSTEM` unknowns, else the first
+        available of :data:`AUTO_ORDER`; ``superlu`` (COLAMD) otherwise. ``cholmod``:
+        whichever CHOLMOD binding is installed. The one chosen is in :attr:`backend`.
     points : (n, d) float, optional
-        Positions of the unknowns (mesh vertices): the ``sksparse`` backend then orders
-        the matrix by :func:`nested_dissection` of them; the other backends ignore them.
+        Positions of the unknowns (mesh vertices): the ``cvxopt`` and ``sksparse``
+        backends then order the matrix by :func:`nested_dissection` of them; the other
+        backends ignore them.
 
     Attributes
     ----------
@@ -411,11 +421,10 @@ class Factorization:
     def refactorise(self, matrix: sp.spmatrix) -> None:
         """Factorise, in place of the current factor, ``matrix`` of the same pattern.
 
-        scikit-sparse keeps this factor's symbolic analysis (ordering, elimination tree)
-        and redoes only the numeric factorisation (measured 0.80 s against 1.12 s for a
-        fresh one, 180k unknowns, one thread); the other backends start afresh. For the
-        symmetric Dirichlet release, whose matrix changes values but not pattern every
-        iteration.
+        scikit-sparse and cvxopt keep this factor's symbolic analysis (ordering,
+        elimination tree) and redo only the numeric factorisation; the other backends
+        start afresh. For the symmetric Dirichlet release, whose matrix changes values but
+        not pattern every iteration.
 
         Parameters
         ----------

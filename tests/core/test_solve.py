@@ -135,8 +135,9 @@ def test_factorization_auto_is_first_available():
                     -np.ones(SMALL_SYSTEM - 1)], [-1, 0, 1], format="csc")
     expected = next(b for b in AUTO_ORDER if b in available_backends())
     assert Factorization(big, symmetric=True).backend == expected
-    a, _ = _spd(8)  # small: the wheel first (no BLAS threads to wake)
-    small = "sksparse_minimal" if "sksparse_minimal" in available_backends() else expected
+    a, _ = _spd(8)  # small: a self-contained wheel first (no BLAS threads to wake)
+    wheels = [b for b in ("cvxopt", "sksparse_minimal") if b in available_backends()]
+    small = wheels[0] if wheels else expected
     assert Factorization(a, symmetric=True).backend == small
     assert set(available_backends()) <= set(BACKENDS)
     assert "superlu" in available_backends()
@@ -180,19 +181,20 @@ def test_solve_dirichlet_trailing_fixed_matches_general_path():
 
 def test_factorization_cholmod_alias_is_a_cholmod_binding():
     a, rhs = _spd(8)
-    if not any(b in available_backends() for b in ("sksparse", "sksparse_minimal")):
+    bindings = ("sksparse", "cvxopt", "sksparse_minimal")
+    if not any(b in available_backends() for b in bindings):
         with pytest.raises(errors.InvalidOption):
             Factorization(a, symmetric=True, backend="cholmod")
         return
     fac = Factorization(a, symmetric=True, backend="cholmod")
-    assert fac.backend in ("sksparse", "sksparse_minimal")
+    assert fac.backend in bindings
     assert _rel_residual(a, fac.solve(rhs), rhs) <= 1e-10
 
 
 def test_auto_order_ends_in_superlu():
     # Whatever is installed, the chain ends in the backend every scipy has.
     assert AUTO_ORDER[-1] == "superlu"
-    assert set(AUTO_ORDER) == {"sksparse", "sksparse_minimal", "superlu"}
+    assert set(AUTO_ORDER) == {"cvxopt", "sksparse", "sksparse_minimal", "superlu"}
 
 
 def test_factorization_of_empty_system_solves_to_empty():
@@ -306,3 +308,28 @@ def test_factorization_is_freed_without_the_cycle_collector(backend):
             assert ref() is None, points
     finally:
         gc.enable()
+
+
+CHOLMODS = [b for b in ("cvxopt", "sksparse_minimal", "sksparse") if b in available_backends()]
+
+
+@pytest.mark.parametrize("backend", CHOLMODS)
+def test_cholmod_bindings_agree_to_1e10_with_and_without_ordering(backend):
+    # Every CHOLMOD binding, ordered by nested dissection or by its own AMD, gives the same
+    # map to 1e-10 of its size: switching the default solver changes no result.
+    v, f, lap, loop = _interior_system("inverse_distance", side=40, jitter=0.3)
+    free = np.setdiff1d(np.arange(len(v)), loop)
+    a = sp.csc_matrix(lap[free][:, free])
+    rhs = -(lap[free][:, loop] @ v[loop, :2])
+    reference = Factorization(a, symmetric=True, backend=CHOLMODS[0]).solve(rhs)
+    scale = np.max(np.abs(reference))
+    for points in (None, v[free]):
+        x = Factorization(a, symmetric=True, backend=backend, points=points).solve(rhs)
+        assert np.max(np.abs(x - reference)) <= 1e-10 * scale, points is None
+
+
+@pytest.mark.skipif("cvxopt" not in available_backends(), reason="cvxopt not installed")
+def test_cvxopt_not_positive_definite_is_solver_failed():
+    a = sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]]))
+    with pytest.raises(errors.SolverFailed):
+        Factorization(a, symmetric=True, backend="cvxopt")
