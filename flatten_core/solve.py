@@ -38,12 +38,13 @@ bench_speed.py``; figures in ``docs/performance.md`` and ``docs/cli_speed.md``):
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import warnings
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
-from scipy.spatial import cKDTree
 
 from . import errors
 from .constants import TOL
@@ -65,27 +66,32 @@ __all__ = [
 BACKENDS: tuple[str, ...] = ("cvxopt", "sksparse_minimal", "sksparse", "superlu", "amg",
                              "cholmod")
 
-try:  # CHOLMOD as a self-contained wheel (pip install sksparse-minimal)
-    from sksparse_minimal import SparseCholesky as _MinimalCholesky
-except ImportError:  # pragma: no cover - depends on the install
-    _MinimalCholesky = None
+#: backend -> the module that provides it. Each is imported the first time its backend
+#: is used (a process pays for the one solver it runs); scikit-sparse at once when it is
+#: installed, because the auto order depends on the BLAS it loads.
+_MODULES = {"cvxopt": "cvxopt.cholmod", "sksparse_minimal": "sksparse_minimal",
+            "sksparse": "sksparse.cholmod", "amg": "pyamg"}
 
-try:  # CHOLMOD inside cvxopt's self-contained wheel (pip install cvxopt)
-    from cvxopt import cholmod as _cvxopt_cholmod
-    from cvxopt import matrix as _cvxopt_dense
-    from cvxopt import spmatrix as _cvxopt_sparse
-except ImportError:  # pragma: no cover - depends on the install
-    _cvxopt_cholmod = _cvxopt_dense = _cvxopt_sparse = None
 
-try:  # CHOLMOD through scikit-sparse, linked to the system SuiteSparse
-    from sksparse import cholmod as _sksparse_cholmod
-except ImportError:  # pragma: no cover - depends on the install
-    _sksparse_cholmod = None
+def _installed(backend: str) -> bool:
+    name = _MODULES[backend].split(".")[0]
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):  # pragma: no cover - a broken install
+        return False
 
-try:
-    import pyamg as _pyamg
-except ImportError:  # pragma: no cover - depends on the install
-    _pyamg = None
+
+def _module(backend: str) -> Any:
+    """The module of ``backend`` (see :data:`_MODULES`), imported on first use."""
+    return importlib.import_module(_MODULES[backend])
+
+
+_PRESENT = {b: _installed(b) for b in _MODULES}
+if _PRESENT["sksparse"]:
+    try:
+        _module("sksparse")
+    except ImportError:  # pragma: no cover - installed but its system library is gone
+        _PRESENT["sksparse"] = False
 
 _FAST_BLAS = ("openblas", "mkl", "blis")
 
@@ -110,7 +116,7 @@ def system_blas_optimised() -> bool:
 #: unknowns, first available wins.
 AUTO_ORDER: tuple[str, ...] = (
     ("sksparse", "cvxopt", "sksparse_minimal", "superlu")
-    if _sksparse_cholmod is not None and system_blas_optimised()
+    if _PRESENT["sksparse"] and system_blas_optimised()
     else ("cvxopt", "sksparse_minimal", "sksparse", "superlu"))
 
 #: The self-contained wheels, in the order ``auto`` takes them below :data:`SMALL_SYSTEM`.
@@ -120,11 +126,8 @@ _WHEELS = ("cvxopt", "sksparse_minimal")
 def available_backends() -> tuple[str, ...]:
     """Backends usable in this install (``superlu`` always), in :data:`BACKENDS` order."""
     present = {
-        "cvxopt": _cvxopt_cholmod is not None,
-        "sksparse_minimal": _MinimalCholesky is not None,
-        "sksparse": _sksparse_cholmod is not None,
+        **_PRESENT,
         "superlu": True,
-        "amg": _pyamg is not None,
         "cholmod": cholmod_available(),
     }
     return tuple(b for b in BACKENDS if present[b])
@@ -132,8 +135,7 @@ def available_backends() -> tuple[str, ...]:
 
 def cholmod_available() -> bool:
     """Whether some CHOLMOD binding (cvxopt, sksparse-minimal or scikit-sparse) is here."""
-    return (_cvxopt_cholmod is not None or _MinimalCholesky is not None
-            or _sksparse_cholmod is not None)
+    return _PRESENT["cvxopt"] or _PRESENT["sksparse_minimal"] or _PRESENT["sksparse"]
 
 
 _ND_LEAF = 64  # vertices of a part that is not split further
@@ -166,6 +168,8 @@ def _kd_parts(points: np.ndarray, leaf: int) -> tuple[np.ndarray, np.ndarray, in
     levels : int
         Depth of the deepest part, at most ``_ND_MAX_LEVELS`` (deeper ones are not split).
     """
+    from scipy.spatial import cKDTree
+
     tree = cKDTree(points, leafsize=leaf, balanced_tree=False, compact_nodes=True,
                    copy_data=False)
     sizes, paths, depths = [], [], []
@@ -282,7 +286,7 @@ class _AmgSolver:
 
     def __init__(self, matrix: sp.csr_matrix) -> None:
         self._matrix = matrix
-        self._ml = _pyamg.smoothed_aggregation_solver(matrix, symmetry="hermitian")
+        self._ml = _module("amg").smoothed_aggregation_solver(matrix, symmetry="hermitian")
 
     def __call__(self, b: np.ndarray) -> np.ndarray:
         cols = b.reshape(len(b), -1)
@@ -300,28 +304,32 @@ class _CvxoptCholesky:
     the unknowns' positions when they are given, by CHOLMOD's AMD otherwise."""
 
     def __init__(self, matrix: sp.csc_matrix, points: np.ndarray | None) -> None:
+        import cvxopt
+
+        self._cvxopt, self._cholmod = cvxopt, _module("cvxopt")
         self._shape = matrix.shape
         perm = None
         if points is not None:
-            perm = _cvxopt_dense(nested_dissection(points, matrix).astype(np.int64))
+            perm = cvxopt.matrix(nested_dissection(points, matrix).astype(np.int64))
         self._a = self._lower(matrix)
-        self._factor = (_cvxopt_cholmod.symbolic(self._a) if perm is None
-                        else _cvxopt_cholmod.symbolic(self._a, p=perm))
-        _cvxopt_cholmod.numeric(self._a, self._factor)
+        self._factor = (self._cholmod.symbolic(self._a) if perm is None
+                        else self._cholmod.symbolic(self._a, p=perm))
+        self._cholmod.numeric(self._a, self._factor)
 
     def _lower(self, matrix: sp.spmatrix):
         low = sp.tril(matrix, format="coo")
-        return _cvxopt_sparse(_cvxopt_dense(low.data), _cvxopt_dense(low.row.astype(np.int64)),
-                              _cvxopt_dense(low.col.astype(np.int64)), self._shape)
+        dense = self._cvxopt.matrix
+        return self._cvxopt.spmatrix(dense(low.data), dense(low.row.astype(np.int64)),
+                                     dense(low.col.astype(np.int64)), self._shape)
 
     def refactorise(self, matrix: sp.spmatrix) -> None:
         """New values, same pattern: CHOLMOD's numeric step on the kept analysis."""
         self._a = self._lower(matrix)
-        _cvxopt_cholmod.numeric(self._a, self._factor)
+        self._cholmod.numeric(self._a, self._factor)
 
     def __call__(self, b: np.ndarray) -> np.ndarray:
-        x = _cvxopt_dense(b.reshape(len(b), -1))
-        _cvxopt_cholmod.solve(self._factor, x)
+        x = self._cvxopt.matrix(b.reshape(len(b), -1))
+        self._cholmod.solve(self._factor, x)
         return np.array(x).reshape(b.shape)
 
 
@@ -386,27 +394,29 @@ class Factorization:
                                              self.matrix.indices.copy(),
                                              self.matrix.indptr.copy()),
                                             shape=self.matrix.shape)
-                self._factor = _MinimalCholesky(self._owned)
+                self._factor = _module("sksparse_minimal").SparseCholesky(self._owned)
                 self._solve = self._factor.solve_A
             elif self.backend == "cvxopt":
                 self._factor = _CvxoptCholesky(self.matrix, points)
                 self._solve = self._factor
             elif self.backend == "sksparse" and points is not None:
                 perm = nested_dissection(points, self.matrix)
-                factor = _sksparse_cholmod.cholesky(self.matrix[perm][:, perm],
+                factor = _module("sksparse").cholesky(self.matrix[perm][:, perm],
                                                     ordering_method="natural")
                 self._factor = factor
                 # (no reference to self: the factor goes as soon as the caller drops it)
                 self._solve = lambda b: _unpermute(factor.solve_A(b[perm]), perm)
             elif self.backend == "sksparse":
-                self._factor = _sksparse_cholmod.cholesky(self.matrix)
+                self._factor = _module("sksparse").cholesky(self.matrix)
                 self._solve = self._factor.solve_A
             elif self.backend == "amg":
                 self._factor = _AmgSolver(self.matrix.tocsr())
                 self._solve = self._factor
             else:
                 spec = "MMD_AT_PLUS_A" if symmetric else "COLAMD"
-                self._factor = spla.splu(self.matrix, permc_spec=spec)
+                from scipy.sparse.linalg import splu
+
+                self._factor = splu(self.matrix, permc_spec=spec)
                 self._solve = self._factor.solve
         except (RuntimeError, ValueError, ArithmeticError) as exc:
             raise errors.SolverFailed(
