@@ -15,6 +15,7 @@ from flatten_core.errors import FlattenError
 from flatten_core.export.formats import EXTENSIONS, FORMATS, MEDIA_TYPES
 from flatten_core.mesh.io import FORMATS as FILE_FORMATS
 from flatten_core.mesh.io import file_type_of
+from flatten_core.options import FlattenOptions
 from service import work
 from service.deps import (
     JSON_MEDIA_TYPE,
@@ -25,7 +26,7 @@ from service.deps import (
     json_body,
     require_api_key,
 )
-from service.errors import problem_responses
+from service.errors import ComputeTimeout, problem_responses
 from service.executor import Executor
 from service.metrics import ServiceMetrics
 from service.schemas import SURF1_EXAMPLE, FileParams, FlattenResponse
@@ -67,6 +68,16 @@ def _answer(content: bytes, fmt: work.OutputFormat) -> Response:
                     headers={"Content-Disposition": disposition})
 
 
+def _timeout_advice(settings: Settings) -> str:
+    """What a client can do about a 504: the job routes, or a cheaper release."""
+    cheaper = ("set relax_time_limit below the limit, or relax='spring' (faster)"
+               if "relax_time_limit" in FlattenOptions.field_names()
+               else "ask for relax='spring' (faster) or relax='none' (the initial map)")
+    return (f"Send the same request to POST /v1/jobs (or /v1/jobs/file), which answers at "
+            f"once and allows {settings.job_timeout_s:g} s (FLATTEN_JOB_TIMEOUT_S), or "
+            f"{cheaper}.")
+
+
 async def _run(executor: Executor, metrics: ServiceMetrics, settings: Settings, fn: Any,
                *args: Any) -> bytes:
     try:
@@ -75,6 +86,11 @@ async def _run(executor: Executor, metrics: ServiceMetrics, settings: Settings, 
         metrics.jobs.labels(exc.code).inc()
         if exc.code == "overloaded":
             exc.headers = {"Retry-After": str(settings.retry_after_s)}
+        if exc.code == "compute_timeout":
+            raise ComputeTimeout(
+                f"The flattening took longer than this route's {settings.compute_timeout_s:g}"
+                f" s limit (FLATTEN_COMPUTE_TIMEOUT_S) and was stopped. "
+                f"{_timeout_advice(settings)}", **exc.details) from None
         raise
     metrics.jobs.labels("ok").inc()
     return content

@@ -127,6 +127,7 @@ def test_e2e_timeout_is_504_and_next_request_succeeds(strict, big_body):
     assert r.headers["content-type"] == "application/problem+json"
     assert r.json()["code"] == "compute_timeout"
     assert "2 s limit" in r.json()["detail"]
+    assert "POST /v1/jobs" in r.json()["detail"]  # it says what to do instead
     after = strict.workers()
     assert len(after) == 1 and after != before  # the overrunning worker was replaced
     assert strict.client.post("/v1/flatten", json=SURF1_EXAMPLE).status_code == 200
