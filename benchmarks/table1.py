@@ -1,11 +1,14 @@
 """Print the paper's Table 1 (Surf1) beside this implementation's figures.
 
-Run: ``.venv/bin/python benchmarks/table1.py``. Also prints the basic (uniform) method
-with an exact solve, which does not match the paper's Table 2 "basic" columns (the paper
-stopped its iterative solver early; see ../shared/reference/REPRODUCTION.md).
+Run: ``.venv/bin/python benchmarks/table1.py [--frame xy]``. Also prints the basic
+(uniform) method with an exact solve, which does not match the paper's Table 2 "basic"
+columns (the paper stopped its iterative solver early; see docs/reproduction.md, whose
+table is this script's ``--frame xy`` output: tests/test_docs.py compares them).
 """
 
 from __future__ import annotations
+
+import argparse
 
 from flatten_core import FlattenOptions, Mesh, flatten
 
@@ -19,9 +22,13 @@ PAPER = {4: (0.8875, 0.7098, 0.8903, 0.6355), 6: (0.8183, 0.6337, 0.8425, 0.5678
          64: (0.2038, 0.4202, 0.8247, 0.5676)}
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description="The paper's Table 1 (Surf1) beside ours.")
+    p.add_argument("--frame", choices=("fitted", "xy"), action="append",
+                   help="plane of the virtual circle (default: both)")
+    frames = p.parse_args(argv).frame or ("fitted", "xy")
     mesh = Mesh.from_arrays(SURF1_X, SURF1_F, index_base=1)
-    for frame in ("fitted", "xy"):
+    for frame in frames:
         print(f"\nSurf1, frame={frame}: paper vs ours (E_S, E_C)")
         print("| n_v | paper E_S | ours E_S | paper E_C | ours E_C | paper basic E_S | "
               "ours basic E_S | ours basic E_C |")

@@ -1,4 +1,8 @@
-"""All numerical tolerances in one place (the model is trimesh's ``tol``)."""
+"""The numerical tolerances of validation and solving, in one place (the model is trimesh's
+``tol``). The energy release's own step and stopping constants live with the release
+(:mod:`flatten_core.relax`, :mod:`flatten_core.metric_release`), which owns them; the
+user-facing ``relax_tolerance`` is an option (:class:`~flatten_core.options.FlattenOptions`).
+"""
 
 from __future__ import annotations
 
@@ -22,11 +26,15 @@ class Tolerances:
         times the bounding-box diagonal (its inverse distance weight would blow up).
     residual : float
         Largest accepted relative residual ``|A x - b| / |b|`` of a linear solve.
+    amg_residual : float
+        Relative residual at which pyamg's CG stops (the ``amg`` backend): well inside
+        ``residual``, so the accepted solution passes the check above.
     """
 
     degenerate_sine: float = 1e-12
     duplicate_distance: float = 1e-12
     residual: float = 1e-10
+    amg_residual: float = 1e-12
 
 
 TOL = Tolerances()

@@ -290,11 +290,11 @@ class _AmgSolver:
 
     def __call__(self, b: np.ndarray) -> np.ndarray:
         cols = b.reshape(len(b), -1)
-        # pyamg's tol is relative to |b|; keep it well inside TOL.residual. Its warnings
-        # (indefinite preconditioner, overflow) are left to the residual check to judge.
+        # pyamg's tol is relative to |b|. Its warnings (indefinite preconditioner,
+        # overflow) are left to the residual check to judge.
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore")
-            x = np.stack([self._ml.solve(cols[:, k], tol=1e-2 * TOL.residual, accel="cg",
+            x = np.stack([self._ml.solve(cols[:, k], tol=TOL.amg_residual, accel="cg",
                                          maxiter=1000) for k in range(cols.shape[1])], axis=1)
         return x.reshape(b.shape)
 

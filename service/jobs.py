@@ -155,17 +155,21 @@ class JobStore:
         self._db.executescript(_SCHEMA)
 
     def close(self) -> None:
+        """Close the database connection."""
         with self._lock:
             self._db.close()
 
     # -- files ------------------------------------------------------------------------
     def job_dir(self, job_id: str) -> Path:
+        """The folder of a job's files (input, result, encoded formats)."""
         return self.data_dir / "jobs" / job_id
 
     def read_input(self, job_id: str) -> bytes:
+        """The stored request body or mesh file of a job."""
         return (self.job_dir(job_id) / self.INPUT).read_bytes()
 
     def read_result(self, job_id: str) -> bytes:
+        """The stored compact result of a job (:func:`service.work.pack_result`)."""
         return (self.job_dir(job_id) / self.RESULT).read_bytes()
 
     # -- state ------------------------------------------------------------------------
@@ -233,6 +237,7 @@ class JobStore:
                 f"AND id IN ({marks})", (until, self.owner, *job_ids))
 
     def set_progress(self, job_id: str, progress: float) -> None:
+        """Record a running job's fraction done, 0 to 1."""
         with self._lock:
             self._db.execute("UPDATE jobs SET progress = ? WHERE id = ? AND status = "
                              "'running'", (progress, job_id))
@@ -270,6 +275,7 @@ class JobStore:
         return self.get(job_id)
 
     def mark_cancelled(self, job_id: str) -> Job | None:
+        """Finish a job as cancelled; None when it is gone."""
         return self._finish(job_id, "cancelled", None)
 
     def delete(self, job_id: str) -> bool:

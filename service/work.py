@@ -221,6 +221,12 @@ def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: Limits) 
         ``json``: ``data`` is a ``POST /v1/jobs`` body (arrays and options, as
         ``/v1/flatten``). ``file``: ``data`` is a mesh file and ``params`` holds
         ``file_type``, ``index_base``, ``options`` and ``export`` (the form fields).
+    data : bytes
+        The stored input: the JSON body, or the mesh file.
+    params : dict
+        The job's record parameters (``kind`` and, for files, the form fields).
+    limits : Limits
+        The mesh size limits.
 
     Raises
     ------

@@ -150,7 +150,8 @@ def write_glb(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
 
     span3 = float(np.ptp(v[:, 0])) if len(v) else 0.0
     span2 = float(np.ptp(planar[:, 0])) if len(v) else 0.0
-    shift = float(v[:, 0].max() - planar[:, 0].min()) + gap * max(span3, span2, 1e-12)
+    span = max(span3, span2, np.finfo(float).tiny)
+    shift = float(v[:, 0].max() - planar[:, 0].min()) + gap * span
 
     def primitive(position: int) -> dict:
         return {"attributes": {"POSITION": position, **attributes}, "indices": idx,

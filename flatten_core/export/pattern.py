@@ -16,7 +16,7 @@ from flatten_core.pipeline import FlattenResult
 
 __all__ = ["OUTLINE_LAYER", "SEAM_LAYER", "EDGES_LAYER", "LABEL_LAYER", "Pattern",
            "pattern_of", "outline_of", "edge_trails", "interior_trails_of", "seam_outline",
-           "label_lines",
+           "label_lines", "made_by", "label_height", "CHAR_WIDTH",
            "polygon_area", "polygon_perimeter"]
 
 #: Layer names, the same in DXF (layers) and SVG (``<g>`` ids / Inkscape layers).
@@ -200,16 +200,56 @@ def seam_outline(outline: np.ndarray, allowance: float) -> np.ndarray:
     return np.asarray(ring.coords, dtype=np.float64)[:-1]
 
 
+#: Advance of one label character as a share of the text height (a sans-serif average).
+CHAR_WIDTH = 0.6
+#: Largest label text height as a share of the pattern's larger side.
+_LABEL_MAX_SHARE = 0.05
+
+
+def made_by(result: FlattenResult) -> tuple[str, str]:
+    """What made the pattern, in two short lines: the release, and the initial map it
+    started from (with its weights and ``n_v`` when they were the method's).
+
+    Parameters
+    ----------
+    result : FlattenResult
+    """
+    o = result.options
+    start = o["method"] if result.relax is None else result.relax.start
+    details = [f"{o['weights']} weights" if o.get("weights") else "",
+               f"n_v={o['n_v']}" if o.get("n_v") else ""] if start == o["method"] else []
+    initial = f"initial map {start}" + "".join(f", {d}" for d in details if d)
+    if result.relax is None:
+        return "release none", initial
+    r = result.relax
+    return f"release {r.energy}, {r.iterations} iterations, stop {r.stop}", initial
+
+
+def label_height(pattern: Pattern) -> float:
+    """Text height of the label, input units: its longest line as wide as the part, at
+    most 5 % of the part's larger side (so a label never dwarfs a small part, nor
+    shrinks to a speck beside a wide one).
+
+    Parameters
+    ----------
+    pattern : Pattern
+        Its ``label`` must not be empty.
+    """
+    umin, vmin, umax, vmax = pattern.bounds()
+    width = umax - umin
+    longest = max(map(len, pattern.label))
+    return min(_LABEL_MAX_SHARE * max(width, vmax - vmin), width / (CHAR_WIDTH * longest))
+
+
 def label_lines(result: FlattenResult, options: ExportOptions) -> tuple[str, ...]:
     """The label's lines: what was flattened, how, and how well (the metrics)."""
     m = result.metrics
-    o = result.options
     unit = "" if options.units == "unitless" else f" {options.units}"
     square = "" if options.units == "unitless" else f" {options.units}\u00b2"
     outline = outline_of(result)
     lines = [
-        f"flatten-service {__version__}: {result.mesh.n_faces} faces, "
-        f"method {o['method']} ({o['weights']} weights)",
+        f"flatten-service {__version__}: {result.mesh.n_faces} faces",
+        *made_by(result),
         f"area 3D {result.mesh.area:.6g}{square}, pattern {abs(polygon_area(outline)):.6g}"
         f"{square}, outline length {polygon_perimeter(outline):.6g}{unit}",
         f"E_S {m.area_error:.4f}  E_C {m.shape_error:.4f}  flipped faces {m.flipped_faces}",

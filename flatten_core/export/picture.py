@@ -23,6 +23,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from flatten_core import errors
 from flatten_core.export.options import ExportOptions
+from flatten_core.export.pattern import made_by
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.pipeline import FlattenResult
 
@@ -89,10 +90,9 @@ def colour_norm(values: np.ndarray, colour_by: str) -> tuple[colors.Normalize, s
 
 def _title(result: FlattenResult, options: ExportOptions) -> str:
     m = result.metrics
-    o = result.options
     what = ("area ratio A'/A per face" if options.colour_by == "area_ratio"
             else "strain of each face's most strained edge")
-    return (f"{o['method']} ({o['weights']} weights), {result.mesh.n_faces} faces: {what}\n"
+    return (f"{'; '.join(made_by(result))}; {result.mesh.n_faces} faces: {what}\n"
             f"E_S {m.area_error:.4f}   E_C {m.shape_error:.4f}   flipped {m.flipped_faces}   "
             f"A'/A {m.area_ratio_min:.3g}..{m.area_ratio_max:.3g}   "
             f"|strain| max {m.strain_max:.3g}, p95 {m.strain_p95:.3g}")
@@ -182,11 +182,14 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
     ax2.set(xlabel="u (input units)", ylabel="v (input units)", title="planar pattern")
     # The bar hangs off the plot itself, so it stays beside the pattern whatever its aspect.
     bar = fig.colorbar(coloured, cax=ax2.inset_axes((1.04, 0.0, 0.035, 1.0)), extend=extend)
-    bar.set_label("A'/A (log scale; 1 = exact)" if options.colour_by == "area_ratio"
-                  else "(L' - L) / L (0 = exact)")
+    bar.set_label(_bar_label(values, norm, options.colour_by))
+    # The bar shows the part of the scale the faces use (the scale stays symmetric, so
+    # white is exact); faces beyond the scale are the arrows its label counts.
+    lo_v, hi_v = max(norm.vmin, float(values.min())), min(norm.vmax, float(values.max()))
+    if lo_v < hi_v:
+        bar.ax.set_ylim(lo_v, hi_v)
     if options.colour_by == "area_ratio":
-        lo_v, hi_v = norm.vmin, norm.vmax
-        ticks = np.geomspace(lo_v, hi_v, 5)
+        ticks = np.geomspace(lo_v, hi_v, 5) if lo_v < hi_v else np.array([lo_v])
         bar.set_ticks(ticks, labels=[f"{t:.3g}" for t in ticks])
         bar.ax.minorticks_off()
     # Wrap the title to the picture's width (a character is about 0.55 em wide).
@@ -195,6 +198,21 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
     title = "\n".join(textwrap.fill(line, chars) for line in _title(result, options).split("\n"))
     fig.suptitle(title, fontsize=title_pt)
     return fig
+
+
+def _bar_label(values: np.ndarray, norm: colors.Normalize, colour_by: str) -> str:
+    """The colour bar's label: the quantity, and when the colour scale clips faces, how
+    many on each side and the real extreme (the arrows at the bar's ends)."""
+    name = ("A'/A (log scale; 1 = exact)" if colour_by == "area_ratio"
+            else "(L' - L) / L (0 = exact)")
+    clipped = []
+    below = int(np.count_nonzero(values < norm.vmin))
+    above = int(np.count_nonzero(values > norm.vmax))
+    if below:
+        clipped.append(f"{below} faces below {norm.vmin:.3g} (min {values.min():.3g})")
+    if above:
+        clipped.append(f"{above} faces above {norm.vmax:.3g} (max {values.max():.3g})")
+    return "; ".join([name, *clipped])
 
 
 def write_picture(result: FlattenResult, options: ExportOptions | None = None,

@@ -15,11 +15,13 @@ import numpy as np
 
 from flatten_core.export.options import MM_PER_UNIT, ExportOptions
 from flatten_core.export.pattern import (
+    CHAR_WIDTH,
     EDGES_LAYER,
     LABEL_LAYER,
     OUTLINE_LAYER,
     SEAM_LAYER,
     Pattern,
+    label_height,
     pattern_of,
 )
 from flatten_core.pipeline import FlattenResult
@@ -37,10 +39,8 @@ LAYER_STROKES = {OUTLINE_LAYER: "#000000", SEAM_LAYER: "#ff0000", EDGES_LAYER: "
 STROKE_MM = 0.1
 #: Margin around the drawing, mm.
 MARGIN_MM = 5.0
-#: Label font size as a share of the pattern's larger side, clamped to [2, 10] mm.
-_LABEL_SHARE = 0.025
-#: Advance of one character as a share of the font size (a sans-serif average).
-_CHAR_WIDTH = 0.6
+#: Smallest label font size, mm: below it a printed or engraved label is unreadable.
+_LABEL_MIN_MM = 1.0
 _FMT = "%.9g"
 
 
@@ -66,7 +66,6 @@ def pattern_svg(pattern: Pattern) -> str:
     umin, vmin, umax, vmax = pattern.bounds()
     x0, x1 = umin * scale, umax * scale
     y0, y1 = -vmax * scale, -vmin * scale  # flipped: top of the pattern is vmax
-    extent = max(x1 - x0, y1 - y0)
     parts = []
     if pattern.interior_trails is not None:
         d = "".join(f"M{_points(mm(trail))}" for trail in pattern.interior_trails)
@@ -77,14 +76,14 @@ def pattern_svg(pattern: Pattern) -> str:
     width_right = x1
     bottom = y1
     if pattern.label:
-        size = min(10.0, max(2.0, _LABEL_SHARE * extent))
+        size = max(_LABEL_MIN_MM, label_height(pattern) * scale)
         lines = "".join(f'<tspan x="{x0:.6g}" dy="{1.25 * size:.6g}">{escape(line)}</tspan>'
                         for line in pattern.label)
         text = (f'<text x="{x0:.6g}" y="{y1 + 0.5 * size:.6g}" font-family="sans-serif" '
                 f'font-size="{size:.6g}" stroke="none">{lines}</text>')
         parts.append(_layer(LABEL_LAYER, text, fill=LAYER_STROKES[LABEL_LAYER]))
         bottom = y1 + (0.5 + 1.25 * len(pattern.label) + 0.5) * size
-        width_right = max(x1, x0 + _CHAR_WIDTH * size * max(map(len, pattern.label)))
+        width_right = max(x1, x0 + CHAR_WIDTH * size * max(map(len, pattern.label)))
     vx, vy = x0 - MARGIN_MM, y0 - MARGIN_MM
     vw, vh = width_right - x0 + 2 * MARGIN_MM, bottom - y0 + 2 * MARGIN_MM
     unit_note = ("input units unknown (units=unitless): drawn at one unit per millimetre"

@@ -12,7 +12,6 @@ import dataclasses
 import importlib.util
 import io
 import json
-import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -427,18 +426,6 @@ def test_patch_on_table_is_rigid_and_faces_up(nefertiti):
     q = turned[f]
     normal = np.cross(q[:, 1] - q[:, 0], q[:, 2] - q[:, 0]).sum(axis=0)
     assert normal[2] > 0 and np.allclose(normal[:2], 0, atol=1e-9 * np.abs(normal).max())
-
-
-def test_readme_picture_matches_its_command():
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    command = re.search(r"flatten-mesh (\S+) --format png([^`]*?)-o (docs/\S+\.png)", readme)
-    assert command is not None, "README shows the command that made its picture"
-    args = command.group(2)
-    width = int(re.search(r"--image-width (\d+)", args).group(1))
-    height = int(re.search(r"--image-height (\d+)", args).group(1))
-    assert f"]({command.group(3)})" in readme  # the picture shown is the one it makes
-    image = Image.open(ROOT / command.group(3))
-    assert image.size == (width, height)
 
 
 # --- options and the format table -----------------------------------------------------

@@ -1,0 +1,47 @@
+"""What importing costs: flatten_core never loads the service, and the CLI's parser (its
+``--help``) loads no scipy, solver or mesh reader library. Checked in fresh processes,
+by the modules they end up holding (no timing)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from tests.conftest import ROOT
+
+
+def _modules_after(code: str) -> set[str]:
+    out = subprocess.run([sys.executable, "-c", code + "\nimport sys, json\n"
+                          "print(json.dumps(sorted(sys.modules)))"],
+                         capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    return set(json.loads(out.strip().splitlines()[-1]))
+
+
+def test_flatten_core_never_imports_the_service():
+    loaded = _modules_after(
+        "import pkgutil, importlib, flatten_core\n"
+        "for m in pkgutil.walk_packages(flatten_core.__path__, 'flatten_core.'):\n"
+        "    importlib.import_module(m.name)")
+    assert "flatten_core.pipeline" in loaded
+    top = {name.split(".")[0] for name in loaded}
+    assert not top & {"service", "fastapi", "starlette", "uvicorn", "pydantic"}, top
+
+
+def test_cli_parser_loads_no_numerics():
+    loaded = _modules_after("from flatten_core.cli import build_parser\nbuild_parser()")
+    top = {name.split(".")[0] for name in loaded}
+    assert not top & {"scipy", "trimesh", "cvxopt", "sksparse_minimal", "matplotlib",
+                      "orjson"}, top & {"scipy", "trimesh", "cvxopt", "matplotlib"}
+    assert "flatten_core.pipeline" not in loaded
+
+
+def test_help_prints_every_option_of_the_core():
+    from flatten_core.export.options import ExportOptions
+    from flatten_core.options import FlattenOptions
+
+    text = subprocess.run([sys.executable, "-m", "flatten_core.cli", "--help"],
+                          capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    for name in (*FlattenOptions.field_names(), *ExportOptions.field_names()):
+        flag = "--" + name.replace("_", "-")
+        assert flag in text, flag
