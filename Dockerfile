@@ -1,11 +1,11 @@
 # flatten-service: the REST API (uvicorn) with its pool of flattening worker processes.
 #   docker build -t flatten-service .
 #   docker run --init -p 8000:8000 flatten-service
-# Extras: fast (CHOLMOD wheel), service (FastAPI, uvicorn), export (DXF/SVG/PNG writers),
+# Extras: fast (the CHOLMOD wheels), service (FastAPI, uvicorn), export (DXF/SVG/PNG writers),
 # distributed (the Dask client, and the `dask` CLI: the same image runs the scheduler and
 # the workers of compose.yaml),
-# plus the fastest solver measured (docs/performance.md): CHOLMOD through scikit-sparse
-# 0.4.16 on Debian bookworm's SuiteSparse with OpenBLAS, about 2x the wheel at 1M unknowns.
+# plus CHOLMOD through scikit-sparse 0.4.16 on Debian bookworm's SuiteSparse with OpenBLAS,
+# which flatten_core.solve takes first for large systems when it is there (docs/methods.md).
 # The base is pinned to bookworm: scikit-sparse 0.4.16 builds against its SuiteSparse 5.12.
 # One uvicorn process is right: it owns the worker pool (FLATTEN_WORKERS, default: the
 # container's cores); uvicorn --workers N would start N pools.
@@ -30,17 +30,23 @@ FROM python:3.11-slim-bookworm
 RUN apt-get update \
  && apt-get install -y --no-install-recommends libcholmod3 libopenblas0-pthread \
  && rm -rf /var/lib/apt/lists/*
+# A numeric UID (runAsNonRoot can check it) with a home: matplotlib keeps its font cache
+# in MPLCONFIGDIR, built once here instead of by every worker at its first picture.
 ENV PATH=/opt/venv/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
-    FLATTEN_DATA_DIR=/data
-RUN groupadd --system flatten \
- && useradd --system --gid flatten --no-create-home --shell /usr/sbin/nologin flatten \
- && mkdir /data && chown flatten:flatten /data
+    FLATTEN_DATA_DIR=/data \
+    HOME=/home/flatten \
+    MPLCONFIGDIR=/home/flatten/.config/matplotlib
+RUN groupadd --system --gid 10001 flatten \
+ && useradd --system --uid 10001 --gid 10001 --create-home --home-dir /home/flatten \
+      --shell /usr/sbin/nologin flatten \
+ && mkdir /data && chown 10001:10001 /data
 VOLUME /data
 COPY --from=build /opt/venv /opt/venv
-USER flatten
-WORKDIR /tmp
+USER 10001:10001
+RUN mkdir -p "$MPLCONFIGDIR" && python -c "import matplotlib.font_manager"
+WORKDIR /home/flatten
 EXPOSE 8000
 # Liveness only: /readyz answers 503 while the pool is full, which is load, not ill health.
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
