@@ -181,7 +181,7 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     tried: dict[str, float] = {}
     best: tuple[float, int, float, Any, Any] | None = None
     # One candidate wins unmeasured: its metrics would only be computed twice (they are
-    # the result's own, measured once by the caller; 0.5 s of 6 at a million vertices).
+    # the result's own, measured once by the caller).
     lone = len(radii) == 1 and options.n_v != "auto"
 
     def attempt(k: int, r: float) -> None:

@@ -117,8 +117,8 @@ class Executor(abc.ABC):
 #: glibc malloc settings of a worker process (bytes): blocks up to this size come from the
 #: heap rather than fresh mappings, and up to this much freed memory stays in it. A
 #: flattening frees and reallocates many 16-48 MB temporaries; fresh pages cost page
-#: faults that on this VM took as long as the arithmetic (validation of the 1M-vertex
-#: height field: 0.27-0.83 s default, 0.22 s steady with these; docs/performance.md).
+#: faults that take about as long as the arithmetic (docs/performance.md, its row
+#: "default malloc").
 MALLOC_KEEP_BYTES = 1 << 30
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _M_ARENA_MAX = -1, -3, -8  # mallopt (malloc.h)
 
@@ -148,8 +148,8 @@ def tune_allocator() -> bool:
 
 
 def release_memory() -> None:
-    """Give the heap's free pages back to the system between calls (glibc malloc_trim,
-    about 2 ms): an idle worker does not keep the peak of its last mesh."""
+    """Give the heap's free pages back to the system between calls (glibc malloc_trim):
+    an idle worker does not keep the peak of its last mesh."""
     libc = _libc()
     if libc is not None:
         libc.malloc_trim(0)
@@ -162,8 +162,7 @@ def worker_environ(threads: int) -> dict[str, str]:
     ``OMP_THREAD_LIMIT`` is the one that matters most: CHOLMOD's supernodal loops ask
     OpenMP for 4 threads whatever ``OMP_NUM_THREADS`` says (a ``num_threads`` clause
     compiled into SuiteSparse), so on 2 cores 4 OpenMP and 2 OpenBLAS threads fought
-    over every supernode (100k-vertex height field: 0.61 s with the defaults, 0.40 s
-    with one thread each; README "Threads").
+    over every supernode (docs/deployment.md, "Threads"; measured in commit f15f765).
     """
     n = str(threads)
     return {"OMP_THREAD_LIMIT": n, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n,

@@ -90,7 +90,7 @@ def _add_polyline(msp, points: np.ndarray, closed: bool, layer: str) -> None:
     """Add an LWPOLYLINE through ``points (p, 2)`` in one array assignment.
 
     ``add_lwpolyline(points)`` appends point by point, concatenating the whole array
-    each time (quadratic: 5 s for one 75k-point trail); ``lwpoints.set`` takes the
+    each time (quadratic in the points); ``lwpoints.set`` takes the
     packed (x, y, start width, end width, bulge) rows at once.
     """
     line = msp.add_lwpolyline([], close=closed, dxfattribs={"layer": layer})

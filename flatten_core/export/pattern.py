@@ -84,7 +84,7 @@ def edge_trails(edges: np.ndarray) -> list[np.ndarray]:
     """Cover undirected edges by trails (walks that use each edge once), as vertex lists.
 
     A cutter or plotter draws a trail without lifting the tool, and a CAD file holds
-    one polyline per trail instead of one line per edge (ezdxf spends ~60 us per
+    one polyline per trail instead of one line per edge (ezdxf's cost is per
     entity). At every vertex the edge ends are paired up in sorted order; a trail
     enters a vertex by one end of a pair and leaves by the other, so trails stop only
     at vertices of odd degree, and closed walks are opened at their smallest end.

@@ -262,7 +262,7 @@ def augmented_edges(augmented: AugmentedMesh, edges: np.ndarray) -> np.ndarray:
     """
     n = augmented.n_original
     f = augmented.faces
-    # column by column: a reduction along the short axis is 4x slower at 2M faces
+    # column by column: a reduction along the short axis is slower
     strip = f[np.maximum(np.maximum(f[:, 0], f[:, 1]), f[:, 2]) >= n]
     sides = np.stack([strip, np.roll(strip, -1, axis=1)], axis=2).reshape(-1, 2)
     sides = np.sort(sides[(sides >= n).any(axis=1)], axis=1)

@@ -108,7 +108,7 @@ def _short_edges(v: np.ndarray, edges: np.ndarray, edge_sq: np.ndarray | None = 
     ``cols : (3, n)``, when given, is ``v.T`` made contiguous.
     """
     cols = np.ascontiguousarray(v.T) if cols is None else cols
-    # along the rows of (3, n): 1 ms, where v.max(axis=0) on (n, 3) takes 22 ms at 1M
+    # along the contiguous rows of (3, n), not the short axis of (n, 3) (much slower)
     diag = float(np.linalg.norm(cols.max(axis=1) - cols.min(axis=1)))
     if edge_sq is None:
         i, j = np.ascontiguousarray(edges.T)
@@ -136,7 +136,7 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
 
 
 #: From this many faces, validation's geometric half runs in a thread beside its topology
-#: (numpy and csgraph release the GIL): 0.48 -> 0.33 s for both at 1M faces, 2 cores.
+#: (numpy and csgraph release the GIL; measured in commit d19a7f9).
 _THREADED_FACES = 100_000
 
 
@@ -161,7 +161,7 @@ def _geometry(v: np.ndarray, f: np.ndarray, table_of: Callable[[], topology.Edge
     del i, j
     short = _short_edges(v, table.edges, edge_sq, cols)
     face_sq = edge_sq[table.edge_of_half].reshape(-1, 3)
-    # column by column: 4x faster than a reduction along the short axis
+    # column by column: faster than a reduction along the short axis
     longest = np.maximum(np.maximum(face_sq[:, 0], face_sq[:, 1]), face_sq[:, 2])
     del face_sq
     return edge_sq, short, _degenerate_mask(repeated, double_area, longest), 0.5 * double_area
@@ -387,7 +387,7 @@ class Mesh:
         areas.setflags(write=False)
         mesh.__dict__["face_areas"] = areas
         # 3D edge lengths and faces per edge: what the weights and metrics need of the
-        # table (27 MB at a million vertices instead of recomputing 0.2 s of gathers)
+        # table (27 MB at a million vertices instead of recomputing their gathers)
         lengths = np.sqrt(edge_sq, out=edge_sq)
         lengths.setflags(write=False)
         mesh.__dict__["edge_lengths"] = lengths
