@@ -103,6 +103,37 @@ def _installed(name: str) -> bool:
     return importlib.util.find_spec(module) is not None
 
 
+def measure(side: int, repeats: int, solvers: tuple[str, ...] = SOLVERS,
+            default_threads: bool = False, log=None) -> list[dict]:
+    """One row per installed solver (see :func:`_child`), each from its own process."""
+    from service.executor import worker_environ
+
+    env = dict(os.environ) if default_threads else {**os.environ, **worker_environ(1)}
+    rows = []
+    for name in solvers:
+        if not _installed(name):
+            print(f"{name}: not installed, skipped", file=sys.stderr)
+            continue
+        proc = subprocess.run([sys.executable, __file__, "--child", name, "--side",
+                               str(side), "--repeats", str(repeats)],
+                              capture_output=True, text=True, env=env, cwd=str(ROOT))
+        if proc.returncode:
+            print(f"{name}: failed: {proc.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
+            continue
+        rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+        if log is not None:
+            log(rows[-1])
+    return rows
+
+
+def describe(r: dict) -> str:
+    """One printed line of a :func:`measure` row."""
+    return (f"{r['solver']:17s} n={r['n']}  factorise {r['factor_s']:.2f} s  2 solves "
+            f"{r['solve_s']:.2f} s  total {r['total_s']:.2f} s "
+            f"(runs {', '.join(f'{t:.2f}' for t in r['all_s'])})  "
+            f"peak RSS {r['peak_rss_mb']:.0f} MB")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--side", type=int, default=1000, help="height field grid side")
@@ -115,26 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.child:
         print(json.dumps(_child(args.child, args.side, args.repeats)))
         return 0
-    from service.executor import worker_environ
-
-    env = dict(os.environ) if args.default_threads else {**os.environ, **worker_environ(1)}
-    rows = []
-    for name in args.solvers.split(","):
-        if not _installed(name):
-            print(f"{name}: not installed, skipped", file=sys.stderr)
-            continue
-        proc = subprocess.run([sys.executable, __file__, "--child", name, "--side",
-                               str(args.side), "--repeats", str(args.repeats)],
-                              capture_output=True, text=True, env=env, cwd=str(ROOT))
-        if proc.returncode:
-            print(f"{name}: failed: {proc.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
-            continue
-        rows.append(json.loads(proc.stdout.strip().splitlines()[-1]))
-        r = rows[-1]
-        print(f"{name:17s} n={r['n']}  factorise {r['factor_s']:.2f} s  2 solves "
-              f"{r['solve_s']:.2f} s  total {r['total_s']:.2f} s "
-              f"(runs {', '.join(f'{t:.2f}' for t in r['all_s'])})  "
-              f"peak RSS {r['peak_rss_mb']:.0f} MB", flush=True)
+    measure(args.side, args.repeats, tuple(args.solvers.split(",")), args.default_threads,
+            log=lambda r: print(describe(r), flush=True))
     return 0
 
 
