@@ -74,6 +74,29 @@ print(json.dumps({"import": t1 - t0, "read": t2 - t1, "flatten": t3 - t2, "write
 """
 
 
+INPROCESS = """
+import json, resource, sys, time
+sys.path.insert(0, sys.argv[2])
+from meshes import height_field
+from flatten_core import flatten_arrays
+from flatten_core.options import FlattenOptions
+from flatten_core.solve import auto_backend
+v, f = height_field(int(sys.argv[1]))
+t0 = time.perf_counter()
+r = flatten_arrays(v, f, 0, FlattenOptions(relax="none", n_v=64))
+t = time.perf_counter() - t0
+print(json.dumps({"n": len(v), "s": t, "backend": auto_backend(len(v)),
+                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def _in_process(side: int) -> dict:
+    """The 1M pipeline in one process on this install (default threads): time, peak RSS."""
+    out = subprocess.run([sys.executable, "-c", INPROCESS, str(side), str(HERE)],
+                         check=True, capture_output=True, text=True, cwd=str(ROOT)).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
 def _time(cmd: list[str]) -> float:
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -136,6 +159,10 @@ def main(argv: list[str] | None = None) -> int:
     lines.append("our process, split: " + ", ".join(
         f"{k} {split[k]:.3f} s" for k in ("import", "read", "flatten", "write")))
     print("\n".join(lines), flush=True)
+    big = _in_process(args.solver_side) if args.solver_side else None
+    if big:
+        print(f"in-process {big['n']} vertices: {big['s']:.2f} s, peak RSS "
+              f"{big['rss_mb']:.0f} MB ({big['backend']})", flush=True)
     solvers = (measure_solvers(args.solver_side, args.solver_repeats,
                                log=lambda r: print(describe(r), flush=True))
                if args.solver_side else [])
@@ -145,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         load = (float("nan"),) * 3
     if not args.no_write:
         DOC.write_text(_doc(args, n_v, n_f, med, times, split, ratio, auto_backend(n_v), load,
-                            out_mb, solvers))
+                            out_mb, solvers, big))
         print(f"wrote {DOC.relative_to(ROOT)}")
     return 0
 
@@ -174,7 +201,8 @@ scipy's, always there.
 """
 
 
-def _doc(args, n_v, n_f, med, times, split, ratio, backend, load, out_mb, solvers) -> str:
+def _doc(args, n_v, n_f, med, times, split, ratio, backend, load, out_mb, solvers,
+         big) -> str:
     runs = {k: ", ".join(f"{t:.2f}" for t in v) for k, v in times.items()}
     stages = ", ".join(f"{k} {v:.0f}" for k, v in split["stages_ms"].items())
     return f"""# The command line, whole process
@@ -205,7 +233,20 @@ environment a user's shell gives (the libraries' default threads). Our solver he
 Our process, split (one more run, timed inside): imports {split['import']:.3f} s, reading
 the PLY {split['read']:.3f} s, validation and the map {split['flatten']:.3f} s, writing the
 JSON {split['write']:.3f} s. The core's stages, ms: {stages}.
-{_solver_table(solvers, args)}"""
+{_in_process_line(big)}{_solver_table(solvers, args)}"""
+
+
+def _in_process_line(big: dict | None) -> str:
+    if not big:
+        return ""
+    return f"""
+## A million vertices in one process
+
+`flatten_arrays` on the height field, {big['n']} vertices (validation, the virtual
+boundary with `n_v=64`, `relax=none`, metrics), the default threads, solver
+`{big['backend']}`: {big['s']:.2f} s, peak RSS of the whole process {big['rss_mb']:.0f} MB
+(target: within 1.5 GB).
+"""
 
 
 if __name__ == "__main__":

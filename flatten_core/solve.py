@@ -311,21 +311,23 @@ class _CvxoptCholesky:
         perm = None
         if points is not None:
             perm = cvxopt.matrix(nested_dissection(points, matrix).astype(np.int64))
-        self._a = self._lower(matrix)
-        self._factor = (self._cholmod.symbolic(self._a) if perm is None
-                        else self._cholmod.symbolic(self._a, p=perm))
-        self._cholmod.numeric(self._a, self._factor)
+        lower = self._lower(matrix)
+        self._factor = (self._cholmod.symbolic(lower) if perm is None
+                        else self._cholmod.symbolic(lower, p=perm))
+        self._cholmod.numeric(lower, self._factor)  # the factor keeps no reference to it
 
     def _lower(self, matrix: sp.spmatrix):
+        """The lower triangle as a cvxopt spmatrix (CHOLMOD reads that triangle only)."""
         low = sp.tril(matrix, format="coo")
         dense = self._cvxopt.matrix
-        return self._cvxopt.spmatrix(dense(low.data), dense(low.row.astype(np.int64)),
-                                     dense(low.col.astype(np.int64)), self._shape)
+        values, rows, cols = low.data, low.row, low.col
+        del low
+        return self._cvxopt.spmatrix(dense(values), dense(rows.astype(np.int64)),
+                                     dense(cols.astype(np.int64)), self._shape)
 
     def refactorise(self, matrix: sp.spmatrix) -> None:
         """New values, same pattern: CHOLMOD's numeric step on the kept analysis."""
-        self._a = self._lower(matrix)
-        self._cholmod.numeric(self._a, self._factor)
+        self._cholmod.numeric(self._lower(matrix), self._factor)
 
     def __call__(self, b: np.ndarray) -> np.ndarray:
         x = self._cvxopt.matrix(b.reshape(len(b), -1))
