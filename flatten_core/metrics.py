@@ -40,8 +40,9 @@ def area_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> float
     return float(np.abs(a3 - a2).sum() / a3.sum())
 
 
-#: metric_release's name for :func:`~flatten_core.mesh.geometry.triangle_edge_lengths`
-#: (it moves to the geometry module with the release rewrite).
+#: The name flatten_core.release.metric imports
+#: :func:`~flatten_core.mesh.geometry.triangle_edge_lengths` by (until it imports it from
+#: the geometry module).
 _triangle_edge_lengths = triangle_edge_lengths
 
 

@@ -53,13 +53,13 @@ class FlattenOptions:
     frame : {"fitted", "xy"}
         Plane of the virtual circle (see :func:`boundary.fit_frame`).
     relax : {"none", "arap", "symmetric_dirichlet", "spring", "metric"}
-        Energy release after the initial map, flip-free (:mod:`flatten_core.relax`):
+        Energy release after the initial map, flip-free (:mod:`flatten_core.release`):
         ``arap`` as-rigid-as-possible (Liu et al. 2008); ``symmetric_dirichlet`` SLIM's
         energy (Rabinovich et al. 2017), which resists inversion; ``spring`` the
         edge-length energy behind E_C (Wang et al. 2002), warm-started by up to 100
         symmetric Dirichlet iterations; ``metric`` (the default) those two, then the
         paper's own errors E_S + E_C minimised directly
-        (:mod:`flatten_core.metric_release`), never raising either error nor the worst
+        (:mod:`flatten_core.release.metric`), never raising either error nor the worst
         edge strain of the balanced map (lowest E_S and E_C measured, see
         docs/accuracy.md).
     relax_start : {"best", "method"}
@@ -71,6 +71,13 @@ class FlattenOptions:
     relax_tolerance : float > 0
         The release stops when the energy falls by less than this fraction in an
         iteration.
+    relax_time_limit : float > 0 | "auto" | None
+        Seconds the release may take; at the limit it stops and returns its best map so
+        far, never worse than its start (``relax.stop = "time_limit"``). ``auto``:
+        ``AUTO_RELEASE_FACTOR`` times the initial map's own time, less what the best start
+        took, so the whole call takes about five times ``relax="none"``. A limit makes the
+        result depend on the machine's speed. None (the default): no limit, the full
+        release (``relax_iterations``), the same result on any machine.
     repair : bool
         Repair the mesh before validating (see :func:`mesh.repair_arrays`).
     """
@@ -82,7 +89,8 @@ class FlattenOptions:
     frame: FrameName = "fitted"
     relax: Relax = "metric"
     relax_iterations: int = 500
-    relax_tolerance: float = 1e-6
+    relax_tolerance: float = 1e-4
+    relax_time_limit: float | Literal["auto"] | None = None
     relax_start: RelaxStart = "best"
     repair: bool = False
 
@@ -115,6 +123,13 @@ class FlattenOptions:
             raise errors.InvalidOption(
                 "relax_tolerance must be a number between 0 and 1 (exclusive); "
                 f"got {self.relax_tolerance!r}.", option="relax_tolerance")
+        if self.relax_time_limit not in (None, "auto") and (
+                isinstance(self.relax_time_limit, bool)
+                or not isinstance(self.relax_time_limit, (int, float))
+                or not math.isfinite(self.relax_time_limit) or self.relax_time_limit <= 0):
+            raise errors.InvalidOption(
+                "relax_time_limit must be 'auto', a positive number of seconds or null; "
+                f"got {self.relax_time_limit!r}.", option="relax_time_limit")
         if not isinstance(self.repair, bool):
             raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",
                                        option="repair")

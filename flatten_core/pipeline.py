@@ -27,7 +27,8 @@ from .options import (
     RelaxStart,
     Weights,
 )
-from .relax import RelaxReport, relax
+from .release import ReleaseReport, release
+from .release.budget import Progress
 from .solve import solve_dirichlet
 
 __all__ = [
@@ -46,10 +47,14 @@ __all__ = [
     "flatten_arrays",
 ]
 
+#: Share of :func:`flatten`'s progress given to the initial map when a release follows.
+MAP_SHARE = 0.1
+#: ``relax_time_limit="auto"``: the release's seconds as a multiple of the initial map's.
+AUTO_RELEASE_FACTOR = 4.0
+
 #: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
 #: circle of the patch's area): from barely enclosing to four times the area.
 AUTO_RADIUS_FACTORS = (1.2, 2.0 ** 0.5, 2.0)
-
 
 @dataclass(frozen=True)
 class FlattenResult:
@@ -64,7 +69,7 @@ class FlattenResult:
     metrics : Metrics
     options : dict
         The options actually used (the FlattenOptions fields): ``n_v`` resolved to a
-        number, ``radius`` to a length.
+        number, ``radius`` to a length, ``relax_time_limit="auto"`` to seconds.
     augmented : AugmentedMesh or None
         For virtual_boundary: the mesh with its virtual nodes and annulus, and
     augmented_uv : (N, 2) float64 or None
@@ -75,7 +80,7 @@ class FlattenResult:
         factorisation and solve), ``score`` (measuring ``auto``'s candidates), ``relax``,
         ``metrics``, ``total`` (``validate`` too from :func:`flatten_arrays`).
     warnings : tuple of str
-    relax : RelaxReport or None
+    relax : ReleaseReport or None
         What the energy release did (the initial map it started from, iterations, final
         energy, stop reason, boundary self-overlap); None with ``relax="none"``.
     auto_tried : dict or None
@@ -90,7 +95,7 @@ class FlattenResult:
     augmented_uv: np.ndarray | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
     warnings: tuple[str, ...] = ()
-    relax: RelaxReport | None = None
+    relax: ReleaseReport | None = None
     auto_tried: dict[str, float] | None = None
 
     @property
@@ -207,7 +212,9 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     return n_v, r_v, augmented, augmented_uv, tried
 
 
-def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
+def flatten(mesh: Mesh, options: FlattenOptions | None = None,
+            progress: Progress | None = None,
+            time_ceiling: float | None = None) -> FlattenResult:
     """Flatten a validated disk mesh: initial map, then the optional energy release.
 
     Parameters
@@ -215,8 +222,20 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
     mesh : Mesh
     options : FlattenOptions, optional
         Defaults to ``FlattenOptions()`` (the best pipeline measured in docs/accuracy.md).
+    progress : callable, optional
+        ``progress(stage, fraction)``: the stage (``map``, then the release's stages, then
+        ``metrics``) and the fraction of the whole done, in [0, 1], never decreasing;
+        1 once the result is ready.
+    time_ceiling : float, optional
+        Seconds the release may take whatever ``relax_time_limit`` says (a service's
+        deadline).
     """
     options = FlattenOptions() if options is None else options
+    released = options.relax != "none"
+    # the map is a fixed share of the whole: small beside a release, everything without
+    map_share = MAP_SHARE if released else 0.9
+    if progress is not None:
+        progress("map", 0.0)
     clock = _Clock()
     v, f = mesh.vertices, mesh.faces
     loop = mesh.boundary_loop
@@ -257,16 +276,36 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
     if not np.all(np.isfinite(uv)):
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
+    t_best = time.perf_counter()
     if options.relax != "none" and options.relax_start == "best":
         uv, start = _best_start(mesh, options, uv)
+    best_seconds = time.perf_counter() - t_best
+    map_seconds = sum(clock.times.values()) / 1000.0
+    if progress is not None:
+        progress("map", map_share)
     if options.relax != "none":
         initial_flips = int(np.count_nonzero(signed_areas(uv, f) <= 0))
         if initial_flips:
             warnings.append(f"the initial map flips {initial_flips} faces; the release "
                             "keeps every other face positive but cannot unflip those")
-        uv, report = relax(v, f, uv, options.relax, max_iterations=options.relax_iterations,
-                           tolerance=options.relax_tolerance, loop=loop,
-                           warm_start=options.relax == "spring", start=start)
+        inner = None if progress is None else (
+            lambda stage, x: progress(stage, map_share + (0.99 - map_share) * x))
+        asked = options.relax_time_limit
+        if asked == "auto":
+            asked = round(max(AUTO_RELEASE_FACTOR * map_seconds - best_seconds,
+                              0.5 * map_seconds), 6)
+            used["relax_time_limit"] = asked
+        limit = asked
+        if time_ceiling is not None:
+            limit = time_ceiling if limit is None else min(limit, time_ceiling)
+        uv, report = release(v, f, uv, options.relax, iterations=options.relax_iterations,
+                             tolerance=options.relax_tolerance, time_limit=limit,
+                             loop=loop, start=start, progress=inner)
+        if report.stop == "time_limit" and options.relax_time_limit != "auto":
+            warnings.append(f"the release stopped at its time limit ({limit:g} s) after "
+                            f"{report.iterations} iterations: this is its best map so far; "
+                            "allow more time (relax_time_limit) or run it as a job for the "
+                            "full release")
         if report.boundary_overlaps:
             warnings.append("the released pattern's boundary crosses itself: the pattern "
                             "overlaps itself; try relax='none' or another method")
@@ -275,6 +314,8 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
                       **_mesh_edge_data(mesh))
     clock.lap("metrics")
     clock.times["total"] = round(sum(clock.times.values()), 3)
+    if progress is not None:
+        progress("metrics", 1.0)
     return FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=used,
                          augmented=augmented, augmented_uv=augmented_uv,
                          timings_ms=clock.times, warnings=tuple(warnings), relax=report,
@@ -310,13 +351,16 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
 
 
 def flatten_arrays(vertices, faces, index_base: int = 0,
-                   options: FlattenOptions | None = None) -> FlattenResult:
-    """Validate ``vertices (n, 3)`` / ``faces (m, 3)`` and flatten them (see :func:`flatten`)."""
+                   options: FlattenOptions | None = None,
+                   progress: Progress | None = None,
+                   time_ceiling: float | None = None) -> FlattenResult:
+    """Validate ``vertices (n, 3)`` / ``faces (m, 3)`` and flatten them (see :func:`flatten`,
+    which gets ``progress`` and ``time_ceiling``)."""
     options = FlattenOptions() if options is None else options
     t0 = time.perf_counter()
     mesh = Mesh.from_arrays(vertices, faces, index_base=index_base, repair=options.repair)
     validate_ms = round(1000.0 * (time.perf_counter() - t0), 3)
-    result = flatten(mesh, options)
+    result = flatten(mesh, options, progress, time_ceiling)
     result.timings_ms["validate"] = validate_ms
     result.timings_ms["total"] = round(result.timings_ms["total"] + validate_ms, 3)
     return result

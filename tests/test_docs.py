@@ -16,14 +16,11 @@ import flatten_core
 import service
 from tests.conftest import ROOT
 
-#: The release's two modules are being rewritten as flatten_core/release/ (which this
-#: walk picks up when it lands).
-_REWRITTEN = {"flatten_core.relax", "flatten_core.metric_release"}
-#: Every module of flatten_core and service (the CLI and the app included).
+#: Every module of flatten_core and service (the CLI, the app and the release included).
 MODULES = sorted(
     m.name for pkg in (flatten_core, service)
     for m in pkgutil.walk_packages(pkg.__path__, f"{pkg.__name__}.")
-    if not m.name.endswith("__main__") and m.name not in _REWRITTEN)
+    if not m.name.endswith("__main__"))
 
 
 def _documented(doc: str) -> list[str] | None:

@@ -15,7 +15,6 @@ from flatten_core.errors import FlattenError
 from flatten_core.export.formats import EXTENSIONS, FORMATS, MEDIA_TYPES
 from flatten_core.mesh.io import FORMATS as FILE_FORMATS
 from flatten_core.mesh.io import file_type_of
-from flatten_core.options import FlattenOptions
 from service import work
 from service.deps import (
     JSON_MEDIA_TYPE,
@@ -56,8 +55,15 @@ _JSON_BODY = {
 }
 
 
+#: Share of ``FLATTEN_COMPUTE_TIMEOUT_S`` a synchronous request's release may take (the
+#: rest is for the map, the metrics and the encoding): it then answers its best pattern
+#: in time rather than 504.
+RELEASE_SHARE = 0.6
+
+
 def _limits(settings: Settings) -> work.Limits:
-    return work.Limits(settings.max_vertices, settings.max_faces)
+    return work.Limits(settings.max_vertices, settings.max_faces,
+                       release_seconds=RELEASE_SHARE * settings.compute_timeout_s)
 
 
 def _answer(content: bytes, fmt: work.OutputFormat) -> Response:
@@ -69,13 +75,11 @@ def _answer(content: bytes, fmt: work.OutputFormat) -> Response:
 
 
 def _timeout_advice(settings: Settings) -> str:
-    """What a client can do about a 504: the job routes, or a cheaper release."""
-    cheaper = ("set relax_time_limit below the limit, or relax='spring' (faster)"
-               if "relax_time_limit" in FlattenOptions.field_names()
-               else "ask for relax='spring' (faster) or relax='none' (the initial map)")
+    """What a client can do about a 504: the job routes, or a bounded release."""
     return (f"Send the same request to POST /v1/jobs (or /v1/jobs/file), which answers at "
-            f"once and allows {settings.job_timeout_s:g} s (FLATTEN_JOB_TIMEOUT_S), or "
-            f"{cheaper}.")
+            f"once and allows {settings.job_timeout_s:g} s (FLATTEN_JOB_TIMEOUT_S), or set "
+            f"relax_time_limit below {settings.compute_timeout_s:g} s (or 'auto') so the "
+            "release stops in time with its best map.")
 
 
 async def _run(executor: Executor, metrics: ServiceMetrics, settings: Settings, fn: Any,
