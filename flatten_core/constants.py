@@ -1,4 +1,8 @@
-"""All numerical tolerances in one place (the model is trimesh's ``tol``)."""
+"""The numerical tolerances of validation and solving, in one place (the model is trimesh's
+``tol``). The energy release's own step and stopping constants live with the release
+(:mod:`flatten_core.relax`, :mod:`flatten_core.metric_release`), which owns them; the
+user-facing ``relax_tolerance`` is an option (:class:`~flatten_core.options.FlattenOptions`).
+"""
 
 from __future__ import annotations
 
@@ -34,6 +38,9 @@ class Tolerances:
         diagonal. Coordinates are rounded to about 1.1e-16 of their magnitude, so past
         1e9 the shape keeps fewer than 7 significant digits of its own size (a small part
         placed far from the origin); translating it near the origin restores them.
+    amg_residual : float
+        Relative residual at which pyamg's CG stops (the ``amg`` backend): well inside
+        ``residual``, so the accepted solution passes the check above.
     """
 
     degenerate_sine: float = 1e-12
@@ -42,6 +49,7 @@ class Tolerances:
     max_coordinate: float = 1e30
     min_extent: float = 1e-30
     max_offset_ratio: float = 1e9
+    amg_residual: float = 1e-12
 
 
 TOL = Tolerances()

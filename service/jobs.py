@@ -230,17 +230,21 @@ class JobStore:
             self._db.execute("ALTER TABLE jobs ADD COLUMN client TEXT")
 
     def close(self) -> None:
+        """Close the database connection."""
         with self._lock:
             self._db.close()
 
     # -- files ------------------------------------------------------------------------
     def job_dir(self, job_id: str) -> Path:
+        """The folder of a job's files (input, result, encoded formats)."""
         return self.data_dir / "jobs" / job_id
 
     def read_input(self, job_id: str) -> bytes:
+        """The stored request body or mesh file of a job."""
         return (self.job_dir(job_id) / self.INPUT).read_bytes()
 
     def read_result(self, job_id: str) -> bytes:
+        """The stored compact result of a job (:func:`service.work.pack_result`)."""
         return (self.job_dir(job_id) / self.RESULT).read_bytes()
 
     # -- state ------------------------------------------------------------------------
@@ -359,6 +363,7 @@ class JobStore:
         return self.get(job_id)
 
     def mark_cancelled(self, job_id: str) -> Job | None:
+        """Finish a job as cancelled; None when it is gone."""
         return self._finish(job_id, "cancelled", None)
 
     def delete(self, job_id: str) -> bool:

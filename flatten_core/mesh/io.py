@@ -21,14 +21,16 @@ import os
 import struct
 import zlib
 from collections.abc import Callable
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
 from flatten_core import errors
 
-from .base import Mesh
 from .readers import NO_LIMITS, SizeLimits, read_obj, read_off, read_ply
+
+if TYPE_CHECKING:  # pragma: no cover - imported where used: FORMATS costs no scipy (CLI)
+    from .base import Mesh
 
 __all__ = ["LOADERS", "FORMATS", "SizeLimits", "read_arrays", "load_mesh", "file_type_of",
            "normalise_file_type", "inflate"]
@@ -240,5 +242,7 @@ def read_arrays(file: str | os.PathLike | IO[bytes] | bytes, file_type: str | No
 def load_mesh(file: str | os.PathLike | IO[bytes] | bytes, file_type: str | None = None,
               repair: bool = False, limits: SizeLimits = NO_LIMITS) -> Mesh:
     """Read a mesh file and validate it as a disk (see :meth:`Mesh.from_arrays`)."""
+    from .base import Mesh
+
     verts, faces = read_arrays(file, file_type, limits)
     return Mesh.from_arrays(verts, faces, index_base=0, repair=repair)

@@ -25,7 +25,13 @@ from service.deps import (
     json_body,
     require_api_key,
 )
-from service.errors import InvalidForm, InvalidRequest, UnsupportedMediaType, problem_responses
+from service.errors import (
+    ComputeTimeout,
+    InvalidForm,
+    InvalidRequest,
+    UnsupportedMediaType,
+    problem_responses,
+)
 from service.executor import Executor
 from service.metrics import ServiceMetrics
 from service.schemas import SURF1_EXAMPLE, FileParams, FlattenResponse
@@ -137,6 +143,14 @@ def _answer(content: bytes, fmt: work.OutputFormat) -> Response:
                     headers={"Content-Disposition": disposition})
 
 
+def _timeout_advice(settings: Settings) -> str:
+    """What a client can do about a 504: the job routes, or a bounded release."""
+    return (f"Send the same request to POST /v1/jobs (or /v1/jobs/file), which answers at "
+            f"once and allows {settings.job_timeout_s:g} s (FLATTEN_JOB_TIMEOUT_S), or set "
+            f"relax_time_limit below {settings.compute_timeout_s:g} s (or 'auto') so the "
+            "release stops in time with its best map.")
+
+
 async def _run(executor: Executor, metrics: ServiceMetrics, settings: Settings, fn: Any,
                *args: Any) -> bytes:
     try:
@@ -145,6 +159,11 @@ async def _run(executor: Executor, metrics: ServiceMetrics, settings: Settings, 
         metrics.jobs.labels(exc.code).inc()
         if exc.code == "overloaded":
             exc.headers = {"Retry-After": str(settings.retry_after_s)}
+        if exc.code == "compute_timeout":
+            raise ComputeTimeout(
+                f"The flattening took longer than this route's {settings.compute_timeout_s:g}"
+                f" s limit (FLATTEN_COMPUTE_TIMEOUT_S) and was stopped. "
+                f"{_timeout_advice(settings)}", **exc.details) from None
         raise
     metrics.jobs.labels("ok").inc()
     return content
