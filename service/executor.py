@@ -43,12 +43,11 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
-from flatten_core.errors import FlattenError
+from flatten_core.errors import FlattenError, MeshTooLarge
 
 from .errors import (
     ComputeTimeout,
     InternalError,
-    MeshTooLarge,
     NoWorkers,
     Overloaded,
     WorkerCrashed,

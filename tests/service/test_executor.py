@@ -14,11 +14,11 @@ import time
 import pytest
 
 from flatten_core import errors as core_errors
+from flatten_core.errors import MeshTooLarge
 from flatten_core.mesh import Mesh
 from service.errors import (
     ComputeTimeout,
     InternalError,
-    MeshTooLarge,
     NoWorkers,
     Overloaded,
     WorkerCrashed,
