@@ -90,6 +90,8 @@ def parse_params(fields: Mapping[str, Any], upload: bool = False) -> RequestPara
     InvalidOption, InvalidIndexBase, InvalidRequest
         422 with the field errors (see :func:`~service.errors.code_for_field_errors`).
     """
+    if upload:  # a form field left blank, or "null" (Swagger's for a null default): unset
+        fields = {name: value for name, value in fields.items() if value not in ("", "null")}
     try:
         params = (FileParams if upload else JsonParams).model_validate(dict(fields))
     except ValidationError as exc:
