@@ -1,0 +1,87 @@
+"""The flip guard through its public functions: the flip-free step bound is the smallest
+positive root of each face's signed-area quadratic (both roots of it, the linear case, no
+root), and the boundary self-overlap test (crossings, adjacency, batching)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flatten_core.relax import boundary_self_overlaps, max_flip_free_step
+
+FACE = np.array([[0, 1, 2]])
+UV = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])  # twice its area: 1
+
+
+def _step(a: float, b: float, c: float, d: float) -> float:
+    """The bound for the unit triangle when vertex 1 moves by (a, b) and vertex 2 by
+    (c, d): twice the area is 1 + (a + d) t + (a d - b c) t^2."""
+    direction = np.array([[0.0, 0.0], [a, b], [c, d]])
+    return max_flip_free_step(UV, direction, FACE)
+
+
+def test_flip_free_step_smaller_of_two_positive_roots():
+    # 1 - 2.5 t + t^2 = (1 - 2 t)(1 - t / 2): roots 0.5 and 2; the stable formula finds 0.5
+    # as c0 / q, the second root of the pair
+    assert _step(-2.0, 0.0, 0.0, -0.5) == pytest.approx(0.5, rel=1e-14)
+
+
+def test_flip_free_step_positive_root_of_a_pair_of_opposite_sign():
+    # 1 + 1.5 t - t^2: roots 2 and -0.5 (found as q / c2, the first of the pair)
+    assert _step(2.0, 0.0, 0.0, -0.5) == pytest.approx(2.0, rel=1e-14)
+    # 1 - t^2 from a shear of both vertices: roots +-1
+    assert _step(0.0, 1.0, 1.0, 0.0) == pytest.approx(1.0, rel=1e-14)
+
+
+def test_flip_free_step_linear_and_rootless_cases():
+    assert _step(-2.0, 0.0, 0.0, 0.0) == pytest.approx(0.5, rel=1e-14)  # 1 - 2 t
+    assert _step(3.0, 0.0, 0.0, 0.0) == np.inf  # 1 + 3 t: grows
+    assert _step(1.0, 1.0, -1.0, 1.0) == np.inf  # 1 + 2 t + 2 t^2: no real root
+    assert _step(0.0, 0.0, 0.0, 0.0) == np.inf  # nothing moves
+    # a quadratic whose two roots are both negative: no flip ahead
+    assert _step(1.5, 0.0, 0.0, 1.5) == np.inf  # 1 + 3 t + 2.25 t^2 = (1 + 1.5 t)^2
+
+
+def test_flip_free_step_is_the_minimum_over_faces_and_respects_the_guard():
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    faces = np.array([[0, 1, 2], [1, 3, 2]])
+    d = np.zeros((4, 2))
+    d[3] = [-4.0, -4.0]  # face 1 flips at t = 1/8 ... 2A = 1 - 8 t
+    d[2] = [0.0, -0.5]  # face 0 at t = 2 (2A = 1 - 0.5 t); face 1 changes as well
+    both = max_flip_free_step(uv, d, faces)
+    only0 = max_flip_free_step(uv, d, faces, np.array([True, False]))
+    assert only0 == pytest.approx(2.0, rel=1e-14)
+    assert both < only0 and both == pytest.approx(
+        max_flip_free_step(uv, d, faces, np.array([False, True])), rel=1e-14)
+    assert min(_areas(uv + 0.999 * both * d, faces)) > 0  # just short: nothing flipped
+    assert min(_areas(uv + 1.001 * both * d, faces)) < 0  # just past: a face is
+
+
+def _areas(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    e1, e2 = uv[faces[:, 1]] - uv[faces[:, 0]], uv[faces[:, 2]] - uv[faces[:, 0]]
+    return e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+
+
+def test_boundary_self_overlaps_crossings_and_adjacency():
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    bowtie = np.array([[0, 0], [1, 1], [1, 0], [0, 1]], float)
+    loop = np.arange(4)
+    assert not boundary_self_overlaps(square, loop)
+    assert boundary_self_overlaps(bowtie, loop)
+    assert not boundary_self_overlaps(bowtie[:3], np.arange(3))  # a triangle never does
+    # a concave polygon whose segments' boxes overlap without crossing
+    arrow = np.array([[0, 0], [4, 0], [4, 4], [2, 1], [0, 4]], float)
+    assert not boundary_self_overlaps(arrow, np.arange(5))
+    # the first and the last segment share vertex 0: adjacent, not a crossing
+    assert not boundary_self_overlaps(square, np.array([0, 1, 2, 3]))
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 2_000_000])
+def test_boundary_self_overlaps_same_answer_in_any_batch(chunk):
+    t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    circle = np.column_stack([np.cos(t), np.sin(t)])
+    loop = np.arange(40)
+    assert not boundary_self_overlaps(circle, loop, chunk=chunk)
+    folded = circle.copy()
+    folded[[30, 31]] = folded[[31, 30]]  # two late vertices swapped: segments cross
+    assert boundary_self_overlaps(folded, loop, chunk=chunk)

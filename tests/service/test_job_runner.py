@@ -1,0 +1,234 @@
+"""The job runner on its own, with a scripted executor: outcomes and their records, retry
+bounds, lease renewal and take-over, cancellation, expiry, shutdown."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from flatten_core.errors import MeshNotDisk
+from service.errors import NoWorkers, Overloaded, WorkerCrashed
+from service.executor import ExecutorStats
+from service.job_runner import JobRunner
+from service.jobs import JobStore
+from service.settings import Settings
+
+
+class Scripted:
+    """An executor whose calls take their outcomes, in order, from ``outcomes`` (bytes to
+    return, an exception to raise, or an asyncio.Event to wait for, then b"late")."""
+
+    def __init__(self, *outcomes) -> None:
+        self.outcomes = list(outcomes)
+        self.calls = 0
+
+    async def run(self, fn, *args, timeout):
+        self.calls += 1
+        outcome = self.outcomes.pop(0)
+        if isinstance(outcome, asyncio.Event):
+            await outcome.wait()
+            return b"late"
+        if isinstance(outcome, BaseException):
+            raise outcome
+        return outcome
+
+    def capacity(self) -> int:
+        return 1
+
+    def ready(self) -> bool:
+        return True
+
+    def stats(self) -> ExecutorStats:
+        return ExecutorStats(1, 1, 0, 0, 4)
+
+
+def _settings(**kw) -> Settings:
+    return Settings(_env_file=None, job_max_attempts=3, **kw)
+
+
+async def _until(condition, limit: float = 10.0) -> None:
+    deadline = time.monotonic() + limit
+    while not condition():
+        assert time.monotonic() < deadline, "condition not reached"
+        await asyncio.sleep(0.01)
+
+
+def _run(tmp_path, executor, body, lease_s: float = 0.6, **settings):
+    async def main():
+        store = JobStore(tmp_path, lease_s=lease_s, result_ttl_s=60.0)
+        runner = JobRunner(store, executor, _settings(**settings), tick_s=lease_s / 3)
+        await runner.start()
+        try:
+            return await body(store, runner)
+        finally:
+            await runner.close()
+            store.close()
+
+    return asyncio.run(main())
+
+
+def _final(store, job_id):
+    return lambda: store.get(job_id).status in ("succeeded", "failed", "cancelled")
+
+
+def test_runner_stores_the_result(tmp_path):
+    async def body(store, runner):
+        job, _ = store.create(b"in", {"kind": "json"})
+        runner.wake()
+        await _until(_final(store, job.id))
+        done = store.get(job.id)
+        assert (done.status, done.attempts, done.error) == ("succeeded", 1, None)
+        assert store.read_result(job.id) == b"packed"
+
+    _run(tmp_path, Scripted(b"packed"), body)
+
+
+def test_runner_requeues_not_now_without_counting(tmp_path):
+    async def body(store, runner):
+        job, _ = store.create(b"in", {"kind": "json"})
+        await _until(_final(store, job.id))
+        assert store.get(job.id).status == "succeeded" and store.get(job.id).attempts == 1
+        assert executor.calls == 3
+
+    executor = Scripted(Overloaded("full"), NoWorkers("none"), b"ok")
+    _run(tmp_path, executor, body)
+
+
+def test_runner_retries_a_crashed_worker_up_to_the_bound(tmp_path):
+    async def body(store, runner):
+        again, _ = store.create(b"a", {"kind": "json"})
+        await _until(_final(store, again.id))
+        assert store.get(again.id).status == "succeeded"
+        assert store.get(again.id).attempts == 2
+        never, _ = store.create(b"b", {"kind": "json"})
+        await _until(_final(store, never.id))
+        failed = store.get(never.id)
+        assert (failed.status, failed.attempts) == ("failed", 3)
+        assert failed.error["code"] == "worker_crashed" and failed.error["status"] == 500
+        assert failed.error["instance"] == f"/v1/jobs/{never.id}"
+
+    crash = WorkerCrashed("died", exitcode=-9)
+    _run(tmp_path, Scripted(crash, b"ok", crash, crash, crash), body)
+
+
+def test_runner_fails_a_bad_mesh_at_once(tmp_path):
+    async def body(store, runner):
+        job, _ = store.create(b"a", {"kind": "json"})
+        await _until(_final(store, job.id))
+        failed = store.get(job.id)
+        assert (failed.status, failed.attempts) == ("failed", 1)
+        assert failed.error["code"] == "mesh_not_disk" and failed.error["status"] == 422
+        assert failed.error["details"] == {"handles": 1}
+
+    _run(tmp_path, Scripted(MeshNotDisk("a handle", handles=1)), body)
+
+
+def test_runner_unexpected_error_fails_the_job_and_the_loop_goes_on(tmp_path):
+    async def body(store, runner):
+        bad, _ = store.create(b"a", {"kind": "json"})
+        await _until(_final(store, bad.id))
+        assert store.get(bad.id).error["code"] == "internal_error"
+        good, _ = store.create(b"b", {"kind": "json"})
+        await _until(_final(store, good.id))
+        assert store.get(good.id).status == "succeeded"
+
+    _run(tmp_path, Scripted(RuntimeError("bug"), b"ok"), body)
+
+
+def test_runner_renews_the_lease_of_a_long_job(tmp_path):
+    """Another store (another replica) sees the job as taken for as long as the runner
+    renews it; once the renewals stop, the lease runs out and the job is taken again."""
+    release = asyncio.Event()
+
+    async def body(store, runner):
+        job, _ = store.create(b"a", {"kind": "json"})
+        await _until(lambda: store.get(job.id).status == "running")
+        other = JobStore(tmp_path, lease_s=0.6)
+        try:
+            for _ in range(6):  # 1.8 s: three leases
+                await asyncio.sleep(0.3)
+                assert other.requeue_orphans() == 0
+                assert store.get(job.id).attempts == 1
+            store.renew = lambda ids: None  # the runner's renewals stop reaching the store
+            taken = []
+
+            def take() -> bool:
+                other.requeue_orphans()
+                taken.append(other.claim())
+                return taken[-1] is not None
+
+            await _until(take, 5.0)
+            assert (taken[-1].id, taken[-1].attempts) == (job.id, 2)  # the other has it
+        finally:
+            other.close()
+            release.set()
+
+    _run(tmp_path, Scripted(release, b"ok"), body)
+
+
+def test_runner_cancels_a_flagged_job_at_its_tick(tmp_path):
+    forever = asyncio.Event()
+
+    async def body(store, runner):
+        job, _ = store.create(b"a", {"kind": "json"})
+        await _until(lambda: store.get(job.id).status == "running")
+        store.cancel(job.id)  # as a DELETE on another replica does
+        await _until(_final(store, job.id))
+        assert store.get(job.id).status == "cancelled"
+        await _until(lambda: runner.running == 0)
+
+    _run(tmp_path, Scripted(forever), body)
+
+
+def test_runner_expires_finished_jobs_at_its_tick(tmp_path):
+    async def body(store, runner):
+        job, _ = store.create(b"a", {"kind": "json"})
+        await _until(_final(store, job.id))
+        store._db.execute("UPDATE jobs SET expires_at = 0 WHERE id = ?", (job.id,))
+        await _until(lambda: store.get(job.id) is None and not store.job_dir(job.id).exists())
+
+    _run(tmp_path, Scripted(b"ok"), body)
+
+
+def test_runner_close_puts_running_jobs_back_uncounted(tmp_path):
+    forever = asyncio.Event()
+
+    async def main():
+        store = JobStore(tmp_path, lease_s=0.6)
+        runner = JobRunner(store, Scripted(forever), _settings(), tick_s=0.2)
+        await runner.start()
+        job, _ = store.create(b"a", {"kind": "json"})
+        await _until(lambda: store.get(job.id).status == "running" and runner.running == 1)
+        await runner.close()
+        back = store.get(job.id)
+        store.close()
+        return back
+
+    back = asyncio.run(main())
+    assert (back.status, back.attempts) == ("queued", 0)
+
+
+def test_runner_requeues_orphans_at_start(tmp_path):
+    store = JobStore(tmp_path, lease_s=0.05)
+    job, _ = store.create(b"a", {"kind": "json"})
+    store.claim()  # a service that died with it
+    store.close()
+    time.sleep(0.1)
+
+    async def body(store, runner):
+        await _until(_final(store, job.id))
+        assert store.get(job.id).attempts == 2
+
+    _run(tmp_path, Scripted(b"ok"), body)
+
+
+@pytest.mark.parametrize("lease_s", [30.0, 3.0])
+def test_runner_ticks_well_within_the_lease(tmp_path, lease_s):
+    store = JobStore(tmp_path, lease_s=lease_s)
+    try:
+        runner = JobRunner(store, Scripted(), _settings())
+        assert runner.tick_s == min(lease_s / 3, 5.0)
+    finally:
+        store.close()
