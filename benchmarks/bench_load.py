@@ -443,6 +443,7 @@ def main() -> int:
         "error_examples": tally.errors, "jobs_made": tally.jobs_made,
         "jobs_deleted": tally.jobs_deleted, "routes": routes, "rss": growth,
         "rss_growth_max": max((g["growth"] for g in growth), default=None),
+        "processes_seen": {role: list(roles.values()).count(role) for role in set(roles.values())},
         "files": files, "loadavg_before": load_before, "loadavg_after": load_after,
         "cpus": os.cpu_count(), "env": env_extra,
     }
