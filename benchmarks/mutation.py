@@ -31,12 +31,12 @@ PYTEST = f"{sys.executable} -m pytest -x -q -p no:cacheprovider -p no:randomly"
 
 #: name: (module, functions to mutate or None for all, tests)
 TARGETS: dict[str, tuple[str, tuple[str, ...] | None, str]] = {
-    "flip_guard": ("flatten_core/relax.py",
-                   ("max_flip_free_step", "_first_root", "boundary_self_overlaps",
-                    "_area_coefficients", "_segments_cross"),
+    "flip_guard": ("flatten_core/release/flip_guard.py",
+                   ("max_flip_free_step", "first_root", "boundary_self_overlaps",
+                    "area_coefficients", "_segments_cross", "edge_vectors", "_cross"),
                    "tests/core/test_flip_guard.py "
-                   "tests/core/test_relax.py::test_max_flip_free_step_is_the_first_root "
-                   "tests/core/test_relax.py::test_boundary_self_overlaps_detects_a_crossing"),
+                   "tests/core/test_release.py::test_max_flip_free_step_is_the_first_root "
+                   "tests/core/test_release.py::test_boundary_self_overlaps_detects_a_crossing"),
     "metrics": ("flatten_core/metrics.py", None, "tests/core/test_metrics.py"),
     "limits": ("service/limits.py", None, "tests/service/test_limits_edges.py -k body"),
     "work_limits": ("service/work.py", ("check",),

@@ -220,6 +220,11 @@ def _environ(updates: dict[str, str]) -> Iterator[None]:
                     os.environ[key] = value
 
 
+#: What a worker sends once its warm-up is done.
+_READY = ("ready", None)
+#: Seconds a new worker may take to warm up (imports, compiled kernels) before it counts
+#: as dead.
+WARM_UP_LIMIT_S = 300.0
 #: A worker retires (exits between calls; the pool starts a fresh one) once its idle RSS
 #: is this much above what it was after its first call: native memory some libraries never
 #: give back (the CHOLMOD wheel loses about 8 bytes per unknown per factorisation,
@@ -238,6 +243,10 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None,
             initializer()
         except Exception:  # noqa: BLE001 - a failed warm-up only costs the first job time
             log.exception("worker initializer failed")
+    try:
+        conn.send(_READY)  # the parent starts a job's clock only now
+    except (BrokenPipeError, OSError):
+        return
     baseline: int | None = None  # idle RSS after the first call
     while True:
         try:
@@ -277,6 +286,7 @@ class _Worker:
                  environ: dict[str, str], retire_growth: int | None = RETIRE_GROWTH_BYTES
                  ) -> None:
         self.conn, child = ctx.Pipe(duplex=True)
+        self.ready = False  # its warm-up is done (it sent _READY)
         self.process = ctx.Process(target=_worker_main,
                                    args=(child, initializer, retire_growth), daemon=True,
                                    name="flatten-worker")
@@ -439,11 +449,23 @@ class LocalProcessExecutor(Executor):
         worker = slot[0]
         keep: _Worker | None = worker
         try:
-            deadline = time.monotonic() + timeout
             while True:  # once more only after a worker retired before taking the job
                 if not worker.process.is_alive():  # died (or retired) while idle
                     keep = worker = self._replace(worker) or worker
                     slot[0] = worker
+                if not worker.ready:  # a job's time starts when the worker can take it
+                    up = wait([worker.conn, worker.process.sentinel], WARM_UP_LIMIT_S)
+                    if worker.conn in up:
+                        try:
+                            worker.ready = worker.conn.recv() == _READY
+                        except (EOFError, OSError):
+                            pass
+                    if not worker.ready:
+                        worker.process.join(timeout=5)
+                        code = worker.process.exitcode
+                        keep = self._replace(worker)
+                        return "crashed", code
+                deadline = time.monotonic() + timeout
                 try:
                     worker.conn.send((fn, args))
                 except (BrokenPipeError, OSError):  # ended as the job came: a "retire"?

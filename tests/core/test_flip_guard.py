@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatten_core.relax import boundary_self_overlaps, max_flip_free_step
+from flatten_core.release.flip_guard import boundary_self_overlaps, max_flip_free_step
 
 FACE = np.array([[0, 1, 2]])
 UV = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])  # twice its area: 1
