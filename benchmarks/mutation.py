@@ -121,6 +121,7 @@ def run_target(name: str, work: Path, timeout: float) -> dict:
     outcome = {"killed": 0, "survived": 0, "incompetent": 0, "timeout": 0}
     survivors = []
     for test_outcome, worker_outcome, where, row, op, diff in rows:
+        test_outcome, worker_outcome = str(test_outcome).lower(), str(worker_outcome).lower()
         if worker_outcome == "timeout":
             outcome["timeout"] += 1  # an endless loop: caught, counted as killed below
         elif test_outcome == "survived":

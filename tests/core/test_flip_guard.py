@@ -85,3 +85,48 @@ def test_boundary_self_overlaps_same_answer_in_any_batch(chunk):
     folded = circle.copy()
     folded[[30, 31]] = folded[[31, 30]]  # two late vertices swapped: segments cross
     assert boundary_self_overlaps(folded, loop, chunk=chunk)
+
+
+def test_flip_free_step_first_root_with_a_steep_quadratic():
+    # 1 + 3.5 t - 2 t^2: roots 2 and -0.25; |c2| != 1, so q / c2 is told from q * c2
+    assert _step(4.0, 0.0, 0.0, -0.5) == pytest.approx(2.0, rel=1e-14)
+    # 1 - 5 t + 4 t^2 = (1 - t)(1 - 4 t): 0.25 as c0 / q, with c2 = 4
+    assert _step(-4.0, 0.0, 0.0, -1.0) == pytest.approx(0.25, rel=1e-14)
+
+
+def test_first_root_below_is_exact_up_to_it():
+    from flatten_core.release.flip_guard import first_root
+
+    c0 = np.array([1.0, 1.0, 1.0])
+    c1 = np.array([-2.5, -0.1, 3.5])  # roots 0.5 (and 2); 10; 2 (quadratic, c2 < 0)
+    c2 = np.array([1.0, 0.0, -2.0])
+    assert first_root(c0, c1, c2) == pytest.approx(0.5, rel=1e-14)
+    for below in (0.6, 1.0, 100.0):  # the first root is under each: found exactly
+        assert first_root(c0, c1, c2, below) == pytest.approx(0.5, rel=1e-14)
+    # under 0.4 nothing flips: the answer only has to exceed it (faces provably safe
+    # on [0, 0.4] are skipped)
+    assert first_root(c0, c1, c2, 0.4) > 0.4
+    # a face whose quadratic dips below zero only through its t^2 term is kept: 1 - t^2 / 2
+    # reaches 0 at sqrt(2), inside [0, 2]
+    assert first_root(np.array([1.0]), np.array([0.0]), np.array([-0.5]), 2.0) == \
+        pytest.approx(np.sqrt(2.0), rel=1e-14)
+
+
+@pytest.mark.parametrize("offset", [(5.0, 7.0), (-3.0, 0.5)])
+def test_boundary_self_overlaps_does_not_depend_on_where_the_pattern_is(offset):
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float) + offset
+    bowtie = np.array([[0, 0], [1, 1], [1, 0], [0, 1]], float) + offset
+    assert not boundary_self_overlaps(square, np.arange(4))
+    assert boundary_self_overlaps(bowtie, np.arange(4))
+    t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    circle = np.column_stack([np.cos(t), np.sin(t)]) + offset
+    assert not boundary_self_overlaps(circle, np.arange(40))
+    circle[[30, 31]] = circle[[31, 30]]
+    assert boundary_self_overlaps(circle, np.arange(40))
+
+
+def test_flip_free_step_small_root_is_accurate_when_the_roots_are_far_apart():
+    # 1 - 1e8 t + t^2: roots 1e-8 and 1e8. The textbook formula loses the small one to
+    # cancellation (25% off); the stable pair q / c2, c0 / q keeps it to the last digits.
+    want = 2.0 / (1e8 + np.sqrt(1e16 - 4.0))
+    assert _step(-1e8, 1.0, -1.0, 0.0) == pytest.approx(want, rel=1e-12)

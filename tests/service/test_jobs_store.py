@@ -157,3 +157,13 @@ def test_cancel_requested_lists_flagged_running_jobs(store):
     store.cancel(b.id)
     assert store.cancel_requested([a.id, b.id]) == [b.id]
     assert store.cancel_requested([]) == []
+
+
+def test_idempotency_replay_writes_nothing(store, monkeypatch):
+    import service.jobs as jobs_module
+
+    first, _ = store.create(b"a", {}, idempotency_key="k")
+    writes = []
+    monkeypatch.setattr(jobs_module, "write_atomic", lambda *a: writes.append(a))
+    again, created = store.create(b"a", {}, idempotency_key="k")
+    assert (again.id, created, writes) == (first.id, False, [])
