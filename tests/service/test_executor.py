@@ -293,12 +293,12 @@ def test_executor_memory_error_is_mesh_too_large_and_replaces_the_worker():
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="/proc")
 def test_rss_bytes_reads_resident_memory():
-    import numpy as np
+    def status_rss() -> int:
+        with open("/proc/self/status") as fh:
+            line = next(x for x in fh if x.startswith("VmRSS:"))
+        return int(line.split()[1]) << 10
 
-    before = rss_bytes(os.getpid())
-    block = np.ones(64 << 17)  # 64 MB, touched
-    assert rss_bytes(os.getpid()) - before >= 60 << 20
-    del block
+    assert abs(rss_bytes(os.getpid()) - status_rss()) < 8 << 20
     assert rss_bytes(2**22 + 12345) is None  # no such process
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import orjson
 
+from service.executor import rss_bytes
 from service.settings import MEMORY_SHARE, Settings, machine_memory_bytes
 from tests.service.conftest import make_client
 from tests.service.meshes import sheet
@@ -20,16 +21,28 @@ def _body(k: int, **options) -> bytes:
                         option=orjson.OPT_SERIALIZE_NUMPY)
 
 
+def _idle_worker_mb() -> int:
+    """RSS of a warmed-up, idle worker of the app, MB."""
+    with make_client(workers=1) as c:
+        c.get("/readyz")
+        worker = next(iter(c.app.state.executor._all))
+        until(lambda: c.post("/v1/flatten", content=_body(4), headers=JSON).status_code
+              == 200, 120, "a first answer")
+        return rss_bytes(worker.process.pid) >> 20
+
+
 def test_memory_ceiling_refuses_the_mesh_and_the_service_goes_on():
-    # A worker holds about 80 MB idle; the 124k-face sheet peaks at about 210 MB.
+    # The 124k-face sheet needs about 130 MB more than an idle worker (78 -> 211 MB when
+    # measured); a small one a few MB. The ceiling sits between, above the idle worker.
     big, small = _body(250, relax="none"), _body(8)
-    with make_client(workers=1, worker_memory_mb=150) as c:
+    ceiling = _idle_worker_mb() + 60
+    with make_client(workers=1, worker_memory_mb=ceiling) as c:
         pool = c.app.state.executor
         pids = {w.process.pid for w in pool._all}
         r = c.post("/v1/flatten", content=big, headers=JSON)
         assert (r.status_code, r.json()["code"]) == (413, "mesh_too_large"), r.text
-        assert r.json()["details"] == {"memory_limit_mb": 150}
-        assert "150 MB" in r.json()["detail"]
+        assert r.json()["details"] == {"memory_limit_mb": ceiling}
+        assert f"{ceiling} MB" in r.json()["detail"]
         until(lambda: pool.stats().alive == 1, 30, "replacement worker")
         assert not pids & {w.process.pid for w in pool._all}
         assert c.post("/v1/flatten", content=small, headers=JSON).status_code == 200
