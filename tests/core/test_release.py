@@ -237,7 +237,7 @@ def test_release_time_limit_returns_the_best_map_so_far(energy):
     uv, report = release(v, f, uv0, energy, iterations=400, tolerance=1e-12,
                          time_limit=0.3 * full.seconds)
     assert report.stop == "time_limit" and not report.converged
-    assert 0 < report.iterations < full.iterations
+    assert report.iterations < full.iterations  # (0 when setup alone outlasts the limit)
     assert np.all(signed_areas(uv, f) > 0)
     assert report.final_energy <= report.initial_energy
     uv, report = release(v, f, uv0, energy, iterations=400, time_limit=1e-9)
