@@ -92,13 +92,15 @@ function kindOf(schema) {
   const choices = [];
   let number = null;
   let boolean = false;
+  let nullable = false;
   for (const branch of schema.anyOf || [schema]) {
     if (branch.enum) choices.push(...branch.enum);
     if ('const' in branch) choices.push(branch.const);
     if (branch.type === 'integer' || branch.type === 'number') number = branch.type;
     if (branch.type === 'boolean') boolean = true;
+    if (branch.type === 'null') nullable = true;
   }
-  return { choices, number, boolean };
+  return { choices, number, boolean, nullable };
 }
 
 function rangeText(schema) {
@@ -138,6 +140,7 @@ function optionField(name, schema) {
   } else if (kind.choices.length) {
     const select = document.createElement('select');
     select.id = `opt-${name}`;
+    if (kind.nullable) select.add(new Option('(none)', ''));  // null: not set
     for (const choice of kind.choices) select.add(new Option(String(choice), String(choice)));
     field.append(select);
     let input = null;
@@ -149,17 +152,20 @@ function optionField(name, schema) {
       field.append(input);
     }
     const isNumber = typeof schema.default === 'number';
-    select.value = isNumber ? '#' : String(schema.default);
+    select.value = isNumber ? '#' : String(schema.default ?? '');
     if (input) {
       if (isNumber) input.value = schema.default;
       const sync = () => { input.hidden = select.value !== '#'; };
       select.addEventListener('change', sync);
       sync();
     }
-    read = () => (select.value === '#' ? Number(input.value) : select.value);
+    read = () => {
+      if (select.value === '#') return input.value === '' ? null : Number(input.value);
+      return select.value === '' ? null : select.value;
+    };
   } else {
     const input = numberInput(name, schema, kind);
-    input.value = schema.default;
+    input.value = schema.default ?? '';
     field.append(input);
     read = () => (input.value === '' ? null : Number(input.value));
   }
@@ -187,7 +193,7 @@ function changedOptions() {
   const out = {};
   for (const { name, schema, read } of state.options) {
     const value = read();
-    if (value !== null && value !== schema.default) out[name] = String(value);
+    if (value !== (schema.default ?? null) && value !== null) out[name] = String(value);
   }
   return out;
 }
