@@ -17,6 +17,7 @@ igl_tutte    libigl uniform Tutte: ``adjacency_matrix`` Laplacian + ``min_quad_w
 solver:NAME  factorise + solve (2 right-hand sides) of the virtual-boundary system
              ``L_II`` of the height field, with ``flatten_core.solve.Factorization``
              (``superlu_colamd`` calls SuperLU with the COLAMD ordering directly;
+             ``cvxopt`` is given the vertex positions, as the pipeline does;
              ``sksparse_nd`` is ``sksparse`` given the vertex positions, ordered by
              nested dissection as the pipeline does, ``sksparse`` is its AMD).
 """
@@ -42,7 +43,8 @@ from meshes import DISK_MESHES, SHARED_MESHES, height_field  # noqa: E402
 
 ROOT = HERE.parent
 TOOLS = ("ours_vb", "ours_fc", "igl_harmonic", "igl_tutte")
-SOLVERS = ("sksparse_minimal", "sksparse", "sksparse_nd", "superlu", "superlu_colamd", "amg")
+SOLVERS = ("cvxopt", "sksparse_minimal", "sksparse", "sksparse_nd", "superlu",
+           "superlu_colamd", "amg")
 #: How a case's process is set up: as the service's workers (their allocator settings and
 #: ``service.executor.worker_environ(1)``), with glibc's default allocator, or with the
 #: numeric libraries' default threads (OpenMP, OpenBLAS).
@@ -121,7 +123,10 @@ def _solver(name, a, rhs, points):
         x = lu.solve(rhs)
     else:
         fac = (Factorization(a, symmetric=True, backend="sksparse", points=points)
-               if name == "sksparse_nd" else Factorization(a, symmetric=True, backend=name))
+               if name == "sksparse_nd"
+               # cvxopt as the pipeline runs it: ordered by the positions' nested dissection
+               else Factorization(a, symmetric=True, backend=name,
+                                  points=points if name == "cvxopt" else None))
         t1 = time.perf_counter()
         x = fac.solve(rhs)
     t2 = time.perf_counter()
@@ -225,7 +230,8 @@ def _machine() -> dict:
     import scipy
 
     info["numpy"], info["scipy"] = np.__version__, scipy.__version__
-    for mod, dist in (("igl", "libigl"), ("sksparse_minimal", "sksparse-minimal"),
+    for mod, dist in (("igl", "libigl"), ("cvxopt", "cvxopt"),
+                      ("sksparse_minimal", "sksparse-minimal"),
                       ("sksparse", "scikit-sparse"), ("pyamg", "pyamg")):
         try:
             from importlib.metadata import version
