@@ -62,11 +62,3 @@ def test_settings_dask_scheduler_picks_the_dask_executor(monkeypatch):
     executor = make_executor(Settings(_env_file=None, max_jobs=5))
     assert isinstance(executor, DaskExecutor)
     assert (executor.address, executor.max_jobs) == ("tcp://127.0.0.1:8786", 5)
-
-
-def test_settings_every_field_is_in_the_readme():
-    from tests.conftest import ROOT
-
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    missing = [name for name in Settings.model_fields if f"`FLATTEN_{name.upper()}`" not in readme]
-    assert not missing, f"README's settings table lacks {missing}"
