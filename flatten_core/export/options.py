@@ -79,7 +79,7 @@ class ExportOptions:
         engineering strain (L' - L) / L of its most strained edge.
     image_width, image_height : int
         Picture size in pixels (PNG) or in pixels at 100 dpi (SVG picture), each side
-        from MIN_IMAGE_SIDE to MAX_IMAGE_SIDE and at most MAX_IMAGE_PIXELS in all.
+        and the pixel count bounded (the bounds are in the schema).
     show_3d : bool
         Draw the 3D patch, coloured alike, beside the planar one in the picture.
     """
