@@ -370,20 +370,20 @@ def test_flatten_release_stops_in_time_rather_than_504():
     from tests.service.conftest import make_client
     from tests.service.meshes import sheet
 
-    vertices, faces = sheet(40)
+    vertices, faces = sheet(60)
     doc = {"vertices": vertices, "faces": faces, "relax_iterations": 100000,
            "relax_tolerance": 1e-12}
-    with make_client(compute_timeout_s=6.0) as c:
+    with make_client(compute_timeout_s=2.0) as c:  # the release gets 1.2 s
         r = c.post("/v1/flatten", content=orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY),
                    headers={"Content-Type": "application/json"})
         assert r.status_code == 200, r.text
         body = r.json()
         assert body["relax"]["stop"] == "time_limit"
-        assert body["timings_ms"]["relax"] <= 1000 * (0.6 * 6.0 + 2.0)  # the last may end late
+        assert body["timings_ms"]["relax"] <= 1000 * (0.6 * 2.0 + 2.0)  # the last may end late
         assert any("time limit" in w for w in body["warnings"])
         assert body["metrics"]["flipped_faces"] == 0
-        doc["relax_time_limit"] = 0.5
+        doc["relax_time_limit"] = 0.3
         r = c.post("/v1/flatten", content=orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY),
                    headers={"Content-Type": "application/json"})
-        assert r.status_code == 200 and r.json()["method"]["relax_time_limit"] == 0.5
+        assert r.status_code == 200 and r.json()["method"]["relax_time_limit"] == 0.3
         assert r.json()["timings_ms"]["relax"] < 2500

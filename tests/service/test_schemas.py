@@ -135,7 +135,7 @@ def _outside(bound: dict[str, float], integral: bool) -> list[tuple[str, float]]
 
 
 #: Caps of the transport alone (the core accepts more: the CLI is not a shared service).
-SCHEMA_ONLY = {("relax_iterations", "le"), ("radius", "le")}
+SCHEMA_ONLY = {("relax_iterations", "le"), ("radius", "le"), ("relax_time_limit", "le")}
 
 
 @pytest.mark.parametrize("core, params, bounds", [
