@@ -10,9 +10,10 @@ import orjson
 import pytest
 import trimesh
 
-from service.errors import BodyTooLarge, MeshTooLarge
+from flatten_core.errors import MeshTooLarge
+from flatten_core.mesh.io import SizeLimits
+from service.errors import BodyTooLarge
 from service.limits import BodyLimitMiddleware
-from service.work import Limits
 from tests.service.conftest import make_client
 from tests.service.meshes import sheet
 from tests.service.procs import until
@@ -21,7 +22,7 @@ JSON = {"Content-Type": "application/json"}
 
 
 def test_mesh_limits_at_and_past_the_edge():
-    limits = Limits(max_vertices=100, max_faces=162)
+    limits = SizeLimits(max_vertices=100, max_faces=162)
     limits.check(100, 162)  # exactly at both limits: accepted
     with pytest.raises(MeshTooLarge) as info:
         limits.check(101, 10)
@@ -30,7 +31,7 @@ def test_mesh_limits_at_and_past_the_edge():
     with pytest.raises(MeshTooLarge) as info:
         limits.check(10, 163)
     assert info.value.details == {"n_faces": 163, "limit": 162}
-    assert "163 faces" in info.value.message and "FLATTEN_MAX_FACES" in info.value.message
+    assert "163 faces" in info.value.message and "at most 162" in info.value.message
 
 
 def _asgi(middleware, headers, chunks):
