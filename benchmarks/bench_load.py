@@ -55,9 +55,9 @@ from tests.service.meshes import bad_inputs, sheet  # noqa: E402
 
 FORMATS = ("json", "glb", "dxf", "svg", "png")
 FILE_TYPES = ("obj", "off", "stl", "ply", "glb")
-#: The meshes release with the spring energy (or not at all): the default release took
-#: 1.7-2.9 s for 50-242 faces and 11 s for 3.9k on this machine when this was written
-#: (docs/reliability.md), which would make the run measure one option's speed only.
+#: The meshes release with the spring energy (or not at all): the default release is the
+#: slow one (its figures are in docs/reliability.md), and would make the run measure one
+#: option's speed only.
 FAST = {"relax": "spring"}
 
 

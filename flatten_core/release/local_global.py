@@ -264,8 +264,7 @@ class ArapRelease(LocalGlobalRelease):
         br *= br
         bi *= bi
         br += bi
-        # einsum, not np.dot: OpenBLAS's threaded ddot costs more than it saves on a shared
-        # machine (this call: 65 instead of 79 ms CPU at 2M faces)
+        # einsum, not np.dot: OpenBLAS's threaded ddot costs more than it saves on shared cores
         energy = float(np.einsum("i,i->", self._weight, (h - 1.0) ** 2)
                        + np.einsum("i,i->", self._weight, br))
         if not h.all():  # a = 0 (a degenerate or inverted face): any rotation is closest

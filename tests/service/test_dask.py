@@ -112,7 +112,7 @@ def test_dask_worker_killed_mid_job_costs_no_job(on_dask, cluster):
         assert state["attempts"] == 1  # Dask moved the task; the service never saw a loss
         until(lambda: len(probe.scheduler_info()["workers"]) == 2, 60, "worker back")
     got = on_dask.client.get(f"/v1/jobs/{job}/result")
-    # (seconds on an idle machine, minutes on a loaded one: more than the client's 60 s)
+    # (on a loaded machine this outlasts the client's default 60 s)
     want = on_dask.client.post("/v1/flatten", content=body, headers=JSON, timeout=600)
     assert _without_timings(got.content) == _without_timings(want.content)
 
