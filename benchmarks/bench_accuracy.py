@@ -77,19 +77,22 @@ PEER_ITERATIONS = 10
 
 #: (label, options) of our methods; the first is the default pipeline.
 OURS = [
-    ("default (best start + metric)", FlattenOptions()),
-    ("default, 5x the map (relax_time_limit=auto)", FlattenOptions(relax_time_limit="auto")),
-    ("best start + spring", FlattenOptions(relax="spring")),
+    ("default (best start + metric, about 5x the map)", FlattenOptions()),
+    ("full release (relax_time_limit=none)", FlattenOptions(relax_time_limit="none")),
+    ("best start + spring", FlattenOptions(relax="spring", relax_time_limit="none")),
     ("fixed_circle", FlattenOptions(method="fixed_circle", relax="none")),
     ("virtual_boundary 1/d", FlattenOptions(relax="none")),
     ("virtual_boundary uniform", FlattenOptions(weights="uniform", relax="none")),
     ("virtual_boundary auto radius", FlattenOptions(radius="auto", relax="none")),
     ("lscm", FlattenOptions(method="lscm", relax="none")),
-    ("vb + arap", FlattenOptions(relax="arap", relax_start="method")),
+    ("vb + arap", FlattenOptions(relax="arap", relax_start="method",
+                                 relax_time_limit="none")),
     ("vb + symmetric_dirichlet", FlattenOptions(relax="symmetric_dirichlet",
-                                                relax_start="method")),
-    ("vb + spring", FlattenOptions(relax="spring", relax_start="method")),
-    ("lscm + arap", FlattenOptions(method="lscm", relax="arap", relax_start="method")),
+                                                relax_start="method", relax_time_limit="none")),
+    ("vb + spring", FlattenOptions(relax="spring", relax_start="method",
+                                   relax_time_limit="none")),
+    ("lscm + arap", FlattenOptions(method="lscm", relax="arap", relax_start="method",
+                                   relax_time_limit="none")),
 ]
 
 #: Label of the E_C floor row: E_C alone minimised from the default's map, no strain cap.
@@ -130,9 +133,9 @@ def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], di
     if floor:  # the lowest E_C our optimiser finds: is "E_C <= ARAP's / 2" reachable at all?
         t0 = time.perf_counter()
         objective = MetricRelease(v, f, area_weight=0.0)
-        uv, rep = polish(objective, rows[0]["uv"], Budget(FLOOR_ITERATIONS), keep="last")
-        rows.append(row(FLOOR, mesh, uv, time.perf_counter() - t0 + rows[0]["seconds"],
-                        f"{rep['iterations']} it from the default, {rep['stop']}"))
+        uv, rep = polish(objective, rows[1]["uv"], Budget(FLOOR_ITERATIONS), keep="last")
+        rows.append(row(FLOOR, mesh, uv, time.perf_counter() - t0 + rows[1]["seconds"],
+                        f"{rep['iterations']} it from the full release, {rep['stop']}"))
         print(_fmt(name, rows[-1]), flush=True)
     for label, fn in [("libigl lscm", lambda: peers.igl_lscm(v, f)),
                       ("libigl arap (10 it)", lambda: peers.igl_arap(v, f, 10)),
@@ -161,7 +164,7 @@ def time_series(mesh: Mesh, rows: list[dict]) -> dict[str, list[tuple[float, flo
         t0 = time.perf_counter()
         r = flatten(mesh, FlattenOptions(relax_time_limit=max(1e-3, (k - 1) * none["seconds"])))
         ours.append((time.perf_counter() - t0, r.metrics.area_error + r.metrics.shape_error))
-    ours.append((rows[0]["seconds"], rows[0]["es"] + rows[0]["ec"]))
+    ours.append((rows[1]["seconds"], rows[1]["es"] + rows[1]["ec"]))  # the full release
     init = peers.harmonic_init(v, f)
     slim, arap = [], []
     t0 = time.perf_counter()
@@ -265,18 +268,22 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
              "the surface's area; `libigl arap` runs its default `max_iter` = 10, `libigl "
              "slim` 5 iterations of symmetric Dirichlet.", "",
              "## Speed with quality (issue 12) per mesh", "",
-             "The default (no time limit) and the default held to 5x the map "
-             "(`relax_time_limit=\"auto\"`) against `relax=\"none\"` and libigl SLIM-5 on "
-             "the same mesh, and against the quality of the earlier default "
-             "(docs/accuracy.md at c946e68): `x none` is the wall time over `relax=none`'s, "
-             "`E_S / before` and `E_C / before` the errors over that baseline's (targets: "
-             "<= 5, <= 1.10, <= 1.02), `strain / slim` the worst edge strain over SLIM-5's "
-             "(<= 3).", "",
+             "The default (`relax_time_limit=\"auto\"`: the release gets about 4x the "
+             "initial map's time, so the whole call about 5x `relax=\"none\"`'s) and the "
+             "full release (`relax_time_limit=\"none\"`) against `relax=\"none\"` and "
+             "libigl SLIM-5 on the same mesh, and against the quality of the earlier "
+             "default, the full release at c946e68 (docs/accuracy.md then): `x none` is "
+             "the wall time over `relax=none`'s, `E_S / before` and `E_C / before` the "
+             "errors over that baseline's (targets: <= 5, <= 1.10, <= 1.02), `strain / "
+             "slim` the worst edge strain over SLIM-5's (<= 3). A time limit makes the "
+             "default's result depend on the machine's speed and load; these are one run.",
+             "",
              "| mesh | faces | default s | x none | x slim-5 | E_S / before | E_C / before | "
-             "strain / slim | 5x: s | 5x: x none | 5x: E_S / before | 5x: E_C / before |",
+             "strain / slim | full: s | full: x none | full: E_S / before | "
+             "full: E_C / before |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name, (mesh, rows, _) in results.items():
-        d, five = rows[0], rows[1]
+        d, full = rows[0], rows[1]
         none = next(r for r in rows if r["method"] == "virtual_boundary 1/d")
         s5 = next(r for r in rows if r["method"].startswith("libigl slim"))
         base = BASELINE.get(name, (float("nan"), float("nan")))
@@ -285,9 +292,9 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
             f"| {name} | {mesh.n_faces} | {d['seconds']:.3f} | "
             f"{d['seconds'] / none['seconds']:.1f} | {d['seconds'] / s5['seconds']:.2f} | "
             f"{q(d['es'], base[0])} | {q(d['ec'], base[1])} | "
-            f"{d['smax'] / max(s5['smax'], 1e-12):.2f} | {five['seconds']:.3f} | "
-            f"{five['seconds'] / none['seconds']:.1f} | {q(five['es'], base[0])} | "
-            f"{q(five['ec'], base[1])} |")
+            f"{d['smax'] / max(s5['smax'], 1e-12):.2f} | {full['seconds']:.3f} | "
+            f"{full['seconds'] / none['seconds']:.1f} | {q(full['es'], base[0])} | "
+            f"{q(full['ec'], base[1])} |")
     if time_fig:
         lines += ["", f"![E_S + E_C against time]({time_fig})"]
     lines += ["", "## Targets (issue 3) per mesh", "",
@@ -319,8 +326,10 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
         b = min(ok, key=lambda r: r["es"] + r["ec"])
         lines.append(f"| {name} | {b['method']} | {b['es']:.4g} | {b['ec']:.4g} | "
                      f"{rows[0]['es'] + rows[0]['ec']:.4g} |")
-    lines += ["", "In words (see also the README's \"Choosing a method\"): pass nothing for "
-              "the lowest E_S and E_C; `relax=spring` when the spread of strain matters "
+    lines += ["", "In words (see also docs/methods.md): pass nothing for the best pattern "
+              "within about five times the initial map's time; `relax_time_limit=none` for "
+              "the lowest E_S and E_C (the full release, minutes on large deep patches); "
+              "`relax=spring` when the spread of strain matters "
               "more than its total (the default's polish never raises the worst edge "
               "strain, but it concentrates the misfit: the 95th percentile of strain "
               "rises on deep patches, see the tables); `method=lscm, relax=arap` when the "

@@ -1,6 +1,13 @@
-"""Speed of the ARAP release against libigl's ARAP, same mesh, start and iteration count.
+"""Speed of the release: the default pipeline against its own map, and the ARAP release
+against libigl's ARAP.
 
-The 1M-vertex height field ``z = 0.3 sin(x) cos(y)`` (1000 x 1000 grid, 2M faces); both
+1. The default pipeline (best start + ``relax=metric`` under ``relax_time_limit="auto"``)
+   against ``relax="none"`` (the map) on height fields of about 1k, 10k, 100k and 1M faces,
+   each case in its own process set up as a service worker (its thread limits and
+   allocator), so its peak RSS is its own: wall seconds (median of ``--repeats``), peak RSS,
+   E_S and E_C, and the ratios default / map (issue 12's targets: 1k faces in 15 ms, 100k
+   in 2 s, 1M in 30 s, within 1.5x the map's peak memory).
+2. ARAP: the 1M-vertex height field ``z = 0.3 sin(x) cos(y)`` (1000 x 1000 grid, 2M faces); both
 start from the same fixed-circle map and run the same number of local/global iterations.
 Times include each side's precomputation (matrix build and factorisation) and exclude the
 start. The machine is shared, so the two sides alternate ``--rounds`` times (the best time
@@ -16,7 +23,10 @@ numpy's transparent-huge-page advice is off for the whole run (both sides) unles
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import resource
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -25,6 +35,7 @@ os.environ.setdefault("NUMPY_MADVISE_HUGEPAGE", "0")  # read when numpy is impor
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import numpy as np  # noqa: E402
 import peers  # noqa: E402
 
 from flatten_core import FlattenOptions, Mesh, flatten, shapes  # noqa: E402
@@ -34,6 +45,75 @@ from flatten_core.release.local_global import ArapRelease  # noqa: E402
 from flatten_core.release.recipes import iterate  # noqa: E402
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "release_speed.md"
+
+
+#: Height-field sides of part 1: about 1k, 10k, 100k and 1M faces.
+SIDES = (23, 71, 224, 708)
+#: Issue 12's seconds for the default at these face counts (``None``: no target).
+TARGET_S = {23: 0.015, 71: None, 224: 2.0, 708: 30.0}
+#: Issue 12's bound on the default's peak memory, as a multiple of the map's.
+TARGET_MEMORY = 1.5
+
+
+def _case(side: int, relax: str, repeats: int) -> dict:
+    """One case, in this (child) process: the default or the map of a height field."""
+    from flatten_core import flatten_arrays
+    from flatten_core.release import kernels
+    from service.executor import release_memory, tune_allocator
+
+    tune_allocator()
+    kernels.warm()
+    v, f = shapes.height_field(n=side)
+    options = FlattenOptions() if relax == "default" else FlattenOptions(relax="none")
+    flatten_arrays(*shapes.height_field(n=8), 0, options)  # imports and first calls
+    times = []
+    for _ in range(repeats):
+        release_memory()
+        t0 = time.perf_counter()
+        r = flatten_arrays(v, f, 0, options)
+        times.append(time.perf_counter() - t0)
+    return {"side": side, "relax": relax, "faces": len(f), "seconds": float(np.median(times)),
+            "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "es": r.metrics.area_error, "ec": r.metrics.shape_error,
+            "flips": r.metrics.flipped_faces,
+            "iterations": r.relax.iterations if r.relax else 0,
+            "stop": r.relax.stop if r.relax else ""}
+
+
+def _spawn(side: int, relax: str, repeats: int) -> dict:
+    from service.executor import worker_environ
+
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--case",
+           json.dumps([side, relax, repeats])]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True,
+                         env={**os.environ, **worker_environ(1)})
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def default_table(sides: tuple[int, ...], repeats: int) -> list[str]:
+    """Part 1, printed as it goes; returns its markdown lines."""
+    lines = ["## The default against its map", "",
+             "Height field z = 0.3 sin(x) cos(y) on a side x side grid; each case in its own "
+             "process set up as a service worker (one thread, its allocator); seconds are "
+             f"the median of {repeats} calls of `flatten_arrays` (validation to metrics), "
+             "peak RSS the process's. The default stops its release at about 4x the "
+             "initial map's time (`relax_time_limit=\"auto\"`), so its result depends on "
+             "the machine's speed and load.", "",
+             "| faces | map s | default s | x map | target s | map RSS MB | default RSS MB "
+             "| x map | map E_S / E_C | default E_S / E_C | release |",
+             "|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|"]
+    for side in sides:
+        m = _spawn(side, "none", repeats)
+        d = _spawn(side, "default", repeats)
+        target = TARGET_S.get(side)
+        row = (f"| {d['faces']} | {m['seconds']:.4f} | {d['seconds']:.4f} | "
+               f"{d['seconds'] / m['seconds']:.1f} | {'' if target is None else target} | "
+               f"{m['rss_mb']:.0f} | {d['rss_mb']:.0f} | {d['rss_mb'] / m['rss_mb']:.2f} | "
+               f"{m['es']:.4g} / {m['ec']:.4g} | {d['es']:.4g} / {d['ec']:.4g} | "
+               f"{d['iterations']} it, {d['stop']} |")
+        print(row, flush=True)
+        lines.append(row)
+    return lines + [""]
 
 
 def _ours(mesh: Mesh, start, iterations: int) -> dict:
@@ -65,7 +145,24 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=2,
                     help="alternate ours and libigl this many times; the best of each counts")
     ap.add_argument("--write", action="store_true", help=f"write {DOC.name}")
+    ap.add_argument("--sides", type=int, nargs="*", default=list(SIDES),
+                    help="height-field sides of part 1 (none: skip it)")
+    ap.add_argument("--repeats", type=int, default=3, help="calls per case of part 1")
+    ap.add_argument("--no-arap", action="store_true", help="skip part 2")
+    ap.add_argument("--case", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.case:
+        print(json.dumps(_case(*json.loads(args.case))))
+        return
+    head = ["# Release speed", "",
+            "Generated by `.venv/bin/python benchmarks/bench_release.py --write` (one run, "
+            "this machine: 2 cores shared with other jobs).", ""]
+    part1 = default_table(tuple(args.sides), args.repeats) if args.sides else []
+    if args.no_arap:
+        if args.write:
+            DOC.write_text("\n".join(head + part1), encoding="utf-8")
+            print(f"wrote {DOC}")
+        return
     v, f = shapes.height_field(n=args.n)
     mesh = Mesh.from_arrays(v, f)
     print(f"height field: {mesh.n_vertices} vertices, {mesh.n_faces} faces", flush=True)
@@ -86,10 +183,9 @@ def main() -> None:
     print(f"ratio ours / libigl (best of {args.rounds}): {ratio:.3f} (target <= 0.25); "
           f"CPU {cpu_ratio:.3f}; rounds: {each}")
     if args.write:
-        DOC.write_text("\n".join([
-            "# Release speed", "",
-            "Generated by `.venv/bin/python benchmarks/bench_release.py --write` (one run, "
-            "this machine: 2 cores shared with other jobs). Height field z = 0.3 sin(x) "
+        DOC.write_text("\n".join(head + part1 + [
+            "## ARAP against libigl's", "",
+            "Height field z = 0.3 sin(x) "
             f"cos(y), {mesh.n_vertices} vertices, {mesh.n_faces} faces; both start from the "
             f"same fixed-circle map and run {args.iterations} ARAP local/global iterations; "
             "times include each side's precomputation, not the start. The two sides "

@@ -59,6 +59,16 @@ def _radius(text: str) -> float | str:
             f"expected 'default', 'eq8', 'auto' or a length, got {text!r}") from None
 
 
+def _time_limit(text: str) -> float | str:
+    if text in ("auto", "none"):
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'auto', 'none' or a number of seconds, got {text!r}") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser; each option's dest is the :class:`FlattenOptions` field of that name."""
     p = argparse.ArgumentParser(
@@ -88,10 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
                    default=_DEFAULTS.relax_tolerance,
                    help="stop when the energy falls by less than this fraction "
                    f"(default {_DEFAULTS.relax_tolerance:g})")
-    p.add_argument("--relax-time-limit", dest="relax_time_limit", type=float,
+    p.add_argument("--relax-time-limit", dest="relax_time_limit", type=_time_limit,
                    default=_DEFAULTS.relax_time_limit,
-                   help="seconds the release may take; it then returns its best map so "
-                   "far (default: no limit)")
+                   help="seconds the release may take, then it returns its best map so "
+                   "far; 'auto' (default): about 4x the initial map's time; 'none': the "
+                   "full release (lowest errors, the same on any machine)")
     p.add_argument("-q", "--quiet", action="store_true",
                    help="no progress bar (there is none either when stderr is not a "
                    "terminal)")

@@ -80,13 +80,15 @@ class FlattenOptions:
     relax_tolerance : float > 0
         The release stops when the energy falls by less than this fraction in an
         iteration.
-    relax_time_limit : float > 0 | "auto" | None
+    relax_time_limit : float > 0 | "auto" | "none"
         Seconds the release may take; at the limit it stops and returns its best map so
-        far, never worse than its start (``relax.stop = "time_limit"``). ``auto``: a
-        multiple of the initial map's own time (:data:`AUTO_RELEASE_FACTOR`), less what the
-        best start took, so the whole call takes about five times ``relax="none"``. A limit
-        makes the result depend on the machine's speed. None (the default): no limit, the
-        full release (``relax_iterations``), the same result on any machine.
+        far, never worse than its start (``relax.stop = "time_limit"``). ``auto`` (the
+        default): a multiple of the initial map's own time (:data:`AUTO_RELEASE_FACTOR`),
+        less what the best start took, so the whole call takes about five times
+        ``relax="none"`` (the best pattern within that time, see docs/accuracy.md).
+        ``"none"`` (or None, JSON null): no limit, the full release (``relax_iterations``),
+        the lowest errors and the same result on any machine. A limit makes the result
+        depend on the machine's speed and load.
     repair : bool
         Repair the mesh before validating (see :func:`mesh.repair_arrays`): merge
         vertices joined by a zero-length edge, drop degenerate and duplicate faces and
@@ -101,7 +103,7 @@ class FlattenOptions:
     relax: Relax = "metric"
     relax_iterations: int = 500
     relax_tolerance: float = 1e-4
-    relax_time_limit: float | Literal["auto"] | None = None
+    relax_time_limit: float | Literal["auto", "none"] | None = "auto"
     relax_start: RelaxStart = "best"
     repair: bool = False
 
@@ -134,12 +136,13 @@ class FlattenOptions:
             raise errors.InvalidOption(
                 "relax_tolerance must be a number between 0 and 1 (exclusive); "
                 f"got {self.relax_tolerance!r}.", option="relax_tolerance")
-        if self.relax_time_limit not in (None, "auto") and (
+        if self.relax_time_limit not in (None, "auto", "none") and (
                 isinstance(self.relax_time_limit, bool)
                 or not isinstance(self.relax_time_limit, (int, float))
                 or not math.isfinite(self.relax_time_limit) or self.relax_time_limit <= 0):
             raise errors.InvalidOption(
-                "relax_time_limit must be 'auto', a positive number of seconds or null; "
+                "relax_time_limit must be 'auto', 'none' (or null) or a positive number of "
+                "seconds; "
                 f"got {self.relax_time_limit!r}.", option="relax_time_limit")
         if not isinstance(self.repair, bool):
             raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",

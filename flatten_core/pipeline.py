@@ -7,13 +7,13 @@ option's name, allowed values and default; the CLI and the HTTP API reuse these 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from . import errors
-from .maps import boundary, lscm, weights
+from .maps import boundary, lscm, stretch, weights
 from .mesh import Mesh
 from .mesh.geometry import edge_lengths, signed_areas
 from .metrics import Metrics, measure
@@ -53,6 +53,12 @@ __all__ = [
 MAP_SHARE = 0.1
 #: ``relax_time_limit="auto"``: the release's seconds as a multiple of the initial map's.
 AUTO_RELEASE_FACTOR = 4.0
+
+#: Recipes whose start is first opened by :mod:`.maps.stretch` when it is a barycentric map
+#: (the pure ARAP and symmetric Dirichlet releases start from the map as it is).
+OPENED = ("spring", "metric")
+#: Share of the release's time limit the stretch re-solves may take at most.
+OPENING_SHARE = 0.35
 
 #: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
 #: circle of the patch's area): from barely enclosing to four times the area.
@@ -292,7 +298,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
                             "keeps every other face positive but cannot unflip those")
         inner = None if progress is None else (
             lambda stage, x: progress(stage, map_share + (0.99 - map_share) * x))
-        asked = options.relax_time_limit
+        asked = None if options.relax_time_limit == "none" else options.relax_time_limit
         if asked == "auto":
             asked = round(max(AUTO_RELEASE_FACTOR * map_seconds - best_seconds,
                               0.5 * map_seconds), 6)
@@ -300,9 +306,17 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
         limit = asked
         if time_ceiling is not None:
             limit = time_ceiling if limit is None else min(limit, time_ceiling)
+        t_open = time.perf_counter()
+        solves = 0
+        if options.relax in OPENED and weights.is_symmetric_kind(options.weights):
+            uv, solves = _stretch_opened(mesh, options, start, uv, augmented, augmented_uv,
+                                         None if limit is None else OPENING_SHARE * limit)
+        if limit is not None:
+            limit = max(limit - (time.perf_counter() - t_open), 1e-6)
         uv, report = release(v, f, uv, options.relax, iterations=options.relax_iterations,
                              tolerance=options.relax_tolerance, time_limit=limit,
                              loop=loop, start=start, progress=inner)
+        report = replace(report, stretch_solves=solves)
         if report.stop == "time_limit" and options.relax_time_limit != "auto":
             warnings.append(f"the release stopped at its time limit ({limit:g} s) after "
                             f"{report.iterations} iterations: this is its best map so far; "
@@ -322,6 +336,36 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
                          augmented=augmented, augmented_uv=augmented_uv,
                          timings_ms=clock.times, warnings=tuple(warnings), relax=report,
                          auto_tried=auto_tried)
+
+
+def _stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarray,
+                    augmented: boundary.AugmentedMesh | None,
+                    augmented_uv: np.ndarray | None, time_limit: float | None,
+                    ) -> tuple[np.ndarray, int]:
+    """``uv`` re-solved by :func:`.maps.stretch.stretch_minimising` when ``start`` is one of
+    the barycentric maps (the virtual boundary's, on its augmented mesh, or the fixed
+    circle's); other starts come back as they are. Returns (uv (n, 2), re-solves)."""
+    v, f, loop = mesh.vertices, mesh.faces, mesh.boundary_loop
+    kind = options.weights
+    if start == "virtual_boundary" and augmented is not None:
+        edges = boundary.augmented_edges(augmented, mesh.edges)
+        lengths = None
+        if kind == "inverse_distance":
+            lengths = np.concatenate([mesh.edge_lengths,
+                                      edge_lengths(augmented.vertices, edges[len(mesh.edges):])])
+        w = weights.edge_weight_matrix(augmented.vertices, augmented.faces, kind,
+                                       edges=edges, lengths=lengths)
+        system = (augmented.virtual, augmented.virtual_uv, augmented_uv, augmented.vertices)
+    elif start == "fixed_circle":
+        w = weights.edge_weight_matrix(v, f, kind, edges=mesh.edges, lengths=mesh.edge_lengths)
+        r = float(np.sqrt(mesh.area / np.pi))
+        system = (loop, boundary.circle_boundary(v, loop, r), uv, v)
+    else:
+        return uv, 0
+    fixed, fixed_uv, uv0, points = system
+    out, solves = stretch.stretch_minimising(v, f, w, fixed, fixed_uv, uv0, points=points,
+                                             time_limit=time_limit)
+    return np.ascontiguousarray(out[: mesh.n_vertices]), solves
 
 
 def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,

@@ -302,6 +302,9 @@ class RelaxSummary(BaseModel):
     boundary_overlaps: bool = Field(description="The pattern's outline crosses itself.")
     min_step: float
     warm_start_iterations: int
+    stretch_solves: int = Field(0, description="Re-solves of the barycentric start with "
+                                "weights scaled by each vertex's stretch, before the "
+                                "release (Yoshizawa et al. 2004; 0 for other starts).")
 
 
 class FlattenResponse(BaseModel):

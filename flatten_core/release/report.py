@@ -39,6 +39,9 @@ class ReleaseReport:
     warm_start_iterations : int
         Iterations of the stages before the last (symmetric Dirichlet, springs); included
         in ``iterations``.
+    stretch_solves : int
+        Re-solves of the barycentric start with stretch-scaled weights before the release
+        (:mod:`flatten_core.maps.stretch`; 0 for other starts and recipes).
     seconds : float
         Wall time of the release, every stage together (not in :meth:`summary`: results
         are compared whole, and the pipeline's ``timings_ms`` has it).
@@ -57,6 +60,7 @@ class ReleaseReport:
     boundary_overlaps: bool
     min_step: float
     warm_start_iterations: int = 0
+    stretch_solves: int = 0
     seconds: float = 0.0
     energies: tuple[float, ...] = field(repr=False, default=())
 
@@ -73,4 +77,5 @@ class ReleaseReport:
             "boundary_overlaps": self.boundary_overlaps,
             "min_step": self.min_step,
             "warm_start_iterations": self.warm_start_iterations,
+            "stretch_solves": self.stretch_solves,
         }

@@ -21,7 +21,8 @@ pytestmark = pytest.mark.timeout(120)
 
 NEFERTITI = DATA / "nefertiti.off"
 #: Fast options for the tests (the page's defaults come from GET /v1/methods).
-FAST = {"relax": "spring"}
+#: A quick release with no time limit: the page's run and the API's give the same map.
+FAST = {"relax": "spring", "relax_time_limit": "none"}
 WAIT_MS = 60_000
 
 

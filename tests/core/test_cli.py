@@ -23,10 +23,11 @@ def surf1_json(tmp_path):
 
 
 def test_cli_json_to_stdout_matches_library(surf1_json, capsys):
-    assert main([str(surf1_json), "--n-v", "64", "--frame", "xy", "-o", "-"]) == 0
+    assert main([str(surf1_json), "--n-v", "64", "--frame", "xy", "--relax-time-limit",
+                 "none", "-o", "-"]) == 0
     doc = json.loads(capsys.readouterr().out)
     ref = flatten(Mesh.from_arrays(SURF1_VERTICES, SURF1_FACES, index_base=1),
-                  FlattenOptions(n_v=64, frame="xy"))
+                  FlattenOptions(n_v=64, frame="xy", relax_time_limit="none"))
     assert np.asarray(doc["uv"]).shape == (7, 2)
     np.testing.assert_allclose(doc["uv"], ref.uv)
     assert doc["metrics"]["area_error"] == pytest.approx(ref.metrics.area_error)

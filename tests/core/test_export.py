@@ -489,10 +489,11 @@ def test_cli_export_options_share_names_and_defaults():
 def test_cli_format_dxf_writes_readable_file(tmp_path, capsys):
     out = tmp_path / "pattern.dxf"
     assert main([str(DATA / "nefertiti.off"), "--format", "dxf", "--units", "mm",
-                 "-o", str(out)]) == 0
+                 "--relax-time-limit", "none", "-o", str(out)]) == 0
     doc = ezdxf.readfile(out)
     assert doc.header["$INSUNITS"] == 4
-    result = flatten(load_mesh(DATA / "nefertiti.off"))
+    result = flatten(load_mesh(DATA / "nefertiti.off"),
+                     FlattenOptions(relax_time_limit="none"))
     assert _shoelace(_polyline(doc, "OUTLINE")) == pytest.approx(_shoelace(_outline(result)))
     assert "wrote" in capsys.readouterr().out
 

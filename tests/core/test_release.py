@@ -93,7 +93,8 @@ def test_relax_flat_patch_comes_back_congruent(relax_kind):
     vertices = np.concatenate([xy, np.zeros((len(xy), 1))], 1)
     mesh = Mesh.from_arrays(vertices, shapes.grid_faces(n, n))
     result = flatten(mesh, FlattenOptions(relax=relax_kind, relax_tolerance=1e-12,
-                                          relax_iterations=2000, relax_start="method"))
+                                          relax_iterations=2000, relax_start="method",
+                                          relax_time_limit="none"))
     # the initial (virtual boundary) map is far from congruent; the release makes it so
     assert result.relax.initial_energy > 1e-3
     assert _procrustes_error(xy, result.uv) < 1e-5
@@ -114,7 +115,8 @@ def test_relax_start_best_takes_the_exact_lscm_map_on_a_flat_patch():
 @pytest.mark.parametrize("make", [shapes.cylinder_strip, shapes.cone_sector])
 @pytest.mark.parametrize("start", ["best", "method"])
 def test_flatten_developable_below_1e4(make, start):
-    result = flatten(Mesh.from_arrays(*make()), FlattenOptions(relax_start=start))
+    result = flatten(Mesh.from_arrays(*make()), FlattenOptions(relax_start=start,
+                                                               relax_time_limit="none"))
     assert result.metrics.area_error < 1e-4
     assert result.metrics.shape_error < 1e-4
     assert result.metrics.flipped_faces == 0

@@ -25,7 +25,8 @@ def release_metric(vertices, faces, uv, max_iterations, keep="dominant", cap_str
 
 def _start(vertices, faces, relax="none"):
     mesh = Mesh.from_arrays(vertices, faces)
-    return mesh, flatten(mesh, FlattenOptions(relax=relax, n_v=64)).uv
+    return mesh, flatten(mesh, FlattenOptions(relax=relax, n_v=64,
+                                              relax_time_limit="none")).uv
 
 
 @pytest.mark.parametrize("bounded", [False, True])
@@ -89,8 +90,8 @@ def test_release_metric_never_worse_than_its_start_and_caps_strain(make):
 @pytest.mark.parametrize("name", ["three_peaks.off", "hand_lowres.obj"])
 def test_relax_metric_lowers_both_errors_on_real_meshes(name):
     mesh = load_mesh(DATA / name)
-    spring = flatten(mesh, FlattenOptions(relax="spring")).metrics
-    result = flatten(mesh, FlattenOptions(relax="metric"))
+    spring = flatten(mesh, FlattenOptions(relax="spring", relax_time_limit="none")).metrics
+    result = flatten(mesh, FlattenOptions(relax="metric", relax_time_limit="none"))
     m = result.metrics
     assert m.flipped_faces == 0
     assert m.area_error < spring.area_error and m.shape_error < spring.shape_error

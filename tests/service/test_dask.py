@@ -68,7 +68,8 @@ def _final(service: Service, job_id: str, limit: float = 90.0) -> dict:
 def test_dask_results_identical_to_local_pool(on_dask, client):
     r = on_dask.client.get("/readyz").json()
     assert r["status"] == "ready" and r["workers"] == 2
-    for body in (_body(14, n_v=30), _body(9, method="fixed_circle", weights="mean_value")):
+    for body in (_body(14, n_v=30, relax_time_limit="none"),
+                 _body(9, method="fixed_circle", weights="mean_value", relax_time_limit="none")):
         via_dask = on_dask.client.post("/v1/flatten", content=body, headers=JSON)
         local = client.post("/v1/flatten", content=body, headers=JSON)
         assert via_dask.status_code == local.status_code == 200, via_dask.text
@@ -95,7 +96,8 @@ def test_dask_data_error_is_a_problem_not_a_retry(on_dask):
 
 
 def test_dask_worker_killed_mid_job_costs_no_job(on_dask, cluster):
-    body = _body(230, n_v=48, relax="spring")  # ~100k faces: seconds on one worker
+    body = _body(230, n_v=48, relax="spring",  # ~100k faces: seconds on one worker
+                 relax_time_limit="none")  # (the same result on both runs)
     job = on_dask.client.post("/v1/jobs", content=body, headers=JSON).json()["id"]
     with distributed.Client(cluster.address, timeout=60) as probe:
         busy: list[str] = []

@@ -16,7 +16,7 @@ from service.schemas import FlattenResponse
 from tests.conftest import ROOT
 
 SURF1 = json.loads((ROOT / "examples" / "surf1.json").read_text())
-OPTIONS = {"n_v": 64, "frame": "xy", "relax": "spring"}
+OPTIONS = {"n_v": 64, "frame": "xy", "relax": "spring", "relax_time_limit": "none"}
 
 
 def _same_but_timings(a: dict, b: dict, faces_shift: int = 0) -> None:

@@ -94,10 +94,12 @@ def _post_json(server: Server, body: bytes, **kw) -> httpx.Response:
 
 
 def test_e2e_surf1_json_matches_core(strict, surf1):
-    r = strict.client.post("/v1/flatten", json=SURF1_EXAMPLE)
+    # the full release (no time limit), so both runs give the same map
+    r = strict.client.post("/v1/flatten", json={**SURF1_EXAMPLE, "relax_time_limit": "none"})
     assert r.status_code == 200, r.text
     vertices, faces = surf1
-    core = flatten(Mesh.from_arrays(vertices, faces, index_base=1), FlattenOptions(n_v=64))
+    core = flatten(Mesh.from_arrays(vertices, faces, index_base=1),
+                   FlattenOptions(n_v=64, relax_time_limit="none"))
     for name, value in core.metrics.summary().items():
         assert r.json()["metrics"][name] == pytest.approx(value, rel=1e-12, abs=1e-15)
     assert r.json()["planar_mesh"]["faces"] == SURF1_EXAMPLE["faces"]

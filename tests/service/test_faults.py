@@ -176,7 +176,8 @@ def test_sqlite_full_refuses_the_job_and_leaves_no_input(tmp_path):
 
 def _body(k: int) -> bytes:
     vertices, faces = sheet(k)
-    return orjson.dumps({"vertices": vertices, "faces": faces, "n_v": 24},
+    return orjson.dumps({"vertices": vertices, "faces": faces, "n_v": 24,
+                         "relax_time_limit": "none"},  # the same result on every run
                         option=orjson.OPT_SERIALIZE_NUMPY)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -19,17 +20,21 @@ from tests.service.meshes import bad_inputs, sheet
 PROBLEM = "application/problem+json"
 
 
+#: The full release, no time limit: the same result on every run (the default's "auto"
+#: limit depends on the machine's speed, so two runs of it need not agree).
+FULL = {"relax_time_limit": "none"}
+
 def _core_surf1(surf1, **options):
     vertices, faces = surf1
     return flatten(Mesh.from_arrays(vertices, faces, index_base=1), FlattenOptions(**options))
 
 
 def test_flatten_surf1_json_matches_core(client, surf1):
-    r = client.post("/v1/flatten", json={**SURF1_EXAMPLE, "n_v": 32})
+    r = client.post("/v1/flatten", json={**SURF1_EXAMPLE, "n_v": 32, **FULL})
     assert r.status_code == 200, r.text
     assert r.headers["content-type"] == "application/json"
     body = r.json()
-    core = _core_surf1(surf1, n_v=32)
+    core = _core_surf1(surf1, n_v=32, **FULL)
     for name, value in core.metrics.summary().items():
         assert body["metrics"][name] == pytest.approx(value, rel=1e-12, abs=1e-15), name
     np.testing.assert_allclose(body["uv"], core.uv, rtol=0, atol=1e-12)
@@ -58,9 +63,13 @@ def test_flatten_defaults_are_the_core_defaults(client, surf1):
     r = client.post("/v1/flatten", json={k: SURF1_EXAMPLE[k]
                                          for k in ("vertices", "faces", "index_base")})
     assert r.status_code == 200
+    used = r.json()["method"]
     core = _core_surf1(surf1)
-    assert r.json()["method"]["method"] == FlattenOptions().method
-    assert r.json()["metrics"]["area_error"] == pytest.approx(core.metrics.area_error)
+    resolved = ("n_v", "radius", "relax_time_limit")  # "auto" answered with its value
+    assert {k: used[k] for k in used if k not in resolved} == {
+        k: v for k, v in asdict(FlattenOptions()).items() if k not in resolved}
+    assert FlattenOptions().relax_time_limit == "auto"
+    assert used["relax_time_limit"] > 0 and core.options["relax_time_limit"] > 0
 
 
 def test_flatten_file_obj_upload_matches_core(client):
@@ -128,11 +137,13 @@ def test_flatten_file_glb_roundtrip_input(client):
     surface = trimesh.load(io.BytesIO(glb), file_type="glb", process=False).geometry["surface"]
     out = io.BytesIO()
     trimesh.Trimesh(surface.vertices, surface.faces, process=False).export(out, "glb")
-    r = client.post("/v1/flatten/file", files={"file": ("s.glb", out.getvalue())})
+    r = client.post("/v1/flatten/file", files={"file": ("s.glb", out.getvalue())},
+                    data=FULL)
     assert r.status_code == 200, r.text
     # GLB positions are float32: compare with the core on the same rounded coordinates
     # (the fitted frame of this symmetric sheet is sensitive to them).
-    core = flatten_arrays(vertices.astype(np.float32).astype(np.float64), faces)
+    core = flatten_arrays(vertices.astype(np.float32).astype(np.float64), faces, 0,
+                          FlattenOptions(**FULL))
     assert r.json()["metrics"]["area_error"] == pytest.approx(core.metrics.area_error,
                                                               rel=1e-9)
 
@@ -298,9 +309,10 @@ def test_flatten_file_stl_and_ply_uploads_match_core(client, file_type):
 
     vertices, faces = sheet(9)
     data = trimesh.Trimesh(vertices, faces, process=False).export(file_type=file_type)
-    r = client.post("/v1/flatten/file", files={"file": (f"sheet.{file_type}", data)})
+    r = client.post("/v1/flatten/file", files={"file": (f"sheet.{file_type}", data)},
+                    data=FULL)
     assert r.status_code == 200, r.text
-    core = flatten_arrays(*read_arrays(data, file_type))
+    core = flatten_arrays(*read_arrays(data, file_type), 0, FlattenOptions(**FULL))
     assert len(r.json()["uv"]) == len(vertices)
     assert r.json()["metrics"]["area_error"] == pytest.approx(core.metrics.area_error,
                                                               rel=1e-12)
@@ -351,9 +363,9 @@ def test_flatten_accept_prefers_exact_media_type(client):
 def test_flatten_reports_the_release_like_the_core(client):
     """The default pipeline releases strain: the response carries the core's report."""
     vertices, faces = sheet(8)
-    body = {"vertices": vertices.tolist(), "faces": faces.tolist()}
+    body = {"vertices": vertices.tolist(), "faces": faces.tolist(), **FULL}
     got = client.post("/v1/flatten", json=body).json()
-    ref = flatten_arrays(vertices, faces, 0, FlattenOptions())
+    ref = flatten_arrays(vertices, faces, 0, FlattenOptions(**FULL))
     assert ref.relax is not None
     assert got["relax"] == pytest.approx(ref.relax.summary())
     assert got["auto_tried"] == pytest.approx(ref.auto_tried)
@@ -372,7 +384,7 @@ def test_flatten_release_stops_in_time_rather_than_504():
 
     vertices, faces = sheet(60)
     doc = {"vertices": vertices, "faces": faces, "relax_iterations": 100000,
-           "relax_tolerance": 1e-12}
+           "relax_tolerance": 1e-12, **FULL}
     with make_client(compute_timeout_s=2.0) as c:  # the release gets 1.2 s
         r = c.post("/v1/flatten", content=orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY),
                    headers={"Content-Type": "application/json"})

@@ -56,7 +56,8 @@ def _comparable(fmt: str, content: bytes):
 
 
 def test_job_json_result_matches_flatten_in_every_format(client):
-    body = _body(12, n_v=24, index_base=0, units="mm", seam_allowance=0.05)
+    body = _body(12, n_v=24, index_base=0, units="mm", seam_allowance=0.05,
+                 relax_time_limit="none")  # the full release: the same result on each run
     r = _submit(client, body)
     job = r.json()
     assert r.headers["location"] == job["status_url"] == f"/v1/jobs/{job['id']}"
@@ -81,7 +82,7 @@ def test_job_json_result_matches_flatten_in_every_format(client):
 
 def test_job_file_upload_matches_flatten_file(client):
     data = (DATA / "nefertiti.off").read_bytes()
-    form = {"n_v": "64", "index_base": "1"}
+    form = {"n_v": "64", "index_base": "1", "relax_time_limit": "none"}
     r = client.post("/v1/jobs/file", files={"file": ("nefertiti.off", data)}, data=form)
     assert r.status_code == 202, r.text
     assert r.json()["kind"] == "file"
@@ -186,7 +187,8 @@ def test_job_idempotency_key_is_per_api_key():
 
 
 def test_job_results_expire_and_files_are_removed(tmp_path):
-    with make_client(data_dir=str(tmp_path), result_ttl_s=0.5, lease_s=0.6) as c:
+    # (a TTL long enough for a loaded machine to read the result before it expires)
+    with make_client(data_dir=str(tmp_path), result_ttl_s=3.0, lease_s=0.6) as c:
         job_id = _submit(c, _body(6)).json()["id"]
         state = _final(c, job_id)
         assert state["status"] == "succeeded"
@@ -239,7 +241,8 @@ def test_job_reports_growing_progress_and_its_stage(client):
     fraction strictly between 0 and 1, the fractions never go down, and it ends at 1."""
     import time
 
-    body = _body(40, relax="metric", relax_iterations=3000, relax_tolerance=1e-12)
+    body = _body(40, relax="metric", relax_iterations=3000, relax_tolerance=1e-12,
+                 relax_time_limit="none")  # the full release: long enough to watch
     job_id = _submit(client, body).json()["id"]
     seen = []
     deadline = time.monotonic() + 120

@@ -20,7 +20,8 @@ def _status(service: Service, job_id: str) -> dict:
 def test_jobs_survive_sigkill_and_restart(tmp_path):
     settings = {"data_dir": tmp_path, "workers": 1, "lease_s": 1.5}
     sizes = [220, 9, 10, 11]  # the first (~100k faces) runs for seconds; the rest wait
-    options = {"n_v": 40, "relax": "spring"}  # seconds, not the metric polish's minutes
+    # seconds, not the metric polish's minutes; no time limit: the same result on each run
+    options = {"n_v": 40, "relax": "spring", "relax_time_limit": "none"}
     bodies = {k: orjson.dumps({"vertices": sheet(k)[0], "faces": sheet(k)[1], **options},
                               option=orjson.OPT_SERIALIZE_NUMPY) for k in sizes}
     first = Service(**settings)

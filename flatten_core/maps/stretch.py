@@ -1,0 +1,139 @@
+"""Stretch-minimising barycentric map: the barycentric map solved again with each vertex's
+weights scaled down by its stretch (Yoshizawa, Belyaev and Seidel, "A fast and simple
+stretch-minimizing mesh parameterization", SMI 2004).
+
+A barycentric map of a deep patch crowds its interior into a small part of the disk (each
+vertex is the weighted mean of its neighbours, and the fixed circle holds the outline);
+there the map's stretch (Sander et al. 2001, of the map from the plane back onto the
+surface) is large. Dividing the weights towards each neighbour by that neighbour's stretch
+pushes the vertices out of the crowded region, and each new solve keeps positive weights on
+the same fixed convex outline, so every iterate is still an embedding (Tutte, Floater): a
+flip-free start that is much less compressed, at the cost of one sparse solve per iteration.
+The weights stay symmetric (``W_ij c_i c_j`` with ``c = 1 / stretch``, whose row-normalised
+weights are ``W_ij c_j / sum_k W_ik c_k``), so the system stays SPD and keeps its pattern:
+the factorisation reuses its symbolic analysis.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+
+from flatten_core import errors
+from flatten_core.mesh.geometry import signed_areas, triangle_areas
+from flatten_core.metrics import area_error, shape_error
+from flatten_core.solve import Factorization
+
+from .weights import laplacian
+
+__all__ = ["stretch_minimising", "ITERATIONS", "vertex_stretch"]
+
+#: Most re-solves (the errors stop falling after 2-5 on the deep study meshes).
+ITERATIONS = 8
+
+
+def vertex_stretch(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(n,) L2 stretch at each vertex: the root mean square, weighted by the faces' 3D
+    areas, of Sander's L2 stretch ``sqrt((|S_s|^2 + |S_t|^2) / 2)`` of the map from the
+    plane ``uv : (n, 2)`` onto the surface over the faces around it (1 where isometric).
+    """
+    q = vertices[faces]  # (m, 3, 3)
+    s, t = uv[faces][..., 0], uv[faces][..., 1]  # (m, 3) each
+    twice = 2.0 * np.maximum(signed_areas(uv, faces), np.finfo(float).tiny)
+    d_s = (q[:, 0] * (t[:, 1] - t[:, 2])[:, None] + q[:, 1] * (t[:, 2] - t[:, 0])[:, None]
+           + q[:, 2] * (t[:, 0] - t[:, 1])[:, None]) / twice[:, None]
+    d_t = (q[:, 0] * (s[:, 2] - s[:, 1])[:, None] + q[:, 1] * (s[:, 0] - s[:, 2])[:, None]
+           + q[:, 2] * (s[:, 1] - s[:, 0])[:, None]) / twice[:, None]
+    per_face = 0.5 * (np.einsum("ij,ij->i", d_s, d_s) + np.einsum("ij,ij->i", d_t, d_t))
+    areas = triangle_areas(vertices, faces)
+    corners = faces.reshape(-1)
+    n = len(vertices)
+    num = np.bincount(corners, weights=np.repeat(areas * per_face, 3), minlength=n)
+    den = np.bincount(corners, weights=np.repeat(areas, 3), minlength=n)
+    return np.sqrt(num / np.maximum(den, np.finfo(float).tiny))
+
+
+def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spmatrix,
+                       fixed: np.ndarray, fixed_uv: np.ndarray, uv: np.ndarray,
+                       points: np.ndarray | None = None, iterations: int = ITERATIONS,
+                       time_limit: float | None = None) -> tuple[np.ndarray, int]:
+    """Re-solve a barycentric map with stretch-scaled weights while E_S + E_C falls.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+        The patch; its vertices are the system's first ``n`` nodes (a virtual boundary's
+        nodes and annulus come after them).
+    weights : (N, N) sparse, symmetric
+        The map's edge weights (:func:`.weights.edge_weight_matrix`), N >= n.
+    fixed : (b,) int
+        Nodes held in place (the circle).
+    fixed_uv : (b, 2) float64
+        Their planar positions.
+    uv : (N, 2) float64
+        The map solved with ``weights`` (iteration 0).
+    points : (N, 3) float, optional
+        Node positions, for the factorisation's ordering.
+    iterations : int
+        Most re-solves.
+    time_limit : float, optional
+        Seconds: no re-solve starts after them.
+
+    Returns
+    -------
+    uv : (N, 2) float64
+        The iterate with the least E_S + E_C over the patch's faces (``uv`` itself when no
+        re-solve lowers it).
+    solves : int
+        Re-solves done.
+    """
+    t0 = time.perf_counter()
+    n = len(vertices)
+    w0 = sp.csr_matrix(weights)
+    rows = np.repeat(np.arange(w0.shape[0]), np.diff(w0.indptr))
+    is_free = np.ones(w0.shape[0], dtype=bool)
+    is_free[fixed] = False
+    free = np.flatnonzero(is_free)
+    fixed = np.asarray(fixed, dtype=np.int64)
+    fixed_uv = np.asarray(fixed_uv, dtype=np.float64)
+
+    def score(x: np.ndarray) -> float:
+        if np.any(signed_areas(x[:n], faces) <= 0):
+            return np.inf
+        return area_error(vertices, faces, x[:n]) + shape_error(vertices, faces, x[:n])
+
+    best, best_score = uv, score(uv)
+    scale = np.ones(w0.shape[0])
+    factor = None
+    solves = 0
+    current = uv
+    for _ in range(iterations):
+        if time_limit is not None and time.perf_counter() - t0 >= time_limit:
+            break
+        scale[:n] /= vertex_stretch(vertices, faces, current[:n])
+        scale /= scale[:n].max()  # only ratios matter; keeps the weights' magnitude
+        w = sp.csr_matrix((w0.data * scale[rows] * scale[w0.indices], w0.indices,
+                           w0.indptr), shape=w0.shape)
+        lap = laplacian(w)
+        l_free = lap[free]
+        l_ii = l_free[:, free]
+        rhs = -(l_free[:, fixed] @ fixed_uv)
+        try:
+            if factor is None:
+                factor = Factorization(l_ii, symmetric=True,
+                                       points=None if points is None else points[free])
+            else:
+                factor.refactorise(l_ii)
+            x = np.array(current, copy=True)
+            x[free] = factor.solve(rhs)
+        except errors.SolverFailed:
+            break
+        solves += 1
+        s = score(x)
+        if not s < best_score:
+            break
+        best, best_score, current = x, s, x
+    return best, solves
