@@ -139,6 +139,9 @@ def cholmod_available() -> bool:
 
 
 _ND_LEAF = 64  # vertices of a part that is not split further
+#: Unknowns from which ``points`` order the factorisation by :func:`nested_dissection`;
+#: below, CHOLMOD's own AMD is as fast or faster (measured in the commit that set it).
+ND_MIN_UNKNOWNS = 200_000
 _ND_MAX_LEVELS = 39  # base-3 keys of 39 digits fit in int64
 _BASE3 = np.array([sum(((b >> k) & 1) * 3 ** k for k in range(8)) for b in range(256)],
                   dtype=np.int64)
@@ -353,9 +356,10 @@ class Factorization:
         available of :data:`AUTO_ORDER`; ``superlu`` (COLAMD) otherwise. ``cholmod``:
         whichever CHOLMOD binding is installed. The one chosen is in :attr:`backend`.
     points : (n, d) float, optional
-        Positions of the unknowns (mesh vertices): the ``cvxopt`` and ``sksparse``
-        backends then order the matrix by :func:`nested_dissection` of them; the other
-        backends ignore them.
+        Positions of the unknowns (mesh vertices): from :data:`ND_MIN_UNKNOWNS` unknowns
+        the ``cvxopt`` and ``sksparse`` backends order the matrix by
+        :func:`nested_dissection` of them; smaller systems and the other backends ignore
+        them.
 
     Attributes
     ----------
@@ -383,6 +387,8 @@ class Factorization:
             self.matrix = sp.csc_matrix(matrix)
         self.backend = _resolve(backend, symmetric, self.matrix.shape[0])
         self.residual = float("nan")
+        if self.matrix.shape[0] < ND_MIN_UNKNOWNS:
+            points = None
         if self.matrix.shape[0] == 0:  # nothing to factorise (CHOLMOD crashes on 0 x 0)
             self._factor = None
             self._solve = np.zeros_like
