@@ -57,6 +57,16 @@ def _radius(text: str) -> float | str:
             f"expected 'default', 'eq8', 'auto' or a length, got {text!r}") from None
 
 
+def _gap(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a length or 'auto', got {text!r}") \
+            from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser; each option's dest is the :class:`FlattenOptions` field of that name."""
     p = argparse.ArgumentParser(
@@ -89,6 +99,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repair", action="store_true", default=_DEFAULTS.repair,
                    help="merge zero-length edges, drop degenerate/duplicate faces and "
                    "unreferenced vertices, reorient faces; reports what changed")
+    g = p.add_argument_group("holes and several patches")
+    g.add_argument("--outline-loop", dest="outline_loop", type=int,
+                   default=_DEFAULTS.outline_loop,
+                   help="the boundary loop used as outline, by rank of 3D length (default "
+                   "0, the longest); the others are holes")
+    g.add_argument("--layout-gap", dest="layout_gap", type=_gap, default=_DEFAULTS.layout_gap,
+                   help="several patches: space between them on the sheet, input units, or "
+                   "'auto' (default)")
+    g.add_argument("--sheet-width", dest="sheet_width", type=float,
+                   default=_DEFAULTS.sheet_width,
+                   help="several patches: no row of the layout wider than this, input units")
+    g.add_argument("--skip-bad-patches", dest="skip_bad_patches", action="store_true",
+                   default=_DEFAULTS.skip_bad_patches,
+                   help="several patches: flatten the good ones and list the others")
     p.add_argument("-o", "--output",
                    help="output file, or '-' for stdout; needed for every format but json")
     p.add_argument("--format", choices=OUTPUT_FORMATS, default="json",
@@ -152,12 +176,16 @@ def _read_input(path: str, repair: bool) -> Mesh:
 def _summary(result: FlattenResult) -> str:
     m = result.metrics
     o = result.options
+    loops = result.loops or (result.mesh.boundary_loop,)
+    parts = f"{len(result.patches)} patches, " if result.patches else ""
     lines = [
-        f"{result.mesh.n_vertices} vertices, {result.mesh.n_faces} faces, "
-        f"boundary of {len(result.mesh.boundary_loop)} vertices",
+        f"{result.mesh.n_vertices} vertices, {result.mesh.n_faces} faces, {parts}"
+        f"{len(loops)} boundary loop{'s' if len(loops) > 1 else ''} "
+        f"({sum(len(x) for x in loops)} vertices)",
         f"method {o['method']}"
         + (f" ({o['weights']} weights" if o["weights"] else "")
-        + (f", n_v={o['n_v']}, radius={o['radius']:.6g}" if o["n_v"] else "")
+        + (f", n_v={o['n_v']}, radius={o['radius']:.6g}"
+           if isinstance(o["n_v"], int) and isinstance(o["radius"], float) else "")
         + (")" if o["weights"] else ""),
         f"area error E_S  {m.area_error:.4f}",
         f"shape error E_C {m.shape_error:.4f}",
@@ -172,6 +200,12 @@ def _summary(result: FlattenResult) -> str:
                      f"energy "
                      f"{r.initial_energy:.4g} -> {r.final_energy:.4g} (stop: {r.stop}), "
                      f"boundary overlaps itself: {'yes' if r.boundary_overlaps else 'no'}")
+    for patch in result.patches or ():
+        pm = patch.metrics
+        lines.append(f"patch {patch.number}: {len(patch.faces)} faces, {len(patch.loops) - 1} "
+                     f"holes, E_S {pm.area_error:.4f}, E_C {pm.shape_error:.4f}, flipped "
+                     f"{pm.flipped_faces}, turned {patch.placement.summary()['rotation_deg']:.1f}"
+                     f" deg, row {patch.placement.row}")
     lines += [f"repair: {c}" for c in result.mesh.repairs]
     lines += [f"warning: {w}" for w in result.warnings]
     return "\n".join(lines)

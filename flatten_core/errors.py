@@ -23,7 +23,6 @@ __all__ = [
     "NonManifoldVertices",
     "SeveralComponents",
     "MeshClosed",
-    "MeshHasHoles",
     "MeshNonOrientable",
     "MeshNotDisk",
     "InconsistentOrientation",
@@ -114,10 +113,6 @@ class MeshClosed(MeshError):
     code = "mesh_closed"
 
 
-class MeshHasHoles(MeshError):
-    code = "mesh_has_holes"
-
-
 class MeshNonOrientable(MeshError):
     code = "mesh_non_orientable"
 
@@ -164,7 +159,6 @@ ERROR_CLASSES: dict[str, type[FlattenError]] = {
         NonManifoldVertices,
         SeveralComponents,
         MeshClosed,
-        MeshHasHoles,
         MeshNonOrientable,
         MeshNotDisk,
         InconsistentOrientation,

@@ -31,6 +31,7 @@ from .relax import (
     _signed2,
     boundary_self_overlaps,
     max_flip_free_step,
+    overlap_guard,
 )
 
 __all__ = ["MetricRelaxer", "release_metric", "relax_metric", "SMOOTHING", "BARRIER_RATIO"]
@@ -246,8 +247,11 @@ def release_metric(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     tolerance : float
         A stage ends when the smoothed objective falls by less than ``WINDOW *
         tolerance`` (relative) over ``WINDOW`` iterations.
-    loop : (b,) int64, optional
-        Boundary loop, for the self-overlap report.
+    loop : (b,) int64 or a sequence of them, optional
+        Boundary loop(s), for the self-overlap report (see
+        :func:`~flatten_core.relax.boundary_self_overlaps`); with holes, the line search
+        also keeps every hole from crossing the outline or another hole
+        (:func:`~flatten_core.relax.overlap_guard`).
     relaxer : MetricRelaxer, optional
     start : str
         Name of the start, for the report.
@@ -284,6 +288,7 @@ def release_metric(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             strain = _triangle_edge_lengths(uv, faces) / relaxer.lengths - 1.0
             relaxer.max_strain = STRAIN_CAP_SLACK * float(np.abs(strain).max()) + 1e-9
     guarded = _signed2(uv, faces) > 0
+    admissible = overlap_guard(loop, uv)  # holes: none may cross the outline or another
     every = bool(guarded.all())
     kept = faces if every else faces[guarded]
     scale = np.sqrt(relaxer.total_area)
@@ -320,7 +325,8 @@ def release_metric(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             t = 1.0 if t_max > 1.0 / STEP_SAFETY else STEP_SAFETY * t_max
             for _ in range(40):
                 new = uv + t * d
-                if np.all(_signed2(new, kept) > 0):
+                if np.all(_signed2(new, kept) > 0) and (admissible is None
+                                                         or admissible(new)):
                     new_value, new_g = relaxer.evaluate(new, delta)
                     if new_g is not None and new_value <= value + ARMIJO * t * slope:
                         break
@@ -376,10 +382,11 @@ def relax_metric(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
 
     first, r1 = relax(vertices, faces, uv, "symmetric_dirichlet",
                       min(max_iterations, WARM_START_ITERATIONS),
-                      max(tolerance, WARM_START_TOLERANCE))
+                      max(tolerance, WARM_START_TOLERANCE), loop=loop)
     spring = Relaxer(vertices, faces, "spring")  # factorised once: springs and polish
     second, r2 = relax(vertices, faces, first, "spring",
-                       max(0, max_iterations - r1.iterations), tolerance, relaxer=spring)
+                       max(0, max_iterations - r1.iterations), tolerance, relaxer=spring,
+                       loop=loop)
     used = r1.iterations + r2.iterations
     score = MetricRelaxer.exact_errors
     best = min((first, second), key=lambda x: sum(score(vertices, faces, x)))

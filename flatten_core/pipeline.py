@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any, Literal, get_args
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 import numpy as np
 
@@ -18,6 +18,9 @@ from .mesh import Mesh
 from .metrics import Metrics, measure
 from .relax import RelaxReport, relax
 from .solve import solve_dirichlet
+
+if TYPE_CHECKING:
+    from .patches import PatchResult
 
 __all__ = [
     "Method",
@@ -31,6 +34,7 @@ __all__ = [
     "FlattenResult",
     "AUTO_RADIUS_FACTORS",
     "choose_virtual_boundary",
+    "patch_loops",
     "flatten",
     "flatten_arrays",
 ]
@@ -96,6 +100,23 @@ class FlattenOptions:
         iteration.
     repair : bool
         Repair the mesh before validating (see :func:`mesh.repair_arrays`).
+    outline_loop : int >= 0
+        Which boundary loop of a patch is its outline, by rank of 3D length: 0 (the
+        default) the longest, 1 the next ... The others are holes: every method keeps
+        them open (the barycentric maps fill each with a virtual fan while solving, LSCM
+        and the releases leave them free).
+    layout_gap : float > 0 or "auto"
+        Several patches only: the space left between their bounding rectangles on the
+        sheet, input units (``auto``: a twentieth of the square root of the mean patch
+        area). Set it to at least twice the export's ``seam_allowance``.
+    sheet_width : float > 0 or None
+        Several patches only: the width no row of patches may exceed, input units (a
+        patch wider than it in both its turns fails with ``invalid_option``); None lays
+        them out on a near-square sheet.
+    skip_bad_patches : bool
+        Several patches only: flatten the patches that can be flattened and list the
+        others in ``skipped`` with the reason, instead of failing with the first bad
+        patch's error.
     """
 
     method: Method = "virtual_boundary"
@@ -108,6 +129,11 @@ class FlattenOptions:
     relax_tolerance: float = 1e-6
     relax_start: RelaxStart = "best"
     repair: bool = False
+    # -- holes and several patches (flatten_core/patches.py) --
+    outline_loop: int = 0
+    layout_gap: float | Literal["auto"] = "auto"
+    sheet_width: float | None = None
+    skip_bad_patches: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("method", self.method, Method)
@@ -141,6 +167,28 @@ class FlattenOptions:
         if not isinstance(self.repair, bool):
             raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",
                                        option="repair")
+        self._check_parts()
+
+    def _check_parts(self) -> None:
+        """The options of holes and several patches."""
+        if isinstance(self.outline_loop, bool) or not isinstance(
+                self.outline_loop, (int, np.integer)) or self.outline_loop < 0:
+            raise errors.InvalidOption(
+                "outline_loop must be a whole number of at least 0 (0: the longest loop); "
+                f"got {self.outline_loop!r}.", option="outline_loop")
+        for name, value, none in (("layout_gap", self.layout_gap, "auto"),
+                                  ("sheet_width", self.sheet_width, None)):
+            if value is None if none is None else (isinstance(value, str) and value == none):
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
+                    or not np.isfinite(value) or value <= 0:
+                raise errors.InvalidOption(
+                    f"{name} must be a positive length in input units or {none!r}; "
+                    f"got {value!r}.", option=name)
+        if not isinstance(self.skip_bad_patches, bool):
+            raise errors.InvalidOption(
+                f"skip_bad_patches must be true or false; got {self.skip_bad_patches!r}.",
+                option="skip_bad_patches")
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
@@ -185,6 +233,15 @@ class FlattenResult:
         energy, stop reason, boundary self-overlap); None with ``relax="none"``.
     auto_tried : dict or None
         E_S + E_C of each candidate ``"n_v=..,radius=.."`` that ``auto`` measured.
+    loops : tuple of (b_i,) int64
+        The pattern's boundary loops as vertex ids of ``mesh``: the outline, then the
+        holes (:func:`patch_loops`); with several patches, patch after patch.
+    patches : tuple of PatchResult or None
+        Several patches (:mod:`flatten_core.patches`): each one's faces, loops, metrics and
+        placement on the sheet; None for one patch, whose ``uv`` is its map as solved.
+    skipped : tuple of dict
+        Patches left out by ``skip_bad_patches``: ``{"patch", "code", "message",
+        "faces"}`` each (their vertices' ``uv`` rows are NaN, their faces not in ``mesh``).
     """
 
     uv: np.ndarray
@@ -197,10 +254,13 @@ class FlattenResult:
     warnings: tuple[str, ...] = ()
     relax: RelaxReport | None = None
     auto_tried: dict[str, float] | None = None
+    loops: tuple[np.ndarray, ...] = ()
+    patches: tuple[PatchResult, ...] | None = None
+    skipped: tuple[dict[str, Any], ...] = ()
 
     @property
     def faces(self) -> np.ndarray:
-        """(m, 3) int64 faces, 0-based (the same as the input's)."""
+        """(m, 3) int64 faces, 0-based (the input's, less those of skipped patches)."""
         return self.mesh.faces
 
     def to_dict(self) -> dict[str, Any]:
@@ -215,6 +275,9 @@ class FlattenResult:
             "warnings": list(self.warnings),
             "relax": None if self.relax is None else self.relax.summary(),
             "auto_tried": self.auto_tried,
+            "loops": [loop.tolist() for loop in self.loops],
+            "patches": None if self.patches is None else [p.summary() for p in self.patches],
+            "skipped": list(self.skipped),
         }
 
 
@@ -233,14 +296,17 @@ class _Clock:
 
 def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
                  kind: str, clock: _Clock | None = None,
+                 loops: tuple[np.ndarray, ...] | None = None,
                  ) -> tuple[boundary.AugmentedMesh, np.ndarray]:
     """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv.
 
     ``clock`` gets the laps ``assemble`` (virtual nodes, annulus, Laplacian) and ``solve``
-    (the sparse factorisation and solve).
+    (the sparse factorisation and solve). ``loops``: the outline, then the holes (filled
+    by virtual fans); default the mesh's (:func:`patch_loops`).
     """
-    augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, mesh.boundary_loop,
-                                          n_v, r_v, frame)
+    loops = mesh.loops if loops is None else loops
+    augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, loops[0],
+                                          n_v, r_v, frame, loops[1:])
     edges = boundary.augmented_edges(augmented, mesh.edges)
     lengths = None
     if kind == "inverse_distance":  # the patch's edges come first: their lengths are known
@@ -260,6 +326,51 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     if clock is not None:
         clock.lap("solve")
     return augmented, augmented_uv
+
+
+def patch_loops(mesh: Mesh, outline_loop: int = 0) -> tuple[np.ndarray, ...]:
+    """A one-patch mesh's boundary loops, its outline first, then its holes longest first.
+
+    ``outline_loop`` is the outline's rank in :attr:`Mesh.loops` (by 3D length, 0 the
+    longest; the ``outline_loop`` option).
+    """
+    loops = mesh.loops
+    if outline_loop >= len(loops):
+        raise errors.InvalidOption(
+            f"outline_loop is {outline_loop}, but the patch has {len(loops)} boundary "
+            f"loop{'s' if len(loops) > 1 else ''} (ranked from 0, the longest).",
+            option="outline_loop", loops=len(loops))
+    return (loops[outline_loop], *loops[:outline_loop], *loops[outline_loop + 1:])
+
+
+def _circle_map(mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...],
+                clock: _Clock | None = None) -> tuple[np.ndarray, float]:
+    """The classic map: the outline on a circle of the patch's area by arc length, the
+    holes filled by virtual fans (:func:`boundary.hole_fans`) while solving; returns the
+    (n, 2) map of the mesh's vertices and the radius. ``clock`` gets ``boundary``,
+    ``assemble`` and ``solve``."""
+    v, f, n = mesh.vertices, mesh.faces, mesh.n_vertices
+    r = float(np.sqrt(mesh.area / np.pi))
+    fixed_uv = boundary.circle_boundary(v, loops[0], r)
+    if clock is not None:
+        clock.lap("boundary")
+    edges, lengths = mesh.edges, mesh.edge_lengths
+    if len(loops) > 1:
+        centres, fans = boundary.hole_fans(v, loops[1:], n)
+        v, f = np.concatenate([v, centres]), np.concatenate([f, fans])
+        edges = boundary.extended_edges(f, n, mesh.edges)
+        spokes = edges[len(mesh.edges):].T
+        lengths = np.concatenate([lengths, np.linalg.norm(v[spokes[0]] - v[spokes[1]],
+                                                          axis=1)])
+    lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind, edges=edges,
+                                                       lengths=lengths))
+    if clock is not None:
+        clock.lap("assemble")
+    uv = solve_dirichlet(lap, loops[0], fixed_uv, weights.is_symmetric_kind(kind),
+                         points=v)[0][:n]
+    if clock is not None:
+        clock.lap("solve")
+    return uv, r
 
 
 def _mesh_edge_data(mesh: Mesh) -> dict[str, np.ndarray]:
@@ -291,7 +402,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
         ``tried`` maps each candidate (``"n_v=..,radius=.."``) to its E_S + E_C; empty
         when neither is ``auto`` (the one candidate is not scored).
     """
-    b = len(mesh.boundary_loop)
+    loops = patch_loops(mesh, options.outline_loop)
+    b = len(loops[0])
     base_n_v = boundary.auto_n_v(mesh.n_vertices, b)
     n_v = base_n_v if options.n_v == "auto" else int(options.n_v)
     if options.radius == "auto":
@@ -307,7 +419,7 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 
     def attempt(k: int, r: float) -> None:
         nonlocal best
-        aug, auv = _virtual_map(mesh, k, r, frame, options.weights, clock)
+        aug, auv = _virtual_map(mesh, k, r, frame, options.weights, clock, loops)
         if lone:
             best = (0.0, k, r, aug, auv)
             return
@@ -329,7 +441,10 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 
 
 def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
-    """Flatten a validated disk mesh: initial map, then the optional energy release.
+    """Flatten a validated mesh: initial map, then the optional energy release.
+
+    A patch with holes keeps them (see ``outline_loop``); a mesh of several patches is
+    flattened patch by patch and laid out on one sheet (:func:`patches.flatten_patches`).
 
     Parameters
     ----------
@@ -338,9 +453,15 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
         Defaults to ``FlattenOptions()`` (the best pipeline measured in docs/accuracy.md).
     """
     options = FlattenOptions() if options is None else options
+    # -- several patches: each through this function, then the layout (patches.py) --
+    if mesh.n_patches > 1:
+        from .patches import flatten_patches
+
+        return flatten_patches(mesh, options)
     clock = _Clock()
     v, f = mesh.vertices, mesh.faces
-    loop = mesh.boundary_loop
+    loops = patch_loops(mesh, options.outline_loop)  # the outline, then the holes
+    loop = loops[0]
     used = asdict(options)
     warnings: list[str] = []
     augmented = augmented_uv = None
@@ -361,36 +482,29 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
         if len(tried) > 1:
             auto_tried = tried
     elif options.method == "fixed_circle":
-        r = float(np.sqrt(mesh.area / np.pi))
-        fixed_uv = boundary.circle_boundary(v, loop, r)
-        clock.lap("boundary")
-        lap = weights.laplacian(weights.edge_weight_matrix(
-            v, f, options.weights, edges=mesh.edges, lengths=mesh.edge_lengths))
-        clock.lap("assemble")
-        uv = solve_dirichlet(lap, loop, fixed_uv, weights.is_symmetric_kind(options.weights),
-                             points=v)[0]
-        clock.lap("solve")
+        uv, r = _circle_map(mesh, options.weights, loops, clock)
         used.update(n_v=None, radius=r, frame=None)
     else:  # lscm
-        uv = lscm.lscm(v, f, loop)
+        uv = lscm.lscm(v, f, loop, loops[1:])
         clock.lap("solve")
         used.update(n_v=None, radius=None, frame=None, weights=None)
     if not np.all(np.isfinite(uv)):
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
     if options.relax != "none" and options.relax_start == "best":
-        uv, start = _best_start(mesh, options, uv)
+        uv, start = _best_start(mesh, options, uv, loops)
     if options.relax != "none":
         initial_flips = int(np.count_nonzero(_signed(uv, f) <= 0))
         if initial_flips:
             warnings.append(f"the initial map flips {initial_flips} faces; the release "
                             "keeps every other face positive but cannot unflip those")
         uv, report = relax(v, f, uv, options.relax, max_iterations=options.relax_iterations,
-                           tolerance=options.relax_tolerance, loop=loop,
+                           tolerance=options.relax_tolerance, loop=loops,
                            warm_start=options.relax == "spring", start=start)
         if report.boundary_overlaps:
-            warnings.append("the released pattern's boundary crosses itself: the pattern "
-                            "overlaps itself; try relax='none' or another method")
+            warnings.append("the released pattern's boundary crosses itself (or a hole "
+                            "crosses the outline or another hole): the pattern overlaps "
+                            "itself; try relax='none' or another method")
         clock.lap("relax")
     metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas,
                       **_mesh_edge_data(mesh))
@@ -399,25 +513,21 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
     return FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=used,
                          augmented=augmented, augmented_uv=augmented_uv,
                          timings_ms=clock.times, warnings=tuple(warnings), relax=report,
-                         auto_tried=auto_tried)
+                         auto_tried=auto_tried, loops=loops)
 
 
 def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
-                ) -> tuple[np.ndarray, str]:
+                loops: tuple[np.ndarray, ...]) -> tuple[np.ndarray, str]:
     """The initial map with the least E_S + E_C among the method's, fixed circle's and
-    LSCM's; maps that flip faces only when all do. Returns (uv, name of the winner)."""
-    v, f, loop = mesh.vertices, mesh.faces, mesh.boundary_loop
+    LSCM's; maps that flip faces only when all do. Returns (uv, name of the winner).
+    ``loops``: the outline, then the holes."""
+    v, f = mesh.vertices, mesh.faces
     candidates = {options.method: uv}
     if options.method != "fixed_circle":
-        r = float(np.sqrt(mesh.area / np.pi))
-        kind = options.weights
-        lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind, edges=mesh.edges,
-                                                           lengths=mesh.edge_lengths))
-        candidates["fixed_circle"] = solve_dirichlet(
-            lap, loop, boundary.circle_boundary(v, loop, r), weights.is_symmetric_kind(kind))[0]
+        candidates["fixed_circle"] = _circle_map(mesh, options.weights, loops)[0]
     if options.method != "lscm":
         try:
-            candidates["lscm"] = lscm.lscm(v, f, loop)
+            candidates["lscm"] = lscm.lscm(v, f, loops[0], loops[1:])
         except errors.SolverFailed:
             pass
 

@@ -52,6 +52,7 @@ __all__ = [
     "local_frames",
     "max_flip_free_step",
     "boundary_self_overlaps",
+    "overlap_guard",
 ]
 
 Energy = Literal["arap", "spring", "symmetric_dirichlet", "metric"]
@@ -259,38 +260,74 @@ def _segments_cross(p: np.ndarray, q: np.ndarray, r: np.ndarray, s: np.ndarray) 
     return (d1 * d2 < 0) & (d3 * d4 < 0)
 
 
-def boundary_self_overlaps(uv: np.ndarray, loop: np.ndarray, chunk: int = 2_000_000) -> bool:
-    """Whether the planar boundary polygon crosses itself (all non-adjacent segment pairs).
+class _Segments:
+    """The segments of a patch's boundary loops: which vertex each starts and ends at,
+    and the pairs that share a vertex (never a crossing)."""
 
-    With every face positively oriented, a disk's map is one-to-one exactly when its
-    boundary is a simple polygon, so this decides whether the pattern overlaps itself.
+    def __init__(self, loops) -> None:
+        loops = [loops] if isinstance(loops, np.ndarray) else [np.asarray(x) for x in loops]
+        self.count = len(loops)
+        self.start = np.concatenate(loops).astype(np.int64)
+        self.end = np.concatenate([np.roll(x, -1) for x in loops]).astype(np.int64)
+
+    def cross(self, uv: np.ndarray) -> bool:
+        """Whether two segments cross (properly) in the map ``uv : (n, 2)``.
+
+        Sweep and prune: the segments sorted by where their boxes start along the wider
+        axis, each is paired with those starting before its box ends there, and only the
+        pairs whose boxes also meet across get the exact test (no all-pairs pass).
+        """
+        a, c = uv[self.start], uv[self.end]
+        if len(a) < 4:
+            return False
+        lo, hi = np.minimum(a, c), np.maximum(a, c)
+        axis = int(np.ptp(lo, axis=0).argmax())
+        order = np.argsort(lo[:, axis], kind="stable")
+        lo_s, hi_s = lo[order], hi[order]
+        stop = np.searchsorted(lo_s[:, axis], hi_s[:, axis], side="right")
+        count = stop - np.arange(len(order)) - 1
+        i = np.repeat(np.arange(len(order)), count)
+        j = i + 1 + np.arange(len(i)) - np.repeat(np.cumsum(count) - count, count)
+        other = 1 - axis
+        meet = (lo_s[j, other] <= hi_s[i, other]) & (lo_s[i, other] <= hi_s[j, other])
+        i, j = order[i[meet]], order[j[meet]]
+        apart = ((self.start[i] != self.start[j]) & (self.start[i] != self.end[j])
+                 & (self.end[i] != self.start[j]) & (self.end[i] != self.end[j]))
+        i, j = i[apart], j[apart]
+        return bool(np.any(_segments_cross(a[i], c[i], a[j], c[j])))
+
+
+def boundary_self_overlaps(uv: np.ndarray, loop) -> bool:
+    """Whether the planar boundary crosses itself (all non-adjacent segment pairs).
+
+    With every face positively oriented, a patch's map is one-to-one exactly when its
+    boundary loops are simple polygons that cross none of the others (a hole crossing the
+    outline or another hole), so this decides whether the pattern overlaps itself.
 
     Parameters
     ----------
     uv : (n, 2) float64
-    loop : (b,) int64
-        Boundary vertices in order.
-    chunk : int
-        Segment pairs tested per vectorised batch (bounds memory).
+    loop : (b,) int64, or a sequence of them
+        Boundary vertices in order; or every boundary loop of a patch (its outline and its
+        holes), whose segments are then tested against each other's too.
     """
-    pts = uv[loop]
-    b = len(loop)
-    if b < 4:
-        return False
-    a, c = pts, np.roll(pts, -1, axis=0)
-    lo = np.minimum(a, c)
-    hi = np.maximum(a, c)
-    rows = max(1, chunk // b)
-    for start in range(0, b, rows):
-        i = np.arange(start, min(b, start + rows))
-        ii, jj = np.meshgrid(i, np.arange(b), indexing="ij")
-        keep = (jj > ii + 1) & ~((ii == 0) & (jj == b - 1))
-        ii, jj = ii[keep], jj[keep]
-        box = np.all((lo[ii] <= hi[jj]) & (lo[jj] <= hi[ii]), axis=1)
-        ii, jj = ii[box], jj[box]
-        if np.any(_segments_cross(a[ii], c[ii], a[jj], c[jj])):
-            return True
-    return False
+    return _Segments(loop).cross(np.asarray(uv, dtype=np.float64))
+
+
+def overlap_guard(loops, uv: np.ndarray):
+    """The release's guard for a patch with holes: ``admissible(uv) -> bool``, false for a
+    map in which a boundary segment crosses another (a hole crossing the outline or
+    another hole), or None (no guard) for one loop or a start that already crosses.
+
+    A map whose faces are all positive and whose loops cross nowhere is one-to-one, so
+    a release whose steps are held to both never makes the pattern overlap itself.
+    """
+    if loops is None or isinstance(loops, np.ndarray) or len(loops) < 2:
+        return None
+    segments = _Segments(loops)
+    if segments.cross(uv):
+        return None
+    return lambda new: not segments.cross(new)
 
 
 def _symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
@@ -496,12 +533,14 @@ class Relaxer:
         out[self.free] = self.factor.solve(b)
         return out
 
-    def step(self, uv: np.ndarray, guarded: np.ndarray) -> tuple[np.ndarray, float]:
+    def step(self, uv: np.ndarray, guarded: np.ndarray,
+             admissible=None) -> tuple[np.ndarray, float]:
         """One local/global iteration with the flip guard; returns the new map and ``t``.
 
         The full step's edges give the direction's (``e(uv + d) - e(uv)``, exact up to
         round-off, which only moves the bound by as much) and, when the bound allows the
         full step, the new map's edges for its positivity check and next local step.
+        ``admissible`` (:func:`overlap_guard`) halves the step too until it holds.
         """
         e = self._edges(uv)
         d = self.global_step(uv) - uv
@@ -519,7 +558,8 @@ class Relaxer:
                 new = uv + t * d
                 e_new = _edge_vectors(new, self._corners)
             signed2 = e_new[0].real * e_new[1].imag - e_new[0].imag * e_new[1].real
-            if np.all(signed2 > 0) if every else np.all(signed2[guarded] > 0):
+            if (np.all(signed2 > 0) if every else np.all(signed2[guarded] > 0)) and (
+                    admissible is None or admissible(new)):
                 self._cache = (new, e_new, None)  # relax() asks for its energy next
                 return new, t
             t *= 0.5
@@ -675,8 +715,10 @@ class SymmetricDirichletRelaxer:
         raise errors.SolverFailed("The symmetric Dirichlet proxy could not be factorised; "
                                   "the initial map is nearly collapsed.")
 
-    def step(self, uv: np.ndarray, guarded: np.ndarray) -> tuple[np.ndarray, float]:
-        """One SLIM iteration: flip-capped, then halved until the energy decreases."""
+    def step(self, uv: np.ndarray, guarded: np.ndarray,
+             admissible=None) -> tuple[np.ndarray, float]:
+        """One SLIM iteration: flip-capped, then halved until the energy decreases (and
+        ``admissible``, :func:`overlap_guard`, holds)."""
         target = self.global_step(uv)
         d = target - uv
         t_max = max_flip_free_step(uv, d, self.faces, guarded)
@@ -685,7 +727,8 @@ class SymmetricDirichletRelaxer:
         for _ in range(40):
             new = uv + t * d
             if np.all(_signed2(new, self.faces[guarded]) > 0) and (
-                    not np.isfinite(e0) or self.energy_of(new) <= e0):
+                    not np.isfinite(e0) or self.energy_of(new) <= e0) and (
+                    admissible is None or admissible(new)):
                 return new, t
             t *= 0.5
         return uv, 0.0
@@ -734,8 +777,10 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
         Cap on iterations.
     tolerance : float
         Stop when ``(E_prev - E) / E_prev`` falls below this.
-    loop : (b,) int64, optional
-        Boundary loop, for the self-overlap report (skipped when absent).
+    loop : (b,) int64 or a sequence of them, optional
+        Boundary loop(s), for the self-overlap report (skipped when absent); a patch with
+        holes passes all its loops, and then no step lets a hole cross the outline or
+        another hole (:func:`overlap_guard`).
     relaxer : Relaxer, optional
         A prebuilt one for this mesh and energy (reuses its factorisation).
     start : str
@@ -768,10 +813,11 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
     if warm_start and relaxer.energy == "spring":
         uv, first = relax(vertices, faces, uv, "symmetric_dirichlet",
                           min(max_iterations, WARM_START_ITERATIONS),
-                          max(tolerance, WARM_START_TOLERANCE))
+                          max(tolerance, WARM_START_TOLERANCE), loop=loop)
         warm = first.iterations
         max_iterations = max(0, max_iterations - warm)
     guarded = _signed2(uv, faces) > 0
+    admissible = overlap_guard(loop, uv)  # holes: none may cross the outline or another
     energies = [relaxer.energy_of(uv)]
     stop = "exact" if energies[0] <= ENERGY_FLOOR else ""
     min_step = 1.0
@@ -780,7 +826,7 @@ def relax(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, energy: str =
         if it >= max_iterations:
             stop = "iterations"
             break
-        new, t = relaxer.step(uv, guarded)
+        new, t = relaxer.step(uv, guarded, admissible)
         e = relaxer.energy_of(new)
         it += 1
         if t == 0.0 or e > energies[-1]:  # no admissible progress (round-off only)

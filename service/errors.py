@@ -184,7 +184,6 @@ _TITLES = {
     "mesh_several_components": "Mesh has several components",
     "mesh_not_disk": "Mesh is not a disk",
     "mesh_closed": "Mesh is closed",
-    "mesh_has_holes": "Mesh has holes",
     "mesh_non_orientable": "Mesh is not orientable",
     "mesh_inconsistent_orientation": "Mesh orientation is inconsistent",
     "invalid_json": "Body is not valid JSON",

@@ -36,6 +36,9 @@ __all__ = [
     "FileParams",
     "PlanarMesh",
     "MetricsSummary",
+    "PatchPlacement",
+    "PatchSummary",
+    "SkippedPatch",
     "MethodUsed",
     "FlattenResponse",
     "MethodInfo",
@@ -150,6 +153,7 @@ _IndexBase = Annotated[int, Field(ge=0, le=1,
 _Point3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 _Tri = Annotated[list[int], Field(min_length=3, max_length=3)]
 _Point2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+_MaybePoint2 = Annotated[list[float | None], Field(min_length=2, max_length=2)]
 
 
 class JsonParams(ExportParams, FlattenParams):
@@ -165,7 +169,9 @@ class FlattenRequest(JsonParams):
 
     vertices: list[_Point3] = Field(description="(n, 3) vertex positions, model units.")
     faces: list[_Tri] = Field(description="(m, 3) triangles as vertex indices, counted "
-                              "from `index_base`; a disk (one boundary loop).")
+                              "from `index_base`: one or more patches (pieces joined "
+                              "through edges, sharing no vertex), each a disk or a disk "
+                              "with holes.")
 
 
 class FileParams(ExportParams, FlattenParams):
@@ -191,10 +197,11 @@ class FileParams(ExportParams, FlattenParams):
 
 
 class PlanarMesh(BaseModel):
-    vertices: list[list[float]] = Field(description="(n, 3) planar vertices `[u, v, 0]`, "
-                                        "model units (true scale).")
+    vertices: list[list[float | None]] = Field(
+        description="(n, 3) planar vertices `[u, v, 0]`, model units (true scale); "
+        "`[null, null, 0]` for the vertices of skipped patches.")
     faces: list[list[int]] = Field(description="(m, 3) triangles, using the request's "
-                                   "`index_base`.")
+                                   "`index_base`: those of the flattened patches.")
     index_base: Literal[0, 1] = Field(description="Index base of `faces` (the request's).")
 
 
@@ -228,17 +235,54 @@ class RelaxSummary(BaseModel):
     final_energy: float
     converged: bool
     stop: str = Field(description="`tolerance`, `exact`, `iterations` or `flip_guard`.")
-    boundary_overlaps: bool = Field(description="The pattern's outline crosses itself.")
+    boundary_overlaps: bool = Field(description="The pattern's outline crosses itself (or a "
+                                    "hole crosses the outline or another hole).")
     min_step: float
     warm_start_iterations: int
+
+
+class PatchPlacement(BaseModel):
+    """Where a patch went on the sheet: `uv = R(rotation_deg) uv_solved + offset`."""
+
+    rotation_deg: float = Field(description="Anticlockwise turn, degrees (its least-area "
+                                "bounding rectangle onto the axes).")
+    offset: _Point2 = Field(description="Translation after the turn, model units.")
+    bounds: list[float] = Field(description="`[umin, vmin, umax, vmax]` of its rectangle "
+                                "on the sheet, model units.")
+    row: int = Field(description="Row of the layout, 0 at the bottom.")
+
+
+class PatchSummary(BaseModel):
+    """One patch of several: its faces, how well it flattened, and where it went."""
+
+    patch: int = Field(description="The patch's number: 1, 2, ... in order of first face.")
+    faces: list[int] = Field(description="Its rows of the request's `faces` (after "
+                             "`repair`, of the repaired ones), 0-based.")
+    metrics: MetricsSummary  # type: ignore[valid-type]
+    placement: PatchPlacement
+    method: MethodUsed  # type: ignore[valid-type]
+    warnings: list[str]
+    relax: RelaxSummary | None = None
+
+
+class SkippedPatch(BaseModel):
+    """A patch `skip_bad_patches` left out, and why (its error)."""
+
+    patch: int
+    code: str = Field(description="The error it would have failed with "
+                      "(`mesh_closed`, `mesh_non_manifold_edge`, ...).")
+    message: str
+    faces: list[int] = Field(description="Its rows of the request's `faces` (after "
+                             "`repair`, of the repaired ones), 0-based.")
 
 
 class FlattenResponse(BaseModel):
     """The planar pattern of the request's mesh, and how good it is."""
 
-    uv: list[_Point2] = Field(description="(n, 2) planar coordinates per vertex, model "
-                              "units; rows follow the vertices (after `repair`, the "
-                              "repaired ones).")
+    uv: list[_MaybePoint2] = Field(description="(n, 2) planar coordinates per vertex, "
+                                   "model units; rows follow the vertices (after "
+                                   "`repair`, the repaired ones); `[null, null]` for the "
+                                   "vertices of skipped patches.")
     planar_mesh: PlanarMesh
     metrics: MetricsSummary  # type: ignore[valid-type]
     method: MethodUsed  # type: ignore[valid-type]
@@ -251,6 +295,14 @@ class FlattenResponse(BaseModel):
     auto_tried: dict[str, float] | None = Field(
         None, description="With `n_v`/`radius` `auto`: each candidate tried and its "
         "E_S + E_C (the least was kept).")
+    loops: list[list[int]] = Field(
+        [], description="The pattern's boundary loops as vertex indices (the request's "
+        "`index_base`): each patch's outline, then its holes.")
+    patches: list[PatchSummary] | None = Field(
+        None, description="Several patches: each one's faces, metrics and placement on "
+        "the sheet (null for one patch).")
+    skipped: list[SkippedPatch] = Field(
+        [], description="Patches left out by `skip_bad_patches`, with their error.")
 
 
 class MethodInfo(BaseModel):

@@ -24,6 +24,7 @@ from flatten_core.export.options import ExportOptions
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.io import read_arrays
 from flatten_core.metrics import measure
+from flatten_core.patches import rebuild_patches
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
 from flatten_core.relax import RelaxReport
 
@@ -100,6 +101,10 @@ def encode_json(result: FlattenResult, index_base: int, extra_ms: dict[str, floa
         "warnings": list(result.warnings),
         "relax": None if result.relax is None else result.relax.summary(),
         "auto_tried": result.auto_tried,
+        # holes and several patches; NaN uv rows (skipped patches) serialise as null
+        "loops": [loop + index_base for loop in result.loops],
+        "patches": None if result.patches is None else [p.summary() for p in result.patches],
+        "skipped": list(result.skipped),
     }
     return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_SERIALIZE_DATACLASS)
 
@@ -202,7 +207,11 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
             "timings_ms": {**extra_ms, **result.timings_ms},
             "repairs": list(result.mesh.repairs), "warnings": list(result.warnings),
             "relax": None if result.relax is None else result.relax.summary(),
-            "auto_tried": result.auto_tried}
+            "auto_tried": result.auto_tried,
+            "loops": [loop.tolist() for loop in result.loops], "skipped": list(result.skipped),
+            "patches": None if result.patches is None else [
+                {**p.summary(), "loops": [x.tolist() for x in p.loops]}
+                for p in result.patches]}
     out = io.BytesIO()
     np.savez(out, vertices=result.mesh.vertices, faces=result.mesh.faces, uv=result.uv,
              meta=np.frombuffer(orjson.dumps(meta), dtype=np.uint8))
@@ -224,9 +233,15 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
     mesh = Mesh(vertices, faces, tuple(meta["repairs"]))
     metrics = measure(vertices, faces, uv, mesh.edges)
     relax = None if meta.get("relax") is None else RelaxReport(**meta["relax"])
+    patches = meta.get("patches")
     result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=meta["options"],
                            timings_ms=meta["timings_ms"], warnings=tuple(meta["warnings"]),
-                           relax=relax, auto_tried=meta.get("auto_tried"))
+                           relax=relax, auto_tried=meta.get("auto_tried"),
+                           loops=tuple(np.asarray(x, dtype=np.int64)
+                                       for x in meta.get("loops", ())),
+                           patches=None if patches is None else rebuild_patches(patches, mesh,
+                                                                               uv),
+                           skipped=tuple(meta.get("skipped", ())))
     return result, meta["index_base"], ExportOptions(**meta["export"]), meta["timings_ms"]
 
 

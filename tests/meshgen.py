@@ -102,3 +102,22 @@ def sphere_cap(n_rings: int = 8, n_sectors: int = 32, cap_deg: float = 60.0):
     az = np.arctan2(v[:, 1], v[:, 0])
     return np.stack([np.sin(polar) * np.cos(az), np.sin(polar) * np.sin(az),
                      np.cos(polar)], 1), f
+
+
+def plate_with_holes(nx: int = 20, ny: int = 12, holes=((0.3, 0.5, 0.12), (0.7, 0.5, 0.15)),
+                     height=None, rng=None, jitter: float = 0.0, size=(1.0, 1.0)):
+    """A grid plate of ``size`` (random diagonals and jitter with ``rng``) with round holes
+    ``(cx, cy, r)`` in unit coordinates: the faces whose centroid falls inside a hole are
+    removed, then the vertices no face uses. Lifted by ``height(x, y)`` (unit
+    coordinates). A hole that touches the rim or another hole can leave a bow tie: the
+    caller validates."""
+    v, f = grid_patch(nx, ny, rng=rng, jitter=jitter)
+    centre = v[f].mean(axis=1)
+    keep = np.ones(len(f), dtype=bool)
+    for cx, cy, r in holes:
+        keep &= np.hypot(centre[:, 0] - cx, centre[:, 1] - cy) > r
+    f = f[keep]
+    used = np.unique(f)
+    v, f = v[used], np.searchsorted(used, f)
+    z = np.zeros(len(v)) if height is None else height(v[:, 0], v[:, 1])
+    return np.column_stack([v[:, 0] * size[0], v[:, 1] * size[1], z]), f

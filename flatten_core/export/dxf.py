@@ -1,11 +1,12 @@
 """DXF cut pattern (ezdxf): the planar outline at true scale, for any CAD or cutting tool.
 
-Layers (see :mod:`flatten_core.export.pattern`): ``OUTLINE`` one closed LWPOLYLINE;
-``SEAM_ALLOWANCE`` the outline offset outward by ``seam_allowance`` (optional);
-``INTERNAL_EDGES`` open LWPOLYLINEs that draw every interior mesh edge once (optional);
-``LABEL`` one MTEXT with the metrics below the pattern. Coordinates are ``result.uv``
-unchanged, in input units; ``$INSUNITS`` says what a unit is (from the explicit
-``units`` option, never guessed).
+Layers (see :mod:`flatten_core.export.pattern`): ``OUTLINE`` one closed LWPOLYLINE per
+patch; ``HOLES`` one closed LWPOLYLINE per hole; ``SEAM_ALLOWANCE`` the outlines offset
+outward and the holes inward by ``seam_allowance`` (optional); ``INTERNAL_EDGES`` open
+LWPOLYLINEs that draw every interior mesh edge once (optional); ``LABEL`` one MTEXT with
+the metrics below the pattern and, with several patches, one inside each with its number
+(and its metrics). Coordinates are ``result.uv`` unchanged, in input units; ``$INSUNITS``
+says what a unit is (from the explicit ``units`` option, never guessed).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from ezdxf.enums import MTextEntityAlignment
 from flatten_core.export.options import INSUNITS, ExportOptions
 from flatten_core.export.pattern import (
     EDGES_LAYER,
+    HOLES_LAYER,
     LABEL_LAYER,
     OUTLINE_LAYER,
     SEAM_LAYER,
@@ -32,9 +34,10 @@ __all__ = ["DXF_VERSION", "LAYER_COLOURS", "pattern_document", "write_dxf"]
 #: AutoCAD 2010 format: UTF-8 text, LWPOLYLINE and MTEXT, read by every current CAD tool.
 DXF_VERSION = "R2010"
 
-#: AutoCAD colour index of each layer: white/black outline, red seam (the cut line when
-#: present), blue interior edges, green label.
-LAYER_COLOURS = {OUTLINE_LAYER: 7, SEAM_LAYER: 1, EDGES_LAYER: 5, LABEL_LAYER: 3}
+#: AutoCAD colour index of each layer: white/black outline, magenta holes, red seam (the
+#: cut line when present), blue interior edges, green label.
+LAYER_COLOURS = {OUTLINE_LAYER: 7, HOLES_LAYER: 6, SEAM_LAYER: 1, EDGES_LAYER: 5,
+                 LABEL_LAYER: 3}
 
 #: Label text height as a share of the pattern's larger side.
 _LABEL_HEIGHT = 0.025
@@ -46,7 +49,8 @@ def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
     Parameters
     ----------
     pattern : Pattern
-        Outline, optional seam and interior edges, label lines; input units.
+        Pieces (outlines, holes, optional seams, tags), optional interior edges, label
+        lines; input units.
 
     Returns
     -------
@@ -59,19 +63,31 @@ def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
     # $MEASUREMENT picks metric (1) or imperial (0) hatch/linetype defaults.
     doc.header["$MEASUREMENT"] = 0 if pattern.units in ("in", "ft") else 1
     msp = doc.modelspace()
+    pieces = pattern.pieces
     used = [OUTLINE_LAYER]
-    if pattern.seam is not None:
+    if any(p.holes for p in pieces):
+        used.append(HOLES_LAYER)
+    if any(p.seam is not None for p in pieces):
         used.append(SEAM_LAYER)
     if pattern.interior_trails is not None:
         used.append(EDGES_LAYER)
-    if pattern.label:
+    if pattern.label or any(p.tag for p in pieces):
         used.append(LABEL_LAYER)
     for name in used:
         doc.layers.add(name, color=LAYER_COLOURS[name])
 
-    _add_polyline(msp, pattern.outline, True, OUTLINE_LAYER)
-    if pattern.seam is not None:
-        _add_polyline(msp, pattern.seam, True, SEAM_LAYER)
+    for piece in pieces:
+        _add_polyline(msp, piece.outline, True, OUTLINE_LAYER)
+        for hole in piece.holes:
+            _add_polyline(msp, hole, True, HOLES_LAYER)
+        for ring in ((piece.seam,) if piece.seam is not None else ()) + piece.hole_seams:
+            _add_polyline(msp, ring, True, SEAM_LAYER)
+        if piece.tag:
+            tag = msp.add_mtext("\\P".join(_mtext_escape(line) for line in piece.tag),
+                                dxfattribs={"layer": LABEL_LAYER,
+                                            "char_height": piece.tag_height})
+            tag.set_location(tuple(piece.tag_at),
+                             attachment_point=MTextEntityAlignment.MIDDLE_CENTER)
     if pattern.interior_trails is not None:
         # One open polyline per trail rather than one LINE per edge: ezdxf builds a
         # Python object per entity (a 50k-face mesh has 75k interior edges).
@@ -110,7 +126,7 @@ def write_dxf(result: FlattenResult, options: ExportOptions | None = None) -> by
     Parameters
     ----------
     result : FlattenResult
-        Its ``uv`` (n, 2) float64 along ``mesh.boundary_loop`` is the outline.
+        Its ``uv`` (n, 2) float64 along each of ``loops`` draws an outline or a hole.
     options : ExportOptions, optional
         Reads ``units``, ``seam_allowance``, ``internal_edges`` and ``label``.
 

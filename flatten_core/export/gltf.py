@@ -182,7 +182,15 @@ def write_glb(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
 
 
 def flatten_result_glb(result) -> bytes:
-    """GLB of a :class:`~flatten_core.pipeline.FlattenResult`, coloured by area distortion."""
+    """GLB of a :class:`~flatten_core.pipeline.FlattenResult`, coloured by area distortion.
+
+    Several patches stay one mesh, each with its place on the sheet as UVs; the vertices
+    of skipped patches (no planar position, in no face) are left out.
+    """
     mesh = result.mesh
-    colors = distortion_colors(mesh.vertices, mesh.faces, result.metrics.face_area_ratio)
-    return write_glb(mesh.vertices, mesh.faces, result.uv, colors)
+    vertices, faces, uv = mesh.vertices, mesh.faces, np.asarray(result.uv)
+    if not np.isfinite(uv).all():
+        ids = np.unique(faces)
+        vertices, faces, uv = vertices[ids], np.searchsorted(ids, faces), uv[ids]
+    colors = distortion_colors(vertices, faces, result.metrics.face_area_ratio)
+    return write_glb(vertices, faces, uv, colors)

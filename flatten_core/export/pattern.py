@@ -1,7 +1,7 @@
 """The cut pattern of a flattening as plain arrays: what the DXF and SVG writers draw.
 
-Both writers take a :class:`Pattern`, so the outline, the interior edges, the seam
-allowance and the label are computed once, the same way, in input units.
+Both writers take a :class:`Pattern`, so the outlines, holes, interior edges, seam
+allowances, labels and patch numbers are computed once, the same way, in input units.
 """
 
 from __future__ import annotations
@@ -14,16 +14,56 @@ from flatten_core import __version__, errors
 from flatten_core.export.options import ExportOptions
 from flatten_core.pipeline import FlattenResult
 
-__all__ = ["OUTLINE_LAYER", "SEAM_LAYER", "EDGES_LAYER", "LABEL_LAYER", "Pattern",
-           "pattern_of", "outline_of", "edge_trails", "interior_trails_of", "seam_outline",
-           "label_lines",
+__all__ = ["OUTLINE_LAYER", "HOLES_LAYER", "SEAM_LAYER", "EDGES_LAYER", "LABEL_LAYER",
+           "Piece", "Pattern", "pattern_of", "pieces_of", "outline_of", "edge_trails",
+           "interior_trails_of", "seam_outline", "seam_rings", "label_lines",
            "polygon_area", "polygon_perimeter"]
 
 #: Layer names, the same in DXF (layers) and SVG (``<g>`` ids / Inkscape layers).
 OUTLINE_LAYER = "OUTLINE"
+HOLES_LAYER = "HOLES"
 SEAM_LAYER = "SEAM_ALLOWANCE"
 EDGES_LAYER = "INTERNAL_EDGES"
 LABEL_LAYER = "LABEL"
+
+#: A piece's tag (number and metrics) height, as a share of its rectangle's shorter side.
+_TAG_SHARE = 0.08
+
+
+@dataclass(frozen=True)
+class Piece:
+    """One patch of a cut pattern, input units, planar (u, v) coordinates.
+
+    Attributes
+    ----------
+    outline : (b, 2) float64
+        Its outline in ``result.uv``, anticlockwise when the map keeps orientation;
+        closed implicitly (the last point joins the first).
+    holes : tuple of (b_i, 2) float64
+        Its holes, each closed implicitly (clockwise, as walked with the faces).
+    seam : (s, 2) float64 or None
+        The outline offset outward by ``seam_allowance``, closed implicitly.
+    hole_seams : tuple of (s_i, 2) float64
+        The holes offset inward (each hole shrunk) by ``seam_allowance``; a hole narrower
+        than twice the allowance has none.
+    number : int or None
+        Its patch number when the pattern has several pieces.
+    tag : tuple of str
+        With several pieces: the lines written inside it (its number and metrics).
+    tag_at : (2,) float64 or None
+        Where the tag is centred: the point of the piece farthest from its edges.
+    tag_height : float
+        Text height of the tag, input units.
+    """
+
+    outline: np.ndarray
+    holes: tuple[np.ndarray, ...] = ()
+    seam: np.ndarray | None = None
+    hole_seams: tuple[np.ndarray, ...] = ()
+    number: int | None = None
+    tag: tuple[str, ...] = ()
+    tag_at: np.ndarray | None = None
+    tag_height: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -32,29 +72,26 @@ class Pattern:
 
     Attributes
     ----------
-    outline : (b, 2) float64
-        The boundary loop in ``result.uv``, anticlockwise when the map keeps orientation;
-        closed implicitly (the last point joins the first).
+    pieces : tuple of Piece
+        One per patch: outline, holes, their seams, and (several pieces) a tag.
     interior_trails : tuple of (p_i, 2) float64, or None
         Open polylines that together draw every interior mesh edge exactly once (see
         :func:`edge_trails`), when asked for.
-    seam : (s, 2) float64 or None
-        The outline offset outward by ``seam_allowance``, closed implicitly.
     label : tuple of str
         Lines of the metrics label (empty when ``label`` is off).
     units : str
         The ``units`` option.
     """
 
-    outline: np.ndarray
+    pieces: tuple[Piece, ...]
     interior_trails: tuple[np.ndarray, ...] | None
-    seam: np.ndarray | None
     label: tuple[str, ...]
     units: str
 
     def bounds(self) -> tuple[float, float, float, float]:
-        """``(umin, vmin, umax, vmax)`` of the outline and the seam, input units."""
-        pts = self.outline if self.seam is None else np.vstack([self.outline, self.seam])
+        """``(umin, vmin, umax, vmax)`` of the outlines and the seams, input units."""
+        pts = np.vstack([x for p in self.pieces
+                         for x in (p.outline, p.seam) if x is not None])
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
@@ -70,9 +107,19 @@ def polygon_perimeter(points: np.ndarray) -> float:
     return float(np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1).sum())
 
 
+def pieces_of(result: FlattenResult) -> list[tuple[int | None, np.ndarray,
+                                                   tuple[np.ndarray, ...], object]]:
+    """``(number, outline ids, hole ids, metrics)`` of each patch of a result: its loops as
+    vertex ids of ``result.mesh``; number and metrics None for a lone patch."""
+    if result.patches:
+        return [(p.number, p.loops[0], p.loops[1:], p.metrics) for p in result.patches]
+    loops = result.loops or (result.mesh.boundary_loop,)
+    return [(None, loops[0], tuple(loops[1:]), None)]
+
+
 def outline_of(result: FlattenResult) -> np.ndarray:
-    """(b, 2) float64 planar outline: ``result.uv`` along ``result.mesh.boundary_loop``."""
-    return np.array(result.uv[result.mesh.boundary_loop], dtype=np.float64)
+    """(b, 2) float64 planar outline of a lone patch: ``result.uv`` along its outline."""
+    return np.array(result.uv[pieces_of(result)[0][1]], dtype=np.float64)
 
 
 def _pointer_steps(n: int) -> int:
@@ -165,28 +212,42 @@ def interior_trails_of(result: FlattenResult) -> tuple[np.ndarray, ...]:
 
 
 def seam_outline(outline: np.ndarray, allowance: float) -> np.ndarray:
-    """The outline offset outward by ``allowance`` (shapely buffer, mitred corners).
+    """The outline offset outward by ``allowance`` (:func:`seam_rings` without holes)."""
+    return seam_rings(outline, (), allowance)[0]
 
-    Mitres keep straight-sided patterns straight-sided (a square grows into a square);
-    the mitre limit of 2 bevels spikes at sharp corners, as a tailor would.
+
+def seam_rings(outline: np.ndarray, holes: tuple[np.ndarray, ...],
+               allowance: float) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """The seam (or cutting) lines of a piece: its outline offset outward by
+    ``allowance``, and each hole offset inward (shapely buffer, mitred corners).
+
+    The piece is buffered as one polygon with holes, so the allowance grows the outline
+    and shrinks every hole: the material kept for the seam goes round both. Mitres keep
+    straight-sided patterns straight-sided (a square grows into a square); the mitre
+    limit of 2 bevels spikes at sharp corners, as a tailor would.
 
     Parameters
     ----------
     outline : (b, 2) float64
         Closed polygon, either orientation; a self-touching one is repaired first.
+    holes : tuple of (b_i, 2) float64
+        Closed polygons inside it.
     allowance : float > 0
         Offset distance, the outline's units.
 
     Returns
     -------
-    (s, 2) float64
-        The offset polygon's exterior, anticlockwise, without the repeated closing point.
+    exterior : (s, 2) float64
+        The offset outline, anticlockwise, without the repeated closing point.
+    interiors : tuple of (s_i, 2) float64
+        The shrunk holes, clockwise; a hole narrower than twice the allowance closes up
+        and has none.
     """
     import shapely
     from shapely.geometry import Polygon
     from shapely.geometry.polygon import orient
 
-    poly = Polygon(outline)
+    poly = Polygon(outline, [h for h in holes if len(h) >= 3])
     if not poly.is_valid:
         poly = shapely.make_valid(poly)
     grown = poly.buffer(allowance, join_style="mitre", mitre_limit=2.0)
@@ -196,8 +257,10 @@ def seam_outline(outline: np.ndarray, allowance: float) -> np.ndarray:
         raise errors.InvalidOption(
             "The seam allowance could not be offset from this outline.",
             option="seam_allowance")
-    ring = orient(grown, sign=1.0).exterior
-    return np.asarray(ring.coords, dtype=np.float64)[:-1]
+    grown = orient(grown, sign=1.0)
+    return (np.asarray(grown.exterior.coords, dtype=np.float64)[:-1],
+            tuple(np.asarray(ring.coords, dtype=np.float64)[:-1]
+                  for ring in grown.interiors))
 
 
 def label_lines(result: FlattenResult, options: ExportOptions) -> tuple[str, ...]:
@@ -206,30 +269,75 @@ def label_lines(result: FlattenResult, options: ExportOptions) -> tuple[str, ...
     o = result.options
     unit = "" if options.units == "unitless" else f" {options.units}"
     square = "" if options.units == "unitless" else f" {options.units}\u00b2"
-    outline = outline_of(result)
+    pieces = pieces_of(result)
+    uv = np.asarray(result.uv, dtype=np.float64)
+    area = sum(abs(polygon_area(uv[outline])) - sum(abs(polygon_area(uv[h])) for h in holes)
+               for _, outline, holes, _ in pieces)
+    length = sum(polygon_perimeter(uv[outline]) for _, outline, _, _ in pieces)
+    holes = sum(len(h) for _, _, h, _ in pieces)
+    what = f"{result.mesh.n_faces} faces"
+    if len(pieces) > 1:
+        what = f"{len(pieces)} patches, {what}"
+    if holes:
+        what += f", {holes} hole{'s' if holes > 1 else ''}"
+    weights = "" if o["weights"] is None else f" ({o['weights']} weights)"
     lines = [
-        f"flatten-service {__version__}: {result.mesh.n_faces} faces, "
-        f"method {o['method']} ({o['weights']} weights)",
-        f"area 3D {result.mesh.area:.6g}{square}, pattern {abs(polygon_area(outline)):.6g}"
-        f"{square}, outline length {polygon_perimeter(outline):.6g}{unit}",
+        f"flatten-service {__version__}: {what}, method {o['method']}{weights}",
+        f"area 3D {result.mesh.area:.6g}{square}, pattern {area:.6g}"
+        f"{square}, outline length {length:.6g}{unit}",
         f"E_S {m.area_error:.4f}  E_C {m.shape_error:.4f}  flipped faces {m.flipped_faces}",
         f"A'/A {m.area_ratio_min:.3f}..{m.area_ratio_max:.3f}  "
         f"edge strain max {m.strain_max:.4f} p95 {m.strain_p95:.4f}",
     ]
+    if result.skipped:
+        lines.append("skipped patches " + ", ".join(str(s["patch"]) for s in result.skipped))
     if options.seam_allowance > 0:
         lines.append(f"seam allowance {options.seam_allowance:g}{unit}")
     return tuple(lines)
 
 
+def _tag(outline: np.ndarray, holes: tuple[np.ndarray, ...]) -> tuple[np.ndarray, float]:
+    """Where a piece's tag goes (the pole of inaccessibility of the piece, shapely's
+    polylabel) and its text height (:data:`_TAG_SHARE` of the rectangle's shorter side)."""
+    import shapely
+    from shapely.geometry import Polygon
+    from shapely.ops import polylabel
+
+    poly = Polygon(outline, [h for h in holes if len(h) >= 3])
+    if not poly.is_valid:
+        poly = shapely.make_valid(poly)
+        if poly.geom_type != "Polygon":
+            poly = max(getattr(poly, "geoms", [poly]), key=lambda g: g.area)
+    span = np.ptp(outline, axis=0)
+    try:
+        at = polylabel(poly, tolerance=0.01 * float(span.max()))
+        point = np.array([at.x, at.y])
+    except Exception:  # noqa: BLE001 - a degenerate ring: its centre will do
+        point = outline.mean(axis=0)
+    return point, _TAG_SHARE * float(span.min())
+
+
 def pattern_of(result: FlattenResult, options: ExportOptions | None = None) -> Pattern:
     """The :class:`Pattern` of a flattening under ``options`` (defaults: outline + label)."""
     options = ExportOptions() if options is None else options
-    outline = outline_of(result)
+    uv = np.asarray(result.uv, dtype=np.float64)
+    pieces = []
+    listed = pieces_of(result)
+    for number, outline_ids, hole_ids, metrics in listed:
+        outline = np.array(uv[outline_ids])
+        holes = tuple(np.array(uv[h]) for h in hole_ids)
+        seam, hole_seams = (seam_rings(outline, holes, options.seam_allowance)
+                            if options.seam_allowance > 0 else (None, ()))
+        tag, at, height = (), None, 0.0
+        if len(listed) > 1:
+            tag = (f"patch {number}",)
+            if options.label:
+                tag += (f"E_S {metrics.area_error:.4f} E_C {metrics.shape_error:.4f}",)
+            at, height = _tag(outline, holes)
+        pieces.append(Piece(outline, holes, seam, hole_seams, number, tag, at, height))
     return Pattern(
-        outline=outline,
+        pieces=tuple(pieces),
         interior_trails=interior_trails_of(result) if options.internal_edges else None,
-        seam=seam_outline(outline, options.seam_allowance)
-        if options.seam_allowance > 0 else None,
         label=label_lines(result, options) if options.label else (),
         units=options.units,
     )

@@ -3,7 +3,8 @@
 The planar mesh is drawn with each face coloured by its area ratio A'/A (log scale,
 blue shrunk, red stretched, white exact) or by the strain of its most strained edge
 (linear, symmetric about 0), with a colour bar and the metrics in the title; flipped
-faces are outlined in black. Optionally the 3D patch, coloured alike, sits beside it.
+faces are outlined in black, outlines and holes drawn, and every patch of several
+numbered. Optionally the 3D patch, coloured alike, sits beside it.
 This is the only module of ``flatten_core`` that imports matplotlib, and it never
 touches pyplot or the global backend: figures are drawn on their own Agg canvas.
 """
@@ -23,6 +24,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from flatten_core import errors
 from flatten_core.export.options import ExportOptions
+from flatten_core.export.pattern import pieces_of
 from flatten_core.metrics import signed_areas
 from flatten_core.pipeline import FlattenResult
 
@@ -92,7 +94,9 @@ def _title(result: FlattenResult, options: ExportOptions) -> str:
     o = result.options
     what = ("area ratio A'/A per face" if options.colour_by == "area_ratio"
             else "strain of each face's most strained edge")
-    return (f"{o['method']} ({o['weights']} weights), {result.mesh.n_faces} faces: {what}\n"
+    weights = "" if o["weights"] is None else f" ({o['weights']} weights)"
+    count = f"{len(result.patches)} patches, " if result.patches else ""
+    return (f"{o['method']}{weights}, {count}{result.mesh.n_faces} faces: {what}\n"
             f"E_S {m.area_error:.4f}   E_C {m.shape_error:.4f}   flipped {m.flipped_faces}   "
             f"A'/A {m.area_ratio_min:.3g}..{m.area_ratio_max:.3g}   "
             f"|strain| max {m.strain_max:.3g}, p95 {m.strain_p95:.3g}")
@@ -143,9 +147,19 @@ def _font_pt(options: ExportOptions) -> float:
                                     options.image_height / 750), 0.5, 2.0))
 
 
-def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
+def _drawn(result: FlattenResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(uv, vertices, faces, ids)`` to draw: the vertices of skipped patches (NaN uv,
+    in no face) left out, ``ids`` the mesh row of each drawn vertex."""
     uv = np.asarray(result.uv, dtype=np.float64)
     faces = result.mesh.faces
+    if np.isfinite(uv).all():
+        return uv, result.mesh.vertices, faces, np.arange(len(uv))
+    ids = np.unique(faces)
+    return uv[ids], result.mesh.vertices[ids], np.searchsorted(ids, faces), ids
+
+
+def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
+    uv, vertices, faces, ids = _drawn(result)
     values = face_values(result, options.colour_by)
     norm, extend = colour_norm(values, options.colour_by)
     cmap = "RdBu_r"
@@ -156,7 +170,7 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
     if options.show_3d:
         ax3 = fig.add_subplot(1, 2, 1, projection="3d")
         ax2 = fig.add_subplot(1, 2, 2)
-        v = patch_on_table(result.mesh.vertices, faces)
+        v = patch_on_table(vertices, faces)
         face_rgba = matplotlib.colormaps[cmap](norm(values))
         ax3.add_collection3d(Poly3DCollection(v[faces], facecolors=face_rgba, linewidths=0,
                                               edgecolors=face_rgba, shade=True,
@@ -176,8 +190,14 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
         ax2.triplot(uv[:, 0], uv[:, 1], bad, color="black", linewidth=0.6,
                     label=f"flipped faces ({len(bad)})")
         ax2.legend(loc="upper right")
-    loop = result.mesh.boundary_loop
-    ax2.plot(*uv[np.r_[loop, loop[:1]]].T, color="black", linewidth=0.5)
+    pieces = pieces_of(result)
+    for number, outline, holes, _ in pieces:
+        for loop in (outline, *holes):
+            ring = np.searchsorted(ids, loop)
+            ax2.plot(*uv[np.r_[ring, ring[:1]]].T, color="black", linewidth=0.5)
+        if len(pieces) > 1:
+            centre = uv[np.searchsorted(ids, outline)].mean(axis=0)
+            ax2.annotate(str(number), centre, ha="center", va="center", weight="bold")
     ax2.set_aspect("equal")
     ax2.set(xlabel="u (input units)", ylabel="v (input units)", title="planar pattern")
     # The bar hangs off the plot itself, so it stays beside the pattern whatever its aspect.

@@ -4,7 +4,9 @@ The document's ``width``/``height`` are in ``mm`` and its viewBox spans the same
 of user units, so one user unit is one millimetre on paper, a plotter or a laser cutter.
 Coordinates are ``result.uv`` times :data:`~flatten_core.export.options.MM_PER_UNIT`,
 with v flipped (SVG's y runs down) so the pattern is not mirrored. Each layer is a
-``<g>`` with the layer's name as ``id`` and as an Inkscape layer label.
+``<g>`` with the layer's name as ``id`` and as an Inkscape layer label: ``OUTLINE`` (one
+polygon per patch), ``HOLES``, ``SEAM_ALLOWANCE``, ``INTERNAL_EDGES`` and ``LABEL`` (the
+metrics below the pattern; with several patches each one's number inside it).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import numpy as np
 from flatten_core.export.options import MM_PER_UNIT, ExportOptions
 from flatten_core.export.pattern import (
     EDGES_LAYER,
+    HOLES_LAYER,
     LABEL_LAYER,
     OUTLINE_LAYER,
     SEAM_LAYER,
@@ -30,8 +33,8 @@ SVG_NS = "http://www.w3.org/2000/svg"
 INKSCAPE_NS = "http://www.inkscape.org/namespaces/inkscape"
 
 #: Stroke colour of each layer, matching the DXF's colour indices.
-LAYER_STROKES = {OUTLINE_LAYER: "#000000", SEAM_LAYER: "#ff0000", EDGES_LAYER: "#0000ff",
-                 LABEL_LAYER: "#008000"}
+LAYER_STROKES = {OUTLINE_LAYER: "#000000", HOLES_LAYER: "#ff00ff", SEAM_LAYER: "#ff0000",
+                 EDGES_LAYER: "#0000ff", LABEL_LAYER: "#008000"}
 
 #: Hairline width in mm (laser cutters read thin strokes as cut lines).
 STROKE_MM = 0.1
@@ -71,20 +74,44 @@ def pattern_svg(pattern: Pattern) -> str:
     if pattern.interior_trails is not None:
         d = "".join(f"M{_points(mm(trail))}" for trail in pattern.interior_trails)
         parts.append(_layer(EDGES_LAYER, f'<path d="{d}"/>'))
-    parts.append(_layer(OUTLINE_LAYER, f'<polygon points="{_points(mm(pattern.outline))}"/>'))
-    if pattern.seam is not None:
-        parts.append(_layer(SEAM_LAYER, f'<polygon points="{_points(mm(pattern.seam))}"/>'))
+    pieces = pattern.pieces
+
+    def polygons(rings) -> str:
+        return "\n".join(f'<polygon points="{_points(mm(ring))}"/>' for ring in rings)
+
+    parts.append(_layer(OUTLINE_LAYER, polygons(p.outline for p in pieces)))
+    holes = [h for p in pieces for h in p.holes]
+    if holes:
+        parts.append(_layer(HOLES_LAYER, polygons(holes)))
+    seams = [r for p in pieces for r in ((p.seam,) if p.seam is not None else ())
+             + p.hole_seams]
+    if seams:
+        parts.append(_layer(SEAM_LAYER, polygons(seams)))
     width_right = x1
     bottom = y1
+    texts = []
+    for piece in pieces:
+        if not piece.tag:
+            continue
+        size = piece.tag_height * scale
+        cx, cy = mm(piece.tag_at)
+        top = cy - 0.5 * 1.25 * size * (len(piece.tag) - 1)
+        lines = "".join(f'<tspan x="{cx:.6g}" y="{top + 1.25 * size * k:.6g}">'
+                        f'{escape(line)}</tspan>' for k, line in enumerate(piece.tag))
+        texts.append(f'<text font-family="sans-serif" font-size="{size:.6g}" '
+                     f'text-anchor="middle" dominant-baseline="middle" stroke="none">'
+                     f'{lines}</text>')
     if pattern.label:
         size = min(10.0, max(2.0, _LABEL_SHARE * extent))
         lines = "".join(f'<tspan x="{x0:.6g}" dy="{1.25 * size:.6g}">{escape(line)}</tspan>'
                         for line in pattern.label)
-        text = (f'<text x="{x0:.6g}" y="{y1 + 0.5 * size:.6g}" font-family="sans-serif" '
-                f'font-size="{size:.6g}" stroke="none">{lines}</text>')
-        parts.append(_layer(LABEL_LAYER, text, fill=LAYER_STROKES[LABEL_LAYER]))
+        texts.append(f'<text x="{x0:.6g}" y="{y1 + 0.5 * size:.6g}" '
+                     f'font-family="sans-serif" font-size="{size:.6g}" stroke="none">'
+                     f'{lines}</text>')
         bottom = y1 + (0.5 + 1.25 * len(pattern.label) + 0.5) * size
         width_right = max(x1, x0 + _CHAR_WIDTH * size * max(map(len, pattern.label)))
+    if texts:
+        parts.append(_layer(LABEL_LAYER, "\n".join(texts), fill=LAYER_STROKES[LABEL_LAYER]))
     vx, vy = x0 - MARGIN_MM, y0 - MARGIN_MM
     vw, vh = width_right - x0 + 2 * MARGIN_MM, bottom - y0 + 2 * MARGIN_MM
     unit_note = ("input units unknown (units=unitless): drawn at one unit per millimetre"
@@ -105,7 +132,7 @@ def write_svg(result: FlattenResult, options: ExportOptions | None = None) -> by
     Parameters
     ----------
     result : FlattenResult
-        Its ``uv`` (n, 2) float64 along ``mesh.boundary_loop`` is the outline.
+        Its ``uv`` (n, 2) float64 along each of ``loops`` draws an outline or a hole.
     options : ExportOptions, optional
         Reads ``units`` (the scale to mm), ``seam_allowance``, ``internal_edges``,
         ``label``.

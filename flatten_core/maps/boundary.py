@@ -1,5 +1,12 @@
 """Boundary conditions of the barycentric map: the real boundary on a circle, or the
-paper's dynamic virtual boundary (Algorithm 1, steps 1-7).
+paper's dynamic virtual boundary (Algorithm 1, steps 1-7); holes filled with virtual fans.
+
+A patch with holes is no disk, so neither map applies to it as it is. Each hole is filled
+while solving, the virtual-node idea applied inside: a virtual vertex near the hole loop's
+centroid joined to every loop vertex (:func:`hole_fans`). The filled patch is a disk again
+(Tutte and Floater then guarantee an embedding), its fan edges are weighted like the
+annulus (the same weighting of their 3D lengths), and the virtual vertices are free: they
+are solved for and dropped with the virtual nodes.
 """
 
 from __future__ import annotations
@@ -19,6 +26,9 @@ __all__ = [
     "virtual_radius",
     "auto_n_v",
     "virtual_boundary",
+    "HOLE_LIFT",
+    "hole_fans",
+    "extended_edges",
     "augmented_edges",
 ]
 
@@ -154,10 +164,12 @@ class AugmentedMesh:
 
     Attributes
     ----------
-    vertices : (n + n_v, 3) float64
-        Original vertices, then the virtual nodes on the circle in 3D.
-    faces : (m + b + n_v, 3) int64
-        Original faces, then the annulus strip between boundary loop and virtual polygon.
+    vertices : (n + n_v + h, 3) float64
+        Original vertices, then the virtual nodes on the circle in 3D, then one virtual
+        vertex per hole (:func:`hole_fans`).
+    faces : (m + b + n_v + sum b_i, 3) int64
+        Original faces, then the annulus strip between boundary loop and virtual polygon,
+        then the holes' fans.
     n_original : int
         n, the number of original vertices (the virtual ones follow).
     virtual_uv : (n_v, 2) float64
@@ -177,12 +189,13 @@ class AugmentedMesh:
 
     @property
     def virtual(self) -> np.ndarray:
-        """(n_v,) indices of the virtual nodes."""
-        return np.arange(self.n_original, len(self.vertices))
+        """(n_v,) indices of the virtual nodes (the fixed ones; the holes' are free)."""
+        return np.arange(self.n_original, self.n_original + len(self.virtual_uv))
 
 
 def virtual_boundary(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray, n_v: int,
-                     radius: float, frame: Frame) -> AugmentedMesh:
+                     radius: float, frame: Frame,
+                     holes: tuple[np.ndarray, ...] = ()) -> AugmentedMesh:
     """Append n_v virtual nodes on a circle and triangulate the annulus (Algorithm 1, 1-7).
 
     The nodes sit at equal angles ``360 / n_v`` (Eq. 9) from ``START_ANGLE_DEG`` on the
@@ -205,6 +218,9 @@ def virtual_boundary(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray, 
     radius : float
         r_v, input units.
     frame : Frame
+    holes : tuple of (b_i,) int
+        The patch's other boundary loops, in face order; each is filled by
+        :func:`hole_fans`.
     """
     if n_v < 3:
         raise errors.InvalidOption(f"n_v must be at least 3; got {n_v}.")
@@ -235,9 +251,10 @@ def virtual_boundary(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray, 
     vk, vn = n + order_v[k % n_v], n + order_v[(k + 1) % n_v]
     strip = np.where(is_b[:, None], np.stack([bn, bi, vk], axis=1),
                      np.stack([vk, vn, bi], axis=1))
+    centres, fans = hole_fans(vertices, holes, n + n_v)
     return AugmentedMesh(
-        vertices=np.concatenate([vertices, virtual_xyz]),
-        faces=np.concatenate([np.asarray(faces, dtype=np.int64), strip]),
+        vertices=np.concatenate([vertices, virtual_xyz, centres]),
+        faces=np.concatenate([np.asarray(faces, dtype=np.int64), strip, fans]),
         n_original=n,
         virtual_uv=virtual_uv,
         radius=radius,
@@ -245,23 +262,80 @@ def virtual_boundary(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray, 
     )
 
 
-def augmented_edges(augmented: AugmentedMesh, edges: np.ndarray) -> np.ndarray:
-    """Unique edges of the augmented mesh from the patch's own, without a global sort.
+#: Lift of a hole's virtual vertex off the hole's plane, as a share of the loop's mean
+#: distance from its centroid: a fan triangle is then never flat (a centroid on the line
+#: of a loop edge, as on a staircase hole cut from a grid, gives mean value weights an
+#: angle of 180 degrees); the effect on the maps is in docs/parts.md.
+HOLE_LIFT = 0.25
+
+
+def hole_fans(vertices: np.ndarray, holes: tuple[np.ndarray, ...],
+              first: int) -> tuple[np.ndarray, np.ndarray]:
+    """Fill each hole with a fan from one virtual vertex near its loop's centroid.
+
+    The vertex sits :data:`HOLE_LIFT` times the loop's mean radius off the centroid,
+    along the loop's normal on the faces' side, so that no fan triangle is flat.
 
     Parameters
     ----------
-    augmented : AugmentedMesh
-    edges : (k, 2) int
-        Unique edges of the original faces (``Mesh.edges``).
+    vertices : (n, 3) float
+    holes : tuple of (b_i,) int
+        Hole loops in face order (the surface on their left, the hole on their right).
+    first : int
+        Index the first hole's virtual vertex gets (the others follow).
 
     Returns
     -------
-    (k + b + 2 n_v, 2) int64
-        ``edges``, then the strip's new edges (those touching a virtual node; its rim
-        edges are the patch's boundary edges, already in ``edges``), each row ascending.
+    centres : (h, 3) float64
+        The virtual vertices, in 3D (their fan edges' lengths and angles give the
+        weights, as the annulus's do).
+    fans : (sum b_i, 3) int64
+        Triangles ``(loop[k + 1], loop[k], centre)``: each loop edge is then shared by a
+        real face and a fan face traversing it the other way (consistently oriented).
     """
-    n = augmented.n_original
-    f = augmented.faces
+    centres = np.zeros((len(holes), 3))
+    fans = []
+    for k, hole in enumerate(holes):
+        hole = np.asarray(hole, dtype=np.int64)
+        p = np.asarray(vertices, dtype=np.float64)[hole]
+        centroid = p.mean(axis=0)
+        q = p - centroid
+        # the loop runs clockwise seen from the faces' side: its normal points away
+        normal = np.cross(q, np.roll(q, -1, axis=0)).sum(axis=0)
+        size = float(np.linalg.norm(normal))
+        lift = 0.0 if size == 0 else HOLE_LIFT * float(np.linalg.norm(q, axis=1).mean())
+        centres[k] = centroid - lift * (normal / size if size else normal)
+        fans.append(np.stack([np.roll(hole, -1), hole, np.full(len(hole), first + k)],
+                             axis=1))
+    return centres, np.concatenate(fans) if fans else np.zeros((0, 3), dtype=np.int64)
+
+
+def augmented_edges(augmented: AugmentedMesh, edges: np.ndarray) -> np.ndarray:
+    """Unique edges of the augmented mesh from the patch's own, without a global sort
+    (:func:`extended_edges` of its faces)."""
+    return extended_edges(augmented.faces, augmented.n_original, edges)
+
+
+def extended_edges(faces: np.ndarray, n: int, edges: np.ndarray) -> np.ndarray:
+    """Unique edges of faces that extend a patch of ``n`` vertices with virtual ones.
+
+    Parameters
+    ----------
+    faces : (m + s, 3) int
+        The patch's faces, then faces with at least one virtual vertex (index >= n), whose
+        edges between two patch vertices are the patch's boundary edges.
+    n : int
+        Vertices of the patch (the virtual ones follow).
+    edges : (k, 2) int
+        Unique edges of the patch's faces (``Mesh.edges``).
+
+    Returns
+    -------
+    (k + k_v, 2) int64
+        ``edges``, then the new edges (those touching a virtual vertex: for the virtual
+        boundary ``b + 2 n_v``, for each hole ``b_i``), each row ascending.
+    """
+    f = np.asarray(faces, dtype=np.int64)
     # column by column: a reduction along the short axis is 4x slower at 2M faces
     strip = f[np.maximum(np.maximum(f[:, 0], f[:, 1]), f[:, 2]) >= n]
     sides = np.stack([strip, np.roll(strip, -1, axis=1)], axis=2).reshape(-1, 2)

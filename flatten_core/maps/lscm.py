@@ -7,6 +7,8 @@ form of Mullen, Tong, Alliez and Desbrun (2008): the conformal energy of a map
 ``A`` the shoelace area of the boundary polygon. Two boundary vertices, the farthest apart
 in 3D, are pinned at their 3D distance (otherwise the minimiser collapses to a point); the
 result is then scaled so that its area equals the surface's, which puts it at true scale.
+Holes are free boundary like the outline: the signed area sums over the half-edges of every
+boundary loop, each walked with its faces (a hole clockwise), which is the map's area.
 """
 
 from __future__ import annotations
@@ -39,16 +41,19 @@ def _face_orientation(faces: np.ndarray, loop: np.ndarray) -> bool:
     return bool(np.any((he[:, 0] == i) & (he[:, 1] == j)))
 
 
-def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray) -> np.ndarray:
+def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
+         holes: tuple[np.ndarray, ...] = ()) -> np.ndarray:
     """Least-squares conformal map, free boundary, at true scale.
 
     Parameters
     ----------
     vertices : (n, 3) float64
     faces : (m, 3) int64
-        A disk, consistently oriented.
+        A disk or a disk with holes, consistently oriented.
     loop : (b,) int64
-        Its boundary loop in order.
+        Its outline in order (the two pinned vertices are on it).
+    holes : tuple of (b_i,) int64
+        Its other boundary loops, in order (either direction).
 
     Returns
     -------
@@ -60,13 +65,16 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray) -> np.ndarra
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     loop = np.asarray(loop, dtype=np.int64)
-    if not _face_orientation(faces, loop):
-        loop = loop[::-1]
+    walked = []
+    for ring in (loop, *holes):
+        ring = np.asarray(ring, dtype=np.int64)
+        walked.append(ring if _face_orientation(faces, ring) else ring[::-1])
     n = len(vertices)
     k = weights.laplacian(weights.cotangent(vertices, faces))  # u^T K u: Dirichlet energy
     # A(u, v) = u^T B v with B_ij = 1/2 on each boundary half-edge i -> j, -1/2 reversed
-    i, j = loop, np.roll(loop, -1)
-    half = np.full(len(loop), 0.5)
+    i = np.concatenate(walked)
+    j = np.concatenate([np.roll(ring, -1) for ring in walked])
+    half = np.full(len(i), 0.5)
     b = sp.csr_matrix((np.concatenate([half, -half]),
                        (np.concatenate([i, j]), np.concatenate([j, i]))), shape=(n, n))
     q = sp.bmat([[k, -b], [-b.T, k]], format="csr")  # x^T Q x = 2 E_C, x = [u; v]

@@ -1,4 +1,4 @@
-"""The validated input: a triangle mesh with disk topology.
+"""The validated input: a triangle mesh of patches, each a disk or a disk with holes.
 
 :meth:`Mesh.from_arrays` is the only door in. It coerces the arrays once, checks every
 defect that would make a flattening fail or lie (each a :class:`~flatten_core.errors.MeshError`
@@ -22,7 +22,7 @@ from flatten_core.constants import TOL
 
 from . import topology
 
-__all__ = ["Mesh", "triangle_areas", "validate", "repair_arrays"]
+__all__ = ["Mesh", "Patch", "MAX_PATCHES", "triangle_areas", "validate", "repair_arrays"]
 
 _SHOW = 5  # offending indices quoted in a message
 
@@ -168,20 +168,27 @@ def _short_edges(v: np.ndarray, edges: np.ndarray, edge_sq: np.ndarray | None = 
 
 
 def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
-    """Raise the first :class:`~flatten_core.errors.MeshError` that makes the mesh no disk.
+    """Raise the first :class:`~flatten_core.errors.MeshError` that makes the mesh no set of
+    flattenable patches.
 
     The order goes from data defects to topology, so the message names the most basic
     problem: duplicate vertices (a zero-length edge, which also makes its faces
-    degenerate), degenerate faces, unreferenced vertices, non-manifold edges then vertices,
-    several components, no boundary, several boundary loops, non-orientable, handles
-    (Euler characteristic not 1), and last an orientation that is fixable but inconsistent.
+    degenerate), degenerate faces, unreferenced vertices; then, for one patch (the faces
+    joined through edges) or for each patch in turn, non-manifold edges then vertices, no
+    boundary, non-orientable, handles (Euler characteristic not 2 - loops), and last an
+    orientation that is fixable but inconsistent. Several patches are refused only when
+    they share a vertex or number more than :data:`MAX_PATCHES`.
 
     Parameters
     ----------
     vertices : (n, 3) float64
     faces : (m, 3) int64, 0-based, in range
     """
-    _validate(vertices, faces)
+    checked = _validate(vertices, faces)
+    if checked.n_patches > 1:
+        for patch in _split_patches(vertices, faces, checked):
+            if patch.defect is not None:
+                raise patch.defect
 
 
 #: From this many faces, validation's geometric half runs in a thread beside its topology
@@ -216,18 +223,46 @@ def _geometry(v: np.ndarray, f: np.ndarray, table_of: Callable[[], topology.Edge
     return edge_sq, short, _degenerate_mask(repeated, double_area, longest), 0.5 * double_area
 
 
-def _topology(f: np.ndarray, table: topology.EdgeTable) -> tuple[int, list[np.ndarray], bool]:
-    """Validation's topological half: face components, boundary loops, and whether every
-    interior edge is already consistently oriented. Meaningful only on a mesh that passed
-    the checks before it in :func:`validate` (it is computed early, beside the geometry)."""
-    n_comp, _ = topology.face_components(f, table)
-    return n_comp, topology.boundary_loops(f, table), bool(table.consistent_pairs.all())
+def _topology(f: np.ndarray, table: topology.EdgeTable,
+              ) -> tuple[int, np.ndarray, list[np.ndarray], bool]:
+    """Validation's topological half: face components (count and (m,) labels), boundary
+    loops, and whether every interior edge is already consistently oriented. Meaningful
+    only on a mesh that passed the checks before it in :func:`validate` (it is computed
+    early, beside the geometry)."""
+    n_comp, labels = topology.face_components(f, table)
+    return (n_comp, labels, topology.boundary_loops(f, table),
+            bool(table.consistent_pairs.all()))
 
 
-def _validate(v: np.ndarray, f: np.ndarray,
-              ) -> tuple[topology.EdgeTable, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`validate`, returning what it built: edge table, boundary loop, face areas and
-    the squared lengths of the table's edges."""
+def _edge_components(table: topology.EdgeTable) -> tuple[int, np.ndarray]:
+    """Faces joined through any shared edge, non-manifold ones included: ``(count, (m,)
+    int32 labels)`` numbered in order of first face (as :func:`topology.face_components`,
+    which joins faces through two-face edges only)."""
+    m = len(table.faces)
+    first_face = table.half_edges_by_edge[table.edge_start] // 3
+    graph = sp.coo_matrix((np.ones(3 * m, dtype=np.int8),
+                           (np.arange(3 * m) // 3, first_face[table.edge_of_half])),
+                          shape=(m, m)).tocsr()
+    count, labels = csgraph.connected_components(graph, directed=False)
+    return int(count), labels.astype(np.int32)
+
+
+@dataclass(frozen=True)
+class _Checked:
+    """What :func:`_validate` built: the edge table, face areas, the squared lengths of the
+    table's edges, and either the one patch's boundary loops or the patch labels."""
+
+    table: topology.EdgeTable
+    areas: np.ndarray
+    edge_sq: np.ndarray
+    n_patches: int
+    loops: list[np.ndarray] | None  # one patch
+    labels: np.ndarray | None  # several: (m,) int32 patch of each face
+
+
+def _validate(v: np.ndarray, f: np.ndarray) -> _Checked:
+    """:func:`validate` up to the split into patches (the checks of each patch of several
+    are :func:`_split_patches`'), returning what it built."""
     n = len(v)
     early = None
     if len(f) >= _THREADED_FACES:
@@ -266,6 +301,23 @@ def _validate(v: np.ndarray, f: np.ndarray,
         raise errors.UnreferencedVertices(
             f"{len(idx)} vertices are used by no face (rows {_first(idx)}); "
             "remove them or pass repair=true.", count=len(idx), vertices=_first(idx))
+    if (table.face_count > 2).any():  # components through every edge, these included
+        n_comp, labels = _edge_components(table)
+        early = None
+    else:
+        early = _topology(f, table) if early is None else early
+        n_comp, labels = early[0], early[1]
+    if n_comp > 1:
+        return _Checked(table, areas, edge_sq, n_comp, None, labels)
+    return _Checked(table, areas, edge_sq, 1, _check_patch(f, table, n, early), None)
+
+
+def _check_patch(f: np.ndarray, table: topology.EdgeTable, n: int,
+                 early: tuple[int, np.ndarray, list[np.ndarray], bool] | None = None,
+                 ) -> list[np.ndarray]:
+    """The topology checks of one edge-connected patch of ``n`` vertices (``f`` may use
+    any vertex ids), in :func:`validate`'s order; returns its boundary loops
+    (:func:`topology.boundary_loops`' order). ``early``: :func:`_topology` of ``f``."""
     over = table.face_count > 2
     if over.any():
         bad = table.edges[over]
@@ -275,51 +327,167 @@ def _validate(v: np.ndarray, f: np.ndarray,
             count=len(bad), edges=bad[:_SHOW].tolist())
     # The fan count (a graph labelling of all 3 m corners) is the dearest check, and it
     # is implied by the others: splitting a non-manifold vertex into its k fans gives a
-    # connected, edge-manifold, orientable surface with a boundary and chi + k - 1, yet
-    # such a surface has chi <= 1. So when one component, one loop, orientable and
-    # chi == 1 all hold, no vertex is a bow tie; otherwise it runs first, to keep the
-    # order of the errors.
-    n_comp, loops, consistent = _topology(f, table) if early is None else early
+    # connected, edge-manifold, orientable surface with at least as many boundary loops
+    # L and chi + k - 1, yet such a surface has chi <= 2 - L. So when one component, an
+    # orientable surface and chi == 2 - L all hold, no vertex is a bow tie; otherwise it
+    # runs first, to keep the order of the errors.
+    n_comp, _, loops, consistent = _topology(f, table) if early is None else early
     if consistent:  # the usual input: orientable as it is
         orientable, inconsistent = True, 0
     else:
         orientable, _, inconsistent = topology.orientation_classes(f, table)
     chi = n - len(table.edges) + len(f)  # V - E + F: every vertex is referenced (above)
-    if not (n_comp == 1 and len(loops) == 1 and orientable and chi == 1):
+    n_loops = len(loops)
+    if not (n_comp == 1 and n_loops and orientable and chi == 2 - n_loops):
         fans = topology.vertex_fan_counts(f, n, table)
         if (fans > 1).any():
             idx = np.flatnonzero(fans > 1)
             raise errors.NonManifoldVertices(
                 f"{len(idx)} vertices join separate fans of faces (a bow tie; rows {_first(idx)}); "
                 "split those vertices.", count=len(idx), vertices=_first(idx))
-    if n_comp > 1:
-        raise errors.SeveralComponents(
-            f"The mesh has {n_comp} separate pieces; flatten one patch at a time "
-            "(an unwelded triangle soup also looks like this).", count=int(n_comp))
     if not loops:
         raise errors.MeshClosed(
             "The mesh is closed (no boundary); cut it open along a seam into a disk first.")
-    if len(loops) > 1:
-        raise errors.MeshHasHoles(
-            f"The mesh has {len(loops)} boundary loops (an outline and {len(loops) - 1} "
-            f"holes, lengths {[len(x) for x in loops[:_SHOW]]}); fill the holes or cut them "
-            "to the outline so that one loop remains.",
-            count=len(loops), loop_sizes=[len(x) for x in loops])
     if not orientable:
         raise errors.MeshNonOrientable(
             "The surface is non-orientable (like a Moebius strip) and has no flat pattern "
             "without a cut.", inconsistent_edges=inconsistent)
-    if chi != 1:
-        genus = (1 - chi) // 2
+    if chi != 2 - n_loops:
+        genus = (2 - n_loops - chi) // 2
         raise errors.MeshNotDisk(
-            f"The mesh has one boundary but Euler characteristic {chi} (a disk has 1): "
-            f"it has {genus} handle(s); cut them open first.", euler_characteristic=chi,
-            handles=int(genus))
+            f"The mesh has {n_loops} boundary loop{'s' if n_loops > 1 else ''} (an outline "
+            f"and {n_loops - 1} holes) but Euler characteristic {chi} (such a patch without "
+            f"handles has {2 - n_loops}): it has {genus} handle(s); cut them open first.",
+            euler_characteristic=chi, handles=int(genus), loops=n_loops)
     if inconsistent:
         raise errors.InconsistentOrientation(
             f"{inconsistent} interior edges are traversed the same way by both their faces; "
             "reorient the faces consistently or pass repair=true.", count=inconsistent)
-    return table, loops[0], areas, edge_sq
+    return loops
+
+
+#: Most patches one mesh may hold: more pieces than this is taken for an unwelded
+#: triangle soup (each triangle its own patch), refused as ``mesh_several_components``.
+MAX_PATCHES = 1000
+
+
+@dataclass(frozen=True, eq=False)
+class Patch:
+    """One edge-connected piece of a :class:`Mesh`.
+
+    Attributes
+    ----------
+    number : int
+        1, 2, ... in the order of each patch's first face (messages and labels use it).
+    faces : (k,) int64
+        Its rows of the mesh's ``faces``, ascending.
+    vertices : (p,) int64
+        Its rows of the mesh's ``vertices``, ascending: vertex i of ``mesh`` is
+        ``vertices[i]`` of the whole.
+    mesh : Mesh or None
+        The patch as a validated mesh of its own (None when it has a defect).
+    defect : MeshError or None
+        Why it cannot be flattened: the error :func:`validate` names it by.
+    """
+
+    number: int
+    faces: np.ndarray
+    vertices: np.ndarray
+    mesh: Mesh | None
+    defect: errors.MeshError | None
+
+
+def _in_patch(exc: errors.MeshError, number: int, count: int,
+              faces: np.ndarray) -> errors.MeshError:
+    """``exc`` of one patch of several, its sentence and details naming the patch."""
+    return type(exc)(f"Patch {number} of {count} ({len(faces)} faces from face row "
+                     f"{int(faces[0])}) cannot be flattened: {exc.message}",
+                     **exc.details, patch=number, patch_faces=len(faces))
+
+
+def _split_patches(v: np.ndarray, f: np.ndarray, checked: _Checked) -> tuple[Patch, ...]:
+    """Each patch of a several-patch mesh, checked on its own (:func:`_check_patch`).
+
+    Raises ``mesh_several_components`` above :data:`MAX_PATCHES` patches and
+    ``mesh_non_manifold_vertex`` when two patches share a vertex (then no vertex can
+    have one planar position).
+    """
+    count, labels = checked.n_patches, checked.labels
+    if count > MAX_PATCHES:
+        raise errors.SeveralComponents(
+            f"The mesh has {count} separate pieces, more than the {MAX_PATCHES} patches one "
+            "request lays out; an unwelded triangle soup looks like this: weld coincident "
+            "vertices first.", count=int(count), limit=MAX_PATCHES)
+    corner_patch = np.repeat(labels, 3)
+    corner_vertex = f.reshape(-1)
+    lo = np.full(len(v), count, dtype=np.int32)
+    hi = np.full(len(v), -1, dtype=np.int32)
+    np.minimum.at(lo, corner_vertex, corner_patch)
+    np.maximum.at(hi, corner_vertex, corner_patch)
+    shared = np.flatnonzero(lo != hi)
+    if len(shared):
+        k = shared[0]
+        raise errors.NonManifoldVertices(
+            f"{len(shared)} vertices are shared by patches that meet at no edge (a bow tie; "
+            f"rows {_first(shared)}; vertex {int(k)} joins patches {int(lo[k]) + 1} and "
+            f"{int(hi[k]) + 1}); split those vertices so that each patch has its own.",
+            count=len(shared), vertices=_first(shared))
+    by_patch = np.argsort(labels, kind="stable")
+    starts = np.searchsorted(labels[by_patch], np.arange(count + 1))
+    patches = []
+    for k in range(count):
+        rows = by_patch[starts[k]:starts[k + 1]]
+        fk = f[rows]
+        ids = np.unique(fk)
+        table = topology.edge_table(fk)
+        try:
+            loops = _check_patch(fk, table, len(ids))
+        except errors.MeshError as exc:
+            patches.append(Patch(k + 1, rows, ids, None, _in_patch(exc, k + 1, count, rows)))
+            continue
+        local = np.searchsorted(ids, fk)
+        sub_v = v[ids]
+        sub_v.setflags(write=False)
+        local.setflags(write=False)
+        mesh = Mesh(sub_v, local)
+        mesh.__dict__["patch_labels"] = np.zeros(len(rows), dtype=np.int32)
+        # a monotone renumbering keeps the table's edge order: its edges are the sub-mesh's
+        _prefill(mesh, np.searchsorted(ids, table.edges), table.face_count,
+                 [np.searchsorted(ids, loop) for loop in loops], checked.areas[rows], None)
+        patches.append(Patch(k + 1, rows, ids, mesh, None))
+    return tuple(patches)
+
+
+def _loop_length(vertices: np.ndarray, loop: np.ndarray) -> float:
+    """3D length of a closed loop ``(b,)`` of vertex ids, input units."""
+    p = vertices[loop]
+    return float(np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1).sum())
+
+
+def _prefill(mesh: Mesh, edges: np.ndarray, face_count: np.ndarray,
+             loops: list[np.ndarray] | None, areas: np.ndarray,
+             edge_sq: np.ndarray | None) -> None:
+    """Keep what validation built as the mesh's derived data (``cached_property`` reads the
+    instance dict first, so these pre-fill its caches). ``edge_sq`` (squared lengths of
+    ``edges``) is turned into the lengths in place; None recomputes them."""
+    mesh.__dict__["edges"] = edges
+    if loops is not None:
+        lengths = [_loop_length(mesh.vertices, loop) for loop in loops]
+        order = sorted(range(len(loops)), key=lambda i: -lengths[i])  # stable: ties keep
+        mesh.__dict__["loops"] = tuple(loops[i] for i in order)
+    areas.setflags(write=False)
+    mesh.__dict__["face_areas"] = areas
+    # 3D edge lengths and faces per edge: what the weights and metrics need of the
+    # table (27 MB at a million vertices instead of recomputing 0.2 s of gathers)
+    if edge_sq is None:
+        i, j = np.ascontiguousarray(edges.T)
+        edge_sq = _edge_sq(np.ascontiguousarray(mesh.vertices.T), i, j)
+    lengths = np.sqrt(edge_sq, out=edge_sq)
+    lengths.setflags(write=False)
+    mesh.__dict__["edge_lengths"] = lengths
+    counts = face_count.astype(np.uint8)  # 1 or 2 once validated
+    counts.setflags(write=False)
+    mesh.__dict__["edge_face_counts"] = counts
 
 
 def repair_arrays(vertices: np.ndarray,
@@ -385,7 +553,11 @@ def repair_arrays(vertices: np.ndarray,
 
 @dataclass(frozen=True, eq=False)
 class Mesh:
-    """A validated disk-topology triangle mesh; arrays are read-only.
+    """A validated triangle mesh of one or more patches; arrays are read-only.
+
+    A patch is a piece of faces joined through edges: a connected, oriented surface with
+    one or more boundary loops and no handle (an outline and its holes). The patches of a
+    several-patch mesh share no vertex; each is checked on its own (:attr:`patches`).
 
     Attributes
     ----------
@@ -417,32 +589,30 @@ class Mesh:
         Raises
         ------
         MeshError
-            The first defect found, with its ``code``.
+            The first defect found, with its ``code``. A defect of one patch of several
+            is not raised here but kept in that patch's ``defect`` (the flattening raises
+            it, or skips the patch when asked).
         """
         v, f = _coerce(vertices, faces, index_base)
         changes: list[str] = []
         if repair:
             v, f, changes = repair_arrays(v, f)
-        table, loop, areas, edge_sq = _validate(v, f)
+        checked = _validate(v, f)
         v.setflags(write=False)
         f.setflags(write=False)
         mesh = cls(v, f, tuple(changes))
-        # What validation built is the mesh's own derived data: keep the small parts
-        # (cached_property reads the instance dict first, so these pre-fill its caches).
+        # What validation built is the mesh's own derived data: keep the small parts.
         # The full edge table (about 260 MB at a million vertices) is let go: the map needs
         # only the edges, and ``edge_table`` rebuilds it on demand.
-        mesh.__dict__["edges"] = table.edges
-        mesh.__dict__["boundary_loop"] = loop
-        areas.setflags(write=False)
-        mesh.__dict__["face_areas"] = areas
-        # 3D edge lengths and faces per edge: what the weights and metrics need of the
-        # table (27 MB at a million vertices instead of recomputing 0.2 s of gathers)
-        lengths = np.sqrt(edge_sq, out=edge_sq)
-        lengths.setflags(write=False)
-        mesh.__dict__["edge_lengths"] = lengths
-        counts = table.face_count.astype(np.uint8)  # 1 or 2 once validated
-        counts.setflags(write=False)
-        mesh.__dict__["edge_face_counts"] = counts
+        _prefill(mesh, checked.table.edges, checked.table.face_count, checked.loops,
+                 checked.areas, checked.edge_sq)
+        if checked.n_patches == 1:
+            labels = np.zeros(len(f), dtype=np.int32)
+        else:
+            labels = checked.labels
+            mesh.__dict__["patches"] = _split_patches(v, f, checked)
+        labels.setflags(write=False)
+        mesh.__dict__["patch_labels"] = labels
         return mesh
 
     @property
@@ -474,9 +644,36 @@ class Mesh:
         return self.edge_table.face_count.astype(np.uint8)
 
     @cached_property
+    def loops(self) -> tuple[np.ndarray, ...]:
+        """Boundary loops, (b_i,) int64 each, longest in 3D first: for one patch its
+        outline, then its holes. Each runs with its faces (the surface on its left), so
+        the outline is anticlockwise seen from the faces' normal side, a hole clockwise."""
+        loops = topology.boundary_loops(self.faces, self.edge_table)
+        return tuple(sorted(loops, key=lambda loop: -_loop_length(self.vertices, loop)))
+
+    @property
     def boundary_loop(self) -> np.ndarray:
-        """(b,) int64 the boundary loop, anticlockwise seen from the faces' normal side."""
-        return topology.boundary_loops(self.faces, self.edge_table)[0]
+        """(b,) int64 the longest boundary loop (:attr:`loops`' first): a patch's outline."""
+        return self.loops[0]
+
+    @cached_property
+    def patch_labels(self) -> np.ndarray:
+        """(m,) int32 the patch of each face, 0, 1, ... in order of first face."""
+        return _edge_components(self.edge_table)[1]
+
+    @property
+    def n_patches(self) -> int:
+        return int(self.patch_labels.max()) + 1 if len(self.faces) else 0
+
+    @cached_property
+    def patches(self) -> tuple[Patch, ...]:
+        """Each patch with its faces, vertices, and its own :class:`Mesh` or its defect;
+        a one-patch mesh is its own only patch."""
+        if self.n_patches == 1:
+            return (Patch(1, np.arange(self.n_faces), np.arange(self.n_vertices), self, None),)
+        checked = _Checked(self.edge_table, self.face_areas, np.zeros(0), self.n_patches,
+                           None, self.patch_labels)
+        return _split_patches(self.vertices, self.faces, checked)
 
     @cached_property
     def face_areas(self) -> np.ndarray:

@@ -45,11 +45,14 @@ def test_cli_summary_and_output_file(tmp_path, capsys):
     assert len(doc["uv"]) == 299 and doc["method"]["method"] == "fixed_circle"
 
 
-def test_cli_bad_mesh_exit_2_no_traceback():
-    proc = subprocess.run([sys.executable, "-m", "flatten_core.cli", str(DATA / "holes.off")],
+def test_cli_bad_mesh_exit_2_no_traceback(tmp_path):
+    tetra = tmp_path / "tetra.off"  # closed: no boundary to open it along
+    tetra.write_text("OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n"
+                     "3 0 2 1\n3 0 1 3\n3 1 2 3\n3 0 3 2\n")
+    proc = subprocess.run([sys.executable, "-m", "flatten_core.cli", str(tetra)],
                           capture_output=True, text=True)
     assert proc.returncode == 2
-    assert "error [mesh_has_holes]" in proc.stderr
+    assert "error [mesh_closed]" in proc.stderr
     assert "Traceback" not in proc.stderr
 
 

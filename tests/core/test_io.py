@@ -122,13 +122,18 @@ SHARED = {
     "igea_neckcut_DERIVED.ply": None,
     "igea_neckcut_loop1_SYNTHETIC.ply.gz": None,
     "decimated-knight.off": "mesh_closed",
-    "holes.off": "mesh_has_holes",
+    "holes.off": None,  # an outline and six holes
     "lionstatue.obj": "mesh_not_disk",  # genus 3 (also 4 inconsistent edges)
     "toy.obj": "mesh_non_manifold_edge",
-    "boeing.off": "mesh_several_components",  # unwelded soup
+    "boeing.off": None,  # unwelded soup: 122 planar patches, several with holes
     "moebius_big.ply": "mesh_non_orientable",
     "48.obj": "duplicate_vertices",  # a zero-length edge (and zero-area faces)
 }
+
+
+#: Options of a mesh that the default initial map does not take flip-free: boeing's long
+#: thin planar pieces fold the virtual boundary's annulus; LSCM lays them flat exactly.
+OPTIONS = {"boeing.off": FlattenOptions(method="lscm", relax="none")}
 
 
 @pytest.mark.parametrize("name", sorted(SHARED))
@@ -136,7 +141,7 @@ def test_shared_mesh_flattens_or_is_refused(name):
     path = shared_mesh(name)
     expected = SHARED[name]
     if expected is None:
-        result = flatten(load_mesh(path), FlattenOptions(relax="none"))
+        result = flatten(load_mesh(path), OPTIONS.get(name, FlattenOptions(relax="none")))
         assert result.metrics.flipped_faces == 0
         assert np.isfinite(result.uv).all()
     else:
@@ -149,10 +154,12 @@ def test_local_copies_match_their_classification():
     """The copies in tests/data stand in for ../shared when it is absent."""
     for name in ["nefertiti.off", "hand_lowres.obj", "three_peaks.off"]:
         assert flatten(load_mesh(DATA / name)).metrics.flipped_faces == 0
-    with pytest.raises(errors.MeshHasHoles):
-        load_mesh(DATA / "holes.off")
-    with pytest.raises(errors.SeveralComponents):
-        load_mesh(DATA / "boeing.off")
+    holes = load_mesh(DATA / "holes.off")
+    assert [len(x) for x in holes.loops] == [136, 36, 28, 28, 28, 32, 16]  # by 3D length
+    assert flatten(holes, FlattenOptions(relax="none")).metrics.flipped_faces == 0
+    boeing = load_mesh(DATA / "boeing.off")
+    assert boeing.n_patches == 122
+    assert flatten(boeing, OPTIONS["boeing.off"]).metrics.area_error < 1e-9
 
 
 def test_repair_on_48_obj():

@@ -161,27 +161,84 @@ def test_non_manifold_vertex_bow_tie():
     assert e.details["vertices"] == [0]
 
 
-def test_several_components():
+def test_several_patches_each_a_mesh_of_its_own():
     v, f = square()
     v2 = np.vstack([v, v + [3, 0, 0]])
     f2 = np.vstack([f, f + 4])
-    e = raises("mesh_several_components", v2, f2, match="2 separate pieces")
-    assert e.details["count"] == 2
+    m = Mesh.from_arrays(v2, f2)
+    assert m.n_patches == 2 and m.patch_labels.tolist() == [0, 0, 1, 1]
+    one, two = m.patches
+    assert (one.number, two.number) == (1, 2) and one.defect is two.defect is None
+    assert two.faces.tolist() == [2, 3] and two.vertices.tolist() == [4, 5, 6, 7]
+    np.testing.assert_array_equal(two.mesh.vertices, v + [3, 0, 0])
+    np.testing.assert_array_equal(two.mesh.faces, f)
+    assert two.mesh.area == pytest.approx(1.0) and len(two.mesh.loops) == 1
 
 
-def test_mesh_closed_tetrahedron():
-    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
-    f = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
-    raises("mesh_closed", v, f, match="closed")
+def test_several_components_beyond_max_patches(monkeypatch):
+    monkeypatch.setattr(mesh, "MAX_PATCHES", 3)
+    v, f = square()
+    v4 = np.vstack([v + [3 * k, 0, 0] for k in range(4)])
+    f4 = np.vstack([f + 4 * k for k in range(4)])
+    e = raises("mesh_several_components", v4, f4, match="4 separate pieces")
+    assert e.details == {"count": 4, "limit": 3}
 
 
-def test_mesh_has_holes_annulus():
+def test_patch_defect_kept_named_and_raised_by_validate():
+    v, f = square()
+    tet_v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float) + 5
+    tet_f = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]]) + 4
+    m = Mesh.from_arrays(np.vstack([v, tet_v]), np.vstack([f, tet_f]))
+    good, closed = m.patches
+    assert good.defect is None and closed.mesh is None
+    assert closed.defect.code == "mesh_closed"
+    assert closed.defect.message.startswith("Patch 2 of 2 (4 faces from face row 2)")
+    assert closed.defect.details == {"patch": 2, "patch_faces": 4}
+    with pytest.raises(errors.MeshClosed, match="Patch 2 of 2"):
+        mesh.validate(np.vstack([v, tet_v]), np.vstack([f, tet_f]))
+
+
+def test_patch_with_non_manifold_edge_is_named_with_mesh_indices():
+    v, f = square()
+    fan_v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1]], float) + 5
+    fan_f = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]]) + 4
+    m = Mesh.from_arrays(np.vstack([v, fan_v]), np.vstack([f, fan_f]))
+    defect = m.patches[1].defect
+    assert defect.code == "mesh_non_manifold_edge"
+    assert defect.details["edges"] == [[4, 5]] and defect.details["patch"] == 2
+
+
+def test_mesh_with_holes_outline_first_by_3d_length():
+    """A 4-vertex square outline round a 16-vertex hole: by vertex count the hole would
+    come first; by 3D length the outline does."""
+    from scipy.spatial import Delaunay
+
+    t = 2 * np.pi * np.arange(16) / 16
+    xy = np.r_[[[-1, -1], [1, -1], [1, 1], [-1, 1]], 0.3 * np.c_[np.cos(t), np.sin(t)]]
+    f = Delaunay(xy).simplices
+    f = f[np.linalg.norm(xy[f].mean(axis=1), axis=1) > 0.3]
+    a, b, c = xy[f[:, 0]], xy[f[:, 1]], xy[f[:, 2]]
+    cw = ((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]) < 0
+    f[cw] = f[cw][:, ::-1]
+    v = np.c_[xy, np.zeros(len(xy))]
+    m = Mesh.from_arrays(v, f)
+    outline, hole = m.loops
+    assert sorted(outline.tolist()) == [0, 1, 2, 3] and len(hole) == 16
+    assert m.boundary_loop is outline
+    assert mesh._loop_length(v, outline) == pytest.approx(8.0)
+
+    def shoelace(p):
+        return 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
+
+    # the outline runs anticlockwise with the faces, the hole clockwise
+    assert shoelace(v[outline]) > 0 > shoelace(v[hole])
+
+
+def test_mesh_has_holes_accepted_annulus():
     v, f = polar_disk(3, 12)
     keep = ~np.any(f == 0, axis=1)  # remove the centre fan: an annulus
-    f = f[keep]
-    v = v[1:]
-    e = raises("mesh_has_holes", v, f - 1, match="2 boundary loops")
-    assert e.details["count"] == 2
+    m = Mesh.from_arrays(v[1:], f[keep] - 1)
+    assert [len(x) for x in m.loops] == [12, 12] and m.n_patches == 1
 
 
 def test_mesh_non_orientable_moebius():
@@ -217,6 +274,9 @@ def test_mesh_not_disk_handle():
     f = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])[1:]
     e = raises("mesh_not_disk", v, f, match="Euler characteristic -1")
     assert e.details["handles"] == 1
+    # two faces removed: two loops (an outline and a hole) and still one handle
+    e = raises("mesh_not_disk", v, np.delete(f, 20, axis=0), match="2 boundary loops")
+    assert (e.details["handles"], e.details["loops"]) == (1, 2)
 
 
 def test_inconsistent_orientation():
@@ -259,10 +319,10 @@ def test_repair_nothing_to_do_reports_nothing():
 
 
 def test_repair_cannot_fix_topology():
-    v, f = polar_disk(3, 12)
-    f = f[~np.any(f == 0, axis=1)] - 1
-    with pytest.raises(errors.MeshHasHoles):
-        Mesh.from_arrays(v[1:], f, repair=True)
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    f = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+    with pytest.raises(errors.MeshClosed):
+        Mesh.from_arrays(v, f, repair=True)
 
 
 def test_mesh_edge_data_from_validation_matches_recomputed():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from flatten_core.mesh.base import MAX_PATCHES
 from tests.conftest import SURF1_FACES, SURF1_VERTICES
 
 
@@ -56,6 +57,9 @@ def bad_inputs() -> dict[str, dict]:
     fan = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1]]
     bow_tie = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [-1, 0, 0], [-1, -1, 0]]
     tetra = [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]
+    soup_f = np.arange(3 * (MAX_PATCHES + 1)).reshape(-1, 3)
+    soup_v = (np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)[None]
+              + 2.0 * np.arange(MAX_PATCHES + 1)[:, None, None] * [1, 0, 0]).reshape(-1, 3)
     return {
         "invalid_array_shape": {"vertices": [[0, 0], [1, 0], [0, 1]], "faces": [[0, 1, 2]]},
         "invalid_index_base": {"vertices": v1, "faces": f1, "index_base": 2},
@@ -72,9 +76,8 @@ def bad_inputs() -> dict[str, dict]:
         "mesh_non_manifold_edge": {"vertices": fan, "faces": [[0, 1, 2], [1, 0, 3],
                                                               [0, 1, 4]]},
         "mesh_non_manifold_vertex": {"vertices": bow_tie, "faces": [[0, 1, 2], [0, 3, 4]]},
-        "mesh_several_components": {
-            "vertices": [[0, 0, 0], [1, 0, 0], [0, 1, 0], [5, 0, 0], [6, 0, 0], [5, 1, 0]],
-            "faces": [[0, 1, 2], [3, 4, 5]]},
+        "mesh_several_components": {  # a soup: more separate triangles than MAX_PATCHES
+            "vertices": soup_v.tolist(), "faces": soup_f.tolist()},
         "mesh_closed": {"vertices": tetra, "faces": [[0, 2, 1], [0, 1, 3], [1, 2, 3],
                                                      [0, 3, 2]]},
         "mesh_non_orientable": {"vertices": moebius_v.tolist(), "faces": moebius_f.tolist()},

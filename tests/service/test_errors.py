@@ -31,10 +31,10 @@ def test_status_table_matches_the_contract():
 
 
 def test_error_from_parts_rebuilds_class_and_details():
-    exc = error_from_parts("mesh_has_holes", "two loops", {"count": 2})
-    assert type(exc) is ERROR_CLASSES["mesh_has_holes"]
-    assert (exc.code, exc.message, exc.details) == ("mesh_has_holes", "two loops",
-                                                    {"count": 2})
+    exc = error_from_parts("mesh_closed", "no boundary", {"patch": 2})
+    assert type(exc) is ERROR_CLASSES["mesh_closed"]
+    assert (exc.code, exc.message, exc.details) == ("mesh_closed", "no boundary",
+                                                    {"patch": 2})
     assert type(error_from_parts("overloaded", "full", {})) is SERVICE_ERROR_CLASSES[
         "overloaded"]
     unknown = error_from_parts("a_new_core_code", "new", {})

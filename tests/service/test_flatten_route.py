@@ -148,11 +148,47 @@ def test_flatten_file_nan_coordinate_is_non_finite(client):
     assert (r.status_code, r.json()["code"]) == (422, "non_finite_coordinates")
 
 
-def test_flatten_file_with_holes_is_422(client):
+def test_flatten_file_with_holes_keeps_them(client):
     with open(DATA / "holes.off", "rb") as fh:
-        r = client.post("/v1/flatten/file", files={"file": ("holes.off", fh)})
-    assert (r.status_code, r.json()["code"]) == (422, "mesh_has_holes")
-    assert r.json()["details"]["count"] == 7
+        r = client.post("/v1/flatten/file", files={"file": ("holes.off", fh)},
+                        data={"relax": "none", "index_base": "1"})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    core = flatten(load_mesh(DATA / "holes.off"), FlattenOptions(relax="none"))
+    assert [len(x) for x in body["loops"]] == [136, 36, 28, 28, 28, 32, 16]
+    assert body["loops"][0] == (core.loops[0] + 1).tolist()  # the request's index base
+    assert body["patches"] is None and body["skipped"] == []
+    assert body["metrics"]["flipped_faces"] == 0
+    FlattenResponse.model_validate(body)
+
+
+def _two_patches_and_a_closed_one() -> dict:
+    v, f = sheet(4)
+    tetra = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float) + 9
+    vertices = np.vstack([v, v + [4, 0, 0], tetra])
+    faces = np.vstack([f, f + len(v), np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3],
+                                                 [0, 3, 2]]) + 2 * len(v)])
+    return {"vertices": vertices.tolist(), "faces": faces.tolist(), "relax": "none"}
+
+
+def test_flatten_several_patches_laid_out_or_bad_one_named(client):
+    body = _two_patches_and_a_closed_one()
+    r = client.post("/v1/flatten", json=body)
+    assert (r.status_code, r.json()["code"]) == (422, "mesh_closed")
+    assert r.json()["details"]["patch"] == 3 and "Patch 3 of 3" in r.json()["detail"]
+    r = client.post("/v1/flatten", json={**body, "skip_bad_patches": True,
+                                          "layout_gap": 0.5})
+    assert r.status_code == 200, r.text
+    doc = r.json()
+    FlattenResponse.model_validate(doc)
+    assert [p["patch"] for p in doc["patches"]] == [1, 2]
+    assert doc["patches"][1]["faces"] == list(range(18, 36))
+    assert doc["skipped"][0]["patch"] == 3 and doc["skipped"][0]["code"] == "mesh_closed"
+    assert doc["uv"][-1] == [None, None] and len(doc["uv"]) == 36
+    assert len(doc["planar_mesh"]["faces"]) == 36 and doc["method"]["layout_gap"] == 0.5
+    one, two = (np.array(p["placement"]["bounds"]) for p in doc["patches"])
+    assert one[2] + 0.5 <= two[0] + 1e-9 or two[2] + 0.5 <= one[0] + 1e-9 \
+        or one[3] + 0.5 <= two[1] + 1e-9 or two[3] + 0.5 <= one[1] + 1e-9
 
 
 def test_flatten_file_unsupported_format_is_415(client):

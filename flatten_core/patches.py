@@ -1,0 +1,378 @@
+"""Several patches on one sheet: each flattened on its own, then laid out without overlap.
+
+A mesh of several edge-connected patches (a garment's panels, a part's pieces) is flattened
+patch by patch through :func:`flatten_core.pipeline.flatten`. Each pattern is then turned to
+its bounding rectangle of least area, long side along u (rotating calipers: that rectangle
+has a side on an edge of the convex hull, Freeman and Shapira 1975), and the rectangles are
+packed in rows by first fit in order of decreasing height, ``layout_gap`` apart, no row
+wider than ``sheet_width``. Turning and moving a pattern changes none of its metrics.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from . import errors
+from .mesh import Mesh
+from .metrics import Metrics, measure
+from .pipeline import FlattenOptions, FlattenResult, flatten
+from .relax import RelaxReport
+
+__all__ = ["Placement", "PatchResult", "convex_hull", "min_area_rectangle", "layout",
+           "place", "auto_gap", "flatten_patches", "rebuild_patches"]
+
+#: ``layout_gap="auto"``: this share of the square root of the mean patch area.
+AUTO_GAP_SHARE = 0.05
+#: Sheet widths tried without ``sheet_width`` (from the square root of the rectangles'
+#: area to one row of all of them, geometrically spaced).
+_WIDTH_TRIES = 12
+#: Hull edges whose rectangles are measured per vectorised batch (bounds memory).
+_CHUNK = 1024
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where a pattern goes on the sheet: ``uv_sheet = uv @ R(angle).T + offset``.
+
+    Attributes
+    ----------
+    angle : float
+        Anticlockwise turn, radians (turns the pattern's least-area bounding rectangle
+        onto the axes, its long side along u unless the sheet is too narrow for that).
+    offset : (2,) float64
+        Translation after the turn, input units.
+    bounds : (4,) float64
+        ``(umin, vmin, umax, vmax)`` of the turned rectangle on the sheet.
+    row : int
+        Row of the layout, 0 at the bottom (v = 0).
+    """
+
+    angle: float
+    offset: np.ndarray
+    bounds: np.ndarray
+    row: int
+
+    def summary(self) -> dict[str, object]:
+        """For JSON: the turn in degrees, offset, bounds and row."""
+        return {"rotation_deg": float(np.rad2deg(self.angle)),
+                "offset": [float(x) for x in self.offset],
+                "bounds": [float(x) for x in self.bounds], "row": self.row}
+
+
+@dataclass(frozen=True, eq=False)
+class PatchResult:
+    """One patch of a several-patch flattening.
+
+    Attributes
+    ----------
+    number : int
+        The patch's number (1, 2, ... in order of first face; :class:`mesh.Patch`).
+    faces : (k,) int64
+        Its rows of the validated input's faces.
+    vertices : (p,) int64
+        Its rows of the input's vertices.
+    loops : tuple of (b_i,) int64
+        Its outline, then its holes, as vertex ids of the whole mesh.
+    metrics : Metrics
+        Of this patch alone (its faces only).
+    placement : Placement
+    options : dict
+        The options as used for it (``n_v`` and ``radius`` resolved).
+    warnings : tuple of str
+    relax : RelaxReport or None
+    timings_ms : dict
+        Its own stages, milliseconds.
+    """
+
+    number: int
+    faces: np.ndarray
+    vertices: np.ndarray
+    loops: tuple[np.ndarray, ...]
+    metrics: Metrics
+    placement: Placement
+    options: dict
+    warnings: tuple[str, ...] = ()
+    relax: RelaxReport | None = None
+    timings_ms: dict | None = None
+
+    def summary(self) -> dict[str, object]:
+        """JSON-ready: number, faces, metrics, placement, method, warnings, relax."""
+        return {"patch": self.number, "faces": self.faces.tolist(),
+                "metrics": self.metrics.summary(), "placement": self.placement.summary(),
+                "method": self.options, "warnings": list(self.warnings),
+                "relax": None if self.relax is None else self.relax.summary()}
+
+
+def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray) -> tuple[PatchResult, ...]:
+    """The :class:`PatchResult` of each ``PatchResult.summary()`` (plus its ``"loops"``,
+    vertex id lists) of a stored result whose flattened mesh is ``mesh`` and map ``uv``;
+    the metrics are re-measured from the arrays (deterministic)."""
+    rows = [np.asarray(d["faces"], dtype=np.int64) for d in docs]
+    kept = np.sort(np.concatenate(rows))  # the stored faces are the kept rows, in order
+    out = []
+    for d, own in zip(docs, rows, strict=True):
+        faces = mesh.faces[np.searchsorted(kept, own)]
+        p = d["placement"]
+        relax = None if d.get("relax") is None else RelaxReport(**d["relax"])
+        out.append(PatchResult(
+            number=d["patch"], faces=own, vertices=np.unique(faces),
+            loops=tuple(np.asarray(x, dtype=np.int64) for x in d["loops"]),
+            metrics=measure(mesh.vertices, faces, uv), options=d["method"],
+            placement=Placement(float(np.deg2rad(p["rotation_deg"])), np.array(p["offset"]),
+                                np.array(p["bounds"]), p["row"]),
+            warnings=tuple(d["warnings"]), relax=relax))
+    return tuple(out)
+
+
+def convex_hull(points: np.ndarray) -> np.ndarray:
+    """(h, 2) float64 the convex hull of ``points (p, 2)``, anticlockwise, collinear
+    points dropped (Andrew's monotone chain; one pass in Python over the sorted points,
+    so callers pass a pattern's outline, whose hull is the pattern's)."""
+    p = np.unique(np.asarray(points, dtype=np.float64), axis=0)  # sorted by u, then v
+    if len(p) < 3:
+        return p
+    pts = p.tolist()
+
+    def chain(seq: list[list[float]]) -> list[list[float]]:
+        out: list[list[float]] = []
+        for q in seq:
+            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (q[1] - out[-2][1])
+                                     - (out[-1][1] - out[-2][1]) * (q[0] - out[-2][0])) <= 0:
+                out.pop()
+            out.append(q)
+        return out
+
+    lower, upper = chain(pts), chain(pts[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _rot(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+def min_area_rectangle(points: np.ndarray) -> tuple[float, np.ndarray]:
+    """The turn that puts the least-area bounding rectangle of ``points`` on the axes.
+
+    Rotating calipers in vectorised form: one candidate per hull edge (turned onto +u),
+    each measured over all hull points.
+
+    Parameters
+    ----------
+    points : (p, 2) float
+        Three or more, not all on one line (fewer hull points: no turn).
+
+    Returns
+    -------
+    angle : float
+        Anticlockwise turn, radians in (-pi, pi]; the rectangle's long side along u.
+    bounds : (4,) float64
+        ``(umin, vmin, umax, vmax)`` of the turned points.
+    """
+    hull = convex_hull(points)
+    if len(hull) < 3:
+        lo, hi = np.asarray(points).min(axis=0), np.asarray(points).max(axis=0)
+        return 0.0, np.concatenate([lo, hi])
+    edge = np.roll(hull, -1, axis=0) - hull
+    phi = np.arctan2(edge[:, 1], edge[:, 0])
+    best_area, best = np.inf, 0.0
+    for start in range(0, len(phi), _CHUNK):
+        t = -phi[start:start + _CHUNK]  # turns that lay these edges along +u
+        c, s = np.cos(t), np.sin(t)
+        u = np.outer(c, hull[:, 0]) - np.outer(s, hull[:, 1])
+        v = np.outer(s, hull[:, 0]) + np.outer(c, hull[:, 1])
+        area = np.ptp(u, axis=1) * np.ptp(v, axis=1)
+        k = int(np.argmin(area))
+        if area[k] < best_area:
+            best_area, best = float(area[k]), float(t[k])
+    turned = hull @ _rot(best).T
+    w, h = np.ptp(turned, axis=0)
+    # of the four turns that keep the rectangle on the axes, the smallest with u long
+    candidates = [best + q * np.pi / 2 for q in ((0, 2) if w >= h else (1, 3))]
+    angle = min((float(np.angle(np.exp(1j * a))) for a in candidates), key=abs)
+    turned = hull @ _rot(angle).T
+    return angle, np.concatenate([turned.min(axis=0), turned.max(axis=0)])
+
+
+def place(uv: np.ndarray, placement: Placement) -> np.ndarray:
+    """(p, 2) ``uv`` turned and moved to its place on the sheet."""
+    return np.asarray(uv) @ _rot(placement.angle).T + placement.offset
+
+
+def auto_gap(area: float, n_patches: int) -> float:
+    """``layout_gap="auto"``: :data:`AUTO_GAP_SHARE` of sqrt(mean patch area), input units."""
+    return AUTO_GAP_SHARE * float(np.sqrt(area / max(n_patches, 1)))
+
+
+def layout(patterns: list[np.ndarray], gap: float, sheet_width: float | None = None,
+           numbers: list[int] | None = None,
+           rims: list[np.ndarray] | None = None) -> list[Placement]:
+    """Turn each pattern to its least-area rectangle and pack the rectangles in rows.
+
+    First fit by decreasing height: each rectangle goes into the first row with room
+    left, else opens a new row ``gap`` above the last; rectangles in a row are ``gap``
+    apart, so no two patterns overlap (their rectangles are disjoint).
+
+    Parameters
+    ----------
+    patterns : list of (p_i, 2) float
+        Planar coordinates of each patch, input units.
+    gap : float > 0
+        Space between rectangles, input units.
+    sheet_width : float, optional
+        No row wider than this; a rectangle longer than it is turned upright, and one that
+        fits neither way raises ``invalid_option``. None: of a few widths from
+        ``max(widest, sqrt(sum (w + gap)(h + gap)))`` to one row, the packing that fits
+        the smallest square.
+    numbers : list of int, optional
+        The patches' numbers, for messages (default 1, 2, ...).
+    rims : list of (b_i,) int, optional
+        Each pattern's outline (vertex rows): the turn is found on its hull, which is the
+        pattern's (default: every point); the rectangle always spans every point.
+    """
+    numbers = list(range(1, len(patterns) + 1)) if numbers is None else numbers
+    rims = [None] * len(patterns) if rims is None else rims
+    turns, sizes = [], []
+    for uv, number, rim in zip(patterns, numbers, rims, strict=True):
+        uv = np.asarray(uv, dtype=np.float64)
+        angle = min_area_rectangle(uv if rim is None else uv[rim])[0]
+        w, h = np.ptp(uv @ _rot(angle).T, axis=0)
+        if sheet_width is not None and w > sheet_width:
+            if h > sheet_width:
+                raise errors.InvalidOption(
+                    f"Patch {number} is {h:.6g} x {w:.6g} at its smallest; it fits no "
+                    f"sheet_width of {sheet_width:.6g} (input units).",
+                    option="sheet_width", patch=number, width=float(h), height=float(w))
+            angle, w, h = angle + np.pi / 2, h, w
+        turns.append(angle)
+        sizes.append((w, h))
+    if sheet_width is not None:
+        spot = _pack(sizes, gap, sheet_width)
+    else:  # the narrowest of a few widths whose sheet needs the smallest square
+        widest = max(w for w, _ in sizes)
+        low = max(widest, float(np.sqrt(sum((w + gap) * (h + gap) for w, h in sizes))))
+        high = max(low, sum(w + gap for w, _ in sizes))
+        tries = [_pack(sizes, gap, x) for x in np.geomspace(low, high, _WIDTH_TRIES)]
+        spot = min(tries, key=lambda t: _extent(t, sizes))
+    out = []
+    for i, uv in enumerate(patterns):
+        r, u, v = spot[i]
+        turned = np.asarray(uv) @ _rot(turns[i]).T
+        lo = turned.min(axis=0)
+        w, h = sizes[i]
+        out.append(Placement(angle=float(turns[i]), offset=np.array([u, v]) - lo,
+                             bounds=np.array([u, v, u + w, v + h]), row=r))
+    return out
+
+
+def _pack(sizes: list[tuple[float, float]], gap: float, width: float,
+          ) -> dict[int, tuple[int, float, float]]:
+    """First fit by decreasing height of rectangles ``(w, h)`` into rows of ``width``:
+    ``{i: (row, u, v)}`` of each rectangle's lower-left corner."""
+    order = sorted(range(len(sizes)), key=lambda i: -sizes[i][1])
+    rows: list[list[float]] = []  # [bottom, height, next free u]
+    spot: dict[int, tuple[int, float, float]] = {}
+    for i in order:
+        w, h = sizes[i]
+        for r, (bottom, _, free) in enumerate(rows):
+            if free + w <= width * (1 + 1e-12):
+                spot[i] = (r, free, bottom)
+                rows[r][2] = free + w + gap
+                break
+        else:
+            bottom = rows[-1][0] + rows[-1][1] + gap if rows else 0.0
+            rows.append([bottom, h, w + gap])
+            spot[i] = (len(rows) - 1, 0.0, bottom)
+    return spot
+
+
+def _extent(spot: dict[int, tuple[int, float, float]],
+            sizes: list[tuple[float, float]]) -> tuple[float, float]:
+    """(larger side, area) of the sheet a packing covers: the square it needs first."""
+    u = max(spot[i][1] + sizes[i][0] for i in spot)
+    v = max(spot[i][2] + sizes[i][1] for i in spot)
+    return max(u, v), u * v
+
+
+def _named(exc: errors.FlattenError, number: int, count: int) -> errors.FlattenError:
+    """``exc`` raised by one patch's flattening, its sentence naming the patch."""
+    return type(exc)(f"Patch {number} of {count}: {exc.message}", **exc.details,
+                     patch=number)
+
+
+def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
+    """Flatten every patch of ``mesh`` and lay them out on one sheet.
+
+    ``uv`` keeps one row per input vertex (patches share none); ``patches`` says where
+    each went. A patch that cannot be flattened (its defect from validation, or a failed
+    solve) raises its error naming it, or with ``skip_bad_patches`` is listed in
+    ``skipped`` (its ``uv`` rows NaN, its faces left out of ``mesh``); an invalid option
+    always raises.
+    """
+    options = FlattenOptions() if options is None else options
+    count = mesh.n_patches
+    done: list[tuple[object, FlattenResult]] = []
+    skipped: list[dict[str, object]] = []
+    first_error: errors.FlattenError | None = None
+    for patch in mesh.patches:
+        exc = patch.defect
+        if exc is None:
+            try:
+                done.append((patch, flatten(patch.mesh, options)))
+                continue
+            except errors.InvalidOption as err:
+                raise _named(err, patch.number, count) from None
+            except errors.FlattenError as err:
+                exc = _named(err, patch.number, count)
+        if not options.skip_bad_patches:
+            raise type(exc)(f"{exc.message} Pass skip_bad_patches=true to flatten the "
+                            "other patches.", **exc.details)
+        first_error = first_error or exc
+        skipped.append({"patch": patch.number, "code": exc.code, "message": exc.message,
+                        "faces": patch.faces.tolist()})
+    if not done:
+        raise first_error
+    t0 = time.perf_counter()
+    gap = (auto_gap(sum(r.mesh.area for _, r in done), len(done))
+           if options.layout_gap == "auto" else float(options.layout_gap))
+    placements = layout([r.uv for _, r in done], gap, options.sheet_width,
+                        [p.number for p, _ in done], [r.loops[0] for _, r in done])
+    uv = np.full((mesh.n_vertices, 2), np.nan)
+    parts, loops = [], []
+    for (patch, r), where in zip(done, placements, strict=True):
+        uv[patch.vertices] = place(r.uv, where)
+        own = tuple(patch.vertices[loop] for loop in r.loops)
+        loops += own
+        parts.append(PatchResult(number=patch.number, faces=patch.faces,
+                                 vertices=patch.vertices, loops=own, metrics=r.metrics,
+                                 placement=where, options=r.options, warnings=r.warnings,
+                                 relax=r.relax, timings_ms=r.timings_ms))
+    if skipped:
+        kept = np.sort(np.concatenate([p.faces for p in parts]))
+        faces = mesh.faces[kept]
+        faces.setflags(write=False)
+        out_mesh = Mesh(mesh.vertices, faces, mesh.repairs)
+    else:
+        out_mesh = mesh
+    layout_ms = 1000.0 * (time.perf_counter() - t0)
+    metrics = measure(out_mesh.vertices, out_mesh.faces, uv, out_mesh.edges,
+                      face_areas=out_mesh.face_areas, edge_lengths=out_mesh.edge_lengths,
+                      edge_face_counts=out_mesh.edge_face_counts)
+    timings: dict[str, float] = {}
+    for _, r in done:
+        for stage, ms in r.timings_ms.items():
+            timings[stage] = round(timings.get(stage, 0.0) + ms, 3)
+    timings["layout"] = round(layout_ms, 3)
+    timings["metrics"] = round(timings.get("metrics", 0.0)
+                               + 1000.0 * (time.perf_counter() - t0) - layout_ms, 3)
+    timings["total"] = round(sum(v for k, v in timings.items() if k != "total"), 3)
+    warnings = [f"patch {p.number}: {w}" for p in parts for w in p.warnings]
+    warnings += [f"patch {s['patch']} skipped ({s['code']}): {s['message']}"
+                 for s in skipped]
+    used = {**asdict(options), "layout_gap": gap}
+    return FlattenResult(uv=uv, mesh=out_mesh, metrics=metrics, options=used,
+                         timings_ms=timings, warnings=tuple(warnings), loops=tuple(loops),
+                         patches=tuple(parts), skipped=tuple(skipped))
