@@ -77,7 +77,7 @@ class PatchResult:
     loops : tuple of (b_i,) int64
         Its outline, then its holes, as vertex ids of the whole mesh.
     metrics : Metrics
-        Of this patch alone (its faces only).
+        Of this patch alone (its faces only), as placed.
     placement : Placement
     options : dict
         The options as used for it (``n_v`` and ``radius`` resolved).
@@ -108,8 +108,9 @@ class PatchResult:
 
 def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray) -> tuple[PatchResult, ...]:
     """The :class:`PatchResult` of each ``PatchResult.summary()`` (plus its ``"loops"``,
-    vertex id lists) of a stored result whose flattened mesh is ``mesh`` and map ``uv``;
-    the metrics are re-measured from the arrays (deterministic)."""
+    vertex id lists, and ``"angle"``, the turn in radians) of a stored result whose
+    flattened mesh is ``mesh`` and map ``uv``; the metrics are re-measured from the arrays
+    (deterministic, as :func:`flatten_patches` measures them)."""
     rows = [np.asarray(d["faces"], dtype=np.int64) for d in docs]
     kept = np.sort(np.concatenate(rows))  # the stored faces are the kept rows, in order
     out = []
@@ -121,7 +122,8 @@ def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray) -> tuple[Patch
             number=d["patch"], faces=own, vertices=np.unique(faces),
             loops=tuple(np.asarray(x, dtype=np.int64) for x in d["loops"]),
             metrics=measure(mesh.vertices, faces, uv), options=d["method"],
-            placement=Placement(float(np.deg2rad(p["rotation_deg"])), np.array(p["offset"]),
+            placement=Placement(d.get("angle", float(np.deg2rad(p["rotation_deg"]))),
+                                np.array(p["offset"]),
                                 np.array(p["bounds"]), p["row"]),
             warnings=tuple(d["warnings"]), relax=relax))
     return tuple(out)
@@ -346,8 +348,10 @@ def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None) -> Flatte
         uv[patch.vertices] = place(r.uv, where)
         own = tuple(patch.vertices[loop] for loop in r.loops)
         loops += own
+        # measured as placed, as a stored result re-measures it (the same bits)
+        placed = measure(mesh.vertices, mesh.faces[patch.faces], uv)
         parts.append(PatchResult(number=patch.number, faces=patch.faces,
-                                 vertices=patch.vertices, loops=own, metrics=r.metrics,
+                                 vertices=patch.vertices, loops=own, metrics=placed,
                                  placement=where, options=r.options, warnings=r.warnings,
                                  relax=r.relax, timings_ms=r.timings_ms))
     if skipped:

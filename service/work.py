@@ -210,7 +210,8 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
             "auto_tried": result.auto_tried,
             "loops": [loop.tolist() for loop in result.loops], "skipped": list(result.skipped),
             "patches": None if result.patches is None else [
-                {**p.summary(), "loops": [x.tolist() for x in p.loops]}
+                {**p.summary(), "loops": [x.tolist() for x in p.loops],
+                 "angle": p.placement.angle}
                 for p in result.patches]}
     out = io.BytesIO()
     np.savez(out, vertices=result.mesh.vertices, faces=result.mesh.faces, uv=result.uv,

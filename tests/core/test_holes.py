@@ -265,3 +265,25 @@ def test_boundary_self_overlaps_agrees_with_every_pair(seed, n_loops):
     brute = any(cross(a[i], c[i], a[j], c[j]) for i in range(len(a)) for j in range(i)
                 if len({start[i], end[i], start[j], end[j]}) == 4)
     assert boundary_self_overlaps(uv, loops) == brute
+
+
+MAPS = [FlattenOptions(method="virtual_boundary", weights=w, n_v=n, relax="none")
+        for w in ("inverse_distance", "uniform", "mean_value") for n in ("auto", 8)] + [
+    FlattenOptions(method="fixed_circle", weights=w, relax="none")
+    for w in ("inverse_distance", "uniform", "mean_value")]
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(plates_with_holes(), st.sampled_from(MAPS))
+def test_barycentric_maps_of_patches_with_holes_are_embeddings(arrays, options):
+    """Filled by their fans, the patches are disks: Tutte and Floater make the map an
+    embedding, so no face flips and no hole meets the outline or another hole."""
+    try:
+        mesh = Mesh.from_arrays(*arrays)
+    except errors.MeshError as exc:
+        assert exc.code in ("mesh_non_manifold_vertex", "degenerate_faces"), exc.message
+        assume(False)
+    result = flatten(mesh, options)
+    assert np.isfinite(result.uv).all() and result.metrics.flipped_faces == 0
+    for p in mesh.patches:  # a hole cutting the plate in two leaves several patches
+        assert not boundary_self_overlaps(result.uv[p.vertices], p.mesh.loops)
