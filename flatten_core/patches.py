@@ -343,9 +343,11 @@ def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None) -> Flatte
     placements = layout([r.uv for _, r in done], gap, options.sheet_width,
                         [p.number for p, _ in done], [r.loops[0] for _, r in done])
     uv = np.full((mesh.n_vertices, 2), np.nan)
-    parts, loops = [], []
     for (patch, r), where in zip(done, placements, strict=True):
         uv[patch.vertices] = place(r.uv, where)
+    layout_ms = 1000.0 * (time.perf_counter() - t0)
+    parts, loops = [], []
+    for (patch, r), where in zip(done, placements, strict=True):
         own = tuple(patch.vertices[loop] for loop in r.loops)
         loops += own
         # measured as placed, as a stored result re-measures it (the same bits)
@@ -361,7 +363,6 @@ def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None) -> Flatte
         out_mesh = Mesh(mesh.vertices, faces, mesh.repairs)
     else:
         out_mesh = mesh
-    layout_ms = 1000.0 * (time.perf_counter() - t0)
     metrics = measure(out_mesh.vertices, out_mesh.faces, uv, out_mesh.edges,
                       face_areas=out_mesh.face_areas, edge_lengths=out_mesh.edge_lengths,
                       edge_face_counts=out_mesh.edge_face_counts)

@@ -64,6 +64,9 @@ SURF1_EXAMPLE: dict[str, Any] = {
 OPTION_RANGES: dict[str, dict[str, Any]] = {
     "n_v": {"minimum": 3},
     "radius": {"exclusiveMinimum": 0},
+    "outline_loop": {"minimum": 0},
+    "layout_gap": {"exclusiveMinimum": 0},
+    "sheet_width": {"exclusiveMinimum": 0},
 }
 
 #: The same for :class:`ExportOptions` (its bounds are the core's constants).

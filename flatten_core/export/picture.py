@@ -191,13 +191,17 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
                     label=f"flipped faces ({len(bad)})")
         ax2.legend(loc="upper right")
     pieces = pieces_of(result)
+    extent = float(np.ptp(uv, axis=0).max())
     for number, outline, holes, _ in pieces:
         for loop in (outline, *holes):
             ring = np.searchsorted(ids, loop)
             ax2.plot(*uv[np.r_[ring, ring[:1]]].T, color="black", linewidth=0.5)
-        if len(pieces) > 1:
-            centre = uv[np.searchsorted(ids, outline)].mean(axis=0)
-            ax2.annotate(str(number), centre, ha="center", va="center", weight="bold")
+        if len(pieces) > 1:  # each patch's number, smaller on small patches
+            rim = uv[np.searchsorted(ids, outline)]
+            share = float(np.ptp(rim, axis=0).min()) / max(extent, np.finfo(float).tiny)
+            ax2.annotate(str(number), rim.mean(axis=0), ha="center", va="center",
+                         weight="bold",
+                         fontsize=_font_pt(options) * float(np.clip(share / 0.08, 0.35, 1.0)))
     ax2.set_aspect("equal")
     ax2.set(xlabel="u (input units)", ylabel="v (input units)", title="planar pattern")
     # The bar hangs off the plot itself, so it stays beside the pattern whatever its aspect.
