@@ -265,8 +265,11 @@ class FlattenResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: ``uv``, ``faces``, ``metrics``, ``method``, ``timings_ms`` ..."""
+        uv = self.uv.tolist()
+        for row in np.flatnonzero(~np.isfinite(self.uv).all(axis=1)):  # skipped patches
+            uv[row] = [None, None]  # JSON has no NaN
         return {
-            "uv": self.uv.tolist(),
+            "uv": uv,
             "faces": self.mesh.faces.tolist(),
             "metrics": self.metrics.summary(),
             "method": self.options,

@@ -233,3 +233,16 @@ def test_dxf_of_several_patches_has_every_loop_and_number(three):
 
         assert poly.contains(Point(inside[0], inside[1]))  # the tag sits on its patch
     assert "3 patches" in next(t for t in texts if t.startswith("flatten-service"))
+
+
+def test_json_of_skipped_patches_is_valid_json(three):
+    import json
+
+    _, v, f, _ = three
+    v2 = np.vstack([v, TETRA_V + 30])
+    f2 = np.vstack([f, TETRA_F + len(v)])
+    result = flatten_arrays(v2, f2, options=FlattenOptions(relax="none",
+                                                           skip_bad_patches=True))
+    doc = json.loads(write(result, "json"), parse_constant=lambda c: pytest.fail(c))
+    assert doc["uv"][-1] == [None, None] and None not in doc["uv"][0]
+    assert [p["patch"] for p in doc["patches"]] == [1, 2, 3]
