@@ -16,7 +16,7 @@ from . import errors
 from .maps import boundary, lscm, weights
 from .mesh import Mesh
 from .metrics import Metrics, measure
-from .relax import RelaxReport, relax
+from .relax import RelaxReport, boundary_self_overlaps, relax
 from .solve import solve_dirichlet
 
 if TYPE_CHECKING:
@@ -522,8 +522,9 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
 def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
                 loops: tuple[np.ndarray, ...]) -> tuple[np.ndarray, str]:
     """The initial map with the least E_S + E_C among the method's, fixed circle's and
-    LSCM's; maps that flip faces only when all do. Returns (uv, name of the winner).
-    ``loops``: the outline, then the holes."""
+    LSCM's; maps that flip faces (or, with holes, let a hole cross the outline or another
+    hole) only when all do. Returns (uv, name of the winner). ``loops``: the outline,
+    then the holes."""
     v, f = mesh.vertices, mesh.faces
     candidates = {options.method: uv}
     if options.method != "fixed_circle":
@@ -537,7 +538,11 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
     def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
         m = measure(v, f, item[1], mesh.edges, face_areas=mesh.face_areas,
                     **_mesh_edge_data(mesh))
-        return (m.flipped_faces > 0, m.area_error + m.shape_error)
+        # with holes, a start where one crosses the outline too (the release's guard
+        # holds only a start that has none; the barycentric maps never do)
+        bad = m.flipped_faces > 0 or (len(loops) > 1 and boundary_self_overlaps(item[1],
+                                                                                loops))
+        return (bad, m.area_error + m.shape_error)
 
     name, best = min(candidates.items(), key=key)
     return best, name
