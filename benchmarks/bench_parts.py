@@ -1,0 +1,448 @@
+"""Holes and several patches: our pipeline beside libigl's LSCM and ARAP, same meshes.
+
+Writes ``docs/parts.md`` (with ``--write``) and prints each row as it goes::
+
+    .venv/bin/python benchmarks/bench_parts.py --write
+    .venv/bin/python benchmarks/bench_parts.py --only holes.off plate_wavy
+
+Meshes: patches with holes, generated (plates cut by round holes and bent onto height
+fields, one wrapped on a cylinder, which develops exactly) and real (``holes.off``, a
+face mask with six holes); several-patch parts: ``boeing.off`` (an unwelded CAD part:
+122 planar pieces, some with holes) and two real scans cut into panels along planes
+(:func:`cut_by_planes`: each face goes to the side of its centroid, the vertices on a
+cut are doubled, no triangle is moved or changed). Peers run per patch (PyPI
+``libigl``, the ``bench`` extra): ``igl.lscm`` (two pins) scaled to true area and
+``igl.arap_solve`` (10 iterations) from libigl's harmonic start, as in
+``bench_accuracy.py``; libigl has no layout, so only the patches' maps are compared.
+It runs with the thread limits and allocator settings of the service's workers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import peers  # noqa: E402
+
+from flatten_core import FlattenOptions, Mesh, errors, flatten  # noqa: E402
+from flatten_core.maps import boundary  # noqa: E402
+from flatten_core.mesh import topology  # noqa: E402
+from flatten_core.mesh.io import load_mesh  # noqa: E402
+from flatten_core.metrics import measure  # noqa: E402
+from flatten_core.relax import boundary_self_overlaps  # noqa: E402
+from tests.meshgen import plate_with_holes  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "data" / "meshes"
+DOCS = ROOT / "docs"
+
+THREE = ((0.25, 0.3, 0.1), (0.7, 0.62, 0.16), (0.33, 0.72, 0.09))
+FIVE = THREE + ((0.75, 0.25, 0.08), (0.52, 0.45, 0.06))
+
+
+def _cylinder(plate: tuple) -> tuple:
+    v, f = plate
+    t = 2.0 * v[:, 0]  # the unit plate wrapped on a cylinder of radius 1 through 2 rad
+    return np.c_[np.sin(t), v[:, 1], np.cos(t)], f
+
+
+def split_fans(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give every fan of faces round a vertex its own copy of the vertex (a bow tie left
+    by a cut becomes two vertices at one position, as on a seam)."""
+    table = topology.edge_table(f)
+    h1, h2 = table.interior_pairs[:, 0], table.interior_pairs[:, 1]
+    consistent = table.consistent_pairs
+
+    def nxt(h):
+        return h - h % 3 + (h % 3 + 1) % 3
+
+    rows = np.concatenate([h1, nxt(h1)])
+    cols = np.concatenate([np.where(consistent, nxt(h2), h2),
+                           np.where(consistent, h2, nxt(h2))])
+    import scipy.sparse as sp
+    from scipy.sparse import csgraph
+
+    graph = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * len(f),) * 2)
+    n_fans, label = csgraph.connected_components(graph.tocsr(), directed=False)
+    vertex_of_fan = np.zeros(n_fans, dtype=np.int64)
+    vertex_of_fan[label] = f.reshape(-1)
+    return v[vertex_of_fan], label.reshape(-1, 3).astype(np.int64)
+
+
+def cut_by_planes(v: np.ndarray, f: np.ndarray, normals: list) -> tuple[np.ndarray, np.ndarray]:
+    """Cut a mesh into panels by planes through its centroid (unit ``normals``): each
+    face goes to the side of its centroid, vertices on a cut are doubled per panel."""
+    centre = v.mean(axis=0)
+    side = np.zeros(len(f), dtype=np.int64)
+    for k, n in enumerate(normals):
+        side += (((v[f].mean(axis=1) - centre) @ np.asarray(n, float)) > 0) << k
+    key = f * (1 << len(normals)) + side[:, None]
+    ids, inverse = np.unique(key.reshape(-1), return_inverse=True)
+    return split_fans(v[ids >> len(normals)], inverse.reshape(-1, 3))
+
+
+HOLES = {
+    "plate_wavy": lambda: plate_with_holes(40, 40, THREE, rng=np.random.default_rng(1),
+                                           jitter=0.3,
+                                           height=lambda x, y: 0.3 * np.sin(3 * x)
+                                           * np.cos(2 * y)),
+    "cap_with_holes": lambda: plate_with_holes(
+        40, 40, FIVE, rng=np.random.default_rng(0), jitter=0.3,
+        height=lambda x, y: np.sqrt(1.5 - (x - 0.5) ** 2 - (y - 0.5) ** 2)),
+    "saddle_with_holes": lambda: plate_with_holes(
+        30, 30, THREE, rng=np.random.default_rng(2), jitter=0.3,
+        height=lambda x, y: 0.8 * ((x - 0.5) ** 2 - (y - 0.5) ** 2)),
+    "sheet_wavy_strong": lambda: plate_with_holes(
+        24, 24, THREE, rng=np.random.default_rng(4), jitter=0.3,
+        height=lambda x, y: 0.6 * np.sin(4 * x) * np.sin(3 * y)),
+    "cylinder_with_holes": lambda: _cylinder(plate_with_holes(48, 24, THREE)),
+    "plate_grid_holes": lambda: plate_with_holes(30, 20, ((0.3, 0.3, 0.1), (0.7, 0.6, 0.15)),
+                                                 size=(3.0, 2.0)),
+    "holes.off": lambda: load_mesh(SHARED / "holes.off"),
+}
+
+PARTS = {
+    "boeing.off": lambda: load_mesh(SHARED / "boeing.off"),
+    "mannequin-devil quarters": lambda: Mesh.from_arrays(*cut_by_planes(
+        *_arrays(load_mesh(SHARED / "mannequin-devil.off")), [[1, 0, 0], [0, 1, 0]])),
+    "face.obj halves": lambda: Mesh.from_arrays(*cut_by_planes(
+        *_arrays(load_mesh(SHARED / "face.obj")), [[1, 0, 0]])),
+}
+
+HOW = {
+    "plate_wavy": "unit plate, 40 x 40 grid (random diagonals, jitter 0.3), 3 round holes, "
+                  "z = 0.3 sin 3x cos 2y",
+    "cap_with_holes": "unit plate, 40 x 40 grid (jittered), 5 holes, on the sphere of radius "
+                      "sqrt 1.5",
+    "saddle_with_holes": "unit plate, 30 x 30 grid (jittered), 3 holes, z = 0.8 (x^2 - y^2)",
+    "sheet_wavy_strong": "unit plate, 24 x 24 grid (jittered), 3 holes, "
+                         "z = 0.6 sin 4x sin 3y (the guard's hard case)",
+    "cylinder_with_holes": "48 x 24 plate with 3 holes wrapped on a cylinder (developable: "
+                           "exact answer 0)",
+    "plate_grid_holes": "flat 3 x 2 plate, 30 x 20 grid, 2 staircase holes centred on grid "
+                        "points (flat: exact answer 0)",
+    "holes.off": "CGAL's face mask (CC0): an outline and six holes",
+    "boeing.off": "CGAL's unwelded CAD part (CC0): 122 planar pieces, some with holes",
+    "mannequin-devil quarters": "mannequin-devil.off (CGAL, CC0) cut by the planes x = 0 "
+                                "and y = 0 through its centroid: four quarter panels",
+    "face.obj halves": "face.obj (libigl tutorial data) cut by the plane x = 0 through its "
+                       "centroid: two halves",
+}
+
+OURS = [
+    ("default (best start + metric)", FlattenOptions()),
+    ("relax=spring", FlattenOptions(relax="spring")),
+    ("virtual_boundary, relax=none", FlattenOptions(relax="none")),
+    ("fixed_circle, relax=none", FlattenOptions(method="fixed_circle", relax="none")),
+    ("lscm, relax=none", FlattenOptions(method="lscm", relax="none")),
+]
+
+
+def _arrays(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    return np.array(mesh.vertices), np.array(mesh.faces)
+
+
+def _mesh(arrays_or_mesh) -> Mesh:
+    return arrays_or_mesh if isinstance(arrays_or_mesh, Mesh) else Mesh.from_arrays(
+        *arrays_or_mesh)
+
+
+def _overlaps(mesh: Mesh, uv: np.ndarray) -> int:
+    """Patches whose boundary loops cross (a loop itself, or a hole the outline)."""
+    return sum(boundary_self_overlaps(uv[p.vertices], p.mesh.loops) for p in mesh.patches)
+
+
+def _row(label: str, mesh: Mesh, uv: np.ndarray, wall: float, cpu: float, extra: str = ""):
+    m = measure(mesh.vertices, mesh.faces, uv)
+    return dict(method=label, es=m.area_error, ec=m.shape_error, flips=m.flipped_faces,
+                smax=m.strain_max, overlaps=_overlaps(mesh, uv), wall=wall, cpu=cpu,
+                extra=extra)
+
+
+def _peer(fn, mesh: Mesh) -> tuple[np.ndarray, float, float]:
+    """A libigl map of every patch (each on its own), assembled per vertex."""
+    uv = np.zeros((mesh.n_vertices, 2))
+    wall = cpu = 0.0
+    for p in mesh.patches:
+        c0 = time.process_time()
+        out, dt = fn(np.asarray(p.mesh.vertices), np.asarray(p.mesh.faces))
+        cpu += time.process_time() - c0
+        wall += dt
+        uv[p.vertices] = out
+    return uv, wall, cpu
+
+
+def run(name: str, mesh: Mesh) -> list[dict]:
+    rows = []
+    for label, opts in OURS:
+        t0, c0 = time.perf_counter(), time.process_time()
+        r = flatten(mesh, opts)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        extra = ""
+        if r.relax is not None:
+            extra = f"from {r.relax.start}, {r.relax.iterations} it, {r.relax.stop}"
+        if r.patches is not None:
+            b = np.array([p.placement.bounds for p in r.patches])
+            sheet = np.ptp(b[:, [0, 2]]) * np.ptp(b[:, [1, 3]])
+            drawn = sum(abs(_area(r.uv[p.loops[0]])) - sum(abs(_area(r.uv[h]))
+                                                            for h in p.loops[1:])
+                        for p in r.patches)
+            extra = (f"sheet {np.ptp(b[:, [0, 2]]):.3g} x {np.ptp(b[:, [1, 3]]):.3g}, "
+                     f"{100 * drawn / sheet:.0f}% covered, layout "
+                     f"{r.timings_ms['layout']:.0f} ms")
+        rows.append(_row(label, mesh, r.uv, wall, cpu, extra))
+        rows[-1]["result"] = r
+        print(_fmt(name, rows[-1]), flush=True)
+    for label, fn in [("libigl lscm", peers.igl_lscm),
+                      ("libigl arap (10 it)", lambda v, f: peers.igl_arap(v, f, 10))]:
+        uv, wall, cpu = _peer(fn, mesh)
+        rows.append(_row(label, mesh, uv, wall, cpu))
+        print(_fmt(name, rows[-1]), flush=True)
+    return rows
+
+
+def _area(p: np.ndarray) -> float:
+    return 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
+
+
+def _fmt(name: str, r: dict) -> str:
+    return (f"{name:26s} {r['method']:30s} E_S {r['es']:.4g}  E_C {r['ec']:.4g}  "
+            f"flips {r['flips']}  overlaps {r['overlaps']}  {r['wall']:.2f} s "
+            f"(cpu {r['cpu']:.2f})  {r['extra']}")
+
+
+def _guard_everywhere(loops, uv):
+    """:func:`overlap_guard` for one loop too: a disk's outline held from crossing itself
+    (not what the pipeline does; shown for the lead's choice)."""
+    from flatten_core.relax import _Segments
+
+    if loops is None:
+        return None
+    segments = _Segments(loops)
+    return None if segments.cross(uv) else (lambda new: not segments.cross(new))
+
+
+def guard_study(meshes: dict[str, Mesh], disks: dict[str, Mesh]) -> list[str]:
+    """The default and spring releases with and without the overlap guard; on disk
+    patches (``disks``), without it (as the pipeline runs them) and with it."""
+    import flatten_core.metric_release as metric_release
+    import flatten_core.relax as relax
+
+    lines = ["| mesh | release | guard | E_S | E_C | flips | overlaps | cpu s |",
+             "|---|---|---|---:|---:|---:|---:|---:|"]
+    real = relax.overlap_guard
+    cases = [(n, m, (("on", real), ("off", lambda *a: None))) for n, m in meshes.items()]
+    cases += [(n, m, (("holes only (as run)", real), ("disks too", _guard_everywhere)))
+              for n, m in disks.items()]
+    for name, mesh, modes in cases:
+        for label, opts in OURS[:2]:
+            for mode, guard in modes:
+                relax.overlap_guard = metric_release.overlap_guard = guard
+                try:
+                    c0 = time.process_time()
+                    r = flatten(mesh, opts)
+                    cpu = time.process_time() - c0
+                finally:
+                    relax.overlap_guard = metric_release.overlap_guard = real
+                m = r.metrics
+                lines.append(f"| {name} | {label} | {mode} | {m.area_error:.4g} | "
+                             f"{m.shape_error:.4g} | {m.flipped_faces} | "
+                             f"{_overlaps(mesh, r.uv)} | {cpu:.2f} |")
+                print(lines[-1], flush=True)
+    return lines
+
+
+def lift_study(meshes: dict[str, Mesh]) -> list[str]:
+    """The initial maps with the holes' virtual vertex at the centroid and lifted."""
+    lines = ["| mesh | map | lift 0: E_S / E_C / flips | lift 0.25 (used) |",
+             "|---|---|---|---|"]
+    keep = boundary.HOLE_LIFT
+    maps = [("virtual_boundary 1/d", FlattenOptions(relax="none")),
+            ("virtual_boundary mean value", FlattenOptions(relax="none",
+                                                           weights="mean_value")),
+            ("fixed_circle 1/d", FlattenOptions(method="fixed_circle", relax="none"))]
+    for name, mesh in meshes.items():
+        for label, opts in maps:
+            cells = []
+            for lift in (0.0, keep):
+                boundary.HOLE_LIFT = lift
+                try:
+                    m = flatten(mesh, opts).metrics
+                    cells.append(f"{m.area_error:.4f} / {m.shape_error:.4f} / "
+                                 f"{m.flipped_faces}")
+                except Exception as exc:  # noqa: BLE001 - the flat fan's failure, shown
+                    cells.append(f"fails: {getattr(exc, 'code', type(exc).__name__)}")
+                finally:
+                    boundary.HOLE_LIFT = keep
+            lines.append(f"| {name} | {label} | {cells[0]} | {cells[1]} |")
+            print(lines[-1], flush=True)
+    return lines
+
+
+def table(results: dict[str, tuple[Mesh, list[dict]]]) -> list[str]:
+    lines = ["| mesh | default E_S | E_C | flips | spring E_S | E_C | libigl lscm E_S | "
+             "E_C | flips | libigl arap E_S | E_C | flips | default <= both | "
+             "spring <= both |", "|---|" + "---:|" * 11 + "---|---|"]
+    for name, (_, rows) in results.items():
+        d, s = rows[0], rows[1]
+        lscm = next(r for r in rows if r["method"] == "libigl lscm")
+        arap = next(r for r in rows if r["method"].startswith("libigl arap"))
+
+        def ok(r, peers=(lscm, arap)):
+            return (r["flips"] == 0 and r["overlaps"] == 0
+                    and all(r["es"] <= p["es"] + 1e-9 and r["ec"] <= p["ec"] + 1e-9
+                            for p in peers))
+        lines.append(f"| {name} | {d['es']:.4g} | {d['ec']:.4g} | {d['flips']} | "
+                     f"{s['es']:.4g} | {s['ec']:.4g} | {lscm['es']:.4g} | {lscm['ec']:.4g} | "
+                     f"{lscm['flips']} | {arap['es']:.4g} | {arap['ec']:.4g} | "
+                     f"{arap['flips']} | {'yes' if ok(d) else 'no'} | "
+                     f"{'yes' if ok(s) else 'no'} |")
+    return lines
+
+
+#: Cases whose default pattern is drawn into docs/ (the picture format of the service).
+PICTURES = {"holes.off": "parts_holes.png", "boeing.off": "parts_boeing.png",
+            "mannequin-devil quarters": "parts_mannequin.png"}
+
+
+def pictures(results) -> dict[str, str]:
+    """The default pipeline's distortion picture of each of :data:`PICTURES` present."""
+    from flatten_core.export.formats import write
+    from flatten_core.export.options import ExportOptions
+
+    out = {}
+    for name, file in PICTURES.items():
+        if name in results:
+            data = write(results[name][1][0]["result"], "png",
+                         ExportOptions(image_width=1200, image_height=800))
+            (DOCS / file).write_bytes(data)
+            out[name] = file
+    return out
+
+
+HOW_IT_WORKS = [
+    "## How it works", "",
+    "- **Holes.** A patch's boundary loops are ranked by 3D length; the longest is the "
+    "outline (`outline_loop` names another by rank), the others are holes. The "
+    "barycentric maps (`virtual_boundary`, `fixed_circle`) fill each hole while solving "
+    "with a fan from one virtual vertex near its centroid, weighted like the annulus, and "
+    "drop it after: the filled patch is a disk, so the map is an embedding. LSCM and every "
+    "release leave holes free. The flip guard holds every face; with holes each release "
+    "step is also held to 'no boundary segment crosses another', so no hole crosses the "
+    "outline or another hole. Metrics count only real faces.",
+    "- **Several patches.** The faces joined through edges form a patch; each is checked "
+    "and flattened on its own (a plain loop in one worker: the pool already keeps every "
+    "core busy with whole requests), then turned to its least-area bounding rectangle "
+    "(rotating calipers on its outline's hull), long side along u, and packed in rows "
+    "(first fit, decreasing height) `layout_gap` apart, no row wider than `sheet_width`. "
+    "A patch that cannot be flattened fails the request naming it (`Patch 3 of 5 ...`, "
+    "`details.patch`), or with `skip_bad_patches` is listed in `skipped`. `uv` keeps one "
+    "row per input vertex; the answer adds `loops`, `patches` (faces, metrics, placement) "
+    "and `skipped`.",
+    "- **Outputs.** DXF and SVG: `OUTLINE` and `HOLES` layers, the seam allowance "
+    "outward on outlines and inward on holes, each patch's number and metrics inside it; "
+    "GLB: one mesh, the placed UVs; the picture draws every loop and numbers the "
+    "patches.", "",
+]
+
+
+def write_markdown(results, guard, lift, path: Path, load: str,
+                   figures: dict[str, str] | None = None) -> None:
+    figures = figures or {}
+    lines = [
+        "# Holes and several patches", "",
+        "Generated by `.venv/bin/python benchmarks/bench_parts.py --write` (do not edit by "
+        f"hand); one run on this machine (2 cores shared with other sessions; {load}), "
+        "with the service workers' thread limits, so compare times within a table only. "
+        "E_S is the area error (paper Eq. 10) and E_C the shape error (Eqs. 12-13) over "
+        "every real face (virtual ones never count), `flips` the faces with signed area "
+        "<= 0, `overlaps` the patches whose boundary loops cross (a loop itself, or a "
+        "hole the outline or another hole). Peers run on each patch alone.", "",
+        "The default pipeline (best initial map, then the metric release, 500 "
+        "iterations) is slow until the fast release lands, so `relax=spring` is shown "
+        "beside it.", "",
+        *HOW_IT_WORKS,
+        "## Against libigl", "",
+        "`<= both`: no flip, no overlap, and E_S and E_C both no worse than libigl "
+        "LSCM's and ARAP's.", "",
+        *table(results), "",
+        "## The overlap guard", "",
+        "With holes, every release step is also held to 'no boundary segment crosses "
+        "another' (`flatten_core.relax.overlap_guard`); without it a hole can cross the "
+        "outline with every face positive (the sheet overlaps itself). Off is the "
+        "release as it was before holes. Disks are not guarded (their outline crossing "
+        "itself is reported, as before); `disks too` shows what the guard would do on the "
+        "mannequin's quarter panels.", "",
+        *guard, "",
+        "## The holes' virtual vertex", "",
+        "Each hole is filled while solving by a fan from one virtual vertex; at the loop's "
+        "centroid a fan triangle can be flat (a staircase hole cut from a grid has loop "
+        "edges on lines through its centre), which mean value weights cannot take. "
+        "Lifted a quarter of the loop's mean radius off its plane "
+        "(`boundary.HOLE_LIFT`), none is:", "",
+        *lift, "",
+    ]
+    for name, (mesh, rows) in results.items():
+        holes = sum(len(p.mesh.loops) - 1 for p in mesh.patches if p.mesh is not None)
+        lines += [f"## {name}", "", f"{HOW.get(name, '')}: {mesh.n_vertices} vertices, "
+                  f"{mesh.n_faces} faces, {mesh.n_patches} patch"
+                  f"{'es' if mesh.n_patches > 1 else ''}, {holes} holes.", "",
+                  "| method | E_S | E_C | flips | strain max | overlaps | s | cpu s | notes |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+        for r in rows:
+            lines.append(f"| {r['method']} | {r['es']:.4g} | {r['ec']:.4g} | {r['flips']} | "
+                         f"{r['smax']:.3g} | {r['overlaps']} | {r['wall']:.2f} | "
+                         f"{r['cpu']:.2f} | {r['extra']} |")
+        if name in figures:
+            lines += ["", f"![{name}, default pipeline]({figures[name]})"]
+        lines.append("")
+    path.write_text("\n".join(lines), encoding="utf-8")
+
+
+def _as_a_worker() -> None:
+    """Run as the service's workers do (see bench_accuracy.py)."""
+    from service.executor import tune_allocator, worker_environ
+
+    env = worker_environ(1)
+    if any(os.environ.get(k) != v for k, v in env.items()):
+        os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **env})
+    tune_allocator()
+
+
+def main() -> None:
+    _as_a_worker()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="*", help="case names to run")
+    ap.add_argument("--write", action="store_true", help="write docs/parts.md")
+    args = ap.parse_args()
+    load = f"load average {os.getloadavg()[0]:.1f} at the start"
+    results = {}
+    for name, make in {**HOLES, **PARTS}.items():
+        if args.only and name not in args.only:
+            continue
+        try:
+            mesh = _mesh(make())
+        except errors.UnreadableFile:
+            print(f"skip {name}: not present")
+            continue
+        results[name] = (mesh, run(name, mesh))
+    hard = {n: m for n, (m, _) in results.items()
+            if n in ("holes.off", "sheet_wavy_strong", "plate_wavy")}
+    guard = guard_study(hard, {n: m for n, (m, _) in results.items()
+                               if n == "mannequin-devil quarters"})
+    lift = lift_study({n: m for n, (m, _) in results.items() if n in HOLES})
+    if args.write:
+        write_markdown(results, guard, lift, DOCS / "parts.md", load, pictures(results))
+        print(f"wrote {DOCS / 'parts.md'}")
+
+
+if __name__ == "__main__":
+    main()
