@@ -37,7 +37,7 @@ from flatten_core.maps import boundary  # noqa: E402
 from flatten_core.mesh import topology  # noqa: E402
 from flatten_core.mesh.io import load_mesh  # noqa: E402
 from flatten_core.metrics import measure  # noqa: E402
-from flatten_core.relax import boundary_self_overlaps  # noqa: E402
+from flatten_core.release.flip_guard import boundary_self_overlaps  # noqa: E402
 from tests.meshgen import plate_with_holes  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -222,7 +222,7 @@ def _fmt(name: str, r: dict) -> str:
 def _guard_everywhere(loops, uv):
     """:func:`overlap_guard` for one loop too: a disk's outline held from crossing itself
     (not what the pipeline does; shown for the lead's choice)."""
-    from flatten_core.relax import _Segments
+    from flatten_core.release.flip_guard import _Segments
 
     if loops is None:
         return None
@@ -233,25 +233,24 @@ def _guard_everywhere(loops, uv):
 def guard_study(meshes: dict[str, Mesh], disks: dict[str, Mesh]) -> list[str]:
     """The default and spring releases with and without the overlap guard; on disk
     patches (``disks``), without it (as the pipeline runs them) and with it."""
-    import flatten_core.metric_release as metric_release
-    import flatten_core.relax as relax
+    import flatten_core.release.recipes as recipes
 
     lines = ["| mesh | release | guard | E_S | E_C | flips | overlaps | cpu s |",
              "|---|---|---|---:|---:|---:|---:|---:|"]
-    real = relax.overlap_guard
+    real = recipes.overlap_guard
     cases = [(n, m, (("on", real), ("off", lambda *a: None))) for n, m in meshes.items()]
     cases += [(n, m, (("holes only (as run)", real), ("disks too", _guard_everywhere)))
               for n, m in disks.items()]
     for name, mesh, modes in cases:
         for label, opts in OURS[:2]:
             for mode, guard in modes:
-                relax.overlap_guard = metric_release.overlap_guard = guard
+                recipes.overlap_guard = guard
                 try:
                     c0 = time.process_time()
                     r = flatten(mesh, opts)
                     cpu = time.process_time() - c0
                 finally:
-                    relax.overlap_guard = metric_release.overlap_guard = real
+                    recipes.overlap_guard = real
                 m = r.metrics
                 lines.append(f"| {name} | {label} | {mode} | {m.area_error:.4g} | "
                              f"{m.shape_error:.4g} | {m.flipped_faces} | "
@@ -376,8 +375,8 @@ def write_markdown(results, guard, lift, path: Path, load: str,
         *table(results), "",
         "## The overlap guard", "",
         "With holes, every release step is also held to 'no boundary segment crosses "
-        "another' (`flatten_core.relax.overlap_guard`); without it a hole can cross the "
-        "outline with every face positive (the sheet overlaps itself). Off is the "
+        "another' (`flatten_core.release.flip_guard.overlap_guard`); without it a hole "
+        "can cross the outline with every face positive (the sheet overlaps itself). Off is the "
         "release as it was before holes. Disks are not guarded (their outline crossing "
         "itself is reported, as before); `disks too` shows what the guard would do on the "
         "mannequin's quarter panels.", "",

@@ -19,7 +19,8 @@ from . import errors
 from .mesh import Mesh
 from .metrics import Metrics, measure
 from .pipeline import FlattenOptions, FlattenResult, flatten
-from .relax import RelaxReport
+from .release import ReleaseReport
+from .release.budget import Progress
 
 __all__ = ["Placement", "PatchResult", "convex_hull", "min_area_rectangle", "layout",
            "place", "auto_gap", "flatten_patches", "rebuild_patches"]
@@ -82,7 +83,7 @@ class PatchResult:
     options : dict
         The options as used for it (``n_v`` and ``radius`` resolved).
     warnings : tuple of str
-    relax : RelaxReport or None
+    relax : ReleaseReport or None
     timings_ms : dict
         Its own stages, milliseconds.
     """
@@ -95,7 +96,7 @@ class PatchResult:
     placement: Placement
     options: dict
     warnings: tuple[str, ...] = ()
-    relax: RelaxReport | None = None
+    relax: ReleaseReport | None = None
     timings_ms: dict | None = None
 
     def summary(self) -> dict[str, object]:
@@ -117,7 +118,7 @@ def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray) -> tuple[Patch
     for d, own in zip(docs, rows, strict=True):
         faces = mesh.faces[np.searchsorted(kept, own)]
         p = d["placement"]
-        relax = None if d.get("relax") is None else RelaxReport(**d["relax"])
+        relax = None if d.get("relax") is None else ReleaseReport(**d["relax"])
         out.append(PatchResult(
             number=d["patch"], faces=own, vertices=np.unique(faces),
             loops=tuple(np.asarray(x, dtype=np.int64) for x in d["loops"]),
@@ -305,25 +306,38 @@ def _named(exc: errors.FlattenError, number: int, count: int) -> errors.FlattenE
                      patch=number)
 
 
-def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None) -> FlattenResult:
+def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None,
+                    progress: Progress | None = None,
+                    time_ceiling: float | None = None) -> FlattenResult:
     """Flatten every patch of ``mesh`` and lay them out on one sheet.
 
     ``uv`` keeps one row per input vertex (patches share none); ``patches`` says where
     each went. A patch that cannot be flattened (its defect from validation, or a failed
     solve) raises its error naming it, or with ``skip_bad_patches`` is listed in
     ``skipped`` (its ``uv`` rows NaN, its faces left out of ``mesh``); an invalid option
-    always raises.
+    always raises. ``progress`` and ``time_ceiling`` as :func:`pipeline.flatten`'s: each
+    patch gets its share of both by its faces (of the time left when it starts).
     """
     options = FlattenOptions() if options is None else options
     count = mesh.n_patches
     done: list[tuple[object, FlattenResult]] = []
     skipped: list[dict[str, object]] = []
     first_error: errors.FlattenError | None = None
+    deadline = None if time_ceiling is None else time.perf_counter() + time_ceiling
+    left = mesh.n_faces
     for patch in mesh.patches:
         exc = patch.defect
+        share = len(patch.faces) / max(mesh.n_faces, 1)
+        base = 1.0 - left / max(mesh.n_faces, 1)
+        left -= len(patch.faces)
         if exc is None:
+            inner = None if progress is None else (
+                lambda stage, x, b=base, w=share: progress(stage, min(1.0, b + w * x)))
+            ceiling = None if deadline is None else max(  # its share of the time left
+                0.0, (deadline - time.perf_counter()) * len(patch.faces)
+                / (left + len(patch.faces)))
             try:
-                done.append((patch, flatten(patch.mesh, options)))
+                done.append((patch, flatten(patch.mesh, options, inner, ceiling)))
                 continue
             except errors.InvalidOption as err:
                 raise _named(err, patch.number, count) from None
