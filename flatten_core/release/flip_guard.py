@@ -28,6 +28,9 @@ __all__ = [
 
 #: Fraction of the largest flip-free step taken when it is below 1 (stays off the bound).
 STEP_SAFETY = 0.8
+#: How far, in median boundary segments, the overlap guard measures the clearance between
+#: boundary segments (beyond it a pair counts as that far apart).
+GUARD_REACH = 4.0
 
 
 def signed_double_areas(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -143,18 +146,15 @@ class _Segments:
         loops = [loops] if isinstance(loops, np.ndarray) else [np.asarray(x) for x in loops]
         self.start = np.concatenate(loops).astype(np.int64)
         self.end = np.concatenate([np.roll(x, -1) for x in loops]).astype(np.int64)
+        # position in ``start`` of each segment's end (its successor on the loop)
+        first = np.cumsum([0] + [len(x) for x in loops[:-1]])
+        self.next = np.concatenate([f + np.roll(np.arange(len(x)), -1)
+                                    for f, x in zip(first, loops, strict=True)])
 
-    def cross(self, uv: np.ndarray) -> bool:
-        """Whether two segments that share no vertex cross (properly) in ``uv : (n, 2)``.
-
-        Sweep and prune: the segments sorted by where their boxes start along the wider
-        axis, each is paired with those starting before its box ends there, and only the
-        pairs whose boxes also meet across get the exact test (no all-pairs pass).
-        """
-        a, c = uv[self.start], uv[self.end]
-        if len(a) < 4:
-            return False
-        lo, hi = np.minimum(a, c), np.maximum(a, c)
+    def _pairs(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Segment pairs sharing no vertex whose boxes ``lo``, ``hi : (s, 2)`` meet (sweep
+        and prune: sorted by where the boxes start along the wider axis, each is paired
+        with those starting before it ends there, then kept if they meet across)."""
         axis = int(np.ptp(lo, axis=0).argmax())
         order = np.argsort(lo[:, axis], kind="stable")
         lo_s, hi_s = lo[order], hi[order]
@@ -167,8 +167,40 @@ class _Segments:
         i, j = order[i[meet]], order[j[meet]]
         apart = ((self.start[i] != self.start[j]) & (self.start[i] != self.end[j])
                  & (self.end[i] != self.start[j]) & (self.end[i] != self.end[j]))
-        i, j = i[apart], j[apart]
+        return i[apart], j[apart]
+
+    def cross(self, uv: np.ndarray) -> bool:
+        """Whether two segments that share no vertex cross (properly) in ``uv : (n, 2)``;
+        only pairs whose boxes meet get the exact test (:meth:`_pairs`)."""
+        a, c = uv[self.start], uv[self.end]
+        if len(a) < 4:
+            return False
+        i, j = self._pairs(np.minimum(a, c), np.maximum(a, c))
         return bool(np.any(_segments_cross(a[i], c[i], a[j], c[j])))
+
+    def clearance(self, uv: np.ndarray, reach: float,
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The pairs of segments sharing no vertex that come within ``reach`` of each
+        other in ``uv`` (boxes closer than it), ``(i, j, distance)``; None if two cross or
+        touch. Every other pair is more than ``reach`` apart."""
+        a, c = uv[self.start], uv[self.end]
+        half = 0.5 * reach
+        i, j = self._pairs(np.minimum(a, c) - half, np.maximum(a, c) + half)
+        if np.any(_segments_cross(a[i], c[i], a[j], c[j])):
+            return None
+        near = np.minimum(np.minimum(_point_segment(a[i], a[j], c[j]),
+                                     _point_segment(c[i], a[j], c[j])),
+                          np.minimum(_point_segment(a[j], a[i], c[i]),
+                                     _point_segment(c[j], a[i], c[i])))
+        return None if np.any(near <= 0) else (i, j, near)
+
+
+def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(k,) distance of points ``p`` to segments ``ab`` (each (k, 2))."""
+    ab = b - a
+    t = np.clip(((p - a) * ab).sum(axis=1) / np.maximum((ab * ab).sum(axis=1),
+                                                         np.finfo(float).tiny), 0.0, 1.0)
+    return np.linalg.norm(p - a - t[:, None] * ab, axis=1)
 
 
 def boundary_self_overlaps(uv: np.ndarray, loop) -> bool:
@@ -195,11 +227,34 @@ def overlap_guard(loops, uv: np.ndarray) -> Callable[[np.ndarray], bool] | None:
     crosses.
 
     A map whose faces are all positive and whose loops cross nowhere is one-to-one, so
-    a release whose steps are held to both never makes the pattern overlap itself.
+    a release whose steps are held to both never makes the pattern overlap itself. The
+    search for close pairs runs again only when some pair of the last clear map may have
+    closed up (the sum of its two segments' moves reaches their distance).
     """
     if loops is None or isinstance(loops, np.ndarray) or len(loops) < 2:
         return None
     segments = _Segments(loops)
     if segments.cross(uv):
         return None
-    return lambda new: not segments.cross(new)
+    lengths = np.linalg.norm(uv[segments.end] - uv[segments.start], axis=1)
+    reach = GUARD_REACH * float(np.median(lengths))
+    # The last map known to cross nowhere, its close pairs and their distances: a map in
+    # which no pair came closer by the sum of its segments' moves (and nothing moved half
+    # of ``reach``) crosses nowhere either, with no new search.
+    rim = segments.start
+    anchor = {"rim": uv[rim], "near": segments.clearance(uv, reach)}
+
+    def admissible(new: np.ndarray) -> bool:
+        at = new[rim]
+        moved = np.sqrt(((at - anchor["rim"]) ** 2).sum(axis=1))  # each segment's start
+        seg = np.maximum(moved, moved[segments.next])  # ... and end
+        i, j, near = anchor["near"]
+        if 2.0 * seg.max() < reach and np.all(seg[i] + seg[j] < near):
+            return True
+        close = segments.clearance(new, reach)
+        if close is None:
+            return False
+        anchor["rim"], anchor["near"] = at, close
+        return True
+
+    return admissible

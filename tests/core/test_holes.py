@@ -287,3 +287,28 @@ def test_barycentric_maps_of_patches_with_holes_are_embeddings(arrays, options):
     assert np.isfinite(result.uv).all() and result.metrics.flipped_faces == 0
     for p in mesh.patches:  # a hole cutting the plate in two leaves several patches
         assert not boundary_self_overlaps(result.uv[p.vertices], p.mesh.loops)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2 ** 31 - 1))
+def test_overlap_guard_never_admits_a_crossing(seed):
+    """The guard's shortcut (no vertex moved half the clearance of the last clear map)
+    never lets through a map whose loops cross, and refuses every map that crosses."""
+    from flatten_core.release.flip_guard import overlap_guard
+
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    outline = np.c_[np.cos(t), np.sin(t)] * 2.0
+    hole = (np.c_[np.cos(-t), np.sin(-t)] * rng.uniform(0.3, 1.5)
+            + rng.uniform(-0.3, 0.3, 2))
+    uv = np.vstack([outline, hole])
+    loops = (np.arange(24), np.arange(24, 48))
+    guard = overlap_guard(loops, uv)
+    assert guard is not None
+    current = uv
+    for _ in range(30):
+        new = current + rng.normal(0, rng.choice([1e-3, 1e-2, 0.1, 0.4]), uv.shape)
+        crosses = boundary_self_overlaps(new, loops)
+        assert guard(new) == (not crosses)
+        if not crosses:
+            current = new
