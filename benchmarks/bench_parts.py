@@ -365,9 +365,8 @@ def write_markdown(results, guard, lift, path: Path, load: str,
         "every real face (virtual ones never count), `flips` the faces with signed area "
         "<= 0, `overlaps` the patches whose boundary loops cross (a loop itself, or a "
         "hole the outline or another hole). Peers run on each patch alone.", "",
-        "The default pipeline (best initial map, then the metric release, 500 "
-        "iterations) is slow until the fast release lands, so `relax=spring` is shown "
-        "beside it.", "",
+        "The default pipeline is the best initial map, then the metric release "
+        "(`relax_iterations` 500); `relax=spring` is shown beside it.", "",
         *HOW_IT_WORKS,
         "## Against libigl", "",
         "`<= both`: no flip, no overlap, and E_S and E_C both no worse than libigl "
