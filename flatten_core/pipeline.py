@@ -1,21 +1,33 @@
 """One call from a mesh to its planar pattern: options in, result out.
 
-:class:`FlattenOptions` owns every option's name, allowed values and default; the CLI and
-the HTTP API reuse these names unchanged.
+:class:`FlattenOptions` (in :mod:`flatten_core.options`, re-exported here) owns every
+option's name, allowed values and default; the CLI and the HTTP API reuse these names.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, fields
-from typing import TYPE_CHECKING, Any, Literal, get_args
+from dataclasses import asdict, dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from . import errors
 from .maps import boundary, lscm, weights
 from .mesh import Mesh
+from .mesh.geometry import edge_lengths, signed_areas
 from .metrics import Metrics, measure
+from .options import (
+    MAX_N_V,
+    METHODS,
+    FlattenOptions,
+    FrameName,
+    Method,
+    Radius,
+    Relax,
+    RelaxStart,
+    Weights,
+)
 from .release import ReleaseReport, release
 from .release.budget import Progress
 from .release.flip_guard import boundary_self_overlaps
@@ -35,19 +47,12 @@ __all__ = [
     "FlattenOptions",
     "FlattenResult",
     "AUTO_RADIUS_FACTORS",
+    "MAX_N_V",
     "choose_virtual_boundary",
     "patch_loops",
     "flatten",
     "flatten_arrays",
 ]
-
-Method = Literal["virtual_boundary", "fixed_circle", "lscm"]
-Weights = Literal["inverse_distance", "uniform", "mean_value"]
-RadiusRule = Literal["default", "eq8", "auto"]
-Radius = RadiusRule | float
-FrameName = Literal["fitted", "xy"]
-Relax = Literal["none", "arap", "symmetric_dirichlet", "spring", "metric"]
-RelaxStart = Literal["best", "method"]
 
 #: Share of :func:`flatten`'s progress given to the initial map when a release follows.
 MAP_SHARE = 0.1
@@ -57,174 +62,6 @@ AUTO_RELEASE_FACTOR = 4.0
 #: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
 #: circle of the patch's area): from barely enclosing to four times the area.
 AUTO_RADIUS_FACTORS = (1.2, 2.0 ** 0.5, 2.0)
-
-METHODS: tuple[str, ...] = get_args(Method)
-
-
-@dataclass(frozen=True)
-class FlattenOptions:
-    """How to flatten; every field has the same name in the CLI and the JSON API.
-
-    Attributes
-    ----------
-    method : {"virtual_boundary", "fixed_circle", "lscm"}
-        ``virtual_boundary``: the paper's map with a dynamic virtual boundary (Algorithm 1).
-        ``fixed_circle``: the classic map with the real boundary on a circle of the patch's
-        area, by arc length.
-        ``lscm``: least-squares conformal map with a free boundary, at true scale
-        (:func:`maps.lscm.lscm`); best on nearly developable patches, can fold on strongly
-        curved ones.
-    weights : {"inverse_distance", "uniform", "mean_value"}
-        Convex combination weights: the paper's proposed 1/distance, its basic uniform
-        (Tutte), or Floater's mean value.
-    n_v : int >= 3 or "auto"
-        Virtual nodes (virtual_boundary only). ``auto`` measures: it solves with
-        ``n_v`` in {max(16, b/2), max(64, b), 2 max(64, b)} (b boundary vertices) and keeps
-        the one with the least E_S + E_C (see :func:`choose_virtual_boundary`).
-    radius : "default" | "eq8" | "auto" | float
-        Virtual circle radius rule (see :func:`boundary.virtual_radius`), input units;
-        ``auto`` measures ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi) like ``n_v``.
-    frame : {"fitted", "xy"}
-        Plane of the virtual circle (see :func:`boundary.fit_frame`).
-    relax : {"none", "arap", "symmetric_dirichlet", "spring", "metric"}
-        Energy release after the initial map, flip-free (:mod:`flatten_core.release`):
-        ``arap`` as-rigid-as-possible (Liu et al. 2008); ``symmetric_dirichlet`` SLIM's
-        energy (Rabinovich et al. 2017), which resists inversion; ``spring`` the
-        edge-length energy behind E_C (Wang et al. 2002), warm-started by up to 100
-        symmetric Dirichlet iterations; ``metric`` (the default) those two, then the
-        paper's own errors E_S + E_C minimised directly
-        (:mod:`flatten_core.release.metric`), never raising either error nor the worst
-        edge strain of the balanced map (lowest E_S and E_C measured, see
-        docs/accuracy.md).
-    relax_start : {"best", "method"}
-        Where the release starts: ``best`` the initial map with the least E_S + E_C
-        among the method's own, the fixed circle's and LSCM's (flip-free ones first; a
-        few extra solves), ``method`` the method's own map.
-    relax_iterations : int >= 0
-        Cap on release iterations (all stages of ``spring`` and ``metric`` together).
-    relax_tolerance : float > 0
-        The release stops when the energy falls by less than this fraction in an
-        iteration.
-    relax_time_limit : float > 0 | "auto" | None
-        Seconds the release may take; at the limit it stops and returns its best map so
-        far, never worse than its start (``relax.stop = "time_limit"``). ``auto``:
-        ``AUTO_RELEASE_FACTOR`` times the initial map's own time, less what the best start
-        took, so the whole call takes about five times ``relax="none"``. A limit makes the
-        result depend on the machine's speed. None (the default): no limit, the full
-        release (``relax_iterations``), the same result on any machine.
-    repair : bool
-        Repair the mesh before validating (see :func:`mesh.repair_arrays`).
-    outline_loop : int >= 0
-        Which boundary loop of a patch is its outline, by rank of 3D length: 0 (the
-        default) the longest, 1 the next ... The others are holes: every method keeps
-        them open (the barycentric maps fill each with a virtual fan while solving, LSCM
-        and the releases leave them free).
-    layout_gap : float > 0 or "auto"
-        Several patches only: the space left between their bounding rectangles on the
-        sheet, input units (``auto``: a twentieth of the square root of the mean patch
-        area). Set it to at least twice the export's ``seam_allowance``.
-    sheet_width : float > 0 or None
-        Several patches only: the width no row of patches may exceed, input units (a
-        patch wider than it in both its turns fails with ``invalid_option``); None lays
-        them out on a near-square sheet.
-    skip_bad_patches : bool
-        Several patches only: flatten the patches that can be flattened and list the
-        others in ``skipped`` with the reason, instead of failing with the first bad
-        patch's error.
-    """
-
-    method: Method = "virtual_boundary"
-    weights: Weights = "inverse_distance"
-    n_v: int | Literal["auto"] = "auto"
-    radius: Radius = "default"
-    frame: FrameName = "fitted"
-    relax: Relax = "metric"
-    relax_iterations: int = 500
-    relax_tolerance: float = 1e-4
-    relax_time_limit: float | Literal["auto"] | None = None
-    relax_start: RelaxStart = "best"
-    repair: bool = False
-    # -- holes and several patches (flatten_core/patches.py) --
-    outline_loop: int = 0
-    layout_gap: float | Literal["auto"] = "auto"
-    sheet_width: float | None = None
-    skip_bad_patches: bool = False
-
-    def __post_init__(self) -> None:
-        _check_choice("method", self.method, Method)
-        _check_choice("weights", self.weights, Weights)
-        _check_choice("frame", self.frame, FrameName)
-        _check_choice("relax", self.relax, Relax)
-        _check_choice("relax_start", self.relax_start, RelaxStart)
-        if self.n_v != "auto":
-            if isinstance(self.n_v, bool) or not isinstance(self.n_v, (int, np.integer)) \
-                    or self.n_v < 3:
-                raise errors.InvalidOption(
-                    f"n_v must be an integer of at least 3 or 'auto'; got {self.n_v!r}.",
-                    option="n_v")
-        if self.radius not in get_args(RadiusRule):
-            if isinstance(self.radius, bool) or not isinstance(self.radius, (int, float)) \
-                    or not np.isfinite(self.radius) or self.radius <= 0:
-                raise errors.InvalidOption(
-                    "radius must be 'default', 'eq8', 'auto' or a positive length; "
-                    f"got {self.radius!r}.", option="radius")
-        if isinstance(self.relax_iterations, bool) or not isinstance(
-                self.relax_iterations, (int, np.integer)) or self.relax_iterations < 0:
-            raise errors.InvalidOption(
-                "relax_iterations must be a whole number of at least 0; "
-                f"got {self.relax_iterations!r}.", option="relax_iterations")
-        if isinstance(self.relax_tolerance, bool) or not isinstance(
-                self.relax_tolerance, (int, float)) or not np.isfinite(self.relax_tolerance) \
-                or not 0 < self.relax_tolerance < 1:
-            raise errors.InvalidOption(
-                "relax_tolerance must be a number between 0 and 1 (exclusive); "
-                f"got {self.relax_tolerance!r}.", option="relax_tolerance")
-        if self.relax_time_limit not in (None, "auto") and (
-                isinstance(self.relax_time_limit, bool)
-                or not isinstance(self.relax_time_limit, (int, float))
-                or not np.isfinite(self.relax_time_limit) or self.relax_time_limit <= 0):
-            raise errors.InvalidOption(
-                "relax_time_limit must be 'auto', a positive number of seconds or null; "
-                f"got {self.relax_time_limit!r}.", option="relax_time_limit")
-        if not isinstance(self.repair, bool):
-            raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",
-                                       option="repair")
-        self._check_parts()
-
-    def _check_parts(self) -> None:
-        """The options of holes and several patches."""
-        if isinstance(self.outline_loop, bool) or not isinstance(
-                self.outline_loop, (int, np.integer)) or self.outline_loop < 0:
-            raise errors.InvalidOption(
-                "outline_loop must be a whole number of at least 0 (0: the longest loop); "
-                f"got {self.outline_loop!r}.", option="outline_loop")
-        for name, value, none in (("layout_gap", self.layout_gap, "auto"),
-                                  ("sheet_width", self.sheet_width, None)):
-            if value is None if none is None else (isinstance(value, str) and value == none):
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
-                    or not np.isfinite(value) or value <= 0:
-                raise errors.InvalidOption(
-                    f"{name} must be a positive length in input units or {none!r}; "
-                    f"got {value!r}.", option=name)
-        if not isinstance(self.skip_bad_patches, bool):
-            raise errors.InvalidOption(
-                f"skip_bad_patches must be true or false; got {self.skip_bad_patches!r}.",
-                option="skip_bad_patches")
-
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        """The option names, in declaration order (the CLI and API use exactly these)."""
-        return tuple(f.name for f in fields(cls))
-
-
-def _check_choice(name: str, value: Any, literal: Any) -> None:
-    allowed = get_args(literal)
-    if value not in allowed:
-        raise errors.InvalidOption(
-            f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}.",
-            option=name, allowed=list(allowed))
-
 
 @dataclass(frozen=True)
 class FlattenResult:
@@ -285,26 +122,6 @@ class FlattenResult:
         """(m, 3) int64 faces, 0-based (the input's, less those of skipped patches)."""
         return self.mesh.faces
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: ``uv``, ``faces``, ``metrics``, ``method``, ``timings_ms`` ..."""
-        uv = self.uv.tolist()
-        for row in np.flatnonzero(~np.isfinite(self.uv).all(axis=1)):  # skipped patches
-            uv[row] = [None, None]  # JSON has no NaN
-        return {
-            "uv": uv,
-            "faces": self.mesh.faces.tolist(),
-            "metrics": self.metrics.summary(),
-            "method": self.options,
-            "timings_ms": self.timings_ms,
-            "repairs": list(self.mesh.repairs),
-            "warnings": list(self.warnings),
-            "relax": None if self.relax is None else self.relax.summary(),
-            "auto_tried": self.auto_tried,
-            "loops": [loop.tolist() for loop in self.loops],
-            "patches": None if self.patches is None else [p.summary() for p in self.patches],
-            "skipped": list(self.skipped),
-        }
-
 
 class _Clock:
     """Wall time per stage, ms: each lap adds the time since the previous one to ``name``."""
@@ -335,10 +152,8 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     edges = boundary.augmented_edges(augmented, mesh.edges)
     lengths = None
     if kind == "inverse_distance":  # the patch's edges come first: their lengths are known
-        strip = edges[len(mesh.edges):].T
-        lengths = np.concatenate([mesh.edge_lengths, np.linalg.norm(
-            augmented.vertices[strip[0]] - augmented.vertices[strip[1]], axis=1)])
-        del strip
+        lengths = np.concatenate([mesh.edge_lengths, edge_lengths(augmented.vertices,
+                                                                  edges[len(mesh.edges):])])
     lap = weights.laplacian(weights.edge_weight_matrix(
         augmented.vertices, augmented.faces, kind, edges=edges, lengths=lengths))
     del edges, lengths  # freed before the factorisation allocates (peak memory)
@@ -384,9 +199,7 @@ def _circle_map(mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...],
         centres, fans = boundary.hole_fans(v, loops[1:], n)
         v, f = np.concatenate([v, centres]), np.concatenate([f, fans])
         edges = boundary.extended_edges(f, n, mesh.edges)
-        spokes = edges[len(mesh.edges):].T
-        lengths = np.concatenate([lengths, np.linalg.norm(v[spokes[0]] - v[spokes[1]],
-                                                          axis=1)])
+        lengths = np.concatenate([lengths, edge_lengths(v, edges[len(mesh.edges):])])
     lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind, edges=edges,
                                                        lengths=lengths))
     if clock is not None:
@@ -439,7 +252,7 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     tried: dict[str, float] = {}
     best: tuple[float, int, float, Any, Any] | None = None
     # One candidate wins unmeasured: its metrics would only be computed twice (they are
-    # the result's own, measured once by the caller; 0.5 s of 6 at a million vertices).
+    # the result's own, measured once by the caller).
     lone = len(radii) == 1 and options.n_v != "auto"
 
     def attempt(k: int, r: float) -> None:
@@ -538,7 +351,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
     if progress is not None:
         progress("map", map_share)
     if options.relax != "none":
-        initial_flips = int(np.count_nonzero(_signed(uv, f) <= 0))
+        initial_flips = int(np.count_nonzero(signed_areas(uv, f) <= 0))
         if initial_flips:
             warnings.append(f"the initial map flips {initial_flips} faces; the release "
                             "keeps every other face positive but cannot unflip those")
@@ -604,11 +417,6 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
 
     name, best = min(candidates.items(), key=key)
     return best, name
-
-
-def _signed(uv: np.ndarray, f: np.ndarray) -> np.ndarray:
-    a, b, c = uv[f[:, 0]], uv[f[:, 1]], uv[f[:, 2]]
-    return (b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]
 
 
 def flatten_arrays(vertices, faces, index_base: int = 0,

@@ -23,8 +23,9 @@ from .job_runner import JobRunner
 from .jobs import JobStore
 from .limits import BodyLimitMiddleware
 from .metrics import MetricsMiddleware, ServiceMetrics
-from .routes import flatten, health, jobs, methods
-from .schemas import FlattenRequest
+from .routes import flatten, health, jobs, methods, page
+from .schemas import FileUpload, FlattenRequest
+from .security import SecurityHeadersMiddleware
 from .settings import Settings
 
 __all__ = ["create_app", "build_openapi"]
@@ -39,22 +40,24 @@ Send arrays to `POST /v1/flatten` or a mesh file to `POST /v1/flatten/file`; ask
 Big meshes and batches go to `POST /v1/jobs` / `POST /v1/jobs/file` (same bodies): `202`
 at once, then poll `GET /v1/jobs/{id}` and fetch `GET /v1/jobs/{id}/result`. Jobs are on
 disk and survive a restart of the service.
-Errors are RFC 9457 problem+json with a stable `code`.
+Errors are RFC 9457 problem+json with a stable `code`. To try a mesh by hand, open the
+page at `/`.
 """
 
 
 def build_openapi(app: FastAPI) -> dict[str, Any]:
-    """The OpenAPI document: FastAPI's, plus the JSON request schema (the route reads its
-    body raw) and problem+json as the media type of every error response."""
+    """The OpenAPI document: FastAPI's, plus the JSON and upload request schemas (the
+    routes read their bodies themselves) and problem+json as the media type of every error
+    response."""
     if app.openapi_schema:
         return app.openapi_schema
     doc = get_openapi(title=app.title, version=app.version, description=app.description,
                       routes=app.routes, tags=app.openapi_tags)
     schemas = doc.setdefault("components", {}).setdefault("schemas", {})
-    request_schema = FlattenRequest.model_json_schema(
-        ref_template="#/components/schemas/{model}")
-    schemas.update(request_schema.pop("$defs", {}))
-    schemas["FlattenRequest"] = request_schema
+    for model in (FlattenRequest, FileUpload):  # the bodies the routes read themselves
+        request_schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+        schemas.update(request_schema.pop("$defs", {}))
+        schemas[model.__name__] = request_schema
     for path in doc.get("paths", {}).values():
         for operation in path.values():
             for status, response in operation.get("responses", {}).items():
@@ -108,6 +111,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(jobs.router)
     app.include_router(methods.router)
     app.include_router(health.router)
+    app.include_router(page.router)
+    app.mount("/static", page.static_files(), name="static")
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes,
                        type_base=settings.problem_type_base)
     if settings.cors_origins:
@@ -115,5 +120,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                            allow_methods=["GET", "POST", "DELETE"], allow_headers=["*"],
                            expose_headers=["Retry-After", "Location"])
     app.add_middleware(MetricsMiddleware, metrics=service_metrics)
+    app.add_middleware(SecurityHeadersMiddleware)  # outermost: every answer has them
     app.openapi = lambda: build_openapi(app)  # type: ignore[method-assign]
     return app

@@ -16,7 +16,10 @@ distributed cluster; :func:`make_executor` picks it when ``FLATTEN_DASK_SCHEDULE
 survive a killed worker (it breaks the whole pool). Each worker has a pipe; a job is sent
 to an idle worker and a thread waits on the pipe and on the process's sentinel, so a
 timeout kills that one worker and a death is seen at once; either way a fresh worker takes
-its place before the next job.
+its place before the next job. The same thread watches the busy worker's resident memory:
+past the pool's ceiling (``FLATTEN_WORKER_MEMORY_MB``) the worker is killed and replaced,
+and the call fails with 413 ``mesh_too_large``, as does one whose worker ran out of memory
+(a ``MemoryError``).
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
-from flatten_core.errors import FlattenError
+from flatten_core.errors import FlattenError, MeshTooLarge
 
 from .errors import (
     ComputeTimeout,
@@ -53,7 +56,7 @@ from .errors import (
 from .settings import Settings
 
 __all__ = ["ExecutorStats", "Executor", "LocalProcessExecutor", "DaskExecutor",
-           "make_executor"]
+           "make_executor", "memory_exceeded", "rss_bytes"]
 
 log = logging.getLogger("service.executor")
 
@@ -117,8 +120,8 @@ class Executor(abc.ABC):
 #: glibc malloc settings of a worker process (bytes): blocks up to this size come from the
 #: heap rather than fresh mappings, and up to this much freed memory stays in it. A
 #: flattening frees and reallocates many 16-48 MB temporaries; fresh pages cost page
-#: faults that on this VM took as long as the arithmetic (validation of the 1M-vertex
-#: height field: 0.27-0.83 s default, 0.22 s steady with these; docs/performance.md).
+#: faults that take about as long as the arithmetic (docs/performance.md, its row
+#: "default malloc").
 MALLOC_KEEP_BYTES = 1 << 30
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _M_ARENA_MAX = -1, -3, -8  # mallopt (malloc.h)
 
@@ -148,11 +151,37 @@ def tune_allocator() -> bool:
 
 
 def release_memory() -> None:
-    """Give the heap's free pages back to the system between calls (glibc malloc_trim,
-    about 2 ms): an idle worker does not keep the peak of its last mesh."""
+    """Give the heap's free pages back to the system between calls (glibc malloc_trim):
+    an idle worker does not keep the peak of its last mesh."""
     libc = _libc()
     if libc is not None:
         libc.malloc_trim(0)
+
+
+#: Seconds between two looks at a busy worker's resident memory (``/proc/<pid>/statm``,
+#: some microseconds each). Pages are touched at a few GB/s at most, so a worker passes its
+#: ceiling by tens of MB at most before it is stopped.
+MEMORY_POLL_S = 0.02
+_PAGE_BYTES = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+
+
+def rss_bytes(pid: int) -> int | None:
+    """Resident memory of process ``pid``, bytes (None where /proc is not available)."""
+    try:
+        with open(f"/proc/{pid}/statm", "rb") as fh:
+            return int(fh.read().split()[1]) * _PAGE_BYTES
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def memory_exceeded(limit_bytes: int | None, setting: str) -> MeshTooLarge:
+    """The 413 of a request that needed more memory than a worker may use."""
+    limit = "the memory" if limit_bytes is None else f"the {limit_bytes >> 20} MB"
+    return MeshTooLarge(
+        f"The request needed more than {limit} a worker may use ({setting}); it was "
+        "stopped and its worker replaced. Send a smaller mesh (about 1.4 GB per million "
+        "faces) or ask the operator for more memory per worker.",
+        memory_limit_mb=None if limit_bytes is None else limit_bytes >> 20)
 
 
 def worker_environ(threads: int) -> dict[str, str]:
@@ -162,8 +191,7 @@ def worker_environ(threads: int) -> dict[str, str]:
     ``OMP_THREAD_LIMIT`` is the one that matters most: CHOLMOD's supernodal loops ask
     OpenMP for 4 threads whatever ``OMP_NUM_THREADS`` says (a ``num_threads`` clause
     compiled into SuiteSparse), so on 2 cores 4 OpenMP and 2 OpenBLAS threads fought
-    over every supernode (100k-vertex height field: 0.61 s with the defaults, 0.40 s
-    with one thread each; README "Threads").
+    over every supernode (docs/deployment.md, "Threads"; measured in commit f15f765).
     """
     n = str(threads)
     return {"OMP_THREAD_LIMIT": n, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n,
@@ -195,10 +223,17 @@ _READY = ("ready", None)
 #: Seconds a new worker may take to warm up (imports, compiled kernels) before it counts
 #: as dead.
 WARM_UP_LIMIT_S = 300.0
+#: A worker retires (exits between calls; the pool starts a fresh one) once its idle RSS
+#: is this much above what it was after its first call: native memory some libraries never
+#: give back (the CHOLMOD wheel loses about 8 bytes per unknown per factorisation,
+#: docs/reliability.md) does not pile up in a long-lived worker.
+RETIRE_GROWTH_BYTES = 128 << 20
 
 
-def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> None:
-    """A worker's loop: receive ``(fn, args)``, send back ``(status, payload)``."""
+def _worker_main(conn: Connection, initializer: Callable[[], None] | None,
+                 retire_growth: int | None = RETIRE_GROWTH_BYTES) -> None:
+    """A worker's loop: receive ``(fn, args)``, send back ``(status, payload)``; retire
+    past ``retire_growth`` bytes of idle RSS growth (None: never)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when workers stop
     tune_allocator()
     if initializer is not None:
@@ -210,6 +245,7 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> No
         conn.send(_READY)  # the parent starts a job's clock only now
     except (BrokenPipeError, OSError):
         return
+    baseline: int | None = None  # idle RSS after the first call
     while True:
         try:
             msg = conn.recv()
@@ -222,6 +258,8 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> No
             out: tuple[str, Any] = ("ok", fn(*args))
         except FlattenError as exc:
             out = ("error", (exc.code, exc.message, dict(exc.details)))
+        except MemoryError:  # the parent answers 413 and replaces this worker
+            out = ("memory", None)
         except Exception:  # noqa: BLE001 - reported to the parent, which logs it
             out = ("exception", traceback.format_exc())
         try:
@@ -232,14 +270,23 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None) -> No
             conn.send(("exception", traceback.format_exc()))
         del msg, fn, args, out
         release_memory()
+        rss = rss_bytes(os.getpid()) if retire_growth is not None else None
+        if rss is not None:
+            baseline = rss if baseline is None else baseline
+            if rss - baseline > retire_growth:  # the pool replaces it (see _call)
+                with contextlib.suppress(BrokenPipeError, OSError):
+                    conn.send(("retire", None))
+                return
 
 
 class _Worker:
     def __init__(self, ctx: Any, initializer: Callable[[], None] | None,
-                 environ: dict[str, str]) -> None:
+                 environ: dict[str, str], retire_growth: int | None = RETIRE_GROWTH_BYTES
+                 ) -> None:
         self.conn, child = ctx.Pipe(duplex=True)
         self.ready = False  # its warm-up is done (it sent _READY)
-        self.process = ctx.Process(target=_worker_main, args=(child, initializer), daemon=True,
+        self.process = ctx.Process(target=_worker_main,
+                                   args=(child, initializer, retire_growth), daemon=True,
                                    name="flatten-worker")
         with _environ(environ):
             self.process.start()
@@ -280,11 +327,20 @@ class LocalProcessExecutor(Executor):
         Threads of each worker's numeric libraries (:func:`worker_environ`). With
         ``forkserver`` they are read once, when the first worker starts the fork server
         (one per process, shared by every pool in it).
+    memory_bytes : int, optional
+        Ceiling of each worker's resident memory while it runs a call; None = none.
+    retire_growth_bytes : int, optional
+        A worker whose idle RSS grew this much since its first call retires and is
+        replaced (:data:`RETIRE_GROWTH_BYTES`); None = never.
     """
 
     def __init__(self, workers: int, max_jobs: int, start_method: str = "forkserver",
                  preload: Sequence[str] = ("service.work",),
-                 initializer: Callable[[], None] | None = None, threads: int = 1) -> None:
+                 initializer: Callable[[], None] | None = None, threads: int = 1,
+                 memory_bytes: int | None = None,
+                 retire_growth_bytes: int | None = RETIRE_GROWTH_BYTES) -> None:
+        self.memory_bytes = memory_bytes
+        self._retire = retire_growth_bytes
         self._initializer = initializer
         self._environ = worker_environ(threads)
         self.workers = workers
@@ -324,7 +380,7 @@ class LocalProcessExecutor(Executor):
             self._threads.shutdown(wait=False, cancel_futures=True)
 
     def _new_worker(self) -> _Worker:
-        worker = _Worker(self._ctx, self._initializer, self._environ)
+        worker = _Worker(self._ctx, self._initializer, self._environ, self._retire)
         with self._lock:
             self._all.add(worker)
         return worker
@@ -335,7 +391,7 @@ class LocalProcessExecutor(Executor):
         fresh = None
         if not self._closed:
             try:
-                fresh = _Worker(self._ctx, self._initializer, self._environ)
+                fresh = _Worker(self._ctx, self._initializer, self._environ, self._retire)
             except Exception:  # noqa: BLE001 - the pool shrinks; run() tops it up again
                 log.exception("could not start a replacement worker")
         with self._lock:  # swap in one step, so the pool never looks short meanwhile
@@ -391,44 +447,74 @@ class LocalProcessExecutor(Executor):
         worker = slot[0]
         keep: _Worker | None = worker
         try:
-            if not worker.process.is_alive():  # died while idle
-                keep = worker = self._replace(worker) or worker
-                slot[0] = worker
-            if not worker.ready:  # a job's time starts when the worker can take it
-                up = wait([worker.conn, worker.process.sentinel], WARM_UP_LIMIT_S)
-                if worker.conn in up:
+            while True:  # once more only after a worker retired before taking the job
+                if not worker.process.is_alive():  # died (or retired) while idle
+                    keep = worker = self._replace(worker) or worker
+                    slot[0] = worker
+                if not worker.ready:  # a job's time starts when the worker can take it
+                    up = wait([worker.conn, worker.process.sentinel], WARM_UP_LIMIT_S)
+                    if worker.conn in up:
+                        try:
+                            worker.ready = worker.conn.recv() == _READY
+                        except (EOFError, OSError):
+                            pass
+                    if not worker.ready:
+                        worker.process.join(timeout=5)
+                        code = worker.process.exitcode
+                        keep = self._replace(worker)
+                        return "crashed", code
+                deadline = time.monotonic() + timeout
+                try:
+                    worker.conn.send((fn, args))
+                except (BrokenPipeError, OSError):  # ended as the job came: a "retire"?
+                    ready = [worker.conn]
+                else:
+                    ready = self._wait(worker, deadline)
+                if ready is None:  # past the memory ceiling
+                    keep = self._replace(worker)
+                    return "memory", None
+                if worker.conn in ready:
                     try:
-                        worker.ready = worker.conn.recv() == _READY
-                    except (EOFError, OSError):
+                        out = worker.conn.recv()
+                    except (EOFError, OSError):  # the pipe closed: the process is ending
                         pass
-                if not worker.ready:
+                    else:
+                        if out[0] == "retire":  # it left before taking this job
+                            keep = fresh = self._replace(worker)
+                            if fresh is None:
+                                return "crashed", None
+                            worker = slot[0] = fresh
+                            continue
+                        if out[0] == "memory":  # its heap is at the limit: start afresh
+                            keep = self._replace(worker)
+                        return out
+                if ready:  # the process ended (its sentinel, or its pipe closed)
                     worker.process.join(timeout=5)
                     code = worker.process.exitcode
                     keep = self._replace(worker)
                     return "crashed", code
-            deadline = time.monotonic() + timeout
-            try:
-                worker.conn.send((fn, args))
-            except (BrokenPipeError, OSError):  # died while taking the job in
-                ready = [worker.process.sentinel]
-            else:
-                ready = wait([worker.conn, worker.process.sentinel],
-                             max(0.0, deadline - time.monotonic()))
-            if worker.conn in ready:
-                try:
-                    return worker.conn.recv()
-                except (EOFError, OSError):  # the pipe closed: the process is ending
-                    pass
-            if ready:  # the process ended (its sentinel, or its pipe closed)
-                worker.process.join(timeout=5)
-                code = worker.process.exitcode
                 keep = self._replace(worker)
-                return "crashed", code
-            keep = self._replace(worker)
-            return "timeout", None
+                return "timeout", None
         finally:
             assert self._loop is not None
             self._loop.call_soon_threadsafe(self._give_back, keep)
+
+    def _wait(self, worker: _Worker, deadline: float) -> list[Any] | None:
+        """Wait for ``worker``'s answer or death until ``deadline``, looking at its
+        resident memory every :data:`MEMORY_POLL_S`; None when it passed the ceiling."""
+        watched = [worker.conn, worker.process.sentinel]
+        if self.memory_bytes is None:
+            return wait(watched, max(0.0, deadline - time.monotonic()))
+        while True:
+            left = deadline - time.monotonic()
+            ready = wait(watched, max(0.0, min(MEMORY_POLL_S, left)))
+            if ready or left <= MEMORY_POLL_S:
+                return ready
+            rss = rss_bytes(worker.process.pid)
+            if rss is not None and rss > self.memory_bytes:
+                log.warning("worker %s passed its %d MB memory ceiling (%d MB); stopped",
+                            worker.process.pid, self.memory_bytes >> 20, rss >> 20)
+                return None
 
     async def run(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
         if self._idle is None or self._loop is None or self._threads is None:
@@ -464,6 +550,8 @@ class LocalProcessExecutor(Executor):
             return payload
         if status == "error":
             raise error_from_parts(*payload)
+        if status == "memory":
+            raise memory_exceeded(self.memory_bytes, "FLATTEN_WORKER_MEMORY_MB")
         if status == "timeout":
             raise ComputeTimeout(
                 f"The work took longer than the {timeout:g} s limit and was stopped "
@@ -480,12 +568,17 @@ class LocalProcessExecutor(Executor):
 
 
 def _guarded(fn: Callable[..., Any], *args: Any) -> tuple[str, Any]:
-    """Run ``fn`` on a Dask worker; a deliberate FlattenError comes back as a value, so Dask
-    never retries a request whose data is at fault (only lost workers are retried)."""
+    """Run ``fn`` on a Dask worker; a deliberate FlattenError, or a MemoryError, comes back
+    as a value, so Dask never retries a request whose data is at fault (only lost workers
+    are retried)."""
     try:
         return "ok", fn(*args)
     except FlattenError as exc:
         return "error", (exc.code, exc.message, dict(exc.details))
+    except MemoryError:
+        from distributed import get_worker
+
+        return "memory", get_worker().memory_manager.memory_limit
 
 
 class DaskExecutor(Executor):
@@ -494,9 +587,14 @@ class DaskExecutor(Executor):
     Several service replicas may share one cluster: each is a client of the scheduler.
     The scheduler re-runs the task of a worker that dies mid-job on another worker (up to
     its ``distributed.scheduler.allowed-failures``, 3 by default), so a lost worker costs
-    no request; past that the request fails with ``worker_crashed``. A task that overruns
-    the time limit, or whose caller is cancelled, is released; Dask cannot stop a running
-    Python call, so the worker finishes it in the background and drops the result.
+    no request; past that the request fails with ``worker_crashed``, or with 413
+    ``mesh_too_large`` when the last worker was restarted by its nanny for passing its
+    memory limit (``--memory-limit``: the nanny's ``worker-restart-memory`` event), as when
+    the task itself runs out of memory. A task that overruns the time limit, or whose
+    caller is cancelled, is released; Dask cannot stop a running Python call, so the
+    worker finishes it in the background and drops the result. While the scheduler is
+    unreachable, calls fail at once with 503 ``no_workers`` (those in flight too); the
+    client reconnects in the background, every second, until it is back.
 
     Parameters
     ----------
@@ -505,8 +603,12 @@ class DaskExecutor(Executor):
     max_jobs : int
         Admission bound on this service's calls in the cluster (running + queued).
     connect_timeout_s : float
-        How long :meth:`start` waits for the scheduler.
+        How long :meth:`start` waits for the scheduler, and how long a lost connection
+        is retried before the client is replaced by a fresh one.
     """
+
+    #: Seconds between two looks at the connection to the scheduler.
+    WATCH_S = 1.0
 
     def __init__(self, address: str, max_jobs: int, connect_timeout_s: float = 30.0) -> None:
         self.address = address
@@ -514,22 +616,51 @@ class DaskExecutor(Executor):
         self.connect_timeout_s = connect_timeout_s
         self._client: Any = None
         self._in_flight = 0
+        self._watch: asyncio.Task | None = None
 
     async def start(self) -> None:
+        self._client = await self._connect(self.connect_timeout_s)
+        self._watch = asyncio.create_task(self._keep_connected(), name="dask-watch")
+
+    async def _connect(self, timeout: float) -> Any:
         from distributed import Client
 
-        self._client = await Client(self.address, asynchronous=True, name="flatten-service",
-                                    timeout=self.connect_timeout_s)
+        return await Client(self.address, asynchronous=True, name="flatten-service",
+                            timeout=timeout)
+
+    async def _keep_connected(self) -> None:
+        """Replace a client that gave up reconnecting (the scheduler was away longer than
+        its timeout) by a fresh one as soon as the scheduler answers again."""
+        while True:
+            await asyncio.sleep(self.WATCH_S)
+            if self._client is not None and self._client.status in ("running", "connecting"):
+                continue
+            try:
+                fresh = await self._connect(min(self.connect_timeout_s, 5.0))
+            except (OSError, asyncio.TimeoutError):
+                continue
+            old, self._client = self._client, fresh
+            if old is not None:
+                with contextlib.suppress(Exception):
+                    await old.close()
+            log.warning("reconnected to the Dask scheduler at %s", self.address)
 
     async def close(self) -> None:
+        if self._watch is not None:
+            self._watch.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._watch
         if self._client is not None:
             await self._client.close()
             self._client = None
 
+    def _connected(self) -> bool:
+        return self._client is not None and self._client.status == "running"
+
     def _totals(self) -> tuple[int, int]:
         """``(workers, threads)`` of the cluster, from the client's copy of the scheduler's
         identity (refreshed every few seconds; an asynchronous client keeps only totals)."""
-        if self._client is None:
+        if not self._connected():
             return 0, 0
         info = self._client.scheduler_info()
         workers = info.get("workers") or {}
@@ -547,18 +678,35 @@ class DaskExecutor(Executor):
         """Threads of the cluster's workers (all replicas share them)."""
         return max(1, self._totals()[1])
 
+    def _unreachable(self) -> NoWorkers:
+        return NoWorkers(f"The Dask scheduler at {self.address} is unreachable; retry "
+                         "later.")
+
+    async def _restarted_for_memory(self, address: str, since: float) -> bool:
+        """Whether the nanny of the worker at ``address`` restarted it for passing its
+        memory limit after ``since`` (Unix seconds)."""
+        try:
+            events = await self._client.get_events("worker-restart-memory")
+        except Exception:  # noqa: BLE001 - no answer: the death stays unexplained
+            return False
+        return any(t >= since and msg.get("worker") == address for t, msg in events)
+
     async def run(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
         from distributed import KilledWorker
+        from distributed.client import FutureCancelledError
 
         if self._client is None:
             raise InternalError("The Dask client is not started.")
         if self._in_flight >= self.max_jobs:
             raise Overloaded(f"All {self.max_jobs} job slots are taken; retry shortly.",
                              max_jobs=self.max_jobs)
+        if not self._connected():
+            raise self._unreachable()
         if not self._totals()[0]:
             raise NoWorkers(f"The Dask cluster at {self.address} has no workers; retry "
                             "later.")
         self._in_flight += 1
+        submitted = time.time()
         future = self._client.submit(_guarded, fn, *args, pure=False)
         try:
             status, payload = await asyncio.wait_for(future, timeout)
@@ -570,12 +718,20 @@ class DaskExecutor(Executor):
         except asyncio.CancelledError:
             await future.cancel()
             raise
+        except FutureCancelledError:  # the scheduler went away with the task
+            raise self._unreachable() from None
         except KilledWorker as exc:
+            last = exc.last_worker
+            if await self._restarted_for_memory(last.address, submitted):
+                raise memory_exceeded(last.memory_limit or None,
+                                      "the Dask workers' --memory-limit") from None
             raise WorkerCrashed(
                 "Every Dask worker that tried this request died (killed, or out of "
                 "memory); the cluster goes on. A mesh that kills workers repeatedly is too "
                 f"large for them ({exc}).") from None
         except Exception:  # noqa: BLE001 - anything else is a bug on the worker side
+            if not self._connected():
+                raise self._unreachable() from None
             log.exception("the Dask task failed unexpectedly")
             raise InternalError("The flattening failed unexpectedly; the error was "
                                 "logged.") from None
@@ -583,6 +739,8 @@ class DaskExecutor(Executor):
             self._in_flight -= 1
         if status == "error":
             raise error_from_parts(*payload)
+        if status == "memory":
+            raise memory_exceeded(payload or None, "the Dask workers' --memory-limit")
         return payload
 
 
@@ -595,5 +753,6 @@ def make_executor(settings: Settings) -> Executor:
 
         return LocalProcessExecutor(settings.resolved_workers, settings.resolved_max_jobs,
                                     settings.start_method, initializer=work.warm_up,
-                                    threads=settings.worker_threads)
+                                    threads=settings.worker_threads,
+                                    memory_bytes=settings.resolved_worker_memory_mb << 20)
     raise ValueError(f"unknown executor {settings.executor!r}")  # pragma: no cover

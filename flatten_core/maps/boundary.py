@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flatten_core import errors
+from flatten_core.mesh.geometry import edge_lengths
 
 __all__ = [
     "Frame",
@@ -53,8 +54,7 @@ def circle_boundary(vertices: np.ndarray, loop: np.ndarray, radius: float) -> np
     (b, 2) float64
         Anticlockwise positions, the first vertex at angle 0.
     """
-    p = vertices[loop]
-    seg = np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)
+    seg = edge_lengths(vertices, np.stack([loop, np.roll(loop, -1)], axis=1))
     t = np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / seg.sum()
     angle = 2.0 * np.pi * t
     return radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
@@ -336,7 +336,7 @@ def extended_edges(faces: np.ndarray, n: int, edges: np.ndarray) -> np.ndarray:
         boundary ``b + 2 n_v``, for each hole ``b_i``), each row ascending.
     """
     f = np.asarray(faces, dtype=np.int64)
-    # column by column: a reduction along the short axis is 4x slower at 2M faces
+    # column by column: a reduction along the short axis is slower
     strip = f[np.maximum(np.maximum(f[:, 0], f[:, 1]), f[:, 2]) >= n]
     sides = np.stack([strip, np.roll(strip, -1, axis=1)], axis=2).reshape(-1, 2)
     sides = np.sort(sides[(sides >= n).any(axis=1)], axis=1)

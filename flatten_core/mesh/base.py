@@ -8,6 +8,7 @@ frozen :class:`Mesh` whose arrays are read-only.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -21,36 +22,11 @@ from flatten_core import errors
 from flatten_core.constants import TOL
 
 from . import topology
+from .geometry import double_areas, edge_lengths, squared_lengths, triangle_areas
 
-__all__ = ["Mesh", "Patch", "MAX_PATCHES", "triangle_areas", "validate", "repair_arrays"]
+__all__ = ["Mesh", "Patch", "MAX_PATCHES", "validate", "repair_arrays"]
 
 _SHOW = 5  # offending indices quoted in a message
-
-
-def triangle_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unsigned triangle areas.
-
-    Parameters
-    ----------
-    points : (n, 2) or (n, 3) float
-        Coordinates (any unit).
-    faces : (m, 3) int
-
-    Returns
-    -------
-    (m,) float64
-        Area of each face, in the squared unit of ``points``.
-    """
-    p = np.asarray(points, dtype=np.float64)
-    f0, f1, f2 = np.ascontiguousarray(np.asarray(faces).T)
-    if p.shape[1] == 2:
-        a, b, c = p[f0], p[f1], p[f2]
-        return 0.5 * np.abs(_cross2(b - a, c - a))
-    return 0.5 * _double_areas(np.ascontiguousarray(p.T), f0, f1, f2)
-
-
-def _cross2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
 
 
 def _first(idx: np.ndarray) -> list[int]:
@@ -91,6 +67,7 @@ def _coerce(vertices, faces, index_base) -> tuple[np.ndarray, np.ndarray]:
         raise errors.NonFiniteCoordinates(
             f"{len(idx)} vertices have NaN or infinite coordinates "
             f"(0-based rows {_first(idx)}).", count=len(idx), vertices=_first(idx))
+    _check_range(v)
     if index_base not in (0, 1):
         raise errors.InvalidIndexBase(
             f"index_base must be 0 or 1; got {index_base!r}.", index_base=str(index_base))
@@ -107,39 +84,48 @@ def _coerce(vertices, faces, index_base) -> tuple[np.ndarray, np.ndarray]:
     return v, f
 
 
+def _digits(ratio: float) -> int:
+    """Significant decimal digits of a shape ``ratio`` times smaller than its coordinates."""
+    return round(-np.log10(np.finfo(np.float64).eps * ratio))
+
+
+def _check_range(v: np.ndarray) -> None:
+    """Refuse finite coordinates that break the arithmetic: too large (their squared cross
+    products overflow), a mesh too small (they underflow), or a mesh so far from the origin
+    for its size that its coordinates lose its shape's digits (see :data:`TOL`)."""
+    cols = np.ascontiguousarray(v.T)  # reductions along rows of (3, n) are the fast ones
+    hi, lo = cols.max(axis=1), cols.min(axis=1)
+    largest = float(max(np.abs(hi).max(), np.abs(lo).max()))
+    if largest > TOL.max_coordinate:
+        raise errors.CoordinatesOutOfRange(
+            f"A coordinate reaches {largest:.3g}; at most {TOL.max_coordinate:.0e} in "
+            "absolute value is accepted (squared lengths and areas would overflow): scale "
+            "the mesh to other units.", largest=largest, limit=TOL.max_coordinate)
+    diagonal = math.hypot(*(hi - lo).tolist())  # scaled: no underflow of the squares
+    if diagonal == 0.0:  # every vertex at one point: the duplicate check says so
+        return
+    if diagonal < TOL.min_extent:
+        raise errors.CoordinatesOutOfRange(
+            f"The mesh is {diagonal:.3g} across; at least {TOL.min_extent:.0e} is accepted "
+            "(squared lengths and areas would underflow to zero): scale the mesh to other "
+            "units.", diagonal=diagonal, limit=TOL.min_extent)
+    if largest > TOL.max_offset_ratio * diagonal:
+        raise errors.CoordinatesImprecise(
+            f"The mesh is {diagonal:.3g} across but lies {largest:.3g} from the origin: its "
+            f"coordinates keep fewer than {_digits(TOL.max_offset_ratio)} "
+            "significant digits of its shape. Subtract a point of the mesh from every "
+            "vertex (move it near the origin) and send it again.", diagonal=diagonal,
+            largest=largest, limit=TOL.max_offset_ratio)
+
+
 def _degenerate(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """(m,) bool: a repeated index, or ``2 area / longest_edge^2 < TOL.degenerate_sine``."""
     f0, f1, f2 = np.ascontiguousarray(f.T)
     cols = np.ascontiguousarray(v.T)
     repeated = (f0 == f1) | (f1 == f2) | (f0 == f2)
-    longest = np.maximum(np.maximum(_edge_sq(cols, f0, f1), _edge_sq(cols, f1, f2)),
-                         _edge_sq(cols, f2, f0))
-    return _degenerate_mask(repeated, _double_areas(cols, f0, f1, f2), longest)
-
-
-def _edge_sq(cols: np.ndarray, fa: np.ndarray, fb: np.ndarray) -> np.ndarray:
-    """Squared lengths ``|p[fb] - p[fa]|^2`` from coordinate rows ``cols : (d, n)``.
-
-    One coordinate at a time on contiguous 1D arrays: about twice as fast as gathering
-    (k, 3) rows, and with a third of the temporaries.
-    """
-    out = np.zeros(len(fa))
-    for c in cols:
-        d = c[fb] - c[fa]
-        out += d * d
-    return out
-
-
-def _double_areas(cols: np.ndarray, f0: np.ndarray, f1: np.ndarray,
-                  f2: np.ndarray) -> np.ndarray:
-    """(m,) twice the triangle areas, from coordinate rows ``cols : (3, n)``."""
-    base = [c[f0] for c in cols]  # gathered once per coordinate
-    u = [c[f1] - b for c, b in zip(cols, base, strict=True)]
-    w = [c[f2] - b for c, b in zip(cols, base, strict=True)]
-    cx = u[1] * w[2] - u[2] * w[1]
-    cy = u[2] * w[0] - u[0] * w[2]
-    cz = u[0] * w[1] - u[1] * w[0]
-    return np.sqrt(cx * cx + cy * cy + cz * cz)
+    longest = np.maximum(np.maximum(squared_lengths(cols, f0, f1),
+                                    squared_lengths(cols, f1, f2)), squared_lengths(cols, f2, f0))
+    return _degenerate_mask(repeated, double_areas(cols, f0, f1, f2), longest)
 
 
 def _degenerate_mask(repeated: np.ndarray, double_area: np.ndarray,
@@ -153,15 +139,16 @@ def _short_edges(v: np.ndarray, edges: np.ndarray, edge_sq: np.ndarray | None = 
                  cols: np.ndarray | None = None) -> np.ndarray:
     """(k,) bool: edges shorter than ``TOL.duplicate_distance`` x bounding-box diagonal.
 
-    ``edge_sq : (k,)``, when given, are the edges' squared lengths (:func:`_edge_sq`);
+    ``edge_sq : (k,)``, when given, are the edges' squared lengths
+    (:func:`~.geometry.squared_lengths`);
     ``cols : (3, n)``, when given, is ``v.T`` made contiguous.
     """
     cols = np.ascontiguousarray(v.T) if cols is None else cols
-    # along the rows of (3, n): 1 ms, where v.max(axis=0) on (n, 3) takes 22 ms at 1M
+    # along the contiguous rows of (3, n), not the short axis of (n, 3) (much slower)
     diag = float(np.linalg.norm(cols.max(axis=1) - cols.min(axis=1)))
     if edge_sq is None:
         i, j = np.ascontiguousarray(edges.T)
-        edge_sq = _edge_sq(cols, i, j)
+        edge_sq = squared_lengths(cols, i, j)
     distinct = edges[:, 0] != edges[:, 1]  # a repeated index is a degenerate face instead
     limit = TOL.duplicate_distance * max(diag, np.finfo(float).tiny)
     return distinct & (edge_sq <= limit * limit)  # squared: no square root of every edge
@@ -192,7 +179,7 @@ def validate(vertices: np.ndarray, faces: np.ndarray) -> None:
 
 
 #: From this many faces, validation's geometric half runs in a thread beside its topology
-#: (numpy and csgraph release the GIL): 0.48 -> 0.33 s for both at 1M faces, 2 cores.
+#: (numpy and csgraph release the GIL; measured in commit d19a7f9).
 _THREADED_FACES = 100_000
 
 
@@ -206,18 +193,18 @@ def _geometry(v: np.ndarray, f: np.ndarray, table_of: Callable[[], topology.Edge
     """
     cols = np.ascontiguousarray(v.T)
     f0, f1, f2 = np.ascontiguousarray(f.T)
-    double_area = _double_areas(cols, f0, f1, f2)
+    double_area = double_areas(cols, f0, f1, f2)
     repeated = (f0 == f1) | (f1 == f2) | (f0 == f2)
     del f0, f1, f2
     table = table_of()
     # Squared lengths once per unique edge: the duplicate check's, and (gathered through
     # the half-edges) every face's for the degeneracy check; |b - a|^2 == |a - b|^2 exactly.
     i, j = np.ascontiguousarray(table.edges.T)
-    edge_sq = _edge_sq(cols, i, j)
+    edge_sq = squared_lengths(cols, i, j)
     del i, j
     short = _short_edges(v, table.edges, edge_sq, cols)
     face_sq = edge_sq[table.edge_of_half].reshape(-1, 3)
-    # column by column: 4x faster than a reduction along the short axis
+    # column by column: faster than a reduction along the short axis
     longest = np.maximum(np.maximum(face_sq[:, 0], face_sq[:, 1]), face_sq[:, 2])
     del face_sq
     return edge_sq, short, _degenerate_mask(repeated, double_area, longest), 0.5 * double_area
@@ -460,8 +447,7 @@ def _split_patches(v: np.ndarray, f: np.ndarray, checked: _Checked) -> tuple[Pat
 
 def _loop_length(vertices: np.ndarray, loop: np.ndarray) -> float:
     """3D length of a closed loop ``(b,)`` of vertex ids, input units."""
-    p = vertices[loop]
-    return float(np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1).sum())
+    return float(edge_lengths(vertices, np.stack([loop, np.roll(loop, -1)], axis=1)).sum())
 
 
 def _prefill(mesh: Mesh, edges: np.ndarray, face_count: np.ndarray,
@@ -478,10 +464,10 @@ def _prefill(mesh: Mesh, edges: np.ndarray, face_count: np.ndarray,
     areas.setflags(write=False)
     mesh.__dict__["face_areas"] = areas
     # 3D edge lengths and faces per edge: what the weights and metrics need of the
-    # table (27 MB at a million vertices instead of recomputing 0.2 s of gathers)
+    # table (27 MB at a million vertices instead of recomputing their gathers)
     if edge_sq is None:
         i, j = np.ascontiguousarray(edges.T)
-        edge_sq = _edge_sq(np.ascontiguousarray(mesh.vertices.T), i, j)
+        edge_sq = squared_lengths(np.ascontiguousarray(mesh.vertices.T), i, j)
     lengths = np.sqrt(edge_sq, out=edge_sq)
     lengths.setflags(write=False)
     mesh.__dict__["edge_lengths"] = lengths
@@ -636,7 +622,7 @@ class Mesh:
     def edge_lengths(self) -> np.ndarray:
         """(k,) float64 3D length of each of :attr:`edges`, input units."""
         i, j = np.ascontiguousarray(self.edges.T)
-        return np.sqrt(_edge_sq(np.ascontiguousarray(self.vertices.T), i, j))
+        return np.sqrt(squared_lengths(np.ascontiguousarray(self.vertices.T), i, j))
 
     @cached_property
     def edge_face_counts(self) -> np.ndarray:

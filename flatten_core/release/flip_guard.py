@@ -14,6 +14,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from flatten_core.mesh.geometry import edge_lengths
+
 __all__ = [
     "STEP_SAFETY",
     "signed_double_areas",
@@ -236,7 +238,7 @@ def overlap_guard(loops, uv: np.ndarray) -> Callable[[np.ndarray], bool] | None:
     segments = _Segments(loops)
     if segments.cross(uv):
         return None
-    lengths = np.linalg.norm(uv[segments.end] - uv[segments.start], axis=1)
+    lengths = edge_lengths(uv, np.stack([segments.start, segments.end], axis=1))
     reach = GUARD_REACH * float(np.median(lengths))
     # The last map known to cross nowhere, its close pairs and their distances: a map in
     # which no pair came closer by the sum of its segments' moves (and nothing moved half

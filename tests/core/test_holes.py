@@ -109,8 +109,13 @@ def test_lscm_with_holes_is_their_area_free_map(curved_plate):
     loops = curved_plate.loops
     uv = lscm.lscm(curved_plate.vertices, curved_plate.faces, loops[0], loops[1:])
     assert flipped_faces(uv, curved_plate.faces) == 0
-    # without the holes' terms the signed area is that of the outline alone: worse
-    bare = lscm.lscm(curved_plate.vertices, curved_plate.faces, loops[0])
+    # without the holes' terms the signed area is that of the outline alone, holes
+    # included: the energy is then unbounded below (growing a hole lowers it), which a
+    # Cholesky backend refuses, and any map solved from it is worse
+    try:
+        bare = lscm.lscm(curved_plate.vertices, curved_plate.faces, loops[0])
+    except errors.SolverFailed:
+        return
     from flatten_core.metrics import shape_error
 
     assert shape_error(curved_plate.vertices, curved_plate.faces, uv) < shape_error(

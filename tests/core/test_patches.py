@@ -7,12 +7,13 @@ import io
 
 import ezdxf
 import numpy as np
+import orjson
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon
 
-from flatten_core import FlattenOptions, Mesh, errors, flatten, flatten_arrays, shapes
+from flatten_core import FlattenOptions, Mesh, document, errors, flatten, flatten_arrays, shapes
 from flatten_core.export.dxf import write_dxf
 from flatten_core.export.formats import write
 from flatten_core.export.gltf import flatten_result_glb
@@ -173,7 +174,7 @@ def test_bad_patch_fails_naming_it_or_is_skipped(three):
     assert np.isnan(result.uv[len(v):]).all() and np.isfinite(result.uv[:len(v)]).all()
     assert result.mesh.n_faces == len(f)
     assert any("patch 4 skipped (mesh_closed)" in w for w in result.warnings)
-    doc = result.to_dict()
+    doc = orjson.loads(document.encode(result))
     assert doc["skipped"][0]["code"] == "mesh_closed" and len(doc["patches"]) == 3
     # every output takes the skipped patch's absence
     for fmt in ("dxf", "svg", "png"):

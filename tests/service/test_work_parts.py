@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import orjson
 
-from flatten_core import FlattenOptions, flatten_arrays
+from flatten_core import FlattenOptions, document, flatten_arrays
 from flatten_core.export import formats
 from flatten_core.export.options import ExportOptions
-from service.work import encode_json, pack_result, unpack_result
+from service.work import pack_result, unpack_result
 from tests.meshgen import plate_with_holes
 from tests.service.meshes import sheet
 
@@ -38,7 +38,7 @@ def test_stored_result_of_patches_with_holes_round_trips():
         np.testing.assert_array_equal(a.vertices, b.vertices)
         assert a.metrics.summary() == b.metrics.summary()
         assert a.placement.summary() == b.placement.summary()
-    sync, stored = (orjson.loads(encode_json(r, 1, {})) for r in (result, back))
+    sync, stored = (orjson.loads(document.encode(r, 1)) for r in (result, back))
     assert stored == sync
     assert stored["loops"][0][0] == int(result.loops[0][0]) + 1  # the answer's index base
     for fmt in ("svg", "glb"):
