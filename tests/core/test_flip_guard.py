@@ -76,15 +76,19 @@ def test_boundary_self_overlaps_crossings_and_adjacency():
     assert not boundary_self_overlaps(square, np.array([0, 1, 2, 3]))
 
 
-@pytest.mark.parametrize("chunk", [1, 7, 2_000_000])
-def test_boundary_self_overlaps_same_answer_in_any_batch(chunk):
+@pytest.mark.parametrize("turn", [0.0, 0.3, np.pi / 2])
+def test_boundary_self_overlaps_same_answer_along_either_sweep_axis(turn):
+    """The pairs are swept along the wider axis: an ellipse 3:1 turned upright sweeps
+    along v instead of u, and a late crossing is found either way."""
     t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
-    circle = np.column_stack([np.cos(t), np.sin(t)])
+    ellipse = np.column_stack([3 * np.cos(t), np.sin(t)])
+    c, s = np.cos(turn), np.sin(turn)
+    ellipse = ellipse @ np.array([[c, s], [-s, c]])
     loop = np.arange(40)
-    assert not boundary_self_overlaps(circle, loop, chunk=chunk)
-    folded = circle.copy()
+    assert not boundary_self_overlaps(ellipse, loop)
+    folded = ellipse.copy()
     folded[[30, 31]] = folded[[31, 30]]  # two late vertices swapped: segments cross
-    assert boundary_self_overlaps(folded, loop, chunk=chunk)
+    assert boundary_self_overlaps(folded, loop)
 
 
 def test_flip_free_step_first_root_with_a_steep_quadratic():
