@@ -15,7 +15,7 @@ from flatten_core.mesh.io import read_arrays
 from flatten_core.metrics import face_area_ratio
 from tests.browser.conftest import non_background, open_page, saturated, start_service
 from tests.conftest import DATA
-from tests.meshgen import grid_patch
+from tests.meshgen import grid_patch, plate_with_holes
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -130,6 +130,38 @@ def test_page_shows_the_apis_answer_and_downloads_it(page, service):
                            ".startsWith('strain')")
     ticks = [float(t) for t in page.locator("#colour-ticks span").all_inner_texts()]
     assert ticks[1] == 0 and ticks[0] == -ticks[2] < 0
+
+
+def test_page_draws_every_patch_of_a_part_with_holes(page, service, tmp_path):
+    """Two patches (a plate with two holes, a bent sheet) laid out on one sheet: the form
+    takes the layout's options, the pattern view draws every face of both patches, and
+    the metrics and the JSON download are the API's."""
+    v1, f1 = plate_with_holes(12, 12, height=lambda x, y: 0.2 * x * y)
+    v2, f2 = grid_patch(6, 6, height=lambda x, y: 0.3 * x * x)
+    part = tmp_path / "part.off"
+    part.write_bytes(trimesh.Trimesh(np.vstack([v1, v2 + [2.0, 0.0, 0.0]]),
+                                     np.vstack([f1, f2 + len(v1)]), process=False)
+                     .export(file_type="off").encode())
+    options = {**FAST, "layout_gap": "0.5"}
+    want = api_flatten(service, part, **options)
+    assert len(want["patches"]) == 2 and len(want["loops"]) == 4
+    page.goto("/")
+    choose(page, FAST)
+    page.locator("#opt-layout_gap").select_option("#")  # 'auto' or a number: the number
+    page.locator("#opt-layout_gap-number").fill(options["layout_gap"])
+    page.get_by_test_id("mesh-file").set_input_files(part)
+    run(page)
+    assert page.get_by_test_id("error").is_hidden()
+    drawn(page, "view-pattern", len(f1) + len(f2))
+    assert non_background(page.get_by_test_id("view-pattern").screenshot()) > 0.05
+    for name, value in want["metrics"].items():
+        cell = page.get_by_test_id(f"metric-{name}")
+        assert float(cell.get_attribute("data-value")) == pytest.approx(value, rel=1e-12), name
+    with page.expect_download() as info:
+        page.get_by_test_id("download-json").click()
+    doc = json.loads(info.value.path().read_bytes())
+    assert doc["method"]["layout_gap"] == 0.5
+    assert [p["placement"] for p in doc["patches"]] == [p["placement"] for p in want["patches"]]
 
 
 def test_page_shows_a_bad_meshs_problem_and_stays_usable(page, service, tmp_path):
