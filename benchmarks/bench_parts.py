@@ -219,31 +219,27 @@ def _fmt(name: str, r: dict) -> str:
             f"(cpu {r['cpu']:.2f})  {r['extra']}")
 
 
-def _guard_everywhere(loops, uv):
-    """:func:`overlap_guard` for one loop too: a disk's outline held from crossing itself
-    (not what the pipeline does; shown for the lead's choice)."""
-    from flatten_core.release.flip_guard import _Segments
+def _holes_only(loops, uv):
+    """The overlap guard as it was before disks were guarded: holes only (a disk's lone
+    outline unguarded, its crossing only reported)."""
+    from flatten_core.release.flip_guard import overlap_guard
 
-    if loops is None:
+    if loops is None or isinstance(loops, np.ndarray) or len(loops) < 2:
         return None
-    segments = _Segments(loops)
-    return None if segments.cross(uv) else (lambda new: not segments.cross(new))
+    return overlap_guard(loops, uv)
 
 
-def guard_study(meshes: dict[str, Mesh], disks: dict[str, Mesh]) -> list[str]:
-    """The default and spring releases with and without the overlap guard; on disk
-    patches (``disks``), without it (as the pipeline runs them) and with it."""
+def guard_study(meshes: dict[str, Mesh]) -> list[str]:
+    """The default and spring releases of patches with holes, with and without the
+    overlap guard."""
     import flatten_core.release.recipes as recipes
 
     lines = ["| mesh | release | guard | E_S | E_C | flips | overlaps | cpu s |",
              "|---|---|---|---:|---:|---:|---:|---:|"]
     real = recipes.overlap_guard
-    cases = [(n, m, (("on", real), ("off", lambda *a: None))) for n, m in meshes.items()]
-    cases += [(n, m, (("holes only (as run)", real), ("disks too", _guard_everywhere)))
-              for n, m in disks.items()]
-    for name, mesh, modes in cases:
+    for name, mesh in meshes.items():
         for label, opts in OURS[:2]:
-            for mode, guard in modes:
+            for mode, guard in (("on", real), ("off", lambda *a: None)):
                 recipes.overlap_guard = guard
                 try:
                     c0 = time.process_time()
@@ -257,6 +253,89 @@ def guard_study(meshes: dict[str, Mesh], disks: dict[str, Mesh]) -> list[str]:
                              f"{_overlaps(mesh, r.uv)} | {cpu:.2f} |")
                 print(lines[-1], flush=True)
     return lines
+
+
+def _study_meshes() -> dict[str, Mesh]:
+    """The accuracy study's disks (``bench_accuracy.py``: 10 real, 6 generated)."""
+    import bench_accuracy
+
+    out = {}
+    for name in [*bench_accuracy.DISKS, *bench_accuracy.SYNTHETIC]:
+        mesh = bench_accuracy.load(name)
+        if mesh is not None:
+            out[name] = mesh
+    return out
+
+
+def disk_guard_study(meshes: dict[str, Mesh], runs: int = 2) -> tuple[list[str], str]:
+    """The default pipeline on disks with the overlap guard (as run) and with the guard
+    on holes only (as before), interleaved A B B A ... so that a drift of the machine's
+    load falls on both; CPU seconds of the whole call. Returns the table and a summary."""
+    import flatten_core.release.recipes as recipes
+
+    real = recipes.overlap_guard
+    lines = ["| mesh | faces | guard | E_S | E_C | flips | overlaps | refused steps | "
+             "cpu s (each run) |", "|---|---:|---|---:|---:|---:|---:|---:|---|"]
+    total = {"on": 0.0, "off": 0.0}
+    quiet = {"on": 0.0, "off": 0.0}  # meshes where the guard refused no step
+    refused = [0]
+    inside = {"checks": 0, "cpu": 0.0}  # the guard's own CPU, printed (not in the table)
+
+    def counted(loops, uv):
+        c0 = time.process_time()
+        guard = real(loops, uv)
+        inside["cpu"] += time.process_time() - c0
+        if guard is None:
+            return None
+
+        def admissible(new):
+            c0 = time.process_time()
+            ok = guard(new)
+            inside["cpu"] += time.process_time() - c0
+            inside["checks"] += 1
+            refused[0] += not ok
+            return ok
+        return admissible
+
+    for name, mesh in meshes.items():
+        cpu: dict[str, list[float]] = {"on": [], "off": []}
+        seen: dict[str, tuple] = {}
+        order = [("on", "off")[(k + k // 2) % 2] for k in range(2 * runs)]  # on off off on
+        for mode in order:
+            recipes.overlap_guard = counted if mode == "on" else _holes_only
+            refused[0] = 0
+            inside.update(checks=0, cpu=0.0)
+            try:
+                c0 = time.process_time()
+                r = flatten(mesh, FlattenOptions())
+                cpu[mode].append(time.process_time() - c0)
+            finally:
+                recipes.overlap_guard = real
+            if mode == "on":
+                print(f"{name}: {inside['checks']} guard checks, {inside['cpu']:.3f} s of "
+                      f"{cpu[mode][-1]:.2f} s CPU in the guard "
+                      f"({100 * inside['cpu'] / cpu[mode][-1]:.1f} %)", flush=True)
+            seen[mode] = (r.metrics, _overlaps(mesh, r.uv), refused[0])
+        for mode in ("on", "off"):
+            m, crosses, n_refused = seen[mode]
+            best = min(cpu[mode])
+            total[mode] += best
+            if seen["on"][2] == 0:
+                quiet[mode] += best
+            label = "disks too" if mode == "on" else "holes only"
+            lines.append(f"| {name} | {mesh.n_faces} | {label} | "
+                         f"{m.area_error:.4g} | {m.shape_error:.4g} | {m.flipped_faces} | "
+                         f"{crosses} | "
+                         f"{n_refused if mode == 'on' else '-'} | "
+                         f"{', '.join(f'{c:.2f}' for c in cpu[mode])} |")
+            print(lines[-1], flush=True)
+    summary = (f"Sum of each mesh's faster run: {total['on']:.1f} s with the guard on disks, "
+               f"{total['off']:.1f} s without ({100 * (total['on'] / total['off'] - 1):+.1f}"
+               f" %); over the meshes where it refused no step, {quiet['on']:.1f} s against "
+               f"{quiet['off']:.1f} s ({100 * (quiet['on'] / max(quiet['off'], 1e-9) - 1):+.1f}"
+               " %).")
+    print(summary, flush=True)
+    return lines, summary
 
 
 def lift_study(meshes: dict[str, Mesh]) -> list[str]:
@@ -334,9 +413,9 @@ HOW_IT_WORKS = [
     "barycentric maps (`virtual_boundary`, `fixed_circle`) fill each hole while solving "
     "with a fan from one virtual vertex near its centroid, weighted like the annulus, and "
     "drop it after: the filled patch is a disk, so the map is an embedding. LSCM and every "
-    "release leave holes free. The flip guard holds every face; with holes each release "
-    "step is also held to 'no boundary segment crosses another', so no hole crosses the "
-    "outline or another hole. Metrics count only real faces.",
+    "release leave holes free. The flip guard holds every face, and each release step is "
+    "also held to 'no boundary segment crosses another', so no outline crosses itself and "
+    "no hole crosses the outline or another hole. Metrics count only real faces.",
     "- **Several patches.** The faces joined through edges form a patch; each is checked "
     "and flattened on its own (a plain loop in one worker: the pool already keeps every "
     "core busy with whole requests), then turned to its least-area bounding rectangle "
@@ -353,7 +432,7 @@ HOW_IT_WORKS = [
 ]
 
 
-def write_markdown(results, guard, lift, path: Path, load: str,
+def write_markdown(results, guard, disks, lift, path: Path, load: str,
                    figures: dict[str, str] | None = None) -> None:
     figures = figures or {}
     lines = [
@@ -373,13 +452,18 @@ def write_markdown(results, guard, lift, path: Path, load: str,
         "LSCM's and ARAP's.", "",
         *table(results), "",
         "## The overlap guard", "",
-        "With holes, every release step is also held to 'no boundary segment crosses "
-        "another' (`flatten_core.release.flip_guard.overlap_guard`); without it a hole "
-        "can cross the outline with every face positive (the sheet overlaps itself). Off is the "
-        "release as it was before holes. Disks are not guarded (their outline crossing "
-        "itself is reported, as before); `disks too` shows what the guard would do on the "
-        "mannequin's quarter panels.", "",
+        "Every release step is also held to 'no boundary segment crosses another' "
+        "(`flatten_core.release.flip_guard.overlap_guard`); without it a hole can cross "
+        "the outline, or an outline itself, with every face positive (the sheet overlaps "
+        "itself). Off is the release as it was before holes:", "",
         *guard, "",
+        "### On disks", "",
+        "The guard holds disks too (one guard for every patch). The default pipeline on the "
+        "accuracy study's disks (`bench_accuracy.py`) and the mannequin's quarter panels, "
+        "with the guard (`disks too`, as run) and with it on holes only (as before), "
+        f"interleaved, {disks['runs']} runs each; `refused steps` counts the steps the "
+        "guard turned down (where it counts 0 it changed nothing and only cost its checks):",
+        "", *disks["lines"], "", disks["summary"], "",
         "## The holes' virtual vertex", "",
         "Each hole is filled while solving by a fan from one virtual vertex; at the loop's "
         "centroid a fan triangle can be flat (a staircase hole cut from a grid has loop "
@@ -420,8 +504,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", help="case names to run")
     ap.add_argument("--write", action="store_true", help="write docs/parts.md")
+    ap.add_argument("--disk-runs", type=int, default=2,
+                    help="runs per mode of the disk guard study (default 2)")
+    ap.add_argument("--disk-guard", action="store_true",
+                    help="only the disk guard study, on the accuracy study's disks")
     args = ap.parse_args()
     load = f"load average {os.getloadavg()[0]:.1f} at the start"
+    if args.disk_guard:
+        disk_guard_study(_study_meshes(), args.disk_runs)
+        return
     results = {}
     for name, make in {**HOLES, **PARTS}.items():
         if args.only and name not in args.only:
@@ -434,11 +525,14 @@ def main() -> None:
         results[name] = (mesh, run(name, mesh))
     hard = {n: m for n, (m, _) in results.items()
             if n in ("holes.off", "sheet_wavy_strong", "plate_wavy")}
-    guard = guard_study(hard, {n: m for n, (m, _) in results.items()
-                               if n == "mannequin-devil quarters"})
+    guard = guard_study(hard) if hard else []
+    disks = {**({} if args.only else _study_meshes()),
+             **{n: m for n, (m, _) in results.items() if n == "mannequin-devil quarters"}}
+    lines, summary = disk_guard_study(disks, args.disk_runs) if disks else ([], "")
     lift = lift_study({n: m for n, (m, _) in results.items() if n in HOLES})
     if args.write:
-        write_markdown(results, guard, lift, DOCS / "parts.md", load, pictures(results))
+        write_markdown(results, guard, dict(lines=lines, summary=summary, runs=args.disk_runs),
+                       lift, DOCS / "parts.md", load, pictures(results))
         print(f"wrote {DOCS / 'parts.md'}")
 
 

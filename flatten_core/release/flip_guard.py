@@ -223,20 +223,27 @@ def boundary_self_overlaps(uv: np.ndarray, loop) -> bool:
 
 
 def overlap_guard(loops, uv: np.ndarray) -> Callable[[np.ndarray], bool] | None:
-    """The release's second guard, for a patch with holes: ``admissible(uv) -> bool``,
-    false for a map in which a boundary segment crosses another (a hole crossing the
-    outline or another hole); None (no guard) for one loop or a start that already
-    crosses.
+    """The release's second guard: ``admissible(uv) -> bool``, false for a map in which
+    a boundary segment crosses another (the outline crossing itself, a hole crossing the
+    outline or another hole); None (no guard) without loops or for a start whose loops
+    already cross or touch.
 
     A map whose faces are all positive and whose loops cross nowhere is one-to-one, so
     a release whose steps are held to both never makes the pattern overlap itself. The
     search for close pairs runs again only when some pair of the last clear map may have
     closed up (the sum of its two segments' moves reaches their distance).
+
+    Parameters
+    ----------
+    loops : (b,) int64, or a sequence of them, or None
+        The patch's boundary loops in order: its outline, then its holes.
+    uv : (n, 2) float64
+        The start of the release.
     """
-    if loops is None or isinstance(loops, np.ndarray) or len(loops) < 2:
+    if loops is None:
         return None
     segments = _Segments(loops)
-    if segments.cross(uv):
+    if len(segments.start) < 4 or segments.cross(uv):
         return None
     lengths = edge_lengths(uv, np.stack([segments.start, segments.end], axis=1))
     reach = GUARD_REACH * float(np.median(lengths))
@@ -244,7 +251,10 @@ def overlap_guard(loops, uv: np.ndarray) -> Callable[[np.ndarray], bool] | None:
     # which no pair came closer by the sum of its segments' moves (and nothing moved half
     # of ``reach``) crosses nowhere either, with no new search.
     rim = segments.start
-    anchor = {"rim": uv[rim], "near": segments.clearance(uv, reach)}
+    near = segments.clearance(uv, reach)
+    if near is None:  # two segments touch at the start: nothing to hold it to
+        return None
+    anchor = {"rim": uv[rim], "near": near}
 
     def admissible(new: np.ndarray) -> bool:
         at = new[rim]

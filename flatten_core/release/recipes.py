@@ -124,8 +124,8 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         "time_limit"``), never worse than ``uv`` in the recipe's energy.
     loop : (b,) int64 or a sequence of them, optional
         Boundary loop, for the self-overlap report (skipped when absent); a patch with
-        holes passes all its loops, and then no step lets a hole cross the outline or
-        another hole (:func:`.flip_guard.overlap_guard`).
+        holes passes all its loops. No step lets a loop cross itself or another
+        (:func:`.flip_guard.overlap_guard`).
     start : str
         Name of the initial map, for the report.
     progress : callable, optional
@@ -149,7 +149,7 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
 
         kernels.warm()
     budget = Budget(iterations, time_limit, progress)
-    guard = overlap_guard(loop, uv)  # holes: none may cross the outline or another
+    guard = overlap_guard(loop, uv)  # no loop may cross itself or another
     warm = 0
     if energy in ("arap", "symmetric_dirichlet"):
         stepper = (ArapRelease(vertices, faces) if energy == "arap"

@@ -317,3 +317,42 @@ def test_overlap_guard_never_admits_a_crossing(seed):
         assert guard(new) == (not crosses)
         if not crosses:
             current = new
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2 ** 31 - 1))
+def test_overlap_guard_holds_a_disks_outline(seed):
+    """One loop alone (a disk) is guarded too: a map whose outline crosses itself is
+    refused, every other admitted, given as the one loop or as a sequence of one."""
+    from flatten_core.release.flip_guard import overlap_guard
+
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 2 * np.pi, 30, endpoint=False)
+    uv = np.c_[np.cos(t), np.sin(t)] * rng.uniform(0.5, 2.0, (30, 1))  # a star, simple
+    loop = np.arange(30)
+    guards = [overlap_guard(loop, uv), overlap_guard((loop,), uv)]
+    assert None not in guards
+    current = [uv, uv]
+    for _ in range(30):
+        for k, guard in enumerate(guards):
+            new = current[k] + rng.normal(0, rng.choice([1e-3, 1e-2, 0.1, 0.5]), uv.shape)
+            crosses = boundary_self_overlaps(new, loop)
+            assert guard(new) == (not crosses)
+            if not crosses:
+                current[k] = new
+
+
+def test_overlap_guard_holds_nothing_it_cannot_keep():
+    """No guard without loops, for a start whose outline already crosses itself (the
+    release reports it) or touches itself (no clearance to keep)."""
+    from flatten_core.release.flip_guard import overlap_guard
+
+    square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    assert overlap_guard(None, square) is None
+    assert overlap_guard(np.arange(4), square) is not None
+    bowtie = square[[0, 2, 1, 3]]
+    assert overlap_guard(np.arange(4), bowtie) is None
+    # a vertex on a segment it does not belong to: touching, not crossing
+    touching = np.array([[0, 0], [2, 0], [2, 2], [1, 0], [0, 2]], float)
+    assert not boundary_self_overlaps(touching, np.arange(5))
+    assert overlap_guard(np.arange(5), touching) is None
