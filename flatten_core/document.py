@@ -3,8 +3,12 @@ answers and a job's result returns (the API's ``FlattenResponse``).
 
 ``uv (n, 2)``, ``planar_mesh`` (the pattern as a mesh: vertices ``(n, 3)`` with z = 0,
 faces ``(m, 3)`` in the caller's ``index_base``), ``metrics``, ``method`` (the options as
-used), ``timings_ms``, ``repairs``, ``warnings``, ``relax`` and ``auto_tried``. The arrays
-stay numpy arrays until orjson writes them (no ``tolist()``).
+used), ``timings_ms``, ``repairs``, ``warnings``, ``relax``, ``auto_tried``, and for holes
+and several patches ``loops`` (each patch's outline, then its holes, as vertex indices in
+the caller's ``index_base``), ``patches`` (per patch its faces, metrics and placement;
+null for one patch) and ``skipped``. The arrays stay numpy arrays until orjson writes
+them (no ``tolist()``); the ``uv`` rows of skipped patches' vertices, NaN, are written as
+null (JSON has no NaN).
 """
 
 from __future__ import annotations
@@ -41,6 +45,8 @@ def header(result: FlattenResult, extra_ms: dict[str, float] | None = None) -> d
         "warnings": list(result.warnings),
         "relax": None if result.relax is None else result.relax.summary(),
         "auto_tried": result.auto_tried,
+        "patches": None if result.patches is None else [p.summary() for p in result.patches],
+        "skipped": list(result.skipped),
     }
 
 
@@ -65,6 +71,7 @@ def document(result: FlattenResult, index_base: int = 0,
         "planar_mesh": {"vertices": planar,
                         "faces": faces + index_base if index_base else faces,
                         "index_base": index_base},
+        "loops": [loop + index_base if index_base else loop for loop in result.loops],
         **header(result, extra_ms),
     }
 

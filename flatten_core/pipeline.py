@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,7 +30,11 @@ from .options import (
 )
 from .release import ReleaseReport, release
 from .release.budget import Progress
+from .release.flip_guard import boundary_self_overlaps
 from .solve import solve_dirichlet
+
+if TYPE_CHECKING:
+    from .patches import PatchResult
 
 __all__ = [
     "Method",
@@ -45,6 +49,7 @@ __all__ = [
     "AUTO_RADIUS_FACTORS",
     "MAX_N_V",
     "choose_virtual_boundary",
+    "patch_loops",
     "flatten",
     "flatten_arrays",
 ]
@@ -93,6 +98,15 @@ class FlattenResult:
         energy, stop reason, boundary self-overlap); None with ``relax="none"``.
     auto_tried : dict or None
         E_S + E_C of each candidate ``"n_v=..,radius=.."`` that ``auto`` measured.
+    loops : tuple of (b_i,) int64
+        The pattern's boundary loops as vertex ids of ``mesh``: the outline, then the
+        holes (:func:`patch_loops`); with several patches, patch after patch.
+    patches : tuple of PatchResult or None
+        Several patches (:mod:`flatten_core.patches`): each one's faces, loops, metrics and
+        placement on the sheet; None for one patch, whose ``uv`` is its map as solved.
+    skipped : tuple of dict
+        Patches left out by ``skip_bad_patches``: ``{"patch", "code", "message",
+        "faces"}`` each (their vertices' ``uv`` rows are NaN, their faces not in ``mesh``).
     """
 
     uv: np.ndarray
@@ -105,10 +119,13 @@ class FlattenResult:
     warnings: tuple[str, ...] = ()
     relax: ReleaseReport | None = None
     auto_tried: dict[str, float] | None = None
+    loops: tuple[np.ndarray, ...] = ()
+    patches: tuple[PatchResult, ...] | None = None
+    skipped: tuple[dict[str, Any], ...] = ()
 
     @property
     def faces(self) -> np.ndarray:
-        """(m, 3) int64 faces, 0-based (the same as the input's)."""
+        """(m, 3) int64 faces, 0-based (the input's, less those of skipped patches)."""
         return self.mesh.faces
 
 
@@ -127,14 +144,17 @@ class _Clock:
 
 def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
                  kind: str, clock: _Clock | None = None,
+                 loops: tuple[np.ndarray, ...] | None = None,
                  ) -> tuple[boundary.AugmentedMesh, np.ndarray]:
     """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv.
 
     ``clock`` gets the laps ``assemble`` (virtual nodes, annulus, Laplacian) and ``solve``
-    (the sparse factorisation and solve).
+    (the sparse factorisation and solve). ``loops``: the outline, then the holes (filled
+    by virtual fans); default the mesh's (:func:`patch_loops`).
     """
-    augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, mesh.boundary_loop,
-                                          n_v, r_v, frame)
+    loops = mesh.loops if loops is None else loops
+    augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, loops[0],
+                                          n_v, r_v, frame, loops[1:])
     edges = boundary.augmented_edges(augmented, mesh.edges)
     lengths = None
     if kind == "inverse_distance":  # the patch's edges come first: their lengths are known
@@ -152,6 +172,49 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     if clock is not None:
         clock.lap("solve")
     return augmented, augmented_uv
+
+
+def patch_loops(mesh: Mesh, outline_loop: int = 0) -> tuple[np.ndarray, ...]:
+    """A one-patch mesh's boundary loops, its outline first, then its holes longest first.
+
+    ``outline_loop`` is the outline's rank in :attr:`Mesh.loops` (by 3D length, 0 the
+    longest; the ``outline_loop`` option).
+    """
+    loops = mesh.loops
+    if outline_loop >= len(loops):
+        raise errors.InvalidOption(
+            f"outline_loop is {outline_loop}, but the patch has {len(loops)} boundary "
+            f"loop{'s' if len(loops) > 1 else ''} (ranked from 0, the longest).",
+            option="outline_loop", loops=len(loops))
+    return (loops[outline_loop], *loops[:outline_loop], *loops[outline_loop + 1:])
+
+
+def _circle_map(mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...],
+                clock: _Clock | None = None) -> tuple[np.ndarray, float]:
+    """The classic map: the outline on a circle of the patch's area by arc length, the
+    holes filled by virtual fans (:func:`boundary.hole_fans`) while solving; returns the
+    (n, 2) map of the mesh's vertices and the radius. ``clock`` gets ``boundary``,
+    ``assemble`` and ``solve``."""
+    v, f, n = mesh.vertices, mesh.faces, mesh.n_vertices
+    r = float(np.sqrt(mesh.area / np.pi))
+    fixed_uv = boundary.circle_boundary(v, loops[0], r)
+    if clock is not None:
+        clock.lap("boundary")
+    edges, lengths = mesh.edges, mesh.edge_lengths
+    if len(loops) > 1:
+        centres, fans = boundary.hole_fans(v, loops[1:], n)
+        v, f = np.concatenate([v, centres]), np.concatenate([f, fans])
+        edges = boundary.extended_edges(f, n, mesh.edges)
+        lengths = np.concatenate([lengths, edge_lengths(v, edges[len(mesh.edges):])])
+    lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind, edges=edges,
+                                                       lengths=lengths))
+    if clock is not None:
+        clock.lap("assemble")
+    uv = solve_dirichlet(lap, loops[0], fixed_uv, weights.is_symmetric_kind(kind),
+                         points=v)[0][:n]
+    if clock is not None:
+        clock.lap("solve")
+    return uv, r
 
 
 def _mesh_edge_data(mesh: Mesh) -> dict[str, np.ndarray]:
@@ -183,7 +246,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
         ``tried`` maps each candidate (``"n_v=..,radius=.."``) to its E_S + E_C; empty
         when neither is ``auto`` (the one candidate is not scored).
     """
-    b = len(mesh.boundary_loop)
+    loops = patch_loops(mesh, options.outline_loop)
+    b = len(loops[0])
     base_n_v = boundary.auto_n_v(mesh.n_vertices, b)
     n_v = base_n_v if options.n_v == "auto" else int(options.n_v)
     if options.radius == "auto":
@@ -199,7 +263,7 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 
     def attempt(k: int, r: float) -> None:
         nonlocal best
-        aug, auv = _virtual_map(mesh, k, r, frame, options.weights, clock)
+        aug, auv = _virtual_map(mesh, k, r, frame, options.weights, clock, loops)
         if lone:
             best = (0.0, k, r, aug, auv)
             return
@@ -223,7 +287,10 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 def flatten(mesh: Mesh, options: FlattenOptions | None = None,
             progress: Progress | None = None,
             time_ceiling: float | None = None) -> FlattenResult:
-    """Flatten a validated disk mesh: initial map, then the optional energy release.
+    """Flatten a validated mesh: initial map, then the optional energy release.
+
+    A patch with holes keeps them (see ``outline_loop``); a mesh of several patches is
+    flattened patch by patch and laid out on one sheet (:func:`patches.flatten_patches`).
 
     Parameters
     ----------
@@ -239,6 +306,11 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
         deadline).
     """
     options = FlattenOptions() if options is None else options
+    # -- several patches: each through this function, then the layout (patches.py) --
+    if mesh.n_patches > 1:
+        from .patches import flatten_patches
+
+        return flatten_patches(mesh, options, progress, time_ceiling)
     released = options.relax != "none"
     # the map is a fixed share of the whole: small beside a release, everything without
     map_share = MAP_SHARE if released else 0.9
@@ -246,7 +318,8 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
         progress("map", 0.0)
     clock = _Clock()
     v, f = mesh.vertices, mesh.faces
-    loop = mesh.boundary_loop
+    loops = patch_loops(mesh, options.outline_loop)  # the outline, then the holes
+    loop = loops[0]
     used = asdict(options)
     warnings: list[str] = []
     augmented = augmented_uv = None
@@ -267,18 +340,10 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
         if len(tried) > 1:
             auto_tried = tried
     elif options.method == "fixed_circle":
-        r = float(np.sqrt(mesh.area / np.pi))
-        fixed_uv = boundary.circle_boundary(v, loop, r)
-        clock.lap("boundary")
-        lap = weights.laplacian(weights.edge_weight_matrix(
-            v, f, options.weights, edges=mesh.edges, lengths=mesh.edge_lengths))
-        clock.lap("assemble")
-        uv = solve_dirichlet(lap, loop, fixed_uv, weights.is_symmetric_kind(options.weights),
-                             points=v)[0]
-        clock.lap("solve")
+        uv, r = _circle_map(mesh, options.weights, loops, clock)
         used.update(n_v=None, radius=r, frame=None)
     else:  # lscm
-        uv = lscm.lscm(v, f, loop)
+        uv = lscm.lscm(v, f, loop, loops[1:])
         clock.lap("solve")
         used.update(n_v=None, radius=None, frame=None, weights=None)
     if not np.all(np.isfinite(uv)):
@@ -286,7 +351,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
     report = None
     t_best = time.perf_counter()
     if options.relax != "none" and options.relax_start == "best":
-        uv, start = _best_start(mesh, options, uv)
+        uv, start = _best_start(mesh, options, uv, loops)
     best_seconds = time.perf_counter() - t_best
     map_seconds = sum(clock.times.values()) / 1000.0
     if progress is not None:
@@ -310,12 +375,13 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
         solves = 0
         if options.relax in OPENED and weights.is_symmetric_kind(options.weights):
             uv, solves = _stretch_opened(mesh, options, start, uv, augmented, augmented_uv,
+                                         loops,
                                          None if limit is None else OPENING_SHARE * limit)
         if limit is not None:
             limit = max(limit - (time.perf_counter() - t_open), 1e-6)
         uv, report = release(v, f, uv, options.relax, iterations=options.relax_iterations,
                              tolerance=options.relax_tolerance, time_limit=limit,
-                             loop=loop, start=start, progress=inner)
+                             loop=loops, start=start, progress=inner)
         report = replace(report, stretch_solves=solves)
         if report.stop == "time_limit" and options.relax_time_limit != "auto":
             warnings.append(f"the release stopped at its time limit ({limit:g} s) after "
@@ -323,8 +389,9 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
                             "allow more time (relax_time_limit) or run it as a job for the "
                             "full release")
         if report.boundary_overlaps:
-            warnings.append("the released pattern's boundary crosses itself: the pattern "
-                            "overlaps itself; try relax='none' or another method")
+            warnings.append("the released pattern's boundary crosses itself (or a hole "
+                            "crosses the outline or another hole): the pattern overlaps "
+                            "itself; try relax='none' or another method")
         clock.lap("relax")
     metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas,
                       **_mesh_edge_data(mesh))
@@ -335,17 +402,18 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
     return FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=used,
                          augmented=augmented, augmented_uv=augmented_uv,
                          timings_ms=clock.times, warnings=tuple(warnings), relax=report,
-                         auto_tried=auto_tried)
+                         auto_tried=auto_tried, loops=loops)
 
 
 def _stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarray,
                     augmented: boundary.AugmentedMesh | None,
-                    augmented_uv: np.ndarray | None, time_limit: float | None,
-                    ) -> tuple[np.ndarray, int]:
+                    augmented_uv: np.ndarray | None, loops: tuple[np.ndarray, ...],
+                    time_limit: float | None) -> tuple[np.ndarray, int]:
     """``uv`` re-solved by :func:`.maps.stretch.stretch_minimising` when ``start`` is one of
-    the barycentric maps (the virtual boundary's, on its augmented mesh, or the fixed
-    circle's); other starts come back as they are. Returns (uv (n, 2), re-solves)."""
-    v, f, loop = mesh.vertices, mesh.faces, mesh.boundary_loop
+    the barycentric maps (the virtual boundary's, on its augmented mesh with any holes'
+    fans, or the fixed circle's of a patch without holes); other starts come back as they
+    are. ``loops``: the outline, then the holes. Returns (uv (n, 2), re-solves)."""
+    v, f = mesh.vertices, mesh.faces
     kind = options.weights
     if start == "virtual_boundary" and augmented is not None:
         edges = boundary.augmented_edges(augmented, mesh.edges)
@@ -356,10 +424,10 @@ def _stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndar
         w = weights.edge_weight_matrix(augmented.vertices, augmented.faces, kind,
                                        edges=edges, lengths=lengths)
         system = (augmented.virtual, augmented.virtual_uv, augmented_uv, augmented.vertices)
-    elif start == "fixed_circle":
+    elif start == "fixed_circle" and len(loops) == 1:
         w = weights.edge_weight_matrix(v, f, kind, edges=mesh.edges, lengths=mesh.edge_lengths)
         r = float(np.sqrt(mesh.area / np.pi))
-        system = (loop, boundary.circle_boundary(v, loop, r), uv, v)
+        system = (loops[0], boundary.circle_boundary(v, loops[0], r), uv, v)
     else:
         return uv, 0
     fixed, fixed_uv, uv0, points = system
@@ -369,28 +437,29 @@ def _stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndar
 
 
 def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
-                ) -> tuple[np.ndarray, str]:
+                loops: tuple[np.ndarray, ...]) -> tuple[np.ndarray, str]:
     """The initial map with the least E_S + E_C among the method's, fixed circle's and
-    LSCM's; maps that flip faces only when all do. Returns (uv, name of the winner)."""
-    v, f, loop = mesh.vertices, mesh.faces, mesh.boundary_loop
+    LSCM's; maps that flip faces (or, with holes, let a hole cross the outline or another
+    hole) only when all do. Returns (uv, name of the winner). ``loops``: the outline,
+    then the holes."""
+    v, f = mesh.vertices, mesh.faces
     candidates = {options.method: uv}
     if options.method != "fixed_circle":
-        r = float(np.sqrt(mesh.area / np.pi))
-        kind = options.weights
-        lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind, edges=mesh.edges,
-                                                           lengths=mesh.edge_lengths))
-        candidates["fixed_circle"] = solve_dirichlet(
-            lap, loop, boundary.circle_boundary(v, loop, r), weights.is_symmetric_kind(kind))[0]
+        candidates["fixed_circle"] = _circle_map(mesh, options.weights, loops)[0]
     if options.method != "lscm":
         try:
-            candidates["lscm"] = lscm.lscm(v, f, loop)
+            candidates["lscm"] = lscm.lscm(v, f, loops[0], loops[1:])
         except errors.SolverFailed:
             pass
 
     def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
         m = measure(v, f, item[1], mesh.edges, face_areas=mesh.face_areas,
                     **_mesh_edge_data(mesh))
-        return (m.flipped_faces > 0, m.area_error + m.shape_error)
+        # with holes, a start where one crosses the outline too (the release's guard
+        # holds only a start that has none; the barycentric maps never do)
+        bad = m.flipped_faces > 0 or (len(loops) > 1 and boundary_self_overlaps(item[1],
+                                                                                loops))
+        return (bad, m.area_error + m.shape_error)
 
     name, best = min(candidates.items(), key=key)
     return best, name

@@ -32,6 +32,7 @@ from flatten_core.export.options import ExportOptions
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.io import SizeLimits, read_arrays
 from flatten_core.metrics import measure
+from flatten_core.patches import rebuild_patches
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
 from flatten_core.release import ReleaseReport
 
@@ -238,6 +239,11 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
     """
     meta = {"index_base": index_base, "export": asdict(export),
             **document.header(result, extra_ms)}
+    if result.patches is not None:  # what rebuilds them: loops, and the turn in radians
+        meta["patches"] = [{**doc, "loops": [x.tolist() for x in p.loops],
+                            "angle": p.placement.angle}
+                           for doc, p in zip(meta["patches"], result.patches, strict=True)]
+    meta["loops"] = [loop.tolist() for loop in result.loops]
     out = io.BytesIO()
     np.savez(out, vertices=result.mesh.vertices, faces=result.mesh.faces, uv=result.uv,
              meta=np.frombuffer(orjson.dumps(meta), dtype=np.uint8))
@@ -248,23 +254,34 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
     """``(result, index_base, export, timings_ms)`` of :func:`pack_result`'s bytes.
 
     The mesh is rebuilt by :meth:`Mesh.from_arrays` (it passed the same validation when
-    the job ran); the metrics are re-measured from the same arrays
-    (:func:`flatten_core.metrics.measure`, deterministic), so every format matches what
-    the synchronous route answers.
+    the job ran; with skipped patches, the vertices of its faces); the metrics are
+    re-measured from the same arrays (:func:`flatten_core.metrics.measure`,
+    deterministic), so every format matches what the synchronous route answers.
     """
     with np.load(io.BytesIO(data), allow_pickle=False) as npz:
         vertices, faces, uv = npz["vertices"], npz["faces"], npz["uv"]
         meta = orjson.loads(npz["meta"].tobytes())
-    mesh = Mesh.from_arrays(vertices, faces)  # validated again: the one door in
+    if meta.get("skipped"):  # skipped patches' vertices are in no face: validate the rest
+        ids = np.unique(faces)
+        Mesh.from_arrays(vertices[ids], np.searchsorted(ids, faces))
+        mesh = Mesh(vertices, faces)  # as flatten_patches built it: every input vertex
+    else:
+        mesh = Mesh.from_arrays(vertices, faces)  # validated again: the one door in
     if meta["repairs"]:  # the stored arrays are repair's output; keep what it changed
         mesh = dataclasses.replace(mesh, repairs=tuple(meta["repairs"]))
     metrics = measure(vertices, faces, uv, mesh.edges)
     relax = None if meta.get("relax") is None else ReleaseReport(**meta["relax"])
+    patches = meta.get("patches")
     # "options": the key of results stored before the header was the document's
     options = meta["method"] if "method" in meta else meta["options"]
     result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=options,
                            timings_ms=meta["timings_ms"], warnings=tuple(meta["warnings"]),
-                           relax=relax, auto_tried=meta.get("auto_tried"))
+                           relax=relax, auto_tried=meta.get("auto_tried"),
+                           loops=tuple(np.asarray(x, dtype=np.int64)
+                                       for x in meta.get("loops", ())),
+                           patches=None if patches is None else rebuild_patches(patches, mesh,
+                                                                               uv),
+                           skipped=tuple(meta.get("skipped", ())))
     return result, meta["index_base"], ExportOptions(**meta["export"]), meta["timings_ms"]
 
 

@@ -158,12 +158,15 @@ class LocalGlobalRelease:
         out[self.free] = self.factor.solve(b)
         return out
 
-    def step(self, uv: np.ndarray, guarded: np.ndarray) -> tuple[np.ndarray, float]:
+    def step(self, uv: np.ndarray, guarded: np.ndarray,
+             admissible=None) -> tuple[np.ndarray, float]:
         """One local/global iteration with the flip guard; returns the new map and ``t``.
 
         The full step's edges give the direction's (``e(uv + d) - e(uv)``, exact up to
         round-off, which only moves the bound by as much) and, when the bound allows the
         full step, the new map's edges for its positivity check and next local step.
+        ``admissible`` (:func:`.flip_guard.overlap_guard`) halves the step too until it
+        holds.
         """
         e = self._edges(uv)
         d = self.global_step(uv) - uv
@@ -181,11 +184,12 @@ class LocalGlobalRelease:
                 new = uv + t * d
                 e_new = edge_vectors(new, self._corners)
             signed2 = e_new[0].real * e_new[1].imag - e_new[0].imag * e_new[1].real
-            if np.all(signed2 > 0) if every else np.all(signed2[guarded] > 0):
+            if (np.all(signed2 > 0) if every else np.all(signed2[guarded] > 0)) and (
+                    admissible is None or admissible(new)):
                 self._cache = (new, e_new, None)  # the driver asks for its energy next
                 return new, t
             t *= 0.5
-        return uv, 0.0  # pragma: no cover - the bound above makes this unreachable
+        return uv, 0.0  # only the overlap guard reaches this: no admissible step
 
 
 class ArapRelease(LocalGlobalRelease):
