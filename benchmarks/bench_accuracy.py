@@ -370,6 +370,7 @@ def main() -> None:
     from flatten_core.release import kernels
 
     kernels.warm()  # compiled (or loaded from numba's cache) before anything is timed
+    flatten(Mesh.from_arrays(SURF1_V, SURF1_F), FlattenOptions())  # first calls, untimed
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", help="mesh names (stems) to run")
     ap.add_argument("--no-figures", action="store_true")

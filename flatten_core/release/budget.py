@@ -44,9 +44,10 @@ class Budget:
         """Iterations left."""
         return max(0, self.cap - self.used)
 
-    def expired(self) -> bool:
-        """Whether the time limit has passed."""
-        return self.time_limit is not None and self.seconds >= self.time_limit
+    def expired(self, ahead: float = 0.0) -> bool:
+        """Whether the time limit has passed, or will have in ``ahead`` seconds (an
+        iteration's expected length)."""
+        return self.time_limit is not None and self.seconds + ahead >= self.time_limit
 
     def exhausted(self) -> str:
         """``"time_limit"`` or ``"iterations"`` when no iteration may start, else ``""``."""

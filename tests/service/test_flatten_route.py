@@ -76,9 +76,9 @@ def test_flatten_file_obj_upload_matches_core(client):
     path = DATA / "hand_lowres.obj"
     with open(path, "rb") as fh:
         r = client.post("/v1/flatten/file", files={"file": ("hand.obj", fh)},
-                        data={"weights": "uniform", "n_v": "48"})
+                        data={"weights": "uniform", "n_v": "48", **FULL})
     assert r.status_code == 200, r.text
-    core = flatten(load_mesh(path), FlattenOptions(weights="uniform", n_v=48))
+    core = flatten(load_mesh(path), FlattenOptions(weights="uniform", n_v=48, **FULL))
     body = r.json()
     assert body["metrics"]["shape_error"] == pytest.approx(core.metrics.shape_error)
     np.testing.assert_allclose(body["uv"], core.uv, atol=1e-12)
@@ -111,7 +111,7 @@ def test_flatten_file_type_auto_or_a_format(client, name, file_type, status):
 @pytest.mark.parametrize("how", ["accept", "query"])
 def test_flatten_glb_uvs_match_json(client, how):
     vertices, faces = sheet(12)
-    body = {"vertices": vertices.tolist(), "faces": faces.tolist(), "n_v": 40}
+    body = {"vertices": vertices.tolist(), "faces": faces.tolist(), "n_v": 40, **FULL}
     as_json = client.post("/v1/flatten", json=body).json()
     if how == "accept":
         r = client.post("/v1/flatten", json=body, headers={"Accept": "model/gltf-binary"})
