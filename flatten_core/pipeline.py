@@ -379,9 +379,11 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
                                          None if limit is None else OPENING_SHARE * limit)
         if limit is not None:
             limit = max(limit - (time.perf_counter() - t_open), 1e-6)
+        map_solves = max(1, len(auto_tried or {}))  # the map's own solves, alike in cost
         uv, report = release(v, f, uv, options.relax, iterations=options.relax_iterations,
                              tolerance=options.relax_tolerance, time_limit=limit,
-                             loop=loops, start=start, progress=inner)
+                             loop=loops, start=start, progress=inner,
+                             solve_seconds=clock.times.get("solve", 0.0) / 1000.0 / map_solves)
         report = replace(report, stretch_solves=solves)
         if report.stop == "time_limit" and options.relax_time_limit != "auto":
             warnings.append(f"the release stopped at its time limit ({limit:g} s) after "

@@ -45,6 +45,10 @@ SPRING_TOLERANCE = 1e-6
 #: Fractions of the budget (iterations or time) by which the opening and the springs of
 #: ``metric`` end at the latest: the polish always gets the rest.
 OPENING_SHARE, SPRING_SHARE = 0.35, 0.5
+#: A symmetric Dirichlet step's expected cost in sparse solves of the initial map (its
+#: 2n x 2n refactorisation and line search; measured 3.6-9.5 on the study meshes): under a
+#: time limit the opening is skipped when one step would not fit in its share.
+OPENING_STEP_SOLVES = 8.0
 
 Stepper = LocalGlobalRelease | SymmetricDirichletRelease
 
@@ -106,7 +110,7 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             energy: str = "metric", *, iterations: int = 500, tolerance: float = 1e-6,
             time_limit: float | None = None, loop: np.ndarray | None = None,
             start: str = "given", progress: Progress | None = None,
-            ) -> tuple[np.ndarray, ReleaseReport]:
+            solve_seconds: float = 0.0) -> tuple[np.ndarray, ReleaseReport]:
     """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
 
     Parameters
@@ -133,6 +137,10 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         Name of the initial map, for the report.
     progress : callable, optional
         ``progress(stage, fraction)`` after every iteration (see :class:`.budget.Budget`).
+    solve_seconds : float
+        Seconds of one sparse solve of the initial map (0: unknown): with a time limit,
+        the symmetric Dirichlet opening of ``spring`` and ``metric`` is skipped when one of
+        its steps (:data:`OPENING_STEP_SOLVES` such solves) would not fit in its share.
 
     Returns
     -------
@@ -162,9 +170,13 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         final = info["energies"][-1]
     else:
         polished = energy == "metric"
-        opened, first = iterate(SymmetricDirichletRelease(vertices, faces), uv, budget,
-                                max(tolerance, WARM_START_TOLERANCE), WARM_START_ITERATIONS,
-                                share=OPENING_SHARE if polished else 1.0, admissible=guard)
+        share = OPENING_SHARE if polished else 1.0
+        if time_limit is None or OPENING_STEP_SOLVES * solve_seconds <= share * time_limit:
+            opened, first = iterate(SymmetricDirichletRelease(vertices, faces), uv, budget,
+                                    max(tolerance, WARM_START_TOLERANCE),
+                                    WARM_START_ITERATIONS, share=share, admissible=guard)
+        else:  # one step would outlast the opening's share: the springs open it instead
+            opened, first = uv, {"iterations": 0}
         spring = SpringRelease(vertices, faces)  # factorised once: springs and polish
         if energy == "spring":
             initial = spring.energy_of(uv)
