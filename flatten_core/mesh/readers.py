@@ -212,6 +212,8 @@ def read_obj(data: bytes, limits: SizeLimits = NO_LIMITS) -> Arrays:
     """``v`` and ``f`` lines; a corner ``i/t/n`` keeps ``i`` (1-based, negatives relative
     to the vertices defined before the line). Other lines (``vt``, ``vn``, groups,
     materials, points, lines) are ignored."""
+    # at memchr speed first: a lower bound of the v and f lines, before any array
+    limits.check(data.count(b"\nv "), data.count(b"\nf "), "The file holds at least")
     b = np.frombuffer(data, dtype=np.uint8)
     if not len(b):
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)

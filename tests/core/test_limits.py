@@ -39,6 +39,13 @@ def gzip_bomb(inflated: int, piece: int = MiB) -> bytes:
     return head + block * (inflated // piece) + tail
 
 
+def hwm() -> int:
+    """This process's peak resident memory, KiB: ``VmHWM`` of /proc/self/status. (Not
+    ``ru_maxrss``, which a child started by fork and exec inherits from its parent.)"""
+    with open("/proc/self/status") as fh:
+        return next(int(line.split()[1]) for line in fh if line.startswith("VmHWM:"))
+
+
 def test_gzip_bomb_helper_is_a_valid_stream():
     assert gzip.decompress(gzip_bomb(4 * MiB)) == bytes(4 * MiB)
 
@@ -69,17 +76,17 @@ def test_plain_file_over_the_byte_limit():
 
 
 _RSS_SCRIPT = """
-import resource, sys
+import sys
 sys.path.insert(0, {root!r})
-from tests.core.test_limits import gzip_bomb
+from tests.core.test_limits import gzip_bomb, hwm
 from flatten_core import errors
 from flatten_core.mesh.io import SizeLimits, read_arrays
 bomb = gzip_bomb({inflated})
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = hwm()
 try:
     read_arrays(bomb, "off", SizeLimits(max_bytes={limit}))
 except errors.FileTooLarge:
-    grown = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+    grown = hwm() - before
     print(len(bomb), grown * 1024)
 """
 
@@ -92,7 +99,7 @@ def test_gzip_bomb_is_refused_with_bounded_memory():
                          timeout=120, check=True).stdout.split()
     size, grown = int(out[0]), int(out[1])
     assert size < 600_000
-    assert grown < 80 * MiB, grown
+    assert 16 * MiB <= grown < 80 * MiB, grown  # it did inflate up to the limit, no more
 
 
 def _ply_header(n_v: int, n_f: int, fmt: str = "binary_little_endian") -> bytes:
@@ -123,6 +130,8 @@ def test_obj_counts_held_are_refused_before_arrays():
     with pytest.raises(errors.MeshTooLarge, match="holds 598 faces"):
         read_arrays(big_polygon, "obj", SizeLimits(max_faces=597))
     assert read_arrays(big_polygon, "obj", SizeLimits(max_faces=598))[1].shape == (598, 3)
+    with pytest.raises(errors.MeshTooLarge, match="holds at least 2000 vertices"):
+        read_arrays(b"v 0 0 0\n" * 2001, "obj", SizeLimits(max_vertices=1000))
 
 
 def test_binary_ply_and_stl_counts():

@@ -145,20 +145,20 @@ def test_upload_form_is_read_one_way(client, route):
 
 
 _WORKER_SCRIPT = """
-import resource, sys
+import sys
 sys.path.insert(0, {root!r})
-from tests.core.test_limits import gzip_bomb
+from tests.core.test_limits import gzip_bomb, hwm
 from flatten_core import errors
 from service import work
 from service.settings import Settings
 bomb = gzip_bomb({inflated})
 limits = work.limits_of(Settings(_env_file=None, max_file_bytes={limit}))
 params = work.parse_params({{}}, upload=True)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = hwm()
 try:
     work.flatten_file(bomb, "ply", params, "json", limits)
 except errors.FileTooLarge:
-    print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) * 1024)
+    print((hwm() - before) * 1024)
 """
 
 
@@ -169,4 +169,4 @@ def test_worker_rss_stays_small_on_a_gzip_bomb():
     script = _WORKER_SCRIPT.format(root=str(ROOT), inflated=1024 * MiB, limit=32 * MiB)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          timeout=120, check=True).stdout
-    assert int(out) < 100 * MiB, out
+    assert 32 * MiB <= int(out) < 100 * MiB, out  # inflated up to the limit, no more
