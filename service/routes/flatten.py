@@ -73,6 +73,14 @@ def _release_seconds(settings: Settings) -> float:
     return RELEASE_SHARE * settings.compute_timeout_s
 
 
+def _as_off(example: dict[str, Any]) -> str:
+    """A JSON example's mesh as the text of an OFF file (0-based faces)."""
+    v, f, base = example["vertices"], example["faces"], example.get("index_base", 0)
+    return "".join([f"OFF\n{len(v)} {len(f)} 0\n",
+                    *(" ".join(map(str, p)) + "\n" for p in v),
+                    *(f"3 {' '.join(str(i - base) for i in t)}\n" for t in f)])
+
+
 #: The upload routes' body: described by the FileUpload schema, read by read_upload.
 _UPLOAD_BODY = {
     "requestBody": {
@@ -80,11 +88,17 @@ _UPLOAD_BODY = {
         "content": {"multipart/form-data": {
             "schema": {"$ref": "#/components/schemas/FileUpload"},
             "encoding": {"file": {"contentType": "application/octet-stream"}},
+            "examples": {"surf1": {"summary": "The paper's Surf1 (Eq. 14) as an OFF file, "
+                                   "n_v=64",
+                                   "value": {"file": _as_off(SURF1_EXAMPLE),
+                                             "file_type": "off", "n_v": 64}}},
         }},
     }
 }
 
-_FORM_FIELDS = len(FileParams.model_fields)
+#: Form fields parsed at most: each field twice, so a field given twice is named as such
+#: (422) rather than refused as a form with too many fields (400).
+_FORM_FIELDS = 2 * len(FileParams.model_fields)
 
 
 def _field_error(name: str, msg: str, kind: str) -> InvalidRequest:
@@ -109,7 +123,7 @@ async def read_upload(request: Request, json_route: str,
     except Exception as exc:  # noqa: BLE001 - starlette wraps a multipart error in a 400
         if isinstance(exc, FlattenError):  # the body limit, as the body streams in
             raise
-        detail = getattr(exc, "detail", None) or str(exc)
+        detail = (getattr(exc, "detail", None) or str(exc)).rstrip(".")
         raise InvalidForm(f"The multipart body cannot be read: {detail}.") from None
     try:
         fields: dict[str, str] = {}

@@ -60,11 +60,21 @@ _IdempotencyKey = Annotated[str | None, Header(
     "answers the job it created; with a different request, 422 `idempotency_key_reused`. "
     "A key is remembered as long as its job (FLATTEN_RESULT_TTL_S), per API key.")]
 
+#: OpenAPI links from a submission's answer to what can be done with its job.
+_JOB_LINKS = {name: {"operationId": name, "parameters": {"job_id": "$response.body#/id"},
+                     "description": text}
+              for name, text in (("get_job", "The job's status."),
+                                 ("get_job_result", "The job's result, once succeeded."),
+                                 ("delete_job", "Cancel or remove the job."))}
+
 _SUBMIT_RESPONSES: dict[int | str, dict[str, Any]] = {
     202: {"description": "Accepted: the job is queued. `Location` is its status URL; a "
-          "replayed `Idempotency-Key` answers the earlier job (`Idempotent-Replayed: true`)."},
+          "replayed `Idempotency-Key` answers the earlier job (`Idempotent-Replayed: true`).",
+          "links": _JOB_LINKS},
     **problem_responses(401, 413, 415, 422, 500, 503, 507),
 }
+#: An upload's form is read at submission: one that cannot be read is 400 `invalid_form`.
+_FILE_SUBMIT_RESPONSES = {**_SUBMIT_RESPONSES, **problem_responses(400)}
 
 _FAILED_STATUSES = (400, 413, 415, 422, 500, 503, 504)
 
@@ -133,7 +143,8 @@ async def submit_job(request: Request, store: JobStoreDep, runner: JobRunnerDep,
 
 
 @router.post("/file", operation_id="submit_job_file", status_code=202,
-             response_model=JobInfo, responses=_SUBMIT_RESPONSES, openapi_extra=_UPLOAD_BODY,
+             response_model=JobInfo, responses=_FILE_SUBMIT_RESPONSES,
+             openapi_extra=_UPLOAD_BODY,
              summary="Queue a flattening of an uploaded mesh file (OBJ, STL, PLY, OFF, GLB)")
 async def submit_job_file(request: Request, store: JobStoreDep, runner: JobRunnerDep,
                           client: ClientDep,

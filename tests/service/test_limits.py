@@ -10,7 +10,7 @@ import orjson
 import pytest
 import trimesh
 
-from service.schemas import SURF1_EXAMPLE
+from service.schemas import SURF1_EXAMPLE, FileParams
 from tests.conftest import DATA, ROOT
 from tests.core.test_limits import MiB, gzip_bomb
 from tests.service.conftest import make_client
@@ -128,6 +128,12 @@ def test_upload_form_is_read_one_way(client, route):
     r = client.post(route, files=[("file", ("a.off", off)), ("n_v", (None, "32")),
                                   ("n_v", (None, "40"))])
     _problem(r, 422, "invalid_request")  # a field twice
+    every = [(name, (None, "")) for name in FileParams.model_fields]  # blank: unset
+    r = client.post(route, files=[("file", ("a.off", off)), *every, ("n_v", (None, "32"))])
+    problem = _problem(r, 422, "invalid_request")  # a full form with a field twice
+    assert problem["errors"][0]["loc"] == ["body", "n_v"], problem
+    r = client.post(route, files=[("file", ("a.off", off)), *every, *every, ("n_v", (None, ""))])
+    _problem(r, 400, "invalid_form")  # more fields than twice the form's: not parsed
     r = client.post(route, files={"file": ("a.off", off), "n_v": ("n.txt", b"32")})
     _problem(r, 400, "invalid_form")  # an option sent as a file: a second file
     r = client.post(route, files={"n_v": ("n.txt", b"32")})
