@@ -27,32 +27,47 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PYTEST = f"{sys.executable} -m pytest -x -q -p no:cacheprovider -p no:randomly"
+#: The schemathesis plugin is left out: none of these tests uses it, and its import is a
+#: third of a small test file's CPU time.
+PYTEST = (f"{sys.executable} -m pytest -x -q -p no:cacheprovider -p no:randomly "
+          "-p no:schemathesis")
 
-#: name: (module, functions to mutate or None for all, tests)
-TARGETS: dict[str, tuple[str, tuple[str, ...] | None, str]] = {
+#: name: (module, functions to mutate or None for all, tests, lines): a mutant is kept when
+#: it lies in one of the functions, or on a line of the module that ``lines`` (a regular
+#: expression) matches.
+TARGETS: dict[str, tuple[str, tuple[str, ...] | None, str, str | None]] = {
     "flip_guard": ("flatten_core/release/flip_guard.py",
                    ("max_flip_free_step", "first_root", "boundary_self_overlaps",
-                    "area_coefficients", "_segments_cross", "edge_vectors", "_cross"),
+                    "area_coefficients", "_segments_cross", "edge_vectors", "_cross",
+                    "signed_double_areas", "safe_step"),
                    "tests/core/test_flip_guard.py "
                    "tests/core/test_release.py::test_max_flip_free_step_is_the_first_root "
-                   "tests/core/test_release.py::test_boundary_self_overlaps_detects_a_crossing"),
-    "metrics": ("flatten_core/metrics.py", None, "tests/core/test_metrics.py"),
-    "limits": ("service/limits.py", None, "tests/service/test_limits_edges.py -k body"),
-    "work_limits": ("service/work.py", ("check",),
-                    "tests/service/test_limits_edges.py::test_mesh_limits_at_and_past_the_edge"),
+                   "tests/core/test_release.py::test_boundary_self_overlaps_detects_a_crossing",
+                   None),
+    "metrics": ("flatten_core/metrics.py", None, "tests/core/test_metrics.py", None),
+    "body_limit": ("service/limits.py", None, "tests/service/test_limits_edges.py -k body",
+                   None),
+    # SizeLimits.check, and every line of the readers that checks a count against it
+    "size_limits": ("flatten_core/mesh/readers.py", ("check",),
+                    "tests/core/test_limits.py tests/service/test_limits_edges.py"
+                    "::test_mesh_limits_at_and_past_the_edge", r"limits\.check\("),
+    "inflate": ("flatten_core/mesh/io.py", ("inflate",),
+                "tests/core/test_limits.py", r"limits\.|max_bytes"),
+    "work_limits": ("service/work.py", ("limits_of", "_count", "_sized", "_parse_json"),
+                    "tests/service/test_limits.py tests/service/test_limits_edges.py", None),
     "errors": ("service/errors.py", ("status_of", "_title", "error_from_parts",
                                      "code_for_field_errors", "problem_body", "_respond"),
-               "tests/service/test_errors.py"),
+               "tests/service/test_errors.py", None),
     "jobs": ("service/jobs.py", ("storage_errors", "write_atomic", "_write_atomic", "create",
                                  "claim", "renew", "_finish", "succeed", "fail", "cancel",
                                  "delete", "release", "cancel_requested", "requeue_orphans",
                                  "expire"),
              "tests/service/test_jobs_store.py tests/service/test_faults.py -k "
-             "'not through_the_app and not busy_store'"),
+             "'not through_the_app and not busy_store'", None),
     "job_runner": ("service/job_runner.py", ("_claim_loop", "_run_recorded", "_run",
-                                             "_store_result", "_tick", "close", "start"),
-                   "tests/service/test_job_runner.py"),
+                                             "_store_result", "_tick", "close", "start",
+                                             "cancel_now"),
+                   "tests/service/test_job_runner.py", None),
 }
 
 #: Operators kept: each binary operator to its natural alternative, and every operator
@@ -75,6 +90,15 @@ def _kept(operator: str) -> bool:
     return True
 
 
+def _chosen(where: str, line: str, functions: tuple[str, ...] | None,
+            lines: str | None) -> bool:
+    """Whether a mutant in function ``where``, on source ``line``, is part of a target."""
+    if functions is None and lines is None:
+        return True
+    return ((functions is not None and where in functions)
+            or (lines is not None and re.search(lines, line) is not None))
+
+
 def copy_repo(dest: Path) -> None:
     files = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard",
                             "-z"], cwd=ROOT, capture_output=True, check=True).stdout
@@ -86,7 +110,8 @@ def copy_repo(dest: Path) -> None:
 
 
 def run_target(name: str, work: Path, timeout: float) -> dict:
-    module, functions, tests = TARGETS[name]
+    module, functions, tests, lines = TARGETS[name]
+    source = (work / "repo" / module).read_text().splitlines()
     config = work / f"{name}.toml"
     session = work / f"{name}.sqlite"
     config.write_text(
@@ -101,9 +126,10 @@ def run_target(name: str, work: Path, timeout: float) -> dict:
     subprocess.run([cosmic, "init", str(config), str(session)], cwd=work / "repo",
                    check=True)
     db = sqlite3.connect(session)
-    specs = db.execute("SELECT job_id, operator_name, definition_name FROM mutation_specs")
-    drop = [job for job, op, where in specs
-            if not _kept(op) or (functions is not None and where not in functions)]
+    specs = db.execute("SELECT job_id, operator_name, definition_name, start_pos_row "
+                       "FROM mutation_specs")
+    drop = [job for job, op, where, row in specs
+            if not _kept(op) or not _chosen(where, source[row - 1], functions, lines)]
     db.executemany("DELETE FROM mutation_specs WHERE job_id = ?", [(j,) for j in drop])
     db.executemany("DELETE FROM work_items WHERE job_id = ?", [(j,) for j in drop])
     db.commit()
@@ -112,7 +138,15 @@ def run_target(name: str, work: Path, timeout: float) -> dict:
     print(f"{name}: {total} mutants of {module}", flush=True)
     subprocess.run([cosmic, "exec", str(config), str(session)], cwd=work / "repo",
                    check=True)
+    return summarise(name, session)
+
+
+def summarise(name: str, session: Path) -> dict:
+    """Killed / survived / timed out of a cosmic-ray session (finished or not: the mutants
+    not run yet are counted as ``pending``), and the survivors' diffs."""
+    module, functions, tests, _ = TARGETS[name]
     db = sqlite3.connect(session)
+    total = db.execute("SELECT COUNT(*) FROM mutation_specs").fetchone()[0]
     rows = db.execute(
         "SELECT r.test_outcome, r.worker_outcome, s.definition_name, s.start_pos_row, "
         "s.operator_name, r.diff FROM work_results r JOIN mutation_specs s "
@@ -136,7 +170,41 @@ def run_target(name: str, work: Path, timeout: float) -> dict:
     judged = outcome["killed"] + outcome["timeout"] + outcome["survived"]
     score = (outcome["killed"] + outcome["timeout"]) / judged if judged else None
     return {"target": name, "module": module, "functions": functions, "tests": tests,
-            "mutants": total, **outcome, "score": score, "survivors": survivors}
+            "mutants": total, "pending": total - len(rows), **outcome, "score": score,
+            "survivors": survivors}
+
+
+def recheck(results: list[dict], work: Path, timeout: float) -> None:
+    """Put each survivor of ``results`` back into a copy of the repository, one at a time,
+    and run its target's tests as they are now: ``killed_since`` is set on each."""
+    repo = work / "repo"
+    for r in results:
+        module, _, tests, _ = TARGETS[r["target"]]
+        original = (repo / module).read_bytes()
+        for s in r["survivors"]:
+            patched = subprocess.run(["patch", "--quiet", "--force", str(repo / module)],
+                                     input=s["diff"].encode(), capture_output=True)
+            if patched.returncode != 0:
+                s["killed_since"] = None  # the code changed under it: not applicable
+            else:
+                try:
+                    run = subprocess.run(f"{PYTEST} {tests}", shell=True, cwd=repo,
+                                         capture_output=True, timeout=timeout)
+                    s["killed_since"] = run.returncode != 0
+                except subprocess.TimeoutExpired:
+                    s["killed_since"] = True
+            (repo / module).write_bytes(original)
+            print(f"{r['target']}: {s['function']} line {s['line']} {s['operator']}: "
+                  f"{'killed' if s['killed_since'] else 'survives'}", flush=True)
+
+
+def _print(r: dict) -> None:
+    print(f"{r['target']}: {r['mutants']} mutants, {r['killed']} killed, {r['timeout']} "
+          f"timed out, {r['survived']} survived, {r['incompetent']} incompetent, "
+          f"{r['pending']} not run; score {r['score']}", flush=True)
+    for s in r["survivors"]:
+        print(f"  survived: {s['function']} line {s['line']} {s['operator']}\n"
+              f"{s['diff']}", flush=True)
 
 
 def main() -> int:
@@ -145,20 +213,31 @@ def main() -> int:
     parser.add_argument("--timeout", type=float, default=120.0,
                         help="seconds per mutant's test run")
     parser.add_argument("--json", type=Path, help="write the results here")
+    parser.add_argument("--summarise", type=Path, metavar="SESSION",
+                        help="only summarise this cosmic-ray session of the one --only "
+                        "target (a run still going, or stopped)")
+    parser.add_argument("--recheck", type=Path, metavar="RESULTS",
+                        help="re-run the survivors of this --json file against the tests "
+                        "as they are now (writes them back with killed_since)")
     args = parser.parse_args()
+    if args.summarise:
+        results = [summarise(args.only[0], args.summarise)]
+        _print(results[0])
+        if args.json:
+            args.json.write_text(json.dumps(results, indent=1) + "\n")
+        return 0
     work = Path(tempfile.mkdtemp(prefix="mutation-"))
     copy_repo(work / "repo")
-    results = []
     try:
+        if args.recheck:
+            results = json.loads(args.recheck.read_text())
+            recheck(results, work, args.timeout)
+            args.recheck.write_text(json.dumps(results, indent=1) + "\n")
+            return 0
+        results = []
         for name in args.only or list(TARGETS):
             results.append(run_target(name, work, args.timeout))
-            r = results[-1]
-            print(f"{name}: {r['mutants']} mutants, {r['killed']} killed, {r['timeout']} "
-                  f"timed out, {r['survived']} survived, {r['incompetent']} incompetent; "
-                  f"score {r['score']}", flush=True)
-            for s in r["survivors"]:
-                print(f"  survived: {s['function']} line {s['line']} {s['operator']}\n"
-                      f"{s['diff']}", flush=True)
+            _print(results[-1])
             if args.json:
                 args.json.write_text(json.dumps(results, indent=1) + "\n")
     finally:

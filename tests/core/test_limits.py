@@ -9,6 +9,7 @@ import json
 import struct
 import subprocess
 import sys
+import types
 import zlib
 
 import numpy as np
@@ -18,6 +19,7 @@ import trimesh
 from flatten_core import errors
 from flatten_core.constants import TOL
 from flatten_core.mesh import Mesh
+from flatten_core.mesh import io as io_module
 from flatten_core.mesh.io import SizeLimits, inflate, read_arrays
 from tests.conftest import ROOT
 from tests.meshgen import grid_patch
@@ -57,6 +59,47 @@ def test_inflate_stops_at_the_limit():
     with pytest.raises(errors.FileTooLarge) as info:
         inflate(data, 64 * MiB - 1)
     assert info.value.code == "file_too_large" and info.value.details["limit"] == 64 * MiB - 1
+
+
+def test_inflate_stops_one_byte_past_the_limit(monkeypatch):
+    """However many pieces it takes, no more than ``max_bytes + 1`` bytes are inflated
+    before the refusal (the last piece is cut to what is left of the limit)."""
+    inflated: list[int] = []
+
+    class Counting:
+        def __init__(self, wbits: int) -> None:
+            self._stream = zlib.decompressobj(wbits)
+
+        def decompress(self, data: bytes, max_length: int = 0) -> bytes:
+            piece = self._stream.decompress(data, max_length)
+            inflated.append(len(piece))
+            return piece
+
+        def __getattr__(self, name: str):
+            return getattr(self._stream, name)
+
+    monkeypatch.setattr(io_module, "zlib", types.SimpleNamespace(
+        decompressobj=Counting, MAX_WBITS=zlib.MAX_WBITS, error=zlib.error))
+    bomb = gzip_bomb(64 * MiB)
+    for limit in (40 * MiB, 16 * MiB, 1000):
+        inflated.clear()
+        with pytest.raises(errors.FileTooLarge):
+            inflate(bomb, limit)
+        assert sum(inflated) == limit + 1, (limit, inflated)
+
+
+def test_inflate_uses_the_whole_gzip_window():
+    """A gzip stream may refer back 32 KiB (a file repeating a 20 kB run does)."""
+    run = np.random.default_rng(0).bytes(20_000)
+    assert inflate(gzip.compress(run * 3)) == run * 3
+
+
+def test_size_limits_check_only_the_counts_given():
+    """A count left out is not checked, even against a limit of 0."""
+    SizeLimits(max_vertices=0).check(n_faces=5)
+    SizeLimits(max_faces=0).check(5)
+    with pytest.raises(errors.MeshTooLarge):
+        SizeLimits(max_vertices=0).check(1)
 
 
 def test_inflate_reads_every_member_and_refuses_truncation():
