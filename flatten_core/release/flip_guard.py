@@ -35,9 +35,9 @@ def signed_double_areas(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def safe_step(t_max: float) -> float:
-    """The step taken when the flip-free bound is ``t_max``: 1 when the bound is beyond
-    ``1 / STEP_SAFETY``, else ``STEP_SAFETY * t_max`` (at most 1)."""
-    return 1.0 if t_max > 1.0 / STEP_SAFETY else min(1.0, STEP_SAFETY * t_max)
+    """The step taken when the flip-free bound is ``t_max``: ``STEP_SAFETY * t_max``, at
+    most 1 (a full step when the bound is beyond ``1 / STEP_SAFETY``, or infinite)."""
+    return min(1.0, STEP_SAFETY * t_max)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -7,7 +7,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flatten_core.release.flip_guard import boundary_self_overlaps, max_flip_free_step
+from flatten_core.release.flip_guard import (
+    STEP_SAFETY,
+    boundary_self_overlaps,
+    max_flip_free_step,
+    safe_step,
+    signed_double_areas,
+)
 
 FACE = np.array([[0, 1, 2]])
 UV = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])  # twice its area: 1
@@ -130,3 +136,30 @@ def test_flip_free_step_small_root_is_accurate_when_the_roots_are_far_apart():
     # cancellation (25% off); the stable pair q / c2, c0 / q keeps it to the last digits.
     want = 2.0 / (1e8 + np.sqrt(1e16 - 4.0))
     assert _step(-1e8, 1.0, -1.0, 0.0) == pytest.approx(want, rel=1e-12)
+
+
+def test_signed_double_areas_orientation_size_and_place():
+    faces = np.array([[0, 1, 2], [0, 2, 1]])
+    assert signed_double_areas(UV, faces).tolist() == [1.0, -1.0]
+    # a 3 x 4 right triangle away from the origin: twice its area is 12, whatever its place
+    uv = np.array([[2.0, 3.0], [5.0, 3.0], [2.0, 7.0]])
+    assert signed_double_areas(uv, faces).tolist() == [12.0, -12.0]
+    assert signed_double_areas(uv + [-7.5, 11.0], faces).tolist() == [12.0, -12.0]
+
+
+def test_safe_step_keeps_off_the_bound_and_at_most_one():
+    assert safe_step(np.inf) == 1.0
+    assert safe_step(10.0) == 1.0
+    assert safe_step(1.0 / STEP_SAFETY) == pytest.approx(1.0)  # just a full step
+    assert safe_step(1.0) == STEP_SAFETY
+    assert safe_step(0.5) == pytest.approx(STEP_SAFETY * 0.5)
+    assert safe_step(1e-9) == pytest.approx(STEP_SAFETY * 1e-9)
+
+
+def test_boundary_self_overlaps_needs_each_segment_to_separate_the_other():
+    """Segment 3-4 (x = 2) separates the ends of segment 0-1, but lies wholly above it and
+    their boxes overlap: no crossing. A test of one side only would call it one."""
+    poly = np.array([[0, 0], [4, 1], [4, 4], [2, 1.5], [2, 0.9]], float)
+    assert not boundary_self_overlaps(poly, np.arange(5))
+    poly[4] = [2, 0.1]  # now below segment 0-1 at x = 2 (y = 0.5): they cross
+    assert boundary_self_overlaps(poly, np.arange(5))
