@@ -286,3 +286,21 @@ def test_store_busy_is_translated(tmp_path):
         other.execute("ROLLBACK")
         other.close()
         store.close()
+
+
+@pytest.mark.parametrize("message, code, translated", [
+    ("database is locked", None, StoreBusy),  # no error code (raised by hand): its words
+    ("database is busy", sqlite3.SQLITE_BUSY, StoreBusy),
+    ("database table is locked", sqlite3.SQLITE_LOCKED, StoreBusy),
+    ("database or disk is full", sqlite3.SQLITE_FULL, InsufficientStorage),
+    ("no such table: jobs", sqlite3.SQLITE_ERROR, None),  # anything else: unchanged
+    ("no such column: x", None, None),
+])
+def test_storage_errors_by_code_or_words(message, code, translated):
+    exc = sqlite3.OperationalError(message)
+    if code is not None:
+        exc.sqlite_errorcode = code
+    with pytest.raises(translated or sqlite3.OperationalError) as info:
+        with jobs_module.storage_errors("job record"):
+            raise exc
+    assert (info.value is exc) == (translated is None)

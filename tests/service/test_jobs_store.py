@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import re
+import shutil
 import time
 
 import pytest
@@ -104,8 +106,60 @@ def test_expire_removes_records_and_files(store):
 def test_delete_only_finished(store):
     job, _ = store.create(b"a", {})
     assert not store.delete(job.id)
+    assert store.read_input(job.id) == b"a"  # refused: its files are kept
     store.cancel(job.id)
     assert store.delete(job.id) and store.get(job.id) is None
+    assert not store.job_dir(job.id).exists()
+
+
+def test_a_job_whose_folder_is_gone_is_deleted_and_expired_all_the_same(store):
+    """Another replica (or an operator) removed the folder first: the record still goes."""
+    a, _ = store.create(b"a", {})
+    b, _ = store.create(b"b", {})
+    for job in (a, b):
+        store.cancel(job.id)
+        shutil.rmtree(store.job_dir(job.id))
+    assert store.delete(a.id) and store.get(a.id) is None
+    assert store.expire(now=time.time() + 61) == 1 and store.get(b.id) is None
+
+
+def test_cancelled_job_expires_after_the_ttl(store):
+    job, _ = store.create(b"a", {})
+    cancelled = store.cancel(job.id)
+    assert cancelled.expires_at == pytest.approx(cancelled.finished_at + 60.0, abs=1.0)
+    assert store.expire(now=time.time()) == 0 and store.get(job.id) is not None
+
+
+def test_job_ids_are_128_random_bits(store):
+    ids = {store.create(b"a", {})[0].id for _ in range(20)}
+    assert len(ids) == 20 and all(re.fullmatch(r"[0-9a-f]{32}", i) for i in ids)
+
+
+def test_same_key_racing_in_from_another_replica(tmp_path, monkeypatch):
+    """Two replicas on one directory take the same Idempotency-Key at once: the second's
+    check finds nothing, the first's record lands before the second's insert; the second
+    answers the first's job and leaves no folder of its own."""
+    import service.jobs as jobs_module
+
+    mine, other = JobStore(tmp_path), JobStore(tmp_path)
+    real_write = jobs_module.write_atomic
+    raced: list = []
+
+    def write_then_lose_the_race(path, data):
+        real_write(path, data)
+        if not raced:  # the other replica's request, between this one's check and insert
+            monkeypatch.setattr(jobs_module, "write_atomic", real_write)
+            raced.append(other.create(b"theirs", {}, idempotency_key="k")[0])
+
+    monkeypatch.setattr(jobs_module, "write_atomic", write_then_lose_the_race)
+    try:
+        job, created = mine.create(b"mine", {}, idempotency_key="k")
+        assert (job.id, created) == (raced[0].id, False)
+        assert [p.name for p in (tmp_path / "jobs").iterdir()] == [job.id]
+        assert mine.read_input(job.id) == b"theirs"
+    finally:
+        mine.close()
+        other.close()
 
 
 def _claim_all(path, out):
