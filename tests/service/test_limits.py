@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import orjson
 import pytest
@@ -61,11 +62,44 @@ def test_upload_mesh_limits_on_both_upload_routes(small, route):
 def test_json_mesh_limits(small):
     vertices, faces = sheet(11)  # 121 vertices, 200 faces: within
     body = {"vertices": vertices.tolist(), "faces": faces.tolist(), "relax": "none"}
-    assert small.post("/v1/flatten", json=body).status_code == 200
+    t0 = time.perf_counter()
+    r = small.post("/v1/flatten", json=body)
+    took_ms = 1000.0 * (time.perf_counter() - t0)
+    assert r.status_code == 200
+    assert 0.0 <= r.json()["timings_ms"]["parse"] <= took_ms  # a part of the request's time
     vertices, faces = sheet(13)
     body = {"vertices": vertices.tolist(), "faces": faces.tolist()}
     assert _problem(small.post("/v1/flatten", json=body), 413, "mesh_too_large")["details"] \
         == {"n_vertices": 169, "limit": 150}
+
+
+def test_json_arrays_are_named_and_shaped_before_conversion(client):
+    """A missing array is named (the first of two); an empty one is the empty (0, 3) array
+    it means, so the mesh is refused as empty; a row of the wrong width is named with the
+    array's shape by its first row."""
+    def post(body):
+        return client.post("/v1/flatten", json=body)
+
+    tri = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    assert _problem(post({"faces": [[0, 1, 2]]}), 422, "invalid_array_shape")["detail"] \
+        == "vertices: Field required"
+    assert _problem(post({"vertices": tri}), 422, "invalid_array_shape")["detail"] \
+        == "faces: Field required"
+    problem = _problem(post({"n_v": 8}), 422, "invalid_array_shape")
+    assert problem["detail"] == "vertices: Field required"
+    assert [e["loc"] for e in problem["errors"]] == [["body", "vertices"], ["body", "faces"]]
+    for vertices in ([], tri):
+        problem = _problem(post({"vertices": vertices, "faces": []}), 422, "empty_mesh")
+        assert problem["details"] == {"n_vertices": len(vertices), "n_faces": 0}
+    problem = _problem(post({"vertices": [[0, 0, 0, 1], [1, 0, 0]], "faces": [[0, 1, 2]]}),
+                       422, "invalid_array_shape")
+    assert problem["detail"].startswith("vertices must have shape (n, 3); its first row "
+                                        "holds 4 values")
+    assert problem["details"]["shape"] == [2, 4]
+    problem = _problem(post({"vertices": tri, "faces": [[0, 1], [0, 1, 2]]}), 422,
+                       "invalid_array_shape")
+    assert problem["detail"].startswith("faces must have shape (m, 3)")
+    assert problem["details"]["shape"] == [2, 2]
 
 
 def test_json_rows_are_sized_before_conversion(client):
