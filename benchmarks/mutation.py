@@ -17,6 +17,7 @@ on two cores. Prints, per target, killed / survived / timed out, and the survivo
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import re
 import shutil
@@ -54,7 +55,8 @@ TARGETS: dict[str, tuple[str, tuple[str, ...] | None, str, str | None]] = {
     "inflate": ("flatten_core/mesh/io.py", ("inflate",),
                 "tests/core/test_limits.py", r"limits\.|max_bytes"),
     "work_limits": ("service/work.py", ("limits_of", "_count", "_sized", "_parse_json"),
-                    "tests/service/test_limits.py tests/service/test_limits_edges.py", None),
+                    "tests/service/test_limits.py tests/service/test_limits_edges.py -k "
+                    "'json or absurd or overflowing or mesh_limits'", None),
     "errors": ("service/errors.py", ("status_of", "_title", "error_from_parts",
                                      "code_for_field_errors", "problem_body", "_respond"),
                "tests/service/test_errors.py", None),
@@ -90,6 +92,29 @@ def _kept(operator: str) -> bool:
     return True
 
 
+def annotation_spans(source: str) -> list[tuple[tuple[int, int], tuple[int, int]]]:
+    """``((row, col), (end_row, end_col))`` of every annotation in ``source`` (rows from 1,
+    columns from 0). The modules start with ``from __future__ import annotations``: an
+    annotation is never evaluated, so a mutant inside one (``int & None``) is equivalent
+    by construction and is not run."""
+    spans = []
+    for node in ast.walk(ast.parse(source)):
+        notes = []
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            notes.append(node.returns)
+        elif isinstance(node, ast.arg):
+            notes.append(node.annotation)
+        elif isinstance(node, ast.AnnAssign):
+            notes.append(node.annotation)
+        spans += [((n.lineno, n.col_offset), (n.end_lineno, n.end_col_offset))
+                  for n in notes if n is not None]
+    return spans
+
+
+def _in_annotation(row: int, col: int, spans: list) -> bool:
+    return any(start <= (row, col) < end for start, end in spans)
+
+
 def _chosen(where: str, line: str, functions: tuple[str, ...] | None,
             lines: str | None) -> bool:
     """Whether a mutant in function ``where``, on source ``line``, is part of a target."""
@@ -111,7 +136,8 @@ def copy_repo(dest: Path) -> None:
 
 def run_target(name: str, work: Path, timeout: float) -> dict:
     module, functions, tests, lines = TARGETS[name]
-    source = (work / "repo" / module).read_text().splitlines()
+    text = (work / "repo" / module).read_text()
+    source, notes = text.splitlines(), annotation_spans(text)
     config = work / f"{name}.toml"
     session = work / f"{name}.sqlite"
     config.write_text(
@@ -126,10 +152,11 @@ def run_target(name: str, work: Path, timeout: float) -> dict:
     subprocess.run([cosmic, "init", str(config), str(session)], cwd=work / "repo",
                    check=True)
     db = sqlite3.connect(session)
-    specs = db.execute("SELECT job_id, operator_name, definition_name, start_pos_row "
-                       "FROM mutation_specs")
-    drop = [job for job, op, where, row in specs
-            if not _kept(op) or not _chosen(where, source[row - 1], functions, lines)]
+    specs = db.execute("SELECT job_id, operator_name, definition_name, start_pos_row, "
+                       "start_pos_col FROM mutation_specs")
+    drop = [job for job, op, where, row, col in specs
+            if not _kept(op) or not _chosen(where, source[row - 1], functions, lines)
+            or _in_annotation(row, col, notes)]
     db.executemany("DELETE FROM mutation_specs WHERE job_id = ?", [(j,) for j in drop])
     db.executemany("DELETE FROM work_items WHERE job_id = ?", [(j,) for j in drop])
     db.commit()
@@ -149,18 +176,18 @@ def summarise(name: str, session: Path) -> dict:
     total = db.execute("SELECT COUNT(*) FROM mutation_specs").fetchone()[0]
     rows = db.execute(
         "SELECT r.test_outcome, r.worker_outcome, s.definition_name, s.start_pos_row, "
-        "s.operator_name, r.diff FROM work_results r JOIN mutation_specs s "
+        "s.start_pos_col, s.operator_name, r.diff FROM work_results r JOIN mutation_specs s "
         "USING (job_id)").fetchall()
     db.close()
     outcome = {"killed": 0, "survived": 0, "incompetent": 0, "timeout": 0}
     survivors = []
-    for test_outcome, worker_outcome, where, row, op, diff in rows:
+    for test_outcome, worker_outcome, where, row, col, op, diff in rows:
         test_outcome, worker_outcome = str(test_outcome).lower(), str(worker_outcome).lower()
         if worker_outcome == "timeout":
             outcome["timeout"] += 1  # an endless loop: caught, counted as killed below
         elif test_outcome == "survived":
             outcome["survived"] += 1
-            survivors.append({"function": where, "line": row, "operator": op,
+            survivors.append({"function": where, "line": row, "column": col, "operator": op,
                               "diff": re.sub(r"^(---|\+\+\+).*\n", "", diff or "",
                                              flags=re.M)})
         elif test_outcome == "incompetent":
@@ -181,7 +208,11 @@ def recheck(results: list[dict], work: Path, timeout: float) -> None:
     for r in results:
         module, _, tests, _ = TARGETS[r["target"]]
         original = (repo / module).read_bytes()
+        notes = annotation_spans(original.decode())
         for s in r["survivors"]:
+            if _in_annotation(s["line"], s.get("column", -1), notes):
+                s["killed_since"] = None  # never run now: see annotation_spans
+                continue
             patched = subprocess.run(["patch", "--quiet", "--force", str(repo / module)],
                                      input=s["diff"].encode(), capture_output=True)
             if patched.returncode != 0:
@@ -222,9 +253,9 @@ def main() -> int:
     args = parser.parse_args()
     if args.summarise:
         results = [summarise(args.only[0], args.summarise)]
-        _print(results[0])
         if args.json:
             args.json.write_text(json.dumps(results, indent=1) + "\n")
+        _print(results[0])
         return 0
     work = Path(tempfile.mkdtemp(prefix="mutation-"))
     copy_repo(work / "repo")
