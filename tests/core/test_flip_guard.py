@@ -163,3 +163,85 @@ def test_boundary_self_overlaps_needs_each_segment_to_separate_the_other():
     assert not boundary_self_overlaps(poly, np.arange(5))
     poly[4] = [2, 0.1]  # now below segment 0-1 at x = 2 (y = 0.5): they cross
     assert boundary_self_overlaps(poly, np.arange(5))
+
+
+def _reference_step(uv: np.ndarray, d: np.ndarray, faces: np.ndarray) -> float:
+    """The bound computed another way: each face's doubled area at t = 0, 1, 2 by the
+    cross product, the quadratic through them, its roots by numpy.roots."""
+    a0, a1, a2 = (_areas(uv + t * d, faces) for t in (0.0, 1.0, 2.0))
+    best = np.inf
+    for p0, p1, p2 in zip(a0, a1, a2, strict=True):
+        coefficients = [(p0 - 2 * p1 + p2) / 2, (-3 * p0 + 4 * p1 - p2) / 2, p0]
+        roots = np.roots(np.trim_zeros(coefficients, "f"))
+        positive = roots.real[(np.abs(roots.imag) < 1e-12) & (roots.real > 0)]
+        best = min(best, positive.min(initial=np.inf))
+    return best
+
+
+def test_flip_free_step_on_random_triangles_matches_the_roots_of_their_areas():
+    """Triangles in general position (no unit edges or axis alignment to hide a sign or a
+    swapped term), each alone and all together."""
+    rng = np.random.default_rng(7)
+    found = 0
+    for _ in range(200):
+        uv = rng.normal(size=(3, 2)) * rng.uniform(0.1, 10.0) + rng.normal(size=2) * 5
+        if _areas(uv, FACE)[0] < 0:
+            uv = uv[[0, 2, 1]]
+        d = rng.normal(size=(3, 2)) * rng.uniform(0.1, 10.0)
+        want = _reference_step(uv, d, FACE)
+        got = max_flip_free_step(uv, d, FACE)
+        assert got == pytest.approx(want, rel=1e-8), (uv, d)
+        found += np.isfinite(want)
+    assert found > 100  # most directions flip the face somewhere ahead
+    uv = rng.normal(size=(30, 2)) * 3
+    faces = rng.integers(0, 30, size=(40, 3))
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2])
+                  & (faces[:, 0] != faces[:, 2])]
+    faces = np.where((_areas(uv, faces) < 0)[:, None], faces[:, [0, 2, 1]], faces)
+    d = rng.normal(size=(30, 2))
+    assert max_flip_free_step(uv, d, faces) == pytest.approx(_reference_step(uv, d, faces),
+                                                             rel=1e-8)
+
+
+def test_signed_double_areas_of_random_triangles():
+    rng = np.random.default_rng(3)
+    uv = rng.normal(size=(50, 2)) * 4 + 2
+    faces = np.array([rng.permutation(50)[:3] for _ in range(60)])
+    assert signed_double_areas(uv, faces) == pytest.approx(_areas(uv, faces), rel=1e-12)
+
+
+def test_first_root_double_small_discriminant_and_the_below_edge():
+    from flatten_core.release.flip_guard import first_root
+
+    one = np.array([1.0])
+    # 1 - 2 t + t^2 = (1 - t)^2: the area touches zero at t = 1 (a double root)
+    assert _step(-1.0, 0.0, 0.0, -1.0) == 1.0
+    # 1 - 2.1 t + t^2: real roots although the discriminant (0.41) is under 1
+    assert first_root(one, np.array([-2.1]), one) == pytest.approx(
+        (2.1 - np.sqrt(0.41)) / 2, rel=1e-14)
+    # a face whose root is exactly at `below` is kept: the answer is exact up to it
+    assert first_root(one, np.array([-0.5]), np.array([0.0]), 2.0) == 2.0
+    # c1 in (0, 1) and a tiny negative c2: the far root to full precision (the sign of
+    # sqrt chosen by c1's, never c1 minus a nearly equal sqrt)
+    c1, c2 = 0.5, -1e-10
+    want = (c1 + np.sqrt(c1 * c1 - 4 * c2)) / (-2 * c2)
+    assert first_root(one, np.array([c1]), np.array([c2])) == pytest.approx(want, rel=1e-12)
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e-3, 1e3])
+def test_boundary_one_sided_separation_at_any_scale(scale):
+    poly = np.array([[0, 0], [4, 1], [4, 4], [2, 1.5], [2, 0.9]], float) * scale
+    assert not boundary_self_overlaps(poly, np.arange(5))
+    poly[4] = np.array([2, 0.1]) * scale
+    assert boundary_self_overlaps(poly, np.arange(5))
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 2_000_000])
+@pytest.mark.parametrize("swap", [(38, 39), (0, 1)])
+def test_boundary_self_overlaps_of_the_last_segment(chunk, swap):
+    """Crossings that involve the closing segment (from the last vertex to the first): the
+    pair (first, last) is the only one skipped as adjacent."""
+    t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    circle = np.column_stack([np.cos(t), np.sin(t)])
+    circle[list(swap)] = circle[list(swap[::-1])]
+    assert boundary_self_overlaps(circle, np.arange(40), chunk=chunk)
