@@ -4,12 +4,13 @@ bounds, lease renewal and take-over, cancellation, expiry, shutdown."""
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 
 import pytest
 
 from flatten_core.errors import MeshNotDisk
-from service.errors import NoWorkers, Overloaded, WorkerCrashed
+from service.errors import InsufficientStorage, NoWorkers, Overloaded, StoreBusy, WorkerCrashed
 from service.executor import ExecutorStats
 from service.job_runner import JobRunner
 from service.jobs import JobStore
@@ -20,9 +21,10 @@ class Scripted:
     """An executor whose calls take their outcomes, in order, from ``outcomes`` (bytes to
     return, an exception to raise, or an asyncio.Event to wait for, then b"late")."""
 
-    def __init__(self, *outcomes) -> None:
+    def __init__(self, *outcomes, slots: int = 1, ready: bool = True) -> None:
         self.outcomes = list(outcomes)
         self.calls = 0
+        self.slots, self.is_ready = slots, ready
 
     async def run(self, fn, *args, timeout):
         self.calls += 1
@@ -35,10 +37,10 @@ class Scripted:
         return outcome
 
     def capacity(self) -> int:
-        return 1
+        return self.slots
 
     def ready(self) -> bool:
-        return True
+        return self.is_ready
 
     def stats(self) -> ExecutorStats:
         return ExecutorStats(1, 1, 0, 0, 4)
@@ -210,7 +212,7 @@ def test_runner_close_puts_running_jobs_back_uncounted(tmp_path):
     assert (back.status, back.attempts) == ("queued", 0)
 
 
-def test_runner_requeues_orphans_at_start(tmp_path):
+def test_runner_requeues_orphans_at_start(tmp_path, caplog):
     store = JobStore(tmp_path, lease_s=0.05)
     job, _ = store.create(b"a", {"kind": "json"})
     store.claim()  # a service that died with it
@@ -221,7 +223,80 @@ def test_runner_requeues_orphans_at_start(tmp_path):
         await _until(_final(store, job.id))
         assert store.get(job.id).attempts == 2
 
-    _run(tmp_path, Scripted(b"ok"), body)
+    with caplog.at_level(logging.WARNING, logger="service.jobs"):
+        _run(tmp_path, Scripted(b"ok"), body)
+    assert [r.getMessage() for r in caplog.records if "re-queued" in r.getMessage()] == [
+        "re-queued 1 job(s) whose service stopped while running them"]
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="service.jobs"):  # nothing to re-queue
+        _run(tmp_path, Scripted(), lambda store, runner: asyncio.sleep(0))
+    assert not [r for r in caplog.records if "re-queued" in r.getMessage()]
+
+
+def test_runner_claims_no_more_than_the_executor_takes(tmp_path):
+    first_done = asyncio.Event()
+
+    async def body(store, runner):
+        a, _ = store.create(b"a", {"kind": "json"})
+        b, _ = store.create(b"b", {"kind": "json"})
+        await _until(lambda: store.get(a.id).status == "running")
+        await asyncio.sleep(4 * runner.tick_s)  # several polls with the one slot taken
+        assert (store.get(b.id).status, executor.calls) == ("queued", 1)
+        first_done.set()
+        await _until(_final(store, b.id))
+
+    executor = Scripted(first_done, b"ok", slots=1)
+    _run(tmp_path, executor, body)
+
+
+def test_runner_claims_nothing_while_the_executor_is_not_ready(tmp_path):
+    async def body(store, runner):
+        job, _ = store.create(b"a", {"kind": "json"})
+        runner.wake()
+        await asyncio.sleep(4 * runner.tick_s)
+        assert (store.get(job.id).status, executor.calls) == ("queued", 0)
+
+    executor = Scripted(b"ok", slots=2, ready=False)
+    _run(tmp_path, executor, body)
+
+
+@pytest.mark.parametrize("claim_fails", [False, True])
+def test_runner_asks_the_store_once_a_poll(tmp_path, monkeypatch, claim_fails):
+    """An empty queue, or a store that cannot be claimed from (full disk, held lock), is
+    looked at again at the next poll, not at once in a loop."""
+    calls = []
+
+    async def body(store, runner):
+        def claim():
+            calls.append(time.monotonic())
+            if claim_fails:
+                raise StoreBusy("locked")
+            return None
+
+        monkeypatch.setattr(store, "claim", claim)
+        t0 = time.monotonic()
+        await asyncio.sleep(1.0)
+        polls = (time.monotonic() - t0) / min(runner.tick_s, 0.5)
+        assert 1 <= len(calls) <= polls + 2, (len(calls), polls)
+
+    _run(tmp_path, Scripted(), body)
+
+
+def test_runner_outcome_not_recorded_is_logged_and_left_to_the_lease(tmp_path, caplog,
+                                                                     monkeypatch):
+    async def body(store, runner):
+        def full(*args):
+            raise InsufficientStorage("the disk is full")
+
+        monkeypatch.setattr(store, "fail", full)
+        job, _ = store.create(b"a", {"kind": "json"})
+        runner.wake()
+        await _until(lambda: any("could not record" in r.getMessage()
+                                 for r in caplog.records))
+        assert store.get(job.id).status == "running"  # re-queued when its lease runs out
+
+    with caplog.at_level(logging.ERROR, logger="service.jobs"):
+        _run(tmp_path, Scripted(MeshNotDisk("a handle", handles=1)), body)
 
 
 @pytest.mark.parametrize("lease_s", [30.0, 3.0])
