@@ -74,6 +74,7 @@ class JobRunner:
         self._running: dict[str, asyncio.Task] = {}
         self._wake = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
+        self._side: set[asyncio.Task] = set()
         self._closing = False
 
     async def start(self) -> None:
@@ -90,7 +91,7 @@ class JobRunner:
         self._closing = True
         for task in [*self._tasks, *self._running.values()]:
             task.cancel()
-        for task in [*self._tasks, *self._running.values()]:
+        for task in [*self._tasks, *self._running.values(), *self._side]:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
 
@@ -117,14 +118,25 @@ class JobRunner:
                 task = asyncio.create_task(self._run_recorded(job.id, job.params, job.attempts),
                                            name=f"job-{job.id}")
                 self._running[job.id] = task
-                task.add_done_callback(lambda _t, i=job.id: self._done(i))
+                task.add_done_callback(lambda t, i=job.id: self._done(i, t))
             self._wake.clear()
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), poll)
 
-    def _done(self, job_id: str) -> None:
+    def _done(self, job_id: str, task: asyncio.Task) -> None:
         self._running.pop(job_id, None)
         self._wake.set()  # a slot is free
+        if task.cancelled() and not self._closing:
+            # Cancelled before its first step (a DELETE just after the claim), its _run
+            # never ran to record it; recorded here (a no-op when _run did it).
+            side = asyncio.create_task(self._mark_cancelled(job_id))
+            self._side.add(side)
+            side.add_done_callback(self._side.discard)
+
+    async def _mark_cancelled(self, job_id: str) -> None:
+        with contextlib.suppress(FlattenError):  # not recorded: its lease re-queues it
+            if await asyncio.to_thread(self.store.mark_cancelled, job_id) is not None:
+                self._count("cancelled")
 
     async def _run_recorded(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
         try:

@@ -307,3 +307,57 @@ def test_runner_ticks_well_within_the_lease(tmp_path, lease_s):
         assert runner.tick_s == min(lease_s / 3, 5.0)
     finally:
         store.close()
+
+
+@pytest.mark.parametrize("error", [StoreBusy("locked"), InsufficientStorage("full")])
+def test_runner_stores_a_result_once_the_store_takes_it(tmp_path, monkeypatch, error):
+    """A result that cannot be stored yet (held lock, full disk) is tried again at the next
+    tick, the job still running under its lease; the work is not redone."""
+    async def body(store, runner):
+        real_succeed, refused = store.succeed, []
+
+        def succeed(job_id, result):
+            if not refused:
+                refused.append(job_id)
+                raise error
+            return real_succeed(job_id, result)
+
+        monkeypatch.setattr(store, "succeed", succeed)
+        job, _ = store.create(b"a", {"kind": "json"})
+        runner.wake()
+        await _until(_final(store, job.id))
+        done = store.get(job.id)
+        assert (done.status, done.attempts, refused, executor.calls) == (
+            "succeeded", 1, [job.id], 1)
+
+    executor = Scripted(b"ok")
+    _run(tmp_path, executor, body)
+
+
+def test_runner_cancel_now_stops_a_running_job_itself(tmp_path, monkeypatch):
+    """Not left to the tick (which here sees no cancellation flag at all); also when it
+    comes right after the claim, before the job's task has taken its first step (that job
+    stayed `running` until its lease ran out, and then ran again)."""
+    forever = asyncio.Event()
+
+    async def body(store, runner):
+        monkeypatch.setattr(store, "cancel_requested", lambda ids: [])
+        job, _ = store.create(b"a", {"kind": "json"})
+        runner.wake()
+        await _until(lambda: runner.running == 1)
+        await runner.cancel_now("not-a-job")  # nothing of it here: nothing happens
+        assert runner.running == 1
+        store.cancel(job.id)  # what DELETE does first
+        await runner.cancel_now(job.id)
+        await _until(_final(store, job.id), limit=60.0)
+        assert store.get(job.id).status == "cancelled"
+        early, _ = store.create(b"b", {"kind": "json"})
+        runner.wake()
+        while runner.running == 0:  # no await in between: its task cannot have started
+            await asyncio.sleep(0)
+        store.cancel(early.id)
+        await runner.cancel_now(early.id)
+        await _until(_final(store, early.id), limit=60.0)
+        assert (store.get(early.id).status, store.get(early.id).attempts) == ("cancelled", 1)
+
+    _run(tmp_path, Scripted(forever, forever), body)
