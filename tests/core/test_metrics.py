@@ -77,3 +77,57 @@ def test_measure_from_edge_counts_matches_the_face_edge_sums():
     assert measure(mesh.vertices, mesh.faces, uv).summary() == direct.summary()
     with pytest.raises(ValueError):
         measure(mesh.vertices, mesh.faces, uv, mesh.edges[::-1])
+
+
+def _random_map():
+    """A jittered patch (area not 1) and a map that changes every face differently."""
+    v, f = grid_patch(6, 5, rng=np.random.default_rng(1), jitter=0.2)
+    v = v * [2.7, 1.9, 1.0]
+    rng = np.random.default_rng(2)
+    uv = v[:, :2] * rng.uniform(0.7, 1.3, (len(v), 2)) + rng.normal(0, 0.01, (len(v), 2))
+    return v, f, uv
+
+
+def test_metric_functions_agree_with_measure_and_their_definitions():
+    v, f, uv = _random_map()
+    m = measure(v, f, uv)
+    a3 = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]),
+                              axis=1)
+    e1, e2 = uv[f[:, 1]] - uv[f[:, 0]], uv[f[:, 2]] - uv[f[:, 0]]
+    a2 = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    want_es = np.abs(a3 - a2).sum() / a3.sum()  # Eq. 10
+    assert a3.sum() != pytest.approx(1.0)  # so a product is told from a quotient
+    assert metrics.area_error(v, f, uv) == pytest.approx(want_es, rel=1e-12)
+    assert m.area_error == pytest.approx(want_es, rel=1e-12)
+    np.testing.assert_allclose(metrics.face_area_ratio(v, f, uv), a2 / a3, rtol=1e-12)
+    np.testing.assert_allclose(m.face_area_ratio, a2 / a3, rtol=1e-12)
+    edges = m.edges
+    l3 = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
+    l2 = np.linalg.norm(uv[edges[:, 0]] - uv[edges[:, 1]], axis=1)
+    np.testing.assert_allclose(metrics.edge_strain(v, uv, edges), (l2 - l3) / l3, rtol=1e-12)
+    np.testing.assert_allclose(m.edge_strain, (l2 - l3) / l3, rtol=1e-12)
+    want_unique = np.abs(l3 - l2).sum() / l3.sum()
+    assert metrics.shape_error_unique_edges(v, f, uv) == pytest.approx(want_unique, rel=1e-12)
+    assert metrics.shape_error_unique_edges(v, f, uv, edges) == pytest.approx(want_unique,
+                                                                             rel=1e-12)
+    assert m.strain_p95 == pytest.approx(np.percentile(np.abs((l2 - l3) / l3), 95), rel=1e-12)
+    assert m.strain_max == pytest.approx(np.abs((l2 - l3) / l3).max(), rel=1e-12)
+
+
+def test_a_collapsed_face_counts_as_flipped():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
+    f = np.array([[0, 1, 2], [1, 3, 2]])
+    uv = v[:, :2].copy()
+    uv[3] = [0.5, 0.5]  # on the diagonal 1-2: face 1 has zero area
+    assert metrics.flipped_faces(uv, f) == 1
+    assert measure(v, f, uv).flipped_faces == 1
+    uv[3] = [0.25, 0.25]  # past it, turned over: a small negative area (|2A| < 1)
+    assert metrics.flipped_faces(uv, f) == 1 and measure(v, f, uv).flipped_faces == 1
+
+
+def test_metrics_are_frozen():
+    import dataclasses
+
+    v, f, uv = _random_map()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        measure(v, f, uv).area_error = 0.0
