@@ -203,7 +203,9 @@ def summarise(name: str, session: Path) -> dict:
 
 def recheck(results: list[dict], work: Path, timeout: float) -> None:
     """Put each survivor of ``results`` back into a copy of the repository, one at a time,
-    and run its target's tests as they are now: ``killed_since`` is set on each."""
+    and run its target's tests as they are now. Sets ``recheck`` on each: ``killed``,
+    ``survives``, ``annotation`` (not run: see :func:`annotation_spans`) or ``gone`` (its
+    patch no longer applies: the code it changed was rewritten)."""
     repo = work / "repo"
     for r in results:
         module, _, tests, _ = TARGETS[r["target"]]
@@ -211,22 +213,22 @@ def recheck(results: list[dict], work: Path, timeout: float) -> None:
         notes = annotation_spans(original.decode())
         for s in r["survivors"]:
             if _in_annotation(s["line"], s.get("column", -1), notes):
-                s["killed_since"] = None  # never run now: see annotation_spans
+                s["recheck"] = "annotation"
                 continue
             patched = subprocess.run(["patch", "--quiet", "--force", str(repo / module)],
                                      input=s["diff"].encode(), capture_output=True)
             if patched.returncode != 0:
-                s["killed_since"] = None  # the code changed under it: not applicable
+                s["recheck"] = "gone"
             else:
                 try:
                     run = subprocess.run(f"{PYTEST} {tests}", shell=True, cwd=repo,
                                          capture_output=True, timeout=timeout)
-                    s["killed_since"] = run.returncode != 0
+                    s["recheck"] = "killed" if run.returncode != 0 else "survives"
                 except subprocess.TimeoutExpired:
-                    s["killed_since"] = True
+                    s["recheck"] = "killed"
             (repo / module).write_bytes(original)
             print(f"{r['target']}: {s['function']} line {s['line']} {s['operator']}: "
-                  f"{'killed' if s['killed_since'] else 'survives'}", flush=True)
+                  f"{s['recheck']}", flush=True)
 
 
 def _print(r: dict) -> None:

@@ -60,6 +60,8 @@ def test_code_for_field_errors_names_the_core_code():
         == "invalid_index_base"
     assert code_for_field_errors([{"loc": ["body", "index_base", "int"]}]) \
         == "invalid_index_base"
+    assert code_for_field_errors([{"loc": ["body", "faces", 3, "int"]}]) \
+        == "invalid_array_shape"
 
 
 def test_problem_body_has_rfc9457_members_and_code():
