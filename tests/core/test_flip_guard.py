@@ -226,14 +226,22 @@ def test_first_root_double_small_discriminant_and_the_below_edge():
     c1, c2 = 0.5, -1e-10
     want = (c1 + np.sqrt(c1 * c1 - 4 * c2)) / (-2 * c2)
     assert first_root(one, np.array([c1]), np.array([c2])) == pytest.approx(want, rel=1e-12)
+    # c1 in (-1, 0) and a tiny positive c2: the near root to full precision
+    c1, c2 = -0.5, 1e-10
+    want = 2.0 / (-c1 + np.sqrt(c1 * c1 - 4 * c2))
+    assert first_root(one, np.array([c1]), np.array([c2])) == pytest.approx(want, rel=1e-12)
+    # 0.5 - 1.5 t + t^2: roots 0.5 and 1, with q = 1 exactly
+    assert first_root(np.array([0.5]), np.array([-1.5]), one) == 0.5
 
 
 @pytest.mark.parametrize("scale", [1.0, 1e-3, 1e3])
-def test_boundary_one_sided_separation_at_any_scale(scale):
+@pytest.mark.parametrize("start", [0, 3])  # the separating segment second, then first
+def test_boundary_one_sided_separation_at_any_scale(scale, start):
     poly = np.array([[0, 0], [4, 1], [4, 4], [2, 1.5], [2, 0.9]], float) * scale
-    assert not boundary_self_overlaps(poly, np.arange(5))
+    loop = np.roll(np.arange(5), -start)
+    assert not boundary_self_overlaps(poly, loop)
     poly[4] = np.array([2, 0.1]) * scale
-    assert boundary_self_overlaps(poly, np.arange(5))
+    assert boundary_self_overlaps(poly, loop)
 
 
 @pytest.mark.parametrize("chunk", [1, 7, 2_000_000])
