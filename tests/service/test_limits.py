@@ -100,6 +100,10 @@ def test_json_arrays_are_named_and_shaped_before_conversion(client):
                        "invalid_array_shape")
     assert problem["detail"].startswith("faces must have shape (m, 3)")
     assert problem["details"]["shape"] == [2, 2]
+    for rows in ([[0, 0, 0, 1]], [[0, 0, 0, 1], 7]):  # one row; a row then a number
+        problem = _problem(post({"vertices": rows, "faces": [[0, 1, 2]]}), 422,
+                           "invalid_array_shape")
+        assert "its first row holds 4 values" in problem["detail"], problem
 
 
 def test_json_rows_are_sized_before_conversion(client):
