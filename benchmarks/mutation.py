@@ -211,6 +211,12 @@ def recheck(results: list[dict], work: Path, timeout: float) -> None:
         module, _, tests, _ = TARGETS[r["target"]]
         original = (repo / module).read_bytes()
         notes = annotation_spans(original.decode())
+        baseline = subprocess.run(f"{PYTEST} {tests}", shell=True, cwd=repo,
+                                  capture_output=True, timeout=timeout)
+        if baseline.returncode != 0:  # a failure would pass for a kill: nothing is judged
+            print(f"{r['target']}: its tests fail without a mutant; not rechecked",
+                  flush=True)
+            continue
         for s in r["survivors"]:
             if _in_annotation(s["line"], s.get("column", -1), notes):
                 s["recheck"] = "annotation"
