@@ -25,7 +25,6 @@ __all__ = [
     "NonManifoldVertices",
     "SeveralComponents",
     "MeshClosed",
-    "MeshHasHoles",
     "MeshNonOrientable",
     "MeshNotDisk",
     "InconsistentOrientation",
@@ -132,10 +131,6 @@ class MeshClosed(MeshError):
     code = "mesh_closed"
 
 
-class MeshHasHoles(MeshError):
-    code = "mesh_has_holes"
-
-
 class MeshNonOrientable(MeshError):
     code = "mesh_non_orientable"
 
@@ -196,7 +191,6 @@ ERROR_CLASSES: dict[str, type[FlattenError]] = {
         NonManifoldVertices,
         SeveralComponents,
         MeshClosed,
-        MeshHasHoles,
         MeshNonOrientable,
         MeshNotDisk,
         InconsistentOrientation,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
-from numbers import Integral
+from numbers import Integral, Real
 from typing import Any, Literal, get_args
 
 from . import errors
@@ -93,6 +93,23 @@ class FlattenOptions:
         Repair the mesh before validating (see :func:`mesh.repair_arrays`): merge
         vertices joined by a zero-length edge, drop degenerate and duplicate faces and
         unused vertices, orient the faces alike; the result lists what changed.
+    outline_loop : int >= 0
+        Which boundary loop of a patch is its outline, by rank of 3D length: 0 (the
+        default) the longest, 1 the next ... The others are holes: every method keeps
+        them open (the barycentric maps fill each with a virtual fan while solving, LSCM
+        and the releases leave them free).
+    layout_gap : float > 0 or "auto"
+        Several patches only: the space left between their bounding rectangles on the
+        sheet, input units (``auto``: a twentieth of the square root of the mean patch
+        area). Set it to at least twice the export's ``seam_allowance``.
+    sheet_width : float > 0 or None
+        Several patches only: the width no row of patches may exceed, input units (a
+        patch wider than it in both its turns fails with ``invalid_option``); None lays
+        them out on a near-square sheet.
+    skip_bad_patches : bool
+        Several patches only: flatten the patches that can be flattened and list the
+        others in ``skipped`` with the reason, instead of failing with the first bad
+        patch's error.
     """
 
     method: Method = "virtual_boundary"
@@ -106,6 +123,11 @@ class FlattenOptions:
     relax_time_limit: float | Literal["auto", "none"] | None = "auto"
     relax_start: RelaxStart = "best"
     repair: bool = False
+    # -- holes and several patches (flatten_core/patches.py) --
+    outline_loop: int = 0
+    layout_gap: float | Literal["auto"] = "auto"
+    sheet_width: float | None = None
+    skip_bad_patches: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("method", self.method, Method)
@@ -147,6 +169,28 @@ class FlattenOptions:
         if not isinstance(self.repair, bool):
             raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",
                                        option="repair")
+        self._check_parts()
+
+    def _check_parts(self) -> None:
+        """The options of holes and several patches."""
+        if isinstance(self.outline_loop, bool) or not isinstance(
+                self.outline_loop, Integral) or self.outline_loop < 0:
+            raise errors.InvalidOption(
+                "outline_loop must be a whole number of at least 0 (0: the longest loop); "
+                f"got {self.outline_loop!r}.", option="outline_loop")
+        for name, value, unset in (("layout_gap", self.layout_gap, "auto"),
+                                   ("sheet_width", self.sheet_width, None)):
+            if value is None if unset is None else (isinstance(value, str) and value == unset):
+                continue
+            if isinstance(value, bool) or not isinstance(value, Real) \
+                    or not math.isfinite(value) or value <= 0:
+                raise errors.InvalidOption(
+                    f"{name} must be a positive length in input units or {unset!r}; "
+                    f"got {value!r}.", option=name)
+        if not isinstance(self.skip_bad_patches, bool):
+            raise errors.InvalidOption(
+                f"skip_bad_patches must be true or false; got {self.skip_bad_patches!r}.",
+                option="skip_bad_patches")
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:

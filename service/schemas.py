@@ -44,6 +44,7 @@ from flatten_core.pipeline import MAX_N_V, METHODS, FlattenOptions
 __all__ = [
     "SURF1_EXAMPLE",
     "MAX_RELAX_ITERATIONS",
+    "MAX_OUTLINE_LOOP",
     "OPTION_BOUNDS",
     "EXPORT_BOUNDS",
     "option_descriptions",
@@ -57,6 +58,9 @@ __all__ = [
     "FileUpload",
     "PlanarMesh",
     "MetricsSummary",
+    "PatchPlacement",
+    "PatchSummary",
+    "SkippedPatch",
     "MethodUsed",
     "FlattenResponse",
     "MethodInfo",
@@ -80,6 +84,9 @@ SURF1_EXAMPLE: dict[str, Any] = {
 MAX_RELAX_ITERATIONS = 100_000
 #: Longest relax_time_limit accepted, seconds (a day).
 MAX_RELAX_SECONDS = 86_400.0
+#: Highest outline_loop rank accepted: more loops than any mesh the service takes has
+#: (each loop needs three boundary edges of its own faces).
+MAX_OUTLINE_LOOP = 1_000_000
 
 #: Bounds of every numeric option (pydantic constraints on its number branch, so they are
 #: in the OpenAPI schema and ``GET /v1/methods``): those the core enforces, and the
@@ -90,6 +97,9 @@ OPTION_BOUNDS: dict[str, dict[str, float]] = {
     "relax_iterations": {"ge": 0, "le": MAX_RELAX_ITERATIONS},
     "relax_tolerance": {"gt": 0, "lt": 1},
     "relax_time_limit": {"gt": 0, "le": MAX_RELAX_SECONDS},
+    "outline_loop": {"ge": 0, "le": MAX_OUTLINE_LOOP},
+    "layout_gap": {"gt": 0, "le": TOL.max_coordinate},
+    "sheet_width": {"gt": 0, "le": TOL.max_coordinate},
 }
 
 #: The same for :class:`ExportOptions` (its bounds are the core's constants); besides,
@@ -206,6 +216,7 @@ _IndexBase = Annotated[int, Field(ge=0, le=1,
 _Point3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 _Tri = Annotated[list[int], Field(min_length=3, max_length=3)]
 _Point2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+_MaybePoint2 = Annotated[list[float | None], Field(min_length=2, max_length=2)]
 
 
 class JsonParams(ExportParams, FlattenParams):
@@ -221,7 +232,9 @@ class FlattenRequest(JsonParams):
 
     vertices: list[_Point3] = Field(description="(n, 3) vertex positions, model units.")
     faces: list[_Tri] = Field(description="(m, 3) triangles as vertex indices, counted "
-                              "from `index_base`; a disk (one boundary loop).")
+                              "from `index_base`: one or more patches (pieces joined "
+                              "through edges, sharing no vertex), each a disk or a disk "
+                              "with holes.")
 
 
 def _format_name(value: Any) -> Any:
@@ -260,10 +273,11 @@ class FileUpload(FileParams):
 
 
 class PlanarMesh(BaseModel):
-    vertices: list[list[float]] = Field(description="(n, 3) planar vertices `[u, v, 0]`, "
-                                        "model units (true scale).")
+    vertices: list[list[float | None]] = Field(
+        description="(n, 3) planar vertices `[u, v, 0]`, model units (true scale); "
+        "`[null, null, 0]` for the vertices of skipped patches.")
     faces: list[list[int]] = Field(description="(m, 3) triangles, using the request's "
-                                   "`index_base`.")
+                                   "`index_base`: those of the flattened patches.")
     index_base: Literal[0, 1] = Field(description="Index base of `faces` (the request's).")
 
 
@@ -298,8 +312,10 @@ class RelaxSummary(BaseModel):
     converged: bool
     stop: str = Field(description="Why it stopped: `tolerance` (converged), `exact`, "
                       "`iterations` (the cap), `flip_guard` (steps shrank against "
-                      "inversion) or `time_limit` (the best map found in time).")
-    boundary_overlaps: bool = Field(description="The pattern's outline crosses itself.")
+                      "inversion, or with holes against a hole crossing the outline) or "
+                      "`time_limit` (the best map found in time).")
+    boundary_overlaps: bool = Field(description="The pattern's outline crosses itself (or a "
+                                    "hole crosses the outline or another hole).")
     min_step: float
     warm_start_iterations: int
     stretch_solves: int = Field(0, description="Re-solves of the barycentric start with "
@@ -307,12 +323,48 @@ class RelaxSummary(BaseModel):
                                 "release (Yoshizawa et al. 2004; 0 for other starts).")
 
 
+class PatchPlacement(BaseModel):
+    """Where a patch went on the sheet: `uv = R(rotation_deg) uv_solved + offset`."""
+
+    rotation_deg: float = Field(description="Anticlockwise turn, degrees (its least-area "
+                                "bounding rectangle onto the axes).")
+    offset: _Point2 = Field(description="Translation after the turn, model units.")
+    bounds: list[float] = Field(description="`[umin, vmin, umax, vmax]` of its rectangle "
+                                "on the sheet, model units.")
+    row: int = Field(description="Row of the layout, 0 at the bottom.")
+
+
+class PatchSummary(BaseModel):
+    """One patch of several: its faces, how well it flattened, and where it went."""
+
+    patch: int = Field(description="The patch's number: 1, 2, ... in order of first face.")
+    faces: list[int] = Field(description="Its rows of the request's `faces` (after "
+                             "`repair`, of the repaired ones), 0-based.")
+    metrics: MetricsSummary  # type: ignore[valid-type]
+    placement: PatchPlacement
+    method: MethodUsed  # type: ignore[valid-type]
+    warnings: list[str]
+    relax: RelaxSummary | None = None
+
+
+class SkippedPatch(BaseModel):
+    """A patch `skip_bad_patches` left out, and why (its error)."""
+
+    patch: int
+    code: str = Field(description="The error it would have failed with "
+                      "(`mesh_closed`, `mesh_non_manifold_edge`, ...).")
+    message: str
+    faces: list[int] = Field(description="Its rows of the request's `faces` (after "
+                             "`repair`, of the repaired ones), 0-based.")
+
+
 class FlattenResponse(BaseModel):
     """The planar pattern of the request's mesh, and how good it is."""
 
-    uv: list[_Point2] = Field(description="(n, 2) planar coordinates per vertex, model "
-                              "units; rows follow the vertices (after `repair`, the "
-                              "repaired ones).")
+    uv: list[_MaybePoint2] = Field(description="(n, 2) planar coordinates per vertex, "
+                                   "model units; rows follow the vertices (after "
+                                   "`repair`, the repaired ones); `[null, null]` for the "
+                                   "vertices of skipped patches.")
     planar_mesh: PlanarMesh
     metrics: MetricsSummary  # type: ignore[valid-type]
     method: MethodUsed  # type: ignore[valid-type]
@@ -325,6 +377,14 @@ class FlattenResponse(BaseModel):
     auto_tried: dict[str, float] | None = Field(
         None, description="With `n_v`/`radius` `auto`: each candidate tried and its "
         "E_S + E_C (the least was kept).")
+    loops: list[list[int]] = Field(
+        [], description="The pattern's boundary loops as vertex indices (the request's "
+        "`index_base`): each patch's outline, then its holes.")
+    patches: list[PatchSummary] | None = Field(
+        None, description="Several patches: each one's faces, metrics and placement on "
+        "the sheet (null for one patch).")
+    skipped: list[SkippedPatch] = Field(
+        [], description="Patches left out by `skip_bad_patches`, with their error.")
 
 
 class MethodInfo(BaseModel):

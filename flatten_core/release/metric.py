@@ -230,7 +230,8 @@ def strain_cap(objective: MetricRelease, uv: np.ndarray, slack: float = STRAIN_C
 
 def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
            tolerance: float = 1e-6, keep: str = "dominant",
-           smoothing: tuple[float, ...] = SMOOTHING) -> tuple[np.ndarray, dict]:
+           smoothing: tuple[float, ...] = SMOOTHING,
+           admissible=None) -> tuple[np.ndarray, dict]:
     """Minimise the smoothed E_S + E_C from ``uv`` (see the module docstring).
 
     Parameters
@@ -253,6 +254,9 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
         no bounds (for studies of the objective itself).
     smoothing : tuple of float
         The stages' ``delta`` (relative smoothing of ``|x|``), in order.
+    admissible : callable, optional
+        ``admissible(uv) -> bool`` the line search holds besides positivity (with holes,
+        :func:`.flip_guard.overlap_guard`: no hole crosses the outline or another).
 
     Returns
     -------
@@ -303,7 +307,8 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
             t = safe_step(kernels.flip_free_bound(uv, d, faces, guarded, 1.0 / STEP_SAFETY))
             for _ in range(40):
                 new = uv + t * d
-                if kernels.all_positive(new, faces, guarded):
+                if kernels.all_positive(new, faces, guarded) and (
+                        admissible is None or admissible(new)):
                     new_value, new_g = objective.evaluate(new, delta)
                     if new_g is not None and new_value <= value + ARMIJO * t * slope:
                         break

@@ -20,7 +20,7 @@ import numpy as np
 from flatten_core import errors
 
 from .budget import Budget, Progress
-from .flip_guard import boundary_self_overlaps, signed_double_areas
+from .flip_guard import boundary_self_overlaps, overlap_guard, signed_double_areas
 from .local_global import ArapRelease, LocalGlobalRelease, SpringRelease
 from .metric import MetricRelease, polish, strain_cap
 from .report import ReleaseReport
@@ -50,10 +50,12 @@ Stepper = LocalGlobalRelease | SymmetricDirichletRelease
 
 
 def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
-            cap: int | None = None, share: float = 1.0) -> tuple[np.ndarray, dict]:
+            cap: int | None = None, share: float = 1.0,
+            admissible=None) -> tuple[np.ndarray, dict]:
     """Run ``stepper``'s flip-guarded iterations from ``uv`` until the relative energy
     change falls below ``tolerance``, the energy is exact, ``cap`` iterations (default: the
-    budget's), the budget is spent or ``share`` of it (a stage's part of a recipe).
+    budget's), the budget is spent or ``share`` of it (a stage's part of a recipe);
+    ``admissible`` (:func:`.flip_guard.overlap_guard`) holds every step too.
 
     Returns
     -------
@@ -68,18 +70,21 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
     min_step = 1.0
     it = 0
     cap = budget.left() if cap is None else min(cap, budget.left())
+    last = 0.0  # seconds of the last iteration: one that would end past the limit is not begun
     while not stop:
         if it >= cap:
             stop = budget.exhausted() or "iterations"
             break
-        if budget.expired():
+        if budget.expired(last):
             stop = "time_limit"
             break
         if budget.fraction() >= share:
             stop = "iterations"
             break
-        new, t = stepper.step(uv, guarded)
+        began = budget.seconds
+        new, t = stepper.step(uv, guarded, admissible)
         e = stepper.energy_of(new)
+        last = budget.seconds - began
         it += 1
         budget.spend(stepper.energy)
         if t == 0.0 or e > energies[-1]:  # no admissible progress (round-off only)
@@ -120,8 +125,10 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     time_limit : float, optional
         Seconds: no iteration starts after it; the best map so far is returned (``stop =
         "time_limit"``), never worse than ``uv`` in the recipe's energy.
-    loop : (b,) int64, optional
-        Boundary loop, for the self-overlap report (skipped when absent).
+    loop : (b,) int64 or a sequence of them, optional
+        Boundary loop, for the self-overlap report (skipped when absent); a patch with
+        holes passes all its loops, and then no step lets a hole cross the outline or
+        another hole (:func:`.flip_guard.overlap_guard`).
     start : str
         Name of the initial map, for the report.
     progress : callable, optional
@@ -145,33 +152,34 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
 
         kernels.warm()
     budget = Budget(iterations, time_limit, progress)
+    guard = overlap_guard(loop, uv)  # holes: none may cross the outline or another
     warm = 0
     if energy in ("arap", "symmetric_dirichlet"):
         stepper = (ArapRelease(vertices, faces) if energy == "arap"
                    else SymmetricDirichletRelease(vertices, faces))
         initial = stepper.energy_of(uv)
-        out, info = iterate(stepper, uv, budget, tolerance)
+        out, info = iterate(stepper, uv, budget, tolerance, admissible=guard)
         final = info["energies"][-1]
     else:
         polished = energy == "metric"
         opened, first = iterate(SymmetricDirichletRelease(vertices, faces), uv, budget,
                                 max(tolerance, WARM_START_TOLERANCE), WARM_START_ITERATIONS,
-                                share=OPENING_SHARE if polished else 1.0)
+                                share=OPENING_SHARE if polished else 1.0, admissible=guard)
         spring = SpringRelease(vertices, faces)  # factorised once: springs and polish
         if energy == "spring":
             initial = spring.energy_of(uv)
-            out, info = iterate(spring, opened, budget, tolerance)
+            out, info = iterate(spring, opened, budget, tolerance, admissible=guard)
             warm = first["iterations"]
             final = info["energies"][-1]
         else:
             sprung, second = iterate(spring, opened, budget, min(tolerance, SPRING_TOLERANCE),
-                                     share=SPRING_SHARE)
+                                     share=SPRING_SHARE, admissible=guard)
             warm = first["iterations"] + second["iterations"]
             objective = MetricRelease(vertices, faces, spring=spring)
             score = {id(x): sum(objective.errors_of(x)) for x in (uv, opened, sprung)}
             best = min((sprung, opened), key=lambda x: score[id(x)])
             objective.max_strain = strain_cap(objective, best)
-            out, info = polish(objective, best, budget, tolerance)
+            out, info = polish(objective, best, budget, tolerance, admissible=guard)
             initial = score[id(uv)]
             final = info["final"]
             if final > initial:  # the opening made it worse and the polish had no time

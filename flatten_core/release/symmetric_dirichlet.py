@@ -177,8 +177,10 @@ class SymmetricDirichletRelease:
         raise errors.SolverFailed("The symmetric Dirichlet proxy could not be factorised; "
                                   "the initial map is nearly collapsed.")
 
-    def step(self, uv: np.ndarray, guarded: np.ndarray) -> tuple[np.ndarray, float]:
-        """One SLIM iteration: flip-capped, then halved until the energy decreases."""
+    def step(self, uv: np.ndarray, guarded: np.ndarray,
+             admissible=None) -> tuple[np.ndarray, float]:
+        """One SLIM iteration: flip-capped, then halved until the energy decreases (and
+        ``admissible``, :func:`.flip_guard.overlap_guard`, holds)."""
         target = self.global_step(uv)
         d = target - uv
         t_max = max_flip_free_step(uv, d, self.faces, guarded)
@@ -187,7 +189,8 @@ class SymmetricDirichletRelease:
         for _ in range(40):
             new = uv + t * d
             if np.all(signed_double_areas(new, self.faces[guarded]) > 0) and (
-                    not np.isfinite(e0) or self.energy_of(new) <= e0):
+                    not np.isfinite(e0) or self.energy_of(new) <= e0) and (
+                    admissible is None or admissible(new)):
                 return new, t
             t *= 0.5
         return uv, 0.0
