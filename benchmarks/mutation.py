@@ -37,14 +37,17 @@ PYTEST = (f"{sys.executable} -m pytest -x -q -p no:cacheprovider -p no:randomly 
 #: it lies in one of the functions, or on a line of the module that ``lines`` (a regular
 #: expression) matches.
 TARGETS: dict[str, tuple[str, tuple[str, ...] | None, str, str | None]] = {
-    "flip_guard": ("flatten_core/release/flip_guard.py",
-                   ("max_flip_free_step", "first_root", "boundary_self_overlaps",
-                    "area_coefficients", "_segments_cross", "edge_vectors", "_cross",
-                    "signed_double_areas", "safe_step"),
+    # the whole module: the step bound, and the boundary tests of one or several loops
+    "flip_guard": ("flatten_core/release/flip_guard.py", None,
                    "tests/core/test_flip_guard.py "
                    "tests/core/test_release.py::test_max_flip_free_step_is_the_first_root "
-                   "tests/core/test_release.py::test_boundary_self_overlaps_detects_a_crossing",
-                   None),
+                   "tests/core/test_release.py::test_boundary_self_overlaps_detects_a_crossing "
+                   + " ".join(f"tests/core/test_holes.py::test_{name}" for name in (
+                       "boundary_self_overlaps_sees_a_hole_crossing_the_outline",
+                       "boundary_self_overlaps_agrees_with_every_pair",
+                       "overlap_guard_never_admits_a_crossing",
+                       "overlap_guard_holds_a_disks_outline",
+                       "overlap_guard_holds_nothing_it_cannot_keep")), None),
     "metrics": ("flatten_core/metrics.py", None, "tests/core/test_metrics.py", None),
     "body_limit": ("service/limits.py", None, "tests/service/test_limits_edges.py -k body",
                    None),

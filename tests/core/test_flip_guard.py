@@ -248,12 +248,11 @@ def test_boundary_one_sided_separation_at_any_scale(scale, start):
     assert boundary_self_overlaps(poly, loop)
 
 
-@pytest.mark.parametrize("chunk", [1, 7, 2_000_000])
 @pytest.mark.parametrize("swap", [(38, 39), (0, 1)])
-def test_boundary_self_overlaps_of_the_last_segment(chunk, swap):
+def test_boundary_self_overlaps_of_the_last_segment(swap):
     """Crossings that involve the closing segment (from the last vertex to the first): the
     pair (first, last) is the only one skipped as adjacent."""
     t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
     circle = np.column_stack([np.cos(t), np.sin(t)])
     circle[list(swap)] = circle[list(swap[::-1])]
-    assert boundary_self_overlaps(circle, np.arange(40), chunk=chunk)
+    assert boundary_self_overlaps(circle, np.arange(40))
