@@ -9,6 +9,7 @@ import json
 import struct
 import subprocess
 import sys
+import types
 import zlib
 
 import numpy as np
@@ -18,6 +19,7 @@ import trimesh
 from flatten_core import errors
 from flatten_core.constants import TOL
 from flatten_core.mesh import Mesh
+from flatten_core.mesh import io as io_module
 from flatten_core.mesh.io import SizeLimits, inflate, read_arrays
 from tests.conftest import ROOT
 from tests.meshgen import grid_patch
@@ -39,6 +41,13 @@ def gzip_bomb(inflated: int, piece: int = MiB) -> bytes:
     return head + block * (inflated // piece) + tail
 
 
+def hwm() -> int:
+    """This process's peak resident memory, KiB: ``VmHWM`` of /proc/self/status. (Not
+    ``ru_maxrss``, which a child started by fork and exec inherits from its parent.)"""
+    with open("/proc/self/status") as fh:
+        return next(int(line.split()[1]) for line in fh if line.startswith("VmHWM:"))
+
+
 def test_gzip_bomb_helper_is_a_valid_stream():
     assert gzip.decompress(gzip_bomb(4 * MiB)) == bytes(4 * MiB)
 
@@ -50,6 +59,47 @@ def test_inflate_stops_at_the_limit():
     with pytest.raises(errors.FileTooLarge) as info:
         inflate(data, 64 * MiB - 1)
     assert info.value.code == "file_too_large" and info.value.details["limit"] == 64 * MiB - 1
+
+
+def test_inflate_stops_one_byte_past_the_limit(monkeypatch):
+    """However many pieces it takes, no more than ``max_bytes + 1`` bytes are inflated
+    before the refusal (the last piece is cut to what is left of the limit)."""
+    inflated: list[int] = []
+
+    class Counting:
+        def __init__(self, wbits: int) -> None:
+            self._stream = zlib.decompressobj(wbits)
+
+        def decompress(self, data: bytes, max_length: int = 0) -> bytes:
+            piece = self._stream.decompress(data, max_length)
+            inflated.append(len(piece))
+            return piece
+
+        def __getattr__(self, name: str):
+            return getattr(self._stream, name)
+
+    monkeypatch.setattr(io_module, "zlib", types.SimpleNamespace(
+        decompressobj=Counting, MAX_WBITS=zlib.MAX_WBITS, error=zlib.error))
+    bomb = gzip_bomb(64 * MiB)
+    for limit in (40 * MiB, 16 * MiB, 1000):
+        inflated.clear()
+        with pytest.raises(errors.FileTooLarge):
+            inflate(bomb, limit)
+        assert sum(inflated) == limit + 1, (limit, inflated)
+
+
+def test_inflate_uses_the_whole_gzip_window():
+    """A gzip stream may refer back 32 KiB (a file repeating a 20 kB run does)."""
+    run = np.random.default_rng(0).bytes(20_000)
+    assert inflate(gzip.compress(run * 3)) == run * 3
+
+
+def test_size_limits_check_only_the_counts_given():
+    """A count left out is not checked, even against a limit of 0."""
+    SizeLimits(max_vertices=0).check(n_faces=5)
+    SizeLimits(max_faces=0).check(5)
+    with pytest.raises(errors.MeshTooLarge):
+        SizeLimits(max_vertices=0).check(1)
 
 
 def test_inflate_reads_every_member_and_refuses_truncation():
@@ -69,17 +119,17 @@ def test_plain_file_over_the_byte_limit():
 
 
 _RSS_SCRIPT = """
-import resource, sys
+import sys
 sys.path.insert(0, {root!r})
-from tests.core.test_limits import gzip_bomb
+from tests.core.test_limits import gzip_bomb, hwm
 from flatten_core import errors
 from flatten_core.mesh.io import SizeLimits, read_arrays
 bomb = gzip_bomb({inflated})
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = hwm()
 try:
     read_arrays(bomb, "off", SizeLimits(max_bytes={limit}))
 except errors.FileTooLarge:
-    grown = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+    grown = hwm() - before
     print(len(bomb), grown * 1024)
 """
 
@@ -92,7 +142,7 @@ def test_gzip_bomb_is_refused_with_bounded_memory():
                          timeout=120, check=True).stdout.split()
     size, grown = int(out[0]), int(out[1])
     assert size < 600_000
-    assert grown < 80 * MiB, grown
+    assert 16 * MiB <= grown < 80 * MiB, grown  # it did inflate up to the limit, no more
 
 
 def _ply_header(n_v: int, n_f: int, fmt: str = "binary_little_endian") -> bytes:
@@ -123,6 +173,8 @@ def test_obj_counts_held_are_refused_before_arrays():
     with pytest.raises(errors.MeshTooLarge, match="holds 598 faces"):
         read_arrays(big_polygon, "obj", SizeLimits(max_faces=597))
     assert read_arrays(big_polygon, "obj", SizeLimits(max_faces=598))[1].shape == (598, 3)
+    with pytest.raises(errors.MeshTooLarge, match="holds at least 2000 vertices"):
+        read_arrays(b"v 0 0 0\n" * 2001, "obj", SizeLimits(max_vertices=1000))
 
 
 def test_binary_ply_and_stl_counts():

@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 
 import orjson
 import pytest
 import trimesh
 
-from service.schemas import SURF1_EXAMPLE
+from service.schemas import SURF1_EXAMPLE, FileParams
 from tests.conftest import DATA, ROOT
 from tests.core.test_limits import MiB, gzip_bomb
 from tests.service.conftest import make_client
@@ -61,11 +62,48 @@ def test_upload_mesh_limits_on_both_upload_routes(small, route):
 def test_json_mesh_limits(small):
     vertices, faces = sheet(11)  # 121 vertices, 200 faces: within
     body = {"vertices": vertices.tolist(), "faces": faces.tolist(), "relax": "none"}
-    assert small.post("/v1/flatten", json=body).status_code == 200
+    t0 = time.perf_counter()
+    r = small.post("/v1/flatten", json=body)
+    took_ms = 1000.0 * (time.perf_counter() - t0)
+    assert r.status_code == 200
+    assert 0.0 <= r.json()["timings_ms"]["parse"] <= took_ms  # a part of the request's time
     vertices, faces = sheet(13)
     body = {"vertices": vertices.tolist(), "faces": faces.tolist()}
     assert _problem(small.post("/v1/flatten", json=body), 413, "mesh_too_large")["details"] \
         == {"n_vertices": 169, "limit": 150}
+
+
+def test_json_arrays_are_named_and_shaped_before_conversion(client):
+    """A missing array is named (the first of two); an empty one is the empty (0, 3) array
+    it means, so the mesh is refused as empty; a row of the wrong width is named with the
+    array's shape by its first row."""
+    def post(body):
+        return client.post("/v1/flatten", json=body)
+
+    tri = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+    assert _problem(post({"faces": [[0, 1, 2]]}), 422, "invalid_array_shape")["detail"] \
+        == "vertices: Field required"
+    assert _problem(post({"vertices": tri}), 422, "invalid_array_shape")["detail"] \
+        == "faces: Field required"
+    problem = _problem(post({"n_v": 8}), 422, "invalid_array_shape")
+    assert problem["detail"] == "vertices: Field required"
+    assert [e["loc"] for e in problem["errors"]] == [["body", "vertices"], ["body", "faces"]]
+    for vertices in ([], tri):
+        problem = _problem(post({"vertices": vertices, "faces": []}), 422, "empty_mesh")
+        assert problem["details"] == {"n_vertices": len(vertices), "n_faces": 0}
+    problem = _problem(post({"vertices": [[0, 0, 0, 1], [1, 0, 0]], "faces": [[0, 1, 2]]}),
+                       422, "invalid_array_shape")
+    assert problem["detail"].startswith("vertices must have shape (n, 3); its first row "
+                                        "holds 4 values")
+    assert problem["details"]["shape"] == [2, 4]
+    problem = _problem(post({"vertices": tri, "faces": [[0, 1], [0, 1, 2]]}), 422,
+                       "invalid_array_shape")
+    assert problem["detail"].startswith("faces must have shape (m, 3)")
+    assert problem["details"]["shape"] == [2, 2]
+    for rows in ([[0, 0, 0, 1]], [[0, 0, 0, 1], 7]):  # one row; a row then a number
+        problem = _problem(post({"vertices": rows, "faces": [[0, 1, 2]]}), 422,
+                           "invalid_array_shape")
+        assert "its first row holds 4 values" in problem["detail"], problem
 
 
 def test_json_rows_are_sized_before_conversion(client):
@@ -128,6 +166,12 @@ def test_upload_form_is_read_one_way(client, route):
     r = client.post(route, files=[("file", ("a.off", off)), ("n_v", (None, "32")),
                                   ("n_v", (None, "40"))])
     _problem(r, 422, "invalid_request")  # a field twice
+    every = [(name, (None, "")) for name in FileParams.model_fields]  # blank: unset
+    r = client.post(route, files=[("file", ("a.off", off)), *every, ("n_v", (None, "32"))])
+    problem = _problem(r, 422, "invalid_request")  # a full form with a field twice
+    assert problem["errors"][0]["loc"] == ["body", "n_v"], problem
+    r = client.post(route, files=[("file", ("a.off", off)), *every, *every, ("n_v", (None, ""))])
+    _problem(r, 400, "invalid_form")  # more fields than twice the form's: not parsed
     r = client.post(route, files={"file": ("a.off", off), "n_v": ("n.txt", b"32")})
     _problem(r, 400, "invalid_form")  # an option sent as a file: a second file
     r = client.post(route, files={"n_v": ("n.txt", b"32")})
@@ -145,20 +189,20 @@ def test_upload_form_is_read_one_way(client, route):
 
 
 _WORKER_SCRIPT = """
-import resource, sys
+import sys
 sys.path.insert(0, {root!r})
-from tests.core.test_limits import gzip_bomb
+from tests.core.test_limits import gzip_bomb, hwm
 from flatten_core import errors
 from service import work
 from service.settings import Settings
 bomb = gzip_bomb({inflated})
 limits = work.limits_of(Settings(_env_file=None, max_file_bytes={limit}))
 params = work.parse_params({{}}, upload=True)
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before = hwm()
 try:
     work.flatten_file(bomb, "ply", params, "json", limits)
 except errors.FileTooLarge:
-    print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) * 1024)
+    print((hwm() - before) * 1024)
 """
 
 
@@ -169,4 +213,4 @@ def test_worker_rss_stays_small_on_a_gzip_bomb():
     script = _WORKER_SCRIPT.format(root=str(ROOT), inflated=1024 * MiB, limit=32 * MiB)
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          timeout=120, check=True).stdout
-    assert int(out) < 100 * MiB, out
+    assert 32 * MiB <= int(out) < 100 * MiB, out  # inflated up to the limit, no more
