@@ -39,44 +39,23 @@ _DEFAULTS = FlattenOptions()
 _EXPORT_DEFAULTS = ExportOptions()
 
 
-def _n_v(text: str) -> int | str:
-    if text == "auto":
-        return text
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer or 'auto', got {text!r}") \
-            from None
+def _word_or(cast, *words: str, what: str):
+    """An argparse type: one of ``words`` as it is, else ``cast(text)`` (``what`` names it)."""
+    def parse(text: str):
+        if text in words:
+            return text
+        try:
+            return cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {', '.join(map(repr, words))} or {what}, got {text!r}") from None
+    return parse
 
 
-def _radius(text: str) -> float | str:
-    if text in ("default", "eq8", "auto"):
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected 'default', 'eq8', 'auto' or a length, got {text!r}") from None
-
-
-def _time_limit(text: str) -> float | str:
-    if text in ("auto", "none"):
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected 'auto', 'none' or a number of seconds, got {text!r}") from None
-
-
-def _gap(text: str) -> float | str:
-    if text == "auto":
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a length or 'auto', got {text!r}") \
-            from None
+_n_v = _word_or(int, "auto", what="an integer")
+_radius = _word_or(float, "default", "eq8", "auto", what="a length")
+_time_limit = _word_or(float, "auto", "none", what="a number of seconds")
+_gap = _word_or(float, "auto", what="a length")
 
 
 def build_parser() -> argparse.ArgumentParser:
