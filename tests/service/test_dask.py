@@ -192,7 +192,7 @@ def test_dask_worker_past_its_memory_limit_is_413_not_a_crash(tmp_path):
     try:
         service = Service(dask_scheduler=cluster.address, data_dir=tmp_path / "data")
         until(lambda: service.client.get("/readyz").status_code == 200, 60, "ready")
-        big = _body(300, relax="none")  # 180k faces: about 0.25 GB on top of the worker's
+        big = _body(450, relax="none")  # 404k faces: well over the 300 MiB limit
         r = service.client.post("/v1/flatten", content=big, headers=JSON)
         assert (r.status_code, r.json()["code"]) == (413, "mesh_too_large"), r.text
         assert "--memory-limit" in r.json()["detail"]
