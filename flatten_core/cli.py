@@ -62,6 +62,29 @@ def _radius(text: str) -> float | str:
             f"expected 'default', 'eq8', 'auto' or a length, got {text!r}") from None
 
 
+def _darts(text: str) -> int | str:
+    if text in ("none", "auto"):
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'none', 'auto' or a whole number, got {text!r}") from None
+
+
+def _grain(text: str) -> tuple:
+    parts = [p for p in text.replace(",", " ").split() if p]
+    try:
+        if len(parts) == 2:
+            return tuple(int(p) for p in parts)
+        if len(parts) == 3:
+            return tuple(float(p) for p in parts)
+    except ValueError:
+        pass
+    raise argparse.ArgumentTypeError(
+        f"expected a direction x,y,z or two vertex ids i,j; got {text!r}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser; each option's dest is the :class:`FlattenOptions` field of that name."""
     p = argparse.ArgumentParser(
@@ -95,6 +118,16 @@ def build_parser() -> argparse.ArgumentParser:
                    default=_DEFAULTS.relax_time_limit,
                    help="seconds the release may take; it then returns its best map so "
                    "far (default: no limit)")
+    p.add_argument("--max-strain", dest="max_strain", type=float,
+                   default=_DEFAULTS.max_strain,
+                   help="largest edge strain |L'-L|/L allowed, e.g. 0.05 (default: no "
+                   "limit); the answer says whether it is met")
+    p.add_argument("--darts", type=_darts, default=_DEFAULTS.darts,
+                   help="cut darts where --max-strain is not met: 'none' (default), "
+                   "'auto' or the most darts allowed")
+    p.add_argument("--grain", type=_grain, default=_DEFAULTS.grain,
+                   help="turn the pattern so this 3D direction x,y,z (or the direction "
+                   "from vertex i to vertex j: i,j, 0-based) runs along +x")
     p.add_argument("-q", "--quiet", action="store_true",
                    help="no progress bar (there is none either when stderr is not a "
                    "terminal)")
@@ -177,6 +210,14 @@ def _summary(result: FlattenResult) -> str:
         f"edge strain     max {m.strain_max:.4f}, p95 {m.strain_p95:.4f}",
         f"time            {result.timings_ms.get('total', 0.0):.1f} ms",
     ]
+    if m.max_strain is not None:
+        lines.insert(-1, f"strain limit    {m.max_strain:g}: "
+                     f"{'met' if m.limit_met else 'NOT met'}")
+    if result.cut is not None:
+        c = result.cut
+        lines.insert(-1, f"darts           {len(c.darts)} (stop: {c.stop}), length "
+                     f"{c.total_length:.6g} = {c.total_length / c.boundary_length:.3f} "
+                     "of the boundary")
     if result.relax is not None:
         r = result.relax
         start = r.start

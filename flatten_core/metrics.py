@@ -111,6 +111,10 @@ class Metrics:
         Unique edges, for ``edge_strain``.
     edge_strain : (k,) float64
         (L' - L) / L per unique edge.
+    max_strain : float or None
+        The strain limit asked for (the ``max_strain`` option), or None.
+    limit_met : bool or None
+        Whether every edge's |strain| is within ``max_strain`` (None without a limit).
     """
 
     area_error: float
@@ -124,6 +128,8 @@ class Metrics:
     face_area_ratio: np.ndarray
     edges: np.ndarray
     edge_strain: np.ndarray
+    max_strain: float | None = None
+    limit_met: bool | None = None
 
     def summary(self) -> dict[str, float | int]:
         """The scalar figures, for JSON."""
@@ -136,6 +142,8 @@ class Metrics:
             "area_ratio_max": self.area_ratio_max,
             "strain_max": self.strain_max,
             "strain_p95": self.strain_p95,
+            "max_strain": self.max_strain,
+            "limit_met": self.limit_met,
         }
 
 
@@ -143,7 +151,8 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             edges: np.ndarray | None = None,
             face_areas: np.ndarray | None = None,
             edge_lengths: np.ndarray | None = None,
-            edge_face_counts: np.ndarray | None = None) -> Metrics:
+            edge_face_counts: np.ndarray | None = None,
+            max_strain: float | None = None) -> Metrics:
     """All metrics of a planar map ``uv : (n, 2)`` of the mesh ``(vertices, faces)``.
 
     One pass over the faces' edges, coordinate by coordinate on contiguous arrays, reads
@@ -166,6 +175,8 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         E_C's sums over the faces' edges (Eq. 13) are read off the unique edges, each
         weighted by its count, so the figures are the same to the last bit whether or
         not the cached edge data is passed (the service re-measures without it).
+    max_strain : float, optional
+        The strain limit: fills ``max_strain`` and ``limit_met``.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     uv = np.asarray(uv, dtype=np.float64)
@@ -216,4 +227,6 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         face_area_ratio=ratio,
         edges=edges,
         edge_strain=strain,
+        max_strain=None if max_strain is None else float(max_strain),
+        limit_met=None if max_strain is None else bool(abs_strain.max() <= max_strain),
     )

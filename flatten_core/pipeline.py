@@ -7,7 +7,7 @@ the HTTP API reuse these names unchanged.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal, get_args
 
 import numpy as np
@@ -109,6 +109,21 @@ class FlattenOptions:
         release (``relax_iterations``), the same result on any machine.
     repair : bool
         Repair the mesh before validating (see :func:`mesh.repair_arrays`).
+    max_strain : float > 0 or None
+        The largest edge strain ``|L' - L| / L`` the pattern may have (a material's
+        stretch limit, e.g. 0.05). The ``metric`` release honours it where a map can (its
+        strain cap); ``metrics.limit_met`` says whether it holds. None (the default): no
+        limit.
+    darts : "none" | "auto" | int >= 1
+        When ``max_strain`` is not met, cut darts (slits from the boundary inward along
+        mesh edges, to the most strained interior vertex) and flatten again, until the
+        limit holds or this many darts are cut (``auto``: at most ``AUTO_DARTS``); the
+        answer's ``darts`` says which (:mod:`flatten_core.darts`). Needs ``max_strain``.
+    grain : [x, y, z] | [i, j] | None
+        A 3D direction (or two vertex ids, from ``i`` towards ``j``, counted from the
+        input's ``index_base``) that the pattern's +x axis follows: the pattern is turned
+        rigidly so that the direction's image, area-weighted over the faces, points along
+        +x (:mod:`flatten_core.grain`). None (the default) keeps the map's orientation.
     """
 
     method: Method = "virtual_boundary"
@@ -122,6 +137,9 @@ class FlattenOptions:
     relax_time_limit: float | Literal["auto"] | None = None
     relax_start: RelaxStart = "best"
     repair: bool = False
+    max_strain: float | None = None
+    darts: int | Literal["none", "auto"] = "none"
+    grain: tuple[float, float, float] | tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         _check_choice("method", self.method, Method)
@@ -162,6 +180,42 @@ class FlattenOptions:
         if not isinstance(self.repair, bool):
             raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",
                                        option="repair")
+        self._check_limits()
+
+    def _check_limits(self) -> None:
+        """``max_strain``, ``darts`` and ``grain`` (issue 16's options)."""
+        if self.max_strain is not None and (
+                isinstance(self.max_strain, bool)
+                or not isinstance(self.max_strain, (int, float, np.floating))
+                or not np.isfinite(self.max_strain) or self.max_strain <= 0):
+            raise errors.InvalidOption(
+                f"max_strain must be a positive number or null; got {self.max_strain!r}.",
+                option="max_strain")
+        if self.darts not in ("none", "auto") and (
+                isinstance(self.darts, bool) or not isinstance(self.darts, (int, np.integer))
+                or self.darts < 1):
+            raise errors.InvalidOption(
+                "darts must be 'none', 'auto' or a whole number of at least 1; "
+                f"got {self.darts!r}.", option="darts")
+        if self.darts != "none" and self.max_strain is None:
+            raise errors.InvalidOption(
+                "darts needs max_strain: darts are cut where the strain limit is not met; "
+                "give max_strain (e.g. 0.05) or darts='none'.", option="darts")
+        if self.grain is not None:
+            g = self.grain
+            ok = isinstance(g, (list, tuple)) and len(g) in (2, 3) and not any(
+                isinstance(x, bool) for x in g)
+            if ok and len(g) == 2:
+                ok = all(isinstance(x, (int, np.integer)) for x in g) and g[0] != g[1] \
+                    and min(g) >= 0
+            elif ok:
+                ok = all(isinstance(x, (int, float, np.number)) for x in g) and bool(
+                    np.all(np.isfinite(g))) and any(x != 0 for x in g)
+            if not ok:
+                raise errors.InvalidOption(
+                    "grain must be a non-zero 3D direction [x, y, z] or two distinct "
+                    f"vertex ids [i, j]; got {g!r}.", option="grain")
+            object.__setattr__(self, "grain", tuple(g))
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
@@ -206,6 +260,13 @@ class FlattenResult:
         energy, stop reason, boundary self-overlap); None with ``relax="none"``.
     auto_tried : dict or None
         E_S + E_C of each candidate ``"n_v=..,radius=.."`` that ``auto`` measured.
+    cut : CutPattern or None
+        With darts cut: the cut patch, its planar map (more vertices than the input, see
+        ``source_vertex``) and the darts (:class:`flatten_core.darts.CutPattern`); then
+        ``uv`` holds each input vertex's first copy and ``metrics`` are the cut
+        pattern's. None without darts.
+    grain_turn : float or None
+        With ``grain``: the angle the pattern was turned, radians anticlockwise.
     """
 
     uv: np.ndarray
@@ -218,11 +279,23 @@ class FlattenResult:
     warnings: tuple[str, ...] = ()
     relax: ReleaseReport | None = None
     auto_tried: dict[str, float] | None = None
+    cut: Any = None
+    grain_turn: float | None = None
 
     @property
     def faces(self) -> np.ndarray:
         """(m, 3) int64 faces, 0-based (the same as the input's)."""
         return self.mesh.faces
+
+    @property
+    def planar_mesh(self) -> Mesh:
+        """The patch the pattern is a map of: the cut patch with darts, else the input."""
+        return self.mesh if self.cut is None else self.cut.mesh
+
+    @property
+    def planar_uv(self) -> np.ndarray:
+        """(N, 2) float64 planar coordinates of :attr:`planar_mesh`'s vertices."""
+        return self.uv if self.cut is None else self.cut.uv
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: ``uv``, ``faces``, ``metrics``, ``method``, ``timings_ms`` ..."""
@@ -236,6 +309,13 @@ class FlattenResult:
             "warnings": list(self.warnings),
             "relax": None if self.relax is None else self.relax.summary(),
             "auto_tried": self.auto_tried,
+            "planar_mesh": None if self.cut is None else {
+                "vertices": np.column_stack([self.cut.uv, np.zeros(len(self.cut.uv))]
+                                            ).tolist(),
+                "faces": self.cut.mesh.faces.tolist(),
+                "source_vertex": self.cut.source_vertex.tolist()},
+            "darts": None if self.cut is None else self.cut.summary(),
+            "grain_turn": self.grain_turn,
         }
 
 
@@ -352,6 +432,91 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 def flatten(mesh: Mesh, options: FlattenOptions | None = None,
             progress: Progress | None = None,
             time_ceiling: float | None = None) -> FlattenResult:
+    """Flatten a validated disk mesh: initial map, the optional energy release, darts
+    where ``max_strain`` needs them, then the turn to the ``grain``.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    options : FlattenOptions, optional
+        Defaults to ``FlattenOptions()`` (the best pipeline measured in docs/accuracy.md).
+    progress : callable, optional
+        ``progress(stage, fraction)``: the stage (``map``, then the release's stages, then
+        ``metrics``, ``darts``) and the fraction of the whole done, in [0, 1], never
+        decreasing; 1 once the result is ready.
+    time_ceiling : float, optional
+        Seconds the release may take whatever ``relax_time_limit`` says (a service's
+        deadline); with darts, all the re-flattenings together.
+    """
+    options = FlattenOptions() if options is None else options
+    if options.darts == "none":
+        result = _flatten_disk(mesh, options, progress, time_ceiling)
+    else:
+        result = _flatten_with_darts(mesh, options, progress, time_ceiling)
+    if options.grain is not None:
+        result = _turn_to_grain(result, options.grain)
+    return result
+
+
+def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress | None,
+                        time_ceiling: float | None) -> FlattenResult:
+    """:func:`_flatten_disk`, then darts (:func:`darts.cut_until`) while the limit fails."""
+    from . import darts
+
+    cap = darts.AUTO_DARTS if options.darts == "auto" else int(options.darts)
+    share = 1.0 / (1 + cap)
+    first = _flatten_disk(mesh, options, None if progress is None else (
+        lambda stage, x: progress(stage, share * x)), time_ceiling)
+    if first.metrics.limit_met:
+        return first
+    started = time.perf_counter()
+
+    def reflatten(cut_mesh: Mesh, seconds_left: float | None) -> FlattenResult:
+        return _flatten_disk(cut_mesh, options, None, seconds_left)
+
+    result, cut = darts.cut_until(
+        mesh, first, options.max_strain, cap, reflatten,
+        deadline=None if time_ceiling is None else started + time_ceiling,
+        clock=time.perf_counter,
+        progress=None if progress is None else (
+            lambda k: progress("darts", share * (1 + k))))
+    n = mesh.n_vertices
+    used = dict(result.options)
+    used["darts"] = options.darts
+    timings = dict(first.timings_ms) if result is first else {
+        k: round(first.timings_ms.get(k, 0.0) + v, 3) for k, v in result.timings_ms.items()}
+    timings["darts"] = round(1000.0 * (time.perf_counter() - started), 3)
+    warnings = list(first.warnings) + [w for w in result.warnings if w not in first.warnings]
+    if cut.stop != "limit_met":
+        warnings.append(f"max_strain {options.max_strain:g} is not met after "
+                        f"{len(cut.darts)} darts (stop: {cut.stop}); the worst edge "
+                        f"strain is {result.metrics.strain_max:.4g}")
+    if progress is not None:
+        progress("darts", 1.0)
+    return FlattenResult(uv=result.uv[:n], mesh=mesh, metrics=result.metrics, options=used,
+                         timings_ms=timings, warnings=tuple(warnings), relax=result.relax,
+                         auto_tried=result.auto_tried, cut=cut)
+
+
+def _turn_to_grain(result: FlattenResult, grain: tuple) -> FlattenResult:
+    """``result`` turned rigidly so the grain's image runs along +x (metrics unchanged)."""
+    from .grain import apply_grain, grain_direction
+
+    pm = result.planar_mesh
+    direction = grain_direction(result.mesh.vertices, grain)
+    planar, turn = apply_grain(pm.vertices, pm.faces, result.planar_uv, direction)
+    n = result.mesh.n_vertices
+    used = dict(result.options)
+    used["grain"] = list(grain)
+    cut = None if result.cut is None else replace(result.cut, uv=planar)
+    return replace(result, uv=planar[:n], options=used, cut=cut,
+                   augmented=None, augmented_uv=None,
+                   grain_turn=float(turn))
+
+
+def _flatten_disk(mesh: Mesh, options: FlattenOptions,
+                  progress: Progress | None = None,
+                  time_ceiling: float | None = None) -> FlattenResult:
     """Flatten a validated disk mesh: initial map, then the optional energy release.
 
     Parameters
@@ -435,7 +600,8 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
             limit = time_ceiling if limit is None else min(limit, time_ceiling)
         uv, report = release(v, f, uv, options.relax, iterations=options.relax_iterations,
                              tolerance=options.relax_tolerance, time_limit=limit,
-                             loop=loop, start=start, progress=inner)
+                             loop=loop, start=start, progress=inner,
+                             max_strain=options.max_strain)
         used["relax_time_limit"] = None if limit is None else round(limit, 6)
         if report.stop == "time_limit" and options.relax_time_limit != "auto":
             warnings.append(f"the release stopped at its time limit ({limit:g} s) after "
@@ -447,7 +613,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
                             "overlaps itself; try relax='none' or another method")
         clock.lap("relax")
     metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas,
-                      **_mesh_edge_data(mesh))
+                      max_strain=options.max_strain, **_mesh_edge_data(mesh))
     clock.lap("metrics")
     clock.times["total"] = round(sum(clock.times.values()), 3)
     if progress is not None:
@@ -501,6 +667,8 @@ def flatten_arrays(vertices, faces, index_base: int = 0,
     t0 = time.perf_counter()
     mesh = Mesh.from_arrays(vertices, faces, index_base=index_base, repair=options.repair)
     validate_ms = round(1000.0 * (time.perf_counter() - t0), 3)
+    if options.grain is not None and len(options.grain) == 2 and index_base:
+        options = replace(options, grain=tuple(int(x) - index_base for x in options.grain))
     result = flatten(mesh, options, progress, time_ceiling)
     result.timings_ms["validate"] = validate_ms
     result.timings_ms["total"] = round(result.timings_ms["total"] + validate_ms, 3)

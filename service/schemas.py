@@ -35,6 +35,8 @@ __all__ = [
     "FlattenRequest",
     "FileParams",
     "PlanarMesh",
+    "DartInfo",
+    "DartsSummary",
     "MetricsSummary",
     "MethodUsed",
     "FlattenResponse",
@@ -62,6 +64,8 @@ OPTION_RANGES: dict[str, dict[str, Any]] = {
     "n_v": {"minimum": 3},
     "radius": {"exclusiveMinimum": 0},
     "relax_time_limit": {"exclusiveMinimum": 0},
+    "max_strain": {"exclusiveMinimum": 0},
+    "darts": {"minimum": 1},
 }
 
 #: The same for :class:`ExportOptions` (its bounds are the core's constants).
@@ -197,13 +201,19 @@ class PlanarMesh(BaseModel):
     faces: list[list[int]] = Field(description="(m, 3) triangles, using the request's "
                                    "`index_base`.")
     index_base: Literal[0, 1] = Field(description="Index base of `faces` (the request's).")
+    source_vertex: list[int] | None = Field(
+        None, description="With darts: for each planar vertex, the input vertex it came "
+        "from (counted from `index_base`); a dart's vertices are split, so the planar mesh "
+        "has more vertices than the input. Null without darts (the planar vertices are the "
+        "input's, one to one).")
 
 
 def _metric_fields() -> dict[str, Any]:
     hints = typing.get_type_hints(Metrics)
     docs = {k: _plain(v) for k, v in _attribute_docs(Metrics).items()}
     return {f.name: (hints[f.name], Field(description=docs.get(f.name) or None))
-            for f in dataclasses.fields(Metrics) if hints[f.name] in (float, int)}
+            for f in dataclasses.fields(Metrics)
+            if hints[f.name] in (float, int, float | None, bool | None)}
 
 
 #: The scalar fields of :class:`flatten_core.metrics.Metrics` (its ``summary()``).
@@ -237,12 +247,38 @@ class RelaxSummary(BaseModel):
     seconds: float = Field(description="Wall time of the release, seconds.")
 
 
+class DartInfo(BaseModel):
+    """One dart: a slit cut from the boundary inward along mesh edges."""
+
+    vertices: list[int] = Field(description="Input vertex ids along the dart (counted "
+                                "from `index_base`), from its boundary vertex to its tip.")
+    sides: list[list[_Point2]] = Field(description="Its two sides in the pattern: two "
+                                       "polylines of [u, v] points, boundary to tip.")
+    length: float = Field(description="Its 3D length, model units.")
+
+
+class DartsSummary(BaseModel):
+    """The darts cut so that the pattern meets `max_strain`."""
+
+    stop: Literal["limit_met", "cap", "no_candidate", "time_limit"] = Field(
+        description="Why the cutting ended: `limit_met` (the limit holds), `cap` (the "
+        "most darts `darts` allows), `no_candidate` (no interior vertex left to cut to) "
+        "or `time_limit` (the service's time ran out).")
+    count: int = Field(description="Darts cut.")
+    total_length: float = Field(description="Their 3D length together, model units.")
+    boundary_length: float = Field(description="3D length of the input's boundary.")
+    length_ratio: float = Field(description="total_length / boundary_length.")
+    items: list[DartInfo]
+
+
 class FlattenResponse(BaseModel):
     """The planar pattern of the request's mesh, and how good it is."""
 
     uv: list[_Point2] = Field(description="(n, 2) planar coordinates per vertex, model "
                               "units; rows follow the vertices (after `repair`, the "
-                              "repaired ones).")
+                              "repaired ones). With darts, a vertex split along a dart "
+                              "has several planar copies: `uv` holds its first (the whole "
+                              "pattern is `planar_mesh` with `source_vertex`).")
     planar_mesh: PlanarMesh
     metrics: MetricsSummary  # type: ignore[valid-type]
     method: MethodUsed  # type: ignore[valid-type]
@@ -255,6 +291,11 @@ class FlattenResponse(BaseModel):
     auto_tried: dict[str, float] | None = Field(
         None, description="With `n_v`/`radius` `auto`: each candidate tried and its "
         "E_S + E_C (the least was kept).")
+    darts: DartsSummary | None = Field(
+        None, description="The darts cut (null when `darts` is `none` or none was needed).")
+    grain_turn: float | None = Field(
+        None, description="With `grain`: the angle the pattern was turned, radians "
+        "anticlockwise.")
 
 
 class MethodInfo(BaseModel):

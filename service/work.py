@@ -21,6 +21,7 @@ import orjson
 from pydantic import ValidationError
 
 from flatten_core import errors as core_errors
+from flatten_core.darts import CutPattern, Dart
 from flatten_core.export import flatten_result_glb, formats
 from flatten_core.export.formats import OutputFormat
 from flatten_core.export.options import ExportOptions
@@ -92,12 +93,21 @@ def export_options_of(params: Any) -> ExportOptions:
 def encode_json(result: FlattenResult, index_base: int, extra_ms: dict[str, float]) -> bytes:
     """The ``FlattenResponse`` document, serialised from the arrays by orjson."""
     uv = np.ascontiguousarray(result.uv, dtype=np.float64)
-    planar = np.column_stack([uv, np.zeros(len(uv))])
+    planar_uv = np.ascontiguousarray(result.planar_uv, dtype=np.float64)
+    planar = np.column_stack([planar_uv, np.zeros(len(planar_uv))])
+    cut = result.cut
+    darts = None
+    if cut is not None:
+        darts = cut.summary()
+        for item in darts["items"]:
+            item["vertices"] = [i + index_base for i in item["vertices"]]
     doc = {
         "uv": uv,
         "planar_mesh": {"vertices": planar,
-                        "faces": np.ascontiguousarray(result.faces + index_base),
-                        "index_base": index_base},
+                        "faces": np.ascontiguousarray(result.planar_mesh.faces + index_base),
+                        "index_base": index_base,
+                        "source_vertex": None if cut is None else np.ascontiguousarray(
+                            cut.source_vertex + index_base)},
         "metrics": result.metrics.summary(),
         "method": result.options,
         "timings_ms": {**extra_ms, **result.timings_ms},
@@ -105,6 +115,8 @@ def encode_json(result: FlattenResult, index_base: int, extra_ms: dict[str, floa
         "warnings": list(result.warnings),
         "relax": None if result.relax is None else result.relax.summary(),
         "auto_tried": result.auto_tried,
+        "darts": darts,
+        "grain_turn": result.grain_turn,
     }
     return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_SERIALIZE_DATACLASS)
 
@@ -208,10 +220,19 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
             "timings_ms": {**extra_ms, **result.timings_ms},
             "repairs": list(result.mesh.repairs), "warnings": list(result.warnings),
             "relax": None if result.relax is None else result.relax.summary(),
-            "auto_tried": result.auto_tried}
+            "auto_tried": result.auto_tried, "grain_turn": result.grain_turn}
+    arrays = {}
+    cut = result.cut
+    if cut is not None:  # the cut patch: its faces, vertex sources and map, and the darts
+        meta["cut"] = {"stop": cut.stop, "boundary_length": cut.boundary_length,
+                       "darts": [{"vertices": d.vertices.tolist(),
+                                  "planar": d.planar.tolist(), "length": d.length}
+                                 for d in cut.darts]}
+        arrays = {"cut_faces": cut.mesh.faces, "cut_source": cut.source_vertex,
+                  "cut_uv": cut.uv}
     out = io.BytesIO()
     np.savez(out, vertices=result.mesh.vertices, faces=result.mesh.faces, uv=result.uv,
-             meta=np.frombuffer(orjson.dumps(meta), dtype=np.uint8))
+             meta=np.frombuffer(orjson.dumps(meta), dtype=np.uint8), **arrays)
     return out.getvalue()
 
 
@@ -225,14 +246,34 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
     with np.load(io.BytesIO(data), allow_pickle=False) as npz:
         vertices, faces, uv = npz["vertices"], npz["faces"], npz["uv"]
         meta = orjson.loads(npz["meta"].tobytes())
+        cut_arrays = ({k: npz[k] for k in ("cut_faces", "cut_source", "cut_uv")}
+                      if "cut" in meta else None)
     vertices.setflags(write=False)
     faces.setflags(write=False)
     mesh = Mesh(vertices, faces, tuple(meta["repairs"]))
-    metrics = measure(vertices, faces, uv, mesh.edges)
+    limit = meta["options"].get("max_strain")
+    cut = None
+    if cut_arrays is None:
+        metrics = measure(vertices, faces, uv, mesh.edges, max_strain=limit)
+    else:
+        source = cut_arrays["cut_source"]
+        cut_vertices = vertices[source]
+        cut_faces = cut_arrays["cut_faces"]
+        cut_vertices.setflags(write=False)
+        cut_faces.setflags(write=False)
+        cut_mesh = Mesh(cut_vertices, cut_faces, mesh.repairs)
+        darts = tuple(Dart(vertices=np.asarray(d["vertices"], dtype=np.int64),
+                           planar=np.asarray(d["planar"], dtype=np.int64),
+                           length=d["length"]) for d in meta["cut"]["darts"])
+        cut = CutPattern(mesh=cut_mesh, uv=cut_arrays["cut_uv"], source_vertex=source,
+                         darts=darts, stop=meta["cut"]["stop"],
+                         boundary_length=meta["cut"]["boundary_length"])
+        metrics = measure(cut_vertices, cut_faces, cut.uv, cut_mesh.edges, max_strain=limit)
     relax = None if meta.get("relax") is None else ReleaseReport(**meta["relax"])
     result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=meta["options"],
                            timings_ms=meta["timings_ms"], warnings=tuple(meta["warnings"]),
-                           relax=relax, auto_tried=meta.get("auto_tried"))
+                           relax=relax, auto_tried=meta.get("auto_tried"), cut=cut,
+                           grain_turn=meta.get("grain_turn"))
     return result, meta["index_base"], ExportOptions(**meta["export"]), meta["timings_ms"]
 
 

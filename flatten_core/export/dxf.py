@@ -3,7 +3,8 @@
 Layers (see :mod:`flatten_core.export.pattern`): ``OUTLINE`` one closed LWPOLYLINE;
 ``SEAM_ALLOWANCE`` the outline offset outward by ``seam_allowance`` (optional);
 ``INTERNAL_EDGES`` open LWPOLYLINEs that draw every interior mesh edge once (optional);
-``LABEL`` one MTEXT with the metrics below the pattern. Coordinates are ``result.uv``
+``LABEL`` one MTEXT with the metrics below the pattern; ``DARTS`` two open LWPOLYLINEs per
+dart (its sides, boundary to tip), when darts were cut. Coordinates are ``result.uv``
 unchanged, in input units; ``$INSUNITS`` says what a unit is (from the explicit
 ``units`` option, never guessed).
 """
@@ -18,6 +19,7 @@ from ezdxf.enums import MTextEntityAlignment
 
 from flatten_core.export.options import INSUNITS, ExportOptions
 from flatten_core.export.pattern import (
+    DARTS_LAYER,
     EDGES_LAYER,
     LABEL_LAYER,
     OUTLINE_LAYER,
@@ -34,7 +36,8 @@ DXF_VERSION = "R2010"
 
 #: AutoCAD colour index of each layer: white/black outline, red seam (the cut line when
 #: present), blue interior edges, green label.
-LAYER_COLOURS = {OUTLINE_LAYER: 7, SEAM_LAYER: 1, EDGES_LAYER: 5, LABEL_LAYER: 3}
+LAYER_COLOURS = {OUTLINE_LAYER: 7, SEAM_LAYER: 1, EDGES_LAYER: 5, LABEL_LAYER: 3,
+                 DARTS_LAYER: 6}
 
 #: Label text height as a share of the pattern's larger side.
 _LABEL_HEIGHT = 0.025
@@ -66,6 +69,8 @@ def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
         used.append(EDGES_LAYER)
     if pattern.label:
         used.append(LABEL_LAYER)
+    if pattern.darts:
+        used.append(DARTS_LAYER)
     for name in used:
         doc.layers.add(name, color=LAYER_COLOURS[name])
 
@@ -77,6 +82,9 @@ def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
         # Python object per entity (a 50k-face mesh has 75k interior edges).
         for trail in pattern.interior_trails:
             _add_polyline(msp, trail, False, EDGES_LAYER)
+    for sides in pattern.darts:
+        for side in sides:
+            _add_polyline(msp, side, False, DARTS_LAYER)
     if pattern.label:
         umin, vmin, umax, vmax = pattern.bounds()
         height = _LABEL_HEIGHT * max(umax - umin, vmax - vmin)

@@ -183,6 +183,6 @@ def write_glb(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
 
 def flatten_result_glb(result) -> bytes:
     """GLB of a :class:`~flatten_core.pipeline.FlattenResult`, coloured by area distortion."""
-    mesh = result.mesh
+    mesh = result.planar_mesh  # with darts, the cut surface (its split vertices apart)
     colors = distortion_colors(mesh.vertices, mesh.faces, result.metrics.face_area_ratio)
-    return write_glb(mesh.vertices, mesh.faces, result.uv, colors)
+    return write_glb(mesh.vertices, mesh.faces, result.planar_uv, colors)

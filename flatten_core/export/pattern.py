@@ -14,9 +14,9 @@ from flatten_core import __version__, errors
 from flatten_core.export.options import ExportOptions
 from flatten_core.pipeline import FlattenResult
 
-__all__ = ["OUTLINE_LAYER", "SEAM_LAYER", "EDGES_LAYER", "LABEL_LAYER", "Pattern",
-           "pattern_of", "outline_of", "edge_trails", "interior_trails_of", "seam_outline",
-           "label_lines",
+__all__ = ["OUTLINE_LAYER", "SEAM_LAYER", "EDGES_LAYER", "LABEL_LAYER", "DARTS_LAYER",
+           "Pattern", "pattern_of", "darts_of", "outline_of", "edge_trails",
+           "interior_trails_of", "seam_outline", "label_lines",
            "polygon_area", "polygon_perimeter"]
 
 #: Layer names, the same in DXF (layers) and SVG (``<g>`` ids / Inkscape layers).
@@ -24,6 +24,7 @@ OUTLINE_LAYER = "OUTLINE"
 SEAM_LAYER = "SEAM_ALLOWANCE"
 EDGES_LAYER = "INTERNAL_EDGES"
 LABEL_LAYER = "LABEL"
+DARTS_LAYER = "DARTS"
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,9 @@ class Pattern:
         Lines of the metrics label (empty when ``label`` is off).
     units : str
         The ``units`` option.
+    darts : tuple of (2, p_i, 2) float64
+        Each dart's two sides, boundary to tip (empty without darts); the outline runs
+        along them too, so a cutter cuts them and a maker sees where to sew.
     """
 
     outline: np.ndarray
@@ -51,6 +55,7 @@ class Pattern:
     seam: np.ndarray | None
     label: tuple[str, ...]
     units: str
+    darts: tuple[np.ndarray, ...] = ()
 
     def bounds(self) -> tuple[float, float, float, float]:
         """``(umin, vmin, umax, vmax)`` of the outline and the seam, input units."""
@@ -71,8 +76,17 @@ def polygon_perimeter(points: np.ndarray) -> float:
 
 
 def outline_of(result: FlattenResult) -> np.ndarray:
-    """(b, 2) float64 planar outline: ``result.uv`` along ``result.mesh.boundary_loop``."""
-    return np.array(result.uv[result.mesh.boundary_loop], dtype=np.float64)
+    """(b, 2) float64 planar outline: ``result.planar_uv`` along the boundary loop of
+    ``result.planar_mesh`` (with darts, the cut patch's: the darts' sides included)."""
+    return np.array(result.planar_uv[result.planar_mesh.boundary_loop], dtype=np.float64)
+
+
+def darts_of(result: FlattenResult) -> tuple[np.ndarray, ...]:
+    """Each dart's two sides as (2, p_i, 2) float64 planar polylines (empty without)."""
+    cut = result.cut
+    if cut is None:
+        return ()
+    return tuple(np.asarray(cut.sides_uv(d), dtype=np.float64) for d in cut.darts)
 
 
 def _pointer_steps(n: int) -> int:
@@ -159,8 +173,8 @@ def edge_trails(edges: np.ndarray) -> list[np.ndarray]:
 
 def interior_trails_of(result: FlattenResult) -> tuple[np.ndarray, ...]:
     """Planar polylines (p_i, 2) float64 drawing each edge shared by two faces once."""
-    table = result.mesh.edge_table
-    uv = np.asarray(result.uv, dtype=np.float64)
+    table = result.planar_mesh.edge_table
+    uv = np.asarray(result.planar_uv, dtype=np.float64)
     return tuple(uv[t] for t in edge_trails(table.edges[table.face_count == 2]))
 
 
@@ -216,6 +230,12 @@ def label_lines(result: FlattenResult, options: ExportOptions) -> tuple[str, ...
         f"A'/A {m.area_ratio_min:.3f}..{m.area_ratio_max:.3f}  "
         f"edge strain max {m.strain_max:.4f} p95 {m.strain_p95:.4f}",
     ]
+    if m.max_strain is not None:
+        lines.append(f"strain limit {m.max_strain:g}: {'met' if m.limit_met else 'NOT met'}")
+    if result.cut is not None:
+        c = result.cut
+        lines.append(f"darts {len(c.darts)}, length {c.total_length:.6g}{unit} "
+                     f"({c.total_length / c.boundary_length:.3f} of the boundary)")
     if options.seam_allowance > 0:
         lines.append(f"seam allowance {options.seam_allowance:g}{unit}")
     return tuple(lines)
@@ -232,4 +252,5 @@ def pattern_of(result: FlattenResult, options: ExportOptions | None = None) -> P
         if options.seam_allowance > 0 else None,
         label=label_lines(result, options) if options.label else (),
         units=options.units,
+        darts=darts_of(result),
     )

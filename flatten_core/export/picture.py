@@ -3,7 +3,8 @@
 The planar mesh is drawn with each face coloured by its area ratio A'/A (log scale,
 blue shrunk, red stretched, white exact) or by the strain of its most strained edge
 (linear, symmetric about 0), with a colour bar and the metrics in the title; flipped
-faces are outlined in black. Optionally the 3D patch, coloured alike, sits beside it.
+faces are outlined in black, darts drawn in magenta. Optionally the 3D patch, coloured
+alike, sits beside it.
 This is the only module of ``flatten_core`` that imports matplotlib, and it never
 touches pyplot or the global backend: figures are drawn on their own Agg canvas.
 """
@@ -44,7 +45,7 @@ def face_edge_strain(result: FlattenResult) -> np.ndarray:
     A face's three edges are looked up in the mesh's edge table, whose order is the one
     ``result.metrics.edge_strain`` is measured in.
     """
-    table = result.mesh.edge_table
+    table = result.planar_mesh.edge_table
     strain = np.asarray(result.metrics.edge_strain, dtype=np.float64)
     if len(strain) != len(table.edges):
         raise errors.InvalidOption(
@@ -144,8 +145,8 @@ def _font_pt(options: ExportOptions) -> float:
 
 
 def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
-    uv = np.asarray(result.uv, dtype=np.float64)
-    faces = result.mesh.faces
+    uv = np.asarray(result.planar_uv, dtype=np.float64)
+    faces = result.planar_mesh.faces
     values = face_values(result, options.colour_by)
     norm, extend = colour_norm(values, options.colour_by)
     cmap = "RdBu_r"
@@ -156,7 +157,7 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
     if options.show_3d:
         ax3 = fig.add_subplot(1, 2, 1, projection="3d")
         ax2 = fig.add_subplot(1, 2, 2)
-        v = patch_on_table(result.mesh.vertices, faces)
+        v = patch_on_table(result.planar_mesh.vertices, faces)
         face_rgba = matplotlib.colormaps[cmap](norm(values))
         ax3.add_collection3d(Poly3DCollection(v[faces], facecolors=face_rgba, linewidths=0,
                                               edgecolors=face_rgba, shade=True,
@@ -176,8 +177,14 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
         ax2.triplot(uv[:, 0], uv[:, 1], bad, color="black", linewidth=0.6,
                     label=f"flipped faces ({len(bad)})")
         ax2.legend(loc="upper right")
-    loop = result.mesh.boundary_loop
+    loop = result.planar_mesh.boundary_loop
     ax2.plot(*uv[np.r_[loop, loop[:1]]].T, color="black", linewidth=0.5)
+    if result.cut is not None and result.cut.darts:
+        sides = [side for dart in result.cut.darts for side in result.cut.sides_uv(dart)]
+        for k, side in enumerate(sides):
+            ax2.plot(*side.T, color="magenta", linewidth=1.2,
+                     label=None if k else f"darts ({len(result.cut.darts)})")
+        ax2.legend(loc="upper right")
     ax2.set_aspect("equal")
     ax2.set(xlabel="u (input units)", ylabel="v (input units)", title="planar pattern")
     # The bar hangs off the plot itself, so it stays beside the pattern whatever its aspect.

@@ -4,7 +4,8 @@ The document's ``width``/``height`` are in ``mm`` and its viewBox spans the same
 of user units, so one user unit is one millimetre on paper, a plotter or a laser cutter.
 Coordinates are ``result.uv`` times :data:`~flatten_core.export.options.MM_PER_UNIT`,
 with v flipped (SVG's y runs down) so the pattern is not mirrored. Each layer is a
-``<g>`` with the layer's name as ``id`` and as an Inkscape layer label.
+``<g>`` with the layer's name as ``id`` and as an Inkscape layer label; darts (when cut)
+are the ``DARTS`` layer, one open path per side.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 
 from flatten_core.export.options import MM_PER_UNIT, ExportOptions
 from flatten_core.export.pattern import (
+    DARTS_LAYER,
     EDGES_LAYER,
     LABEL_LAYER,
     OUTLINE_LAYER,
@@ -31,7 +33,7 @@ INKSCAPE_NS = "http://www.inkscape.org/namespaces/inkscape"
 
 #: Stroke colour of each layer, matching the DXF's colour indices.
 LAYER_STROKES = {OUTLINE_LAYER: "#000000", SEAM_LAYER: "#ff0000", EDGES_LAYER: "#0000ff",
-                 LABEL_LAYER: "#008000"}
+                 LABEL_LAYER: "#008000", DARTS_LAYER: "#ff00ff"}
 
 #: Hairline width in mm (laser cutters read thin strokes as cut lines).
 STROKE_MM = 0.1
@@ -74,6 +76,10 @@ def pattern_svg(pattern: Pattern) -> str:
     parts.append(_layer(OUTLINE_LAYER, f'<polygon points="{_points(mm(pattern.outline))}"/>'))
     if pattern.seam is not None:
         parts.append(_layer(SEAM_LAYER, f'<polygon points="{_points(mm(pattern.seam))}"/>'))
+    if pattern.darts:
+        paths = "\n".join(f'<polyline points="{_points(mm(side))}"/>'
+                          for sides in pattern.darts for side in sides)
+        parts.append(_layer(DARTS_LAYER, paths))
     width_right = x1
     bottom = y1
     if pattern.label:

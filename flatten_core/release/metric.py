@@ -28,7 +28,8 @@ from .budget import Budget
 from .flip_guard import STEP_SAFETY, safe_step, signed_double_areas
 from .local_global import SpringRelease
 
-__all__ = ["MetricRelease", "polish", "SMOOTHING", "BARRIER_RATIO", "STRAIN_CAP_SLACK"]
+__all__ = ["MetricRelease", "polish", "strain_cap", "worst_strain", "SMOOTHING",
+           "BARRIER_RATIO", "STRAIN_CAP_SLACK"]
 
 #: Smoothing of |x| per stage, relative to each element's area or length: the coarse stage
 #: moves fast, the fine one finishes (each ends on ``tolerance``, so the coarse one does not
@@ -220,12 +221,17 @@ def _direction(g: np.ndarray, pairs: _Memory, objective: MetricRelease) -> np.nd
     return -r
 
 
+def worst_strain(objective: MetricRelease, uv: np.ndarray) -> float:
+    """The largest edge strain ``|L' - L| / L`` of ``uv : (n, 2)`` (dimensionless)."""
+    strain = _triangle_edge_lengths(uv, objective.faces) / objective.lengths - 1.0
+    return float(np.abs(strain).max())
+
+
 def strain_cap(objective: MetricRelease, uv: np.ndarray, slack: float = STRAIN_CAP_SLACK,
                ) -> float:
     """``slack`` times the largest edge strain ``|L' - L| / L`` of ``uv : (n, 2)`` (plus a
     hair, so the start itself is strictly inside)."""
-    strain = _triangle_edge_lengths(uv, objective.faces) / objective.lengths - 1.0
-    return slack * float(np.abs(strain).max()) + 1e-9
+    return slack * worst_strain(objective, uv) + 1e-9
 
 
 def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,

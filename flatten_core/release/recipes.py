@@ -9,6 +9,9 @@ time) and report progress through it:
   infinite at inversion, does not), then springs.
 * ``metric``: those two, then the polish of the paper's own errors E_S + E_C
   (:mod:`.metric`) from whichever of the two maps has the lower E_S + E_C, strain capped.
+  With a strain limit ``max_strain``, the polish starts from the best map within it (the
+  cap then min(own cap, limit)); when none is, tightening stages first pull the worst
+  edges in (:func:`tighten`), and the cap holds whatever they reach.
 """
 
 from __future__ import annotations
@@ -22,11 +25,11 @@ from flatten_core import errors
 from .budget import Budget, Progress
 from .flip_guard import boundary_self_overlaps, signed_double_areas
 from .local_global import ArapRelease, LocalGlobalRelease, SpringRelease
-from .metric import MetricRelease, polish, strain_cap
+from .metric import SMOOTHING, MetricRelease, polish, strain_cap, worst_strain
 from .report import ReleaseReport
 from .symmetric_dirichlet import SymmetricDirichletRelease
 
-__all__ = ["Energy", "ENERGIES", "release", "iterate", "WARM_START_ITERATIONS",
+__all__ = ["Energy", "ENERGIES", "release", "iterate", "tighten", "WARM_START_ITERATIONS",
            "WARM_START_TOLERANCE", "ENERGY_FLOOR"]
 
 Energy = Literal["arap", "spring", "symmetric_dirichlet", "metric"]
@@ -45,6 +48,13 @@ SPRING_TOLERANCE = 1e-6
 #: Fractions of the budget (iterations or time) by which the opening and the springs of
 #: ``metric`` end at the latest: the polish always gets the rest.
 OPENING_SHARE, SPRING_SHARE = 0.35, 0.5
+#: Tightening stages towards a strain limit the start is outside (at most), the share of
+#: the budget they may use at the latest, and the factor over the current worst strain at
+#: which each stage caps (the barrier then pushes the worst edges in).
+TIGHTEN_STAGES, TIGHTEN_SHARE, TIGHTEN_CAP = 12, 0.8, 1.0 + 1e-3
+
+#: The smoothing of the tightening stages (the polish's finest).
+SMOOTHING_FINE = SMOOTHING[-1]
 
 Stepper = LocalGlobalRelease | SymmetricDirichletRelease
 
@@ -97,10 +107,39 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
                 "energies": tuple(energies)}
 
 
+def tighten(objective: MetricRelease, uv: np.ndarray, max_strain: float, budget: Budget,
+            tolerance: float) -> tuple[np.ndarray, int]:
+    """Pull a map's worst edge strain towards ``max_strain`` (the start is outside it).
+
+    Each stage caps the strain just above the map's own worst (``TIGHTEN_CAP`` times it),
+    so the barrier pushes the worst edges in while E_S + E_C ends where they balance
+    (``keep="last"``); it stops once the limit holds, a stage gains under 1 %, after
+    ``TIGHTEN_STAGES`` stages or at ``TIGHTEN_SHARE`` of the budget. Returns the map with
+    the lowest worst strain, ``(n, 2)``, and the iterations spent.
+    """
+    best, worst = uv, worst_strain(objective, uv)
+    spent = 0
+    for _ in range(TIGHTEN_STAGES):
+        if worst < max_strain or budget.exhausted() or budget.fraction() >= TIGHTEN_SHARE:
+            break
+        objective.max_strain = TIGHTEN_CAP * worst + 1e-9
+        out, info = polish(objective, best, budget, tolerance, keep="last",
+                           smoothing=(SMOOTHING_FINE,))
+        spent += info["iterations"]
+        now = worst_strain(objective, out)
+        gained = now < 0.99 * worst
+        if now < worst:
+            best, worst = out, now
+        if not gained:
+            break
+    return best, spent
+
+
 def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             energy: str = "metric", *, iterations: int = 500, tolerance: float = 1e-6,
             time_limit: float | None = None, loop: np.ndarray | None = None,
             start: str = "given", progress: Progress | None = None,
+            max_strain: float | None = None,
             ) -> tuple[np.ndarray, ReleaseReport]:
     """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
 
@@ -126,6 +165,9 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         Name of the initial map, for the report.
     progress : callable, optional
         ``progress(stage, fraction)`` after every iteration (see :class:`.budget.Budget`).
+    max_strain : float, optional
+        Limit on every edge's ``|L' - L| / L`` that the ``metric`` polish honours where
+        it can (see the module docstring); the other recipes ignore it.
 
     Returns
     -------
@@ -170,11 +212,25 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             objective = MetricRelease(vertices, faces, spring=spring)
             score = {id(x): sum(objective.errors_of(x)) for x in (uv, opened, sprung)}
             best = min((sprung, opened), key=lambda x: score[id(x)])
-            objective.max_strain = strain_cap(objective, best)
+            cap = strain_cap(objective, best)
+            if max_strain is not None:
+                inside = [x for x in (sprung, opened, uv)
+                          if worst_strain(objective, x) < max_strain]
+                if inside:
+                    best = min(inside, key=lambda x: score[id(x)])
+                else:
+                    best, tightened = tighten(objective, best, max_strain, budget,
+                                              tolerance)
+                    warm += tightened
+                    score[id(best)] = sum(objective.errors_of(best))
+                cap = min(strain_cap(objective, best), max(
+                    max_strain, TIGHTEN_CAP * worst_strain(objective, best) + 1e-9))
+            objective.max_strain = cap
             out, info = polish(objective, best, budget, tolerance)
             initial = score[id(uv)]
             final = info["final"]
-            if final > initial:  # the opening made it worse and the polish had no time
+            if final > initial and max_strain is None:  # the opening made it worse and
+                # the polish had no time (under a limit, the start may be outside it)
                 out, final = uv, initial
             if info["stop"] != "time_limit" and budget.expired():
                 info["stop"] = "time_limit"

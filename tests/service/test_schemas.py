@@ -131,8 +131,13 @@ def test_metrics_summary_model_equals_metrics_summary():
     assert set(MetricsSummary.model_fields) == set(result.metrics.summary())
     MetricsSummary.model_validate(result.metrics.summary())
     scalar = {f.name for f in dataclasses.fields(Metrics)
-              if typing.get_type_hints(Metrics)[f.name] in (float, int)}
+              if typing.get_type_hints(Metrics)[f.name] in (float, int, float | None,
+                                                             bool | None)}
     assert scalar == set(MetricsSummary.model_fields)
+    limited = flatten_arrays(SURF1_VERTICES, SURF1_FACES, 1,
+                             FlattenOptions(max_strain=0.5)).metrics.summary()
+    assert MetricsSummary.model_validate(limited).max_strain == 0.5
+    assert isinstance(limited["limit_met"], bool)
 
 
 def test_surf1_example_is_the_papers_surf1():

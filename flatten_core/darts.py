@@ -1,0 +1,299 @@
+"""Darts: slits cut from a patch's boundary inward so its pattern can meet a strain limit.
+
+No planar map of a curved patch is free of strain; a cut lets the pattern open where the
+surface's curvature would otherwise stretch it (a dart, as a tailor sews one shut). A dart
+here is a path along mesh edges from a vertex of the original boundary to an interior tip:
+the shortest path in 3D (Dijkstra over the edges) to the interior vertex whose edges are
+the most strained on average in the current pattern. Its vertices are split so the patch
+stays a disk (each vertex before the tip duplicated, the tip kept single), and the cut
+patch is flattened again; :func:`cut_until` repeats that until the limit holds or the cap
+is reached.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from .mesh import Mesh
+
+__all__ = ["AUTO_DARTS", "Dart", "CutPattern", "dart_path", "cut_along", "cut_until",
+           "DartsStop"]
+
+#: The most darts ``darts="auto"`` cuts.
+AUTO_DARTS = 12
+
+#: Why the cutting ended: the limit holds, the cap on darts, no vertex left to cut to, or
+#: the time the caller allowed ran out.
+DartsStop = str  # "limit_met" | "cap" | "no_candidate" | "time_limit"
+
+
+@dataclass(frozen=True)
+class Dart:
+    """One dart of a cut pattern.
+
+    Attributes
+    ----------
+    vertices : (k + 1,) int64
+        Input vertex ids along the dart, from its boundary vertex to its tip.
+    planar : (2, k + 1) int64
+        The planar (cut-mesh) vertex ids of its two sides, each from the boundary to the
+        shared tip.
+    length : float
+        Its 3D length, input units.
+    """
+
+    vertices: np.ndarray
+    planar: np.ndarray
+    length: float
+
+
+@dataclass(frozen=True)
+class CutPattern:
+    """A patch cut by darts, and its planar pattern.
+
+    Attributes
+    ----------
+    mesh : Mesh
+        The cut patch, a disk: ``vertices = input.vertices[source_vertex]`` (N, 3),
+        ``faces`` (m, 3) the input's faces, row for row, on the planar vertex ids.
+    uv : (N, 2) float64
+        Planar coordinates of the cut patch's vertices, input units.
+    source_vertex : (N,) int64
+        For each planar vertex, the input vertex it came from; the first n are the input's
+        own, in order (so ``uv[:n]`` holds each input vertex's first copy).
+    darts : tuple of Dart
+    stop : str
+        ``limit_met``, ``cap``, ``no_candidate`` or ``time_limit``.
+    boundary_length : float
+        3D length of the input's boundary, input units (darts are measured against it).
+    """
+
+    mesh: Mesh
+    uv: np.ndarray
+    source_vertex: np.ndarray
+    darts: tuple[Dart, ...]
+    stop: str
+    boundary_length: float
+
+    @property
+    def total_length(self) -> float:
+        """Sum of the darts' 3D lengths, input units."""
+        return float(sum(d.length for d in self.darts))
+
+    def sides_uv(self, dart: Dart) -> np.ndarray:
+        """(2, k + 1, 2) float64 planar polylines of a dart's two sides."""
+        return self.uv[dart.planar]
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready: ``stop``, ``count``, lengths and each dart's ids and sides."""
+        return {
+            "stop": self.stop,
+            "count": len(self.darts),
+            "total_length": self.total_length,
+            "boundary_length": self.boundary_length,
+            "length_ratio": self.total_length / self.boundary_length,
+            "items": [{"vertices": d.vertices.tolist(),
+                       "sides": self.sides_uv(d).tolist(),
+                       "length": d.length} for d in self.darts],
+        }
+
+
+def _vertex_scores(mesh: Mesh, edge_strain: np.ndarray) -> np.ndarray:
+    """(N,) the mean |strain| of each vertex's edges (a vertex amid strained edges
+    scores above one beside a single strained edge)."""
+    a = np.abs(edge_strain)
+    i, j = mesh.edges.T
+    n = mesh.n_vertices
+    total = np.bincount(i, a, n) + np.bincount(j, a, n)
+    count = np.bincount(i, minlength=n) + np.bincount(j, minlength=n)
+    return total / np.maximum(count, 1)
+
+
+def dart_path(mesh: Mesh, edge_strain: np.ndarray, starts: np.ndarray) -> np.ndarray | None:
+    """The next dart of a cut patch: (k + 1,) vertex ids from one of ``starts`` to a tip.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The (cut) patch; ``mesh.edges`` carry ``edge_strain``.
+    edge_strain : (k,) float64
+        Strain of each of ``mesh.edges`` in the current pattern.
+    starts : (s,) int64
+        Boundary vertices a dart may start from.
+
+    Returns
+    -------
+    (k + 1,) int64 or None
+        The shortest 3D path (over edges whose ends are interior, leaving a start once)
+        to the interior vertex whose edges are the most strained on average; None when
+        no interior vertex is reachable.
+    """
+    n = mesh.n_vertices
+    interior = np.ones(n, dtype=bool)
+    interior[mesh.boundary_loop] = False
+    if not interior.any() or len(starts) == 0:
+        return None
+    i, j = mesh.edges.T
+    w = mesh.edge_lengths
+    start = np.zeros(n, dtype=bool)
+    start[starts] = True
+    both = interior[i] & interior[j]
+    rows = [i[both], j[both], i[start[i] & interior[j]], j[start[j] & interior[i]]]
+    cols = [j[both], i[both], j[start[i] & interior[j]], i[start[j] & interior[i]]]
+    wts = [w[both], w[both], w[start[i] & interior[j]], w[start[j] & interior[i]]]
+    graph = sp.csr_matrix((np.concatenate(wts), (np.concatenate(rows),
+                                                 np.concatenate(cols))), shape=(n, n))
+    dist, pred, _ = csgraph.dijkstra(graph, directed=True, indices=np.flatnonzero(start),
+                                     min_only=True, return_predecessors=True)
+    score = _vertex_scores(mesh, edge_strain)
+    score[~interior | ~np.isfinite(dist)] = -np.inf
+    tip = int(np.argmax(score))
+    if not np.isfinite(score[tip]):
+        return None
+    path = [tip]
+    while not start[path[-1]]:
+        path.append(int(pred[path[-1]]))
+    return np.array(path[::-1], dtype=np.int64)
+
+
+def cut_along(faces: np.ndarray, n_vertices: int, path: np.ndarray,
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Split a disk along ``path`` (a boundary vertex, interior vertices, a tip).
+
+    Each path vertex but the tip gets a new copy on the path's left side (the side of the
+    faces holding the half-edges ``path[i] -> path[i + 1]``); the faces there use it.
+
+    Returns
+    -------
+    faces : (m, 3) int64
+        New faces, same rows.
+    copies : (k,) int64
+        The new vertex ids, ``n_vertices`` onwards, one per path vertex but the tip.
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    out = faces.copy()
+    k = len(path) - 1
+    copies = np.arange(n_vertices, n_vertices + k, dtype=np.int64)
+    for idx in range(k):
+        v, nxt = int(path[idx]), int(path[idx + 1])
+        cut = {nxt} if idx == 0 else {nxt, int(path[idx - 1])}
+        fan = np.flatnonzero((faces == v).any(axis=1))
+        corner = np.argmax(faces[fan] == v, axis=1)
+        succ = faces[fan, (corner + 1) % 3]
+        pre = faces[fan, (corner + 2) % 3]
+        left = fan[np.flatnonzero(succ == nxt)[0]]
+        # faces of the fan joined across an uncut edge (v, w): a walk from ``left``
+        by_w: dict[int, list[int]] = {}
+        for f, a, b in zip(fan, succ, pre, strict=True):
+            for w in (int(a), int(b)):
+                if w not in cut:
+                    by_w.setdefault(w, []).append(int(f))
+        side, todo = {int(left)}, [int(left)]
+        while todo:
+            f = todo.pop()
+            row = faces[f]
+            for w in row:
+                w = int(w)
+                if w != v and w not in cut:
+                    for g in by_w.get(w, ()):
+                        if g not in side:
+                            side.add(g)
+                            todo.append(g)
+        if len(side) == len(fan):
+            raise ValueError(f"the path does not separate the faces around vertex {v}")
+        rows = np.fromiter(side, dtype=np.int64)
+        out[rows] = np.where(faces[rows] == v, copies[idx], out[rows])
+    return out, copies
+
+
+def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
+              reflatten: Callable[[Mesh, float | None], Any],
+              deadline: float | None = None,
+              clock: Callable[[], float] | None = None,
+              progress: Callable[[int], None] | None = None) -> tuple[Any, CutPattern]:
+    """Cut darts into ``mesh`` until its pattern meets ``max_strain`` or ``cap`` is reached.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The input patch.
+    first : FlattenResult
+        Its pattern without darts (whose strain picks the first dart).
+    max_strain : float
+        The limit on ``|L' - L| / L``.
+    cap : int
+        The most darts.
+    reflatten : callable
+        ``reflatten(cut_mesh, seconds_left)`` -> FlattenResult of a cut patch.
+    deadline : float, optional
+        ``clock()`` time after which no further dart is cut (``stop="time_limit"``).
+    clock : callable, optional
+        Seconds now (``time.perf_counter``); needed with ``deadline``.
+    progress : callable, optional
+        ``progress(darts_cut)`` after each re-flattening.
+
+    Returns
+    -------
+    result, cut
+        The FlattenResult of the cut patch (its ``mesh`` the cut patch) and the cut: the
+        last one when the limit holds, else the one with the least worst strain of those
+        tried (it may have fewer darts than were tried, none at all when none helped).
+    """
+    n = mesh.n_vertices
+    loop = mesh.boundary_loop
+    on_loop = np.zeros(n, dtype=bool)
+    on_loop[loop] = True
+    boundary_length = float(np.linalg.norm(
+        mesh.vertices[np.roll(loop, -1)] - mesh.vertices[loop], axis=1).sum())
+    source = np.arange(n, dtype=np.int64)
+    current, result = mesh, first
+    used = np.zeros(n, dtype=bool)  # input vertices on a dart already
+    darts: list[Dart] = []
+    best = (result.metrics.strain_max, result, current, source, 0)
+    took = first.timings_ms.get("total", 0.0) / 1000.0  # seconds of the last flattening
+    stop = "limit_met"
+    while not result.metrics.limit_met:
+        if len(darts) >= cap:
+            stop = "cap"
+            break
+        left = None if deadline is None else deadline - clock()
+        if left is not None and left <= took:  # no time for one more flattening
+            stop = "time_limit"
+            break
+        cur_boundary = current.boundary_loop
+        starts = cur_boundary[on_loop[source[cur_boundary]] & ~used[source[cur_boundary]]]
+        path = dart_path(current, result.metrics.edge_strain, starts)
+        if path is None:
+            stop = "no_candidate"
+            break
+        faces, copies = cut_along(current.faces, current.n_vertices, path)
+        source = np.concatenate([source, source[path[:-1]]])
+        vertices = mesh.vertices[source]
+        vertices.setflags(write=False)
+        faces.setflags(write=False)
+        current = Mesh(vertices, faces, mesh.repairs)
+        ids = source[path]
+        used[ids] = True
+        length = float(np.linalg.norm(np.diff(mesh.vertices[ids], axis=0), axis=1).sum())
+        darts.append(Dart(vertices=ids, planar=np.stack([np.append(copies, path[-1]), path]),
+                          length=length))
+        started = None if clock is None else clock()
+        result = reflatten(current, left)
+        if started is not None:
+            took = clock() - started
+        if progress is not None:
+            progress(len(darts))
+        if result.metrics.strain_max < best[0]:
+            best = (result.metrics.strain_max, result, current, source, len(darts))
+    if stop != "limit_met" and best[1] is not result:  # a later dart made it worse
+        _, result, current, source, k = best
+        darts = darts[:k]
+    cut = CutPattern(mesh=current, uv=result.uv, source_vertex=source, darts=tuple(darts),
+                     stop=stop, boundary_length=boundary_length)
+    return result, cut

@@ -1,0 +1,180 @@
+"""max_strain / limit_met and darts: the cut patch, its pattern and its exports."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+
+from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
+from flatten_core.darts import cut_along, dart_path
+from flatten_core.mesh.topology import boundary_loops, euler_characteristic
+
+
+@pytest.fixture(scope="module")
+def cap_mesh() -> Mesh:
+    """A deep sphere cap: worst edge strain about 0.2 without darts."""
+    return Mesh.from_arrays(*shapes.sphere_cap(n=16, half_angle=1.0))
+
+
+@pytest.fixture(scope="module")
+def cut_result(cap_mesh):
+    return flatten(cap_mesh, FlattenOptions(max_strain=0.10, darts="auto"))
+
+
+def _independent_strain(vertices, result) -> np.ndarray:
+    """|strain| of every planar edge, from the response's planar mesh and source_vertex."""
+    faces = result.cut.mesh.faces
+    source = result.cut.source_vertex
+    uv = result.cut.uv
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    l3 = np.linalg.norm(vertices[source[e[:, 0]]] - vertices[source[e[:, 1]]], axis=1)
+    l2 = np.linalg.norm(uv[e[:, 0]] - uv[e[:, 1]], axis=1)
+    return np.abs(l2 - l3) / l3
+
+
+def test_cut_along_a_grid_path_keeps_a_disk():
+    v, f = shapes.height_field(n=7, amplitude=0.2)
+    mesh = Mesh.from_arrays(v, f)
+    path = np.array([3, 10, 17, 24])  # boundary vertex 3 (top row) down the middle column
+    assert 3 in mesh.boundary_loop and not np.isin(path[1:], mesh.boundary_loop).any()
+    faces, copies = cut_along(mesh.faces, mesh.n_vertices, path)
+    assert copies.tolist() == [49, 50, 51]
+    source = np.r_[np.arange(49), path[:-1]]
+    cut = Mesh.from_arrays(v[source], faces)  # validates: one component, a disk, manifold
+    assert euler_characteristic(cut.faces) == 1
+    loops = boundary_loops(cut.faces)
+    assert len(loops) == 1
+    assert len(loops[0]) == len(mesh.boundary_loop) + 2 * (len(path) - 1)
+    assert np.count_nonzero(loops[0] == 24) == 1  # the tip is single
+    assert set(path[:-1]) | set(copies) <= set(loops[0].tolist())
+
+
+def test_cut_along_refuses_a_path_that_does_not_split():
+    v, f = shapes.height_field(n=5, amplitude=0.2)
+    with pytest.raises(ValueError, match="does not separate"):
+        cut_along(f, len(v), np.array([12, 13]))  # starts inside: no boundary to open
+
+
+def test_dart_path_runs_from_a_start_to_the_most_strained_interior_vertex():
+    mesh = Mesh.from_arrays(*shapes.height_field(n=7, amplitude=0.2))
+    strain = np.zeros(len(mesh.edges))
+    strain[np.flatnonzero((mesh.edges == 24).any(axis=1))] = 0.5  # the centre
+    path = dart_path(mesh, strain, mesh.boundary_loop)
+    assert path[-1] == 24 and path[0] in mesh.boundary_loop
+    assert not np.isin(path[1:], mesh.boundary_loop).any()
+    assert len(path) == 4  # three edges from the nearest side
+
+
+def test_darts_meet_the_limit_on_a_deep_cap(cap_mesh, cut_result):
+    r = cut_result
+    assert r.metrics.max_strain == 0.10 and r.metrics.limit_met is True
+    assert r.metrics.flipped_faces == 0
+    cut = r.cut
+    assert cut.stop == "limit_met" and 1 <= len(cut.darts) <= 12
+    n = cap_mesh.n_vertices
+    # the cut mesh is a disk, its faces the input's row for row
+    assert len(boundary_loops(cut.mesh.faces)) == 1
+    assert euler_characteristic(cut.mesh.faces) == 1
+    Mesh.from_arrays(cut.mesh.vertices, cut.mesh.faces)
+    assert np.array_equal(cut.source_vertex[cut.mesh.faces], cap_mesh.faces)
+    assert np.array_equal(cut.source_vertex[:n], np.arange(n))
+    assert r.uv == pytest.approx(cut.uv[:n])
+    # each dart starts on the original boundary, runs inside, its sides share the tip
+    for dart in cut.darts:
+        assert dart.vertices[0] in cap_mesh.boundary_loop
+        assert not np.isin(dart.vertices[1:], cap_mesh.boundary_loop).any()
+        assert np.array_equal(cut.source_vertex[dart.planar], np.stack([dart.vertices] * 2))
+        assert dart.planar[0, -1] == dart.planar[1, -1]
+        assert (dart.planar[0, :-1] != dart.planar[1, :-1]).all()
+        assert dart.length == pytest.approx(np.linalg.norm(
+            np.diff(cap_mesh.vertices[dart.vertices], axis=0), axis=1).sum())
+    # the limit holds when measured independently
+    assert _independent_strain(cap_mesh.vertices, r).max() <= 0.10
+    assert r.metrics.strain_max == pytest.approx(_independent_strain(cap_mesh.vertices,
+                                                                      r).max())
+
+
+def test_darts_stop_at_the_cap_and_say_so(cap_mesh):
+    limited = flatten(cap_mesh, FlattenOptions(max_strain=0.02))
+    r = flatten(cap_mesh, FlattenOptions(max_strain=0.02, darts=2))
+    assert r.metrics.limit_met is False
+    assert r.cut.stop == "cap" and len(r.cut.darts) <= 2
+    k = len(r.cut.darts)
+    assert any(f"not met after {k} darts" in w for w in r.warnings)
+    # the answer is the least strained pattern tried: never worse than no dart
+    assert r.metrics.strain_max <= limited.metrics.strain_max
+
+
+def test_no_dart_when_the_limit_already_holds(cap_mesh):
+    r = flatten(cap_mesh, FlattenOptions(max_strain=5.0, darts="auto"))
+    assert r.cut is None and r.metrics.limit_met is True
+    assert r.metrics.max_strain == 5.0
+
+
+def test_max_strain_alone_reports_the_limit(cap_mesh):
+    plain = flatten(cap_mesh)
+    assert plain.metrics.max_strain is None and plain.metrics.limit_met is None
+    assert plain.to_dict()["metrics"]["limit_met"] is None
+    limited = flatten(cap_mesh, FlattenOptions(max_strain=0.15))
+    assert limited.metrics.max_strain == 0.15
+    assert limited.metrics.limit_met == (limited.metrics.strain_max <= 0.15)
+    # the release honours a limit its start can meet: never past it
+    loose = plain.metrics.strain_max * 1.01
+    kept = flatten(cap_mesh, FlattenOptions(max_strain=loose))
+    assert kept.metrics.limit_met is True and kept.metrics.strain_max <= loose
+
+
+def test_darts_in_the_document(cut_result):
+    doc = cut_result.to_dict()
+    assert doc["metrics"]["limit_met"] is True
+    d = doc["darts"]
+    assert d["stop"] == "limit_met" and d["count"] == len(d["items"])
+    assert d["length_ratio"] == pytest.approx(d["total_length"] / d["boundary_length"])
+    assert len(doc["planar_mesh"]["source_vertex"]) == len(doc["planar_mesh"]["vertices"])
+
+
+def test_dxf_darts_read_back(cut_result):
+    import ezdxf
+
+    from flatten_core.export.dxf import write_dxf
+
+    doc = ezdxf.read(io.StringIO(write_dxf(cut_result).decode("utf-8")))
+    lines = [e for e in doc.modelspace() if e.dxf.layer == "DARTS"]
+    cut = cut_result.cut
+    assert len(lines) == 2 * len(cut.darts)
+    for k, dart in enumerate(cut.darts):
+        for side in range(2):
+            pts = np.array([p[:2] for p in lines[2 * k + side].get_points("xy")])
+            assert pts == pytest.approx(cut.uv[dart.planar[side]], abs=1e-9)
+    outline = [e for e in doc.modelspace() if e.dxf.layer == "OUTLINE"][0]
+    assert len(outline) == len(cut.mesh.boundary_loop)  # the outline runs along the darts
+
+
+def test_svg_glb_and_picture_carry_the_darts(cut_result):
+    from flatten_core.export import formats
+
+    svg = formats.write(cut_result, "svg").decode("utf-8")
+    assert 'id="DARTS"' in svg and svg.count("<polyline") == 2 * len(cut_result.cut.darts)
+    assert formats.write(cut_result, "png")[:8] == b"\x89PNG\r\n\x1a\n"
+    import trimesh
+
+    glb = trimesh.load(io.BytesIO(formats.write(cut_result, "glb")), file_type="glb")
+    counts = sorted(len(g.vertices) for g in glb.geometry.values())
+    assert len(cut_result.cut.uv) in counts
+
+
+@pytest.mark.parametrize("bad", [
+    dict(max_strain=0.0), dict(max_strain=-0.1), dict(max_strain=float("nan")),
+    dict(max_strain=True), dict(max_strain="0.1"), dict(max_strain=float("inf")),
+    dict(darts=0, max_strain=0.1), dict(darts=-2, max_strain=0.1),
+    dict(darts="many", max_strain=0.1), dict(darts=True, max_strain=0.1),
+    dict(darts=2.5, max_strain=0.1), dict(darts="auto"),
+])
+def test_limit_options_reject_bad_values(bad):
+    with pytest.raises(errors.InvalidOption) as info:
+        FlattenOptions(**bad)
+    option = "darts" if "darts" in bad else "max_strain"
+    assert info.value.details["option"] == option
+    assert info.value.message.endswith(".")

@@ -1,0 +1,109 @@
+"""max_strain, darts and grain through the API: the answer's planar mesh, darts and jobs."""
+
+from __future__ import annotations
+
+import numpy as np
+import orjson
+import pytest
+
+from flatten_core import FlattenOptions, Mesh, flatten, shapes
+from flatten_core.export.options import ExportOptions
+from service import work
+from service.schemas import FlattenResponse
+
+CAP = shapes.sphere_cap(n=16, half_angle=1.0)
+
+
+@pytest.fixture(scope="module")
+def darts_body(client):
+    vertices, faces = CAP
+    r = client.post("/v1/flatten", json={"vertices": vertices.tolist(),
+                                          "faces": (faces + 1).tolist(), "index_base": 1,
+                                          "max_strain": 0.1, "darts": "auto"})
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def test_flatten_with_darts_answers_the_cut_pattern(darts_body):
+    body = darts_body
+    FlattenResponse.model_validate(body)
+    vertices, faces = CAP
+    assert body["metrics"]["max_strain"] == 0.1 and body["metrics"]["limit_met"] is True
+    planar = body["planar_mesh"]
+    source = np.array(planar["source_vertex"]) - 1  # counted from index_base
+    pv = np.array(planar["vertices"])[:, :2]
+    pf = np.array(planar["faces"]) - 1
+    assert len(source) == len(pv) > len(vertices)
+    np.testing.assert_array_equal(source[pf], faces)  # same faces, split vertices
+    # strain measured from the answer alone is within the limit
+    e = np.concatenate([pf[:, [0, 1]], pf[:, [1, 2]], pf[:, [2, 0]]])
+    l3 = np.linalg.norm(vertices[source[e[:, 0]]] - vertices[source[e[:, 1]]], axis=1)
+    l2 = np.linalg.norm(pv[e[:, 0]] - pv[e[:, 1]], axis=1)
+    assert (np.abs(l2 - l3) / l3).max() <= 0.1
+    # uv: one row per input vertex, its first planar copy
+    np.testing.assert_array_equal(np.array(body["uv"]), pv[: len(vertices)])
+    darts = body["darts"]
+    assert darts["stop"] == "limit_met" and darts["count"] == len(darts["items"]) >= 1
+    loop = Mesh.from_arrays(vertices, faces).boundary_loop
+    for item in darts["items"]:
+        ids = np.array(item["vertices"]) - 1
+        assert ids[0] in loop and not np.isin(ids[1:], loop).any()
+        sides = np.array(item["sides"])
+        assert sides.shape == (2, len(ids), 2)
+        np.testing.assert_allclose(sides[0, -1], sides[1, -1])  # one tip
+
+
+def test_flatten_without_darts_has_null_source_vertex(client):
+    vertices, faces = CAP
+    r = client.post("/v1/flatten", json={"vertices": vertices.tolist(),
+                                          "faces": faces.tolist(), "max_strain": 5.0,
+                                          "darts": 3, "relax": "none"})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["darts"] is None and body["planar_mesh"]["source_vertex"] is None
+    assert body["metrics"]["limit_met"] is True
+
+
+@pytest.mark.parametrize("bad, option", [
+    ({"darts": "auto"}, "darts"), ({"max_strain": 0}, "max_strain"),
+    ({"max_strain": -1}, "max_strain"), ({"darts": 0, "max_strain": 0.1}, "darts"),
+    ({"darts": "lots", "max_strain": 0.1}, "darts"), ({"grain": [0, 0, 0]}, "grain"),
+    ({"grain": [1.5, 2]}, "grain"), ({"grain": [1, 2, 3, 4]}, "grain"),
+])
+def test_flatten_bad_limit_options_are_invalid_option(client, bad, option):
+    vertices, faces = CAP
+    r = client.post("/v1/flatten", json={"vertices": vertices.tolist(),
+                                          "faces": faces.tolist(), **bad})
+    assert (r.status_code, r.json()["code"]) == (422, "invalid_option"), r.text
+    assert option in r.json()["detail"]
+
+
+def test_flatten_file_takes_max_strain_darts_and_grain_fields(client):
+    vertices, faces = CAP
+    lines = [f"v {x} {y} {z}" for x, y, z in vertices] + [
+        f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    r = client.post("/v1/flatten/file",
+                    files={"file": ("cap.obj", "\n".join(lines).encode())},
+                    data={"max_strain": "0.3", "darts": "2", "grain": ["0", "5"],
+                          "relax": "none"})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    assert body["method"]["grain"] == [0, 5] and body["grain_turn"] is not None
+    assert body["metrics"]["max_strain"] == 0.3
+    core = flatten(Mesh.from_arrays(vertices, faces),
+                   FlattenOptions(max_strain=0.3, darts=2, grain=(0, 5), relax="none"))
+    np.testing.assert_allclose(np.array(body["uv"]), core.uv, atol=1e-9)
+
+
+def test_job_result_keeps_the_darts():
+    vertices, faces = CAP
+    result = flatten(Mesh.from_arrays(vertices, faces),
+                     FlattenOptions(max_strain=0.1, darts="auto"))
+    assert result.cut is not None
+    stored = work.pack_result(result, 1, ExportOptions(), {})
+    back, index_base, _, _ = work.unpack_result(stored)
+    assert index_base == 1
+    want = orjson.loads(work.encode_json(result, 1, {}))
+    got = orjson.loads(work.encode_json(back, 1, {}))
+    want.pop("timings_ms"), got.pop("timings_ms")
+    assert got == want
