@@ -3,11 +3,13 @@
 No planar map of a curved patch is free of strain; a cut lets the pattern open where the
 surface's curvature would otherwise stretch it (a dart, as a tailor sews one shut). A dart
 here is a path along mesh edges from a vertex of the original boundary to an interior tip:
-the shortest path in 3D (Dijkstra over the edges) to the interior vertex whose edges are
-the most strained on average in the current pattern. Its vertices are split so the patch
-stays a disk (each vertex before the tip duplicated, the tip kept single), and the cut
-patch is flattened again; :func:`cut_until` repeats that until the limit holds or the cap
-is reached.
+the shortest path in 3D (Dijkstra over the edges) to the interior vertex with the most
+strained edge in the current pattern (ties: the most strained on average), from an unused
+vertex of the original boundary or on from an earlier dart's tip (that dart then runs
+deeper, rather than a new one beside it). Its vertices are split so the patch stays a disk
+(each vertex before the tip duplicated, the tip kept single), and the cut patch is
+flattened again;
+:func:`cut_until` repeats that until the limit holds or the cap is reached.
 """
 
 from __future__ import annotations
@@ -27,6 +29,9 @@ __all__ = ["AUTO_DARTS", "Dart", "CutPattern", "dart_path", "cut_along", "cut_un
 
 #: The most darts ``darts="auto"`` cuts.
 AUTO_DARTS = 12
+#: Cuts (and re-flattenings) per dart allowed at most: a cut either starts a new dart at
+#: the original boundary or runs an existing one on from its tip, deeper.
+ROUNDS_PER_DART = 2
 
 #: Why the cutting ended: the limit holds, the cap on darts, no vertex left to cut to, or
 #: the time the caller allowed ran out.
@@ -104,15 +109,17 @@ class CutPattern:
         }
 
 
-def _vertex_scores(mesh: Mesh, edge_strain: np.ndarray) -> np.ndarray:
-    """(N,) the mean |strain| of each vertex's edges (a vertex amid strained edges
-    scores above one beside a single strained edge)."""
+def _vertex_scores(mesh: Mesh, edge_strain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) the largest and (N,) the mean |strain| of each vertex's edges."""
     a = np.abs(edge_strain)
     i, j = mesh.edges.T
     n = mesh.n_vertices
-    total = np.bincount(i, a, n) + np.bincount(j, a, n)
+    worst = np.zeros(n)
+    np.maximum.at(worst, i, a)
+    np.maximum.at(worst, j, a)
     count = np.bincount(i, minlength=n) + np.bincount(j, minlength=n)
-    return total / np.maximum(count, 1)
+    mean = (np.bincount(i, a, n) + np.bincount(j, a, n)) / np.maximum(count, 1)
+    return worst, mean
 
 
 def dart_path(mesh: Mesh, edge_strain: np.ndarray, starts: np.ndarray) -> np.ndarray | None:
@@ -131,8 +138,8 @@ def dart_path(mesh: Mesh, edge_strain: np.ndarray, starts: np.ndarray) -> np.nda
     -------
     (k + 1,) int64 or None
         The shortest 3D path (over edges whose ends are interior, leaving a start once)
-        to the interior vertex whose edges are the most strained on average; None when
-        no interior vertex is reachable.
+        to the interior vertex with the most strained edge (ties: the most strained on
+        average); None when no interior vertex is reachable.
     """
     n = mesh.n_vertices
     interior = np.ones(n, dtype=bool)
@@ -151,11 +158,12 @@ def dart_path(mesh: Mesh, edge_strain: np.ndarray, starts: np.ndarray) -> np.nda
                                                  np.concatenate(cols))), shape=(n, n))
     dist, pred, _ = csgraph.dijkstra(graph, directed=True, indices=np.flatnonzero(start),
                                      min_only=True, return_predecessors=True)
-    score = _vertex_scores(mesh, edge_strain)
-    score[~interior | ~np.isfinite(dist)] = -np.inf
-    tip = int(np.argmax(score))
-    if not np.isfinite(score[tip]):
+    worst, mean = _vertex_scores(mesh, edge_strain)
+    candidates = np.flatnonzero(interior & np.isfinite(dist))
+    if not len(candidates):
         return None
+    # the most strained edge first; among its ends and ties, the most strained on average
+    tip = int(candidates[np.lexsort((-mean[candidates], -worst[candidates]))[0]])
     path = [tip]
     while not start[path[-1]]:
         path.append(int(pred[path[-1]]))
@@ -236,7 +244,7 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
     clock : callable, optional
         Seconds now (``time.perf_counter``); needed with ``deadline``.
     progress : callable, optional
-        ``progress(darts_cut)`` after each re-flattening.
+        ``progress(k)`` after each re-flattening (k: cuts so far, at most ``cap``).
 
     Returns
     -------
@@ -255,11 +263,12 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
     current, result = mesh, first
     used = np.zeros(n, dtype=bool)  # input vertices on a dart already
     darts: list[Dart] = []
-    best = (result.metrics.strain_max, result, current, source, 0)
+    best = (result.metrics.strain_max, result, current, source, ())
     took = first.timings_ms.get("total", 0.0) / 1000.0  # seconds of the last flattening
     stop = "limit_met"
+    rounds = 0
     while not result.metrics.limit_met:
-        if len(darts) >= cap:
+        if rounds >= ROUNDS_PER_DART * cap:
             stop = "cap"
             break
         left = None if deadline is None else deadline - clock()
@@ -267,10 +276,12 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
             stop = "time_limit"
             break
         cur_boundary = current.boundary_loop
-        starts = cur_boundary[on_loop[source[cur_boundary]] & ~used[source[cur_boundary]]]
+        tips = np.array([d.planar[0, -1] for d in darts], dtype=np.int64)
+        fresh = cur_boundary[on_loop[source[cur_boundary]] & ~used[source[cur_boundary]]]
+        starts = np.concatenate([fresh if len(darts) < cap else fresh[:0], tips])
         path = dart_path(current, result.metrics.edge_strain, starts)
         if path is None:
-            stop = "no_candidate"
+            stop = "no_candidate" if len(darts) < cap else "cap"
             break
         faces, copies = cut_along(current.faces, current.n_vertices, path)
         source = np.concatenate([source, source[path[:-1]]])
@@ -281,19 +292,36 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
         ids = source[path]
         used[ids] = True
         length = float(np.linalg.norm(np.diff(mesh.vertices[ids], axis=0), axis=1).sum())
-        darts.append(Dart(vertices=ids, planar=np.stack([np.append(copies, path[-1]), path]),
-                          length=length))
+        left_side = np.append(copies, path[-1])
+        right_side = np.array(path, dtype=np.int64)
+        at = np.flatnonzero(tips == path[0])
+        if len(at):  # from a dart's tip: that dart runs on, deeper
+            k = int(at[0])
+            old = darts[k]
+            # the side whose last vertex before the tip now shares a face with the copy
+            near = old.planar[0, -2]
+            copy_on_a = bool(((faces == near).any(axis=1)
+                              & (faces == copies[0]).any(axis=1)).any())
+            a_ext, b_ext = (left_side, right_side) if copy_on_a else (right_side, left_side)
+            darts[k] = Dart(vertices=np.concatenate([old.vertices, ids[1:]]),
+                            planar=np.stack([np.concatenate([old.planar[0, :-1], a_ext]),
+                                             np.concatenate([old.planar[1, :-1], b_ext])]),
+                            length=old.length + length)
+        else:
+            darts.append(Dart(vertices=ids, planar=np.stack([left_side, right_side]),
+                              length=length))
+        rounds += 1
         started = None if clock is None else clock()
         result = reflatten(current, left)
         if started is not None:
             took = clock() - started
         if progress is not None:
-            progress(len(darts))
+            progress(min(rounds, cap))
         if result.metrics.strain_max < best[0]:
-            best = (result.metrics.strain_max, result, current, source, len(darts))
+            best = (result.metrics.strain_max, result, current, source, tuple(darts))
     if stop != "limit_met" and best[1] is not result:  # a later dart made it worse
-        _, result, current, source, k = best
-        darts = darts[:k]
+        _, result, current, source, kept = best
+        darts = list(kept)
     cut = CutPattern(mesh=current, uv=result.uv, source_vertex=source, darts=tuple(darts),
                      stop=stop, boundary_length=boundary_length)
     return result, cut

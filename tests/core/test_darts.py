@@ -34,6 +34,26 @@ def _independent_strain(vertices, result) -> np.ndarray:
     return np.abs(l2 - l3) / l3
 
 
+def _check_darts(mesh: Mesh, r) -> None:
+    """Each dart starts on the original boundary and runs inside; its two sides are paths
+    along the cut patch's boundary that share the tip."""
+    cut = r.cut
+    loop = cut.mesh.boundary_loop
+    boundary_edges = {frozenset(e) for e in zip(loop, np.roll(loop, -1), strict=True)}
+    for dart in cut.darts:
+        assert dart.vertices[0] in mesh.boundary_loop
+        assert not np.isin(dart.vertices[1:], mesh.boundary_loop).any()
+        assert len(set(dart.vertices.tolist())) == len(dart.vertices)
+        assert np.array_equal(cut.source_vertex[dart.planar], np.stack([dart.vertices] * 2))
+        assert dart.planar[0, -1] == dart.planar[1, -1]
+        assert (dart.planar[0, :-1] != dart.planar[1, :-1]).all()
+        for side in dart.planar:
+            assert all(frozenset(e) in boundary_edges
+                       for e in zip(side[:-1], side[1:], strict=True))
+        assert dart.length == pytest.approx(np.linalg.norm(
+            np.diff(mesh.vertices[dart.vertices], axis=0), axis=1).sum())
+
+
 def test_cut_along_a_grid_path_keeps_a_disk():
     v, f = shapes.height_field(n=7, amplitude=0.2)
     mesh = Mesh.from_arrays(v, f)
@@ -81,19 +101,34 @@ def test_darts_meet_the_limit_on_a_deep_cap(cap_mesh, cut_result):
     assert np.array_equal(cut.source_vertex[cut.mesh.faces], cap_mesh.faces)
     assert np.array_equal(cut.source_vertex[:n], np.arange(n))
     assert r.uv == pytest.approx(cut.uv[:n])
-    # each dart starts on the original boundary, runs inside, its sides share the tip
-    for dart in cut.darts:
-        assert dart.vertices[0] in cap_mesh.boundary_loop
-        assert not np.isin(dart.vertices[1:], cap_mesh.boundary_loop).any()
-        assert np.array_equal(cut.source_vertex[dart.planar], np.stack([dart.vertices] * 2))
-        assert dart.planar[0, -1] == dart.planar[1, -1]
-        assert (dart.planar[0, :-1] != dart.planar[1, :-1]).all()
-        assert dart.length == pytest.approx(np.linalg.norm(
-            np.diff(cap_mesh.vertices[dart.vertices], axis=0), axis=1).sum())
+    _check_darts(cap_mesh, r)
     # the limit holds when measured independently
     assert _independent_strain(cap_mesh.vertices, r).max() <= 0.10
     assert r.metrics.strain_max == pytest.approx(_independent_strain(cap_mesh.vertices,
                                                                       r).max())
+
+
+def test_darts_run_on_from_a_tip_on_a_scan(monkeypatch):
+    from flatten_core import darts
+    from flatten_core.mesh.io import load_mesh
+    from tests.conftest import DATA
+
+    cuts = []
+
+    def counted(faces, n_vertices, path):
+        cuts.append(path)
+        return cut_along(faces, n_vertices, path)
+
+    monkeypatch.setattr(darts, "cut_along", counted)
+    mesh = load_mesh(DATA / "nefertiti.off")
+    r = flatten(mesh, FlattenOptions(max_strain=0.10, darts=4))
+    assert len(cuts) > len(r.cut.darts)  # some cut ran a dart on from its tip
+    assert r.metrics.flipped_faces == 0
+    assert len(boundary_loops(r.cut.mesh.faces)) == 1
+    _check_darts(mesh, r)
+    if r.metrics.limit_met:
+        assert _independent_strain(mesh.vertices, r).max() <= 0.10
+    assert r.metrics.strain_max == pytest.approx(_independent_strain(mesh.vertices, r).max())
 
 
 def test_darts_stop_at_the_cap_and_say_so(cap_mesh):
