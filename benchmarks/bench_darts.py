@@ -1,0 +1,189 @@
+"""Material limits: ``max_strain`` with ``darts="auto"`` on the deep and the gentle meshes.
+
+For each mesh and strain limit it runs the default pipeline with ``max_strain`` and
+``darts="auto"`` and records whether the limit is met, flips, darts cut, their length
+against the boundary's, E_S, E_C, the worst strain and the time. Rows are appended to a
+JSON-lines file as they finish (a long run can be stopped and resumed), and ``docs/darts.md``
+is written from it with pictures of two patterns::
+
+    .venv/bin/python benchmarks/bench_darts.py                       # every mesh present
+    .venv/bin/python benchmarks/bench_darts.py --only hand_lowres three_peaks
+    .venv/bin/python benchmarks/bench_darts.py --report              # docs from the rows
+
+It runs with the service's worker thread limits. ``--ceiling`` bounds each run (seconds,
+the pipeline's ``time_ceiling``: no dart is started after it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from flatten_core import Mesh, shapes  # noqa: E402
+from flatten_core.mesh.io import load_mesh  # noqa: E402
+from flatten_core.pipeline import FlattenOptions, flatten  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "data" / "meshes"
+DOCS = ROOT / "docs"
+ROWS = ROOT / "benchmarks" / "results" / "darts.jsonl"
+
+#: Deep patches (worst edge strain of the default 1.4 to 15, docs/accuracy.md), smallest
+#: first, and gentle ones.
+DEEP = ["hand_lowres.obj", "three_peaks.off", "camelhead.off", "mannequin-devil.off",
+        "face.obj", "bimba_i.obj", "igea_neckcut_DERIVED.ply"]
+GENTLE = ["nefertiti.off", "mountain.obj", "height_field"]
+LIMITS = (0.10, 0.05)
+#: Meshes whose pattern is drawn (at the first limit).
+PICTURES = ("three_peaks", "nefertiti")
+
+
+def load(name: str) -> Mesh | None:
+    if name == "height_field":
+        return Mesh.from_arrays(*shapes.height_field(n=60))
+    path = SHARED / name
+    return load_mesh(path) if path.exists() else None
+
+
+def stem(name: str) -> str:
+    return name.split(".")[0]
+
+
+def run(name: str, mesh: Mesh, limit: float, ceiling: float | None) -> tuple[dict, object]:
+    t0 = time.perf_counter()
+    r = flatten(mesh, FlattenOptions(max_strain=limit, darts="auto"), time_ceiling=ceiling)
+    seconds = time.perf_counter() - t0
+    m = r.metrics
+    cut = r.cut
+    return {
+        "mesh": stem(name), "vertices": mesh.n_vertices, "faces": mesh.n_faces,
+        "limit": limit, "met": bool(m.limit_met), "flips": m.flipped_faces,
+        "darts": 0 if cut is None else len(cut.darts),
+        "stop": "limit_met" if cut is None else cut.stop,
+        "ratio": 0.0 if cut is None else cut.total_length / cut.boundary_length,
+        "es": m.area_error, "ec": m.shape_error, "smax": m.strain_max,
+        "seconds": round(seconds, 2), "ceiling": ceiling,
+    }, r
+
+
+def report(rows: list[dict], out: Path) -> None:
+    lines = [
+        "# Material limits: strain cap and darts",
+        "",
+        "`max_strain` with `darts=\"auto\"` (at most "
+        f"{_auto()} darts), the default pipeline otherwise. Written by "
+        "`benchmarks/bench_darts.py` (rows in `benchmarks/results/darts.jsonl`); "
+        "service worker thread limits, on a shared 2-core machine under heavy load "
+        "(times are wall times there, several times an idle machine's).",
+        "",
+        "Columns: limit met, flipped faces, darts cut, their total 3D length over the "
+        "boundary's, why the cutting stopped (`limit_met`, `cap`, `no_candidate`, "
+        "`time_limit`: the run's `--ceiling`), E_S, E_C, the worst edge strain reached, "
+        "wall time.",
+        "",
+        "How it works (`flatten_core/darts.py`, `flatten_core/release/recipes.py`): the "
+        "metric polish takes the limit as its strain cap when its start is within it; "
+        "when not, tightening stages (a cap just above the map's own worst strain, so the "
+        "barrier pushes the worst edges in) pull it towards the limit first. When the "
+        "limit still fails, a dart is cut: the shortest 3D path along mesh edges to the "
+        "interior vertex of the most strained edge, from an unused vertex of the original "
+        "boundary or on from an earlier dart's tip (that dart then runs deeper instead of "
+        "a new one beside it), its vertices split (the tip kept single, the patch stays a "
+        "disk), and the cut patch is flattened again by the whole default pipeline; "
+        "repeated until the limit holds or the cap (at most two cuts per dart). When the "
+        "limit is not met, the answer is the least strained pattern tried.",
+        "",
+        "| mesh | vertices | limit | met | flips | darts | dart / boundary length | stop | "
+        "E_S | E_C | worst strain | time s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['mesh']} | {r['vertices']} | {r['limit']:g} | "
+                     f"{'yes' if r['met'] else 'no'} | {r['flips']} | {r['darts']} | "
+                     f"{r['ratio']:.3f} | {r['stop']} | {r['es']:.4g} | {r['ec']:.4g} | "
+                     f"{r['smax']:.3g} | {r['seconds']:.1f} |")
+    met = [r for r in rows if r["met"]]
+    lines += ["", f"Limit met on {len(met)} of {len(rows)} runs; flipped faces on "
+              f"{sum(r['flips'] > 0 for r in rows)}; runs that needed no dart: "
+              f"{sum(r['darts'] == 0 for r in rows)}."]
+    done = {(r["mesh"], r["limit"]) for r in rows}
+    missing = [f"{stem(n)} at {lim:g}" for n in GENTLE + DEEP for lim in LIMITS
+               if (stem(n), lim) not in done]
+    if missing:
+        lines += ["", "Not run here (the shared machine's time; run them with `--only`): "
+                  + ", ".join(missing) + "."]
+    for name in PICTURES:
+        fig = DOCS / f"darts_{name}.png"
+        if fig.exists():
+            lines += ["", f"![{name}]({fig.name})"]
+    out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _auto() -> int:
+    from flatten_core.darts import AUTO_DARTS
+
+    return AUTO_DARTS
+
+
+def _as_a_worker() -> None:
+    """Run with the service workers' thread limits (read when the libraries load)."""
+    from service.executor import tune_allocator, worker_environ
+
+    env = worker_environ(1)
+    if any(os.environ.get(k) != v for k, v in env.items()):
+        os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **env})
+    tune_allocator()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", nargs="*", help="mesh names (stems) to run")
+    ap.add_argument("--limits", nargs="*", type=float, default=list(LIMITS))
+    ap.add_argument("--ceiling", type=float, default=None,
+                    help="seconds per run (no dart starts after it)")
+    ap.add_argument("--report", action="store_true", help="only write docs/darts.md")
+    ap.add_argument("--out", default=str(DOCS / "darts.md"))
+    args = ap.parse_args()
+    if not args.report:
+        _as_a_worker()
+        from flatten_core.export.options import ExportOptions
+        from flatten_core.export.picture import write_picture
+        from flatten_core.release import kernels
+
+        kernels.warm()
+        ROWS.parent.mkdir(parents=True, exist_ok=True)
+        for name in GENTLE + DEEP:
+            if args.only and stem(name) not in args.only:
+                continue
+            mesh = load(name)
+            if mesh is None:
+                print(f"{name}: not found, skipped", flush=True)
+                continue
+            for limit in args.limits:
+                row, result = run(name, mesh, limit, args.ceiling)
+                print(json.dumps(row), flush=True)
+                with ROWS.open("a", encoding="utf-8") as fh:
+                    fh.write(json.dumps(row) + "\n")
+                if stem(name) in PICTURES and limit == args.limits[0]:
+                    (DOCS / f"darts_{stem(name)}.png").write_bytes(write_picture(
+                        result, ExportOptions(colour_by="edge_strain", image_width=1400,
+                                              image_height=800, show_3d=True)))
+    rows: dict[tuple, dict] = {}
+    if ROWS.exists():
+        for line in ROWS.read_text(encoding="utf-8").splitlines():
+            r = json.loads(line)
+            rows[(r["mesh"], r["limit"])] = r  # the latest run of each wins
+    order = [stem(n) for n in GENTLE + DEEP]
+    report(sorted(rows.values(), key=lambda r: (order.index(r["mesh"])
+                                                if r["mesh"] in order else 99, -r["limit"])),
+           Path(args.out))
+
+
+if __name__ == "__main__":
+    main()
