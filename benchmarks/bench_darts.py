@@ -41,7 +41,7 @@ DEEP = ["hand_lowres.obj", "three_peaks.off", "camelhead.off", "mannequin-devil.
 GENTLE = ["nefertiti.off", "mountain.obj", "height_field"]
 LIMITS = (0.10, 0.05)
 #: Meshes whose pattern is drawn (at the first limit).
-PICTURES = ("three_peaks", "nefertiti")
+PICTURES = ("nefertiti", "hand_lowres")
 
 
 def load(name: str) -> Mesh | None:
@@ -109,9 +109,13 @@ def report(rows: list[dict], out: Path) -> None:
                      f"{r['ratio']:.3f} | {r['stop']} | {r['es']:.4g} | {r['ec']:.4g} | "
                      f"{r['smax']:.3g} | {r['seconds']:.1f} |")
     met = [r for r in rows if r["met"]]
-    lines += ["", f"Limit met on {len(met)} of {len(rows)} runs; flipped faces on "
-              f"{sum(r['flips'] > 0 for r in rows)}; runs that needed no dart: "
-              f"{sum(r['darts'] == 0 for r in rows)}."]
+    bare = [f"{r['mesh']} at {r['limit']:g}" for r in rows if not r["met"] and not r["darts"]]
+    lines += ["", f"Limit met on {len(met)} of {len(rows)} runs ("
+              f"{sum(not r['darts'] for r in met)} of them without a dart); flipped faces "
+              f"on {sum(r['flips'] > 0 for r in rows)}."]
+    if bare:
+        lines += ["", "Not met and answered without a dart (no dart tried lowered the worst "
+                  "strain, or no time was left for one): " + ", ".join(bare) + "."]
     done = {(r["mesh"], r["limit"]) for r in rows}
     missing = [f"{stem(n)} at {lim:g}" for n in GENTLE + DEEP for lim in LIMITS
                if (stem(n), lim) not in done]
