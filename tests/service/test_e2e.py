@@ -99,6 +99,9 @@ def test_e2e_surf1_json_matches_core(strict, surf1):
     vertices, faces = surf1
     core = flatten(Mesh.from_arrays(vertices, faces, index_base=1), FlattenOptions(n_v=64))
     for name, value in core.metrics.summary().items():
+        if value is None:  # max_strain and limit_met without a strain limit
+            assert r.json()["metrics"][name] is None
+            continue
         assert r.json()["metrics"][name] == pytest.approx(value, rel=1e-12, abs=1e-15)
     assert r.json()["planar_mesh"]["faces"] == SURF1_EXAMPLE["faces"]
 

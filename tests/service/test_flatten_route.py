@@ -31,6 +31,9 @@ def test_flatten_surf1_json_matches_core(client, surf1):
     body = r.json()
     core = _core_surf1(surf1, n_v=32)
     for name, value in core.metrics.summary().items():
+        if value is None:  # max_strain and limit_met without a strain limit
+            assert body["metrics"][name] is None, name
+            continue
         assert body["metrics"][name] == pytest.approx(value, rel=1e-12, abs=1e-15), name
     np.testing.assert_allclose(body["uv"], core.uv, rtol=0, atol=1e-12)
     assert body["method"] == {**core.options, "radius": pytest.approx(core.options["radius"])}
