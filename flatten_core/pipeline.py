@@ -1,21 +1,35 @@
 """One call from a mesh to its planar pattern: options in, result out.
 
-:class:`FlattenOptions` owns every option's name, allowed values and default; the CLI and
-the HTTP API reuse these names unchanged.
+:class:`FlattenOptions` (in :mod:`flatten_core.options`, re-exported here) owns every
+option's name, allowed values and default; the CLI and the HTTP API reuse these names.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any, Literal, get_args
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
 from . import errors
 from .maps import boundary, lscm, weights
 from .mesh import Mesh
+from .mesh.geometry import edge_lengths, signed_areas
 from .metrics import Metrics, measure
+from .options import (
+    MAX_DARTS,
+    MAX_N_V,
+    MAX_STRAIN,
+    METHODS,
+    FlattenOptions,
+    FrameName,
+    Method,
+    Radius,
+    Relax,
+    RelaxStart,
+    Weights,
+)
 from .release import ReleaseReport, release
 from .release.budget import Progress
 from .solve import solve_dirichlet
@@ -31,18 +45,13 @@ __all__ = [
     "FlattenOptions",
     "FlattenResult",
     "AUTO_RADIUS_FACTORS",
+    "MAX_N_V",
+    "MAX_DARTS",
+    "MAX_STRAIN",
     "choose_virtual_boundary",
     "flatten",
     "flatten_arrays",
 ]
-
-Method = Literal["virtual_boundary", "fixed_circle", "lscm"]
-Weights = Literal["inverse_distance", "uniform", "mean_value"]
-RadiusRule = Literal["default", "eq8", "auto"]
-Radius = RadiusRule | float
-FrameName = Literal["fitted", "xy"]
-Relax = Literal["none", "arap", "symmetric_dirichlet", "spring", "metric"]
-RelaxStart = Literal["best", "method"]
 
 #: Share of :func:`flatten`'s progress given to the initial map when a release follows.
 MAP_SHARE = 0.1
@@ -52,183 +61,6 @@ AUTO_RELEASE_FACTOR = 4.0
 #: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
 #: circle of the patch's area): from barely enclosing to four times the area.
 AUTO_RADIUS_FACTORS = (1.2, 2.0 ** 0.5, 2.0)
-
-METHODS: tuple[str, ...] = get_args(Method)
-
-
-@dataclass(frozen=True)
-class FlattenOptions:
-    """How to flatten; every field has the same name in the CLI and the JSON API.
-
-    Attributes
-    ----------
-    method : {"virtual_boundary", "fixed_circle", "lscm"}
-        ``virtual_boundary``: the paper's map with a dynamic virtual boundary (Algorithm 1).
-        ``fixed_circle``: the classic map with the real boundary on a circle of the patch's
-        area, by arc length.
-        ``lscm``: least-squares conformal map with a free boundary, at true scale
-        (:func:`maps.lscm.lscm`); best on nearly developable patches, can fold on strongly
-        curved ones.
-    weights : {"inverse_distance", "uniform", "mean_value"}
-        Convex combination weights: the paper's proposed 1/distance, its basic uniform
-        (Tutte), or Floater's mean value.
-    n_v : int >= 3 or "auto"
-        Virtual nodes (virtual_boundary only). ``auto`` measures: it solves with
-        ``n_v`` in {max(16, b/2), max(64, b), 2 max(64, b)} (b boundary vertices) and keeps
-        the one with the least E_S + E_C (see :func:`choose_virtual_boundary`).
-    radius : "default" | "eq8" | "auto" | float
-        Virtual circle radius rule (see :func:`boundary.virtual_radius`), input units;
-        ``auto`` measures ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi) like ``n_v``.
-    frame : {"fitted", "xy"}
-        Plane of the virtual circle (see :func:`boundary.fit_frame`).
-    relax : {"none", "arap", "symmetric_dirichlet", "spring", "metric"}
-        Energy release after the initial map, flip-free (:mod:`flatten_core.release`):
-        ``arap`` as-rigid-as-possible (Liu et al. 2008); ``symmetric_dirichlet`` SLIM's
-        energy (Rabinovich et al. 2017), which resists inversion; ``spring`` the
-        edge-length energy behind E_C (Wang et al. 2002), warm-started by up to 100
-        symmetric Dirichlet iterations; ``metric`` (the default) those two, then the
-        paper's own errors E_S + E_C minimised directly
-        (:mod:`flatten_core.release.metric`), never raising either error nor the worst
-        edge strain of the balanced map (lowest E_S and E_C measured, see
-        docs/accuracy.md).
-    relax_start : {"best", "method"}
-        Where the release starts: ``best`` the initial map with the least E_S + E_C
-        among the method's own, the fixed circle's and LSCM's (flip-free ones first; a
-        few extra solves), ``method`` the method's own map.
-    relax_iterations : int >= 0
-        Cap on release iterations (all stages of ``spring`` and ``metric`` together).
-    relax_tolerance : float > 0
-        The release stops when the energy falls by less than this fraction in an
-        iteration.
-    relax_time_limit : float > 0 | "auto" | None
-        Seconds the release may take; at the limit it stops and returns its best map so
-        far, never worse than its start (``relax.stop = "time_limit"``). ``auto``:
-        ``AUTO_RELEASE_FACTOR`` times the initial map's own time, less what the best start
-        took, so the whole call takes about five times ``relax="none"``. A limit makes the
-        result depend on the machine's speed. None (the default): no limit, the full
-        release (``relax_iterations``), the same result on any machine.
-    repair : bool
-        Repair the mesh before validating (see :func:`mesh.repair_arrays`).
-    max_strain : float > 0 or None
-        The largest edge strain ``|L' - L| / L`` the pattern may have (a material's
-        stretch limit, e.g. 0.05). The ``metric`` release honours it where a map can (its
-        strain cap); ``metrics.limit_met`` says whether it holds. None (the default): no
-        limit.
-    darts : "none" | "auto" | int >= 1
-        When ``max_strain`` is not met, cut darts (slits from the boundary inward along
-        mesh edges, to the most strained interior vertex) and flatten again, until the
-        limit holds or this many darts are cut (``auto``: at most ``AUTO_DARTS``); the
-        answer's ``darts`` says which (:mod:`flatten_core.darts`). Needs ``max_strain``.
-    grain : [x, y, z] | [i, j] | None
-        A 3D direction (or two vertex ids, from ``i`` towards ``j``, counted from the
-        input's ``index_base``) that the pattern's +x axis follows: the pattern is turned
-        rigidly so that the direction's image, area-weighted over the faces, points along
-        +x (:mod:`flatten_core.grain`). None (the default) keeps the map's orientation.
-    """
-
-    method: Method = "virtual_boundary"
-    weights: Weights = "inverse_distance"
-    n_v: int | Literal["auto"] = "auto"
-    radius: Radius = "default"
-    frame: FrameName = "fitted"
-    relax: Relax = "metric"
-    relax_iterations: int = 500
-    relax_tolerance: float = 1e-4
-    relax_time_limit: float | Literal["auto"] | None = None
-    relax_start: RelaxStart = "best"
-    repair: bool = False
-    max_strain: float | None = None
-    darts: int | Literal["none", "auto"] = "none"
-    grain: tuple[float, float, float] | tuple[int, int] | None = None
-
-    def __post_init__(self) -> None:
-        _check_choice("method", self.method, Method)
-        _check_choice("weights", self.weights, Weights)
-        _check_choice("frame", self.frame, FrameName)
-        _check_choice("relax", self.relax, Relax)
-        _check_choice("relax_start", self.relax_start, RelaxStart)
-        if self.n_v != "auto":
-            if isinstance(self.n_v, bool) or not isinstance(self.n_v, (int, np.integer)) \
-                    or self.n_v < 3:
-                raise errors.InvalidOption(
-                    f"n_v must be an integer of at least 3 or 'auto'; got {self.n_v!r}.",
-                    option="n_v")
-        if self.radius not in get_args(RadiusRule):
-            if isinstance(self.radius, bool) or not isinstance(self.radius, (int, float)) \
-                    or not np.isfinite(self.radius) or self.radius <= 0:
-                raise errors.InvalidOption(
-                    "radius must be 'default', 'eq8', 'auto' or a positive length; "
-                    f"got {self.radius!r}.", option="radius")
-        if isinstance(self.relax_iterations, bool) or not isinstance(
-                self.relax_iterations, (int, np.integer)) or self.relax_iterations < 0:
-            raise errors.InvalidOption(
-                "relax_iterations must be a whole number of at least 0; "
-                f"got {self.relax_iterations!r}.", option="relax_iterations")
-        if isinstance(self.relax_tolerance, bool) or not isinstance(
-                self.relax_tolerance, (int, float)) or not np.isfinite(self.relax_tolerance) \
-                or not 0 < self.relax_tolerance < 1:
-            raise errors.InvalidOption(
-                "relax_tolerance must be a number between 0 and 1 (exclusive); "
-                f"got {self.relax_tolerance!r}.", option="relax_tolerance")
-        if self.relax_time_limit not in (None, "auto") and (
-                isinstance(self.relax_time_limit, bool)
-                or not isinstance(self.relax_time_limit, (int, float))
-                or not np.isfinite(self.relax_time_limit) or self.relax_time_limit <= 0):
-            raise errors.InvalidOption(
-                "relax_time_limit must be 'auto', a positive number of seconds or null; "
-                f"got {self.relax_time_limit!r}.", option="relax_time_limit")
-        if not isinstance(self.repair, bool):
-            raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",
-                                       option="repair")
-        self._check_limits()
-
-    def _check_limits(self) -> None:
-        """``max_strain``, ``darts`` and ``grain`` (issue 16's options)."""
-        if self.max_strain is not None and (
-                isinstance(self.max_strain, bool)
-                or not isinstance(self.max_strain, (int, float, np.floating))
-                or not np.isfinite(self.max_strain) or self.max_strain <= 0):
-            raise errors.InvalidOption(
-                f"max_strain must be a positive number or null; got {self.max_strain!r}.",
-                option="max_strain")
-        if self.darts not in ("none", "auto") and (
-                isinstance(self.darts, bool) or not isinstance(self.darts, (int, np.integer))
-                or self.darts < 1):
-            raise errors.InvalidOption(
-                "darts must be 'none', 'auto' or a whole number of at least 1; "
-                f"got {self.darts!r}.", option="darts")
-        if self.darts != "none" and self.max_strain is None:
-            raise errors.InvalidOption(
-                "darts needs max_strain: darts are cut where the strain limit is not met; "
-                "give max_strain (e.g. 0.05) or darts='none'.", option="darts")
-        if self.grain is not None:
-            g = self.grain
-            ok = isinstance(g, (list, tuple)) and len(g) in (2, 3) and not any(
-                isinstance(x, bool) for x in g)
-            if ok and len(g) == 2:
-                ok = all(isinstance(x, (int, np.integer)) for x in g) and g[0] != g[1] \
-                    and min(g) >= 0
-            elif ok:
-                ok = all(isinstance(x, (int, float, np.number)) for x in g) and bool(
-                    np.all(np.isfinite(g))) and any(x != 0 for x in g)
-            if not ok:
-                raise errors.InvalidOption(
-                    "grain must be a non-zero 3D direction [x, y, z] or two distinct "
-                    f"vertex ids [i, j]; got {g!r}.", option="grain")
-            object.__setattr__(self, "grain", tuple(g))
-
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        """The option names, in declaration order (the CLI and API use exactly these)."""
-        return tuple(f.name for f in fields(cls))
-
-
-def _check_choice(name: str, value: Any, literal: Any) -> None:
-    allowed = get_args(literal)
-    if value not in allowed:
-        raise errors.InvalidOption(
-            f"{name} must be one of {', '.join(map(repr, allowed))}; got {value!r}.",
-            option=name, allowed=list(allowed))
 
 
 @dataclass(frozen=True)
@@ -297,27 +129,6 @@ class FlattenResult:
         """(N, 2) float64 planar coordinates of :attr:`planar_mesh`'s vertices."""
         return self.uv if self.cut is None else self.cut.uv
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: ``uv``, ``faces``, ``metrics``, ``method``, ``timings_ms`` ..."""
-        return {
-            "uv": self.uv.tolist(),
-            "faces": self.mesh.faces.tolist(),
-            "metrics": self.metrics.summary(),
-            "method": self.options,
-            "timings_ms": self.timings_ms,
-            "repairs": list(self.mesh.repairs),
-            "warnings": list(self.warnings),
-            "relax": None if self.relax is None else self.relax.summary(),
-            "auto_tried": self.auto_tried,
-            "planar_mesh": None if self.cut is None else {
-                "vertices": np.column_stack([self.cut.uv, np.zeros(len(self.cut.uv))]
-                                            ).tolist(),
-                "faces": self.cut.mesh.faces.tolist(),
-                "source_vertex": self.cut.source_vertex.tolist()},
-            "darts": None if self.cut is None else self.cut.summary(),
-            "grain_turn": self.grain_turn,
-        }
-
 
 class _Clock:
     """Wall time per stage, ms: each lap adds the time since the previous one to ``name``."""
@@ -345,10 +156,8 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     edges = boundary.augmented_edges(augmented, mesh.edges)
     lengths = None
     if kind == "inverse_distance":  # the patch's edges come first: their lengths are known
-        strip = edges[len(mesh.edges):].T
-        lengths = np.concatenate([mesh.edge_lengths, np.linalg.norm(
-            augmented.vertices[strip[0]] - augmented.vertices[strip[1]], axis=1)])
-        del strip
+        lengths = np.concatenate([mesh.edge_lengths, edge_lengths(augmented.vertices,
+                                                                  edges[len(mesh.edges):])])
     lap = weights.laplacian(weights.edge_weight_matrix(
         augmented.vertices, augmented.faces, kind, edges=edges, lengths=lengths))
     del edges, lengths  # freed before the factorisation allocates (peak memory)
@@ -403,7 +212,7 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     tried: dict[str, float] = {}
     best: tuple[float, int, float, Any, Any] | None = None
     # One candidate wins unmeasured: its metrics would only be computed twice (they are
-    # the result's own, measured once by the caller; 0.5 s of 6 at a million vertices).
+    # the result's own, measured once by the caller).
     lone = len(radii) == 1 and options.n_v != "auto"
 
     def attempt(k: int, r: float) -> None:
@@ -586,7 +395,7 @@ def _flatten_disk(mesh: Mesh, options: FlattenOptions,
     if progress is not None:
         progress("map", map_share)
     if options.relax != "none":
-        initial_flips = int(np.count_nonzero(_signed(uv, f) <= 0))
+        initial_flips = int(np.count_nonzero(signed_areas(uv, f) <= 0))
         if initial_flips:
             warnings.append(f"the initial map flips {initial_flips} faces; the release "
                             "keeps every other face positive but cannot unflip those")
@@ -651,11 +460,6 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
 
     name, best = min(candidates.items(), key=key)
     return best, name
-
-
-def _signed(uv: np.ndarray, f: np.ndarray) -> np.ndarray:
-    a, b, c = uv[f[:, 0]], uv[f[:, 1]], uv[f[:, 2]]
-    return (b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]
 
 
 def flatten_arrays(vertices, faces, index_base: int = 0,

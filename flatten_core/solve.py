@@ -7,22 +7,26 @@ solves it exactly, and SuperLU (which every scipy install has) is the fallback. 
 is kept so that later iterative steps (the energy release) reuse it.
 
 Backends, and the order ``backend="auto"`` tries them in for a symmetric matrix (the
-order is the measured one: ``benchmarks/bench_speed.py``, ``docs/performance.md``):
+order is the measured one: ``benchmarks/bench_wheel_solvers.py``, ``benchmarks/
+bench_speed.py``; figures in ``docs/performance.md`` and ``docs/cli_speed.md``):
 
+``cvxopt``
+    CHOLMOD inside cvxopt's self-contained wheel (``pip install 'flatten-service[fast]'``,
+    what ``make install`` gets), ordered by :func:`nested_dissection` when the pipeline
+    hands it the vertex positions: the fastest solver that installs from wheels alone,
+    first on such an install at every size.
 ``sksparse``
     CHOLMOD from scikit-sparse 0.4.16 built against the system SuiteSparse
-    (``apt-get install libsuitesparse-dev``). First when the system BLAS it loaded is an
-    optimised one (OpenBLAS, MKL, BLIS: about 2x faster than the wheel at a million
-    unknowns); with Debian's reference BLAS it is 2x slower than the wheel and comes
-    after it. Given the unknowns' positions it is ordered by :func:`nested_dissection`
-    instead of AMD (CHOLMOD's own METIS ordering costs more than it saves here).
+    (``apt-get install libsuitesparse-dev``), ordered by :func:`nested_dissection` too
+    (CHOLMOD's own METIS ordering costs more than it saves here).
+    First from :data:`SMALL_SYSTEM` unknowns when the system BLAS it loaded is an
+    optimised one (OpenBLAS, MKL, BLIS); with Debian's reference BLAS it comes after the
+    wheels. Below :data:`SMALL_SYSTEM` the wheels come first whatever the BLAS: with the
+    libraries' default threads scikit-sparse's OpenMP and BLAS threads cost more to wake
+    than they save.
 ``sksparse_minimal``
-    CHOLMOD from the self-contained ``sksparse-minimal`` wheel (``pip install
-    'flatten-service[fast]'``): AMD ordering, supernodal, its own reference BLAS.
-    First below :data:`SMALL_SYSTEM` unknowns whatever the BLAS: with the libraries'
-    default threads scikit-sparse's OpenMP and BLAS threads cost more to wake than they
-    save (the whole pipeline on 11k-26k-vertex scans: 44-97 ms against 120-160 ms); with
-    one thread each, as in the service's workers, the two are within 10 ms there.
+    CHOLMOD from the self-contained ``sksparse-minimal`` wheel: AMD ordering, its own
+    reference BLAS; after cvxopt.
 ``superlu``
     scipy's SuperLU, ``MMD_AT_PLUS_A`` ordering for symmetric matrices, ``COLAMD``
     otherwise; always available; the only choice for a non-symmetric matrix.
@@ -34,12 +38,13 @@ order is the measured one: ``benchmarks/bench_speed.py``, ``docs/performance.md`
 
 from __future__ import annotations
 
+import importlib
+import importlib.util
 import warnings
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
-from scipy.spatial import cKDTree
 
 from . import errors
 from .constants import TOL
@@ -58,22 +63,35 @@ __all__ = [
 ]
 
 #: Every backend name :class:`Factorization` knows.
-BACKENDS: tuple[str, ...] = ("sksparse_minimal", "sksparse", "superlu", "amg", "cholmod")
+BACKENDS: tuple[str, ...] = ("cvxopt", "sksparse_minimal", "sksparse", "superlu", "amg",
+                             "cholmod")
 
-try:  # CHOLMOD as a self-contained wheel (pip install sksparse-minimal)
-    from sksparse_minimal import SparseCholesky as _MinimalCholesky
-except ImportError:  # pragma: no cover - depends on the install
-    _MinimalCholesky = None
+#: backend -> the module that provides it. Each is imported the first time its backend
+#: is used (a process pays for the one solver it runs); scikit-sparse at once when it is
+#: installed, because the auto order depends on the BLAS it loads.
+_MODULES = {"cvxopt": "cvxopt.cholmod", "sksparse_minimal": "sksparse_minimal",
+            "sksparse": "sksparse.cholmod", "amg": "pyamg"}
 
-try:  # CHOLMOD through scikit-sparse, linked to the system SuiteSparse
-    from sksparse import cholmod as _sksparse_cholmod
-except ImportError:  # pragma: no cover - depends on the install
-    _sksparse_cholmod = None
 
-try:
-    import pyamg as _pyamg
-except ImportError:  # pragma: no cover - depends on the install
-    _pyamg = None
+def _installed(backend: str) -> bool:
+    name = _MODULES[backend].split(".")[0]
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):  # pragma: no cover - a broken install
+        return False
+
+
+def _module(backend: str) -> Any:
+    """The module of ``backend`` (see :data:`_MODULES`), imported on first use."""
+    return importlib.import_module(_MODULES[backend])
+
+
+_PRESENT = {b: _installed(b) for b in _MODULES}
+if _PRESENT["sksparse"]:
+    try:
+        _module("sksparse")
+    except ImportError:  # pragma: no cover - installed but its system library is gone
+        _PRESENT["sksparse"] = False
 
 _FAST_BLAS = ("openblas", "mkl", "blis")
 
@@ -94,28 +112,30 @@ def system_blas_optimised() -> bool:
     return any(tag in p.lower() for p in system for tag in _FAST_BLAS)
 
 
-#: What ``backend="auto"`` tries for a symmetric matrix, first available wins.
+#: What ``backend="auto"`` tries for a symmetric matrix from :data:`SMALL_SYSTEM`
+#: unknowns, first available wins.
 AUTO_ORDER: tuple[str, ...] = (
-    ("sksparse", "sksparse_minimal", "superlu")
-    if _sksparse_cholmod is not None and system_blas_optimised()
-    else ("sksparse_minimal", "sksparse", "superlu"))
+    ("sksparse", "cvxopt", "sksparse_minimal", "superlu")
+    if _PRESENT["sksparse"] and system_blas_optimised()
+    else ("cvxopt", "sksparse_minimal", "sksparse", "superlu"))
+
+#: The self-contained wheels, in the order ``auto`` takes them below :data:`SMALL_SYSTEM`.
+_WHEELS = ("cvxopt", "sksparse_minimal")
 
 
 def available_backends() -> tuple[str, ...]:
     """Backends usable in this install (``superlu`` always), in :data:`BACKENDS` order."""
     present = {
-        "sksparse_minimal": _MinimalCholesky is not None,
-        "sksparse": _sksparse_cholmod is not None,
+        **_PRESENT,
         "superlu": True,
-        "amg": _pyamg is not None,
-        "cholmod": _MinimalCholesky is not None or _sksparse_cholmod is not None,
+        "cholmod": cholmod_available(),
     }
     return tuple(b for b in BACKENDS if present[b])
 
 
 def cholmod_available() -> bool:
-    """Whether some CHOLMOD binding (the wheel or scikit-sparse) can be used."""
-    return _MinimalCholesky is not None or _sksparse_cholmod is not None
+    """Whether some CHOLMOD binding (cvxopt, sksparse-minimal or scikit-sparse) is here."""
+    return _PRESENT["cvxopt"] or _PRESENT["sksparse_minimal"] or _PRESENT["sksparse"]
 
 
 _ND_LEAF = 64  # vertices of a part that is not split further
@@ -148,6 +168,8 @@ def _kd_parts(points: np.ndarray, leaf: int) -> tuple[np.ndarray, np.ndarray, in
     levels : int
         Depth of the deepest part, at most ``_ND_MAX_LEVELS`` (deeper ones are not split).
     """
+    from scipy.spatial import cKDTree
+
     tree = cKDTree(points, leafsize=leaf, balanced_tree=False, compact_nodes=True,
                    copy_data=False)
     sizes, paths, depths = [], [], []
@@ -174,10 +196,9 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
     The points are bisected recursively (:func:`_kd_parts`: midpoint of each part's
     bounding box along its longest side, down to ``leaf`` points); of every matrix edge a
     split cuts, the endpoint on the lower side joins that split's separator, and the order
-    is left part, right part, separator, recursively. On the 1M-vertex height field its
-    Cholesky factor has 64M entries against AMD's 78M (METIS: 61M, but CHOLMOD's METIS
-    takes 5 s to order), and it takes 0.28 s (0.13 s of it the k-d tree) against the
-    factorisation's 2.1-2.7 s.
+    is left part, right part, separator, recursively: a factor with fewer entries than
+    AMD's on mesh-like systems, for a small part of the factorisation's time (figures in
+    docs/methods.md, "Solver").
 
     Parameters
     ----------
@@ -220,11 +241,9 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
     return order[np.argsort(key[order], kind="stable")]
 
 
-#: Below this many unknowns ``auto`` takes the self-contained wheel first: with no threads
-#: to wake it factorises 10k unknowns in 13-17 ms against 38-109 ms for scikit-sparse with
-#: the default OpenMP and OpenBLAS threads (17 ms with one thread each), and 62k in 163 ms
-#: against 199 ms; from about 80k scikit-sparse wins (100k: 266 against 322 ms; 1M: 3.0
-#: against 8.8 s).
+#: Below this many unknowns ``auto`` takes a self-contained wheel first: scikit-sparse's
+#: OpenMP and BLAS threads cost more to wake than they save on small systems (measured
+#: by ``benchmarks/bench_speed.py``; docs/methods.md, "Solver").
 SMALL_SYSTEM = 50_000
 
 
@@ -241,11 +260,14 @@ def _resolve(backend: str, symmetric: bool, n: int | None = None) -> str:
     if backend == "auto":
         if not symmetric:
             return "superlu"
-        if n is not None and n < SMALL_SYSTEM and "sksparse_minimal" in available_backends():
-            return "sksparse_minimal"
-        return next(b for b in AUTO_ORDER if b in available_backends())
+        present = available_backends()
+        if n is not None and n < SMALL_SYSTEM:
+            wheel = next((b for b in _WHEELS if b in present), None)
+            if wheel is not None:
+                return wheel
+        return next(b for b in AUTO_ORDER if b in present)
     if backend == "cholmod":  # any CHOLMOD binding, in the auto order
-        backend = next((b for b in AUTO_ORDER if b in ("sksparse", "sksparse_minimal")
+        backend = next((b for b in AUTO_ORDER if b in ("sksparse", "cvxopt", "sksparse_minimal")
                         and b in available_backends()), "cholmod")
     if backend != "superlu" and not symmetric:
         raise errors.InvalidOption(
@@ -264,17 +286,53 @@ class _AmgSolver:
 
     def __init__(self, matrix: sp.csr_matrix) -> None:
         self._matrix = matrix
-        self._ml = _pyamg.smoothed_aggregation_solver(matrix, symmetry="hermitian")
+        self._ml = _module("amg").smoothed_aggregation_solver(matrix, symmetry="hermitian")
 
     def __call__(self, b: np.ndarray) -> np.ndarray:
         cols = b.reshape(len(b), -1)
-        # pyamg's tol is relative to |b|; keep it well inside TOL.residual. Its warnings
-        # (indefinite preconditioner, overflow) are left to the residual check to judge.
+        # pyamg's tol is relative to |b|. Its warnings (indefinite preconditioner,
+        # overflow) are left to the residual check to judge.
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore")
-            x = np.stack([self._ml.solve(cols[:, k], tol=1e-2 * TOL.residual, accel="cg",
+            x = np.stack([self._ml.solve(cols[:, k], tol=TOL.amg_residual, accel="cg",
                                          maxiter=1000) for k in range(cols.shape[1])], axis=1)
         return x.reshape(b.shape)
+
+
+class _CvxoptCholesky:
+    """CHOLMOD through cvxopt: the lower triangle, ordered by :func:`nested_dissection` of
+    the unknowns' positions when they are given, by CHOLMOD's AMD otherwise."""
+
+    def __init__(self, matrix: sp.csc_matrix, points: np.ndarray | None) -> None:
+        import cvxopt
+
+        self._cvxopt, self._cholmod = cvxopt, _module("cvxopt")
+        self._shape = matrix.shape
+        perm = None
+        if points is not None:
+            perm = cvxopt.matrix(nested_dissection(points, matrix).astype(np.int64))
+        lower = self._lower(matrix)
+        self._factor = (self._cholmod.symbolic(lower) if perm is None
+                        else self._cholmod.symbolic(lower, p=perm))
+        self._cholmod.numeric(lower, self._factor)  # the factor keeps no reference to it
+
+    def _lower(self, matrix: sp.spmatrix):
+        """The lower triangle as a cvxopt spmatrix (CHOLMOD reads that triangle only)."""
+        low = sp.tril(matrix, format="coo")
+        dense = self._cvxopt.matrix
+        values, rows, cols = low.data, low.row, low.col
+        del low
+        return self._cvxopt.spmatrix(dense(values), dense(rows.astype(np.int64)),
+                                     dense(cols.astype(np.int64)), self._shape)
+
+    def refactorise(self, matrix: sp.spmatrix) -> None:
+        """New values, same pattern: CHOLMOD's numeric step on the kept analysis."""
+        self._cholmod.numeric(self._lower(matrix), self._factor)
+
+    def __call__(self, b: np.ndarray) -> np.ndarray:
+        x = self._cvxopt.matrix(b.reshape(len(b), -1))
+        self._cholmod.solve(self._factor, x)
+        return np.array(x).reshape(b.shape)
 
 
 class Factorization:
@@ -289,14 +347,15 @@ class Factorization:
         For ``symmetric=True`` the full symmetric matrix (both triangles).
     symmetric : bool
         The matrix is symmetric positive definite: use Cholesky when available.
-    backend : {"auto", "sksparse_minimal", "sksparse", "superlu", "amg", "cholmod"}
-        ``auto``: for a symmetric matrix ``sksparse_minimal`` below :data:`SMALL_SYSTEM`
-        unknowns when installed, else the first available of :data:`AUTO_ORDER`;
-        ``superlu`` (COLAMD) otherwise. ``cholmod``: whichever CHOLMOD binding is
-        installed. The one chosen is in :attr:`backend`.
+    backend : {"auto", "cvxopt", "sksparse_minimal", "sksparse", "superlu", "amg", "cholmod"}
+        ``auto``: for a symmetric matrix the first installed wheel (``cvxopt``,
+        ``sksparse_minimal``) below :data:`SMALL_SYSTEM` unknowns, else the first
+        available of :data:`AUTO_ORDER`; ``superlu`` (COLAMD) otherwise. ``cholmod``:
+        whichever CHOLMOD binding is installed. The one chosen is in :attr:`backend`.
     points : (n, d) float, optional
-        Positions of the unknowns (mesh vertices): the ``sksparse`` backend then orders
-        the matrix by :func:`nested_dissection` of them; the other backends ignore them.
+        Positions of the unknowns (mesh vertices): the ``cvxopt`` and ``sksparse``
+        backends then order the matrix by :func:`nested_dissection` of them; the other
+        backends ignore them.
 
     Attributes
     ----------
@@ -337,24 +396,29 @@ class Factorization:
                                              self.matrix.indices.copy(),
                                              self.matrix.indptr.copy()),
                                             shape=self.matrix.shape)
-                self._factor = _MinimalCholesky(self._owned)
+                self._factor = _module("sksparse_minimal").SparseCholesky(self._owned)
                 self._solve = self._factor.solve_A
+            elif self.backend == "cvxopt":
+                self._factor = _CvxoptCholesky(self.matrix, points)
+                self._solve = self._factor
             elif self.backend == "sksparse" and points is not None:
                 perm = nested_dissection(points, self.matrix)
-                factor = _sksparse_cholmod.cholesky(self.matrix[perm][:, perm],
+                factor = _module("sksparse").cholesky(self.matrix[perm][:, perm],
                                                     ordering_method="natural")
                 self._factor = factor
                 # (no reference to self: the factor goes as soon as the caller drops it)
                 self._solve = lambda b: _unpermute(factor.solve_A(b[perm]), perm)
             elif self.backend == "sksparse":
-                self._factor = _sksparse_cholmod.cholesky(self.matrix)
+                self._factor = _module("sksparse").cholesky(self.matrix)
                 self._solve = self._factor.solve_A
             elif self.backend == "amg":
                 self._factor = _AmgSolver(self.matrix.tocsr())
                 self._solve = self._factor
             else:
                 spec = "MMD_AT_PLUS_A" if symmetric else "COLAMD"
-                self._factor = spla.splu(self.matrix, permc_spec=spec)
+                from scipy.sparse.linalg import splu
+
+                self._factor = splu(self.matrix, permc_spec=spec)
                 self._solve = self._factor.solve
         except (RuntimeError, ValueError, ArithmeticError) as exc:
             raise errors.SolverFailed(
@@ -369,11 +433,10 @@ class Factorization:
     def refactorise(self, matrix: sp.spmatrix) -> None:
         """Factorise, in place of the current factor, ``matrix`` of the same pattern.
 
-        scikit-sparse keeps this factor's symbolic analysis (ordering, elimination tree)
-        and redoes only the numeric factorisation (measured 0.80 s against 1.12 s for a
-        fresh one, 180k unknowns, one thread); the other backends start afresh. For the
-        symmetric Dirichlet release, whose matrix changes values but not pattern every
-        iteration.
+        scikit-sparse and cvxopt keep this factor's symbolic analysis (ordering,
+        elimination tree) and redo only the numeric factorisation; the other backends
+        start afresh. For the symmetric Dirichlet release, whose matrix changes values but
+        not pattern every iteration.
 
         Parameters
         ----------
@@ -386,6 +449,15 @@ class Factorization:
         SolverFailed
             When it is not positive definite (the factor is then unusable).
         """
+        if self.backend == "cvxopt" and self._factor is not None:
+            self.matrix = sp.csc_matrix(matrix)
+            self.residual = float("nan")
+            try:
+                self._factor.refactorise(self.matrix)
+            except ArithmeticError as exc:
+                raise errors.SolverFailed(
+                    f"The linear system could not be factorised ({exc}).") from None
+            return
         if self.backend != "sksparse" or self._factor is None:
             fresh = Factorization(matrix, symmetric=True, backend=self.backend)
             self.__dict__.update(fresh.__dict__)

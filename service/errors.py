@@ -28,8 +28,8 @@ __all__ = [
     "ServiceError",
     "InvalidJson",
     "InvalidRequest",
+    "InvalidForm",
     "BodyTooLarge",
-    "MeshTooLarge",
     "NotAcceptable",
     "UnsupportedMediaType",
     "Unauthorized",
@@ -42,6 +42,8 @@ __all__ = [
     "JobNotFinished",
     "JobCancelled",
     "IdempotencyKeyReused",
+    "InsufficientStorage",
+    "StoreBusy",
     "SERVICE_ERROR_CLASSES",
     "STATUS_BY_CODE",
     "status_of",
@@ -74,12 +76,15 @@ class InvalidRequest(ServiceError):
     code = "invalid_request"
 
 
+class InvalidForm(ServiceError):
+    """A multipart/form-data body that cannot be read as one (malformed, or more parts
+    than an upload has)."""
+
+    code = "invalid_form"
+
+
 class BodyTooLarge(ServiceError):
     code = "body_too_large"
-
-
-class MeshTooLarge(ServiceError):
-    code = "mesh_too_large"
 
 
 class NotAcceptable(ServiceError):
@@ -139,26 +144,43 @@ class IdempotencyKeyReused(ServiceError):
     code = "idempotency_key_reused"
 
 
+class InsufficientStorage(ServiceError):
+    """The data directory is full: the job store cannot write (ENOSPC, SQLITE_FULL)."""
+
+    code = "insufficient_storage"
+
+
+class StoreBusy(ServiceError):
+    """The job store stayed locked by another writer past its busy timeout."""
+
+    code = "store_busy"
+
+
 SERVICE_ERROR_CLASSES: dict[str, type[ServiceError]] = {
-    cls.code: cls for cls in [InvalidJson, InvalidRequest, BodyTooLarge, MeshTooLarge,
+    cls.code: cls for cls in [InvalidJson, InvalidRequest, InvalidForm, BodyTooLarge,
                               NotAcceptable, UnsupportedMediaType, Unauthorized, Overloaded,
                               NoWorkers, ComputeTimeout, WorkerCrashed, InternalError,
-                              JobNotFound, JobNotFinished, JobCancelled, IdempotencyKeyReused]
+                              JobNotFound, JobNotFinished, JobCancelled, IdempotencyKeyReused,
+                              InsufficientStorage, StoreBusy]
 }
 
 #: HTTP status of every code. Mesh defects are 422 (the request is well-formed but the mesh
-#: cannot be flattened); an unreadable file is 400, an unsupported one 415.
+#: cannot be flattened), coordinates that break the arithmetic among them
+#: (``coordinates_out_of_range``, ``coordinates_imprecise``); an unreadable file is 400, an
+#: unsupported one 415; a body, file or mesh over its size limit 413.
 STATUS_BY_CODE: dict[str, int] = {
     **{code: 422 for code, cls in ERROR_CLASSES.items() if issubclass(cls, MeshError)},
     "flatten_error": 500,
     "unsupported_format": 415,
     "unreadable_file": 400,
+    "file_too_large": 413,
+    "mesh_too_large": 413,
     "invalid_option": 422,
     "solver_failed": 422,
     "invalid_json": 400,
+    "invalid_form": 400,
     "invalid_request": 422,
     "body_too_large": 413,
-    "mesh_too_large": 413,
     "not_acceptable": 406,
     "unsupported_media_type": 415,
     "unauthorized": 401,
@@ -171,6 +193,8 @@ STATUS_BY_CODE: dict[str, int] = {
     "job_not_finished": 409,
     "job_cancelled": 409,
     "idempotency_key_reused": 422,
+    "insufficient_storage": 507,
+    "store_busy": 503,
     "not_found": 404,
     "method_not_allowed": 405,
 }
@@ -188,8 +212,13 @@ _TITLES = {
     "mesh_non_orientable": "Mesh is not orientable",
     "mesh_inconsistent_orientation": "Mesh orientation is inconsistent",
     "invalid_json": "Body is not valid JSON",
+    "coordinates_out_of_range": "Coordinates are out of range",
+    "coordinates_imprecise": "Coordinates are too imprecise",
+    "file_too_large": "Mesh file is too large",
+    "mesh_too_large": "Mesh is too large",
     "overloaded": "Service is at capacity",
     "compute_timeout": "Compute time limit exceeded",
+    "insufficient_storage": "The service's storage is full",
 }
 
 
@@ -250,6 +279,9 @@ def _respond(request: Request, code: str, detail: str, status: int | None = None
     base = getattr(request.app.state, "settings", None)
     type_base = base.problem_type_base if base is not None else "urn:flatten-service:problem:"
     body = problem_body(code, detail, request.url.path, type_base, status, **extensions)
+    if body["status"] == 503:  # every 503 says when to come back (FLATTEN_RETRY_AFTER_S)
+        headers = {"Retry-After": str(base.retry_after_s if base is not None else 1),
+                   **(headers or {})}
     if body["status"] >= 500 and body["status"] != 503:  # 503 is load, not a fault
         log.error("%s %s -> %s %s: %s", request.method, request.url.path, body["status"],
                   code, detail)

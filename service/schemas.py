@@ -14,18 +14,38 @@ import dataclasses
 import datetime as dt
 import inspect
 import re
+import types
 import typing
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    create_model,
+    field_validator,
+)
 from pydantic_core import PydanticCustomError
 
-from flatten_core.export.options import MAX_IMAGE_SIDE, MIN_IMAGE_SIDE, ExportOptions
+from flatten_core.constants import TOL
+from flatten_core.export.options import (
+    MAX_IMAGE_PIXELS,
+    MAX_IMAGE_SIDE,
+    MAX_SEAM_ALLOWANCE,
+    MIN_IMAGE_SIDE,
+    ExportOptions,
+)
+from flatten_core.mesh.io import FORMATS as FILE_FORMATS
 from flatten_core.metrics import Metrics
-from flatten_core.pipeline import METHODS, FlattenOptions
+from flatten_core.pipeline import MAX_DARTS, MAX_N_V, MAX_STRAIN, METHODS, FlattenOptions
 
 __all__ = [
     "SURF1_EXAMPLE",
+    "MAX_RELAX_ITERATIONS",
+    "OPTION_BOUNDS",
+    "EXPORT_BOUNDS",
     "option_descriptions",
     "method_descriptions",
     "FlattenParams",
@@ -34,6 +54,7 @@ __all__ = [
     "JsonParams",
     "FlattenRequest",
     "FileParams",
+    "FileUpload",
     "PlanarMesh",
     "DartInfo",
     "DartsSummary",
@@ -57,23 +78,47 @@ SURF1_EXAMPLE: dict[str, Any] = {
     "n_v": 64,
 }
 
-#: Numeric ranges :class:`FlattenOptions` enforces, documented as JSON Schema keywords
-#: (they constrain only the numeric branch); ``tests/service/test_schemas.py`` checks the
-#: core rejects values just outside them.
-OPTION_RANGES: dict[str, dict[str, Any]] = {
-    "n_v": {"minimum": 3},
-    "radius": {"exclusiveMinimum": 0},
-    "relax_time_limit": {"exclusiveMinimum": 0},
-    "max_strain": {"exclusiveMinimum": 0},
-    "darts": {"minimum": 1},
+#: Most release iterations accepted (the compute time limit stops a long release anyway).
+MAX_RELAX_ITERATIONS = 100_000
+#: Longest relax_time_limit accepted, seconds (a day).
+MAX_RELAX_SECONDS = 86_400.0
+
+#: Bounds of every numeric option (pydantic constraints on its number branch, so they are
+#: in the OpenAPI schema and ``GET /v1/methods``): those the core enforces, and the
+#: transport's own caps; ``tests/service/test_schemas.py`` checks both sides.
+OPTION_BOUNDS: dict[str, dict[str, float]] = {
+    "n_v": {"ge": 3, "le": MAX_N_V},
+    "radius": {"gt": 0, "le": TOL.max_coordinate},
+    "relax_iterations": {"ge": 0, "le": MAX_RELAX_ITERATIONS},
+    "relax_tolerance": {"gt": 0, "lt": 1},
+    "relax_time_limit": {"gt": 0, "le": MAX_RELAX_SECONDS},
+    "max_strain": {"gt": 0, "le": MAX_STRAIN},
+    "darts": {"ge": 1, "le": MAX_DARTS},
 }
 
-#: The same for :class:`ExportOptions` (its bounds are the core's constants).
-EXPORT_RANGES: dict[str, dict[str, Any]] = {
-    "seam_allowance": {"minimum": 0},
-    "image_width": {"minimum": MIN_IMAGE_SIDE, "maximum": MAX_IMAGE_SIDE},
-    "image_height": {"minimum": MIN_IMAGE_SIDE, "maximum": MAX_IMAGE_SIDE},
+#: The same for :class:`ExportOptions` (its bounds are the core's constants); besides,
+#: ``image_width * image_height <= MAX_IMAGE_PIXELS``.
+EXPORT_BOUNDS: dict[str, dict[str, float]] = {
+    "seam_allowance": {"ge": 0, "le": MAX_SEAM_ALLOWANCE},
+    "image_width": {"ge": MIN_IMAGE_SIDE, "le": MAX_IMAGE_SIDE},
+    "image_height": {"ge": MIN_IMAGE_SIDE, "le": MAX_IMAGE_SIDE},
 }
+
+
+
+def _bounded(tp: Any, bounds: dict[str, float] | None) -> Any:
+    """The core's type hint with its ``int`` or ``float`` branch constrained by ``bounds``
+    (finite floats only); other branches (``Literal`` choices) are kept as they are."""
+    if bounds is None:
+        return tp
+    if tp in (int, float):
+        extra = {"allow_inf_nan": False} if tp is float else {}
+        return Annotated[tp, Field(**bounds, **extra)]
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return typing.Union[tuple(_bounded(a, bounds) if a in (int, float) else a
+                                  for a in args)]
+    raise TypeError(f"no number branch in {tp!r} to bound")
 
 
 def _attribute_docs(cls: type) -> dict[str, str]:
@@ -83,21 +128,24 @@ def _attribute_docs(cls: type) -> dict[str, str]:
     section = doc.split("Attributes\n----------", 1)
     if len(section) < 2:
         return out
-    name = None
+    names: list[str] = []
     for line in section[1].splitlines():
-        head = re.match(r"^(\w+)(?:, \w+)* :", line)
+        head = re.match(r"^(\w+(?:, \w+)*) :", line)
         if head:
-            name = head.group(1)
-            out[name] = ""
-        elif line.startswith(" ") and name:
-            out[name] = (out[name] + " " + line.strip()).strip()
+            names = head.group(1).split(", ")  # "a, b : ..." documents both
+            out.update(dict.fromkeys(names, ""))
+        elif line.startswith(" ") and names:
+            for name in names:
+                out[name] = (out[name] + " " + line.strip()).strip()
         elif line.strip() and not line.startswith(" "):
             break
     return out
 
 
 def _plain(text: str) -> str:
-    """Sphinx markup to Markdown: ``x`` and :func:`x` become `x`."""
+    """Sphinx markup to Markdown for people: ``x`` becomes `x`; the code references in
+    parentheses (``(see :func:`x`)``, for developers) are dropped."""
+    text = re.sub(r"\s*\((?:see )?:\w+:`~?[^`]+`\)", "", text)
     text = re.sub(r":\w+:`~?([^`]+)`", r"`\1`", text)
     return text.replace("``", "`")
 
@@ -117,37 +165,44 @@ def method_descriptions() -> dict[str, str]:
 
 def export_descriptions() -> dict[str, str]:
     """Each export option's description, from the :class:`ExportOptions` docstring."""
-    docs = {name: _plain(text) for name, text in _attribute_docs(ExportOptions).items()}
-    if "image_width" in docs:  # documented together as "image_width, image_height"
-        docs.setdefault("image_height", docs["image_width"])
-    return docs
+    return {name: _plain(text) for name, text in _attribute_docs(ExportOptions).items()}
 
 
 def _dataclass_fields(cls: type, docs: dict[str, str],
-                      ranges: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """pydantic field definitions of a frozen options dataclass: names, types, defaults."""
+                      bounds: dict[str, dict[str, float]]) -> dict[str, Any]:
+    """pydantic field definitions of a frozen options dataclass: names, types (numbers
+    bounded), defaults."""
     hints = typing.get_type_hints(cls)
     out: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
-        out[f.name] = (hints[f.name], Field(default, title=f.name,
-                                            description=docs.get(f.name) or None,
-                                            json_schema_extra=ranges.get(f.name)))
+        out[f.name] = (_bounded(hints[f.name], bounds.get(f.name)),
+                       Field(default, title=f.name, description=docs.get(f.name) or None))
     return out
+
+
+def _pixels(cls: type, height: int, info: ValidationInfo) -> int:
+    """``image_width * image_height`` within ``MAX_IMAGE_PIXELS``."""
+    width = info.data.get("image_width")
+    if isinstance(width, int) and width * height > MAX_IMAGE_PIXELS:
+        raise PydanticCustomError(
+            "too_many_pixels", "image_width x image_height must be at most {limit} pixels",
+            {"limit": MAX_IMAGE_PIXELS})
+    return height
 
 
 #: Every :class:`FlattenOptions` field, same name, type and default.
 FlattenParams = create_model(
     "FlattenParams", __config__=ConfigDict(extra="forbid"),
-    **_dataclass_fields(FlattenOptions, option_descriptions(), OPTION_RANGES))
-FlattenParams.__doc__ = "The flattening options (the fields of FlattenOptions)."
+    **_dataclass_fields(FlattenOptions, option_descriptions(), OPTION_BOUNDS))
+FlattenParams.__doc__ = "The flattening options."
 
 #: Every :class:`ExportOptions` field (DXF, SVG and PNG output; JSON and GLB ignore them).
 ExportParams = create_model(
     "ExportParams", __config__=ConfigDict(extra="forbid"),
-    **_dataclass_fields(ExportOptions, export_descriptions(), EXPORT_RANGES))
-ExportParams.__doc__ = ("The export options (the fields of ExportOptions), for "
-                        "format=dxf, svg or png.")
+    __validators__={"pixels": field_validator("image_height")(_pixels)},
+    **_dataclass_fields(ExportOptions, export_descriptions(), EXPORT_BOUNDS))
+ExportParams.__doc__ = "The export options, for format=dxf, svg or png."
 
 _IndexBase = Annotated[int, Field(ge=0, le=1,
     description="Index of the first vertex in `faces`: 0 or 1 (the paper's Surf1 is "
@@ -173,26 +228,60 @@ class FlattenRequest(JsonParams):
                               "from `index_base`; a disk (one boundary loop).")
 
 
-class FileParams(ExportParams, FlattenParams):
-    """The options of an upload (form fields), plus the upload's own fields."""
+def _format_name(value: Any) -> Any:
+    """``.OFF``, ``off.gz`` and ``off`` alike name the format ``off``; blank is ``auto``."""
+    if value is None:
+        return "auto"
+    if isinstance(value, str):
+        value = value.strip().lower().lstrip(".")
+        return (value[:-3] if value.endswith(".gz") else value) or "auto"
+    return value
 
-    model_config = ConfigDict(extra="ignore")
+
+#: A mesh file's format, or ``auto`` (its name's extension): a choice with a valid
+#: default, so Swagger's "Try it out" offers a list instead of pre-filling a wrong value.
+_FileType = Annotated[Literal[("auto", *FILE_FORMATS)], BeforeValidator(_format_name)]
+
+
+def _listed(value: Any) -> Any:
+    """A form's text list, ``"1, 0, 0"`` or ``"[1, 0, 0]"``, as a list of numbers (each an
+    int when it reads as one); anything else is left to the field's own validation."""
+    if not isinstance(value, str):
+        return value
+    text = value.strip().removeprefix("[").removesuffix("]")
+    items = [item.strip() for item in text.split(",")]
+    try:
+        return [int(item) if re.fullmatch(r"[+-]?\d+", item) else float(item)
+                for item in items]
+    except ValueError:
+        return value
+
+
+_FORM_GRAIN = FlattenParams.model_fields["grain"]
+
+
+class FileParams(JsonParams):
+    """The form fields of an upload besides ``file``: the options, ``index_base`` of the
+    response and ``file_type``."""
+
+    grain: Annotated[_FORM_GRAIN.annotation, BeforeValidator(_listed)] = Field(
+        None, title="grain", description=f"{_FORM_GRAIN.description} In a form: one text "
+        "field, the numbers separated by commas (`1, 0, 0` or `0, 5`).")
 
     index_base: _IndexBase = Field(0, description="Index base of `planar_mesh.faces` in "
                                    "the response (the file's own indexing is its format's).")
-    file_type: str | None = Field(None, description="obj, off, ply, stl, glb or gltf; "
-                                  "default: the file name's extension (.gz accepted).")
+    file_type: _FileType = Field("auto", description="The file's format; `auto`: the "
+                                 "file name's extension (a gzipped file may end in .gz).")
 
-    @model_validator(mode="before")
-    @classmethod
-    def _known_fields_only(cls, data: Any) -> Any:
-        """A misspelt option is an error, not silently the default (``file`` is the upload)."""
-        if isinstance(data, dict):
-            unknown = sorted(set(data) - set(cls.model_fields) - {"file"})
-            if unknown:
-                raise PydanticCustomError("extra_forbidden", "Unknown form fields: {names}",
-                                          {"names": ", ".join(unknown)})
-        return data
+
+class FileUpload(FileParams):
+    """A mesh file upload (multipart/form-data): the file, and the options as form fields
+    with the JSON route's names (numbers and booleans as text)."""
+
+    file: bytes = Field(description=f"The mesh file: {', '.join(FILE_FORMATS)}; gzip "
+                        "accepted (by its content), also as `.gz` in its name.",
+                        json_schema_extra={"format": "binary",
+                                           "contentMediaType": "application/octet-stream"})
 
 
 class PlanarMesh(BaseModel):
@@ -218,7 +307,7 @@ def _metric_fields() -> dict[str, Any]:
 
 #: The scalar fields of :class:`flatten_core.metrics.Metrics` (its ``summary()``).
 MetricsSummary = create_model("MetricsSummary", **_metric_fields())
-MetricsSummary.__doc__ = "Accuracy of the pattern (Metrics.summary(); lower is better)."
+MetricsSummary.__doc__ = "Accuracy of the pattern (lower is better)."
 
 #: The options as used: same names, ``n_v`` a count and ``radius`` a length.
 MethodUsed = create_model("MethodUsed", **{

@@ -2,16 +2,20 @@
 
 Parsing, validation, flattening and encoding all happen here, in the worker, so the event
 loop only moves bytes. The arrays are parsed by orjson and handed to numpy whole (no
-pydantic per element); only the scalar fields go through the pydantic schema. The JSON
-response is written by orjson straight from the numpy arrays.
+pydantic per element); only the scalar fields go through the pydantic schema, by
+:func:`parse_params`, the one options parser of every route (JSON body, upload form,
+stored job). The JSON response is the core's one document (:mod:`flatten_core.document`,
+as the CLI writes it).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import io
+import json
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -20,13 +24,14 @@ import numpy as np
 import orjson
 from pydantic import ValidationError
 
+from flatten_core import document
 from flatten_core import errors as core_errors
 from flatten_core.darts import CutPattern, Dart
 from flatten_core.export import flatten_result_glb, formats
 from flatten_core.export.formats import OutputFormat
 from flatten_core.export.options import ExportOptions
 from flatten_core.mesh import Mesh
-from flatten_core.mesh.io import read_arrays
+from flatten_core.mesh.io import SizeLimits, read_arrays
 from flatten_core.metrics import measure
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
 from flatten_core.release import ReleaseReport
@@ -34,38 +39,21 @@ from flatten_core.release import ReleaseReport
 from .errors import (
     InvalidJson,
     InvalidRequest,
-    MeshTooLarge,
     code_for_field_errors,
     error_from_parts,
 )
-from .schemas import JsonParams
+from .schemas import FileParams, JsonParams
+from .settings import Settings
 
-__all__ = ["Limits", "OutputFormat", "flatten_json", "flatten_file", "encode_json", "options_of",
-           "export_options_of", "warm_up", "flatten_job", "encode_stored", "pack_result",
-           "unpack_result"]
+__all__ = ["limits_of", "progress_writer", "read_progress", "OutputFormat", "RequestParams",
+           "parse_params", "flatten_json", "flatten_file", "options_of", "export_options_of",
+           "warm_up", "flatten_job", "encode_stored", "pack_result", "unpack_result"]
 
 
-@dataclass(frozen=True)
-class Limits:
-    """Mesh size limits of one request (``FLATTEN_MAX_VERTICES`` / ``_MAX_FACES``), and the
-    seconds its release may take at most (``release_seconds``; None: what it asks for)."""
-
-    max_vertices: int
-    max_faces: int
-    release_seconds: float | None = None
-
-    def check(self, n_vertices: int, n_faces: int) -> None:
-        """Raise :class:`MeshTooLarge` (413) when a count is over its limit."""
-        if n_vertices > self.max_vertices:
-            raise MeshTooLarge(
-                f"The mesh has {n_vertices} vertices; this service takes at most "
-                f"{self.max_vertices} (FLATTEN_MAX_VERTICES).", n_vertices=n_vertices,
-                limit=self.max_vertices)
-        if n_faces > self.max_faces:
-            raise MeshTooLarge(
-                f"The mesh has {n_faces} faces; this service takes at most "
-                f"{self.max_faces} (FLATTEN_MAX_FACES).", n_faces=n_faces,
-                limit=self.max_faces)
+def limits_of(settings: Settings) -> SizeLimits:
+    """What one request may hold: ``FLATTEN_MAX_FILE_BYTES`` (a mesh file, inflated),
+    ``FLATTEN_MAX_VERTICES`` and ``FLATTEN_MAX_FACES``."""
+    return SizeLimits(settings.max_file_bytes, settings.max_vertices, settings.max_faces)
 
 
 def _field_errors(exc: ValidationError, prefix: tuple[str, ...] = ("body",)) -> Exception:
@@ -76,6 +64,47 @@ def _field_errors(exc: ValidationError, prefix: tuple[str, ...] = ("body",)) -> 
     where = ".".join(str(p) for p in first["loc"][len(prefix):]) or "body"
     return error_from_parts(code_for_field_errors(errors), f"{where}: {first['msg']}",
                             {"errors": errors})
+
+
+@dataclass(frozen=True)
+class RequestParams:
+    """A request's options, parsed: the flattening and export options, the response's
+    ``index_base``, and an upload's ``file_type`` field (None when absent)."""
+
+    options: FlattenOptions
+    export: ExportOptions
+    index_base: int
+    file_type: str | None = None
+
+    def stored(self) -> dict[str, Any]:
+        """The fields as a job stores them (``parse_params`` reads them back)."""
+        return {"index_base": self.index_base, "options": asdict(self.options),
+                "export": asdict(self.export)}
+
+
+def parse_params(fields: Mapping[str, Any], upload: bool = False) -> RequestParams:
+    """The one options parser: the fields of a JSON body (its arrays taken out), of an
+    upload form (text values; ``upload`` adds ``file_type``) or of a stored job.
+
+    Raises
+    ------
+    InvalidOption, InvalidIndexBase, InvalidRequest
+        422 with the field errors (see :func:`~service.errors.code_for_field_errors`).
+    """
+    if upload:  # a form field left blank, or "null" (Swagger's for a null default): unset
+        fields = {name: value for name, value in fields.items() if value not in ("", "null")}
+    try:
+        params = (FileParams if upload else JsonParams).model_validate(dict(fields))
+    except ValidationError as exc:
+        raise _field_errors(exc) from None
+    return RequestParams(options_of(params), export_options_of(params), params.index_base,
+                         getattr(params, "file_type", None))
+
+
+def _stored_params(params: Mapping[str, Any]) -> RequestParams:
+    """:func:`parse_params` of a job's stored fields (see :meth:`RequestParams.stored`)."""
+    return parse_params({**params["options"], **params["export"],
+                         "index_base": params["index_base"]})
 
 
 def options_of(params: Any) -> FlattenOptions:
@@ -90,42 +119,12 @@ def export_options_of(params: Any) -> ExportOptions:
                             for name in ExportOptions.field_names()})
 
 
-def encode_json(result: FlattenResult, index_base: int, extra_ms: dict[str, float]) -> bytes:
-    """The ``FlattenResponse`` document, serialised from the arrays by orjson."""
-    uv = np.ascontiguousarray(result.uv, dtype=np.float64)
-    planar_uv = np.ascontiguousarray(result.planar_uv, dtype=np.float64)
-    planar = np.column_stack([planar_uv, np.zeros(len(planar_uv))])
-    cut = result.cut
-    darts = None
-    if cut is not None:
-        darts = cut.summary()
-        for item in darts["items"]:
-            item["vertices"] = [i + index_base for i in item["vertices"]]
-    doc = {
-        "uv": uv,
-        "planar_mesh": {"vertices": planar,
-                        "faces": np.ascontiguousarray(result.planar_mesh.faces + index_base),
-                        "index_base": index_base,
-                        "source_vertex": None if cut is None else np.ascontiguousarray(
-                            cut.source_vertex + index_base)},
-        "metrics": result.metrics.summary(),
-        "method": result.options,
-        "timings_ms": {**extra_ms, **result.timings_ms},
-        "repairs": list(result.mesh.repairs),
-        "warnings": list(result.warnings),
-        "relax": None if result.relax is None else result.relax.summary(),
-        "auto_tried": result.auto_tried,
-        "darts": darts,
-        "grain_turn": result.grain_turn,
-    }
-    return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_SERIALIZE_DATACLASS)
-
-
 def _encode(result: FlattenResult, fmt: OutputFormat, index_base: int,
             extra_ms: dict[str, float], export: ExportOptions) -> bytes:
-    """JSON by :func:`encode_json`; every other format by the core's format table."""
+    """JSON by :func:`flatten_core.document.encode` (the request's ``index_base`` and the
+    parse time); every other format by the core's format table."""
     if fmt == "json":
-        return encode_json(result, index_base, extra_ms)
+        return document.encode(result, index_base, extra_ms)
     return formats.write(result, fmt, export)
 
 
@@ -138,21 +137,46 @@ def warm_up() -> None:
     vertices = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.1], [0.0, 1.0, 0.1], [1.0, 1.0, 0.3]]
     faces = [[0, 1, 3], [0, 3, 2]]
     result = flatten_arrays(vertices, faces, 0, FlattenOptions(n_v=8))
-    encode_json(result, 0, {})
+    document.encode(result)
     flatten_result_glb(result)
 
 
-def _parse_json(body: bytes, limits: Limits) -> tuple[Any, Any, Any, float]:
+def _loads(body: bytes) -> Any:
+    """The JSON document of a body. A number that overflows a double (``1e999``), which
+    orjson refuses, is read as infinity by the standard parser instead, so that the check
+    of the array or option holding it names it."""
+    try:
+        return orjson.loads(body)
+    except orjson.JSONDecodeError as exc:
+        if "infinity" not in str(exc):
+            raise InvalidJson(f"The body is not valid JSON: {exc}.") from None
+    try:
+        return json.loads(body, parse_constant=_no_constant)
+    except ValueError as exc:
+        raise InvalidJson(f"The body is not valid JSON: {exc}.") from None
+
+
+def _no_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _sized(rows: Any, name: str) -> Any:
+    """``rows`` unchanged, once its first row is known to hold 3 values: numpy would build
+    an (m, k) array of any width before the shape check could refuse it. A JSON ``[]``
+    has no column count: it is read as the empty (0, 3) array it means here."""
+    if isinstance(rows, list) and rows == []:
+        return np.zeros((0, 3), dtype=np.int64 if name == "faces" else np.float64)
+    if isinstance(rows, list) and isinstance(rows[0], list) and len(rows[0]) != 3:
+        raise core_errors.InvalidArrayShape(
+            f"{name} must have shape ({'m' if name == 'faces' else 'n'}, 3); its first row "
+            f"holds {len(rows[0])} values.", shape=[len(rows), len(rows[0])])
+    return rows
+
+
+def _parse_json(body: bytes, limits: SizeLimits) -> tuple[Any, Any, RequestParams, float]:
     """``(vertices, faces, params, parse_ms)`` of a JSON request body (see flatten_json)."""
     t0 = time.perf_counter()
-    try:
-        doc = orjson.loads(body)
-    except orjson.JSONDecodeError as exc:
-        if "infinity" in str(exc):
-            raise core_errors.NonFiniteCoordinates(
-                f"A number in the body overflows a double ({exc}); coordinates must be "
-                "finite.") from None
-        raise InvalidJson(f"The body is not valid JSON: {exc}.") from None
+    doc = _loads(body)
     if not isinstance(doc, dict):
         raise InvalidRequest("The body must be a JSON object with vertices and faces.",
                              errors=[{"loc": ["body"], "msg": "expected an object",
@@ -164,45 +188,41 @@ def _parse_json(body: bytes, limits: Limits) -> tuple[Any, Any, Any, float]:
         raise error_from_parts("invalid_array_shape", f"{missing[0]}: Field required",
                                {"errors": errors})
     vertices, faces = doc.pop("vertices"), doc.pop("faces")
-    # A JSON [] has no column count; read it as the empty (0, 3) array it means here.
-    vertices = np.zeros((0, 3)) if vertices == [] else vertices
-    faces = np.zeros((0, 3), dtype=np.int64) if faces == [] else faces
-    try:
-        params = JsonParams.model_validate(doc)
-    except ValidationError as exc:
-        raise _field_errors(exc) from None
+    params = parse_params(doc)
     limits.check(_count(vertices), _count(faces))
+    vertices, faces = _sized(vertices, "vertices"), _sized(faces, "faces")
     return vertices, faces, params, round(1000.0 * (time.perf_counter() - t0), 3)
 
 
-def flatten_json(body: bytes, fmt: OutputFormat, limits: Limits) -> bytes:
-    """``POST /v1/flatten``: parse the JSON body, validate, flatten, encode.
+def flatten_json(body: bytes, fmt: OutputFormat, limits: SizeLimits,
+                 release_seconds: float | None = None) -> bytes:
+    """``POST /v1/flatten``: parse the JSON body, validate, flatten (the release within
+    ``release_seconds``, whatever the request asks), encode.
 
     Raises
     ------
     InvalidJson, InvalidRequest, MeshTooLarge, FlattenError
     """
     vertices, faces, params, parse_ms = _parse_json(body, limits)
-    options, export = options_of(params), export_options_of(params)
-    result = flatten_arrays(vertices, faces, params.index_base, options,
-                            time_ceiling=limits.release_seconds)
-    return _encode(result, fmt, params.index_base, {"parse": parse_ms}, export)
+    result = flatten_arrays(vertices, faces, params.index_base, params.options,
+                            time_ceiling=release_seconds)
+    return _encode(result, fmt, params.index_base, {"parse": parse_ms}, params.export)
 
 
-def flatten_file(data: bytes, file_type: str, options: FlattenOptions, export: ExportOptions,
-                 index_base: int, fmt: OutputFormat, limits: Limits) -> bytes:
-    """``POST /v1/flatten/file``: read the mesh file, flatten, encode.
+def flatten_file(data: bytes, file_type: str, params: RequestParams, fmt: OutputFormat,
+                 limits: SizeLimits, release_seconds: float | None = None) -> bytes:
+    """``POST /v1/flatten/file``: read the mesh file (within ``limits``), flatten (the
+    release within ``release_seconds``), encode.
 
     Raises
     ------
-    UnsupportedFormat, UnreadableFile, MeshTooLarge, FlattenError
+    UnsupportedFormat, UnreadableFile, FileTooLarge, MeshTooLarge, FlattenError
     """
     t0 = time.perf_counter()
-    vertices, faces = read_arrays(data, file_type)
-    limits.check(len(vertices), len(faces))
+    vertices, faces = read_arrays(data, file_type, limits)
     parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
-    result = flatten_arrays(vertices, faces, 0, options, time_ceiling=limits.release_seconds)
-    return _encode(result, fmt, index_base, {"parse": parse_ms}, export)
+    result = flatten_arrays(vertices, faces, 0, params.options, time_ceiling=release_seconds)
+    return _encode(result, fmt, params.index_base, {"parse": parse_ms}, params.export)
 
 
 # -- asynchronous jobs: a compact result now, any output format later --------------------
@@ -212,15 +232,13 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
     """A job's stored result: the arrays (``.npz``, no pickle) and a small JSON header.
 
     ``vertices (n, 3) float64`` and ``faces (m, 3) int64`` of the validated (repaired)
-    mesh, ``uv (n, 2) float64``, and as ``meta`` the options used, timings, repairs,
-    warnings, the response's ``index_base`` and the export options: everything every
-    output format needs, in about half the bytes of the JSON answer.
+    mesh, ``uv (n, 2) float64``, and as ``meta`` the document's header
+    (:func:`flatten_core.document.header`: options used, timings, repairs, warnings ...),
+    the response's ``index_base`` and the export options: everything every output format
+    needs, in about half the bytes of the JSON answer.
     """
-    meta = {"index_base": index_base, "export": asdict(export), "options": result.options,
-            "timings_ms": {**extra_ms, **result.timings_ms},
-            "repairs": list(result.mesh.repairs), "warnings": list(result.warnings),
-            "relax": None if result.relax is None else result.relax.summary(),
-            "auto_tried": result.auto_tried, "grain_turn": result.grain_turn}
+    meta = {"index_base": index_base, "export": asdict(export),
+            **document.header(result, extra_ms)}
     arrays = {}
     cut = result.cut
     if cut is not None:  # the cut patch: its faces, vertex sources and map, and the darts
@@ -236,41 +254,49 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
     return out.getvalue()
 
 
+def _stored_cut(mesh: Mesh, stored: dict[str, Any], arrays: dict[str, np.ndarray],
+                ) -> CutPattern:
+    """The darts' cut of a stored result: the cut patch rebuilt on ``mesh``'s vertices
+    (its split copies share their source's position, so it is built directly, not by
+    :meth:`Mesh.from_arrays`, which would take them for duplicates)."""
+    source = arrays["cut_source"]
+    vertices = mesh.vertices[source]
+    faces = arrays["cut_faces"]
+    vertices.setflags(write=False)
+    faces.setflags(write=False)
+    darts = tuple(Dart(vertices=np.asarray(d["vertices"], dtype=np.int64),
+                       planar=np.asarray(d["planar"], dtype=np.int64), length=d["length"])
+                  for d in stored["darts"])
+    return CutPattern(mesh=Mesh(vertices, faces, mesh.repairs), uv=arrays["cut_uv"],
+                      source_vertex=source, darts=darts, stop=stored["stop"],
+                      boundary_length=stored["boundary_length"])
+
+
 def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[str, float]]:
     """``(result, index_base, export, timings_ms)`` of :func:`pack_result`'s bytes.
 
-    The mesh was validated when the job ran, so it is rebuilt without re-validation; the
-    metrics are re-measured from the same arrays (:func:`flatten_core.metrics.measure`,
-    deterministic), so every format matches what the synchronous route answers.
+    The mesh is rebuilt by :meth:`Mesh.from_arrays` (it passed the same validation when
+    the job ran); the metrics are re-measured from the same arrays
+    (:func:`flatten_core.metrics.measure`, deterministic), so every format matches what
+    the synchronous route answers.
     """
     with np.load(io.BytesIO(data), allow_pickle=False) as npz:
         vertices, faces, uv = npz["vertices"], npz["faces"], npz["uv"]
         meta = orjson.loads(npz["meta"].tobytes())
         cut_arrays = ({k: npz[k] for k in ("cut_faces", "cut_source", "cut_uv")}
                       if "cut" in meta else None)
-    vertices.setflags(write=False)
-    faces.setflags(write=False)
-    mesh = Mesh(vertices, faces, tuple(meta["repairs"]))
-    limit = meta["options"].get("max_strain")
-    cut = None
-    if cut_arrays is None:
-        metrics = measure(vertices, faces, uv, mesh.edges, max_strain=limit)
-    else:
-        source = cut_arrays["cut_source"]
-        cut_vertices = vertices[source]
-        cut_faces = cut_arrays["cut_faces"]
-        cut_vertices.setflags(write=False)
-        cut_faces.setflags(write=False)
-        cut_mesh = Mesh(cut_vertices, cut_faces, mesh.repairs)
-        darts = tuple(Dart(vertices=np.asarray(d["vertices"], dtype=np.int64),
-                           planar=np.asarray(d["planar"], dtype=np.int64),
-                           length=d["length"]) for d in meta["cut"]["darts"])
-        cut = CutPattern(mesh=cut_mesh, uv=cut_arrays["cut_uv"], source_vertex=source,
-                         darts=darts, stop=meta["cut"]["stop"],
-                         boundary_length=meta["cut"]["boundary_length"])
-        metrics = measure(cut_vertices, cut_faces, cut.uv, cut_mesh.edges, max_strain=limit)
+    mesh = Mesh.from_arrays(vertices, faces)  # validated again: the one door in
+    if meta["repairs"]:  # the stored arrays are repair's output; keep what it changed
+        mesh = dataclasses.replace(mesh, repairs=tuple(meta["repairs"]))
+    # "options": the key of results stored before the header was the document's
+    options = meta["method"] if "method" in meta else meta["options"]
+    limit = options.get("max_strain")
+    cut = None if cut_arrays is None else _stored_cut(mesh, meta["cut"], cut_arrays)
+    planar = mesh if cut is None else cut.mesh
+    metrics = measure(planar.vertices, planar.faces, uv if cut is None else cut.uv,
+                      planar.edges, max_strain=limit)
     relax = None if meta.get("relax") is None else ReleaseReport(**meta["relax"])
-    result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=meta["options"],
+    result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=options,
                            timings_ms=meta["timings_ms"], warnings=tuple(meta["warnings"]),
                            relax=relax, auto_tried=meta.get("auto_tried"), cut=cut,
                            grain_turn=meta.get("grain_turn"))
@@ -315,7 +341,7 @@ def read_progress(path: str | os.PathLike) -> tuple[str, float] | None:
         return None
 
 
-def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: Limits,
+def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: SizeLimits,
                 progress_path: str | None = None) -> bytes:
     """An asynchronous job: the stored input in, :func:`pack_result`'s bytes out; the
     progress goes to ``progress_path`` (:func:`progress_writer`) while it runs.
@@ -325,33 +351,38 @@ def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: Limits,
     kind : {"json", "file"}
         ``json``: ``data`` is a ``POST /v1/jobs`` body (arrays and options, as
         ``/v1/flatten``). ``file``: ``data`` is a mesh file and ``params`` holds
-        ``file_type``, ``index_base``, ``options`` and ``export`` (the form fields).
+        ``file_type`` and the form fields as :meth:`RequestParams.stored` wrote them.
+    data : bytes
+        The stored input: the JSON body, or the mesh file.
+    params : dict
+        The job's record parameters (``kind`` and, for files, the form fields).
+    limits : SizeLimits
+        The file and mesh size limits.
+    progress_path : str, optional
+        Where the release's progress is written (:func:`progress_writer`).
 
     Raises
     ------
-    InvalidJson, InvalidRequest, MeshTooLarge, UnsupportedFormat, UnreadableFile,
-    FlattenError
+    InvalidJson, InvalidRequest, MeshTooLarge, FileTooLarge, UnsupportedFormat,
+    UnreadableFile, FlattenError
     """
     if kind == "json":
-        vertices, faces, body_params, parse_ms = _parse_json(data, limits)
-        options, export = options_of(body_params), export_options_of(body_params)
-        index_base, read_base = body_params.index_base, body_params.index_base
+        vertices, faces, parsed, parse_ms = _parse_json(data, limits)
+        read_base = parsed.index_base
     else:
         t0 = time.perf_counter()
-        vertices, faces = read_arrays(data, params["file_type"])
-        limits.check(len(vertices), len(faces))
+        parsed = _stored_params(params)
+        vertices, faces = read_arrays(data, params["file_type"], limits)
         parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
-        options = FlattenOptions(**params["options"])
-        export = ExportOptions(**params["export"])
-        index_base, read_base = params["index_base"], 0
-    result = flatten_arrays(vertices, faces, read_base, options,
+        read_base = 0
+    result = flatten_arrays(vertices, faces, read_base, parsed.options,
                             progress=progress_writer(progress_path))
-    return pack_result(result, index_base, export, {"parse": parse_ms})
+    return pack_result(result, parsed.index_base, parsed.export, {"parse": parse_ms})
 
 
 def encode_stored(data: bytes, fmt: OutputFormat) -> bytes:
     """One output format of a stored job result (the bytes ``/v1/flatten`` would answer)."""
     result, index_base, export, _ = unpack_result(data)
     if fmt == "json":
-        return encode_json(result, index_base, {})
+        return document.encode(result, index_base)
     return formats.write(result, fmt, export)

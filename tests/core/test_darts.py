@@ -7,7 +7,7 @@ import io
 import numpy as np
 import pytest
 
-from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
+from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
 from flatten_core.darts import cut_along, dart_path
 from flatten_core.mesh.topology import boundary_loops, euler_characteristic
 
@@ -151,7 +151,7 @@ def test_no_dart_when_the_limit_already_holds(cap_mesh):
 def test_max_strain_alone_reports_the_limit(cap_mesh):
     plain = flatten(cap_mesh)
     assert plain.metrics.max_strain is None and plain.metrics.limit_met is None
-    assert plain.to_dict()["metrics"]["limit_met"] is None
+    assert document.document(plain)["metrics"]["limit_met"] is None
     limited = flatten(cap_mesh, FlattenOptions(max_strain=0.15))
     assert limited.metrics.max_strain == 0.15
     assert limited.metrics.limit_met == (limited.metrics.strain_max <= 0.15)
@@ -162,12 +162,18 @@ def test_max_strain_alone_reports_the_limit(cap_mesh):
 
 
 def test_darts_in_the_document(cut_result):
-    doc = cut_result.to_dict()
+    doc = document.document(cut_result, index_base=1)
     assert doc["metrics"]["limit_met"] is True
     d = doc["darts"]
     assert d["stop"] == "limit_met" and d["count"] == len(d["items"])
     assert d["length_ratio"] == pytest.approx(d["total_length"] / d["boundary_length"])
-    assert len(doc["planar_mesh"]["source_vertex"]) == len(doc["planar_mesh"]["vertices"])
+    planar = doc["planar_mesh"]
+    assert len(planar["source_vertex"]) == len(planar["vertices"])
+    # 1-based like the faces; the input's own vertices come first, in order
+    n = cut_result.mesh.n_vertices
+    np.testing.assert_array_equal(planar["source_vertex"][:n], np.arange(1, n + 1))
+    assert planar["faces"].min() == 1 and planar["faces"].max() == len(planar["vertices"])
+    assert all(min(item["vertices"]) >= 1 for item in d["items"])
 
 
 def test_dxf_darts_read_back(cut_result):

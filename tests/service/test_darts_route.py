@@ -6,7 +6,7 @@ import numpy as np
 import orjson
 import pytest
 
-from flatten_core import FlattenOptions, Mesh, flatten, shapes
+from flatten_core import FlattenOptions, Mesh, document, flatten, shapes
 from flatten_core.export.options import ExportOptions
 from service import work
 from service.schemas import FlattenResponse
@@ -84,7 +84,7 @@ def test_flatten_file_takes_max_strain_darts_and_grain_fields(client):
         f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
     r = client.post("/v1/flatten/file",
                     files={"file": ("cap.obj", "\n".join(lines).encode())},
-                    data={"max_strain": "0.3", "darts": "2", "grain": ["0", "5"],
+                    data={"max_strain": "0.3", "darts": "2", "grain": "0, 5",
                           "relax": "none"})
     assert r.status_code == 200, r.text
     body = r.json()
@@ -103,7 +103,14 @@ def test_job_result_keeps_the_darts():
     stored = work.pack_result(result, 1, ExportOptions(), {})
     back, index_base, _, _ = work.unpack_result(stored)
     assert index_base == 1
-    want = orjson.loads(work.encode_json(result, 1, {}))
-    got = orjson.loads(work.encode_json(back, 1, {}))
+    want = orjson.loads(document.encode(result, 1))
+    got = orjson.loads(document.encode(back, 1))
     want.pop("timings_ms"), got.pop("timings_ms")
     assert got == want
+
+
+def test_darts_description_names_the_auto_cap():
+    from flatten_core.darts import AUTO_DARTS
+    from service.schemas import option_descriptions
+
+    assert f"`auto`: at most {AUTO_DARTS})" in option_descriptions()["darts"]
