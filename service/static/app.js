@@ -18,6 +18,7 @@ const LARGE_FACES = Number(new URLSearchParams(location.search).get('large_faces
 const DRAW_FACES = Math.min(50000, LARGE_FACES);  // faces drawn of a large result
 const EDGE_FACES = 20000;  // edges are drawn up to this many faces (beyond: a grey smear)
 const BACKGROUND = 0xe4e7eb;
+const DART_COLOUR = 0x00a050;  // darts in the pattern view: green, apart from the RdBu scale
 
 const state = {
   methods: null, file: null, job: null, cancelling: false,
@@ -93,14 +94,16 @@ function kindOf(schema) {
   let number = null;
   let boolean = false;
   let nullable = false;
+  let list = false;
   for (const branch of schema.anyOf || [schema]) {
     if (branch.enum) choices.push(...branch.enum);
     if ('const' in branch) choices.push(branch.const);
     if (branch.type === 'integer' || branch.type === 'number') number = branch.type;
     if (branch.type === 'boolean') boolean = true;
     if (branch.type === 'null') nullable = true;
+    if (branch.type === 'array') list = true;
   }
-  return { choices, number, boolean, nullable };
+  return { choices, number, boolean, nullable, list };
 }
 
 function rangeText(schema) {
@@ -130,7 +133,15 @@ function optionField(name, schema) {
   label.textContent = name;
   field.append(label);
   let read;
-  if (kind.boolean) {
+  if (kind.list) {  // a few numbers (grain): one text field, as the upload form takes it
+    const input = document.createElement('input');
+    input.type = 'text';
+    input.id = `opt-${name}`;
+    input.placeholder = 'numbers, comma separated';
+    input.value = schema.default == null ? '' : schema.default.join(', ');
+    field.append(input);
+    read = () => (input.value.trim() === '' ? null : input.value.trim());
+  } else if (kind.boolean) {
     const box = document.createElement('input');
     box.type = 'checkbox';
     box.id = `opt-${name}`;
@@ -520,9 +531,12 @@ const LABELS = {
   shape_error_unique_edges: 'E_C, each edge once', flipped_faces: 'flipped faces',
   area_ratio_min: "A'/A, least", area_ratio_max: "A'/A, most",
   strain_max: '|strain|, most', strain_p95: '|strain|, 95th percentile',
+  max_strain: 'strain limit', limit_met: 'strain limit met',
 };
 
 const shown = (v) => (Number.isInteger(v) ? String(v) : Number(v).toPrecision(4));
+/** A metric's text: yes/no for a flag (limit_met), else the number. */
+const metricText = (v) => (typeof v === 'boolean' ? (v ? 'yes' : 'no') : shown(v));
 
 function metricsTable(result, faces) {
   const body = $('metrics').tBodies[0];
@@ -535,7 +549,13 @@ function metricsTable(result, faces) {
     if (testid) { td.dataset.testid = testid; td.dataset.value = String(value); }
   };
   for (const [name, value] of Object.entries(result.metrics)) {
-    row(LABELS[name] || name, shown(value), `metric-${name}`, value);
+    if (value === null) continue;  // max_strain and limit_met without a strain limit
+    row(LABELS[name] || name, metricText(value), `metric-${name}`, value);
+  }
+  if (result.darts) {
+    const d = result.darts;
+    row('darts', `${d.count} (${d.stop}), ${(100 * d.length_ratio).toFixed(1)} % of the boundary's length`,
+        'metric-darts', d.count);
   }
   const unit = unitName();
   row('3D area', `${shown(faces.area3)} ${unit}²`, 'metric-area_3d', faces.area3);
@@ -576,6 +596,7 @@ async function showResult(job) {
   state.resultText = await (await jsonAnswer).text();
   state.result = JSON.parse(state.resultText);
   metricsTable(state.result, state.faces);
+  views.pattern.showDarts(state.result.darts);
   $('results').hidden = false;
 }
 
@@ -729,10 +750,11 @@ class View {
   }
 
   clear() {
-    for (const o of [this.mesh, this.edges]) {
+    for (const o of [this.mesh, this.edges, this.darts]) {
       if (o) { this.scene.remove(o); o.geometry.dispose(); }
     }
-    this.mesh = this.edges = null;
+    this.mesh = this.edges = this.darts = null;
+    this.element.dataset.darts = 0;
     this.marker.visible = false;
     if (this.planar) $('scale-bar').hidden = true;
     this.render();
@@ -757,6 +779,27 @@ class View {
       this.scene.add(this.edges);
     }
     this.fit(geometry);
+  }
+
+  /** Draw the darts of the answer (each one's two sides, boundary to tip) over the
+   *  pattern: the GLB's planar mesh is already cut along them, this marks where. */
+  showDarts(darts) {
+    if (this.darts) { this.scene.remove(this.darts); this.darts.geometry.dispose(); }
+    this.darts = null;
+    this.element.dataset.darts = darts ? darts.count : 0;
+    if (!darts || !darts.items.length) { this.render(); return; }
+    const points = [];
+    for (const { sides } of darts.items) {
+      for (const side of sides) {
+        for (let k = 0; k + 1 < side.length; k++) points.push(...side[k], 0.01, ...side[k + 1], 0.01);
+      }
+    }
+    this.darts = new THREE.LineSegments(
+      new THREE.BufferGeometry().setAttribute('position', new THREE.Float32BufferAttribute(points, 3)),
+      new THREE.LineBasicMaterial({ color: DART_COLOUR, depthTest: false }));
+    this.darts.renderOrder = 1;
+    this.scene.add(this.darts);
+    this.render();
   }
 
   fit(geometry) {

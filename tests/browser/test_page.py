@@ -3,6 +3,7 @@ readable; errors shown and recovered from; the API key asked for; Swagger's "Try
 
 from __future__ import annotations
 
+import io
 import json
 import re
 
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from flatten_core import shapes
 from flatten_core.mesh.io import read_arrays
 from flatten_core.metrics import face_area_ratio
 from tests.browser.conftest import non_background, open_page, saturated, start_service
@@ -75,6 +77,9 @@ def test_page_shows_the_apis_answer_and_downloads_it(page, service):
     assert page.get_by_test_id("error").is_hidden()
 
     for name, value in want["metrics"].items():
+        if value is None:  # max_strain and limit_met without a strain limit: no row
+            assert page.get_by_test_id(f"metric-{name}").count() == 0, name
+            continue
         cell = page.get_by_test_id(f"metric-{name}")
         assert float(cell.get_attribute("data-value")) == pytest.approx(value, rel=1e-12), name
         assert float(cell.inner_text()) == pytest.approx(value, rel=1e-3), name
@@ -130,6 +135,40 @@ def test_page_shows_the_apis_answer_and_downloads_it(page, service):
                            ".startsWith('strain')")
     ticks = [float(t) for t in page.locator("#colour-ticks span").all_inner_texts()]
     assert ticks[1] == 0 and ticks[0] == -ticks[2] < 0
+
+
+def _green(png: bytes) -> int:
+    """Pixels of a screenshot in the darts' green (DART_COLOUR in app.js), antialiased
+    lines included: green above red and blue by 30 (the RdBu scale has no such colour)."""
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+    return int((rgb[..., 1] - np.maximum(rgb[..., 0], rgb[..., 2]) > 30).sum())
+
+
+def test_page_draws_the_darts_and_the_strain_limit(page, service, tmp_path):
+    vertices, faces = shapes.sphere_cap(n=16, half_angle=1.0)
+    cap = tmp_path / "cap.obj"
+    cap.write_text("\n".join([f"v {x} {y} {z}" for x, y, z in vertices]
+                             + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]))
+    options = {"max_strain": "0.1", "darts": "auto", "grain": "1, 0, 0"}
+    want = api_flatten(service, cap, **options)
+    assert want["darts"]["count"] >= 1
+    page.goto("/")
+    page.locator("#opt-darts").wait_for()
+    choose(page, options)
+    page.get_by_test_id("mesh-file").set_input_files(cap)
+    run(page)
+    assert page.get_by_test_id("error").is_hidden()
+    drawn(page, "view-pattern", len(faces))
+    pattern = page.get_by_test_id("view-pattern")
+    assert pattern.get_attribute("data-darts") == str(want["darts"]["count"])
+    assert page.get_by_test_id("metric-limit_met").inner_text() == (
+        "yes" if want["metrics"]["limit_met"] else "no")
+    assert page.get_by_test_id("metric-darts").get_attribute("data-value") == str(
+        want["darts"]["count"])
+    assert _green(pattern.screenshot()) > 20  # the darts' sides are drawn
+    assert _green(page.get_by_test_id("view-3d").screenshot()) == 0
 
 
 def test_page_shows_a_bad_meshs_problem_and_stays_usable(page, service, tmp_path):
