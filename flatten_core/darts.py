@@ -1,15 +1,18 @@
 """Darts: slits cut from a patch's boundary inward so its pattern can meet a strain limit.
 
 No planar map of a curved patch is free of strain; a cut lets the pattern open where the
-surface's curvature would otherwise stretch it (a dart, as a tailor sews one shut). A dart
-here is a path along mesh edges from a vertex of the original boundary to an interior tip:
-the shortest path in 3D (Dijkstra over the edges) to the interior vertex with the most
-strained edge in the current pattern (ties: the most strained on average), from an unused
-vertex of the original boundary or on from an earlier dart's tip (that dart then runs
-deeper, rather than a new one beside it). Its vertices are split so the patch stays a disk
-(each vertex before the tip duplicated, the tip kept single), and the cut patch is
-flattened again;
-:func:`cut_until` repeats that until the limit holds or the cap is reached.
+surface's curvature would otherwise stretch it (a dart, as a tailor sews one shut). The
+strain a pattern cannot avoid comes from the surface's Gaussian curvature, the angle
+defect ``2 pi - sum of corner angles`` at each interior vertex; a vertex on a cut is on
+the boundary, where the angles are free, so a dart through curved vertices releases their
+curvature. A dart here is a path along mesh edges from a vertex of the original boundary
+to an interior tip: the shortest path in 3D (Dijkstra over the edges) to the vertex with
+the most curvature about it (:func:`curvature_score`) among those where the current
+pattern breaks the limit, from an unused vertex of the original boundary or on from an
+earlier dart's tip (that dart then runs deeper, rather than a new one beside it). Its
+vertices are split so the patch stays a disk (each vertex before the tip duplicated, the
+tip kept single), and the cut patch is flattened again; :func:`cut_until` repeats that
+until the limit holds or the cap is reached.
 """
 
 from __future__ import annotations
@@ -23,15 +26,19 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 
 from .mesh import Mesh
+from .mesh.geometry import corner_angles
 
-__all__ = ["AUTO_DARTS", "Dart", "CutPattern", "dart_path", "cut_along", "cut_until",
-           "DartsStop"]
+__all__ = ["AUTO_DARTS", "Dart", "CutPattern", "angle_defects", "curvature_score",
+           "dart_path", "cut_along", "cut_until", "DartsStop"]
 
 #: The most darts ``darts="auto"`` cuts.
 AUTO_DARTS = 12
 #: Cuts (and re-flattenings) per dart allowed at most: a cut either starts a new dart at
 #: the original boundary or runs an existing one on from its tip, deeper.
 ROUNDS_PER_DART = 2
+#: Rings of neighbours whose curvature a vertex's score sums (a scan's curvature is noisy
+#: vertex by vertex; the dart should aim at where it concentrates).
+CURVATURE_RINGS = 2
 
 #: Why the cutting ended: the limit holds, the cap on darts, no vertex left to cut to, or
 #: the time the caller allowed ran out.
@@ -109,20 +116,33 @@ class CutPattern:
         }
 
 
-def _vertex_scores(mesh: Mesh, edge_strain: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N,) the largest and (N,) the mean |strain| of each vertex's edges."""
-    a = np.abs(edge_strain)
-    i, j = mesh.edges.T
+def angle_defects(mesh: Mesh) -> np.ndarray:
+    """(N,) float64 angle defect ``2 pi - sum of corner angles`` of each vertex, radians:
+    the discrete Gaussian curvature a flat pattern must absorb there; 0 on the boundary
+    (a boundary vertex's angles are free)."""
+    angles = corner_angles(mesh.vertices, mesh.faces)
+    total = np.bincount(mesh.faces.reshape(-1), angles.reshape(-1), mesh.n_vertices)
+    defect = 2.0 * np.pi - total
+    defect[mesh.boundary_loop] = 0.0
+    return defect
+
+
+def curvature_score(mesh: Mesh, rings: int = CURVATURE_RINGS) -> np.ndarray:
+    """(N,) float64 curvature about each vertex: ``|angle defect|`` summed over its
+    ``rings`` rings of neighbours, nearer ones counted more (``(A + I)^rings`` applied,
+    A the vertex adjacency)."""
     n = mesh.n_vertices
-    worst = np.zeros(n)
-    np.maximum.at(worst, i, a)
-    np.maximum.at(worst, j, a)
-    count = np.bincount(i, minlength=n) + np.bincount(j, minlength=n)
-    mean = (np.bincount(i, a, n) + np.bincount(j, a, n)) / np.maximum(count, 1)
-    return worst, mean
+    i, j = mesh.edges.T
+    step = sp.csr_matrix((np.ones(2 * len(i) + n), (np.r_[i, j, np.arange(n)],
+                                                    np.r_[j, i, np.arange(n)])), shape=(n, n))
+    score = np.abs(angle_defects(mesh))
+    for _ in range(rings):
+        score = step @ score
+    return score
 
 
-def dart_path(mesh: Mesh, edge_strain: np.ndarray, starts: np.ndarray) -> np.ndarray | None:
+def dart_path(mesh: Mesh, edge_strain: np.ndarray, starts: np.ndarray,
+              max_strain: float) -> np.ndarray | None:
     """The next dart of a cut patch: (k + 1,) vertex ids from one of ``starts`` to a tip.
 
     Parameters
@@ -133,13 +153,16 @@ def dart_path(mesh: Mesh, edge_strain: np.ndarray, starts: np.ndarray) -> np.nda
         Strain of each of ``mesh.edges`` in the current pattern.
     starts : (s,) int64
         Boundary vertices a dart may start from.
+    max_strain : float
+        The limit: the tip is chosen among the ends of the edges past it.
 
     Returns
     -------
     (k + 1,) int64 or None
         The shortest 3D path (over edges whose ends are interior, leaving a start once)
-        to the interior vertex with the most strained edge (ties: the most strained on
-        average); None when no interior vertex is reachable.
+        to the interior vertex with the largest :func:`curvature_score` among the ends of
+        edges past the limit (ties: the most strained edge; all reachable interior
+        vertices when none of those is); None when no interior vertex is reachable.
     """
     n = mesh.n_vertices
     interior = np.ones(n, dtype=bool)
@@ -158,12 +181,18 @@ def dart_path(mesh: Mesh, edge_strain: np.ndarray, starts: np.ndarray) -> np.nda
                                                  np.concatenate(cols))), shape=(n, n))
     dist, pred, _ = csgraph.dijkstra(graph, directed=True, indices=np.flatnonzero(start),
                                      min_only=True, return_predecessors=True)
-    worst, mean = _vertex_scores(mesh, edge_strain)
-    candidates = np.flatnonzero(interior & np.isfinite(dist))
+    reachable = interior & np.isfinite(dist)
+    strain = np.abs(edge_strain)
+    worst = np.zeros(n)
+    np.maximum.at(worst, i, strain)
+    np.maximum.at(worst, j, strain)
+    candidates = np.flatnonzero(reachable & (worst > max_strain))
+    if not len(candidates):
+        candidates = np.flatnonzero(reachable)
     if not len(candidates):
         return None
-    # the most strained edge first; among its ends and ties, the most strained on average
-    tip = int(candidates[np.lexsort((-mean[candidates], -worst[candidates]))[0]])
+    score = curvature_score(mesh)
+    tip = int(candidates[np.lexsort((-worst[candidates], -score[candidates]))[0]])
     path = [tip]
     while not start[path[-1]]:
         path.append(int(pred[path[-1]]))
@@ -279,7 +308,7 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
         tips = np.array([d.planar[0, -1] for d in darts], dtype=np.int64)
         fresh = cur_boundary[on_loop[source[cur_boundary]] & ~used[source[cur_boundary]]]
         starts = np.concatenate([fresh if len(darts) < cap else fresh[:0], tips])
-        path = dart_path(current, result.metrics.edge_strain, starts)
+        path = dart_path(current, result.metrics.edge_strain, starts, max_strain)
         if path is None:
             stop = "no_candidate" if len(darts) < cap else "cap"
             break

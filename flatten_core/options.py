@@ -103,7 +103,8 @@ class FlattenOptions:
         limit.
     darts : "none" | "auto" | int from 1 to MAX_DARTS
         When ``max_strain`` is not met, cut darts (slits from the boundary inward along
-        mesh edges, to the most strained interior vertex) and flatten again, until the
+        mesh edges, to where the surface's curvature concentrates among the vertices
+        past the limit) and flatten again, until the
         limit holds or this many darts are cut (``auto``: at most 12
         (:data:`flatten_core.darts.AUTO_DARTS`)); the answer's ``darts`` says which
         (:mod:`flatten_core.darts`). Needs ``max_strain``.

@@ -256,19 +256,17 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
 
 def _stored_cut(mesh: Mesh, stored: dict[str, Any], arrays: dict[str, np.ndarray],
                 ) -> CutPattern:
-    """The darts' cut of a stored result: the cut patch rebuilt on ``mesh``'s vertices
-    (its split copies share their source's position, so it is built directly, not by
-    :meth:`Mesh.from_arrays`, which would take them for duplicates)."""
+    """The darts' cut of a stored result: the cut patch rebuilt by
+    :meth:`Mesh.from_arrays` on ``mesh``'s vertices (``source_vertex`` picks them)."""
     source = arrays["cut_source"]
-    vertices = mesh.vertices[source]
-    faces = arrays["cut_faces"]
-    vertices.setflags(write=False)
-    faces.setflags(write=False)
+    cut_mesh = dataclasses.replace(Mesh.from_arrays(mesh.vertices[source],
+                                                    arrays["cut_faces"]),
+                                   repairs=mesh.repairs)
     darts = tuple(Dart(vertices=np.asarray(d["vertices"], dtype=np.int64),
                        planar=np.asarray(d["planar"], dtype=np.int64), length=d["length"])
                   for d in stored["darts"])
-    return CutPattern(mesh=Mesh(vertices, faces, mesh.repairs), uv=arrays["cut_uv"],
-                      source_vertex=source, darts=darts, stop=stored["stop"],
+    return CutPattern(mesh=cut_mesh, uv=arrays["cut_uv"], source_vertex=source,
+                      darts=darts, stop=stored["stop"],
                       boundary_length=stored["boundary_length"])
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from flatten_core.mesh.geometry import edge_lengths
+from flatten_core.mesh.geometry import corner_angles, edge_lengths
 from flatten_core.mesh.topology import edge_table, half_edges
 
 __all__ = [
@@ -62,23 +62,13 @@ def inverse_distance(vertices: np.ndarray, faces: np.ndarray,
     return _symmetric(len(vertices), edges, 1.0 / np.asarray(lengths, dtype=np.float64))
 
 
-def _corner_angles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(m, 3) interior angle (radians) at each corner of each face."""
-    p = vertices[faces]  # (m, 3, 3)
-    e_next = np.roll(p, -1, axis=1) - p  # corner c -> c+1
-    e_prev = np.roll(p, 1, axis=1) - p  # corner c -> c-1
-    cos = np.einsum("mcd,mcd->mc", e_next, e_prev)
-    sin = np.linalg.norm(np.cross(e_next, e_prev), axis=2)
-    return np.arctan2(sin, cos)
-
-
 def mean_value(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     """Floater's mean value weights (2003): ``W_ij = (tan(a/2) + tan(b/2)) / |x_i - x_j|``.
 
     ``a`` and ``b`` are the angles at vertex i of the two faces beside edge ij. Positive
     for any mesh, but not symmetric (``W_ij != W_ji``).
     """
-    angles = _corner_angles(vertices, faces)
+    angles = corner_angles(vertices, faces)
     he = half_edges(faces)  # row 3f+c: corner c -> c+1
     prev = np.stack([faces, np.roll(faces, 1, axis=1)], axis=2).reshape(-1, 2)  # c -> c-1
     t = np.tan(angles.reshape(-1) / 2.0)
@@ -95,7 +85,7 @@ def cotangent(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     Used by the energy release (ARAP) and as libigl's ``harmonic`` peer; not offered as a
     map weighting because negative weights can fold the map.
     """
-    angles = _corner_angles(vertices, faces)
+    angles = corner_angles(vertices, faces)
     cot = 0.5 / np.tan(angles)  # weight of the edge opposite each corner
     opp = np.stack([np.roll(faces, -1, axis=1), np.roll(faces, 1, axis=1)], axis=2)
     i, j = opp[..., 0].reshape(-1), opp[..., 1].reshape(-1)

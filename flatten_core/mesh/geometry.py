@@ -21,6 +21,7 @@ __all__ = [
     "signed_areas",
     "triangle_areas",
     "double_areas",
+    "corner_angles",
 ]
 
 
@@ -168,3 +169,24 @@ def double_areas(cols: np.ndarray, f0: np.ndarray, f1: np.ndarray,
     cy = u[2] * w[0] - u[0] * w[2]
     cz = u[0] * w[1] - u[1] * w[0]
     return np.sqrt(cx * cx + cy * cy + cz * cz)
+
+
+def corner_angles(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Interior angle at each corner of each face.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    faces : (m, 3) int
+
+    Returns
+    -------
+    (m, 3) float64
+        Radians; column c is the angle at ``faces[:, c]``.
+    """
+    p = np.asarray(points, dtype=np.float64)[faces]  # (m, 3, 3)
+    e_next = np.roll(p, -1, axis=1) - p  # corner c -> c+1
+    e_prev = np.roll(p, 1, axis=1) - p  # corner c -> c-1
+    cos = np.einsum("mcd,mcd->mc", e_next, e_prev)
+    sin = np.linalg.norm(np.cross(e_next, e_prev), axis=2)
+    return np.arctan2(sin, cos)

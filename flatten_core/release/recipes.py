@@ -11,7 +11,7 @@ time) and report progress through it:
   (:mod:`.metric`) from whichever of the two maps has the lower E_S + E_C, strain capped.
   With a strain limit ``max_strain``, the polish starts from the best map within it (the
   cap then min(own cap, limit)); when none is, tightening stages first pull the worst
-  edges in (:func:`tighten`), and the cap holds whatever they reach.
+  edges in (:mod:`.limit`), and the cap holds whatever they reach.
 """
 
 from __future__ import annotations
@@ -24,12 +24,13 @@ from flatten_core import errors
 
 from .budget import Budget, Progress
 from .flip_guard import boundary_self_overlaps, signed_double_areas
+from .limit import start_within
 from .local_global import ArapRelease, LocalGlobalRelease, SpringRelease
-from .metric import SMOOTHING, MetricRelease, polish, strain_cap, worst_strain
+from .metric import MetricRelease, polish, strain_cap
 from .report import ReleaseReport
 from .symmetric_dirichlet import SymmetricDirichletRelease
 
-__all__ = ["Energy", "ENERGIES", "release", "iterate", "tighten", "WARM_START_ITERATIONS",
+__all__ = ["Energy", "ENERGIES", "release", "iterate", "WARM_START_ITERATIONS",
            "WARM_START_TOLERANCE", "ENERGY_FLOOR"]
 
 Energy = Literal["arap", "spring", "symmetric_dirichlet", "metric"]
@@ -48,13 +49,6 @@ SPRING_TOLERANCE = 1e-6
 #: Fractions of the budget (iterations or time) by which the opening and the springs of
 #: ``metric`` end at the latest: the polish always gets the rest.
 OPENING_SHARE, SPRING_SHARE = 0.35, 0.5
-#: Tightening stages towards a strain limit the start is outside (at most), the share of
-#: the budget they may use at the latest, and the factor over the current worst strain at
-#: which each stage caps (the barrier then pushes the worst edges in).
-TIGHTEN_STAGES, TIGHTEN_SHARE, TIGHTEN_CAP = 12, 0.8, 1.0 + 1e-3
-
-#: The smoothing of the tightening stages (the polish's finest).
-SMOOTHING_FINE = SMOOTHING[-1]
 
 Stepper = LocalGlobalRelease | SymmetricDirichletRelease
 
@@ -105,34 +99,6 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
             stop = "tolerance" if t == 1.0 else "flip_guard"
     return uv, {"stop": stop, "iterations": it, "min_step": float(min_step),
                 "energies": tuple(energies)}
-
-
-def tighten(objective: MetricRelease, uv: np.ndarray, max_strain: float, budget: Budget,
-            tolerance: float) -> tuple[np.ndarray, int]:
-    """Pull a map's worst edge strain towards ``max_strain`` (the start is outside it).
-
-    Each stage caps the strain just above the map's own worst (``TIGHTEN_CAP`` times it),
-    so the barrier pushes the worst edges in while E_S + E_C ends where they balance
-    (``keep="last"``); it stops once the limit holds, a stage gains under 1 %, after
-    ``TIGHTEN_STAGES`` stages or at ``TIGHTEN_SHARE`` of the budget. Returns the map with
-    the lowest worst strain, ``(n, 2)``, and the iterations spent.
-    """
-    best, worst = uv, worst_strain(objective, uv)
-    spent = 0
-    for _ in range(TIGHTEN_STAGES):
-        if worst < max_strain or budget.exhausted() or budget.fraction() >= TIGHTEN_SHARE:
-            break
-        objective.max_strain = TIGHTEN_CAP * worst + 1e-9
-        out, info = polish(objective, best, budget, tolerance, keep="last",
-                           smoothing=(SMOOTHING_FINE,))
-        spent += info["iterations"]
-        now = worst_strain(objective, out)
-        gained = now < 0.99 * worst
-        if now < worst:
-            best, worst = out, now
-        if not gained:
-            break
-    return best, spent
 
 
 def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
@@ -213,18 +179,10 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             score = {id(x): sum(objective.errors_of(x)) for x in (uv, opened, sprung)}
             best = min((sprung, opened), key=lambda x: score[id(x)])
             cap = strain_cap(objective, best)
-            if max_strain is not None:
-                inside = [x for x in (sprung, opened, uv)
-                          if worst_strain(objective, x) < max_strain]
-                if inside:
-                    best = min(inside, key=lambda x: score[id(x)])
-                else:
-                    best, tightened = tighten(objective, best, max_strain, budget,
-                                              tolerance)
-                    warm += tightened
-                    score[id(best)] = sum(objective.errors_of(best))
-                cap = min(strain_cap(objective, best), max(
-                    max_strain, TIGHTEN_CAP * worst_strain(objective, best) + 1e-9))
+            if max_strain is not None:  # the limit's start and cap (:mod:`.limit`)
+                best, cap, tightened = start_within(objective, (sprung, opened, uv), score,
+                                                    best, max_strain, budget, tolerance)
+                warm += tightened
             objective.max_strain = cap
             out, info = polish(objective, best, budget, tolerance)
             initial = score[id(uv)]

@@ -151,7 +151,7 @@ def test_page_draws_the_darts_and_the_strain_limit(page, service, tmp_path):
     cap = tmp_path / "cap.obj"
     cap.write_text("\n".join([f"v {x} {y} {z}" for x, y, z in vertices]
                              + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]))
-    options = {"max_strain": "0.1", "darts": "auto", "grain": "1, 0, 0"}
+    options = {"max_strain": "0.05", "darts": "auto", "grain": "1, 0, 0"}
     want = api_flatten(service, cap, **options)
     assert want["darts"]["count"] >= 1
     page.goto("/")

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
-from flatten_core.darts import cut_along, dart_path
+from flatten_core.darts import angle_defects, curvature_score, cut_along, dart_path
+from flatten_core.mesh.geometry import corner_angles
 from flatten_core.mesh.topology import boundary_loops, euler_characteristic
 
 
@@ -20,7 +21,7 @@ def cap_mesh() -> Mesh:
 
 @pytest.fixture(scope="module")
 def cut_result(cap_mesh):
-    return flatten(cap_mesh, FlattenOptions(max_strain=0.10, darts="auto"))
+    return flatten(cap_mesh, FlattenOptions(max_strain=0.05, darts="auto"))
 
 
 def _independent_strain(vertices, result) -> np.ndarray:
@@ -77,19 +78,53 @@ def test_cut_along_refuses_a_path_that_does_not_split():
         cut_along(f, len(v), np.array([12, 13]))  # starts inside: no boundary to open
 
 
-def test_dart_path_runs_from_a_start_to_the_most_strained_interior_vertex():
-    mesh = Mesh.from_arrays(*shapes.height_field(n=7, amplitude=0.2))
+def _grid_with_a_cone(n=9, lift=0.4):
+    """A flat n x n grid with one interior vertex (2, 2) lifted: curvature there only."""
+    v, f = shapes.height_field(n=n, amplitude=0.0)
+    cone = 2 * n + 2
+    v = v.copy()
+    v[cone, 2] = lift
+    return Mesh.from_arrays(v, f), cone
+
+
+def test_angle_defects_obey_gauss_bonnet():
+    for v, f in (shapes.sphere_cap(n=12, half_angle=1.1), shapes.saddle(n=9)):
+        mesh = Mesh.from_arrays(v, f)
+        k = angle_defects(mesh)
+        angles = corner_angles(mesh.vertices, mesh.faces)
+        at = np.bincount(mesh.faces.reshape(-1), angles.reshape(-1), mesh.n_vertices)
+        turning = (np.pi - at[mesh.boundary_loop]).sum()  # the boundary's geodesic turning
+        assert k.sum() + turning == pytest.approx(2 * np.pi)  # a disk, exactly
+        assert (k[mesh.boundary_loop] == 0).all()
+    flat = Mesh.from_arrays(*shapes.height_field(n=6, amplitude=0.0))
+    np.testing.assert_allclose(angle_defects(flat), 0.0, atol=1e-12)
+
+
+def test_dart_path_goes_to_the_most_curved_vertex_past_the_limit():
+    mesh, cone = _grid_with_a_cone()
+    flat = 6 * 9 + 6  # an interior vertex far from the cone
+    score = curvature_score(mesh)
+    assert score.argmax() == cone and score[flat] == 0
     strain = np.zeros(len(mesh.edges))
-    strain[np.flatnonzero((mesh.edges == 24).any(axis=1))] = 0.5  # the centre
-    path = dart_path(mesh, strain, mesh.boundary_loop)
-    assert path[-1] == 24 and path[0] in mesh.boundary_loop
+    around = lambda v: np.flatnonzero((mesh.edges == v).any(axis=1))  # noqa: E731
+    strain[around(cone)] = 0.3
+    strain[around(flat)] = -0.5  # more strained, but flat there
+    path = dart_path(mesh, strain, mesh.boundary_loop, max_strain=0.1)
+    assert path[-1] == cone and path[0] in mesh.boundary_loop
     assert not np.isin(path[1:], mesh.boundary_loop).any()
-    assert len(path) == 4  # three edges from the nearest side
+    assert len(path) == 3  # two edges from the nearest side
+    # within the limit around the cone: the dart goes where the limit fails
+    strain[around(cone)] = 0.05
+    path = dart_path(mesh, strain, mesh.boundary_loop, max_strain=0.1)
+    assert path[-1] in mesh.edges[around(flat)] and path[0] in mesh.boundary_loop
+    # nowhere past it: the most curved vertex
+    path = dart_path(mesh, np.zeros(len(mesh.edges)), mesh.boundary_loop, max_strain=0.1)
+    assert path[-1] == cone
 
 
 def test_darts_meet_the_limit_on_a_deep_cap(cap_mesh, cut_result):
     r = cut_result
-    assert r.metrics.max_strain == 0.10 and r.metrics.limit_met is True
+    assert r.metrics.max_strain == 0.05 and r.metrics.limit_met is True
     assert r.metrics.flipped_faces == 0
     cut = r.cut
     assert cut.stop == "limit_met" and 1 <= len(cut.darts) <= 12
@@ -103,7 +138,7 @@ def test_darts_meet_the_limit_on_a_deep_cap(cap_mesh, cut_result):
     assert r.uv == pytest.approx(cut.uv[:n])
     _check_darts(cap_mesh, r)
     # the limit holds when measured independently
-    assert _independent_strain(cap_mesh.vertices, r).max() <= 0.10
+    assert _independent_strain(cap_mesh.vertices, r).max() <= 0.05
     assert r.metrics.strain_max == pytest.approx(_independent_strain(cap_mesh.vertices,
                                                                       r).max())
 
@@ -140,6 +175,14 @@ def test_darts_stop_at_the_cap_and_say_so(cap_mesh):
     assert any(f"not met after {k} darts" in w for w in r.warnings)
     # the answer is the least strained pattern tried: never worse than no dart
     assert r.metrics.strain_max <= limited.metrics.strain_max
+
+
+def test_the_release_alone_tightens_to_a_limit_its_start_is_past(cap_mesh):
+    plain = flatten(cap_mesh)
+    assert plain.metrics.strain_max > 0.15  # the deep cap's own worst strain
+    r = flatten(cap_mesh, FlattenOptions(max_strain=0.10))
+    assert r.metrics.limit_met is True and r.metrics.flipped_faces == 0
+    assert r.cut is None
 
 
 def test_no_dart_when_the_limit_already_holds(cap_mesh):

@@ -19,7 +19,7 @@ def darts_body(client):
     vertices, faces = CAP
     r = client.post("/v1/flatten", json={"vertices": vertices.tolist(),
                                           "faces": (faces + 1).tolist(), "index_base": 1,
-                                          "max_strain": 0.1, "darts": "auto"})
+                                          "max_strain": 0.05, "darts": "auto"})
     assert r.status_code == 200, r.text
     return r.json()
 
@@ -28,7 +28,7 @@ def test_flatten_with_darts_answers_the_cut_pattern(darts_body):
     body = darts_body
     FlattenResponse.model_validate(body)
     vertices, faces = CAP
-    assert body["metrics"]["max_strain"] == 0.1 and body["metrics"]["limit_met"] is True
+    assert body["metrics"]["max_strain"] == 0.05 and body["metrics"]["limit_met"] is True
     planar = body["planar_mesh"]
     source = np.array(planar["source_vertex"]) - 1  # counted from index_base
     pv = np.array(planar["vertices"])[:, :2]
@@ -39,7 +39,7 @@ def test_flatten_with_darts_answers_the_cut_pattern(darts_body):
     e = np.concatenate([pf[:, [0, 1]], pf[:, [1, 2]], pf[:, [2, 0]]])
     l3 = np.linalg.norm(vertices[source[e[:, 0]]] - vertices[source[e[:, 1]]], axis=1)
     l2 = np.linalg.norm(pv[e[:, 0]] - pv[e[:, 1]], axis=1)
-    assert (np.abs(l2 - l3) / l3).max() <= 0.1
+    assert (np.abs(l2 - l3) / l3).max() <= 0.05
     # uv: one row per input vertex, its first planar copy
     np.testing.assert_array_equal(np.array(body["uv"]), pv[: len(vertices)])
     darts = body["darts"]
@@ -98,7 +98,7 @@ def test_flatten_file_takes_max_strain_darts_and_grain_fields(client):
 def test_job_result_keeps_the_darts():
     vertices, faces = CAP
     result = flatten(Mesh.from_arrays(vertices, faces),
-                     FlattenOptions(max_strain=0.1, darts="auto"))
+                     FlattenOptions(max_strain=0.05, darts="auto"))
     assert result.cut is not None
     stored = work.pack_result(result, 1, ExportOptions(), {})
     back, index_base, _, _ = work.unpack_result(stored)
