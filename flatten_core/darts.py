@@ -29,13 +29,15 @@ from .mesh import Mesh
 from .mesh.geometry import corner_angles
 
 __all__ = ["AUTO_DARTS", "Dart", "CutPattern", "angle_defects", "curvature_score",
-           "dart_path", "cut_along", "cut_until", "DartsStop"]
+           "vertex_strain", "dart_path", "cut_along", "cut_until", "DartsStop"]
 
 #: The most darts ``darts="auto"`` cuts.
 AUTO_DARTS = 12
 #: Cuts (and re-flattenings) per dart allowed at most: a cut either starts a new dart at
 #: the original boundary or runs an existing one on from its tip, deeper.
-ROUNDS_PER_DART = 2
+ROUNDS_PER_DART = 8
+#: Each batch of cuts (one flattening) is this many times the last (the first: 1 cut).
+BATCH_GROWTH = 2
 #: Rings of neighbours whose curvature a vertex's score sums (a scan's curvature is noisy
 #: vertex by vertex; the dart should aim at where it concentrates).
 CURVATURE_RINGS = 2
@@ -141,28 +143,45 @@ def curvature_score(mesh: Mesh, rings: int = CURVATURE_RINGS) -> np.ndarray:
     return score
 
 
-def dart_path(mesh: Mesh, edge_strain: np.ndarray, starts: np.ndarray,
+def vertex_strain(mesh: Mesh, edge_strain: np.ndarray) -> np.ndarray:
+    """(N,) float64 the largest ``|strain|`` of each vertex's edges.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    edge_strain : (k,) float64
+        Strain of each of ``mesh.edges``.
+    """
+    i, j = mesh.edges.T
+    strain = np.abs(edge_strain)
+    worst = np.zeros(mesh.n_vertices)
+    np.maximum.at(worst, i, strain)
+    np.maximum.at(worst, j, strain)
+    return worst
+
+
+def dart_path(mesh: Mesh, worst: np.ndarray, starts: np.ndarray,
               max_strain: float) -> np.ndarray | None:
     """The next dart of a cut patch: (k + 1,) vertex ids from one of ``starts`` to a tip.
 
     Parameters
     ----------
     mesh : Mesh
-        The (cut) patch; ``mesh.edges`` carry ``edge_strain``.
-    edge_strain : (k,) float64
-        Strain of each of ``mesh.edges`` in the current pattern.
+        The (cut) patch.
+    worst : (N,) float64
+        Each vertex's largest edge strain in the current pattern (:func:`vertex_strain`).
     starts : (s,) int64
         Boundary vertices a dart may start from.
     max_strain : float
-        The limit: the tip is chosen among the ends of the edges past it.
+        The limit: the tip is chosen among the vertices with an edge past it.
 
     Returns
     -------
     (k + 1,) int64 or None
         The shortest 3D path (over edges whose ends are interior, leaving a start once)
-        to the interior vertex with the largest :func:`curvature_score` among the ends of
-        edges past the limit (ties: the most strained edge; all reachable interior
-        vertices when none of those is); None when no interior vertex is reachable.
+        to the interior vertex with the largest :func:`curvature_score` among those with an
+        edge past the limit (ties: the most strained; all reachable interior vertices when
+        none of those is); None when no interior vertex is reachable.
     """
     n = mesh.n_vertices
     interior = np.ones(n, dtype=bool)
@@ -182,10 +201,6 @@ def dart_path(mesh: Mesh, edge_strain: np.ndarray, starts: np.ndarray,
     dist, pred, _ = csgraph.dijkstra(graph, directed=True, indices=np.flatnonzero(start),
                                      min_only=True, return_predecessors=True)
     reachable = interior & np.isfinite(dist)
-    strain = np.abs(edge_strain)
-    worst = np.zeros(n)
-    np.maximum.at(worst, i, strain)
-    np.maximum.at(worst, j, strain)
     candidates = np.flatnonzero(reachable & (worst > max_strain))
     if not len(candidates):
         candidates = np.flatnonzero(reachable)
@@ -249,12 +264,76 @@ def cut_along(faces: np.ndarray, n_vertices: int, path: np.ndarray,
     return out, copies
 
 
+@dataclass(frozen=True)
+class _CutState:
+    """A patch after some cuts: the cut patch, its ``source_vertex``, the darts, which
+    input vertices lie on a dart, and the cuts made."""
+
+    mesh: Mesh
+    source: np.ndarray
+    darts: tuple[Dart, ...]
+    used: np.ndarray
+    cuts: int
+
+
+def _next_cut(mesh: Mesh, state: _CutState, worst: np.ndarray, on_loop: np.ndarray,
+              cap: int, max_strain: float) -> tuple[_CutState, np.ndarray] | None:
+    """The state after the next dart (:func:`dart_path` from an unused vertex of the
+    original boundary, while fewer than ``cap`` darts exist, or from a dart's tip) and
+    its path; None when there is none."""
+    current, source, darts = state.mesh, state.source, state.darts
+    boundary = current.boundary_loop
+    tips = np.array([d.planar[0, -1] for d in darts], dtype=np.int64)
+    fresh = boundary[on_loop[source[boundary]] & ~state.used[source[boundary]]]
+    starts = np.concatenate([fresh if len(darts) < cap else fresh[:0], tips])
+    path = dart_path(current, worst, starts, max_strain)
+    if path is None:
+        return None
+    faces, copies = cut_along(current.faces, current.n_vertices, path)
+    source = np.concatenate([source, source[path[:-1]]])
+    vertices = mesh.vertices[source]
+    vertices.setflags(write=False)
+    faces.setflags(write=False)
+    ids = source[path]
+    used = state.used.copy()
+    used[ids] = True
+    length = float(np.linalg.norm(np.diff(mesh.vertices[ids], axis=0), axis=1).sum())
+    left_side = np.append(copies, path[-1])
+    right_side = np.array(path, dtype=np.int64)
+    at = np.flatnonzero(tips == path[0])
+    if len(at):  # from a dart's tip: that dart runs on, deeper
+        k = int(at[0])
+        old = darts[k]
+        # the side whose last vertex before the tip now shares a face with the copy
+        near = old.planar[0, -2]
+        copy_on_a = bool(((faces == near).any(axis=1)
+                          & (faces == copies[0]).any(axis=1)).any())
+        a_ext, b_ext = (left_side, right_side) if copy_on_a else (right_side, left_side)
+        longer = Dart(vertices=np.concatenate([old.vertices, ids[1:]]),
+                      planar=np.stack([np.concatenate([old.planar[0, :-1], a_ext]),
+                                       np.concatenate([old.planar[1, :-1], b_ext])]),
+                      length=old.length + length)
+        darts = darts[:k] + (longer,) + darts[k + 1:]
+    else:
+        darts = darts + (Dart(vertices=ids, planar=np.stack([left_side, right_side]),
+                              length=length),)
+    return _CutState(Mesh(vertices, faces, mesh.repairs), source, darts, used,
+                     state.cuts + 1), path
+
+
 def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
               reflatten: Callable[[Mesh, float | None], Any],
               deadline: float | None = None,
               clock: Callable[[], float] | None = None,
-              progress: Callable[[int], None] | None = None) -> tuple[Any, CutPattern]:
+              progress: Callable[[int], None] | None = None,
+              growth: int | None = None) -> tuple[Any, CutPattern]:
     """Cut darts into ``mesh`` until its pattern meets ``max_strain`` or ``cap`` is reached.
+
+    The cuts come in batches, each re-flattened once: 1 cut, then ``growth`` times as
+    many as the batch before (the tips are chosen by curvature among the vertices the
+    last pattern strains past the limit, so a batch needs no pattern between its cuts).
+    When a batch of several cuts meets the limit, its shortest prefix that does is found
+    by bisection (a flattening each), so no more darts are cut than the limit needs.
 
     Parameters
     ----------
@@ -269,88 +348,94 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
     reflatten : callable
         ``reflatten(cut_mesh, seconds_left)`` -> FlattenResult of a cut patch.
     deadline : float, optional
-        ``clock()`` time after which no further dart is cut (``stop="time_limit"``).
+        ``clock()`` time after which no further flattening starts (``stop="time_limit"``).
     clock : callable, optional
         Seconds now (``time.perf_counter``); needed with ``deadline``.
     progress : callable, optional
         ``progress(k)`` after each re-flattening (k: cuts so far, at most ``cap``).
+    growth : int, optional
+        Factor by which each batch outgrows the last (default :data:`BATCH_GROWTH`; 1:
+        a flattening after every cut).
 
     Returns
     -------
     result, cut
         The FlattenResult of the cut patch (its ``mesh`` the cut patch) and the cut: the
-        last one when the limit holds, else the one with the least worst strain of those
-        tried (it may have fewer darts than were tried, none at all when none helped).
+        fewest cuts found to meet the limit, else the pattern with the least worst strain
+        of those tried (it may have fewer darts than were tried, none at all when none
+        helped).
     """
+    growth = BATCH_GROWTH if growth is None else growth
     n = mesh.n_vertices
     loop = mesh.boundary_loop
     on_loop = np.zeros(n, dtype=bool)
     on_loop[loop] = True
     boundary_length = float(np.linalg.norm(
         mesh.vertices[np.roll(loop, -1)] - mesh.vertices[loop], axis=1).sum())
-    source = np.arange(n, dtype=np.int64)
-    current, result = mesh, first
-    used = np.zeros(n, dtype=bool)  # input vertices on a dart already
-    darts: list[Dart] = []
-    best = (result.metrics.strain_max, result, current, source, ())
+    most_cuts = ROUNDS_PER_DART * cap
+    # the cut state: patch, source_vertex, darts, input vertices on a dart, cuts so far
+    state = _CutState(mesh, np.arange(n, dtype=np.int64), (), np.zeros(n, dtype=bool), 0)
+    result = first
+    best = (result.metrics.strain_max, result, state)
     took = first.timings_ms.get("total", 0.0) / 1000.0  # seconds of the last flattening
     stop = "limit_met"
-    rounds = 0
-    while not result.metrics.limit_met:
-        if rounds >= ROUNDS_PER_DART * cap:
-            stop = "cap"
-            break
+    batch = 1
+
+    def flatten_state(s: _CutState) -> Any | None:
+        """The pattern of a cut state, or None when no time is left for it."""
+        nonlocal took, best
         left = None if deadline is None else deadline - clock()
         if left is not None and left <= took:  # no time for one more flattening
-            stop = "time_limit"
-            break
-        cur_boundary = current.boundary_loop
-        tips = np.array([d.planar[0, -1] for d in darts], dtype=np.int64)
-        fresh = cur_boundary[on_loop[source[cur_boundary]] & ~used[source[cur_boundary]]]
-        starts = np.concatenate([fresh if len(darts) < cap else fresh[:0], tips])
-        path = dart_path(current, result.metrics.edge_strain, starts, max_strain)
-        if path is None:
-            stop = "no_candidate" if len(darts) < cap else "cap"
-            break
-        faces, copies = cut_along(current.faces, current.n_vertices, path)
-        source = np.concatenate([source, source[path[:-1]]])
-        vertices = mesh.vertices[source]
-        vertices.setflags(write=False)
-        faces.setflags(write=False)
-        current = Mesh(vertices, faces, mesh.repairs)
-        ids = source[path]
-        used[ids] = True
-        length = float(np.linalg.norm(np.diff(mesh.vertices[ids], axis=0), axis=1).sum())
-        left_side = np.append(copies, path[-1])
-        right_side = np.array(path, dtype=np.int64)
-        at = np.flatnonzero(tips == path[0])
-        if len(at):  # from a dart's tip: that dart runs on, deeper
-            k = int(at[0])
-            old = darts[k]
-            # the side whose last vertex before the tip now shares a face with the copy
-            near = old.planar[0, -2]
-            copy_on_a = bool(((faces == near).any(axis=1)
-                              & (faces == copies[0]).any(axis=1)).any())
-            a_ext, b_ext = (left_side, right_side) if copy_on_a else (right_side, left_side)
-            darts[k] = Dart(vertices=np.concatenate([old.vertices, ids[1:]]),
-                            planar=np.stack([np.concatenate([old.planar[0, :-1], a_ext]),
-                                             np.concatenate([old.planar[1, :-1], b_ext])]),
-                            length=old.length + length)
-        else:
-            darts.append(Dart(vertices=ids, planar=np.stack([left_side, right_side]),
-                              length=length))
-        rounds += 1
+            return None
         started = None if clock is None else clock()
-        result = reflatten(current, left)
+        r = reflatten(s.mesh, left)
         if started is not None:
             took = clock() - started
         if progress is not None:
-            progress(min(rounds, cap))
-        if result.metrics.strain_max < best[0]:
-            best = (result.metrics.strain_max, result, current, source, tuple(darts))
+            progress(min(s.cuts, cap))
+        if r.metrics.strain_max < best[0]:
+            best = (r.metrics.strain_max, r, s)
+        return r
+
+    while not result.metrics.limit_met:
+        if state.cuts >= most_cuts:
+            stop = "cap"
+            break
+        if deadline is not None and deadline - clock() <= took:
+            stop = "time_limit"
+            break
+        worst = vertex_strain(state.mesh, result.metrics.edge_strain)
+        trail = []  # the state after each cut of this batch
+        for _ in range(min(batch, most_cuts - state.cuts)):
+            nxt = _next_cut(mesh, state, worst, on_loop, cap, max_strain)
+            if nxt is None:
+                break
+            state, path = nxt
+            worst = np.concatenate([worst, worst[path[:-1]]])  # copies: their vertex's
+            trail.append(state)
+        if not trail:
+            stop = "no_candidate" if len(state.darts) < cap else "cap"
+            break
+        r = flatten_state(state)
+        if r is None:
+            stop = "time_limit"
+            break
+        result = r
+        if result.metrics.limit_met and len(trail) > 1:  # the batch's shortest prefix
+            lo, hi = -1, len(trail) - 1  # trail[lo] fails (-1: before the batch)
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                r = flatten_state(trail[mid])
+                if r is None:
+                    break
+                if r.metrics.limit_met:
+                    hi, result = mid, r
+                else:
+                    lo = mid
+            state = trail[hi]
+        batch *= growth
     if stop != "limit_met" and best[1] is not result:  # a later dart made it worse
-        _, result, current, source, kept = best
-        darts = list(kept)
-    cut = CutPattern(mesh=current, uv=result.uv, source_vertex=source, darts=tuple(darts),
-                     stop=stop, boundary_length=boundary_length)
+        _, result, state = best
+    cut = CutPattern(mesh=state.mesh, uv=result.uv, source_vertex=state.source,
+                     darts=state.darts, stop=stop, boundary_length=boundary_length)
     return result, cut

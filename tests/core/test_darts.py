@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
-from flatten_core.darts import angle_defects, curvature_score, cut_along, dart_path
+from flatten_core.darts import (
+    angle_defects,
+    curvature_score,
+    cut_along,
+    dart_path,
+    vertex_strain,
+)
 from flatten_core.mesh.geometry import corner_angles
 from flatten_core.mesh.topology import boundary_loops, euler_characteristic
 
@@ -109,16 +115,16 @@ def test_dart_path_goes_to_the_most_curved_vertex_past_the_limit():
     around = lambda v: np.flatnonzero((mesh.edges == v).any(axis=1))  # noqa: E731
     strain[around(cone)] = 0.3
     strain[around(flat)] = -0.5  # more strained, but flat there
-    path = dart_path(mesh, strain, mesh.boundary_loop, max_strain=0.1)
+    path = dart_path(mesh, vertex_strain(mesh, strain), mesh.boundary_loop, max_strain=0.1)
     assert path[-1] == cone and path[0] in mesh.boundary_loop
     assert not np.isin(path[1:], mesh.boundary_loop).any()
     assert len(path) == 3  # two edges from the nearest side
     # within the limit around the cone: the dart goes where the limit fails
     strain[around(cone)] = 0.05
-    path = dart_path(mesh, strain, mesh.boundary_loop, max_strain=0.1)
+    path = dart_path(mesh, vertex_strain(mesh, strain), mesh.boundary_loop, max_strain=0.1)
     assert path[-1] in mesh.edges[around(flat)] and path[0] in mesh.boundary_loop
     # nowhere past it: the most curved vertex
-    path = dart_path(mesh, np.zeros(len(mesh.edges)), mesh.boundary_loop, max_strain=0.1)
+    path = dart_path(mesh, np.zeros(mesh.n_vertices), mesh.boundary_loop, max_strain=0.1)
     assert path[-1] == cone
 
 
@@ -167,8 +173,8 @@ def test_darts_run_on_from_a_tip_on_a_scan(monkeypatch):
 
 
 def test_darts_stop_at_the_cap_and_say_so(cap_mesh):
-    limited = flatten(cap_mesh, FlattenOptions(max_strain=0.02))
-    r = flatten(cap_mesh, FlattenOptions(max_strain=0.02, darts=2))
+    limited = flatten(cap_mesh, FlattenOptions(max_strain=0.005))
+    r = flatten(cap_mesh, FlattenOptions(max_strain=0.005, darts=2))
     assert r.metrics.limit_met is False
     assert r.cut.stop == "cap" and len(r.cut.darts) <= 2
     k = len(r.cut.darts)
@@ -262,3 +268,34 @@ def test_limit_options_reject_bad_values(bad):
     option = "darts" if "darts" in bad else "max_strain"
     assert info.value.details["option"] == option
     assert info.value.message.endswith(".")
+
+
+def test_cuts_come_in_growing_batches_and_the_fewest_that_meet_are_kept(cap_mesh):
+    """A scripted re-flattening that meets the limit once 12 vertices are split: batches of
+    1, 2, 4 ... cuts, each flattened once, then bisection to the shortest prefix."""
+    from types import SimpleNamespace
+
+    from flatten_core.darts import cut_until
+
+    n = cap_mesh.n_vertices
+    tried: list[int] = []
+
+    def pattern(m: Mesh) -> SimpleNamespace:
+        split = m.n_vertices - n
+        met = split >= 12
+        metrics = SimpleNamespace(limit_met=met, strain_max=0.05 if met else 1.0 / (1 + split),
+                                  edge_strain=np.full(len(m.edges), 0.5))
+        return SimpleNamespace(metrics=metrics, uv=np.zeros((m.n_vertices, 2)),
+                               timings_ms={})
+
+    def reflatten(m: Mesh, seconds_left):
+        tried.append(m.n_vertices - n)
+        return pattern(m)
+
+    result, cut = cut_until(cap_mesh, pattern(cap_mesh), 0.1, 12, reflatten, growth=2)
+    kept = cut.mesh.n_vertices - n
+    assert result.metrics.limit_met and cut.stop == "limit_met" and kept >= 12
+    assert all(t < 12 for t in tried if t < kept)  # every smaller patch tried failed
+    assert kept == min(t for t in tried if t >= 12)
+    assert len(tried) < sum(len(d.vertices) - 1 for d in cut.darts)  # fewer flattenings
+    _check_darts(cap_mesh, SimpleNamespace(cut=cut))
