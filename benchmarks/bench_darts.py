@@ -87,17 +87,21 @@ def report(rows: list[dict], out: Path) -> None:
         "`time_limit`: the run's `--ceiling`), E_S, E_C, the worst edge strain reached, "
         "wall time.",
         "",
-        "How it works (`flatten_core/darts.py`, `flatten_core/release/recipes.py`): the "
+        "How it works (`flatten_core/darts.py`, `flatten_core/release/limit.py`): the "
         "metric polish takes the limit as its strain cap when its start is within it; "
-        "when not, tightening stages (a cap just above the map's own worst strain, so the "
-        "barrier pushes the worst edges in) pull it towards the limit first. When the "
-        "limit still fails, a dart is cut: the shortest 3D path along mesh edges to the "
-        "interior vertex of the most strained edge, from an unused vertex of the original "
-        "boundary or on from an earlier dart's tip (that dart then runs deeper instead of "
-        "a new one beside it), its vertices split (the tip kept single, the patch stays a "
-        "disk), and the cut patch is flattened again by the whole default pipeline; "
-        "repeated until the limit holds or the cap (at most two cuts per dart). When the "
-        "limit is not met, the answer is the least strained pattern tried.",
+        "when not, tightening stages (each caps the strain just above the map's own "
+        "worst, so the barrier pushes the worst edges in) pull it towards the limit "
+        "first. When the limit still fails, darts are cut: each the shortest 3D path "
+        "along mesh edges to the vertex with the most curvature about it (|angle "
+        "defect| over two rings: the strain a flat pattern cannot avoid is the surface's "
+        "Gaussian curvature, and a vertex on a cut sheds its own) among those the last "
+        "pattern strains past the limit, from an unused vertex of the original boundary "
+        "or on from an earlier dart's tip (that dart then runs deeper); its vertices are "
+        "split (the tip kept single, the patch stays a disk). The cuts come in batches "
+        "of 1, 2, 4 ... between flattenings by the whole default pipeline, and when a "
+        "batch meets the limit its shortest prefix that does is found by bisection; at "
+        f"most {_auto()} darts and {_rounds()} cuts per dart. When the limit is not met, "
+        "the answer is the least strained pattern tried.",
         "",
         "| mesh | vertices | limit | met | flips | darts | dart / boundary length | stop | "
         "E_S | E_C | worst strain | time s |",
@@ -133,6 +137,12 @@ def _auto() -> int:
     from flatten_core.darts import AUTO_DARTS
 
     return AUTO_DARTS
+
+
+def _rounds() -> int:
+    from flatten_core.darts import ROUNDS_PER_DART
+
+    return ROUNDS_PER_DART
 
 
 def _as_a_worker() -> None:
