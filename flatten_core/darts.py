@@ -6,13 +6,15 @@ strain a pattern cannot avoid comes from the surface's Gaussian curvature, the a
 defect ``2 pi - sum of corner angles`` at each interior vertex; a vertex on a cut is on
 the boundary, where the angles are free, so a dart through curved vertices releases their
 curvature. A dart here is a path along mesh edges from a vertex of the original boundary
-to an interior tip: the shortest path in 3D (Dijkstra over the edges) to the vertex with
-the most curvature about it (:func:`curvature_score`) among those where the current
-pattern breaks the limit, from an unused vertex of the original boundary or on from an
-earlier dart's tip (that dart then runs deeper, rather than a new one beside it). Its
-vertices are split so the patch stays a disk (each vertex before the tip duplicated, the
-tip kept single), and the cut patch is flattened again; :func:`cut_until` repeats that
-until the limit holds or the cap is reached.
+(the outline or a hole's rim: both are edges of the material, and the nearer gives the
+shorter dart) to an interior tip: the shortest path in 3D (Dijkstra over the edges) to
+the vertex with the most curvature about it (:func:`curvature_score`) among those where
+the current pattern breaks the limit, from an unused vertex of the original boundary or
+on from an earlier dart's tip (that dart then runs deeper, rather than a new one beside
+it). Its vertices are split so the patch keeps its loops (each vertex before the tip
+duplicated, the tip kept single: the loop the dart starts on runs along both its sides),
+and the cut patch is flattened again; :func:`cut_until` repeats that until the limit
+holds or the cap is reached.
 """
 
 from __future__ import annotations
@@ -74,8 +76,9 @@ class CutPattern:
     Attributes
     ----------
     mesh : Mesh
-        The cut patch, a disk: ``vertices = input.vertices[source_vertex]`` (N, 3),
-        ``faces`` (m, 3) the input's faces, row for row, on the planar vertex ids.
+        The cut patch, as many loops as the input: ``vertices =
+        input.vertices[source_vertex]`` (N, 3), ``faces`` (m, 3) the input's faces, row
+        for row, on the planar vertex ids (with several patches, all of them).
     uv : (N, 2) float64
         Planar coordinates of the cut patch's vertices, input units.
     source_vertex : (N,) int64
@@ -85,7 +88,8 @@ class CutPattern:
     stop : str
         ``limit_met``, ``cap``, ``no_candidate`` or ``time_limit``.
     boundary_length : float
-        3D length of the input's boundary, input units (darts are measured against it).
+        3D length of the input's boundary loops (outline and holes, every patch's), input
+        units: darts are measured against it.
     """
 
     mesh: Mesh
@@ -125,7 +129,7 @@ def angle_defects(mesh: Mesh) -> np.ndarray:
     angles = corner_angles(mesh.vertices, mesh.faces)
     total = np.bincount(mesh.faces.reshape(-1), angles.reshape(-1), mesh.n_vertices)
     defect = 2.0 * np.pi - total
-    defect[mesh.boundary_loop] = 0.0
+    defect[np.concatenate(mesh.loops)] = 0.0
     return defect
 
 
@@ -185,7 +189,7 @@ def dart_path(mesh: Mesh, worst: np.ndarray, starts: np.ndarray,
     """
     n = mesh.n_vertices
     interior = np.ones(n, dtype=bool)
-    interior[mesh.boundary_loop] = False
+    interior[np.concatenate(mesh.loops)] = False
     if not interior.any() or len(starts) == 0:
         return None
     i, j = mesh.edges.T
@@ -282,7 +286,7 @@ def _next_cut(mesh: Mesh, state: _CutState, worst: np.ndarray, on_loop: np.ndarr
     original boundary, while fewer than ``cap`` darts exist, or from a dart's tip) and
     its path; None when there is none."""
     current, source, darts = state.mesh, state.source, state.darts
-    boundary = current.boundary_loop
+    boundary = np.concatenate(current.loops)
     tips = np.array([d.planar[0, -1] for d in darts], dtype=np.int64)
     fresh = boundary[on_loop[source[boundary]] & ~state.used[source[boundary]]]
     starts = np.concatenate([fresh if len(darts) < cap else fresh[:0], tips])
@@ -367,11 +371,11 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
     """
     growth = BATCH_GROWTH if growth is None else growth
     n = mesh.n_vertices
-    loop = mesh.boundary_loop
-    on_loop = np.zeros(n, dtype=bool)
-    on_loop[loop] = True
-    boundary_length = float(np.linalg.norm(
-        mesh.vertices[np.roll(loop, -1)] - mesh.vertices[loop], axis=1).sum())
+    on_loop = np.zeros(n, dtype=bool)  # on the outline or a hole's rim: a dart may start
+    on_loop[np.concatenate(mesh.loops)] = True
+    boundary_length = float(sum(np.linalg.norm(
+        mesh.vertices[np.roll(loop, -1)] - mesh.vertices[loop], axis=1).sum()
+        for loop in mesh.loops))
     most_cuts = ROUNDS_PER_DART * cap
     # the cut state: patch, source_vertex, darts, input vertices on a dart, cuts so far
     state = _CutState(mesh, np.arange(n, dtype=np.int64), (), np.zeros(n, dtype=bool), 0)

@@ -4,8 +4,12 @@ answers and a job's result returns (the API's ``FlattenResponse``).
 ``uv (n, 2)``, ``planar_mesh`` (the pattern as a mesh: vertices ``(N, 3)`` with z = 0,
 faces ``(m, 3)`` in the caller's ``index_base``; with darts N > n and ``source_vertex
 (N,)`` names each planar vertex's input vertex), ``metrics``, ``method`` (the options as
-used), ``timings_ms``, ``repairs``, ``warnings``, ``relax``, ``auto_tried``, ``darts`` and
-``grain_turn``. The arrays stay numpy arrays until orjson writes them (no ``tolist()``).
+used), ``timings_ms``, ``repairs``, ``warnings``, ``relax``, ``auto_tried``, for holes
+and several patches ``loops`` (each patch's outline, then its holes, as indices of
+``planar_mesh.vertices`` in the caller's ``index_base``), ``patches`` (per patch its
+faces, metrics and placement; null for one patch) and ``skipped``, and ``darts`` and
+``grain_turn``. The arrays stay numpy arrays until orjson writes them (no ``tolist()``);
+the ``uv`` rows of skipped patches' vertices, NaN, are written as null (JSON has no NaN).
 """
 
 from __future__ import annotations
@@ -42,6 +46,8 @@ def header(result: FlattenResult, extra_ms: dict[str, float] | None = None) -> d
         "warnings": list(result.warnings),
         "relax": None if result.relax is None else result.relax.summary(),
         "auto_tried": result.auto_tried,
+        "patches": None if result.patches is None else [p.summary() for p in result.patches],
+        "skipped": list(result.skipped),
         "grain_turn": result.grain_turn,
     }
 
@@ -88,6 +94,7 @@ def document(result: FlattenResult, index_base: int = 0,
                         "faces": faces + index_base if index_base else faces,
                         "index_base": index_base,
                         "source_vertex": source},
+        "loops": [loop + index_base if index_base else loop for loop in result.loops],
         **header(result, extra_ms),
         "darts": darts_summary(result, index_base),
     }

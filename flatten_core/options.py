@@ -115,7 +115,26 @@ class FlattenOptions:
         A 3D direction (or two vertex ids, from ``i`` towards ``j``, counted from the
         input's ``index_base``) that the pattern's +x axis follows: the pattern is turned
         rigidly so that the direction's image, area-weighted over the faces, points along
-        +x (:mod:`flatten_core.grain`). None (the default) keeps the map's orientation.
+        +x (:mod:`flatten_core.grain`). With several patches, each is turned so, and the
+        layout keeps that turn instead of the smallest bounding rectangle's. None (the
+        default) keeps the map's orientation.
+    outline_loop : int >= 0
+        Which boundary loop of a patch is its outline, by rank of 3D length: 0 (the
+        default) the longest, 1 the next ... The others are holes: every method keeps
+        them open (the barycentric maps fill each with a virtual fan while solving, LSCM
+        and the releases leave them free).
+    layout_gap : float > 0 or "auto"
+        Several patches only: the space left between their bounding rectangles on the
+        sheet, input units (``auto``: a twentieth of the square root of the mean patch
+        area). Set it to at least twice the export's ``seam_allowance``.
+    sheet_width : float > 0 or None
+        Several patches only: the width no row of patches may exceed, input units (a
+        patch wider than it in both its turns fails with ``invalid_option``); None lays
+        them out on a near-square sheet.
+    skip_bad_patches : bool
+        Several patches only: flatten the patches that can be flattened and list the
+        others in ``skipped`` with the reason, instead of failing with the first bad
+        patch's error.
     """
 
     method: Method = "virtual_boundary"
@@ -132,6 +151,11 @@ class FlattenOptions:
     max_strain: float | None = None
     darts: int | Literal["none", "auto"] = "none"
     grain: tuple[float, float, float] | tuple[int, int] | None = None
+    # -- holes and several patches (flatten_core/patches.py) --
+    outline_loop: int = 0
+    layout_gap: float | Literal["auto"] = "auto"
+    sheet_width: float | None = None
+    skip_bad_patches: bool = False
 
     def __post_init__(self) -> None:
         _check_choice("method", self.method, Method)
@@ -174,6 +198,7 @@ class FlattenOptions:
             raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",
                                        option="repair")
         self._check_limits()
+        self._check_parts()
 
     def _check_limits(self) -> None:
         """``max_strain``, ``darts`` and ``grain`` (the material limits)."""
@@ -208,6 +233,27 @@ class FlattenOptions:
                     "grain must be a non-zero 3D direction [x, y, z] or two distinct "
                     f"vertex ids [i, j]; got {g!r}.", option="grain")
             object.__setattr__(self, "grain", tuple(g))
+
+    def _check_parts(self) -> None:
+        """The options of holes and several patches."""
+        if isinstance(self.outline_loop, bool) or not isinstance(
+                self.outline_loop, Integral) or self.outline_loop < 0:
+            raise errors.InvalidOption(
+                "outline_loop must be a whole number of at least 0 (0: the longest loop); "
+                f"got {self.outline_loop!r}.", option="outline_loop")
+        for name, value, unset in (("layout_gap", self.layout_gap, "auto"),
+                                   ("sheet_width", self.sheet_width, None)):
+            if value is None if unset is None else (isinstance(value, str) and value == unset):
+                continue
+            if isinstance(value, bool) or not isinstance(value, Real) \
+                    or not math.isfinite(value) or value <= 0:
+                raise errors.InvalidOption(
+                    f"{name} must be a positive length in input units or {unset!r}; "
+                    f"got {value!r}.", option=name)
+        if not isinstance(self.skip_bad_patches, bool):
+            raise errors.InvalidOption(
+                f"skip_bad_patches must be true or false; got {self.skip_bad_patches!r}.",
+                option="skip_bad_patches")
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:

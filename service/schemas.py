@@ -44,6 +44,7 @@ from flatten_core.pipeline import MAX_DARTS, MAX_N_V, MAX_STRAIN, METHODS, Flatt
 __all__ = [
     "SURF1_EXAMPLE",
     "MAX_RELAX_ITERATIONS",
+    "MAX_OUTLINE_LOOP",
     "OPTION_BOUNDS",
     "EXPORT_BOUNDS",
     "option_descriptions",
@@ -59,6 +60,9 @@ __all__ = [
     "DartInfo",
     "DartsSummary",
     "MetricsSummary",
+    "PatchPlacement",
+    "PatchSummary",
+    "SkippedPatch",
     "MethodUsed",
     "FlattenResponse",
     "MethodInfo",
@@ -82,6 +86,9 @@ SURF1_EXAMPLE: dict[str, Any] = {
 MAX_RELAX_ITERATIONS = 100_000
 #: Longest relax_time_limit accepted, seconds (a day).
 MAX_RELAX_SECONDS = 86_400.0
+#: Highest outline_loop rank accepted: more loops than any mesh the service takes has
+#: (each loop needs three boundary edges of its own faces).
+MAX_OUTLINE_LOOP = 1_000_000
 
 #: Bounds of every numeric option (pydantic constraints on its number branch, so they are
 #: in the OpenAPI schema and ``GET /v1/methods``): those the core enforces, and the
@@ -94,6 +101,9 @@ OPTION_BOUNDS: dict[str, dict[str, float]] = {
     "relax_time_limit": {"gt": 0, "le": MAX_RELAX_SECONDS},
     "max_strain": {"gt": 0, "le": MAX_STRAIN},
     "darts": {"ge": 1, "le": MAX_DARTS},
+    "outline_loop": {"ge": 0, "le": MAX_OUTLINE_LOOP},
+    "layout_gap": {"gt": 0, "le": TOL.max_coordinate},
+    "sheet_width": {"gt": 0, "le": TOL.max_coordinate},
 }
 
 #: The same for :class:`ExportOptions` (its bounds are the core's constants); besides,
@@ -210,6 +220,7 @@ _IndexBase = Annotated[int, Field(ge=0, le=1,
 _Point3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 _Tri = Annotated[list[int], Field(min_length=3, max_length=3)]
 _Point2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+_MaybePoint2 = Annotated[list[float | None], Field(min_length=2, max_length=2)]
 
 
 class JsonParams(ExportParams, FlattenParams):
@@ -225,7 +236,9 @@ class FlattenRequest(JsonParams):
 
     vertices: list[_Point3] = Field(description="(n, 3) vertex positions, model units.")
     faces: list[_Tri] = Field(description="(m, 3) triangles as vertex indices, counted "
-                              "from `index_base`; a disk (one boundary loop).")
+                              "from `index_base`: one or more patches (pieces joined "
+                              "through edges, sharing no vertex), each a disk or a disk "
+                              "with holes.")
 
 
 def _format_name(value: Any) -> Any:
@@ -285,10 +298,11 @@ class FileUpload(FileParams):
 
 
 class PlanarMesh(BaseModel):
-    vertices: list[list[float]] = Field(description="(n, 3) planar vertices `[u, v, 0]`, "
-                                        "model units (true scale).")
+    vertices: list[list[float | None]] = Field(
+        description="(n, 3) planar vertices `[u, v, 0]`, model units (true scale); "
+        "`[null, null, 0]` for the vertices of skipped patches.")
     faces: list[list[int]] = Field(description="(m, 3) triangles, using the request's "
-                                   "`index_base`.")
+                                   "`index_base`: those of the flattened patches.")
     index_base: Literal[0, 1] = Field(description="Index base of `faces` (the request's).")
     source_vertex: list[int] | None = Field(
         None, description="With darts: for each planar vertex, the input vertex it came "
@@ -329,8 +343,10 @@ class RelaxSummary(BaseModel):
     converged: bool
     stop: str = Field(description="Why it stopped: `tolerance` (converged), `exact`, "
                       "`iterations` (the cap), `flip_guard` (steps shrank against "
-                      "inversion) or `time_limit` (the best map found in time).")
-    boundary_overlaps: bool = Field(description="The pattern's outline crosses itself.")
+                      "inversion, or with holes against a hole crossing the outline) or "
+                      "`time_limit` (the best map found in time).")
+    boundary_overlaps: bool = Field(description="The pattern's outline crosses itself (or a "
+                                    "hole crosses the outline or another hole).")
     min_step: float
     warm_start_iterations: int
     stretch_solves: int = Field(0, description="Re-solves of the barycentric start with "
@@ -342,7 +358,8 @@ class DartInfo(BaseModel):
     """One dart: a slit cut from the boundary inward along mesh edges."""
 
     vertices: list[int] = Field(description="Input vertex ids along the dart (counted "
-                                "from `index_base`), from its boundary vertex to its tip.")
+                                "from `index_base`), from its boundary vertex (on a "
+                                "patch's outline or a hole's rim) to its tip.")
     sides: list[list[_Point2]] = Field(description="Its two sides in the pattern: two "
                                        "polylines of [u, v] points, boundary to tip.")
     length: float = Field(description="Its 3D length, model units.")
@@ -357,19 +374,58 @@ class DartsSummary(BaseModel):
         "or `time_limit` (the service's time ran out).")
     count: int = Field(description="Darts cut.")
     total_length: float = Field(description="Their 3D length together, model units.")
-    boundary_length: float = Field(description="3D length of the input's boundary.")
+    boundary_length: float = Field(description="3D length of the input's boundary loops "
+                                   "(outlines and holes of the flattened patches).")
     length_ratio: float = Field(description="total_length / boundary_length.")
     items: list[DartInfo]
+
+
+class PatchPlacement(BaseModel):
+    """Where a patch went on the sheet: `uv = R(rotation_deg) uv_solved + offset`."""
+
+    rotation_deg: float = Field(description="Anticlockwise turn, degrees (its least-area "
+                                "bounding rectangle onto the axes; 0 with `grain`, whose "
+                                "turn the pattern already has).")
+    offset: _Point2 = Field(description="Translation after the turn, model units.")
+    bounds: list[float] = Field(description="`[umin, vmin, umax, vmax]` of its rectangle "
+                                "on the sheet, model units.")
+    row: int = Field(description="Row of the layout, 0 at the bottom.")
+
+
+class PatchSummary(BaseModel):
+    """One patch of several: its faces, how well it flattened, and where it went."""
+
+    patch: int = Field(description="The patch's number: 1, 2, ... in order of first face.")
+    faces: list[int] = Field(description="Its rows of the request's `faces` (after "
+                             "`repair`, of the repaired ones), 0-based.")
+    metrics: MetricsSummary  # type: ignore[valid-type]
+    placement: PatchPlacement
+    method: MethodUsed  # type: ignore[valid-type]
+    warnings: list[str]
+    relax: RelaxSummary | None = None
+
+
+class SkippedPatch(BaseModel):
+    """A patch `skip_bad_patches` left out, and why (its error)."""
+
+    patch: int
+    code: str = Field(description="The error it would have failed with "
+                      "(`mesh_closed`, `mesh_non_manifold_edge`, ...).")
+    message: str
+    faces: list[int] = Field(description="Its rows of the request's `faces` (after "
+                             "`repair`, of the repaired ones), 0-based.")
 
 
 class FlattenResponse(BaseModel):
     """The planar pattern of the request's mesh, and how good it is."""
 
-    uv: list[_Point2] = Field(description="(n, 2) planar coordinates per vertex, model "
-                              "units; rows follow the vertices (after `repair`, the "
-                              "repaired ones). With darts, a vertex split along a dart "
-                              "has several planar copies: `uv` holds its first (the whole "
-                              "pattern is `planar_mesh` with `source_vertex`).")
+    uv: list[_MaybePoint2] = Field(description="(n, 2) planar coordinates per vertex, "
+                                   "model units; rows follow the vertices (after "
+                                   "`repair`, the repaired ones); `[null, null]` for the "
+                                   "vertices of skipped patches. With darts, a vertex "
+                                   "split along a dart has several planar copies: `uv` "
+                                   "holds its first (the whole pattern is `planar_mesh` "
+                                   "with `source_vertex`).")
     planar_mesh: PlanarMesh
     metrics: MetricsSummary  # type: ignore[valid-type]
     method: MethodUsed  # type: ignore[valid-type]
@@ -382,11 +438,21 @@ class FlattenResponse(BaseModel):
     auto_tried: dict[str, float] | None = Field(
         None, description="With `n_v`/`radius` `auto`: each candidate tried and its "
         "E_S + E_C (the least was kept).")
+    loops: list[list[int]] = Field(
+        [], description="The pattern's boundary loops as indices of "
+        "`planar_mesh.vertices` (the request's `index_base`; without darts the input's "
+        "vertex indices): each patch's outline, then its holes.")
+    patches: list[PatchSummary] | None = Field(
+        None, description="Several patches: each one's faces, metrics and placement on "
+        "the sheet (null for one patch).")
+    skipped: list[SkippedPatch] = Field(
+        [], description="Patches left out by `skip_bad_patches`, with their error.")
     darts: DartsSummary | None = Field(
         None, description="The darts cut (null when `darts` is `none` or none was needed).")
     grain_turn: float | None = Field(
         None, description="With `grain`: the angle the pattern was turned, radians "
-        "anticlockwise.")
+        "anticlockwise (several patches: null; each patch's `placement` and `method` "
+        "keep its own).")
 
 
 class MethodInfo(BaseModel):

@@ -33,6 +33,7 @@ from flatten_core.export.options import ExportOptions
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.io import SizeLimits, read_arrays
 from flatten_core.metrics import measure
+from flatten_core.patches import rebuild_patches
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
 from flatten_core.release import ReleaseReport
 
@@ -248,20 +249,35 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
                                  for d in cut.darts]}
         arrays = {"cut_faces": cut.mesh.faces, "cut_source": cut.source_vertex,
                   "cut_uv": cut.uv}
+    if result.patches is not None:  # what rebuilds them: loops, and the turn in radians
+        meta["patches"] = [{**doc, "loops": [x.tolist() for x in p.loops],
+                            "angle": p.placement.angle}
+                           for doc, p in zip(meta["patches"], result.patches, strict=True)]
+    meta["loops"] = [loop.tolist() for loop in result.loops]
     out = io.BytesIO()
     np.savez(out, vertices=result.mesh.vertices, faces=result.mesh.faces, uv=result.uv,
              meta=np.frombuffer(orjson.dumps(meta), dtype=np.uint8), **arrays)
     return out.getvalue()
 
 
+def _validated(vertices: np.ndarray, faces: np.ndarray, skipped: bool) -> Mesh:
+    """A stored mesh rebuilt by :meth:`Mesh.from_arrays` (the one door in); with skipped
+    patches, whose vertices are in no face, the rest is validated and the mesh keeps every
+    vertex, as :func:`flatten_core.patches.flatten_patches` built it."""
+    if not skipped:
+        return Mesh.from_arrays(vertices, faces)
+    ids = np.unique(faces)
+    Mesh.from_arrays(vertices[ids], np.searchsorted(ids, faces))
+    return Mesh(vertices, faces)
+
+
 def _stored_cut(mesh: Mesh, stored: dict[str, Any], arrays: dict[str, np.ndarray],
-                ) -> CutPattern:
-    """The darts' cut of a stored result: the cut patch rebuilt by
-    :meth:`Mesh.from_arrays` on ``mesh``'s vertices (``source_vertex`` picks them)."""
+                skipped: bool) -> CutPattern:
+    """The darts' cut of a stored result: the cut patch rebuilt on ``mesh``'s vertices
+    (``source_vertex`` picks them) and validated as :func:`_validated` does."""
     source = arrays["cut_source"]
-    cut_mesh = dataclasses.replace(Mesh.from_arrays(mesh.vertices[source],
-                                                    arrays["cut_faces"]),
-                                   repairs=mesh.repairs)
+    cut_mesh = dataclasses.replace(_validated(mesh.vertices[source], arrays["cut_faces"],
+                                              skipped), repairs=mesh.repairs)
     darts = tuple(Dart(vertices=np.asarray(d["vertices"], dtype=np.int64),
                        planar=np.asarray(d["planar"], dtype=np.int64), length=d["length"])
                   for d in stored["darts"])
@@ -274,29 +290,38 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
     """``(result, index_base, export, timings_ms)`` of :func:`pack_result`'s bytes.
 
     The mesh is rebuilt by :meth:`Mesh.from_arrays` (it passed the same validation when
-    the job ran); the metrics are re-measured from the same arrays
-    (:func:`flatten_core.metrics.measure`, deterministic), so every format matches what
-    the synchronous route answers.
+    the job ran; with skipped patches, the vertices of its faces); the metrics are
+    re-measured from the same arrays (:func:`flatten_core.metrics.measure`,
+    deterministic), so every format matches what the synchronous route answers.
     """
     with np.load(io.BytesIO(data), allow_pickle=False) as npz:
         vertices, faces, uv = npz["vertices"], npz["faces"], npz["uv"]
         meta = orjson.loads(npz["meta"].tobytes())
         cut_arrays = ({k: npz[k] for k in ("cut_faces", "cut_source", "cut_uv")}
                       if "cut" in meta else None)
-    mesh = Mesh.from_arrays(vertices, faces)  # validated again: the one door in
+    mesh = _validated(vertices, faces, bool(meta.get("skipped")))
     if meta["repairs"]:  # the stored arrays are repair's output; keep what it changed
         mesh = dataclasses.replace(mesh, repairs=tuple(meta["repairs"]))
     # "options": the key of results stored before the header was the document's
     options = meta["method"] if "method" in meta else meta["options"]
     limit = options.get("max_strain")
-    cut = None if cut_arrays is None else _stored_cut(mesh, meta["cut"], cut_arrays)
+    cut = None if cut_arrays is None else _stored_cut(mesh, meta["cut"], cut_arrays,
+                                                      bool(meta.get("skipped")))
     planar = mesh if cut is None else cut.mesh
-    metrics = measure(planar.vertices, planar.faces, uv if cut is None else cut.uv,
-                      planar.edges, max_strain=limit)
+    planar_uv = uv if cut is None else cut.uv
+    metrics = measure(planar.vertices, planar.faces, planar_uv, planar.edges,
+                      max_strain=limit)
     relax = None if meta.get("relax") is None else ReleaseReport(**meta["relax"])
+    patches = meta.get("patches")
     result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=options,
                            timings_ms=meta["timings_ms"], warnings=tuple(meta["warnings"]),
-                           relax=relax, auto_tried=meta.get("auto_tried"), cut=cut,
+                           relax=relax, auto_tried=meta.get("auto_tried"),
+                           loops=tuple(np.asarray(x, dtype=np.int64)
+                                       for x in meta.get("loops", ())),
+                           patches=None if patches is None else rebuild_patches(
+                               patches, planar, planar_uv, limit,
+                               None if cut is None else cut.source_vertex),
+                           skipped=tuple(meta.get("skipped", ())), cut=cut,
                            grain_turn=meta.get("grain_turn"))
     return result, meta["index_base"], ExportOptions(**meta["export"]), meta["timings_ms"]
 

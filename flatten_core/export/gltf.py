@@ -184,8 +184,16 @@ def write_glb(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
 
 def flatten_result_glb(result, options=None) -> bytes:
     """GLB of a :class:`~flatten_core.pipeline.FlattenResult`, coloured by area distortion
-    (``options``, the format table's export options, has nothing for a GLB); with darts,
-    the cut surface (its split vertices apart)."""
+    (``options``, the format table's export options, has nothing for a GLB).
+
+    The surface is the planar mesh's (with darts the cut one, its split vertices apart);
+    several patches stay one mesh, each with its place on the sheet as UVs; the vertices
+    of skipped patches (no planar position, in no face) are left out.
+    """
     mesh = result.planar_mesh
-    colors = distortion_colors(mesh.vertices, mesh.faces, result.metrics.face_area_ratio)
-    return write_glb(mesh.vertices, mesh.faces, result.planar_uv, colors)
+    vertices, faces, uv = mesh.vertices, mesh.faces, np.asarray(result.planar_uv)
+    if not np.isfinite(uv).all():
+        ids = np.unique(faces)
+        vertices, faces, uv = vertices[ids], np.searchsorted(ids, faces), uv[ids]
+    colors = distortion_colors(vertices, faces, result.metrics.face_area_ratio)
+    return write_glb(vertices, faces, uv, colors)

@@ -3,8 +3,8 @@
 The planar mesh is drawn with each face coloured by its area ratio A'/A (log scale,
 blue shrunk, red stretched, white exact) or by the strain of its most strained edge
 (linear, symmetric about 0), with a colour bar and the metrics in the title; flipped
-faces are outlined in black, darts drawn in magenta. Optionally the 3D patch, coloured
-alike, sits beside it.
+faces are outlined in black, outlines and holes drawn, darts in orange, and every patch
+of several numbered. Optionally the 3D patch, coloured alike, sits beside it.
 This is the only module of ``flatten_core`` that imports matplotlib, and it never
 touches pyplot or the global backend: figures are drawn on their own Agg canvas.
 """
@@ -24,7 +24,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from flatten_core import errors
 from flatten_core.export.options import ExportOptions
-from flatten_core.export.pattern import made_by
+from flatten_core.export.pattern import made_by, pieces_of
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.pipeline import FlattenResult
 
@@ -93,7 +93,8 @@ def _title(result: FlattenResult, options: ExportOptions) -> str:
     m = result.metrics
     what = ("area ratio A'/A per face" if options.colour_by == "area_ratio"
             else "strain of each face's most strained edge")
-    return (f"{'; '.join(made_by(result))}; {result.mesh.n_faces} faces: {what}\n"
+    count = f"{len(result.patches)} patches, " if result.patches else ""
+    return (f"{'; '.join(made_by(result))}; {count}{result.mesh.n_faces} faces: {what}\n"
             f"E_S {m.area_error:.4f}   E_C {m.shape_error:.4f}   flipped {m.flipped_faces}   "
             f"A'/A {m.area_ratio_min:.3g}..{m.area_ratio_max:.3g}   "
             f"|strain| max {m.strain_max:.3g}, p95 {m.strain_p95:.3g}")
@@ -144,9 +145,21 @@ def _font_pt(options: ExportOptions) -> float:
                                     options.image_height / 750), 0.5, 2.0))
 
 
-def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
+def _drawn(result: FlattenResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(uv, vertices, faces, ids)`` to draw, of the planar mesh (with darts the cut one):
+    the vertices of skipped patches (NaN uv, in no face) left out, ``ids`` the planar row
+    of each drawn vertex."""
     uv = np.asarray(result.planar_uv, dtype=np.float64)
-    faces = result.planar_mesh.faces
+    planar = result.planar_mesh
+    faces = planar.faces
+    if np.isfinite(uv).all():
+        return uv, planar.vertices, faces, np.arange(len(uv))
+    ids = np.unique(faces)
+    return uv[ids], planar.vertices[ids], np.searchsorted(ids, faces), ids
+
+
+def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
+    uv, vertices, faces, ids = _drawn(result)
     values = face_values(result, options.colour_by)
     norm, extend = colour_norm(values, options.colour_by)
     cmap = "RdBu_r"
@@ -157,7 +170,7 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
     if options.show_3d:
         ax3 = fig.add_subplot(1, 2, 1, projection="3d")
         ax2 = fig.add_subplot(1, 2, 2)
-        v = patch_on_table(result.planar_mesh.vertices, faces)
+        v = patch_on_table(vertices, faces)
         face_rgba = matplotlib.colormaps[cmap](norm(values))
         ax3.add_collection3d(Poly3DCollection(v[faces], facecolors=face_rgba, linewidths=0,
                                               edgecolors=face_rgba, shade=True,
@@ -177,12 +190,23 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
         ax2.triplot(uv[:, 0], uv[:, 1], bad, color="black", linewidth=0.6,
                     label=f"flipped faces ({len(bad)})")
         ax2.legend(loc="upper right")
-    loop = result.planar_mesh.boundary_loop
-    ax2.plot(*uv[np.r_[loop, loop[:1]]].T, color="black", linewidth=0.5)
+    pieces = pieces_of(result)
+    extent = float(np.ptp(uv, axis=0).max())
+    for number, outline, holes, _ in pieces:
+        for loop in (outline, *holes):
+            ring = np.searchsorted(ids, loop)
+            ax2.plot(*uv[np.r_[ring, ring[:1]]].T, color="black", linewidth=0.5)
+        if len(pieces) > 1:  # each patch's number, smaller on small patches
+            rim = uv[np.searchsorted(ids, outline)]
+            share = float(np.ptp(rim, axis=0).min()) / max(extent, np.finfo(float).tiny)
+            ax2.annotate(str(number), rim.mean(axis=0), ha="center", va="center",
+                         weight="bold",
+                         fontsize=_font_pt(options) * float(np.clip(share / 0.08, 0.35, 1.0)))
     if result.cut is not None and result.cut.darts:
-        sides = [side for dart in result.cut.darts for side in result.cut.sides_uv(dart)]
+        sides = [np.searchsorted(ids, side) for dart in result.cut.darts
+                 for side in dart.planar]
         for k, side in enumerate(sides):
-            ax2.plot(*side.T, color="magenta", linewidth=1.2,
+            ax2.plot(*uv[side].T, color="#ff7f00", linewidth=1.2,
                      label=None if k else f"darts ({len(result.cut.darts)})")
         ax2.legend(loc="upper right")
     ax2.set_aspect("equal")

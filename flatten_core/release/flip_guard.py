@@ -1,5 +1,6 @@
 """The flip guard: how far a planar map may move along a direction before a face inverts,
-and whether a pattern's boundary crosses itself.
+and whether a pattern's boundary crosses itself (with holes, the overlap guard that keeps
+a hole from crossing the outline or another hole).
 
 Twice the signed area of a face of ``uv + t d`` is a quadratic in ``t``; the largest
 flip-free step is the smallest positive root over the faces (Smith and Schaefer, "Bijective
@@ -9,7 +10,11 @@ parameterization with free boundaries", TOG 2015). Every release steps at most
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
+
+from flatten_core.mesh.geometry import edge_lengths
 
 __all__ = [
     "STEP_SAFETY",
@@ -20,10 +25,14 @@ __all__ = [
     "safe_step",
     "max_flip_free_step",
     "boundary_self_overlaps",
+    "overlap_guard",
 ]
 
 #: Fraction of the largest flip-free step taken when it is below 1 (stays off the bound).
 STEP_SAFETY = 0.8
+#: How far, in median boundary segments, the overlap guard measures the clearance between
+#: boundary segments (beyond it a pair counts as that far apart).
+GUARD_REACH = 4.0
 
 
 def signed_double_areas(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -132,35 +141,140 @@ def _segments_cross(p: np.ndarray, q: np.ndarray, r: np.ndarray, s: np.ndarray) 
     return (d1 * d2 < 0) & (d3 * d4 < 0)
 
 
-def boundary_self_overlaps(uv: np.ndarray, loop: np.ndarray, chunk: int = 2_000_000) -> bool:
-    """Whether the planar boundary polygon crosses itself (all non-adjacent segment pairs).
+class _Segments:
+    """The segments of a patch's boundary loops: the vertex each starts and ends at."""
 
-    With every face positively oriented, a disk's map is one-to-one exactly when its
-    boundary is a simple polygon, so this decides whether the pattern overlaps itself.
+    def __init__(self, loops) -> None:
+        loops = [loops] if isinstance(loops, np.ndarray) else [np.asarray(x) for x in loops]
+        self.start = np.concatenate(loops).astype(np.int64)
+        self.end = np.concatenate([np.roll(x, -1) for x in loops]).astype(np.int64)
+        # position in ``start`` of each segment's end (its successor on the loop)
+        first = np.cumsum([0] + [len(x) for x in loops[:-1]])
+        self.next = np.concatenate([f + np.roll(np.arange(len(x)), -1)
+                                    for f, x in zip(first, loops, strict=True)])
+
+    def _pairs(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Segment pairs sharing no vertex whose boxes ``lo``, ``hi : (s, 2)`` meet (sweep
+        and prune: sorted by where the boxes start along the wider axis, each is paired
+        with those starting before it ends there, then kept if they meet across)."""
+        axis = int(np.ptp(lo, axis=0).argmax())
+        order = np.argsort(lo[:, axis], kind="stable")
+        lo_s, hi_s = lo[order], hi[order]
+        stop = np.searchsorted(lo_s[:, axis], hi_s[:, axis], side="right")
+        count = stop - np.arange(len(order)) - 1
+        i = np.repeat(np.arange(len(order)), count)
+        j = i + 1 + np.arange(len(i)) - np.repeat(np.cumsum(count) - count, count)
+        other = 1 - axis
+        meet = (lo_s[j, other] <= hi_s[i, other]) & (lo_s[i, other] <= hi_s[j, other])
+        i, j = order[i[meet]], order[j[meet]]
+        apart = ((self.start[i] != self.start[j]) & (self.start[i] != self.end[j])
+                 & (self.end[i] != self.start[j]) & (self.end[i] != self.end[j]))
+        return i[apart], j[apart]
+
+    def cross(self, uv: np.ndarray) -> bool:
+        """Whether two segments that share no vertex cross (properly) in ``uv : (n, 2)``;
+        only pairs whose boxes meet get the exact test (:meth:`_pairs`)."""
+        a, c = uv[self.start], uv[self.end]
+        if len(a) < 4:
+            return False
+        i, j = self._pairs(np.minimum(a, c), np.maximum(a, c))
+        return bool(np.any(_segments_cross(a[i], c[i], a[j], c[j])))
+
+    def clearance(self, uv: np.ndarray, reach: float,
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The pairs of segments sharing no vertex that come within ``reach`` of each
+        other in ``uv`` (boxes closer than it), ``(i, j, distance)``; None if two cross or
+        touch. Every other pair is more than ``reach`` apart."""
+        a, c = uv[self.start], uv[self.end]
+        half = 0.5 * reach
+        i, j = self._pairs(np.minimum(a, c) - half, np.maximum(a, c) + half)
+        if np.any(_segments_cross(a[i], c[i], a[j], c[j])):
+            return None
+        near = np.minimum(np.minimum(_point_segment(a[i], a[j], c[j]),
+                                     _point_segment(c[i], a[j], c[j])),
+                          np.minimum(_point_segment(a[j], a[i], c[i]),
+                                     _point_segment(c[j], a[i], c[i])))
+        return None if np.any(near <= 0) else (i, j, near)
+
+
+def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(k,) distance of points ``p`` to segments ``ab`` (each (k, 2))."""
+    ab = b - a
+    t = np.clip(((p - a) * ab).sum(axis=1) / np.maximum((ab * ab).sum(axis=1),
+                                                         np.finfo(float).tiny), 0.0, 1.0)
+    return np.linalg.norm(p - a - t[:, None] * ab, axis=1)
+
+
+def boundary_self_overlaps(uv: np.ndarray, loop) -> bool:
+    """Whether the planar boundary crosses itself (all non-adjacent segment pairs).
+
+    With every face positively oriented, a patch's map is one-to-one exactly when its
+    boundary loops are simple polygons that cross none of the others (a hole crossing the
+    outline or another hole), so this decides whether the pattern overlaps itself.
 
     Parameters
     ----------
     uv : (n, 2) float64
-    loop : (b,) int64
-        Boundary vertices in order.
-    chunk : int
-        Segment pairs tested per vectorised batch (bounds memory).
+    loop : (b,) int64, or a sequence of them
+        Boundary vertices in order; or every boundary loop of a patch (its outline and its
+        holes), whose segments are then tested against each other's too.
     """
-    pts = uv[loop]
-    b = len(loop)
-    if b < 4:
-        return False
-    a, c = pts, np.roll(pts, -1, axis=0)
-    lo = np.minimum(a, c)
-    hi = np.maximum(a, c)
-    rows = max(1, chunk // b)
-    for start in range(0, b, rows):
-        i = np.arange(start, min(b, start + rows))
-        ii, jj = np.meshgrid(i, np.arange(b), indexing="ij")
-        keep = (jj > ii + 1) & ~((ii == 0) & (jj == b - 1))
-        ii, jj = ii[keep], jj[keep]
-        box = np.all((lo[ii] <= hi[jj]) & (lo[jj] <= hi[ii]), axis=1)
-        ii, jj = ii[box], jj[box]
-        if np.any(_segments_cross(a[ii], c[ii], a[jj], c[jj])):
+    return _Segments(loop).cross(np.asarray(uv, dtype=np.float64))
+
+
+def overlap_guard(loops, uv: np.ndarray, disks: bool = False,
+                  ) -> Callable[[np.ndarray], bool] | None:
+    """The release's second guard, for a patch with holes: ``admissible(uv) -> bool``,
+    false for a map in which a boundary segment crosses another (a hole crossing the
+    outline or another hole, or a loop itself); None (no guard) without holes (unless
+    ``disks``), or for a start whose loops already cross or touch.
+
+    A disk's lone outline is not held by the release: where the guard acts on a disk it
+    stalls the release far above the errors of the unguarded one (bull_1: E_S 0.26 against
+    0.008 with 3 % of the area folded over, docs/parts.md "On disks"); such a pattern gets
+    the self-overlap warning instead. ``disks=True`` holds it too (that study).
+
+    A map whose faces are all positive and whose loops cross nowhere is one-to-one, so
+    a release whose steps are held to both never makes the pattern overlap itself. The
+    search for close pairs runs again only when some pair of the last clear map may have
+    closed up (the sum of its two segments' moves reaches their distance).
+
+    Parameters
+    ----------
+    loops : (b,) int64, or a sequence of them, or None
+        The patch's boundary loops in order: its outline, then its holes.
+    uv : (n, 2) float64
+        The start of the release.
+    disks : bool
+        Hold a lone outline too.
+    """
+    if loops is None or (not disks and (isinstance(loops, np.ndarray) or len(loops) < 2)):
+        return None
+    segments = _Segments(loops)
+    if len(segments.start) < 4 or segments.cross(uv):
+        return None
+    lengths = edge_lengths(uv, np.stack([segments.start, segments.end], axis=1))
+    reach = GUARD_REACH * float(np.median(lengths))
+    # The last map known to cross nowhere, its close pairs and their distances: a map in
+    # which no pair came closer by the sum of its segments' moves (and nothing moved half
+    # of ``reach``) crosses nowhere either, with no new search.
+    rim = segments.start
+    near = segments.clearance(uv, reach)
+    if near is None:  # two segments touch at the start: nothing to hold it to
+        return None
+    anchor = {"rim": uv[rim], "near": near}
+
+    def admissible(new: np.ndarray) -> bool:
+        at = new[rim]
+        moved = np.sqrt(((at - anchor["rim"]) ** 2).sum(axis=1))  # each segment's start
+        seg = np.maximum(moved, moved[segments.next])  # ... and end
+        i, j, near = anchor["near"]
+        if 2.0 * seg.max() < reach and np.all(seg[i] + seg[j] < near):
             return True
-    return False
+        close = segments.clearance(new, reach)
+        if close is None:
+            return False
+        anchor["rim"], anchor["near"] = at, close
+        return True
+
+    return admissible

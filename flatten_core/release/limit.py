@@ -10,7 +10,7 @@ The default release (no limit) never comes here.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -34,14 +34,16 @@ SMOOTHING_FINE = SMOOTHING[-1]
 
 
 def tighten(objective: MetricRelease, uv: np.ndarray, max_strain: float, budget: Budget,
-            tolerance: float) -> tuple[np.ndarray, int]:
+            tolerance: float, admissible: Callable[[np.ndarray], bool] | None = None,
+            ) -> tuple[np.ndarray, int]:
     """Pull a map's worst edge strain towards ``max_strain`` (the start is outside it).
 
     Each stage caps the strain just above the map's own worst (``TIGHTEN_CAP`` times it),
     so the barrier pushes the worst edges in while E_S + E_C ends where they balance
     (``keep="last"``, ``TIGHTEN_TOLERANCE`` times ``tolerance``); it stops once the limit
     holds, a stage gains under 1 %, after ``TIGHTEN_STAGES`` stages or at
-    ``TIGHTEN_SHARE`` of the budget.
+    ``TIGHTEN_SHARE`` of the budget. ``admissible``: the release's overlap guard, which
+    every stage holds (:func:`.metric.polish`).
 
     Returns
     -------
@@ -57,7 +59,7 @@ def tighten(objective: MetricRelease, uv: np.ndarray, max_strain: float, budget:
             break
         objective.max_strain = TIGHTEN_CAP * worst + 1e-9
         out, info = polish(objective, best, budget, TIGHTEN_TOLERANCE * tolerance,
-                           keep="last", smoothing=(SMOOTHING_FINE,))
+                           keep="last", smoothing=(SMOOTHING_FINE,), admissible=admissible)
         spent += info["iterations"]
         now = worst_strain(objective, out)
         gained = now < 0.99 * worst
@@ -70,7 +72,9 @@ def tighten(objective: MetricRelease, uv: np.ndarray, max_strain: float, budget:
 
 def start_within(objective: MetricRelease, candidates: Sequence[np.ndarray],
                  score: dict[int, float], best: np.ndarray, max_strain: float,
-                 budget: Budget, tolerance: float) -> tuple[np.ndarray, float, int]:
+                 budget: Budget, tolerance: float,
+                 admissible: Callable[[np.ndarray], bool] | None = None,
+                 ) -> tuple[np.ndarray, float, int]:
     """The polish's start and strain cap under a limit.
 
     Parameters
@@ -86,6 +90,8 @@ def start_within(objective: MetricRelease, candidates: Sequence[np.ndarray],
     budget : Budget
     tolerance : float
         The release's.
+    admissible : callable, optional
+        The release's overlap guard (see :func:`tighten`).
 
     Returns
     -------
@@ -102,7 +108,7 @@ def start_within(objective: MetricRelease, candidates: Sequence[np.ndarray],
     if inside:
         best = min(inside, key=lambda x: score[id(x)])
     else:
-        best, spent = tighten(objective, best, max_strain, budget, tolerance)
+        best, spent = tighten(objective, best, max_strain, budget, tolerance, admissible)
         score[id(best)] = sum(objective.errors_of(best))
     cap = min(strain_cap(objective, best),
               max(max_strain, TIGHTEN_CAP * worst_strain(objective, best) + 1e-9))

@@ -23,7 +23,7 @@ import numpy as np
 from flatten_core import errors
 
 from .budget import Budget, Progress
-from .flip_guard import boundary_self_overlaps, signed_double_areas
+from .flip_guard import boundary_self_overlaps, overlap_guard, signed_double_areas
 from .limit import start_within
 from .local_global import ArapRelease, LocalGlobalRelease, SpringRelease
 from .metric import MetricRelease, polish, strain_cap
@@ -54,10 +54,12 @@ Stepper = LocalGlobalRelease | SymmetricDirichletRelease
 
 
 def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
-            cap: int | None = None, share: float = 1.0) -> tuple[np.ndarray, dict]:
+            cap: int | None = None, share: float = 1.0,
+            admissible=None) -> tuple[np.ndarray, dict]:
     """Run ``stepper``'s flip-guarded iterations from ``uv`` until the relative energy
     change falls below ``tolerance``, the energy is exact, ``cap`` iterations (default: the
-    budget's), the budget is spent or ``share`` of it (a stage's part of a recipe).
+    budget's), the budget is spent or ``share`` of it (a stage's part of a recipe);
+    ``admissible`` (:func:`.flip_guard.overlap_guard`) holds every step too.
 
     Returns
     -------
@@ -82,7 +84,7 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
         if budget.fraction() >= share:
             stop = "iterations"
             break
-        new, t = stepper.step(uv, guarded)
+        new, t = stepper.step(uv, guarded, admissible)
         e = stepper.energy_of(new)
         it += 1
         budget.spend(stepper.energy)
@@ -125,8 +127,10 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     time_limit : float, optional
         Seconds: no iteration starts after it; the best map so far is returned (``stop =
         "time_limit"``), never worse than ``uv`` in the recipe's energy.
-    loop : (b,) int64, optional
-        Boundary loop, for the self-overlap report (skipped when absent).
+    loop : (b,) int64 or a sequence of them, optional
+        Boundary loop, for the self-overlap report (skipped when absent); a patch with
+        holes passes all its loops, and then no step lets a hole cross the outline or
+        another hole (:func:`.flip_guard.overlap_guard`).
     start : str
         Name of the initial map, for the report.
     progress : callable, optional
@@ -153,27 +157,28 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
 
         kernels.warm()
     budget = Budget(iterations, time_limit, progress)
+    guard = overlap_guard(loop, uv)  # holes: none may cross the outline or another
     warm = 0
     if energy in ("arap", "symmetric_dirichlet"):
         stepper = (ArapRelease(vertices, faces) if energy == "arap"
                    else SymmetricDirichletRelease(vertices, faces))
         initial = stepper.energy_of(uv)
-        out, info = iterate(stepper, uv, budget, tolerance)
+        out, info = iterate(stepper, uv, budget, tolerance, admissible=guard)
         final = info["energies"][-1]
     else:
         polished = energy == "metric"
         opened, first = iterate(SymmetricDirichletRelease(vertices, faces), uv, budget,
                                 max(tolerance, WARM_START_TOLERANCE), WARM_START_ITERATIONS,
-                                share=OPENING_SHARE if polished else 1.0)
+                                share=OPENING_SHARE if polished else 1.0, admissible=guard)
         spring = SpringRelease(vertices, faces)  # factorised once: springs and polish
         if energy == "spring":
             initial = spring.energy_of(uv)
-            out, info = iterate(spring, opened, budget, tolerance)
+            out, info = iterate(spring, opened, budget, tolerance, admissible=guard)
             warm = first["iterations"]
             final = info["energies"][-1]
         else:
             sprung, second = iterate(spring, opened, budget, min(tolerance, SPRING_TOLERANCE),
-                                     share=SPRING_SHARE)
+                                     share=SPRING_SHARE, admissible=guard)
             warm = first["iterations"] + second["iterations"]
             objective = MetricRelease(vertices, faces, spring=spring)
             score = {id(x): sum(objective.errors_of(x)) for x in (uv, opened, sprung)}
@@ -181,10 +186,11 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             cap = strain_cap(objective, best)
             if max_strain is not None:  # the limit's start and cap (:mod:`.limit`)
                 best, cap, tightened = start_within(objective, (sprung, opened, uv), score,
-                                                    best, max_strain, budget, tolerance)
+                                                    best, max_strain, budget, tolerance,
+                                                    admissible=guard)
                 warm += tightened
             objective.max_strain = cap
-            out, info = polish(objective, best, budget, tolerance)
+            out, info = polish(objective, best, budget, tolerance, admissible=guard)
             initial = score[id(uv)]
             final = info["final"]
             if final > initial and max_strain is None:  # the opening made it worse and
