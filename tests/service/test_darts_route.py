@@ -114,3 +114,18 @@ def test_darts_description_names_the_auto_cap():
     from service.schemas import option_descriptions
 
     assert f"`auto`: at most {AUTO_DARTS})" in option_descriptions()["darts"]
+
+
+def test_job_result_keeps_every_patchs_darts():
+    """Two deep caps as one mesh: a job's stored result answers what the core did."""
+    parts = [shapes.sphere_cap(n=12, half_angle=1.1), shapes.sphere_cap(n=10, half_angle=1.2)]
+    vertices = np.vstack([parts[0][0], parts[1][0] + [6.0, 0.0, 0.0]])
+    faces = np.vstack([parts[0][1], parts[1][1] + len(parts[0][0])])
+    result = flatten(Mesh.from_arrays(vertices, faces),
+                     FlattenOptions(max_strain=0.05, darts="auto"))
+    assert result.cut is not None and len(result.patches) == 2
+    back, _, _, _ = work.unpack_result(work.pack_result(result, 1, ExportOptions(), {}))
+    want = orjson.loads(document.encode(result, 1))
+    got = orjson.loads(document.encode(back, 1))
+    want.pop("timings_ms"), got.pop("timings_ms")
+    assert got == want
