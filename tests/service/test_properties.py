@@ -24,7 +24,8 @@ from tests.core.test_io_properties import FILES, corrupted
 from tests.service.meshes import sheet
 
 #: Caps of this test only (see the module docstring): option -> largest value drawn.
-FAST = {"n_v": 200, "relax_iterations": 30, "image_width": 400, "image_height": 400}
+FAST = {"n_v": 200, "relax_iterations": 30, "image_width": 400, "image_height": 400,
+        "darts": 3}
 
 
 def _number(schema: dict[str, Any], name: str, integer: bool) -> st.SearchStrategy:
@@ -53,6 +54,9 @@ def from_schema(schema: dict[str, Any], name: str) -> st.SearchStrategy:
         return st.booleans()
     if kind == "null":
         return st.none()
+    if kind == "array" and "prefixItems" in schema:  # a fixed-length list (grain)
+        return st.tuples(*(from_schema(item, name) for item in schema["prefixItems"])
+                         ).map(list)
     raise AssertionError(f"{name}: no strategy for {schema}")
 
 
