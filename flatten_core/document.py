@@ -1,14 +1,15 @@
 """The one JSON document of a flattening: what the CLI writes, ``POST /v1/flatten``
 answers and a job's result returns (the API's ``FlattenResponse``).
 
-``uv (n, 2)``, ``planar_mesh`` (the pattern as a mesh: vertices ``(n, 3)`` with z = 0,
-faces ``(m, 3)`` in the caller's ``index_base``), ``metrics``, ``method`` (the options as
-used), ``timings_ms``, ``repairs``, ``warnings``, ``relax``, ``auto_tried``, and for holes
-and several patches ``loops`` (each patch's outline, then its holes, as vertex indices in
-the caller's ``index_base``), ``patches`` (per patch its faces, metrics and placement;
-null for one patch) and ``skipped``. The arrays stay numpy arrays until orjson writes
-them (no ``tolist()``); the ``uv`` rows of skipped patches' vertices, NaN, are written as
-null (JSON has no NaN).
+``uv (n, 2)``, ``planar_mesh`` (the pattern as a mesh: vertices ``(N, 3)`` with z = 0,
+faces ``(m, 3)`` in the caller's ``index_base``; with darts N > n and ``source_vertex
+(N,)`` names each planar vertex's input vertex), ``metrics``, ``method`` (the options as
+used), ``timings_ms``, ``repairs``, ``warnings``, ``relax``, ``auto_tried``, for holes
+and several patches ``loops`` (each patch's outline, then its holes, as indices of
+``planar_mesh.vertices`` in the caller's ``index_base``), ``patches`` (per patch its
+faces, metrics and placement; null for one patch) and ``skipped``, and ``darts`` and
+``grain_turn``. The arrays stay numpy arrays until orjson writes them (no ``tolist()``);
+the ``uv`` rows of skipped patches' vertices, NaN, are written as null (JSON has no NaN).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ if TYPE_CHECKING:  # pragma: no cover - the writers import no pipeline at run ti
     from flatten_core.export.options import ExportOptions
     from flatten_core.pipeline import FlattenResult
 
-__all__ = ["header", "document", "encode", "write_json"]
+__all__ = ["header", "darts_summary", "document", "encode", "write_json"]
 
 _ORJSON = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_SERIALIZE_DATACLASS
 
@@ -47,7 +48,25 @@ def header(result: FlattenResult, extra_ms: dict[str, float] | None = None) -> d
         "auto_tried": result.auto_tried,
         "patches": None if result.patches is None else [p.summary() for p in result.patches],
         "skipped": list(result.skipped),
+        "grain_turn": result.grain_turn,
     }
+
+
+def darts_summary(result: FlattenResult, index_base: int = 0) -> dict[str, Any] | None:
+    """The ``darts`` field: why the cutting ended, the darts' count and lengths, and each
+    dart's input vertex ids (in ``index_base``) and planar sides; None without darts.
+
+    Parameters
+    ----------
+    result : FlattenResult
+    index_base : {0, 1}
+    """
+    if result.cut is None:
+        return None
+    out = result.cut.summary()
+    for item in out["items"]:
+        item["vertices"] = [i + index_base for i in item["vertices"]]
+    return out
 
 
 def document(result: FlattenResult, index_base: int = 0,
@@ -63,16 +82,21 @@ def document(result: FlattenResult, index_base: int = 0,
         See :func:`header`.
     """
     uv = np.ascontiguousarray(result.uv, dtype=np.float64)
-    planar = np.zeros((len(uv), 3))
-    planar[:, :2] = uv
-    faces = np.ascontiguousarray(result.faces, dtype=np.int64)
+    planar_uv = result.planar_uv
+    planar = np.zeros((len(planar_uv), 3))
+    planar[:, :2] = planar_uv
+    faces = np.ascontiguousarray(result.planar_mesh.faces, dtype=np.int64)
+    source = None if result.cut is None else np.ascontiguousarray(
+        result.cut.source_vertex + index_base, dtype=np.int64)
     return {
         "uv": uv,
         "planar_mesh": {"vertices": planar,
                         "faces": faces + index_base if index_base else faces,
-                        "index_base": index_base},
+                        "index_base": index_base,
+                        "source_vertex": source},
         "loops": [loop + index_base if index_base else loop for loop in result.loops],
         **header(result, extra_ms),
+        "darts": darts_summary(result, index_base),
     }
 
 

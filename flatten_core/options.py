@@ -14,7 +14,7 @@ from typing import Any, Literal, get_args
 from . import errors
 
 __all__ = ["Method", "Weights", "Radius", "FrameName", "Relax", "RelaxStart", "METHODS",
-           "MAX_N_V", "FlattenOptions"]
+           "MAX_N_V", "MAX_STRAIN", "MAX_DARTS", "FlattenOptions"]
 
 Method = Literal["virtual_boundary", "fixed_circle", "lscm"]
 Weights = Literal["inverse_distance", "uniform", "mean_value"]
@@ -29,6 +29,11 @@ METHODS: tuple[str, ...] = get_args(Method)
 #: Most virtual nodes ``n_v`` accepted: each adds a vertex and a face to the system solved
 #: (``auto`` stays far below it; it never exceeds twice the boundary's vertex count).
 MAX_N_V = 100_000
+#: Largest max_strain accepted: an edge laid at a hundred times its length; beyond it a
+#: limit limits nothing (the deep study meshes' worst strain is about 15).
+MAX_STRAIN = 100.0
+#: Most darts a request may ask for (each is another release of the whole patch).
+MAX_DARTS = 64
 
 
 @dataclass(frozen=True)
@@ -88,11 +93,31 @@ class FlattenOptions:
         ``relax="none"`` (the best pattern within that time, see docs/accuracy.md).
         ``"none"`` (or None, JSON null): no limit, the full release (``relax_iterations``),
         the lowest errors and the same result on any machine. A limit makes the result
-        depend on the machine's speed and load.
+        depend on the machine's speed and load. With ``max_strain``, ``auto`` is the full
+        release: pulling the strain within a limit needs its iterations.
     repair : bool
         Repair the mesh before validating (see :func:`mesh.repair_arrays`): merge
         vertices joined by a zero-length edge, drop degenerate and duplicate faces and
         unused vertices, orient the faces alike; the result lists what changed.
+    max_strain : float in (0, MAX_STRAIN] or None
+        The largest edge strain ``|L' - L| / L`` the pattern may have (a material's
+        stretch limit, e.g. 0.05). The ``metric`` release honours it where a map can (its
+        strain cap); the answer's ``limit_met`` says whether it holds. None (the default): no
+        limit.
+    darts : "none" | "auto" | int from 1 to MAX_DARTS
+        When ``max_strain`` is not met, cut darts (slits from the boundary inward along
+        mesh edges, to where the surface's curvature concentrates among the vertices
+        past the limit) and flatten again, until the
+        limit holds or this many darts are cut (``auto``: at most 12
+        (:data:`flatten_core.darts.AUTO_DARTS`)); the answer's ``darts`` says which
+        (:mod:`flatten_core.darts`). Needs ``max_strain``.
+    grain : [x, y, z] | [i, j] | None
+        A 3D direction (or two vertex ids, from ``i`` towards ``j``, counted from the
+        input's ``index_base``) that the pattern's +x axis follows: the pattern is turned
+        rigidly so that the direction's image, area-weighted over the faces, points along
+        +x (:mod:`flatten_core.grain`). With several patches, each is turned so, and the
+        layout keeps that turn instead of the smallest bounding rectangle's. None (the
+        default) keeps the map's orientation.
     outline_loop : int >= 0
         Which boundary loop of a patch is its outline, by rank of 3D length: 0 (the
         default) the longest, 1 the next ... The others are holes: every method keeps
@@ -123,6 +148,9 @@ class FlattenOptions:
     relax_time_limit: float | Literal["auto", "none"] | None = "auto"
     relax_start: RelaxStart = "best"
     repair: bool = False
+    max_strain: float | None = None
+    darts: int | Literal["none", "auto"] = "none"
+    grain: tuple[float, float, float] | tuple[int, int] | None = None
     # -- holes and several patches (flatten_core/patches.py) --
     outline_loop: int = 0
     layout_gap: float | Literal["auto"] = "auto"
@@ -169,7 +197,42 @@ class FlattenOptions:
         if not isinstance(self.repair, bool):
             raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",
                                        option="repair")
+        self._check_limits()
         self._check_parts()
+
+    def _check_limits(self) -> None:
+        """``max_strain``, ``darts`` and ``grain`` (the material limits)."""
+        if self.max_strain is not None and (
+                isinstance(self.max_strain, bool) or not isinstance(self.max_strain, Real)
+                or not math.isfinite(self.max_strain)
+                or not 0 < self.max_strain <= MAX_STRAIN):
+            raise errors.InvalidOption(
+                f"max_strain must be a number above 0 and at most {MAX_STRAIN:g}, or null; "
+                f"got {self.max_strain!r}.", option="max_strain")
+        if self.darts not in ("none", "auto") and (
+                isinstance(self.darts, bool) or not isinstance(self.darts, Integral)
+                or not 1 <= self.darts <= MAX_DARTS):
+            raise errors.InvalidOption(
+                f"darts must be 'none', 'auto' or a whole number from 1 to {MAX_DARTS}; "
+                f"got {self.darts!r}.", option="darts")
+        if self.darts != "none" and self.max_strain is None:
+            raise errors.InvalidOption(
+                "darts needs max_strain: darts are cut where the strain limit is not met; "
+                "give max_strain (e.g. 0.05) or darts='none'.", option="darts")
+        if self.grain is not None:
+            g = self.grain
+            ok = isinstance(g, (list, tuple)) and len(g) in (2, 3) and not any(
+                isinstance(x, bool) for x in g)
+            if ok and len(g) == 2:
+                ok = all(isinstance(x, Integral) for x in g) and g[0] != g[1] and min(g) >= 0
+            elif ok:
+                ok = all(isinstance(x, Real) and math.isfinite(x) for x in g) and any(
+                    x != 0 for x in g)
+            if not ok:
+                raise errors.InvalidOption(
+                    "grain must be a non-zero 3D direction [x, y, z] or two distinct "
+                    f"vertex ids [i, j]; got {g!r}.", option="grain")
+            object.__setattr__(self, "grain", tuple(g))
 
     def _check_parts(self) -> None:
         """The options of holes and several patches."""

@@ -11,7 +11,7 @@ wider than ``sheet_width``. Turning and moving a pattern changes none of its met
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -107,10 +107,13 @@ class PatchResult:
                 "relax": None if self.relax is None else self.relax.summary()}
 
 
-def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray) -> tuple[PatchResult, ...]:
+def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray,
+                    max_strain: float | None = None,
+                    source: np.ndarray | None = None) -> tuple[PatchResult, ...]:
     """The :class:`PatchResult` of each ``PatchResult.summary()`` (plus its ``"loops"``,
     vertex id lists, and ``"angle"``, the turn in radians) of a stored result whose
-    flattened mesh is ``mesh`` and map ``uv``; the metrics are re-measured from the arrays
+    planar mesh is ``mesh`` (the cut one with darts, its vertices' input ids ``source``)
+    and map ``uv``; the metrics are re-measured from the arrays against ``max_strain``
     (deterministic, as :func:`flatten_patches` measures them)."""
     rows = [np.asarray(d["faces"], dtype=np.int64) for d in docs]
     kept = np.sort(np.concatenate(rows))  # the stored faces are the kept rows, in order
@@ -120,9 +123,11 @@ def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray) -> tuple[Patch
         p = d["placement"]
         relax = None if d.get("relax") is None else ReleaseReport(**d["relax"])
         out.append(PatchResult(
-            number=d["patch"], faces=own, vertices=np.unique(faces),
+            number=d["patch"], faces=own,
+            vertices=np.unique(faces if source is None else source[faces]),
             loops=tuple(np.asarray(x, dtype=np.int64) for x in d["loops"]),
-            metrics=measure(mesh.vertices, faces, uv), options=d["method"],
+            metrics=measure(mesh.vertices, faces, uv, max_strain=max_strain),
+            options=d["method"],
             placement=Placement(d.get("angle", float(np.deg2rad(p["rotation_deg"]))),
                                 np.array(p["offset"]),
                                 np.array(p["bounds"]), p["row"]),
@@ -212,7 +217,7 @@ def auto_gap(area: float, n_patches: int) -> float:
 
 def layout(patterns: list[np.ndarray], gap: float, sheet_width: float | None = None,
            numbers: list[int] | None = None,
-           rims: list[np.ndarray] | None = None) -> list[Placement]:
+           rims: list[np.ndarray] | None = None, turn: bool = True) -> list[Placement]:
     """Turn each pattern to its least-area rectangle and pack the rectangles in rows.
 
     First fit by decreasing height: each rectangle goes into the first row with room
@@ -235,15 +240,24 @@ def layout(patterns: list[np.ndarray], gap: float, sheet_width: float | None = N
     rims : list of (b_i,) int, optional
         Each pattern's outline (vertex rows): the turn is found on its hull, which is the
         pattern's (default: every point); the rectangle always spans every point.
+    turn : bool
+        Turn each pattern to its least-area rectangle; False keeps every pattern as it is
+        (``grain``: each was turned so the grain runs along +u), and a pattern wider than
+        ``sheet_width`` then fails rather than stand upright.
     """
     numbers = list(range(1, len(patterns) + 1)) if numbers is None else numbers
     rims = [None] * len(patterns) if rims is None else rims
     turns, sizes = [], []
     for uv, number, rim in zip(patterns, numbers, rims, strict=True):
         uv = np.asarray(uv, dtype=np.float64)
-        angle = min_area_rectangle(uv if rim is None else uv[rim])[0]
+        angle = min_area_rectangle(uv if rim is None else uv[rim])[0] if turn else 0.0
         w, h = np.ptp(uv @ _rot(angle).T, axis=0)
         if sheet_width is not None and w > sheet_width:
+            if not turn:
+                raise errors.InvalidOption(
+                    f"Patch {number} is {w:.6g} wide along its grain; it fits no "
+                    f"sheet_width of {sheet_width:.6g} (input units) without turning it "
+                    "off the grain.", option="sheet_width", patch=number, width=float(w))
             if h > sheet_width:
                 raise errors.InvalidOption(
                     f"Patch {number} is {h:.6g} x {w:.6g} at its smallest; it fits no "
@@ -319,6 +333,12 @@ def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None,
     patch gets its share of both by its faces (of the time left when it starts).
     """
     options = FlattenOptions() if options is None else options
+    asked = options
+    if options.grain is not None and len(options.grain) == 2:  # ids of the whole mesh
+        from .grain import grain_direction
+
+        options = replace(options, grain=tuple(
+            float(x) for x in grain_direction(mesh.vertices, options.grain)))
     count = mesh.n_patches
     done: list[tuple[object, FlattenResult]] = []
     skipped: list[dict[str, object]] = []
@@ -354,18 +374,21 @@ def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None,
     t0 = time.perf_counter()
     gap = (auto_gap(sum(r.mesh.area for _, r in done), len(done))
            if options.layout_gap == "auto" else float(options.layout_gap))
-    placements = layout([r.uv for _, r in done], gap, options.sheet_width,
-                        [p.number for p, _ in done], [r.loops[0] for _, r in done])
-    uv = np.full((mesh.n_vertices, 2), np.nan)
-    for (patch, r), where in zip(done, placements, strict=True):
-        uv[patch.vertices] = place(r.uv, where)
+    # each pattern whole (with darts, the cut patch's), turned to its rectangle or, with
+    # grain, kept as turned to it
+    placements = layout([r.planar_uv for _, r in done], gap, options.sheet_width,
+                        [p.number for p, _ in done], [r.loops[0] for _, r in done],
+                        turn=options.grain is None)
+    sheet = _Sheet(mesh, done, placements)
     layout_ms = 1000.0 * (time.perf_counter() - t0)
+    limit = options.max_strain
     parts, loops = [], []
-    for (patch, r), where in zip(done, placements, strict=True):
-        own = tuple(patch.vertices[loop] for loop in r.loops)
+    for k, ((patch, r), where) in enumerate(zip(done, placements, strict=True)):
+        own = tuple(sheet.ids[k][loop] for loop in r.loops)
         loops += own
         # measured as placed, as a stored result re-measures it (the same bits)
-        placed = measure(mesh.vertices, mesh.faces[patch.faces], uv)
+        placed = measure(sheet.vertices, sheet.faces[sheet.rows[k]], sheet.uv,
+                         max_strain=limit)
         parts.append(PatchResult(number=patch.number, faces=patch.faces,
                                  vertices=patch.vertices, loops=own, metrics=placed,
                                  placement=where, options=r.options, warnings=r.warnings,
@@ -377,9 +400,11 @@ def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None,
         out_mesh = Mesh(mesh.vertices, faces, mesh.repairs)
     else:
         out_mesh = mesh
-    metrics = measure(out_mesh.vertices, out_mesh.faces, uv, out_mesh.edges,
-                      face_areas=out_mesh.face_areas, edge_lengths=out_mesh.edge_lengths,
-                      edge_face_counts=out_mesh.edge_face_counts)
+    cut = sheet.cut(out_mesh)
+    planar = out_mesh if cut is None else cut.mesh
+    metrics = measure(planar.vertices, planar.faces, sheet.uv, planar.edges,
+                      face_areas=planar.face_areas, edge_lengths=planar.edge_lengths,
+                      edge_face_counts=planar.edge_face_counts, max_strain=limit)
     timings: dict[str, float] = {}
     for _, r in done:
         for stage, ms in r.timings_ms.items():
@@ -391,7 +416,81 @@ def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None,
     warnings = [f"patch {p.number}: {w}" for p in parts for w in p.warnings]
     warnings += [f"patch {s['patch']} skipped ({s['code']}): {s['message']}"
                  for s in skipped]
-    used = {**asdict(options), "layout_gap": gap}
-    return FlattenResult(uv=uv, mesh=out_mesh, metrics=metrics, options=used,
-                         timings_ms=timings, warnings=tuple(warnings), loops=tuple(loops),
-                         patches=tuple(parts), skipped=tuple(skipped))
+    used = {**asdict(asked), "layout_gap": gap}
+    if asked.grain is not None:
+        used["grain"] = list(asked.grain)
+    return FlattenResult(uv=sheet.uv[:mesh.n_vertices], mesh=out_mesh, metrics=metrics,
+                         options=used, timings_ms=timings, warnings=tuple(warnings),
+                         loops=tuple(loops), patches=tuple(parts), skipped=tuple(skipped),
+                         cut=cut)
+
+
+class _Sheet:
+    """The patterns of several patches placed on one sheet, as one planar mesh.
+
+    Planar vertex ids: the input's own vertices first (``uv`` rows, NaN for skipped
+    patches), then each patch's dart copies, patch after patch.
+
+    Attributes
+    ----------
+    ids : list of (N_k,) int64
+        Each done patch's planar ids on the sheet, by its own planar ids.
+    rows : list of (m_k,) int64
+        Each done patch's rows of the input's faces.
+    uv : (N, 2) float64
+    vertices : (N, 3) float64
+        ``mesh.vertices[source]``.
+    faces : (m, 3) int64
+        The input's faces, row for row, on the sheet's planar ids (rows of skipped
+        patches keep their input ids; no vertex of theirs has a copy).
+    source : (N,) int64
+    """
+
+    def __init__(self, mesh: Mesh, done: list, placements: list[Placement]) -> None:
+        n = mesh.n_vertices
+        self.ids, self.rows = [], []
+        extra_uv, extra_source = [], []
+        faces = np.array(mesh.faces, dtype=np.int64, copy=True)
+        uv = np.full((n, 2), np.nan)
+        self._darts: list = []
+        self._stops: list[str] = []
+        count = n
+        for (patch, r), where in zip(done, placements, strict=True):
+            p = len(patch.vertices)
+            planar = place(r.planar_uv, where)
+            copies = len(planar) - p
+            ids = np.concatenate([patch.vertices, np.arange(count, count + copies)])
+            count += copies
+            uv[patch.vertices] = planar[:p]
+            extra_uv.append(planar[p:])
+            if r.cut is not None:
+                extra_source.append(patch.vertices[r.cut.source_vertex[p:]])
+                self._darts += [replace(d, vertices=patch.vertices[d.vertices],
+                                        planar=ids[d.planar]) for d in r.cut.darts]
+                self._stops.append(r.cut.stop)
+            faces[patch.faces] = ids[r.planar_mesh.faces]
+            self.ids.append(ids)
+            self.rows.append(patch.faces)
+        self.uv = np.concatenate([uv, *extra_uv]) if extra_uv else uv
+        self.source = np.concatenate([np.arange(n), *extra_source]).astype(np.int64)
+        self.vertices = mesh.vertices[self.source]
+        self.faces = faces
+        self._length = float(sum(  # every done patch's loops, outlines and holes
+            np.linalg.norm(r.mesh.vertices[np.roll(loop, -1)] - r.mesh.vertices[loop],
+                           axis=1).sum() for _, r in done for loop in r.mesh.loops))
+
+    def cut(self, out_mesh: Mesh):
+        """The sheet as one :class:`~flatten_core.darts.CutPattern` (the kept faces of
+        ``out_mesh``), or None when no patch has a dart."""
+        if not self._darts:
+            return None
+        from .darts import CutPattern
+
+        faces = self.faces[np.sort(np.concatenate(self.rows))]  # ``out_mesh``'s rows
+        vertices = self.vertices
+        vertices.setflags(write=False)
+        faces.setflags(write=False)
+        stop = next((s for s in self._stops if s != "limit_met"), "limit_met")
+        return CutPattern(mesh=Mesh(vertices, faces, out_mesh.repairs), uv=self.uv,
+                          source_vertex=self.source, darts=tuple(self._darts), stop=stop,
+                          boundary_length=self._length)

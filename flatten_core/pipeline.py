@@ -18,7 +18,9 @@ from .mesh import Mesh
 from .mesh.geometry import edge_lengths, signed_areas
 from .metrics import Metrics, measure
 from .options import (
+    MAX_DARTS,
     MAX_N_V,
+    MAX_STRAIN,
     METHODS,
     FlattenOptions,
     FrameName,
@@ -48,6 +50,8 @@ __all__ = [
     "FlattenResult",
     "AUTO_RADIUS_FACTORS",
     "MAX_N_V",
+    "MAX_DARTS",
+    "MAX_STRAIN",
     "choose_virtual_boundary",
     "patch_loops",
     "flatten",
@@ -68,6 +72,7 @@ OPENING_SHARE = 0.35
 #: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
 #: circle of the patch's area): from barely enclosing to four times the area.
 AUTO_RADIUS_FACTORS = (1.2, 2.0 ** 0.5, 2.0)
+
 
 @dataclass(frozen=True)
 class FlattenResult:
@@ -99,14 +104,23 @@ class FlattenResult:
     auto_tried : dict or None
         E_S + E_C of each candidate ``"n_v=..,radius=.."`` that ``auto`` measured.
     loops : tuple of (b_i,) int64
-        The pattern's boundary loops as vertex ids of ``mesh``: the outline, then the
-        holes (:func:`patch_loops`); with several patches, patch after patch.
+        The pattern's boundary loops as vertex ids of :attr:`planar_mesh` (the input's
+        own without darts): the outline, then the holes (:func:`patch_loops`); with
+        several patches, patch after patch.
     patches : tuple of PatchResult or None
         Several patches (:mod:`flatten_core.patches`): each one's faces, loops, metrics and
         placement on the sheet; None for one patch, whose ``uv`` is its map as solved.
     skipped : tuple of dict
         Patches left out by ``skip_bad_patches``: ``{"patch", "code", "message",
         "faces"}`` each (their vertices' ``uv`` rows are NaN, their faces not in ``mesh``).
+    cut : CutPattern or None
+        With darts cut: the cut patch (or patches), its planar map (more vertices than the
+        input, see ``source_vertex``) and the darts (:class:`flatten_core.darts.CutPattern`);
+        then ``uv`` holds each input vertex's first copy and ``metrics`` are the cut
+        pattern's. None without darts.
+    grain_turn : float or None
+        With ``grain``: the angle the pattern was turned, radians anticlockwise (with
+        several patches, None: each patch's turn is its placement's).
     """
 
     uv: np.ndarray
@@ -122,11 +136,23 @@ class FlattenResult:
     loops: tuple[np.ndarray, ...] = ()
     patches: tuple[PatchResult, ...] | None = None
     skipped: tuple[dict[str, Any], ...] = ()
+    cut: Any = None
+    grain_turn: float | None = None
 
     @property
     def faces(self) -> np.ndarray:
         """(m, 3) int64 faces, 0-based (the input's, less those of skipped patches)."""
         return self.mesh.faces
+
+    @property
+    def planar_mesh(self) -> Mesh:
+        """The patch the pattern is a map of: the cut patch with darts, else the input."""
+        return self.mesh if self.cut is None else self.cut.mesh
+
+    @property
+    def planar_uv(self) -> np.ndarray:
+        """(N, 2) float64 planar coordinates of :attr:`planar_mesh`'s vertices."""
+        return self.uv if self.cut is None else self.cut.uv
 
 
 class _Clock:
@@ -287,10 +313,12 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 def flatten(mesh: Mesh, options: FlattenOptions | None = None,
             progress: Progress | None = None,
             time_ceiling: float | None = None) -> FlattenResult:
-    """Flatten a validated mesh: initial map, then the optional energy release.
+    """Flatten a validated mesh: initial map, the optional energy release, darts where
+    ``max_strain`` needs them, then the turn to the ``grain``.
 
     A patch with holes keeps them (see ``outline_loop``); a mesh of several patches is
-    flattened patch by patch and laid out on one sheet (:func:`patches.flatten_patches`).
+    flattened patch by patch, each through this function, and laid out on one sheet
+    (:func:`patches.flatten_patches`).
 
     Parameters
     ----------
@@ -299,18 +327,95 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
         Defaults to ``FlattenOptions()`` (the best pipeline measured in docs/accuracy.md).
     progress : callable, optional
         ``progress(stage, fraction)``: the stage (``map``, then the release's stages, then
-        ``metrics``) and the fraction of the whole done, in [0, 1], never decreasing;
-        1 once the result is ready.
+        ``metrics``, ``darts``) and the fraction of the whole done, in [0, 1], never
+        decreasing; 1 once the result is ready.
     time_ceiling : float, optional
         Seconds the release may take whatever ``relax_time_limit`` says (a service's
-        deadline).
+        deadline); with darts, all the re-flattenings together.
     """
     options = FlattenOptions() if options is None else options
-    # -- several patches: each through this function, then the layout (patches.py) --
     if mesh.n_patches > 1:
         from .patches import flatten_patches
 
         return flatten_patches(mesh, options, progress, time_ceiling)
+    if options.darts == "none":
+        result = _flatten_patch(mesh, options, progress, time_ceiling)
+    else:
+        result = _flatten_with_darts(mesh, options, progress, time_ceiling)
+    if options.grain is not None:
+        result = _turn_to_grain(result, options.grain)
+    return result
+
+
+def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress | None,
+                        time_ceiling: float | None) -> FlattenResult:
+    """:func:`_flatten_patch`, then darts (:func:`darts.cut_until`) while the limit fails.
+
+    Each cut patch is flattened with its outline the loop that holds the input's outline
+    (a dart from a hole lengthens that hole's loop, which could then outrank it)."""
+    from . import darts
+
+    cap = darts.AUTO_DARTS if options.darts == "auto" else int(options.darts)
+    share = 1.0 / (1 + cap)
+    first = _flatten_patch(mesh, options, None if progress is None else (
+        lambda stage, x: progress(stage, share * x)), time_ceiling)
+    if first.metrics.limit_met:
+        return first
+    started = time.perf_counter()
+    on_outline = int(first.loops[0][0])  # keeps its id on the cut patch's outline
+
+    def reflatten(cut_mesh: Mesh, seconds_left: float | None) -> FlattenResult:
+        rank = next(k for k, loop in enumerate(cut_mesh.loops) if on_outline in loop)
+        return _flatten_patch(cut_mesh, replace(options, outline_loop=rank), None,
+                              seconds_left)
+
+    result, cut = darts.cut_until(
+        mesh, first, options.max_strain, cap, reflatten,
+        deadline=None if time_ceiling is None else started + time_ceiling,
+        clock=time.perf_counter,
+        progress=None if progress is None else (
+            lambda k: progress("darts", share * (1 + k))))
+    n = mesh.n_vertices
+    used = dict(result.options)
+    used.update(darts=options.darts, outline_loop=options.outline_loop)
+    timings = dict(first.timings_ms) if result is first else {
+        k: round(first.timings_ms.get(k, 0.0) + v, 3) for k, v in result.timings_ms.items()}
+    timings["darts"] = round(1000.0 * (time.perf_counter() - started), 3)
+    warnings = list(first.warnings) + [w for w in result.warnings if w not in first.warnings]
+    if cut.stop != "limit_met":
+        warnings.append(f"max_strain {options.max_strain:g} is not met after "
+                        f"{len(cut.darts)} darts (stop: {cut.stop}); the worst edge "
+                        f"strain is {result.metrics.strain_max:.4g}")
+    if progress is not None:
+        progress("darts", 1.0)
+    return FlattenResult(uv=result.uv[:n], mesh=mesh, metrics=result.metrics, options=used,
+                         timings_ms=timings, warnings=tuple(warnings), relax=result.relax,
+                         auto_tried=result.auto_tried, loops=result.loops,
+                         cut=cut if cut.darts else None)
+
+
+def _turn_to_grain(result: FlattenResult, grain: tuple) -> FlattenResult:
+    """``result`` turned rigidly so the grain's image runs along +x (metrics unchanged)."""
+    from .grain import apply_grain, grain_direction
+
+    pm = result.planar_mesh
+    direction = grain_direction(result.mesh.vertices, grain)
+    planar, turn = apply_grain(pm.vertices, pm.faces, result.planar_uv, direction)
+    n = result.mesh.n_vertices
+    used = dict(result.options)
+    used["grain"] = list(grain)
+    cut = None if result.cut is None else replace(result.cut, uv=planar)
+    return replace(result, uv=planar[:n], options=used, cut=cut,
+                   augmented=None, augmented_uv=None,
+                   grain_turn=float(turn))
+
+
+def _flatten_patch(mesh: Mesh, options: FlattenOptions,
+                   progress: Progress | None = None,
+                   time_ceiling: float | None = None) -> FlattenResult:
+    """Flatten one validated patch (holes kept): initial map, then the optional energy
+    release. Parameters as :func:`flatten`'s.
+    """
     released = options.relax != "none"
     # the map is a fixed share of the whole: small beside a release, everything without
     map_share = MAP_SHARE if released else 0.9
@@ -364,6 +469,10 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
         inner = None if progress is None else (
             lambda stage, x: progress(stage, map_share + (0.99 - map_share) * x))
         asked = None if options.relax_time_limit == "none" else options.relax_time_limit
+        if asked == "auto" and options.max_strain is not None:
+            # a strain limit asks for a property, not a time: the full release, whose
+            # tightening stages need the iterations (docs/darts.md)
+            asked, used["relax_time_limit"] = None, "none"
         if asked == "auto":
             asked = round(max(AUTO_RELEASE_FACTOR * map_seconds - best_seconds,
                               0.5 * map_seconds), 6)
@@ -383,6 +492,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
         uv, report = release(v, f, uv, options.relax, iterations=options.relax_iterations,
                              tolerance=options.relax_tolerance, time_limit=limit,
                              loop=loops, start=start, progress=inner,
+                             max_strain=options.max_strain,
                              solve_seconds=clock.times.get("solve", 0.0) / 1000.0 / map_solves)
         report = replace(report, stretch_solves=solves)
         if report.stop == "time_limit" and options.relax_time_limit != "auto":
@@ -396,7 +506,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
                             "itself; try relax='none' or another method")
         clock.lap("relax")
     metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas,
-                      **_mesh_edge_data(mesh))
+                      max_strain=options.max_strain, **_mesh_edge_data(mesh))
     clock.lap("metrics")
     clock.times["total"] = round(sum(clock.times.values()), 3)
     if progress is not None:
@@ -477,6 +587,8 @@ def flatten_arrays(vertices, faces, index_base: int = 0,
     t0 = time.perf_counter()
     mesh = Mesh.from_arrays(vertices, faces, index_base=index_base, repair=options.repair)
     validate_ms = round(1000.0 * (time.perf_counter() - t0), 3)
+    if options.grain is not None and len(options.grain) == 2 and index_base:
+        options = replace(options, grain=tuple(int(x) - index_base for x in options.grain))
     result = flatten(mesh, options, progress, time_ceiling)
     result.timings_ms["validate"] = validate_ms
     result.timings_ms["total"] = round(result.timings_ms["total"] + validate_ms, 3)

@@ -39,7 +39,7 @@ from flatten_core.export.options import (
 )
 from flatten_core.mesh.io import FORMATS as FILE_FORMATS
 from flatten_core.metrics import Metrics
-from flatten_core.pipeline import MAX_N_V, METHODS, FlattenOptions
+from flatten_core.pipeline import MAX_DARTS, MAX_N_V, MAX_STRAIN, METHODS, FlattenOptions
 
 __all__ = [
     "SURF1_EXAMPLE",
@@ -57,6 +57,8 @@ __all__ = [
     "FileParams",
     "FileUpload",
     "PlanarMesh",
+    "DartInfo",
+    "DartsSummary",
     "MetricsSummary",
     "PatchPlacement",
     "PatchSummary",
@@ -97,6 +99,8 @@ OPTION_BOUNDS: dict[str, dict[str, float]] = {
     "relax_iterations": {"ge": 0, "le": MAX_RELAX_ITERATIONS},
     "relax_tolerance": {"gt": 0, "lt": 1},
     "relax_time_limit": {"gt": 0, "le": MAX_RELAX_SECONDS},
+    "max_strain": {"gt": 0, "le": MAX_STRAIN},
+    "darts": {"ge": 1, "le": MAX_DARTS},
     "outline_loop": {"ge": 0, "le": MAX_OUTLINE_LOOP},
     "layout_gap": {"gt": 0, "le": TOL.max_coordinate},
     "sheet_width": {"gt": 0, "le": TOL.max_coordinate},
@@ -252,9 +256,30 @@ def _format_name(value: Any) -> Any:
 _FileType = Annotated[Literal[("auto", *FILE_FORMATS)], BeforeValidator(_format_name)]
 
 
+def _listed(value: Any) -> Any:
+    """A form's text list, ``"1, 0, 0"`` or ``"[1, 0, 0]"``, as a list of numbers (each an
+    int when it reads as one); anything else is left to the field's own validation."""
+    if not isinstance(value, str):
+        return value
+    text = value.strip().removeprefix("[").removesuffix("]")
+    items = [item.strip() for item in text.split(",")]
+    try:
+        return [int(item) if re.fullmatch(r"[+-]?\d+", item) else float(item)
+                for item in items]
+    except ValueError:
+        return value
+
+
+_FORM_GRAIN = FlattenParams.model_fields["grain"]
+
+
 class FileParams(JsonParams):
     """The form fields of an upload besides ``file``: the options, ``index_base`` of the
     response and ``file_type``."""
+
+    grain: Annotated[_FORM_GRAIN.annotation, BeforeValidator(_listed)] = Field(
+        None, title="grain", description=f"{_FORM_GRAIN.description} In a form: one text "
+        "field, the numbers separated by commas (`1, 0, 0` or `0, 5`).")
 
     index_base: _IndexBase = Field(0, description="Index base of `planar_mesh.faces` in "
                                    "the response (the file's own indexing is its format's).")
@@ -279,13 +304,19 @@ class PlanarMesh(BaseModel):
     faces: list[list[int]] = Field(description="(m, 3) triangles, using the request's "
                                    "`index_base`: those of the flattened patches.")
     index_base: Literal[0, 1] = Field(description="Index base of `faces` (the request's).")
+    source_vertex: list[int] | None = Field(
+        None, description="With darts: for each planar vertex, the input vertex it came "
+        "from (counted from `index_base`); a dart's vertices are split, so the planar mesh "
+        "has more vertices than the input. Null without darts (the planar vertices are the "
+        "input's, one to one).")
 
 
 def _metric_fields() -> dict[str, Any]:
     hints = typing.get_type_hints(Metrics)
     docs = {k: _plain(v) for k, v in _attribute_docs(Metrics).items()}
     return {f.name: (hints[f.name], Field(description=docs.get(f.name) or None))
-            for f in dataclasses.fields(Metrics) if hints[f.name] in (float, int)}
+            for f in dataclasses.fields(Metrics)
+            if hints[f.name] in (float, int, float | None, bool | None)}
 
 
 #: The scalar fields of :class:`flatten_core.metrics.Metrics` (its ``summary()``).
@@ -323,11 +354,38 @@ class RelaxSummary(BaseModel):
                                 "release (Yoshizawa et al. 2004; 0 for other starts).")
 
 
+class DartInfo(BaseModel):
+    """One dart: a slit cut from the boundary inward along mesh edges."""
+
+    vertices: list[int] = Field(description="Input vertex ids along the dart (counted "
+                                "from `index_base`), from its boundary vertex (on a "
+                                "patch's outline or a hole's rim) to its tip.")
+    sides: list[list[_Point2]] = Field(description="Its two sides in the pattern: two "
+                                       "polylines of [u, v] points, boundary to tip.")
+    length: float = Field(description="Its 3D length, model units.")
+
+
+class DartsSummary(BaseModel):
+    """The darts cut so that the pattern meets `max_strain`."""
+
+    stop: Literal["limit_met", "cap", "no_candidate", "time_limit"] = Field(
+        description="Why the cutting ended: `limit_met` (the limit holds), `cap` (the "
+        "most darts `darts` allows), `no_candidate` (no interior vertex left to cut to) "
+        "or `time_limit` (the service's time ran out).")
+    count: int = Field(description="Darts cut.")
+    total_length: float = Field(description="Their 3D length together, model units.")
+    boundary_length: float = Field(description="3D length of the input's boundary loops "
+                                   "(outlines and holes of the flattened patches).")
+    length_ratio: float = Field(description="total_length / boundary_length.")
+    items: list[DartInfo]
+
+
 class PatchPlacement(BaseModel):
     """Where a patch went on the sheet: `uv = R(rotation_deg) uv_solved + offset`."""
 
     rotation_deg: float = Field(description="Anticlockwise turn, degrees (its least-area "
-                                "bounding rectangle onto the axes).")
+                                "bounding rectangle onto the axes; 0 with `grain`, whose "
+                                "turn the pattern already has).")
     offset: _Point2 = Field(description="Translation after the turn, model units.")
     bounds: list[float] = Field(description="`[umin, vmin, umax, vmax]` of its rectangle "
                                 "on the sheet, model units.")
@@ -364,7 +422,10 @@ class FlattenResponse(BaseModel):
     uv: list[_MaybePoint2] = Field(description="(n, 2) planar coordinates per vertex, "
                                    "model units; rows follow the vertices (after "
                                    "`repair`, the repaired ones); `[null, null]` for the "
-                                   "vertices of skipped patches.")
+                                   "vertices of skipped patches. With darts, a vertex "
+                                   "split along a dart has several planar copies: `uv` "
+                                   "holds its first (the whole pattern is `planar_mesh` "
+                                   "with `source_vertex`).")
     planar_mesh: PlanarMesh
     metrics: MetricsSummary  # type: ignore[valid-type]
     method: MethodUsed  # type: ignore[valid-type]
@@ -378,13 +439,20 @@ class FlattenResponse(BaseModel):
         None, description="With `n_v`/`radius` `auto`: each candidate tried and its "
         "E_S + E_C (the least was kept).")
     loops: list[list[int]] = Field(
-        [], description="The pattern's boundary loops as vertex indices (the request's "
-        "`index_base`): each patch's outline, then its holes.")
+        [], description="The pattern's boundary loops as indices of "
+        "`planar_mesh.vertices` (the request's `index_base`; without darts the input's "
+        "vertex indices): each patch's outline, then its holes.")
     patches: list[PatchSummary] | None = Field(
         None, description="Several patches: each one's faces, metrics and placement on "
         "the sheet (null for one patch).")
     skipped: list[SkippedPatch] = Field(
         [], description="Patches left out by `skip_bad_patches`, with their error.")
+    darts: DartsSummary | None = Field(
+        None, description="The darts cut (null when `darts` is `none` or none was needed).")
+    grain_turn: float | None = Field(
+        None, description="With `grain`: the angle the pattern was turned, radians "
+        "anticlockwise (several patches: null; each patch's `placement` and `method` "
+        "keep its own).")
 
 
 class MethodInfo(BaseModel):

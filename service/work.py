@@ -26,6 +26,7 @@ from pydantic import ValidationError
 
 from flatten_core import document
 from flatten_core import errors as core_errors
+from flatten_core.darts import CutPattern, Dart
 from flatten_core.export import flatten_result_glb, formats
 from flatten_core.export.formats import OutputFormat
 from flatten_core.export.options import ExportOptions
@@ -239,6 +240,15 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
     """
     meta = {"index_base": index_base, "export": asdict(export),
             **document.header(result, extra_ms)}
+    arrays = {}
+    cut = result.cut
+    if cut is not None:  # the cut patch: its faces, vertex sources and map, and the darts
+        meta["cut"] = {"stop": cut.stop, "boundary_length": cut.boundary_length,
+                       "darts": [{"vertices": d.vertices.tolist(),
+                                  "planar": d.planar.tolist(), "length": d.length}
+                                 for d in cut.darts]}
+        arrays = {"cut_faces": cut.mesh.faces, "cut_source": cut.source_vertex,
+                  "cut_uv": cut.uv}
     if result.patches is not None:  # what rebuilds them: loops, and the turn in radians
         meta["patches"] = [{**doc, "loops": [x.tolist() for x in p.loops],
                             "angle": p.placement.angle}
@@ -246,8 +256,34 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
     meta["loops"] = [loop.tolist() for loop in result.loops]
     out = io.BytesIO()
     np.savez(out, vertices=result.mesh.vertices, faces=result.mesh.faces, uv=result.uv,
-             meta=np.frombuffer(orjson.dumps(meta), dtype=np.uint8))
+             meta=np.frombuffer(orjson.dumps(meta), dtype=np.uint8), **arrays)
     return out.getvalue()
+
+
+def _validated(vertices: np.ndarray, faces: np.ndarray, skipped: bool) -> Mesh:
+    """A stored mesh rebuilt by :meth:`Mesh.from_arrays` (the one door in); with skipped
+    patches, whose vertices are in no face, the rest is validated and the mesh keeps every
+    vertex, as :func:`flatten_core.patches.flatten_patches` built it."""
+    if not skipped:
+        return Mesh.from_arrays(vertices, faces)
+    ids = np.unique(faces)
+    Mesh.from_arrays(vertices[ids], np.searchsorted(ids, faces))
+    return Mesh(vertices, faces)
+
+
+def _stored_cut(mesh: Mesh, stored: dict[str, Any], arrays: dict[str, np.ndarray],
+                skipped: bool) -> CutPattern:
+    """The darts' cut of a stored result: the cut patch rebuilt on ``mesh``'s vertices
+    (``source_vertex`` picks them) and validated as :func:`_validated` does."""
+    source = arrays["cut_source"]
+    cut_mesh = dataclasses.replace(_validated(mesh.vertices[source], arrays["cut_faces"],
+                                              skipped), repairs=mesh.repairs)
+    darts = tuple(Dart(vertices=np.asarray(d["vertices"], dtype=np.int64),
+                       planar=np.asarray(d["planar"], dtype=np.int64), length=d["length"])
+                  for d in stored["darts"])
+    return CutPattern(mesh=cut_mesh, uv=arrays["cut_uv"], source_vertex=source,
+                      darts=darts, stop=stored["stop"],
+                      boundary_length=stored["boundary_length"])
 
 
 def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[str, float]]:
@@ -261,27 +297,32 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
     with np.load(io.BytesIO(data), allow_pickle=False) as npz:
         vertices, faces, uv = npz["vertices"], npz["faces"], npz["uv"]
         meta = orjson.loads(npz["meta"].tobytes())
-    if meta.get("skipped"):  # skipped patches' vertices are in no face: validate the rest
-        ids = np.unique(faces)
-        Mesh.from_arrays(vertices[ids], np.searchsorted(ids, faces))
-        mesh = Mesh(vertices, faces)  # as flatten_patches built it: every input vertex
-    else:
-        mesh = Mesh.from_arrays(vertices, faces)  # validated again: the one door in
+        cut_arrays = ({k: npz[k] for k in ("cut_faces", "cut_source", "cut_uv")}
+                      if "cut" in meta else None)
+    mesh = _validated(vertices, faces, bool(meta.get("skipped")))
     if meta["repairs"]:  # the stored arrays are repair's output; keep what it changed
         mesh = dataclasses.replace(mesh, repairs=tuple(meta["repairs"]))
-    metrics = measure(vertices, faces, uv, mesh.edges)
-    relax = None if meta.get("relax") is None else ReleaseReport(**meta["relax"])
-    patches = meta.get("patches")
     # "options": the key of results stored before the header was the document's
     options = meta["method"] if "method" in meta else meta["options"]
+    limit = options.get("max_strain")
+    cut = None if cut_arrays is None else _stored_cut(mesh, meta["cut"], cut_arrays,
+                                                      bool(meta.get("skipped")))
+    planar = mesh if cut is None else cut.mesh
+    planar_uv = uv if cut is None else cut.uv
+    metrics = measure(planar.vertices, planar.faces, planar_uv, planar.edges,
+                      max_strain=limit)
+    relax = None if meta.get("relax") is None else ReleaseReport(**meta["relax"])
+    patches = meta.get("patches")
     result = FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=options,
                            timings_ms=meta["timings_ms"], warnings=tuple(meta["warnings"]),
                            relax=relax, auto_tried=meta.get("auto_tried"),
                            loops=tuple(np.asarray(x, dtype=np.int64)
                                        for x in meta.get("loops", ())),
-                           patches=None if patches is None else rebuild_patches(patches, mesh,
-                                                                               uv),
-                           skipped=tuple(meta.get("skipped", ())))
+                           patches=None if patches is None else rebuild_patches(
+                               patches, planar, planar_uv, limit,
+                               None if cut is None else cut.source_vertex),
+                           skipped=tuple(meta.get("skipped", ())), cut=cut,
+                           grain_turn=meta.get("grain_turn"))
     return result, meta["index_base"], ExportOptions(**meta["export"]), meta["timings_ms"]
 
 

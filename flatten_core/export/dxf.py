@@ -5,8 +5,9 @@ patch; ``HOLES`` one closed LWPOLYLINE per hole; ``SEAM_ALLOWANCE`` the outlines
 outward and the holes inward by ``seam_allowance`` (optional); ``INTERNAL_EDGES`` open
 LWPOLYLINEs that draw every interior mesh edge once (optional); ``LABEL`` one MTEXT with
 the metrics below the pattern and, with several patches, one inside each with its number
-(and its metrics). Coordinates are ``result.uv`` unchanged, in input units; ``$INSUNITS``
-says what a unit is (from the explicit ``units`` option, never guessed).
+(and its metrics); ``DARTS`` two open LWPOLYLINEs per dart (its sides, boundary to tip),
+when darts were cut. Coordinates are the pattern's planar ones unchanged, in input units;
+``$INSUNITS`` says what a unit is (from the explicit ``units`` option, never guessed).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from ezdxf.enums import MTextEntityAlignment
 
 from flatten_core.export.options import INSUNITS, ExportOptions
 from flatten_core.export.pattern import (
+    DARTS_LAYER,
     EDGES_LAYER,
     HOLES_LAYER,
     LABEL_LAYER,
@@ -35,9 +37,9 @@ __all__ = ["DXF_VERSION", "LAYER_COLOURS", "pattern_document", "write_dxf"]
 DXF_VERSION = "R2010"
 
 #: AutoCAD colour index of each layer: white/black outline, magenta holes, red seam (the
-#: cut line when present), blue interior edges, green label.
+#: cut line when present), blue interior edges, green label, orange darts.
 LAYER_COLOURS = {OUTLINE_LAYER: 7, HOLES_LAYER: 6, SEAM_LAYER: 1, EDGES_LAYER: 5,
-                 LABEL_LAYER: 3}
+                 LABEL_LAYER: 3, DARTS_LAYER: 30}
 
 #: Label text height as a share of the pattern's larger side.
 _LABEL_HEIGHT = 0.025
@@ -73,6 +75,8 @@ def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
         used.append(EDGES_LAYER)
     if pattern.label or any(p.tag for p in pieces):
         used.append(LABEL_LAYER)
+    if pattern.darts:
+        used.append(DARTS_LAYER)
     for name in used:
         doc.layers.add(name, color=LAYER_COLOURS[name])
 
@@ -93,6 +97,9 @@ def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
         # Python object per entity (a 50k-face mesh has 75k interior edges).
         for trail in pattern.interior_trails:
             _add_polyline(msp, trail, False, EDGES_LAYER)
+    for sides in pattern.darts:
+        for side in sides:
+            _add_polyline(msp, side, False, DARTS_LAYER)
     if pattern.label:
         umin, vmin, umax, vmax = pattern.bounds()
         height = _LABEL_HEIGHT * max(umax - umin, vmax - vmin)

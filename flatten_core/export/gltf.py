@@ -186,11 +186,12 @@ def flatten_result_glb(result, options=None) -> bytes:
     """GLB of a :class:`~flatten_core.pipeline.FlattenResult`, coloured by area distortion
     (``options``, the format table's export options, has nothing for a GLB).
 
-    Several patches stay one mesh, each with its place on the sheet as UVs; the vertices
+    The surface is the planar mesh's (with darts the cut one, its split vertices apart);
+    several patches stay one mesh, each with its place on the sheet as UVs; the vertices
     of skipped patches (no planar position, in no face) are left out.
     """
-    mesh = result.mesh
-    vertices, faces, uv = mesh.vertices, mesh.faces, np.asarray(result.uv)
+    mesh = result.planar_mesh
+    vertices, faces, uv = mesh.vertices, mesh.faces, np.asarray(result.planar_uv)
     if not np.isfinite(uv).all():
         ids = np.unique(faces)
         vertices, faces, uv = vertices[ids], np.searchsorted(ids, faces), uv[ids]

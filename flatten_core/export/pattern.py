@@ -15,9 +15,9 @@ from flatten_core.export.options import ExportOptions
 from flatten_core.pipeline import FlattenResult
 
 __all__ = ["OUTLINE_LAYER", "HOLES_LAYER", "SEAM_LAYER", "EDGES_LAYER", "LABEL_LAYER",
-           "Piece", "Pattern", "pattern_of", "pieces_of", "outline_of", "edge_trails",
-           "interior_trails_of", "seam_outline", "seam_rings", "label_lines",
-           "made_by", "label_height", "CHAR_WIDTH",
+           "DARTS_LAYER", "Piece", "Pattern", "pattern_of", "pieces_of", "darts_of",
+           "outline_of", "edge_trails", "interior_trails_of", "seam_outline", "seam_rings",
+           "label_lines", "made_by", "label_height", "CHAR_WIDTH",
            "polygon_area", "polygon_perimeter"]
 
 #: Layer names, the same in DXF (layers) and SVG (``<g>`` ids / Inkscape layers).
@@ -26,6 +26,7 @@ HOLES_LAYER = "HOLES"
 SEAM_LAYER = "SEAM_ALLOWANCE"
 EDGES_LAYER = "INTERNAL_EDGES"
 LABEL_LAYER = "LABEL"
+DARTS_LAYER = "DARTS"
 
 #: A piece's tag (number and metrics) height, as a share of its rectangle's shorter side.
 _TAG_SHARE = 0.08
@@ -38,7 +39,7 @@ class Piece:
     Attributes
     ----------
     outline : (b, 2) float64
-        Its outline in ``result.uv``, anticlockwise when the map keeps orientation;
+        Its outline in ``result.planar_uv``, anticlockwise when the map keeps orientation;
         closed implicitly (the last point joins the first).
     holes : tuple of (b_i, 2) float64
         Its holes, each closed implicitly (clockwise, as walked with the faces).
@@ -82,12 +83,16 @@ class Pattern:
         Lines of the metrics label (empty when ``label`` is off).
     units : str
         The ``units`` option.
+    darts : tuple of (2, p_i, 2) float64
+        Each dart's two sides, boundary to tip (empty without darts); the outline runs
+        along them too, so a cutter cuts them and a maker sees where to sew.
     """
 
     pieces: tuple[Piece, ...]
     interior_trails: tuple[np.ndarray, ...] | None
     label: tuple[str, ...]
     units: str
+    darts: tuple[np.ndarray, ...] = ()
 
     def bounds(self) -> tuple[float, float, float, float]:
         """``(umin, vmin, umax, vmax)`` of the outlines and the seams, input units."""
@@ -111,16 +116,26 @@ def polygon_perimeter(points: np.ndarray) -> float:
 def pieces_of(result: FlattenResult) -> list[tuple[int | None, np.ndarray,
                                                    tuple[np.ndarray, ...], object]]:
     """``(number, outline ids, hole ids, metrics)`` of each patch of a result: its loops as
-    vertex ids of ``result.mesh``; number and metrics None for a lone patch."""
+    vertex ids of ``result.planar_mesh`` (the input's own without darts); number and
+    metrics None for a lone patch."""
     if result.patches:
         return [(p.number, p.loops[0], p.loops[1:], p.metrics) for p in result.patches]
-    loops = result.loops or (result.mesh.boundary_loop,)
+    loops = result.loops or (result.planar_mesh.boundary_loop,)
     return [(None, loops[0], tuple(loops[1:]), None)]
 
 
 def outline_of(result: FlattenResult) -> np.ndarray:
-    """(b, 2) float64 planar outline of a lone patch: ``result.uv`` along its outline."""
-    return np.array(result.uv[pieces_of(result)[0][1]], dtype=np.float64)
+    """(b, 2) float64 planar outline of a lone patch: ``result.planar_uv`` along its
+    outline (with darts, the cut patch's: the darts' sides included)."""
+    return np.array(result.planar_uv[pieces_of(result)[0][1]], dtype=np.float64)
+
+
+def darts_of(result: FlattenResult) -> tuple[np.ndarray, ...]:
+    """Each dart's two sides as (2, p_i, 2) float64 planar polylines (empty without)."""
+    cut = result.cut
+    if cut is None:
+        return ()
+    return tuple(np.asarray(cut.sides_uv(d), dtype=np.float64) for d in cut.darts)
 
 
 def _pointer_steps(n: int) -> int:
@@ -207,8 +222,8 @@ def edge_trails(edges: np.ndarray) -> list[np.ndarray]:
 
 def interior_trails_of(result: FlattenResult) -> tuple[np.ndarray, ...]:
     """Planar polylines (p_i, 2) float64 drawing each edge shared by two faces once."""
-    table = result.mesh.edge_table
-    uv = np.asarray(result.uv, dtype=np.float64)
+    table = result.planar_mesh.edge_table
+    uv = np.asarray(result.planar_uv, dtype=np.float64)
     return tuple(uv[t] for t in edge_trails(table.edges[table.face_count == 2]))
 
 
@@ -311,7 +326,7 @@ def label_lines(result: FlattenResult, options: ExportOptions) -> tuple[str, ...
     unit = "" if options.units == "unitless" else f" {options.units}"
     square = "" if options.units == "unitless" else f" {options.units}\u00b2"
     pieces = pieces_of(result)
-    uv = np.asarray(result.uv, dtype=np.float64)
+    uv = np.asarray(result.planar_uv, dtype=np.float64)
     area = sum(abs(polygon_area(uv[outline])) - sum(abs(polygon_area(uv[h])) for h in holes)
                for _, outline, holes, _ in pieces)
     length = sum(polygon_perimeter(uv[outline]) for _, outline, _, _ in pieces)
@@ -330,6 +345,12 @@ def label_lines(result: FlattenResult, options: ExportOptions) -> tuple[str, ...
         f"A'/A {m.area_ratio_min:.3f}..{m.area_ratio_max:.3f}  "
         f"edge strain max {m.strain_max:.4f} p95 {m.strain_p95:.4f}",
     ]
+    if m.max_strain is not None:
+        lines.append(f"strain limit {m.max_strain:g}: {'met' if m.limit_met else 'NOT met'}")
+    if result.cut is not None:
+        c = result.cut
+        lines.append(f"darts {len(c.darts)}, length {c.total_length:.6g}{unit} "
+                     f"({c.total_length / c.boundary_length:.3f} of the boundary)")
     if result.skipped:
         lines.append("skipped patches " + ", ".join(str(s["patch"]) for s in result.skipped))
     if options.seam_allowance > 0:
@@ -361,7 +382,7 @@ def _tag(outline: np.ndarray, holes: tuple[np.ndarray, ...]) -> tuple[np.ndarray
 def pattern_of(result: FlattenResult, options: ExportOptions | None = None) -> Pattern:
     """The :class:`Pattern` of a flattening under ``options`` (defaults: outline + label)."""
     options = ExportOptions() if options is None else options
-    uv = np.asarray(result.uv, dtype=np.float64)
+    uv = np.asarray(result.planar_uv, dtype=np.float64)
     pieces = []
     listed = pieces_of(result)
     for number, outline_ids, hole_ids, metrics in listed:
@@ -381,4 +402,5 @@ def pattern_of(result: FlattenResult, options: ExportOptions | None = None) -> P
         interior_trails=interior_trails_of(result) if options.internal_edges else None,
         label=label_lines(result, options) if options.label else (),
         units=options.units,
+        darts=darts_of(result),
     )

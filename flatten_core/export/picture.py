@@ -3,8 +3,8 @@
 The planar mesh is drawn with each face coloured by its area ratio A'/A (log scale,
 blue shrunk, red stretched, white exact) or by the strain of its most strained edge
 (linear, symmetric about 0), with a colour bar and the metrics in the title; flipped
-faces are outlined in black, outlines and holes drawn, and every patch of several
-numbered. Optionally the 3D patch, coloured alike, sits beside it.
+faces are outlined in black, outlines and holes drawn, darts in orange, and every patch
+of several numbered. Optionally the 3D patch, coloured alike, sits beside it.
 This is the only module of ``flatten_core`` that imports matplotlib, and it never
 touches pyplot or the global backend: figures are drawn on their own Agg canvas.
 """
@@ -46,7 +46,7 @@ def face_edge_strain(result: FlattenResult) -> np.ndarray:
     A face's three edges are looked up in the mesh's edge table, whose order is the one
     ``result.metrics.edge_strain`` is measured in.
     """
-    table = result.mesh.edge_table
+    table = result.planar_mesh.edge_table
     strain = np.asarray(result.metrics.edge_strain, dtype=np.float64)
     if len(strain) != len(table.edges):
         raise errors.InvalidOption(
@@ -146,14 +146,16 @@ def _font_pt(options: ExportOptions) -> float:
 
 
 def _drawn(result: FlattenResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``(uv, vertices, faces, ids)`` to draw: the vertices of skipped patches (NaN uv,
-    in no face) left out, ``ids`` the mesh row of each drawn vertex."""
-    uv = np.asarray(result.uv, dtype=np.float64)
-    faces = result.mesh.faces
+    """``(uv, vertices, faces, ids)`` to draw, of the planar mesh (with darts the cut one):
+    the vertices of skipped patches (NaN uv, in no face) left out, ``ids`` the planar row
+    of each drawn vertex."""
+    uv = np.asarray(result.planar_uv, dtype=np.float64)
+    planar = result.planar_mesh
+    faces = planar.faces
     if np.isfinite(uv).all():
-        return uv, result.mesh.vertices, faces, np.arange(len(uv))
+        return uv, planar.vertices, faces, np.arange(len(uv))
     ids = np.unique(faces)
-    return uv[ids], result.mesh.vertices[ids], np.searchsorted(ids, faces), ids
+    return uv[ids], planar.vertices[ids], np.searchsorted(ids, faces), ids
 
 
 def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
@@ -200,6 +202,13 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
             ax2.annotate(str(number), rim.mean(axis=0), ha="center", va="center",
                          weight="bold",
                          fontsize=_font_pt(options) * float(np.clip(share / 0.08, 0.35, 1.0)))
+    if result.cut is not None and result.cut.darts:
+        sides = [np.searchsorted(ids, side) for dart in result.cut.darts
+                 for side in dart.planar]
+        for k, side in enumerate(sides):
+            ax2.plot(*uv[side].T, color="#ff7f00", linewidth=1.2,
+                     label=None if k else f"darts ({len(result.cut.darts)})")
+        ax2.legend(loc="upper right")
     ax2.set_aspect("equal")
     ax2.set(xlabel="u (input units)", ylabel="v (input units)", title="planar pattern")
     # The bar hangs off the plot itself, so it stays beside the pattern whatever its aspect.

@@ -2,11 +2,12 @@
 
 The document's ``width``/``height`` are in ``mm`` and its viewBox spans the same number
 of user units, so one user unit is one millimetre on paper, a plotter or a laser cutter.
-Coordinates are ``result.uv`` times :data:`~flatten_core.export.options.MM_PER_UNIT`,
+Coordinates are ``result.planar_uv`` times :data:`~flatten_core.export.options.MM_PER_UNIT`,
 with v flipped (SVG's y runs down) so the pattern is not mirrored. Each layer is a
 ``<g>`` with the layer's name as ``id`` and as an Inkscape layer label: ``OUTLINE`` (one
-polygon per patch), ``HOLES``, ``SEAM_ALLOWANCE``, ``INTERNAL_EDGES`` and ``LABEL`` (the
-metrics below the pattern; with several patches each one's number inside it).
+polygon per patch), ``HOLES``, ``SEAM_ALLOWANCE``, ``INTERNAL_EDGES``, ``LABEL`` (the
+metrics below the pattern; with several patches each one's number inside it) and, when
+darts were cut, ``DARTS`` (one open path per side).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 from flatten_core.export.options import MM_PER_UNIT, ExportOptions
 from flatten_core.export.pattern import (
     CHAR_WIDTH,
+    DARTS_LAYER,
     EDGES_LAYER,
     HOLES_LAYER,
     LABEL_LAYER,
@@ -36,7 +38,7 @@ INKSCAPE_NS = "http://www.inkscape.org/namespaces/inkscape"
 
 #: Stroke colour of each layer, matching the DXF's colour indices.
 LAYER_STROKES = {OUTLINE_LAYER: "#000000", HOLES_LAYER: "#ff00ff", SEAM_LAYER: "#ff0000",
-                 EDGES_LAYER: "#0000ff", LABEL_LAYER: "#008000"}
+                 EDGES_LAYER: "#0000ff", LABEL_LAYER: "#008000", DARTS_LAYER: "#ff7f00"}
 
 #: Hairline width in mm (laser cutters read thin strokes as cut lines).
 STROKE_MM = 0.1
@@ -86,6 +88,10 @@ def pattern_svg(pattern: Pattern) -> str:
              + p.hole_seams]
     if seams:
         parts.append(_layer(SEAM_LAYER, polygons(seams)))
+    if pattern.darts:
+        paths = "\n".join(f'<polyline points="{_points(mm(side))}"/>'
+                          for sides in pattern.darts for side in sides)
+        parts.append(_layer(DARTS_LAYER, paths))
     width_right = x1
     bottom = y1
     texts = []

@@ -9,6 +9,9 @@ time) and report progress through it:
   infinite at inversion, does not), then springs.
 * ``metric``: those two, then the polish of the paper's own errors E_S + E_C
   (:mod:`.metric`) from whichever of the two maps has the lower E_S + E_C, strain capped.
+  With a strain limit ``max_strain``, the polish starts from the best map within it (the
+  cap then min(own cap, limit)); when none is, tightening stages first pull the worst
+  edges in (:mod:`.limit`), and the cap holds whatever they reach.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from flatten_core import errors
 
 from .budget import Budget, Progress
 from .flip_guard import boundary_self_overlaps, overlap_guard, signed_double_areas
+from .limit import start_within
 from .local_global import ArapRelease, LocalGlobalRelease, SpringRelease
 from .metric import MetricRelease, polish, strain_cap
 from .report import ReleaseReport
@@ -110,7 +114,8 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             energy: str = "metric", *, iterations: int = 500, tolerance: float = 1e-6,
             time_limit: float | None = None, loop: np.ndarray | None = None,
             start: str = "given", progress: Progress | None = None,
-            solve_seconds: float = 0.0) -> tuple[np.ndarray, ReleaseReport]:
+            solve_seconds: float = 0.0, max_strain: float | None = None,
+            ) -> tuple[np.ndarray, ReleaseReport]:
     """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
 
     Parameters
@@ -141,6 +146,9 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         Seconds of one sparse solve of the initial map (0: unknown): with a time limit,
         the symmetric Dirichlet opening of ``spring`` and ``metric`` is skipped when one of
         its steps (:data:`OPENING_STEP_SOLVES` such solves) would not fit in its share.
+    max_strain : float, optional
+        Limit on every edge's ``|L' - L| / L`` that the ``metric`` polish honours where
+        it can (see the module docstring); the other recipes ignore it.
 
     Returns
     -------
@@ -190,11 +198,18 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             objective = MetricRelease(vertices, faces, spring=spring)
             score = {id(x): sum(objective.errors_of(x)) for x in (uv, opened, sprung)}
             best = min((sprung, opened), key=lambda x: score[id(x)])
-            objective.max_strain = strain_cap(objective, best)
+            cap = strain_cap(objective, best)
+            if max_strain is not None:  # the limit's start and cap (:mod:`.limit`)
+                best, cap, tightened = start_within(objective, (sprung, opened, uv), score,
+                                                    best, max_strain, budget, tolerance,
+                                                    admissible=guard)
+                warm += tightened
+            objective.max_strain = cap
             out, info = polish(objective, best, budget, tolerance, admissible=guard)
             initial = score[id(uv)]
             final = info["final"]
-            if final > initial:  # the opening made it worse and the polish had no time
+            if final > initial and max_strain is None:  # the opening made it worse and
+                # the polish had no time (under a limit, the start may be outside it)
                 out, final = uv, initial
             if info["stop"] != "time_limit" and budget.expired():
                 info["stop"] = "time_limit"

@@ -137,6 +137,8 @@ def _outside(bound: dict[str, float], integral: bool) -> list[tuple[str, float]]
 #: Caps of the transport alone (the core accepts more: the CLI is not a shared service).
 SCHEMA_ONLY = {("relax_iterations", "le"), ("radius", "le"), ("relax_time_limit", "le"),
                ("outline_loop", "le"), ("layout_gap", "le"), ("sheet_width", "le")}
+#: Options the core accepts only beside another (darts are cut against a strain limit).
+COMPANIONS = {"darts": {"max_strain": 0.1}}
 
 
 @pytest.mark.parametrize("core, params, bounds", [
@@ -152,10 +154,10 @@ def test_bounds_are_enforced_by_schema_and_core(core, params, bounds):
                 params.model_validate({name: value})
             if (name, key) not in SCHEMA_ONLY:
                 with pytest.raises(errors.InvalidOption):
-                    core(**{name: value})
+                    core(**{name: value}, **COMPANIONS.get(name, {}))
         for value in (v for k, v in bound.items() if k in ("ge", "le")):
             assert getattr(params.model_validate({name: value}), name) == value
-            core(**{name: value})
+            core(**{name: value}, **COMPANIONS.get(name, {}))
 
 
 @pytest.mark.parametrize("value", [float("nan"), float("inf"), "nan", "-inf"])
@@ -191,8 +193,13 @@ def test_metrics_summary_model_equals_metrics_summary():
     assert set(MetricsSummary.model_fields) == set(result.metrics.summary())
     MetricsSummary.model_validate(result.metrics.summary())
     scalar = {f.name for f in dataclasses.fields(Metrics)
-              if typing.get_type_hints(Metrics)[f.name] in (float, int)}
+              if typing.get_type_hints(Metrics)[f.name] in (float, int, float | None,
+                                                             bool | None)}
     assert scalar == set(MetricsSummary.model_fields)
+    limited = flatten_arrays(SURF1_VERTICES, SURF1_FACES, 1,
+                             FlattenOptions(max_strain=0.5)).metrics.summary()
+    assert MetricsSummary.model_validate(limited).max_strain == 0.5
+    assert isinstance(limited["limit_met"], bool)
 
 
 def test_surf1_example_is_the_papers_surf1():

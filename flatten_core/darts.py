@@ -1,0 +1,445 @@
+"""Darts: slits cut from a patch's boundary inward so its pattern can meet a strain limit.
+
+No planar map of a curved patch is free of strain; a cut lets the pattern open where the
+surface's curvature would otherwise stretch it (a dart, as a tailor sews one shut). The
+strain a pattern cannot avoid comes from the surface's Gaussian curvature, the angle
+defect ``2 pi - sum of corner angles`` at each interior vertex; a vertex on a cut is on
+the boundary, where the angles are free, so a dart through curved vertices releases their
+curvature. A dart here is a path along mesh edges from a vertex of the original boundary
+(the outline or a hole's rim: both are edges of the material, and the nearer gives the
+shorter dart) to an interior tip: the shortest path in 3D (Dijkstra over the edges) to
+the vertex with the most curvature about it (:func:`curvature_score`) among those where
+the current pattern breaks the limit, from an unused vertex of the original boundary or
+on from an earlier dart's tip (that dart then runs deeper, rather than a new one beside
+it). Its vertices are split so the patch keeps its loops (each vertex before the tip
+duplicated, the tip kept single: the loop the dart starts on runs along both its sides),
+and the cut patch is flattened again; :func:`cut_until` repeats that until the limit
+holds or the cap is reached.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from .mesh import Mesh
+from .mesh.geometry import corner_angles
+
+__all__ = ["AUTO_DARTS", "Dart", "CutPattern", "angle_defects", "curvature_score",
+           "vertex_strain", "dart_path", "cut_along", "cut_until", "DartsStop"]
+
+#: The most darts ``darts="auto"`` cuts.
+AUTO_DARTS = 12
+#: Cuts (and re-flattenings) per dart allowed at most: a cut either starts a new dart at
+#: the original boundary or runs an existing one on from its tip, deeper.
+ROUNDS_PER_DART = 8
+#: Each batch of cuts (one flattening) is this many times the last (the first: 1 cut).
+BATCH_GROWTH = 2
+#: Rings of neighbours whose curvature a vertex's score sums (a scan's curvature is noisy
+#: vertex by vertex; the dart should aim at where it concentrates).
+CURVATURE_RINGS = 2
+
+#: Why the cutting ended: the limit holds, the cap on darts, no vertex left to cut to, or
+#: the time the caller allowed ran out.
+DartsStop = str  # "limit_met" | "cap" | "no_candidate" | "time_limit"
+
+
+@dataclass(frozen=True)
+class Dart:
+    """One dart of a cut pattern.
+
+    Attributes
+    ----------
+    vertices : (k + 1,) int64
+        Input vertex ids along the dart, from its boundary vertex to its tip.
+    planar : (2, k + 1) int64
+        The planar (cut-mesh) vertex ids of its two sides, each from the boundary to the
+        shared tip.
+    length : float
+        Its 3D length, input units.
+    """
+
+    vertices: np.ndarray
+    planar: np.ndarray
+    length: float
+
+
+@dataclass(frozen=True)
+class CutPattern:
+    """A patch cut by darts, and its planar pattern.
+
+    Attributes
+    ----------
+    mesh : Mesh
+        The cut patch, as many loops as the input: ``vertices =
+        input.vertices[source_vertex]`` (N, 3), ``faces`` (m, 3) the input's faces, row
+        for row, on the planar vertex ids (with several patches, all of them).
+    uv : (N, 2) float64
+        Planar coordinates of the cut patch's vertices, input units.
+    source_vertex : (N,) int64
+        For each planar vertex, the input vertex it came from; the first n are the input's
+        own, in order (so ``uv[:n]`` holds each input vertex's first copy).
+    darts : tuple of Dart
+    stop : str
+        ``limit_met``, ``cap``, ``no_candidate`` or ``time_limit``.
+    boundary_length : float
+        3D length of the input's boundary loops (outline and holes, every patch's), input
+        units: darts are measured against it.
+    """
+
+    mesh: Mesh
+    uv: np.ndarray
+    source_vertex: np.ndarray
+    darts: tuple[Dart, ...]
+    stop: str
+    boundary_length: float
+
+    @property
+    def total_length(self) -> float:
+        """Sum of the darts' 3D lengths, input units."""
+        return float(sum(d.length for d in self.darts))
+
+    def sides_uv(self, dart: Dart) -> np.ndarray:
+        """(2, k + 1, 2) float64 planar polylines of a dart's two sides."""
+        return self.uv[dart.planar]
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready: ``stop``, ``count``, lengths and each dart's ids and sides."""
+        return {
+            "stop": self.stop,
+            "count": len(self.darts),
+            "total_length": self.total_length,
+            "boundary_length": self.boundary_length,
+            "length_ratio": self.total_length / self.boundary_length,
+            "items": [{"vertices": d.vertices.tolist(),
+                       "sides": self.sides_uv(d).tolist(),
+                       "length": d.length} for d in self.darts],
+        }
+
+
+def angle_defects(mesh: Mesh) -> np.ndarray:
+    """(N,) float64 angle defect ``2 pi - sum of corner angles`` of each vertex, radians:
+    the discrete Gaussian curvature a flat pattern must absorb there; 0 on the boundary
+    (a boundary vertex's angles are free)."""
+    angles = corner_angles(mesh.vertices, mesh.faces)
+    total = np.bincount(mesh.faces.reshape(-1), angles.reshape(-1), mesh.n_vertices)
+    defect = 2.0 * np.pi - total
+    defect[np.concatenate(mesh.loops)] = 0.0
+    return defect
+
+
+def curvature_score(mesh: Mesh, rings: int = CURVATURE_RINGS) -> np.ndarray:
+    """(N,) float64 curvature about each vertex: ``|angle defect|`` summed over its
+    ``rings`` rings of neighbours, nearer ones counted more (``(A + I)^rings`` applied,
+    A the vertex adjacency)."""
+    n = mesh.n_vertices
+    i, j = mesh.edges.T
+    step = sp.csr_matrix((np.ones(2 * len(i) + n), (np.r_[i, j, np.arange(n)],
+                                                    np.r_[j, i, np.arange(n)])), shape=(n, n))
+    score = np.abs(angle_defects(mesh))
+    for _ in range(rings):
+        score = step @ score
+    return score
+
+
+def vertex_strain(mesh: Mesh, edge_strain: np.ndarray) -> np.ndarray:
+    """(N,) float64 the largest ``|strain|`` of each vertex's edges.
+
+    Parameters
+    ----------
+    mesh : Mesh
+    edge_strain : (k,) float64
+        Strain of each of ``mesh.edges``.
+    """
+    i, j = mesh.edges.T
+    strain = np.abs(edge_strain)
+    worst = np.zeros(mesh.n_vertices)
+    np.maximum.at(worst, i, strain)
+    np.maximum.at(worst, j, strain)
+    return worst
+
+
+def dart_path(mesh: Mesh, worst: np.ndarray, starts: np.ndarray,
+              max_strain: float) -> np.ndarray | None:
+    """The next dart of a cut patch: (k + 1,) vertex ids from one of ``starts`` to a tip.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The (cut) patch.
+    worst : (N,) float64
+        Each vertex's largest edge strain in the current pattern (:func:`vertex_strain`).
+    starts : (s,) int64
+        Boundary vertices a dart may start from.
+    max_strain : float
+        The limit: the tip is chosen among the vertices with an edge past it.
+
+    Returns
+    -------
+    (k + 1,) int64 or None
+        The shortest 3D path (over edges whose ends are interior, leaving a start once)
+        to the interior vertex with the largest :func:`curvature_score` among those with an
+        edge past the limit (ties: the most strained; all reachable interior vertices when
+        none of those is); None when no interior vertex is reachable.
+    """
+    n = mesh.n_vertices
+    interior = np.ones(n, dtype=bool)
+    interior[np.concatenate(mesh.loops)] = False
+    if not interior.any() or len(starts) == 0:
+        return None
+    i, j = mesh.edges.T
+    w = mesh.edge_lengths
+    start = np.zeros(n, dtype=bool)
+    start[starts] = True
+    both = interior[i] & interior[j]
+    rows = [i[both], j[both], i[start[i] & interior[j]], j[start[j] & interior[i]]]
+    cols = [j[both], i[both], j[start[i] & interior[j]], i[start[j] & interior[i]]]
+    wts = [w[both], w[both], w[start[i] & interior[j]], w[start[j] & interior[i]]]
+    graph = sp.csr_matrix((np.concatenate(wts), (np.concatenate(rows),
+                                                 np.concatenate(cols))), shape=(n, n))
+    dist, pred, _ = csgraph.dijkstra(graph, directed=True, indices=np.flatnonzero(start),
+                                     min_only=True, return_predecessors=True)
+    reachable = interior & np.isfinite(dist)
+    candidates = np.flatnonzero(reachable & (worst > max_strain))
+    if not len(candidates):
+        candidates = np.flatnonzero(reachable)
+    if not len(candidates):
+        return None
+    score = curvature_score(mesh)
+    tip = int(candidates[np.lexsort((-worst[candidates], -score[candidates]))[0]])
+    path = [tip]
+    while not start[path[-1]]:
+        path.append(int(pred[path[-1]]))
+    return np.array(path[::-1], dtype=np.int64)
+
+
+def cut_along(faces: np.ndarray, n_vertices: int, path: np.ndarray,
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Split a disk along ``path`` (a boundary vertex, interior vertices, a tip).
+
+    Each path vertex but the tip gets a new copy on the path's left side (the side of the
+    faces holding the half-edges ``path[i] -> path[i + 1]``); the faces there use it.
+
+    Returns
+    -------
+    faces : (m, 3) int64
+        New faces, same rows.
+    copies : (k,) int64
+        The new vertex ids, ``n_vertices`` onwards, one per path vertex but the tip.
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    out = faces.copy()
+    k = len(path) - 1
+    copies = np.arange(n_vertices, n_vertices + k, dtype=np.int64)
+    for idx in range(k):
+        v, nxt = int(path[idx]), int(path[idx + 1])
+        cut = {nxt} if idx == 0 else {nxt, int(path[idx - 1])}
+        fan = np.flatnonzero((faces == v).any(axis=1))
+        corner = np.argmax(faces[fan] == v, axis=1)
+        succ = faces[fan, (corner + 1) % 3]
+        pre = faces[fan, (corner + 2) % 3]
+        left = fan[np.flatnonzero(succ == nxt)[0]]
+        # faces of the fan joined across an uncut edge (v, w): a walk from ``left``
+        by_w: dict[int, list[int]] = {}
+        for f, a, b in zip(fan, succ, pre, strict=True):
+            for w in (int(a), int(b)):
+                if w not in cut:
+                    by_w.setdefault(w, []).append(int(f))
+        side, todo = {int(left)}, [int(left)]
+        while todo:
+            f = todo.pop()
+            row = faces[f]
+            for w in row:
+                w = int(w)
+                if w != v and w not in cut:
+                    for g in by_w.get(w, ()):
+                        if g not in side:
+                            side.add(g)
+                            todo.append(g)
+        if len(side) == len(fan):
+            raise ValueError(f"the path does not separate the faces around vertex {v}")
+        rows = np.fromiter(side, dtype=np.int64)
+        out[rows] = np.where(faces[rows] == v, copies[idx], out[rows])
+    return out, copies
+
+
+@dataclass(frozen=True)
+class _CutState:
+    """A patch after some cuts: the cut patch, its ``source_vertex``, the darts, which
+    input vertices lie on a dart, and the cuts made."""
+
+    mesh: Mesh
+    source: np.ndarray
+    darts: tuple[Dart, ...]
+    used: np.ndarray
+    cuts: int
+
+
+def _next_cut(mesh: Mesh, state: _CutState, worst: np.ndarray, on_loop: np.ndarray,
+              cap: int, max_strain: float) -> tuple[_CutState, np.ndarray] | None:
+    """The state after the next dart (:func:`dart_path` from an unused vertex of the
+    original boundary, while fewer than ``cap`` darts exist, or from a dart's tip) and
+    its path; None when there is none."""
+    current, source, darts = state.mesh, state.source, state.darts
+    boundary = np.concatenate(current.loops)
+    tips = np.array([d.planar[0, -1] for d in darts], dtype=np.int64)
+    fresh = boundary[on_loop[source[boundary]] & ~state.used[source[boundary]]]
+    starts = np.concatenate([fresh if len(darts) < cap else fresh[:0], tips])
+    path = dart_path(current, worst, starts, max_strain)
+    if path is None:
+        return None
+    faces, copies = cut_along(current.faces, current.n_vertices, path)
+    source = np.concatenate([source, source[path[:-1]]])
+    vertices = mesh.vertices[source]
+    vertices.setflags(write=False)
+    faces.setflags(write=False)
+    ids = source[path]
+    used = state.used.copy()
+    used[ids] = True
+    length = float(np.linalg.norm(np.diff(mesh.vertices[ids], axis=0), axis=1).sum())
+    left_side = np.append(copies, path[-1])
+    right_side = np.array(path, dtype=np.int64)
+    at = np.flatnonzero(tips == path[0])
+    if len(at):  # from a dart's tip: that dart runs on, deeper
+        k = int(at[0])
+        old = darts[k]
+        # the side whose last vertex before the tip now shares a face with the copy
+        near = old.planar[0, -2]
+        copy_on_a = bool(((faces == near).any(axis=1)
+                          & (faces == copies[0]).any(axis=1)).any())
+        a_ext, b_ext = (left_side, right_side) if copy_on_a else (right_side, left_side)
+        longer = Dart(vertices=np.concatenate([old.vertices, ids[1:]]),
+                      planar=np.stack([np.concatenate([old.planar[0, :-1], a_ext]),
+                                       np.concatenate([old.planar[1, :-1], b_ext])]),
+                      length=old.length + length)
+        darts = darts[:k] + (longer,) + darts[k + 1:]
+    else:
+        darts = darts + (Dart(vertices=ids, planar=np.stack([left_side, right_side]),
+                              length=length),)
+    return _CutState(Mesh(vertices, faces, mesh.repairs), source, darts, used,
+                     state.cuts + 1), path
+
+
+def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
+              reflatten: Callable[[Mesh, float | None], Any],
+              deadline: float | None = None,
+              clock: Callable[[], float] | None = None,
+              progress: Callable[[int], None] | None = None,
+              growth: int | None = None) -> tuple[Any, CutPattern]:
+    """Cut darts into ``mesh`` until its pattern meets ``max_strain`` or ``cap`` is reached.
+
+    The cuts come in batches, each re-flattened once: 1 cut, then ``growth`` times as
+    many as the batch before (the tips are chosen by curvature among the vertices the
+    last pattern strains past the limit, so a batch needs no pattern between its cuts).
+    When a batch of several cuts meets the limit, its shortest prefix that does is found
+    by bisection (a flattening each), so no more darts are cut than the limit needs.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The input patch.
+    first : FlattenResult
+        Its pattern without darts (whose strain picks the first dart).
+    max_strain : float
+        The limit on ``|L' - L| / L``.
+    cap : int
+        The most darts.
+    reflatten : callable
+        ``reflatten(cut_mesh, seconds_left)`` -> FlattenResult of a cut patch.
+    deadline : float, optional
+        ``clock()`` time after which no further flattening starts (``stop="time_limit"``).
+    clock : callable, optional
+        Seconds now (``time.perf_counter``); needed with ``deadline``.
+    progress : callable, optional
+        ``progress(k)`` after each re-flattening (k: cuts so far, at most ``cap``).
+    growth : int, optional
+        Factor by which each batch outgrows the last (default :data:`BATCH_GROWTH`; 1:
+        a flattening after every cut).
+
+    Returns
+    -------
+    result, cut
+        The FlattenResult of the cut patch (its ``mesh`` the cut patch) and the cut: the
+        fewest cuts found to meet the limit, else the pattern with the least worst strain
+        of those tried (it may have fewer darts than were tried, none at all when none
+        helped).
+    """
+    growth = BATCH_GROWTH if growth is None else growth
+    n = mesh.n_vertices
+    on_loop = np.zeros(n, dtype=bool)  # on the outline or a hole's rim: a dart may start
+    on_loop[np.concatenate(mesh.loops)] = True
+    boundary_length = float(sum(np.linalg.norm(
+        mesh.vertices[np.roll(loop, -1)] - mesh.vertices[loop], axis=1).sum()
+        for loop in mesh.loops))
+    most_cuts = ROUNDS_PER_DART * cap
+    # the cut state: patch, source_vertex, darts, input vertices on a dart, cuts so far
+    state = _CutState(mesh, np.arange(n, dtype=np.int64), (), np.zeros(n, dtype=bool), 0)
+    result = first
+    best = (result.metrics.strain_max, result, state)
+    took = first.timings_ms.get("total", 0.0) / 1000.0  # seconds of the last flattening
+    stop = "limit_met"
+    batch = 1
+
+    def flatten_state(s: _CutState) -> Any | None:
+        """The pattern of a cut state, or None when no time is left for it."""
+        nonlocal took, best
+        left = None if deadline is None else deadline - clock()
+        if left is not None and left <= took:  # no time for one more flattening
+            return None
+        started = None if clock is None else clock()
+        r = reflatten(s.mesh, left)
+        if started is not None:
+            took = clock() - started
+        if progress is not None:
+            progress(min(s.cuts, cap))
+        if r.metrics.strain_max < best[0]:
+            best = (r.metrics.strain_max, r, s)
+        return r
+
+    while not result.metrics.limit_met:
+        if state.cuts >= most_cuts:
+            stop = "cap"
+            break
+        if deadline is not None and deadline - clock() <= took:
+            stop = "time_limit"
+            break
+        worst = vertex_strain(state.mesh, result.metrics.edge_strain)
+        trail = []  # the state after each cut of this batch
+        for _ in range(min(batch, most_cuts - state.cuts)):
+            nxt = _next_cut(mesh, state, worst, on_loop, cap, max_strain)
+            if nxt is None:
+                break
+            state, path = nxt
+            worst = np.concatenate([worst, worst[path[:-1]]])  # copies: their vertex's
+            trail.append(state)
+        if not trail:
+            stop = "no_candidate" if len(state.darts) < cap else "cap"
+            break
+        r = flatten_state(state)
+        if r is None:
+            stop = "time_limit"
+            break
+        result = r
+        if result.metrics.limit_met and len(trail) > 1:  # the batch's shortest prefix
+            lo, hi = -1, len(trail) - 1  # trail[lo] fails (-1: before the batch)
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                r = flatten_state(trail[mid])
+                if r is None:
+                    break
+                if r.metrics.limit_met:
+                    hi, result = mid, r
+                else:
+                    lo = mid
+            state = trail[hi]
+        batch *= growth
+    if stop != "limit_met" and best[1] is not result:  # a later dart made it worse
+        _, result, state = best
+    cut = CutPattern(mesh=state.mesh, uv=result.uv, source_vertex=state.source,
+                     darts=state.darts, stop=stop, boundary_length=boundary_length)
+    return result, cut
