@@ -259,7 +259,9 @@ def test_flatten_time_limit_warns_and_reports():
 def test_flatten_progress_grows_to_one_through_named_stages(relax_kind):
     seen = []
     mesh = Mesh.from_arrays(*shapes.sphere_cap(n=16))
-    flatten(mesh, FlattenOptions(relax=relax_kind), lambda s, x: seen.append((s, x)))
+    # the full release: under a time limit a stage may be skipped (the opening) or cut
+    flatten(mesh, FlattenOptions(relax=relax_kind, relax_time_limit="none"),
+            lambda s, x: seen.append((s, x)))
     fractions = [x for _, x in seen]
     assert fractions[0] == 0.0 and fractions[-1] == 1.0
     assert all(0.0 <= x <= 1.0 for x in fractions)
