@@ -68,6 +68,7 @@ def _case(side: int, relax: str, repeats: int) -> dict:
     flatten_arrays(*shapes.height_field(n=8), 0, options)  # imports and first calls
     times = []
     for _ in range(repeats):
+        r = None  # a worker holds no earlier answer while it computes the next
         release_memory()
         t0 = time.perf_counter()
         r = flatten_arrays(v, f, 0, options)

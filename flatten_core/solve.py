@@ -315,8 +315,17 @@ class _CvxoptCholesky:
         if points is not None:
             perm = cvxopt.matrix(nested_dissection(points, matrix).astype(np.int64))
         lower = self._lower(matrix)
-        self._factor = (self._cholmod.symbolic(lower) if perm is None
-                        else self._cholmod.symbolic(lower, p=perm))
+        if perm is None:
+            self._factor = self._cholmod.symbolic(lower)
+        else:
+            # nmethods=1: CHOLMOD takes the given order as it is; by default it also runs
+            # AMD to compare fills, doubling the analysis for no gain on mesh systems.
+            options = self._cholmod.options
+            options["nmethods"] = 1
+            try:
+                self._factor = self._cholmod.symbolic(lower, p=perm)
+            finally:
+                options.pop("nmethods", None)
         self._cholmod.numeric(lower, self._factor)  # the factor keeps no reference to it
 
     def _lower(self, matrix: sp.spmatrix):
