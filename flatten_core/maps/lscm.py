@@ -77,18 +77,25 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
     half = np.full(len(i), 0.5)
     b = sp.csr_matrix((np.concatenate([half, -half]),
                        (np.concatenate([i, j]), np.concatenate([j, i]))), shape=(n, n))
-    q = sp.bmat([[k, -b], [-b.T, k]], format="csr")  # x^T Q x = 2 E_C, x = [u; v]
     p0, p1 = farthest_boundary_pair(vertices, loop)
     dist = float(np.linalg.norm(vertices[p0] - vertices[p1]))
-    fixed = np.array([p0, p1, n + p0, n + p1])
-    fixed_values = np.array([0.0, dist, 0.0, 0.0])
-    is_free = np.ones(2 * n, dtype=bool)
-    is_free[fixed] = False
-    free = np.flatnonzero(is_free)
-    q_ff = q[free][:, free]
-    rhs = -(q[free][:, fixed] @ fixed_values)
+    # x^T Q x = 2 E_C with x = [u; v] and Q = [[K, -B], [-B^T, K]]; u and v of p0 and p1
+    # are held at (0, 0) and (dist, 0), so Q is built on the other 2 (n - 2) unknowns only
+    # (the whole Q and its gathers were the map's peak memory), and its right-hand side is
+    # minus the column of u_p1 times dist.
+    keep = np.ones(n, dtype=bool)
+    keep[[p0, p1]] = False
+    idx = np.flatnonzero(keep)
+    k_ff, b_ff = k[idx][:, idx], b[idx][:, idx]
+    q_ff = sp.bmat([[k_ff, -b_ff], [-b_ff.T, k_ff]], format="csr")
+    del k_ff, b_ff
+    rhs = dist * np.concatenate([-k[idx, p1].toarray().ravel(),
+                                 b.T[idx, p1].toarray().ravel()])
+    del k
     x = np.zeros(2 * n)
-    x[fixed] = fixed_values
+    x[p1] = dist
+    free = np.concatenate([idx, n + idx])
+    # (CHOLMOD's AMD: the nested dissection of the vertices, each twice, filled more)
     x[free] = Factorization(q_ff, symmetric=True).solve(rhs)
     uv = np.stack([x[:n], x[n:]], axis=1)
     area2 = triangle_areas(uv, faces).sum()
