@@ -33,7 +33,7 @@ from .options import (
 from .release import ReleaseReport, release
 from .release.budget import Progress
 from .release.flip_guard import boundary_self_overlaps
-from .solve import solve_dirichlet
+from .solve import Factorization, solve_dirichlet
 
 if TYPE_CHECKING:
     from .patches import PatchResult
@@ -171,12 +171,17 @@ class _Clock:
 def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
                  kind: str, clock: _Clock | None = None,
                  loops: tuple[np.ndarray, ...] | None = None,
-                 ) -> tuple[boundary.AugmentedMesh, np.ndarray]:
-    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv.
+                 reuse: Factorization | None = None,
+                 ) -> tuple[boundary.AugmentedMesh, np.ndarray, Factorization | None]:
+    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh, uv and
+    the factor of its system.
 
     ``clock`` gets the laps ``assemble`` (virtual nodes, annulus, Laplacian) and ``solve``
     (the sparse factorisation and solve). ``loops``: the outline, then the holes (filled
-    by virtual fans); default the mesh's (:func:`patch_loops`).
+    by virtual fans); default the mesh's (:func:`patch_loops`). ``reuse``: another
+    candidate's factor; a disk's system has the same pattern for every ``n_v`` and
+    radius (the virtual nodes are all fixed), so its ordering and analysis are kept
+    (:func:`~flatten_core.solve.solve_dirichlet`).
     """
     loops = mesh.loops if loops is None else loops
     augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, loops[0],
@@ -191,13 +196,12 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     del edges, lengths  # freed before the factorisation allocates (peak memory)
     if clock is not None:
         clock.lap("assemble")
-    # [0]: the factor is freed here, before the metrics allocate (peak memory).
-    augmented_uv = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
-                                   weights.is_symmetric_kind(kind),
-                                   points=augmented.vertices)[0]
+    augmented_uv, factor = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
+                                           weights.is_symmetric_kind(kind),
+                                           points=augmented.vertices, reuse=reuse)
     if clock is not None:
         clock.lap("solve")
-    return augmented, augmented_uv
+    return augmented, augmented_uv, factor
 
 
 def patch_loops(mesh: Mesh, outline_loop: int = 0) -> tuple[np.ndarray, ...]:
@@ -287,9 +291,12 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     # the result's own, measured once by the caller).
     lone = len(radii) == 1 and options.n_v != "auto"
 
+    held: list[Factorization | None] = [None]  # the last candidate's factor
+
     def attempt(k: int, r: float) -> None:
         nonlocal best
-        aug, auv = _virtual_map(mesh, k, r, frame, options.weights, clock, loops)
+        aug, auv, held[0] = _virtual_map(mesh, k, r, frame, options.weights, clock, loops,
+                                         held[0])
         if lone:
             best = (0.0, k, r, aug, auv)
             return
@@ -306,6 +313,7 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
         r = best[2]
         for k in sorted({max(16, b // 2), 2 * base_n_v}):
             attempt(k, r)
+    held[0] = None  # the factor goes before the release allocates (peak memory)
     _, n_v, r_v, augmented, augmented_uv = best
     return n_v, r_v, augmented, augmented_uv, tried
 

@@ -445,6 +445,16 @@ class Factorization:
                     f"The linear system could not be factorised ({exc}).") from None
             raise
 
+    def has_pattern(self, matrix: sp.spmatrix) -> bool:
+        """Whether ``matrix`` (symmetric, both triangles) has :attr:`matrix`'s sparsity
+        pattern, so that :meth:`refactorise` applies."""
+        m = sp.csr_matrix(matrix)  # symmetric: its CSR arrays are its CSC arrays
+        if not m.has_sorted_indices:
+            m = m.sorted_indices()
+        own = self.matrix
+        return (m.shape == own.shape and np.array_equal(m.indptr, own.indptr)
+                and np.array_equal(m.indices, own.indices))
+
     def refactorise(self, matrix: sp.spmatrix) -> None:
         """Factorise, in place of the current factor, ``matrix`` of the same pattern.
 
@@ -527,6 +537,7 @@ def _unpermute(y: np.ndarray, perm: np.ndarray) -> np.ndarray:
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,
                     symmetric: bool, backend: str = "auto",
                     points: np.ndarray | None = None,
+                    reuse: Factorization | None = None,
                     ) -> tuple[np.ndarray, Factorization | None]:
     """Solve ``L U = 0`` on the free vertices with ``U[fixed] = fixed_values``.
 
@@ -544,6 +555,10 @@ def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarra
         See :class:`Factorization`.
     points : (N, d) float, optional
         Vertex positions, for the ordering (see :class:`Factorization`).
+    reuse : Factorization, optional
+        An earlier solve's factor: when its matrix has ``L_II``'s pattern it is
+        refactorised in place (:meth:`Factorization.refactorise`: ordering and symbolic
+        analysis kept) and returned, else a new one is made.
 
     Returns
     -------
@@ -575,7 +590,11 @@ def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarra
         l_ii = rows[:, free]
         rhs = -(rows[:, fixed] @ np.asarray(fixed_values, dtype=np.float64))
         points = None if points is None else points[free]
-    factor = Factorization(l_ii, symmetric=symmetric, backend=backend, points=points)
+    if reuse is not None and symmetric and reuse.has_pattern(l_ii):
+        factor = reuse
+        factor.refactorise(l_ii)
+    else:
+        factor = Factorization(l_ii, symmetric=symmetric, backend=backend, points=points)
     uv = np.zeros((n, 2))
     uv[fixed] = fixed_values
     uv[free] = factor.solve(rhs)

@@ -179,6 +179,31 @@ def test_solve_dirichlet_trailing_fixed_matches_general_path():
     assert np.max(np.abs(uv_last - uv[order])) <= 1e-12
 
 
+@pytest.mark.parametrize("backend", SYMMETRIC)
+def test_solve_dirichlet_reuse_refactorises_a_same_pattern_system(backend):
+    # Another weighting of the same mesh (as another n_v's virtual boundary gives):
+    # the earlier factor is refactorised and returned, and the map is the fresh solve's.
+    v, f, lap, loop = _interior_system("inverse_distance", side=16, jitter=0.2)
+    uni = weights.laplacian(weights.edge_weight_matrix(v, f, "uniform"))
+    _, first = solve_dirichlet(lap, loop, v[loop, :2], symmetric=True, backend=backend)
+    uv, again = solve_dirichlet(uni, loop, v[loop, :2], symmetric=True, backend=backend,
+                                reuse=first)
+    fresh, _ = solve_dirichlet(uni, loop, v[loop, :2], symmetric=True, backend=backend)
+    assert again is first
+    assert np.max(np.abs(uv - fresh)) <= 1e-12
+
+
+def test_solve_dirichlet_reuse_skips_a_factor_of_another_pattern():
+    v, f, lap, loop = _interior_system("inverse_distance", side=16)
+    _, first = solve_dirichlet(lap, loop, v[loop, :2], symmetric=True)
+    v2, f2, lap2, loop2 = _interior_system("inverse_distance", side=17)
+    uv, second = solve_dirichlet(lap2, loop2, v2[loop2, :2], symmetric=True, reuse=first)
+    assert second is not first
+    assert not first.has_pattern(second.matrix)
+    fresh, _ = solve_dirichlet(lap2, loop2, v2[loop2, :2], symmetric=True)
+    assert np.max(np.abs(uv - fresh)) <= 1e-12
+
+
 def test_factorization_cholmod_alias_is_a_cholmod_binding():
     a, rhs = _spd(8)
     bindings = ("sksparse", "cvxopt", "sksparse_minimal")
