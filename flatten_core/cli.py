@@ -23,7 +23,7 @@ from . import __version__, errors
 from .export.formats import EXTENSIONS
 from .export.formats import FORMATS as OUTPUT_FORMATS
 from .export.options import COLOUR_BY, UNITS, ExportOptions
-from .mesh.io import FORMATS
+from .mesh import FORMATS
 from .options import FlattenOptions, FrameName, Method, Relax, RelaxStart, Weights
 
 if TYPE_CHECKING:  # pragma: no cover

@@ -2,8 +2,8 @@
 :meth:`Mesh.from_arrays`), its geometry (:mod:`.geometry`), topology (:mod:`.topology`)
 and the file readers (:mod:`.io`).
 
-The names below are imported on first use (PEP 562): reading :data:`.io.FORMATS` (the
-CLI's ``--help``) costs no scipy.
+The names below are imported on first use (PEP 562): reading :data:`FORMATS` (the CLI's
+``--help``) imports neither numpy nor scipy.
 """
 
 from __future__ import annotations
@@ -15,7 +15,10 @@ if TYPE_CHECKING:  # pragma: no cover
     from .base import Mesh, repair_arrays, validate
     from .geometry import triangle_areas
 
-__all__ = ["Mesh", "repair_arrays", "triangle_areas", "validate"]
+__all__ = ["FORMATS", "Mesh", "repair_arrays", "triangle_areas", "validate"]
+
+#: File types read (:data:`.io.LOADERS`), by extension (a trailing ``.gz`` is also accepted).
+FORMATS: tuple[str, ...] = ("obj", "off", "ply", "stl", "glb", "gltf")
 
 _HOMES = {"Mesh": ".base", "repair_arrays": ".base", "validate": ".base",
           "triangle_areas": ".geometry"}

@@ -27,6 +27,7 @@ import numpy as np
 
 from flatten_core import errors
 
+from . import FORMATS
 from .readers import NO_LIMITS, SizeLimits, read_obj, read_off, read_ply
 
 if TYPE_CHECKING:  # pragma: no cover - imported where used: FORMATS costs no scipy (CLI)
@@ -152,9 +153,6 @@ LOADERS: dict[str, Callable[[bytes, SizeLimits], Arrays]] = {
     "glb": lambda d, lim: _read_gltf(d, lim, "glb"),
     "gltf": lambda d, lim: _read_gltf(d, lim, "gltf"),
 }
-
-#: File types accepted, by extension (a trailing ``.gz`` is also accepted).
-FORMATS: tuple[str, ...] = tuple(LOADERS)
 
 
 def file_type_of(name: str) -> str:

@@ -1,5 +1,5 @@
 """What importing costs: flatten_core never loads the service, and the CLI's parser (its
-``--help``) loads no scipy, solver or mesh reader library. Checked in fresh processes,
+``--help``) loads no numpy, scipy, solver or mesh reader library. Checked in fresh processes,
 by the modules they end up holding (no timing)."""
 
 from __future__ import annotations
@@ -31,9 +31,16 @@ def test_flatten_core_never_imports_the_service():
 def test_cli_parser_loads_no_numerics():
     loaded = _modules_after("from flatten_core.cli import build_parser\nbuild_parser()")
     top = {name.split(".")[0] for name in loaded}
-    assert not top & {"scipy", "trimesh", "cvxopt", "sksparse_minimal", "matplotlib",
-                      "orjson"}, top & {"scipy", "trimesh", "cvxopt", "matplotlib"}
+    assert not top & {"numpy", "scipy", "trimesh", "cvxopt", "sksparse_minimal",
+                      "matplotlib", "orjson"}, top & {"numpy", "scipy", "trimesh", "cvxopt"}
     assert "flatten_core.pipeline" not in loaded
+
+
+def test_the_parsers_file_types_are_the_readers():
+    from flatten_core.mesh import FORMATS
+    from flatten_core.mesh.io import LOADERS
+
+    assert tuple(LOADERS) == FORMATS
 
 
 def test_help_prints_every_option_of_the_core():
