@@ -4,7 +4,8 @@ For each mesh and strain limit it runs the default pipeline with ``max_strain`` 
 ``darts="auto"`` and records whether the limit is met, flips, darts cut, their length
 against the boundary's, E_S, E_C, the worst strain and the time. Rows are appended to a
 JSON-lines file as they finish (a long run can be stopped and resumed), and ``docs/darts.md``
-is written from it with pictures of two patterns::
+is written from it with pictures of two patterns (its "Reading" section, written by hand,
+is kept)::
 
     .venv/bin/python benchmarks/bench_darts.py                       # every mesh present
     .venv/bin/python benchmarks/bench_darts.py --only hand_lowres three_peaks
@@ -19,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -40,6 +42,8 @@ DEEP = ["hand_lowres.obj", "three_peaks.off", "camelhead.off", "mannequin-devil.
         "face.obj", "bimba_i.obj", "igea_neckcut_DERIVED.ply"]
 GENTLE = ["nefertiti.off", "mountain.obj", "height_field"]
 LIMITS = (0.10, 0.05)
+#: The heading from which docs/darts.md is written by hand (kept when the rows are).
+READING = "## Reading"
 #: Meshes whose pattern is drawn (at the first limit).
 PICTURES = ("nefertiti", "hand_lowres")
 
@@ -55,7 +59,24 @@ def stem(name: str) -> str:
     return name.split(".")[0]
 
 
+#: The commit the rows without one came from (the first whole study, docs/darts.md's
+#: history).
+FIRST_STUDY = "dc71354"
+
+
+def commit() -> str:
+    """The short id of the checkout's commit, ``+`` when its flatten_core has changes."""
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
+                          capture_output=True).stdout.strip()
+    dirty = subprocess.run(["git", "diff", "--quiet", "HEAD", "--", "flatten_core"],
+                           cwd=ROOT).returncode
+    return head + ("+" if dirty else "")
+
+
 def run(name: str, mesh: Mesh, limit: float, ceiling: float | None) -> tuple[dict, object]:
+    from flatten_core.darts import closing_gap
+
+    gap = closing_gap(mesh, limit)
     t0 = time.perf_counter()
     r = flatten(mesh, FlattenOptions(max_strain=limit, darts="auto"), time_ceiling=ceiling)
     seconds = time.perf_counter() - t0
@@ -69,6 +90,8 @@ def run(name: str, mesh: Mesh, limit: float, ceiling: float | None) -> tuple[dic
         "ratio": 0.0 if cut is None else cut.total_length / cut.boundary_length,
         "es": m.area_error, "ec": m.shape_error, "smax": m.strain_max,
         "seconds": round(seconds, 2), "ceiling": ceiling,
+        "cones": int((gap > 0).sum()), "saddles": int((gap < 0).sum()),
+        "commit": commit(),
     }, r
 
 
@@ -97,21 +120,34 @@ def report(rows: list[dict], out: Path) -> None:
         "Gaussian curvature, and a vertex on a cut sheds its own) among those the last "
         "pattern strains past the limit, from an unused vertex of the original boundary "
         "or on from an earlier dart's tip (that dart then runs deeper); its vertices are "
-        "split (the tip kept single, the patch stays a disk). The cuts come in batches "
+        "split (the tip kept single, the patch stays a disk). When a batch leaves the "
+        "worst strain where it was, the next aims first at the vertices past the limit "
+        "whose corners cannot open to 2 pi within it (`closing_gap`), branching off a "
+        "dart's side when earlier darts fence them off. The cuts come in batches "
         "of 1, 2, 4 ... between flattenings by the whole default pipeline, and when a "
         "batch meets the limit its shortest prefix that does is found by bisection; at "
         f"most {_auto()} darts and {_rounds()} cuts per dart. When the limit is not met, "
         "the answer is the least strained pattern tried.",
         "",
-        "| mesh | vertices | limit | met | flips | darts | dart / boundary length | stop | "
-        "E_S | E_C | worst strain | time s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "`cones / saddles`: the input's interior vertices whose fan of corner angles "
+        "cannot close flat with every edge within the limit "
+        "(`flatten_core.darts.closing_gap`): at a cone point the corners cannot open to "
+        "2 pi (no pattern meets the limit unless a dart runs through it), at a saddle they "
+        "cannot fold to 2 pi (a dart helps only where its opening further on can take the "
+        "excess; a dart's tip there cannot). `commit`: the code that made the row "
+        "(`+`: with uncommitted changes to `flatten_core`).",
+        "",
+        "| mesh | vertices | limit | cones / saddles | met | flips | darts | "
+        "dart / boundary length | stop | E_S | E_C | worst strain | time s | commit |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(f"| {r['mesh']} | {r['vertices']} | {r['limit']:g} | "
+                     f"{r.get('cones', '')} / {r.get('saddles', '')} | "
                      f"{'yes' if r['met'] else 'no'} | {r['flips']} | {r['darts']} | "
                      f"{r['ratio']:.3f} | {r['stop']} | {r['es']:.4g} | {r['ec']:.4g} | "
-                     f"{r['smax']:.3g} | {r['seconds']:.1f} |")
+                     f"{r['smax']:.3g} | {r['seconds']:.1f} | "
+                     f"{r.get('commit', FIRST_STUDY)} |")
     met = [r for r in rows if r["met"]]
     bare = [f"{r['mesh']} at {r['limit']:g}" for r in rows if not r["met"] and not r["darts"]]
     lines += ["", f"Limit met on {len(met)} of {len(rows)} runs ("
@@ -130,7 +166,11 @@ def report(rows: list[dict], out: Path) -> None:
         fig = DOCS / f"darts_{name}.png"
         if fig.exists():
             lines += ["", f"![{name}]({fig.name})"]
-    out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    text = "\n".join(lines) + "\n"
+    old = out.read_text(encoding="utf-8") if out.exists() else ""
+    if READING in old:  # the hand-written reading below the generated part is kept
+        text += "\n" + old[old.index(READING):]
+    out.write_text(text, encoding="utf-8")
 
 
 def _auto() -> int:

@@ -11,10 +11,13 @@ shorter dart) to an interior tip: the shortest path in 3D (Dijkstra over the edg
 the vertex with the most curvature about it (:func:`curvature_score`) among those where
 the current pattern breaks the limit, from an unused vertex of the original boundary or
 on from an earlier dart's tip (that dart then runs deeper, rather than a new one beside
-it). Its vertices are split so the patch keeps its loops (each vertex before the tip
-duplicated, the tip kept single: the loop the dart starts on runs along both its sides),
-and the cut patch is flattened again; :func:`cut_until` repeats that until the limit
-holds or the cap is reached.
+it). When a batch of cuts leaves the worst strain where it was, the next aims first at a
+vertex whose corners cannot open to 2 pi within the limit (:func:`closing_gap`: no
+pattern meets the limit while it stays interior), branching off a dart's side when
+earlier darts fence it off from every start. Its vertices are split so the patch keeps
+its loops (each vertex before the tip duplicated, the tip kept single: the loop the dart
+starts on runs along both its sides), and the cut patch is flattened again;
+:func:`cut_until` repeats that until the limit holds or the cap is reached.
 """
 
 from __future__ import annotations
@@ -30,9 +33,13 @@ from scipy.sparse import csgraph
 from .mesh import Mesh
 from .mesh.geometry import corner_angles
 
-__all__ = ["AUTO_DARTS", "Dart", "CutPattern", "angle_defects", "curvature_score",
+__all__ = ["AUTO_DARTS", "Dart", "CutPattern", "angle_defects", "closing_gap",
+           "curvature_score",
            "vertex_strain", "dart_path", "cut_along", "cut_until", "DartsStop"]
 
+#: A batch that lowers the worst strain by less than this share has stalled: the next
+#: one aims first at the vertices that cannot close flat within the limit.
+STALL = 0.01
 #: The most darts ``darts="auto"`` cuts.
 AUTO_DARTS = 12
 #: Cuts (and re-flattenings) per dart allowed at most: a cut either starts a new dart at
@@ -133,6 +140,54 @@ def angle_defects(mesh: Mesh) -> np.ndarray:
     return defect
 
 
+def closing_gap(mesh: Mesh, max_strain: float) -> np.ndarray:
+    """(N,) float64 how far each interior vertex's fan is from closing flat within the
+    limit, radians: > 0 where its corners cannot open to 2 pi (a cone point: a dart
+    through it frees them), < 0 where they cannot fold to 2 pi (a saddle: its excess has
+    to go into a dart's opening further on, or a split), 0 where it can close (and on the
+    boundary).
+
+    A flat pattern's interior vertex has corner angles summing to 2 pi. With every edge
+    length within ``(1 +- max_strain)`` of its own, each corner's angle can reach only a
+    range: its least with the opposite edge shortest and the adjacent ones at one of their
+    4 extremes; its largest with the opposite edge longest, at one of the 4 extremes or
+    where an adjacent edge makes the triangle right-angled at its other end (law of
+    cosines). When 2 pi lies outside the sum of those ranges, no map within the limit
+    keeps the vertex interior: the local obstruction of a large angle defect (a
+    fingertip, a horn, a scan's spike).
+    """
+    p = mesh.vertices[mesh.faces]  # (m, 3, 3)
+    # corner c: adjacent edges to c + 1 and c - 1, opposite edge between those two
+    a = np.linalg.norm(np.roll(p, -1, axis=1) - p, axis=2)
+    b = np.linalg.norm(np.roll(p, 1, axis=1) - p, axis=2)
+    c = np.roll(a, -1, axis=1)
+    lower, upper = 1.0 - max_strain, 1.0 + max_strain
+
+    def angle(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Corner angle between sides x and y opposite z (law of cosines)."""
+        return np.arccos(np.clip((x * x + y * y - z * z) / (2 * x * y), -1.0, 1.0))
+
+    ends = [(a * sa, b * sb) for sa in (lower, upper) for sb in (lower, upper)]
+    lo = np.minimum.reduce([angle(x, y, c * lower) for x, y in ends])
+    far = c * upper
+    tries = [angle(x, y, far) for x, y in ends]
+    for x in (a * lower, a * upper):  # one side at an end, the other where it is widest
+        y = np.clip(np.sqrt(np.maximum(x * x - far * far, 0.0)), b * lower, b * upper)
+        tries.append(angle(x, y, far))
+    for y in (b * lower, b * upper):
+        x = np.clip(np.sqrt(np.maximum(y * y - far * far, 0.0)), a * lower, a * upper)
+        tries.append(angle(x, y, far))
+    hi = np.maximum.reduce(tries)
+    n = mesh.n_vertices
+    corners = mesh.faces.reshape(-1)
+    low = np.bincount(corners, lo.reshape(-1), n)
+    high = np.bincount(corners, hi.reshape(-1), n)
+    gap = np.where(high < 2.0 * np.pi, 2.0 * np.pi - high,
+                   np.where(low > 2.0 * np.pi, 2.0 * np.pi - low, 0.0))
+    gap[np.concatenate(mesh.loops)] = 0.0
+    return gap
+
+
 def curvature_score(mesh: Mesh, rings: int = CURVATURE_RINGS) -> np.ndarray:
     """(N,) float64 curvature about each vertex: ``|angle defect|`` summed over its
     ``rings`` rings of neighbours, nearer ones counted more (``(A + I)^rings`` applied,
@@ -165,7 +220,8 @@ def vertex_strain(mesh: Mesh, edge_strain: np.ndarray) -> np.ndarray:
 
 
 def dart_path(mesh: Mesh, worst: np.ndarray, starts: np.ndarray,
-              max_strain: float) -> np.ndarray | None:
+              max_strain: float, forced_first: bool = False, branch: bool = True,
+              ) -> np.ndarray | None:
     """The next dart of a cut patch: (k + 1,) vertex ids from one of ``starts`` to a tip.
 
     Parameters
@@ -178,6 +234,13 @@ def dart_path(mesh: Mesh, worst: np.ndarray, starts: np.ndarray,
         Boundary vertices a dart may start from.
     max_strain : float
         The limit: the tip is chosen among the vertices with an edge past it.
+    forced_first : bool
+        Aim first at the vertices past the limit whose fan cannot close flat within it
+        (:func:`closing_gap`), the widest gap first; when earlier darts fence them off from
+        every start and ``branch``, the dart may start on any boundary vertex (a branch off
+        a dart's side).
+    branch : bool
+        Whether a new dart may still be cut (fewer darts than the cap).
 
     Returns
     -------
@@ -187,23 +250,23 @@ def dart_path(mesh: Mesh, worst: np.ndarray, starts: np.ndarray,
         edge past the limit (ties: the most strained; all reachable interior vertices when
         none of those is); None when no interior vertex is reachable.
     """
-    n = mesh.n_vertices
-    interior = np.ones(n, dtype=bool)
+    interior = np.ones(mesh.n_vertices, dtype=bool)
     interior[np.concatenate(mesh.loops)] = False
-    if not interior.any() or len(starts) == 0:
+    if not interior.any():
         return None
-    i, j = mesh.edges.T
-    w = mesh.edge_lengths
-    start = np.zeros(n, dtype=bool)
-    start[starts] = True
-    both = interior[i] & interior[j]
-    rows = [i[both], j[both], i[start[i] & interior[j]], j[start[j] & interior[i]]]
-    cols = [j[both], i[both], j[start[i] & interior[j]], i[start[j] & interior[i]]]
-    wts = [w[both], w[both], w[start[i] & interior[j]], w[start[j] & interior[i]]]
-    graph = sp.csr_matrix((np.concatenate(wts), (np.concatenate(rows),
-                                                 np.concatenate(cols))), shape=(n, n))
-    dist, pred, _ = csgraph.dijkstra(graph, directed=True, indices=np.flatnonzero(start),
-                                     min_only=True, return_predecessors=True)
+    if forced_first:
+        gap = closing_gap(mesh, max_strain)
+        forced = np.flatnonzero((gap > 0) & (worst > max_strain))
+        if len(forced):
+            for origins in (starts, np.flatnonzero(~interior))[:2 if branch else 1]:
+                dist, pred, start = _shortest_from(mesh, interior, origins)
+                near = forced[np.isfinite(dist[forced])]
+                if len(near):
+                    tip = int(near[np.lexsort((-worst[near], -gap[near]))[0]])
+                    return _path_to(tip, pred, start)
+    if len(starts) == 0:
+        return None
+    dist, pred, start = _shortest_from(mesh, interior, starts)
     reachable = interior & np.isfinite(dist)
     candidates = np.flatnonzero(reachable & (worst > max_strain))
     if not len(candidates):
@@ -212,6 +275,32 @@ def dart_path(mesh: Mesh, worst: np.ndarray, starts: np.ndarray,
         return None
     score = curvature_score(mesh)
     tip = int(candidates[np.lexsort((-worst[candidates], -score[candidates]))[0]])
+    return _path_to(tip, pred, start)
+
+
+def _shortest_from(mesh: Mesh, interior: np.ndarray, starts: np.ndarray,
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """3D distances (N,), Dijkstra predecessors (N,) and the (N,) bool start mask of the
+    shortest paths from ``starts`` over edges whose ends are interior (a path leaves a
+    start once)."""
+    n = mesh.n_vertices
+    i, j = mesh.edges.T
+    w = mesh.edge_lengths
+    start = np.zeros(n, dtype=bool)
+    start[starts] = True
+    both = interior[i] & interior[j]
+    out, back = start[i] & interior[j], start[j] & interior[i]
+    graph = sp.csr_matrix((np.concatenate([w[both], w[both], w[out], w[back]]),
+                           (np.concatenate([i[both], j[both], i[out], j[back]]),
+                            np.concatenate([j[both], i[both], j[out], i[back]]))),
+                          shape=(n, n))
+    dist, pred, _ = csgraph.dijkstra(graph, directed=True, indices=np.flatnonzero(start),
+                                     min_only=True, return_predecessors=True)
+    return dist, pred, start
+
+
+def _path_to(tip: int, pred: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """(k + 1,) int64 the Dijkstra path (predecessors ``pred``) from a start to ``tip``."""
     path = [tip]
     while not start[path[-1]]:
         path.append(int(pred[path[-1]]))
@@ -281,7 +370,8 @@ class _CutState:
 
 
 def _next_cut(mesh: Mesh, state: _CutState, worst: np.ndarray, on_loop: np.ndarray,
-              cap: int, max_strain: float) -> tuple[_CutState, np.ndarray] | None:
+              cap: int, max_strain: float, forced_first: bool = False,
+              ) -> tuple[_CutState, np.ndarray] | None:
     """The state after the next dart (:func:`dart_path` from an unused vertex of the
     original boundary, while fewer than ``cap`` darts exist, or from a dart's tip) and
     its path; None when there is none."""
@@ -290,7 +380,8 @@ def _next_cut(mesh: Mesh, state: _CutState, worst: np.ndarray, on_loop: np.ndarr
     tips = np.array([d.planar[0, -1] for d in darts], dtype=np.int64)
     fresh = boundary[on_loop[source[boundary]] & ~state.used[source[boundary]]]
     starts = np.concatenate([fresh if len(darts) < cap else fresh[:0], tips])
-    path = dart_path(current, worst, starts, max_strain)
+    path = dart_path(current, worst, starts, max_strain, forced_first,
+                     branch=len(darts) < cap)
     if path is None:
         return None
     faces, copies = cut_along(current.faces, current.n_vertices, path)
@@ -318,11 +409,26 @@ def _next_cut(mesh: Mesh, state: _CutState, worst: np.ndarray, on_loop: np.ndarr
                                        np.concatenate([old.planar[1, :-1], b_ext])]),
                       length=old.length + length)
         darts = darts[:k] + (longer,) + darts[k + 1:]
-    else:
-        darts = darts + (Dart(vertices=ids, planar=np.stack([left_side, right_side]),
-                              length=length),)
+    else:  # a new dart; from a dart's side (a branch), that side runs on past its mouth
+        darts = tuple(_past_branch(d, path[0], copies[0], faces) for d in darts) + (
+            Dart(vertices=ids, planar=np.stack([left_side, right_side]), length=length),)
     return _CutState(Mesh(vertices, faces, mesh.repairs), source, darts, used,
                      state.cuts + 1), path
+
+
+def _past_branch(dart: Dart, start: int, copy: int, faces: np.ndarray) -> Dart:
+    """``dart`` after a branch cut from ``start`` (a vertex on one of its sides): the
+    side's edge towards the tip now borders the faces of ``start``'s new ``copy``, so the
+    side takes the copy there (the side's edge from the boundary side then spans the
+    branch's mouth). Unchanged when ``start`` is not on its sides."""
+    planar = dart.planar.copy()
+    for side in planar:
+        for k in np.flatnonzero(side[:-1] == start):
+            if ((faces == copy).any(axis=1) & (faces == side[k + 1]).any(axis=1)).any():
+                side[k] = copy
+    if np.array_equal(planar, dart.planar):
+        return dart
+    return Dart(vertices=dart.vertices, planar=planar, length=dart.length)
 
 
 def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
@@ -335,7 +441,9 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
 
     The cuts come in batches, each re-flattened once: 1 cut, then ``growth`` times as
     many as the batch before (the tips are chosen by curvature among the vertices the
-    last pattern strains past the limit, so a batch needs no pattern between its cuts).
+    last pattern strains past the limit, so a batch needs no pattern between its cuts); a
+    batch after one that lowered the worst strain by under :data:`STALL` aims first at
+    the cone points past the limit (``forced_first`` of :func:`dart_path`).
     When a batch of several cuts meets the limit, its shortest prefix that does is found
     by bisection (a flattening each), so no more darts are cut than the limit needs.
 
@@ -384,6 +492,7 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
     took = first.timings_ms.get("total", 0.0) / 1000.0  # seconds of the last flattening
     stop = "limit_met"
     batch = 1
+    stalled = False  # the last batch left the worst strain where it was
 
     def flatten_state(s: _CutState) -> Any | None:
         """The pattern of a cut state, or None when no time is left for it."""
@@ -411,7 +520,7 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
         worst = vertex_strain(state.mesh, result.metrics.edge_strain)
         trail = []  # the state after each cut of this batch
         for _ in range(min(batch, most_cuts - state.cuts)):
-            nxt = _next_cut(mesh, state, worst, on_loop, cap, max_strain)
+            nxt = _next_cut(mesh, state, worst, on_loop, cap, max_strain, stalled)
             if nxt is None:
                 break
             state, path = nxt
@@ -424,6 +533,7 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
         if r is None:
             stop = "time_limit"
             break
+        stalled = r.metrics.strain_max > (1.0 - STALL) * result.metrics.strain_max
         result = r
         if result.metrics.limit_met and len(trail) > 1:  # the batch's shortest prefix
             lo, hi = -1, len(trail) - 1  # trail[lo] fails (-1: before the batch)

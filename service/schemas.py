@@ -359,7 +359,8 @@ class DartInfo(BaseModel):
 
     vertices: list[int] = Field(description="Input vertex ids along the dart (counted "
                                 "from `index_base`), from its boundary vertex (on a "
-                                "patch's outline or a hole's rim) to its tip.")
+                                "patch's outline or a hole's rim, or on an earlier "
+                                "dart's side: a branch) to its tip.")
     sides: list[list[_Point2]] = Field(description="Its two sides in the pattern: two "
                                        "polylines of [u, v] points, boundary to tip.")
     length: float = Field(description="Its 3D length, model units.")

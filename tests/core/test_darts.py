@@ -10,6 +10,7 @@ import pytest
 from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
 from flatten_core.darts import (
     angle_defects,
+    closing_gap,
     curvature_score,
     cut_along,
     dart_path,
@@ -42,20 +43,23 @@ def _independent_strain(vertices, result) -> np.ndarray:
 
 
 def _check_darts(mesh: Mesh, r) -> None:
-    """Each dart starts on the original boundary and runs inside; its two sides are paths
-    along the cut patch's boundary that share the tip."""
+    """Each dart starts on the original boundary or on an earlier dart (a branch) and runs
+    inside; its two sides are paths along the cut patch's boundary that share the tip."""
     cut = r.cut
     loop = cut.mesh.boundary_loop
     boundary_edges = {frozenset(e) for e in zip(loop, np.roll(loop, -1), strict=True)}
+    earlier: set[int] = set()
+    branches = {int(d.vertices[0]) for d in cut.darts} - set(mesh.boundary_loop.tolist())
     for dart in cut.darts:
-        assert dart.vertices[0] in mesh.boundary_loop
+        assert dart.vertices[0] in mesh.boundary_loop or dart.vertices[0] in earlier
+        earlier |= set(dart.vertices.tolist())
         assert not np.isin(dart.vertices[1:], mesh.boundary_loop).any()
         assert len(set(dart.vertices.tolist())) == len(dart.vertices)
         assert np.array_equal(cut.source_vertex[dart.planar], np.stack([dart.vertices] * 2))
         assert dart.planar[0, -1] == dart.planar[1, -1]
         assert (dart.planar[0, :-1] != dart.planar[1, :-1]).all()
-        for side in dart.planar:
-            assert all(frozenset(e) in boundary_edges
+        for side in dart.planar:  # boundary edges, but across a branch's mouth
+            assert all(frozenset(e) in boundary_edges or cut.source_vertex[e[1]] in branches
                        for e in zip(side[:-1], side[1:], strict=True))
         assert dart.length == pytest.approx(np.linalg.norm(
             np.diff(mesh.vertices[dart.vertices], axis=0), axis=1).sum())
@@ -309,3 +313,95 @@ def test_cuts_come_in_growing_batches_and_the_fewest_that_meet_are_kept(cap_mesh
     assert kept == min(t for t in tried if t >= 12)
     assert len(tried) < sum(len(d.vertices) - 1 for d in cut.darts)  # fewer flattenings
     _check_darts(cap_mesh, SimpleNamespace(cut=cut))
+
+
+def _cone_fan(k: int, height: float) -> Mesh:
+    """A cone's fan: apex 0 over a regular k-gon of unit radius (rim 1..k), apex raised."""
+    t = 2 * np.pi * np.arange(k) / k
+    v = np.vstack([[0.0, 0.0, height], np.c_[np.cos(t), np.sin(t), np.zeros(k)]])
+    f = np.array([[0, 1 + i, 1 + (i + 1) % k] for i in range(k)])
+    return Mesh.from_arrays(v, f)
+
+
+@pytest.mark.parametrize("height", [0.3, 0.8, 1.5])
+def test_closing_gap_of_a_cone_apex_is_the_law_of_cosines(height):
+    """The apex's fan closes flat only when its corners can open to 2 pi: each at most
+    the angle with spokes (1 - s) and rim (1 + s) times their lengths."""
+    k = 7
+    mesh = _cone_fan(k, height)
+    spoke = np.hypot(1.0, height)
+    rim = 2 * np.sin(np.pi / k)
+    for s in (0.01, 0.05, 0.1, 0.3):
+        widest = 2 * np.arcsin(min(1.0, rim * (1 + s) / (2 * spoke * (1 - s))))
+        gap = closing_gap(mesh, s)
+        assert gap[1:].tolist() == [0.0] * k  # the rim is the boundary
+        assert gap[0] == pytest.approx(max(0.0, 2 * np.pi - k * widest), abs=1e-12)
+    assert closing_gap(_cone_fan(k, 0.0), 1e-6)[0] == 0.0  # flat: it closes as it is
+
+
+def test_closing_gap_of_a_saddle_is_negative():
+    """A monkey-saddle fan (its rim up and down in turn) has more than 2 pi about the
+    apex: within a small limit its corners cannot fold to 2 pi, within a large one they
+    can."""
+    k = 8
+    mesh = _cone_fan(k, 0.0)
+    v = mesh.vertices.copy()
+    v[1:, 2] = 0.5 * (-1.0) ** np.arange(k)
+    saddle = Mesh.from_arrays(v, mesh.faces)
+    assert angle_defects(saddle)[0] < -1.0
+    assert closing_gap(saddle, 0.05)[0] < 0
+    assert closing_gap(saddle, 0.6)[0] == 0.0
+
+
+def _plate_with_a_spike():
+    """A flat plate with a broad bump and, beside it, one raised vertex (a spike)."""
+    v, f = shapes.height_field(n=21)
+    v = v.copy()
+    x, y = v[:, 0] - v[:, 0].mean(), v[:, 1] - v[:, 1].mean()
+    span = np.ptp(v[:, 0])
+    r = np.hypot(x + 0.2 * span, y)
+    bump = r < 0.3 * span
+    v[:, 2] = 0.0
+    v[bump, 2] = 0.2 * span * np.cos(r[bump] / (0.3 * span) * np.pi / 2) ** 2
+    spike = int(np.argmin(np.hypot(x - 0.25 * span, y)))
+    v[spike, 2] = 0.02 * span
+    return Mesh.from_arrays(v, f), bump, spike
+
+
+def test_a_stalled_dart_runs_to_a_vertex_whose_fan_cannot_close():
+    """The spike's fan cannot close within the limit, the bump's can: the curvature rule
+    aims at the bump, the stalled rule (forced_first) at the spike; when no start reaches
+    it, the dart branches off the boundary it is fenced by, or, at the cap, is not cut."""
+    mesh, bump, spike = _plate_with_a_spike()
+    assert np.flatnonzero(closing_gap(mesh, 0.02) > 0).tolist() == [spike]
+    score = curvature_score(mesh)
+    assert score[bump].max() > score[spike]
+    worst = np.full(mesh.n_vertices, 0.05)  # every vertex past the limit
+    starts = mesh.boundary_loop
+    assert dart_path(mesh, worst, starts, 0.02)[-1] != spike
+    path = dart_path(mesh, worst, starts, 0.02, forced_first=True)
+    assert path[-1] == spike and path[0] in starts
+    far = starts[:1]  # a start whose shortest way in leads elsewhere still reaches it
+    assert dart_path(mesh, worst, far, 0.02, forced_first=True)[0] == far[0]
+    none = starts[:0]  # no start: a branch off any boundary vertex, unless at the cap
+    branch = dart_path(mesh, worst, none, 0.02, forced_first=True)
+    assert branch[-1] == spike and branch[0] in starts
+    assert dart_path(mesh, worst, none, 0.02, forced_first=True, branch=False) is None
+
+
+def test_darts_meet_the_limit_on_the_hand():
+    """The glove-like hand (its wrist's edges laid at 2.3 times their length without darts)
+    meets 0.10: the curvature rule's darts stall about the one vertex that cannot close
+    flat within 0.10, which they fence off from every start; a branch reaches it."""
+    from flatten_core.mesh.io import load_mesh
+    from tests.conftest import DATA
+
+    mesh = load_mesh(DATA / "hand_lowres.obj")
+    assert (closing_gap(mesh, 0.10) > 0).sum() == 1
+    r = flatten(mesh, FlattenOptions(max_strain=0.10, darts="auto"))
+    assert r.metrics.limit_met is True and r.metrics.flipped_faces == 0
+    assert r.cut.stop == "limit_met" and len(r.cut.darts) <= 12
+    assert not all(d.vertices[0] in mesh.boundary_loop for d in r.cut.darts)  # a branch
+    assert len(boundary_loops(r.cut.mesh.faces)) == 1
+    _check_darts(mesh, r)
+    assert _independent_strain(mesh.vertices, r).max() <= 0.10
