@@ -391,9 +391,12 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
     timings["darts"] = round(1000.0 * (time.perf_counter() - started), 3)
     warnings = list(first.warnings) + [w for w in result.warnings if w not in first.warnings]
     if cut.stop != "limit_met":
+        cones = int(np.count_nonzero(darts.closing_gap(cut.mesh, options.max_strain) > 0))
         warnings.append(f"max_strain {options.max_strain:g} is not met after "
                         f"{len(cut.darts)} darts (stop: {cut.stop}); the worst edge "
-                        f"strain is {result.metrics.strain_max:.4g}")
+                        f"strain is {result.metrics.strain_max:.4g}" + (
+                            f"; {cones} vertices cannot lie flat within the limit unless "
+                            "a dart runs through them (allow more darts)" if cones else ""))
     if progress is not None:
         progress("darts", 1.0)
     return FlattenResult(uv=result.uv[:n], mesh=mesh, metrics=result.metrics, options=used,

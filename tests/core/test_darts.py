@@ -405,3 +405,20 @@ def test_darts_meet_the_limit_on_the_hand():
     assert len(boundary_loops(r.cut.mesh.faces)) == 1
     _check_darts(mesh, r)
     assert _independent_strain(mesh.vertices, r).max() <= 0.10
+
+
+def test_the_warning_counts_the_vertices_a_dart_must_still_reach():
+    """At the cap, the warning says how many cone points (no pattern within the limit
+    leaves them interior) the cut patch still has, so the caller knows more darts are
+    needed rather than another limit."""
+    from flatten_core.mesh.io import load_mesh
+    from tests.conftest import DATA
+
+    mesh = load_mesh(DATA / "hand_lowres.obj")
+    r = flatten(mesh, FlattenOptions(max_strain=0.05, darts=1))
+    assert r.metrics.limit_met is False
+    patch = mesh if r.cut is None else r.cut.mesh
+    cones = int((closing_gap(patch, 0.05) > 0).sum())
+    assert cones > 0
+    assert any(f"; {cones} vertices cannot lie flat within the limit" in w
+               for w in r.warnings)
