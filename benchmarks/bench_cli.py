@@ -134,7 +134,12 @@ def main(argv: list[str] | None = None) -> int:
         "libigl": [sys.executable, "-c", IGL, str(ply), str(tmp / "uv.npy")],
         "--help": [str(BIN / "flatten-mesh"), "--help"],
     }
-    for cmd in cases.values():  # warm the page cache and the .pyc files
+    # The package's bytecode, as pip writes it on a wheel install: with
+    # PYTHONDONTWRITEBYTECODE set (some shells and CI set it) an editable install would
+    # compile every module of ours from source in every run, which no user's install does.
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "flatten_core")],
+                   check=True, stdout=subprocess.DEVNULL)
+    for cmd in cases.values():  # warm the page cache
         _time(cmd)
     times: dict[str, list[float]] = {k: [] for k in cases}
     for _ in range(args.repeats):

@@ -248,6 +248,27 @@ def _summary(result: FlattenResult) -> str:
     return "\n".join(lines)
 
 
+#: glibc's ``mallopt`` parameters (malloc.h).
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
+
+
+def _reuse_freed_memory() -> None:
+    """Have glibc's malloc serve every block from its heap and keep freed memory there
+    (no ``mmap`` per large block, no trimming), so that each stage reuses the pages the
+    one before it freed instead of faulting in fresh ones (figures in the commit that added
+    this). For a process that runs one command and exits; without glibc nothing changes."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # pragma: no cover - no C library or no mallopt
+        return
+    mallopt(_M_MMAP_MAX, 0)
+    mallopt(_M_TRIM_THRESHOLD, 1 << 30)
+
+
 @contextlib.contextmanager
 def _progress_bar(quiet: bool) -> Iterator[Callable[[str, float], None] | None]:
     """A ``progress(stage, fraction)`` drawing a bar on stderr, shown only on a terminal,
@@ -267,9 +288,13 @@ def _progress_bar(quiet: bool) -> Iterator[Callable[[str, float], None] | None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; returns the exit status."""
+    """Run the CLI; returns the exit status. ``argv`` None (the console script: this
+    process runs the one command) also tunes the allocator (:func:`_reuse_freed_memory`);
+    a caller passing ``argv`` keeps its process as it is."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if argv is None:
+        _reuse_freed_memory()
     if args.format != "json" and args.output is None:
         parser.error(f"--format {args.format} writes a file: give -o FILE "
                      f"(e.g. -o pattern{EXTENSIONS[args.format]}) or -o - for stdout")
@@ -283,8 +308,8 @@ def main(argv: list[str] | None = None) -> int:
         with _progress_bar(args.quiet) as progress:
             result = flatten(mesh, options, progress)
         data = write(result, args.format, export_options)
-        if args.format == "json":
-            data += b"\n"
+        # written after the document, not appended to it (no copy of the whole)
+        end = b"\n" if args.format == "json" else b""
     except errors.FlattenError as exc:
         print(f"flatten-mesh: error [{exc.code}]: {exc.message}", file=sys.stderr)
         return 2
@@ -293,17 +318,19 @@ def main(argv: list[str] | None = None) -> int:
     elif args.output == "-":
         sys.stdout.flush()
         sys.stdout.buffer.write(data)
+        sys.stdout.buffer.write(end)
         sys.stdout.buffer.flush()
     else:
         try:
             with open(args.output, "wb") as fh:
                 fh.write(data)
+                fh.write(end)
         except OSError as exc:
             print(f"flatten-mesh: error: cannot write {args.output!r}: {exc.strerror}.",
                   file=sys.stderr)
             return 2
         print(_summary(result))
-        print(f"wrote {args.output} ({args.format}, {len(data)} bytes)")
+        print(f"wrote {args.output} ({args.format}, {len(data) + len(end)} bytes)")
     return 0
 
 
