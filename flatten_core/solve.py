@@ -38,8 +38,11 @@ bench_speed.py``; figures in ``docs/performance.md`` and ``docs/cli_speed.md``):
 
 from __future__ import annotations
 
+import functools
 import importlib
 import importlib.util
+import os
+import sys
 import warnings
 from typing import Any
 
@@ -155,6 +158,44 @@ def _base3(bits: np.ndarray) -> np.ndarray:
     return out
 
 
+@functools.cache
+def _ckdtree() -> type:
+    """scipy's ``cKDTree``, without importing the rest of ``scipy.spatial`` when that is
+    not imported yet: its ``__init__`` loads the distance metrics, rotations, Voronoi and
+    Qhull (scipy.special with them), most of the ordering's time in a fresh process,
+    while the compiled ``_ckdtree`` extension needs none of them. The public import
+    whenever the extension cannot be loaded on its own."""
+    if "scipy.spatial" not in sys.modules:
+        try:
+            return _ckdtree_alone()
+        except Exception:  # noqa: BLE001 - any surprise: the public import below
+            pass
+    from scipy.spatial import cKDTree
+
+    return cKDTree
+
+
+def _ckdtree_alone() -> type:
+    """``cKDTree`` from scipy's ``spatial/_ckdtree`` extension, loaded by its file. It is
+    taken out of ``sys.modules`` again, so that a later ``import scipy.spatial`` imports
+    it as usual (and binds it to the package)."""
+    import importlib.util
+    from importlib.machinery import EXTENSION_SUFFIXES
+
+    import scipy
+
+    folder = os.path.join(os.path.dirname(scipy.__file__), "spatial")
+    path = next(p for p in (os.path.join(folder, "_ckdtree" + s) for s in EXTENSION_SUFFIXES)
+                if os.path.exists(p))
+    spec = importlib.util.spec_from_file_location("scipy.spatial._ckdtree", path)
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.modules.pop(spec.name, None)
+    return module.cKDTree
+
+
 def _kd_parts(points: np.ndarray, leaf: int) -> tuple[np.ndarray, np.ndarray, int]:
     """Recursive bisection of ``points : (n, d)`` by scipy's k-d tree (sliding midpoint).
 
@@ -171,9 +212,7 @@ def _kd_parts(points: np.ndarray, leaf: int) -> tuple[np.ndarray, np.ndarray, in
     levels : int
         Depth of the deepest part, at most ``_ND_MAX_LEVELS`` (deeper ones are not split).
     """
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(points, leafsize=leaf, balanced_tree=False, compact_nodes=True,
+    tree = _ckdtree()(points, leafsize=leaf, balanced_tree=False, compact_nodes=True,
                    copy_data=False)
     sizes, paths, depths = [], [], []
     stack = [(tree.tree, 0, 0)]

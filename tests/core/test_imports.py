@@ -52,3 +52,21 @@ def test_help_prints_every_option_of_the_core():
     for name in (*FlattenOptions.field_names(), *ExportOptions.field_names()):
         flag = "--" + name.replace("_", "-")
         assert flag in text, flag
+
+
+def test_the_ordering_loads_the_kd_tree_alone():
+    """The nested-dissection order's k-d tree comes without the rest of scipy.spatial, and
+    a later import of scipy.spatial still gives the same class, bound to its package."""
+    loaded = _modules_after(
+        "import numpy as np\n"
+        "from flatten_core import solve\n"
+        "tree = solve._ckdtree()(np.random.default_rng(0).random((500, 3)), leafsize=64)\n"
+        "assert tree.indices.shape == (500,)")
+    assert "scipy.spatial" not in loaded
+    assert "scipy.spatial._ckdtree" not in loaded
+    _modules_after(
+        "from flatten_core import solve\n"
+        "tree_class = solve._ckdtree()\n"
+        "import scipy.spatial\n"
+        "assert scipy.spatial.cKDTree is tree_class\n"
+        "assert scipy.spatial._ckdtree.cKDTree is tree_class")
