@@ -33,7 +33,7 @@ from .options import (
 from .release import ReleaseReport, release
 from .release.budget import Progress
 from .release.flip_guard import boundary_self_overlaps
-from .solve import Factorization, solve_dirichlet
+from .solve import Factorization, dirichlet_system
 
 if TYPE_CHECKING:
     from .patches import PatchResult
@@ -181,7 +181,7 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     by virtual fans); default the mesh's (:func:`patch_loops`). ``reuse``: another
     candidate's factor; a disk's system has the same pattern for every ``n_v`` and
     radius (the virtual nodes are all fixed), so its ordering and analysis are kept
-    (:func:`~flatten_core.solve.solve_dirichlet`).
+    (:meth:`~flatten_core.solve.DirichletSystem.solve`).
     """
     loops = mesh.loops if loops is None else loops
     augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, loops[0],
@@ -196,9 +196,11 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     del edges, lengths  # freed before the factorisation allocates (peak memory)
     if clock is not None:
         clock.lap("assemble")
-    augmented_uv, factor = solve_dirichlet(lap, augmented.virtual, augmented.virtual_uv,
-                                           weights.is_symmetric_kind(kind),
-                                           points=augmented.vertices, reuse=reuse)
+    system = dirichlet_system(lap, augmented.virtual, augmented.virtual_uv)
+    del lap  # the full Laplacian too: the system holds its free block
+    augmented_uv, factor = system.solve(weights.is_symmetric_kind(kind),
+                                        points=augmented.vertices, reuse=reuse)
+    del system
     if clock is not None:
         clock.lap("solve")
     return augmented, augmented_uv, factor
@@ -240,8 +242,9 @@ def _circle_map(mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...],
                                                        lengths=lengths))
     if clock is not None:
         clock.lap("assemble")
-    uv = solve_dirichlet(lap, loops[0], fixed_uv, weights.is_symmetric_kind(kind),
-                         points=v)[0][:n]
+    system = dirichlet_system(lap, loops[0], fixed_uv)
+    del lap  # before the factorisation allocates (peak memory)
+    uv = system.solve(weights.is_symmetric_kind(kind), points=v)[0][:n]
     if clock is not None:
         clock.lap("solve")
     return uv, r

@@ -44,6 +44,7 @@ import importlib.util
 import os
 import sys
 import warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -55,11 +56,13 @@ from .constants import TOL
 __all__ = [
     "BACKENDS",
     "AUTO_ORDER",
+    "DirichletSystem",
     "SMALL_SYSTEM",
     "Factorization",
     "auto_backend",
     "available_backends",
     "cholmod_available",
+    "dirichlet_system",
     "nested_dissection",
     "solve_dirichlet",
     "system_blas_optimised",
@@ -341,6 +344,27 @@ class _AmgSolver:
         return x.reshape(b.shape)
 
 
+#: Unknowns from which the C heap's free pages go back to the system before a CHOLMOD
+#: factorisation (:func:`_trim_heap`).
+TRIM_MIN_UNKNOWNS = 500_000
+
+
+def _trim_heap() -> None:
+    """Give the C heap's free pages back to the system (glibc's ``malloc_trim``), before
+    the largest allocation of a run, the numeric factor. The arrays that validation and
+    assembly freed leave holes in the heap between the ones still alive; the factor, a
+    block mapped on its own, cannot reuse them, yet they count in the process's resident
+    memory at its peak. Nothing happens without glibc."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):  # pragma: no cover - not glibc
+        pass
+
+
 class _CvxoptCholesky:
     """CHOLMOD through cvxopt: the lower triangle, ordered by :func:`nested_dissection` of
     the unknowns' positions when they are given, by CHOLMOD's AMD otherwise."""
@@ -365,6 +389,8 @@ class _CvxoptCholesky:
                 self._factor = self._cholmod.symbolic(lower, p=perm)
             finally:
                 options.pop("nmethods", None)
+        if self._shape[0] >= TRIM_MIN_UNKNOWNS:
+            _trim_heap()
         self._cholmod.numeric(lower, self._factor)  # the factor keeps no reference to it
 
     def _lower(self, matrix: sp.spmatrix):
@@ -383,7 +409,7 @@ class _CvxoptCholesky:
     def __call__(self, b: np.ndarray) -> np.ndarray:
         x = self._cvxopt.matrix(b.reshape(len(b), -1))
         self._cholmod.solve(self._factor, x)
-        return np.array(x).reshape(b.shape)
+        return np.asarray(x).reshape(b.shape)  # a view of cvxopt's buffer: no copy
 
 
 class Factorization:
@@ -553,10 +579,10 @@ class Factorization:
         b = np.ascontiguousarray(rhs, dtype=np.float64)
         x = self._solve(b)
         scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
-        r = b - self.matrix @ x
+        r = self._residual(b, x)
         if np.linalg.norm(r) / scale > TOL.residual:
             x = x + self._solve(r)
-            r = b - self.matrix @ x
+            r = self._residual(b, x)
         rel = float(np.linalg.norm(r) / scale)
         if not np.isfinite(rel) or rel > TOL.residual:
             raise errors.SolverFailed(
@@ -566,6 +592,13 @@ class Factorization:
         return x
 
 
+    def _residual(self, b: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """``b - A x``, in the product's own buffer (one temporary fewer beside the
+        factor)."""
+        r = self.matrix @ x
+        return np.subtract(b, r, out=r)
+
+
 def _unpermute(y: np.ndarray, perm: np.ndarray) -> np.ndarray:
     """``x`` with ``x[perm] = y``: a solution of the permuted system in the original order."""
     x = np.zeros_like(y)
@@ -573,12 +606,96 @@ def _unpermute(y: np.ndarray, perm: np.ndarray) -> np.ndarray:
     return x
 
 
+@dataclass(frozen=True)
+class DirichletSystem:
+    """``L_II U_I = rhs``: the free rows and columns of a Laplacian, with the fixed
+    vertices' values moved to the right-hand side (:func:`dirichlet_system`). It holds
+    no reference to the Laplacian it was cut from, which can go before the factorisation
+    allocates.
+
+    Attributes
+    ----------
+    n : int
+        Vertices, fixed ones included.
+    fixed : (b,) int64
+    fixed_values : (b, 2) float64
+    free : slice or (n - b,) int64
+        The free vertices: a slice when they are the first ones.
+    l_ii : (n - b, n - b) csr_matrix or None
+        None when no vertex is free.
+    rhs : (n - b, 2) float64 or None
+    """
+
+    n: int
+    fixed: np.ndarray
+    fixed_values: np.ndarray
+    free: slice | np.ndarray
+    l_ii: sp.csr_matrix | None
+    rhs: np.ndarray | None
+
+    def solve(self, symmetric: bool, backend: str = "auto",
+              points: np.ndarray | None = None, reuse: Factorization | None = None,
+              ) -> tuple[np.ndarray, Factorization | None]:
+        """Factorise ``L_II`` and solve; parameters and returns as :func:`solve_dirichlet`'s."""
+        if self.l_ii is None:  # every vertex is on the boundary: nothing to solve
+            uv = np.zeros((self.n, 2))
+            uv[self.fixed] = self.fixed_values
+            return uv, None
+        points = None if points is None else points[self.free]
+        if reuse is not None and symmetric and reuse.has_pattern(self.l_ii):
+            factor = reuse
+            factor.refactorise(self.l_ii)
+        else:
+            factor = Factorization(self.l_ii, symmetric=symmetric, backend=backend,
+                                   points=points)
+        uv = np.zeros((self.n, 2))
+        uv[self.fixed] = self.fixed_values
+        uv[self.free] = factor.solve(self.rhs)
+        return uv, factor
+
+
+def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
+                     fixed_values: np.ndarray) -> DirichletSystem:
+    """The system of ``L U = 0`` on the free vertices with ``U[fixed] = fixed_values``.
+
+    Parameters
+    ----------
+    lap : (N, N) sparse
+        Laplacian ``D - W``.
+    fixed : (b,) int
+        Vertices held in place (the boundary polygon).
+    fixed_values : (b, 2) float
+        Their planar positions.
+    """
+    lap = sp.csr_matrix(lap)
+    n = lap.shape[0]
+    fixed = np.asarray(fixed, dtype=np.int64)
+    fixed_values = np.asarray(fixed_values, dtype=np.float64)
+    is_free = np.ones(n, dtype=bool)
+    is_free[fixed] = False
+    n_free = n - int(np.count_nonzero(~is_free))
+    if n_free == 0:
+        return DirichletSystem(n, fixed, fixed_values, slice(0, 0), None, None)
+    if len(fixed) == n - n_free and np.all(is_free[:n_free]):
+        # The fixed vertices are the last ones (the virtual boundary): slices, no gather.
+        values_by_index = fixed_values[np.argsort(fixed)]
+        rhs = -(lap[:n_free, n_free:] @ values_by_index)
+        return DirichletSystem(n, fixed, fixed_values, slice(0, n_free),
+                               lap[:n_free, :n_free], rhs)
+    free = np.flatnonzero(is_free)
+    rows = lap[free]
+    rhs = -(rows[:, fixed] @ fixed_values)
+    return DirichletSystem(n, fixed, fixed_values, free, rows[:, free], rhs)
+
+
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,
                     symmetric: bool, backend: str = "auto",
                     points: np.ndarray | None = None,
                     reuse: Factorization | None = None,
                     ) -> tuple[np.ndarray, Factorization | None]:
-    """Solve ``L U = 0`` on the free vertices with ``U[fixed] = fixed_values``.
+    """Solve ``L U = 0`` on the free vertices with ``U[fixed] = fixed_values``
+    (:func:`dirichlet_system`, then :meth:`DirichletSystem.solve`; a caller that can let
+    go of ``lap`` before the factorisation calls those two itself).
 
     Parameters
     ----------
@@ -606,35 +723,4 @@ def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarra
     factor : Factorization or None
         Of ``L_II``, for reuse; None when no vertex is free.
     """
-    lap = sp.csr_matrix(lap)
-    n = lap.shape[0]
-    fixed = np.asarray(fixed, dtype=np.int64)
-    is_free = np.ones(n, dtype=bool)
-    is_free[fixed] = False
-    n_free = n - int(np.count_nonzero(~is_free))
-    if n_free == 0:  # every vertex is on the boundary: nothing to solve
-        uv = np.zeros((n, 2))
-        uv[fixed] = fixed_values
-        return uv, None
-    if len(fixed) == n - n_free and np.all(is_free[:n_free]):
-        # The fixed vertices are the last ones (the virtual boundary): slices, no gather.
-        l_ii = lap[:n_free, :n_free]
-        values_by_index = np.asarray(fixed_values, dtype=np.float64)[np.argsort(fixed)]
-        rhs = -(lap[:n_free, n_free:] @ values_by_index)
-        free = slice(0, n_free)
-        points = None if points is None else points[:n_free]
-    else:
-        free = np.flatnonzero(is_free)
-        rows = lap[free]
-        l_ii = rows[:, free]
-        rhs = -(rows[:, fixed] @ np.asarray(fixed_values, dtype=np.float64))
-        points = None if points is None else points[free]
-    if reuse is not None and symmetric and reuse.has_pattern(l_ii):
-        factor = reuse
-        factor.refactorise(l_ii)
-    else:
-        factor = Factorization(l_ii, symmetric=symmetric, backend=backend, points=points)
-    uv = np.zeros((n, 2))
-    uv[fixed] = fixed_values
-    uv[free] = factor.solve(rhs)
-    return uv, factor
+    return dirichlet_system(lap, fixed, fixed_values).solve(symmetric, backend, points, reuse)

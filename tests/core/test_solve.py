@@ -19,6 +19,7 @@ from flatten_core.solve import (
     SMALL_SYSTEM,
     Factorization,
     available_backends,
+    dirichlet_system,
     nested_dissection,
     solve_dirichlet,
 )
@@ -177,6 +178,33 @@ def test_solve_dirichlet_trailing_fixed_matches_general_path():
     uv_last, _ = solve_dirichlet(lap_last, fixed_last, values, symmetric=True)
     uv, _ = solve_dirichlet(lap, loop, v[loop, :2], symmetric=True)
     assert np.max(np.abs(uv_last - uv[order])) <= 1e-12
+
+
+@pytest.mark.parametrize("trailing", [False, True])
+def test_dirichlet_system_lets_the_laplacian_go(trailing):
+    # The pipeline drops the full Laplacian before factorising (peak memory): the system
+    # shares no array with it, and solving it is solve_dirichlet, to the last bit.
+    v, f, lap, loop = _interior_system("inverse_distance", side=16, jitter=0.2)
+    fixed = loop
+    if trailing:  # the virtual boundary's layout: the fixed vertices last
+        n = len(v)
+        order = np.concatenate([np.setdiff1d(np.arange(n), loop), loop])
+        p = sp.csr_matrix((np.ones(n), (np.arange(n), order)), shape=(n, n))
+        lap, v = (p @ lap @ p.T).tocsr(), v[order]
+        fixed = np.arange(n - len(loop), n)
+    expected, _ = solve_dirichlet(lap, fixed, v[fixed, :2], symmetric=True)
+    system = dirichlet_system(lap, fixed, v[fixed, :2])
+    for part in (system.l_ii.data, system.l_ii.indices, system.l_ii.indptr, system.rhs):
+        for arr in (lap.data, lap.indices, lap.indptr):
+            assert not np.shares_memory(part, arr)
+    ref = weakref.ref(lap)
+    del lap
+    gc.collect()
+    assert ref() is None
+    uv, factor = system.solve(symmetric=True)
+    assert np.array_equal(uv, expected)
+    assert factor.residual <= 1e-10
+
 
 
 @pytest.mark.parametrize("backend", SYMMETRIC)
