@@ -269,6 +269,40 @@ def _reuse_freed_memory() -> None:
     mallopt(_M_TRIM_THRESHOLD, 1 << 30)
 
 
+#: numpy's submodules that no command uses but scipy's array-API layer would import at
+#: once: ``scipy._lib.array_api_compat`` clones numpy's namespace by reading every name
+#: of it, and numpy imports a submodule when its name is first read (f2py and testing,
+#: with unittest, are most of the cost). Deferred by :func:`_defer_numpy_extras`.
+_NUMPY_EXTRAS = ("f2py", "testing", "polynomial", "ctypeslib", "char", "rec", "strings")
+
+
+def _defer_numpy_extras() -> None:
+    """Bind each of :data:`_NUMPY_EXTRAS` not yet imported to a lazy module
+    (``importlib.util.LazyLoader``): reading its name costs nothing, its first attribute
+    read imports it for real, so code that uses one still works. For the console
+    script's process only (see :func:`main`); any surprise leaves numpy as it is."""
+    import importlib.util
+
+    import numpy
+
+    for name in _NUMPY_EXTRAS:
+        full = f"numpy.{name}"
+        if full in sys.modules:
+            continue
+        try:
+            spec = importlib.util.find_spec(full)
+            if spec is None or spec.loader is None:
+                continue
+            spec.loader = importlib.util.LazyLoader(spec.loader)
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[full] = module
+            spec.loader.exec_module(module)
+        except Exception:  # noqa: BLE001 - numpy keeps importing it itself
+            sys.modules.pop(full, None)
+            continue
+        setattr(numpy, name, module)
+
+
 @contextlib.contextmanager
 def _progress_bar(quiet: bool) -> Iterator[Callable[[str, float], None] | None]:
     """A ``progress(stage, fraction)`` drawing a bar on stderr, shown only on a terminal,
@@ -289,12 +323,14 @@ def _progress_bar(quiet: bool) -> Iterator[Callable[[str, float], None] | None]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit status. ``argv`` None (the console script: this
-    process runs the one command) also tunes the allocator (:func:`_reuse_freed_memory`);
-    a caller passing ``argv`` keeps its process as it is."""
+    process runs the one command) also tunes the allocator (:func:`_reuse_freed_memory`)
+    and defers numpy's unused submodules (:func:`_defer_numpy_extras`); a caller
+    passing ``argv`` keeps its process as it is."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if argv is None:
         _reuse_freed_memory()
+        _defer_numpy_extras()
     if args.format != "json" and args.output is None:
         parser.error(f"--format {args.format} writes a file: give -o FILE "
                      f"(e.g. -o pattern{EXTENSIONS[args.format]}) or -o - for stdout")

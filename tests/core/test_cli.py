@@ -11,7 +11,7 @@ import pytest
 
 from flatten_core import FlattenOptions, Mesh, flatten
 from flatten_core.cli import build_parser, main, options_from_args
-from tests.conftest import DATA, SURF1_FACES, SURF1_VERTICES
+from tests.conftest import DATA, ROOT, SURF1_FACES, SURF1_VERTICES
 
 
 @pytest.fixture
@@ -112,3 +112,28 @@ def test_cli_json_output_carries_the_relax_report(tmp_path, capsys):
 def test_cli_bad_relax_tolerance_exits_2(tmp_path, capsys):
     assert main(["missing.off", "--relax-tolerance", "2"]) == 2
     assert "relax_tolerance" in capsys.readouterr().err
+
+
+def test_console_script_process_matches_main_with_argv(tmp_path):
+    # argv None (the console script's own process) tunes malloc and defers numpy's unused
+    # submodules: the document is the one main(argv) writes, the deferred modules stay
+    # unloaded, and reading one afterwards imports it for real.
+    ours, theirs = tmp_path / "process.json", tmp_path / "argv.json"
+    args = [str(DATA / "nefertiti.off"), "--relax", "none", "-q"]
+    code = (
+        "import sys\n"
+        "from flatten_core.cli import _NUMPY_EXTRAS, main\n"
+        f"sys.argv = ['flatten-mesh', *{args!r}, '-o', {str(ours)!r}]\n"
+        "assert main() == 0\n"
+        "lazy = [n for n in _NUMPY_EXTRAS if type(sys.modules['numpy.' + n]).__name__ "
+        "== '_LazyModule']\n"
+        "assert {'f2py', 'testing'} <= set(lazy), lazy\n"
+        "import numpy as np\n"
+        "np.testing.assert_array_equal(np.zeros(2), np.zeros(2))\n"
+        "assert type(sys.modules['numpy.testing']).__name__ == 'module'\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=str(ROOT))
+    assert main([*args, "-o", str(theirs)]) == 0
+    a, b = json.loads(ours.read_text()), json.loads(theirs.read_text())
+    for doc in (a, b):
+        doc.pop("timings_ms")
+    assert a == b
