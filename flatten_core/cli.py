@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, get_args
@@ -323,14 +324,33 @@ def _progress_bar(quiet: bool) -> Iterator[Callable[[str, float], None] | None]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI; returns the exit status. ``argv`` None (the console script: this
-    process runs the one command) also tunes the allocator (:func:`_reuse_freed_memory`)
-    and defers numpy's unused submodules (:func:`_defer_numpy_extras`); a caller
-    passing ``argv`` keeps its process as it is."""
+    process runs the one command) also tunes the allocator (:func:`_reuse_freed_memory`),
+    defers numpy's unused submodules (:func:`_defer_numpy_extras`) and ends the process
+    itself once done (:func:`_exit_now`); a caller passing ``argv`` keeps its process as
+    it is."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if argv is None:
         _reuse_freed_memory()
         _defer_numpy_extras()
+        status = _run(parser, args)
+        _exit_now(status)
+        return status  # (when _exit_now returns: a test's stand-in)
+    return _run(parser, args)
+
+
+def _exit_now(status: int) -> None:
+    """End the console script's process with ``status`` once its output is flushed,
+    without the interpreter's teardown (freeing every module and object of numpy,
+    scipy and the solver one by one, which the system does at once; figures in the commit
+    that added this). The command has closed its output file; nothing else is pending."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
+
+
+def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """:func:`main` once the arguments are parsed; returns the exit status."""
     if args.format != "json" and args.output is None:
         parser.error(f"--format {args.format} writes a file: give -o FILE "
                      f"(e.g. -o pattern{EXTENSIONS[args.format]}) or -o - for stdout")

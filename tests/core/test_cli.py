@@ -115,16 +115,19 @@ def test_cli_bad_relax_tolerance_exits_2(tmp_path, capsys):
 
 
 def test_console_script_process_matches_main_with_argv(tmp_path):
-    # argv None (the console script's own process) tunes malloc and defers numpy's unused
-    # submodules: the document is the one main(argv) writes, the deferred modules stay
-    # unloaded, and reading one afterwards imports it for real.
+    # argv None (the console script's own process) tunes malloc, defers numpy's unused
+    # submodules and ends the process itself: the document is the one main(argv) writes,
+    # the deferred modules stay unloaded, and reading one afterwards imports it for real.
     ours, theirs = tmp_path / "process.json", tmp_path / "argv.json"
     args = [str(DATA / "nefertiti.off"), "--relax", "none", "-q"]
     code = (
         "import sys\n"
+        "from flatten_core import cli\n"
         "from flatten_core.cli import _NUMPY_EXTRAS, main\n"
+        "ended = []\n"
+        "cli._exit_now = ended.append  # the process goes on, to be inspected\n"
         f"sys.argv = ['flatten-mesh', *{args!r}, '-o', {str(ours)!r}]\n"
-        "assert main() == 0\n"
+        "assert main() == 0 and ended == [0]\n"
         "lazy = [n for n in _NUMPY_EXTRAS if type(sys.modules['numpy.' + n]).__name__ "
         "== '_LazyModule']\n"
         "assert {'f2py', 'testing'} <= set(lazy), lazy\n"
@@ -137,3 +140,20 @@ def test_console_script_process_matches_main_with_argv(tmp_path):
     for doc in (a, b):
         doc.pop("timings_ms")
     assert a == b
+
+
+@pytest.mark.parametrize(("args", "status"), [(["--relax", "none"], 0),
+                                              (["--n-v", "2"], 2)])
+def test_console_script_exit_status_and_output(tmp_path, args, status):
+    # The console script ends its process itself (no interpreter teardown): the status,
+    # the summary on stdout and the file are all there.
+    out = tmp_path / "out.json"
+    proc = subprocess.run([sys.executable, "-c", "import sys\nfrom flatten_core.cli import "
+                           "main\nsys.exit(main())", str(DATA / "nefertiti.off"), *args,
+                           "-o", str(out)], capture_output=True, text=True, cwd=str(ROOT))
+    assert proc.returncode == status, proc.stderr
+    if status == 0:
+        assert "area error E_S" in proc.stdout and "wrote" in proc.stdout
+        assert len(json.loads(out.read_text())["uv"]) == 299
+    else:
+        assert "flatten-mesh: error [" in proc.stderr and not out.exists()
