@@ -16,8 +16,8 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse import csgraph
 
+from flatten_core import _csgraph as csgraph
 from flatten_core import errors
 from flatten_core.constants import TOL
 

@@ -70,3 +70,23 @@ def test_the_ordering_loads_the_kd_tree_alone():
         "import scipy.spatial\n"
         "assert scipy.spatial.cKDTree is tree_class\n"
         "assert scipy.spatial._ckdtree.cKDTree is tree_class")
+
+
+def test_validation_loads_the_graph_traversals_alone():
+    """Validation's components and loops come from csgraph's compiled traversals without
+    the package's __init__ (its Laplacian imports scipy.sparse.linalg and scipy.linalg);
+    a later import of scipy.sparse.csgraph is the whole package, with the same functions."""
+    loaded = _modules_after(
+        "import numpy as np\n"
+        "from flatten_core.mesh import Mesh\n"
+        "v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.5]])\n"
+        "m = Mesh.from_arrays(v, np.array([[0, 1, 2], [1, 3, 2]]))\n"
+        "assert len(m.boundary_loop) == 4 and m.n_patches == 1")
+    assert not {"scipy.sparse.csgraph", "scipy.sparse.linalg", "scipy.linalg"} & loaded
+    _modules_after(
+        "from flatten_core import _csgraph\n"
+        "from scipy.sparse import csgraph\n"
+        "assert csgraph.connected_components is _csgraph.connected_components\n"
+        "assert csgraph.depth_first_order is _csgraph.depth_first_order\n"
+        "assert csgraph._traversal.connected_components is _csgraph.connected_components\n"
+        "assert callable(csgraph.dijkstra) and callable(csgraph.laplacian)")
