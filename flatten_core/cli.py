@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, get_args
@@ -248,6 +249,61 @@ def _summary(result: FlattenResult) -> str:
     return "\n".join(lines)
 
 
+#: glibc's ``mallopt`` parameters (malloc.h).
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
+
+
+def _reuse_freed_memory() -> None:
+    """Have glibc's malloc serve every block from its heap and keep freed memory there
+    (no ``mmap`` per large block, no trimming), so that each stage reuses the pages the
+    one before it freed instead of faulting in fresh ones (figures in the commit that added
+    this). For a process that runs one command and exits; without glibc nothing changes."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # pragma: no cover - no C library or no mallopt
+        return
+    mallopt(_M_MMAP_MAX, 0)
+    mallopt(_M_TRIM_THRESHOLD, 1 << 30)
+
+
+#: numpy's submodules that no command uses but scipy's array-API layer would import at
+#: once: ``scipy._lib.array_api_compat`` clones numpy's namespace by reading every name
+#: of it, and numpy imports a submodule when its name is first read (f2py and testing,
+#: with unittest, are most of the cost). Deferred by :func:`_defer_numpy_extras`.
+_NUMPY_EXTRAS = ("f2py", "testing", "polynomial", "ctypeslib", "char", "rec", "strings")
+
+
+def _defer_numpy_extras() -> None:
+    """Bind each of :data:`_NUMPY_EXTRAS` not yet imported to a lazy module
+    (``importlib.util.LazyLoader``): reading its name costs nothing, its first attribute
+    read imports it for real, so code that uses one still works. For the console
+    script's process only (see :func:`main`); any surprise leaves numpy as it is."""
+    import importlib.util
+
+    import numpy
+
+    for name in _NUMPY_EXTRAS:
+        full = f"numpy.{name}"
+        if full in sys.modules:
+            continue
+        try:
+            spec = importlib.util.find_spec(full)
+            if spec is None or spec.loader is None:
+                continue
+            spec.loader = importlib.util.LazyLoader(spec.loader)
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[full] = module
+            spec.loader.exec_module(module)
+        except Exception:  # noqa: BLE001 - numpy keeps importing it itself
+            sys.modules.pop(full, None)
+            continue
+        setattr(numpy, name, module)
+
+
 @contextlib.contextmanager
 def _progress_bar(quiet: bool) -> Iterator[Callable[[str, float], None] | None]:
     """A ``progress(stage, fraction)`` drawing a bar on stderr, shown only on a terminal,
@@ -267,9 +323,34 @@ def _progress_bar(quiet: bool) -> Iterator[Callable[[str, float], None] | None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI; returns the exit status."""
+    """Run the CLI; returns the exit status. ``argv`` None (the console script: this
+    process runs the one command) also tunes the allocator (:func:`_reuse_freed_memory`),
+    defers numpy's unused submodules (:func:`_defer_numpy_extras`) and ends the process
+    itself once done (:func:`_exit_now`); a caller passing ``argv`` keeps its process as
+    it is."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if argv is None:
+        _reuse_freed_memory()
+        _defer_numpy_extras()
+        status = _run(parser, args)
+        _exit_now(status)
+        return status  # (when _exit_now returns: a test's stand-in)
+    return _run(parser, args)
+
+
+def _exit_now(status: int) -> None:
+    """End the console script's process with ``status`` once its output is flushed,
+    without the interpreter's teardown (freeing every module and object of numpy,
+    scipy and the solver one by one, which the system does at once; figures in the commit
+    that added this). The command has closed its output file; nothing else is pending."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
+
+
+def _run(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """:func:`main` once the arguments are parsed; returns the exit status."""
     if args.format != "json" and args.output is None:
         parser.error(f"--format {args.format} writes a file: give -o FILE "
                      f"(e.g. -o pattern{EXTENSIONS[args.format]}) or -o - for stdout")
@@ -283,8 +364,8 @@ def main(argv: list[str] | None = None) -> int:
         with _progress_bar(args.quiet) as progress:
             result = flatten(mesh, options, progress)
         data = write(result, args.format, export_options)
-        if args.format == "json":
-            data += b"\n"
+        # written after the document, not appended to it (no copy of the whole)
+        end = b"\n" if args.format == "json" else b""
     except errors.FlattenError as exc:
         print(f"flatten-mesh: error [{exc.code}]: {exc.message}", file=sys.stderr)
         return 2
@@ -293,17 +374,19 @@ def main(argv: list[str] | None = None) -> int:
     elif args.output == "-":
         sys.stdout.flush()
         sys.stdout.buffer.write(data)
+        sys.stdout.buffer.write(end)
         sys.stdout.buffer.flush()
     else:
         try:
             with open(args.output, "wb") as fh:
                 fh.write(data)
+                fh.write(end)
         except OSError as exc:
             print(f"flatten-mesh: error: cannot write {args.output!r}: {exc.strerror}.",
                   file=sys.stderr)
             return 2
         print(_summary(result))
-        print(f"wrote {args.output} ({args.format}, {len(data)} bytes)")
+        print(f"wrote {args.output} ({args.format}, {len(data) + len(end)} bytes)")
     return 0
 
 

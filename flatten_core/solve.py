@@ -38,9 +38,13 @@ bench_speed.py``; figures in ``docs/performance.md`` and ``docs/cli_speed.md``):
 
 from __future__ import annotations
 
+import functools
 import importlib
 import importlib.util
+import os
+import sys
 import warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -52,11 +56,13 @@ from .constants import TOL
 __all__ = [
     "BACKENDS",
     "AUTO_ORDER",
+    "DirichletSystem",
     "SMALL_SYSTEM",
     "Factorization",
     "auto_backend",
     "available_backends",
     "cholmod_available",
+    "dirichlet_system",
     "nested_dissection",
     "solve_dirichlet",
     "system_blas_optimised",
@@ -155,6 +161,44 @@ def _base3(bits: np.ndarray) -> np.ndarray:
     return out
 
 
+@functools.cache
+def _ckdtree() -> type:
+    """scipy's ``cKDTree``, without importing the rest of ``scipy.spatial`` when that is
+    not imported yet: its ``__init__`` loads the distance metrics, rotations, Voronoi and
+    Qhull (scipy.special with them), most of the ordering's time in a fresh process,
+    while the compiled ``_ckdtree`` extension needs none of them. The public import
+    whenever the extension cannot be loaded on its own."""
+    if "scipy.spatial" not in sys.modules:
+        try:
+            return _ckdtree_alone()
+        except Exception:  # noqa: BLE001 - any surprise: the public import below
+            pass
+    from scipy.spatial import cKDTree
+
+    return cKDTree
+
+
+def _ckdtree_alone() -> type:
+    """``cKDTree`` from scipy's ``spatial/_ckdtree`` extension, loaded by its file. It is
+    taken out of ``sys.modules`` again, so that a later ``import scipy.spatial`` imports
+    it as usual (and binds it to the package)."""
+    import importlib.util
+    from importlib.machinery import EXTENSION_SUFFIXES
+
+    import scipy
+
+    folder = os.path.join(os.path.dirname(scipy.__file__), "spatial")
+    path = next(p for p in (os.path.join(folder, "_ckdtree" + s) for s in EXTENSION_SUFFIXES)
+                if os.path.exists(p))
+    spec = importlib.util.spec_from_file_location("scipy.spatial._ckdtree", path)
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.modules.pop(spec.name, None)
+    return module.cKDTree
+
+
 def _kd_parts(points: np.ndarray, leaf: int) -> tuple[np.ndarray, np.ndarray, int]:
     """Recursive bisection of ``points : (n, d)`` by scipy's k-d tree (sliding midpoint).
 
@@ -171,9 +215,7 @@ def _kd_parts(points: np.ndarray, leaf: int) -> tuple[np.ndarray, np.ndarray, in
     levels : int
         Depth of the deepest part, at most ``_ND_MAX_LEVELS`` (deeper ones are not split).
     """
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(points, leafsize=leaf, balanced_tree=False, compact_nodes=True,
+    tree = _ckdtree()(points, leafsize=leaf, balanced_tree=False, compact_nodes=True,
                    copy_data=False)
     sizes, paths, depths = [], [], []
     stack = [(tree.tree, 0, 0)]
@@ -302,6 +344,27 @@ class _AmgSolver:
         return x.reshape(b.shape)
 
 
+#: Unknowns from which the C heap's free pages go back to the system before a CHOLMOD
+#: factorisation (:func:`_trim_heap`).
+TRIM_MIN_UNKNOWNS = 500_000
+
+
+def _trim_heap() -> None:
+    """Give the C heap's free pages back to the system (glibc's ``malloc_trim``), before
+    the largest allocation of a run, the numeric factor. The arrays that validation and
+    assembly freed leave holes in the heap between the ones still alive; the factor, a
+    block mapped on its own, cannot reuse them, yet they count in the process's resident
+    memory at its peak. Nothing happens without glibc."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):  # pragma: no cover - not glibc
+        pass
+
+
 class _CvxoptCholesky:
     """CHOLMOD through cvxopt: the lower triangle, ordered by :func:`nested_dissection` of
     the unknowns' positions when they are given, by CHOLMOD's AMD otherwise."""
@@ -326,6 +389,8 @@ class _CvxoptCholesky:
                 self._factor = self._cholmod.symbolic(lower, p=perm)
             finally:
                 options.pop("nmethods", None)
+        if self._shape[0] >= TRIM_MIN_UNKNOWNS:
+            _trim_heap()
         self._cholmod.numeric(lower, self._factor)  # the factor keeps no reference to it
 
     def _lower(self, matrix: sp.spmatrix):
@@ -344,7 +409,7 @@ class _CvxoptCholesky:
     def __call__(self, b: np.ndarray) -> np.ndarray:
         x = self._cvxopt.matrix(b.reshape(len(b), -1))
         self._cholmod.solve(self._factor, x)
-        return np.array(x).reshape(b.shape)
+        return np.asarray(x).reshape(b.shape)  # a view of cvxopt's buffer: no copy
 
 
 class Factorization:
@@ -514,10 +579,10 @@ class Factorization:
         b = np.ascontiguousarray(rhs, dtype=np.float64)
         x = self._solve(b)
         scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
-        r = b - self.matrix @ x
+        r = self._residual(b, x)
         if np.linalg.norm(r) / scale > TOL.residual:
             x = x + self._solve(r)
-            r = b - self.matrix @ x
+            r = self._residual(b, x)
         rel = float(np.linalg.norm(r) / scale)
         if not np.isfinite(rel) or rel > TOL.residual:
             raise errors.SolverFailed(
@@ -527,6 +592,13 @@ class Factorization:
         return x
 
 
+    def _residual(self, b: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """``b - A x``, in the product's own buffer (one temporary fewer beside the
+        factor)."""
+        r = self.matrix @ x
+        return np.subtract(b, r, out=r)
+
+
 def _unpermute(y: np.ndarray, perm: np.ndarray) -> np.ndarray:
     """``x`` with ``x[perm] = y``: a solution of the permuted system in the original order."""
     x = np.zeros_like(y)
@@ -534,12 +606,96 @@ def _unpermute(y: np.ndarray, perm: np.ndarray) -> np.ndarray:
     return x
 
 
+@dataclass(frozen=True)
+class DirichletSystem:
+    """``L_II U_I = rhs``: the free rows and columns of a Laplacian, with the fixed
+    vertices' values moved to the right-hand side (:func:`dirichlet_system`). It holds
+    no reference to the Laplacian it was cut from, which can go before the factorisation
+    allocates.
+
+    Attributes
+    ----------
+    n : int
+        Vertices, fixed ones included.
+    fixed : (b,) int64
+    fixed_values : (b, 2) float64
+    free : slice or (n - b,) int64
+        The free vertices: a slice when they are the first ones.
+    l_ii : (n - b, n - b) csr_matrix or None
+        None when no vertex is free.
+    rhs : (n - b, 2) float64 or None
+    """
+
+    n: int
+    fixed: np.ndarray
+    fixed_values: np.ndarray
+    free: slice | np.ndarray
+    l_ii: sp.csr_matrix | None
+    rhs: np.ndarray | None
+
+    def solve(self, symmetric: bool, backend: str = "auto",
+              points: np.ndarray | None = None, reuse: Factorization | None = None,
+              ) -> tuple[np.ndarray, Factorization | None]:
+        """Factorise ``L_II`` and solve; parameters and returns as :func:`solve_dirichlet`'s."""
+        if self.l_ii is None:  # every vertex is on the boundary: nothing to solve
+            uv = np.zeros((self.n, 2))
+            uv[self.fixed] = self.fixed_values
+            return uv, None
+        points = None if points is None else points[self.free]
+        if reuse is not None and symmetric and reuse.has_pattern(self.l_ii):
+            factor = reuse
+            factor.refactorise(self.l_ii)
+        else:
+            factor = Factorization(self.l_ii, symmetric=symmetric, backend=backend,
+                                   points=points)
+        uv = np.zeros((self.n, 2))
+        uv[self.fixed] = self.fixed_values
+        uv[self.free] = factor.solve(self.rhs)
+        return uv, factor
+
+
+def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
+                     fixed_values: np.ndarray) -> DirichletSystem:
+    """The system of ``L U = 0`` on the free vertices with ``U[fixed] = fixed_values``.
+
+    Parameters
+    ----------
+    lap : (N, N) sparse
+        Laplacian ``D - W``.
+    fixed : (b,) int
+        Vertices held in place (the boundary polygon).
+    fixed_values : (b, 2) float
+        Their planar positions.
+    """
+    lap = sp.csr_matrix(lap)
+    n = lap.shape[0]
+    fixed = np.asarray(fixed, dtype=np.int64)
+    fixed_values = np.asarray(fixed_values, dtype=np.float64)
+    is_free = np.ones(n, dtype=bool)
+    is_free[fixed] = False
+    n_free = n - int(np.count_nonzero(~is_free))
+    if n_free == 0:
+        return DirichletSystem(n, fixed, fixed_values, slice(0, 0), None, None)
+    if len(fixed) == n - n_free and np.all(is_free[:n_free]):
+        # The fixed vertices are the last ones (the virtual boundary): slices, no gather.
+        values_by_index = fixed_values[np.argsort(fixed)]
+        rhs = -(lap[:n_free, n_free:] @ values_by_index)
+        return DirichletSystem(n, fixed, fixed_values, slice(0, n_free),
+                               lap[:n_free, :n_free], rhs)
+    free = np.flatnonzero(is_free)
+    rows = lap[free]
+    rhs = -(rows[:, fixed] @ fixed_values)
+    return DirichletSystem(n, fixed, fixed_values, free, rows[:, free], rhs)
+
+
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,
                     symmetric: bool, backend: str = "auto",
                     points: np.ndarray | None = None,
                     reuse: Factorization | None = None,
                     ) -> tuple[np.ndarray, Factorization | None]:
-    """Solve ``L U = 0`` on the free vertices with ``U[fixed] = fixed_values``.
+    """Solve ``L U = 0`` on the free vertices with ``U[fixed] = fixed_values``
+    (:func:`dirichlet_system`, then :meth:`DirichletSystem.solve`; a caller that can let
+    go of ``lap`` before the factorisation calls those two itself).
 
     Parameters
     ----------
@@ -567,35 +723,4 @@ def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarra
     factor : Factorization or None
         Of ``L_II``, for reuse; None when no vertex is free.
     """
-    lap = sp.csr_matrix(lap)
-    n = lap.shape[0]
-    fixed = np.asarray(fixed, dtype=np.int64)
-    is_free = np.ones(n, dtype=bool)
-    is_free[fixed] = False
-    n_free = n - int(np.count_nonzero(~is_free))
-    if n_free == 0:  # every vertex is on the boundary: nothing to solve
-        uv = np.zeros((n, 2))
-        uv[fixed] = fixed_values
-        return uv, None
-    if len(fixed) == n - n_free and np.all(is_free[:n_free]):
-        # The fixed vertices are the last ones (the virtual boundary): slices, no gather.
-        l_ii = lap[:n_free, :n_free]
-        values_by_index = np.asarray(fixed_values, dtype=np.float64)[np.argsort(fixed)]
-        rhs = -(lap[:n_free, n_free:] @ values_by_index)
-        free = slice(0, n_free)
-        points = None if points is None else points[:n_free]
-    else:
-        free = np.flatnonzero(is_free)
-        rows = lap[free]
-        l_ii = rows[:, free]
-        rhs = -(rows[:, fixed] @ np.asarray(fixed_values, dtype=np.float64))
-        points = None if points is None else points[free]
-    if reuse is not None and symmetric and reuse.has_pattern(l_ii):
-        factor = reuse
-        factor.refactorise(l_ii)
-    else:
-        factor = Factorization(l_ii, symmetric=symmetric, backend=backend, points=points)
-    uv = np.zeros((n, 2))
-    uv[fixed] = fixed_values
-    uv[free] = factor.solve(rhs)
-    return uv, factor
+    return dirichlet_system(lap, fixed, fixed_values).solve(symmetric, backend, points, reuse)
