@@ -8,8 +8,10 @@ and with it ``scipy.linalg``: most of the import time of validation in a fresh p
 unexecuted stand-in for the package; the stand-in and the submodules are then taken out
 of ``sys.modules`` again, so that a later ``import scipy.sparse.csgraph`` imports the
 package as usual (its ``_traversal`` is then this one: scipy's compiled modules are
-loaded once per process). Whenever that fails, or the package is imported already, the
-public import.
+loaded once per process). Only while this is the process's one thread (no other thread
+can import the package and find the stand-in meanwhile: a Dask worker's or a server's
+threads get the public import); whenever that fails, or the package is imported already,
+the public import.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import sys
+import threading
 from types import ModuleType
 
 __all__ = ["connected_components", "depth_first_order"]
@@ -25,7 +28,7 @@ _PACKAGE = "scipy.sparse.csgraph"
 
 
 def _traversal() -> ModuleType:
-    if _PACKAGE not in sys.modules:
+    if _PACKAGE not in sys.modules and threading.active_count() == 1:
         try:
             return _traversal_alone()
         except Exception:  # noqa: BLE001 - any surprise: the public import below

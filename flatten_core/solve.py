@@ -43,6 +43,7 @@ import importlib
 import importlib.util
 import os
 import sys
+import threading
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -167,8 +168,9 @@ def _ckdtree() -> type:
     not imported yet: its ``__init__`` loads the distance metrics, rotations, Voronoi and
     Qhull (scipy.special with them), most of the ordering's time in a fresh process,
     while the compiled ``_ckdtree`` extension needs none of them. The public import
-    whenever the extension cannot be loaded on its own."""
-    if "scipy.spatial" not in sys.modules:
+    whenever the extension cannot be loaded on its own, or another thread could be
+    importing ``scipy.spatial`` meanwhile."""
+    if "scipy.spatial" not in sys.modules and threading.active_count() == 1:
         try:
             return _ckdtree_alone()
         except Exception:  # noqa: BLE001 - any surprise: the public import below

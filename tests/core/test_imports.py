@@ -90,3 +90,19 @@ def test_validation_loads_the_graph_traversals_alone():
         "assert csgraph.depth_first_order is _csgraph.depth_first_order\n"
         "assert csgraph._traversal.connected_components is _csgraph.connected_components\n"
         "assert callable(csgraph.dijkstra) and callable(csgraph.laplacian)")
+
+
+def test_with_other_threads_the_public_imports_are_used():
+    """The stand-in and the extension loaded by its file only happen while the process
+    has one thread: with another running (a Dask worker's, a server's), validation and
+    the ordering import scipy.sparse.csgraph and scipy.spatial as usual."""
+    loaded = _modules_after(
+        "import threading, time, numpy as np\n"
+        "threading.Thread(target=time.sleep, args=(5,), daemon=True).start()\n"
+        "from flatten_core.mesh import Mesh\n"
+        "from flatten_core.solve import _ckdtree\n"
+        "v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.5]])\n"
+        "m = Mesh.from_arrays(v, np.array([[0, 1, 2], [1, 3, 2]]))\n"
+        "assert len(m.boundary_loop) == 4\n"
+        "_ckdtree()")
+    assert {"scipy.sparse.csgraph", "scipy.spatial"} <= loaded
