@@ -75,6 +75,7 @@ def commit() -> str:
 
 def run(name: str, mesh: Mesh, limit: float, ceiling: float | None) -> tuple[dict, object]:
     from flatten_core.darts import closing_gap
+    from flatten_core.release.flip_guard import boundary_self_overlaps
 
     gap = closing_gap(mesh, limit)
     t0 = time.perf_counter()
@@ -91,6 +92,7 @@ def run(name: str, mesh: Mesh, limit: float, ceiling: float | None) -> tuple[dic
         "es": m.area_error, "ec": m.shape_error, "smax": m.strain_max,
         "seconds": round(seconds, 2), "ceiling": ceiling,
         "cones": int((gap > 0).sum()), "saddles": int((gap < 0).sum()),
+        "overlaps": bool(boundary_self_overlaps(r.planar_uv, r.planar_mesh.loops)),
         "commit": commit(),
     }, r
 
@@ -102,10 +104,12 @@ def report(rows: list[dict], out: Path) -> None:
         "`max_strain` with `darts=\"auto\"` (at most "
         f"{_auto()} darts), the default pipeline otherwise. Written by "
         "`benchmarks/bench_darts.py` (rows in `benchmarks/results/darts.jsonl`); "
-        "service worker thread limits, on a shared 2-core machine under heavy load "
-        "(times are wall times there, several times an idle machine's).",
+        "service worker thread limits, on a shared 2-core machine with other jobs "
+        "running (times are wall times there, up to several times an idle machine's).",
         "",
-        "Columns: limit met, flipped faces, darts cut, their total 3D length over the "
+        "Columns: limit met, flipped faces, whether the pattern's outline crosses itself "
+        "(`overlaps`: the pattern overlaps itself and cannot be cut from one sheet as it "
+        "lies), darts cut, their total 3D length over the "
         "boundary's, why the cutting stopped (`limit_met`, `cap`, `no_candidate`, "
         "`time_limit`: the run's `--ceiling`), E_S, E_C, the worst edge strain reached, "
         "wall time.",
@@ -137,14 +141,15 @@ def report(rows: list[dict], out: Path) -> None:
         "excess; a dart's tip there cannot). `commit`: the code that made the row "
         "(`+`: with uncommitted changes to `flatten_core`).",
         "",
-        "| mesh | vertices | limit | cones / saddles | met | flips | darts | "
+        "| mesh | vertices | limit | cones / saddles | met | flips | overlaps | darts | "
         "dart / boundary length | stop | E_S | E_C | worst strain | time s | commit |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(f"| {r['mesh']} | {r['vertices']} | {r['limit']:g} | "
                      f"{r.get('cones', '')} / {r.get('saddles', '')} | "
-                     f"{'yes' if r['met'] else 'no'} | {r['flips']} | {r['darts']} | "
+                     f"{'yes' if r['met'] else 'no'} | {r['flips']} | "
+                     f"{_yes_no(r.get('overlaps'))} | {r['darts']} | "
                      f"{r['ratio']:.3f} | {r['stop']} | {r['es']:.4g} | {r['ec']:.4g} | "
                      f"{r['smax']:.3g} | {r['seconds']:.1f} | "
                      f"{r.get('commit', FIRST_STUDY)} |")
@@ -152,7 +157,9 @@ def report(rows: list[dict], out: Path) -> None:
     bare = [f"{r['mesh']} at {r['limit']:g}" for r in rows if not r["met"] and not r["darts"]]
     lines += ["", f"Limit met on {len(met)} of {len(rows)} runs ("
               f"{sum(not r['darts'] for r in met)} of them without a dart); flipped faces "
-              f"on {sum(r['flips'] > 0 for r in rows)}."]
+              f"on {sum(r['flips'] > 0 for r in rows)}; a pattern that overlaps itself on "
+              f"{sum(bool(r.get('overlaps')) for r in rows)} (of "
+              f"{sum('overlaps' in r for r in rows)} checked)."]
     if bare:
         lines += ["", "Not met and answered without a dart (no dart tried lowered the worst "
                   "strain, or no time was left for one): " + ", ".join(bare) + "."]
@@ -171,6 +178,11 @@ def report(rows: list[dict], out: Path) -> None:
     if READING in old:  # the hand-written reading below the generated part is kept
         text += "\n" + old[old.index(READING):]
     out.write_text(text, encoding="utf-8")
+
+
+def _yes_no(value: bool | None) -> str:
+    """A table cell: yes / no, blank for a row from before the column."""
+    return "" if value is None else ("yes" if value else "no")
 
 
 def _auto() -> int:
