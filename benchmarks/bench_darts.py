@@ -25,6 +25,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -73,9 +75,18 @@ def commit() -> str:
     return head + ("+" if dirty else "")
 
 
+def overlap_share(uv: np.ndarray, faces: np.ndarray) -> float:
+    """The share of a pattern's area that lies on more of it (0: it lies flat once over;
+    a closed dart whose sides cross by round-off counts its sliver)."""
+    import shapely
+
+    triangles = shapely.polygons(uv[faces])
+    total = float(shapely.area(triangles).sum())
+    return max(0.0, (total - float(shapely.union_all(triangles).area)) / total)
+
+
 def run(name: str, mesh: Mesh, limit: float, ceiling: float | None) -> tuple[dict, object]:
     from flatten_core.darts import closing_gap
-    from flatten_core.release.flip_guard import boundary_self_overlaps
 
     gap = closing_gap(mesh, limit)
     t0 = time.perf_counter()
@@ -92,7 +103,7 @@ def run(name: str, mesh: Mesh, limit: float, ceiling: float | None) -> tuple[dic
         "es": m.area_error, "ec": m.shape_error, "smax": m.strain_max,
         "seconds": round(seconds, 2), "ceiling": ceiling,
         "cones": int((gap > 0).sum()), "saddles": int((gap < 0).sum()),
-        "overlaps": bool(boundary_self_overlaps(r.planar_uv, r.planar_mesh.loops)),
+        "overlap": overlap_share(r.planar_uv, r.planar_mesh.faces),
         "commit": commit(),
     }, r
 
@@ -107,9 +118,10 @@ def report(rows: list[dict], out: Path) -> None:
         "service worker thread limits, on a shared 2-core machine with other jobs "
         "running (times are wall times there, up to several times an idle machine's).",
         "",
-        "Columns: limit met, flipped faces, whether the pattern's outline crosses itself "
-        "(`overlaps`: the pattern overlaps itself and cannot be cut from one sheet as it "
-        "lies), darts cut, their total 3D length over the "
+        "Columns: limit met, flipped faces, the share of the pattern's area that lies on "
+        "more of it (`overlap %`: parts folded over others, which cannot be cut from one "
+        "sheet as they lie; a closed dart whose sides cross by round-off shows a trace), "
+        "darts cut, their total 3D length over the "
         "boundary's, why the cutting stopped (`limit_met`, `cap`, `no_candidate`, "
         "`time_limit`: the run's `--ceiling`), E_S, E_C, the worst edge strain reached, "
         "wall time.",
@@ -141,7 +153,7 @@ def report(rows: list[dict], out: Path) -> None:
         "excess; a dart's tip there cannot). `commit`: the code that made the row "
         "(`+`: with uncommitted changes to `flatten_core`).",
         "",
-        "| mesh | vertices | limit | cones / saddles | met | flips | overlaps | darts | "
+        "| mesh | vertices | limit | cones / saddles | met | flips | overlap % | darts | "
         "dart / boundary length | stop | E_S | E_C | worst strain | time s | commit |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -149,7 +161,7 @@ def report(rows: list[dict], out: Path) -> None:
         lines.append(f"| {r['mesh']} | {r['vertices']} | {r['limit']:g} | "
                      f"{r.get('cones', '')} / {r.get('saddles', '')} | "
                      f"{'yes' if r['met'] else 'no'} | {r['flips']} | "
-                     f"{_yes_no(r.get('overlaps'))} | {r['darts']} | "
+                     f"{_percent(r.get('overlap'))} | {r['darts']} | "
                      f"{r['ratio']:.3f} | {r['stop']} | {r['es']:.4g} | {r['ec']:.4g} | "
                      f"{r['smax']:.3g} | {r['seconds']:.1f} | "
                      f"{r.get('commit', FIRST_STUDY)} |")
@@ -157,9 +169,9 @@ def report(rows: list[dict], out: Path) -> None:
     bare = [f"{r['mesh']} at {r['limit']:g}" for r in rows if not r["met"] and not r["darts"]]
     lines += ["", f"Limit met on {len(met)} of {len(rows)} runs ("
               f"{sum(not r['darts'] for r in met)} of them without a dart); flipped faces "
-              f"on {sum(r['flips'] > 0 for r in rows)}; a pattern that overlaps itself on "
-              f"{sum(bool(r.get('overlaps')) for r in rows)} (of "
-              f"{sum('overlaps' in r for r in rows)} checked)."]
+              f"on {sum(r['flips'] > 0 for r in rows)}; more than 0.1 % of the pattern lying "
+              f"on itself on {sum(r.get('overlap', 0.0) > 1e-3 for r in rows)} (of "
+              f"{sum('overlap' in r for r in rows)} measured)."]
     if bare:
         lines += ["", "Not met and answered without a dart (no dart tried lowered the worst "
                   "strain, or no time was left for one): " + ", ".join(bare) + "."]
@@ -180,9 +192,11 @@ def report(rows: list[dict], out: Path) -> None:
     out.write_text(text, encoding="utf-8")
 
 
-def _yes_no(value: bool | None) -> str:
-    """A table cell: yes / no, blank for a row from before the column."""
-    return "" if value is None else ("yes" if value else "no")
+def _percent(value: float | None) -> str:
+    """A table cell: a share as a percentage, blank for a row from before the column."""
+    if value is None:
+        return ""
+    return f"{100 * value:.2g}" if value >= 1e-6 else "0"  # below: round-off
 
 
 def _auto() -> int:
