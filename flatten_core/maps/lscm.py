@@ -89,14 +89,19 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
     k_ff, b_ff = k[idx][:, idx], b[idx][:, idx]
     q_ff = sp.bmat([[k_ff, -b_ff], [-b_ff.T, k_ff]], format="csr")
     del k_ff, b_ff
-    rhs = dist * np.concatenate([-k[idx, p1].toarray().ravel(),
-                                 b.T[idx, p1].toarray().ravel()])
-    del k
+    # the right-hand side's two columns, sparse until the factor is made (no dense 2n
+    # vectors alive beside it)
+    k_p1, b_p1 = k[idx, p1].tocoo(), b.T[idx, p1].tocoo()
+    del k, b
+    # (CHOLMOD's AMD: the nested dissection of the vertices, each twice, filled more)
+    factor = Factorization(q_ff, symmetric=True)
+    rhs = np.zeros(2 * len(idx))
+    rhs[k_p1.row] = -dist * k_p1.data
+    rhs[len(idx) + b_p1.row] = dist * b_p1.data
     x = np.zeros(2 * n)
     x[p1] = dist
-    free = np.concatenate([idx, n + idx])
-    # (CHOLMOD's AMD: the nested dissection of the vertices, each twice, filled more)
-    x[free] = Factorization(q_ff, symmetric=True).solve(rhs)
+    x[np.concatenate([idx, n + idx])] = factor.solve(rhs)
+    del factor
     uv = np.stack([x[:n], x[n:]], axis=1)
     area2 = triangle_areas(uv, faces).sum()
     if not np.isfinite(area2) or area2 <= 0:
