@@ -153,6 +153,10 @@ class SymmetricDirichletRelease:
         rhs = np.concatenate([np.bincount(self._fcat, weights=wx, minlength=n)[self.free],
                               np.bincount(self._fcat, weights=wy, minlength=n)[self.free]])
         b = rhs - k_fp @ uv[self.pin]
+        # the per-face and per-entry temporaries go before the factorisation (at 1M
+        # vertices they are a few hundred MB beside the factor)
+        del vals, k_fp, rhs, wx, wy, gx, gy, m00, m01, m10, m11, rc, rs, ang
+        del a00, a01, a11, c, sn, w2, s, phi, theta, sig
         out = np.array(uv, dtype=np.float64, copy=True)
         ridge = 0.0
         eye = sp.identity(k_ff.shape[0], format="csr")
