@@ -254,19 +254,19 @@ def dart_path(mesh: Mesh, worst: np.ndarray, starts: np.ndarray,
     interior[np.concatenate(mesh.loops)] = False
     if not interior.any():
         return None
+    dist, pred, start = _shortest_from(mesh, interior, starts)
     if forced_first:
         gap = closing_gap(mesh, max_strain)
         forced = np.flatnonzero((gap > 0) & (worst > max_strain))
-        if len(forced):
-            for origins in (starts, np.flatnonzero(~interior))[:2 if branch else 1]:
-                dist, pred, start = _shortest_from(mesh, interior, origins)
-                near = forced[np.isfinite(dist[forced])]
-                if len(near):
-                    tip = int(near[np.lexsort((-worst[near], -gap[near]))[0]])
-                    return _path_to(tip, pred, start)
+        tree = (dist, pred, start)
+        if len(forced) and branch and not np.isfinite(dist[forced]).any():
+            tree = _shortest_from(mesh, interior, np.flatnonzero(~interior))  # a branch
+        near = forced[np.isfinite(tree[0][forced])]
+        if len(near):
+            tip = int(near[np.lexsort((-worst[near], -gap[near]))[0]])
+            return _path_to(tip, tree[1], tree[2])
     if len(starts) == 0:
         return None
-    dist, pred, start = _shortest_from(mesh, interior, starts)
     reachable = interior & np.isfinite(dist)
     candidates = np.flatnonzero(reachable & (worst > max_strain))
     if not len(candidates):

@@ -701,12 +701,8 @@ def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarra
 
     Parameters
     ----------
-    lap : (N, N) sparse
-        Laplacian ``D - W``.
-    fixed : (b,) int
-        Vertices held in place (the boundary polygon).
-    fixed_values : (b, 2) float
-        Their planar positions.
+    lap, fixed, fixed_values
+        As :func:`dirichlet_system`'s.
     symmetric : bool
         ``lap`` is symmetric (then ``L_II`` is SPD).
     backend : str
