@@ -363,13 +363,16 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
     """:func:`_flatten_patch`, then darts (:func:`darts.cut_until`) while the limit fails.
 
     Each cut patch is flattened with its outline the loop that holds the input's outline
-    (a dart from a hole lengthens that hole's loop, which could then outrank it)."""
+    (a dart from a hole lengthens that hole's loop, which could then outrank it), and
+    every pattern, the first too, one-to-one (``injective``): a dart's sides, laid close
+    together by the map, would otherwise cross as the release opens them, and a pattern
+    that lies on itself cannot be cut from a sheet."""
     from . import darts
 
     cap = darts.AUTO_DARTS if options.darts == "auto" else int(options.darts)
     share = 1.0 / (1 + cap)
     first = _flatten_patch(mesh, options, None if progress is None else (
-        lambda stage, x: progress(stage, share * x)), time_ceiling)
+        lambda stage, x: progress(stage, share * x)), time_ceiling, injective=True)
     if first.metrics.limit_met:
         return first
     started = time.perf_counter()
@@ -378,7 +381,7 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
     def reflatten(cut_mesh: Mesh, seconds_left: float | None) -> FlattenResult:
         rank = next(k for k, loop in enumerate(cut_mesh.loops) if on_outline in loop)
         return _flatten_patch(cut_mesh, replace(options, outline_loop=rank), None,
-                              seconds_left)
+                              seconds_left, injective=True)
 
     result, cut = darts.cut_until(
         mesh, first, options.max_strain, cap, reflatten,
@@ -426,9 +429,12 @@ def _turn_to_grain(result: FlattenResult, grain: tuple) -> FlattenResult:
 
 def _flatten_patch(mesh: Mesh, options: FlattenOptions,
                    progress: Progress | None = None,
-                   time_ceiling: float | None = None) -> FlattenResult:
+                   time_ceiling: float | None = None,
+                   injective: bool = False) -> FlattenResult:
     """Flatten one validated patch (holes kept): initial map, then the optional energy
-    release. Parameters as :func:`flatten`'s.
+    release. Parameters as :func:`flatten`'s; ``injective``: a one-to-one start (no
+    flipped face, no loop crossing another or itself) kept one-to-one by the release
+    (``release(injective=True)``).
     """
     released = options.relax != "none"
     # the map is a fixed share of the whole: small beside a release, everything without
@@ -470,7 +476,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     report = None
     t_best = time.perf_counter()
     if options.relax != "none" and options.relax_start == "best":
-        uv, start = _best_start(mesh, options, uv, loops)
+        uv, start = _best_start(mesh, options, uv, loops, injective)
     best_seconds = time.perf_counter() - t_best
     map_seconds = sum(clock.times.values()) / 1000.0
     if progress is not None:
@@ -506,7 +512,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         uv, report = release(v, f, uv, options.relax, iterations=options.relax_iterations,
                              tolerance=options.relax_tolerance, time_limit=limit,
                              loop=loops, start=start, progress=inner,
-                             max_strain=options.max_strain,
+                             max_strain=options.max_strain, injective=injective,
                              solve_seconds=clock.times.get("solve", 0.0) / 1000.0 / map_solves)
         report = replace(report, stretch_solves=solves)
         if report.stop == "time_limit" and options.relax_time_limit != "auto":
@@ -563,11 +569,12 @@ def _stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndar
 
 
 def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
-                loops: tuple[np.ndarray, ...]) -> tuple[np.ndarray, str]:
+                loops: tuple[np.ndarray, ...], injective: bool = False,
+                ) -> tuple[np.ndarray, str]:
     """The initial map with the least E_S + E_C among the method's, fixed circle's and
-    LSCM's; maps that flip faces (or, with holes, let a hole cross the outline or another
-    hole) only when all do. Returns (uv, name of the winner). ``loops``: the outline,
-    then the holes."""
+    LSCM's; maps that flip faces (or, with holes or ``injective``, whose loops cross)
+    only when all do. Returns (uv, name of the winner). ``loops``: the outline, then the
+    holes."""
     v, f = mesh.vertices, mesh.faces
     candidates = {options.method: uv}
     if options.method != "fixed_circle":
@@ -583,8 +590,8 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
                     **_mesh_edge_data(mesh))
         # with holes, a start where one crosses the outline too (the release's guard
         # holds only a start that has none; the barycentric maps never do)
-        bad = m.flipped_faces > 0 or (len(loops) > 1 and boundary_self_overlaps(item[1],
-                                                                                loops))
+        bad = m.flipped_faces > 0 or ((len(loops) > 1 or injective)
+                                      and boundary_self_overlaps(item[1], loops))
         return (bad, m.area_error + m.shape_error)
 
     name, best = min(candidates.items(), key=key)

@@ -21,12 +21,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from flatten_core import errors
 from flatten_core.mesh import triangle_areas
 from flatten_core.metrics import _triangle_edge_lengths, area_error, shape_error
 
 from .budget import Budget
 from .flip_guard import STEP_SAFETY, safe_step, signed_double_areas
 from .local_global import SpringRelease
+from .scaffold import SCAFFOLD_WEIGHT, Scaffold
 
 __all__ = ["MetricRelease", "polish", "strain_cap", "worst_strain", "SMOOTHING",
            "BARRIER_RATIO", "STRAIN_CAP_SLACK"]
@@ -48,6 +50,9 @@ STRAIN_CAP_SLACK = 1.5
 #: E_S + E_C below which a map counts as exact (round-off of an exact development is
 #: about 1e-14: these errors are sums of absolute values, not squares).
 EXACT_ERRORS = 1e-11
+#: With a scaffold, the polish rebuilds it (at rest, the L-BFGS memory cleared) after
+#: this many iterations, or sooner when its faces are what caps a step.
+SCAFFOLD_REBUILD = 5
 #: Armijo sufficient-decrease constant.
 ARMIJO = 1e-4
 #: With ``keep="dominant"``, each smoothed error is held below this fraction of the
@@ -88,6 +93,9 @@ class MetricRelease:
     smoothed, exact : (float, float)
         The smoothed (penalties excluded) and the exact E_S and E_C at the last
         :meth:`evaluate` (the exact ones as :meth:`errors_of`, at no extra pass).
+    scaffold : Scaffold or None
+        With one (an injective release), its energy joins the objective and its faces
+        the flip guard; :func:`polish` rebuilds it.
     """
 
     energy = "metric"
@@ -109,6 +117,7 @@ class MetricRelease:
                                                                         self.faces, pin)
         self.bounds: tuple[float, float] | None = None
         self.smoothed = self.exact = (np.nan, np.nan)
+        self.scaffold: Scaffold | None = None
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
         """The exact (unsmoothed) E_S and E_C of ``uv : (n, 2)``."""
@@ -152,12 +161,18 @@ class MetricRelease:
         if not feasible:
             return np.inf, None
         value += sbar / self.total_length
+        if self.scaffold is not None:
+            value += self.scaffold.energy(uv)
+            if not np.isfinite(value):
+                return np.inf, None
         if not gradient:
             return value, None
         grad = kernels.metric_gradient(
             uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap,
             ws / self.total_area, wc / self.total_length, 1.0 / self.total_area,
             1.0 / self.total_length)
+        if self.scaffold is not None:
+            grad += self.scaffold.gradient(uv)
         return value, grad
 
     def stiffness_norm(self, s: np.ndarray) -> float:
@@ -294,6 +309,8 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
             objective.bounds = tuple(BOUND_FRACTION * max(x, np.finfo(float).tiny)
                                      for x in objective.smoothed)
         pairs = _Memory(len(uv))
+        scaffold = objective.scaffold
+        since = SCAFFOLD_REBUILD  # iterations since the scaffold was rebuilt
         value, g = objective.evaluate(uv, delta)
         history = [value]
         while True:
@@ -301,6 +318,17 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
             if out:
                 stop = out
                 break
+            if scaffold is not None and since >= SCAFFOLD_REBUILD:
+                # at rest in ``uv``, the scaffold adds nothing: the history stays comparable
+                try:
+                    scaffold.rebuild(uv, SCAFFOLD_WEIGHT * max(
+                        history[-1] - scaffold.energy(uv), 1e-12))
+                except errors.SolverFailed:  # round-off let two loops touch
+                    stop = "flip_guard"
+                    break
+                pairs.clear()
+                value, g = objective.evaluate(uv, delta)
+                since = 0
             d = _direction(g, pairs, objective)
             slope = _dot(g, d)
             if not pairs or slope >= 0:  # first step, or memory lost descent: scaled K^-1 g
@@ -310,7 +338,13 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 slope = _dot(g, d)
             if slope >= 0:  # zero gradient
                 break
-            t = safe_step(kernels.flip_free_bound(uv, d, faces, guarded, 1.0 / STEP_SAFETY))
+            bound = kernels.flip_free_bound(uv, d, faces, guarded, 1.0 / STEP_SAFETY)
+            if scaffold is not None:
+                outer = scaffold.flip_free_bound(uv, d)
+                if outer < min(bound, 1.0 / STEP_SAFETY):  # the scaffold caps the step
+                    since = SCAFFOLD_REBUILD
+                bound = min(bound, outer)
+            t = safe_step(bound)
             for _ in range(40):
                 new = uv + t * d
                 if kernels.all_positive(new, faces, guarded) and (
@@ -323,6 +357,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 stop = "flip_guard"
                 break
             it += 1
+            since += 1
             budget.spend("polish")
             min_step = min(min_step, t)
             s, y = new - uv, new_g - g

@@ -28,6 +28,7 @@ from .limit import start_within
 from .local_global import ArapRelease, LocalGlobalRelease, SpringRelease
 from .metric import MetricRelease, polish, strain_cap
 from .report import ReleaseReport
+from .scaffold import Scaffold, ScaffoldRelease
 from .symmetric_dirichlet import SymmetricDirichletRelease
 
 __all__ = ["Energy", "ENERGIES", "release", "iterate", "WARM_START_ITERATIONS",
@@ -115,7 +116,7 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             time_limit: float | None = None, loop: np.ndarray | None = None,
             start: str = "given", progress: Progress | None = None,
             solve_seconds: float = 0.0, max_strain: float | None = None,
-            ) -> tuple[np.ndarray, ReleaseReport]:
+            injective: bool = False) -> tuple[np.ndarray, ReleaseReport]:
     """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
 
     Parameters
@@ -149,6 +150,12 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     max_strain : float, optional
         Limit on every edge's ``|L' - L| / L`` that the ``metric`` polish honours where
         it can (see the module docstring); the other recipes ignore it.
+    injective : bool
+        Keep a one-to-one start one-to-one: the symmetric Dirichlet iterations run with a
+        scaffold (:class:`.scaffold.ScaffoldRelease`) and every step holds the outline
+        too (:func:`.flip_guard.overlap_guard` with ``disks``); for a patch cut by darts,
+        whose slit sides the map lays close together. Needs ``loop`` and a one-to-one
+        start (ignored otherwise).
 
     Returns
     -------
@@ -168,21 +175,33 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
 
         kernels.warm()
     budget = Budget(iterations, time_limit, progress)
-    guard = overlap_guard(loop, uv)  # holes: none may cross the outline or another
+    if injective and (loop is None or np.any(signed_double_areas(uv, faces) <= 0)
+                      or boundary_self_overlaps(uv, loop)):
+        injective = False  # a start that is not one-to-one: nothing to keep
+    # holes (or, injective, the outline too): none may cross the outline or another
+    guard = overlap_guard(loop, uv, disks=injective)
+    loops = None if loop is None else (
+        (loop,) if isinstance(loop, np.ndarray) else tuple(loop))
+    held = None if injective else guard  # the scaffolded stages need no guard
+
+    def opening() -> SymmetricDirichletRelease:
+        return (ScaffoldRelease(vertices, faces, loops) if injective
+                else SymmetricDirichletRelease(vertices, faces))
+
     warm = 0
     if energy in ("arap", "symmetric_dirichlet"):
-        stepper = (ArapRelease(vertices, faces) if energy == "arap"
-                   else SymmetricDirichletRelease(vertices, faces))
+        stepper = ArapRelease(vertices, faces) if energy == "arap" else opening()
         initial = stepper.energy_of(uv)
-        out, info = iterate(stepper, uv, budget, tolerance, admissible=guard)
+        out, info = iterate(stepper, uv, budget, tolerance,
+                            admissible=guard if energy == "arap" else held)
         final = info["energies"][-1]
     else:
         polished = energy == "metric"
         share = OPENING_SHARE if polished else 1.0
         if time_limit is None or OPENING_STEP_SOLVES * solve_seconds <= share * time_limit:
-            opened, first = iterate(SymmetricDirichletRelease(vertices, faces), uv, budget,
+            opened, first = iterate(opening(), uv, budget,
                                     max(tolerance, WARM_START_TOLERANCE),
-                                    WARM_START_ITERATIONS, share=share, admissible=guard)
+                                    WARM_START_ITERATIONS, share=share, admissible=held)
         else:  # one step would outlast the opening's share: the springs open it instead
             opened, first = uv, {"iterations": 0}
         spring = SpringRelease(vertices, faces)  # factorised once: springs and polish
@@ -196,16 +215,18 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
                                      share=SPRING_SHARE, admissible=guard)
             warm = first["iterations"] + second["iterations"]
             objective = MetricRelease(vertices, faces, spring=spring)
+            if injective:
+                objective.scaffold = Scaffold(loops, len(vertices))
             score = {id(x): sum(objective.errors_of(x)) for x in (uv, opened, sprung)}
             best = min((sprung, opened), key=lambda x: score[id(x)])
             cap = strain_cap(objective, best)
             if max_strain is not None:  # the limit's start and cap (:mod:`.limit`)
                 best, cap, tightened = start_within(objective, (sprung, opened, uv), score,
                                                     best, max_strain, budget, tolerance,
-                                                    admissible=guard)
+                                                    admissible=held)
                 warm += tightened
             objective.max_strain = cap
-            out, info = polish(objective, best, budget, tolerance, admissible=guard)
+            out, info = polish(objective, best, budget, tolerance, admissible=held)
             initial = score[id(uv)]
             final = info["final"]
             if final > initial and max_strain is None:  # the opening made it worse and

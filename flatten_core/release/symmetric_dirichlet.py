@@ -20,7 +20,7 @@ from flatten_core.solve import Factorization
 from .flip_guard import max_flip_free_step, safe_step, signed_double_areas
 from .local_global import local_frames
 
-__all__ = ["SymmetricDirichletRelease", "MAX_SLIM_WEIGHT", "RIDGE"]
+__all__ = ["SymmetricDirichletRelease", "slim_terms", "MAX_SLIM_WEIGHT", "RIDGE"]
 
 #: Cap on SLIM's squared per-face weights (singular values below about 1e-5 saturate).
 MAX_SLIM_WEIGHT = 1e16
@@ -118,45 +118,35 @@ class SymmetricDirichletRelease:
         return float((self.areas * per).sum() / self.total)
 
     def global_step(self, uv: np.ndarray) -> np.ndarray:
-        """The minimiser of SLIM's reweighted proxy ``sum_t A_t |W_t (J_t - R_t)|_F^2``.
-
-        With ``J_t = U diag(s) V^T``, ``R_t = U V^T`` and ``W_t = U diag(w) U^T``,
-        ``w_i^2 = (s_i + 1)(s_i^2 + 1) / s_i^3`` for the symmetric Dirichlet energy
-        (Rabinovich et al. 2017, Sec. 4-5): its Hessian couples the coordinates through
-        ``W_t^2``, so the system is the ``2n`` one built in ``__init__``, refactorised
-        every iteration. The line search in :meth:`step` on the true energy makes it a
-        descent method.
+        """The minimiser of SLIM's reweighted proxy ``sum_t A_t |W_t (J_t - R_t)|_F^2``
+        (:func:`slim_terms`): its Hessian couples the coordinates through ``W_t^2``, so the
+        system is the ``2n`` one built in ``__init__``, refactorised every iteration. The
+        line search in :meth:`step` on the true energy makes it a descent method.
         """
+        k_ff, b = self.proxy(uv)
+        return self.solve_proxy(k_ff, b, uv, reuse=True)
+
+    def proxy(self, uv: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+        """SLIM's proxy at ``uv`` on the free unknowns (the pinned vertex removed): the
+        ``2(n-1) x 2(n-1)`` matrix, ``[u, v]`` blocks, and its right-hand side."""
         n = self.n
-        phi, theta, sig = _svd2(self.jacobians(uv))
-        s = np.maximum(sig, 1e-8)
-        w2 = np.minimum((s + 1.0) * (s * s + 1.0) / s ** 3, MAX_SLIM_WEIGHT)
-        c, sn = np.cos(phi), np.sin(phi)
-        # A_t W_t^2 = A_t U diag(w^2) U^T, U = Rot(phi)
-        a00 = self.areas * (c * c * w2[:, 0] + sn * sn * w2[:, 1])
-        a01 = self.areas * (c * sn * (w2[:, 0] - w2[:, 1]))
-        a11 = self.areas * (sn * sn * w2[:, 0] + c * c * w2[:, 1])
+        a00, a01, a11, wx, wy = slim_terms(uv, self.faces, self.grads, self.areas)
         vals = np.concatenate([np.bincount(self._inv, weights=(a[:, None] * self._gg).reshape(-1),
                                            minlength=self._nnz) for a in (a00, a01, a11)])
+        del a00, a01, a11
         k_ff = sp.csr_matrix((vals[self._take], self._k_ff.indices, self._k_ff.indptr),
                              shape=self._k_ff.shape)
         k_fp = sp.csr_matrix((vals[self._take_fp], self._k_fp.indices, self._k_fp.indptr),
                              shape=self._k_fp.shape)
-        # rhs of corner k, coordinate r: (A_t W_t^2 R_t g_k)_r, R_t = Rot(phi + theta)
-        ang = phi + theta
-        rc, rs = np.cos(ang), np.sin(ang)
-        m00, m01 = a00 * rc + a01 * rs, -a00 * rs + a01 * rc  # (A W^2 R), row 0
-        m10, m11 = a01 * rc + a11 * rs, -a01 * rs + a11 * rc  # row 1
-        gx, gy = self.grads[:, :, 0], self.grads[:, :, 1]  # (m, 3)
-        wx = (m00[:, None] * gx + m01[:, None] * gy).T.reshape(-1)
-        wy = (m10[:, None] * gx + m11[:, None] * gy).T.reshape(-1)
-        rhs = np.concatenate([np.bincount(self._fcat, weights=wx, minlength=n)[self.free],
-                              np.bincount(self._fcat, weights=wy, minlength=n)[self.free]])
-        b = rhs - k_fp @ uv[self.pin]
-        # the per-face and per-entry temporaries go before the factorisation (at 1M
-        # vertices they are a few hundred MB beside the factor)
-        del vals, k_fp, rhs, wx, wy, gx, gy, m00, m01, m10, m11, rc, rs, ang
-        del a00, a01, a11, c, sn, w2, s, phi, theta, sig
+        rhs = np.concatenate([np.bincount(self._fcat, weights=w.T.reshape(-1),
+                                          minlength=n)[self.free] for w in (wx, wy)])
+        return k_ff, rhs - k_fp @ uv[self.pin]
+
+    def solve_proxy(self, k_ff: sp.csr_matrix, b: np.ndarray, uv: np.ndarray,
+                    reuse: bool) -> np.ndarray:
+        """``uv`` with its free vertices set to the solution of ``k_ff x = b`` (the layout
+        of :meth:`proxy`); ``reuse``: ``k_ff`` has the last factor's pattern, so only its
+        numeric factorisation is redone."""
         out = np.array(uv, dtype=np.float64, copy=True)
         ridge = 0.0
         eye = sp.identity(k_ff.shape[0], format="csr")
@@ -165,7 +155,7 @@ class SymmetricDirichletRelease:
         for _ in range(4):
             try:
                 matrix = k_ff if ridge == 0.0 else k_ff + ridge * eye
-                if ridge == 0.0 and self._factor is not None:
+                if ridge == 0.0 and reuse and self._factor is not None:
                     self._factor.refactorise(matrix)
                 else:
                     self._factor = Factorization(matrix, symmetric=True)
@@ -198,6 +188,51 @@ class SymmetricDirichletRelease:
                 return new, t
             t *= 0.5
         return uv, 0.0
+
+
+def slim_terms(uv: np.ndarray, faces: np.ndarray, grads: np.ndarray, areas: np.ndarray,
+               ) -> tuple[np.ndarray, ...]:
+    """Per face, SLIM's reweighted proxy of the symmetric Dirichlet energy at ``uv``.
+
+    With ``J_t = U diag(s) V^T``, ``R_t = U V^T`` and ``W_t = U diag(w) U^T``,
+    ``w_i^2 = (s_i + 1)(s_i^2 + 1) / s_i^3`` (Rabinovich et al. 2017, Sec. 4-5), the proxy
+    ``sum_t A_t |W_t (J_t - R_t)|_F^2`` has, per face, the symmetric 2 x 2 coupling
+    ``A_t W_t^2 = [[a00, a01], [a01, a11]]`` (its Hessian block of corners k, l is that times
+    ``g_k . g_l``) and, per corner k, the right-hand side ``A_t W_t^2 R_t g_k``.
+
+    Parameters
+    ----------
+    uv : (n, 2) float64
+    faces : (m, 3) int64
+    grads : (m, 3, 2) float64
+        Hat-function gradients of each face's rest shape (:func:`.local_global.local_frames`).
+    areas : (m,) float64
+        Each face's weight ``A_t``.
+
+    Returns
+    -------
+    a00, a01, a11 : (m,) float64
+    wx, wy : (m, 3) float64
+        The right-hand side's two coordinates at each corner.
+    """
+    phi, theta, sig = _svd2(np.einsum("mkr,mkd->mrd", uv[faces], grads))
+    s = np.maximum(sig, 1e-8)
+    w2 = np.minimum((s + 1.0) * (s * s + 1.0) / s ** 3, MAX_SLIM_WEIGHT)
+    c, sn = np.cos(phi), np.sin(phi)
+    # A_t W_t^2 = A_t U diag(w^2) U^T, U = Rot(phi)
+    a00 = areas * (c * c * w2[:, 0] + sn * sn * w2[:, 1])
+    a01 = areas * (c * sn * (w2[:, 0] - w2[:, 1]))
+    a11 = areas * (sn * sn * w2[:, 0] + c * c * w2[:, 1])
+    del c, sn, w2, s, sig
+    # rhs of corner k, coordinate r: (A_t W_t^2 R_t g_k)_r, R_t = Rot(phi + theta)
+    ang = phi + theta
+    rc, rs = np.cos(ang), np.sin(ang)
+    m00, m01 = a00 * rc + a01 * rs, -a00 * rs + a01 * rc  # (A W^2 R), row 0
+    m10, m11 = a01 * rc + a11 * rs, -a01 * rs + a11 * rc  # row 1
+    gx, gy = grads[:, :, 0], grads[:, :, 1]  # (m, 3)
+    wx = m00[:, None] * gx + m01[:, None] * gy
+    wy = m10[:, None] * gx + m11[:, None] * gy
+    return a00, a01, a11, wx, wy
 
 
 def _pattern(matrix: sp.csr_matrix) -> sp.csr_matrix:

@@ -18,6 +18,7 @@ from flatten_core.darts import (
 )
 from flatten_core.mesh.geometry import corner_angles
 from flatten_core.mesh.topology import boundary_loops, euler_characteristic
+from flatten_core.release.flip_guard import boundary_self_overlaps
 
 
 @pytest.fixture(scope="module")
@@ -389,22 +390,26 @@ def test_a_stalled_dart_runs_to_a_vertex_whose_fan_cannot_close():
     assert dart_path(mesh, worst, none, 0.02, forced_first=True, branch=False) is None
 
 
-def test_darts_meet_the_limit_on_the_hand():
-    """The glove-like hand (its wrist's edges laid at 2.3 times their length without darts)
-    meets 0.10: the curvature rule's darts stall about the one vertex that cannot close
-    flat within 0.10, which they fence off from every start; a branch reaches it."""
+def test_darts_on_the_hand_lower_its_strain_and_stay_one_to_one():
+    """The glove-like hand (its wrist's edges laid at 2.3 times their length without
+    darts): its darts bring the worst strain under a tenth of that, and the darted
+    pattern lies flat without lying on itself (a free release laid 27 % of its area twice
+    to meet 0.10, docs/darts.md), so 0.10 is not met and the answer says so."""
     from flatten_core.mesh.io import load_mesh
     from tests.conftest import DATA
 
     mesh = load_mesh(DATA / "hand_lowres.obj")
     assert (closing_gap(mesh, 0.10) > 0).sum() == 1
     r = flatten(mesh, FlattenOptions(max_strain=0.10, darts="auto"))
-    assert r.metrics.limit_met is True and r.metrics.flipped_faces == 0
-    assert r.cut.stop == "limit_met" and len(r.cut.darts) <= 12
-    assert not all(d.vertices[0] in mesh.boundary_loop for d in r.cut.darts)  # a branch
-    assert len(boundary_loops(r.cut.mesh.faces)) == 1
+    assert r.metrics.flipped_faces == 0 and 0 < len(r.cut.darts) <= 12
+    assert r.metrics.strain_max < 0.23
+    loops = boundary_loops(r.cut.mesh.faces)
+    assert len(loops) == 1
+    assert not boundary_self_overlaps(r.planar_uv, loops)
+    assert r.metrics.limit_met is (r.cut.stop == "limit_met")
+    if not r.metrics.limit_met:
+        assert any("is not met after" in w for w in r.warnings)
     _check_darts(mesh, r)
-    assert _independent_strain(mesh.vertices, r).max() <= 0.10
 
 
 def test_the_warning_counts_the_vertices_a_dart_must_still_reach():
@@ -415,10 +420,10 @@ def test_the_warning_counts_the_vertices_a_dart_must_still_reach():
     from tests.conftest import DATA
 
     mesh = load_mesh(DATA / "hand_lowres.obj")
-    r = flatten(mesh, FlattenOptions(max_strain=0.05, darts=1))
+    r = flatten(mesh, FlattenOptions(max_strain=0.03, darts=1))
     assert r.metrics.limit_met is False
     patch = mesh if r.cut is None else r.cut.mesh
-    cones = int((closing_gap(patch, 0.05) > 0).sum())
+    cones = int((closing_gap(patch, 0.03) > 0).sum())
     assert cones > 0
     assert any(f"; {cones} vertices cannot lie flat within the limit" in w
                for w in r.warnings)
