@@ -329,6 +329,9 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 pairs.clear()
                 value, g = objective.evaluate(uv, delta)
                 since = 0
+                if g is None:  # the scaffold cannot hold this map (round-off)
+                    stop = "flip_guard"
+                    break
             d = _direction(g, pairs, objective)
             slope = _dot(g, d)
             if not pairs or slope >= 0:  # first step, or memory lost descent: scaled K^-1 g

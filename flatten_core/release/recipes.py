@@ -42,6 +42,10 @@ WARM_START_ITERATIONS = 100
 #: Relative energy change that ends the opening (it only has to open the map up; the
 #: polish does the rest).
 WARM_START_TOLERANCE = 1e-2
+#: The same for an injective release, whose one-to-one start (a circle's or the virtual
+#: boundary's, where the best start crossed itself) lies far from the pattern: the looser
+#: end left the darted patterns' worst strains far higher (docs/darts.md).
+INJECTIVE_OPENING_TOLERANCE = 1e-3
 #: Energy below which a map counts as exact (relative to the energy's unit scale).
 ENERGY_FLOOR = 1e-15
 #: Relative energy change that ends the springs of ``metric`` at the latest: they are cheap
@@ -200,7 +204,8 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         share = OPENING_SHARE if polished else 1.0
         if time_limit is None or OPENING_STEP_SOLVES * solve_seconds <= share * time_limit:
             opened, first = iterate(opening(), uv, budget,
-                                    max(tolerance, WARM_START_TOLERANCE),
+                                    max(tolerance, INJECTIVE_OPENING_TOLERANCE if injective
+                                        else WARM_START_TOLERANCE),
                                     WARM_START_ITERATIONS, share=share, admissible=held)
         else:  # one step would outlast the opening's share: the springs open it instead
             opened, first = uv, {"iterations": 0}

@@ -66,7 +66,7 @@ def scaffold_faces(uv: np.ndarray, loops: tuple[np.ndarray, ...],
     Raises
     ------
     SolverFailed
-        When the loops cross, so that the gap has no triangulation.
+        When the loops cross or touch, so that the gap has no triangulation.
     """
     import shapely
 
@@ -75,8 +75,11 @@ def scaffold_faces(uv: np.ndarray, loops: tuple[np.ndarray, ...],
     points = np.concatenate([uv, frame])[ids]
     polygons = [shapely.Polygon(frame, [uv[loops[0]]])] + [
         shapely.Polygon(uv[hole]) for hole in loops[1:]]
-    tris = shapely.get_parts(shapely.constrained_delaunay_triangles(
-        shapely.MultiPolygon(polygons) if len(polygons) > 1 else polygons[0]))
+    try:
+        tris = shapely.get_parts(shapely.constrained_delaunay_triangles(
+            shapely.MultiPolygon(polygons) if len(polygons) > 1 else polygons[0]))
+    except shapely.errors.GEOSException:  # its ear clipping fails on a near-touching loop
+        tris = []
     if len(tris) == 0:
         raise errors.SolverFailed("The pattern's outline crosses itself: no scaffold.")
     corners = shapely.get_coordinates(tris).reshape(len(tris), 4, 2)[:, :3]
@@ -90,10 +93,10 @@ def scaffold_faces(uv: np.ndarray, loops: tuple[np.ndarray, ...],
             keys[order][1:] == keys[order][:-1]):
         raise errors.SolverFailed("The pattern's outline touches itself: no scaffold.")
     faces = ids[order[at]].reshape(-1, 3)
-    both = np.concatenate([uv, frame])
-    flip = signed_double_areas(both, faces) < 0
-    faces[flip] = faces[flip][:, ::-1]
-    return faces
+    area = signed_double_areas(np.concatenate([uv, frame]), faces)
+    faces[area < 0] = faces[area < 0][:, ::-1]
+    # a triangle through three (all but) collinear loop vertices has no orientation to keep
+    return faces[np.abs(area) > 1e-12 * float(np.ptp(frame, axis=0).prod())]
 
 
 def _gradients_2d(points: np.ndarray, faces: np.ndarray, min_double_area: float,
