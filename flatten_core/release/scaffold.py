@@ -9,8 +9,9 @@ triangles; their symmetric Dirichlet energy, a hundredth of the patch's, joins t
 and the line search, and the flip guard holds them too. A map whose faces and scaffold
 faces are all positive inside a fixed frame is one-to-one, so a start that is stays so:
 the sides of a slit are pushed apart by the scaffold between them instead of a step being
-refused when they would cross. The scaffold is rebuilt, at rest, before every iteration
-(a constrained Delaunay triangulation of the gap, :func:`scaffold_faces`).
+refused when they would cross. The scaffold is rebuilt at rest (a constrained Delaunay
+triangulation of the gap, :func:`scaffold_faces`) before every symmetric Dirichlet
+iteration here, and every few iterations of the metric polish (:mod:`.metric`).
 """
 
 from __future__ import annotations
@@ -101,23 +102,23 @@ def scaffold_faces(uv: np.ndarray, loops: tuple[np.ndarray, ...],
 
 def _gradients_2d(points: np.ndarray, faces: np.ndarray, min_double_area: float,
                   ) -> np.ndarray:
-    """(s, 3, 2) hat-function gradients of planar triangles, ``grad phi_i = J90 (p_{i+2}
-    - p_{i+1}) / (2 A)``; a face thinner than ``min_double_area`` gets an equilateral
-    triangle's of that area instead (libigl's ``adjusted_grad``), so that its energy
-    pushes it open rather than being singular."""
-    p = points[faces]
-    e = np.roll(p, -1, axis=1) - np.roll(p, 1, axis=1)  # p_{i+1} - p_{i-1}, i.e. opposite
+    """(s, 3, 2) hat-function gradients of counter-clockwise planar triangles,
+    ``grad phi_i = J90 (p_{i+2} - p_{i+1}) / (2 A)`` with ``J90 (x, y) = (-y, x)``; a face
+    thinner than ``min_double_area`` gets an equilateral triangle's of that area instead
+    (libigl's ``adjusted_grad``), so that its energy pushes it open rather than being
+    singular."""
+
+    def grads(p: np.ndarray, double_area: np.ndarray) -> np.ndarray:
+        opp = np.roll(p, 1, axis=-2) - np.roll(p, -1, axis=-2)  # edge opposite each corner
+        return np.stack([-opp[..., 1], opp[..., 0]], axis=-1) / double_area[..., None, None]
+
     area2 = signed_double_areas(points, faces)
-    g = np.stack([-e[:, :, 1], e[:, :, 0]], axis=2)  # J90 (p_{i+1} - p_{i+2}) ... sign below
     thin = area2 < min_double_area
-    safe = np.where(thin, 1.0, area2)
-    g = -g / safe[:, None, None]
+    g = grads(points[faces], np.where(thin, 1.0, area2))
     if thin.any():
-        side = np.sqrt(2.0 * min_double_area / np.sqrt(3.0))  # equilateral, double area a
+        side = np.sqrt(2.0 * min_double_area / np.sqrt(3.0))
         eq = np.array([[0.0, 0.0], [side, 0.0], [0.5 * side, 0.5 * np.sqrt(3.0) * side]])
-        ee = np.roll(eq, -1, axis=0) - np.roll(eq, 1, axis=0)
-        ge = -np.stack([-ee[:, 1], ee[:, 0]], axis=1) / min_double_area
-        g[thin] = ge
+        g[thin] = grads(eq, np.asarray(min_double_area))
     return g
 
 

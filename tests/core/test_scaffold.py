@@ -63,3 +63,19 @@ def test_injective_release_keeps_a_slit_saddle_one_to_one():
     assert not boundary_self_overlaps(held.uv, held.loops)
     assert held.metrics.flipped_faces == 0
     assert held.relax.stop in ("tolerance", "iterations")
+
+
+def test_thin_scaffold_faces_take_an_equilateral_rest_shape():
+    """A sliver's own gradients are near-singular; below the threshold it gets those of an
+    equilateral triangle of the threshold's area (libigl's adjusted_grad), which map that
+    triangle to itself."""
+    from flatten_core.release.scaffold import _gradients_2d
+
+    points = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 1e-9], [0.0, 1.0]])
+    faces = np.array([[0, 1, 2], [0, 1, 3]])
+    g = _gradients_2d(points, faces, 1e-3)
+    np.testing.assert_allclose(g.sum(axis=1), 0.0, atol=1e-9)  # partition of unity
+    side = np.sqrt(2e-3 / np.sqrt(3.0))
+    eq = np.array([[0.0, 0.0], [side, 0.0], [0.5 * side, 0.5 * np.sqrt(3.0) * side]])
+    np.testing.assert_allclose(eq.T @ g[0], np.eye(2), atol=1e-12)
+    np.testing.assert_allclose(points[faces[1]].T @ g[1], np.eye(2), atol=1e-12)
