@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from . import errors
 from .maps import boundary, lscm, stretch, weights
@@ -33,7 +34,7 @@ from .options import (
 from .release import ReleaseReport, release
 from .release.budget import Progress
 from .release.flip_guard import boundary_self_overlaps
-from .solve import Factorization, dirichlet_system
+from .solve import Factorization, dirichlet_system, symmetric_csr
 
 if TYPE_CHECKING:
     from .patches import PatchResult
@@ -168,10 +169,106 @@ class _Clock:
         self._t = now
 
 
+#: Weightings whose weight of an edge depends on that edge alone (its 3D length), so that
+#: the barycentric maps of one patch share their systems' free block
+#: (:class:`_PatchSystem`); mean value weights read the angles of the faces beside it.
+EDGE_WEIGHTS = ("inverse_distance", "uniform")
+
+
+def _edge_weights(kind: str, lengths: np.ndarray) -> np.ndarray:
+    """(k,) weights of edges of these 3D lengths (:data:`EDGE_WEIGHTS`, as
+    :mod:`.maps.weights` gives them)."""
+    return 1.0 / lengths if kind == "inverse_distance" else np.ones(len(lengths))
+
+
+class _PatchSystem:
+    """The Laplacian of one patch's edges and its holes' fans (:func:`boundary.hole_fans`),
+    assembled once for every barycentric map of it with an edge weighting
+    (:data:`EDGE_WEIGHTS`).
+
+    Its unknowns are the patch's vertices, then the holes' virtual vertices. The fixed
+    circle's system is its rows and columns off the outline. The virtual boundary's
+    system is all of it plus the annulus's rim edges (a patch vertex to a virtual node),
+    which only add to the diagonal and the right-hand side: every ``n_v`` and radius has
+    the same pattern, so one factor's analysis serves them all (:meth:`virtual_map`).
+
+    Attributes
+    ----------
+    lap : (n + h, n + h) csr_matrix
+        ``D - W`` over the patch's edges and the fans' (sorted indices, every diagonal
+        entry stored).
+    points : (n + h, 3) float64
+        The unknowns' 3D positions (for the factorisation's ordering).
+    """
+
+    def __init__(self, mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...]) -> None:
+        n = mesh.n_vertices
+        self.kind, self.n, self.n_faces = kind, n, mesh.n_faces
+        self.n_holes = len(loops) - 1
+        centres, fans = boundary.hole_fans(mesh.vertices, loops[1:], n)
+        self.points = np.concatenate([mesh.vertices, centres])
+        edges, lengths = mesh.edges, mesh.edge_lengths
+        if len(fans):
+            edges = boundary.extended_edges(np.concatenate([mesh.faces, fans]), n, edges)
+            lengths = np.concatenate([lengths, edge_lengths(self.points,
+                                                            edges[len(mesh.edges):])])
+        w = _edge_weights(kind, lengths)
+        size = len(self.points)
+        diag = (np.bincount(edges[:, 0], weights=w, minlength=size)
+                + np.bincount(edges[:, 1], weights=w, minlength=size))
+        self.lap = symmetric_csr(edges[:, 0].astype(np.int32), edges[:, 1].astype(np.int32),
+                                 -w, diag)
+        rows = np.repeat(np.arange(size), np.diff(self.lap.indptr))
+        self._diagonal = np.flatnonzero(self.lap.indices == rows)  # positions in data
+        self._factor: Factorization | None = None
+
+    def virtual_map(self, augmented: boundary.AugmentedMesh,
+                    ) -> tuple[np.ndarray, Factorization]:
+        """The paper's map on ``augmented`` (this patch's :func:`boundary.virtual_boundary`):
+        its (N, 2) uv, virtual nodes included, and the factor (refactorised in place for
+        the next candidate)."""
+        n, n_v = self.n, len(augmented.virtual_uv)
+        strip = augmented.faces[self.n_faces:]
+        strip = strip[strip.max(axis=1) < n + n_v]  # the annulus, not the holes' fans
+        # after each step of the strip's walk (virtual_boundary) one rim edge joins the
+        # boundary vertex and the virtual node it stands at: (bn, vk) after a boundary
+        # step (bn, bi, vk), (bi, vn) after a virtual one (vk, vn, bi)
+        on_b = strip[:, 0] < n
+        rim_b = np.where(on_b, strip[:, 0], strip[:, 2])
+        rim_v = np.where(on_b, strip[:, 2], strip[:, 1]) - n
+        key = np.unique(rim_b * n_v + rim_v)
+        rim_b, rim_v = key // n_v, key % n_v
+        xyz = augmented.vertices[n:n + n_v]
+        w = _edge_weights(self.kind, np.linalg.norm(self.points[rim_b] - xyz[rim_v], axis=1))
+        size = len(self.points)
+        data = self.lap.data.copy()
+        data[self._diagonal] += np.bincount(rim_b, weights=w, minlength=size)
+        lap = sp.csr_matrix((data, self.lap.indices, self.lap.indptr), shape=self.lap.shape)
+        rhs = np.stack([np.bincount(rim_b, weights=w * augmented.virtual_uv[rim_v, c],
+                                    minlength=size) for c in range(2)], axis=1)
+        if self._factor is None:
+            self._factor = Factorization(lap, symmetric=True, points=self.points)
+        else:
+            self._factor.refactorise(lap)
+        x = self._factor.solve(rhs)
+        uv = np.concatenate([x[:n], augmented.virtual_uv, x[n:]])
+        return uv, self._factor
+
+    def release_factor(self) -> None:
+        """Drop the kept factor (before the release allocates: peak memory)."""
+        self._factor = None
+
+    def circle_map(self, outline: np.ndarray, fixed_uv: np.ndarray) -> np.ndarray:
+        """(n + h, 2) the map with ``outline`` held at ``fixed_uv``."""
+        return dirichlet_system(self.lap, outline, fixed_uv).solve(
+            True, points=self.points)[0]
+
+
 def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
                  kind: str, clock: _Clock | None = None,
                  loops: tuple[np.ndarray, ...] | None = None,
                  reuse: Factorization | None = None,
+                 system: _PatchSystem | None = None,
                  ) -> tuple[boundary.AugmentedMesh, np.ndarray, Factorization | None]:
     """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh, uv and
     the factor of its system.
@@ -181,11 +278,19 @@ def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
     by virtual fans); default the mesh's (:func:`patch_loops`). ``reuse``: another
     candidate's factor; a disk's system has the same pattern for every ``n_v`` and
     radius (the virtual nodes are all fixed), so its ordering and analysis are kept
-    (:meth:`~flatten_core.solve.DirichletSystem.solve`).
+    (:meth:`~flatten_core.solve.DirichletSystem.solve`). ``system``: the patch's
+    :class:`_PatchSystem` (an edge weighting), which then assembles and solves instead.
     """
     loops = mesh.loops if loops is None else loops
     augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, loops[0],
                                           n_v, r_v, frame, loops[1:])
+    if system is not None:
+        if clock is not None:
+            clock.lap("assemble")
+        augmented_uv, factor = system.virtual_map(augmented)
+        if clock is not None:
+            clock.lap("solve")
+        return augmented, augmented_uv, factor
     edges = boundary.augmented_edges(augmented, mesh.edges)
     lengths = None
     if kind == "inverse_distance":  # the patch's edges come first: their lengths are known
@@ -222,16 +327,23 @@ def patch_loops(mesh: Mesh, outline_loop: int = 0) -> tuple[np.ndarray, ...]:
 
 
 def _circle_map(mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...],
-                clock: _Clock | None = None) -> tuple[np.ndarray, float]:
+                clock: _Clock | None = None,
+                system: _PatchSystem | None = None) -> tuple[np.ndarray, float]:
     """The classic map: the outline on a circle of the patch's area by arc length, the
     holes filled by virtual fans (:func:`boundary.hole_fans`) while solving; returns the
     (n, 2) map of the mesh's vertices and the radius. ``clock`` gets ``boundary``,
-    ``assemble`` and ``solve``."""
+    ``assemble`` and ``solve``. ``system``: the patch's :class:`_PatchSystem` (an edge
+    weighting), whose Laplacian it then solves."""
     v, f, n = mesh.vertices, mesh.faces, mesh.n_vertices
     r = float(np.sqrt(mesh.area / np.pi))
     fixed_uv = boundary.circle_boundary(v, loops[0], r)
     if clock is not None:
         clock.lap("boundary")
+    if system is not None:
+        uv = system.circle_map(loops[0], fixed_uv)[:n]
+        if clock is not None:
+            clock.lap("solve")
+        return uv, r
     edges, lengths = mesh.edges, mesh.edge_lengths
     if len(loops) > 1:
         centres, fans = boundary.hole_fans(v, loops[1:], n)
@@ -262,7 +374,7 @@ def _score(mesh: Mesh, uv: np.ndarray) -> float:
 
 
 def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary.Frame,
-                            clock: _Clock | None = None,
+                            clock: _Clock | None = None, system: _PatchSystem | None = None,
                             ) -> tuple[int, float, boundary.AugmentedMesh, np.ndarray,
                                        dict[str, float]]:
     """Resolve ``n_v`` and ``radius`` (``auto`` by measurement) and solve the paper's map.
@@ -272,6 +384,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     vertices) at the chosen radius. Each candidate is one sparse solve; the one with the
     least E_S + E_C (and no flipped face) wins, a few solves in all. ``clock`` (the
     pipeline's) gets the laps ``assemble``, ``solve`` and ``score``, summed over them.
+    ``system``: the patch's :class:`_PatchSystem`, which the candidates then share (made
+    here for an edge weighting when not given).
 
     Returns
     -------
@@ -295,11 +409,13 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     lone = len(radii) == 1 and options.n_v != "auto"
 
     held: list[Factorization | None] = [None]  # the last candidate's factor
+    if system is None and options.weights in EDGE_WEIGHTS:
+        system = _PatchSystem(mesh, options.weights, loops)
 
     def attempt(k: int, r: float) -> None:
         nonlocal best
         aug, auv, held[0] = _virtual_map(mesh, k, r, frame, options.weights, clock, loops,
-                                         held[0])
+                                         held[0], system)
         if lone:
             best = (0.0, k, r, aug, auv)
             return
@@ -317,6 +433,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
         for k in sorted({max(16, b // 2), 2 * base_n_v}):
             attempt(k, r)
     held[0] = None  # the factor goes before the release allocates (peak memory)
+    if system is not None:
+        system.release_factor()
     _, n_v, r_v, augmented, augmented_uv = best
     return n_v, r_v, augmented, augmented_uv, tried
 
@@ -444,11 +562,16 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     augmented = augmented_uv = None
     auto_tried = None
     start = options.method
+    best_start = options.relax != "none" and options.relax_start == "best"
+    # one Laplacian of the patch for the barycentric maps of an edge weighting
+    system = (_PatchSystem(mesh, options.weights, loops)
+              if options.weights in EDGE_WEIGHTS and (best_start or options.method in (
+                  "virtual_boundary", "fixed_circle")) else None)
     if options.method == "virtual_boundary":
         frame = boundary.fit_frame(v, loop, options.frame)
         clock.lap("boundary")
-        n_v, r_v, augmented, augmented_uv, tried = choose_virtual_boundary(mesh, options,
-                                                                            frame, clock)
+        n_v, r_v, augmented, augmented_uv, tried = choose_virtual_boundary(
+            mesh, options, frame, clock, system)
         reach = float(np.linalg.norm(frame.to_plane(v[loop]), axis=1).max())
         if reach >= r_v:
             warnings.append(f"the virtual circle (radius {r_v:.6g}) does not enclose the "
@@ -459,7 +582,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         if len(tried) > 1:
             auto_tried = tried
     elif options.method == "fixed_circle":
-        uv, r = _circle_map(mesh, options.weights, loops, clock)
+        uv, r = _circle_map(mesh, options.weights, loops, clock, system)
         used.update(n_v=None, radius=r, frame=None)
     else:  # lscm
         uv = lscm.lscm(v, f, loop, loops[1:])
@@ -469,8 +592,12 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
     t_best = time.perf_counter()
-    if options.relax != "none" and options.relax_start == "best":
-        uv, start = _best_start(mesh, options, uv, loops)
+    if best_start:
+        circle = None if options.method == "fixed_circle" else _circle_map(
+            mesh, options.weights, loops, system=system)[0]
+        system = None  # before the LSCM candidate allocates (peak memory)
+        uv, start = _best_start(mesh, options, uv, loops, circle)
+    system = None
     best_seconds = time.perf_counter() - t_best
     map_seconds = sum(clock.times.values()) / 1000.0
     if progress is not None:
@@ -563,15 +690,17 @@ def _stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndar
 
 
 def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
-                loops: tuple[np.ndarray, ...]) -> tuple[np.ndarray, str]:
+                loops: tuple[np.ndarray, ...],
+                circle: np.ndarray | None = None) -> tuple[np.ndarray, str]:
     """The initial map with the least E_S + E_C among the method's, fixed circle's and
     LSCM's; maps that flip faces (or, with holes, let a hole cross the outline or another
     hole) only when all do. Returns (uv, name of the winner). ``loops``: the outline,
-    then the holes."""
+    then the holes; ``circle``: the fixed circle's map when the caller has it."""
     v, f = mesh.vertices, mesh.faces
     candidates = {options.method: uv}
     if options.method != "fixed_circle":
-        candidates["fixed_circle"] = _circle_map(mesh, options.weights, loops)[0]
+        candidates["fixed_circle"] = (_circle_map(mesh, options.weights, loops)[0]
+                                      if circle is None else circle)
     if options.method != "lscm":
         try:
             candidates["lscm"] = lscm.lscm(v, f, loops[0], loops[1:])

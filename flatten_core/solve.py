@@ -66,6 +66,8 @@ __all__ = [
     "dirichlet_system",
     "nested_dissection",
     "solve_dirichlet",
+    "symmetric_csr",
+    "trim_heap",
     "system_blas_optimised",
 ]
 
@@ -299,7 +301,19 @@ def auto_backend(n: int | None = None, symmetric: bool = True) -> str:
     return _resolve("auto", symmetric, n)
 
 
-def _resolve(backend: str, symmetric: bool, n: int | None = None) -> str:
+#: Backends that factorise a complex matrix (Hermitian for the Cholesky ones).
+COMPLEX_BACKENDS = ("cvxopt", "sksparse", "superlu")
+
+
+def _resolve(backend: str, symmetric: bool, n: int | None = None,
+             is_complex: bool = False) -> str:
+    if is_complex and backend in ("auto", "cholmod"):
+        present = available_backends()
+        return next(b for b in COMPLEX_BACKENDS if b in present and (symmetric or b == "superlu"))
+    if is_complex and backend not in COMPLEX_BACKENDS:
+        raise errors.InvalidOption(
+            f"The {backend} backend does not factorise complex matrices (use one of "
+            f"{', '.join(COMPLEX_BACKENDS)}).", option="backend")
     if backend not in BACKENDS and backend != "auto":
         raise errors.InvalidOption(
             f"backend must be 'auto' or one of {', '.join(map(repr, BACKENDS))}; "
@@ -347,11 +361,11 @@ class _AmgSolver:
 
 
 #: Unknowns from which the C heap's free pages go back to the system before a CHOLMOD
-#: factorisation (:func:`_trim_heap`).
+#: factorisation (:func:`trim_heap`).
 TRIM_MIN_UNKNOWNS = 500_000
 
 
-def _trim_heap() -> None:
+def trim_heap() -> None:
     """Give the C heap's free pages back to the system (glibc's ``malloc_trim``), before
     the largest allocation of a run, the numeric factor. The arrays that validation and
     assembly freed leave holes in the heap between the ones still alive; the factor, a
@@ -368,45 +382,102 @@ def _trim_heap() -> None:
 
 
 class _CvxoptCholesky:
-    """CHOLMOD through cvxopt: the lower triangle, ordered by :func:`nested_dissection` of
-    the unknowns' positions when they are given, by CHOLMOD's AMD otherwise."""
+    """CHOLMOD through cvxopt, ordered by :func:`nested_dissection` of the unknowns'
+    positions when they are given, by CHOLMOD's AMD otherwise.
+
+    CHOLMOD reads the lower triangle only, and that triangle (a cvxopt spmatrix, real or
+    complex Hermitian) is all this keeps of the matrix: it serves the factorisation, a
+    refactorisation on the same pattern (new values written in place) and the residual's
+    product (:meth:`matvec`), so no full copy of the matrix lives beside the factor.
+    """
 
     def __init__(self, matrix: sp.csc_matrix, points: np.ndarray | None) -> None:
         import cvxopt
 
         self._cvxopt, self._cholmod = cvxopt, _module("cvxopt")
         self._shape = matrix.shape
+        self.is_complex = bool(np.iscomplexobj(matrix.data))
         perm = None
         if points is not None:
             perm = cvxopt.matrix(nested_dissection(points, matrix).astype(np.int64))
-        lower = self._lower(matrix)
+        self.lower = self._lower(matrix)
         if perm is None:
-            self._factor = self._cholmod.symbolic(lower)
+            self._factor = self._cholmod.symbolic(self.lower)
         else:
             # nmethods=1: CHOLMOD takes the given order as it is; by default it also runs
             # AMD to compare fills, doubling the analysis for no gain on mesh systems.
             options = self._cholmod.options
             options["nmethods"] = 1
             try:
-                self._factor = self._cholmod.symbolic(lower, p=perm)
+                self._factor = self._cholmod.symbolic(self.lower, p=perm)
             finally:
                 options.pop("nmethods", None)
         if self._shape[0] >= TRIM_MIN_UNKNOWNS:
-            _trim_heap()
-        self._cholmod.numeric(lower, self._factor)  # the factor keeps no reference to it
+            trim_heap()
+        self._cholmod.numeric(self.lower, self._factor)
 
-    def _lower(self, matrix: sp.spmatrix):
-        """The lower triangle as a cvxopt spmatrix (CHOLMOD reads that triangle only)."""
-        low = sp.tril(matrix, format="coo")
+    @staticmethod
+    def _lower_entries(matrix: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray]:
+        """Of a CSC matrix with sorted indices: the positions of its lower triangle's
+        entries in ``data`` (column-major, as cvxopt stores them) and their columns."""
+        cols = np.repeat(np.arange(matrix.shape[1], dtype=np.int64), np.diff(matrix.indptr))
+        keep = np.flatnonzero(matrix.indices >= cols)
+        return keep, cols[keep]
+
+    def _lower(self, matrix: sp.csc_matrix):
+        """The lower triangle as a cvxopt spmatrix."""
+        keep, cols = self._lower_entries(matrix)
         dense = self._cvxopt.matrix
-        values, rows, cols = low.data, low.row, low.col
-        del low
-        return self._cvxopt.spmatrix(dense(values), dense(rows.astype(np.int64)),
-                                     dense(cols.astype(np.int64)), self._shape)
+        values = dense(matrix.data[keep])
+        rows = dense(matrix.indices[keep].astype(np.int64))
+        del keep
+        return self._cvxopt.spmatrix(values, rows, dense(cols), self._shape)
 
-    def refactorise(self, matrix: sp.spmatrix) -> None:
-        """New values, same pattern: CHOLMOD's numeric step on the kept analysis."""
-        self._cholmod.numeric(self._lower(matrix), self._factor)
+    def has_pattern(self, matrix: sp.csc_matrix) -> bool:
+        """Whether ``matrix``'s lower triangle has the kept one's pattern."""
+        keep, cols = self._lower_entries(matrix)
+        own_cols, own_rows = (np.asarray(x).reshape(-1) for x in self.lower.CCS[:2])
+        per_column = np.bincount(cols, minlength=len(own_cols) - 1)
+        return (len(keep) == len(own_rows) and np.array_equal(matrix.indices[keep], own_rows)
+                and np.array_equal(np.diff(own_cols), per_column))
+
+    def refactorise(self, matrix: sp.csc_matrix) -> None:
+        """New values, same pattern: written into the kept triangle, then CHOLMOD's numeric
+        step on the kept analysis."""
+        keep, _ = self._lower_entries(matrix)
+        self.lower.V = self._cvxopt.matrix(matrix.data[keep])
+        del keep
+        self._cholmod.numeric(self.lower, self._factor)
+
+    def matvec(self, x: np.ndarray) -> np.ndarray:
+        """``A x`` for ``x : (n,)`` or ``(n, k)``, from the lower triangle: cvxopt's
+        symmetric product, or for a Hermitian matrix ``L x + L^H x - diag(A) x``."""
+        cx, base = self._cvxopt, self._cvxopt.base
+        cols = x.reshape(len(x), -1)
+        out = np.zeros(cols.shape, dtype=np.complex128 if self.is_complex else np.float64)
+        for k in range(cols.shape[1]):
+            xk = cx.matrix(np.ascontiguousarray(cols[:, k], dtype=out.dtype))
+            y = cx.matrix(0j if self.is_complex else 0.0, (len(x), 1))
+            if self.is_complex:
+                base.gemv(self.lower, xk, y)
+                base.gemv(self.lower, xk, y, trans="C", beta=1.0 + 0j)
+                out[:, k] = np.asarray(y).reshape(-1) - self._diagonal() * cols[:, k]
+            else:
+                base.symv(self.lower, xk, y)
+                out[:, k] = np.asarray(y).reshape(-1)
+        return out.reshape(x.shape)
+
+    def _diagonal(self) -> np.ndarray:
+        """(n,) the diagonal of the kept triangle (the first entry of each column: the
+        rows are sorted and every diagonal entry of a definite matrix is stored)."""
+        colptr = np.asarray(self.lower.CCS[0]).reshape(-1)
+        return np.asarray(self.lower.V).reshape(-1)[colptr[:-1]]
+
+    def full(self) -> sp.csc_matrix:
+        """The whole matrix (both triangles), built from the kept one."""
+        colptr, rows, values = (np.asarray(x).reshape(-1) for x in self.lower.CCS)
+        low = sp.csc_matrix((values, rows, colptr), shape=self._shape)
+        return (low + low.conj().T - sp.diags(low.diagonal())).tocsc()
 
     def __call__(self, b: np.ndarray) -> np.ndarray:
         x = self._cvxopt.matrix(b.reshape(len(b), -1))
@@ -422,10 +493,13 @@ class Factorization:
 
     Parameters
     ----------
-    matrix : (n, n) sparse
-        For ``symmetric=True`` the full symmetric matrix (both triangles).
+    matrix : (n, n) sparse, real or complex
+        For ``symmetric=True`` the full symmetric (complex: Hermitian) matrix, both
+        triangles.
     symmetric : bool
-        The matrix is symmetric positive definite: use Cholesky when available.
+        The matrix is symmetric (Hermitian) positive definite: use Cholesky when
+        available. A complex one needs ``cvxopt``, ``sksparse`` or ``superlu`` (``auto``
+        picks the first installed).
     backend : {"auto", "cvxopt", "sksparse_minimal", "sksparse", "superlu", "amg", "cholmod"}
         ``auto``: for a symmetric matrix the first installed wheel (``cvxopt``,
         ``sksparse_minimal``) below :data:`SMALL_SYSTEM` unknowns, else the first
@@ -442,6 +516,8 @@ class Factorization:
     backend : str
         The backend actually used (never ``auto`` or ``cholmod``).
     matrix : (n, n) csc_matrix
+        The matrix factorised; the ``cvxopt`` backend keeps only its lower triangle (all
+        CHOLMOD reads) and builds this on demand.
     residual : float
         Relative residual of the last :meth:`solve` (NaN before the first).
 
@@ -455,17 +531,13 @@ class Factorization:
 
     def __init__(self, matrix: sp.spmatrix, symmetric: bool, backend: str = "auto",
                  points: np.ndarray | None = None) -> None:
-        if symmetric and sp.issparse(matrix) and matrix.format == "csr":
-            # A symmetric CSR matrix is its own CSC transpose: reuse its arrays, no copy.
-            m = matrix if matrix.has_sorted_indices else matrix.sorted_indices()
-            self.matrix = sp.csc_matrix((m.data, m.indices, m.indptr), shape=m.shape)
-        else:
-            self.matrix = sp.csc_matrix(matrix)
-        self.backend = _resolve(backend, symmetric, self.matrix.shape[0])
+        self._matrix = _csc(matrix, symmetric)
+        self.is_complex = bool(np.iscomplexobj(self._matrix.data))
+        self.backend = _resolve(backend, symmetric, self._matrix.shape[0], self.is_complex)
         self.residual = float("nan")
-        if self.matrix.shape[0] < ND_MIN_UNKNOWNS:
+        if self._matrix.shape[0] < ND_MIN_UNKNOWNS:
             points = None
-        if self.matrix.shape[0] == 0:  # nothing to factorise (CHOLMOD crashes on 0 x 0)
+        if self._matrix.shape[0] == 0:  # nothing to factorise (CHOLMOD crashes on 0 x 0)
             self._factor = None
             self._solve = np.zeros_like
             return
@@ -474,33 +546,34 @@ class Factorization:
                 # Its own copy of the arrays, alive as long as the factor: handing it arrays
                 # shared with a caller's temporary matrix corrupted the heap once the factor
                 # was freed (reproduced on Surf1's symmetric Dirichlet proxy, MALLOC_CHECK_=3).
-                self._owned = sp.csc_matrix((self.matrix.data.copy(),
-                                             self.matrix.indices.copy(),
-                                             self.matrix.indptr.copy()),
-                                            shape=self.matrix.shape)
+                self._owned = sp.csc_matrix((self._matrix.data.copy(),
+                                             self._matrix.indices.copy(),
+                                             self._matrix.indptr.copy()),
+                                            shape=self._matrix.shape)
                 self._factor = _module("sksparse_minimal").SparseCholesky(self._owned)
                 self._solve = self._factor.solve_A
             elif self.backend == "cvxopt":
-                self._factor = _CvxoptCholesky(self.matrix, points)
+                self._factor = _CvxoptCholesky(self._matrix, points)
                 self._solve = self._factor
+                self._matrix = None  # the factor keeps the lower triangle
             elif self.backend == "sksparse" and points is not None:
-                perm = nested_dissection(points, self.matrix)
-                factor = _module("sksparse").cholesky(self.matrix[perm][:, perm],
+                perm = nested_dissection(points, self._matrix)
+                factor = _module("sksparse").cholesky(self._matrix[perm][:, perm],
                                                     ordering_method="natural")
                 self._factor = factor
                 # (no reference to self: the factor goes as soon as the caller drops it)
                 self._solve = lambda b: _unpermute(factor.solve_A(b[perm]), perm)
             elif self.backend == "sksparse":
-                self._factor = _module("sksparse").cholesky(self.matrix)
+                self._factor = _module("sksparse").cholesky(self._matrix)
                 self._solve = self._factor.solve_A
             elif self.backend == "amg":
-                self._factor = _AmgSolver(self.matrix.tocsr())
+                self._factor = _AmgSolver(self._matrix.tocsr())
                 self._solve = self._factor
             else:
                 spec = "MMD_AT_PLUS_A" if symmetric else "COLAMD"
                 from scipy.sparse.linalg import splu
 
-                self._factor = splu(self.matrix, permc_spec=spec)
+                self._factor = splu(self._matrix, permc_spec=spec)
                 self._solve = self._factor.solve
         except (RuntimeError, ValueError, ArithmeticError) as exc:
             raise errors.SolverFailed(
@@ -512,13 +585,27 @@ class Factorization:
                     f"The linear system could not be factorised ({exc}).") from None
             raise
 
+    @property
+    def matrix(self) -> sp.csc_matrix:
+        """The matrix factorised (see the class's attributes)."""
+        if self._matrix is None and self.backend == "cvxopt":
+            return self._factor.full()
+        return self._matrix
+
+    def matvec(self, x: np.ndarray) -> np.ndarray:
+        """``matrix @ x`` for ``x : (n,)`` or ``(n, k)`` (the cvxopt backend's from its
+        lower triangle)."""
+        if self._matrix is None and self.backend == "cvxopt":
+            return self._factor.matvec(x)
+        return self._matrix @ x
+
     def has_pattern(self, matrix: sp.spmatrix) -> bool:
         """Whether ``matrix`` (symmetric, both triangles) has :attr:`matrix`'s sparsity
         pattern, so that :meth:`refactorise` applies."""
-        m = sp.csr_matrix(matrix)  # symmetric: its CSR arrays are its CSC arrays
-        if not m.has_sorted_indices:
-            m = m.sorted_indices()
-        own = self.matrix
+        m = _csc(matrix, True)
+        if self._matrix is None and self.backend == "cvxopt":
+            return m.shape == self._factor.lower.size and self._factor.has_pattern(m)
+        own = self._matrix
         return (m.shape == own.shape and np.array_equal(m.indptr, own.indptr)
                 and np.array_equal(m.indices, own.indices))
 
@@ -542,10 +629,9 @@ class Factorization:
             When it is not positive definite (the factor is then unusable).
         """
         if self.backend == "cvxopt" and self._factor is not None:
-            self.matrix = sp.csc_matrix(matrix)
             self.residual = float("nan")
             try:
-                self._factor.refactorise(self.matrix)
+                self._factor.refactorise(_csc(matrix, True))
             except ArithmeticError as exc:
                 raise errors.SolverFailed(
                     f"The linear system could not be factorised ({exc}).") from None
@@ -554,10 +640,10 @@ class Factorization:
             fresh = Factorization(matrix, symmetric=True, backend=self.backend)
             self.__dict__.update(fresh.__dict__)
             return
-        self.matrix = sp.csc_matrix(matrix)
+        self._matrix = sp.csc_matrix(matrix)
         self.residual = float("nan")
         try:
-            self._factor.cholesky_inplace(self.matrix)
+            self._factor.cholesky_inplace(self._matrix)
         except Exception as exc:  # CholmodNotPositiveDefiniteError and kin
             if type(exc).__module__.startswith("sksparse"):
                 raise errors.SolverFailed(
@@ -569,16 +655,16 @@ class Factorization:
 
         Parameters
         ----------
-        rhs : (n,) or (n, k) float
+        rhs : (n,) or (n, k) float (complex for a complex matrix)
 
         Returns
         -------
-        x : same shape as ``rhs``, float64
+        x : same shape as ``rhs``, float64 (complex128 for a complex matrix)
 
         Raises :class:`~flatten_core.errors.SolverFailed` when the relative residual
         ``|b - A x| / |b|`` stays above ``TOL.residual``.
         """
-        b = np.ascontiguousarray(rhs, dtype=np.float64)
+        b = np.ascontiguousarray(rhs, dtype=np.complex128 if self.is_complex else np.float64)
         x = self._solve(b)
         scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
         r = self._residual(b, x)
@@ -597,8 +683,45 @@ class Factorization:
     def _residual(self, b: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``b - A x``, in the product's own buffer (one temporary fewer beside the
         factor)."""
-        r = self.matrix @ x
+        r = self.matvec(x)
         return np.subtract(b, r, out=r)
+
+
+def symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
+                   diag: np.ndarray) -> sp.csr_matrix:
+    """The (n, n) CSR matrix ``sum_k w_k (E_ij + E_ji) + diag(diag)`` (``i != j``, (k,) int32;
+    n = len(diag)), duplicates summed, sorted, exact zeros kept.
+
+    Built as the strict upper triangle (half the entries to sort) merged row by row with its
+    transpose and the diagonal; scipy's ``U + U.T`` would drop exact zeros, and a different
+    pattern can change CHOLMOD's ordering (AMD, or METIS at 5 s more on the 1M height field).
+    """
+    n = len(diag)
+    up = sp.csr_matrix((w, (np.minimum(i, j), np.maximum(i, j))), shape=(n, n))
+    low = up.T.tocsr()
+    n_low, n_up = np.diff(low.indptr), np.diff(up.indptr)
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(n_low + n_up + 1, out=indptr[1:])
+    at_diag = indptr[:-1] + n_low  # row r: its lower part, the diagonal, its upper part
+    at_low = np.repeat(indptr[:-1] - low.indptr[:-1], n_low) + np.arange(low.nnz)
+    at_up = np.repeat(at_diag + 1 - up.indptr[:-1], n_up) + np.arange(up.nnz)
+    indices = np.zeros(indptr[-1], dtype=np.int32)
+    data = np.zeros(indptr[-1])
+    indices[at_low], data[at_low] = low.indices, low.data
+    indices[at_diag], data[at_diag] = np.arange(n), diag
+    indices[at_up], data[at_up] = up.indices, up.data
+    return sp.csr_matrix((data, indices, indptr.astype(np.int32)), shape=(n, n))
+
+
+def _csc(matrix: sp.spmatrix, symmetric: bool) -> sp.csc_matrix:
+    """``matrix`` as CSC with sorted indices; a real symmetric CSR matrix is its own CSC
+    transpose, so its arrays are reused as they are (no copy)."""
+    if (symmetric and sp.issparse(matrix) and matrix.format == "csr"
+            and not np.iscomplexobj(matrix.data)):
+        m = matrix if matrix.has_sorted_indices else matrix.sorted_indices()
+        return sp.csc_matrix((m.data, m.indices, m.indptr), shape=m.shape)
+    m = sp.csc_matrix(matrix)
+    return m if m.has_sorted_indices else m.sorted_indices()
 
 
 def _unpermute(y: np.ndarray, perm: np.ndarray) -> np.ndarray:

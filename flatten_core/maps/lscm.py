@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from flatten_core import errors
 from flatten_core.mesh.geometry import triangle_areas
-from flatten_core.solve import Factorization
+from flatten_core.solve import TRIM_MIN_UNKNOWNS, Factorization, symmetric_csr, trim_heap
 
 from . import weights
 
@@ -70,39 +70,58 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
         ring = np.asarray(ring, dtype=np.int64)
         walked.append(ring if _face_orientation(faces, ring) else ring[::-1])
     n = len(vertices)
-    k = weights.laplacian(weights.cotangent(vertices, faces))  # u^T K u: Dirichlet energy
-    # A(u, v) = u^T B v with B_ij = 1/2 on each boundary half-edge i -> j, -1/2 reversed
-    i = np.concatenate(walked)
-    j = np.concatenate([np.roll(ring, -1) for ring in walked])
-    half = np.full(len(i), 0.5)
-    b = sp.csr_matrix((np.concatenate([half, -half]),
-                       (np.concatenate([i, j]), np.concatenate([j, i]))), shape=(n, n))
     p0, p1 = farthest_boundary_pair(vertices, loop)
     dist = float(np.linalg.norm(vertices[p0] - vertices[p1]))
-    # x^T Q x = 2 E_C with x = [u; v] and Q = [[K, -B], [-B^T, K]]; u and v of p0 and p1
-    # are held at (0, 0) and (dist, 0), so Q is built on the other 2 (n - 2) unknowns only
-    # (the whole Q and its gathers were the map's peak memory), and its right-hand side is
-    # minus the column of u_p1 times dist.
-    keep = np.ones(n, dtype=bool)
-    keep[[p0, p1]] = False
-    idx = np.flatnonzero(keep)
-    k_ff, b_ff = k[idx][:, idx], b[idx][:, idx]
-    q_ff = sp.bmat([[k_ff, -b_ff], [-b_ff.T, k_ff]], format="csr")
-    del k_ff, b_ff
-    # the right-hand side's two columns, sparse until the factor is made (no dense 2n
-    # vectors alive beside it)
-    k_p1, b_p1 = k[idx, p1].tocoo(), b.T[idx, p1].tocoo()
-    del k, b
-    # (CHOLMOD's AMD: the nested dissection of the vertices, each twice, filled more)
-    factor = Factorization(q_ff, symmetric=True)
-    rhs = np.zeros(2 * len(idx))
-    rhs[k_p1.row] = -dist * k_p1.data
-    rhs[len(idx) + b_p1.row] = dist * b_p1.data
-    x = np.zeros(2 * n)
-    x[p1] = dist
-    x[np.concatenate([idx, n + idx])] = factor.solve(rhs)
+    # 2 E_C = z^H H z with z = u + i v and H = K + i B, Hermitian (B is antisymmetric):
+    # K the cotangent Laplacian (u^T K u: Dirichlet energy) and u^T B v = A(u, v) with
+    # B_ij = 1/2 on each boundary half-edge i -> j, -1/2 reversed. Its real form is the
+    # 2n system [[K, -B], [B, K]] on [u; v]; the complex one has half the unknowns and a
+    # quarter of the factor's entries (the factor was the 1M-face default's peak memory).
+    # z of p0 and p1 is held at 0 and dist, so H is built on the other n - 2 unknowns only,
+    # and its right-hand side is minus the column of z_p1 times dist.
+    at = np.full(n, -1, dtype=np.int64)  # unknown of each vertex (-1: pinned)
+    free = np.ones(n, dtype=bool)
+    free[[p0, p1]] = False
+    at[free] = np.arange(n - 2)
+    ci, cj, w = weights.cotangent_pairs(vertices, faces)  # each interior edge twice
+    diag = (np.bincount(ci, weights=w, minlength=n) + np.bincount(cj, weights=w, minlength=n))
+    # K's column of z_p1: -(the weights of the pairs with p1) in the other vertex's row
+    to_p1 = np.bincount(np.where(cj == p1, ci, cj)[(ci == p1) | (cj == p1)],
+                        weights=w[(ci == p1) | (cj == p1)], minlength=n)
+    ci, cj = at[ci], at[cj]
+    keep = np.flatnonzero((ci >= 0) & (cj >= 0))
+    k_ff = symmetric_csr(ci[keep].astype(np.int32), cj[keep].astype(np.int32), -w[keep],
+                         diag[free])
+    del ci, cj, w, keep, diag
+    # + i B: on the boundary edges, already in K's pattern (rows sorted, columns sorted
+    # within them: the entries' keys row * n + column increase)
+    bi = np.concatenate(walked)
+    bj = np.concatenate([np.roll(ring, -1) for ring in walked])
+    m = n - 2
+    h_data = k_ff.data.astype(np.complex128)
+    rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(k_ff.indptr))
+    keys = rows * m + k_ff.indices
+    del rows
+    rhs = dist * to_p1[free].astype(np.complex128)
+    for a, b, sign in ((bi, bj, 1.0), (bj, bi, -1.0)):  # B_ab = 1/2 on half-edge a -> b
+        ra, rb = at[a], at[b]
+        both = (ra >= 0) & (rb >= 0)
+        h_data[np.searchsorted(keys, ra[both] * m + rb[both])] += sign * 0.5j
+        on_p1 = (ra >= 0) & (b == p1)
+        rhs[ra[on_p1]] -= dist * sign * 0.5j
+    del keys
+    h_ff = sp.csr_matrix((h_data, k_ff.indices, k_ff.indptr), shape=(m, m))
+    del k_ff, h_data
+    # (CHOLMOD's AMD: the nested dissection of the vertices filled about as much)
+    factor = Factorization(h_ff, symmetric=True)
+    del h_ff
+    z = np.zeros(n, dtype=np.complex128)
+    z[p1] = dist
+    z[free] = factor.solve(rhs)
     del factor
-    uv = np.stack([x[:n], x[n:]], axis=1)
+    if m >= TRIM_MIN_UNKNOWNS:  # its pages back to the system: what follows (the
+        trim_heap()  # release's setup) would otherwise grow the heap past the factor's peak
+    uv = np.stack([z.real, z.imag], axis=1)
     area2 = triangle_areas(uv, faces).sum()
     if not np.isfinite(area2) or area2 <= 0:
         raise errors.SolverFailed("The conformal map collapsed (zero planar area).")

@@ -20,6 +20,7 @@ __all__ = [
     "inverse_distance",
     "mean_value",
     "cotangent",
+    "cotangent_pairs",
     "edge_weight_matrix",
     "laplacian",
     "barycentric_matrix",
@@ -79,17 +80,25 @@ def mean_value(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     return sp.csr_matrix((w, (rows, cols)), shape=(len(vertices), len(vertices)))
 
 
+def cotangent_pairs(vertices: np.ndarray, faces: np.ndarray,
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each face's three cotangent weights ``(cot a) / 2`` with the edge each belongs to
+    (the one opposite angle a): ``(i, j, w)``, (3m,) each, edge ``(i[k], j[k])``;
+    an interior edge appears twice (once per face), summing to ``(cot a + cot b) / 2``."""
+    angles = corner_angles(vertices, faces)
+    w = (0.5 / np.tan(angles)).reshape(-1)  # weight of the edge opposite each corner
+    i = np.roll(faces, -1, axis=1).reshape(-1)
+    j = np.roll(faces, 1, axis=1).reshape(-1)
+    return i, j, w
+
+
 def cotangent(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     """Cotangent (harmonic) weights ``W_ij = (cot a + cot b) / 2``, may be negative.
 
     Used by the energy release (ARAP) and as libigl's ``harmonic`` peer; not offered as a
     map weighting because negative weights can fold the map.
     """
-    angles = corner_angles(vertices, faces)
-    cot = 0.5 / np.tan(angles)  # weight of the edge opposite each corner
-    opp = np.stack([np.roll(faces, -1, axis=1), np.roll(faces, 1, axis=1)], axis=2)
-    i, j = opp[..., 0].reshape(-1), opp[..., 1].reshape(-1)
-    w = cot.reshape(-1)
+    i, j, w = cotangent_pairs(vertices, faces)
     return sp.csr_matrix((np.concatenate([w, w]), (np.concatenate([i, j]),
                                                    np.concatenate([j, i]))),
                          shape=(len(vertices), len(vertices)))

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from flatten_core.mesh.topology import edge_table
-from flatten_core.solve import Factorization
+from flatten_core.solve import Factorization, symmetric_csr
 
 from .flip_guard import STEP_SAFETY, area_coefficients, edge_vectors, first_root, safe_step
 
@@ -68,33 +68,6 @@ def local_frames(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
     g[:, 2] = inv[:, 1, :]
     g[:, 0] = -(g[:, 1] + g[:, 2])
     return frames, g
-
-
-
-def symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
-                   diag: np.ndarray) -> sp.csr_matrix:
-    """The (n, n) CSR matrix ``sum_k w_k (E_ij + E_ji) + diag(diag)`` (``i != j``, (k,) int32;
-    n = len(diag)), duplicates summed, sorted, exact zeros kept.
-
-    Built as the strict upper triangle (half the entries to sort) merged row by row with its
-    transpose and the diagonal; scipy's ``U + U.T`` would drop exact zeros, and a different
-    pattern can change CHOLMOD's ordering (AMD, or METIS at 5 s more on the 1M height field).
-    """
-    n = len(diag)
-    up = sp.csr_matrix((w, (np.minimum(i, j), np.maximum(i, j))), shape=(n, n))
-    low = up.T.tocsr()
-    n_low, n_up = np.diff(low.indptr), np.diff(up.indptr)
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(n_low + n_up + 1, out=indptr[1:])
-    at_diag = indptr[:-1] + n_low  # row r: its lower part, the diagonal, its upper part
-    at_low = np.repeat(indptr[:-1] - low.indptr[:-1], n_low) + np.arange(low.nnz)
-    at_up = np.repeat(at_diag + 1 - up.indptr[:-1], n_up) + np.arange(up.nnz)
-    indices = np.zeros(indptr[-1], dtype=np.int32)
-    data = np.zeros(indptr[-1])
-    indices[at_low], data[at_low] = low.indices, low.data
-    indices[at_diag], data[at_diag] = np.arange(n), diag
-    indices[at_up], data[at_up] = up.indices, up.data
-    return sp.csr_matrix((data, indices, indptr.astype(np.int32)), shape=(n, n))
 
 
 
@@ -302,9 +275,8 @@ class SpringRelease(LocalGlobalRelease):
         self.w = 1.0 / self.lengths
         i, j = self.edges[:, 0], self.edges[:, 1]
         w = self.w
-        return sp.csr_matrix((np.concatenate([w, w, -w, -w]),
-                              (np.concatenate([i, j, i, j]), np.concatenate([i, j, j, i]))),
-                             shape=(n, n))
+        diag = np.bincount(i, weights=w, minlength=n) + np.bincount(j, weights=w, minlength=n)
+        return symmetric_csr(i.astype(np.int32), j.astype(np.int32), -w, diag)
 
     def _directions(self, uv: np.ndarray) -> np.ndarray:
         """Rest-length edge vectors along the current edges (spring local step)."""

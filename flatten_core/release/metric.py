@@ -164,7 +164,7 @@ class MetricRelease:
         """``s . K s`` for ``s : (n, 2)``, K the spring Laplacian with the pin held."""
         k = self._spring
         x = s[k.free]
-        return _dot(x, k.factor.matrix @ x)
+        return _dot(x, k.factor.matvec(x))
 
     def precondition(self, g: np.ndarray) -> np.ndarray:
         """``K^-1 g`` for ``g : (n, 2)``, K the spring Laplacian with the pin held."""
