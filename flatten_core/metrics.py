@@ -29,6 +29,7 @@ __all__ = [
     "flipped_faces",
     "face_area_ratio",
     "edge_strain",
+    "accuracy",
     "measure",
 ]
 
@@ -147,37 +148,10 @@ class Metrics:
         }
 
 
-def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
-            edges: np.ndarray | None = None,
-            face_areas: np.ndarray | None = None,
-            edge_lengths: np.ndarray | None = None,
-            edge_face_counts: np.ndarray | None = None,
-            max_strain: float | None = None) -> Metrics:
-    """All metrics of a planar map ``uv : (n, 2)`` of the mesh ``(vertices, faces)``.
-
-    One pass over the faces' edges, coordinate by coordinate on contiguous arrays, reads
-    off every figure (E_S, both E_C, flips, area ratios, strain).
-
-    Parameters
-    ----------
-    vertices : (n, 3) float
-    faces : (m, 3) int
-    uv : (n, 2) float
-    edges : (k, 2) int, optional
-        Unique edges (``Mesh.edges``, the order of ``edge_table(faces).edges``);
-        computed when absent.
-    face_areas : (m,) float, optional
-        3D triangle areas (``Mesh.face_areas``); computed when absent.
-    edge_lengths : (k,) float, optional
-        3D lengths of ``edges`` (``Mesh.edge_lengths``); computed when absent.
-    edge_face_counts : (k,) int, optional
-        Faces using each of ``edges`` (``Mesh.edge_face_counts``); computed when absent.
-        E_C's sums over the faces' edges (Eq. 13) are read off the unique edges, each
-        weighted by its count, so the figures are the same to the last bit whether or
-        not the cached edge data is passed (the service re-measures without it).
-    max_strain : float, optional
-        The strain limit: fills ``max_strain`` and ``limit_met``.
-    """
+def _compare(vertices, faces, uv, edges, face_areas, edge_lengths, edge_face_counts):
+    """The per-face and per-edge figures :func:`measure` and :func:`accuracy` read off
+    (parameters as :func:`measure`'s): 3D and planar face areas, signed planar areas,
+    unique edges, their 3D lengths, length changes, their absolute values, face counts."""
     vertices = np.asarray(vertices, dtype=np.float64)
     uv = np.asarray(uv, dtype=np.float64)
     faces = np.asarray(faces)
@@ -210,6 +184,56 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     dl = l2e - l3e
     abs_dl = np.abs(dl)
     count = np.asarray(edge_face_counts, dtype=np.float64)
+    return a3, a2, signed, edges, l3e, dl, abs_dl, count
+
+
+def accuracy(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+           edges: np.ndarray | None = None, face_areas: np.ndarray | None = None,
+           edge_lengths: np.ndarray | None = None,
+           edge_face_counts: np.ndarray | None = None) -> tuple[float, float, int]:
+    """E_S, E_C and the flipped faces of ``uv``, as :func:`measure` has them (the same
+    figures to the last bit, parameters as its), without the rest: for scoring
+    candidate maps."""
+    a3, a2, signed, _, l3e, _, abs_dl, count = _compare(
+        vertices, faces, uv, edges, face_areas, edge_lengths, edge_face_counts)
+    return (float(np.abs(a3 - a2).sum() / a3.sum()),
+            float(np.dot(count, abs_dl)) / float(np.dot(count, l3e)),
+            int(np.count_nonzero(signed <= 0)))
+
+
+def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+            edges: np.ndarray | None = None,
+            face_areas: np.ndarray | None = None,
+            edge_lengths: np.ndarray | None = None,
+            edge_face_counts: np.ndarray | None = None,
+            max_strain: float | None = None) -> Metrics:
+    """All metrics of a planar map ``uv : (n, 2)`` of the mesh ``(vertices, faces)``.
+
+    One pass over the faces' edges, coordinate by coordinate on contiguous arrays, reads
+    off every figure (E_S, both E_C, flips, area ratios, strain).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float
+    faces : (m, 3) int
+    uv : (n, 2) float
+    edges : (k, 2) int, optional
+        Unique edges (``Mesh.edges``, the order of ``edge_table(faces).edges``);
+        computed when absent.
+    face_areas : (m,) float, optional
+        3D triangle areas (``Mesh.face_areas``); computed when absent.
+    edge_lengths : (k,) float, optional
+        3D lengths of ``edges`` (``Mesh.edge_lengths``); computed when absent.
+    edge_face_counts : (k,) int, optional
+        Faces using each of ``edges`` (``Mesh.edge_face_counts``); computed when absent.
+        E_C's sums over the faces' edges (Eq. 13) are read off the unique edges, each
+        weighted by its count, so the figures are the same to the last bit whether or
+        not the cached edge data is passed (the service re-measures without it).
+    max_strain : float, optional
+        The strain limit: fills ``max_strain`` and ``limit_met``.
+    """
+    a3, a2, signed, edges, l3e, dl, abs_dl, count = _compare(
+        vertices, faces, uv, edges, face_areas, edge_lengths, edge_face_counts)
     len_sum = float(np.dot(count, l3e))
     abs_dl_sum = float(np.dot(count, abs_dl))
     ratio = a2 / a3

@@ -17,7 +17,7 @@ from . import errors
 from .maps import boundary, lscm, stretch, weights
 from .mesh import Mesh
 from .mesh.geometry import edge_lengths, signed_areas
-from .metrics import Metrics, measure
+from .metrics import Metrics, accuracy, measure
 from .options import (
     MAX_DARTS,
     MAX_N_V,
@@ -367,10 +367,11 @@ def _mesh_edge_data(mesh: Mesh) -> dict[str, np.ndarray]:
     return {"edge_lengths": mesh.edge_lengths, "edge_face_counts": mesh.edge_face_counts}
 
 
-def _score(mesh: Mesh, uv: np.ndarray) -> float:
-    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges, face_areas=mesh.face_areas,
-                **_mesh_edge_data(mesh))
-    return np.inf if m.flipped_faces else m.area_error + m.shape_error
+def _score(mesh: Mesh, uv: np.ndarray) -> tuple[int, float]:
+    """A candidate map's flipped faces and E_S + E_C."""
+    es, ec, flipped = accuracy(mesh.vertices, mesh.faces, uv, mesh.edges,
+                               face_areas=mesh.face_areas, **_mesh_edge_data(mesh))
+    return flipped, es + ec
 
 
 def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary.Frame,
@@ -419,7 +420,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
         if lone:
             best = (0.0, k, r, aug, auv)
             return
-        score = _score(mesh, auv[: aug.n_original])
+        flipped, score = _score(mesh, auv[: aug.n_original])
+        score = np.inf if flipped else score
         if clock is not None:
             clock.lap("score")
         tried[f"n_v={k},radius={r:.6g}"] = score
@@ -708,13 +710,11 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
             pass
 
     def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
-        m = measure(v, f, item[1], mesh.edges, face_areas=mesh.face_areas,
-                    **_mesh_edge_data(mesh))
+        flipped, score = _score(mesh, item[1])
         # with holes, a start where one crosses the outline too (the release's guard
         # holds only a start that has none; the barycentric maps never do)
-        bad = m.flipped_faces > 0 or (len(loops) > 1 and boundary_self_overlaps(item[1],
-                                                                                loops))
-        return (bad, m.area_error + m.shape_error)
+        bad = flipped > 0 or (len(loops) > 1 and boundary_self_overlaps(item[1], loops))
+        return (bad, score)
 
     name, best = min(candidates.items(), key=key)
     return best, name

@@ -517,7 +517,8 @@ class Factorization:
         The backend actually used (never ``auto`` or ``cholmod``).
     matrix : (n, n) csc_matrix
         The matrix factorised; the ``cvxopt`` backend keeps only its lower triangle (all
-        CHOLMOD reads) and builds this on demand.
+        CHOLMOD reads) from :data:`SMALL_SYSTEM` unknowns and then builds this on demand
+        (below, scipy's product for the residual is the faster one, its memory nothing).
     residual : float
         Relative residual of the last :meth:`solve` (NaN before the first).
 
@@ -555,7 +556,8 @@ class Factorization:
             elif self.backend == "cvxopt":
                 self._factor = _CvxoptCholesky(self._matrix, points)
                 self._solve = self._factor
-                self._matrix = None  # the factor keeps the lower triangle
+                if self._matrix.shape[0] >= SMALL_SYSTEM:
+                    self._matrix = None  # the factor keeps the lower triangle
             elif self.backend == "sksparse" and points is not None:
                 perm = nested_dissection(points, self._matrix)
                 factor = _module("sksparse").cholesky(self._matrix[perm][:, perm],
@@ -630,8 +632,11 @@ class Factorization:
         """
         if self.backend == "cvxopt" and self._factor is not None:
             self.residual = float("nan")
+            m = _csc(matrix, True)
+            if self._matrix is not None:
+                self._matrix = m
             try:
-                self._factor.refactorise(_csc(matrix, True))
+                self._factor.refactorise(m)
             except ArithmeticError as exc:
                 raise errors.SolverFailed(
                     f"The linear system could not be factorised ({exc}).") from None
@@ -650,12 +655,15 @@ class Factorization:
                     f"The linear system could not be factorised ({exc}).") from None
             raise
 
-    def solve(self, rhs: np.ndarray) -> np.ndarray:
+    def solve(self, rhs: np.ndarray, check: bool = True) -> np.ndarray:
         """Solve ``matrix @ x = rhs``; one refinement step if the residual is too large.
 
         Parameters
         ----------
         rhs : (n,) or (n, k) float (complex for a complex matrix)
+        check : bool
+            Check the residual (refine, raise); False for a use that needs no exact
+            solution (a preconditioner), which then skips the product and the norms.
 
         Returns
         -------
@@ -666,6 +674,8 @@ class Factorization:
         """
         b = np.ascontiguousarray(rhs, dtype=np.complex128 if self.is_complex else np.float64)
         x = self._solve(b)
+        if not check:
+            return x
         scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
         r = self._residual(b, x)
         if np.linalg.norm(r) / scale > TOL.residual:

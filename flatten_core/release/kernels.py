@@ -1,10 +1,12 @@
-"""Compiled per-face loops of the metric polish (numba): one pass for the objective's sums,
-one for its gradient, one for the flip-free step bound.
+"""Compiled per-face loops of the releases (numba): for the metric polish one pass for the
+objective's sums, one for its gradient, one for the flip-free step bound; for the
+symmetric Dirichlet release the Jacobians and the energy.
 
 Each replaces some twenty numpy passes over (m,) temporaries with one loop over the
-faces; the formulas are those of :meth:`.metric.MetricRelease.evaluate` and
-:func:`.flip_guard.max_flip_free_step`, which document them. Compiled on first use and
-cached on disk (``cache=True``).
+faces; the formulas are those of :meth:`.metric.MetricRelease.evaluate`,
+:func:`.flip_guard.max_flip_free_step` and
+:class:`.symmetric_dirichlet.SymmetricDirichletRelease`, which document them. Compiled on
+first use and cached on disk (``cache=True``).
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ import numpy as np
 from numba import njit
 
 __all__ = ["metric_sums", "metric_gradient", "flip_free_bound", "all_positive",
-           "lbfgs_first_loop", "lbfgs_second_loop", "warm"]
+           "lbfgs_first_loop", "lbfgs_second_loop", "jacobians",
+           "symmetric_dirichlet_energy", "warm"]
 
 
 @njit(cache=True, fastmath=False)
@@ -219,6 +222,51 @@ def lbfgs_second_loop(r, s, y, rho, alphas, order):  # pragma: no cover
             r[i, 1] += b * s[k, i, 1]
 
 
+@njit(cache=True, fastmath=False)
+def jacobians(uv, faces, grads):  # pragma: no cover
+    """(m, 2, 2) Jacobians ``J_t = sum_k uv[faces[t, k]] g_tk^T`` of the map ``uv (n, 2)``
+    on each face (``grads (m, 3, 2)``: the hat-function gradients)."""
+    m = faces.shape[0]
+    out = np.zeros((m, 2, 2))
+    for t in range(m):
+        for k in range(3):
+            v = faces[t, k]
+            gx, gy = grads[t, k, 0], grads[t, k, 1]
+            out[t, 0, 0] += uv[v, 0] * gx
+            out[t, 0, 1] += uv[v, 0] * gy
+            out[t, 1, 0] += uv[v, 1] * gx
+            out[t, 1, 1] += uv[v, 1] * gy
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def symmetric_dirichlet_energy(uv, faces, grads, areas):  # pragma: no cover
+    """``sum_t A_t (s1^2 + s2^2 + s1^-2 + s2^-2 - 4)`` over the singular values of the
+    faces' Jacobians (signed closed form, as the release's ``_svd2``); ``inf`` as soon as a
+    face is inverted or collapsed (``s2 <= 0``). Un-normalised (divide by the area)."""
+    m = faces.shape[0]
+    total = 0.0
+    for t in range(m):
+        j00 = 0.0
+        j01 = 0.0
+        j10 = 0.0
+        j11 = 0.0
+        for k in range(3):
+            v = faces[t, k]
+            gx, gy = grads[t, k, 0], grads[t, k, 1]
+            j00 += uv[v, 0] * gx
+            j01 += uv[v, 0] * gy
+            j10 += uv[v, 1] * gx
+            j11 += uv[v, 1] * gy
+        q = math.hypot(0.5 * (j00 + j11), 0.5 * (j10 - j01))
+        r = math.hypot(0.5 * (j00 - j11), 0.5 * (j10 + j01))
+        s1, s2 = q + r, q - r
+        if s2 <= 0:
+            return np.inf
+        total += areas[t] * ((s1 * s1 + s1 ** -2.0) + (s2 * s2 + s2 ** -2.0) - 4.0)
+    return total
+
+
 def warm() -> None:
     """Compile (or load from the disk cache) every kernel on a one-face map, so that a
     timed release does not pay for it."""
@@ -235,3 +283,6 @@ def warm() -> None:
     order = np.array([1, 0], dtype=np.int64)
     alphas = lbfgs_first_loop(uv.copy(), pairs, pairs, np.ones(2), order)
     lbfgs_second_loop(uv.copy(), pairs, pairs, np.ones(2), alphas, order)
+    grads = np.zeros((1, 3, 2))
+    jacobians(uv, faces, grads)
+    symmetric_dirichlet_energy(uv, faces, grads, areas)

@@ -109,6 +109,7 @@ class MetricRelease:
                                                                         self.faces, pin)
         self.bounds: tuple[float, float] | None = None
         self.smoothed = self.exact = (np.nan, np.nan)
+        self._weights: tuple[float, float] | None = None
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
         """The exact (unsmoothed) E_S and E_C of ``uv : (n, 2)``."""
@@ -139,6 +140,7 @@ class MetricRelease:
         ec /= self.total_length
         value = self.area_weight * es + bar / self.total_area + ec
         self.smoothed = (es, ec)
+        self._weights = None
         self.exact = (xes / self.total_area, xec / self.total_length)
         ws, wc = self.area_weight, 1.0  # d value / d es, d value / d ec
         if self.bounds is not None:
@@ -152,13 +154,23 @@ class MetricRelease:
         if not feasible:
             return np.inf, None
         value += sbar / self.total_length
+        self._weights = (ws, wc)
         if not gradient:
             return value, None
-        grad = kernels.metric_gradient(
-            uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap,
-            ws / self.total_area, wc / self.total_length, 1.0 / self.total_area,
-            1.0 / self.total_length)
-        return value, grad
+        return value, self.gradient(uv, delta)
+
+    def gradient(self, uv: np.ndarray, delta: float) -> np.ndarray:
+        """The ``(n, 2)`` gradient at ``uv``, which the last :meth:`evaluate` (feasible)
+        was of: its penalty weights are reused (a line search evaluates its trials' values
+        and only the accepted one's gradient)."""
+        from . import kernels
+
+        ws, wc = self._weights
+        cap = -1.0 if self.max_strain is None else self.max_strain
+        return kernels.metric_gradient(
+            np.ascontiguousarray(uv, dtype=np.float64), self.faces, self.areas,
+            self.lengths, delta, BARRIER_RATIO, cap, ws / self.total_area,
+            wc / self.total_length, 1.0 / self.total_area, 1.0 / self.total_length)
 
     def stiffness_norm(self, s: np.ndarray) -> float:
         """``s . K s`` for ``s : (n, 2)``, K the spring Laplacian with the pin held."""
@@ -170,7 +182,7 @@ class MetricRelease:
         """``K^-1 g`` for ``g : (n, 2)``, K the spring Laplacian with the pin held."""
         out = np.zeros_like(g)
         s = self._spring
-        out[s.free] = s.factor.solve(np.ascontiguousarray(g[s.free]))
+        out[s.free] = s.factor.solve(np.ascontiguousarray(g[s.free]), check=False)
         return out
 
 
@@ -315,8 +327,9 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 new = uv + t * d
                 if kernels.all_positive(new, faces, guarded) and (
                         admissible is None or admissible(new)):
-                    new_value, new_g = objective.evaluate(new, delta)
-                    if new_g is not None and new_value <= value + ARMIJO * t * slope:
+                    new_value, _ = objective.evaluate(new, delta, gradient=False)
+                    if new_value <= value + ARMIJO * t * slope:  # (never inf)
+                        new_g = objective.gradient(new, delta)
                         break
                 t *= 0.5
             else:

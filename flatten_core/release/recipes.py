@@ -163,7 +163,7 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     uv = np.array(uv, dtype=np.float64, copy=True)
-    if energy == "metric":  # compile or load the polish's kernels outside the time limit
+    if energy != "arap":  # compile or load the kernels outside the time limit
         from . import kernels
 
         kernels.warm()

@@ -66,7 +66,7 @@ class SymmetricDirichletRelease:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, pin: int = 0) -> None:
         self.vertices = np.asarray(vertices, dtype=np.float64)
-        self.faces = np.asarray(faces, dtype=np.int64)
+        self.faces = np.array(faces, dtype=np.int64, order="C")  # writable: one numba type
         self.areas = triangle_areas(self.vertices, self.faces)
         self.total = float(self.areas.sum())
         _, self.grads = local_frames(self.vertices, self.faces)
@@ -106,16 +106,20 @@ class SymmetricDirichletRelease:
         self._factor: Factorization | None = None
 
     def jacobians(self, uv: np.ndarray) -> np.ndarray:
-        """(m, 2, 2) Jacobians of the map on each face."""
-        return np.einsum("mkr,mkd->mrd", uv[self.faces], self.grads)
+        """(m, 2, 2) Jacobians of the map on each face (compiled: :mod:`.kernels`)."""
+        from . import kernels
+
+        return kernels.jacobians(np.ascontiguousarray(uv, dtype=np.float64), self.faces,
+                                 self.grads)
 
     def energy_of(self, uv: np.ndarray) -> float:
-        """Dimensionless symmetric Dirichlet energy (``inf`` if a face is inverted)."""
-        _, _, sig = _svd2(self.jacobians(np.asarray(uv, dtype=np.float64)))
-        if np.any(sig[:, 1] <= 0):
-            return float("inf")
-        per = (sig ** 2 + sig ** -2.0).sum(axis=1) - 4.0
-        return float((self.areas * per).sum() / self.total)
+        """Dimensionless symmetric Dirichlet energy (``inf`` if a face is inverted; one
+        compiled pass over the faces, :func:`.kernels.symmetric_dirichlet_energy`)."""
+        from . import kernels
+
+        return float(kernels.symmetric_dirichlet_energy(
+            np.ascontiguousarray(uv, dtype=np.float64), self.faces, self.grads,
+            self.areas) / self.total)
 
     def global_step(self, uv: np.ndarray) -> np.ndarray:
         """The minimiser of SLIM's reweighted proxy ``sum_t A_t |W_t (J_t - R_t)|_F^2``.
