@@ -112,8 +112,9 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
     del keys
     h_ff = sp.csr_matrix((h_data, k_ff.indices, k_ff.indptr), shape=(m, m))
     del k_ff, h_data
-    # (CHOLMOD's AMD: the nested dissection of the vertices filled about as much)
-    factor = Factorization(h_ff, symmetric=True)
+    # ordered by a nested dissection of the vertices from ND_MIN_UNKNOWNS (at 1M faces it
+    # fills less than CHOLMOD's AMD and factorises sooner)
+    factor = Factorization(h_ff, symmetric=True, points=vertices[free])
     del h_ff
     z = np.zeros(n, dtype=np.complex128)
     z[p1] = dist

@@ -386,3 +386,48 @@ def test_cvxopt_not_positive_definite_is_solver_failed():
     a = sp.csc_matrix(np.array([[1.0, 2.0], [2.0, 1.0]]))
     with pytest.raises(errors.SolverFailed):
         Factorization(a, symmetric=True, backend="cvxopt")
+
+
+@pytest.mark.skipif("cvxopt" not in available_backends(), reason="needs cvxopt")
+def test_cvxopt_lower_triangle_alone_solves_refactorises_and_multiplies(monkeypatch):
+    """From SMALL_SYSTEM unknowns the cvxopt backend keeps only the lower triangle: its
+    residual product, its refactorisation in place, its pattern check and the matrix it
+    rebuilds on demand agree with the full matrix's (forced here on a small system)."""
+    import flatten_core.solve as solve
+
+    monkeypatch.setattr(solve, "SMALL_SYSTEM", 0)
+    a, rhs = _spd(12)
+    fac = Factorization(a, symmetric=True, backend="cvxopt")
+    assert fac._matrix is None
+    assert abs(fac.matrix - a).max() < 1e-15 * abs(a).max()
+    x = np.random.default_rng(0).normal(size=(a.shape[0], 2))
+    assert np.allclose(fac.matvec(x), a @ x, rtol=0, atol=1e-13 * abs(a).max())
+    assert np.allclose(a @ fac.solve(rhs), rhs, atol=1e-10)
+    b = (a + sp.diags(np.full(a.shape[0], 0.5))).tocsc()
+    assert fac.has_pattern(b) and not fac.has_pattern(sp.identity(a.shape[0], format="csc"))
+    fac.refactorise(b)
+    assert np.allclose(b @ fac.solve(rhs), rhs, atol=1e-10)
+
+
+@pytest.mark.parametrize("small", [True, False])
+@pytest.mark.skipif("cvxopt" not in available_backends(), reason="needs cvxopt")
+def test_cvxopt_hermitian_complex_system_matches_its_real_form(monkeypatch, small):
+    """A complex Hermitian matrix K + iB (B antisymmetric) is factorised as it is; its
+    solution is that of the real 2n form [[K, -B], [B, K]] (LSCM's system)."""
+    import flatten_core.solve as solve
+
+    if not small:
+        monkeypatch.setattr(solve, "SMALL_SYSTEM", 0)
+    k, rhs = _spd(10)
+    n = k.shape[0]
+    rng = np.random.default_rng(1)
+    upper = sp.random(n, n, density=0.05, random_state=2, format="csr")
+    anti = 0.1 * (upper - upper.T)
+    h = (k + 1j * anti).tocsr()
+    fac = Factorization(h, symmetric=True)
+    assert fac.backend in solve.COMPLEX_BACKENDS and fac.is_complex
+    b = rhs[:, 0] + 1j * rng.normal(size=n)
+    z = fac.solve(b)
+    real = sp.bmat([[k, -anti], [anti, k]], format="csc")
+    xy = spla.spsolve(real, np.concatenate([b.real, b.imag]))
+    assert np.allclose(z.real, xy[:n], atol=1e-10) and np.allclose(z.imag, xy[n:], atol=1e-10)
