@@ -181,6 +181,11 @@ def _edge_weights(kind: str, lengths: np.ndarray) -> np.ndarray:
     return 1.0 / lengths if kind == "inverse_distance" else np.ones(len(lengths))
 
 
+def _local_offsets(counts: np.ndarray) -> np.ndarray:
+    """``0 .. c - 1`` for each count ``c`` of ``counts``, one after the other."""
+    return np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
 class _PatchSystem:
     """The Laplacian of one patch's edges and its holes' fans (:func:`boundary.hole_fans`),
     assembled once for every barycentric map of it with an edge weighting
@@ -214,19 +219,24 @@ class _PatchSystem:
                                                             edges[len(mesh.edges):])])
         w = _edge_weights(kind, lengths)
         size = len(self.points)
-        diag = (np.bincount(edges[:, 0], weights=w, minlength=size)
-                + np.bincount(edges[:, 1], weights=w, minlength=size))
         self.lap = symmetric_csr(edges[:, 0].astype(np.int32), edges[:, 1].astype(np.int32),
-                                 -w, diag)
+                                 -w, np.zeros(size))
         rows = np.repeat(np.arange(size), np.diff(self.lap.indptr))
         self._diagonal = np.flatnonzero(self.lap.indices == rows)  # positions in data
+        # each row's weights in column order, the diagonal left out: the row sums are
+        # np.add.reduceat's over them, as scipy's W.sum(axis=1) takes them, so the
+        # Laplacian is D - W of the weight matrix (:mod:`.maps.weights`) to the last bit
+        off = np.ones(len(rows), dtype=bool)
+        off[self._diagonal] = False
+        self._weights = -self.lap.data[off]
+        self._starts = np.cumsum(np.diff(self.lap.indptr) - 1) - (np.diff(self.lap.indptr) - 1)
+        self.lap.data[self._diagonal] = np.add.reduceat(self._weights, self._starts)
         self._factor: Factorization | None = None
 
-    def virtual_map(self, augmented: boundary.AugmentedMesh,
-                    ) -> tuple[np.ndarray, Factorization]:
+    def virtual_map(self, augmented: boundary.AugmentedMesh) -> np.ndarray:
         """The paper's map on ``augmented`` (this patch's :func:`boundary.virtual_boundary`):
-        its (N, 2) uv, virtual nodes included, and the factor (refactorised in place for
-        the next candidate)."""
+        its (N, 2) uv, virtual nodes included. The factor is kept and refactorised in place
+        for the next candidate (:meth:`release_factor` lets it go)."""
         n, n_v = self.n, len(augmented.virtual_uv)
         strip = augmented.faces[self.n_faces:]
         strip = strip[strip.max(axis=1) < n + n_v]  # the annulus, not the holes' fans
@@ -238,11 +248,22 @@ class _PatchSystem:
         rim_v = np.where(on_b, strip[:, 2], strip[:, 1]) - n
         key = np.unique(rim_b * n_v + rim_v)
         rim_b, rim_v = key // n_v, key % n_v
-        xyz = augmented.vertices[n:n + n_v]
-        w = _edge_weights(self.kind, np.linalg.norm(self.points[rim_b] - xyz[rim_v], axis=1))
+        w = _edge_weights(self.kind, edge_lengths(augmented.vertices,
+                                                  np.stack([rim_b, n + rim_v], axis=1)))
         size = len(self.points)
         data = self.lap.data.copy()
-        data[self._diagonal] += np.bincount(rim_b, weights=w, minlength=size)
+        # the rim rows' sums again, their rim weights after the patch's (their columns
+        # come after its), by the same reduction (see __init__)
+        rows, first = np.unique(rim_b, return_index=True)
+        own = np.diff(self.lap.indptr)[rows] - 1
+        rims = np.diff(np.append(first, len(rim_b)))
+        seg = np.cumsum(own + rims) - (own + rims)  # each rim row's segment in ``seq``
+        seq = np.zeros(int((own + rims).sum()))
+        local = _local_offsets(own)
+        seq[np.repeat(seg, own) + local] = self._weights[np.repeat(self._starts[rows], own)
+                                                         + local]
+        seq[np.repeat(seg + own, rims) + _local_offsets(rims)] = w
+        data[self._diagonal[rows]] = np.add.reduceat(seq, seg)
         lap = sp.csr_matrix((data, self.lap.indices, self.lap.indptr), shape=self.lap.shape)
         rhs = np.stack([np.bincount(rim_b, weights=w * augmented.virtual_uv[rim_v, c],
                                     minlength=size) for c in range(2)], axis=1)
@@ -251,8 +272,7 @@ class _PatchSystem:
         else:
             self._factor.refactorise(lap)
         x = self._factor.solve(rhs)
-        uv = np.concatenate([x[:n], augmented.virtual_uv, x[n:]])
-        return uv, self._factor
+        return np.concatenate([x[:n], augmented.virtual_uv, x[n:]])
 
     def release_factor(self) -> None:
         """Drop the kept factor (before the release allocates: peak memory)."""
@@ -267,48 +287,36 @@ class _PatchSystem:
 def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
                  kind: str, clock: _Clock | None = None,
                  loops: tuple[np.ndarray, ...] | None = None,
-                 reuse: Factorization | None = None,
                  system: _PatchSystem | None = None,
-                 ) -> tuple[boundary.AugmentedMesh, np.ndarray, Factorization | None]:
-    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh, uv and
-    the factor of its system.
+                 ) -> tuple[boundary.AugmentedMesh, np.ndarray]:
+    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv.
 
     ``clock`` gets the laps ``assemble`` (virtual nodes, annulus, Laplacian) and ``solve``
     (the sparse factorisation and solve). ``loops``: the outline, then the holes (filled
-    by virtual fans); default the mesh's (:func:`patch_loops`). ``reuse``: another
-    candidate's factor; a disk's system has the same pattern for every ``n_v`` and
-    radius (the virtual nodes are all fixed), so its ordering and analysis are kept
-    (:meth:`~flatten_core.solve.DirichletSystem.solve`). ``system``: the patch's
-    :class:`_PatchSystem` (an edge weighting), which then assembles and solves instead.
+    by virtual fans); default the mesh's (:func:`patch_loops`). ``system``: the patch's
+    :class:`_PatchSystem`, which assembles and solves an edge weighting (the candidates
+    then share its pattern and factor); without it (mean value weights, which read the
+    annulus's angles) the augmented mesh's whole Laplacian is built here.
     """
     loops = mesh.loops if loops is None else loops
     augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, loops[0],
                                           n_v, r_v, frame, loops[1:])
-    if system is not None:
-        if clock is not None:
-            clock.lap("assemble")
-        augmented_uv, factor = system.virtual_map(augmented)
-        if clock is not None:
-            clock.lap("solve")
-        return augmented, augmented_uv, factor
-    edges = boundary.augmented_edges(augmented, mesh.edges)
-    lengths = None
-    if kind == "inverse_distance":  # the patch's edges come first: their lengths are known
-        lengths = np.concatenate([mesh.edge_lengths, edge_lengths(augmented.vertices,
-                                                                  edges[len(mesh.edges):])])
-    lap = weights.laplacian(weights.edge_weight_matrix(
-        augmented.vertices, augmented.faces, kind, edges=edges, lengths=lengths))
-    del edges, lengths  # freed before the factorisation allocates (peak memory)
     if clock is not None:
         clock.lap("assemble")
-    system = dirichlet_system(lap, augmented.virtual, augmented.virtual_uv)
-    del lap  # the full Laplacian too: the system holds its free block
-    augmented_uv, factor = system.solve(weights.is_symmetric_kind(kind),
-                                        points=augmented.vertices, reuse=reuse)
-    del system
+    if system is not None:
+        augmented_uv = system.virtual_map(augmented)
+    else:
+        lap = weights.laplacian(weights.edge_weight_matrix(augmented.vertices,
+                                                           augmented.faces, kind))
+        if clock is not None:
+            clock.lap("assemble")
+        dirichlet = dirichlet_system(lap, augmented.virtual, augmented.virtual_uv)
+        del lap  # the full Laplacian goes before the factorisation (peak memory)
+        augmented_uv = dirichlet.solve(weights.is_symmetric_kind(kind),
+                                       points=augmented.vertices)[0]
     if clock is not None:
         clock.lap("solve")
-    return augmented, augmented_uv, factor
+    return augmented, augmented_uv
 
 
 def patch_loops(mesh: Mesh, outline_loop: int = 0) -> tuple[np.ndarray, ...]:
@@ -409,14 +417,12 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     # the result's own, measured once by the caller).
     lone = len(radii) == 1 and options.n_v != "auto"
 
-    held: list[Factorization | None] = [None]  # the last candidate's factor
     if system is None and options.weights in EDGE_WEIGHTS:
         system = _PatchSystem(mesh, options.weights, loops)
 
     def attempt(k: int, r: float) -> None:
         nonlocal best
-        aug, auv, held[0] = _virtual_map(mesh, k, r, frame, options.weights, clock, loops,
-                                         held[0], system)
+        aug, auv = _virtual_map(mesh, k, r, frame, options.weights, clock, loops, system)
         if lone:
             best = (0.0, k, r, aug, auv)
             return
@@ -434,8 +440,7 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
         r = best[2]
         for k in sorted({max(16, b // 2), 2 * base_n_v}):
             attempt(k, r)
-    held[0] = None  # the factor goes before the release allocates (peak memory)
-    if system is not None:
+    if system is not None:  # its factor goes before the release allocates (peak memory)
         system.release_factor()
     _, n_v, r_v, augmented, augmented_uv = best
     return n_v, r_v, augmented, augmented_uv, tried

@@ -425,8 +425,10 @@ class _CvxoptCholesky:
         return keep, cols[keep]
 
     def _lower(self, matrix: sp.csc_matrix):
-        """The lower triangle as a cvxopt spmatrix."""
+        """The lower triangle as a cvxopt spmatrix (its entries per column kept beside it,
+        for :meth:`refactorise`)."""
         keep, cols = self._lower_entries(matrix)
+        self._per_column = np.bincount(cols, minlength=self._shape[1])
         dense = self._cvxopt.matrix
         values = dense(matrix.data[keep])
         rows = dense(matrix.indices[keep].astype(np.int64))
@@ -442,11 +444,16 @@ class _CvxoptCholesky:
                 and np.array_equal(np.diff(own_cols), per_column))
 
     def refactorise(self, matrix: sp.csc_matrix) -> None:
-        """New values, same pattern: written into the kept triangle, then CHOLMOD's numeric
-        step on the kept analysis."""
-        keep, _ = self._lower_entries(matrix)
-        self.lower.V = self._cvxopt.matrix(matrix.data[keep])
-        del keep
+        """New values on the kept analysis (CHOLMOD's numeric step): written into the kept
+        triangle when ``matrix``'s has its entries per column, else that triangle is built
+        anew (a pattern within the analysed one, such as a sum that lost an exact zero)."""
+        keep, cols = self._lower_entries(matrix)
+        if len(keep) == len(self.lower) and np.array_equal(
+                np.bincount(cols, minlength=self._shape[1]), self._per_column):
+            self.lower.V = self._cvxopt.matrix(matrix.data[keep])
+        else:
+            del keep, cols
+            self.lower = self._lower(matrix)
         self._cholmod.numeric(self.lower, self._factor)
 
     def matvec(self, x: np.ndarray) -> np.ndarray:

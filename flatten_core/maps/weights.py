@@ -85,8 +85,12 @@ def cotangent_pairs(vertices: np.ndarray, faces: np.ndarray,
     """Each face's three cotangent weights ``(cot a) / 2`` with the edge each belongs to
     (the one opposite angle a): ``(i, j, w)``, (3m,) each, edge ``(i[k], j[k])``;
     an interior edge appears twice (once per face), summing to ``(cot a + cot b) / 2``."""
-    angles = corner_angles(vertices, faces)
-    w = (0.5 / np.tan(angles)).reshape(-1)  # weight of the edge opposite each corner
+    p = np.asarray(vertices, dtype=np.float64)[faces]  # (m, 3, 3)
+    e_next = np.roll(p, -1, axis=1) - p  # corner c -> c+1
+    e_prev = np.roll(p, 1, axis=1) - p  # corner c -> c-1
+    cos = np.einsum("mcd,mcd->mc", e_next, e_prev)  # |a| |b| cos, |a| |b| sin: their
+    sin = np.linalg.norm(np.cross(e_next, e_prev), axis=2)  # ratio is the cotangent
+    w = (0.5 * cos / sin).reshape(-1)  # weight of the edge opposite each corner
     i = np.roll(faces, -1, axis=1).reshape(-1)
     j = np.roll(faces, 1, axis=1).reshape(-1)
     return i, j, w

@@ -275,8 +275,9 @@ class SpringRelease(LocalGlobalRelease):
         self.w = 1.0 / self.lengths
         i, j = self.edges[:, 0], self.edges[:, 1]
         w = self.w
-        diag = np.bincount(i, weights=w, minlength=n) + np.bincount(j, weights=w, minlength=n)
-        return symmetric_csr(i.astype(np.int32), j.astype(np.int32), -w, diag)
+        return sp.csr_matrix((np.concatenate([w, w, -w, -w]),
+                              (np.concatenate([i, j, i, j]), np.concatenate([i, j, j, i]))),
+                             shape=(n, n))
 
     def _directions(self, uv: np.ndarray) -> np.ndarray:
         """Rest-length edge vectors along the current edges (spring local step)."""

@@ -120,7 +120,8 @@ def test_layout_turns_long_sides_along_u_and_fills_rows():
 
 def test_several_patches_each_flattened_as_alone(three):
     parts, v, f, starts = three
-    options = FlattenOptions(relax="spring", layout_gap=0.25)
+    # no time limit: two time-limited releases of one patch need not stop at one iteration
+    options = FlattenOptions(relax="spring", layout_gap=0.25, relax_time_limit="none")
     result = flatten(Mesh.from_arrays(v, f), options)
     assert result.uv.shape == (len(v), 2) and np.isfinite(result.uv).all()
     assert [p.number for p in result.patches] == [1, 2, 3]

@@ -407,6 +407,14 @@ def test_cvxopt_lower_triangle_alone_solves_refactorises_and_multiplies(monkeypa
     assert fac.has_pattern(b) and not fac.has_pattern(sp.identity(a.shape[0], format="csc"))
     fac.refactorise(b)
     assert np.allclose(b @ fac.solve(rhs), rhs, atol=1e-10)
+    c = b.tolil()  # an entry fewer (a sum that lost an exact zero): the triangle is rebuilt
+    i, j = b.nonzero()
+    k = np.flatnonzero(i > j)[0]
+    c[i[k], j[k]] = c[j[k], i[k]] = 0.0
+    c = c.tocsc()
+    c.eliminate_zeros()
+    fac.refactorise(c)
+    assert np.allclose(c @ fac.solve(rhs), rhs, atol=1e-10)
 
 
 @pytest.mark.parametrize("small", [True, False])
