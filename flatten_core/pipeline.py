@@ -209,7 +209,6 @@ class _PatchSystem:
     def __init__(self, mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...]) -> None:
         n = mesh.n_vertices
         self.kind, self.n, self.n_faces = kind, n, mesh.n_faces
-        self.n_holes = len(loops) - 1
         centres, fans = boundary.hole_fans(mesh.vertices, loops[1:], n)
         self.points = np.concatenate([mesh.vertices, centres])
         edges, lengths = mesh.edges, mesh.edge_lengths
@@ -229,7 +228,8 @@ class _PatchSystem:
         off = np.ones(len(rows), dtype=bool)
         off[self._diagonal] = False
         self._weights = -self.lap.data[off]
-        self._starts = np.cumsum(np.diff(self.lap.indptr) - 1) - (np.diff(self.lap.indptr) - 1)
+        per_row = np.diff(self.lap.indptr) - 1  # (a patch's every row has neighbours)
+        self._starts = np.cumsum(per_row) - per_row
         self.lap.data[self._diagonal] = np.add.reduceat(self._weights, self._starts)
         self._factor: Factorization | None = None
 
