@@ -11,12 +11,13 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from . import errors
 from .maps import boundary, lscm, stretch, weights
 from .mesh import Mesh
 from .mesh.geometry import edge_lengths, signed_areas
-from .metrics import Metrics, measure
+from .metrics import Metrics, accuracy, measure
 from .options import (
     MAX_DARTS,
     MAX_N_V,
@@ -33,7 +34,7 @@ from .options import (
 from .release import ReleaseReport, release
 from .release.budget import Progress
 from .release.flip_guard import boundary_self_overlaps
-from .solve import Factorization, dirichlet_system
+from .solve import Factorization, dirichlet_system, symmetric_csr
 
 if TYPE_CHECKING:
     from .patches import PatchResult
@@ -168,42 +169,154 @@ class _Clock:
         self._t = now
 
 
+#: Weightings whose weight of an edge depends on that edge alone (its 3D length), so that
+#: the barycentric maps of one patch share their systems' free block
+#: (:class:`_PatchSystem`); mean value weights read the angles of the faces beside it.
+EDGE_WEIGHTS = ("inverse_distance", "uniform")
+
+
+def _edge_weights(kind: str, lengths: np.ndarray) -> np.ndarray:
+    """(k,) weights of edges of these 3D lengths (:data:`EDGE_WEIGHTS`, as
+    :mod:`.maps.weights` gives them)."""
+    return 1.0 / lengths if kind == "inverse_distance" else np.ones(len(lengths))
+
+
+def _local_offsets(counts: np.ndarray) -> np.ndarray:
+    """``0 .. c - 1`` for each count ``c`` of ``counts``, one after the other."""
+    return np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
+class _PatchSystem:
+    """The Laplacian of one patch's edges and its holes' fans (:func:`boundary.hole_fans`),
+    assembled once for every barycentric map of it with an edge weighting
+    (:data:`EDGE_WEIGHTS`).
+
+    Its unknowns are the patch's vertices, then the holes' virtual vertices. The fixed
+    circle's system is its rows and columns off the outline. The virtual boundary's
+    system is all of it plus the annulus's rim edges (a patch vertex to a virtual node),
+    which only add to the diagonal and the right-hand side: every ``n_v`` and radius has
+    the same pattern, so one factor's analysis serves them all (:meth:`virtual_map`).
+
+    Attributes
+    ----------
+    lap : (n + h, n + h) csr_matrix
+        ``D - W`` over the patch's edges and the fans' (sorted indices, every diagonal
+        entry stored).
+    points : (n + h, 3) float64
+        The unknowns' 3D positions (for the factorisation's ordering).
+    """
+
+    def __init__(self, mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...]) -> None:
+        n = mesh.n_vertices
+        self.kind, self.n, self.n_faces = kind, n, mesh.n_faces
+        centres, fans = boundary.hole_fans(mesh.vertices, loops[1:], n)
+        self.points = np.concatenate([mesh.vertices, centres])
+        edges, lengths = mesh.edges, mesh.edge_lengths
+        if len(fans):
+            edges = boundary.extended_edges(np.concatenate([mesh.faces, fans]), n, edges)
+            lengths = np.concatenate([lengths, edge_lengths(self.points,
+                                                            edges[len(mesh.edges):])])
+        w = _edge_weights(kind, lengths)
+        size = len(self.points)
+        self.lap = symmetric_csr(edges[:, 0].astype(np.int32), edges[:, 1].astype(np.int32),
+                                 -w, np.zeros(size))
+        rows = np.repeat(np.arange(size), np.diff(self.lap.indptr))
+        self._diagonal = np.flatnonzero(self.lap.indices == rows)  # positions in data
+        # each row's weights in column order, the diagonal left out: the row sums are
+        # np.add.reduceat's over them, as scipy's W.sum(axis=1) takes them, so the
+        # Laplacian is D - W of the weight matrix (:mod:`.maps.weights`) to the last bit
+        off = np.ones(len(rows), dtype=bool)
+        off[self._diagonal] = False
+        self._weights = -self.lap.data[off]
+        per_row = np.diff(self.lap.indptr) - 1  # (a patch's every row has neighbours)
+        self._starts = np.cumsum(per_row) - per_row
+        self.lap.data[self._diagonal] = np.add.reduceat(self._weights, self._starts)
+        self._factor: Factorization | None = None
+
+    def virtual_map(self, augmented: boundary.AugmentedMesh) -> np.ndarray:
+        """The paper's map on ``augmented`` (this patch's :func:`boundary.virtual_boundary`):
+        its (N, 2) uv, virtual nodes included. The factor is kept and refactorised in place
+        for the next candidate (:meth:`release_factor` lets it go)."""
+        n, n_v = self.n, len(augmented.virtual_uv)
+        strip = augmented.faces[self.n_faces:]
+        strip = strip[strip.max(axis=1) < n + n_v]  # the annulus, not the holes' fans
+        # after each step of the strip's walk (virtual_boundary) one rim edge joins the
+        # boundary vertex and the virtual node it stands at: (bn, vk) after a boundary
+        # step (bn, bi, vk), (bi, vn) after a virtual one (vk, vn, bi)
+        on_b = strip[:, 0] < n
+        rim_b = np.where(on_b, strip[:, 0], strip[:, 2])
+        rim_v = np.where(on_b, strip[:, 2], strip[:, 1]) - n
+        key = np.unique(rim_b * n_v + rim_v)
+        rim_b, rim_v = key // n_v, key % n_v
+        w = _edge_weights(self.kind, edge_lengths(augmented.vertices,
+                                                  np.stack([rim_b, n + rim_v], axis=1)))
+        size = len(self.points)
+        data = self.lap.data.copy()
+        # the rim rows' sums again, their rim weights after the patch's (their columns
+        # come after its), by the same reduction (see __init__)
+        rows, first = np.unique(rim_b, return_index=True)
+        own = np.diff(self.lap.indptr)[rows] - 1
+        rims = np.diff(np.append(first, len(rim_b)))
+        seg = np.cumsum(own + rims) - (own + rims)  # each rim row's segment in ``seq``
+        seq = np.zeros(int((own + rims).sum()))
+        local = _local_offsets(own)
+        seq[np.repeat(seg, own) + local] = self._weights[np.repeat(self._starts[rows], own)
+                                                         + local]
+        seq[np.repeat(seg + own, rims) + _local_offsets(rims)] = w
+        data[self._diagonal[rows]] = np.add.reduceat(seq, seg)
+        lap = sp.csr_matrix((data, self.lap.indices, self.lap.indptr), shape=self.lap.shape)
+        rhs = np.stack([np.bincount(rim_b, weights=w * augmented.virtual_uv[rim_v, c],
+                                    minlength=size) for c in range(2)], axis=1)
+        if self._factor is None:
+            self._factor = Factorization(lap, symmetric=True, points=self.points)
+        else:
+            self._factor.refactorise(lap)
+        x = self._factor.solve(rhs)
+        return np.concatenate([x[:n], augmented.virtual_uv, x[n:]])
+
+    def release_factor(self) -> None:
+        """Drop the kept factor (before the release allocates: peak memory)."""
+        self._factor = None
+
+    def circle_map(self, outline: np.ndarray, fixed_uv: np.ndarray) -> np.ndarray:
+        """(n + h, 2) the map with ``outline`` held at ``fixed_uv``."""
+        return dirichlet_system(self.lap, outline, fixed_uv).solve(
+            True, points=self.points)[0]
+
+
 def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
                  kind: str, clock: _Clock | None = None,
                  loops: tuple[np.ndarray, ...] | None = None,
-                 reuse: Factorization | None = None,
-                 ) -> tuple[boundary.AugmentedMesh, np.ndarray, Factorization | None]:
-    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh, uv and
-    the factor of its system.
+                 system: _PatchSystem | None = None,
+                 ) -> tuple[boundary.AugmentedMesh, np.ndarray]:
+    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv.
 
     ``clock`` gets the laps ``assemble`` (virtual nodes, annulus, Laplacian) and ``solve``
     (the sparse factorisation and solve). ``loops``: the outline, then the holes (filled
-    by virtual fans); default the mesh's (:func:`patch_loops`). ``reuse``: another
-    candidate's factor; a disk's system has the same pattern for every ``n_v`` and
-    radius (the virtual nodes are all fixed), so its ordering and analysis are kept
-    (:meth:`~flatten_core.solve.DirichletSystem.solve`).
+    by virtual fans); default the mesh's (:func:`patch_loops`). ``system``: the patch's
+    :class:`_PatchSystem`, which assembles and solves an edge weighting (the candidates
+    then share its pattern and factor); without it (mean value weights, which read the
+    annulus's angles) the augmented mesh's whole Laplacian is built here.
     """
     loops = mesh.loops if loops is None else loops
     augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, loops[0],
                                           n_v, r_v, frame, loops[1:])
-    edges = boundary.augmented_edges(augmented, mesh.edges)
-    lengths = None
-    if kind == "inverse_distance":  # the patch's edges come first: their lengths are known
-        lengths = np.concatenate([mesh.edge_lengths, edge_lengths(augmented.vertices,
-                                                                  edges[len(mesh.edges):])])
-    lap = weights.laplacian(weights.edge_weight_matrix(
-        augmented.vertices, augmented.faces, kind, edges=edges, lengths=lengths))
-    del edges, lengths  # freed before the factorisation allocates (peak memory)
     if clock is not None:
         clock.lap("assemble")
-    system = dirichlet_system(lap, augmented.virtual, augmented.virtual_uv)
-    del lap  # the full Laplacian too: the system holds its free block
-    augmented_uv, factor = system.solve(weights.is_symmetric_kind(kind),
-                                        points=augmented.vertices, reuse=reuse)
-    del system
+    if system is not None:
+        augmented_uv = system.virtual_map(augmented)
+    else:
+        lap = weights.laplacian(weights.edge_weight_matrix(augmented.vertices,
+                                                           augmented.faces, kind))
+        if clock is not None:
+            clock.lap("assemble")
+        dirichlet = dirichlet_system(lap, augmented.virtual, augmented.virtual_uv)
+        del lap  # the full Laplacian goes before the factorisation (peak memory)
+        augmented_uv = dirichlet.solve(weights.is_symmetric_kind(kind),
+                                       points=augmented.vertices)[0]
     if clock is not None:
         clock.lap("solve")
-    return augmented, augmented_uv, factor
+    return augmented, augmented_uv
 
 
 def patch_loops(mesh: Mesh, outline_loop: int = 0) -> tuple[np.ndarray, ...]:
@@ -222,16 +335,23 @@ def patch_loops(mesh: Mesh, outline_loop: int = 0) -> tuple[np.ndarray, ...]:
 
 
 def _circle_map(mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...],
-                clock: _Clock | None = None) -> tuple[np.ndarray, float]:
+                clock: _Clock | None = None,
+                system: _PatchSystem | None = None) -> tuple[np.ndarray, float]:
     """The classic map: the outline on a circle of the patch's area by arc length, the
     holes filled by virtual fans (:func:`boundary.hole_fans`) while solving; returns the
     (n, 2) map of the mesh's vertices and the radius. ``clock`` gets ``boundary``,
-    ``assemble`` and ``solve``."""
+    ``assemble`` and ``solve``. ``system``: the patch's :class:`_PatchSystem` (an edge
+    weighting), whose Laplacian it then solves."""
     v, f, n = mesh.vertices, mesh.faces, mesh.n_vertices
     r = float(np.sqrt(mesh.area / np.pi))
     fixed_uv = boundary.circle_boundary(v, loops[0], r)
     if clock is not None:
         clock.lap("boundary")
+    if system is not None:
+        uv = system.circle_map(loops[0], fixed_uv)[:n]
+        if clock is not None:
+            clock.lap("solve")
+        return uv, r
     edges, lengths = mesh.edges, mesh.edge_lengths
     if len(loops) > 1:
         centres, fans = boundary.hole_fans(v, loops[1:], n)
@@ -255,14 +375,15 @@ def _mesh_edge_data(mesh: Mesh) -> dict[str, np.ndarray]:
     return {"edge_lengths": mesh.edge_lengths, "edge_face_counts": mesh.edge_face_counts}
 
 
-def _score(mesh: Mesh, uv: np.ndarray) -> float:
-    m = measure(mesh.vertices, mesh.faces, uv, mesh.edges, face_areas=mesh.face_areas,
-                **_mesh_edge_data(mesh))
-    return np.inf if m.flipped_faces else m.area_error + m.shape_error
+def _score(mesh: Mesh, uv: np.ndarray) -> tuple[int, float]:
+    """A candidate map's flipped faces and E_S + E_C."""
+    es, ec, flipped = accuracy(mesh.vertices, mesh.faces, uv, mesh.edges,
+                               face_areas=mesh.face_areas, **_mesh_edge_data(mesh))
+    return flipped, es + ec
 
 
 def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary.Frame,
-                            clock: _Clock | None = None,
+                            clock: _Clock | None = None, system: _PatchSystem | None = None,
                             ) -> tuple[int, float, boundary.AugmentedMesh, np.ndarray,
                                        dict[str, float]]:
     """Resolve ``n_v`` and ``radius`` (``auto`` by measurement) and solve the paper's map.
@@ -272,6 +393,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     vertices) at the chosen radius. Each candidate is one sparse solve; the one with the
     least E_S + E_C (and no flipped face) wins, a few solves in all. ``clock`` (the
     pipeline's) gets the laps ``assemble``, ``solve`` and ``score``, summed over them.
+    ``system``: the patch's :class:`_PatchSystem`, which the candidates then share (made
+    here for an edge weighting when not given).
 
     Returns
     -------
@@ -294,16 +417,17 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     # the result's own, measured once by the caller).
     lone = len(radii) == 1 and options.n_v != "auto"
 
-    held: list[Factorization | None] = [None]  # the last candidate's factor
+    if system is None and options.weights in EDGE_WEIGHTS:
+        system = _PatchSystem(mesh, options.weights, loops)
 
     def attempt(k: int, r: float) -> None:
         nonlocal best
-        aug, auv, held[0] = _virtual_map(mesh, k, r, frame, options.weights, clock, loops,
-                                         held[0])
+        aug, auv = _virtual_map(mesh, k, r, frame, options.weights, clock, loops, system)
         if lone:
             best = (0.0, k, r, aug, auv)
             return
-        score = _score(mesh, auv[: aug.n_original])
+        flipped, score = _score(mesh, auv[: aug.n_original])
+        score = np.inf if flipped else score
         if clock is not None:
             clock.lap("score")
         tried[f"n_v={k},radius={r:.6g}"] = score
@@ -316,7 +440,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
         r = best[2]
         for k in sorted({max(16, b // 2), 2 * base_n_v}):
             attempt(k, r)
-    held[0] = None  # the factor goes before the release allocates (peak memory)
+    if system is not None:  # its factor goes before the release allocates (peak memory)
+        system.release_factor()
     _, n_v, r_v, augmented, augmented_uv = best
     return n_v, r_v, augmented, augmented_uv, tried
 
@@ -450,11 +575,16 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     augmented = augmented_uv = None
     auto_tried = None
     start = options.method
+    best_start = options.relax != "none" and options.relax_start == "best"
+    # one Laplacian of the patch for the barycentric maps of an edge weighting
+    system = (_PatchSystem(mesh, options.weights, loops)
+              if options.weights in EDGE_WEIGHTS and (best_start or options.method in (
+                  "virtual_boundary", "fixed_circle")) else None)
     if options.method == "virtual_boundary":
         frame = boundary.fit_frame(v, loop, options.frame)
         clock.lap("boundary")
-        n_v, r_v, augmented, augmented_uv, tried = choose_virtual_boundary(mesh, options,
-                                                                            frame, clock)
+        n_v, r_v, augmented, augmented_uv, tried = choose_virtual_boundary(
+            mesh, options, frame, clock, system)
         reach = float(np.linalg.norm(frame.to_plane(v[loop]), axis=1).max())
         if reach >= r_v:
             warnings.append(f"the virtual circle (radius {r_v:.6g}) does not enclose the "
@@ -465,7 +595,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         if len(tried) > 1:
             auto_tried = tried
     elif options.method == "fixed_circle":
-        uv, r = _circle_map(mesh, options.weights, loops, clock)
+        uv, r = _circle_map(mesh, options.weights, loops, clock, system)
         used.update(n_v=None, radius=r, frame=None)
     else:  # lscm
         uv = lscm.lscm(v, f, loop, loops[1:])
@@ -475,8 +605,12 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
     t_best = time.perf_counter()
-    if options.relax != "none" and options.relax_start == "best":
-        uv, start = _best_start(mesh, options, uv, loops, injective)
+    if best_start:
+        circle = None if options.method == "fixed_circle" else _circle_map(
+            mesh, options.weights, loops, system=system)[0]
+        system = None  # before the LSCM candidate allocates (peak memory)
+        uv, start = _best_start(mesh, options, uv, loops, circle, injective)
+    system = None
     best_seconds = time.perf_counter() - t_best
     map_seconds = sum(clock.times.values()) / 1000.0
     if progress is not None:
@@ -569,16 +703,17 @@ def _stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndar
 
 
 def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
-                loops: tuple[np.ndarray, ...], injective: bool = False,
-                ) -> tuple[np.ndarray, str]:
+                loops: tuple[np.ndarray, ...], circle: np.ndarray | None = None,
+                injective: bool = False) -> tuple[np.ndarray, str]:
     """The initial map with the least E_S + E_C among the method's, fixed circle's and
     LSCM's; maps that flip faces (or, with holes or ``injective``, whose loops cross)
     only when all do. Returns (uv, name of the winner). ``loops``: the outline, then the
-    holes."""
+    holes; ``circle``: the fixed circle's map when the caller has it."""
     v, f = mesh.vertices, mesh.faces
     candidates = {options.method: uv}
     if options.method != "fixed_circle":
-        candidates["fixed_circle"] = _circle_map(mesh, options.weights, loops)[0]
+        candidates["fixed_circle"] = (_circle_map(mesh, options.weights, loops)[0]
+                                      if circle is None else circle)
     if options.method != "lscm":
         try:
             candidates["lscm"] = lscm.lscm(v, f, loops[0], loops[1:])
@@ -586,13 +721,12 @@ def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
             pass
 
     def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
-        m = measure(v, f, item[1], mesh.edges, face_areas=mesh.face_areas,
-                    **_mesh_edge_data(mesh))
+        flipped, score = _score(mesh, item[1])
         # with holes, a start where one crosses the outline too (the release's guard
         # holds only a start that has none; the barycentric maps never do)
-        bad = m.flipped_faces > 0 or ((len(loops) > 1 or injective)
-                                      and boundary_self_overlaps(item[1], loops))
-        return (bad, m.area_error + m.shape_error)
+        bad = flipped > 0 or ((len(loops) > 1 or injective)
+                              and boundary_self_overlaps(item[1], loops))
+        return (bad, score)
 
     name, best = min(candidates.items(), key=key)
     return best, name
