@@ -54,10 +54,12 @@ SPRING_TOLERANCE = 1e-6
 #: Fractions of the budget (iterations or time) by which the opening and the springs of
 #: ``metric`` end at the latest: the polish always gets the rest.
 OPENING_SHARE, SPRING_SHARE = 0.35, 0.5
-#: A symmetric Dirichlet step's expected cost in sparse solves of the initial map (its
-#: 2n x 2n refactorisation and line search; measured 3.6-9.5 on the study meshes): under a
-#: time limit the opening is skipped when one step would not fit in its share.
-OPENING_STEP_SOLVES = 8.0
+#: A symmetric Dirichlet step's cost in sparse solves of the initial map (its 2n x 2n
+#: refactorisation and line search), taken on the low side: under a time limit the opening
+#: is skipped when one step would not fit in its share. A step dearer than this still
+#: ends well inside the whole limit (the share is about a third of it), while too high a
+#: figure skips the opening on small patches, where it does the most (docs/release_speed.md).
+OPENING_STEP_SOLVES = 5.0
 
 Stepper = LocalGlobalRelease | SymmetricDirichletRelease
 
