@@ -11,10 +11,10 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from . import errors
 from .maps import boundary, lscm, stretch, weights
+from .maps.patch_system import EDGE_WEIGHTS, PatchSystem
 from .mesh import Mesh
 from .mesh.geometry import edge_lengths, signed_areas
 from .metrics import Metrics, accuracy, measure
@@ -34,7 +34,7 @@ from .options import (
 from .release import ReleaseReport, release
 from .release.budget import Progress
 from .release.flip_guard import boundary_self_overlaps
-from .solve import Factorization, dirichlet_system, symmetric_csr
+from .solve import dirichlet_system
 
 if TYPE_CHECKING:
     from .patches import PatchResult
@@ -169,132 +169,17 @@ class _Clock:
         self._t = now
 
 
-#: Weightings whose weight of an edge depends on that edge alone (its 3D length), so that
-#: the barycentric maps of one patch share their systems' free block
-#: (:class:`_PatchSystem`); mean value weights read the angles of the faces beside it.
-EDGE_WEIGHTS = ("inverse_distance", "uniform")
-
-
-def _edge_weights(kind: str, lengths: np.ndarray) -> np.ndarray:
-    """(k,) weights of edges of these 3D lengths (:data:`EDGE_WEIGHTS`, as
-    :mod:`.maps.weights` gives them)."""
-    return 1.0 / lengths if kind == "inverse_distance" else np.ones(len(lengths))
-
-
-def _local_offsets(counts: np.ndarray) -> np.ndarray:
-    """``0 .. c - 1`` for each count ``c`` of ``counts``, one after the other."""
-    return np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-
-
-class _PatchSystem:
-    """The Laplacian of one patch's edges and its holes' fans (:func:`boundary.hole_fans`),
-    assembled once for every barycentric map of it with an edge weighting
-    (:data:`EDGE_WEIGHTS`).
-
-    Its unknowns are the patch's vertices, then the holes' virtual vertices. The fixed
-    circle's system is its rows and columns off the outline. The virtual boundary's
-    system is all of it plus the annulus's rim edges (a patch vertex to a virtual node),
-    which only add to the diagonal and the right-hand side: every ``n_v`` and radius has
-    the same pattern, so one factor's analysis serves them all (:meth:`virtual_map`).
-
-    Attributes
-    ----------
-    lap : (n + h, n + h) csr_matrix
-        ``D - W`` over the patch's edges and the fans' (sorted indices, every diagonal
-        entry stored).
-    points : (n + h, 3) float64
-        The unknowns' 3D positions (for the factorisation's ordering).
-    """
-
-    def __init__(self, mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...]) -> None:
-        n = mesh.n_vertices
-        self.kind, self.n, self.n_faces = kind, n, mesh.n_faces
-        centres, fans = boundary.hole_fans(mesh.vertices, loops[1:], n)
-        self.points = np.concatenate([mesh.vertices, centres])
-        edges, lengths = mesh.edges, mesh.edge_lengths
-        if len(fans):
-            edges = boundary.extended_edges(np.concatenate([mesh.faces, fans]), n, edges)
-            lengths = np.concatenate([lengths, edge_lengths(self.points,
-                                                            edges[len(mesh.edges):])])
-        w = _edge_weights(kind, lengths)
-        size = len(self.points)
-        self.lap = symmetric_csr(edges[:, 0].astype(np.int32), edges[:, 1].astype(np.int32),
-                                 -w, np.zeros(size))
-        rows = np.repeat(np.arange(size), np.diff(self.lap.indptr))
-        self._diagonal = np.flatnonzero(self.lap.indices == rows)  # positions in data
-        # each row's weights in column order, the diagonal left out: the row sums are
-        # np.add.reduceat's over them, as scipy's W.sum(axis=1) takes them, so the
-        # Laplacian is D - W of the weight matrix (:mod:`.maps.weights`) to the last bit
-        off = np.ones(len(rows), dtype=bool)
-        off[self._diagonal] = False
-        self._weights = -self.lap.data[off]
-        per_row = np.diff(self.lap.indptr) - 1  # (a patch's every row has neighbours)
-        self._starts = np.cumsum(per_row) - per_row
-        self.lap.data[self._diagonal] = np.add.reduceat(self._weights, self._starts)
-        self._factor: Factorization | None = None
-
-    def virtual_map(self, augmented: boundary.AugmentedMesh) -> np.ndarray:
-        """The paper's map on ``augmented`` (this patch's :func:`boundary.virtual_boundary`):
-        its (N, 2) uv, virtual nodes included. The factor is kept and refactorised in place
-        for the next candidate (:meth:`release_factor` lets it go)."""
-        n, n_v = self.n, len(augmented.virtual_uv)
-        strip = augmented.faces[self.n_faces:]
-        strip = strip[strip.max(axis=1) < n + n_v]  # the annulus, not the holes' fans
-        # after each step of the strip's walk (virtual_boundary) one rim edge joins the
-        # boundary vertex and the virtual node it stands at: (bn, vk) after a boundary
-        # step (bn, bi, vk), (bi, vn) after a virtual one (vk, vn, bi)
-        on_b = strip[:, 0] < n
-        rim_b = np.where(on_b, strip[:, 0], strip[:, 2])
-        rim_v = np.where(on_b, strip[:, 2], strip[:, 1]) - n
-        key = np.unique(rim_b * n_v + rim_v)
-        rim_b, rim_v = key // n_v, key % n_v
-        w = _edge_weights(self.kind, edge_lengths(augmented.vertices,
-                                                  np.stack([rim_b, n + rim_v], axis=1)))
-        size = len(self.points)
-        data = self.lap.data.copy()
-        # the rim rows' sums again, their rim weights after the patch's (their columns
-        # come after its), by the same reduction (see __init__)
-        rows, first = np.unique(rim_b, return_index=True)
-        own = np.diff(self.lap.indptr)[rows] - 1
-        rims = np.diff(np.append(first, len(rim_b)))
-        seg = np.cumsum(own + rims) - (own + rims)  # each rim row's segment in ``seq``
-        seq = np.zeros(int((own + rims).sum()))
-        local = _local_offsets(own)
-        seq[np.repeat(seg, own) + local] = self._weights[np.repeat(self._starts[rows], own)
-                                                         + local]
-        seq[np.repeat(seg + own, rims) + _local_offsets(rims)] = w
-        data[self._diagonal[rows]] = np.add.reduceat(seq, seg)
-        lap = sp.csr_matrix((data, self.lap.indices, self.lap.indptr), shape=self.lap.shape)
-        rhs = np.stack([np.bincount(rim_b, weights=w * augmented.virtual_uv[rim_v, c],
-                                    minlength=size) for c in range(2)], axis=1)
-        if self._factor is None:
-            self._factor = Factorization(lap, symmetric=True, points=self.points)
-        else:
-            self._factor.refactorise(lap)
-        x = self._factor.solve(rhs)
-        return np.concatenate([x[:n], augmented.virtual_uv, x[n:]])
-
-    def release_factor(self) -> None:
-        """Drop the kept factor (before the release allocates: peak memory)."""
-        self._factor = None
-
-    def circle_map(self, outline: np.ndarray, fixed_uv: np.ndarray) -> np.ndarray:
-        """(n + h, 2) the map with ``outline`` held at ``fixed_uv``."""
-        return dirichlet_system(self.lap, outline, fixed_uv).solve(
-            True, points=self.points)[0]
-
-
 def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
                  kind: str, clock: _Clock | None = None,
                  loops: tuple[np.ndarray, ...] | None = None,
-                 system: _PatchSystem | None = None,
+                 system: PatchSystem | None = None,
                  ) -> tuple[boundary.AugmentedMesh, np.ndarray]:
     """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv.
 
     ``clock`` gets the laps ``assemble`` (virtual nodes, annulus, Laplacian) and ``solve``
     (the sparse factorisation and solve). ``loops``: the outline, then the holes (filled
     by virtual fans); default the mesh's (:func:`patch_loops`). ``system``: the patch's
-    :class:`_PatchSystem`, which assembles and solves an edge weighting (the candidates
+    :class:`PatchSystem`, which assembles and solves an edge weighting (the candidates
     then share its pattern and factor); without it (mean value weights, which read the
     annulus's angles) the augmented mesh's whole Laplacian is built here.
     """
@@ -336,11 +221,11 @@ def patch_loops(mesh: Mesh, outline_loop: int = 0) -> tuple[np.ndarray, ...]:
 
 def _circle_map(mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...],
                 clock: _Clock | None = None,
-                system: _PatchSystem | None = None) -> tuple[np.ndarray, float]:
+                system: PatchSystem | None = None) -> tuple[np.ndarray, float]:
     """The classic map: the outline on a circle of the patch's area by arc length, the
     holes filled by virtual fans (:func:`boundary.hole_fans`) while solving; returns the
     (n, 2) map of the mesh's vertices and the radius. ``clock`` gets ``boundary``,
-    ``assemble`` and ``solve``. ``system``: the patch's :class:`_PatchSystem` (an edge
+    ``assemble`` and ``solve``. ``system``: the patch's :class:`PatchSystem` (an edge
     weighting), whose Laplacian it then solves."""
     v, f, n = mesh.vertices, mesh.faces, mesh.n_vertices
     r = float(np.sqrt(mesh.area / np.pi))
@@ -383,7 +268,7 @@ def _score(mesh: Mesh, uv: np.ndarray) -> tuple[int, float]:
 
 
 def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary.Frame,
-                            clock: _Clock | None = None, system: _PatchSystem | None = None,
+                            clock: _Clock | None = None, system: PatchSystem | None = None,
                             ) -> tuple[int, float, boundary.AugmentedMesh, np.ndarray,
                                        dict[str, float]]:
     """Resolve ``n_v`` and ``radius`` (``auto`` by measurement) and solve the paper's map.
@@ -393,7 +278,7 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     vertices) at the chosen radius. Each candidate is one sparse solve; the one with the
     least E_S + E_C (and no flipped face) wins, a few solves in all. ``clock`` (the
     pipeline's) gets the laps ``assemble``, ``solve`` and ``score``, summed over them.
-    ``system``: the patch's :class:`_PatchSystem`, which the candidates then share (made
+    ``system``: the patch's :class:`PatchSystem`, which the candidates then share (made
     here for an edge weighting when not given).
 
     Returns
@@ -418,7 +303,7 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     lone = len(radii) == 1 and options.n_v != "auto"
 
     if system is None and options.weights in EDGE_WEIGHTS:
-        system = _PatchSystem(mesh, options.weights, loops)
+        system = PatchSystem(mesh, options.weights, loops)
 
     def attempt(k: int, r: float) -> None:
         nonlocal best
@@ -577,7 +462,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     start = options.method
     best_start = options.relax != "none" and options.relax_start == "best"
     # one Laplacian of the patch for the barycentric maps of an edge weighting
-    system = (_PatchSystem(mesh, options.weights, loops)
+    system = (PatchSystem(mesh, options.weights, loops)
               if options.weights in EDGE_WEIGHTS and (best_start or options.method in (
                   "virtual_boundary", "fixed_circle")) else None)
     if options.method == "virtual_boundary":

@@ -3,7 +3,8 @@
 Energies, each its own class: :class:`.local_global.ArapRelease`,
 :class:`.local_global.SpringRelease`, :class:`.symmetric_dirichlet.SymmetricDirichletRelease`
 and :class:`.metric.MetricRelease` (the paper's E_S + E_C); the flip guard that keeps every
-face positive is :mod:`.flip_guard`.
+face positive is :mod:`.flip_guard`, and the scaffold that keeps a whole pattern one-to-one
+(``release(injective=True)``, for darted patches) :mod:`.scaffold`.
 """
 
 from .recipes import ENERGIES, Energy, release

@@ -1,0 +1,130 @@
+"""One patch's Laplacian, shared by all its barycentric maps (the virtual boundary's
+candidates and the fixed circle): assembled once, each candidate adds only its rim."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from flatten_core.mesh import Mesh
+from flatten_core.mesh.geometry import edge_lengths
+from flatten_core.solve import Factorization, dirichlet_system, symmetric_csr
+
+from . import boundary
+
+__all__ = ["EDGE_WEIGHTS", "PatchSystem"]
+
+
+#: Weightings whose weight of an edge depends on that edge alone (its 3D length), so that
+#: the barycentric maps of one patch share their systems' free block
+#: (:class:`PatchSystem`); mean value weights read the angles of the faces beside it.
+EDGE_WEIGHTS = ("inverse_distance", "uniform")
+
+
+def _edge_weights(kind: str, lengths: np.ndarray) -> np.ndarray:
+    """(k,) weights of edges of these 3D lengths (:data:`EDGE_WEIGHTS`, as
+    :mod:`.maps.weights` gives them)."""
+    return 1.0 / lengths if kind == "inverse_distance" else np.ones(len(lengths))
+
+
+def _local_offsets(counts: np.ndarray) -> np.ndarray:
+    """``0 .. c - 1`` for each count ``c`` of ``counts``, one after the other."""
+    return np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
+class PatchSystem:
+    """The Laplacian of one patch's edges and its holes' fans (:func:`boundary.hole_fans`),
+    assembled once for every barycentric map of it with an edge weighting
+    (:data:`EDGE_WEIGHTS`).
+
+    Its unknowns are the patch's vertices, then the holes' virtual vertices. The fixed
+    circle's system is its rows and columns off the outline. The virtual boundary's
+    system is all of it plus the annulus's rim edges (a patch vertex to a virtual node),
+    which only add to the diagonal and the right-hand side: every ``n_v`` and radius has
+    the same pattern, so one factor's analysis serves them all (:meth:`virtual_map`).
+
+    Attributes
+    ----------
+    lap : (n + h, n + h) csr_matrix
+        ``D - W`` over the patch's edges and the fans' (sorted indices, every diagonal
+        entry stored).
+    points : (n + h, 3) float64
+        The unknowns' 3D positions (for the factorisation's ordering).
+    """
+
+    def __init__(self, mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...]) -> None:
+        n = mesh.n_vertices
+        self.kind, self.n, self.n_faces = kind, n, mesh.n_faces
+        centres, fans = boundary.hole_fans(mesh.vertices, loops[1:], n)
+        self.points = np.concatenate([mesh.vertices, centres])
+        edges, lengths = mesh.edges, mesh.edge_lengths
+        if len(fans):
+            edges = boundary.extended_edges(np.concatenate([mesh.faces, fans]), n, edges)
+            lengths = np.concatenate([lengths, edge_lengths(self.points,
+                                                            edges[len(mesh.edges):])])
+        w = _edge_weights(kind, lengths)
+        size = len(self.points)
+        self.lap = symmetric_csr(edges[:, 0].astype(np.int32), edges[:, 1].astype(np.int32),
+                                 -w, np.zeros(size))
+        rows = np.repeat(np.arange(size), np.diff(self.lap.indptr))
+        self._diagonal = np.flatnonzero(self.lap.indices == rows)  # positions in data
+        # each row's weights in column order, the diagonal left out: the row sums are
+        # np.add.reduceat's over them, as scipy's W.sum(axis=1) takes them, so the
+        # Laplacian is D - W of the weight matrix (:mod:`.maps.weights`) to the last bit
+        off = np.ones(len(rows), dtype=bool)
+        off[self._diagonal] = False
+        self._weights = -self.lap.data[off]
+        per_row = np.diff(self.lap.indptr) - 1  # (a patch's every row has neighbours)
+        self._starts = np.cumsum(per_row) - per_row
+        self.lap.data[self._diagonal] = np.add.reduceat(self._weights, self._starts)
+        self._factor: Factorization | None = None
+
+    def virtual_map(self, augmented: boundary.AugmentedMesh) -> np.ndarray:
+        """The paper's map on ``augmented`` (this patch's :func:`boundary.virtual_boundary`):
+        its (N, 2) uv, virtual nodes included. The factor is kept and refactorised in place
+        for the next candidate (:meth:`release_factor` lets it go)."""
+        n, n_v = self.n, len(augmented.virtual_uv)
+        strip = augmented.faces[self.n_faces:]
+        strip = strip[strip.max(axis=1) < n + n_v]  # the annulus, not the holes' fans
+        # after each step of the strip's walk (virtual_boundary) one rim edge joins the
+        # boundary vertex and the virtual node it stands at: (bn, vk) after a boundary
+        # step (bn, bi, vk), (bi, vn) after a virtual one (vk, vn, bi)
+        on_b = strip[:, 0] < n
+        rim_b = np.where(on_b, strip[:, 0], strip[:, 2])
+        rim_v = np.where(on_b, strip[:, 2], strip[:, 1]) - n
+        key = np.unique(rim_b * n_v + rim_v)
+        rim_b, rim_v = key // n_v, key % n_v
+        w = _edge_weights(self.kind, edge_lengths(augmented.vertices,
+                                                  np.stack([rim_b, n + rim_v], axis=1)))
+        size = len(self.points)
+        data = self.lap.data.copy()
+        # the rim rows' sums again, their rim weights after the patch's (their columns
+        # come after its), by the same reduction (see __init__)
+        rows, first = np.unique(rim_b, return_index=True)
+        own = np.diff(self.lap.indptr)[rows] - 1
+        rims = np.diff(np.append(first, len(rim_b)))
+        seg = np.cumsum(own + rims) - (own + rims)  # each rim row's segment in ``seq``
+        seq = np.zeros(int((own + rims).sum()))
+        local = _local_offsets(own)
+        seq[np.repeat(seg, own) + local] = self._weights[np.repeat(self._starts[rows], own)
+                                                         + local]
+        seq[np.repeat(seg + own, rims) + _local_offsets(rims)] = w
+        data[self._diagonal[rows]] = np.add.reduceat(seq, seg)
+        lap = sp.csr_matrix((data, self.lap.indices, self.lap.indptr), shape=self.lap.shape)
+        rhs = np.stack([np.bincount(rim_b, weights=w * augmented.virtual_uv[rim_v, c],
+                                    minlength=size) for c in range(2)], axis=1)
+        if self._factor is None:
+            self._factor = Factorization(lap, symmetric=True, points=self.points)
+        else:
+            self._factor.refactorise(lap)
+        x = self._factor.solve(rhs)
+        return np.concatenate([x[:n], augmented.virtual_uv, x[n:]])
+
+    def release_factor(self) -> None:
+        """Drop the kept factor (before the release allocates: peak memory)."""
+        self._factor = None
+
+    def circle_map(self, outline: np.ndarray, fixed_uv: np.ndarray) -> np.ndarray:
+        """(n + h, 2) the map with ``outline`` held at ``fixed_uv``."""
+        return dirichlet_system(self.lap, outline, fixed_uv).solve(
+            True, points=self.points)[0]
