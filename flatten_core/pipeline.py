@@ -302,7 +302,7 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     # the result's own, measured once by the caller).
     lone = len(radii) == 1 and options.n_v != "auto"
 
-    if system is None and options.weights in EDGE_WEIGHTS:
+    if system is None and options.weights in EDGE_WEIGHTS and not lone:
         system = PatchSystem(mesh, options.weights, loops)
 
     def attempt(k: int, r: float) -> None:
@@ -462,9 +462,12 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     start = options.method
     best_start = options.relax != "none" and options.relax_start == "best"
     # one Laplacian of the patch for the barycentric maps of an edge weighting
+    # one system for several barycentric solves (a lone one frees its full Laplacian
+    # before its factorisation instead: peak memory)
+    several = best_start or (options.method == "virtual_boundary" and "auto" in (
+        options.n_v, options.radius))
     system = (PatchSystem(mesh, options.weights, loops)
-              if options.weights in EDGE_WEIGHTS and (best_start or options.method in (
-                  "virtual_boundary", "fixed_circle")) else None)
+              if options.weights in EDGE_WEIGHTS and several else None)
     if options.method == "virtual_boundary":
         frame = boundary.fit_frame(v, loop, options.frame)
         clock.lap("boundary")
