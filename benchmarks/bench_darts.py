@@ -140,7 +140,10 @@ def report(rows: list[dict], out: Path) -> None:
         "worst strain where it was, the next aims first at the vertices past the limit "
         "whose corners cannot open to 2 pi within it (`closing_gap`), branching off a "
         "dart's side when earlier darts fence them off. The cuts come in batches "
-        "of 1, 2, 4 ... between flattenings by the whole default pipeline, and when a "
+        "of 1, 2, 4 ... between flattenings by the whole default pipeline, each pattern "
+        "(the first too) held one-to-one: a start whose outline does not cross itself, "
+        "and a scaffold of triangles between the outline and a frame about it that keeps "
+        "a dart's sides apart (`flatten_core/release/scaffold.py`). When a "
         "batch meets the limit its shortest prefix that does is found by bisection; at "
         f"most {_auto()} darts and {_rounds()} cuts per dart. When the limit is not met, "
         "the answer is the least strained pattern tried.",

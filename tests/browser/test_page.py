@@ -287,12 +287,15 @@ def test_swagger_upload_try_it_out_as_prefilled_answers_200(page):
 
 
 def test_page_cancels_a_running_job(page, tmp_path):
-    vertices, faces = grid_patch(100, 100, height=lambda x, y: 0.3 * np.sin(3 * x) * np.cos(2 * y))
+    vertices, faces = grid_patch(150, 150, height=lambda x, y: 0.3 * np.sin(3 * x) * np.cos(2 * y))
     big = tmp_path / "sheet.off"
     big.write_bytes(trimesh.Trimesh(vertices, faces, process=False).export(file_type="off")
                     .encode())
     page.goto("/")
-    page.locator("#opt-relax").wait_for()  # the defaults: the slow, best release
+    page.locator("#opt-relax").wait_for()
+    # the full release, seconds on this sheet (the default's is about five map-times: it
+    # can end before the page shows it running)
+    page.locator("#opt-relax_time_limit").select_option("none")
     page.get_by_test_id("mesh-file").set_input_files(big)
     page.get_by_test_id("run").click()
     page.wait_for_function("() => document.querySelector('#status').textContent"
