@@ -435,14 +435,6 @@ class _CvxoptCholesky:
         del keep
         return self._cvxopt.spmatrix(values, rows, dense(cols), self._shape)
 
-    def has_pattern(self, matrix: sp.csc_matrix) -> bool:
-        """Whether ``matrix``'s lower triangle has the kept one's pattern."""
-        keep, cols = self._lower_entries(matrix)
-        own_cols, own_rows = (np.asarray(x).reshape(-1) for x in self.lower.CCS[:2])
-        per_column = np.bincount(cols, minlength=len(own_cols) - 1)
-        return (len(keep) == len(own_rows) and np.array_equal(matrix.indices[keep], own_rows)
-                and np.array_equal(np.diff(own_cols), per_column))
-
     def refactorise(self, matrix: sp.csc_matrix) -> None:
         """New values on the kept analysis (CHOLMOD's numeric step): written into the kept
         triangle when ``matrix``'s has its entries per column, else that triangle is built
@@ -608,16 +600,6 @@ class Factorization:
             return self._factor.matvec(x)
         return self._matrix @ x
 
-    def has_pattern(self, matrix: sp.spmatrix) -> bool:
-        """Whether ``matrix`` (symmetric, both triangles) has :attr:`matrix`'s sparsity
-        pattern, so that :meth:`refactorise` applies."""
-        m = _csc(matrix, True)
-        if self._matrix is None and self.backend == "cvxopt":
-            return m.shape == self._factor.lower.size and self._factor.has_pattern(m)
-        own = self._matrix
-        return (m.shape == own.shape and np.array_equal(m.indptr, own.indptr)
-                and np.array_equal(m.indices, own.indices))
-
     def refactorise(self, matrix: sp.spmatrix) -> None:
         """Factorise, in place of the current factor, ``matrix`` of the same pattern.
 
@@ -776,7 +758,7 @@ class DirichletSystem:
     rhs: np.ndarray | None
 
     def solve(self, symmetric: bool, backend: str = "auto",
-              points: np.ndarray | None = None, reuse: Factorization | None = None,
+              points: np.ndarray | None = None,
               ) -> tuple[np.ndarray, Factorization | None]:
         """Factorise ``L_II`` and solve; parameters and returns as :func:`solve_dirichlet`'s."""
         if self.l_ii is None:  # every vertex is on the boundary: nothing to solve
@@ -784,12 +766,8 @@ class DirichletSystem:
             uv[self.fixed] = self.fixed_values
             return uv, None
         points = None if points is None else points[self.free]
-        if reuse is not None and symmetric and reuse.has_pattern(self.l_ii):
-            factor = reuse
-            factor.refactorise(self.l_ii)
-        else:
-            factor = Factorization(self.l_ii, symmetric=symmetric, backend=backend,
-                                   points=points)
+        factor = Factorization(self.l_ii, symmetric=symmetric, backend=backend,
+                               points=points)
         uv = np.zeros((self.n, 2))
         uv[self.fixed] = self.fixed_values
         uv[self.free] = factor.solve(self.rhs)
@@ -833,7 +811,6 @@ def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,
                     symmetric: bool, backend: str = "auto",
                     points: np.ndarray | None = None,
-                    reuse: Factorization | None = None,
                     ) -> tuple[np.ndarray, Factorization | None]:
     """Solve ``L U = 0`` on the free vertices with ``U[fixed] = fixed_values``
     (:func:`dirichlet_system`, then :meth:`DirichletSystem.solve`; a caller that can let
@@ -849,16 +826,12 @@ def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarra
         See :class:`Factorization`.
     points : (N, d) float, optional
         Vertex positions, for the ordering (see :class:`Factorization`).
-    reuse : Factorization, optional
-        An earlier solve's factor: when its matrix has ``L_II``'s pattern it is
-        refactorised in place (:meth:`Factorization.refactorise`: ordering and symbolic
-        analysis kept) and returned, else a new one is made.
 
     Returns
     -------
     uv : (N, 2) float64
         All positions, fixed ones included.
     factor : Factorization or None
-        Of ``L_II``, for reuse; None when no vertex is free.
+        Of ``L_II`` (its matrix and residual); None when no vertex is free.
     """
-    return dirichlet_system(lap, fixed, fixed_values).solve(symmetric, backend, points, reuse)
+    return dirichlet_system(lap, fixed, fixed_values).solve(symmetric, backend, points)

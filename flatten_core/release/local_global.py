@@ -29,8 +29,7 @@ from flatten_core.solve import Factorization, symmetric_csr
 
 from .flip_guard import STEP_SAFETY, area_coefficients, edge_vectors, first_root, safe_step
 
-__all__ = ["LocalGlobalRelease", "ArapRelease", "SpringRelease", "local_frames",
-           "symmetric_csr"]
+__all__ = ["LocalGlobalRelease", "ArapRelease", "SpringRelease", "local_frames"]
 
 
 def local_frames(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -219,7 +219,7 @@ def test_arap_energy_and_matrix_match_the_textbook_forms():
 
 
 def test_symmetric_csr_keeps_exact_zeros():
-    from flatten_core.release.local_global import symmetric_csr
+    from flatten_core.solve import symmetric_csr
 
     i = np.array([0, 1, 2, 1], dtype=np.int32)
     j = np.array([1, 2, 0, 0], dtype=np.int32)

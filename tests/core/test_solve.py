@@ -207,31 +207,6 @@ def test_dirichlet_system_lets_the_laplacian_go(trailing):
 
 
 
-@pytest.mark.parametrize("backend", SYMMETRIC)
-def test_solve_dirichlet_reuse_refactorises_a_same_pattern_system(backend):
-    # Another weighting of the same mesh (as another n_v's virtual boundary gives):
-    # the earlier factor is refactorised and returned, and the map is the fresh solve's.
-    v, f, lap, loop = _interior_system("inverse_distance", side=16, jitter=0.2)
-    uni = weights.laplacian(weights.edge_weight_matrix(v, f, "uniform"))
-    _, first = solve_dirichlet(lap, loop, v[loop, :2], symmetric=True, backend=backend)
-    uv, again = solve_dirichlet(uni, loop, v[loop, :2], symmetric=True, backend=backend,
-                                reuse=first)
-    fresh, _ = solve_dirichlet(uni, loop, v[loop, :2], symmetric=True, backend=backend)
-    assert again is first
-    assert np.max(np.abs(uv - fresh)) <= 1e-12
-
-
-def test_solve_dirichlet_reuse_skips_a_factor_of_another_pattern():
-    v, f, lap, loop = _interior_system("inverse_distance", side=16)
-    _, first = solve_dirichlet(lap, loop, v[loop, :2], symmetric=True)
-    v2, f2, lap2, loop2 = _interior_system("inverse_distance", side=17)
-    uv, second = solve_dirichlet(lap2, loop2, v2[loop2, :2], symmetric=True, reuse=first)
-    assert second is not first
-    assert not first.has_pattern(second.matrix)
-    fresh, _ = solve_dirichlet(lap2, loop2, v2[loop2, :2], symmetric=True)
-    assert np.max(np.abs(uv - fresh)) <= 1e-12
-
-
 def test_factorization_cholmod_alias_is_a_cholmod_binding():
     a, rhs = _spd(8)
     bindings = ("sksparse", "cvxopt", "sksparse_minimal")
@@ -404,7 +379,6 @@ def test_cvxopt_lower_triangle_alone_solves_refactorises_and_multiplies(monkeypa
     assert np.allclose(fac.matvec(x), a @ x, rtol=0, atol=1e-13 * abs(a).max())
     assert np.allclose(a @ fac.solve(rhs), rhs, atol=1e-10)
     b = (a + sp.diags(np.full(a.shape[0], 0.5))).tocsc()
-    assert fac.has_pattern(b) and not fac.has_pattern(sp.identity(a.shape[0], format="csc"))
     fac.refactorise(b)
     assert np.allclose(b @ fac.solve(rhs), rhs, atol=1e-10)
     c = b.tolil()  # an entry fewer (a sum that lost an exact zero): the triangle is rebuilt
