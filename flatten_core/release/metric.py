@@ -324,7 +324,8 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
         pairs = _Memory(len(uv))
         scaffold = objective.scaffold
         since = SCAFFOLD_REBUILD  # iterations since the scaffold was rebuilt
-        value, g = objective.evaluate(uv, delta)
+        # with a scaffold, the first iteration rebuilds it and evaluates again
+        value, g = objective.evaluate(uv, delta, gradient=scaffold is None)
         history = [value]
         while True:
             out = budget.exhausted()
@@ -335,7 +336,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 # at rest in ``uv``, the scaffold adds nothing: the history stays comparable
                 try:
                     scaffold.rebuild(uv, SCAFFOLD_WEIGHT * max(
-                        history[-1] - scaffold.energy(uv), 1e-12))
+                        value - scaffold.energy(uv), 1e-12))
                 except errors.SolverFailed:  # round-off let two loops touch
                     stop = "flip_guard"
                     break

@@ -73,7 +73,8 @@ def scaffold_faces(uv: np.ndarray, loops: tuple[np.ndarray, ...],
 
     n = len(uv)
     ids = np.concatenate(list(loops) + [np.arange(n, n + len(frame))])
-    points = np.concatenate([uv, frame])[ids]
+    both = np.concatenate([uv, frame])
+    points = both[ids]
     polygons = [shapely.Polygon(frame, [uv[loops[0]]])] + [
         shapely.Polygon(uv[hole]) for hole in loops[1:]]
     try:
@@ -94,7 +95,7 @@ def scaffold_faces(uv: np.ndarray, loops: tuple[np.ndarray, ...],
             keys[order][1:] == keys[order][:-1]):
         raise errors.SolverFailed("The pattern's outline touches itself: no scaffold.")
     faces = ids[order[at]].reshape(-1, 3)
-    area = signed_double_areas(np.concatenate([uv, frame]), faces)
+    area = signed_double_areas(both, faces)
     faces[area < 0] = faces[area < 0][:, ::-1]
     # a triangle through three (all but) collinear loop vertices has no orientation to keep
     return faces[np.abs(area) > 1e-12 * float(np.ptp(frame, axis=0).prod())]
