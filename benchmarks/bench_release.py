@@ -59,17 +59,18 @@ def _case(side: int, relax: str, repeats: int) -> dict:
     """One case, in this (child) process: the default or the map of a height field."""
     from flatten_core import flatten_arrays
     from flatten_core.release import kernels
-    from service.executor import release_memory, tune_allocator
+    from service.executor import settle_memory, tune_allocator
 
     tune_allocator()
     kernels.warm()
     v, f = shapes.height_field(n=side)
     options = FlattenOptions() if relax == "default" else FlattenOptions(relax="none")
     flatten_arrays(*shapes.height_field(n=8), 0, options)  # imports and first calls
+    baseline = settle_memory(None)
     times = []
     for _ in range(repeats):
         r = None  # a worker holds no earlier answer while it computes the next
-        release_memory()
+        settle_memory(baseline)  # as a worker does between calls
         t0 = time.perf_counter()
         r = flatten_arrays(v, f, 0, options)
         times.append(time.perf_counter() - t0)

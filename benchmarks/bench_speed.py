@@ -139,11 +139,11 @@ def run_case(spec: dict) -> dict:
 
     Every case, ours and libigl's alike, runs with the allocator settings of the
     service's worker processes (``service.executor.tune_allocator``, and
-    ``release_memory`` between runs) unless ``spec["variant"] == "default malloc"``.
+    ``settle_memory`` between runs) unless ``spec["variant"] == "default malloc"``.
     """
     tuned = spec.get("variant", "service") != "default malloc"
     if tuned:
-        from service.executor import release_memory, tune_allocator
+        from service.executor import settle_memory, tune_allocator
 
         if not tune_allocator():
             raise RuntimeError("the worker allocator settings did not take (glibc only)")
@@ -168,9 +168,10 @@ def run_case(spec: dict) -> dict:
          "ours_fc": lambda x, y: _ours(x, y, "fixed_circle"),
          "igl_harmonic": _igl_harmonic, "igl_tutte": _igl_tutte}[tool](*height_field(12))
     times, extras = [], []
+    baseline = settle_memory(None) if tuned else None
     for _ in range(spec["repeats"]):
         if tuned:
-            release_memory()  # as a worker does after each call
+            settle_memory(baseline)  # as a worker does after each call
         t0 = time.perf_counter()
         extras.append(fn())
         times.append(time.perf_counter() - t0)
@@ -360,10 +361,11 @@ def _report(results: list[dict], machine: dict, elapsed: float, args) -> dict:
           "Every case, libigl's included, runs with the glibc malloc settings of the "
           "service's worker processes (`service.executor.tune_allocator`: blocks up to "
           "1 GiB from the heap, up to 1 GiB of freed memory kept, `malloc_trim` between "
-          "runs) and their thread limits (`service.executor.worker_environ(1)`: one "
-          "OpenMP, OpenBLAS and MKL thread). The row *ours_vb, default malloc* is the "
-          "same pipeline with glibc's defaults: each freed temporary over 32 MB goes back "
-          "to the system, and its next allocation page-faults again. The row *ours_vb, "
+          "runs past 64 MB above the idle size) and their thread limits "
+          "(`service.executor.worker_environ(1)`: one OpenMP, OpenBLAS and MKL thread). "
+          "The row *ours_vb, default malloc* is the same pipeline with glibc's defaults: "
+          "each freed temporary over 32 MB goes back to the system, and its next "
+          "allocation page-faults again. The row *ours_vb, "
           "default threads* is the same with the libraries' default threads (OpenBLAS "
           "one per core, CHOLMOD's supernodal loops 4 OpenMP threads). A program calling "
           "`flatten_core` gets both defaults unless it sets them.",

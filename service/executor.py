@@ -151,11 +151,28 @@ def tune_allocator() -> bool:
 
 
 def release_memory() -> None:
-    """Give the heap's free pages back to the system between calls (glibc malloc_trim):
-    an idle worker does not keep the peak of its last mesh."""
+    """Give the heap's free pages back to the system (glibc malloc_trim)."""
     libc = _libc()
     if libc is not None:
         libc.malloc_trim(0)
+
+
+#: After a call a worker gives its free heap back only when its resident memory is this
+#: much above its idle baseline (the first call's, trimmed): an idle worker does not keep
+#: a large mesh's peak, while the pages of a small one stay for the next call, which
+#: would otherwise fault every one of them in again (docs/release_speed.md).
+TRIM_ABOVE_BYTES = 64 << 20
+
+
+def settle_memory(baseline: int | None, above: int = TRIM_ABOVE_BYTES) -> int | None:
+    """Between two calls: :func:`release_memory` unless the resident memory is within
+    ``above`` bytes of ``baseline`` (bytes; None: always). Returns the resident memory
+    then (None where /proc is not available)."""
+    rss = rss_bytes(os.getpid())
+    if baseline is None or rss is None or rss - baseline > above:
+        release_memory()
+        rss = rss_bytes(os.getpid())
+    return rss
 
 
 #: Seconds between two looks at a busy worker's resident memory (``/proc/<pid>/statm``,
@@ -269,10 +286,11 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None,
         except Exception:  # noqa: BLE001 - e.g. an unpicklable result
             conn.send(("exception", traceback.format_exc()))
         del msg, fn, args, out
-        release_memory()
-        rss = rss_bytes(os.getpid()) if retire_growth is not None else None
-        if rss is not None:
-            baseline = rss if baseline is None else baseline
+        # (below the retirement's growth, so that a kept heap alone never retires it)
+        rss = settle_memory(baseline, TRIM_ABOVE_BYTES if retire_growth is None
+                            else min(TRIM_ABOVE_BYTES, retire_growth // 2))
+        baseline = rss if baseline is None else baseline
+        if rss is not None and retire_growth is not None:
             if rss - baseline > retire_growth:  # the pool replaces it (see _call)
                 with contextlib.suppress(BrokenPipeError, OSError):
                     conn.send(("retire", None))

@@ -175,6 +175,26 @@ def refault_pages(nbytes: int = 64 << 20) -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
 
 
+def own_rss() -> int:
+    """This process's resident memory, bytes."""
+    from service.executor import rss_bytes
+
+    return rss_bytes(os.getpid())
+
+
+def touch_pages(nbytes: int) -> int:
+    """Page faults of allocating, touching and freeing ``nbytes`` once (about ``nbytes`` /
+    page size when the heap did not hold those pages already)."""
+    import resource
+
+    import numpy as np
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    block = np.ones(nbytes // 8)
+    del block
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
 def heap_after_free(nbytes: int = 64 << 20) -> tuple[int, int]:
     """glibc's own account (``mallinfo2``) of a freed ``nbytes`` block: (bytes in mapped
     blocks while it was alive, free bytes the heap keeps after it is freed). glibc only."""

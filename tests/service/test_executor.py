@@ -23,14 +23,16 @@ from service.errors import (
     Overloaded,
     WorkerCrashed,
 )
-from service.executor import LocalProcessExecutor, rss_bytes
+from service.executor import TRIM_ABOVE_BYTES, LocalProcessExecutor, rss_bytes
 from tests.conftest import ROOT
 from tests.service.procs import (
     grow_memory,
     heap_after_free,
     leak_memory,
+    own_rss,
     refault_pages,
     threads_after_factorising,
+    touch_pages,
 )
 
 
@@ -238,6 +240,26 @@ def test_executor_workers_reuse_freed_memory():
         return await pool.run(refault_pages, timeout=30)
 
     assert _run(body) < max(1, here // 4)
+
+
+@GLIBC
+def test_executor_workers_keep_a_small_calls_pages_and_trim_a_large_ones():
+    # Between calls a worker trims its heap only past TRIM_ABOVE_BYTES over its idle
+    # baseline: a small mesh's freed pages stay resident for the next call (no faults),
+    # a large one's go back to the system.
+    small, large = 32 << 20, 512 << 20
+
+    async def body(pool):
+        await pool.run(touch_pages, 1 << 20, timeout=30)  # the idle baseline
+        idle = await pool.run(own_rss, timeout=30)
+        await pool.run(touch_pages, small, timeout=30)
+        kept = await pool.run(own_rss, timeout=30)
+        await pool.run(touch_pages, large, timeout=30)
+        return idle, kept, await pool.run(own_rss, timeout=30)
+
+    idle, kept, trimmed = _run(body)
+    assert kept - idle > small // 2, (idle, kept)
+    assert trimmed - idle < TRIM_ABOVE_BYTES, (idle, trimmed)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/self/task")
