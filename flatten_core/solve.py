@@ -381,6 +381,12 @@ def trim_heap() -> None:
         pass
 
 
+def _same_buffer(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether ``a`` and ``b`` are the same memory, dtype and length (a view that scipy's
+    constructors take of an index array counts as that array)."""
+    return a.ctypes.data == b.ctypes.data and a.shape == b.shape and a.dtype == b.dtype
+
+
 class _CvxoptCholesky:
     """CHOLMOD through cvxopt, ordered by :func:`nested_dissection` of the unknowns'
     positions when they are given, by CHOLMOD's AMD otherwise.
@@ -401,20 +407,36 @@ class _CvxoptCholesky:
         if points is not None:
             perm = cvxopt.matrix(nested_dissection(points, matrix).astype(np.int64))
         self.lower = self._lower(matrix)
-        if perm is None:
-            self._factor = self._cholmod.symbolic(self.lower)
-        else:
-            # nmethods=1: CHOLMOD takes the given order as it is; by default it also runs
-            # AMD to compare fills, doubling the analysis for no gain on mesh systems.
-            options = self._cholmod.options
+        # supernodal=1 (CHOLMOD_AUTO): CHOLMOD picks a supernodal factor where the flops
+        # per nonzero pay for its dense blocks and a simplicial one below (cvxopt's
+        # default, 2, always takes the supernodal: half the speed on a 1k-face patch).
+        # nmethods=1 with an order: CHOLMOD takes the given order as it is; by default it
+        # also runs AMD to compare fills, doubling the analysis for no gain on mesh systems.
+        options = self._cholmod.options
+        options["supernodal"] = 1
+        if perm is not None:
             options["nmethods"] = 1
-            try:
-                self._factor = self._cholmod.symbolic(self.lower, p=perm)
-            finally:
-                options.pop("nmethods", None)
+        try:
+            self._factor = (self._cholmod.symbolic(self.lower) if perm is None
+                            else self._cholmod.symbolic(self.lower, p=perm))
+        finally:
+            options.pop("nmethods", None)
+            options.pop("supernodal", None)
         if self._shape[0] >= TRIM_MIN_UNKNOWNS:
             trim_heap()
+        self._numeric()
+
+    def _numeric(self) -> None:
+        """CHOLMOD's numeric factorisation of the kept triangle. A simplicial factor is
+        LDL' (cvxopt asks for no LL'), which an indefinite matrix does not stop: its D
+        (``sys=6`` solves D x = 1; a supernodal LL' factor's is the identity) must be
+        positive, or this raises ArithmeticError as the supernodal factorisation does."""
         self._cholmod.numeric(self.lower, self._factor)
+        d = self._cvxopt.matrix(1.0 + 0j if self.is_complex else 1.0, (self._shape[0], 1))
+        self._cholmod.solve(self._factor, d, sys=6)
+        d = np.asarray(d).reshape(-1).real
+        if not (d.min(initial=1.0) > 0.0 and np.isfinite(d).all()):
+            raise ArithmeticError("the matrix is not positive definite")
 
     @staticmethod
     def _lower_entries(matrix: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray]:
@@ -426,9 +448,15 @@ class _CvxoptCholesky:
 
     def _lower(self, matrix: sp.csc_matrix):
         """The lower triangle as a cvxopt spmatrix (its entries per column kept beside it,
-        for :meth:`refactorise`)."""
+        for :meth:`refactorise`; below :data:`SMALL_SYSTEM` unknowns also its entries'
+        positions and ``matrix``'s index arrays, so that a matrix on those very buffers
+        (the same pattern, by construction: the callers that refactorise every step build
+        each matrix on one pattern's arrays) skips the search)."""
         keep, cols = self._lower_entries(matrix)
         self._per_column = np.bincount(cols, minlength=self._shape[1])
+        self._same = None
+        if self._shape[0] < SMALL_SYSTEM:
+            self._same = (matrix.indptr, matrix.indices, keep)
         dense = self._cvxopt.matrix
         values = dense(matrix.data[keep])
         rows = dense(matrix.indices[keep].astype(np.int64))
@@ -439,6 +467,12 @@ class _CvxoptCholesky:
         """New values on the kept analysis (CHOLMOD's numeric step): written into the kept
         triangle when ``matrix``'s has its entries per column, else that triangle is built
         anew (a pattern within the analysed one, such as a sum that lost an exact zero)."""
+        same = self._same
+        if same is not None and _same_buffer(matrix.indptr, same[0]) and _same_buffer(
+                matrix.indices, same[1]):
+            self.lower.V = self._cvxopt.matrix(matrix.data[same[2]])
+            self._numeric()
+            return
         keep, cols = self._lower_entries(matrix)
         if len(keep) == len(self.lower) and np.array_equal(
                 np.bincount(cols, minlength=self._shape[1]), self._per_column):
@@ -446,7 +480,7 @@ class _CvxoptCholesky:
         else:
             del keep, cols
             self.lower = self._lower(matrix)
-        self._cholmod.numeric(self.lower, self._factor)
+        self._numeric()
 
     def matvec(self, x: np.ndarray) -> np.ndarray:
         """``A x`` for ``x : (n,)`` or ``(n, k)``, from the lower triangle: cvxopt's

@@ -98,11 +98,9 @@ class LocalGlobalRelease:
         free = np.ones(n, dtype=bool)
         free[self.pin] = False
         self.free = np.flatnonzero(free)
-        rows = k[self.free]
-        self._k_fp = rows[:, [self.pin]]
+        k_ff, self._k_fp = _without(k, self.pin)
         # ordered by a nested dissection of the 3D positions, as the initial maps are
-        self.factor = Factorization(rows[:, self.free], symmetric=True,
-                                    points=self.vertices[self.free])
+        self.factor = Factorization(k_ff, symmetric=True, points=self.vertices[self.free])
 
     def _setup(self) -> sp.csr_matrix:
         """Per-mesh constants; returns the (n, n) global matrix."""
@@ -126,7 +124,7 @@ class LocalGlobalRelease:
     def global_step(self, uv: np.ndarray) -> np.ndarray:
         """The map minimising the energy with the local rigid motions of ``uv`` fixed."""
         out = np.array(uv, dtype=np.float64, copy=True)
-        b = self._rhs(uv)[self.free] - self._k_fp @ uv[[self.pin]]
+        b = self._rhs(uv)[self.free] - self._k_fp[:, None] * uv[self.pin]
         out[self.free] = self.factor.solve(b)
         return out
 
@@ -162,6 +160,29 @@ class LocalGlobalRelease:
                 return new, t
             t *= 0.5
         return uv, 0.0  # only the overlap guard reaches this: no admissible step
+
+
+def _without(k: sp.csr_matrix, pin: int) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Of a symmetric (n, n) CSR matrix with sorted indices: its (n - 1, n - 1) block
+    without row and column ``pin`` (sorted, zeros kept) and that column's other entries,
+    dense ((n - 1,)); by masks on its entries (scipy's fancy indexing costs more than the
+    factorisation on a small patch)."""
+    n = k.shape[0]
+    counts = np.diff(k.indptr)
+    rows = np.repeat(np.arange(n), counts)
+    cols = k.indices
+    column = np.zeros(n)
+    at_pin = cols == pin
+    column[rows[at_pin]] = k.data[at_pin]
+    keep = (rows != pin) & ~at_pin
+    kept = np.bincount(rows[keep], minlength=n)
+    kept = np.delete(kept, pin)
+    indptr = np.zeros(n, dtype=np.int64)
+    np.cumsum(kept, out=indptr[1:])
+    indices = cols[keep].astype(np.int64)
+    indices -= indices > pin
+    return (sp.csr_matrix((k.data[keep], indices.astype(np.int32), indptr.astype(np.int32)),
+                          shape=(n - 1, n - 1)), np.delete(column, pin))
 
 
 class ArapRelease(LocalGlobalRelease):
@@ -272,11 +293,10 @@ class SpringRelease(LocalGlobalRelease):
         self.lengths = np.linalg.norm(d, axis=1)
         self.total = float(self.lengths.sum())
         self.w = 1.0 / self.lengths
-        i, j = self.edges[:, 0], self.edges[:, 1]
+        i, j = self.edges[:, 0].astype(np.int32), self.edges[:, 1].astype(np.int32)
         w = self.w
-        return sp.csr_matrix((np.concatenate([w, w, -w, -w]),
-                              (np.concatenate([i, j, i, j]), np.concatenate([i, j, j, i]))),
-                             shape=(n, n))
+        diag = np.bincount(i, weights=w, minlength=n) + np.bincount(j, weights=w, minlength=n)
+        return symmetric_csr(i, j, -w, diag)
 
     def _directions(self, uv: np.ndarray) -> np.ndarray:
         """Rest-length edge vectors along the current edges (spring local step)."""

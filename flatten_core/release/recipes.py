@@ -224,7 +224,10 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             objective = MetricRelease(vertices, faces, spring=spring)
             if injective:
                 objective.scaffold = Scaffold(loops, len(vertices))
-            score = {id(x): sum(objective.errors_of(x)) for x in (uv, opened, sprung)}
+            score: dict[int, float] = {}
+            for x in (uv, opened, sprung):  # (the same array when a stage did not move it)
+                if id(x) not in score:
+                    score[id(x)] = sum(objective.errors_of(x))
             best = min((sprung, opened), key=lambda x: score[id(x)])
             cap = strain_cap(objective, best)
             if max_strain is not None:  # the limit's start and cap (:mod:`.limit`)
