@@ -86,22 +86,8 @@ class SymmetricDirichletRelease:
         self._inv = self._inv.astype(np.intp).reshape(-1)
         nnz = len(key)
         self._nnz = nnz
-        block = sp.csr_matrix((np.arange(1, nnz + 1, dtype=np.float64),
-                               (key // n, key % n)), shape=(n, n))
-        # ... laid out as [[uu, uv], [uv, vv]] with the pinned vertex's two rows and
-        # columns removed; ``_take`` maps the free system's entries to the blocks' values
-        full = sp.bmat([[block, block + nnz * _pattern(block)],
-                        [block + nnz * _pattern(block), block + 2 * nnz * _pattern(block)]],
-                       format="csr")
-        dofs = np.concatenate([self.free, n + self.free])
-        pinned = np.array([self.pin, n + self.pin])
-        rows_f = full[dofs]
-        k_ff = rows_f[:, dofs]
-        k_fp = rows_f[:, pinned]
-        self._k_ff = k_ff
-        self._take = np.rint(k_ff.data).astype(np.intp) - 1
-        self._k_fp = k_fp
-        self._take_fp = np.rint(k_fp.data).astype(np.intp) - 1
+        self._k_ff, self._take, self._fp_rows, self._fp_take = _free_layout(
+            key // n, key % n, n, self.pin, nnz)
         self._fcat = self.faces.T.reshape(-1)  # corner-major, matching the rhs below
         self._factor: Factorization | None = None
 
@@ -140,11 +126,12 @@ class SymmetricDirichletRelease:
         del a00, a01, a11
         k_ff = sp.csr_matrix((vals[self._take], self._k_ff.indices, self._k_ff.indptr),
                              shape=self._k_ff.shape)
-        k_fp = sp.csr_matrix((vals[self._take_fp], self._k_fp.indices, self._k_fp.indptr),
-                             shape=self._k_fp.shape)
         rhs = np.concatenate([np.bincount(self._fcat, weights=w.T.reshape(-1),
                                           minlength=n)[self.free] for w in (wx, wy)])
-        return k_ff, rhs - k_fp @ uv[self.pin]
+        # the pinned vertex's pull: its two columns' entries, (u, v) of it
+        pull = vals[self._fp_take] @ uv[self.pin]
+        np.subtract.at(rhs, self._fp_rows, pull)
+        return k_ff, rhs
 
     def solve_proxy(self, k_ff: sp.csr_matrix, b: np.ndarray, uv: np.ndarray,
                     reuse: bool) -> np.ndarray:
@@ -239,7 +226,48 @@ def slim_terms(uv: np.ndarray, faces: np.ndarray, grads: np.ndarray, areas: np.n
     return a00, a01, a11, wx, wy
 
 
-def _pattern(matrix: sp.csr_matrix) -> sp.csr_matrix:
-    """The same sparsity pattern with every stored value 1."""
-    return sp.csr_matrix((np.ones_like(matrix.data), matrix.indices, matrix.indptr),
-                         shape=matrix.shape)
+def _free_layout(r: np.ndarray, c: np.ndarray, n: int, pin: int, nnz: int,
+                 ) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray, np.ndarray]:
+    """The layout of the proxy's ``[[uu, uv], [uv, vv]]`` system without the pinned
+    vertex's two rows and columns, from the (nnz,) entries ``(r, c)`` of the n x n
+    pattern shared by the three blocks (sorted by row, then column; the blocks' values
+    are ``vals[0:nnz]``, ``vals[nnz:2 nnz]``, ``vals[2 nnz:3 nnz]``).
+
+    Returns
+    -------
+    k_ff : (2 (n - 1), 2 (n - 1)) csr_matrix
+        The pattern (sorted indices), its data unset.
+    take : (nnz(k_ff),) intp
+        The value of each of its entries: ``k_ff.data = vals[take]``.
+    fp_rows, fp_take : (k,) intp, (k, 2) intp
+        The pinned columns' entries: row ``fp_rows[i]`` holds ``vals[fp_take[i, 0]]`` in
+        the pin's u column and ``vals[fp_take[i, 1]]`` in its v column.
+    """
+    slot = np.arange(n) - (np.arange(n) > pin)  # vertex -> free unknown (the pin's: none)
+    e = np.arange(nnz)
+    keep = (r != pin) & (c != pin)
+    ek, rk, ck = e[keep], slot[r[keep]], slot[c[keep]]
+    nf = n - 1
+    length = np.bincount(rk, minlength=nf)  # entries of a row in one block
+    start = np.zeros(nf, dtype=np.int64)
+    np.cumsum(2 * length[:-1], out=start[1:])  # a u row: its uu, then its uv entries
+    j = np.arange(len(ek)) - np.repeat(start // 2, length)  # place within its row
+    first = start[rk] + j
+    second = first + length[rk]
+    half = 2 * len(ek)  # the v rows (uv, then vv entries) come after the u rows
+    size = 2 * half
+    indices = np.zeros(size, dtype=np.int32)
+    take = np.zeros(size, dtype=np.intp)
+    for offset, (left, right) in ((0, (0, nnz)), (half, (nnz, 2 * nnz))):
+        indices[offset + first], take[offset + first] = ck, left + ek
+        indices[offset + second], take[offset + second] = nf + ck, right + ek
+    indptr = np.zeros(2 * nf + 1, dtype=np.int64)
+    np.cumsum(np.tile(2 * length, 2), out=indptr[1:])
+    k_ff = sp.csr_matrix((np.zeros(size), indices, indptr.astype(np.int32)),
+                         shape=(2 * nf, 2 * nf))
+    at = (c == pin) & (r != pin)
+    ep, rp = e[at], slot[r[at]]
+    fp_rows = np.concatenate([rp, nf + rp])
+    fp_take = np.concatenate([np.stack([ep, nnz + ep], axis=1),
+                              np.stack([nnz + ep, 2 * nnz + ep], axis=1)])
+    return k_ff, take, fp_rows, fp_take
