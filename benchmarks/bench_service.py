@@ -12,7 +12,9 @@ Starts ``uvicorn --factory service.app:create_app`` on 127.0.0.1 (a free port), 
    pydantic validation of the same body, and json.dumps of ``flatten_core.document``'s dict.
 
 Run: ``.venv/bin/python benchmarks/bench_service.py`` (about a minute on 2 cores; the
-client shares the cores with the server, so absolute rates are a lower bound).
+client shares the cores with the server, so absolute rates are a lower bound);
+``--relax none`` sends the 1k-face requests without a release: the map alone, the ceiling
+of any request that releases.
 """
 
 from __future__ import annotations
@@ -125,27 +127,27 @@ def pct(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
 
-def _flatten_small(_: int) -> int:
+def _flatten_small(options: dict) -> int:
     v, f = sheet(24)
-    return len(flatten_arrays(v, f, 0, FlattenOptions()).uv)
+    return len(flatten_arrays(v, f, 0, FlattenOptions(**options)).uv)
 
 
-def bare_pool_rps(processes: int, count: int) -> float:
+def bare_pool_rps(processes: int, count: int, options: dict) -> float:
     """Meshes/s of ``processes`` bare processes flattening the 1k mesh (no HTTP, no JSON)."""
     import multiprocessing as mp
 
     with mp.get_context("forkserver").Pool(processes) as pool:
-        pool.map(_flatten_small, range(2 * processes))  # warm-up
+        pool.map(_flatten_small, [options] * (2 * processes))  # warm-up
         t = time.perf_counter()
-        pool.map(_flatten_small, range(count), chunksize=1)
+        pool.map(_flatten_small, [options] * count, chunksize=1)
         return count / (time.perf_counter() - t)
 
 
-def core_ms(v, f, repeat: int) -> float:
+def core_ms(v, f, repeat: int, options: dict | None = None) -> float:
     times = []
     for _ in range(repeat):
         t = time.perf_counter()
-        flatten_arrays(v, f, 0, FlattenOptions())
+        flatten_arrays(v, f, 0, FlattenOptions(**(options or {})))
         times.append(1000 * (time.perf_counter() - t))
     return statistics.median(times)
 
@@ -199,11 +201,14 @@ def main() -> int:
     p.add_argument("--requests", type=int, default=600, help="per concurrency level")
     p.add_argument("--budget", type=float, default=12.0, help="seconds per level")
     p.add_argument("--repeat", type=int, default=3, help="100k-face repetitions")
+    p.add_argument("--relax", help="the 1k-face requests' relax (default: the default "
+                   "options); 'none', the map alone, is the ceiling of any release")
     args = p.parse_args()
+    small_options = {} if args.relax is None else {"relax": args.relax}
 
     small_v, small_f = sheet(24)  # 1058 faces
     big_v, big_f = sheet(224)  # 99458 faces
-    small_body = orjson.dumps({"vertices": small_v, "faces": small_f},
+    small_body = orjson.dumps({"vertices": small_v, "faces": small_f, **small_options},
                               option=orjson.OPT_SERIALIZE_NUMPY)
     big_body = orjson.dumps({"vertices": big_v, "faces": big_f},
                             option=orjson.OPT_SERIALIZE_NUMPY)
@@ -243,13 +248,14 @@ def main() -> int:
     del d, m, result
     gc.collect()
 
-    small_core = core_ms(small_v, small_f, 50)
+    small_core = core_ms(small_v, small_f, 50, small_options)
 
     workers = len(os.sched_getaffinity(0))
-    bare_before = bare_pool_rps(workers, 300)
+    bare_before = bare_pool_rps(workers, 300, small_options)
     server = Server(max_jobs=256, workers=workers)
     try:
-        print(f"\n1k-face mesh, POST /v1/flatten with {workers} workers. Peers: core alone "
+        print(f"\n1k-face mesh, POST /v1/flatten with {workers} workers, options "
+              f"{small_options or 'default'}. Peers: core alone "
               f"{small_core:.1f} ms/mesh ({1000 / small_core:.0f}/s on one core); "
               f"{workers} bare processes (no HTTP) {bare_before:.0f} meshes/s")
         bare = bare_before
@@ -265,7 +271,7 @@ def main() -> int:
                   f"{1000 * (work1 - work0) / n:>8.2f}  {s['rps'] / bare:.2f}"
                   + ("" if set(s["statuses"]) == {200} else f"  {s['statuses']}"))
 
-        bare_after = bare_pool_rps(workers, 300)
+        bare_after = bare_pool_rps(workers, 300, small_options)
         print(f"  (bare processes again after the runs: {bare_after:.0f} meshes/s; the "
               "machine's other load moves both)")
         # Interleaved (core, upload, core, upload, ...) so that both sides of each ratio
