@@ -32,6 +32,39 @@ def _local_offsets(counts: np.ndarray) -> np.ndarray:
     return np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
+class _Rim:
+    """The rim of one annulus strip (:func:`boundary.virtual_boundary` of ``n_v`` nodes):
+    its edges and where their weights go in the rim rows' sums. The strip's walk depends
+    on the nodes' and the boundary's angles, not on the radius, so every radius of one
+    ``n_v`` shares it.
+
+    After each step of the strip's walk one rim edge joins the boundary vertex and the
+    virtual node it stands at: (bn, vk) after a boundary step (bn, bi, vk), (bi, vn) after a
+    virtual one (vk, vn, bi).
+    """
+
+    def __init__(self, strip: np.ndarray, n: int, n_v: int, indptr: np.ndarray,
+                 weights: np.ndarray, starts: np.ndarray) -> None:
+        self.strip = strip
+        on_b = strip[:, 0] < n
+        rim_b = np.where(on_b, strip[:, 0], strip[:, 2])
+        rim_v = np.where(on_b, strip[:, 2], strip[:, 1]) - n
+        key = np.unique(rim_b * n_v + rim_v)
+        self.rim_b, self.rim_v = key // n_v, key % n_v
+        self.edges = np.stack([self.rim_b, n + self.rim_v], axis=1)
+        # each rim row's own weights (in column order), then its rim weights: ``seq`` in
+        # segments ``seg``, summed by np.add.reduceat as the patch's rows are
+        self.rows, first = np.unique(self.rim_b, return_index=True)
+        own = np.diff(indptr)[self.rows] - 1
+        rims = np.diff(np.append(first, len(self.rim_b)))
+        self.seg = np.cumsum(own + rims) - (own + rims)
+        self.seq = np.zeros(int((own + rims).sum()))
+        local = _local_offsets(own)
+        self.seq[np.repeat(self.seg, own) + local] = weights[np.repeat(starts[self.rows], own)
+                                                             + local]
+        self.at_rim = np.repeat(self.seg + own, rims) + _local_offsets(rims)
+
+
 class PatchSystem:
     """The Laplacian of one patch's edges and its holes' fans (:func:`boundary.hole_fans`),
     assembled once for every barycentric map of it with an edge weighting
@@ -78,6 +111,7 @@ class PatchSystem:
         self._starts = np.cumsum(per_row) - per_row
         self.lap.data[self._diagonal] = np.add.reduceat(self._weights, self._starts)
         self._factor: Factorization | None = None
+        self._rims: dict[int, _Rim] = {}  # the annulus's rim of each n_v tried
 
     def virtual_map(self, augmented: boundary.AugmentedMesh) -> np.ndarray:
         """The paper's map on ``augmented`` (this patch's :func:`boundary.virtual_boundary`):
@@ -86,30 +120,18 @@ class PatchSystem:
         n, n_v = self.n, len(augmented.virtual_uv)
         strip = augmented.faces[self.n_faces:]
         strip = strip[strip.max(axis=1) < n + n_v]  # the annulus, not the holes' fans
-        # after each step of the strip's walk (virtual_boundary) one rim edge joins the
-        # boundary vertex and the virtual node it stands at: (bn, vk) after a boundary
-        # step (bn, bi, vk), (bi, vn) after a virtual one (vk, vn, bi)
-        on_b = strip[:, 0] < n
-        rim_b = np.where(on_b, strip[:, 0], strip[:, 2])
-        rim_v = np.where(on_b, strip[:, 2], strip[:, 1]) - n
-        key = np.unique(rim_b * n_v + rim_v)
-        rim_b, rim_v = key // n_v, key % n_v
-        w = _edge_weights(self.kind, edge_lengths(augmented.vertices,
-                                                  np.stack([rim_b, n + rim_v], axis=1)))
+        rim = self._rims.get(n_v)
+        if rim is None or not np.array_equal(rim.strip, strip):
+            rim = self._rims[n_v] = _Rim(strip, n, n_v, self.lap.indptr, self._weights,
+                                         self._starts)
+        rim_b, rim_v = rim.rim_b, rim.rim_v
+        w = _edge_weights(self.kind, edge_lengths(augmented.vertices, rim.edges))
         size = len(self.points)
         data = self.lap.data.copy()
         # the rim rows' sums again, their rim weights after the patch's (their columns
         # come after its), by the same reduction (see __init__)
-        rows, first = np.unique(rim_b, return_index=True)
-        own = np.diff(self.lap.indptr)[rows] - 1
-        rims = np.diff(np.append(first, len(rim_b)))
-        seg = np.cumsum(own + rims) - (own + rims)  # each rim row's segment in ``seq``
-        seq = np.zeros(int((own + rims).sum()))
-        local = _local_offsets(own)
-        seq[np.repeat(seg, own) + local] = self._weights[np.repeat(self._starts[rows], own)
-                                                         + local]
-        seq[np.repeat(seg + own, rims) + _local_offsets(rims)] = w
-        data[self._diagonal[rows]] = np.add.reduceat(seq, seg)
+        rim.seq[rim.at_rim] = w
+        data[self._diagonal[rim.rows]] = np.add.reduceat(rim.seq, rim.seg)
         lap = sp.csr_matrix((data, self.lap.indices, self.lap.indptr), shape=self.lap.shape)
         rhs = np.stack([np.bincount(rim_b, weights=w * augmented.virtual_uv[rim_v, c],
                                     minlength=size) for c in range(2)], axis=1)

@@ -37,7 +37,9 @@ def test_auto_picks_the_measured_best_candidate():
 
 def test_document_carries_the_relax_report():
     mesh = Mesh.from_arrays(*shapes.saddle(n=8))
-    doc = json.loads(document.encode(flatten(mesh)))
+    # the full release: the default's (about 4x the map's time) can end before its first
+    # iteration on a loaded machine
+    doc = json.loads(document.encode(flatten(mesh, FlattenOptions(relax_time_limit="none"))))
     rep = doc["relax"]
     assert rep["energy"] == "metric" and rep["iterations"] >= 1
     assert rep["start"] in ("virtual_boundary", "fixed_circle", "lscm")
