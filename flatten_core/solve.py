@@ -66,6 +66,7 @@ __all__ = [
     "dirichlet_system",
     "nested_dissection",
     "solve_dirichlet",
+    "split_free",
     "symmetric_csr",
     "trim_heap",
     "system_blas_optimised",
@@ -836,10 +837,48 @@ def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
         rhs = -(lap[:n_free, n_free:] @ values_by_index)
         return DirichletSystem(n, fixed, fixed_values, slice(0, n_free),
                                lap[:n_free, :n_free], rhs)
-    free = np.flatnonzero(is_free)
-    rows = lap[free]
-    rhs = -(rows[:, fixed] @ fixed_values)
-    return DirichletSystem(n, fixed, fixed_values, free, rows[:, free], rhs)
+    l_ii, l_ib = split_free(lap, fixed)
+    return DirichletSystem(n, fixed, fixed_values, np.flatnonzero(is_free), l_ii,
+                           -(l_ib @ fixed_values))
+
+
+def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
+               ) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """Of an (n, n) sparse matrix: the (f, f) block of the rows and
+    columns not in ``fixed`` ((b,) distinct ids; f = n - b, in order; sorted) and the (f, b)
+    block of those rows and the ``fixed`` columns (in ``fixed``'s order), zeros kept;
+    by masks on the entries (scipy's fancy indexing costs more than the factorisation of a
+    small patch's system)."""
+    matrix = sp.csr_matrix(matrix)  # (the same object's arrays when it is one)
+    if not matrix.has_sorted_indices:
+        matrix = matrix.sorted_indices()
+    n = matrix.shape[0]
+    fixed = np.asarray(fixed, dtype=np.int64)
+    is_free = np.ones(n, dtype=bool)
+    is_free[fixed] = False
+    slot = np.cumsum(is_free) - 1  # each free id's place among the free ones
+    f = n - len(fixed)
+    rows = np.repeat(np.arange(n), np.diff(matrix.indptr))
+    cols = matrix.indices
+    row_free = is_free[rows]
+    inner = row_free & is_free[cols]
+    counts = np.bincount(slot[rows[inner]], minlength=f)
+    indptr = np.zeros(f + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    index = np.int32 if max(f, len(fixed)) < 2**31 - 1 else np.int64
+    l_ii = sp.csr_matrix((matrix.data[inner], slot[cols[inner]].astype(index),
+                          indptr.astype(index)), shape=(f, f))
+    del inner, counts, indptr
+    place = np.full(n, -1, dtype=np.int64)
+    place[fixed] = np.arange(len(fixed))
+    outer = row_free & ~is_free[cols]
+    counts = np.bincount(slot[rows[outer]], minlength=f)
+    indptr = np.zeros(f + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    # (its columns follow ``fixed``'s order: not necessarily sorted within a row)
+    l_ib = sp.csr_matrix((matrix.data[outer], place[cols[outer]].astype(index),
+                          indptr.astype(index)), shape=(f, len(fixed)))
+    return l_ii, l_ib
 
 
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,

@@ -24,7 +24,7 @@ import scipy.sparse as sp
 from flatten_core import errors
 from flatten_core.mesh.geometry import signed_areas, triangle_areas
 from flatten_core.metrics import area_error, shape_error
-from flatten_core.solve import Factorization
+from flatten_core.solve import Factorization, split_free
 
 from .weights import laplacian
 
@@ -97,6 +97,7 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     is_free = np.ones(w0.shape[0], dtype=bool)
     is_free[fixed] = False
     free = np.flatnonzero(is_free)
+    del is_free
     fixed = np.asarray(fixed, dtype=np.int64)
     fixed_uv = np.asarray(fixed_uv, dtype=np.float64)
 
@@ -110,17 +111,18 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     factor = None
     solves = 0
     current = uv
+    last = 0.0  # seconds of the last re-solve: one that would end past the limit is not begun
     for _ in range(iterations):
-        if time_limit is not None and time.perf_counter() - t0 >= time_limit:
+        began = time.perf_counter()
+        if time_limit is not None and began - t0 + last >= time_limit:
             break
         scale[:n] /= vertex_stretch(vertices, faces, current[:n])
         scale /= scale[:n].max()  # only ratios matter; keeps the weights' magnitude
         w = sp.csr_matrix((w0.data * scale[rows] * scale[w0.indices], w0.indices,
                            w0.indptr), shape=w0.shape)
-        lap = laplacian(w)
-        l_free = lap[free]
-        l_ii = l_free[:, free]
-        rhs = -(l_free[:, fixed] @ fixed_uv)
+        l_ii, l_ib = split_free(laplacian(w), fixed)
+        rhs = -(l_ib @ fixed_uv)
+        del l_ib
         try:
             if factor is None:
                 factor = Factorization(l_ii, symmetric=True,
@@ -132,6 +134,7 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
         except errors.SolverFailed:
             break
         solves += 1
+        last = time.perf_counter() - began
         s = score(x)
         if not s < best_score:
             break

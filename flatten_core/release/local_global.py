@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from flatten_core.mesh.topology import edge_table
-from flatten_core.solve import Factorization, symmetric_csr
+from flatten_core.solve import Factorization, split_free, symmetric_csr
 
 from .flip_guard import STEP_SAFETY, area_coefficients, edge_vectors, first_root, safe_step
 
@@ -98,7 +98,8 @@ class LocalGlobalRelease:
         free = np.ones(n, dtype=bool)
         free[self.pin] = False
         self.free = np.flatnonzero(free)
-        k_ff, self._k_fp = _without(k, self.pin)
+        k_ff, k_fp = split_free(k, np.array([self.pin]))
+        self._k_fp = k_fp.toarray().reshape(-1)  # the pin's column, dense
         # ordered by a nested dissection of the 3D positions, as the initial maps are
         self.factor = Factorization(k_ff, symmetric=True, points=self.vertices[self.free])
 
@@ -160,29 +161,6 @@ class LocalGlobalRelease:
                 return new, t
             t *= 0.5
         return uv, 0.0  # only the overlap guard reaches this: no admissible step
-
-
-def _without(k: sp.csr_matrix, pin: int) -> tuple[sp.csr_matrix, np.ndarray]:
-    """Of a symmetric (n, n) CSR matrix with sorted indices: its (n - 1, n - 1) block
-    without row and column ``pin`` (sorted, zeros kept) and that column's other entries,
-    dense ((n - 1,)); by masks on its entries (scipy's fancy indexing costs more than the
-    factorisation on a small patch)."""
-    n = k.shape[0]
-    counts = np.diff(k.indptr)
-    rows = np.repeat(np.arange(n), counts)
-    cols = k.indices
-    column = np.zeros(n)
-    at_pin = cols == pin
-    column[rows[at_pin]] = k.data[at_pin]
-    keep = (rows != pin) & ~at_pin
-    kept = np.bincount(rows[keep], minlength=n)
-    kept = np.delete(kept, pin)
-    indptr = np.zeros(n, dtype=np.int64)
-    np.cumsum(kept, out=indptr[1:])
-    indices = cols[keep].astype(np.int64)
-    indices -= indices > pin
-    return (sp.csr_matrix((k.data[keep], indices.astype(np.int32), indptr.astype(np.int32)),
-                          shape=(n - 1, n - 1)), np.delete(column, pin))
 
 
 class ArapRelease(LocalGlobalRelease):

@@ -413,3 +413,25 @@ def test_cvxopt_hermitian_complex_system_matches_its_real_form(monkeypatch, smal
     real = sp.bmat([[k, -anti], [anti, k]], format="csc")
     xy = spla.spsolve(real, np.concatenate([b.real, b.imag]))
     assert np.allclose(z.real, xy[:n], atol=1e-10) and np.allclose(z.imag, xy[n:], atol=1e-10)
+
+
+def test_split_free_matches_fancy_indexing():
+    """The free block and the free rows' fixed columns, by masks, are scipy's fancy
+    indexing's (values, sorted pattern, explicit zeros kept), fixed ids in any order."""
+    from flatten_core.solve import split_free
+
+    rng = np.random.default_rng(3)
+    a, _ = _spd(9)
+    a = sp.csr_matrix(a)
+    a.data[::7] = 0.0  # explicit zeros stay entries
+    n = a.shape[0]
+    for fixed in (np.array([0]), np.array([n - 1]), rng.choice(n, 11, replace=False)):
+        free = np.setdiff1d(np.arange(n), fixed)
+        l_ii, l_ib = split_free(a, fixed)
+        want = a[free][:, free]
+        want.sort_indices()
+        assert l_ii.has_sorted_indices and l_ii.nnz == want.nnz
+        assert np.array_equal(l_ii.indptr, want.indptr)
+        assert np.array_equal(l_ii.indices, want.indices)
+        assert np.array_equal(l_ii.data, want.data)
+        assert np.array_equal(l_ib.toarray(), a[free][:, fixed].toarray())
