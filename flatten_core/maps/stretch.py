@@ -111,10 +111,8 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     factor = None
     solves = 0
     current = uv
-    last = 0.0  # seconds of the last re-solve: one that would end past the limit is not begun
     for _ in range(iterations):
-        began = time.perf_counter()
-        if time_limit is not None and began - t0 + last >= time_limit:
+        if time_limit is not None and time.perf_counter() - t0 >= time_limit:
             break
         scale[:n] /= vertex_stretch(vertices, faces, current[:n])
         scale /= scale[:n].max()  # only ratios matter; keeps the weights' magnitude
@@ -134,7 +132,6 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
         except errors.SolverFailed:
             break
         solves += 1
-        last = time.perf_counter() - began
         s = score(x)
         if not s < best_score:
             break

@@ -34,6 +34,8 @@ class Budget:
         self.started = time.perf_counter()
         self.progress = progress
         self._reported = 0.0
+        self._last = 0.0  # seconds between the last two spends: an iteration's length
+        self._spent_at = self.started
 
     @property
     def seconds(self) -> float:
@@ -50,8 +52,9 @@ class Budget:
         return self.time_limit is not None and self.seconds + ahead >= self.time_limit
 
     def exhausted(self) -> str:
-        """``"time_limit"`` or ``"iterations"`` when no iteration may start, else ``""``."""
-        if self.expired():
+        """``"time_limit"`` or ``"iterations"`` when no iteration may start, else ``""``:
+        one that would end past the limit (as long as the last one) does not."""
+        if self.expired(self._last):
             return "time_limit"
         return "iterations" if self.used >= self.cap else ""
 
@@ -63,7 +66,12 @@ class Budget:
         return min(1.0, f)
 
     def spend(self, stage: str) -> None:
-        """Count one iteration of ``stage`` and report progress."""
+        """Count one iteration of ``stage`` (its length: the time since the last spend)
+        and report progress."""
+        now = time.perf_counter()
+        # (the first spend's span holds the stages' setup too: no estimate from it)
+        self._last = now - self._spent_at if self.used else 0.0
+        self._spent_at = now
         self.used += 1
         self.report(stage)
 

@@ -85,21 +85,18 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
     min_step = 1.0
     it = 0
     cap = budget.left() if cap is None else min(cap, budget.left())
-    last = 0.0  # seconds of the last iteration: one that would end past the limit is not begun
     while not stop:
         if it >= cap:
             stop = budget.exhausted() or "iterations"
             break
-        if budget.expired(last):
+        if budget.exhausted() == "time_limit":  # (one as long as the last would end past it)
             stop = "time_limit"
             break
         if budget.fraction() >= share:
             stop = "iterations"
             break
-        began = budget.seconds
         new, t = stepper.step(uv, guarded, admissible)
         e = stepper.energy_of(new)
-        last = budget.seconds - began
         it += 1
         budget.spend(stepper.energy)
         if t == 0.0 or e > energies[-1]:  # no admissible progress (round-off only)

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
 from flatten_core.metrics import measure, signed_areas
 from flatten_core.release import release
+from flatten_core.release.budget import Budget
 from flatten_core.release.flip_guard import boundary_self_overlaps, max_flip_free_step
 from flatten_core.release.local_global import ArapRelease, SpringRelease
 from flatten_core.release.symmetric_dirichlet import SymmetricDirichletRelease
@@ -316,3 +317,24 @@ def test_first_root_takes_the_smaller_root_of_a_quadratic():
     bound = kernels.flip_free_bound(uv, d, faces, np.ones(1, dtype=bool), np.inf)
     assert bound == pytest.approx(2.0 / 3.0)
     assert max_flip_free_step(uv, d, faces) == pytest.approx(2.0 / 3.0)
+
+
+def test_budget_begins_no_iteration_that_would_end_past_its_limit(monkeypatch):
+    """An iteration as long as the last one is not begun when it would end past the
+    limit; the first spend (its span holds the stages' setup) gives no estimate."""
+    from flatten_core.release import budget as budget_module
+
+    now = [100.0]
+    monkeypatch.setattr(budget_module.time, "perf_counter", lambda: now[0])
+    b = Budget(50, time_limit=3.5)
+    now[0] = 102.0
+    b.spend("x")  # after 2 s of setup and a first iteration: no estimate yet
+    assert b.exhausted() == ""  # 2 s of 3.5
+    now[0] = 102.4
+    b.spend("x")  # this one took 0.4 s
+    assert b.exhausted() == ""  # 2.4 + 0.4 < 3.5
+    now[0] = 103.0
+    b.spend("x")  # and this one 0.6 s
+    assert not b.expired()  # 3.0 s of 3.5 ...
+    assert b.exhausted() == "time_limit"  # ... but 3.0 + 0.6 would end past it
+    assert Budget(50).exhausted() == ""
