@@ -97,6 +97,10 @@ OURS = [
 
 #: Label of the E_C floor row: E_C alone minimised from the default's map, no strain cap.
 FLOOR = "E_C floor (E_C alone, no cap)"
+#: Our rows that take under this many seconds run ``QUICK_RUNS`` times; the run of median
+#: time is reported (a single run of a few milliseconds is mostly the machine's noise).
+QUICK_S = 0.2
+QUICK_RUNS = 5
 #: Iteration cap of the floor search.
 FLOOR_ITERATIONS = 1000
 
@@ -119,9 +123,12 @@ def row(label, mesh, uv, seconds, extra=""):
 def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], dict]:
     rows = []
     for label, opts in OURS:
-        t0 = time.perf_counter()
-        r = flatten(mesh, opts)
-        dt = time.perf_counter() - t0
+        runs = []  # (seconds, result): one, or the median of a few when it is quick
+        while len(runs) < (1 if runs and runs[0][0] > QUICK_S else QUICK_RUNS):
+            t0 = time.perf_counter()
+            r = flatten(mesh, opts)
+            runs.append((time.perf_counter() - t0, r))
+        dt, r = sorted(runs, key=lambda x: x[0])[len(runs) // 2]
         extra = ""
         if r.relax is not None:
             extra = f"{r.relax.iterations} it, {r.relax.stop}"
@@ -263,7 +270,8 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
              "hand). E_S is the area error (paper Eq. 10), E_C the shape error (Eqs. 12-13, "
              "per-triangle edges); lower is better, 0 is an exact development. Strain is "
              "|L' - L| / L per unique edge. Times are wall seconds on this machine (2 cores, "
-             "shared), one run, so compare them within a row set only.", "",
+             f"shared): one run, or for our rows under {QUICK_S} s the run of median time "
+             f"of {QUICK_RUNS}; compare them within a row set only.", "",
              "Peers start from libigl's tutorial map (harmonic, circle boundary) scaled to "
              "the surface's area; `libigl arap` runs its default `max_iter` = 10, `libigl "
              "slim` 5 iterations of symmetric Dirichlet.", "",
