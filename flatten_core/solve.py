@@ -856,28 +856,32 @@ def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
     fixed = np.asarray(fixed, dtype=np.int64)
     is_free = np.ones(n, dtype=bool)
     is_free[fixed] = False
-    slot = np.cumsum(is_free) - 1  # each free id's place among the free ones
     f = n - len(fixed)
-    rows = np.repeat(np.arange(n), np.diff(matrix.indptr))
+    index = np.int32 if n < 2**31 - 1 else np.int64
+    slot = (np.cumsum(is_free) - 1).astype(index)  # each free id's place among them
+    counts = np.diff(matrix.indptr)
     cols = matrix.indices
-    row_free = is_free[rows]
-    inner = row_free & is_free[cols]
-    counts = np.bincount(slot[rows[inner]], minlength=f)
-    indptr = np.zeros(f + 1, dtype=np.int64)
-    np.cumsum(counts, out=indptr[1:])
-    index = np.int32 if max(f, len(fixed)) < 2**31 - 1 else np.int64
-    l_ii = sp.csr_matrix((matrix.data[inner], slot[cols[inner]].astype(index),
-                          indptr.astype(index)), shape=(f, f))
-    del inner, counts, indptr
+    col_fixed = ~is_free[cols]
+    row_free = np.repeat(is_free, counts)
+    inner = row_free & ~col_fixed
+    # the free rows' entries are contiguous once the fixed rows' go: their row pointers
+    # are the running count of kept entries at the free rows' ends
+    kept = np.zeros(len(cols) + 1, dtype=np.int64)
+    np.cumsum(inner, out=kept[1:])
+    indptr = np.concatenate([[0], kept[matrix.indptr[1:]][is_free]]).astype(index)
+    del kept
+    l_ii = sp.csr_matrix((matrix.data[inner], slot[cols[inner]], indptr), shape=(f, f))
+    del inner
+    outer = np.flatnonzero(row_free & col_fixed)  # few: the fixed columns' entries
+    del row_free, col_fixed
     place = np.full(n, -1, dtype=np.int64)
     place[fixed] = np.arange(len(fixed))
-    outer = row_free & ~is_free[cols]
-    counts = np.bincount(slot[rows[outer]], minlength=f)
-    indptr = np.zeros(f + 1, dtype=np.int64)
-    np.cumsum(counts, out=indptr[1:])
+    rows = np.searchsorted(matrix.indptr, outer, side="right") - 1
+    ib_ptr = np.zeros(f + 1, dtype=np.int64)
+    np.cumsum(np.bincount(slot[rows], minlength=f), out=ib_ptr[1:])
     # (its columns follow ``fixed``'s order: not necessarily sorted within a row)
     l_ib = sp.csr_matrix((matrix.data[outer], place[cols[outer]].astype(index),
-                          indptr.astype(index)), shape=(f, len(fixed)))
+                          ib_ptr.astype(index)), shape=(f, len(fixed)))
     return l_ii, l_ib
 
 
