@@ -276,8 +276,9 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
              "the surface's area; `libigl arap` runs its default `max_iter` = 10, `libigl "
              "slim` 5 iterations of symmetric Dirichlet.", "",
              "## Speed with quality (issue 12) per mesh", "",
-             "The default (`relax_time_limit=\"auto\"`: the release gets about 4x the "
-             "initial map's time, so the whole call about 5x `relax=\"none\"`'s) and the "
+             "The default (`relax_time_limit=\"auto\"`: the release gets what is left of "
+             "5x the initial map's time, so the whole call about 5x `relax=\"none\"`'s) "
+             "and the "
              "full release (`relax_time_limit=\"none\"`) against `relax=\"none\"` and "
              "libigl SLIM-5 on the same mesh, and against the quality of the earlier "
              "default, the full release at c946e68 (docs/accuracy.md then): `x none` is "

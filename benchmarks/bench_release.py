@@ -98,8 +98,9 @@ def default_table(sides: tuple[int, ...], repeats: int) -> list[str]:
              "Height field z = 0.3 sin(x) cos(y) on a side x side grid; each case in its own "
              "process set up as a service worker (one thread, its allocator); seconds are "
              f"the median of {repeats} calls of `flatten_arrays` (validation to metrics), "
-             "peak RSS the process's. The default stops its release at about 4x the "
-             "initial map's time (`relax_time_limit=\"auto\"`), so its result depends on "
+             "peak RSS the process's. The default stops its release at about 5x the "
+             "initial map's time from the start (`relax_time_limit=\"auto\"`), so its "
+             "result depends on "
              "the machine's speed and load.", "",
              "| faces | map s | default s | x map | target s | map RSS MB | default RSS MB "
              "| x map | map E_S / E_C | default E_S / E_C | release |",

@@ -105,7 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--relax-time-limit", dest="relax_time_limit", type=_time_limit,
                    default=_DEFAULTS.relax_time_limit,
                    help="seconds the release may take, then it returns its best map so "
-                   "far; 'auto' (default): about 4x the initial map's time; 'none': the "
+                   "far; 'auto' (default): the run ends at about 5x the initial map's "
+                   "time; 'none': the "
                    "full release (lowest errors, the same on any machine)")
     p.add_argument("--max-strain", dest="max_strain", type=float,
                    default=_DEFAULTS.max_strain,

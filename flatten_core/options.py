@@ -88,9 +88,10 @@ class FlattenOptions:
     relax_time_limit : float > 0 | "auto" | "none"
         Seconds the release may take; at the limit it stops and returns its best map so
         far, never worse than its start (``relax.stop = "time_limit"``). ``auto`` (the
-        default): a multiple of the initial map's own time (:data:`AUTO_RELEASE_FACTOR`),
-        less what the best start took, so the whole call takes about five times
-        ``relax="none"`` (the best pattern within that time, see docs/accuracy.md).
+        default): what is left of five times the initial map's wall time
+        (:data:`AUTO_CALL_FACTOR`) once the map and the best start are done, so the whole
+        call takes about five times ``relax="none"`` (the best pattern within that time,
+        see docs/accuracy.md).
         ``"none"`` (or None, JSON null): no limit, the full release (``relax_iterations``),
         the lowest errors and the same result on any machine. A limit makes the result
         depend on the machine's speed and load. With ``max_strain``, ``auto`` is the full

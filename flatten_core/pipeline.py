@@ -61,8 +61,9 @@ __all__ = [
 
 #: Share of :func:`flatten`'s progress given to the initial map when a release follows.
 MAP_SHARE = 0.1
-#: ``relax_time_limit="auto"``: the release's seconds as a multiple of the initial map's.
-AUTO_RELEASE_FACTOR = 4.0
+#: ``relax_time_limit="auto"``: the patch's whole flattening (map, best start, release)
+#: ends at this multiple of the initial map's wall time.
+AUTO_CALL_FACTOR = 5.0
 
 #: Recipes whose start is first opened by :mod:`.maps.stretch` when it is a barycentric map
 #: (the pure ARAP and symmetric Dirichlet releases start from the map as it is).
@@ -451,6 +452,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     map_share = MAP_SHARE if released else 0.9
     if progress is not None:
         progress("map", 0.0)
+    t_begin = time.perf_counter()
     clock = _Clock()
     v, f = mesh.vertices, mesh.faces
     loops = patch_loops(mesh, options.outline_loop)  # the outline, then the holes
@@ -492,15 +494,13 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     if not np.all(np.isfinite(uv)):
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
-    t_best = time.perf_counter()
+    map_wall = time.perf_counter() - t_begin  # the map with all its bookkeeping
     if best_start:
         circle = None if options.method == "fixed_circle" else _circle_map(
             mesh, options.weights, loops, system=system)[0]
         system = None  # before the LSCM candidate allocates (peak memory)
         uv, start = _best_start(mesh, options, uv, loops, circle, injective)
     system = None
-    best_seconds = time.perf_counter() - t_best
-    map_seconds = sum(clock.times.values()) / 1000.0
     if progress is not None:
         progress("map", map_share)
     if options.relax != "none":
@@ -515,9 +515,9 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
             # a strain limit asks for a property, not a time: the full release, whose
             # tightening stages need the iterations (docs/darts.md)
             asked, used["relax_time_limit"] = None, "none"
-        if asked == "auto":
-            asked = round(max(AUTO_RELEASE_FACTOR * map_seconds - best_seconds,
-                              0.5 * map_seconds), 6)
+        if asked == "auto":  # what is left of the call's time (the best start took some)
+            asked = round(max(AUTO_CALL_FACTOR * map_wall - (time.perf_counter() - t_begin),
+                              0.5 * map_wall), 6)
             used["relax_time_limit"] = asked
         limit = asked
         if time_ceiling is not None:

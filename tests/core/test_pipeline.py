@@ -37,7 +37,7 @@ def test_auto_picks_the_measured_best_candidate():
 
 def test_document_carries_the_relax_report():
     mesh = Mesh.from_arrays(*shapes.saddle(n=8))
-    # the full release: the default's (about 4x the map's time) can end before its first
+    # the full release: the default's (about 5x the map's time) can end before its first
     # iteration on a loaded machine
     doc = json.loads(document.encode(flatten(mesh, FlattenOptions(relax_time_limit="none"))))
     rep = doc["relax"]
