@@ -360,13 +360,94 @@ def cut_along(faces: np.ndarray, n_vertices: int, path: np.ndarray,
 @dataclass(frozen=True)
 class _CutState:
     """A patch after some cuts: the cut patch, its ``source_vertex``, the darts, which
-    input vertices lie on a dart, and the cuts made."""
+    input vertices lie on a dart, the cuts made, and each planar vertex's ``parent``
+    (N,) int64: the planar vertex it was split from (itself when never split; always a
+    lower id), so that a pattern of an earlier state extends to this one."""
 
     mesh: Mesh
     source: np.ndarray
     darts: tuple[Dart, ...]
     used: np.ndarray
     cuts: int
+    parent: np.ndarray
+
+
+#: How far :func:`slit_start` moves each vertex of a new slit into its own fan, as a
+#: share of its shortest edge (the first try), and how many halvings it tries.
+SLIT_OPENING, SLIT_TRIES = 0.05, 12
+
+
+def slit_start(uv: np.ndarray, mesh: Mesh, parent: np.ndarray) -> np.ndarray | None:
+    """A one-to-one start for a cut patch from a one-to-one pattern of it before some cuts.
+
+    The vertices split since (ids ``len(uv)`` onwards) start where the vertex they were
+    split from lies, so each new slit is closed; every vertex of a slit (both sides, the
+    tip too) is then moved a little into its own fan (along its corners' bisectors, each
+    weighted by its angle: inside the fan even where it is reflex), which opens the slit
+    into a thin gap a scaffold can fill; the move, a share of the vertex's shortest edge,
+    is halved until no face flips and no loop crosses itself or another.
+    Started so, the release begins from the strain the last pattern had and only has to
+    let the slits open, where a circle's start (a cut patch's one-to-one default, LSCM's
+    laying the slit's sides across each other) starts the whole patch afresh.
+
+    Parameters
+    ----------
+    uv : (n0, 2) float64
+        A one-to-one pattern of the patch before the cuts (its planar vertex ids).
+    mesh : Mesh
+        The cut patch, N >= n0 vertices.
+    parent : (N,) int64
+        Each planar vertex's parent (:class:`_CutState`).
+
+    Returns
+    -------
+    (N, 2) float64 or None
+        The start, or None when no share keeps it one-to-one.
+    """
+    from .mesh.geometry import signed_areas
+    from .release.flip_guard import boundary_self_overlaps
+
+    n0, n = len(uv), mesh.n_vertices
+    start = np.empty((n, 2))
+    start[:n0] = uv
+    for v in range(n0, n):
+        start[v] = start[parent[v]]
+    if n == n0:
+        return start
+    moved = np.zeros(n, dtype=bool)
+    moved[n0:] = True
+    moved[parent[n0:]] = True
+    moved = np.flatnonzero(moved)
+    # each vertex's way into its own fan: its corners' bisectors, weighted by their angles
+    # (inside the fan even where the fan is reflex, where the neighbours' middle is not)
+    p = start[mesh.faces]  # (m, 3, 2)
+    e1 = np.roll(p, -1, axis=1) - p
+    e2 = np.roll(p, 1, axis=1) - p
+    e1 /= np.linalg.norm(e1, axis=2, keepdims=True)
+    e2 /= np.linalg.norm(e2, axis=2, keepdims=True)
+    bisector = e1 + e2
+    angle = np.arccos(np.clip((e1 * e2).sum(axis=2), -1.0, 1.0))
+    bisector *= (angle / np.maximum(np.linalg.norm(bisector, axis=2), 1e-300))[..., None]
+    corners = mesh.faces.reshape(-1)
+    way = np.stack([np.bincount(corners, bisector[..., k].reshape(-1), n) for k in (0, 1)],
+                   axis=1)
+    way /= np.maximum(np.linalg.norm(way, axis=1), 1e-300)[:, None]
+    # as far as its shortest edge
+    i, j = mesh.edges.T
+    length = np.linalg.norm(start[i] - start[j], axis=1)
+    reach = np.full(n, np.inf)
+    np.minimum.at(reach, i, length)
+    np.minimum.at(reach, j, length)
+    step = way * reach[:, None]
+    share = SLIT_OPENING
+    for _ in range(SLIT_TRIES):
+        out = start.copy()
+        out[moved] += share * step[moved]
+        if (np.all(signed_areas(out, mesh.faces) > 0)
+                and not boundary_self_overlaps(out, mesh.loops)):
+            return out
+        share *= 0.5
+    return None
 
 
 def _next_cut(mesh: Mesh, state: _CutState, worst: np.ndarray, on_loop: np.ndarray,
@@ -412,8 +493,9 @@ def _next_cut(mesh: Mesh, state: _CutState, worst: np.ndarray, on_loop: np.ndarr
     else:  # a new dart; from a dart's side (a branch), that side runs on past its mouth
         darts = tuple(_past_branch(d, path[0], copies[0], faces) for d in darts) + (
             Dart(vertices=ids, planar=np.stack([left_side, right_side]), length=length),)
+    parent = np.concatenate([state.parent, path[:-1]])
     return _CutState(Mesh(vertices, faces, mesh.repairs), source, darts, used,
-                     state.cuts + 1), path
+                     state.cuts + 1, parent), path
 
 
 def _past_branch(dart: Dart, start: int, copy: int, faces: np.ndarray) -> Dart:
@@ -458,7 +540,9 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
     cap : int
         The most darts.
     reflatten : callable
-        ``reflatten(cut_mesh, seconds_left)`` -> FlattenResult of a cut patch.
+        ``reflatten(cut_mesh, seconds_left, start)`` -> FlattenResult of a cut patch;
+        ``start``: its one-to-one start opened from the last pattern (:func:`slit_start`),
+        or None when there is none (the usual starts then).
     deadline : float, optional
         ``clock()`` time after which no further flattening starts (``stop="time_limit"``).
     clock : callable, optional
@@ -486,7 +570,8 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
         for loop in mesh.loops))
     most_cuts = ROUNDS_PER_DART * cap
     # the cut state: patch, source_vertex, darts, input vertices on a dart, cuts so far
-    state = _CutState(mesh, np.arange(n, dtype=np.int64), (), np.zeros(n, dtype=bool), 0)
+    state = _CutState(mesh, np.arange(n, dtype=np.int64), (), np.zeros(n, dtype=bool), 0,
+                      np.arange(n, dtype=np.int64))
     result = first
     best = (result.metrics.strain_max, result, state)
     took = first.timings_ms.get("total", 0.0) / 1000.0  # seconds of the last flattening
@@ -501,7 +586,16 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
         if left is not None and left <= took:  # no time for one more flattening
             return None
         started = None if clock is None else clock()
-        r = reflatten(s.mesh, left)
+        start = slit_start(base.uv, s.mesh, s.parent)
+        r = reflatten(s.mesh, left, start)
+        if start is not None and r.metrics.strain_max >= base.metrics.strain_max:
+            # the cuts did not help from the last pattern (a poor one traps its start):
+            # the usual starts, afresh
+            left = None if deadline is None else deadline - clock()
+            if left is None or left > took:
+                fresh = reflatten(s.mesh, left, None)
+                if fresh.metrics.strain_max < r.metrics.strain_max:
+                    r = fresh
         if started is not None:
             took = clock() - started
         if progress is not None:
@@ -518,6 +612,7 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
             stop = "time_limit"
             break
         worst = vertex_strain(state.mesh, result.metrics.edge_strain)
+        base = result  # the pattern the batch's starts are opened from
         trail = []  # the state after each cut of this batch
         for _ in range(min(batch, most_cuts - state.cuts)):
             nxt = _next_cut(mesh, state, worst, on_loop, cap, max_strain, stalled)

@@ -388,10 +388,11 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
     started = time.perf_counter()
     on_outline = int(first.loops[0][0])  # keeps its id on the cut patch's outline
 
-    def reflatten(cut_mesh: Mesh, seconds_left: float | None) -> FlattenResult:
+    def reflatten(cut_mesh: Mesh, seconds_left: float | None,
+                  start: np.ndarray | None) -> FlattenResult:
         rank = next(k for k, loop in enumerate(cut_mesh.loops) if on_outline in loop)
         return _flatten_patch(cut_mesh, replace(options, outline_loop=rank), None,
-                              seconds_left, injective=True)
+                              seconds_left, injective=True, start_uv=start)
 
     result, cut = darts.cut_until(
         mesh, first, options.max_strain, cap, reflatten,
@@ -440,11 +441,13 @@ def _turn_to_grain(result: FlattenResult, grain: tuple) -> FlattenResult:
 def _flatten_patch(mesh: Mesh, options: FlattenOptions,
                    progress: Progress | None = None,
                    time_ceiling: float | None = None,
-                   injective: bool = False) -> FlattenResult:
+                   injective: bool = False,
+                   start_uv: np.ndarray | None = None) -> FlattenResult:
     """Flatten one validated patch (holes kept): initial map, then the optional energy
     release. Parameters as :func:`flatten`'s; ``injective``: a one-to-one start (no
     flipped face, no loop crossing another or itself) kept one-to-one by the release
-    (``release(injective=True)``).
+    (``release(injective=True)``); ``start_uv`` (n, 2): the release's start instead of
+    the method's map (a cut patch's :func:`darts.slit_start`), used only with a release.
     """
     released = options.relax != "none"
     # the map is a fixed share of the whole: small beside a release, everything without
@@ -459,16 +462,20 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     warnings: list[str] = []
     augmented = augmented_uv = None
     auto_tried = None
-    start = options.method
-    best_start = options.relax != "none" and options.relax_start == "best"
+    given = start_uv is not None and released  # a start of the caller's (darts)
+    start = "slit" if given else options.method
+    best_start = released and options.relax_start == "best" and not given
     # one Laplacian of the patch for the barycentric maps of an edge weighting
     # one system for several barycentric solves (a lone one frees its full Laplacian
     # before its factorisation instead: peak memory)
     several = best_start or (options.method == "virtual_boundary" and "auto" in (
         options.n_v, options.radius))
     system = (PatchSystem(mesh, options.weights, loops)
-              if options.weights in EDGE_WEIGHTS and several else None)
-    if options.method == "virtual_boundary":
+              if options.weights in EDGE_WEIGHTS and several and not given else None)
+    if given:
+        uv = np.asarray(start_uv, dtype=np.float64)
+        used.update(n_v=None, radius=None, frame=None)
+    elif options.method == "virtual_boundary":
         frame = boundary.fit_frame(v, loop, options.frame)
         clock.lap("boundary")
         n_v, r_v, augmented, augmented_uv, tried = choose_virtual_boundary(

@@ -83,6 +83,35 @@ def test_cut_along_a_grid_path_keeps_a_disk():
     assert set(path[:-1]) | set(copies) <= set(loops[0].tolist())
 
 
+def test_slit_start_opens_a_new_slit_one_to_one():
+    """A flat grid's own layout, cut along a bent path: the start keeps every old vertex,
+    puts each copy next to the vertex it was split from (the slit barely open), flips
+    nothing and its outline does not cross itself, so a scaffold fills the slit (the
+    closed slit's sides touch: no scaffold)."""
+    from flatten_core.darts import slit_start
+    from flatten_core.mesh.geometry import signed_areas
+    from flatten_core.release.scaffold import frame_points, scaffold_faces
+
+    v, f = shapes.height_field(n=7, amplitude=0.0)
+    path = np.array([3, 10, 17, 24, 23, 30])  # down the middle, then bending left
+    faces, copies = cut_along(f, len(v), path)
+    parent = np.r_[np.arange(49), path[:-1]]
+    cut = Mesh.from_arrays(v[parent], faces)
+    closed = np.concatenate([v[:, :2], v[path[:-1], :2]])
+    with pytest.raises(errors.SolverFailed):  # the sides lie on each other
+        scaffold_faces(closed, cut.loops, frame_points(closed))
+    start = slit_start(v[:, :2], cut, parent)
+    assert start is not None and start.shape == (cut.n_vertices, 2)
+    assert np.all(signed_areas(start, cut.faces) > 0)
+    assert not boundary_self_overlaps(start, cut.loops)
+    assert len(scaffold_faces(start, cut.loops, frame_points(start)))
+    gap = np.linalg.norm(start[copies] - start[path[:-1]], axis=1)
+    spacing = np.linalg.norm(v[1] - v[0])
+    assert np.all(gap > 0) and np.all(gap < 0.2 * spacing)
+    off = np.setdiff1d(np.arange(49), path)
+    assert np.array_equal(start[off], v[off, :2])
+
+
 def test_cut_along_refuses_a_path_that_does_not_split():
     v, f = shapes.height_field(n=5, amplitude=0.2)
     with pytest.raises(ValueError, match="does not separate"):
@@ -303,7 +332,7 @@ def test_cuts_come_in_growing_batches_and_the_fewest_that_meet_are_kept(cap_mesh
         return SimpleNamespace(metrics=metrics, uv=np.zeros((m.n_vertices, 2)),
                                timings_ms={})
 
-    def reflatten(m: Mesh, seconds_left):
+    def reflatten(m: Mesh, seconds_left, start):
         tried.append(m.n_vertices - n)
         return pattern(m)
 

@@ -125,7 +125,7 @@ def test_a_dart_starts_on_the_nearer_rim_and_the_hole_stays_a_hole():
                                timings_ms={})
 
     _, cut = cut_until(mesh, pattern(mesh, strain), 0.1, 4,
-                       lambda m, left: pattern(m, np.full(len(m.edges), 0.3)))
+                       lambda m, left, start: pattern(m, np.full(len(m.edges), 0.3)))
     assert len(cut.darts) == 1 and cut.darts[0].vertices[0] in hole
     loops = cut.mesh.loops
     assert len(loops) == 2
