@@ -16,8 +16,10 @@ vertex whose corners cannot open to 2 pi within the limit (:func:`closing_gap`: 
 pattern meets the limit while it stays interior), branching off a dart's side when
 earlier darts fence it off from every start. Its vertices are split so the patch keeps
 its loops (each vertex before the tip duplicated, the tip kept single: the loop the dart
-starts on runs along both its sides), and the cut patch is flattened again;
-:func:`cut_until` repeats that until the limit holds or the cap is reached.
+starts on runs along both its sides), and the cut patch is flattened again, one-to-one,
+twice: from the last pattern with the new slits opened a little (:func:`slit_start`) and
+afresh from the usual starts, the less strained kept; :func:`cut_until` repeats that
+until the limit holds or the cap is reached.
 """
 
 from __future__ import annotations
@@ -521,7 +523,8 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
               growth: int | None = None) -> tuple[Any, CutPattern]:
     """Cut darts into ``mesh`` until its pattern meets ``max_strain`` or ``cap`` is reached.
 
-    The cuts come in batches, each re-flattened once: 1 cut, then ``growth`` times as
+    The cuts come in batches, each re-flattened once (the less strained of two
+    releases, see ``reflatten``): 1 cut, then ``growth`` times as
     many as the batch before (the tips are chosen by curvature among the vertices the
     last pattern strains past the limit, so a batch needs no pattern between its cuts); a
     batch after one that lowered the worst strain by under :data:`STALL` aims first at
@@ -542,7 +545,8 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
     reflatten : callable
         ``reflatten(cut_mesh, seconds_left, start)`` -> FlattenResult of a cut patch;
         ``start``: its one-to-one start opened from the last pattern (:func:`slit_start`),
-        or None when there is none (the usual starts then).
+        or None (the usual starts). Each cut patch is released with the start, when
+        there is one, and with None.
     deadline : float, optional
         ``clock()`` time after which no further flattening starts (``stop="time_limit"``).
     clock : callable, optional
@@ -580,7 +584,8 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
     stalled = False  # the last batch left the worst strain where it was
 
     def flatten_state(s: _CutState) -> Any | None:
-        """The pattern of a cut state, or None when no time is left for it."""
+        """The less strained of a cut state's two patterns, released from the last
+        pattern's slits (:func:`slit_start`) and afresh; None when no time is left."""
         nonlocal took, best
         left = None if deadline is None else deadline - clock()
         if left is not None and left <= took:  # no time for one more flattening
@@ -588,9 +593,9 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
         started = None if clock is None else clock()
         start = slit_start(base.uv, s.mesh, s.parent)
         r = reflatten(s.mesh, left, start)
-        if start is not None and r.metrics.strain_max >= base.metrics.strain_max:
-            # the cuts did not help from the last pattern (a poor one traps its start):
-            # the usual starts, afresh
+        if start is not None:
+            # and afresh from the usual starts: which is the less strained varies (a poor
+            # last pattern traps the start opened from it; a circle's start lies far away)
             left = None if deadline is None else deadline - clock()
             if left is None or left > took:
                 fresh = reflatten(s.mesh, left, None)

@@ -345,6 +345,31 @@ def test_cuts_come_in_growing_batches_and_the_fewest_that_meet_are_kept(cap_mesh
     _check_darts(cap_mesh, SimpleNamespace(cut=cut))
 
 
+def test_each_cut_patch_is_released_from_the_last_pattern_and_afresh(cap_mesh):
+    """Every cut patch gets two releases, one from the last pattern's opened slits, one
+    from the usual starts; the less strained pattern is the one the search goes on
+    with (scripted flattenings: the fresh one is the less strained here)."""
+    from types import SimpleNamespace
+
+    from flatten_core.darts import cut_until
+
+    calls: list[bool] = []
+
+    def pattern(m: Mesh, strain: float) -> SimpleNamespace:
+        metrics = SimpleNamespace(limit_met=strain <= 0.1, strain_max=strain,
+                                  edge_strain=np.full(len(m.edges), strain))
+        return SimpleNamespace(metrics=metrics, uv=m.vertices[:, :2].copy(),
+                               timings_ms={})
+
+    def reflatten(m: Mesh, seconds_left, start):
+        calls.append(start is not None)
+        return pattern(m, 0.3 if start is not None else 0.05)
+
+    result, cut = cut_until(cap_mesh, pattern(cap_mesh, 0.5), 0.1, 12, reflatten)
+    assert calls == [True, False]  # the cap's own layout opened, then afresh
+    assert result.metrics.strain_max == 0.05 and cut.stop == "limit_met"
+
+
 def _cone_fan(k: int, height: float) -> Mesh:
     """A cone's fan: apex 0 over a regular k-gon of unit radius (rim 1..k), apex raised."""
     t = 2 * np.pi * np.arange(k) / k
