@@ -374,7 +374,7 @@ class _CutState:
     parent: np.ndarray
 
 
-#: How far :func:`slit_start` moves each vertex of a new slit into its own fan, as a
+#: How far :func:`slit_start` moves each vertex of a new slit into the patch, as a
 #: share of its shortest edge (the first try), and how many halvings it tries.
 SLIT_OPENING, SLIT_TRIES = 0.05, 12
 
@@ -383,9 +383,9 @@ def slit_start(uv: np.ndarray, mesh: Mesh, parent: np.ndarray) -> np.ndarray | N
     """A one-to-one start for a cut patch from a one-to-one pattern of it before some cuts.
 
     The vertices split since (ids ``len(uv)`` onwards) start where the vertex they were
-    split from lies, so each new slit is closed; every vertex of a slit (both sides, the
-    tip too) is then moved a little into its own fan (along its corners' bisectors, each
-    weighted by its angle: inside the fan even where it is reflex), which opens the slit
+    split from lies, so each new slit is closed; every vertex of a slit (both sides; the
+    tip, whose loop neighbours coincide, stays) is then moved a little into the patch,
+    along the bisector of its inner angle between its loop edges, so that the slit opens
     into a thin gap a scaffold can fill; the move, a share of the vertex's shortest edge,
     is halved until no face flips and no loop crosses itself or another.
     Started so, the release begins from the strain the last pattern had and only has to
@@ -420,20 +420,20 @@ def slit_start(uv: np.ndarray, mesh: Mesh, parent: np.ndarray) -> np.ndarray | N
     moved[n0:] = True
     moved[parent[n0:]] = True
     moved = np.flatnonzero(moved)
-    # each vertex's way into its own fan: its corners' bisectors, weighted by their angles
-    # (inside the fan even where the fan is reflex, where the neighbours' middle is not)
-    p = start[mesh.faces]  # (m, 3, 2)
-    e1 = np.roll(p, -1, axis=1) - p
-    e2 = np.roll(p, 1, axis=1) - p
-    e1 /= np.linalg.norm(e1, axis=2, keepdims=True)
-    e2 /= np.linalg.norm(e2, axis=2, keepdims=True)
-    bisector = e1 + e2
-    angle = np.arccos(np.clip((e1 * e2).sum(axis=2), -1.0, 1.0))
-    bisector *= (angle / np.maximum(np.linalg.norm(bisector, axis=2), 1e-300))[..., None]
-    corners = mesh.faces.reshape(-1)
-    way = np.stack([np.bincount(corners, bisector[..., k].reshape(-1), n) for k in (0, 1)],
-                   axis=1)
-    way /= np.maximum(np.linalg.norm(way, axis=1), 1e-300)[:, None]
+    # each vertex's way into the patch: the bisector of its inner angle between its two
+    # loop edges (the loops run along the faces' edges, the patch on their left), so it
+    # moves to the inner side of both; the two sides of a closed slit move straight apart
+    faces = mesh.faces
+    first = mesh.loops[0][:2]
+    along = np.any((faces == first[0]) & (np.roll(faces, -1, axis=1) == first[1]))
+    way = np.zeros((n, 2))
+    for loop in mesh.loops:
+        ahead = start[np.roll(loop, -1 if along else 1)] - start[loop]
+        back = start[np.roll(loop, 1 if along else -1)] - start[loop]
+        inner = np.mod(np.arctan2(ahead[:, 0] * back[:, 1] - ahead[:, 1] * back[:, 0],
+                                  (ahead * back).sum(axis=1)), 2.0 * np.pi)
+        turn = np.arctan2(ahead[:, 1], ahead[:, 0]) + 0.5 * inner
+        way[loop] = np.c_[np.cos(turn), np.sin(turn)]
     # as far as its shortest edge
     i, j = mesh.edges.T
     length = np.linalg.norm(start[i] - start[j], axis=1)
