@@ -8,7 +8,8 @@ the boundary, where the angles are free, so a dart through curved vertices relea
 curvature. A dart here is a path along mesh edges from a vertex of the original boundary
 (the outline or a hole's rim: both are edges of the material, and the nearer gives the
 shorter dart) to an interior tip: the shortest path in 3D (Dijkstra over the edges) to
-the vertex with the most curvature about it (:func:`curvature_score`) among those where
+the vertex with the most angle deficit about it (:func:`curvature_score`: a saddle's
+excess angle would press a dart's sides together) among those where
 the current pattern breaks the limit, from an unused vertex of the original boundary or
 on from an earlier dart's tip (that dart then runs deeper, rather than a new one beside
 it). When a batch of cuts leaves the worst strain where it was, the next aims first at a
@@ -191,14 +192,19 @@ def closing_gap(mesh: Mesh, max_strain: float) -> np.ndarray:
 
 
 def curvature_score(mesh: Mesh, rings: int = CURVATURE_RINGS) -> np.ndarray:
-    """(N,) float64 curvature about each vertex: ``|angle defect|`` summed over its
-    ``rings`` rings of neighbours, nearer ones counted more (``(A + I)^rings`` applied,
-    A the vertex adjacency)."""
+    """(N,) float64 angle deficit about each vertex: the positive part of its angle
+    defect summed over its ``rings`` rings of neighbours, nearer ones counted more
+    (``(A + I)^rings`` applied, A the vertex adjacency).
+
+    Only a deficit counts: where the surface lacks angle (a cone, a fingertip) a dart's
+    sides part and release it; where it has too much (a saddle, between two fingers) the
+    sides would have to overlap, the one-to-one release presses them together and the
+    dart's edges take the strain instead (docs/darts.md)."""
     n = mesh.n_vertices
     i, j = mesh.edges.T
     step = sp.csr_matrix((np.ones(2 * len(i) + n), (np.r_[i, j, np.arange(n)],
                                                     np.r_[j, i, np.arange(n)])), shape=(n, n))
-    score = np.abs(angle_defects(mesh))
+    score = np.maximum(angle_defects(mesh), 0.0)
     for _ in range(rings):
         score = step @ score
     return score

@@ -162,6 +162,26 @@ def test_dart_path_goes_to_the_most_curved_vertex_past_the_limit():
     assert path[-1] == cone
 
 
+def test_a_saddle_scores_no_curvature_and_its_excess_is_not_aimed_at():
+    """A dart opens where the surface lacks angle (a cone: its sides part); where it has
+    too much (a saddle) its sides would have to overlap, which the one-to-one release
+    forbids. So a saddle's vertices score 0, however large their defect, and the tip goes
+    to the cone though the saddle's vertices are the more strained."""
+    v, f = shapes.height_field(n=11, amplitude=0.0)
+    v = v.copy()
+    v[:, 2] = 0.4 * (v[:, 0] ** 2 - v[:, 1] ** 2)  # a saddle: every defect negative
+    saddle = Mesh.from_arrays(v, f)
+    assert angle_defects(saddle).min() < -0.02
+    assert np.all(curvature_score(saddle) == 0)
+    cone = 5 * 11 + 2
+    v[cone, 2] += 0.3
+    mesh = Mesh.from_arrays(v, f)
+    worst = np.full(mesh.n_vertices, 0.2)
+    worst[cone] = 0.15
+    path = dart_path(mesh, worst, mesh.boundary_loop, 0.1)
+    assert path[-1] == cone
+
+
 def test_darts_meet_the_limit_on_a_deep_cap(cap_mesh, cut_result):
     r = cut_result
     assert r.metrics.max_strain == 0.05 and r.metrics.limit_met is True
@@ -196,13 +216,13 @@ def test_darts_run_on_from_a_tip_on_a_scan(monkeypatch):
 
     monkeypatch.setattr(darts, "cut_along", counted)
     mesh = load_mesh(DATA / "nefertiti.off")
-    r = flatten(mesh, FlattenOptions(max_strain=0.10, darts=4))
+    r = flatten(mesh, FlattenOptions(max_strain=0.05, darts=4))
     assert len(cuts) > len(r.cut.darts)  # some cut ran a dart on from its tip
     assert r.metrics.flipped_faces == 0
     assert len(boundary_loops(r.cut.mesh.faces)) == 1
     _check_darts(mesh, r)
     if r.metrics.limit_met:
-        assert _independent_strain(mesh.vertices, r).max() <= 0.10
+        assert _independent_strain(mesh.vertices, r).max() <= 0.05
     assert r.metrics.strain_max == pytest.approx(_independent_strain(mesh.vertices, r).max())
 
 
