@@ -336,7 +336,8 @@ class RelaxSummary(BaseModel):
     """What the energy release did."""
 
     energy: str = Field(description="The energy released last (`arap`, `spring`, ...).")
-    start: str = Field(description="The initial map it started from.")
+    start: str = Field(description="The initial map it started from (`slit` for a patch "
+                       "cut by darts: its last pattern, the new slits opened).")
     iterations: int
     initial_energy: float
     final_energy: float
