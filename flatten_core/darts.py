@@ -416,7 +416,7 @@ def slit_start(uv: np.ndarray, mesh: Mesh, parent: np.ndarray) -> np.ndarray | N
     from .release.flip_guard import boundary_self_overlaps
 
     n0, n = len(uv), mesh.n_vertices
-    start = np.empty((n, 2))
+    start = np.zeros((n, 2))
     start[:n0] = uv
     for v in range(n0, n):
         start[v] = start[parent[v]]
