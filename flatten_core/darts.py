@@ -8,7 +8,8 @@ the boundary, where the angles are free, so a dart through curved vertices relea
 curvature. A dart here is a path along mesh edges from a vertex of the original boundary
 (the outline or a hole's rim: both are edges of the material, and the nearer gives the
 shorter dart) to an interior tip: the shortest path in 3D (Dijkstra over the edges) to
-the vertex with the most curvature about it (:func:`curvature_score`) among those where
+the vertex with the most angle deficit about it (:func:`curvature_score`: a saddle's
+excess angle would press a dart's sides together) among those where
 the current pattern breaks the limit, from an unused vertex of the original boundary or
 on from an earlier dart's tip (that dart then runs deeper, rather than a new one beside
 it). When a batch of cuts leaves the worst strain where it was, the next aims first at a
@@ -16,8 +17,10 @@ vertex whose corners cannot open to 2 pi within the limit (:func:`closing_gap`: 
 pattern meets the limit while it stays interior), branching off a dart's side when
 earlier darts fence it off from every start. Its vertices are split so the patch keeps
 its loops (each vertex before the tip duplicated, the tip kept single: the loop the dart
-starts on runs along both its sides), and the cut patch is flattened again;
-:func:`cut_until` repeats that until the limit holds or the cap is reached.
+starts on runs along both its sides), and the cut patch is flattened again, one-to-one,
+twice: from the last pattern with the new slits opened a little (:func:`slit_start`) and
+afresh from the usual starts, the less strained kept; :func:`cut_until` repeats that
+until the limit holds or the cap is reached.
 """
 
 from __future__ import annotations
@@ -189,14 +192,19 @@ def closing_gap(mesh: Mesh, max_strain: float) -> np.ndarray:
 
 
 def curvature_score(mesh: Mesh, rings: int = CURVATURE_RINGS) -> np.ndarray:
-    """(N,) float64 curvature about each vertex: ``|angle defect|`` summed over its
-    ``rings`` rings of neighbours, nearer ones counted more (``(A + I)^rings`` applied,
-    A the vertex adjacency)."""
+    """(N,) float64 angle deficit about each vertex: the positive part of its angle
+    defect summed over its ``rings`` rings of neighbours, nearer ones counted more
+    (``(A + I)^rings`` applied, A the vertex adjacency).
+
+    Only a deficit counts: where the surface lacks angle (a cone, a fingertip) a dart's
+    sides part and release it; where it has too much (a saddle, between two fingers) the
+    sides would have to overlap, the one-to-one release presses them together and the
+    dart's edges take the strain instead (docs/darts.md)."""
     n = mesh.n_vertices
     i, j = mesh.edges.T
     step = sp.csr_matrix((np.ones(2 * len(i) + n), (np.r_[i, j, np.arange(n)],
                                                     np.r_[j, i, np.arange(n)])), shape=(n, n))
-    score = np.abs(angle_defects(mesh))
+    score = np.maximum(angle_defects(mesh), 0.0)
     for _ in range(rings):
         score = step @ score
     return score
@@ -360,13 +368,94 @@ def cut_along(faces: np.ndarray, n_vertices: int, path: np.ndarray,
 @dataclass(frozen=True)
 class _CutState:
     """A patch after some cuts: the cut patch, its ``source_vertex``, the darts, which
-    input vertices lie on a dart, and the cuts made."""
+    input vertices lie on a dart, the cuts made, and each planar vertex's ``parent``
+    (N,) int64: the planar vertex it was split from (itself when never split; always a
+    lower id), so that a pattern of an earlier state extends to this one."""
 
     mesh: Mesh
     source: np.ndarray
     darts: tuple[Dart, ...]
     used: np.ndarray
     cuts: int
+    parent: np.ndarray
+
+
+#: How far :func:`slit_start` moves each vertex of a new slit into the patch, as a
+#: share of its shortest edge (the first try), and how many halvings it tries.
+SLIT_OPENING, SLIT_TRIES = 0.05, 12
+
+
+def slit_start(uv: np.ndarray, mesh: Mesh, parent: np.ndarray) -> np.ndarray | None:
+    """A one-to-one start for a cut patch from a one-to-one pattern of it before some cuts.
+
+    The vertices split since (ids ``len(uv)`` onwards) start where the vertex they were
+    split from lies, so each new slit is closed; every vertex of a slit (both sides; the
+    tip, whose loop neighbours coincide, stays) is then moved a little into the patch,
+    along the bisector of its inner angle between its loop edges, so that the slit opens
+    into a thin gap a scaffold can fill; the move, a share of the vertex's shortest edge,
+    is halved until no face flips and no loop crosses itself or another.
+    Started so, the release begins from the strain the last pattern had and only has to
+    let the slits open, where a circle's start (a cut patch's one-to-one default, LSCM's
+    laying the slit's sides across each other) starts the whole patch afresh.
+
+    Parameters
+    ----------
+    uv : (n0, 2) float64
+        A one-to-one pattern of the patch before the cuts (its planar vertex ids).
+    mesh : Mesh
+        The cut patch, N >= n0 vertices.
+    parent : (N,) int64
+        Each planar vertex's parent (:class:`_CutState`).
+
+    Returns
+    -------
+    (N, 2) float64 or None
+        The start, or None when no share keeps it one-to-one.
+    """
+    from .mesh.geometry import signed_areas
+    from .release.flip_guard import boundary_self_overlaps
+
+    n0, n = len(uv), mesh.n_vertices
+    start = np.zeros((n, 2))
+    start[:n0] = uv
+    for v in range(n0, n):
+        start[v] = start[parent[v]]
+    if n == n0:
+        return start
+    moved = np.zeros(n, dtype=bool)
+    moved[n0:] = True
+    moved[parent[n0:]] = True
+    moved = np.flatnonzero(moved)
+    # each vertex's way into the patch: the bisector of its inner angle between its two
+    # loop edges (the loops run along the faces' edges, the patch on their left), so it
+    # moves to the inner side of both; the two sides of a closed slit move straight apart
+    faces = mesh.faces
+    first = mesh.loops[0][:2]
+    along = np.any((faces == first[0]) & (np.roll(faces, -1, axis=1) == first[1]))
+    way = np.zeros((n, 2))
+    for loop in mesh.loops:
+        ahead = start[np.roll(loop, -1 if along else 1)] - start[loop]
+        back = start[np.roll(loop, 1 if along else -1)] - start[loop]
+        inner = np.mod(np.arctan2(ahead[:, 0] * back[:, 1] - ahead[:, 1] * back[:, 0],
+                                  (ahead * back).sum(axis=1)), 2.0 * np.pi)
+        turn = np.arctan2(ahead[:, 1], ahead[:, 0]) + 0.5 * inner
+        way[loop] = np.c_[np.cos(turn), np.sin(turn)]
+    # as far as its shortest edge
+    i, j = mesh.edges.T
+    length = np.linalg.norm(start[i] - start[j], axis=1)
+    reach = np.full(n, np.inf)
+    np.minimum.at(reach, i, length)
+    np.minimum.at(reach, j, length)
+    step = way * reach[:, None]
+    share = SLIT_OPENING
+    for _ in range(SLIT_TRIES):
+        out = start.copy()
+        out[moved] += share * step[moved]
+        if (np.all(signed_areas(out, mesh.faces) > 0)
+                and not boundary_self_overlaps(out, mesh.loops)):
+            return out
+        share *= 0.5
+    return None
 
 
 def _next_cut(mesh: Mesh, state: _CutState, worst: np.ndarray, on_loop: np.ndarray,
@@ -412,8 +501,9 @@ def _next_cut(mesh: Mesh, state: _CutState, worst: np.ndarray, on_loop: np.ndarr
     else:  # a new dart; from a dart's side (a branch), that side runs on past its mouth
         darts = tuple(_past_branch(d, path[0], copies[0], faces) for d in darts) + (
             Dart(vertices=ids, planar=np.stack([left_side, right_side]), length=length),)
+    parent = np.concatenate([state.parent, path[:-1]])
     return _CutState(Mesh(vertices, faces, mesh.repairs), source, darts, used,
-                     state.cuts + 1), path
+                     state.cuts + 1, parent), path
 
 
 def _past_branch(dart: Dart, start: int, copy: int, faces: np.ndarray) -> Dart:
@@ -439,7 +529,8 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
               growth: int | None = None) -> tuple[Any, CutPattern]:
     """Cut darts into ``mesh`` until its pattern meets ``max_strain`` or ``cap`` is reached.
 
-    The cuts come in batches, each re-flattened once: 1 cut, then ``growth`` times as
+    The cuts come in batches, each re-flattened once (the less strained of two
+    releases, see ``reflatten``): 1 cut, then ``growth`` times as
     many as the batch before (the tips are chosen by curvature among the vertices the
     last pattern strains past the limit, so a batch needs no pattern between its cuts); a
     batch after one that lowered the worst strain by under :data:`STALL` aims first at
@@ -458,7 +549,10 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
     cap : int
         The most darts.
     reflatten : callable
-        ``reflatten(cut_mesh, seconds_left)`` -> FlattenResult of a cut patch.
+        ``reflatten(cut_mesh, seconds_left, start)`` -> FlattenResult of a cut patch;
+        ``start``: its one-to-one start opened from the last pattern (:func:`slit_start`),
+        or None (the usual starts). Each cut patch is released with the start, when
+        there is one, and with None.
     deadline : float, optional
         ``clock()`` time after which no further flattening starts (``stop="time_limit"``).
     clock : callable, optional
@@ -486,7 +580,8 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
         for loop in mesh.loops))
     most_cuts = ROUNDS_PER_DART * cap
     # the cut state: patch, source_vertex, darts, input vertices on a dart, cuts so far
-    state = _CutState(mesh, np.arange(n, dtype=np.int64), (), np.zeros(n, dtype=bool), 0)
+    state = _CutState(mesh, np.arange(n, dtype=np.int64), (), np.zeros(n, dtype=bool), 0,
+                      np.arange(n, dtype=np.int64))
     result = first
     best = (result.metrics.strain_max, result, state)
     took = first.timings_ms.get("total", 0.0) / 1000.0  # seconds of the last flattening
@@ -495,13 +590,23 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
     stalled = False  # the last batch left the worst strain where it was
 
     def flatten_state(s: _CutState) -> Any | None:
-        """The pattern of a cut state, or None when no time is left for it."""
+        """The less strained of a cut state's two patterns, released from the last
+        pattern's slits (:func:`slit_start`) and afresh; None when no time is left."""
         nonlocal took, best
         left = None if deadline is None else deadline - clock()
         if left is not None and left <= took:  # no time for one more flattening
             return None
         started = None if clock is None else clock()
-        r = reflatten(s.mesh, left)
+        start = slit_start(base.uv, s.mesh, s.parent)
+        r = reflatten(s.mesh, left, start)
+        if start is not None:
+            # and afresh from the usual starts: which is the less strained varies (a poor
+            # last pattern traps the start opened from it; a circle's start lies far away)
+            left = None if deadline is None else deadline - clock()
+            if left is None or left > took:
+                fresh = reflatten(s.mesh, left, None)
+                if fresh.metrics.strain_max < r.metrics.strain_max:
+                    r = fresh
         if started is not None:
             took = clock() - started
         if progress is not None:
@@ -518,6 +623,7 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
             stop = "time_limit"
             break
         worst = vertex_strain(state.mesh, result.metrics.edge_strain)
+        base = result  # the pattern the batch's starts are opened from
         trail = []  # the state after each cut of this batch
         for _ in range(min(batch, most_cuts - state.cuts)):
             nxt = _next_cut(mesh, state, worst, on_loop, cap, max_strain, stalled)

@@ -83,6 +83,35 @@ def test_cut_along_a_grid_path_keeps_a_disk():
     assert set(path[:-1]) | set(copies) <= set(loops[0].tolist())
 
 
+def test_slit_start_opens_a_new_slit_one_to_one():
+    """A flat grid's own layout, cut along a bent path: the start keeps every old vertex,
+    puts each copy next to the vertex it was split from (the slit barely open), flips
+    nothing and its outline does not cross itself, so a scaffold fills the slit (the
+    closed slit's sides touch: no scaffold)."""
+    from flatten_core.darts import slit_start
+    from flatten_core.mesh.geometry import signed_areas
+    from flatten_core.release.scaffold import frame_points, scaffold_faces
+
+    v, f = shapes.height_field(n=7, amplitude=0.0)
+    path = np.array([3, 10, 17, 24, 23, 30])  # down the middle, then bending left
+    faces, copies = cut_along(f, len(v), path)
+    parent = np.r_[np.arange(49), path[:-1]]
+    cut = Mesh.from_arrays(v[parent], faces)
+    closed = np.concatenate([v[:, :2], v[path[:-1], :2]])
+    with pytest.raises(errors.SolverFailed):  # the sides lie on each other
+        scaffold_faces(closed, cut.loops, frame_points(closed))
+    start = slit_start(v[:, :2], cut, parent)
+    assert start is not None and start.shape == (cut.n_vertices, 2)
+    assert np.all(signed_areas(start, cut.faces) > 0)
+    assert not boundary_self_overlaps(start, cut.loops)
+    assert len(scaffold_faces(start, cut.loops, frame_points(start)))
+    gap = np.linalg.norm(start[copies] - start[path[:-1]], axis=1)
+    spacing = np.linalg.norm(v[1] - v[0])
+    assert np.all(gap > 0) and np.all(gap < 0.2 * spacing)
+    off = np.setdiff1d(np.arange(49), path)
+    assert np.array_equal(start[off], v[off, :2])
+
+
 def test_cut_along_refuses_a_path_that_does_not_split():
     v, f = shapes.height_field(n=5, amplitude=0.2)
     with pytest.raises(ValueError, match="does not separate"):
@@ -133,6 +162,26 @@ def test_dart_path_goes_to_the_most_curved_vertex_past_the_limit():
     assert path[-1] == cone
 
 
+def test_a_saddle_scores_no_curvature_and_its_excess_is_not_aimed_at():
+    """A dart opens where the surface lacks angle (a cone: its sides part); where it has
+    too much (a saddle) its sides would have to overlap, which the one-to-one release
+    forbids. So a saddle's vertices score 0, however large their defect, and the tip goes
+    to the cone though the saddle's vertices are the more strained."""
+    v, f = shapes.height_field(n=11, amplitude=0.0)
+    v = v.copy()
+    v[:, 2] = 0.4 * (v[:, 0] ** 2 - v[:, 1] ** 2)  # a saddle: every defect negative
+    saddle = Mesh.from_arrays(v, f)
+    assert angle_defects(saddle).min() < -0.02
+    assert np.all(curvature_score(saddle) == 0)
+    cone = 5 * 11 + 2
+    v[cone, 2] += 0.3
+    mesh = Mesh.from_arrays(v, f)
+    worst = np.full(mesh.n_vertices, 0.2)
+    worst[cone] = 0.15
+    path = dart_path(mesh, worst, mesh.boundary_loop, 0.1)
+    assert path[-1] == cone
+
+
 def test_darts_meet_the_limit_on_a_deep_cap(cap_mesh, cut_result):
     r = cut_result
     assert r.metrics.max_strain == 0.05 and r.metrics.limit_met is True
@@ -167,13 +216,13 @@ def test_darts_run_on_from_a_tip_on_a_scan(monkeypatch):
 
     monkeypatch.setattr(darts, "cut_along", counted)
     mesh = load_mesh(DATA / "nefertiti.off")
-    r = flatten(mesh, FlattenOptions(max_strain=0.10, darts=4))
+    r = flatten(mesh, FlattenOptions(max_strain=0.05, darts=4))
     assert len(cuts) > len(r.cut.darts)  # some cut ran a dart on from its tip
     assert r.metrics.flipped_faces == 0
     assert len(boundary_loops(r.cut.mesh.faces)) == 1
     _check_darts(mesh, r)
     if r.metrics.limit_met:
-        assert _independent_strain(mesh.vertices, r).max() <= 0.10
+        assert _independent_strain(mesh.vertices, r).max() <= 0.05
     assert r.metrics.strain_max == pytest.approx(_independent_strain(mesh.vertices, r).max())
 
 
@@ -303,7 +352,7 @@ def test_cuts_come_in_growing_batches_and_the_fewest_that_meet_are_kept(cap_mesh
         return SimpleNamespace(metrics=metrics, uv=np.zeros((m.n_vertices, 2)),
                                timings_ms={})
 
-    def reflatten(m: Mesh, seconds_left):
+    def reflatten(m: Mesh, seconds_left, start):
         tried.append(m.n_vertices - n)
         return pattern(m)
 
@@ -314,6 +363,31 @@ def test_cuts_come_in_growing_batches_and_the_fewest_that_meet_are_kept(cap_mesh
     assert kept == min(t for t in tried if t >= 12)
     assert len(tried) < sum(len(d.vertices) - 1 for d in cut.darts)  # fewer flattenings
     _check_darts(cap_mesh, SimpleNamespace(cut=cut))
+
+
+def test_each_cut_patch_is_released_from_the_last_pattern_and_afresh(cap_mesh):
+    """Every cut patch gets two releases, one from the last pattern's opened slits, one
+    from the usual starts; the less strained pattern is the one the search goes on
+    with (scripted flattenings: the fresh one is the less strained here)."""
+    from types import SimpleNamespace
+
+    from flatten_core.darts import cut_until
+
+    calls: list[bool] = []
+
+    def pattern(m: Mesh, strain: float) -> SimpleNamespace:
+        metrics = SimpleNamespace(limit_met=strain <= 0.1, strain_max=strain,
+                                  edge_strain=np.full(len(m.edges), strain))
+        return SimpleNamespace(metrics=metrics, uv=m.vertices[:, :2].copy(),
+                               timings_ms={})
+
+    def reflatten(m: Mesh, seconds_left, start):
+        calls.append(start is not None)
+        return pattern(m, 0.3 if start is not None else 0.05)
+
+    result, cut = cut_until(cap_mesh, pattern(cap_mesh, 0.5), 0.1, 12, reflatten)
+    assert calls == [True, False]  # the cap's own layout opened, then afresh
+    assert result.metrics.strain_max == 0.05 and cut.stop == "limit_met"
 
 
 def _cone_fan(k: int, height: float) -> Mesh:
