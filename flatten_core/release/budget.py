@@ -36,6 +36,7 @@ class Budget:
         self._reported = 0.0
         self._last = 0.0  # seconds between the last two spends: an iteration's length
         self._spent_at = self.started
+        self._stage = ""  # the last spend's
 
     @property
     def seconds(self) -> float:
@@ -66,12 +67,12 @@ class Budget:
         return min(1.0, f)
 
     def spend(self, stage: str) -> None:
-        """Count one iteration of ``stage`` (its length: the time since the last spend)
-        and report progress."""
+        """Count one iteration of ``stage`` (its length: the time since the stage's last
+        spend) and report progress."""
         now = time.perf_counter()
-        # (the first spend's span holds the stages' setup too: no estimate from it)
-        self._last = now - self._spent_at if self.used else 0.0
-        self._spent_at = now
+        # (a stage's first spend spans its setup too: no estimate from it)
+        self._last = now - self._spent_at if stage == self._stage else 0.0
+        self._spent_at, self._stage = now, stage
         self.used += 1
         self.report(stage)
 

@@ -321,7 +321,7 @@ def test_first_root_takes_the_smaller_root_of_a_quadratic():
 
 def test_budget_begins_no_iteration_that_would_end_past_its_limit(monkeypatch):
     """An iteration as long as the last one is not begun when it would end past the
-    limit; the first spend (its span holds the stages' setup) gives no estimate."""
+    limit; a stage's first spend (its span holds the stage's setup) gives no estimate."""
     from flatten_core.release import budget as budget_module
 
     now = [100.0]
@@ -337,4 +337,7 @@ def test_budget_begins_no_iteration_that_would_end_past_its_limit(monkeypatch):
     b.spend("x")  # and this one 0.6 s
     assert not b.expired()  # 3.0 s of 3.5 ...
     assert b.exhausted() == "time_limit"  # ... but 3.0 + 0.6 would end past it
+    now[0] = 103.2
+    b.spend("y")  # a new stage: its first span holds its setup, no estimate
+    assert b.exhausted() == ""
     assert Budget(50).exhausted() == ""
