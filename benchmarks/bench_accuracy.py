@@ -95,10 +95,15 @@ OURS = [
                                    relax_time_limit="none")),
 ]
 
+#: The map alone (``relax="none"``), the ``x none`` ratios' denominator.
+NONE_LABEL = "virtual_boundary 1/d"
+NONE_OPTIONS = dict(OURS)[NONE_LABEL]
+
 #: Label of the E_C floor row: E_C alone minimised from the default's map, no strain cap.
 FLOOR = "E_C floor (E_C alone, no cap)"
-#: Our rows that take under this many seconds run ``QUICK_RUNS`` times; the run of median
-#: time is reported (a single run of a few milliseconds is mostly the machine's noise).
+#: Our rows that take under this many seconds run ``QUICK_RUNS`` times (the default and the
+#: map in alternation); the run of median time is reported (a single run of a few
+#: milliseconds is mostly the machine's noise).
 QUICK_S = 0.2
 QUICK_RUNS = 5
 #: Iteration cap of the floor search.
@@ -120,15 +125,27 @@ def row(label, mesh, uv, seconds, extra=""):
                 overlap=overlap, extra=extra, ratio=m.face_area_ratio, uv=uv)
 
 
+def _timed(mesh: Mesh, opts: FlattenOptions) -> tuple[float, object]:
+    t0 = time.perf_counter()
+    r = flatten(mesh, opts)
+    return time.perf_counter() - t0, r
+
+
 def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], dict]:
     rows = []
+    # the default and the map (the "x none" ratio's two sides) timed in alternation when
+    # quick: measured apart, the default's runs first, the ratio carried the drift between
+    runs = {OURS[0][0]: [_timed(mesh, OURS[0][1])], NONE_LABEL: [_timed(mesh, NONE_OPTIONS)]}
+    if max(runs[OURS[0][0]][0][0], runs[NONE_LABEL][0][0]) <= QUICK_S:
+        for _ in range(QUICK_RUNS - 1):
+            runs[OURS[0][0]].append(_timed(mesh, OURS[0][1]))
+            runs[NONE_LABEL].append(_timed(mesh, NONE_OPTIONS))
     for label, opts in OURS:
-        runs = []  # (seconds, result): one, or the median of a few when it is quick
-        while len(runs) < (1 if runs and runs[0][0] > QUICK_S else QUICK_RUNS):
-            t0 = time.perf_counter()
-            r = flatten(mesh, opts)
-            runs.append((time.perf_counter() - t0, r))
-        dt, r = sorted(runs, key=lambda x: x[0])[len(runs) // 2]
+        if label not in runs:  # (seconds, result): one, or a few when it is quick
+            runs[label] = [_timed(mesh, opts)]
+            while runs[label][0][0] <= QUICK_S and len(runs[label]) < QUICK_RUNS:
+                runs[label].append(_timed(mesh, opts))
+        dt, r = sorted(runs[label], key=lambda x: x[0])[len(runs[label]) // 2]
         extra = ""
         if r.relax is not None:
             extra = f"{r.relax.iterations} it, {r.relax.stop}"
@@ -165,7 +182,7 @@ def time_series(mesh: Mesh, rows: list[dict]) -> dict[str, list[tuple[float, flo
     import igl
 
     v, f = mesh.vertices, mesh.faces
-    none = next(r for r in rows if r["method"] == "virtual_boundary 1/d")
+    none = next(r for r in rows if r["method"] == NONE_LABEL)
     ours = [(none["seconds"], none["es"] + none["ec"])]
     for k in TIME_MULTIPLES:
         t0 = time.perf_counter()
@@ -293,7 +310,7 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for name, (mesh, rows, _) in results.items():
         d, full = rows[0], rows[1]
-        none = next(r for r in rows if r["method"] == "virtual_boundary 1/d")
+        none = next(r for r in rows if r["method"] == NONE_LABEL)
         s5 = next(r for r in rows if r["method"].startswith("libigl slim"))
         base = BASELINE.get(name, (float("nan"), float("nan")))
         q = lambda x, b: f"{x / b:.3g}" if b > 1e-9 else ("=" if x <= 1e-9 else f"{x:.2g}")  # noqa: E731
