@@ -427,15 +427,12 @@ def slit_start(uv: np.ndarray, mesh: Mesh, parent: np.ndarray) -> np.ndarray | N
     moved[parent[n0:]] = True
     moved = np.flatnonzero(moved)
     # each vertex's way into the patch: the bisector of its inner angle between its two
-    # loop edges (the loops run along the faces' edges, the patch on their left), so it
+    # loop edges (``Mesh.loops`` run with their faces, the patch on their left), so it
     # moves to the inner side of both; the two sides of a closed slit move straight apart
-    faces = mesh.faces
-    first = mesh.loops[0][:2]
-    along = np.any((faces == first[0]) & (np.roll(faces, -1, axis=1) == first[1]))
     way = np.zeros((n, 2))
     for loop in mesh.loops:
-        ahead = start[np.roll(loop, -1 if along else 1)] - start[loop]
-        back = start[np.roll(loop, 1 if along else -1)] - start[loop]
+        ahead = start[np.roll(loop, -1)] - start[loop]
+        back = start[np.roll(loop, 1)] - start[loop]
         inner = np.mod(np.arctan2(ahead[:, 0] * back[:, 1] - ahead[:, 1] * back[:, 0],
                                   (ahead * back).sum(axis=1)), 2.0 * np.pi)
         turn = np.arctan2(ahead[:, 1], ahead[:, 0]) + 0.5 * inner

@@ -97,7 +97,6 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     is_free = np.ones(w0.shape[0], dtype=bool)
     is_free[fixed] = False
     free = np.flatnonzero(is_free)
-    del is_free
     fixed = np.asarray(fixed, dtype=np.int64)
     fixed_uv = np.asarray(fixed_uv, dtype=np.float64)
 

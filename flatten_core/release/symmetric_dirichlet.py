@@ -129,8 +129,7 @@ class SymmetricDirichletRelease:
         rhs = np.concatenate([np.bincount(self._fcat, weights=w.T.reshape(-1),
                                           minlength=n)[self.free] for w in (wx, wy)])
         # the pinned vertex's pull: its two columns' entries, (u, v) of it
-        pull = vals[self._fp_take] @ uv[self.pin]
-        np.subtract.at(rhs, self._fp_rows, pull)
+        rhs[self._fp_rows] -= vals[self._fp_take] @ uv[self.pin]  # (each row once)
         return k_ff, rhs
 
     def solve_proxy(self, k_ff: sp.csr_matrix, b: np.ndarray, uv: np.ndarray,

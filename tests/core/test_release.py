@@ -328,15 +328,15 @@ def test_budget_begins_no_iteration_that_would_end_past_its_limit(monkeypatch):
     monkeypatch.setattr(budget_module.time, "perf_counter", lambda: now[0])
     b = Budget(50, time_limit=3.5)
     now[0] = 102.0
-    b.spend("x")  # after 2 s of setup and a first iteration: no estimate yet
-    assert b.exhausted() == ""  # 2 s of 3.5
+    b.spend("x")  # the stage's setup and first iteration: no estimate yet
+    assert b.exhausted() == ""
     now[0] = 102.4
-    b.spend("x")  # this one took 0.4 s
-    assert b.exhausted() == ""  # 2.4 + 0.4 < 3.5
+    b.spend("x")  # an estimate from here on: the span since the last spend
+    assert b.exhausted() == ""
     now[0] = 103.0
-    b.spend("x")  # and this one 0.6 s
-    assert not b.expired()  # 3.0 s of 3.5 ...
-    assert b.exhausted() == "time_limit"  # ... but 3.0 + 0.6 would end past it
+    b.spend("x")
+    assert not b.expired()  # within the limit ...
+    assert b.exhausted() == "time_limit"  # ... but one more such iteration would end past it
     now[0] = 103.2
     b.spend("y")  # a new stage: its first span holds its setup, no estimate
     assert b.exhausted() == ""
