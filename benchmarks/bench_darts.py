@@ -9,6 +9,7 @@ is kept)::
 
     .venv/bin/python benchmarks/bench_darts.py                       # every mesh present
     .venv/bin/python benchmarks/bench_darts.py --only hand_lowres three_peaks
+    .venv/bin/python benchmarks/bench_darts.py --only three_peaks --pieces 16  # in pieces
     .venv/bin/python benchmarks/bench_darts.py --report              # docs from the rows
 
 It runs with the service's worker thread limits. ``--ceiling`` bounds each run (seconds,
@@ -85,12 +86,14 @@ def overlap_share(uv: np.ndarray, faces: np.ndarray) -> float:
     return max(0.0, (total - float(shapely.union_all(triangles).area)) / total)
 
 
-def run(name: str, mesh: Mesh, limit: float, ceiling: float | None) -> tuple[dict, object]:
+def run(name: str, mesh: Mesh, limit: float, ceiling: float | None,
+        max_pieces: int = 1) -> tuple[dict, object]:
     from flatten_core.darts import closing_gap
 
     gap = closing_gap(mesh, limit)
     t0 = time.perf_counter()
-    r = flatten(mesh, FlattenOptions(max_strain=limit, darts="auto"), time_ceiling=ceiling)
+    r = flatten(mesh, FlattenOptions(max_strain=limit, darts="auto", max_pieces=max_pieces),
+                time_ceiling=ceiling)
     seconds = time.perf_counter() - t0
     m = r.metrics
     cut = r.cut
@@ -100,6 +103,8 @@ def run(name: str, mesh: Mesh, limit: float, ceiling: float | None) -> tuple[dic
         "darts": 0 if cut is None else len(cut.darts),
         "stop": "limit_met" if cut is None else cut.stop,
         "ratio": 0.0 if cut is None else cut.total_length / cut.boundary_length,
+        "max_pieces": max_pieces, "pieces": 1 if cut is None else cut.pieces,
+        "seam_ratio": 0.0 if cut is None else cut.seam_length / cut.boundary_length,
         "es": m.area_error, "ec": m.shape_error, "smax": m.strain_max,
         "seconds": round(seconds, 2), "ceiling": ceiling,
         "cones": int((gap > 0).sum()), "saddles": int((gap < 0).sum()),
@@ -161,22 +166,33 @@ def report(rows: list[dict], out: Path) -> None:
         "excess; a dart's tip there cannot). `commit`: the code that made the row "
         "(`+`: with uncommitted changes to `flatten_core`).",
         "",
+        "`pieces`: with `--pieces N` (`max_pieces=N`, `flatten_core/splices.py`), the "
+        "pieces the patch was cut into (of at most N) where one piece failed the limit, "
+        "each flattened one-to-one and darted where it still failed, and the seams' 3D "
+        "length over the boundary's; rows without it are one piece (`max_pieces=1`).",
+        "",
         "| mesh | vertices | limit | cones / saddles | met | flips | overlap % | darts | "
-        "dart / boundary length | stop | E_S | E_C | worst strain | time s | commit |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "dart / boundary length | pieces | seam / boundary length | stop | E_S | E_C | "
+        "worst strain | time s | commit |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(f"| {r['mesh']} | {r['vertices']} | {r['limit']:g} | "
                      f"{r.get('cones', '')} / {r.get('saddles', '')} | "
                      f"{'yes' if r['met'] else 'no'} | {r['flips']} | "
                      f"{_percent(r.get('overlap'))} | {r['darts']} | "
-                     f"{r['ratio']:.3f} | {r['stop']} | {r['es']:.4g} | {r['ec']:.4g} | "
+                     f"{r['ratio']:.3f} | {_pieces(r)} | {r.get('seam_ratio', 0.0):.3f} | "
+                     f"{r['stop']} | {r['es']:.4g} | {r['ec']:.4g} | "
                      f"{r['smax']:.3g} | {r['seconds']:.1f} | "
                      f"{r.get('commit', FIRST_STUDY)} |")
-    met = [r for r in rows if r["met"]]
+    one = [r for r in rows if r.get("max_pieces", 1) == 1]
+    met = [r for r in one if r["met"]]
+    cut = [r for r in rows if r.get("max_pieces", 1) > 1]
     bare = [f"{r['mesh']} at {r['limit']:g}" for r in rows if not r["met"] and not r["darts"]]
-    lines += ["", f"Limit met on {len(met)} of {len(rows)} runs ("
-              f"{sum(not r['darts'] for r in met)} of them without a dart); flipped faces "
+    lines += ["", f"In one piece: limit met on {len(met)} of {len(one)} runs ("
+              f"{sum(not r['darts'] for r in met)} of them without a dart)" + (
+                  f"; in pieces: on {sum(r['met'] for r in cut)} of {len(cut)}" if cut
+                  else "") + "; flipped faces "
               f"on {sum(r['flips'] > 0 for r in rows)}; more than 0.1 % of the pattern lying "
               f"on itself on {sum(r.get('overlap', 0.0) > 1e-3 for r in rows)} (of "
               f"{sum('overlap' in r for r in rows)} measured)."]
@@ -198,6 +214,12 @@ def report(rows: list[dict], out: Path) -> None:
     if READING in old:  # the hand-written reading below the generated part is kept
         text += "\n" + old[old.index(READING):]
     out.write_text(text, encoding="utf-8")
+
+
+def _pieces(row: dict) -> str:
+    """A table cell: pieces cut, of the most allowed ("1" for a one-piece run)."""
+    most = row.get("max_pieces", 1)
+    return "1" if most == 1 else f"{row['pieces']} of {most}"
 
 
 def _percent(value: float | None) -> str:
@@ -235,6 +257,8 @@ def main() -> None:
     ap.add_argument("--limits", nargs="*", type=float, default=list(LIMITS))
     ap.add_argument("--ceiling", type=float, default=None,
                     help="seconds per run (no dart starts after it)")
+    ap.add_argument("--pieces", type=int, default=1,
+                    help="max_pieces of each run (default 1: one piece)")
     ap.add_argument("--report", action="store_true", help="only write docs/darts.md")
     ap.add_argument("--out", default=str(DOCS / "darts.md"))
     args = ap.parse_args()
@@ -254,11 +278,11 @@ def main() -> None:
                 print(f"{name}: not found, skipped", flush=True)
                 continue
             for limit in args.limits:
-                row, result = run(name, mesh, limit, args.ceiling)
+                row, result = run(name, mesh, limit, args.ceiling, args.pieces)
                 print(json.dumps(row), flush=True)
                 with ROWS.open("a", encoding="utf-8") as fh:
                     fh.write(json.dumps(row) + "\n")
-                if stem(name) in PICTURES and limit == args.limits[0]:
+                if stem(name) in PICTURES and limit == args.limits[0] and args.pieces == 1:
                     (DOCS / f"darts_{stem(name)}.png").write_bytes(write_picture(
                         result, ExportOptions(colour_by="edge_strain", image_width=1400,
                                               image_height=800, show_3d=True)))
@@ -266,10 +290,11 @@ def main() -> None:
     if ROWS.exists():
         for line in ROWS.read_text(encoding="utf-8").splitlines():
             r = json.loads(line)
-            rows[(r["mesh"], r["limit"])] = r  # the latest run of each wins
+            rows[(r["mesh"], r["limit"], r.get("max_pieces", 1))] = r  # the latest wins
     order = [stem(n) for n in GENTLE + DEEP]
     report(sorted(rows.values(), key=lambda r: (order.index(r["mesh"])
-                                                if r["mesh"] in order else 99, -r["limit"])),
+                                                if r["mesh"] in order else 99, -r["limit"],
+                                                r.get("max_pieces", 1))),
            Path(args.out))
 
 

@@ -115,6 +115,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--darts", type=_darts, default=_DEFAULTS.darts,
                    help="cut darts where --max-strain is not met: 'none' (default), "
                    "'auto' or the most darts allowed")
+    p.add_argument("--max-pieces", dest="max_pieces", type=int,
+                   default=_DEFAULTS.max_pieces,
+                   help="cut the patch into at most this many pieces where --max-strain "
+                   "is not met (default 1: one piece)")
     p.add_argument("--grain", type=_grain, default=_DEFAULTS.grain,
                    help="turn the pattern so this 3D direction x,y,z (or the direction "
                    "from vertex i to vertex j: i,j, 0-based) runs along +x")
@@ -232,6 +236,9 @@ def _summary(result: FlattenResult) -> str:
         lines.insert(-1, f"darts           {len(c.darts)} (stop: {c.stop}), length "
                      f"{c.total_length:.6g} = {c.total_length / c.boundary_length:.3f} "
                      "of the boundary")
+        if c.pieces > 1:
+            lines.insert(-1, f"pieces          {c.pieces}, seams {c.seam_length:.6g} = "
+                         f"{c.seam_length / c.boundary_length:.3f} of the boundary")
     if result.relax is not None:
         r = result.relax
         start = r.start

@@ -26,7 +26,7 @@ until the limit holds or the cap is reached.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -100,6 +100,11 @@ class CutPattern:
     boundary_length : float
         3D length of the input's boundary loops (outline and holes, every patch's), input
         units: darts are measured against it.
+    pieces : int
+        Pieces the patch was cut into (:mod:`flatten_core.splices`; 1: none).
+    seams : (s, 2) int64
+        The input's edges between two pieces, input vertex ids (each lies on both
+        pieces' outlines).
     """
 
     mesh: Mesh
@@ -108,18 +113,27 @@ class CutPattern:
     darts: tuple[Dart, ...]
     stop: str
     boundary_length: float
+    pieces: int = 1
+    seams: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
 
     @property
     def total_length(self) -> float:
         """Sum of the darts' 3D lengths, input units."""
         return float(sum(d.length for d in self.darts))
 
+    @property
+    def seam_length(self) -> float:
+        """Sum of the seams' 3D lengths, input units."""
+        v = self.mesh.vertices  # an input vertex's first copy keeps its id
+        return float(np.linalg.norm(v[self.seams[:, 0]] - v[self.seams[:, 1]], axis=1).sum())
+
     def sides_uv(self, dart: Dart) -> np.ndarray:
         """(2, k + 1, 2) float64 planar polylines of a dart's two sides."""
         return self.uv[dart.planar]
 
     def summary(self) -> dict[str, Any]:
-        """JSON-ready: ``stop``, ``count``, lengths and each dart's ids and sides."""
+        """JSON-ready: ``stop``, ``count``, lengths, each dart's ids and sides, and the
+        pieces and their seams."""
         return {
             "stop": self.stop,
             "count": len(self.darts),
@@ -129,6 +143,9 @@ class CutPattern:
             "items": [{"vertices": d.vertices.tolist(),
                        "sides": self.sides_uv(d).tolist(),
                        "length": d.length} for d in self.darts],
+            "pieces": self.pieces,
+            "seam_length": self.seam_length,
+            "seams": self.seams.tolist(),
         }
 
 

@@ -53,8 +53,9 @@ def header(result: FlattenResult, extra_ms: dict[str, float] | None = None) -> d
 
 
 def darts_summary(result: FlattenResult, index_base: int = 0) -> dict[str, Any] | None:
-    """The ``darts`` field: why the cutting ended, the darts' count and lengths, and each
-    dart's input vertex ids (in ``index_base``) and planar sides; None without darts.
+    """The ``darts`` field: why the cutting ended, the darts' count and lengths, each
+    dart's input vertex ids (in ``index_base``) and planar sides, and the pieces and their
+    seams; None without darts or pieces.
 
     Parameters
     ----------
@@ -66,6 +67,7 @@ def darts_summary(result: FlattenResult, index_base: int = 0) -> dict[str, Any] 
     out = result.cut.summary()
     for item in out["items"]:
         item["vertices"] = [i + index_base for i in item["vertices"]]
+    out["seams"] = [[a + index_base, b + index_base] for a, b in out["seams"]]
     return out
 
 

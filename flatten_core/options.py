@@ -14,7 +14,7 @@ from typing import Any, Literal, get_args
 from . import errors
 
 __all__ = ["Method", "Weights", "Radius", "FrameName", "Relax", "RelaxStart", "METHODS",
-           "MAX_N_V", "MAX_STRAIN", "MAX_DARTS", "FlattenOptions"]
+           "MAX_N_V", "MAX_STRAIN", "MAX_DARTS", "MAX_PIECES", "FlattenOptions"]
 
 Method = Literal["virtual_boundary", "fixed_circle", "lscm"]
 Weights = Literal["inverse_distance", "uniform", "mean_value"]
@@ -34,6 +34,8 @@ MAX_N_V = 100_000
 MAX_STRAIN = 100.0
 #: Most darts a request may ask for (each is another release of the whole patch).
 MAX_DARTS = 64
+#: Most pieces a request may cut a patch into (each cut is two more releases).
+MAX_PIECES = 64
 
 
 @dataclass(frozen=True)
@@ -112,6 +114,13 @@ class FlattenOptions:
         limit holds or this many darts are cut (``auto``: at most 12
         (:data:`flatten_core.darts.AUTO_DARTS`)); the answer's ``darts`` says which
         (:mod:`flatten_core.darts`). Needs ``max_strain``.
+    max_pieces : int from 1 to MAX_PIECES
+        When ``max_strain`` is not met, cut the patch into at most this many pieces
+        (splices: each cut runs across the most strained piece, through its most strained
+        vertex), each flattened on its own and, with ``darts``, darted where it still
+        fails; the pieces are laid out as several patches are, and the answer's
+        ``patches`` lists them (:mod:`flatten_core.splices`). For the saddles a dart
+        cannot release. 1 (the default): one piece. Needs ``max_strain``.
     grain : [x, y, z] | [i, j] | None
         A 3D direction (or two vertex ids, from ``i`` towards ``j``, counted from the
         input's ``index_base``) that the pattern's +x axis follows: the pattern is turned
@@ -151,6 +160,7 @@ class FlattenOptions:
     repair: bool = False
     max_strain: float | None = None
     darts: int | Literal["none", "auto"] = "none"
+    max_pieces: int = 1
     grain: tuple[float, float, float] | tuple[int, int] | None = None
     # -- holes and several patches (flatten_core/patches.py) --
     outline_loop: int = 0
@@ -202,7 +212,7 @@ class FlattenOptions:
         self._check_parts()
 
     def _check_limits(self) -> None:
-        """``max_strain``, ``darts`` and ``grain`` (the material limits)."""
+        """``max_strain``, ``darts``, ``max_pieces`` and ``grain`` (the material limits)."""
         if self.max_strain is not None and (
                 isinstance(self.max_strain, bool) or not isinstance(self.max_strain, Real)
                 or not math.isfinite(self.max_strain)
@@ -220,6 +230,16 @@ class FlattenOptions:
             raise errors.InvalidOption(
                 "darts needs max_strain: darts are cut where the strain limit is not met; "
                 "give max_strain (e.g. 0.05) or darts='none'.", option="darts")
+        if isinstance(self.max_pieces, bool) or not isinstance(self.max_pieces, Integral) \
+                or not 1 <= self.max_pieces <= MAX_PIECES:
+            raise errors.InvalidOption(
+                f"max_pieces must be a whole number from 1 to {MAX_PIECES}; "
+                f"got {self.max_pieces!r}.", option="max_pieces")
+        if self.max_pieces > 1 and self.max_strain is None:
+            raise errors.InvalidOption(
+                "max_pieces needs max_strain: a patch is cut into pieces where the strain "
+                "limit is not met; give max_strain (e.g. 0.05) or max_pieces=1.",
+                option="max_pieces")
         if self.grain is not None:
             g = self.grain
             ok = isinstance(g, (list, tuple)) and len(g) in (2, 3) and not any(

@@ -23,7 +23,7 @@ from .release import ReleaseReport
 from .release.budget import Progress
 
 __all__ = ["Placement", "PatchResult", "convex_hull", "min_area_rectangle", "layout",
-           "place", "auto_gap", "flatten_patches", "rebuild_patches"]
+           "place", "auto_gap", "flatten_patches", "rebuild_patches", "sheet_result"]
 
 #: ``layout_gap="auto"``: this share of the square root of the mean patch area.
 AUTO_GAP_SHARE = 0.05
@@ -371,6 +371,16 @@ def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None,
                         "faces": patch.faces.tolist()})
     if not done:
         raise first_error
+    return sheet_result(mesh, asked, options, done, skipped)
+
+
+def sheet_result(mesh: Mesh, asked: FlattenOptions, options: FlattenOptions,
+                 done: list, skipped: list[dict[str, object]]) -> FlattenResult:
+    """The patterns ``done`` (``(patch, FlattenResult)`` pairs; a patch has ``number``,
+    ``faces``, its rows of ``mesh.faces``, and ``vertices``, its (p,) ids in ``mesh`` in
+    the order of its pattern's first p rows) laid out on one sheet as one result of
+    ``mesh``: the metrics measured as placed, ``asked`` the options as the caller gave
+    them, ``options`` as used (``grain`` as a direction)."""
     t0 = time.perf_counter()
     gap = (auto_gap(sum(r.mesh.area for _, r in done), len(done))
            if options.layout_gap == "auto" else float(options.layout_gap))

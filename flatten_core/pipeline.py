@@ -21,6 +21,7 @@ from .metrics import Metrics, accuracy, measure
 from .options import (
     MAX_DARTS,
     MAX_N_V,
+    MAX_PIECES,
     MAX_STRAIN,
     METHODS,
     FlattenOptions,
@@ -52,6 +53,7 @@ __all__ = [
     "AUTO_RADIUS_FACTORS",
     "MAX_N_V",
     "MAX_DARTS",
+    "MAX_PIECES",
     "MAX_STRAIN",
     "choose_virtual_boundary",
     "patch_loops",
@@ -116,10 +118,11 @@ class FlattenResult:
         Patches left out by ``skip_bad_patches``: ``{"patch", "code", "message",
         "faces"}`` each (their vertices' ``uv`` rows are NaN, their faces not in ``mesh``).
     cut : CutPattern or None
-        With darts cut: the cut patch (or patches), its planar map (more vertices than the
-        input, see ``source_vertex``) and the darts (:class:`flatten_core.darts.CutPattern`);
-        then ``uv`` holds each input vertex's first copy and ``metrics`` are the cut
-        pattern's. None without darts.
+        With darts cut or the patch in pieces (``max_pieces``): the cut patch (or
+        patches), its planar map (more vertices than the input, see ``source_vertex``),
+        the darts and the seams (:class:`flatten_core.darts.CutPattern`); then ``uv``
+        holds each input vertex's first copy and ``metrics`` are the cut pattern's. None
+        otherwise.
     grain_turn : float or None
         With ``grain``: the angle the pattern was turned, radians anticlockwise (with
         several patches, None: each patch's turn is its placement's).
@@ -335,8 +338,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 def flatten(mesh: Mesh, options: FlattenOptions | None = None,
             progress: Progress | None = None,
             time_ceiling: float | None = None) -> FlattenResult:
-    """Flatten a validated mesh: initial map, the optional energy release, darts where
-    ``max_strain`` needs them, then the turn to the ``grain``.
+    """Flatten a validated mesh: initial map, the optional energy release, pieces and
+    darts where ``max_strain`` needs them, then the turn to the ``grain``.
 
     A patch with holes keeps them (see ``outline_loop``); a mesh of several patches is
     flattened patch by patch, each through this function, and laid out on one sheet
@@ -360,6 +363,8 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
         from .patches import flatten_patches
 
         return flatten_patches(mesh, options, progress, time_ceiling)
+    if options.max_pieces > 1:
+        return _flatten_in_pieces(mesh, options, progress, time_ceiling)
     if options.darts == "none":
         result = _flatten_patch(mesh, options, progress, time_ceiling)
     else:
@@ -369,9 +374,120 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
     return result
 
 
+@dataclass(frozen=True)
+class _Piece:
+    """A piece of a spliced patch as :func:`patches.sheet_result` takes it: its number
+    (1, 2, ...), its rows of the faces and its (p,) vertex ids on the split mesh, in its
+    pattern's order."""
+
+    number: int
+    faces: np.ndarray
+    vertices: np.ndarray
+
+
+def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress | None,
+                       time_ceiling: float | None) -> FlattenResult:
+    """The patch in one piece; while ``max_strain`` fails, cut into pieces
+    (:func:`splices.pieces_until`), each flattened one-to-one and, with ``darts``, darted
+    where it still fails; laid out as several patches (:func:`patches.sheet_result`).
+
+    The result is of the input ``mesh``: ``patches`` lists the pieces (their ``faces``
+    rows of the input's, ``vertices`` input ids), ``cut`` the split patch (each piece on
+    vertices of its own, ``source_vertex`` the input's ids), its darts and its seams."""
+    from . import splices
+    from .darts import CutPattern
+    from .patches import sheet_result
+
+    started = time.perf_counter()
+    deadline = None if time_ceiling is None else started + time_ceiling
+    one = replace(options, darts="none", max_pieces=1, grain=None)
+
+    def left() -> float | None:
+        return None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
+
+    def report(share: float) -> None:
+        if progress is not None:
+            progress("pieces", min(share, 0.99))
+
+    first = _flatten_patch(mesh, one, None, time_ceiling, injective=True)
+    report(1.0 / options.max_pieces)
+    count = [1]
+
+    def piece(m: Mesh) -> FlattenResult:
+        count[0] += 1
+        r = _flatten_patch(m, one, None, left(), injective=True)
+        report(count[0] / (2.0 * options.max_pieces))
+        return r
+
+    labels, results, stop = splices.pieces_until(
+        mesh, first, piece, options.max_strain, options.max_pieces, deadline,
+        time.perf_counter)
+    grain = options.grain
+    if grain is not None and len(grain) == 2:  # vertex ids: a direction of the whole
+        from .grain import grain_direction
+
+        grain = tuple(float(x) for x in grain_direction(mesh.vertices, grain))
+    if len(results) == 1:  # no cut could be made: the patch in one piece, as without
+        result = first if options.darts == "none" else _flatten_with_darts(
+            mesh, replace(options, max_pieces=1), progress, left(), first=first)
+        return result if grain is None else _turn_to_grain(result, grain)
+    faces, source = splices.split_mesh(mesh, labels)
+    done, dart_stops = [], []
+    for k, r in enumerate(results):
+        rows = np.flatnonzero(labels == k)
+        sub, _ = splices.submesh(mesh, rows)
+        if options.darts != "none" and not r.metrics.limit_met:
+            r = _flatten_with_darts(sub, replace(options, max_pieces=1, grain=None), None,
+                                    left(), first=r)
+            dart_stops.append("limit_met" if r.cut is None else r.cut.stop)
+        if grain is not None:
+            r = _turn_to_grain(r, grain)
+        own = np.zeros(sub.n_vertices, dtype=np.int64)  # the piece's vertices, split ids
+        own[sub.faces] = faces[rows]
+        done.append((_Piece(k + 1, rows, own), r))
+    split = Mesh(mesh.vertices[source], faces, mesh.repairs)
+    sheet = sheet_result(split, options, replace(options, grain=grain), done, [])
+    # back to the input's ids: the split mesh's first n vertices are the input's own
+    n = mesh.n_vertices
+    cut = sheet.cut
+    if cut is None:
+        cut = CutPattern(mesh=split, uv=sheet.uv, source_vertex=source, darts=(),
+                         stop="limit_met", boundary_length=0.0)
+    else:
+        cut = replace(cut, source_vertex=source[cut.source_vertex],
+                      darts=tuple(replace(d, vertices=source[d.vertices]) for d in cut.darts))
+    if sheet.metrics.limit_met:
+        stop = "limit_met"
+    elif stop == "limit_met":  # every piece met it alone; their darts then did not
+        stop = next((s for s in dart_stops if s != "limit_met"), "cap")
+    cut = replace(cut, stop=stop, boundary_length=_loops_length(mesh),
+                  seams=splices.seam_edges(mesh, labels), pieces=len(results))
+    pieces = tuple(replace(p, vertices=np.unique(source[p.vertices]))
+                   for p in sheet.patches)
+    warnings = list(sheet.warnings)
+    if not sheet.metrics.limit_met:
+        warnings.append(f"max_strain {options.max_strain:g} is not met in {len(results)} "
+                        f"pieces (stop: {cut.stop}); the worst edge strain is "
+                        f"{sheet.metrics.strain_max:.4g} (allow more pieces or darts)")
+    timings = dict(sheet.timings_ms)
+    timings["pieces"] = round(1000.0 * (time.perf_counter() - started), 3)
+    if progress is not None:
+        progress("pieces", 1.0)
+    return replace(sheet, uv=sheet.uv[:n], mesh=mesh, cut=cut, patches=pieces,
+                   warnings=tuple(warnings), timings_ms=timings)
+
+
+def _loops_length(mesh: Mesh) -> float:
+    """3D length of all of ``mesh``'s boundary loops, input units."""
+    return float(sum(np.linalg.norm(mesh.vertices[np.roll(loop, -1)] - mesh.vertices[loop],
+                                    axis=1).sum() for loop in mesh.loops))
+
+
 def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress | None,
-                        time_ceiling: float | None) -> FlattenResult:
+                        time_ceiling: float | None,
+                        first: FlattenResult | None = None) -> FlattenResult:
     """:func:`_flatten_patch`, then darts (:func:`darts.cut_until`) while the limit fails.
+    ``first``: the patch's one-to-one pattern already made (else it is made here).
 
     Each cut patch is flattened with its outline the loop that holds the input's outline
     (a dart from a hole lengthens that hole's loop, which could then outrank it), and
@@ -382,8 +498,9 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
 
     cap = darts.AUTO_DARTS if options.darts == "auto" else int(options.darts)
     share = 1.0 / (1 + cap)
-    first = _flatten_patch(mesh, options, None if progress is None else (
-        lambda stage, x: progress(stage, share * x)), time_ceiling, injective=True)
+    if first is None:
+        first = _flatten_patch(mesh, options, None if progress is None else (
+            lambda stage, x: progress(stage, share * x)), time_ceiling, injective=True)
     if first.metrics.limit_met:
         return first
     started = time.perf_counter()

@@ -39,7 +39,14 @@ from flatten_core.export.options import (
 )
 from flatten_core.mesh.io import FORMATS as FILE_FORMATS
 from flatten_core.metrics import Metrics
-from flatten_core.pipeline import MAX_DARTS, MAX_N_V, MAX_STRAIN, METHODS, FlattenOptions
+from flatten_core.pipeline import (
+    MAX_DARTS,
+    MAX_N_V,
+    MAX_PIECES,
+    MAX_STRAIN,
+    METHODS,
+    FlattenOptions,
+)
 
 __all__ = [
     "SURF1_EXAMPLE",
@@ -101,6 +108,7 @@ OPTION_BOUNDS: dict[str, dict[str, float]] = {
     "relax_time_limit": {"gt": 0, "le": MAX_RELAX_SECONDS},
     "max_strain": {"gt": 0, "le": MAX_STRAIN},
     "darts": {"ge": 1, "le": MAX_DARTS},
+    "max_pieces": {"ge": 1, "le": MAX_PIECES},
     "outline_loop": {"ge": 0, "le": MAX_OUTLINE_LOOP},
     "layout_gap": {"gt": 0, "le": TOL.max_coordinate},
     "sheet_width": {"gt": 0, "le": TOL.max_coordinate},
@@ -380,6 +388,14 @@ class DartsSummary(BaseModel):
                                    "(outlines and holes of the flattened patches).")
     length_ratio: float = Field(description="total_length / boundary_length.")
     items: list[DartInfo]
+    pieces: int = Field(description="Pieces the patch was cut into where darts alone "
+                        "could not meet the limit (`max_pieces`; 1: one piece). Each is "
+                        "one of `patches`.")
+    seam_length: float = Field(description="3D length of the seams between the pieces, "
+                               "model units.")
+    seams: list[list[int]] = Field(description="The input's edges between two pieces, as "
+                                   "pairs of input vertex ids (counted from `index_base`): "
+                                   "each lies on both pieces' outlines.")
 
 
 class PatchPlacement(BaseModel):

@@ -246,9 +246,9 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
         meta["cut"] = {"stop": cut.stop, "boundary_length": cut.boundary_length,
                        "darts": [{"vertices": d.vertices.tolist(),
                                   "planar": d.planar.tolist(), "length": d.length}
-                                 for d in cut.darts]}
+                                 for d in cut.darts], "pieces": cut.pieces}
         arrays = {"cut_faces": cut.mesh.faces, "cut_source": cut.source_vertex,
-                  "cut_uv": cut.uv}
+                  "cut_uv": cut.uv, "cut_seams": cut.seams}
     if result.patches is not None:  # what rebuilds them: loops, and the turn in radians
         meta["patches"] = [{**doc, "loops": [x.tolist() for x in p.loops],
                             "angle": p.placement.angle}
@@ -283,7 +283,9 @@ def _stored_cut(mesh: Mesh, stored: dict[str, Any], arrays: dict[str, np.ndarray
                   for d in stored["darts"])
     return CutPattern(mesh=cut_mesh, uv=arrays["cut_uv"], source_vertex=source,
                       darts=darts, stop=stored["stop"],
-                      boundary_length=stored["boundary_length"])
+                      boundary_length=stored["boundary_length"],
+                      pieces=stored.get("pieces", 1),
+                      seams=arrays.get("cut_seams", np.zeros((0, 2), dtype=np.int64)))
 
 
 def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[str, float]]:
@@ -297,7 +299,8 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
     with np.load(io.BytesIO(data), allow_pickle=False) as npz:
         vertices, faces, uv = npz["vertices"], npz["faces"], npz["uv"]
         meta = orjson.loads(npz["meta"].tobytes())
-        cut_arrays = ({k: npz[k] for k in ("cut_faces", "cut_source", "cut_uv")}
+        cut_arrays = ({k: npz[k] for k in ("cut_faces", "cut_source", "cut_uv",
+                                           "cut_seams") if k in npz.files}
                       if "cut" in meta else None)
     mesh = _validated(vertices, faces, bool(meta.get("skipped")))
     if meta["repairs"]:  # the stored arrays are repair's output; keep what it changed

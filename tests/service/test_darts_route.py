@@ -129,3 +129,47 @@ def test_job_result_keeps_every_patchs_darts():
     got = orjson.loads(document.encode(back, 1))
     want.pop("timings_ms"), got.pop("timings_ms")
     assert got == want
+
+
+SADDLE = shapes.saddle(n=12, curvature=0.8)
+
+
+def test_flatten_in_pieces_answers_the_pieces_and_their_seams(client):
+    vertices, faces = SADDLE
+    r = client.post("/v1/flatten", json={"vertices": vertices.tolist(),
+                                          "faces": (faces + 1).tolist(), "index_base": 1,
+                                          "max_strain": 0.05, "max_pieces": 8})
+    assert r.status_code == 200, r.text
+    body = r.json()
+    FlattenResponse.model_validate(body)
+    cut = body["darts"]
+    assert body["metrics"]["limit_met"] and cut["stop"] == "limit_met"
+    assert cut["pieces"] == len(body["patches"]) >= 2 and cut["count"] == 0
+    seams = np.array(cut["seams"]) - 1
+    assert len(seams) and seams.min() >= 0 and seams.max() < len(vertices)
+    source = np.array(body["planar_mesh"]["source_vertex"]) - 1
+    assert len(source) > len(vertices)  # seam vertices have a copy in each other piece
+    assert np.isin(seams, source[len(vertices):]).any()
+
+
+def test_flatten_in_pieces_refuses_max_pieces_without_a_limit(client):
+    vertices, faces = SADDLE
+    r = client.post("/v1/flatten", json={"vertices": vertices.tolist(),
+                                          "faces": faces.tolist(), "max_pieces": 4})
+    assert r.status_code == 422
+    assert "max_pieces" in r.text
+
+
+def test_job_result_keeps_the_pieces():
+    vertices, faces = SADDLE
+    result = flatten(Mesh.from_arrays(vertices, faces),
+                     FlattenOptions(max_strain=0.05, max_pieces=8))
+    assert result.cut.pieces >= 2
+    stored = work.pack_result(result, 0, ExportOptions(), {})
+    back, _, _, _ = work.unpack_result(stored)
+    assert back.cut.pieces == result.cut.pieces
+    assert np.array_equal(back.cut.seams, result.cut.seams)
+    want = orjson.loads(document.encode(result, 0))
+    got = orjson.loads(document.encode(back, 0))
+    want.pop("timings_ms"), got.pop("timings_ms")
+    assert got == want

@@ -138,7 +138,7 @@ def _outside(bound: dict[str, float], integral: bool) -> list[tuple[str, float]]
 SCHEMA_ONLY = {("relax_iterations", "le"), ("radius", "le"), ("relax_time_limit", "le"),
                ("outline_loop", "le"), ("layout_gap", "le"), ("sheet_width", "le")}
 #: Options the core accepts only beside another (darts are cut against a strain limit).
-COMPANIONS = {"darts": {"max_strain": 0.1}}
+COMPANIONS = {"darts": {"max_strain": 0.1}, "max_pieces": {"max_strain": 0.1}}
 
 
 @pytest.mark.parametrize("core, params, bounds", [

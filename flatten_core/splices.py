@@ -1,0 +1,253 @@
+"""Splices: a patch cut into pieces where its pattern cannot meet a strain limit in one.
+
+A dart releases an angle deficit (a bump's cap, a fingertip): its sides part as the
+pattern opens. A saddle's excess angle cannot be released so: the sides of a slit through
+it would have to overlap, a one-to-one pattern presses them together, and its edges take
+the strain (docs/darts.md). Shops cut such a part into pieces and seam them (a glove's
+fourchettes, a sail's panels, a composite ply's splices). :func:`pieces_until` cuts the
+patch in two across its most strained vertex, flattens each piece, and cuts the most
+strained piece again, until every piece meets the limit or ``max_pieces`` is reached;
+:func:`split_mesh` then gives each piece its own copies of the vertices on its seams, so
+the pieces become the patches of one mesh, laid out as several patches are
+(:mod:`flatten_core.patches`).
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+from . import errors
+from .mesh import Mesh
+
+__all__ = ["halve", "split_mesh", "seam_edges", "submesh", "pieces_until"]
+
+#: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller.
+MIN_PIECE_FACES = 16
+#: Neither side of a cut may hold less than this share of the piece's faces.
+MIN_SIDE_SHARE = 0.1
+#: Where a cut is tried when the one through the worst vertex fails: these quantiles of
+#: the faces' ``d_a - d_b`` (the middle first).
+SIDE_QUANTILES = (0.5, 0.35, 0.65, 0.2, 0.8)
+
+
+def submesh(mesh: Mesh, rows: np.ndarray) -> tuple[Mesh, np.ndarray]:
+    """The faces ``rows`` of ``mesh`` as a validated mesh of their own, and its (p,)
+    vertex ids in ``mesh``, ascending."""
+    ids, local = np.unique(mesh.faces[rows], return_inverse=True)
+    return Mesh.from_arrays(mesh.vertices[ids], local.reshape(-1, 3)), ids
+
+
+def _graph(mesh: Mesh) -> sp.csr_matrix:
+    i, j = mesh.edges.T
+    w = mesh.edge_lengths
+    n = mesh.n_vertices
+    return sp.csr_matrix((np.r_[w, w], (np.r_[i, j], np.r_[j, i])), shape=(n, n))
+
+
+def _face_neighbours(mesh: Mesh) -> np.ndarray:
+    """(m, 3) int64 the face across each edge of each face, -1 on the boundary."""
+    f = mesh.faces
+    m = len(f)
+    a = f.reshape(-1)
+    b = np.roll(f, -1, axis=1).reshape(-1)
+    key = np.minimum(a, b) * mesh.n_vertices + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    out = np.full(3 * m, -1, dtype=np.int64)
+    same = np.flatnonzero(k[1:] == k[:-1])
+    out[order[same]] = order[same + 1] // 3
+    out[order[same + 1]] = order[same] // 3
+    return out.reshape(m, 3)
+
+
+def halve(mesh: Mesh, worst: np.ndarray) -> np.ndarray | None:
+    """Face labels (m,) int64, 0 ... k - 1, of a cut of ``mesh`` into pieces, or None.
+
+    The cut runs through the vertex with the largest ``worst`` (N,) (each vertex's largest
+    edge strain) between the two ends of the patch's longest extent through it (``a``
+    the vertex farthest from it in 3D along the edges, ``b`` the farthest from ``a``):
+    the faces nearer ``a`` than that vertex is, relative to ``b`` (``d_a - d_b`` below
+    its value there), go to one side, the rest to the other, so the seam crosses the
+    patch where it is most strained. When that leaves a side under
+    :data:`MIN_SIDE_SHARE` of the faces, or a piece that is not a mesh of its own, the
+    seam is moved to :data:`SIDE_QUANTILES` of ``d_a - d_b`` in turn. No piece may have
+    more loops than the patch: a ring cut (around a finger) would give the rest a hole,
+    and a disk's one-to-one pattern is what the release keeps. A face with two neighbours
+    across the seam changes side, and a part smaller than :data:`MIN_PIECE_FACES` joins
+    the other side. Each side's edge-connected parts are pieces. None when no cut gives
+    valid pieces.
+    """
+    m = mesh.n_faces
+    if m < 2 * MIN_PIECE_FACES:
+        return None
+    graph = _graph(mesh)
+    w = int(np.argmax(worst))
+    a = int(np.argmax(np.where(np.isfinite(d := csgraph.dijkstra(graph, indices=w)), d, -1)))
+    da = csgraph.dijkstra(graph, indices=a)
+    b = int(np.argmax(np.where(np.isfinite(da), da, -1)))
+    db = csgraph.dijkstra(graph, indices=b)
+    level = (da - db)[mesh.faces].mean(axis=1)
+    neighbours = _face_neighbours(mesh)
+    tries = [float(da[w] - db[w])] + [float(np.quantile(level, q)) for q in SIDE_QUANTILES]
+    for threshold in tries:
+        side = (level < threshold).astype(np.int64)
+        share = side.mean()
+        if min(share, 1.0 - share) < MIN_SIDE_SHARE:
+            continue
+        across = np.where(neighbours >= 0, side[np.maximum(neighbours, 0)], side[:, None])
+        side = np.where((across != side[:, None]).sum(axis=1) >= 2, 1 - side, side)
+        labels = _parts(neighbours, side)
+        if labels is not None and _all_valid(mesh, labels, len(mesh.loops)):
+            return labels
+    return None
+
+
+def _parts(neighbours: np.ndarray, side: np.ndarray) -> np.ndarray | None:
+    """Labels of the edge-connected parts of each side (a part smaller than
+    :data:`MIN_PIECE_FACES` joins the other side first), or None when one part is left."""
+    m = len(side)
+    f = np.repeat(np.arange(m), 3)
+    g = neighbours.reshape(-1)
+    for _ in range(2):
+        keep = (g >= 0) & (side[f] == side[np.maximum(g, 0)])
+        adjacency = sp.csr_matrix((np.ones(int(keep.sum())), (f[keep], g[keep])),
+                                  shape=(m, m))
+        count, labels = csgraph.connected_components(adjacency, directed=False)
+        small = np.bincount(labels)[labels] < MIN_PIECE_FACES
+        if not small.any():
+            break
+        side = np.where(small, 1 - side, side)
+    if count < 2 or small.any():
+        return None
+    return labels.astype(np.int64)
+
+
+def _all_valid(mesh: Mesh, labels: np.ndarray, most_loops: int) -> bool:
+    """Whether each labelled piece is a mesh of its own (no vertex joining two of its fans,
+    no handle) with at most ``most_loops`` boundary loops."""
+    for k in range(int(labels.max()) + 1):
+        try:
+            piece, _ = submesh(mesh, np.flatnonzero(labels == k))
+        except errors.MeshError:
+            return False
+        if piece.n_patches != 1 or len(piece.loops) > most_loops:
+            return False
+    return True
+
+
+def split_mesh(mesh: Mesh, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``mesh``'s faces with each piece on vertices of its own.
+
+    A vertex on the seams of several pieces keeps its id in the lowest-numbered of them
+    and gets a copy in each other, ids ``n`` onwards.
+
+    Returns
+    -------
+    faces : (m, 3) int64
+        The faces row for row, on the split vertex ids.
+    source : (N,) int64
+        For each split vertex, the input vertex it came from (``source[:n]`` is
+        ``arange(n)``).
+    """
+    n = mesh.n_vertices
+    corner = mesh.faces.reshape(-1)
+    piece = np.repeat(labels, 3)
+    pairs, at = np.unique(corner * (int(labels.max()) + 1) + piece, return_inverse=True)
+    vertex = pairs // (int(labels.max()) + 1)
+    first = np.r_[True, vertex[1:] != vertex[:-1]]  # the lowest piece of each vertex
+    ids = np.where(first, vertex, n + np.cumsum(~first) - 1)
+    source = np.concatenate([np.arange(n), vertex[~first]]).astype(np.int64)
+    return ids[at].reshape(-1, 3).astype(np.int64), source
+
+
+def seam_edges(mesh: Mesh, labels: np.ndarray) -> np.ndarray:
+    """(s, 2) int64 the edges of ``mesh`` whose two faces lie in different pieces."""
+    neighbours = _face_neighbours(mesh)
+    f = np.repeat(np.arange(mesh.n_faces), 3).reshape(-1, 3)
+    cross = (neighbours >= 0) & (labels[np.maximum(neighbours, 0)] != labels[:, None])
+    cross &= f < neighbours  # each edge once
+    a = mesh.faces[cross]
+    b = np.roll(mesh.faces, -1, axis=1)[cross]
+    return np.sort(np.stack([a, b], axis=1), axis=1)
+
+
+def pieces_until(mesh: Mesh, first: Any, flatten_piece: Callable[[Mesh], Any],
+                 max_strain: float, max_pieces: int,
+                 deadline: float | None = None,
+                 clock: Callable[[], float] | None = None,
+                 ) -> tuple[np.ndarray, list[Any], str]:
+    """Cut ``mesh`` into pieces until each one's pattern meets ``max_strain``.
+
+    The most strained piece is cut by :func:`halve` and its pieces flattened by
+    ``flatten_piece``, as long as some piece fails the limit and fewer than
+    ``max_pieces`` exist.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The patch.
+    first : FlattenResult
+        Its pattern in one piece.
+    flatten_piece : callable
+        ``flatten_piece(piece_mesh) -> FlattenResult``.
+    max_strain, max_pieces
+        The limit, and the most pieces.
+    deadline, clock
+        ``clock()`` time after which no piece is cut.
+
+    Returns
+    -------
+    labels : (m,) int64
+        Each face's piece, 0 ... k - 1.
+    results : list of FlattenResult
+        Each piece's pattern, of :func:`submesh` of its faces.
+    stop : str
+        ``limit_met``, ``cap`` (``max_pieces`` reached, or no piece left that can be cut),
+        or ``time_limit``.
+    """
+    from .darts import vertex_strain
+
+    rows = [np.arange(mesh.n_faces)]
+    results = [first]
+    # the failing pieces, most strained first: (-worst strain, index)
+    heap = [(-first.metrics.strain_max, 0)] if not first.metrics.limit_met else []
+    stop = "limit_met"
+    while heap:
+        if len(rows) >= max_pieces:
+            stop = "cap"
+            break
+        if deadline is not None and clock() >= deadline:
+            stop = "time_limit"
+            break
+        _, k = heapq.heappop(heap)
+        piece, _ = submesh(mesh, rows[k]) if len(rows) > 1 else (mesh, None)
+        labels = halve(piece, vertex_strain(piece, results[k].metrics.edge_strain))
+        if labels is None or len(rows) - 1 + int(labels.max()) + 1 > max_pieces:
+            stop = "cap"  # this piece stays as it is; the next may still be cut
+            continue
+        whole = rows[k]
+        for part in range(int(labels.max()) + 1):
+            own = whole[labels == part]
+            r = flatten_piece(submesh(mesh, own)[0])
+            index = k if part == 0 else len(rows)
+            if part == 0:
+                rows[k], results[k] = own, r
+            else:
+                rows.append(own)
+                results.append(r)
+            if not r.metrics.limit_met:
+                heapq.heappush(heap, (-r.metrics.strain_max, index))
+    if stop == "limit_met" and not all(r.metrics.limit_met for r in results):
+        stop = "cap"
+    elif all(r.metrics.limit_met for r in results):
+        stop = "limit_met"
+    labels = np.zeros(mesh.n_faces, dtype=np.int64)
+    for k, own in enumerate(rows):
+        labels[own] = k
+    return labels, results, stop

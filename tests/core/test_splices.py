@@ -1,0 +1,115 @@
+"""max_pieces: a patch cut into pieces (splices) where one piece cannot meet max_strain."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+
+from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
+from flatten_core.export.dxf import write_dxf
+from flatten_core.mesh.geometry import signed_areas
+from flatten_core.release.flip_guard import boundary_self_overlaps
+from flatten_core.splices import halve, seam_edges, split_mesh, submesh
+
+LIMIT = 0.05
+
+
+@pytest.fixture(scope="module")
+def saddle() -> Mesh:
+    """A saddle whose one-piece pattern strains past 5 %: its excess angle is what a
+    dart cannot release."""
+    return Mesh.from_arrays(*shapes.saddle(n=12, curvature=0.8))
+
+
+@pytest.fixture(scope="module")
+def pieces(saddle):
+    return flatten(saddle, FlattenOptions(max_strain=LIMIT, max_pieces=8))
+
+
+def test_one_piece_fails_the_limit(saddle):
+    r = flatten(saddle, FlattenOptions(max_strain=LIMIT))
+    assert not r.metrics.limit_met and r.metrics.strain_max > LIMIT
+
+
+def test_pieces_meet_the_limit_one_to_one(saddle, pieces):
+    r, cut = pieces, pieces.cut
+    assert r.metrics.limit_met and cut.stop == "limit_met"
+    assert 2 <= cut.pieces <= 8 and len(r.patches) == cut.pieces
+    # strain measured independently from the planar mesh and source_vertex
+    faces, source, uv = cut.mesh.faces, cut.source_vertex, cut.uv
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    l3 = np.linalg.norm(saddle.vertices[source[e[:, 0]]] - saddle.vertices[source[e[:, 1]]],
+                        axis=1)
+    l2 = np.linalg.norm(uv[e[:, 0]] - uv[e[:, 1]], axis=1)
+    assert (np.abs(l2 - l3) / l3).max() <= LIMIT
+    assert (signed_areas(uv, faces) > 0).all()
+    # each piece a disk of its own, lying nowhere on itself or on another
+    rows = np.sort(np.concatenate([p.faces for p in r.patches]))
+    assert np.array_equal(rows, np.arange(saddle.n_faces))
+    for p in r.patches:
+        assert len(p.loops) == 1
+        assert not boundary_self_overlaps(uv, p.loops)
+    assert np.array_equal(r.uv, uv[:saddle.n_vertices])
+
+
+def test_seams_lie_on_two_pieces(saddle, pieces):
+    cut = pieces.cut
+    assert len(cut.seams) and cut.seam_length > 0
+    edges = {tuple(e) for e in saddle.edges.tolist()}
+    piece_of = np.zeros(saddle.n_faces, dtype=np.int64)
+    for k, p in enumerate(pieces.patches):
+        piece_of[p.faces] = k
+    for a, b in cut.seams.tolist():
+        assert (a, b) in edges
+        both = np.flatnonzero((saddle.faces == a).any(axis=1) & (saddle.faces == b).any(axis=1))
+        assert len(set(piece_of[both].tolist())) == 2
+    summary = cut.summary()
+    assert summary["pieces"] == cut.pieces and summary["seams"] == cut.seams.tolist()
+
+
+def test_pieces_export_as_patches(pieces):
+    import ezdxf
+
+    doc = ezdxf.read(io.StringIO(write_dxf(pieces).decode("utf-8")))
+    outlines = [e for e in doc.modelspace() if e.dxf.layer == "OUTLINE"]
+    assert len(outlines) == pieces.cut.pieces
+    for line, p in zip(outlines, pieces.patches, strict=True):
+        assert len(line) == len(p.loops[0])
+
+
+def test_split_mesh_gives_each_piece_its_own_vertices(saddle):
+    labels = halve(saddle, np.arange(saddle.n_vertices, dtype=float))
+    assert labels is not None and labels.max() >= 1
+    faces, source = split_mesh(saddle, labels)
+    assert np.array_equal(source[faces], saddle.faces)  # row for row, the same corners
+    assert np.array_equal(source[:saddle.n_vertices], np.arange(saddle.n_vertices))
+    for a in range(labels.max() + 1):
+        for b in range(a):
+            assert not np.intersect1d(faces[labels == a], faces[labels == b]).size
+    seams = seam_edges(saddle, labels)
+    on_seam = np.unique(seams)
+    copies = len(source) - saddle.n_vertices
+    assert copies >= len(on_seam)  # every seam vertex has a copy in its other piece
+    split = Mesh.from_arrays(saddle.vertices[source], faces)
+    assert split.n_patches == labels.max() + 1
+    for k in range(labels.max() + 1):
+        piece, _ = submesh(saddle, np.flatnonzero(labels == k))
+        assert len(piece.loops) == 1
+
+
+def test_a_patch_too_small_to_cut_is_not_cut():
+    mesh = Mesh.from_arrays(*shapes.saddle(n=3, curvature=0.8))
+    assert halve(mesh, np.zeros(mesh.n_vertices)) is None
+
+
+@pytest.mark.parametrize("bad", [0, 65, True, 2.5, "auto"])
+def test_max_pieces_rejects_bad_values(bad):
+    with pytest.raises(errors.InvalidOption, match="max_pieces"):
+        FlattenOptions(max_strain=0.1, max_pieces=bad)
+
+
+def test_max_pieces_needs_max_strain():
+    with pytest.raises(errors.InvalidOption, match="needs max_strain"):
+        FlattenOptions(max_pieces=4)
