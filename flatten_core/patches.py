@@ -464,6 +464,8 @@ class _Sheet:
         uv = np.full((n, 2), np.nan)
         self._darts: list = []
         self._stops: list[str] = []
+        self._seams: list[np.ndarray] = []  # a patch in pieces: its seams, input ids
+        self._pieces = len(done)
         count = n
         for (patch, r), where in zip(done, placements, strict=True):
             p = len(patch.vertices)
@@ -478,6 +480,8 @@ class _Sheet:
                 self._darts += [replace(d, vertices=patch.vertices[d.vertices],
                                         planar=ids[d.planar]) for d in r.cut.darts]
                 self._stops.append(r.cut.stop)
+                self._seams.append(patch.vertices[r.cut.seams])
+                self._pieces += r.cut.pieces - 1
             faces[patch.faces] = ids[r.planar_mesh.faces]
             self.ids.append(ids)
             self.rows.append(patch.faces)
@@ -491,8 +495,8 @@ class _Sheet:
 
     def cut(self, out_mesh: Mesh):
         """The sheet as one :class:`~flatten_core.darts.CutPattern` (the kept faces of
-        ``out_mesh``), or None when no patch has a dart."""
-        if not self._darts:
+        ``out_mesh``), or None when no patch has a dart or pieces."""
+        if not self._darts and not self._seams:
             return None
         from .darts import CutPattern
 
@@ -501,6 +505,8 @@ class _Sheet:
         vertices.setflags(write=False)
         faces.setflags(write=False)
         stop = next((s for s in self._stops if s != "limit_met"), "limit_met")
+        seams = (np.concatenate(self._seams) if self._seams
+                 else np.zeros((0, 2), dtype=np.int64))
         return CutPattern(mesh=Mesh(vertices, faces, out_mesh.repairs), uv=self.uv,
                           source_vertex=self.source, darts=tuple(self._darts), stop=stop,
-                          boundary_length=self._length)
+                          boundary_length=self._length, pieces=self._pieces, seams=seams)

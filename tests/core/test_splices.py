@@ -113,3 +113,16 @@ def test_max_pieces_rejects_bad_values(bad):
 def test_max_pieces_needs_max_strain():
     with pytest.raises(errors.InvalidOption, match="needs max_strain"):
         FlattenOptions(max_pieces=4)
+
+
+def test_each_patch_of_several_is_cut_into_its_own_pieces(saddle):
+    v, f = saddle.vertices, saddle.faces
+    two = Mesh.from_arrays(np.concatenate([v, v + [5.0, 0.0, 0.0]]),
+                           np.concatenate([f, f + len(v)]))
+    r = flatten(two, FlattenOptions(max_strain=LIMIT, max_pieces=8))
+    assert r.metrics.limit_met and len(r.patches) == 2
+    cut = r.cut
+    assert cut.pieces >= 4 and len(cut.seams)
+    halves = cut.seams >= len(v)
+    assert (halves.all(axis=1) | ~halves.any(axis=1)).all()  # no seam joins the two
+    assert halves.all(axis=1).any() and (~halves).all(axis=1).any()
