@@ -115,10 +115,11 @@ class FlattenOptions:
         (:data:`flatten_core.darts.AUTO_DARTS`)); the answer's ``darts`` says which
         (:mod:`flatten_core.darts`). Needs ``max_strain``.
     max_pieces : int from 1 to MAX_PIECES
-        When ``max_strain`` is not met, cut the patch into at most this many pieces
-        (splices: each cut runs across the most strained piece, through its most strained
-        vertex), each flattened on its own and, with ``darts``, darted where it still
-        fails; the pieces are laid out as several patches are, and the answer's
+        When ``max_strain`` is not met (with ``darts``, by the patch with at most 3
+        darts), cut the patch into at most this many pieces (splices: each cut runs across
+        the most strained piece, through its most strained vertex), each flattened on its
+        own and, with ``darts``, darted where it still fails; the pieces are laid out as
+        several patches are, and the answer's
         ``patches`` lists them (:mod:`flatten_core.splices`). For the saddles a dart
         cannot release. 1 (the default): one piece. Needs ``max_strain``.
     grain : [x, y, z] | [i, j] | None

@@ -387,9 +387,10 @@ class _Piece:
 
 def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress | None,
                        time_ceiling: float | None) -> FlattenResult:
-    """The patch in one piece; while ``max_strain`` fails, cut into pieces
-    (:func:`splices.pieces_until`), each flattened one-to-one and, with ``darts``, darted
-    where it still fails; laid out as several patches (:func:`patches.sheet_result`).
+    """The patch in one piece (with ``darts``, with at most :data:`splices.DARTS_FIRST`
+    darts); while ``max_strain`` fails, cut into pieces (:func:`splices.pieces_until`),
+    each flattened one-to-one and, with ``darts``, darted where it still fails; laid out
+    as several patches (:func:`patches.sheet_result`).
 
     The result is of the input ``mesh``: ``patches`` lists the pieces (their ``faces``
     rows of the input's, ``vertices`` input ids), ``cut`` the split patch (each piece on
@@ -410,6 +411,14 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
             progress("pieces", min(share, 0.99))
 
     first = _flatten_patch(mesh, one, None, time_ceiling, injective=True)
+    if options.darts != "none" and not first.metrics.limit_met:  # a few darts first
+        few = splices.DARTS_FIRST if options.darts == "auto" else min(
+            splices.DARTS_FIRST, int(options.darts))
+        darted = _flatten_with_darts(mesh, replace(options, darts=few, max_pieces=1,
+                                                   grain=None), None, left(), first=first)
+        if darted.metrics.limit_met:
+            return darted if options.grain is None else _turn_to_grain(darted,
+                                                                       options.grain)
     report(1.0 / options.max_pieces)
     count = [1]
 

@@ -25,8 +25,11 @@ from scipy.sparse import csgraph
 from . import errors
 from .mesh import Mesh
 
-__all__ = ["halve", "split_mesh", "seam_edges", "submesh", "pieces_until"]
+__all__ = ["DARTS_FIRST", "halve", "split_mesh", "seam_edges", "submesh", "pieces_until"]
 
+#: With darts, the most a patch gets in one piece before it is cut into pieces: a dart
+#: or two is a shorter seam than a cut across (nefertiti at 0.10: one dart, or 3 pieces).
+DARTS_FIRST = 3
 #: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller.
 MIN_PIECE_FACES = 16
 #: Neither side of a cut may hold less than this share of the piece's faces.

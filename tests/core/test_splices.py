@@ -11,7 +11,7 @@ from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
 from flatten_core.export.dxf import write_dxf
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.release.flip_guard import boundary_self_overlaps
-from flatten_core.splices import halve, seam_edges, split_mesh, submesh
+from flatten_core.splices import DARTS_FIRST, halve, seam_edges, split_mesh, submesh
 
 LIMIT = 0.05
 
@@ -126,3 +126,11 @@ def test_each_patch_of_several_is_cut_into_its_own_pieces(saddle):
     halves = cut.seams >= len(v)
     assert (halves.all(axis=1) | ~halves.any(axis=1)).all()  # no seam joins the two
     assert halves.all(axis=1).any() and (~halves).all(axis=1).any()
+
+
+def test_a_few_darts_come_before_pieces():
+    """A cap that a dart or two brings within the limit stays one piece."""
+    cap = Mesh.from_arrays(*shapes.sphere_cap(n=16, half_angle=1.0))
+    r = flatten(cap, FlattenOptions(max_strain=LIMIT, darts="auto", max_pieces=8))
+    assert r.metrics.limit_met and r.patches is None
+    assert 1 <= len(r.cut.darts) <= DARTS_FIRST and r.cut.pieces == 1
