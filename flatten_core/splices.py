@@ -32,6 +32,9 @@ __all__ = ["DARTS_FIRST", "halve", "split_mesh", "seam_edges", "submesh", "piece
 DARTS_FIRST = 3
 #: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller.
 MIN_PIECE_FACES = 16
+#: Rings of vertices about the first arm of a cut over a vertex that its second arm
+#: keeps out of (:func:`_through`).
+ARM_RINGS = 2
 #: Neither side of a cut may hold less than this share of the piece's faces.
 MIN_SIDE_SHARE = 0.1
 #: Where a cut is tried when the one through the worst vertex fails: these quantiles of
@@ -69,7 +72,7 @@ def _face_neighbours(mesh: Mesh) -> np.ndarray:
     return out.reshape(m, 3)
 
 
-def halve(mesh: Mesh, worst: np.ndarray) -> np.ndarray | None:
+def halve(mesh: Mesh, worst: np.ndarray, max_strain: float) -> np.ndarray | None:
     """Face labels (m,) int64, 0 ... k - 1, of a cut of ``mesh`` into pieces, or None.
 
     The cut runs through the vertex with the largest ``worst`` (N,) (each vertex's largest
@@ -83,8 +86,10 @@ def halve(mesh: Mesh, worst: np.ndarray) -> np.ndarray | None:
     more loops than the patch: a ring cut (around a finger) would give the rest a hole,
     and a disk's one-to-one pattern is what the release keeps. A face with two neighbours
     across the seam changes side, and a part smaller than :data:`MIN_PIECE_FACES` joins
-    the other side. Each side's edge-connected parts are pieces. None when no cut gives
-    valid pieces.
+    the other side. Each side's edge-connected parts are pieces. When no such cut gives
+    valid pieces (on a hand every cut across a finger is a ring), the cut runs along the
+    surface instead, over its most curved strained vertex (:func:`_through`); None when
+    that fails too.
     """
     m = mesh.n_faces
     if m < 2 * MIN_PIECE_FACES:
@@ -108,7 +113,80 @@ def halve(mesh: Mesh, worst: np.ndarray) -> np.ndarray | None:
         labels = _parts(neighbours, side)
         if labels is not None and _all_valid(mesh, labels, len(mesh.loops)):
             return labels
-    return None
+    return _through(mesh, graph, neighbours, worst, max_strain)
+
+
+def _through(mesh: Mesh, graph: sp.csr_matrix, neighbours: np.ndarray,
+             worst: np.ndarray, max_strain: float) -> np.ndarray | None:
+    """Face labels of a cut along a path from the boundary over the most curved strained
+    vertex ``w`` and back to the boundary, or None.
+
+    ``w``: of the interior vertices with an edge past ``max_strain`` (all interior ones
+    when none is), the one with the most angle deficit about it
+    (:func:`flatten_core.darts.curvature_score`: a cone's tip, a fingertip). One arm is
+    the shortest path in 3D from ``w`` to the boundary, the other the shortest that keeps
+    :data:`ARM_RINGS` rings away from the first outside ``w``'s own rings and ends
+    there too, so the two leave ``w`` on opposite sides: a finger is cut front from back,
+    as a glove's pattern is, where every cut across it would be a ring. None when no
+    second arm exists, or the pieces are invalid or one holds under
+    :data:`MIN_SIDE_SHARE` of the faces.
+    """
+    from .darts import curvature_score
+
+    n = mesh.n_vertices
+    inner = np.ones(n, dtype=bool)
+    inner[np.concatenate(mesh.loops)] = False
+    strained = inner & (worst > max_strain)
+    pool = np.flatnonzero(strained if strained.any() else inner)
+    if not len(pool):
+        return None
+    w = int(pool[np.argmax(curvature_score(mesh)[pool])])
+    hops = graph.copy()
+    hops.data[:] = 1.0
+
+    def rings(seeds: list[int]) -> np.ndarray:
+        near = np.zeros(n, dtype=bool)
+        near[seeds] = True
+        for _ in range(ARM_RINGS):
+            near |= (hops @ near.astype(np.float64)) > 0
+        return near
+
+    def arm(g: sp.csr_matrix, ends: np.ndarray) -> list[int] | None:
+        d, pred = csgraph.dijkstra(g, indices=w, return_predecessors=True)
+        ends = np.flatnonzero(ends & ~inner & np.isfinite(d))
+        if not len(ends):
+            return None
+        path = [int(ends[np.argmin(d[ends])])]
+        while path[-1] != w:
+            path.append(int(pred[path[-1]]))
+        return path[::-1]
+
+    first = arm(graph, np.ones(n, dtype=bool))
+    if first is None:
+        return None
+    near = rings(first)
+    allowed = ~(near & ~rings([w]))
+    allowed[first[1:]] = False
+    allowed[w] = True
+    keep = sp.diags(allowed.astype(np.float64))
+    second = arm(keep @ graph @ keep, ~near)
+    if second is None:
+        return None
+    path = np.array(first[::-1] + second[1:], dtype=np.int64)
+    cut = np.minimum(path[:-1], path[1:]) * n + np.maximum(path[:-1], path[1:])
+    f = mesh.faces
+    a, b = f.reshape(-1), np.roll(f, -1, axis=1).reshape(-1)
+    crossing = np.isin(np.minimum(a, b) * n + np.maximum(a, b), cut).reshape(-1, 3)
+    m = len(f)
+    rows = np.repeat(np.arange(m), 3)
+    g = np.where(crossing, -1, neighbours).reshape(-1)
+    ok = g >= 0
+    adjacency = sp.csr_matrix((np.ones(int(ok.sum())), (rows[ok], g[ok])), shape=(m, m))
+    count, labels = csgraph.connected_components(adjacency, directed=False)
+    if count < 2 or np.bincount(labels).min() < max(MIN_PIECE_FACES, MIN_SIDE_SHARE * m):
+        return None
+    labels = labels.astype(np.int64)
+    return labels if _all_valid(mesh, labels, len(mesh.loops)) else None
 
 
 def _parts(neighbours: np.ndarray, side: np.ndarray) -> np.ndarray | None:
@@ -230,7 +308,8 @@ def pieces_until(mesh: Mesh, first: Any, flatten_piece: Callable[[Mesh], Any],
             break
         _, k = heapq.heappop(heap)
         piece, _ = submesh(mesh, rows[k]) if len(rows) > 1 else (mesh, None)
-        labels = halve(piece, vertex_strain(piece, results[k].metrics.edge_strain))
+        labels = halve(piece, vertex_strain(piece, results[k].metrics.edge_strain),
+                       max_strain)
         if labels is None or len(rows) - 1 + int(labels.max()) + 1 > max_pieces:
             stop = "cap"  # this piece stays as it is; the next may still be cut
             continue

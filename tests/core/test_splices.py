@@ -7,7 +7,7 @@ import io
 import numpy as np
 import pytest
 
-from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
+from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes, splices
 from flatten_core.export.dxf import write_dxf
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.release.flip_guard import boundary_self_overlaps
@@ -80,7 +80,7 @@ def test_pieces_export_as_patches(pieces):
 
 
 def test_split_mesh_gives_each_piece_its_own_vertices(saddle):
-    labels = halve(saddle, np.arange(saddle.n_vertices, dtype=float))
+    labels = halve(saddle, np.arange(saddle.n_vertices, dtype=float), LIMIT)
     assert labels is not None and labels.max() >= 1
     faces, source = split_mesh(saddle, labels)
     assert np.array_equal(source[faces], saddle.faces)  # row for row, the same corners
@@ -101,7 +101,7 @@ def test_split_mesh_gives_each_piece_its_own_vertices(saddle):
 
 def test_a_patch_too_small_to_cut_is_not_cut():
     mesh = Mesh.from_arrays(*shapes.saddle(n=3, curvature=0.8))
-    assert halve(mesh, np.zeros(mesh.n_vertices)) is None
+    assert halve(mesh, np.zeros(mesh.n_vertices), LIMIT) is None
 
 
 @pytest.mark.parametrize("bad", [0, 65, True, 2.5, "auto"])
@@ -134,3 +134,34 @@ def test_a_few_darts_come_before_pieces():
     r = flatten(cap, FlattenOptions(max_strain=LIMIT, darts="auto", max_pieces=8))
     assert r.metrics.limit_met and r.patches is None
     assert 1 <= len(r.cut.darts) <= DARTS_FIRST and r.cut.pieces == 1
+
+
+def test_a_cut_along_a_finger_runs_over_its_tip():
+    """A tube closed by a cap, open at one end (a finger): a cut across it is a ring,
+    which would leave the rest a hole; the cut along it runs from the open end over the
+    most curved vertex (the cap's apex) and back, into two disks."""
+    n_around, n_along = 16, 10
+    t = np.linspace(0.0, 2.0 * np.pi, n_around, endpoint=False)
+    rings = [np.c_[np.cos(t), np.sin(t), np.full(n_around, z)]
+             for z in np.linspace(0.0, 3.0, n_along)]
+    rings += [np.c_[r * np.cos(t), r * np.sin(t), np.full(n_around, 3.0 + h)]
+              for r, h in ((0.8, 0.6), (0.45, 0.9))]
+    v = np.concatenate(rings + [[[0.0, 0.0, 3.98]]])
+    faces = []
+    for k in range(len(rings) - 1):
+        a, b = k * n_around, (k + 1) * n_around
+        for i in range(n_around):
+            j = (i + 1) % n_around
+            faces += [[a + i, a + j, b + j], [a + i, b + j, b + i]]
+    top, last = len(v) - 1, (len(rings) - 1) * n_around
+    faces += [[last + i, last + (i + 1) % n_around, top] for i in range(n_around)]
+    finger = Mesh.from_arrays(v, np.array(faces))
+    assert len(finger.loops) == 1
+    labels = splices._through(finger, splices._graph(finger),
+                              splices._face_neighbours(finger),
+                              np.ones(finger.n_vertices), LIMIT)
+    assert labels is not None and labels.max() == 1
+    for k in range(2):
+        piece, ids = submesh(finger, np.flatnonzero(labels == k))
+        assert len(piece.loops) == 1
+        assert top in ids and (finger.vertices[ids, 2] < 0.5).any()  # tip to open end
