@@ -37,3 +37,17 @@ def test_the_darts_study_writes_a_row_and_keeps_the_reading(tmp_path):
     text = out.read_text(encoding="utf-8")
     assert "| sphere_cap | " in text and "an earlier table" not in text
     assert text.endswith("## Reading\n\nkept by hand\n")
+
+
+def test_the_darts_study_writes_a_row_in_pieces(tmp_path):
+    mesh = Mesh.from_arrays(*shapes.saddle(n=12, curvature=0.8))
+    row, result = bench_darts.run("saddle", mesh, 0.05, None, max_pieces=8)
+    assert row["max_pieces"] == 8 and row["pieces"] == result.cut.pieces >= 2
+    assert row["seam_ratio"] == pytest.approx(result.cut.seam_length
+                                              / result.cut.boundary_length)
+    one = {**row, "max_pieces": 1, "pieces": 1, "seam_ratio": 0.0, "met": False}
+    out = tmp_path / "darts.md"
+    bench_darts.report([one, row], out)
+    text = out.read_text(encoding="utf-8")
+    assert f"| {row['pieces']} of 8 | {row['seam_ratio']:.3f} |" in text
+    assert "In one piece: limit met on 0 of 1 runs" in text and "in pieces: on 1 of 1" in text
