@@ -167,9 +167,15 @@ def report(rows: list[dict], out: Path) -> None:
         "(`+`: with uncommitted changes to `flatten_core`).",
         "",
         "`pieces`: with `--pieces N` (`max_pieces=N`, `flatten_core/splices.py`), the "
-        "pieces the patch was cut into (of at most N) where one piece failed the limit, "
-        "each flattened one-to-one and darted where it still failed, and the seams' 3D "
-        "length over the boundary's; rows without it are one piece (`max_pieces=1`).",
+        "pieces the patch was cut into (of at most N) where one piece failed the limit "
+        "with at most 3 darts: the most strained piece is cut in two across its most "
+        "strained vertex (a level set of the difference of 3D distances to the ends of its "
+        "longest extent through it), or, where every such cut would be a ring leaving a "
+        "hole, along the surface from the boundary over its most curved strained vertex "
+        "and back; each piece is flattened one-to-one, darted where it still fails, and "
+        "the pieces are laid out as several patches. `seam / boundary length`: the seams' "
+        "3D length over the boundary's. Rows without pieces are one piece "
+        "(`max_pieces=1`).",
         "",
         "| mesh | vertices | limit | cones / saddles | met | flips | overlap % | darts | "
         "dart / boundary length | pieces | seam / boundary length | stop | E_S | E_C | "
