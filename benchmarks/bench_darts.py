@@ -212,14 +212,21 @@ def report(rows: list[dict], out: Path) -> None:
         lines += ["", "Not run here (the shared machine's time; run them with `--only`): "
                   + ", ".join(missing) + "."]
     for name in PICTURES:
-        fig = DOCS / f"darts_{name}.png"
-        if fig.exists():
-            lines += ["", f"![{name}]({fig.name})"]
+        for figure in sorted({_figure(name, r.get("max_pieces", 1)) for r in rows
+                              if r["mesh"] == name} | {name}):
+            fig = DOCS / f"darts_{figure}.png"
+            if fig.exists():
+                lines += ["", f"![{figure}]({fig.name})"]
     text = "\n".join(lines) + "\n"
     old = out.read_text(encoding="utf-8") if out.exists() else ""
     if READING in old:  # the hand-written reading below the generated part is kept
         text += "\n" + old[old.index(READING):]
     out.write_text(text, encoding="utf-8")
+
+
+def _figure(name: str, max_pieces: int) -> str:
+    """The picture's name: the mesh's, with ``_pieces`` for a run in pieces."""
+    return name if max_pieces == 1 else f"{name}_pieces"
 
 
 def _pieces(row: dict) -> str:
@@ -288,8 +295,9 @@ def main() -> None:
                 print(json.dumps(row), flush=True)
                 with ROWS.open("a", encoding="utf-8") as fh:
                     fh.write(json.dumps(row) + "\n")
-                if stem(name) in PICTURES and limit == args.limits[0] and args.pieces == 1:
-                    (DOCS / f"darts_{stem(name)}.png").write_bytes(write_picture(
+                if stem(name) in PICTURES and limit == args.limits[0]:
+                    figure = DOCS / f"darts_{_figure(stem(name), args.pieces)}.png"
+                    figure.write_bytes(write_picture(
                         result, ExportOptions(colour_by="edge_strain", image_width=1400,
                                               image_height=800, show_3d=True)))
     rows: dict[tuple, dict] = {}

@@ -298,8 +298,9 @@ def made_by(result: FlattenResult) -> tuple[str, str]:
     details = [f"{o['weights']} weights" if o.get("weights") else "",
                f"n_v={o['n_v']}" if o.get("n_v") else ""] if start == o["method"] else []
     initial = f"initial map {start}" + "".join(f", {d}" for d in details if d)
-    if result.relax is None:
-        return "release none", initial
+    if result.relax is None:  # several patches (or pieces) each have their own
+        each = result.patches and o.get("relax", "none") != "none"
+        return (f"release {o['relax']} per patch" if each else "release none"), initial
     r = result.relax
     return f"release {r.energy}, {r.iterations} iterations, stop {r.stop}", initial
 

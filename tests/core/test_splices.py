@@ -165,3 +165,9 @@ def test_a_cut_along_a_finger_runs_over_its_tip():
         piece, ids = submesh(finger, np.flatnonzero(labels == k))
         assert len(piece.loops) == 1
         assert top in ids and (finger.vertices[ids, 2] < 0.5).any()  # tip to open end
+
+
+def test_the_pieces_label_says_each_was_released(pieces):
+    from flatten_core.export.pattern import made_by
+
+    assert made_by(pieces)[0] == "release metric per patch"
