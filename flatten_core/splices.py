@@ -88,8 +88,10 @@ def halve(mesh: Mesh, worst: np.ndarray, max_strain: float) -> np.ndarray | None
     across the seam changes side, and a part smaller than :data:`MIN_PIECE_FACES` joins
     the other side. Each side's edge-connected parts are pieces. When no such cut gives
     valid pieces (on a hand every cut across a finger is a ring), the cut runs along the
-    surface instead, over its most curved strained vertex (:func:`_through`); None when
-    that fails too.
+    surface instead, over its most curved strained vertex (:func:`_through`); when that
+    fails too (a closed surface with a small hole), a ring cut is taken and the piece it
+    leaves with a hole is cut in two between its loops (:func:`_split_ring`). None when
+    nothing works.
     """
     m = mesh.n_faces
     if m < 2 * MIN_PIECE_FACES:
@@ -104,16 +106,107 @@ def halve(mesh: Mesh, worst: np.ndarray, max_strain: float) -> np.ndarray | None
     neighbours = _face_neighbours(mesh)
     tries = [float(da[w] - db[w])] + [float(np.quantile(level, q)) for q in SIDE_QUANTILES]
     for threshold in tries:
-        side = (level < threshold).astype(np.int64)
-        share = side.mean()
-        if min(share, 1.0 - share) < MIN_SIDE_SHARE:
-            continue
-        across = np.where(neighbours >= 0, side[np.maximum(neighbours, 0)], side[:, None])
-        side = np.where((across != side[:, None]).sum(axis=1) >= 2, 1 - side, side)
-        labels = _parts(neighbours, side)
+        labels = _level_cut(level, threshold, neighbours)
         if labels is not None and _all_valid(mesh, labels, len(mesh.loops)):
             return labels
-    return _through(mesh, graph, neighbours, worst, max_strain)
+    labels = _through(mesh, graph, neighbours, worst, max_strain)
+    if labels is not None:
+        return labels
+    for threshold in tries:  # ring cuts, each ringed piece then opened into two
+        labels = _level_cut(level, threshold, neighbours)
+        if labels is not None:
+            labels = _open_rings(mesh, labels)
+        if labels is not None and _all_valid(mesh, labels, len(mesh.loops)):
+            return labels
+    return None
+
+
+def _level_cut(level: np.ndarray, threshold: float, neighbours: np.ndarray,
+               ) -> np.ndarray | None:
+    """Labels of the parts of the faces below and above ``threshold`` of ``level`` (m,),
+    or None when a side holds under :data:`MIN_SIDE_SHARE` of them (:func:`_parts`)."""
+    side = (level < threshold).astype(np.int64)
+    share = side.mean()
+    if min(share, 1.0 - share) < MIN_SIDE_SHARE:
+        return None
+    across = np.where(neighbours >= 0, side[np.maximum(neighbours, 0)], side[:, None])
+    side = np.where((across != side[:, None]).sum(axis=1) >= 2, 1 - side, side)
+    return _parts(neighbours, side)
+
+
+def _open_rings(mesh: Mesh, labels: np.ndarray) -> np.ndarray | None:
+    """``labels`` with each piece that has more loops than ``mesh`` (a ring cut gave it a
+    hole) cut in two by :func:`_split_ring`; None when one cannot be."""
+    labels = labels.copy()
+    for k in range(int(labels.max()) + 1):
+        rows = np.flatnonzero(labels == k)
+        piece, _ = submesh(mesh, rows)
+        if len(piece.loops) <= len(mesh.loops):
+            continue
+        halves = _split_ring(piece)
+        if halves is None:
+            return None
+        labels[rows[halves == 1]] = labels.max() + 1
+    return labels
+
+
+def _split_ring(mesh: Mesh) -> np.ndarray | None:
+    """Face labels 0 / 1 of ``mesh`` (two loops or more) cut along two paths from its
+    longest loop to its next: the shortest, and the shortest from the longest loop's
+    vertex half way round from the first's start that keeps off the first and its
+    neighbours, so the band between the loops falls into two disks; None when there is
+    no such second path or a half is under :data:`MIN_SIDE_SHARE` of the faces."""
+    n = mesh.n_vertices
+    outer, inner = mesh.loops[0], mesh.loops[1]
+    i, j = mesh.edges.T
+    on = np.full(n, -1)
+    for k, loop in enumerate(mesh.loops):
+        on[loop] = k
+    keep = ~((on[i] >= 0) & (on[i] == on[j]))  # not along a loop
+    w = mesh.edge_lengths[keep]
+    graph = sp.csr_matrix((np.r_[w, w], (np.r_[i[keep], j[keep]], np.r_[j[keep], i[keep]])),
+                          shape=(n, n))
+
+    def path(g: sp.csr_matrix, start: int, ends: np.ndarray) -> list[int] | None:
+        d, pred = csgraph.dijkstra(g, indices=start, return_predecessors=True)
+        ends = ends[np.isfinite(d[ends])]
+        if not len(ends):
+            return None
+        out = [int(ends[np.argmin(d[ends])])]
+        while out[-1] != start:
+            out.append(int(pred[out[-1]]))
+        return out
+
+    d = csgraph.dijkstra(graph, indices=inner, min_only=True)
+    first = path(graph, int(outer[np.argmin(d[outer])]), inner)
+    if first is None:
+        return None
+    at = int(np.flatnonzero(outer == first[-1])[0])
+    start = int(outer[(at + len(outer) // 2) % len(outer)])
+    blocked = np.zeros(n, dtype=bool)
+    blocked[first] = True
+    blocked |= (abs(graph) @ blocked.astype(np.float64)) > 0
+    blocked[start] = False
+    free = sp.diags((~blocked).astype(np.float64))
+    second = path(free @ graph @ free, start, inner[~blocked[inner]])
+    if second is None:
+        return None
+    pairs = [(a, b) for p in (first, second) for a, b in zip(p[:-1], p[1:], strict=True)]
+    f = mesh.faces
+    m = len(f)
+    a, b = f.reshape(-1), np.roll(f, -1, axis=1).reshape(-1)
+    keys = np.minimum(a, b) * n + np.maximum(a, b)
+    cuts = np.array([min(x, y) * n + max(x, y) for x, y in pairs], dtype=np.int64)
+    neighbours = np.where(np.isin(keys, cuts).reshape(-1, 3), -1, _face_neighbours(mesh))
+    rows = np.repeat(np.arange(m), 3)
+    g = neighbours.reshape(-1)
+    ok = g >= 0
+    count, labels = csgraph.connected_components(
+        sp.csr_matrix((np.ones(int(ok.sum())), (rows[ok], g[ok])), shape=(m, m)),
+        directed=False)
+    if count != 2 or np.bincount(labels).min() < max(MIN_PIECE_FACES, MIN_SIDE_SHARE * m):
+        return None
+    return labels.astype(np.int64)
 
 
 def _through(mesh: Mesh, graph: sp.csr_matrix, neighbours: np.ndarray,

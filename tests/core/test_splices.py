@@ -171,3 +171,25 @@ def test_the_pieces_label_says_each_was_released(pieces):
     from flatten_core.export.pattern import made_by
 
     assert made_by(pieces)[0] == "release metric per patch"
+
+
+def test_a_band_between_two_loops_is_opened_into_two_disks():
+    """What a ring cut leaves with a hole (here a tube: two loops) is cut
+    between its loops twice, on opposite sides, into two disks of about half each."""
+    n_around, n_along = 24, 8
+    t = np.linspace(0.0, 2.0 * np.pi, n_around, endpoint=False)
+    v = np.concatenate([np.c_[np.cos(t), np.sin(t), np.full(n_around, z)]
+                        for z in np.linspace(0.0, 2.0, n_along)])
+    faces = [[k * n_around + i, k * n_around + (i + 1) % n_around,
+              (k + 1) * n_around + (i + 1) % n_around] for k in range(n_along - 1)
+             for i in range(n_around)]
+    faces += [[k * n_around + i, (k + 1) * n_around + (i + 1) % n_around,
+               (k + 1) * n_around + i] for k in range(n_along - 1) for i in range(n_around)]
+    band = Mesh.from_arrays(v, np.array(faces))
+    assert len(band.loops) == 2
+    labels = splices._split_ring(band)
+    assert labels is not None and set(labels.tolist()) == {0, 1}
+    for k in range(2):
+        piece, _ = submesh(band, np.flatnonzero(labels == k))
+        assert len(piece.loops) == 1
+    assert 0.3 < labels.mean() < 0.7
