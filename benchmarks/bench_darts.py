@@ -194,7 +194,8 @@ def report(rows: list[dict], out: Path) -> None:
     one = [r for r in rows if r.get("max_pieces", 1) == 1]
     met = [r for r in one if r["met"]]
     cut = [r for r in rows if r.get("max_pieces", 1) > 1]
-    bare = [f"{r['mesh']} at {r['limit']:g}" for r in rows if not r["met"] and not r["darts"]]
+    bare = [f"{r['mesh']} at {r['limit']:g}" for r in one if not r["met"] and not r["darts"]]
+
     lines += ["", f"In one piece: limit met on {len(met)} of {len(one)} runs ("
               f"{sum(not r['darts'] for r in met)} of them without a dart)" + (
                   f"; in pieces: on {sum(r['met'] for r in cut)} of {len(cut)}" if cut
