@@ -556,6 +556,10 @@ function metricsTable(result, faces) {
     const d = result.darts;
     row('darts', `${d.count} (${d.stop}), ${(100 * d.length_ratio).toFixed(1)} % of the boundary's length`,
         'metric-darts', d.count);
+    if (d.pieces > 1) {
+      row('pieces', `${d.pieces}, seams ${(100 * d.seam_length / d.boundary_length).toFixed(1)} % of the boundary's length`,
+          'metric-pieces', d.pieces);
+    }
   }
   const unit = unitName();
   row('3D area', `${shown(faces.area3)} ${unit}²`, 'metric-area_3d', faces.area3);

@@ -172,6 +172,28 @@ def test_page_draws_the_darts_and_the_strain_limit(page, service, tmp_path):
     assert _green(page.get_by_test_id("view-3d").screenshot()) == 0
 
 
+def test_page_draws_the_pieces_of_a_patch_cut_to_meet_the_limit(page, service, tmp_path):
+    """A saddle that no one piece lays within 5 %: with max_pieces the page draws every
+    face of every piece and says how many pieces, as the API does."""
+    vertices, faces = shapes.saddle(n=12, curvature=0.8)
+    saddle = tmp_path / "saddle.obj"
+    saddle.write_text("\n".join([f"v {x} {y} {z}" for x, y, z in vertices]
+                                + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]))
+    options = {"max_strain": "0.05", "max_pieces": "8"}
+    want = api_flatten(service, saddle, **options)
+    assert want["darts"]["pieces"] >= 2 and want["metrics"]["limit_met"]
+    page.goto("/")
+    page.locator("#opt-max_pieces").wait_for()
+    choose(page, options)
+    page.get_by_test_id("mesh-file").set_input_files(saddle)
+    run(page)
+    assert page.get_by_test_id("error").is_hidden()
+    drawn(page, "view-pattern", len(faces))
+    assert page.get_by_test_id("metric-pieces").get_attribute("data-value") == str(
+        want["darts"]["pieces"])
+    assert page.get_by_test_id("metric-limit_met").inner_text() == "yes"
+
+
 def test_page_draws_every_patch_of_a_part_with_holes(page, service, tmp_path):
     """Two patches (a plate with two holes, a bent sheet) laid out on one sheet: the form
     takes the layout's options, the pattern view draws every face of both patches, and
