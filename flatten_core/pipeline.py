@@ -388,7 +388,8 @@ class _Piece:
 def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress | None,
                        time_ceiling: float | None) -> FlattenResult:
     """The patch in one piece (with ``darts``, with at most :data:`splices.DARTS_FIRST`
-    darts); while ``max_strain`` fails, cut into pieces (:func:`splices.pieces_until`),
+    darts when its one-piece strain is within :data:`splices.DARTS_FIRST_REACH` times the
+    limit); while ``max_strain`` fails, cut into pieces (:func:`splices.pieces_until`),
     each flattened one-to-one and, with ``darts``, darted where it still fails; laid out
     as several patches (:func:`patches.sheet_result`).
 
@@ -411,7 +412,8 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
             progress("pieces", min(share, 0.99))
 
     first = _flatten_patch(mesh, one, None, time_ceiling, injective=True)
-    if options.darts != "none" and not first.metrics.limit_met:  # a few darts first
+    if options.darts != "none" and not first.metrics.limit_met and (  # a few darts first
+            first.metrics.strain_max <= splices.DARTS_FIRST_REACH * options.max_strain):
         few = splices.DARTS_FIRST if options.darts == "auto" else min(
             splices.DARTS_FIRST, int(options.darts))
         darted = _flatten_with_darts(mesh, replace(options, darts=few, max_pieces=1,

@@ -25,11 +25,16 @@ from scipy.sparse import csgraph
 from . import errors
 from .mesh import Mesh
 
-__all__ = ["DARTS_FIRST", "halve", "split_mesh", "seam_edges", "submesh", "pieces_until"]
+__all__ = ["DARTS_FIRST", "DARTS_FIRST_REACH", "halve", "split_mesh", "seam_edges", "submesh",
+           "pieces_until"]
 
 #: With darts, the most a patch gets in one piece before it is cut into pieces: a dart
 #: or two is a shorter seam than a cut across (nefertiti at 0.10: one dart, or 3 pieces).
 DARTS_FIRST = 3
+#: ... tried only when the one-piece pattern's worst strain is within this many times the
+#: limit: a few darts lower it a few fold at most, and on a large patch they cost several
+#: releases of the whole before the first cut (docs/darts.md).
+DARTS_FIRST_REACH = 3.0
 #: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller.
 MIN_PIECE_FACES = 16
 #: Rings of vertices about the first arm of a cut over a vertex that its second arm

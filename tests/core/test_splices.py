@@ -193,3 +193,21 @@ def test_a_band_between_two_loops_is_opened_into_two_disks():
         piece, _ = submesh(band, np.flatnonzero(labels == k))
         assert len(piece.loops) == 1
     assert 0.3 < labels.mean() < 0.7
+
+
+def test_no_darts_first_where_one_piece_is_far_past_the_limit(saddle, monkeypatch):
+    """A few darts lower the strain a few fold at most: a patch whose one-piece strain is
+    more than DARTS_FIRST_REACH times the limit is cut into pieces without them."""
+    from flatten_core import pipeline
+    from flatten_core.splices import DARTS_FIRST_REACH
+
+    limit = 0.02
+    one = flatten(saddle, FlattenOptions(max_strain=limit))
+    assert one.metrics.strain_max > DARTS_FIRST_REACH * limit
+    darted = []
+    real = pipeline._flatten_with_darts
+    monkeypatch.setattr(pipeline, "_flatten_with_darts",
+                        lambda mesh, *a, **k: darted.append(mesh) or real(mesh, *a, **k))
+    r = flatten(saddle, FlattenOptions(max_strain=limit, darts=2, max_pieces=4))
+    assert r.cut.pieces > 1
+    assert all(m is not saddle for m in darted)  # only pieces were darted
