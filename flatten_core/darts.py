@@ -589,9 +589,7 @@ def cut_until(mesh: Mesh, first: Any, max_strain: float, cap: int,
     n = mesh.n_vertices
     on_loop = np.zeros(n, dtype=bool)  # on the outline or a hole's rim: a dart may start
     on_loop[np.concatenate(mesh.loops)] = True
-    boundary_length = float(sum(np.linalg.norm(
-        mesh.vertices[np.roll(loop, -1)] - mesh.vertices[loop], axis=1).sum()
-        for loop in mesh.loops))
+    boundary_length = mesh.boundary_length
     most_cuts = ROUNDS_PER_DART * cap
     # the cut state: patch, source_vertex, darts, input vertices on a dart, cuts so far
     state = _CutState(mesh, np.arange(n, dtype=np.int64), (), np.zeros(n, dtype=bool), 0,

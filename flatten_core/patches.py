@@ -489,9 +489,8 @@ class _Sheet:
         self.source = np.concatenate([np.arange(n), *extra_source]).astype(np.int64)
         self.vertices = mesh.vertices[self.source]
         self.faces = faces
-        self._length = float(sum(  # every done patch's loops, outlines and holes
-            np.linalg.norm(r.mesh.vertices[np.roll(loop, -1)] - r.mesh.vertices[loop],
-                           axis=1).sum() for _, r in done for loop in r.mesh.loops))
+        # every done patch's loops, outlines and holes
+        self._length = float(sum(r.mesh.boundary_length for _, r in done))
 
     def cut(self, out_mesh: Mesh):
         """The sheet as one :class:`~flatten_core.darts.CutPattern` (the kept faces of

@@ -446,7 +446,7 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
     done, dart_stops = [], []
     for k, r in enumerate(results):
         rows = np.flatnonzero(labels == k)
-        sub, _ = splices.submesh(mesh, rows)
+        sub = r.mesh  # the piece (:func:`splices.submesh` of its rows)
         if options.darts != "none" and not r.metrics.limit_met:
             r = _flatten_with_darts(sub, replace(options, max_pieces=1, grain=None), None,
                                     left(), first=r)
@@ -471,7 +471,7 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         stop = "limit_met"
     elif stop == "limit_met":  # every piece met it alone; their darts then did not
         stop = next((s for s in dart_stops if s != "limit_met"), "cap")
-    cut = replace(cut, stop=stop, boundary_length=_loops_length(mesh),
+    cut = replace(cut, stop=stop, boundary_length=mesh.boundary_length,
                   seams=splices.seam_edges(mesh, labels), pieces=len(results))
     pieces = tuple(replace(p, vertices=np.unique(source[p.vertices]))
                    for p in sheet.patches)
@@ -486,12 +486,6 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         progress("pieces", 1.0)
     return replace(sheet, uv=sheet.uv[:n], mesh=mesh, cut=cut, patches=pieces,
                    warnings=tuple(warnings), timings_ms=timings)
-
-
-def _loops_length(mesh: Mesh) -> float:
-    """3D length of all of ``mesh``'s boundary loops, input units."""
-    return float(sum(np.linalg.norm(mesh.vertices[np.roll(loop, -1)] - mesh.vertices[loop],
-                                    axis=1).sum() for loop in mesh.loops))
 
 
 def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress | None,

@@ -77,6 +77,42 @@ def _face_neighbours(mesh: Mesh) -> np.ndarray:
     return out.reshape(m, 3)
 
 
+def _shortest_path(graph: sp.csr_matrix, start: int, ends: np.ndarray) -> list[int] | None:
+    """The shortest path over ``graph`` from ``start`` to the nearest of ``ends`` (bool
+    (N,) mask), as vertex ids from ``start``; None when none is reachable."""
+    d, pred = csgraph.dijkstra(graph, indices=start, return_predecessors=True)
+    ends = np.flatnonzero(ends & np.isfinite(d))
+    if not len(ends):
+        return None
+    path = [int(ends[np.argmin(d[ends])])]
+    while path[-1] != start:
+        path.append(int(pred[path[-1]]))
+    return path[::-1]
+
+
+def _components(neighbours: np.ndarray, joined: np.ndarray) -> tuple[int, np.ndarray]:
+    """The number and (m,) int64 labels of the parts the faces fall into when each is
+    joined only across the edges ``joined`` (m, 3) bool marks (``neighbours`` >= 0 there)."""
+    m = len(neighbours)
+    rows = np.repeat(np.arange(m), 3)[joined.reshape(-1)]
+    cols = neighbours.reshape(-1)[joined.reshape(-1)]
+    count, labels = csgraph.connected_components(
+        sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(m, m)), directed=False)
+    return count, labels.astype(np.int64)
+
+
+def _cut_along(mesh: Mesh, neighbours: np.ndarray, paths: list[list[int]],
+               ) -> tuple[int, np.ndarray]:
+    """:func:`_components` of ``mesh``'s faces with the edges of ``paths`` cut."""
+    n = mesh.n_vertices
+    f = mesh.faces
+    a, b = f.reshape(-1), np.roll(f, -1, axis=1).reshape(-1)
+    cut = np.concatenate([np.minimum(p[:-1], p[1:]) * n + np.maximum(p[:-1], p[1:])
+                          for p in map(np.asarray, paths)])
+    crossing = np.isin(np.minimum(a, b) * n + np.maximum(a, b), cut).reshape(-1, 3)
+    return _components(neighbours, (neighbours >= 0) & ~crossing)
+
+
 def halve(mesh: Mesh, worst: np.ndarray, max_strain: float) -> np.ndarray | None:
     """Face labels (m,) int64, 0 ... k - 1, of a cut of ``mesh`` into pieces, or None.
 
@@ -172,46 +208,27 @@ def _split_ring(mesh: Mesh) -> np.ndarray | None:
     graph = sp.csr_matrix((np.r_[w, w], (np.r_[i[keep], j[keep]], np.r_[j[keep], i[keep]])),
                           shape=(n, n))
 
-    def path(g: sp.csr_matrix, start: int, ends: np.ndarray) -> list[int] | None:
-        d, pred = csgraph.dijkstra(g, indices=start, return_predecessors=True)
-        ends = ends[np.isfinite(d[ends])]
-        if not len(ends):
-            return None
-        out = [int(ends[np.argmin(d[ends])])]
-        while out[-1] != start:
-            out.append(int(pred[out[-1]]))
-        return out
-
+    on_inner = np.zeros(n, dtype=bool)
+    on_inner[inner] = True
     d = csgraph.dijkstra(graph, indices=inner, min_only=True)
-    first = path(graph, int(outer[np.argmin(d[outer])]), inner)
+    first = _shortest_path(graph, int(outer[np.argmin(d[outer])]), on_inner)
     if first is None:
         return None
-    at = int(np.flatnonzero(outer == first[-1])[0])
+    at = int(np.flatnonzero(outer == first[0])[0])
     start = int(outer[(at + len(outer) // 2) % len(outer)])
     blocked = np.zeros(n, dtype=bool)
     blocked[first] = True
     blocked |= (abs(graph) @ blocked.astype(np.float64)) > 0
     blocked[start] = False
     free = sp.diags((~blocked).astype(np.float64))
-    second = path(free @ graph @ free, start, inner[~blocked[inner]])
+    second = _shortest_path(free @ graph @ free, start, on_inner & ~blocked)
     if second is None:
         return None
-    pairs = [(a, b) for p in (first, second) for a, b in zip(p[:-1], p[1:], strict=True)]
-    f = mesh.faces
-    m = len(f)
-    a, b = f.reshape(-1), np.roll(f, -1, axis=1).reshape(-1)
-    keys = np.minimum(a, b) * n + np.maximum(a, b)
-    cuts = np.array([min(x, y) * n + max(x, y) for x, y in pairs], dtype=np.int64)
-    neighbours = np.where(np.isin(keys, cuts).reshape(-1, 3), -1, _face_neighbours(mesh))
-    rows = np.repeat(np.arange(m), 3)
-    g = neighbours.reshape(-1)
-    ok = g >= 0
-    count, labels = csgraph.connected_components(
-        sp.csr_matrix((np.ones(int(ok.sum())), (rows[ok], g[ok])), shape=(m, m)),
-        directed=False)
-    if count != 2 or np.bincount(labels).min() < max(MIN_PIECE_FACES, MIN_SIDE_SHARE * m):
+    count, labels = _cut_along(mesh, _face_neighbours(mesh), [first, second])
+    if count != 2 or np.bincount(labels).min() < max(MIN_PIECE_FACES,
+                                                       MIN_SIDE_SHARE * mesh.n_faces):
         return None
-    return labels.astype(np.int64)
+    return labels
 
 
 def _through(mesh: Mesh, graph: sp.csr_matrix, neighbours: np.ndarray,
@@ -249,17 +266,7 @@ def _through(mesh: Mesh, graph: sp.csr_matrix, neighbours: np.ndarray,
             near |= (hops @ near.astype(np.float64)) > 0
         return near
 
-    def arm(g: sp.csr_matrix, ends: np.ndarray) -> list[int] | None:
-        d, pred = csgraph.dijkstra(g, indices=w, return_predecessors=True)
-        ends = np.flatnonzero(ends & ~inner & np.isfinite(d))
-        if not len(ends):
-            return None
-        path = [int(ends[np.argmin(d[ends])])]
-        while path[-1] != w:
-            path.append(int(pred[path[-1]]))
-        return path[::-1]
-
-    first = arm(graph, np.ones(n, dtype=bool))
+    first = _shortest_path(graph, w, ~inner)
     if first is None:
         return None
     near = rings(first)
@@ -267,44 +274,29 @@ def _through(mesh: Mesh, graph: sp.csr_matrix, neighbours: np.ndarray,
     allowed[first[1:]] = False
     allowed[w] = True
     keep = sp.diags(allowed.astype(np.float64))
-    second = arm(keep @ graph @ keep, ~near)
+    second = _shortest_path(keep @ graph @ keep, w, ~near & ~inner)
     if second is None:
         return None
-    path = np.array(first[::-1] + second[1:], dtype=np.int64)
-    cut = np.minimum(path[:-1], path[1:]) * n + np.maximum(path[:-1], path[1:])
-    f = mesh.faces
-    a, b = f.reshape(-1), np.roll(f, -1, axis=1).reshape(-1)
-    crossing = np.isin(np.minimum(a, b) * n + np.maximum(a, b), cut).reshape(-1, 3)
-    m = len(f)
-    rows = np.repeat(np.arange(m), 3)
-    g = np.where(crossing, -1, neighbours).reshape(-1)
-    ok = g >= 0
-    adjacency = sp.csr_matrix((np.ones(int(ok.sum())), (rows[ok], g[ok])), shape=(m, m))
-    count, labels = csgraph.connected_components(adjacency, directed=False)
-    if count < 2 or np.bincount(labels).min() < max(MIN_PIECE_FACES, MIN_SIDE_SHARE * m):
+    count, labels = _cut_along(mesh, neighbours, [first, second])
+    if count < 2 or np.bincount(labels).min() < max(MIN_PIECE_FACES,
+                                                      MIN_SIDE_SHARE * mesh.n_faces):
         return None
-    labels = labels.astype(np.int64)
     return labels if _all_valid(mesh, labels, len(mesh.loops)) else None
 
 
 def _parts(neighbours: np.ndarray, side: np.ndarray) -> np.ndarray | None:
     """Labels of the edge-connected parts of each side (a part smaller than
     :data:`MIN_PIECE_FACES` joins the other side first), or None when one part is left."""
-    m = len(side)
-    f = np.repeat(np.arange(m), 3)
-    g = neighbours.reshape(-1)
     for _ in range(2):
-        keep = (g >= 0) & (side[f] == side[np.maximum(g, 0)])
-        adjacency = sp.csr_matrix((np.ones(int(keep.sum())), (f[keep], g[keep])),
-                                  shape=(m, m))
-        count, labels = csgraph.connected_components(adjacency, directed=False)
+        joined = (neighbours >= 0) & (side[np.maximum(neighbours, 0)] == side[:, None])
+        count, labels = _components(neighbours, joined)
         small = np.bincount(labels)[labels] < MIN_PIECE_FACES
         if not small.any():
             break
         side = np.where(small, 1 - side, side)
     if count < 2 or small.any():
         return None
-    return labels.astype(np.int64)
+    return labels
 
 
 def _all_valid(mesh: Mesh, labels: np.ndarray, most_loops: int) -> bool:
@@ -405,7 +397,7 @@ def pieces_until(mesh: Mesh, first: Any, flatten_piece: Callable[[Mesh], Any],
             stop = "time_limit"
             break
         _, k = heapq.heappop(heap)
-        piece, _ = submesh(mesh, rows[k]) if len(rows) > 1 else (mesh, None)
+        piece = results[k].mesh  # the piece its pattern is of (:func:`submesh`)
         labels = halve(piece, vertex_strain(piece, results[k].metrics.edge_strain),
                        max_strain)
         if labels is None or len(rows) - 1 + int(labels.max()) + 1 > max_pieces:

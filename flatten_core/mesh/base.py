@@ -662,6 +662,11 @@ class Mesh:
         return _split_patches(self.vertices, self.faces, checked)
 
     @cached_property
+    def boundary_length(self) -> float:
+        """3D length of all the boundary loops (outlines and holes), input units."""
+        return float(sum(_loop_length(self.vertices, loop) for loop in self.loops))
+
+    @cached_property
     def face_areas(self) -> np.ndarray:
         """(m,) float64 triangle areas, in squared input units."""
         return triangle_areas(self.vertices, self.faces)

@@ -138,6 +138,13 @@ def test_page_shows_the_apis_answer_and_downloads_it(page, service):
     assert ticks[1] == 0 and ticks[0] == -ticks[2] < 0
 
 
+def write_obj(path, vertices, faces):
+    """``path`` with the mesh written as OBJ (1-based faces)."""
+    path.write_text("\n".join([f"v {x} {y} {z}" for x, y, z in vertices]
+                              + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]))
+    return path
+
+
 def _green(png: bytes) -> int:
     """Pixels of a screenshot in the darts' green (DART_COLOUR in app.js), antialiased
     lines included: green above red and blue by 30 (the RdBu scale has no such colour)."""
@@ -149,9 +156,7 @@ def _green(png: bytes) -> int:
 
 def test_page_draws_the_darts_and_the_strain_limit(page, service, tmp_path):
     vertices, faces = shapes.sphere_cap(n=16, half_angle=1.0)
-    cap = tmp_path / "cap.obj"
-    cap.write_text("\n".join([f"v {x} {y} {z}" for x, y, z in vertices]
-                             + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]))
+    cap = write_obj(tmp_path / "cap.obj", vertices, faces)
     options = {"max_strain": "0.05", "darts": "auto", "grain": "1, 0, 0"}
     want = api_flatten(service, cap, **options)
     assert want["darts"]["count"] >= 1
@@ -176,9 +181,7 @@ def test_page_draws_the_pieces_of_a_patch_cut_to_meet_the_limit(page, service, t
     """A saddle that no one piece lays within 5 %: with max_pieces the page draws every
     face of every piece and says how many pieces, as the API does."""
     vertices, faces = shapes.saddle(n=12, curvature=0.8)
-    saddle = tmp_path / "saddle.obj"
-    saddle.write_text("\n".join([f"v {x} {y} {z}" for x, y, z in vertices]
-                                + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]))
+    saddle = write_obj(tmp_path / "saddle.obj", vertices, faces)
     options = {"max_strain": "0.05", "max_pieces": "8"}
     want = api_flatten(service, saddle, **options)
     assert want["darts"]["pieces"] >= 2 and want["metrics"]["limit_met"]
