@@ -34,8 +34,9 @@ MAX_N_V = 100_000
 MAX_STRAIN = 100.0
 #: Most darts a request may ask for (each is another release of the whole patch).
 MAX_DARTS = 64
-#: Most pieces a request may cut a patch into (each cut is two more releases).
-MAX_PIECES = 64
+#: Most pieces a request may cut a patch into (each cut is two more releases): a
+#: head's ears, nose and horns at 0.10 take over 100 cuts before pieces are joined.
+MAX_PIECES = 256
 
 
 @dataclass(frozen=True)
@@ -118,7 +119,8 @@ class FlattenOptions:
         When ``max_strain`` is not met (with ``darts``, by the patch with at most 3
         darts), cut the patch into at most this many pieces (splices: each cut runs across
         the most strained piece, through its most strained vertex), each flattened on its
-        own and, with ``darts``, darted where it still fails; the pieces are laid out as
+        own, pieces that meet the limit joined again where their union still does, and,
+        with ``darts``, darted where one still fails; the pieces are laid out as
         several patches are, and the answer's
         ``patches`` lists them (:mod:`flatten_core.splices`). For the saddles a dart
         cannot release. 1 (the default): one piece. Needs ``max_strain``.

@@ -6,7 +6,8 @@ it would have to overlap, a one-to-one pattern presses them together, and its ed
 the strain (docs/darts.md). Shops cut such a part into pieces and seam them (a glove's
 fourchettes, a sail's panels, a composite ply's splices). :func:`pieces_until` cuts the
 patch in two across its most strained vertex, flattens each piece, and cuts the most
-strained piece again, until every piece meets the limit or ``max_pieces`` is reached;
+strained piece again, until every piece meets the limit or ``max_pieces`` is reached,
+then joins pieces again where their union still meets it (:func:`merge_pieces`);
 :func:`split_mesh` then gives each piece its own copies of the vertices on its seams, so
 the pieces become the patches of one mesh, laid out as several patches are
 (:mod:`flatten_core.patches`).
@@ -26,7 +27,7 @@ from . import errors
 from .mesh import Mesh
 
 __all__ = ["DARTS_FIRST", "DARTS_FIRST_REACH", "halve", "split_mesh", "seam_edges", "submesh",
-           "pieces_until"]
+           "pieces_until", "merge_pieces"]
 
 #: With darts, the most a patch gets in one piece before it is cut into pieces: a dart
 #: or two is a shorter seam than a cut across (nefertiti at 0.10: one dart, or 3 pieces).
@@ -35,8 +36,13 @@ DARTS_FIRST = 3
 #: limit: a few darts lower it a few fold at most, and on a large patch they cost several
 #: releases of the whole before the first cut (docs/darts.md).
 DARTS_FIRST_REACH = 3.0
-#: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller.
-MIN_PIECE_FACES = 16
+#: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller: a
+#: coarse mesh's fingertip or horn, one vertex of large angle deficit in a few faces,
+#: meets a limit only once that vertex lies on a seam (docs/darts.md).
+MIN_PIECE_FACES = 4
+#: Neighbours a piece is tried joined with, longest shared seam first
+#: (:func:`merge_pieces`).
+MERGE_TRIES = 2
 #: Rings of vertices about the first arm of a cut over a vertex that its second arm
 #: keeps out of (:func:`_through`).
 ARM_RINGS = 2
@@ -300,16 +306,19 @@ def _parts(neighbours: np.ndarray, side: np.ndarray) -> np.ndarray | None:
 
 
 def _all_valid(mesh: Mesh, labels: np.ndarray, most_loops: int) -> bool:
-    """Whether each labelled piece is a mesh of its own (no vertex joining two of its fans,
-    no handle) with at most ``most_loops`` boundary loops."""
-    for k in range(int(labels.max()) + 1):
-        try:
-            piece, _ = submesh(mesh, np.flatnonzero(labels == k))
-        except errors.MeshError:
-            return False
-        if piece.n_patches != 1 or len(piece.loops) > most_loops:
-            return False
-    return True
+    """Whether each labelled piece is :func:`_valid_piece`."""
+    return all(_valid_piece(mesh, np.flatnonzero(labels == k), most_loops)
+               for k in range(int(labels.max()) + 1))
+
+
+def _valid_piece(mesh: Mesh, rows: np.ndarray, most_loops: int) -> bool:
+    """Whether the faces ``rows`` are a mesh of their own (no vertex joining two of its
+    fans, no handle), in one part, with at most ``most_loops`` boundary loops."""
+    try:
+        piece, _ = submesh(mesh, rows)
+    except errors.MeshError:
+        return False
+    return piece.n_patches == 1 and len(piece.loops) <= most_loops
 
 
 def split_mesh(mesh: Mesh, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -357,7 +366,7 @@ def pieces_until(mesh: Mesh, first: Any, flatten_piece: Callable[[Mesh], Any],
 
     The most strained piece is cut by :func:`halve` and its pieces flattened by
     ``flatten_piece``, as long as some piece fails the limit and fewer than
-    ``max_pieces`` exist.
+    ``max_pieces`` exist; then :func:`merge_pieces`.
 
     Parameters
     ----------
@@ -415,11 +424,60 @@ def pieces_until(mesh: Mesh, first: Any, flatten_piece: Callable[[Mesh], Any],
                 results.append(r)
             if not r.metrics.limit_met:
                 heapq.heappush(heap, (-r.metrics.strain_max, index))
+    rows, results = merge_pieces(mesh, rows, results, flatten_piece, deadline, clock)
     if stop == "limit_met" and not all(r.metrics.limit_met for r in results):
         stop = "cap"
     elif all(r.metrics.limit_met for r in results):
         stop = "limit_met"
-    labels = np.zeros(mesh.n_faces, dtype=np.int64)
+    return _labels(mesh.n_faces, rows), results, stop
+
+
+def _labels(m: int, rows: list[np.ndarray]) -> np.ndarray:
+    labels = np.zeros(m, dtype=np.int64)
     for k, own in enumerate(rows):
         labels[own] = k
-    return labels, results, stop
+    return labels
+
+
+def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
+                 flatten_piece: Callable[[Mesh], Any], deadline: float | None = None,
+                 clock: Callable[[], float] | None = None,
+                 ) -> tuple[list[np.ndarray], list[Any]]:
+    """``rows`` (each piece's ascending face rows of ``mesh``) and ``results`` (their
+    patterns) with pieces that meet the limit joined again where their union, flattened
+    by ``flatten_piece``, still does: the cuts of :func:`pieces_until` halve the most
+    strained piece and often leave a small one beside a seam that needed no cut there.
+    Smallest piece first, each tried with at most :data:`MERGE_TRIES` neighbours that
+    meet the limit, longest shared seam first; a union must be a piece of its own
+    (:func:`_valid_piece`). Nothing is joined after ``clock()`` passes ``deadline``."""
+    if len(rows) < 2:
+        return rows, results
+    neighbours = _face_neighbours(mesh)
+    f = mesh.faces
+    length = np.linalg.norm(mesh.vertices[f] - mesh.vertices[np.roll(f, -1, axis=1)],
+                            axis=2)
+    alive = [True] * len(rows)
+    for k in sorted(range(len(rows)), key=lambda k: len(rows[k])):
+        if deadline is not None and clock() >= deadline:
+            break
+        if not alive[k] or not results[k].metrics.limit_met:
+            continue
+        labels = _labels(mesh.n_faces, rows)
+        mine = labels[rows[k]]
+        across = neighbours[rows[k]]
+        seam = (across >= 0) & (labels[np.maximum(across, 0)] != mine[:, None])
+        other = labels[across[seam]]
+        shared = np.bincount(other, weights=length[rows[k]][seam], minlength=len(rows))
+        for j in np.argsort(-shared)[:MERGE_TRIES]:
+            if shared[j] <= 0 or not results[j].metrics.limit_met:
+                break
+            union = np.sort(np.concatenate([rows[j], rows[k]]))
+            if not _valid_piece(mesh, union, len(mesh.loops)):
+                continue
+            r = flatten_piece(submesh(mesh, union)[0])
+            if r.metrics.limit_met:
+                rows[j], results[j], alive[k] = union, r, False
+                rows[k] = rows[k][:0]
+                break
+    keep = [k for k in range(len(rows)) if alive[k]]
+    return [rows[k] for k in keep], [results[k] for k in keep]

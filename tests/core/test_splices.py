@@ -104,7 +104,7 @@ def test_a_patch_too_small_to_cut_is_not_cut():
     assert halve(mesh, np.zeros(mesh.n_vertices), LIMIT) is None
 
 
-@pytest.mark.parametrize("bad", [0, 65, True, 2.5, "auto"])
+@pytest.mark.parametrize("bad", [0, 257, True, 2.5, "auto"])
 def test_max_pieces_rejects_bad_values(bad):
     with pytest.raises(errors.InvalidOption, match="max_pieces"):
         FlattenOptions(max_strain=0.1, max_pieces=bad)
@@ -211,3 +211,41 @@ def test_no_darts_first_where_one_piece_is_far_past_the_limit(saddle, monkeypatc
     r = flatten(saddle, FlattenOptions(max_strain=limit, darts=2, max_pieces=4))
     assert r.cut.pieces > 1
     assert all(m is not saddle for m in darted)  # only pieces were darted
+
+
+def test_pieces_that_meet_the_limit_together_are_joined_again():
+    """A gentle patch cut in four: each pair that meets the limit as one is joined, until
+    the one piece it needs is left; the saddle's pieces, which cannot, stay apart."""
+    mesh = Mesh.from_arrays(*shapes.height_field(n=12))
+
+    def flatten_piece(m, limit=LIMIT):
+        return flatten(m, FlattenOptions(max_strain=limit))
+
+    tiny = 1e-6  # no piece meets it: four cuts
+    labels, _, _ = splices.pieces_until(mesh, flatten_piece(mesh, tiny),
+                                        lambda m: flatten_piece(m, tiny), tiny, 4)
+    rows = [np.flatnonzero(labels == k) for k in range(4)]
+
+    results = [flatten_piece(submesh(mesh, own)[0]) for own in rows]
+    assert all(r.metrics.limit_met for r in results)
+    joined, patterns = splices.merge_pieces(mesh, rows, results, flatten_piece)
+    assert len(joined) == 1 and np.array_equal(joined[0], np.arange(mesh.n_faces))
+    assert patterns[0].metrics.limit_met and patterns[0].mesh.n_faces == mesh.n_faces
+
+
+def test_pieces_are_joined_only_within_the_limit(saddle):
+    """The saddle in eight pieces flattened against a tighter limit than they were cut
+    for: a join is kept only where the union's pattern meets it, the rows still
+    partition the faces."""
+    labels, _, _ = splices.pieces_until(
+        saddle, flatten(saddle, FlattenOptions(max_strain=1e-6)),
+        lambda m: flatten(m, FlattenOptions(max_strain=1e-6)), 1e-6, 8)
+    rows = [np.flatnonzero(labels == k) for k in range(int(labels.max()) + 1)]
+    results = [flatten(submesh(saddle, own)[0], FlattenOptions(max_strain=LIMIT))
+               for own in rows]
+    kept, patterns = splices.merge_pieces(
+        saddle, rows, results, lambda m: flatten(m, FlattenOptions(max_strain=LIMIT)))
+    assert 1 < len(kept) < len(rows)  # some joined, not all: the whole fails LIMIT
+    assert all(p.metrics.limit_met for p in patterns)
+    assert np.array_equal(np.sort(np.concatenate(kept)), np.arange(saddle.n_faces))
+    assert [p.mesh.n_faces for p in patterns] == [len(k) for k in kept]
