@@ -421,18 +421,12 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         if darted.metrics.limit_met:
             return darted if options.grain is None else _turn_to_grain(darted,
                                                                        options.grain)
-    report(1.0 / options.max_pieces)
-    count = [1]
-
     def piece(m: Mesh) -> FlattenResult:
-        count[0] += 1
-        r = _flatten_patch(m, one, None, left(), injective=True)
-        report(count[0] / (2.0 * options.max_pieces))
-        return r
+        return _flatten_patch(m, one, None, left(), injective=True)
 
     labels, results, stop = splices.pieces_until(
         mesh, first, piece, options.max_strain, options.max_pieces, deadline,
-        time.perf_counter)
+        time.perf_counter, report)
     grain = options.grain
     if grain is not None and len(grain) == 2:  # vertex ids: a direction of the whole
         from .grain import grain_direction

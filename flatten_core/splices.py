@@ -361,6 +361,7 @@ def pieces_until(mesh: Mesh, first: Any, flatten_piece: Callable[[Mesh], Any],
                  max_strain: float, max_pieces: int,
                  deadline: float | None = None,
                  clock: Callable[[], float] | None = None,
+                 progress: Callable[[float], None] | None = None,
                  ) -> tuple[np.ndarray, list[Any], str]:
     """Cut ``mesh`` into pieces until each one's pattern meets ``max_strain``.
 
@@ -380,6 +381,9 @@ def pieces_until(mesh: Mesh, first: Any, flatten_piece: Callable[[Mesh], Any],
         The limit, and the most pieces.
     deadline, clock
         ``clock()`` time after which no piece is cut.
+    progress : callable, optional
+        ``progress(share)`` after each cut: the share of the faces in pieces that meet
+        the limit (it never decreases: a cut piece had failed it).
 
     Returns
     -------
@@ -395,6 +399,7 @@ def pieces_until(mesh: Mesh, first: Any, flatten_piece: Callable[[Mesh], Any],
 
     rows = [np.arange(mesh.n_faces)]
     results = [first]
+    failed = set()  # the face rows of each piece cut: their pattern failed the limit
     # the failing pieces, most strained first: (-worst strain, index)
     heap = [(-first.metrics.strain_max, 0)] if not first.metrics.limit_met else []
     stop = "limit_met"
@@ -413,6 +418,7 @@ def pieces_until(mesh: Mesh, first: Any, flatten_piece: Callable[[Mesh], Any],
             stop = "cap"  # this piece stays as it is; the next may still be cut
             continue
         whole = rows[k]
+        failed.add(whole.tobytes())
         for part in range(int(labels.max()) + 1):
             own = whole[labels == part]
             r = flatten_piece(submesh(mesh, own)[0])
@@ -424,7 +430,11 @@ def pieces_until(mesh: Mesh, first: Any, flatten_piece: Callable[[Mesh], Any],
                 results.append(r)
             if not r.metrics.limit_met:
                 heapq.heappush(heap, (-r.metrics.strain_max, index))
-    rows, results = merge_pieces(mesh, rows, results, flatten_piece, deadline, clock)
+        if progress is not None:
+            progress(sum(len(own) for own, r in zip(rows, results, strict=True)
+                         if r.metrics.limit_met) / mesh.n_faces)
+    rows, results = merge_pieces(mesh, rows, results, flatten_piece, deadline, clock,
+                                 failed)
     if stop == "limit_met" and not all(r.metrics.limit_met for r in results):
         stop = "cap"
     elif all(r.metrics.limit_met for r in results):
@@ -442,16 +452,22 @@ def _labels(m: int, rows: list[np.ndarray]) -> np.ndarray:
 def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
                  flatten_piece: Callable[[Mesh], Any], deadline: float | None = None,
                  clock: Callable[[], float] | None = None,
+                 failed: set[bytes] | None = None,
                  ) -> tuple[list[np.ndarray], list[Any]]:
     """``rows`` (each piece's ascending face rows of ``mesh``) and ``results`` (their
     patterns) with pieces that meet the limit joined again where their union, flattened
     by ``flatten_piece``, still does: the cuts of :func:`pieces_until` halve the most
     strained piece and often leave a small one beside a seam that needed no cut there.
-    Smallest piece first, each tried with at most :data:`MERGE_TRIES` neighbours that
-    meet the limit, longest shared seam first; a union must be a piece of its own
-    (:func:`_valid_piece`). Nothing is joined after ``clock()`` passes ``deadline``."""
+    Smallest piece first, each tried with its neighbours that meet the limit, longest
+    shared seam first, until :data:`MERGE_TRIES` unions were flattened; a union must be
+    a piece of its own
+    (:func:`_valid_piece`) and not one of ``failed`` (``rows.tobytes()`` of face sets
+    whose pattern is known to fail: the pieces :func:`pieces_until` cut, so two halves
+    are not flattened again as the whole they were cut from). Nothing is joined after
+    ``clock()`` passes ``deadline``."""
     if len(rows) < 2:
         return rows, results
+    failed = set() if failed is None else failed
     neighbours = _face_neighbours(mesh)
     f = mesh.faces
     length = np.linalg.norm(mesh.vertices[f] - mesh.vertices[np.roll(f, -1, axis=1)],
@@ -463,21 +479,25 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
         if not alive[k] or not results[k].metrics.limit_met:
             continue
         labels = _labels(mesh.n_faces, rows)
-        mine = labels[rows[k]]
         across = neighbours[rows[k]]
-        seam = (across >= 0) & (labels[np.maximum(across, 0)] != mine[:, None])
+        seam = (across >= 0) & (labels[np.maximum(across, 0)] != k)
         other = labels[across[seam]]
         shared = np.bincount(other, weights=length[rows[k]][seam], minlength=len(rows))
-        for j in np.argsort(-shared)[:MERGE_TRIES]:
-            if shared[j] <= 0 or not results[j].metrics.limit_met:
-                break
+        tries = [j for j in np.argsort(-shared)
+                 if shared[j] > 0 and alive[j] and results[j].metrics.limit_met]
+        flattened = 0
+        for j in tries:
             union = np.sort(np.concatenate([rows[j], rows[k]]))
-            if not _valid_piece(mesh, union, len(mesh.loops)):
+            if union.tobytes() in failed or not _valid_piece(mesh, union, len(mesh.loops)):
                 continue
+            if flattened == MERGE_TRIES:
+                break
+            flattened += 1
             r = flatten_piece(submesh(mesh, union)[0])
             if r.metrics.limit_met:
                 rows[j], results[j], alive[k] = union, r, False
                 rows[k] = rows[k][:0]
                 break
+            failed.add(union.tobytes())
     keep = [k for k in range(len(rows)) if alive[k]]
     return [rows[k] for k in keep], [results[k] for k in keep]

@@ -249,3 +249,13 @@ def test_pieces_are_joined_only_within_the_limit(saddle):
     assert all(p.metrics.limit_met for p in patterns)
     assert np.array_equal(np.sort(np.concatenate(kept)), np.arange(saddle.n_faces))
     assert [p.mesh.n_faces for p in patterns] == [len(k) for k in kept]
+
+
+def test_progress_is_the_share_of_faces_in_pieces_that_meet_the_limit(saddle):
+    seen = []
+    r = flatten(saddle, FlattenOptions(max_strain=LIMIT, max_pieces=8),
+                progress=lambda stage, share: seen.append((stage, share)))
+    shares = [s for stage, s in seen if stage == "pieces"]
+    assert r.metrics.limit_met and shares[-1] == 1.0
+    assert len(shares) >= r.cut.pieces - 1 and shares == sorted(shares)
+    assert 0.0 < shares[0] < 1.0  # the first cut leaves some piece past the limit
