@@ -137,20 +137,21 @@ def halve(mesh: Mesh, worst: np.ndarray, max_strain: float) -> np.ndarray | None
     valid pieces (on a hand every cut across a finger is a ring), the cut runs along the
     surface instead, over its most curved strained vertex (:func:`_through`); when that
     fails too (a closed surface with a small hole), a ring cut is taken and the piece it
-    leaves with a hole is cut in two between its loops (:func:`_split_ring`). None when
-    nothing works.
+    leaves with a hole is cut in two between its loops (:func:`_split_ring`). A piece of
+    under ``2 *`` :data:`MIN_PIECE_FACES` faces is cut only along, through a strained
+    interior vertex (a fan about a horn's tip or a saddle, which meets a limit only with
+    that vertex on its outline). None when nothing works.
     """
-    m = mesh.n_faces
-    if m < 2 * MIN_PIECE_FACES:
-        return None
     graph = _graph(mesh)
+    neighbours = _face_neighbours(mesh)
+    if mesh.n_faces < 2 * MIN_PIECE_FACES:  # only through a strained vertex (a fan)
+        return _through(mesh, graph, neighbours, worst, max_strain)
     w = int(np.argmax(worst))
     a = int(np.argmax(np.where(np.isfinite(d := csgraph.dijkstra(graph, indices=w)), d, -1)))
     da = csgraph.dijkstra(graph, indices=a)
     b = int(np.argmax(np.where(np.isfinite(da), da, -1)))
     db = csgraph.dijkstra(graph, indices=b)
     level = (da - db)[mesh.faces].mean(axis=1)
-    neighbours = _face_neighbours(mesh)
     tries = [float(da[w] - db[w])] + [float(np.quantile(level, q)) for q in SIDE_QUANTILES]
     for threshold in tries:
         labels = _level_cut(level, threshold, neighbours)
@@ -255,9 +256,12 @@ def _through(mesh: Mesh, graph: sp.csr_matrix, neighbours: np.ndarray,
     from .darts import curvature_score
 
     n = mesh.n_vertices
+    m = mesh.n_faces
     inner = np.ones(n, dtype=bool)
     inner[np.concatenate(mesh.loops)] = False
     strained = inner & (worst > max_strain)
+    if not strained.any() and m < 2 * MIN_PIECE_FACES:
+        return None
     pool = np.flatnonzero(strained if strained.any() else inner)
     if not len(pool):
         return None
@@ -281,13 +285,37 @@ def _through(mesh: Mesh, graph: sp.csr_matrix, neighbours: np.ndarray,
     allowed[w] = True
     keep = sp.diags(allowed.astype(np.float64))
     second = _shortest_path(keep @ graph @ keep, w, ~near & ~inner)
+    if second is None:  # a piece too small for rings between the arms
+        second = _opposite_arm(graph, w, first, inner)
     if second is None:
         return None
     count, labels = _cut_along(mesh, neighbours, [first, second])
-    if count < 2 or np.bincount(labels).min() < max(MIN_PIECE_FACES,
-                                                      MIN_SIDE_SHARE * mesh.n_faces):
+    if count < 2 or np.bincount(labels).min() < max(min(MIN_PIECE_FACES, m // 2),
+                                                      MIN_SIDE_SHARE * m):
         return None
     return labels if _all_valid(mesh, labels, len(mesh.loops)) else None
+
+
+def _opposite_arm(graph: sp.csr_matrix, w: int, first: list[int], inner: np.ndarray,
+                  ) -> list[int] | None:
+    """A second arm from ``w`` to the boundary, off the ``first``: through the neighbour
+    of ``w`` the most edges round from the first's (over the graph without ``w``), then
+    the shortest path to the boundary; None when there is none."""
+    n = graph.shape[0]
+    off = np.ones(n)
+    off[w] = 0.0
+    around = csgraph.dijkstra(sp.diags(off) @ graph @ sp.diags(off), indices=first[1],
+                              unweighted=True)  # hops: as many faces on each side
+    ring = np.setdiff1d(graph[w].indices, first)
+    ring = ring[np.isfinite(around[ring])]
+    if not len(ring):
+        return None
+    u = int(ring[np.argmax(around[ring])])
+    if not inner[u]:
+        return [w, u]
+    off[first] = 0.0
+    rest = _shortest_path(sp.diags(off) @ graph @ sp.diags(off), u, ~inner & (off > 0))
+    return None if rest is None else [w, *rest]
 
 
 def _parts(neighbours: np.ndarray, side: np.ndarray) -> np.ndarray | None:

@@ -99,9 +99,12 @@ def test_split_mesh_gives_each_piece_its_own_vertices(saddle):
         assert len(piece.loops) == 1
 
 
-def test_a_patch_too_small_to_cut_is_not_cut():
-    mesh = Mesh.from_arrays(*shapes.saddle(n=3, curvature=0.8))
-    assert halve(mesh, np.zeros(mesh.n_vertices), LIMIT) is None
+def test_a_patch_too_small_to_cut_across_is_cut_only_through_a_strained_vertex():
+    fan = _saddle_fan()
+    assert halve(fan, np.zeros(fan.n_vertices), LIMIT) is None
+    worst = np.zeros(fan.n_vertices)
+    worst[0] = 2 * LIMIT
+    assert np.bincount(halve(fan, worst, LIMIT)).tolist() == [3, 3]
 
 
 @pytest.mark.parametrize("bad", [0, 257, True, 2.5, "auto"])
@@ -259,3 +262,23 @@ def test_progress_is_the_share_of_faces_in_pieces_that_meet_the_limit(saddle):
     assert r.metrics.limit_met and shares[-1] == 1.0
     assert len(shares) >= r.cut.pieces - 1 and shares == sorted(shares)
     assert 0.0 < shares[0] < 1.0  # the first cut leaves some piece past the limit
+
+
+def test_a_fan_about_a_saddle_is_cut_through_its_vertex():
+    """Six faces about one vertex with 4 rad of excess angle (the ring zigzags): no dart
+    can release it and the fan is too small for a cut across, so it is cut along, through
+    that vertex, into two halves of three faces that lie flat."""
+    fan = _saddle_fan()
+    assert not flatten(fan, FlattenOptions(max_strain=LIMIT)).metrics.limit_met
+    r = flatten(fan, FlattenOptions(max_strain=LIMIT, max_pieces=4))
+    assert r.metrics.limit_met and r.cut.pieces == 2
+    assert sorted(len(p.faces) for p in r.patches) == [3, 3]
+    assert (r.cut.seams == 0).any(axis=1).all()  # every seam edge runs from the vertex
+
+
+def _saddle_fan() -> Mesh:
+    """Six faces about vertex 0, their ring zigzagging up and down: 4.2 rad of excess."""
+    angle = np.linspace(0, 2 * np.pi, 6, endpoint=False)
+    ring = np.c_[np.cos(angle), np.sin(angle), 0.9 * np.cos(3 * angle)]
+    return Mesh.from_arrays(np.vstack([[0.0, 0.0, 0.0], ring]),
+                            np.array([[0, 1 + i, 1 + (i + 1) % 6] for i in range(6)]))
