@@ -172,8 +172,11 @@ def report(rows: list[dict], out: Path) -> None:
         "strained vertex (a level set of the difference of 3D distances to the ends of its "
         "longest extent through it), or, where every such cut would be a ring leaving a "
         "hole, along the surface from the boundary over its most curved strained vertex "
-        "and back; each piece is flattened one-to-one, darted where it still fails, and "
-        "the pieces are laid out as several patches. `seam / boundary length`: the seams' "
+        "and back (a piece under 8 faces only so, through its strained vertex); each "
+        "piece is flattened one-to-one; then pieces that meet the limit are joined again "
+        "where their union still does, smallest first; a piece that still fails is "
+        "darted, and the pieces are laid out as several patches. `seam / boundary "
+        "length`: the seams' "
         "3D length over the boundary's. Rows without pieces are one piece "
         "(`max_pieces=1`).",
         "",

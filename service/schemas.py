@@ -529,7 +529,9 @@ class JobInfo(BaseModel):
                                    "worker reports.")
     stage: str | None = Field(None, description="What the worker is doing: `map` (the "
                               "initial map), the release's stages (`symmetric_dirichlet`, "
-                              "`spring`, `polish`, ...), `metrics`.")
+                              "`spring`, `polish`, ...), `metrics`; with `max_pieces`, "
+                              "`pieces` (its progress the share of the faces in pieces "
+                              "that meet `max_strain`).")
     created_at: dt.datetime = Field(description="When it was accepted (UTC).")
     started_at: dt.datetime | None = Field(None, description="When a worker last took it.")
     finished_at: dt.datetime | None = None
