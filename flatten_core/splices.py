@@ -335,18 +335,19 @@ def _parts(neighbours: np.ndarray, side: np.ndarray) -> np.ndarray | None:
 
 def _all_valid(mesh: Mesh, labels: np.ndarray, most_loops: int) -> bool:
     """Whether each labelled piece is :func:`_valid_piece`."""
-    return all(_valid_piece(mesh, np.flatnonzero(labels == k), most_loops)
+    return all(_valid_piece(mesh, np.flatnonzero(labels == k), most_loops) is not None
                for k in range(int(labels.max()) + 1))
 
 
-def _valid_piece(mesh: Mesh, rows: np.ndarray, most_loops: int) -> bool:
-    """Whether the faces ``rows`` are a mesh of their own (no vertex joining two of its
-    fans, no handle), in one part, with at most ``most_loops`` boundary loops."""
+def _valid_piece(mesh: Mesh, rows: np.ndarray, most_loops: int) -> Mesh | None:
+    """The faces ``rows`` as a mesh of their own (:func:`submesh`) when they are one (no
+    vertex joining two of its fans, no handle), in one part, with at most ``most_loops``
+    boundary loops; else None."""
     try:
         piece, _ = submesh(mesh, rows)
     except errors.MeshError:
-        return False
-    return piece.n_patches == 1 and len(piece.loops) <= most_loops
+        return None
+    return piece if piece.n_patches == 1 and len(piece.loops) <= most_loops else None
 
 
 def split_mesh(mesh: Mesh, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -471,6 +472,7 @@ def pieces_until(mesh: Mesh, first: Any, flatten_piece: Callable[[Mesh], Any],
 
 
 def _labels(m: int, rows: list[np.ndarray]) -> np.ndarray:
+    """(m,) int64 each face's piece, ``rows`` the pieces' face rows."""
     labels = np.zeros(m, dtype=np.int64)
     for k, own in enumerate(rows):
         labels[own] = k
@@ -488,11 +490,10 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
     strained piece and often leave a small one beside a seam that needed no cut there.
     Smallest piece first, each tried with its neighbours that meet the limit, longest
     shared seam first, until :data:`MERGE_TRIES` unions were flattened; a union must be
-    a piece of its own
-    (:func:`_valid_piece`) and not one of ``failed`` (``rows.tobytes()`` of face sets
-    whose pattern is known to fail: the pieces :func:`pieces_until` cut, so two halves
-    are not flattened again as the whole they were cut from). Nothing is joined after
-    ``clock()`` passes ``deadline``."""
+    a piece of its own (:func:`_valid_piece`) and not one of ``failed``
+    (``rows.tobytes()`` of face sets whose pattern is known to fail: the pieces
+    :func:`pieces_until` cut, so two halves are not flattened again as the whole they
+    were cut from). Nothing is joined after ``clock()`` passes ``deadline``."""
     if len(rows) < 2:
         return rows, results
     failed = set() if failed is None else failed
@@ -500,32 +501,33 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
     f = mesh.faces
     length = np.linalg.norm(mesh.vertices[f] - mesh.vertices[np.roll(f, -1, axis=1)],
                             axis=2)
-    alive = [True] * len(rows)
+    labels = _labels(mesh.n_faces, rows)
     for k in sorted(range(len(rows)), key=lambda k: len(rows[k])):
         if deadline is not None and clock() >= deadline:
             break
-        if not alive[k] or not results[k].metrics.limit_met:
+        if not len(rows[k]) or not results[k].metrics.limit_met:  # joined, or failing
             continue
-        labels = _labels(mesh.n_faces, rows)
         across = neighbours[rows[k]]
         seam = (across >= 0) & (labels[np.maximum(across, 0)] != k)
-        other = labels[across[seam]]
-        shared = np.bincount(other, weights=length[rows[k]][seam], minlength=len(rows))
+        shared = np.bincount(labels[across[seam]], weights=length[rows[k]][seam],
+                             minlength=len(rows))
         tries = [j for j in np.argsort(-shared)
-                 if shared[j] > 0 and alive[j] and results[j].metrics.limit_met]
+                 if shared[j] > 0 and results[j].metrics.limit_met]
         flattened = 0
         for j in tries:
             union = np.sort(np.concatenate([rows[j], rows[k]]))
-            if union.tobytes() in failed or not _valid_piece(mesh, union, len(mesh.loops)):
+            piece = None if union.tobytes() in failed else _valid_piece(mesh, union,
+                                                                        len(mesh.loops))
+            if piece is None:
                 continue
             if flattened == MERGE_TRIES:
                 break
             flattened += 1
-            r = flatten_piece(submesh(mesh, union)[0])
+            r = flatten_piece(piece)
             if r.metrics.limit_met:
-                rows[j], results[j], alive[k] = union, r, False
-                rows[k] = rows[k][:0]
+                labels[rows[k]] = j
+                rows[j], results[j], rows[k] = union, r, rows[k][:0]
                 break
             failed.add(union.tobytes())
-    keep = [k for k in range(len(rows)) if alive[k]]
+    keep = [k for k in range(len(rows)) if len(rows[k])]
     return [rows[k] for k in keep], [results[k] for k in keep]

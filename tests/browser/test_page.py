@@ -53,6 +53,18 @@ def drawn(page, testid: str, faces: int) -> None:
         timeout=WAIT_MS)
 
 
+def flatten_on_page(page, path, options: dict[str, str], faces: int) -> None:
+    """Open the page, set ``options``, flatten the mesh file ``path`` and wait until the
+    pattern view drew its ``faces`` triangles, with no error shown."""
+    page.goto("/")
+    page.locator(f"#opt-{next(iter(options))}").wait_for()
+    choose(page, options)
+    page.get_by_test_id("mesh-file").set_input_files(path)
+    run(page)
+    assert page.get_by_test_id("error").is_hidden()
+    drawn(page, "view-pattern", faces)
+
+
 def api_flatten(service, path, **form) -> dict:
     with open(path, "rb") as fh:
         r = service.client.post("/v1/flatten/file", files={"file": (path.name, fh)}, data=form)
@@ -160,13 +172,7 @@ def test_page_draws_the_darts_and_the_strain_limit(page, service, tmp_path):
     options = {"max_strain": "0.05", "darts": "auto", "grain": "1, 0, 0"}
     want = api_flatten(service, cap, **options)
     assert want["darts"]["count"] >= 1
-    page.goto("/")
-    page.locator("#opt-darts").wait_for()
-    choose(page, options)
-    page.get_by_test_id("mesh-file").set_input_files(cap)
-    run(page)
-    assert page.get_by_test_id("error").is_hidden()
-    drawn(page, "view-pattern", len(faces))
+    flatten_on_page(page, cap, options, len(faces))
     pattern = page.get_by_test_id("view-pattern")
     assert pattern.get_attribute("data-darts") == str(want["darts"]["count"])
     assert page.get_by_test_id("metric-limit_met").inner_text() == (
@@ -185,13 +191,7 @@ def test_page_draws_the_pieces_of_a_patch_cut_to_meet_the_limit(page, service, t
     options = {"max_strain": "0.05", "max_pieces": "8"}
     want = api_flatten(service, saddle, **options)
     assert want["darts"]["pieces"] >= 2 and want["metrics"]["limit_met"]
-    page.goto("/")
-    page.locator("#opt-max_pieces").wait_for()
-    choose(page, options)
-    page.get_by_test_id("mesh-file").set_input_files(saddle)
-    run(page)
-    assert page.get_by_test_id("error").is_hidden()
-    drawn(page, "view-pattern", len(faces))
+    flatten_on_page(page, saddle, options, len(faces))
     assert page.get_by_test_id("metric-pieces").get_attribute("data-value") == str(
         want["darts"]["pieces"])
     assert page.get_by_test_id("metric-limit_met").inner_text() == "yes"
