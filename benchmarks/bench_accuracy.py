@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import peers  # noqa: E402
 
-from flatten_core import FlattenOptions, Mesh, flatten, shapes  # noqa: E402
+from flatten_core import FlattenOptions, Mesh, flatten, flatten_arrays, shapes  # noqa: E402
 from flatten_core.mesh.io import load_mesh  # noqa: E402
 from flatten_core.metrics import measure  # noqa: E402
 from flatten_core.release.budget import Budget  # noqa: E402
@@ -58,18 +58,32 @@ SYNTHETIC = {
     "cone_sector": lambda: shapes.cone_sector(),
 }
 
-#: E_S and E_C of the default pipeline in docs/accuracy.md at c946e68 (500 iterations of
-#: the earlier metric schedule): the quality the fast release is held to (issue 12).
-BASELINE = {
-    "nefertiti.off": (0.01312, 0.03774), "hand_lowres.obj": (0.2694, 0.5412),
-    "three_peaks.off": (0.02963, 0.2107), "camelhead.off": (0.06025, 0.2889),
-    "mannequin-devil.off": (0.06039, 0.3613), "bull_1.obj": (0.009376, 0.03941),
-    "mountain.obj": (0.01502, 0.05073), "face.obj": (0.2988, 0.2332),
-    "bimba_i.obj": (0.05105, 0.4335), "igea_neckcut_DERIVED.ply": (0.02724, 0.4466),
-    "height_field": (0.002901, 0.003225), "surf1": (0.05209, 0.3736),
-    "sphere_cap": (0.01997, 0.01889), "saddle": (0.01433, 0.02511),
-    "cylinder_strip": (1.394e-12, 6.984e-13), "cone_sector": (4.223e-13, 2.163e-13),
+#: E_S and E_C of the full release at c910d4a (``relax_time_limit="none"`` with
+#: ``relax_tolerance=1e-4``, docs/accuracy.md then): the quality the default is held to
+#: (issue 26: E_S + E_C within 1.10x).
+FULL_AT_C910D4A = {
+    "nefertiti.off": (0.01203, 0.0378),
+    "hand_lowres.obj": (0.2721, 0.538),
+    "three_peaks.off": (0.02549, 0.2083),
+    "camelhead.off": (0.05742, 0.2883),
+    "mannequin-devil.off": (0.05887, 0.3629),
+    "bull_1.obj": (0.008267, 0.03909),
+    "mountain.obj": (0.009513, 0.0525),
+    "face.obj": (0.04609, 0.3339),
+    "bimba_i.obj": (0.05179, 0.4381),
+    "igea_neckcut_DERIVED.ply": (0.0263, 0.452),
+    "height_field": (0.002291, 0.003197),
+    "surf1": (0.005442, 0.3106),
+    "sphere_cap": (0.01556, 0.01849),
+    "saddle": (0.01208, 0.02509),
+    "cylinder_strip": (3.997e-13, 1.995e-13),
+    "cone_sector": (2.848e-13, 1.625e-13),
 }
+#: The default's E_S + E_C over the full release's at c910d4a, at most.
+QUALITY_TARGET = 1.10
+#: The default's whole call over libigl's harmonic map + SLIM-5, at most: from 2k faces,
+#: and below.
+SPEED_TARGET, SMALL_SPEED_TARGET, SMALL_FACES = 0.5, 1.0, 2000
 #: Time limits of our release in the time plot, as multiples of ``relax="none"``'s time.
 TIME_MULTIPLES = (1, 2, 4, 8, 16)
 #: libigl SLIM and ARAP iterations recorded for the time plot.
@@ -77,8 +91,8 @@ PEER_ITERATIONS = 10
 
 #: (label, options) of our methods; the first is the default pipeline.
 OURS = [
-    ("default (best start + metric, about 5x the map)", FlattenOptions()),
-    ("full release (relax_time_limit=none)", FlattenOptions(relax_time_limit="none")),
+    ("default (best start + metric)", FlattenOptions()),
+    ("thorough (relax_tolerance=1e-4)", FlattenOptions(relax_tolerance=1e-4)),
     ("best start + spring", FlattenOptions(relax="spring", relax_time_limit="none")),
     ("fixed_circle", FlattenOptions(method="fixed_circle", relax="none")),
     ("virtual_boundary 1/d", FlattenOptions(relax="none")),
@@ -126,8 +140,9 @@ def row(label, mesh, uv, seconds, extra=""):
 
 
 def _timed(mesh: Mesh, opts: FlattenOptions) -> tuple[float, object]:
+    """The whole call, validation to metrics: (seconds, result)."""
     t0 = time.perf_counter()
-    r = flatten(mesh, opts)
+    r = flatten_arrays(mesh.vertices, mesh.faces, options=opts)
     return time.perf_counter() - t0, r
 
 
@@ -163,11 +178,19 @@ def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], di
         print(_fmt(name, rows[-1]), flush=True)
     for label, fn in [("libigl lscm", lambda: peers.igl_lscm(v, f)),
                       ("libigl arap (10 it)", lambda: peers.igl_arap(v, f, 10)),
-                      ("libigl slim (5 it)", lambda: peers.igl_slim(v, f, 5))]:
+                      ("libigl slim (5 it)", lambda: _slim_from_start(v, f))]:
         uv, dt = fn()
         rows.append(row(label, mesh, uv, dt))
         print(_fmt(name, rows[-1]), flush=True)
     return rows, time_series(mesh, rows)
+
+
+def _slim_from_start(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, float]:
+    """libigl's tutorial pipeline as a libigl user runs it: harmonic map + 5 SLIM
+    iterations, timed together (uv, seconds)."""
+    t0 = time.perf_counter()
+    uv, _ = peers.igl_slim(v, f, 5, peers.harmonic_init(v, f))
+    return uv, time.perf_counter() - t0
 
 
 def _score(mesh: Mesh, uv: np.ndarray) -> float:
@@ -188,7 +211,7 @@ def time_series(mesh: Mesh, rows: list[dict]) -> dict[str, list[tuple[float, flo
         t0 = time.perf_counter()
         r = flatten(mesh, FlattenOptions(relax_time_limit=max(1e-3, (k - 1) * none["seconds"])))
         ours.append((time.perf_counter() - t0, r.metrics.area_error + r.metrics.shape_error))
-    ours.append((rows[1]["seconds"], rows[1]["es"] + rows[1]["ec"]))  # the full release
+    ours.append((rows[0]["seconds"], rows[0]["es"] + rows[0]["ec"]))  # the default
     init = peers.harmonic_init(v, f)
     slim, arap = [], []
     t0 = time.perf_counter()
@@ -292,35 +315,33 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
              "Peers start from libigl's tutorial map (harmonic, circle boundary) scaled to "
              "the surface's area; `libigl arap` runs its default `max_iter` = 10, `libigl "
              "slim` 5 iterations of symmetric Dirichlet.", "",
-             "## Speed with quality (issue 12) per mesh", "",
-             "The default (`relax_time_limit=\"auto\"`: the release gets what is left of "
-             "5x the initial map's time, so the whole call about 5x `relax=\"none\"`'s) "
-             "and the "
-             "full release (`relax_time_limit=\"none\"`) against `relax=\"none\"` and "
-             "libigl SLIM-5 on the same mesh, and against the quality of the earlier "
-             "default, the full release at c946e68 (docs/accuracy.md then): `x none` is "
-             "the wall time over `relax=none`'s, `E_S / before` and `E_C / before` the "
-             "errors over that baseline's (targets: <= 5, <= 1.10, <= 1.02), `strain / "
-             "slim` the worst edge strain over SLIM-5's (<= 3). A time limit makes the "
-             "default's result depend on the machine's speed and load; these are one run.",
-             "",
-             "| mesh | faces | default s | x none | x slim-5 | E_S / before | E_C / before | "
-             "strain / slim | full: s | full: x none | full: E_S / before | "
-             "full: E_C / before |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+             "## The default against the full release and SLIM-5 (issue 26)", "",
+             "The default stops on work done (`relax_tolerance`, `relax_iterations`), never "
+             "on a clock: the same mesh and options give the same pattern on any machine. "
+             "`x slim-5` is its whole call (validation to metrics) "
+             "over libigl's harmonic map + 5 SLIM iterations timed together in the same run "
+             f"(targets: <= {SPEED_TARGET} from {SMALL_FACES} faces, <= "
+             f"{SMALL_SPEED_TARGET} below); `q` its E_S + E_C over the full release's at "
+             f"c910d4a (<= {QUALITY_TARGET}); `<= slim` E_S and E_C each no worse than "
+             "SLIM-5's; `thorough` the same pipeline with `relax_tolerance=1e-4` (the full "
+             "release of c910d4a).", "",
+             "| mesh | faces | default s | slim-5 s | x slim-5 | speed | q | <= slim | flips "
+             "| thorough s | thorough q |",
+             "|---|---:|---:|---:|---:|---|---:|---|---:|---:|---:|"]
     for name, (mesh, rows, _) in results.items():
         d, full = rows[0], rows[1]
-        none = next(r for r in rows if r["method"] == NONE_LABEL)
         s5 = next(r for r in rows if r["method"].startswith("libigl slim"))
-        base = BASELINE.get(name, (float("nan"), float("nan")))
-        q = lambda x, b: f"{x / b:.3g}" if b > 1e-9 else ("=" if x <= 1e-9 else f"{x:.2g}")  # noqa: E731
+        base = sum(FULL_AT_C910D4A.get(name, (float("nan"), float("nan"))))
+        q = lambda r, b=base: (  # noqa: E731
+            f"{(r['es'] + r['ec']) / b:.3f}" if b > 1e-9 else
+            ("=" if r["es"] + r["ec"] <= 1e-9 else f"{r['es'] + r['ec']:.2g}"))
+        x = d["seconds"] / s5["seconds"]
+        target = SPEED_TARGET if mesh.n_faces >= SMALL_FACES else SMALL_SPEED_TARGET
         lines.append(
-            f"| {name} | {mesh.n_faces} | {d['seconds']:.3f} | "
-            f"{d['seconds'] / none['seconds']:.1f} | {d['seconds'] / s5['seconds']:.2f} | "
-            f"{q(d['es'], base[0])} | {q(d['ec'], base[1])} | "
-            f"{d['smax'] / max(s5['smax'], 1e-12):.2f} | {full['seconds']:.3f} | "
-            f"{full['seconds'] / none['seconds']:.1f} | {q(full['es'], base[0])} | "
-            f"{q(full['ec'], base[1])} |")
+            f"| {name} | {mesh.n_faces} | {d['seconds']:.3f} | {s5['seconds']:.3f} | "
+            f"{x:.2f} | {'met' if x <= target else 'not met'} | {q(d)} | "
+            f"{'yes' if d['es'] <= s5['es'] and d['ec'] <= s5['ec'] else 'no'} | "
+            f"{d['flips']} | {full['seconds']:.3f} | {q(full)} |")
     if time_fig:
         lines += ["", f"![E_S + E_C against time]({time_fig})"]
     lines += ["", "## Targets (issue 3) per mesh", "",
@@ -352,9 +373,9 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
         b = min(ok, key=lambda r: r["es"] + r["ec"])
         lines.append(f"| {name} | {b['method']} | {b['es']:.4g} | {b['ec']:.4g} | "
                      f"{rows[0]['es'] + rows[0]['ec']:.4g} |")
-    lines += ["", "In words (see also docs/methods.md): pass nothing for the best pattern "
-              "within about five times the initial map's time; `relax_time_limit=none` for "
-              "the lowest E_S and E_C (the full release, minutes on large deep patches); "
+    lines += ["", "In words (see also docs/methods.md): pass nothing for the pattern that "
+              "stops on work done (the same on every machine); `relax_tolerance=1e-4` for "
+              "a little lower E_S and E_C at two to three times the time; "
               "`relax=spring` when the spread of strain matters "
               "more than its total (the default's polish never raises the worst edge "
               "strain, but it concentrates the misfit: the 95th percentile of strain "

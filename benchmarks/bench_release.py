@@ -1,13 +1,17 @@
 """Speed of the release: the default pipeline against its own map, and the ARAP release
 against libigl's ARAP.
 
-1. The default pipeline (best start + ``relax=metric`` under ``relax_time_limit="auto"``)
-   against ``relax="none"`` (the map) on height fields of about 1k, 10k, 100k and 1M faces,
+1. The default pipeline (best start + ``relax=metric``, stopping on work done) against
+   ``relax="none"`` (the map) on height fields of about 1k, 10k, 100k and 1M faces,
    each case in its own process set up as a service worker (its thread limits and
    allocator), so its peak RSS is its own: wall seconds (median of ``--repeats``), peak RSS,
-   E_S and E_C, and the ratios default / map (issue 12's targets: 1k faces in 15 ms, 100k
-   in 2 s, 1M in 30 s, within 1.5x the map's peak memory).
-2. ARAP: the 1M-vertex height field ``z = 0.3 sin(x) cos(y)`` (1000 x 1000 grid, 2M faces); both
+   E_S and E_C, and the ratios default / map (issue 26's targets: 100k in 2 s, 1M in 30 s,
+   within 1.5x the map's peak memory).
+2. Where the default's time goes (``--stages``): on the study meshes, the CPU seconds of
+   each stage (the initial maps and their choice, the best start, the stretch re-solves,
+   the opening and springs, the polish) beside libigl's harmonic map + 5 SLIM iterations
+   in the same process, and the cost of each step of one polish iteration.
+3. ARAP: the 1M-vertex height field ``z = 0.3 sin(x) cos(y)`` (1000 x 1000 grid, 2M faces); both
 start from the same fixed-circle map and run the same number of local/global iterations.
 Times include each side's precomputation (matrix build and factorisation) and exclude the
 start. The machine is shared, so the two sides alternate ``--rounds`` times (the best time
@@ -98,10 +102,8 @@ def default_table(sides: tuple[int, ...], repeats: int) -> list[str]:
              "Height field z = 0.3 sin(x) cos(y) on a side x side grid; each case in its own "
              "process set up as a service worker (one thread, its allocator); seconds are "
              f"the median of {repeats} calls of `flatten_arrays` (validation to metrics), "
-             "peak RSS the process's. The default stops its release at about 5x the "
-             "initial map's time from the start (`relax_time_limit=\"auto\"`), so its "
-             "result depends on "
-             "the machine's speed and load.", "",
+             "peak RSS the process's. The default's release stops on work done "
+             "(`relax_tolerance`, `relax_iterations`): the same pattern on any machine.", "",
              "| faces | map s | default s | x map | target s | map RSS MB | default RSS MB "
              "| x map | map E_S / E_C | default E_S / E_C | release |",
              "|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|"]
@@ -117,6 +119,135 @@ def default_table(sides: tuple[int, ...], repeats: int) -> list[str]:
         print(row, flush=True)
         lines.append(row)
     return lines + [""]
+
+
+#: Study meshes of part 2 (those present) and how often each is flattened.
+STAGE_MESHES = ("nefertiti.off", "sphere_cap", "hand_lowres.obj", "three_peaks.off",
+                "height_field", "camelhead.off", "bull_1.obj", "face.obj")
+
+
+def _stage_clock(acc: dict[str, float]):
+    """Wrap the pipeline's stages so each adds its CPU seconds to ``acc``; returns undo."""
+    import flatten_core.pipeline as pipeline
+    from flatten_core.release import recipes
+
+    spots = [(pipeline, "choose_virtual_boundary", "maps"), (pipeline, "best_start",
+             "best start"), (pipeline, "stretch_opened", "stretch"),
+             (recipes, "iterate", "opening + springs"), (recipes, "polish", "polish"),
+             (pipeline, "measure", "metrics")]
+    saved = []
+    for module, name, label in spots:
+        fn = getattr(module, name)
+        saved.append((module, name, fn))
+
+        def timed(*a, _fn=fn, _label=label, **k):
+            t0 = time.process_time()
+            try:
+                return _fn(*a, **k)
+            finally:
+                acc[_label] = acc.get(_label, 0.0) + time.process_time() - t0
+        setattr(module, name, timed)
+    return lambda: [setattr(m, n, f) for m, n, f in saved]
+
+
+def _polish_steps(mesh: Mesh, uv: np.ndarray) -> dict[str, float]:
+    """Microseconds of each step of one polish iteration at ``uv`` (median of 50)."""
+    from flatten_core.release import kernels
+    from flatten_core.release.metric import MetricRelease, _direction, _dot, _Memory
+
+    obj = MetricRelease(mesh.vertices, mesh.faces)
+    obj.max_strain = 1e3
+    _, g = obj.evaluate(uv, 1e-3)
+    pairs = _Memory(len(uv))
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        a = rng.normal(size=uv.shape)
+        pairs.add(a, 2.0 * a, _dot(a, 2.0 * a))
+    d = _direction(g, pairs, obj)
+    guarded = np.ones(mesh.n_faces, dtype=bool)
+    steps = {"value": lambda: obj.evaluate(uv, 1e-3, gradient=False),
+             "gradient": lambda: obj.gradient(uv, 1e-3),
+             "preconditioner solve": lambda: obj.precondition(g),
+             "direction (all of it)": lambda: _direction(g, pairs, obj),
+             "flip-free bound": lambda: kernels.flip_free_bound(uv, d, obj.faces, guarded,
+                                                                1.25)}
+    out = {}
+    for label, fn in steps.items():
+        times = []
+        for _ in range(50):
+            t0 = time.process_time()
+            fn()
+            times.append(time.process_time() - t0)
+        out[label] = 1e6 * float(np.median(times))
+    return out
+
+
+def stage_table() -> list[str]:
+    """Part 2, printed as it goes; returns its markdown lines."""
+    import bench_accuracy
+
+    from flatten_core import flatten_arrays
+    from flatten_core.release import kernels
+
+    kernels.warm()
+    lines = ["## Where the default's time goes", "",
+             "CPU seconds of each stage of the default's whole call (`flatten_arrays`: "
+             "validation to metrics; `other` is validation, the Laplacians and the "
+             "factorisations the stages share) on the study meshes, one thread, in this "
+             "process, beside libigl's harmonic map + 5 SLIM iterations timed the same "
+             "way (the best of 3 of each on meshes under 20k faces). CPU time, not wall "
+             "time: the machine is shared, and a process's own CPU seconds vary far less "
+             "with the load.", "",
+             "| mesh | faces | default s | slim-5 s | x slim-5 | maps | best start | "
+             "stretch | opening + springs | polish | metrics | other | iterations |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    steps_rows = []
+    for name in STAGE_MESHES:
+        mesh = bench_accuracy.load(name)
+        if mesh is None:
+            continue
+        runs = 3 if mesh.n_faces < 20000 else 1
+        best = None
+        for _ in range(runs):
+            acc: dict[str, float] = {}
+            undo = _stage_clock(acc)
+            try:
+                t0 = time.process_time()
+                r = flatten_arrays(mesh.vertices, mesh.faces)
+                total = time.process_time() - t0
+            finally:
+                undo()
+            if best is None or total < best[0]:
+                best = (total, acc, r)
+        slim = min(_slim_cpu(mesh) for _ in range(runs))
+        total, acc, r = best
+        other = total - sum(acc.values())
+        cells = " | ".join(f"{acc.get(k, 0.0):.3f}" for k in (
+            "maps", "best start", "stretch", "opening + springs", "polish", "metrics"))
+        row = (f"| {name} | {mesh.n_faces} | {total:.3f} | {slim:.3f} | "
+               f"{total / slim:.2f} | {cells} | {other:.3f} | {r.relax.iterations} "
+               f"({r.relax.warm_start_iterations} before the polish) |")
+        print(row, flush=True)
+        lines.append(row)
+        steps_rows.append((name, mesh.n_faces, _polish_steps(mesh, r.uv)))
+    lines += ["", "One polish iteration, step by step (microseconds, median of 50, at the "
+              "default's pattern): an iteration evaluates the value once per line-search "
+              "trial (one to three), the gradient once, and the direction once (the "
+              "preconditioner's solve, a product with its matrix, the L-BFGS loops).", "",
+              "| mesh | faces | " + " | ".join(steps_rows[0][2]) + " |",
+              "|---|---:|" + "---:|" * len(steps_rows[0][2])]
+    for name, faces, st in steps_rows:
+        lines.append(f"| {name} | {faces} | " + " | ".join(f"{x:.0f}" for x in st.values())
+                     + " |")
+    return lines + [""]
+
+
+def _slim_cpu(mesh: Mesh) -> float:
+    """CPU seconds of libigl's harmonic map + 5 SLIM iterations on ``mesh``."""
+    t0 = time.process_time()
+    peers.igl_slim(mesh.vertices, mesh.faces, 5, peers.harmonic_init(mesh.vertices,
+                                                                      mesh.faces))
+    return time.process_time() - t0
 
 
 def _ours(mesh: Mesh, start, iterations: int) -> dict:
@@ -141,6 +272,17 @@ def _igl(mesh: Mesh, start, iterations: int) -> dict:
     return {"t": t, "cpu": c, "uv": uv}
 
 
+def _as_a_worker() -> None:
+    """This process with the service workers' thread limits (read when the libraries
+    load: so it starts again with them) and allocator."""
+    from service.executor import tune_allocator, worker_environ
+
+    env = worker_environ(1)
+    if any(os.environ.get(k) != v for k, v in env.items()):
+        os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **env})
+    tune_allocator()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=1000, help="grid side (n x n vertices)")
@@ -151,7 +293,9 @@ def main() -> None:
     ap.add_argument("--sides", type=int, nargs="*", default=list(SIDES),
                     help="height-field sides of part 1 (none: skip it)")
     ap.add_argument("--repeats", type=int, default=3, help="calls per case of part 1")
-    ap.add_argument("--no-arap", action="store_true", help="skip part 2")
+    ap.add_argument("--stages", action="store_true",
+                    help="part 2: where the default's time goes on the study meshes")
+    ap.add_argument("--no-arap", action="store_true", help="skip part 3")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.case:
@@ -160,7 +304,11 @@ def main() -> None:
     head = ["# Release speed", "",
             "Generated by `.venv/bin/python benchmarks/bench_release.py --write` (one run, "
             "this machine: 2 cores shared with other jobs).", ""]
+    if args.stages:  # (a new process: before anything runs)
+        _as_a_worker()
     part1 = default_table(tuple(args.sides), args.repeats) if args.sides else []
+    if args.stages:
+        part1 += stage_table()
     if args.no_arap:
         if args.write:
             DOC.write_text("\n".join(head + part1), encoding="utf-8")

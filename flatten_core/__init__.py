@@ -13,7 +13,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from .errors import FlattenError, MeshError
     from .mesh import Mesh
     from .options import FlattenOptions
-    from .pipeline import FlattenResult, flatten, flatten_arrays
+    from .pipeline import flatten, flatten_arrays
+    from .result import FlattenResult
 
 __all__ = ["FlattenError", "MeshError", "Mesh", "FlattenOptions", "FlattenResult", "flatten",
            "flatten_arrays"]
@@ -21,7 +22,7 @@ __version__ = "0.1.0"
 
 #: Where each lazily imported name lives.
 _HOMES = {"FlattenError": ".errors", "MeshError": ".errors", "Mesh": ".mesh",
-          "FlattenOptions": ".options", "FlattenResult": ".pipeline", "flatten": ".pipeline",
+          "FlattenOptions": ".options", "FlattenResult": ".result", "flatten": ".pipeline",
           "flatten_arrays": ".pipeline"}
 
 

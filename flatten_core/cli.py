@@ -29,7 +29,7 @@ from .options import FlattenOptions, FrameName, Method, Relax, RelaxStart, Weigh
 
 if TYPE_CHECKING:  # pragma: no cover
     from .mesh import Mesh
-    from .pipeline import FlattenResult
+    from .result import FlattenResult
 
 __all__ = ["build_parser", "main", "options_from_args", "export_options_from_args"]
 
@@ -55,7 +55,7 @@ def _word_or(cast, *words: str, what: str):
 
 _n_v = _word_or(int, "auto", what="an integer")
 _radius = _word_or(float, "default", "eq8", "auto", what="a length")
-_time_limit = _word_or(float, "auto", "none", what="a number of seconds")
+_time_limit = _word_or(float, "none", what="a number of seconds")
 _gap = _word_or(float, "auto", what="a length")
 _darts = _word_or(int, "none", "auto", what="a whole number")
 

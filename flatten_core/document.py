@@ -4,12 +4,13 @@ answers and a job's result returns (the API's ``FlattenResponse``).
 ``uv (n, 2)``, ``planar_mesh`` (the pattern as a mesh: vertices ``(N, 3)`` with z = 0,
 faces ``(m, 3)`` in the caller's ``index_base``; with darts N > n and ``source_vertex
 (N,)`` names each planar vertex's input vertex), ``metrics``, ``method`` (the options as
-used), ``timings_ms``, ``repairs``, ``warnings``, ``relax``, ``auto_tried``, for holes
-and several patches ``loops`` (each patch's outline, then its holes, as indices of
-``planar_mesh.vertices`` in the caller's ``index_base``), ``patches`` (per patch its
-faces, metrics and placement; null for one patch) and ``skipped``, and ``darts`` and
-``grain_turn``. The arrays stay numpy arrays until orjson writes them (no ``tolist()``);
-the ``uv`` rows of skipped patches' vertices, NaN, are written as null (JSON has no NaN).
+used), ``timings_ms``, ``repairs``, ``warnings``, ``reproducible`` (false where a deadline
+cut a stage short), ``relax``, ``auto_tried``, for holes and several patches ``loops``
+(each patch's outline, then its holes, as indices of ``planar_mesh.vertices`` in the
+caller's ``index_base``), ``patches`` (per patch its faces, metrics and placement; null
+for one patch) and ``skipped``, and ``darts`` and ``grain_turn``. The arrays stay numpy
+arrays until orjson writes them (no ``tolist()``); the ``uv`` rows of skipped patches'
+vertices, NaN, are written as null (JSON has no NaN).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import orjson
 
 if TYPE_CHECKING:  # pragma: no cover - the writers import no pipeline at run time
     from flatten_core.export.options import ExportOptions
-    from flatten_core.pipeline import FlattenResult
+    from flatten_core.result import FlattenResult
 
 __all__ = ["header", "darts_summary", "document", "encode", "write_json"]
 
@@ -44,6 +45,7 @@ def header(result: FlattenResult, extra_ms: dict[str, float] | None = None) -> d
         "timings_ms": {**(extra_ms or {}), **result.timings_ms},
         "repairs": list(result.mesh.repairs),
         "warnings": list(result.warnings),
+        "reproducible": result.reproducible,
         "relax": None if result.relax is None else result.relax.summary(),
         "auto_tried": result.auto_tried,
         "patches": None if result.patches is None else [p.summary() for p in result.patches],

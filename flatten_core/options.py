@@ -58,13 +58,13 @@ class FlattenOptions:
     n_v : int from 3 to MAX_N_V, or "auto"
         Virtual nodes (virtual_boundary only). ``auto`` measures: it solves with
         ``n_v`` in {max(16, b/2), max(64, b), 2 max(64, b)} (b boundary vertices) and keeps
-        the one with the least E_S + E_C (see :func:`choose_virtual_boundary`).
+        the one with the least E_S + E_C (see :func:`.maps.initial.choose_virtual_boundary`).
     radius : "default" | "eq8" | "auto" | float
         Radius of the virtual circle (see :func:`boundary.virtual_radius`), input units:
         ``default`` a circle of twice the patch's area A, sqrt(2 A / pi); ``eq8`` A / pi
         as the paper's Eq. 8 prints it (not a length, for comparison); ``auto`` measures
         a few radii from just enclosing the patch's area to twice it, like ``n_v``
-        (:data:`AUTO_RADIUS_FACTORS`); a number: that radius.
+        (:data:`.maps.initial.AUTO_RADIUS_FACTORS`); a number: that radius.
     frame : {"fitted", "xy"}
         Plane of the virtual circle (see :func:`boundary.fit_frame`): ``fitted`` the
         least-squares plane of the boundary, whatever the patch's pose; ``xy`` the paper's
@@ -87,18 +87,15 @@ class FlattenOptions:
         Cap on release iterations (all stages of ``spring`` and ``metric`` together).
     relax_tolerance : float > 0
         The release stops when the energy falls by less than this fraction in an
-        iteration.
-    relax_time_limit : float > 0 | "auto" | "none"
-        Seconds the release may take; at the limit it stops and returns its best map so
-        far, never worse than its start (``relax.stop = "time_limit"``). ``auto`` (the
-        default): what is left of five times the initial map's wall time
-        (:data:`AUTO_CALL_FACTOR`) once the map and the best start are done, so the whole
-        call takes about five times ``relax="none"`` (the best pattern within that time,
-        see docs/accuracy.md).
-        ``"none"`` (or None, JSON null): no limit, the full release (``relax_iterations``),
-        the lowest errors and the same result on any machine. A limit makes the result
-        depend on the machine's speed and load. With ``max_strain``, ``auto`` is the full
-        release: pulling the strain within a limit needs its iterations.
+        iteration (``metric``'s polish: over ten iterations, less than ten times it).
+    relax_time_limit : float > 0 | "none"
+        A deadline the caller asks for, seconds: the release starts no iteration after
+        it and returns its best map so far, never worse than its start (``relax.stop =
+        "time_limit"``, a warning, and ``reproducible`` false in the document: where a
+        deadline cuts the release, the pattern depends on the machine's speed and load).
+        ``"none"`` (the default; None, JSON null, alike): no deadline; the release stops
+        on work done alone (``relax_tolerance``, ``relax_iterations``), so the same mesh
+        and options give the same pattern, bit for bit, on any machine and under any load.
     repair : bool
         Repair the mesh before validating (see :func:`mesh.repair_arrays`): merge
         vertices joined by a zero-length edge, drop degenerate and duplicate faces and
@@ -157,8 +154,8 @@ class FlattenOptions:
     frame: FrameName = "fitted"
     relax: Relax = "metric"
     relax_iterations: int = 500
-    relax_tolerance: float = 1e-4
-    relax_time_limit: float | Literal["auto", "none"] | None = "auto"
+    relax_tolerance: float = 5e-4
+    relax_time_limit: float | Literal["none"] | None = "none"
     relax_start: RelaxStart = "best"
     repair: bool = False
     max_strain: float | None = None
@@ -200,13 +197,13 @@ class FlattenOptions:
             raise errors.InvalidOption(
                 "relax_tolerance must be a number between 0 and 1 (exclusive); "
                 f"got {self.relax_tolerance!r}.", option="relax_tolerance")
-        if self.relax_time_limit not in (None, "auto", "none") and (
+        if self.relax_time_limit not in (None, "none") and (
                 isinstance(self.relax_time_limit, bool)
                 or not isinstance(self.relax_time_limit, (int, float))
                 or not math.isfinite(self.relax_time_limit) or self.relax_time_limit <= 0):
             raise errors.InvalidOption(
-                "relax_time_limit must be 'auto', 'none' (or null) or a positive number of "
-                "seconds; "
+                "relax_time_limit must be 'none' (or null: no deadline) or a positive number "
+                "of seconds; "
                 f"got {self.relax_time_limit!r}.", option="relax_time_limit")
         if not isinstance(self.repair, bool):
             raise errors.InvalidOption(f"repair must be true or false; got {self.repair!r}.",

@@ -18,12 +18,12 @@ import numpy as np
 from . import errors
 from .mesh import Mesh
 from .metrics import Metrics, measure
-from .pipeline import FlattenOptions, FlattenResult, flatten
+from .options import FlattenOptions
 from .release import ReleaseReport
-from .release.budget import Progress
+from .result import FlattenResult
 
 __all__ = ["Placement", "PatchResult", "convex_hull", "min_area_rectangle", "layout",
-           "place", "auto_gap", "flatten_patches", "rebuild_patches", "sheet_result"]
+           "place", "auto_gap", "rebuild_patches", "sheet_result"]
 
 #: ``layout_gap="auto"``: this share of the square root of the mean patch area.
 AUTO_GAP_SHARE = 0.05
@@ -114,7 +114,7 @@ def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray,
     vertex id lists, and ``"angle"``, the turn in radians) of a stored result whose
     planar mesh is ``mesh`` (the cut one with darts, its vertices' input ids ``source``)
     and map ``uv``; the metrics are re-measured from the arrays against ``max_strain``
-    (deterministic, as :func:`flatten_patches` measures them)."""
+    (deterministic, as :func:`sheet_result` measures them)."""
     rows = [np.asarray(d["faces"], dtype=np.int64) for d in docs]
     kept = np.sort(np.concatenate(rows))  # the stored faces are the kept rows, in order
     out = []
@@ -314,66 +314,6 @@ def _extent(spot: dict[int, tuple[int, float, float]],
     return max(u, v), u * v
 
 
-def _named(exc: errors.FlattenError, number: int, count: int) -> errors.FlattenError:
-    """``exc`` raised by one patch's flattening, its sentence naming the patch."""
-    return type(exc)(f"Patch {number} of {count}: {exc.message}", **exc.details,
-                     patch=number)
-
-
-def flatten_patches(mesh: Mesh, options: FlattenOptions | None = None,
-                    progress: Progress | None = None,
-                    time_ceiling: float | None = None) -> FlattenResult:
-    """Flatten every patch of ``mesh`` and lay them out on one sheet.
-
-    ``uv`` keeps one row per input vertex (patches share none); ``patches`` says where
-    each went. A patch that cannot be flattened (its defect from validation, or a failed
-    solve) raises its error naming it, or with ``skip_bad_patches`` is listed in
-    ``skipped`` (its ``uv`` rows NaN, its faces left out of ``mesh``); an invalid option
-    always raises. ``progress`` and ``time_ceiling`` as :func:`pipeline.flatten`'s: each
-    patch gets its share of both by its faces (of the time left when it starts).
-    """
-    options = FlattenOptions() if options is None else options
-    asked = options
-    if options.grain is not None and len(options.grain) == 2:  # ids of the whole mesh
-        from .grain import grain_direction
-
-        options = replace(options, grain=tuple(
-            float(x) for x in grain_direction(mesh.vertices, options.grain)))
-    count = mesh.n_patches
-    done: list[tuple[object, FlattenResult]] = []
-    skipped: list[dict[str, object]] = []
-    first_error: errors.FlattenError | None = None
-    deadline = None if time_ceiling is None else time.perf_counter() + time_ceiling
-    left = mesh.n_faces
-    for patch in mesh.patches:
-        exc = patch.defect
-        share = len(patch.faces) / max(mesh.n_faces, 1)
-        base = 1.0 - left / max(mesh.n_faces, 1)
-        left -= len(patch.faces)
-        if exc is None:
-            inner = None if progress is None else (
-                lambda stage, x, b=base, w=share: progress(stage, min(1.0, b + w * x)))
-            ceiling = None if deadline is None else max(  # its share of the time left
-                0.0, (deadline - time.perf_counter()) * len(patch.faces)
-                / (left + len(patch.faces)))
-            try:
-                done.append((patch, flatten(patch.mesh, options, inner, ceiling)))
-                continue
-            except errors.InvalidOption as err:
-                raise _named(err, patch.number, count) from None
-            except errors.FlattenError as err:
-                exc = _named(err, patch.number, count)
-        if not options.skip_bad_patches:
-            raise type(exc)(f"{exc.message} Pass skip_bad_patches=true to flatten the "
-                            "other patches.", **exc.details)
-        first_error = first_error or exc
-        skipped.append({"patch": patch.number, "code": exc.code, "message": exc.message,
-                        "faces": patch.faces.tolist()})
-    if not done:
-        raise first_error
-    return sheet_result(mesh, asked, options, done, skipped)
-
-
 def sheet_result(mesh: Mesh, asked: FlattenOptions, options: FlattenOptions,
                  done: list, skipped: list[dict[str, object]]) -> FlattenResult:
     """The patterns ``done`` (``(patch, FlattenResult)`` pairs; a patch has ``number``,
@@ -432,7 +372,7 @@ def sheet_result(mesh: Mesh, asked: FlattenOptions, options: FlattenOptions,
     return FlattenResult(uv=sheet.uv[:mesh.n_vertices], mesh=out_mesh, metrics=metrics,
                          options=used, timings_ms=timings, warnings=tuple(warnings),
                          loops=tuple(loops), patches=tuple(parts), skipped=tuple(skipped),
-                         cut=cut)
+                         cut=cut, reproducible=all(r.reproducible for _, r in done))
 
 
 class _Sheet:

@@ -7,17 +7,22 @@ option's name, allowed values and default; the CLI and the HTTP API reuse these 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field, replace
-from typing import TYPE_CHECKING, Any
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
 from . import errors
-from .maps import boundary, lscm, stretch, weights
+from .maps import boundary, lscm, weights
+from .maps.initial import (
+    choose_virtual_boundary,
+    circle_map,
+    mesh_edge_data,
+    patch_loops,
+)
 from .maps.patch_system import EDGE_WEIGHTS, PatchSystem
 from .mesh import Mesh
-from .mesh.geometry import edge_lengths, signed_areas
-from .metrics import Metrics, accuracy, measure
+from .mesh.geometry import signed_areas
+from .metrics import measure
 from .options import (
     MAX_DARTS,
     MAX_N_V,
@@ -32,13 +37,11 @@ from .options import (
     RelaxStart,
     Weights,
 )
-from .release import ReleaseReport, release
+from .patches import sheet_result
+from .release import release
 from .release.budget import Progress
-from .release.flip_guard import boundary_self_overlaps
-from .solve import dirichlet_system
-
-if TYPE_CHECKING:
-    from .patches import PatchResult
+from .release.start import OPENED, OPENING_SHARE, best_start, stretch_opened
+from .result import FlattenResult
 
 __all__ = [
     "Method",
@@ -50,115 +53,16 @@ __all__ = [
     "METHODS",
     "FlattenOptions",
     "FlattenResult",
-    "AUTO_RADIUS_FACTORS",
     "MAX_N_V",
     "MAX_DARTS",
     "MAX_PIECES",
     "MAX_STRAIN",
-    "choose_virtual_boundary",
-    "patch_loops",
     "flatten",
     "flatten_arrays",
 ]
 
 #: Share of :func:`flatten`'s progress given to the initial map when a release follows.
 MAP_SHARE = 0.1
-#: ``relax_time_limit="auto"``: the patch's whole flattening (map, best start, release)
-#: ends at this multiple of the initial map's wall time.
-AUTO_CALL_FACTOR = 5.0
-
-#: Recipes whose start is first opened by :mod:`.maps.stretch` when it is a barycentric map
-#: (the pure ARAP and symmetric Dirichlet releases start from the map as it is).
-OPENED = ("spring", "metric")
-#: Share of the release's time limit the stretch re-solves may take at most.
-OPENING_SHARE = 0.35
-
-#: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
-#: circle of the patch's area): from barely enclosing to four times the area.
-AUTO_RADIUS_FACTORS = (1.2, 2.0 ** 0.5, 2.0)
-
-
-@dataclass(frozen=True)
-class FlattenResult:
-    """A planar pattern and how good it is.
-
-    Attributes
-    ----------
-    uv : (n, 2) float64
-        Planar coordinates of the mesh's vertices, input units (true scale).
-    mesh : Mesh
-        The (validated, possibly repaired) input.
-    metrics : Metrics
-    options : dict
-        The options actually used (the FlattenOptions fields): ``n_v`` resolved to a
-        number, ``radius`` to a length, ``relax_time_limit="auto"`` to seconds.
-    augmented : AugmentedMesh or None
-        For virtual_boundary: the mesh with its virtual nodes and annulus, and
-    augmented_uv : (N, 2) float64 or None
-        its initial planar map, virtual nodes included (before any release).
-    timings_ms : dict
-        Wall time of each stage, milliseconds: ``boundary``, ``assemble`` (the
-        Laplacian, and the virtual nodes and annulus), ``solve`` (the sparse
-        factorisation and solve), ``score`` (measuring ``auto``'s candidates), ``relax``,
-        ``metrics``, ``total`` (``validate`` too from :func:`flatten_arrays`).
-    warnings : tuple of str
-    relax : ReleaseReport or None
-        What the energy release did (the initial map it started from, iterations, final
-        energy, stop reason, boundary self-overlap); None with ``relax="none"``.
-    auto_tried : dict or None
-        E_S + E_C of each candidate ``"n_v=..,radius=.."`` that ``auto`` measured.
-    loops : tuple of (b_i,) int64
-        The pattern's boundary loops as vertex ids of :attr:`planar_mesh` (the input's
-        own without darts): the outline, then the holes (:func:`patch_loops`); with
-        several patches, patch after patch.
-    patches : tuple of PatchResult or None
-        Several patches (:mod:`flatten_core.patches`): each one's faces, loops, metrics and
-        placement on the sheet; None for one patch, whose ``uv`` is its map as solved.
-    skipped : tuple of dict
-        Patches left out by ``skip_bad_patches``: ``{"patch", "code", "message",
-        "faces"}`` each (their vertices' ``uv`` rows are NaN, their faces not in ``mesh``).
-    cut : CutPattern or None
-        With darts cut or the patch in pieces (``max_pieces``): the cut patch (or
-        patches), its planar map (more vertices than the input, see ``source_vertex``),
-        the darts and the seams (:class:`flatten_core.darts.CutPattern`); then ``uv``
-        holds each input vertex's first copy and ``metrics`` are the cut pattern's. None
-        otherwise.
-    grain_turn : float or None
-        With ``grain``: the angle the pattern was turned, radians anticlockwise (with
-        several patches, None: each patch's turn is its placement's).
-    """
-
-    uv: np.ndarray
-    mesh: Mesh
-    metrics: Metrics
-    options: dict[str, Any]
-    augmented: boundary.AugmentedMesh | None = None
-    augmented_uv: np.ndarray | None = None
-    timings_ms: dict[str, float] = field(default_factory=dict)
-    warnings: tuple[str, ...] = ()
-    relax: ReleaseReport | None = None
-    auto_tried: dict[str, float] | None = None
-    loops: tuple[np.ndarray, ...] = ()
-    patches: tuple[PatchResult, ...] | None = None
-    skipped: tuple[dict[str, Any], ...] = ()
-    cut: Any = None
-    grain_turn: float | None = None
-
-    @property
-    def faces(self) -> np.ndarray:
-        """(m, 3) int64 faces, 0-based (the input's, less those of skipped patches)."""
-        return self.mesh.faces
-
-    @property
-    def planar_mesh(self) -> Mesh:
-        """The patch the pattern is a map of: the cut patch with darts, else the input."""
-        return self.mesh if self.cut is None else self.cut.mesh
-
-    @property
-    def planar_uv(self) -> np.ndarray:
-        """(N, 2) float64 planar coordinates of :attr:`planar_mesh`'s vertices."""
-        return self.uv if self.cut is None else self.cut.uv
-
 
 class _Clock:
     """Wall time per stage, ms: each lap adds the time since the previous one to ``name``."""
@@ -173,168 +77,6 @@ class _Clock:
         self._t = now
 
 
-def _virtual_map(mesh: Mesh, n_v: int, r_v: float, frame: boundary.Frame,
-                 kind: str, clock: _Clock | None = None,
-                 loops: tuple[np.ndarray, ...] | None = None,
-                 system: PatchSystem | None = None,
-                 ) -> tuple[boundary.AugmentedMesh, np.ndarray]:
-    """The paper's map (Algorithm 1) for one ``n_v`` and radius: augmented mesh and uv.
-
-    ``clock`` gets the laps ``assemble`` (virtual nodes, annulus, Laplacian) and ``solve``
-    (the sparse factorisation and solve). ``loops``: the outline, then the holes (filled
-    by virtual fans); default the mesh's (:func:`patch_loops`). ``system``: the patch's
-    :class:`PatchSystem`, which assembles and solves an edge weighting (the candidates
-    then share its pattern and factor); without it (mean value weights, which read the
-    annulus's angles) the augmented mesh's whole Laplacian is built here.
-    """
-    loops = mesh.loops if loops is None else loops
-    augmented = boundary.virtual_boundary(mesh.vertices, mesh.faces, loops[0],
-                                          n_v, r_v, frame, loops[1:])
-    if clock is not None:
-        clock.lap("assemble")
-    if system is not None:
-        augmented_uv = system.virtual_map(augmented)
-    else:
-        lap = weights.laplacian(weights.edge_weight_matrix(augmented.vertices,
-                                                           augmented.faces, kind))
-        if clock is not None:
-            clock.lap("assemble")
-        dirichlet = dirichlet_system(lap, augmented.virtual, augmented.virtual_uv)
-        del lap  # the full Laplacian goes before the factorisation (peak memory)
-        augmented_uv = dirichlet.solve(weights.is_symmetric_kind(kind),
-                                       points=augmented.vertices)[0]
-    if clock is not None:
-        clock.lap("solve")
-    return augmented, augmented_uv
-
-
-def patch_loops(mesh: Mesh, outline_loop: int = 0) -> tuple[np.ndarray, ...]:
-    """A one-patch mesh's boundary loops, its outline first, then its holes longest first.
-
-    ``outline_loop`` is the outline's rank in :attr:`Mesh.loops` (by 3D length, 0 the
-    longest; the ``outline_loop`` option).
-    """
-    loops = mesh.loops
-    if outline_loop >= len(loops):
-        raise errors.InvalidOption(
-            f"outline_loop is {outline_loop}, but the patch has {len(loops)} boundary "
-            f"loop{'s' if len(loops) > 1 else ''} (ranked from 0, the longest).",
-            option="outline_loop", loops=len(loops))
-    return (loops[outline_loop], *loops[:outline_loop], *loops[outline_loop + 1:])
-
-
-def _circle_map(mesh: Mesh, kind: str, loops: tuple[np.ndarray, ...],
-                clock: _Clock | None = None,
-                system: PatchSystem | None = None) -> tuple[np.ndarray, float]:
-    """The classic map: the outline on a circle of the patch's area by arc length, the
-    holes filled by virtual fans (:func:`boundary.hole_fans`) while solving; returns the
-    (n, 2) map of the mesh's vertices and the radius. ``clock`` gets ``boundary``,
-    ``assemble`` and ``solve``. ``system``: the patch's :class:`PatchSystem` (an edge
-    weighting), whose Laplacian it then solves."""
-    v, f, n = mesh.vertices, mesh.faces, mesh.n_vertices
-    r = float(np.sqrt(mesh.area / np.pi))
-    fixed_uv = boundary.circle_boundary(v, loops[0], r)
-    if clock is not None:
-        clock.lap("boundary")
-    if system is not None:
-        uv = system.circle_map(loops[0], fixed_uv)[:n]
-        if clock is not None:
-            clock.lap("solve")
-        return uv, r
-    edges, lengths = mesh.edges, mesh.edge_lengths
-    if len(loops) > 1:
-        centres, fans = boundary.hole_fans(v, loops[1:], n)
-        v, f = np.concatenate([v, centres]), np.concatenate([f, fans])
-        edges = boundary.extended_edges(f, n, mesh.edges)
-        lengths = np.concatenate([lengths, edge_lengths(v, edges[len(mesh.edges):])])
-    lap = weights.laplacian(weights.edge_weight_matrix(v, f, kind, edges=edges,
-                                                       lengths=lengths))
-    if clock is not None:
-        clock.lap("assemble")
-    system = dirichlet_system(lap, loops[0], fixed_uv)
-    del lap  # before the factorisation allocates (peak memory)
-    uv = system.solve(weights.is_symmetric_kind(kind), points=v)[0][:n]
-    if clock is not None:
-        clock.lap("solve")
-    return uv, r
-
-
-def _mesh_edge_data(mesh: Mesh) -> dict[str, np.ndarray]:
-    """What :func:`~flatten_core.metrics.measure` can reuse of the mesh's edges."""
-    return {"edge_lengths": mesh.edge_lengths, "edge_face_counts": mesh.edge_face_counts}
-
-
-def _score(mesh: Mesh, uv: np.ndarray) -> tuple[int, float]:
-    """A candidate map's flipped faces and E_S + E_C."""
-    es, ec, flipped = accuracy(mesh.vertices, mesh.faces, uv, mesh.edges,
-                               face_areas=mesh.face_areas, **_mesh_edge_data(mesh))
-    return flipped, es + ec
-
-
-def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary.Frame,
-                            clock: _Clock | None = None, system: PatchSystem | None = None,
-                            ) -> tuple[int, float, boundary.AugmentedMesh, np.ndarray,
-                                       dict[str, float]]:
-    """Resolve ``n_v`` and ``radius`` (``auto`` by measurement) and solve the paper's map.
-
-    ``radius="auto"`` first tries ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi); then
-    ``n_v="auto"`` tries ``max(16, b // 2)``, ``max(64, b)`` and twice that (b boundary
-    vertices) at the chosen radius. Each candidate is one sparse solve; the one with the
-    least E_S + E_C (and no flipped face) wins, a few solves in all. ``clock`` (the
-    pipeline's) gets the laps ``assemble``, ``solve`` and ``score``, summed over them.
-    ``system``: the patch's :class:`PatchSystem`, which the candidates then share (made
-    here for an edge weighting when not given).
-
-    Returns
-    -------
-    n_v, radius, augmented, augmented_uv, tried
-        ``tried`` maps each candidate (``"n_v=..,radius=.."``) to its E_S + E_C; empty
-        when neither is ``auto`` (the one candidate is not scored).
-    """
-    loops = patch_loops(mesh, options.outline_loop)
-    b = len(loops[0])
-    base_n_v = boundary.auto_n_v(mesh.n_vertices, b)
-    n_v = base_n_v if options.n_v == "auto" else int(options.n_v)
-    if options.radius == "auto":
-        base = float(np.sqrt(mesh.area / np.pi))
-        radii = [f * base for f in AUTO_RADIUS_FACTORS]
-    else:
-        radii = [boundary.virtual_radius(mesh.area, options.radius)]
-    tried: dict[str, float] = {}
-    best: tuple[float, int, float, Any, Any] | None = None
-    # One candidate wins unmeasured: its metrics would only be computed twice (they are
-    # the result's own, measured once by the caller).
-    lone = len(radii) == 1 and options.n_v != "auto"
-
-    if system is None and options.weights in EDGE_WEIGHTS and not lone:
-        system = PatchSystem(mesh, options.weights, loops)
-
-    def attempt(k: int, r: float) -> None:
-        nonlocal best
-        aug, auv = _virtual_map(mesh, k, r, frame, options.weights, clock, loops, system)
-        if lone:
-            best = (0.0, k, r, aug, auv)
-            return
-        flipped, score = _score(mesh, auv[: aug.n_original])
-        score = np.inf if flipped else score
-        if clock is not None:
-            clock.lap("score")
-        tried[f"n_v={k},radius={r:.6g}"] = score
-        if best is None or score < best[0]:
-            best = (score, k, r, aug, auv)
-
-    for r in radii:
-        attempt(n_v, r)
-    if options.n_v == "auto":
-        r = best[2]
-        for k in sorted({max(16, b // 2), 2 * base_n_v}):
-            attempt(k, r)
-    if system is not None:  # its factor goes before the release allocates (peak memory)
-        system.release_factor()
-    _, n_v, r_v, augmented, augmented_uv = best
-    return n_v, r_v, augmented, augmented_uv, tried
-
-
 def flatten(mesh: Mesh, options: FlattenOptions | None = None,
             progress: Progress | None = None,
             time_ceiling: float | None = None) -> FlattenResult:
@@ -343,7 +85,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
 
     A patch with holes keeps them (see ``outline_loop``); a mesh of several patches is
     flattened patch by patch, each through this function, and laid out on one sheet
-    (:func:`patches.flatten_patches`).
+    (:func:`_flatten_patches`, :func:`patches.sheet_result`).
 
     Parameters
     ----------
@@ -360,9 +102,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
     """
     options = FlattenOptions() if options is None else options
     if mesh.n_patches > 1:
-        from .patches import flatten_patches
-
-        return flatten_patches(mesh, options, progress, time_ceiling)
+        return _flatten_patches(mesh, options, progress, time_ceiling)
     if options.max_pieces > 1:
         return _flatten_in_pieces(mesh, options, progress, time_ceiling)
     if options.darts == "none":
@@ -372,6 +112,66 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
     if options.grain is not None:
         result = _turn_to_grain(result, options.grain)
     return result
+
+
+def _named(exc: errors.FlattenError, number: int, count: int) -> errors.FlattenError:
+    """``exc`` raised by one patch's flattening, its sentence naming the patch."""
+    return type(exc)(f"Patch {number} of {count}: {exc.message}", **exc.details,
+                     patch=number)
+
+
+def _flatten_patches(mesh: Mesh, options: FlattenOptions | None = None,
+                    progress: Progress | None = None,
+                    time_ceiling: float | None = None) -> FlattenResult:
+    """Flatten every patch of ``mesh`` and lay them out on one sheet.
+
+    ``uv`` keeps one row per input vertex (patches share none); ``patches`` says where
+    each went. A patch that cannot be flattened (its defect from validation, or a failed
+    solve) raises its error naming it, or with ``skip_bad_patches`` is listed in
+    ``skipped`` (its ``uv`` rows NaN, its faces left out of ``mesh``); an invalid option
+    always raises. ``progress`` and ``time_ceiling`` as :func:`flatten`'s: each
+    patch gets its share of both by its faces (of the time left when it starts).
+    """
+    options = FlattenOptions() if options is None else options
+    asked = options
+    if options.grain is not None and len(options.grain) == 2:  # ids of the whole mesh
+        from .grain import grain_direction
+
+        options = replace(options, grain=tuple(
+            float(x) for x in grain_direction(mesh.vertices, options.grain)))
+    count = mesh.n_patches
+    done: list[tuple[object, FlattenResult]] = []
+    skipped: list[dict[str, object]] = []
+    first_error: errors.FlattenError | None = None
+    deadline = None if time_ceiling is None else time.perf_counter() + time_ceiling
+    left = mesh.n_faces
+    for patch in mesh.patches:
+        exc = patch.defect
+        share = len(patch.faces) / max(mesh.n_faces, 1)
+        base = 1.0 - left / max(mesh.n_faces, 1)
+        left -= len(patch.faces)
+        if exc is None:
+            inner = None if progress is None else (
+                lambda stage, x, b=base, w=share: progress(stage, min(1.0, b + w * x)))
+            ceiling = None if deadline is None else max(  # its share of the time left
+                0.0, (deadline - time.perf_counter()) * len(patch.faces)
+                / (left + len(patch.faces)))
+            try:
+                done.append((patch, flatten(patch.mesh, options, inner, ceiling)))
+                continue
+            except errors.InvalidOption as err:
+                raise _named(err, patch.number, count) from None
+            except errors.FlattenError as err:
+                exc = _named(err, patch.number, count)
+        if not options.skip_bad_patches:
+            raise type(exc)(f"{exc.message} Pass skip_bad_patches=true to flatten the "
+                            "other patches.", **exc.details)
+        first_error = first_error or exc
+        skipped.append({"patch": patch.number, "code": exc.code, "message": exc.message,
+                        "faces": patch.faces.tolist()})
+    if not done:
+        raise first_error
+    return sheet_result(mesh, asked, options, done, skipped)
 
 
 @dataclass(frozen=True)
@@ -398,7 +198,6 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
     vertices of its own, ``source_vertex`` the input's ids), its darts and its seams."""
     from . import splices
     from .darts import CutPattern
-    from .patches import sheet_result
 
     started = time.perf_counter()
     deadline = None if time_ceiling is None else started + time_ceiling
@@ -479,7 +278,9 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
     if progress is not None:
         progress("pieces", 1.0)
     return replace(sheet, uv=sheet.uv[:n], mesh=mesh, cut=cut, patches=pieces,
-                   warnings=tuple(warnings), timings_ms=timings)
+                   warnings=tuple(warnings), timings_ms=timings,
+                   reproducible=sheet.reproducible and first.reproducible
+                   and stop != "time_limit")
 
 
 def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress | None,
@@ -536,7 +337,9 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
     return FlattenResult(uv=result.uv[:n], mesh=mesh, metrics=result.metrics, options=used,
                          timings_ms=timings, warnings=tuple(warnings), relax=result.relax,
                          auto_tried=result.auto_tried, loops=result.loops,
-                         cut=cut if cut.darts else None)
+                         cut=cut if cut.darts else None,
+                         reproducible=first.reproducible and result.reproducible
+                         and cut.stop != "time_limit")
 
 
 def _turn_to_grain(result: FlattenResult, grain: tuple) -> FlattenResult:
@@ -571,7 +374,6 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     map_share = MAP_SHARE if released else 0.9
     if progress is not None:
         progress("map", 0.0)
-    t_begin = time.perf_counter()
     clock = _Clock()
     v, f = mesh.vertices, mesh.faces
     loops = patch_loops(mesh, options.outline_loop)  # the outline, then the holes
@@ -582,11 +384,11 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     auto_tried = None
     given = start_uv is not None and released  # a start of the caller's (darts)
     start = "slit" if given else options.method
-    best_start = released and options.relax_start == "best" and not given
+    best = released and options.relax_start == "best" and not given
     # one Laplacian of the patch for the barycentric maps of an edge weighting
     # one system for several barycentric solves (a lone one frees its full Laplacian
     # before its factorisation instead: peak memory)
-    several = best_start or (options.method == "virtual_boundary" and "auto" in (
+    several = best or (options.method == "virtual_boundary" and "auto" in (
         options.n_v, options.radius))
     system = (PatchSystem(mesh, options.weights, loops)
               if options.weights in EDGE_WEIGHTS and several and not given else None)
@@ -608,7 +410,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         if len(tried) > 1:
             auto_tried = tried
     elif options.method == "fixed_circle":
-        uv, r = _circle_map(mesh, options.weights, loops, clock, system)
+        uv, r = circle_map(mesh, options.weights, loops, clock, system)
         used.update(n_v=None, radius=r, frame=None)
     else:  # lscm
         uv = lscm.lscm(v, f, loop, loops[1:])
@@ -617,12 +419,11 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     if not np.all(np.isfinite(uv)):
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
-    map_wall = time.perf_counter() - t_begin  # the map with all its bookkeeping
-    if best_start:
-        circle = None if options.method == "fixed_circle" else _circle_map(
+    if best:
+        circle = None if options.method == "fixed_circle" else circle_map(
             mesh, options.weights, loops, system=system)[0]
         system = None  # before the LSCM candidate allocates (peak memory)
-        uv, start = _best_start(mesh, options, uv, loops, circle, injective)
+        uv, start = best_start(mesh, options, uv, loops, circle, injective)
     system = None
     if progress is not None:
         progress("map", map_share)
@@ -633,24 +434,15 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
                             "keeps every other face positive but cannot unflip those")
         inner = None if progress is None else (
             lambda stage, x: progress(stage, map_share + (0.99 - map_share) * x))
-        asked = None if options.relax_time_limit == "none" else options.relax_time_limit
-        if asked == "auto" and options.max_strain is not None:
-            # a strain limit asks for a property, not a time: the full release, whose
-            # tightening stages need the iterations (docs/darts.md)
-            asked, used["relax_time_limit"] = None, "none"
-        if asked == "auto":  # what is left of the call's time (the best start took some)
-            asked = round(max(AUTO_CALL_FACTOR * map_wall - (time.perf_counter() - t_begin),
-                              0.5 * map_wall), 6)
-            used["relax_time_limit"] = asked
-        limit = asked
+        limit = None if options.relax_time_limit == "none" else options.relax_time_limit
         if time_ceiling is not None:
             limit = time_ceiling if limit is None else min(limit, time_ceiling)
         t_open = time.perf_counter()
         solves = 0
         if options.relax in OPENED and weights.is_symmetric_kind(options.weights):
-            uv, solves = _stretch_opened(mesh, options, start, uv, augmented, augmented_uv,
-                                         loops,
-                                         None if limit is None else OPENING_SHARE * limit)
+            uv, solves = stretch_opened(mesh, options, start, uv, augmented, augmented_uv,
+                                        loops,
+                                        None if limit is None else OPENING_SHARE * limit)
         if limit is not None:
             limit = max(limit - (time.perf_counter() - t_open), 1e-6)
         map_solves = max(1, len(auto_tried or {}))  # the map's own solves, alike in cost
@@ -660,18 +452,19 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
                              max_strain=options.max_strain, injective=injective,
                              solve_seconds=clock.times.get("solve", 0.0) / 1000.0 / map_solves)
         report = replace(report, stretch_solves=solves)
-        if report.stop == "time_limit" and options.relax_time_limit != "auto":
-            warnings.append(f"the release stopped at its time limit ({limit:g} s) after "
-                            f"{report.iterations} iterations: this is its best map so far; "
-                            "allow more time (relax_time_limit) or run it as a job for the "
-                            "full release")
+        if report.stop == "time_limit":
+            warnings.append(f"the release stopped at its deadline ({limit:g} s) after "
+                            f"{report.iterations} iterations: this is its best map so far, "
+                            "and it depends on the machine's speed and load; allow more "
+                            "time (relax_time_limit), or run it as a job, for the pattern "
+                            "that stops on work done")
         if report.boundary_overlaps:
             warnings.append("the released pattern's boundary crosses itself (or a hole "
                             "crosses the outline or another hole): the pattern overlaps "
                             "itself; try relax='none' or another method")
         clock.lap("relax")
     metrics = measure(v, f, uv, mesh.edges, face_areas=mesh.face_areas,
-                      max_strain=options.max_strain, **_mesh_edge_data(mesh))
+                      max_strain=options.max_strain, **mesh_edge_data(mesh))
     clock.lap("metrics")
     clock.times["total"] = round(sum(clock.times.values()), 3)
     if progress is not None:
@@ -679,68 +472,8 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     return FlattenResult(uv=uv, mesh=mesh, metrics=metrics, options=used,
                          augmented=augmented, augmented_uv=augmented_uv,
                          timings_ms=clock.times, warnings=tuple(warnings), relax=report,
-                         auto_tried=auto_tried, loops=loops)
-
-
-def _stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarray,
-                    augmented: boundary.AugmentedMesh | None,
-                    augmented_uv: np.ndarray | None, loops: tuple[np.ndarray, ...],
-                    time_limit: float | None) -> tuple[np.ndarray, int]:
-    """``uv`` re-solved by :func:`.maps.stretch.stretch_minimising` when ``start`` is one of
-    the barycentric maps (the virtual boundary's, on its augmented mesh with any holes'
-    fans, or the fixed circle's of a patch without holes); other starts come back as they
-    are. ``loops``: the outline, then the holes. Returns (uv (n, 2), re-solves)."""
-    v, f = mesh.vertices, mesh.faces
-    kind = options.weights
-    if start == "virtual_boundary" and augmented is not None:
-        edges = boundary.augmented_edges(augmented, mesh.edges)
-        lengths = None
-        if kind == "inverse_distance":
-            lengths = np.concatenate([mesh.edge_lengths,
-                                      edge_lengths(augmented.vertices, edges[len(mesh.edges):])])
-        w = weights.edge_weight_matrix(augmented.vertices, augmented.faces, kind,
-                                       edges=edges, lengths=lengths)
-        system = (augmented.virtual, augmented.virtual_uv, augmented_uv, augmented.vertices)
-    elif start == "fixed_circle" and len(loops) == 1:
-        w = weights.edge_weight_matrix(v, f, kind, edges=mesh.edges, lengths=mesh.edge_lengths)
-        r = float(np.sqrt(mesh.area / np.pi))
-        system = (loops[0], boundary.circle_boundary(v, loops[0], r), uv, v)
-    else:
-        return uv, 0
-    fixed, fixed_uv, uv0, points = system
-    out, solves = stretch.stretch_minimising(v, f, w, fixed, fixed_uv, uv0, points=points,
-                                             time_limit=time_limit)
-    return np.ascontiguousarray(out[: mesh.n_vertices]), solves
-
-
-def _best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
-                loops: tuple[np.ndarray, ...], circle: np.ndarray | None = None,
-                injective: bool = False) -> tuple[np.ndarray, str]:
-    """The initial map with the least E_S + E_C among the method's, fixed circle's and
-    LSCM's; maps that flip faces (or, with holes or ``injective``, whose loops cross)
-    only when all do. Returns (uv, name of the winner). ``loops``: the outline, then the
-    holes; ``circle``: the fixed circle's map when the caller has it."""
-    v, f = mesh.vertices, mesh.faces
-    candidates = {options.method: uv}
-    if options.method != "fixed_circle":
-        candidates["fixed_circle"] = (_circle_map(mesh, options.weights, loops)[0]
-                                      if circle is None else circle)
-    if options.method != "lscm":
-        try:
-            candidates["lscm"] = lscm.lscm(v, f, loops[0], loops[1:])
-        except errors.SolverFailed:
-            pass
-
-    def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
-        flipped, score = _score(mesh, item[1])
-        # with holes, a start where one crosses the outline too (the release's guard
-        # holds only a start that has none; the barycentric maps never do)
-        bad = flipped > 0 or ((len(loops) > 1 or injective)
-                              and boundary_self_overlaps(item[1], loops))
-        return (bad, score)
-
-    name, best = min(candidates.items(), key=key)
-    return best, name
+                         auto_tried=auto_tried, loops=loops,
+                         reproducible=report is None or report.stop != "time_limit")
 
 
 def flatten_arrays(vertices, faces, index_base: int = 0,

@@ -451,6 +451,11 @@ class FlattenResponse(BaseModel):
                                          "(`parse` is the service's; the rest the core's).")
     repairs: list[str] = Field(description="What `repair` changed, one sentence each.")
     warnings: list[str]
+    reproducible: bool = Field(
+        True, description="False where a deadline (`relax_time_limit`, or the synchronous "
+        "routes' share of FLATTEN_COMPUTE_TIMEOUT_S) cut the release short: the pattern "
+        "then depends on the machine's speed and load. True: the same mesh and options "
+        "give this pattern bit for bit.")
     relax: RelaxSummary | None = Field(
         None, description="The energy release's report (null with `relax=none`).")
     auto_tried: dict[str, float] | None = Field(

@@ -263,7 +263,7 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
 def _validated(vertices: np.ndarray, faces: np.ndarray, skipped: bool) -> Mesh:
     """A stored mesh rebuilt by :meth:`Mesh.from_arrays` (the one door in); with skipped
     patches, whose vertices are in no face, the rest is validated and the mesh keeps every
-    vertex, as :func:`flatten_core.patches.flatten_patches` built it."""
+    vertex, as :func:`flatten_core.patches.sheet_result` built it."""
     if not skipped:
         return Mesh.from_arrays(vertices, faces)
     ids = np.unique(faces)
@@ -325,7 +325,8 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
                                patches, planar, planar_uv, limit,
                                None if cut is None else cut.source_vertex),
                            skipped=tuple(meta.get("skipped", ())), cut=cut,
-                           grain_turn=meta.get("grain_turn"))
+                           grain_turn=meta.get("grain_turn"),
+                           reproducible=meta.get("reproducible", True))
     return result, meta["index_base"], ExportOptions(**meta["export"]), meta["timings_ms"]
 
 

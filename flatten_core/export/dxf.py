@@ -29,7 +29,7 @@ from flatten_core.export.pattern import (
     Pattern,
     pattern_of,
 )
-from flatten_core.pipeline import FlattenResult
+from flatten_core.result import FlattenResult
 
 __all__ = ["DXF_VERSION", "LAYER_COLOURS", "pattern_document", "write_dxf"]
 

@@ -17,7 +17,7 @@ from flatten_core import errors
 from flatten_core.export.options import ExportOptions
 
 if TYPE_CHECKING:  # pragma: no cover - the CLI reads FORMATS without importing the pipeline
-    from flatten_core.pipeline import FlattenResult
+    from flatten_core.result import FlattenResult
 
 __all__ = ["OutputFormat", "FORMATS", "MEDIA_TYPES", "EXTENSIONS", "write"]
 

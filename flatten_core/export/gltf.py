@@ -183,7 +183,7 @@ def write_glb(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
 
 
 def flatten_result_glb(result, options=None) -> bytes:
-    """GLB of a :class:`~flatten_core.pipeline.FlattenResult`, coloured by area distortion
+    """GLB of a :class:`~flatten_core.result.FlattenResult`, coloured by area distortion
     (``options``, the format table's export options, has nothing for a GLB).
 
     The surface is the planar mesh's (with darts the cut one, its split vertices apart);

@@ -12,7 +12,7 @@ import numpy as np
 
 from flatten_core import __version__, errors
 from flatten_core.export.options import ExportOptions
-from flatten_core.pipeline import FlattenResult
+from flatten_core.result import FlattenResult
 
 __all__ = ["OUTLINE_LAYER", "HOLES_LAYER", "SEAM_LAYER", "EDGES_LAYER", "LABEL_LAYER",
            "DARTS_LAYER", "Piece", "Pattern", "pattern_of", "pieces_of", "darts_of",

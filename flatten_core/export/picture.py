@@ -26,7 +26,7 @@ from flatten_core import errors
 from flatten_core.export.options import ExportOptions
 from flatten_core.export.pattern import made_by, pieces_of
 from flatten_core.mesh.geometry import signed_areas
-from flatten_core.pipeline import FlattenResult
+from flatten_core.result import FlattenResult
 
 __all__ = ["DPI", "ImageFormat", "face_values", "face_edge_strain", "colour_norm",
            "patch_on_table", "distortion_figure", "write_picture", "write_png"]

@@ -29,7 +29,7 @@ from flatten_core.export.pattern import (
     label_height,
     pattern_of,
 )
-from flatten_core.pipeline import FlattenResult
+from flatten_core.result import FlattenResult
 
 __all__ = ["SVG_NS", "INKSCAPE_NS", "LAYER_STROKES", "pattern_svg", "write_svg"]
 

@@ -12,6 +12,9 @@ time) and report progress through it:
   With a strain limit ``max_strain``, the polish starts from the best map within it (the
   cap then min(own cap, limit)); when none is, tightening stages first pull the worst
   edges in (:mod:`.limit`), and the cap holds whatever they reach.
+
+Every stage stops on work done (its tolerance, the iterations); only a ``time_limit`` the
+caller gives lets the clock end one, and then the result depends on the machine.
 """
 
 from __future__ import annotations

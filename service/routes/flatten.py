@@ -161,7 +161,7 @@ def _timeout_advice(settings: Settings) -> str:
     """What a client can do about a 504: the job routes, or a bounded release."""
     return (f"Send the same request to POST /v1/jobs (or /v1/jobs/file), which answers at "
             f"once and allows {settings.job_timeout_s:g} s (FLATTEN_JOB_TIMEOUT_S), or set "
-            f"relax_time_limit below {settings.compute_timeout_s:g} s (or 'auto') so the "
+            f"relax_time_limit below {settings.compute_timeout_s:g} s so the "
             "release stops in time with its best map.")
 
 

@@ -318,8 +318,7 @@ def test_page_cancels_a_running_job(page, tmp_path):
                     .encode())
     page.goto("/")
     page.locator("#opt-relax").wait_for()
-    # the full release, seconds on this sheet (the default's is about five map-times: it
-    # can end before the page shows it running)
+    # the release, seconds on this sheet: long enough to see it running and cancel it
     page.locator("#opt-relax_time_limit").select_option("none")
     page.get_by_test_id("mesh-file").set_input_files(big)
     page.get_by_test_id("run").click()

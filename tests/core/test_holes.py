@@ -16,9 +16,9 @@ from flatten_core.export.dxf import write_dxf
 from flatten_core.export.options import ExportOptions
 from flatten_core.export.svg import write_svg
 from flatten_core.maps import boundary, lscm
+from flatten_core.maps.initial import patch_loops
 from flatten_core.mesh.io import load_mesh
 from flatten_core.metrics import flipped_faces
-from flatten_core.pipeline import patch_loops
 from flatten_core.release.flip_guard import boundary_self_overlaps
 from tests.conftest import DATA
 from tests.meshgen import plate_with_holes

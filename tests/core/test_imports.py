@@ -28,6 +28,18 @@ def test_flatten_core_never_imports_the_service():
     assert not top & {"service", "fastapi", "starlette", "uvicorn", "pydantic"}, top
 
 
+def test_the_stages_import_no_pipeline():
+    """The pipeline hands a mesh down its stages: none of them imports it back (the layout
+    of several patches, the initial maps and their choice, the release's start, the
+    result, the document and the writers)."""
+    loaded = _modules_after(
+        "import flatten_core.patches, flatten_core.maps.initial, flatten_core.release.start\n"
+        "import flatten_core.result, flatten_core.document, flatten_core.darts\n"
+        "import flatten_core.splices, flatten_core.grain, flatten_core.export.formats\n"
+        "import flatten_core.export.svg, flatten_core.export.dxf, flatten_core.export.picture")
+    assert "flatten_core.patches" in loaded and "flatten_core.pipeline" not in loaded
+
+
 def test_cli_parser_loads_no_numerics():
     loaded = _modules_after("from flatten_core.cli import build_parser\nbuild_parser()")
     top = {name.split(".")[0] for name in loaded}

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
-from flatten_core.pipeline import AUTO_RADIUS_FACTORS
+from flatten_core.maps.initial import AUTO_RADIUS_FACTORS
 
 
 @pytest.mark.parametrize("bad", [

@@ -252,7 +252,8 @@ def test_flatten_time_limit_warns_and_reports():
     mesh = Mesh.from_arrays(*shapes.sphere_cap(n=24))
     result = flatten(mesh, FlattenOptions(relax_time_limit=1e-6))
     assert result.relax.stop == "time_limit"
-    assert any("time limit" in w for w in result.warnings)
+    assert any("deadline" in w and "machine's speed" in w for w in result.warnings)
+    assert result.reproducible is False
     assert result.metrics.flipped_faces == 0
 
 

@@ -20,8 +20,7 @@ from tests.service.meshes import bad_inputs, sheet
 PROBLEM = "application/problem+json"
 
 
-#: The full release, no time limit: the same result on every run (the default's "auto"
-#: limit depends on the machine's speed, so two runs of it need not agree).
+#: No deadline (the default, said outright): the same result on every run.
 FULL = {"relax_time_limit": "none"}
 
 def _core_surf1(surf1, **options):
@@ -68,11 +67,11 @@ def test_flatten_defaults_are_the_core_defaults(client, surf1):
     assert r.status_code == 200
     used = r.json()["method"]
     core = _core_surf1(surf1)
-    resolved = ("n_v", "radius", "relax_time_limit")  # "auto" answered with its value
+    resolved = ("n_v", "radius")  # "auto" answered with its value
     assert {k: used[k] for k in used if k not in resolved} == {
         k: v for k, v in asdict(FlattenOptions()).items() if k not in resolved}
-    assert FlattenOptions().relax_time_limit == "auto"
-    assert used["relax_time_limit"] > 0 and core.options["relax_time_limit"] > 0
+    assert used["relax_time_limit"] == core.options["relax_time_limit"] == "none"
+    assert r.json()["reproducible"] is True
 
 
 def test_flatten_file_obj_upload_matches_core(client):
@@ -431,7 +430,8 @@ def test_flatten_release_stops_in_time_rather_than_504():
         body = r.json()
         assert body["relax"]["stop"] == "time_limit"
         assert body["timings_ms"]["relax"] <= 1000 * (0.6 * 2.0 + 2.0)  # the last may end late
-        assert any("time limit" in w for w in body["warnings"])
+        assert any("deadline" in w for w in body["warnings"])
+        assert body["reproducible"] is False  # the machine's speed decided where it stopped
         assert body["metrics"]["flipped_faces"] == 0
         doc["relax_time_limit"] = 0.3
         r = c.post("/v1/flatten", content=orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY),

@@ -1,0 +1,85 @@
+"""Where a release starts: the best of the initial maps, and a barycentric start opened
+up by stretch-minimising re-solves (:mod:`flatten_core.maps.stretch`) before the release.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flatten_core import errors
+from flatten_core.maps import boundary, lscm, stretch, weights
+from flatten_core.maps.initial import circle_map, score_map
+from flatten_core.mesh import Mesh
+from flatten_core.mesh.geometry import edge_lengths
+from flatten_core.options import FlattenOptions
+
+from .flip_guard import boundary_self_overlaps
+
+__all__ = ["OPENED", "OPENING_SHARE", "stretch_opened", "best_start"]
+
+#: Recipes whose start is first opened by :mod:`.maps.stretch` when it is a barycentric map
+#: (the pure ARAP and symmetric Dirichlet releases start from the map as it is).
+OPENED = ("spring", "metric")
+#: Share of a deadline the stretch re-solves may take at most.
+OPENING_SHARE = 0.35
+
+
+def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarray,
+                    augmented: boundary.AugmentedMesh | None,
+                    augmented_uv: np.ndarray | None, loops: tuple[np.ndarray, ...],
+                    time_limit: float | None) -> tuple[np.ndarray, int]:
+    """``uv`` re-solved by :func:`.maps.stretch.stretch_minimising` when ``start`` is one of
+    the barycentric maps (the virtual boundary's, on its augmented mesh with any holes'
+    fans, or the fixed circle's of a patch without holes); other starts come back as they
+    are. ``loops``: the outline, then the holes. Returns (uv (n, 2), re-solves)."""
+    v, f = mesh.vertices, mesh.faces
+    kind = options.weights
+    if start == "virtual_boundary" and augmented is not None:
+        edges = boundary.augmented_edges(augmented, mesh.edges)
+        lengths = None
+        if kind == "inverse_distance":
+            lengths = np.concatenate([mesh.edge_lengths,
+                                      edge_lengths(augmented.vertices, edges[len(mesh.edges):])])
+        w = weights.edge_weight_matrix(augmented.vertices, augmented.faces, kind,
+                                       edges=edges, lengths=lengths)
+        system = (augmented.virtual, augmented.virtual_uv, augmented_uv, augmented.vertices)
+    elif start == "fixed_circle" and len(loops) == 1:
+        w = weights.edge_weight_matrix(v, f, kind, edges=mesh.edges, lengths=mesh.edge_lengths)
+        r = float(np.sqrt(mesh.area / np.pi))
+        system = (loops[0], boundary.circle_boundary(v, loops[0], r), uv, v)
+    else:
+        return uv, 0
+    fixed, fixed_uv, uv0, points = system
+    out, solves = stretch.stretch_minimising(v, f, w, fixed, fixed_uv, uv0, points=points,
+                                             time_limit=time_limit)
+    return np.ascontiguousarray(out[: mesh.n_vertices]), solves
+
+
+def best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
+                loops: tuple[np.ndarray, ...], circle: np.ndarray | None = None,
+                injective: bool = False) -> tuple[np.ndarray, str]:
+    """The initial map with the least E_S + E_C among the method's, fixed circle's and
+    LSCM's; maps that flip faces (or, with holes or ``injective``, whose loops cross)
+    only when all do. Returns (uv, name of the winner). ``loops``: the outline, then the
+    holes; ``circle``: the fixed circle's map when the caller has it."""
+    v, f = mesh.vertices, mesh.faces
+    candidates = {options.method: uv}
+    if options.method != "fixed_circle":
+        candidates["fixed_circle"] = (circle_map(mesh, options.weights, loops)[0]
+                                      if circle is None else circle)
+    if options.method != "lscm":
+        try:
+            candidates["lscm"] = lscm.lscm(v, f, loops[0], loops[1:])
+        except errors.SolverFailed:
+            pass
+
+    def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
+        flipped, score = score_map(mesh, item[1])
+        # with holes, a start where one crosses the outline too (the release's guard
+        # holds only a start that has none; the barycentric maps never do)
+        bad = flipped > 0 or ((len(loops) > 1 or injective)
+                              and boundary_self_overlaps(item[1], loops))
+        return (bad, score)
+
+    name, best = min(candidates.items(), key=key)
+    return best, name
