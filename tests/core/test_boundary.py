@@ -83,3 +83,78 @@ def test_radius_inside_boundary_warns():
     result = flatten(Mesh.from_arrays(v, f), FlattenOptions(radius=0.5, relax="none"))
     assert any("does not enclose" in w for w in result.warnings)
     assert result.metrics.flipped_faces == 0
+
+
+# --- the virtual nodes' layout (Eq. 9) -----------------------------------------------------
+
+def _wrapped_deg(angles: np.ndarray) -> np.ndarray:
+    """Angles in degrees brought into [-180, 180)."""
+    return np.mod(np.asarray(angles) + 180.0, 360.0) - 180.0
+
+
+def _check_ring(ring: np.ndarray, centre: np.ndarray, axes: np.ndarray, normal: np.ndarray,
+                r_v: float) -> None:
+    """The nodes ``ring : (n_v, 3)`` lie in the plane through ``centre`` normal to
+    ``normal``, at ``r_v`` from it, node k at 225 + k 360 / n_v degrees in ``axes``."""
+    n_v = len(ring)
+    d = ring - centre
+    np.testing.assert_allclose(d @ normal, 0.0, atol=1e-12)  # in the plane
+    np.testing.assert_allclose(np.linalg.norm(d, axis=1), r_v, rtol=1e-12)  # one radius
+    angles = np.degrees(np.arctan2(d @ axes[1], d @ axes[0]))
+    expected = boundary.START_ANGLE_DEG + 360.0 * np.arange(n_v) / n_v
+    assert boundary.START_ANGLE_DEG == 225.0  # the worked example's (Eq. 15) start
+    np.testing.assert_allclose(_wrapped_deg(angles - expected), 0.0, atol=1e-9)
+    # The same without any axes: equal chords all round, the closing one included (a
+    # polygon whose angles do not add up to 360 degrees fails here), each turning
+    # anticlockwise about the normal, and the nodes' centroid the centre.
+    chords = np.linalg.norm(np.roll(d, -1, axis=0) - d, axis=1)
+    np.testing.assert_allclose(chords, 2 * r_v * np.sin(np.pi / n_v), rtol=1e-12)
+    np.testing.assert_allclose(np.cross(d, np.roll(d, -1, axis=0)) @ normal,
+                               r_v ** 2 * np.sin(2 * np.pi / n_v), rtol=1e-9)
+    np.testing.assert_allclose(d.mean(axis=0), 0.0, atol=1e-12 * r_v)
+
+
+@pytest.mark.parametrize("n_v", [3, 4, 7, 8, 64])
+def test_virtual_nodes_in_the_xy_frame(surf1, n_v):
+    """frame="xy" (the paper's layout of Surf1): the nodes in the plane z = 0 of its
+    boundary, about the boundary's centroid, the x axis at 0 degrees."""
+    m = Mesh.from_arrays(*surf1, index_base=1)
+    r_v = boundary.virtual_radius(m.area, "default")
+    result = flatten(m, FlattenOptions(n_v=n_v, frame="xy", relax="none"))
+    aug = result.augmented
+    assert aug.radius == pytest.approx(r_v) and len(aug.virtual_uv) == n_v
+    centre = m.vertices[m.boundary_loop].mean(axis=0)
+    assert centre[2] == 0.0
+    np.testing.assert_allclose(aug.frame.axes, np.eye(3)[:2])
+    ring = aug.vertices[aug.virtual]
+    _check_ring(ring, centre, np.eye(3)[:2], np.array([0.0, 0.0, 1.0]), r_v)
+    # The fixed planar polygon is that circle (and the solve kept the nodes on it).
+    np.testing.assert_allclose(aug.virtual_uv, ring[:, :2] - centre[:2], atol=1e-12)
+    np.testing.assert_allclose(result.augmented_uv[aug.virtual], aug.virtual_uv)
+
+
+@pytest.mark.parametrize("n_v", [5, 8, 64])
+def test_virtual_nodes_in_the_fitted_frame_of_a_tilted_patch(n_v):
+    """frame="fitted" on a cap turned and moved in space: the nodes lie in the plane of
+    its rim, at r_v from the rim's centre, anticlockwise about the faces' side."""
+    v, f = sphere_cap(4, 16, cap_deg=40)
+    rot = np.linalg.qr(np.random.default_rng(5).normal(size=(3, 3)))[0]
+    if np.linalg.det(rot) < 0:
+        rot[:, 0] *= -1
+    shift = np.array([5.0, -2.0, 1.0])
+    m = Mesh.from_arrays(v @ rot.T + shift, f)
+    axis = rot @ [0.0, 0.0, 1.0]  # the cap's axis, on its faces' side
+    centre = shift + np.cos(np.deg2rad(40)) * axis  # the rim's centre
+    result = flatten(m, FlattenOptions(n_v=n_v, radius=1.5, frame="fitted", relax="none"))
+    aug = result.augmented
+    frame = aug.frame
+    np.testing.assert_allclose(frame.origin, centre, atol=1e-12)
+    np.testing.assert_allclose(frame.axes @ frame.axes.T, np.eye(2), atol=1e-12)
+    assert np.cross(*frame.axes) @ axis == pytest.approx(1.0)  # anticlockwise seen from
+    ring = aug.vertices[aug.virtual]  # the faces' side
+    _check_ring(ring, centre, frame.axes, axis, 1.5)
+    np.testing.assert_allclose(aug.virtual_uv, frame.to_plane(ring), atol=1e-12)
+    # the rim is in that plane too: the circle is concentric with it
+    rim = m.vertices[m.boundary_loop] - centre
+    np.testing.assert_allclose(rim @ axis, 0.0, atol=1e-12)
+    assert result.metrics.flipped_faces == 0
