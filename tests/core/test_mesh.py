@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flatten_core import errors, shapes
-from flatten_core.mesh import Mesh
+from flatten_core.mesh import Mesh, topology
 from flatten_core.mesh import base as mesh
 from tests.meshgen import bent_strip, grid_patch, polar_disk
 
@@ -159,6 +159,26 @@ def test_non_manifold_vertex_bow_tie():
     f = np.array([[0, 1, 2], [0, 3, 4]])
     e = raises("mesh_non_manifold_vertex", v, f, match="bow tie")
     assert e.details["vertices"] == [0]
+
+
+def test_non_manifold_vertex_inside_one_patch():
+    """A strip wound once round, its inner corners at the two ends welded: one patch (every
+    face reaches every other across edges) whose weld vertex joins two fans of faces. The
+    bow tie above is two patches sharing a vertex, refused by the split into patches; this
+    one reaches the fan count of the patch check."""
+    nx, ny = 12, 2
+    v, f = bent_strip(nx, ny, sweep_deg=360.0)
+    column, row = np.divmod(np.arange(len(v)), ny + 1)
+    v[:, 2] = 0.5 * (column / nx) * row  # a helix but for the inner rim (row 0): no
+    end = nx * (ny + 1)  # two vertices share a place but the inner corners, welded here
+    np.testing.assert_allclose(v[end], v[0], atol=1e-12)
+    assert len(Mesh.from_arrays(v, f).boundary_loop) == 2 * (nx + ny)  # unwelded: a disk
+    f = np.where(f == end, 0, f)
+    f = np.where(f > end, f - 1, f)
+    v = np.delete(v, end, axis=0)
+    assert topology.face_components(f)[0] == 1
+    e = raises("mesh_non_manifold_vertex", v, f, match="separate fans of faces")
+    assert e.details == {"count": 1, "vertices": [0]}
 
 
 def test_several_patches_each_a_mesh_of_its_own():
