@@ -11,13 +11,13 @@ import pytest
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
-from flatten_core import FlattenOptions, Mesh, errors, flatten
+from flatten_core import FlattenOptions, Mesh, errors, flatten, solve
 from flatten_core.export.dxf import write_dxf
 from flatten_core.export.options import ExportOptions
 from flatten_core.export.svg import write_svg
 from flatten_core.maps import boundary, lscm
 from flatten_core.mesh.io import load_mesh
-from flatten_core.metrics import flipped_faces
+from flatten_core.metrics import flipped_faces, shape_error
 from flatten_core.pipeline import patch_loops
 from flatten_core.release.flip_guard import boundary_self_overlaps
 from tests.conftest import DATA
@@ -106,21 +106,31 @@ def test_hole_fans_close_each_hole_consistently(curved_plate):
     assert topology.euler_characteristic(filled, table) == 1
 
 
-def test_lscm_with_holes_is_their_area_free_map(curved_plate):
-    loops = curved_plate.loops
-    uv = lscm.lscm(curved_plate.vertices, curved_plate.faces, loops[0], loops[1:])
-    assert flipped_faces(uv, curved_plate.faces) == 0
-    # without the holes' terms the signed area is that of the outline alone, holes
-    # included: the energy is then unbounded below (growing a hole lowers it), which a
-    # Cholesky backend refuses, and any map solved from it is worse
-    try:
-        bare = lscm.lscm(curved_plate.vertices, curved_plate.faces, loops[0])
-    except errors.SolverFailed:
-        return
-    from flatten_core.metrics import shape_error
+@pytest.mark.parametrize("hole_radius", [0.03, 0.06])
+def test_lscm_with_holes_is_their_area_free_map(hole_radius):
+    """The holes' terms make LSCM the conformal map of the surface as it is; without them
+    the signed area is the outline's, holes included, and the map is far worse. A hole of
+    one or two faces keeps that bare energy bounded below (its system positive definite),
+    so the bare map is solved and the two are compared on every run."""
+    v, f = plate_with_holes(12, 12, ((0.5, 0.5, hole_radius),), rng=np.random.default_rng(3),
+                            jitter=0.3, height=lambda x, y: 0.25 * np.sin(3 * x) * np.cos(2 * y))
+    mesh = Mesh.from_arrays(v, f)
+    outline, hole = mesh.loops
+    uv = lscm.lscm(mesh.vertices, mesh.faces, outline, (hole,))
+    bare = lscm.lscm(mesh.vertices, mesh.faces, outline)
+    assert flipped_faces(uv, mesh.faces) == 0
+    assert _shoelace(uv[hole]) < 0  # the hole stays a hole, walked with its faces
+    assert shape_error(v, f, uv) < 0.02
+    assert shape_error(v, f, uv) < 0.5 * shape_error(v, f, bare)
 
-    assert shape_error(curved_plate.vertices, curved_plate.faces, uv) < shape_error(
-        curved_plate.vertices, curved_plate.faces, bare)
+
+def test_lscm_without_the_holes_terms_is_refused_on_larger_holes(curved_plate):
+    """Larger holes make the bare energy unbounded below (growing a hole lowers it):
+    a Cholesky backend refuses its system rather than return a map."""
+    if not {"cvxopt", "sksparse"} & set(solve.available_backends()):
+        pytest.skip("no complex Cholesky backend installed (superlu solves indefinite systems)")
+    with pytest.raises(errors.SolverFailed):
+        lscm.lscm(curved_plate.vertices, curved_plate.faces, curved_plate.loops[0])
 
 
 def test_outline_loop_names_a_hole_as_outline(curved_plate):
