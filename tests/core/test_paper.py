@@ -1,4 +1,5 @@
-"""The paper's own numbers: Table 1 (Surf1 column) and Eq. 16 come out of the code."""
+"""The paper's own numbers: Table 1 (Surf1 column), the worked example's nodes and faces (Eq. 15)
+and its weights (Eq. 16) come out of the code."""
 
 from __future__ import annotations
 
@@ -170,11 +171,11 @@ def test_worked_example_weights_are_eq16(surf1):
 
 
 def test_table1_with_the_papers_ring_is_the_inverse_distance_weights(surf1):
-    """With the paper's own ring (the Delaunay triangulation, about the paper's centre),
-    every row of Table 1 comes out to 0.005 (E_S) and 0.0025 (E_C), with the proposed
-    weights only: Tutte's uniform weights miss every row's E_S by more than that (their
-    effect on Table 1 is 0.008 to 0.07), so the table pins the weights as well as the
-    nodes."""
+    """With the paper's own ring (the Delaunay triangulation about the paper's centre, as
+    F* is) and our radius, every row of Table 1 comes out, E_S to 0.001 and E_C to 0.002
+    (measured: 0.0004 and 0.0014 at most, both at n_v = 4), with the proposed weights
+    only: Tutte's uniform ones miss every row's E_S by over 0.015. So the table pins the
+    weights and the nodes: a start angle 1 degree off already moves E_S by 0.0025."""
     mesh = Mesh.from_arrays(*surf1, index_base=1)
     for n_v, (e_s, e_c) in TABLE1_SURF1.items():
         _, aug = _paper_layout(surf1, n_v)
@@ -185,17 +186,18 @@ def test_table1_with_the_papers_ring_is_the_inverse_distance_weights(surf1):
             uv, _ = solve_dirichlet(lap, aug.virtual, aug.virtual_uv, symmetric=True)
             got[kind] = measure(mesh.vertices, mesh.faces, uv[:mesh.n_vertices])
         ours, basic = got["inverse_distance"], got["uniform"]
-        assert abs(ours.area_error - e_s) <= 0.005, (n_v, ours.area_error, e_s)
-        assert abs(ours.shape_error - e_c) <= 0.0025, (n_v, ours.shape_error, e_c)
-        assert abs(basic.area_error - e_s) > 0.005, (n_v, basic.area_error, e_s)
+        assert abs(ours.area_error - e_s) <= 0.001, (n_v, ours.area_error, e_s)
+        assert abs(ours.shape_error - e_c) <= 0.002, (n_v, ours.shape_error, e_c)
+        assert abs(basic.area_error - e_s) > 0.01, (n_v, basic.area_error, e_s)
         assert ours.flipped_faces == 0
 
 
 @pytest.mark.parametrize("n_v", [4, 6])
 def test_table1_few_nodes_exact_and_not_uniform(surf1, n_v):
     """With 4 and 6 nodes the pipeline's own ring and centre (frame xy) give Table 1's
-    printed figures to 0.0025, and uniform weights miss them by over 0.015: a layout off
-    by a few degrees or a few per cent of the radius moves them by more."""
+    printed figures to 0.0025 (measured 0.0011 at most), and uniform weights miss them by
+    over 0.015. Eq. 9's angles divided by n_v + 1 move E_S by 0.014, a radius 5 % off by
+    0.0034; slips of a few degrees are left to the layout tests and the paper's ring."""
     mesh = Mesh.from_arrays(*surf1, index_base=1)
     e_s, e_c = TABLE1_SURF1[n_v]
     got = {kind: flatten(mesh, FlattenOptions(method="virtual_boundary", weights=kind,
