@@ -161,7 +161,8 @@ class AsyncFlattenClient(BaseClient):
                  http_client: httpx.AsyncClient | None = None) -> None:
         super().__init__(base_url, api_key, timeout, max_retries, max_retry_after)
         self._own = http_client is None
-        self._http = http_client if http_client is not None else httpx.AsyncClient(timeout=self.timeout)
+        self._http = (http_client if http_client is not None
+                      else httpx.AsyncClient(timeout=self.timeout))
 
     async def _run(self, steps: Steps) -> Any:
         outcome: Any = None
