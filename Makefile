@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 test: $(STAMP)
-	$(PY) -m ruff check flatten_core service tests benchmarks
+	$(PY) -m ruff check flatten_core service flatten_client tests benchmarks
 	$(PY) -m pytest -q
 
 # The REST service on $(HOST):$(PORT); FLATTEN_* variables configure it (see README).
@@ -68,7 +68,7 @@ page-screenshot: $(STAMP)
 	$(PY) benchmarks/page_screenshot.py docs/page.png
 
 lint: $(STAMP)
-	$(PY) -m ruff check flatten_core service tests benchmarks
+	$(PY) -m ruff check flatten_core service flatten_client tests benchmarks
 
 clean:
 	rm -rf $(VENV) .pytest_cache .hypothesis .ruff_cache *.egg-info

@@ -12,13 +12,15 @@ import sys
 
 import pytest
 
+import flatten_client
 import flatten_core
 import service
 from tests.conftest import ROOT
 
-#: Every module of flatten_core and service (the CLI, the app and the release included).
+#: Every module of flatten_core, service and flatten_client (the CLI, the app and the
+#: release included).
 MODULES = sorted(
-    m.name for pkg in (flatten_core, service)
+    m.name for pkg in (flatten_core, service, flatten_client)
     for m in pkgutil.walk_packages(pkg.__path__, f"{pkg.__name__}.")
     if not m.name.endswith("__main__"))
 

@@ -100,14 +100,18 @@ def _id(block) -> str:
 
 
 NEEDS_SERVER = [b for b in BLOCKS if "curl " in b[2]]
+#: Python examples of flatten_client, which talk to a service at localhost:8000.
+CLIENT = [b for b in BLOCKS if b[1] == "python" and "localhost:8000" in b[2]]
 PICTURE_BODIES = {body for _, body in PICTURES.values()}
-LOCAL = [b for b in BLOCKS if "curl " not in b[2] and b[2] not in PICTURE_BODIES]
+LOCAL = [b for b in BLOCKS if "curl " not in b[2] and b[2] not in PICTURE_BODIES
+         and b not in CLIENT]
 
 
 def test_the_docs_have_examples_and_each_kind_is_run():
     langs = {lang for _, lang, _, _ in BLOCKS}
     assert langs == {"sh", "python"}, langs
     assert NEEDS_SERVER, "the curl examples are found"
+    assert CLIENT, "the client examples are found"
     assert any("README.md" == d for d, _, _, _ in BLOCKS)
 
 
@@ -143,6 +147,17 @@ def test_curl_example_runs_against_the_service(block, service, tmp_path):
     proc = _run(script, lang, cwd, timeout=300)
     assert proc.returncode == 0, f"{doc}:\n{script}\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
     for out in _outputs(body):
+        assert (cwd / out).stat().st_size > 0, f"{doc}: {out} not written"
+
+
+@pytest.mark.parametrize("block", CLIENT, ids=_id)
+def test_client_example_runs_against_the_service(block, service, tmp_path):
+    doc, lang, body, _ = block
+    script = body.replace("localhost:8000", f"127.0.0.1:{service.port}")
+    cwd = _scratch(tmp_path)
+    proc = _run(script, lang, cwd, timeout=300)
+    assert proc.returncode == 0, f"{doc}:\n{script}\n{proc.stdout[-2000:]}\n{proc.stderr[-2000:]}"
+    for out in re.findall(r"download\([^)]*\"([\w-]+\.\w+)\"\)", body):
         assert (cwd / out).stat().st_size > 0, f"{doc}: {out} not written"
 
 

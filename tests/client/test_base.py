@@ -203,3 +203,16 @@ def test_async_client_retries_alike(monkeypatch):
 
     assert asyncio.run(main()).status == "ok"
     assert slept[0] == 3.0 and 0.75 <= slept[1] <= 1.0
+
+
+def test_the_client_needs_neither_the_core_nor_the_service():
+    """``import flatten_client`` loads httpx and the standard library only (the extra
+    ``client`` is httpx alone)."""
+    import subprocess
+    import sys
+
+    probe = ("import sys, flatten_client; print(sorted({m.split('.')[0] for m in sys.modules}"
+             " & {'flatten_core', 'service', 'numpy', 'pydantic', 'fastapi', 'orjson'}))")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]"
