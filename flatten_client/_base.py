@@ -205,11 +205,14 @@ class BaseClient:
         return backoff * (1.0 - 0.25 * random.random())
 
     def _request(self, method: str, path: str, *, retry: bool = True,
-                 headers: Mapping[str, str] | None = None, **kwargs: Any) -> Steps:
+                 retry_read_timeout: bool = True, headers: Mapping[str, str] | None = None,
+                 **kwargs: Any) -> Steps:
         """One request with the retries; returns the successful ``httpx.Response``.
 
         ``retry`` False (a submission without an Idempotency-Key) retries only a failed
-        connect, when nothing reached the service.
+        connect, when nothing reached the service. ``retry_read_timeout`` False (the
+        synchronous flattening) does not repeat a request the service was still working
+        on when the answer timed out: it would only take as long again.
         """
         kwargs = {**kwargs, "headers": {**self._headers(), **(headers or {})}}
         call = Call(method, self.base_url + path, kwargs)
@@ -218,7 +221,9 @@ class BaseClient:
             try:
                 response = yield call
             except httpx.TransportError as exc:
-                safe = retry or isinstance(exc, httpx.ConnectError)
+                never_sent = isinstance(exc, (httpx.ConnectError, httpx.ConnectTimeout))
+                safe = never_sent or (retry and (retry_read_timeout or not isinstance(
+                    exc, httpx.ReadTimeout)))
                 if not safe or attempt >= self.max_retries:
                     raise errors.APIConnectionError(
                         f"{method} {path}: {type(exc).__name__}: {exc}") from exc
@@ -237,7 +242,7 @@ class BaseClient:
     def _flatten(self, mesh: Any, format: str, options: Mapping[str, Any]) -> Steps:
         kind, body = _body(mesh, options)
         path = "/v1/flatten" if kind == "json" else "/v1/flatten/file"
-        response = yield from self._request("POST", path,
+        response = yield from self._request("POST", path, retry_read_timeout=False,
                                             params={"format": _check_format(format)}, **body)
         return response
 
@@ -295,8 +300,10 @@ class BaseClient:
                 except errors.FlattenAPIError as exc:
                     exc.job = info
                     raise
+                # the service answers a cancelled job's result with 409 (raised above);
+                # should it ever answer otherwise, the wait still ends here
                 raise errors.Conflict(409, "job_cancelled", "The job was cancelled.",
-                                      job=info)  # the service answered 409 above
+                                      job=info)
             if deadline is not None and time.monotonic() >= deadline:
                 raise errors.WaitTimeout(f"job {info.id} still {info.status} after "
                                          f"{timeout:g} s", info)

@@ -122,6 +122,20 @@ def test_connection_errors_are_retried_then_raised(pauses):
         _client(script).health()
 
 
+def test_a_synchronous_flattening_that_timed_out_is_not_repeated(pauses):
+    """A read timeout of POST /v1/flatten is raised (the work would take as long again);
+    one of GET /v1/jobs/{id} is retried."""
+    script = Script(httpx.ReadTimeout("slow"), httpx.Response(200, json={}))
+    with pytest.raises(APIConnectionError, match="ReadTimeout"):
+        _client(script).flatten((SURF1_VERTICES, SURF1_FACES))
+    assert len(script.requests) == 1
+    script = Script(httpx.ConnectTimeout("slow"), httpx.Response(200, content=b"PNG"))
+    assert _client(script).export((SURF1_VERTICES, SURF1_FACES), "png") == b"PNG"
+    assert len(script.requests) == 2  # a connect that timed out sent nothing
+    script = Script(httpx.ReadTimeout("slow"), httpx.Response(200, json=JOB))
+    assert _client(script).get_job("j1").id == "j1" and len(script.requests) == 2
+
+
 def test_submit_sends_one_idempotency_key_across_its_retries(pauses):
     script = Script(httpx.ReadError("reset"), _busy(503, "store_busy", "0"),
                     httpx.Response(202, json=JOB))
