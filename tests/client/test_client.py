@@ -24,6 +24,7 @@ from flatten_client import (
     FlattenResponse,
     JobInfo,
     NotFound,
+    PayloadTooLarge,
     Unauthorized,
     Unprocessable,
     WaitTimeout,
@@ -123,12 +124,16 @@ def test_upload_errors_raise_their_codes(app_client, tmp_path):
     assert caught.value.code == "invalid_option"
 
 
-def test_api_key_is_sent_and_a_wrong_one_refused():
-    with make_client(api_keys=["k1"]) as app:
-        assert _in_process(app, api_key="k1").methods().methods
+def test_api_key_is_sent_and_a_wrong_one_refused_and_limits_are_413():
+    with make_client(api_keys=["k1"], max_faces=100) as app:
+        c = _in_process(app, api_key="k1")
+        assert c.methods().methods
         with pytest.raises(Unauthorized) as caught:
             _in_process(app, api_key="wrong").methods()
         assert caught.value.code == "unauthorized"
+        with pytest.raises(PayloadTooLarge) as caught:
+            c.flatten(NEFERTITI)  # 299 vertices, more than 100 faces
+        assert caught.value.code == "mesh_too_large" and caught.value.status == 413
 
 
 def test_job_submit_wait_and_download_every_format(app_client):
