@@ -33,7 +33,8 @@ from flatten_client.models import (
     from_dict,
 )
 
-__all__ = ["Call", "Pause", "Notify", "BaseClient", "DEFAULT_TIMEOUT", "RETRY_STATUSES"]
+__all__ = ["Call", "Pause", "Notify", "BaseClient", "retry_after", "DEFAULT_TIMEOUT",
+           "RETRY_STATUSES"]
 
 #: Per request: 10 s to connect, 120 s for the rest (a synchronous flattening may take the
 #: service's FLATTEN_COMPUTE_TIMEOUT_S, 60 s by default, before it answers).
