@@ -190,6 +190,7 @@ class FlattenResponse:
     timings_ms: dict[str, float]
     repairs: list[str]
     warnings: list[str]
+    reproducible: bool = True
     relax: RelaxSummary | None = None
     auto_tried: dict[str, float] | None = None
     loops: list[list[int]] = dataclasses.field(default_factory=list)
