@@ -142,6 +142,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--skip-bad-patches", dest="skip_bad_patches", action="store_true",
                    default=_DEFAULTS.skip_bad_patches,
                    help="several patches: flatten the good ones and list the others")
+    g.add_argument("--layout", choices=("rows", "nest"), default=_DEFAULTS.layout,
+                   help="several patches: 'rows' of bounding rectangles (default) or "
+                   "'nest' their outlines close on a roll of --sheet-width")
+    g.add_argument("--sheet-length", dest="sheet_length", type=float,
+                   default=_DEFAULTS.sheet_length,
+                   help="--layout nest: sheets of --sheet-width x this, input units "
+                   "(default: one roll)")
     p.add_argument("-o", "--output",
                    help="output file, or '-' for stdout; needed for every format but json")
     p.add_argument("--format", choices=OUTPUT_FORMATS, default="json",

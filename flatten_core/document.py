@@ -7,7 +7,8 @@ faces ``(m, 3)`` in the caller's ``index_base``; with darts N > n and ``source_v
 used), ``timings_ms``, ``repairs``, ``warnings``, ``relax``, ``auto_tried``, for holes
 and several patches ``loops`` (each patch's outline, then its holes, as indices of
 ``planar_mesh.vertices`` in the caller's ``index_base``), ``patches`` (per patch its
-faces, metrics and placement; null for one patch) and ``skipped``, and ``darts`` and
+faces, metrics and placement; null for one patch), ``skipped`` and ``sheet`` (the stock
+the layout uses), and ``darts`` and
 ``grain_turn``. The arrays stay numpy arrays until orjson writes them (no ``tolist()``);
 the ``uv`` rows of skipped patches' vertices, NaN, are written as null (JSON has no NaN).
 """
@@ -48,8 +49,18 @@ def header(result: FlattenResult, extra_ms: dict[str, float] | None = None) -> d
         "auto_tried": result.auto_tried,
         "patches": None if result.patches is None else [p.summary() for p in result.patches],
         "skipped": list(result.skipped),
+        "sheet": _sheet(result),
         "grain_turn": result.grain_turn,
     }
+
+
+def _sheet(result: FlattenResult) -> dict[str, Any] | None:
+    """The ``sheet`` field: the stock of a several-patch layout (:func:`nesting.stock`)."""
+    if not result.patches:
+        return None
+    from flatten_core.nesting import stock
+
+    return stock(result)
 
 
 def darts_summary(result: FlattenResult, index_base: int = 0) -> dict[str, Any] | None:

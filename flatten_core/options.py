@@ -13,7 +13,8 @@ from typing import Any, Literal, get_args
 
 from . import errors
 
-__all__ = ["Method", "Weights", "Radius", "FrameName", "Relax", "RelaxStart", "METHODS",
+__all__ = ["Method", "Weights", "Radius", "FrameName", "Relax", "RelaxStart", "Layout",
+           "METHODS",
            "MAX_N_V", "MAX_STRAIN", "MAX_DARTS", "MAX_PIECES", "FlattenOptions"]
 
 Method = Literal["virtual_boundary", "fixed_circle", "lscm"]
@@ -23,6 +24,7 @@ Radius = RadiusRule | float
 FrameName = Literal["fitted", "xy"]
 Relax = Literal["none", "arap", "symmetric_dirichlet", "spring", "metric"]
 RelaxStart = Literal["best", "method"]
+Layout = Literal["rows", "nest"]
 
 METHODS: tuple[str, ...] = get_args(Method)
 
@@ -143,7 +145,19 @@ class FlattenOptions:
     sheet_width : float > 0 or None
         Several patches only: the width no row of patches may exceed, input units (a
         patch wider than it in both its turns fails with ``invalid_option``); None lays
-        them out on a near-square sheet.
+        them out on a near-square sheet. With ``layout="nest"``: the width of the roll
+        or of the sheets (None: about the square root of the patterns' area).
+    layout : {"rows", "nest"}
+        Several patches (or pieces) only: ``rows`` packs their least-area bounding
+        rectangles in rows; ``nest`` packs their outlines close together on a roll of
+        ``sheet_width`` (as short as it can) or on sheets of ``sheet_width`` x
+        ``sheet_length``, any turn (only 180 degrees with ``grain``), ``layout_gap``
+        apart (:mod:`flatten_core.nesting`: sparrow with a fixed seed and a budget of
+        evaluations, the same layout on any machine). The answer's ``sheet`` gives the
+        stock used and its utilisation.
+    sheet_length : float > 0 or None
+        ``layout="nest"`` only: the length of each sheet, input units (needs
+        ``sheet_width``); None: one roll.
     skip_bad_patches : bool
         Several patches only: flatten the patches that can be flattened and list the
         others in ``skipped`` with the reason, instead of failing with the first bad
@@ -170,6 +184,8 @@ class FlattenOptions:
     layout_gap: float | Literal["auto"] = "auto"
     sheet_width: float | None = None
     skip_bad_patches: bool = False
+    layout: Layout = "rows"
+    sheet_length: float | None = None
 
     def __post_init__(self) -> None:
         _check_choice("method", self.method, Method)
@@ -265,8 +281,10 @@ class FlattenOptions:
             raise errors.InvalidOption(
                 "outline_loop must be a whole number of at least 0 (0: the longest loop); "
                 f"got {self.outline_loop!r}.", option="outline_loop")
+        _check_choice("layout", self.layout, Layout)
         for name, value, unset in (("layout_gap", self.layout_gap, "auto"),
-                                   ("sheet_width", self.sheet_width, None)):
+                                   ("sheet_width", self.sheet_width, None),
+                                   ("sheet_length", self.sheet_length, None)):
             if value is None if unset is None else (isinstance(value, str) and value == unset):
                 continue
             if isinstance(value, bool) or not isinstance(value, Real) \
@@ -274,6 +292,11 @@ class FlattenOptions:
                 raise errors.InvalidOption(
                     f"{name} must be a positive length in input units or {unset!r}; "
                     f"got {value!r}.", option=name)
+        if self.sheet_length is not None and (self.layout != "nest"
+                                              or self.sheet_width is None):
+            raise errors.InvalidOption(
+                "sheet_length needs layout='nest' and a sheet_width: sheets of "
+                "sheet_width x sheet_length are filled by nesting.", option="sheet_length")
         if not isinstance(self.skip_bad_patches, bool):
             raise errors.InvalidOption(
                 f"skip_bad_patches must be true or false; got {self.skip_bad_patches!r}.",

@@ -47,20 +47,25 @@ class Placement:
         Translation after the turn, input units.
     bounds : (4,) float64
         ``(umin, vmin, umax, vmax)`` of the turned rectangle on the sheet.
-    row : int
-        Row of the layout, 0 at the bottom (v = 0).
+    row : int or None
+        Row of the layout, 0 at the bottom (v = 0); None when nested
+        (``layout="nest"``).
+    sheet : int
+        Which sheet it is on, 0 first (``sheet_length``); 0 on a roll.
     """
 
     angle: float
     offset: np.ndarray
     bounds: np.ndarray
-    row: int
+    row: int | None
+    sheet: int = 0
 
     def summary(self) -> dict[str, object]:
-        """For JSON: the turn in degrees, offset, bounds and row."""
+        """For JSON: the turn in degrees, offset, bounds, row and sheet."""
         return {"rotation_deg": float(np.rad2deg(self.angle)),
                 "offset": [float(x) for x in self.offset],
-                "bounds": [float(x) for x in self.bounds], "row": self.row}
+                "bounds": [float(x) for x in self.bounds], "row": self.row,
+                "sheet": self.sheet}
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,7 +135,7 @@ def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray,
             options=d["method"],
             placement=Placement(d.get("angle", float(np.deg2rad(p["rotation_deg"]))),
                                 np.array(p["offset"]),
-                                np.array(p["bounds"]), p["row"]),
+                                np.array(p["bounds"]), p["row"], p.get("sheet", 0)),
             warnings=tuple(d["warnings"]), relax=relax))
     return tuple(out)
 
@@ -314,6 +319,26 @@ def _extent(spot: dict[int, tuple[int, float, float]],
     return max(u, v), u * v
 
 
+def _nested(patterns: list[np.ndarray], rims: list[np.ndarray], gap: float,
+            options: FlattenOptions, numbers: list[int],
+            ) -> tuple[list[Placement], tuple[str, ...]]:
+    """``layout="nest"``: the patterns nested by their outlines (:func:`nesting.nest`),
+    each placement's bounds those of the pattern as placed."""
+    from .nesting import nest
+
+    nested = nest([np.asarray(uv)[rim] for uv, rim in zip(patterns, rims, strict=True)],
+                  gap, options.sheet_width, options.sheet_length,
+                  keep_axis=options.grain is not None, numbers=numbers)
+    out = []
+    for k, uv in enumerate(patterns):
+        where = Placement(angle=float(nested.angles[k]), offset=nested.offsets[k],
+                          bounds=np.zeros(4), row=None, sheet=int(nested.sheets[k]))
+        placed = place(uv, where)
+        out.append(replace(where, bounds=np.concatenate([placed.min(axis=0),
+                                                         placed.max(axis=0)])))
+    return out, nested.warnings
+
+
 def _named(exc: errors.FlattenError, number: int, count: int) -> errors.FlattenError:
     """``exc`` raised by one patch's flattening, its sentence naming the patch."""
     return type(exc)(f"Patch {number} of {count}: {exc.message}", **exc.details,
@@ -386,9 +411,16 @@ def sheet_result(mesh: Mesh, asked: FlattenOptions, options: FlattenOptions,
            if options.layout_gap == "auto" else float(options.layout_gap))
     # each pattern whole (with darts, the cut patch's), turned to its rectangle or, with
     # grain, kept as turned to it
-    placements = layout([r.planar_uv for _, r in done], gap, options.sheet_width,
-                        [p.number for p, _ in done], [r.loops[0] for _, r in done],
-                        turn=options.grain is None)
+    numbers = [p.number for p, _ in done]
+    nest_warnings: tuple[str, ...] = ()
+    if options.layout == "nest":
+        placements, nest_warnings = _nested([r.planar_uv for _, r in done],
+                                            [r.loops[0] for _, r in done], gap, options,
+                                            numbers)
+    else:
+        placements = layout([r.planar_uv for _, r in done], gap, options.sheet_width,
+                            numbers, [r.loops[0] for _, r in done],
+                            turn=options.grain is None)
     sheet = _Sheet(mesh, done, placements)
     layout_ms = 1000.0 * (time.perf_counter() - t0)
     limit = options.max_strain
@@ -424,6 +456,7 @@ def sheet_result(mesh: Mesh, asked: FlattenOptions, options: FlattenOptions,
                                + 1000.0 * (time.perf_counter() - t0) - layout_ms, 3)
     timings["total"] = round(sum(v for k, v in timings.items() if k != "total"), 3)
     warnings = [f"patch {p.number}: {w}" for p in parts for w in p.warnings]
+    warnings += list(nest_warnings)
     warnings += [f"patch {s['patch']} skipped ({s['code']}): {s['message']}"
                  for s in skipped]
     used = {**asdict(asked), "layout_gap": gap}

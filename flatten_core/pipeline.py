@@ -100,7 +100,11 @@ class FlattenResult:
         Wall time of each stage, milliseconds: ``boundary``, ``assemble`` (the
         Laplacian, and the virtual nodes and annulus), ``solve`` (the sparse
         factorisation and solve), ``score`` (measuring ``auto``'s candidates), ``relax``,
-        ``metrics``, ``total`` (``validate`` too from :func:`flatten_arrays`).
+        ``metrics``, ``layout`` (several patches or pieces), ``pieces`` and ``darts``
+        (each the whole cutting stage, the re-flattenings whose stages are listed too),
+        and ``total``, the wall time of the whole call (``validate`` too from
+        :func:`flatten_arrays`): at least every stage, and at least the sum of the
+        stages other than ``pieces`` and ``darts``.
     warnings : tuple of str
     relax : ReleaseReport or None
         What the energy release did (the initial map it started from, iterations, final
@@ -359,19 +363,24 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
         deadline); with darts, all the re-flattenings together.
     """
     options = FlattenOptions() if options is None else options
+    started = time.perf_counter()
     if mesh.n_patches > 1:
         from .patches import flatten_patches
 
-        return flatten_patches(mesh, options, progress, time_ceiling)
-    if options.max_pieces > 1:
-        return _flatten_in_pieces(mesh, options, progress, time_ceiling)
-    if options.darts == "none":
+        result = flatten_patches(mesh, options, progress, time_ceiling)
+    elif options.max_pieces > 1:
+        result = _flatten_in_pieces(mesh, options, progress, time_ceiling)
+    elif options.darts == "none":
         result = _flatten_patch(mesh, options, progress, time_ceiling)
     else:
         result = _flatten_with_darts(mesh, options, progress, time_ceiling)
-    if options.grain is not None:
+    if options.grain is not None and mesh.n_patches == 1 and options.max_pieces == 1:
         result = _turn_to_grain(result, options.grain)
-    return result
+    # the whole call's wall time: ``pieces`` and ``darts`` hold their re-flattenings,
+    # whose stages are also listed, so the stages' sum would count them twice
+    timings = dict(result.timings_ms)
+    timings["total"] = round(1000.0 * (time.perf_counter() - started), 3)
+    return replace(result, timings_ms=timings)
 
 
 @dataclass(frozen=True)

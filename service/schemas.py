@@ -70,6 +70,7 @@ __all__ = [
     "PatchPlacement",
     "PatchSummary",
     "SkippedPatch",
+    "SheetSummary",
     "MethodUsed",
     "FlattenResponse",
     "MethodInfo",
@@ -112,6 +113,7 @@ OPTION_BOUNDS: dict[str, dict[str, float]] = {
     "outline_loop": {"ge": 0, "le": MAX_OUTLINE_LOOP},
     "layout_gap": {"gt": 0, "le": TOL.max_coordinate},
     "sheet_width": {"gt": 0, "le": TOL.max_coordinate},
+    "sheet_length": {"gt": 0, "le": TOL.max_coordinate},
 }
 
 #: The same for :class:`ExportOptions` (its bounds are the core's constants); besides,
@@ -407,7 +409,23 @@ class PatchPlacement(BaseModel):
     offset: _Point2 = Field(description="Translation after the turn, model units.")
     bounds: list[float] = Field(description="`[umin, vmin, umax, vmax]` of its rectangle "
                                 "on the sheet, model units.")
-    row: int = Field(description="Row of the layout, 0 at the bottom.")
+    row: int | None = Field(description="Row of the layout, 0 at the bottom; null with "
+                            "`layout=nest`.")
+    sheet: int = Field(0, description="Its sheet, 0 first (`sheet_length`); 0 on a roll.")
+
+
+class SheetSummary(BaseModel):
+    """The stock a several-patch layout uses, and how much of it the pieces cover."""
+
+    layout: Literal["rows", "nest"]
+    width: float = Field(description="Across the roll: `sheet_width`, else the layout's "
+                         "extent along u, model units.")
+    length: float = Field(description="Along the roll: the layout's extent along v (on "
+                          "sheets, `sheets x sheet_length`), model units.")
+    sheets: int = Field(description="Sheets used (1 on a roll).")
+    area: float = Field(description="width x length, model units squared.")
+    pieces_area: float = Field(description="The patterns' planar area together.")
+    utilisation: float = Field(description="pieces_area / area.")
 
 
 class PatchSummary(BaseModel):
@@ -465,6 +483,8 @@ class FlattenResponse(BaseModel):
         "the sheet (null for one patch).")
     skipped: list[SkippedPatch] = Field(
         [], description="Patches left out by `skip_bad_patches`, with their error.")
+    sheet: SheetSummary | None = Field(
+        None, description="Several patches: the stock the layout uses (null for one).")
     darts: DartsSummary | None = Field(
         None, description="The darts cut (null when `darts` is `none` or none was needed).")
     grain_turn: float | None = Field(
