@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
@@ -51,12 +52,41 @@ def test_document_carries_the_relax_report():
     assert none["relax"] is None
 
 
+#: Stages that hold re-flattenings whose own stages are listed beside them.
+_ENCLOSING = ("pieces", "darts", "total")
+
+
+@pytest.mark.parametrize("options", [
+    dict(max_strain=0.05, max_pieces=8),             # a saddle in pieces
+    dict(max_strain=0.05, darts=2),                  # darted
+])
+def test_timings_total_covers_every_stage(options):
+    # total is the whole call: never less than the cutting stages nor the other stages'
+    # sum (it once left pieces out: 2.6 s reported for a 34 s job)
+    mesh = Mesh.from_arrays(*shapes.saddle(n=12, curvature=0.8))
+    t = flatten(mesh, FlattenOptions(**options)).timings_ms
+    cutting = "pieces" if "max_pieces" in options else "darts"
+    assert cutting in t
+    assert t["total"] >= t[cutting]
+    assert t["total"] >= max(v for k, v in t.items() if k != "total")
+    assert t["total"] >= sum(v for k, v in t.items() if k not in _ENCLOSING) - 1e-2
+
+
+def test_timings_total_of_several_patches_in_pieces():
+    # two saddles, each in pieces: total covers both patches' pieces stages
+    v, f = shapes.saddle(n=10, curvature=0.8)
+    both = Mesh.from_arrays(np.vstack([v, v + [5.0, 0.0, 0.0]]), np.vstack([f, f + len(v)]))
+    t = flatten(both, FlattenOptions(max_strain=0.05, max_pieces=4)).timings_ms
+    assert {"pieces", "layout"} <= set(t)
+    assert t["total"] >= t["pieces"]
+    assert t["total"] >= sum(v for k, v in t.items() if k not in _ENCLOSING) - 1e-2
+
+
 def test_timings_split_assembly_from_the_solve():
     # The benchmark's solve share reads "solve" alone: the sparse factorisation and solve.
     mesh = Mesh.from_arrays(*shapes.sphere_cap(n=12))
     one = flatten(mesh, FlattenOptions(n_v=32, relax="none")).timings_ms
     assert {"boundary", "assemble", "solve", "metrics"} <= set(one) and "score" not in one
-    assert one["total"] == pytest.approx(sum(v for k, v in one.items() if k != "total"),
-                                         abs=1e-2)
+    assert one["total"] >= sum(v for k, v in one.items() if k != "total") - 1e-2
     auto = flatten(mesh, FlattenOptions(n_v="auto", radius="auto", relax="none")).timings_ms
     assert {"assemble", "solve", "score"} <= set(auto)
