@@ -152,9 +152,9 @@ class FlattenOptions:
         rectangles in rows; ``nest`` packs their outlines close together on a roll of
         ``sheet_width`` (as short as it can) or on sheets of ``sheet_width`` x
         ``sheet_length``, any turn (only 180 degrees with ``grain``), ``layout_gap``
-        apart (:mod:`flatten_core.nesting`: sparrow with a fixed seed and a budget of
-        evaluations, the same layout on any machine). The answer's ``sheet`` gives the
-        stock used and its utilisation.
+        apart (:mod:`flatten_core.nesting`): sparrow's nesting with a fixed seed and a
+        budget of evaluations, the same layout on any machine. The answer's ``sheet``
+        gives the stock used and its utilisation.
     sheet_length : float > 0 or None
         ``layout="nest"`` only: the length of each sheet, input units (needs
         ``sheet_width``); None: one roll.

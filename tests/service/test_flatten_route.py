@@ -220,6 +220,25 @@ def test_flatten_several_patches_laid_out_or_bad_one_named(client):
         or one[3] + 0.5 <= two[1] + 1e-9 or two[3] + 0.5 <= one[1] + 1e-9
 
 
+def test_flatten_nest_reports_the_sheet_or_refuses_sheets_without_nest(client):
+    body = {**_two_patches_and_a_closed_one(), "skip_bad_patches": True, "layout_gap": 0.5}
+    r = client.post("/v1/flatten", json={**body, "layout": "nest", "sheet_width": 5.0})
+    assert r.status_code == 200, r.text
+    doc = r.json()
+    FlattenResponse.model_validate(doc)
+    stock = doc["sheet"]
+    assert stock["layout"] == "nest" and stock["width"] == 5.0 and stock["sheets"] == 1
+    p = np.array(doc["planar_mesh"]["vertices"])[np.array(doc["planar_mesh"]["faces"])]
+    e1, e2 = p[:, 1, :2] - p[:, 0, :2], p[:, 2, :2] - p[:, 0, :2]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+    assert stock["pieces_area"] == pytest.approx(area, rel=1e-9)
+    assert stock["utilisation"] == pytest.approx(area / (5.0 * stock["length"]))
+    assert all(p["placement"]["row"] is None for p in doc["patches"])
+    r = client.post("/v1/flatten", json={**body, "sheet_length": 4.0})
+    assert (r.status_code, r.json()["code"]) == (422, "invalid_option")
+    assert r.json()["details"]["option"] == "sheet_length"
+
+
 def test_flatten_file_unsupported_format_is_415(client):
     r = client.post("/v1/flatten/file", files={"file": ("mesh.xyz", b"1 2 3\n")})
     assert (r.status_code, r.json()["code"]) == (415, "unsupported_format")
