@@ -21,7 +21,7 @@ if TYPE_CHECKING:  # pragma: no cover - the CLI reads FORMATS without importing 
 
 __all__ = ["OutputFormat", "FORMATS", "MEDIA_TYPES", "EXTENSIONS", "write"]
 
-OutputFormat = Literal["json", "glb", "dxf", "svg", "png"]
+OutputFormat = Literal["json", "glb", "dxf", "svg", "png", "dxf-aama"]
 FORMATS: tuple[str, ...] = get_args(OutputFormat)
 
 #: Media type of each format (DXF: IANA's ``image/vnd.dxf``; GLB: ``model/gltf-binary``).
@@ -31,10 +31,11 @@ MEDIA_TYPES: dict[str, str] = {
     "dxf": "image/vnd.dxf",
     "svg": "image/svg+xml",
     "png": "image/png",
+    "dxf-aama": "image/vnd.dxf",
 }
 
 #: File name extension of each format, with the dot.
-EXTENSIONS: dict[str, str] = {name: f".{name}" for name in FORMATS}
+EXTENSIONS: dict[str, str] = {name: f".{name.split('-')[0]}" for name in FORMATS}
 
 #: format -> (module under flatten_core, its writer ``(result, options) -> bytes``, what
 #: that module needs). Imported on first use.
@@ -45,6 +46,8 @@ _WRITERS: dict[str, tuple[str, str, str]] = {
     "svg": ("export.svg", "write_svg", "shapely (pip install 'flatten-service[export]')"),
     "png": ("export.picture", "write_png",
             "matplotlib (pip install 'flatten-service[export]')"),
+    "dxf-aama": ("export.aama", "write_dxf_aama",
+                 "ezdxf and shapely (pip install 'flatten-service[export]')"),
 }
 
 
@@ -67,9 +70,10 @@ def write(result: FlattenResult, format: OutputFormat = "json",
     Parameters
     ----------
     result : FlattenResult
-    format : {"json", "glb", "dxf", "svg", "png"}
+    format : {"json", "glb", "dxf", "svg", "png", "dxf-aama"}
         ``json`` is :mod:`flatten_core.document` (0-based faces); ``svg`` the cut
-        pattern; ``png`` the distortion picture (its SVG form is
+        pattern; ``dxf-aama`` the pattern as AAMA / ASTM D6673 blocks
+        (:mod:`flatten_core.export.aama`); ``png`` the distortion picture (its SVG form is
         :func:`flatten_core.export.picture.write_picture` with ``image_format="svg"``).
     options : ExportOptions, optional
         Export options; ``json`` and ``glb`` ignore them.

@@ -403,6 +403,20 @@ def test_flatten_file_dxf_has_units_and_outline(client):
     assert len(doc.modelspace()) > 0
 
 
+def test_flatten_dxf_aama_has_one_block_per_patch(client):
+    ezdxf = pytest.importorskip("ezdxf")
+    body = {**_two_patches_and_a_closed_one(), "skip_bad_patches": True, "units": "cm"}
+    r = client.post("/v1/flatten?format=dxf-aama", json=body)
+    assert (r.status_code, r.headers["content-type"]) == (200, "image/vnd.dxf"), r.text
+    assert 'filename="pattern.dxf"' in r.headers["content-disposition"]
+    doc = ezdxf.read(io.StringIO(r.content.decode("utf-8")))
+    assert doc.header["$INSUNITS"] == 5  # centimetres
+    names = sorted(ref.dxf.name for ref in doc.modelspace().query("INSERT"))
+    assert names == ["A", "B"]
+    for name in names:
+        assert {e.dxf.layer for e in doc.blocks[name]} >= {"1", "7"}
+
+
 def test_flatten_export_option_out_of_range_is_invalid_option(client):
     r = client.post("/v1/flatten?format=png", json={**SURF1_EXAMPLE, "image_width": 10})
     assert (r.status_code, r.json()["code"]) == (422, "invalid_option")
