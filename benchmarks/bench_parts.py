@@ -4,6 +4,11 @@ Writes ``docs/parts.md`` (with ``--write``) and prints each row as it goes::
 
     .venv/bin/python benchmarks/bench_parts.py --write
     .venv/bin/python benchmarks/bench_parts.py --only holes.off plate_wavy
+    .venv/bin/python benchmarks/bench_parts.py --nesting --write  # rows against nest
+
+``--nesting`` lays the pieces of a few several-pattern results out in rows and nested
+(``layout="nest"``, :mod:`flatten_core.nesting`) and replaces the "Nesting" section of
+``docs/parts.md`` (the rest of the file is kept).
 
 Meshes: patches with holes, generated (plates cut by round holes and bent onto height
 fields, one wrapped on a cylinder, which develops exactly) and real (``holes.off``, a
@@ -32,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import peers  # noqa: E402
 
-from flatten_core import FlattenOptions, Mesh, errors, flatten  # noqa: E402
+from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes  # noqa: E402
 from flatten_core.maps import boundary  # noqa: E402
 from flatten_core.mesh import topology  # noqa: E402
 from flatten_core.mesh.io import load_mesh  # noqa: E402
@@ -423,6 +428,12 @@ HOW_IT_WORKS = [
     "`details.patch`), or with `skip_bad_patches` is listed in `skipped`. `uv` keeps one "
     "row per input vertex; the answer adds `loops`, `patches` (faces, metrics, placement) "
     "and `skipped`.",
+    "- **Nesting.** `layout=\"nest\"` packs the patterns by their outlines instead "
+    "(sparrow through spyrrow: any turn, or 0/180 degrees with `grain`; a fixed seed and "
+    "a budget of evaluations, so the layout is the same on any machine), on a roll of "
+    "`sheet_width` or on sheets of `sheet_width` x `sheet_length`; the answer's `sheet` "
+    "gives the stock used and `utilisation` (the pieces' area over it), for rows too. "
+    "See \"Nesting\" below.",
     "- **Outputs.** DXF and SVG: `OUTLINE` and `HOLES` layers, the seam allowance "
     "outward on outlines and inward on holes, each patch's number and metrics inside it; "
     "GLB: one mesh, the placed UVs; the picture draws every loop and numbers the "
@@ -485,7 +496,201 @@ def write_markdown(results, guard, disks, lift, path: Path, load: str,
         if name in figures:
             lines += ["", f"![{name}, default pipeline]({figures[name]})"]
         lines.append("")
+    old = path.read_text(encoding="utf-8") if path.exists() else ""
+    if NESTING_START in old:  # the nesting study is its own run (--nesting)
+        kept = NESTING_START + old.split(NESTING_START, 1)[1].split(NESTING_END, 1)[0]
+        lines += [kept + NESTING_END, ""]
     path.write_text("\n".join(lines), encoding="utf-8")
+
+
+NESTING_START, NESTING_END = "<!-- nesting:start -->", "<!-- nesting:end -->"
+
+
+def _mix() -> Mesh:
+    """A mix of our own: 24 patches of six kinds and several sizes (caps, saddles, plates
+    with holes, cylinder strips, cone sectors, height fields), as one mesh."""
+    rng = np.random.default_rng(7)
+    parts = []
+    for k in range(24):
+        scale = float(rng.uniform(0.4, 1.6))
+        kind = k % 6
+        if kind == 0:
+            v, f = shapes.sphere_cap(n=12, half_angle=float(rng.uniform(0.4, 0.9)))
+        elif kind == 1:
+            v, f = shapes.saddle(n=10, curvature=float(rng.uniform(0.2, 0.6)))
+        elif kind == 2:
+            v, f = plate_with_holes(12, 8, ((0.5, 0.5, 0.18),), size=(2.0, 1.0))
+        elif kind == 3:
+            v, f = shapes.cylinder_strip(n_around=16, n_along=4,
+                                         angle=float(rng.uniform(1.0, 3.0)))
+        elif kind == 4:
+            v, f = shapes.cone_sector(n_around=16, n_along=5)
+        else:
+            v, f = shapes.height_field(n=10, amplitude=0.2)
+            v = v / np.ptp(v[:, 0])
+        parts.append((scale * np.asarray(v, float) + [4.0 * k, 0.0, 0.0], np.asarray(f)))
+    vertices, faces, n = [], [], 0
+    for v, f in parts:
+        vertices.append(v)
+        faces.append(f + n)
+        n += len(v)
+    return Mesh.from_arrays(np.vstack(vertices), np.vstack(faces))
+
+
+#: The nesting study's cases: (how the pieces are made, mesh, options).
+NESTING = {
+    "boeing.off (122 pieces)": (
+        "CGAL's CAD part, `relax=none` (its pieces are planar: every map is exact)",
+        lambda: load_mesh(ROOT / "tests" / "data" / "boeing.off"),
+        FlattenOptions(relax="none")),
+    "hand_lowres pieces at 0.10": (
+        "the darts study's run: `max_strain=0.10, darts=auto, max_pieces=256`",
+        lambda: load_mesh(ROOT / "tests" / "data" / "hand_lowres.obj"),
+        FlattenOptions(max_strain=0.10, darts="auto", max_pieces=256)),
+    "mannequin-devil quarters": (
+        HOW["mannequin-devil quarters"], PARTS["mannequin-devil quarters"], FlattenOptions()),
+    "mix of 24": ("`_mix()`: 24 generated patches of six kinds, scales 0.4 to 1.6, "
+                  "`relax=none`", _mix, FlattenOptions(relax="none")),
+}
+
+
+def _outlines(result) -> tuple[list[np.ndarray], float, float]:
+    """Each pattern's outline as laid out, the gap used and the pieces' planar area."""
+    from flatten_core.nesting import stock
+
+    uv = result.planar_uv
+    return ([np.asarray(uv[p.loops[0]], dtype=np.float64) for p in result.patches],
+            float(result.options["layout_gap"]), stock(result)["pieces_area"])
+
+
+def _stock_of(placed: list[np.ndarray], width: float | None) -> tuple[float, float]:
+    """(width, length) of the stock the placed outlines cover, as :func:`nesting.stock`."""
+    pts = np.vstack(placed)
+    w = width if width is not None else float(pts[:, 0].max() - min(0.0, pts[:, 0].min()))
+    return w, float(pts[:, 1].max() - min(0.0, pts[:, 1].min()))
+
+
+def _rows(outlines, gap, width):
+    from flatten_core.patches import layout, place
+
+    t0 = time.perf_counter()
+    where = layout(outlines, gap, width)
+    dt = time.perf_counter() - t0
+    return [place(o, w) for o, w in zip(outlines, where, strict=True)], dt
+
+
+def _nest(outlines, gap, width, evaluations=None):
+    from flatten_core import nesting
+
+    budget = nesting.NEST_EVALUATIONS
+    if evaluations is not None:
+        nesting.NEST_EVALUATIONS = evaluations
+    try:
+        t0, c0 = time.perf_counter(), time.process_time()
+        n = nesting.nest(outlines, gap, width)
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+    finally:
+        nesting.NEST_EVALUATIONS = budget
+    placed = [o @ np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]).T + off
+              for o, a, off in zip(outlines, n.angles, n.offsets, strict=True)]
+    return placed, dt, cpu, n
+
+
+def _busy(seconds: float) -> None:
+    end = time.perf_counter() + seconds
+    x = 0
+    while time.perf_counter() < end:
+        x += 1
+
+
+def nesting_study(only: list[str] | None = None) -> list[str]:
+    """Rows against nest on each of :data:`NESTING`: utilisation and time; the nested
+    layout run again with both cores kept busy, to show it is the same bits."""
+    import multiprocessing as mp
+
+    from flatten_core import nesting
+
+    lines = [
+        "| pieces | patterns | gap | layout | roll width | length | utilisation | s | "
+        "cpu s |", "|---|---:|---:|---|---:|---:|---:|---:|---:|"]
+    notes = []
+    for name, (how, make, options) in NESTING.items():
+        if only and name not in only:
+            continue
+        try:
+            mesh = _mesh(make())
+        except errors.UnreadableFile:
+            print(f"skip {name}: not present")
+            continue
+        t0 = time.perf_counter()
+        result = flatten(mesh, options)
+        made = time.perf_counter() - t0
+        outlines, gap, area = _outlines(result)
+        placed, dt = _rows(outlines, gap, None)
+        w_rows, l_rows = _stock_of(placed, None)
+        rows = [("rows, near-square sheet", w_rows, l_rows, dt, dt)]
+        _, dt = _rows(outlines, gap, w_rows)
+        for label, width, evals in (
+                ("nest, the rows' width", w_rows, None),
+                ("nest, its own width", None, None),
+                (f"nest, the rows' width, {5 * nesting.NEST_EVALUATIONS:,} evaluations",
+                 w_rows, 5 * nesting.NEST_EVALUATIONS)):
+            placed, dt, cpu, n = _nest(outlines, gap, width, evals)
+            w, length = _stock_of(placed, width)
+            rows.append((label, w, length, dt, cpu))
+            if label == "nest, the rows' width":
+                first = n
+        for label, w, length, dt, cpu in rows:
+            lines.append(f"| {name} | {len(outlines)} | {gap:.3g} | {label} | {w:.4g} | "
+                         f"{length:.4g} | {area / (w * length):.3f} | {dt:.2f} | "
+                         f"{cpu:.2f} |")
+            print(lines[-1], flush=True)
+        hogs = [mp.Process(target=_busy, args=(max(5.0, 3 * rows[1][3]),)) for _ in range(2)]
+        for h in hogs:
+            h.start()
+        try:
+            _, loaded, _, again = _nest(outlines, gap, w_rows)
+        finally:
+            for h in hogs:
+                h.join()
+        same = (again.angles.tobytes() == first.angles.tobytes()
+                and again.offsets.tobytes() == first.offsets.tobytes())
+        notes.append(f"- {name}: {how}; flattened in {made:.1f} s. Nested again with two "
+                     f"busy processes on the 2 cores: {loaded:.2f} s, "
+                     f"{'the same bits' if same else 'A DIFFERENT LAYOUT'}.")
+        print(notes[-1], flush=True)
+    return lines + [""] + notes
+
+
+def nesting_section(study: list[str], load: str) -> list[str]:
+    from flatten_core import nesting
+
+    return [
+        NESTING_START, "## Nesting", "",
+        "Generated by `.venv/bin/python benchmarks/bench_parts.py --nesting --write` "
+        f"(one run, {load}). The patterns of each result, laid out again from their "
+        "outlines: in rows (`layout=\"rows\"`, their least-area rectangles, on the "
+        "near-square sheet rows choose without `sheet_width`) and nested "
+        f"(`layout=\"nest\"`: sparrow, seed {nesting.NEST_SEED}, one thread, "
+        f"{nesting.NEST_EVALUATIONS:,} evaluations) on a roll as wide as the rows' sheet "
+        "and on a roll of its own width (the square root of the grown outlines' area). "
+        "`utilisation` is the pieces' planar area over width x length of the stock; `s` "
+        "and `cpu s` the layout's own time. PackingSolver, the other kept nesting "
+        "library, has no wheel for this Python (3.11; its PyPI releases need 3.12), so "
+        "it was not measured.", "",
+        *study, "", NESTING_END]
+
+
+def write_nesting(section: list[str], path: Path) -> None:
+    """Replace the nesting section of ``path`` (or append it)."""
+    text = path.read_text(encoding="utf-8")
+    block = "\n".join(section)
+    if NESTING_START in text:
+        head, rest = text.split(NESTING_START, 1)
+        text = head + block + rest.split(NESTING_END, 1)[1]
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    path.write_text(text, encoding="utf-8")
 
 
 def _as_a_worker() -> None:
@@ -505,12 +710,21 @@ def main() -> None:
     ap.add_argument("--write", action="store_true", help="write docs/parts.md")
     ap.add_argument("--disk-runs", type=int, default=2,
                     help="runs per mode of the disk guard study (default 2)")
+    ap.add_argument("--nesting", action="store_true",
+                    help="only the nesting study (rows against nest); with --write it "
+                    "replaces the Nesting section of docs/parts.md")
     ap.add_argument("--disk-guard", action="store_true",
                     help="only the disk guard study, on the accuracy study's disks")
     args = ap.parse_args()
     load = f"load average {os.getloadavg()[0]:.1f} at the start"
     if args.disk_guard:
         disk_guard_study(_study_meshes(), args.disk_runs)
+        return
+    if args.nesting:
+        section = nesting_section(nesting_study(args.only), load)
+        if args.write:
+            write_nesting(section, DOCS / "parts.md")
+            print(f"wrote the Nesting section of {DOCS / 'parts.md'}")
         return
     results = {}
     for name, make in {**HOLES, **PARTS}.items():

@@ -185,8 +185,13 @@ def nest(outlines: list[np.ndarray], gap: float, sheet_width: float | None = Non
             total_computation_time=NEST_TIME_CEILING, seed=NEST_SEED,
             max_evaluations=NEST_EVALUATIONS, num_workers=1)
         started = time.perf_counter()
-        solution = spyrrow.StripPackingInstance(
-            "flatten", height, [items[k] for k in left]).solve(config)
+        try:
+            solution = spyrrow.StripPackingInstance(
+                "flatten", height, [items[k] for k in left]).solve(config)
+        except (ValueError, RuntimeError) as exc:  # an outline the solver cannot take
+            raise errors.InvalidOption(
+                f"The nesting could not lay these patterns out ({exc}); try "
+                "layout='rows'.", option="layout") from None
         if time.perf_counter() - started >= 0.95 * NEST_TIME_CEILING:
             warnings.append(f"the nesting reached its time ceiling ({NEST_TIME_CEILING} s) "
                             "before its budget of evaluations: this layout depends on the "
