@@ -145,3 +145,28 @@ def test_boeing_nest_uses_less_stock_than_rows():
     again = flatten(mesh, FlattenOptions(relax="none", layout="nest"))
     assert again.uv.tobytes() == nested.uv.tobytes()  # the same bits, run after run
     assert all(p.placement.sheet == 0 for p in nested.patches)
+
+
+def test_flatten_nest_with_grain_turns_only_by_half_turns(three_mesh):
+    r = flatten(three_mesh, FlattenOptions(relax="none", layout_gap=0.1, layout="nest",
+                                           grain=(1.0, 0.0, 0.0)))
+    for p in r.patches:  # each pattern was turned to the grain: only 0 or 180 degrees more
+        assert abs(np.sin(p.placement.angle)) < 1e-9
+
+
+def test_pieces_are_nested_on_sheets():
+    mesh = Mesh.from_arrays(*shapes.saddle(n=12, curvature=0.8))
+    r = flatten(mesh, FlattenOptions(max_strain=0.05, max_pieces=8, layout="nest",
+                                     sheet_width=3.0, sheet_length=3.0, layout_gap=0.05))
+    assert r.cut.pieces >= 2 and r.metrics.limit_met
+    s = stock(r)
+    assert s["layout"] == "nest" and s["length"] == pytest.approx(3.0 * s["sheets"])
+    uv = r.planar_uv
+    polys = [Polygon(uv[p.loops[0]]) for p in r.patches]
+    for p, poly in zip(r.patches, polys, strict=True):
+        lo = p.placement.sheet * (3.0 + 0.05)
+        x0, y0, x1, y1 = poly.bounds
+        assert x0 >= -1e-9 and x1 <= 3.0 + 1e-9 and lo - 1e-9 <= y0 and y1 <= lo + 3.0 + 1e-9
+    for i in range(len(polys)):
+        for j in range(i):
+            assert polys[i].distance(polys[j]) >= 0.05 * (1 - 1e-9)
