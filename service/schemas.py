@@ -466,7 +466,10 @@ class FlattenResponse(BaseModel):
     metrics: MetricsSummary  # type: ignore[valid-type]
     method: MethodUsed  # type: ignore[valid-type]
     timings_ms: dict[str, float] = Field(description="Wall time of each stage, ms "
-                                         "(`parse` is the service's; the rest the core's).")
+                                         "(`parse` is the service's; the rest the core's). "
+                                         "`total` is the core's whole call: at least "
+                                         "every stage (`pieces` and `darts` hold the "
+                                         "re-flattenings listed beside them).")
     repairs: list[str] = Field(description="What `repair` changed, one sentence each.")
     warnings: list[str]
     relax: RelaxSummary | None = Field(
