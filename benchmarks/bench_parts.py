@@ -676,8 +676,9 @@ def nesting_section(study: list[str], load: str) -> list[str]:
         "and on a roll of its own width (the square root of the grown outlines' area). "
         "`utilisation` is the pieces' planar area over width x length of the stock; `s` "
         "and `cpu s` the layout's own time. PackingSolver, the other kept nesting "
-        "library, has no wheel for this Python (3.11; its PyPI releases need 3.12), so "
-        "it was not measured.", "",
+        "library, has no wheel for this Python (3.11; its PyPI releases need 3.12), and "
+        "the binary inside `pyckingsolver` (a shapely front to it) needs glibc 2.38, "
+        "newer than this machine's 2.36: it was not measured.", "",
         *study, "", NESTING_END]
 
 
