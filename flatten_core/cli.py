@@ -138,7 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "'auto' (default)")
     g.add_argument("--sheet-width", dest="sheet_width", type=float,
                    default=_DEFAULTS.sheet_width,
-                   help="several patches: no row of the layout wider than this, input units")
+                   help="several patches: no row of the layout wider than this (--layout nest: "
+                   "the roll's width), input units")
     g.add_argument("--skip-bad-patches", dest="skip_bad_patches", action="store_true",
                    default=_DEFAULTS.skip_bad_patches,
                    help="several patches: flatten the good ones and list the others")
