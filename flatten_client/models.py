@@ -28,6 +28,7 @@ __all__ = [
     "DartInfo",
     "DartsSummary",
     "PatchPlacement",
+    "SheetSummary",
     "PatchSummary",
     "SkippedPatch",
     "FlattenResponse",
@@ -42,7 +43,7 @@ __all__ = [
 ]
 
 #: The result formats of ``?format=`` (the OpenAPI enum of the parameter).
-OutputFormat = Literal["json", "glb", "dxf", "svg", "png"]
+OutputFormat = Literal["json", "glb", "dxf", "svg", "png", "dxf-aama"]
 FORMATS: tuple[str, ...] = typing.get_args(OutputFormat)
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
@@ -99,8 +100,10 @@ class MethodUsed:
     max_pieces: Any
     grain: Any
     outline_loop: Any
+    layout: Any
     layout_gap: Any
     sheet_width: Any
+    sheet_length: Any
     skip_bad_patches: Any
 
 
@@ -152,7 +155,21 @@ class PatchPlacement:
     rotation_deg: float
     offset: list[float]
     bounds: list[float]
-    row: int
+    row: int | None
+    sheet: int = 0
+
+
+@_frozen
+class SheetSummary:
+    """The stock a layout of several patches uses: its extent, sheets and utilisation."""
+
+    layout: Literal["rows", "nest"]
+    width: float
+    length: float
+    sheets: int
+    area: float
+    pieces_area: float
+    utilisation: float
 
 
 @_frozen
@@ -198,6 +215,7 @@ class FlattenResponse:
     skipped: list[SkippedPatch] = dataclasses.field(default_factory=list)
     darts: DartsSummary | None = None
     grain_turn: float | None = None
+    sheet: SheetSummary | None = None
 
 
 @_frozen
@@ -274,7 +292,7 @@ class Readiness:
 #: Every model, by the name of its OpenAPI component.
 MODELS: dict[str, type] = {cls.__name__: cls for cls in (
     PlanarMesh, MetricsSummary, MethodUsed, RelaxSummary, DartInfo, DartsSummary,
-    PatchPlacement, PatchSummary, SkippedPatch, FlattenResponse, Problem, JobInfo,
+    PatchPlacement, SheetSummary, PatchSummary, SkippedPatch, FlattenResponse, Problem, JobInfo,
     MethodInfo, MethodsResponse, Health, Readiness)}
 
 T = TypeVar("T")
