@@ -60,6 +60,11 @@ _gap = _word_or(float, "auto", what="a length")
 _darts = _word_or(int, "none", "auto", what="a whole number")
 
 
+def _tolerance(text: str) -> float | None:
+    """``--seam-tolerance``: a number, or ``none`` (None: no matching)."""
+    return None if text == "none" else _word_or(float, what="a number")(text)
+
+
 def _grain(text: str) -> tuple:
     parts = [p for p in text.replace(",", " ").split() if p]
     try:
@@ -119,6 +124,14 @@ def build_parser() -> argparse.ArgumentParser:
                    default=_DEFAULTS.max_pieces,
                    help="cut the patch into at most this many pieces where --max-strain "
                    "is not met (default 1: one piece)")
+    p.add_argument("--seam-tolerance", dest="seam_tolerance", type=_tolerance,
+                   default=_DEFAULTS.seam_tolerance,
+                   help="pieces and darts: largest relative difference between a seam's "
+                   "two sides' 2D lengths (default 0.005); 'none': no matching")
+    p.add_argument("--notch-spacing", dest="notch_spacing", type=_gap,
+                   default=_DEFAULTS.notch_spacing,
+                   help="pieces and darts: input units between the notches on each seam, "
+                   "'auto' (default: a quarter of the mean seam length) or 0 (none)")
     p.add_argument("--grain", type=_grain, default=_DEFAULTS.grain,
                    help="turn the pattern so this 3D direction x,y,z (or the direction "
                    "from vertex i to vertex j: i,j, 0-based) runs along +x")

@@ -105,6 +105,18 @@ class CutPattern:
     seams : (s, 2) int64
         The input's edges between two pieces, input vertex ids (each lies on both
         pieces' outlines).
+    joins : tuple of Seam
+        The seams as chains, each with its two pieces and its two sides' planar edges
+        (:class:`flatten_core.seams.Seam`).
+    notches : tuple of Notch
+        The match marks on every seam and dart (:class:`flatten_core.seams.Notch`:
+        ``(piece, seam, number, point (2,), direction (2,))``; ``seam`` indexes
+        ``joins``, then ``darts`` from ``len(joins)`` on), in ``uv``'s coordinates.
+    seam_tolerance : float or None
+        The tolerance the sides were matched to (None: not matched).
+    match : dict or None
+        What the matching did (:func:`flatten_core.release.chains.match_chains`:
+        ``before`` / ``after`` mismatches, ``rounds``, ``weight``, ``iterations``).
     """
 
     mesh: Mesh
@@ -115,6 +127,10 @@ class CutPattern:
     boundary_length: float
     pieces: int = 1
     seams: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
+    joins: tuple = ()
+    notches: tuple = ()
+    seam_tolerance: float | None = None
+    match: dict | None = None
 
     @property
     def total_length(self) -> float:
@@ -131,21 +147,79 @@ class CutPattern:
         """(2, k + 1, 2) float64 planar polylines of a dart's two sides."""
         return self.uv[dart.planar]
 
+    def side_lengths(self, edges: np.ndarray) -> tuple[float, float]:
+        """The planar lengths of a seam's two sides, ``edges`` (2, k, 2) planar ids
+        (:attr:`Seam.edges`, :func:`flatten_core.seams.dart_edges`), input units."""
+        from .release.chains import side_length
+
+        return side_length(self.uv, edges[0]), side_length(self.uv, edges[1])
+
+    def sewn(self, dart_pieces: list[int] | None = None,
+             ) -> list[tuple[tuple[int, int], np.ndarray, float]]:
+        """``((piece_a, piece_b), edges (2, k, 2), 3D length)`` of every seam, then every
+        dart (its piece twice, from ``dart_pieces``, default 1): the order a notch's
+        ``seam`` indexes."""
+        from .seams import dart_edges
+
+        pieces = [1] * len(self.darts) if dart_pieces is None else dart_pieces
+        return ([(tuple(j.pieces), j.edges, j.length) for j in self.joins]
+                + [((p, p), dart_edges(d.planar), d.length)
+                   for d, p in zip(self.darts, pieces, strict=True)])
+
+    def seams_summary(self) -> list[dict[str, Any]]:
+        """JSON-ready, per seam: its pieces (numbers and letters), 3D length, both
+        sides' 2D lengths, the relative mismatch and whether it is within the
+        tolerance."""
+        from .release.chains import mismatch
+        from .seams import piece_letter
+
+        out = []
+        for j in self.joins:
+            a, b = self.side_lengths(j.edges)
+            mis = mismatch(a, b)
+            out.append({"pieces": [int(p) for p in j.pieces],
+                        "labels": [piece_letter(p) for p in j.pieces],
+                        "vertices": j.vertices.tolist(), "length": j.length,
+                        "side_lengths": [a, b], "mismatch": mis,
+                        "within_tolerance": (None if self.seam_tolerance is None
+                                             else bool(mis <= self.seam_tolerance))})
+        return out
+
+    def notches_summary(self) -> list[dict[str, Any]]:
+        """JSON-ready, per notch: piece, seam, number, label, point and direction."""
+        return [{"piece": n.piece, "seam": n.seam, "number": n.number, "label": n.label,
+                 "point": [float(x) for x in n.point],
+                 "direction": [float(x) for x in n.direction]} for n in self.notches]
+
     def summary(self) -> dict[str, Any]:
         """JSON-ready: ``stop``, ``count``, lengths, each dart's ids and sides, and the
         pieces and their seams."""
+        from .release.chains import mismatch
+        from .seams import dart_edges
+
+        items = []
+        for d in self.darts:
+            a, b = self.side_lengths(dart_edges(d.planar))
+            items.append({"vertices": d.vertices.tolist(), "sides": self.sides_uv(d).tolist(),
+                          "length": d.length, "side_lengths": [a, b],
+                          "mismatch": mismatch(a, b)})
+        joins = self.seams_summary()
+        worst = max([x["mismatch"] for x in joins + items], default=0.0)
         return {
             "stop": self.stop,
             "count": len(self.darts),
             "total_length": self.total_length,
             "boundary_length": self.boundary_length,
             "length_ratio": self.total_length / self.boundary_length,
-            "items": [{"vertices": d.vertices.tolist(),
-                       "sides": self.sides_uv(d).tolist(),
-                       "length": d.length} for d in self.darts],
+            "items": items,
             "pieces": self.pieces,
             "seam_length": self.seam_length,
             "seams": self.seams.tolist(),
+            "joins": joins,
+            "seam_tolerance": self.seam_tolerance,
+            "mismatch_max": worst,
+            "match": self.match,
+            "notches": self.notches_summary(),
         }
 
 

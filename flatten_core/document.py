@@ -54,8 +54,11 @@ def header(result: FlattenResult, extra_ms: dict[str, float] | None = None) -> d
 
 def darts_summary(result: FlattenResult, index_base: int = 0) -> dict[str, Any] | None:
     """The ``darts`` field: why the cutting ended, the darts' count and lengths, each
-    dart's input vertex ids (in ``index_base``) and planar sides, and the pieces and their
-    seams; None without darts or pieces.
+    dart's input vertex ids (in ``index_base``), planar sides, their 2D lengths and
+    mismatch, the pieces and their seams, each seam (``joins``: its two pieces, input
+    vertex ids, 3D length, both sides' 2D lengths, the relative mismatch, whether within
+    ``seam_tolerance``), what the matching did and the notches; None without darts or
+    pieces.
 
     Parameters
     ----------
@@ -68,6 +71,8 @@ def darts_summary(result: FlattenResult, index_base: int = 0) -> dict[str, Any] 
     for item in out["items"]:
         item["vertices"] = [i + index_base for i in item["vertices"]]
     out["seams"] = [[a + index_base, b + index_base] for a, b in out["seams"]]
+    for join in out["joins"]:
+        join["vertices"] = [i + index_base for i in join["vertices"]]
     return out
 
 

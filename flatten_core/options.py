@@ -124,6 +124,21 @@ class FlattenOptions:
         several patches are, and the answer's
         ``patches`` lists them (:mod:`flatten_core.splices`). For the saddles a dart
         cannot release. 1 (the default): one piece. Needs ``max_strain``.
+    seam_tolerance : float in (0, 1) or None
+        With ``max_pieces`` or ``darts``: the largest relative difference
+        ``|L_a - L_b| / mean`` between the 2D lengths of a seam's two sides (and a
+        dart's), 0.005 (0.5 %) by default. The pieces' maps are polished together with a
+        penalty pulling each seam's sides to one length, the flip guard, the one-to-one
+        scaffold and the strain limit kept (:mod:`flatten_core.release.chains`); the
+        answer's ``joins`` (in ``darts``) lists each seam's lengths, and a warning any
+        left outside.
+        None: no matching (the sides as the pieces' own releases leave them).
+    notch_spacing : float >= 0 or "auto"
+        With ``max_pieces`` or ``darts``: input units between the notches (match marks)
+        on every seam and dart, at the same arc-length fractions of both sides and
+        numbered alike (A3 meets B3); a seam of 3D length L gets
+        ``max(2, round(L / notch_spacing)) - 1``. ``auto`` (the default): a quarter of
+        the mean seam length (:data:`flatten_core.seams.AUTO_NOTCH_SHARE`); 0: none.
     grain : [x, y, z] | [i, j] | None
         A 3D direction (or two vertex ids, from ``i`` towards ``j``, counted from the
         input's ``index_base``) that the pattern's +x axis follows: the pattern is turned
@@ -164,6 +179,8 @@ class FlattenOptions:
     max_strain: float | None = None
     darts: int | Literal["none", "auto"] = "none"
     max_pieces: int = 1
+    seam_tolerance: float | None = 0.005
+    notch_spacing: float | Literal["auto"] = "auto"
     grain: tuple[float, float, float] | tuple[int, int] | None = None
     # -- holes and several patches (flatten_core/patches.py) --
     outline_loop: int = 0
@@ -243,6 +260,20 @@ class FlattenOptions:
                 "max_pieces needs max_strain: a patch is cut into pieces where the strain "
                 "limit is not met; give max_strain (e.g. 0.05) or max_pieces=1.",
                 option="max_pieces")
+        if self.seam_tolerance is not None and (
+                isinstance(self.seam_tolerance, bool)
+                or not isinstance(self.seam_tolerance, Real)
+                or not math.isfinite(self.seam_tolerance)
+                or not 0 < self.seam_tolerance < 1):
+            raise errors.InvalidOption(
+                "seam_tolerance must be a number above 0 and below 1 (0.005: 0.5 %), or "
+                f"null; got {self.seam_tolerance!r}.", option="seam_tolerance")
+        if self.notch_spacing != "auto" and (
+                isinstance(self.notch_spacing, bool) or not isinstance(self.notch_spacing, Real)
+                or not math.isfinite(self.notch_spacing) or self.notch_spacing < 0):
+            raise errors.InvalidOption(
+                "notch_spacing must be 'auto' or a length of at least 0 in input units "
+                f"(0: no notches); got {self.notch_spacing!r}.", option="notch_spacing")
         if self.grain is not None:
             g = self.grain
             ok = isinstance(g, (list, tuple)) and len(g) in (2, 3) and not any(

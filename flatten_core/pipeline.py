@@ -362,16 +362,89 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
     if mesh.n_patches > 1:
         from .patches import flatten_patches
 
-        return flatten_patches(mesh, options, progress, time_ceiling)
-    if options.max_pieces > 1:
-        return _flatten_in_pieces(mesh, options, progress, time_ceiling)
-    if options.darts == "none":
-        result = _flatten_patch(mesh, options, progress, time_ceiling)
+        result = flatten_patches(mesh, options, progress, time_ceiling)
+    elif options.max_pieces > 1:
+        result = _flatten_in_pieces(mesh, options, progress, time_ceiling)
     else:
-        result = _flatten_with_darts(mesh, options, progress, time_ceiling)
-    if options.grain is not None:
-        result = _turn_to_grain(result, options.grain)
-    return result
+        if options.darts == "none":
+            result = _flatten_patch(mesh, options, progress, time_ceiling)
+        else:
+            result = _flatten_with_darts(mesh, options, progress, time_ceiling)
+        if options.grain is not None:
+            result = _turn_to_grain(result, options.grain)
+    return _finish_cut(result, options)
+
+
+def _finish_cut(result: FlattenResult, options: FlattenOptions) -> FlattenResult:
+    """``result`` with the notches on its seams and darts (``notch_spacing``), in the
+    final pattern's coordinates, and a warning for each seam or dart whose sides differ
+    by more than ``seam_tolerance``."""
+    cut = result.cut
+    if cut is None:
+        return result
+    from . import seams
+    from .release.chains import mismatch
+
+    face_piece = np.ones(cut.mesh.n_faces, dtype=np.int64)
+    if result.patches:
+        kept = np.sort(np.concatenate([p.faces for p in result.patches]))
+        for p in result.patches:
+            face_piece[np.searchsorted(kept, p.faces)] = p.number
+    vertex_face = np.zeros(cut.mesh.n_vertices, dtype=np.int64)  # a face of each vertex
+    vertex_face[cut.mesh.faces.reshape(-1)] = np.repeat(np.arange(cut.mesh.n_faces), 3)
+    dart_pieces = [int(face_piece[vertex_face[d.planar[0, -1]]]) for d in cut.darts]
+    sewn = cut.sewn(dart_pieces)
+    spacing = (seams.auto_notch_spacing(np.array([x[2] for x in sewn]))
+               if options.notch_spacing == "auto" else float(options.notch_spacing))
+    notches = seams.place_notches(cut.uv, cut.mesh.faces, sewn, spacing)
+    cut = replace(cut, notches=notches)
+    warnings = list(result.warnings)
+    if options.seam_tolerance is not None and sewn:
+        off = [mismatch(*cut.side_lengths(edges)) for _, edges, _ in sewn]
+        bad = [x for x in off if x > options.seam_tolerance]
+        if bad:
+            warnings.append(f"{len(bad)} of {len(sewn)} seams and darts have sides "
+                            f"differing by more than seam_tolerance "
+                            f"{options.seam_tolerance:g} (the worst by {max(bad):.4g}): the "
+                            "strain limit or the rounds of the matching held them")
+    used = dict(result.options)
+    used.update(seam_tolerance=options.seam_tolerance, notch_spacing=spacing)
+    return replace(result, cut=cut, warnings=tuple(warnings), options=used)
+
+
+def _with_planar_uv(result: FlattenResult, uv: np.ndarray,
+                    max_strain: float | None) -> FlattenResult:
+    """``result`` with its planar map (``planar_uv``, the cut patch's with darts) set to
+    ``uv`` and its metrics measured again."""
+    pm = result.planar_mesh
+    metrics = measure(pm.vertices, pm.faces, uv, pm.edges, face_areas=pm.face_areas,
+                      max_strain=max_strain, **_mesh_edge_data(pm))
+    cut = None if result.cut is None else replace(result.cut, uv=uv)
+    return replace(result, uv=uv[:result.mesh.n_vertices], cut=cut, metrics=metrics)
+
+
+def _match_sides(results: list[FlattenResult], pairs: list, options: FlattenOptions,
+                 ) -> tuple[list[FlattenResult], dict]:
+    """The pieces' patterns ``results`` polished together until each pair of sides in
+    ``pairs`` (``((piece, (k, 2) planar edges), (piece, edges))``, piece indices of
+    ``results``) has one length within ``seam_tolerance``
+    (:func:`.release.chains.match_chains`); the pieces no seam needed moved come back
+    as they were."""
+    from .release.chains import Part, match_chains
+
+    parts = [Part(r.planar_mesh.vertices, r.planar_mesh.faces, r.planar_uv, r.loops)
+             for r in results]
+    uvs, report = match_chains(parts, pairs, options.seam_tolerance, options.max_strain)
+    out = [r if uv is r.planar_uv else _with_planar_uv(r, uv, options.max_strain)
+           for r, uv in zip(results, uvs, strict=True)]
+    return out, report
+
+
+def _dart_pairs(piece: int, cut: Any) -> list:
+    """The ``(side, side)`` pairs of ``cut``'s darts, all in ``piece``."""
+    from .seams import dart_edges
+
+    return [((piece, e[0]), (piece, e[1])) for e in (dart_edges(d.planar) for d in cut.darts)]
 
 
 @dataclass(frozen=True)
@@ -450,6 +523,25 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         own = np.zeros(sub.n_vertices, dtype=np.int64)  # the piece's vertices, split ids
         own[sub.faces] = faces[rows]
         done.append((_Piece(k + 1, rows, own), r))
+    from . import seams
+
+    chains = seams.seam_chains(mesh, labels)
+    match = None
+    if options.seam_tolerance is not None:  # each seam's two sides to one length
+        t_match = time.perf_counter()
+        pairs = []
+        for a, b, path in chains:
+            pairs.append(tuple(
+                (k, seams.side_edges(mesh.faces[done[k][0].faces],
+                                     done[k][1].planar_mesh.faces,
+                                     np.zeros(len(done[k][0].faces), dtype=np.int64), 0,
+                                     path)) for k in (a, b)))
+        for k, (_, r) in enumerate(done):
+            if r.cut is not None:
+                pairs += _dart_pairs(k, r.cut)
+        matched, match = _match_sides([r for _, r in done], pairs, options)
+        done = [(p, r) for (p, _), r in zip(done, matched, strict=True)]
+        match_ms = round(1000.0 * (time.perf_counter() - t_match), 3)
     split = Mesh(mesh.vertices[source], faces, mesh.repairs)
     sheet = sheet_result(split, options, replace(options, grain=grain), done, [])
     # back to the input's ids: the split mesh's first n vertices are the input's own
@@ -465,8 +557,16 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         stop = "limit_met"
     elif stop == "limit_met":  # every piece met it alone; their darts then did not
         stop = next((s for s in dart_stops if s != "limit_met"), "cap")
+    v3 = mesh.vertices
+    joins = tuple(seams.Seam(
+        vertices=path, pieces=(a + 1, b + 1),
+        edges=np.stack([seams.side_edges(mesh.faces, cut.mesh.faces, labels, k, path)
+                        for k in (a, b)]),
+        length=float(np.linalg.norm(np.diff(v3[path], axis=0), axis=1).sum()))
+        for a, b, path in chains)
     cut = replace(cut, stop=stop, boundary_length=mesh.boundary_length,
-                  seams=splices.seam_edges(mesh, labels), pieces=len(results))
+                  seams=splices.seam_edges(mesh, labels), pieces=len(results),
+                  joins=joins, seam_tolerance=options.seam_tolerance, match=match)
     pieces = tuple(replace(p, vertices=np.unique(source[p.vertices]))
                    for p in sheet.patches)
     warnings = list(sheet.warnings)
@@ -476,6 +576,8 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
                         f"{sheet.metrics.strain_max:.4g} (allow more pieces or darts)")
     timings = dict(sheet.timings_ms)
     timings["pieces"] = round(1000.0 * (time.perf_counter() - started), 3)
+    if match is not None:  # the matching, part of ``pieces``
+        timings["seams"] = match_ms
     if progress is not None:
         progress("pieces", 1.0)
     return replace(sheet, uv=sheet.uv[:n], mesh=mesh, cut=cut, patches=pieces,
@@ -518,11 +620,19 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
         progress=None if progress is None else (
             lambda k: progress("darts", share * (1 + k))))
     n = mesh.n_vertices
+    match_ms = None
+    if cut.darts and options.seam_tolerance is not None:  # each dart's sides to one length
+        t_match = time.perf_counter()
+        (result,), match = _match_sides([result], _dart_pairs(0, cut), options)
+        cut = replace(cut, uv=result.uv, seam_tolerance=options.seam_tolerance, match=match)
+        match_ms = round(1000.0 * (time.perf_counter() - t_match), 3)
     used = dict(result.options)
     used.update(darts=options.darts, outline_loop=options.outline_loop)
     timings = dict(first.timings_ms) if result is first else {
         k: round(first.timings_ms.get(k, 0.0) + v, 3) for k, v in result.timings_ms.items()}
     timings["darts"] = round(1000.0 * (time.perf_counter() - started), 3)
+    if match_ms is not None:  # the matching, part of ``darts``
+        timings["seams"] = match_ms
     warnings = list(first.warnings) + [w for w in result.warnings if w not in first.warnings]
     if cut.stop != "limit_met":
         cones = int(np.count_nonzero(darts.closing_gap(cut.mesh, options.max_strain) > 0))

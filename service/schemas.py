@@ -109,6 +109,8 @@ OPTION_BOUNDS: dict[str, dict[str, float]] = {
     "max_strain": {"gt": 0, "le": MAX_STRAIN},
     "darts": {"ge": 1, "le": MAX_DARTS},
     "max_pieces": {"ge": 1, "le": MAX_PIECES},
+    "seam_tolerance": {"gt": 0, "lt": 1},
+    "notch_spacing": {"ge": 0, "le": TOL.max_coordinate},
     "outline_loop": {"ge": 0, "le": MAX_OUTLINE_LOOP},
     "layout_gap": {"gt": 0, "le": TOL.max_coordinate},
     "sheet_width": {"gt": 0, "le": TOL.max_coordinate},
@@ -373,6 +375,38 @@ class DartInfo(BaseModel):
     sides: list[list[_Point2]] = Field(description="Its two sides in the pattern: two "
                                        "polylines of [u, v] points, boundary to tip.")
     length: float = Field(description="Its 3D length, model units.")
+    side_lengths: list[float] = Field(description="Its two sides' lengths in the pattern, "
+                                      "model units.")
+    mismatch: float = Field(description="`|a - b| / mean` of the two side lengths.")
+
+
+class SeamInfo(BaseModel):
+    """One seam between two pieces: where it runs and how well its sides match."""
+
+    pieces: list[int] = Field(description="The two pieces' numbers (their `patches` "
+                              "entries), the lower first.")
+    labels: list[str] = Field(description="Their letters (1: A, 2: B, ...), as the "
+                              "notches and the exports name them.")
+    vertices: list[int] = Field(description="Input vertex ids along the seam (counted "
+                                "from `index_base`).")
+    length: float = Field(description="Its 3D length, model units.")
+    side_lengths: list[float] = Field(description="Its side's length in each piece's "
+                                      "pattern, model units.")
+    mismatch: float = Field(description="`|a - b| / mean` of the two side lengths.")
+    within_tolerance: bool | None = Field(description="Whether the mismatch is within "
+                                          "`seam_tolerance` (null: no matching asked).")
+
+
+class NotchInfo(BaseModel):
+    """A notch (match mark) on one side of a seam or dart."""
+
+    piece: int = Field(description="The piece's number.")
+    seam: int = Field(description="Index of its seam in `joins`, or `len(joins) + i` for "
+                      "dart `i` of `items`.")
+    number: int = Field(description="Its number, the same on both sides of the seam.")
+    label: str = Field(description="Piece letter and number: `A3` meets `B3`.")
+    point: _Point2 = Field(description="Where it sits on the outline, [u, v].")
+    direction: _Point2 = Field(description="Unit normal into the piece: the mark's way.")
 
 
 class DartsSummary(BaseModel):
@@ -396,6 +430,17 @@ class DartsSummary(BaseModel):
     seams: list[list[int]] = Field(description="The input's edges between two pieces, as "
                                    "pairs of input vertex ids (counted from `index_base`): "
                                    "each lies on both pieces' outlines.")
+    joins: list[SeamInfo] = Field(default_factory=list, description="Each seam between "
+                                  "two pieces, with both sides' 2D lengths.")
+    seam_tolerance: float | None = Field(None, description="The `seam_tolerance` the sides "
+                                         "were matched to (null: not matched).")
+    mismatch_max: float = Field(0.0, description="The largest mismatch of a seam or dart.")
+    match: dict[str, Any] | None = Field(None, description="What the matching did: "
+                                         "`before` and `after` (each seam's then each "
+                                         "dart's mismatch), `rounds`, `weight`, "
+                                         "`iterations`.")
+    notches: list[NotchInfo] = Field(default_factory=list, description="The notches on "
+                                     "every seam and dart (`notch_spacing`).")
 
 
 class PatchPlacement(BaseModel):

@@ -36,6 +36,7 @@ from flatten_core.metrics import measure
 from flatten_core.patches import rebuild_patches
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
 from flatten_core.release import ReleaseReport
+from flatten_core.seams import Notch, Seam
 
 from .errors import (
     InvalidJson,
@@ -246,7 +247,12 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
         meta["cut"] = {"stop": cut.stop, "boundary_length": cut.boundary_length,
                        "darts": [{"vertices": d.vertices.tolist(),
                                   "planar": d.planar.tolist(), "length": d.length}
-                                 for d in cut.darts], "pieces": cut.pieces}
+                                 for d in cut.darts], "pieces": cut.pieces,
+                       "joins": [{"vertices": j.vertices.tolist(), "pieces": list(j.pieces),
+                                  "edges": j.edges.tolist(), "length": j.length}
+                                 for j in cut.joins],
+                       "notches": cut.notches_summary(),
+                       "seam_tolerance": cut.seam_tolerance, "match": cut.match}
         arrays = {"cut_faces": cut.mesh.faces, "cut_source": cut.source_vertex,
                   "cut_uv": cut.uv, "cut_seams": cut.seams}
     if result.patches is not None:  # what rebuilds them: loops, and the turn in radians
@@ -285,7 +291,16 @@ def _stored_cut(mesh: Mesh, stored: dict[str, Any], arrays: dict[str, np.ndarray
                       darts=darts, stop=stored["stop"],
                       boundary_length=stored["boundary_length"],
                       pieces=stored.get("pieces", 1),
-                      seams=arrays.get("cut_seams", np.zeros((0, 2), dtype=np.int64)))
+                      seams=arrays.get("cut_seams", np.zeros((0, 2), dtype=np.int64)),
+                      joins=tuple(Seam(vertices=np.asarray(j["vertices"], dtype=np.int64),
+                                       pieces=tuple(j["pieces"]),
+                                       edges=np.asarray(j["edges"], dtype=np.int64).reshape(
+                                           2, -1, 2), length=j["length"])
+                                  for j in stored.get("joins", ())),
+                      notches=tuple(Notch(n["piece"], n["seam"], n["number"],
+                                          np.asarray(n["point"]), np.asarray(n["direction"]))
+                                    for n in stored.get("notches", ())),
+                      seam_tolerance=stored.get("seam_tolerance"), match=stored.get("match"))
 
 
 def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[str, float]]:

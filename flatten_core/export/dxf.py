@@ -16,7 +16,7 @@ import io
 
 import ezdxf
 import numpy as np
-from ezdxf.enums import MTextEntityAlignment
+from ezdxf.enums import MTextEntityAlignment, TextEntityAlignment
 
 from flatten_core.export.options import INSUNITS, ExportOptions
 from flatten_core.export.pattern import (
@@ -24,6 +24,7 @@ from flatten_core.export.pattern import (
     EDGES_LAYER,
     HOLES_LAYER,
     LABEL_LAYER,
+    NOTCHES_LAYER,
     OUTLINE_LAYER,
     SEAM_LAYER,
     Pattern,
@@ -39,7 +40,7 @@ DXF_VERSION = "R2010"
 #: AutoCAD colour index of each layer: white/black outline, magenta holes, red seam (the
 #: cut line when present), blue interior edges, green label, orange darts.
 LAYER_COLOURS = {OUTLINE_LAYER: 7, HOLES_LAYER: 6, SEAM_LAYER: 1, EDGES_LAYER: 5,
-                 LABEL_LAYER: 3, DARTS_LAYER: 30}
+                 LABEL_LAYER: 3, DARTS_LAYER: 30, NOTCHES_LAYER: 4}
 
 #: Label text height as a share of the pattern's larger side.
 _LABEL_HEIGHT = 0.025
@@ -77,6 +78,8 @@ def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
         used.append(LABEL_LAYER)
     if pattern.darts:
         used.append(DARTS_LAYER)
+    if pattern.notches:
+        used.append(NOTCHES_LAYER)
     for name in used:
         doc.layers.add(name, color=LAYER_COLOURS[name])
 
@@ -100,6 +103,10 @@ def pattern_document(pattern: Pattern) -> ezdxf.document.Drawing:
     for sides in pattern.darts:
         for side in sides:
             _add_polyline(msp, side, False, DARTS_LAYER)
+    for n in pattern.notches:  # each a LINE into its piece and its label (TEXT)
+        msp.add_line(tuple(n.start), tuple(n.end), dxfattribs={"layer": NOTCHES_LAYER})
+        msp.add_text(n.label, height=n.height, dxfattribs={"layer": NOTCHES_LAYER}
+                     ).set_placement(tuple(n.label_at), align=TextEntityAlignment.MIDDLE_CENTER)
     if pattern.label:
         umin, vmin, umax, vmax = pattern.bounds()
         height = _LABEL_HEIGHT * max(umax - umin, vmax - vmin)

@@ -15,7 +15,8 @@ from flatten_core.export.options import ExportOptions
 from flatten_core.pipeline import FlattenResult
 
 __all__ = ["OUTLINE_LAYER", "HOLES_LAYER", "SEAM_LAYER", "EDGES_LAYER", "LABEL_LAYER",
-           "DARTS_LAYER", "Piece", "Pattern", "pattern_of", "pieces_of", "darts_of",
+           "DARTS_LAYER", "NOTCHES_LAYER", "NotchMark", "Piece", "Pattern", "notches_of",
+           "pattern_of", "pieces_of", "darts_of",
            "outline_of", "edge_trails", "interior_trails_of", "seam_outline", "seam_rings",
            "label_lines", "made_by", "label_height", "CHAR_WIDTH",
            "polygon_area", "polygon_perimeter"]
@@ -27,6 +28,10 @@ SEAM_LAYER = "SEAM_ALLOWANCE"
 EDGES_LAYER = "INTERNAL_EDGES"
 LABEL_LAYER = "LABEL"
 DARTS_LAYER = "DARTS"
+NOTCHES_LAYER = "NOTCHES"
+
+#: A notch mark's length, as a share of the pattern's larger side.
+NOTCH_SHARE = 0.012
 
 #: A piece's tag (number and metrics) height, as a share of its rectangle's shorter side.
 _TAG_SHARE = 0.08
@@ -69,6 +74,19 @@ class Piece:
 
 
 @dataclass(frozen=True)
+class NotchMark:
+    """A notch as drawn: a short cut from ``start`` (on the outline) to ``end`` (into the
+    piece, along the notch's direction), and its ``label`` (``A3``) beyond ``end`` at
+    ``label_at``, ``height`` high; input units."""
+
+    start: np.ndarray
+    end: np.ndarray
+    label: str
+    label_at: np.ndarray
+    height: float
+
+
+@dataclass(frozen=True)
 class Pattern:
     """Layers of a cut pattern, all in input units, planar (u, v) coordinates.
 
@@ -86,6 +104,9 @@ class Pattern:
     darts : tuple of (2, p_i, 2) float64
         Each dart's two sides, boundary to tip (empty without darts); the outline runs
         along them too, so a cutter cuts them and a maker sees where to sew.
+    notches : tuple of NotchMark
+        The match marks on the seams and darts (``result.cut.notches``), labelled so
+        that A3 meets B3.
     """
 
     pieces: tuple[Piece, ...]
@@ -93,6 +114,7 @@ class Pattern:
     label: tuple[str, ...]
     units: str
     darts: tuple[np.ndarray, ...] = ()
+    notches: tuple[NotchMark, ...] = ()
 
     def bounds(self) -> tuple[float, float, float, float]:
         """``(umin, vmin, umax, vmax)`` of the outlines and the seams, input units."""
@@ -111,6 +133,20 @@ def polygon_area(points: np.ndarray) -> float:
 def polygon_perimeter(points: np.ndarray) -> float:
     """Length of a closed polygon ``points (b, 2)``, last point joined to the first."""
     return float(np.linalg.norm(np.roll(points, -1, axis=0) - points, axis=1).sum())
+
+
+def notches_of(result: FlattenResult) -> tuple[NotchMark, ...]:
+    """The notches of ``result.cut`` as marks: :data:`NOTCH_SHARE` of the pattern's larger
+    side long, into the piece, the label as high again beyond the mark's end."""
+    cut = result.cut
+    if cut is None or not cut.notches:
+        return ()
+    uv = np.asarray(result.planar_uv, dtype=np.float64)
+    ok = np.isfinite(uv).all(axis=1)
+    length = NOTCH_SHARE * float(np.ptp(uv[ok], axis=0).max())
+    return tuple(NotchMark(start=np.asarray(n.point), end=n.point + length * n.direction,
+                           label=n.label, label_at=n.point + 2.2 * length * n.direction,
+                           height=length) for n in cut.notches)
 
 
 def pieces_of(result: FlattenResult) -> list[tuple[int | None, np.ndarray,
@@ -384,15 +420,23 @@ def pattern_of(result: FlattenResult, options: ExportOptions | None = None) -> P
     """The :class:`Pattern` of a flattening under ``options`` (defaults: outline + label)."""
     options = ExportOptions() if options is None else options
     uv = np.asarray(result.planar_uv, dtype=np.float64)
+    from flatten_core.seams import piece_letter
+
     pieces = []
     listed = pieces_of(result)
+    cut = result.cut
+    lettered = cut is not None and (cut.pieces > 1 or bool(cut.notches))
     for number, outline_ids, hole_ids, metrics in listed:
         outline = np.array(uv[outline_ids])
         holes = tuple(np.array(uv[h]) for h in hole_ids)
         seam, hole_seams = (seam_rings(outline, holes, options.seam_allowance)
                             if options.seam_allowance > 0 else (None, ()))
         tag, at, height = (), None, 0.0
-        if len(listed) > 1:
+        if lettered:  # a piece of a cut pattern: its letter, as its notches read
+            tag = (piece_letter(number or 1),)
+            at, height = _tag(outline, holes)
+            height *= 2.0
+        elif len(listed) > 1:
             tag = (f"patch {number}",)
             if options.label:
                 tag += (f"E_S {metrics.area_error:.4f} E_C {metrics.shape_error:.4f}",)
@@ -404,4 +448,5 @@ def pattern_of(result: FlattenResult, options: ExportOptions | None = None) -> P
         label=label_lines(result, options) if options.label else (),
         units=options.units,
         darts=darts_of(result),
+        notches=notches_of(result),
     )

@@ -24,9 +24,10 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from flatten_core import errors
 from flatten_core.export.options import ExportOptions
-from flatten_core.export.pattern import made_by, pieces_of
+from flatten_core.export.pattern import made_by, notches_of, pieces_of
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.pipeline import FlattenResult
+from flatten_core.seams import piece_letter
 
 __all__ = ["DPI", "ImageFormat", "face_values", "face_edge_strain", "colour_norm",
            "patch_on_table", "distortion_figure", "write_picture", "write_png"]
@@ -192,14 +193,17 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
         ax2.legend(loc="upper right")
     pieces = pieces_of(result)
     extent = float(np.ptp(uv, axis=0).max())
+    cut = result.cut
+    lettered = cut is not None and (cut.pieces > 1 or bool(cut.notches))
     for number, outline, holes, _ in pieces:
         for loop in (outline, *holes):
             ring = np.searchsorted(ids, loop)
             ax2.plot(*uv[np.r_[ring, ring[:1]]].T, color="black", linewidth=0.5)
-        if len(pieces) > 1:  # each patch's number, smaller on small patches
-            rim = uv[np.searchsorted(ids, outline)]
+        if len(pieces) > 1 or lettered:  # each patch's number (a piece's letter),
+            rim = uv[np.searchsorted(ids, outline)]  # smaller on small patches
             share = float(np.ptp(rim, axis=0).min()) / max(extent, np.finfo(float).tiny)
-            ax2.annotate(str(number), rim.mean(axis=0), ha="center", va="center",
+            name = piece_letter(number or 1) if lettered else str(number)
+            ax2.annotate(name, rim.mean(axis=0), ha="center", va="center",
                          weight="bold",
                          fontsize=_font_pt(options) * float(np.clip(share / 0.08, 0.35, 1.0)))
     if result.cut is not None and result.cut.darts:
@@ -208,6 +212,14 @@ def _draw(result: FlattenResult, options: ExportOptions) -> Figure:
         for k, side in enumerate(sides):
             ax2.plot(*uv[side].T, color="#ff7f00", linewidth=1.2,
                      label=None if k else f"darts ({len(result.cut.darts)})")
+        ax2.legend(loc="upper right")
+    marks = notches_of(result)
+    for k, n in enumerate(marks):  # the match marks, labelled so that A3 meets B3
+        ax2.plot(*np.stack([n.start, n.end]).T, color="#00a0a0", linewidth=1.0,
+                 label=None if k else f"notches ({len(marks)})")
+        ax2.annotate(n.label, n.label_at, ha="center", va="center", color="#006060",
+                     fontsize=0.45 * _font_pt(options))
+    if marks:
         ax2.legend(loc="upper right")
     ax2.set_aspect("equal")
     ax2.set(xlabel="u (input units)", ylabel="v (input units)", title="planar pattern")

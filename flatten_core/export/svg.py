@@ -7,7 +7,8 @@ with v flipped (SVG's y runs down) so the pattern is not mirrored. Each layer is
 ``<g>`` with the layer's name as ``id`` and as an Inkscape layer label: ``OUTLINE`` (one
 polygon per patch), ``HOLES``, ``SEAM_ALLOWANCE``, ``INTERNAL_EDGES``, ``LABEL`` (the
 metrics below the pattern; with several patches each one's number inside it) and, when
-darts were cut, ``DARTS`` (one open path per side).
+darts were cut, ``DARTS`` (one open path per side); with seams or darts, ``NOTCHES``
+(each match mark a short line into its piece, its label ``A3`` beside it).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from flatten_core.export.pattern import (
     EDGES_LAYER,
     HOLES_LAYER,
     LABEL_LAYER,
+    NOTCHES_LAYER,
     OUTLINE_LAYER,
     SEAM_LAYER,
     Pattern,
@@ -38,7 +40,8 @@ INKSCAPE_NS = "http://www.inkscape.org/namespaces/inkscape"
 
 #: Stroke colour of each layer, matching the DXF's colour indices.
 LAYER_STROKES = {OUTLINE_LAYER: "#000000", HOLES_LAYER: "#ff00ff", SEAM_LAYER: "#ff0000",
-                 EDGES_LAYER: "#0000ff", LABEL_LAYER: "#008000", DARTS_LAYER: "#ff7f00"}
+                 EDGES_LAYER: "#0000ff", LABEL_LAYER: "#008000", DARTS_LAYER: "#ff7f00",
+                 NOTCHES_LAYER: "#00a0a0"}
 
 #: Hairline width in mm (laser cutters read thin strokes as cut lines).
 STROKE_MM = 0.1
@@ -92,6 +95,16 @@ def pattern_svg(pattern: Pattern) -> str:
         paths = "\n".join(f'<polyline points="{_points(mm(side))}"/>'
                           for sides in pattern.darts for side in sides)
         parts.append(_layer(DARTS_LAYER, paths))
+    if pattern.notches:
+        marks = []
+        for n in pattern.notches:
+            (ax, ay), (bx, by), (tx, ty) = mm(n.start), mm(n.end), mm(n.label_at)
+            marks.append(f'<line x1="{ax:.6g}" y1="{ay:.6g}" x2="{bx:.6g}" y2="{by:.6g}"/>'
+                         f'<text x="{tx:.6g}" y="{ty:.6g}" font-family="sans-serif" '
+                         f'font-size="{n.height * scale:.6g}" text-anchor="middle" '
+                         f'dominant-baseline="middle" stroke="none" '
+                         f'fill="{LAYER_STROKES[NOTCHES_LAYER]}">{escape(n.label)}</text>')
+        parts.append(_layer(NOTCHES_LAYER, "\n".join(marks)))
     width_right = x1
     bottom = y1
     texts = []

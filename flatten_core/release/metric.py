@@ -96,6 +96,10 @@ class MetricRelease:
     scaffold : Scaffold or None
         With one (an injective release), its energy joins the objective and its faces
         the flip guard; :func:`polish` rebuilds it.
+    terms : tuple
+        Further energies added to the objective, each with ``energy(uv) -> float`` and
+        ``gradient(uv) -> (n, 2)`` (:class:`.chains.ChainLengths`: seam sides pulled to
+        one length).
     """
 
     energy = "metric"
@@ -118,6 +122,7 @@ class MetricRelease:
         self.bounds: tuple[float, float] | None = None
         self.smoothed = self.exact = (np.nan, np.nan)
         self.scaffold: Scaffold | None = None
+        self.terms: tuple = ()
         self._weights: tuple[float, float] | None = None
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
@@ -167,6 +172,8 @@ class MetricRelease:
             value += self.scaffold.energy(uv)
             if not np.isfinite(value):
                 return np.inf, None
+        for term in self.terms:
+            value += term.energy(uv)
         self._weights = (ws, wc)
         if not gradient:
             return value, None
@@ -186,6 +193,8 @@ class MetricRelease:
             wc / self.total_length, 1.0 / self.total_area, 1.0 / self.total_length)
         if self.scaffold is not None:
             grad += self.scaffold.gradient(uv)
+        for term in self.terms:
+            grad += term.gradient(uv)
         return grad
 
     def stiffness_norm(self, s: np.ndarray) -> float:

@@ -19,6 +19,34 @@ const DRAW_FACES = Math.min(50000, LARGE_FACES);  // faces drawn of a large resu
 const EDGE_FACES = 20000;  // edges are drawn up to this many faces (beyond: a grey smear)
 const BACKGROUND = 0xe4e7eb;
 const DART_COLOUR = 0x00a050;  // darts in the pattern view: green, apart from the RdBu scale
+const SEAM_COLOUR = 0x7a1fa2;  // seams on the surface and notches in the pattern: purple
+const MOST_LABELS = 400;  // notch labels drawn at most (beyond: the marks alone)
+
+/** The letter of piece ``number`` (1: A, 26: Z, 27: AA), as the core names pieces. */
+function pieceLetter(number) {
+  let out = '';
+  for (let n = number; n > 0; n = Math.floor((n - 1) / 26)) out = String.fromCharCode(65 + ((n - 1) % 26)) + out;
+  return out;
+}
+
+/** A text label as a sprite ``height`` world units high, drawn over everything. */
+function textSprite(text, height, colour = '#3b0f4f') {
+  const canvas = document.createElement('canvas');
+  const px = 48;
+  const ctx = canvas.getContext('2d');
+  ctx.font = `bold ${px}px sans-serif`;
+  canvas.width = Math.ceil(ctx.measureText(text).width) + 8;
+  canvas.height = px + 8;
+  ctx.font = `bold ${px}px sans-serif`;
+  ctx.fillStyle = colour;
+  ctx.textBaseline = 'middle';
+  ctx.fillText(text, 4, canvas.height / 2);
+  const material = new THREE.SpriteMaterial({ map: new THREE.CanvasTexture(canvas), depthTest: false });
+  const sprite = new THREE.Sprite(material);
+  sprite.scale.set((height * canvas.width) / canvas.height, height, 1);
+  sprite.renderOrder = 3;
+  return sprite;
+}
 
 const state = {
   methods: null, file: null, job: null, cancelling: false,
@@ -560,6 +588,11 @@ function metricsTable(result, faces) {
       row('pieces', `${d.pieces}, seams ${(100 * d.seam_length / d.boundary_length).toFixed(1)} % of the boundary's length`,
           'metric-pieces', d.pieces);
     }
+    if (d.joins.length || d.items.length) {
+      const tol = d.seam_tolerance === null ? 'not matched' : `tolerance ${(100 * d.seam_tolerance).toFixed(2)} %`;
+      row('seam mismatch', `${(100 * d.mismatch_max).toFixed(2)} % at most (${tol}), ${d.notches.length} notches`,
+          'metric-seam_mismatch', d.mismatch_max);
+    }
   }
   const unit = unitName();
   row('3D area', `${shown(faces.area3)} ${unit}²`, 'metric-area_3d', faces.area3);
@@ -601,6 +634,8 @@ async function showResult(job) {
   state.result = JSON.parse(state.resultText);
   metricsTable(state.result, state.faces);
   views.pattern.showDarts(state.result.darts);
+  views.pattern.showSeams(state.result, state.mesh);
+  views.surface.showSeams(state.result, state.mesh);
   $('results').hidden = false;
 }
 
@@ -759,6 +794,7 @@ class View {
     }
     this.mesh = this.edges = this.darts = null;
     this.element.dataset.darts = 0;
+    this.clearSeams();
     this.marker.visible = false;
     if (this.planar) $('scale-bar').hidden = true;
     this.render();
@@ -803,6 +839,90 @@ class View {
       new THREE.LineBasicMaterial({ color: DART_COLOUR, depthTest: false }));
     this.darts.renderOrder = 1;
     this.scene.add(this.darts);
+    this.render();
+  }
+
+  clearSeams() {
+    if (this.seams) {
+      this.scene.remove(this.seams);
+      this.seams.traverse((o) => { o.geometry?.dispose(); o.material?.map?.dispose(); });
+    }
+    this.seams = null;
+    this.element.dataset.notches = 0;
+    this.element.dataset.pieces = '';
+  }
+
+  /** Label the pieces (A, B, ...) and, in the pattern, draw the notches with their
+   *  labels (A3 meets B3); on the surface, draw the seams between the pieces. */
+  showSeams(result, mesh) {
+    this.clearSeams();
+    const darts = result.darts;
+    const patches = result.patches;
+    if (!darts || (darts.pieces <= 1 && !darts.notches.length)) { this.render(); return; }
+    const group = new THREE.Group();
+    const planarFaces = result.planar_mesh.faces;
+    const base = result.planar_mesh.index_base;
+    const positions = this.planar ? mesh.p2 : mesh.p3;
+    const box = new THREE.Box3().setFromBufferAttribute(new THREE.Float32BufferAttribute(positions, 3));
+    const extent = box.getSize(new THREE.Vector3()).length();
+    const z = this.planar ? 0.02 : 0;
+    // each piece's letter at its vertex nearest the mean of its vertices
+    const pieces = patches ? patches.map((p) => [p.patch, p.faces]) : [[1, null]];
+    const letters = [];
+    for (const [number, rows] of pieces) {
+      const ids = new Set();
+      const faceRows = rows || planarFaces.map((_, k) => k);
+      for (const r of faceRows) for (const v of planarFaces[r]) ids.add(v - base);
+      const mean = new THREE.Vector3();
+      for (const v of ids) mean.add(new THREE.Vector3().fromArray(positions, 3 * v));
+      mean.divideScalar(Math.max(ids.size, 1));
+      let best = null;
+      let bestDistance = Infinity;
+      for (const v of ids) {
+        const p = new THREE.Vector3().fromArray(positions, 3 * v);
+        const d = p.distanceToSquared(mean);
+        if (d < bestDistance) { bestDistance = d; best = p; }
+      }
+      if (!best) continue;
+      const label = textSprite(pieceLetter(number), 0.06 * extent);
+      label.position.set(best.x, best.y, best.z + z);
+      group.add(label);
+      letters.push(pieceLetter(number));
+    }
+    const points = [];
+    if (this.planar) {  // the notches: a short mark into the piece, and its label
+      const mark = 0.012 * extent;
+      darts.notches.forEach((n, k) => {
+        const [u, v] = n.point;
+        const [du, dv] = n.direction;
+        points.push(u, v, z, u + mark * du, v + mark * dv, z);
+        if (k < MOST_LABELS) {
+          const label = textSprite(n.label, 1.6 * mark, '#006060');
+          label.position.set(u + 2.6 * mark * du, v + 2.6 * mark * dv, z);
+          group.add(label);
+        }
+      });
+      this.element.dataset.notches = darts.notches.length;
+    } else {  // the seams on the surface, along their input vertices
+      for (const join of darts.joins) {
+        const ids = join.vertices;
+        for (let k = 0; k + 1 < ids.length; k++) {
+          const a = 3 * (ids[k] - base);
+          const b = 3 * (ids[k + 1] - base);
+          points.push(positions[a], positions[a + 1], positions[a + 2],
+                      positions[b], positions[b + 1], positions[b + 2]);
+        }
+      }
+    }
+    if (points.length) {
+      group.add(new THREE.LineSegments(
+        new THREE.BufferGeometry().setAttribute('position', new THREE.Float32BufferAttribute(points, 3)),
+        new THREE.LineBasicMaterial({ color: this.planar ? 0x00a0a0 : SEAM_COLOUR, depthTest: false })));
+    }
+    group.renderOrder = 3;
+    this.seams = group;
+    this.element.dataset.pieces = letters.join(' ');
+    this.scene.add(group);
     this.render();
   }
 

@@ -136,7 +136,8 @@ def _outside(bound: dict[str, float], integral: bool) -> list[tuple[str, float]]
 
 #: Caps of the transport alone (the core accepts more: the CLI is not a shared service).
 SCHEMA_ONLY = {("relax_iterations", "le"), ("radius", "le"), ("relax_time_limit", "le"),
-               ("outline_loop", "le"), ("layout_gap", "le"), ("sheet_width", "le")}
+               ("outline_loop", "le"), ("layout_gap", "le"), ("sheet_width", "le"),
+               ("notch_spacing", "le")}
 #: Options the core accepts only beside another (darts are cut against a strain limit).
 COMPANIONS = {"darts": {"max_strain": 0.1}, "max_pieces": {"max_strain": 0.1}}
 

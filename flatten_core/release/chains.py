@@ -1,0 +1,200 @@
+"""Seams that match: the two sides of a seam (or of a dart) pulled to one planar length.
+
+Two pieces released one by one lay their shared seam at two 2D lengths; sewn, the longer
+side puckers. :func:`match_chains` makes the lengths equal inside the release: it
+polishes each piece's map again (:func:`.metric.polish`, the flip guard, the scaffold
+that keeps it one-to-one and a strain cap at the limit all kept) with one more term,
+:class:`ChainLengths`, ``w sum_i ((L_i - T_i) / T_i)^2`` over the piece's seam sides
+``L_i``, each ``T_i`` the mean of its seam's two sides. A piece's sides are independent
+of the other pieces' once the targets are fixed, so each piece is polished on its own;
+the targets are refreshed and the weight ``w`` grown until every seam's sides differ by
+at most the tolerance (or the rounds run out: the caller reports the seams that do not).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .budget import Budget
+from .local_global import SpringRelease
+from .metric import MetricRelease, polish, worst_strain
+from .scaffold import Scaffold
+
+__all__ = ["ChainLengths", "Part", "Side", "side_length", "mismatch", "match_chains",
+           "MATCH_WEIGHTS", "MATCH_ITERATIONS", "MATCH_TOLERANCE"]
+
+#: The penalty weights ``w`` tried in turn (each round refreshes the targets): a seam
+#: within a few per cent needs a weight near E_C's scale, the last tenths far more.
+MATCH_WEIGHTS: tuple[float, ...] = (1.0, 10.0, 100.0, 1e3, 1e4, 1e5)
+#: Polish iterations per piece and round at most.
+MATCH_ITERATIONS = 200
+#: Relative decrease of the objective over the polish's window that ends a round.
+MATCH_TOLERANCE = 1e-7
+#: Smoothing of the polish (the release's fine stage: the map is already released).
+MATCH_SMOOTHING = (1e-3,)
+#: A round aims each side at the middle, but counts the seam matched only when its
+#: sides are within this share of the tolerance (so round-off keeps it inside).
+TOLERANCE_MARGIN = 0.8
+
+
+@dataclass(frozen=True)
+class Part:
+    """One piece's map, as :func:`match_chains` polishes it.
+
+    Attributes
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+    uv : (n, 2) float64
+        Its one-to-one planar map, input units.
+    loops : tuple of (b_i,) int64
+        Its outline, then its holes (the scaffold keeps them apart).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray
+    loops: tuple[np.ndarray, ...]
+
+
+#: One side of a seam: ``(part index, (k, 2) int64 edges of that part's vertex ids)``.
+Side = tuple[int, np.ndarray]
+
+
+def side_length(uv: np.ndarray, edges: np.ndarray) -> float:
+    """Planar length of a seam side: the sum of ``|uv[a] - uv[b]|`` over ``edges (k, 2)``."""
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    return float(np.linalg.norm(uv[edges[:, 0]] - uv[edges[:, 1]], axis=1).sum())
+
+
+def mismatch(a: float, b: float) -> float:
+    """``|a - b|`` over the mean of the two lengths (0 when both are 0)."""
+    mean = 0.5 * (a + b)
+    return abs(a - b) / mean if mean > 0 else 0.0
+
+
+class ChainLengths:
+    """``w sum_i ((L_i - T_i) / T_i)^2``: chains of edges pulled to target planar lengths.
+
+    Parameters
+    ----------
+    edges : (k, 2) int64
+        Every chain's edges, vertex ids of the map.
+    chain : (k,) int64
+        Each edge's chain, 0 ... c - 1.
+    targets : (c,) float64
+        Each chain's target length ``T_i``, input units (> 0).
+    weight : float
+        ``w``.
+    """
+
+    def __init__(self, edges: np.ndarray, chain: np.ndarray, targets: np.ndarray,
+                 weight: float) -> None:
+        self.edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+        self.chain = np.asarray(chain, dtype=np.int64)
+        self.targets = np.asarray(targets, dtype=np.float64)
+        self.weight = float(weight)
+
+    def lengths(self, uv: np.ndarray) -> np.ndarray:
+        """(c,) each chain's planar length in ``uv (n, 2)``."""
+        d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
+        return np.bincount(self.chain, np.linalg.norm(d, axis=1), len(self.targets))
+
+    def energy(self, uv: np.ndarray) -> float:
+        """The penalty at ``uv (n, 2)``."""
+        r = (self.lengths(uv) - self.targets) / self.targets
+        return self.weight * float(r @ r)
+
+    def gradient(self, uv: np.ndarray) -> np.ndarray:
+        """(n, 2) its gradient at ``uv``."""
+        d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
+        norm = np.linalg.norm(d, axis=1)
+        total = np.bincount(self.chain, norm, len(self.targets))
+        scale = 2.0 * self.weight * (total - self.targets) / self.targets ** 2
+        unit = d / np.maximum(norm, np.finfo(float).tiny)[:, None] * scale[self.chain, None]
+        grad = np.zeros_like(uv)
+        np.add.at(grad, self.edges[:, 0], unit)
+        np.add.at(grad, self.edges[:, 1], -unit)
+        return grad
+
+
+def match_chains(parts: Sequence[Part], pairs: Sequence[tuple[Side, Side]],
+                 tolerance: float, max_strain: float | None,
+                 ) -> tuple[list[np.ndarray], dict]:
+    """Polish the ``parts`` until each pair of sides has one planar length.
+
+    Parameters
+    ----------
+    parts : sequence of Part
+    pairs : sequence of (Side, Side)
+        The two sides of each seam or dart (a dart's both in one part).
+    tolerance : float
+        The largest relative difference ``|L_a - L_b| / mean`` a pair may keep.
+    max_strain : float, optional
+        The strain limit: a part that meets it keeps it (the polish's cap, which no step
+        crosses); a part past it (or without a limit) keeps its own worst strain.
+
+    Returns
+    -------
+    uvs : list of (n_p, 2) float64
+        Each part's map (the input's own array where it was not polished).
+    report : dict
+        ``before`` and ``after`` (each pair's mismatch), ``rounds``, ``weight`` (the last
+        used; 0 when nothing needed a polish), ``iterations`` (all polishes together).
+    """
+    uvs = [np.asarray(p.uv, dtype=np.float64) for p in parts]
+
+    def lengths() -> np.ndarray:
+        return np.array([[side_length(uvs[k], e) for k, e in pair] for pair in pairs])
+
+    def mismatches(ls: np.ndarray) -> np.ndarray:
+        return np.array([mismatch(a, b) for a, b in ls]) if len(ls) else np.zeros(0)
+
+    now = lengths()
+    before = mismatches(now)
+    objectives: dict[int, MetricRelease] = {}
+    rounds = iterations = 0
+    weight = 0.0
+    for weight in MATCH_WEIGHTS:
+        failing = mismatches(now) > TOLERANCE_MARGIN * tolerance
+        if not failing.any():
+            break
+        rounds += 1
+        targets = now.mean(axis=1)
+        touched = sorted({k for i in np.flatnonzero(failing) for k, _ in pairs[i]})
+        for k in touched:
+            edges, chain, aims = [], [], []
+            for i, pair in enumerate(pairs):
+                for part, e in pair:
+                    if part == k and targets[i] > 0:
+                        edges.append(np.asarray(e, dtype=np.int64).reshape(-1, 2))
+                        chain.append(np.full(len(edges[-1]), len(aims)))
+                        aims.append(targets[i])
+            objective = objectives.get(k)
+            if objective is None:
+                objective = objectives[k] = _objective(parts[k], uvs[k], max_strain)
+            objective.terms = (ChainLengths(np.concatenate(edges), np.concatenate(chain),
+                                            np.array(aims), weight),)
+            uvs[k], info = polish(objective, uvs[k], Budget(MATCH_ITERATIONS), MATCH_TOLERANCE,
+                                  keep="last", smoothing=MATCH_SMOOTHING)
+            objective.terms = ()
+            iterations += info["iterations"]
+        now = lengths()
+    return uvs, {"before": before.tolist(), "after": mismatches(now).tolist(),
+                 "rounds": rounds, "weight": weight if rounds else 0.0,
+                 "iterations": iterations}
+
+
+def _objective(part: Part, uv: np.ndarray, max_strain: float | None) -> MetricRelease:
+    """The part's smoothed E_S + E_C with its scaffold and strain cap: the limit when its
+    map meets it, else its own worst strain (so no edge gets worse than it was)."""
+    objective = MetricRelease(part.vertices, part.faces,
+                              spring=SpringRelease(part.vertices, part.faces))
+    objective.scaffold = Scaffold(tuple(part.loops), len(part.vertices))
+    worst = worst_strain(objective, uv)
+    cap = max_strain if max_strain is not None and worst <= max_strain else worst
+    objective.max_strain = float(cap) + 1e-12 if cap == worst else float(cap)
+    return objective

@@ -1,0 +1,247 @@
+"""Seams of a patch cut into pieces: where they run, their two sides, and the notches.
+
+A seam is a chain of the input's edges between two pieces (:func:`seam_chains`); each
+piece's outline runs along it, so it has a side in each piece's pattern
+(:func:`side_edges`). A dart is a seam of one piece with itself. Notches are the
+marks a maker joins the sides by: at the same arc-length fractions of both sides
+(:func:`place_notches`), numbered so that notch 3 of piece A meets notch 3 of piece B.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from .mesh import Mesh
+
+__all__ = ["Seam", "Notch", "piece_letter", "seam_chains", "side_edges", "dart_edges",
+           "place_notches", "auto_notch_spacing", "AUTO_NOTCH_SHARE"]
+
+#: ``notch_spacing="auto"``: this share of the mean 3D length of the seams and darts (the
+#: mean seam gets three notches, at its quarters).
+AUTO_NOTCH_SHARE = 0.25
+
+
+@dataclass(frozen=True)
+class Seam:
+    """One seam between two pieces.
+
+    Attributes
+    ----------
+    vertices : (k + 1,) int64
+        Input vertex ids along it (the same 3D chain for both sides).
+    pieces : (int, int)
+        The two pieces' numbers (1, 2, ...: their ``patches`` entries), the lower first.
+    edges : (2, k, 2) int64
+        Planar vertex ids of each side's edges, side 0 in ``pieces[0]``, side 1 in
+        ``pieces[1]``, both in the order of ``vertices``.
+    length : float
+        Its 3D length, input units.
+    """
+
+    vertices: np.ndarray
+    pieces: tuple[int, int]
+    edges: np.ndarray
+    length: float
+
+
+class Notch(NamedTuple):
+    """A match mark on one side of a seam or dart, in the cut pattern's ``uv``.
+
+    ``piece``: the piece's number (1, 2, ...; letter :func:`piece_letter`); ``seam``: the
+    seam's index in ``cut.joins``, or ``len(cut.joins) + i`` for dart ``i``; ``number``:
+    1, 2, ... over the whole pattern, the same on both sides (A3 meets B3); ``point``
+    (2,) float64 where the mark sits on the outline, input units; ``direction`` (2,)
+    float64 the unit normal into the piece (the mark is cut along it).
+    """
+
+    piece: int
+    seam: int
+    number: int
+    point: np.ndarray
+    direction: np.ndarray
+
+    @property
+    def label(self) -> str:
+        """``A3``: the piece's letter and the notch's number."""
+        return f"{piece_letter(self.piece)}{self.number}"
+
+
+def piece_letter(number: int) -> str:
+    """The letter of piece ``number`` (1 -> A, 26 -> Z, 27 -> AA, ...)."""
+    out = ""
+    n = int(number)
+    while n > 0:
+        n, r = divmod(n - 1, 26)
+        out = chr(65 + r) + out
+    return out
+
+
+def seam_chains(mesh: Mesh, labels: np.ndarray) -> list[tuple[int, int, np.ndarray]]:
+    """The seams of ``mesh`` cut by the face ``labels`` (m,): ``(a, b, vertices)`` per
+    chain of edges between pieces ``a < b`` (labels), ``vertices`` (k + 1,) int64 input
+    ids from one end to the other (a closed chain starts and ends on one vertex). A
+    chain ends where it meets the boundary or a third piece's seam."""
+    from .splices import _face_neighbours
+
+    neighbours = _face_neighbours(mesh)
+    f = mesh.faces
+    m = len(f)
+    rows = np.repeat(np.arange(m), 3).reshape(-1, 3)
+    other = np.maximum(neighbours, 0)
+    cross = (neighbours >= 0) & (labels[other] != labels[:, None]) & (rows < neighbours)
+    u, v = f[cross], np.roll(f, -1, axis=1)[cross]
+    la, lb = labels[rows[cross]], labels[neighbours[cross]]
+    lo, hi = np.minimum(la, lb), np.maximum(la, lb)
+    out = []
+    for a, b in sorted(set(zip(lo.tolist(), hi.tolist(), strict=True))):
+        sel = (lo == a) & (hi == b)
+        out += [(a, b, c) for c in _chains(u[sel], v[sel])]
+    return out
+
+
+def _chains(u: np.ndarray, v: np.ndarray) -> list[np.ndarray]:
+    """The edges ``(u_i, v_i)`` walked into chains, split where a vertex has other than
+    two of them; each chain from its lower end."""
+    adjacent: dict[int, list[int]] = {}
+    for e, (a, b) in enumerate(zip(u.tolist(), v.tolist(), strict=True)):
+        adjacent.setdefault(a, []).append(e)
+        adjacent.setdefault(b, []).append(e)
+    used = np.zeros(len(u), dtype=bool)
+    ends = sorted(x for x, es in adjacent.items() if len(es) != 2)
+    out = []
+
+    def walk(start: int) -> None:
+        for e in adjacent[start]:
+            if used[e]:
+                continue
+            path, at = [start], start
+            while True:
+                used[e] = True
+                at = int(v[e]) if int(u[e]) == at else int(u[e])
+                path.append(at)
+                if len(adjacent[at]) != 2:
+                    break
+                nxt = [x for x in adjacent[at] if not used[x]]
+                if not nxt:
+                    break
+                e = nxt[0]
+            out.append(np.array(path, dtype=np.int64))
+
+    for x in ends:
+        walk(x)
+    for x in sorted(adjacent):  # closed chains left
+        if any(not used[e] for e in adjacent[x]):
+            walk(x)
+    return out
+
+
+def side_edges(input_faces: np.ndarray, planar_faces: np.ndarray, face_piece: np.ndarray,
+               piece: int, vertices: np.ndarray) -> np.ndarray:
+    """(k, 2) int64 the planar vertex ids of the edges along ``vertices`` (k + 1,) input
+    ids in the pattern of ``piece``: each edge of its faces (``face_piece == piece``)
+    between two consecutive ``vertices``, in their order. ``input_faces`` and
+    ``planar_faces`` (m, 3) are the same faces row for row, on input and planar ids."""
+    rows = np.flatnonzero(face_piece == piece)
+    fi, fp = input_faces[rows], planar_faces[rows]
+    a, b = fi.reshape(-1), np.roll(fi, -1, axis=1).reshape(-1)
+    pa, pb = fp.reshape(-1), np.roll(fp, -1, axis=1).reshape(-1)
+    n = int(max(input_faces.max(), vertices.max())) + 1
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    s, t = vertices[:-1], vertices[1:]
+    want = np.minimum(s, t) * n + np.maximum(s, t)
+    at = order[np.searchsorted(key[order], want)]
+    if not np.array_equal(key[at], want):
+        raise ValueError(f"the chain does not run along piece {piece}'s edges")
+    forward = a[at] == s
+    return np.stack([np.where(forward, pa[at], pb[at]), np.where(forward, pb[at], pa[at])],
+                    axis=1).astype(np.int64)
+
+
+def dart_edges(planar: np.ndarray) -> np.ndarray:
+    """(2, k, 2) int64 the edges of a dart's two sides (``Dart.planar`` (2, k + 1))."""
+    planar = np.asarray(planar, dtype=np.int64)
+    return np.stack([planar[:, :-1], planar[:, 1:]], axis=2)
+
+
+def auto_notch_spacing(lengths: np.ndarray) -> float:
+    """``notch_spacing="auto"``: :data:`AUTO_NOTCH_SHARE` of the mean of the 3D
+    ``lengths`` of the seams and darts (0 when there are none)."""
+    return AUTO_NOTCH_SHARE * float(np.mean(lengths)) if len(lengths) else 0.0
+
+
+def place_notches(uv: np.ndarray, faces: np.ndarray,
+                  sides: list[tuple[tuple[int, int], np.ndarray, float]],
+                  spacing: float) -> tuple[Notch, ...]:
+    """Notches on each seam: ``q - 1`` per seam, ``q = max(2, round(L / spacing))`` for
+    its 3D length ``L``, at the arc-length fractions ``j / q`` of both sides' planar
+    polylines, numbered on through the pattern.
+
+    Parameters
+    ----------
+    uv : (N, 2) float64
+        The cut pattern's planar coordinates.
+    faces : (m, 3) int64
+        Its faces (planar ids), whose third corner says which way a side's inside lies.
+    sides : list of ((piece_a, piece_b), (2, k, 2) int64 edges, length)
+        Each seam (then each dart): its two pieces' numbers, its sides' edges
+        (:attr:`Seam.edges`, :func:`dart_edges`) and its 3D length; the notches' ``seam``
+        is its index here.
+    spacing : float
+        Input units between notches; 0: none.
+    """
+    if spacing <= 0:
+        return ()
+    inward = _inward_table(faces)
+    out = []
+    number = 0
+    for s, (pieces, edges, length) in enumerate(sides):
+        q = max(2, int(round(length / spacing)))
+        fractions = np.arange(1, q) / q
+        for side, piece in zip(edges, pieces, strict=True):
+            points, directions = _along(uv, side, fractions, inward)
+            out += [Notch(int(piece), s, number + j + 1, p, d)
+                    for j, (p, d) in enumerate(zip(points, directions, strict=True))]
+        number += q - 1
+    return tuple(out)
+
+
+def _inward_table(faces: np.ndarray):
+    """``third(a, b) -> c``: for each directed planar edge of ``faces``, the face's third
+    corner (arrays; -1 where the edge is no face's)."""
+    a, b = faces.reshape(-1), np.roll(faces, -1, axis=1).reshape(-1)
+    c = np.roll(faces, -2, axis=1).reshape(-1)
+    n = int(faces.max()) + 1
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+
+    def third(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        want = np.minimum(x, y) * n + np.maximum(x, y)
+        at = np.clip(np.searchsorted(sorted_key, want), 0, len(key) - 1)
+        found = sorted_key[at] == want
+        return np.where(found, c[order[at]], -1)
+
+    return third
+
+
+def _along(uv: np.ndarray, edges: np.ndarray, fractions: np.ndarray, inward,
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Points (q, 2) at ``fractions`` of the planar length of ``edges`` (k, 2), and the
+    unit normals (q, 2) there pointing to the side of each edge's face."""
+    p, r = uv[edges[:, 0]], uv[edges[:, 1]]
+    step = np.linalg.norm(r - p, axis=1)
+    cum = np.r_[0.0, np.cumsum(step)]
+    at = fractions * cum[-1]
+    k = np.clip(np.searchsorted(cum, at, side="right") - 1, 0, len(edges) - 1)
+    t = np.where(step[k] > 0, (at - cum[k]) / np.maximum(step[k], np.finfo(float).tiny), 0.0)
+    points = p[k] + t[:, None] * (r[k] - p[k])
+    tangent = (r[k] - p[k]) / np.maximum(step[k], np.finfo(float).tiny)[:, None]
+    left = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    c = inward(edges[k, 0], edges[k, 1])
+    towards = uv[np.maximum(c, 0)] - p[k]
+    sign = np.where((towards * left).sum(axis=1) >= 0, 1.0, -1.0)
+    return points, left * sign[:, None]
