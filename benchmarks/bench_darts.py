@@ -44,6 +44,8 @@ ROWS = ROOT / "benchmarks" / "results" / "darts.jsonl"
 DEEP = ["hand_lowres.obj", "three_peaks.off", "camelhead.off", "mannequin-devil.off",
         "face.obj", "bimba_i.obj", "igea_neckcut_DERIVED.ply"]
 GENTLE = ["nefertiti.off", "mountain.obj", "height_field"]
+#: Generated meshes run only when named with ``--only`` (a hemisphere: three gores at 0.05).
+EXTRA = ["hemisphere"]
 LIMITS = (0.10, 0.05)
 #: The heading from which docs/darts.md is written by hand (kept when the rows are).
 READING = "## Reading"
@@ -54,6 +56,8 @@ PICTURES = ("nefertiti", "hand_lowres")
 def load(name: str) -> Mesh | None:
     if name == "height_field":
         return Mesh.from_arrays(*shapes.height_field(n=60))
+    if name == "hemisphere":
+        return Mesh.from_arrays(*shapes.sphere_cap(n=40, half_angle=np.pi / 2))
     path = SHARED / name
     return load_mesh(path) if path.exists() else None
 
@@ -109,8 +113,20 @@ def run(name: str, mesh: Mesh, limit: float, ceiling: float | None,
         "seconds": round(seconds, 2), "ceiling": ceiling,
         "cones": int((gap > 0).sum()), "saddles": int((gap < 0).sum()),
         "overlap": overlap_share(r.planar_uv, r.planar_mesh.faces),
+        **_seams(cut),
         "commit": commit(),
     }, r
+
+
+def _seams(cut) -> dict:
+    """The seams' and darts' worst side mismatch as released and after the matching
+    (``seam_tolerance``), the seam seconds and the notches."""
+    if cut is None:
+        return {"mismatch_before": 0.0, "mismatch": 0.0, "notches": 0}
+    s = cut.summary()
+    before = s["mismatch_max"] if cut.match is None else max(cut.match["before"], default=0.0)
+    return {"mismatch_before": before, "mismatch": s["mismatch_max"],
+            "notches": len(cut.notches), "seams": len(cut.joins)}
 
 
 def report(rows: list[dict], out: Path) -> None:
@@ -181,9 +197,9 @@ def report(rows: list[dict], out: Path) -> None:
         "(`max_pieces=1`).",
         "",
         "| mesh | vertices | limit | cones / saddles | met | flips | overlap % | darts | "
-        "dart / boundary length | pieces | seam / boundary length | stop | E_S | E_C | "
-        "worst strain | time s | commit |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "dart / boundary length | pieces | seam / boundary length | seam mismatch % | "
+        "notches | stop | E_S | E_C | worst strain | time s | commit |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(f"| {r['mesh']} | {r['vertices']} | {r['limit']:g} | "
@@ -191,7 +207,7 @@ def report(rows: list[dict], out: Path) -> None:
                      f"{'yes' if r['met'] else 'no'} | {r['flips']} | "
                      f"{_percent(r.get('overlap'))} | {r['darts']} | "
                      f"{r['ratio']:.3f} | {_pieces(r)} | {r.get('seam_ratio', 0.0):.3f} | "
-                     f"{r['stop']} | {r['es']:.4g} | {r['ec']:.4g} | "
+                     f"{_mismatch(r)} | {r.get('notches', '')} | {r['stop']} | {r['es']:.4g} | {r['ec']:.4g} | "
                      f"{r['smax']:.3g} | {r['seconds']:.1f} | "
                      f"{r.get('commit', FIRST_STUDY)} |")
     one = [r for r in rows if r.get("max_pieces", 1) == 1]
@@ -237,6 +253,15 @@ def _pieces(row: dict) -> str:
     """A table cell: pieces cut, of the most allowed ("1" for a one-piece run)."""
     most = row.get("max_pieces", 1)
     return "1" if most == 1 else f"{row['pieces']} of {most}"
+
+
+def _mismatch(row: dict) -> str:
+    """A table cell: the worst seam or dart mismatch before -> after the matching, %."""
+    if "mismatch" not in row:
+        return ""
+    if not row["darts"] and row.get("pieces", 1) <= 1:
+        return "-"
+    return f"{100 * row['mismatch_before']:.2f} -> {100 * row['mismatch']:.2f}"
 
 
 def _percent(value: float | None) -> str:
@@ -287,8 +312,9 @@ def main() -> None:
 
         kernels.warm()
         ROWS.parent.mkdir(parents=True, exist_ok=True)
-        for name in GENTLE + DEEP:
-            if args.only and stem(name) not in args.only:
+        for name in GENTLE + DEEP + EXTRA:
+            if (args.only and stem(name) not in args.only) or (
+                    name in EXTRA and not args.only):
                 continue
             mesh = load(name)
             if mesh is None:
@@ -309,7 +335,7 @@ def main() -> None:
         for line in ROWS.read_text(encoding="utf-8").splitlines():
             r = json.loads(line)
             rows[(r["mesh"], r["limit"], r.get("max_pieces", 1))] = r  # the latest wins
-    order = [stem(n) for n in GENTLE + DEEP]
+    order = [stem(n) for n in GENTLE + DEEP + EXTRA]
     report(sorted(rows.values(), key=lambda r: (order.index(r["mesh"])
                                                 if r["mesh"] in order else 99, -r["limit"],
                                                 r.get("max_pieces", 1))),

@@ -848,6 +848,7 @@ class View {
       this.seams.traverse((o) => { o.geometry?.dispose(); o.material?.map?.dispose(); });
     }
     this.seams = null;
+    this.labelTriangles = 0;
     this.element.dataset.notches = 0;
     this.element.dataset.pieces = '';
   }
@@ -921,6 +922,7 @@ class View {
     }
     group.renderOrder = 3;
     this.seams = group;
+    this.labelTriangles = 2 * group.children.filter((o) => o.isSprite).length;
     this.element.dataset.pieces = letters.join(' ');
     this.scene.add(group);
     this.render();
@@ -958,7 +960,9 @@ class View {
       this.renderer.render(this.scene, this.camera);
       if (this.planar) scaleBar(this);
       // Faces drawn by the last frame: a hook for tests and the screenshot script.
-      this.element.dataset.drawn = this.mesh ? this.renderer.info.render.triangles : 0;
+      // (the labels' sprites, two triangles each, are not faces)
+      this.element.dataset.drawn = this.mesh
+        ? this.renderer.info.render.triangles - (this.labelTriangles || 0) : 0;
     });
   }
 }

@@ -166,6 +166,14 @@ def _green(png: bytes) -> int:
     return int((rgb[..., 1] - np.maximum(rgb[..., 0], rgb[..., 2]) > 30).sum())
 
 
+def _purple(png: bytes) -> int:
+    """Pixels of the seams' purple: red and blue well above green."""
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.int16)
+    return int((np.minimum(rgb[..., 0], rgb[..., 2]) - rgb[..., 1] > 50).sum())
+
+
 def test_page_draws_the_darts_and_the_strain_limit(page, service, tmp_path):
     vertices, faces = shapes.sphere_cap(n=16, half_angle=1.0)
     cap = write_obj(tmp_path / "cap.obj", vertices, faces)
@@ -195,6 +203,16 @@ def test_page_draws_the_pieces_of_a_patch_cut_to_meet_the_limit(page, service, t
     assert page.get_by_test_id("metric-pieces").get_attribute("data-value") == str(
         want["darts"]["pieces"])
     assert page.get_by_test_id("metric-limit_met").inner_text() == "yes"
+    # each piece labelled in both views, the notches drawn in the pattern, the seams on
+    # the surface (purple)
+    letters = " ".join(chr(64 + p["patch"]) for p in want["patches"])
+    for view in ("view-pattern", "view-3d"):
+        assert page.get_by_test_id(view).get_attribute("data-pieces") == letters
+    pattern = page.get_by_test_id("view-pattern")
+    assert pattern.get_attribute("data-notches") == str(len(want["darts"]["notches"]))
+    assert float(page.get_by_test_id("metric-seam_mismatch").get_attribute("data-value")
+                 ) == pytest.approx(want["darts"]["mismatch_max"])
+    assert _purple(page.get_by_test_id("view-3d").screenshot()) > 20
 
 
 def test_page_draws_every_patch_of_a_part_with_holes(page, service, tmp_path):
