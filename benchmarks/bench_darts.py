@@ -113,7 +113,7 @@ def run(name: str, mesh: Mesh, limit: float, ceiling: float | None,
         "seconds": round(seconds, 2), "ceiling": ceiling,
         "cones": int((gap > 0).sum()), "saddles": int((gap < 0).sum()),
         "overlap": overlap_share(r.planar_uv, r.planar_mesh.faces),
-        **_seams(cut),
+        **_seams(cut), "match_seconds": round(r.timings_ms.get("seams", 0.0) / 1000.0, 2),
         "commit": commit(),
     }, r
 
@@ -198,7 +198,7 @@ def report(rows: list[dict], out: Path) -> None:
         "",
         "| mesh | vertices | limit | cones / saddles | met | flips | overlap % | darts | "
         "dart / boundary length | pieces | seam / boundary length | seam mismatch % | "
-        "notches | stop | E_S | E_C | worst strain | time s | commit |",
+        "notches | stop | E_S | E_C | worst strain | time s (matching) | commit |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -207,8 +207,9 @@ def report(rows: list[dict], out: Path) -> None:
                      f"{'yes' if r['met'] else 'no'} | {r['flips']} | "
                      f"{_percent(r.get('overlap'))} | {r['darts']} | "
                      f"{r['ratio']:.3f} | {_pieces(r)} | {r.get('seam_ratio', 0.0):.3f} | "
-                     f"{_mismatch(r)} | {r.get('notches', '')} | {r['stop']} | {r['es']:.4g} | {r['ec']:.4g} | "
-                     f"{r['smax']:.3g} | {r['seconds']:.1f} | "
+                     f"{_mismatch(r)} | {r.get('notches', '')} | {r['stop']} | "
+                     f"{r['es']:.4g} | {r['ec']:.4g} | "
+                     f"{r['smax']:.3g} | {r['seconds']:.1f}{_matching(r)} | "
                      f"{r.get('commit', FIRST_STUDY)} |")
     one = [r for r in rows if r.get("max_pieces", 1) == 1]
     met = [r for r in one if r["met"]]
@@ -262,6 +263,11 @@ def _mismatch(row: dict) -> str:
     if not row["darts"] and row.get("pieces", 1) <= 1:
         return "-"
     return f"{100 * row['mismatch_before']:.2f} -> {100 * row['mismatch']:.2f}"
+
+
+def _matching(row: dict) -> str:
+    """A table cell's tail: the matching's seconds (part of the time), when it ran."""
+    return f" ({row['match_seconds']:.1f})" if row.get("match_seconds") else ""
 
 
 def _percent(value: float | None) -> str:

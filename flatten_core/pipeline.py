@@ -394,9 +394,8 @@ def _finish_cut(result: FlattenResult, options: FlattenOptions) -> FlattenResult
     vertex_face[cut.mesh.faces.reshape(-1)] = np.repeat(np.arange(cut.mesh.n_faces), 3)
     dart_pieces = [int(face_piece[vertex_face[d.planar[0, -1]]]) for d in cut.darts]
     sewn = cut.sewn(dart_pieces)
-    spacing = (seams.auto_notch_spacing(np.array([x[2] for x in sewn]))
-               if options.notch_spacing == "auto" else float(options.notch_spacing))
-    notches = seams.place_notches(cut.uv, cut.mesh.faces, sewn, spacing)
+    spacing = _notch_spacing(options, [x[2] for x in sewn])
+    notches = seams.place_notches(cut.uv, cut.mesh.vertices, cut.mesh.faces, sewn, spacing)
     cut = replace(cut, notches=notches)
     warnings = list(result.warnings)
     if options.seam_tolerance is not None and sewn:
@@ -412,6 +411,40 @@ def _finish_cut(result: FlattenResult, options: FlattenOptions) -> FlattenResult
     return replace(result, cut=cut, warnings=tuple(warnings), options=used)
 
 
+def _notch_spacing(options: FlattenOptions, lengths: list[float]) -> float:
+    """``notch_spacing`` in input units (``auto``: from the 3D ``lengths`` of the seams and
+    darts, :func:`.seams.auto_notch_spacing`)."""
+    from . import seams
+
+    if options.notch_spacing == "auto":
+        return seams.auto_notch_spacing(np.array(lengths))
+    return float(options.notch_spacing)
+
+
+def _stretch_pairs(results: list[FlattenResult], whole: list, options: FlattenOptions,
+                   ) -> tuple[list, list]:
+    """The pairs :func:`_match_sides` matches, and their scales: each seam or dart of
+    ``whole`` (``((piece, edges), (piece, edges))``, the sides along one 3D chain), then
+    the stretches between its notches (:func:`.seams.stretches`), each measured against
+    the whole's 3D length, so that the notches meet on both sides."""
+    from . import seams
+
+    lengths = []
+    for (k, e), _ in whole:
+        p3 = results[k].planar_mesh.vertices
+        lengths.append(np.linalg.norm(p3[e[:, 0]] - p3[e[:, 1]], axis=1))
+    spacing = _notch_spacing(options, [float(x.sum()) for x in lengths])
+    pairs, scales = list(whole), [None] * len(whole)
+    for ((ka, ea), (kb, eb)), l3 in zip(whole, lengths, strict=True):
+        q = seams.notch_intervals(float(l3.sum()), spacing)
+        if q < 2:
+            continue
+        for rows, share in seams.stretches(l3, q):
+            pairs.append(((ka, ea[rows], share), (kb, eb[rows], share)))
+            scales.append(float(l3.sum()))
+    return pairs, scales
+
+
 def _with_planar_uv(result: FlattenResult, uv: np.ndarray,
                     max_strain: float | None) -> FlattenResult:
     """``result`` with its planar map (``planar_uv``, the cut patch's with darts) set to
@@ -423,18 +456,20 @@ def _with_planar_uv(result: FlattenResult, uv: np.ndarray,
     return replace(result, uv=uv[:result.mesh.n_vertices], cut=cut, metrics=metrics)
 
 
-def _match_sides(results: list[FlattenResult], pairs: list, options: FlattenOptions,
+def _match_sides(results: list[FlattenResult], whole: list, options: FlattenOptions,
                  ) -> tuple[list[FlattenResult], dict]:
-    """The pieces' patterns ``results`` polished together until each pair of sides in
-    ``pairs`` (``((piece, (k, 2) planar edges), (piece, edges))``, piece indices of
-    ``results``) has one length within ``seam_tolerance``
-    (:func:`.release.chains.match_chains`); the pieces no seam needed moved come back
-    as they were."""
+    """The pieces' patterns ``results`` polished together until the two sides of each
+    seam or dart in ``whole`` (``((piece, (k, 2) planar edges), (piece, edges))``, piece
+    indices of ``results``), and of each stretch between its notches, have one length
+    within ``seam_tolerance`` (:func:`.release.chains.match_chains`); the pieces no seam
+    needed moved come back as they were."""
     from .release.chains import Part, match_chains
 
     parts = [Part(r.planar_mesh.vertices, r.planar_mesh.faces, r.planar_uv, r.loops)
              for r in results]
-    uvs, report = match_chains(parts, pairs, options.seam_tolerance, options.max_strain)
+    pairs, scales = _stretch_pairs(results, whole, options)
+    uvs, report = match_chains(parts, pairs, options.seam_tolerance, options.max_strain,
+                               scales)
     out = [r if uv is r.planar_uv else _with_planar_uv(r, uv, options.max_strain)
            for r, uv in zip(results, uvs, strict=True)]
     return out, report

@@ -3,8 +3,11 @@
 A seam is a chain of the input's edges between two pieces (:func:`seam_chains`); each
 piece's outline runs along it, so it has a side in each piece's pattern
 (:func:`side_edges`). A dart is a seam of one piece with itself. Notches are the
-marks a maker joins the sides by: at the same arc-length fractions of both sides
-(:func:`place_notches`), numbered so that notch 3 of piece A meets notch 3 of piece B.
+marks a maker joins the sides by (:func:`place_notches`): at the same points of the 3D
+seam on both sides, numbered so that notch 3 of piece A meets notch 3 of piece B; the
+matching (:mod:`flatten_core.release.chains`) gives each stretch between two notches
+one 2D length on both sides (:func:`stretches`), so the notches also sit at the same
+arc-length fractions of both sides' 2D lengths.
 """
 
 from __future__ import annotations
@@ -17,7 +20,8 @@ import numpy as np
 from .mesh import Mesh
 
 __all__ = ["Seam", "Notch", "piece_letter", "seam_chains", "side_edges", "dart_edges",
-           "place_notches", "auto_notch_spacing", "AUTO_NOTCH_SHARE"]
+           "place_notches", "auto_notch_spacing", "notch_intervals", "stretches",
+           "AUTO_NOTCH_SHARE"]
 
 #: ``notch_spacing="auto"``: this share of the mean 3D length of the seams and darts (the
 #: mean seam gets three notches, at its quarters).
@@ -173,17 +177,40 @@ def auto_notch_spacing(lengths: np.ndarray) -> float:
     return AUTO_NOTCH_SHARE * float(np.mean(lengths)) if len(lengths) else 0.0
 
 
-def place_notches(uv: np.ndarray, faces: np.ndarray,
+def notch_intervals(length: float, spacing: float) -> int:
+    """The stretches ``q`` a seam of 3D ``length`` is notched into: ``max(2, round(length
+    / spacing))`` (``q - 1`` notches per side); 1 (none) when ``spacing`` is 0."""
+    return 1 if spacing <= 0 else max(2, int(round(length / spacing)))
+
+
+def stretches(lengths: np.ndarray, q: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The ``q`` stretches of a seam between its notches: for each, ``(edges, shares)``,
+    the rows of the seam's edges it covers and the share of each one's length, so that
+    its length on a side is ``sum(shares * edge lengths)``. ``lengths`` (k,): the seam
+    edges' 3D lengths; the notches sit at the fractions ``j / q`` of the 3D length."""
+    cum = np.r_[0.0, np.cumsum(lengths)]
+    bounds = np.arange(q + 1) / q * cum[-1]
+    out = []
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
+        rows = np.flatnonzero((cum[:-1] < b) & (cum[1:] > a) & (lengths > 0))
+        share = (np.minimum(b, cum[rows + 1]) - np.maximum(a, cum[rows])) / lengths[rows]
+        out.append((rows, share))
+    return out
+
+
+def place_notches(uv: np.ndarray, points: np.ndarray, faces: np.ndarray,
                   sides: list[tuple[tuple[int, int], np.ndarray, float]],
                   spacing: float) -> tuple[Notch, ...]:
-    """Notches on each seam: ``q - 1`` per seam, ``q = max(2, round(L / spacing))`` for
-    its 3D length ``L``, at the arc-length fractions ``j / q`` of both sides' planar
-    polylines, numbered on through the pattern.
+    """Notches on each seam: ``q - 1`` per side (:func:`notch_intervals`) at the 3D
+    seam's fractions ``j / q``, each side's edge there at the same parameter, numbered on
+    through the pattern.
 
     Parameters
     ----------
     uv : (N, 2) float64
         The cut pattern's planar coordinates.
+    points : (N, 3) float64
+        Its vertices' 3D positions (the cut mesh's ``vertices``).
     faces : (m, 3) int64
         Its faces (planar ids), whose third corner says which way a side's inside lies.
     sides : list of ((piece_a, piece_b), (2, k, 2) int64 edges, length)
@@ -198,13 +225,17 @@ def place_notches(uv: np.ndarray, faces: np.ndarray,
     inward = _inward_table(faces)
     out = []
     number = 0
-    for s, (pieces, edges, length) in enumerate(sides):
-        q = max(2, int(round(length / spacing)))
-        fractions = np.arange(1, q) / q
+    for s, (pieces, edges, _) in enumerate(sides):
+        l3 = np.linalg.norm(points[edges[0][:, 0]] - points[edges[0][:, 1]], axis=1)
+        q = notch_intervals(float(l3.sum()), spacing)
+        cum = np.r_[0.0, np.cumsum(l3)]
+        at = np.arange(1, q) / q * cum[-1]
+        k = np.clip(np.searchsorted(cum, at, side="right") - 1, 0, len(l3) - 1)
+        t = np.clip((at - cum[k]) / np.maximum(l3[k], np.finfo(float).tiny), 0.0, 1.0)
         for side, piece in zip(edges, pieces, strict=True):
-            points, directions = _along(uv, side, fractions, inward)
+            spots, directions = _at(uv, side, k, t, inward)
             out += [Notch(int(piece), s, number + j + 1, p, d)
-                    for j, (p, d) in enumerate(zip(points, directions, strict=True))]
+                    for j, (p, d) in enumerate(zip(spots, directions, strict=True))]
         number += q - 1
     return tuple(out)
 
@@ -228,20 +259,16 @@ def _inward_table(faces: np.ndarray):
     return third
 
 
-def _along(uv: np.ndarray, edges: np.ndarray, fractions: np.ndarray, inward,
-           ) -> tuple[np.ndarray, np.ndarray]:
-    """Points (q, 2) at ``fractions`` of the planar length of ``edges`` (k, 2), and the
-    unit normals (q, 2) there pointing to the side of each edge's face."""
-    p, r = uv[edges[:, 0]], uv[edges[:, 1]]
+def _at(uv: np.ndarray, edges: np.ndarray, k: np.ndarray, t: np.ndarray, inward,
+        ) -> tuple[np.ndarray, np.ndarray]:
+    """Points (q, 2) at parameters ``t`` along the edges ``edges[k]`` (rows of (k, 2)),
+    and the unit normals (q, 2) there pointing to the side of each edge's face."""
+    p, r = uv[edges[k, 0]], uv[edges[k, 1]]
+    points = p + t[:, None] * (r - p)
     step = np.linalg.norm(r - p, axis=1)
-    cum = np.r_[0.0, np.cumsum(step)]
-    at = fractions * cum[-1]
-    k = np.clip(np.searchsorted(cum, at, side="right") - 1, 0, len(edges) - 1)
-    t = np.where(step[k] > 0, (at - cum[k]) / np.maximum(step[k], np.finfo(float).tiny), 0.0)
-    points = p[k] + t[:, None] * (r[k] - p[k])
-    tangent = (r[k] - p[k]) / np.maximum(step[k], np.finfo(float).tiny)[:, None]
+    tangent = (r - p) / np.maximum(step, np.finfo(float).tiny)[:, None]
     left = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
     c = inward(edges[k, 0], edges[k, 1])
-    towards = uv[np.maximum(c, 0)] - p[k]
+    towards = uv[np.maximum(c, 0)] - p
     sign = np.where((towards * left).sum(axis=1) >= 0, 1.0, -1.0)
     return points, left * sign[:, None]

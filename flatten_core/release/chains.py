@@ -9,6 +9,8 @@ that keeps it one-to-one and a strain cap at the limit all kept) with one more t
 of the other pieces' once the targets are fixed, so each piece is polished on its own;
 the targets are refreshed and the weight ``w`` grown until every seam's sides differ by
 at most the tolerance (or the rounds run out: the caller reports the seams that do not).
+The stretches of a seam between its notches are matched alike, so that the notches,
+placed at the same points of the 3D seam, also sit at the same fractions of both sides.
 """
 
 from __future__ import annotations
@@ -60,14 +62,19 @@ class Part:
     loops: tuple[np.ndarray, ...]
 
 
-#: One side of a seam: ``(part index, (k, 2) int64 edges of that part's vertex ids)``.
-Side = tuple[int, np.ndarray]
+#: One side of a seam, or of a stretch of one: ``(part index, (k, 2) int64 edges of that
+#: part's vertex ids)``, or with a third item, ``(k,)`` float64 the share of each edge's
+#: length that counts (a stretch between two notches starts and ends inside edges).
+Side = tuple
 
 
-def side_length(uv: np.ndarray, edges: np.ndarray) -> float:
-    """Planar length of a seam side: the sum of ``|uv[a] - uv[b]|`` over ``edges (k, 2)``."""
+def side_length(uv: np.ndarray, edges: np.ndarray, shares: np.ndarray | None = None,
+                ) -> float:
+    """Planar length of a seam side: the sum of ``|uv[a] - uv[b]|`` over ``edges (k, 2)``,
+    each times its ``shares`` (k,) entry when given."""
     edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
-    return float(np.linalg.norm(uv[edges[:, 0]] - uv[edges[:, 1]], axis=1).sum())
+    lengths = np.linalg.norm(uv[edges[:, 0]] - uv[edges[:, 1]], axis=1)
+    return float(lengths.sum() if shares is None else lengths @ np.asarray(shares))
 
 
 def mismatch(a: float, b: float) -> float:
@@ -89,19 +96,24 @@ class ChainLengths:
         Each chain's target length ``T_i``, input units (> 0).
     weight : float
         ``w``.
+    shares : (k,) float64, optional
+        The share of each edge's length its chain counts (default all of it).
     """
 
     def __init__(self, edges: np.ndarray, chain: np.ndarray, targets: np.ndarray,
-                 weight: float) -> None:
+                 weight: float, shares: np.ndarray | None = None) -> None:
         self.edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
         self.chain = np.asarray(chain, dtype=np.int64)
         self.targets = np.asarray(targets, dtype=np.float64)
         self.weight = float(weight)
+        self.shares = (np.ones(len(self.edges)) if shares is None
+                       else np.asarray(shares, dtype=np.float64))
 
     def lengths(self, uv: np.ndarray) -> np.ndarray:
         """(c,) each chain's planar length in ``uv (n, 2)``."""
         d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
-        return np.bincount(self.chain, np.linalg.norm(d, axis=1), len(self.targets))
+        return np.bincount(self.chain, self.shares * np.linalg.norm(d, axis=1),
+                           len(self.targets))
 
     def energy(self, uv: np.ndarray) -> float:
         """The penalty at ``uv (n, 2)``."""
@@ -112,9 +124,10 @@ class ChainLengths:
         """(n, 2) its gradient at ``uv``."""
         d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
         norm = np.linalg.norm(d, axis=1)
-        total = np.bincount(self.chain, norm, len(self.targets))
+        total = np.bincount(self.chain, self.shares * norm, len(self.targets))
         scale = 2.0 * self.weight * (total - self.targets) / self.targets ** 2
-        unit = d / np.maximum(norm, np.finfo(float).tiny)[:, None] * scale[self.chain, None]
+        unit = d * (self.shares / np.maximum(norm, np.finfo(float).tiny)
+                    * scale[self.chain])[:, None]
         grad = np.zeros_like(uv)
         np.add.at(grad, self.edges[:, 0], unit)
         np.add.at(grad, self.edges[:, 1], -unit)
@@ -123,6 +136,7 @@ class ChainLengths:
 
 def match_chains(parts: Sequence[Part], pairs: Sequence[tuple[Side, Side]],
                  tolerance: float, max_strain: float | None,
+                 scales: Sequence[float | None] | None = None,
                  ) -> tuple[list[np.ndarray], dict]:
     """Polish the ``parts`` until each pair of sides has one planar length.
 
@@ -130,28 +144,39 @@ def match_chains(parts: Sequence[Part], pairs: Sequence[tuple[Side, Side]],
     ----------
     parts : sequence of Part
     pairs : sequence of (Side, Side)
-        The two sides of each seam or dart (a dart's both in one part).
+        The two sides of each seam or dart (a dart's both in one part), or of a stretch
+        of one (between two notches).
     tolerance : float
-        The largest relative difference ``|L_a - L_b| / mean`` a pair may keep.
+        The largest relative difference ``|L_a - L_b| / scale`` a pair may keep.
     max_strain : float, optional
         The strain limit: a part that meets it keeps it (the polish's cap, which no step
         crosses); a part past it (or without a limit) keeps its own worst strain.
+    scales : sequence of float or None, optional
+        Each pair's ``scale``: None (the default) the mean of its two lengths; a stretch
+        of a seam is measured against the whole seam's length.
 
     Returns
     -------
     uvs : list of (n_p, 2) float64
         Each part's map (the input's own array where it was not polished).
     report : dict
-        ``before`` and ``after`` (each pair's mismatch), ``rounds``, ``weight`` (the last
-        used; 0 when nothing needed a polish), ``iterations`` (all polishes together).
+        ``before`` and ``after`` (the mismatch of each pair with no scale given: the
+        whole seams and darts), ``rounds``, ``weight`` (the last used; 0 when nothing
+        needed a polish), ``iterations`` (all polishes together).
     """
     uvs = [np.asarray(p.uv, dtype=np.float64) for p in parts]
+    sides = [tuple((s[0], np.asarray(s[1], dtype=np.int64).reshape(-1, 2),
+                    s[2] if len(s) > 2 else None) for s in pair) for pair in pairs]
+    scales = [None] * len(sides) if scales is None else list(scales)
+    whole = np.array([x is None for x in scales], dtype=bool)
 
     def lengths() -> np.ndarray:
-        return np.array([[side_length(uvs[k], e) for k, e in pair] for pair in pairs])
+        return np.array([[side_length(uvs[k], e, w) for k, e, w in pair] for pair in sides]
+                        ).reshape(-1, 2)
 
     def mismatches(ls: np.ndarray) -> np.ndarray:
-        return np.array([mismatch(a, b) for a, b in ls]) if len(ls) else np.zeros(0)
+        return np.array([mismatch(a, b) if x is None else abs(a - b) / x
+                         for (a, b), x in zip(ls, scales, strict=True)])
 
     now = lengths()
     before = mismatches(now)
@@ -164,26 +189,28 @@ def match_chains(parts: Sequence[Part], pairs: Sequence[tuple[Side, Side]],
             break
         rounds += 1
         targets = now.mean(axis=1)
-        touched = sorted({k for i in np.flatnonzero(failing) for k, _ in pairs[i]})
+        touched = sorted({side[0] for i in np.flatnonzero(failing) for side in sides[i]})
         for k in touched:
-            edges, chain, aims = [], [], []
-            for i, pair in enumerate(pairs):
-                for part, e in pair:
+            edges, chain, aims, shares = [], [], [], []
+            for i, pair in enumerate(sides):
+                for part, e, w in pair:
                     if part == k and targets[i] > 0:
-                        edges.append(np.asarray(e, dtype=np.int64).reshape(-1, 2))
-                        chain.append(np.full(len(edges[-1]), len(aims)))
+                        edges.append(e)
+                        shares.append(np.ones(len(e)) if w is None else w)
+                        chain.append(np.full(len(e), len(aims)))
                         aims.append(targets[i])
             objective = objectives.get(k)
             if objective is None:
                 objective = objectives[k] = _objective(parts[k], uvs[k], max_strain)
             objective.terms = (ChainLengths(np.concatenate(edges), np.concatenate(chain),
-                                            np.array(aims), weight),)
+                                            np.array(aims), weight,
+                                            np.concatenate(shares)),)
             uvs[k], info = polish(objective, uvs[k], Budget(MATCH_ITERATIONS), MATCH_TOLERANCE,
                                   keep="last", smoothing=MATCH_SMOOTHING)
             objective.terms = ()
             iterations += info["iterations"]
         now = lengths()
-    return uvs, {"before": before.tolist(), "after": mismatches(now).tolist(),
+    return uvs, {"before": before[whole].tolist(), "after": mismatches(now)[whole].tolist(),
                  "rounds": rounds, "weight": weight if rounds else 0.0,
                  "iterations": iterations}
 

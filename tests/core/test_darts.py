@@ -289,6 +289,26 @@ def test_darts_in_the_document(cut_result):
     assert all(min(item["vertices"]) >= 1 for item in d["items"])
 
 
+def test_each_darts_sides_match_and_carry_notches(cut_result):
+    """The default seam_tolerance holds each dart's two sides to one 2D length (the
+    release alone leaves them 3 % apart on this cap), within the limit, and the notches
+    sit on both sides, numbered alike."""
+    from flatten_core.release.chains import mismatch
+    from flatten_core.seams import dart_edges
+
+    cut = cut_result.cut
+    assert cut.seam_tolerance == 0.005 and cut.match is not None
+    assert max(cut.match["before"]) > cut.seam_tolerance  # there was work to do
+    for dart in cut.darts:
+        assert mismatch(*cut.side_lengths(dart_edges(dart.planar))) <= 0.005
+    assert cut_result.metrics.limit_met and cut_result.metrics.flipped_faces == 0
+    numbers: dict[int, int] = {}
+    for n in cut.notches:
+        assert n.piece == 1 and n.label == f"A{n.number}"
+        numbers[n.number] = numbers.get(n.number, 0) + 1
+    assert numbers and set(numbers.values()) == {2}  # one on each side
+
+
 def test_dxf_darts_read_back(cut_result):
     import ezdxf
 

@@ -13,7 +13,7 @@ from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.release.chains import ChainLengths, Part, match_chains, mismatch, side_length
 from flatten_core.release.flip_guard import boundary_self_overlaps
-from flatten_core.seams import piece_letter, seam_chains, side_edges
+from flatten_core.seams import piece_letter, seam_chains, side_edges, stretches
 
 LIMIT = 0.05
 #: Tighter than the default, so the saddle's seam (2.4e-4 apart unmatched) must be matched.
@@ -165,9 +165,10 @@ def test_notches_sit_at_the_same_fractions_of_both_sides(saddle, matched):
             a, b = saddle.vertices[cut.source_vertex[side[k]]]
             points3.append(a + t * (b - a))
             assert np.linalg.norm(n.direction) == pytest.approx(1.0)
-        assert fractions[0] == pytest.approx(fractions[1], abs=1e-9)
-        # mapped back along the seam, the two marks meet (within the strain limit's reach)
-        assert np.linalg.norm(points3[0] - points3[1]) <= LIMIT * length
+        # the stretches between notches matched: the same fractions of both 2D sides
+        assert fractions[0] == pytest.approx(fractions[1], abs=2 * TIGHT)
+        # and mapped back along the seam, the two marks meet at one point of it
+        assert np.linalg.norm(points3[0] - points3[1]) <= 1e-9 * length
     # the notch's direction points into its piece: a short step along it is inside
     from shapely.geometry import Point, Polygon
 
@@ -175,6 +176,34 @@ def test_notches_sit_at_the_same_fractions_of_both_sides(saddle, matched):
     for n in cut.notches:
         step = 1e-3 * cut.joins[0].length
         assert outlines[n.piece].contains(Point(*(n.point + step * n.direction)))
+
+
+def test_stretches_split_a_seam_at_its_notches():
+    lengths = np.array([1.0, 3.0, 2.0, 2.0])
+    parts = stretches(lengths, 4)  # notches at 2, 4 and 6 of 8
+    assert [r.tolist() for r, _ in parts] == [[0, 1], [1], [2], [3]]
+    for rows, share in parts:
+        assert share @ lengths[rows] == pytest.approx(2.0)
+    assert sum(share.sum() for _, share in parts) == pytest.approx(len(lengths))
+
+
+def test_unmatched_notches_still_meet_on_the_3d_seam(saddle, loose):
+    """Without matching the stretches' 2D lengths differ, but each notch pair still
+    marks one point of the seam (its 3D fraction on both sides)."""
+    cut = loose.cut
+    sewn = cut.sewn()
+    pairs: dict[int, list] = {}
+    for n in cut.notches:
+        pairs.setdefault(n.number, []).append(n)
+    for pair in pairs.values():
+        pieces, edges, length = sewn[pair[0].seam]
+        at = []
+        for n in pair:
+            side = edges[list(pieces).index(n.piece)]
+            k, t, _ = _on_side(cut.uv, side, n.point)
+            a, b = saddle.vertices[cut.source_vertex[side[k]]]
+            at.append(a + t * (b - a))
+        assert np.linalg.norm(at[0] - at[1]) <= 1e-9 * length
 
 
 def test_notch_spacing_sets_the_count_and_zero_turns_them_off(saddle):
