@@ -196,6 +196,16 @@ def report(rows: list[dict], out: Path) -> None:
         "3D length over the boundary's. Rows without pieces are one piece "
         "(`max_pieces=1`).",
         "",
+        "`seam mismatch %`: the largest relative difference `|L_a - L_b| / mean` between "
+        "the 2D lengths of a seam's (or dart's) two sides as the pieces' own releases left "
+        "them -> after the matching (`seam_tolerance`, default 0.5 %: each piece polished "
+        "again with a penalty pulling each of its seam sides to the mean of both, "
+        "`flatten_core/release/chains.py`, the strain cap and the flip guard kept; the "
+        "stretches between notches are matched alike, so the notches meet). `notches`: "
+        "the match marks on the seams and darts (`notch_spacing=\"auto\"`, both sides'). "
+        "`time s (matching)`: the matching's share of the wall time in brackets. Blank: a "
+        "row from before the columns.",
+        "",
         "| mesh | vertices | limit | cones / saddles | met | flips | overlap % | darts | "
         "dart / boundary length | pieces | seam / boundary length | seam mismatch % | "
         "notches | stop | E_S | E_C | worst strain | time s (matching) | commit |",

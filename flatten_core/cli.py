@@ -252,6 +252,12 @@ def _summary(result: FlattenResult) -> str:
         if c.pieces > 1:
             lines.insert(-1, f"pieces          {c.pieces}, seams {c.seam_length:.6g} = "
                          f"{c.seam_length / c.boundary_length:.3f} of the boundary")
+        if c.joins or c.darts:
+            worst = c.summary()["mismatch_max"]
+            tol = ("not matched" if c.seam_tolerance is None
+                   else f"seam_tolerance {c.seam_tolerance:g}")
+            lines.insert(-1, f"seam sides      {len(c.joins)} seams, {len(c.darts)} darts: "
+                         f"differ by {worst:.4f} at most ({tol}), {len(c.notches)} notches")
     if result.relax is not None:
         r = result.relax
         start = r.start

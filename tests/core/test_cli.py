@@ -157,3 +157,16 @@ def test_console_script_exit_status_and_output(tmp_path, args, status):
         assert len(json.loads(out.read_text())["uv"]) == 299
     else:
         assert "flatten-mesh: error [" in proc.stderr and not out.exists()
+
+
+def test_cli_seam_options_reach_the_core():
+    parser = build_parser()
+    args = parser.parse_args(["x.off", "--max-strain", "0.05", "--max-pieces", "8",
+                              "--seam-tolerance", "none", "--notch-spacing", "0"])
+    options = options_from_args(args)
+    assert options.seam_tolerance is None and options.notch_spacing == 0.0
+    args = parser.parse_args(["x.off", "--seam-tolerance", "0.002", "--notch-spacing", "auto"])
+    options = options_from_args(args)
+    assert options.seam_tolerance == 0.002 and options.notch_spacing == "auto"
+    assert FlattenOptions().seam_tolerance == options_from_args(
+        parser.parse_args(["x.off"])).seam_tolerance == 0.005

@@ -150,6 +150,14 @@ def test_flatten_in_pieces_answers_the_pieces_and_their_seams(client):
     source = np.array(body["planar_mesh"]["source_vertex"]) - 1
     assert len(source) > len(vertices)  # seam vertices have a copy in each other piece
     assert np.isin(seams, source[len(vertices):]).any()
+    # each seam listed with both sides' 2D lengths, matched, and notched on both sides
+    assert cut["joins"] and cut["seam_tolerance"] == 0.005
+    for join in cut["joins"]:
+        assert min(join["vertices"]) >= 1 and len(join["side_lengths"]) == 2
+        assert join["within_tolerance"] and join["mismatch"] <= 0.005
+    labels = [n["label"] for n in cut["notches"]]
+    assert labels and all(labels.count(f"{chr(64 + p)}{n['number']}") == 1
+                          for n, p in ((n, n["piece"]) for n in cut["notches"]))
 
 
 def test_flatten_in_pieces_refuses_max_pieces_without_a_limit(client):
