@@ -100,7 +100,9 @@ class FlattenResult:
         Wall time of each stage, milliseconds: ``boundary``, ``assemble`` (the
         Laplacian, and the virtual nodes and annulus), ``solve`` (the sparse
         factorisation and solve), ``score`` (measuring ``auto``'s candidates), ``relax``,
-        ``metrics``, ``total`` (``validate`` too from :func:`flatten_arrays`).
+        ``metrics``, ``total`` (``validate`` too from :func:`flatten_arrays`); with
+        darts or pieces, ``darts`` / ``pieces`` (their whole wall time) and ``seams`` (the
+        matching of the seams' sides, part of it).
     warnings : tuple of str
     relax : ReleaseReport or None
         What the energy release did (the initial map it started from, iterations, final
