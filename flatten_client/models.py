@@ -26,6 +26,8 @@ __all__ = [
     "MethodUsed",
     "RelaxSummary",
     "DartInfo",
+    "SeamInfo",
+    "NotchInfo",
     "DartsSummary",
     "PatchPlacement",
     "SheetSummary",
@@ -99,6 +101,8 @@ class MethodUsed:
     darts: Any
     max_pieces: Any
     grain: Any
+    seam_tolerance: Any
+    notch_spacing: Any
     outline_loop: Any
     layout: Any
     layout_gap: Any
@@ -131,6 +135,35 @@ class DartInfo:
     vertices: list[int]
     sides: list[list[list[float]]]
     length: float
+    side_lengths: list[float]
+    mismatch: float
+
+
+@_frozen
+class SeamInfo:
+    """One seam between two pieces: their numbers and letters, its input vertices, its 3D
+    length, both sides' 2D lengths and their relative mismatch."""
+
+    pieces: list[int]
+    labels: list[str]
+    vertices: list[int]
+    length: float
+    side_lengths: list[float]
+    mismatch: float
+    within_tolerance: bool | None
+
+
+@_frozen
+class NotchInfo:
+    """A match mark: its piece, seam (or dart), number and label (``A3`` meets ``B3``),
+    its point on the pattern and the unit normal into the piece."""
+
+    piece: int
+    seam: int
+    number: int
+    label: str
+    point: list[float]
+    direction: list[float]
 
 
 @_frozen
@@ -146,6 +179,11 @@ class DartsSummary:
     pieces: int
     seam_length: float
     seams: list[list[int]]
+    joins: list[SeamInfo] = dataclasses.field(default_factory=list)
+    notches: list[NotchInfo] = dataclasses.field(default_factory=list)
+    seam_tolerance: float | None = None
+    mismatch_max: float = 0.0
+    match: dict[str, Any] | None = None
 
 
 @_frozen
@@ -291,7 +329,8 @@ class Readiness:
 
 #: Every model, by the name of its OpenAPI component.
 MODELS: dict[str, type] = {cls.__name__: cls for cls in (
-    PlanarMesh, MetricsSummary, MethodUsed, RelaxSummary, DartInfo, DartsSummary,
+    PlanarMesh, MetricsSummary, MethodUsed, RelaxSummary, DartInfo, SeamInfo, NotchInfo,
+    DartsSummary,
     PatchPlacement, SheetSummary, PatchSummary, SkippedPatch, FlattenResponse, Problem, JobInfo,
     MethodInfo, MethodsResponse, Health, Readiness)}
 

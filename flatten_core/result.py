@@ -46,6 +46,7 @@ class FlattenResult:
         factorisation and solve), ``score`` (measuring ``auto``'s candidates), ``relax``,
         ``metrics``, ``layout`` (several patches or pieces), ``pieces`` and ``darts``
         (each the whole cutting stage, the re-flattenings whose stages are listed too),
+        ``seams`` (the matching of the seams' sides, part of ``pieces`` or ``darts``),
         and ``total``, the wall time of the whole call (``validate`` too from
         :func:`flatten_arrays`): at least every stage, and at least the sum of the
         stages other than ``pieces`` and ``darts``.

@@ -44,7 +44,7 @@ import numpy as np
 from flatten_core import __version__
 from flatten_core.export.options import INSUNITS, ExportOptions
 from flatten_core.export.pattern import interior_trails_of, pattern_of
-from flatten_core.pipeline import FlattenResult
+from flatten_core.result import FlattenResult
 
 __all__ = ["AAMA_LAYERS", "DXF_VERSION", "TURN_DEGREES", "piece_name", "grain_line",
            "turn_points", "notch_lines", "aama_document", "write_dxf_aama"]
