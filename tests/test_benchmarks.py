@@ -41,7 +41,8 @@ def test_the_darts_study_writes_a_row_and_keeps_the_reading(tmp_path):
 
 def test_the_darts_study_writes_a_row_in_pieces(tmp_path):
     mesh = Mesh.from_arrays(*shapes.saddle(n=12, curvature=0.8))
-    row, result = bench_darts.run("saddle", mesh, 0.05, None, max_pieces=8)
+    row, result = bench_darts.run("saddle", mesh, 0.03, None, max_pieces=8)  # (one piece
+    # meets 0.05)
     assert row["max_pieces"] == 8 and row["pieces"] == result.cut.pieces >= 2
     assert row["seam_ratio"] == pytest.approx(result.cut.seam_length
                                               / result.cut.boundary_length)

@@ -245,14 +245,13 @@ def test_the_release_alone_tightens_to_a_limit_its_start_is_past(cap_mesh):
     assert r.cut is None
 
 
-def test_a_strain_limit_gets_the_full_release(cap_mesh):
-    """relax_time_limit='auto' (the default) is the full release under max_strain: the
-    same pattern as 'none', on any machine."""
-    auto = flatten(cap_mesh, FlattenOptions(max_strain=0.10))
+def test_a_strain_limit_releases_without_a_deadline(cap_mesh):
+    """The default (no deadline) under max_strain is the same pattern as 'none' said
+    outright, on any machine; a deadline is the caller's to give."""
+    default = flatten(cap_mesh, FlattenOptions(max_strain=0.10))
     full = flatten(cap_mesh, FlattenOptions(max_strain=0.10, relax_time_limit="none"))
-    assert auto.options["relax_time_limit"] == "none"
-    np.testing.assert_array_equal(auto.uv, full.uv)
-    assert isinstance(flatten(cap_mesh).options["relax_time_limit"], float)  # no limit
+    assert default.options["relax_time_limit"] == "none" and default.reproducible
+    np.testing.assert_array_equal(default.uv, full.uv)
 
 
 def test_no_dart_when_the_limit_already_holds(cap_mesh):
