@@ -423,6 +423,15 @@ class JobStore:
             shutil.rmtree(self.job_dir(row["id"]), ignore_errors=True)
         return len(rows)
 
+    def active_count(self, client: str | None) -> int:
+        """Queued + running jobs of ``client`` (None: of everybody), for the job quota."""
+        where, args = ("", ()) if client is None else (" AND client = ?", (client,))
+        with self._lock:
+            row = self._db.execute(
+                "SELECT COUNT(*) AS n FROM jobs WHERE status IN ('queued', 'running')"
+                + where, args).fetchone()
+        return int(row["n"])
+
     def counts(self) -> dict[str, int]:
         """Jobs by status (for /metrics)."""
         with self._lock:

@@ -221,3 +221,16 @@ def test_idempotency_replay_writes_nothing(store, monkeypatch):
     monkeypatch.setattr(jobs_module, "write_atomic", lambda *a: writes.append(a))
     again, created = store.create(b"a", {}, idempotency_key="k")
     assert (again.id, created, writes) == (first.id, False, [])
+
+
+def test_active_count_counts_queued_and_running_by_client(store):
+    a1, _ = store.create(b"1", {}, client="alpha")
+    store.create(b"2", {}, client="alpha")
+    b1, _ = store.create(b"3", {}, client="beta")
+    assert store.claim().id == a1.id  # running counts as active
+    assert (store.active_count("alpha"), store.active_count("beta")) == (2, 1)
+    assert store.active_count(None) == 3 and store.active_count("gamma") == 0
+    store.succeed(a1.id, b"r")
+    store.cancel(b1.id)
+    assert (store.active_count("alpha"), store.active_count("beta")) == (1, 0)
+    assert store.active_count(None) == 1
