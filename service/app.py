@@ -17,12 +17,14 @@ from fastapi_offline import FastAPIOffline
 
 from flatten_core import __version__
 
+from .callbacks import CallbackSender
 from .errors import PROBLEM_MEDIA_TYPE, install_handlers
 from .executor import make_executor
 from .job_runner import JobRunner
 from .jobs import JobStore
 from .limits import BodyLimitMiddleware
 from .metrics import MetricsMiddleware, ServiceMetrics
+from .quotas import JobQuota, TokenBuckets
 from .routes import flatten, health, jobs, methods, page
 from .schemas import FileUpload, FlattenRequest
 from .security import SecurityHeadersMiddleware
@@ -83,7 +85,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                               lambda: executor.stats().alive)
         store = JobStore(settings.data_dir, result_ttl_s=settings.result_ttl_s,
                          lease_s=settings.lease_s)
-        runner = JobRunner(store, executor, settings, service_metrics)
+        callbacks = (CallbackSender(settings, lambda job: jobs.job_info(job)
+                                    .model_dump_json().encode())
+                     if settings.callback_hosts else None)
+        runner = JobRunner(store, executor, settings, service_metrics, callbacks=callbacks)
         app.state.job_store, app.state.job_runner = store, runner
         service_metrics.watch_jobs(store.counts)
         await runner.start()
@@ -91,6 +96,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             await runner.close()
+            if callbacks is not None:
+                await callbacks.close()
             await executor.close()
             store.close()
 
@@ -106,6 +113,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                       {"name": "health", "description": "For the orchestrator."}])
     app.state.settings = settings
     app.state.metrics = service_metrics
+    app.state.rate_buckets = (None if settings.quota_rps is None else
+                              TokenBuckets(settings.quota_rps, settings.resolved_quota_burst))
+    app.state.job_quota = JobQuota(settings.quota_jobs, settings.retry_after_s)
     install_handlers(app)
     app.include_router(flatten.router)
     app.include_router(jobs.router)

@@ -16,11 +16,12 @@ from .executor import Executor
 from .job_runner import JobRunner
 from .jobs import JobStore
 from .metrics import ServiceMetrics
+from .quotas import JobQuota
 from .settings import Settings
 
 __all__ = ["SettingsDep", "ExecutorDep", "MetricsDep", "FormatDep", "JobStoreDep",
            "JobRunnerDep", "ClientDep", "client_of", "require_api_key", "GLB_MEDIA_TYPE",
-           "JSON_MEDIA_TYPE", "json_body"]
+           "JSON_MEDIA_TYPE", "json_body", "limit_rate", "JobQuotaDep"]
 
 GLB_MEDIA_TYPE = MEDIA_TYPES["glb"]
 JSON_MEDIA_TYPE = MEDIA_TYPES["json"]
@@ -46,11 +47,16 @@ def get_job_runner(request: Request) -> JobRunner:
     return request.app.state.job_runner
 
 
+def get_job_quota(request: Request) -> JobQuota:
+    return request.app.state.job_quota
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 JobStoreDep = Annotated[JobStore, Depends(get_job_store)]
 JobRunnerDep = Annotated[JobRunner, Depends(get_job_runner)]
 ExecutorDep = Annotated[Executor, Depends(get_executor)]
 MetricsDep = Annotated[ServiceMetrics, Depends(get_metrics)]
+JobQuotaDep = Annotated[JobQuota, Depends(get_job_quota)]
 
 _api_key = APIKeyHeader(name="X-API-Key", auto_error=False,
                         description="Needed when the service sets FLATTEN_API_KEYS.")
@@ -82,6 +88,14 @@ async def get_client(settings: SettingsDep,
 
 
 ClientDep = Annotated[str | None, Depends(get_client)]
+
+
+async def limit_rate(request: Request, client: ClientDep) -> None:
+    """429 ``rate_limited`` past ``FLATTEN_QUOTA_RPS`` for this caller (no limit: no-op).
+    A router lists it after :func:`require_api_key`, so a refused key spends no token."""
+    buckets = request.app.state.rate_buckets
+    if buckets is not None:
+        buckets.check(client)
 
 
 def _accepted(accept: str) -> dict[str, float]:

@@ -44,6 +44,10 @@ __all__ = [
     "IdempotencyKeyReused",
     "InsufficientStorage",
     "StoreBusy",
+    "QuotaJobs",
+    "RateLimited",
+    "CallbackUrlInvalid",
+    "CallbackHostNotAllowed",
     "SERVICE_ERROR_CLASSES",
     "STATUS_BY_CODE",
     "status_of",
@@ -156,12 +160,37 @@ class StoreBusy(ServiceError):
     code = "store_busy"
 
 
+class QuotaJobs(ServiceError):
+    """The caller has as many queued + running jobs as FLATTEN_QUOTA_JOBS allows."""
+
+    code = "quota_jobs"
+
+
+class RateLimited(ServiceError):
+    """The caller sent requests faster than FLATTEN_QUOTA_RPS allows."""
+
+    code = "rate_limited"
+
+
+class CallbackUrlInvalid(ServiceError):
+    """A job's callback_url is not an absolute http(s) URL."""
+
+    code = "callback_url_invalid"
+
+
+class CallbackHostNotAllowed(ServiceError):
+    """A job's callback_url names a host outside FLATTEN_CALLBACK_HOSTS."""
+
+    code = "callback_host_not_allowed"
+
+
 SERVICE_ERROR_CLASSES: dict[str, type[ServiceError]] = {
     cls.code: cls for cls in [InvalidJson, InvalidRequest, InvalidForm, BodyTooLarge,
                               NotAcceptable, UnsupportedMediaType, Unauthorized, Overloaded,
                               NoWorkers, ComputeTimeout, WorkerCrashed, InternalError,
                               JobNotFound, JobNotFinished, JobCancelled, IdempotencyKeyReused,
-                              InsufficientStorage, StoreBusy]
+                              InsufficientStorage, StoreBusy, QuotaJobs, RateLimited,
+                              CallbackUrlInvalid, CallbackHostNotAllowed]
 }
 
 #: HTTP status of every code. Mesh defects are 422 (the request is well-formed but the mesh
@@ -195,6 +224,10 @@ STATUS_BY_CODE: dict[str, int] = {
     "idempotency_key_reused": 422,
     "insufficient_storage": 507,
     "store_busy": 503,
+    "quota_jobs": 429,
+    "rate_limited": 429,
+    "callback_url_invalid": 422,
+    "callback_host_not_allowed": 422,
     "not_found": 404,
     "method_not_allowed": 405,
 }
@@ -218,6 +251,8 @@ _TITLES = {
     "overloaded": "Service is at capacity",
     "compute_timeout": "Compute time limit exceeded",
     "insufficient_storage": "The service's storage is full",
+    "quota_jobs": "Too many jobs of this caller",
+    "rate_limited": "Too many requests",
 }
 
 

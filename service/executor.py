@@ -84,8 +84,11 @@ class Executor(abc.ABC):
         """Stop the workers; pending calls fail."""
 
     @abc.abstractmethod
-    async def run(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
-        """``fn(*args)`` in a worker, within ``timeout`` seconds.
+    async def run(self, fn: Callable[..., Any], *args: Any, timeout: float,
+                  small: bool = False) -> Any:
+        """``fn(*args)`` in a worker, within ``timeout`` seconds; ``small`` asks for the
+        small-mesh lane (a call known to be light: it may use a worker heavy calls leave
+        free).
 
         Raises
         ------
@@ -350,14 +353,22 @@ class LocalProcessExecutor(Executor):
     retire_growth_bytes : int, optional
         A worker whose idle RSS grew this much since its first call retires and is
         replaced (:data:`RETIRE_GROWTH_BYTES`); None = never.
+    small_workers : int
+        Processes kept beyond ``workers`` for the small-mesh lane. Every process takes
+        any call, but calls not marked ``small`` hold at most ``workers`` of them at
+        once (a semaphore), so ``small_workers`` processes are always free of them: a
+        small call waits only for other small calls, never behind heavy ones.
     """
 
     def __init__(self, workers: int, max_jobs: int, start_method: str = "forkserver",
                  preload: Sequence[str] = ("service.work",),
                  initializer: Callable[[], None] | None = None, threads: int = 1,
                  memory_bytes: int | None = None,
-                 retire_growth_bytes: int | None = RETIRE_GROWTH_BYTES) -> None:
+                 retire_growth_bytes: int | None = RETIRE_GROWTH_BYTES,
+                 small_workers: int = 0) -> None:
         self.memory_bytes = memory_bytes
+        self.small_workers = small_workers
+        self.size = workers + small_workers  # processes kept alive
         self._retire = retire_growth_bytes
         self._initializer = initializer
         self._environ = worker_environ(threads)
@@ -367,6 +378,7 @@ class LocalProcessExecutor(Executor):
         if start_method == "forkserver":
             self._ctx.set_forkserver_preload(list(preload))
         self._idle: asyncio.Queue[_Worker | None] | None = None
+        self._main: asyncio.Semaphore | None = None  # calls not marked small
         self._tasks: set[asyncio.Task] = set()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._threads: ThreadPoolExecutor | None = None
@@ -380,10 +392,11 @@ class LocalProcessExecutor(Executor):
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._idle = asyncio.Queue()
-        self._threads = ThreadPoolExecutor(max_workers=self.workers + 1,
+        self._main = asyncio.Semaphore(self.workers)
+        self._threads = ThreadPoolExecutor(max_workers=self.size + 1,
                                            thread_name_prefix="flatten-pool")
         fresh = await self._loop.run_in_executor(
-            self._threads, lambda: [self._new_worker() for _ in range(self.workers)])
+            self._threads, lambda: [self._new_worker() for _ in range(self.size)])
         for worker in fresh:
             self._idle.put_nowait(worker)
 
@@ -422,7 +435,7 @@ class LocalProcessExecutor(Executor):
         """Start the workers the pool lacks (after failed replacements)."""
         assert self._loop is not None and self._idle is not None
         async with self._topping:
-            while len(self._all) < self.workers and not self._closed:
+            while len(self._all) < self.size and not self._closed:
                 try:
                     worker = await self._loop.run_in_executor(self._threads, self._new_worker)
                 except Exception:  # noqa: BLE001 - reported as no_workers if none is left
@@ -433,8 +446,13 @@ class LocalProcessExecutor(Executor):
     def stats(self) -> ExecutorStats:
         with self._lock:
             alive = sum(1 for w in self._all if w.process.is_alive())
-        return ExecutorStats(workers=self.workers, alive=alive, running=self._running,
+        return ExecutorStats(workers=self.size, alive=alive, running=self._running,
                              queued=self._queued, max_jobs=self.max_jobs)
+
+    def capacity(self) -> int:
+        """Calls not marked small that can run at once (the small lane is not the job
+        runner's)."""
+        return self.workers
 
     def _give_back(self, worker: _Worker | None) -> None:
         self._running -= 1
@@ -534,8 +552,10 @@ class LocalProcessExecutor(Executor):
                             worker.process.pid, self.memory_bytes >> 20, rss >> 20)
                 return None
 
-    async def run(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
-        if self._idle is None or self._loop is None or self._threads is None:
+    async def run(self, fn: Callable[..., Any], *args: Any, timeout: float,
+                  small: bool = False) -> Any:
+        if (self._idle is None or self._loop is None or self._threads is None
+                or self._main is None):
             raise InternalError("The worker pool is not started.")
         if self._running + self._queued >= self.max_jobs:
             raise Overloaded(
@@ -543,17 +563,36 @@ class LocalProcessExecutor(Executor):
                 "retry shortly.", max_jobs=self.max_jobs)
         no_workers = NoWorkers("No worker process could be started (the error is logged); "
                                "retry later.")
-        if len(self._all) < self.workers:
+        if len(self._all) < self.size:
             await self._top_up()
             if not self._all:
                 raise no_workers
+        main = None if small else self._main
         self._queued += 1
         try:
-            worker = await self._idle.get()
+            if main is not None:
+                await main.acquire()
+            try:
+                worker = await self._idle.get()
+            except BaseException:
+                if main is not None:
+                    main.release()
+                raise
         finally:
             self._queued -= 1
-        if worker is None:
-            raise no_workers
+        try:
+            if worker is None:
+                raise no_workers
+            return await self._run_on(worker, fn, args, timeout)
+        finally:
+            if main is not None:
+                main.release()
+
+    async def _run_on(self, worker: _Worker, fn: Callable[..., Any], args: tuple,
+                      timeout: float) -> Any:
+        """The call on ``worker`` (taken from the idle queue), its outcome as
+        :meth:`run` documents it."""
+        assert self._loop is not None
         self._running += 1
         slot = [worker]
         future = self._loop.run_in_executor(self._threads, self._call, slot, fn, args,
@@ -709,7 +748,8 @@ class DaskExecutor(Executor):
             return False
         return any(t >= since and msg.get("worker") == address for t, msg in events)
 
-    async def run(self, fn: Callable[..., Any], *args: Any, timeout: float) -> Any:
+    async def run(self, fn: Callable[..., Any], *args: Any, timeout: float,
+                  small: bool = False) -> Any:
         from distributed import KilledWorker
         from distributed.client import FutureCancelledError
 
@@ -725,7 +765,10 @@ class DaskExecutor(Executor):
                             "later.")
         self._in_flight += 1
         submitted = time.time()
-        future = self._client.submit(_guarded, fn, *args, pure=False)
+        # a small call goes before queued heavy ones (Dask runs higher priorities first;
+        # it does not stop a running task, so the cluster has no reserved lane)
+        future = self._client.submit(_guarded, fn, *args, pure=False,
+                                     priority=1 if small else 0)
         try:
             status, payload = await asyncio.wait_for(future, timeout)
         except asyncio.TimeoutError:
@@ -772,5 +815,6 @@ def make_executor(settings: Settings) -> Executor:
         return LocalProcessExecutor(settings.resolved_workers, settings.resolved_max_jobs,
                                     settings.start_method, initializer=work.warm_up,
                                     threads=settings.worker_threads,
-                                    memory_bytes=settings.resolved_worker_memory_mb << 20)
+                                    memory_bytes=settings.resolved_worker_memory_mb << 20,
+                                    small_workers=settings.small_lane_workers)
     raise ValueError(f"unknown executor {settings.executor!r}")  # pragma: no cover

@@ -23,9 +23,10 @@ from typing import Any
 from flatten_core.errors import FlattenError
 
 from . import work
+from .callbacks import CallbackSender
 from .errors import InsufficientStorage, StoreBusy, problem_body
 from .executor import Executor
-from .jobs import JobStore
+from .jobs import Job, JobStore
 from .metrics import ServiceMetrics
 from .settings import Settings
 
@@ -61,10 +62,14 @@ class JobRunner:
     tick_s : float, optional
         Period of lease renewal, orphan re-queueing, cancellation checks and expiry;
         default a third of the lease (at most 5 s).
+    callbacks : CallbackSender, optional
+        Sends the callback of each job this runner ends (:meth:`ended`).
     """
 
     def __init__(self, store: JobStore, executor: Executor, settings: Settings,
-                 metrics: ServiceMetrics | None = None, tick_s: float | None = None) -> None:
+                 metrics: ServiceMetrics | None = None, tick_s: float | None = None,
+                 callbacks: CallbackSender | None = None) -> None:
+        self.callbacks = callbacks
         self.store = store
         self.executor = executor
         self.settings = settings
@@ -98,6 +103,12 @@ class JobRunner:
     def wake(self) -> None:
         """A job was queued: look for work now rather than at the next poll."""
         self._wake.set()
+
+    def ended(self, job: Job | None) -> None:
+        """A job reached a final state (recorded as ``job``): send its callback, if it
+        has one. None (nothing was recorded) does nothing."""
+        if self.callbacks is not None and job is not None:
+            self.callbacks.send(job)
 
     @property
     def running(self) -> int:
@@ -135,8 +146,10 @@ class JobRunner:
 
     async def _mark_cancelled(self, job_id: str) -> None:
         with contextlib.suppress(FlattenError):  # not recorded: its lease re-queues it
-            if await asyncio.to_thread(self.store.mark_cancelled, job_id) is not None:
+            job = await asyncio.to_thread(self.store.mark_cancelled, job_id)
+            if job is not None:
                 self._count("cancelled")
+                self.ended(job)
 
     async def _run_recorded(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
         try:
@@ -155,12 +168,12 @@ class JobRunner:
             result = await self.executor.run(work.flatten_job, params["kind"], data, params,
                                              self.limits, str(progress_path),
                                              timeout=self.settings.job_timeout_s)
-            await self._store_result(job_id, result)
+            self.ended(await self._store_result(job_id, result))
         except asyncio.CancelledError:
             if self._closing:  # the service stops: the job waits for the next start
                 await asyncio.to_thread(store.release, job_id, False)
             else:  # cancelled by DELETE (see _tick and cancel_now)
-                await asyncio.to_thread(store.mark_cancelled, job_id)
+                self.ended(await asyncio.to_thread(store.mark_cancelled, job_id))
                 self._count("cancelled")
             raise
         except FlattenError as exc:
@@ -174,7 +187,7 @@ class JobRunner:
                 await asyncio.to_thread(store.release, job_id)
                 return
             problem = job_problem(exc, job_id, self.settings.problem_type_base)
-            await asyncio.to_thread(store.fail, job_id, problem)
+            self.ended(await asyncio.to_thread(store.fail, job_id, problem))
             self._count(exc.code)
             return
         except Exception:  # noqa: BLE001 - e.g. the input file vanished; never kill the loop
@@ -182,7 +195,7 @@ class JobRunner:
             problem = problem_body("internal_error", "The job failed unexpectedly; the error "
                                    "was logged.", f"/v1/jobs/{job_id}",
                                    self.settings.problem_type_base)
-            await asyncio.to_thread(store.fail, job_id, problem)
+            self.ended(await asyncio.to_thread(store.fail, job_id, problem))
             self._count("internal_error")
             return
         finally:
@@ -203,13 +216,13 @@ class JobRunner:
                     await asyncio.to_thread(self.store.set_progress, job_id, report[1],
                                             report[0])
 
-    async def _store_result(self, job_id: str, result: bytes) -> None:
-        """Write the result and mark the job succeeded; while the disk is full or the store
-        locked, try again every tick (the job stays running, its lease renewed)."""
+    async def _store_result(self, job_id: str, result: bytes) -> Job | None:
+        """Write the result and mark the job succeeded (returns it as recorded); while the
+        disk is full or the store locked, try again every tick (the job stays running, its
+        lease renewed)."""
         while True:
             try:
-                await asyncio.to_thread(self.store.succeed, job_id, result)
-                return
+                return await asyncio.to_thread(self.store.succeed, job_id, result)
             except (InsufficientStorage, StoreBusy) as exc:
                 log.warning("job %s: result not stored yet (%s); trying again", job_id,
                             exc.message)

@@ -6,11 +6,12 @@ from the environment when it starts.
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 __all__ = ["Settings", "available_cores", "default_data_dir", "machine_memory_bytes",
@@ -112,16 +113,54 @@ class Settings(BaseSettings):
     job_max_attempts: int = Field(
         3, ge=1, description="Tries of a job whose worker died before it is failed with "
         "worker_crashed.")
+    quota_jobs: int | None = Field(
+        None, ge=1, description="Queued + running jobs one API key may have (the service "
+        "as a whole without API keys); past it a submission is 429 quota_jobs. Unset = "
+        "no quota.")
+    quota_rps: float | None = Field(
+        None, gt=0, description="Requests per second one API key may make to the /v1 "
+        "flatten and job routes (the service as a whole without API keys), a token bucket "
+        "in each process: per replica. Past it 429 rate_limited. Unset = no limit.")
+    quota_burst: int | None = Field(
+        None, ge=1, description="Requests one API key may make at once before "
+        "quota_rps paces it (the bucket's size); unset = quota_rps rounded up.")
+    small_lane_workers: int = Field(
+        1, ge=0, description="Worker processes beyond FLATTEN_WORKERS kept for small "
+        "meshes: heavy requests hold at most FLATTEN_WORKERS of the pool, so a small one "
+        "finds a worker while they run. 0 = no lane.")
+    small_lane_faces: int = Field(
+        5000, ge=1, description="Faces a synchronous request may have to use the "
+        "small-mesh lane.")
+    callback_hosts: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="Hosts (host or host:port) a job's callback_url "
+        "may name; empty = no callbacks (a callback_url is 422).")
+    callback_secret: SecretStr | None = Field(
+        None, description="Key of the callbacks' HMAC-SHA256 signature "
+        "(X-Flatten-Signature); needed when callback_hosts is set.")
+    callback_attempts: int = Field(
+        5, ge=1, description="Tries of one callback before it is given up.")
+    callback_backoff_s: float = Field(
+        1.0, gt=0, description="Wait before a callback's second try, seconds; doubled "
+        "before each next one.")
+    callback_timeout_s: float = Field(
+        10.0, gt=0, description="Time one callback try may take, seconds.")
     problem_type_base: str = Field(
         "urn:flatten-service:problem:", description="Prefix of problem+json 'type' URIs; "
         "the error code is appended.")
 
-    @field_validator("api_keys", "cors_origins", mode="before")
+    @field_validator("api_keys", "cors_origins", "callback_hosts", mode="before")
     @classmethod
     def _split_commas(cls, value: object) -> object:
         if isinstance(value, str):
             return [part.strip() for part in value.split(",") if part.strip()]
         return value
+
+    @model_validator(mode="after")
+    def _signed_callbacks(self) -> Settings:
+        if self.callback_hosts and self.callback_secret is None:
+            raise ValueError("FLATTEN_CALLBACK_HOSTS needs FLATTEN_CALLBACK_SECRET: "
+                             "callbacks are always signed")
+        return self
 
     @property
     def resolved_workers(self) -> int:
@@ -139,3 +178,10 @@ class Settings(BaseSettings):
     def resolved_max_jobs(self) -> int:
         """Running + queued jobs admitted at once."""
         return self.max_jobs or 16 * self.resolved_workers
+
+    @property
+    def resolved_quota_burst(self) -> int:
+        """Size of a key's token bucket (requests at once before ``quota_rps`` paces)."""
+        if self.quota_burst is not None:
+            return self.quota_burst
+        return max(1, math.ceil(self.quota_rps or 1.0))

@@ -46,7 +46,8 @@ from .errors import (
 from .schemas import FileParams, JsonParams
 from .settings import Settings
 
-__all__ = ["limits_of", "progress_writer", "read_progress", "OutputFormat", "RequestParams",
+__all__ = ["limits_of", "lane_limits", "LANE_FILE_BYTES_PER_FACE", "progress_writer",
+           "read_progress", "OutputFormat", "RequestParams",
            "parse_params", "flatten_json", "flatten_file", "options_of", "export_options_of",
            "warm_up", "flatten_job", "encode_stored", "pack_result", "unpack_result"]
 
@@ -55,6 +56,22 @@ def limits_of(settings: Settings) -> SizeLimits:
     """What one request may hold: ``FLATTEN_MAX_FILE_BYTES`` (a mesh file, inflated),
     ``FLATTEN_MAX_VERTICES`` and ``FLATTEN_MAX_FACES``."""
     return SizeLimits(settings.max_file_bytes, settings.max_vertices, settings.max_faces)
+
+
+#: Bytes of an inflated mesh file per face that a small-mesh lane call reads at most
+#: (ASCII OBJ and PLY take well under it): a small gzip upload that inflates past this is
+#: handed back to the main lane before it is parsed whole.
+LANE_FILE_BYTES_PER_FACE = 1024
+
+
+def lane_limits(limits: SizeLimits, lane_faces: int) -> SizeLimits:
+    """``limits`` narrowed to what the small-mesh lane takes: ``lane_faces`` faces, and
+    :data:`LANE_FILE_BYTES_PER_FACE` bytes of file per face."""
+    def least(a: int | None, b: int) -> int:
+        return b if a is None else min(a, b)
+
+    return SizeLimits(least(limits.max_bytes, lane_faces * LANE_FILE_BYTES_PER_FACE),
+                      limits.max_vertices, least(limits.max_faces, lane_faces))
 
 
 def _field_errors(exc: ValidationError, prefix: tuple[str, ...] = ("body",)) -> Exception:
@@ -196,31 +213,50 @@ def _parse_json(body: bytes, limits: SizeLimits) -> tuple[Any, Any, RequestParam
 
 
 def flatten_json(body: bytes, fmt: OutputFormat, limits: SizeLimits,
-                 release_seconds: float | None = None) -> bytes:
+                 release_seconds: float | None = None,
+                 lane_faces: int | None = None) -> bytes | None:
     """``POST /v1/flatten``: parse the JSON body, validate, flatten (the release within
     ``release_seconds``, whatever the request asks), encode.
+
+    With ``lane_faces`` (a call on the small-mesh lane), a mesh of more faces is not
+    flattened: None tells the caller to send it to the main lane.
 
     Raises
     ------
     InvalidJson, InvalidRequest, MeshTooLarge, FlattenError
     """
-    vertices, faces, params, parse_ms = _parse_json(body, limits)
+    if lane_faces is not None:
+        try:
+            vertices, faces, params, parse_ms = _parse_json(body,
+                                                            lane_limits(limits, lane_faces))
+        except core_errors.MeshTooLarge:
+            return None
+    else:
+        vertices, faces, params, parse_ms = _parse_json(body, limits)
     result = flatten_arrays(vertices, faces, params.index_base, params.options,
                             time_ceiling=release_seconds)
     return _encode(result, fmt, params.index_base, {"parse": parse_ms}, params.export)
 
 
 def flatten_file(data: bytes, file_type: str, params: RequestParams, fmt: OutputFormat,
-                 limits: SizeLimits, release_seconds: float | None = None) -> bytes:
+                 limits: SizeLimits, release_seconds: float | None = None,
+                 lane_faces: int | None = None) -> bytes | None:
     """``POST /v1/flatten/file``: read the mesh file (within ``limits``), flatten (the
-    release within ``release_seconds``), encode.
+    release within ``release_seconds``), encode; None with ``lane_faces`` when the mesh
+    is over the small-mesh lane's bound (see :func:`flatten_json`).
 
     Raises
     ------
     UnsupportedFormat, UnreadableFile, FileTooLarge, MeshTooLarge, FlattenError
     """
     t0 = time.perf_counter()
-    vertices, faces = read_arrays(data, file_type, limits)
+    if lane_faces is not None:
+        try:
+            vertices, faces = read_arrays(data, file_type, lane_limits(limits, lane_faces))
+        except (core_errors.MeshTooLarge, core_errors.FileTooLarge):
+            return None
+    else:
+        vertices, faces = read_arrays(data, file_type, limits)
     parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
     result = flatten_arrays(vertices, faces, 0, params.options, time_ceiling=release_seconds)
     return _encode(result, fmt, params.index_base, {"parse": parse_ms}, params.export)

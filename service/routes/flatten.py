@@ -23,6 +23,7 @@ from service.deps import (
     MetricsDep,
     SettingsDep,
     json_body,
+    limit_rate,
     require_api_key,
 )
 from service.errors import (
@@ -39,7 +40,8 @@ from service.settings import Settings
 
 __all__ = ["router", "read_upload"]
 
-router = APIRouter(prefix="/v1", tags=["flatten"], dependencies=[Depends(require_api_key)])
+router = APIRouter(prefix="/v1", tags=["flatten"],
+                   dependencies=[Depends(require_api_key), Depends(limit_rate)])
 
 _RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {"content": {MEDIA_TYPES[f]: {"schema": {"type": "string", "format": "binary"}}
@@ -48,7 +50,7 @@ _RESPONSES: dict[int | str, dict[str, Any]] = {
           "binary glTF (`glb`: the surface with the UVs as TEXCOORD_0 and area distortion "
           "as COLOR_0, and the planar mesh as a second node), a DXF or SVG cut pattern, or "
           "a PNG distortion picture (these three take the export options)."},
-    **problem_responses(400, 401, 406, 413, 415, 422, 500, 503, 504),
+    **problem_responses(400, 401, 406, 413, 415, 422, 429, 500, 503, 504),
 }
 
 _JSON_BODY = {
@@ -71,6 +73,21 @@ RELEASE_SHARE = 0.6
 
 def _release_seconds(settings: Settings) -> float:
     return RELEASE_SHARE * settings.compute_timeout_s
+
+
+#: Bytes of a request body or mesh file per face up to which a synchronous request is
+#: tried on the small-mesh lane: above every common encoding's size of one face (a JSON
+#: face and its share of the vertices, a text or binary mesh file's), so the meshes of
+#: FLATTEN_SMALL_LANE_FACES faces pass; the worker counts the faces and hands a bigger
+#: one back to the main lane.
+LANE_BYTES_PER_FACE = 128
+
+
+def _lane_faces(settings: Settings, size: int) -> int | None:
+    """The small-mesh lane's face bound when a request of ``size`` bytes may try it."""
+    if settings.small_lane_workers and size <= settings.small_lane_faces * LANE_BYTES_PER_FACE:
+        return settings.small_lane_faces
+    return None
 
 
 def _as_off(example: dict[str, Any]) -> str:
@@ -166,9 +183,16 @@ def _timeout_advice(settings: Settings) -> str:
 
 
 async def _run(executor: Executor, metrics: ServiceMetrics, settings: Settings, fn: Any,
-               *args: Any) -> bytes:
+               *args: Any, lane_faces: int | None = None) -> bytes:
+    """``fn(*args)`` on the pool; with ``lane_faces`` first on the small-mesh lane (``fn``
+    takes the bound as its last argument and answers None when the mesh is over it)."""
     try:
-        content = await executor.run(fn, *args, timeout=settings.compute_timeout_s)
+        content = None
+        if lane_faces is not None:
+            content = await executor.run(fn, *args, lane_faces,
+                                         timeout=settings.compute_timeout_s, small=True)
+        if content is None:
+            content = await executor.run(fn, *args, timeout=settings.compute_timeout_s)
     except FlattenError as exc:
         metrics.jobs.labels(exc.code).inc()
         if exc.code == "overloaded":
@@ -196,7 +220,8 @@ async def flatten(request: Request, settings: SettingsDep, executor: ExecutorDep
     """
     body = await json_body(request, "POST /v1/flatten/file")
     content = await _run(executor, metrics, settings, work.flatten_json, body, fmt,
-                         work.limits_of(settings), _release_seconds(settings))
+                         work.limits_of(settings), _release_seconds(settings),
+                         lane_faces=_lane_faces(settings, len(body)))
     return _answer(content, fmt)
 
 
@@ -213,5 +238,6 @@ async def flatten_file(request: Request, settings: SettingsDep, executor: Execut
     """
     data, file_type, params = await read_upload(request, "POST /v1/flatten")
     content = await _run(executor, metrics, settings, work.flatten_file, data, file_type,
-                         params, fmt, work.limits_of(settings), _release_seconds(settings))
+                         params, fmt, work.limits_of(settings), _release_seconds(settings),
+                         lane_faces=_lane_faces(settings, len(data)))
     return _answer(content, fmt)

@@ -20,19 +20,22 @@ import logging
 from typing import Annotated, Any
 
 import orjson
-from fastapi import APIRouter, Depends, Header, Request
+from fastapi import APIRouter, Depends, Header, Query, Request
 from fastapi.responses import Response
 
 from service import work
+from service.callbacks import MAX_URL_LENGTH, check_callback_url
 from service.deps import (
     JSON_MEDIA_TYPE,
     ClientDep,
     ExecutorDep,
     FormatDep,
+    JobQuotaDep,
     JobRunnerDep,
     JobStoreDep,
     SettingsDep,
     json_body,
+    limit_rate,
     require_api_key,
 )
 from service.errors import (
@@ -52,7 +55,15 @@ __all__ = ["router", "job_info"]
 
 log = logging.getLogger("service.jobs")
 
-router = APIRouter(prefix="/v1/jobs", tags=["jobs"], dependencies=[Depends(require_api_key)])
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"],
+                   dependencies=[Depends(require_api_key), Depends(limit_rate)])
+
+_CallbackUrl = Annotated[str | None, Query(
+    max_length=MAX_URL_LENGTH,
+    description="Where to POST the job's status document (this route's answer, as "
+    "`GET /v1/jobs/{id}` gives it) once it has succeeded, failed or been cancelled, "
+    "signed with `X-Flatten-Signature` (docs/api.md). Its host must be one of the "
+    "service's FLATTEN_CALLBACK_HOSTS (422 `callback_host_not_allowed` otherwise).")]
 
 _IdempotencyKey = Annotated[str | None, Header(
     alias="Idempotency-Key", max_length=255,
@@ -71,7 +82,7 @@ _SUBMIT_RESPONSES: dict[int | str, dict[str, Any]] = {
     202: {"description": "Accepted: the job is queued. `Location` is its status URL; a "
           "replayed `Idempotency-Key` answers the earlier job (`Idempotent-Replayed: true`).",
           "links": _JOB_LINKS},
-    **problem_responses(401, 413, 415, 422, 500, 503, 507),
+    **problem_responses(401, 413, 415, 422, 429, 500, 503, 507),
 }
 #: An upload's form is read at submission: one that cannot be read is 400 `invalid_form`.
 _FILE_SUBMIT_RESPONSES = {**_SUBMIT_RESPONSES, **problem_responses(400)}
@@ -109,12 +120,17 @@ def _scoped_key(client: str | None, key: str | None) -> str | None:
     return (client or "")[:16] + ":" + key
 
 
-async def _submit(store: JobStore, runner: Any, data: bytes, params: dict[str, Any],
-                  key: str | None, client: str | None) -> Response:
+async def _submit(store: JobStore, runner: Any, quota: Any, data: bytes,
+                  params: dict[str, Any], key: str | None, client: str | None,
+                  callback_url: str | None, callback_hosts: list[str]) -> Response:
+    if callback_url is not None:  # stored with the job: any replica's runner sends it
+        params = {**params, "callback_url": check_callback_url(callback_url,
+                                                               callback_hosts)}
     digest = hashlib.sha256(orjson.dumps(params, option=orjson.OPT_SORT_KEYS) + b"\0"
                             + data).hexdigest()
-    job, created = await asyncio.to_thread(store.create, data, params,
-                                           _scoped_key(client, key), digest, client)
+    async with quota.admit(store, client):
+        job, created = await asyncio.to_thread(store.create, data, params,
+                                               _scoped_key(client, key), digest, client)
     if not created and job.request_digest != digest:
         raise IdempotencyKeyReused(
             "This Idempotency-Key was used for a different request; use a new key for a "
@@ -131,7 +147,9 @@ async def _submit(store: JobStore, runner: Any, data: bytes, params: dict[str, A
              summary="Queue a flattening of a mesh given as JSON arrays",
              responses=_SUBMIT_RESPONSES, openapi_extra=_JSON_BODY)
 async def submit_job(request: Request, store: JobStoreDep, runner: JobRunnerDep,
-                     client: ClientDep, idempotency_key: _IdempotencyKey = None) -> Response:
+                     quota: JobQuotaDep, settings: SettingsDep, client: ClientDep,
+                     callback_url: _CallbackUrl = None,
+                     idempotency_key: _IdempotencyKey = None) -> Response:
     """The body of `POST /v1/flatten`; answers `202` with the job at once.
 
     Poll `status_url` until the job is `succeeded` (or `failed`), then fetch `result_url`
@@ -139,7 +157,8 @@ async def submit_job(request: Request, store: JobStoreDep, runner: JobRunnerDep,
     `failed` job whose `error` is the problem `/v1/flatten` would have answered.
     """
     body = await json_body(request, "POST /v1/jobs/file")
-    return await _submit(store, runner, body, {"kind": "json"}, idempotency_key, client)
+    return await _submit(store, runner, quota, body, {"kind": "json"}, idempotency_key,
+                         client, callback_url, settings.callback_hosts)
 
 
 @router.post("/file", operation_id="submit_job_file", status_code=202,
@@ -147,7 +166,8 @@ async def submit_job(request: Request, store: JobStoreDep, runner: JobRunnerDep,
              openapi_extra=_UPLOAD_BODY,
              summary="Queue a flattening of an uploaded mesh file (OBJ, STL, PLY, OFF, GLB)")
 async def submit_job_file(request: Request, store: JobStoreDep, runner: JobRunnerDep,
-                          client: ClientDep,
+                          quota: JobQuotaDep, settings: SettingsDep, client: ClientDep,
+                          callback_url: _CallbackUrl = None,
                           idempotency_key: _IdempotencyKey = None) -> Response:
     """The upload and form fields of `POST /v1/flatten/file`; answers `202` at once.
 
@@ -157,7 +177,8 @@ async def submit_job_file(request: Request, store: JobStoreDep, runner: JobRunne
     """
     data, file_type, params = await read_upload(request, "POST /v1/jobs")
     job_params = {"kind": "file", "file_type": file_type, **params.stored()}
-    return await _submit(store, runner, data, job_params, idempotency_key, client)
+    return await _submit(store, runner, quota, data, job_params, idempotency_key, client,
+                         callback_url, settings.callback_hosts)
 
 
 async def _job(store: JobStore, job_id: str, client: str | None) -> Job:
@@ -172,7 +193,7 @@ async def _job(store: JobStore, job_id: str, client: str | None) -> Job:
 
 @router.get("/{job_id}", operation_id="get_job", response_model=JobInfo,
             summary="A job's status, timestamps and error",
-            responses=problem_responses(401, 404, 422))
+            responses=problem_responses(401, 404, 422, 429))
 async def get_job(job_id: str, store: JobStoreDep, client: ClientDep) -> Response:
     """Status (`queued`, `running`, `succeeded`, `failed`, `cancelled`), progress where
     known, timestamps, and the problem+json `error` of a failed job."""
@@ -182,7 +203,7 @@ async def get_job(job_id: str, store: JobStoreDep, client: ClientDep) -> Respons
 @router.get("/{job_id}/result", operation_id="get_job_result",
             response_model=FlattenResponse, summary="A finished job's result, in any format",
             responses={200: _RESPONSES[200],
-                       **problem_responses(401, 404, 406, 409, *_FAILED_STATUSES)})
+                       **problem_responses(401, 404, 406, 409, 429, *_FAILED_STATUSES)})
 async def get_job_result(job_id: str, store: JobStoreDep, executor: ExecutorDep,
                          settings: SettingsDep, fmt: FormatDep, client: ClientDep) -> Response:
     """What `POST /v1/flatten` would have answered, in the format asked for (`?format=`
@@ -225,7 +246,7 @@ async def get_job_result(job_id: str, store: JobStoreDep, executor: ExecutorDep,
                                 "is being stopped (`cancel_requested`)."},
                           204: {"description": "The finished job and its files are "
                                 "removed."},
-                          **problem_responses(401, 404, 422)})
+                          **problem_responses(401, 404, 422, 429)})
 async def delete_job(job_id: str, store: JobStoreDep, runner: JobRunnerDep,
                      client: ClientDep) -> Response:
     """A queued job is cancelled at once (200, `cancelled`); a running one is stopped, its
@@ -241,5 +262,6 @@ async def delete_job(job_id: str, store: JobStoreDep, runner: JobRunnerDep,
     if job.status == "running":
         await runner.cancel_now(job_id)
         return _json_response(job, 202)
+    runner.ended(job)  # cancelled while queued: no runner had it
     return _json_response(job, 200)
 

@@ -66,7 +66,7 @@ def test_api_keys_never_appear_in_logs_or_problems(caplog):
             seen += [r.text, *(f"{k}: {v}" for k, v in r.headers.items())]
 
         class Exploding:
-            async def run(self, fn, *args, timeout):
+            async def run(self, fn, *args, timeout, small=False):
                 raise RuntimeError(f"boom with {ALPHA}")  # even if a bug put it in an error
 
         c.app.dependency_overrides[get_executor] = lambda: Exploding()

@@ -67,14 +67,15 @@ def _children() -> dict[int, list[int]]:
 
 @pytest.fixture(scope="module")
 def strict() -> Iterator[Server]:
-    server = Server(workers=1, max_jobs=2, compute_timeout_s=2.0, max_body_bytes=32_000_000)
+    server = Server(workers=1, max_jobs=2, compute_timeout_s=2.0, max_body_bytes=32_000_000,
+                    small_lane_workers=0)  # one process, to watch it replaced
     yield server
     server.stop()
 
 
 @pytest.fixture(scope="module")
 def patient() -> Iterator[Server]:
-    server = Server(workers=1, compute_timeout_s=60)
+    server = Server(workers=1, compute_timeout_s=60, small_lane_workers=0)
     yield server
     server.stop()
 

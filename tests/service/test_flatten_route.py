@@ -319,7 +319,7 @@ def test_unexpected_error_is_500_problem_without_traceback():
     from service.deps import get_executor
 
     class Exploding:
-        async def run(self, fn, *args, timeout):
+        async def run(self, fn, *args, timeout, small=False):
             raise RuntimeError("secret internals")
 
     with make_client(workers=1) as c:

@@ -22,7 +22,7 @@ def test_readyz_reports_the_pool(client):
     assert r.status_code == 200
     body = r.json()
     assert body["status"] == "ready"
-    assert body["workers"] == body["alive"] == 2
+    assert body["workers"] == body["alive"] == 3  # 2 and the small-mesh lane's one
     assert body["max_jobs"] == 32  # 16 per worker by default
 
 
@@ -43,4 +43,4 @@ def test_metrics_count_requests_and_jobs(client):
     assert _sample(after, "flatten_http_request_duration_seconds_count",
                    'method="POST",route="/v1/flatten"') >= 2
     assert _sample(after, "flatten_queue_depth") == 0
-    assert _sample(after, "flatten_workers_alive") == 2
+    assert _sample(after, "flatten_workers_alive") == 3

@@ -26,7 +26,7 @@ class Scripted:
         self.calls = 0
         self.slots, self.is_ready = slots, ready
 
-    async def run(self, fn, *args, timeout):
+    async def run(self, fn, *args, timeout, small=False):
         self.calls += 1
         outcome = self.outcomes.pop(0)
         if isinstance(outcome, asyncio.Event):

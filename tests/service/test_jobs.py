@@ -133,7 +133,7 @@ def test_job_delete_finished_removes_it(client):
 def test_job_cancel_queued_and_running():
     """One worker: a slow job runs, a second waits. DELETE cancels the waiting one at once
     and stops the running one by killing its worker, which is replaced."""
-    with make_client(workers=1, lease_s=3.0) as c:
+    with make_client(workers=1, lease_s=3.0, small_lane_workers=0) as c:
         pool = c.app.state.executor
         slow = _submit(c, _body(260)).json()["id"]  # ~130k faces: seconds of work
         waiting = _submit(c, _body(6)).json()["id"]
@@ -219,7 +219,8 @@ def test_job_replicas_share_one_store(tmp_path):
     DELETE on the other stops it where it runs (the runner sees the flag at its tick)."""
     # A short lease makes the runners tick every 0.3 s; ~320k faces run for seconds, so
     # the other replica's DELETE reaches the job long before it could finish.
-    shared = {"data_dir": str(tmp_path), "workers": 1, "lease_s": 0.9}
+    shared = {"data_dir": str(tmp_path), "workers": 1, "lease_s": 0.9,
+              "small_lane_workers": 0}
     with make_client(**shared) as a, make_client(**shared) as b:
         slow = _submit(a, _body(400)).json()["id"]
         until(lambda: b.get(f"/v1/jobs/{slow}").json()["status"] == "running", 30,
