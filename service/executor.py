@@ -19,7 +19,9 @@ timeout kills that one worker and a death is seen at once; either way a fresh wo
 its place before the next job. The same thread watches the busy worker's resident memory:
 past the pool's ceiling (``FLATTEN_WORKER_MEMORY_MB``) the worker is killed and replaced,
 and the call fails with 413 ``mesh_too_large``, as does one whose worker ran out of memory
-(a ``MemoryError``).
+(a ``MemoryError``). The pool keeps ``small_workers`` processes beyond ``workers`` for
+calls marked ``small`` (the small-mesh lane): the others hold at most ``workers``
+processes at once, so a small call never waits behind heavy ones.
 """
 
 from __future__ import annotations
