@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 HOST   ?= 127.0.0.1
 PORT   ?= 8000
-EXTRAS ?= fast,service,export,distributed,test
+EXTRAS ?= fast,service,export,distributed,postgres,test
 
 .PHONY: install test serve lint bench openapi clean vendor page-screenshot
 

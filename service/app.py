@@ -20,7 +20,7 @@ from flatten_core import __version__
 from .errors import PROBLEM_MEDIA_TYPE, install_handlers
 from .executor import make_executor
 from .job_runner import JobRunner
-from .jobs import JobStore
+from .jobs import open_job_store
 from .limits import BodyLimitMiddleware
 from .metrics import MetricsMiddleware, ServiceMetrics
 from .routes import flatten, health, jobs, methods, page
@@ -81,8 +81,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         service_metrics.watch(lambda: executor.stats().queued,
                               lambda: executor.stats().running,
                               lambda: executor.stats().alive)
-        store = JobStore(settings.data_dir, result_ttl_s=settings.result_ttl_s,
-                         lease_s=settings.lease_s)
+        store = open_job_store(settings)
         runner = JobRunner(store, executor, settings, service_metrics)
         app.state.job_store, app.state.job_runner = store, runner
         service_metrics.watch_jobs(store.counts)

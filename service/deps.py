@@ -14,7 +14,7 @@ from flatten_core.export.formats import FORMATS, MEDIA_TYPES, OutputFormat
 from .errors import NotAcceptable, Unauthorized, UnsupportedMediaType
 from .executor import Executor
 from .job_runner import JobRunner
-from .jobs import JobStore
+from .jobs import JobStoreBase
 from .metrics import ServiceMetrics
 from .settings import Settings
 
@@ -38,7 +38,7 @@ def get_metrics(request: Request) -> ServiceMetrics:
     return request.app.state.metrics
 
 
-def get_job_store(request: Request) -> JobStore:
+def get_job_store(request: Request) -> JobStoreBase:
     return request.app.state.job_store
 
 
@@ -47,7 +47,7 @@ def get_job_runner(request: Request) -> JobRunner:
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
-JobStoreDep = Annotated[JobStore, Depends(get_job_store)]
+JobStoreDep = Annotated[JobStoreBase, Depends(get_job_store)]
 JobRunnerDep = Annotated[JobRunner, Depends(get_job_runner)]
 ExecutorDep = Annotated[Executor, Depends(get_executor)]
 MetricsDep = Annotated[ServiceMetrics, Depends(get_metrics)]

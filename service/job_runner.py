@@ -25,7 +25,7 @@ from flatten_core.errors import FlattenError
 from . import work
 from .errors import InsufficientStorage, StoreBusy, problem_body
 from .executor import Executor
-from .jobs import JobStore
+from .jobs import JobStoreBase
 from .metrics import ServiceMetrics
 from .settings import Settings
 
@@ -52,7 +52,8 @@ class JobRunner:
 
     Parameters
     ----------
-    store : JobStore
+    store : JobStoreBase
+        SQLite or PostgreSQL (:func:`service.jobs.open_job_store`).
     executor : Executor
     settings : Settings
         ``job_timeout_s``, ``job_max_attempts``, the mesh limits and ``problem_type_base``.
@@ -63,7 +64,7 @@ class JobRunner:
         default a third of the lease (at most 5 s).
     """
 
-    def __init__(self, store: JobStore, executor: Executor, settings: Settings,
+    def __init__(self, store: JobStoreBase, executor: Executor, settings: Settings,
                  metrics: ServiceMetrics | None = None, tick_s: float | None = None) -> None:
         self.store = store
         self.executor = executor
@@ -82,6 +83,9 @@ class JobRunner:
         n = await asyncio.to_thread(self.store.requeue_orphans)
         if n:
             log.warning("re-queued %d job(s) whose service stopped while running them", n)
+        loop = asyncio.get_running_loop()
+        # another replica queued a job (PostgreSQL's LISTEN): claim now, not at the poll
+        self.store.listen(lambda: loop.call_soon_threadsafe(self._wake.set))
         self._tasks = [asyncio.create_task(self._claim_loop(), name="jobs-claim"),
                        asyncio.create_task(self._tick_loop(), name="jobs-tick")]
 

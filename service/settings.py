@@ -101,6 +101,10 @@ class Settings(BaseSettings):
         default_factory=default_data_dir, description="Where job records (jobs.sqlite3) "
         "and their input and result files live; default $XDG_DATA_HOME/flatten-service or "
         "~/.local/share/flatten-service. Replicas on one host may share it.")
+    job_store: str | None = Field(
+        None, description="Where job records and their files live when replicas run on "
+        "several hosts: a PostgreSQL URL (postgresql://user:password@host:port/dbname). "
+        "Unset = SQLite in data_dir.")
     result_ttl_s: float = Field(
         86400.0, gt=0, description="Seconds a finished job and its files are kept.")
     lease_s: float = Field(
@@ -122,6 +126,13 @@ class Settings(BaseSettings):
         if isinstance(value, str):
             return [part.strip() for part in value.split(",") if part.strip()]
         return value
+
+    @field_validator("job_store")
+    @classmethod
+    def _postgres_url(cls, value: str | None) -> str | None:
+        if value is not None and not value.startswith(("postgresql://", "postgres://")):
+            raise ValueError("job_store is a postgresql:// URL (unset = SQLite in data_dir)")
+        return value or None
 
     @property
     def resolved_workers(self) -> int:

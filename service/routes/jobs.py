@@ -42,9 +42,10 @@ from service.errors import (
     JobCancelled,
     JobNotFinished,
     JobNotFound,
+    StoreBusy,
     problem_responses,
 )
-from service.jobs import Job, JobStore, write_atomic
+from service.jobs import Job, JobStoreBase
 from service.routes.flatten import _JSON_BODY, _RESPONSES, _UPLOAD_BODY, _answer, read_upload
 from service.schemas import FlattenResponse, JobInfo, Problem
 
@@ -109,7 +110,7 @@ def _scoped_key(client: str | None, key: str | None) -> str | None:
     return (client or "")[:16] + ":" + key
 
 
-async def _submit(store: JobStore, runner: Any, data: bytes, params: dict[str, Any],
+async def _submit(store: JobStoreBase, runner: Any, data: bytes, params: dict[str, Any],
                   key: str | None, client: str | None) -> Response:
     digest = hashlib.sha256(orjson.dumps(params, option=orjson.OPT_SORT_KEYS) + b"\0"
                             + data).hexdigest()
@@ -160,7 +161,7 @@ async def submit_job_file(request: Request, store: JobStoreDep, runner: JobRunne
     return await _submit(store, runner, data, job_params, idempotency_key, client)
 
 
-async def _job(store: JobStore, job_id: str, client: str | None) -> Job:
+async def _job(store: JobStoreBase, job_id: str, client: str | None) -> Job:
     """The job, if it is the caller's: another client's job is as unknown as a missing one
     (the same 404, so its existence is not given away)."""
     job = await asyncio.to_thread(store.get, job_id)
@@ -201,10 +202,9 @@ async def get_job_result(job_id: str, store: JobStoreDep, executor: ExecutorDep,
         problem = job.error or {"status": 500}
         return Response(orjson.dumps(problem), status_code=int(problem.get("status", 500)),
                         media_type=PROBLEM_MEDIA_TYPE)
-    cached = store.artifact_path(job_id, f"result.{fmt}")
-    try:
-        content = await asyncio.to_thread(cached.read_bytes)
-    except FileNotFoundError:
+    name = f"result.{fmt}"
+    content = await asyncio.to_thread(store.read_artifact, job_id, name)
+    if content is None:
         try:
             compact = await asyncio.to_thread(store.read_result, job_id)
         except FileNotFoundError:  # expired or deleted since the status was read
@@ -213,9 +213,9 @@ async def get_job_result(job_id: str, store: JobStoreDep, executor: ExecutorDep,
         content = await executor.run(work.encode_stored, compact, fmt,
                                      timeout=settings.compute_timeout_s)
         try:
-            await asyncio.to_thread(write_atomic, cached, content)
-        except InsufficientStorage as exc:  # answered all the same, encoded again next time
-            log.warning("job %s: %s not kept: %s", job_id, cached.name, exc.message)
+            await asyncio.to_thread(store.keep_artifact, job_id, name, content)
+        except (InsufficientStorage, StoreBusy) as exc:  # answered all the same, encoded
+            log.warning("job %s: %s not kept: %s", job_id, name, exc.message)  # next time
     return _answer(content, fmt)
 
 

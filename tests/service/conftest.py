@@ -34,3 +34,22 @@ def client() -> Iterator[TestClient]:
     """The default app (open, default limits), its pool started once for the session."""
     with make_client() as c:
         yield c
+
+
+@pytest.fixture(scope="session")
+def postgres_server():
+    """A PostgreSQL server for the session (tests.service.postgres); skipped without the
+    binaries, failed instead under CI=true."""
+    from tests.service.postgres import PostgresServer, require_postgres
+
+    server = PostgresServer(require_postgres())
+    yield server
+    server.stop()
+
+
+@pytest.fixture
+def postgres_url(postgres_server) -> Iterator[str]:
+    """The URL of a fresh, empty database on the session's server, dropped after."""
+    url = postgres_server.database()
+    yield url
+    postgres_server.drop(url)

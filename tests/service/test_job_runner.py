@@ -351,6 +351,7 @@ def test_runner_cancel_now_stops_a_running_job_itself(tmp_path, monkeypatch):
         await runner.cancel_now(job.id)
         await _until(_final(store, job.id), limit=60.0)
         assert store.get(job.id).status == "cancelled"
+        await _until(lambda: runner.running == 0)  # its task gone too, not only its record
         early, _ = store.create(b"b", {"kind": "json"})
         runner.wake()
         while runner.running == 0:  # no await in between: its task cannot have started
