@@ -1,0 +1,120 @@
+"""Two API processes (uvicorn, two ports) on one PostgreSQL job store: a job is one job
+whichever replica is asked, a replica killed with SIGKILL loses nothing, and many jobs
+spread over both are each run to completion once. The work runs on each replica's local
+pool (a Dask cluster would add its own start-up to every test and change nothing the
+store does)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flatten_core import FlattenOptions, flatten_arrays
+from tests.service.meshes import sheet
+from tests.service.procs import Service, until
+from tests.service.replicas import FINAL, JSON, body, spread_jobs
+
+
+def _status(service: Service, job_id: str) -> dict:
+    return service.client.get(f"/v1/jobs/{job_id}").json()
+
+
+def _final(service: Service, job_id: str, limit: float = 90.0) -> dict:
+    state: dict = {}
+
+    def done() -> bool:
+        state.update(_status(service, job_id))
+        return state["status"] in FINAL
+
+    until(done, limit, f"job {job_id} final")
+    return state
+
+
+@pytest.fixture
+def replica(postgres_url, tmp_path):
+    """Start replicas on the test's database (each with its own local folder); all killed
+    at the end."""
+    started: list[Service] = []
+
+    def start(name: str, **settings) -> Service:
+        base = {"job_store": postgres_url, "data_dir": tmp_path / name, "workers": 1,
+                "lease_s": 1.5}
+        started.append(Service(**{**base, **settings}))
+        return started[-1]
+
+    yield start
+    for service in started:
+        service.kill()
+
+
+def test_a_job_submitted_to_one_replica_is_read_cancelled_and_downloaded_on_the_other(
+        replica):
+    a, b = replica("a"), replica("b")
+    quick = a.client.post("/v1/jobs", content=body(8, relax_time_limit="none"),
+                          headers=JSON).json()["id"]
+    assert _final(b, quick)["status"] == "succeeded"
+    for fmt in ("json", "glb"):  # encoded on B, then kept where A reads it too
+        on_b = b.client.get(f"/v1/jobs/{quick}/result", params={"format": fmt})
+        on_a = a.client.get(f"/v1/jobs/{quick}/result", params={"format": fmt})
+        assert on_b.status_code == on_a.status_code == 200 and on_b.content == on_a.content
+    assert len(on_b.content) > 0 and on_b.headers["content-type"] == "model/gltf-binary"
+
+    # one worker per replica: two slow jobs (seconds each) hold both, a third waits
+    slow = [a.client.post("/v1/jobs", content=body(260), headers=JSON).json()["id"]
+            for _ in range(2)]
+    waiting = a.client.post("/v1/jobs", content=body(6), headers=JSON).json()["id"]
+    until(lambda: all(_status(b, s)["status"] == "running" for s in slow), 60,
+          "both slow jobs running")
+    assert _status(b, waiting)["status"] == "queued"
+    r = b.client.delete(f"/v1/jobs/{waiting}")
+    assert r.status_code == 200 and r.json()["status"] == "cancelled"
+    for job_id in slow:  # wherever each runs, B's DELETE stops it
+        r = b.client.delete(f"/v1/jobs/{job_id}")
+        assert r.status_code == 202 and r.json()["cancel_requested"] is True
+    for job_id in slow:
+        state = _final(a, job_id, 60)
+        assert state["status"] == "cancelled" and state["attempts"] == 1
+    gone = a.client.get(f"/v1/jobs/{slow[0]}/result")
+    assert gone.status_code == 409 and gone.json()["code"] == "job_cancelled"
+    assert b.client.delete(f"/v1/jobs/{quick}").status_code == 204  # removed everywhere
+    assert a.client.get(f"/v1/jobs/{quick}").status_code == 404
+
+
+def test_idempotency_key_holds_across_replicas(replica):
+    a, b = replica("a"), replica("b")
+    payload, key = body(6), {"Idempotency-Key": "order-17"}
+    first = a.client.post("/v1/jobs", content=payload, headers={**JSON, **key})
+    again = b.client.post("/v1/jobs", content=payload, headers={**JSON, **key})
+    assert first.status_code == again.status_code == 202
+    assert again.json()["id"] == first.json()["id"]
+    assert again.headers["idempotent-replayed"] == "true"
+    other = b.client.post("/v1/jobs", content=body(7), headers={**JSON, **key})
+    assert other.status_code == 422 and other.json()["code"] == "idempotency_key_reused"
+    assert _final(a, first.json()["id"])["status"] == "succeeded"
+
+
+def test_a_replica_killed_while_running_a_job_leaves_it_to_the_other(replica):
+    """A takes a job of seconds; B starts; A is SIGKILLed. B's runner re-queues the job
+    once A's lease has run out, runs it, and its result is the library's."""
+    options = {"n_v": 40, "relax": "spring", "relax_time_limit": "none"}
+    a = replica("a")
+    job = a.client.post("/v1/jobs", content=body(220, **options), headers=JSON).json()["id"]
+    until(lambda: _status(a, job)["status"] == "running", 60, "job running on A")
+    b = replica("b")
+    state = _status(b, job)
+    assert (state["status"], state["attempts"]) == ("running", 1)  # still A's
+    a.kill()
+    state = _final(b, job, 180)
+    assert (state["status"], state["attempts"]) == ("succeeded", 2)
+    got = b.client.get(f"/v1/jobs/{job}/result").json()
+    vertices, faces = sheet(220)
+    core = flatten_arrays(vertices, faces, 0, FlattenOptions(**options))
+    np.testing.assert_allclose(np.array(got["uv"]), core.uv, rtol=0, atol=1e-8)
+
+
+def test_jobs_spread_over_two_replicas_are_each_run_once(replica):
+    a, b = replica("a"), replica("b")
+    spread = spread_jobs([a, b], 60)
+    assert spread.submitted_to == [30, 30]
+    assert (spread.lost, spread.run_twice, spread.claimed_twice) == (0, 0, 0)
+    assert min(spread.completed_by) > 0, spread.completed_by  # both replicas ran jobs
