@@ -21,7 +21,7 @@ COPY flatten_core ./flatten_core
 COPY service ./service
 RUN python -m venv /opt/venv \
  && /opt/venv/bin/pip install --upgrade pip \
- && /opt/venv/bin/pip install ".[fast,service,export,distributed]" \
+ && /opt/venv/bin/pip install ".[fast,service,export,distributed,postgres]" \
  && /opt/venv/bin/pip install "scikit-sparse==0.4.16"
 
 FROM python:3.11-slim-bookworm
