@@ -270,6 +270,7 @@ class JobStoreBase:
         raise NotImplementedError
 
     def close(self) -> None:
+        """Release the store's connections (and stop listening)."""
         raise NotImplementedError
 
     def listen(self, callback: Callable[[], None]) -> None:

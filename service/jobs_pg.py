@@ -205,12 +205,14 @@ class PostgresJobStore(JobStoreBase):
         return self.data_dir / "progress" / f"{job_id}.json"
 
     def release(self, job_id: str, count_attempt: bool = True) -> Job | None:
+        """As :meth:`JobStoreBase.release`, and wake the runners of every replica."""
         job = super().release(job_id, count_attempt)
         if job is not None:
             self._notify()
         return job
 
     def requeue_orphans(self) -> int:
+        """As :meth:`JobStoreBase.requeue_orphans`, and wake the runners of every replica."""
         n = super().requeue_orphans()
         if n:
             self._notify()
