@@ -118,3 +118,29 @@ def test_jobs_spread_over_two_replicas_are_each_run_once(replica):
     assert spread.submitted_to == [30, 30]
     assert (spread.lost, spread.run_twice, spread.claimed_twice) == (0, 0, 0)
     assert min(spread.completed_by) > 0, spread.completed_by  # both replicas ran jobs
+
+
+def test_postgres_results_and_keys_expire_with_their_job(postgres_url, tmp_path):
+    """Through the app on PostgreSQL: the record, its input, result and encoded formats
+    are gone once the job expires, and its Idempotency-Key makes a new job again."""
+    import psycopg
+
+    from tests.service.conftest import make_client
+
+    key = {"Idempotency-Key": "k"}
+    with make_client(job_store=postgres_url, data_dir=str(tmp_path), result_ttl_s=3.0,
+                     lease_s=0.6) as c:
+        job_id = c.post("/v1/jobs", content=body(6), headers={**JSON, **key}).json()["id"]
+        until(lambda: c.get(f"/v1/jobs/{job_id}").json()["status"] == "succeeded", 60, "done")
+        assert c.get(f"/v1/jobs/{job_id}/result").status_code == 200
+        with psycopg.connect(postgres_url) as conn:
+            names = {r[0] for r in conn.execute(
+                "SELECT name FROM flatten_job_files WHERE job_id = %s", (job_id,))}
+        assert names == {"input.bin", "result.bin", "result.json"}
+        until(lambda: c.get(f"/v1/jobs/{job_id}").status_code == 404, 30, "expiry")
+        with psycopg.connect(postgres_url) as conn:
+            left = conn.execute("SELECT count(*) FROM flatten_job_files").fetchone()[0]
+        assert left == 0
+        again = c.post("/v1/jobs", content=body(7), headers={**JSON, **key})
+        assert again.status_code == 202 and again.json()["id"] != job_id
+        assert "idempotent-replayed" not in again.headers

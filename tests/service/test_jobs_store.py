@@ -421,3 +421,23 @@ def test_postgres_unreachable_is_store_busy(tmp_path):
         PostgresJobStore(f"postgresql://flatten@127.0.0.1:{free_port()}/none", tmp_path,
                          busy_timeout_s=2.0)
     assert info.value.code == "store_busy" and "cannot be reached" in info.value.message
+
+
+def test_settings_choose_the_store(tmp_path, postgres_url):
+    from pydantic import ValidationError
+
+    from service.jobs import open_job_store
+    from service.jobs_pg import PostgresJobStore
+    from service.settings import Settings
+
+    with pytest.raises(ValidationError, match="postgresql://"):
+        Settings(_env_file=None, job_store="mysql://db/jobs")
+    sqlite = open_job_store(Settings(_env_file=None, data_dir=tmp_path / "a"))
+    pg = open_job_store(Settings(_env_file=None, data_dir=tmp_path / "b", job_store=postgres_url,
+                                 lease_s=7.0))
+    try:
+        assert type(sqlite) is JobStore and (tmp_path / "a" / "jobs.sqlite3").exists()
+        assert type(pg) is PostgresJobStore and pg.lease_s == 7.0
+    finally:
+        sqlite.close()
+        pg.close()
