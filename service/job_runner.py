@@ -84,8 +84,8 @@ class JobRunner:
         if n:
             log.warning("re-queued %d job(s) whose service stopped while running them", n)
         loop = asyncio.get_running_loop()
-        # another replica queued a job (PostgreSQL's LISTEN): claim now, not at the poll
-        self.store.listen(lambda: loop.call_soon_threadsafe(self._wake.set))
+        # a replica queued or cancelled a job (PostgreSQL's LISTEN): act now, not at the poll
+        self.store.listen(lambda event: loop.call_soon_threadsafe(self._on_store_event, event))
         self._tasks = [asyncio.create_task(self._claim_loop(), name="jobs-claim"),
                        asyncio.create_task(self._tick_loop(), name="jobs-tick")]
 
@@ -98,6 +98,14 @@ class JobRunner:
         for task in [*self._tasks, *self._running.values(), *self._side]:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
+
+    def _on_store_event(self, event: str) -> None:
+        if event.startswith("cancel "):
+            task = self._running.get(event.split(" ", 1)[1])
+            if task is not None:
+                task.cancel()
+        else:
+            self._wake.set()
 
     def wake(self) -> None:
         """A job was queued: look for work now rather than at the next poll."""

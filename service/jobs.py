@@ -273,9 +273,10 @@ class JobStoreBase:
         """Release the store's connections (and stop listening)."""
         raise NotImplementedError
 
-    def listen(self, callback: Callable[[], None]) -> None:
-        """Call ``callback`` (from another thread) when another process queues a job.
-        Without such a channel (SQLite) the runners find new jobs at their next poll."""
+    def listen(self, callback: Callable[[str], None]) -> None:
+        """Call ``callback(event)`` (from another thread) when any process queues a job
+        (``"queued"``) or asks for a running one to stop (``"cancel <id>"``). Without
+        such a channel (SQLite) the runners see both at their next poll or tick."""
 
     # -- shared logic -----------------------------------------------------------------
     def _one(self, query: str, **params: Any) -> Job | None:

@@ -154,7 +154,7 @@ class PostgresJobStore(JobStoreBase):
         (self.data_dir / "progress").mkdir(exist_ok=True)
         self._pool = _Pool(url, connect_timeout_s=busy_timeout_s,
                            lock_timeout_s=busy_timeout_s)
-        self._listeners: list[Callable[[], None]] = []
+        self._listeners: list[Callable[[str], None]] = []
         self._listening: threading.Thread | None = None
         self._stop = threading.Event()
         with _translated("schema"), self._pool.connection() as conn:
@@ -218,24 +218,32 @@ class PostgresJobStore(JobStoreBase):
             self._notify()
         return n
 
-    def _notify(self) -> None:
-        with contextlib.suppress(StoreBusy):  # a lost wake-up: the runners' poll finds it
-            self._rows("notify", event="queued")
+    def cancel(self, job_id: str) -> Job | None:
+        """As :meth:`JobStoreBase.cancel`; a running job's replica is told at once."""
+        job = super().cancel(job_id)
+        if job is not None and job.status == "running":
+            self._notify(f"cancel {job_id}")
+        return job
+
+    def _notify(self, event: str = "queued") -> None:
+        with contextlib.suppress(StoreBusy):  # lost: the runners' poll or tick finds it
+            self._rows("notify", event=event)
 
     # -- wake-ups ---------------------------------------------------------------------
-    def listen(self, callback: Callable[[], None]) -> None:
-        """Call ``callback`` (from the listening thread) whenever a job is queued, by any
-        replica; the connection is made again after the database comes back."""
+    def listen(self, callback: Callable[[str], None]) -> None:
+        """Call ``callback(event)`` (from the listening thread) whenever any replica queues
+        a job (``"queued"``) or flags a running one for cancellation (``"cancel <id>"``);
+        the connection is made again after the database comes back."""
         self._listeners.append(callback)
         if self._listening is None:
             self._listening = threading.Thread(target=self._listen, name="jobs-listen",
                                                daemon=True)
             self._listening.start()
 
-    def _wake(self) -> None:
+    def _tell(self, event: str) -> None:
         for callback in self._listeners:
             try:
-                callback()
+                callback(event)
             except RuntimeError:  # its event loop has closed: the runner stopped
                 pass
 
@@ -244,10 +252,10 @@ class PostgresJobStore(JobStoreBase):
             try:
                 with self._pool.connect() as conn:
                     conn.execute(f"LISTEN {CHANNEL}")
-                    self._wake()  # what was queued while it was away
+                    self._tell("queued")  # what was queued while it was away
                     while not self._stop.is_set():
-                        for _ in conn.notifies(timeout=0.5):
-                            self._wake()
+                        for note in conn.notifies(timeout=0.5):
+                            self._tell(note.payload)
             except psycopg.Error as exc:
                 log.warning("job store: listening stopped (%s); trying again", exc)
                 self._stop.wait(1.0)

@@ -362,3 +362,35 @@ def test_runner_cancel_now_stops_a_running_job_itself(tmp_path, monkeypatch):
         assert (store.get(early.id).status, store.get(early.id).attempts) == ("cancelled", 1)
 
     _run(tmp_path, Scripted(forever, forever), body)
+
+
+def test_runner_stops_a_job_another_replica_cancelled_when_told(postgres_url, tmp_path,
+                                                                monkeypatch):
+    """On PostgreSQL a DELETE on another replica reaches the runner by NOTIFY, not only at
+    its tick (an hour away, and blind to the flag here); the runner goes on with the next
+    job another replica queues."""
+    from service.jobs_pg import PostgresJobStore
+
+    forever = asyncio.Event()
+
+    async def main():
+        store = PostgresJobStore(postgres_url, tmp_path / "here", lease_s=3.0)
+        other = PostgresJobStore(postgres_url, tmp_path / "there", lease_s=3.0)
+        runner = JobRunner(store, Scripted(forever, b"ok"), _settings(), tick_s=3600.0)
+        monkeypatch.setattr(store, "cancel_requested", lambda ids: [])
+        await runner.start()
+        try:
+            job, _ = other.create(b"a", {"kind": "json"})
+            await _until(lambda: runner.running == 1, 30)
+            assert other.cancel(job.id).cancel_requested
+            await _until(_final(other, job.id), 30)
+            assert (other.get(job.id).status, other.get(job.id).attempts) == ("cancelled", 1)
+            second, _ = other.create(b"b", {"kind": "json"})
+            await _until(_final(other, second.id), 30)
+            assert other.get(second.id).status == "succeeded"
+        finally:
+            await runner.close()
+            store.close()
+            other.close()
+
+    asyncio.run(main())

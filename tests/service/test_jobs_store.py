@@ -397,18 +397,23 @@ def test_postgres_schema_is_migrated_once(postgres_url, tmp_path):
     assert rows == [(v, name) for v, name, _ in migrations()] and rows[0][0] == 1
 
 
-def test_postgres_wakes_listeners_when_another_store_queues(postgres_url, tmp_path):
+def test_postgres_tells_listeners_what_another_store_queued_or_cancelled(postgres_url,
+                                                                         tmp_path):
+    import queue
+
     from service.jobs_pg import PostgresJobStore
 
     listening = PostgresJobStore(postgres_url, tmp_path / "l1")
     other = PostgresJobStore(postgres_url, tmp_path / "l2")
-    woken = threading.Event()
+    events: queue.Queue = queue.Queue()
     try:
-        listening.listen(woken.set)
-        assert woken.wait(30)  # once on (re)connecting: what was queued meanwhile
-        woken.clear()
-        other.create(b"x", {})
-        assert woken.wait(30)
+        listening.listen(events.put)
+        assert events.get(timeout=30) == "queued"  # on (re)connecting: what came meanwhile
+        job, _ = other.create(b"x", {})
+        assert events.get(timeout=30) == "queued"
+        listening.claim()
+        other.cancel(job.id)  # another replica's DELETE of a job running here
+        assert events.get(timeout=30) == f"cancel {job.id}"
     finally:
         listening.close()
         other.close()
