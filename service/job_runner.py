@@ -90,20 +90,24 @@ class JobRunner:
                        asyncio.create_task(self._tick_loop(), name="jobs-tick")]
 
     async def close(self) -> None:
-        """Stop the loops; running jobs are stopped and left to be re-queued by the lease
-        (by this store at its next start, or by another replica)."""
+        """Stop the loops; running jobs are stopped and put back in the queue, uncounted
+        (where that cannot be recorded, the lease re-queues them)."""
         self._closing = True
+        held = list(self._running)
         for task in [*self._tasks, *self._running.values()]:
             task.cancel()
         for task in [*self._tasks, *self._running.values(), *self._side]:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
+        for job_id in held:  # a task cancelled before its first step never released its
+            with contextlib.suppress(FlattenError):  # job (a no-op where it did)
+                await asyncio.to_thread(self.store.release, job_id, False)
 
     def _on_store_event(self, event: str) -> None:
         if event.startswith("cancel "):
             task = self._running.get(event.split(" ", 1)[1])
-            if task is not None:
-                task.cancel()
+            if task is not None and not task.cancelling():  # once: cancel_now may have
+                task.cancel()  # come first, and a second cancel would cut its recording
         else:
             self._wake.set()
 
@@ -245,7 +249,7 @@ class JobRunner:
         await asyncio.to_thread(self.store.renew, ids)
         for job_id in await asyncio.to_thread(self.store.cancel_requested, ids):
             task = self._running.get(job_id)
-            if task is not None:
+            if task is not None and not task.cancelling():
                 task.cancel()
         if await asyncio.to_thread(self.store.requeue_orphans):
             self.wake()
@@ -253,7 +257,7 @@ class JobRunner:
 
     async def cancel_now(self, job_id: str) -> None:
         """Stop a job this runner is running (the DELETE route calls it for speed; other
-        replicas see the flag at their next tick)."""
+        replicas hear of it by the store's NOTIFY on PostgreSQL, else at their next tick)."""
         task = self._running.get(job_id)
-        if task is not None:
+        if task is not None and not task.cancelling():  # the store's NOTIFY may be first
             task.cancel()

@@ -87,6 +87,10 @@ def migrate(conn: psycopg.Connection) -> list[str]:
     return applied
 
 
+class _Stale(Exception):
+    """A connection kept for reuse was found broken at its first statement."""
+
+
 class _Pool:
     """Autocommit connections, made on demand and kept for reuse (at most ``keep`` idle);
     a broken one is dropped, so a restarted database is reconnected to at the next call."""
@@ -105,9 +109,12 @@ class _Pool:
         return psycopg.connect(self.url, **self._kwargs)
 
     @contextlib.contextmanager
-    def connection(self) -> Iterator[psycopg.Connection]:
-        with self._lock:
-            conn = self._idle.pop() if self._idle else None
+    def connection(self, fresh: bool = False) -> Iterator[psycopg.Connection]:
+        """A connection for one call (``fresh``: a new one, not one kept from before)."""
+        conn = None
+        if not fresh:
+            with self._lock:
+                conn = self._idle.pop() if self._idle else None
         if conn is None:
             conn = self.connect()
         try:
@@ -169,19 +176,44 @@ class PostgresJobStore(JobStoreBase):
         self._pool.close()
 
     def _rows(self, query: str, **params: Any) -> list[Any]:
-        with _translated(query), self._pool.connection() as conn:
+        def run(conn: psycopg.Connection) -> list[Any]:
             cur = conn.execute(self.QUERIES[query], params)
             return cur.fetchall() if cur.description is not None else []
 
+        return self._call(query, run)
+
+    def _call(self, what: str, work: Callable[[psycopg.Connection], Any]) -> Any:
+        """``work(connection)``, its errors translated; once more on a new connection when
+        a kept one turns out closed by the server meanwhile (it restarted, failed over):
+        its first statement failed, so nothing of the work was done."""
+        with _translated(what):
+            try:
+                return self._attempt(work, fresh=False)
+            except _Stale:
+                return self._attempt(work, fresh=True)
+
+    def _attempt(self, work: Callable[[psycopg.Connection], Any], fresh: bool) -> Any:
+        with self._pool.connection(fresh) as conn:
+            try:
+                return work(conn)
+            except psycopg.OperationalError:
+                if not fresh and conn.broken:
+                    raise _Stale from None
+                raise
+
     def _insert(self, job_id: str, data: bytes, row: dict[str, Any]) -> Job | None:
-        with _translated("new job"), self._pool.connection() as conn, conn.transaction():
-            inserted = conn.execute(self.QUERIES["insert_job"], row).fetchone()
-            if inserted is None:  # the key is taken (the UNIQUE index waited for its owner)
-                return None
-            conn.execute(self.QUERIES["put_file"], {"id": job_id, "name": self.INPUT,
-                                                    "data": data})
-            conn.execute(self.QUERIES["notify"], {"event": "queued"})
-        return _job(inserted)
+        def run(conn: psycopg.Connection) -> Any:
+            with conn.transaction():
+                inserted = conn.execute(self.QUERIES["insert_job"], row).fetchone()
+                if inserted is None:  # the key is taken (the UNIQUE index waited for it)
+                    return None
+                conn.execute(self.QUERIES["put_file"], {"id": job_id, "name": self.INPUT,
+                                                        "data": data})
+                conn.execute(self.QUERIES["notify"], {"event": "queued"})
+            return inserted
+
+        inserted = self._call("new job", run)
+        return None if inserted is None else _job(inserted)
 
     def _put_file(self, job_id: str, name: str, data: bytes) -> None:
         try:
@@ -190,9 +222,9 @@ class PostgresJobStore(JobStoreBase):
             log.info("job %s: gone before its %s was stored", job_id, name)
 
     def _get_file(self, job_id: str, name: str) -> bytes:
-        with _translated(name), self._pool.connection() as conn:
-            row = conn.execute(self.QUERIES["get_file"], {"id": job_id, "name": name},
-                               binary=True).fetchone()  # bytes as they are, not hex text
+        row = self._call(name, lambda conn: conn.execute(
+            self.QUERIES["get_file"], {"id": job_id, "name": name},
+            binary=True).fetchone())  # bytes as they are, not as hex text
         if row is None:
             raise FileNotFoundError(f"job {job_id}: no {name}")
         return bytes(row["data"])

@@ -376,12 +376,13 @@ def test_runner_stops_a_job_another_replica_cancelled_when_told(postgres_url, tm
     async def main():
         store = PostgresJobStore(postgres_url, tmp_path / "here", lease_s=3.0)
         other = PostgresJobStore(postgres_url, tmp_path / "there", lease_s=3.0)
-        runner = JobRunner(store, Scripted(forever, b"ok"), _settings(), tick_s=3600.0)
+        executor = Scripted(forever, b"ok")
+        runner = JobRunner(store, executor, _settings(), tick_s=3600.0)
         monkeypatch.setattr(store, "cancel_requested", lambda ids: [])
         await runner.start()
         try:
             job, _ = other.create(b"a", {"kind": "json"})
-            await _until(lambda: runner.running == 1, 30)
+            await _until(lambda: executor.calls == 1, 30)  # in its (endless) work
             assert other.cancel(job.id).cancel_requested
             await _until(_final(other, job.id), 30)
             assert (other.get(job.id).status, other.get(job.id).attempts) == ("cancelled", 1)

@@ -446,3 +446,34 @@ def test_settings_choose_the_store(tmp_path, postgres_url):
     finally:
         sqlite.close()
         pg.close()
+
+
+def test_postgres_connections_closed_by_the_server_are_made_again(postgres_url, tmp_path):
+    """The database drops every connection (a restart, a failover): the next calls
+    succeed on new connections, and the listener comes back and hears new jobs again."""
+    import queue
+
+    import psycopg
+
+    from service.jobs_pg import PostgresJobStore
+
+    store = PostgresJobStore(postgres_url, tmp_path / "s")
+    other = PostgresJobStore(postgres_url, tmp_path / "o")
+    events: queue.Queue = queue.Queue()
+    try:
+        store.listen(events.put)
+        assert events.get(timeout=30) == "queued"
+        job, _ = store.create(b"x", {})
+        assert events.get(timeout=30) == "queued"
+        with psycopg.connect(postgres_url, autocommit=True) as admin:
+            dropped = admin.execute(
+                "SELECT count(pg_terminate_backend(pid)) FROM pg_stat_activity WHERE "
+                "datname = current_database() AND pid <> pg_backend_pid()").fetchone()[0]
+        assert dropped >= 2  # the store's kept connection and its listener's
+        assert store.get(job.id).status == "queued"  # not StoreBusy: made again
+        assert events.get(timeout=30) == "queued"  # the listener is back
+        other.create(b"y", {})
+        assert events.get(timeout=30) == "queued"
+    finally:
+        store.close()
+        other.close()
