@@ -9,8 +9,10 @@ the store), and deletes expired results. A job whose worker died is re-queued up
 ``job_max_attempts`` tries; an overloaded or workerless pool puts it back in the queue.
 A store that cannot be written (a full disk, a lock held too long) never stops the loops:
 the claim waits for the next poll; a finished job whose result cannot be stored keeps it
-and tries again every tick, still running under its lease (the work is not redone); any
-other state that cannot be recorded is left to the lease, which re-queues the job.
+and tries again every tick, still running under its lease (the work is not redone); a job
+whose other state cannot be recorded is put back in the queue at a later tick that can
+write. Leases re-queue only the jobs of other services (dead, or this one before a
+restart): a runner late to renew its own on a busy machine does not get its job run twice.
 """
 
 from __future__ import annotations
@@ -76,6 +78,9 @@ class JobRunner:
         self._wake = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         self._side: set[asyncio.Task] = set()
+        #: Jobs whose state could not be recorded: released (re-queued) at the next tick
+        #: that can write (the store never takes its own jobs for orphans).
+        self._abandoned: set[str] = set()
         self._closing = False
 
     async def start(self) -> None:
@@ -150,16 +155,19 @@ class JobRunner:
             side.add_done_callback(self._side.discard)
 
     async def _mark_cancelled(self, job_id: str) -> None:
-        with contextlib.suppress(FlattenError):  # not recorded: its lease re-queues it
+        try:
             if await asyncio.to_thread(self.store.mark_cancelled, job_id) is not None:
                 self._count("cancelled")
+        except FlattenError:  # not recorded: put back in the queue at the next tick
+            self._abandoned.add(job_id)
 
     async def _run_recorded(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
         try:
             await self._run(job_id, params, attempts)
         except FlattenError as exc:  # the outcome could not be recorded (full or locked)
-            log.error("job %s: could not record its state (%s); its lease will put it "
-                      "back in the queue", job_id, exc.message)
+            log.error("job %s: could not record its state (%s); it goes back in the "
+                      "queue once the store can be written", job_id, exc.message)
+            self._abandoned.add(job_id)
             await asyncio.sleep(self.tick_s)
 
     async def _run(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
@@ -244,9 +252,14 @@ class JobRunner:
                 log.exception("job runner tick failed")
 
     async def _tick(self) -> None:
-        """Renew leases, stop cancelled jobs, re-queue orphans, expire old results."""
+        """Renew leases, stop cancelled jobs, release the jobs given up, re-queue orphans,
+        expire old results."""
         ids = list(self._running)
         await asyncio.to_thread(self.store.renew, ids)
+        for job_id in [i for i in self._abandoned if i not in self._running]:
+            await asyncio.to_thread(self.store.release, job_id)  # raises: the next tick
+            self._abandoned.discard(job_id)
+            self.wake()
         for job_id in await asyncio.to_thread(self.store.cancel_requested, ids):
             task = self._running.get(job_id)
             if task is not None and not task.cancelling():

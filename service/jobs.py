@@ -404,8 +404,12 @@ class JobStoreBase:
         return [row["id"] for row in self._rows("cancel_requested", ids=list(job_ids))]
 
     def requeue_orphans(self) -> int:
-        """Put running jobs whose lease ran out back in the queue; returns how many."""
-        return len(self._rows("requeue_orphans", now=time.time()))
+        """Put running jobs whose lease ran out back in the queue; returns how many.
+
+        Only other stores' jobs (of a service that died, or of this one before a restart):
+        a lease this store's own runner was late to renew (a busy machine) does not make
+        its job run twice; the runner releases what it gives up (:meth:`release`)."""
+        return len(self._rows("requeue_orphans", now=time.time(), owner=self.owner))
 
     def expire(self, now: float | None = None) -> int:
         """Delete finished jobs past ``expires_at`` with their files; returns how many.

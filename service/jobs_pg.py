@@ -43,19 +43,20 @@ CHANNEL = "flatten_jobs"
 def _translated(what: str) -> Iterator[None]:
     """A full disk on the database server becomes :class:`InsufficientStorage` (507); a
     database that cannot be reached, or a lock held past the timeout, :class:`StoreBusy`
-    (503, retry)."""
+    (503, retry). The database's own words go to the log, not to the client (they name
+    hosts and files)."""
     try:
         yield
     except (pg_errors.DiskFull, pg_errors.OutOfMemory) as exc:
-        raise InsufficientStorage(
-            f"The job database is full ({what}: {exc.diag.message_primary}); retry later "
-            "or ask the operator to free space.") from None
+        log.error("job store: %s: %s", what, exc)
+        raise InsufficientStorage(f"The job database is full ({what}); retry later or ask "
+                                  "the operator to free space.") from None
     except (pg_errors.LockNotAvailable, pg_errors.QueryCanceled) as exc:
-        raise StoreBusy(f"The job store is busy ({what}: {exc.diag.message_primary}); "
-                        "retry shortly.") from None
+        log.warning("job store: %s: %s", what, exc)
+        raise StoreBusy(f"The job store is busy ({what}); retry shortly.") from None
     except psycopg.OperationalError as exc:
-        raise StoreBusy(f"The job store cannot be reached ({what}: {exc}); retry "
-                        "shortly.") from None
+        log.warning("job store: %s: %s", what, exc)
+        raise StoreBusy(f"The job store cannot be reached ({what}); retry shortly.") from None
 
 
 def migrations() -> list[tuple[int, str, str]]:

@@ -87,9 +87,11 @@ SELECT id FROM flatten_jobs
 WHERE cancel_requested AND status = 'running' AND id = ANY(%(ids)s);
 
 -- name: requeue_orphans
--- Running jobs whose lease ran out (their service died) go back to the queue.
+-- Other stores' running jobs whose lease ran out (their service died) go back to the
+-- queue; this store's own are its runner's to release.
 UPDATE flatten_jobs SET status = 'queued', owner = NULL, lease_until = NULL, progress = NULL
 WHERE status = 'running' AND lease_until < flatten_now()
+  AND owner IS DISTINCT FROM %(owner)s
 RETURNING id;
 
 -- name: expire_jobs

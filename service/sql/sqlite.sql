@@ -75,9 +75,10 @@ SELECT id FROM jobs WHERE cancel_requested = 1 AND status = 'running'
   AND id IN (SELECT value FROM json_each(:ids));
 
 -- name: requeue_orphans
--- Running jobs whose lease ran out (their service died) go back to the queue.
+-- Other stores' running jobs whose lease ran out (their service died) go back to the
+-- queue; this store's own are its runner's to release.
 UPDATE jobs SET status = 'queued', owner = NULL, lease_until = NULL, progress = NULL
-WHERE status = 'running' AND lease_until < :now
+WHERE status = 'running' AND lease_until < :now AND owner IS NOT :owner
 RETURNING id;
 
 -- name: expire_jobs

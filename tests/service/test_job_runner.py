@@ -282,21 +282,62 @@ def test_runner_asks_the_store_once_a_poll(tmp_path, monkeypatch, claim_fails):
     _run(tmp_path, Scripted(), body)
 
 
-def test_runner_outcome_not_recorded_is_logged_and_left_to_the_lease(tmp_path, caplog,
-                                                                     monkeypatch):
+def test_runner_outcome_not_recorded_is_logged_and_put_back_in_the_queue(tmp_path, caplog,
+                                                                         monkeypatch):
+    """The failure of a job cannot be stored (a full disk): logged, and the job goes back
+    in the queue once the store can be written again; run again, its failure is kept."""
     async def body(store, runner):
-        def full(*args):
-            raise InsufficientStorage("the disk is full")
+        real_fail, refused = store.fail, []
 
-        monkeypatch.setattr(store, "fail", full)
+        def full_once(*args):
+            if not refused:
+                refused.append(args[0])
+                raise InsufficientStorage("the disk is full")
+            return real_fail(*args)
+
+        monkeypatch.setattr(store, "fail", full_once)
         job, _ = store.create(b"a", {"kind": "json"})
         runner.wake()
-        await _until(lambda: any("could not record" in r.getMessage()
-                                 for r in caplog.records))
-        assert store.get(job.id).status == "running"  # re-queued when its lease runs out
+        await _until(_final(store, job.id))
+        assert any("could not record" in r.getMessage() for r in caplog.records)
+        failed = store.get(job.id)
+        assert (failed.status, failed.attempts, refused) == ("failed", 2, [job.id])
+        assert failed.error["code"] == "mesh_not_disk"
 
+    bad = MeshNotDisk("a handle", handles=1)
     with caplog.at_level(logging.ERROR, logger="service.jobs"):
-        _run(tmp_path, Scripted(MeshNotDisk("a handle", handles=1)), body)
+        _run(tmp_path, Scripted(bad, bad), body)
+
+
+def test_runner_never_takes_its_own_late_lease_for_an_orphan(tmp_path):
+    """Its renewals stop (a stalled event loop) past the lease: its own tick does not
+    re-queue the job it is still running (it would run twice); another store would."""
+    release = asyncio.Event()
+
+    async def body(store, runner):
+        job, _ = store.create(b"a", {"kind": "json"})
+        await _until(lambda: executor.calls == 1)
+        store.renew = lambda ids: None  # the renewals are late, every one
+
+        def lease_over() -> bool:
+            row = store._db.execute("SELECT lease_until FROM jobs WHERE id = ?",
+                                    (job.id,)).fetchone()
+            return row[0] < time.time()
+
+        await _until(lease_over, 30)
+        ticks, real_expire = [], store.expire
+        store.expire = lambda: ticks.append(1) or real_expire()  # the last step of a tick
+        await _until(lambda: len(ticks) >= 3, 30)  # three whole ticks with the lease over
+        assert (store.get(job.id).status, store.get(job.id).attempts) == ("running", 1)
+        other = JobStore(tmp_path, lease_s=0.6)
+        try:
+            assert other.requeue_orphans() == 1  # a service that died: taken back
+        finally:
+            other.close()
+            release.set()
+
+    executor = Scripted(release, b"ok", slots=1)
+    _run(tmp_path, executor, body)
 
 
 @pytest.mark.parametrize("lease_s", [30.0, 3.0])

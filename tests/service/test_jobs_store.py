@@ -111,24 +111,31 @@ def test_idempotency_key_returns_same_job(store):
 
 
 def test_orphaned_running_job_is_requeued_after_lease(make_store):
-    store = make_store(lease_s=1.0)
+    """Another store (a replica, or this service after a restart) takes back a job whose
+    lease ran out; the store running it never does (it releases what it gives up)."""
+    store, other = make_store(lease_s=1.0), make_store(lease_s=1.0)
     job, _ = store.create(b"a", {})
     store.claim()
-    assert store.requeue_orphans() == 0  # lease still valid
-    until(lambda: store.requeue_orphans() == 1, 30, "lease ran out")
+    assert other.requeue_orphans() == 0  # lease still valid
+
+    def taken_back() -> bool:
+        assert store.requeue_orphans() == 0  # never its own
+        return other.requeue_orphans() == 1
+
+    until(taken_back, 30, "lease ran out")
     again = store.claim()
     assert again.id == job.id and again.attempts == 2
 
 
 def test_renew_keeps_lease(make_store):
     """Renewed again and again for three leases, the job is never taken for an orphan."""
-    store = make_store(lease_s=0.5)
+    store, other = make_store(lease_s=0.5), make_store(lease_s=0.5)
     job, _ = store.create(b"a", {})
     store.claim()
     t0 = time.monotonic()
     while time.monotonic() - t0 < 1.5:
         store.renew([job.id])
-        assert store.requeue_orphans() == 0
+        assert other.requeue_orphans() == 0
         time.sleep(0.02)
     assert store.get(job.id).status == "running" and store.get(job.id).attempts == 1
 
@@ -477,3 +484,24 @@ def test_postgres_connections_closed_by_the_server_are_made_again(postgres_url, 
     finally:
         store.close()
         other.close()
+
+
+def test_postgres_lock_held_past_the_timeout_is_store_busy(postgres_url, tmp_path):
+    """A job row another transaction keeps locked: a write to it waits busy_timeout_s
+    (PostgreSQL's lock_timeout), then 503 store_busy; reads go on meanwhile."""
+    import psycopg
+
+    from service.jobs_pg import PostgresJobStore
+
+    store = PostgresJobStore(postgres_url, tmp_path, busy_timeout_s=1.0)
+    try:
+        job, _ = store.create(b"x", {})
+        with psycopg.connect(postgres_url) as other:  # a transaction, held open
+            other.execute("SELECT id FROM flatten_jobs WHERE id = %s FOR UPDATE", (job.id,))
+            with pytest.raises(StoreBusy) as info:
+                store.cancel(job.id)
+            assert info.value.code == "store_busy" and "busy" in info.value.message
+            assert store.get(job.id).status == "queued"
+        assert store.cancel(job.id).status == "cancelled"  # free again
+    finally:
+        store.close()
