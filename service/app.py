@@ -21,7 +21,7 @@ from .callbacks import CallbackSender
 from .errors import PROBLEM_MEDIA_TYPE, install_handlers
 from .executor import make_executor
 from .job_runner import JobRunner
-from .jobs import JobStore
+from .jobs import open_job_store
 from .limits import BodyLimitMiddleware
 from .metrics import MetricsMiddleware, ServiceMetrics
 from .quotas import JobQuota, TokenBuckets
@@ -83,8 +83,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         service_metrics.watch(lambda: executor.stats().queued,
                               lambda: executor.stats().running,
                               lambda: executor.stats().alive)
-        store = JobStore(settings.data_dir, result_ttl_s=settings.result_ttl_s,
-                         lease_s=settings.lease_s)
+        store = open_job_store(settings)
         callbacks = (CallbackSender(settings, lambda job: jobs.job_info(job)
                                     .model_dump_json().encode())
                      if settings.callback_hosts else None)

@@ -9,8 +9,10 @@ the store), and deletes expired results. A job whose worker died is re-queued up
 ``job_max_attempts`` tries; an overloaded or workerless pool puts it back in the queue.
 A store that cannot be written (a full disk, a lock held too long) never stops the loops:
 the claim waits for the next poll; a finished job whose result cannot be stored keeps it
-and tries again every tick, still running under its lease (the work is not redone); any
-other state that cannot be recorded is left to the lease, which re-queues the job.
+and tries again every tick, still running under its lease (the work is not redone); a job
+whose other state cannot be recorded is put back in the queue at a later tick that can
+write. Leases re-queue only the jobs of other services (dead, or this one before a
+restart): a runner late to renew its own on a busy machine does not get its job run twice.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from . import work
 from .callbacks import CallbackSender
 from .errors import InsufficientStorage, StoreBusy, problem_body
 from .executor import Executor
-from .jobs import Job, JobStore
+from .jobs import Job, JobStoreBase
 from .metrics import ServiceMetrics
 from .settings import Settings
 
@@ -53,7 +55,8 @@ class JobRunner:
 
     Parameters
     ----------
-    store : JobStore
+    store : JobStoreBase
+        SQLite or PostgreSQL (:func:`service.jobs.open_job_store`).
     executor : Executor
     settings : Settings
         ``job_timeout_s``, ``job_max_attempts``, the mesh limits and ``problem_type_base``.
@@ -66,7 +69,7 @@ class JobRunner:
         Sends the callback of each job this runner ends (:meth:`ended`).
     """
 
-    def __init__(self, store: JobStore, executor: Executor, settings: Settings,
+    def __init__(self, store: JobStoreBase, executor: Executor, settings: Settings,
                  metrics: ServiceMetrics | None = None, tick_s: float | None = None,
                  callbacks: CallbackSender | None = None) -> None:
         self.callbacks = callbacks
@@ -80,6 +83,9 @@ class JobRunner:
         self._wake = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         self._side: set[asyncio.Task] = set()
+        #: Jobs whose state could not be recorded: released (re-queued) at the next tick
+        #: that can write (the store never takes its own jobs for orphans).
+        self._abandoned: set[str] = set()
         self._closing = False
 
     async def start(self) -> None:
@@ -87,18 +93,33 @@ class JobRunner:
         n = await asyncio.to_thread(self.store.requeue_orphans)
         if n:
             log.warning("re-queued %d job(s) whose service stopped while running them", n)
+        loop = asyncio.get_running_loop()
+        # a replica queued or cancelled a job (PostgreSQL's LISTEN): act now, not at the poll
+        self.store.listen(lambda event: loop.call_soon_threadsafe(self._on_store_event, event))
         self._tasks = [asyncio.create_task(self._claim_loop(), name="jobs-claim"),
                        asyncio.create_task(self._tick_loop(), name="jobs-tick")]
 
     async def close(self) -> None:
-        """Stop the loops; running jobs are stopped and left to be re-queued by the lease
-        (by this store at its next start, or by another replica)."""
+        """Stop the loops; running jobs are stopped and put back in the queue, uncounted
+        (where that cannot be recorded, the lease re-queues them)."""
         self._closing = True
+        held = list(self._running)
         for task in [*self._tasks, *self._running.values()]:
             task.cancel()
         for task in [*self._tasks, *self._running.values(), *self._side]:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
+        for job_id in held:  # a task cancelled before its first step never released its
+            with contextlib.suppress(FlattenError):  # job (a no-op where it did)
+                await asyncio.to_thread(self.store.release, job_id, False)
+
+    def _on_store_event(self, event: str) -> None:
+        if event.startswith("cancel "):
+            task = self._running.get(event.split(" ", 1)[1])
+            if task is not None and not task.cancelling():  # once: cancel_now may have
+                task.cancel()  # come first, and a second cancel would cut its recording
+        else:
+            self._wake.set()
 
     def wake(self) -> None:
         """A job was queued: look for work now rather than at the next poll."""
@@ -145,18 +166,22 @@ class JobRunner:
             side.add_done_callback(self._side.discard)
 
     async def _mark_cancelled(self, job_id: str) -> None:
-        with contextlib.suppress(FlattenError):  # not recorded: its lease re-queues it
+        try:
             job = await asyncio.to_thread(self.store.mark_cancelled, job_id)
-            if job is not None:
-                self._count("cancelled")
-                self.ended(job)
+        except FlattenError:  # not recorded: put back in the queue at the next tick
+            self._abandoned.add(job_id)
+            return
+        if job is not None:
+            self._count("cancelled")
+            self.ended(job)
 
     async def _run_recorded(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
         try:
             await self._run(job_id, params, attempts)
         except FlattenError as exc:  # the outcome could not be recorded (full or locked)
-            log.error("job %s: could not record its state (%s); its lease will put it "
-                      "back in the queue", job_id, exc.message)
+            log.error("job %s: could not record its state (%s); it goes back in the "
+                      "queue once the store can be written", job_id, exc.message)
+            self._abandoned.add(job_id)
             await asyncio.sleep(self.tick_s)
 
     async def _run(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
@@ -241,12 +266,17 @@ class JobRunner:
                 log.exception("job runner tick failed")
 
     async def _tick(self) -> None:
-        """Renew leases, stop cancelled jobs, re-queue orphans, expire old results."""
+        """Renew leases, stop cancelled jobs, release the jobs given up, re-queue orphans,
+        expire old results."""
         ids = list(self._running)
         await asyncio.to_thread(self.store.renew, ids)
+        for job_id in [i for i in self._abandoned if i not in self._running]:
+            await asyncio.to_thread(self.store.release, job_id)  # raises: the next tick
+            self._abandoned.discard(job_id)
+            self.wake()
         for job_id in await asyncio.to_thread(self.store.cancel_requested, ids):
             task = self._running.get(job_id)
-            if task is not None:
+            if task is not None and not task.cancelling():
                 task.cancel()
         if await asyncio.to_thread(self.store.requeue_orphans):
             self.wake()
@@ -254,7 +284,7 @@ class JobRunner:
 
     async def cancel_now(self, job_id: str) -> None:
         """Stop a job this runner is running (the DELETE route calls it for speed; other
-        replicas see the flag at their next tick)."""
+        replicas hear of it by the store's NOTIFY on PostgreSQL, else at their next tick)."""
         task = self._running.get(job_id)
-        if task is not None:
+        if task is not None and not task.cancelling():  # the store's NOTIFY may be first
             task.cancel()

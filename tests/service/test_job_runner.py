@@ -282,21 +282,62 @@ def test_runner_asks_the_store_once_a_poll(tmp_path, monkeypatch, claim_fails):
     _run(tmp_path, Scripted(), body)
 
 
-def test_runner_outcome_not_recorded_is_logged_and_left_to_the_lease(tmp_path, caplog,
-                                                                     monkeypatch):
+def test_runner_outcome_not_recorded_is_logged_and_put_back_in_the_queue(tmp_path, caplog,
+                                                                         monkeypatch):
+    """The failure of a job cannot be stored (a full disk): logged, and the job goes back
+    in the queue once the store can be written again; run again, its failure is kept."""
     async def body(store, runner):
-        def full(*args):
-            raise InsufficientStorage("the disk is full")
+        real_fail, refused = store.fail, []
 
-        monkeypatch.setattr(store, "fail", full)
+        def full_once(*args):
+            if not refused:
+                refused.append(args[0])
+                raise InsufficientStorage("the disk is full")
+            return real_fail(*args)
+
+        monkeypatch.setattr(store, "fail", full_once)
         job, _ = store.create(b"a", {"kind": "json"})
         runner.wake()
-        await _until(lambda: any("could not record" in r.getMessage()
-                                 for r in caplog.records))
-        assert store.get(job.id).status == "running"  # re-queued when its lease runs out
+        await _until(_final(store, job.id))
+        assert any("could not record" in r.getMessage() for r in caplog.records)
+        failed = store.get(job.id)
+        assert (failed.status, failed.attempts, refused) == ("failed", 2, [job.id])
+        assert failed.error["code"] == "mesh_not_disk"
 
+    bad = MeshNotDisk("a handle", handles=1)
     with caplog.at_level(logging.ERROR, logger="service.jobs"):
-        _run(tmp_path, Scripted(MeshNotDisk("a handle", handles=1)), body)
+        _run(tmp_path, Scripted(bad, bad), body)
+
+
+def test_runner_never_takes_its_own_late_lease_for_an_orphan(tmp_path):
+    """Its renewals stop (a stalled event loop) past the lease: its own tick does not
+    re-queue the job it is still running (it would run twice); another store would."""
+    release = asyncio.Event()
+
+    async def body(store, runner):
+        job, _ = store.create(b"a", {"kind": "json"})
+        await _until(lambda: executor.calls == 1)
+        store.renew = lambda ids: None  # the renewals are late, every one
+
+        def lease_over() -> bool:
+            row = store._db.execute("SELECT lease_until FROM jobs WHERE id = ?",
+                                    (job.id,)).fetchone()
+            return row[0] < time.time()
+
+        await _until(lease_over, 30)
+        ticks, real_expire = [], store.expire
+        store.expire = lambda: ticks.append(1) or real_expire()  # the last step of a tick
+        await _until(lambda: len(ticks) >= 3, 30)  # three whole ticks with the lease over
+        assert (store.get(job.id).status, store.get(job.id).attempts) == ("running", 1)
+        other = JobStore(tmp_path, lease_s=0.6)
+        try:
+            assert other.requeue_orphans() == 1  # a service that died: taken back
+        finally:
+            other.close()
+            release.set()
+
+    executor = Scripted(release, b"ok", slots=1)
+    _run(tmp_path, executor, body)
 
 
 @pytest.mark.parametrize("lease_s", [30.0, 3.0])
@@ -351,6 +392,7 @@ def test_runner_cancel_now_stops_a_running_job_itself(tmp_path, monkeypatch):
         await runner.cancel_now(job.id)
         await _until(_final(store, job.id), limit=60.0)
         assert store.get(job.id).status == "cancelled"
+        await _until(lambda: runner.running == 0)  # its task gone too, not only its record
         early, _ = store.create(b"b", {"kind": "json"})
         runner.wake()
         while runner.running == 0:  # no await in between: its task cannot have started
@@ -361,3 +403,36 @@ def test_runner_cancel_now_stops_a_running_job_itself(tmp_path, monkeypatch):
         assert (store.get(early.id).status, store.get(early.id).attempts) == ("cancelled", 1)
 
     _run(tmp_path, Scripted(forever, forever), body)
+
+
+def test_runner_stops_a_job_another_replica_cancelled_when_told(postgres_url, tmp_path,
+                                                                monkeypatch):
+    """On PostgreSQL a DELETE on another replica reaches the runner by NOTIFY, not only at
+    its tick (an hour away, and blind to the flag here); the runner goes on with the next
+    job another replica queues."""
+    from service.jobs_pg import PostgresJobStore
+
+    forever = asyncio.Event()
+
+    async def main():
+        store = PostgresJobStore(postgres_url, tmp_path / "here", lease_s=3.0)
+        other = PostgresJobStore(postgres_url, tmp_path / "there", lease_s=3.0)
+        executor = Scripted(forever, b"ok")
+        runner = JobRunner(store, executor, _settings(), tick_s=3600.0)
+        monkeypatch.setattr(store, "cancel_requested", lambda ids: [])
+        await runner.start()
+        try:
+            job, _ = other.create(b"a", {"kind": "json"})
+            await _until(lambda: executor.calls == 1, 30)  # in its (endless) work
+            assert other.cancel(job.id).cancel_requested
+            await _until(_final(other, job.id), 30)
+            assert (other.get(job.id).status, other.get(job.id).attempts) == ("cancelled", 1)
+            second, _ = other.create(b"b", {"kind": "json"})
+            await _until(_final(other, second.id), 30)
+            assert other.get(second.id).status == "succeeded"
+        finally:
+            await runner.close()
+            store.close()
+            other.close()
+
+    asyncio.run(main())
