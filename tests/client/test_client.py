@@ -44,7 +44,8 @@ NEFERTITI = DATA / "nefertiti.off"
 #: Options whose result does not depend on the clock (the default release stops on time).
 FIXED = {"relax": "none"}
 #: The first bytes of each binary format.
-MAGIC = {"glb": b"glTF", "png": b"\x89PNG\r\n\x1a\n", "svg": b"<?xml", "dxf": b"  0\nSECTION"}
+MAGIC = {"glb": b"glTF", "png": b"\x89PNG\r\n\x1a\n", "svg": b"<?xml", "dxf": b"  0\nSECTION",
+         "dxf-aama": b"  0\nSECTION"}
 
 
 def _in_process(test_client: TestClient, **kwargs) -> FlattenClient:
@@ -233,7 +234,8 @@ def test_methods_and_readiness(app_client):
     assert {"n_v", "max_strain"} <= set(methods.parameters)
     assert "units" in methods.export_parameters
     ready = c.ready()
-    assert ready.status == "ready" and ready.workers == 2 and c.health().status == "ok"
+    # two workers and the small-mesh lane's one (FLATTEN_SMALL_LANE_WORKERS)
+    assert ready.status == "ready" and ready.workers == 3 and c.health().status == "ok"
 
 
 # Over a real socket.
