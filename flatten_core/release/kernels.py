@@ -1,5 +1,6 @@
 """Compiled per-face loops of the releases (numba): for the metric polish one pass for the
-objective's sums, one for its gradient, one for the flip-free step bound; for the
+objective's sums, one for its gradient, one for both (a trial step the line search is
+likely to take), one for the flip-free step bound; for the
 symmetric Dirichlet release the Jacobians and the energy.
 
 Each replaces some twenty numpy passes over (m,) temporaries with one loop over the
@@ -16,8 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["metric_sums", "metric_gradient", "flip_free_bound", "all_positive",
-           "lbfgs_first_loop", "lbfgs_second_loop", "jacobians",
+__all__ = ["metric_sums", "metric_gradient", "metric_sums_gradient", "flip_free_bound",
+           "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "jacobians",
            "symmetric_dirichlet_energy", "warm"]
 
 
@@ -25,7 +26,8 @@ __all__ = ["metric_sums", "metric_gradient", "flip_free_bound", "all_positive",
 def metric_sums(uv, faces, areas, lengths, delta, barrier_ratio, max_strain):  # pragma: no cover
     """Sums over the faces of ``uv (n, 2)``: ``(es, ec, barrier, exact_es, exact_ec,
     strain_barrier, feasible)``, each un-normalised (divide by the total area or length);
-    ``max_strain <= 0`` means no strain cap; ``feasible`` is 0 when an edge is past the cap.
+    ``max_strain <= 0`` means no strain cap; ``feasible`` is 0 when an edge is past the cap
+    (the sums then stop there).
     """
     m = faces.shape[0]
     es = 0.0
@@ -34,7 +36,6 @@ def metric_sums(uv, faces, areas, lengths, delta, barrier_ratio, max_strain):  #
     xes = 0.0
     xec = 0.0
     sbar = 0.0
-    feasible = 1.0
     near_at = 0.1 * max_strain
     for t in range(m):
         i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
@@ -69,12 +70,12 @@ def metric_sums(uv, faces, areas, lengths, delta, barrier_ratio, max_strain):  #
             xec += abs(dl)
             if max_strain > 0:
                 margin = max_strain - abs(dl) / l0
-                if margin <= 0:
-                    feasible = 0.0
-                elif margin < near_at:
+                if margin <= 0:  # infeasible: the partial sums are for no use
+                    return es, ec, bar, xes, xec, sbar, 0.0
+                if margin < near_at:
                     lm = math.log(margin / near_at)
                     sbar += l0 * lm * lm
-    return es, ec, bar, xes, xec, sbar, feasible
+    return es, ec, bar, xes, xec, sbar, 1.0
 
 
 @njit(cache=True, fastmath=False)
@@ -132,6 +133,82 @@ def metric_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_strain,
             g[ia, 0] -= c * ex
             g[ia, 1] -= c * ey
     return g
+
+
+@njit(cache=True, fastmath=False)
+def metric_sums_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_strain,
+                         wa, wl, wb, ws):  # pragma: no cover
+    """:func:`metric_sums` and :func:`metric_gradient` (weights ``wa, wl, wb, ws``) in one
+    pass, each bit-identical to its own kernel's; stops at the first edge past the cap
+    (``feasible`` 0: the sums and gradient are then partial, for no use)."""
+    n = uv.shape[0]
+    g = np.zeros((n, 2))
+    m = faces.shape[0]
+    es = 0.0
+    ec = 0.0
+    bar = 0.0
+    xes = 0.0
+    xec = 0.0
+    sbar = 0.0
+    near_at = 0.1 * max_strain
+    tiny = 1e-300
+    for t in range(m):
+        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+        x0, y0 = uv[i0, 0], uv[i0, 1]
+        x1, y1 = uv[i1, 0], uv[i1, 1]
+        x2, y2 = uv[i2, 0], uv[i2, 1]
+        a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
+        at = areas[t]
+        xes += abs(abs(a) - at)
+        ga = 0.0
+        if a > 0:
+            da = a - at
+            eps = delta * at
+            root = math.sqrt(da * da + eps * eps)
+            es += root - eps
+            ga = wa * da / root
+            r = a / at
+            if r < barrier_ratio:
+                lg = math.log(r / barrier_ratio)
+                bar += at * lg * lg
+                ga += wb * 2.0 * at * lg / a
+        if ga != 0.0:
+            g[i0, 0] += -0.5 * ga * (y2 - y1)
+            g[i0, 1] += 0.5 * ga * (x2 - x1)
+            g[i1, 0] += -0.5 * ga * (y0 - y2)
+            g[i1, 1] += 0.5 * ga * (x0 - x2)
+            g[i2, 0] += -0.5 * ga * (y1 - y0)
+            g[i2, 1] += 0.5 * ga * (x1 - x0)
+        for k in range(3):
+            if k == 0:
+                ia, ib, ex, ey = i0, i1, x1 - x0, y1 - y0
+            elif k == 1:
+                ia, ib, ex, ey = i1, i2, x2 - x1, y2 - y1
+            else:
+                ia, ib, ex, ey = i2, i0, x0 - x2, y0 - y2
+            length = math.sqrt(ex * ex + ey * ey)
+            l0 = lengths[t, k]
+            dl = length - l0
+            eps = delta * l0
+            root = math.sqrt(dl * dl + eps * eps)
+            ec += root - eps
+            xec += abs(dl)
+            dv = wl * dl / root
+            if max_strain > 0:
+                margin = max_strain - abs(dl) / l0
+                if margin <= 0:
+                    return es, ec, bar, xes, xec, sbar, 0.0, g
+                if margin < near_at:
+                    lm = math.log(margin / near_at)
+                    sbar += l0 * lm * lm
+                    sgn = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
+                    dv -= ws * 2.0 * lm / margin * sgn
+            c = dv / max(length, tiny)
+            g[ib, 0] += c * ex
+            g[ib, 1] += c * ey
+            g[ia, 0] -= c * ex
+            g[ia, 1] -= c * ey
+    return es, ec, bar, xes, xec, sbar, 1.0, g
 
 
 @njit(cache=True, fastmath=False)
@@ -277,6 +354,7 @@ def warm() -> None:
     guarded = np.ones(1, dtype=np.bool_)
     metric_sums(uv, faces, areas, lengths, 1e-3, 0.2, 1.0)
     metric_gradient(uv, faces, areas, lengths, 1e-3, 0.2, 1.0, 1.0, 1.0, 1.0, 1.0)
+    metric_sums_gradient(uv, faces, areas, lengths, 1e-3, 0.2, 1.0, 1.0, 1.0, 1.0, 1.0)
     flip_free_bound(uv, uv, faces, guarded, 1.25)
     all_positive(uv, faces, guarded)
     pairs = np.zeros((2, 3, 2))

@@ -119,6 +119,7 @@ class MetricRelease:
         self.smoothed = self.exact = (np.nan, np.nan)
         self.scaffold: Scaffold | None = None
         self._weights: tuple[float, float] | None = None
+        self._presumed = (self.area_weight, 1.0)  # :meth:`evaluate_fused`'s weights
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
         """The exact (unsmoothed) E_S and E_C of ``uv : (n, 2)``."""
@@ -143,8 +144,41 @@ class MetricRelease:
 
         uv = np.ascontiguousarray(uv, dtype=np.float64)
         cap = -1.0 if self.max_strain is None else self.max_strain
-        es, ec, bar, xes, xec, sbar, feasible = kernels.metric_sums(
-            uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap)
+        value = self._finish(uv, kernels.metric_sums(
+            uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap))
+        if not gradient or not np.isfinite(value):
+            return value, None
+        return value, self.gradient(uv, delta)
+
+    def evaluate_fused(self, uv: np.ndarray, delta: float,
+                       ) -> tuple[float, np.ndarray | None]:
+        """:meth:`evaluate` with the gradient, in one compiled pass
+        (:func:`.kernels.metric_sums_gradient`) on the penalty weights of the last feasible
+        evaluation; a second pass for the gradient only where the weights changed, so the
+        result is the same as :meth:`evaluate`'s to the bit."""
+        from . import kernels
+
+        uv = np.ascontiguousarray(uv, dtype=np.float64)
+        cap = -1.0 if self.max_strain is None else self.max_strain
+        ws, wc = self._presumed
+        *sums, grad = kernels.metric_sums_gradient(
+            uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap,
+            ws / self.total_area, wc / self.total_length, 1.0 / self.total_area,
+            1.0 / self.total_length)
+        value = self._finish(uv, tuple(sums))
+        if not np.isfinite(value):
+            return value, None
+        if self._weights != (ws, wc):
+            return value, self.gradient(uv, delta)
+        if self.scaffold is not None:
+            grad += self.scaffold.gradient(uv)
+        return value, grad
+
+    def _finish(self, uv: np.ndarray, sums: tuple) -> float:
+        """The objective from the kernels' sums at ``uv`` (``inf`` past the strain cap or
+        the scaffold's barrier); sets :attr:`smoothed`, :attr:`exact` and the penalty
+        weights the gradient takes."""
+        es, ec, bar, xes, xec, sbar, feasible = sums
         es /= self.total_area
         ec /= self.total_length
         value = self.area_weight * es + bar / self.total_area + ec
@@ -161,16 +195,14 @@ class MetricRelease:
                 else:
                     ws += 2.0 * PENALTY * over
         if not feasible:
-            return np.inf, None
+            return np.inf
         value += sbar / self.total_length
         if self.scaffold is not None:
             value += self.scaffold.energy(uv)
             if not np.isfinite(value):
-                return np.inf, None
-        self._weights = (ws, wc)
-        if not gradient:
-            return value, None
-        return value, self.gradient(uv, delta)
+                return np.inf
+        self._weights = self._presumed = (ws, wc)
+        return value
 
     def gradient(self, uv: np.ndarray, delta: float) -> np.ndarray:
         """The ``(n, 2)`` gradient at ``uv``, which the last :meth:`evaluate` (feasible)
@@ -198,7 +230,10 @@ class MetricRelease:
         """``K^-1 g`` for ``g : (n, 2)``, K the spring Laplacian with the pin held."""
         out = np.zeros_like(g)
         s = self._spring
-        out[s.free] = s.factor.solve(np.ascontiguousarray(g[s.free]), check=False)
+        if s.pin == 0:  # the free vertices are the rest: a view, no gather
+            out[1:] = s.factor.solve(np.ascontiguousarray(g[1:]), check=False)
+        else:
+            out[s.free] = s.factor.solve(np.ascontiguousarray(g[s.free]), check=False)
         return out
 
 
@@ -315,6 +350,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
     min_step = 1.0
     stop = "exact" if energies[0] <= EXACT_ERRORS else "tolerance"
     start_uv = uv
+    fuse = True  # whether the last iteration took its first trial step
     for delta in smoothing if stop != "exact" else ():
         objective.bounds = None
         if keep == "dominant":  # hold both smoothed errors under the start's
@@ -362,18 +398,23 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                     since = SCAFFOLD_REBUILD
                 bound = min(bound, outer)
             t = safe_step(bound)
-            for _ in range(40):
+            for trial in range(40):
                 new = uv + t * d
                 if kernels.all_positive(new, faces, guarded) and (
                         admissible is None or admissible(new)):
-                    new_value, _ = objective.evaluate(new, delta, gradient=False)
+                    # the gradient in the same pass, while first steps keep being taken
+                    fused = fuse and trial == 0
+                    new_value, new_g = (objective.evaluate_fused(new, delta) if fused else
+                                        objective.evaluate(new, delta, gradient=False))
                     if new_value <= value + ARMIJO * t * slope:  # (an infinite one fails)
-                        new_g = objective.gradient(new, delta)
+                        if not fused:
+                            new_g = objective.gradient(new, delta)
                         break
                 t *= 0.5
             else:
                 stop = "flip_guard"
                 break
+            fuse = trial == 0
             it += 1
             since += 1
             budget.spend("polish")

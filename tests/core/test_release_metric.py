@@ -48,6 +48,33 @@ def test_metric_gradient_matches_finite_differences(max_strain, delta, bounded):
         assert (up - down) / (2 * h) == pytest.approx(float(np.vdot(g, d)), rel=1e-5)
 
 
+@pytest.mark.parametrize("bounded", [False, True])
+@pytest.mark.parametrize("max_strain", [None, 2.0])
+def test_fused_evaluation_is_the_separate_one_to_the_bit(max_strain, bounded):
+    """One pass for value and gradient gives exactly what two give (the polish switches
+    between them, so any difference would make its result depend on that switch), also
+    when the penalty weights change between calls, and past the strain cap."""
+    mesh, uv = _start(*shapes.sphere_cap(n=10))
+    rng = np.random.default_rng(3)
+    trials = [uv + 1e-3 * rng.normal(size=uv.shape) for _ in range(4)]
+    fused, separate = (MetricRelease(mesh.vertices, mesh.faces, max_strain=max_strain)
+                       for _ in range(2))
+    for obj in (fused, separate):
+        if bounded:  # the penalties switch on and off between the trials
+            obj.evaluate(uv, 1e-2, gradient=False)
+            obj.bounds = tuple(1.0001 * x for x in obj.smoothed)
+    for x in (uv, *trials, uv):
+        value, grad = fused.evaluate_fused(x, 1e-2)
+        expected, expected_grad = separate.evaluate(x, 1e-2)
+        assert value == expected
+        assert np.array_equal(grad, expected_grad)
+        assert fused.exact == separate.exact
+    if max_strain is not None:  # past the cap: infinite, no gradient
+        far = 10.0 * uv
+        assert fused.evaluate_fused(far, 1e-2) == (np.inf, None)
+        assert separate.evaluate(far, 1e-2) == (np.inf, None)
+
+
 def test_metric_exact_errors_are_the_papers():
     mesh, uv = _start(*shapes.saddle(n=8))
     m = measure(mesh.vertices, mesh.faces, uv)
