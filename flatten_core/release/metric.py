@@ -223,7 +223,7 @@ class MetricRelease:
     def stiffness_norm(self, s: np.ndarray) -> float:
         """``s . K s`` for ``s : (n, 2)``, K the spring Laplacian with the pin held."""
         k = self._spring
-        x = s[k.free]
+        x = s[1:] if k.pin == 0 else s[k.free]  # (a view where the pin is vertex 0)
         return _dot(x, k.factor.matvec(x))
 
     def precondition(self, g: np.ndarray) -> np.ndarray:
