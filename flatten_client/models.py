@@ -26,8 +26,11 @@ __all__ = [
     "MethodUsed",
     "RelaxSummary",
     "DartInfo",
+    "SeamInfo",
+    "NotchInfo",
     "DartsSummary",
     "PatchPlacement",
+    "SheetSummary",
     "PatchSummary",
     "SkippedPatch",
     "FlattenResponse",
@@ -42,7 +45,7 @@ __all__ = [
 ]
 
 #: The result formats of ``?format=`` (the OpenAPI enum of the parameter).
-OutputFormat = Literal["json", "glb", "dxf", "svg", "png"]
+OutputFormat = Literal["json", "glb", "dxf", "svg", "png", "dxf-aama"]
 FORMATS: tuple[str, ...] = typing.get_args(OutputFormat)
 
 JobStatus = Literal["queued", "running", "succeeded", "failed", "cancelled"]
@@ -98,9 +101,13 @@ class MethodUsed:
     darts: Any
     max_pieces: Any
     grain: Any
+    seam_tolerance: Any
+    notch_spacing: Any
     outline_loop: Any
+    layout: Any
     layout_gap: Any
     sheet_width: Any
+    sheet_length: Any
     skip_bad_patches: Any
 
 
@@ -128,6 +135,35 @@ class DartInfo:
     vertices: list[int]
     sides: list[list[list[float]]]
     length: float
+    side_lengths: list[float]
+    mismatch: float
+
+
+@_frozen
+class SeamInfo:
+    """One seam between two pieces: their numbers and letters, its input vertices, its 3D
+    length, both sides' 2D lengths and their relative mismatch."""
+
+    pieces: list[int]
+    labels: list[str]
+    vertices: list[int]
+    length: float
+    side_lengths: list[float]
+    mismatch: float
+    within_tolerance: bool | None
+
+
+@_frozen
+class NotchInfo:
+    """A match mark: its piece, seam (or dart), number and label (``A3`` meets ``B3``),
+    its point on the pattern and the unit normal into the piece."""
+
+    piece: int
+    seam: int
+    number: int
+    label: str
+    point: list[float]
+    direction: list[float]
 
 
 @_frozen
@@ -143,6 +179,11 @@ class DartsSummary:
     pieces: int
     seam_length: float
     seams: list[list[int]]
+    joins: list[SeamInfo] = dataclasses.field(default_factory=list)
+    notches: list[NotchInfo] = dataclasses.field(default_factory=list)
+    seam_tolerance: float | None = None
+    mismatch_max: float = 0.0
+    match: dict[str, Any] | None = None
 
 
 @_frozen
@@ -152,7 +193,21 @@ class PatchPlacement:
     rotation_deg: float
     offset: list[float]
     bounds: list[float]
-    row: int
+    row: int | None
+    sheet: int = 0
+
+
+@_frozen
+class SheetSummary:
+    """The stock a layout of several patches uses: its extent, sheets and utilisation."""
+
+    layout: Literal["rows", "nest"]
+    width: float
+    length: float
+    sheets: int
+    area: float
+    pieces_area: float
+    utilisation: float
 
 
 @_frozen
@@ -190,6 +245,7 @@ class FlattenResponse:
     timings_ms: dict[str, float]
     repairs: list[str]
     warnings: list[str]
+    reproducible: bool = True
     relax: RelaxSummary | None = None
     auto_tried: dict[str, float] | None = None
     loops: list[list[int]] = dataclasses.field(default_factory=list)
@@ -197,6 +253,7 @@ class FlattenResponse:
     skipped: list[SkippedPatch] = dataclasses.field(default_factory=list)
     darts: DartsSummary | None = None
     grain_turn: float | None = None
+    sheet: SheetSummary | None = None
 
 
 @_frozen
@@ -272,8 +329,9 @@ class Readiness:
 
 #: Every model, by the name of its OpenAPI component.
 MODELS: dict[str, type] = {cls.__name__: cls for cls in (
-    PlanarMesh, MetricsSummary, MethodUsed, RelaxSummary, DartInfo, DartsSummary,
-    PatchPlacement, PatchSummary, SkippedPatch, FlattenResponse, Problem, JobInfo,
+    PlanarMesh, MetricsSummary, MethodUsed, RelaxSummary, DartInfo, SeamInfo, NotchInfo,
+    DartsSummary,
+    PatchPlacement, SheetSummary, PatchSummary, SkippedPatch, FlattenResponse, Problem, JobInfo,
     MethodInfo, MethodsResponse, Health, Readiness)}
 
 T = TypeVar("T")

@@ -13,7 +13,8 @@ from typing import Any, Literal, get_args
 
 from . import errors
 
-__all__ = ["Method", "Weights", "Radius", "FrameName", "Relax", "RelaxStart", "METHODS",
+__all__ = ["Method", "Weights", "Radius", "FrameName", "Relax", "RelaxStart", "Layout",
+           "METHODS",
            "MAX_N_V", "MAX_STRAIN", "MAX_DARTS", "MAX_PIECES", "FlattenOptions"]
 
 Method = Literal["virtual_boundary", "fixed_circle", "lscm"]
@@ -23,6 +24,7 @@ Radius = RadiusRule | float
 FrameName = Literal["fitted", "xy"]
 Relax = Literal["none", "arap", "symmetric_dirichlet", "spring", "metric"]
 RelaxStart = Literal["best", "method"]
+Layout = Literal["rows", "nest"]
 
 METHODS: tuple[str, ...] = get_args(Method)
 
@@ -121,6 +123,21 @@ class FlattenOptions:
         several patches are, and the answer's
         ``patches`` lists them (:mod:`flatten_core.splices`). For the saddles a dart
         cannot release. 1 (the default): one piece. Needs ``max_strain``.
+    seam_tolerance : float in (0, 1) or None
+        With ``max_pieces`` or ``darts``: the largest relative difference
+        ``|L_a - L_b| / mean`` between the 2D lengths of a seam's two sides (and a
+        dart's), 0.005 (0.5 %) by default. The pieces' maps are polished together with a
+        penalty pulling each seam's sides to one length, the flip guard, the one-to-one
+        scaffold and the strain limit kept (:mod:`flatten_core.release.chains`); the
+        answer's ``joins`` (in ``darts``) lists each seam's lengths, and a warning any
+        left outside.
+        None: no matching (the sides as the pieces' own releases leave them).
+    notch_spacing : float >= 0 or "auto"
+        With ``max_pieces`` or ``darts``: input units between the notches (match marks)
+        on every seam and dart, at the same arc-length fractions of both sides and
+        numbered alike (A3 meets B3); a seam of 3D length L gets
+        ``max(2, round(L / notch_spacing)) - 1``. ``auto`` (the default): a quarter of
+        the mean seam length (:data:`flatten_core.seams.AUTO_NOTCH_SHARE`); 0: none.
     grain : [x, y, z] | [i, j] | None
         A 3D direction (or two vertex ids, from ``i`` towards ``j``, counted from the
         input's ``index_base``) that the pattern's +x axis follows: the pattern is turned
@@ -140,7 +157,19 @@ class FlattenOptions:
     sheet_width : float > 0 or None
         Several patches only: the width no row of patches may exceed, input units (a
         patch wider than it in both its turns fails with ``invalid_option``); None lays
-        them out on a near-square sheet.
+        them out on a near-square sheet. With ``layout="nest"``: the width of the roll
+        or of the sheets (None: about the square root of the patterns' area).
+    layout : {"rows", "nest"}
+        Several patches (or pieces) only: ``rows`` packs their least-area bounding
+        rectangles in rows; ``nest`` packs their outlines close together on a roll of
+        ``sheet_width`` (as short as it can) or on sheets of ``sheet_width`` x
+        ``sheet_length``, any turn (only 180 degrees with ``grain``), ``layout_gap``
+        apart (:mod:`flatten_core.nesting`): sparrow's nesting with a fixed seed and a
+        budget of evaluations, the same layout on any machine. The answer's ``sheet``
+        gives the stock used and its utilisation.
+    sheet_length : float > 0 or None
+        ``layout="nest"`` only: the length of each sheet, input units (needs
+        ``sheet_width``); None: one roll.
     skip_bad_patches : bool
         Several patches only: flatten the patches that can be flattened and list the
         others in ``skipped`` with the reason, instead of failing with the first bad
@@ -161,12 +190,16 @@ class FlattenOptions:
     max_strain: float | None = None
     darts: int | Literal["none", "auto"] = "none"
     max_pieces: int = 1
+    seam_tolerance: float | None = 0.005
+    notch_spacing: float | Literal["auto"] = "auto"
     grain: tuple[float, float, float] | tuple[int, int] | None = None
     # -- holes and several patches (flatten_core/patches.py) --
     outline_loop: int = 0
     layout_gap: float | Literal["auto"] = "auto"
     sheet_width: float | None = None
     skip_bad_patches: bool = False
+    layout: Layout = "rows"
+    sheet_length: float | None = None
 
     def __post_init__(self) -> None:
         _check_choice("method", self.method, Method)
@@ -240,6 +273,20 @@ class FlattenOptions:
                 "max_pieces needs max_strain: a patch is cut into pieces where the strain "
                 "limit is not met; give max_strain (e.g. 0.05) or max_pieces=1.",
                 option="max_pieces")
+        if self.seam_tolerance is not None and (
+                isinstance(self.seam_tolerance, bool)
+                or not isinstance(self.seam_tolerance, Real)
+                or not math.isfinite(self.seam_tolerance)
+                or not 0 < self.seam_tolerance < 1):
+            raise errors.InvalidOption(
+                "seam_tolerance must be a number above 0 and below 1 (0.005: 0.5 %), or "
+                f"null; got {self.seam_tolerance!r}.", option="seam_tolerance")
+        if self.notch_spacing != "auto" and (
+                isinstance(self.notch_spacing, bool) or not isinstance(self.notch_spacing, Real)
+                or not math.isfinite(self.notch_spacing) or self.notch_spacing < 0):
+            raise errors.InvalidOption(
+                "notch_spacing must be 'auto' or a length of at least 0 in input units "
+                f"(0: no notches); got {self.notch_spacing!r}.", option="notch_spacing")
         if self.grain is not None:
             g = self.grain
             ok = isinstance(g, (list, tuple)) and len(g) in (2, 3) and not any(
@@ -262,8 +309,10 @@ class FlattenOptions:
             raise errors.InvalidOption(
                 "outline_loop must be a whole number of at least 0 (0: the longest loop); "
                 f"got {self.outline_loop!r}.", option="outline_loop")
+        _check_choice("layout", self.layout, Layout)
         for name, value, unset in (("layout_gap", self.layout_gap, "auto"),
-                                   ("sheet_width", self.sheet_width, None)):
+                                   ("sheet_width", self.sheet_width, None),
+                                   ("sheet_length", self.sheet_length, None)):
             if value is None if unset is None else (isinstance(value, str) and value == unset):
                 continue
             if isinstance(value, bool) or not isinstance(value, Real) \
@@ -271,6 +320,11 @@ class FlattenOptions:
                 raise errors.InvalidOption(
                     f"{name} must be a positive length in input units or {unset!r}; "
                     f"got {value!r}.", option=name)
+        if self.sheet_length is not None and (self.layout != "nest"
+                                              or self.sheet_width is None):
+            raise errors.InvalidOption(
+                "sheet_length needs layout='nest' and a sheet_width: sheets of "
+                "sheet_width x sheet_length are filled by nesting.", option="sheet_length")
         if not isinstance(self.skip_bad_patches, bool):
             raise errors.InvalidOption(
                 f"skip_bad_patches must be true or false; got {self.skip_bad_patches!r}.",

@@ -44,7 +44,12 @@ class FlattenResult:
         Wall time of each stage, milliseconds: ``boundary``, ``assemble`` (the
         Laplacian, and the virtual nodes and annulus), ``solve`` (the sparse
         factorisation and solve), ``score`` (measuring ``auto``'s candidates), ``relax``,
-        ``metrics``, ``total`` (``validate`` too from :func:`flatten_arrays`).
+        ``metrics``, ``layout`` (several patches or pieces), ``pieces`` and ``darts``
+        (each the whole cutting stage, the re-flattenings whose stages are listed too),
+        ``seams`` (the matching of the seams' sides, part of ``pieces`` or ``darts``),
+        and ``total``, the wall time of the whole call (``validate`` too from
+        :func:`flatten_arrays`): at least every stage, and at least the sum of the
+        stages other than ``pieces`` and ``darts``.
     warnings : tuple of str
     relax : ReleaseReport or None
         What the energy release did (the initial map it started from, iterations, final

@@ -9,8 +9,10 @@ the store), and deletes expired results. A job whose worker died is re-queued up
 ``job_max_attempts`` tries; an overloaded or workerless pool puts it back in the queue.
 A store that cannot be written (a full disk, a lock held too long) never stops the loops:
 the claim waits for the next poll; a finished job whose result cannot be stored keeps it
-and tries again every tick, still running under its lease (the work is not redone); any
-other state that cannot be recorded is left to the lease, which re-queues the job.
+and tries again every tick, still running under its lease (the work is not redone); a job
+whose other state cannot be recorded is put back in the queue at a later tick that can
+write. Leases re-queue only the jobs of other services (dead, or this one before a
+restart): a runner late to renew its own on a busy machine does not get its job run twice.
 """
 
 from __future__ import annotations
@@ -23,9 +25,10 @@ from typing import Any
 from flatten_core.errors import FlattenError
 
 from . import work
+from .callbacks import CallbackSender
 from .errors import InsufficientStorage, StoreBusy, problem_body
 from .executor import Executor
-from .jobs import JobStore
+from .jobs import Job, JobStoreBase
 from .metrics import ServiceMetrics
 from .settings import Settings
 
@@ -52,7 +55,8 @@ class JobRunner:
 
     Parameters
     ----------
-    store : JobStore
+    store : JobStoreBase
+        SQLite or PostgreSQL (:func:`service.jobs.open_job_store`).
     executor : Executor
     settings : Settings
         ``job_timeout_s``, ``job_max_attempts``, the mesh limits and ``problem_type_base``.
@@ -61,10 +65,14 @@ class JobRunner:
     tick_s : float, optional
         Period of lease renewal, orphan re-queueing, cancellation checks and expiry;
         default a third of the lease (at most 5 s).
+    callbacks : CallbackSender, optional
+        Sends the callback of each job this runner ends (:meth:`ended`).
     """
 
-    def __init__(self, store: JobStore, executor: Executor, settings: Settings,
-                 metrics: ServiceMetrics | None = None, tick_s: float | None = None) -> None:
+    def __init__(self, store: JobStoreBase, executor: Executor, settings: Settings,
+                 metrics: ServiceMetrics | None = None, tick_s: float | None = None,
+                 callbacks: CallbackSender | None = None) -> None:
+        self.callbacks = callbacks
         self.store = store
         self.executor = executor
         self.settings = settings
@@ -75,6 +83,9 @@ class JobRunner:
         self._wake = asyncio.Event()
         self._tasks: list[asyncio.Task] = []
         self._side: set[asyncio.Task] = set()
+        #: Jobs whose state could not be recorded: released (re-queued) at the next tick
+        #: that can write (the store never takes its own jobs for orphans).
+        self._abandoned: set[str] = set()
         self._closing = False
 
     async def start(self) -> None:
@@ -82,22 +93,43 @@ class JobRunner:
         n = await asyncio.to_thread(self.store.requeue_orphans)
         if n:
             log.warning("re-queued %d job(s) whose service stopped while running them", n)
+        loop = asyncio.get_running_loop()
+        # a replica queued or cancelled a job (PostgreSQL's LISTEN): act now, not at the poll
+        self.store.listen(lambda event: loop.call_soon_threadsafe(self._on_store_event, event))
         self._tasks = [asyncio.create_task(self._claim_loop(), name="jobs-claim"),
                        asyncio.create_task(self._tick_loop(), name="jobs-tick")]
 
     async def close(self) -> None:
-        """Stop the loops; running jobs are stopped and left to be re-queued by the lease
-        (by this store at its next start, or by another replica)."""
+        """Stop the loops; running jobs are stopped and put back in the queue, uncounted
+        (where that cannot be recorded, the lease re-queues them)."""
         self._closing = True
+        held = list(self._running)
         for task in [*self._tasks, *self._running.values()]:
             task.cancel()
         for task in [*self._tasks, *self._running.values(), *self._side]:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
+        for job_id in held:  # a task cancelled before its first step never released its
+            with contextlib.suppress(FlattenError):  # job (a no-op where it did)
+                await asyncio.to_thread(self.store.release, job_id, False)
+
+    def _on_store_event(self, event: str) -> None:
+        if event.startswith("cancel "):
+            task = self._running.get(event.split(" ", 1)[1])
+            if task is not None and not task.cancelling():  # once: cancel_now may have
+                task.cancel()  # come first, and a second cancel would cut its recording
+        else:
+            self._wake.set()
 
     def wake(self) -> None:
         """A job was queued: look for work now rather than at the next poll."""
         self._wake.set()
+
+    def ended(self, job: Job | None) -> None:
+        """A job reached a final state (recorded as ``job``): send its callback, if it
+        has one. None (nothing was recorded) does nothing."""
+        if self.callbacks is not None and job is not None:
+            self.callbacks.send(job)
 
     @property
     def running(self) -> int:
@@ -134,16 +166,22 @@ class JobRunner:
             side.add_done_callback(self._side.discard)
 
     async def _mark_cancelled(self, job_id: str) -> None:
-        with contextlib.suppress(FlattenError):  # not recorded: its lease re-queues it
-            if await asyncio.to_thread(self.store.mark_cancelled, job_id) is not None:
-                self._count("cancelled")
+        try:
+            job = await asyncio.to_thread(self.store.mark_cancelled, job_id)
+        except FlattenError:  # not recorded: put back in the queue at the next tick
+            self._abandoned.add(job_id)
+            return
+        if job is not None:
+            self._count("cancelled")
+            self.ended(job)
 
     async def _run_recorded(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
         try:
             await self._run(job_id, params, attempts)
         except FlattenError as exc:  # the outcome could not be recorded (full or locked)
-            log.error("job %s: could not record its state (%s); its lease will put it "
-                      "back in the queue", job_id, exc.message)
+            log.error("job %s: could not record its state (%s); it goes back in the "
+                      "queue once the store can be written", job_id, exc.message)
+            self._abandoned.add(job_id)
             await asyncio.sleep(self.tick_s)
 
     async def _run(self, job_id: str, params: dict[str, Any], attempts: int) -> None:
@@ -155,12 +193,12 @@ class JobRunner:
             result = await self.executor.run(work.flatten_job, params["kind"], data, params,
                                              self.limits, str(progress_path),
                                              timeout=self.settings.job_timeout_s)
-            await self._store_result(job_id, result)
+            self.ended(await self._store_result(job_id, result))
         except asyncio.CancelledError:
             if self._closing:  # the service stops: the job waits for the next start
                 await asyncio.to_thread(store.release, job_id, False)
             else:  # cancelled by DELETE (see _tick and cancel_now)
-                await asyncio.to_thread(store.mark_cancelled, job_id)
+                self.ended(await asyncio.to_thread(store.mark_cancelled, job_id))
                 self._count("cancelled")
             raise
         except FlattenError as exc:
@@ -174,7 +212,7 @@ class JobRunner:
                 await asyncio.to_thread(store.release, job_id)
                 return
             problem = job_problem(exc, job_id, self.settings.problem_type_base)
-            await asyncio.to_thread(store.fail, job_id, problem)
+            self.ended(await asyncio.to_thread(store.fail, job_id, problem))
             self._count(exc.code)
             return
         except Exception:  # noqa: BLE001 - e.g. the input file vanished; never kill the loop
@@ -182,7 +220,7 @@ class JobRunner:
             problem = problem_body("internal_error", "The job failed unexpectedly; the error "
                                    "was logged.", f"/v1/jobs/{job_id}",
                                    self.settings.problem_type_base)
-            await asyncio.to_thread(store.fail, job_id, problem)
+            self.ended(await asyncio.to_thread(store.fail, job_id, problem))
             self._count("internal_error")
             return
         finally:
@@ -203,13 +241,13 @@ class JobRunner:
                     await asyncio.to_thread(self.store.set_progress, job_id, report[1],
                                             report[0])
 
-    async def _store_result(self, job_id: str, result: bytes) -> None:
-        """Write the result and mark the job succeeded; while the disk is full or the store
-        locked, try again every tick (the job stays running, its lease renewed)."""
+    async def _store_result(self, job_id: str, result: bytes) -> Job | None:
+        """Write the result and mark the job succeeded (returns it as recorded); while the
+        disk is full or the store locked, try again every tick (the job stays running, its
+        lease renewed)."""
         while True:
             try:
-                await asyncio.to_thread(self.store.succeed, job_id, result)
-                return
+                return await asyncio.to_thread(self.store.succeed, job_id, result)
             except (InsufficientStorage, StoreBusy) as exc:
                 log.warning("job %s: result not stored yet (%s); trying again", job_id,
                             exc.message)
@@ -228,12 +266,17 @@ class JobRunner:
                 log.exception("job runner tick failed")
 
     async def _tick(self) -> None:
-        """Renew leases, stop cancelled jobs, re-queue orphans, expire old results."""
+        """Renew leases, stop cancelled jobs, release the jobs given up, re-queue orphans,
+        expire old results."""
         ids = list(self._running)
         await asyncio.to_thread(self.store.renew, ids)
+        for job_id in [i for i in self._abandoned if i not in self._running]:
+            await asyncio.to_thread(self.store.release, job_id)  # raises: the next tick
+            self._abandoned.discard(job_id)
+            self.wake()
         for job_id in await asyncio.to_thread(self.store.cancel_requested, ids):
             task = self._running.get(job_id)
-            if task is not None:
+            if task is not None and not task.cancelling():
                 task.cancel()
         if await asyncio.to_thread(self.store.requeue_orphans):
             self.wake()
@@ -241,7 +284,7 @@ class JobRunner:
 
     async def cancel_now(self, job_id: str) -> None:
         """Stop a job this runner is running (the DELETE route calls it for speed; other
-        replicas see the flag at their next tick)."""
+        replicas hear of it by the store's NOTIFY on PostgreSQL, else at their next tick)."""
         task = self._running.get(job_id)
-        if task is not None:
+        if task is not None and not task.cancelling():  # the store's NOTIFY may be first
             task.cancel()

@@ -70,6 +70,7 @@ __all__ = [
     "PatchPlacement",
     "PatchSummary",
     "SkippedPatch",
+    "SheetSummary",
     "MethodUsed",
     "FlattenResponse",
     "MethodInfo",
@@ -109,9 +110,12 @@ OPTION_BOUNDS: dict[str, dict[str, float]] = {
     "max_strain": {"gt": 0, "le": MAX_STRAIN},
     "darts": {"ge": 1, "le": MAX_DARTS},
     "max_pieces": {"ge": 1, "le": MAX_PIECES},
+    "seam_tolerance": {"gt": 0, "lt": 1},
+    "notch_spacing": {"ge": 0, "le": TOL.max_coordinate},
     "outline_loop": {"ge": 0, "le": MAX_OUTLINE_LOOP},
     "layout_gap": {"gt": 0, "le": TOL.max_coordinate},
     "sheet_width": {"gt": 0, "le": TOL.max_coordinate},
+    "sheet_length": {"gt": 0, "le": TOL.max_coordinate},
 }
 
 #: The same for :class:`ExportOptions` (its bounds are the core's constants); besides,
@@ -373,6 +377,38 @@ class DartInfo(BaseModel):
     sides: list[list[_Point2]] = Field(description="Its two sides in the pattern: two "
                                        "polylines of [u, v] points, boundary to tip.")
     length: float = Field(description="Its 3D length, model units.")
+    side_lengths: list[float] = Field(description="Its two sides' lengths in the pattern, "
+                                      "model units.")
+    mismatch: float = Field(description="`|a - b| / mean` of the two side lengths.")
+
+
+class SeamInfo(BaseModel):
+    """One seam between two pieces: where it runs and how well its sides match."""
+
+    pieces: list[int] = Field(description="The two pieces' numbers (their `patches` "
+                              "entries), the lower first.")
+    labels: list[str] = Field(description="Their letters (1: A, 2: B, ...), as the "
+                              "notches and the exports name them.")
+    vertices: list[int] = Field(description="Input vertex ids along the seam (counted "
+                                "from `index_base`).")
+    length: float = Field(description="Its 3D length, model units.")
+    side_lengths: list[float] = Field(description="Its side's length in each piece's "
+                                      "pattern, model units.")
+    mismatch: float = Field(description="`|a - b| / mean` of the two side lengths.")
+    within_tolerance: bool | None = Field(description="Whether the mismatch is within "
+                                          "`seam_tolerance` (null: no matching asked).")
+
+
+class NotchInfo(BaseModel):
+    """A notch (match mark) on one side of a seam or dart."""
+
+    piece: int = Field(description="The piece's number.")
+    seam: int = Field(description="Index of its seam in `joins`, or `len(joins) + i` for "
+                      "dart `i` of `items`.")
+    number: int = Field(description="Its number, the same on both sides of the seam.")
+    label: str = Field(description="Piece letter and number: `A3` meets `B3`.")
+    point: _Point2 = Field(description="Where it sits on the outline, [u, v].")
+    direction: _Point2 = Field(description="Unit normal into the piece: the mark's way.")
 
 
 class DartsSummary(BaseModel):
@@ -396,6 +432,17 @@ class DartsSummary(BaseModel):
     seams: list[list[int]] = Field(description="The input's edges between two pieces, as "
                                    "pairs of input vertex ids (counted from `index_base`): "
                                    "each lies on both pieces' outlines.")
+    joins: list[SeamInfo] = Field(default_factory=list, description="Each seam between "
+                                  "two pieces, with both sides' 2D lengths.")
+    seam_tolerance: float | None = Field(None, description="The `seam_tolerance` the sides "
+                                         "were matched to (null: not matched).")
+    mismatch_max: float = Field(0.0, description="The largest mismatch of a seam or dart.")
+    match: dict[str, Any] | None = Field(None, description="What the matching did: "
+                                         "`before` and `after` (each seam's then each "
+                                         "dart's mismatch), `rounds`, `weight`, "
+                                         "`iterations`.")
+    notches: list[NotchInfo] = Field(default_factory=list, description="The notches on "
+                                     "every seam and dart (`notch_spacing`).")
 
 
 class PatchPlacement(BaseModel):
@@ -407,7 +454,23 @@ class PatchPlacement(BaseModel):
     offset: _Point2 = Field(description="Translation after the turn, model units.")
     bounds: list[float] = Field(description="`[umin, vmin, umax, vmax]` of its rectangle "
                                 "on the sheet, model units.")
-    row: int = Field(description="Row of the layout, 0 at the bottom.")
+    row: int | None = Field(description="Row of the layout, 0 at the bottom; null with "
+                            "`layout=nest`.")
+    sheet: int = Field(0, description="Its sheet, 0 first (`sheet_length`); 0 on a roll.")
+
+
+class SheetSummary(BaseModel):
+    """The stock a several-patch layout uses, and how much of it the pieces cover."""
+
+    layout: Literal["rows", "nest"]
+    width: float = Field(description="Across the roll: `sheet_width`, else the layout's "
+                         "extent along u, model units.")
+    length: float = Field(description="Along the roll: the layout's extent along v (on "
+                          "sheets, `sheets x sheet_length`), model units.")
+    sheets: int = Field(description="Sheets used (1 on a roll).")
+    area: float = Field(description="width x length, model units squared.")
+    pieces_area: float = Field(description="The patterns' planar area together.")
+    utilisation: float = Field(description="pieces_area / area.")
 
 
 class PatchSummary(BaseModel):
@@ -448,7 +511,10 @@ class FlattenResponse(BaseModel):
     metrics: MetricsSummary  # type: ignore[valid-type]
     method: MethodUsed  # type: ignore[valid-type]
     timings_ms: dict[str, float] = Field(description="Wall time of each stage, ms "
-                                         "(`parse` is the service's; the rest the core's).")
+                                         "(`parse` is the service's; the rest the core's). "
+                                         "`total` is the core's whole call: at least "
+                                         "every stage (`pieces` and `darts` hold the "
+                                         "re-flattenings listed beside them).")
     repairs: list[str] = Field(description="What `repair` changed, one sentence each.")
     warnings: list[str]
     reproducible: bool = Field(
@@ -470,6 +536,8 @@ class FlattenResponse(BaseModel):
         "the sheet (null for one patch).")
     skipped: list[SkippedPatch] = Field(
         [], description="Patches left out by `skip_bad_patches`, with their error.")
+    sheet: SheetSummary | None = Field(
+        None, description="Several patches: the stock the layout uses (null for one).")
     darts: DartsSummary | None = Field(
         None, description="The darts cut (null when `darts` is `none` or none was needed).")
     grain_turn: float | None = Field(

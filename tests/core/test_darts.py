@@ -245,14 +245,13 @@ def test_the_release_alone_tightens_to_a_limit_its_start_is_past(cap_mesh):
     assert r.cut is None
 
 
-def test_a_strain_limit_gets_the_full_release(cap_mesh):
-    """relax_time_limit='auto' (the default) is the full release under max_strain: the
-    same pattern as 'none', on any machine."""
-    auto = flatten(cap_mesh, FlattenOptions(max_strain=0.10))
+def test_a_strain_limit_releases_without_a_deadline(cap_mesh):
+    """The default (no deadline) under max_strain is the same pattern as 'none' said
+    outright, on any machine; a deadline is the caller's to give."""
+    default = flatten(cap_mesh, FlattenOptions(max_strain=0.10))
     full = flatten(cap_mesh, FlattenOptions(max_strain=0.10, relax_time_limit="none"))
-    assert auto.options["relax_time_limit"] == "none"
-    np.testing.assert_array_equal(auto.uv, full.uv)
-    assert isinstance(flatten(cap_mesh).options["relax_time_limit"], float)  # no limit
+    assert default.options["relax_time_limit"] == "none" and default.reproducible
+    np.testing.assert_array_equal(default.uv, full.uv)
 
 
 def test_no_dart_when_the_limit_already_holds(cap_mesh):
@@ -287,6 +286,26 @@ def test_darts_in_the_document(cut_result):
     np.testing.assert_array_equal(planar["source_vertex"][:n], np.arange(1, n + 1))
     assert planar["faces"].min() == 1 and planar["faces"].max() == len(planar["vertices"])
     assert all(min(item["vertices"]) >= 1 for item in d["items"])
+
+
+def test_each_darts_sides_match_and_carry_notches(cut_result):
+    """The default seam_tolerance holds each dart's two sides to one 2D length (the
+    release alone leaves them 3 % apart on this cap), within the limit, and the notches
+    sit on both sides, numbered alike."""
+    from flatten_core.release.chains import mismatch
+    from flatten_core.seams import dart_edges
+
+    cut = cut_result.cut
+    assert cut.seam_tolerance == 0.005 and cut.match is not None
+    assert max(cut.match["before"]) > cut.seam_tolerance  # there was work to do
+    for dart in cut.darts:
+        assert mismatch(*cut.side_lengths(dart_edges(dart.planar))) <= 0.005
+    assert cut_result.metrics.limit_met and cut_result.metrics.flipped_faces == 0
+    numbers: dict[int, int] = {}
+    for n in cut.notches:
+        assert n.piece == 1 and n.label == f"A{n.number}"
+        numbers[n.number] = numbers.get(n.number, 0) + 1
+    assert numbers and set(numbers.values()) == {2}  # one on each side
 
 
 def test_dxf_darts_read_back(cut_result):

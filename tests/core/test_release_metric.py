@@ -48,6 +48,19 @@ def test_metric_gradient_matches_finite_differences(max_strain, delta, bounded):
         assert (up - down) / (2 * h) == pytest.approx(float(np.vdot(g, d)), rel=1e-5)
 
 
+class _Pull:
+    """A further objective term: ``|uv - at|^2`` summed, with its gradient."""
+
+    def __init__(self, at):
+        self.at = at
+
+    def energy(self, uv):
+        return float(((uv - self.at) ** 2).sum())
+
+    def gradient(self, uv):
+        return 2.0 * (uv - self.at)
+
+
 @pytest.mark.parametrize("bounded", [False, True])
 @pytest.mark.parametrize("max_strain", [None, 2.0])
 def test_fused_evaluation_is_the_separate_one_to_the_bit(max_strain, bounded):
@@ -60,6 +73,7 @@ def test_fused_evaluation_is_the_separate_one_to_the_bit(max_strain, bounded):
     fused, separate = (MetricRelease(mesh.vertices, mesh.faces, max_strain=max_strain)
                        for _ in range(2))
     for obj in (fused, separate):
+        obj.terms = (_Pull(uv),)  # a further energy (as the seam chains add) joins both
         if bounded:  # the penalties switch on and off between the trials
             obj.evaluate(uv, 1e-2, gradient=False)
             obj.bounds = tuple(1.0001 * x for x in obj.smoothed)
