@@ -30,6 +30,7 @@ __all__ = [
     "InconsistentOrientation",
     "UnsupportedFormat",
     "UnreadableFile",
+    "ExternalReference",
     "FileTooLarge",
     "MeshTooLarge",
     "InvalidOption",
@@ -151,6 +152,13 @@ class UnreadableFile(FlattenError):
     code = "unreadable_file"
 
 
+class ExternalReference(UnreadableFile):
+    """A mesh file that refers to other files (a glTF buffer or image by ``uri``, an OBJ
+    ``mtllib``): only the one file sent is read, never a path it names."""
+
+    code = "external_reference"
+
+
 class FileTooLarge(FlattenError):
     """A mesh file (after decompression) is larger than the reader was allowed to take."""
 
@@ -196,6 +204,7 @@ ERROR_CLASSES: dict[str, type[FlattenError]] = {
         InconsistentOrientation,
         UnsupportedFormat,
         UnreadableFile,
+        ExternalReference,
         FileTooLarge,
         MeshTooLarge,
         InvalidOption,

@@ -166,13 +166,15 @@ SERVICE_ERROR_CLASSES: dict[str, type[ServiceError]] = {
 
 #: HTTP status of every code. Mesh defects are 422 (the request is well-formed but the mesh
 #: cannot be flattened), coordinates that break the arithmetic among them
-#: (``coordinates_out_of_range``, ``coordinates_imprecise``); an unreadable file is 400, an
-#: unsupported one 415; a body, file or mesh over its size limit 413.
+#: (``coordinates_out_of_range``, ``coordinates_imprecise``); an unreadable file is 400 (one
+#: that refers to outside files too: ``external_reference``), an unsupported one 415; a
+#: body, file or mesh over its size limit 413.
 STATUS_BY_CODE: dict[str, int] = {
     **{code: 422 for code, cls in ERROR_CLASSES.items() if issubclass(cls, MeshError)},
     "flatten_error": 500,
     "unsupported_format": 415,
     "unreadable_file": 400,
+    "external_reference": 400,
     "file_too_large": 413,
     "mesh_too_large": 413,
     "invalid_option": 422,
@@ -214,6 +216,7 @@ _TITLES = {
     "coordinates_out_of_range": "Coordinates are out of range",
     "coordinates_imprecise": "Coordinates are too imprecise",
     "file_too_large": "Mesh file is too large",
+    "external_reference": "Mesh file refers to outside files",
     "mesh_too_large": "Mesh is too large",
     "overloaded": "Service is at capacity",
     "compute_timeout": "Compute time limit exceeded",

@@ -11,6 +11,10 @@ Every limit of :class:`SizeLimits` applies before its cost: a gzip stream is inf
 piece by piece and stopped at ``max_bytes``; the counts a file declares (PLY and OFF
 headers, STL's triangle count, glTF's accessors) or holds (OBJ lines) are checked before
 arrays of that size are built.
+
+Only the bytes given are read: a file that names other files (a glTF buffer or image
+``uri`` that is not a ``data:`` URI, an OBJ ``mtllib`` or ``call``) is refused with
+``external_reference``, and the path it names is never opened.
 """
 
 from __future__ import annotations
@@ -111,11 +115,52 @@ def _gltf_json(data: bytes, file_type: str) -> tuple[dict[str, Any], bytes]:
     return json.loads(data[20:20 + length]), data[20 + length:]
 
 
+def _check_gltf_uris(doc: dict[str, Any], file_type: str) -> None:
+    """Refuse buffers and images that name outside files: only the file sent is read.
+
+    A GLB's first buffer may have no ``uri`` (it is the file's binary chunk); every other
+    buffer carries its bytes as a base64 ``data:`` URI, and an image in a ``data:`` URI or
+    a buffer view. A path or URL (``"buffer.bin"``, ``"/etc/passwd"``) is refused before
+    trimesh sees the document, so no such path is ever opened.
+
+    Raises
+    ------
+    ExternalReference, UnreadableFile
+    """
+    for kind in ("buffer", "image"):
+        for index, item in enumerate(doc.get(kind + "s") or []):
+            uri = item.get("uri") if isinstance(item, dict) else None
+            if uri is None:
+                if kind == "buffer" and not (file_type == "glb" and index == 0):
+                    raise errors.UnreadableFile(
+                        f"glTF buffer {index} has no uri (only a GLB's first buffer, its "
+                        "binary chunk, may leave it out).", file_type=file_type)
+                continue
+            if not isinstance(uri, str):
+                raise errors.UnreadableFile(f"glTF {kind} {index} has a uri that is not a "
+                                            "string.", file_type=file_type)
+            if uri[:5].lower() != "data:":
+                what = ("embed buffers (GLB or data: URIs)" if kind == "buffer" else
+                        "embed images (GLB buffer views or data: URIs) or leave them out; "
+                        "only the geometry is read")
+                raise errors.ExternalReference(
+                    f"glTF {kind} {index} refers to an outside file {uri[:200]!r}: {what}.",
+                    file_type=file_type, reference=kind, index=index, file=uri[:200])
+            header = uri[:uri.find(",")] if "," in uri else uri
+            if kind == "buffer" and not header.lower().endswith(";base64"):
+                raise errors.UnreadableFile(
+                    f"glTF buffer {index} has a data: URI that is not base64-encoded; "
+                    "encode it as data:application/octet-stream;base64,...",
+                    file_type=file_type)
+
+
 def _read_gltf(data: bytes, limits: SizeLimits, file_type: str) -> Arrays:
     """glTF and GLB through trimesh, once the accessors' counts (times the nodes that
-    instance each mesh) are within the limits; images, textures and materials are
-    dropped first (only the geometry is read, so no picture is ever decoded)."""
+    instance each mesh) are within the limits and every buffer and image is in the file
+    itself; images, textures and materials are dropped first (only the geometry is read,
+    so no picture is ever decoded)."""
     doc, rest = _gltf_json(data, file_type)
+    _check_gltf_uris(doc, file_type)
     accessors = doc.get("accessors", [])
 
     def count(index: Any) -> int:
@@ -201,7 +246,7 @@ def read_arrays(file: str | os.PathLike | IO[bytes] | bytes, file_type: str | No
 
     Raises
     ------
-    UnsupportedFormat, UnreadableFile, FileTooLarge, MeshTooLarge
+    UnsupportedFormat, UnreadableFile, ExternalReference, FileTooLarge, MeshTooLarge
     """
     name = os.fspath(file) if isinstance(file, (str, os.PathLike)) else None
     file_type = normalise_file_type(file_type, name)

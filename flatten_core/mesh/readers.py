@@ -208,10 +208,39 @@ def _first_fields(text: bytes) -> bytes:
     return b.tobytes()
 
 
+#: OBJ statements that name another file: a material library, and a file read in place.
+_OBJ_OUTSIDE = {b"mtllib": "materials are not read; remove the mtllib line (the geometry "
+                           "needs none)",
+                b"call": "put that file's geometry in this one"}
+
+
+def _obj_outside_file(data: bytes) -> tuple[str, str] | None:
+    """The first ``mtllib`` or ``call`` statement with a file name: (keyword, name)."""
+    for key in _OBJ_OUTSIDE:
+        at = data.find(key)
+        while at >= 0:
+            start = data.rfind(b"\n", 0, at) + 1
+            end = at + len(key)
+            if not data[start:at].strip(b" \t") and data[end:end + 1] in (b" ", b"\t"):
+                stop = data.find(b"\n", end)
+                name = data[end:len(data) if stop < 0 else stop].strip()
+                if name:
+                    return key.decode(), name[:200].decode("utf-8", "replace")
+            at = data.find(key, end)
+    return None
+
+
 def read_obj(data: bytes, limits: SizeLimits = NO_LIMITS) -> Arrays:
     """``v`` and ``f`` lines; a corner ``i/t/n`` keeps ``i`` (1-based, negatives relative
     to the vertices defined before the line). Other lines (``vt``, ``vn``, groups,
-    materials, points, lines) are ignored."""
+    ``usemtl``, points, lines) are ignored; a file naming another file (``mtllib``,
+    ``call``) is refused, that file never opened (only the bytes given are read)."""
+    outside = _obj_outside_file(data)
+    if outside is not None:
+        key, name = outside
+        raise errors.ExternalReference(
+            f"The OBJ file refers to an outside file {name!r} ({key}): "
+            f"{_OBJ_OUTSIDE[key.encode()]}.", file_type="obj", reference=key, file=name)
     # at memchr speed first: a lower bound of the v and f lines, before any array
     limits.check(data.count(b"\nv "), data.count(b"\nf "), "The file holds at least")
     b = np.frombuffer(data, dtype=np.uint8)

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import base64
 import gzip
 import io
+import json
+import struct
 
 import numpy as np
 import pytest
@@ -72,6 +75,113 @@ def test_binary_formats_round_trip(file_type):
     mesh = load_mesh(io.BytesIO(data), file_type)
     assert mesh.n_vertices == len(v) and mesh.n_faces == len(f)
     assert mesh.area == pytest.approx(trimesh.Trimesh(v, f).area)
+
+
+def _gltf_files() -> dict[str, bytes]:
+    """A triangle as trimesh writes a glTF: the JSON and its two outside .bin buffers."""
+    v = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    return trimesh.Trimesh(v, [[0, 1, 2]], process=False).export(file_type="gltf")
+
+
+def _opened(monkeypatch) -> list[str]:
+    """Every path passed to open() from here on."""
+    import builtins
+
+    seen, real = [], builtins.open
+
+    def spy(file, *args, **kwargs):
+        seen.append(str(file))
+        return real(file, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", spy)
+    return seen
+
+
+def test_gltf_buffers_in_outside_files_are_refused_and_never_opened(tmp_path, monkeypatch):
+    """Read by path, with the very .bin files it names beside it (trimesh would find them
+    there): refused naming the first, and nothing but the .gltf itself is opened."""
+    for name, data in _gltf_files().items():
+        (tmp_path / name).write_bytes(data)
+    opened = _opened(monkeypatch)
+    with pytest.raises(errors.ExternalReference) as info:
+        read_arrays(tmp_path / "model.gltf")
+    assert info.value.code == "external_reference"
+    assert info.value.message == ("glTF buffer 0 refers to an outside file "
+                                  "'gltf_buffer_0.bin': embed buffers (GLB or data: URIs).")
+    assert info.value.details == {"file_type": "gltf", "reference": "buffer", "index": 0,
+                                  "file": "gltf_buffer_0.bin"}
+    assert opened == [str(tmp_path / "model.gltf")]
+
+
+@pytest.mark.parametrize("uri", ["/etc/passwd", "../../etc/passwd", "file:///etc/passwd",
+                                 "https://example.com/b.bin", "DATA-not-really.bin"])
+def test_gltf_buffer_paths_and_urls_are_refused(monkeypatch, uri):
+    files = _gltf_files()
+    doc = json.loads(files["model.gltf"])
+    doc["buffers"][1]["uri"] = uri
+    doc["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(
+        files["gltf_buffer_0.bin"]).decode()
+    opened = _opened(monkeypatch)
+    with pytest.raises(errors.ExternalReference, match=r"glTF buffer 1 refers to an "
+                       r"outside file '.*': embed buffers \(GLB or data: URIs\)"):
+        read_arrays(json.dumps(doc).encode(), "gltf")
+    assert opened == []
+
+
+def _embedded(files: dict[str, bytes]) -> dict:
+    doc = json.loads(files["model.gltf"])
+    for buffer in doc["buffers"]:
+        buffer["uri"] = "data:application/octet-stream;base64," + base64.b64encode(
+            files[buffer["uri"]]).decode()
+    return doc
+
+
+def test_gltf_with_data_uris_is_read():
+    doc = _embedded(_gltf_files())
+    v, f = read_arrays(json.dumps(doc).encode(), "gltf")
+    np.testing.assert_array_equal(v, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(f, [[0, 1, 2]])
+
+
+def test_gltf_outside_image_is_refused_an_embedded_one_dropped():
+    doc = _embedded(_gltf_files())
+    doc["images"] = [{"uri": "data:image/png;base64,iVBORw0KGgo="}, {"uri": "texture.png"}]
+    with pytest.raises(errors.ExternalReference, match="glTF image 1 refers to an outside "
+                       "file 'texture.png': embed images") as info:
+        read_arrays(json.dumps(doc).encode(), "gltf")
+    assert info.value.details["reference"] == "image"
+    doc["images"].pop()
+    assert read_arrays(json.dumps(doc).encode(), "gltf")[1].tolist() == [[0, 1, 2]]
+
+
+def test_gltf_buffer_uris_that_are_not_files_are_unreadable():
+    doc = _embedded(_gltf_files())
+    doc["buffers"][0]["uri"] = "data:application/octet-stream,%00%01"
+    with pytest.raises(errors.UnreadableFile, match="not base64-encoded"):
+        read_arrays(json.dumps(doc).encode(), "gltf")
+    doc["buffers"][0]["uri"] = 7
+    with pytest.raises(errors.UnreadableFile, match="not a string"):
+        read_arrays(json.dumps(doc).encode(), "gltf")
+    del doc["buffers"][0]["uri"]
+    with pytest.raises(errors.UnreadableFile, match="buffer 0 has no uri"):
+        read_arrays(json.dumps(doc).encode(), "gltf")
+
+
+def test_glb_buffer_beside_its_binary_chunk_is_refused():
+    """A GLB's first buffer is its BIN chunk (no uri); a second one naming a file is not."""
+    v, f = grid_patch(2, 2)
+    glb = trimesh.Trimesh(v, f, process=False).export(file_type="glb")
+    (length,) = struct.unpack_from("<I", glb, 12)
+    doc = json.loads(glb[20:20 + length])
+    doc["buffers"].append({"uri": "/etc/passwd", "byteLength": 4})
+    text = json.dumps(doc).encode()
+    text += b" " * (-len(text) % 4)
+    rest = glb[20 + length:]
+    out = struct.pack("<4sII", b"glTF", 2, 20 + len(text) + len(rest))
+    out += struct.pack("<I4s", len(text), b"JSON") + text + rest
+    with pytest.raises(errors.ExternalReference, match="glTF buffer 1 .* '/etc/passwd'"):
+        read_arrays(out, "glb")
+    assert read_arrays(glb, "glb")[1].shape == (len(f), 3)
 
 
 def test_gzip_by_magic_bytes(tmp_path):

@@ -48,7 +48,7 @@ def test_text_numbers_are_read_exactly():
 
 
 def test_obj_corner_forms_negative_indices_and_other_lines():
-    text = (b"# header\r\nmtllib x.mtl\r\nv 0 0 0 1 0 0\r\nv 1 0 0 1 0 0\r\nvt 0 0\r\n"
+    text = (b"# header\r\nusemtl skin\r\nv 0 0 0 1 0 0\r\nv 1 0 0 1 0 0\r\nvt 0 0\r\n"
             b"v 1 1 0\r\nvn 0 0 1\r\nf 1/1/1 2/1/1 3/1/1\r\nv 0 1 0\r\ng side\r\n"
             b"f 1//1 3//1 4//1\r\nf -4/1 -2/1 -1/1\r\nf 1 3 4\r\nl 1 2\r\np 1\r\n"
             b"f 1 2 3 4")  # no newline at the end
@@ -56,6 +56,36 @@ def test_obj_corner_forms_negative_indices_and_other_lines():
     np.testing.assert_array_equal(v, QUAD)
     np.testing.assert_array_equal(f, [[0, 1, 2], [0, 2, 3], [0, 2, 3], [0, 2, 3],
                                       [0, 1, 2], [0, 2, 3]])
+
+
+@pytest.mark.parametrize("line, key", [(b"mtllib quad.mtl", "mtllib"),
+                                       (b"  mtllib\tquad.mtl  \r", "mtllib"),
+                                       (b"call quad.mtl", "call")])
+def test_obj_naming_an_outside_file_is_refused_and_it_is_never_opened(tmp_path, monkeypatch,
+                                                                       line, key):
+    """The file it names exists beside it; refused all the same, naming it, unopened."""
+    import builtins
+
+    (tmp_path / "quad.mtl").write_bytes(b"newmtl skin\nKd 1 0 0\n")
+    (tmp_path / "quad.obj").write_bytes(b"# quad\n" + line + b"\nv 0 0 0\nv 1 0 0\n"
+                                        b"v 1 1 0\nv 0 1 0\nusemtl skin\nf 1 2 3 4\n")
+    opened, real = [], builtins.open
+    monkeypatch.setattr(builtins, "open", lambda f, *a, **k: opened.append(str(f))
+                        or real(f, *a, **k))
+    with pytest.raises(errors.ExternalReference) as info:
+        read_arrays(tmp_path / "quad.obj")
+    assert info.value.code == "external_reference"
+    assert info.value.message.startswith(
+        f"The OBJ file refers to an outside file 'quad.mtl' ({key}): ")
+    assert info.value.details == {"file_type": "obj", "reference": key, "file": "quad.mtl"}
+    assert opened == [str(tmp_path / "quad.obj")]
+
+
+@pytest.mark.parametrize("line", [b"# mtllib quad.mtl", b"usemtl mtllib", b"mtllib",
+                                  b"g call", b"vmtllib x"])
+def test_obj_words_that_only_look_like_a_reference_are_ignored(line):
+    text = line + b"\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3 4\n"
+    assert read_arrays(text, "obj")[1].tolist() == [[0, 1, 2], [0, 2, 3]]
 
 
 def test_obj_polygons_fan_around_the_first_corner():

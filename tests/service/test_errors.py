@@ -30,10 +30,10 @@ def test_status_table_matches_the_contract():
     for code, cls in ERROR_CLASSES.items():
         if issubclass(cls, MeshError):
             assert STATUS_BY_CODE[code] == 422, code
-    expected = {"unsupported_format": 415, "unreadable_file": 400, "invalid_option": 422,
-                "body_too_large": 413, "mesh_too_large": 413, "unauthorized": 401,
-                "overloaded": 503, "compute_timeout": 504, "worker_crashed": 500,
-                "internal_error": 500}
+    expected = {"unsupported_format": 415, "unreadable_file": 400, "external_reference": 400,
+                "invalid_option": 422, "body_too_large": 413, "mesh_too_large": 413,
+                "unauthorized": 401, "overloaded": 503, "compute_timeout": 504,
+                "worker_crashed": 500, "internal_error": 500}
     assert {c: STATUS_BY_CODE[c] for c in expected} == expected
     assert status_of("never_heard_of_it") == 500
 

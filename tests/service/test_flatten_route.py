@@ -16,6 +16,7 @@ from service.schemas import SURF1_EXAMPLE, FlattenResponse
 from tests.conftest import DATA
 from tests.service.conftest import make_client
 from tests.service.meshes import bad_inputs, sheet
+from tests.service.procs import until
 
 PROBLEM = "application/problem+json"
 
@@ -228,6 +229,31 @@ def test_flatten_file_unsupported_format_is_415(client):
 def test_flatten_file_unreadable_is_400(client):
     r = client.post("/v1/flatten/file", files={"file": ("mesh.off", b"OFF\n3 1 0\n0 0\n")})
     assert (r.status_code, r.json()["code"]) == (400, "unreadable_file")
+
+
+@pytest.mark.parametrize("name, data, detail", [
+    ("m.gltf", b'{"asset": {"version": "2.0"}, "buffers": [{"uri": "/etc/passwd", '
+     b'"byteLength": 36}]}', "glTF buffer 0 refers to an outside file '/etc/passwd': "
+     "embed buffers (GLB or data: URIs)."),
+    ("m.obj", b"mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+     "The OBJ file refers to an outside file 'm.mtl' (mtllib): materials are not read; "
+     "remove the mtllib line (the geometry needs none)."),
+])
+@pytest.mark.parametrize("route", ["/v1/flatten/file", "/v1/jobs/file"])
+def test_flatten_file_naming_outside_files_is_400_external_reference(client, name, data,
+                                                                     detail, route):
+    """Answered with what is unsupported (it was "'NoneType' object is not subscriptable");
+    a job fails with the same problem."""
+    r = client.post(route, files={"file": (name, data)})
+    if route == "/v1/jobs/file":
+        assert r.status_code == 202, r.text
+        job = r.json()["status_url"]
+        until(lambda: client.get(job).json()["status"] == "failed", 60, "job failed")
+        r = client.get(f"{job}/result")
+    assert (r.status_code, r.headers["content-type"]) == (400, PROBLEM)
+    problem = r.json()
+    assert (problem["code"], problem["detail"], problem["title"]) == (
+        "external_reference", detail, "Mesh file refers to outside files")
 
 
 def test_flatten_file_bad_option_is_invalid_option(client):
