@@ -86,14 +86,22 @@ class JobRunner:
                        asyncio.create_task(self._tick_loop(), name="jobs-tick")]
 
     async def close(self) -> None:
-        """Stop the loops; running jobs are stopped and left to be re-queued by the lease
-        (by this store at its next start, or by another replica)."""
+        """Stop the loops; running jobs are stopped and put back in the queue, their claim
+        uncounted (what cannot be recorded is left to the lease: re-queued by this store
+        at its next start, or by another replica)."""
         self._closing = True
+        running = list(self._running)
         for task in [*self._tasks, *self._running.values()]:
             task.cancel()
         for task in [*self._tasks, *self._running.values(), *self._side]:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
+        # A job whose task was cancelled before its first step never ran _run's release
+        # (it stayed `running` until its lease ran out, then counted a try); a no-op for
+        # a job _run put back or finished.
+        for job_id in running:
+            with contextlib.suppress(FlattenError):
+                await asyncio.to_thread(self.store.release, job_id, False)
 
     def wake(self) -> None:
         """A job was queued: look for work now rather than at the next poll."""
@@ -108,8 +116,12 @@ class JobRunner:
         while not self._closing:
             while (len(self._running) < self.executor.capacity()
                    and self.executor.ready()):
+                claim = asyncio.ensure_future(asyncio.to_thread(self.store.claim))
                 try:
-                    job = await asyncio.to_thread(self.store.claim)
+                    job = await asyncio.shield(claim)
+                except asyncio.CancelledError:  # close() while the claim's thread runs:
+                    await self._put_back(claim)  # the job it takes goes back
+                    raise
                 except FlattenError as exc:  # full or locked store: try at the next poll
                     log.warning("could not claim a job: %s", exc.message)
                     break
@@ -122,6 +134,13 @@ class JobRunner:
             self._wake.clear()
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), poll)
+
+    async def _put_back(self, claim: asyncio.Future) -> None:
+        """Release, uncounted, the job a claim cut short by close() takes."""
+        with contextlib.suppress(Exception):  # not taken, or not recorded: the lease
+            job = await claim
+            if job is not None:
+                await asyncio.to_thread(self.store.release, job.id, False)
 
     def _done(self, job_id: str, task: asyncio.Task) -> None:
         self._running.pop(job_id, None)

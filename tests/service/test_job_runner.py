@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
 import time
 
 import pytest
@@ -19,11 +20,12 @@ from service.settings import Settings
 
 class Scripted:
     """An executor whose calls take their outcomes, in order, from ``outcomes`` (bytes to
-    return, an exception to raise, or an asyncio.Event to wait for, then b"late")."""
+    return, an exception to raise, or an asyncio.Event to wait for, then b"late");
+    ``asked`` counts the claim loop's passes (each asks the capacity first)."""
 
     def __init__(self, *outcomes, slots: int = 1, ready: bool = True) -> None:
         self.outcomes = list(outcomes)
-        self.calls = 0
+        self.calls = self.asked = 0
         self.slots, self.is_ready = slots, ready
 
     async def run(self, fn, *args, timeout):
@@ -37,6 +39,7 @@ class Scripted:
         return outcome
 
     def capacity(self) -> int:
+        self.asked += 1  # once a pass of the claim loop
         return self.slots
 
     def ready(self) -> bool:
@@ -57,10 +60,12 @@ async def _until(condition, limit: float = 10.0) -> None:
         await asyncio.sleep(0.01)
 
 
-def _run(tmp_path, executor, body, lease_s: float = 0.6, **settings):
+def _run(tmp_path, executor, body, lease_s: float = 0.6, tick_s: float | None = None,
+         **settings):
     async def main():
         store = JobStore(tmp_path, lease_s=lease_s, result_ttl_s=60.0)
-        runner = JobRunner(store, executor, _settings(**settings), tick_s=lease_s / 3)
+        runner = JobRunner(store, executor, _settings(**settings),
+                           tick_s=tick_s or lease_s / 3)
         await runner.start()
         try:
             return await body(store, runner)
@@ -141,18 +146,24 @@ def test_runner_unexpected_error_fails_the_job_and_the_loop_goes_on(tmp_path):
 
 def test_runner_renews_the_lease_of_a_long_job(tmp_path):
     """Another store (another replica) sees the job as taken for as long as the runner
-    renews it; once the renewals stop, the lease runs out and the job is taken again."""
+    renews it, past the end of its first lease; once the renewals stop, the lease runs
+    out and the job is taken again. The lease is ten ticks: a loop slowed by a busy
+    machine still renews in time."""
     release = asyncio.Event()
+    lease_s = 2.0
 
     async def body(store, runner):
         job, _ = store.create(b"a", {"kind": "json"})
         await _until(lambda: store.get(job.id).status == "running")
-        other = JobStore(tmp_path, lease_s=0.6)
+        first_lease = store.get(job.id).started_at + lease_s  # its end, unless renewed
+        other = JobStore(tmp_path, lease_s=lease_s)
         try:
-            for _ in range(6):  # 1.8 s: three leases
-                await asyncio.sleep(0.3)
+            def looked() -> bool:  # past the first lease, the job still not an orphan
                 assert other.requeue_orphans() == 0
                 assert store.get(job.id).attempts == 1
+                return time.time() > first_lease + runner.tick_s
+
+            await _until(looked, 60.0)
             store.renew = lambda ids: None  # the runner's renewals stop reaching the store
             taken = []
 
@@ -161,13 +172,13 @@ def test_runner_renews_the_lease_of_a_long_job(tmp_path):
                 taken.append(other.claim())
                 return taken[-1] is not None
 
-            await _until(take, 5.0)
+            await _until(take, 60.0)
             assert (taken[-1].id, taken[-1].attempts) == (job.id, 2)  # the other has it
         finally:
             other.close()
             release.set()
 
-    _run(tmp_path, Scripted(release, b"ok"), body)
+    _run(tmp_path, Scripted(release, b"ok"), body, lease_s=lease_s, tick_s=lease_s / 10)
 
 
 def test_runner_cancels_a_flagged_job_at_its_tick(tmp_path):
@@ -194,21 +205,77 @@ def test_runner_expires_finished_jobs_at_its_tick(tmp_path):
     _run(tmp_path, Scripted(b"ok"), body)
 
 
-def test_runner_close_puts_running_jobs_back_uncounted(tmp_path):
+def _closed_with_a_job(tmp_path, started, close=None) -> object:
+    """The job a runner held when it closed, once ``started(store, runner, job)`` (a
+    coroutine) has brought it to the state to close in; ``close(runner)`` closes it
+    (default ``runner.close()``). The lease is long: the runner's own tick never takes
+    its job for an orphan, however slowly the loop runs."""
     forever = asyncio.Event()
 
     async def main():
-        store = JobStore(tmp_path, lease_s=0.6)
+        store = JobStore(tmp_path, lease_s=60.0)
         runner = JobRunner(store, Scripted(forever), _settings(), tick_s=0.2)
         await runner.start()
         job, _ = store.create(b"a", {"kind": "json"})
-        await _until(lambda: store.get(job.id).status == "running" and runner.running == 1)
-        await runner.close()
+        runner.wake()
+        await started(store, runner, job)
+        await (close(runner) if close else runner.close())
         back = store.get(job.id)
         store.close()
         return back
 
-    back = asyncio.run(main())
+    return asyncio.run(main())
+
+
+def test_runner_close_puts_running_jobs_back_uncounted(tmp_path):
+    async def running(store, runner, job):
+        await _until(lambda: store.get(job.id).status == "running" and runner.running == 1)
+        await _until(lambda: runner.executor.calls == 1)  # its work is under way
+
+    back = _closed_with_a_job(tmp_path, running)
+    assert (back.status, back.attempts) == ("queued", 0)
+
+
+def test_runner_close_puts_back_a_job_whose_task_had_not_started(tmp_path):
+    """Closed right after the claim, before the job's task took its first step (its _run
+    never ran: the job stayed `running` until its lease ran out, then counted a try;
+    what made the test above fail now and then under load)."""
+    async def claimed(store, runner, job):
+        while runner.running == 0:  # no await in between: its task cannot have started
+            await asyncio.sleep(0)
+
+    back = _closed_with_a_job(tmp_path, claimed)
+    assert (back.status, back.attempts) == ("queued", 0)
+
+
+def test_runner_close_during_a_claim_puts_its_job_back_uncounted(tmp_path, monkeypatch):
+    """close() while the claim's thread is still in the store: the job it takes goes
+    back too (it was left `running`, owned by a runner that had gone)."""
+    entered, go, returned = threading.Event(), threading.Event(), threading.Event()
+
+    async def in_claim(store, runner, job):
+        real = store.claim
+
+        def claim():
+            entered.set()
+            go.wait(60)
+            try:
+                return real()
+            finally:
+                returned.set()
+
+        monkeypatch.setattr(store, "claim", claim)
+        runner.wake()
+        await _until(entered.is_set)
+
+    async def close_then_return(runner):
+        closing = asyncio.ensure_future(runner.close())
+        await _until(lambda: runner._closing)  # the claim loop is cancelled ...
+        go.set()  # ... before the claim returns
+        await closing
+        await _until(returned.is_set)
+
+    back = _closed_with_a_job(tmp_path, in_claim, close_then_return)
     assert (back.status, back.attempts) == ("queued", 0)
 
 
@@ -240,7 +307,8 @@ def test_runner_claims_no_more_than_the_executor_takes(tmp_path):
         a, _ = store.create(b"a", {"kind": "json"})
         b, _ = store.create(b"b", {"kind": "json"})
         await _until(lambda: store.get(a.id).status == "running")
-        await asyncio.sleep(4 * runner.tick_s)  # several polls with the one slot taken
+        polls = executor.asked
+        await _until(lambda: executor.asked >= polls + 4)  # several polls, the slot taken
         assert (store.get(b.id).status, executor.calls) == ("queued", 1)
         first_done.set()
         await _until(_final(store, b.id))
@@ -252,8 +320,9 @@ def test_runner_claims_no_more_than_the_executor_takes(tmp_path):
 def test_runner_claims_nothing_while_the_executor_is_not_ready(tmp_path):
     async def body(store, runner):
         job, _ = store.create(b"a", {"kind": "json"})
+        polls = executor.asked
         runner.wake()
-        await asyncio.sleep(4 * runner.tick_s)
+        await _until(lambda: executor.asked >= polls + 4)  # several polls, not ready
         assert (store.get(job.id).status, executor.calls) == ("queued", 0)
 
     executor = Scripted(b"ok", slots=2, ready=False)
@@ -275,9 +344,9 @@ def test_runner_asks_the_store_once_a_poll(tmp_path, monkeypatch, claim_fails):
 
         monkeypatch.setattr(store, "claim", claim)
         t0 = time.monotonic()
-        await asyncio.sleep(1.0)
+        await _until(lambda: len(calls) >= 3)  # a loop without its wait is there at once
         polls = (time.monotonic() - t0) / min(runner.tick_s, 0.5)
-        assert 1 <= len(calls) <= polls + 2, (len(calls), polls)
+        assert len(calls) <= polls + 2, (len(calls), polls)
 
     _run(tmp_path, Scripted(), body)
 
@@ -351,6 +420,8 @@ def test_runner_cancel_now_stops_a_running_job_itself(tmp_path, monkeypatch):
         await runner.cancel_now(job.id)
         await _until(_final(store, job.id), limit=60.0)
         assert store.get(job.id).status == "cancelled"
+        # recorded before its task ends: the count below must not see that task
+        await _until(lambda: runner.running == 0)
         early, _ = store.create(b"b", {"kind": "json"})
         runner.wake()
         while runner.running == 0:  # no await in between: its task cannot have started

@@ -13,9 +13,20 @@ import pytest
 from service.jobs import JobStore, write_atomic
 
 
+#: Long enough that a busy machine never stretches two statements of a test past it.
+LEASE_S = 2.0
+
+
+def _until(condition, limit: float = 60.0) -> None:
+    deadline = time.monotonic() + limit
+    while not condition():
+        assert time.monotonic() < deadline, "condition not reached"
+        time.sleep(0.02)
+
+
 @pytest.fixture
 def store(tmp_path):
-    s = JobStore(tmp_path / "data", result_ttl_s=60.0, lease_s=0.2)
+    s = JobStore(tmp_path / "data", result_ttl_s=60.0, lease_s=LEASE_S)
     yield s
     s.close()
 
@@ -65,21 +76,24 @@ def test_idempotency_key_returns_same_job(store):
 
 def test_orphaned_running_job_is_requeued_after_lease(store):
     job, _ = store.create(b"a", {})
-    store.claim()
+    claimed = store.claim()
     assert store.requeue_orphans() == 0  # lease still valid
-    time.sleep(0.3)
-    assert store.requeue_orphans() == 1
+    _until(lambda: store.requeue_orphans() == 1)
+    assert time.time() >= claimed.started_at + LEASE_S  # not before the lease ran out
     again = store.claim()
     assert again.id == job.id and again.attempts == 2
 
 
 def test_renew_keeps_lease(store):
     job, _ = store.create(b"a", {})
-    store.claim()
-    for _ in range(3):
-        time.sleep(0.1)
+    claimed = store.claim()
+
+    def renewed_past_the_first_lease() -> bool:
         store.renew([job.id])
-    assert store.requeue_orphans() == 0
+        assert store.requeue_orphans() == 0
+        return time.time() > claimed.started_at + 1.5 * LEASE_S
+
+    _until(renewed_past_the_first_lease)
 
 
 def test_state_survives_reopen(tmp_path):
