@@ -12,7 +12,6 @@ import pytest
 
 from service.jobs import JobStore, write_atomic
 
-
 #: Long enough that a busy machine never stretches two statements of a test past it.
 LEASE_S = 2.0
 
