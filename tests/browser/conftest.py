@@ -26,6 +26,8 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic"
 #: The views' background (style: BACKGROUND in service/static/app.js), RGB.
 BACKGROUND = (0xE4, 0xE7, 0xEB)
 VIEWPORT = {"width": 1400, "height": 900}
+#: The longest any one browser action or wait may take, ms.
+ACTION_TIMEOUT_MS = 90_000
 
 
 def _missing() -> str | None:
@@ -77,6 +79,9 @@ def service(tmp_path_factory, chromium) -> Iterator[Service]:
 def open_page(chromium, url: str):
     """A fresh browser context (own storage) and its page, failing on any script error."""
     context = chromium.new_context(viewport=VIEWPORT, accept_downloads=True, base_url=url)
+    # every action and wait may take this long (Playwright's default is 30 s): on two
+    # busy cores a page load, a click's answer or a frame can take longer
+    context.set_default_timeout(ACTION_TIMEOUT_MS)
     page = context.new_page()
     page.script_errors = []
     page.on("pageerror", page.script_errors.append)

@@ -19,7 +19,7 @@ from tests.browser.conftest import non_background, open_page, saturated, start_s
 from tests.conftest import DATA
 from tests.meshgen import grid_patch, plate_with_holes
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = pytest.mark.timeout(300)  # several waits of up to ACTION_TIMEOUT_MS each
 
 NEFERTITI = DATA / "nefertiti.off"
 #: Fast options for the tests (the page's defaults come from GET /v1/methods).

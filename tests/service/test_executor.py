@@ -44,11 +44,23 @@ def _alive(pid: int) -> bool:
         return False
 
 
-async def _until(condition, limit: float = 10.0) -> None:
+async def _until(condition, limit: float = 60.0) -> None:
     deadline = time.monotonic() + limit
     while not condition():
         assert time.monotonic() < deadline, "condition not reached"
         await asyncio.sleep(0.01)
+
+
+def _hold_until(path: str, mb: int = 0, exit_code: int | None = None) -> tuple[int, int]:
+    """In a worker: hold ``mb`` MB until the file ``path`` exists (the test says when,
+    not a clock), then return (pid, MB held), or exit with ``exit_code``."""
+    held = grow_memory(10, mb) if mb else 0
+    deadline = time.monotonic() + 120.0
+    while not os.path.exists(path) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    if exit_code is not None:
+        os._exit(exit_code)
+    return os.getpid(), held
 
 
 def _run(coro_fn, workers: int = 1, max_jobs: int = 4, memory_mb: int | None = None):
@@ -122,14 +134,17 @@ def test_executor_replaces_worker_that_died_idle():
     _run(body)
 
 
-def test_executor_overloaded_at_admission_bound():
+def test_executor_overloaded_at_admission_bound(tmp_path):
+    go = tmp_path / "go"
+
     async def body(pool):
-        tasks = [asyncio.ensure_future(pool.run(time.sleep, 0.5, timeout=10))
+        tasks = [asyncio.ensure_future(pool.run(_hold_until, str(go), timeout=300))
                  for _ in range(2)]
         await _until(lambda: pool.stats().running + pool.stats().queued == 2)
         assert not pool.ready()
         with pytest.raises(Overloaded):
             await pool.run(os.getpid, timeout=10)
+        go.touch()
         await asyncio.gather(*tasks)
         assert pool.ready()
 
@@ -179,12 +194,7 @@ def test_executor_without_startable_workers_fails_fast_then_recovers(monkeypatch
     _run(body)
 
 
-def _sleep_then_exit(seconds: float) -> None:
-    time.sleep(seconds)
-    os._exit(1)
-
-
-def test_executor_waiting_job_fails_fast_when_last_worker_is_lost(monkeypatch):
+def test_executor_waiting_job_fails_fast_when_last_worker_is_lost(monkeypatch, tmp_path):
     import service.executor as executor_module
 
     class Broken:
@@ -194,10 +204,12 @@ def test_executor_waiting_job_fails_fast_when_last_worker_is_lost(monkeypatch):
     async def body(pool):
         await pool.run(os.getpid, timeout=10)
         monkeypatch.setattr(executor_module, "_Worker", Broken)
-        dying = asyncio.ensure_future(pool.run(_sleep_then_exit, 0.3, timeout=10))
+        go = tmp_path / "go"
+        dying = asyncio.ensure_future(pool.run(_hold_until, str(go), 0, 1, timeout=300))
         await _until(lambda: pool.stats().running == 1)
         waiting = asyncio.ensure_future(pool.run(os.getpid, timeout=10))
         await _until(lambda: pool.stats().queued == 1)
+        go.touch()  # the worker exits only now, with a call waiting behind it
         with pytest.raises(WorkerCrashed):
             await dying
         with pytest.raises(NoWorkers):  # woken, not left waiting for a worker that never comes
@@ -273,17 +285,21 @@ def test_executor_workers_use_one_numeric_thread():
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="/proc")
-def test_executor_memory_ceiling_stops_the_call_and_replaces_its_worker():
+def test_executor_memory_ceiling_stops_the_call_and_replaces_its_worker(tmp_path):
+    go = tmp_path / "go"
+
     async def body(pool):
         pids = {await pool.run(os.getpid, timeout=10) for _ in range(4)}
         assert len(pids) == 2
         # The other worker holds 100 MB meanwhile, under the ceiling: it is left alone.
-        sleeper = asyncio.ensure_future(pool.run(_hold_memory, 100, 1.5, timeout=30))
+        sleeper = asyncio.ensure_future(pool.run(_hold_until, str(go), 100, timeout=300))
         await _until(lambda: pool.stats().running == 1)
         with pytest.raises(MeshTooLarge) as info:
             await pool.run(grow_memory, 20, 4000, timeout=60)  # 4 GB, 20 MB at a time
         assert info.value.details == {"memory_limit_mb": 250}
         assert "250 MB" in info.value.message and "FLATTEN_WORKER_MEMORY_MB" in info.value.message
+        assert not sleeper.done()  # it held its 100 MB all along
+        go.touch()
         pid_mb = await sleeper
         assert pid_mb[1] == 100 and pid_mb[0] in pids  # the other call finished normally
         after = {await pool.run(os.getpid, timeout=10) for _ in range(4)}
@@ -292,12 +308,6 @@ def test_executor_memory_ceiling_stops_the_call_and_replaces_its_worker():
         assert pool.stats().alive == 2
 
     _run(body, workers=2, memory_mb=250)
-
-
-def _hold_memory(mb: int, seconds: float) -> tuple[int, int]:
-    held = grow_memory(10, mb)
-    time.sleep(seconds)
-    return os.getpid(), held
 
 
 def test_executor_memory_error_is_mesh_too_large_and_replaces_the_worker():

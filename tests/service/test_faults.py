@@ -189,7 +189,8 @@ def test_full_disk_through_the_app(tmp_path, monkeypatch):
     """Submissions are refused with 507 while the disk is full; a job that finished
     meanwhile keeps its result and stores it once there is room (run once: attempts 1),
     and its answer equals the synchronous one."""
-    with make_client(data_dir=str(tmp_path), workers=1, lease_s=1.2) as c:
+    lease_s = 2.4  # a third of it between renewals: a busy machine cannot outrun it
+    with make_client(data_dir=str(tmp_path), workers=1, lease_s=lease_s) as c:
         store = c.app.state.job_store
         body = _body(9)
         with monkeypatch.context() as m:
@@ -206,10 +207,17 @@ def test_full_disk_through_the_app(tmp_path, monkeypatch):
             fill_disk(m, "write")
             until(lambda: _state(c, job)["status"] == "running", 30, "job running")
             # the work takes milliseconds, but its result cannot be written: it waits,
-            # running, its lease renewed (two leases later it is not taken for an orphan)
-            time.sleep(2.5)
-            assert _state(c, job)["status"] == "running"
-            assert job in c.app.state.job_runner._running
+            # running, its lease renewed (past its first lease it is not taken for an
+            # orphan)
+            started = store.get(job).started_at
+
+            def running_past_its_first_lease() -> bool:
+                state = _state(c, job)
+                assert (state["status"], state["attempts"]) == ("running", 1)
+                assert job in c.app.state.job_runner._running
+                return time.time() > started + 1.5 * lease_s
+
+            until(running_past_its_first_lease, 60, "a lease and a half")
         until(lambda: _state(c, job)["status"] == "succeeded", 30, "job stored")
         assert _state(c, job)["attempts"] == 1
         got = c.get(f"/v1/jobs/{job}/result").json()

@@ -53,7 +53,7 @@ def _settings(**kw) -> Settings:
     return Settings(_env_file=None, job_max_attempts=3, **kw)
 
 
-async def _until(condition, limit: float = 10.0) -> None:
+async def _until(condition, limit: float = 60.0) -> None:
     deadline = time.monotonic() + limit
     while not condition():
         assert time.monotonic() < deadline, "condition not reached"
