@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 
 import numpy as np
 import orjson
@@ -14,6 +13,7 @@ import orjson
 from flatten_core import FlattenOptions, document, flatten_arrays
 from service.schemas import FlattenResponse
 from tests.conftest import ROOT
+from tests.service.procs import until
 
 SURF1 = json.loads((ROOT / "examples" / "surf1.json").read_text())
 OPTIONS = {"n_v": 64, "frame": "xy", "relax": "spring", "relax_time_limit": "none"}
@@ -55,11 +55,8 @@ def test_cli_api_and_job_answer_the_same_document(client, tmp_path):
     job = client.post("/v1/jobs", json={**SURF1, **OPTIONS})
     assert job.status_code == 202, job.text
     url = job.json()["status_url"]
-    for _ in range(600):
-        status = client.get(url).json()["status"]
-        if status not in ("queued", "running"):
-            break
-        time.sleep(0.05)
-    assert status == "succeeded"
+    until(lambda: client.get(url).json()["status"] not in ("queued", "running"), 120,
+          "job finished")
+    assert client.get(url).json()["status"] == "succeeded"
     job_doc = client.get(f"{url}/result").json()
     _same_but_timings(job_doc, api_doc)
