@@ -35,6 +35,10 @@ from tests.service.procs import (
     touch_pages,
 )
 
+#: The time limit of calls that are meant to finish: it only stops a hung one (work that
+#: takes a second alone can take a minute on two busy cores).
+CALL_S = 300
+
 
 def _alive(pid: int) -> bool:
     try:
@@ -78,9 +82,9 @@ def _run(coro_fn, workers: int = 1, max_jobs: int = 4, memory_mb: int | None = N
 
 def test_executor_runs_in_other_processes():
     async def body(pool):
-        pids = {await pool.run(os.getpid, timeout=10) for _ in range(6)}
+        pids = {await pool.run(os.getpid, timeout=CALL_S) for _ in range(6)}
         assert os.getpid() not in pids
-        assert await pool.run(operator.add, 2, 3, timeout=10) == 5
+        assert await pool.run(operator.add, 2, 3, timeout=CALL_S) == 5
         return pids
 
     assert 1 <= len(_run(body, workers=2)) <= 2
@@ -88,12 +92,12 @@ def test_executor_runs_in_other_processes():
 
 def test_executor_timeout_stops_work_and_replaces_worker():
     async def body(pool):
-        old = await pool.run(os.getpid, timeout=10)
+        old = await pool.run(os.getpid, timeout=CALL_S)
         with pytest.raises(ComputeTimeout) as info:
             await pool.run(time.sleep, 60, timeout=0.3)
         assert info.value.details["limit_s"] == 0.3
         assert not _alive(old)
-        new = await pool.run(os.getpid, timeout=10)
+        new = await pool.run(os.getpid, timeout=CALL_S)
         assert new != old
         assert pool.stats().alive == 1 and pool.stats().running == 0
 
@@ -103,33 +107,33 @@ def test_executor_timeout_stops_work_and_replaces_worker():
 def test_executor_worker_exit_costs_one_call():
     async def body(pool):
         with pytest.raises(WorkerCrashed) as info:
-            await pool.run(os._exit, 3, timeout=10)
+            await pool.run(os._exit, 3, timeout=CALL_S)
         assert info.value.details["exitcode"] == 3
-        assert await pool.run(operator.mul, 6, 7, timeout=10) == 42
+        assert await pool.run(operator.mul, 6, 7, timeout=CALL_S) == 42
 
     _run(body)
 
 
 def test_executor_killed_worker_mid_call_costs_one_call():
     async def body(pool):
-        pid = await pool.run(os.getpid, timeout=10)
-        task = asyncio.ensure_future(pool.run(time.sleep, 60, timeout=60))
+        pid = await pool.run(os.getpid, timeout=CALL_S)
+        task = asyncio.ensure_future(pool.run(time.sleep, 60, timeout=CALL_S))
         await _until(lambda: pool.stats().running == 1)
         os.kill(pid, signal.SIGKILL)
         with pytest.raises(WorkerCrashed) as info:
             await task
         assert info.value.details["exitcode"] == -signal.SIGKILL
-        assert await pool.run(os.getpid, timeout=10) != pid
+        assert await pool.run(os.getpid, timeout=CALL_S) != pid
 
     _run(body)
 
 
 def test_executor_replaces_worker_that_died_idle():
     async def body(pool):
-        pid = await pool.run(os.getpid, timeout=10)
+        pid = await pool.run(os.getpid, timeout=CALL_S)
         os.kill(pid, signal.SIGKILL)
         await _until(lambda: pool.stats().alive == 0)
-        assert await pool.run(operator.add, 1, 1, timeout=10) == 2
+        assert await pool.run(operator.add, 1, 1, timeout=CALL_S) == 2
 
     _run(body)
 
@@ -143,7 +147,7 @@ def test_executor_overloaded_at_admission_bound(tmp_path):
         await _until(lambda: pool.stats().running + pool.stats().queued == 2)
         assert not pool.ready()
         with pytest.raises(Overloaded):
-            await pool.run(os.getpid, timeout=10)
+            await pool.run(os.getpid, timeout=CALL_S)
         go.touch()
         await asyncio.gather(*tasks)
         assert pool.ready()
@@ -155,7 +159,7 @@ def test_executor_reraises_flatten_errors_with_details():
     async def body(pool):
         with pytest.raises(core_errors.IndexOutOfRange) as info:
             await pool.run(Mesh.from_arrays, [[0, 0, 0], [1, 0, 0], [0, 1, 0]],
-                           [[0, 1, 3]], timeout=10)
+                           [[0, 1, 3]], timeout=CALL_S)
         assert info.value.details["count"] == 1
 
     _run(body)
@@ -164,8 +168,8 @@ def test_executor_reraises_flatten_errors_with_details():
 def test_executor_unexpected_exception_is_internal_error():
     async def body(pool):
         with pytest.raises(InternalError):
-            await pool.run(operator.truediv, 1, 0, timeout=10)
-        assert await pool.run(operator.add, 1, 2, timeout=10) == 3
+            await pool.run(operator.truediv, 1, 0, timeout=CALL_S)
+        assert await pool.run(operator.add, 1, 2, timeout=CALL_S) == 3
 
     _run(body)
 
@@ -180,15 +184,15 @@ def test_executor_without_startable_workers_fails_fast_then_recovers(monkeypatch
             raise OSError("no process for you")
 
     async def body(pool):
-        pid = await pool.run(os.getpid, timeout=10)
+        pid = await pool.run(os.getpid, timeout=CALL_S)
         monkeypatch.setattr(executor_module, "_Worker", Broken)
         with pytest.raises(WorkerCrashed):  # its replacement cannot start
-            await pool.run(os._exit, 1, timeout=10)
+            await pool.run(os._exit, 1, timeout=CALL_S)
         assert pool.stats().alive == 0
         with pytest.raises(NoWorkers):  # an error at once, not a wait without end
-            await pool.run(os.getpid, timeout=10)
+            await pool.run(os.getpid, timeout=CALL_S)
         monkeypatch.setattr(executor_module, "_Worker", real)
-        assert await pool.run(os.getpid, timeout=10) != pid
+        assert await pool.run(os.getpid, timeout=CALL_S) != pid
         assert pool.stats().alive == 1
 
     _run(body)
@@ -202,18 +206,18 @@ def test_executor_waiting_job_fails_fast_when_last_worker_is_lost(monkeypatch, t
             raise OSError("no process for you")
 
     async def body(pool):
-        await pool.run(os.getpid, timeout=10)
+        await pool.run(os.getpid, timeout=CALL_S)
         monkeypatch.setattr(executor_module, "_Worker", Broken)
         go = tmp_path / "go"
         dying = asyncio.ensure_future(pool.run(_hold_until, str(go), 0, 1, timeout=300))
         await _until(lambda: pool.stats().running == 1)
-        waiting = asyncio.ensure_future(pool.run(os.getpid, timeout=10))
+        waiting = asyncio.ensure_future(pool.run(os.getpid, timeout=CALL_S))
         await _until(lambda: pool.stats().queued == 1)
         go.touch()  # the worker exits only now, with a call waiting behind it
         with pytest.raises(WorkerCrashed):
             await dying
         with pytest.raises(NoWorkers):  # woken, not left waiting for a worker that never comes
-            await asyncio.wait_for(waiting, 10)
+            await asyncio.wait_for(waiting, 60)
 
     _run(body)
 
@@ -229,7 +233,7 @@ def test_executor_workers_keep_freed_memory():
     nbytes = 64 << 20
 
     async def body(pool):
-        return await pool.run(heap_after_free, nbytes, timeout=30)
+        return await pool.run(heap_after_free, nbytes, timeout=CALL_S)
 
     mapped, kept = _run(body)
     assert mapped < nbytes and kept >= nbytes
@@ -244,12 +248,12 @@ def test_executor_workers_reuse_freed_memory():
     here = int(subprocess.run(
         [sys.executable, "-c", "from tests.service.procs import refault_pages; "
          "print(refault_pages())"], cwd=ROOT, capture_output=True, text=True, check=True,
-        timeout=60).stdout)
+        timeout=CALL_S).stdout)
     if here == 0:
         pytest.skip("this system reports no page faults for a fresh 64 MB block")
 
     async def body(pool):
-        return await pool.run(refault_pages, timeout=30)
+        return await pool.run(refault_pages, timeout=CALL_S)
 
     assert _run(body) < max(1, here // 4)
 
@@ -262,12 +266,12 @@ def test_executor_workers_keep_a_small_calls_pages_and_trim_a_large_ones():
     small, large = 32 << 20, 512 << 20
 
     async def body(pool):
-        await pool.run(touch_pages, 1 << 20, timeout=30)  # the idle baseline
-        idle = await pool.run(own_rss, timeout=30)
-        await pool.run(touch_pages, small, timeout=30)
-        kept = await pool.run(own_rss, timeout=30)
-        await pool.run(touch_pages, large, timeout=30)
-        return idle, kept, await pool.run(own_rss, timeout=30)
+        await pool.run(touch_pages, 1 << 20, timeout=CALL_S)  # the idle baseline
+        idle = await pool.run(own_rss, timeout=CALL_S)
+        await pool.run(touch_pages, small, timeout=CALL_S)
+        kept = await pool.run(own_rss, timeout=CALL_S)
+        await pool.run(touch_pages, large, timeout=CALL_S)
+        return idle, kept, await pool.run(own_rss, timeout=CALL_S)
 
     idle, kept, trimmed = _run(body)
     assert kept - idle > small // 2, (idle, kept)
@@ -279,7 +283,7 @@ def test_executor_workers_use_one_numeric_thread():
     # Unlimited, a factorisation leaves OpenBLAS's threads (numpy's and the system's, one
     # per extra core) and CHOLMOD's OpenMP team of 4 behind; a worker keeps to its own.
     async def body(pool):
-        return await pool.run(threads_after_factorising, timeout=60)
+        return await pool.run(threads_after_factorising, timeout=CALL_S)
 
     assert _run(body) == 1
 
@@ -289,22 +293,22 @@ def test_executor_memory_ceiling_stops_the_call_and_replaces_its_worker(tmp_path
     go = tmp_path / "go"
 
     async def body(pool):
-        pids = {await pool.run(os.getpid, timeout=10) for _ in range(4)}
+        pids = {await pool.run(os.getpid, timeout=CALL_S) for _ in range(4)}
         assert len(pids) == 2
         # The other worker holds 100 MB meanwhile, under the ceiling: it is left alone.
         sleeper = asyncio.ensure_future(pool.run(_hold_until, str(go), 100, timeout=300))
         await _until(lambda: pool.stats().running == 1)
         with pytest.raises(MeshTooLarge) as info:
-            await pool.run(grow_memory, 20, 4000, timeout=60)  # 4 GB, 20 MB at a time
+            await pool.run(grow_memory, 20, 4000, timeout=CALL_S)  # 4 GB, 20 MB at a time
         assert info.value.details == {"memory_limit_mb": 250}
         assert "250 MB" in info.value.message and "FLATTEN_WORKER_MEMORY_MB" in info.value.message
         assert not sleeper.done()  # it held its 100 MB all along
         go.touch()
         pid_mb = await sleeper
         assert pid_mb[1] == 100 and pid_mb[0] in pids  # the other call finished normally
-        after = {await pool.run(os.getpid, timeout=10) for _ in range(4)}
+        after = {await pool.run(os.getpid, timeout=CALL_S) for _ in range(4)}
         assert len(after) == 2 and len(after & pids) == 1  # the one that grew was replaced
-        assert await pool.run(grow_memory, 20, 100, timeout=30) == 100  # under it: fine
+        assert await pool.run(grow_memory, 20, 100, timeout=CALL_S) == 100  # under it: fine
         assert pool.stats().alive == 2
 
     _run(body, workers=2, memory_mb=250)
@@ -314,11 +318,11 @@ def test_executor_memory_error_is_mesh_too_large_and_replaces_the_worker():
     import numpy as np
 
     async def body(pool):
-        pid = await pool.run(os.getpid, timeout=10)
+        pid = await pool.run(os.getpid, timeout=CALL_S)
         with pytest.raises(MeshTooLarge) as info:  # 8 PB: refused by the kernel at once
-            await pool.run(np.ones, 1 << 50, timeout=30)
+            await pool.run(np.ones, 1 << 50, timeout=CALL_S)
         assert info.value.details == {"memory_limit_mb": None}
-        assert await pool.run(os.getpid, timeout=10) != pid
+        assert await pool.run(os.getpid, timeout=CALL_S) != pid
 
     _run(body)
 
@@ -340,7 +344,7 @@ def test_executor_worker_that_keeps_memory_retires_between_calls():
         pool = LocalProcessExecutor(1, 4, retire_growth_bytes=100 << 20)
         await pool.start()
         try:
-            pids = [await pool.run(leak_memory, 30, timeout=30) for _ in range(12)]
+            pids = [await pool.run(leak_memory, 30, timeout=CALL_S) for _ in range(12)]
             assert pool.stats().alive == 1
             return pids
         finally:
