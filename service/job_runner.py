@@ -140,8 +140,12 @@ class JobRunner:
         while not self._closing:
             while (len(self._running) < self.executor.capacity()
                    and self.executor.ready()):
+                claim = asyncio.ensure_future(asyncio.to_thread(self.store.claim))
                 try:
-                    job = await asyncio.to_thread(self.store.claim)
+                    job = await asyncio.shield(claim)
+                except asyncio.CancelledError:  # close() while the claim's thread runs:
+                    await self._put_back(claim)  # the job it takes goes back
+                    raise
                 except FlattenError as exc:  # full or locked store: try at the next poll
                     log.warning("could not claim a job: %s", exc.message)
                     break
@@ -154,6 +158,13 @@ class JobRunner:
             self._wake.clear()
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), poll)
+
+    async def _put_back(self, claim: asyncio.Future) -> None:
+        """Release, uncounted, the job a claim cut short by close() takes."""
+        with contextlib.suppress(Exception):  # not taken, or not recorded: the lease
+            job = await claim
+            if job is not None:
+                await asyncio.to_thread(self.store.release, job.id, False)
 
     def _done(self, job_id: str, task: asyncio.Task) -> None:
         self._running.pop(job_id, None)

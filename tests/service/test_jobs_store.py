@@ -38,6 +38,16 @@ def backend(request, tmp_path):
         return "sqlite", str(tmp_path / "data"), str(tmp_path)
     return "postgres", request.getfixturevalue("postgres_url"), str(tmp_path)
 
+#: Long enough that a busy machine never stretches two statements of a test past it.
+LEASE_S = 2.0
+
+
+def _until(condition, limit: float = 60.0) -> None:
+    deadline = time.monotonic() + limit
+    while not condition():
+        assert time.monotonic() < deadline, "condition not reached"
+        time.sleep(0.02)
+
 
 @pytest.fixture
 def make_store(backend):
