@@ -23,7 +23,7 @@ def _body(k: int, **options) -> bytes:
 
 def _idle_worker_mb() -> int:
     """RSS of a warmed-up, idle worker of the app, MB."""
-    with make_client(workers=1) as c:
+    with make_client(workers=1, small_lane_workers=0) as c:
         c.get("/readyz")
         worker = next(iter(c.app.state.executor._all))
         until(lambda: c.post("/v1/flatten", content=_body(4), headers=JSON).status_code
@@ -36,7 +36,7 @@ def test_memory_ceiling_refuses_the_mesh_and_the_service_goes_on():
     # measured); a small one a few MB. The ceiling sits between, above the idle worker.
     big, small = _body(250, relax="none"), _body(8)
     ceiling = _idle_worker_mb() + 60
-    with make_client(workers=1, worker_memory_mb=ceiling) as c:
+    with make_client(workers=1, worker_memory_mb=ceiling, small_lane_workers=0) as c:
         pool = c.app.state.executor
         pids = {w.process.pid for w in pool._all}
         r = c.post("/v1/flatten", content=big, headers=JSON)
