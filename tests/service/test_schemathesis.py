@@ -109,9 +109,12 @@ class JobsMachine(schema.as_state_machine()):
                                transport_kwargs=kwargs or None,
                                recorder=getattr(self, "recorder", None))
         job_id = (case.path_parameters or {}).get("job_id")
-        if job_id in self.removed:
-            assert response.status_code in (401, 404), (case.method, case.path, job_id,
-                                                        response.status_code)
+        if job_id in self.removed:  # gone; unless the request itself is refused first (a
+            # bad query parameter is 422 before any job is looked up)
+            refused = response.status_code == 422 and response.json().get("code") in (
+                "invalid_request", "invalid_option")
+            assert response.status_code in (401, 404) or refused, (
+                case.method, case.path, job_id, response.status_code, response.text[:200])
         if case.method.upper() == "DELETE" and response.status_code == 204:
             self.removed.add(job_id)
 
@@ -119,4 +122,8 @@ class JobsMachine(schema.as_state_machine()):
 def test_jobs_state_machine():
     JobsMachine.run(settings=hypothesis.settings(
         max_examples=8, stateful_step_count=5, deadline=None, derandomize=True,
-        suppress_health_check=list(HealthCheck)))
+        suppress_health_check=list(HealthCheck),
+        # no shrinking: a step's answer depends on how far a job has got (queued, running,
+        # done), so a replay draws differently and would hide the failure behind
+        # FlakyStrategyDefinition; the first failing sequence is reported as it is
+        phases=[hypothesis.Phase.explicit, hypothesis.Phase.reuse, hypothesis.Phase.generate]))
