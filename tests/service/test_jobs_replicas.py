@@ -96,7 +96,11 @@ def test_idempotency_key_holds_across_replicas(replica):
 def test_a_replica_killed_while_running_a_job_leaves_it_to_the_other(replica):
     """A takes a job of seconds; B starts; A is SIGKILLed. B's runner re-queues the job
     once A's lease has run out, runs it, and its result is the library's."""
-    options = {"n_v": 40, "relax": "spring", "relax_time_limit": "none"}
+    # about 14 s of work on an idle machine, ended by its iteration cap (the same on B as
+    # in the library): it must outlast B's start-up, which the spring release of a second
+    # or two did not on an idle machine
+    options = {"n_v": 40, "relax": "metric", "relax_start": "method",
+               "relax_tolerance": 1e-9, "relax_iterations": 400}
     a = replica("a")
     job = a.client.post("/v1/jobs", content=body(220, **options), headers=JSON).json()["id"]
     until(lambda: _status(a, job)["status"] == "running", 60, "job running on A")
