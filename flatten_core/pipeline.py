@@ -41,7 +41,7 @@ from .options import (
 from .patches import sheet_result
 from .release import release
 from .release.budget import Progress
-from .release.start import OPENED, OPENING_SHARE, best_start, stretch_opened
+from .release.start import OPENED, STRETCH_SHARE, best_start, stretch_opened
 from .result import FlattenResult
 
 __all__ = [
@@ -593,7 +593,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         if options.relax in OPENED and weights.is_symmetric_kind(options.weights):
             uv, solves = stretch_opened(mesh, options, start, uv, augmented, augmented_uv,
                                         loops,
-                                        None if limit is None else OPENING_SHARE * limit)
+                                        None if limit is None else STRETCH_SHARE * limit)
         if limit is not None:
             limit = max(limit - (time.perf_counter() - t_open), 1e-6)
         map_solves = max(1, len(auto_tried or {}))  # the map's own solves, alike in cost

@@ -15,13 +15,13 @@ from flatten_core.options import FlattenOptions
 
 from .flip_guard import boundary_self_overlaps
 
-__all__ = ["OPENED", "OPENING_SHARE", "stretch_opened", "best_start"]
+__all__ = ["OPENED", "STRETCH_SHARE", "stretch_opened", "best_start"]
 
 #: Recipes whose start is first opened by :mod:`.maps.stretch` when it is a barycentric map
 #: (the pure ARAP and symmetric Dirichlet releases start from the map as it is).
 OPENED = ("spring", "metric")
 #: Share of a deadline the stretch re-solves may take at most.
-OPENING_SHARE = 0.35
+STRETCH_SHARE = 0.35
 
 
 def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarray,
