@@ -92,7 +92,7 @@ def overlap_share(uv: np.ndarray, faces: np.ndarray) -> float:
 
 def run(name: str, mesh: Mesh, limit: float, ceiling: float | None,
         max_pieces: int = 1) -> tuple[dict, object]:
-    from flatten_core.darts import closing_gap
+    from flatten_core.cutting.darts import closing_gap
 
     gap = closing_gap(mesh, limit)
     t0 = time.perf_counter()
@@ -288,13 +288,13 @@ def _percent(value: float | None) -> str:
 
 
 def _auto() -> int:
-    from flatten_core.darts import AUTO_DARTS
+    from flatten_core.cutting.darts import AUTO_DARTS
 
     return AUTO_DARTS
 
 
 def _rounds() -> int:
-    from flatten_core.darts import ROUNDS_PER_DART
+    from flatten_core.cutting.darts import ROUNDS_PER_DART
 
     return ROUNDS_PER_DART
 

@@ -556,7 +556,7 @@ NESTING = {
 
 def _outlines(result) -> tuple[list[np.ndarray], float, float]:
     """Each pattern's outline as laid out, the gap used and the pieces' planar area."""
-    from flatten_core.nesting import stock
+    from flatten_core.layout.nesting import stock
 
     uv = result.planar_uv
     return ([np.asarray(uv[p.loops[0]], dtype=np.float64) for p in result.patches],
@@ -571,7 +571,7 @@ def _stock_of(placed: list[np.ndarray], width: float | None) -> tuple[float, flo
 
 
 def _rows(outlines, gap, width):
-    from flatten_core.patches import layout, place
+    from flatten_core.layout.sheet import layout, place
 
     t0 = time.perf_counter()
     where = layout(outlines, gap, width)
@@ -580,7 +580,7 @@ def _rows(outlines, gap, width):
 
 
 def _nest(outlines, gap, width, evaluations=None):
-    from flatten_core import nesting
+    from flatten_core.layout import nesting
 
     budget = nesting.NEST_EVALUATIONS
     if evaluations is not None:
@@ -608,7 +608,7 @@ def nesting_study(only: list[str] | None = None) -> list[str]:
     layout run again with both cores kept busy, to show it is the same bits."""
     import multiprocessing as mp
 
-    from flatten_core import nesting
+    from flatten_core.layout import nesting
 
     lines = [
         "| pieces | patterns | gap | layout | roll width | length | utilisation | s | "
@@ -663,7 +663,7 @@ def nesting_study(only: list[str] | None = None) -> list[str]:
 
 
 def nesting_section(study: list[str], load: str) -> list[str]:
-    from flatten_core import nesting
+    from flatten_core.layout import nesting
 
     return [
         NESTING_START, "## Nesting", "",

@@ -60,7 +60,7 @@ def _sheet(result: FlattenResult) -> dict[str, Any] | None:
     """The ``sheet`` field: the stock of a several-patch layout (:func:`nesting.stock`)."""
     if not result.patches:
         return None
-    from flatten_core.nesting import stock
+    from flatten_core.layout.nesting import stock
 
     return stock(result)
 

@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from . import errors
+from .layout.sheet import sheet_result
 from .maps import boundary, lscm, weights
 from .maps.initial import (
     choose_virtual_boundary,
@@ -38,7 +39,6 @@ from .options import (
     RelaxStart,
     Weights,
 )
-from .patches import sheet_result
 from .release import release
 from .release.budget import Progress
 from .release.start import OPENED, STRETCH_SHARE, best_start, stretch_opened
@@ -86,7 +86,7 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
 
     A patch with holes keeps them (see ``outline_loop``); a mesh of several patches is
     flattened patch by patch, each through this function, and laid out on one sheet
-    (:func:`_flatten_patches`, :func:`patches.sheet_result`).
+    (:func:`_flatten_patches`, :func:`.layout.sheet.sheet_result`).
 
     Parameters
     ----------
@@ -142,7 +142,7 @@ def _flatten_patches(mesh: Mesh, options: FlattenOptions | None = None,
     options = FlattenOptions() if options is None else options
     asked = options
     if options.grain is not None and len(options.grain) == 2:  # ids of the whole mesh
-        from .grain import grain_direction
+        from .layout.grain import grain_direction
 
         options = replace(options, grain=tuple(
             float(x) for x in grain_direction(mesh.vertices, options.grain)))
@@ -188,7 +188,7 @@ def _finish_cut(result: FlattenResult, options: FlattenOptions) -> FlattenResult
     cut = result.cut
     if cut is None:
         return result
-    from . import seams
+    from .cutting import seams
     from .release.chains import mismatch
 
     face_piece = np.ones(cut.mesh.n_faces, dtype=np.int64)
@@ -219,8 +219,8 @@ def _finish_cut(result: FlattenResult, options: FlattenOptions) -> FlattenResult
 
 def _notch_spacing(options: FlattenOptions, lengths: list[float]) -> float:
     """``notch_spacing`` in input units (``auto``: from the 3D ``lengths`` of the seams and
-    darts, :func:`.seams.auto_notch_spacing`)."""
-    from . import seams
+    darts, :func:`.cutting.seams.auto_notch_spacing`)."""
+    from .cutting import seams
 
     if options.notch_spacing == "auto":
         return seams.auto_notch_spacing(np.array(lengths))
@@ -231,9 +231,9 @@ def _stretch_pairs(results: list[FlattenResult], whole: list, options: FlattenOp
                    ) -> tuple[list, list]:
     """The pairs :func:`_match_sides` matches, and their scales: each seam or dart of
     ``whole`` (``((piece, edges), (piece, edges))``, the sides along one 3D chain), then
-    the stretches between its notches (:func:`.seams.stretches`), each measured against
-    the whole's 3D length, so that the notches meet on both sides."""
-    from . import seams
+    the stretches between its notches (:func:`.cutting.seams.stretches`), each measured
+    against the whole's 3D length, so that the notches meet on both sides."""
+    from .cutting import seams
 
     lengths = []
     for (k, e), _ in whole:
@@ -283,16 +283,16 @@ def _match_sides(results: list[FlattenResult], whole: list, options: FlattenOpti
 
 def _dart_pairs(piece: int, cut: Any) -> list:
     """The ``(side, side)`` pairs of ``cut``'s darts, all in ``piece``."""
-    from .seams import dart_edges
+    from .cutting.seams import dart_edges
 
     return [((piece, e[0]), (piece, e[1])) for e in (dart_edges(d.planar) for d in cut.darts)]
 
 
 @dataclass(frozen=True)
 class _Piece:
-    """A piece of a spliced patch as :func:`patches.sheet_result` takes it: its number
-    (1, 2, ...), its rows of the faces and its (p,) vertex ids on the split mesh, in its
-    pattern's order."""
+    """A piece of a spliced patch as :func:`.layout.sheet.sheet_result` takes it: its
+    number (1, 2, ...), its rows of the faces and its (p,) vertex ids on the split mesh,
+    in its pattern's order."""
 
     number: int
     faces: np.ndarray
@@ -301,17 +301,24 @@ class _Piece:
 
 def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress | None,
                        time_ceiling: float | None) -> FlattenResult:
-    """The patch in one piece (with ``darts``, with at most :data:`splices.DARTS_FIRST`
-    darts when its one-piece strain is within :data:`splices.DARTS_FIRST_REACH` times the
-    limit); while ``max_strain`` fails, cut into pieces (:func:`splices.pieces_until`),
-    each flattened one-to-one and, with ``darts``, darted where it still fails; laid out
-    as several patches (:func:`patches.sheet_result`).
+    """The patch in one piece (with ``darts``, with at most
+    :data:`.cutting.pieces.DARTS_FIRST` darts when its one-piece strain is within
+    :data:`.cutting.pieces.DARTS_FIRST_REACH` times the limit); while ``max_strain``
+    fails, cut into pieces (:func:`.cutting.pieces.pieces_until`), each flattened
+    one-to-one and, with ``darts``, darted where it still fails; laid out as several
+    patches (:func:`.layout.sheet.sheet_result`).
 
     The result is of the input ``mesh``: ``patches`` lists the pieces (their ``faces``
     rows of the input's, ``vertices`` input ids), ``cut`` the split patch (each piece on
     vertices of its own, ``source_vertex`` the input's ids), its darts and its seams."""
-    from . import splices
-    from .darts import CutPattern
+    from .cutting.darts import CutPattern
+    from .cutting.pieces import (
+        DARTS_FIRST,
+        DARTS_FIRST_REACH,
+        pieces_until,
+        seam_edges,
+        split_mesh,
+    )
 
     started = time.perf_counter()
     deadline = None if time_ceiling is None else started + time_ceiling
@@ -326,9 +333,9 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
 
     first = _flatten_patch(mesh, one, None, time_ceiling, injective=True)
     if options.darts != "none" and not first.metrics.limit_met and (  # a few darts first
-            first.metrics.strain_max <= splices.DARTS_FIRST_REACH * options.max_strain):
-        few = splices.DARTS_FIRST if options.darts == "auto" else min(
-            splices.DARTS_FIRST, int(options.darts))
+            first.metrics.strain_max <= DARTS_FIRST_REACH * options.max_strain):
+        few = DARTS_FIRST if options.darts == "auto" else min(
+            DARTS_FIRST, int(options.darts))
         darted = _flatten_with_darts(mesh, replace(options, darts=few, max_pieces=1,
                                                    grain=None), None, left(), first=first)
         if darted.metrics.limit_met:
@@ -337,23 +344,23 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
     def piece(m: Mesh) -> FlattenResult:
         return _flatten_patch(m, one, None, left(), injective=True)
 
-    labels, results, stop = splices.pieces_until(
+    labels, results, stop = pieces_until(
         mesh, first, piece, options.max_strain, options.max_pieces, deadline,
         time.perf_counter, report)
     grain = options.grain
     if grain is not None and len(grain) == 2:  # vertex ids: a direction of the whole
-        from .grain import grain_direction
+        from .layout.grain import grain_direction
 
         grain = tuple(float(x) for x in grain_direction(mesh.vertices, grain))
     if len(results) == 1:  # no cut could be made: the patch in one piece, as without
         result = first if options.darts == "none" else _flatten_with_darts(
             mesh, replace(options, max_pieces=1), progress, left(), first=first)
         return result if grain is None else _turn_to_grain(result, grain)
-    faces, source = splices.split_mesh(mesh, labels)
+    faces, source = split_mesh(mesh, labels)
     done, dart_stops = [], []
     for k, r in enumerate(results):
         rows = np.flatnonzero(labels == k)
-        sub = r.mesh  # the piece (:func:`splices.submesh` of its rows)
+        sub = r.mesh  # the piece (:func:`.cutting.pieces.submesh` of its rows)
         if options.darts != "none" and not r.metrics.limit_met:
             r = _flatten_with_darts(sub, replace(options, max_pieces=1, grain=None), None,
                                     left(), first=r)
@@ -363,7 +370,7 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         own = np.zeros(sub.n_vertices, dtype=np.int64)  # the piece's vertices, split ids
         own[sub.faces] = faces[rows]
         done.append((_Piece(k + 1, rows, own), r))
-    from . import seams
+    from .cutting import seams
 
     chains = seams.seam_chains(mesh, labels)
     match = None
@@ -405,7 +412,7 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         length=float(np.linalg.norm(np.diff(v3[path], axis=0), axis=1).sum()))
         for a, b, path in chains)
     cut = replace(cut, stop=stop, boundary_length=mesh.boundary_length,
-                  seams=splices.seam_edges(mesh, labels), pieces=len(results),
+                  seams=seam_edges(mesh, labels), pieces=len(results),
                   joins=joins, seam_tolerance=options.seam_tolerance, match=match)
     pieces = tuple(replace(p, vertices=np.unique(source[p.vertices]))
                    for p in sheet.patches)
@@ -429,15 +436,15 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
 def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress | None,
                         time_ceiling: float | None,
                         first: FlattenResult | None = None) -> FlattenResult:
-    """:func:`_flatten_patch`, then darts (:func:`darts.cut_until`) while the limit fails.
-    ``first``: the patch's one-to-one pattern already made (else it is made here).
+    """:func:`_flatten_patch`, then darts (:func:`.cutting.darts.cut_until`) while the
+    limit fails. ``first``: the patch's one-to-one pattern already made (else it is made here).
 
     Each cut patch is flattened with its outline the loop that holds the input's outline
     (a dart from a hole lengthens that hole's loop, which could then outrank it), and
     every pattern, the first too, one-to-one (``injective``): a dart's sides, laid close
     together by the map, would otherwise cross as the release opens them, and a pattern
     that lies on itself cannot be cut from a sheet."""
-    from . import darts
+    from .cutting import darts
 
     cap = darts.AUTO_DARTS if options.darts == "auto" else int(options.darts)
     share = 1.0 / (1 + cap)
@@ -495,7 +502,7 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
 
 def _turn_to_grain(result: FlattenResult, grain: tuple) -> FlattenResult:
     """``result`` turned rigidly so the grain's image runs along +x (metrics unchanged)."""
-    from .grain import apply_grain, grain_direction
+    from .layout.grain import apply_grain, grain_direction
 
     pm = result.planar_mesh
     direction = grain_direction(result.mesh.vertices, grain)
@@ -518,7 +525,8 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     release. Parameters as :func:`flatten`'s; ``injective``: a one-to-one start (no
     flipped face, no loop crossing another or itself) kept one-to-one by the release
     (``release(injective=True)``); ``start_uv`` (n, 2): the release's start instead of
-    the method's map (a cut patch's :func:`darts.slit_start`), used only with a release.
+    the method's map (a cut patch's :func:`.cutting.darts.slit_start`), used only with a
+    release.
     """
     released = options.relax != "none"
     # the map is a fixed share of the whole: small beside a release, everything without

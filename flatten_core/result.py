@@ -17,7 +17,7 @@ from .metrics import Metrics
 from .release import ReleaseReport
 
 if TYPE_CHECKING:
-    from .patches import PatchResult
+    from .layout.sheet import PatchResult
 
 __all__ = ["FlattenResult"]
 

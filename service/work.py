@@ -26,17 +26,17 @@ from pydantic import ValidationError
 
 from flatten_core import document
 from flatten_core import errors as core_errors
-from flatten_core.darts import CutPattern, Dart
+from flatten_core.cutting.darts import CutPattern, Dart
+from flatten_core.cutting.seams import Notch, Seam
 from flatten_core.export import flatten_result_glb, formats
 from flatten_core.export.formats import OutputFormat
 from flatten_core.export.options import ExportOptions
+from flatten_core.layout.sheet import rebuild_patches
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.io import SizeLimits, read_arrays
 from flatten_core.metrics import measure
-from flatten_core.patches import rebuild_patches
 from flatten_core.pipeline import FlattenOptions, FlattenResult, flatten_arrays
 from flatten_core.release import ReleaseReport
-from flatten_core.seams import Notch, Seam
 
 from .errors import (
     InvalidJson,

@@ -420,7 +420,7 @@ def pattern_of(result: FlattenResult, options: ExportOptions | None = None) -> P
     """The :class:`Pattern` of a flattening under ``options`` (defaults: outline + label)."""
     options = ExportOptions() if options is None else options
     uv = np.asarray(result.planar_uv, dtype=np.float64)
-    from flatten_core.seams import piece_letter
+    from flatten_core.cutting.seams import piece_letter
 
     pieces = []
     listed = pieces_of(result)

@@ -23,11 +23,11 @@ from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
 from flatten_core import errors
+from flatten_core.cutting.seams import piece_letter
 from flatten_core.export.options import ExportOptions
 from flatten_core.export.pattern import made_by, notches_of, pieces_of
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.result import FlattenResult
-from flatten_core.seams import piece_letter
 
 __all__ = ["DPI", "ImageFormat", "face_values", "face_edge_strain", "colour_norm",
            "patch_on_table", "distortion_figure", "write_picture", "write_png"]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
-from flatten_core.darts import (
+from flatten_core.cutting.darts import (
     angle_defects,
     closing_gap,
     curvature_score,
@@ -88,7 +88,7 @@ def test_slit_start_opens_a_new_slit_one_to_one():
     puts each copy next to the vertex it was split from (the slit barely open), flips
     nothing and its outline does not cross itself, so a scaffold fills the slit (the
     closed slit's sides touch: no scaffold)."""
-    from flatten_core.darts import slit_start
+    from flatten_core.cutting.darts import slit_start
     from flatten_core.mesh.geometry import signed_areas
     from flatten_core.release.scaffold import frame_points, scaffold_faces
 
@@ -204,7 +204,7 @@ def test_darts_meet_the_limit_on_a_deep_cap(cap_mesh, cut_result):
 
 
 def test_darts_run_on_from_a_tip_on_a_scan(monkeypatch):
-    from flatten_core import darts
+    from flatten_core.cutting import darts
     from flatten_core.mesh.io import load_mesh
     from tests.conftest import DATA
 
@@ -292,8 +292,8 @@ def test_each_darts_sides_match_and_carry_notches(cut_result):
     """The default seam_tolerance holds each dart's two sides to one 2D length (the
     release alone leaves them 3 % apart on this cap), within the limit, and the notches
     sit on both sides, numbered alike."""
+    from flatten_core.cutting.seams import dart_edges
     from flatten_core.release.chains import mismatch
-    from flatten_core.seams import dart_edges
 
     cut = cut_result.cut
     assert cut.seam_tolerance == 0.005 and cut.match is not None
@@ -358,7 +358,7 @@ def test_cuts_come_in_growing_batches_and_the_fewest_that_meet_are_kept(cap_mesh
     1, 2, 4 ... cuts, each flattened once, then bisection to the shortest prefix."""
     from types import SimpleNamespace
 
-    from flatten_core.darts import cut_until
+    from flatten_core.cutting.darts import cut_until
 
     n = cap_mesh.n_vertices
     tried: list[int] = []
@@ -390,7 +390,7 @@ def test_each_cut_patch_is_released_from_the_last_pattern_and_afresh(cap_mesh):
     with (scripted flattenings: the fresh one is the less strained here)."""
     from types import SimpleNamespace
 
-    from flatten_core.darts import cut_until
+    from flatten_core.cutting.darts import cut_until
 
     calls: list[bool] = []
 

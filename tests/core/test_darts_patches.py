@@ -105,7 +105,7 @@ def _plate_with_a_hole_and_a_cone():
 
 
 def test_a_dart_starts_on_the_nearer_rim_and_the_hole_stays_a_hole():
-    from flatten_core.darts import cut_until, dart_path, vertex_strain
+    from flatten_core.cutting.darts import cut_until, dart_path, vertex_strain
 
     mesh, cone = _plate_with_a_hole_and_a_cone()
     outline, hole = mesh.loops

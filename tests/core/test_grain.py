@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
-from flatten_core.grain import grain_direction, grain_image
+from flatten_core.layout.grain import grain_direction, grain_image
 from flatten_core.pipeline import flatten_arrays
 
 

@@ -29,15 +29,17 @@ def test_flatten_core_never_imports_the_service():
 
 
 def test_the_stages_import_no_pipeline():
-    """The pipeline hands a mesh down its stages: none of them imports it back (the layout
-    of several patches, the initial maps and their choice, the release's start, the
-    result, the document and the writers)."""
-    loaded = _modules_after(
-        "import flatten_core.patches, flatten_core.maps.initial, flatten_core.release.start\n"
-        "import flatten_core.result, flatten_core.document, flatten_core.darts\n"
-        "import flatten_core.splices, flatten_core.grain, flatten_core.export.formats\n"
-        "import flatten_core.export.svg, flatten_core.export.dxf, flatten_core.export.picture")
-    assert "flatten_core.patches" in loaded and "flatten_core.pipeline" not in loaded
+    """The pipeline hands a mesh down its stages: none of them imports it back (the
+    cutting, the layout on the stock, the initial maps and their choice, the release's
+    start, the result, the document and the writers)."""
+    stages = ["flatten_core.layout.sheet", "flatten_core.layout.nesting",
+              "flatten_core.layout.grain", "flatten_core.cutting.darts",
+              "flatten_core.cutting.pieces", "flatten_core.cutting.seams",
+              "flatten_core.maps.initial", "flatten_core.release.start", "flatten_core.result",
+              "flatten_core.document", "flatten_core.export.formats", "flatten_core.export.svg",
+              "flatten_core.export.dxf", "flatten_core.export.picture"]
+    loaded = _modules_after("\n".join(f"import {name}" for name in stages))
+    assert set(stages) <= loaded and "flatten_core.pipeline" not in loaded
 
 
 def test_cli_parser_loads_no_numerics():

@@ -11,8 +11,8 @@ import pytest
 from shapely.geometry import Polygon
 
 from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
+from flatten_core.layout.nesting import nest, outline_shape, stock
 from flatten_core.mesh.io import load_mesh
-from flatten_core.nesting import nest, outline_shape, stock
 from tests.meshgen import plate_with_holes
 
 DATA = Path(__file__).resolve().parents[1] / "data"

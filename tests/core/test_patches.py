@@ -17,7 +17,7 @@ from flatten_core import FlattenOptions, Mesh, document, errors, flatten, flatte
 from flatten_core.export.dxf import write_dxf
 from flatten_core.export.formats import write
 from flatten_core.export.gltf import flatten_result_glb
-from flatten_core.patches import convex_hull, layout, min_area_rectangle, place
+from flatten_core.layout.sheet import convex_hull, layout, min_area_rectangle, place
 from tests.meshgen import plate_with_holes
 
 TETRA_V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from flatten_core import FlattenOptions, shapes
-from flatten_core.darts import cut_along
+from flatten_core.cutting.darts import cut_along
 from flatten_core.mesh import Mesh
 from flatten_core.pipeline import _flatten_patch
 from flatten_core.release.flip_guard import boundary_self_overlaps, signed_double_areas

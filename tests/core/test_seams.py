@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
+from flatten_core.cutting.seams import piece_letter, seam_chains, side_edges, stretches
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.release.chains import ChainLengths, Part, match_chains, mismatch, side_length
 from flatten_core.release.flip_guard import boundary_self_overlaps
-from flatten_core.seams import piece_letter, seam_chains, side_edges, stretches
 
 LIMIT = 0.05
 #: Tighter than the default, so the saddle's seam (2.4e-4 apart unmatched) must be matched.

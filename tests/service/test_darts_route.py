@@ -110,7 +110,7 @@ def test_job_result_keeps_the_darts():
 
 
 def test_darts_description_names_the_auto_cap():
-    from flatten_core.darts import AUTO_DARTS
+    from flatten_core.cutting.darts import AUTO_DARTS
     from service.schemas import option_descriptions
 
     assert f"`auto`: at most {AUTO_DARTS})" in option_descriptions()["darts"]

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import errors
+from flatten_core import errors
 
 __all__ = ["NEST_EVALUATIONS", "NEST_SEED", "NEST_TIME_CEILING", "SIMPLIFY_SHARE",
            "Nested", "outline_shape", "nest", "stock"]
@@ -94,7 +94,7 @@ def outline_shape(outline: np.ndarray, gap: float):
 def _widths(points: np.ndarray) -> tuple[float, float]:
     """(least width over all turns, the matching length) of ``points (p, 2)``: the
     extents across and along the hull edge whose normal gives the smallest width."""
-    from .patches import convex_hull
+    from .sheet import convex_hull
 
     hull = convex_hull(points)
     if len(hull) < 3:

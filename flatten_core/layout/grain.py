@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import errors
+from flatten_core import errors
 
 __all__ = ["grain_direction", "grain_image", "grain_angle", "apply_grain"]
 

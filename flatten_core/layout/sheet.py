@@ -15,12 +15,12 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from . import errors
-from .mesh import Mesh
-from .metrics import Metrics, measure
-from .options import FlattenOptions
-from .release import ReleaseReport
-from .result import FlattenResult
+from flatten_core import errors
+from flatten_core.mesh import Mesh
+from flatten_core.metrics import Metrics, measure
+from flatten_core.options import FlattenOptions
+from flatten_core.release import ReleaseReport
+from flatten_core.result import FlattenResult
 
 __all__ = ["Placement", "PatchResult", "convex_hull", "min_area_rectangle", "layout",
            "place", "auto_gap", "rebuild_patches", "sheet_result"]
@@ -471,7 +471,7 @@ class _Sheet:
         ``out_mesh``), or None when no patch has a dart or pieces."""
         if not self._darts and not self._seams:
             return None
-        from .darts import CutPattern
+        from flatten_core.cutting.darts import CutPattern
 
         faces = self.faces[np.sort(np.concatenate(self.rows))]  # ``out_mesh``'s rows
         vertices = self.vertices

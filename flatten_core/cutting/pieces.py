@@ -23,8 +23,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
-from . import errors
-from .mesh import Mesh
+from flatten_core import errors
+from flatten_core.mesh import Mesh
 
 __all__ = ["DARTS_FIRST", "DARTS_FIRST_REACH", "halve", "split_mesh", "seam_edges", "submesh",
            "pieces_until", "merge_pieces"]

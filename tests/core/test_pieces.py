@@ -7,11 +7,23 @@ import io
 import numpy as np
 import pytest
 
-from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes, splices
+from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
+from flatten_core.cutting.pieces import (
+    DARTS_FIRST,
+    _face_neighbours,
+    _graph,
+    _split_ring,
+    _through,
+    halve,
+    merge_pieces,
+    pieces_until,
+    seam_edges,
+    split_mesh,
+    submesh,
+)
 from flatten_core.export.dxf import write_dxf
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.release.flip_guard import boundary_self_overlaps
-from flatten_core.splices import DARTS_FIRST, halve, seam_edges, split_mesh, submesh
 
 LIMIT = 0.05
 
@@ -160,9 +172,8 @@ def test_a_cut_along_a_finger_runs_over_its_tip():
     faces += [[last + i, last + (i + 1) % n_around, top] for i in range(n_around)]
     finger = Mesh.from_arrays(v, np.array(faces))
     assert len(finger.loops) == 1
-    labels = splices._through(finger, splices._graph(finger),
-                              splices._face_neighbours(finger),
-                              np.ones(finger.n_vertices), LIMIT)
+    labels = _through(finger, _graph(finger), _face_neighbours(finger),
+                      np.ones(finger.n_vertices), LIMIT)
     assert labels is not None and labels.max() == 1
     for k in range(2):
         piece, ids = submesh(finger, np.flatnonzero(labels == k))
@@ -190,7 +201,7 @@ def test_a_band_between_two_loops_is_opened_into_two_disks():
                (k + 1) * n_around + i] for k in range(n_along - 1) for i in range(n_around)]
     band = Mesh.from_arrays(v, np.array(faces))
     assert len(band.loops) == 2
-    labels = splices._split_ring(band)
+    labels = _split_ring(band)
     assert labels is not None and set(labels.tolist()) == {0, 1}
     for k in range(2):
         piece, _ = submesh(band, np.flatnonzero(labels == k))
@@ -202,7 +213,7 @@ def test_no_darts_first_where_one_piece_is_far_past_the_limit(saddle, monkeypatc
     """A few darts lower the strain a few fold at most: a patch whose one-piece strain is
     more than DARTS_FIRST_REACH times the limit is cut into pieces without them."""
     from flatten_core import pipeline
-    from flatten_core.splices import DARTS_FIRST_REACH
+    from flatten_core.cutting.pieces import DARTS_FIRST_REACH
 
     limit = 0.02
     one = flatten(saddle, FlattenOptions(max_strain=limit))
@@ -225,13 +236,13 @@ def test_pieces_that_meet_the_limit_together_are_joined_again():
         return flatten(m, FlattenOptions(max_strain=limit))
 
     tiny = 1e-6  # no piece meets it: four cuts
-    labels, _, _ = splices.pieces_until(mesh, flatten_piece(mesh, tiny),
-                                        lambda m: flatten_piece(m, tiny), tiny, 4)
+    labels, _, _ = pieces_until(mesh, flatten_piece(mesh, tiny),
+                                lambda m: flatten_piece(m, tiny), tiny, 4)
     rows = [np.flatnonzero(labels == k) for k in range(4)]
 
     results = [flatten_piece(submesh(mesh, own)[0]) for own in rows]
     assert all(r.metrics.limit_met for r in results)
-    joined, patterns = splices.merge_pieces(mesh, rows, results, flatten_piece)
+    joined, patterns = merge_pieces(mesh, rows, results, flatten_piece)
     assert len(joined) == 1 and np.array_equal(joined[0], np.arange(mesh.n_faces))
     assert patterns[0].metrics.limit_met and patterns[0].mesh.n_faces == mesh.n_faces
 
@@ -240,13 +251,13 @@ def test_pieces_are_joined_only_within_the_limit(saddle):
     """The saddle in eight pieces flattened against a tighter limit than they were cut
     for: a join is kept only where the union's pattern meets it, the rows still
     partition the faces."""
-    labels, _, _ = splices.pieces_until(
+    labels, _, _ = pieces_until(
         saddle, flatten(saddle, FlattenOptions(max_strain=1e-6)),
         lambda m: flatten(m, FlattenOptions(max_strain=1e-6)), 1e-6, 8)
     rows = [np.flatnonzero(labels == k) for k in range(int(labels.max()) + 1)]
     results = [flatten(submesh(saddle, own)[0], FlattenOptions(max_strain=LIMIT))
                for own in rows]
-    kept, patterns = splices.merge_pieces(
+    kept, patterns = merge_pieces(
         saddle, rows, results, lambda m: flatten(m, FlattenOptions(max_strain=LIMIT)))
     assert 1 < len(kept) < len(rows)  # some joined, not all: the whole fails LIMIT
     assert all(p.metrics.limit_met for p in patterns)

@@ -33,8 +33,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse import csgraph
 
-from .mesh import Mesh
-from .mesh.geometry import corner_angles
+from flatten_core.mesh import Mesh
+from flatten_core.mesh.geometry import corner_angles
 
 __all__ = ["AUTO_DARTS", "Dart", "CutPattern", "angle_defects", "closing_gap",
            "curvature_score",
@@ -150,7 +150,7 @@ class CutPattern:
     def side_lengths(self, edges: np.ndarray) -> tuple[float, float]:
         """The planar lengths of a seam's two sides, ``edges`` (2, k, 2) planar ids
         (:attr:`Seam.edges`, :func:`flatten_core.seams.dart_edges`), input units."""
-        from .release.chains import side_length
+        from flatten_core.release.chains import side_length
 
         return side_length(self.uv, edges[0]), side_length(self.uv, edges[1])
 
@@ -170,7 +170,8 @@ class CutPattern:
         """JSON-ready, per seam: its pieces (numbers and letters), 3D length, both
         sides' 2D lengths, the relative mismatch and whether it is within the
         tolerance."""
-        from .release.chains import mismatch
+        from flatten_core.release.chains import mismatch
+
         from .seams import piece_letter
 
         out = []
@@ -194,7 +195,8 @@ class CutPattern:
     def summary(self) -> dict[str, Any]:
         """JSON-ready: ``stop``, ``count``, lengths, each dart's ids and sides, and the
         pieces and their seams."""
-        from .release.chains import mismatch
+        from flatten_core.release.chains import mismatch
+
         from .seams import dart_edges
 
         items = []
@@ -503,8 +505,8 @@ def slit_start(uv: np.ndarray, mesh: Mesh, parent: np.ndarray) -> np.ndarray | N
     (N, 2) float64 or None
         The start, or None when no share keeps it one-to-one.
     """
-    from .mesh.geometry import signed_areas
-    from .release.flip_guard import boundary_self_overlaps
+    from flatten_core.mesh.geometry import signed_areas
+    from flatten_core.release.flip_guard import boundary_self_overlaps
 
     n0, n = len(uv), mesh.n_vertices
     start = np.zeros((n, 2))
