@@ -25,6 +25,7 @@ from scipy.sparse import csgraph
 
 from flatten_core import errors
 from flatten_core.mesh import Mesh
+from flatten_core.mesh.topology import face_neighbours
 
 __all__ = ["DARTS_FIRST", "DARTS_FIRST_REACH", "halve", "split_mesh", "seam_edges", "submesh",
            "pieces_until", "merge_pieces"]
@@ -65,22 +66,6 @@ def _graph(mesh: Mesh) -> sp.csr_matrix:
     w = mesh.edge_lengths
     n = mesh.n_vertices
     return sp.csr_matrix((np.r_[w, w], (np.r_[i, j], np.r_[j, i])), shape=(n, n))
-
-
-def _face_neighbours(mesh: Mesh) -> np.ndarray:
-    """(m, 3) int64 the face across each edge of each face, -1 on the boundary."""
-    f = mesh.faces
-    m = len(f)
-    a = f.reshape(-1)
-    b = np.roll(f, -1, axis=1).reshape(-1)
-    key = np.minimum(a, b) * mesh.n_vertices + np.maximum(a, b)
-    order = np.argsort(key, kind="stable")
-    k = key[order]
-    out = np.full(3 * m, -1, dtype=np.int64)
-    same = np.flatnonzero(k[1:] == k[:-1])
-    out[order[same]] = order[same + 1] // 3
-    out[order[same + 1]] = order[same] // 3
-    return out.reshape(m, 3)
 
 
 def _shortest_path(graph: sp.csr_matrix, start: int, ends: np.ndarray) -> list[int] | None:
@@ -143,7 +128,7 @@ def halve(mesh: Mesh, worst: np.ndarray, max_strain: float) -> np.ndarray | None
     that vertex on its outline). None when nothing works.
     """
     graph = _graph(mesh)
-    neighbours = _face_neighbours(mesh)
+    neighbours = face_neighbours(mesh.faces)
     if mesh.n_faces < 2 * MIN_PIECE_FACES:  # only through a strained vertex (a fan)
         return _through(mesh, graph, neighbours, worst, max_strain)
     w = int(np.argmax(worst))
@@ -231,7 +216,7 @@ def _split_ring(mesh: Mesh) -> np.ndarray | None:
     second = _shortest_path(free @ graph @ free, start, on_inner & ~blocked)
     if second is None:
         return None
-    count, labels = _cut_along(mesh, _face_neighbours(mesh), [first, second])
+    count, labels = _cut_along(mesh, face_neighbours(mesh.faces), [first, second])
     if count != 2 or np.bincount(labels).min() < max(MIN_PIECE_FACES,
                                                        MIN_SIDE_SHARE * mesh.n_faces):
         return None
@@ -377,7 +362,7 @@ def split_mesh(mesh: Mesh, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def seam_edges(mesh: Mesh, labels: np.ndarray) -> np.ndarray:
     """(s, 2) int64 the edges of ``mesh`` whose two faces lie in different pieces."""
-    neighbours = _face_neighbours(mesh)
+    neighbours = face_neighbours(mesh.faces)
     f = np.repeat(np.arange(mesh.n_faces), 3).reshape(-1, 3)
     cross = (neighbours >= 0) & (labels[np.maximum(neighbours, 0)] != labels[:, None])
     cross &= f < neighbours  # each edge once
@@ -497,7 +482,7 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
     if len(rows) < 2:
         return rows, results
     failed = set() if failed is None else failed
-    neighbours = _face_neighbours(mesh)
+    neighbours = face_neighbours(mesh.faces)
     f = mesh.faces
     length = np.linalg.norm(mesh.vertices[f] - mesh.vertices[np.roll(f, -1, axis=1)],
                             axis=2)

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from flatten_core.mesh import Mesh
+from flatten_core.mesh.topology import face_neighbours
 
 __all__ = ["Seam", "Notch", "piece_letter", "seam_chains", "side_edges", "dart_edges",
            "place_notches", "auto_notch_spacing", "notch_intervals", "stretches",
@@ -88,9 +89,7 @@ def seam_chains(mesh: Mesh, labels: np.ndarray) -> list[tuple[int, int, np.ndarr
     chain of edges between pieces ``a < b`` (labels), ``vertices`` (k + 1,) int64 input
     ids from one end to the other (a closed chain starts and ends on one vertex). A
     chain ends where it meets the boundary or a third piece's seam."""
-    from .pieces import _face_neighbours
-
-    neighbours = _face_neighbours(mesh)
+    neighbours = face_neighbours(mesh.faces)
     f = mesh.faces
     m = len(f)
     rows = np.repeat(np.arange(m), 3).reshape(-1, 3)

@@ -22,6 +22,7 @@ __all__ = [
     "half_edges",
     "boundary_loops",
     "face_components",
+    "face_neighbours",
     "vertex_fan_counts",
     "orientation_classes",
     "euler_characteristic",
@@ -239,6 +240,25 @@ def face_components(faces: np.ndarray, table: EdgeTable | None = None) -> tuple[
     present[key] = True
     rank = np.cumsum(present) - 1
     return int(present.sum()), rank[key].astype(np.int32)
+
+
+def face_neighbours(faces: np.ndarray) -> np.ndarray:
+    """(m, 3) int64 the face across each edge of each face, -1 on the boundary: entry
+    ``[f, c]`` is across half-edge ``3 f + c``. Edge-manifold input (an edge in at most
+    two faces); the cuts into pieces and their seams walk faces by it."""
+    f = np.asarray(faces, dtype=np.int64)
+    m = len(f)
+    a = f.reshape(-1)
+    b = np.roll(f, -1, axis=1).reshape(-1)
+    n = int(a.max()) + 1 if a.size else 1
+    key = np.minimum(a, b) * n + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    k = key[order]
+    out = np.full(3 * m, -1, dtype=np.int64)
+    same = np.flatnonzero(k[1:] == k[:-1])
+    out[order[same]] = order[same + 1] // 3
+    out[order[same + 1]] = order[same] // 3
+    return out.reshape(m, 3)
 
 
 def vertex_fan_counts(faces: np.ndarray, n_vertices: int,

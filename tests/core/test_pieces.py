@@ -10,7 +10,6 @@ import pytest
 from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
 from flatten_core.cutting.pieces import (
     DARTS_FIRST,
-    _face_neighbours,
     _graph,
     _split_ring,
     _through,
@@ -23,6 +22,7 @@ from flatten_core.cutting.pieces import (
 )
 from flatten_core.export.dxf import write_dxf
 from flatten_core.mesh.geometry import signed_areas
+from flatten_core.mesh.topology import face_neighbours
 from flatten_core.release.flip_guard import boundary_self_overlaps
 
 LIMIT = 0.05
@@ -172,7 +172,7 @@ def test_a_cut_along_a_finger_runs_over_its_tip():
     faces += [[last + i, last + (i + 1) % n_around, top] for i in range(n_around)]
     finger = Mesh.from_arrays(v, np.array(faces))
     assert len(finger.loops) == 1
-    labels = _through(finger, _graph(finger), _face_neighbours(finger),
+    labels = _through(finger, _graph(finger), face_neighbours(finger.faces),
                       np.ones(finger.n_vertices), LIMIT)
     assert labels is not None and labels.max() == 1
     for k in range(2):

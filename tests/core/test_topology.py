@@ -82,3 +82,17 @@ def test_face_components_and_orientation_of_consistent_pieces():
     m = len(faces)
     assert np.all(cover[:m] != cover[m:])  # a face and its flip never meet
     assert len(np.unique(cover)) == 4
+
+
+def test_face_neighbours_across_each_half_edge():
+    """Two triangles on one edge: each sees the other across it, -1 elsewhere; on a grid
+    the relation is symmetric and the -1s are the boundary's half-edges."""
+    f = np.array([[0, 1, 2], [2, 1, 3]])
+    np.testing.assert_array_equal(topology.face_neighbours(f), [[-1, 1, -1], [0, -1, -1]])
+    _, f = grid_patch(3, 2)
+    across = topology.face_neighbours(f)
+    rows, corner = np.nonzero(across >= 0)
+    back = across[across[rows, corner]]
+    assert np.all(np.any(back == rows[:, None], axis=1))
+    t = topology.edge_table(f)
+    assert np.count_nonzero(across < 0) == np.count_nonzero(t.face_count == 1)
