@@ -556,7 +556,7 @@ NESTING = {
 
 def _outlines(result) -> tuple[list[np.ndarray], float, float]:
     """Each pattern's outline as laid out, the gap used and the pieces' planar area."""
-    from flatten_core.layout.nesting import stock
+    from flatten_core.layout.sheet import stock
 
     uv = result.planar_uv
     return ([np.asarray(uv[p.loops[0]], dtype=np.float64) for p in result.patches],
@@ -564,17 +564,19 @@ def _outlines(result) -> tuple[list[np.ndarray], float, float]:
 
 
 def _stock_of(placed: list[np.ndarray], width: float | None) -> tuple[float, float]:
-    """(width, length) of the stock the placed outlines cover, as :func:`nesting.stock`."""
+    """(width, length) of the stock the placed outlines cover, as
+    :func:`flatten_core.layout.sheet.stock` measures it."""
     pts = np.vstack(placed)
     w = width if width is not None else float(pts[:, 0].max() - min(0.0, pts[:, 0].min()))
     return w, float(pts[:, 1].max() - min(0.0, pts[:, 1].min()))
 
 
 def _rows(outlines, gap, width):
-    from flatten_core.layout.sheet import layout, place
+    from flatten_core.layout.placement import place
+    from flatten_core.layout.rows import pack_rows
 
     t0 = time.perf_counter()
-    where = layout(outlines, gap, width)
+    where = pack_rows(outlines, gap, width)
     dt = time.perf_counter() - t0
     return [place(o, w) for o, w in zip(outlines, where, strict=True)], dt
 

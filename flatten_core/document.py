@@ -57,10 +57,10 @@ def header(result: FlattenResult, extra_ms: dict[str, float] | None = None) -> d
 
 
 def _sheet(result: FlattenResult) -> dict[str, Any] | None:
-    """The ``sheet`` field: the stock of a several-patch layout (:func:`nesting.stock`)."""
+    """The ``sheet`` field: the stock of a several-patch layout (:func:`.layout.sheet.stock`)."""
     if not result.patches:
         return None
-    from flatten_core.layout.nesting import stock
+    from flatten_core.layout.sheet import stock
 
     return stock(result)
 

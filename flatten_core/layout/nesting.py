@@ -27,8 +27,10 @@ import numpy as np
 
 from flatten_core import errors
 
+from .placement import convex_hull, rotation
+
 __all__ = ["NEST_EVALUATIONS", "NEST_SEED", "NEST_TIME_CEILING", "SIMPLIFY_SHARE",
-           "Nested", "outline_shape", "nest", "stock"]
+           "Nested", "outline_shape", "nest"]
 
 #: Candidate placements sparrow evaluates per nesting (split between its exploration and
 #: compression phases); the work, hence the pattern, is the same on every machine.
@@ -63,11 +65,6 @@ class Nested:
     warnings: tuple[str, ...] = ()
 
 
-def _rot(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s], [s, c]])
-
-
 def outline_shape(outline: np.ndarray, gap: float):
     """The shape nested for one pattern: the polygon of ``outline (b, 2)`` (holes filled)
     simplified within ``SIMPLIFY_SHARE * gap`` and grown by ``gap / 2`` plus that
@@ -94,8 +91,6 @@ def outline_shape(outline: np.ndarray, gap: float):
 def _widths(points: np.ndarray) -> tuple[float, float]:
     """(least width over all turns, the matching length) of ``points (p, 2)``: the
     extents across and along the hull edge whose normal gives the smallest width."""
-    from .sheet import convex_hull
-
     hull = convex_hull(points)
     if len(hull) < 3:
         span = np.ptp(points, axis=0)
@@ -200,8 +195,8 @@ def nest(outlines: list[np.ndarray], gap: float, sheet_width: float | None = Non
         for item in solution.placed_items:
             k = int(item.id)
             turn = np.deg2rad(item.rotation) + np.pi / 2  # the solver's, then the quarter
-            offset = _rot(np.pi / 2) @ np.asarray(item.translation) + shift
-            points = outlines[k] @ _rot(turn).T + offset
+            offset = rotation(np.pi / 2) @ np.asarray(item.translation) + shift
+            points = outlines[k] @ rotation(turn).T + offset
             placed[k] = (turn, offset, float(points[:, 1].max()))
         if sheet_length is None:
             chosen = left
@@ -229,7 +224,7 @@ def _alone(outlines, left, placed, fits, sheet_width, sheet_length, keep_axis) -
     o = outlines[k]
     tries = [0.0, np.pi] if keep_axis else list(np.linspace(0, np.pi, 181))
     for turn in tries:
-        p = o @ _rot(turn).T
+        p = o @ rotation(turn).T
         lo, hi = p.min(axis=0), p.max(axis=0)
         if hi[0] - lo[0] <= sheet_width and hi[1] - lo[1] <= sheet_length:
             placed[k] = (turn, -lo, float(hi[1] - lo[1]))
@@ -238,33 +233,3 @@ def _alone(outlines, left, placed, fits, sheet_width, sheet_length, keep_axis) -
     raise errors.InvalidOption(
         f"A pattern {w:.6g} x {length:.6g} fits no sheet of {sheet_width:.6g} x "
         f"{sheet_length:.6g} in the turns tried (input units).", option="sheet_length")
-
-
-def stock(result) -> dict | None:
-    """The ``sheet`` field of a several-pattern result: the stock its layout uses.
-
-    ``{"layout", "width", "length", "sheets", "area", "pieces_area", "utilisation"}``:
-    width across the roll (``sheet_width``, else the layout's extent along u), length
-    along it (the layout's extent along v on a roll; ``sheets x sheet_length`` on sheets),
-    input units; ``utilisation`` is the pieces' planar area over the stock's area. None
-    for one pattern.
-    """
-    if not result.patches:
-        return None
-    o = result.options
-    uv = np.asarray(result.planar_uv, dtype=np.float64)
-    faces = result.planar_mesh.faces
-    a, b, c = uv[faces[:, 0]], uv[faces[:, 1]], uv[faces[:, 2]]
-    pieces_area = float(np.abs(0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
-                                      - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))).sum())
-    bounds = np.array([p.placement.bounds for p in result.patches])
-    count = 1 + max(p.placement.sheet for p in result.patches)
-    width = o.get("sheet_width") or float(bounds[:, 2].max() - min(0.0, bounds[:, 0].min()))
-    length_each = o.get("sheet_length")
-    length = (count * length_each if length_each
-              else float(bounds[:, 3].max() - min(0.0, bounds[:, 1].min())))
-    area = width * length
-    return {"layout": o.get("layout", "rows"), "width": float(width),
-            "length": float(length), "sheets": int(count), "area": float(area),
-            "pieces_area": pieces_area,
-            "utilisation": pieces_area / area if area > 0 else 0.0}

@@ -1,11 +1,10 @@
 """Several patches on one sheet: each flattened on its own, then laid out without overlap.
 
 A mesh of several edge-connected patches (a garment's panels, a part's pieces) is flattened
-patch by patch through :func:`flatten_core.pipeline.flatten`. Each pattern is then turned to
-its bounding rectangle of least area, long side along u (rotating calipers: that rectangle
-has a side on an edge of the convex hull, Freeman and Shapira 1975), and the rectangles are
-packed in rows by first fit in order of decreasing height, ``layout_gap`` apart, no row
-wider than ``sheet_width``. Turning and moving a pattern changes none of its metrics.
+patch by patch through :func:`flatten_core.pipeline.flatten`. The patterns are then laid
+out ``layout_gap`` apart: in rows of their least-area rectangles (:mod:`.rows`, the
+default) or nested by their outlines (:mod:`.nesting`), and measured as placed into one
+result of the whole mesh; :func:`stock` is the stock the layout uses.
 """
 
 from __future__ import annotations
@@ -15,57 +14,20 @@ from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
-from flatten_core import errors
 from flatten_core.mesh import Mesh
 from flatten_core.metrics import Metrics, measure
 from flatten_core.options import FlattenOptions
 from flatten_core.release import ReleaseReport
 from flatten_core.result import FlattenResult
 
-__all__ = ["Placement", "PatchResult", "convex_hull", "min_area_rectangle", "layout",
-           "place", "auto_gap", "rebuild_patches", "sheet_result"]
+from .nesting import nest
+from .placement import Placement, place
+from .rows import pack_rows
+
+__all__ = ["PatchResult", "auto_gap", "rebuild_patches", "sheet_result", "stock"]
 
 #: ``layout_gap="auto"``: this share of the square root of the mean patch area.
 AUTO_GAP_SHARE = 0.05
-#: Sheet widths tried without ``sheet_width`` (from the square root of the rectangles'
-#: area to one row of all of them, geometrically spaced).
-_WIDTH_TRIES = 12
-#: Hull edges whose rectangles are measured per vectorised batch (bounds memory).
-_CHUNK = 1024
-
-
-@dataclass(frozen=True)
-class Placement:
-    """Where a pattern goes on the sheet: ``uv_sheet = uv @ R(angle).T + offset``.
-
-    Attributes
-    ----------
-    angle : float
-        Anticlockwise turn, radians (turns the pattern's least-area bounding rectangle
-        onto the axes, its long side along u unless the sheet is too narrow for that).
-    offset : (2,) float64
-        Translation after the turn, input units.
-    bounds : (4,) float64
-        ``(umin, vmin, umax, vmax)`` of the turned rectangle on the sheet.
-    row : int or None
-        Row of the layout, 0 at the bottom (v = 0); None when nested
-        (``layout="nest"``).
-    sheet : int
-        Which sheet it is on, 0 first (``sheet_length``); 0 on a roll.
-    """
-
-    angle: float
-    offset: np.ndarray
-    bounds: np.ndarray
-    row: int | None
-    sheet: int = 0
-
-    def summary(self) -> dict[str, object]:
-        """For JSON: the turn in degrees, offset, bounds, row and sheet."""
-        return {"rotation_deg": float(np.rad2deg(self.angle)),
-                "offset": [float(x) for x in self.offset],
-                "bounds": [float(x) for x in self.bounds], "row": self.row,
-                "sheet": self.sheet}
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,192 +102,16 @@ def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray,
     return tuple(out)
 
 
-def convex_hull(points: np.ndarray) -> np.ndarray:
-    """(h, 2) float64 the convex hull of ``points (p, 2)``, anticlockwise, collinear
-    points dropped (Andrew's monotone chain; one pass in Python over the sorted points,
-    so callers pass a pattern's outline, whose hull is the pattern's)."""
-    p = np.unique(np.asarray(points, dtype=np.float64), axis=0)  # sorted by u, then v
-    if len(p) < 3:
-        return p
-    pts = p.tolist()
-
-    def chain(seq: list[list[float]]) -> list[list[float]]:
-        out: list[list[float]] = []
-        for q in seq:
-            while len(out) >= 2 and ((out[-1][0] - out[-2][0]) * (q[1] - out[-2][1])
-                                     - (out[-1][1] - out[-2][1]) * (q[0] - out[-2][0])) <= 0:
-                out.pop()
-            out.append(q)
-        return out
-
-    lower, upper = chain(pts), chain(pts[::-1])
-    return np.array(lower[:-1] + upper[:-1])
-
-
-def _rot(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s], [s, c]])
-
-
-def min_area_rectangle(points: np.ndarray) -> tuple[float, np.ndarray]:
-    """The turn that puts the least-area bounding rectangle of ``points`` on the axes.
-
-    Rotating calipers in vectorised form: one candidate per hull edge (turned onto +u),
-    each measured over all hull points.
-
-    Parameters
-    ----------
-    points : (p, 2) float
-        Three or more, not all on one line (fewer hull points: no turn).
-
-    Returns
-    -------
-    angle : float
-        Anticlockwise turn, radians in (-pi, pi]; the rectangle's long side along u.
-    bounds : (4,) float64
-        ``(umin, vmin, umax, vmax)`` of the turned points.
-    """
-    hull = convex_hull(points)
-    if len(hull) < 3:
-        lo, hi = np.asarray(points).min(axis=0), np.asarray(points).max(axis=0)
-        return 0.0, np.concatenate([lo, hi])
-    edge = np.roll(hull, -1, axis=0) - hull
-    phi = np.arctan2(edge[:, 1], edge[:, 0])
-    best_area, best = np.inf, 0.0
-    for start in range(0, len(phi), _CHUNK):
-        t = -phi[start:start + _CHUNK]  # turns that lay these edges along +u
-        c, s = np.cos(t), np.sin(t)
-        u = np.outer(c, hull[:, 0]) - np.outer(s, hull[:, 1])
-        v = np.outer(s, hull[:, 0]) + np.outer(c, hull[:, 1])
-        area = np.ptp(u, axis=1) * np.ptp(v, axis=1)
-        k = int(np.argmin(area))
-        if area[k] < best_area:
-            best_area, best = float(area[k]), float(t[k])
-    turned = hull @ _rot(best).T
-    w, h = np.ptp(turned, axis=0)
-    # of the four turns that keep the rectangle on the axes, the smallest with u long
-    candidates = [best + q * np.pi / 2 for q in ((0, 2) if w >= h else (1, 3))]
-    angle = min((float(np.angle(np.exp(1j * a))) for a in candidates), key=abs)
-    turned = hull @ _rot(angle).T
-    return angle, np.concatenate([turned.min(axis=0), turned.max(axis=0)])
-
-
-def place(uv: np.ndarray, placement: Placement) -> np.ndarray:
-    """(p, 2) ``uv`` turned and moved to its place on the sheet."""
-    return np.asarray(uv) @ _rot(placement.angle).T + placement.offset
-
-
 def auto_gap(area: float, n_patches: int) -> float:
     """``layout_gap="auto"``: :data:`AUTO_GAP_SHARE` of sqrt(mean patch area), input units."""
     return AUTO_GAP_SHARE * float(np.sqrt(area / max(n_patches, 1)))
 
 
-def layout(patterns: list[np.ndarray], gap: float, sheet_width: float | None = None,
-           numbers: list[int] | None = None,
-           rims: list[np.ndarray] | None = None, turn: bool = True) -> list[Placement]:
-    """Turn each pattern to its least-area rectangle and pack the rectangles in rows.
-
-    First fit by decreasing height: each rectangle goes into the first row with room
-    left, else opens a new row ``gap`` above the last; rectangles in a row are ``gap``
-    apart, so no two patterns overlap (their rectangles are disjoint).
-
-    Parameters
-    ----------
-    patterns : list of (p_i, 2) float
-        Planar coordinates of each patch, input units.
-    gap : float > 0
-        Space between rectangles, input units.
-    sheet_width : float, optional
-        No row wider than this; a rectangle longer than it is turned upright, and one that
-        fits neither way raises ``invalid_option``. None: of a few widths from
-        ``max(widest, sqrt(sum (w + gap)(h + gap)))`` to one row, the packing that fits
-        the smallest square.
-    numbers : list of int, optional
-        The patches' numbers, for messages (default 1, 2, ...).
-    rims : list of (b_i,) int, optional
-        Each pattern's outline (vertex rows): the turn is found on its hull, which is the
-        pattern's (default: every point); the rectangle always spans every point.
-    turn : bool
-        Turn each pattern to its least-area rectangle; False keeps every pattern as it is
-        (``grain``: each was turned so the grain runs along +u), and a pattern wider than
-        ``sheet_width`` then fails rather than stand upright.
-    """
-    numbers = list(range(1, len(patterns) + 1)) if numbers is None else numbers
-    rims = [None] * len(patterns) if rims is None else rims
-    turns, sizes = [], []
-    for uv, number, rim in zip(patterns, numbers, rims, strict=True):
-        uv = np.asarray(uv, dtype=np.float64)
-        angle = min_area_rectangle(uv if rim is None else uv[rim])[0] if turn else 0.0
-        w, h = np.ptp(uv @ _rot(angle).T, axis=0)
-        if sheet_width is not None and w > sheet_width:
-            if not turn:
-                raise errors.InvalidOption(
-                    f"Patch {number} is {w:.6g} wide along its grain; it fits no "
-                    f"sheet_width of {sheet_width:.6g} (input units) without turning it "
-                    "off the grain.", option="sheet_width", patch=number, width=float(w))
-            if h > sheet_width:
-                raise errors.InvalidOption(
-                    f"Patch {number} is {h:.6g} x {w:.6g} at its smallest; it fits no "
-                    f"sheet_width of {sheet_width:.6g} (input units).",
-                    option="sheet_width", patch=number, width=float(h), height=float(w))
-            angle, w, h = angle + np.pi / 2, h, w
-        turns.append(angle)
-        sizes.append((w, h))
-    if sheet_width is not None:
-        spot = _pack(sizes, gap, sheet_width)
-    else:  # the narrowest of a few widths whose sheet needs the smallest square
-        widest = max(w for w, _ in sizes)
-        low = max(widest, float(np.sqrt(sum((w + gap) * (h + gap) for w, h in sizes))))
-        high = max(low, sum(w + gap for w, _ in sizes))
-        tries = [_pack(sizes, gap, x) for x in np.geomspace(low, high, _WIDTH_TRIES)]
-        spot = min(tries, key=lambda t: _extent(t, sizes))
-    out = []
-    for i, uv in enumerate(patterns):
-        r, u, v = spot[i]
-        turned = np.asarray(uv) @ _rot(turns[i]).T
-        lo = turned.min(axis=0)
-        w, h = sizes[i]
-        out.append(Placement(angle=float(turns[i]), offset=np.array([u, v]) - lo,
-                             bounds=np.array([u, v, u + w, v + h]), row=r))
-    return out
-
-
-def _pack(sizes: list[tuple[float, float]], gap: float, width: float,
-          ) -> dict[int, tuple[int, float, float]]:
-    """First fit by decreasing height of rectangles ``(w, h)`` into rows of ``width``:
-    ``{i: (row, u, v)}`` of each rectangle's lower-left corner."""
-    order = sorted(range(len(sizes)), key=lambda i: -sizes[i][1])
-    rows: list[list[float]] = []  # [bottom, height, next free u]
-    spot: dict[int, tuple[int, float, float]] = {}
-    for i in order:
-        w, h = sizes[i]
-        for r, (bottom, _, free) in enumerate(rows):
-            if free + w <= width * (1 + 1e-12):
-                spot[i] = (r, free, bottom)
-                rows[r][2] = free + w + gap
-                break
-        else:
-            bottom = rows[-1][0] + rows[-1][1] + gap if rows else 0.0
-            rows.append([bottom, h, w + gap])
-            spot[i] = (len(rows) - 1, 0.0, bottom)
-    return spot
-
-
-def _extent(spot: dict[int, tuple[int, float, float]],
-            sizes: list[tuple[float, float]]) -> tuple[float, float]:
-    """(larger side, area) of the sheet a packing covers: the square it needs first."""
-    u = max(spot[i][1] + sizes[i][0] for i in spot)
-    v = max(spot[i][2] + sizes[i][1] for i in spot)
-    return max(u, v), u * v
-
-
 def _nested(patterns: list[np.ndarray], rims: list[np.ndarray], gap: float,
             options: FlattenOptions, numbers: list[int],
             ) -> tuple[list[Placement], tuple[str, ...]]:
-    """``layout="nest"``: the patterns nested by their outlines (:func:`nesting.nest`),
+    """``layout="nest"``: the patterns nested by their outlines (:func:`.nesting.nest`),
     each placement's bounds those of the pattern as placed."""
-    from .nesting import nest
-
     nested = nest([np.asarray(uv)[rim] for uv, rim in zip(patterns, rims, strict=True)],
                   gap, options.sheet_width, options.sheet_length,
                   keep_axis=options.grain is not None, numbers=numbers)
@@ -358,7 +144,7 @@ def sheet_result(mesh: Mesh, asked: FlattenOptions, options: FlattenOptions,
                                             [r.loops[0] for _, r in done], gap, options,
                                             numbers)
     else:
-        placements = layout([r.planar_uv for _, r in done], gap, options.sheet_width,
+        placements = pack_rows([r.planar_uv for _, r in done], gap, options.sheet_width,
                             numbers, [r.loops[0] for _, r in done],
                             turn=options.grain is None)
     sheet = _Sheet(mesh, done, placements)
@@ -467,7 +253,7 @@ class _Sheet:
         self._length = float(sum(r.mesh.boundary_length for _, r in done))
 
     def cut(self, out_mesh: Mesh):
-        """The sheet as one :class:`~flatten_core.darts.CutPattern` (the kept faces of
+        """The sheet as one :class:`~flatten_core.cutting.darts.CutPattern` (the kept faces of
         ``out_mesh``), or None when no patch has a dart or pieces."""
         if not self._darts and not self._seams:
             return None
@@ -483,3 +269,33 @@ class _Sheet:
         return CutPattern(mesh=Mesh(vertices, faces, out_mesh.repairs), uv=self.uv,
                           source_vertex=self.source, darts=tuple(self._darts), stop=stop,
                           boundary_length=self._length, pieces=self._pieces, seams=seams)
+
+
+def stock(result) -> dict | None:
+    """The ``sheet`` field of a several-pattern result: the stock its layout uses.
+
+    ``{"layout", "width", "length", "sheets", "area", "pieces_area", "utilisation"}``:
+    width across the roll (``sheet_width``, else the layout's extent along u), length
+    along it (the layout's extent along v on a roll; ``sheets x sheet_length`` on sheets),
+    input units; ``utilisation`` is the pieces' planar area over the stock's area. None
+    for one pattern.
+    """
+    if not result.patches:
+        return None
+    o = result.options
+    uv = np.asarray(result.planar_uv, dtype=np.float64)
+    faces = result.planar_mesh.faces
+    a, b, c = uv[faces[:, 0]], uv[faces[:, 1]], uv[faces[:, 2]]
+    pieces_area = float(np.abs(0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                                      - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))).sum())
+    bounds = np.array([p.placement.bounds for p in result.patches])
+    count = 1 + max(p.placement.sheet for p in result.patches)
+    width = o.get("sheet_width") or float(bounds[:, 2].max() - min(0.0, bounds[:, 0].min()))
+    length_each = o.get("sheet_length")
+    length = (count * length_each if length_each
+              else float(bounds[:, 3].max() - min(0.0, bounds[:, 1].min())))
+    area = width * length
+    return {"layout": o.get("layout", "rows"), "width": float(width),
+            "length": float(length), "sheets": int(count), "area": float(area),
+            "pieces_area": pieces_area,
+            "utilisation": pieces_area / area if area > 0 else 0.0}

@@ -11,7 +11,8 @@ import pytest
 from shapely.geometry import Polygon
 
 from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
-from flatten_core.layout.nesting import nest, outline_shape, stock
+from flatten_core.layout.nesting import nest, outline_shape
+from flatten_core.layout.sheet import stock
 from flatten_core.mesh.io import load_mesh
 from tests.meshgen import plate_with_holes
 

@@ -17,7 +17,8 @@ from flatten_core import FlattenOptions, Mesh, document, errors, flatten, flatte
 from flatten_core.export.dxf import write_dxf
 from flatten_core.export.formats import write
 from flatten_core.export.gltf import flatten_result_glb
-from flatten_core.layout.sheet import convex_hull, layout, min_area_rectangle, place
+from flatten_core.layout.placement import convex_hull, min_area_rectangle, place
+from flatten_core.layout.rows import pack_rows
 from tests.meshgen import plate_with_holes
 
 TETRA_V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
@@ -88,7 +89,7 @@ def patterns(draw):
 @given(patterns(), st.floats(0.01, 1.0), st.one_of(st.none(), st.floats(4.0, 30.0)))
 def test_two_patches_never_overlap_in_the_layout(shapes_, gap, sheet_width):
     try:
-        where = layout(shapes_, gap, sheet_width)
+        where = pack_rows(shapes_, gap, sheet_width)
     except errors.InvalidOption as exc:  # a pattern wider than the sheet either way
         assert sheet_width is not None and exc.details["option"] == "sheet_width"
         return
@@ -107,14 +108,14 @@ def test_two_patches_never_overlap_in_the_layout(shapes_, gap, sheet_width):
 
 def test_layout_turns_long_sides_along_u_and_fills_rows():
     rects = [_rect(d, 4.0, 1.0) for d in (10.0, 50.0, 80.0)]
-    where = layout(rects, 0.5, sheet_width=9.0)
+    where = pack_rows(rects, 0.5, sheet_width=9.0)
     widths = [w.bounds[2] - w.bounds[0] for w in where]
     assert widths == pytest.approx([4.0, 4.0, 4.0])
     assert sorted(w.row for w in where) == [0, 0, 1]  # two fit in 9, the third goes up
-    upright = layout([_rect(0.0, 4.0, 1.0)], 0.5, sheet_width=2.0)[0]
+    upright = pack_rows([_rect(0.0, 4.0, 1.0)], 0.5, sheet_width=2.0)[0]
     assert upright.bounds[2] - upright.bounds[0] == pytest.approx(1.0)  # turned to fit
     with pytest.raises(errors.InvalidOption, match="fits no sheet_width") as info:
-        layout([_rect(0.0, 4.0, 3.0)], 0.5, sheet_width=2.0, numbers=[7])
+        pack_rows([_rect(0.0, 4.0, 3.0)], 0.5, sheet_width=2.0, numbers=[7])
     assert info.value.details["patch"] == 7
 
 
