@@ -1,12 +1,18 @@
 """What importing costs: flatten_core never loads the service, and the CLI's parser (its
 ``--help``) loads no numpy, scipy, solver or mesh reader library. Checked in fresh processes,
-by the modules they end up holding (no timing)."""
+by the modules they end up holding (no timing). And the order of the cutting and the
+layout, read from their source: each module imports only downward."""
 
 from __future__ import annotations
 
+import ast
 import json
+import re
 import subprocess
 import sys
+from pathlib import Path
+
+import pytest
 
 from tests.conftest import ROOT
 
@@ -40,6 +46,110 @@ def test_the_stages_import_no_pipeline():
               "flatten_core.export.dxf", "flatten_core.export.picture"]
     loaded = _modules_after("\n".join(f"import {name}" for name in stages))
     assert set(stages) <= loaded and "flatten_core.pipeline" not in loaded
+
+
+#: The layers of flatten_core below the cutting and the layout (their __init__ docstrings
+#: name them); anything else of flatten_core (the pipeline, the document, the writers,
+#: the CLI, the package's own lazy names) is above.
+LOWER_LAYERS = ("errors", "constants", "options", "mesh", "metrics", "release", "result")
+#: The packages of the cutting and the layout, lowest first: each may import the ones
+#: before it.
+CUT_AND_LAY_OUT = ("cutting", "layout")
+
+
+def stated_order(package: Path) -> list[str]:
+    """The package's modules in the order its __init__ docstring lists them (a line that
+    starts with a module's name and two spaces), lowest first."""
+    doc = ast.get_docstring(ast.parse((package / "__init__.py").read_text())) or ""
+    names = {p.stem for p in package.glob("*.py")} - {"__init__"}
+    return [m.group(1) for line in doc.splitlines()
+            if (m := re.match(r"(\w+)\s{2,}\S", line)) and m.group(1) in names]
+
+
+def imported_modules(path: Path, package: str) -> list[tuple[int, str]]:
+    """``(line, absolute module)`` of every import in the file ``path`` of ``package``
+    (``flatten_core.cutting``), at any depth (in functions and TYPE_CHECKING blocks
+    too); ``from flatten_core import errors`` counts as ``flatten_core.errors`` when that
+    is a module, else as ``flatten_core`` itself."""
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[:len(package.split(".")) - node.level + 1]
+                module = ".".join(base + ([node.module] if node.module else []))
+            else:
+                module = node.module
+            for a in node.names:
+                sub = ROOT.joinpath(*module.split("."), a.name)
+                is_module = sub.with_suffix(".py").is_file() or sub.is_dir()
+                out.append((node.lineno, f"{module}.{a.name}" if is_module else module))
+    return out
+
+
+def order_violations(root: Path, packages: tuple[str, ...] = CUT_AND_LAY_OUT,
+                     lower: tuple[str, ...] = LOWER_LAYERS) -> list[str]:
+    """Each import of a module of ``root``'s ``packages`` against the stated order: of a
+    later module of its own package or of a later package, of flatten_core outside
+    ``lower``, or of the service; and each module its docstring does not list."""
+    problems = []
+    for rank, name in enumerate(packages):
+        package = root / name
+        order = stated_order(package)
+        modules = sorted(p.stem for p in package.glob("*.py") if p.stem != "__init__")
+        if sorted(order) != modules:
+            problems.append(f"flatten_core.{name}'s docstring lists {order}, its modules "
+                            f"are {modules}")
+        for path in sorted(package.glob("*.py")):
+            own = f"flatten_core.{name}.{path.stem}"
+            allowed = {f"flatten_core.{name}.{m}" for m in order[:order.index(path.stem)]
+                       } if path.stem in order else set()
+            for line, module in imported_modules(path, f"flatten_core.{name}"):
+                parts = module.split(".")
+                if parts[0] in ("service", "fastapi", "starlette", "flatten_client"):
+                    problems.append(f"{own}:{line} imports {module}")
+                if parts[0] != "flatten_core" or module == f"flatten_core.{name}":
+                    continue
+                if len(parts) > 1 and parts[1] in lower:
+                    continue
+                if len(parts) > 1 and parts[1] in packages[:rank]:
+                    continue  # a lower package
+                if len(parts) > 2 and parts[1] == name and module in allowed:
+                    continue
+                problems.append(f"{own}:{line} imports {module}, against the order")
+    return problems
+
+
+def test_cutting_and_layout_import_only_downward():
+    """Every import of flatten_core.cutting and flatten_core.layout, read from the source
+    (lazy ones in functions too), follows the order their __init__ docstrings state."""
+    assert stated_order(ROOT / "flatten_core" / "cutting") == ["seams", "darts", "pieces"]
+    assert stated_order(ROOT / "flatten_core" / "layout")[-1] == "sheet"
+    assert order_violations(ROOT / "flatten_core") == []
+
+
+@pytest.mark.parametrize(("where", "line", "found"), [
+    ("cutting/seams.py", "from .pieces import pieces_until", "flatten_core.cutting.pieces"),
+    ("cutting/darts.py", "from flatten_core.layout.sheet import stock",
+     "flatten_core.layout.sheet"),
+    ("layout/grain.py", "from flatten_core.pipeline import flatten",
+     "flatten_core.pipeline"),
+    ("layout/rows.py", "from flatten_core import flatten", "flatten_core"),
+    ("layout/placement.py", "import flatten_core.document", "flatten_core.document"),
+    ("cutting/pieces.py", "from service import errors", "service.errors"),
+])
+def test_an_import_against_the_order_is_named(tmp_path, where, line, found):
+    """A copy of both packages with one import added upward or across: the check names
+    it, and only it."""
+    for name in CUT_AND_LAY_OUT:
+        (tmp_path / name).mkdir()
+        for path in (ROOT / "flatten_core" / name).glob("*.py"):
+            (tmp_path / name / path.name).write_text(path.read_text())
+    target = tmp_path / where
+    target.write_text(target.read_text() + f"\n\ndef _upward():\n    {line}\n")
+    problems = order_violations(tmp_path)
+    assert len(problems) == 1 and f" imports {found}" in problems[0], problems
 
 
 def test_cli_parser_loads_no_numerics():
