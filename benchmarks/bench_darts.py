@@ -147,7 +147,7 @@ def report(rows: list[dict], out: Path) -> None:
         "`time_limit`: the run's `--ceiling`), E_S, E_C, the worst edge strain reached, "
         "wall time.",
         "",
-        "How it works (`flatten_core/darts.py`, `flatten_core/release/limit.py`): the "
+        "How it works (`flatten_core/cutting/darts.py`, `flatten_core/release/limit.py`): the "
         "metric polish takes the limit as its strain cap when its start is within it; "
         "when not, tightening stages (each caps the strain just above the map's own "
         "worst, so the barrier pushes the worst edges in) pull it towards the limit "
@@ -176,13 +176,13 @@ def report(rows: list[dict], out: Path) -> None:
         "",
         "`cones / saddles`: the input's interior vertices whose fan of corner angles "
         "cannot close flat with every edge within the limit "
-        "(`flatten_core.darts.closing_gap`): at a cone point the corners cannot open to "
+        "(`flatten_core.cutting.darts.closing_gap`): at a cone point the corners cannot open to "
         "2 pi (no pattern meets the limit unless a dart runs through it), at a saddle they "
         "cannot fold to 2 pi (a dart helps only where its opening further on can take the "
         "excess; a dart's tip there cannot). `commit`: the code that made the row "
         "(`+`: with uncommitted changes to `flatten_core`).",
         "",
-        "`pieces`: with `--pieces N` (`max_pieces=N`, `flatten_core/splices.py`), the "
+        "`pieces`: with `--pieces N` (`max_pieces=N`, `flatten_core/cutting/pieces.py`), the "
         "pieces the patch was cut into (of at most N) where one piece failed the limit "
         "with at most 3 darts: the most strained piece is cut in two across its most "
         "strained vertex (a level set of the difference of 3D distances to the ends of its "

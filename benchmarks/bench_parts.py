@@ -7,7 +7,7 @@ Writes ``docs/parts.md`` (with ``--write``) and prints each row as it goes::
     .venv/bin/python benchmarks/bench_parts.py --nesting --write  # rows against nest
 
 ``--nesting`` lays the pieces of a few several-pattern results out in rows and nested
-(``layout="nest"``, :mod:`flatten_core.nesting`) and replaces the "Nesting" section of
+(``layout="nest"``, :mod:`flatten_core.layout.nesting`) and replaces the "Nesting" section of
 ``docs/parts.md`` (the rest of the file is kept).
 
 Meshes: patches with holes, generated (plates cut by round holes and bent onto height

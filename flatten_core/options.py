@@ -112,8 +112,8 @@ class FlattenOptions:
         mesh edges, to where the surface's curvature concentrates among the vertices
         past the limit) and flatten again, until the
         limit holds or this many darts are cut (``auto``: at most 12
-        (:data:`flatten_core.darts.AUTO_DARTS`)); the answer's ``darts`` says which
-        (:mod:`flatten_core.darts`). Needs ``max_strain``.
+        (:data:`flatten_core.cutting.darts.AUTO_DARTS`)); the answer's ``darts`` says which
+        (:mod:`flatten_core.cutting.darts`). Needs ``max_strain``.
     max_pieces : int from 1 to MAX_PIECES
         When ``max_strain`` is not met (with ``darts``, by the patch with at most 3
         darts), cut the patch into at most this many pieces (splices: each cut runs across
@@ -121,7 +121,7 @@ class FlattenOptions:
         own, pieces that meet the limit joined again where their union still does, and,
         with ``darts``, darted where one still fails; the pieces are laid out as
         several patches are, and the answer's
-        ``patches`` lists them (:mod:`flatten_core.splices`). For the saddles a dart
+        ``patches`` lists them (:mod:`flatten_core.cutting.pieces`). For the saddles a dart
         cannot release. 1 (the default): one piece. Needs ``max_strain``.
     seam_tolerance : float in (0, 1) or None
         With ``max_pieces`` or ``darts``: the largest relative difference
@@ -137,12 +137,12 @@ class FlattenOptions:
         on every seam and dart, at the same arc-length fractions of both sides and
         numbered alike (A3 meets B3); a seam of 3D length L gets
         ``max(2, round(L / notch_spacing)) - 1``. ``auto`` (the default): a quarter of
-        the mean seam length (:data:`flatten_core.seams.AUTO_NOTCH_SHARE`); 0: none.
+        the mean seam length (:data:`flatten_core.cutting.seams.AUTO_NOTCH_SHARE`); 0: none.
     grain : [x, y, z] | [i, j] | None
         A 3D direction (or two vertex ids, from ``i`` towards ``j``, counted from the
         input's ``index_base``) that the pattern's +x axis follows: the pattern is turned
         rigidly so that the direction's image, area-weighted over the faces, points along
-        +x (:mod:`flatten_core.grain`). With several patches, each is turned so, and the
+        +x (:mod:`flatten_core.layout.grain`). With several patches, each is turned so, and the
         layout keeps that turn instead of the smallest bounding rectangle's. None (the
         default) keeps the map's orientation.
     outline_loop : int >= 0
@@ -164,7 +164,7 @@ class FlattenOptions:
         rectangles in rows; ``nest`` packs their outlines close together on a roll of
         ``sheet_width`` (as short as it can) or on sheets of ``sheet_width`` x
         ``sheet_length``, any turn (only 180 degrees with ``grain``), ``layout_gap``
-        apart (:mod:`flatten_core.nesting`): sparrow's nesting with a fixed seed and a
+        apart (:mod:`flatten_core.layout.nesting`): sparrow's nesting with a fixed seed and a
         budget of evaluations, the same layout on any machine. The answer's ``sheet``
         gives the stock used and its utilisation.
     sheet_length : float > 0 or None
@@ -193,7 +193,7 @@ class FlattenOptions:
     seam_tolerance: float | None = 0.005
     notch_spacing: float | Literal["auto"] = "auto"
     grain: tuple[float, float, float] | tuple[int, int] | None = None
-    # -- holes and several patches (flatten_core/patches.py) --
+    # -- holes and several patches (flatten_core/layout/) --
     outline_loop: int = 0
     layout_gap: float | Literal["auto"] = "auto"
     sheet_width: float | None = None

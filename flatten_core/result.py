@@ -61,7 +61,7 @@ class FlattenResult:
         own without darts): the outline, then the holes (:func:`.maps.initial.patch_loops`); with
         several patches, patch after patch.
     patches : tuple of PatchResult or None
-        Several patches (:mod:`flatten_core.patches`): each one's faces, loops, metrics and
+        Several patches (:mod:`flatten_core.layout.sheet`): each one's faces, loops, metrics and
         placement on the sheet; None for one patch, whose ``uv`` is its map as solved.
     skipped : tuple of dict
         Patches left out by ``skip_bad_patches``: ``{"patch", "code", "message",
@@ -69,7 +69,7 @@ class FlattenResult:
     cut : CutPattern or None
         With darts cut or the patch in pieces (``max_pieces``): the cut patch (or
         patches), its planar map (more vertices than the input, see ``source_vertex``),
-        the darts and the seams (:class:`flatten_core.darts.CutPattern`); then ``uv``
+        the darts and the seams (:class:`flatten_core.cutting.darts.CutPattern`); then ``uv``
         holds each input vertex's first copy and ``metrics`` are the cut pattern's. None
         otherwise.
     grain_turn : float or None

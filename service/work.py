@@ -305,7 +305,7 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
 def _validated(vertices: np.ndarray, faces: np.ndarray, skipped: bool) -> Mesh:
     """A stored mesh rebuilt by :meth:`Mesh.from_arrays` (the one door in); with skipped
     patches, whose vertices are in no face, the rest is validated and the mesh keeps every
-    vertex, as :func:`flatten_core.patches.sheet_result` built it."""
+    vertex, as :func:`flatten_core.layout.sheet.sheet_result` built it."""
     if not skipped:
         return Mesh.from_arrays(vertices, faces)
     ids = np.unique(faces)
