@@ -101,15 +101,15 @@ class CutPattern:
         3D length of the input's boundary loops (outline and holes, every patch's), input
         units: darts are measured against it.
     pieces : int
-        Pieces the patch was cut into (:mod:`flatten_core.splices`; 1: none).
+        Pieces the patch was cut into (:mod:`.pieces`; 1: none).
     seams : (s, 2) int64
         The input's edges between two pieces, input vertex ids (each lies on both
         pieces' outlines).
     joins : tuple of Seam
         The seams as chains, each with its two pieces and its two sides' planar edges
-        (:class:`flatten_core.seams.Seam`).
+        (:class:`.seams.Seam`).
     notches : tuple of Notch
-        The match marks on every seam and dart (:class:`flatten_core.seams.Notch`:
+        The match marks on every seam and dart (:class:`.seams.Notch`:
         ``(piece, seam, number, point (2,), direction (2,))``; ``seam`` indexes
         ``joins``, then ``darts`` from ``len(joins)`` on), in ``uv``'s coordinates.
     seam_tolerance : float or None
@@ -149,7 +149,7 @@ class CutPattern:
 
     def side_lengths(self, edges: np.ndarray) -> tuple[float, float]:
         """The planar lengths of a seam's two sides, ``edges`` (2, k, 2) planar ids
-        (:attr:`Seam.edges`, :func:`flatten_core.seams.dart_edges`), input units."""
+        (:attr:`Seam.edges`, :func:`.seams.dart_edges`), input units."""
         from flatten_core.release.chains import side_length
 
         return side_length(self.uv, edges[0]), side_length(self.uv, edges[1])

@@ -10,7 +10,7 @@ strained piece again, until every piece meets the limit or ``max_pieces`` is rea
 then joins pieces again where their union still meets it (:func:`merge_pieces`);
 :func:`split_mesh` then gives each piece its own copies of the vertices on its seams, so
 the pieces become the patches of one mesh, laid out as several patches are
-(:mod:`flatten_core.patches`).
+(:mod:`flatten_core.layout.sheet`).
 """
 
 from __future__ import annotations
@@ -230,7 +230,7 @@ def _through(mesh: Mesh, graph: sp.csr_matrix, neighbours: np.ndarray,
 
     ``w``: of the interior vertices with an edge past ``max_strain`` (all interior ones
     when none is), the one with the most angle deficit about it
-    (:func:`flatten_core.darts.curvature_score`: a cone's tip, a fingertip). One arm is
+    (:func:`.darts.curvature_score`: a cone's tip, a fingertip). One arm is
     the shortest path in 3D from ``w`` to the boundary, the other the shortest that keeps
     :data:`ARM_RINGS` rings away from the first outside ``w``'s own rings and ends
     there too, so the two leave ``w`` on opposite sides: a finger is cut front from back,
