@@ -7,7 +7,7 @@ Writes ``docs/parts.md`` (with ``--write``) and prints each row as it goes::
     .venv/bin/python benchmarks/bench_parts.py --nesting --write  # rows against nest
 
 ``--nesting`` lays the pieces of a few several-pattern results out in rows and nested
-(``layout="nest"``, :mod:`flatten_core.nesting`) and replaces the "Nesting" section of
+(``layout="nest"``, :mod:`flatten_core.layout.nesting`) and replaces the "Nesting" section of
 ``docs/parts.md`` (the rest of the file is kept).
 
 Meshes: patches with holes, generated (plates cut by round holes and bent onto height
@@ -556,7 +556,7 @@ NESTING = {
 
 def _outlines(result) -> tuple[list[np.ndarray], float, float]:
     """Each pattern's outline as laid out, the gap used and the pieces' planar area."""
-    from flatten_core.nesting import stock
+    from flatten_core.layout.sheet import stock
 
     uv = result.planar_uv
     return ([np.asarray(uv[p.loops[0]], dtype=np.float64) for p in result.patches],
@@ -564,23 +564,25 @@ def _outlines(result) -> tuple[list[np.ndarray], float, float]:
 
 
 def _stock_of(placed: list[np.ndarray], width: float | None) -> tuple[float, float]:
-    """(width, length) of the stock the placed outlines cover, as :func:`nesting.stock`."""
+    """(width, length) of the stock the placed outlines cover, as
+    :func:`flatten_core.layout.sheet.stock` measures it."""
     pts = np.vstack(placed)
     w = width if width is not None else float(pts[:, 0].max() - min(0.0, pts[:, 0].min()))
     return w, float(pts[:, 1].max() - min(0.0, pts[:, 1].min()))
 
 
 def _rows(outlines, gap, width):
-    from flatten_core.patches import layout, place
+    from flatten_core.layout.placement import place
+    from flatten_core.layout.rows import pack_rows
 
     t0 = time.perf_counter()
-    where = layout(outlines, gap, width)
+    where = pack_rows(outlines, gap, width)
     dt = time.perf_counter() - t0
     return [place(o, w) for o, w in zip(outlines, where, strict=True)], dt
 
 
 def _nest(outlines, gap, width, evaluations=None):
-    from flatten_core import nesting
+    from flatten_core.layout import nesting
 
     budget = nesting.NEST_EVALUATIONS
     if evaluations is not None:
@@ -608,7 +610,7 @@ def nesting_study(only: list[str] | None = None) -> list[str]:
     layout run again with both cores kept busy, to show it is the same bits."""
     import multiprocessing as mp
 
-    from flatten_core import nesting
+    from flatten_core.layout import nesting
 
     lines = [
         "| pieces | patterns | gap | layout | roll width | length | utilisation | s | "
@@ -663,7 +665,7 @@ def nesting_study(only: list[str] | None = None) -> list[str]:
 
 
 def nesting_section(study: list[str], load: str) -> list[str]:
-    from flatten_core import nesting
+    from flatten_core.layout import nesting
 
     return [
         NESTING_START, "## Nesting", "",
