@@ -629,15 +629,32 @@ class LocalProcessExecutor(Executor):
 def _guarded(fn: Callable[..., Any], *args: Any) -> tuple[str, Any]:
     """Run ``fn`` on a Dask worker; a deliberate FlattenError, or a MemoryError, comes back
     as a value, so Dask never retries a request whose data is at fault (only lost workers
-    are retried)."""
+    are retried). Once the scheduler releases the task (its client gave up on it, or
+    died: a replica killed mid-job), the flattening stops at its next progress report
+    (:func:`service.work.stop_when`) and ``("released", None)`` is the answer nobody
+    reads; the worker's thread is free for the next task at once."""
+    from distributed import get_worker
+    from distributed.worker import thread_state
+
+    from .work import WorkReleased, stop_when
+
+    worker, key = get_worker(), thread_state.key
+
+    def released() -> bool:
+        # the worker's own record of this task: "cancelled" once the scheduler told it to
+        # forget the key (a plain dict look-up, from this thread, every release iteration)
+        task = worker.state.tasks.get(key)
+        return task is None or task.state == "cancelled"
+
     try:
-        return "ok", fn(*args)
+        with stop_when(released):
+            return "ok", fn(*args)
+    except WorkReleased:
+        return "released", None
     except FlattenError as exc:
         return "error", (exc.code, exc.message, dict(exc.details))
     except MemoryError:
-        from distributed import get_worker
-
-        return "memory", get_worker().memory_manager.memory_limit
+        return "memory", worker.memory_manager.memory_limit
 
 
 class DaskExecutor(Executor):
@@ -650,8 +667,9 @@ class DaskExecutor(Executor):
     ``mesh_too_large`` when the last worker was restarted by its nanny for passing its
     memory limit (``--memory-limit``: the nanny's ``worker-restart-memory`` event), as when
     the task itself runs out of memory. A task that overruns the time limit, or whose
-    caller is cancelled, is released; Dask cannot stop a running Python call, so the
-    worker finishes it in the background and drops the result. While the scheduler is
+    caller is cancelled or gone (a replica that died with its client), is released by the
+    scheduler; Dask cannot stop a running Python call, so the task stops itself at its
+    next release iteration (:func:`_guarded`) and the worker drops it. While the scheduler is
     unreachable, calls fail at once with 503 ``no_workers`` (those in flight too); the
     client reconnects in the background, every second, until it is back.
 
@@ -804,6 +822,9 @@ class DaskExecutor(Executor):
             raise error_from_parts(*payload)
         if status == "memory":
             raise memory_exceeded(payload or None, "the Dask workers' --memory-limit")
+        if status == "released":  # released, then asked for again (its key resumed)
+            raise WorkerCrashed("The Dask cluster released this request's task before it "
+                                "ended; retrying may work.")
         return payload
 
 

@@ -10,12 +10,14 @@ as the CLI writes it).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import json
 import os
+import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -50,7 +52,8 @@ from .settings import Settings
 __all__ = ["limits_of", "lane_limits", "LANE_FILE_BYTES_PER_FACE", "progress_writer",
            "read_progress", "OutputFormat", "RequestParams",
            "parse_params", "flatten_json", "flatten_file", "options_of", "export_options_of",
-           "warm_up", "flatten_job", "encode_stored", "pack_result", "unpack_result"]
+           "warm_up", "flatten_job", "encode_stored", "pack_result", "unpack_result",
+           "WorkReleased", "stop_when"]
 
 
 def limits_of(settings: Settings) -> SizeLimits:
@@ -235,7 +238,7 @@ def flatten_json(body: bytes, fmt: OutputFormat, limits: SizeLimits,
     else:
         vertices, faces, params, parse_ms = _parse_json(body, limits)
     result = flatten_arrays(vertices, faces, params.index_base, params.options,
-                            time_ceiling=release_seconds)
+                            progress=_reports(None), time_ceiling=release_seconds)
     return _encode(result, fmt, params.index_base, {"parse": parse_ms}, params.export)
 
 
@@ -259,7 +262,8 @@ def flatten_file(data: bytes, file_type: str, params: RequestParams, fmt: Output
     else:
         vertices, faces = read_arrays(data, file_type, limits)
     parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
-    result = flatten_arrays(vertices, faces, 0, params.options, time_ceiling=release_seconds)
+    result = flatten_arrays(vertices, faces, 0, params.options, progress=_reports(None),
+                            time_ceiling=release_seconds)
     return _encode(result, fmt, params.index_base, {"parse": parse_ms}, params.export)
 
 
@@ -410,6 +414,45 @@ def progress_writer(path: str | None) -> Callable[[str, float], None] | None:
     return write
 
 
+class WorkReleased(Exception):  # noqa: N818 - a signal to stop, not a failure
+    """Raised at a progress report of work whose result nobody waits for any more (see
+    :func:`stop_when`): it stops the flattening there."""
+
+
+_STOP = threading.local()
+
+
+@contextlib.contextmanager
+def stop_when(released: Callable[[], bool]) -> Iterator[None]:
+    """Within the block, in this thread, the flattening asks ``released()`` at each of its
+    progress reports (every release iteration) and stops with :class:`WorkReleased` once
+    it is true. A Dask task uses it (:func:`service.executor._guarded`): Dask cannot stop a
+    running call, so a task whose caller died or gave up stops itself instead of holding
+    its worker to the end."""
+    _STOP.released = released
+    try:
+        yield
+    finally:
+        _STOP.released = None
+
+
+def _reports(path: str | None) -> Callable[[str, float], None] | None:
+    """The ``progress`` callback of a flattening: :func:`progress_writer`'s to ``path``,
+    and the check of :func:`stop_when` when one is in force; None when neither is."""
+    write = progress_writer(path)
+    released = getattr(_STOP, "released", None)
+    if released is None:
+        return write
+
+    def report(stage: str, fraction: float) -> None:
+        if released():
+            raise WorkReleased("the caller no longer waits for this work")
+        if write is not None:
+            write(stage, fraction)
+
+    return report
+
+
 def read_progress(path: str | os.PathLike) -> tuple[str, float] | None:
     """The ``(stage, fraction)`` last written by :func:`progress_writer`, or None."""
     try:
@@ -454,7 +497,7 @@ def flatten_job(kind: str, data: bytes, params: dict[str, Any], limits: SizeLimi
         parse_ms = round(1000.0 * (time.perf_counter() - t0), 3)
         read_base = 0
     result = flatten_arrays(vertices, faces, read_base, parsed.options,
-                            progress=progress_writer(progress_path))
+                            progress=_reports(progress_path))
     return pack_result(result, parsed.index_base, parsed.export, {"parse": parse_ms})
 
 

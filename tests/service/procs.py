@@ -99,6 +99,22 @@ class Service:
         kill_group(self.process)
 
 
+def require_distributed():
+    """The ``distributed`` module; skip without it, except under ``CI=true``, where the
+    Dask tests must run (the ``distributed`` extra is installed there) and fail instead."""
+    import importlib
+
+    import pytest
+
+    try:
+        return importlib.import_module("distributed")
+    except ImportError as exc:
+        message = f"Dask's distributed is not installed ({exc}; the 'distributed' extra)"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(message + "; under CI=true the Dask tests must run")
+        pytest.skip(message, allow_module_level=True)
+
+
 class DaskCluster:
     """``dask scheduler`` and ``workers`` ``dask worker`` processes (one thread each).
 

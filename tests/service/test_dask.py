@@ -12,9 +12,9 @@ import orjson
 import pytest
 
 from tests.service.meshes import bad_inputs, sheet
-from tests.service.procs import DaskCluster, Service, until
+from tests.service.procs import DaskCluster, Service, require_distributed, until
 
-distributed = pytest.importorskip("distributed")
+distributed = require_distributed()
 
 JSON = {"Content-Type": "application/json"}
 
@@ -132,6 +132,33 @@ def test_dask_cancel_running_job_releases_it(on_dask, cluster):
     assert gone.status_code == 409 and gone.json()["code"] == "job_cancelled"
     quick = on_dask.client.post("/v1/jobs", content=_body(6), headers=JSON).json()["id"]
     assert _final(on_dask, quick)["status"] == "succeeded"  # the cluster goes on
+
+
+def test_dask_cancelled_job_frees_its_worker(on_dask, cluster):
+    """Dask cannot stop a running call, so the task of a job cancelled mid-run stops
+    itself at its next release iteration: it leaves its worker long before its minutes of
+    work (20,000 iterations) would end."""
+    job = on_dask.client.post("/v1/jobs", headers=JSON, content=_body(
+        160, n_v=40, relax="metric", relax_start="method", relax_tolerance=1e-12,
+        relax_iterations=20_000)).json()["id"]
+    with distributed.Client(cluster.address, timeout=60) as probe:
+        keys: list[str] = []
+
+        def on_a_worker() -> bool:
+            keys[:] = [key for tasks in probe.processing().values() for key in tasks]
+            return bool(keys)
+
+        until(on_a_worker, 60, "the job on a worker")
+        until(lambda: on_dask.client.get(f"/v1/jobs/{job}").json()["stage"] not in
+              (None, "map"), 120, "the job in its release")
+        assert on_dask.client.delete(f"/v1/jobs/{job}").status_code == 202
+        assert _final(on_dask, job, 60)["status"] == "cancelled"
+
+        def forgotten() -> bool:
+            held = probe.run(lambda dask_worker: list(map(str, dask_worker.state.tasks)))
+            return not any(keys[0] in tasks for tasks in held.values())
+
+        until(forgotten, 60, "the cancelled task gone from its worker")
 
 
 def _flatten_in_thread(service: Service, body: bytes) -> dict:

@@ -2,17 +2,22 @@
 whichever replica is asked, a replica killed with SIGKILL loses nothing, and many jobs
 spread over both are each run to completion once. The work runs on each replica's local
 pool (a Dask cluster would add its own start-up to every test and change nothing the
-store does)."""
+store does), except in the SIGKILL test on one Dask cluster, where the killed replica's
+task is still on a worker when the other replica runs the job again."""
 
 from __future__ import annotations
+
+import os
+import signal
 
 import numpy as np
 import pytest
 
 from flatten_core import FlattenOptions, flatten_arrays
+from service import work
 from tests.service.meshes import sheet
-from tests.service.procs import Service, until
-from tests.service.replicas import FINAL, JSON, body, spread_jobs
+from tests.service.procs import DaskCluster, Service, require_distributed, until
+from tests.service.replicas import FINAL, JSON, body, completions, spread_jobs
 
 
 def _status(service: Service, job_id: str) -> dict:
@@ -114,6 +119,59 @@ def test_a_replica_killed_while_running_a_job_leaves_it_to_the_other(replica):
     vertices, faces = sheet(220)
     core = flatten_arrays(vertices, faces, 0, FlattenOptions(**options))
     np.testing.assert_allclose(np.array(got["uv"]), core.uv, rtol=0, atol=1e-8)
+
+
+def test_a_replica_killed_while_its_dask_task_runs_leaves_the_job_to_the_other(
+        replica, tmp_path):
+    """Two replicas on one Dask cluster: A's task is on a worker when A is SIGKILLed. B
+    re-queues the job after A's lease and runs it; it succeeds once (B's one completion,
+    attempts 2) with the library's result, and A's orphaned task, released by the
+    scheduler with A's client, stops itself rather than running to its end."""
+    distributed = require_distributed()
+    # a few seconds of work (far more under load), ended by its iteration cap
+    options = {"n_v": 40, "relax": "metric", "relax_start": "method",
+               "relax_tolerance": 1e-9, "relax_iterations": 100}
+    cluster = DaskCluster(tmp_path / "dask", workers=2)
+    try:
+        with distributed.Client(cluster.address, timeout=60) as probe:
+            until(lambda: len(probe.scheduler_info()["workers"]) == 2, 60, "two workers")
+            a, b = (replica(name, dask_scheduler=cluster.address) for name in "ab")
+            keys: list[str] = []
+
+            def on_a_worker() -> bool:
+                keys[:] = [key for tasks in probe.processing().values() for key in tasks]
+                return bool(keys)
+
+            os.kill(b.process.pid, signal.SIGSTOP)  # B takes nothing until A holds the job
+            try:
+                job = a.client.post("/v1/jobs", content=body(120, **options),
+                                    headers=JSON).json()["id"]
+                until(on_a_worker, 60, "A's task on a Dask worker")
+            finally:
+                os.kill(b.process.pid, signal.SIGCONT)
+            state = _status(b, job)
+            assert (state["status"], state["attempts"]) == ("running", 1)  # still A's
+            a.kill()
+            state = _final(b, job, 180)
+            assert (state["status"], state["attempts"]) == ("succeeded", 2)
+            assert completions(b) == 1
+
+            def forgotten() -> bool:  # A's task left every worker
+                held = probe.run(lambda dask_worker: list(map(str, dask_worker.state.tasks)))
+                return not any(keys[0] in tasks for tasks in held.values())
+
+            until(forgotten, 120, "A's task gone from the workers")
+            got = b.client.get(f"/v1/jobs/{job}/result")  # encoded on the cluster
+            assert got.status_code == 200, got.text
+    finally:
+        cluster.stop()
+    # A's task never reached its end: what it last wrote of its progress (into A's data
+    # folder, which nothing reads now) is short of 1
+    left = work.read_progress(tmp_path / "a" / "progress" / f"{job}.json")
+    assert left is None or left[1] < 1.0, left
+    vertices, faces = sheet(120)
+    core = flatten_arrays(vertices, faces, 0, FlattenOptions(**options))
+    np.testing.assert_allclose(np.array(got.json()["uv"]), core.uv, rtol=0, atol=1e-8)
 
 
 def test_jobs_spread_over_two_replicas_are_each_run_once(replica):

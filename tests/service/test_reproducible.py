@@ -19,7 +19,7 @@ import pytest
 
 from flatten_core import FlattenOptions, flatten
 from flatten_core.mesh.io import load_mesh
-from tests.service.procs import DaskCluster, Service, until
+from tests.service.procs import DaskCluster, Service, require_distributed, until
 
 ROOT = Path(__file__).resolve().parents[2]
 MESH = ROOT / "tests" / "data" / "nefertiti.off"
@@ -111,7 +111,7 @@ def test_default_pattern_is_the_same_from_every_front(local, tmp_path, tmp_path_
     got["POST /v1/flatten/file"] = _digest(_upload(local, "/v1/flatten/file")["uv"])
     got["job"] = _digest(_job_uv(local, _upload(local, "/v1/jobs/file")["id"]))
 
-    distributed = pytest.importorskip("distributed")
+    distributed = require_distributed()
     cluster = DaskCluster(tmp_path_factory.mktemp("repro-dask"), workers=1)
     try:
         with distributed.Client(cluster.address, timeout=60) as probe:
