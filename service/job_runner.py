@@ -13,6 +13,10 @@ and tries again every tick, still running under its lease (the work is not redon
 whose other state cannot be recorded is put back in the queue at a later tick that can
 write. Leases re-queue only the jobs of other services (dead, or this one before a
 restart): a runner late to renew its own on a busy machine does not get its job run twice.
+A service that stalled past its lease (paused, cut off from the store) while another took
+its job and ran it again finds, when it comes back, that the store ends a running job only
+for the service holding it: its result is dropped (counted ``superseded``), never a second
+completion.
 """
 
 from __future__ import annotations
@@ -204,7 +208,13 @@ class JobRunner:
             result = await self.executor.run(work.flatten_job, params["kind"], data, params,
                                              self.limits, str(progress_path),
                                              timeout=self.settings.job_timeout_s)
-            self.ended(await self._store_result(job_id, result))
+            job = await self._store_result(job_id, result)
+            if job is None:  # not ours any more: the store refused a second result
+                log.warning("job %s: another service took it when this one's lease ran "
+                            "out; this run's result is dropped", job_id)
+                self._count("superseded")
+                return
+            self.ended(job)
         except asyncio.CancelledError:
             if self._closing:  # the service stops: the job waits for the next start
                 await asyncio.to_thread(store.release, job_id, False)

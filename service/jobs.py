@@ -358,20 +358,31 @@ class JobStoreBase:
                        lease_s=self.lease_s, now=time.time())
 
     def set_progress(self, job_id: str, progress: float, stage: str | None = None) -> None:
-        """Record a running job's fraction done (0 to 1) and stage."""
-        self._rows("set_progress", id=job_id, progress=progress, stage=stage)
+        """Record this store's running job's fraction done (0 to 1) and stage."""
+        self._rows("set_progress", id=job_id, progress=progress, stage=stage,
+                   owner=self.owner)
+
+    def _finish_params(self, job_id: str, status: str,
+                       error: dict[str, Any] | None) -> dict[str, Any]:
+        """The parameters of ``finish_job``."""
+        return {"id": job_id, "status": status, "now": time.time(), "owner": self.owner,
+                "ttl_s": self.result_ttl_s, "error": json.dumps(error) if error else None}
 
     def _finish(self, job_id: str, status: str, error: dict[str, Any] | None) -> Job | None:
-        return self._one("finish_job", id=job_id, status=status, now=time.time(),
-                         ttl_s=self.result_ttl_s, error=json.dumps(error) if error else None)
+        return self._one("finish_job", **self._finish_params(job_id, status, error))
 
     def succeed(self, job_id: str, result: bytes) -> Job | None:
-        """Store the result, then mark the job ``succeeded``."""
-        self._put_file(job_id, self.RESULT, result)
-        return self._finish(job_id, "succeeded", None)
+        """Store the result and mark the job ``succeeded``, together: a reader never sees
+        the one without the other. None, and nothing written, when the job is no longer
+        this store's (another took it when this one's lease ran out; or it ended): one
+        result per job, whoever else ran it.
+
+        The backends make it one step (a transaction around the file and the record)."""
+        raise NotImplementedError
 
     def fail(self, job_id: str, error: dict[str, Any]) -> Job | None:
-        """Mark the job ``failed`` with a problem+json-shaped ``error``."""
+        """Mark the job ``failed`` with a problem+json-shaped ``error`` (None when it is no
+        longer this store's, as :meth:`succeed`)."""
         return self._finish(job_id, "failed", error)
 
     def cancel(self, job_id: str) -> Job | None:
@@ -380,7 +391,7 @@ class JobStoreBase:
         return self._one("cancel_job", id=job_id, now=time.time(), ttl_s=self.result_ttl_s)
 
     def mark_cancelled(self, job_id: str) -> Job | None:
-        """Finish a job as cancelled; None when it is gone."""
+        """Finish a job as cancelled; None when it is gone (or no longer this store's)."""
         return self._finish(job_id, "cancelled", None)
 
     def delete(self, job_id: str) -> bool:
@@ -489,6 +500,24 @@ class JobStore(JobStoreBase):
 
     def _put_file(self, job_id: str, name: str, data: bytes) -> None:
         write_atomic(self.job_dir(job_id) / name, data)
+
+    def succeed(self, job_id: str, result: bytes) -> Job | None:
+        """As :meth:`JobStoreBase.succeed`: the record is changed and the file written
+        within one write transaction (``BEGIN IMMEDIATE``: no other process sharing the
+        file claims or ends anything meanwhile), committed after the file is on disk."""
+        with self._lock:
+            db = self._db
+            db.execute("BEGIN IMMEDIATE")
+            try:
+                rows = db.execute(self.QUERIES["finish_job"],
+                                  self._finish_params(job_id, "succeeded", None)).fetchall()
+                if rows:
+                    write_atomic(self.job_dir(job_id) / self.RESULT, result)
+            except BaseException:
+                db.execute("ROLLBACK")
+                raise
+            db.execute("COMMIT" if rows else "ROLLBACK")
+        return _job(rows[0]) if rows else None
 
     def _get_file(self, job_id: str, name: str) -> bytes:
         return (self.job_dir(job_id) / name).read_bytes()

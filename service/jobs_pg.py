@@ -222,6 +222,23 @@ class PostgresJobStore(JobStoreBase):
         except pg_errors.ForeignKeyViolation:  # the job was deleted meanwhile
             log.info("job %s: gone before its %s was stored", job_id, name)
 
+    def succeed(self, job_id: str, result: bytes) -> Job | None:
+        """As :meth:`JobStoreBase.succeed`: the record and the result in one transaction
+        (the record's row stays locked to the commit; a job no longer this store's is
+        left as it is, and no result is written)."""
+        def run(conn: psycopg.Connection) -> Any:
+            with conn.transaction():
+                row = conn.execute(self.QUERIES["finish_job"], self._finish_params(
+                    job_id, "succeeded", None)).fetchone()
+                if row is not None:
+                    conn.execute(self.QUERIES["put_file"], {"id": job_id,
+                                                            "name": self.RESULT,
+                                                            "data": result})
+            return row
+
+        row = self._call("result", run)
+        return None if row is None else _job(row)
+
     def _get_file(self, job_id: str, name: str) -> bytes:
         row = self._call(name, lambda conn: conn.execute(
             self.QUERIES["get_file"], {"id": job_id, "name": name},

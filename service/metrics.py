@@ -52,7 +52,8 @@ class ServiceMetrics:
             "flatten_workers_alive", "Worker processes alive.", registry=self.registry)
         self.async_jobs = Counter(
             "flatten_async_jobs_finished", "Asynchronous jobs this process finished, by "
-            "outcome (ok, cancelled, or the error code).", ["outcome"],
+            "outcome (ok, cancelled, superseded: run again by another service after this "
+            "one's lease ran out, its result dropped; or the error code).", ["outcome"],
             registry=self.registry)
         self._job_counts: Callable[[], dict[str, int]] | None = None
         self.registry.register(_JobRecords(self))

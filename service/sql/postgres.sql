@@ -45,17 +45,19 @@ UPDATE flatten_jobs SET lease_until = flatten_now() + %(lease_s)s
 WHERE owner = %(owner)s AND status = 'running' AND id = ANY(%(ids)s);
 
 -- name: set_progress
--- A running job's fraction done and stage.
+-- This store's running job's fraction done and stage.
 UPDATE flatten_jobs SET progress = %(progress)s, stage = %(stage)s
-WHERE id = %(id)s AND status = 'running';
+WHERE id = %(id)s AND status = 'running' AND owner = %(owner)s;
 
 -- name: finish_job
--- A queued or running job ends (succeeded, failed or cancelled) and starts to expire.
+-- A queued job, or this store's running one, ends (succeeded, failed or cancelled) and
+-- starts to expire. A job another store has taken since (this one's lease ran out) is
+-- not this store's to end: no row.
 UPDATE flatten_jobs
 SET status = %(status)s, finished_at = flatten_now(), expires_at = flatten_now() + %(ttl_s)s,
     error = %(error)s::jsonb, lease_until = NULL,
     progress = CASE WHEN %(status)s = 'succeeded' THEN 1.0 ELSE progress END
-WHERE id = %(id)s AND status IN ('queued', 'running')
+WHERE id = %(id)s AND (status = 'queued' OR (status = 'running' AND owner = %(owner)s))
 RETURNING *;
 
 -- name: cancel_job

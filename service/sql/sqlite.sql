@@ -36,15 +36,18 @@ UPDATE jobs SET lease_until = :now + :lease_s
 WHERE owner = :owner AND status = 'running' AND id IN (SELECT value FROM json_each(:ids));
 
 -- name: set_progress
--- A running job's fraction done and stage.
-UPDATE jobs SET progress = :progress, stage = :stage WHERE id = :id AND status = 'running';
+-- This store's running job's fraction done and stage.
+UPDATE jobs SET progress = :progress, stage = :stage
+WHERE id = :id AND status = 'running' AND owner = :owner;
 
 -- name: finish_job
--- A queued or running job ends (succeeded, failed or cancelled) and starts to expire.
+-- A queued job, or this store's running one, ends (succeeded, failed or cancelled) and
+-- starts to expire. A job another store has taken since (this one's lease ran out) is
+-- not this store's to end: no row.
 UPDATE jobs SET status = :status, finished_at = :now, expires_at = :now + :ttl_s,
        error = :error, lease_until = NULL,
        progress = CASE WHEN :status = 'succeeded' THEN 1.0 ELSE progress END
-WHERE id = :id AND status IN ('queued', 'running')
+WHERE id = :id AND (status = 'queued' OR (status = 'running' AND owner = :owner))
 RETURNING *;
 
 -- name: cancel_job

@@ -25,10 +25,12 @@ def body(k: int, **options) -> bytes:
                         option=orjson.OPT_SERIALIZE_NUMPY)
 
 
-def completions(service: Service) -> int:
-    """Jobs this replica's runner ran to success (its ``/metrics`` counter)."""
+def completions(service: Service, outcome: str = "ok") -> int:
+    """Jobs this replica's runner ended with ``outcome`` (its ``/metrics`` counter): ``ok``
+    run to success, ``superseded`` run to the end after another replica took it over."""
     text = service.client.get("/metrics").text
-    found = re.search(r'flatten_async_jobs_finished_total\{outcome="ok"\} ([0-9.e+]+)', text)
+    found = re.search(r'flatten_async_jobs_finished_total\{outcome="%s"\} ([0-9.e+]+)'
+                      % re.escape(outcome), text)
     return int(float(found.group(1))) if found else 0
 
 

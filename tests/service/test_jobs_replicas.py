@@ -121,57 +121,104 @@ def test_a_replica_killed_while_running_a_job_leaves_it_to_the_other(replica):
     np.testing.assert_allclose(np.array(got["uv"]), core.uv, rtol=0, atol=1e-8)
 
 
+#: A job of a few seconds on one Dask worker (far more under load), ended by its cap.
+DASK_JOB = {"n_v": 40, "relax": "metric", "relax_start": "method", "relax_tolerance": 1e-9,
+            "relax_iterations": 100}
+DASK_SHEET = 120
+
+
+@pytest.fixture(scope="module")
+def dask_cluster(tmp_path_factory):
+    """One Dask cluster (a scheduler, two one-thread workers) and a client of it that
+    looks at the workers: ``(cluster, probe)``."""
+    distributed = require_distributed()
+    cluster = DaskCluster(tmp_path_factory.mktemp("dask"), workers=2)
+    try:
+        with distributed.Client(cluster.address, timeout=60) as probe:
+            until(lambda: len(probe.scheduler_info()["workers"]) == 2, 60, "two workers")
+            yield cluster, probe
+    finally:
+        cluster.stop()
+
+
+def _submit_held_by(a: Service, b: Service, probe) -> tuple[str, str]:
+    """Submit the Dask job to ``a`` while ``b`` is paused (SIGSTOP), so that it is surely
+    ``a``'s; returns ``(job id, its task's key)`` once the task is on a worker."""
+    keys: list[str] = []
+
+    def on_a_worker() -> bool:
+        keys[:] = [key for tasks in probe.processing().values() for key in tasks]
+        return bool(keys)
+
+    os.kill(b.process.pid, signal.SIGSTOP)
+    try:
+        job = a.client.post("/v1/jobs", content=body(DASK_SHEET, **DASK_JOB),
+                            headers=JSON).json()["id"]
+        until(on_a_worker, 60, "A's task on a Dask worker")
+    finally:
+        os.kill(b.process.pid, signal.SIGCONT)
+    assert len(keys) == 1, keys
+    state = _status(b, job)
+    assert (state["status"], state["attempts"]) == ("running", 1)  # A's
+    return job, keys[0]
+
+
+def _off_the_workers(probe, key: str) -> bool:
+    held = probe.run(lambda dask_worker: list(map(str, dask_worker.state.tasks)))
+    return not any(key in tasks for tasks in held.values())
+
+
+def _library_uv(got: dict) -> None:
+    vertices, faces = sheet(DASK_SHEET)
+    core = flatten_arrays(vertices, faces, 0, FlattenOptions(**DASK_JOB))
+    np.testing.assert_allclose(np.array(got["uv"]), core.uv, rtol=0, atol=1e-8)
+
+
 def test_a_replica_killed_while_its_dask_task_runs_leaves_the_job_to_the_other(
-        replica, tmp_path):
+        replica, dask_cluster, tmp_path):
     """Two replicas on one Dask cluster: A's task is on a worker when A is SIGKILLed. B
     re-queues the job after A's lease and runs it; it succeeds once (B's one completion,
     attempts 2) with the library's result, and A's orphaned task, released by the
     scheduler with A's client, stops itself rather than running to its end."""
-    distributed = require_distributed()
-    # a few seconds of work (far more under load), ended by its iteration cap
-    options = {"n_v": 40, "relax": "metric", "relax_start": "method",
-               "relax_tolerance": 1e-9, "relax_iterations": 100}
-    cluster = DaskCluster(tmp_path / "dask", workers=2)
-    try:
-        with distributed.Client(cluster.address, timeout=60) as probe:
-            until(lambda: len(probe.scheduler_info()["workers"]) == 2, 60, "two workers")
-            a, b = (replica(name, dask_scheduler=cluster.address) for name in "ab")
-            keys: list[str] = []
-
-            def on_a_worker() -> bool:
-                keys[:] = [key for tasks in probe.processing().values() for key in tasks]
-                return bool(keys)
-
-            os.kill(b.process.pid, signal.SIGSTOP)  # B takes nothing until A holds the job
-            try:
-                job = a.client.post("/v1/jobs", content=body(120, **options),
-                                    headers=JSON).json()["id"]
-                until(on_a_worker, 60, "A's task on a Dask worker")
-            finally:
-                os.kill(b.process.pid, signal.SIGCONT)
-            state = _status(b, job)
-            assert (state["status"], state["attempts"]) == ("running", 1)  # still A's
-            a.kill()
-            state = _final(b, job, 180)
-            assert (state["status"], state["attempts"]) == ("succeeded", 2)
-            assert completions(b) == 1
-
-            def forgotten() -> bool:  # A's task left every worker
-                held = probe.run(lambda dask_worker: list(map(str, dask_worker.state.tasks)))
-                return not any(keys[0] in tasks for tasks in held.values())
-
-            until(forgotten, 120, "A's task gone from the workers")
-            got = b.client.get(f"/v1/jobs/{job}/result")  # encoded on the cluster
-            assert got.status_code == 200, got.text
-    finally:
-        cluster.stop()
-    # A's task never reached its end: what it last wrote of its progress (into A's data
-    # folder, which nothing reads now) is short of 1
+    cluster, probe = dask_cluster
+    a, b = (replica(name, dask_scheduler=cluster.address) for name in "ab")
+    job, key = _submit_held_by(a, b, probe)
+    a.kill()
+    state = _final(b, job, 180)
+    assert (state["status"], state["attempts"]) == ("succeeded", 2)
+    assert completions(b) == 1
+    until(lambda: _off_the_workers(probe, key), 120, "A's task gone from the workers")
+    # it never reached its end: what it last wrote of its progress (into A's data folder,
+    # which nothing reads now) is short of 1
     left = work.read_progress(tmp_path / "a" / "progress" / f"{job}.json")
     assert left is None or left[1] < 1.0, left
-    vertices, faces = sheet(120)
-    core = flatten_arrays(vertices, faces, 0, FlattenOptions(**options))
-    np.testing.assert_allclose(np.array(got.json()["uv"]), core.uv, rtol=0, atol=1e-8)
+    got = b.client.get(f"/v1/jobs/{job}/result")  # (encoded on the cluster)
+    assert got.status_code == 200, got.text
+    _library_uv(got.json())
+
+
+def test_a_replica_paused_past_its_lease_does_not_complete_the_job_again(
+        replica, dask_cluster):
+    """A is paused (SIGSTOP) while its Dask task runs; its client stays connected, so the
+    task runs to its end and its result waits for A. B re-queues the job after A's lease
+    and runs it again. A, continued, gets its result: the store refuses it (the job is
+    B's), so the job succeeds once, with B's result, and A counts its run superseded."""
+    cluster, probe = dask_cluster
+    a, b = (replica(name, dask_scheduler=cluster.address) for name in "ab")
+    job, key = _submit_held_by(a, b, probe)
+    os.kill(a.process.pid, signal.SIGSTOP)
+    try:
+        until(lambda: _status(b, job)["attempts"] == 2, 120, "B took the job over")
+    finally:
+        os.kill(a.process.pid, signal.SIGCONT)
+    until(lambda: completions(a) + completions(a, "superseded") == 1, 180,
+          "A's run ended")
+    state = _final(b, job, 180)
+    assert (state["status"], state["attempts"]) == ("succeeded", 2)
+    assert (completions(a), completions(a, "superseded"), completions(b)) == (0, 1, 1)
+    got = a.client.get(f"/v1/jobs/{job}/result")
+    assert got.status_code == 200, got.text
+    _library_uv(got.json())
 
 
 def test_jobs_spread_over_two_replicas_are_each_run_once(replica):

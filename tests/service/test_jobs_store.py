@@ -137,6 +137,30 @@ def test_orphaned_running_job_is_requeued_after_lease(make_store):
     assert again.id == job.id and again.attempts == 2
 
 
+def test_a_store_whose_job_was_taken_over_cannot_end_it(make_store):
+    """A store that stalled past its lease (its job re-queued and claimed by another)
+    comes back: its result, failure or cancellation is refused and writes nothing; its
+    progress no longer shows. The store holding the job ends it, once."""
+    stalled, other = make_store(lease_s=0.5), make_store(lease_s=0.5)
+    job, _ = stalled.create(b"input", {})
+    stalled.claim()
+    until(lambda: other.requeue_orphans() == 1, 30, "lease ran out")
+    assert other.claim().attempts == 2
+    other.set_progress(job.id, 0.25, "spring")
+    assert stalled.succeed(job.id, b"the stalled one's") is None
+    assert stalled.fail(job.id, {"code": "internal_error", "status": 500}) is None
+    assert stalled.mark_cancelled(job.id) is None
+    stalled.set_progress(job.id, 0.75, "polish")
+    state = other.get(job.id)
+    assert (state.status, state.progress, state.stage) == ("running", 0.25, "spring")
+    with pytest.raises(FileNotFoundError):
+        other.read_result(job.id)
+    done = other.succeed(job.id, b"the result")
+    assert (done.status, done.attempts) == ("succeeded", 2)
+    assert other.read_result(job.id) == stalled.read_result(job.id) == b"the result"
+    assert stalled.succeed(job.id, b"late") is None and other.read_result(job.id) == b"the result"
+
+
 def test_renew_keeps_lease(make_store):
     """Renewed again and again for three leases, the job is never taken for an orphan."""
     store, other = make_store(lease_s=0.5), make_store(lease_s=0.5)
