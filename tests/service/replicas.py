@@ -4,8 +4,11 @@ replica test (tests/service/test_jobs_replicas.py) and benchmarks/bench_replicas
 
 from __future__ import annotations
 
+import os
 import re
+import signal
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -32,6 +35,21 @@ def completions(service: Service, outcome: str = "ok") -> int:
     found = re.search(r'flatten_async_jobs_finished_total\{outcome="%s"\} ([0-9.e+]+)'
                       % re.escape(outcome), text)
     return int(float(found.group(1))) if found else 0
+
+
+def submit_held_by(a: Service, b: Service, payload: bytes,
+                   held: Callable[[str], bool]) -> str:
+    """Submit ``payload`` to ``a`` while ``b`` is paused (SIGSTOP), so that the job is
+    surely ``a``'s: returns its id once ``held(job id)`` is true (``b`` continued)."""
+    os.kill(b.process.pid, signal.SIGSTOP)
+    try:
+        r = a.client.post("/v1/jobs", content=payload, headers=JSON)
+        assert r.status_code == 202, r.text
+        job_id = r.json()["id"]
+        until(lambda: held(job_id), 60, "the job held by A")
+    finally:
+        os.kill(b.process.pid, signal.SIGCONT)
+    return job_id
 
 
 @dataclass

@@ -17,7 +17,14 @@ from flatten_core import FlattenOptions, flatten_arrays
 from service import work
 from tests.service.meshes import sheet
 from tests.service.procs import DaskCluster, Service, require_distributed, until
-from tests.service.replicas import FINAL, JSON, body, completions, spread_jobs
+from tests.service.replicas import (
+    FINAL,
+    JSON,
+    body,
+    completions,
+    spread_jobs,
+    submit_held_by,
+)
 
 
 def _status(service: Service, job_id: str) -> dict:
@@ -142,21 +149,15 @@ def dask_cluster(tmp_path_factory):
 
 
 def _submit_held_by(a: Service, b: Service, probe) -> tuple[str, str]:
-    """Submit the Dask job to ``a`` while ``b`` is paused (SIGSTOP), so that it is surely
-    ``a``'s; returns ``(job id, its task's key)`` once the task is on a worker."""
+    """Submit the Dask job to ``a`` (``b`` paused meanwhile: the job is surely ``a``'s);
+    returns ``(job id, its task's key)`` once the task is on a worker."""
     keys: list[str] = []
 
-    def on_a_worker() -> bool:
+    def on_a_worker(_: str) -> bool:
         keys[:] = [key for tasks in probe.processing().values() for key in tasks]
         return bool(keys)
 
-    os.kill(b.process.pid, signal.SIGSTOP)
-    try:
-        job = a.client.post("/v1/jobs", content=body(DASK_SHEET, **DASK_JOB),
-                            headers=JSON).json()["id"]
-        until(on_a_worker, 60, "A's task on a Dask worker")
-    finally:
-        os.kill(b.process.pid, signal.SIGCONT)
+    job = submit_held_by(a, b, body(DASK_SHEET, **DASK_JOB), on_a_worker)
     assert len(keys) == 1, keys
     state = _status(b, job)
     assert (state["status"], state["attempts"]) == ("running", 1)  # A's
