@@ -2,8 +2,9 @@
 whichever replica is asked, a replica killed with SIGKILL loses nothing, and many jobs
 spread over both are each run to completion once. The work runs on each replica's local
 pool (a Dask cluster would add its own start-up to every test and change nothing the
-store does), except in the SIGKILL test on one Dask cluster, where the killed replica's
-task is still on a worker when the other replica runs the job again."""
+store does), except in the two tests on one Dask cluster, where the first replica's task
+is still on a worker when the other runs the job again: it was SIGKILLed (its task must
+stop), or paused past its lease (its late result must be refused)."""
 
 from __future__ import annotations
 
