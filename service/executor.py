@@ -631,8 +631,8 @@ def _guarded(fn: Callable[..., Any], *args: Any) -> tuple[str, Any]:
     as a value, so Dask never retries a request whose data is at fault (only lost workers
     are retried). Once the scheduler releases the task (its client gave up on it, or
     died: a replica killed mid-job), the flattening stops at its next progress report
-    (:func:`service.work.stop_when`) and ``("released", None)`` is the answer nobody
-    reads; the worker's thread is free for the next task at once."""
+    (:func:`service.work.stop_when`) with ``("released", None)``, the answer nobody reads,
+    and its worker's thread takes the next task instead of finishing work for no one."""
     from distributed import get_worker
     from distributed.worker import thread_state
 
