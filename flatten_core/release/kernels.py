@@ -1,7 +1,7 @@
 """Compiled per-face loops of the releases (numba): for the metric polish one pass for the
 objective's sums, one for its gradient, one for both (a trial step the line search is
 likely to take), one for the flip-free step bound; for the
-symmetric Dirichlet release the Jacobians and the energy.
+symmetric Dirichlet release the Jacobians, the energy and SLIM's proxy.
 
 Each replaces some twenty numpy passes over (m,) temporaries with one loop over the
 faces; the formulas are those of :meth:`.metric.MetricRelease.evaluate`,
@@ -19,7 +19,7 @@ from numba import njit
 
 __all__ = ["metric_sums", "metric_gradient", "metric_sums_gradient", "flip_free_bound",
            "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "jacobians",
-           "symmetric_dirichlet_energy", "warm"]
+           "symmetric_dirichlet_energy", "slim_proxy", "warm"]
 
 
 @njit(cache=True, fastmath=False)
@@ -344,6 +344,62 @@ def symmetric_dirichlet_energy(uv, faces, grads, areas):  # pragma: no cover
     return total
 
 
+@njit(cache=True, fastmath=False)
+def slim_proxy(uv, faces, grads, areas, gg, inv, nnz, max_weight):  # pragma: no cover
+    """SLIM's proxy at ``uv`` assembled in one pass over the faces (the formulas of
+    :func:`.symmetric_dirichlet.slim_terms`): ``vals (3 nnz,)``, the uu, uv and vv blocks'
+    values on the n x n pattern (``inv (9 m,)``: each face's corner pair's entry in it,
+    ``gg (m, 9)`` its ``g_k . g_l``), and ``rhs (n, 2)``, every vertex's right-hand side."""
+    m = faces.shape[0]
+    vals = np.zeros(3 * nnz)
+    rhs = np.zeros((uv.shape[0], 2))
+    for t in range(m):
+        j00 = 0.0
+        j01 = 0.0
+        j10 = 0.0
+        j11 = 0.0
+        for k in range(3):
+            v = faces[t, k]
+            gx, gy = grads[t, k, 0], grads[t, k, 1]
+            j00 += uv[v, 0] * gx
+            j01 += uv[v, 0] * gy
+            j10 += uv[v, 1] * gx
+            j11 += uv[v, 1] * gy
+        e, f = 0.5 * (j00 + j11), 0.5 * (j00 - j11)
+        g, h = 0.5 * (j10 + j01), 0.5 * (j10 - j01)
+        q, r = math.hypot(e, h), math.hypot(f, g)
+        s1, s2 = max(q + r, 1e-8), max(q - r, 1e-8)
+        w1 = min((s1 + 1.0) * (s1 * s1 + 1.0) / (s1 * s1 * s1), max_weight)
+        w2 = min((s2 + 1.0) * (s2 * s2 + 1.0) / (s2 * s2 * s2), max_weight)
+        # U = Rot(phi), 2 phi = atan2(g, f) + atan2(h, e); R = Rot(atan2(h, e)): their
+        # cosines and sines from the four parts, without the angles
+        c2, sn2 = 1.0, 0.0
+        if q > 0.0 and r > 0.0:
+            c2, sn2 = (f * e - g * h) / (r * q), (g * e + f * h) / (r * q)
+        rc, rs = 1.0, 0.0
+        if q > 0.0:
+            rc, rs = e / q, h / q
+        a = areas[t]
+        mean, half = 0.5 * (w1 + w2), 0.5 * (w1 - w2)
+        a00 = a * (mean + half * c2)
+        a01 = a * (half * sn2)
+        a11 = a * (mean - half * c2)
+        m00, m01 = a00 * rc + a01 * rs, -a00 * rs + a01 * rc
+        m10, m11 = a01 * rc + a11 * rs, -a01 * rs + a11 * rc
+        for k in range(3):
+            v = faces[t, k]
+            gx, gy = grads[t, k, 0], grads[t, k, 1]
+            rhs[v, 0] += m00 * gx + m01 * gy
+            rhs[v, 1] += m10 * gx + m11 * gy
+        for kl in range(9):
+            i = inv[9 * t + kl]
+            x = gg[t, kl]
+            vals[i] += a00 * x
+            vals[nnz + i] += a01 * x
+            vals[2 * nnz + i] += a11 * x
+    return vals, rhs
+
+
 def warm() -> None:
     """Compile (or load from the disk cache) every kernel on a one-face map, so that a
     timed release does not pay for it."""
@@ -364,3 +420,5 @@ def warm() -> None:
     grads = np.zeros((1, 3, 2))
     jacobians(uv, faces, grads)
     symmetric_dirichlet_energy(uv, faces, grads, areas)
+    slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
+               1e16)

@@ -90,6 +90,7 @@ class SymmetricDirichletRelease:
             key // n, key % n, n, self.pin, nnz)
         self._fcat = self.faces.T.reshape(-1)  # corner-major, matching the rhs below
         self._factor: Factorization | None = None
+        self._last: tuple[np.ndarray, float] | None = None  # (map, its energy)
 
     def jacobians(self, uv: np.ndarray) -> np.ndarray:
         """(m, 2, 2) Jacobians of the map on each face (compiled: :mod:`.kernels`)."""
@@ -100,12 +101,19 @@ class SymmetricDirichletRelease:
 
     def energy_of(self, uv: np.ndarray) -> float:
         """Dimensionless symmetric Dirichlet energy (``inf`` if a face is inverted; one
-        compiled pass over the faces, :func:`.kernels.symmetric_dirichlet_energy`)."""
+        compiled pass over the faces, :func:`.kernels.symmetric_dirichlet_energy`). The
+        last map's is kept: the line search's accepted trial is the map :func:`.recipes.
+        iterate` asks about next, and the next step starts from (maps are never changed
+        in place here)."""
         from . import kernels
 
-        return float(kernels.symmetric_dirichlet_energy(
+        if self._last is not None and self._last[0] is uv:
+            return self._last[1]
+        e = float(kernels.symmetric_dirichlet_energy(
             np.ascontiguousarray(uv, dtype=np.float64), self.faces, self.grads,
             self.areas) / self.total)
+        self._last = (uv, e)
+        return e
 
     def global_step(self, uv: np.ndarray) -> np.ndarray:
         """The minimiser of SLIM's reweighted proxy ``sum_t A_t |W_t (J_t - R_t)|_F^2``
@@ -118,16 +126,16 @@ class SymmetricDirichletRelease:
 
     def proxy(self, uv: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """SLIM's proxy at ``uv`` on the free unknowns (the pinned vertex removed): the
-        ``2(n-1) x 2(n-1)`` matrix, ``[u, v]`` blocks, and its right-hand side."""
-        n = self.n
-        a00, a01, a11, wx, wy = slim_terms(uv, self.faces, self.grads, self.areas)
-        vals = np.concatenate([np.bincount(self._inv, weights=(a[:, None] * self._gg).reshape(-1),
-                                           minlength=self._nnz) for a in (a00, a01, a11)])
-        del a00, a01, a11
+        ``2(n-1) x 2(n-1)`` matrix, ``[u, v]`` blocks, and its right-hand side (one
+        compiled pass over the faces, :func:`.kernels.slim_proxy`)."""
+        from . import kernels
+
+        vals, full = kernels.slim_proxy(np.ascontiguousarray(uv, dtype=np.float64),
+                                        self.faces, self.grads, self.areas, self._gg,
+                                        self._inv, self._nnz, MAX_SLIM_WEIGHT)
         k_ff = sp.csr_matrix((vals[self._take], self._k_ff.indices, self._k_ff.indptr),
                              shape=self._k_ff.shape)
-        rhs = np.concatenate([np.bincount(self._fcat, weights=w.T.reshape(-1),
-                                          minlength=n)[self.free] for w in (wx, wy)])
+        rhs = np.concatenate([full[self.free, 0], full[self.free, 1]])
         # the pinned vertex's pull: its two columns' entries, (u, v) of it
         rhs[self._fp_rows] -= vals[self._fp_take] @ uv[self.pin]  # (each row once)
         return k_ff, rhs
