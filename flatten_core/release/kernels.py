@@ -1,7 +1,8 @@
 """Compiled per-face loops of the releases (numba): for the metric polish one pass for the
 objective's sums, one for its gradient, one for both (a trial step the line search is
 likely to take), one for the flip-free step bound; for the
-symmetric Dirichlet release the Jacobians, the energy and SLIM's proxy.
+symmetric Dirichlet release the Jacobians, the energy and SLIM's proxy; for the springs
+their energy and local step.
 
 Each replaces some twenty numpy passes over (m,) temporaries with one loop over the
 faces; the formulas are those of :meth:`.metric.MetricRelease.evaluate`,
@@ -19,7 +20,7 @@ from numba import njit
 
 __all__ = ["metric_sums", "metric_gradient", "metric_sums_gradient", "flip_free_bound",
            "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "jacobians",
-           "symmetric_dirichlet_energy", "slim_proxy", "warm"]
+           "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "warm"]
 
 
 @njit(cache=True, fastmath=False)
@@ -400,6 +401,31 @@ def slim_proxy(uv, faces, grads, areas, gg, inv, nnz, max_weight):  # pragma: no
     return vals, rhs
 
 
+@njit(cache=True, fastmath=False)
+def spring_terms(uv, edges, lengths, w):  # pragma: no cover
+    """One pass over the edges of :class:`.local_global.SpringRelease`: the energy's sum
+    ``sum_e w_e (|d_e| - l_e)^2`` (un-normalised) and the global step's right-hand side
+    ``(n, 2)``: each edge's ``w_e l_e d_e / |d_e|`` added at its first vertex and taken at
+    its second (a collapsed edge keeps the direction +x)."""
+    rhs = np.zeros((uv.shape[0], 2))
+    total = 0.0
+    for e in range(edges.shape[0]):
+        a, b = edges[e, 0], edges[e, 1]
+        dx, dy = uv[a, 0] - uv[b, 0], uv[a, 1] - uv[b, 1]
+        n = math.sqrt(dx * dx + dy * dy)
+        s = n - lengths[e]
+        total += w[e] * s * s
+        ux, uy = 1.0, 0.0
+        if n > 0.0:
+            ux, uy = dx / n, dy / n
+        c = w[e] * lengths[e]
+        rhs[a, 0] += c * ux
+        rhs[a, 1] += c * uy
+        rhs[b, 0] -= c * ux
+        rhs[b, 1] -= c * uy
+    return total, rhs
+
+
 def warm() -> None:
     """Compile (or load from the disk cache) every kernel on a one-face map, so that a
     timed release does not pay for it."""
@@ -420,5 +446,6 @@ def warm() -> None:
     grads = np.zeros((1, 3, 2))
     jacobians(uv, faces, grads)
     symmetric_dirichlet_energy(uv, faces, grads, areas)
+    spring_terms(uv, np.array([[0, 1]], dtype=np.int64), np.ones(1), np.ones(1))
     slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
                1e16)

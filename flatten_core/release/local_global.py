@@ -266,7 +266,8 @@ class SpringRelease(LocalGlobalRelease):
 
     def _setup(self) -> sp.csr_matrix:
         n = len(self.vertices)
-        self.edges = edge_table(self.faces).edges
+        self._terms_of: tuple | None = None  # (map, its energy, its right-hand side)
+        self.edges = np.ascontiguousarray(edge_table(self.faces).edges, dtype=np.int64)
         d = self.vertices[self.edges[:, 0]] - self.vertices[self.edges[:, 1]]
         self.lengths = np.linalg.norm(d, axis=1)
         self.total = float(self.lengths.sum())
@@ -276,26 +277,20 @@ class SpringRelease(LocalGlobalRelease):
         diag = np.bincount(i, weights=w, minlength=n) + np.bincount(j, weights=w, minlength=n)
         return symmetric_csr(i, j, -w, diag)
 
-    def _directions(self, uv: np.ndarray) -> np.ndarray:
-        """Rest-length edge vectors along the current edges (spring local step)."""
-        d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
-        n = np.linalg.norm(d, axis=1)
-        # a collapsed edge keeps an arbitrary direction (it cannot occur without a flip)
-        unit = np.where(n[:, None] > 0, d / np.where(n > 0, n, 1.0)[:, None],
-                        np.array([1.0, 0.0]))
-        return unit * self.lengths[:, None]
+    def _terms(self, uv: np.ndarray) -> tuple[float, np.ndarray]:
+        """The energy and the global step's right-hand side at ``uv`` in one compiled pass
+        over the edges (:func:`.kernels.spring_terms`), kept for the last map: the driver
+        asks for the energy of the map it steps from next."""
+        from . import kernels
+
+        if self._terms_of is None or self._terms_of[0] is not uv:
+            total, rhs = kernels.spring_terms(np.ascontiguousarray(uv, dtype=np.float64),
+                                              self.edges, self.lengths, self.w)
+            self._terms_of = (uv, total / self.total, rhs)
+        return self._terms_of[1], self._terms_of[2]
 
     def energy_of(self, uv: np.ndarray) -> float:
-        uv = np.asarray(uv, dtype=np.float64)
-        d = uv[self.edges[:, 0]] - uv[self.edges[:, 1]]
-        stretch = np.linalg.norm(d, axis=1) - self.lengths
-        return float((self.w * stretch * stretch).sum() / self.total)
+        return float(self._terms(uv)[0])
 
     def _rhs(self, uv: np.ndarray) -> np.ndarray:
-        n = len(uv)
-        wd = self.w[:, None] * self._directions(uv)
-        rhs = np.zeros((n, 2))
-        for c in range(2):
-            rhs[:, c] = (np.bincount(self.edges[:, 0], weights=wd[:, c], minlength=n)
-                         - np.bincount(self.edges[:, 1], weights=wd[:, c], minlength=n))
-        return rhs
+        return self._terms(uv)[1]

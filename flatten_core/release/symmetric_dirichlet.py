@@ -17,7 +17,7 @@ from flatten_core import errors
 from flatten_core.mesh import triangle_areas
 from flatten_core.solve import Factorization
 
-from .flip_guard import max_flip_free_step, safe_step, signed_double_areas
+from .flip_guard import STEP_SAFETY, safe_step
 from .local_global import local_frames
 
 __all__ = ["SymmetricDirichletRelease", "slim_terms", "MAX_SLIM_WEIGHT", "RIDGE"]
@@ -172,15 +172,19 @@ class SymmetricDirichletRelease:
     def step(self, uv: np.ndarray, guarded: np.ndarray,
              admissible=None) -> tuple[np.ndarray, float]:
         """One SLIM iteration: flip-capped, then halved until the energy decreases (and
-        ``admissible``, :func:`.flip_guard.overlap_guard`, holds)."""
+        ``admissible``, :func:`.flip_guard.overlap_guard`, holds). The bound and the
+        trials' sign checks are compiled passes (:func:`.kernels.flip_free_bound`,
+        :func:`.kernels.all_positive`)."""
+        from . import kernels
+
         target = self.global_step(uv)
         d = target - uv
-        t_max = max_flip_free_step(uv, d, self.faces, guarded)
-        t = safe_step(t_max)
+        guarded = np.ascontiguousarray(guarded, dtype=np.bool_)
+        t = safe_step(kernels.flip_free_bound(uv, d, self.faces, guarded, 1.0 / STEP_SAFETY))
         e0 = self.energy_of(uv) if np.all(guarded) else np.inf
         for _ in range(40):
             new = uv + t * d
-            if np.all(signed_double_areas(new, self.faces[guarded]) > 0) and (
+            if kernels.all_positive(new, self.faces, guarded) and (
                     not np.isfinite(e0) or self.energy_of(new) <= e0) and (
                     admissible is None or admissible(new)):
                 return new, t
