@@ -139,11 +139,18 @@ def row(label, mesh, uv, seconds, extra=""):
                 overlap=overlap, extra=extra, ratio=m.face_area_ratio, uv=uv)
 
 
+def cpu() -> float:
+    """This process's CPU seconds (user + system): with one thread for every library (see
+    :func:`_as_a_worker`), the time a call takes on an idle core, far less sensitive to
+    the other jobs on a shared machine than wall time."""
+    return time.process_time()
+
+
 def _timed(mesh: Mesh, opts: FlattenOptions) -> tuple[float, object]:
-    """The whole call, validation to metrics: (seconds, result)."""
-    t0 = time.perf_counter()
+    """The whole call, validation to metrics: (CPU seconds, result)."""
+    t0 = cpu()
     r = flatten_arrays(mesh.vertices, mesh.faces, options=opts)
-    return time.perf_counter() - t0, r
+    return cpu() - t0, r
 
 
 def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], dict]:
@@ -170,16 +177,19 @@ def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], di
         print(_fmt(name, rows[-1]), flush=True)
     v, f = mesh.vertices, mesh.faces
     if floor:  # the lowest E_C our optimiser finds: is "E_C <= ARAP's / 2" reachable at all?
-        t0 = time.perf_counter()
+        t0 = cpu()
         objective = MetricRelease(v, f, area_weight=0.0)
         uv, rep = polish(objective, rows[1]["uv"], Budget(FLOOR_ITERATIONS), keep="last")
-        rows.append(row(FLOOR, mesh, uv, time.perf_counter() - t0 + rows[1]["seconds"],
+        rows.append(row(FLOOR, mesh, uv, cpu() - t0 + rows[1]["seconds"],
                         f"{rep['iterations']} it from the full release, {rep['stop']}"))
         print(_fmt(name, rows[-1]), flush=True)
+    # in CPU seconds like ours: ARAP from the harmonic start without it, SLIM-5 with it
+    # (as a libigl user runs it)
+    init = peers.harmonic_init(v, f)
     for label, fn in [("libigl lscm", lambda: peers.igl_lscm(v, f)),
-                      ("libigl arap (10 it)", lambda: peers.igl_arap(v, f, 10)),
+                      ("libigl arap (10 it)", lambda: peers.igl_arap(v, f, 10, init=init)),
                       ("libigl slim (5 it)", lambda: _slim_from_start(v, f))]:
-        uv, dt = fn()
+        uv, dt = _cpu_of(fn)
         rows.append(row(label, mesh, uv, dt))
         print(_fmt(name, rows[-1]), flush=True)
     return rows, time_series(mesh, rows)
@@ -187,10 +197,18 @@ def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], di
 
 def _slim_from_start(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, float]:
     """libigl's tutorial pipeline as a libigl user runs it: harmonic map + 5 SLIM
-    iterations, timed together (uv, seconds)."""
-    t0 = time.perf_counter()
+    iterations, timed together (uv, CPU seconds)."""
+    t0 = cpu()
     uv, _ = peers.igl_slim(v, f, 5, peers.harmonic_init(v, f))
-    return uv, time.perf_counter() - t0
+    return uv, cpu() - t0
+
+
+def _cpu_of(fn) -> tuple[np.ndarray, float]:
+    """``fn()``'s map and the CPU seconds of the call (the peers module's own figure is
+    wall time)."""
+    t0 = cpu()
+    uv, _ = fn()
+    return uv, cpu() - t0
 
 
 def _score(mesh: Mesh, uv: np.ndarray) -> float:
@@ -208,28 +226,28 @@ def time_series(mesh: Mesh, rows: list[dict]) -> dict[str, list[tuple[float, flo
     none = next(r for r in rows if r["method"] == NONE_LABEL)
     ours = [(none["seconds"], none["es"] + none["ec"])]
     for k in TIME_MULTIPLES:
-        t0 = time.perf_counter()
+        t0 = cpu()
         r = flatten(mesh, FlattenOptions(relax_time_limit=max(1e-3, (k - 1) * none["seconds"])))
-        ours.append((time.perf_counter() - t0, r.metrics.area_error + r.metrics.shape_error))
+        ours.append((cpu() - t0, r.metrics.area_error + r.metrics.shape_error))
     ours.append((rows[0]["seconds"], rows[0]["es"] + rows[0]["ec"]))  # the default
     init = peers.harmonic_init(v, f)
     slim, arap = [], []
-    t0 = time.perf_counter()
+    t0 = cpu()
     data = igl.slim_precompute(np.asfortranarray(v), np.asfortranarray(f, dtype=np.int32),
                                np.asfortranarray(init),
                                igl.MappingEnergyType.SYMMETRIC_DIRICHLET,
                                np.zeros(0, dtype=np.int32),
                                np.asfortranarray(np.zeros((0, 2))), 0.0)
-    spent = time.perf_counter() - t0
+    spent = cpu() - t0
     for _ in range(PEER_ITERATIONS):
-        t0 = time.perf_counter()
+        t0 = cpu()
         uv = igl.slim_solve(data, 1)
-        spent += time.perf_counter() - t0
+        spent += cpu() - t0
         slim.append((spent, _score(mesh, np.ascontiguousarray(uv[:, :2]))))
-    uv, spent = peers.igl_arap(v, f, 1, init=init)
+    uv, spent = _cpu_of(lambda: peers.igl_arap(v, f, 1, init=init))
     arap.append((spent, _score(mesh, uv)))
     for _ in range(PEER_ITERATIONS - 1):
-        uv, dt = peers.igl_arap(v, f, 1, init=np.ascontiguousarray(uv))
+        uv, dt = _cpu_of(lambda x=uv: peers.igl_arap(v, f, 1, init=np.ascontiguousarray(x)))
         spent += dt  # (each call repeats the precomputation: an upper bound on its time)
         arap.append((spent, _score(mesh, uv)))
     return {"ours (time limit)": ours, "libigl slim": slim, "libigl arap": arap}
@@ -257,7 +275,7 @@ def time_figure(series: dict[str, dict[str, list[tuple[float, float]]]]) -> str:
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_title(name, fontsize=9)
-        ax.set_xlabel("seconds", fontsize=8)
+        ax.set_xlabel("CPU seconds", fontsize=8)
         ax.set_ylabel("E_S + E_C", fontsize=8)
         ax.tick_params(labelsize=7)
     axes.ravel()[0].legend(fontsize=7)
@@ -309,9 +327,11 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
              "Generated by `.venv/bin/python benchmarks/bench_accuracy.py` (do not edit by "
              "hand). E_S is the area error (paper Eq. 10), E_C the shape error (Eqs. 12-13, "
              "per-triangle edges); lower is better, 0 is an exact development. Strain is "
-             "|L' - L| / L per unique edge. Times are wall seconds on this machine (2 cores, "
-             f"shared): one run, or for our rows under {QUICK_S} s the run of median time "
-             f"of {QUICK_RUNS}; compare them within a row set only.", "",
+             "|L' - L| / L per unique edge. Times are CPU seconds of this process (user + "
+             "system) with one thread for every library, as the service's workers run, on "
+             "this machine (2 cores, shared with other jobs: CPU time varies far less with "
+             "their load than wall time); ours and libigl's alike: one run, or for our rows "
+             f"under {QUICK_S} s the run of median time of {QUICK_RUNS}.", "",
              "Peers start from libigl's tutorial map (harmonic, circle boundary) scaled to "
              "the surface's area; `libigl arap` runs its default `max_iter` = 10, `libigl "
              "slim` 5 iterations of symmetric Dirichlet.", "",
@@ -319,7 +339,8 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
              "The default stops on work done (`relax_tolerance`, `relax_iterations`), never "
              "on a clock: the same mesh and options give the same pattern on any machine. "
              "`x slim-5` is its whole call (validation to metrics) "
-             "over libigl's harmonic map + 5 SLIM iterations timed together in the same run "
+             "over libigl's harmonic map + 5 SLIM iterations timed together in the same run, "
+             "both in CPU seconds of one thread "
              f"(targets: <= {SPEED_TARGET} from {SMALL_FACES} faces, <= "
              f"{SMALL_SPEED_TARGET} below); `q` its E_S + E_C over the full release's at "
              f"c910d4a (<= {QUALITY_TARGET}); `<= slim` E_S and E_C each no worse than "

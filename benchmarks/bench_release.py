@@ -4,7 +4,8 @@ against libigl's ARAP.
 1. The default pipeline (best start + ``relax=metric``, stopping on work done) against
    ``relax="none"`` (the map) on height fields of about 1k, 10k, 100k and 1M faces,
    each case in its own process set up as a service worker (its thread limits and
-   allocator), so its peak RSS is its own: wall seconds (median of ``--repeats``), peak RSS,
+   allocator), so its peak RSS is its own: CPU seconds of its one thread (median of
+   ``--repeats``), peak RSS,
    E_S and E_C, and the ratios default / map (issue 26's targets: 100k in 2 s, 1M in 30 s,
    within 1.5x the map's peak memory).
 2. Where the default's time goes (``--stages``): on the study meshes, the CPU seconds of
@@ -75,9 +76,9 @@ def _case(side: int, relax: str, repeats: int) -> dict:
     for _ in range(repeats):
         r = None  # a worker holds no earlier answer while it computes the next
         settle_memory(baseline)  # as a worker does between calls
-        t0 = time.perf_counter()
+        t0 = time.process_time()  # CPU: one thread, the load of other jobs left out
         r = flatten_arrays(v, f, 0, options)
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return {"side": side, "relax": relax, "faces": len(f), "seconds": float(np.median(times)),
             "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "es": r.metrics.area_error, "ec": r.metrics.shape_error,
@@ -101,7 +102,8 @@ def default_table(sides: tuple[int, ...], repeats: int) -> list[str]:
     lines = ["## The default against its map", "",
              "Height field z = 0.3 sin(x) cos(y) on a side x side grid; each case in its own "
              "process set up as a service worker (one thread, its allocator); seconds are "
-             f"the median of {repeats} calls of `flatten_arrays` (validation to metrics), "
+             f"CPU seconds of that one thread, the median of {repeats} calls of "
+             "`flatten_arrays` (validation to metrics), "
              "peak RSS the process's. The default's release stops on work done "
              "(`relax_tolerance`, `relax_iterations`): the same pattern on any machine.", "",
              "| faces | map s | default s | x map | target s | map RSS MB | default RSS MB "
@@ -127,13 +129,19 @@ STAGE_MESHES = ("nefertiti.off", "sphere_cap", "hand_lowres.obj", "three_peaks.o
 
 
 def _stage_clock(acc: dict[str, float]):
-    """Wrap the pipeline's stages so each adds its CPU seconds to ``acc``; returns undo."""
+    """Wrap the pipeline's stages so each adds its CPU seconds to ``acc``; returns undo.
+    The release's ``iterate`` counts as the opening (symmetric Dirichlet) or the springs
+    by its stepper."""
     import flatten_core.pipeline as pipeline
     from flatten_core.release import recipes
+    from flatten_core.release.symmetric_dirichlet import SymmetricDirichletRelease
+
+    def iterated(a) -> str:
+        return "opening" if isinstance(a[0], SymmetricDirichletRelease) else "springs"
 
     spots = [(pipeline, "choose_virtual_boundary", "maps"), (pipeline, "best_start",
              "best start"), (pipeline, "stretch_opened", "stretch"),
-             (recipes, "iterate", "opening + springs"), (recipes, "polish", "polish"),
+             (recipes, "iterate", iterated), (recipes, "polish", "polish"),
              (pipeline, "measure", "metrics")]
     saved = []
     for module, name, label in spots:
@@ -145,7 +153,8 @@ def _stage_clock(acc: dict[str, float]):
             try:
                 return _fn(*a, **k)
             finally:
-                acc[_label] = acc.get(_label, 0.0) + time.process_time() - t0
+                key = _label(a) if callable(_label) else _label
+                acc[key] = acc.get(key, 0.0) + time.process_time() - t0
         setattr(module, name, timed)
     return lambda: [setattr(m, n, f) for m, n, f in saved]
 
@@ -199,8 +208,8 @@ def stage_table() -> list[str]:
              "time: the machine is shared, and a process's own CPU seconds vary far less "
              "with the load.", "",
              "| mesh | faces | default s | slim-5 s | x slim-5 | maps | best start | "
-             "stretch | opening + springs | polish | metrics | other | iterations |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+             "stretch | opening | springs | polish | metrics | other | iterations |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     steps_rows = []
     for name in STAGE_MESHES:
         mesh = bench_accuracy.load(name)
@@ -223,7 +232,7 @@ def stage_table() -> list[str]:
         total, acc, r = best
         other = total - sum(acc.values())
         cells = " | ".join(f"{acc.get(k, 0.0):.3f}" for k in (
-            "maps", "best start", "stretch", "opening + springs", "polish", "metrics"))
+            "maps", "best start", "stretch", "opening", "springs", "polish", "metrics"))
         row = (f"| {name} | {mesh.n_faces} | {total:.3f} | {slim:.3f} | "
                f"{total / slim:.2f} | {cells} | {other:.3f} | {r.relax.iterations} "
                f"({r.relax.warm_start_iterations} before the polish) |")
@@ -303,7 +312,10 @@ def main() -> None:
         return
     head = ["# Release speed", "",
             "Generated by `.venv/bin/python benchmarks/bench_release.py --write` (one run, "
-            "this machine: 2 cores shared with other jobs).", ""]
+            "this machine: 2 cores shared with other jobs). Times of the default are CPU "
+            "seconds of one thread (the process's user + system time, every library held "
+            "to one thread as in the service's workers): on a shared machine they vary far "
+            "less with the other jobs' load than wall time.", ""]
     if args.stages:  # (a new process: before anything runs)
         _as_a_worker()
     part1 = default_table(tuple(args.sides), args.repeats) if args.sides else []
