@@ -35,16 +35,21 @@ from .scaffold import Scaffold, ScaffoldRelease
 from .symmetric_dirichlet import SymmetricDirichletRelease
 
 __all__ = ["Energy", "ENERGIES", "release", "iterate", "WARM_START_ITERATIONS",
-           "WARM_START_TOLERANCE", "ENERGY_FLOOR"]
+           "WARM_START_TOLERANCE", "METRIC_OPENING_TOLERANCE", "SPRING_ITERATIONS",
+           "ENERGY_FLOOR"]
 
 Energy = Literal["arap", "spring", "symmetric_dirichlet", "metric"]
 ENERGIES: tuple[str, ...] = get_args(Energy)
 
 #: Symmetric Dirichlet iterations that open the start of ``spring`` and ``metric`` (at most).
 WARM_START_ITERATIONS = 100
-#: Relative energy change that ends the opening (it only has to open the map up; the
-#: polish does the rest).
+#: Relative energy change that ends the opening of ``spring`` (it only has to open the map
+#: up; the springs do the rest).
 WARM_START_TOLERANCE = 1e-2
+#: The same for ``metric``, looser: its polish takes the map from wherever the opening
+#: ends, and a late opening step (a 2n x 2n refactorisation) costs several polish
+#: iterations while saving fewer (docs/release_speed.md).
+METRIC_OPENING_TOLERANCE = 2e-1
 #: The same for an injective release, whose one-to-one start (a circle's or the virtual
 #: boundary's, where the best start crossed itself) lies far from the pattern: the looser
 #: end left the darted patterns' worst strains far higher (docs/darts.md).
@@ -54,6 +59,9 @@ ENERGY_FLOOR = 1e-15
 #: Relative energy change that ends the springs of ``metric`` at the latest: they are cheap
 #: (one solve each), and the polish holds E_C under theirs.
 SPRING_TOLERANCE = 1e-6
+#: Most spring iterations of ``metric``: on nearly developable patches the springs creep
+#: for dozens of iterations that the polish would redo anyway.
+SPRING_ITERATIONS = 10
 #: Fractions of the budget (iterations or time) by which the opening and the springs of
 #: ``metric`` end at the latest: the polish always gets the rest.
 OPENING_SHARE, SPRING_SHARE = 0.35, 0.5
@@ -205,9 +213,9 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         polished = energy == "metric"
         share = OPENING_SHARE if polished else 1.0
         if time_limit is None or OPENING_STEP_SOLVES * solve_seconds <= share * time_limit:
-            opened, first = iterate(opening(), uv, budget,
-                                    max(tolerance, INJECTIVE_OPENING_TOLERANCE if injective
-                                        else WARM_START_TOLERANCE),
+            end = (INJECTIVE_OPENING_TOLERANCE if injective
+                   else METRIC_OPENING_TOLERANCE if polished else WARM_START_TOLERANCE)
+            opened, first = iterate(opening(), uv, budget, max(tolerance, end),
                                     WARM_START_ITERATIONS, share=share, admissible=held)
         else:  # one step would outlast the opening's share: the springs open it instead
             opened, first = uv, {"iterations": 0}
@@ -219,7 +227,7 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             final = info["energies"][-1]
         else:
             sprung, second = iterate(spring, opened, budget, min(tolerance, SPRING_TOLERANCE),
-                                     share=SPRING_SHARE, admissible=guard)
+                                     SPRING_ITERATIONS, share=SPRING_SHARE, admissible=guard)
             warm = first["iterations"] + second["iterations"]
             objective = MetricRelease(vertices, faces, spring=spring)
             if injective:

@@ -15,13 +15,18 @@ from flatten_core.options import FlattenOptions
 
 from .flip_guard import boundary_self_overlaps
 
-__all__ = ["OPENED", "STRETCH_SHARE", "stretch_opened", "best_start"]
+__all__ = ["OPENED", "STRETCH_SHARE", "METRIC_STRETCH_ITERATIONS", "stretch_opened",
+           "best_start"]
 
 #: Recipes whose start is first opened by :mod:`.maps.stretch` when it is a barycentric map
 #: (the pure ARAP and symmetric Dirichlet releases start from the map as it is).
 OPENED = ("spring", "metric")
 #: Share of a deadline the stretch re-solves may take at most.
 STRETCH_SHARE = 0.35
+#: Most stretch re-solves before the ``metric`` release (``spring``'s take
+#: :data:`.maps.stretch.ITERATIONS`): its symmetric Dirichlet opening goes on from there,
+#: each later re-solve a factorisation for a smaller gain.
+METRIC_STRETCH_ITERATIONS = 3
 
 
 def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarray,
@@ -31,7 +36,8 @@ def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarr
     """``uv`` re-solved by :func:`.maps.stretch.stretch_minimising` when ``start`` is one of
     the barycentric maps (the virtual boundary's, on its augmented mesh with any holes'
     fans, or the fixed circle's of a patch without holes); other starts come back as they
-    are. ``loops``: the outline, then the holes. Returns (uv (n, 2), re-solves)."""
+    are; at most :data:`METRIC_STRETCH_ITERATIONS` re-solves before ``relax="metric"``.
+    ``loops``: the outline, then the holes. Returns (uv (n, 2), re-solves)."""
     v, f = mesh.vertices, mesh.faces
     kind = options.weights
     if start == "virtual_boundary" and augmented is not None:
@@ -51,6 +57,9 @@ def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarr
         return uv, 0
     fixed, fixed_uv, uv0, points = system
     out, solves = stretch.stretch_minimising(v, f, w, fixed, fixed_uv, uv0, points=points,
+                                             iterations=(METRIC_STRETCH_ITERATIONS
+                                                         if options.relax == "metric"
+                                                         else stretch.ITERATIONS),
                                              time_limit=time_limit)
     return np.ascontiguousarray(out[: mesh.n_vertices]), solves
 
