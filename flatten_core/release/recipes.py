@@ -49,7 +49,7 @@ WARM_START_TOLERANCE = 1e-2
 #: The same for ``metric``, looser: its polish takes the map from wherever the opening
 #: ends, and a late opening step (a 2n x 2n refactorisation) costs several polish
 #: iterations while saving fewer (docs/release_speed.md).
-METRIC_OPENING_TOLERANCE = 2e-1
+METRIC_OPENING_TOLERANCE = 1e-1
 #: The same for an injective release, whose one-to-one start (a circle's or the virtual
 #: boundary's, where the best start crossed itself) lies far from the pattern: the looser
 #: end left the darted patterns' worst strains far higher (docs/darts.md).
