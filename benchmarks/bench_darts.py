@@ -114,6 +114,7 @@ def run(name: str, mesh: Mesh, limit: float, ceiling: float | None,
         "cones": int((gap > 0).sum()), "saddles": int((gap < 0).sum()),
         "overlap": overlap_share(r.planar_uv, r.planar_mesh.faces),
         **_seams(cut), "match_seconds": round(r.timings_ms.get("seams", 0.0) / 1000.0, 2),
+        **_outlines(r),
         "commit": commit(),
     }, r
 
@@ -127,6 +128,19 @@ def _seams(cut) -> dict:
     before = s["mismatch_max"] if cut.match is None else max(cut.match["before"], default=0.0)
     return {"mismatch_before": before, "mismatch": s["mismatch_max"],
             "notches": len(cut.notches), "seams": len(cut.joins)}
+
+
+def _outlines(result) -> dict:
+    """The pieces' outline turning (:func:`flatten_core.seams.pieces_turning`: mean and
+    most) and the smallest piece's share of the surface."""
+    from flatten_core.seams import pieces_turning
+
+    turning = pieces_turning(result)
+    area = result.planar_mesh.face_areas
+    shares = ([float(area[p.faces].sum() / area.sum()) for p in result.patches]
+              if result.patches else [1.0])
+    return {"turning": float(turning.mean()), "turning_max": float(turning.max()),
+            "smallest": min(shares)}
 
 
 def report(rows: list[dict], out: Path) -> None:
@@ -206,10 +220,18 @@ def report(rows: list[dict], out: Path) -> None:
         "`time s (matching)`: the matching's share of the wall time in brackets. Blank: a "
         "row from before the columns.",
         "",
+        "`turning`: the total turning of each piece's outline in the plane over 2 pi "
+        "(`flatten_core.seams.outline_turning`: the sum of the exterior angles' sizes; 1 "
+        "for a convex outline, more where it zigzags), mean over the pieces, and in "
+        "brackets the most; the seams run along smooth curves through the faces, the faces "
+        "they cross split (`flatten_core/seam_curves.py`), the darts along mesh edges. "
+        "`smallest %`: the smallest piece's share of the surface's area.",
+        "",
         "| mesh | vertices | limit | cones / saddles | met | flips | overlap % | darts | "
-        "dart / boundary length | pieces | seam / boundary length | seam mismatch % | "
+        "dart / boundary length | pieces | seam / boundary length | turning | "
+        "smallest % | seam mismatch % | "
         "notches | stop | E_S | E_C | worst strain | time s (matching) | commit |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(f"| {r['mesh']} | {r['vertices']} | {r['limit']:g} | "
@@ -217,7 +239,8 @@ def report(rows: list[dict], out: Path) -> None:
                      f"{'yes' if r['met'] else 'no'} | {r['flips']} | "
                      f"{_percent(r.get('overlap'))} | {r['darts']} | "
                      f"{r['ratio']:.3f} | {_pieces(r)} | {r.get('seam_ratio', 0.0):.3f} | "
-                     f"{_mismatch(r)} | {r.get('notches', '')} | {r['stop']} | "
+                     f"{_turning(r)} | {_smallest(r)} | {_mismatch(r)} | "
+                     f"{r.get('notches', '')} | {r['stop']} | "
                      f"{r['es']:.4g} | {r['ec']:.4g} | "
                      f"{r['smax']:.3g} | {r['seconds']:.1f}{_matching(r)} | "
                      f"{r.get('commit', FIRST_STUDY)} |")
@@ -273,6 +296,18 @@ def _mismatch(row: dict) -> str:
     if not row["darts"] and row.get("pieces", 1) <= 1:
         return "-"
     return f"{100 * row['mismatch_before']:.2f} -> {100 * row['mismatch']:.2f}"
+
+
+def _turning(row: dict) -> str:
+    """A table cell: the outlines' mean turning (the most in brackets), blank before."""
+    if "turning" not in row:
+        return ""
+    return f"{row['turning']:.2f} ({row['turning_max']:.2f})"
+
+
+def _smallest(row: dict) -> str:
+    """A table cell: the smallest piece's share of the surface, %, blank before."""
+    return "" if "smallest" not in row else f"{100 * row['smallest']:.1f}"
 
 
 def _matching(row: dict) -> str:

@@ -64,6 +64,8 @@ class PlanarMesh:
     faces: list[list[int]]
     index_base: Literal[0, 1]
     source_vertex: list[int] | None = None
+    source_face: list[int] | None = None
+    source_barycentric: list[list[float]] | None = None
 
 
 @_frozen

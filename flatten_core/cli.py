@@ -258,8 +258,13 @@ def _summary(result: FlattenResult) -> str:
                      f"{c.total_length:.6g} = {c.total_length / c.boundary_length:.3f} "
                      "of the boundary")
         if c.pieces > 1:
+            from .seams import pieces_turning
+
+            turning = pieces_turning(result)
             lines.insert(-1, f"pieces          {c.pieces}, seams {c.seam_length:.6g} = "
-                         f"{c.seam_length / c.boundary_length:.3f} of the boundary")
+                         f"{c.seam_length / c.boundary_length:.3f} of the boundary, "
+                         f"outline turning {turning.mean():.2f} mean, "
+                         f"{turning.max():.2f} most")
         if c.joins or c.darts:
             worst = c.summary()["mismatch_max"]
             tol = ("not matched" if c.seam_tolerance is None

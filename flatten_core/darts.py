@@ -86,14 +86,22 @@ class CutPattern:
     Attributes
     ----------
     mesh : Mesh
-        The cut patch, as many loops as the input: ``vertices =
-        input.vertices[source_vertex]`` (N, 3), ``faces`` (m, 3) the input's faces, row
-        for row, on the planar vertex ids (with several patches, all of them).
+        The cut patch, as many loops as the input: ``vertices`` (N, 3) the points
+        :attr:`source_face` and :attr:`source_barycentric` name (``input.vertices[
+        source_vertex]`` where that is >= 0), ``faces`` (M, 3) on the planar vertex ids:
+        the input's faces row for row (with several patches, all of them), then, where
+        smooth seams split faces, the parts after the first of each.
     uv : (N, 2) float64
         Planar coordinates of the cut patch's vertices, input units.
     source_vertex : (N,) int64
-        For each planar vertex, the input vertex it came from; the first n are the input's
-        own, in order (so ``uv[:n]`` holds each input vertex's first copy).
+        For each planar vertex, the input vertex it came from, -1 for a point a smooth
+        seam added on an input face (:mod:`flatten_core.seam_curves`); the first n are
+        the input's own, in order (so ``uv[:n]`` holds each input vertex's first copy).
+    source_face, source_barycentric : (N,) int64 and (N, 3) float64, or None
+        For each planar vertex, an input face it lies on and its weights on that face's
+        corners (its 3D point is ``sum_c w_c input.vertices[input.faces[f, c]]``); None
+        when every planar vertex is a copy of an input vertex (:meth:`sources` gives
+        them then).
     darts : tuple of Dart
     stop : str
         ``limit_met``, ``cap``, ``no_candidate`` or ``time_limit``.
@@ -131,6 +139,19 @@ class CutPattern:
     notches: tuple = ()
     seam_tolerance: float | None = None
     match: dict | None = None
+    source_face: np.ndarray | None = None
+    source_barycentric: np.ndarray | None = None
+
+    def sources(self, input_mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+        """``(source_face (N,), source_barycentric (N, 3))``: the fields, or where they
+        are None, a face of ``input_mesh`` (the input) at each planar vertex's input
+        vertex and a weight of one on that corner."""
+        if self.source_face is not None:
+            return self.source_face, self.source_barycentric
+        from .seam_curves import Refined
+
+        own = Refined.of(input_mesh)
+        return own.source_face[self.source_vertex], own.barycentric[self.source_vertex]
 
     @property
     def total_length(self) -> float:

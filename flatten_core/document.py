@@ -2,8 +2,11 @@
 answers and a job's result returns (the API's ``FlattenResponse``).
 
 ``uv (n, 2)``, ``planar_mesh`` (the pattern as a mesh: vertices ``(N, 3)`` with z = 0,
-faces ``(m, 3)`` in the caller's ``index_base``; with darts N > n and ``source_vertex
-(N,)`` names each planar vertex's input vertex), ``metrics``, ``method`` (the options as
+faces ``(M, 3)`` in the caller's ``index_base``; with darts or pieces N > n,
+``source_vertex (N,)`` names each planar vertex's input vertex (-1 for a point a smooth
+seam added), and ``source_face (N,)`` / ``source_barycentric (N, 3)`` an input face it
+lies on and its weights on that face's corners; where smooth seams split faces, M > m and
+``patches[].faces`` are rows of these faces), ``metrics``, ``method`` (the options as
 used), ``timings_ms``, ``repairs``, ``warnings``, ``reproducible`` (false where a deadline
 cut a stage short), ``relax``, ``auto_tried``, for holes and several patches ``loops``
 (each patch's outline, then its holes, as indices of ``planar_mesh.vertices`` in the
@@ -106,14 +109,22 @@ def document(result: FlattenResult, index_base: int = 0,
     planar = np.zeros((len(planar_uv), 3))
     planar[:, :2] = planar_uv
     faces = np.ascontiguousarray(result.planar_mesh.faces, dtype=np.int64)
-    source = None if result.cut is None else np.ascontiguousarray(
-        result.cut.source_vertex + index_base, dtype=np.int64)
+    source = face = weights = None
+    if result.cut is not None:
+        own = result.cut.source_vertex
+        source = np.ascontiguousarray(np.where(own >= 0, own + index_base, -1),
+                                      dtype=np.int64)
+        face, weights = result.cut.sources(result.mesh)
+        face = np.ascontiguousarray(face + index_base, dtype=np.int64)
+        weights = np.ascontiguousarray(weights, dtype=np.float64)
     return {
         "uv": uv,
         "planar_mesh": {"vertices": planar,
                         "faces": faces + index_base if index_base else faces,
                         "index_base": index_base,
-                        "source_vertex": source},
+                        "source_vertex": source,
+                        "source_face": face,
+                        "source_barycentric": weights},
         "loops": [loop + index_base if index_base else loop for loop in result.loops],
         **header(result, extra_ms),
         "darts": darts_summary(result, index_base),

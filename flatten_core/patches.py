@@ -77,9 +77,10 @@ class PatchResult:
     number : int
         The patch's number (1, 2, ... in order of first face; :class:`mesh.Patch`).
     faces : (k,) int64
-        Its rows of the validated input's faces.
+        Its rows of the validated input's faces; of a patch in pieces whose smooth seams
+        split faces, its rows of the cut patch's (the planar mesh's) faces.
     vertices : (p,) int64
-        Its rows of the input's vertices.
+        Its rows of the input's vertices (not the points smooth seams added).
     loops : tuple of (b_i,) int64
         Its outline, then its holes, as vertex ids of the whole mesh.
     metrics : Metrics
@@ -112,6 +113,11 @@ class PatchResult:
                 "relax": None if self.relax is None else self.relax.summary()}
 
 
+def _own(ids: np.ndarray) -> np.ndarray:
+    """``ids`` less the -1 of the points smooth seams added (no input vertex)."""
+    return ids[ids >= 0]
+
+
 def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray,
                     max_strain: float | None = None,
                     source: np.ndarray | None = None) -> tuple[PatchResult, ...]:
@@ -129,7 +135,7 @@ def rebuild_patches(docs: list[dict], mesh: Mesh, uv: np.ndarray,
         relax = None if d.get("relax") is None else ReleaseReport(**d["relax"])
         out.append(PatchResult(
             number=d["patch"], faces=own,
-            vertices=np.unique(faces if source is None else source[faces]),
+            vertices=_own(np.unique(faces if source is None else source[faces])),
             loops=tuple(np.asarray(x, dtype=np.int64) for x in d["loops"]),
             metrics=measure(mesh.vertices, faces, uv, max_strain=max_strain),
             options=d["method"],

@@ -80,7 +80,8 @@ class _Clock:
 
 def flatten(mesh: Mesh, options: FlattenOptions | None = None,
             progress: Progress | None = None,
-            time_ceiling: float | None = None) -> FlattenResult:
+            time_ceiling: float | None = None, *, smooth_seams: bool = True,
+            ) -> FlattenResult:
     """Flatten a validated mesh: initial map, the optional energy release, pieces and
     darts where ``max_strain`` needs them, then the turn to the ``grain``.
 
@@ -100,13 +101,18 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
     time_ceiling : float, optional
         Seconds the release may take whatever ``relax_time_limit`` says (a service's
         deadline); with darts, all the re-flattenings together.
+    smooth_seams : bool
+        A patch in pieces has its seams along smooth curves through its faces, the faces
+        they cross split (:mod:`flatten_core.seam_curves`), rather than along its edges;
+        several patches' pieces are seamed along edges (their sheet keeps the input's
+        faces row for row).
     """
     options = FlattenOptions() if options is None else options
     started = time.perf_counter()
     if mesh.n_patches > 1:
         result = _flatten_patches(mesh, options, progress, time_ceiling)
     elif options.max_pieces > 1:
-        result = _flatten_in_pieces(mesh, options, progress, time_ceiling)
+        result = _flatten_in_pieces(mesh, options, progress, time_ceiling, smooth_seams)
     elif options.darts == "none":
         result = _flatten_patch(mesh, options, progress, time_ceiling)
     else:
@@ -164,7 +170,8 @@ def _flatten_patches(mesh: Mesh, options: FlattenOptions | None = None,
                 0.0, (deadline - time.perf_counter()) * len(patch.faces)
                 / (left + len(patch.faces)))
             try:
-                done.append((patch, flatten(patch.mesh, options, inner, ceiling)))
+                done.append((patch, flatten(patch.mesh, options, inner, ceiling,
+                                            smooth_seams=False)))
                 continue
             except errors.InvalidOption as err:
                 raise _named(err, patch.number, count) from None
@@ -300,7 +307,7 @@ class _Piece:
 
 
 def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress | None,
-                       time_ceiling: float | None) -> FlattenResult:
+                       time_ceiling: float | None, smooth: bool = True) -> FlattenResult:
     """The patch in one piece (with ``darts``, with at most :data:`splices.DARTS_FIRST`
     darts when its one-piece strain is within :data:`splices.DARTS_FIRST_REACH` times the
     limit); while ``max_strain`` fails, cut into pieces (:func:`splices.pieces_until`),
@@ -308,8 +315,11 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
     as several patches (:func:`patches.sheet_result`).
 
     The result is of the input ``mesh``: ``patches`` lists the pieces (their ``faces``
-    rows of the input's, ``vertices`` input ids), ``cut`` the split patch (each piece on
-    vertices of its own, ``source_vertex`` the input's ids), its darts and its seams."""
+    rows of the cut patch's, the input's row for row unless a seam split some,
+    ``vertices`` input ids), ``cut`` the split patch (each piece on vertices of its own,
+    ``source_vertex`` the input's ids, -1 for a point a ``smooth`` seam added, which
+    ``source_face`` and ``source_barycentric`` place on an input face), its darts and its
+    seams (vertex ids of the split patch's first copies: below n the input's own)."""
     from . import splices
     from .darts import CutPattern
 
@@ -349,7 +359,11 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         result = first if options.darts == "none" else _flatten_with_darts(
             mesh, replace(options, max_pieces=1), progress, left(), first=first)
         return result if grain is None else _turn_to_grain(result, grain)
-    faces, source = splices.split_mesh(mesh, labels)
+    refined = splices.Refined.of(mesh)
+    if smooth and (deadline is None or time.perf_counter() < deadline):
+        refined, labels, results = _smoothed(mesh, labels, results, piece)
+    whole = refined.mesh  # the patch, its faces split along smooth seams
+    faces, source = splices.split_mesh(whole, labels)
     done, dart_stops = [], []
     for k, r in enumerate(results):
         rows = np.flatnonzero(labels == k)
@@ -365,14 +379,14 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         done.append((_Piece(k + 1, rows, own), r))
     from . import seams
 
-    chains = seams.seam_chains(mesh, labels)
+    chains = seams.seam_chains(whole, labels)
     match = None
     if options.seam_tolerance is not None:  # each seam's two sides to one length
         t_match = time.perf_counter()
         pairs = []
         for a, b, path in chains:
             pairs.append(tuple(
-                (k, seams.side_edges(mesh.faces[done[k][0].faces],
+                (k, seams.side_edges(whole.faces[done[k][0].faces],
                                      done[k][1].planar_mesh.faces,
                                      np.zeros(len(done[k][0].faces), dtype=np.int64), 0,
                                      path)) for k in (a, b)))
@@ -382,9 +396,10 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         matched, match = _match_sides([r for _, r in done], pairs, options)
         done = [(p, r) for (p, _), r in zip(done, matched, strict=True)]
         match_ms = round(1000.0 * (time.perf_counter() - t_match), 3)
-    split = Mesh(mesh.vertices[source], faces, mesh.repairs)
+    split = Mesh(whole.vertices[source], faces, mesh.repairs)
     sheet = sheet_result(split, options, replace(options, grain=grain), done, [])
-    # back to the input's ids: the split mesh's first n vertices are the input's own
+    # back to the split patch's ids (its first n vertices are the input's own), then
+    # to the input's: a vertex a seam added is a point of an input face
     n = mesh.n_vertices
     cut = sheet.cut
     if cut is None:
@@ -397,17 +412,18 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         stop = "limit_met"
     elif stop == "limit_met":  # every piece met it alone; their darts then did not
         stop = next((s for s in dart_stops if s != "limit_met"), "cap")
-    v3 = mesh.vertices
+    v3 = whole.vertices
     joins = tuple(seams.Seam(
         vertices=path, pieces=(a + 1, b + 1),
-        edges=np.stack([seams.side_edges(mesh.faces, cut.mesh.faces, labels, k, path)
+        edges=np.stack([seams.side_edges(whole.faces, cut.mesh.faces, labels, k, path)
                         for k in (a, b)]),
         length=float(np.linalg.norm(np.diff(v3[path], axis=0), axis=1).sum()))
         for a, b, path in chains)
     cut = replace(cut, stop=stop, boundary_length=mesh.boundary_length,
-                  seams=splices.seam_edges(mesh, labels), pieces=len(results),
+                  seams=splices.seam_edges(whole, labels), pieces=len(results),
                   joins=joins, seam_tolerance=options.seam_tolerance, match=match)
-    pieces = tuple(replace(p, vertices=np.unique(source[p.vertices]))
+    cut = _on_input(cut, refined, n)
+    pieces = tuple(replace(p, vertices=_input_ids(np.unique(source[p.vertices]), n))
                    for p in sheet.patches)
     warnings = list(sheet.warnings)
     if not sheet.metrics.limit_met:
@@ -424,6 +440,48 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
                    warnings=tuple(warnings), timings_ms=timings,
                    reproducible=sheet.reproducible and first.reproducible
                    and stop != "time_limit")
+
+
+def _smoothed(mesh: Mesh, labels: np.ndarray, results: list[FlattenResult],
+              flatten_piece: Any) -> tuple[Any, np.ndarray, list[FlattenResult]]:
+    """The pieces ``labels`` of ``mesh`` with their seams along smooth curves
+    (:func:`splices.smooth_pieces`), each piece whose faces changed flattened again by
+    ``flatten_piece``; the pieces as they were (``mesh`` unsplit, ``results``) when a
+    piece that met the limit no longer does."""
+    from . import splices
+
+    refined, smooth = splices.smooth_pieces(mesh, labels)
+    if not refined.n_added:
+        return refined, labels, results
+    out = []
+    for k, r in enumerate(results):
+        rows = np.flatnonzero(smooth == k)
+        before = np.flatnonzero(labels == k)
+        if np.array_equal(rows, before) and np.array_equal(refined.mesh.faces[rows],
+                                                           mesh.faces[before]):
+            out.append(r)  # untouched: no seam of its moved
+            continue
+        again = flatten_piece(splices.submesh(refined.mesh, rows)[0])
+        if r.metrics.limit_met and not again.metrics.limit_met:
+            return splices.Refined.of(mesh), labels, results
+        out.append(again)
+    return refined, smooth, out
+
+
+def _input_ids(ids: np.ndarray, n: int) -> np.ndarray:
+    """The ids of ``ids`` (ascending) below ``n``: the input's own vertices."""
+    return ids[ids < n]
+
+
+def _on_input(cut: Any, refined: Any, n: int) -> Any:
+    """``cut`` (its ``source_vertex`` ids of ``refined.mesh``, the input's ``n`` vertices
+    first) with each planar vertex's input vertex (-1 for a point a seam added) and the
+    input face and barycentric weights of every one
+    (:class:`flatten_core.seam_curves.Refined`)."""
+    at = cut.source_vertex
+    return replace(cut, source_vertex=np.where(at < n, at, -1).astype(np.int64),
+                   source_face=refined.source_face[at],
+                   source_barycentric=refined.barycentric[at])
 
 
 def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress | None,

@@ -21,7 +21,7 @@ from .mesh import Mesh
 
 __all__ = ["Seam", "Notch", "piece_letter", "seam_chains", "side_edges", "dart_edges",
            "place_notches", "auto_notch_spacing", "notch_intervals", "stretches",
-           "AUTO_NOTCH_SHARE"]
+           "outline_turning", "pieces_turning", "AUTO_NOTCH_SHARE"]
 
 #: ``notch_spacing="auto"``: this share of the mean 3D length of the seams and darts (the
 #: mean seam gets three notches, at its quarters).
@@ -272,3 +272,23 @@ def _at(uv: np.ndarray, edges: np.ndarray, k: np.ndarray, t: np.ndarray, inward,
     towards = uv[np.maximum(c, 0)] - p
     sign = np.where((towards * left).sum(axis=1) >= 0, 1.0, -1.0)
     return points, left * sign[:, None]
+
+
+def outline_turning(uv: np.ndarray, loop: np.ndarray) -> float:
+    """Total turning of a planar outline over 2 pi: the sum of ``|exterior angle|`` at
+    each vertex of ``loop`` (b,) in ``uv`` (N, 2), divided by 2 pi. 1 for a convex
+    outline, more where it bends back and forth (a seam's zigzag along mesh edges)."""
+    p = np.asarray(uv, dtype=np.float64)[np.asarray(loop, dtype=np.int64)]
+    ahead = np.roll(p, -1, axis=0) - p
+    back = p - np.roll(p, 1, axis=0)
+    turn = np.arctan2(back[:, 0] * ahead[:, 1] - back[:, 1] * ahead[:, 0],
+                      (back * ahead).sum(axis=1))
+    return float(np.abs(turn).sum() / (2.0 * np.pi))
+
+
+def pieces_turning(result) -> np.ndarray:
+    """(k,) float64 :func:`outline_turning` of each piece's (or patch's) outline in a
+    FlattenResult's planar pattern; one value for a pattern in one piece."""
+    loops = ([p.loops[0] for p in result.patches] if result.patches
+             else [result.loops[0]])
+    return np.array([outline_turning(result.planar_uv, loop) for loop in loops])

@@ -8,9 +8,10 @@ fourchettes, a sail's panels, a composite ply's splices). :func:`pieces_until` c
 patch in two across its most strained vertex, flattens each piece, and cuts the most
 strained piece again, until every piece meets the limit or ``max_pieces`` is reached,
 then joins pieces again where their union still meets it (:func:`merge_pieces`);
-:func:`split_mesh` then gives each piece its own copies of the vertices on its seams, so
-the pieces become the patches of one mesh, laid out as several patches are
-(:mod:`flatten_core.patches`).
+:func:`smooth_pieces` then runs each seam along a smooth curve through the faces instead
+of the staircase of edges the cuts followed, and :func:`split_mesh` gives each piece its
+own copies of the vertices on its seams, so the pieces become the patches of one mesh,
+laid out as several patches are (:mod:`flatten_core.patches`).
 """
 
 from __future__ import annotations
@@ -25,9 +26,10 @@ from scipy.sparse import csgraph
 
 from . import errors
 from .mesh import Mesh
+from .seam_curves import Refined, side_field, smooth_field, split_along
 
 __all__ = ["DARTS_FIRST", "DARTS_FIRST_REACH", "halve", "split_mesh", "seam_edges", "submesh",
-           "pieces_until", "merge_pieces"]
+           "pieces_until", "merge_pieces", "smooth_pieces"]
 
 #: With darts, the most a patch gets in one piece before it is cut into pieces: a dart
 #: or two is a shorter seam than a cut across (nefertiti at 0.10: one dart, or 3 pieces).
@@ -531,3 +533,73 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
             failed.add(union.tobytes())
     keep = [k for k in range(len(rows)) if len(rows[k])]
     return [rows[k] for k in keep], [results[k] for k in keep]
+
+
+def smooth_pieces(mesh: Mesh, labels: np.ndarray) -> tuple[Refined, np.ndarray]:
+    """The pieces ``labels`` (m,) of ``mesh`` with each seam along a smooth curve through
+    the faces rather than the staircase of edges its cut followed.
+
+    Seam by seam (each pair of pieces ``a < b`` that share one, in order), over the faces
+    of both: the field +1 in ``a`` and -1 in ``b`` (:func:`.seam_curves.side_field`),
+    smoothed (:func:`.seam_curves.smooth_field`) with the seam's ends held at 0 (where it
+    meets the boundary or a third piece's seam), gives the curve as its zero set; the
+    faces it crosses are split (:func:`.seam_curves.split_along`; no edge of the two
+    pieces' outline where another piece lies across is split), and each part goes to the
+    piece its side says. A seam stays as it was where that leaves other than the two
+    pieces, each a valid piece (:func:`_valid_piece`). So the pieces, their number and
+    which meets which are kept; only their seams move, within the faces about them.
+
+    Returns
+    -------
+    refined : Refined
+        The patch with the crossed faces split (``mesh`` itself where none was).
+    labels : (M,) int64
+        Each face's piece, of ``refined.mesh``.
+    """
+    from .seams import seam_chains
+
+    refined = Refined.of(mesh)
+    labels = np.asarray(labels, dtype=np.int64).copy()
+    pairs = sorted({(a, b) for a, b, _ in seam_chains(mesh, labels)})
+    for a, b in pairs:
+        whole = refined.mesh
+        ends = [int(x) for p, q, path in seam_chains(whole, labels) if (p, q) == (a, b)
+                for x in (path[0], path[-1])]
+        rows = np.flatnonzero((labels == a) | (labels == b))
+        try:
+            union, ids = submesh(whole, rows)
+        except errors.MeshError:  # a and b also touch at a lone vertex
+            continue
+        side = (labels[rows] == a).astype(np.int64)
+        pinned = np.searchsorted(ids, np.unique(ends))
+        phi = smooth_field(union, side_field(union, side), pinned=pinned)
+        split = split_along(union.vertices, union.faces, phi, _held_edges(whole, union, ids))
+        if not len(split.t):
+            continue
+        parts = Mesh(split.vertices(union.vertices), split.faces, mesh.repairs)
+        own = _parts(_face_neighbours(parts), split.side)
+        if own is None or own.max() != 1 or not _all_valid(parts, own, len(mesh.loops)):
+            continue
+        # each part to the piece of its side (its faces' majority)
+        in_a = np.bincount(own, split.side, 2) > 0.5 * np.bincount(own, minlength=2)
+        if in_a[0] == in_a[1]:
+            continue
+        m = whole.n_faces
+        refined = refined.with_piece_split(rows, ids, split, mesh.faces)
+        new = np.concatenate([labels, np.zeros(refined.mesh.n_faces - m, dtype=np.int64)])
+        every = np.concatenate([rows, np.arange(m, refined.mesh.n_faces)])
+        new[every] = np.where(in_a[own], a, b)
+        labels = new
+    return refined, labels
+
+
+def _held_edges(whole: Mesh, piece: Mesh, ids: np.ndarray) -> np.ndarray:
+    """(f, 2) int64 the outline edges of ``piece`` (its vertices ``ids`` of ``whole``,
+    local ids) that are not on ``whole``'s outline: other pieces' faces lie across them."""
+    n = whole.n_vertices
+    local = np.concatenate([np.c_[loop, np.roll(loop, -1)] for loop in piece.loops])
+    i, j = ids[local[:, 0]], ids[local[:, 1]]
+    own = whole.edges[whole.edge_face_counts == 1]
+    outline = np.minimum(own[:, 0], own[:, 1]) * n + np.maximum(own[:, 0], own[:, 1])
+    held = ~np.isin(np.minimum(i, j) * n + np.maximum(i, j), outline)
+    return local[held].astype(np.int64)

@@ -314,13 +314,26 @@ class PlanarMesh(BaseModel):
         description="(n, 3) planar vertices `[u, v, 0]`, model units (true scale); "
         "`[null, null, 0]` for the vertices of skipped patches.")
     faces: list[list[int]] = Field(description="(m, 3) triangles, using the request's "
-                                   "`index_base`: those of the flattened patches.")
+                                   "`index_base`: those of the flattened patches, row for "
+                                   "row; where smooth seams split faces (pieces, "
+                                   "`max_pieces`), then the other parts of the split faces "
+                                   "(`patches[].faces` are rows of these).")
     index_base: Literal[0, 1] = Field(description="Index base of `faces` (the request's).")
     source_vertex: list[int] | None = Field(
-        None, description="With darts: for each planar vertex, the input vertex it came "
-        "from (counted from `index_base`); a dart's vertices are split, so the planar mesh "
-        "has more vertices than the input. Null without darts (the planar vertices are the "
-        "input's, one to one).")
+        None, description="With darts or pieces: for each planar vertex, the input vertex "
+        "it came from (counted from `index_base`), or -1 for a point a smooth seam added on "
+        "an input face (see `source_face`); a seam's or dart's vertices are split, so the "
+        "planar mesh has more vertices than the input. Null without a cut (the planar "
+        "vertices are the input's, one to one).")
+    source_face: list[int] | None = Field(
+        None, description="With darts or pieces: for each planar vertex, an input face it "
+        "lies on (a row of the request's `faces`, counted from `index_base`). Null without "
+        "a cut.")
+    source_barycentric: list[list[float]] | None = Field(
+        None, description="With darts or pieces: (N, 3) each planar vertex's weights on "
+        "the corners of its `source_face`: its 3D point is their sum of the corners' "
+        "positions times the weights (an input vertex: a weight of 1 on its corner). Null "
+        "without a cut.")
 
 
 def _metric_fields() -> dict[str, Any]:
@@ -370,8 +383,11 @@ class RelaxSummary(BaseModel):
 class DartInfo(BaseModel):
     """One dart: a slit cut from the boundary inward along mesh edges."""
 
-    vertices: list[int] = Field(description="Input vertex ids along the dart (counted "
-                                "from `index_base`), from its boundary vertex (on a "
+    vertices: list[int] = Field(description="Vertex ids along the dart (counted "
+                                "from `index_base`): the input's, or on a piece whose "
+                                "seams split faces, ids of `planar_mesh.vertices` (the "
+                                "first copies; below the input's vertex count the "
+                                "input's own), from its boundary vertex (on a "
                                 "patch's outline or a hole's rim, or on an earlier "
                                 "dart's side: a branch) to its tip.")
     sides: list[list[_Point2]] = Field(description="Its two sides in the pattern: two "
@@ -389,8 +405,11 @@ class SeamInfo(BaseModel):
                               "entries), the lower first.")
     labels: list[str] = Field(description="Their letters (1: A, 2: B, ...), as the "
                               "notches and the exports name them.")
-    vertices: list[int] = Field(description="Input vertex ids along the seam (counted "
-                                "from `index_base`).")
+    vertices: list[int] = Field(description="Vertex ids along the seam (counted "
+                                "from `index_base`): ids of `planar_mesh.vertices`, the "
+                                "first copy of each point (below the input's vertex count "
+                                "the input's own vertices; above it points a smooth seam "
+                                "added, placed on the input by `source_face`).")
     length: float = Field(description="Its 3D length, model units.")
     side_lengths: list[float] = Field(description="Its side's length in each piece's "
                                       "pattern, model units.")
@@ -429,9 +448,10 @@ class DartsSummary(BaseModel):
                         "one of `patches`.")
     seam_length: float = Field(description="3D length of the seams between the pieces, "
                                "model units.")
-    seams: list[list[int]] = Field(description="The input's edges between two pieces, as "
-                                   "pairs of input vertex ids (counted from `index_base`): "
-                                   "each lies on both pieces' outlines.")
+    seams: list[list[int]] = Field(description="The edges between two pieces, as "
+                                   "pairs of vertex ids as the joins' `vertices` (counted "
+                                   "from `index_base`): each lies on both pieces' "
+                                   "outlines.")
     joins: list[SeamInfo] = Field(default_factory=list, description="Each seam between "
                                   "two pieces, with both sides' 2D lengths.")
     seam_tolerance: float | None = Field(None, description="The `seam_tolerance` the sides "
@@ -478,7 +498,9 @@ class PatchSummary(BaseModel):
 
     patch: int = Field(description="The patch's number: 1, 2, ... in order of first face.")
     faces: list[int] = Field(description="Its rows of the request's `faces` (after "
-                             "`repair`, of the repaired ones), 0-based.")
+                             "`repair`, of the repaired ones), 0-based; of a piece "
+                             "whose smooth seams split faces, its rows of "
+                             "`planar_mesh.faces`.")
     metrics: MetricsSummary  # type: ignore[valid-type]
     placement: PatchPlacement
     method: MethodUsed  # type: ignore[valid-type]

@@ -291,6 +291,10 @@ def pack_result(result: FlattenResult, index_base: int, export: ExportOptions,
                        "seam_tolerance": cut.seam_tolerance, "match": cut.match}
         arrays = {"cut_faces": cut.mesh.faces, "cut_source": cut.source_vertex,
                   "cut_uv": cut.uv, "cut_seams": cut.seams}
+        if cut.source_face is not None:  # smooth seams: points on the input's faces
+            arrays.update(cut_source_face=cut.source_face,
+                          cut_source_barycentric=cut.source_barycentric,
+                          cut_points=cut.mesh.vertices[cut.source_vertex < 0])
     if result.patches is not None:  # what rebuilds them: loops, and the turn in radians
         meta["patches"] = [{**doc, "loops": [x.tolist() for x in p.loops],
                             "angle": p.placement.angle}
@@ -318,8 +322,12 @@ def _stored_cut(mesh: Mesh, stored: dict[str, Any], arrays: dict[str, np.ndarray
     """The darts' cut of a stored result: the cut patch rebuilt on ``mesh``'s vertices
     (``source_vertex`` picks them) and validated as :func:`_validated` does."""
     source = arrays["cut_source"]
-    cut_mesh = dataclasses.replace(_validated(mesh.vertices[source], arrays["cut_faces"],
-                                              skipped), repairs=mesh.repairs)
+    face, weights = arrays.get("cut_source_face"), arrays.get("cut_source_barycentric")
+    points = mesh.vertices[np.maximum(source, 0)]
+    if face is not None:  # the points smooth seams added, as the cut computed them
+        points[source < 0] = arrays["cut_points"]
+    cut_mesh = dataclasses.replace(_validated(points, arrays["cut_faces"], skipped),
+                                   repairs=mesh.repairs)
     darts = tuple(Dart(vertices=np.asarray(d["vertices"], dtype=np.int64),
                        planar=np.asarray(d["planar"], dtype=np.int64), length=d["length"])
                   for d in stored["darts"])
@@ -336,7 +344,8 @@ def _stored_cut(mesh: Mesh, stored: dict[str, Any], arrays: dict[str, np.ndarray
                       notches=tuple(Notch(n["piece"], n["seam"], n["number"],
                                           np.asarray(n["point"]), np.asarray(n["direction"]))
                                     for n in stored.get("notches", ())),
-                      seam_tolerance=stored.get("seam_tolerance"), match=stored.get("match"))
+                      seam_tolerance=stored.get("seam_tolerance"), match=stored.get("match"),
+                      source_face=face, source_barycentric=weights)
 
 
 def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[str, float]]:
@@ -351,7 +360,9 @@ def unpack_result(data: bytes) -> tuple[FlattenResult, int, ExportOptions, dict[
         vertices, faces, uv = npz["vertices"], npz["faces"], npz["uv"]
         meta = orjson.loads(npz["meta"].tobytes())
         cut_arrays = ({k: npz[k] for k in ("cut_faces", "cut_source", "cut_uv",
-                                           "cut_seams") if k in npz.files}
+                                           "cut_seams", "cut_source_face",
+                                           "cut_source_barycentric", "cut_points")
+                       if k in npz.files}
                       if "cut" in meta else None)
     mesh = _validated(vertices, faces, bool(meta.get("skipped")))
     if meta["repairs"]:  # the stored arrays are repair's output; keep what it changed

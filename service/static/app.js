@@ -904,7 +904,7 @@ class View {
         }
       });
       this.element.dataset.notches = darts.notches.length;
-    } else {  // the seams on the surface, along their input vertices
+    } else {  // the seams on the surface, along their vertices (planar ids: a point a smooth seam added is a vertex of its own)
       for (const join of darts.joins) {
         const ids = join.vertices;
         for (let k = 0; k + 1 < ids.length; k++) {

@@ -1,0 +1,160 @@
+"""Smooth seams: faces split along a field's zero set, and pieces whose outlines are curves."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flatten_core import FlattenOptions, Mesh, flatten, shapes
+from flatten_core.document import document
+from flatten_core.mesh.geometry import triangle_areas
+from flatten_core.seam_curves import SNAP, Refined, points_on_faces, split_along
+from flatten_core.seams import outline_turning, pieces_turning
+
+LIMIT = 0.10
+
+
+@pytest.fixture(scope="module")
+def hemisphere() -> Mesh:
+    return Mesh.from_arrays(*shapes.sphere_cap(n=24, half_angle=np.pi / 2))
+
+
+@pytest.fixture(scope="module")
+def smooth(hemisphere):
+    return flatten(hemisphere, FlattenOptions(max_strain=LIMIT, max_pieces=8))
+
+
+@pytest.fixture(scope="module")
+def along_edges(hemisphere):
+    return flatten(hemisphere, FlattenOptions(max_strain=LIMIT, max_pieces=8),
+                   smooth_seams=False)
+
+
+def _areas(vertices, faces):
+    return triangle_areas(vertices, faces)
+
+
+def _normals(vertices, faces):
+    p = vertices[faces]
+    return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+
+
+def test_outline_turning_is_one_for_a_convex_outline_and_more_for_a_zigzag():
+    angle = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    circle = np.c_[np.cos(angle), np.sin(angle)]
+    assert outline_turning(circle, np.arange(40)) == pytest.approx(1.0)
+    # a square whose sides are staircases of 8 steps each: right-angle turns all along
+    steps = [(0.0, 0.0)]
+    for _ in range(8):
+        x, y = steps[-1]
+        steps += [(x + 1.0, y), (x + 1.0, y + 1.0)]
+    stair = np.array(steps[:-1] + [(8.0, 8.0), (0.0, 8.0)])
+    assert outline_turning(stair, np.arange(len(stair))) > 4.0
+
+
+def test_split_faces_conserve_area_and_orientation(hemisphere):
+    v, f = hemisphere.vertices, hemisphere.faces
+    phi = v[:, 0] + 0.3 * v[:, 1] - 0.1  # a plane's trace: crosses many faces
+    split = split_along(v, f, phi)
+    points = split.vertices(v)
+    assert len(split.t) > 10 and len(split.faces) > len(f)
+    assert np.all((split.t >= SNAP) & (split.t <= 1.0 - SNAP))
+    parts = _areas(points, split.faces)
+    whole = _areas(v, f)
+    np.testing.assert_allclose(np.bincount(split.parent, parts, len(f)), whole, rtol=1e-10)
+    assert np.all(parts > 0)
+    # every part turns as the face it lies in
+    assert np.all((_normals(points, split.faces) * _normals(v, f)[split.parent]).sum(1) > 0)
+    # a crossing moved onto a corner only where it lay within SNAP of it
+    moved = split.field != phi
+    assert moved.any() and np.all(split.field[moved] == 0.0)
+    # each part is on one side: the field's sign at its corners agrees with ``side``
+    value = np.r_[split.field, np.zeros(len(split.t))][split.faces]
+    positive = np.where(value > 0, 1, np.where(value < 0, 0, -1))
+    ok = (positive == split.side[:, None]) | (positive == -1)
+    assert ok.all() and (positive >= 0).any(axis=1).all()
+    # the new vertices lie on the field's zero set
+    field = split.field
+    interp = (1 - split.t) * field[split.ends[:, 0]] + split.t * field[split.ends[:, 1]]
+    np.testing.assert_allclose(interp, 0.0, atol=1e-12)
+
+
+def test_a_fixed_edge_gets_no_vertex(hemisphere):
+    v, f = hemisphere.vertices, hemisphere.faces
+    phi = v[:, 0] - 0.05
+    free = split_along(v, f, phi)
+    held = free.ends[:3]
+    split = split_along(v, f, phi, fixed=held)
+    keys = {tuple(sorted(e)) for e in split.ends.tolist()}
+    assert not keys & {tuple(sorted(e)) for e in held.tolist()}
+
+
+def test_a_refined_patch_places_its_new_vertices_on_input_faces(hemisphere):
+    """Two splits in turn (the second across the first's parts): each vertex's input
+    face and weights give its 3D point, and each face lies in its input face."""
+    refined = Refined.of(hemisphere)
+    rows = np.arange(hemisphere.n_faces)
+    ids = np.arange(hemisphere.n_vertices)
+    v = hemisphere.vertices
+    refined = refined.with_piece_split(rows, ids, split_along(v, hemisphere.faces,
+                                                              v[:, 0] - 0.05),
+                                       hemisphere.faces)
+    mesh = refined.mesh
+    rows = np.arange(mesh.n_faces)
+    ids = np.arange(mesh.n_vertices)
+    refined = refined.with_piece_split(
+        rows, ids, split_along(mesh.vertices, mesh.faces, mesh.vertices[:, 1] + 0.02),
+        hemisphere.faces)
+    mesh = refined.mesh
+    assert refined.n_added > 0
+    np.testing.assert_allclose(points_on_faces(v, hemisphere.faces, refined.source_face,
+                                               refined.barycentric), mesh.vertices,
+                               atol=1e-12)
+    np.testing.assert_allclose(refined.barycentric.sum(axis=1), 1.0)
+    np.testing.assert_array_equal(mesh.vertices[:hemisphere.n_vertices], v)
+    area = np.bincount(refined.face_source, mesh.face_areas, hemisphere.n_faces)
+    np.testing.assert_allclose(area, hemisphere.face_areas, rtol=1e-10)
+
+
+def test_smooth_seams_give_pieces_whose_outlines_turn_little(smooth, along_edges):
+    """The hemisphere in gores: along the edges each gore's outline zigzags; with the
+    seams through the faces each turns at most 2.5 times over 2 pi, as many pieces, the
+    seams no longer."""
+    assert smooth.metrics.limit_met and smooth.metrics.flipped_faces == 0
+    assert smooth.cut.pieces == along_edges.cut.pieces > 1
+    turning = pieces_turning(smooth)
+    assert turning.mean() <= 2.5 and turning.max() <= 3.0
+    assert pieces_turning(along_edges).mean() > 2 * turning.mean()
+    assert smooth.cut.seam_length <= along_edges.cut.seam_length
+    assert smooth.cut.mesh.n_faces > smooth.mesh.n_faces  # faces were split
+
+
+def test_smooth_seams_match_and_are_notched_on_both_sides(smooth):
+    joins = smooth.cut.seams_summary()
+    assert joins and all(j["within_tolerance"] for j in joins)
+    assert max(j["mismatch"] for j in joins) <= smooth.options["seam_tolerance"]
+    by_number: dict[int, list[int]] = {}
+    for n in smooth.cut.notches:
+        by_number.setdefault(n.number, []).append(n.piece)
+    assert by_number
+    for number, pieces in by_number.items():
+        seam = smooth.cut.joins[next(n.seam for n in smooth.cut.notches
+                                     if n.number == number)]
+        assert sorted(pieces) == sorted(seam.pieces), number
+
+
+def test_the_document_places_every_planar_vertex_on_an_input_face(smooth):
+    doc = document(smooth, index_base=1)
+    planar = doc["planar_mesh"]
+    source = np.asarray(planar["source_vertex"])
+    face = np.asarray(planar["source_face"]) - 1
+    weights = np.asarray(planar["source_barycentric"])
+    mesh = smooth.mesh
+    points = points_on_faces(mesh.vertices, mesh.faces, face, weights)
+    np.testing.assert_allclose(points, smooth.cut.mesh.vertices, atol=1e-12)
+    new = source == -1
+    assert new.any() and (source[:mesh.n_vertices] == np.arange(mesh.n_vertices) + 1).all()
+    np.testing.assert_allclose(mesh.vertices[source[~new] - 1], points[~new], atol=1e-12)
+    # the pieces' faces are rows of the planar faces, all of them once
+    rows = np.sort(np.concatenate([p["faces"] for p in doc["patches"]]))
+    np.testing.assert_array_equal(rows, np.arange(len(planar["faces"])))
