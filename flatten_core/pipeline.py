@@ -442,30 +442,50 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
                    and stop != "time_limit")
 
 
+
+
 def _smoothed(mesh: Mesh, labels: np.ndarray, results: list[FlattenResult],
               flatten_piece: Any) -> tuple[Any, np.ndarray, list[FlattenResult]]:
     """The pieces ``labels`` of ``mesh`` with their seams along smooth curves
     (:func:`splices.smooth_pieces`), each piece whose faces changed flattened again by
-    ``flatten_piece``; the pieces as they were (``mesh`` unsplit, ``results``) when a
-    piece that met the limit no longer does."""
+    ``flatten_piece``. A piece that met the limit and no longer does has its seams
+    smoothed again with more of their curved vertices held
+    (:data:`splices.PIN_DEFECTS` in turn), then kept along the edges (its neighbours'
+    patterns made again); when still one fails, or nothing moved, the pieces as they
+    were (``mesh`` unsplit, ``results``)."""
     from . import splices
+    from .seams import seam_chains
 
-    refined, smooth = splices.smooth_pieces(mesh, labels)
-    if not refined.n_added:
-        return refined, labels, results
-    out = []
-    for k, r in enumerate(results):
-        rows = np.flatnonzero(smooth == k)
-        before = np.flatnonzero(labels == k)
-        if np.array_equal(rows, before) and np.array_equal(refined.mesh.faces[rows],
-                                                           mesh.faces[before]):
-            out.append(r)  # untouched: no seam of its moved
-            continue
-        again = flatten_piece(splices.submesh(refined.mesh, rows)[0])
-        if r.metrics.limit_met and not again.metrics.limit_met:
-            return splices.Refined.of(mesh), labels, results
-        out.append(again)
-    return refined, smooth, out
+    pairs = {(a, b) for a, b, _ in seam_chains(mesh, labels)}
+    levels = (*splices.PIN_DEFECTS, None)
+    pins = dict.fromkeys(pairs, levels[0])
+    made: dict[bytes, FlattenResult] = {}  # patterns by their piece's faces and vertices
+    for _ in levels:
+        refined, smooth = splices.smooth_pieces(mesh, labels, pins)
+        if not refined.n_added:
+            break
+        out, failing = [], []
+        for k, r in enumerate(results):
+            rows = np.flatnonzero(smooth == k)
+            before = np.flatnonzero(labels == k)
+            if np.array_equal(rows, before) and np.array_equal(refined.mesh.faces[rows],
+                                                               mesh.faces[before]):
+                out.append(r)  # untouched: no seam of its moved
+                continue
+            sub = splices.submesh(refined.mesh, rows)[0]
+            key = sub.vertices.tobytes() + sub.faces.tobytes()
+            if key not in made:
+                made[key] = flatten_piece(sub)
+            again = made[key]
+            if r.metrics.limit_met and not again.metrics.limit_met:
+                failing.append(k)
+            out.append(again)
+        if not failing:
+            return refined, smooth, out
+        for a, b in pairs:  # the failing pieces' seams: more pins, or none moved
+            if a in failing or b in failing:
+                pins[a, b] = levels[min(levels.index(pins[a, b]) + 1, len(levels) - 1)]
+    return splices.Refined.of(mesh), labels, results
 
 
 def _input_ids(ids: np.ndarray, n: int) -> np.ndarray:

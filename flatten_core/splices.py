@@ -38,6 +38,12 @@ DARTS_FIRST = 3
 #: limit: a few darts lower it a few fold at most, and on a large patch they cost several
 #: releases of the whole before the first cut (docs/darts.md).
 DARTS_FIRST_REACH = 3.0
+#: A seam's vertices with more angle defect than this (radians, either sign) stay on it
+#: when the seam is smoothed (:func:`smooth_pieces`): a cut through a cone's tip released
+#: it, and a pattern with the tip inside again strains past the limit. Tried in turn on
+#: the seams of a piece that the smoothing took past the limit (the pipeline's
+#: ``_smoothed``); fewer pins, a smoother seam.
+PIN_DEFECTS = (0.3, 0.1, 0.03)
 #: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller: a
 #: coarse mesh's fingertip or horn, one vertex of large angle deficit in a few faces,
 #: meets a limit only once that vertex lies on a seam (docs/darts.md).
@@ -535,19 +541,24 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
     return [rows[k] for k in keep], [results[k] for k in keep]
 
 
-def smooth_pieces(mesh: Mesh, labels: np.ndarray) -> tuple[Refined, np.ndarray]:
+def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
+                  ) -> tuple[Refined, np.ndarray]:
     """The pieces ``labels`` (m,) of ``mesh`` with each seam along a smooth curve through
     the faces rather than the staircase of edges its cut followed.
 
     Seam by seam (each pair of pieces ``a < b`` that share one, in order), over the faces
     of both: the field +1 in ``a`` and -1 in ``b`` (:func:`.seam_curves.side_field`),
     smoothed (:func:`.seam_curves.smooth_field`) with the seam's ends held at 0 (where it
-    meets the boundary or a third piece's seam), gives the curve as its zero set; the
+    meets the boundary or a third piece's seam), and its vertices of more angle defect
+    than ``pins[(a, b)]`` (default :data:`PIN_DEFECTS`' first: the cone tips a cut ran
+    through, which a pattern meets a limit only with on its outline), gives the curve as
+    its zero set; the
     faces it crosses are split (:func:`.seam_curves.split_along`; no edge of the two
     pieces' outline where another piece lies across is split), and each part goes to the
     piece its side says. A seam stays as it was where that leaves other than the two
-    pieces, each a valid piece (:func:`_valid_piece`). So the pieces, their number and
-    which meets which are kept; only their seams move, within the faces about them.
+    pieces, each a valid piece (:func:`_valid_piece`), and where ``pins`` gives it None.
+    So the pieces, their number and which meets which are kept;
+    only their seams move, within the faces about them.
 
     Returns
     -------
@@ -560,7 +571,18 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray) -> tuple[Refined, np.ndarray]:
 
     refined = Refined.of(mesh)
     labels = np.asarray(labels, dtype=np.int64).copy()
-    pairs = sorted({(a, b) for a, b, _ in seam_chains(mesh, labels)})
+    chains = seam_chains(mesh, labels)
+    pins = {} if pins is None else pins
+    pairs = sorted((a, b) for a, b in {(a, b) for a, b, _ in chains}
+                   if pins.get((a, b), PIN_DEFECTS[0]) is not None)
+    from .darts import angle_defects
+
+    defect = np.abs(angle_defects(mesh))
+    tips: dict = {}  # each seam's vertices past its pins' defect
+    for a, b, path in chains:
+        most = pins.get((a, b), PIN_DEFECTS[0])
+        if most is not None:
+            tips.setdefault((a, b), []).extend(path[defect[path] > most].tolist())
     for a, b in pairs:
         whole = refined.mesh
         ends = [int(x) for p, q, path in seam_chains(whole, labels) if (p, q) == (a, b)
@@ -571,7 +593,7 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray) -> tuple[Refined, np.ndarray]:
         except errors.MeshError:  # a and b also touch at a lone vertex
             continue
         side = (labels[rows] == a).astype(np.int64)
-        pinned = np.searchsorted(ids, np.unique(ends))
+        pinned = np.searchsorted(ids, np.unique(ends + tips[a, b]))
         phi = smooth_field(union, side_field(union, side), pinned=pinned)
         split = split_along(union.vertices, union.faces, phi, _held_edges(whole, union, ids))
         if not len(split.t):

@@ -146,10 +146,18 @@ def test_flatten_in_pieces_answers_the_pieces_and_their_seams(client):
     assert body["metrics"]["limit_met"] and cut["stop"] == "limit_met"
     assert cut["pieces"] == len(body["patches"]) >= 2 and cut["count"] == 0
     seams = np.array(cut["seams"]) - 1
-    assert len(seams) and seams.min() >= 0 and seams.max() < len(vertices)
-    source = np.array(body["planar_mesh"]["source_vertex"]) - 1
+    planar = body["planar_mesh"]
+    assert len(seams) and seams.min() >= 0 and seams.max() < len(planar["vertices"])
+    source = np.array(planar["source_vertex"])
     assert len(source) > len(vertices)  # seam vertices have a copy in each other piece
-    assert np.isin(seams, source[len(vertices):]).any()
+    own = source[source > 0] - 1
+    assert np.isin(seams[seams < len(vertices)], own[len(vertices):]).any()
+    # the points smooth seams added (source_vertex -1) lie on the input's faces
+    face = np.array(planar["source_face"]) - 1
+    weights = np.array(planar["source_barycentric"])
+    assert (source == -1).any() and np.allclose(weights.sum(axis=1), 1.0)
+    points = np.einsum("kc,kcd->kd", weights, vertices[faces[face]])
+    assert np.allclose(points[source > 0], vertices[source[source > 0] - 1])
     # each seam listed with both sides' 2D lengths, matched, and notched on both sides
     assert cut["joins"] and cut["seam_tolerance"] == 0.005
     for join in cut["joins"]:
