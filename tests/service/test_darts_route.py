@@ -152,10 +152,11 @@ def test_flatten_in_pieces_answers_the_pieces_and_their_seams(client):
     assert len(source) > len(vertices)  # seam vertices have a copy in each other piece
     own = source[source > 0] - 1
     assert np.isin(seams[seams < len(vertices)], own[len(vertices):]).any()
-    # the points smooth seams added (source_vertex -1) lie on the input's faces
+    # every planar vertex lies on an input face (this saddle's one seam runs straight
+    # along edges already: no point is added)
     face = np.array(planar["source_face"]) - 1
     weights = np.array(planar["source_barycentric"])
-    assert (source == -1).any() and np.allclose(weights.sum(axis=1), 1.0)
+    assert np.allclose(weights.sum(axis=1), 1.0)
     points = np.einsum("kc,kcd->kd", weights, vertices[faces[face]])
     assert np.allclose(points[source > 0], vertices[source[source > 0] - 1])
     # each seam listed with both sides' 2D lengths, matched, and notched on both sides
