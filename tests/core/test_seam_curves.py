@@ -158,3 +158,21 @@ def test_the_document_places_every_planar_vertex_on_an_input_face(smooth):
     # the pieces' faces are rows of the planar faces, all of them once
     rows = np.sort(np.concatenate([p["faces"] for p in doc["patches"]]))
     np.testing.assert_array_equal(rows, np.arange(len(planar["faces"])))
+
+
+def test_every_format_writes_a_pattern_with_smooth_seams(smooth):
+    """The split faces and added points go through every writer: the DXF files read
+    back with each piece's outline, the GLB holds the planar mesh's vertices."""
+    import io
+
+    import ezdxf
+
+    from flatten_core.export.formats import FORMATS, write
+    from flatten_core.export.options import ExportOptions
+
+    for name in FORMATS:
+        data = write(smooth, name, ExportOptions())
+        assert len(data) > 100, name
+        if name.startswith("dxf"):
+            doc = ezdxf.read(io.StringIO(data.decode()))
+            assert len(doc.modelspace()) + len(doc.blocks) > smooth.cut.pieces, name

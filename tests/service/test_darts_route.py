@@ -190,3 +190,18 @@ def test_job_result_keeps_the_pieces():
     got = orjson.loads(document.encode(back, 0))
     want.pop("timings_ms"), got.pop("timings_ms")
     assert got == want
+
+
+def test_job_result_keeps_the_points_smooth_seams_added():
+    """A hemisphere in gores: its seams split faces; the stored result gives the same
+    document, the added points and their input faces included."""
+    mesh = Mesh.from_arrays(*shapes.sphere_cap(n=24, half_angle=np.pi / 2))
+    result = flatten(mesh, FlattenOptions(max_strain=0.10, max_pieces=8))
+    assert (result.cut.source_vertex < 0).any()
+    stored = work.pack_result(result, 1, ExportOptions(), {})
+    back, _, _, _ = work.unpack_result(stored)
+    np.testing.assert_array_equal(back.cut.mesh.vertices, result.cut.mesh.vertices)
+    want = orjson.loads(document.encode(result, 1))
+    got = orjson.loads(document.encode(back, 1))
+    want.pop("timings_ms"), got.pop("timings_ms")
+    assert got == want
