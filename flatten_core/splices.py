@@ -51,6 +51,10 @@ MIN_PIECE_FACES = 4
 #: Neighbours a piece is tried joined with, longest shared seam first
 #: (:func:`merge_pieces`).
 MERGE_TRIES = 2
+#: A piece under this share of the patch's area is tried joined with every neighbour that
+#: meets the limit, not :data:`MERGE_TRIES` of them: a fragment is kept only where the
+#: limit needs it.
+SMALL_PIECE = 0.02
 #: Rings of vertices about the first arm of a cut over a vertex that its second arm
 #: keeps out of (:func:`_through`).
 ARM_RINGS = 2
@@ -497,7 +501,8 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
     by ``flatten_piece``, still does: the cuts of :func:`pieces_until` halve the most
     strained piece and often leave a small one beside a seam that needed no cut there.
     Smallest piece first, each tried with its neighbours that meet the limit, longest
-    shared seam first, until :data:`MERGE_TRIES` unions were flattened; a union must be
+    shared seam first, until :data:`MERGE_TRIES` unions were flattened (all of them for a
+    piece under :data:`SMALL_PIECE` of the area); a union must be
     a piece of its own (:func:`_valid_piece`) and not one of ``failed``
     (``rows.tobytes()`` of face sets whose pattern is known to fail: the pieces
     :func:`pieces_until` cut, so two halves are not flattened again as the whole they
@@ -510,6 +515,8 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
     length = np.linalg.norm(mesh.vertices[f] - mesh.vertices[np.roll(f, -1, axis=1)],
                             axis=2)
     labels = _labels(mesh.n_faces, rows)
+    area = mesh.face_areas
+    total = float(area.sum())
     for k in sorted(range(len(rows)), key=lambda k: len(rows[k])):
         if deadline is not None and clock() >= deadline:
             break
@@ -528,7 +535,7 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
                                                                         len(mesh.loops))
             if piece is None:
                 continue
-            if flattened == MERGE_TRIES:
+            if flattened == MERGE_TRIES and area[rows[k]].sum() >= SMALL_PIECE * total:
                 break
             flattened += 1
             r = flatten_piece(piece)
@@ -556,7 +563,9 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
     faces it crosses are split (:func:`.seam_curves.split_along`; no edge of the two
     pieces' outline where another piece lies across is split), and each part goes to the
     piece its side says. A seam stays as it was where that leaves other than the two
-    pieces, each a valid piece (:func:`_valid_piece`), and where ``pins`` gives it None.
+    pieces, each a valid piece (:func:`_valid_piece`), where it would make a piece of
+    :data:`SMALL_PIECE` of the area or more smaller than that, and where ``pins`` gives
+    it None.
     So the pieces, their number and which meets which are kept;
     only their seams move, within the faces about them.
 
@@ -571,6 +580,7 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
 
     refined = Refined.of(mesh)
     labels = np.asarray(labels, dtype=np.int64).copy()
+    total = float(mesh.face_areas.sum())
     chains = seam_chains(mesh, labels)
     pins = {} if pins is None else pins
     pairs = sorted((a, b) for a, b in {(a, b) for a, b, _ in chains}
@@ -605,6 +615,12 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
         # each part to the piece of its side (its faces' majority)
         in_a = np.bincount(own, split.side, 2) > 0.5 * np.bincount(own, minlength=2)
         if in_a[0] == in_a[1]:
+            continue
+        # no piece of SMALL_PIECE or more of the area made smaller than that
+        before = np.bincount(side, union.face_areas, 2)[::-1]  # (a, b)
+        after = np.bincount(own, parts.face_areas, 2)[[int(not in_a[0]), int(in_a[0])]]
+        small = SMALL_PIECE * total
+        if ((before >= small) & (after < small)).any():
             continue
         m = whole.n_faces
         refined = refined.with_piece_split(rows, ids, split, mesh.faces)
