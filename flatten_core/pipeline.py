@@ -446,7 +446,7 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
 
 #: Rounds of :func:`_smoothed` at most: each gives the seams of the pieces the last one
 #: took past the limit more pins (a piece whose seams all stay along edges is as it was).
-SMOOTH_ROUNDS = 8
+SMOOTH_TRIES = 8
 
 
 def _smoothed(mesh: Mesh, labels: np.ndarray, results: list[FlattenResult],
@@ -457,7 +457,7 @@ def _smoothed(mesh: Mesh, labels: np.ndarray, results: list[FlattenResult],
     smoothed again with more of their curved vertices held
     (:data:`splices.PIN_DEFECTS` in turn), then kept along the edges (its neighbours'
     patterns made again); when still one fails, or nothing moved, the pieces as they
-    were (``mesh`` unsplit, ``results``) after :data:`SMOOTH_ROUNDS`."""
+    were (``mesh`` unsplit, ``results``) after :data:`SMOOTH_TRIES`."""
     from . import splices
     from .seams import seam_chains
 
@@ -465,7 +465,7 @@ def _smoothed(mesh: Mesh, labels: np.ndarray, results: list[FlattenResult],
     levels = (*splices.PIN_DEFECTS, None)
     pins = dict.fromkeys(pairs, levels[0])
     made: dict[bytes, FlattenResult] = {}  # patterns by their piece's faces and vertices
-    for _ in range(SMOOTH_ROUNDS):
+    for _ in range(SMOOTH_TRIES):
         refined, smooth = splices.smooth_pieces(mesh, labels, pins)
         if not refined.n_added:
             break
