@@ -8,9 +8,10 @@ fourchettes, a sail's panels, a composite ply's splices). :func:`pieces_until` c
 patch in two across its most strained vertex, flattens each piece, and cuts the most
 strained piece again, until every piece meets the limit or ``max_pieces`` is reached,
 then joins pieces again where their union still meets it (:func:`merge_pieces`);
-:func:`split_mesh` then gives each piece its own copies of the vertices on its seams, so
-the pieces become the patches of one mesh, laid out as several patches are
-(:mod:`flatten_core.layout.sheet`).
+:func:`smooth_pieces` then runs each seam along a smooth curve through the faces instead
+of the staircase of edges the cuts followed, and :func:`split_mesh` gives each piece its
+own copies of the vertices on its seams, so the pieces become the patches of one mesh,
+laid out as several patches are (:mod:`flatten_core.layout.sheet`).
 """
 
 from __future__ import annotations
@@ -27,8 +28,10 @@ from flatten_core import errors
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.topology import face_neighbours
 
+from .seam_curves import Refined, side_field, smooth_field, split_along
+
 __all__ = ["DARTS_FIRST", "DARTS_FIRST_REACH", "halve", "split_mesh", "seam_edges", "submesh",
-           "pieces_until", "merge_pieces"]
+           "pieces_until", "merge_pieces", "smooth_pieces"]
 
 #: With darts, the most a patch gets in one piece before it is cut into pieces: a dart
 #: or two is a shorter seam than a cut across (nefertiti at 0.10: one dart, or 3 pieces).
@@ -37,6 +40,12 @@ DARTS_FIRST = 3
 #: limit: a few darts lower it a few fold at most, and on a large patch they cost several
 #: releases of the whole before the first cut (docs/darts.md).
 DARTS_FIRST_REACH = 3.0
+#: A seam's vertices with more angle defect than this (radians, either sign) stay on it
+#: when the seam is smoothed (:func:`smooth_pieces`): a cut through a cone's tip released
+#: it, and a pattern with the tip inside again strains past the limit. Tried in turn on
+#: the seams of a piece that the smoothing took past the limit (the pipeline's
+#: ``_smoothed``); fewer pins, a smoother seam.
+PIN_DEFECTS = (0.3, 0.1, 0.03)
 #: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller: a
 #: coarse mesh's fingertip or horn, one vertex of large angle deficit in a few faces,
 #: meets a limit only once that vertex lies on a seam (docs/darts.md).
@@ -44,6 +53,10 @@ MIN_PIECE_FACES = 4
 #: Neighbours a piece is tried joined with, longest shared seam first
 #: (:func:`merge_pieces`).
 MERGE_TRIES = 2
+#: A piece under this share of the patch's area is tried joined with every neighbour that
+#: meets the limit, not :data:`MERGE_TRIES` of them: a fragment is kept only where the
+#: limit needs it.
+SMALL_PIECE = 0.02
 #: Rings of vertices about the first arm of a cut over a vertex that its second arm
 #: keeps out of (:func:`_through`).
 ARM_RINGS = 2
@@ -474,7 +487,8 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
     by ``flatten_piece``, still does: the cuts of :func:`pieces_until` halve the most
     strained piece and often leave a small one beside a seam that needed no cut there.
     Smallest piece first, each tried with its neighbours that meet the limit, longest
-    shared seam first, until :data:`MERGE_TRIES` unions were flattened; a union must be
+    shared seam first, until :data:`MERGE_TRIES` unions were flattened (all of them for a
+    piece under :data:`SMALL_PIECE` of the area); a union must be
     a piece of its own (:func:`_valid_piece`) and not one of ``failed``
     (``rows.tobytes()`` of face sets whose pattern is known to fail: the pieces
     :func:`pieces_until` cut, so two halves are not flattened again as the whole they
@@ -487,6 +501,8 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
     length = np.linalg.norm(mesh.vertices[f] - mesh.vertices[np.roll(f, -1, axis=1)],
                             axis=2)
     labels = _labels(mesh.n_faces, rows)
+    area = mesh.face_areas
+    total = float(area.sum())
     for k in sorted(range(len(rows)), key=lambda k: len(rows[k])):
         if deadline is not None and clock() >= deadline:
             break
@@ -505,7 +521,7 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
                                                                         len(mesh.loops))
             if piece is None:
                 continue
-            if flattened == MERGE_TRIES:
+            if flattened == MERGE_TRIES and area[rows[k]].sum() >= SMALL_PIECE * total:
                 break
             flattened += 1
             r = flatten_piece(piece)
@@ -516,3 +532,98 @@ def merge_pieces(mesh: Mesh, rows: list[np.ndarray], results: list[Any],
             failed.add(union.tobytes())
     keep = [k for k in range(len(rows)) if len(rows[k])]
     return [rows[k] for k in keep], [results[k] for k in keep]
+
+
+def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
+                  ) -> tuple[Refined, np.ndarray]:
+    """The pieces ``labels`` (m,) of ``mesh`` with each seam along a smooth curve through
+    the faces rather than the staircase of edges its cut followed.
+
+    Seam by seam (each pair of pieces ``a < b`` that share one, in order), over the faces
+    of both: the field +1 in ``a`` and -1 in ``b`` (:func:`.seam_curves.side_field`),
+    smoothed (:func:`.seam_curves.smooth_field`) with the seam's ends held at 0 (where it
+    meets the boundary or a third piece's seam), and its vertices of more angle defect
+    than ``pins[(a, b)]`` (default :data:`PIN_DEFECTS`' first: the cone tips a cut ran
+    through, which a pattern meets a limit only with on its outline), gives the curve as
+    its zero set; the
+    faces it crosses are split (:func:`.seam_curves.split_along`; no edge of the two
+    pieces' outline where another piece lies across is split), and each part goes to the
+    piece its side says. A seam stays as it was where that leaves other than the two
+    pieces, each a valid piece (:func:`_valid_piece`), where it would make a piece of
+    :data:`SMALL_PIECE` of the area or more smaller than that, and where ``pins`` gives
+    it None.
+    So the pieces, their number and which meets which are kept;
+    only their seams move, within the faces about them.
+
+    Returns
+    -------
+    refined : Refined
+        The patch with the crossed faces split (``mesh`` itself where none was).
+    labels : (M,) int64
+        Each face's piece, of ``refined.mesh``.
+    """
+    from .seams import seam_chains
+
+    refined = Refined.of(mesh)
+    labels = np.asarray(labels, dtype=np.int64).copy()
+    total = float(mesh.face_areas.sum())
+    chains = seam_chains(mesh, labels)
+    pins = {} if pins is None else pins
+    pairs = sorted((a, b) for a, b in {(a, b) for a, b, _ in chains}
+                   if pins.get((a, b), PIN_DEFECTS[0]) is not None)
+    from .darts import angle_defects
+
+    defect = np.abs(angle_defects(mesh))
+    tips: dict = {}  # each seam's vertices past its pins' defect
+    for a, b, path in chains:
+        most = pins.get((a, b), PIN_DEFECTS[0])
+        if most is not None:
+            tips.setdefault((a, b), []).extend(path[defect[path] > most].tolist())
+    for a, b in pairs:
+        whole = refined.mesh
+        ends = [int(x) for p, q, path in seam_chains(whole, labels) if (p, q) == (a, b)
+                for x in (path[0], path[-1])]
+        rows = np.flatnonzero((labels == a) | (labels == b))
+        try:
+            union, ids = submesh(whole, rows)
+        except errors.MeshError:  # a and b also touch at a lone vertex
+            continue
+        side = (labels[rows] == a).astype(np.int64)
+        pinned = np.searchsorted(ids, np.unique(ends + tips[a, b]))
+        phi = smooth_field(union, side_field(union, side), pinned=pinned)
+        split = split_along(union.vertices, union.faces, phi, _held_edges(whole, union, ids))
+        if not len(split.t):
+            continue
+        parts = Mesh(split.vertices(union.vertices), split.faces, mesh.repairs)
+        own = _parts(face_neighbours(parts.faces), split.side)
+        if own is None or own.max() != 1 or not _all_valid(parts, own, len(mesh.loops)):
+            continue
+        # each part to the piece of its side (its faces' majority)
+        in_a = np.bincount(own, split.side, 2) > 0.5 * np.bincount(own, minlength=2)
+        if in_a[0] == in_a[1]:
+            continue
+        # no piece of SMALL_PIECE or more of the area made smaller than that
+        before = np.bincount(side, union.face_areas, 2)[::-1]  # (a, b)
+        after = np.bincount(own, parts.face_areas, 2)[[int(not in_a[0]), int(in_a[0])]]
+        small = SMALL_PIECE * total
+        if ((before >= small) & (after < small)).any():
+            continue
+        m = whole.n_faces
+        refined = refined.with_piece_split(rows, ids, split, mesh.faces)
+        new = np.concatenate([labels, np.zeros(refined.mesh.n_faces - m, dtype=np.int64)])
+        every = np.concatenate([rows, np.arange(m, refined.mesh.n_faces)])
+        new[every] = np.where(in_a[own], a, b)
+        labels = new
+    return refined, labels
+
+
+def _held_edges(whole: Mesh, piece: Mesh, ids: np.ndarray) -> np.ndarray:
+    """(f, 2) int64 the outline edges of ``piece`` (its vertices ``ids`` of ``whole``,
+    local ids) that are not on ``whole``'s outline: other pieces' faces lie across them."""
+    n = whole.n_vertices
+    local = np.concatenate([np.c_[loop, np.roll(loop, -1)] for loop in piece.loops])
+    i, j = ids[local[:, 0]], ids[local[:, 1]]
+    own = whole.edges[whole.edge_face_counts == 1]
+    outline = np.minimum(own[:, 0], own[:, 1]) * n + np.maximum(own[:, 0], own[:, 1])
+    held = ~np.isin(np.minimum(i, j) * n + np.maximum(i, j), outline)
+    return local[held].astype(np.int64)

@@ -20,6 +20,7 @@ from flatten_core.cutting.pieces import (
     split_mesh,
     submesh,
 )
+from flatten_core.cutting.seam_curves import points_on_faces
 from flatten_core.export.dxf import write_dxf
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.mesh.topology import face_neighbours
@@ -49,24 +50,34 @@ def test_pieces_meet_the_limit_one_to_one(saddle, pieces):
     r, cut = pieces, pieces.cut
     assert r.metrics.limit_met and cut.stop == "limit_met"
     assert 2 <= cut.pieces <= 8 and len(r.patches) == cut.pieces
-    # strain measured independently from the planar mesh and source_vertex
-    faces, source, uv = cut.mesh.faces, cut.source_vertex, cut.uv
+    # strain measured independently: each planar vertex's 3D point rebuilt from its input
+    # face and barycentric weights (a point a smooth seam added lies inside a face)
+    faces, uv = cut.mesh.faces, cut.uv
+    x3 = points_on_faces(saddle.vertices, saddle.faces, *cut.sources(saddle))
+    own = cut.source_vertex >= 0
+    np.testing.assert_allclose(x3[own], saddle.vertices[cut.source_vertex[own]], atol=1e-12)
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    l3 = np.linalg.norm(saddle.vertices[source[e[:, 0]]] - saddle.vertices[source[e[:, 1]]],
-                        axis=1)
+    l3 = np.linalg.norm(x3[e[:, 0]] - x3[e[:, 1]], axis=1)
     l2 = np.linalg.norm(uv[e[:, 0]] - uv[e[:, 1]], axis=1)
     assert (np.abs(l2 - l3) / l3).max() <= LIMIT
     assert (signed_areas(uv, faces) > 0).all()
     # each piece a disk of its own, lying nowhere on itself or on another
     rows = np.sort(np.concatenate([p.faces for p in r.patches]))
-    assert np.array_equal(rows, np.arange(saddle.n_faces))
+    assert np.array_equal(rows, np.arange(len(faces)))  # the cut's faces, split ones too
     for p in r.patches:
         assert len(p.loops) == 1
         assert not boundary_self_overlaps(uv, p.loops)
     assert np.array_equal(r.uv, uv[:saddle.n_vertices])
 
 
-def test_seams_lie_on_two_pieces(saddle, pieces):
+@pytest.fixture(scope="module")
+def along_edges(saddle):
+    """The same pieces with their seams left along the mesh edges the cuts followed."""
+    return flatten(saddle, FlattenOptions(max_strain=LIMIT, max_pieces=8), smooth_seams=False)
+
+
+def test_seams_lie_on_two_pieces(saddle, along_edges):
+    pieces = along_edges
     cut = pieces.cut
     assert len(cut.seams) and cut.seam_length > 0
     edges = {tuple(e) for e in saddle.edges.tolist()}

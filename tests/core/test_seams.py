@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
+from flatten_core.cutting.seam_curves import points_on_faces
 from flatten_core.cutting.seams import piece_letter, seam_chains, side_edges, stretches
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.release.chains import ChainLengths, Part, match_chains, mismatch, side_length
@@ -54,11 +55,12 @@ def test_seams_are_listed_with_both_lengths(saddle, loose):
     assert walked == listed  # the chains cover every seam edge once
     for j, (a, b) in zip(cut.joins, _lengths(loose), strict=True):
         assert j.pieces[0] < j.pieces[1]
-        # both sides run along the seam's 3D chain: the same sources, edge for edge
+        # both sides run along the seam's 3D chain: the same points on the input, edge
+        # for edge (a smooth seam's points inside faces too; join ids are planar ones)
+        x3 = points_on_faces(saddle.vertices, saddle.faces, *cut.sources(saddle))
         for side in j.edges:
-            src = cut.source_vertex[side]
-            assert np.array_equal(src[:, 0], j.vertices[:-1])
-            assert np.array_equal(src[:, 1], j.vertices[1:])
+            np.testing.assert_allclose(x3[side[:, 0]], x3[j.vertices[:-1]], atol=1e-12)
+            np.testing.assert_allclose(x3[side[:, 1]], x3[j.vertices[1:]], atol=1e-12)
         # each side's 2D length is the 3D one within the strain limit
         assert abs(a - j.length) <= LIMIT * j.length and abs(b - j.length) <= LIMIT * j.length
     doc = document.document(loose, index_base=1)

@@ -146,10 +146,19 @@ def test_flatten_in_pieces_answers_the_pieces_and_their_seams(client):
     assert body["metrics"]["limit_met"] and cut["stop"] == "limit_met"
     assert cut["pieces"] == len(body["patches"]) >= 2 and cut["count"] == 0
     seams = np.array(cut["seams"]) - 1
-    assert len(seams) and seams.min() >= 0 and seams.max() < len(vertices)
-    source = np.array(body["planar_mesh"]["source_vertex"]) - 1
+    planar = body["planar_mesh"]
+    assert len(seams) and seams.min() >= 0 and seams.max() < len(planar["vertices"])
+    source = np.array(planar["source_vertex"])
     assert len(source) > len(vertices)  # seam vertices have a copy in each other piece
-    assert np.isin(seams, source[len(vertices):]).any()
+    own = source[source > 0] - 1
+    assert np.isin(seams[seams < len(vertices)], own[len(vertices):]).any()
+    # every planar vertex lies on an input face (this saddle's one seam runs straight
+    # along edges already: no point is added)
+    face = np.array(planar["source_face"]) - 1
+    weights = np.array(planar["source_barycentric"])
+    assert np.allclose(weights.sum(axis=1), 1.0)
+    points = np.einsum("kc,kcd->kd", weights, vertices[faces[face]])
+    assert np.allclose(points[source > 0], vertices[source[source > 0] - 1])
     # each seam listed with both sides' 2D lengths, matched, and notched on both sides
     assert cut["joins"] and cut["seam_tolerance"] == 0.005
     for join in cut["joins"]:
@@ -179,5 +188,20 @@ def test_job_result_keeps_the_pieces():
     assert np.array_equal(back.cut.seams, result.cut.seams)
     want = orjson.loads(document.encode(result, 0))
     got = orjson.loads(document.encode(back, 0))
+    want.pop("timings_ms"), got.pop("timings_ms")
+    assert got == want
+
+
+def test_job_result_keeps_the_points_smooth_seams_added():
+    """A hemisphere in gores: its seams split faces; the stored result gives the same
+    document, the added points and their input faces included."""
+    mesh = Mesh.from_arrays(*shapes.sphere_cap(n=24, half_angle=np.pi / 2))
+    result = flatten(mesh, FlattenOptions(max_strain=0.10, max_pieces=8))
+    assert (result.cut.source_vertex < 0).any()
+    stored = work.pack_result(result, 1, ExportOptions(), {})
+    back, _, _, _ = work.unpack_result(stored)
+    np.testing.assert_array_equal(back.cut.mesh.vertices, result.cut.mesh.vertices)
+    want = orjson.loads(document.encode(result, 1))
+    got = orjson.loads(document.encode(back, 1))
     want.pop("timings_ms"), got.pop("timings_ms")
     assert got == want
