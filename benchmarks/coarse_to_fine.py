@@ -1,0 +1,610 @@
+"""Coarse-to-fine release for ``bench_multilevel.py``: the metric release on a coarser mesh,
+prolonged to the fine one, then a fine polish (a study, not the library's release).
+
+A vertex hierarchy by half-edge collapses (each interior vertex merged into an interior neighbour,
+so the coarse vertices are a subset of the fine ones and keep their positions; the
+boundary loops stay whole). A collapse is taken only when it keeps the surface manifold
+(the link condition), does not fold it (every new face's normal within a bound of the one
+it replaces) and keeps the start map flip-free (every new face positive in ``uv``), so
+the coarse start is the fine start restricted. The collapses are taken in passes, the
+shortest edges first, each pass a set whose stars do not touch (deterministic: sorted
+by length, ties by index).
+
+Prolongation undoes the collapses in reverse: a vertex comes back at the image of its
+3D position under the similarity that best fits its ring's tangent-plane coordinates to
+their ``uv`` (where that inverts a face of its star, on the bisector of its wedge close
+to the vertex it was merged into, where no face is inverted): a flip-free coarse map
+prolongs to a flip-free fine map.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["Hierarchy", "coarsen", "prolong", "coarse_to_fine"]
+
+#: A prolonged vertex keeps its fitted place when every face of its star has at least this
+#: fraction of the mean area of the faces it replaces.
+FIT_FLOOR = 1e-3
+
+
+@njit(cache=True)
+def _incidence(faces, alive, n):  # pragma: no cover
+    """CSR of the alive faces around each vertex: (ptr (n + 1,), face ids)."""
+    count = np.zeros(n + 1, dtype=np.int64)
+    m = faces.shape[0]
+    for t in range(m):
+        if alive[t]:
+            for k in range(3):
+                count[faces[t, k] + 1] += 1
+    for i in range(n):
+        count[i + 1] += count[i]
+    out = np.empty(count[n], dtype=np.int64)
+    fill = count[:-1].copy()
+    for t in range(m):
+        if alive[t]:
+            for k in range(3):
+                v = faces[t, k]
+                out[fill[v]] = t
+                fill[v] += 1
+    return count, out
+
+
+@njit(cache=True)
+def _normal(p, a, b, c):  # pragma: no cover
+    ux, uy, uz = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1], p[b, 2] - p[a, 2]
+    vx, vy, vz = p[c, 0] - p[a, 0], p[c, 1] - p[a, 1], p[c, 2] - p[a, 2]
+    return uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+
+
+@njit(cache=True)
+def _quality(p, a, b, c):  # pragma: no cover
+    """4 sqrt(3) area / sum of squared edges: 1 for an equilateral triangle."""
+    nx, ny, nz = _normal(p, a, b, c)
+    area2 = math.sqrt(nx * nx + ny * ny + nz * nz)
+    s = 0.0
+    for i, j in ((a, b), (b, c), (c, a)):
+        dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
+        s += dx * dx + dy * dy + dz * dz
+    return 2.0 * math.sqrt(3.0) * area2 / s if s > 0 else 0.0
+
+
+@njit(cache=True)
+def _uv_area(uv, a, b, c):  # pragma: no cover
+    return ((uv[b, 0] - uv[a, 0]) * (uv[c, 1] - uv[a, 1])
+            - (uv[b, 1] - uv[a, 1]) * (uv[c, 0] - uv[a, 0]))
+
+
+@njit(cache=True)
+def _valid(v, u, faces, ptr, inc, p, uv, cos_limit, min_quality, max_valence,
+           mark, stamp):  # pragma: no cover
+    """Whether merging vertex ``v`` into its neighbour ``u`` keeps the mesh manifold, the
+    surface unfolded and ``uv`` positive (``mark``/``stamp``: scratch marks)."""
+    # u's neighbours marked
+    nu = 0
+    for j in range(ptr[u], ptr[u + 1]):
+        t = inc[j]
+        for k in range(3):
+            x = faces[t, k]
+            if x != u and mark[x] != stamp:
+                mark[x] = stamp
+                nu += 1
+    shared = 0
+    for j in range(ptr[v], ptr[v + 1]):
+        t = inc[j]
+        a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
+        has_u = a == u or b == u or c == u
+        if has_u:
+            continue
+        # the face with v replaced by u
+        a2 = u if a == v else a
+        b2 = u if b == v else b
+        c2 = u if c == v else c
+        n0x, n0y, n0z = _normal(p, a, b, c)
+        n1x, n1y, n1z = _normal(p, a2, b2, c2)
+        l0 = math.sqrt(n0x * n0x + n0y * n0y + n0z * n0z)
+        l1 = math.sqrt(n1x * n1x + n1y * n1y + n1z * n1z)
+        if l1 <= 0.0 or n0x * n1x + n0y * n1y + n0z * n1z <= cos_limit * l0 * l1:
+            return False
+        if _quality(p, a2, b2, c2) < min_quality:
+            return False
+        if _uv_area(uv, a2, b2, c2) <= 0.0:
+            return False
+    # link condition: v and u share exactly the two neighbours opposite their edge
+    for j in range(ptr[v], ptr[v + 1]):
+        t = inc[j]
+        for k in range(3):
+            x = faces[t, k]
+            if x != v and x != u and mark[x] == stamp:
+                mark[x] = stamp + 1  # counted once
+                shared += 1
+    nv = ptr[v + 1] - ptr[v]  # v's valence: its number of faces (interior)
+    if shared != 2 or nu + nv - 3 > max_valence:
+        return False
+    return True
+
+
+@njit(cache=True)
+def _coarsen(p, faces_in, uv, removable, target, cos_limit, min_quality,
+             max_valence):  # pragma: no cover
+    """Half-edge collapses down to ``target`` vertices (or none left to take): the
+    collapses in order (removed vertex, kept neighbour), each one's star (the faces around
+    the removed vertex just before, CSR), and the faces left alive."""
+    n = p.shape[0]
+    m = faces_in.shape[0]
+    faces = faces_in.copy()
+    alive = np.ones(m, dtype=np.bool_)
+    present = np.ones(n, dtype=np.bool_)
+    removed_v = np.empty(n, dtype=np.int64)
+    removed_u = np.empty(n, dtype=np.int64)
+    star_ptr = np.zeros(n + 1, dtype=np.int64)
+    star = np.empty((6 * n + 64, 3), dtype=np.int64)
+    n_star = 0
+    k = 0
+    left = n
+    mark = np.zeros(n, dtype=np.int64)
+    stamp = 0
+    best_u = np.empty(n, dtype=np.int64)
+    cost = np.empty(n, dtype=np.float64)
+    locked = np.zeros(n, dtype=np.int64)
+    pass_no = 0
+    while left > target:
+        pass_no += 1
+        ptr, inc = _incidence(faces, alive, n)
+        for v in range(n):
+            cost[v] = np.inf
+            best_u[v] = -1
+            if not (removable[v] and present[v]):
+                continue
+            for j in range(ptr[v], ptr[v + 1]):
+                t = inc[j]
+                for kk in range(3):
+                    u = faces[t, kk]
+                    if u == v or not removable[u]:  # (a boundary vertex's fan may
+                        continue  # wind past 2 pi in a map: no place left for v)
+                    dx = p[u, 0] - p[v, 0]
+                    dy = p[u, 1] - p[v, 1]
+                    dz = p[u, 2] - p[v, 2]
+                    c = dx * dx + dy * dy + dz * dz
+                    if c < cost[v] or (c == cost[v] and u < best_u[v]):
+                        stamp += 2
+                        if _valid(v, u, faces, ptr, inc, p, uv, cos_limit, min_quality,
+                                  max_valence, mark, stamp):
+                            cost[v] = c
+                            best_u[v] = u
+        order = np.argsort(cost, kind="mergesort")
+        taken = 0
+        for i in range(n):
+            if left <= target:
+                break
+            v = order[i]
+            if not np.isfinite(cost[v]):
+                break
+            u = best_u[v]
+            if locked[v] == pass_no or locked[u] == pass_no:
+                continue
+            removed_v[k] = v
+            removed_u[k] = u
+            for j in range(ptr[v], ptr[v + 1]):
+                t = inc[j]
+                if n_star >= star.shape[0]:
+                    grown = np.empty((2 * star.shape[0], 3), dtype=np.int64)
+                    grown[:n_star] = star[:n_star]
+                    star = grown
+                star[n_star, 0] = faces[t, 0]
+                star[n_star, 1] = faces[t, 1]
+                star[n_star, 2] = faces[t, 2]
+                n_star += 1
+                for kk in range(3):
+                    locked[faces[t, kk]] = pass_no
+                if faces[t, 0] == u or faces[t, 1] == u or faces[t, 2] == u:
+                    alive[t] = False
+                else:
+                    for kk in range(3):
+                        if faces[t, kk] == v:
+                            faces[t, kk] = u
+            k += 1
+            star_ptr[k] = n_star
+            present[v] = False
+            left -= 1
+            taken += 1
+        if taken == 0:
+            break
+    return (removed_v[:k].copy(), removed_u[:k].copy(), star_ptr[:k + 1].copy(),
+            star[:n_star].copy(), faces[alive].copy())
+
+
+@njit(cache=True)
+def _place(v, u, p, uv, sf, barycentric):  # pragma: no cover
+    """Where vertex ``v`` comes back (its star ``sf`` (s, 3) around it): the similarity fit
+    of its ring (``barycentric``: its barycentric coordinates in the face of ``u``'s fan
+    that holds it in the tangent plane), else the bisector of its wedge at ``u``; returns
+    (x, y, fallback)."""
+    s = sf.shape[0]
+    # tangent frame at v: area-weighted normal of the star
+    nx = ny = nz = 0.0
+    for i in range(s):
+        ax, ay, az = _normal(p, sf[i, 0], sf[i, 1], sf[i, 2])
+        nx += ax
+        ny += ay
+        nz += az
+    ln = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if not ln > 0.0:
+        ln = 1.0
+    nx /= ln
+    ny /= ln
+    nz /= ln
+    # e1: any unit vector orthogonal to n; e2 = n x e1 (so the frame keeps orientation)
+    if abs(nx) < 0.9:
+        ex, ey, ez = 0.0 - nx * nx + 1.0, -nx * ny, -nx * nz
+    else:
+        ex, ey, ez = -ny * nx, 1.0 - ny * ny, -ny * nz
+    le = math.sqrt(ex * ex + ey * ey + ez * ez)
+    ex /= le
+    ey /= le
+    ez /= le
+    fx, fy, fz = ny * ez - nz * ey, nz * ex - nx * ez, nx * ey - ny * ex
+    # ring: the corners after v in each face (each ring vertex once, as the face's next)
+    px = np.empty(s)
+    py = np.empty(s)
+    ux = np.empty(s)
+    uy = np.empty(s)
+    nxt = np.empty(s, dtype=np.int64)
+    ids = np.empty(s, dtype=np.int64)
+    for i in range(s):
+        for kk in range(3):
+            if sf[i, kk] == v:
+                a = sf[i, (kk + 1) % 3]
+                b = sf[i, (kk + 2) % 3]
+        ids[i] = a
+        nxt[i] = b
+        dx, dy, dz = p[a, 0] - p[v, 0], p[a, 1] - p[v, 1], p[a, 2] - p[v, 2]
+        px[i] = dx * ex + dy * ey + dz * ez
+        py[i] = dx * fx + dy * fy + dz * fz
+        ux[i] = uv[a, 0]
+        uy[i] = uv[a, 1]
+    mpx, mpy, mux, muy = px.mean(), py.mean(), ux.mean(), uy.mean()
+    num_r = num_i = den = 0.0
+    for i in range(s):
+        ax, ay = px[i] - mpx, py[i] - mpy
+        bx, by = ux[i] - mux, uy[i] - muy
+        # conj(a) * b
+        num_r += ax * bx + ay * by
+        num_i += ax * by - ay * bx
+        den += ax * ax + ay * ay
+    if den <= 0.0 or not ln > 0.0:
+        cr = ci = 0.0
+    else:
+        cr, ci = num_r / den, num_i / den
+    # image of the origin (v): mu - c * mp
+    x = mux - (cr * mpx - ci * mpy)
+    y = muy - (cr * mpy + ci * mpx)
+    if barycentric:
+        iu = 0
+        for i in range(s):
+            if ids[i] == u:
+                iu = i
+        best = -np.inf
+        for i in range(s):
+            if ids[i] == u or nxt[i] == u:
+                continue
+            j = 0
+            for jj in range(s):
+                if ids[jj] == nxt[i]:
+                    j = jj
+            # origin in the triangle (P_u, P_i, P_j)
+            ax, ay = px[iu], py[iu]
+            bx, by = px[i], py[i]
+            qx, qy = px[j], py[j]
+            det = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
+            if det == 0.0:
+                continue
+            l1 = ((0.0 - ax) * (qy - ay) - (0.0 - ay) * (qx - ax)) / det
+            l2 = ((bx - ax) * (0.0 - ay) - (by - ay) * (0.0 - ax)) / det
+            l0 = 1.0 - l1 - l2
+            worst = min(l0, min(l1, l2))
+            if worst > best:
+                best = worst
+                c0, c1, c2 = max(l0, 0.0), max(l1, 0.0), max(l2, 0.0)
+                tot = c0 + c1 + c2
+                x = (c0 * uv[u, 0] + c1 * ux[i] + c2 * ux[j]) / tot
+                y = (c0 * uv[u, 1] + c1 * uy[i] + c2 * uy[j]) / tot
+    # the fit stands where no face of the star is near collapse (against the mean of
+    # u's fan over the ring, which the star replaces)
+    fan = 0.0
+    for i in range(s):
+        if ids[i] != u and nxt[i] != u:
+            fan += _corner_area(v, uv[u, 0], uv[u, 1], uv, sf, i)
+    floor = FIT_FLOOR * fan / max(s - 2, 1)
+    worst = np.inf
+    for i in range(s):
+        worst = min(worst, _corner_area(v, x, y, uv, sf, i))
+    if worst > floor:
+        return x, y, False
+    # the wedge at u: the ring from u's successor round to u, its angles at u
+    start = -1
+    for i in range(s):
+        if ids[i] == u:
+            start = nxt[i]
+    theta = 0.0
+    r = start
+    dmin = np.inf
+    for _ in range(s):
+        j = -1
+        for i in range(s):
+            if ids[i] == r:
+                j = i
+        q = nxt[j]
+        if q == u:
+            break
+        ax, ay = uv[r, 0] - uv[u, 0], uv[r, 1] - uv[u, 1]
+        bx, by = uv[q, 0] - uv[u, 0], uv[q, 1] - uv[u, 1]
+        theta += math.atan2(ax * by - ay * bx, ax * bx + ay * by)
+        dmin = min(dmin, math.sqrt(ax * ax + ay * ay))
+        r = q
+    ax, ay = uv[start, 0] - uv[u, 0], uv[start, 1] - uv[u, 1]
+    la = math.sqrt(ax * ax + ay * ay)
+    dmin = min(dmin, la)
+    if not la > 0.0:
+        return uv[u, 0], uv[u, 1], True
+    c, sn = math.cos(0.5 * theta), math.sin(0.5 * theta)
+    dx, dy = (c * ax - sn * ay) / la, (sn * ax + c * ay) / la
+    t = 0.5 * dmin
+    bx, by, margin = _chebyshev(v, uv, sf)
+    for _ in range(60 if margin <= 0.0 else 0):
+        bx = uv[u, 0] + t * dx
+        by = uv[u, 1] + t * dy
+        if _star_positive(v, bx, by, uv, sf):
+            break
+        t *= 0.5
+    # from there towards the fit, as far as the star's least doubled area (concave along
+    # the segment: each face's is affine in the point) keeps half its best on it
+    g0 = np.empty(s)
+    g1 = np.empty(s)
+    for i in range(s):
+        g0[i] = _corner_area(v, bx, by, uv, sf, i)
+        g1[i] = _corner_area(v, x, y, uv, sf, i)
+    top = max(_least(g0, g1, 0.0), _least(g0, g1, 1.0))
+    for i in range(s):
+        for j in range(i + 1, s):
+            den = (g1[i] - g0[i]) - (g1[j] - g0[j])
+            if den != 0.0:
+                r = (g0[j] - g0[i]) / den
+                if 0.0 < r < 1.0:
+                    top = max(top, _least(g0, g1, r))
+    reach = 1.0
+    for i in range(s):
+        if g1[i] < g0[i] and g1[i] < 0.5 * top:
+            reach = min(reach, (g0[i] - 0.5 * top) / (g0[i] - g1[i]))
+    reach = max(reach, 0.0)
+    return bx + reach * (x - bx), by + reach * (y - by), True
+
+
+@njit(cache=True)
+def _chebyshev(v, uv, sf):  # pragma: no cover
+    """The point of the kernel of ``v``'s ring (where every face of its star ``sf`` is
+    positive) farthest from the ring's edge lines, and that distance (<= 0: no kernel);
+    by the vertices of the small linear programme."""
+    s = sf.shape[0]
+    c0 = np.empty(s)
+    cx = np.empty(s)
+    cy = np.empty(s)
+    for i in range(s):
+        for kk in range(3):
+            if sf[i, kk] == v:
+                a = sf[i, (kk + 1) % 3]
+                b = sf[i, (kk + 2) % 3]
+        ax, ay, bx, by = uv[a, 0], uv[a, 1], uv[b, 0], uv[b, 1]
+        lx, ly = ay - by, bx - ax
+        ln = math.sqrt(lx * lx + ly * ly)
+        if not ln > 0.0:
+            ln = 1.0
+        c0[i], cx[i], cy[i] = (ax * by - ay * bx) / ln, lx / ln, ly / ln
+    best_x = best_y = 0.0
+    best = -np.inf
+    for i in range(s):
+        for j in range(i + 1, s):
+            for k in range(j + 1, s):
+                # d_i = d_j = d_k: two linear equations in (x, y)
+                a11, a12, r1 = cx[i] - cx[j], cy[i] - cy[j], c0[j] - c0[i]
+                a21, a22, r2 = cx[i] - cx[k], cy[i] - cy[k], c0[k] - c0[i]
+                det = a11 * a22 - a12 * a21
+                if det == 0.0:
+                    continue
+                x = (r1 * a22 - a12 * r2) / det
+                y = (a11 * r2 - r1 * a21) / det
+                z = c0[i] + cx[i] * x + cy[i] * y
+                if z <= best:
+                    continue
+                for q in range(s):
+                    if c0[q] + cx[q] * x + cy[q] * y < z * (1.0 - 1e-9):
+                        z = -np.inf
+                        break
+                if z > best:
+                    best, best_x, best_y = z, x, y
+    return best_x, best_y, best
+
+
+@njit(cache=True)
+def _least(g0, g1, r):  # pragma: no cover
+    """The least of the affine functions ``g0 + r (g1 - g0)`` at ``r``."""
+    out = np.inf
+    for i in range(g0.shape[0]):
+        out = min(out, g0[i] + r * (g1[i] - g0[i]))
+    return out
+
+
+@njit(cache=True)
+def _corner_area(v, x, y, uv, sf, i):  # pragma: no cover
+    """Doubled signed area of face ``i`` of the star ``sf`` with ``v`` at ``(x, y)``."""
+    for kk in range(3):
+        if sf[i, kk] == v:
+            a = sf[i, (kk + 1) % 3]
+            b = sf[i, (kk + 2) % 3]
+    return (uv[a, 0] - x) * (uv[b, 1] - y) - (uv[a, 1] - y) * (uv[b, 0] - x)
+
+
+@njit(cache=True)
+def _star_positive(v, x, y, uv, sf):  # pragma: no cover
+    for i in range(sf.shape[0]):
+        if _corner_area(v, x, y, uv, sf, i) <= 0.0:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _prolong(p, uv, removed_v, removed_u, star_ptr, star, barycentric):  # pragma: no cover
+    """Undo the collapses in reverse on ``uv`` (n, 2), in place; returns the number of
+    vertices placed by the fallback."""
+    fallbacks = 0
+    for k in range(len(removed_v) - 1, -1, -1):
+        v = removed_v[k]
+        x, y, fb = _place(v, removed_u[k], p, uv, star[star_ptr[k]:star_ptr[k + 1]],
+                          barycentric)
+        uv[v, 0] = x
+        uv[v, 1] = y
+        fallbacks += fb
+    return fallbacks
+
+
+class Hierarchy:
+    """Two levels of one mesh: the fine ``(n, 3)`` / ``(m, 3)`` and a coarse one whose
+    vertices ``kept`` (indices into the fine ones) keep their positions.
+
+    Attributes
+    ----------
+    kept : (n_c,) int64
+        Fine indices of the coarse vertices, increasing.
+    faces : (m_c, 3) int64
+        Coarse faces, in coarse indices.
+    """
+
+    def __init__(self, vertices, faces, removed_v, removed_u, star_ptr, star, coarse_faces):
+        self.vertices = vertices
+        self.fine_faces = faces
+        self.removed_v, self.removed_u = removed_v, removed_u
+        self.star_ptr, self.star = star_ptr, star
+        present = np.ones(len(vertices), dtype=bool)
+        present[removed_v] = False
+        self.kept = np.flatnonzero(present)
+        index = np.full(len(vertices), -1, dtype=np.int64)
+        index[self.kept] = np.arange(len(self.kept))
+        self.index = index
+        self.faces = index[coarse_faces]
+
+    @property
+    def coarse_vertices(self) -> np.ndarray:
+        return self.vertices[self.kept]
+
+    def restrict(self, uv: np.ndarray) -> np.ndarray:
+        """The coarse vertices' rows of a fine ``(n, 2)`` map."""
+        return uv[self.kept]
+
+    def to_coarse(self, loop: np.ndarray) -> np.ndarray:
+        """A fine vertex loop (of kept vertices) in coarse indices."""
+        return self.index[loop]
+
+
+def coarsen(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, keep: np.ndarray,
+            target: int, cos_limit: float = 0.5, min_quality: float = 0.15,
+            max_valence: int = 14) -> Hierarchy:
+    """Collapse interior vertices (not in ``keep``) of ``(vertices, faces)`` until
+    ``target`` vertices are left or no valid collapse remains (see the module docstring).
+
+    ``uv`` (n, 2): a flip-free map the coarse faces must stay positive in; ``cos_limit``:
+    least cosine between a new face's normal and the one it replaces; ``min_quality``:
+    least shape quality of a new face (1 equilateral); ``max_valence``: of the merged
+    vertex.
+    """
+    # (writable copies where the mesh's are read-only: one compiled type)
+    p = np.require(vertices, np.float64, ["C", "W"])
+    f = np.require(faces, np.int64, ["C", "W"])
+    removable = np.ones(len(p), dtype=np.bool_)
+    removable[np.asarray(keep, dtype=np.int64)] = False
+    out = _coarsen(p, f, np.require(uv, np.float64, ["C", "W"]), removable,
+                   int(target), float(cos_limit), float(min_quality), int(max_valence))
+    return Hierarchy(p, f, *out)
+
+
+def prolong(h: Hierarchy, coarse_uv: np.ndarray, barycentric: bool = False,
+            ) -> tuple[np.ndarray, int]:
+    """The fine ``(n, 2)`` map from a coarse ``(n_c, 2)`` one; returns (uv, vertices
+    placed by the fallback)."""
+    uv = np.zeros((len(h.vertices), 2))
+    uv[h.kept] = coarse_uv
+    fallbacks = _prolong(h.vertices, uv, h.removed_v, h.removed_u, h.star_ptr, h.star,
+                         bool(barycentric))
+    return uv, int(fallbacks)
+
+
+def coarse_to_fine(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+                   loops: tuple[np.ndarray, ...], iterations: int, tolerance: float,
+                   ratio: float, smoothing: tuple[float, ...] = (1e-3,),
+                   coarse_tolerance: float | None = None, coarse: str = "metric",
+                   levels: int = 1, barycentric: bool = False):
+    """The metric release of ``(vertices, faces)`` from ``uv`` (n, 2) run on a coarse
+    level of about ``n / ratio`` vertices (``coarse``: the recipe there; with ``levels`` >
+    1, itself coarse to fine), prolonged (``barycentric``: see :func:`_place`), then
+    polished on the fine level with ``smoothing``.
+
+    Returns (uv, info), or None where the start or the prolonged map flips a face (the
+    caller then releases the fine level as it is). ``info["seconds"]``: CPU seconds of
+    each step (a study's figures: nothing here depends on them)."""
+    import time
+
+    from flatten_core.release.budget import Budget
+    from flatten_core.release.flip_guard import overlap_guard, signed_double_areas
+    from flatten_core.release.local_global import SpringRelease
+    from flatten_core.release.metric import MetricRelease, polish, strain_cap
+    from flatten_core.release.recipes import release
+
+    if np.any(signed_double_areas(uv, faces) <= 0):
+        return None
+    keep = np.unique(np.concatenate([np.asarray(x, dtype=np.int64) for x in loops]))
+    n = len(vertices)
+    clock = [time.process_time()]
+    seconds: dict[str, float] = {}
+
+    def lap(label: str) -> None:
+        clock.append(time.process_time())
+        seconds[label] = seconds.get(label, 0.0) + clock[-1] - clock[-2]
+
+    h = coarsen(vertices, faces, uv, keep, int(n / ratio))
+    lap("coarsen")
+    coarse_loops = [h.to_coarse(x) for x in loops]
+    ctol = tolerance if coarse_tolerance is None else coarse_tolerance
+    deeper = None
+    if levels > 1 and coarse == "metric":
+        deeper = coarse_to_fine(h.coarse_vertices, h.faces, h.restrict(uv), tuple(coarse_loops),
+                                iterations, ctol, ratio, smoothing, coarse_tolerance, coarse,
+                                levels - 1, barycentric)
+    if deeper is not None:
+        cuv, cinfo = deeper
+        citer = cinfo["coarse_iterations"] + cinfo["fine_iterations"]
+    else:
+        cuv, crep = release(h.coarse_vertices, h.faces, h.restrict(uv), coarse,
+                            iterations=iterations, tolerance=ctol, loop=coarse_loops)
+        citer = crep.iterations
+    lap("coarse release")
+    fine, fallbacks = prolong(h, cuv, barycentric)
+    lap("prolong")
+    info = {"coarse_vertices": len(h.kept), "coarse_faces": len(h.faces),
+            "coarse_iterations": citer, "fallbacks": fallbacks, "seconds": seconds}
+    if np.any(signed_double_areas(fine, faces) <= 0):
+        info["flipped"] = int(np.count_nonzero(signed_double_areas(fine, faces) <= 0))
+        return None
+    spring = SpringRelease(vertices, faces)
+    objective = MetricRelease(vertices, faces, spring=spring)
+    objective.max_strain = strain_cap(objective, fine)
+    guard = overlap_guard(loops if len(loops) > 1 else loops[0], fine)
+    lap("fine setup")
+    out, pinfo = polish(objective, fine, Budget(max(1, iterations - citer)),
+                        tolerance, smoothing=smoothing, admissible=guard)
+    lap("fine polish")
+    info.update(fine_iterations=pinfo["iterations"], stop=pinfo["stop"],
+                prolonged=pinfo["energies"][0], final=pinfo["final"],
+                energies=pinfo["energies"])
+    return out, info
