@@ -449,3 +449,6 @@ def warm() -> None:
     spring_terms(uv, np.array([[0, 1]], dtype=np.int64), np.ones(1), np.ones(1))
     slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
                1e16)
+    from . import multilevel  # (the cascade's hierarchy)
+
+    multilevel.warm()

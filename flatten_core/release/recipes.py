@@ -25,6 +25,7 @@ import numpy as np
 
 from flatten_core import errors
 
+from . import multilevel
 from .budget import Budget, Progress
 from .flip_guard import boundary_self_overlaps, overlap_guard, signed_double_areas
 from .limit import start_within
@@ -130,7 +131,7 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             time_limit: float | None = None, loop: np.ndarray | None = None,
             start: str = "given", progress: Progress | None = None,
             solve_seconds: float = 0.0, max_strain: float | None = None,
-            injective: bool = False) -> tuple[np.ndarray, ReleaseReport]:
+            injective: bool = False, cascade: bool = True) -> tuple[np.ndarray, ReleaseReport]:
     """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
 
     Parameters
@@ -203,7 +204,20 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
                 else SymmetricDirichletRelease(vertices, faces))
 
     warm = 0
-    if energy in ("arap", "symmetric_dirichlet"):
+    multi = None
+    if (cascade and energy == "metric" and loops is not None and not injective
+            and max_strain is None and len(faces) >= multilevel.CASCADE_MIN_FACES):
+        multi, cinfo = multilevel.cascade(vertices, faces, uv, loops, budget, tolerance)
+    if multi is not None:
+        out, info = multi, cinfo
+        warm = info["coarse_iterations"]
+        initial = sum(MetricRelease.exact_errors(vertices, faces, uv))
+        final = info["final"]
+        if final > initial:  # (never seen: the prolonged map is far better than a start)
+            out, final = uv, initial
+        if info["stop"] != "time_limit" and budget.expired():
+            info["stop"] = "time_limit"
+    elif energy in ("arap", "symmetric_dirichlet"):
         stepper = ArapRelease(vertices, faces) if energy == "arap" else opening()
         initial = stepper.energy_of(uv)
         out, info = iterate(stepper, uv, budget, tolerance,

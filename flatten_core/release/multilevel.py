@@ -1,20 +1,30 @@
-"""Coarse-to-fine release for ``bench_multilevel.py``: the metric release on a coarser mesh,
-prolonged to the fine one, then a fine polish (a study, not the library's release).
+"""Coarse-to-fine ``metric`` release (a cascade): the release on a coarser level of the
+mesh, prolonged to the fine one, then a short fine polish, where that is as good.
 
-A vertex hierarchy by half-edge collapses (each interior vertex merged into an interior neighbour,
-so the coarse vertices are a subset of the fine ones and keep their positions; the
-boundary loops stay whole). A collapse is taken only when it keeps the surface manifold
-(the link condition), does not fold it (every new face's normal within a bound of the one
-it replaces) and keeps the start map flip-free (every new face positive in ``uv``), so
-the coarse start is the fine start restricted. The collapses are taken in passes, the
-shortest edges first, each pass a set whose stars do not touch (deterministic: sorted
-by length, ties by index).
+The hierarchy is half-edge collapses (each interior vertex merged into an interior
+neighbour, so the coarse vertices are a subset of the fine ones and keep their positions;
+the boundary loops stay whole). A collapse is taken only when it keeps the surface
+manifold (the link condition), does not fold it (every new face's normal within a bound
+of the one it replaces) and keeps the start map positive (every new face positive in
+``uv``), so the coarse start is the fine start restricted and flip-free. The collapses
+are taken in passes, the shortest edges first, each pass a set whose stars do not touch
+(deterministic: sorted by length, ties by index).
 
-Prolongation undoes the collapses in reverse: a vertex comes back at the image of its
-3D position under the similarity that best fits its ring's tangent-plane coordinates to
-their ``uv`` (where that inverts a face of its star, on the bisector of its wedge close
-to the vertex it was merged into, where no face is inverted): a flip-free coarse map
-prolongs to a flip-free fine map.
+Prolongation undoes the collapses in reverse: a vertex comes back at its barycentric
+coordinates in the face of its kept neighbour's fan that holds it in the tangent plane;
+where that would squash a face of its star, at a point of its ring's kernel (the
+Chebyshev centre, moved toward that place as far as the star stays well shaped): a
+flip-free coarse map prolongs to a flip-free fine map.
+
+The gate (:func:`cascade`): the L1 objective's optimum on a deep patch concentrates its
+misfit in a few fine faces, which a coarse face cannot represent; there the prolonged map
+spreads each coarse face's misfit over its fine faces, and the fine polish needs as many
+iterations as from the ordinary start (and may end short of its quality). So the cascade
+runs only on patches whose start is already close to isometric (E_S + E_C of the start at
+most :data:`CASCADE_START_ERRORS`: smooth, nearly developable patches), decided before any
+work on the coarse level; everything here is decided by the mesh and the maps, never by a
+clock. (The prolonged map's E_S + E_C over the coarse release's does not tell the two
+kinds apart: docs/methods.md.)
 """
 
 from __future__ import annotations
@@ -24,11 +34,22 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["Hierarchy", "coarsen", "prolong", "coarse_to_fine"]
+__all__ = ["Hierarchy", "coarsen", "prolong", "cascade", "CASCADE_MIN_FACES",
+           "CASCADE_RATIO", "CASCADE_START_ERRORS", "CASCADE_SMOOTHING"]
 
-#: A prolonged vertex keeps its fitted place when every face of its star has at least this
-#: fraction of the mean area of the faces it replaces.
+#: A prolonged vertex keeps its barycentric place when every face of its star has at least
+#: this fraction of the mean area of the faces it replaces.
 FIT_FLOOR = 1e-3
+#: Patches with fewer faces are released on their own level only (no hierarchy).
+CASCADE_MIN_FACES = 4000
+#: The coarse level has about ``n / CASCADE_RATIO`` vertices.
+CASCADE_RATIO = 8.0
+#: Most E_S + E_C of the start for the cascade to run (a smooth, nearly developable patch);
+#: beyond it, the ordinary release runs on the fine level alone.
+CASCADE_START_ERRORS = 0.3
+#: The fine polish's smoothing stages (relative smoothing of ``|x|``): the prolonged map is
+#: near the optimum already, so the coarse stages of :data:`.metric.SMOOTHING` are skipped.
+CASCADE_SMOOTHING = (1e-3,)
 
 
 @njit(cache=True)
@@ -42,7 +63,7 @@ def _incidence(faces, alive, n):  # pragma: no cover
                 count[faces[t, k] + 1] += 1
     for i in range(n):
         count[i + 1] += count[i]
-    out = np.empty(count[n], dtype=np.int64)
+    out = np.zeros(count[n], dtype=np.int64)
     fill = count[:-1].copy()
     for t in range(m):
         if alive[t]:
@@ -138,17 +159,17 @@ def _coarsen(p, faces_in, uv, removable, target, cos_limit, min_quality,
     faces = faces_in.copy()
     alive = np.ones(m, dtype=np.bool_)
     present = np.ones(n, dtype=np.bool_)
-    removed_v = np.empty(n, dtype=np.int64)
-    removed_u = np.empty(n, dtype=np.int64)
+    removed_v = np.zeros(n, dtype=np.int64)
+    removed_u = np.zeros(n, dtype=np.int64)
     star_ptr = np.zeros(n + 1, dtype=np.int64)
-    star = np.empty((6 * n + 64, 3), dtype=np.int64)
+    star = np.zeros((6 * n + 64, 3), dtype=np.int64)
     n_star = 0
     k = 0
     left = n
     mark = np.zeros(n, dtype=np.int64)
     stamp = 0
-    best_u = np.empty(n, dtype=np.int64)
-    cost = np.empty(n, dtype=np.float64)
+    best_u = np.zeros(n, dtype=np.int64)
+    cost = np.zeros(n, dtype=np.float64)
     locked = np.zeros(n, dtype=np.int64)
     pass_no = 0
     while left > target:
@@ -191,7 +212,7 @@ def _coarsen(p, faces_in, uv, removable, target, cos_limit, min_quality,
             for j in range(ptr[v], ptr[v + 1]):
                 t = inc[j]
                 if n_star >= star.shape[0]:
-                    grown = np.empty((2 * star.shape[0], 3), dtype=np.int64)
+                    grown = np.zeros((2 * star.shape[0], 3), dtype=np.int64)
                     grown[:n_star] = star[:n_star]
                     star = grown
                 star[n_star, 0] = faces[t, 0]
@@ -248,12 +269,12 @@ def _place(v, u, p, uv, sf, barycentric):  # pragma: no cover
     ez /= le
     fx, fy, fz = ny * ez - nz * ey, nz * ex - nx * ez, nx * ey - ny * ex
     # ring: the corners after v in each face (each ring vertex once, as the face's next)
-    px = np.empty(s)
-    py = np.empty(s)
-    ux = np.empty(s)
-    uy = np.empty(s)
-    nxt = np.empty(s, dtype=np.int64)
-    ids = np.empty(s, dtype=np.int64)
+    px = np.zeros(s)
+    py = np.zeros(s)
+    ux = np.zeros(s)
+    uy = np.zeros(s)
+    nxt = np.zeros(s, dtype=np.int64)
+    ids = np.zeros(s, dtype=np.int64)
     for i in range(s):
         for kk in range(3):
             if sf[i, kk] == v:
@@ -362,8 +383,8 @@ def _place(v, u, p, uv, sf, barycentric):  # pragma: no cover
         t *= 0.5
     # from there towards the fit, as far as the star's least doubled area (concave along
     # the segment: each face's is affine in the point) keeps half its best on it
-    g0 = np.empty(s)
-    g1 = np.empty(s)
+    g0 = np.zeros(s)
+    g1 = np.zeros(s)
     for i in range(s):
         g0[i] = _corner_area(v, bx, by, uv, sf, i)
         g1[i] = _corner_area(v, x, y, uv, sf, i)
@@ -389,9 +410,9 @@ def _chebyshev(v, uv, sf):  # pragma: no cover
     positive) farthest from the ring's edge lines, and that distance (<= 0: no kernel);
     by the vertices of the small linear programme."""
     s = sf.shape[0]
-    c0 = np.empty(s)
-    cx = np.empty(s)
-    cy = np.empty(s)
+    c0 = np.zeros(s)
+    cx = np.zeros(s)
+    cy = np.zeros(s)
     for i in range(s):
         for kk in range(3):
             if sf[i, kk] == v:
@@ -529,10 +550,12 @@ def coarsen(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, keep: np.nd
     return Hierarchy(p, f, *out)
 
 
-def prolong(h: Hierarchy, coarse_uv: np.ndarray, barycentric: bool = False,
+def prolong(h: Hierarchy, coarse_uv: np.ndarray, barycentric: bool = True,
             ) -> tuple[np.ndarray, int]:
-    """The fine ``(n, 2)`` map from a coarse ``(n_c, 2)`` one; returns (uv, vertices
-    placed by the fallback)."""
+    """The fine ``(n, 2)`` map from a coarse ``(n_c, 2)`` one (``barycentric``: see the
+    module docstring; else each vertex at the image of the similarity that best fits its
+    ring, which the polish took longer from); returns (uv, vertices placed in their
+    ring's kernel)."""
     uv = np.zeros((len(h.vertices), 2))
     uv[h.kept] = coarse_uv
     fallbacks = _prolong(h.vertices, uv, h.removed_v, h.removed_u, h.star_ptr, h.star,
@@ -540,71 +563,92 @@ def prolong(h: Hierarchy, coarse_uv: np.ndarray, barycentric: bool = False,
     return uv, int(fallbacks)
 
 
-def coarse_to_fine(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
-                   loops: tuple[np.ndarray, ...], iterations: int, tolerance: float,
-                   ratio: float, smoothing: tuple[float, ...] = (1e-3,),
-                   coarse_tolerance: float | None = None, coarse: str = "metric",
-                   levels: int = 1, barycentric: bool = False):
-    """The metric release of ``(vertices, faces)`` from ``uv`` (n, 2) run on a coarse
-    level of about ``n / ratio`` vertices (``coarse``: the recipe there; with ``levels`` >
-    1, itself coarse to fine), prolonged (``barycentric``: see :func:`_place`), then
-    polished on the fine level with ``smoothing``.
+def cascade(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+            loops: tuple[np.ndarray, ...], budget, tolerance: float,
+            ratio: float = CASCADE_RATIO, gate: float = CASCADE_START_ERRORS,
+            ) -> tuple[np.ndarray | None, dict]:
+    """The ``metric`` release of ``(vertices, faces)`` from ``uv`` run on a coarse level of
+    about ``n / ratio`` vertices (itself a cascade where it is large enough), prolonged,
+    then polished on the fine level, when the gate lets it (see the module docstring).
 
-    Returns (uv, info), or None where the start or the prolonged map flips a face (the
-    caller then releases the fine level as it is). ``info["seconds"]``: CPU seconds of
-    each step (a study's figures: nothing here depends on them)."""
-    import time
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+    uv : (n, 2) float64
+        Start; flip-free, E_S + E_C at most ``gate`` (else no cascade).
+    loops : tuple of (b,) int64
+        The boundary loops (kept whole on the coarse level; with holes, the fine polish
+        keeps them apart, :func:`.flip_guard.overlap_guard`).
+    budget : Budget
+        The release's; the coarse iterations are spent from it as the fine iterations of
+        the same work (times the coarse level's share of the faces, rounded up). When the cascade is
+        dropped, its iterations are given back (the ordinary release then runs with the
+        whole budget, as without a cascade).
+    tolerance : float
+        Of both levels' releases.
 
-    from flatten_core.release.budget import Budget
-    from flatten_core.release.flip_guard import overlap_guard, signed_double_areas
-    from flatten_core.release.local_global import SpringRelease
-    from flatten_core.release.metric import MetricRelease, polish, strain_cap
-    from flatten_core.release.recipes import release
+    Returns
+    -------
+    uv : (n, 2) float64 or None
+        None where there is no cascade (the gate, a flipped start, too few collapses, a
+        flipped prolonged map); the caller runs the ordinary release.
+    info : dict
+        ``start`` (the start's E_S + E_C), ``coarse_faces``, ``coarse_iterations``,
+        ``coarse`` (its E_S + E_C), ``prolonged`` (the prolonged map's on the fine mesh),
+        ``ratio`` (the two's), ``fallbacks``
+        (vertices placed in their ring's kernel); when taken, the fine polish's ``stop``,
+        ``iterations``, ``min_step``, ``energies``, ``final``.
+    """
+    from .flip_guard import overlap_guard, signed_double_areas
+    from .local_global import SpringRelease
+    from .metric import MetricRelease, polish, strain_cap
+    from .recipes import release
 
-    if np.any(signed_double_areas(uv, faces) <= 0):
-        return None
+    objective = MetricRelease(vertices, faces)
+    info: dict = {"start": sum(objective.errors_of(uv))}
+    if not info["start"] <= gate or np.any(signed_double_areas(uv, faces) <= 0):
+        return None, info
     keep = np.unique(np.concatenate([np.asarray(x, dtype=np.int64) for x in loops]))
-    n = len(vertices)
-    clock = [time.process_time()]
-    seconds: dict[str, float] = {}
-
-    def lap(label: str) -> None:
-        clock.append(time.process_time())
-        seconds[label] = seconds.get(label, 0.0) + clock[-1] - clock[-2]
-
-    h = coarsen(vertices, faces, uv, keep, int(n / ratio))
-    lap("coarsen")
-    coarse_loops = [h.to_coarse(x) for x in loops]
-    ctol = tolerance if coarse_tolerance is None else coarse_tolerance
-    deeper = None
-    if levels > 1 and coarse == "metric":
-        deeper = coarse_to_fine(h.coarse_vertices, h.faces, h.restrict(uv), tuple(coarse_loops),
-                                iterations, ctol, ratio, smoothing, coarse_tolerance, coarse,
-                                levels - 1, barycentric)
-    if deeper is not None:
-        cuv, cinfo = deeper
-        citer = cinfo["coarse_iterations"] + cinfo["fine_iterations"]
-    else:
-        cuv, crep = release(h.coarse_vertices, h.faces, h.restrict(uv), coarse,
-                            iterations=iterations, tolerance=ctol, loop=coarse_loops)
-        citer = crep.iterations
-    lap("coarse release")
-    fine, fallbacks = prolong(h, cuv, barycentric)
-    lap("prolong")
-    info = {"coarse_vertices": len(h.kept), "coarse_faces": len(h.faces),
-            "coarse_iterations": citer, "fallbacks": fallbacks, "seconds": seconds}
-    if np.any(signed_double_areas(fine, faces) <= 0):
-        info["flipped"] = int(np.count_nonzero(signed_double_areas(fine, faces) <= 0))
-        return None
-    spring = SpringRelease(vertices, faces)
-    objective = MetricRelease(vertices, faces, spring=spring)
+    h = coarsen(vertices, faces, uv, keep, int(len(vertices) / ratio))
+    info["coarse_faces"] = len(h.faces)
+    if len(h.faces) > len(faces) / (0.5 * ratio):  # coarsening stalled: little to win
+        return None, info
+    coarse_loops = tuple(h.to_coarse(x) for x in loops)
+    left = None if budget.time_limit is None else max(budget.time_limit - budget.seconds,
+                                                       1e-6)
+    cuv, crep = release(h.coarse_vertices, h.faces, h.restrict(uv), "metric",
+                        iterations=budget.left(), tolerance=tolerance, time_limit=left,
+                        loop=coarse_loops if len(coarse_loops) > 1 else coarse_loops[0])
+    charged = -(-crep.iterations * len(h.faces) // len(faces))  # fine-iteration work
+    budget.used += charged
+    fine, fallbacks = prolong(h, cuv, barycentric=True)
+    prolonged = sum(objective.errors_of(fine))
+    info.update(coarse_iterations=crep.iterations, coarse=crep.final_energy,
+                prolonged=prolonged, ratio=prolonged / max(crep.final_energy, 1e-300),
+                fallbacks=fallbacks)
+    if np.any(signed_double_areas(fine, faces) <= 0) or not np.isfinite(prolonged):
+        budget.used -= charged
+        return None, info
+    objective = MetricRelease(vertices, faces, spring=SpringRelease(vertices, faces))
     objective.max_strain = strain_cap(objective, fine)
     guard = overlap_guard(loops if len(loops) > 1 else loops[0], fine)
-    lap("fine setup")
-    out, pinfo = polish(objective, fine, Budget(max(1, iterations - citer)),
-                        tolerance, smoothing=smoothing, admissible=guard)
-    lap("fine polish")
-    info.update(fine_iterations=pinfo["iterations"], stop=pinfo["stop"],
-                prolonged=pinfo["energies"][0], final=pinfo["final"],
-                energies=pinfo["energies"])
+    out, pinfo = polish(objective, fine, budget, tolerance, smoothing=CASCADE_SMOOTHING,
+                        admissible=guard)
+    info.update(pinfo)
     return out, info
+
+
+def warm() -> None:
+    """Compile (or load from the disk cache) the hierarchy's kernels on a 4 x 4 grid, so
+    that a timed release does not pay for it."""
+    x, y = np.meshgrid(np.arange(4.0), np.arange(4.0))
+    vertices = np.column_stack([x.ravel(), y.ravel(), np.zeros(16)])
+    quads = [(4 * j + i, 4 * j + i + 1, 4 * j + i + 5, 4 * j + i + 4)
+             for j in range(3) for i in range(3)]
+    faces = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))],
+                     dtype=np.int64)
+    uv = vertices[:, :2].copy()
+    boundary = np.array([i for i in range(16) if i % 4 in (0, 3) or i // 4 in (0, 3)])
+    h = coarsen(vertices, faces, uv, boundary, 15)
+    prolong(h, h.restrict(uv), barycentric=True)
