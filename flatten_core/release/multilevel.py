@@ -46,7 +46,7 @@ CASCADE_MIN_FACES = 4000
 CASCADE_RATIO = 8.0
 #: Most E_S + E_C of the start for the cascade to run (a smooth, nearly developable patch);
 #: beyond it, the ordinary release runs on the fine level alone.
-CASCADE_START_ERRORS = 0.3
+CASCADE_START_ERRORS = 0.2
 #: The fine polish's smoothing stages (relative smoothing of ``|x|``): the prolonged map is
 #: near the optimum already, so the coarse stages of :data:`.metric.SMOOTHING` are skipped.
 CASCADE_SMOOTHING = (1e-3,)
