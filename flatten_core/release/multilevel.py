@@ -605,8 +605,7 @@ def cascade(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     from .metric import MetricRelease, polish, strain_cap
     from .recipes import release
 
-    objective = MetricRelease(vertices, faces)
-    info: dict = {"start": sum(objective.errors_of(uv))}
+    info: dict = {"start": sum(MetricRelease.exact_errors(vertices, faces, uv))}
     if not info["start"] <= gate or np.any(signed_double_areas(uv, faces) <= 0):
         return None, info
     keep = np.unique(np.concatenate([np.asarray(x, dtype=np.int64) for x in loops]))
@@ -623,7 +622,8 @@ def cascade(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     charged = -(-crep.iterations * len(h.faces) // len(faces))  # fine-iteration work
     budget.used += charged
     fine, fallbacks = prolong(h, cuv, barycentric=True)
-    prolonged = sum(objective.errors_of(fine))
+    del h, cuv  # (the fine polish's peak memory holds none of the coarse level)
+    prolonged = sum(MetricRelease.exact_errors(vertices, faces, fine))
     info.update(coarse_iterations=crep.iterations, coarse=crep.final_energy,
                 prolonged=prolonged, ratio=prolonged / max(crep.final_energy, 1e-300),
                 fallbacks=fallbacks)

@@ -37,8 +37,8 @@ class ReleaseReport:
     min_step : float
         Smallest step fraction taken (1 when the flip guard never limited a step).
     warm_start_iterations : int
-        Iterations of the stages before the last (symmetric Dirichlet, springs); included
-        in ``iterations``.
+        Iterations of the stages before the last (symmetric Dirichlet, springs; with the
+        cascade, :mod:`.multilevel`, the coarse level's); included in ``iterations``.
     stretch_solves : int
         Re-solves of the barycentric start with stretch-scaled weights before the release
         (:mod:`flatten_core.maps.stretch`; 0 for other starts and recipes).
