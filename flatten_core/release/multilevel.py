@@ -171,6 +171,8 @@ def _coarsen(p, faces_in, uv, removable, target, cos_limit, min_quality,
     best_u = np.zeros(n, dtype=np.int64)
     cost = np.zeros(n, dtype=np.float64)
     locked = np.zeros(n, dtype=np.int64)
+    cand_u = np.zeros(32, dtype=np.int64)
+    cand_c = np.zeros(32)
     pass_no = 0
     while left > target:
         pass_no += 1
@@ -180,22 +182,46 @@ def _coarsen(p, faces_in, uv, removable, target, cos_limit, min_quality,
             best_u[v] = -1
             if not (removable[v] and present[v]):
                 continue
+            # the candidates (squared length, neighbour), tried shortest first (ties by
+            # index) until one is valid: the shortest valid collapse
+            nc = 0
             for j in range(ptr[v], ptr[v + 1]):
                 t = inc[j]
                 for kk in range(3):
                     u = faces[t, kk]
                     if u == v or not removable[u]:  # (a boundary vertex's fan may
                         continue  # wind past 2 pi in a map: no place left for v)
+                    if nc == cand_u.shape[0]:
+                        grown_u = np.zeros(2 * nc, dtype=np.int64)
+                        grown_c = np.zeros(2 * nc)
+                        grown_u[:nc] = cand_u
+                        grown_c[:nc] = cand_c
+                        cand_u, cand_c = grown_u, grown_c
                     dx = p[u, 0] - p[v, 0]
                     dy = p[u, 1] - p[v, 1]
                     dz = p[u, 2] - p[v, 2]
-                    c = dx * dx + dy * dy + dz * dz
-                    if c < cost[v] or (c == cost[v] and u < best_u[v]):
-                        stamp += 2
-                        if _valid(v, u, faces, ptr, inc, p, uv, cos_limit, min_quality,
-                                  max_valence, mark, stamp):
-                            cost[v] = c
-                            best_u[v] = u
+                    cand_u[nc] = u
+                    cand_c[nc] = dx * dx + dy * dy + dz * dz
+                    nc += 1
+            while True:
+                i_best = -1
+                for i in range(nc):
+                    if cand_c[i] < np.inf and (
+                            i_best < 0 or cand_c[i] < cand_c[i_best]
+                            or (cand_c[i] == cand_c[i_best] and cand_u[i] < cand_u[i_best])):
+                        i_best = i
+                if i_best < 0:
+                    break
+                u = cand_u[i_best]
+                stamp += 2
+                if _valid(v, u, faces, ptr, inc, p, uv, cos_limit, min_quality,
+                          max_valence, mark, stamp):
+                    cost[v] = cand_c[i_best]
+                    best_u[v] = u
+                    break
+                for i in range(nc):  # (each neighbour appears in two faces)
+                    if cand_u[i] == u:
+                        cand_c[i] = np.inf
         order = np.argsort(cost, kind="mergesort")
         taken = 0
         for i in range(n):
