@@ -613,6 +613,10 @@ def cascade(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         whole budget, as without a cascade).
     tolerance : float
         Of both levels' releases.
+    ratio : float
+        Fine vertices per coarse vertex (about).
+    gate : float
+        Most E_S + E_C of the start for the cascade to run.
 
     Returns
     -------

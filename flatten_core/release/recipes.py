@@ -171,6 +171,12 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         too (:func:`.flip_guard.overlap_guard` with ``disks``); for a patch cut by darts,
         whose slit sides the map lays close together. Needs ``loop`` and a one-to-one
         start (ignored otherwise).
+    cascade : bool
+        ``metric`` on a patch of at least :data:`.multilevel.CASCADE_MIN_FACES` faces with
+        ``loop``, without ``max_strain`` or ``injective``: where the start is nearly
+        isometric (:func:`.multilevel.cascade`'s gate), release a coarse level first,
+        prolong it and polish; everywhere else (and with False) the release on this level
+        alone.
 
     Returns
     -------
