@@ -21,7 +21,8 @@ misfit in a few fine faces, which a coarse face cannot represent; there the prol
 spreads each coarse face's misfit over its fine faces, and the fine polish needs as many
 iterations as from the ordinary start (and may end short of its quality). So the cascade
 runs only on patches whose start is already close to isometric (E_S + E_C of the start at
-most :data:`CASCADE_START_ERRORS`: smooth, nearly developable patches), decided before any
+most :data:`CASCADE_START_ERRORS`: smooth, nearly isometric patches, but not an exact
+start, :data:`CASCADE_START_FLOOR`), decided before any
 work on the coarse level; everything here is decided by the mesh and the maps, never by a
 clock. (The prolonged map's E_S + E_C over the coarse release's does not tell the two
 kinds apart: docs/methods.md.)
@@ -35,7 +36,8 @@ import numpy as np
 from numba import njit
 
 __all__ = ["Hierarchy", "coarsen", "prolong", "cascade", "CASCADE_MIN_FACES",
-           "CASCADE_RATIO", "CASCADE_START_ERRORS", "CASCADE_SMOOTHING"]
+           "CASCADE_RATIO", "CASCADE_START_ERRORS", "CASCADE_START_FLOOR",
+           "CASCADE_SMOOTHING"]
 
 #: A prolonged vertex keeps its barycentric place when every face of its star has at least
 #: this fraction of the mean area of the faces it replaces.
@@ -46,7 +48,11 @@ CASCADE_MIN_FACES = 4000
 CASCADE_RATIO = 8.0
 #: Most E_S + E_C of the start for the cascade to run (a smooth, nearly developable patch);
 #: beyond it, the ordinary release runs on the fine level alone.
-CASCADE_START_ERRORS = 0.2
+CASCADE_START_ERRORS = 0.05
+#: Least E_S + E_C of the start for the cascade to run: a start this close to exact (a
+#: developable patch's LSCM) is released on its own level in a few iterations, while a
+#: prolonged map is not exact and the fine polish grinds at round-off.
+CASCADE_START_FLOOR = 1e-4
 #: The fine polish's smoothing stages (relative smoothing of ``|x|``): the prolonged map is
 #: near the optimum already, so the coarse stages of :data:`.metric.SMOOTHING` are skipped.
 CASCADE_SMOOTHING = (1e-3,)
@@ -602,7 +608,8 @@ def cascade(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     vertices : (n, 3) float64
     faces : (m, 3) int64
     uv : (n, 2) float64
-        Start; flip-free, E_S + E_C at most ``gate`` (else no cascade).
+        Start; flip-free, E_S + E_C above :data:`CASCADE_START_FLOOR` and at most
+        ``gate`` (else no cascade).
     loops : tuple of (b,) int64
         The boundary loops (kept whole on the coarse level; with holes, the fine polish
         keeps them apart, :func:`.flip_guard.overlap_guard`).
@@ -636,7 +643,8 @@ def cascade(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     from .recipes import release
 
     info: dict = {"start": sum(MetricRelease.exact_errors(vertices, faces, uv))}
-    if not info["start"] <= gate or np.any(signed_double_areas(uv, faces) <= 0):
+    if (not CASCADE_START_FLOOR < info["start"] <= gate
+            or np.any(signed_double_areas(uv, faces) <= 0)):
         return None, info
     keep = np.unique(np.concatenate([np.asarray(x, dtype=np.int64) for x in loops]))
     h = coarsen(vertices, faces, uv, keep, int(len(vertices) / ratio))

@@ -127,3 +127,14 @@ def test_the_cascade_is_deterministic_across_runs_and_processes():
                          text=True, timeout=600, check=True,
                          env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
     assert out.stdout.strip() == _digest(first)
+
+
+def test_an_exact_start_takes_no_cascade():
+    # a developable strip: its start is exact to round-off, which the release on its own
+    # level keeps in a few iterations and a prolonged map would not be
+    mesh = Mesh.from_arrays(*shapes.cylinder_strip(n_around=100, n_along=30))  # 5742 faces
+    assert mesh.n_faces >= multilevel.CASCADE_MIN_FACES
+    uv = _start(mesh)
+    out, info = multilevel.cascade(mesh.vertices, mesh.faces, uv, mesh.loops, Budget(500),
+                                   1e-6)
+    assert out is None and info["start"] <= multilevel.CASCADE_START_FLOOR
