@@ -199,7 +199,9 @@ def test_page_draws_the_pieces_of_a_patch_cut_to_meet_the_limit(page, service, t
     options = {"max_strain": "0.05", "max_pieces": "8"}
     want = api_flatten(service, saddle, **options)
     assert want["darts"]["pieces"] >= 2 and want["metrics"]["limit_met"]
-    flatten_on_page(page, saddle, options, len(faces))
+    # the pattern's faces: the input's, those a smooth seam crosses split in three
+    assert len(want["planar_mesh"]["faces"]) >= len(faces)
+    flatten_on_page(page, saddle, options, len(want["planar_mesh"]["faces"]))
     assert page.get_by_test_id("metric-pieces").get_attribute("data-value") == str(
         want["darts"]["pieces"])
     assert page.get_by_test_id("metric-limit_met").inner_text() == "yes"
