@@ -162,21 +162,24 @@ def _stage_clock(acc: dict[str, float]):
 def _polish_steps(mesh: Mesh, uv: np.ndarray) -> dict[str, float]:
     """Microseconds of each step of one polish iteration at ``uv`` (median of 50)."""
     from flatten_core.release import kernels
-    from flatten_core.release.metric import MetricRelease, _direction, _dot, _Memory
+    from flatten_core.release.metric import MetricRelease, _direction, _Memory
 
     obj = MetricRelease(mesh.vertices, mesh.faces)
     obj.max_strain = 1e3
     _, g = obj.evaluate(uv, 1e-3)
     pairs = _Memory(len(uv))
     rng = np.random.default_rng(0)
+    k = obj._spring.matrix
     for _ in range(10):
         a = rng.normal(size=uv.shape)
-        pairs.add(a, 2.0 * a, _dot(a, 2.0 * a))
-    d = _direction(g, pairs, obj)
+        a[obj._spring.pin] = 0.0
+        pairs.offer(uv + a, uv, g + 2.0 * a, g, k)
+    d, _ = _direction(g, pairs, obj)
+    rhs, solve, _ = obj._preconditioner()
     guarded = np.ones(mesh.n_faces, dtype=bool)
     steps = {"value": lambda: obj.evaluate(uv, 1e-3, gradient=False),
              "gradient": lambda: obj.gradient(uv, 1e-3),
-             "preconditioner solve": lambda: obj.precondition(g),
+             "preconditioner solve": solve,
              "direction (all of it)": lambda: _direction(g, pairs, obj),
              "flip-free bound": lambda: kernels.flip_free_bound(uv, d, obj.faces, guarded,
                                                                 1.25)}
@@ -242,7 +245,8 @@ def stage_table() -> list[str]:
     lines += ["", "One polish iteration, step by step (microseconds, median of 50, at the "
               "default's pattern): an iteration evaluates the value once per line-search "
               "trial (one to three), the gradient once, and the direction once (the "
-              "preconditioner's solve, a product with its matrix, the L-BFGS loops).", "",
+              "preconditioner's solve in place and the L-BFGS loops; the product with its "
+              "matrix is in the update of the memory, once an iteration).", "",
               "| mesh | faces | " + " | ".join(steps_rows[0][2]) + " |",
               "|---|---:|" + "---:|" * len(steps_rows[0][2])]
     for name, faces, st in steps_rows:

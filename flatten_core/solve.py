@@ -518,6 +518,13 @@ class _CvxoptCholesky:
         self._cholmod.solve(self._factor, x)
         return np.asarray(x).reshape(b.shape)  # a view of cvxopt's buffer: no copy
 
+    def in_place(self, columns: int):
+        """A right-hand side ``(n, columns)`` (column-major: a view of a cvxopt matrix)
+        and a function that solves in it, CHOLMOD writing the solution over it."""
+        buffer = self._cvxopt.matrix(0.0, (self._shape[0], columns))
+        solve, factor = self._cholmod.solve, self._factor
+        return np.asarray(buffer), lambda: solve(factor, buffer)
+
 
 class Factorization:
     """A square sparse matrix factorised once; :meth:`solve` takes any ``(n,)`` or ``(n, k)``.
@@ -713,6 +720,21 @@ class Factorization:
         self.residual = rel
         return x
 
+
+    def in_place(self, columns: int):
+        """``(rhs, solve)``: a right-hand side ``(n, columns)`` float64 array and a function
+        that overwrites it with ``matrix^-1 rhs`` (no residual check, as ``solve(...,
+        check=False)``). For a preconditioner applied every iteration of a small system:
+        the cvxopt backend then solves in the buffer itself, with none of :meth:`solve`'s
+        conversions and copies. Real matrices only."""
+        if self.backend == "cvxopt" and self._factor is not None and not self.is_complex:
+            return self._factor.in_place(columns)
+        rhs = np.zeros((self._matrix.shape[0], columns))
+
+        def solve() -> None:
+            rhs[...] = self._solve(rhs)
+
+        return rhs, solve
 
     def _residual(self, b: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``b - A x``, in the product's own buffer (one temporary fewer beside the

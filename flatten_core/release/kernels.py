@@ -18,8 +18,10 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["metric_sums", "metric_gradient", "metric_sums_gradient", "flip_free_bound",
-           "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "jacobians",
+__all__ = ["metric_sums", "metric_gradient", "metric_sums_gradient", "combine_gradient",
+           "flip_free_bound",
+           "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "lbfgs_pair",
+           "trial_step", "jacobians",
            "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "warm"]
 
 
@@ -79,13 +81,36 @@ def metric_sums(uv, faces, areas, lengths, delta, barrier_ratio, max_strain):  #
     return es, ec, bar, xes, xec, sbar, 1.0
 
 
+@njit(cache=True, fastmath=False, inline="always")
+def _area_gradient(g, part, ga, i0, i1, i2, x0, y0, x1, y1, x2, y2):  # pragma: no cover
+    """``g[part] += ga * d area / d uv`` (d area / d corner i = 0.5 perp(p[i+2] - p[i+1]))."""
+    g[part, i0, 0] += -0.5 * ga * (y2 - y1)
+    g[part, i0, 1] += 0.5 * ga * (x2 - x1)
+    g[part, i1, 0] += -0.5 * ga * (y0 - y2)
+    g[part, i1, 1] += 0.5 * ga * (x0 - x2)
+    g[part, i2, 0] += -0.5 * ga * (y1 - y0)
+    g[part, i2, 1] += 0.5 * ga * (x1 - x0)
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _edge_gradient(g, part, c, ia, ib, ex, ey):  # pragma: no cover
+    """``g[part] += c * (e at ib, -e at ia)``: ``c`` times the gradient of the length of
+    the edge ``e = uv[ib] - uv[ia]``, times its length."""
+    g[part, ib, 0] += c * ex
+    g[part, ib, 1] += c * ey
+    g[part, ia, 0] -= c * ex
+    g[part, ia, 1] -= c * ey
+
+
 @njit(cache=True, fastmath=False)
 def metric_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_strain,
                     wa, wl, wb, ws):  # pragma: no cover
-    """(n, 2) gradient of ``wa * es_sum + wb * barrier_sum + wl * ec_sum + ws *
-    strain_barrier_sum`` (the sums of :func:`metric_sums`) at ``uv``."""
+    """(3, n, 2) gradients at ``uv`` of ``wa * es_sum``, ``wl * ec_sum`` and ``wb *
+    barrier_sum + ws * strain_barrier_sum`` (the sums of :func:`metric_sums`), apart: the
+    penalties' weights on the first two are known only once the sums are
+    (:func:`combine_gradient`)."""
     n = uv.shape[0]
-    g = np.zeros((n, 2))
+    g = np.zeros((3, n, 2))
     m = faces.shape[0]
     near_at = 0.1 * max_strain
     tiny = 1e-300
@@ -96,21 +121,15 @@ def metric_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_strain,
         x2, y2 = uv[i2, 0], uv[i2, 1]
         a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
         at = areas[t]
-        ga = 0.0
         if a > 0:
             da = a - at
             eps = delta * at
-            ga = wa * da / math.sqrt(da * da + eps * eps)
+            _area_gradient(g, 0, wa * da / math.sqrt(da * da + eps * eps), i0, i1, i2,
+                           x0, y0, x1, y1, x2, y2)
             r = a / at
             if r < barrier_ratio:
-                ga += wb * 2.0 * at * math.log(r / barrier_ratio) / a
-        if ga != 0.0:  # d area / d corner i = 0.5 * perp(p[i+2] - p[i+1])
-            g[i0, 0] += -0.5 * ga * (y2 - y1)
-            g[i0, 1] += 0.5 * ga * (x2 - x1)
-            g[i1, 0] += -0.5 * ga * (y0 - y2)
-            g[i1, 1] += 0.5 * ga * (x0 - x2)
-            g[i2, 0] += -0.5 * ga * (y1 - y0)
-            g[i2, 1] += 0.5 * ga * (x1 - x0)
+                _area_gradient(g, 2, wb * 2.0 * at * math.log(r / barrier_ratio) / a,
+                               i0, i1, i2, x0, y0, x1, y1, x2, y2)
         for k in range(3):
             if k == 0:
                 ia, ib, ex, ey = i0, i1, x1 - x0, y1 - y0
@@ -122,17 +141,14 @@ def metric_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_strain,
             l0 = lengths[t, k]
             dl = length - l0
             eps = delta * l0
-            dv = wl * dl / math.sqrt(dl * dl + eps * eps)
+            inv = 1.0 / max(length, tiny)
+            _edge_gradient(g, 1, wl * dl / math.sqrt(dl * dl + eps * eps) * inv, ia, ib, ex, ey)
             if max_strain > 0:
                 margin = max_strain - abs(dl) / l0
                 if 0 < margin < near_at:
                     s = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
-                    dv -= ws * 2.0 * math.log(margin / near_at) / margin * s
-            c = dv / max(length, tiny)
-            g[ib, 0] += c * ex
-            g[ib, 1] += c * ey
-            g[ia, 0] -= c * ex
-            g[ia, 1] -= c * ey
+                    _edge_gradient(g, 2, -ws * 2.0 * math.log(margin / near_at) / margin * s
+                                   * inv, ia, ib, ex, ey)
     return g
 
 
@@ -140,10 +156,11 @@ def metric_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_strain,
 def metric_sums_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_strain,
                          wa, wl, wb, ws):  # pragma: no cover
     """:func:`metric_sums` and :func:`metric_gradient` (weights ``wa, wl, wb, ws``) in one
-    pass, each bit-identical to its own kernel's; stops at the first edge past the cap
-    (``feasible`` 0: the sums and gradient are then partial, for no use)."""
+    pass, each bit-identical to its own kernel's (the gradient's three parts apart); stops
+    at the first edge past the cap (``feasible`` 0: the sums and gradient are then
+    partial, for no use)."""
     n = uv.shape[0]
-    g = np.zeros((n, 2))
+    g = np.zeros((3, n, 2))
     m = faces.shape[0]
     es = 0.0
     ec = 0.0
@@ -161,25 +178,18 @@ def metric_sums_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_st
         a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
         at = areas[t]
         xes += abs(abs(a) - at)
-        ga = 0.0
         if a > 0:
             da = a - at
             eps = delta * at
             root = math.sqrt(da * da + eps * eps)
             es += root - eps
-            ga = wa * da / root
+            _area_gradient(g, 0, wa * da / root, i0, i1, i2, x0, y0, x1, y1, x2, y2)
             r = a / at
             if r < barrier_ratio:
                 lg = math.log(r / barrier_ratio)
                 bar += at * lg * lg
-                ga += wb * 2.0 * at * lg / a
-        if ga != 0.0:
-            g[i0, 0] += -0.5 * ga * (y2 - y1)
-            g[i0, 1] += 0.5 * ga * (x2 - x1)
-            g[i1, 0] += -0.5 * ga * (y0 - y2)
-            g[i1, 1] += 0.5 * ga * (x0 - x2)
-            g[i2, 0] += -0.5 * ga * (y1 - y0)
-            g[i2, 1] += 0.5 * ga * (x1 - x0)
+                _area_gradient(g, 2, wb * 2.0 * at * lg / a, i0, i1, i2,
+                               x0, y0, x1, y1, x2, y2)
         for k in range(3):
             if k == 0:
                 ia, ib, ex, ey = i0, i1, x1 - x0, y1 - y0
@@ -194,7 +204,8 @@ def metric_sums_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_st
             root = math.sqrt(dl * dl + eps * eps)
             ec += root - eps
             xec += abs(dl)
-            dv = wl * dl / root
+            inv = 1.0 / max(length, tiny)
+            _edge_gradient(g, 1, wl * dl / root * inv, ia, ib, ex, ey)
             if max_strain > 0:
                 margin = max_strain - abs(dl) / l0
                 if margin <= 0:
@@ -203,13 +214,20 @@ def metric_sums_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_st
                     lm = math.log(margin / near_at)
                     sbar += l0 * lm * lm
                     sgn = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
-                    dv -= ws * 2.0 * lm / margin * sgn
-            c = dv / max(length, tiny)
-            g[ib, 0] += c * ex
-            g[ib, 1] += c * ey
-            g[ia, 0] -= c * ex
-            g[ia, 1] -= c * ey
+                    _edge_gradient(g, 2, -ws * 2.0 * lm / margin * sgn * inv, ia, ib, ex, ey)
     return es, ec, bar, xes, xec, sbar, 1.0, g
+
+
+@njit(cache=True, fastmath=False)
+def combine_gradient(g, a, c):  # pragma: no cover
+    """``a g[0] + c g[1] + g[2]`` of the (3, n, 2) parts of :func:`metric_gradient`, as a
+    new (n, 2) array."""
+    n = g.shape[1]
+    out = np.zeros((n, 2))
+    for i in range(n):
+        out[i, 0] = a * g[0, i, 0] + c * g[1, i, 0] + g[2, i, 0]
+        out[i, 1] = a * g[0, i, 1] + c * g[1, i, 1] + g[2, i, 1]
+    return out
 
 
 @njit(cache=True, fastmath=False)
@@ -267,12 +285,15 @@ def all_positive(uv, faces, guarded):  # pragma: no cover
 
 
 @njit(cache=True, fastmath=False)
-def lbfgs_first_loop(q, s, y, rho, order):  # pragma: no cover
-    """The first loop of L-BFGS's two-loop recursion, in place on ``q (n, 2)``: for the
-    pairs ``s[k], y[k] ((memory, n, 2))`` in ``order`` (newest first), ``a_k = rho_k
-    s_k.q``, ``q -= a_k y_k``; returns the ``a_k`` (by pair index)."""
+def lbfgs_first_loop(g, s, y, rho, order, free, rhs):  # pragma: no cover
+    """The first loop of L-BFGS's two-loop recursion on ``q = g (n, 2)``: for the pairs
+    ``s[k], y[k] ((slots, n, 2))`` in ``order`` (newest first), ``a_k = rho_k s_k.q``,
+    ``q -= a_k y_k``; writes the free rows of ``q`` to ``rhs (f, 2)`` (``rhs[k] =
+    q[free[k]]``, the preconditioner's right-hand side, any strides) and returns the
+    ``a_k`` (by slot)."""
     alphas = np.zeros(s.shape[0])
-    n = q.shape[0]
+    n = g.shape[0]
+    q = g.copy()
     for k in order:
         a = 0.0
         for i in range(n):
@@ -282,14 +303,23 @@ def lbfgs_first_loop(q, s, y, rho, order):  # pragma: no cover
         for i in range(n):
             q[i, 0] -= a * y[k, i, 0]
             q[i, 1] -= a * y[k, i, 1]
+    for k in range(free.shape[0]):
+        rhs[k, 0] = q[free[k], 0]
+        rhs[k, 1] = q[free[k], 1]
     return alphas
 
 
 @njit(cache=True, fastmath=False)
-def lbfgs_second_loop(r, s, y, rho, alphas, order):  # pragma: no cover
-    """The second loop, in place on ``r (n, 2)``: for the pairs in ``order`` (oldest
-    first), ``b = rho_k y_k.r``, ``r += (a_k - b) s_k``."""
-    n = r.shape[0]
+def lbfgs_second_loop(x, free, gamma, s, y, rho, alphas, order, g):  # pragma: no cover
+    """The second loop from ``r = gamma K^-1 q`` (``x (f, 2)``: the preconditioner's
+    solution on the ``free`` rows, any strides; the other rows 0): for the pairs in
+    ``order`` (oldest first), ``b = rho_k y_k.r``, ``r += (a_k - b) s_k``. Returns the
+    direction ``d = -r (n, 2)`` and the slope ``g.d``."""
+    n = g.shape[0]
+    r = np.zeros((n, 2))
+    for k in range(free.shape[0]):
+        r[free[k], 0] = gamma * x[k, 0]
+        r[free[k], 1] = gamma * x[k, 1]
     for k in order:
         b = 0.0
         for i in range(n):
@@ -298,6 +328,51 @@ def lbfgs_second_loop(r, s, y, rho, alphas, order):  # pragma: no cover
         for i in range(n):
             r[i, 0] += b * s[k, i, 0]
             r[i, 1] += b * s[k, i, 1]
+    slope = 0.0
+    for i in range(n):
+        r[i, 0] = -r[i, 0]
+        r[i, 1] = -r[i, 1]
+        slope += g[i, 0] * r[i, 0] + g[i, 1] * r[i, 1]
+    return r, slope
+
+
+@njit(cache=True, fastmath=False)
+def lbfgs_pair(new, uv, new_g, g, s, y, slot, indptr, indices, data):  # pragma: no cover
+    """Writes the step ``s[slot] = new - uv`` and the gradient change ``y[slot] = new_g -
+    g`` (all (n, 2)); returns ``s.y``, ``y.y`` and ``s.K s`` (``K``: an (n, n) CSR
+    matrix ``indptr, indices, data``)."""
+    n = uv.shape[0]
+    sy = 0.0
+    yy = 0.0
+    for i in range(n):
+        s0 = new[i, 0] - uv[i, 0]
+        s1 = new[i, 1] - uv[i, 1]
+        y0 = new_g[i, 0] - g[i, 0]
+        y1 = new_g[i, 1] - g[i, 1]
+        s[slot, i, 0], s[slot, i, 1] = s0, s1
+        y[slot, i, 0], y[slot, i, 1] = y0, y1
+        sy += s0 * y0 + s1 * y1
+        yy += y0 * y0 + y1 * y1
+    sks = 0.0
+    for i in range(n):
+        k0 = 0.0
+        k1 = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            j = indices[p]
+            k0 += data[p] * s[slot, j, 0]
+            k1 += data[p] * s[slot, j, 1]
+        sks += s[slot, i, 0] * k0 + s[slot, i, 1] * k1
+    return sy, yy, sks
+
+
+@njit(cache=True, fastmath=False)
+def trial_step(uv, d, t, faces, guarded):  # pragma: no cover
+    """``uv + t d`` (all (n, 2)) and whether every guarded face of it is positive."""
+    new = np.zeros_like(uv)
+    for i in range(uv.shape[0]):
+        new[i, 0] = uv[i, 0] + t * d[i, 0]
+        new[i, 1] = uv[i, 1] + t * d[i, 1]
+    return new, all_positive(new, faces, guarded)
 
 
 @njit(cache=True, fastmath=False)
@@ -436,13 +511,20 @@ def warm() -> None:
     guarded = np.ones(1, dtype=np.bool_)
     metric_sums(uv, faces, areas, lengths, 1e-3, 0.2, 1.0)
     metric_gradient(uv, faces, areas, lengths, 1e-3, 0.2, 1.0, 1.0, 1.0, 1.0, 1.0)
-    metric_sums_gradient(uv, faces, areas, lengths, 1e-3, 0.2, 1.0, 1.0, 1.0, 1.0, 1.0)
+    g = metric_sums_gradient(uv, faces, areas, lengths, 1e-3, 0.2, 1.0, 1.0, 1.0, 1.0, 1.0)[-1]
+    combine_gradient(g, 1.0, 1.0)
     flip_free_bound(uv, uv, faces, guarded, 1.25)
     all_positive(uv, faces, guarded)
     pairs = np.zeros((2, 3, 2))
     order = np.array([1, 0], dtype=np.int64)
-    alphas = lbfgs_first_loop(uv.copy(), pairs, pairs, np.ones(2), order)
-    lbfgs_second_loop(uv.copy(), pairs, pairs, np.ones(2), alphas, order)
+    free = np.arange(1, 3)
+    x = np.zeros((3, 2), order="F")[1:]
+    alphas = lbfgs_first_loop(uv, pairs, pairs, np.ones(2), order, free, x)
+    lbfgs_second_loop(x, free, 1.0, pairs, pairs, np.ones(2), alphas, order, uv)
+    lbfgs_second_loop(np.zeros((2, 2)), free, 1.0, pairs, pairs, np.ones(2), alphas, order, uv)
+    lbfgs_first_loop(uv, pairs, pairs, np.ones(2), order, free, np.zeros((2, 2)))
+    lbfgs_pair(uv, uv, uv, uv, pairs, pairs, 0, np.arange(4), np.arange(3), np.ones(3))
+    trial_step(uv, uv, 0.5, faces, guarded)
     grads = np.zeros((1, 3, 2))
     jacobians(uv, faces, grads)
     symmetric_dirichlet_energy(uv, faces, grads, areas)

@@ -124,7 +124,7 @@ class MetricRelease:
         self.scaffold: Scaffold | None = None
         self.terms: tuple = ()
         self._weights: tuple[float, float] | None = None
-        self._presumed = (self.area_weight, 1.0)  # :meth:`evaluate_fused`'s weights
+        self._solver = None  # :meth:`_preconditioner`'s, made on first use
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
         """The exact (unsmoothed) E_S and E_C of ``uv : (n, 2)``."""
@@ -158,28 +158,21 @@ class MetricRelease:
     def evaluate_fused(self, uv: np.ndarray, delta: float,
                        ) -> tuple[float, np.ndarray | None]:
         """:meth:`evaluate` with the gradient, in one compiled pass
-        (:func:`.kernels.metric_sums_gradient`) on the penalty weights of the last feasible
-        evaluation; a second pass for the gradient only where the weights changed, so the
-        result is the same as :meth:`evaluate`'s to the bit."""
+        (:func:`.kernels.metric_sums_gradient`); the gradient's parts come apart and take
+        the penalty weights once the sums are known, so the result is :meth:`evaluate`'s
+        to the bit and no second pass is needed."""
         from . import kernels
 
         uv = np.ascontiguousarray(uv, dtype=np.float64)
         cap = -1.0 if self.max_strain is None else self.max_strain
-        ws, wc = self._presumed
-        *sums, grad = kernels.metric_sums_gradient(
+        *sums, parts = kernels.metric_sums_gradient(
             uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap,
-            ws / self.total_area, wc / self.total_length, 1.0 / self.total_area,
+            1.0 / self.total_area, 1.0 / self.total_length, 1.0 / self.total_area,
             1.0 / self.total_length)
         value = self._finish(uv, tuple(sums))
         if not np.isfinite(value):
             return value, None
-        if self._weights != (ws, wc):
-            return value, self.gradient(uv, delta)
-        if self.scaffold is not None:
-            grad += self.scaffold.gradient(uv)
-        for term in self.terms:
-            grad += term.gradient(uv)
-        return value, grad
+        return value, self._combine(uv, parts)
 
     def _finish(self, uv: np.ndarray, sums: tuple) -> float:
         """The objective from the kernels' sums at ``uv`` (``inf`` past the strain cap or
@@ -210,7 +203,7 @@ class MetricRelease:
                 return np.inf
         for term in self.terms:
             value += term.energy(uv)
-        self._weights = self._presumed = (ws, wc)
+        self._weights = (ws, wc)
         return value
 
     def gradient(self, uv: np.ndarray, delta: float) -> np.ndarray:
@@ -219,33 +212,45 @@ class MetricRelease:
         and only the accepted one's gradient)."""
         from . import kernels
 
-        ws, wc = self._weights
+        uv = np.ascontiguousarray(uv, dtype=np.float64)
         cap = -1.0 if self.max_strain is None else self.max_strain
-        grad = kernels.metric_gradient(
-            np.ascontiguousarray(uv, dtype=np.float64), self.faces, self.areas,
-            self.lengths, delta, BARRIER_RATIO, cap, ws / self.total_area,
-            wc / self.total_length, 1.0 / self.total_area, 1.0 / self.total_length)
+        parts = kernels.metric_gradient(
+            uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap,
+            1.0 / self.total_area, 1.0 / self.total_length, 1.0 / self.total_area,
+            1.0 / self.total_length)
+        return self._combine(uv, parts)
+
+    def _combine(self, uv: np.ndarray, parts: np.ndarray) -> np.ndarray:
+        """The gradient from the kernels' ``(3, n, 2)`` parts (E_S's, E_C's, the
+        barriers') on the last feasible evaluation's penalty weights, plus the scaffold's
+        and the further terms'."""
+        from . import kernels
+
+        ws, wc = self._weights
+        grad = kernels.combine_gradient(parts, ws, wc)
         if self.scaffold is not None:
             grad += self.scaffold.gradient(uv)
         for term in self.terms:
             grad += term.gradient(uv)
         return grad
 
-    def stiffness_norm(self, s: np.ndarray) -> float:
-        """``s . K s`` for ``s : (n, 2)``, K the spring Laplacian with the pin held."""
-        k = self._spring
-        x = s[1:] if k.pin == 0 else s[k.free]  # (a view where the pin is vertex 0)
-        return _dot(x, k.factor.matvec(x))
-
     def precondition(self, g: np.ndarray) -> np.ndarray:
         """``K^-1 g`` for ``g : (n, 2)``, K the spring Laplacian with the pin held."""
+        rhs, solve, free = self._preconditioner()
+        rhs[...] = g[free]
+        solve()
         out = np.zeros_like(g)
-        s = self._spring
-        if s.pin == 0:  # the free vertices are the rest: a view, no gather
-            out[1:] = s.factor.solve(np.ascontiguousarray(g[1:]), check=False)
-        else:
-            out[s.free] = s.factor.solve(np.ascontiguousarray(g[s.free]), check=False)
+        out[free] = rhs
         return out
+
+    def _preconditioner(self):
+        """``(rhs, solve, free)``: the spring factor's right-hand side on the free vertices
+        ``free`` ((f,) int64), solved in place by ``solve()``
+        (:meth:`~flatten_core.solve.Factorization.in_place`), made on first use."""
+        if self._solver is None:
+            s = self._spring
+            self._solver = (*s.factor.in_place(2), np.ascontiguousarray(s.free, dtype=np.int64))
+        return self._solver
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
@@ -255,44 +260,59 @@ def _dot(a: np.ndarray, b: np.ndarray) -> float:
 
 
 class _Memory:
-    """The last ``MEMORY`` L-BFGS pairs ``(s, y)`` of an ``(n, 2)`` problem, in a ring."""
+    """The last ``MEMORY`` L-BFGS pairs ``(s, y)`` of an ``(n, 2)`` problem, in a ring of
+    ``MEMORY + 1`` slots: the one not in use (:attr:`spare`) takes the next pair before
+    it is known to be kept (:meth:`offer`)."""
 
     def __init__(self, n: int) -> None:
-        self.s = np.zeros((MEMORY, n, 2))
-        self.y = np.zeros((MEMORY, n, 2))
-        self.rho = np.zeros(MEMORY)
+        self.s = np.zeros((MEMORY + 1, n, 2))
+        self.y = np.zeros((MEMORY + 1, n, 2))
+        self.rho = np.zeros(MEMORY + 1)
+        self.sks = np.zeros(MEMORY + 1)  # s.Ks of each pair, K the spring Laplacian
         self.order: list[int] = []  # slots, oldest first
+        self.spare = 0
 
     def __bool__(self) -> bool:
         return bool(self.order)
 
     def clear(self) -> None:
         self.order.clear()
+        self.spare = 0
 
-    def add(self, s: np.ndarray, y: np.ndarray, sy: float) -> None:
-        slot = self.order.pop(0) if len(self.order) == MEMORY else len(self.order)
-        self.s[slot], self.y[slot], self.rho[slot] = s, y, 1.0 / sy
+    def offer(self, new: np.ndarray, uv: np.ndarray, new_g: np.ndarray, g: np.ndarray,
+              matrix) -> None:
+        """Keep the step ``new - uv`` and gradient change ``new_g - g`` (all (n, 2)) when
+        their curvature ``s.y`` is positive enough (``matrix``: K, (n, n) CSR)."""
+        from . import kernels
+
+        slot = self.spare
+        sy, yy, sks = kernels.lbfgs_pair(new, uv, new_g, g, self.s, self.y, slot,
+                                         matrix.indptr, matrix.indices, matrix.data)
+        if not sy > 1e-12 * yy:
+            return
+        self.rho[slot], self.sks[slot] = 1.0 / sy, sks
         self.order.append(slot)
-
-    def newest(self) -> tuple[np.ndarray, np.ndarray]:
-        k = self.order[-1]
-        return self.s[k], self.y[k]
+        self.spare = self.order.pop(0) if len(self.order) > MEMORY else len(self.order)
 
 
-def _direction(g: np.ndarray, pairs: _Memory, objective: MetricRelease) -> np.ndarray:
+def _direction(g: np.ndarray, pairs: _Memory, objective: MetricRelease,
+               ) -> tuple[np.ndarray, float]:
     """L-BFGS two-loop recursion with the spring Laplacian as the initial inverse Hessian
-    (the loops compiled: :func:`.kernels.lbfgs_first_loop`)."""
+    (the loops compiled: :func:`.kernels.lbfgs_first_loop`); returns the direction
+    ``(n, 2)`` and its slope ``g.d``."""
     from . import kernels
 
-    q = np.array(g, dtype=np.float64, order="C", copy=True)
+    rhs, solve, free = objective._preconditioner()
     newest_first = np.array(pairs.order[::-1], dtype=np.int64)
-    alphas = kernels.lbfgs_first_loop(q, pairs.s, pairs.y, pairs.rho, newest_first)
-    r = np.ascontiguousarray(objective.precondition(q))
+    alphas = kernels.lbfgs_first_loop(g, pairs.s, pairs.y, pairs.rho, newest_first, free,
+                                      rhs)
+    solve()
+    gamma = 1.0
     if pairs:  # H0 = gamma K^-1, gamma = s.Ks / s.y (exact if the Hessian is c K): no solve
-        s, y = pairs.newest()
-        r *= objective.stiffness_norm(s) / _dot(s, y)
-    kernels.lbfgs_second_loop(r, pairs.s, pairs.y, pairs.rho, alphas, newest_first[::-1].copy())
-    return -r
+        k = pairs.order[-1]
+        gamma = pairs.sks[k] * pairs.rho[k]
+    return kernels.lbfgs_second_loop(rhs, free, gamma, pairs.s, pairs.y, pairs.rho, alphas,
+                                     newest_first[::-1].copy(), g)
 
 
 def worst_strain(objective: MetricRelease, uv: np.ndarray) -> float:
@@ -362,6 +382,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
     stop = "exact" if energies[0] <= EXACT_ERRORS else "tolerance"
     start_uv = uv
     fuse = True  # whether the last iteration took its first trial step
+    stiffness = objective._spring.matrix  # K, for the L-BFGS scaling (pin rows: s is 0)
     for delta in smoothing if stop != "exact" else ():
         objective.bounds = None
         if keep == "dominant":  # hold both smoothed errors under the start's
@@ -393,11 +414,11 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 if g is None:  # the scaffold cannot hold this map (round-off)
                     stop = "flip_guard"
                     break
-            d = _direction(g, pairs, objective)
-            slope = _dot(g, d)
+            d, slope = _direction(g, pairs, objective)
             if not pairs or slope >= 0:  # first step, or memory lost descent: scaled K^-1 g
-                pairs.clear()
-                d = -objective.precondition(g)
+                if pairs:
+                    pairs.clear()
+                    d, slope = _direction(g, pairs, objective)
                 d *= 1e-2 * scale / max(float(np.abs(d).max()), np.finfo(float).tiny)
                 slope = _dot(g, d)
             if slope >= 0:  # zero gradient
@@ -410,9 +431,8 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 bound = min(bound, outer)
             t = safe_step(bound)
             for trial in range(40):
-                new = uv + t * d
-                if kernels.all_positive(new, faces, guarded) and (
-                        admissible is None or admissible(new)):
+                new, positive = kernels.trial_step(uv, d, t, faces, guarded)
+                if positive and (admissible is None or admissible(new)):
                     # the gradient in the same pass, while first steps keep being taken
                     fused = fuse and trial == 0
                     new_value, new_g = (objective.evaluate_fused(new, delta) if fused else
@@ -430,10 +450,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
             since += 1
             budget.spend("polish")
             min_step = min(min_step, t)
-            s, y = new - uv, new_g - g
-            sy = _dot(s, y)
-            if sy > 1e-12 * _dot(y, y):
-                pairs.add(s, y, sy)
+            pairs.offer(new, uv, new_g, g, stiffness)
             uv, value, g = new, new_value, new_g
             history.append(value)
             es, ec = objective.exact  # of ``new``, the line search's last evaluation

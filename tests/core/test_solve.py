@@ -106,6 +106,21 @@ def test_factorization_reused_for_new_rhs(backend):
         assert _rel_residual(a, x, b) <= 1e-10
 
 
+@pytest.mark.parametrize("backend", SYMMETRIC)
+def test_factorization_in_place_solves_in_its_buffer_as_solve_does(backend):
+    """The preconditioner's path: the solution written over the buffer, each call anew,
+    the same numbers as :meth:`Factorization.solve` without the check."""
+    a, rhs = _spd()
+    fac = Factorization(a, symmetric=True, backend=backend)
+    buffer, solve = fac.in_place(2)
+    assert buffer.shape == rhs.shape and buffer.dtype == np.float64
+    for b in (rhs, np.random.default_rng(5).standard_normal(rhs.shape)):
+        buffer[...] = b
+        solve()
+        assert np.array_equal(buffer, fac.solve(b, check=False))
+        assert _rel_residual(a, buffer, b) <= 1e-10
+
+
 def test_factorization_nonsymmetric_superlu_residual_small():
     v, f, lap, loop = _interior_system("mean_value", jitter=0.3)
     free = np.setdiff1d(np.arange(len(v)), loop)
