@@ -127,8 +127,15 @@ class MetricRelease:
         self._solver = None  # :meth:`_preconditioner`'s, made on first use
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
-        """The exact (unsmoothed) E_S and E_C of ``uv : (n, 2)``."""
-        return self.exact_errors(self.vertices, self.faces, uv)
+        """The exact (unsmoothed) E_S and E_C of ``uv : (n, 2)``, as :meth:`exact_errors`
+        to round-off, from the compiled pass's exact sums (:func:`.kernels.metric_sums`
+        without the strain cap): the same sums :attr:`exact` holds after an evaluation."""
+        from . import kernels
+
+        sums = kernels.metric_sums(np.ascontiguousarray(uv, dtype=np.float64), self.faces,
+                                   self.areas, self.lengths, SMOOTHING[-1], BARRIER_RATIO,
+                                   -1.0)
+        return sums[3] / self.total_area, sums[4] / self.total_length
 
     @staticmethod
     def exact_errors(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
@@ -393,7 +400,8 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
         scaffold = objective.scaffold
         since = SCAFFOLD_REBUILD  # iterations since the scaffold was rebuilt
         # with a scaffold, the first iteration rebuilds it and evaluates again
-        value, g = objective.evaluate(uv, delta, gradient=scaffold is None)
+        value, g = (objective.evaluate_fused(uv, delta) if scaffold is None else
+                    objective.evaluate(uv, delta, gradient=False))
         history = [value]
         while True:
             out = budget.exhausted()
