@@ -1,6 +1,7 @@
-"""Compiled per-face loops of the releases (numba): for the metric polish one pass for the
-objective's sums, one for its gradient, one for both (a trial step the line search is
-likely to take), one for the flip-free step bound; for the
+"""Compiled per-face loops of the releases (numba): for the metric polish one pass over the
+unique edges and the faces for the objective's sums, one for its gradient with them or
+without (a trial step the line search is likely to take), the flip-free step bound, the
+trial step and the L-BFGS recursion's loops and memory update; for the
 symmetric Dirichlet release the Jacobians, the energy and SLIM's proxy; for the springs
 their energy and local step.
 
@@ -18,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["metric_sums", "metric_gradient", "metric_sums_gradient", "combine_gradient",
+__all__ = ["metric_sums", "metric_sums_gradient", "combine_gradient",
            "flip_free_bound",
            "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "lbfgs_pair",
            "trial_step", "jacobians",
@@ -26,13 +27,15 @@ __all__ = ["metric_sums", "metric_gradient", "metric_sums_gradient", "combine_gr
 
 
 @njit(cache=True, fastmath=False)
-def metric_sums(uv, faces, areas, lengths, delta, barrier_ratio, max_strain):  # pragma: no cover
-    """Sums over the faces of ``uv (n, 2)``: ``(es, ec, barrier, exact_es, exact_ec,
-    strain_barrier, feasible)``, each un-normalised (divide by the total area or length);
-    ``max_strain <= 0`` means no strain cap; ``feasible`` is 0 when an edge is past the cap
-    (the sums then stop there).
+def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
+                max_strain):  # pragma: no cover
+    """Sums over the faces and the edges of ``uv (n, 2)``: ``(es, ec, barrier, exact_es,
+    exact_ec, strain_barrier, feasible)``, each un-normalised (divide by the total area or
+    length). The edge terms run over the unique ``edges (k, 2)``, each with its rest
+    length ``rest (k,)`` and weighted by ``mult (k,)``, the faces that have it (E_C counts
+    each triangle's three edges: an inner edge twice). ``max_strain <= 0`` means no strain
+    cap; ``feasible`` is 0 when an edge is past the cap (the sums then stop there).
     """
-    m = faces.shape[0]
     es = 0.0
     ec = 0.0
     bar = 0.0
@@ -40,12 +43,26 @@ def metric_sums(uv, faces, areas, lengths, delta, barrier_ratio, max_strain):  #
     xec = 0.0
     sbar = 0.0
     near_at = 0.1 * max_strain
-    for t in range(m):
+    for e in range(edges.shape[0]):
+        ia, ib = edges[e, 0], edges[e, 1]
+        ex, ey = uv[ib, 0] - uv[ia, 0], uv[ib, 1] - uv[ia, 1]
+        l0 = rest[e]
+        w = mult[e]
+        dl = math.sqrt(ex * ex + ey * ey) - l0
+        eps = delta * l0
+        ec += w * (math.sqrt(dl * dl + eps * eps) - eps)
+        xec += w * abs(dl)
+        if max_strain > 0:
+            margin = max_strain - abs(dl) / l0
+            if margin <= 0:  # infeasible: the partial sums are for no use
+                return es, ec, bar, xes, xec, sbar, 0.0
+            if margin < near_at:
+                lm = math.log(margin / near_at)
+                sbar += w * l0 * lm * lm
+    for t in range(faces.shape[0]):
         i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
         x0, y0 = uv[i0, 0], uv[i0, 1]
-        x1, y1 = uv[i1, 0], uv[i1, 1]
-        x2, y2 = uv[i2, 0], uv[i2, 1]
-        a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
+        a = 0.5 * ((uv[i1, 0] - x0) * (uv[i2, 1] - y0) - (uv[i1, 1] - y0) * (uv[i2, 0] - x0))
         at = areas[t]
         xes += abs(abs(a) - at)
         if a > 0:
@@ -53,31 +70,9 @@ def metric_sums(uv, faces, areas, lengths, delta, barrier_ratio, max_strain):  #
             eps = delta * at
             es += math.sqrt(da * da + eps * eps) - eps
             r = a / at
-        else:
-            r = 1.0
-        if r < barrier_ratio:
-            lg = math.log(r / barrier_ratio)
-            bar += at * lg * lg
-        for k in range(3):
-            if k == 0:
-                ex, ey = x1 - x0, y1 - y0
-            elif k == 1:
-                ex, ey = x2 - x1, y2 - y1
-            else:
-                ex, ey = x0 - x2, y0 - y2
-            length = math.sqrt(ex * ex + ey * ey)
-            l0 = lengths[t, k]
-            dl = length - l0
-            eps = delta * l0
-            ec += math.sqrt(dl * dl + eps * eps) - eps
-            xec += abs(dl)
-            if max_strain > 0:
-                margin = max_strain - abs(dl) / l0
-                if margin <= 0:  # infeasible: the partial sums are for no use
-                    return es, ec, bar, xes, xec, sbar, 0.0
-                if margin < near_at:
-                    lm = math.log(margin / near_at)
-                    sbar += l0 * lm * lm
+            if r < barrier_ratio:
+                lg = math.log(r / barrier_ratio)
+                bar += at * lg * lg
     return es, ec, bar, xes, xec, sbar, 1.0
 
 
@@ -103,65 +98,15 @@ def _edge_gradient(g, part, c, ia, ib, ex, ey):  # pragma: no cover
 
 
 @njit(cache=True, fastmath=False)
-def metric_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_strain,
-                    wa, wl, wb, ws):  # pragma: no cover
-    """(3, n, 2) gradients at ``uv`` of ``wa * es_sum``, ``wl * ec_sum`` and ``wb *
-    barrier_sum + ws * strain_barrier_sum`` (the sums of :func:`metric_sums`), apart: the
-    penalties' weights on the first two are known only once the sums are
-    (:func:`combine_gradient`)."""
-    n = uv.shape[0]
-    g = np.zeros((3, n, 2))
-    m = faces.shape[0]
-    near_at = 0.1 * max_strain
-    tiny = 1e-300
-    for t in range(m):
-        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
-        x0, y0 = uv[i0, 0], uv[i0, 1]
-        x1, y1 = uv[i1, 0], uv[i1, 1]
-        x2, y2 = uv[i2, 0], uv[i2, 1]
-        a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
-        at = areas[t]
-        if a > 0:
-            da = a - at
-            eps = delta * at
-            _area_gradient(g, 0, wa * da / math.sqrt(da * da + eps * eps), i0, i1, i2,
-                           x0, y0, x1, y1, x2, y2)
-            r = a / at
-            if r < barrier_ratio:
-                _area_gradient(g, 2, wb * 2.0 * at * math.log(r / barrier_ratio) / a,
-                               i0, i1, i2, x0, y0, x1, y1, x2, y2)
-        for k in range(3):
-            if k == 0:
-                ia, ib, ex, ey = i0, i1, x1 - x0, y1 - y0
-            elif k == 1:
-                ia, ib, ex, ey = i1, i2, x2 - x1, y2 - y1
-            else:
-                ia, ib, ex, ey = i2, i0, x0 - x2, y0 - y2
-            length = math.sqrt(ex * ex + ey * ey)
-            l0 = lengths[t, k]
-            dl = length - l0
-            eps = delta * l0
-            inv = 1.0 / max(length, tiny)
-            _edge_gradient(g, 1, wl * dl / math.sqrt(dl * dl + eps * eps) * inv, ia, ib, ex, ey)
-            if max_strain > 0:
-                margin = max_strain - abs(dl) / l0
-                if 0 < margin < near_at:
-                    s = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
-                    _edge_gradient(g, 2, -ws * 2.0 * math.log(margin / near_at) / margin * s
-                                   * inv, ia, ib, ex, ey)
-    return g
-
-
-@njit(cache=True, fastmath=False)
-def metric_sums_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_strain,
-                         wa, wl, wb, ws):  # pragma: no cover
-    """:func:`metric_sums` and :func:`metric_gradient` (weights ``wa, wl, wb, ws``) in one
-    pass, each bit-identical to its own kernel's (the gradient's three parts apart); stops
-    at the first edge past the cap (``feasible`` 0: the sums and gradient are then
-    partial, for no use)."""
-    n = uv.shape[0]
-    g = np.zeros((3, n, 2))
-    m = faces.shape[0]
+def metric_sums_gradient(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
+                         max_strain, wa, wl, wb, ws, sums):  # pragma: no cover
+    """The sums of :func:`metric_sums` (when ``sums``; bit-identical to its) and the
+    (3, n, 2) gradients at ``uv`` of ``wa * es_sum``, ``wl * ec_sum`` and ``wb *
+    barrier_sum + ws * strain_barrier_sum``, apart: the penalties' weights on the first
+    two are known only once the sums are (:func:`combine_gradient`). Stops at the first
+    edge past the cap (``feasible`` 0: the sums and gradient are then partial, for no
+    use)."""
+    g = np.zeros((3, uv.shape[0], 2))
     es = 0.0
     ec = 0.0
     bar = 0.0
@@ -170,51 +115,53 @@ def metric_sums_gradient(uv, faces, areas, lengths, delta, barrier_ratio, max_st
     sbar = 0.0
     near_at = 0.1 * max_strain
     tiny = 1e-300
-    for t in range(m):
+    for e in range(edges.shape[0]):
+        ia, ib = edges[e, 0], edges[e, 1]
+        ex, ey = uv[ib, 0] - uv[ia, 0], uv[ib, 1] - uv[ia, 1]
+        l0 = rest[e]
+        w = mult[e]
+        length = math.sqrt(ex * ex + ey * ey)
+        dl = length - l0
+        eps = delta * l0
+        root = math.sqrt(dl * dl + eps * eps)
+        inv = w / max(length, tiny)
+        if sums:
+            ec += w * (root - eps)
+            xec += w * abs(dl)
+        _edge_gradient(g, 1, wl * dl / root * inv, ia, ib, ex, ey)
+        if max_strain > 0:
+            margin = max_strain - abs(dl) / l0
+            if margin <= 0:
+                return es, ec, bar, xes, xec, sbar, 0.0, g
+            if margin < near_at:
+                lm = math.log(margin / near_at)
+                if sums:
+                    sbar += w * l0 * lm * lm
+                sgn = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
+                _edge_gradient(g, 2, -ws * 2.0 * lm / margin * sgn * inv, ia, ib, ex, ey)
+    for t in range(faces.shape[0]):
         i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
         x0, y0 = uv[i0, 0], uv[i0, 1]
         x1, y1 = uv[i1, 0], uv[i1, 1]
         x2, y2 = uv[i2, 0], uv[i2, 1]
         a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
         at = areas[t]
-        xes += abs(abs(a) - at)
+        if sums:
+            xes += abs(abs(a) - at)
         if a > 0:
             da = a - at
             eps = delta * at
             root = math.sqrt(da * da + eps * eps)
-            es += root - eps
+            if sums:
+                es += root - eps
             _area_gradient(g, 0, wa * da / root, i0, i1, i2, x0, y0, x1, y1, x2, y2)
             r = a / at
             if r < barrier_ratio:
                 lg = math.log(r / barrier_ratio)
-                bar += at * lg * lg
+                if sums:
+                    bar += at * lg * lg
                 _area_gradient(g, 2, wb * 2.0 * at * lg / a, i0, i1, i2,
                                x0, y0, x1, y1, x2, y2)
-        for k in range(3):
-            if k == 0:
-                ia, ib, ex, ey = i0, i1, x1 - x0, y1 - y0
-            elif k == 1:
-                ia, ib, ex, ey = i1, i2, x2 - x1, y2 - y1
-            else:
-                ia, ib, ex, ey = i2, i0, x0 - x2, y0 - y2
-            length = math.sqrt(ex * ex + ey * ey)
-            l0 = lengths[t, k]
-            dl = length - l0
-            eps = delta * l0
-            root = math.sqrt(dl * dl + eps * eps)
-            ec += root - eps
-            xec += abs(dl)
-            inv = 1.0 / max(length, tiny)
-            _edge_gradient(g, 1, wl * dl / root * inv, ia, ib, ex, ey)
-            if max_strain > 0:
-                margin = max_strain - abs(dl) / l0
-                if margin <= 0:
-                    return es, ec, bar, xes, xec, sbar, 0.0, g
-                if margin < near_at:
-                    lm = math.log(margin / near_at)
-                    sbar += l0 * lm * lm
-                    sgn = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
-                    _edge_gradient(g, 2, -ws * 2.0 * lm / margin * sgn * inv, ia, ib, ex, ey)
     return es, ec, bar, xes, xec, sbar, 1.0, g
 
 
@@ -509,9 +456,11 @@ def warm() -> None:
     areas = np.array([0.5])
     lengths = np.ones((1, 3))
     guarded = np.ones(1, dtype=np.bool_)
-    metric_sums(uv, faces, areas, lengths, 1e-3, 0.2, 1.0)
-    metric_gradient(uv, faces, areas, lengths, 1e-3, 0.2, 1.0, 1.0, 1.0, 1.0, 1.0)
-    g = metric_sums_gradient(uv, faces, areas, lengths, 1e-3, 0.2, 1.0, 1.0, 1.0, 1.0, 1.0)[-1]
+    edges = np.array([[0, 1], [1, 2], [0, 2]], dtype=np.int64)
+    metric_sums(uv, faces, areas, edges, lengths[0], lengths[0], 1e-3, 0.2, 1.0)
+    for sums in (True, False):
+        g = metric_sums_gradient(uv, faces, areas, edges, lengths[0], lengths[0], 1e-3, 0.2,
+                                 1.0, 1.0, 1.0, 1.0, 1.0, sums)[-1]
     combine_gradient(g, 1.0, 1.0)
     flip_free_bound(uv, uv, faces, guarded, 1.25)
     all_positive(uv, faces, guarded)

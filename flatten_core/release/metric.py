@@ -23,6 +23,7 @@ import numpy as np
 
 from flatten_core import errors
 from flatten_core.mesh import triangle_areas
+from flatten_core.mesh.topology import edge_table
 from flatten_core.metrics import _triangle_edge_lengths, area_error, shape_error
 
 from .budget import Budget
@@ -117,6 +118,13 @@ class MetricRelease:
         self.lengths = np.ascontiguousarray(  # (m, 3), edge k from corner k to k + 1
             _triangle_edge_lengths(self.vertices, self.faces))
         self.total_length = float(self.lengths.sum())
+        # the unique edges, each with its rest length and the number of faces that have
+        # it: E_C's terms are each face's edges, the same for the faces that share one
+        table = edge_table(self.faces)
+        self.edges = np.ascontiguousarray(table.edges, dtype=np.int64)
+        self.edge_rest = np.ascontiguousarray(
+            self.lengths.reshape(-1)[table.half_edges_by_edge[table.edge_start]])
+        self.edge_faces = table.face_count.astype(np.float64)
         self._spring = spring if spring is not None else SpringRelease(self.vertices,
                                                                         self.faces, pin)
         self.bounds: tuple[float, float] | None = None
@@ -133,8 +141,8 @@ class MetricRelease:
         from . import kernels
 
         sums = kernels.metric_sums(np.ascontiguousarray(uv, dtype=np.float64), self.faces,
-                                   self.areas, self.lengths, SMOOTHING[-1], BARRIER_RATIO,
-                                   -1.0)
+                                   self.areas, self.edges, self.edge_rest, self.edge_faces,
+                                   SMOOTHING[-1], BARRIER_RATIO, -1.0)
         return sums[3] / self.total_area, sums[4] / self.total_length
 
     @staticmethod
@@ -150,14 +158,16 @@ class MetricRelease:
 
         Faces with signed area <= 0 (inverted by the start, never guarded) get neither
         area term nor barrier; the line search keeps all others positive. One compiled
-        pass over the faces for the value, one for the gradient (:mod:`.kernels`).
+        pass over the edges and faces for the value, one for the gradient
+        (:mod:`.kernels`).
         """
         from . import kernels
 
         uv = np.ascontiguousarray(uv, dtype=np.float64)
         cap = -1.0 if self.max_strain is None else self.max_strain
         value = self._finish(uv, kernels.metric_sums(
-            uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap))
+            uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces, delta,
+            BARRIER_RATIO, cap))
         if not gradient or not np.isfinite(value):
             return value, None
         return value, self.gradient(uv, delta)
@@ -168,14 +178,8 @@ class MetricRelease:
         (:func:`.kernels.metric_sums_gradient`); the gradient's parts come apart and take
         the penalty weights once the sums are known, so the result is :meth:`evaluate`'s
         to the bit and no second pass is needed."""
-        from . import kernels
-
         uv = np.ascontiguousarray(uv, dtype=np.float64)
-        cap = -1.0 if self.max_strain is None else self.max_strain
-        *sums, parts = kernels.metric_sums_gradient(
-            uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap,
-            1.0 / self.total_area, 1.0 / self.total_length, 1.0 / self.total_area,
-            1.0 / self.total_length)
+        *sums, parts = self._pass(uv, delta, True)
         value = self._finish(uv, tuple(sums))
         if not np.isfinite(value):
             return value, None
@@ -217,15 +221,18 @@ class MetricRelease:
         """The ``(n, 2)`` gradient at ``uv``, which the last :meth:`evaluate` (feasible)
         was of: its penalty weights are reused (a line search evaluates its trials' values
         and only the accepted one's gradient)."""
+        uv = np.ascontiguousarray(uv, dtype=np.float64)
+        return self._combine(uv, self._pass(uv, delta, False)[-1])
+
+    def _pass(self, uv: np.ndarray, delta: float, sums: bool) -> tuple:
+        """:func:`.kernels.metric_sums_gradient` at ``uv`` (its sums when ``sums``)."""
         from . import kernels
 
-        uv = np.ascontiguousarray(uv, dtype=np.float64)
         cap = -1.0 if self.max_strain is None else self.max_strain
-        parts = kernels.metric_gradient(
-            uv, self.faces, self.areas, self.lengths, delta, BARRIER_RATIO, cap,
-            1.0 / self.total_area, 1.0 / self.total_length, 1.0 / self.total_area,
-            1.0 / self.total_length)
-        return self._combine(uv, parts)
+        return kernels.metric_sums_gradient(
+            uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces, delta,
+            BARRIER_RATIO, cap, 1.0 / self.total_area, 1.0 / self.total_length,
+            1.0 / self.total_area, 1.0 / self.total_length, sums)
 
     def _combine(self, uv: np.ndarray, parts: np.ndarray) -> np.ndarray:
         """The gradient from the kernels' ``(3, n, 2)`` parts (E_S's, E_C's, the
