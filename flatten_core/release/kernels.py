@@ -241,15 +241,25 @@ def lbfgs_first_loop(g, s, y, rho, order, free, rhs):  # pragma: no cover
     alphas = np.zeros(s.shape[0])
     n = g.shape[0]
     q = g.copy()
-    for k in order:
+    m = order.shape[0]
+    if m:
         a = 0.0
+        k = order[0]
         for i in range(n):
             a += s[k, i, 0] * q[i, 0] + s[k, i, 1] * q[i, 1]
+    for j in range(m):  # each pass updates q and takes the next pair's product with it
+        k = order[j]
         a *= rho[k]
         alphas[k] = a
+        nxt = order[j + 1] if j + 1 < m else -1
+        b = 0.0
         for i in range(n):
-            q[i, 0] -= a * y[k, i, 0]
-            q[i, 1] -= a * y[k, i, 1]
+            q0 = q[i, 0] - a * y[k, i, 0]
+            q1 = q[i, 1] - a * y[k, i, 1]
+            q[i, 0], q[i, 1] = q0, q1
+            if nxt >= 0:
+                b += s[nxt, i, 0] * q0 + s[nxt, i, 1] * q1
+        a = b
     for k in range(free.shape[0]):
         rhs[k, 0] = q[free[k], 0]
         rhs[k, 1] = q[free[k], 1]
@@ -267,19 +277,32 @@ def lbfgs_second_loop(x, free, gamma, s, y, rho, alphas, order, g):  # pragma: n
     for k in range(free.shape[0]):
         r[free[k], 0] = gamma * x[k, 0]
         r[free[k], 1] = gamma * x[k, 1]
-    for k in order:
-        b = 0.0
+    m = order.shape[0]
+    dot = 0.0
+    if m:
+        k = order[0]
         for i in range(n):
-            b += y[k, i, 0] * r[i, 0] + y[k, i, 1] * r[i, 1]
-        b = alphas[k] - rho[k] * b
-        for i in range(n):
-            r[i, 0] += b * s[k, i, 0]
-            r[i, 1] += b * s[k, i, 1]
+            dot += y[k, i, 0] * r[i, 0] + y[k, i, 1] * r[i, 1]
     slope = 0.0
-    for i in range(n):
-        r[i, 0] = -r[i, 0]
-        r[i, 1] = -r[i, 1]
-        slope += g[i, 0] * r[i, 0] + g[i, 1] * r[i, 1]
+    for j in range(m):  # each pass updates r and takes the next pair's product with it
+        k = order[j]
+        b = alphas[k] - rho[k] * dot
+        nxt = order[j + 1] if j + 1 < m else -1
+        dot = 0.0
+        for i in range(n):
+            r0 = r[i, 0] + b * s[k, i, 0]
+            r1 = r[i, 1] + b * s[k, i, 1]
+            if nxt >= 0:
+                r[i, 0], r[i, 1] = r0, r1
+                dot += y[nxt, i, 0] * r0 + y[nxt, i, 1] * r1
+            else:  # the last pass negates and takes the slope
+                r[i, 0], r[i, 1] = -r0, -r1
+                slope += g[i, 0] * -r0 + g[i, 1] * -r1
+    if not m:
+        for i in range(n):
+            r[i, 0] = -r[i, 0]
+            r[i, 1] = -r[i, 1]
+            slope += g[i, 0] * r[i, 0] + g[i, 1] * r[i, 1]
     return r, slope
 
 
