@@ -167,7 +167,7 @@ def metric_sums_gradient(uv, faces, areas, edges, rest, mult, delta, barrier_rat
 
 @njit(cache=True, fastmath=False)
 def combine_gradient(g, a, c):  # pragma: no cover
-    """``a g[0] + c g[1] + g[2]`` of the (3, n, 2) parts of :func:`metric_gradient`, as a
+    """``a g[0] + c g[1] + g[2]`` of the (3, n, 2) parts of :func:`metric_sums_gradient`, as a
     new (n, 2) array."""
     n = g.shape[1]
     out = np.zeros((n, 2))
