@@ -285,6 +285,7 @@ class _Memory:
         self.sks = np.zeros(MEMORY + 1)  # s.Ks of each pair, K the spring Laplacian
         self.order: list[int] = []  # slots, oldest first
         self.spare = 0
+        self._orders()
 
     def __bool__(self) -> bool:
         return bool(self.order)
@@ -292,6 +293,13 @@ class _Memory:
     def clear(self) -> None:
         self.order.clear()
         self.spare = 0
+        self._orders()
+
+    def _orders(self) -> None:
+        """The slots in use as int64 arrays, newest first and oldest first (the loops'
+        orders)."""
+        self.oldest_first = np.array(self.order, dtype=np.int64)
+        self.newest_first = self.oldest_first[::-1].copy()
 
     def offer(self, new: np.ndarray, uv: np.ndarray, new_g: np.ndarray, g: np.ndarray,
               matrix) -> None:
@@ -307,6 +315,7 @@ class _Memory:
         self.rho[slot], self.sks[slot] = 1.0 / sy, sks
         self.order.append(slot)
         self.spare = self.order.pop(0) if len(self.order) > MEMORY else len(self.order)
+        self._orders()
 
 
 def _direction(g: np.ndarray, pairs: _Memory, objective: MetricRelease,
@@ -317,16 +326,15 @@ def _direction(g: np.ndarray, pairs: _Memory, objective: MetricRelease,
     from . import kernels
 
     rhs, solve, free = objective._preconditioner()
-    newest_first = np.array(pairs.order[::-1], dtype=np.int64)
-    alphas = kernels.lbfgs_first_loop(g, pairs.s, pairs.y, pairs.rho, newest_first, free,
-                                      rhs)
+    alphas = kernels.lbfgs_first_loop(g, pairs.s, pairs.y, pairs.rho, pairs.newest_first,
+                                      free, rhs)
     solve()
     gamma = 1.0
     if pairs:  # H0 = gamma K^-1, gamma = s.Ks / s.y (exact if the Hessian is c K): no solve
         k = pairs.order[-1]
         gamma = pairs.sks[k] * pairs.rho[k]
     return kernels.lbfgs_second_loop(rhs, free, gamma, pairs.s, pairs.y, pairs.rho, alphas,
-                                     newest_first[::-1].copy(), g)
+                                     pairs.oldest_first, g)
 
 
 def worst_strain(objective: MetricRelease, uv: np.ndarray) -> float:
