@@ -133,16 +133,15 @@ class MetricRelease:
         self.terms: tuple = ()
         self._weights: tuple[float, float] | None = None
         self._solver = None  # :meth:`_preconditioner`'s, made on first use
+        self._kernels = _kernels()
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
         """The exact (unsmoothed) E_S and E_C of ``uv : (n, 2)``, as :meth:`exact_errors`
         to round-off, from the compiled pass's exact sums (:func:`.kernels.metric_sums`
         without the strain cap): the same sums :attr:`exact` holds after an evaluation."""
-        from . import kernels
-
-        sums = kernels.metric_sums(np.ascontiguousarray(uv, dtype=np.float64), self.faces,
-                                   self.areas, self.edges, self.edge_rest, self.edge_faces,
-                                   SMOOTHING[-1], BARRIER_RATIO, -1.0)
+        sums = self._kernels.metric_sums(
+            np.ascontiguousarray(uv, dtype=np.float64), self.faces, self.areas, self.edges,
+            self.edge_rest, self.edge_faces, SMOOTHING[-1], BARRIER_RATIO, -1.0)
         return sums[3] / self.total_area, sums[4] / self.total_length
 
     @staticmethod
@@ -161,11 +160,9 @@ class MetricRelease:
         pass over the edges and faces for the value, one for the gradient
         (:mod:`.kernels`).
         """
-        from . import kernels
-
         uv = np.ascontiguousarray(uv, dtype=np.float64)
         cap = -1.0 if self.max_strain is None else self.max_strain
-        value = self._finish(uv, kernels.metric_sums(
+        value = self._finish(uv, self._kernels.metric_sums(
             uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces, delta,
             BARRIER_RATIO, cap))
         if not gradient or not np.isfinite(value):
@@ -226,10 +223,8 @@ class MetricRelease:
 
     def _pass(self, uv: np.ndarray, delta: float, sums: bool) -> tuple:
         """:func:`.kernels.metric_sums_gradient` at ``uv`` (its sums when ``sums``)."""
-        from . import kernels
-
         cap = -1.0 if self.max_strain is None else self.max_strain
-        return kernels.metric_sums_gradient(
+        return self._kernels.metric_sums_gradient(
             uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces, delta,
             BARRIER_RATIO, cap, 1.0 / self.total_area, 1.0 / self.total_length,
             1.0 / self.total_area, 1.0 / self.total_length, sums)
@@ -238,10 +233,8 @@ class MetricRelease:
         """The gradient from the kernels' ``(3, n, 2)`` parts (E_S's, E_C's, the
         barriers') on the last feasible evaluation's penalty weights, plus the scaffold's
         and the further terms'."""
-        from . import kernels
-
         ws, wc = self._weights
-        grad = kernels.combine_gradient(parts, ws, wc)
+        grad = self._kernels.combine_gradient(parts, ws, wc)
         if self.scaffold is not None:
             grad += self.scaffold.gradient(uv)
         for term in self.terms:
@@ -267,6 +260,14 @@ class MetricRelease:
         return self._solver
 
 
+def _kernels():
+    """:mod:`.kernels`, imported on first use (numba comes with it); callers in the loop
+    keep the module rather than import it on every call."""
+    from . import kernels
+
+    return kernels
+
+
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
     """Sum of ``a * b`` over ``(n, 2)`` arrays, without BLAS (OpenBLAS threads its dot
     product, which costs more than it saves on shared cores)."""
@@ -286,6 +287,7 @@ class _Memory:
         self.order: list[int] = []  # slots, oldest first
         self.spare = 0
         self._orders()
+        self._kernels = _kernels()
 
     def __bool__(self) -> bool:
         return bool(self.order)
@@ -305,11 +307,9 @@ class _Memory:
               matrix) -> None:
         """Keep the step ``new - uv`` and gradient change ``new_g - g`` (all (n, 2)) when
         their curvature ``s.y`` is positive enough (``matrix``: K, (n, n) CSR)."""
-        from . import kernels
-
         slot = self.spare
-        sy, yy, sks = kernels.lbfgs_pair(new, uv, new_g, g, self.s, self.y, slot,
-                                         matrix.indptr, matrix.indices, matrix.data)
+        sy, yy, sks = self._kernels.lbfgs_pair(new, uv, new_g, g, self.s, self.y, slot,
+                                               matrix.indptr, matrix.indices, matrix.data)
         if not sy > 1e-12 * yy:
             return
         self.rho[slot], self.sks[slot] = 1.0 / sy, sks
@@ -323,9 +323,8 @@ def _direction(g: np.ndarray, pairs: _Memory, objective: MetricRelease,
     """L-BFGS two-loop recursion with the spring Laplacian as the initial inverse Hessian
     (the loops compiled: :func:`.kernels.lbfgs_first_loop`); returns the direction
     ``(n, 2)`` and its slope ``g.d``."""
-    from . import kernels
-
     rhs, solve, free = objective._preconditioner()
+    kernels = objective._kernels
     alphas = kernels.lbfgs_first_loop(g, pairs.s, pairs.y, pairs.rho, pairs.newest_first,
                                       free, rhs)
     solve()
