@@ -195,13 +195,13 @@ class MetricRelease:
         self.exact = (xes / self.total_area, xec / self.total_length)
         ws, wc = self.area_weight, 1.0  # d value / d es, d value / d ec
         if self.bounds is not None:
-            for k, (x, b) in enumerate(zip((es, ec), self.bounds, strict=True)):
-                over = max(0.0, x - b) / b
-                value += PENALTY * b * over * over
-                if k:
-                    wc += 2.0 * PENALTY * over
-                else:
-                    ws += 2.0 * PENALTY * over
+            bs, bc = self.bounds
+            over = max(0.0, es - bs) / bs
+            value += PENALTY * bs * over * over
+            ws += 2.0 * PENALTY * over
+            over = max(0.0, ec - bc) / bc
+            value += PENALTY * bc * over * over
+            wc += 2.0 * PENALTY * over
         if not feasible:
             return np.inf
         value += sbar / self.total_length
