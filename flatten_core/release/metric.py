@@ -86,6 +86,10 @@ class MetricRelease:
 
     Attributes
     ----------
+    edges : (k, 2) int64
+        The unique edges; ``edge_rest`` (k,) their 3D lengths and ``edge_faces`` (k,)
+        float the faces that have each (E_C's terms are each face's edges: the kernels
+        take an inner edge's once, weighted 2).
     bounds : (float, float) or None
         Bounds ``(b_S, b_C)`` on the smoothed E_S and E_C: each adds
         ``PENALTY * b * (max(0, E - b) / b)^2``, so the sum cannot buy one error's fall
