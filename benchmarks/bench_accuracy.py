@@ -18,7 +18,6 @@ scaled to true area), ``igl.arap_solve`` (``max_iter`` = its default 10) and
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import peers  # noqa: E402
+from worker import as_a_worker  # noqa: E402
 
 from flatten_core import FlattenOptions, Mesh, flatten, flatten_arrays, shapes  # noqa: E402
 from flatten_core.mesh.io import load_mesh  # noqa: E402
@@ -141,7 +141,7 @@ def row(label, mesh, uv, seconds, extra=""):
 
 def cpu() -> float:
     """This process's CPU seconds (user + system): with one thread for every library (see
-    :func:`_as_a_worker`), the time a call takes on an idle core, far less sensitive to
+    :func:`worker.as_a_worker`), the time a call takes on an idle core, far less sensitive to
     the other jobs on a shared machine than wall time."""
     return time.process_time()
 
@@ -422,19 +422,9 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-def _as_a_worker() -> None:
-    """Run as the service's workers do: their thread limits (read by the libraries when
-    they load, so this process starts again with them) and allocator settings."""
-    from service.executor import tune_allocator, worker_environ
-
-    env = worker_environ(1)
-    if any(os.environ.get(k) != v for k, v in env.items()):
-        os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **env})
-    tune_allocator()
-
 
 def main() -> None:
-    _as_a_worker()
+    as_a_worker()
     from flatten_core.release import kernels
 
     kernels.warm()  # compiled (or loaded from numba's cache) before anything is timed

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -30,6 +29,8 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from worker import as_a_worker  # noqa: E402
 
 from flatten_core import Mesh, shapes  # noqa: E402
 from flatten_core.mesh.io import load_mesh  # noqa: E402
@@ -334,15 +335,6 @@ def _rounds() -> int:
     return ROUNDS_PER_DART
 
 
-def _as_a_worker() -> None:
-    """Run with the service workers' thread limits (read when the libraries load)."""
-    from service.executor import tune_allocator, worker_environ
-
-    env = worker_environ(1)
-    if any(os.environ.get(k) != v for k, v in env.items()):
-        os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **env})
-    tune_allocator()
-
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -356,7 +348,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(DOCS / "darts.md"))
     args = ap.parse_args()
     if not args.report:
-        _as_a_worker()
+        as_a_worker()
         from flatten_core.export.options import ExportOptions
         from flatten_core.export.picture import write_picture
         from flatten_core.release import kernels

@@ -21,28 +21,18 @@ from __future__ import annotations
 
 import argparse
 import functools
-import os
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from worker import as_a_worker  # noqa: E402
 
 #: E_S and E_C of the c910d4a full release (``relax_time_limit="none"``,
 #: ``relax_tolerance=1e-4``, run in a c910d4a worktree) on held-out deep patches of
 #: ../shared/data/meshes, loaded with ``repair=True``.
 HELD_OUT = {"48.obj": (0.01064, 0.1299), "holes.off": (0.005520, 0.02855)}
-
-
-def _as_a_worker() -> None:
-    """Restart with the service workers' thread limits (read at import) and allocator."""
-    from service.executor import tune_allocator, worker_environ
-
-    env = worker_environ(1)
-    if any(os.environ.get(k) != v for k, v in env.items()):
-        os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **env})
-    tune_allocator()
 
 
 def main() -> None:
@@ -57,7 +47,7 @@ def main() -> None:
     ap.add_argument("--no-slim", action="store_true",
                     help="skip libigl's SLIM-5 (minutes at 1M faces; the ratios then read nan)")
     args = ap.parse_args()
-    _as_a_worker()
+    as_a_worker()
 
     import bench_accuracy as ba
     import numpy as np

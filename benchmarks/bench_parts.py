@@ -36,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import peers  # noqa: E402
+from worker import as_a_worker  # noqa: E402
 
 from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes  # noqa: E402
 from flatten_core.maps import boundary  # noqa: E402
@@ -696,18 +697,9 @@ def write_nesting(section: list[str], path: Path) -> None:
     path.write_text(text, encoding="utf-8")
 
 
-def _as_a_worker() -> None:
-    """Run as the service's workers do (see bench_accuracy.py)."""
-    from service.executor import tune_allocator, worker_environ
-
-    env = worker_environ(1)
-    if any(os.environ.get(k) != v for k, v in env.items()):
-        os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **env})
-    tune_allocator()
-
 
 def main() -> None:
-    _as_a_worker()
+    as_a_worker()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--only", nargs="*", help="case names to run")
     ap.add_argument("--write", action="store_true", help="write docs/parts.md")

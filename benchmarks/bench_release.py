@@ -42,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 import peers  # noqa: E402
+from worker import as_a_worker  # noqa: E402
 
 from flatten_core import FlattenOptions, Mesh, flatten, shapes  # noqa: E402
 from flatten_core.metrics import measure  # noqa: E402
@@ -285,16 +286,6 @@ def _igl(mesh: Mesh, start, iterations: int) -> dict:
     return {"t": t, "cpu": c, "uv": uv}
 
 
-def _as_a_worker() -> None:
-    """This process with the service workers' thread limits (read when the libraries
-    load: so it starts again with them) and allocator."""
-    from service.executor import tune_allocator, worker_environ
-
-    env = worker_environ(1)
-    if any(os.environ.get(k) != v for k, v in env.items()):
-        os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **env})
-    tune_allocator()
-
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -321,7 +312,7 @@ def main() -> None:
             "to one thread as in the service's workers): on a shared machine they vary far "
             "less with the other jobs' load than wall time.", ""]
     if args.stages:  # (a new process: before anything runs)
-        _as_a_worker()
+        as_a_worker()
     part1 = default_table(tuple(args.sides), args.repeats) if args.sides else []
     if args.stages:
         part1 += stage_table()
