@@ -345,20 +345,31 @@ def trial_step(uv, d, t, faces, guarded):  # pragma: no cover
     return new, all_positive(new, faces, guarded)
 
 
+@njit(cache=True, fastmath=False, inline="always")
+def _jacobian(uv, faces, grads, t):  # pragma: no cover
+    """Face ``t``'s Jacobian ``J_t = sum_k uv[faces[t, k]] g_tk^T`` as ``(J00, J01, J10,
+    J11)`` (``grads (m, 3, 2)``: the hat-function gradients)."""
+    j00 = 0.0
+    j01 = 0.0
+    j10 = 0.0
+    j11 = 0.0
+    for k in range(3):
+        v = faces[t, k]
+        gx, gy = grads[t, k, 0], grads[t, k, 1]
+        j00 += uv[v, 0] * gx
+        j01 += uv[v, 0] * gy
+        j10 += uv[v, 1] * gx
+        j11 += uv[v, 1] * gy
+    return j00, j01, j10, j11
+
+
 @njit(cache=True, fastmath=False)
 def jacobians(uv, faces, grads):  # pragma: no cover
-    """(m, 2, 2) Jacobians ``J_t = sum_k uv[faces[t, k]] g_tk^T`` of the map ``uv (n, 2)``
-    on each face (``grads (m, 3, 2)``: the hat-function gradients)."""
+    """(m, 2, 2) Jacobians of the map ``uv (n, 2)`` on each face (:func:`_jacobian`)."""
     m = faces.shape[0]
     out = np.zeros((m, 2, 2))
     for t in range(m):
-        for k in range(3):
-            v = faces[t, k]
-            gx, gy = grads[t, k, 0], grads[t, k, 1]
-            out[t, 0, 0] += uv[v, 0] * gx
-            out[t, 0, 1] += uv[v, 0] * gy
-            out[t, 1, 0] += uv[v, 1] * gx
-            out[t, 1, 1] += uv[v, 1] * gy
+        out[t, 0, 0], out[t, 0, 1], out[t, 1, 0], out[t, 1, 1] = _jacobian(uv, faces, grads, t)
     return out
 
 
@@ -370,17 +381,7 @@ def symmetric_dirichlet_energy(uv, faces, grads, areas):  # pragma: no cover
     m = faces.shape[0]
     total = 0.0
     for t in range(m):
-        j00 = 0.0
-        j01 = 0.0
-        j10 = 0.0
-        j11 = 0.0
-        for k in range(3):
-            v = faces[t, k]
-            gx, gy = grads[t, k, 0], grads[t, k, 1]
-            j00 += uv[v, 0] * gx
-            j01 += uv[v, 0] * gy
-            j10 += uv[v, 1] * gx
-            j11 += uv[v, 1] * gy
+        j00, j01, j10, j11 = _jacobian(uv, faces, grads, t)
         q = math.hypot(0.5 * (j00 + j11), 0.5 * (j10 - j01))
         r = math.hypot(0.5 * (j00 - j11), 0.5 * (j10 + j01))
         s1, s2 = q + r, q - r
@@ -400,17 +401,7 @@ def slim_proxy(uv, faces, grads, areas, gg, inv, nnz, max_weight):  # pragma: no
     vals = np.zeros(3 * nnz)
     rhs = np.zeros((uv.shape[0], 2))
     for t in range(m):
-        j00 = 0.0
-        j01 = 0.0
-        j10 = 0.0
-        j11 = 0.0
-        for k in range(3):
-            v = faces[t, k]
-            gx, gy = grads[t, k, 0], grads[t, k, 1]
-            j00 += uv[v, 0] * gx
-            j01 += uv[v, 0] * gy
-            j10 += uv[v, 1] * gx
-            j11 += uv[v, 1] * gy
+        j00, j01, j10, j11 = _jacobian(uv, faces, grads, t)
         e, f = 0.5 * (j00 + j11), 0.5 * (j00 - j11)
         g, h = 0.5 * (j10 + j01), 0.5 * (j10 - j01)
         q, r = math.hypot(e, h), math.hypot(f, g)
