@@ -212,14 +212,18 @@ def test_dask_scheduler_gone_mid_request_is_503_and_recovers(tmp_path):
 
 def test_dask_worker_past_its_memory_limit_is_413_not_a_crash(tmp_path):
     """One try (allowed-failures 0): the nanny restarts the worker for its memory, and the
-    request is answered mesh_too_large, as a job is (failed, not retried)."""
-    cluster = DaskCluster(tmp_path / "dask", workers=1, memory_limit="300MiB",
+    request is answered mesh_too_large, as a job is (failed, not retried). The limit sits
+    well above a worker that has flattened a small mesh (250-350 MiB with its imports and
+    compiled kernels, depending on the install: at 300 MiB a fresh clone's worker began at
+    81 %, past Dask's 80 % pause, and never took the task) and well below the big mesh's
+    peak (about 570 MiB)."""
+    cluster = DaskCluster(tmp_path / "dask", workers=1, memory_limit="480MiB",
                           environ={"DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"})
     service = None
     try:
         service = Service(dask_scheduler=cluster.address, data_dir=tmp_path / "data")
         until(lambda: service.client.get("/readyz").status_code == 200, 60, "ready")
-        big = _body(450, relax="none")  # 404k faces: well over the 300 MiB limit
+        big = _body(450, relax="none")  # 404k faces: well over the 480 MiB limit
         r = service.client.post("/v1/flatten", content=big, headers=JSON)
         assert (r.status_code, r.json()["code"]) == (413, "mesh_too_large"), r.text
         assert "--memory-limit" in r.json()["detail"]

@@ -242,8 +242,8 @@ def test_job_reports_growing_progress_and_its_stage(client):
     fraction strictly between 0 and 1, the fractions never go down, and it ends at 1."""
     import time
 
-    body = _body(40, relax="metric", relax_iterations=3000, relax_tolerance=1e-12,
-                 relax_time_limit="none")  # the full release: long enough to watch
+    body = _body(60, relax="metric", relax_iterations=3000, relax_tolerance=1e-12,
+                 relax_time_limit="none")  # the full release at 7k faces: about 2 s
     job_id = _submit(client, body).json()["id"]
     seen = []
     deadline = time.monotonic() + 120
