@@ -367,7 +367,9 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
             mesh, replace(options, max_pieces=1), progress, left(), first=first)
         return result if grain is None else _turn_to_grain(result, grain)
     refined = Refined.of(mesh)
-    if smooth and (deadline is None or time.perf_counter() < deadline):
+    # the caller's deadline may leave no time for smooth seams: then the answer says so
+    late = smooth and deadline is not None and time.perf_counter() >= deadline
+    if smooth and not late:
         refined, labels, results = _smoothed(mesh, labels, results, piece)
     whole = refined.mesh  # the patch, its faces split along smooth seams
     faces, source = split_mesh(whole, labels)
@@ -433,6 +435,10 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
     pieces = tuple(replace(p, vertices=_input_ids(np.unique(source[p.vertices]), n))
                    for p in sheet.patches)
     warnings = list(sheet.warnings)
+    if late:
+        warnings.append("the deadline left no time to move the seams onto smooth curves: "
+                        "they run along mesh edges, so the pattern depends on the "
+                        "machine's speed (run it as a job for the whole pattern)")
     if not sheet.metrics.limit_met:
         warnings.append(f"max_strain {options.max_strain:g} is not met in {len(results)} "
                         f"pieces (stop: {cut.stop}); the worst edge strain is "
@@ -446,7 +452,7 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
     return replace(sheet, uv=sheet.uv[:n], mesh=mesh, cut=cut, patches=pieces,
                    warnings=tuple(warnings), timings_ms=timings,
                    reproducible=sheet.reproducible and first.reproducible
-                   and stop != "time_limit")
+                   and stop != "time_limit" and not late)
 
 
 

@@ -271,11 +271,11 @@ def _coarsen(p, faces_in, uv, removable, target, cos_limit, min_quality,
 
 
 @njit(cache=True)
-def _place(v, u, p, uv, sf, barycentric):  # pragma: no cover
-    """Where vertex ``v`` comes back (its star ``sf`` (s, 3) around it): the similarity fit
-    of its ring (``barycentric``: its barycentric coordinates in the face of ``u``'s fan
-    that holds it in the tangent plane), else the bisector of its wedge at ``u``; returns
-    (x, y, fallback)."""
+def _place(v, u, p, uv, sf):  # pragma: no cover
+    """Where vertex ``v`` comes back (its star ``sf`` (s, 3) around it): its barycentric
+    coordinates in the face of ``u``'s fan that holds it in the tangent plane (the
+    similarity fit of its ring where no face of the fan is proper), else a point of its
+    ring's kernel; returns (x, y, fallback)."""
     s = sf.shape[0]
     # tangent frame at v: area-weighted normal of the star
     nx = ny = nz = 0.0
@@ -335,36 +335,35 @@ def _place(v, u, p, uv, sf, barycentric):  # pragma: no cover
     # image of the origin (v): mu - c * mp
     x = mux - (cr * mpx - ci * mpy)
     y = muy - (cr * mpy + ci * mpx)
-    if barycentric:
-        iu = 0
-        for i in range(s):
-            if ids[i] == u:
-                iu = i
-        best = -np.inf
-        for i in range(s):
-            if ids[i] == u or nxt[i] == u:
-                continue
-            j = 0
-            for jj in range(s):
-                if ids[jj] == nxt[i]:
-                    j = jj
-            # origin in the triangle (P_u, P_i, P_j)
-            ax, ay = px[iu], py[iu]
-            bx, by = px[i], py[i]
-            qx, qy = px[j], py[j]
-            det = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
-            if det == 0.0:
-                continue
-            l1 = ((0.0 - ax) * (qy - ay) - (0.0 - ay) * (qx - ax)) / det
-            l2 = ((bx - ax) * (0.0 - ay) - (by - ay) * (0.0 - ax)) / det
-            l0 = 1.0 - l1 - l2
-            worst = min(l0, min(l1, l2))
-            if worst > best:
-                best = worst
-                c0, c1, c2 = max(l0, 0.0), max(l1, 0.0), max(l2, 0.0)
-                tot = c0 + c1 + c2
-                x = (c0 * uv[u, 0] + c1 * ux[i] + c2 * ux[j]) / tot
-                y = (c0 * uv[u, 1] + c1 * uy[i] + c2 * uy[j]) / tot
+    iu = 0
+    for i in range(s):
+        if ids[i] == u:
+            iu = i
+    best = -np.inf
+    for i in range(s):
+        if ids[i] == u or nxt[i] == u:
+            continue
+        j = 0
+        for jj in range(s):
+            if ids[jj] == nxt[i]:
+                j = jj
+        # origin in the triangle (P_u, P_i, P_j)
+        ax, ay = px[iu], py[iu]
+        bx, by = px[i], py[i]
+        qx, qy = px[j], py[j]
+        det = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
+        if det == 0.0:
+            continue
+        l1 = ((0.0 - ax) * (qy - ay) - (0.0 - ay) * (qx - ax)) / det
+        l2 = ((bx - ax) * (0.0 - ay) - (by - ay) * (0.0 - ax)) / det
+        l0 = 1.0 - l1 - l2
+        worst = min(l0, min(l1, l2))
+        if worst > best:
+            best = worst
+            c0, c1, c2 = max(l0, 0.0), max(l1, 0.0), max(l2, 0.0)
+            tot = c0 + c1 + c2
+            x = (c0 * uv[u, 0] + c1 * ux[i] + c2 * ux[j]) / tot
+            y = (c0 * uv[u, 1] + c1 * uy[i] + c2 * uy[j]) / tot
     # the fit stands where no face of the star is near collapse (against the mean of
     # u's fan over the ring, which the star replaces)
     fan = 0.0
@@ -509,14 +508,13 @@ def _star_positive(v, x, y, uv, sf):  # pragma: no cover
 
 
 @njit(cache=True)
-def _prolong(p, uv, removed_v, removed_u, star_ptr, star, barycentric):  # pragma: no cover
+def _prolong(p, uv, removed_v, removed_u, star_ptr, star):  # pragma: no cover
     """Undo the collapses in reverse on ``uv`` (n, 2), in place; returns the number of
     vertices placed by the fallback."""
     fallbacks = 0
     for k in range(len(removed_v) - 1, -1, -1):
         v = removed_v[k]
-        x, y, fb = _place(v, removed_u[k], p, uv, star[star_ptr[k]:star_ptr[k + 1]],
-                          barycentric)
+        x, y, fb = _place(v, removed_u[k], p, uv, star[star_ptr[k]:star_ptr[k + 1]])
         uv[v, 0] = x
         uv[v, 1] = y
         fallbacks += fb
@@ -582,16 +580,12 @@ def coarsen(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray, keep: np.nd
     return Hierarchy(p, f, *out)
 
 
-def prolong(h: Hierarchy, coarse_uv: np.ndarray, barycentric: bool = True,
-            ) -> tuple[np.ndarray, int]:
-    """The fine ``(n, 2)`` map from a coarse ``(n_c, 2)`` one (``barycentric``: see the
-    module docstring; else each vertex at the image of the similarity that best fits its
-    ring, which the polish took longer from); returns (uv, vertices placed in their
-    ring's kernel)."""
+def prolong(h: Hierarchy, coarse_uv: np.ndarray) -> tuple[np.ndarray, int]:
+    """The fine ``(n, 2)`` map from a coarse ``(n_c, 2)`` one (see the module docstring);
+    returns (uv, vertices placed in their ring's kernel)."""
     uv = np.zeros((len(h.vertices), 2))
     uv[h.kept] = coarse_uv
-    fallbacks = _prolong(h.vertices, uv, h.removed_v, h.removed_u, h.star_ptr, h.star,
-                         bool(barycentric))
+    fallbacks = _prolong(h.vertices, uv, h.removed_v, h.removed_u, h.star_ptr, h.star)
     return uv, int(fallbacks)
 
 
@@ -659,7 +653,7 @@ def cascade(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
                         loop=coarse_loops if len(coarse_loops) > 1 else coarse_loops[0])
     charged = -(-crep.iterations * len(h.faces) // len(faces))  # fine-iteration work
     budget.used += charged
-    fine, fallbacks = prolong(h, cuv, barycentric=True)
+    fine, fallbacks = prolong(h, cuv)
     del h, cuv  # (the fine polish's peak memory holds none of the coarse level)
     prolonged = sum(MetricRelease.exact_errors(vertices, faces, fine))
     info.update(coarse_iterations=crep.iterations, coarse=crep.final_energy,
@@ -689,4 +683,4 @@ def warm() -> None:
     uv = vertices[:, :2].copy()
     boundary = np.array([i for i in range(16) if i % 4 in (0, 3) or i // 4 in (0, 3)])
     h = coarsen(vertices, faces, uv, boundary, 15)
-    prolong(h, h.restrict(uv), barycentric=True)
+    prolong(h, h.restrict(uv))

@@ -258,7 +258,7 @@ def test_sync_client_over_a_socket(service):
 def test_async_client_over_a_socket(service, tmp_path):
     """Uploads and JSON at once; a job long enough to watch, its progress reported to a
     coroutine while it runs; the downloads of every format together."""
-    vertices, faces = sheet(60)  # the full release at 7k faces: about 2 s on an idle core
+    vertices, faces = sheet(60)  # the full release at 7k faces: many progress writes
     watched = {"vertices": vertices, "faces": faces, "relax": "metric",
                "relax_iterations": 3000, "relax_tolerance": 1e-12, "relax_time_limit": "none"}
 

@@ -62,7 +62,7 @@ def test_prolonged_maps_are_flip_free():
     loop = h.to_coarse(mesh.boundary_loop)
     released, _ = release(h.coarse_vertices, h.faces, h.restrict(uv), "metric", loop=loop)
     for coarse_uv in (h.restrict(uv), released):
-        fine, _ = multilevel.prolong(h, coarse_uv, barycentric=True)
+        fine, _ = multilevel.prolong(h, coarse_uv)
         np.testing.assert_array_equal(fine[h.kept], coarse_uv)
         assert np.all(signed_areas(fine, mesh.faces) > 0)
 

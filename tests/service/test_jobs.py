@@ -243,7 +243,7 @@ def test_job_reports_growing_progress_and_its_stage(client):
     import time
 
     body = _body(60, relax="metric", relax_iterations=3000, relax_tolerance=1e-12,
-                 relax_time_limit="none")  # the full release at 7k faces: about 2 s
+                 relax_time_limit="none")  # the full release at 7k faces: long enough to watch
     job_id = _submit(client, body).json()["id"]
     seen = []
     deadline = time.monotonic() + 120
