@@ -6,6 +6,7 @@ from ``FLATTEN_*`` environment variables unless passed in.
 
 from __future__ import annotations
 
+import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -19,7 +20,7 @@ from flatten_core import __version__
 
 from .callbacks import CallbackSender
 from .errors import PROBLEM_MEDIA_TYPE, install_handlers
-from .executor import make_executor
+from .executor import freeze_heap, make_executor
 from .job_runner import JobRunner
 from .jobs import open_job_store
 from .limits import BodyLimitMiddleware
@@ -91,9 +92,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.job_store, app.state.job_runner = store, runner
         service_metrics.watch_jobs(store.counts)
         await runner.start()
+        # the imports and the app out of the collector's full passes, as in each worker
+        # (no collection first: cheap for the many apps a test run starts; unfrozen below)
+        freeze_heap(collect=False)
         try:
             yield
         finally:
+            gc.unfreeze()
             await runner.close()
             if callbacks is not None:
                 await callbacks.close()

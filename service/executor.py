@@ -32,6 +32,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import functools
+import gc
 import logging
 import multiprocessing as mp
 import os
@@ -58,7 +59,7 @@ from .errors import (
 from .settings import Settings
 
 __all__ = ["ExecutorStats", "Executor", "LocalProcessExecutor", "DaskExecutor",
-           "make_executor", "memory_exceeded", "rss_bytes"]
+           "make_executor", "memory_exceeded", "rss_bytes", "freeze_heap"]
 
 log = logging.getLogger("service.executor")
 
@@ -240,6 +241,21 @@ def _environ(updates: dict[str, str]) -> Iterator[None]:
                     os.environ[key] = value
 
 
+def freeze_heap(collect: bool = True) -> None:
+    """Move every object alive now (the imports: numpy, scipy, numba's compiled kernels,
+    FastAPI) out of the cyclic garbage collector's reach (``gc.freeze``), after one
+    collection (``collect``) so that no garbage is kept for good.
+
+    A full collection walks every tracked object: with these libraries loaded it took longer
+    than a small mesh's whole call, and it fell on an unlucky request every hundred or so
+    (the single client's p99, docs/deployment.md). Frozen, a full collection walks only what
+    the requests since left behind; the frozen objects live as long as the process anyway.
+    """
+    if collect:
+        gc.collect()
+    gc.freeze()
+
+
 #: What a worker sends once its warm-up is done.
 _READY = ("ready", None)
 #: Seconds a new worker may take to warm up (imports, compiled kernels) before it counts
@@ -263,6 +279,7 @@ def _worker_main(conn: Connection, initializer: Callable[[], None] | None,
             initializer()
         except Exception:  # noqa: BLE001 - a failed warm-up only costs the first job time
             log.exception("worker initializer failed")
+    freeze_heap()
     try:
         conn.send(_READY)  # the parent starts a job's clock only now
     except (BrokenPipeError, OSError):
