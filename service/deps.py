@@ -27,27 +27,29 @@ GLB_MEDIA_TYPE = MEDIA_TYPES["glb"]
 JSON_MEDIA_TYPE = MEDIA_TYPES["json"]
 
 
-def get_settings(request: Request) -> Settings:
+# The getters are coroutines: FastAPI runs a plain ``def`` dependency on its thread pool,
+# two thread switches per request for an attribute read.
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_executor(request: Request) -> Executor:
+async def get_executor(request: Request) -> Executor:
     return request.app.state.executor
 
 
-def get_metrics(request: Request) -> ServiceMetrics:
+async def get_metrics(request: Request) -> ServiceMetrics:
     return request.app.state.metrics
 
 
-def get_job_store(request: Request) -> JobStoreBase:
+async def get_job_store(request: Request) -> JobStoreBase:
     return request.app.state.job_store
 
 
-def get_job_runner(request: Request) -> JobRunner:
+async def get_job_runner(request: Request) -> JobRunner:
     return request.app.state.job_runner
 
 
-def get_job_quota(request: Request) -> JobQuota:
+async def get_job_quota(request: Request) -> JobQuota:
     return request.app.state.job_quota
 
 
