@@ -3,8 +3,10 @@
 Starts ``uvicorn --factory service.app:create_app`` on 127.0.0.1 (a free port), then
 
 1. a 1k-face sheet at 1, 8 and 32 concurrent clients: requests/s, p50 and p99 latency
-   (each level bounded by a request count and a time budget), against the core's own
-   time for the same mesh in this process;
+   (each level bounded by a request count and a time budget), CPU per request of the
+   server process, of its workers and of this client, against the core's own time for
+   the same mesh in this process (issue 26's bar: one client's p99 at most 1.5x it +
+   5 ms, 100 requests/s at 32 clients);
 2. a 100k-face sheet uploaded end to end (JSON body, and an OBJ file) against the core's
    time for the same mesh (validate + flatten; for OBJ also reading the file): the HTTP
    overhead as a ratio;
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import gc
+import importlib.util
 import io
 import json
 import os
@@ -152,35 +155,72 @@ def core_ms(v, f, repeat: int, options: dict | None = None) -> float:
     return statistics.median(times)
 
 
+def request_bytes(port: int, path: str, body: bytes) -> bytes:
+    """One keep-alive HTTP/1.1 POST of a JSON ``body``, as bytes on the wire."""
+    return (f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n"
+            "Content-Type: application/json\r\nAccept: application/json\r\n"
+            f"Content-Length: {len(body)}\r\n\r\n").encode() + body
+
+
+async def post(reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
+               request: bytes) -> tuple[int, bytes]:
+    """Send ``request`` on an open connection; ``(status, body)`` of the answer (the
+    service's answers carry Content-Length; anything else fails loudly)."""
+    writer.write(request)
+    await writer.drain()
+    head = await reader.readuntil(b"\r\n\r\n")
+    lines = head.decode("latin-1").split("\r\n")
+    length = next(int(line.split(":", 1)[1]) for line in lines
+                  if line.lower().startswith("content-length:"))
+    return int(lines[0].split(" ", 2)[1]), await reader.readexactly(length)
+
+
 async def load(url: str, body: bytes, clients: int, max_requests: int,
                budget_s: float) -> dict:
+    """``clients`` closed-loop clients, each on its own keep-alive connection, until
+    ``max_requests`` are sent or ``budget_s`` seconds pass.
+
+    The load generator is a bare HTTP/1.1 exchange on asyncio streams, not httpx: it runs
+    on the same cores as the server and its workers, and httpx's AsyncClient spent about
+    as much CPU per request as the server itself, which a closed loop pays in throughput.
+    """
+    host, port = url.rsplit("//", 1)[1].rsplit(":", 1)
+    request = request_bytes(int(port), "/v1/flatten", body)
     latencies: list[float] = []
     statuses: dict[int, int] = {}
     sent = 0
-    stop_at = time.monotonic() + budget_s
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=60) as client:
-        async def one_client() -> None:
-            nonlocal sent
-            while sent < max_requests and time.monotonic() < stop_at:
-                sent += 1
-                t = time.perf_counter()
-                r = await client.post("/v1/flatten", content=body,
-                                      headers={"Content-Type": "application/json"})
-                await r.aread()
-                latencies.append(time.perf_counter() - t)
-                statuses[r.status_code] = statuses.get(r.status_code, 0) + 1
+    connections = [await asyncio.open_connection(host, int(port)) for _ in range(clients)]
+    for reader, writer in connections:  # warm-up: every connection once, not timed
+        await post(reader, writer, request)
 
-        for _ in range(min(4, clients)):  # warm-up: connections and workers
-            await client.post("/v1/flatten", content=body,
-                              headers={"Content-Type": "application/json"})
-        t0 = time.perf_counter()
-        await asyncio.gather(*(one_client() for _ in range(clients)))
-        wall = time.perf_counter() - t0
+    async def one_client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        nonlocal sent
+        while sent < max_requests and time.monotonic() < stop_at:
+            sent += 1
+            t = time.perf_counter()
+            status, _ = await post(reader, writer, request)
+            latencies.append(time.perf_counter() - t)
+            statuses[status] = statuses.get(status, 0) + 1
+
+    cpu0 = time.process_time()
+    stop_at = time.monotonic() + budget_s
+    t0 = time.perf_counter()
+    await asyncio.gather(*(one_client(r, w) for r, w in connections))
+    wall = time.perf_counter() - t0
+    cpu = time.process_time() - cpu0
+    for _, writer in connections:
+        writer.close()
     ok = statuses.get(200, 0)
     return {"clients": clients, "requests": len(latencies), "ok": ok, "wall_s": wall,
             "rps": ok / wall, "p50_ms": 1000 * pct(latencies, 50),
-            "p99_ms": 1000 * pct(latencies, 99), "statuses": statuses}
+            "p99_ms": 1000 * pct(latencies, 99), "statuses": statuses,
+            "client_cpu_ms": 1000 * cpu / max(len(latencies), 1)}
+
+
+async def warm_up(url: str, body: bytes, processes: int) -> None:
+    """Two requests per worker process at once, so that every process has flattened the
+    mesh before the clock starts (a fresh worker's first call of a size is slower)."""
+    await load(url, body, processes + 1, 2 * processes, 60.0)
 
 
 def upload_ms(base_url: str, repeat: int, **kw) -> tuple[float, float, httpx.Response]:
@@ -203,6 +243,9 @@ def main() -> int:
     p.add_argument("--repeat", type=int, default=3, help="100k-face repetitions")
     p.add_argument("--relax", help="the 1k-face requests' relax (default: the default "
                    "options); 'none', the map alone, is the ceiling of any release")
+    p.add_argument("--small-only", action="store_true",
+                   help="only the 1k-face levels (skip the 100k-face parse, serialise and "
+                   "upload sections)")
     args = p.parse_args()
     small_options = {} if args.relax is None else {"relax": args.relax}
 
@@ -217,63 +260,77 @@ def main() -> int:
           f"({len(small_body)} B JSON); 100k mesh {len(big_f)} faces "
           f"({len(big_body) / 1e6:.1f} MB JSON, {len(big_obj) / 1e6:.1f} MB OBJ)")
 
-    # 3. parse / serialise paths, in this process
-    t = time.perf_counter()
-    d = orjson.loads(big_body)
-    np.asarray(d["vertices"], dtype=np.float64)
-    np.asarray(d["faces"], dtype=np.int64)
-    fast_parse = 1000 * (time.perf_counter() - t)
-    t = time.perf_counter()
-    m = FlattenRequest.model_validate_json(big_body)
-    np.asarray(m.vertices, dtype=np.float64)
-    np.asarray(m.faces, dtype=np.int64)
-    pyd_parse = 1000 * (time.perf_counter() - t)
-    t = time.perf_counter()
-    m = FlattenRequest.model_validate(json.loads(big_body))
-    fastapi_parse = 1000 * (time.perf_counter() - t)
-    result = flatten_arrays(big_v, big_f)
-    t = time.perf_counter()
-    document_encode(result)
-    fast_dump = 1000 * (time.perf_counter() - t)
-    t = time.perf_counter()
-    json.dumps(document(result), default=np.ndarray.tolist)
-    std_dump = 1000 * (time.perf_counter() - t)
-    print("\n100k-face JSON, parse to numpy (ms): "
-          f"orjson+numpy {fast_parse:.0f} | pydantic model_validate_json {pyd_parse:.0f} "
-          f"| json.loads+pydantic (FastAPI's body path) {fastapi_parse:.0f}")
-    print(f"100k-face JSON, serialise the response (ms): orjson from numpy {fast_dump:.0f} "
-          f"| json.dumps(document()) {std_dump:.0f}")
-    # The parsed documents hold ~10^6 Python objects: drop them, or every later allocation-
-    # heavy step here (the OBJ reader) pays for the garbage collector walking them.
-    del d, m, result
-    gc.collect()
+    if not args.small_only:
+        # 3. parse / serialise paths, in this process
+        t = time.perf_counter()
+        d = orjson.loads(big_body)
+        np.asarray(d["vertices"], dtype=np.float64)
+        np.asarray(d["faces"], dtype=np.int64)
+        fast_parse = 1000 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        m = FlattenRequest.model_validate_json(big_body)
+        np.asarray(m.vertices, dtype=np.float64)
+        np.asarray(m.faces, dtype=np.int64)
+        pyd_parse = 1000 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        m = FlattenRequest.model_validate(json.loads(big_body))
+        fastapi_parse = 1000 * (time.perf_counter() - t)
+        result = flatten_arrays(big_v, big_f)
+        t = time.perf_counter()
+        document_encode(result)
+        fast_dump = 1000 * (time.perf_counter() - t)
+        t = time.perf_counter()
+        json.dumps(document(result), default=np.ndarray.tolist)
+        std_dump = 1000 * (time.perf_counter() - t)
+        print("\n100k-face JSON, parse to numpy (ms): "
+              f"orjson+numpy {fast_parse:.0f} | pydantic model_validate_json {pyd_parse:.0f} "
+              f"| json.loads+pydantic (FastAPI's body path) {fastapi_parse:.0f}")
+        print(f"100k-face JSON, serialise the response (ms): orjson from numpy {fast_dump:.0f} "
+              f"| json.dumps(document()) {std_dump:.0f}")
+        # The parsed documents hold ~10^6 Python objects: drop them, or every later allocation-
+        # heavy step here (the OBJ reader) pays for the garbage collector walking them.
+        del d, m, result
+        gc.collect()
 
     small_core = core_ms(small_v, small_f, 50, small_options)
 
     workers = len(os.sched_getaffinity(0))
+    # what uvicorn's "auto" picks in the server (same interpreter and packages)
+    loop_name = "uvloop" if importlib.util.find_spec("uvloop") else "asyncio"
+    http_name = "httptools" if importlib.util.find_spec("httptools") else "h11"
     bare_before = bare_pool_rps(workers, 300, small_options)
     server = Server(max_jobs=256, workers=workers)
     try:
-        print(f"\n1k-face mesh, POST /v1/flatten with {workers} workers, options "
+        print(f"\nuvicorn's loop {loop_name}, HTTP parser {http_name}")
+        print(f"1k-face mesh, POST /v1/flatten with {workers} workers, options "
               f"{small_options or 'default'}. Peers: core alone "
               f"{small_core:.1f} ms/mesh ({1000 / small_core:.0f}/s on one core); "
               f"{workers} bare processes (no HTTP) {bare_before:.0f} meshes/s")
         bare = bare_before
+        asyncio.run(warm_up(server.url, small_body, workers + 1))  # + the small-mesh lane
         print(f"{'clients':>7} {'requests':>8} {'ok':>5} {'req/s':>7} {'p50 ms':>7} "
-              f"{'p99 ms':>7} {'cpu ms/req: server':>19} {'workers':>8}  req/s / bare")
+              f"{'p99 ms':>7} {'cpu ms/req: server':>19} {'workers':>8} {'client':>7}"
+              "  req/s / bare")
         for clients in (1, 8, 32):
             main0, work0 = server_cpu(server.proc.pid)
             s = asyncio.run(load(server.url, small_body, clients, args.requests, args.budget))
             main1, work1 = server_cpu(server.proc.pid)
-            n = max(s["requests"], 1)
+            n = max(s["requests"] + clients, 1)  # the warm-up's requests count in the CPU
             print(f"{s['clients']:>7} {s['requests']:>8} {s['ok']:>5} {s['rps']:>7.1f} "
                   f"{s['p50_ms']:>7.1f} {s['p99_ms']:>7.1f} {1000 * (main1 - main0) / n:>19.2f} "
-                  f"{1000 * (work1 - work0) / n:>8.2f}  {s['rps'] / bare:.2f}"
+                  f"{1000 * (work1 - work0) / n:>8.2f} {s['client_cpu_ms']:>7.2f}"
+                  f"  {s['rps'] / bare:.2f}"
                   + ("" if set(s["statuses"]) == {200} else f"  {s['statuses']}"))
+            if clients == 1:
+                one_client_p99 = s["p99_ms"]
+        print(f"  one client's p99 {one_client_p99:.1f} ms against 1.5 x core + 5 ms = "
+              f"{1.5 * small_core + 5:.1f} ms")
 
         bare_after = bare_pool_rps(workers, 300, small_options)
         print(f"  (bare processes again after the runs: {bare_after:.0f} meshes/s; the "
               "machine's other load moves both)")
+        if args.small_only:
+            return 0
         # Interleaved (core, upload, core, upload, ...) so that both sides of each ratio
         # see the same load from whatever else runs on the machine.
         rows: dict[str, list[float]] = {k: [] for k in
