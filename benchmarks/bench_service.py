@@ -295,9 +295,12 @@ def main() -> int:
     small_core = core_ms(small_v, small_f, 50, small_options)
 
     workers = len(os.sched_getaffinity(0))
-    # what uvicorn's "auto" picks in the server (same interpreter and packages)
-    loop_name = "uvloop" if importlib.util.find_spec("uvloop") else "asyncio"
-    http_name = "httptools" if importlib.util.find_spec("httptools") else "h11"
+    # what uvicorn picks in the server (same interpreter and packages): UVICORN_LOOP and
+    # UVICORN_HTTP if set (e.g. asyncio and h11, to compare), else the C ones if installed
+    loop_name = os.environ.get("UVICORN_LOOP") or (
+        "uvloop" if importlib.util.find_spec("uvloop") else "asyncio")
+    http_name = os.environ.get("UVICORN_HTTP") or (
+        "httptools" if importlib.util.find_spec("httptools") else "h11")
     bare_before = bare_pool_rps(workers, 300, small_options)
     server = Server(max_jobs=256, workers=workers)
     try:
