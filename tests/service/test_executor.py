@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import itertools
 import operator
 import os
@@ -279,6 +280,22 @@ def test_executor_workers_keep_a_small_calls_pages_and_trim_a_large_ones():
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/self/task")
+def _collector_counts() -> tuple[int, int]:
+    """In a worker: (objects frozen out of the cyclic collector, objects it tracks)."""
+    return gc.get_freeze_count(), len(gc.get_objects())
+
+
+def test_executor_workers_freeze_their_imports_out_of_the_collector():
+    # Unfrozen, a full collection walks every object of numpy, scipy and numba, inside
+    # whichever call it falls on; frozen after the warm-up, only what calls left behind.
+    async def body(pool):
+        await pool.run(os.getpid, timeout=CALL_S)
+        return await pool.run(_collector_counts, timeout=CALL_S)
+
+    frozen, tracked = _run(body)  # tracked: mostly this test module, imported by the call
+    assert frozen > 2 * tracked
+
+
 def test_executor_workers_use_one_numeric_thread():
     # Unlimited, a factorisation leaves OpenBLAS's threads (numpy's and the system's, one
     # per extra core) and CHOLMOD's OpenMP team of 4 behind; a worker keeps to its own.

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import gc
 import re
 
 from service.schemas import SURF1_EXAMPLE
+from tests.service.conftest import make_client
 
 
 def _sample(text: str, name: str, labels: str = "") -> float:
@@ -44,3 +46,11 @@ def test_metrics_count_requests_and_jobs(client):
                    'method="POST",route="/v1/flatten"') >= 2
     assert _sample(after, "flatten_queue_depth") == 0
     assert _sample(after, "flatten_workers_alive") == 3
+
+
+def test_app_freezes_its_heap_while_it_serves_and_unfreezes_at_shutdown():
+    gc.unfreeze()  # whatever an app of an earlier test froze
+    with make_client() as c:
+        assert c.get("/healthz").status_code == 200
+        assert gc.get_freeze_count() > 0
+    assert gc.get_freeze_count() == 0
