@@ -28,7 +28,7 @@ JSON_MEDIA_TYPE = MEDIA_TYPES["json"]
 
 
 # The getters are coroutines: FastAPI runs a plain ``def`` dependency on its thread pool,
-# two thread switches per request for an attribute read.
+# two thread switches per dependency and request for an attribute read.
 async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
