@@ -58,6 +58,7 @@ __all__ = [
     "BACKENDS",
     "AUTO_ORDER",
     "DirichletSystem",
+    "SIMPLICIAL_MAX_UNKNOWNS",
     "SMALL_SYSTEM",
     "Factorization",
     "auto_backend",
@@ -291,6 +292,11 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
     return order[np.argsort(key[order], kind="stable")]
 
 
+#: Unknowns below which a factor for many solves (``Factorization(many_solves=True)``) is
+#: simplicial: from about this size the supernodal solve is as fast, and the simplicial
+#: factorisation costs several times the supernodal one (docs/release_speed.md).
+SIMPLICIAL_MAX_UNKNOWNS = 50_000
+
 #: Below this many unknowns ``auto`` takes a self-contained wheel first: scikit-sparse's
 #: OpenMP and BLAS threads cost more to wake than they save on small systems (measured
 #: by ``benchmarks/bench_speed.py``; docs/methods.md, "Solver").
@@ -398,7 +404,8 @@ class _CvxoptCholesky:
     product (:meth:`matvec`), so no full copy of the matrix lives beside the factor.
     """
 
-    def __init__(self, matrix: sp.csc_matrix, points: np.ndarray | None) -> None:
+    def __init__(self, matrix: sp.csc_matrix, points: np.ndarray | None,
+                 simplicial: bool = False) -> None:
         import cvxopt
 
         self._cvxopt, self._cholmod = cvxopt, _module("cvxopt")
@@ -411,10 +418,12 @@ class _CvxoptCholesky:
         # supernodal=1 (CHOLMOD_AUTO): CHOLMOD picks a supernodal factor where the flops
         # per nonzero pay for its dense blocks and a simplicial one below (cvxopt's
         # default, 2, always takes the supernodal: half the speed on a 1k-face patch).
+        # supernodal=0 (``simplicial``): a factor for many solves; its factorisation is
+        # slower but its solve, without a BLAS call per supernode, faster.
         # nmethods=1 with an order: CHOLMOD takes the given order as it is; by default it
         # also runs AMD to compare fills, doubling the analysis for no gain on mesh systems.
         options = self._cholmod.options
-        options["supernodal"] = 1
+        options["supernodal"] = 0 if simplicial else 1
         if perm is not None:
             options["nmethods"] = 1
         try:
@@ -551,6 +560,11 @@ class Factorization:
         the ``cvxopt`` and ``sksparse`` backends order the matrix by
         :func:`nested_dissection` of them; smaller systems and the other backends ignore
         them.
+    many_solves : bool
+        The factor serves many solves (an iteration's preconditioner or global step):
+        below :data:`SIMPLICIAL_MAX_UNKNOWNS` unknowns the ``cvxopt`` backend then makes a
+        simplicial factor, dearer to compute once, cheaper to solve with every time
+        (docs/release_speed.md); the other backends ignore it.
 
     Attributes
     ----------
@@ -572,7 +586,7 @@ class Factorization:
     """
 
     def __init__(self, matrix: sp.spmatrix, symmetric: bool, backend: str = "auto",
-                 points: np.ndarray | None = None) -> None:
+                 points: np.ndarray | None = None, many_solves: bool = False) -> None:
         self._matrix = _csc(matrix, symmetric)
         self.is_complex = bool(np.iscomplexobj(self._matrix.data))
         self.backend = _resolve(backend, symmetric, self._matrix.shape[0], self.is_complex)
@@ -595,7 +609,9 @@ class Factorization:
                 self._factor = _module("sksparse_minimal").SparseCholesky(self._owned)
                 self._solve = self._factor.solve_A
             elif self.backend == "cvxopt":
-                self._factor = _CvxoptCholesky(self._matrix, points)
+                self._factor = _CvxoptCholesky(
+                    self._matrix, points,
+                    simplicial=many_solves and self._matrix.shape[0] < SIMPLICIAL_MAX_UNKNOWNS)
                 self._solve = self._factor
                 if self._matrix.shape[0] >= SMALL_SYSTEM:
                     self._matrix = None  # the factor keeps the lower triangle

@@ -100,8 +100,10 @@ class LocalGlobalRelease:
         self.free = np.flatnonzero(free)
         k_ff, k_fp = split_free(k, np.array([self.pin]))
         self._k_fp = k_fp.toarray().reshape(-1)  # the pin's column, dense
-        # ordered by a nested dissection of the 3D positions, as the initial maps are
-        self.factor = Factorization(k_ff, symmetric=True, points=self.vertices[self.free])
+        # ordered by a nested dissection of the 3D positions, as the initial maps are; it
+        # serves every iteration's solve (and the metric polish's preconditioner)
+        self.factor = Factorization(k_ff, symmetric=True, points=self.vertices[self.free],
+                                    many_solves=True)
 
     def _setup(self) -> sp.csr_matrix:
         """Per-mesh constants; returns the (n, n) global matrix."""

@@ -45,7 +45,10 @@ def test_metric_gradient_matches_finite_differences(max_strain, delta, bounded):
         h = 1e-8 * np.sqrt(obj.total_area)  # |x| smoothed over 1e-2: sharp curvature
         up = obj.evaluate(uv + h * d, delta, gradient=False)[0]
         down = obj.evaluate(uv - h * d, delta, gradient=False)[0]
-        assert (up - down) / (2 * h) == pytest.approx(float(np.vdot(g, d)), rel=1e-5)
+        # (the round-off of the difference, about 1e-16 of the value over h, is absolute:
+        # a direction nearly orthogonal to g gets it beside a tiny slope)
+        assert (up - down) / (2 * h) == pytest.approx(
+            float(np.vdot(g, d)), rel=1e-5, abs=1e-8 * np.linalg.norm(g) * np.linalg.norm(d))
 
 
 class _Pull:
