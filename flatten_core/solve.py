@@ -294,7 +294,7 @@ def nested_dissection(points: np.ndarray, matrix: sp.spmatrix,
 
 #: Unknowns below which a factor for many solves (``Factorization(many_solves=True)``) is
 #: simplicial: from about this size the supernodal solve is as fast, and the simplicial
-#: factorisation costs several times the supernodal one (docs/release_speed.md).
+#: factorisation costs several times the supernodal one (docs/methods.md, "Solver").
 SIMPLICIAL_MAX_UNKNOWNS = 50_000
 
 #: Below this many unknowns ``auto`` takes a self-contained wheel first: scikit-sparse's
@@ -564,7 +564,7 @@ class Factorization:
         The factor serves many solves (an iteration's preconditioner or global step):
         below :data:`SIMPLICIAL_MAX_UNKNOWNS` unknowns the ``cvxopt`` backend then makes a
         simplicial factor, dearer to compute once, cheaper to solve with every time
-        (docs/release_speed.md); the other backends ignore it.
+        (docs/methods.md, "Solver"); the other backends ignore it.
 
     Attributes
     ----------

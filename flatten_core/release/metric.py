@@ -41,7 +41,7 @@ SMOOTHING: tuple[float, ...] = (1e-2, 1e-3)
 #: Area ratio A'/A below which the barrier acts. On a deep patch most L-BFGS steps are
 #: capped by a face the direction would invert, long before the line search would stop
 #: them; a barrier that already acts on a face shrunk to this share gives the memory that
-#: face's curvature, so fewer steps run into the flip bound (docs/release_speed.md).
+#: face's curvature, so fewer steps run into the flip bound (docs/methods.md).
 BARRIER_RATIO = 0.4
 #: L-BFGS memory (pairs of steps and gradient changes kept).
 MEMORY = 10
