@@ -22,7 +22,7 @@ import numpy as np
 
 from .budget import Budget
 from .local_global import SpringRelease
-from .metric import MetricRelease, polish, worst_strain
+from .metric import BARRIER_RATIO, LIMIT_BARRIER_RATIO, MetricRelease, polish, worst_strain
 from .scaffold import Scaffold
 
 __all__ = ["ChainLengths", "Part", "Side", "side_length", "mismatch", "match_chains",
@@ -219,7 +219,9 @@ def _objective(part: Part, uv: np.ndarray, max_strain: float | None) -> MetricRe
     """The part's smoothed E_S + E_C with its scaffold and strain cap: the limit when its
     map meets it, else its own worst strain (so no edge gets worse than it was)."""
     objective = MetricRelease(part.vertices, part.faces,
-                              spring=SpringRelease(part.vertices, part.faces))
+                              spring=SpringRelease(part.vertices, part.faces),
+                              barrier_ratio=(BARRIER_RATIO if max_strain is None
+                                             else LIMIT_BARRIER_RATIO))
     objective.scaffold = Scaffold(tuple(part.loops), len(part.vertices))
     worst = worst_strain(objective, uv)
     cap = max_strain if max_strain is not None and worst <= max_strain else worst

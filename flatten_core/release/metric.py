@@ -32,7 +32,7 @@ from .local_global import SpringRelease
 from .scaffold import SCAFFOLD_WEIGHT, Scaffold
 
 __all__ = ["MetricRelease", "polish", "strain_cap", "worst_strain", "SMOOTHING",
-           "BARRIER_RATIO", "STRAIN_CAP_SLACK"]
+           "BARRIER_RATIO", "LIMIT_BARRIER_RATIO", "STRAIN_CAP_SLACK"]
 
 #: Smoothing of |x| per stage, relative to each element's area or length: the coarse stage
 #: moves fast, the fine one finishes (each ends on ``tolerance``, so the coarse one does not
@@ -43,6 +43,11 @@ SMOOTHING: tuple[float, ...] = (1e-2, 1e-3)
 #: them; a barrier that already acts on a face shrunk to this share gives the memory that
 #: face's curvature, so fewer steps run into the flip bound (docs/methods.md).
 BARRIER_RATIO = 0.4
+#: The same under a strain limit (``release(max_strain=...)``, darts, matched seams): a
+#: barrier from 0.4 holds faces up that the limit needs to shrink, so the tightening
+#: stages end above a limit they reach from 0.2 (a deep cap: 0.103 against 0.093 at a
+#: limit of 0.10).
+LIMIT_BARRIER_RATIO = 0.2
 #: L-BFGS memory (pairs of steps and gradient changes kept).
 MEMORY = 10
 #: Iterations over which the relative decrease is compared with the tolerance.
@@ -86,6 +91,9 @@ class MetricRelease:
     spring : SpringRelease, optional
         The spring release of this mesh, whose factorised Laplacian preconditions
         (built here, holding ``pin``, when absent; ``pin`` is then ignored).
+    barrier_ratio : float
+        The area ratio ``r0`` below which the barrier acts (:data:`BARRIER_RATIO`;
+        :data:`LIMIT_BARRIER_RATIO` under a strain limit).
 
     Attributes
     ----------
@@ -114,8 +122,10 @@ class MetricRelease:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, pin: int = 0,
                  max_strain: float | None = None, area_weight: float = 1.0,
-                 spring: SpringRelease | None = None) -> None:
+                 spring: SpringRelease | None = None,
+                 barrier_ratio: float = BARRIER_RATIO) -> None:
         self.max_strain = None if max_strain is None else float(max_strain)
+        self.barrier_ratio = float(barrier_ratio)
         self.area_weight = float(area_weight)
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.array(faces, dtype=np.int64, order="C")  # writable: one numba type
@@ -148,7 +158,7 @@ class MetricRelease:
         without the strain cap): the same sums :attr:`exact` holds after an evaluation."""
         sums = self._kernels.metric_sums(
             np.ascontiguousarray(uv, dtype=np.float64), self.faces, self.areas, self.edges,
-            self.edge_rest, self.edge_faces, SMOOTHING[-1], BARRIER_RATIO, -1.0)
+            self.edge_rest, self.edge_faces, SMOOTHING[-1], self.barrier_ratio, -1.0)
         return sums[3] / self.total_area, sums[4] / self.total_length
 
     @staticmethod
@@ -171,7 +181,7 @@ class MetricRelease:
         cap = -1.0 if self.max_strain is None else self.max_strain
         value = self._finish(uv, self._kernels.metric_sums(
             uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces, delta,
-            BARRIER_RATIO, cap))
+            self.barrier_ratio, cap))
         if not gradient or not np.isfinite(value):
             return value, None
         return value, self.gradient(uv, delta)
@@ -233,7 +243,7 @@ class MetricRelease:
         cap = -1.0 if self.max_strain is None else self.max_strain
         return self._kernels.metric_sums_gradient(
             uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces, delta,
-            BARRIER_RATIO, cap, 1.0 / self.total_area, 1.0 / self.total_length,
+            self.barrier_ratio, cap, 1.0 / self.total_area, 1.0 / self.total_length,
             1.0 / self.total_area, 1.0 / self.total_length, sums)
 
     def _combine(self, uv: np.ndarray, parts: np.ndarray) -> np.ndarray:

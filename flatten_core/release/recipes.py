@@ -30,7 +30,7 @@ from .budget import Budget, Progress
 from .flip_guard import boundary_self_overlaps, overlap_guard, signed_double_areas
 from .limit import start_within
 from .local_global import ArapRelease, LocalGlobalRelease, SpringRelease
-from .metric import MetricRelease, polish, strain_cap
+from .metric import BARRIER_RATIO, LIMIT_BARRIER_RATIO, MetricRelease, polish, strain_cap
 from .report import ReleaseReport
 from .scaffold import Scaffold, ScaffoldRelease
 from .symmetric_dirichlet import SymmetricDirichletRelease
@@ -249,7 +249,8 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             sprung, second = iterate(spring, opened, budget, min(tolerance, SPRING_TOLERANCE),
                                      SPRING_ITERATIONS, share=SPRING_SHARE, admissible=guard)
             warm = first["iterations"] + second["iterations"]
-            objective = MetricRelease(vertices, faces, spring=spring)
+            objective = MetricRelease(vertices, faces, spring=spring, barrier_ratio=(
+                BARRIER_RATIO if max_strain is None else LIMIT_BARRIER_RATIO))
             if injective:
                 objective.scaffold = Scaffold(loops, len(vertices))
             score: dict[int, float] = {}
