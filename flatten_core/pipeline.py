@@ -457,8 +457,9 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
 
 
 
-#: Rounds of :func:`_smoothed` at most: each gives the seams of the pieces the last one
-#: took past the limit more pins (a piece whose seams all stay along edges is as it was).
+#: Rounds of :func:`_smoothed` that give the seams of the pieces the last one took past
+#: the limit more pins; after them such seams stay along edges at once (a piece whose
+#: seams all stay is as it was, so the rounds end with every other seam smooth).
 SMOOTH_TRIES = 8
 
 
@@ -469,8 +470,8 @@ def _smoothed(mesh: Mesh, labels: np.ndarray, results: list[FlattenResult],
     ``flatten_piece``. A piece that met the limit and no longer does has its seams
     smoothed again with more of their curved vertices held
     (:data:`.cutting.pieces.PIN_DEFECTS` in turn), then kept along the edges (its neighbours'
-    patterns made again); when still one fails, or nothing moved, the pieces as they
-    were (``mesh`` unsplit, ``results``) after :data:`SMOOTH_TRIES`."""
+    patterns made again), after :data:`SMOOTH_TRIES` rounds at once; when nothing
+    moved, the pieces as they were (``mesh`` unsplit, ``results``)."""
     from .cutting.pieces import PIN_DEFECTS, smooth_pieces, submesh
     from .cutting.seam_curves import Refined
     from .cutting.seams import seam_chains
@@ -479,7 +480,7 @@ def _smoothed(mesh: Mesh, labels: np.ndarray, results: list[FlattenResult],
     levels = (*PIN_DEFECTS, None)
     pins = dict.fromkeys(pairs, levels[0])
     made: dict[bytes, FlattenResult] = {}  # patterns by their piece's faces and vertices
-    for _ in range(SMOOTH_TRIES):
+    for attempt in range(SMOOTH_TRIES + len(pairs)):
         refined, smooth = smooth_pieces(mesh, labels, pins)
         if not refined.n_added:
             break
@@ -501,9 +502,13 @@ def _smoothed(mesh: Mesh, labels: np.ndarray, results: list[FlattenResult],
             out.append(again)
         if not failing:
             return refined, smooth, out
-        for a, b in pairs:  # the failing pieces' seams: more pins, or none moved
+        # the failing pieces' seams: more pins, or (after SMOOTH_TRIES rounds) at once
+        # none moved; a piece whose seams all stay is as it was, so this ends
+        late = attempt + 1 >= SMOOTH_TRIES
+        for a, b in pairs:
             if a in failing or b in failing:
-                pins[a, b] = levels[min(levels.index(pins[a, b]) + 1, len(levels) - 1)]
+                pins[a, b] = None if late else levels[
+                    min(levels.index(pins[a, b]) + 1, len(levels) - 1)]
     return Refined.of(mesh), labels, results
 
 

@@ -28,7 +28,7 @@ from flatten_core import errors
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.topology import face_neighbours
 
-from .seam_curves import Refined, side_field, smooth_field, split_along
+from .seam_curves import Refined, curve_field, split_along
 
 __all__ = ["DARTS_FIRST", "DARTS_FIRST_REACH", "halve", "split_mesh", "seam_edges", "submesh",
            "pieces_until", "merge_pieces", "smooth_pieces"]
@@ -57,6 +57,10 @@ MERGE_TRIES = 2
 #: meets the limit, not :data:`MERGE_TRIES` of them: a fragment is kept only where the
 #: limit needs it.
 SMALL_PIECE = 0.02
+#: A smoothed seam's field may leave islands of one side in the other near the band it
+#: is taken over (:func:`.seam_curves.curve_field`); islands of under this share of the
+#: two pieces' faces join the side about them (:func:`_two_parts`).
+STRAY_SHARE = 0.05
 #: Rings of vertices about the first arm of a cut over a vertex that its second arm
 #: keeps out of (:func:`_through`).
 ARM_RINGS = 2
@@ -331,6 +335,31 @@ def _parts(neighbours: np.ndarray, side: np.ndarray) -> np.ndarray | None:
     return labels
 
 
+def _two_parts(neighbours: np.ndarray, side: np.ndarray) -> np.ndarray | None:
+    """:func:`_parts` of ``side`` with each side's parts but its largest joined to the
+    other side first (islands a curve's field leaves off it), when together they hold
+    under :data:`STRAY_SHARE` of the faces; else as :func:`_parts` gives them."""
+    side = np.asarray(side, dtype=np.int64).copy()
+    for _ in range(3):
+        joined = (neighbours >= 0) & (side[np.maximum(neighbours, 0)] == side[:, None])
+        count, labels = _components(neighbours, joined)
+        if count <= 2:
+            break
+        size = np.bincount(labels)
+        part_side = np.zeros(count, dtype=np.int64)
+        part_side[labels] = side
+        largest = np.zeros(count, dtype=bool)
+        for s_ in (0, 1):
+            ids = np.flatnonzero(part_side == s_)
+            if len(ids):
+                largest[ids[np.argmax(size[ids])]] = True
+        stray = ~largest[labels]
+        if stray.sum() >= STRAY_SHARE * len(side):
+            break
+        side = np.where(stray, 1 - side, side)
+    return _parts(neighbours, side)
+
+
 def _all_valid(mesh: Mesh, labels: np.ndarray, most_loops: int) -> bool:
     """Whether each labelled piece is :func:`_valid_piece`."""
     return all(_valid_piece(mesh, np.flatnonzero(labels == k), most_loops) is not None
@@ -540,15 +569,17 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
     the faces rather than the staircase of edges its cut followed.
 
     Seam by seam (each pair of pieces ``a < b`` that share one, in order), over the faces
-    of both: the field +1 in ``a`` and -1 in ``b`` (:func:`.seam_curves.side_field`),
-    smoothed (:func:`.seam_curves.smooth_field`) with the seam's ends held at 0 (where it
-    meets the boundary or a third piece's seam), and its vertices of more angle defect
+    of both: the seam's chains of edges smoothed into curves and the signed distance
+    across the surface from them (:func:`.seam_curves.curve_field`, positive in ``a``),
+    the seam's ends held at 0 (where it meets the boundary or a third piece's seam; a
+    closed chain has none), and its vertices of more angle defect
     than ``pins[(a, b)]`` (default :data:`PIN_DEFECTS`' first: the cone tips a cut ran
     through, which a pattern meets a limit only with on its outline), gives the curve as
     its zero set; the
     faces it crosses are split (:func:`.seam_curves.split_along`; no edge of the two
     pieces' outline where another piece lies across is split), and each part goes to the
-    piece its side says. A seam stays as it was where that leaves other than the two
+    piece its side says (islands of a side in the other join it: :func:`_two_parts`).
+    A seam stays as it was where that leaves other than the two
     pieces, each a valid piece (:func:`_valid_piece`), where it would make a piece of
     :data:`SMALL_PIECE` of the area or more smaller than that, and where ``pins`` gives
     it None.
@@ -581,21 +612,22 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
             tips.setdefault((a, b), []).extend(path[defect[path] > most].tolist())
     for a, b in pairs:
         whole = refined.mesh
-        ends = [int(x) for p, q, path in seam_chains(whole, labels) if (p, q) == (a, b)
-                for x in (path[0], path[-1])]
+        paths = [path for p, q, path in seam_chains(whole, labels) if (p, q) == (a, b)]
+        ends = [int(x) for path in paths if path[0] != path[-1] for x in (path[0], path[-1])]
         rows = np.flatnonzero((labels == a) | (labels == b))
         try:
             union, ids = submesh(whole, rows)
         except errors.MeshError:  # a and b also touch at a lone vertex
             continue
         side = (labels[rows] == a).astype(np.int64)
-        pinned = np.searchsorted(ids, np.unique(ends + tips[a, b]))
-        phi = smooth_field(union, side_field(union, side), pinned=pinned)
+        pinned = np.searchsorted(ids, np.unique(np.array(ends + tips[a, b], dtype=np.int64)))
+        phi = curve_field(union, [np.searchsorted(ids, path) for path in paths], side,
+                          pinned)
         split = split_along(union.vertices, union.faces, phi, _held_edges(whole, union, ids))
         if not len(split.t):
             continue
         parts = Mesh(split.vertices(union.vertices), split.faces, mesh.repairs)
-        own = _parts(face_neighbours(parts.faces), split.side)
+        own = _two_parts(face_neighbours(parts.faces), split.side)
         if own is None or own.max() != 1 or not _all_valid(parts, own, len(mesh.loops)):
             continue
         # each part to the piece of its side (its faces' majority)

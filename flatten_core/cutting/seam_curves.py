@@ -7,7 +7,9 @@ where it crosses an edge: :func:`split_along` puts a vertex where the field chan
 on an edge and splits each crossed triangle into the parts on either side (three, or two
 where the curve passes a corner). A crossing within :data:`SNAP` of an edge's end moves
 to that corner, so no part is a sliver. :func:`smooth_field` turns the two sides of a
-cut along edges into such a field and smooths it, so a path's staircase becomes a curve.
+cut along edges into such a field and smooths it; :func:`curve_field` smooths the path
+itself (:func:`smooth_polyline`) and takes the signed distance across the surface from
+that curve, so a path's staircase becomes a curve.
 
 Splitting adds vertices that are no input vertex: :class:`Refined` keeps the patch as cut,
 each of its vertices as a point of an input face (``source_face``, ``barycentric``) and
@@ -24,8 +26,9 @@ import scipy.sparse as sp
 
 from flatten_core.mesh import Mesh
 
-__all__ = ["SNAP", "SMOOTH_ROUNDS", "Refined", "Split", "split_along", "smooth_field",
-           "side_field", "points_on_faces"]
+__all__ = ["SNAP", "SMOOTH_ROUNDS", "CURVE_ROUNDS", "BAND_RINGS", "Refined", "Split",
+           "split_along", "smooth_field", "side_field", "smooth_polyline", "curve_field",
+           "points_on_faces"]
 
 #: A crossing this close to an edge's end (a share of the edge) is moved onto that end:
 #: the parts of a split face are then never thinner than this share of its edges.
@@ -33,6 +36,15 @@ SNAP = 0.1
 #: Rounds of neighbour averaging :func:`smooth_field` gives a field: enough to turn a
 #: staircase of edges into a curve, few enough that it stays near the path it came from.
 SMOOTH_ROUNDS = 6
+#: Rounds of (1/4, 1/2, 1/4) averaging :func:`smooth_polyline` gives a seam's staircase
+#: of edges: each halves a wiggle four edges long and wipes out one two edges long, so a
+#: staircase turns into a curve within about two edges of it.
+CURVE_ROUNDS = 12
+#: Rings of vertices about a seam's path whose field :func:`curve_field` takes from the
+#: smoothed curve (farther ones keep their piece's side): the curve stays well inside.
+BAND_RINGS = 4
+#: ... and whose normal is within about 60 degrees of the curve's there (the cosine).
+FACING = 0.5
 
 
 def points_on_faces(vertices: np.ndarray, faces: np.ndarray, face: np.ndarray,
@@ -304,3 +316,112 @@ def smooth_field(mesh: Mesh, phi: np.ndarray, pinned: np.ndarray | None = None,
         out = (out + adjacency @ out) / degree
         out[pinned] = 0.0
     return out
+
+
+def smooth_polyline(points: np.ndarray, held: np.ndarray, closed: bool = False,
+                    rounds: int = CURVE_ROUNDS) -> np.ndarray:
+    """(k, 3) ``points`` (k, 3), a path's vertices in order, averaged ``rounds`` times
+    with their neighbours on the path (weights 1/4, 1/2, 1/4), the points ``held``
+    (k,) bool kept where they are (a path's ends, unless ``closed``: a loop)."""
+    out = np.array(points, dtype=np.float64, copy=True)
+    keep = np.array(held, dtype=bool, copy=True)
+    if closed:
+        out, keep = out[:-1], keep[:-1]  # the loop's last point is its first
+    elif len(out):
+        keep[[0, -1]] = True
+    for _ in range(rounds):
+        if closed:
+            before, after = np.roll(out, 1, axis=0), np.roll(out, -1, axis=0)
+        else:
+            before = np.concatenate([out[:1], out[:-1]])
+            after = np.concatenate([out[1:], out[-1:]])
+        out = np.where(keep[:, None], out, 0.25 * before + 0.5 * out + 0.25 * after)
+    return np.concatenate([out, out[:1]]) if closed else out
+
+
+def _vertex_normals(mesh: Mesh) -> np.ndarray:
+    """(n, 3) unit normals: each vertex's faces' area-weighted normals summed."""
+    v, f = mesh.vertices, mesh.faces
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    out = np.zeros_like(v)
+    for c in range(3):
+        np.add.at(out, f[:, c], cross)
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), np.finfo(float).tiny)
+
+
+def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray,
+                pinned: np.ndarray, rounds: int = CURVE_ROUNDS,
+                band_rings: int = BAND_RINGS) -> np.ndarray:
+    """(n,) float64 a field whose zero set runs along the seam ``paths`` (each (k + 1,)
+    vertex ids of ``mesh``, one end to the other; a loop ends where it starts) smoothed
+    into curves (:func:`smooth_polyline`, the ``pinned`` vertex ids held).
+
+    Within ``band_rings`` rings of a path the field is the signed distance from the
+    curve across the surface: ``(x - c) . (t x n)`` with ``c`` the nearest point of the
+    curve, ``t`` its tangent there and ``n`` the surface's normal; its zero set is the
+    curve pressed onto the surface along the normals, and a piecewise-linear field of it
+    bends at each edge only as much as the curve does. Farther vertices (over
+    ``band_rings`` median edges away, or with a normal past :data:`FACING` of the curve's:
+    across a thin part), and those whose nearest point is a path's end, take ``side
+    (m,)``'s sign (1: positive, as in :func:`side_field`) at the band's distance; the
+    pinned vertices are 0. The zero set of the field :func:`smooth_field` gives, a
+    smoothed indicator, still steps where the mesh does (docs/darts.md).
+    """
+    from scipy.spatial import cKDTree
+
+    v = mesh.vertices
+    n = mesh.n_vertices
+    sign = np.sign(side_field(mesh, side))
+    held = np.zeros(n, dtype=bool)
+    held[np.asarray(pinned, dtype=np.int64)] = True
+    normals = _vertex_normals(mesh)
+    samples, tangents, normal_on, at_end = [], [], [], []
+    edge = float(np.median(mesh.edge_lengths))
+    step = edge / 8.0  # the curve sampled this finely for the nearest points
+    for path in paths:
+        path = np.asarray(path, dtype=np.int64)
+        closed = len(path) > 2 and path[0] == path[-1]
+        curve = smooth_polyline(v[path], held[path], closed, rounds)
+        a, b = curve[:-1], curve[1:]
+        seg = b - a
+        length = np.linalg.norm(seg, axis=1)
+        cuts = np.maximum(np.ceil(length / step).astype(np.int64), 1)
+        which = np.repeat(np.arange(len(seg)), cuts)
+        t = (np.arange(cuts.sum()) - np.repeat(np.cumsum(cuts) - cuts, cuts) + 0.5) / cuts[which]
+        samples.append(a[which] + t[:, None] * seg[which])
+        tangents.append(seg[which] / np.maximum(length[which], np.finfo(float).tiny)[:, None])
+        normal_on.append(normals[path[:-1]][which] * (1.0 - t)[:, None]
+                         + normals[path[1:]][which] * t[:, None])
+        end = np.zeros(len(which), dtype=bool)
+        if not closed:  # a sample on a path's first or last segment, at its end's side
+            end[(which == 0) & (t < 0.5)] = True
+            end[(which == len(seg) - 1) & (t > 0.5)] = True
+        at_end.append(end)
+    samples = np.concatenate(samples)
+    tangents = np.concatenate(tangents)
+    normal_at = np.concatenate(normal_on)
+    normal_at /= np.maximum(np.linalg.norm(normal_at, axis=1, keepdims=True),
+                            np.finfo(float).tiny)
+    across = np.cross(tangents, normal_at)
+    across /= np.maximum(np.linalg.norm(across, axis=1, keepdims=True), np.finfo(float).tiny)
+    at_end = np.concatenate(at_end)
+    # the band: vertices within band_rings rings of a path
+    adjacency = _adjacency(mesh)
+    band = np.zeros(n, dtype=bool)
+    band[np.concatenate([np.asarray(p, dtype=np.int64) for p in paths])] = True
+    for _ in range(band_rings):
+        band = band | (adjacency @ band.astype(np.float64) > 0)
+    ids = np.flatnonzero(band)
+    distance, nearest = cKDTree(samples).query(v[ids])
+    dot = ((v[ids] - samples[nearest]) * across[nearest]).sum(axis=1)
+    reach = float(np.abs(dot).max()) if len(dot) else 1.0
+    phi = sign * max(reach, np.finfo(float).tiny)
+    # the curve's sides to the pieces' (the side most band vertices agree with)
+    agree = np.sign(np.sum(dot * sign[ids])) or 1.0
+    # a vertex across a thin part (a finger's far side) is near the curve in space, not
+    # on the surface: its normal turns away from the curve's
+    facing = (normals[ids] * normal_at[nearest]).sum(axis=1) > FACING
+    own = ~at_end[nearest] & facing & (distance <= band_rings * edge)
+    phi[ids[own]] = agree * dot[own]
+    phi[held] = 0.0
+    return phi

@@ -176,3 +176,63 @@ def test_every_format_writes_a_pattern_with_smooth_seams(smooth):
         if name.startswith("dxf"):
             doc = ezdxf.read(io.StringIO(data.decode()))
             assert len(doc.modelspace()) + len(doc.blocks) > smooth.cut.pieces, name
+
+
+def _surface_turning(mesh: Mesh, labels: np.ndarray) -> np.ndarray:
+    """(k,) each piece's outline turning on the surface itself, over 2 pi: the sum of
+    ``|pi - its corner angles there|`` (what a release without strain turns it by)."""
+    from flatten_core.cutting.pieces import submesh
+    from flatten_core.mesh.geometry import corner_angles
+
+    out = []
+    for k in range(int(labels.max()) + 1):
+        piece, _ = submesh(mesh, np.flatnonzero(labels == k))
+        angles = np.bincount(piece.faces.ravel(),
+                             corner_angles(piece.vertices, piece.faces).ravel(),
+                             piece.n_vertices)
+        out.append(np.abs(np.pi - angles[piece.loops[0]]).sum() / (2 * np.pi))
+    return np.array(out)
+
+
+def test_a_staircase_seam_becomes_a_curve_that_turns_little():
+    """A sheet cut along a slanted line's staircase of edges: each piece's outline turns
+    at each step (8 times over); moved onto a smooth curve through the faces, each turns
+    little more than a quadrilateral does (1: the kinks left are where a crossing moved
+    onto a corner, within SNAP of it), and the seam is shorter."""
+    from flatten_core.cutting.pieces import seam_edges, smooth_pieces
+
+    sheet = Mesh.from_arrays(*shapes.height_field(n=24, amplitude=0.2))
+    centre = sheet.vertices[sheet.faces].mean(axis=1)
+    labels = (centre[:, 0] + 0.45 * centre[:, 1] > 0.3).astype(np.int64)
+    refined, smooth = smooth_pieces(sheet, labels)
+    assert refined.n_added > 10
+    before, after = _surface_turning(sheet, labels), _surface_turning(refined.mesh, smooth)
+    assert before.min() > 2.0
+    assert after.max() <= 1.6
+
+    def length(mesh, lab):
+        e = seam_edges(mesh, lab)
+        return np.linalg.norm(mesh.vertices[e[:, 0]] - mesh.vertices[e[:, 1]], axis=1).sum()
+
+    assert length(refined.mesh, smooth) < 0.95 * length(sheet, labels)
+    # the pieces keep their sides: each face's area goes to the piece it mostly lay in
+    share = np.bincount(refined.face_source[smooth == 1],
+                        refined.mesh.face_areas[smooth == 1], sheet.n_faces)
+    moved = np.abs(share / sheet.face_areas - labels) > 0.5
+    assert moved.mean() < 0.05
+
+
+def test_islands_a_curve_leaves_join_the_side_about_them():
+    from flatten_core.cutting.pieces import _two_parts
+    from flatten_core.mesh.topology import face_neighbours
+
+    sheet = Mesh.from_arrays(*shapes.height_field(n=12, amplitude=0.0))
+    centre = sheet.vertices[sheet.faces].mean(axis=1)
+    side = (centre[:, 0] > 0).astype(np.int64)
+    island = np.argmin(np.linalg.norm(centre[:, :2] - [-2.0, -2.0], axis=1))
+    ring = face_neighbours(sheet.faces)[island]
+    side[np.r_[island, ring[ring >= 0]]] = 1  # 4 faces of side 1 inside side 0
+    parts = _two_parts(face_neighbours(sheet.faces), side)
+    assert parts is not None and parts.max() == 1
+    np.testing.assert_array_equal(parts == parts[np.flatnonzero(centre[:, 0] > 0)[0]],
+                                  centre[:, 0] > 0)
