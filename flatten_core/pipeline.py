@@ -103,7 +103,9 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
         deadline); with darts, all the re-flattenings together.
     smooth_seams : bool
         A patch in pieces has its seams along smooth curves through its faces, the faces
-        they cross split (:mod:`flatten_core.cutting.seam_curves`), rather than along its edges;
+        they cross split (:mod:`flatten_core.cutting.seam_curves`), rather than along its edges,
+        and a patch in one piece its darts (:mod:`flatten_core.cutting.dart_curves`; a
+        piece's darts run along its edges);
         several patches' pieces are seamed along edges (their sheet keeps the input's
         faces row for row).
     """
@@ -116,7 +118,8 @@ def flatten(mesh: Mesh, options: FlattenOptions | None = None,
     elif options.darts == "none":
         result = _flatten_patch(mesh, options, progress, time_ceiling)
     else:
-        result = _flatten_with_darts(mesh, options, progress, time_ceiling)
+        result = _flatten_with_darts(mesh, options, progress, time_ceiling,
+                                     smooth=smooth_seams)
     if options.grain is not None and mesh.n_patches == 1 and options.max_pieces == 1:
         result = _turn_to_grain(result, options.grain)
     result = _finish_cut(result, options)  # notches, and the seams' report
@@ -347,7 +350,8 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         few = DARTS_FIRST if options.darts == "auto" else min(
             DARTS_FIRST, int(options.darts))
         darted = _flatten_with_darts(mesh, replace(options, darts=few, max_pieces=1,
-                                                   grain=None), None, left(), first=first)
+                                                   grain=None), None, left(), first=first,
+                                     smooth=smooth)
         if darted.metrics.limit_met:
             return darted if options.grain is None else _turn_to_grain(darted,
                                                                        options.grain)
@@ -364,7 +368,8 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         grain = tuple(float(x) for x in grain_direction(mesh.vertices, grain))
     if len(results) == 1:  # no cut could be made: the patch in one piece, as without
         result = first if options.darts == "none" else _flatten_with_darts(
-            mesh, replace(options, max_pieces=1), progress, left(), first=first)
+            mesh, replace(options, max_pieces=1), progress, left(), first=first,
+            smooth=smooth)
         return result if grain is None else _turn_to_grain(result, grain)
     refined = Refined.of(mesh)
     # the caller's deadline may leave no time for smooth seams: then the answer says so
@@ -530,7 +535,8 @@ def _on_input(cut: Any, refined: Any, n: int) -> Any:
 
 def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress | None,
                         time_ceiling: float | None,
-                        first: FlattenResult | None = None) -> FlattenResult:
+                        first: FlattenResult | None = None,
+                        smooth: bool = False) -> FlattenResult:
     """:func:`_flatten_patch`, then darts (:func:`.cutting.darts.cut_until`) while the
     limit fails. ``first``: the patch's one-to-one pattern already made (else it is made here).
 
@@ -538,8 +544,11 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
     (a dart from a hole lengthens that hole's loop, which could then outrank it), and
     every pattern, the first too, one-to-one (``injective``): a dart's sides, laid close
     together by the map, would otherwise cross as the release opens them, and a pattern
-    that lies on itself cannot be cut from a sheet."""
+    that lies on itself cannot be cut from a sheet. With ``smooth``, darts that meet the
+    limit are moved onto smooth curves (:func:`.cutting.dart_curves.smooth_darts`) and the
+    patch flattened once more; kept when that still meets it."""
     from .cutting import darts
+    from .cutting.dart_curves import smooth_darts
 
     cap = darts.AUTO_DARTS if options.darts == "auto" else int(options.darts)
     share = 1.0 / (1 + cap)
@@ -564,6 +573,29 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
         progress=None if progress is None else (
             lambda k: progress("darts", share * (1 + k))))
     n = mesh.n_vertices
+    late = False
+    if smooth and cut.darts and result.metrics.limit_met:  # the darts onto smooth curves
+        late = time_ceiling is not None and time.perf_counter() >= started + time_ceiling
+        moved = None if late else smooth_darts(mesh, cut)
+        if moved is not None:
+            refined, curved = moved.refined, moved.cut
+            # from the first pattern with the curved slits opened (each split face lies
+            # in an input face, so it carries over one-to-one), and afresh
+            on_first = np.einsum("kc,kcd->kd", refined.barycentric,
+                                 first.uv[mesh.faces[refined.source_face]])
+            again = None
+            for start in (darts.slit_start(on_first, curved.mesh, curved.source_vertex),
+                          None):
+                left = None if time_ceiling is None else max(
+                    started + time_ceiling - time.perf_counter(), 1e-3)
+                r = reflatten(curved.mesh, left, start)
+                if again is None or r.metrics.strain_max < again.metrics.strain_max:
+                    again = r
+                if again.metrics.limit_met:
+                    break
+            if again.metrics.limit_met and again.metrics.flipped_faces == 0:
+                result = again
+                cut = _on_input(replace(curved, uv=again.uv), refined, n)
     match_ms = None
     if cut.darts and options.seam_tolerance is not None:  # each dart's sides to one length
         t_match = time.perf_counter()
@@ -585,6 +617,10 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
                         f"strain is {result.metrics.strain_max:.4g}" + (
                             f"; {cones} vertices cannot lie flat within the limit unless "
                             "a dart runs through them (allow more darts)" if cones else ""))
+    if late:
+        warnings.append("the deadline left no time to move the darts onto smooth curves: "
+                        "they run along mesh edges, so the pattern depends on the "
+                        "machine's speed (run it as a job for the whole pattern)")
     if progress is not None:
         progress("darts", 1.0)
     return FlattenResult(uv=result.uv[:n], mesh=mesh, metrics=result.metrics, options=used,
@@ -592,7 +628,7 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
                          auto_tried=result.auto_tried, loops=result.loops,
                          cut=cut if cut.darts else None,
                          reproducible=first.reproducible and result.reproducible
-                         and cut.stop != "time_limit")
+                         and cut.stop != "time_limit" and not late)
 
 
 def _turn_to_grain(result: FlattenResult, grain: tuple) -> FlattenResult:

@@ -13,6 +13,7 @@ darts        slits cut from the boundary inward until a strain limit holds; the 
              pattern they leave (``CutPattern``)
 pieces       a patch cut into pieces (``max_pieces``), joined again where the limit
              allows, moved onto smooth seams, and split into the patches of one mesh
+dart_curves  darts moved off the mesh edges onto smooth curves through the faces
 
 (tests/core/test_imports.py reads this list and fails on an import against it.)
 """

@@ -349,7 +349,7 @@ def _vertex_normals(mesh: Mesh) -> np.ndarray:
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), np.finfo(float).tiny)
 
 
-def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray,
+def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray | None,
                 pinned: np.ndarray, rounds: int = CURVE_ROUNDS,
                 band_rings: int = BAND_RINGS) -> np.ndarray:
     """(n,) float64 a field whose zero set runs along the seam ``paths`` (each (k + 1,)
@@ -363,7 +363,8 @@ def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray,
     bends at each edge only as much as the curve does. Farther vertices (over
     ``band_rings`` median edges away, or with a normal past :data:`FACING` of the curve's:
     across a thin part), and those whose nearest point is a path's end, take ``side
-    (m,)``'s sign (1: positive, as in :func:`side_field`) at the band's distance; the
+    (m,)``'s sign (1: positive, as in :func:`side_field`; None: the curve's sides
+    throughout, a dart's corridor within the band) at the band's distance; the
     pinned vertices are 0. The zero set of the field :func:`smooth_field` gives, a
     smoothed indicator, still steps where the mesh does (docs/darts.md).
     """
@@ -371,7 +372,7 @@ def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray,
 
     v = mesh.vertices
     n = mesh.n_vertices
-    sign = np.sign(side_field(mesh, side))
+    sign = np.ones(n) if side is None else np.sign(side_field(mesh, side))
     held = np.zeros(n, dtype=bool)
     held[np.asarray(pinned, dtype=np.int64)] = True
     normals = _vertex_normals(mesh)
@@ -422,6 +423,8 @@ def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray,
     # on the surface: its normal turns away from the curve's
     facing = (normals[ids] * normal_at[nearest]).sum(axis=1) > FACING
     own = ~at_end[nearest] & facing & (distance <= band_rings * edge)
+    if side is None:  # no pieces to side with (a dart): the curve's sides throughout
+        agree, own = 1.0, np.ones(len(ids), dtype=bool)
     phi[ids[own]] = agree * dot[own]
     phi[held] = 0.0
     return phi
