@@ -620,7 +620,11 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
         except errors.MeshError:  # a and b also touch at a lone vertex
             continue
         side = (labels[rows] == a).astype(np.int64)
-        pinned = np.searchsorted(ids, np.unique(np.array(ends + tips[a, b], dtype=np.int64)))
+        # the tips still on the seam (an earlier seam's move may have taken one off it:
+        # held at 0 off the curve, it would be a lone zero inside a piece)
+        on = np.concatenate(paths)
+        held = np.array(ends + [t for t in tips[a, b] if t in on], dtype=np.int64)
+        pinned = np.searchsorted(ids, np.unique(held))
         phi = curve_field(union, [np.searchsorted(ids, path) for path in paths], side,
                           pinned)
         split = split_along(union.vertices, union.faces, phi, _held_edges(whole, union, ids))
@@ -633,6 +637,13 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
         # each part to the piece of its side (its faces' majority)
         in_a = np.bincount(own, split.side, 2) > 0.5 * np.bincount(own, minlength=2)
         if in_a[0] == in_a[1]:
+            continue
+        # each held vertex stays on the seam: faces of both parts about it
+        fan = np.zeros((union.n_vertices, 2), dtype=bool)
+        corners = split.faces.reshape(-1)
+        keep = corners < union.n_vertices
+        fan[corners[keep], np.repeat(own, 3)[keep]] = True
+        if not fan[pinned].all():
             continue
         # no piece of SMALL_PIECE or more of the area made smaller than that
         before = np.bincount(side, union.face_areas, 2)[::-1]  # (a, b)
