@@ -133,15 +133,16 @@ def _seams(cut) -> dict:
 
 def _outlines(result) -> dict:
     """The pieces' outline turning (:func:`flatten_core.cutting.seams.pieces_turning`: mean and
-    most) and the smallest piece's share of the surface."""
-    from flatten_core.cutting.seams import pieces_turning
+    most; :func:`flatten_core.cutting.seams.cut_turning`: its part on the seams and darts,
+    mean) and the smallest piece's share of the surface."""
+    from flatten_core.cutting.seams import cut_turning, pieces_turning
 
     turning = pieces_turning(result)
     area = result.planar_mesh.face_areas
     shares = ([float(area[p.faces].sum() / area.sum()) for p in result.patches]
               if result.patches else [1.0])
     return {"turning": float(turning.mean()), "turning_max": float(turning.max()),
-            "smallest": min(shares)}
+            "cut_turning": float(cut_turning(result).mean()), "smallest": min(shares)}
 
 
 def report(rows: list[dict], out: Path) -> None:
@@ -224,15 +225,22 @@ def report(rows: list[dict], out: Path) -> None:
         "`turning`: the total turning of each piece's outline in the plane over 2 pi "
         "(`flatten_core.cutting.seams.outline_turning`: the sum of the exterior angles' sizes; 1 "
         "for a convex outline, more where it zigzags), mean over the pieces, and in "
-        "brackets the most; the seams run along smooth curves through the faces, the faces "
-        "they cross split (`flatten_core/cutting/seam_curves.py`), the darts along mesh edges. "
-        "`smallest %`: the smallest piece's share of the surface's area.",
+        "brackets the most; `on cuts`: its part at the outline's vertices between two "
+        "edges of a seam or a dart (`flatten_core.cutting.seams.cut_turning`: the input's "
+        "own boundary left out), mean. The seams run along smooth curves through the faces, "
+        "the faces they cross split (`flatten_core/cutting/seam_curves.py`: each seam's "
+        "chain of edges averaged into a curve, held at its ends and at the cone points a "
+        "cut ran through, and the signed distance across the surface from it split along), "
+        "and so do the darts of a patch in one piece where the curved darts' pattern still "
+        "meets the limit (`flatten_core/cutting/dart_curves.py`; a piece's darts run along "
+        "its edges). `smallest %`: the smallest piece's share of the surface's area.",
         "",
         "| mesh | vertices | limit | cones / saddles | met | flips | overlap % | darts | "
-        "dart / boundary length | pieces | seam / boundary length | turning | "
+        "dart / boundary length | pieces | seam / boundary length | turning | on cuts | "
         "smallest % | seam mismatch % | "
         "notches | stop | E_S | E_C | worst strain | time s (matching) | commit |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "---|",
     ]
     for r in rows:
         lines.append(f"| {r['mesh']} | {r['vertices']} | {r['limit']:g} | "
@@ -240,7 +248,7 @@ def report(rows: list[dict], out: Path) -> None:
                      f"{'yes' if r['met'] else 'no'} | {r['flips']} | "
                      f"{_percent(r.get('overlap'))} | {r['darts']} | "
                      f"{r['ratio']:.3f} | {_pieces(r)} | {r.get('seam_ratio', 0.0):.3f} | "
-                     f"{_turning(r)} | {_smallest(r)} | {_mismatch(r)} | "
+                     f"{_turning(r)} | {_cut_turning(r)} | {_smallest(r)} | {_mismatch(r)} | "
                      f"{r.get('notches', '')} | {r['stop']} | "
                      f"{r['es']:.4g} | {r['ec']:.4g} | "
                      f"{r['smax']:.3g} | {r['seconds']:.1f}{_matching(r)} | "
@@ -304,6 +312,11 @@ def _turning(row: dict) -> str:
     if "turning" not in row:
         return ""
     return f"{row['turning']:.2f} ({row['turning_max']:.2f})"
+
+
+def _cut_turning(row: dict) -> str:
+    """A table cell: the outlines' mean turning on the seams and darts, blank before."""
+    return f"{row['cut_turning']:.2f}" if "cut_turning" in row else ""
 
 
 def _smallest(row: dict) -> str:

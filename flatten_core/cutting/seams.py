@@ -22,7 +22,7 @@ from flatten_core.mesh.topology import face_neighbours
 
 __all__ = ["Seam", "Notch", "piece_letter", "seam_chains", "side_edges", "dart_edges",
            "place_notches", "auto_notch_spacing", "notch_intervals", "stretches",
-           "outline_turning", "pieces_turning", "AUTO_NOTCH_SHARE"]
+           "outline_turning", "pieces_turning", "cut_turning", "AUTO_NOTCH_SHARE"]
 
 #: ``notch_spacing="auto"``: this share of the mean 3D length of the seams and darts (the
 #: mean seam gets three notches, at its quarters).
@@ -291,3 +291,32 @@ def pieces_turning(result) -> np.ndarray:
     loops = ([p.loops[0] for p in result.patches] if result.patches
              else [result.loops[0]])
     return np.array([outline_turning(result.planar_uv, loop) for loop in loops])
+
+
+def cut_turning(result) -> np.ndarray:
+    """(k,) float64 the part of :func:`pieces_turning` on each piece's cuts: the sizes of
+    the exterior angles, over 2 pi, at its outline's vertices whose two outline edges
+    both lie on a seam or a dart (an edge another outline edge, of this piece or
+    another, meets in 3D); the input's own boundary, jagged or not, is left out."""
+    loops = ([p.loops[0] for p in result.patches] if result.patches
+             else [result.loops[0]])
+    uv = np.asarray(result.planar_uv, dtype=np.float64)
+    points = np.asarray(result.planar_mesh.vertices, dtype=np.float64)
+    # one id per 3D point (the copies of a vertex on a cut's sides share it)
+    _, spot = np.unique(np.round(points, 9), axis=0, return_inverse=True)
+    spot = spot.reshape(-1)
+    n = int(spot.max()) + 1
+    ends = [(spot[loop], spot[np.roll(loop, -1)]) for loop in loops]
+    keys = np.concatenate([np.minimum(a, b) * n + np.maximum(a, b) for a, b in ends])
+    unique, count = np.unique(keys, return_counts=True)
+    out = []
+    for loop, (a, b) in zip(loops, ends, strict=True):
+        ahead_cut = count[np.searchsorted(unique, np.minimum(a, b) * n + np.maximum(a, b))] > 1
+        both = ahead_cut & np.roll(ahead_cut, 1)  # the edges after and before each vertex
+        p = uv[np.asarray(loop, dtype=np.int64)]
+        ahead = np.roll(p, -1, axis=0) - p
+        back = p - np.roll(p, 1, axis=0)
+        turn = np.arctan2(back[:, 0] * ahead[:, 1] - back[:, 1] * ahead[:, 0],
+                          (back * ahead).sum(axis=1))
+        out.append(float(np.abs(turn[both]).sum() / (2.0 * np.pi)))
+    return np.array(out)

@@ -236,3 +236,41 @@ def test_islands_a_curve_leaves_join_the_side_about_them():
     assert parts is not None and parts.max() == 1
     np.testing.assert_array_equal(parts == parts[np.flatnonzero(centre[:, 0] > 0)[0]],
                                   centre[:, 0] > 0)
+
+
+def test_seams_across_a_peaked_surface_turn_little_once_smooth():
+    """tests/data's three peaks cut into three bands along edges (each outline turns
+    over 12 times on the surface): on smooth seams each turns at most 3 times, 2.5 in
+    the mean (the sheet's own corners and the peaks' slopes included), the seams
+    shorter."""
+    from flatten_core.cutting.pieces import seam_edges, smooth_pieces
+    from flatten_core.mesh.io import load_mesh
+    from tests.conftest import DATA
+
+    mesh = load_mesh(DATA / "three_peaks.off")
+    centre = mesh.vertices[mesh.faces].mean(axis=1)
+    x = centre[:, 0] + 0.3 * centre[:, 1]
+    labels = np.digitize(x, np.quantile(x, [1 / 3, 2 / 3])).astype(np.int64)
+    refined, smooth = smooth_pieces(mesh, labels)
+    before, after = _surface_turning(mesh, labels), _surface_turning(refined.mesh, smooth)
+    assert before.min() > 12.0
+    assert after.mean() <= 2.5 and after.max() <= 3.0
+
+    def length(m, lab):
+        e = seam_edges(m, lab)
+        return np.linalg.norm(m.vertices[e[:, 0]] - m.vertices[e[:, 1]], axis=1).sum()
+
+    assert length(refined.mesh, smooth) < 0.9 * length(mesh, labels)
+
+
+def test_the_turning_on_cuts_leaves_the_boundary_out(smooth, along_edges):
+    """The hemisphere's gores: the part of each outline's turning on its seams is less
+    than the whole (the rim is the input's own), and much less than along edges."""
+    from flatten_core.cutting.seams import cut_turning
+
+    on_cuts, whole = cut_turning(smooth), pieces_turning(smooth)
+    assert np.all(on_cuts < whole) and np.all(on_cuts > 0)
+    assert cut_turning(along_edges).mean() > 2 * on_cuts.mean()
+    # a pattern in one piece without a cut has none
+    plain = flatten(Mesh.from_arrays(*shapes.sphere_cap(n=10)))
+    assert cut_turning(plain).tolist() == [0.0]
