@@ -125,7 +125,7 @@ def test_cutting_and_layout_import_only_downward():
     """Every import of flatten_core.cutting and flatten_core.layout, read from the source
     (lazy ones in functions too), follows the order their __init__ docstrings state."""
     assert stated_order(ROOT / "flatten_core" / "cutting") == [
-        "seam_curves", "seams", "darts", "pieces"]
+        "seam_curves", "seams", "darts", "pieces", "dart_curves"]
     assert stated_order(ROOT / "flatten_core" / "layout")[-1] == "sheet"
     assert order_violations(ROOT / "flatten_core") == []
 
