@@ -360,9 +360,9 @@ def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray | None,
     curve across the surface: ``(x - c) . (t x n)`` with ``c`` the nearest point of the
     curve, ``t`` its tangent there and ``n`` the surface's normal; its zero set is the
     curve pressed onto the surface along the normals, and a piecewise-linear field of it
-    bends at each edge only as much as the curve does. Farther vertices (over
-    ``band_rings`` median edges away, or with a normal past :data:`FACING` of the curve's:
-    across a thin part), and those whose nearest point is a path's end, take ``side
+    bends at each edge only as much as the curve does. Farther vertices (and those with a
+    normal past :data:`FACING` of the curve's: across a thin part), and those whose
+    nearest point is a path's end, take ``side
     (m,)``'s sign (1: positive, as in :func:`side_field`; None: the curve's sides
     throughout, a dart's corridor within the band) at the band's distance; the
     pinned vertices are 0. The zero set of the field :func:`smooth_field` gives, a
@@ -376,9 +376,8 @@ def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray | None,
     held = np.zeros(n, dtype=bool)
     held[np.asarray(pinned, dtype=np.int64)] = True
     normals = _vertex_normals(mesh)
-    samples, tangents, normal_on, at_end = [], [], [], []
-    edge = float(np.median(mesh.edge_lengths))
-    step = edge / 8.0  # the curve sampled this finely for the nearest points
+    samples, tangents, normal_on, at_end, of_path = [], [], [], [], []
+    step = float(np.median(mesh.edge_lengths)) / 8.0  # the curve's samples' spacing
     for path in paths:
         path = np.asarray(path, dtype=np.int64)
         closed = len(path) > 2 and path[0] == path[-1]
@@ -398,7 +397,9 @@ def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray | None,
             end[(which == 0) & (t < 0.5)] = True
             end[(which == len(seg) - 1) & (t > 0.5)] = True
         at_end.append(end)
+        of_path.append(np.full(len(which), len(of_path), dtype=np.int64))
     samples = np.concatenate(samples)
+    of_path = np.concatenate(of_path)
     tangents = np.concatenate(tangents)
     normal_at = np.concatenate(normal_on)
     normal_at /= np.maximum(np.linalg.norm(normal_at, axis=1, keepdims=True),
@@ -413,18 +414,21 @@ def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray | None,
     for _ in range(band_rings):
         band = band | (adjacency @ band.astype(np.float64) > 0)
     ids = np.flatnonzero(band)
-    distance, nearest = cKDTree(samples).query(v[ids])
+    _, nearest = cKDTree(samples).query(v[ids])
     dot = ((v[ids] - samples[nearest]) * across[nearest]).sum(axis=1)
     reach = float(np.abs(dot).max()) if len(dot) else 1.0
     phi = sign * max(reach, np.finfo(float).tiny)
-    # the curve's sides to the pieces' (the side most band vertices agree with)
-    agree = np.sign(np.sum(dot * sign[ids])) or 1.0
+    # each curve's sides to the pieces' (the side most of its band's vertices agree with:
+    # a path runs either way)
+    path = of_path[nearest]
+    agree = np.sign(np.bincount(path, dot * sign[ids], len(paths)))
+    agree = np.where(agree == 0, 1.0, agree)[path]
     # a vertex across a thin part (a finger's far side) is near the curve in space, not
     # on the surface: its normal turns away from the curve's
     facing = (normals[ids] * normal_at[nearest]).sum(axis=1) > FACING
-    own = ~at_end[nearest] & facing & (distance <= band_rings * edge)
+    own = ~at_end[nearest] & facing
     if side is None:  # no pieces to side with (a dart): the curve's sides throughout
-        agree, own = 1.0, np.ones(len(ids), dtype=bool)
-    phi[ids[own]] = agree * dot[own]
+        agree, own = np.ones(len(ids)), np.ones(len(ids), dtype=bool)
+    phi[ids[own]] = (agree * dot)[own]
     phi[held] = 0.0
     return phi
