@@ -473,16 +473,16 @@ def _smoothed(mesh: Mesh, labels: np.ndarray, results: list[FlattenResult],
     """The pieces ``labels`` of ``mesh`` with their seams along smooth curves
     (:func:`.cutting.pieces.smooth_pieces`), each piece whose faces changed flattened again by
     ``flatten_piece``. A piece that met the limit and no longer does has its seams
-    smoothed again with more of their curved vertices held
-    (:data:`.cutting.pieces.PIN_DEFECTS` in turn), then kept along the edges (its neighbours'
-    patterns made again), after :data:`SMOOTH_TRIES` rounds at once; when nothing
+    smoothed again nearer their paths, with more of their curved vertices held
+    (:data:`.cutting.pieces.SMOOTH_LEVELS` in turn), then kept along the edges (its
+    neighbours' patterns made again), after :data:`SMOOTH_TRIES` rounds at once; when nothing
     moved, the pieces as they were (``mesh`` unsplit, ``results``)."""
-    from .cutting.pieces import PIN_DEFECTS, smooth_pieces, submesh
+    from .cutting.pieces import SMOOTH_LEVELS, smooth_pieces, submesh
     from .cutting.seam_curves import Refined
     from .cutting.seams import seam_chains
 
     pairs = {(a, b) for a, b, _ in seam_chains(mesh, labels)}
-    levels = (*PIN_DEFECTS, None)
+    levels = (*SMOOTH_LEVELS, None)
     pins = dict.fromkeys(pairs, levels[0])
     made: dict[bytes, FlattenResult] = {}  # patterns by their piece's faces and vertices
     for attempt in range(SMOOTH_TRIES + len(pairs)):

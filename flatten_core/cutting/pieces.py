@@ -28,9 +28,10 @@ from flatten_core import errors
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.topology import face_neighbours
 
-from .seam_curves import Refined, curve_field, split_along
+from .seam_curves import Refined, curve_field, side_field, smooth_field, split_along
 
-__all__ = ["DARTS_FIRST", "DARTS_FIRST_REACH", "halve", "split_mesh", "seam_edges", "submesh",
+__all__ = ["DARTS_FIRST", "DARTS_FIRST_REACH", "SMOOTH_LEVELS", "halve", "split_mesh",
+           "seam_edges", "submesh",
            "pieces_until", "merge_pieces", "smooth_pieces"]
 
 #: With darts, the most a patch gets in one piece before it is cut into pieces: a dart
@@ -46,6 +47,14 @@ DARTS_FIRST_REACH = 3.0
 #: the seams of a piece that the smoothing took past the limit (the pipeline's
 #: ``_smoothed``); fewer pins, a smoother seam.
 PIN_DEFECTS = (0.3, 0.1, 0.03)
+#: How a seam is smoothed, tried in turn on the seams of a piece the smoothing took past
+#: the limit (the pipeline's ``_smoothed``): its path averaged into a curve
+#: (:func:`.seam_curves.curve_field`, the smoothest), then the zero set of its pieces'
+#: +-1 field averaged (:func:`.seam_curves.smooth_field`, nearer the cut's path), each
+#: with its vertices past a :data:`PIN_DEFECTS` angle defect held.
+SMOOTH_LEVELS = (("curve", PIN_DEFECTS[0]), ("curve", PIN_DEFECTS[1]),
+                 ("field", PIN_DEFECTS[0]), ("field", PIN_DEFECTS[1]),
+                 ("field", PIN_DEFECTS[2]))
 #: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller: a
 #: coarse mesh's fingertip or horn, one vertex of large angle deficit in a few faces,
 #: meets a limit only once that vertex lies on a seam (docs/darts.md).
@@ -570,12 +579,13 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
 
     Seam by seam (each pair of pieces ``a < b`` that share one, in order), over the faces
     of both: the seam's chains of edges smoothed into curves and the signed distance
-    across the surface from them (:func:`.seam_curves.curve_field`, positive in ``a``),
-    the seam's ends held at 0 (where it meets the boundary or a third piece's seam; a
-    closed chain has none), and its vertices of more angle defect
-    than ``pins[(a, b)]`` (default :data:`PIN_DEFECTS`' first: the cone tips a cut ran
-    through, which a pattern meets a limit only with on its outline), gives the curve as
-    its zero set; the
+    across the surface from them (:func:`.seam_curves.curve_field`, positive in ``a``;
+    ``pins[(a, b)]`` a level of :data:`SMOOTH_LEVELS` (default its first) says this, or
+    the +-1 field of the two pieces averaged, :func:`.seam_curves.smooth_field`), the
+    seam's ends held at 0 (where it meets the boundary or a third piece's seam; a
+    closed chain has none), and its vertices of more angle defect than the level's
+    (the cone tips a cut ran through, which a pattern meets a limit only with on its
+    outline), gives the curve as its zero set; the
     faces it crosses are split (:func:`.seam_curves.split_along`; no edge of the two
     pieces' outline where another piece lies across is split), and each part goes to the
     piece its side says (islands of a side in the other join it: :func:`_two_parts`).
@@ -601,15 +611,15 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
     chains = seam_chains(mesh, labels)
     pins = {} if pins is None else pins
     pairs = sorted((a, b) for a, b in {(a, b) for a, b, _ in chains}
-                   if pins.get((a, b), PIN_DEFECTS[0]) is not None)
+                   if pins.get((a, b), SMOOTH_LEVELS[0]) is not None)
     from .darts import angle_defects
 
     defect = np.abs(angle_defects(mesh))
     tips: dict = {}  # each seam's vertices past its pins' defect
     for a, b, path in chains:
-        most = pins.get((a, b), PIN_DEFECTS[0])
-        if most is not None:
-            tips.setdefault((a, b), []).extend(path[defect[path] > most].tolist())
+        level = pins.get((a, b), SMOOTH_LEVELS[0])
+        if level is not None:
+            tips.setdefault((a, b), []).extend(path[defect[path] > level[1]].tolist())
     for a, b in pairs:
         whole = refined.mesh
         paths = [path for p, q, path in seam_chains(whole, labels) if (p, q) == (a, b)]
@@ -625,8 +635,11 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
         on = np.concatenate(paths)
         held = np.array(ends + [t for t in tips[a, b] if t in on], dtype=np.int64)
         pinned = np.searchsorted(ids, np.unique(held))
-        phi = curve_field(union, [np.searchsorted(ids, path) for path in paths], side,
-                          pinned)
+        if pins.get((a, b), SMOOTH_LEVELS[0])[0] == "curve":
+            phi = curve_field(union, [np.searchsorted(ids, path) for path in paths], side,
+                              pinned)
+        else:
+            phi = smooth_field(union, side_field(union, side), pinned=pinned)
         split = split_along(union.vertices, union.faces, phi, _held_edges(whole, union, ids))
         if not len(split.t):
             continue

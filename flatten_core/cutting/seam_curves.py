@@ -432,3 +432,4 @@ def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray | None,
     phi[ids[own]] = (agree * dot)[own]
     phi[held] = 0.0
     return phi
+
