@@ -274,3 +274,31 @@ def test_the_turning_on_cuts_leaves_the_boundary_out(smooth, along_edges):
     # a pattern in one piece without a cut has none
     plain = flatten(Mesh.from_arrays(*shapes.sphere_cap(n=10)))
     assert cut_turning(plain).tolist() == [0.0]
+
+
+def test_two_pieces_meeting_twice_get_both_seams_smooth():
+    """A sheet's lower part meets an arch along two chains, one each side of a notch, the
+    vertex ids running so the two chains walk opposite ways: each chain takes its own
+    sides, both become curves (none left along edges, no island), and the outlines turn
+    little."""
+    from flatten_core.cutting.pieces import smooth_pieces
+    from flatten_core.cutting.seams import seam_chains
+
+    v, f = shapes.height_field(n=30, amplitude=0.2)
+    key = np.where(v[:, 0] > 0, 100 - v[:, 0], v[:, 0] - 100) * 1000 + v[:, 1]
+    order = np.argsort(key, kind="stable")
+    new_id = np.zeros(len(v), dtype=np.int64)
+    new_id[order] = np.arange(len(v))
+    sheet = Mesh.from_arrays(v[order], new_id[f])
+    centre = sheet.vertices[sheet.faces].mean(axis=1)
+    x, y = centre[:, 0], centre[:, 1]
+    low = y < 0.3 * x + 0.1
+    notch = ~low & (np.abs(x) <= 1.2) & (y < 1.6)
+    labels = np.where(low, 0, np.where(notch, 2, 1)).astype(np.int64)
+    assert [(a, b) for a, b, _ in seam_chains(sheet, labels)].count((0, 1)) == 2
+    refined, smooth = smooth_pieces(sheet, labels)
+    n = sheet.n_vertices
+    twice = [path for a, b, path in seam_chains(refined.mesh, smooth) if (a, b) == (0, 1)]
+    assert len(twice) == 2 and all((path >= n).any() for path in twice)
+    before, after = _surface_turning(sheet, labels), _surface_turning(refined.mesh, smooth)
+    assert np.all(after[:2] < 0.5 * before[:2]) and after.max() <= 2.5
