@@ -176,3 +176,129 @@ def test_every_format_writes_a_pattern_with_smooth_seams(smooth):
         if name.startswith("dxf"):
             doc = ezdxf.read(io.StringIO(data.decode()))
             assert len(doc.modelspace()) + len(doc.blocks) > smooth.cut.pieces, name
+
+
+def _surface_turning(mesh: Mesh, labels: np.ndarray) -> np.ndarray:
+    """(k,) each piece's outline turning on the surface itself, over 2 pi: the sum of
+    ``|pi - its corner angles there|`` (what a release without strain turns it by)."""
+    from flatten_core.cutting.pieces import submesh
+    from flatten_core.mesh.geometry import corner_angles
+
+    out = []
+    for k in range(int(labels.max()) + 1):
+        piece, _ = submesh(mesh, np.flatnonzero(labels == k))
+        angles = np.bincount(piece.faces.ravel(),
+                             corner_angles(piece.vertices, piece.faces).ravel(),
+                             piece.n_vertices)
+        out.append(np.abs(np.pi - angles[piece.loops[0]]).sum() / (2 * np.pi))
+    return np.array(out)
+
+
+def test_a_staircase_seam_becomes_a_curve_that_turns_little():
+    """A sheet cut along a slanted line's staircase of edges: each piece's outline turns
+    at each step (8 times over); moved onto a smooth curve through the faces, each turns
+    little more than a quadrilateral does (1: the kinks left are where a crossing moved
+    onto a corner, within SNAP of it), and the seam is shorter."""
+    from flatten_core.cutting.pieces import seam_edges, smooth_pieces
+
+    sheet = Mesh.from_arrays(*shapes.height_field(n=24, amplitude=0.2))
+    centre = sheet.vertices[sheet.faces].mean(axis=1)
+    labels = (centre[:, 0] + 0.45 * centre[:, 1] > 0.3).astype(np.int64)
+    refined, smooth = smooth_pieces(sheet, labels)
+    assert refined.n_added > 10
+    before, after = _surface_turning(sheet, labels), _surface_turning(refined.mesh, smooth)
+    assert before.min() > 2.0
+    assert after.max() <= 1.6
+
+    def length(mesh, lab):
+        e = seam_edges(mesh, lab)
+        return np.linalg.norm(mesh.vertices[e[:, 0]] - mesh.vertices[e[:, 1]], axis=1).sum()
+
+    assert length(refined.mesh, smooth) < 0.95 * length(sheet, labels)
+    # the pieces keep their sides: each face's area goes to the piece it mostly lay in
+    share = np.bincount(refined.face_source[smooth == 1],
+                        refined.mesh.face_areas[smooth == 1], sheet.n_faces)
+    moved = np.abs(share / sheet.face_areas - labels) > 0.5
+    assert moved.mean() < 0.05
+
+
+def test_islands_a_curve_leaves_join_the_side_about_them():
+    from flatten_core.cutting.pieces import _two_parts
+    from flatten_core.mesh.topology import face_neighbours
+
+    sheet = Mesh.from_arrays(*shapes.height_field(n=12, amplitude=0.0))
+    centre = sheet.vertices[sheet.faces].mean(axis=1)
+    side = (centre[:, 0] > 0).astype(np.int64)
+    island = np.argmin(np.linalg.norm(centre[:, :2] - [-2.0, -2.0], axis=1))
+    ring = face_neighbours(sheet.faces)[island]
+    side[np.r_[island, ring[ring >= 0]]] = 1  # 4 faces of side 1 inside side 0
+    parts = _two_parts(face_neighbours(sheet.faces), side)
+    assert parts is not None and parts.max() == 1
+    np.testing.assert_array_equal(parts == parts[np.flatnonzero(centre[:, 0] > 0)[0]],
+                                  centre[:, 0] > 0)
+
+
+def test_seams_across_a_peaked_surface_turn_little_once_smooth():
+    """tests/data's three peaks cut into three bands along edges (each outline turns
+    over 12 times on the surface): on smooth seams each turns at most 3 times, 2.5 in
+    the mean (the sheet's own corners and the peaks' slopes included), the seams
+    shorter."""
+    from flatten_core.cutting.pieces import seam_edges, smooth_pieces
+    from flatten_core.mesh.io import load_mesh
+    from tests.conftest import DATA
+
+    mesh = load_mesh(DATA / "three_peaks.off")
+    centre = mesh.vertices[mesh.faces].mean(axis=1)
+    x = centre[:, 0] + 0.3 * centre[:, 1]
+    labels = np.digitize(x, np.quantile(x, [1 / 3, 2 / 3])).astype(np.int64)
+    refined, smooth = smooth_pieces(mesh, labels)
+    before, after = _surface_turning(mesh, labels), _surface_turning(refined.mesh, smooth)
+    assert before.min() > 12.0
+    assert after.mean() <= 2.5 and after.max() <= 3.0
+
+    def length(m, lab):
+        e = seam_edges(m, lab)
+        return np.linalg.norm(m.vertices[e[:, 0]] - m.vertices[e[:, 1]], axis=1).sum()
+
+    assert length(refined.mesh, smooth) < 0.9 * length(mesh, labels)
+
+
+def test_the_turning_on_cuts_leaves_the_boundary_out(smooth, along_edges):
+    """The hemisphere's gores: the part of each outline's turning on its seams is less
+    than the whole (the rim is the input's own), and much less than along edges."""
+    from flatten_core.cutting.seams import cut_turning
+
+    on_cuts, whole = cut_turning(smooth), pieces_turning(smooth)
+    assert np.all(on_cuts < whole) and np.all(on_cuts > 0)
+    assert cut_turning(along_edges).mean() > 2 * on_cuts.mean()
+    # a pattern in one piece without a cut has none
+    plain = flatten(Mesh.from_arrays(*shapes.sphere_cap(n=10)))
+    assert cut_turning(plain).tolist() == [0.0]
+
+
+def test_two_pieces_meeting_twice_get_both_seams_smooth():
+    """A sheet's lower part meets an arch along two chains, one each side of a notch, the
+    vertex ids running so the two chains walk opposite ways: each chain takes its own
+    sides, both become curves (none left along edges, no island), and the outlines turn
+    little."""
+    from flatten_core.cutting.pieces import smooth_pieces
+    from flatten_core.cutting.seams import seam_chains
+
+    v, f = shapes.height_field(n=30, amplitude=0.2)
+    key = np.where(v[:, 0] > 0, 100 - v[:, 0], v[:, 0] - 100) * 1000 + v[:, 1]
+    order = np.argsort(key, kind="stable")
+    new_id = np.zeros(len(v), dtype=np.int64)
+    new_id[order] = np.arange(len(v))
+    sheet = Mesh.from_arrays(v[order], new_id[f])
+    centre = sheet.vertices[sheet.faces].mean(axis=1)
+    x, y = centre[:, 0], centre[:, 1]
+    low = y < 0.3 * x + 0.1
+    notch = ~low & (np.abs(x) <= 1.2) & (y < 1.6)
+    labels = np.where(low, 0, np.where(notch, 2, 1)).astype(np.int64)
+    assert [(a, b) for a, b, _ in seam_chains(sheet, labels)].count((0, 1)) == 2
+    refined, smooth = smooth_pieces(sheet, labels)
+    n = sheet.n_vertices
+    twice = [path for a, b, path in seam_chains(refined.mesh, smooth) if (a, b) == (0, 1)]
+    assert len(twice) == 2 and all((path >= n).any() for path in twice)
+    before, after = _surface_turning(sheet, labels), _surface_turning(refined.mesh, smooth)
+    assert np.all(after[:2] < 0.5 * before[:2]) and after.max() <= 2.5
