@@ -752,21 +752,13 @@ def symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
     transpose and the diagonal; scipy's ``U + U.T`` would drop exact zeros, and a different
     pattern can change CHOLMOD's ordering (AMD, or METIS at 5 s more on the 1M height field).
     """
+    from ._csr import symmetric_csr_arrays
+
     n = len(diag)
-    up = sp.csr_matrix((w, (np.minimum(i, j), np.maximum(i, j))), shape=(n, n))
-    low = up.T.tocsr()
-    n_low, n_up = np.diff(low.indptr), np.diff(up.indptr)
-    indptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(n_low + n_up + 1, out=indptr[1:])
-    at_diag = indptr[:-1] + n_low  # row r: its lower part, the diagonal, its upper part
-    at_low = np.repeat(indptr[:-1] - low.indptr[:-1], n_low) + np.arange(low.nnz)
-    at_up = np.repeat(at_diag + 1 - up.indptr[:-1], n_up) + np.arange(up.nnz)
-    indices = np.zeros(indptr[-1], dtype=np.int32)
-    data = np.zeros(indptr[-1])
-    indices[at_low], data[at_low] = low.indices, low.data
-    indices[at_diag], data[at_diag] = np.arange(n), diag
-    indices[at_up], data[at_up] = up.indices, up.data
-    return sp.csr_matrix((data, indices, indptr.astype(np.int32)), shape=(n, n))
+    data, indices, indptr = symmetric_csr_arrays(
+        np.ascontiguousarray(i), np.ascontiguousarray(j),
+        np.ascontiguousarray(w, dtype=np.float64), np.ascontiguousarray(diag, dtype=np.float64))
+    return sp.csr_matrix((data, indices, indptr), shape=(n, n))
 
 
 def _csc(matrix: sp.spmatrix, symmetric: bool) -> sp.csc_matrix:

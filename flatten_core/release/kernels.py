@@ -462,9 +462,15 @@ def spring_terms(uv, edges, lengths, w):  # pragma: no cover
     return total, rhs
 
 
+_WARM = False
+
+
 def warm() -> None:
     """Compile (or load from the disk cache) every kernel on a one-face map, so that a
-    timed release does not pay for it."""
+    timed release does not pay for it; once per process (later calls return at once)."""
+    global _WARM
+    if _WARM:
+        return
     uv = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     faces = np.array([[0, 1, 2]], dtype=np.int64)
     areas = np.array([0.5])
@@ -494,6 +500,11 @@ def warm() -> None:
     spring_terms(uv, np.array([[0, 1]], dtype=np.int64), np.ones(1), np.ones(1))
     slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
                1e16)
+    from flatten_core._csr import symmetric_csr_arrays
+
+    symmetric_csr_arrays(np.array([0], dtype=np.int32), np.array([1], dtype=np.int32),
+                         np.ones(1), np.ones(2))
     from . import multilevel  # (the cascade's hierarchy)
 
     multilevel.warm()
+    _WARM = True

@@ -450,3 +450,33 @@ def test_split_free_matches_fancy_indexing():
         assert np.array_equal(l_ii.indices, want.indices)
         assert np.array_equal(l_ii.data, want.data)
         assert np.array_equal(l_ib.toarray(), a[free][:, fixed].toarray())
+
+
+def test_symmetric_csr_sums_pairs_keeps_zeros_and_sorts():
+    """Each pair (min, max) once per triangle, duplicates summed (either order given),
+    exact zeros kept in the pattern, the diagonal stored, columns ascending."""
+    from flatten_core.solve import symmetric_csr
+
+    rng = np.random.default_rng(3)
+    n = 40
+    pairs = np.unique(np.sort(rng.integers(0, n, (120, 2)), axis=1), axis=0)
+    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
+    twice = rng.random(len(pairs)) < 0.5  # these listed again, reversed
+    i = np.concatenate([pairs[:, 0], pairs[twice, 1]]).astype(np.int32)
+    j = np.concatenate([pairs[:, 1], pairs[twice, 0]]).astype(np.int32)
+    w = rng.normal(size=len(i))
+    w[: len(pairs)][rng.random(len(pairs)) < 0.2] = 0.0
+    w[len(pairs):][w[: len(pairs)][twice] == 0.0] = 0.0  # some pairs sum to exact zero
+    perm = rng.permutation(len(i))
+    i, j, w = i[perm], j[perm], w[perm]
+    diag = rng.normal(size=n)
+    m = symmetric_csr(i, j, w, diag)
+    dense = np.diag(diag)
+    np.add.at(dense, (i, j), w)
+    np.add.at(dense, (j, i), w)
+    np.testing.assert_allclose(m.toarray(), dense, rtol=0, atol=1e-15)
+    assert m.has_sorted_indices and m.indices.dtype == np.int32
+    stored = {(r, c) for r in range(n) for c in m.indices[m.indptr[r]:m.indptr[r + 1]]}
+    want = {(int(a), int(b)) for a, b in pairs} | {(int(b), int(a)) for a, b in pairs}
+    assert stored == want | {(r, r) for r in range(n)}
+    assert m.nnz == len(stored)  # no duplicate entries
