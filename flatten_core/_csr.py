@@ -94,3 +94,120 @@ def symmetric_csr_arrays(i, j, w, diag):  # pragma: no cover - compiled
             data[q] = val[t]
             at_low[c] = q + 1
     return data, indices, indptr
+
+
+@njit(cache=True)
+def corner_pattern(faces, n):  # pragma: no cover - compiled
+    """The (n, n) pattern of the corner pairs of triangles ``faces`` ((m, 3) int64): every
+    ``(faces[t, k], faces[t, l])``, diagonal included, once, in row-major order, as
+    ``(rows, cols)`` ((nnz,) int64 each), and ``inv`` ((9 m,) intp): the place of pair
+    ``(faces[t, k], faces[t, l])`` at ``9 t + 3 k + l`` (``np.unique(rows * n + cols,
+    return_inverse=True)`` of the pairs in that order)."""
+    m = faces.shape[0]
+    start = np.zeros(n + 1, dtype=np.int64)
+    for t in range(m):
+        for k in range(3):
+            start[faces[t, k] + 1] += 3
+    for r in range(n):
+        start[r + 1] += start[r]
+    fill = start[:-1].copy()
+    col = np.zeros(9 * m, dtype=np.int64)
+    for t in range(m):
+        for k in range(3):
+            r = faces[t, k]
+            p = fill[r]
+            for c in range(3):
+                col[p + c] = faces[t, c]
+            fill[r] = p + 3
+    # each row's columns sorted and made unique (compacted in place)
+    row_start = np.zeros(n + 1, dtype=np.int64)
+    u = 0
+    for r in range(n):
+        lo, hi = start[r], start[r + 1]
+        if hi - lo > _INSERTION_ROW:
+            col[lo:hi] = np.sort(col[lo:hi])
+        else:
+            for p in range(lo + 1, hi):
+                c = col[p]
+                q = p - 1
+                while q >= lo and col[q] > c:
+                    col[q + 1] = col[q]
+                    q -= 1
+                col[q + 1] = c
+        row_start[r] = u
+        for p in range(lo, hi):
+            if u == row_start[r] or col[u - 1] != col[p]:
+                col[u] = col[p]
+                u += 1
+    row_start[n] = u
+    rows = np.zeros(u, dtype=np.int64)
+    cols = col[:u].copy()
+    for r in range(n):
+        for p in range(row_start[r], row_start[r + 1]):
+            rows[p] = r
+    inv = np.zeros(9 * m, dtype=np.intp)
+    for t in range(m):
+        for k in range(3):
+            r = faces[t, k]
+            lo, hi = row_start[r], row_start[r + 1]
+            for q in range(3):
+                c = faces[t, q]
+                a, b = lo, hi  # binary search of c in the row
+                while a < b:
+                    mid = (a + b) // 2
+                    if cols[mid] < c:
+                        a = mid + 1
+                    else:
+                        b = mid
+                inv[9 * t + 3 * k + q] = a
+    return rows, cols, inv
+
+
+@njit(cache=True)
+def pinned_block_layout(r, c, n, pin):  # pragma: no cover - compiled
+    """The layout of :func:`flatten_core.release.symmetric_dirichlet._free_layout`, in one
+    pass: ``(indices, indptr, take, fp_rows, fp_take)`` of the ``[[uu, uv], [uv, vv]]``
+    system on the unknowns other than ``pin`` from the (nnz,) row-major pattern ``(r, c)``
+    of the n x n blocks."""
+    nnz = r.shape[0]
+    nf = n - 1
+    length = np.zeros(nf, dtype=np.int64)
+    n_fp = 0
+    for e in range(nnz):
+        if r[e] != pin and c[e] != pin:
+            length[r[e] - (r[e] > pin)] += 1
+        elif c[e] == pin and r[e] != pin:
+            n_fp += 1
+    start = np.zeros(nf, dtype=np.int64)
+    for q in range(1, nf):
+        start[q] = start[q - 1] + 2 * length[q - 1]
+    kept = 0
+    for q in range(nf):
+        kept += length[q]
+    half = 2 * kept
+    indices = np.zeros(2 * half, dtype=np.int32)
+    take = np.zeros(2 * half, dtype=np.intp)
+    indptr = np.zeros(2 * nf + 1, dtype=np.int32)
+    for q in range(2 * nf):
+        indptr[q + 1] = indptr[q] + 2 * length[q % nf]
+    fp_rows = np.zeros(2 * n_fp, dtype=np.int64)
+    fp_take = np.zeros((2 * n_fp, 2), dtype=np.int64)
+    at = np.zeros(nf, dtype=np.int64)  # entries placed in each free row so far
+    f = 0
+    for e in range(nnz):
+        if r[e] != pin and c[e] != pin:
+            rk, ck = r[e] - (r[e] > pin), c[e] - (c[e] > pin)
+            first = start[rk] + at[rk]
+            second = first + length[rk]
+            at[rk] += 1
+            indices[first], take[first] = ck, e
+            indices[second], take[second] = nf + ck, nnz + e
+            indices[half + first], take[half + first] = ck, nnz + e
+            indices[half + second], take[half + second] = nf + ck, 2 * nnz + e
+        elif c[e] == pin and r[e] != pin:
+            rp = r[e] - (r[e] > pin)
+            fp_rows[f], fp_rows[n_fp + f] = rp, nf + rp
+            fp_take[f, 0], fp_take[f, 1] = e, nnz + e
+            fp_take[n_fp + f, 0], fp_take[n_fp + f, 1] = nnz + e, 2 * nnz + e
+            f += 1
+    return indices, indptr, take, fp_rows, fp_take

@@ -500,10 +500,12 @@ def warm() -> None:
     spring_terms(uv, np.array([[0, 1]], dtype=np.int64), np.ones(1), np.ones(1))
     slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
                1e16)
-    from flatten_core._csr import symmetric_csr_arrays
+    from flatten_core._csr import corner_pattern, pinned_block_layout, symmetric_csr_arrays
 
     symmetric_csr_arrays(np.array([0], dtype=np.int32), np.array([1], dtype=np.int32),
                          np.ones(1), np.ones(2))
+    rows, cols, _ = corner_pattern(faces, 3)
+    pinned_block_layout(rows, cols, 3, 0)
     from . import multilevel  # (the cascade's hierarchy)
 
     multilevel.warm()

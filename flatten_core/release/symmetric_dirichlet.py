@@ -14,6 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from flatten_core import errors
+from flatten_core._csr import corner_pattern, pinned_block_layout
 from flatten_core.mesh import triangle_areas
 from flatten_core.solve import Factorization
 
@@ -79,15 +80,13 @@ class SymmetricDirichletRelease:
         # per face, G_kl = g_k . g_l: the Hessian block of corner pair (k, l) and coordinate
         # pair (s, s') is A_t (W_t^2)_ss' G_kl
         self._gg = np.einsum("mid,mjd->mij", self.grads, self.grads).reshape(m, 9)
-        rows = np.repeat(self.faces, 3, axis=1).reshape(-1)
-        cols = np.tile(self.faces, (1, 3)).reshape(-1)
-        # the n x n pattern shared by the three blocks (uu, uv = vu, vv) ...
-        key, self._inv = np.unique(rows * n + cols, return_inverse=True)
-        self._inv = self._inv.astype(np.intp).reshape(-1)
-        nnz = len(key)
+        # the n x n pattern shared by the three blocks (uu, uv = vu, vv), and where each
+        # face's corner pair (k, l) goes in it ...
+        rows, cols, self._inv = corner_pattern(self.faces, n)
+        nnz = len(rows)
         self._nnz = nnz
         self._k_ff, self._take, self._fp_rows, self._fp_take = _free_layout(
-            key // n, key % n, n, self.pin, nnz)
+            rows, cols, n, self.pin)
         self._fcat = self.faces.T.reshape(-1)  # corner-major, matching the rhs below
         self._factor: Factorization | None = None
         self._last: tuple[np.ndarray, float] | None = None  # (map, its energy)
@@ -237,12 +236,13 @@ def slim_terms(uv: np.ndarray, faces: np.ndarray, grads: np.ndarray, areas: np.n
     return a00, a01, a11, wx, wy
 
 
-def _free_layout(r: np.ndarray, c: np.ndarray, n: int, pin: int, nnz: int,
+def _free_layout(r: np.ndarray, c: np.ndarray, n: int, pin: int,
                  ) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray, np.ndarray]:
     """The layout of the proxy's ``[[uu, uv], [uv, vv]]`` system without the pinned
     vertex's two rows and columns, from the (nnz,) entries ``(r, c)`` of the n x n
     pattern shared by the three blocks (sorted by row, then column; the blocks' values
-    are ``vals[0:nnz]``, ``vals[nnz:2 nnz]``, ``vals[2 nnz:3 nnz]``).
+    are ``vals[0:nnz]``, ``vals[nnz:2 nnz]``, ``vals[2 nnz:3 nnz]``); compiled
+    (:func:`flatten_core._csr.pinned_block_layout`).
 
     Returns
     -------
@@ -254,31 +254,7 @@ def _free_layout(r: np.ndarray, c: np.ndarray, n: int, pin: int, nnz: int,
         The pinned columns' entries: row ``fp_rows[i]`` holds ``vals[fp_take[i, 0]]`` in
         the pin's u column and ``vals[fp_take[i, 1]]`` in its v column.
     """
-    slot = np.arange(n) - (np.arange(n) > pin)  # vertex -> free unknown (the pin's: none)
-    e = np.arange(nnz)
-    keep = (r != pin) & (c != pin)
-    ek, rk, ck = e[keep], slot[r[keep]], slot[c[keep]]
+    indices, indptr, take, fp_rows, fp_take = pinned_block_layout(r, c, n, pin)
     nf = n - 1
-    length = np.bincount(rk, minlength=nf)  # entries of a row in one block
-    start = np.zeros(nf, dtype=np.int64)
-    np.cumsum(2 * length[:-1], out=start[1:])  # a u row: its uu, then its uv entries
-    j = np.arange(len(ek)) - np.repeat(start // 2, length)  # place within its row
-    first = start[rk] + j
-    second = first + length[rk]
-    half = 2 * len(ek)  # the v rows (uv, then vv entries) come after the u rows
-    size = 2 * half
-    indices = np.zeros(size, dtype=np.int32)
-    take = np.zeros(size, dtype=np.intp)
-    for offset, (left, right) in ((0, (0, nnz)), (half, (nnz, 2 * nnz))):
-        indices[offset + first], take[offset + first] = ck, left + ek
-        indices[offset + second], take[offset + second] = nf + ck, right + ek
-    indptr = np.zeros(2 * nf + 1, dtype=np.int64)
-    np.cumsum(np.tile(2 * length, 2), out=indptr[1:])
-    k_ff = sp.csr_matrix((np.zeros(size), indices, indptr.astype(np.int32)),
-                         shape=(2 * nf, 2 * nf))
-    at = (c == pin) & (r != pin)
-    ep, rp = e[at], slot[r[at]]
-    fp_rows = np.concatenate([rp, nf + rp])
-    fp_take = np.concatenate([np.stack([ep, nnz + ep], axis=1),
-                              np.stack([nnz + ep, 2 * nnz + ep], axis=1)])
+    k_ff = sp.csr_matrix((np.zeros(len(indices)), indices, indptr), shape=(2 * nf, 2 * nf))
     return k_ff, take, fp_rows, fp_take
