@@ -9,6 +9,7 @@ frozen :class:`Mesh` whose arrays are read-only.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -215,7 +216,22 @@ def _topology(f: np.ndarray, table: topology.EdgeTable,
     """Validation's topological half: face components (count and (m,) labels), boundary
     loops, and whether every interior edge is already consistently oriented. Meaningful
     only on a mesh that passed the checks before it in :func:`validate` (it is computed
-    early, beside the geometry)."""
+    early, beside the geometry). The usual input (edge-manifold, consistently oriented,
+    its boundary vertices each on one boundary loop once) takes the compiled pass
+    (:func:`._topology_kernels.manifold_topology`, the same results) once numba is loaded
+    (the release loads it: a process that only validates does not import it for this);
+    any other input the graph route."""
+    if "numba" in sys.modules and not (table.face_count > 2).any() and len(table.faces):
+        from ._topology_kernels import manifold_topology
+
+        faces = table.faces
+        ok, n_comp, labels, consistent, flat, starts = manifold_topology(
+            faces, table.face_count, table.half_edges_by_edge, table.edge_start,
+            int(faces.max()) + 1)
+        if ok and consistent:
+            loops = [flat[starts[k]:starts[k + 1]].copy() for k in range(len(starts) - 1)]
+            loops.sort(key=len, reverse=True)
+            return int(n_comp), labels, loops, True
     n_comp, labels = topology.face_components(f, table)
     return (n_comp, labels, topology.boundary_loops(f, table),
             bool(table.consistent_pairs.all()))

@@ -506,6 +506,10 @@ def warm() -> None:
                          np.ones(1), np.ones(2))
     rows, cols, _ = corner_pattern(faces, 3)
     pinned_block_layout(rows, cols, 3, 0)
+    from flatten_core.mesh._topology_kernels import manifold_topology
+
+    one = np.zeros(3, dtype=np.int64)
+    manifold_topology(faces, one + 1, np.arange(3), np.arange(3), 3)
     from . import multilevel  # (the cascade's hierarchy)
 
     multilevel.warm()

@@ -96,3 +96,46 @@ def test_face_neighbours_across_each_half_edge():
     assert np.all(np.any(back == rows[:, None], axis=1))
     t = topology.edge_table(f)
     assert np.count_nonzero(across < 0) == np.count_nonzero(t.face_count == 1)
+
+
+def _graph_route(f: np.ndarray, table: topology.EdgeTable):
+    n_comp, labels = topology.face_components(f, table)
+    return (n_comp, labels, topology.boundary_loops(f, table),
+            bool(table.consistent_pairs.all()))
+
+
+def test_compiled_validation_topology_is_the_graph_route():
+    """Validation's compiled components and loops (``mesh.base._topology`` once numba is
+    loaded) give the graph route's counts, labels, loops (order and direction) and
+    orientation flag: on disks, a disk with holes, two patches, shuffled faces, a bow tie
+    and a flipped face (the last two fall back to the graph route)."""
+    import flatten_core.mesh._topology_kernels  # noqa: F401 - loads numba: the compiled pass
+    from flatten_core.mesh import base
+
+    v, f = grid_patch(6, 5)
+    rng = np.random.default_rng(4)
+    holes = np.delete(f, [6, 36, 23, 53], axis=0)  # two interior quads apart: two holes
+    _, disk = polar_disk(3, 10)
+    bow = np.array([[0, 1, 2], [0, 3, 4]])  # two triangles at one vertex
+    cases = {"grid": f, "holes": holes, "two": np.concatenate([f, disk + len(v)]),
+             "shuffled": holes[rng.permutation(len(holes))], "bow tie": bow,
+             "flipped": np.concatenate([f[:1, ::-1], f[1:]]), "disk": disk}
+    compiled = 0
+    for name, faces in cases.items():
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        want = _graph_route(faces, topology.edge_table(faces))
+        assert name != "holes" or len(want[2]) == 3
+        got = base._topology(faces, topology.edge_table(faces))
+        assert got[0] == want[0] and got[3] == want[3], name
+        np.testing.assert_array_equal(got[1], want[1], err_msg=name)
+        assert got[1].dtype == want[1].dtype
+        assert len(got[2]) == len(want[2]), name
+        for a, b in zip(got[2], want[2], strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=name)
+        from flatten_core.mesh._topology_kernels import manifold_topology
+
+        t = topology.edge_table(faces)
+        ok, *_rest, consistent, _, _ = manifold_topology(
+            faces, t.face_count, t.half_edges_by_edge, t.edge_start, int(faces.max()) + 1)
+        compiled += bool(ok and consistent)
+    assert compiled == 5  # all but the bow tie and the flipped face
