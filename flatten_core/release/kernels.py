@@ -462,6 +462,50 @@ def spring_terms(uv, edges, lengths, w):  # pragma: no cover
     return total, rhs
 
 
+@njit(cache=True, fastmath=False)
+def step_bound(uv, new, faces, guarded, below):  # pragma: no cover
+    """:func:`flip_free_bound` of the step from ``uv`` to ``new`` (both (n, 2)) with the
+    step's edges taken as ``new``'s minus ``uv``'s (not the difference's): the local/
+    global releases' bound (:meth:`.local_global.LocalGlobalRelease.step`), to the bit
+    its numpy form (:func:`.flip_guard.first_root` of :func:`.flip_guard.area_coefficients`)."""
+    best = math.inf
+    for t in range(faces.shape[0]):
+        if not guarded[t]:
+            continue
+        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+        a1x, a1y = uv[i1, 0] - uv[i0, 0], uv[i1, 1] - uv[i0, 1]
+        a2x, a2y = uv[i2, 0] - uv[i0, 0], uv[i2, 1] - uv[i0, 1]
+        b1x = (new[i1, 0] - new[i0, 0]) - a1x
+        b1y = (new[i1, 1] - new[i0, 1]) - a1y
+        b2x = (new[i2, 0] - new[i0, 0]) - a2x
+        b2y = (new[i2, 1] - new[i0, 1]) - a2y
+        c0 = a1x * a2y - a1y * a2x
+        c1 = a1x * b2y - a1y * b2x + b1x * a2y - b1y * a2x
+        c2 = b1x * b2y - b1y * b2x
+        if not c0 + below * min(c1, 0.0) + below * below * min(c2, 0.0) <= 0:
+            continue
+        scale = abs(c0) + abs(c1) + abs(c2)
+        if abs(c2) <= 1e-12 * max(scale, 2.2250738585072014e-308):
+            if c1 < 0:  # (as first_root: the root as it is)
+                r = -c0 / c1
+                if r < best:
+                    best = r
+            continue
+        disc = c1 * c1 - 4.0 * c2 * c0
+        if disc < 0:
+            continue
+        sq = math.sqrt(disc)
+        q = -0.5 * (c1 + sq if c1 >= 0 else c1 - sq)
+        r1 = q / c2
+        if 0 < r1 < best:
+            best = r1
+        if q != 0:
+            r2 = c0 / q
+            if 0 < r2 < best:
+                best = r2
+    return best
+
+
 _WARM = False
 
 
@@ -483,6 +527,7 @@ def warm() -> None:
                                  1.0, 1.0, 1.0, 1.0, 1.0, sums)[-1]
     combine_gradient(g, 1.0, 1.0)
     flip_free_bound(uv, uv, faces, guarded, 1.25)
+    step_bound(uv, uv, faces, guarded, 1.25)
     all_positive(uv, faces, guarded)
     pairs = np.zeros((2, 3, 2))
     order = np.array([1, 0], dtype=np.int64)

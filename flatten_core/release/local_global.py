@@ -91,6 +91,7 @@ class LocalGlobalRelease:
         n = len(self.vertices)
         self.pin = int(pin)
         self._corners = tuple(np.ascontiguousarray(self.faces[:, k]) for k in range(3))
+        self._faces = np.ascontiguousarray(self.faces)  # (the kernels' layout)
         k = self._setup()
         self.matrix = k
         # (map, its edges, ARAP's (rotations, energy) or None): the last map seen
@@ -134,30 +135,25 @@ class LocalGlobalRelease:
         """One local/global iteration with the flip guard; returns the new map and ``t``.
 
         The full step's edges give the direction's (``e(uv + d) - e(uv)``, exact up to
-        round-off, which only moves the bound by as much) and, when the bound allows the
-        full step, the new map's edges for its positivity check and next local step.
-        ``admissible`` (:func:`.flip_guard.overlap_guard`) halves the step too until it
-        holds.
+        round-off, which only moves the bound by as much: :func:`.kernels.step_bound`);
+        the trials are halved until every guarded face is positive
+        (:func:`.kernels.all_positive`) and ``admissible``
+        (:func:`.flip_guard.overlap_guard`) holds.
         """
-        e = self._edges(uv)
+        from . import kernels
+
         d = self.global_step(uv) - uv
         new = uv + d
-        e_new = edge_vectors(new, self._corners)
-        coeffs = area_coefficients(e, (e_new[0] - e[0], e_new[1] - e[1]))
-        every = bool(guarded.all())
-        if not every:
-            coeffs = tuple(c[guarded] for c in coeffs)
-        t_max = first_root(*coeffs, below=1.0 / STEP_SAFETY)
-        t = safe_step(t_max)
+        guarded = np.ascontiguousarray(guarded, dtype=np.bool_)
+        # compiled: the bound of the step's edges (the full step's minus the map's) and
+        # the trials' sign checks
+        t = safe_step(kernels.step_bound(uv, new, self._faces, guarded, 1.0 / STEP_SAFETY))
         # guard against round-off at the bound: halve until every guarded face is positive
         for _ in range(30):
             if t < 1.0:
                 new = uv + t * d
-                e_new = edge_vectors(new, self._corners)
-            signed2 = e_new[0].real * e_new[1].imag - e_new[0].imag * e_new[1].real
-            if (np.all(signed2 > 0) if every else np.all(signed2[guarded] > 0)) and (
+            if kernels.all_positive(new, self._faces, guarded) and (
                     admissible is None or admissible(new)):
-                self._cache = (new, e_new, None)  # the driver asks for its energy next
                 return new, t
             t *= 0.5
         return uv, 0.0  # only the overlap guard reaches this: no admissible step
