@@ -22,8 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from flatten_core import errors
-from flatten_core.mesh.geometry import signed_areas, triangle_areas
-from flatten_core.metrics import area_error, shape_error
+from flatten_core.mesh.geometry import signed_areas, triangle_areas, triangle_edge_lengths
 from flatten_core.solve import Factorization, split_free
 
 from .weights import laplacian
@@ -34,10 +33,12 @@ __all__ = ["stretch_minimising", "ITERATIONS", "vertex_stretch"]
 ITERATIONS = 8
 
 
-def vertex_stretch(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> np.ndarray:
+def vertex_stretch(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+                   areas: np.ndarray | None = None) -> np.ndarray:
     """(n,) L2 stretch at each vertex: the root mean square, weighted by the faces' 3D
     areas, of Sander's L2 stretch ``sqrt((|S_s|^2 + |S_t|^2) / 2)`` of the map from the
     plane ``uv : (n, 2)`` onto the surface over the faces around it (1 where isometric).
+    ``areas``: the faces' 3D areas (:func:`triangle_areas`) when the caller has them.
     """
     q = vertices[faces]  # (m, 3, 3)
     s, t = uv[faces][..., 0], uv[faces][..., 1]  # (m, 3) each
@@ -47,7 +48,7 @@ def vertex_stretch(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> n
     d_t = (q[:, 0] * (s[:, 2] - s[:, 1])[:, None] + q[:, 1] * (s[:, 0] - s[:, 2])[:, None]
            + q[:, 2] * (s[:, 1] - s[:, 0])[:, None]) / twice[:, None]
     per_face = 0.5 * (np.einsum("ij,ij->i", d_s, d_s) + np.einsum("ij,ij->i", d_t, d_t))
-    areas = triangle_areas(vertices, faces)
+    areas = triangle_areas(vertices, faces) if areas is None else areas
     corners = faces.reshape(-1)
     n = len(vertices)
     num = np.bincount(corners, weights=np.repeat(areas * per_face, 3), minlength=n)
@@ -100,10 +101,18 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     fixed = np.asarray(fixed, dtype=np.int64)
     fixed_uv = np.asarray(fixed_uv, dtype=np.float64)
 
+    # the surface's side of E_S and E_C (:func:`.metrics.area_error`, ``shape_error``,
+    # the same sums) and of the stretch, once
+    a3 = triangle_areas(vertices, faces)
+    l3 = triangle_edge_lengths(vertices, faces)
+    a3_total, l3_total = a3.sum(), l3.sum()
+
     def score(x: np.ndarray) -> float:
         if np.any(signed_areas(x[:n], faces) <= 0):
             return np.inf
-        return area_error(vertices, faces, x[:n]) + shape_error(vertices, faces, x[:n])
+        es = float(np.abs(a3 - triangle_areas(x[:n], faces)).sum() / a3_total)
+        ec = float(np.abs(l3 - triangle_edge_lengths(x[:n], faces)).sum() / l3_total)
+        return es + ec
 
     best, best_score = uv, score(uv)
     scale = np.ones(w0.shape[0])
@@ -113,7 +122,7 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     for _ in range(iterations):
         if time_limit is not None and time.perf_counter() - t0 >= time_limit:
             break
-        scale[:n] /= vertex_stretch(vertices, faces, current[:n])
+        scale[:n] /= vertex_stretch(vertices, faces, current[:n], a3)
         scale /= scale[:n].max()  # only ratios matter; keeps the weights' magnitude
         w = sp.csr_matrix((w0.data * scale[rows] * scale[w0.indices], w0.indices,
                            w0.indptr), shape=w0.shape)

@@ -469,6 +469,7 @@ def step_bound(uv, new, faces, guarded, below):  # pragma: no cover
     global releases' bound (:meth:`.local_global.LocalGlobalRelease.step`), to the bit
     its numpy form (:func:`.flip_guard.first_root` of :func:`.flip_guard.area_coefficients`)."""
     best = math.inf
+    finite = math.isfinite(below)
     for t in range(faces.shape[0]):
         if not guarded[t]:
             continue
@@ -482,7 +483,7 @@ def step_bound(uv, new, faces, guarded, below):  # pragma: no cover
         c0 = a1x * a2y - a1y * a2x
         c1 = a1x * b2y - a1y * b2x + b1x * a2y - b1y * a2x
         c2 = b1x * b2y - b1y * b2x
-        if not c0 + below * min(c1, 0.0) + below * below * min(c2, 0.0) <= 0:
+        if finite and not c0 + below * min(c1, 0.0) + below * below * min(c2, 0.0) <= 0:
             continue
         scale = abs(c0) + abs(c1) + abs(c2)
         if abs(c2) <= 1e-12 * max(scale, 2.2250738585072014e-308):

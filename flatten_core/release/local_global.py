@@ -27,7 +27,7 @@ import scipy.sparse as sp
 from flatten_core.mesh.topology import edge_table
 from flatten_core.solve import Factorization, split_free, symmetric_csr
 
-from .flip_guard import STEP_SAFETY, area_coefficients, edge_vectors, first_root, safe_step
+from .flip_guard import STEP_SAFETY, edge_vectors, safe_step
 
 __all__ = ["LocalGlobalRelease", "ArapRelease", "SpringRelease", "local_frames"]
 

@@ -256,3 +256,26 @@ def test_boundary_self_overlaps_of_the_last_segment(swap):
     circle = np.column_stack([np.cos(t), np.sin(t)])
     circle[list(swap)] = circle[list(swap[::-1])]
     assert boundary_self_overlaps(circle, np.arange(40))
+
+
+def test_step_bound_is_first_root_of_the_steps_edges():
+    """The local/global releases' compiled bound (:func:`.kernels.step_bound`) is the numpy
+    form's to the bit: :func:`first_root` of :func:`area_coefficients` of the map's edges
+    and the full step's minus them, below the same ``below``, guarded faces only."""
+    from flatten_core.release import kernels
+    from flatten_core.release.flip_guard import area_coefficients, edge_vectors, first_root
+
+    rng = np.random.default_rng(7)
+    n, m = 60, 90
+    faces = np.ascontiguousarray(rng.integers(0, n, (m, 3)), dtype=np.int64)
+    corners = tuple(np.ascontiguousarray(faces[:, k]) for k in range(3))
+    for scale in (0.01, 0.3, 3.0):
+        uv = rng.normal(size=(n, 2))
+        new = uv + scale * rng.normal(size=(n, 2))
+        guarded = rng.random(m) < 0.7
+        e, e_new = edge_vectors(uv, corners), edge_vectors(new, corners)
+        coeffs = area_coefficients(e, (e_new[0] - e[0], e_new[1] - e[1]))
+        for below in (1.25, np.inf):
+            want = first_root(*(c[guarded] for c in coeffs), below=below)
+            got = kernels.step_bound(uv, new, faces, guarded, below)
+            assert got == want or (np.isinf(got) and np.isinf(want))
