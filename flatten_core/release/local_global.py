@@ -101,8 +101,19 @@ class LocalGlobalRelease:
         self.free = np.flatnonzero(free)
         k_ff, k_fp = split_free(k, np.array([self.pin]))
         self._k_fp = k_fp.toarray().reshape(-1)  # the pin's column, dense
-        # ordered by a nested dissection of the 3D positions, as the initial maps are
-        self.factor = Factorization(k_ff, symmetric=True, points=self.vertices[self.free])
+        self._k_ff: sp.csr_matrix | None = k_ff
+        self._factor: Factorization | None = None
+
+    @property
+    def factor(self) -> Factorization:
+        """The global matrix with the pin held, factorised on first use (a release whose
+        start is already exact never solves), ordered by a nested dissection of the 3D
+        positions as the initial maps are."""
+        if self._factor is None:
+            self._factor = Factorization(self._k_ff, symmetric=True,
+                                         points=self.vertices[self.free])
+            self._k_ff = None
+        return self._factor
 
     def _setup(self) -> sp.csr_matrix:
         """Per-mesh constants; returns the (n, n) global matrix."""

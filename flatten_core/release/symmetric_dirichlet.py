@@ -71,23 +71,13 @@ class SymmetricDirichletRelease:
         self.areas = triangle_areas(self.vertices, self.faces)
         self.total = float(self.areas.sum())
         _, self.grads = local_frames(self.vertices, self.faces)
-        n, m = len(self.vertices), len(self.faces)
+        n = len(self.vertices)
         self.n = n
         self.pin = int(pin)
         free = np.ones(n, dtype=bool)
         free[self.pin] = False
         self.free = np.flatnonzero(free)
-        # per face, G_kl = g_k . g_l: the Hessian block of corner pair (k, l) and coordinate
-        # pair (s, s') is A_t (W_t^2)_ss' G_kl
-        self._gg = np.einsum("mid,mjd->mij", self.grads, self.grads).reshape(m, 9)
-        # the n x n pattern shared by the three blocks (uu, uv = vu, vv), and where each
-        # face's corner pair (k, l) goes in it ...
-        rows, cols, self._inv = corner_pattern(self.faces, n)
-        nnz = len(rows)
-        self._nnz = nnz
-        self._k_ff, self._take, self._fp_rows, self._fp_take = _free_layout(
-            rows, cols, n, self.pin)
-        self._fcat = self.faces.T.reshape(-1)  # corner-major, matching the rhs below
+        self._system: tuple | None = None  # :meth:`_layout`'s, made on first use
         self._factor: Factorization | None = None
         self._last: tuple[np.ndarray, float] | None = None  # (map, its energy)
 
@@ -129,15 +119,29 @@ class SymmetricDirichletRelease:
         compiled pass over the faces, :func:`.kernels.slim_proxy`)."""
         from . import kernels
 
+        gg, inv, nnz, pattern, take, fp_rows, fp_take = self._layout()
         vals, full = kernels.slim_proxy(np.ascontiguousarray(uv, dtype=np.float64),
-                                        self.faces, self.grads, self.areas, self._gg,
-                                        self._inv, self._nnz, MAX_SLIM_WEIGHT)
-        k_ff = sp.csr_matrix((vals[self._take], self._k_ff.indices, self._k_ff.indptr),
-                             shape=self._k_ff.shape)
+                                        self.faces, self.grads, self.areas, gg, inv, nnz,
+                                        MAX_SLIM_WEIGHT)
+        k_ff = sp.csr_matrix((vals[take], pattern.indices, pattern.indptr),
+                             shape=pattern.shape)
         rhs = np.concatenate([full[self.free, 0], full[self.free, 1]])
         # the pinned vertex's pull: its two columns' entries, (u, v) of it
-        rhs[self._fp_rows] -= vals[self._fp_take] @ uv[self.pin]  # (each row once)
+        rhs[fp_rows] -= vals[fp_take] @ uv[self.pin]  # (each row once)
         return k_ff, rhs
+
+    def _layout(self) -> tuple:
+        """The proxy's per-mesh layout, made on first use (a start that is already exact
+        needs none): per face ``G_kl = g_k . g_l`` ((m, 9): the Hessian block of corner
+        pair (k, l) and coordinate pair (s, s') is ``A_t (W_t^2)_ss' G_kl``), the n x n
+        pattern shared by the three blocks (uu, uv = vu, vv) with the place of each face's
+        corner pair in it, and the free system's layout (:func:`_free_layout`)."""
+        if self._system is None:
+            m = len(self.faces)
+            gg = np.einsum("mid,mjd->mij", self.grads, self.grads).reshape(m, 9)
+            rows, cols, inv = corner_pattern(self.faces, self.n)
+            self._system = (gg, inv, len(rows), *_free_layout(rows, cols, self.n, self.pin))
+        return self._system
 
     def solve_proxy(self, k_ff: sp.csr_matrix, b: np.ndarray, uv: np.ndarray,
                     reuse: bool) -> np.ndarray:
