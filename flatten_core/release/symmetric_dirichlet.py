@@ -150,12 +150,11 @@ class SymmetricDirichletRelease:
         numeric factorisation is redone."""
         out = np.array(uv, dtype=np.float64, copy=True)
         ridge = 0.0
-        eye = sp.identity(k_ff.shape[0], format="csr")
-        scale = float(k_ff.diagonal().max())
         nf = len(self.free)
         for _ in range(4):
             try:
-                matrix = k_ff if ridge == 0.0 else k_ff + ridge * eye
+                matrix = k_ff if ridge == 0.0 else k_ff + ridge * sp.identity(
+                    k_ff.shape[0], format="csr")
                 if ridge == 0.0 and reuse and self._factor is not None:
                     self._factor.refactorise(matrix)
                 else:
@@ -168,7 +167,8 @@ class SymmetricDirichletRelease:
                 # round-off made the proxy indefinite: a relative ridge restores it (it
                 # only shortens the step; the line search still guarantees a decrease)
                 self._factor = None
-                ridge = RIDGE * scale if ridge == 0.0 else 1e3 * ridge
+                ridge = (RIDGE * float(k_ff.diagonal().max()) if ridge == 0.0
+                         else 1e3 * ridge)
         raise errors.SolverFailed("The symmetric Dirichlet proxy could not be factorised; "
                                   "the initial map is nearly collapsed.")
 
