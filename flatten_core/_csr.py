@@ -1,6 +1,6 @@
-"""Compiled assembly of sparse matrices (numba): one pass where scipy's COO route makes
-several temporary matrices, each a Python object with its checks (most of the cost of
-assembling a small patch's system)."""
+"""Compiled assembly of sparse systems (numba): one pass where scipy's COO route makes
+several temporary matrices, each a Python object with its checks, or numpy a dozen
+temporary arrays (most of the cost of assembling a small patch's system)."""
 
 from __future__ import annotations
 
@@ -211,3 +211,32 @@ def pinned_block_layout(r, c, n, pin):  # pragma: no cover - compiled
             fp_take[n_fp + f, 0], fp_take[n_fp + f, 1] = nnz + e, 2 * nnz + e
             f += 1
     return indices, indptr, take, fp_rows, fp_take
+
+
+@njit(cache=True, error_model="numpy")  # (a flat face: inf or nan, as numpy gives)
+def cotangent_pair_arrays(vertices, faces):  # pragma: no cover - compiled
+    """``(i, j, w)`` of :func:`flatten_core.maps.weights.cotangent_pairs` in one pass: for
+    corner c of face t (slot ``3 t + c``) the edge of the next and the previous corner
+    and half the cotangent of its angle, ``(e_next . e_prev) / |e_next x e_prev| / 2``,
+    with the numpy form's arithmetic (its einsum adds the products as ``(x + z) + y``
+    from a zero, its norm as ``(x + y) + z``), so the weights are the same to the bit."""
+    m = faces.shape[0]
+    i = np.zeros(3 * m, dtype=np.int64)
+    j = np.zeros(3 * m, dtype=np.int64)
+    w = np.zeros(3 * m, dtype=np.float64)
+    for t in range(m):
+        for c in range(3):
+            p, a, b = faces[t, c], faces[t, (c + 1) % 3], faces[t, (c + 2) % 3]
+            nx, ny, nz = (vertices[a, 0] - vertices[p, 0], vertices[a, 1] - vertices[p, 1],
+                          vertices[a, 2] - vertices[p, 2])
+            px, py, pz = (vertices[b, 0] - vertices[p, 0], vertices[b, 1] - vertices[p, 1],
+                          vertices[b, 2] - vertices[p, 2])
+            cos = ((0.0 + nx * px) + nz * pz) + ny * py
+            cx = ny * pz - nz * py
+            cy = nz * px - nx * pz
+            cz = nx * py - ny * px
+            sin = np.sqrt((cx * cx + cy * cy) + cz * cz)
+            w[3 * t + c] = 0.5 * cos / sin
+            i[3 * t + c] = a
+            j[3 * t + c] = b
+    return i, j, w

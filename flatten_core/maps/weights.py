@@ -84,16 +84,14 @@ def cotangent_pairs(vertices: np.ndarray, faces: np.ndarray,
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each face's three cotangent weights ``(cot a) / 2`` with the edge each belongs to
     (the one opposite angle a): ``(i, j, w)``, (3m,) each, edge ``(i[k], j[k])``;
-    an interior edge appears twice (once per face), summing to ``(cot a + cot b) / 2``."""
-    p = np.asarray(vertices, dtype=np.float64)[faces]  # (m, 3, 3)
-    e_next = np.roll(p, -1, axis=1) - p  # corner c -> c+1
-    e_prev = np.roll(p, 1, axis=1) - p  # corner c -> c-1
-    cos = np.einsum("mcd,mcd->mc", e_next, e_prev)  # |a| |b| cos, |a| |b| sin: their
-    sin = np.linalg.norm(np.cross(e_next, e_prev), axis=2)  # ratio is the cotangent
-    w = (0.5 * cos / sin).reshape(-1)  # weight of the edge opposite each corner
-    i = np.roll(faces, -1, axis=1).reshape(-1)
-    j = np.roll(faces, 1, axis=1).reshape(-1)
-    return i, j, w
+    an interior edge appears twice (once per face), summing to ``(cot a + cot b) / 2``.
+    One compiled pass (:func:`flatten_core._csr.cotangent_pair_arrays`)."""
+    from flatten_core._csr import cotangent_pair_arrays
+
+    f = np.asarray(faces)
+    i, j, w = cotangent_pair_arrays(np.ascontiguousarray(vertices, dtype=np.float64),
+                                    np.ascontiguousarray(f, dtype=np.int64))
+    return i.astype(f.dtype, copy=False), j.astype(f.dtype, copy=False), w
 
 
 def cotangent(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:

@@ -49,3 +49,27 @@ def test_uniform_has_no_linear_precision():
     lap = weights.laplacian(weights.edge_weight_matrix(v, f, "uniform"))
     uv, _ = solve_dirichlet(lap, np.arange(24), v[:24, :2], True)
     assert np.abs(uv - v[:, :2]).max() > 1e-3
+
+
+def test_cotangent_pairs_are_half_the_cotangents_of_the_angles():
+    """The compiled pass against numpy's gathers on a curved grid: each corner's slot
+    holds the edge of its next and previous corners and half the cotangent of its angle."""
+    from flatten_core.maps.weights import cotangent_pairs
+
+    rng = np.random.default_rng(5)
+    x, y = np.meshgrid(np.linspace(0, 1, 7), np.linspace(0, 1, 6))
+    v = np.column_stack([x.ravel(), y.ravel(), 0.3 * np.sin(3 * x.ravel()) * y.ravel()])
+    v[:, :2] += 0.02 * rng.normal(size=(len(v), 2))
+    i0 = np.arange(42).reshape(6, 7)
+    a, b, c, d = i0[:-1, :-1].ravel(), i0[:-1, 1:].ravel(), i0[1:, :-1].ravel(), i0[1:, 1:].ravel()
+    f = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+    i, j, w = cotangent_pairs(v, f)
+    p = v[f]
+    e_next = np.roll(p, -1, axis=1) - p
+    e_prev = np.roll(p, 1, axis=1) - p
+    cos = np.einsum("mcd,mcd->mc", e_next, e_prev)
+    sin = np.linalg.norm(np.cross(e_next, e_prev), axis=2)
+    np.testing.assert_array_equal(i, np.roll(f, -1, axis=1).reshape(-1))
+    np.testing.assert_array_equal(j, np.roll(f, 1, axis=1).reshape(-1))
+    np.testing.assert_allclose(w, (0.5 * cos / sin).reshape(-1), rtol=1e-14, atol=0)
+    assert i.dtype == f.dtype
