@@ -752,7 +752,7 @@ def symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
     transpose and the diagonal; scipy's ``U + U.T`` would drop exact zeros, and a different
     pattern can change CHOLMOD's ordering (AMD, or METIS at 5 s more on the 1M height field).
     """
-    from ._csr import symmetric_csr_arrays
+    from ._assembly import symmetric_csr_arrays
 
     n = len(diag)
     data, indices, indptr = symmetric_csr_arrays(

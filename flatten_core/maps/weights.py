@@ -85,8 +85,8 @@ def cotangent_pairs(vertices: np.ndarray, faces: np.ndarray,
     """Each face's three cotangent weights ``(cot a) / 2`` with the edge each belongs to
     (the one opposite angle a): ``(i, j, w)``, (3m,) each, edge ``(i[k], j[k])``;
     an interior edge appears twice (once per face), summing to ``(cot a + cot b) / 2``.
-    One compiled pass (:func:`flatten_core._csr.cotangent_pair_arrays`)."""
-    from flatten_core._csr import cotangent_pair_arrays
+    One compiled pass (:func:`flatten_core._assembly.cotangent_pair_arrays`)."""
+    from flatten_core._assembly import cotangent_pair_arrays
 
     f = np.asarray(faces)
     i, j, w = cotangent_pair_arrays(np.ascontiguousarray(vertices, dtype=np.float64),

@@ -546,14 +546,16 @@ def warm() -> None:
     spring_terms(uv, np.array([[0, 1]], dtype=np.int64), np.ones(1), np.ones(1))
     slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
                1e16)
-    from flatten_core._csr import (
+    from flatten_core._assembly import (
         corner_pattern,
         cotangent_pair_arrays,
+        frames_and_gradients,
         pinned_block_layout,
         symmetric_csr_arrays,
     )
 
     cotangent_pair_arrays(np.zeros((3, 3)) + np.eye(3), faces)
+    frames_and_gradients(np.zeros((3, 3)) + np.eye(3), faces)
 
     symmetric_csr_arrays(np.array([0], dtype=np.int32), np.array([1], dtype=np.int32),
                          np.ones(1), np.ones(2))

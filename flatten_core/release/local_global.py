@@ -46,27 +46,13 @@ def local_frames(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
         Corner positions: corner 0 at the origin, corner 1 on the +x axis.
     gradients : (m, 3, 2) float64
         ``g_k`` with ``J_t = sum_k u_k g_k^T`` the Jacobian of any planar map ``u``.
+
+    One compiled pass (:func:`flatten_core._assembly.frames_and_gradients`).
     """
-    p = vertices[faces]
-    e1 = p[:, 1] - p[:, 0]
-    e2 = p[:, 2] - p[:, 0]
-    l1 = np.linalg.norm(e1, axis=1)
-    x2 = np.einsum("ij,ij->i", e1, e2) / l1
-    y2 = np.linalg.norm(np.cross(e1, e2), axis=1) / l1
-    frames = np.zeros((len(faces), 3, 2))
-    frames[:, 1, 0] = l1
-    frames[:, 2, 0] = x2
-    frames[:, 2, 1] = y2
-    # inverse of X = [[l1, x2], [0, y2]] (columns are the edge vectors)
-    inv = np.zeros((len(faces), 2, 2))
-    inv[:, 0, 0] = 1.0 / l1
-    inv[:, 0, 1] = -x2 / (l1 * y2)
-    inv[:, 1, 1] = 1.0 / y2
-    g = np.zeros((len(faces), 3, 2))
-    g[:, 1] = inv[:, 0, :]
-    g[:, 2] = inv[:, 1, :]
-    g[:, 0] = -(g[:, 1] + g[:, 2])
-    return frames, g
+    from flatten_core._assembly import frames_and_gradients
+
+    return frames_and_gradients(np.ascontiguousarray(vertices, dtype=np.float64),
+                                np.ascontiguousarray(faces, dtype=np.int64))
 
 
 

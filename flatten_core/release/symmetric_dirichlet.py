@@ -14,7 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from flatten_core import errors
-from flatten_core._csr import corner_pattern, pinned_block_layout
+from flatten_core._assembly import corner_pattern, pinned_block_layout
 from flatten_core.mesh import triangle_areas
 from flatten_core.solve import Factorization
 
@@ -246,7 +246,7 @@ def _free_layout(r: np.ndarray, c: np.ndarray, n: int, pin: int,
     vertex's two rows and columns, from the (nnz,) entries ``(r, c)`` of the n x n
     pattern shared by the three blocks (sorted by row, then column; the blocks' values
     are ``vals[0:nnz]``, ``vals[nnz:2 nnz]``, ``vals[2 nnz:3 nnz]``); compiled
-    (:func:`flatten_core._csr.pinned_block_layout`).
+    (:func:`flatten_core._assembly.pinned_block_layout`).
 
     Returns
     -------

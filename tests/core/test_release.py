@@ -342,3 +342,24 @@ def test_budget_begins_no_iteration_that_would_end_past_its_limit(monkeypatch):
     b.spend("y")  # a new stage: its first span holds its setup, no estimate
     assert b.exhausted() == ""
     assert Budget(50).exhausted() == ""
+
+
+def test_local_frames_lay_each_face_flat_with_its_gradients():
+    """The compiled frames keep each face's edge lengths (corner 0 at the origin, corner 1
+    on +x, corner 2 above), and the gradients give the identity Jacobian on the frame
+    itself and sum to zero over each face's corners."""
+    from flatten_core.release.local_global import local_frames
+
+    rng = np.random.default_rng(11)
+    v = rng.normal(size=(30, 3))
+    f = np.array([rng.choice(30, 3, replace=False) for _ in range(40)])
+    frames, grads = local_frames(v, f)
+    p = v[f]
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        np.testing.assert_allclose(np.linalg.norm(frames[:, a] - frames[:, b], axis=1),
+                                   np.linalg.norm(p[:, a] - p[:, b], axis=1), rtol=1e-12)
+    assert np.all(frames[:, 0] == 0) and np.all(frames[:, 1, 1] == 0)
+    assert np.all(frames[:, 2, 1] > 0)
+    jac = np.einsum("mkr,mkd->mrd", frames, grads)
+    np.testing.assert_allclose(jac, np.broadcast_to(np.eye(2), jac.shape), atol=1e-9)
+    np.testing.assert_allclose(grads.sum(axis=1), 0.0, atol=1e-9)

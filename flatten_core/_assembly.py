@@ -240,3 +240,37 @@ def cotangent_pair_arrays(vertices, faces):  # pragma: no cover - compiled
             i[3 * t + c] = a
             j[3 * t + c] = b
     return i, j, w
+
+
+@njit(cache=True, error_model="numpy")  # (a flat face: inf or nan, as numpy gives)
+def frames_and_gradients(vertices, faces):  # pragma: no cover - compiled
+    """:func:`flatten_core.release.local_global.local_frames` in one pass: each face's
+    corners in its own plane ((m, 3, 2): 0 at the origin, 1 on the +x axis) and its
+    hat-function gradients ((m, 3, 2)), with the numpy form's arithmetic (its einsum adds
+    the dot product's terms as ``(x + z) + y`` from a zero, its norms as ``(x + y) + z``),
+    so both are the same to the bit."""
+    m = faces.shape[0]
+    frames = np.zeros((m, 3, 2))
+    grads = np.zeros((m, 3, 2))
+    for t in range(m):
+        a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
+        e1x, e1y, e1z = (vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1],
+                         vertices[b, 2] - vertices[a, 2])
+        e2x, e2y, e2z = (vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1],
+                         vertices[c, 2] - vertices[a, 2])
+        l1 = np.sqrt((e1x * e1x + e1y * e1y) + e1z * e1z)
+        x2 = (((0.0 + e1x * e2x) + e1z * e2z) + e1y * e2y) / l1
+        cx = e1y * e2z - e1z * e2y
+        cy = e1z * e2x - e1x * e2z
+        cz = e1x * e2y - e1y * e2x
+        y2 = np.sqrt((cx * cx + cy * cy) + cz * cz) / l1
+        frames[t, 1, 0] = l1
+        frames[t, 2, 0] = x2
+        frames[t, 2, 1] = y2
+        # inverse of X = [[l1, x2], [0, y2]] (columns are the edge vectors): its rows are
+        # the gradients of corners 1 and 2, and corner 0's is minus their sum
+        i00, i01, i11 = 1.0 / l1, -x2 / (l1 * y2), 1.0 / y2
+        grads[t, 1, 0], grads[t, 1, 1] = i00, i01
+        grads[t, 2, 1] = i11
+        grads[t, 0, 0], grads[t, 0, 1] = -(i00 + 0.0), -(i01 + i11)
+    return frames, grads
