@@ -274,3 +274,36 @@ def frames_and_gradients(vertices, faces):  # pragma: no cover - compiled
         grads[t, 2, 1] = i11
         grads[t, 0, 0], grads[t, 0, 1] = -(i00 + 0.0), -(i01 + i11)
     return frames, grads
+
+
+@njit(cache=True, error_model="numpy")  # (a vertex without area: nan, as numpy gives)
+def vertex_stretch_arrays(vertices, faces, uv, twice, areas):  # pragma: no cover
+    """:func:`flatten_core.maps.stretch.vertex_stretch` in one pass, from ``twice`` (m,)
+    the planar faces' doubled signed areas (floored at the smallest normal float) and
+    ``areas`` (m,) their 3D areas: each face's Sander L2 stretch squared, its vertices'
+    area-weighted sums in corner order (as ``np.bincount``), the squares added as numpy's
+    einsum adds them here (``(x + z) + y`` from a zero): the same stretch to the bit."""
+    m, n = faces.shape[0], vertices.shape[0]
+    num = np.zeros(n)
+    den = np.zeros(n)
+    for f in range(m):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ta, tb, tc = uv[b, 1] - uv[c, 1], uv[c, 1] - uv[a, 1], uv[a, 1] - uv[b, 1]
+        sa, sb, sc = uv[c, 0] - uv[b, 0], uv[a, 0] - uv[c, 0], uv[b, 0] - uv[a, 0]
+        w = twice[f]
+        dsx = ((vertices[a, 0] * ta + vertices[b, 0] * tb) + vertices[c, 0] * tc) / w
+        dsy = ((vertices[a, 1] * ta + vertices[b, 1] * tb) + vertices[c, 1] * tc) / w
+        dsz = ((vertices[a, 2] * ta + vertices[b, 2] * tb) + vertices[c, 2] * tc) / w
+        dtx = ((vertices[a, 0] * sa + vertices[b, 0] * sb) + vertices[c, 0] * sc) / w
+        dty = ((vertices[a, 1] * sa + vertices[b, 1] * sb) + vertices[c, 1] * sc) / w
+        dtz = ((vertices[a, 2] * sa + vertices[b, 2] * sb) + vertices[c, 2] * sc) / w
+        squares = ((((0.0 + dsx * dsx) + dsz * dsz) + dsy * dsy)
+                   + (((0.0 + dtx * dtx) + dtz * dtz) + dty * dty))
+        x = areas[f] * (0.5 * squares)
+        for k in range(3):
+            num[faces[f, k]] += x
+            den[faces[f, k]] += areas[f]
+    out = np.zeros(n)
+    for i in range(n):
+        out[i] = np.sqrt(num[i] / max(den[i], 2.2250738585072014e-308))
+    return out

@@ -39,21 +39,16 @@ def vertex_stretch(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     areas, of Sander's L2 stretch ``sqrt((|S_s|^2 + |S_t|^2) / 2)`` of the map from the
     plane ``uv : (n, 2)`` onto the surface over the faces around it (1 where isometric).
     ``areas``: the faces' 3D areas (:func:`triangle_areas`) when the caller has them.
+    One compiled pass (:func:`flatten_core._assembly.vertex_stretch_arrays`).
     """
-    q = vertices[faces]  # (m, 3, 3)
-    s, t = uv[faces][..., 0], uv[faces][..., 1]  # (m, 3) each
+    from flatten_core._assembly import vertex_stretch_arrays
+
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
     twice = 2.0 * np.maximum(signed_areas(uv, faces), np.finfo(float).tiny)
-    d_s = (q[:, 0] * (t[:, 1] - t[:, 2])[:, None] + q[:, 1] * (t[:, 2] - t[:, 0])[:, None]
-           + q[:, 2] * (t[:, 0] - t[:, 1])[:, None]) / twice[:, None]
-    d_t = (q[:, 0] * (s[:, 2] - s[:, 1])[:, None] + q[:, 1] * (s[:, 0] - s[:, 2])[:, None]
-           + q[:, 2] * (s[:, 1] - s[:, 0])[:, None]) / twice[:, None]
-    per_face = 0.5 * (np.einsum("ij,ij->i", d_s, d_s) + np.einsum("ij,ij->i", d_t, d_t))
     areas = triangle_areas(vertices, faces) if areas is None else areas
-    corners = faces.reshape(-1)
-    n = len(vertices)
-    num = np.bincount(corners, weights=np.repeat(areas * per_face, 3), minlength=n)
-    den = np.bincount(corners, weights=np.repeat(areas, 3), minlength=n)
-    return np.sqrt(num / np.maximum(den, np.finfo(float).tiny))
+    return vertex_stretch_arrays(vertices, faces, np.ascontiguousarray(uv, dtype=np.float64),
+                                 twice, np.ascontiguousarray(areas, dtype=np.float64))
 
 
 def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spmatrix,

@@ -552,10 +552,12 @@ def warm() -> None:
         frames_and_gradients,
         pinned_block_layout,
         symmetric_csr_arrays,
+        vertex_stretch_arrays,
     )
 
     cotangent_pair_arrays(np.zeros((3, 3)) + np.eye(3), faces)
     frames_and_gradients(np.zeros((3, 3)) + np.eye(3), faces)
+    vertex_stretch_arrays(np.eye(3), faces, uv, np.ones(1), areas)
 
     symmetric_csr_arrays(np.array([0], dtype=np.int32), np.array([1], dtype=np.int32),
                          np.ones(1), np.ones(2))
