@@ -51,6 +51,50 @@ def vertex_stretch(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
                                  twice, np.ascontiguousarray(areas, dtype=np.float64))
 
 
+class _Blocks:
+    """The free and fixed blocks (:func:`.solve.split_free`) of ``D - W``
+    (:func:`.weights.laplacian`) for weights ``W`` on the pattern of ``w0`` ((N, N) CSR),
+    each re-solve's values written into the first one's layout: the same matrices as
+    ``split_free(laplacian(W), fixed)`` to the bit (the row sums by ``np.add.reduceat``, as
+    scipy takes them), without their scipy temporaries, and the free block on one pattern
+    (its refactorisation finds its entries at once). A pattern with a stored diagonal,
+    an empty row or a weight that is not positive (whose zeros scipy would drop) takes
+    scipy's route."""
+
+    def __init__(self, w0: sp.csr_matrix, fixed: np.ndarray) -> None:
+        self.w0, self.fixed = w0, fixed
+        size = w0.shape[0]
+        rows = np.repeat(np.arange(size), np.diff(w0.indptr))
+        self.fast = bool(w0.has_canonical_format and np.all(np.diff(w0.indptr) > 0)
+                         and not np.any(w0.indices == rows) and np.all(w0.data > 0))
+        if not self.fast:
+            return
+        lap = laplacian(w0)
+        on_diag = lap.indices == np.repeat(np.arange(size), np.diff(lap.indptr))
+        self.diag, self.off = np.flatnonzero(on_diag), np.flatnonzero(~on_diag)
+        self.starts = w0.indptr[:-1]
+        self.nnz = lap.nnz
+        # each block entry's place in D - W's values: the blocks of a matrix of places
+        places = sp.csr_matrix((np.arange(lap.nnz, dtype=np.float64), lap.indices,
+                                lap.indptr), shape=lap.shape)
+        self.ii, self.ib = split_free(places, fixed)
+        self.take_ii = self.ii.data.astype(np.int64)
+        self.take_ib = self.ib.data.astype(np.int64)
+
+    def __call__(self, data: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """``(L_II, L_IB)`` for the weights ``data`` (w0's entries, in its order)."""
+        if not self.fast:
+            w = sp.csr_matrix((data, self.w0.indices, self.w0.indptr), shape=self.w0.shape)
+            return split_free(laplacian(w), self.fixed)
+        values = np.zeros(self.nnz)
+        values[self.diag] = np.add.reduceat(data, self.starts)
+        values[self.off] = -data
+        return (sp.csr_matrix((values[self.take_ii], self.ii.indices, self.ii.indptr),
+                              shape=self.ii.shape),
+                sp.csr_matrix((values[self.take_ib], self.ib.indices, self.ib.indptr),
+                              shape=self.ib.shape))
+
+
 def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spmatrix,
                        fixed: np.ndarray, fixed_uv: np.ndarray, uv: np.ndarray,
                        points: np.ndarray | None = None, iterations: int = ITERATIONS,
@@ -109,6 +153,7 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
         ec = float(np.abs(l3 - triangle_edge_lengths(x[:n], faces)).sum() / l3_total)
         return es + ec
 
+    blocks = _Blocks(w0, fixed)
     best, best_score = uv, score(uv)
     scale = np.ones(w0.shape[0])
     factor = None
@@ -119,9 +164,7 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
             break
         scale[:n] /= vertex_stretch(vertices, faces, current[:n], a3)
         scale /= scale[:n].max()  # only ratios matter; keeps the weights' magnitude
-        w = sp.csr_matrix((w0.data * scale[rows] * scale[w0.indices], w0.indices,
-                           w0.indptr), shape=w0.shape)
-        l_ii, l_ib = split_free(laplacian(w), fixed)
+        l_ii, l_ib = blocks(w0.data * scale[rows] * scale[w0.indices])
         rhs = -(l_ib @ fixed_uv)
         del l_ib
         try:

@@ -60,3 +60,33 @@ def test_the_pipeline_reports_its_stretch_solves(relax):
     assert result.metrics.flipped_faces == 0
     arap = flatten(mesh, FlattenOptions(relax="arap", relax_start="method"))
     assert arap.relax.stretch_solves == 0  # the pure releases start from the map as it is
+
+
+def test_stretch_blocks_are_split_free_of_the_laplacian():
+    """Each re-solve's blocks, written into the first one's layout, are
+    ``split_free(laplacian(W), fixed)`` to the bit (pattern and values), for new weights on
+    the same pattern; a pattern with a stored diagonal takes that route itself."""
+    import scipy.sparse as sp
+
+    from flatten_core.maps.weights import edge_weight_matrix, laplacian
+    from flatten_core.mesh.topology import boundary_loops
+    from flatten_core.solve import split_free
+    from tests.meshgen import grid_patch
+
+    v, f = grid_patch(6, 5)
+    w0 = sp.csr_matrix(edge_weight_matrix(v, f, "inverse_distance"))
+    fixed = boundary_loops(f)[0]
+    rng = np.random.default_rng(2)
+    for k, pattern in enumerate((w0, w0 + sp.identity(w0.shape[0], format="csr"))):
+        pattern = sp.csr_matrix(pattern)
+        blocks = stretch._Blocks(pattern, fixed)
+        assert blocks.fast == (k == 0)
+        for _ in range(2):
+            data = pattern.data * rng.uniform(0.5, 2.0, pattern.nnz)
+            got = blocks(data)
+            want = split_free(laplacian(sp.csr_matrix((data, pattern.indices, pattern.indptr),
+                                                      shape=pattern.shape)), fixed)
+            for a, b in zip(got, want, strict=True):
+                np.testing.assert_array_equal(a.indptr, b.indptr)
+                np.testing.assert_array_equal(a.indices, b.indices)
+                assert a.data.tobytes() == b.data.tobytes()
