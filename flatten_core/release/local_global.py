@@ -94,10 +94,11 @@ class LocalGlobalRelease:
     def factor(self) -> Factorization:
         """The global matrix with the pin held, factorised on first use (a release whose
         start is already exact never solves), ordered by a nested dissection of the 3D
-        positions as the initial maps are."""
+        positions as the initial maps are; it serves every iteration's solve (and the
+        metric polish's preconditioner)."""
         if self._factor is None:
             self._factor = Factorization(self._k_ff, symmetric=True,
-                                         points=self.vertices[self.free])
+                                         points=self.vertices[self.free], many_solves=True)
             self._k_ff = None
         return self._factor
 
