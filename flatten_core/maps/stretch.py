@@ -22,8 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from flatten_core import errors
-from flatten_core.mesh.geometry import signed_areas, triangle_areas
-from flatten_core.metrics import area_error, shape_error
+from flatten_core.mesh.geometry import signed_areas, triangle_areas, triangle_edge_lengths
 from flatten_core.solve import Factorization, split_free
 
 from .weights import laplacian
@@ -34,25 +33,66 @@ __all__ = ["stretch_minimising", "ITERATIONS", "vertex_stretch"]
 ITERATIONS = 8
 
 
-def vertex_stretch(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> np.ndarray:
+def vertex_stretch(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+                   areas: np.ndarray | None = None) -> np.ndarray:
     """(n,) L2 stretch at each vertex: the root mean square, weighted by the faces' 3D
     areas, of Sander's L2 stretch ``sqrt((|S_s|^2 + |S_t|^2) / 2)`` of the map from the
     plane ``uv : (n, 2)`` onto the surface over the faces around it (1 where isometric).
+    ``areas``: the faces' 3D areas (:func:`triangle_areas`) when the caller has them.
+    One compiled pass (:func:`flatten_core._assembly.vertex_stretch_arrays`).
     """
-    q = vertices[faces]  # (m, 3, 3)
-    s, t = uv[faces][..., 0], uv[faces][..., 1]  # (m, 3) each
+    from flatten_core._assembly import vertex_stretch_arrays
+
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
     twice = 2.0 * np.maximum(signed_areas(uv, faces), np.finfo(float).tiny)
-    d_s = (q[:, 0] * (t[:, 1] - t[:, 2])[:, None] + q[:, 1] * (t[:, 2] - t[:, 0])[:, None]
-           + q[:, 2] * (t[:, 0] - t[:, 1])[:, None]) / twice[:, None]
-    d_t = (q[:, 0] * (s[:, 2] - s[:, 1])[:, None] + q[:, 1] * (s[:, 0] - s[:, 2])[:, None]
-           + q[:, 2] * (s[:, 1] - s[:, 0])[:, None]) / twice[:, None]
-    per_face = 0.5 * (np.einsum("ij,ij->i", d_s, d_s) + np.einsum("ij,ij->i", d_t, d_t))
-    areas = triangle_areas(vertices, faces)
-    corners = faces.reshape(-1)
-    n = len(vertices)
-    num = np.bincount(corners, weights=np.repeat(areas * per_face, 3), minlength=n)
-    den = np.bincount(corners, weights=np.repeat(areas, 3), minlength=n)
-    return np.sqrt(num / np.maximum(den, np.finfo(float).tiny))
+    areas = triangle_areas(vertices, faces) if areas is None else areas
+    return vertex_stretch_arrays(vertices, faces, np.ascontiguousarray(uv, dtype=np.float64),
+                                 twice, np.ascontiguousarray(areas, dtype=np.float64))
+
+
+class _Blocks:
+    """The free and fixed blocks (:func:`.solve.split_free`) of ``D - W``
+    (:func:`.weights.laplacian`) for weights ``W`` on the pattern of ``w0`` ((N, N) CSR),
+    each re-solve's values written into the first one's layout: the same matrices as
+    ``split_free(laplacian(W), fixed)`` to the bit (the row sums by ``np.add.reduceat``, as
+    scipy takes them), without their scipy temporaries, and the free block on one pattern
+    (its refactorisation finds its entries at once). A pattern with a stored diagonal,
+    an empty row or a weight that is not positive (whose zeros scipy would drop) takes
+    scipy's route."""
+
+    def __init__(self, w0: sp.csr_matrix, fixed: np.ndarray) -> None:
+        self.w0, self.fixed = w0, fixed
+        size = w0.shape[0]
+        rows = np.repeat(np.arange(size), np.diff(w0.indptr))
+        self.fast = bool(w0.has_canonical_format and np.all(np.diff(w0.indptr) > 0)
+                         and not np.any(w0.indices == rows) and np.all(w0.data > 0))
+        if not self.fast:
+            return
+        lap = laplacian(w0)
+        on_diag = lap.indices == np.repeat(np.arange(size), np.diff(lap.indptr))
+        self.diag, self.off = np.flatnonzero(on_diag), np.flatnonzero(~on_diag)
+        self.starts = w0.indptr[:-1]
+        self.nnz = lap.nnz
+        # each block entry's place in D - W's values: the blocks of a matrix of places
+        places = sp.csr_matrix((np.arange(lap.nnz, dtype=np.float64), lap.indices,
+                                lap.indptr), shape=lap.shape)
+        self.ii, self.ib = split_free(places, fixed)
+        self.take_ii = self.ii.data.astype(np.int64)
+        self.take_ib = self.ib.data.astype(np.int64)
+
+    def __call__(self, data: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+        """``(L_II, L_IB)`` for the weights ``data`` (w0's entries, in its order)."""
+        if not self.fast:
+            w = sp.csr_matrix((data, self.w0.indices, self.w0.indptr), shape=self.w0.shape)
+            return split_free(laplacian(w), self.fixed)
+        values = np.zeros(self.nnz)
+        values[self.diag] = np.add.reduceat(data, self.starts)
+        values[self.off] = -data
+        return (sp.csr_matrix((values[self.take_ii], self.ii.indices, self.ii.indptr),
+                              shape=self.ii.shape),
+                sp.csr_matrix((values[self.take_ib], self.ib.indices, self.ib.indptr),
+                              shape=self.ib.shape))
 
 
 def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spmatrix,
@@ -100,11 +140,20 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     fixed = np.asarray(fixed, dtype=np.int64)
     fixed_uv = np.asarray(fixed_uv, dtype=np.float64)
 
+    # the surface's side of E_S and E_C (:func:`.metrics.area_error`, ``shape_error``,
+    # the same sums) and of the stretch, once
+    a3 = triangle_areas(vertices, faces)
+    l3 = triangle_edge_lengths(vertices, faces)
+    a3_total, l3_total = a3.sum(), l3.sum()
+
     def score(x: np.ndarray) -> float:
         if np.any(signed_areas(x[:n], faces) <= 0):
             return np.inf
-        return area_error(vertices, faces, x[:n]) + shape_error(vertices, faces, x[:n])
+        es = float(np.abs(a3 - triangle_areas(x[:n], faces)).sum() / a3_total)
+        ec = float(np.abs(l3 - triangle_edge_lengths(x[:n], faces)).sum() / l3_total)
+        return es + ec
 
+    blocks = _Blocks(w0, fixed)
     best, best_score = uv, score(uv)
     scale = np.ones(w0.shape[0])
     factor = None
@@ -113,11 +162,9 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     for _ in range(iterations):
         if time_limit is not None and time.perf_counter() - t0 >= time_limit:
             break
-        scale[:n] /= vertex_stretch(vertices, faces, current[:n])
+        scale[:n] /= vertex_stretch(vertices, faces, current[:n], a3)
         scale /= scale[:n].max()  # only ratios matter; keeps the weights' magnitude
-        w = sp.csr_matrix((w0.data * scale[rows] * scale[w0.indices], w0.indices,
-                           w0.indptr), shape=w0.shape)
-        l_ii, l_ib = split_free(laplacian(w), fixed)
+        l_ii, l_ib = blocks(w0.data * scale[rows] * scale[w0.indices])
         rhs = -(l_ib @ fixed_uv)
         del l_ib
         try:

@@ -462,9 +462,60 @@ def spring_terms(uv, edges, lengths, w):  # pragma: no cover
     return total, rhs
 
 
+@njit(cache=True, fastmath=False)
+def step_bound(uv, new, faces, guarded, below):  # pragma: no cover
+    """:func:`flip_free_bound` of the step from ``uv`` to ``new`` (both (n, 2)) with the
+    step's edges taken as ``new``'s minus ``uv``'s (not the difference's): the local/
+    global releases' bound (:meth:`.local_global.LocalGlobalRelease.step`), to the bit
+    its numpy form (:func:`.flip_guard.first_root` of :func:`.flip_guard.area_coefficients`)."""
+    best = math.inf
+    finite = math.isfinite(below)
+    for t in range(faces.shape[0]):
+        if not guarded[t]:
+            continue
+        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+        a1x, a1y = uv[i1, 0] - uv[i0, 0], uv[i1, 1] - uv[i0, 1]
+        a2x, a2y = uv[i2, 0] - uv[i0, 0], uv[i2, 1] - uv[i0, 1]
+        b1x = (new[i1, 0] - new[i0, 0]) - a1x
+        b1y = (new[i1, 1] - new[i0, 1]) - a1y
+        b2x = (new[i2, 0] - new[i0, 0]) - a2x
+        b2y = (new[i2, 1] - new[i0, 1]) - a2y
+        c0 = a1x * a2y - a1y * a2x
+        c1 = a1x * b2y - a1y * b2x + b1x * a2y - b1y * a2x
+        c2 = b1x * b2y - b1y * b2x
+        if finite and not c0 + below * min(c1, 0.0) + below * below * min(c2, 0.0) <= 0:
+            continue
+        scale = abs(c0) + abs(c1) + abs(c2)
+        if abs(c2) <= 1e-12 * max(scale, 2.2250738585072014e-308):
+            if c1 < 0:  # (as first_root: the root as it is)
+                r = -c0 / c1
+                if r < best:
+                    best = r
+            continue
+        disc = c1 * c1 - 4.0 * c2 * c0
+        if disc < 0:
+            continue
+        sq = math.sqrt(disc)
+        q = -0.5 * (c1 + sq if c1 >= 0 else c1 - sq)
+        r1 = q / c2
+        if 0 < r1 < best:
+            best = r1
+        if q != 0:
+            r2 = c0 / q
+            if 0 < r2 < best:
+                best = r2
+    return best
+
+
+_WARM = False
+
+
 def warm() -> None:
     """Compile (or load from the disk cache) every kernel on a one-face map, so that a
-    timed release does not pay for it."""
+    timed release does not pay for it; once per process (later calls return at once)."""
+    global _WARM
+    if _WARM:
+        return
     uv = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
     faces = np.array([[0, 1, 2]], dtype=np.int64)
     areas = np.array([0.5])
@@ -477,6 +528,7 @@ def warm() -> None:
                                  1.0, 1.0, 1.0, 1.0, 1.0, sums)[-1]
     combine_gradient(g, 1.0, 1.0)
     flip_free_bound(uv, uv, faces, guarded, 1.25)
+    step_bound(uv, uv, faces, guarded, 1.25)
     all_positive(uv, faces, guarded)
     pairs = np.zeros((2, 3, 2))
     order = np.array([1, 0], dtype=np.int64)
@@ -494,6 +546,28 @@ def warm() -> None:
     spring_terms(uv, np.array([[0, 1]], dtype=np.int64), np.ones(1), np.ones(1))
     slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
                1e16)
+    from flatten_core._assembly import (
+        corner_pattern,
+        cotangent_pair_arrays,
+        frames_and_gradients,
+        pinned_block_layout,
+        symmetric_csr_arrays,
+        vertex_stretch_arrays,
+    )
+
+    cotangent_pair_arrays(np.zeros((3, 3)) + np.eye(3), faces)
+    frames_and_gradients(np.zeros((3, 3)) + np.eye(3), faces)
+    vertex_stretch_arrays(np.eye(3), faces, uv, np.ones(1), areas)
+
+    symmetric_csr_arrays(np.array([0], dtype=np.int32), np.array([1], dtype=np.int32),
+                         np.ones(1), np.ones(2))
+    rows, cols, _ = corner_pattern(faces, 3)
+    pinned_block_layout(rows, cols, 3, 0)
+    from flatten_core.mesh._topology_kernels import manifold_topology
+
+    one = np.zeros(3, dtype=np.int64)
+    manifold_topology(faces, one + 1, np.arange(3), np.arange(3), 3)
     from . import multilevel  # (the cascade's hierarchy)
 
     multilevel.warm()
+    _WARM = True

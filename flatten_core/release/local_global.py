@@ -27,7 +27,7 @@ import scipy.sparse as sp
 from flatten_core.mesh.topology import edge_table
 from flatten_core.solve import Factorization, split_free, symmetric_csr
 
-from .flip_guard import STEP_SAFETY, area_coefficients, edge_vectors, first_root, safe_step
+from .flip_guard import STEP_SAFETY, edge_vectors, safe_step
 
 __all__ = ["LocalGlobalRelease", "ArapRelease", "SpringRelease", "local_frames"]
 
@@ -46,27 +46,13 @@ def local_frames(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
         Corner positions: corner 0 at the origin, corner 1 on the +x axis.
     gradients : (m, 3, 2) float64
         ``g_k`` with ``J_t = sum_k u_k g_k^T`` the Jacobian of any planar map ``u``.
+
+    One compiled pass (:func:`flatten_core._assembly.frames_and_gradients`).
     """
-    p = vertices[faces]
-    e1 = p[:, 1] - p[:, 0]
-    e2 = p[:, 2] - p[:, 0]
-    l1 = np.linalg.norm(e1, axis=1)
-    x2 = np.einsum("ij,ij->i", e1, e2) / l1
-    y2 = np.linalg.norm(np.cross(e1, e2), axis=1) / l1
-    frames = np.zeros((len(faces), 3, 2))
-    frames[:, 1, 0] = l1
-    frames[:, 2, 0] = x2
-    frames[:, 2, 1] = y2
-    # inverse of X = [[l1, x2], [0, y2]] (columns are the edge vectors)
-    inv = np.zeros((len(faces), 2, 2))
-    inv[:, 0, 0] = 1.0 / l1
-    inv[:, 0, 1] = -x2 / (l1 * y2)
-    inv[:, 1, 1] = 1.0 / y2
-    g = np.zeros((len(faces), 3, 2))
-    g[:, 1] = inv[:, 0, :]
-    g[:, 2] = inv[:, 1, :]
-    g[:, 0] = -(g[:, 1] + g[:, 2])
-    return frames, g
+    from flatten_core._assembly import frames_and_gradients
+
+    return frames_and_gradients(np.ascontiguousarray(vertices, dtype=np.float64),
+                                np.ascontiguousarray(faces, dtype=np.int64))
 
 
 
@@ -91,6 +77,7 @@ class LocalGlobalRelease:
         n = len(self.vertices)
         self.pin = int(pin)
         self._corners = tuple(np.ascontiguousarray(self.faces[:, k]) for k in range(3))
+        self._faces = np.ascontiguousarray(self.faces)  # (the kernels' layout)
         k = self._setup()
         self.matrix = k
         # (map, its edges, ARAP's (rotations, energy) or None): the last map seen
@@ -100,10 +87,20 @@ class LocalGlobalRelease:
         self.free = np.flatnonzero(free)
         k_ff, k_fp = split_free(k, np.array([self.pin]))
         self._k_fp = k_fp.toarray().reshape(-1)  # the pin's column, dense
-        # ordered by a nested dissection of the 3D positions, as the initial maps are; it
-        # serves every iteration's solve (and the metric polish's preconditioner)
-        self.factor = Factorization(k_ff, symmetric=True, points=self.vertices[self.free],
-                                    many_solves=True)
+        self._k_ff: sp.csr_matrix | None = k_ff
+        self._factor: Factorization | None = None
+
+    @property
+    def factor(self) -> Factorization:
+        """The global matrix with the pin held, factorised on first use (a release whose
+        start is already exact never solves), ordered by a nested dissection of the 3D
+        positions as the initial maps are; it serves every iteration's solve (and the
+        metric polish's preconditioner)."""
+        if self._factor is None:
+            self._factor = Factorization(self._k_ff, symmetric=True,
+                                         points=self.vertices[self.free], many_solves=True)
+            self._k_ff = None
+        return self._factor
 
     def _setup(self) -> sp.csr_matrix:
         """Per-mesh constants; returns the (n, n) global matrix."""
@@ -136,30 +133,25 @@ class LocalGlobalRelease:
         """One local/global iteration with the flip guard; returns the new map and ``t``.
 
         The full step's edges give the direction's (``e(uv + d) - e(uv)``, exact up to
-        round-off, which only moves the bound by as much) and, when the bound allows the
-        full step, the new map's edges for its positivity check and next local step.
-        ``admissible`` (:func:`.flip_guard.overlap_guard`) halves the step too until it
-        holds.
+        round-off, which only moves the bound by as much: :func:`.kernels.step_bound`);
+        the trials are halved until every guarded face is positive
+        (:func:`.kernels.all_positive`) and ``admissible``
+        (:func:`.flip_guard.overlap_guard`) holds.
         """
-        e = self._edges(uv)
+        from . import kernels
+
         d = self.global_step(uv) - uv
         new = uv + d
-        e_new = edge_vectors(new, self._corners)
-        coeffs = area_coefficients(e, (e_new[0] - e[0], e_new[1] - e[1]))
-        every = bool(guarded.all())
-        if not every:
-            coeffs = tuple(c[guarded] for c in coeffs)
-        t_max = first_root(*coeffs, below=1.0 / STEP_SAFETY)
-        t = safe_step(t_max)
+        guarded = np.ascontiguousarray(guarded, dtype=np.bool_)
+        # compiled: the bound of the step's edges (the full step's minus the map's) and
+        # the trials' sign checks
+        t = safe_step(kernels.step_bound(uv, new, self._faces, guarded, 1.0 / STEP_SAFETY))
         # guard against round-off at the bound: halve until every guarded face is positive
         for _ in range(30):
             if t < 1.0:
                 new = uv + t * d
-                e_new = edge_vectors(new, self._corners)
-            signed2 = e_new[0].real * e_new[1].imag - e_new[0].imag * e_new[1].real
-            if (np.all(signed2 > 0) if every else np.all(signed2[guarded] > 0)) and (
+            if kernels.all_positive(new, self._faces, guarded) and (
                     admissible is None or admissible(new)):
-                self._cache = (new, e_new, None)  # the driver asks for its energy next
                 return new, t
             t *= 0.5
         return uv, 0.0  # only the overlap guard reaches this: no admissible step

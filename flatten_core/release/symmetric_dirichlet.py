@@ -14,6 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from flatten_core import errors
+from flatten_core._assembly import corner_pattern, pinned_block_layout
 from flatten_core.mesh import triangle_areas
 from flatten_core.solve import Factorization
 
@@ -70,25 +71,13 @@ class SymmetricDirichletRelease:
         self.areas = triangle_areas(self.vertices, self.faces)
         self.total = float(self.areas.sum())
         _, self.grads = local_frames(self.vertices, self.faces)
-        n, m = len(self.vertices), len(self.faces)
+        n = len(self.vertices)
         self.n = n
         self.pin = int(pin)
         free = np.ones(n, dtype=bool)
         free[self.pin] = False
         self.free = np.flatnonzero(free)
-        # per face, G_kl = g_k . g_l: the Hessian block of corner pair (k, l) and coordinate
-        # pair (s, s') is A_t (W_t^2)_ss' G_kl
-        self._gg = np.einsum("mid,mjd->mij", self.grads, self.grads).reshape(m, 9)
-        rows = np.repeat(self.faces, 3, axis=1).reshape(-1)
-        cols = np.tile(self.faces, (1, 3)).reshape(-1)
-        # the n x n pattern shared by the three blocks (uu, uv = vu, vv) ...
-        key, self._inv = np.unique(rows * n + cols, return_inverse=True)
-        self._inv = self._inv.astype(np.intp).reshape(-1)
-        nnz = len(key)
-        self._nnz = nnz
-        self._k_ff, self._take, self._fp_rows, self._fp_take = _free_layout(
-            key // n, key % n, n, self.pin, nnz)
-        self._fcat = self.faces.T.reshape(-1)  # corner-major, matching the rhs below
+        self._system: tuple | None = None  # :meth:`_layout`'s, made on first use
         self._factor: Factorization | None = None
         self._last: tuple[np.ndarray, float] | None = None  # (map, its energy)
 
@@ -130,15 +119,29 @@ class SymmetricDirichletRelease:
         compiled pass over the faces, :func:`.kernels.slim_proxy`)."""
         from . import kernels
 
+        gg, inv, nnz, pattern, take, fp_rows, fp_take = self._layout()
         vals, full = kernels.slim_proxy(np.ascontiguousarray(uv, dtype=np.float64),
-                                        self.faces, self.grads, self.areas, self._gg,
-                                        self._inv, self._nnz, MAX_SLIM_WEIGHT)
-        k_ff = sp.csr_matrix((vals[self._take], self._k_ff.indices, self._k_ff.indptr),
-                             shape=self._k_ff.shape)
+                                        self.faces, self.grads, self.areas, gg, inv, nnz,
+                                        MAX_SLIM_WEIGHT)
+        k_ff = sp.csr_matrix((vals[take], pattern.indices, pattern.indptr),
+                             shape=pattern.shape)
         rhs = np.concatenate([full[self.free, 0], full[self.free, 1]])
         # the pinned vertex's pull: its two columns' entries, (u, v) of it
-        rhs[self._fp_rows] -= vals[self._fp_take] @ uv[self.pin]  # (each row once)
+        rhs[fp_rows] -= vals[fp_take] @ uv[self.pin]  # (each row once)
         return k_ff, rhs
+
+    def _layout(self) -> tuple:
+        """The proxy's per-mesh layout, made on first use (a start that is already exact
+        needs none): per face ``G_kl = g_k . g_l`` ((m, 9): the Hessian block of corner
+        pair (k, l) and coordinate pair (s, s') is ``A_t (W_t^2)_ss' G_kl``), the n x n
+        pattern shared by the three blocks (uu, uv = vu, vv) with the place of each face's
+        corner pair in it, and the free system's layout (:func:`_free_layout`)."""
+        if self._system is None:
+            m = len(self.faces)
+            gg = np.einsum("mid,mjd->mij", self.grads, self.grads).reshape(m, 9)
+            rows, cols, inv = corner_pattern(self.faces, self.n)
+            self._system = (gg, inv, len(rows), *_free_layout(rows, cols, self.n, self.pin))
+        return self._system
 
     def solve_proxy(self, k_ff: sp.csr_matrix, b: np.ndarray, uv: np.ndarray,
                     reuse: bool) -> np.ndarray:
@@ -147,12 +150,11 @@ class SymmetricDirichletRelease:
         numeric factorisation is redone."""
         out = np.array(uv, dtype=np.float64, copy=True)
         ridge = 0.0
-        eye = sp.identity(k_ff.shape[0], format="csr")
-        scale = float(k_ff.diagonal().max())
         nf = len(self.free)
         for _ in range(4):
             try:
-                matrix = k_ff if ridge == 0.0 else k_ff + ridge * eye
+                matrix = k_ff if ridge == 0.0 else k_ff + ridge * sp.identity(
+                    k_ff.shape[0], format="csr")
                 if ridge == 0.0 and reuse and self._factor is not None:
                     self._factor.refactorise(matrix)
                 else:
@@ -165,7 +167,8 @@ class SymmetricDirichletRelease:
                 # round-off made the proxy indefinite: a relative ridge restores it (it
                 # only shortens the step; the line search still guarantees a decrease)
                 self._factor = None
-                ridge = RIDGE * scale if ridge == 0.0 else 1e3 * ridge
+                ridge = (RIDGE * float(k_ff.diagonal().max()) if ridge == 0.0
+                         else 1e3 * ridge)
         raise errors.SolverFailed("The symmetric Dirichlet proxy could not be factorised; "
                                   "the initial map is nearly collapsed.")
 
@@ -237,12 +240,13 @@ def slim_terms(uv: np.ndarray, faces: np.ndarray, grads: np.ndarray, areas: np.n
     return a00, a01, a11, wx, wy
 
 
-def _free_layout(r: np.ndarray, c: np.ndarray, n: int, pin: int, nnz: int,
+def _free_layout(r: np.ndarray, c: np.ndarray, n: int, pin: int,
                  ) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray, np.ndarray]:
     """The layout of the proxy's ``[[uu, uv], [uv, vv]]`` system without the pinned
     vertex's two rows and columns, from the (nnz,) entries ``(r, c)`` of the n x n
     pattern shared by the three blocks (sorted by row, then column; the blocks' values
-    are ``vals[0:nnz]``, ``vals[nnz:2 nnz]``, ``vals[2 nnz:3 nnz]``).
+    are ``vals[0:nnz]``, ``vals[nnz:2 nnz]``, ``vals[2 nnz:3 nnz]``); compiled
+    (:func:`flatten_core._assembly.pinned_block_layout`).
 
     Returns
     -------
@@ -254,31 +258,7 @@ def _free_layout(r: np.ndarray, c: np.ndarray, n: int, pin: int, nnz: int,
         The pinned columns' entries: row ``fp_rows[i]`` holds ``vals[fp_take[i, 0]]`` in
         the pin's u column and ``vals[fp_take[i, 1]]`` in its v column.
     """
-    slot = np.arange(n) - (np.arange(n) > pin)  # vertex -> free unknown (the pin's: none)
-    e = np.arange(nnz)
-    keep = (r != pin) & (c != pin)
-    ek, rk, ck = e[keep], slot[r[keep]], slot[c[keep]]
+    indices, indptr, take, fp_rows, fp_take = pinned_block_layout(r, c, n, pin)
     nf = n - 1
-    length = np.bincount(rk, minlength=nf)  # entries of a row in one block
-    start = np.zeros(nf, dtype=np.int64)
-    np.cumsum(2 * length[:-1], out=start[1:])  # a u row: its uu, then its uv entries
-    j = np.arange(len(ek)) - np.repeat(start // 2, length)  # place within its row
-    first = start[rk] + j
-    second = first + length[rk]
-    half = 2 * len(ek)  # the v rows (uv, then vv entries) come after the u rows
-    size = 2 * half
-    indices = np.zeros(size, dtype=np.int32)
-    take = np.zeros(size, dtype=np.intp)
-    for offset, (left, right) in ((0, (0, nnz)), (half, (nnz, 2 * nnz))):
-        indices[offset + first], take[offset + first] = ck, left + ek
-        indices[offset + second], take[offset + second] = nf + ck, right + ek
-    indptr = np.zeros(2 * nf + 1, dtype=np.int64)
-    np.cumsum(np.tile(2 * length, 2), out=indptr[1:])
-    k_ff = sp.csr_matrix((np.zeros(size), indices, indptr.astype(np.int32)),
-                         shape=(2 * nf, 2 * nf))
-    at = (c == pin) & (r != pin)
-    ep, rp = e[at], slot[r[at]]
-    fp_rows = np.concatenate([rp, nf + rp])
-    fp_take = np.concatenate([np.stack([ep, nnz + ep], axis=1),
-                              np.stack([nnz + ep, 2 * nnz + ep], axis=1)])
+    k_ff = sp.csr_matrix((np.zeros(len(indices)), indices, indptr), shape=(2 * nf, 2 * nf))
     return k_ff, take, fp_rows, fp_take

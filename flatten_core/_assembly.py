@@ -1,0 +1,309 @@
+"""Compiled assembly of sparse systems (numba): one pass where scipy's COO route makes
+several temporary matrices, each a Python object with its checks, or numpy a dozen
+temporary arrays (most of the cost of assembling a small patch's system)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: Rows with more upper entries than this are sorted by a merge sort, shorter ones by
+#: insertion (both stable).
+_INSERTION_ROW = 32
+
+
+@njit(cache=True)
+def symmetric_csr_arrays(i, j, w, diag):  # pragma: no cover - compiled
+    """``(data, indices, indptr)`` of :func:`flatten_core.solve.symmetric_csr`: each row
+    its lower entries, its diagonal, its upper entries, columns ascending; the entries of
+    one pair ``(min, max)`` of ``(i, j)`` summed in input order, the lower triangle their
+    mirror. Indices and row pointers int32."""
+    n = diag.shape[0]
+    k = i.shape[0]
+    # the upper entries bucketed by row in input order (a counting sort: stable)
+    start = np.zeros(n + 1, dtype=np.int64)
+    for e in range(k):
+        a, b = min(i[e], j[e]), max(i[e], j[e])
+        if a < 0 or b >= n or a == b:
+            raise ValueError("symmetric_csr: an index out of range or on the diagonal")
+        start[a + 1] += 1
+    for r in range(n):
+        start[r + 1] += start[r]
+    fill = start[:-1].copy()
+    col = np.zeros(k, dtype=np.int64)
+    val = np.zeros(k, dtype=np.float64)
+    for e in range(k):
+        a, b = min(i[e], j[e]), max(i[e], j[e])
+        p = fill[a]
+        col[p] = b
+        val[p] = w[e]
+        fill[a] = p + 1
+    # each row's columns sorted (stably), its duplicates summed in order, compacted
+    n_up = np.zeros(n, dtype=np.int64)
+    n_low = np.zeros(n, dtype=np.int64)
+    u = 0
+    for r in range(n):
+        lo, hi = start[r], start[r + 1]
+        if hi - lo > _INSERTION_ROW:
+            order = np.argsort(col[lo:hi], kind="mergesort")
+            col[lo:hi] = col[lo:hi][order]
+            val[lo:hi] = val[lo:hi][order]
+        else:
+            for p in range(lo + 1, hi):
+                c, x = col[p], val[p]
+                q = p - 1
+                while q >= lo and col[q] > c:
+                    col[q + 1] = col[q]
+                    val[q + 1] = val[q]
+                    q -= 1
+                col[q + 1] = c
+                val[q + 1] = x
+        first = u
+        for p in range(lo, hi):
+            if u > first and col[u - 1] == col[p]:
+                val[u - 1] += val[p]
+            else:
+                col[u] = col[p]
+                val[u] = val[p]
+                n_low[col[p]] += 1
+                u += 1
+        n_up[r] = u - first
+        start[r] = first  # (the compacted row's start; row r + 1's is read next)
+    start[n] = u
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    for r in range(n):
+        indptr[r + 1] = indptr[r] + n_low[r] + 1 + n_up[r]
+    size = indptr[n]
+    indices = np.zeros(size, dtype=np.int32)
+    data = np.zeros(size, dtype=np.float64)
+    at_low = np.zeros(n, dtype=np.int64)
+    for r in range(n):
+        d = indptr[r] + n_low[r]
+        indices[d] = r
+        data[d] = diag[r]
+        at_low[r] = indptr[r]
+        for t in range(n_up[r]):
+            indices[d + 1 + t] = col[start[r] + t]
+            data[d + 1 + t] = val[start[r] + t]
+    # rows in ascending order: each lower row gets its columns ascending
+    for r in range(n):
+        for t in range(start[r], start[r] + n_up[r]):
+            c = col[t]
+            q = at_low[c]
+            indices[q] = r
+            data[q] = val[t]
+            at_low[c] = q + 1
+    return data, indices, indptr
+
+
+@njit(cache=True)
+def corner_pattern(faces, n):  # pragma: no cover - compiled
+    """The (n, n) pattern of the corner pairs of triangles ``faces`` ((m, 3) int64): every
+    ``(faces[t, k], faces[t, l])``, diagonal included, once, in row-major order, as
+    ``(rows, cols)`` ((nnz,) int64 each), and ``inv`` ((9 m,) intp): the place of pair
+    ``(faces[t, k], faces[t, l])`` at ``9 t + 3 k + l`` (``np.unique(rows * n + cols,
+    return_inverse=True)`` of the pairs in that order)."""
+    m = faces.shape[0]
+    start = np.zeros(n + 1, dtype=np.int64)
+    for t in range(m):
+        for k in range(3):
+            start[faces[t, k] + 1] += 3
+    for r in range(n):
+        start[r + 1] += start[r]
+    fill = start[:-1].copy()
+    col = np.zeros(9 * m, dtype=np.int64)
+    for t in range(m):
+        for k in range(3):
+            r = faces[t, k]
+            p = fill[r]
+            for c in range(3):
+                col[p + c] = faces[t, c]
+            fill[r] = p + 3
+    # each row's columns sorted and made unique (compacted in place)
+    row_start = np.zeros(n + 1, dtype=np.int64)
+    u = 0
+    for r in range(n):
+        lo, hi = start[r], start[r + 1]
+        if hi - lo > _INSERTION_ROW:
+            col[lo:hi] = np.sort(col[lo:hi])
+        else:
+            for p in range(lo + 1, hi):
+                c = col[p]
+                q = p - 1
+                while q >= lo and col[q] > c:
+                    col[q + 1] = col[q]
+                    q -= 1
+                col[q + 1] = c
+        row_start[r] = u
+        for p in range(lo, hi):
+            if u == row_start[r] or col[u - 1] != col[p]:
+                col[u] = col[p]
+                u += 1
+    row_start[n] = u
+    rows = np.zeros(u, dtype=np.int64)
+    cols = col[:u].copy()
+    for r in range(n):
+        for p in range(row_start[r], row_start[r + 1]):
+            rows[p] = r
+    inv = np.zeros(9 * m, dtype=np.intp)
+    for t in range(m):
+        for k in range(3):
+            r = faces[t, k]
+            lo, hi = row_start[r], row_start[r + 1]
+            for q in range(3):
+                c = faces[t, q]
+                a, b = lo, hi  # binary search of c in the row
+                while a < b:
+                    mid = (a + b) // 2
+                    if cols[mid] < c:
+                        a = mid + 1
+                    else:
+                        b = mid
+                inv[9 * t + 3 * k + q] = a
+    return rows, cols, inv
+
+
+@njit(cache=True)
+def pinned_block_layout(r, c, n, pin):  # pragma: no cover - compiled
+    """The layout of :func:`flatten_core.release.symmetric_dirichlet._free_layout`, in one
+    pass: ``(indices, indptr, take, fp_rows, fp_take)`` of the ``[[uu, uv], [uv, vv]]``
+    system on the unknowns other than ``pin`` from the (nnz,) row-major pattern ``(r, c)``
+    of the n x n blocks."""
+    nnz = r.shape[0]
+    nf = n - 1
+    length = np.zeros(nf, dtype=np.int64)
+    n_fp = 0
+    for e in range(nnz):
+        if r[e] != pin and c[e] != pin:
+            length[r[e] - (r[e] > pin)] += 1
+        elif c[e] == pin and r[e] != pin:
+            n_fp += 1
+    start = np.zeros(nf, dtype=np.int64)
+    for q in range(1, nf):
+        start[q] = start[q - 1] + 2 * length[q - 1]
+    kept = 0
+    for q in range(nf):
+        kept += length[q]
+    half = 2 * kept
+    indices = np.zeros(2 * half, dtype=np.int32)
+    take = np.zeros(2 * half, dtype=np.intp)
+    indptr = np.zeros(2 * nf + 1, dtype=np.int32)
+    for q in range(2 * nf):
+        indptr[q + 1] = indptr[q] + 2 * length[q % nf]
+    fp_rows = np.zeros(2 * n_fp, dtype=np.int64)
+    fp_take = np.zeros((2 * n_fp, 2), dtype=np.int64)
+    at = np.zeros(nf, dtype=np.int64)  # entries placed in each free row so far
+    f = 0
+    for e in range(nnz):
+        if r[e] != pin and c[e] != pin:
+            rk, ck = r[e] - (r[e] > pin), c[e] - (c[e] > pin)
+            first = start[rk] + at[rk]
+            second = first + length[rk]
+            at[rk] += 1
+            indices[first], take[first] = ck, e
+            indices[second], take[second] = nf + ck, nnz + e
+            indices[half + first], take[half + first] = ck, nnz + e
+            indices[half + second], take[half + second] = nf + ck, 2 * nnz + e
+        elif c[e] == pin and r[e] != pin:
+            rp = r[e] - (r[e] > pin)
+            fp_rows[f], fp_rows[n_fp + f] = rp, nf + rp
+            fp_take[f, 0], fp_take[f, 1] = e, nnz + e
+            fp_take[n_fp + f, 0], fp_take[n_fp + f, 1] = nnz + e, 2 * nnz + e
+            f += 1
+    return indices, indptr, take, fp_rows, fp_take
+
+
+@njit(cache=True, error_model="numpy")  # (a flat face: inf or nan, as numpy gives)
+def cotangent_pair_arrays(vertices, faces):  # pragma: no cover - compiled
+    """``(i, j, w)`` of :func:`flatten_core.maps.weights.cotangent_pairs` in one pass: for
+    corner c of face t (slot ``3 t + c``) the edge of the next and the previous corner
+    and half the cotangent of its angle, ``(e_next . e_prev) / |e_next x e_prev| / 2``,
+    with the numpy form's arithmetic (its einsum adds the products as ``(x + z) + y``
+    from a zero, its norm as ``(x + y) + z``), so the weights are the same to the bit."""
+    m = faces.shape[0]
+    i = np.zeros(3 * m, dtype=np.int64)
+    j = np.zeros(3 * m, dtype=np.int64)
+    w = np.zeros(3 * m, dtype=np.float64)
+    for t in range(m):
+        for c in range(3):
+            p, a, b = faces[t, c], faces[t, (c + 1) % 3], faces[t, (c + 2) % 3]
+            nx, ny, nz = (vertices[a, 0] - vertices[p, 0], vertices[a, 1] - vertices[p, 1],
+                          vertices[a, 2] - vertices[p, 2])
+            px, py, pz = (vertices[b, 0] - vertices[p, 0], vertices[b, 1] - vertices[p, 1],
+                          vertices[b, 2] - vertices[p, 2])
+            cos = ((0.0 + nx * px) + nz * pz) + ny * py
+            cx = ny * pz - nz * py
+            cy = nz * px - nx * pz
+            cz = nx * py - ny * px
+            sin = np.sqrt((cx * cx + cy * cy) + cz * cz)
+            w[3 * t + c] = 0.5 * cos / sin
+            i[3 * t + c] = a
+            j[3 * t + c] = b
+    return i, j, w
+
+
+@njit(cache=True, error_model="numpy")  # (a flat face: inf or nan, as numpy gives)
+def frames_and_gradients(vertices, faces):  # pragma: no cover - compiled
+    """:func:`flatten_core.release.local_global.local_frames` in one pass: each face's
+    corners in its own plane ((m, 3, 2): 0 at the origin, 1 on the +x axis) and its
+    hat-function gradients ((m, 3, 2)), with the numpy form's arithmetic (its einsum adds
+    the dot product's terms as ``(x + z) + y`` from a zero, its norms as ``(x + y) + z``),
+    so both are the same to the bit."""
+    m = faces.shape[0]
+    frames = np.zeros((m, 3, 2))
+    grads = np.zeros((m, 3, 2))
+    for t in range(m):
+        a, b, c = faces[t, 0], faces[t, 1], faces[t, 2]
+        e1x, e1y, e1z = (vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1],
+                         vertices[b, 2] - vertices[a, 2])
+        e2x, e2y, e2z = (vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1],
+                         vertices[c, 2] - vertices[a, 2])
+        l1 = np.sqrt((e1x * e1x + e1y * e1y) + e1z * e1z)
+        x2 = (((0.0 + e1x * e2x) + e1z * e2z) + e1y * e2y) / l1
+        cx = e1y * e2z - e1z * e2y
+        cy = e1z * e2x - e1x * e2z
+        cz = e1x * e2y - e1y * e2x
+        y2 = np.sqrt((cx * cx + cy * cy) + cz * cz) / l1
+        frames[t, 1, 0] = l1
+        frames[t, 2, 0] = x2
+        frames[t, 2, 1] = y2
+        # inverse of X = [[l1, x2], [0, y2]] (columns are the edge vectors): its rows are
+        # the gradients of corners 1 and 2, and corner 0's is minus their sum
+        i00, i01, i11 = 1.0 / l1, -x2 / (l1 * y2), 1.0 / y2
+        grads[t, 1, 0], grads[t, 1, 1] = i00, i01
+        grads[t, 2, 1] = i11
+        grads[t, 0, 0], grads[t, 0, 1] = -(i00 + 0.0), -(i01 + i11)
+    return frames, grads
+
+
+@njit(cache=True, error_model="numpy")  # (a vertex without area: nan, as numpy gives)
+def vertex_stretch_arrays(vertices, faces, uv, twice, areas):  # pragma: no cover
+    """:func:`flatten_core.maps.stretch.vertex_stretch` in one pass, from ``twice`` (m,)
+    the planar faces' doubled signed areas (floored at the smallest normal float) and
+    ``areas`` (m,) their 3D areas: each face's Sander L2 stretch squared, its vertices'
+    area-weighted sums in corner order (as ``np.bincount``), the squares added as numpy's
+    einsum adds them here (``(x + z) + y`` from a zero): the same stretch to the bit."""
+    m, n = faces.shape[0], vertices.shape[0]
+    num = np.zeros(n)
+    den = np.zeros(n)
+    for f in range(m):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ta, tb, tc = uv[b, 1] - uv[c, 1], uv[c, 1] - uv[a, 1], uv[a, 1] - uv[b, 1]
+        sa, sb, sc = uv[c, 0] - uv[b, 0], uv[a, 0] - uv[c, 0], uv[b, 0] - uv[a, 0]
+        w = twice[f]
+        dsx = ((vertices[a, 0] * ta + vertices[b, 0] * tb) + vertices[c, 0] * tc) / w
+        dsy = ((vertices[a, 1] * ta + vertices[b, 1] * tb) + vertices[c, 1] * tc) / w
+        dsz = ((vertices[a, 2] * ta + vertices[b, 2] * tb) + vertices[c, 2] * tc) / w
+        dtx = ((vertices[a, 0] * sa + vertices[b, 0] * sb) + vertices[c, 0] * sc) / w
+        dty = ((vertices[a, 1] * sa + vertices[b, 1] * sb) + vertices[c, 1] * sc) / w
+        dtz = ((vertices[a, 2] * sa + vertices[b, 2] * sb) + vertices[c, 2] * sc) / w
+        squares = ((((0.0 + dsx * dsx) + dsz * dsz) + dsy * dsy)
+                   + (((0.0 + dtx * dtx) + dtz * dtz) + dty * dty))
+        x = areas[f] * (0.5 * squares)
+        for k in range(3):
+            num[faces[f, k]] += x
+            den[faces[f, k]] += areas[f]
+    out = np.zeros(n)
+    for i in range(n):
+        out[i] = np.sqrt(num[i] / max(den[i], 2.2250738585072014e-308))
+    return out
