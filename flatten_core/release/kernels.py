@@ -177,6 +177,33 @@ def combine_gradient(g, a, c):  # pragma: no cover
     return out
 
 
+@njit(cache=True, fastmath=False, inline="always")
+def _first_root(c0, c1, c2, best, any_linear):  # pragma: no cover
+    """The smaller of ``best`` and the least positive root of ``c0 + c1 t + c2 t^2`` (a
+    face's doubled signed area along a step); a near-linear one's root is taken as it is
+    when ``any_linear`` (as :func:`.flip_guard.first_root`), else only when positive."""
+    scale = abs(c0) + abs(c1) + abs(c2)
+    if abs(c2) <= 1e-12 * max(scale, 2.2250738585072014e-308):
+        if c1 < 0:
+            r = -c0 / c1
+            if r < best and (any_linear or r > 0):
+                best = r
+        return best
+    disc = c1 * c1 - 4.0 * c2 * c0
+    if disc < 0:
+        return best
+    sq = math.sqrt(disc)
+    q = -0.5 * (c1 + sq if c1 >= 0 else c1 - sq)
+    r1 = q / c2
+    if 0 < r1 < best:
+        best = r1
+    if q != 0:
+        r2 = c0 / q
+        if 0 < r2 < best:
+            best = r2
+    return best
+
+
 @njit(cache=True, fastmath=False)
 def flip_free_bound(uv, d, faces, guarded, below):  # pragma: no cover
     """Smallest positive root over the guarded faces of twice the signed area of ``uv + t
@@ -196,25 +223,7 @@ def flip_free_bound(uv, d, faces, guarded, below):  # pragma: no cover
         c2 = b1x * b2y - b1y * b2x
         if c0 + below * min(c1, 0.0) + below * below * min(c2, 0.0) > 0:
             continue
-        scale = abs(c0) + abs(c1) + abs(c2)
-        if abs(c2) <= 1e-12 * max(scale, 1e-300):
-            if c1 < 0:
-                r = -c0 / c1
-                if 0 < r < best:
-                    best = r
-            continue
-        disc = c1 * c1 - 4.0 * c2 * c0
-        if disc < 0:
-            continue
-        sq = math.sqrt(disc)
-        q = -0.5 * (c1 + sq if c1 >= 0 else c1 - sq)
-        r1 = q / c2
-        if 0 < r1 < best:
-            best = r1
-        if q != 0:
-            r2 = c0 / q
-            if 0 < r2 < best:
-                best = r2
+        best = _first_root(c0, c1, c2, best, False)
     return best
 
 
@@ -485,25 +494,7 @@ def step_bound(uv, new, faces, guarded, below):  # pragma: no cover
         c2 = b1x * b2y - b1y * b2x
         if finite and not c0 + below * min(c1, 0.0) + below * below * min(c2, 0.0) <= 0:
             continue
-        scale = abs(c0) + abs(c1) + abs(c2)
-        if abs(c2) <= 1e-12 * max(scale, 2.2250738585072014e-308):
-            if c1 < 0:  # (as first_root: the root as it is)
-                r = -c0 / c1
-                if r < best:
-                    best = r
-            continue
-        disc = c1 * c1 - 4.0 * c2 * c0
-        if disc < 0:
-            continue
-        sq = math.sqrt(disc)
-        q = -0.5 * (c1 + sq if c1 >= 0 else c1 - sq)
-        r1 = q / c2
-        if 0 < r1 < best:
-            best = r1
-        if q != 0:
-            r2 = c0 / q
-            if 0 < r2 < best:
-                best = r2
+        best = _first_root(c0, c1, c2, best, True)
     return best
 
 
