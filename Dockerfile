@@ -37,7 +37,8 @@ ENV PATH=/opt/venv/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     FLATTEN_DATA_DIR=/data \
     HOME=/home/flatten \
-    MPLCONFIGDIR=/home/flatten/.config/matplotlib
+    MPLCONFIGDIR=/home/flatten/.config/matplotlib \
+    NUMBA_CACHE_DIR=/home/flatten/.cache/numba
 RUN groupadd --system --gid 10001 flatten \
  && useradd --system --uid 10001 --gid 10001 --create-home --home-dir /home/flatten \
       --shell /usr/sbin/nologin flatten \
@@ -46,6 +47,9 @@ VOLUME /data
 COPY --from=build /opt/venv /opt/venv
 USER 10001:10001
 RUN mkdir -p "$MPLCONFIGDIR" && python -c "import matplotlib.font_manager"
+# numba's kernels compiled once into NUMBA_CACHE_DIR (the venv is not the user's to write),
+# so a new container's first request does not spend its seconds compiling them.
+RUN cd /home/flatten && python -m service.work
 WORKDIR /home/flatten
 EXPOSE 8000
 # Liveness only: /readyz answers 503 while the pool is full, which is load, not ill health.

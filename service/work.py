@@ -155,12 +155,21 @@ def _count(value: Any) -> int:
 
 
 def warm_up() -> None:
-    """Flatten a tiny mesh once, so a fresh worker's first request pays no lazy imports."""
-    vertices = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.1], [0.0, 1.0, 0.1], [1.0, 1.0, 0.3]]
-    faces = [[0, 1, 3], [0, 3, 2]]
-    result = flatten_arrays(vertices, faces, 0, FlattenOptions(n_v=8))
+    """Flatten a small cap (the default, and ``relax="spring"`` for the opening the default
+    skips after an LSCM start) and encode it, so a fresh worker's first request pays no
+    lazy imports, and numba's kernels are compiled (or loaded from their disk cache: ``make
+    install`` and the image fill it, so a fresh install's first request does not compile)."""
+    from flatten_core import shapes
+
+    vertices, faces = shapes.sphere_cap(n=8)
+    for options in (FlattenOptions(), FlattenOptions(relax="spring")):
+        result = flatten_arrays(vertices, faces, 0, options)
     document.encode(result)
     flatten_result_glb(result)
+
+
+if __name__ == "__main__":  # ``python -m service.work``: fill numba's disk cache
+    warm_up()
 
 
 def _loads(body: bytes) -> Any:

@@ -479,7 +479,7 @@ def test_flatten_release_stops_in_time_rather_than_504():
     from tests.service.conftest import make_client
     from tests.service.meshes import sheet
 
-    vertices, faces = sheet(60)
+    vertices, faces = sheet(90)
     doc = {"vertices": vertices, "faces": faces, "relax_iterations": 100000,
            "relax_tolerance": 1e-12, **FULL}
     with make_client(compute_timeout_s=2.0) as c:  # the release gets 1.2 s
