@@ -34,9 +34,11 @@ __all__ = [
 ]
 
 
-def area_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> float:
-    """E_S = sum_t |A_t - A'_t| / sum_t A_t over the triangles (Eq. 10, A by Eq. 11)."""
-    a3 = triangle_areas(vertices, faces)
+def area_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+               areas: np.ndarray | None = None) -> float:
+    """E_S = sum_t |A_t - A'_t| / sum_t A_t over the triangles (Eq. 10, A by Eq. 11);
+    ``areas`` (m,): the surface's A_t when the caller has them."""
+    a3 = triangle_areas(vertices, faces) if areas is None else areas
     a2 = triangle_areas(uv, faces)
     return float(np.abs(a3 - a2).sum() / a3.sum())
 
@@ -47,13 +49,16 @@ def area_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> float
 _triangle_edge_lengths = triangle_edge_lengths
 
 
-def shape_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray) -> float:
-    """E_C = sum |L - L'| / sum L over each triangle's three edges (Eqs. 12-13).
+def shape_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+                lengths: np.ndarray | None = None) -> float:
+    """E_C = sum |L - L'| / sum L over each triangle's three edges (Eqs. 12-13);
+    ``lengths`` (m, 3): the surface's L (:func:`triangle_edge_lengths`) when the caller
+    has them.
 
     Eq. 13 sums edge lengths triangle by triangle, so an interior edge counts twice; this
     reading reproduces Table 1 (see :func:`shape_error_unique_edges` for the other).
     """
-    l3 = triangle_edge_lengths(vertices, faces)
+    l3 = triangle_edge_lengths(vertices, faces) if lengths is None else lengths
     l2 = triangle_edge_lengths(uv, faces)
     return float(np.abs(l3 - l2).sum() / l3.sum())
 

@@ -558,6 +558,7 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
     if first.metrics.limit_met:
         return first
     started = time.perf_counter()
+    deadline = None if time_ceiling is None else started + time_ceiling
     on_outline = int(first.loops[0][0])  # keeps its id on the cut patch's outline
 
     def reflatten(cut_mesh: Mesh, seconds_left: float | None,
@@ -568,14 +569,13 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
 
     result, cut = darts.cut_until(
         mesh, first, options.max_strain, cap, reflatten,
-        deadline=None if time_ceiling is None else started + time_ceiling,
-        clock=time.perf_counter,
+        deadline=deadline, clock=time.perf_counter,
         progress=None if progress is None else (
             lambda k: progress("darts", share * (1 + k))))
     n = mesh.n_vertices
     late = False
     if smooth and cut.darts and result.metrics.limit_met:  # the darts onto smooth curves
-        late = time_ceiling is not None and time.perf_counter() >= started + time_ceiling
+        late = deadline is not None and time.perf_counter() >= deadline
         moved = None if late else smooth_darts(mesh, cut)
         if moved is not None:
             refined, curved = moved.refined, moved.cut
@@ -586,8 +586,8 @@ def _flatten_with_darts(mesh: Mesh, options: FlattenOptions, progress: Progress 
             again = None
             for start in (darts.slit_start(on_first, curved.mesh, curved.source_vertex),
                           None):
-                left = None if time_ceiling is None else max(
-                    started + time_ceiling - time.perf_counter(), 1e-3)
+                left = None if deadline is None else max(deadline - time.perf_counter(),
+                                                         1e-3)
                 r = reflatten(curved.mesh, left, start)
                 if again is None or r.metrics.strain_max < again.metrics.strain_max:
                     again = r

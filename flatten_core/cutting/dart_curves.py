@@ -12,37 +12,23 @@ dart's (``seam_tolerance``).
 
 from __future__ import annotations
 
-import heapq
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from flatten_core import errors
 from flatten_core.mesh import Mesh
 
 from .darts import CutPattern, Dart, angle_defects, cut_along
-from .pieces import PIN_DEFECTS, _held_edges, submesh
-from .seam_curves import Refined, curve_field, split_along
+from .pieces import PIN_DEFECTS, _held_edges, _shortest_path, submesh
+from .seam_curves import Refined, curve_field, rings, split_along
 
 __all__ = ["CORRIDOR_RINGS", "CurvedDarts", "smooth_darts"]
 
 #: Rings of vertices about a dart whose faces its curve may cross (within the band
 #: :func:`.seam_curves.curve_field` takes from the curve).
 CORRIDOR_RINGS = 3
-
-
-def _rings(mesh: Mesh, seeds: np.ndarray, rings: int) -> np.ndarray:
-    """(n,) bool the vertices within ``rings`` edges of ``seeds``."""
-    import scipy.sparse as sp
-
-    i, j = mesh.edges.T
-    n = mesh.n_vertices
-    adjacency = sp.csr_matrix((np.ones(2 * len(i)), (np.r_[i, j], np.r_[j, i])), shape=(n, n))
-    near = np.zeros(n, dtype=bool)
-    near[seeds] = True
-    for _ in range(rings):
-        near = near | (adjacency @ near.astype(np.float64) > 0)
-    return near
 
 
 def _zero_path(vertices: np.ndarray, faces: np.ndarray, side: np.ndarray,
@@ -60,29 +46,12 @@ def _zero_path(vertices: np.ndarray, faces: np.ndarray, side: np.ndarray,
     np.add.at(sides, (inverse, s), 1)
     both = (sides[:, 0] == 1) & (sides[:, 1] == 1)
     u, w = keys[both] // n, keys[both] % n
-    adjacent: dict[int, list[tuple[int, float]]] = {}
-    for x, y in zip(u.tolist(), w.tolist(), strict=True):
-        d = float(np.linalg.norm(vertices[x] - vertices[y]))
-        adjacent.setdefault(x, []).append((y, d))
-        adjacent.setdefault(y, []).append((x, d))
-    best = {start: 0.0}
-    back: dict[int, int] = {}
-    todo = [(0.0, start)]
-    while todo:
-        d, x = heapq.heappop(todo)
-        if x == end:
-            path = [end]
-            while path[-1] != start:
-                path.append(back[path[-1]])
-            return np.array(path[::-1], dtype=np.int64)
-        if d > best.get(x, np.inf):
-            continue
-        for y, step in adjacent.get(x, ()):
-            if d + step < best.get(y, np.inf):
-                best[y] = d + step
-                back[y] = x
-                heapq.heappush(todo, (d + step, y))
-    return None
+    d = np.linalg.norm(vertices[u] - vertices[w], axis=1)
+    graph = sp.csr_matrix((np.r_[d, d], (np.r_[u, w], np.r_[w, u])), shape=(n, n))
+    ends = np.zeros(n, dtype=bool)
+    ends[end] = True
+    path = _shortest_path(graph, start, ends)
+    return None if path is None else np.array(path, dtype=np.int64)
 
 
 @dataclass(frozen=True)
@@ -157,7 +126,7 @@ def smooth_darts(mesh: Mesh, cut: CutPattern) -> CurvedDarts | None:
             paths.append(path)
             continue
         whole = refined.mesh
-        near = _rings(mesh, path, CORRIDOR_RINGS)[mesh.faces].all(axis=1)
+        near = rings(mesh, path, CORRIDOR_RINGS)[mesh.faces].all(axis=1)
         if (near & taken).any():  # beside a dart moved already: stays along its edges
             paths.append(path)
             continue

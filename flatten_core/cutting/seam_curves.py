@@ -290,6 +290,16 @@ def _adjacency(mesh: Mesh) -> sp.csr_matrix:
     return sp.csr_matrix((np.ones(2 * len(i)), (np.r_[i, j], np.r_[j, i])), shape=(n, n))
 
 
+def rings(mesh: Mesh, seeds: np.ndarray, count: int) -> np.ndarray:
+    """(n,) bool: the vertices within ``count`` edges of the vertex ids ``seeds``."""
+    adjacency = _adjacency(mesh)
+    near = np.zeros(mesh.n_vertices, dtype=bool)
+    near[seeds] = True
+    for _ in range(count):
+        near = near | (adjacency @ near.astype(np.float64) > 0)
+    return near
+
+
 def side_field(mesh: Mesh, side: np.ndarray) -> np.ndarray:
     """(n,) float64 the mean over each vertex's faces of +1 (``side`` 1) or -1 (0),
     weighted by area: +-1 inside a side, between them on its outline."""
@@ -408,11 +418,8 @@ def curve_field(mesh: Mesh, paths: list[np.ndarray], side: np.ndarray | None,
     across /= np.maximum(np.linalg.norm(across, axis=1, keepdims=True), np.finfo(float).tiny)
     at_end = np.concatenate(at_end)
     # the band: vertices within band_rings rings of a path
-    adjacency = _adjacency(mesh)
-    band = np.zeros(n, dtype=bool)
-    band[np.concatenate([np.asarray(p, dtype=np.int64) for p in paths])] = True
-    for _ in range(band_rings):
-        band = band | (adjacency @ band.astype(np.float64) > 0)
+    band = rings(mesh, np.concatenate([np.asarray(p, dtype=np.int64) for p in paths]),
+                 band_rings)
     ids = np.flatnonzero(band)
     _, nearest = cKDTree(samples).query(v[ids])
     dot = ((v[ids] - samples[nearest]) * across[nearest]).sum(axis=1)

@@ -23,6 +23,7 @@ import scipy.sparse as sp
 
 from flatten_core import errors
 from flatten_core.mesh.geometry import signed_areas, triangle_areas, triangle_edge_lengths
+from flatten_core.metrics import area_error, shape_error
 from flatten_core.solve import Factorization, split_free
 
 from .weights import laplacian
@@ -140,18 +141,15 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     fixed = np.asarray(fixed, dtype=np.int64)
     fixed_uv = np.asarray(fixed_uv, dtype=np.float64)
 
-    # the surface's side of E_S and E_C (:func:`.metrics.area_error`, ``shape_error``,
-    # the same sums) and of the stretch, once
+    # the surface's side of E_S and E_C and of the stretch, once
     a3 = triangle_areas(vertices, faces)
     l3 = triangle_edge_lengths(vertices, faces)
-    a3_total, l3_total = a3.sum(), l3.sum()
 
     def score(x: np.ndarray) -> float:
         if np.any(signed_areas(x[:n], faces) <= 0):
             return np.inf
-        es = float(np.abs(a3 - triangle_areas(x[:n], faces)).sum() / a3_total)
-        ec = float(np.abs(l3 - triangle_edge_lengths(x[:n], faces)).sum() / l3_total)
-        return es + ec
+        return (area_error(vertices, faces, x[:n], a3)
+                + shape_error(vertices, faces, x[:n], l3))
 
     blocks = _Blocks(w0, fixed)
     best, best_score = uv, score(uv)
