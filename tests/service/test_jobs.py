@@ -196,7 +196,8 @@ def test_job_results_expire_and_files_are_removed(tmp_path):
         assert c.get(f"/v1/jobs/{job_id}/result").status_code == 200
         assert (folder / "result.bin").exists() and (folder / "result.json").exists()
         until(lambda: c.get(f"/v1/jobs/{job_id}").status_code == 404, 20, "expiry")
-        assert not folder.exists()
+        # (the sweeper deletes the record, then the folder: a read can fall between the two)
+        until(lambda: not folder.exists(), 5, "the expired job's folder removed")
         metrics = c.get("/metrics").text
         assert 'flatten_job_records{status="succeeded"} 0.0' in metrics
         assert 'flatten_async_jobs_finished_total{outcome="ok"} 1.0' in metrics
