@@ -24,6 +24,7 @@ from typing import Literal, get_args
 import numpy as np
 
 from flatten_core import errors
+from flatten_core.mesh import triangle_areas
 
 from . import multilevel
 from .budget import Budget, Progress
@@ -55,6 +56,12 @@ METRIC_OPENING_TOLERANCE = 1e-1
 #: boundary's, where the best start crossed itself) lies far from the pattern: the looser
 #: end left the darted patterns' worst strains far higher (docs/darts.md).
 INJECTIVE_OPENING_TOLERANCE = 1e-3
+#: The opening of ``metric`` also ends once the faces its map squeezes below the polish's
+#: barrier ratio (area ``A'/A`` under :data:`.metric.BARRIER_RATIO`) hold less than this
+#: share of the surface: the map is open, and the polish's barrier holds the few faces left
+#: (a later symmetric Dirichlet step, a 2n x 2n factorisation, costs several polish
+#: iterations). Deep patches keep far more area squeezed and end on the tolerance.
+OPEN_AREA_SHARE = 5e-3
 #: Energy below which a map counts as exact (relative to the energy's unit scale).
 ENERGY_FLOOR = 1e-15
 #: Relative energy change that ends the springs of ``metric`` at the latest: they are cheap
@@ -78,11 +85,12 @@ Stepper = LocalGlobalRelease | SymmetricDirichletRelease
 
 def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
             cap: int | None = None, share: float = 1.0,
-            admissible=None) -> tuple[np.ndarray, dict]:
+            admissible=None, done=None) -> tuple[np.ndarray, dict]:
     """Run ``stepper``'s flip-guarded iterations from ``uv`` until the relative energy
-    change falls below ``tolerance``, the energy is exact, ``cap`` iterations (default: the
-    budget's), the budget is spent or ``share`` of it (a stage's part of a recipe);
-    ``admissible`` (:func:`.flip_guard.overlap_guard`) holds every step too.
+    change falls below ``tolerance``, the energy is exact, ``done(uv)`` holds (checked
+    after every step; :func:`open_enough`), ``cap`` iterations (default: the budget's), the
+    budget is spent or ``share`` of it (a stage's part of a recipe); ``admissible``
+    (:func:`.flip_guard.overlap_guard`) holds every step too.
 
     Returns
     -------
@@ -122,8 +130,25 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
             stop = "exact"
         elif change < tolerance:
             stop = "tolerance" if t == 1.0 else "flip_guard"
+        elif done is not None and done(uv):
+            stop = "tolerance"
     return uv, {"stop": stop, "iterations": it, "min_step": float(min_step),
                 "energies": tuple(energies)}
+
+
+def open_enough(vertices: np.ndarray, faces: np.ndarray, share: float | None = None):
+    """The test that ends the ``metric`` opening early: ``done(uv)`` is True when the faces
+    ``uv (n, 2)`` squeezes below :data:`.metric.BARRIER_RATIO` of their area (or inverts)
+    hold less than ``share`` of the surface's area (default :data:`OPEN_AREA_SHARE`)."""
+    share = OPEN_AREA_SHARE if share is None else share
+    rest = 2.0 * triangle_areas(vertices, faces)  # (m,) twice each face's area
+    limit = share * float(rest.sum())
+
+    def done(uv: np.ndarray) -> bool:
+        squeezed = signed_double_areas(uv, faces) < BARRIER_RATIO * rest
+        return float(rest[squeezed].sum()) < limit
+
+    return done
 
 
 def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
@@ -235,8 +260,11 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         if time_limit is None or OPENING_STEP_SOLVES * solve_seconds <= share * time_limit:
             end = (INJECTIVE_OPENING_TOLERANCE if injective
                    else METRIC_OPENING_TOLERANCE if polished else WARM_START_TOLERANCE)
+            early = (open_enough(vertices, faces) if polished and not injective
+                     and max_strain is None and OPEN_AREA_SHARE > 0 else None)
             opened, first = iterate(opening(), uv, budget, max(tolerance, end),
-                                    WARM_START_ITERATIONS, share=share, admissible=held)
+                                    WARM_START_ITERATIONS, share=share, admissible=held,
+                                    done=early)
         else:  # one step would outlast the opening's share: the springs open it instead
             opened, first = uv, {"iterations": 0}
         spring = SpringRelease(vertices, faces)  # factorised once: springs and polish

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from flatten_core import FlattenOptions, Mesh, errors, flatten, shapes
 from flatten_core.metrics import measure, signed_areas
-from flatten_core.release import release
+from flatten_core.release import recipes, release
 from flatten_core.release.budget import Budget
 from flatten_core.release.flip_guard import boundary_self_overlaps, max_flip_free_step
 from flatten_core.release.local_global import ArapRelease, SpringRelease
@@ -363,3 +363,49 @@ def test_local_frames_lay_each_face_flat_with_its_gradients():
     jac = np.einsum("mkr,mkd->mrd", frames, grads)
     np.testing.assert_allclose(jac, np.broadcast_to(np.eye(2), jac.shape), atol=1e-9)
     np.testing.assert_allclose(grads.sum(axis=1), 0.0, atol=1e-9)
+
+
+def test_open_enough_reads_the_share_of_area_squeezed_below_the_barrier():
+    """``open_enough``: an isometric map is open; one squeezed to a quarter of its area is
+    not; a map squeezing a strip of about a twentieth of the sheet is open only for a
+    share above that strip's."""
+    v, f = shapes.height_field(n=21, amplitude=0.0)  # a flat sheet: its xy is isometric
+    uv = np.ascontiguousarray(v[:, :2])
+    assert recipes.open_enough(v, f)(uv)
+    assert not recipes.open_enough(v, f)(0.5 * uv)
+    squeezed = uv.copy()
+    x0 = uv[:, 0].min()
+    width = uv[:, 0].max() - x0
+    strip = uv[:, 0] <= x0 + 0.05 * width  # the first column of cells, squeezed in x
+    squeezed[strip, 0] = x0 + 0.3 * (uv[strip, 0] - x0)
+    squeezed[~strip, 0] -= 0.7 * 0.05 * width
+    assert not recipes.open_enough(v, f, share=0.01)(squeezed)
+    assert recipes.open_enough(v, f, share=0.1)(squeezed)
+
+
+def test_iterate_ends_when_done_holds_and_the_metric_opening_asks_it():
+    """``done`` ends a stage after the step that makes it hold; the ``metric`` release
+    passes :func:`.recipes.open_enough` to its opening (none of it with a zero share)."""
+    mesh, uv0 = _initial(*shapes.sphere_cap(n=14))
+    sd = SymmetricDirichletRelease(mesh.vertices, mesh.faces)
+    _, info = recipes.iterate(sd, uv0, Budget(50), 1e-12, done=lambda uv: True)
+    assert info["iterations"] == 1 and info["stop"] == "tolerance"
+    _, info = recipes.iterate(sd, uv0, Budget(50), 1e-12, done=lambda uv: False)
+    assert info["iterations"] > 1
+    asked = []
+    real = recipes.open_enough
+
+    def spy(vertices, faces, share=None):
+        test = real(vertices, faces, share)
+        return lambda uv: asked.append(test(uv)) or asked[-1]
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(recipes, "open_enough", spy)
+        release(mesh.vertices, mesh.faces, uv0, "metric", loop=mesh.boundary_loop,
+                cascade=False)
+        assert asked and all(not a for a in asked[:-1])  # it ended on the first True, if any
+        asked.clear()
+        mp.setattr(recipes, "OPEN_AREA_SHARE", 0.0)
+        release(mesh.vertices, mesh.faces, uv0, "metric", loop=mesh.boundary_loop,
+                cascade=False)
+        assert not asked
