@@ -56,11 +56,12 @@ METRIC_OPENING_TOLERANCE = 1e-1
 #: boundary's, where the best start crossed itself) lies far from the pattern: the looser
 #: end left the darted patterns' worst strains far higher (docs/darts.md).
 INJECTIVE_OPENING_TOLERANCE = 1e-3
-#: The opening of ``metric`` also ends once the faces its map squeezes below the polish's
-#: barrier ratio (area ``A'/A`` under :data:`.metric.BARRIER_RATIO`) hold less than this
-#: share of the surface: the map is open, and the polish's barrier holds the few faces left
-#: (a later symmetric Dirichlet step, a 2n x 2n factorisation, costs several polish
-#: iterations). Deep patches keep far more area squeezed and end on the tolerance.
+#: The opening of ``metric`` also ends (or never starts) once the faces its map squeezes
+#: below the polish's barrier ratio (area ``A'/A`` under :data:`.metric.BARRIER_RATIO`)
+#: hold less than this share of the surface: the map is open, and the polish's barrier
+#: holds the few faces left (a further symmetric Dirichlet step, a 2n x 2n factorisation,
+#: costs several polish iterations). Deep patches keep far more area squeezed and end on
+#: the tolerance.
 OPEN_AREA_SHARE = 5e-3
 #: Energy below which a map counts as exact (relative to the energy's unit scale).
 ENERGY_FLOOR = 1e-15
@@ -87,10 +88,10 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
             cap: int | None = None, share: float = 1.0,
             admissible=None, done=None) -> tuple[np.ndarray, dict]:
     """Run ``stepper``'s flip-guarded iterations from ``uv`` until the relative energy
-    change falls below ``tolerance``, the energy is exact, ``done(uv)`` holds (checked
-    after every step; :func:`open_enough`), ``cap`` iterations (default: the budget's), the
-    budget is spent or ``share`` of it (a stage's part of a recipe); ``admissible``
-    (:func:`.flip_guard.overlap_guard`) holds every step too.
+    change falls below ``tolerance``, the energy is exact, ``done(uv)`` holds (checked at
+    the start and after every step; :func:`open_enough`), ``cap`` iterations (default:
+    the budget's), the budget is spent or ``share`` of it (a stage's part of a recipe);
+    ``admissible`` (:func:`.flip_guard.overlap_guard`) holds every step too.
 
     Returns
     -------
@@ -102,6 +103,8 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
     guarded = signed_double_areas(uv, faces) > 0
     energies = [stepper.energy_of(uv)]
     stop = "exact" if energies[0] <= ENERGY_FLOOR else ""
+    if not stop and done is not None and done(uv):
+        stop = "tolerance"
     min_step = 1.0
     it = 0
     cap = budget.left() if cap is None else min(cap, budget.left())

@@ -258,8 +258,11 @@ def test_flatten_time_limit_warns_and_reports():
 
 
 @pytest.mark.parametrize("relax_kind", ["none", "arap", "metric"])
-def test_flatten_progress_grows_to_one_through_named_stages(relax_kind):
+def test_flatten_progress_grows_to_one_through_named_stages(relax_kind, monkeypatch):
     seen = []
+    # every stage: the opening also runs on this start, which is open already
+    # (recipes.open_enough would skip it)
+    monkeypatch.setattr(recipes, "OPEN_AREA_SHARE", 0.0)
     mesh = Mesh.from_arrays(*shapes.sphere_cap(n=16))
     # the full release: under a time limit a stage may be skipped (the opening) or cut
     flatten(mesh, FlattenOptions(relax=relax_kind, relax_time_limit="none"),
@@ -384,14 +387,18 @@ def test_open_enough_reads_the_share_of_area_squeezed_below_the_barrier():
 
 
 def test_iterate_ends_when_done_holds_and_the_metric_opening_asks_it():
-    """``done`` ends a stage after the step that makes it hold; the ``metric`` release
+    """``done`` ends a stage where it holds (at the start: no step); the ``metric`` release
     passes :func:`.recipes.open_enough` to its opening (none of it with a zero share)."""
     mesh, uv0 = _initial(*shapes.sphere_cap(n=14))
     sd = SymmetricDirichletRelease(mesh.vertices, mesh.faces)
     _, info = recipes.iterate(sd, uv0, Budget(50), 1e-12, done=lambda uv: True)
-    assert info["iterations"] == 1 and info["stop"] == "tolerance"
+    assert info["iterations"] == 0 and info["stop"] == "tolerance"
+    seen = []
+    _, info = recipes.iterate(sd, uv0, Budget(50), 1e-12,
+                              done=lambda uv: seen.append(uv) or len(seen) > 2)
+    assert info["iterations"] == 2 and info["stop"] == "tolerance"
     _, info = recipes.iterate(sd, uv0, Budget(50), 1e-12, done=lambda uv: False)
-    assert info["iterations"] > 1
+    assert info["iterations"] > 2
     asked = []
     real = recipes.open_enough
 
