@@ -709,6 +709,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     if not np.all(np.isfinite(uv)):
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
+    analysed = None if system is None else system.kept  # (a small patch's only)
     if best:
         circle = None if options.method == "fixed_circle" else circle_map(
             mesh, options.weights, loops, system=system)[0]
@@ -732,7 +733,9 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         if options.relax in OPENED and weights.is_symmetric_kind(options.weights):
             uv, solves = stretch_opened(mesh, options, start, uv, augmented, augmented_uv,
                                         loops,
-                                        None if limit is None else STRETCH_SHARE * limit)
+                                        None if limit is None else STRETCH_SHARE * limit,
+                                        analysed if start == "virtual_boundary" else None)
+        analysed = None
         if limit is not None:
             limit = max(limit - (time.perf_counter() - t_open), 1e-6)
         map_solves = max(1, len(auto_tried or {}))  # the map's own solves, alike in cost

@@ -658,6 +658,19 @@ class Factorization:
             return self._factor.matvec(x)
         return self._matrix @ x
 
+    def same_pattern(self, matrix: sp.spmatrix) -> bool:
+        """Whether ``matrix`` (symmetric, both triangles) has this factor's pattern, to
+        the stored entry, and :meth:`refactorise` keeps its analysis for it (a ``cvxopt``
+        factor that still holds its matrix: below :data:`SMALL_SYSTEM` unknowns). A
+        factorisation on the same pattern has the same analysis (the ordering reads the
+        pattern only), so refactorising it gives the bits a new factor would."""
+        if self.backend != "cvxopt" or self._factor is None or self._matrix is None:
+            return False
+        mine, other = self._matrix, _csc(matrix, True)
+        return (mine.shape == other.shape and not np.iscomplexobj(other.data)
+                and not self.is_complex and np.array_equal(mine.indptr, other.indptr)
+                and np.array_equal(mine.indices, other.indices))
+
     def refactorise(self, matrix: sp.spmatrix) -> None:
         """Factorise, in place of the current factor, ``matrix`` of the same pattern.
 

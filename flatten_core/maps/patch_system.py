@@ -8,7 +8,7 @@ import scipy.sparse as sp
 
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.geometry import edge_lengths
-from flatten_core.solve import Factorization, dirichlet_system, symmetric_csr
+from flatten_core.solve import SMALL_SYSTEM, Factorization, dirichlet_system, symmetric_csr
 
 from . import boundary
 
@@ -111,6 +111,11 @@ class PatchSystem:
         self._starts = np.cumsum(per_row) - per_row
         self.lap.data[self._diagonal] = np.add.reduceat(self._weights, self._starts)
         self._factor: Factorization | None = None
+        #: The last candidate's factor, kept by :meth:`release_factor` below
+        #: :data:`.solve.SMALL_SYSTEM` unknowns: its symbolic analysis serves a re-solve
+        #: on the same pattern (the stretch re-solves of the virtual boundary's map,
+        #: :func:`.maps.stretch.stretch_minimising`); None above, or before.
+        self.kept: Factorization | None = None
         self._rims: dict[int, _Rim] = {}  # the annulus's rim of each n_v tried
 
     def virtual_map(self, augmented: boundary.AugmentedMesh) -> np.ndarray:
@@ -143,7 +148,11 @@ class PatchSystem:
         return np.concatenate([x[:n], augmented.virtual_uv, x[n:]])
 
     def release_factor(self) -> None:
-        """Drop the kept factor (before the release allocates: peak memory)."""
+        """Drop the candidates' factor (before the release allocates: peak memory), or
+        on a small patch keep it as :attr:`kept` (its memory is nothing beside the
+        analysis it saves the stretch re-solves)."""
+        if self._factor is not None and len(self.points) < SMALL_SYSTEM:
+            self.kept = self._factor
         self._factor = None
 
     def circle_map(self, outline: np.ndarray, fixed_uv: np.ndarray) -> np.ndarray:

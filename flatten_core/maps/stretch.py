@@ -99,7 +99,8 @@ class _Blocks:
 def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spmatrix,
                        fixed: np.ndarray, fixed_uv: np.ndarray, uv: np.ndarray,
                        points: np.ndarray | None = None, iterations: int = ITERATIONS,
-                       time_limit: float | None = None) -> tuple[np.ndarray, int]:
+                       time_limit: float | None = None,
+                       analysed: Factorization | None = None) -> tuple[np.ndarray, int]:
     """Re-solve a barycentric map with stretch-scaled weights while E_S + E_C falls.
 
     Parameters
@@ -122,6 +123,11 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
         Most re-solves.
     time_limit : float, optional
         Seconds: no re-solve starts after them.
+    analysed : Factorization, optional
+        A factor of the free block's pattern (the barycentric map's own, once its solve is
+        done): the first re-solve refactorises it, skipping a symbolic analysis, when its
+        pattern is the re-solve's (:meth:`.solve.Factorization.same_pattern`; it is
+        overwritten), and makes its own otherwise.
 
     Returns
     -------
@@ -166,7 +172,10 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
         rhs = -(l_ib @ fixed_uv)
         del l_ib
         try:
-            if factor is None:
+            if factor is None and analysed is not None and analysed.same_pattern(l_ii):
+                factor, analysed = analysed, None
+                factor.refactorise(l_ii)
+            elif factor is None:
                 factor = Factorization(l_ii, symmetric=True,
                                        points=None if points is None else points[free])
             else:

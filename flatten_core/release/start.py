@@ -12,6 +12,7 @@ from flatten_core.maps.initial import circle_map, score_map
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.geometry import edge_lengths
 from flatten_core.options import FlattenOptions
+from flatten_core.solve import Factorization
 
 from .flip_guard import boundary_self_overlaps
 
@@ -32,12 +33,15 @@ METRIC_STRETCH_ITERATIONS = 3
 def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarray,
                     augmented: boundary.AugmentedMesh | None,
                     augmented_uv: np.ndarray | None, loops: tuple[np.ndarray, ...],
-                    time_limit: float | None) -> tuple[np.ndarray, int]:
+                    time_limit: float | None,
+                    analysed: Factorization | None = None) -> tuple[np.ndarray, int]:
     """``uv`` re-solved by :func:`.maps.stretch.stretch_minimising` when ``start`` is one of
     the barycentric maps (the virtual boundary's, on its augmented mesh with any holes'
     fans, or the fixed circle's of a patch without holes); other starts come back as they
     are; at most :data:`METRIC_STRETCH_ITERATIONS` re-solves before ``relax="metric"``.
-    ``loops``: the outline, then the holes. Returns (uv (n, 2), re-solves)."""
+    ``loops``: the outline, then the holes; ``analysed``: the virtual boundary's factor
+    (:attr:`.maps.patch_system.PatchSystem.kept`), whose analysis the re-solves of its
+    map reuse. Returns (uv (n, 2), re-solves)."""
     v, f = mesh.vertices, mesh.faces
     kind = options.weights
     if start == "virtual_boundary" and augmented is not None:
@@ -53,6 +57,7 @@ def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarr
         w = weights.edge_weight_matrix(v, f, kind, edges=mesh.edges, lengths=mesh.edge_lengths)
         r = float(np.sqrt(mesh.area / np.pi))
         system = (loops[0], boundary.circle_boundary(v, loops[0], r), uv, v)
+        analysed = None  # (a circle's system has another pattern)
     else:
         return uv, 0
     fixed, fixed_uv, uv0, points = system
@@ -60,7 +65,7 @@ def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarr
                                              iterations=(METRIC_STRETCH_ITERATIONS
                                                          if options.relax == "metric"
                                                          else stretch.ITERATIONS),
-                                             time_limit=time_limit)
+                                             time_limit=time_limit, analysed=analysed)
     return np.ascontiguousarray(out[: mesh.n_vertices]), solves
 
 

@@ -90,3 +90,33 @@ def test_stretch_blocks_are_split_free_of_the_laplacian():
                 np.testing.assert_array_equal(a.indptr, b.indptr)
                 np.testing.assert_array_equal(a.indices, b.indices)
                 assert a.data.tobytes() == b.data.tobytes()
+
+
+def test_the_virtual_boundary_factor_serves_the_re_solves_to_the_bit():
+    """The re-solves on the virtual boundary map's own factor (its analysis kept, not
+    made anew) give the very bits of the ones with a factor of their own; a factor of
+    another pattern is not taken."""
+    from flatten_core.maps.initial import choose_virtual_boundary, patch_loops
+    from flatten_core.maps.patch_system import PatchSystem
+
+    mesh = Mesh.from_arrays(*shapes.sphere_cap(n=12, half_angle=1.2))
+    options = FlattenOptions()
+    loops = patch_loops(mesh)
+    system = PatchSystem(mesh, options.weights, loops)
+    frame = boundary.fit_frame(mesh.vertices, loops[0], options.frame)
+    _, _, aug, aug_uv, _ = choose_virtual_boundary(mesh, options, frame, system=system)
+    assert system.kept is not None
+    edges = boundary.augmented_edges(aug, mesh.edges)
+    w = weights.edge_weight_matrix(aug.vertices, aug.faces, "inverse_distance", edges=edges)
+    args = (mesh.vertices, mesh.faces, w, aug.virtual, aug.virtual_uv, aug_uv)
+    alone, solves = stretch.stretch_minimising(*args, points=aug.vertices, iterations=3)
+    shared, again = stretch.stretch_minimising(*args, points=aug.vertices, iterations=3,
+                                               analysed=system.kept)
+    assert solves >= 1 and again == solves
+    assert alone.tobytes() == shared.tobytes()
+    from flatten_core.solve import split_free
+
+    lap = weights.laplacian(weights.edge_weight_matrix(mesh.vertices, mesh.faces,
+                                                       "inverse_distance"))
+    assert system.kept.same_pattern(lap)  # every vertex of the patch is free
+    assert not system.kept.same_pattern(split_free(lap, loops[0])[0])  # the circle's
