@@ -703,7 +703,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         uv, r = circle_map(mesh, options.weights, loops, clock, system)
         used.update(n_v=None, radius=r, frame=None)
     else:  # lscm
-        uv = lscm.lscm(v, f, loop, loops[1:])
+        uv = lscm.lscm(v, f, loop, loops[1:], mesh.area)
         clock.lap("solve")
         used.update(n_v=None, radius=None, frame=None, weights=None)
     if not np.all(np.isfinite(uv)):
@@ -743,6 +743,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
                              tolerance=options.relax_tolerance, time_limit=limit,
                              loop=loops, start=start, progress=inner,
                              max_strain=options.max_strain, injective=injective,
+                             edges=mesh.edges,
                              solve_seconds=clock.times.get("solve", 0.0) / 1000.0 / map_solves)
         report = replace(report, stretch_solves=solves)
         if report.stop == "time_limit":

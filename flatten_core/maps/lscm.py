@@ -36,13 +36,12 @@ def farthest_boundary_pair(vertices: np.ndarray, loop: np.ndarray) -> tuple[int,
 def _face_orientation(faces: np.ndarray, loop: np.ndarray) -> bool:
     """Whether ``loop[0] -> loop[1]`` is a half-edge of some face (loop runs with faces)."""
     i, j = loop[0], loop[1]
-    f = faces
-    he = np.stack([f, np.roll(f, -1, axis=1)], axis=2).reshape(-1, 2)
-    return bool(np.any((he[:, 0] == i) & (he[:, 1] == j)))
+    return any(bool(np.any((faces[:, k] == i) & (faces[:, (k + 1) % 3] == j)))
+               for k in range(3))
 
 
 def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
-         holes: tuple[np.ndarray, ...] = ()) -> np.ndarray:
+         holes: tuple[np.ndarray, ...] = (), area: float | None = None) -> np.ndarray:
     """Least-squares conformal map, free boundary, at true scale.
 
     Parameters
@@ -54,6 +53,9 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
         Its outline in order (the two pinned vertices are on it).
     holes : tuple of (b_i,) int64
         Its other boundary loops, in order (either direction).
+    area : float, optional
+        The surface's area, ``triangle_areas(vertices, faces).sum()`` (``Mesh.area``),
+        when the caller has it.
 
     Returns
     -------
@@ -127,4 +129,5 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
     if not np.isfinite(area2) or area2 <= 0:
         raise errors.SolverFailed("The conformal map collapsed (zero planar area).")
     uv -= uv.mean(axis=0)
-    return uv * np.sqrt(triangle_areas(vertices, faces).sum() / area2)
+    area = triangle_areas(vertices, faces).sum() if area is None else area
+    return uv * np.sqrt(area / area2)

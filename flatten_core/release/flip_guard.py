@@ -147,11 +147,12 @@ class _Segments:
     def __init__(self, loops) -> None:
         loops = [loops] if isinstance(loops, np.ndarray) else [np.asarray(x) for x in loops]
         self.start = np.concatenate(loops).astype(np.int64)
-        self.end = np.concatenate([np.roll(x, -1) for x in loops]).astype(np.int64)
-        # position in ``start`` of each segment's end (its successor on the loop)
-        first = np.cumsum([0] + [len(x) for x in loops[:-1]])
-        self.next = np.concatenate([f + np.roll(np.arange(len(x)), -1)
-                                    for f, x in zip(first, loops, strict=True)])
+        # each segment's end and its position in ``start`` (its successor on the loop):
+        # the next entry, the loop's first for its last
+        self.next = np.arange(1, len(self.start) + 1)
+        last = np.cumsum([len(x) for x in loops]) - 1
+        self.next[last] = last - np.array([len(x) for x in loops]) + 1
+        self.end = self.start[self.next]
 
     def _pairs(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Segment pairs sharing no vertex whose boxes ``lo``, ``hi : (s, 2)`` meet (sweep

@@ -254,14 +254,24 @@ class ArapRelease(LocalGlobalRelease):
 
 
 class SpringRelease(LocalGlobalRelease):
-    """Springs on the unique edges, stiffness 1 / rest length."""
+    """Springs on the unique edges, stiffness 1 / rest length. ``edges``: the faces' unique
+    edges in :func:`.mesh.topology.edge_table`'s order (``Mesh.edges``) when the caller
+    has them (found here otherwise)."""
 
     energy = "spring"
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, pin: int = 0,
+                 edges: np.ndarray | None = None) -> None:
+        self._given_edges = edges
+        super().__init__(vertices, faces, pin)
 
     def _setup(self) -> sp.csr_matrix:
         n = len(self.vertices)
         self._terms_of: tuple | None = None  # (map, its energy, its right-hand side)
-        self.edges = np.ascontiguousarray(edge_table(self.faces).edges, dtype=np.int64)
+        edges = self._given_edges
+        self._given_edges = None
+        self.edges = np.ascontiguousarray(edge_table(self.faces).edges if edges is None
+                                          else edges, dtype=np.int64)
         d = self.vertices[self.edges[:, 0]] - self.vertices[self.edges[:, 1]]
         self.lengths = np.linalg.norm(d, axis=1)
         self.total = float(self.lengths.sum())

@@ -131,7 +131,8 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             time_limit: float | None = None, loop: np.ndarray | None = None,
             start: str = "given", progress: Progress | None = None,
             solve_seconds: float = 0.0, max_strain: float | None = None,
-            injective: bool = False, cascade: bool = True) -> tuple[np.ndarray, ReleaseReport]:
+            injective: bool = False, cascade: bool = True,
+            edges: np.ndarray | None = None) -> tuple[np.ndarray, ReleaseReport]:
     """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
 
     Parameters
@@ -177,6 +178,9 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         isometric (:func:`.multilevel.cascade`'s gate), release a coarse level first,
         prolong it and polish; everywhere else (and with False) the release on this level
         alone.
+    edges : (k, 2) int64, optional
+        The faces' unique edges (``Mesh.edges``: :func:`.mesh.topology.edge_table`'s),
+        when the caller has them: the springs' (found anew otherwise).
 
     Returns
     -------
@@ -239,7 +243,8 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
                                     WARM_START_ITERATIONS, share=share, admissible=held)
         else:  # one step would outlast the opening's share: the springs open it instead
             opened, first = uv, {"iterations": 0}
-        spring = SpringRelease(vertices, faces)  # factorised once: springs and polish
+        # factorised once: springs and polish
+        spring = SpringRelease(vertices, faces, edges=edges)
         if energy == "spring":
             initial = spring.energy_of(uv)
             out, info = iterate(spring, opened, budget, tolerance, admissible=guard)

@@ -83,7 +83,7 @@ def best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
                                       if circle is None else circle)
     if options.method != "lscm":
         try:
-            candidates["lscm"] = lscm.lscm(v, f, loops[0], loops[1:])
+            candidates["lscm"] = lscm.lscm(v, f, loops[0], loops[1:], mesh.area)
         except errors.SolverFailed:
             pass
 
