@@ -307,3 +307,95 @@ def vertex_stretch_arrays(vertices, faces, uv, twice, areas):  # pragma: no cove
     for i in range(n):
         out[i] = np.sqrt(num[i] / max(den[i], 2.2250738585072014e-308))
     return out
+
+
+@njit(cache=True)
+def rim_arrays(strip, n, n_v, indptr, weights, starts):  # pragma: no cover - compiled
+    """The layout of :class:`flatten_core.maps.patch_system._Rim` in one pass: of the
+    annulus ``strip`` ((s, 3) int64, patch vertices below ``n``, its ``n_v`` virtual
+    nodes from ``n``), the rim edges (boundary vertex, virtual node - n) sorted by that
+    pair, unique; the rim rows (their boundary vertices, ascending), each row's segment
+    start in ``seq``, ``seq`` itself (each rim row's own weights, ``weights`` from
+    ``starts[row]`` for its ``indptr`` entries less one, then zeros for its rim weights)
+    and where the rim weights go in it."""
+    s = strip.shape[0]
+    key = np.zeros(s, dtype=np.int64)
+    for t in range(s):
+        if strip[t, 0] < n:
+            key[t] = strip[t, 0] * n_v + (strip[t, 2] - n)
+        else:
+            key[t] = strip[t, 2] * n_v + (strip[t, 1] - n)
+    key = np.unique(key)
+    k = key.shape[0]
+    rim_b = key // n_v
+    rim_v = key % n_v
+    runs = 0
+    for t in range(k):
+        if t == 0 or rim_b[t] != rim_b[t - 1]:
+            runs += 1
+    rows = np.zeros(runs, dtype=np.int64)
+    rims = np.zeros(runs, dtype=np.int64)
+    r = -1
+    for t in range(k):
+        if t == 0 or rim_b[t] != rim_b[t - 1]:
+            r += 1
+            rows[r] = rim_b[t]
+        rims[r] += 1
+    own = np.zeros(runs, dtype=np.int64)
+    seg = np.zeros(runs, dtype=np.int64)
+    total = 0
+    for r in range(runs):
+        own[r] = indptr[rows[r] + 1] - indptr[rows[r]] - 1
+        seg[r] = total
+        total += own[r] + rims[r]
+    seq = np.zeros(total)
+    at_rim = np.zeros(k, dtype=np.int64)
+    a = 0
+    for r in range(runs):
+        first = starts[rows[r]]
+        for q in range(own[r]):
+            seq[seg[r] + q] = weights[first + q]
+        for q in range(rims[r]):
+            at_rim[a] = seg[r] + own[r] + q
+            a += 1
+    return rim_b, rim_v, rows, seg, seq, at_rim
+
+
+@njit(cache=True)
+def annulus_strip(loop, psi, tau, n):  # pragma: no cover - compiled
+    """The walk of :func:`flatten_core.maps.boundary.virtual_boundary` in one pass: the
+    ``(b + n_v, 3)`` int64 strip between the boundary ``loop`` ((b,) int64, its polar
+    angles from its first vertex ``psi``, non-decreasing from 0) and the ``n_v`` virtual
+    nodes (numbered from ``n``; their angles from that vertex ``tau`` in [0, 2 pi)), each
+    step onto the next node by angle (ties: the boundary first, as a stable sort of the
+    boundary's keys before the nodes' gives them)."""
+    b, n_v = loop.shape[0], tau.shape[0]
+    two_pi = 2.0 * np.pi
+    k0 = np.argmin(tau)  # first virtual node at or after the first boundary vertex
+    order_v = np.zeros(n_v, dtype=np.int64)
+    for j in range(n_v):
+        order_v[j] = (k0 + j) % n_v
+    keys = np.zeros(b + n_v)
+    for j in range(b - 1):
+        keys[j] = psi[j + 1]
+    keys[b - 1] = two_pi
+    for j in range(n_v - 1):
+        keys[b + j] = tau[order_v[j + 1]]
+    keys[b + n_v - 1] = tau[order_v[0]] + two_pi
+    order = np.argsort(keys, kind="mergesort")
+    strip = np.zeros((b + n_v, 3), dtype=np.int64)
+    i = 0  # boundary position before each step
+    k = 0  # virtual position before each step
+    for t in range(b + n_v):
+        vk = n + order_v[k % n_v]
+        if order[t] < b:
+            strip[t, 0] = loop[(i + 1) % b]
+            strip[t, 1] = loop[i % b]
+            strip[t, 2] = vk
+            i += 1
+        else:
+            strip[t, 0] = vk
+            strip[t, 1] = n + order_v[(k + 1) % n_v]
+            strip[t, 2] = loop[i % b]
+            k += 1
+    return strip

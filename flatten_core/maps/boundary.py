@@ -222,9 +222,11 @@ def virtual_boundary(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray, 
         The patch's other boundary loops, in face order; each is filled by
         :func:`hole_fans`.
     """
+    from flatten_core._assembly import annulus_strip
+
     if n_v < 3:
         raise errors.InvalidOption(f"n_v must be at least 3; got {n_v}.")
-    n, b = len(vertices), len(loop)
+    n = len(vertices)
     start = np.deg2rad(START_ANGLE_DEG)
     theta = start + 2.0 * np.pi * np.arange(n_v) / n_v
     virtual_uv = radius * np.stack([np.cos(theta), np.sin(theta)], axis=1)
@@ -236,21 +238,9 @@ def virtual_boundary(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray, 
     psi[0] = 0.0
     psi = np.maximum.accumulate(psi)
     tau = np.mod(theta - phi[0], 2.0 * np.pi)
-    k0 = int(np.argmin(tau))  # first virtual node at or after the first boundary vertex
-    order_v = (k0 + np.arange(n_v)) % n_v
-    tau = tau[order_v]
-    # Event keys: the angle of the node each step advances onto.
-    key_b = np.concatenate([psi[1:], [2.0 * np.pi]])
-    key_v = np.concatenate([tau[1:], [tau[0] + 2.0 * np.pi]])
-    is_b = np.concatenate([np.ones(b, dtype=bool), np.zeros(n_v, dtype=bool)])
-    order = np.argsort(np.concatenate([key_b, key_v]), kind="stable")
-    is_b = is_b[order]
-    i = np.cumsum(is_b) - is_b  # boundary position before each step
-    k = np.cumsum(~is_b) - ~is_b  # virtual position before each step
-    bi, bn = loop[i % b], loop[(i + 1) % b]
-    vk, vn = n + order_v[k % n_v], n + order_v[(k + 1) % n_v]
-    strip = np.where(is_b[:, None], np.stack([bn, bi, vk], axis=1),
-                     np.stack([vk, vn, bi], axis=1))
+    # the strip: walk both by angle, one triangle per step onto the next node (each key
+    # the angle of the node a step advances onto; one compiled pass)
+    strip = annulus_strip(np.ascontiguousarray(loop, dtype=np.int64), psi, tau, n)
     centres, fans = hole_fans(vertices, holes, n + n_v)
     return AugmentedMesh(
         vertices=np.concatenate([vertices, virtual_xyz, centres]),

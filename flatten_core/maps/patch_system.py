@@ -27,11 +27,6 @@ def _edge_weights(kind: str, lengths: np.ndarray) -> np.ndarray:
     return 1.0 / lengths if kind == "inverse_distance" else np.ones(len(lengths))
 
 
-def _local_offsets(counts: np.ndarray) -> np.ndarray:
-    """``0 .. c - 1`` for each count ``c`` of ``counts``, one after the other."""
-    return np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-
-
 class _Rim:
     """The rim of one annulus strip (:func:`boundary.virtual_boundary` of ``n_v`` nodes):
     its edges and where their weights go in the rim rows' sums. The strip's walk depends
@@ -45,24 +40,15 @@ class _Rim:
 
     def __init__(self, strip: np.ndarray, n: int, n_v: int, indptr: np.ndarray,
                  weights: np.ndarray, starts: np.ndarray) -> None:
+        from flatten_core._assembly import rim_arrays
+
         self.strip = strip
-        on_b = strip[:, 0] < n
-        rim_b = np.where(on_b, strip[:, 0], strip[:, 2])
-        rim_v = np.where(on_b, strip[:, 2], strip[:, 1]) - n
-        key = np.unique(rim_b * n_v + rim_v)
-        self.rim_b, self.rim_v = key // n_v, key % n_v
-        self.edges = np.stack([self.rim_b, n + self.rim_v], axis=1)
         # each rim row's own weights (in column order), then its rim weights: ``seq`` in
-        # segments ``seg``, summed by np.add.reduceat as the patch's rows are
-        self.rows, first = np.unique(self.rim_b, return_index=True)
-        own = np.diff(indptr)[self.rows] - 1
-        rims = np.diff(np.append(first, len(self.rim_b)))
-        self.seg = np.cumsum(own + rims) - (own + rims)
-        self.seq = np.zeros(int((own + rims).sum()))
-        local = _local_offsets(own)
-        self.seq[np.repeat(self.seg, own) + local] = weights[np.repeat(starts[self.rows], own)
-                                                             + local]
-        self.at_rim = np.repeat(self.seg + own, rims) + _local_offsets(rims)
+        # segments ``seg``, summed by np.add.reduceat as the patch's rows are (one
+        # compiled pass: a dozen numpy calls on a few hundred entries cost more)
+        self.rim_b, self.rim_v, self.rows, self.seg, self.seq, self.at_rim = rim_arrays(
+            np.ascontiguousarray(strip, dtype=np.int64), n, n_v, indptr, weights, starts)
+        self.edges = np.stack([self.rim_b, n + self.rim_v], axis=1)
 
 
 class PatchSystem:

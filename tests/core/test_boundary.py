@@ -158,3 +158,29 @@ def test_virtual_nodes_in_the_fitted_frame_of_a_tilted_patch(n_v):
     rim = m.vertices[m.boundary_loop] - centre
     np.testing.assert_allclose(rim @ axis, 0.0, atol=1e-12)
     assert result.metrics.flipped_faces == 0
+
+
+@pytest.mark.parametrize("n_v", [5, 16, 64])
+def test_the_shared_patch_system_solves_the_virtual_map_of_the_whole_laplacian(n_v):
+    """:class:`PatchSystem`'s virtual map (the annulus's rim rows summed into the patch's
+    shared Laplacian, :class:`..._Rim`) is the map of the augmented mesh's own Laplacian,
+    with holes filled, for each ``n_v`` (the strip's walk and the rim's layout are the
+    compiled :func:`flatten_core._assembly.annulus_strip` and ``rim_arrays``)."""
+    from flatten_core.maps.initial import patch_loops, virtual_map
+    from flatten_core.maps.patch_system import PatchSystem
+    from tests.meshgen import plate_with_holes
+
+    mesh = Mesh.from_arrays(*plate_with_holes())  # (lifted off the plane: a curved map)
+    mesh = Mesh.from_arrays(mesh.vertices + [[0, 0, 1]] * (mesh.vertices[:, :1] ** 2),
+                            mesh.faces)
+    loops = patch_loops(mesh)
+    assert len(loops) == 3
+    frame = boundary.fit_frame(mesh.vertices, loops[0])
+    r = boundary.virtual_radius(mesh.area, "default")
+    system = PatchSystem(mesh, "inverse_distance", loops)
+    for radius in (r, 1.5 * r):  # a second radius refactorises the kept factor
+        aug, shared = virtual_map(mesh, n_v, radius, frame, "inverse_distance", loops=loops,
+                                  system=system)
+        _, whole = virtual_map(mesh, n_v, radius, frame, "inverse_distance", loops=loops)
+        np.testing.assert_allclose(shared, whole, rtol=0, atol=1e-12 * radius)
+        assert shared.shape == (len(aug.vertices), 2)
