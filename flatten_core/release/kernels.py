@@ -538,10 +538,12 @@ def warm() -> None:
     slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
                1e16)
     from flatten_core._assembly import (
+        annulus_strip,
         corner_pattern,
         cotangent_pair_arrays,
         frames_and_gradients,
         pinned_block_layout,
+        rim_arrays,
         symmetric_csr_arrays,
         vertex_stretch_arrays,
     )
@@ -554,6 +556,11 @@ def warm() -> None:
                          np.ones(1), np.ones(2))
     rows, cols, _ = corner_pattern(faces, 3)
     pinned_block_layout(rows, cols, 3, 0)
+    # (the types of :class:`.maps.patch_system.PatchSystem`'s arrays)
+    strip = annulus_strip(np.arange(3, dtype=np.int64), np.array([0.0, 2.0, 4.0]),
+                          np.array([0.0, 2.1, 4.2]), 3)
+    rim_arrays(strip, 3, 3, np.arange(0, 12, 3, dtype=np.int32), np.ones(6),
+               np.arange(0, 6, 2, dtype=np.int64))
     from flatten_core.mesh._topology_kernels import manifold_topology
 
     one = np.zeros(3, dtype=np.int64)
