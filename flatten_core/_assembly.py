@@ -399,3 +399,49 @@ def annulus_strip(loop, psi, tau, n):  # pragma: no cover - compiled
             strip[t, 2] = loop[i % b]
             k += 1
     return strip
+
+
+@njit(cache=True)
+def split_free_arrays(indptr, indices, data, is_free, slot, place):  # pragma: no cover
+    """The blocks of :func:`flatten_core.solve.split_free` of a CSR matrix with sorted
+    indices: ``(ii_data, ii_indices, ii_indptr, ib_data, ib_indices, ib_indptr)``, the
+    free rows' entries in their order, those in free columns renumbered by ``slot`` and
+    those in fixed ones by ``place`` (indices int64)."""
+    n = indptr.shape[0] - 1
+    n_ii = 0
+    n_ib = 0
+    f = 0
+    for r in range(n):
+        if is_free[r]:
+            f += 1
+            for p in range(indptr[r], indptr[r + 1]):
+                if is_free[indices[p]]:
+                    n_ii += 1
+                else:
+                    n_ib += 1
+    ii_data = np.zeros(n_ii, dtype=data.dtype)
+    ii_indices = np.zeros(n_ii, dtype=np.int64)
+    ii_indptr = np.zeros(f + 1, dtype=np.int64)
+    ib_data = np.zeros(n_ib, dtype=data.dtype)
+    ib_indices = np.zeros(n_ib, dtype=np.int64)
+    ib_indptr = np.zeros(f + 1, dtype=np.int64)
+    a = 0
+    b = 0
+    row = 0
+    for r in range(n):
+        if not is_free[r]:
+            continue
+        for p in range(indptr[r], indptr[r + 1]):
+            c = indices[p]
+            if is_free[c]:
+                ii_data[a] = data[p]
+                ii_indices[a] = slot[c]
+                a += 1
+            else:
+                ib_data[b] = data[p]
+                ib_indices[b] = place[c]
+                b += 1
+        row += 1
+        ii_indptr[row] = a
+        ib_indptr[row] = b
+    return ii_data, ii_indices, ii_indptr, ib_data, ib_indices, ib_indptr

@@ -890,8 +890,10 @@ def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
     """Of an (n, n) sparse matrix: the (f, f) block of the rows and
     columns not in ``fixed`` ((b,) distinct ids; f = n - b, in order; sorted) and the (f, b)
     block of those rows and the ``fixed`` columns (in ``fixed``'s order), zeros kept;
-    by masks on the entries (scipy's fancy indexing costs more than the factorisation of a
-    small patch's system)."""
+    in one pass over the entries (scipy's fancy indexing costs more than the
+    factorisation of a small patch's system)."""
+    from ._assembly import split_free_arrays
+
     matrix = sp.csr_matrix(matrix)  # (the same object's arrays when it is one)
     if not matrix.has_sorted_indices:
         matrix = matrix.sorted_indices()
@@ -901,30 +903,17 @@ def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
     is_free[fixed] = False
     f = n - len(fixed)
     index = np.int32 if n < 2**31 - 1 else np.int64
-    slot = (np.cumsum(is_free) - 1).astype(index)  # each free id's place among them
-    counts = np.diff(matrix.indptr)
-    cols = matrix.indices
-    col_fixed = ~is_free[cols]
-    row_free = np.repeat(is_free, counts)
-    inner = row_free & ~col_fixed
-    # the free rows' entries are contiguous once the fixed rows' go: their row pointers
-    # are the running count of kept entries at the free rows' ends
-    kept = np.zeros(len(cols) + 1, dtype=np.int64)
-    np.cumsum(inner, out=kept[1:])
-    indptr = np.concatenate([[0], kept[matrix.indptr[1:]][is_free]]).astype(index)
-    del kept
-    l_ii = sp.csr_matrix((matrix.data[inner], slot[cols[inner]], indptr), shape=(f, f))
-    del inner
-    outer = np.flatnonzero(row_free & col_fixed)  # few: the fixed columns' entries
-    del row_free, col_fixed
+    slot = np.cumsum(is_free) - 1  # each free id's place among them
     place = np.full(n, -1, dtype=np.int64)
     place[fixed] = np.arange(len(fixed))
-    rows = np.searchsorted(matrix.indptr, outer, side="right") - 1
-    ib_ptr = np.zeros(f + 1, dtype=np.int64)
-    np.cumsum(np.bincount(slot[rows], minlength=f), out=ib_ptr[1:])
-    # (its columns follow ``fixed``'s order: not necessarily sorted within a row)
-    l_ib = sp.csr_matrix((matrix.data[outer], place[cols[outer]].astype(index),
-                          ib_ptr.astype(index)), shape=(f, len(fixed)))
+    # one compiled pass over the entries (a dozen masks and gathers cost more on a small
+    # patch); (l_ib's columns follow ``fixed``'s order: not necessarily sorted in a row)
+    ii_data, ii_cols, ii_ptr, ib_data, ib_cols, ib_ptr = split_free_arrays(
+        matrix.indptr, matrix.indices, matrix.data, is_free, slot, place)
+    l_ii = sp.csr_matrix((ii_data, ii_cols.astype(index), ii_ptr.astype(index)),
+                         shape=(f, f))
+    l_ib = sp.csr_matrix((ib_data, ib_cols.astype(index), ib_ptr.astype(index)),
+                         shape=(f, len(fixed)))
     return l_ii, l_ib
 
 

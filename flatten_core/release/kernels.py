@@ -544,6 +544,7 @@ def warm() -> None:
         frames_and_gradients,
         pinned_block_layout,
         rim_arrays,
+        split_free_arrays,
         symmetric_csr_arrays,
         vertex_stretch_arrays,
     )
@@ -561,6 +562,9 @@ def warm() -> None:
                           np.array([0.0, 2.1, 4.2]), 3)
     rim_arrays(strip, 3, 3, np.arange(0, 12, 3, dtype=np.int32), np.ones(6),
                np.arange(0, 6, 2, dtype=np.int64))
+    # (a CSR matrix of symmetric_csr's: int32 indices)
+    split_free_arrays(np.arange(4, dtype=np.int32), np.arange(3, dtype=np.int32), np.ones(3),
+                      np.array([True, True, False]), np.arange(3), np.array([-1, -1, 0]))
     from flatten_core.mesh._topology_kernels import manifold_topology
 
     one = np.zeros(3, dtype=np.int64)

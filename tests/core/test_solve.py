@@ -431,7 +431,7 @@ def test_cvxopt_hermitian_complex_system_matches_its_real_form(monkeypatch, smal
 
 
 def test_split_free_matches_fancy_indexing():
-    """The free block and the free rows' fixed columns, by masks, are scipy's fancy
+    """The free block and the free rows' fixed columns (one compiled pass) are scipy's fancy
     indexing's (values, sorted pattern, explicit zeros kept), fixed ids in any order."""
     from flatten_core.solve import split_free
 
