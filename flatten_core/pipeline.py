@@ -671,7 +671,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     used = asdict(options)
     warnings: list[str] = []
     augmented = augmented_uv = None
-    auto_tried = None
+    auto_tried = measured = None
     given = start_uv is not None and released  # a start of the caller's (darts)
     start = "slit" if given else options.method
     best = released and options.relax_start == "best" and not given
@@ -688,7 +688,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     elif options.method == "virtual_boundary":
         frame = boundary.fit_frame(v, loop, options.frame)
         clock.lap("boundary")
-        n_v, r_v, augmented, augmented_uv, tried = choose_virtual_boundary(
+        n_v, r_v, augmented, augmented_uv, tried, measured = choose_virtual_boundary(
             mesh, options, frame, clock, system)
         reach = float(np.linalg.norm(frame.to_plane(v[loop]), axis=1).max())
         if reach >= r_v:
@@ -714,7 +714,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         circle = None if options.method == "fixed_circle" else circle_map(
             mesh, options.weights, loops, system=system)[0]
         system = None  # before the LSCM candidate allocates (peak memory)
-        uv, start = best_start(mesh, options, uv, loops, circle, injective)
+        uv, start = best_start(mesh, options, uv, loops, circle, injective, measured)
     system = None
     if progress is not None:
         progress("map", map_share)

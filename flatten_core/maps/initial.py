@@ -138,7 +138,7 @@ def score_map(mesh: Mesh, uv: np.ndarray) -> tuple[int, float]:
 def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary.Frame,
                             clock: Clock | None = None, system: PatchSystem | None = None,
                             ) -> tuple[int, float, boundary.AugmentedMesh, np.ndarray,
-                                       dict[str, float]]:
+                                       dict[str, float], tuple[int, float] | None]:
     """Resolve ``n_v`` and ``radius`` (``auto`` by measurement) and solve the paper's map.
 
     ``radius="auto"`` first tries ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi); then
@@ -151,9 +151,11 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 
     Returns
     -------
-    n_v, radius, augmented, augmented_uv, tried
-        ``tried`` maps each candidate (``"n_v=..,radius=.."``) to its E_S + E_C; empty
-        when neither is ``auto`` (the one candidate is not scored).
+    n_v, radius, augmented, augmented_uv, tried, measured
+        ``tried`` maps each candidate (``"n_v=..,radius=.."``) to its E_S + E_C (inf
+        where it flips a face); empty when neither is ``auto`` (the one candidate is not
+        scored). ``measured``: the winner's :func:`score_map` (flipped faces, E_S + E_C),
+        None when it was not scored.
     """
     loops = patch_loops(mesh, options.outline_loop)
     b = len(loops[0])
@@ -165,7 +167,7 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     else:
         radii = [boundary.virtual_radius(mesh.area, options.radius)]
     tried: dict[str, float] = {}
-    best: tuple[float, int, float, Any, Any] | None = None
+    best: tuple[float, int, float, Any, Any, tuple[int, float] | None] | None = None
     # One candidate wins unmeasured: its metrics would only be computed twice (they are
     # the result's own, measured once by the caller).
     lone = len(radii) == 1 and options.n_v != "auto"
@@ -177,15 +179,16 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
         nonlocal best
         aug, auv = virtual_map(mesh, k, r, frame, options.weights, clock, loops, system)
         if lone:
-            best = (0.0, k, r, aug, auv)
+            best = (0.0, k, r, aug, auv, None)
             return
-        flipped, score = score_map(mesh, auv[: aug.n_original])
+        measured = score_map(mesh, auv[: aug.n_original])
+        flipped, score = measured
         score = np.inf if flipped else score
         if clock is not None:
             clock.lap("score")
         tried[f"n_v={k},radius={r:.6g}"] = score
         if best is None or score < best[0]:
-            best = (score, k, r, aug, auv)
+            best = (score, k, r, aug, auv, measured)
 
     for r in radii:
         attempt(n_v, r)
@@ -195,5 +198,5 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
             attempt(k, r)
     if system is not None:  # its factor goes before the release allocates (peak memory)
         system.release_factor()
-    _, n_v, r_v, augmented, augmented_uv = best
-    return n_v, r_v, augmented, augmented_uv, tried
+    _, n_v, r_v, augmented, augmented_uv, measured = best
+    return n_v, r_v, augmented, augmented_uv, tried, measured

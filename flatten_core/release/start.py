@@ -71,11 +71,14 @@ def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarr
 
 def best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
                 loops: tuple[np.ndarray, ...], circle: np.ndarray | None = None,
-                injective: bool = False) -> tuple[np.ndarray, str]:
+                injective: bool = False,
+                measured: tuple[int, float] | None = None) -> tuple[np.ndarray, str]:
     """The initial map with the least E_S + E_C among the method's, fixed circle's and
     LSCM's; maps that flip faces (or, with holes or ``injective``, whose loops cross)
     only when all do. Returns (uv, name of the winner). ``loops``: the outline, then the
-    holes; ``circle``: the fixed circle's map when the caller has it."""
+    holes; ``circle``: the fixed circle's map when the caller has it; ``measured``: the
+    method's map's :func:`.maps.initial.score_map` when the caller has it (the virtual
+    boundary's search scored its winner)."""
     v, f = mesh.vertices, mesh.faces
     candidates = {options.method: uv}
     if options.method != "fixed_circle":
@@ -88,7 +91,8 @@ def best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
             pass
 
     def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
-        flipped, score = score_map(mesh, item[1])
+        known = item[0] == options.method and measured is not None
+        flipped, score = measured if known else score_map(mesh, item[1])
         # with holes, a start where one crosses the outline too (the release's guard
         # holds only a start that has none; the barycentric maps never do)
         bad = flipped > 0 or ((len(loops) > 1 or injective)

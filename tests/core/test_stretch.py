@@ -104,7 +104,7 @@ def test_the_virtual_boundary_factor_serves_the_re_solves_to_the_bit():
     loops = patch_loops(mesh)
     system = PatchSystem(mesh, options.weights, loops)
     frame = boundary.fit_frame(mesh.vertices, loops[0], options.frame)
-    _, _, aug, aug_uv, _ = choose_virtual_boundary(mesh, options, frame, system=system)
+    _, _, aug, aug_uv, _, _ = choose_virtual_boundary(mesh, options, frame, system=system)
     assert system.kept is not None
     edges = boundary.augmented_edges(aug, mesh.edges)
     w = weights.edge_weight_matrix(aug.vertices, aug.faces, "inverse_distance", edges=edges)
