@@ -88,8 +88,9 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
     ci, cj, w = weights.cotangent_pairs(vertices, faces)  # each interior edge twice
     diag = (np.bincount(ci, weights=w, minlength=n) + np.bincount(cj, weights=w, minlength=n))
     # K's column of z_p1: -(the weights of the pairs with p1) in the other vertex's row
-    to_p1 = np.bincount(np.where(cj == p1, ci, cj)[(ci == p1) | (cj == p1)],
-                        weights=w[(ci == p1) | (cj == p1)], minlength=n)
+    at_p1 = (ci == p1) | (cj == p1)
+    to_p1 = np.bincount(np.where(cj == p1, ci, cj)[at_p1], weights=w[at_p1], minlength=n)
+    del at_p1
     ci, cj = at[ci], at[cj]
     keep = np.flatnonzero((ci >= 0) & (cj >= 0))
     k_ff = symmetric_csr(ci[keep].astype(np.int32), cj[keep].astype(np.int32), -w[keep],
