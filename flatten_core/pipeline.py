@@ -671,7 +671,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     used = asdict(options)
     warnings: list[str] = []
     augmented = augmented_uv = None
-    auto_tried = None
+    auto_tried = measured = None
     given = start_uv is not None and released  # a start of the caller's (darts)
     start = "slit" if given else options.method
     best = released and options.relax_start == "best" and not given
@@ -688,7 +688,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     elif options.method == "virtual_boundary":
         frame = boundary.fit_frame(v, loop, options.frame)
         clock.lap("boundary")
-        n_v, r_v, augmented, augmented_uv, tried = choose_virtual_boundary(
+        n_v, r_v, augmented, augmented_uv, tried, measured = choose_virtual_boundary(
             mesh, options, frame, clock, system)
         reach = float(np.linalg.norm(frame.to_plane(v[loop]), axis=1).max())
         if reach >= r_v:
@@ -703,17 +703,18 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         uv, r = circle_map(mesh, options.weights, loops, clock, system)
         used.update(n_v=None, radius=r, frame=None)
     else:  # lscm
-        uv = lscm.lscm(v, f, loop, loops[1:])
+        uv = lscm.lscm(v, f, loop, loops[1:], mesh.area)
         clock.lap("solve")
         used.update(n_v=None, radius=None, frame=None, weights=None)
     if not np.all(np.isfinite(uv)):
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
+    analysed = None if system is None else system.kept  # (a small patch's only)
     if best:
         circle = None if options.method == "fixed_circle" else circle_map(
             mesh, options.weights, loops, system=system)[0]
         system = None  # before the LSCM candidate allocates (peak memory)
-        uv, start = best_start(mesh, options, uv, loops, circle, injective)
+        uv, start = best_start(mesh, options, uv, loops, circle, injective, measured)
     system = None
     if progress is not None:
         progress("map", map_share)
@@ -732,7 +733,9 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         if options.relax in OPENED and weights.is_symmetric_kind(options.weights):
             uv, solves = stretch_opened(mesh, options, start, uv, augmented, augmented_uv,
                                         loops,
-                                        None if limit is None else STRETCH_SHARE * limit)
+                                        None if limit is None else STRETCH_SHARE * limit,
+                                        analysed if start == "virtual_boundary" else None)
+        analysed = None
         if limit is not None:
             limit = max(limit - (time.perf_counter() - t_open), 1e-6)
         map_solves = max(1, len(auto_tried or {}))  # the map's own solves, alike in cost
@@ -740,6 +743,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
                              tolerance=options.relax_tolerance, time_limit=limit,
                              loop=loops, start=start, progress=inner,
                              max_strain=options.max_strain, injective=injective,
+                             edges=mesh.edges,
                              solve_seconds=clock.times.get("solve", 0.0) / 1000.0 / map_solves)
         report = replace(report, stretch_solves=solves)
         if report.stop == "time_limit":

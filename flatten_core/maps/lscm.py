@@ -36,13 +36,12 @@ def farthest_boundary_pair(vertices: np.ndarray, loop: np.ndarray) -> tuple[int,
 def _face_orientation(faces: np.ndarray, loop: np.ndarray) -> bool:
     """Whether ``loop[0] -> loop[1]`` is a half-edge of some face (loop runs with faces)."""
     i, j = loop[0], loop[1]
-    f = faces
-    he = np.stack([f, np.roll(f, -1, axis=1)], axis=2).reshape(-1, 2)
-    return bool(np.any((he[:, 0] == i) & (he[:, 1] == j)))
+    return any(bool(np.any((faces[:, k] == i) & (faces[:, (k + 1) % 3] == j)))
+               for k in range(3))
 
 
 def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
-         holes: tuple[np.ndarray, ...] = ()) -> np.ndarray:
+         holes: tuple[np.ndarray, ...] = (), area: float | None = None) -> np.ndarray:
     """Least-squares conformal map, free boundary, at true scale.
 
     Parameters
@@ -54,6 +53,9 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
         Its outline in order (the two pinned vertices are on it).
     holes : tuple of (b_i,) int64
         Its other boundary loops, in order (either direction).
+    area : float, optional
+        The surface's area, ``triangle_areas(vertices, faces).sum()`` (``Mesh.area``),
+        when the caller has it.
 
     Returns
     -------
@@ -86,8 +88,9 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
     ci, cj, w = weights.cotangent_pairs(vertices, faces)  # each interior edge twice
     diag = (np.bincount(ci, weights=w, minlength=n) + np.bincount(cj, weights=w, minlength=n))
     # K's column of z_p1: -(the weights of the pairs with p1) in the other vertex's row
-    to_p1 = np.bincount(np.where(cj == p1, ci, cj)[(ci == p1) | (cj == p1)],
-                        weights=w[(ci == p1) | (cj == p1)], minlength=n)
+    at_p1 = (ci == p1) | (cj == p1)
+    to_p1 = np.bincount(np.where(cj == p1, ci, cj)[at_p1], weights=w[at_p1], minlength=n)
+    del at_p1
     ci, cj = at[ci], at[cj]
     keep = np.flatnonzero((ci >= 0) & (cj >= 0))
     k_ff = symmetric_csr(ci[keep].astype(np.int32), cj[keep].astype(np.int32), -w[keep],
@@ -127,4 +130,5 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
     if not np.isfinite(area2) or area2 <= 0:
         raise errors.SolverFailed("The conformal map collapsed (zero planar area).")
     uv -= uv.mean(axis=0)
-    return uv * np.sqrt(triangle_areas(vertices, faces).sum() / area2)
+    area = triangle_areas(vertices, faces).sum() if area is None else area
+    return uv * np.sqrt(area / area2)

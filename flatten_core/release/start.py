@@ -12,6 +12,7 @@ from flatten_core.maps.initial import circle_map, score_map
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.geometry import edge_lengths
 from flatten_core.options import FlattenOptions
+from flatten_core.solve import Factorization
 
 from .flip_guard import boundary_self_overlaps
 
@@ -32,12 +33,15 @@ METRIC_STRETCH_ITERATIONS = 3
 def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarray,
                     augmented: boundary.AugmentedMesh | None,
                     augmented_uv: np.ndarray | None, loops: tuple[np.ndarray, ...],
-                    time_limit: float | None) -> tuple[np.ndarray, int]:
+                    time_limit: float | None,
+                    analysed: Factorization | None = None) -> tuple[np.ndarray, int]:
     """``uv`` re-solved by :func:`.maps.stretch.stretch_minimising` when ``start`` is one of
     the barycentric maps (the virtual boundary's, on its augmented mesh with any holes'
     fans, or the fixed circle's of a patch without holes); other starts come back as they
     are; at most :data:`METRIC_STRETCH_ITERATIONS` re-solves before ``relax="metric"``.
-    ``loops``: the outline, then the holes. Returns (uv (n, 2), re-solves)."""
+    ``loops``: the outline, then the holes; ``analysed``: the virtual boundary's factor
+    (:attr:`.maps.patch_system.PatchSystem.kept`), whose analysis the re-solves of its
+    map reuse. Returns (uv (n, 2), re-solves)."""
     v, f = mesh.vertices, mesh.faces
     kind = options.weights
     if start == "virtual_boundary" and augmented is not None:
@@ -53,6 +57,7 @@ def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarr
         w = weights.edge_weight_matrix(v, f, kind, edges=mesh.edges, lengths=mesh.edge_lengths)
         r = float(np.sqrt(mesh.area / np.pi))
         system = (loops[0], boundary.circle_boundary(v, loops[0], r), uv, v)
+        analysed = None  # (a circle's system has another pattern)
     else:
         return uv, 0
     fixed, fixed_uv, uv0, points = system
@@ -60,17 +65,20 @@ def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarr
                                              iterations=(METRIC_STRETCH_ITERATIONS
                                                          if options.relax == "metric"
                                                          else stretch.ITERATIONS),
-                                             time_limit=time_limit)
+                                             time_limit=time_limit, analysed=analysed)
     return np.ascontiguousarray(out[: mesh.n_vertices]), solves
 
 
 def best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
                 loops: tuple[np.ndarray, ...], circle: np.ndarray | None = None,
-                injective: bool = False) -> tuple[np.ndarray, str]:
+                injective: bool = False,
+                measured: tuple[int, float] | None = None) -> tuple[np.ndarray, str]:
     """The initial map with the least E_S + E_C among the method's, fixed circle's and
     LSCM's; maps that flip faces (or, with holes or ``injective``, whose loops cross)
     only when all do. Returns (uv, name of the winner). ``loops``: the outline, then the
-    holes; ``circle``: the fixed circle's map when the caller has it."""
+    holes; ``circle``: the fixed circle's map when the caller has it; ``measured``: the
+    method's map's :func:`.maps.initial.score_map` when the caller has it (the virtual
+    boundary's search scored its winner)."""
     v, f = mesh.vertices, mesh.faces
     candidates = {options.method: uv}
     if options.method != "fixed_circle":
@@ -78,12 +86,13 @@ def best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
                                       if circle is None else circle)
     if options.method != "lscm":
         try:
-            candidates["lscm"] = lscm.lscm(v, f, loops[0], loops[1:])
+            candidates["lscm"] = lscm.lscm(v, f, loops[0], loops[1:], mesh.area)
         except errors.SolverFailed:
             pass
 
     def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
-        flipped, score = score_map(mesh, item[1])
+        known = item[0] == options.method and measured is not None
+        flipped, score = measured if known else score_map(mesh, item[1])
         # with holes, a start where one crosses the outline too (the release's guard
         # holds only a start that has none; the barycentric maps never do)
         bad = flipped > 0 or ((len(loops) > 1 or injective)
