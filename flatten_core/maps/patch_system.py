@@ -8,7 +8,7 @@ import scipy.sparse as sp
 
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.geometry import edge_lengths
-from flatten_core.solve import Factorization, dirichlet_system, symmetric_csr
+from flatten_core.solve import SMALL_SYSTEM, Factorization, dirichlet_system, symmetric_csr
 
 from . import boundary
 
@@ -27,11 +27,6 @@ def _edge_weights(kind: str, lengths: np.ndarray) -> np.ndarray:
     return 1.0 / lengths if kind == "inverse_distance" else np.ones(len(lengths))
 
 
-def _local_offsets(counts: np.ndarray) -> np.ndarray:
-    """``0 .. c - 1`` for each count ``c`` of ``counts``, one after the other."""
-    return np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
-
-
 class _Rim:
     """The rim of one annulus strip (:func:`boundary.virtual_boundary` of ``n_v`` nodes):
     its edges and where their weights go in the rim rows' sums. The strip's walk depends
@@ -45,24 +40,15 @@ class _Rim:
 
     def __init__(self, strip: np.ndarray, n: int, n_v: int, indptr: np.ndarray,
                  weights: np.ndarray, starts: np.ndarray) -> None:
+        from flatten_core._assembly import rim_arrays
+
         self.strip = strip
-        on_b = strip[:, 0] < n
-        rim_b = np.where(on_b, strip[:, 0], strip[:, 2])
-        rim_v = np.where(on_b, strip[:, 2], strip[:, 1]) - n
-        key = np.unique(rim_b * n_v + rim_v)
-        self.rim_b, self.rim_v = key // n_v, key % n_v
-        self.edges = np.stack([self.rim_b, n + self.rim_v], axis=1)
         # each rim row's own weights (in column order), then its rim weights: ``seq`` in
-        # segments ``seg``, summed by np.add.reduceat as the patch's rows are
-        self.rows, first = np.unique(self.rim_b, return_index=True)
-        own = np.diff(indptr)[self.rows] - 1
-        rims = np.diff(np.append(first, len(self.rim_b)))
-        self.seg = np.cumsum(own + rims) - (own + rims)
-        self.seq = np.zeros(int((own + rims).sum()))
-        local = _local_offsets(own)
-        self.seq[np.repeat(self.seg, own) + local] = weights[np.repeat(starts[self.rows], own)
-                                                             + local]
-        self.at_rim = np.repeat(self.seg + own, rims) + _local_offsets(rims)
+        # segments ``seg``, summed by np.add.reduceat as the patch's rows are (one
+        # compiled pass: a dozen numpy calls on a few hundred entries cost more)
+        self.rim_b, self.rim_v, self.rows, self.seg, self.seq, self.at_rim = rim_arrays(
+            np.ascontiguousarray(strip, dtype=np.int64), n, n_v, indptr, weights, starts)
+        self.edges = np.stack([self.rim_b, n + self.rim_v], axis=1)
 
 
 class PatchSystem:
@@ -111,6 +97,11 @@ class PatchSystem:
         self._starts = np.cumsum(per_row) - per_row
         self.lap.data[self._diagonal] = np.add.reduceat(self._weights, self._starts)
         self._factor: Factorization | None = None
+        #: The last candidate's factor, kept by :meth:`release_factor` below
+        #: :data:`.solve.SMALL_SYSTEM` unknowns: its symbolic analysis serves a re-solve
+        #: on the same pattern (the stretch re-solves of the virtual boundary's map,
+        #: :func:`.maps.stretch.stretch_minimising`); None above, or before.
+        self.kept: Factorization | None = None
         self._rims: dict[int, _Rim] = {}  # the annulus's rim of each n_v tried
 
     def virtual_map(self, augmented: boundary.AugmentedMesh) -> np.ndarray:
@@ -143,7 +134,11 @@ class PatchSystem:
         return np.concatenate([x[:n], augmented.virtual_uv, x[n:]])
 
     def release_factor(self) -> None:
-        """Drop the kept factor (before the release allocates: peak memory)."""
+        """Drop the candidates' factor (before the release allocates: peak memory), or
+        on a small patch keep it as :attr:`kept` (its memory is nothing beside the
+        analysis it saves the stretch re-solves)."""
+        if self._factor is not None and len(self.points) < SMALL_SYSTEM:
+            self.kept = self._factor
         self._factor = None
 
     def circle_map(self, outline: np.ndarray, fixed_uv: np.ndarray) -> np.ndarray:
