@@ -19,27 +19,18 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["metric_sums", "metric_sums_gradient", "combine_gradient",
+__all__ = ["metric_sums", "metric_sums_gradient", "trial_sums",
            "flip_free_bound",
            "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "lbfgs_pair",
            "trial_step", "jacobians",
            "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "warm"]
 
 
-@njit(cache=True, fastmath=False)
-def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
-                max_strain):  # pragma: no cover
-    """Sums over the faces and the edges of ``uv (n, 2)``: ``(es, ec, barrier, exact_es,
-    exact_ec, strain_barrier, feasible)``, each un-normalised (divide by the total area or
-    length). The edge terms run over the unique ``edges (k, 2)``, each with its rest
-    length ``rest (k,)`` and weighted by ``mult (k,)``, the faces that have it (E_C counts
-    each triangle's three edges: an inner edge twice). ``max_strain <= 0`` means no strain
-    cap; ``feasible`` is 0 when an edge is past the cap (the sums then stop there).
-    """
-    es = 0.0
+@njit(cache=True, fastmath=False, inline="always")
+def _edge_sums(uv, edges, rest, mult, delta, max_strain):  # pragma: no cover
+    """The edge terms of :func:`metric_sums`: ``(ec, exact_ec, strain_barrier, feasible)``
+    (``feasible`` 0 at the first edge past the cap, the sums then partial)."""
     ec = 0.0
-    bar = 0.0
-    xes = 0.0
     xec = 0.0
     sbar = 0.0
     near_at = 0.1 * max_strain
@@ -55,10 +46,44 @@ def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
         if max_strain > 0:
             margin = max_strain - abs(dl) / l0
             if margin <= 0:  # infeasible: the partial sums are for no use
-                return es, ec, bar, xes, xec, sbar, 0.0
+                return ec, xec, sbar, 0.0
             if margin < near_at:
                 lm = math.log(margin / near_at)
                 sbar += w * l0 * lm * lm
+    return ec, xec, sbar, 1.0
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _face_terms(a, at, delta, barrier_ratio):  # pragma: no cover
+    """One face's ``(es, barrier)`` terms of :func:`metric_sums` at its signed area ``a > 0``
+    (rest area ``at``)."""
+    da = a - at
+    eps = delta * at
+    es = math.sqrt(da * da + eps * eps) - eps
+    bar = 0.0
+    r = a / at
+    if r < barrier_ratio:
+        lg = math.log(r / barrier_ratio)
+        bar = at * lg * lg
+    return es, bar
+
+
+@njit(cache=True, fastmath=False)
+def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
+                max_strain):  # pragma: no cover
+    """Sums over the faces and the edges of ``uv (n, 2)``: ``(es, ec, barrier, exact_es,
+    exact_ec, strain_barrier, feasible)``, each un-normalised (divide by the total area or
+    length). The edge terms run over the unique ``edges (k, 2)``, each with its rest
+    length ``rest (k,)`` and weighted by ``mult (k,)``, the faces that have it (E_C counts
+    each triangle's three edges: an inner edge twice). ``max_strain <= 0`` means no strain
+    cap; ``feasible`` is 0 when an edge is past the cap (the sums then stop there).
+    """
+    es = 0.0
+    bar = 0.0
+    xes = 0.0
+    ec, xec, sbar, feasible = _edge_sums(uv, edges, rest, mult, delta, max_strain)
+    if feasible == 0.0:
+        return es, ec, bar, xes, xec, sbar, 0.0
     for t in range(faces.shape[0]):
         i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
         x0, y0 = uv[i0, 0], uv[i0, 1]
@@ -66,47 +91,95 @@ def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
         at = areas[t]
         xes += abs(abs(a) - at)
         if a > 0:
-            da = a - at
-            eps = delta * at
-            es += math.sqrt(da * da + eps * eps) - eps
-            r = a / at
-            if r < barrier_ratio:
-                lg = math.log(r / barrier_ratio)
-                bar += at * lg * lg
+            fe, fb = _face_terms(a, at, delta, barrier_ratio)
+            es += fe
+            bar += fb  # (0.0 above the ratio: bar is never -0.0, so adding it is exact)
     return es, ec, bar, xes, xec, sbar, 1.0
+
+
+@njit(cache=True, fastmath=False)
+def trial_sums(uv, d, t, faces, guarded, areas, edges, rest, mult, delta, barrier_ratio,
+               max_strain):  # pragma: no cover
+    """The trial step ``new = uv + t d`` (all (n, 2)), whether every guarded face of it is
+    positive (as :func:`trial_step`) and, when so, :func:`metric_sums` at it, in one call:
+    ``(new, positive, es, ec, barrier, exact_es, exact_ec, strain_barrier, feasible)``. The
+    faces' sums come first, with the sign check (each sum is its own accumulator, so the
+    order of the two loops leaves every bit as :func:`metric_sums` has it)."""
+    new = np.zeros_like(uv)
+    for i in range(uv.shape[0]):
+        new[i, 0] = uv[i, 0] + t * d[i, 0]
+        new[i, 1] = uv[i, 1] + t * d[i, 1]
+    es = 0.0
+    bar = 0.0
+    xes = 0.0
+    for f in range(faces.shape[0]):
+        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        x0, y0 = new[i0, 0], new[i0, 1]
+        c = (new[i1, 0] - x0) * (new[i2, 1] - y0) - (new[i1, 1] - y0) * (new[i2, 0] - x0)
+        if c <= 0 and guarded[f]:
+            return new, False, es, 0.0, bar, xes, 0.0, 0.0, 0.0
+        a = 0.5 * c
+        at = areas[f]
+        xes += abs(abs(a) - at)
+        if a > 0:
+            fe, fb = _face_terms(a, at, delta, barrier_ratio)
+            es += fe
+            bar += fb
+    ec, xec, sbar, feasible = _edge_sums(new, edges, rest, mult, delta, max_strain)
+    return new, True, es, ec, bar, xes, xec, sbar, feasible
 
 
 @njit(cache=True, fastmath=False, inline="always")
 def _area_gradient(g, part, ga, i0, i1, i2, x0, y0, x1, y1, x2, y2):  # pragma: no cover
-    """``g[part] += ga * d area / d uv`` (d area / d corner i = 0.5 perp(p[i+2] - p[i+1]))."""
-    g[part, i0, 0] += -0.5 * ga * (y2 - y1)
-    g[part, i0, 1] += 0.5 * ga * (x2 - x1)
-    g[part, i1, 0] += -0.5 * ga * (y0 - y2)
-    g[part, i1, 1] += 0.5 * ga * (x0 - x2)
-    g[part, i2, 0] += -0.5 * ga * (y1 - y0)
-    g[part, i2, 1] += 0.5 * ga * (x1 - x0)
+    """``g[:, part] += ga * d area / d uv`` (d area / d corner i = 0.5 perp(p[i+2] -
+    p[i+1]))."""
+    g[i0, part, 0] += -0.5 * ga * (y2 - y1)
+    g[i0, part, 1] += 0.5 * ga * (x2 - x1)
+    g[i1, part, 0] += -0.5 * ga * (y0 - y2)
+    g[i1, part, 1] += 0.5 * ga * (x0 - x2)
+    g[i2, part, 0] += -0.5 * ga * (y1 - y0)
+    g[i2, part, 1] += 0.5 * ga * (x1 - x0)
 
 
 @njit(cache=True, fastmath=False, inline="always")
 def _edge_gradient(g, part, c, ia, ib, ex, ey):  # pragma: no cover
-    """``g[part] += c * (e at ib, -e at ia)``: ``c`` times the gradient of the length of
+    """``g[:, part] += c * (e at ib, -e at ia)``: ``c`` times the gradient of the length of
     the edge ``e = uv[ib] - uv[ia]``, times its length."""
-    g[part, ib, 0] += c * ex
-    g[part, ib, 1] += c * ey
-    g[part, ia, 0] -= c * ex
-    g[part, ia, 1] -= c * ey
+    g[ib, part, 0] += c * ex
+    g[ib, part, 1] += c * ey
+    g[ia, part, 0] -= c * ex
+    g[ia, part, 1] -= c * ey
+
+
+#: The slots of :func:`metric_sums_gradient`'s ``params``: delta, barrier_ratio,
+#: max_strain, the parts' weights wa, wl, wb, ws, the combination's weights on the E_S and
+#: E_C parts, whether the penalties act (1.0 or 0.0), their bounds b_S, b_C, the totals of
+#: area and length and the penalty's weight.
+(P_DELTA, P_BARRIER, P_CAP, P_WA, P_WL, P_WB, P_WS, P_A, P_C, P_BOUNDED, P_BS, P_BC,
+ P_AREA, P_LENGTH, P_PENALTY) = range(15)
 
 
 @njit(cache=True, fastmath=False)
-def metric_sums_gradient(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
-                         max_strain, wa, wl, wb, ws, sums):  # pragma: no cover
-    """The sums of :func:`metric_sums` (when ``sums``; bit-identical to its) and the
-    (3, n, 2) gradients at ``uv`` of ``wa * es_sum``, ``wl * ec_sum`` and ``wb *
-    barrier_sum + ws * strain_barrier_sum``, apart: the penalties' weights on the first
-    two are known only once the sums are (:func:`combine_gradient`). Stops at the first
-    edge past the cap (``feasible`` 0: the sums and gradient are then partial, for no
-    use)."""
-    g = np.zeros((3, uv.shape[0], 2))
+def metric_sums_gradient(uv, faces, areas, edges, rest, mult, params, sums,
+                         parts):  # pragma: no cover
+    """The sums of :func:`metric_sums` (when ``sums``; bit-identical to its) and the (n, 2)
+    gradient at ``uv``: ``a`` times that of ``wa * es_sum``, plus ``c`` times that of
+    ``wl * ec_sum``, plus that of ``wb * barrier_sum + ws * strain_barrier_sum``. The three
+    parts are summed apart in ``parts`` ((n, 3, 2) scratch, zeroed here) and combined at the
+    end, since the penalties' weights on the first two are known only once the sums are:
+    ``a, c`` are ``params``' (see ``P_*``), plus, when ``sums`` and the penalties act,
+    ``2 penalty max(0, E / total - b) / b`` of each (as :meth:`.metric.MetricRelease._finish`
+    takes them). Stops at the first edge past the cap (``feasible`` 0: the sums are then
+    partial and the gradient 0, for no use)."""
+    delta, barrier_ratio, max_strain = params[P_DELTA], params[P_BARRIER], params[P_CAP]
+    wa, wl, wb, ws = params[P_WA], params[P_WL], params[P_WB], params[P_WS]
+    n = uv.shape[0]
+    g = parts
+    for i in range(n):
+        for p in range(3):
+            g[i, p, 0] = 0.0
+            g[i, p, 1] = 0.0
+    out = np.zeros((n, 2))
     es = 0.0
     ec = 0.0
     bar = 0.0
@@ -132,7 +205,7 @@ def metric_sums_gradient(uv, faces, areas, edges, rest, mult, delta, barrier_rat
         if max_strain > 0:
             margin = max_strain - abs(dl) / l0
             if margin <= 0:
-                return es, ec, bar, xes, xec, sbar, 0.0, g
+                return es, ec, bar, xes, xec, sbar, 0.0, out
             if margin < near_at:
                 lm = math.log(margin / near_at)
                 if sums:
@@ -162,19 +235,20 @@ def metric_sums_gradient(uv, faces, areas, edges, rest, mult, delta, barrier_rat
                     bar += at * lg * lg
                 _area_gradient(g, 2, wb * 2.0 * at * lg / a, i0, i1, i2,
                                x0, y0, x1, y1, x2, y2)
-    return es, ec, bar, xes, xec, sbar, 1.0, g
-
-
-@njit(cache=True, fastmath=False)
-def combine_gradient(g, a, c):  # pragma: no cover
-    """``a g[0] + c g[1] + g[2]`` of the (3, n, 2) parts of :func:`metric_sums_gradient`, as a
-    new (n, 2) array."""
-    n = g.shape[1]
-    out = np.zeros((n, 2))
+    ka, kc = params[P_A], params[P_C]
+    if sums and params[P_BOUNDED] != 0.0:
+        penalty = params[P_PENALTY]
+        bs, bc = params[P_BS], params[P_BC]
+        over = es / params[P_AREA] - bs
+        over = (over if over > 0.0 else 0.0) / bs
+        ka += 2.0 * penalty * over
+        over = ec / params[P_LENGTH] - bc
+        over = (over if over > 0.0 else 0.0) / bc
+        kc += 2.0 * penalty * over
     for i in range(n):
-        out[i, 0] = a * g[0, i, 0] + c * g[1, i, 0] + g[2, i, 0]
-        out[i, 1] = a * g[0, i, 1] + c * g[1, i, 1] + g[2, i, 1]
-    return out
+        out[i, 0] = ka * g[i, 0, 0] + kc * g[i, 1, 0] + g[i, 2, 0]
+        out[i, 1] = ka * g[i, 0, 1] + kc * g[i, 1, 1] + g[i, 2, 1]
+    return es, ec, bar, xes, xec, sbar, 1.0, out
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -514,10 +588,11 @@ def warm() -> None:
     guarded = np.ones(1, dtype=np.bool_)
     edges = np.array([[0, 1], [1, 2], [0, 2]], dtype=np.int64)
     metric_sums(uv, faces, areas, edges, lengths[0], lengths[0], 1e-3, 0.2, 1.0)
+    trial_sums(uv, uv, 0.5, faces, guarded, areas, edges, lengths[0], lengths[0], 1e-3, 0.2,
+               1.0)
     for sums in (True, False):
-        g = metric_sums_gradient(uv, faces, areas, edges, lengths[0], lengths[0], 1e-3, 0.2,
-                                 1.0, 1.0, 1.0, 1.0, 1.0, sums)[-1]
-    combine_gradient(g, 1.0, 1.0)
+        metric_sums_gradient(uv, faces, areas, edges, lengths[0], lengths[0],
+                             np.ones(P_PENALTY + 1), sums, np.zeros((3, 3, 2)))
     flip_free_bound(uv, uv, faces, guarded, 1.25)
     step_bound(uv, uv, faces, guarded, 1.25)
     all_positive(uv, faces, guarded)

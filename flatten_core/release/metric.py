@@ -19,6 +19,8 @@ that would invert a face (Smith and Schaefer 2015), so a flip-free map stays fli
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from flatten_core import errors
@@ -150,6 +152,7 @@ class MetricRelease:
         self.terms: tuple = ()
         self._weights: tuple[float, float] | None = None
         self._solver = None  # :meth:`_preconditioner`'s, made on first use
+        self._parts: np.ndarray | None = None  # the gradient kernel's (n, 3, 2) scratch
         self._kernels = _kernels()
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
@@ -182,7 +185,7 @@ class MetricRelease:
         value = self._finish(uv, self._kernels.metric_sums(
             uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces, delta,
             self.barrier_ratio, cap))
-        if not gradient or not np.isfinite(value):
+        if not gradient or not math.isfinite(value):
             return value, None
         return value, self.gradient(uv, delta)
 
@@ -193,13 +196,27 @@ class MetricRelease:
         the penalty weights once the sums are known, so the result is :meth:`evaluate`'s
         to the bit and no second pass is needed."""
         uv = np.ascontiguousarray(uv, dtype=np.float64)
-        *sums, parts = self._pass(uv, delta, True)
-        value = self._finish(uv, tuple(sums))
-        if not np.isfinite(value):
+        *sums, grad = self._pass(uv, delta, True, self.area_weight, 1.0)
+        value = self._finish(uv, sums)
+        if not math.isfinite(value):
             return value, None
-        return value, self._combine(uv, parts)
+        return value, self._further(uv, grad)
 
-    def _finish(self, uv: np.ndarray, sums: tuple) -> float:
+    def trial(self, uv: np.ndarray, d: np.ndarray, t: float, guarded: np.ndarray,
+              delta: float) -> tuple[np.ndarray, bool, float]:
+        """The line search's trial ``new = uv + t d`` (all (n, 2)): ``(new, positive,
+        value)``, ``value`` :meth:`evaluate`'s at ``new`` (without the gradient) when every
+        ``guarded`` face of it is positive, else None; one compiled call
+        (:func:`.kernels.trial_sums`)."""
+        new, positive, *sums = self._kernels.trial_sums(
+            uv, d, t, self.faces, guarded, self.areas, self.edges, self.edge_rest,
+            self.edge_faces, delta, self.barrier_ratio,
+            -1.0 if self.max_strain is None else self.max_strain)
+        if not positive:
+            return new, False, None
+        return new, True, self._finish(new, sums)
+
+    def _finish(self, uv: np.ndarray, sums) -> float:
         """The objective from the kernels' sums at ``uv`` (``inf`` past the strain cap or
         the scaffold's barrier); sets :attr:`smoothed`, :attr:`exact` and the penalty
         weights the gradient takes."""
@@ -224,7 +241,7 @@ class MetricRelease:
         value += sbar / self.total_length
         if self.scaffold is not None:
             value += self.scaffold.energy(uv)
-            if not np.isfinite(value):
+            if not math.isfinite(value):
                 return np.inf
         for term in self.terms:
             value += term.energy(uv)
@@ -236,22 +253,34 @@ class MetricRelease:
         was of: its penalty weights are reused (a line search evaluates its trials' values
         and only the accepted one's gradient)."""
         uv = np.ascontiguousarray(uv, dtype=np.float64)
-        return self._combine(uv, self._pass(uv, delta, False)[-1])
+        return self._further(uv, self._pass(uv, delta, False, *self._weights)[-1])
 
-    def _pass(self, uv: np.ndarray, delta: float, sums: bool) -> tuple:
-        """:func:`.kernels.metric_sums_gradient` at ``uv`` (its sums when ``sums``)."""
-        cap = -1.0 if self.max_strain is None else self.max_strain
-        return self._kernels.metric_sums_gradient(
-            uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces, delta,
-            self.barrier_ratio, cap, 1.0 / self.total_area, 1.0 / self.total_length,
-            1.0 / self.total_area, 1.0 / self.total_length, sums)
+    def _pass(self, uv: np.ndarray, delta: float, sums: bool, a: float, c: float) -> tuple:
+        """:func:`.kernels.metric_sums_gradient` at ``uv`` (its sums when ``sums``; the
+        gradient's E_S and E_C parts weighted ``a`` and ``c``, plus the penalties' when
+        ``sums`` and :attr:`bounds` are set)."""
+        k = self._kernels
+        params = np.zeros(k.P_PENALTY + 1)
+        params[k.P_DELTA] = delta
+        params[k.P_BARRIER] = self.barrier_ratio
+        params[k.P_CAP] = -1.0 if self.max_strain is None else self.max_strain
+        params[k.P_WA] = params[k.P_WB] = 1.0 / self.total_area
+        params[k.P_WL] = params[k.P_WS] = 1.0 / self.total_length
+        params[k.P_A], params[k.P_C] = a, c
+        bounded = sums and self.bounds is not None
+        params[k.P_BOUNDED] = 1.0 if bounded else 0.0
+        params[k.P_BS], params[k.P_BC] = self.bounds if bounded else (1.0, 1.0)
+        params[k.P_AREA], params[k.P_LENGTH] = self.total_area, self.total_length
+        params[k.P_PENALTY] = PENALTY
+        if self._parts is None:
+            self._parts = np.zeros((self.n, 3, 2))
+        return k.metric_sums_gradient(uv, self.faces, self.areas, self.edges,
+                                      self.edge_rest, self.edge_faces, params, sums,
+                                      self._parts)
 
-    def _combine(self, uv: np.ndarray, parts: np.ndarray) -> np.ndarray:
-        """The gradient from the kernels' ``(3, n, 2)`` parts (E_S's, E_C's, the
-        barriers') on the last feasible evaluation's penalty weights, plus the scaffold's
-        and the further terms'."""
-        ws, wc = self._weights
-        grad = self._kernels.combine_gradient(parts, ws, wc)
+    def _further(self, uv: np.ndarray, grad: np.ndarray) -> np.ndarray:
+        """``grad`` (the kernels' (n, 2) gradient) plus the scaffold's and the further
+        terms'."""
         if self.scaffold is not None:
             grad += self.scaffold.gradient(uv)
         for term in self.terms:
@@ -470,16 +499,21 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 bound = min(bound, outer)
             t = safe_step(bound)
             for trial in range(40):
-                new, positive = kernels.trial_step(uv, d, t, faces, guarded)
-                if positive and (admissible is None or admissible(new)):
-                    # the gradient in the same pass, while first steps keep being taken
-                    fused = fuse and trial == 0
-                    new_value, new_g = (objective.evaluate_fused(new, delta) if fused else
-                                        objective.evaluate(new, delta, gradient=False))
-                    if new_value <= value + ARMIJO * t * slope:  # (an infinite one fails)
-                        if not fused:
-                            new_g = objective.gradient(new, delta)
-                        break
+                # the gradient in the same pass, while first steps keep being taken
+                fused = fuse and trial == 0
+                if fused or admissible is not None:
+                    new, positive = kernels.trial_step(uv, d, t, faces, guarded)
+                    if positive and (admissible is None or admissible(new)):
+                        new_value, new_g = (objective.evaluate_fused(new, delta) if fused
+                                            else objective.evaluate(new, delta, False))
+                    else:
+                        positive = False
+                else:  # the step, its sign check and its value in one compiled call
+                    new, positive, new_value = objective.trial(uv, d, t, guarded, delta)
+                if positive and new_value <= value + ARMIJO * t * slope:  # (inf fails)
+                    if not fused:
+                        new_g = objective.gradient(new, delta)
+                    break
                 t *= 0.5
             else:
                 stop = "flip_guard"
