@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["metric_sums", "metric_sums_gradient", "trial_sums",
+__all__ = ["metric_sums", "metric_sums_gradient", "trial_sums", "metric_gradient_kept",
            "flip_free_bound",
            "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "lbfgs_pair",
            "trial_step", "jacobians",
@@ -27,9 +27,11 @@ __all__ = ["metric_sums", "metric_sums_gradient", "trial_sums",
 
 
 @njit(cache=True, fastmath=False, inline="always")
-def _edge_sums(uv, edges, rest, mult, delta, max_strain):  # pragma: no cover
+def _edge_sums(uv, edges, rest, mult, delta, max_strain, kept, keep):  # pragma: no cover
     """The edge terms of :func:`metric_sums`: ``(ec, exact_ec, strain_barrier, feasible)``
-    (``feasible`` 0 at the first edge past the cap, the sums then partial)."""
+    (``feasible`` 0 at the first edge past the cap, the sums then partial); when ``keep``,
+    each edge's length and ``sqrt(dl^2 + eps^2)`` go to ``kept (k, 2)`` (the gradient's
+    pass takes them from there: :func:`metric_gradient_kept`)."""
     ec = 0.0
     xec = 0.0
     sbar = 0.0
@@ -39,9 +41,14 @@ def _edge_sums(uv, edges, rest, mult, delta, max_strain):  # pragma: no cover
         ex, ey = uv[ib, 0] - uv[ia, 0], uv[ib, 1] - uv[ia, 1]
         l0 = rest[e]
         w = mult[e]
-        dl = math.sqrt(ex * ex + ey * ey) - l0
+        length = math.sqrt(ex * ex + ey * ey)
+        dl = length - l0
         eps = delta * l0
-        ec += w * (math.sqrt(dl * dl + eps * eps) - eps)
+        root = math.sqrt(dl * dl + eps * eps)
+        if keep:
+            kept[e, 0] = length
+            kept[e, 1] = root
+        ec += w * (root - eps)
         xec += w * abs(dl)
         if max_strain > 0:
             margin = max_strain - abs(dl) / l0
@@ -55,17 +62,17 @@ def _edge_sums(uv, edges, rest, mult, delta, max_strain):  # pragma: no cover
 
 @njit(cache=True, fastmath=False, inline="always")
 def _face_terms(a, at, delta, barrier_ratio):  # pragma: no cover
-    """One face's ``(es, barrier)`` terms of :func:`metric_sums` at its signed area ``a > 0``
-    (rest area ``at``)."""
+    """One face's ``(es, barrier, root)`` terms of :func:`metric_sums` at its signed area
+    ``a > 0`` (rest area ``at``; ``root = sqrt(da^2 + eps^2)``, which the gradient takes)."""
     da = a - at
     eps = delta * at
-    es = math.sqrt(da * da + eps * eps) - eps
+    root = math.sqrt(da * da + eps * eps)
     bar = 0.0
     r = a / at
     if r < barrier_ratio:
         lg = math.log(r / barrier_ratio)
         bar = at * lg * lg
-    return es, bar
+    return root - eps, bar, root
 
 
 @njit(cache=True, fastmath=False)
@@ -81,7 +88,8 @@ def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
     es = 0.0
     bar = 0.0
     xes = 0.0
-    ec, xec, sbar, feasible = _edge_sums(uv, edges, rest, mult, delta, max_strain)
+    ec, xec, sbar, feasible = _edge_sums(uv, edges, rest, mult, delta, max_strain,
+                                         np.zeros((0, 2)), False)
     if feasible == 0.0:
         return es, ec, bar, xes, xec, sbar, 0.0
     for t in range(faces.shape[0]):
@@ -91,7 +99,7 @@ def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
         at = areas[t]
         xes += abs(abs(a) - at)
         if a > 0:
-            fe, fb = _face_terms(a, at, delta, barrier_ratio)
+            fe, fb, _ = _face_terms(a, at, delta, barrier_ratio)
             es += fe
             bar += fb  # (0.0 above the ratio: bar is never -0.0, so adding it is exact)
     return es, ec, bar, xes, xec, sbar, 1.0
@@ -99,12 +107,14 @@ def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
 
 @njit(cache=True, fastmath=False)
 def trial_sums(uv, d, t, faces, guarded, areas, edges, rest, mult, delta, barrier_ratio,
-               max_strain):  # pragma: no cover
+               max_strain, kept_edges, kept_faces):  # pragma: no cover
     """The trial step ``new = uv + t d`` (all (n, 2)), whether every guarded face of it is
     positive (as :func:`trial_step`) and, when so, :func:`metric_sums` at it, in one call:
     ``(new, positive, es, ec, barrier, exact_es, exact_ec, strain_barrier, feasible)``. The
     faces' sums come first, with the sign check (each sum is its own accumulator, so the
-    order of the two loops leaves every bit as :func:`metric_sums` has it)."""
+    order of the two loops leaves every bit as :func:`metric_sums` has it). The square
+    roots the gradient needs go to ``kept_edges (k, 2)`` and ``kept_faces (m,)``
+    (:func:`metric_gradient_kept`; complete when ``positive`` and ``feasible``)."""
     new = np.zeros_like(uv)
     for i in range(uv.shape[0]):
         new[i, 0] = uv[i, 0] + t * d[i, 0]
@@ -122,10 +132,12 @@ def trial_sums(uv, d, t, faces, guarded, areas, edges, rest, mult, delta, barrie
         at = areas[f]
         xes += abs(abs(a) - at)
         if a > 0:
-            fe, fb = _face_terms(a, at, delta, barrier_ratio)
+            fe, fb, root = _face_terms(a, at, delta, barrier_ratio)
+            kept_faces[f] = root
             es += fe
             bar += fb
-    ec, xec, sbar, feasible = _edge_sums(new, edges, rest, mult, delta, max_strain)
+    ec, xec, sbar, feasible = _edge_sums(new, edges, rest, mult, delta, max_strain,
+                                         kept_edges, True)
     return new, True, es, ec, bar, xes, xec, sbar, feasible
 
 
@@ -249,6 +261,62 @@ def metric_sums_gradient(uv, faces, areas, edges, rest, mult, params, sums,
         out[i, 0] = ka * g[i, 0, 0] + kc * g[i, 1, 0] + g[i, 2, 0]
         out[i, 1] = ka * g[i, 0, 1] + kc * g[i, 1, 1] + g[i, 2, 1]
     return es, ec, bar, xes, xec, sbar, 1.0, out
+
+
+@njit(cache=True, fastmath=False)
+def metric_gradient_kept(uv, faces, areas, edges, rest, mult, params, parts, kept_edges,
+                         kept_faces):  # pragma: no cover
+    """:func:`metric_sums_gradient` without its sums at the ``uv`` of the last complete
+    :func:`trial_sums`, whose square roots ``kept_edges, kept_faces`` it takes instead of
+    computing them again (the same values: the gradient is that kernel's to the bit)."""
+    barrier_ratio, max_strain = params[P_BARRIER], params[P_CAP]
+    wa, wl, wb, ws = params[P_WA], params[P_WL], params[P_WB], params[P_WS]
+    n = uv.shape[0]
+    g = parts
+    for i in range(n):
+        for p in range(3):
+            g[i, p, 0] = 0.0
+            g[i, p, 1] = 0.0
+    out = np.zeros((n, 2))
+    near_at = 0.1 * max_strain
+    tiny = 1e-300
+    for e in range(edges.shape[0]):
+        ia, ib = edges[e, 0], edges[e, 1]
+        ex, ey = uv[ib, 0] - uv[ia, 0], uv[ib, 1] - uv[ia, 1]
+        l0 = rest[e]
+        w = mult[e]
+        length = kept_edges[e, 0]
+        dl = length - l0
+        root = kept_edges[e, 1]
+        inv = w / max(length, tiny)
+        _edge_gradient(g, 1, wl * dl / root * inv, ia, ib, ex, ey)
+        if max_strain > 0:
+            margin = max_strain - abs(dl) / l0
+            if margin < near_at:
+                lm = math.log(margin / near_at)
+                sgn = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
+                _edge_gradient(g, 2, -ws * 2.0 * lm / margin * sgn * inv, ia, ib, ex, ey)
+    for t in range(faces.shape[0]):
+        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+        x0, y0 = uv[i0, 0], uv[i0, 1]
+        x1, y1 = uv[i1, 0], uv[i1, 1]
+        x2, y2 = uv[i2, 0], uv[i2, 1]
+        a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
+        at = areas[t]
+        if a > 0:
+            da = a - at
+            root = kept_faces[t]
+            _area_gradient(g, 0, wa * da / root, i0, i1, i2, x0, y0, x1, y1, x2, y2)
+            r = a / at
+            if r < barrier_ratio:
+                lg = math.log(r / barrier_ratio)
+                _area_gradient(g, 2, wb * 2.0 * at * lg / a, i0, i1, i2,
+                               x0, y0, x1, y1, x2, y2)
+    ka, kc = params[P_A], params[P_C]
+    for i in range(n):
+        out[i, 0] = ka * g[i, 0, 0] + kc * g[i, 1, 0] + g[i, 2, 0]
+        out[i, 1] = ka * g[i, 0, 1] + kc * g[i, 1, 1] + g[i, 2, 1]
+    return out
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -588,11 +656,14 @@ def warm() -> None:
     guarded = np.ones(1, dtype=np.bool_)
     edges = np.array([[0, 1], [1, 2], [0, 2]], dtype=np.int64)
     metric_sums(uv, faces, areas, edges, lengths[0], lengths[0], 1e-3, 0.2, 1.0)
+    kept_edges, kept_faces = np.ones((3, 2)), np.ones(1)
     trial_sums(uv, uv, 0.5, faces, guarded, areas, edges, lengths[0], lengths[0], 1e-3, 0.2,
-               1.0)
+               1.0, kept_edges, kept_faces)
     for sums in (True, False):
         metric_sums_gradient(uv, faces, areas, edges, lengths[0], lengths[0],
                              np.ones(P_PENALTY + 1), sums, np.zeros((3, 3, 2)))
+    metric_gradient_kept(uv, faces, areas, edges, lengths[0], lengths[0],
+                         np.ones(P_PENALTY + 1), np.zeros((3, 3, 2)), kept_edges, kept_faces)
     flip_free_bound(uv, uv, faces, guarded, 1.25)
     step_bound(uv, uv, faces, guarded, 1.25)
     all_positive(uv, faces, guarded)

@@ -153,6 +153,9 @@ class MetricRelease:
         self._weights: tuple[float, float] | None = None
         self._solver = None  # :meth:`_preconditioner`'s, made on first use
         self._parts: np.ndarray | None = None  # the gradient kernel's (n, 3, 2) scratch
+        self._kept: tuple | None = None  # :func:`.kernels.trial_sums`'s square roots
+        self._kept_at: np.ndarray | None = None  # the trial they are of
+        self._params_for: tuple | None = None  # (key, params) of :meth:`_params`
         self._kernels = _kernels()
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
@@ -208,12 +211,17 @@ class MetricRelease:
         value)``, ``value`` :meth:`evaluate`'s at ``new`` (without the gradient) when every
         ``guarded`` face of it is positive, else None; one compiled call
         (:func:`.kernels.trial_sums`)."""
+        if self._kept is None:
+            self._kept = (np.zeros((len(self.edges), 2)), np.zeros(len(self.faces)))
+        self._kept_at = None
         new, positive, *sums = self._kernels.trial_sums(
             uv, d, t, self.faces, guarded, self.areas, self.edges, self.edge_rest,
             self.edge_faces, delta, self.barrier_ratio,
-            -1.0 if self.max_strain is None else self.max_strain)
+            -1.0 if self.max_strain is None else self.max_strain, *self._kept)
         if not positive:
             return new, False, None
+        if sums[-1]:  # feasible: the square roots kept are all ``new``'s
+            self._kept_at = new
         return new, True, self._finish(new, sums)
 
     def _finish(self, uv: np.ndarray, sums) -> float:
@@ -252,6 +260,10 @@ class MetricRelease:
         """The ``(n, 2)`` gradient at ``uv``, which the last :meth:`evaluate` (feasible)
         was of: its penalty weights are reused (a line search evaluates its trials' values
         and only the accepted one's gradient)."""
+        if uv is self._kept_at:  # the last trial's: its square roots are kept
+            return self._further(uv, self._kernels.metric_gradient_kept(
+                uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces,
+                self._params(delta, False, *self._weights), self._scratch(), *self._kept))
         uv = np.ascontiguousarray(uv, dtype=np.float64)
         return self._further(uv, self._pass(uv, delta, False, *self._weights)[-1])
 
@@ -259,6 +271,24 @@ class MetricRelease:
         """:func:`.kernels.metric_sums_gradient` at ``uv`` (its sums when ``sums``; the
         gradient's E_S and E_C parts weighted ``a`` and ``c``, plus the penalties' when
         ``sums`` and :attr:`bounds` are set)."""
+        return self._kernels.metric_sums_gradient(
+            uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces,
+            self._params(delta, sums, a, c), sums, self._scratch())
+
+    def _scratch(self) -> np.ndarray:
+        """The gradient kernels' (n, 3, 2) scratch, made on first use."""
+        if self._parts is None:
+            self._parts = np.zeros((self.n, 3, 2))
+        return self._parts
+
+    def _params(self, delta: float, sums: bool, a: float, c: float) -> np.ndarray:
+        """The gradient kernels' ``params`` (:data:`.kernels.P_DELTA` and on): the last
+        one is kept and returned again while nothing in it changes."""
+        bounds = self.bounds if sums else None
+        key = (delta, self.barrier_ratio, self.max_strain, a, c, bounds,
+               self.total_area, self.total_length)
+        if self._params_for is not None and self._params_for[0] == key:
+            return self._params_for[1]
         k = self._kernels
         params = np.zeros(k.P_PENALTY + 1)
         params[k.P_DELTA] = delta
@@ -267,16 +297,12 @@ class MetricRelease:
         params[k.P_WA] = params[k.P_WB] = 1.0 / self.total_area
         params[k.P_WL] = params[k.P_WS] = 1.0 / self.total_length
         params[k.P_A], params[k.P_C] = a, c
-        bounded = sums and self.bounds is not None
-        params[k.P_BOUNDED] = 1.0 if bounded else 0.0
-        params[k.P_BS], params[k.P_BC] = self.bounds if bounded else (1.0, 1.0)
+        params[k.P_BOUNDED] = 0.0 if bounds is None else 1.0
+        params[k.P_BS], params[k.P_BC] = (1.0, 1.0) if bounds is None else bounds
         params[k.P_AREA], params[k.P_LENGTH] = self.total_area, self.total_length
         params[k.P_PENALTY] = PENALTY
-        if self._parts is None:
-            self._parts = np.zeros((self.n, 3, 2))
-        return k.metric_sums_gradient(uv, self.faces, self.areas, self.edges,
-                                      self.edge_rest, self.edge_faces, params, sums,
-                                      self._parts)
+        self._params_for = (key, params)
+        return params
 
     def _further(self, uv: np.ndarray, grad: np.ndarray) -> np.ndarray:
         """``grad`` (the kernels' (n, 2) gradient) plus the scaffold's and the further

@@ -11,6 +11,7 @@ from flatten_core import FlattenOptions, Mesh, flatten, shapes
 from flatten_core.mesh.io import load_mesh
 from flatten_core.metrics import measure, signed_areas
 from flatten_core.release.budget import Budget
+from flatten_core.release.flip_guard import signed_double_areas
 from flatten_core.release.metric import STRAIN_CAP_SLACK, MetricRelease, polish, strain_cap
 from tests.conftest import DATA
 
@@ -90,6 +91,40 @@ def test_fused_evaluation_is_the_separate_one_to_the_bit(max_strain, bounded):
         far = 10.0 * uv
         assert fused.evaluate_fused(far, 1e-2) == (np.inf, None)
         assert separate.evaluate(far, 1e-2) == (np.inf, None)
+
+
+@pytest.mark.parametrize("bounded", [False, True])
+@pytest.mark.parametrize("max_strain", [None, 2.0])
+def test_trial_and_its_gradient_are_the_evaluations_to_the_bit(max_strain, bounded):
+    """The line search's compiled trial (step, sign check and value in one call) and the
+    gradient from its kept square roots give exactly :meth:`evaluate`'s value and gradient
+    at ``uv + t d``; a step that inverts a guarded face is refused, and the gradient of a
+    point that is not the last trial's is computed afresh (still the same)."""
+    mesh, uv = _start(*shapes.sphere_cap(n=10))
+    rng = np.random.default_rng(5)
+    guarded = signed_double_areas(uv, mesh.faces) > 0
+    fast, separate = (MetricRelease(mesh.vertices, mesh.faces, max_strain=max_strain)
+                      for _ in range(2))
+    for obj in (fast, separate):
+        obj.terms = (_Pull(uv),)
+        if bounded:
+            obj.evaluate(uv, 1e-2, gradient=False)
+            obj.bounds = tuple(1.0001 * x for x in obj.smoothed)
+    for _ in range(4):
+        d = 1e-3 * rng.normal(size=uv.shape)
+        new, positive, value = fast.trial(uv, d, 0.5, guarded, 1e-2)
+        assert positive
+        assert np.array_equal(new, uv + 0.5 * d)
+        expected, expected_grad = separate.evaluate(new, 1e-2)
+        assert value == expected
+        assert fast.exact == separate.exact
+        assert np.array_equal(fast.gradient(new, 1e-2), expected_grad)
+        assert np.array_equal(fast.gradient(new.copy(), 1e-2), expected_grad)
+    flip = np.zeros_like(uv)
+    f = int(np.flatnonzero(guarded)[0])
+    a, b = mesh.faces[f, :2]
+    flip[a], flip[b] = uv[b] - uv[a], uv[a] - uv[b]  # swaps two corners: inverts face f
+    assert fast.trial(uv, flip, 1.0, guarded, 1e-2)[1] is False
 
 
 def test_metric_exact_errors_are_the_papers():
