@@ -26,6 +26,29 @@ __all__ = ["metric_sums", "metric_sums_gradient", "trial_sums", "metric_gradient
            "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "warm"]
 
 
+#: Below this a rest length or area is not taken as normal: :func:`_far` and :func:`_clear`'s
+#: tests multiply by it, and a product in the subnormal range has no relative accuracy.
+_NORMAL = 1e-290
+#: The relative slack of those tests: far beyond a division's rounding (1 ulp, 1e-16).
+_SLACK = 1e-9
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _far(max_strain, near_at):  # pragma: no cover
+    """A strain below which an edge is surely clear of its barrier: ``|dl| < far l0`` (with
+    ``l0`` normal) gives ``max_strain - |dl| / l0 >= near_at`` after rounding, so the
+    kernels skip the division that would only say so (every bit as with it)."""
+    return (max_strain - near_at) * (1.0 - _SLACK)
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _clear(barrier_ratio):  # pragma: no cover
+    """An area ratio above which a face is surely clear of the barrier: ``a > clear at``
+    (with ``at`` normal) gives ``a / at >= barrier_ratio`` after rounding (as
+    :func:`_far`)."""
+    return barrier_ratio * (1.0 + _SLACK)
+
+
 @njit(cache=True, fastmath=False, inline="always")
 def _edge_sums(uv, edges, rest, mult, delta, max_strain, kept, keep):  # pragma: no cover
     """The edge terms of :func:`metric_sums`: ``(ec, exact_ec, strain_barrier, feasible)``
@@ -36,6 +59,7 @@ def _edge_sums(uv, edges, rest, mult, delta, max_strain, kept, keep):  # pragma:
     xec = 0.0
     sbar = 0.0
     near_at = 0.1 * max_strain
+    far = _far(max_strain, near_at)
     for e in range(edges.shape[0]):
         ia, ib = edges[e, 0], edges[e, 1]
         ex, ey = uv[ib, 0] - uv[ia, 0], uv[ib, 1] - uv[ia, 1]
@@ -50,7 +74,7 @@ def _edge_sums(uv, edges, rest, mult, delta, max_strain, kept, keep):  # pragma:
             kept[e, 1] = root
         ec += w * (root - eps)
         xec += w * abs(dl)
-        if max_strain > 0:
+        if max_strain > 0 and not (abs(dl) < far * l0 and l0 > _NORMAL):
             margin = max_strain - abs(dl) / l0
             if margin <= 0:  # infeasible: the partial sums are for no use
                 return ec, xec, sbar, 0.0
@@ -61,14 +85,15 @@ def _edge_sums(uv, edges, rest, mult, delta, max_strain, kept, keep):  # pragma:
 
 
 @njit(cache=True, fastmath=False, inline="always")
-def _face_terms(a, at, delta, barrier_ratio):  # pragma: no cover
+def _face_terms(a, at, delta, barrier_ratio, clear):  # pragma: no cover
     """One face's ``(es, barrier, root)`` terms of :func:`metric_sums` at its signed area
-    ``a > 0`` (rest area ``at``; ``root = sqrt(da^2 + eps^2)``, which the gradient takes)."""
+    ``a > 0`` (rest area ``at``; ``root = sqrt(da^2 + eps^2)``, which the gradient takes;
+    ``clear``: :func:`_clear` of ``barrier_ratio``)."""
     da = a - at
     eps = delta * at
     root = math.sqrt(da * da + eps * eps)
     bar = 0.0
-    r = a / at
+    r = a / at if not (a > at * clear and at > _NORMAL) else barrier_ratio
     if r < barrier_ratio:
         lg = math.log(r / barrier_ratio)
         bar = at * lg * lg
@@ -85,6 +110,7 @@ def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
     each triangle's three edges: an inner edge twice). ``max_strain <= 0`` means no strain
     cap; ``feasible`` is 0 when an edge is past the cap (the sums then stop there).
     """
+    clear = _clear(barrier_ratio)
     es = 0.0
     bar = 0.0
     xes = 0.0
@@ -99,7 +125,7 @@ def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
         at = areas[t]
         xes += abs(abs(a) - at)
         if a > 0:
-            fe, fb, _ = _face_terms(a, at, delta, barrier_ratio)
+            fe, fb, _ = _face_terms(a, at, delta, barrier_ratio, clear)
             es += fe
             bar += fb  # (0.0 above the ratio: bar is never -0.0, so adding it is exact)
     return es, ec, bar, xes, xec, sbar, 1.0
@@ -115,6 +141,7 @@ def trial_sums(uv, d, t, faces, guarded, areas, edges, rest, mult, delta, barrie
     order of the two loops leaves every bit as :func:`metric_sums` has it). The square
     roots the gradient needs go to ``kept_edges (k, 2)`` and ``kept_faces (m,)``
     (:func:`metric_gradient_kept`; complete when ``positive`` and ``feasible``)."""
+    clear = _clear(barrier_ratio)
     new = np.zeros_like(uv)
     for i in range(uv.shape[0]):
         new[i, 0] = uv[i, 0] + t * d[i, 0]
@@ -132,7 +159,7 @@ def trial_sums(uv, d, t, faces, guarded, areas, edges, rest, mult, delta, barrie
         at = areas[f]
         xes += abs(abs(a) - at)
         if a > 0:
-            fe, fb, root = _face_terms(a, at, delta, barrier_ratio)
+            fe, fb, root = _face_terms(a, at, delta, barrier_ratio, clear)
             kept_faces[f] = root
             es += fe
             bar += fb
@@ -185,6 +212,7 @@ def metric_sums_gradient(uv, faces, areas, edges, rest, mult, params, sums,
     partial and the gradient 0, for no use)."""
     delta, barrier_ratio, max_strain = params[P_DELTA], params[P_BARRIER], params[P_CAP]
     wa, wl, wb, ws = params[P_WA], params[P_WL], params[P_WB], params[P_WS]
+    clear = _clear(barrier_ratio)
     n = uv.shape[0]
     g = parts
     for i in range(n):
@@ -199,6 +227,7 @@ def metric_sums_gradient(uv, faces, areas, edges, rest, mult, params, sums,
     xec = 0.0
     sbar = 0.0
     near_at = 0.1 * max_strain
+    far = _far(max_strain, near_at)
     tiny = 1e-300
     for e in range(edges.shape[0]):
         ia, ib = edges[e, 0], edges[e, 1]
@@ -214,7 +243,7 @@ def metric_sums_gradient(uv, faces, areas, edges, rest, mult, params, sums,
             ec += w * (root - eps)
             xec += w * abs(dl)
         _edge_gradient(g, 1, wl * dl / root * inv, ia, ib, ex, ey)
-        if max_strain > 0:
+        if max_strain > 0 and not (abs(dl) < far * l0 and l0 > _NORMAL):
             margin = max_strain - abs(dl) / l0
             if margin <= 0:
                 return es, ec, bar, xes, xec, sbar, 0.0, out
@@ -240,7 +269,7 @@ def metric_sums_gradient(uv, faces, areas, edges, rest, mult, params, sums,
             if sums:
                 es += root - eps
             _area_gradient(g, 0, wa * da / root, i0, i1, i2, x0, y0, x1, y1, x2, y2)
-            r = a / at
+            r = a / at if not (a > at * clear and at > _NORMAL) else barrier_ratio
             if r < barrier_ratio:
                 lg = math.log(r / barrier_ratio)
                 if sums:
@@ -271,6 +300,7 @@ def metric_gradient_kept(uv, faces, areas, edges, rest, mult, params, parts, kep
     computing them again (the same values: the gradient is that kernel's to the bit)."""
     barrier_ratio, max_strain = params[P_BARRIER], params[P_CAP]
     wa, wl, wb, ws = params[P_WA], params[P_WL], params[P_WB], params[P_WS]
+    clear = _clear(barrier_ratio)
     n = uv.shape[0]
     g = parts
     for i in range(n):
@@ -279,6 +309,7 @@ def metric_gradient_kept(uv, faces, areas, edges, rest, mult, params, parts, kep
             g[i, p, 1] = 0.0
     out = np.zeros((n, 2))
     near_at = 0.1 * max_strain
+    far = _far(max_strain, near_at)
     tiny = 1e-300
     for e in range(edges.shape[0]):
         ia, ib = edges[e, 0], edges[e, 1]
@@ -290,7 +321,7 @@ def metric_gradient_kept(uv, faces, areas, edges, rest, mult, params, parts, kep
         root = kept_edges[e, 1]
         inv = w / max(length, tiny)
         _edge_gradient(g, 1, wl * dl / root * inv, ia, ib, ex, ey)
-        if max_strain > 0:
+        if max_strain > 0 and not (abs(dl) < far * l0 and l0 > _NORMAL):
             margin = max_strain - abs(dl) / l0
             if margin < near_at:
                 lm = math.log(margin / near_at)
@@ -307,7 +338,7 @@ def metric_gradient_kept(uv, faces, areas, edges, rest, mult, params, parts, kep
             da = a - at
             root = kept_faces[t]
             _area_gradient(g, 0, wa * da / root, i0, i1, i2, x0, y0, x1, y1, x2, y2)
-            r = a / at
+            r = a / at if not (a > at * clear and at > _NORMAL) else barrier_ratio
             if r < barrier_ratio:
                 lg = math.log(r / barrier_ratio)
                 _area_gradient(g, 2, wb * 2.0 * at * lg / a, i0, i1, i2,
