@@ -31,6 +31,8 @@ __all__ = ["metric_sums", "metric_sums_gradient", "trial_sums", "metric_gradient
 _NORMAL = 1e-290
 #: The relative slack of those tests: far beyond a division's rounding (1 ulp, 1e-16).
 _SLACK = 1e-9
+#: The floor of an edge's length in its gradient's ``1 / length``.
+_TINY = 1e-300
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -50,11 +52,9 @@ def _clear(barrier_ratio):  # pragma: no cover
 
 
 @njit(cache=True, fastmath=False, inline="always")
-def _edge_sums(uv, edges, rest, mult, delta, max_strain, kept, keep):  # pragma: no cover
+def _edge_sums(uv, edges, rest, mult, delta, max_strain):  # pragma: no cover
     """The edge terms of :func:`metric_sums`: ``(ec, exact_ec, strain_barrier, feasible)``
-    (``feasible`` 0 at the first edge past the cap, the sums then partial); when ``keep``,
-    each edge's length and ``sqrt(dl^2 + eps^2)`` go to ``kept (k, 2)`` (the gradient's
-    pass takes them from there: :func:`metric_gradient_kept`)."""
+    (``feasible`` 0 at the first edge past the cap, the sums then partial)."""
     ec = 0.0
     xec = 0.0
     sbar = 0.0
@@ -65,14 +65,9 @@ def _edge_sums(uv, edges, rest, mult, delta, max_strain, kept, keep):  # pragma:
         ex, ey = uv[ib, 0] - uv[ia, 0], uv[ib, 1] - uv[ia, 1]
         l0 = rest[e]
         w = mult[e]
-        length = math.sqrt(ex * ex + ey * ey)
-        dl = length - l0
+        dl = math.sqrt(ex * ex + ey * ey) - l0
         eps = delta * l0
-        root = math.sqrt(dl * dl + eps * eps)
-        if keep:
-            kept[e, 0] = length
-            kept[e, 1] = root
-        ec += w * (root - eps)
+        ec += w * (math.sqrt(dl * dl + eps * eps) - eps)
         xec += w * abs(dl)
         if max_strain > 0 and not (abs(dl) < far * l0 and l0 > _NORMAL):
             margin = max_strain - abs(dl) / l0
@@ -82,22 +77,6 @@ def _edge_sums(uv, edges, rest, mult, delta, max_strain, kept, keep):  # pragma:
                 lm = math.log(margin / near_at)
                 sbar += w * l0 * lm * lm
     return ec, xec, sbar, 1.0
-
-
-@njit(cache=True, fastmath=False, inline="always")
-def _face_terms(a, at, delta, barrier_ratio, clear):  # pragma: no cover
-    """One face's ``(es, barrier, root)`` terms of :func:`metric_sums` at its signed area
-    ``a > 0`` (rest area ``at``; ``root = sqrt(da^2 + eps^2)``, which the gradient takes;
-    ``clear``: :func:`_clear` of ``barrier_ratio``)."""
-    da = a - at
-    eps = delta * at
-    root = math.sqrt(da * da + eps * eps)
-    bar = 0.0
-    r = a / at if not (a > at * clear and at > _NORMAL) else barrier_ratio
-    if r < barrier_ratio:
-        lg = math.log(r / barrier_ratio)
-        bar = at * lg * lg
-    return root - eps, bar, root
 
 
 @njit(cache=True, fastmath=False)
@@ -110,12 +89,11 @@ def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
     each triangle's three edges: an inner edge twice). ``max_strain <= 0`` means no strain
     cap; ``feasible`` is 0 when an edge is past the cap (the sums then stop there).
     """
-    clear = _clear(barrier_ratio)
     es = 0.0
     bar = 0.0
     xes = 0.0
-    ec, xec, sbar, feasible = _edge_sums(uv, edges, rest, mult, delta, max_strain,
-                                         np.zeros((0, 2)), False)
+    clear = _clear(barrier_ratio)
+    ec, xec, sbar, feasible = _edge_sums(uv, edges, rest, mult, delta, max_strain)
     if feasible == 0.0:
         return es, ec, bar, xes, xec, sbar, 0.0
     for t in range(faces.shape[0]):
@@ -125,229 +103,294 @@ def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
         at = areas[t]
         xes += abs(abs(a) - at)
         if a > 0:
-            fe, fb, _ = _face_terms(a, at, delta, barrier_ratio, clear)
-            es += fe
-            bar += fb  # (0.0 above the ratio: bar is never -0.0, so adding it is exact)
+            da = a - at
+            eps = delta * at
+            es += math.sqrt(da * da + eps * eps) - eps
+            if not (a > at * clear and at > _NORMAL):
+                r = a / at
+                if r < barrier_ratio:
+                    lg = math.log(r / barrier_ratio)
+                    bar += at * lg * lg
     return es, ec, bar, xes, xec, sbar, 1.0
+
+
+# The polish's own passes split each loop in three: a gather over the edges or faces
+# into contiguous (k,) or (m,) arrays, the square roots and quotients elementwise over
+# them (a loop LLVM vectorises, exactly: IEEE sqrt and division lane by lane), and the
+# sums and the gradient's scatter in the order of the elements (the order every bit of a
+# sum depends on). Their results are those of the single loops above, to the bit.
+
+
+@njit(cache=True, fastmath=False)
+def _edge_math(elen, rest, delta, eroot):  # pragma: no cover
+    """Elementwise: ``elen`` (squared lengths in, lengths out) and ``eroot = sqrt(dl^2 +
+    eps^2)``, ``dl`` the length minus ``rest``, ``eps = delta rest``."""
+    for e in range(elen.shape[0]):
+        l0 = rest[e]
+        length = math.sqrt(elen[e])
+        dl = length - l0
+        eps = delta * l0
+        elen[e] = length
+        eroot[e] = math.sqrt(dl * dl + eps * eps)
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _edge_roots(uv, edges, rest, delta, elen, eroot):  # pragma: no cover
+    """Each edge's length ``elen (k,)`` and ``eroot (k,)`` (:func:`_edge_math`) at ``uv``."""
+    for e in range(edges.shape[0]):
+        ia, ib = edges[e, 0], edges[e, 1]
+        ex, ey = uv[ib, 0] - uv[ia, 0], uv[ib, 1] - uv[ia, 1]
+        elen[e] = ex * ex + ey * ey
+    _edge_math(elen, rest, delta, eroot)
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _edge_reduce(elen, eroot, rest, mult, delta, max_strain):  # pragma: no cover
+    """:func:`_edge_sums` from the edges' kept lengths and roots."""
+    ec = 0.0
+    xec = 0.0
+    sbar = 0.0
+    near_at = 0.1 * max_strain
+    far = _far(max_strain, near_at)
+    for e in range(elen.shape[0]):
+        l0 = rest[e]
+        w = mult[e]
+        dl = elen[e] - l0
+        eps = delta * l0
+        ec += w * (eroot[e] - eps)
+        xec += w * abs(dl)
+        if max_strain > 0 and not (abs(dl) < far * l0 and l0 > _NORMAL):
+            margin = max_strain - abs(dl) / l0
+            if margin <= 0:  # infeasible: the partial sums are for no use
+                return ec, xec, sbar, 0.0
+            if margin < near_at:
+                lm = math.log(margin / near_at)
+                sbar += w * l0 * lm * lm
+    return ec, xec, sbar, 1.0
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _face_areas(uv, faces, guarded, farea, check):  # pragma: no cover
+    """Each face's signed area ``farea (m,)`` at ``uv``; with ``check``, False (``farea``
+    then partial) as soon as a ``guarded`` face is not positive (:func:`all_positive`)."""
+    for f in range(faces.shape[0]):
+        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        x0, y0 = uv[i0, 0], uv[i0, 1]
+        c = (uv[i1, 0] - x0) * (uv[i2, 1] - y0) - (uv[i1, 1] - y0) * (uv[i2, 0] - x0)
+        if check and c <= 0 and guarded[f]:
+            return False
+        farea[f] = 0.5 * c
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def _face_math(farea, areas, delta, froot):  # pragma: no cover
+    """Elementwise: ``froot = sqrt(da^2 + eps^2)``, ``da = farea - areas``, ``eps = delta
+    areas`` (for every face: the sums take the positive ones')."""
+    for f in range(farea.shape[0]):
+        at = areas[f]
+        da = farea[f] - at
+        eps = delta * at
+        froot[f] = math.sqrt(da * da + eps * eps)
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _face_reduce(farea, froot, areas, delta, barrier_ratio):  # pragma: no cover
+    """The face sums of :func:`metric_sums`, ``(es, barrier, exact_es)``, from the kept
+    areas and roots."""
+    es = 0.0
+    bar = 0.0
+    xes = 0.0
+    clear = _clear(barrier_ratio)
+    for f in range(farea.shape[0]):
+        a = farea[f]
+        at = areas[f]
+        xes += abs(abs(a) - at)
+        if a > 0:
+            es += froot[f] - delta * at
+            if not (a > at * clear and at > _NORMAL):
+                r = a / at
+                if r < barrier_ratio:
+                    lg = math.log(r / barrier_ratio)
+                    bar += at * lg * lg
+    return es, bar, xes
 
 
 @njit(cache=True, fastmath=False)
 def trial_sums(uv, d, t, faces, guarded, areas, edges, rest, mult, delta, barrier_ratio,
-               max_strain, kept_edges, kept_faces):  # pragma: no cover
+               max_strain, elen, eroot, farea, froot):  # pragma: no cover
     """The trial step ``new = uv + t d`` (all (n, 2)), whether every guarded face of it is
     positive (as :func:`trial_step`) and, when so, :func:`metric_sums` at it, in one call:
-    ``(new, positive, es, ec, barrier, exact_es, exact_ec, strain_barrier, feasible)``. The
-    faces' sums come first, with the sign check (each sum is its own accumulator, so the
-    order of the two loops leaves every bit as :func:`metric_sums` has it). The square
-    roots the gradient needs go to ``kept_edges (k, 2)`` and ``kept_faces (m,)``
-    (:func:`metric_gradient_kept`; complete when ``positive`` and ``feasible``)."""
-    clear = _clear(barrier_ratio)
+    ``(new, positive, es, ec, barrier, exact_es, exact_ec, strain_barrier, feasible)``.
+    The faces come first, with the sign check (each sum is its own accumulator, so the
+    order of the two loops leaves every bit as :func:`metric_sums` has it). The edges'
+    lengths and roots ``elen, eroot (k,)`` and the faces' signed areas and roots ``farea,
+    froot (m,)`` stay for the gradient (:func:`metric_gradient_kept`; complete when
+    ``positive`` and ``feasible``)."""
     new = np.zeros_like(uv)
     for i in range(uv.shape[0]):
         new[i, 0] = uv[i, 0] + t * d[i, 0]
         new[i, 1] = uv[i, 1] + t * d[i, 1]
-    es = 0.0
-    bar = 0.0
-    xes = 0.0
-    for f in range(faces.shape[0]):
-        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
-        x0, y0 = new[i0, 0], new[i0, 1]
-        c = (new[i1, 0] - x0) * (new[i2, 1] - y0) - (new[i1, 1] - y0) * (new[i2, 0] - x0)
-        if c <= 0 and guarded[f]:
-            return new, False, es, 0.0, bar, xes, 0.0, 0.0, 0.0
-        a = 0.5 * c
-        at = areas[f]
-        xes += abs(abs(a) - at)
-        if a > 0:
-            fe, fb, root = _face_terms(a, at, delta, barrier_ratio, clear)
-            kept_faces[f] = root
-            es += fe
-            bar += fb
-    ec, xec, sbar, feasible = _edge_sums(new, edges, rest, mult, delta, max_strain,
-                                         kept_edges, True)
+    if not _face_areas(new, faces, guarded, farea, True):
+        return new, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    _face_math(farea, areas, delta, froot)
+    es, bar, xes = _face_reduce(farea, froot, areas, delta, barrier_ratio)
+    _edge_roots(new, edges, rest, delta, elen, eroot)
+    ec, xec, sbar, feasible = _edge_reduce(elen, eroot, rest, mult, delta, max_strain)
+    if feasible == 0.0:  # the partial sums as metric_sums leaves them (edges first)
+        return new, True, 0.0, ec, 0.0, 0.0, xec, sbar, 0.0
     return new, True, es, ec, bar, xes, xec, sbar, feasible
 
 
 @njit(cache=True, fastmath=False, inline="always")
 def _area_gradient(g, part, ga, i0, i1, i2, x0, y0, x1, y1, x2, y2):  # pragma: no cover
-    """``g[:, part] += ga * d area / d uv`` (d area / d corner i = 0.5 perp(p[i+2] -
+    """``g[part] += ga * d area / d uv`` (d area / d corner i = 0.5 perp(p[i+2] -
     p[i+1]))."""
-    g[i0, part, 0] += -0.5 * ga * (y2 - y1)
-    g[i0, part, 1] += 0.5 * ga * (x2 - x1)
-    g[i1, part, 0] += -0.5 * ga * (y0 - y2)
-    g[i1, part, 1] += 0.5 * ga * (x0 - x2)
-    g[i2, part, 0] += -0.5 * ga * (y1 - y0)
-    g[i2, part, 1] += 0.5 * ga * (x1 - x0)
+    g[part, i0, 0] += -0.5 * ga * (y2 - y1)
+    g[part, i0, 1] += 0.5 * ga * (x2 - x1)
+    g[part, i1, 0] += -0.5 * ga * (y0 - y2)
+    g[part, i1, 1] += 0.5 * ga * (x0 - x2)
+    g[part, i2, 0] += -0.5 * ga * (y1 - y0)
+    g[part, i2, 1] += 0.5 * ga * (x1 - x0)
 
 
 @njit(cache=True, fastmath=False, inline="always")
 def _edge_gradient(g, part, c, ia, ib, ex, ey):  # pragma: no cover
-    """``g[:, part] += c * (e at ib, -e at ia)``: ``c`` times the gradient of the length of
+    """``g[part] += c * (e at ib, -e at ia)``: ``c`` times the gradient of the length of
     the edge ``e = uv[ib] - uv[ia]``, times its length."""
-    g[ib, part, 0] += c * ex
-    g[ib, part, 1] += c * ey
-    g[ia, part, 0] -= c * ex
-    g[ia, part, 1] -= c * ey
+    g[part, ib, 0] += c * ex
+    g[part, ib, 1] += c * ey
+    g[part, ia, 0] -= c * ex
+    g[part, ia, 1] -= c * ey
 
 
-#: The slots of :func:`metric_sums_gradient`'s ``params``: delta, barrier_ratio,
-#: max_strain, the parts' weights wa, wl, wb, ws, the combination's weights on the E_S and
-#: E_C parts, whether the penalties act (1.0 or 0.0), their bounds b_S, b_C, the totals of
-#: area and length and the penalty's weight.
+#: The slots of the gradient kernels' ``params``: delta, barrier_ratio, max_strain, the
+#: parts' weights wa, wl, wb, ws, the combination's weights on the E_S and E_C parts,
+#: whether the penalties act (1.0 or 0.0), their bounds b_S, b_C, the totals of area and
+#: length and the penalty's weight.
 (P_DELTA, P_BARRIER, P_CAP, P_WA, P_WL, P_WB, P_WS, P_A, P_C, P_BOUNDED, P_BS, P_BC,
  P_AREA, P_LENGTH, P_PENALTY) = range(15)
 
 
-@njit(cache=True, fastmath=False)
-def metric_sums_gradient(uv, faces, areas, edges, rest, mult, params, sums,
-                         parts):  # pragma: no cover
-    """The sums of :func:`metric_sums` (when ``sums``; bit-identical to its) and the (n, 2)
-    gradient at ``uv``: ``a`` times that of ``wa * es_sum``, plus ``c`` times that of
-    ``wl * ec_sum``, plus that of ``wb * barrier_sum + ws * strain_barrier_sum``. The three
-    parts are summed apart in ``parts`` ((n, 3, 2) scratch, zeroed here) and combined at the
-    end, since the penalties' weights on the first two are known only once the sums are:
-    ``a, c`` are ``params``' (see ``P_*``), plus, when ``sums`` and the penalties act,
-    ``2 penalty max(0, E / total - b) / b`` of each (as :meth:`.metric.MetricRelease._finish`
-    takes them). Stops at the first edge past the cap (``feasible`` 0: the sums are then
-    partial and the gradient 0, for no use)."""
-    delta, barrier_ratio, max_strain = params[P_DELTA], params[P_BARRIER], params[P_CAP]
-    wa, wl, wb, ws = params[P_WA], params[P_WL], params[P_WB], params[P_WS]
-    clear = _clear(barrier_ratio)
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _coefficients(elen, eroot, rest, mult, wl, ecoef, farea, froot, areas, wa,
+                  fcoef):  # pragma: no cover
+    """Elementwise: each edge's ``wl dl / root * (w / length)`` and each face's ``wa da /
+    root``, the factors of their E_C and E_S gradients (a face's only used when positive;
+    the numpy error model lets a zero root give inf for no use instead of raising, so the
+    loop has no branch and vectorises)."""
+    for e in range(elen.shape[0]):
+        length = elen[e]
+        inv = mult[e] / max(length, _TINY)
+        ecoef[e] = wl * (length - rest[e]) / eroot[e] * inv
+    for f in range(farea.shape[0]):
+        fcoef[f] = wa * (farea[f] - areas[f]) / froot[f]
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _gradient(uv, faces, areas, edges, rest, mult, params, g, elen, farea, ecoef, fcoef,
+              ka, kc):  # pragma: no cover
+    """The (n, 2) gradient from the kept lengths, areas and factors: the three parts
+    summed apart in ``g`` ((3, n, 2) scratch, zeroed here) in the elements' order, then
+    ``ka`` part 0 + ``kc`` part 1 + part 2."""
+    barrier_ratio, max_strain = params[P_BARRIER], params[P_CAP]
+    wb, ws = params[P_WB], params[P_WS]
     n = uv.shape[0]
-    g = parts
     for i in range(n):
         for p in range(3):
-            g[i, p, 0] = 0.0
-            g[i, p, 1] = 0.0
-    out = np.zeros((n, 2))
-    es = 0.0
-    ec = 0.0
-    bar = 0.0
-    xes = 0.0
-    xec = 0.0
-    sbar = 0.0
+            g[p, i, 0] = 0.0
+            g[p, i, 1] = 0.0
     near_at = 0.1 * max_strain
     far = _far(max_strain, near_at)
-    tiny = 1e-300
     for e in range(edges.shape[0]):
         ia, ib = edges[e, 0], edges[e, 1]
         ex, ey = uv[ib, 0] - uv[ia, 0], uv[ib, 1] - uv[ia, 1]
-        l0 = rest[e]
-        w = mult[e]
-        length = math.sqrt(ex * ex + ey * ey)
-        dl = length - l0
-        eps = delta * l0
-        root = math.sqrt(dl * dl + eps * eps)
-        inv = w / max(length, tiny)
-        if sums:
-            ec += w * (root - eps)
-            xec += w * abs(dl)
-        _edge_gradient(g, 1, wl * dl / root * inv, ia, ib, ex, ey)
-        if max_strain > 0 and not (abs(dl) < far * l0 and l0 > _NORMAL):
-            margin = max_strain - abs(dl) / l0
-            if margin <= 0:
-                return es, ec, bar, xes, xec, sbar, 0.0, out
-            if margin < near_at:
-                lm = math.log(margin / near_at)
-                if sums:
-                    sbar += w * l0 * lm * lm
-                sgn = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
-                _edge_gradient(g, 2, -ws * 2.0 * lm / margin * sgn * inv, ia, ib, ex, ey)
+        _edge_gradient(g, 1, ecoef[e], ia, ib, ex, ey)
+        if max_strain > 0:
+            l0 = rest[e]
+            dl = elen[e] - l0
+            if not (abs(dl) < far * l0 and l0 > _NORMAL):
+                margin = max_strain - abs(dl) / l0
+                if margin < near_at:
+                    lm = math.log(margin / near_at)
+                    sgn = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
+                    inv = mult[e] / max(elen[e], _TINY)
+                    _edge_gradient(g, 2, -ws * 2.0 * lm / margin * sgn * inv, ia, ib,
+                                   ex, ey)
+    clear = _clear(barrier_ratio)
     for t in range(faces.shape[0]):
-        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
-        x0, y0 = uv[i0, 0], uv[i0, 1]
-        x1, y1 = uv[i1, 0], uv[i1, 1]
-        x2, y2 = uv[i2, 0], uv[i2, 1]
-        a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
-        at = areas[t]
-        if sums:
-            xes += abs(abs(a) - at)
+        a = farea[t]
         if a > 0:
-            da = a - at
-            eps = delta * at
-            root = math.sqrt(da * da + eps * eps)
-            if sums:
-                es += root - eps
-            _area_gradient(g, 0, wa * da / root, i0, i1, i2, x0, y0, x1, y1, x2, y2)
-            r = a / at if not (a > at * clear and at > _NORMAL) else barrier_ratio
-            if r < barrier_ratio:
-                lg = math.log(r / barrier_ratio)
-                if sums:
-                    bar += at * lg * lg
-                _area_gradient(g, 2, wb * 2.0 * at * lg / a, i0, i1, i2,
-                               x0, y0, x1, y1, x2, y2)
-    ka, kc = params[P_A], params[P_C]
-    if sums and params[P_BOUNDED] != 0.0:
-        penalty = params[P_PENALTY]
-        bs, bc = params[P_BS], params[P_BC]
-        over = es / params[P_AREA] - bs
-        over = (over if over > 0.0 else 0.0) / bs
-        ka += 2.0 * penalty * over
-        over = ec / params[P_LENGTH] - bc
-        over = (over if over > 0.0 else 0.0) / bc
-        kc += 2.0 * penalty * over
+            i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
+            x0, y0 = uv[i0, 0], uv[i0, 1]
+            x1, y1 = uv[i1, 0], uv[i1, 1]
+            x2, y2 = uv[i2, 0], uv[i2, 1]
+            _area_gradient(g, 0, fcoef[t], i0, i1, i2, x0, y0, x1, y1, x2, y2)
+            at = areas[t]
+            if not (a > at * clear and at > _NORMAL):
+                r = a / at
+                if r < barrier_ratio:
+                    lg = math.log(r / barrier_ratio)
+                    _area_gradient(g, 2, wb * 2.0 * at * lg / a, i0, i1, i2,
+                                   x0, y0, x1, y1, x2, y2)
+    out = np.zeros((n, 2))
     for i in range(n):
-        out[i, 0] = ka * g[i, 0, 0] + kc * g[i, 1, 0] + g[i, 2, 0]
-        out[i, 1] = ka * g[i, 0, 1] + kc * g[i, 1, 1] + g[i, 2, 1]
+        out[i, 0] = ka * g[0, i, 0] + kc * g[1, i, 0] + g[2, i, 0]
+        out[i, 1] = ka * g[0, i, 1] + kc * g[1, i, 1] + g[2, i, 1]
+    return out
+
+
+@njit(cache=True, fastmath=False)
+def metric_sums_gradient(uv, faces, areas, edges, rest, mult, params, sums, parts, elen,
+                         eroot, farea, froot, ecoef, fcoef):  # pragma: no cover
+    """The sums of :func:`metric_sums` (when ``sums``; bit-identical to its) and the (n, 2)
+    gradient at ``uv``: ``a`` times that of ``wa * es_sum``, plus ``c`` times that of
+    ``wl * ec_sum``, plus that of ``wb * barrier_sum + ws * strain_barrier_sum``. The three
+    parts are summed apart in ``parts`` ((3, n, 2) scratch) and combined at the end, since
+    the penalties' weights on the first two are known only once the sums are: ``a, c``
+    are ``params``' (see ``P_*``), plus, when ``sums`` and the penalties act, ``2 penalty
+    max(0, E / total - b) / b`` of each (as :meth:`.metric.MetricRelease._finish` takes
+    them). Past the cap (``feasible`` 0) the sums are partial and the gradient 0, for no
+    use. ``elen, eroot, farea, froot, ecoef, fcoef``: scratch, as :func:`trial_sums`
+    keeps them."""
+    delta, barrier_ratio, max_strain = params[P_DELTA], params[P_BARRIER], params[P_CAP]
+    _face_areas(uv, faces, faces[:0, 0] == 0, farea, False)
+    _face_math(farea, areas, delta, froot)
+    _edge_roots(uv, edges, rest, delta, elen, eroot)
+    es = ec = bar = xes = xec = sbar = 0.0
+    ka, kc = params[P_A], params[P_C]
+    if sums:
+        es, bar, xes = _face_reduce(farea, froot, areas, delta, barrier_ratio)
+        ec, xec, sbar, feasible = _edge_reduce(elen, eroot, rest, mult, delta, max_strain)
+        if feasible == 0.0:  # the partial sums as metric_sums leaves them (edges first)
+            return 0.0, ec, 0.0, 0.0, xec, sbar, 0.0, np.zeros_like(uv)
+        if params[P_BOUNDED] != 0.0:
+            penalty = params[P_PENALTY]
+            bs, bc = params[P_BS], params[P_BC]
+            over = es / params[P_AREA] - bs
+            over = (over if over > 0.0 else 0.0) / bs
+            ka += 2.0 * penalty * over
+            over = ec / params[P_LENGTH] - bc
+            over = (over if over > 0.0 else 0.0) / bc
+            kc += 2.0 * penalty * over
+    _coefficients(elen, eroot, rest, mult, params[P_WL], ecoef, farea, froot, areas,
+                  params[P_WA], fcoef)
+    out = _gradient(uv, faces, areas, edges, rest, mult, params, parts, elen, farea, ecoef,
+                    fcoef, ka, kc)
     return es, ec, bar, xes, xec, sbar, 1.0, out
 
 
 @njit(cache=True, fastmath=False)
-def metric_gradient_kept(uv, faces, areas, edges, rest, mult, params, parts, kept_edges,
-                         kept_faces):  # pragma: no cover
+def metric_gradient_kept(uv, faces, areas, edges, rest, mult, params, parts, elen, eroot,
+                         farea, froot, ecoef, fcoef):  # pragma: no cover
     """:func:`metric_sums_gradient` without its sums at the ``uv`` of the last complete
-    :func:`trial_sums`, whose square roots ``kept_edges, kept_faces`` it takes instead of
-    computing them again (the same values: the gradient is that kernel's to the bit)."""
-    barrier_ratio, max_strain = params[P_BARRIER], params[P_CAP]
-    wa, wl, wb, ws = params[P_WA], params[P_WL], params[P_WB], params[P_WS]
-    clear = _clear(barrier_ratio)
-    n = uv.shape[0]
-    g = parts
-    for i in range(n):
-        for p in range(3):
-            g[i, p, 0] = 0.0
-            g[i, p, 1] = 0.0
-    out = np.zeros((n, 2))
-    near_at = 0.1 * max_strain
-    far = _far(max_strain, near_at)
-    tiny = 1e-300
-    for e in range(edges.shape[0]):
-        ia, ib = edges[e, 0], edges[e, 1]
-        ex, ey = uv[ib, 0] - uv[ia, 0], uv[ib, 1] - uv[ia, 1]
-        l0 = rest[e]
-        w = mult[e]
-        length = kept_edges[e, 0]
-        dl = length - l0
-        root = kept_edges[e, 1]
-        inv = w / max(length, tiny)
-        _edge_gradient(g, 1, wl * dl / root * inv, ia, ib, ex, ey)
-        if max_strain > 0 and not (abs(dl) < far * l0 and l0 > _NORMAL):
-            margin = max_strain - abs(dl) / l0
-            if margin < near_at:
-                lm = math.log(margin / near_at)
-                sgn = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
-                _edge_gradient(g, 2, -ws * 2.0 * lm / margin * sgn * inv, ia, ib, ex, ey)
-    for t in range(faces.shape[0]):
-        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
-        x0, y0 = uv[i0, 0], uv[i0, 1]
-        x1, y1 = uv[i1, 0], uv[i1, 1]
-        x2, y2 = uv[i2, 0], uv[i2, 1]
-        a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
-        at = areas[t]
-        if a > 0:
-            da = a - at
-            root = kept_faces[t]
-            _area_gradient(g, 0, wa * da / root, i0, i1, i2, x0, y0, x1, y1, x2, y2)
-            r = a / at if not (a > at * clear and at > _NORMAL) else barrier_ratio
-            if r < barrier_ratio:
-                lg = math.log(r / barrier_ratio)
-                _area_gradient(g, 2, wb * 2.0 * at * lg / a, i0, i1, i2,
-                               x0, y0, x1, y1, x2, y2)
-    ka, kc = params[P_A], params[P_C]
-    for i in range(n):
-        out[i, 0] = ka * g[i, 0, 0] + kc * g[i, 1, 0] + g[i, 2, 0]
-        out[i, 1] = ka * g[i, 0, 1] + kc * g[i, 1, 1] + g[i, 2, 1]
-    return out
+    :func:`trial_sums`, whose lengths, areas and roots ``elen, eroot, farea, froot`` it
+    takes instead of computing them again (the same values: the gradient is that
+    kernel's to the bit)."""
+    _coefficients(elen, eroot, rest, mult, params[P_WL], ecoef, farea, froot, areas,
+                  params[P_WA], fcoef)
+    return _gradient(uv, faces, areas, edges, rest, mult, params, parts, elen, farea, ecoef,
+                     fcoef, params[P_A], params[P_C])
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -687,14 +730,14 @@ def warm() -> None:
     guarded = np.ones(1, dtype=np.bool_)
     edges = np.array([[0, 1], [1, 2], [0, 2]], dtype=np.int64)
     metric_sums(uv, faces, areas, edges, lengths[0], lengths[0], 1e-3, 0.2, 1.0)
-    kept_edges, kept_faces = np.ones((3, 2)), np.ones(1)
+    work = (np.ones(3), np.ones(3), np.ones(1), np.ones(1), np.ones(3), np.ones(1))
     trial_sums(uv, uv, 0.5, faces, guarded, areas, edges, lengths[0], lengths[0], 1e-3, 0.2,
-               1.0, kept_edges, kept_faces)
+               1.0, *work[:4])
     for sums in (True, False):
         metric_sums_gradient(uv, faces, areas, edges, lengths[0], lengths[0],
-                             np.ones(P_PENALTY + 1), sums, np.zeros((3, 3, 2)))
+                             np.ones(P_PENALTY + 1), sums, np.zeros((3, 3, 2)), *work)
     metric_gradient_kept(uv, faces, areas, edges, lengths[0], lengths[0],
-                         np.ones(P_PENALTY + 1), np.zeros((3, 3, 2)), kept_edges, kept_faces)
+                         np.ones(P_PENALTY + 1), np.zeros((3, 3, 2)), *work)
     flip_free_bound(uv, uv, faces, guarded, 1.25)
     step_bound(uv, uv, faces, guarded, 1.25)
     all_positive(uv, faces, guarded)

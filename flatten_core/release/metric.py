@@ -152,8 +152,8 @@ class MetricRelease:
         self.terms: tuple = ()
         self._weights: tuple[float, float] | None = None
         self._solver = None  # :meth:`_preconditioner`'s, made on first use
-        self._parts: np.ndarray | None = None  # the gradient kernel's (n, 3, 2) scratch
-        self._kept: tuple | None = None  # :func:`.kernels.trial_sums`'s square roots
+        self._parts: np.ndarray | None = None  # the gradient kernel's (3, n, 2) scratch
+        self._kept: tuple | None = None  # :meth:`_work`'s arrays
         self._kept_at: np.ndarray | None = None  # the trial they are of
         self._params_for: tuple | None = None  # (key, params) of :meth:`_params`
         self._kernels = _kernels()
@@ -211,13 +211,11 @@ class MetricRelease:
         value)``, ``value`` :meth:`evaluate`'s at ``new`` (without the gradient) when every
         ``guarded`` face of it is positive, else None; one compiled call
         (:func:`.kernels.trial_sums`)."""
-        if self._kept is None:
-            self._kept = (np.zeros((len(self.edges), 2)), np.zeros(len(self.faces)))
         self._kept_at = None
         new, positive, *sums = self._kernels.trial_sums(
             uv, d, t, self.faces, guarded, self.areas, self.edges, self.edge_rest,
             self.edge_faces, delta, self.barrier_ratio,
-            -1.0 if self.max_strain is None else self.max_strain, *self._kept)
+            -1.0 if self.max_strain is None else self.max_strain, *self._work()[:4])
         if not positive:
             return new, False, None
         if sums[-1]:  # feasible: the square roots kept are all ``new``'s
@@ -263,7 +261,7 @@ class MetricRelease:
         if uv is self._kept_at:  # the last trial's: its square roots are kept
             return self._further(uv, self._kernels.metric_gradient_kept(
                 uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces,
-                self._params(delta, False, *self._weights), self._scratch(), *self._kept))
+                self._params(delta, False, *self._weights), self._scratch(), *self._work()))
         uv = np.ascontiguousarray(uv, dtype=np.float64)
         return self._further(uv, self._pass(uv, delta, False, *self._weights)[-1])
 
@@ -271,15 +269,28 @@ class MetricRelease:
         """:func:`.kernels.metric_sums_gradient` at ``uv`` (its sums when ``sums``; the
         gradient's E_S and E_C parts weighted ``a`` and ``c``, plus the penalties' when
         ``sums`` and :attr:`bounds` are set)."""
-        return self._kernels.metric_sums_gradient(
+        self._kept_at = None  # (the kernel writes over the kept arrays)
+        out = self._kernels.metric_sums_gradient(
             uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces,
-            self._params(delta, sums, a, c), sums, self._scratch())
+            self._params(delta, sums, a, c), sums, self._scratch(), *self._work())
+        if sums and out[6]:  # feasible: the kept arrays are all ``uv``'s
+            self._kept_at = uv
+        return out
 
     def _scratch(self) -> np.ndarray:
-        """The gradient kernels' (n, 3, 2) scratch, made on first use."""
+        """The gradient kernels' (3, n, 2) scratch, made on first use."""
         if self._parts is None:
-            self._parts = np.zeros((self.n, 3, 2))
+            self._parts = np.zeros((3, self.n, 2))
         return self._parts
+
+    def _work(self) -> tuple:
+        """The kernels' per-element arrays (:func:`.kernels.trial_sums`'s kept lengths,
+        roots and areas, then the gradient factors): ``(elen, eroot (k,), farea, froot
+        (m,), ecoef (k,), fcoef (m,))``, made on first use."""
+        if self._kept is None:
+            k, m = len(self.edges), len(self.faces)
+            self._kept = tuple(np.zeros(x) for x in (k, k, m, m, k, m))
+        return self._kept
 
     def _params(self, delta: float, sums: bool, a: float, c: float) -> np.ndarray:
         """The gradient kernels' ``params`` (:data:`.kernels.P_DELTA` and on): the last
@@ -474,7 +485,6 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
     min_step = 1.0
     stop = "exact" if energies[0] <= EXACT_ERRORS else "tolerance"
     start_uv = uv
-    fuse = True  # whether the last iteration took its first trial step
     stiffness = objective._spring.matrix  # K, for the L-BFGS scaling (pin rows: s is 0)
     for delta in smoothing if stop != "exact" else ():
         objective.bounds = None
@@ -524,27 +534,19 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                     since = SCAFFOLD_REBUILD
                 bound = min(bound, outer)
             t = safe_step(bound)
-            for trial in range(40):
-                # the gradient in the same pass, while first steps keep being taken
-                fused = fuse and trial == 0
-                if fused or admissible is not None:
-                    new, positive = kernels.trial_step(uv, d, t, faces, guarded)
-                    if positive and (admissible is None or admissible(new)):
-                        new_value, new_g = (objective.evaluate_fused(new, delta) if fused
-                                            else objective.evaluate(new, delta, False))
-                    else:
-                        positive = False
-                else:  # the step, its sign check and its value in one compiled call
-                    new, positive, new_value = objective.trial(uv, d, t, guarded, delta)
+            for _ in range(40):
+                # the step, its sign check and its value in one compiled call; the gradient
+                # once accepted, from the square roots the trial kept
+                new, positive, new_value = objective.trial(uv, d, t, guarded, delta)
+                if positive and admissible is not None and not admissible(new):
+                    positive = False
                 if positive and new_value <= value + ARMIJO * t * slope:  # (inf fails)
-                    if not fused:
-                        new_g = objective.gradient(new, delta)
+                    new_g = objective.gradient(new, delta)
                     break
                 t *= 0.5
             else:
                 stop = "flip_guard"
                 break
-            fuse = trial == 0
             it += 1
             since += 1
             budget.spend("polish")
