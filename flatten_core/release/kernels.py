@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["metric_sums", "metric_sums_gradient", "trial_sums", "metric_gradient_kept",
+           "line_search",
            "flip_free_bound",
            "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "lbfgs_pair",
            "trial_step", "jacobians",
@@ -267,9 +268,10 @@ def _edge_gradient(g, part, c, ia, ib, ex, ey):  # pragma: no cover
 #: The slots of the gradient kernels' ``params``: delta, barrier_ratio, max_strain, the
 #: parts' weights wa, wl, wb, ws, the combination's weights on the E_S and E_C parts,
 #: whether the penalties act (1.0 or 0.0), their bounds b_S, b_C, the totals of area and
-#: length and the penalty's weight.
+#: length and the penalty's weight; for :func:`line_search` also the E_S weight of the
+#: objective and the Armijo constant.
 (P_DELTA, P_BARRIER, P_CAP, P_WA, P_WL, P_WB, P_WS, P_A, P_C, P_BOUNDED, P_BS, P_BC,
- P_AREA, P_LENGTH, P_PENALTY) = range(15)
+ P_AREA, P_LENGTH, P_PENALTY, P_AREA_WEIGHT, P_ARMIJO) = range(17)
 
 
 @njit(cache=True, fastmath=False, error_model="numpy")
@@ -391,6 +393,49 @@ def metric_gradient_kept(uv, faces, areas, edges, rest, mult, params, parts, ele
                   params[P_WA], fcoef)
     return _gradient(uv, faces, areas, edges, rest, mult, params, parts, elen, farea, ecoef,
                      fcoef, params[P_A], params[P_C])
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _objective(es, ec, bar, sbar, params):  # pragma: no cover
+    """The smoothed objective from feasible sums, as :meth:`.metric.MetricRelease._finish`
+    forms it (the same operations in the same order: the same bits) when there is no
+    scaffold and no further term."""
+    area, length = params[P_AREA], params[P_LENGTH]
+    es /= area
+    ec /= length
+    value = params[P_AREA_WEIGHT] * es + bar / area + ec
+    if params[P_BOUNDED] != 0.0:
+        penalty, bs, bc = params[P_PENALTY], params[P_BS], params[P_BC]
+        over = es - bs
+        over = (over if over > 0.0 else 0.0) / bs
+        value += penalty * bs * over * over
+        over = ec - bc
+        over = (over if over > 0.0 else 0.0) / bc
+        value += penalty * bc * over * over
+    value += sbar / length
+    return value
+
+
+@njit(cache=True, fastmath=False)
+def line_search(uv, d, t, slope, value, faces, guarded, areas, edges, rest, mult, params,
+                trials, elen, eroot, farea, froot):  # pragma: no cover
+    """The polish's backtracking line search from ``uv`` along ``d`` (both (n, 2)), first
+    step ``t``, halved until :func:`trial_sums` finds every guarded face positive, the
+    map within the strain cap and the objective (:func:`_objective`) at most ``value +
+    armijo t slope``, at most ``trials`` times: ``(new, t, found, es, ec, barrier,
+    exact_es, exact_ec, strain_barrier, feasible)`` (``found`` False: none was taken; the
+    sums are the accepted trial's, whose arrays ``elen ... froot`` keep)."""
+    delta, barrier_ratio, max_strain = params[P_DELTA], params[P_BARRIER], params[P_CAP]
+    armijo = params[P_ARMIJO]
+    for _ in range(trials):
+        new, positive, es, ec, bar, xes, xec, sbar, feasible = trial_sums(
+            uv, d, t, faces, guarded, areas, edges, rest, mult, delta, barrier_ratio,
+            max_strain, elen, eroot, farea, froot)
+        if positive and feasible != 0.0:
+            if _objective(es, ec, bar, sbar, params) <= value + armijo * t * slope:
+                return new, t, True, es, ec, bar, xes, xec, sbar, feasible
+        t *= 0.5
+    return uv, t, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -735,9 +780,11 @@ def warm() -> None:
                1.0, *work[:4])
     for sums in (True, False):
         metric_sums_gradient(uv, faces, areas, edges, lengths[0], lengths[0],
-                             np.ones(P_PENALTY + 1), sums, np.zeros((3, 3, 2)), *work)
+                             np.ones(P_ARMIJO + 1), sums, np.zeros((3, 3, 2)), *work)
     metric_gradient_kept(uv, faces, areas, edges, lengths[0], lengths[0],
-                         np.ones(P_PENALTY + 1), np.zeros((3, 3, 2)), *work)
+                         np.ones(P_ARMIJO + 1), np.zeros((3, 3, 2)), *work)
+    line_search(uv, uv, 1.0, -1.0, 1.0, faces, guarded, areas, edges, lengths[0], lengths[0],
+                np.ones(P_ARMIJO + 1), 2, *work[:4])
     flip_free_bound(uv, uv, faces, guarded, 1.25)
     step_bound(uv, uv, faces, guarded, 1.25)
     all_positive(uv, faces, guarded)

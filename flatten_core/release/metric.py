@@ -66,6 +66,8 @@ EXACT_ERRORS = 1e-11
 SCAFFOLD_REBUILD = 5
 #: Armijo sufficient-decrease constant.
 ARMIJO = 1e-4
+#: Trial steps of the line search (each half the last) before the polish gives up.
+TRIALS = 40
 #: With ``keep="dominant"``, each smoothed error is held below this fraction of the
 #: start's by a quadratic penalty of weight ``PENALTY`` (see :class:`MetricRelease`).
 BOUND_FRACTION = 0.99
@@ -155,7 +157,7 @@ class MetricRelease:
         self._parts: np.ndarray | None = None  # the gradient kernel's (3, n, 2) scratch
         self._kept: tuple | None = None  # :meth:`_work`'s arrays
         self._kept_at: np.ndarray | None = None  # the trial they are of
-        self._params_for: tuple | None = None  # (key, params) of :meth:`_params`
+        self._params_for: dict = {}  # :meth:`_params`' last few, by their key
         self._kernels = _kernels()
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
@@ -221,6 +223,25 @@ class MetricRelease:
         if sums[-1]:  # feasible: the square roots kept are all ``new``'s
             self._kept_at = new
         return new, True, self._finish(new, sums)
+
+    def line_search(self, uv: np.ndarray, d: np.ndarray, t: float, slope: float,
+                    value: float, guarded: np.ndarray, delta: float, trials: int,
+                    ) -> tuple[np.ndarray, float, float] | None:
+        """:func:`polish`'s backtracking line search in one compiled call
+        (:func:`.kernels.line_search`; only without a scaffold or further terms, whose
+        energies are Python's): ``(new, t, value)`` of the first of ``t, t / 2, ...``
+        (``trials`` at most) with ``guarded`` faces positive and ``value`` at most the
+        Armijo bound from ``value`` and ``slope``, or None. Its state (:attr:`exact`, the
+        gradient's kept arrays) is the accepted trial's."""
+        self._kept_at = None
+        new, t, found, *sums = self._kernels.line_search(
+            uv, d, t, slope, value, self.faces, guarded, self.areas, self.edges,
+            self.edge_rest, self.edge_faces, self._params(delta, True, self.area_weight, 1.0),
+            trials, *self._work()[:4])
+        if not found:
+            return None
+        self._kept_at = new
+        return new, t, self._finish(new, sums)
 
     def _finish(self, uv: np.ndarray, sums) -> float:
         """The objective from the kernels' sums at ``uv`` (``inf`` past the strain cap or
@@ -293,15 +314,16 @@ class MetricRelease:
         return self._kept
 
     def _params(self, delta: float, sums: bool, a: float, c: float) -> np.ndarray:
-        """The gradient kernels' ``params`` (:data:`.kernels.P_DELTA` and on): the last
-        one is kept and returned again while nothing in it changes."""
+        """The kernels' ``params`` (:data:`.kernels.P_DELTA` and on): the last few are kept
+        and returned again while nothing in them changes."""
         bounds = self.bounds if sums else None
         key = (delta, self.barrier_ratio, self.max_strain, a, c, bounds,
-               self.total_area, self.total_length)
-        if self._params_for is not None and self._params_for[0] == key:
-            return self._params_for[1]
+               self.total_area, self.total_length, self.area_weight)
+        params = self._params_for.get(key)
+        if params is not None:
+            return params
         k = self._kernels
-        params = np.zeros(k.P_PENALTY + 1)
+        params = np.zeros(k.P_ARMIJO + 1)
         params[k.P_DELTA] = delta
         params[k.P_BARRIER] = self.barrier_ratio
         params[k.P_CAP] = -1.0 if self.max_strain is None else self.max_strain
@@ -312,7 +334,11 @@ class MetricRelease:
         params[k.P_BS], params[k.P_BC] = (1.0, 1.0) if bounds is None else bounds
         params[k.P_AREA], params[k.P_LENGTH] = self.total_area, self.total_length
         params[k.P_PENALTY] = PENALTY
-        self._params_for = (key, params)
+        params[k.P_AREA_WEIGHT] = self.area_weight
+        params[k.P_ARMIJO] = ARMIJO
+        if len(self._params_for) >= 4:  # (the line search's and the gradient's, mostly)
+            self._params_for.clear()
+        self._params_for[key] = params
         return params
 
     def _further(self, uv: np.ndarray, grad: np.ndarray) -> np.ndarray:
@@ -419,6 +445,22 @@ def _direction(g: np.ndarray, pairs: _Memory, objective: MetricRelease,
                                      pairs.oldest_first, g)
 
 
+def _line_search(objective: MetricRelease, uv: np.ndarray, d: np.ndarray, t: float,
+                 slope: float, value: float, guarded: np.ndarray, delta: float,
+                 admissible) -> tuple[np.ndarray, float, float] | None:
+    """:meth:`MetricRelease.line_search` with ``admissible(new) -> bool`` held as well and
+    any scaffold or further terms in the objective: the same trials, one compiled call
+    each (:meth:`MetricRelease.trial`)."""
+    for _ in range(TRIALS):
+        new, positive, new_value = objective.trial(uv, d, t, guarded, delta)
+        if positive and admissible is not None and not admissible(new):
+            positive = False
+        if positive and new_value <= value + ARMIJO * t * slope:  # (inf fails)
+            return new, t, new_value
+        t *= 0.5
+    return None
+
+
 def worst_strain(objective: MetricRelease, uv: np.ndarray) -> float:
     """The largest edge strain ``|L' - L| / L`` of ``uv : (n, 2)`` (dimensionless)."""
     strain = _triangle_edge_lengths(uv, objective.faces) / objective.lengths - 1.0
@@ -494,6 +536,8 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                                      for x in objective.smoothed)
         pairs = _Memory(len(uv))
         scaffold = objective.scaffold
+        # the line search compiled whole when every energy is the kernels'
+        compiled = scaffold is None and not objective.terms and admissible is None
         since = SCAFFOLD_REBUILD  # iterations since the scaffold was rebuilt
         # with a scaffold, the first iteration rebuilds it and evaluates again
         value, g = (objective.evaluate_fused(uv, delta) if scaffold is None else
@@ -534,19 +578,16 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                     since = SCAFFOLD_REBUILD
                 bound = min(bound, outer)
             t = safe_step(bound)
-            for _ in range(40):
-                # the step, its sign check and its value in one compiled call; the gradient
-                # once accepted, from the square roots the trial kept
-                new, positive, new_value = objective.trial(uv, d, t, guarded, delta)
-                if positive and admissible is not None and not admissible(new):
-                    positive = False
-                if positive and new_value <= value + ARMIJO * t * slope:  # (inf fails)
-                    new_g = objective.gradient(new, delta)
-                    break
-                t *= 0.5
-            else:
+            found = (objective.line_search(uv, d, t, slope, value, guarded, delta, TRIALS)
+                     if compiled else
+                     _line_search(objective, uv, d, t, slope, value, guarded, delta,
+                                  admissible))
+            if found is None:
                 stop = "flip_guard"
                 break
+            new, t, new_value = found
+            # the gradient of the accepted trial, from the square roots it kept
+            new_g = objective.gradient(new, delta)
             it += 1
             since += 1
             budget.spend("polish")

@@ -127,6 +127,40 @@ def test_trial_and_its_gradient_are_the_evaluations_to_the_bit(max_strain, bound
     assert fast.trial(uv, flip, 1.0, guarded, 1e-2)[1] is False
 
 
+@pytest.mark.parametrize("bounded", [False, True])
+def test_compiled_line_search_is_the_python_one_to_the_bit(bounded):
+    """The polish's line search in one compiled call takes the same trial as the loop over
+    :meth:`MetricRelease.trial` (which the polish keeps for scaffolds, further terms and
+    admissibility tests): the same step, point, value and exact errors; uphill, within
+    its trials, it gives up (None)."""
+    from flatten_core.release.metric import _line_search
+
+    mesh, uv = _start(*shapes.sphere_cap(n=10))
+    guarded = signed_double_areas(uv, mesh.faces) > 0
+    rng = np.random.default_rng(7)
+    obj = MetricRelease(mesh.vertices, mesh.faces, max_strain=0.5)
+    if bounded:
+        obj.evaluate(uv, 1e-2, gradient=False)
+        obj.bounds = tuple(0.9 * x for x in obj.smoothed)  # the penalties act
+    value, g = obj.evaluate(uv, 1e-2)
+    taken = 0
+    for scale in (1e-3, 1e-2, 1e-1, 1.0):
+        d = -g * scale / np.abs(g).max() + 0.2 * scale * rng.normal(size=uv.shape)
+        slope = float((g * d).sum())
+        got = obj.line_search(uv, d, 1.0, slope, value, guarded, 1e-2, 40)
+        exact = obj.exact
+        want = _line_search(obj, uv, d, 1.0, slope, value, guarded, 1e-2, None)
+        assert (got is None) == (want is None)
+        if got is not None:
+            taken += 1
+            assert got[1] == want[1] and got[2] == want[2]
+            assert np.array_equal(got[0], want[0])
+            assert exact == obj.exact
+    assert taken >= 2
+    d = -g / np.abs(g).max()  # uphill: no trial is taken
+    assert obj.line_search(uv, -d, 1.0, 1e-300, value, guarded, 1e-2, 5) is None
+
+
 def test_metric_exact_errors_are_the_papers():
     mesh, uv = _start(*shapes.saddle(n=8))
     m = measure(mesh.vertices, mesh.faces, uv)
