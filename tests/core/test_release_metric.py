@@ -161,6 +161,99 @@ def test_compiled_line_search_is_the_python_one_to_the_bit(bounded):
     assert obj.line_search(uv, -d, 1.0, 1e-300, value, guarded, 1e-2, 5) is None
 
 
+def _reference_sums_and_gradient(obj, uv, delta, max_strain):
+    """The objective's sums and gradient parts as one plain loop computes them, every
+    division done (the kernels skip those a product shows to be clear of a barrier)."""
+    import math
+
+    es = ec = bar = xes = xec = sbar = 0.0
+    g = np.zeros((3, len(uv), 2))
+    near_at = 0.1 * max_strain
+    wa = wb = 1.0 / obj.total_area
+    wl = ws = 1.0 / obj.total_length
+    for (ia, ib), l0, w in zip(obj.edges, obj.edge_rest, obj.edge_faces, strict=True):
+        ia, ib, l0, w = int(ia), int(ib), float(l0), float(w)
+        ex, ey = float(uv[ib, 0] - uv[ia, 0]), float(uv[ib, 1] - uv[ia, 1])
+        length = math.sqrt(ex * ex + ey * ey)
+        dl = length - l0
+        eps = delta * l0
+        root = math.sqrt(dl * dl + eps * eps)
+        inv = w / max(length, 1e-300)
+        ec += w * (root - eps)
+        xec += w * abs(dl)
+        c = wl * dl / root * inv
+        g[1, ib] += (c * ex, c * ey)
+        g[1, ia] -= (c * ex, c * ey)
+        margin = max_strain - abs(dl) / l0
+        assert margin > 0
+        if margin < near_at:
+            lm = math.log(margin / near_at)
+            sbar += w * l0 * lm * lm
+            sgn = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
+            c = -ws * 2.0 * lm / margin * sgn * inv
+            g[2, ib] += (c * ex, c * ey)
+            g[2, ia] -= (c * ex, c * ey)
+    for (i0, i1, i2), at in zip(obj.faces, obj.areas, strict=True):
+        (x0, y0), (x1, y1), (x2, y2) = (map(float, uv[i]) for i in (i0, i1, i2))
+        at = float(at)
+        a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
+        xes += abs(abs(a) - at)
+        if a > 0:
+            da = a - at
+            eps = delta * at
+            root = math.sqrt(da * da + eps * eps)
+            es += root - eps
+            parts = [(0, wa * da / root)]
+            r = a / at
+            if r < obj.barrier_ratio:
+                lg = math.log(r / obj.barrier_ratio)
+                bar += at * lg * lg
+                parts.append((2, wb * 2.0 * at * lg / a))
+            for part, ga in parts:
+                g[part, i0] += (-0.5 * ga * (y2 - y1), 0.5 * ga * (x2 - x1))
+                g[part, i1] += (-0.5 * ga * (y0 - y2), 0.5 * ga * (x0 - x2))
+                g[part, i2] += (-0.5 * ga * (y1 - y0), 0.5 * ga * (x1 - x0))
+    return (es, ec, bar, xes, xec, sbar), g
+
+
+def test_kernels_skip_only_divisions_that_cannot_matter():
+    """The kernels skip an edge's strain division and a face's area-ratio division when
+    a product shows it clear of its barrier; with the cap and the ratio set right at some
+    edge's strain (over 0.9, where its barrier starts) and some face's ratio, and a hair
+    either side, the sums, value and gradient are a plain loop's with every division done,
+    to the bit."""
+    mesh, uv = _start(*shapes.sphere_cap(n=8))
+    obj = MetricRelease(mesh.vertices, mesh.faces)
+    lengths = np.linalg.norm(uv[obj.edges[:, 1]] - uv[obj.edges[:, 0]], axis=1)
+    strains = np.abs(lengths - obj.edge_rest) / obj.edge_rest
+    ratios = signed_double_areas(uv, obj.faces) / 2.0 / obj.areas
+    top = float(strains.max())
+    ks = np.argsort(strains)[::-1][:3]  # (feasible with their barrier's start at 0.9 cap)
+    fs = np.argsort(ratios)[[0, 2, len(ratios) // 2]]
+    checked = 0
+    for k, f in zip(ks, fs, strict=True):
+        for hair in (1.0 - 1e-12, 1.0, 1.0 + 1e-12):
+            cap = float(strains[k]) / 0.9 * hair
+            if not cap > top:
+                continue
+            checked += 1
+            obj.max_strain = cap
+            obj.barrier_ratio = float(ratios[f]) * hair
+            sums, parts = _reference_sums_and_gradient(obj, uv, 1e-2, cap)
+            value, grad = obj.evaluate(uv, 1e-2)
+            assert (*obj.smoothed, *obj.exact) == (
+                sums[0] / obj.total_area, sums[1] / obj.total_length,
+                sums[3] / obj.total_area, sums[4] / obj.total_length)
+            assert value == (sums[0] / obj.total_area + sums[2] / obj.total_area
+                             + sums[1] / obj.total_length + sums[5] / obj.total_length)
+            assert np.array_equal(grad, parts[0] + parts[1] + parts[2])
+            new, positive, trial_value = obj.trial(uv, np.zeros_like(uv), 0.0,
+                                                   np.ones(len(obj.faces), bool), 1e-2)
+            assert positive and trial_value == value
+            assert np.array_equal(obj.gradient(new, 1e-2), grad)
+    assert checked >= 4
+
+
 def test_metric_exact_errors_are_the_papers():
     mesh, uv = _start(*shapes.saddle(n=8))
     m = measure(mesh.vertices, mesh.faces, uv)
