@@ -366,15 +366,7 @@ def metric_sums_gradient(uv, faces, areas, edges, rest, mult, params, sums, part
         ec, xec, sbar, feasible = _edge_reduce(elen, eroot, rest, mult, delta, max_strain)
         if feasible == 0.0:  # the partial sums as metric_sums leaves them (edges first)
             return 0.0, ec, 0.0, 0.0, xec, sbar, 0.0, np.zeros_like(uv)
-        if params[P_BOUNDED] != 0.0:
-            penalty = params[P_PENALTY]
-            bs, bc = params[P_BS], params[P_BC]
-            over = es / params[P_AREA] - bs
-            over = (over if over > 0.0 else 0.0) / bs
-            ka += 2.0 * penalty * over
-            over = ec / params[P_LENGTH] - bc
-            over = (over if over > 0.0 else 0.0) / bc
-            kc += 2.0 * penalty * over
+        ka, kc = _penalty_weights(es, ec, params)
     _coefficients(elen, eroot, rest, mult, params[P_WL], ecoef, farea, froot, areas,
                   params[P_WA], fcoef)
     out = _gradient(uv, faces, areas, edges, rest, mult, params, parts, elen, farea, ecoef,
@@ -416,15 +408,35 @@ def _objective(es, ec, bar, sbar, params):  # pragma: no cover
     return value
 
 
+@njit(cache=True, fastmath=False, inline="always")
+def _penalty_weights(es, ec, params):  # pragma: no cover
+    """The gradient's weights on the E_S and E_C parts at the (un-normalised) sums ``es,
+    ec``: ``params``' ``a, c`` plus, when the penalties act, ``2 penalty max(0, E / total
+    - b) / b`` (as :meth:`.metric.MetricRelease._finish` takes them)."""
+    ka, kc = params[P_A], params[P_C]
+    if params[P_BOUNDED] != 0.0:
+        penalty = params[P_PENALTY]
+        bs, bc = params[P_BS], params[P_BC]
+        over = es / params[P_AREA] - bs
+        over = (over if over > 0.0 else 0.0) / bs
+        ka += 2.0 * penalty * over
+        over = ec / params[P_LENGTH] - bc
+        over = (over if over > 0.0 else 0.0) / bc
+        kc += 2.0 * penalty * over
+    return ka, kc
+
+
 @njit(cache=True, fastmath=False)
 def line_search(uv, d, t, slope, value, faces, guarded, areas, edges, rest, mult, params,
-                trials, elen, eroot, farea, froot):  # pragma: no cover
+                trials, parts, elen, eroot, farea, froot, ecoef, fcoef):  # pragma: no cover
     """The polish's backtracking line search from ``uv`` along ``d`` (both (n, 2)), first
     step ``t``, halved until :func:`trial_sums` finds every guarded face positive, the
     map within the strain cap and the objective (:func:`_objective`) at most ``value +
-    armijo t slope``, at most ``trials`` times: ``(new, t, found, es, ec, barrier,
-    exact_es, exact_ec, strain_barrier, feasible)`` (``found`` False: none was taken; the
-    sums are the accepted trial's, whose arrays ``elen ... froot`` keep)."""
+    armijo t slope``, at most ``trials`` times; then the accepted trial's gradient (as
+    :func:`metric_gradient_kept`, ``params``' ``a, c`` the objective's weights on E_S and
+    E_C). Returns ``(new, t, found, gradient, es, ec, barrier, exact_es, exact_ec,
+    strain_barrier, feasible)`` (``found`` False: none was taken; the sums are the
+    accepted trial's, whose arrays ``elen ... froot`` keep)."""
     delta, barrier_ratio, max_strain = params[P_DELTA], params[P_BARRIER], params[P_CAP]
     armijo = params[P_ARMIJO]
     for _ in range(trials):
@@ -433,9 +445,14 @@ def line_search(uv, d, t, slope, value, faces, guarded, areas, edges, rest, mult
             max_strain, elen, eroot, farea, froot)
         if positive and feasible != 0.0:
             if _objective(es, ec, bar, sbar, params) <= value + armijo * t * slope:
-                return new, t, True, es, ec, bar, xes, xec, sbar, feasible
+                ka, kc = _penalty_weights(es, ec, params)
+                _coefficients(elen, eroot, rest, mult, params[P_WL], ecoef, farea, froot,
+                              areas, params[P_WA], fcoef)
+                grad = _gradient(new, faces, areas, edges, rest, mult, params, parts, elen,
+                                 farea, ecoef, fcoef, ka, kc)
+                return new, t, True, grad, es, ec, bar, xes, xec, sbar, feasible
         t *= 0.5
-    return uv, t, False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    return uv, t, False, uv, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
 
 
 @njit(cache=True, fastmath=False, inline="always")
@@ -784,7 +801,7 @@ def warm() -> None:
     metric_gradient_kept(uv, faces, areas, edges, lengths[0], lengths[0],
                          np.ones(P_ARMIJO + 1), np.zeros((3, 3, 2)), *work)
     line_search(uv, uv, 1.0, -1.0, 1.0, faces, guarded, areas, edges, lengths[0], lengths[0],
-                np.ones(P_ARMIJO + 1), 2, *work[:4])
+                np.ones(P_ARMIJO + 1), 2, np.zeros((3, 3, 2)), *work)
     flip_free_bound(uv, uv, faces, guarded, 1.25)
     step_bound(uv, uv, faces, guarded, 1.25)
     all_positive(uv, faces, guarded)

@@ -226,22 +226,22 @@ class MetricRelease:
 
     def line_search(self, uv: np.ndarray, d: np.ndarray, t: float, slope: float,
                     value: float, guarded: np.ndarray, delta: float, trials: int,
-                    ) -> tuple[np.ndarray, float, float] | None:
+                    ) -> tuple[np.ndarray, float, float, np.ndarray] | None:
         """:func:`polish`'s backtracking line search in one compiled call
         (:func:`.kernels.line_search`; only without a scaffold or further terms, whose
-        energies are Python's): ``(new, t, value)`` of the first of ``t, t / 2, ...``
-        (``trials`` at most) with ``guarded`` faces positive and ``value`` at most the
-        Armijo bound from ``value`` and ``slope``, or None. Its state (:attr:`exact`, the
-        gradient's kept arrays) is the accepted trial's."""
+        energies are Python's): ``(new, t, value, gradient)`` of the first of ``t, t / 2,
+        ...`` (``trials`` at most) with ``guarded`` faces positive and ``value`` at most
+        the Armijo bound from ``value`` and ``slope``, or None. Its state (:attr:`exact`,
+        the penalty weights) is the accepted trial's, as after :meth:`evaluate_fused`."""
         self._kept_at = None
-        new, t, found, *sums = self._kernels.line_search(
+        new, t, found, grad, *sums = self._kernels.line_search(
             uv, d, t, slope, value, self.faces, guarded, self.areas, self.edges,
             self.edge_rest, self.edge_faces, self._params(delta, True, self.area_weight, 1.0),
-            trials, *self._work()[:4])
+            trials, self._scratch(), *self._work())
         if not found:
             return None
         self._kept_at = new
-        return new, t, self._finish(new, sums)
+        return new, t, self._finish(new, sums), grad
 
     def _finish(self, uv: np.ndarray, sums) -> float:
         """The objective from the kernels' sums at ``uv`` (``inf`` past the strain cap or
@@ -578,16 +578,18 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                     since = SCAFFOLD_REBUILD
                 bound = min(bound, outer)
             t = safe_step(bound)
-            found = (objective.line_search(uv, d, t, slope, value, guarded, delta, TRIALS)
-                     if compiled else
-                     _line_search(objective, uv, d, t, slope, value, guarded, delta,
-                                  admissible))
+            if compiled:  # the trials and the accepted one's gradient in one call
+                found = objective.line_search(uv, d, t, slope, value, guarded, delta,
+                                              TRIALS)
+            else:  # the gradient of the accepted trial from the square roots it kept
+                found = _line_search(objective, uv, d, t, slope, value, guarded, delta,
+                                     admissible)
+                if found is not None:
+                    found = (*found, objective.gradient(found[0], delta))
             if found is None:
                 stop = "flip_guard"
                 break
-            new, t, new_value = found
-            # the gradient of the accepted trial, from the square roots it kept
-            new_g = objective.gradient(new, delta)
+            new, t, new_value, new_g = found
             it += 1
             since += 1
             budget.spend("polish")

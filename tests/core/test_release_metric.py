@@ -131,8 +131,8 @@ def test_trial_and_its_gradient_are_the_evaluations_to_the_bit(max_strain, bound
 def test_compiled_line_search_is_the_python_one_to_the_bit(bounded):
     """The polish's line search in one compiled call takes the same trial as the loop over
     :meth:`MetricRelease.trial` (which the polish keeps for scaffolds, further terms and
-    admissibility tests): the same step, point, value and exact errors; uphill, within
-    its trials, it gives up (None)."""
+    admissibility tests): the same step, point, value, exact errors and gradient; uphill,
+    within its trials, it gives up (None)."""
     from flatten_core.release.metric import _line_search
 
     mesh, uv = _start(*shapes.sphere_cap(n=10))
@@ -156,6 +156,8 @@ def test_compiled_line_search_is_the_python_one_to_the_bit(bounded):
             assert got[1] == want[1] and got[2] == want[2]
             assert np.array_equal(got[0], want[0])
             assert exact == obj.exact
+            assert np.array_equal(got[3], obj.gradient(want[0], 1e-2))
+            assert np.array_equal(got[3], obj.evaluate(want[0], 1e-2)[1])
     assert taken >= 2
     d = -g / np.abs(g).max()  # uphill: no trial is taken
     assert obj.line_search(uv, -d, 1.0, 1e-300, value, guarded, 1e-2, 5) is None
