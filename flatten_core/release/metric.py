@@ -64,6 +64,8 @@ EXACT_ERRORS = 1e-11
 #: With a scaffold, the polish rebuilds it (at rest, the L-BFGS memory cleared) after
 #: this many iterations, or sooner when its faces are what caps a step.
 SCAFFOLD_REBUILD = 5
+#: The least positive normal float (a floor of divisors).
+_TINY = float(np.finfo(float).tiny)
 #: Armijo sufficient-decrease constant.
 ARMIJO = 1e-4
 #: Trial steps of the line search (each half the last) before the polish gives up.
@@ -395,6 +397,7 @@ class _Memory:
         self.sks = np.zeros(MEMORY + 1)  # s.Ks of each pair, K the spring Laplacian
         self.order: list[int] = []  # slots, oldest first
         self.spare = 0
+        self._made: dict = {}  # the order arrays by their slots (they are never written)
         self._orders()
         self._kernels = _kernels()
 
@@ -409,8 +412,12 @@ class _Memory:
     def _orders(self) -> None:
         """The slots in use as int64 arrays, newest first and oldest first (the loops'
         orders)."""
-        self.oldest_first = np.array(self.order, dtype=np.int64)
-        self.newest_first = self.oldest_first[::-1].copy()
+        key = tuple(self.order)
+        orders = self._made.get(key)
+        if orders is None:  # (a full ring cycles through MEMORY + 1 orders)
+            oldest = np.array(self.order, dtype=np.int64)
+            orders = self._made[key] = (oldest, oldest[::-1].copy())
+        self.oldest_first, self.newest_first = orders
 
     def offer(self, new: np.ndarray, uv: np.ndarray, new_g: np.ndarray, g: np.ndarray,
               matrix) -> None:
@@ -532,7 +539,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
         objective.bounds = None
         if keep == "dominant":  # hold both smoothed errors under the start's
             objective.evaluate(start_uv, delta, gradient=False)
-            objective.bounds = tuple(BOUND_FRACTION * max(x, np.finfo(float).tiny)
+            objective.bounds = tuple(BOUND_FRACTION * max(x, _TINY)
                                      for x in objective.smoothed)
         pairs = _Memory(len(uv))
         scaffold = objective.scaffold
@@ -567,7 +574,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 if pairs:
                     pairs.clear()
                     d, slope = _direction(g, pairs, objective)
-                d *= 1e-2 * scale / max(float(np.abs(d).max()), np.finfo(float).tiny)
+                d *= 1e-2 * scale / max(float(np.abs(d).max()), _TINY)
                 slope = _dot(g, d)
             if slope >= 0:  # zero gradient
                 break
@@ -604,7 +611,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 best_uv, best_sum = uv, es + ec
             if len(history) > WINDOW:
                 old = history[-1 - WINDOW]
-                if (old - value) / max(old, np.finfo(float).tiny) < WINDOW * tolerance:
+                if (old - value) / max(old, _TINY) < WINDOW * tolerance:
                     break
         if stop != "tolerance":
             break
