@@ -1,9 +1,9 @@
-"""Compiled per-face loops of the releases (numba): for the metric polish one pass over the
-unique edges and the faces for the objective's sums, one for its gradient with them or
-without (a trial step the line search is likely to take), the flip-free step bound, the
-trial step and the L-BFGS recursion's loops and memory update; for the
-symmetric Dirichlet release the Jacobians, the energy and SLIM's proxy; for the springs
-their energy and local step.
+"""Compiled per-face loops of the releases (numba): for the metric polish the objective's
+sums over the unique edges and the faces, a trial step with them, its gradient, the whole
+line search (trials, Armijo test and the accepted one's gradient), the flip-free step
+bound and the L-BFGS recursion's loops and memory update; for the symmetric Dirichlet
+release the Jacobians, the energy and SLIM's proxy; for the springs their energy and
+local step.
 
 Each replaces some twenty numpy passes over (m,) temporaries with one loop over the
 faces; the formulas are those of :meth:`.metric.MetricRelease.evaluate`,
@@ -23,7 +23,7 @@ __all__ = ["metric_sums", "metric_sums_gradient", "trial_sums", "metric_gradient
            "line_search",
            "flip_free_bound",
            "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "lbfgs_pair",
-           "trial_step", "jacobians",
+           "jacobians",
            "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "warm"]
 
 
@@ -221,7 +221,7 @@ def _face_reduce(farea, froot, areas, delta, barrier_ratio):  # pragma: no cover
 def trial_sums(uv, d, t, faces, guarded, areas, edges, rest, mult, delta, barrier_ratio,
                max_strain, elen, eroot, farea, froot):  # pragma: no cover
     """The trial step ``new = uv + t d`` (all (n, 2)), whether every guarded face of it is
-    positive (as :func:`trial_step`) and, when so, :func:`metric_sums` at it, in one call:
+    positive (as :func:`all_positive`) and, when so, :func:`metric_sums` at it, in one call:
     ``(new, positive, es, ec, barrier, exact_es, exact_ec, strain_barrier, feasible)``.
     The faces come first, with the sign check (each sum is its own accumulator, so the
     order of the two loops leaves every bit as :func:`metric_sums` has it). The edges'
@@ -622,16 +622,6 @@ def lbfgs_pair(new, uv, new_g, g, s, y, slot, indptr, indices, data):  # pragma:
     return sy, yy, sks
 
 
-@njit(cache=True, fastmath=False)
-def trial_step(uv, d, t, faces, guarded):  # pragma: no cover
-    """``uv + t d`` (all (n, 2)) and whether every guarded face of it is positive."""
-    new = np.zeros_like(uv)
-    for i in range(uv.shape[0]):
-        new[i, 0] = uv[i, 0] + t * d[i, 0]
-        new[i, 1] = uv[i, 1] + t * d[i, 1]
-    return new, all_positive(new, faces, guarded)
-
-
 @njit(cache=True, fastmath=False, inline="always")
 def _jacobian(uv, faces, grads, t):  # pragma: no cover
     """Face ``t``'s Jacobian ``J_t = sum_k uv[faces[t, k]] g_tk^T`` as ``(J00, J01, J10,
@@ -814,7 +804,6 @@ def warm() -> None:
     lbfgs_second_loop(np.zeros((2, 2)), free, 1.0, pairs, pairs, np.ones(2), alphas, order, uv)
     lbfgs_first_loop(uv, pairs, pairs, np.ones(2), order, free, np.zeros((2, 2)))
     lbfgs_pair(uv, uv, uv, uv, pairs, pairs, 0, np.arange(4), np.arange(3), np.ones(3))
-    trial_step(uv, uv, 0.5, faces, guarded)
     grads = np.zeros((1, 3, 2))
     jacobians(uv, faces, grads)
     symmetric_dirichlet_energy(uv, faces, grads, areas)
