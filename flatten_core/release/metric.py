@@ -19,6 +19,8 @@ that would invert a face (Smith and Schaefer 2015), so a flip-free map stays fli
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from flatten_core import errors
@@ -62,8 +64,12 @@ EXACT_ERRORS = 1e-11
 #: With a scaffold, the polish rebuilds it (at rest, the L-BFGS memory cleared) after
 #: this many iterations, or sooner when its faces are what caps a step.
 SCAFFOLD_REBUILD = 5
+#: The least positive normal float (a floor of divisors).
+_TINY = float(np.finfo(float).tiny)
 #: Armijo sufficient-decrease constant.
 ARMIJO = 1e-4
+#: Trial steps of the line search (each half the last) before the polish gives up.
+TRIALS = 40
 #: With ``keep="dominant"``, each smoothed error is held below this fraction of the
 #: start's by a quadratic penalty of weight ``PENALTY`` (see :class:`MetricRelease`).
 BOUND_FRACTION = 0.99
@@ -150,6 +156,10 @@ class MetricRelease:
         self.terms: tuple = ()
         self._weights: tuple[float, float] | None = None
         self._solver = None  # :meth:`_preconditioner`'s, made on first use
+        self._parts: np.ndarray | None = None  # the gradient kernel's (3, n, 2) scratch
+        self._kept: tuple | None = None  # :meth:`_work`'s arrays
+        self._kept_at: np.ndarray | None = None  # the trial they are of
+        self._params_for: dict = {}  # :meth:`_params`' last few, by their key
         self._kernels = _kernels()
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
@@ -182,7 +192,7 @@ class MetricRelease:
         value = self._finish(uv, self._kernels.metric_sums(
             uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces, delta,
             self.barrier_ratio, cap))
-        if not gradient or not np.isfinite(value):
+        if not gradient or not math.isfinite(value):
             return value, None
         return value, self.gradient(uv, delta)
 
@@ -193,13 +203,49 @@ class MetricRelease:
         the penalty weights once the sums are known, so the result is :meth:`evaluate`'s
         to the bit and no second pass is needed."""
         uv = np.ascontiguousarray(uv, dtype=np.float64)
-        *sums, parts = self._pass(uv, delta, True)
-        value = self._finish(uv, tuple(sums))
-        if not np.isfinite(value):
+        *sums, grad = self._pass(uv, delta, True, self.area_weight, 1.0)
+        value = self._finish(uv, sums)
+        if not math.isfinite(value):
             return value, None
-        return value, self._combine(uv, parts)
+        return value, self._further(uv, grad)
 
-    def _finish(self, uv: np.ndarray, sums: tuple) -> float:
+    def trial(self, uv: np.ndarray, d: np.ndarray, t: float, guarded: np.ndarray,
+              delta: float) -> tuple[np.ndarray, bool, float]:
+        """The line search's trial ``new = uv + t d`` (all (n, 2)): ``(new, positive,
+        value)``, ``value`` :meth:`evaluate`'s at ``new`` (without the gradient) when every
+        ``guarded`` face of it is positive, else None; one compiled call
+        (:func:`.kernels.trial_sums`)."""
+        self._kept_at = None
+        new, positive, *sums = self._kernels.trial_sums(
+            uv, d, t, self.faces, guarded, self.areas, self.edges, self.edge_rest,
+            self.edge_faces, delta, self.barrier_ratio,
+            -1.0 if self.max_strain is None else self.max_strain, *self._work()[:4])
+        if not positive:
+            return new, False, None
+        if sums[-1]:  # feasible: the square roots kept are all ``new``'s
+            self._kept_at = new
+        return new, True, self._finish(new, sums)
+
+    def line_search(self, uv: np.ndarray, d: np.ndarray, t: float, slope: float,
+                    value: float, guarded: np.ndarray, delta: float, trials: int,
+                    ) -> tuple[np.ndarray, float, float, np.ndarray] | None:
+        """:func:`polish`'s backtracking line search in one compiled call
+        (:func:`.kernels.line_search`; only without a scaffold or further terms, whose
+        energies are Python's): ``(new, t, value, gradient)`` of the first of ``t, t / 2,
+        ...`` (``trials`` at most) with ``guarded`` faces positive and ``value`` at most
+        the Armijo bound from ``value`` and ``slope``, or None. Its state (:attr:`exact`,
+        the penalty weights) is the accepted trial's, as after :meth:`evaluate_fused`."""
+        self._kept_at = None
+        new, t, found, grad, *sums = self._kernels.line_search(
+            uv, d, t, slope, value, self.faces, guarded, self.areas, self.edges,
+            self.edge_rest, self.edge_faces, self._params(delta, True, self.area_weight, 1.0),
+            trials, self._scratch(), *self._work())
+        if not found:
+            return None
+        self._kept_at = new
+        return new, t, self._finish(new, sums), grad
+
+    def _finish(self, uv: np.ndarray, sums) -> float:
         """The objective from the kernels' sums at ``uv`` (``inf`` past the strain cap or
         the scaffold's barrier); sets :attr:`smoothed`, :attr:`exact` and the penalty
         weights the gradient takes."""
@@ -224,7 +270,7 @@ class MetricRelease:
         value += sbar / self.total_length
         if self.scaffold is not None:
             value += self.scaffold.energy(uv)
-            if not np.isfinite(value):
+            if not math.isfinite(value):
                 return np.inf
         for term in self.terms:
             value += term.energy(uv)
@@ -235,23 +281,71 @@ class MetricRelease:
         """The ``(n, 2)`` gradient at ``uv``, which the last :meth:`evaluate` (feasible)
         was of: its penalty weights are reused (a line search evaluates its trials' values
         and only the accepted one's gradient)."""
+        if uv is self._kept_at:  # the last trial's: its square roots are kept
+            return self._further(uv, self._kernels.metric_gradient_kept(
+                uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces,
+                self._params(delta, False, *self._weights), self._scratch(), *self._work()))
         uv = np.ascontiguousarray(uv, dtype=np.float64)
-        return self._combine(uv, self._pass(uv, delta, False)[-1])
+        return self._further(uv, self._pass(uv, delta, False, *self._weights)[-1])
 
-    def _pass(self, uv: np.ndarray, delta: float, sums: bool) -> tuple:
-        """:func:`.kernels.metric_sums_gradient` at ``uv`` (its sums when ``sums``)."""
-        cap = -1.0 if self.max_strain is None else self.max_strain
-        return self._kernels.metric_sums_gradient(
-            uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces, delta,
-            self.barrier_ratio, cap, 1.0 / self.total_area, 1.0 / self.total_length,
-            1.0 / self.total_area, 1.0 / self.total_length, sums)
+    def _pass(self, uv: np.ndarray, delta: float, sums: bool, a: float, c: float) -> tuple:
+        """:func:`.kernels.metric_sums_gradient` at ``uv`` (its sums when ``sums``; the
+        gradient's E_S and E_C parts weighted ``a`` and ``c``, plus the penalties' when
+        ``sums`` and :attr:`bounds` are set)."""
+        self._kept_at = None  # (the kernel writes over the kept arrays)
+        out = self._kernels.metric_sums_gradient(
+            uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces,
+            self._params(delta, sums, a, c), sums, self._scratch(), *self._work())
+        if sums and out[6]:  # feasible: the kept arrays are all ``uv``'s
+            self._kept_at = uv
+        return out
 
-    def _combine(self, uv: np.ndarray, parts: np.ndarray) -> np.ndarray:
-        """The gradient from the kernels' ``(3, n, 2)`` parts (E_S's, E_C's, the
-        barriers') on the last feasible evaluation's penalty weights, plus the scaffold's
-        and the further terms'."""
-        ws, wc = self._weights
-        grad = self._kernels.combine_gradient(parts, ws, wc)
+    def _scratch(self) -> np.ndarray:
+        """The gradient kernels' (3, n, 2) scratch, made on first use."""
+        if self._parts is None:
+            self._parts = np.zeros((3, self.n, 2))
+        return self._parts
+
+    def _work(self) -> tuple:
+        """The kernels' per-element arrays (:func:`.kernels.trial_sums`'s kept lengths,
+        roots and areas, then the gradient factors): ``(elen, eroot (k,), farea, froot
+        (m,), ecoef (k,), fcoef (m,))``, made on first use."""
+        if self._kept is None:
+            k, m = len(self.edges), len(self.faces)
+            self._kept = tuple(np.zeros(x) for x in (k, k, m, m, k, m))
+        return self._kept
+
+    def _params(self, delta: float, sums: bool, a: float, c: float) -> np.ndarray:
+        """The kernels' ``params`` (:data:`.kernels.P_DELTA` and on): the last few are kept
+        and returned again while nothing in them changes."""
+        bounds = self.bounds if sums else None
+        key = (delta, self.barrier_ratio, self.max_strain, a, c, bounds,
+               self.total_area, self.total_length, self.area_weight)
+        params = self._params_for.get(key)
+        if params is not None:
+            return params
+        k = self._kernels
+        params = np.zeros(k.P_ARMIJO + 1)
+        params[k.P_DELTA] = delta
+        params[k.P_BARRIER] = self.barrier_ratio
+        params[k.P_CAP] = -1.0 if self.max_strain is None else self.max_strain
+        params[k.P_WA] = params[k.P_WB] = 1.0 / self.total_area
+        params[k.P_WL] = params[k.P_WS] = 1.0 / self.total_length
+        params[k.P_A], params[k.P_C] = a, c
+        params[k.P_BOUNDED] = 0.0 if bounds is None else 1.0
+        params[k.P_BS], params[k.P_BC] = (1.0, 1.0) if bounds is None else bounds
+        params[k.P_AREA], params[k.P_LENGTH] = self.total_area, self.total_length
+        params[k.P_PENALTY] = PENALTY
+        params[k.P_AREA_WEIGHT] = self.area_weight
+        params[k.P_ARMIJO] = ARMIJO
+        if len(self._params_for) >= 4:  # (the line search's and the gradient's, mostly)
+            self._params_for.clear()
+        self._params_for[key] = params
+        return params
+
+    def _further(self, uv: np.ndarray, grad: np.ndarray) -> np.ndarray:
+        """``grad`` (the kernels' (n, 2) gradient) plus the scaffold's and the further
+        terms'."""
         if self.scaffold is not None:
             grad += self.scaffold.gradient(uv)
         for term in self.terms:
@@ -303,6 +397,7 @@ class _Memory:
         self.sks = np.zeros(MEMORY + 1)  # s.Ks of each pair, K the spring Laplacian
         self.order: list[int] = []  # slots, oldest first
         self.spare = 0
+        self._made: dict = {}  # the order arrays by their slots (they are never written)
         self._orders()
         self._kernels = _kernels()
 
@@ -317,8 +412,12 @@ class _Memory:
     def _orders(self) -> None:
         """The slots in use as int64 arrays, newest first and oldest first (the loops'
         orders)."""
-        self.oldest_first = np.array(self.order, dtype=np.int64)
-        self.newest_first = self.oldest_first[::-1].copy()
+        key = tuple(self.order)
+        orders = self._made.get(key)
+        if orders is None:  # (a full ring cycles through MEMORY + 1 orders)
+            oldest = np.array(self.order, dtype=np.int64)
+            orders = self._made[key] = (oldest, oldest[::-1].copy())
+        self.oldest_first, self.newest_first = orders
 
     def offer(self, new: np.ndarray, uv: np.ndarray, new_g: np.ndarray, g: np.ndarray,
               matrix) -> None:
@@ -351,6 +450,22 @@ def _direction(g: np.ndarray, pairs: _Memory, objective: MetricRelease,
         gamma = pairs.sks[k] * pairs.rho[k]
     return kernels.lbfgs_second_loop(rhs, free, gamma, pairs.s, pairs.y, pairs.rho, alphas,
                                      pairs.oldest_first, g)
+
+
+def _line_search(objective: MetricRelease, uv: np.ndarray, d: np.ndarray, t: float,
+                 slope: float, value: float, guarded: np.ndarray, delta: float,
+                 admissible) -> tuple[np.ndarray, float, float] | None:
+    """:meth:`MetricRelease.line_search` with ``admissible(new) -> bool`` held as well and
+    any scaffold or further terms in the objective: the same trials, one compiled call
+    each (:meth:`MetricRelease.trial`)."""
+    for _ in range(TRIALS):
+        new, positive, new_value = objective.trial(uv, d, t, guarded, delta)
+        if positive and admissible is not None and not admissible(new):
+            positive = False
+        if positive and new_value <= value + ARMIJO * t * slope:  # (inf fails)
+            return new, t, new_value
+        t *= 0.5
+    return None
 
 
 def worst_strain(objective: MetricRelease, uv: np.ndarray) -> float:
@@ -419,16 +534,17 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
     min_step = 1.0
     stop = "exact" if energies[0] <= EXACT_ERRORS else "tolerance"
     start_uv = uv
-    fuse = True  # whether the last iteration took its first trial step
     stiffness = objective._spring.matrix  # K, for the L-BFGS scaling (pin rows: s is 0)
     for delta in smoothing if stop != "exact" else ():
         objective.bounds = None
         if keep == "dominant":  # hold both smoothed errors under the start's
             objective.evaluate(start_uv, delta, gradient=False)
-            objective.bounds = tuple(BOUND_FRACTION * max(x, np.finfo(float).tiny)
+            objective.bounds = tuple(BOUND_FRACTION * max(x, _TINY)
                                      for x in objective.smoothed)
         pairs = _Memory(len(uv))
         scaffold = objective.scaffold
+        # the line search compiled whole when every energy is the kernels'
+        compiled = scaffold is None and not objective.terms and admissible is None
         since = SCAFFOLD_REBUILD  # iterations since the scaffold was rebuilt
         # with a scaffold, the first iteration rebuilds it and evaluates again
         value, g = (objective.evaluate_fused(uv, delta) if scaffold is None else
@@ -458,7 +574,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 if pairs:
                     pairs.clear()
                     d, slope = _direction(g, pairs, objective)
-                d *= 1e-2 * scale / max(float(np.abs(d).max()), np.finfo(float).tiny)
+                d *= 1e-2 * scale / max(float(np.abs(d).max()), _TINY)
                 slope = _dot(g, d)
             if slope >= 0:  # zero gradient
                 break
@@ -469,22 +585,18 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                     since = SCAFFOLD_REBUILD
                 bound = min(bound, outer)
             t = safe_step(bound)
-            for trial in range(40):
-                new, positive = kernels.trial_step(uv, d, t, faces, guarded)
-                if positive and (admissible is None or admissible(new)):
-                    # the gradient in the same pass, while first steps keep being taken
-                    fused = fuse and trial == 0
-                    new_value, new_g = (objective.evaluate_fused(new, delta) if fused else
-                                        objective.evaluate(new, delta, gradient=False))
-                    if new_value <= value + ARMIJO * t * slope:  # (an infinite one fails)
-                        if not fused:
-                            new_g = objective.gradient(new, delta)
-                        break
-                t *= 0.5
-            else:
+            if compiled:  # the trials and the accepted one's gradient in one call
+                found = objective.line_search(uv, d, t, slope, value, guarded, delta,
+                                              TRIALS)
+            else:  # the gradient of the accepted trial from the square roots it kept
+                found = _line_search(objective, uv, d, t, slope, value, guarded, delta,
+                                     admissible)
+                if found is not None:
+                    found = (*found, objective.gradient(found[0], delta))
+            if found is None:
                 stop = "flip_guard"
                 break
-            fuse = trial == 0
+            new, t, new_value, new_g = found
             it += 1
             since += 1
             budget.spend("polish")
@@ -499,7 +611,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 best_uv, best_sum = uv, es + ec
             if len(history) > WINDOW:
                 old = history[-1 - WINDOW]
-                if (old - value) / max(old, np.finfo(float).tiny) < WINDOW * tolerance:
+                if (old - value) / max(old, _TINY) < WINDOW * tolerance:
                     break
         if stop != "tolerance":
             break

@@ -11,6 +11,7 @@ from flatten_core import FlattenOptions, Mesh, flatten, shapes
 from flatten_core.mesh.io import load_mesh
 from flatten_core.metrics import measure, signed_areas
 from flatten_core.release.budget import Budget
+from flatten_core.release.flip_guard import signed_double_areas
 from flatten_core.release.metric import STRAIN_CAP_SLACK, MetricRelease, polish, strain_cap
 from tests.conftest import DATA
 
@@ -90,6 +91,169 @@ def test_fused_evaluation_is_the_separate_one_to_the_bit(max_strain, bounded):
         far = 10.0 * uv
         assert fused.evaluate_fused(far, 1e-2) == (np.inf, None)
         assert separate.evaluate(far, 1e-2) == (np.inf, None)
+
+
+@pytest.mark.parametrize("bounded", [False, True])
+@pytest.mark.parametrize("max_strain", [None, 2.0])
+def test_trial_and_its_gradient_are_the_evaluations_to_the_bit(max_strain, bounded):
+    """The line search's compiled trial (step, sign check and value in one call) and the
+    gradient from its kept square roots give exactly :meth:`evaluate`'s value and gradient
+    at ``uv + t d``; a step that inverts a guarded face is refused, and the gradient of a
+    point that is not the last trial's is computed afresh (still the same)."""
+    mesh, uv = _start(*shapes.sphere_cap(n=10))
+    rng = np.random.default_rng(5)
+    guarded = signed_double_areas(uv, mesh.faces) > 0
+    fast, separate = (MetricRelease(mesh.vertices, mesh.faces, max_strain=max_strain)
+                      for _ in range(2))
+    for obj in (fast, separate):
+        obj.terms = (_Pull(uv),)
+        if bounded:
+            obj.evaluate(uv, 1e-2, gradient=False)
+            obj.bounds = tuple(1.0001 * x for x in obj.smoothed)
+    for _ in range(4):
+        d = 1e-3 * rng.normal(size=uv.shape)
+        new, positive, value = fast.trial(uv, d, 0.5, guarded, 1e-2)
+        assert positive
+        assert np.array_equal(new, uv + 0.5 * d)
+        expected, expected_grad = separate.evaluate(new, 1e-2)
+        assert value == expected
+        assert fast.exact == separate.exact
+        assert np.array_equal(fast.gradient(new, 1e-2), expected_grad)
+        assert np.array_equal(fast.gradient(new.copy(), 1e-2), expected_grad)
+    flip = np.zeros_like(uv)
+    f = int(np.flatnonzero(guarded)[0])
+    a, b = mesh.faces[f, :2]
+    flip[a], flip[b] = uv[b] - uv[a], uv[a] - uv[b]  # swaps two corners: inverts face f
+    assert fast.trial(uv, flip, 1.0, guarded, 1e-2)[1] is False
+
+
+@pytest.mark.parametrize("bounded", [False, True])
+def test_compiled_line_search_is_the_python_one_to_the_bit(bounded):
+    """The polish's line search in one compiled call takes the same trial as the loop over
+    :meth:`MetricRelease.trial` (which the polish keeps for scaffolds, further terms and
+    admissibility tests): the same step, point, value, exact errors and gradient; uphill,
+    within its trials, it gives up (None)."""
+    from flatten_core.release.metric import _line_search
+
+    mesh, uv = _start(*shapes.sphere_cap(n=10))
+    guarded = signed_double_areas(uv, mesh.faces) > 0
+    rng = np.random.default_rng(7)
+    obj = MetricRelease(mesh.vertices, mesh.faces, max_strain=0.5)
+    if bounded:
+        obj.evaluate(uv, 1e-2, gradient=False)
+        obj.bounds = tuple(0.9 * x for x in obj.smoothed)  # the penalties act
+    value, g = obj.evaluate(uv, 1e-2)
+    taken = 0
+    for scale in (1e-3, 1e-2, 1e-1, 1.0):
+        d = -g * scale / np.abs(g).max() + 0.2 * scale * rng.normal(size=uv.shape)
+        slope = float((g * d).sum())
+        got = obj.line_search(uv, d, 1.0, slope, value, guarded, 1e-2, 40)
+        exact = obj.exact
+        want = _line_search(obj, uv, d, 1.0, slope, value, guarded, 1e-2, None)
+        assert (got is None) == (want is None)
+        if got is not None:
+            taken += 1
+            assert got[1] == want[1] and got[2] == want[2]
+            assert np.array_equal(got[0], want[0])
+            assert exact == obj.exact
+            assert np.array_equal(got[3], obj.gradient(want[0], 1e-2))
+            assert np.array_equal(got[3], obj.evaluate(want[0], 1e-2)[1])
+    assert taken >= 2
+    d = -g / np.abs(g).max()  # uphill: no trial is taken
+    assert obj.line_search(uv, -d, 1.0, 1e-300, value, guarded, 1e-2, 5) is None
+
+
+def _reference_sums_and_gradient(obj, uv, delta, max_strain):
+    """The objective's sums and gradient parts as one plain loop computes them, every
+    division done (the kernels skip those a product shows to be clear of a barrier)."""
+    import math
+
+    es = ec = bar = xes = xec = sbar = 0.0
+    g = np.zeros((3, len(uv), 2))
+    near_at = 0.1 * max_strain
+    wa = wb = 1.0 / obj.total_area
+    wl = ws = 1.0 / obj.total_length
+    for (ia, ib), l0, w in zip(obj.edges, obj.edge_rest, obj.edge_faces, strict=True):
+        ia, ib, l0, w = int(ia), int(ib), float(l0), float(w)
+        ex, ey = float(uv[ib, 0] - uv[ia, 0]), float(uv[ib, 1] - uv[ia, 1])
+        length = math.sqrt(ex * ex + ey * ey)
+        dl = length - l0
+        eps = delta * l0
+        root = math.sqrt(dl * dl + eps * eps)
+        inv = w / max(length, 1e-300)
+        ec += w * (root - eps)
+        xec += w * abs(dl)
+        c = wl * dl / root * inv
+        g[1, ib] += (c * ex, c * ey)
+        g[1, ia] -= (c * ex, c * ey)
+        margin = max_strain - abs(dl) / l0
+        assert margin > 0
+        if margin < near_at:
+            lm = math.log(margin / near_at)
+            sbar += w * l0 * lm * lm
+            sgn = 1.0 if dl > 0 else (-1.0 if dl < 0 else 0.0)
+            c = -ws * 2.0 * lm / margin * sgn * inv
+            g[2, ib] += (c * ex, c * ey)
+            g[2, ia] -= (c * ex, c * ey)
+    for (i0, i1, i2), at in zip(obj.faces, obj.areas, strict=True):
+        (x0, y0), (x1, y1), (x2, y2) = (map(float, uv[i]) for i in (i0, i1, i2))
+        at = float(at)
+        a = 0.5 * ((x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0))
+        xes += abs(abs(a) - at)
+        if a > 0:
+            da = a - at
+            eps = delta * at
+            root = math.sqrt(da * da + eps * eps)
+            es += root - eps
+            parts = [(0, wa * da / root)]
+            r = a / at
+            if r < obj.barrier_ratio:
+                lg = math.log(r / obj.barrier_ratio)
+                bar += at * lg * lg
+                parts.append((2, wb * 2.0 * at * lg / a))
+            for part, ga in parts:
+                g[part, i0] += (-0.5 * ga * (y2 - y1), 0.5 * ga * (x2 - x1))
+                g[part, i1] += (-0.5 * ga * (y0 - y2), 0.5 * ga * (x0 - x2))
+                g[part, i2] += (-0.5 * ga * (y1 - y0), 0.5 * ga * (x1 - x0))
+    return (es, ec, bar, xes, xec, sbar), g
+
+
+def test_kernels_skip_only_divisions_that_cannot_matter():
+    """The kernels skip an edge's strain division and a face's area-ratio division when
+    a product shows it clear of its barrier; with the cap and the ratio set right at some
+    edge's strain (over 0.9, where its barrier starts) and some face's ratio, and a hair
+    either side, the sums, value and gradient are a plain loop's with every division done,
+    to the bit."""
+    mesh, uv = _start(*shapes.sphere_cap(n=8))
+    obj = MetricRelease(mesh.vertices, mesh.faces)
+    lengths = np.linalg.norm(uv[obj.edges[:, 1]] - uv[obj.edges[:, 0]], axis=1)
+    strains = np.abs(lengths - obj.edge_rest) / obj.edge_rest
+    ratios = signed_double_areas(uv, obj.faces) / 2.0 / obj.areas
+    top = float(strains.max())
+    ks = np.argsort(strains)[::-1][:3]  # (feasible with their barrier's start at 0.9 cap)
+    fs = np.argsort(ratios)[[0, 2, len(ratios) // 2]]
+    checked = 0
+    for k, f in zip(ks, fs, strict=True):
+        for hair in (1.0 - 1e-12, 1.0, 1.0 + 1e-12):
+            cap = float(strains[k]) / 0.9 * hair
+            if not cap > top:
+                continue
+            checked += 1
+            obj.max_strain = cap
+            obj.barrier_ratio = float(ratios[f]) * hair
+            sums, parts = _reference_sums_and_gradient(obj, uv, 1e-2, cap)
+            value, grad = obj.evaluate(uv, 1e-2)
+            assert (*obj.smoothed, *obj.exact) == (
+                sums[0] / obj.total_area, sums[1] / obj.total_length,
+                sums[3] / obj.total_area, sums[4] / obj.total_length)
+            assert value == (sums[0] / obj.total_area + sums[2] / obj.total_area
+                             + sums[1] / obj.total_length + sums[5] / obj.total_length)
+            assert np.array_equal(grad, parts[0] + parts[1] + parts[2])
+            new, positive, trial_value = obj.trial(uv, np.zeros_like(uv), 0.0,
+                                                   np.ones(len(obj.faces), bool), 1e-2)
+            assert positive and trial_value == value
+            assert np.array_equal(obj.gradient(new, 1e-2), grad)
+    assert checked >= 4
 
 
 def test_metric_exact_errors_are_the_papers():
