@@ -120,6 +120,12 @@ FLOOR = "E_C floor (E_C alone, no cap)"
 #: milliseconds is mostly the machine's noise).
 QUICK_S = 0.2
 QUICK_RUNS = 5
+#: The default and SLIM-5 (the ``x slim-5`` ratio's two sides) are timed in alternation,
+#: this many pairs when both together take under ``PAIRED_S`` seconds (once above), and each
+#: side's median is reported: timed apart, minutes between them, the ratio carried this
+#: machine's drift (the same call's CPU time moves up to 2x between runs).
+PAIRS = 3
+PAIRED_S = 20.0
 #: Iteration cap of the floor search.
 FLOOR_ITERATIONS = 1000
 
@@ -162,6 +168,12 @@ def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], di
         for _ in range(QUICK_RUNS - 1):
             runs[OURS[0][0]].append(_timed(mesh, OURS[0][1]))
             runs[NONE_LABEL].append(_timed(mesh, NONE_OPTIONS))
+    v, f = mesh.vertices, mesh.faces
+    slim5 = [_slim_from_start(v, f)]  # (uv, seconds), alternated with the default
+    if runs[OURS[0][0]][0][0] + slim5[0][1] <= PAIRED_S:
+        for _ in range(PAIRS - 1):
+            runs[OURS[0][0]].append(_timed(mesh, OURS[0][1]))
+            slim5.append(_slim_from_start(v, f))
     for label, opts in OURS:
         if label not in runs:  # (seconds, result): one, or a few when it is quick
             runs[label] = [_timed(mesh, opts)]
@@ -175,7 +187,6 @@ def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], di
             extra = (extra + "; " if extra else "") + f"n_v {r.options['n_v']}"
         rows.append(row(label, mesh, r.uv, dt, extra))
         print(_fmt(name, rows[-1]), flush=True)
-    v, f = mesh.vertices, mesh.faces
     if floor:  # the lowest E_C our optimiser finds: is "E_C <= ARAP's / 2" reachable at all?
         t0 = cpu()
         objective = MetricRelease(v, f, area_weight=0.0)
@@ -188,8 +199,11 @@ def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], di
     init = peers.harmonic_init(v, f)
     for label, fn in [("libigl lscm", lambda: peers.igl_lscm(v, f)),
                       ("libigl arap (10 it)", lambda: peers.igl_arap(v, f, 10, init=init)),
-                      ("libigl slim (5 it)", lambda: _slim_from_start(v, f))]:
-        uv, dt = _cpu_of(fn)
+                      ("libigl slim (5 it)", None)]:
+        if fn is None:  # timed beside the default above: the run of median time
+            uv, dt = sorted(slim5, key=lambda x: x[1])[len(slim5) // 2]
+        else:
+            uv, dt = _cpu_of(fn)
         rows.append(row(label, mesh, uv, dt))
         print(_fmt(name, rows[-1]), flush=True)
     return rows, time_series(mesh, rows)
@@ -331,7 +345,9 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
              "system) with one thread for every library, as the service's workers run, on "
              "this machine (2 cores, shared with other jobs: CPU time varies far less with "
              "their load than wall time); ours and libigl's alike: one run, or for our rows "
-             f"under {QUICK_S} s the run of median time of {QUICK_RUNS}.", "",
+             f"under {QUICK_S} s the run of median time of {QUICK_RUNS}; the default and "
+             f"SLIM-5 in {PAIRS} alternated pairs when both together take under {PAIRED_S:g} "
+             "s, each side's median.", "",
              "Peers start from libigl's tutorial map (harmonic, circle boundary) scaled to "
              "the surface's area; `libigl arap` runs its default `max_iter` = 10, `libigl "
              "slim` 5 iterations of symmetric Dirichlet.", "",
@@ -339,7 +355,8 @@ def write_markdown(results: dict[str, tuple[Mesh, list[dict], str]], path: Path,
              "The default stops on work done (`relax_tolerance`, `relax_iterations`), never "
              "on a clock: the same mesh and options give the same pattern on any machine. "
              "`x slim-5` is its whole call (validation to metrics) "
-             "over libigl's harmonic map + 5 SLIM iterations timed together in the same run, "
+             "over libigl's harmonic map + 5 SLIM iterations timed together, the two in "
+             "alternation, "
              "both in CPU seconds of one thread "
              f"(targets: <= {SPEED_TARGET} from {SMALL_FACES} faces, <= "
              f"{SMALL_SPEED_TARGET} below); `q` its E_S + E_C over the full release's at "
