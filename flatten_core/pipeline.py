@@ -355,8 +355,8 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         if darted.metrics.limit_met:
             return darted if options.grain is None else _turn_to_grain(darted,
                                                                        options.grain)
-    def piece(m: Mesh) -> FlattenResult:
-        return _flatten_patch(m, one, None, left(), injective=True)
+    def piece(m: Mesh, start_uv: np.ndarray | None = None) -> FlattenResult:
+        return _flatten_patch(m, one, None, left(), injective=True, start_uv=start_uv)
 
     labels, results, stop = pieces_until(
         mesh, first, piece, options.max_strain, options.max_pieces, deadline,
@@ -375,7 +375,7 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
     # the caller's deadline may leave no time for smooth seams: then the answer says so
     late = smooth and deadline is not None and time.perf_counter() >= deadline
     if smooth and not late:
-        refined, labels, results = _smoothed(mesh, labels, results, piece)
+        refined, labels, results = _smoothed(mesh, labels, results, piece, deadline)
     whole = refined.mesh  # the patch, its faces split along smooth seams
     faces, source = split_mesh(whole, labels)
     done, dart_stops = [], []
@@ -462,59 +462,16 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
 
 
 
-#: Rounds of :func:`_smoothed` that give the seams of the pieces the last one took past
-#: the limit more pins; after them such seams stay along edges at once (a piece whose
-#: seams all stay is as it was, so the rounds end with every other seam smooth).
-SMOOTH_TRIES = 8
-
-
 def _smoothed(mesh: Mesh, labels: np.ndarray, results: list[FlattenResult],
-              flatten_piece: Any) -> tuple[Any, np.ndarray, list[FlattenResult]]:
-    """The pieces ``labels`` of ``mesh`` with their seams along smooth curves
-    (:func:`.cutting.pieces.smooth_pieces`), each piece whose faces changed flattened again by
-    ``flatten_piece``. A piece that met the limit and no longer does has its seams
-    smoothed again nearer their paths, with more of their curved vertices held
-    (:data:`.cutting.pieces.SMOOTH_LEVELS` in turn), then kept along the edges (its
-    neighbours' patterns made again), after :data:`SMOOTH_TRIES` rounds at once; when nothing
-    moved, the pieces as they were (``mesh`` unsplit, ``results``)."""
-    from .cutting.pieces import SMOOTH_LEVELS, smooth_pieces, submesh
-    from .cutting.seam_curves import Refined
-    from .cutting.seams import seam_chains
+              flatten_piece: Any, deadline: float | None = None,
+              ) -> tuple[Any, np.ndarray, list[FlattenResult]]:
+    """The pieces ``labels`` of ``mesh`` with their seams along smooth curves where the
+    pieces still meet the limit, each piece whose faces changed flattened again by
+    ``flatten_piece`` (:func:`.cutting.pieces.smooth_until`); when nothing moved, the
+    pieces as they were (``mesh`` unsplit, ``results``)."""
+    from .cutting.pieces import smooth_until
 
-    pairs = {(a, b) for a, b, _ in seam_chains(mesh, labels)}
-    levels = (*SMOOTH_LEVELS, None)
-    pins = dict.fromkeys(pairs, levels[0])
-    made: dict[bytes, FlattenResult] = {}  # patterns by their piece's faces and vertices
-    for attempt in range(SMOOTH_TRIES + len(pairs)):
-        refined, smooth = smooth_pieces(mesh, labels, pins)
-        if not refined.n_added:
-            break
-        out, failing = [], []
-        for k, r in enumerate(results):
-            rows = np.flatnonzero(smooth == k)
-            before = np.flatnonzero(labels == k)
-            if np.array_equal(rows, before) and np.array_equal(refined.mesh.faces[rows],
-                                                               mesh.faces[before]):
-                out.append(r)  # untouched: no seam of its moved
-                continue
-            sub = submesh(refined.mesh, rows)[0]
-            key = sub.vertices.tobytes() + sub.faces.tobytes()
-            if key not in made:
-                made[key] = flatten_piece(sub)
-            again = made[key]
-            if r.metrics.limit_met and not again.metrics.limit_met:
-                failing.append(k)
-            out.append(again)
-        if not failing:
-            return refined, smooth, out
-        # the failing pieces' seams: more pins, or (after SMOOTH_TRIES rounds) at once
-        # none moved; a piece whose seams all stay is as it was, so this ends
-        late = attempt + 1 >= SMOOTH_TRIES
-        for a, b in pairs:
-            if a in failing or b in failing:
-                pins[a, b] = None if late else levels[
-                    min(levels.index(pins[a, b]) + 1, len(levels) - 1)]
-    return Refined.of(mesh), labels, results
+    return smooth_until(mesh, labels, results, flatten_piece, deadline, time.perf_counter)
 
 
 def _input_ids(ids: np.ndarray, n: int) -> np.ndarray:

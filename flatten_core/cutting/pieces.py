@@ -28,11 +28,19 @@ from flatten_core import errors
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.topology import face_neighbours
 
-from .seam_curves import Refined, curve_field, side_field, smooth_field, split_along
+from .seam_curves import (
+    CURVE_ROUNDS,
+    SMOOTH_ROUNDS,
+    Refined,
+    curve_field,
+    side_field,
+    smooth_field,
+    split_along,
+)
 
 __all__ = ["DARTS_FIRST", "DARTS_FIRST_REACH", "SMOOTH_LEVELS", "halve", "split_mesh",
            "seam_edges", "submesh",
-           "pieces_until", "merge_pieces", "smooth_pieces"]
+           "pieces_until", "merge_pieces", "smooth_pieces", "smooth_until", "warm_start"]
 
 #: With darts, the most a patch gets in one piece before it is cut into pieces: a dart
 #: or two is a shorter seam than a cut across (nefertiti at 0.10: one dart, or 3 pieces).
@@ -48,13 +56,20 @@ DARTS_FIRST_REACH = 3.0
 #: ``_smoothed``); fewer pins, a smoother seam.
 PIN_DEFECTS = (0.3, 0.1, 0.03)
 #: How a seam is smoothed, tried in turn on the seams of a piece the smoothing took past
-#: the limit (the pipeline's ``_smoothed``): its path averaged into a curve
-#: (:func:`.seam_curves.curve_field`, the smoothest), then the zero set of its pieces'
-#: +-1 field averaged (:func:`.seam_curves.smooth_field`, nearer the cut's path), each
-#: with its vertices past a :data:`PIN_DEFECTS` angle defect held.
-SMOOTH_LEVELS = (("curve", PIN_DEFECTS[0]), ("curve", PIN_DEFECTS[1]),
-                 ("field", PIN_DEFECTS[0]), ("field", PIN_DEFECTS[1]),
-                 ("field", PIN_DEFECTS[2]))
+#: the limit (the pipeline's ``_smoothed``): ``(how, defect, rounds)``, its path averaged
+#: into a curve ``rounds`` times (:func:`.seam_curves.curve_field`, the smoothest), then
+#: the zero set of its pieces' +-1 field averaged (:func:`.seam_curves.smooth_field`,
+#: nearer the cut's path), each with its vertices past a :data:`PIN_DEFECTS` angle
+#: defect held. Whether a piece near the limit still meets it once its seams are curves
+#: turns on small moves of the curve (a piece's worst strain is no smooth function of
+#: its outline): curves of other rounds, as smooth, are tried before the pins and the
+#: fields, which keep more of the staircase.
+SMOOTH_LEVELS = (("curve", PIN_DEFECTS[0], CURVE_ROUNDS),
+                 ("curve", PIN_DEFECTS[0], 16), ("curve", PIN_DEFECTS[0], 8),
+                 ("curve", PIN_DEFECTS[1], CURVE_ROUNDS), ("curve", PIN_DEFECTS[1], 16),
+                 ("field", PIN_DEFECTS[0], SMOOTH_ROUNDS),
+                 ("field", PIN_DEFECTS[1], SMOOTH_ROUNDS),
+                 ("field", PIN_DEFECTS[2], SMOOTH_ROUNDS))
 #: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller: a
 #: coarse mesh's fingertip or horn, one vertex of large angle deficit in a few faces,
 #: meets a limit only once that vertex lies on a seam (docs/darts.md).
@@ -579,7 +594,8 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
 
     Seam by seam (each pair of pieces ``a < b`` that share one, in order), over the faces
     of both: the seam's chains of edges smoothed into curves and the signed distance
-    across the surface from them (:func:`.seam_curves.curve_field`, positive in ``a``;
+    across the surface from them (:func:`.seam_curves.curve_field`, positive in ``a``,
+    averaged the level's rounds;
     ``pins[(a, b)]`` a level of :data:`SMOOTH_LEVELS` (default its first) says this, or
     the +-1 field of the two pieces averaged, :func:`.seam_curves.smooth_field`), the
     seam's ends held at 0 (where it meets the boundary or a third piece's seam; a
@@ -635,11 +651,13 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
         on = np.concatenate(paths)
         held = np.array(ends + [t for t in tips[a, b] if t in on], dtype=np.int64)
         pinned = np.searchsorted(ids, np.unique(held))
-        if pins.get((a, b), SMOOTH_LEVELS[0])[0] == "curve":
+        how, _, rounds = pins.get((a, b), SMOOTH_LEVELS[0])
+        if how == "curve":
             phi = curve_field(union, [np.searchsorted(ids, path) for path in paths], side,
-                              pinned)
+                              pinned, rounds=rounds)
         else:
-            phi = smooth_field(union, side_field(union, side), pinned=pinned)
+            phi = smooth_field(union, side_field(union, side), pinned=pinned,
+                               rounds=rounds)
         split = split_along(union.vertices, union.faces, phi, _held_edges(whole, union, ids))
         if not len(split.t):
             continue
@@ -671,6 +689,149 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
         new[every] = np.where(in_a[own], a, b)
         labels = new
     return refined, labels
+
+
+def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
+                 flatten_piece: Callable[[Mesh], Any],
+                 deadline: float | None = None,
+                 clock: Callable[[], float] | None = None,
+                 ) -> tuple[Refined, np.ndarray, list[Any]]:
+    """The pieces ``labels`` (m,) of ``mesh`` with as many seams along smooth curves
+    (:func:`smooth_pieces`) as keep every piece that met the limit meeting it.
+
+    Seam by seam (in :func:`smooth_pieces`' order), the seams before it as chosen: the
+    :data:`SMOOTH_LEVELS` tried in turn, its two pieces flattened again by
+    ``flatten_piece``, and the first level kept under which neither of them that met the
+    limit (``results[k].metrics.limit_met``) fails it; when none does, the seam stays
+    along its edges. One seam at a time, so a piece that fails says which seam to move,
+    and a seam a piece could not take smooth leaves the others smooth. A piece that
+    fails from its own start is released again from its pattern before the move
+    (:func:`warm_start`): whether a release meets a limit its piece only just meets turns
+    on where it starts.
+
+    Parameters
+    ----------
+    mesh, labels
+        The patch and its pieces, cut along edges.
+    results : list of FlattenResult
+        Each piece's pattern, as cut (``results[k]`` of ``labels == k``).
+    flatten_piece : callable
+        ``flatten_piece(piece_mesh, start_uv=None) -> FlattenResult``, ``start_uv`` (n, 2)
+        a one-to-one start for the release instead of its own.
+    deadline, clock
+        ``clock()`` time after which no further seam is tried.
+
+    Returns
+    -------
+    refined : Refined
+        The patch with the faces the kept curves cross split (``mesh`` itself when none).
+    labels : (M,) int64
+        Each face's piece, of ``refined.mesh``.
+    results : list of FlattenResult
+        Each piece's pattern as its faces now are.
+    """
+    from .seams import seam_chains
+
+    pairs = sorted({(a, b) for a, b, _ in seam_chains(mesh, labels)})
+    pins: dict = dict.fromkeys(pairs)
+    refined, smooth, out = Refined.of(mesh), np.asarray(labels, dtype=np.int64), list(results)
+
+    def keys(whole: Mesh, pieces: np.ndarray) -> list[bytes]:
+        subs = [submesh(whole, np.flatnonzero(pieces == k))[0] for k in range(len(results))]
+        return [x.vertices.tobytes() + x.faces.tobytes() for x in subs]
+
+    now = keys(refined.mesh, smooth)
+    made: dict[bytes, Any] = {}  # patterns by their piece's vertices and faces
+    for pair in pairs:
+        if deadline is not None and clock is not None and clock() >= deadline:
+            break
+        for level in SMOOTH_LEVELS:
+            trial = {**pins, pair: level}
+            moved, labels_now = smooth_pieces(mesh, labels, trial)
+            after = keys(moved.mesh, labels_now)
+            again, ok = list(out), True
+            for k in range(len(results)):
+                if after[k] == now[k]:
+                    continue
+                if after[k] not in made:
+                    piece, ids = submesh(moved.mesh, np.flatnonzero(labels_now == k))
+                    made[after[k]] = r = flatten_piece(piece)
+                    if results[k].metrics.limit_met and not r.metrics.limit_met:
+                        start = warm_start(piece, ids, out[k].uv, submesh(
+                            refined.mesh, np.flatnonzero(smooth == k))[1])
+                        if start is not None:
+                            warm = flatten_piece(piece, start_uv=start)
+                            if warm.metrics.strain_max < r.metrics.strain_max:
+                                made[after[k]] = warm
+                again[k] = made[after[k]]
+                if results[k].metrics.limit_met and not again[k].metrics.limit_met:
+                    ok = False
+                    break
+            if ok:
+                pins, refined, smooth, out, now = trial, moved, labels_now, again, after
+                break
+    return refined, smooth, out
+
+
+def warm_start(piece: Mesh, ids: np.ndarray, uv: np.ndarray,
+               before: np.ndarray) -> np.ndarray | None:
+    """(n, 2) float64 a one-to-one start for ``piece`` (its vertices ``ids`` of the
+    patch) from the pattern ``uv`` (k, 2) of the piece it was before a seam moved (its
+    vertices ``before``, ids of the patch as it was: a seam's move keeps them and adds
+    its own after them): the vertices it kept where that pattern had them, the others
+    (those the seam brought over, and the points it added) where the least-squares
+    conformal energy of the piece's faces with the kept ones held puts them (a linear
+    solve); None when that flips a face or its outline crosses itself."""
+    from flatten_core.mesh.geometry import signed_areas
+    from flatten_core.release.flip_guard import boundary_self_overlaps
+
+    at = np.clip(np.searchsorted(before, ids), 0, len(before) - 1)
+    known = before[at] == ids
+    if known.sum() < 3 or known.all() and len(ids) == len(before):
+        return None
+    out = np.zeros((len(ids), 2))
+    out[known] = np.asarray(uv, dtype=np.float64)[at[known]]
+    out = _conformal_fill(piece.vertices, piece.faces, out, known)
+    if (not np.all(np.isfinite(out)) or (signed_areas(out, piece.faces) <= 0).any()
+            or boundary_self_overlaps(out, list(piece.loops))):
+        return None
+    return out
+
+
+def _conformal_fill(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
+                    known: np.ndarray) -> np.ndarray:
+    """``uv (n, 2)`` with the rows not ``known (n,)`` set where the faces' least-squares
+    conformal energy (``|grad u - J grad v|^2`` by area, in each face's own plane) is
+    least, the known rows held."""
+    from scipy.sparse.linalg import spsolve
+
+    f = faces
+    m, n = len(f), len(vertices)
+    e1 = vertices[f[:, 1]] - vertices[f[:, 0]]
+    e2 = vertices[f[:, 2]] - vertices[f[:, 0]]
+    normal = np.cross(e1, e2)
+    twice = np.maximum(np.linalg.norm(normal, axis=1), np.finfo(float).tiny)
+    x = e1 / np.maximum(np.linalg.norm(e1, axis=1), np.finfo(float).tiny)[:, None]
+    y = np.cross(normal / twice[:, None], x)
+    corner = np.stack([np.zeros((m, 2)), np.c_[(e1 * x).sum(1), (e1 * y).sum(1)],
+                       np.c_[(e2 * x).sum(1), (e2 * y).sum(1)]], axis=1)  # (m, 3, 2)
+    weight = np.sqrt(0.5 * twice)
+    rows, cols, vals = [], [], []
+    face = np.arange(m)
+    for j in range(3):  # the gradient of corner j's hat: its opposite edge turned, / 2A
+        edge = corner[:, (j + 2) % 3] - corner[:, (j + 1) % 3]
+        gx, gy = -edge[:, 1] / twice * weight, edge[:, 0] / twice * weight
+        # residuals u_x - v_y (rows face) and u_y + v_x (rows m + face); unknowns [u; v]
+        rows += [face, face, m + face, m + face]
+        cols += [f[:, j], n + f[:, j], f[:, j], n + f[:, j]]
+        vals += [gx, -gy, gy, gx]
+    a = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(2 * m, 2 * n))
+    held = np.r_[known, known]
+    z = np.where(held, np.r_[uv[:, 0], uv[:, 1]], 0.0)
+    free = a[:, ~held]
+    z[~held] = spsolve((free.T @ free).tocsc(), free.T @ -(a[:, held] @ z[held]))
+    return np.stack([z[:n], z[n:]], axis=1)
 
 
 def _held_edges(whole: Mesh, piece: Mesh, ids: np.ndarray) -> np.ndarray:
