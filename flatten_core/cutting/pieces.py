@@ -70,6 +70,9 @@ SMOOTH_LEVELS = (("curve", PIN_DEFECTS[0], CURVE_ROUNDS),
                  ("field", PIN_DEFECTS[0], SMOOTH_ROUNDS),
                  ("field", PIN_DEFECTS[1], SMOOTH_ROUNDS),
                  ("field", PIN_DEFECTS[2], SMOOTH_ROUNDS))
+#: Passes of :func:`smooth_until` over the seams: a seam left along its edges is tried
+#: again once the seams after it have moved (its pieces' shapes with them).
+SMOOTH_PASSES = 2
 #: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller: a
 #: coarse mesh's fingertip or horn, one vertex of large angle deficit in a few faces,
 #: meets a limit only once that vertex lies on a seam (docs/darts.md).
@@ -704,10 +707,11 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
     ``flatten_piece``, and the first level kept under which neither of them that met the
     limit (``results[k].metrics.limit_met``) fails it; when none does, the seam stays
     along its edges. One seam at a time, so a piece that fails says which seam to move,
-    and a seam a piece could not take smooth leaves the others smooth. A piece that
+    and a seam a piece could not take smooth leaves the others smooth; the seams left
+    along their edges are tried again (:data:`SMOOTH_PASSES`). A piece that
     fails from its own start is released again from its pattern before the move
     (:func:`warm_start`): whether a release meets a limit its piece only just meets turns
-    on where it starts.
+    on where it starts (and then again from the least strained pattern so far).
 
     Parameters
     ----------
@@ -742,7 +746,9 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
 
     now = keys(refined.mesh, smooth)
     made: dict[bytes, Any] = {}  # patterns by their piece's vertices and faces
-    for pair in pairs:
+    for pair in [p for _ in range(SMOOTH_PASSES) for p in pairs]:
+        if pins[pair] is not None:
+            continue
         if deadline is not None and clock is not None and clock() >= deadline:
             break
         for level in SMOOTH_LEVELS:
@@ -755,14 +761,10 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
                     continue
                 if after[k] not in made:
                     piece, ids = submesh(moved.mesh, np.flatnonzero(labels_now == k))
-                    made[after[k]] = r = flatten_piece(piece)
-                    if results[k].metrics.limit_met and not r.metrics.limit_met:
-                        start = warm_start(piece, ids, out[k].uv, submesh(
-                            refined.mesh, np.flatnonzero(smooth == k))[1])
-                        if start is not None:
-                            warm = flatten_piece(piece, start_uv=start)
-                            if warm.metrics.strain_max < r.metrics.strain_max:
-                                made[after[k]] = warm
+                    before = submesh(refined.mesh, np.flatnonzero(smooth == k))[1]
+                    made[after[k]] = _released(piece, flatten_piece,
+                                               results[k].metrics.limit_met,
+                                               warm_start(piece, ids, out[k].uv, before))
                 again[k] = made[after[k]]
                 if results[k].metrics.limit_met and not again[k].metrics.limit_met:
                     ok = False
@@ -771,6 +773,28 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
                 pins, refined, smooth, out, now = trial, moved, labels_now, again, after
                 break
     return refined, smooth, out
+
+
+def _released(piece: Mesh, flatten_piece: Callable[..., Any], needed: bool,
+              warm: np.ndarray | None) -> Any:
+    """``piece``'s pattern by ``flatten_piece`` from its own start; when ``needed`` (it
+    must meet the limit) and it does not, again from ``warm`` (the pattern before the
+    seam moved, :func:`warm_start`; None: none), then from the least strained so far (a
+    one-to-one pattern itself): the first that meets the limit, else the least
+    strained."""
+    best = flatten_piece(piece)
+    if not needed or best.metrics.limit_met:
+        return best
+    for again_from in ("warm", "best"):
+        uv = warm if again_from == "warm" else best.uv
+        if uv is None:
+            continue
+        again = flatten_piece(piece, start_uv=uv)
+        if again.metrics.strain_max < best.metrics.strain_max:
+            best = again
+        if best.metrics.limit_met:
+            break
+    return best
 
 
 def warm_start(piece: Mesh, ids: np.ndarray, uv: np.ndarray,

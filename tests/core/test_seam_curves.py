@@ -302,3 +302,71 @@ def test_two_pieces_meeting_twice_get_both_seams_smooth():
     assert len(twice) == 2 and all((path >= n).any() for path in twice)
     before, after = _surface_turning(sheet, labels), _surface_turning(refined.mesh, smooth)
     assert np.all(after[:2] < 0.5 * before[:2]) and after.max() <= 2.5
+
+
+def test_a_moved_seam_s_piece_starts_where_its_pattern_was():
+    """On a flat sheet a piece's pattern is its own xy: after its seam moves onto a curve,
+    the warm start keeps the vertices it had and puts the ones the seam brought (and the
+    points it added) where the sheet has them, one-to-one (the conformal fill of an
+    isometry is the isometry)."""
+    from flatten_core.cutting.pieces import smooth_pieces, submesh, warm_start
+
+    sheet = Mesh.from_arrays(*shapes.height_field(n=20, amplitude=0.0))
+    centre = sheet.vertices[sheet.faces].mean(axis=1)
+    labels = (centre[:, 0] + 0.45 * centre[:, 1] > 0.3).astype(np.int64)
+    refined, smooth = smooth_pieces(sheet, labels)
+    assert refined.n_added > 5
+    for k in (0, 1):
+        _, before = submesh(sheet, np.flatnonzero(labels == k))
+        piece, ids = submesh(refined.mesh, np.flatnonzero(smooth == k))
+        assert not np.isin(ids, before).all()  # the seam moved over some of its faces
+        start = warm_start(piece, ids, sheet.vertices[before, :2], before)
+        assert start is not None
+        np.testing.assert_allclose(start, piece.vertices[:, :2], atol=1e-9)
+    # no vertex kept: nothing to start from
+    piece, ids = submesh(refined.mesh, np.flatnonzero(smooth == 0))
+    assert warm_start(piece, ids, np.zeros((1, 2)), np.array([10 ** 6])) is None
+
+
+def test_each_seam_is_smoothed_only_where_its_pieces_still_meet_the_limit():
+    """smooth_until keeps a seam on its curve only when both its pieces still meet the
+    limit: with a flattening that fails every piece holding added points near one seam,
+    that seam stays along its edges and the other becomes a curve."""
+    from flatten_core.cutting.pieces import smooth_until, submesh
+    from flatten_core.cutting.seams import seam_chains
+
+    sheet = Mesh.from_arrays(*shapes.height_field(n=20, amplitude=0.0))
+    centre = sheet.vertices[sheet.faces].mean(axis=1)
+    slant = centre[:, 0] + 0.3 * centre[:, 1]
+    labels = np.where(slant < -1.2, 0, np.where(slant > 1.2, 2, 1)).astype(np.int64)
+    assert {(a, b) for a, b, _ in seam_chains(sheet, labels)} == {(0, 1), (1, 2)}
+
+    class Metrics:
+        def __init__(self, met):
+            self.limit_met, self.strain_max = met, 0.0 if met else 1.0
+
+    class Result:
+        def __init__(self, piece, met):
+            self.uv, self.metrics = piece.vertices[:, :2].copy(), Metrics(met)
+
+    calls = []
+
+    def flatten_piece(piece, start_uv=None):  # fails a piece with a point added on x < 0
+        calls.append(start_uv is not None)
+        added = ~np.isin(np.round(piece.vertices, 9), np.round(sheet.vertices, 9)).all(axis=1)
+        return Result(piece, not (added & (piece.vertices[:, 0] < -1.0)).any())
+
+    results = [Result(submesh(sheet, np.flatnonzero(labels == k))[0], True) for k in range(3)]
+    refined, smooth, out = smooth_until(sheet, labels, results, flatten_piece)
+    assert all(r.metrics.limit_met for r in out)
+    assert any(calls)  # a failing piece was released again from a start
+    moved = refined.face_source
+    # the seam between 1 and 2 (x > 0) moved onto its curve, the one between 0 and 1 not
+    kept_01 = set(np.flatnonzero(labels == 0).tolist())
+    assert set(moved[smooth == 0].tolist()) == kept_01
+    assert refined.n_added > 5
+    assert not np.array_equal(np.sort(moved[smooth == 2]), np.flatnonzero(labels == 2))
+    # with a flattening every piece passes, both seams move
+    refined, smooth, _ = smooth_until(sheet, labels, results,
+                                      lambda p, start_uv=None: Result(p, True))
+    assert set(refined.face_source[smooth == 0].tolist()) != kept_01
