@@ -67,6 +67,7 @@ PIN_DEFECTS = (0.3, 0.1, 0.03)
 SMOOTH_LEVELS = (("curve", PIN_DEFECTS[0], CURVE_ROUNDS),
                  ("curve", PIN_DEFECTS[0], 16), ("curve", PIN_DEFECTS[0], 8),
                  ("curve", PIN_DEFECTS[1], CURVE_ROUNDS), ("curve", PIN_DEFECTS[1], 16),
+                 ("curve", PIN_DEFECTS[0], 4), ("curve", PIN_DEFECTS[0], 2),
                  ("field", PIN_DEFECTS[0], SMOOTH_ROUNDS),
                  ("field", PIN_DEFECTS[1], SMOOTH_ROUNDS),
                  ("field", PIN_DEFECTS[2], SMOOTH_ROUNDS))
