@@ -52,18 +52,18 @@ DARTS_FIRST_REACH = 3.0
 #: A seam's vertices with more angle defect than this (radians, either sign) stay on it
 #: when the seam is smoothed (:func:`smooth_pieces`): a cut through a cone's tip released
 #: it, and a pattern with the tip inside again strains past the limit. Tried in turn on
-#: the seams of a piece that the smoothing took past the limit (the pipeline's
-#: ``_smoothed``); fewer pins, a smoother seam.
+#: a seam whose smoothing took a piece past the limit (:func:`smooth_until`); fewer
+#: pins, a smoother seam.
 PIN_DEFECTS = (0.3, 0.1, 0.03)
-#: How a seam is smoothed, tried in turn on the seams of a piece the smoothing took past
-#: the limit (the pipeline's ``_smoothed``): ``(how, defect, rounds)``, its path averaged
+#: How a seam is smoothed, tried in turn on a seam while the smoothing takes one of its
+#: pieces past the limit (:func:`smooth_until`): ``(how, defect, rounds)``, its path averaged
 #: into a curve ``rounds`` times (:func:`.seam_curves.curve_field`, the smoothest), then
 #: the zero set of its pieces' +-1 field averaged (:func:`.seam_curves.smooth_field`,
 #: nearer the cut's path), each with its vertices past a :data:`PIN_DEFECTS` angle
 #: defect held. Whether a piece near the limit still meets it once its seams are curves
 #: turns on small moves of the curve (a piece's worst strain is no smooth function of
-#: its outline): curves of other rounds, as smooth, are tried before the pins and the
-#: fields, which keep more of the staircase.
+#: its outline): curves of other rounds, about as smooth, are tried before more pins,
+#: fewer rounds and the fields, which keep more of the staircase.
 SMOOTH_LEVELS = (("curve", PIN_DEFECTS[0], CURVE_ROUNDS),
                  ("curve", PIN_DEFECTS[0], 16), ("curve", PIN_DEFECTS[0], 8),
                  ("curve", PIN_DEFECTS[1], CURVE_ROUNDS), ("curve", PIN_DEFECTS[1], 16),
