@@ -230,7 +230,12 @@ def report(rows: list[dict], out: Path) -> None:
         "own boundary left out), mean. The seams run along smooth curves through the faces, "
         "the faces they cross split (`flatten_core/cutting/seam_curves.py`: each seam's "
         "chain of edges averaged into a curve, held at its ends and at the cone points a "
-        "cut ran through, and the signed distance across the surface from it split along), "
+        "cut ran through, and the signed distance across the surface from it split along; "
+        "`flatten_core.cutting.pieces.smooth_until`: seam by seam, the first of "
+        "`SMOOTH_LEVELS` (the curve of 12, 16 or 8 rounds of averaging, then with more "
+        "cone points held, of 4 or 2 rounds, then the averaged +-1 field) under which both "
+        "its pieces still meet the limit, a failing piece released again from its pattern "
+        "before the move and from its least strained; else the seam stays on its edges), "
         "and so do the darts of a patch in one piece where the curved darts' pattern still "
         "meets the limit (`flatten_core/cutting/dart_curves.py`; a piece's darts run along "
         "its edges). `smallest %`: the smallest piece's share of the surface's area.",
