@@ -30,7 +30,6 @@ from flatten_core.mesh.topology import face_neighbours
 
 from .seam_curves import (
     CURVE_ROUNDS,
-    SMOOTH_ROUNDS,
     Refined,
     curve_field,
     side_field,
@@ -57,23 +56,21 @@ DARTS_FIRST_REACH = 3.0
 PIN_DEFECTS = (0.3, 0.1, 0.03)
 #: How a seam is smoothed, tried in turn on a seam while the smoothing takes one of its
 #: pieces past the limit (:func:`smooth_until`): ``(how, defect, rounds)``, its path averaged
-#: into a curve ``rounds`` times (:func:`.seam_curves.curve_field`, the smoothest), then
-#: the zero set of its pieces' +-1 field averaged (:func:`.seam_curves.smooth_field`,
-#: nearer the cut's path), each with its vertices past a :data:`PIN_DEFECTS` angle
-#: defect held. Whether a piece near the limit still meets it once its seams are curves
-#: turns on small moves of the curve (a piece's worst strain is no smooth function of
-#: its outline): curves of other rounds, about as smooth, are tried before more pins,
-#: fewer rounds and the fields, which keep more of the staircase.
-SMOOTH_LEVELS = (("curve", PIN_DEFECTS[0], CURVE_ROUNDS),
-                 ("curve", PIN_DEFECTS[0], 16), ("curve", PIN_DEFECTS[0], 8),
-                 ("curve", PIN_DEFECTS[1], CURVE_ROUNDS), ("curve", PIN_DEFECTS[1], 16),
-                 ("curve", PIN_DEFECTS[0], 4), ("curve", PIN_DEFECTS[0], 2),
-                 ("field", PIN_DEFECTS[0], SMOOTH_ROUNDS),
-                 ("field", PIN_DEFECTS[1], SMOOTH_ROUNDS),
-                 ("field", PIN_DEFECTS[2], SMOOTH_ROUNDS))
-#: Passes of :func:`smooth_until` over the seams: a seam left along its edges is tried
-#: again once the seams after it have moved (its pieces' shapes with them).
-SMOOTH_PASSES = 2
+#: into a curve ``rounds`` times (:func:`.seam_curves.curve_field`; ``"field"``, the zero
+#: set of its pieces' +-1 field averaged, :func:`.seam_curves.smooth_field`, is nearer
+#: the cut's path), with its vertices past a :data:`PIN_DEFECTS` angle defect held.
+#: Whether a piece near the limit still meets it once its seams are curves turns on
+#: small moves of the curve (a piece's worst strain is no smooth function of its
+#: outline): a curve of fewer rounds, about as smooth, is tried before more pins, and
+#: fewest rounds last. Only levels that were a seam's first to hold on the study meshes
+#: are kept: each level a seam tries costs up to three releases of each of its pieces
+#: (docs/darts.md).
+SMOOTH_LEVELS = (("curve", PIN_DEFECTS[0], CURVE_ROUNDS), ("curve", PIN_DEFECTS[0], 8),
+                 ("curve", PIN_DEFECTS[1], CURVE_ROUNDS), ("curve", PIN_DEFECTS[0], 4))
+#: The releases :func:`smooth_until` may spend, per piece, on the levels after the first
+#: (every seam tries the first): a count, not a clock, so the pattern does not depend on
+#: the machine; the seams not yet on a curve when it is spent stay along their edges.
+SMOOTH_RELEASES = 2
 #: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller: a
 #: coarse mesh's fingertip or horn, one vertex of large angle deficit in a few faces,
 #: meets a limit only once that vertex lies on a seam (docs/darts.md).
@@ -703,16 +700,20 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
     """The pieces ``labels`` (m,) of ``mesh`` with as many seams along smooth curves
     (:func:`smooth_pieces`) as keep every piece that met the limit meeting it.
 
-    Seam by seam (in :func:`smooth_pieces`' order), the seams before it as chosen: the
-    :data:`SMOOTH_LEVELS` tried in turn, its two pieces flattened again by
-    ``flatten_piece``, and the first level kept under which neither of them that met the
-    limit (``results[k].metrics.limit_met``) fails it; when none does, the seam stays
-    along its edges. One seam at a time, so a piece that fails says which seam to move,
-    and a seam a piece could not take smooth leaves the others smooth; the seams left
-    along their edges are tried again (:data:`SMOOTH_PASSES`). A piece that
-    fails from its own start is released again from its pattern before the move
+    First every seam on the first of :data:`SMOOTH_LEVELS` at once, each piece flattened
+    again by ``flatten_piece`` once: when none of them that met the limit
+    (``results[k].metrics.limit_met``) fails it, that is all; else the seams of the
+    pieces that failed go back to their edges (their neighbours flattened again) and
+    are tried one at a time, level by level (each level on every seam still along its
+    edges, in :func:`smooth_pieces`' order, before the next), the seams before as
+    chosen: a level is kept when neither of the seam's two pieces that met the limit
+    fails it. One seam at a time, so a piece that fails says which seam to move, and a
+    seam a piece could not take smooth leaves the others smooth. A piece that fails
+    from its own start is released again from its pattern before the move
     (:func:`warm_start`): whether a release meets a limit its piece only just meets turns
-    on where it starts (and then again from the least strained pattern so far).
+    on where it starts (and then again from the least strained pattern so far). The
+    levels after the first are tried while the releases spent on them are under
+    :data:`SMOOTH_RELEASES` a piece; a seam left then stays along its edges.
 
     Parameters
     ----------
@@ -738,8 +739,12 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
     from .seams import seam_chains
 
     pairs = sorted({(a, b) for a, b, _ in seam_chains(mesh, labels)})
-    pins: dict = dict.fromkeys(pairs)
     refined, smooth, out = Refined.of(mesh), np.asarray(labels, dtype=np.int64), list(results)
+    spent = [0]
+
+    def release(piece: Mesh, start_uv: np.ndarray | None = None) -> Any:
+        spent[0] += 1
+        return flatten_piece(piece) if start_uv is None else flatten_piece(piece, start_uv)
 
     def keys(whole: Mesh, pieces: np.ndarray) -> list[bytes]:
         subs = [submesh(whole, np.flatnonzero(pieces == k))[0] for k in range(len(results))]
@@ -747,32 +752,63 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
 
     now = keys(refined.mesh, smooth)
     made: dict[bytes, Any] = {}  # patterns by their piece's vertices and faces
-    for pair in [p for _ in range(SMOOTH_PASSES) for p in pairs]:
-        if pins[pair] is not None:
-            continue
-        if deadline is not None and clock is not None and clock() >= deadline:
-            break
-        for level in SMOOTH_LEVELS:
-            trial = {**pins, pair: level}
-            moved, labels_now = smooth_pieces(mesh, labels, trial)
-            after = keys(moved.mesh, labels_now)
-            again, ok = list(out), True
-            for k in range(len(results)):
-                if after[k] == now[k]:
-                    continue
-                if after[k] not in made:
-                    piece, ids = submesh(moved.mesh, np.flatnonzero(labels_now == k))
-                    before = submesh(refined.mesh, np.flatnonzero(smooth == k))[1]
-                    made[after[k]] = _released(piece, flatten_piece,
-                                               results[k].metrics.limit_met,
-                                               warm_start(piece, ids, out[k].uv, before))
-                again[k] = made[after[k]]
-                if results[k].metrics.limit_met and not again[k].metrics.limit_met:
-                    ok = False
+    retried: set[bytes] = set()  # ... of those, released again from other starts
+
+    def tried(trial: dict, retry: bool = True) -> tuple[Any, np.ndarray, list, list,
+                                                         list[int]]:
+        """The seams as ``trial`` says, each piece whose faces changed released again
+        (from its pattern before the move too when ``retry``), and the pieces that met
+        the limit and no longer do (the first only, when ``retry``)."""
+        moved, labels_now = smooth_pieces(mesh, labels, trial)
+        after = keys(moved.mesh, labels_now)
+        again, failing = list(out), []
+        for k in range(len(results)):
+            if after[k] == now[k]:
+                continue
+            if after[k] not in made or (retry and after[k] not in retried
+                                        and not made[after[k]].metrics.limit_met):
+                piece, ids = submesh(moved.mesh, np.flatnonzero(labels_now == k))
+                before = submesh(refined.mesh, np.flatnonzero(smooth == k))[1]
+                made[after[k]] = _released(piece, release,
+                                           retry and results[k].metrics.limit_met,
+                                           warm_start(piece, ids, out[k].uv, before))
+                if retry:
+                    retried.add(after[k])
+            again[k] = made[after[k]]
+            if results[k].metrics.limit_met and not again[k].metrics.limit_met:
+                failing.append(k)
+                if retry:
                     break
-            if ok:
+        return moved, labels_now, again, after, failing
+
+    # every seam on the first level at once, one release a piece: the seams whose two
+    # pieces both still meet the limit stay there, the others are tried one at a time
+    moved, labels_now, again, after, failing = tried(dict.fromkeys(pairs, SMOOTH_LEVELS[0]),
+                                                     retry=False)
+    if not failing:
+        return moved, labels_now, again
+    pins: dict = {p: None if set(p) & set(failing) else SMOOTH_LEVELS[0] for p in pairs}
+    if any(level is not None for level in pins.values()):
+        moved, labels_now, again, after, failing = tried(pins)
+        if failing:
+            pins = dict.fromkeys(pairs)
+        else:
+            refined, smooth, out, now = moved, labels_now, again, after
+    budget = None  # the first level is tried on every seam; the later ones as it lasts
+    for level in SMOOTH_LEVELS:
+        for pair in pairs:
+            if pins[pair] is not None:
+                continue
+            if deadline is not None and clock is not None and clock() >= deadline:
+                return refined, smooth, out
+            if budget is not None and spent[0] >= budget:
+                return refined, smooth, out
+            trial = {**pins, pair: level}
+            moved, labels_now, again, after, failing = tried(trial)
+            if not failing:
                 pins, refined, smooth, out, now = trial, moved, labels_now, again, after
-                break
+        if budget is None:
+            budget = spent[0] + SMOOTH_RELEASES * len(results)
     return refined, smooth, out
 
 
