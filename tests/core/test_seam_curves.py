@@ -370,3 +370,40 @@ def test_each_seam_is_smoothed_only_where_its_pieces_still_meet_the_limit():
     refined, smooth, _ = smooth_until(sheet, labels, results,
                                       lambda p, start_uv=None: Result(p, True))
     assert set(refined.face_source[smooth == 0].tolist()) != kept_01
+
+
+def test_smooth_until_spends_a_bounded_number_of_releases():
+    """When no seam can move, smooth_until stops after the first level on every seam and
+    SMOOTH_RELEASES a piece on the later ones (not every level on every seam), and
+    leaves the pieces as cut."""
+    from flatten_core.cutting.pieces import SMOOTH_LEVELS, SMOOTH_RELEASES, smooth_until, submesh
+
+    sheet = Mesh.from_arrays(*shapes.height_field(n=20, amplitude=0.0))
+    centre = sheet.vertices[sheet.faces].mean(axis=1)
+    slant = centre[:, 0] + 0.3 * centre[:, 1]
+    labels = np.where(slant < -1.2, 0, np.where(slant > 1.2, 2, 1)).astype(np.int64)
+
+    class Metrics:
+        def __init__(self, met):
+            self.limit_met, self.strain_max = met, 0.0 if met else 1.0
+
+    class Result:
+        def __init__(self, piece, met):
+            self.uv, self.metrics = piece.vertices[:, :2].copy(), Metrics(met)
+
+    calls = []
+
+    def flatten_piece(piece, start_uv=None):  # fails every piece a seam's move changed
+        calls.append(start_uv is not None)
+        added = ~np.isin(np.round(piece.vertices, 9), np.round(sheet.vertices, 9)).all(axis=1)
+        return Result(piece, not added.any())
+
+    results = [Result(submesh(sheet, np.flatnonzero(labels == k))[0], True) for k in range(3)]
+    refined, smooth, out = smooth_until(sheet, labels, results, flatten_piece)
+    assert refined.n_added == 0 and np.array_equal(smooth, labels)
+    assert out == results
+    pieces, seams, tries = 3, 2, 3  # a level's trial: a piece from 3 starts, then stop
+    every_level = pieces + len(SMOOTH_LEVELS) * seams * tries
+    bound = pieces + seams * tries + SMOOTH_RELEASES * pieces + tries
+    assert bound < every_level
+    assert seams * tries < len(calls) <= bound
