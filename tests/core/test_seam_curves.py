@@ -328,6 +328,28 @@ def test_a_moved_seam_s_piece_starts_where_its_pattern_was():
     assert warm_start(piece, ids, np.zeros((1, 2)), np.array([10 ** 6])) is None
 
 
+class _Limit:
+    """A piece's metrics as smooth_until reads them: met or not."""
+
+    def __init__(self, met: bool) -> None:
+        self.limit_met, self.strain_max = met, 0.0 if met else 1.0
+
+
+class _Piece:
+    """A piece's flattening as smooth_until reads it: its own xy, the limit met or not."""
+
+    def __init__(self, piece: Mesh, met: bool) -> None:
+        self.uv, self.metrics = piece.vertices[:, :2].copy(), _Limit(met)
+
+
+def _three_strips() -> tuple[Mesh, np.ndarray]:
+    """A flat 20 x 20 sheet in three slanted strips: (mesh, face labels 0-2)."""
+    sheet = Mesh.from_arrays(*shapes.height_field(n=20, amplitude=0.0))
+    centre = sheet.vertices[sheet.faces].mean(axis=1)
+    slant = centre[:, 0] + 0.3 * centre[:, 1]
+    return sheet, np.where(slant < -1.2, 0, np.where(slant > 1.2, 2, 1)).astype(np.int64)
+
+
 def test_each_seam_is_smoothed_only_where_its_pieces_still_meet_the_limit():
     """smooth_until keeps a seam on its curve only when both its pieces still meet the
     limit: with a flattening that fails every piece holding added points near one seam,
@@ -335,28 +357,17 @@ def test_each_seam_is_smoothed_only_where_its_pieces_still_meet_the_limit():
     from flatten_core.cutting.pieces import smooth_until, submesh
     from flatten_core.cutting.seams import seam_chains
 
-    sheet = Mesh.from_arrays(*shapes.height_field(n=20, amplitude=0.0))
-    centre = sheet.vertices[sheet.faces].mean(axis=1)
-    slant = centre[:, 0] + 0.3 * centre[:, 1]
-    labels = np.where(slant < -1.2, 0, np.where(slant > 1.2, 2, 1)).astype(np.int64)
+    sheet, labels = _three_strips()
     assert {(a, b) for a, b, _ in seam_chains(sheet, labels)} == {(0, 1), (1, 2)}
-
-    class Metrics:
-        def __init__(self, met):
-            self.limit_met, self.strain_max = met, 0.0 if met else 1.0
-
-    class Result:
-        def __init__(self, piece, met):
-            self.uv, self.metrics = piece.vertices[:, :2].copy(), Metrics(met)
 
     calls = []
 
     def flatten_piece(piece, start_uv=None):  # fails a piece with a point added on x < 0
         calls.append(start_uv is not None)
         added = ~np.isin(np.round(piece.vertices, 9), np.round(sheet.vertices, 9)).all(axis=1)
-        return Result(piece, not (added & (piece.vertices[:, 0] < -1.0)).any())
+        return _Piece(piece, not (added & (piece.vertices[:, 0] < -1.0)).any())
 
-    results = [Result(submesh(sheet, np.flatnonzero(labels == k))[0], True) for k in range(3)]
+    results = [_Piece(submesh(sheet, np.flatnonzero(labels == k))[0], True) for k in range(3)]
     refined, smooth, out = smooth_until(sheet, labels, results, flatten_piece)
     assert all(r.metrics.limit_met for r in out)
     assert any(calls)  # a failing piece was released again from a start
@@ -368,7 +379,7 @@ def test_each_seam_is_smoothed_only_where_its_pieces_still_meet_the_limit():
     assert not np.array_equal(np.sort(moved[smooth == 2]), np.flatnonzero(labels == 2))
     # with a flattening every piece passes, both seams move
     refined, smooth, _ = smooth_until(sheet, labels, results,
-                                      lambda p, start_uv=None: Result(p, True))
+                                      lambda p, start_uv=None: _Piece(p, True))
     assert set(refined.face_source[smooth == 0].tolist()) != kept_01
 
 
@@ -378,27 +389,16 @@ def test_smooth_until_spends_a_bounded_number_of_releases():
     leaves the pieces as cut."""
     from flatten_core.cutting.pieces import SMOOTH_LEVELS, SMOOTH_RELEASES, smooth_until, submesh
 
-    sheet = Mesh.from_arrays(*shapes.height_field(n=20, amplitude=0.0))
-    centre = sheet.vertices[sheet.faces].mean(axis=1)
-    slant = centre[:, 0] + 0.3 * centre[:, 1]
-    labels = np.where(slant < -1.2, 0, np.where(slant > 1.2, 2, 1)).astype(np.int64)
-
-    class Metrics:
-        def __init__(self, met):
-            self.limit_met, self.strain_max = met, 0.0 if met else 1.0
-
-    class Result:
-        def __init__(self, piece, met):
-            self.uv, self.metrics = piece.vertices[:, :2].copy(), Metrics(met)
+    sheet, labels = _three_strips()
 
     calls = []
 
     def flatten_piece(piece, start_uv=None):  # fails every piece a seam's move changed
         calls.append(start_uv is not None)
         added = ~np.isin(np.round(piece.vertices, 9), np.round(sheet.vertices, 9)).all(axis=1)
-        return Result(piece, not added.any())
+        return _Piece(piece, not added.any())
 
-    results = [Result(submesh(sheet, np.flatnonzero(labels == k))[0], True) for k in range(3)]
+    results = [_Piece(submesh(sheet, np.flatnonzero(labels == k))[0], True) for k in range(3)]
     refined, smooth, out = smooth_until(sheet, labels, results, flatten_piece)
     assert refined.n_added == 0 and np.array_equal(smooth, labels)
     assert out == results
