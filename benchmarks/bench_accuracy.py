@@ -197,13 +197,11 @@ def run_mesh(name: str, mesh: Mesh, floor: bool = False) -> tuple[list[dict], di
     # in CPU seconds like ours: ARAP from the harmonic start without it, SLIM-5 with it
     # (as a libigl user runs it)
     init = peers.harmonic_init(v, f)
-    for label, fn in [("libigl lscm", lambda: peers.igl_lscm(v, f)),
-                      ("libigl arap (10 it)", lambda: peers.igl_arap(v, f, 10, init=init)),
-                      ("libigl slim (5 it)", None)]:
-        if fn is None:  # timed beside the default above: the run of median time
-            uv, dt = sorted(slim5, key=lambda x: x[1])[len(slim5) // 2]
-        else:
-            uv, dt = _cpu_of(fn)
+    peer_runs = [("libigl lscm", _cpu_of(lambda: peers.igl_lscm(v, f))),
+                 ("libigl arap (10 it)", _cpu_of(lambda: peers.igl_arap(v, f, 10, init=init))),
+                 # timed beside the default above: the run of median time
+                 ("libigl slim (5 it)", sorted(slim5, key=lambda x: x[1])[len(slim5) // 2])]
+    for label, (uv, dt) in peer_runs:
         rows.append(row(label, mesh, uv, dt))
         print(_fmt(name, rows[-1]), flush=True)
     return rows, time_series(mesh, rows)

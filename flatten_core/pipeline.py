@@ -329,6 +329,7 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
         DARTS_FIRST_REACH,
         pieces_until,
         seam_edges,
+        smooth_until,
         split_mesh,
     )
     from .cutting.seam_curves import Refined
@@ -375,7 +376,9 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
     # the caller's deadline may leave no time for smooth seams: then the answer says so
     late = smooth and deadline is not None and time.perf_counter() >= deadline
     if smooth and not late:
-        refined, labels, results = _smoothed(mesh, labels, results, piece, deadline)
+        # seams onto smooth curves where the pieces still meet the limit
+        refined, labels, results = smooth_until(mesh, labels, results, piece, deadline,
+                                                time.perf_counter)
     whole = refined.mesh  # the patch, its faces split along smooth seams
     faces, source = split_mesh(whole, labels)
     done, dart_stops = [], []
@@ -458,20 +461,6 @@ def _flatten_in_pieces(mesh: Mesh, options: FlattenOptions, progress: Progress |
                    warnings=tuple(warnings), timings_ms=timings,
                    reproducible=sheet.reproducible and first.reproducible
                    and stop != "time_limit" and not late)
-
-
-
-
-def _smoothed(mesh: Mesh, labels: np.ndarray, results: list[FlattenResult],
-              flatten_piece: Any, deadline: float | None = None,
-              ) -> tuple[Any, np.ndarray, list[FlattenResult]]:
-    """The pieces ``labels`` of ``mesh`` with their seams along smooth curves where the
-    pieces still meet the limit, each piece whose faces changed flattened again by
-    ``flatten_piece`` (:func:`.cutting.pieces.smooth_until`); when nothing moved, the
-    pieces as they were (``mesh`` unsplit, ``results``)."""
-    from .cutting.pieces import smooth_until
-
-    return smooth_until(mesh, labels, results, flatten_piece, deadline, time.perf_counter)
 
 
 def _input_ids(ids: np.ndarray, n: int) -> np.ndarray:

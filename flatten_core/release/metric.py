@@ -352,15 +352,6 @@ class MetricRelease:
             grad += term.gradient(uv)
         return grad
 
-    def precondition(self, g: np.ndarray) -> np.ndarray:
-        """``K^-1 g`` for ``g : (n, 2)``, K the spring Laplacian with the pin held."""
-        rhs, solve, free = self._preconditioner()
-        rhs[...] = g[free]
-        solve()
-        out = np.zeros_like(g)
-        out[free] = rhs
-        return out
-
     def _preconditioner(self):
         """``(rhs, solve, free)``: the spring factor's right-hand side on the free vertices
         ``free`` ((f,) int64), solved in place by ``solve()``
