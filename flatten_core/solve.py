@@ -424,6 +424,7 @@ class _CvxoptCholesky:
         # also runs AMD to compare fills, doubling the analysis for no gain on mesh systems.
         options = self._cholmod.options
         options["supernodal"] = 0 if simplicial else 1
+        self._simplicial = simplicial  # (else CHOLMOD's choice: maybe either)
         if perm is not None:
             options["nmethods"] = 1
         try:
@@ -533,6 +534,26 @@ class _CvxoptCholesky:
         buffer = self._cvxopt.matrix(0.0, (self._shape[0], columns))
         solve, factor = self._cholmod.solve, self._factor
         return np.asarray(buffer), lambda: solve(factor, buffer)
+
+    def simplicial_arrays(self) -> tuple[np.ndarray, ...] | None:
+        """``(lp, li, lx, perm)``: a simplicial factor's ``L`` (packed CSC, int64 column
+        starts and rows, each column led by its diagonal, which holds ``D``) and the
+        permutation ``perm`` (``P b = b[perm]``), for :func:`.release.kernels.ldl_solve`;
+        None for a complex factor or one not made simplicial (``simplicial=False``: then
+        CHOLMOD's choice, supernodal from a few thousand unknowns). CHOLMOD hands its
+        arrays over and leaves the factor symbolic, so the numeric factorisation runs
+        again after."""
+        if self.is_complex or not self._simplicial:
+            return None
+        n = self._shape[0]
+        perm = self._cvxopt.matrix(np.arange(n, dtype=np.float64))
+        self._cholmod.solve(self._factor, perm, sys=7)  # x = P b of b = 0, 1, ...
+        perm = np.asarray(perm).reshape(-1).astype(np.int64)
+        lp, li, lx = (np.asarray(x).reshape(-1) for x in
+                      self._cholmod.getfactor(self._factor).CCS)
+        self._numeric()
+        return (lp.astype(np.int64), li.astype(np.int64), np.array(lx, dtype=np.float64),
+                perm)
 
 
 class Factorization:
@@ -764,6 +785,14 @@ class Factorization:
             rhs[...] = self._solve(rhs)
 
         return rhs, solve
+
+    def simplicial_factor(self) -> tuple[np.ndarray, ...] | None:
+        """The factor as arrays for a compiled solve, ``(lp, li, lx, perm)`` (see
+        :meth:`_CvxoptCholesky.simplicial_arrays`); None where there is none such (another
+        backend, a supernodal or complex factor)."""
+        if self.backend != "cvxopt" or self._factor is None:
+            return None
+        return self._factor.simplicial_arrays()
 
     def _residual(self, b: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``b - A x``, in the product's own buffer (one temporary fewer beside the

@@ -66,14 +66,14 @@ class Budget:
             f = max(f, self.seconds / self.time_limit)
         return min(1.0, f)
 
-    def spend(self, stage: str) -> None:
-        """Count one iteration of ``stage`` (its length: the time since the stage's last
-        spend) and report progress."""
+    def spend(self, stage: str, count: int = 1) -> None:
+        """Count ``count`` iterations of ``stage`` (each one's length: the time since the
+        stage's last spend over ``count``) and report progress."""
         now = time.perf_counter()
         # (a stage's first spend spans its setup too: no estimate from it)
-        self._last = now - self._spent_at if stage == self._stage else 0.0
+        self._last = (now - self._spent_at) / count if stage == self._stage else 0.0
         self._spent_at, self._stage = now, stage
-        self.used += 1
+        self.used += count
         self.report(stage)
 
     def report(self, stage: str) -> None:

@@ -23,6 +23,7 @@ __all__ = ["metric_sums", "metric_sums_gradient", "trial_sums", "metric_gradient
            "line_search",
            "flip_free_bound",
            "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "lbfgs_pair",
+           "ldl_solve", "polish_stage",
            "jacobians",
            "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "warm"]
 
@@ -622,6 +623,246 @@ def lbfgs_pair(new, uv, new_g, g, s, y, slot, indptr, indices, data):  # pragma:
     return sy, yy, sks
 
 
+@njit(cache=True, fastmath=False)
+def ldl_solve(lp, li, lx, perm, b, x):  # pragma: no cover
+    """Overwrites ``b (f, 2)`` (any strides) with ``A^-1 b`` from CHOLMOD's simplicial LDL'
+    factor of ``P A P'`` (``lp, li, lx``: packed CSC columns of ``L``, each led by its
+    diagonal, which holds ``D``; ``perm (f,)``: ``P``, row ``k`` of ``P b`` being
+    ``b[perm[k]]``; the index arrays uint64, so that no index takes numba's test for a
+    negative one; ``x (f, 2)``: scratch). The operations are CHOLMOD's own
+    (``cholmod_solve`` with two right-hand sides: ``ldl_lsolve_2`` then
+    ``ldl_dltsolve_2``, columns taken one, two or three at a time where they chain as a
+    supernode), in its order, so the result is the library's to the bit."""
+    one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
+    n = lp.shape[0] - 1
+    for k in range(n):
+        x[k, 0] = b[perm[k], 0]
+        x[k, 1] = b[perm[k], 1]
+    j = np.uint64(0)
+    end = np.uint64(n)
+    while j < end:  # L y = P b, L unit lower triangular
+        p = lp[j]
+        lnz = lp[j + one] - p
+        pend = p + lnz
+        if (lnz < three + one or lnz != lp[j + two] - lp[j + one] + one
+                or li[p + one] != j + one):
+            y0, y1 = x[j, 0], x[j, 1]
+            for q in range(p + one, pend):
+                i = li[q]
+                x[i, 0] -= lx[q] * y0
+                x[i, 1] -= lx[q] * y1
+            j += one
+        elif lnz != lp[j + three] - lp[j + two] + two or li[p + two] != j + two:
+            q = lp[j + one]
+            y00, y01 = x[j, 0], x[j, 1]
+            y10 = x[j + one, 0] - lx[p + one] * y00
+            y11 = x[j + one, 1] - lx[p + one] * y01
+            x[j + one, 0], x[j + one, 1] = y10, y11
+            q += one
+            for k in range(p + two, pend):
+                i = li[k]
+                x[i, 0] -= lx[k] * y00 + lx[q] * y10
+                x[i, 1] -= lx[k] * y01 + lx[q] * y11
+                q += one
+            j += two
+        else:
+            q, r = lp[j + one], lp[j + two]
+            y00, y01 = x[j, 0], x[j, 1]
+            y10 = x[j + one, 0] - lx[p + one] * y00
+            y11 = x[j + one, 1] - lx[p + one] * y01
+            y20 = x[j + two, 0] - lx[p + two] * y00 - lx[q + one] * y10
+            y21 = x[j + two, 1] - lx[p + two] * y01 - lx[q + one] * y11
+            x[j + one, 0], x[j + one, 1] = y10, y11
+            x[j + two, 0], x[j + two, 1] = y20, y21
+            q += two
+            r += one
+            for k in range(p + three, pend):
+                i = li[k]
+                x[i, 0] -= lx[k] * y00 + lx[q] * y10 + lx[r] * y20
+                x[i, 1] -= lx[k] * y01 + lx[q] * y11 + lx[r] * y21
+                q += one
+                r += one
+            j += three
+    j = end
+    while j > 0:  # D L' z = y, from the last column (``j`` one past it)
+        c = j - one
+        p = lp[c]
+        lnz = lp[j] - p
+        pend = p + lnz
+        if c < three + one or lnz != lp[c] - lp[c - one] - one or li[lp[c - one] + one] != c:
+            d = lx[p]
+            y0, y1 = x[c, 0] / d, x[c, 1] / d
+            for q in range(p + one, pend):
+                i = li[q]
+                y0 -= lx[q] * x[i, 0]
+                y1 -= lx[q] * x[i, 1]
+            x[c, 0], x[c, 1] = y0, y1
+            j -= one
+        elif lnz + two != lp[c - one] - lp[c - two] or li[lp[c - two] + two] != c:
+            q = lp[c - one]
+            d0, d1 = lx[p], lx[q]
+            t = lx[q + one]
+            y00, y01 = x[c, 0] / d0, x[c, 1] / d0
+            y10, y11 = x[c - one, 0] / d1, x[c - one, 1] / d1
+            q += two
+            for k in range(p + one, pend):
+                i = li[k]
+                y00 -= lx[k] * x[i, 0]
+                y01 -= lx[k] * x[i, 1]
+                y10 -= lx[q] * x[i, 0]
+                y11 -= lx[q] * x[i, 1]
+                q += one
+            y10 -= t * y00
+            y11 -= t * y01
+            x[c, 0], x[c, 1] = y00, y01
+            x[c - one, 0], x[c - one, 1] = y10, y11
+            j -= two
+        else:
+            q, r = lp[c - one], lp[c - two]
+            d0, d1, d2 = lx[p], lx[q], lx[r]
+            t0, t1, t2 = lx[q + one], lx[r + one], lx[r + two]
+            y00, y01 = x[c, 0] / d0, x[c, 1] / d0
+            y10, y11 = x[c - one, 0] / d1, x[c - one, 1] / d1
+            y20, y21 = x[c - two, 0] / d2, x[c - two, 1] / d2
+            q += two
+            r += three
+            for k in range(p + one, pend):
+                i = li[k]
+                y00 -= lx[k] * x[i, 0]
+                y01 -= lx[k] * x[i, 1]
+                y10 -= lx[q] * x[i, 0]
+                y11 -= lx[q] * x[i, 1]
+                y20 -= lx[r] * x[i, 0]
+                y21 -= lx[r] * x[i, 1]
+                q += one
+                r += one
+            y10 -= t0 * y00
+            y11 -= t0 * y01
+            y20 -= t2 * y00 + t1 * y10
+            y21 -= t2 * y01 + t1 * y11
+            x[c, 0], x[c, 1] = y00, y01
+            x[c - one, 0], x[c - one, 1] = y10, y11
+            x[c - two, 0], x[c - two, 1] = y20, y21
+            j -= three
+    for k in range(n):
+        b[perm[k], 0] = x[k, 0]
+        b[perm[k], 1] = x[k, 1]
+
+
+#: The slots of :func:`polish_stage`'s ``state`` (floats): the objective's value at the
+#: current map, the least step taken, the best iterate's E_S + E_C, the start's E_S and
+#: E_C, the first step's scale, the flip bound's horizon and the step's share of it,
+#: the stop rule's threshold (``WINDOW * tolerance``), the polish's ``keep == "last"``
+#: (1.0 or 0.0), the memory's curvature threshold and the Armijo trials; and of its
+#: ``counts`` (ints): the values in ``history``, the pairs in use (``ring``'s first ones,
+#: oldest first) and the ring's spare slot.
+(S_VALUE, S_MIN_STEP, S_BEST, S_START_ES, S_START_EC, S_SCALE, S_BELOW, S_SAFETY,
+ S_WINDOW_TOLERANCE, S_KEEP_LAST, S_CURVATURE, S_TRIALS) = range(12)
+C_HISTORY, C_PAIRS, C_SPARE = range(3)
+#: :func:`polish_stage`'s outcomes: its iterations all run, the stop rule met (or a zero
+#: gradient: the stage is over either way), no step found (``flip_guard``).
+RAN, CONVERGED, NO_STEP = range(3)
+
+
+@njit(cache=True, fastmath=False)
+def polish_stage(uv, g, best, state, counts, s, y, rho, sks, ring, history, energies,
+                 window, faces, guarded, areas, edges, rest, mult, params, parts, elen,
+                 eroot, farea, froot, ecoef, fcoef, free, rhs, scratch, lp, li, lx, perm,
+                 kp, ki, kx, iterations):  # pragma: no cover
+    """Up to ``iterations`` iterations of one stage of :func:`.metric.polish` from ``uv``
+    and its gradient ``g`` (both (n, 2)), when every energy is the kernels' (no scaffold,
+    no further term, no ``admissible``): the L-BFGS direction with the spring Laplacian
+    (:func:`ldl_solve` on its factor ``lp, li, lx, perm``, the free rows ``free``; ``kp,
+    ki, kx``: the whole Laplacian, CSR) as initial inverse Hessian, the flip-free bound,
+    :func:`line_search`, the pair update, the best iterate and the stop rule over the last
+    ``window`` values, each as the Python loop does it and in its order. The stage's state
+    lives in the arguments (``state``, ``counts``: see ``S_*``, ``C_*``; ``s, y (slots, n,
+    2)``, ``rho, sks (slots,)``, ``ring (slots,)``; ``history``: the stage's values, the
+    start's first), so a stage run in several calls ends as in one. Writes each iterate's
+    exact E_S + E_C to ``energies``; returns ``(uv, g, best, done, outcome)`` (the current
+    map, its gradient, the best iterate, the iterations run, one of ``RAN, CONVERGED,
+    NO_STEP``)."""
+    slots = s.shape[0]
+    area, length = params[P_AREA], params[P_LENGTH]
+    done = 0
+    while done < iterations:
+        m = counts[C_PAIRS]
+        oldest = ring[:m].copy()
+        newest = oldest[::-1].copy()
+        alphas = lbfgs_first_loop(g, s, y, rho, newest, free, rhs)
+        ldl_solve(lp, li, lx, perm, rhs, scratch)
+        gamma = 1.0
+        if m:  # H0 = gamma K^-1, gamma = s.Ks / s.y of the newest pair
+            gamma = sks[ring[m - 1]] * rho[ring[m - 1]]
+        d, slope = lbfgs_second_loop(rhs, free, gamma, s, y, rho, alphas, oldest, g)
+        if m == 0 or slope >= 0:  # first step, or memory lost descent: scaled K^-1 g
+            if m:
+                counts[C_PAIRS] = 0
+                counts[C_SPARE] = 0
+                oldest = ring[:0].copy()
+                alphas = lbfgs_first_loop(g, s, y, rho, oldest, free, rhs)
+                ldl_solve(lp, li, lx, perm, rhs, scratch)
+                d, slope = lbfgs_second_loop(rhs, free, 1.0, s, y, rho, alphas, oldest, g)
+            top = 0.0
+            for i in range(d.shape[0]):
+                top = max(top, abs(d[i, 0]), abs(d[i, 1]))
+            if 2.2250738585072014e-308 > top:
+                top = 2.2250738585072014e-308
+            f = state[S_SCALE] / top
+            slope = 0.0
+            for i in range(d.shape[0]):
+                d[i, 0] *= f
+                d[i, 1] *= f
+                slope += g[i, 0] * d[i, 0] + g[i, 1] * d[i, 1]
+        if slope >= 0:  # zero gradient
+            return uv, g, best, done, CONVERGED
+        bound = flip_free_bound(uv, d, faces, guarded, state[S_BELOW])
+        t = state[S_SAFETY] * bound
+        if not t < 1.0:
+            t = 1.0
+        new, t, found, new_g, es, ec, bar, xes, xec, sbar, _ = line_search(
+            uv, d, t, slope, state[S_VALUE], faces, guarded, areas, edges, rest, mult,
+            params, int(state[S_TRIALS]), parts, elen, eroot, farea, froot, ecoef, fcoef)
+        if not found:
+            return uv, g, best, done, NO_STEP
+        value = _objective(es, ec, bar, sbar, params)
+        done += 1
+        if t < state[S_MIN_STEP]:
+            state[S_MIN_STEP] = t
+        slot = counts[C_SPARE]  # the pair, kept when its curvature is positive enough
+        sy, yy, ks = lbfgs_pair(new, uv, new_g, g, s, y, slot, kp, ki, kx)
+        if sy > state[S_CURVATURE] * yy:
+            rho[slot], sks[slot] = 1.0 / sy, ks
+            m = counts[C_PAIRS]
+            ring[m] = slot
+            m += 1
+            if m > slots - 1:  # full: the oldest slot becomes the spare
+                counts[C_SPARE] = ring[0]
+                for k in range(m - 1):
+                    ring[k] = ring[k + 1]
+                m -= 1
+            else:
+                counts[C_SPARE] = m
+            counts[C_PAIRS] = m
+        uv, g = new, new_g
+        state[S_VALUE] = value
+        h = counts[C_HISTORY]
+        history[h] = value
+        counts[C_HISTORY] = h + 1
+        xs, xc = xes / area, xec / length
+        energies[done - 1] = xs + xc
+        if state[S_KEEP_LAST] != 0.0 or (xs + xc < state[S_BEST] and xs <= state[S_START_ES]
+                                         and xc <= state[S_START_EC]):
+            best = uv
+            state[S_BEST] = xs + xc
+        if h + 1 > window:
+            old = history[h - window]
+            floor = 2.2250738585072014e-308
+            if (old - value) / (floor if floor > old else old) < state[S_WINDOW_TOLERANCE]:
+                return uv, g, best, done, CONVERGED
+    return uv, g, best, done, RAN
+
+
 @njit(cache=True, fastmath=False, inline="always")
 def _jacobian(uv, faces, grads, t):  # pragma: no cover
     """Face ``t``'s Jacobian ``J_t = sum_k uv[faces[t, k]] g_tk^T`` as ``(J00, J01, J10,
@@ -804,6 +1045,22 @@ def warm() -> None:
     lbfgs_second_loop(np.zeros((2, 2)), free, 1.0, pairs, pairs, np.ones(2), alphas, order, uv)
     lbfgs_first_loop(uv, pairs, pairs, np.ones(2), order, free, np.zeros((2, 2)))
     lbfgs_pair(uv, uv, uv, uv, pairs, pairs, 0, np.arange(4), np.arange(3), np.ones(3))
+    # (the spring factor of a path 0 - 1 - 2 with vertex 0 held; its Laplacian as scipy
+    # keeps it, int32 indices)
+    lp, li = np.array([0, 2, 3], dtype=np.uint64), np.array([0, 1, 1], dtype=np.uint64)
+    lx, perm = np.array([2.0, -0.5, 0.5]), np.arange(2, dtype=np.uint64)
+    ldl_solve(lp, li, lx, perm, np.ones((2, 2)), np.zeros((2, 2)))
+    kp = np.array([0, 2, 5, 7], dtype=np.int32)
+    ki = np.array([0, 1, 0, 1, 2, 1, 2], dtype=np.int32)
+    kx = np.array([1.0, -1.0, -1.0, 2.0, -1.0, -1.0, 1.0])
+    state = np.zeros(S_TRIALS + 1)
+    state[S_MIN_STEP] = state[S_BEST] = state[S_START_ES] = state[S_START_EC] = 1.0
+    state[S_TRIALS] = 2.0
+    polish_stage(uv, uv.copy(), uv, state, np.array([1, 0, 0]), np.zeros((3, 3, 2)),
+                 np.zeros((3, 3, 2)), np.zeros(3), np.zeros(3), np.zeros(3, dtype=np.int64),
+                 np.zeros(3), np.zeros(1), 10, faces, guarded, areas, edges, lengths[0],
+                 lengths[0], np.ones(P_ARMIJO + 1), np.zeros((3, 3, 2)), *work, free,
+                 np.zeros((2, 2)), np.zeros((2, 2)), lp, li, lx, perm, kp, ki, kx, 1)
     grads = np.zeros((1, 3, 2))
     jacobians(uv, faces, grads)
     symmetric_dirichlet_energy(uv, faces, grads, areas)

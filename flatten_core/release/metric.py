@@ -160,6 +160,7 @@ class MetricRelease:
         self._kept: tuple | None = None  # :meth:`_work`'s arrays
         self._kept_at: np.ndarray | None = None  # the trial they are of
         self._params_for: dict = {}  # :meth:`_params`' last few, by their key
+        self._compiled: tuple | bool | None = None  # :meth:`_compiled_solve`'s, or False
         self._kernels = _kernels()
 
     def errors_of(self, uv: np.ndarray) -> tuple[float, float]:
@@ -362,6 +363,33 @@ class MetricRelease:
         return self._solver
 
 
+    def _compiled_solve(self) -> tuple | None:
+        """The preconditioner for :func:`.kernels.polish_stage`: ``(lp, li, lx, perm,
+        free, kp, ki, kx)``, the spring factor as arrays (:meth:`~flatten_core.solve.
+        Factorization.simplicial_factor`), the free vertices and the spring Laplacian
+        (CSR); None where the factor is not simplicial (from
+        :data:`~flatten_core.solve.SIMPLICIAL_MAX_UNKNOWNS` unknowns, or another backend)
+        or does not solve as CHOLMOD does (checked once on a fixed right-hand side)."""
+        if self._compiled is None:
+            self._compiled = False
+            factor = self._spring.factor
+            arrays = factor.simplicial_factor()
+            if arrays is not None:
+                lp, li, lx, perm = arrays  # (the kernel's unsigned indices)
+                arrays = (lp.astype(np.uint64), li.astype(np.uint64), lx,
+                          perm.astype(np.uint64))
+                rhs, solve = factor.in_place(2)
+                rhs[...] = b = np.cos(np.arange(2.0 * len(rhs))).reshape(-1, 2)
+                solve()
+                self._kernels.ldl_solve(*arrays, b, np.zeros_like(b))
+                if np.allclose(b, rhs, rtol=1e-12, atol=1e-12 * np.abs(rhs).max()):
+                    k = self._spring.matrix
+                    self._compiled = (*arrays, np.ascontiguousarray(self._spring.free,
+                                                                    dtype=np.int64),
+                                      k.indptr, k.indices, k.data)
+        return self._compiled or None
+
+
 def _kernels():
     """:mod:`.kernels`, imported on first use (numba comes with it); callers in the loop
     keep the module rather than import it on every call."""
@@ -472,6 +500,80 @@ def strain_cap(objective: MetricRelease, uv: np.ndarray, slack: float = STRAIN_C
     return slack * worst_strain(objective, uv) + 1e-9
 
 
+def _compiled_stage(objective: MetricRelease, solver: tuple, uv: np.ndarray,
+                    g: np.ndarray, value: float, guarded: np.ndarray, delta: float,
+                    budget: Budget, tolerance: float, last: bool,
+                    start_errors: tuple[float, float], best_uv: np.ndarray, best_sum: float,
+                    min_step: float, energies: list) -> tuple:
+    """One stage of :func:`polish` in compiled calls (:func:`.kernels.polish_stage`), from
+    ``uv`` with its ``value`` and gradient ``g``: one call for the budget's iterations, or
+    calls of :func:`chunk` iterations with the clock (or the progress) looked at between
+    them when the budget has one (the same iterates either way). Appends the iterates'
+    E_S + E_C to ``energies``; returns ``(uv, best_uv, best_sum, min_step, iterations,
+    stop)``, ``stop`` ``tolerance`` when the stage ended on its own."""
+    k = objective._kernels
+    lp, li, lx, perm, free, kp, ki, kx = solver
+    n, slots = len(uv), MEMORY + 1
+    s, y = np.zeros((slots, n, 2)), np.zeros((slots, n, 2))
+    rho, sks = np.zeros(slots), np.zeros(slots)
+    ring = np.zeros(slots, dtype=np.int64)
+    counts = np.zeros(3, dtype=np.int64)
+    counts[k.C_HISTORY] = 1
+    history = np.zeros(budget.left() + 1)
+    history[0] = value
+    state = np.zeros(k.S_TRIALS + 1)
+    state[k.S_VALUE], state[k.S_MIN_STEP], state[k.S_BEST] = value, min_step, best_sum
+    state[k.S_START_ES], state[k.S_START_EC] = start_errors
+    state[k.S_SCALE] = 1e-2 * np.sqrt(objective.total_area)
+    state[k.S_BELOW], state[k.S_SAFETY] = 1.0 / STEP_SAFETY, STEP_SAFETY
+    state[k.S_WINDOW_TOLERANCE] = WINDOW * tolerance
+    state[k.S_KEEP_LAST] = 1.0 if last else 0.0
+    state[k.S_CURVATURE], state[k.S_TRIALS] = 1e-12, TRIALS
+    params = objective._params(delta, True, objective.area_weight, 1.0)
+    rhs = np.zeros((len(free), 2))
+    scratch = np.zeros_like(rhs)
+    clocked = budget.time_limit is not None or budget.progress is not None
+    it = 0
+    stop = "tolerance"
+    while True:
+        out = budget.exhausted()
+        if out:
+            stop = out
+            break
+        room = min(chunk(n), budget.left()) if clocked else budget.left()
+        found = np.zeros(room)
+        uv, g, best_uv, done, outcome = k.polish_stage(
+            uv, g, best_uv, state, counts, s, y, rho, sks, ring, history, found, WINDOW,
+            objective.faces, guarded, objective.areas, objective.edges, objective.edge_rest,
+            objective.edge_faces, params, objective._scratch(), *objective._work(), free,
+            rhs, scratch, lp, li, lx, perm, kp, ki, kx, room)
+        if done:
+            budget.spend("polish", done)
+        energies.extend(found[:done].tolist())
+        it += done
+        if outcome == k.CONVERGED:
+            break
+        if outcome == k.NO_STEP:
+            stop = "flip_guard"
+            break
+    objective._kept_at = None  # (the kernels wrote over the kept arrays)
+    return uv, best_uv, float(state[k.S_BEST]), float(state[k.S_MIN_STEP]), it, stop
+
+
+#: With a clock (or progress to report), the compiled polish looks at it between calls
+#: of about this many vertex-iterations (:func:`chunk`).
+CHUNK_WORK = 16_384
+#: ... and at most this many iterations a call.
+CHUNK_ITERATIONS = 32
+
+
+def chunk(n: int) -> int:
+    """The iterations of one compiled polish call on ``n`` vertices when the budget has a
+    clock: :data:`CHUNK_WORK` over ``n``, from 1 to :data:`CHUNK_ITERATIONS` (a count,
+    fixed by the mesh, so the iterates are those of one call)."""
+    return max(1, min(CHUNK_ITERATIONS, CHUNK_WORK // max(n, 1)))
+
+
 def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
            tolerance: float = 1e-6, keep: str = "dominant",
            smoothing: tuple[float, ...] = SMOOTHING,
@@ -532,14 +634,24 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
             objective.evaluate(start_uv, delta, gradient=False)
             objective.bounds = tuple(BOUND_FRACTION * max(x, _TINY)
                                      for x in objective.smoothed)
-        pairs = _Memory(len(uv))
         scaffold = objective.scaffold
-        # the line search compiled whole when every energy is the kernels'
+        # the line search compiled whole when every energy is the kernels', and the whole
+        # stage when the preconditioner's factor is simplicial too
         compiled = scaffold is None and not objective.terms and admissible is None
-        since = SCAFFOLD_REBUILD  # iterations since the scaffold was rebuilt
+        solver = objective._compiled_solve() if compiled else None
         # with a scaffold, the first iteration rebuilds it and evaluates again
         value, g = (objective.evaluate_fused(uv, delta) if scaffold is None else
                     objective.evaluate(uv, delta, gradient=False))
+        if solver is not None:
+            uv, best_uv, best_sum, min_step, done, stop = _compiled_stage(
+                objective, solver, uv, g, value, guarded, delta, budget, tolerance,
+                keep == "last", start_errors, best_uv, best_sum, min_step, energies)
+            it += done
+            if stop != "tolerance":
+                break
+            continue
+        pairs = _Memory(len(uv))
+        since = SCAFFOLD_REBUILD  # iterations since the scaffold was rebuilt
         history = [value]
         while True:
             out = budget.exhausted()

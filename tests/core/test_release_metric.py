@@ -163,6 +163,62 @@ def test_compiled_line_search_is_the_python_one_to_the_bit(bounded):
     assert obj.line_search(uv, -d, 1.0, 1e-300, value, guarded, 1e-2, 5) is None
 
 
+def _polished(mesh, uv, budget, keep, python=False):
+    obj = MetricRelease(mesh.vertices, mesh.faces)
+    obj.max_strain = strain_cap(obj, uv)
+    if python:  # the loop in Python, as for a supernodal factor
+        obj._compiled = False
+    return polish(obj, uv, budget, keep=keep)
+
+
+@pytest.mark.parametrize("keep", ["dominant", "last"])
+def test_compiled_polish_is_the_python_loop_to_the_bit(keep, monkeypatch):
+    """A stage of the polish run as one compiled call (:func:`.kernels.polish_stage`, the
+    preconditioner solved on CHOLMOD's simplicial factor) takes the Python loop's every
+    step: the same map, iterations, step, energies and stop, also when the budget ends in
+    a stage; with a clock or progress to report it runs in chunks of
+    :func:`~flatten_core.release.metric.chunk` iterations and ends the same."""
+    from flatten_core.release import metric
+
+    monkeypatch.setattr(metric, "CHUNK_ITERATIONS", 5)  # (several chunks below)
+    mesh, uv = _start(*shapes.sphere_cap(n=14))
+    for iterations in (500, 23):
+        want_uv, want = _polished(mesh, uv, Budget(iterations), keep, python=True)
+        assert want["iterations"] > 2 * metric.chunk(len(uv))
+        reported: list[float] = []
+        for budget in (Budget(iterations), Budget(iterations, time_limit=1e9),
+                       Budget(iterations, progress=lambda s, f, to=reported: to.append(f))):
+            got_uv, got = _polished(mesh, uv, budget, keep)
+            assert np.array_equal(got_uv, want_uv)
+            assert got == want
+            assert budget.used == want["iterations"]
+        assert len(reported) >= 3 and reported == sorted(reported)
+    assert want["stop"] == "iterations"
+
+
+class _Ticking(Budget):
+    """A budget whose clock reads one second per iteration spent."""
+
+    @property
+    def seconds(self) -> float:
+        return float(self.used)
+
+
+def test_compiled_polish_looks_at_its_deadline_between_chunks(monkeypatch):
+    """With a clock the compiled polish runs chunks of iterations and looks at the clock
+    between them: the deadline stops it at the first chunk's end past it, on the map the
+    same iterations take without a clock."""
+    from flatten_core.release import metric
+
+    monkeypatch.setattr(metric, "CHUNK_ITERATIONS", 5)
+    mesh, uv = _start(*shapes.sphere_cap(n=14))
+    assert metric.chunk(len(uv)) == 5
+    out, info = _polished(mesh, uv, _Ticking(500, time_limit=30.5), "last")
+    assert info["stop"] == "time_limit" and info["iterations"] == 35
+    want_uv, want = _polished(mesh, uv, Budget(35), "last", python=True)
+    assert np.array_equal(out, want_uv) and info["energies"] == want["energies"]
+
+
 def _reference_sums_and_gradient(obj, uv, delta, max_strain):
     """The objective's sums and gradient parts as one plain loop computes them, every
     division done (the kernels skip those a product shows to be clear of a barrier)."""

@@ -121,6 +121,33 @@ def test_factorization_in_place_solves_in_its_buffer_as_solve_does(backend):
         assert _rel_residual(a, buffer, b) <= 1e-10
 
 
+@pytest.mark.skipif("cvxopt" not in SYMMETRIC, reason="cvxopt is not installed")
+def test_simplicial_factor_solves_as_cholmod_does_to_the_bit():
+    """The factor a compiled loop solves with (the polish's): the arrays of CHOLMOD's
+    simplicial LDL' and its permutation, solved by :func:`.kernels.ldl_solve` in
+    CHOLMOD's own order, give CHOLMOD's solution to the bit (columns alone and in chains
+    of two and three alike), and the factorisation still solves after handing them over;
+    a supernodal factor has none."""
+    from flatten_core.release import kernels
+
+    a, rhs = _spd(30)
+    fac = Factorization(a, symmetric=True, backend="cvxopt", many_solves=True)
+    lp, li, lx, perm = fac.simplicial_factor()
+    n = a.shape[0]
+    assert lp.shape == (n + 1,) and np.array_equal(np.sort(perm), np.arange(n))
+    assert np.all(lx[lp[:-1]] > 0)  # each column led by its entry of D
+    counts = np.diff(lp)
+    chained = (counts[:-1] == counts[1:] + 1) & (li[lp[:-2] + 1] == np.arange(1, n))
+    assert chained.sum() > n // 4  # (the chained branches are run)
+    arrays = (lp.astype(np.uint64), li.astype(np.uint64), lx, perm.astype(np.uint64))
+    for b in (rhs, np.random.default_rng(5).standard_normal(rhs.shape) * 1e3):
+        x = np.array(b, order="C")
+        kernels.ldl_solve(*arrays, x, np.zeros_like(x))
+        assert np.array_equal(x, fac.solve(b, check=False))
+        assert _rel_residual(a, x, b) <= 1e-10
+    assert Factorization(a, symmetric=True, backend="cvxopt").simplicial_factor() is None
+
+
 def test_factorization_nonsymmetric_superlu_residual_small():
     v, f, lap, loop = _interior_system("mean_value", jitter=0.3)
     free = np.setdiff1d(np.arange(len(v)), loop)
