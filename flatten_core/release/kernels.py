@@ -773,7 +773,8 @@ def polish_stage(uv, g, best, state, counts, s, y, rho, sks, ring, history, ener
     and its gradient ``g`` (both (n, 2)), when every energy is the kernels' (no scaffold,
     no further term, no ``admissible``): the L-BFGS direction with the spring Laplacian
     (:func:`ldl_solve` on its factor ``lp, li, lx, perm``, the free rows ``free``; ``kp,
-    ki, kx``: the whole Laplacian, CSR) as initial inverse Hessian, the flip-free bound,
+    ki, kx``: the whole Laplacian, CSR; these, ``faces`` and ``edges`` with uint64
+    indices, as :func:`ldl_solve` takes them) as initial inverse Hessian, the flip-free bound,
     :func:`line_search`, the pair update, the best iterate and the stop rule over the last
     ``window`` values, each as the Python loop does it and in its order. The stage's state
     lives in the arguments (``state``, ``counts``: see ``S_*``, ``C_*``; ``s, y (slots, n,
@@ -1045,20 +1046,21 @@ def warm() -> None:
     lbfgs_second_loop(np.zeros((2, 2)), free, 1.0, pairs, pairs, np.ones(2), alphas, order, uv)
     lbfgs_first_loop(uv, pairs, pairs, np.ones(2), order, free, np.zeros((2, 2)))
     lbfgs_pair(uv, uv, uv, uv, pairs, pairs, 0, np.arange(4), np.arange(3), np.ones(3))
-    # (the spring factor of a path 0 - 1 - 2 with vertex 0 held; its Laplacian as scipy
-    # keeps it, int32 indices)
+    # (the spring factor of a path 0 - 1 - 2 with vertex 0 held and its Laplacian, the
+    # indices unsigned as :meth:`.metric.MetricRelease._compiled_solve` gives them)
     lp, li = np.array([0, 2, 3], dtype=np.uint64), np.array([0, 1, 1], dtype=np.uint64)
     lx, perm = np.array([2.0, -0.5, 0.5]), np.arange(2, dtype=np.uint64)
     ldl_solve(lp, li, lx, perm, np.ones((2, 2)), np.zeros((2, 2)))
-    kp = np.array([0, 2, 5, 7], dtype=np.int32)
-    ki = np.array([0, 1, 0, 1, 2, 1, 2], dtype=np.int32)
+    kp = np.array([0, 2, 5, 7], dtype=np.uint64)
+    ki = np.array([0, 1, 0, 1, 2, 1, 2], dtype=np.uint64)
     kx = np.array([1.0, -1.0, -1.0, 2.0, -1.0, -1.0, 1.0])
     state = np.zeros(S_TRIALS + 1)
     state[S_MIN_STEP] = state[S_BEST] = state[S_START_ES] = state[S_START_EC] = 1.0
     state[S_TRIALS] = 2.0
     polish_stage(uv, uv.copy(), uv, state, np.array([1, 0, 0]), np.zeros((3, 3, 2)),
                  np.zeros((3, 3, 2)), np.zeros(3), np.zeros(3), np.zeros(3, dtype=np.int64),
-                 np.zeros(3), np.zeros(1), 10, faces, guarded, areas, edges, lengths[0],
+                 np.zeros(3), np.zeros(1), 10, faces.astype(np.uint64), guarded, areas,
+                 edges.astype(np.uint64), lengths[0],
                  lengths[0], np.ones(P_ARMIJO + 1), np.zeros((3, 3, 2)), *work, free,
                  np.zeros((2, 2)), np.zeros((2, 2)), lp, li, lx, perm, kp, ki, kx, 1)
     grads = np.zeros((1, 3, 2))

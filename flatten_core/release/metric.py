@@ -364,10 +364,12 @@ class MetricRelease:
 
 
     def _compiled_solve(self) -> tuple | None:
-        """The preconditioner for :func:`.kernels.polish_stage`: ``(lp, li, lx, perm,
-        free, kp, ki, kx)``, the spring factor as arrays (:meth:`~flatten_core.solve.
-        Factorization.simplicial_factor`), the free vertices and the spring Laplacian
-        (CSR); None where the factor is not simplicial (from
+        """What :func:`.kernels.polish_stage` takes beside the kernels' arrays: ``(lp, li,
+        lx, perm, free, kp, ki, kx, faces, edges)``, the spring factor as arrays
+        (:meth:`~flatten_core.solve.Factorization.simplicial_factor`), the free vertices,
+        the spring Laplacian (CSR) and the faces and edges, every index array but
+        ``free`` uint64 (numba tests a signed index for a negative one at each use); None
+        where the factor is not simplicial (from
         :data:`~flatten_core.solve.SIMPLICIAL_MAX_UNKNOWNS` unknowns, or another backend)
         or does not solve as CHOLMOD does (checked once on a fixed right-hand side)."""
         if self._compiled is None:
@@ -382,11 +384,13 @@ class MetricRelease:
                 rhs[...] = b = np.cos(np.arange(2.0 * len(rhs))).reshape(-1, 2)
                 solve()
                 self._kernels.ldl_solve(*arrays, b, np.zeros_like(b))
-                if np.allclose(b, rhs, rtol=1e-12, atol=1e-12 * np.abs(rhs).max()):
+                if np.abs(b - rhs).max() <= 1e-12 * np.abs(rhs).max():
                     k = self._spring.matrix
+                    unsigned = (k.indptr, k.indices, self.faces, self.edges)
+                    kp, ki, faces, edges = (x.astype(np.uint64) for x in unsigned)
                     self._compiled = (*arrays, np.ascontiguousarray(self._spring.free,
                                                                     dtype=np.int64),
-                                      k.indptr, k.indices, k.data)
+                                      kp, ki, k.data, faces, edges)
         return self._compiled or None
 
 
@@ -512,7 +516,7 @@ def _compiled_stage(objective: MetricRelease, solver: tuple, uv: np.ndarray,
     E_S + E_C to ``energies``; returns ``(uv, best_uv, best_sum, min_step, iterations,
     stop)``, ``stop`` ``tolerance`` when the stage ended on its own."""
     k = objective._kernels
-    lp, li, lx, perm, free, kp, ki, kx = solver
+    lp, li, lx, perm, free, kp, ki, kx, faces, edges = solver
     n, slots = len(uv), MEMORY + 1
     s, y = np.zeros((slots, n, 2)), np.zeros((slots, n, 2))
     rho, sks = np.zeros(slots), np.zeros(slots)
@@ -544,7 +548,7 @@ def _compiled_stage(objective: MetricRelease, solver: tuple, uv: np.ndarray,
         found = np.zeros(room)
         uv, g, best_uv, done, outcome = k.polish_stage(
             uv, g, best_uv, state, counts, s, y, rho, sks, ring, history, found, WINDOW,
-            objective.faces, guarded, objective.areas, objective.edges, objective.edge_rest,
+            faces, guarded, objective.areas, edges, objective.edge_rest,
             objective.edge_faces, params, objective._scratch(), *objective._work(), free,
             rhs, scratch, lp, li, lx, perm, kp, ki, kx, room)
         if done:
@@ -579,6 +583,10 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
            smoothing: tuple[float, ...] = SMOOTHING,
            admissible=None) -> tuple[np.ndarray, dict]:
     """Minimise the smoothed E_S + E_C from ``uv`` (see the module docstring).
+
+    Without a scaffold, further terms or ``admissible``, and with a simplicial spring
+    factor, each stage runs as compiled calls (:func:`_compiled_stage`); otherwise as the
+    loop here, which takes the same steps.
 
     Parameters
     ----------
