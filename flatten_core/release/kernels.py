@@ -754,8 +754,8 @@ def ldl_solve(lp, li, lx, perm, b, x):  # pragma: no cover
 #: E_C, the first step's scale, the flip bound's horizon and the step's share of it,
 #: the stop rule's threshold (``WINDOW * tolerance``), the polish's ``keep == "last"``
 #: (1.0 or 0.0), the memory's curvature threshold and the Armijo trials; and of its
-#: ``counts`` (ints): the values in ``history``, the pairs in use (``ring``'s first ones,
-#: oldest first) and the ring's spare slot.
+#: ``counts`` (ints): the stage's values so far (the last ``window + 1`` in ``history``),
+#: the pairs in use (``ring``'s first ones, oldest first) and the ring's spare slot.
 (S_VALUE, S_MIN_STEP, S_BEST, S_START_ES, S_START_EC, S_SCALE, S_BELOW, S_SAFETY,
  S_WINDOW_TOLERANCE, S_KEEP_LAST, S_CURVATURE, S_TRIALS) = range(12)
 C_HISTORY, C_PAIRS, C_SPARE = range(3)
@@ -778,8 +778,9 @@ def polish_stage(uv, g, best, state, counts, s, y, rho, sks, ring, history, ener
     :func:`line_search`, the pair update, the best iterate and the stop rule over the last
     ``window`` values, each as the Python loop does it and in its order. The stage's state
     lives in the arguments (``state``, ``counts``: see ``S_*``, ``C_*``; ``s, y (slots, n,
-    2)``, ``rho, sks (slots,)``, ``ring (slots,)``; ``history``: the stage's values, the
-    start's first), so a stage run in several calls ends as in one. Writes each iterate's
+    2)``, ``rho, sks (slots,)``, ``ring (slots,)``; ``history (window + 1,)``: the
+    stage's last values, a ring, the start's first), so a stage run in several calls ends
+    as in one. Writes each iterate's
     exact E_S + E_C to ``energies``; returns ``(uv, g, best, done, outcome)`` (the current
     map, its gradient, the best iterate, the iterations run, one of ``RAN, CONVERGED,
     NO_STEP``)."""
@@ -847,8 +848,8 @@ def polish_stage(uv, g, best, state, counts, s, y, rho, sks, ring, history, ener
             counts[C_PAIRS] = m
         uv, g = new, new_g
         state[S_VALUE] = value
-        h = counts[C_HISTORY]
-        history[h] = value
+        h = counts[C_HISTORY]  # (the ring holds the last window + 1 values)
+        history[h % (window + 1)] = value
         counts[C_HISTORY] = h + 1
         xs, xc = xes / area, xec / length
         energies[done - 1] = xs + xc
@@ -857,7 +858,7 @@ def polish_stage(uv, g, best, state, counts, s, y, rho, sks, ring, history, ener
             best = uv
             state[S_BEST] = xs + xc
         if h + 1 > window:
-            old = history[h - window]
+            old = history[(h - window) % (window + 1)]
             floor = 2.2250738585072014e-308
             if (old - value) / (floor if floor > old else old) < state[S_WINDOW_TOLERANCE]:
                 return uv, g, best, done, CONVERGED
@@ -1059,7 +1060,7 @@ def warm() -> None:
     state[S_TRIALS] = 2.0
     polish_stage(uv, uv.copy(), uv, state, np.array([1, 0, 0]), np.zeros((3, 3, 2)),
                  np.zeros((3, 3, 2)), np.zeros(3), np.zeros(3), np.zeros(3, dtype=np.int64),
-                 np.zeros(3), np.zeros(1), 10, faces.astype(np.uint64), guarded, areas,
+                 np.zeros(11), np.zeros(1), 10, faces.astype(np.uint64), guarded, areas,
                  edges.astype(np.uint64), lengths[0],
                  lengths[0], np.ones(P_ARMIJO + 1), np.zeros((3, 3, 2)), *work, free,
                  np.zeros((2, 2)), np.zeros((2, 2)), lp, li, lx, perm, kp, ki, kx, 1)

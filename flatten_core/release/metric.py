@@ -510,9 +510,9 @@ def _compiled_stage(objective: MetricRelease, solver: tuple, uv: np.ndarray,
                     start_errors: tuple[float, float], best_uv: np.ndarray, best_sum: float,
                     min_step: float, energies: list) -> tuple:
     """One stage of :func:`polish` in compiled calls (:func:`.kernels.polish_stage`), from
-    ``uv`` with its ``value`` and gradient ``g``: one call for the budget's iterations, or
-    calls of :func:`chunk` iterations with the clock (or the progress) looked at between
-    them when the budget has one (the same iterates either way). Appends the iterates'
+    ``uv`` with its ``value`` and gradient ``g``: calls of :data:`CALL_ITERATIONS`
+    iterations, or of :func:`chunk` iterations with the clock (or the progress) looked at
+    between them when the budget has one (the same iterates either way). Appends the iterates'
     E_S + E_C to ``energies``; returns ``(uv, best_uv, best_sum, min_step, iterations,
     stop)``, ``stop`` ``tolerance`` when the stage ended on its own."""
     k = objective._kernels
@@ -523,7 +523,7 @@ def _compiled_stage(objective: MetricRelease, solver: tuple, uv: np.ndarray,
     ring = np.zeros(slots, dtype=np.int64)
     counts = np.zeros(3, dtype=np.int64)
     counts[k.C_HISTORY] = 1
-    history = np.zeros(budget.left() + 1)
+    history = np.zeros(WINDOW + 1)
     history[0] = value
     state = np.zeros(k.S_TRIALS + 1)
     state[k.S_VALUE], state[k.S_MIN_STEP], state[k.S_BEST] = value, min_step, best_sum
@@ -544,7 +544,7 @@ def _compiled_stage(objective: MetricRelease, solver: tuple, uv: np.ndarray,
         if out:
             stop = out
             break
-        room = min(chunk(n), budget.left()) if clocked else budget.left()
+        room = min(chunk(n) if clocked else CALL_ITERATIONS, budget.left())
         found = np.zeros(room)
         uv, g, best_uv, done, outcome = k.polish_stage(
             uv, g, best_uv, state, counts, s, y, rho, sks, ring, history, found, WINDOW,
@@ -564,6 +564,9 @@ def _compiled_stage(objective: MetricRelease, solver: tuple, uv: np.ndarray,
     return uv, best_uv, float(state[k.S_BEST]), float(state[k.S_MIN_STEP]), it, stop
 
 
+#: Iterations of one compiled polish call without a clock (each writes an energy into
+#: a buffer of this length: a cap whatever the budget).
+CALL_ITERATIONS = 1024
 #: With a clock (or progress to report), the compiled polish looks at it between calls
 #: of about this many vertex-iterations (:func:`chunk`).
 CHUNK_WORK = 16_384

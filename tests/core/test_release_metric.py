@@ -176,11 +176,12 @@ def test_compiled_polish_is_the_python_loop_to_the_bit(keep, monkeypatch):
     """A stage of the polish run as one compiled call (:func:`.kernels.polish_stage`, the
     preconditioner solved on CHOLMOD's simplicial factor) takes the Python loop's every
     step: the same map, iterations, step, energies and stop, also when the budget ends in
-    a stage; with a clock or progress to report it runs in chunks of
-    :func:`~flatten_core.release.metric.chunk` iterations and ends the same."""
+    a stage; it runs in calls of ``CALL_ITERATIONS``, with a clock or progress to report
+    of :func:`~flatten_core.release.metric.chunk` iterations, and ends the same."""
     from flatten_core.release import metric
 
     monkeypatch.setattr(metric, "CHUNK_ITERATIONS", 5)  # (several chunks below)
+    monkeypatch.setattr(metric, "CALL_ITERATIONS", 7)
     mesh, uv = _start(*shapes.sphere_cap(n=14))
     for iterations in (500, 23):
         want_uv, want = _polished(mesh, uv, Budget(iterations), keep, python=True)
