@@ -8,7 +8,9 @@ start for each ``--barriers`` ratio (:class:`flatten_core.release.metric.MetricR
 ``barrier_ratio``). Per row: CPU seconds of the polish, iterations, q = E_S + E_C over the
 full release's (``bench_accuracy.FULL_AT_C910D4A``) at its end, the steps whose first trial
 the flip bound cut (``t < 1`` from :func:`.flip_guard.safe_step`) and their median, and the
-first iteration within each multiple of the full release::
+first iteration within each multiple of the full release. The polish runs its Python loop
+here (the compiled stage takes the same steps, but records none), so its seconds are those
+of that loop::
 
     .venv/bin/python benchmarks/bench_polish.py
     .venv/bin/python benchmarks/bench_polish.py --only camelhead.off --barriers 0.2 0.3 0.4 0.5
@@ -84,7 +86,8 @@ def main() -> None:
                 mesh.vertices, mesh.faces, spring=SpringRelease(mesh.vertices, mesh.faces),
                 barrier_ratio=ratio)
             objective.max_strain = kept["cap"]
-            steps.clear()
+            objective._compiled = False  # the Python loop (the same steps), whose
+            steps.clear()  # safe_step records them
             metric.safe_step = recording
             try:
                 t0 = time.process_time()

@@ -776,7 +776,10 @@ def polish_stage(uv, g, best, state, counts, s, y, rho, sks, ring, history, ener
     ki, kx``: the whole Laplacian, CSR; these, ``faces`` and ``edges`` with uint64
     indices, as :func:`ldl_solve` takes them) as initial inverse Hessian, the flip-free bound,
     :func:`line_search`, the pair update, the best iterate and the stop rule over the last
-    ``window`` values, each as the Python loop does it and in its order. The stage's state
+    ``window`` values, each as the Python loop does it and in its order (but for the
+    slope of a first step, summed here in order where the loop's einsum sums in blocks:
+    it enters only the Armijo test, whose outcome its last bit has not changed on any
+    mesh tried). The stage's state
     lives in the arguments (``state``, ``counts``: see ``S_*``, ``C_*``; ``s, y (slots, n,
     2)``, ``rho, sks (slots,)``, ``ring (slots,)``; ``history (window + 1,)``: the
     stage's last values, a ring, the start's first), so a stage run in several calls ends
