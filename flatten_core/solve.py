@@ -448,6 +448,7 @@ class _CvxoptCholesky:
         d = np.asarray(d).reshape(-1).real
         if not (d.min(initial=1.0) > 0.0 and np.isfinite(d).all()):
             raise ArithmeticError("the matrix is not positive definite")
+        self._handed_over = False
 
     @staticmethod
     def _lower_entries(matrix: sp.csc_matrix) -> tuple[np.ndarray, np.ndarray]:
@@ -524,6 +525,8 @@ class _CvxoptCholesky:
         return (low + low.conj().T - sp.diags(low.diagonal())).tocsc()
 
     def __call__(self, b: np.ndarray) -> np.ndarray:
+        if self._handed_over:
+            self._numeric()
         x = self._cvxopt.matrix(b.reshape(len(b), -1))
         self._cholmod.solve(self._factor, x)
         return np.asarray(x).reshape(b.shape)  # a view of cvxopt's buffer: no copy
@@ -533,7 +536,13 @@ class _CvxoptCholesky:
         and a function that solves in it, CHOLMOD writing the solution over it."""
         buffer = self._cvxopt.matrix(0.0, (self._shape[0], columns))
         solve, factor = self._cholmod.solve, self._factor
-        return np.asarray(buffer), lambda: solve(factor, buffer)
+
+        def in_buffer() -> None:
+            if self._handed_over:
+                self._numeric()
+            solve(factor, buffer)
+
+        return np.asarray(buffer), in_buffer
 
     def simplicial_arrays(self) -> tuple[np.ndarray, ...] | None:
         """``(lp, li, lx, perm)``: a simplicial factor's ``L`` (packed CSC, int64 column
@@ -541,17 +550,19 @@ class _CvxoptCholesky:
         permutation ``perm`` (``P b = b[perm]``), for :func:`.release.kernels.ldl_solve`;
         None for a complex factor or one not made simplicial (``simplicial=False``: then
         CHOLMOD's choice, supernodal from a few thousand unknowns). CHOLMOD hands its
-        arrays over and leaves the factor symbolic, so the numeric factorisation runs
-        again after."""
+        arrays over and leaves the factor symbolic: the numeric factorisation runs again
+        before this object's next solve, if one comes."""
         if self.is_complex or not self._simplicial:
             return None
+        if self._handed_over:  # (handed over before: its values again first)
+            self._numeric()
         n = self._shape[0]
         perm = self._cvxopt.matrix(np.arange(n, dtype=np.float64))
         self._cholmod.solve(self._factor, perm, sys=7)  # x = P b of b = 0, 1, ...
         perm = np.asarray(perm).reshape(-1).astype(np.int64)
         lp, li, lx = (np.asarray(x).reshape(-1) for x in
                       self._cholmod.getfactor(self._factor).CCS)
-        self._numeric()
+        self._handed_over = True
         return (lp.astype(np.int64), li.astype(np.int64), np.array(lx, dtype=np.float64),
                 perm)
 

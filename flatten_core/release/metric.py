@@ -375,14 +375,14 @@ class MetricRelease:
         if self._compiled is None:
             self._compiled = False
             factor = self._spring.factor
+            rhs, solve = factor.in_place(2)  # (CHOLMOD's solution of a fixed test first)
+            rhs[...] = b = np.cos(np.arange(2.0 * len(rhs))).reshape(-1, 2)
+            solve()
             arrays = factor.simplicial_factor()
             if arrays is not None:
                 lp, li, lx, perm = arrays  # (the kernel's unsigned indices)
                 arrays = (lp.astype(np.uint64), li.astype(np.uint64), lx,
                           perm.astype(np.uint64))
-                rhs, solve = factor.in_place(2)
-                rhs[...] = b = np.cos(np.arange(2.0 * len(rhs))).reshape(-1, 2)
-                solve()
                 self._kernels.ldl_solve(*arrays, b, np.zeros_like(b))
                 if np.abs(b - rhs).max() <= 1e-12 * np.abs(rhs).max():
                     k = self._spring.matrix

@@ -145,6 +145,8 @@ def test_simplicial_factor_solves_as_cholmod_does_to_the_bit():
         kernels.ldl_solve(*arrays, x, np.zeros_like(x))
         assert np.array_equal(x, fac.solve(b, check=False))
         assert _rel_residual(a, x, b) <= 1e-10
+    again = fac.simplicial_factor()  # (handed over twice: factorised again between)
+    assert all(np.array_equal(x, y) for x, y in zip(again, (lp, li, lx, perm), strict=True))
     assert Factorization(a, symmetric=True, backend="cvxopt").simplicial_factor() is None
 
 
