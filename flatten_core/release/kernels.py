@@ -774,8 +774,8 @@ def polish_stage(uv, g, best, state, counts, s, y, rho, sks, ring, history, ener
     no further term, no ``admissible``): the L-BFGS direction with the spring Laplacian
     (:func:`ldl_solve` on its factor ``lp, li, lx, perm``, the free rows ``free``; ``kp,
     ki, kx``: the whole Laplacian, CSR; these, ``faces`` and ``edges`` with uint64
-    indices, as :func:`ldl_solve` takes them) as initial inverse Hessian, the flip-free bound,
-    :func:`line_search`, the pair update, the best iterate and the stop rule over the last
+    indices, as :func:`ldl_solve` takes them) as initial inverse Hessian, the flip-free
+    bound, :func:`line_search`, the pair update, the best iterate and the stop rule over the last
     ``window`` values, each as the Python loop does it and in its order (but for the
     slope of a first step, summed here in order where the loop's einsum sums in blocks:
     it enters only the Armijo test, whose outcome its last bit has not changed on any

@@ -362,7 +362,6 @@ class MetricRelease:
             self._solver = (*s.factor.in_place(2), np.ascontiguousarray(s.free, dtype=np.int64))
         return self._solver
 
-
     def _compiled_solve(self) -> tuple | None:
         """What :func:`.kernels.polish_stage` takes beside the kernels' arrays: ``(lp, li,
         lx, perm, free, kp, ki, kx, faces, edges)``, the spring factor as arrays
@@ -512,9 +511,9 @@ def _compiled_stage(objective: MetricRelease, solver: tuple, uv: np.ndarray,
     """One stage of :func:`polish` in compiled calls (:func:`.kernels.polish_stage`), from
     ``uv`` with its ``value`` and gradient ``g``: calls of :data:`CALL_ITERATIONS`
     iterations, or of :func:`chunk` iterations with the clock (or the progress) looked at
-    between them when the budget has one (the same iterates either way). Appends the iterates'
-    E_S + E_C to ``energies``; returns ``(uv, best_uv, best_sum, min_step, iterations,
-    stop)``, ``stop`` ``tolerance`` when the stage ended on its own."""
+    between them when the budget has one (the same iterates either way). Appends the
+    iterates' E_S + E_C to ``energies``; returns ``(uv, best_uv, best_sum, min_step,
+    iterations, stop)``, ``stop`` ``tolerance`` when the stage ended on its own."""
     k = objective._kernels
     lp, li, lx, perm, free, kp, ki, kx, faces, edges = solver
     n, slots = len(uv), MEMORY + 1
