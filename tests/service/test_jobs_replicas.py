@@ -8,6 +8,7 @@ stop), or paused past its lease (its late result must be refused)."""
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 
@@ -30,6 +31,24 @@ from tests.service.replicas import (
 
 def _status(service: Service, job_id: str) -> dict:
     return service.client.get(f"/v1/jobs/{job_id}").json()
+
+
+#: A job of a few seconds on one worker (far more under load), ended by its iteration cap
+#: (the same on every replica as in the library): the job a replica is killed or paused in.
+JOB = {"n_v": 40, "relax": "metric", "relax_start": "method", "relax_tolerance": 1e-9,
+       "relax_iterations": 100}
+JOB_SHEET = 120
+
+
+@functools.cache
+def _library_job_uv() -> np.ndarray:
+    """The library's ``uv`` of :data:`JOB` (computed once: three tests compare with it)."""
+    vertices, faces = sheet(JOB_SHEET)
+    return flatten_arrays(vertices, faces, 0, FlattenOptions(**JOB)).uv
+
+
+def _library_uv(got: dict) -> None:
+    np.testing.assert_allclose(np.array(got["uv"]), _library_job_uv(), rtol=0, atol=1e-8)
 
 
 def _final(service: Service, job_id: str, limit: float = 90.0) -> dict:
@@ -107,32 +126,22 @@ def test_idempotency_key_holds_across_replicas(replica):
 
 
 def test_a_replica_killed_while_running_a_job_leaves_it_to_the_other(replica):
-    """A takes a job of seconds; B starts; A is SIGKILLed. B's runner re-queues the job
-    once A's lease has run out, runs it, and its result is the library's."""
-    # about 14 s of work on an idle machine, ended by its iteration cap (the same on B as
-    # in the library): it must outlast B's start-up, which the spring release of a second
-    # or two did not on an idle machine
-    options = {"n_v": 40, "relax": "metric", "relax_start": "method",
-               "relax_tolerance": 1e-9, "relax_iterations": 400}
-    a = replica("a")
-    job = a.client.post("/v1/jobs", content=body(220, **options), headers=JSON).json()["id"]
-    until(lambda: _status(a, job)["status"] == "running", 60, "job running on A")
-    b = replica("b")
+    """A takes a job of seconds (B paused meanwhile, so the job is surely A's); A is
+    SIGKILLed. B's runner re-queues the job once A's lease has run out, runs it, and its
+    result is the library's."""
+    a, b = replica("a"), replica("b")
+    job = submit_held_by(a, b, body(JOB_SHEET, **JOB),
+                         lambda job_id: _status(a, job_id)["status"] == "running")
     state = _status(b, job)
     assert (state["status"], state["attempts"]) == ("running", 1)  # still A's
     a.kill()
     state = _final(b, job, 180)
     assert (state["status"], state["attempts"]) == ("succeeded", 2)
-    got = b.client.get(f"/v1/jobs/{job}/result").json()
-    vertices, faces = sheet(220)
-    core = flatten_arrays(vertices, faces, 0, FlattenOptions(**options))
-    np.testing.assert_allclose(np.array(got["uv"]), core.uv, rtol=0, atol=1e-8)
+    got = b.client.get(f"/v1/jobs/{job}/result")
+    assert got.status_code == 200, got.text
+    _library_uv(got.json())
 
 
-#: A job of a few seconds on one Dask worker (far more under load), ended by its cap.
-DASK_JOB = {"n_v": 40, "relax": "metric", "relax_start": "method", "relax_tolerance": 1e-9,
-            "relax_iterations": 100}
-DASK_SHEET = 120
 
 
 @pytest.fixture(scope="module")
@@ -158,7 +167,7 @@ def _submit_held_by(a: Service, b: Service, probe) -> tuple[str, str]:
         keys[:] = [key for tasks in probe.processing().values() for key in tasks]
         return bool(keys)
 
-    job = submit_held_by(a, b, body(DASK_SHEET, **DASK_JOB), on_a_worker)
+    job = submit_held_by(a, b, body(JOB_SHEET, **JOB), on_a_worker)
     assert len(keys) == 1, keys
     state = _status(b, job)
     assert (state["status"], state["attempts"]) == ("running", 1)  # A's
@@ -168,12 +177,6 @@ def _submit_held_by(a: Service, b: Service, probe) -> tuple[str, str]:
 def _off_the_workers(probe, key: str) -> bool:
     held = probe.run(lambda dask_worker: list(map(str, dask_worker.state.tasks)))
     return not any(key in tasks for tasks in held.values())
-
-
-def _library_uv(got: dict) -> None:
-    vertices, faces = sheet(DASK_SHEET)
-    core = flatten_arrays(vertices, faces, 0, FlattenOptions(**DASK_JOB))
-    np.testing.assert_allclose(np.array(got["uv"]), core.uv, rtol=0, atol=1e-8)
 
 
 def test_a_replica_killed_while_its_dask_task_runs_leaves_the_job_to_the_other(
