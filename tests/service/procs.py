@@ -49,9 +49,12 @@ def until(condition, limit: float = 30.0, what: str = "condition") -> None:
 
 
 class Service:
-    """``uvicorn --factory service.app:create_app`` with ``FLATTEN_*`` settings."""
+    """``uvicorn --factory service.app:create_app`` with ``FLATTEN_*`` settings; ready
+    (``/readyz`` 200) when made, unless ``wait=False`` (then call :meth:`wait_ready`:
+    several services start side by side)."""
 
-    def __init__(self, log_level: str = "warning", **settings: object) -> None:
+    def __init__(self, log_level: str = "warning", wait: bool = True,
+                 **settings: object) -> None:
         self.port = free_port()
         env = {**os.environ, **{f"FLATTEN_{k.upper()}": str(v) for k, v in settings.items()}}
         self.process = subprocess.Popen(
@@ -66,6 +69,11 @@ class Service:
         self.output = self.process.stderr or self.process.stdout
         self.url = f"http://127.0.0.1:{self.port}"
         self.client = httpx.Client(base_url=self.url, timeout=60.0)
+        if wait:
+            self.wait_ready()
+
+    def wait_ready(self) -> None:
+        """Poll ``/readyz`` until 200 (within :data:`STARTUP_S`); kill it if it fails."""
         try:
             deadline = time.monotonic() + STARTUP_S
             while True:

@@ -64,15 +64,20 @@ def _final(service: Service, job_id: str, limit: float = 90.0) -> dict:
 
 @pytest.fixture
 def replica(postgres_url, tmp_path):
-    """Start replicas on the test's database (each with its own local folder); all killed
-    at the end."""
+    """Start replicas on the test's database (each with its own local folder), side by
+    side: ``replica("a")`` is one, ``replica("a", "b")`` a tuple; all killed at the end."""
     started: list[Service] = []
 
-    def start(name: str, **settings) -> Service:
-        base = {"job_store": postgres_url, "data_dir": tmp_path / name, "workers": 1,
-                "lease_s": 1.5}
-        started.append(Service(**{**base, **settings}))
-        return started[-1]
+    def start(*names: str, **settings) -> Service | tuple[Service, ...]:
+        base = {"job_store": postgres_url, "workers": 1, "lease_s": 1.5}
+        fresh = []
+        for name in names:
+            fresh.append(Service(wait=False, **{**base, "data_dir": tmp_path / name,
+                                                **settings}))
+            started.append(fresh[-1])
+        for service in fresh:
+            service.wait_ready()
+        return fresh[0] if len(fresh) == 1 else tuple(fresh)
 
     yield start
     for service in started:
@@ -81,7 +86,7 @@ def replica(postgres_url, tmp_path):
 
 def test_a_job_submitted_to_one_replica_is_read_cancelled_and_downloaded_on_the_other(
         replica):
-    a, b = replica("a"), replica("b")
+    a, b = replica("a", "b")
     quick = a.client.post("/v1/jobs", content=body(8, relax_time_limit="none"),
                           headers=JSON).json()["id"]
     assert _final(b, quick)["status"] == "succeeded"
@@ -113,7 +118,7 @@ def test_a_job_submitted_to_one_replica_is_read_cancelled_and_downloaded_on_the_
 
 
 def test_idempotency_key_holds_across_replicas(replica):
-    a, b = replica("a"), replica("b")
+    a, b = replica("a", "b")
     payload, key = body(6), {"Idempotency-Key": "order-17"}
     first = a.client.post("/v1/jobs", content=payload, headers={**JSON, **key})
     again = b.client.post("/v1/jobs", content=payload, headers={**JSON, **key})
@@ -129,7 +134,7 @@ def test_a_replica_killed_while_running_a_job_leaves_it_to_the_other(replica):
     """A takes a job of seconds (B paused meanwhile, so the job is surely A's); A is
     SIGKILLed. B's runner re-queues the job once A's lease has run out, runs it, and its
     result is the library's."""
-    a, b = replica("a"), replica("b")
+    a, b = replica("a", "b")
     job = submit_held_by(a, b, body(JOB_SHEET, **JOB),
                          lambda job_id: _status(a, job_id)["status"] == "running")
     state = _status(b, job)
@@ -186,7 +191,7 @@ def test_a_replica_killed_while_its_dask_task_runs_leaves_the_job_to_the_other(
     attempts 2) with the library's result, and A's orphaned task, released by the
     scheduler with A's client, stops itself rather than running to its end."""
     cluster, probe = dask_cluster
-    a, b = (replica(name, dask_scheduler=cluster.address) for name in "ab")
+    a, b = replica("a", "b", dask_scheduler=cluster.address)
     job, key = _submit_held_by(a, b, probe)
     a.kill()
     state = _final(b, job, 180)
@@ -209,7 +214,7 @@ def test_a_replica_paused_past_its_lease_does_not_complete_the_job_again(
     and runs it again. A, continued, gets its result: the store refuses it (the job is
     B's), so the job succeeds once, with B's result, and A counts its run superseded."""
     cluster, probe = dask_cluster
-    a, b = (replica(name, dask_scheduler=cluster.address) for name in "ab")
+    a, b = replica("a", "b", dask_scheduler=cluster.address)
     job, key = _submit_held_by(a, b, probe)
     os.kill(a.process.pid, signal.SIGSTOP)
     try:
@@ -227,7 +232,7 @@ def test_a_replica_paused_past_its_lease_does_not_complete_the_job_again(
 
 
 def test_jobs_spread_over_two_replicas_are_each_run_once(replica):
-    a, b = replica("a"), replica("b")
+    a, b = replica("a", "b")
     spread = spread_jobs([a, b], 60)
     assert spread.submitted_to == [30, 30]
     assert (spread.lost, spread.run_twice, spread.claimed_twice) == (0, 0, 0)
