@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pytest
+
+if TYPE_CHECKING:
+    from flatten_core import FlattenOptions, FlattenResult, Mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
@@ -33,3 +38,28 @@ def shared_mesh(name: str) -> Path:
     if not path.exists():
         pytest.skip(f"{path} is not available (../shared is absent)")
     return path
+
+
+#: Shapes that tests in several modules flatten with the same options (:func:`flattened`).
+SHARED_SHAPES = {
+    "deep_cap": ("sphere_cap", {"n": 16, "half_angle": 1.0}),  # worst strain about 0.2
+    "saddle": ("saddle", {"n": 12, "curvature": 0.8}),  # one piece strains past 5 %
+}
+
+
+@functools.cache
+def shape_mesh(name: str) -> Mesh:
+    """The :data:`SHARED_SHAPES` mesh ``name``, made once per session (never mutate it)."""
+    from flatten_core import Mesh, shapes
+
+    shape, kwargs = SHARED_SHAPES[name]
+    return Mesh.from_arrays(*getattr(shapes, shape)(**kwargs))
+
+
+@functools.cache
+def flattened(name: str, options: FlattenOptions | None = None) -> FlattenResult:
+    """``flatten(shape_mesh(name), options)``, computed once per session: the tests of
+    several modules read the same (deterministic) result, and never mutate it."""
+    from flatten_core import flatten
+
+    return flatten(shape_mesh(name), options)

@@ -19,17 +19,18 @@ from flatten_core.cutting.darts import (
 from flatten_core.mesh.geometry import corner_angles
 from flatten_core.mesh.topology import boundary_loops, euler_characteristic
 from flatten_core.release.flip_guard import boundary_self_overlaps
+from tests.conftest import flattened, shape_mesh
 
 
 @pytest.fixture(scope="module")
 def cap_mesh() -> Mesh:
     """A deep sphere cap: worst edge strain about 0.2 without darts."""
-    return Mesh.from_arrays(*shapes.sphere_cap(n=16, half_angle=1.0))
+    return shape_mesh("deep_cap")
 
 
 @pytest.fixture(scope="module")
 def cut_result(cap_mesh):
-    return flatten(cap_mesh, FlattenOptions(max_strain=0.05, darts="auto"))
+    return flattened("deep_cap", FlattenOptions(max_strain=0.05, darts="auto"))
 
 
 def _independent_strain(vertices, result) -> np.ndarray:
@@ -238,9 +239,9 @@ def test_darts_stop_at_the_cap_and_say_so(cap_mesh):
 
 
 def test_the_release_alone_tightens_to_a_limit_its_start_is_past(cap_mesh):
-    plain = flatten(cap_mesh)
+    plain = flattened("deep_cap")
     assert plain.metrics.strain_max > 0.15  # the deep cap's own worst strain
-    r = flatten(cap_mesh, FlattenOptions(max_strain=0.10))
+    r = flattened("deep_cap", FlattenOptions(max_strain=0.10))
     assert r.metrics.limit_met is True and r.metrics.flipped_faces == 0
     assert r.cut is None
 
@@ -248,7 +249,7 @@ def test_the_release_alone_tightens_to_a_limit_its_start_is_past(cap_mesh):
 def test_a_strain_limit_releases_without_a_deadline(cap_mesh):
     """The default (no deadline) under max_strain is the same pattern as 'none' said
     outright, on any machine; a deadline is the caller's to give."""
-    default = flatten(cap_mesh, FlattenOptions(max_strain=0.10))
+    default = flattened("deep_cap", FlattenOptions(max_strain=0.10))
     full = flatten(cap_mesh, FlattenOptions(max_strain=0.10, relax_time_limit="none"))
     assert default.options["relax_time_limit"] == "none" and default.reproducible
     np.testing.assert_array_equal(default.uv, full.uv)
@@ -261,7 +262,7 @@ def test_no_dart_when_the_limit_already_holds(cap_mesh):
 
 
 def test_max_strain_alone_reports_the_limit(cap_mesh):
-    plain = flatten(cap_mesh)
+    plain = flattened("deep_cap")
     assert plain.metrics.max_strain is None and plain.metrics.limit_met is None
     assert document.document(plain)["metrics"]["limit_met"] is None
     limited = flatten(cap_mesh, FlattenOptions(max_strain=0.15))

@@ -25,6 +25,7 @@ from flatten_core.export.dxf import write_dxf
 from flatten_core.mesh.geometry import signed_areas
 from flatten_core.mesh.topology import face_neighbours
 from flatten_core.release.flip_guard import boundary_self_overlaps
+from tests.conftest import flattened, shape_mesh
 
 LIMIT = 0.05
 
@@ -33,12 +34,12 @@ LIMIT = 0.05
 def saddle() -> Mesh:
     """A saddle whose one-piece pattern strains past 5 %: its excess angle is what a
     dart cannot release."""
-    return Mesh.from_arrays(*shapes.saddle(n=12, curvature=0.8))
+    return shape_mesh("saddle")
 
 
 @pytest.fixture(scope="module")
 def pieces(saddle):
-    return flatten(saddle, FlattenOptions(max_strain=LIMIT, max_pieces=8))
+    return flattened("saddle", FlattenOptions(max_strain=LIMIT, max_pieces=8))
 
 
 def test_one_piece_fails_the_limit(saddle):

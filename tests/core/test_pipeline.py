@@ -9,6 +9,7 @@ import pytest
 
 from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
 from flatten_core.maps.initial import AUTO_RADIUS_FACTORS
+from tests.conftest import flattened
 
 
 @pytest.mark.parametrize("bad", [
@@ -56,15 +57,15 @@ def test_document_carries_the_relax_report():
 _ENCLOSING = ("pieces", "darts", "total")
 
 
-@pytest.mark.parametrize("options", [
-    dict(max_strain=0.05, max_pieces=8),             # a saddle in pieces
-    dict(max_strain=0.05, darts=2),                  # darted
+@pytest.mark.parametrize("shape, options", [
+    ("saddle", dict(max_strain=0.05, max_pieces=8)),  # a saddle in pieces
+    ("deep_cap", dict(max_strain=0.05, darts="auto")),  # a deep cap darted
 ])
-def test_timings_total_covers_every_stage(options):
+def test_timings_total_covers_every_stage(shape, options):
     # total is the whole call: never less than the cutting stages nor the other stages'
-    # sum (it once left pieces out: 2.6 s reported for a 34 s job)
-    mesh = Mesh.from_arrays(*shapes.saddle(n=12, curvature=0.8))
-    t = flatten(mesh, FlattenOptions(**options)).timings_ms
+    # sum (it once left pieces out: 2.6 s reported for a 34 s job). The flattenings are
+    # test_pieces's and test_darts's (tests.conftest.flattened).
+    t = flattened(shape, FlattenOptions(**options)).timings_ms
     cutting = "pieces" if "max_pieces" in options else "darts"
     assert cutting in t
     assert t["total"] >= t[cutting]
