@@ -32,6 +32,16 @@ def surf1() -> tuple[np.ndarray, np.ndarray]:
     return SURF1_VERTICES.copy(), SURF1_FACES.copy()
 
 
+@pytest.fixture(scope="session")
+def client():
+    """The default app (open, default limits) in a TestClient, its pool started once for
+    the session: the service's and the client's tests share it."""
+    from tests.service.conftest import make_client
+
+    with make_client() as c:
+        yield c
+
+
 def shared_mesh(name: str) -> Path:
     """Path of a mesh in ../shared/data/meshes, skipping the test when it is absent."""
     path = SHARED_MESHES / name

@@ -8,15 +8,14 @@ from collections.abc import Iterator
 import pytest
 from fastapi.testclient import TestClient
 
-from tests.service.conftest import make_client
 from tests.service.procs import Service
 
 
-@pytest.fixture(scope="module")
-def app_client() -> Iterator[TestClient]:
-    """The default app with a real worker pool, in this process."""
-    with make_client() as c:
-        yield c
+@pytest.fixture
+def app_client(client) -> TestClient:
+    """The default app with a real worker pool, in this process (the session's
+    ``client``, tests.conftest)."""
+    return client
 
 
 @pytest.fixture(scope="module")

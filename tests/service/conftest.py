@@ -30,13 +30,6 @@ def make_client(**settings) -> TestClient:
 
 
 @pytest.fixture(scope="session")
-def client() -> Iterator[TestClient]:
-    """The default app (open, default limits), its pool started once for the session."""
-    with make_client() as c:
-        yield c
-
-
-@pytest.fixture(scope="session")
 def postgres_server():
     """A PostgreSQL server for the session (tests.service.postgres); skipped without the
     binaries, failed instead under CI=true."""
