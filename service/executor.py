@@ -339,6 +339,15 @@ class _Worker:
         self.conn.close()
 
     def stop(self) -> None:
+        """End the worker: asked to exit when idle; killed at once while it still warms
+        up (it holds no job, and would read the request only once warm)."""
+        try:
+            warming = not self.ready and not self.conn.poll(0)
+        except (EOFError, OSError):
+            warming = False
+        if warming:
+            self.kill()
+            return
         try:
             self.conn.send(None)
         except (BrokenPipeError, OSError):
