@@ -30,6 +30,23 @@ def make_client(**settings) -> TestClient:
 
 
 @pytest.fixture(scope="session")
+def dask_cluster(tmp_path_factory):
+    """A Dask cluster (a scheduler and two one-thread workers, tests.service.procs) for the
+    session, up once both workers joined: the Dask, replica and reproducibility tests share
+    it (a test that kills a worker waits until it is back)."""
+    from tests.service.procs import DaskCluster, require_distributed, until
+
+    distributed = require_distributed()
+    cluster = DaskCluster(tmp_path_factory.mktemp("dask"), workers=2)
+    try:
+        with distributed.Client(cluster.address, timeout=60) as probe:
+            until(lambda: len(probe.scheduler_info()["workers"]) == 2, 60, "two workers")
+        yield cluster
+    finally:
+        cluster.stop()
+
+
+@pytest.fixture(scope="session")
 def postgres_server():
     """A PostgreSQL server for the session (tests.service.postgres); skipped without the
     binaries, failed instead under CI=true."""

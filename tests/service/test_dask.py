@@ -32,14 +32,9 @@ def _without_timings(content: bytes) -> dict:
 
 
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory) -> Iterator[DaskCluster]:
-    c = DaskCluster(tmp_path_factory.mktemp("dask"), workers=2)
-    try:
-        with distributed.Client(c.address, timeout=60) as probe:
-            until(lambda: len(probe.scheduler_info()["workers"]) == 2, 60, "two workers")
-        yield c
-    finally:
-        c.stop()
+def cluster(dask_cluster) -> DaskCluster:
+    """The session's cluster (tests.service.conftest): two one-thread workers."""
+    return dask_cluster
 
 
 @pytest.fixture(scope="module")

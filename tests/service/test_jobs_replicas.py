@@ -18,7 +18,7 @@ import pytest
 from flatten_core import FlattenOptions, flatten_arrays
 from service import work
 from tests.service.meshes import sheet
-from tests.service.procs import DaskCluster, Service, require_distributed, until
+from tests.service.procs import Service, require_distributed, until
 from tests.service.replicas import (
     FINAL,
     JSON,
@@ -150,17 +150,12 @@ def test_a_replica_killed_while_running_a_job_leaves_it_to_the_other(replica):
 
 
 @pytest.fixture(scope="module")
-def dask_cluster(tmp_path_factory):
-    """One Dask cluster (a scheduler, two one-thread workers) and a client of it that
-    looks at the workers: ``(cluster, probe)``."""
+def cluster_and_probe(dask_cluster):
+    """The session's Dask cluster (a scheduler, two one-thread workers) and a client of it
+    that looks at the workers: ``(cluster, probe)``."""
     distributed = require_distributed()
-    cluster = DaskCluster(tmp_path_factory.mktemp("dask"), workers=2)
-    try:
-        with distributed.Client(cluster.address, timeout=60) as probe:
-            until(lambda: len(probe.scheduler_info()["workers"]) == 2, 60, "two workers")
-            yield cluster, probe
-    finally:
-        cluster.stop()
+    with distributed.Client(dask_cluster.address, timeout=60) as probe:
+        yield dask_cluster, probe
 
 
 def _submit_held_by(a: Service, b: Service, probe) -> tuple[str, str]:
@@ -185,12 +180,12 @@ def _off_the_workers(probe, key: str) -> bool:
 
 
 def test_a_replica_killed_while_its_dask_task_runs_leaves_the_job_to_the_other(
-        replica, dask_cluster, tmp_path):
+        replica, cluster_and_probe, tmp_path):
     """Two replicas on one Dask cluster: A's task is on a worker when A is SIGKILLed. B
     re-queues the job after A's lease and runs it; it succeeds once (B's one completion,
     attempts 2) with the library's result, and A's orphaned task, released by the
     scheduler with A's client, stops itself rather than running to its end."""
-    cluster, probe = dask_cluster
+    cluster, probe = cluster_and_probe
     a, b = replica("a", "b", dask_scheduler=cluster.address)
     job, key = _submit_held_by(a, b, probe)
     a.kill()
@@ -208,12 +203,12 @@ def test_a_replica_killed_while_its_dask_task_runs_leaves_the_job_to_the_other(
 
 
 def test_a_replica_paused_past_its_lease_does_not_complete_the_job_again(
-        replica, dask_cluster):
+        replica, cluster_and_probe):
     """A is paused (SIGSTOP) while its Dask task runs; its client stays connected, so the
     task runs to its end and its result waits for A. B re-queues the job after A's lease
     and runs it again. A, continued, gets its result: the store refuses it (the job is
     B's), so the job succeeds once, with B's result, and A counts its run superseded."""
-    cluster, probe = dask_cluster
+    cluster, probe = cluster_and_probe
     a, b = replica("a", "b", dask_scheduler=cluster.address)
     job, key = _submit_held_by(a, b, probe)
     os.kill(a.process.pid, signal.SIGSTOP)

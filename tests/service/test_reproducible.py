@@ -19,7 +19,7 @@ import pytest
 
 from flatten_core import FlattenOptions, flatten
 from flatten_core.mesh.io import load_mesh
-from tests.service.procs import DaskCluster, Service, require_distributed, until
+from tests.service.procs import Service, until
 
 ROOT = Path(__file__).resolve().parents[2]
 MESH = ROOT / "tests" / "data" / "nefertiti.off"
@@ -86,7 +86,8 @@ def local(tmp_path_factory) -> Iterator[Service]:
         service.stop()
 
 
-def test_default_pattern_is_the_same_from_every_front(local, tmp_path, tmp_path_factory):
+def test_default_pattern_is_the_same_from_every_front(local, dask_cluster, tmp_path,
+                                                       tmp_path_factory):
     mesh = load_mesh(MESH)
     result = flatten(mesh, FlattenOptions())
     assert result.reproducible and result.relax.stop != "time_limit"
@@ -111,19 +112,12 @@ def test_default_pattern_is_the_same_from_every_front(local, tmp_path, tmp_path_
     got["POST /v1/flatten/file"] = _digest(_upload(local, "/v1/flatten/file")["uv"])
     got["job"] = _digest(_job_uv(local, _upload(local, "/v1/jobs/file")["id"]))
 
-    distributed = require_distributed()
-    cluster = DaskCluster(tmp_path_factory.mktemp("repro-dask"), workers=1)
+    on_dask = Service(dask_scheduler=dask_cluster.address,  # the session's cluster
+                      data_dir=tmp_path_factory.mktemp("repro-dask-data"))
     try:
-        with distributed.Client(cluster.address, timeout=60) as probe:
-            until(lambda: len(probe.scheduler_info()["workers"]) == 1, 60, "a worker")
-        on_dask = Service(dask_scheduler=cluster.address,
-                          data_dir=tmp_path_factory.mktemp("repro-dask-data"))
-        try:
-            got["Dask job"] = _digest(_job_uv(on_dask, _upload(on_dask, "/v1/jobs/file")["id"]))
-        finally:
-            on_dask.stop()
+        got["Dask job"] = _digest(_job_uv(on_dask, _upload(on_dask, "/v1/jobs/file")["id"]))
     finally:
-        cluster.stop()
+        on_dask.stop()
     assert {k: v for k, v in got.items() if v != want} == {}, got
 
 
