@@ -8,6 +8,7 @@ stop), or paused past its lease (its late result must be refused)."""
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 
@@ -17,7 +18,7 @@ import pytest
 from flatten_core import FlattenOptions, flatten_arrays
 from service import work
 from tests.service.meshes import sheet
-from tests.service.procs import DaskCluster, Service, require_distributed, until
+from tests.service.procs import Service, require_distributed, until
 from tests.service.replicas import (
     FINAL,
     JSON,
@@ -30,6 +31,24 @@ from tests.service.replicas import (
 
 def _status(service: Service, job_id: str) -> dict:
     return service.client.get(f"/v1/jobs/{job_id}").json()
+
+
+#: A job of a few seconds on one worker (far more under load), ended by its iteration cap
+#: (the same on every replica as in the library): the job a replica is killed or paused in.
+JOB = {"n_v": 40, "relax": "metric", "relax_start": "method", "relax_tolerance": 1e-9,
+       "relax_iterations": 100}
+JOB_SHEET = 120
+
+
+@functools.cache
+def _library_job_uv() -> np.ndarray:
+    """The library's ``uv`` of :data:`JOB` (computed once: three tests compare with it)."""
+    vertices, faces = sheet(JOB_SHEET)
+    return flatten_arrays(vertices, faces, 0, FlattenOptions(**JOB)).uv
+
+
+def _library_uv(got: dict) -> None:
+    np.testing.assert_allclose(np.array(got["uv"]), _library_job_uv(), rtol=0, atol=1e-8)
 
 
 def _final(service: Service, job_id: str, limit: float = 90.0) -> dict:
@@ -45,15 +64,20 @@ def _final(service: Service, job_id: str, limit: float = 90.0) -> dict:
 
 @pytest.fixture
 def replica(postgres_url, tmp_path):
-    """Start replicas on the test's database (each with its own local folder); all killed
-    at the end."""
+    """Start replicas on the test's database (each with its own local folder), side by
+    side: ``replica("a")`` is one, ``replica("a", "b")`` a tuple; all killed at the end."""
     started: list[Service] = []
 
-    def start(name: str, **settings) -> Service:
-        base = {"job_store": postgres_url, "data_dir": tmp_path / name, "workers": 1,
-                "lease_s": 1.5}
-        started.append(Service(**{**base, **settings}))
-        return started[-1]
+    def start(*names: str, **settings) -> Service | tuple[Service, ...]:
+        base = {"job_store": postgres_url, "workers": 1, "lease_s": 1.5}
+        fresh = []
+        for name in names:
+            fresh.append(Service(wait=False, **{**base, "data_dir": tmp_path / name,
+                                                **settings}))
+            started.append(fresh[-1])
+        for service in fresh:
+            service.wait_ready()
+        return fresh[0] if len(fresh) == 1 else tuple(fresh)
 
     yield start
     for service in started:
@@ -62,7 +86,7 @@ def replica(postgres_url, tmp_path):
 
 def test_a_job_submitted_to_one_replica_is_read_cancelled_and_downloaded_on_the_other(
         replica):
-    a, b = replica("a"), replica("b")
+    a, b = replica("a", "b")
     quick = a.client.post("/v1/jobs", content=body(8, relax_time_limit="none"),
                           headers=JSON).json()["id"]
     assert _final(b, quick)["status"] == "succeeded"
@@ -94,7 +118,7 @@ def test_a_job_submitted_to_one_replica_is_read_cancelled_and_downloaded_on_the_
 
 
 def test_idempotency_key_holds_across_replicas(replica):
-    a, b = replica("a"), replica("b")
+    a, b = replica("a", "b")
     payload, key = body(6), {"Idempotency-Key": "order-17"}
     first = a.client.post("/v1/jobs", content=payload, headers={**JSON, **key})
     again = b.client.post("/v1/jobs", content=payload, headers={**JSON, **key})
@@ -107,46 +131,31 @@ def test_idempotency_key_holds_across_replicas(replica):
 
 
 def test_a_replica_killed_while_running_a_job_leaves_it_to_the_other(replica):
-    """A takes a job of seconds; B starts; A is SIGKILLed. B's runner re-queues the job
-    once A's lease has run out, runs it, and its result is the library's."""
-    # about 14 s of work on an idle machine, ended by its iteration cap (the same on B as
-    # in the library): it must outlast B's start-up, which the spring release of a second
-    # or two did not on an idle machine
-    options = {"n_v": 40, "relax": "metric", "relax_start": "method",
-               "relax_tolerance": 1e-9, "relax_iterations": 400}
-    a = replica("a")
-    job = a.client.post("/v1/jobs", content=body(220, **options), headers=JSON).json()["id"]
-    until(lambda: _status(a, job)["status"] == "running", 60, "job running on A")
-    b = replica("b")
+    """A takes a job of seconds (B paused meanwhile, so the job is surely A's); A is
+    SIGKILLed. B's runner re-queues the job once A's lease has run out, runs it, and its
+    result is the library's."""
+    a, b = replica("a", "b")
+    job = submit_held_by(a, b, body(JOB_SHEET, **JOB),
+                         lambda job_id: _status(a, job_id)["status"] == "running")
     state = _status(b, job)
     assert (state["status"], state["attempts"]) == ("running", 1)  # still A's
     a.kill()
     state = _final(b, job, 180)
     assert (state["status"], state["attempts"]) == ("succeeded", 2)
-    got = b.client.get(f"/v1/jobs/{job}/result").json()
-    vertices, faces = sheet(220)
-    core = flatten_arrays(vertices, faces, 0, FlattenOptions(**options))
-    np.testing.assert_allclose(np.array(got["uv"]), core.uv, rtol=0, atol=1e-8)
+    got = b.client.get(f"/v1/jobs/{job}/result")
+    assert got.status_code == 200, got.text
+    _library_uv(got.json())
 
 
-#: A job of a few seconds on one Dask worker (far more under load), ended by its cap.
-DASK_JOB = {"n_v": 40, "relax": "metric", "relax_start": "method", "relax_tolerance": 1e-9,
-            "relax_iterations": 100}
-DASK_SHEET = 120
 
 
 @pytest.fixture(scope="module")
-def dask_cluster(tmp_path_factory):
-    """One Dask cluster (a scheduler, two one-thread workers) and a client of it that
-    looks at the workers: ``(cluster, probe)``."""
+def cluster_and_probe(dask_cluster):
+    """The session's Dask cluster (a scheduler, two one-thread workers) and a client of it
+    that looks at the workers: ``(cluster, probe)``."""
     distributed = require_distributed()
-    cluster = DaskCluster(tmp_path_factory.mktemp("dask"), workers=2)
-    try:
-        with distributed.Client(cluster.address, timeout=60) as probe:
-            until(lambda: len(probe.scheduler_info()["workers"]) == 2, 60, "two workers")
-            yield cluster, probe
-    finally:
-        cluster.stop()
+    with distributed.Client(dask_cluster.address, timeout=60) as probe:
+        yield dask_cluster, probe
 
 
 def _submit_held_by(a: Service, b: Service, probe) -> tuple[str, str]:
@@ -158,7 +167,7 @@ def _submit_held_by(a: Service, b: Service, probe) -> tuple[str, str]:
         keys[:] = [key for tasks in probe.processing().values() for key in tasks]
         return bool(keys)
 
-    job = submit_held_by(a, b, body(DASK_SHEET, **DASK_JOB), on_a_worker)
+    job = submit_held_by(a, b, body(JOB_SHEET, **JOB), on_a_worker)
     assert len(keys) == 1, keys
     state = _status(b, job)
     assert (state["status"], state["attempts"]) == ("running", 1)  # A's
@@ -170,20 +179,14 @@ def _off_the_workers(probe, key: str) -> bool:
     return not any(key in tasks for tasks in held.values())
 
 
-def _library_uv(got: dict) -> None:
-    vertices, faces = sheet(DASK_SHEET)
-    core = flatten_arrays(vertices, faces, 0, FlattenOptions(**DASK_JOB))
-    np.testing.assert_allclose(np.array(got["uv"]), core.uv, rtol=0, atol=1e-8)
-
-
 def test_a_replica_killed_while_its_dask_task_runs_leaves_the_job_to_the_other(
-        replica, dask_cluster, tmp_path):
+        replica, cluster_and_probe, tmp_path):
     """Two replicas on one Dask cluster: A's task is on a worker when A is SIGKILLed. B
     re-queues the job after A's lease and runs it; it succeeds once (B's one completion,
     attempts 2) with the library's result, and A's orphaned task, released by the
     scheduler with A's client, stops itself rather than running to its end."""
-    cluster, probe = dask_cluster
-    a, b = (replica(name, dask_scheduler=cluster.address) for name in "ab")
+    cluster, probe = cluster_and_probe
+    a, b = replica("a", "b", dask_scheduler=cluster.address)
     job, key = _submit_held_by(a, b, probe)
     a.kill()
     state = _final(b, job, 180)
@@ -200,13 +203,13 @@ def test_a_replica_killed_while_its_dask_task_runs_leaves_the_job_to_the_other(
 
 
 def test_a_replica_paused_past_its_lease_does_not_complete_the_job_again(
-        replica, dask_cluster):
+        replica, cluster_and_probe):
     """A is paused (SIGSTOP) while its Dask task runs; its client stays connected, so the
     task runs to its end and its result waits for A. B re-queues the job after A's lease
     and runs it again. A, continued, gets its result: the store refuses it (the job is
     B's), so the job succeeds once, with B's result, and A counts its run superseded."""
-    cluster, probe = dask_cluster
-    a, b = (replica(name, dask_scheduler=cluster.address) for name in "ab")
+    cluster, probe = cluster_and_probe
+    a, b = replica("a", "b", dask_scheduler=cluster.address)
     job, key = _submit_held_by(a, b, probe)
     os.kill(a.process.pid, signal.SIGSTOP)
     try:
@@ -224,7 +227,7 @@ def test_a_replica_paused_past_its_lease_does_not_complete_the_job_again(
 
 
 def test_jobs_spread_over_two_replicas_are_each_run_once(replica):
-    a, b = replica("a"), replica("b")
+    a, b = replica("a", "b")
     spread = spread_jobs([a, b], 60)
     assert spread.submitted_to == [30, 30]
     assert (spread.lost, spread.run_twice, spread.claimed_twice) == (0, 0, 0)
