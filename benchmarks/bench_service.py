@@ -6,7 +6,8 @@ Starts ``uvicorn --factory service.app:create_app`` on 127.0.0.1 (a free port), 
    (each level bounded by a request count and a time budget), CPU per request of the
    server process, of its workers and of this client, against the core's own time for
    the same mesh in this process (issue 26's bar: one client's p99 at most 1.5x it +
-   5 ms, 100 requests/s at 32 clients);
+   5 ms, 100 requests/s at 32 clients), and the library's own time for the call in the
+   workers (the answers' ``timings_ms.total``, median);
 2. a 100k-face sheet uploaded end to end (JSON body, and an OBJ file) against the core's
    time for the same mesh (validate + flatten; for OBJ also reading the file): the HTTP
    overhead as a ratio;
@@ -146,13 +147,18 @@ def bare_pool_rps(processes: int, count: int, options: dict) -> float:
         return count / (time.perf_counter() - t)
 
 
-def core_ms(v, f, repeat: int, options: dict | None = None) -> float:
+def core_samples(v, f, repeat: int, options: dict | None = None) -> list[float]:
+    """Wall times of ``repeat`` calls of the core on the mesh in this process, ms."""
     times = []
     for _ in range(repeat):
         t = time.perf_counter()
         flatten_arrays(v, f, 0, FlattenOptions(**(options or {})))
         times.append(1000 * (time.perf_counter() - t))
-    return statistics.median(times)
+    return times
+
+
+def core_ms(v, f, repeat: int, options: dict | None = None) -> float:
+    return statistics.median(core_samples(v, f, repeat, options))
 
 
 def request_bytes(port: int, path: str, body: bytes) -> bytes:
@@ -178,7 +184,9 @@ async def post(reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
 async def load(url: str, body: bytes, clients: int, max_requests: int,
                budget_s: float) -> dict:
     """``clients`` closed-loop clients, each on its own keep-alive connection, until
-    ``max_requests`` are sent or ``budget_s`` seconds pass.
+    ``max_requests`` are sent or ``budget_s`` seconds pass. ``library_ms`` is the median
+    of the answers' own ``timings_ms.total`` (the library's call as the workers timed
+    it; read after the clock stops).
 
     The load generator is a bare HTTP/1.1 exchange on asyncio streams, not httpx: it runs
     on the same cores as the server and its workers, and httpx's AsyncClient spent about
@@ -188,6 +196,7 @@ async def load(url: str, body: bytes, clients: int, max_requests: int,
     request = request_bytes(int(port), "/v1/flatten", body)
     latencies: list[float] = []
     statuses: dict[int, int] = {}
+    answers: list[bytes] = []
     sent = 0
     connections = [await asyncio.open_connection(host, int(port)) for _ in range(clients)]
     for reader, writer in connections:  # warm-up: every connection once, not timed
@@ -198,9 +207,11 @@ async def load(url: str, body: bytes, clients: int, max_requests: int,
         while sent < max_requests and time.monotonic() < stop_at:
             sent += 1
             t = time.perf_counter()
-            status, _ = await post(reader, writer, request)
+            status, answer = await post(reader, writer, request)
             latencies.append(time.perf_counter() - t)
             statuses[status] = statuses.get(status, 0) + 1
+            if status == 200:
+                answers.append(answer)
 
     cpu0 = time.process_time()
     stop_at = time.monotonic() + budget_s
@@ -211,7 +222,9 @@ async def load(url: str, body: bytes, clients: int, max_requests: int,
     for _, writer in connections:
         writer.close()
     ok = statuses.get(200, 0)
+    library = [orjson.loads(a)["timings_ms"]["total"] for a in answers]
     return {"clients": clients, "requests": len(latencies), "ok": ok, "wall_s": wall,
+            "library_ms": statistics.median(library) if library else float("nan"),
             "rps": ok / wall, "p50_ms": 1000 * pct(latencies, 50),
             "p99_ms": 1000 * pct(latencies, 99), "statuses": statuses,
             "client_cpu_ms": 1000 * cpu / max(len(latencies), 1)}
@@ -313,21 +326,28 @@ def main() -> int:
         asyncio.run(warm_up(server.url, small_body, workers + 1))  # + the small-mesh lane
         print(f"{'clients':>7} {'requests':>8} {'ok':>5} {'req/s':>7} {'p50 ms':>7} "
               f"{'p99 ms':>7} {'cpu ms/req: server':>19} {'workers':>8} {'client':>7}"
-              "  req/s / bare")
+              f" {'library ms':>10}  req/s / bare")
         for clients in (1, 8, 32):
+            if clients == 1:  # the bar's core time, next to the level it judges
+                core_times = core_samples(small_v, small_f, 25, small_options)
             main0, work0 = server_cpu(server.proc.pid)
             s = asyncio.run(load(server.url, small_body, clients, args.requests, args.budget))
             main1, work1 = server_cpu(server.proc.pid)
+            if clients == 1:
+                core_times += core_samples(small_v, small_f, 25, small_options)
             n = max(s["requests"] + clients, 1)  # the warm-up's requests count in the CPU
             print(f"{s['clients']:>7} {s['requests']:>8} {s['ok']:>5} {s['rps']:>7.1f} "
                   f"{s['p50_ms']:>7.1f} {s['p99_ms']:>7.1f} {1000 * (main1 - main0) / n:>19.2f} "
                   f"{1000 * (work1 - work0) / n:>8.2f} {s['client_cpu_ms']:>7.2f}"
-                  f"  {s['rps'] / bare:.2f}"
+                  f" {s['library_ms']:>10.1f}  {s['rps'] / bare:.2f}"
                   + ("" if set(s["statuses"]) == {200} else f"  {s['statuses']}"))
             if clients == 1:
-                one_client_p99 = s["p99_ms"]
-        print(f"  one client's p99 {one_client_p99:.1f} ms against 1.5 x core + 5 ms = "
-              f"{1.5 * small_core + 5:.1f} ms")
+                one = s
+        bar_core = statistics.median(core_times)
+        print(f"  one client's p99 {one['p99_ms']:.1f} ms against 1.5 x core + 5 ms = "
+              f"{1.5 * bar_core + 5:.1f} ms (core {bar_core:.1f} ms in this process, timed "
+              f"just before and after that level; the workers' own time for the call in "
+              f"it: {one['library_ms']:.1f} ms)")
 
         bare_after = bare_pool_rps(workers, 300, small_options)
         print(f"  (bare processes again after the runs: {bare_after:.0f} meshes/s; the "

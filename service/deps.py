@@ -21,7 +21,7 @@ from .settings import Settings
 
 __all__ = ["SettingsDep", "ExecutorDep", "MetricsDep", "FormatDep", "JobStoreDep",
            "JobRunnerDep", "ClientDep", "client_of", "require_api_key", "GLB_MEDIA_TYPE",
-           "JSON_MEDIA_TYPE", "json_body", "limit_rate", "JobQuotaDep"]
+           "JSON_MEDIA_TYPE", "json_body", "admit", "JobQuotaDep"]
 
 GLB_MEDIA_TYPE = MEDIA_TYPES["glb"]
 JSON_MEDIA_TYPE = MEDIA_TYPES["json"]
@@ -92,12 +92,16 @@ async def get_client(settings: SettingsDep,
 ClientDep = Annotated[str | None, Depends(get_client)]
 
 
-async def limit_rate(request: Request, client: ClientDep) -> None:
-    """429 ``rate_limited`` past ``FLATTEN_QUOTA_RPS`` for this caller (no limit: no-op).
-    A router lists it after :func:`require_api_key`, so a refused key spends no token."""
+async def admit(request: Request, settings: SettingsDep,
+                key: Annotated[str | None, Security(_api_key)] = None) -> None:
+    """The door of the /v1 flatten and job routes: :func:`require_api_key`, then 429
+    ``rate_limited`` past ``FLATTEN_QUOTA_RPS`` for this caller (no limit: no-op), so a
+    refused key spends no token. One dependency rather than two with their own
+    sub-dependencies: FastAPI's solving of each is most of the app's time per request."""
+    await require_api_key(settings, key)
     buckets = request.app.state.rate_buckets
     if buckets is not None:
-        buckets.check(client)
+        buckets.check(client_of(settings, key))
 
 
 def _accepted(accept: str) -> dict[str, float]:

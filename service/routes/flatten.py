@@ -22,9 +22,8 @@ from service.deps import (
     FormatDep,
     MetricsDep,
     SettingsDep,
+    admit,
     json_body,
-    limit_rate,
-    require_api_key,
 )
 from service.errors import (
     ComputeTimeout,
@@ -41,7 +40,7 @@ from service.settings import Settings
 __all__ = ["router", "read_upload"]
 
 router = APIRouter(prefix="/v1", tags=["flatten"],
-                   dependencies=[Depends(require_api_key), Depends(limit_rate)])
+                   dependencies=[Depends(admit)])
 
 _RESPONSES: dict[int | str, dict[str, Any]] = {
     200: {"content": {MEDIA_TYPES[f]: {"schema": {"type": "string", "format": "binary"}}

@@ -34,9 +34,8 @@ from service.deps import (
     JobRunnerDep,
     JobStoreDep,
     SettingsDep,
+    admit,
     json_body,
-    limit_rate,
-    require_api_key,
 )
 from service.errors import (
     PROBLEM_MEDIA_TYPE,
@@ -57,7 +56,7 @@ __all__ = ["router", "job_info"]
 log = logging.getLogger("service.jobs")
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"],
-                   dependencies=[Depends(require_api_key), Depends(limit_rate)])
+                   dependencies=[Depends(admit)])
 
 _CallbackUrl = Annotated[str | None, Query(
     max_length=MAX_URL_LENGTH,
