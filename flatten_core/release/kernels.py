@@ -53,74 +53,11 @@ def _clear(barrier_ratio):  # pragma: no cover
     return barrier_ratio * (1.0 + _SLACK)
 
 
-@njit(cache=True, fastmath=False, inline="always")
-def _edge_sums(uv, edges, rest, mult, delta, max_strain):  # pragma: no cover
-    """The edge terms of :func:`metric_sums`: ``(ec, exact_ec, strain_barrier, feasible)``
-    (``feasible`` 0 at the first edge past the cap, the sums then partial)."""
-    ec = 0.0
-    xec = 0.0
-    sbar = 0.0
-    near_at = 0.1 * max_strain
-    far = _far(max_strain, near_at)
-    for e in range(edges.shape[0]):
-        ia, ib = edges[e, 0], edges[e, 1]
-        ex, ey = uv[ib, 0] - uv[ia, 0], uv[ib, 1] - uv[ia, 1]
-        l0 = rest[e]
-        w = mult[e]
-        dl = math.sqrt(ex * ex + ey * ey) - l0
-        eps = delta * l0
-        ec += w * (math.sqrt(dl * dl + eps * eps) - eps)
-        xec += w * abs(dl)
-        if max_strain > 0 and not (abs(dl) < far * l0 and l0 > _NORMAL):
-            margin = max_strain - abs(dl) / l0
-            if margin <= 0:  # infeasible: the partial sums are for no use
-                return ec, xec, sbar, 0.0
-            if margin < near_at:
-                lm = math.log(margin / near_at)
-                sbar += w * l0 * lm * lm
-    return ec, xec, sbar, 1.0
-
-
-@njit(cache=True, fastmath=False)
-def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
-                max_strain):  # pragma: no cover
-    """Sums over the faces and the edges of ``uv (n, 2)``: ``(es, ec, barrier, exact_es,
-    exact_ec, strain_barrier, feasible)``, each un-normalised (divide by the total area or
-    length). The edge terms run over the unique ``edges (k, 2)``, each with its rest
-    length ``rest (k,)`` and weighted by ``mult (k,)``, the faces that have it (E_C counts
-    each triangle's three edges: an inner edge twice). ``max_strain <= 0`` means no strain
-    cap; ``feasible`` is 0 when an edge is past the cap (the sums then stop there).
-    """
-    es = 0.0
-    bar = 0.0
-    xes = 0.0
-    clear = _clear(barrier_ratio)
-    ec, xec, sbar, feasible = _edge_sums(uv, edges, rest, mult, delta, max_strain)
-    if feasible == 0.0:
-        return es, ec, bar, xes, xec, sbar, 0.0
-    for t in range(faces.shape[0]):
-        i0, i1, i2 = faces[t, 0], faces[t, 1], faces[t, 2]
-        x0, y0 = uv[i0, 0], uv[i0, 1]
-        a = 0.5 * ((uv[i1, 0] - x0) * (uv[i2, 1] - y0) - (uv[i1, 1] - y0) * (uv[i2, 0] - x0))
-        at = areas[t]
-        xes += abs(abs(a) - at)
-        if a > 0:
-            da = a - at
-            eps = delta * at
-            es += math.sqrt(da * da + eps * eps) - eps
-            if not (a > at * clear and at > _NORMAL):
-                r = a / at
-                if r < barrier_ratio:
-                    lg = math.log(r / barrier_ratio)
-                    bar += at * lg * lg
-    return es, ec, bar, xes, xec, sbar, 1.0
-
-
 # The polish's own passes split each loop in three: a gather over the edges or faces
 # into contiguous (k,) or (m,) arrays, the square roots and quotients elementwise over
 # them (a loop LLVM vectorises, exactly: IEEE sqrt and division lane by lane), and the
 # sums and the gradient's scatter in the order of the elements (the order every bit of a
-# sum depends on). Their results are those of the single loops above, to the bit.
+# sum depends on). :func:`metric_sums` is the three of each composed.
 
 
 @njit(cache=True, fastmath=False)
@@ -148,7 +85,9 @@ def _edge_roots(uv, edges, rest, delta, elen, eroot):  # pragma: no cover
 
 @njit(cache=True, fastmath=False, inline="always")
 def _edge_reduce(elen, eroot, rest, mult, delta, max_strain):  # pragma: no cover
-    """:func:`_edge_sums` from the edges' kept lengths and roots."""
+    """The edge terms of :func:`metric_sums`, ``(ec, exact_ec, strain_barrier,
+    feasible)``, from the edges' kept lengths and roots (``feasible`` 0: an edge past
+    the cap, the sums stopped there)."""
     ec = 0.0
     xec = 0.0
     sbar = 0.0
@@ -216,6 +155,29 @@ def _face_reduce(farea, froot, areas, delta, barrier_ratio):  # pragma: no cover
                     lg = math.log(r / barrier_ratio)
                     bar += at * lg * lg
     return es, bar, xes
+
+
+@njit(cache=True, fastmath=False)
+def metric_sums(uv, faces, areas, edges, rest, mult, delta, barrier_ratio,
+                max_strain):  # pragma: no cover
+    """Sums over the faces and the edges of ``uv (n, 2)``: ``(es, ec, barrier, exact_es,
+    exact_ec, strain_barrier, feasible)``, each un-normalised (divide by the total area or
+    length). The edge terms run over the unique ``edges (k, 2)``, each with its rest
+    length ``rest (k,)`` and weighted by ``mult (k,)``, the faces that have it (E_C counts
+    each triangle's three edges: an inner edge twice). ``max_strain <= 0`` means no strain
+    cap; ``feasible`` is 0 when an edge is past the cap (the sums then stop there). The
+    polish's passes, edges first, so every bit is theirs.
+    """
+    elen, eroot = np.zeros(edges.shape[0]), np.zeros(edges.shape[0])
+    _edge_roots(uv, edges, rest, delta, elen, eroot)
+    ec, xec, sbar, feasible = _edge_reduce(elen, eroot, rest, mult, delta, max_strain)
+    if feasible == 0.0:
+        return 0.0, ec, 0.0, 0.0, xec, sbar, 0.0
+    farea, froot = np.zeros(faces.shape[0]), np.zeros(faces.shape[0])
+    _face_areas(uv, faces, faces[:0, 0] == 0, farea, False)
+    _face_math(farea, areas, delta, froot)
+    es, bar, xes = _face_reduce(farea, froot, areas, delta, barrier_ratio)
+    return es, ec, bar, xes, xec, sbar, 1.0
 
 
 @njit(cache=True, fastmath=False)

@@ -379,9 +379,6 @@ class MetricRelease:
             solve()
             arrays = factor.simplicial_factor()
             if arrays is not None:
-                lp, li, lx, perm = arrays  # (the kernel's unsigned indices)
-                arrays = (lp.astype(np.uint64), li.astype(np.uint64), lx,
-                          perm.astype(np.uint64))
                 self._kernels.ldl_solve(*arrays, b, np.zeros_like(b))
                 if np.abs(b - rhs).max() <= 1e-12 * np.abs(rhs).max():
                     k = self._spring.matrix

@@ -338,9 +338,9 @@ def test_page_cancels_a_running_job(page, tmp_path):
                     .encode())
     page.goto("/")
     page.locator("#opt-relax").wait_for()
-    # a release of thousands of iterations (about 9 s idle, ended by cancelling it): the
-    # default's (400 iterations, under 2 s) could end between two of the page's polls on a
-    # loaded machine, and the page never showed it running
+    # a release that runs until it is cancelled: one of the default's length could end
+    # between two of the page's polls on a loaded machine, and the page never showed it
+    # running
     page.locator("#opt-relax_time_limit").select_option("none")
     choose(page, {"relax_iterations": "100000", "relax_tolerance": "1e-12"})
     page.get_by_test_id("mesh-file").set_input_files(big)

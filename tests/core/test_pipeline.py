@@ -63,7 +63,7 @@ _ENCLOSING = ("pieces", "darts", "total")
 ])
 def test_timings_total_covers_every_stage(shape, options):
     # total is the whole call: never less than the cutting stages nor the other stages'
-    # sum (it once left pieces out: 2.6 s reported for a 34 s job). The flattenings are
+    # sum (it once left the pieces stage out). The flattenings are
     # test_pieces's and test_darts's (tests.conftest.flattened).
     t = flattened(shape, FlattenOptions(**options)).timings_ms
     cutting = "pieces" if "max_pieces" in options else "darts"
