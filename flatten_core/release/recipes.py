@@ -26,7 +26,7 @@ import numpy as np
 from flatten_core import errors
 from flatten_core.mesh import triangle_areas
 
-from . import locality, multilevel
+from . import multilevel
 from .budget import Budget, Progress
 from .flip_guard import boundary_self_overlaps, overlap_guard, signed_double_areas
 from .limit import start_within
@@ -160,8 +160,7 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             start: str = "given", progress: Progress | None = None,
             solve_seconds: float = 0.0, max_strain: float | None = None,
             injective: bool = False, cascade: bool = True,
-            edges: np.ndarray | None = None,
-            renumber: bool = True) -> tuple[np.ndarray, ReleaseReport]:
+            edges: np.ndarray | None = None) -> tuple[np.ndarray, ReleaseReport]:
     """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
 
     Parameters
@@ -210,11 +209,6 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     edges : (k, 2) int64, optional
         The faces' unique edges (``Mesh.edges``: :func:`.mesh.topology.edge_table`'s),
         when the caller has them: the springs' (found anew otherwise).
-    renumber : bool
-        Run on the mesh in :func:`.locality.renumbering`'s order where it gives one (a
-        large mesh whose faces come in no spatial order: the release's passes then keep
-        to the cache), the map handed back in the caller's order; False: the caller's
-        order always.
 
     Returns
     -------
@@ -229,16 +223,6 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     uv = np.array(uv, dtype=np.float64, copy=True)
-    order = locality.renumbering(faces, uv) if renumber else None
-    if order is not None:  # the same release on the renumbered mesh, its map given back
-        out, report = release(
-            order.vertices(vertices), order.faces(faces), order.vertices(uv), energy,
-            iterations=iterations, tolerance=tolerance, time_limit=time_limit,
-            loop=order.loops(loop), start=start, progress=progress,
-            solve_seconds=solve_seconds, max_strain=max_strain, injective=injective,
-            cascade=cascade, edges=None if edges is None else order.edges(edges),
-            renumber=False)
-        return order.to_caller(out), report
     if energy != "arap":  # compile or load the kernels outside the time limit
         from . import kernels
 
