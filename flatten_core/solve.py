@@ -545,11 +545,13 @@ class _CvxoptCholesky:
         return np.asarray(buffer), in_buffer
 
     def simplicial_arrays(self) -> tuple[np.ndarray, ...] | None:
-        """``(lp, li, lx, perm)``: a simplicial factor's ``L`` (packed CSC, uint64 column
+        """``(lp, li, lx, perm)``: a simplicial factor's ``L`` (packed CSC, uint32 column
         starts and rows, each column led by its diagonal, which holds ``D``) and the
-        permutation ``perm`` (uint64, ``P b = b[perm]``), for
+        permutation ``perm`` (uint32, ``P b = b[perm]``), for
         :func:`.release.kernels.ldl_solve` (whose indices are unsigned: numba tests a
-        signed index for a negative one at each use);
+        signed index for a negative one at each use; and 32-bit: the solve streams its
+        rows, and a factor below :data:`SIMPLICIAL_MAX_UNKNOWNS` unknowns has fewer than
+        ``2**32`` entries);
         None for a complex factor or one not made simplicial (``simplicial=False``: then
         CHOLMOD's choice, supernodal from a few thousand unknowns). CHOLMOD hands its
         arrays over and leaves the factor symbolic: the numeric factorisation runs again
@@ -561,11 +563,11 @@ class _CvxoptCholesky:
         n = self._shape[0]
         perm = self._cvxopt.matrix(np.arange(n, dtype=np.float64))
         self._cholmod.solve(self._factor, perm, sys=7)  # x = P b of b = 0, 1, ...
-        perm = np.asarray(perm).reshape(-1).astype(np.uint64)
+        perm = np.asarray(perm).reshape(-1).astype(np.uint32)
         lp, li, lx = (np.asarray(x).reshape(-1) for x in
                       self._cholmod.getfactor(self._factor).CCS)
         self._handed_over = True
-        return (lp.astype(np.uint64), li.astype(np.uint64), np.array(lx, dtype=np.float64),
+        return (lp.astype(np.uint32), li.astype(np.uint32), np.array(lx, dtype=np.float64),
                 perm)
 
 

@@ -590,9 +590,10 @@ def ldl_solve(lp, li, lx, perm, b, x):  # pragma: no cover
     """Overwrites ``b (f, 2)`` (any strides) with ``A^-1 b`` from CHOLMOD's simplicial LDL'
     factor of ``P A P'`` (``lp, li, lx``: packed CSC columns of ``L``, each led by its
     diagonal, which holds ``D``; ``perm (f,)``: ``P``, row ``k`` of ``P b`` being
-    ``b[perm[k]]``; the index arrays uint64, so that no index takes numba's test for a
-    negative one; ``x (f, 2)``: scratch). The operations are CHOLMOD's own
-    (``cholmod_solve`` with two right-hand sides: ``ldl_lsolve_2`` then
+    ``b[perm[k]]``; the index arrays unsigned (uint32 as
+    :meth:`~flatten_core.solve.Factorization.simplicial_factor` gives them), so that no
+    index takes numba's test for a negative one; ``x (f, 2)``: scratch). The operations
+    are CHOLMOD's own (``cholmod_solve`` with two right-hand sides: ``ldl_lsolve_2`` then
     ``ldl_dltsolve_2``, columns taken one, two or three at a time where they chain as a
     supernode), in its order, so the result is the library's to the bit."""
     one, two, three = np.uint64(1), np.uint64(2), np.uint64(3)
@@ -735,7 +736,7 @@ def polish_stage(uv, g, best, state, counts, s, y, rho, sks, ring, history, ener
     and its gradient ``g`` (both (n, 2)), when every energy is the kernels' (no scaffold,
     no further term, no ``admissible``): the L-BFGS direction with the spring Laplacian
     (:func:`ldl_solve` on its factor ``lp, li, lx, perm``, the free rows ``free``; ``kp,
-    ki, kx``: the whole Laplacian, CSR; these, ``faces`` and ``edges`` with uint64
+    ki, kx``: the whole Laplacian, CSR; these, ``faces`` and ``edges`` with uint32
     indices, as :func:`ldl_solve` takes them) as initial inverse Hessian, the flip-free
     bound, :func:`line_search`, the pair update, the best iterate and the stop rule over the last
     ``window`` values, each as the Python loop does it and in its order (but for the
@@ -1014,19 +1015,19 @@ def warm() -> None:
     lbfgs_pair(uv, uv, uv, uv, pairs, pairs, 0, np.arange(4), np.arange(3), np.ones(3))
     # (the spring factor of a path 0 - 1 - 2 with vertex 0 held and its Laplacian, the
     # indices unsigned as :meth:`.metric.MetricRelease._compiled_solve` gives them)
-    lp, li = np.array([0, 2, 3], dtype=np.uint64), np.array([0, 1, 1], dtype=np.uint64)
-    lx, perm = np.array([2.0, -0.5, 0.5]), np.arange(2, dtype=np.uint64)
+    lp, li = np.array([0, 2, 3], dtype=np.uint32), np.array([0, 1, 1], dtype=np.uint32)
+    lx, perm = np.array([2.0, -0.5, 0.5]), np.arange(2, dtype=np.uint32)
     ldl_solve(lp, li, lx, perm, np.ones((2, 2)), np.zeros((2, 2)))
-    kp = np.array([0, 2, 5, 7], dtype=np.uint64)
-    ki = np.array([0, 1, 0, 1, 2, 1, 2], dtype=np.uint64)
+    kp = np.array([0, 2, 5, 7], dtype=np.uint32)
+    ki = np.array([0, 1, 0, 1, 2, 1, 2], dtype=np.uint32)
     kx = np.array([1.0, -1.0, -1.0, 2.0, -1.0, -1.0, 1.0])
     state = np.zeros(S_TRIALS + 1)
     state[S_MIN_STEP] = state[S_BEST] = state[S_START_ES] = state[S_START_EC] = 1.0
     state[S_TRIALS] = 2.0
     polish_stage(uv, uv.copy(), uv, state, np.array([1, 0, 0]), np.zeros((3, 3, 2)),
                  np.zeros((3, 3, 2)), np.zeros(3), np.zeros(3), np.zeros(3, dtype=np.int64),
-                 np.zeros(11), np.zeros(1), 10, faces.astype(np.uint64), guarded, areas,
-                 edges.astype(np.uint64), lengths[0],
+                 np.zeros(11), np.zeros(1), 10, faces.astype(np.uint32), guarded, areas,
+                 edges.astype(np.uint32), lengths[0],
                  lengths[0], np.ones(P_ARMIJO + 1), np.zeros((3, 3, 2)), *work, free,
                  np.zeros((2, 2)), np.zeros((2, 2)), lp, li, lx, perm, kp, ki, kx, 1)
     grads = np.zeros((1, 3, 2))

@@ -367,7 +367,9 @@ class MetricRelease:
         lx, perm, free, kp, ki, kx, faces, edges)``, the spring factor as arrays
         (:meth:`~flatten_core.solve.Factorization.simplicial_factor`), the free vertices,
         the spring Laplacian (CSR) and the faces and edges, every index array but
-        ``free`` uint64 (numba tests a signed index for a negative one at each use); None
+        ``free`` uint32 (numba tests a signed index for a negative one at each use, and
+        the kernels stream them: a simplicial factor's mesh has under 50 000 vertices,
+        so every index fits); None
         where the factor is not simplicial (from
         :data:`~flatten_core.solve.SIMPLICIAL_MAX_UNKNOWNS` unknowns, or another backend)
         or does not solve as CHOLMOD does (checked once on a fixed right-hand side)."""
@@ -383,7 +385,7 @@ class MetricRelease:
                 if np.abs(b - rhs).max() <= 1e-12 * np.abs(rhs).max():
                     k = self._spring.matrix
                     unsigned = (k.indptr, k.indices, self.faces, self.edges)
-                    kp, ki, faces, edges = (x.astype(np.uint64) for x in unsigned)
+                    kp, ki, faces, edges = (x.astype(np.uint32) for x in unsigned)
                     self._compiled = (*arrays, np.ascontiguousarray(self._spring.free,
                                                                     dtype=np.int64),
                                       kp, ki, k.data, faces, edges)

@@ -139,7 +139,8 @@ def test_simplicial_factor_solves_as_cholmod_does_to_the_bit():
     counts = np.diff(lp)
     chained = (counts[:-1] == counts[1:] + 1) & (li[lp[:-2] + 1] == np.arange(1, n))
     assert chained.sum() > n // 4  # (the chained branches are run)
-    arrays = (lp.astype(np.uint64), li.astype(np.uint64), lx, perm.astype(np.uint64))
+    assert {lp.dtype, li.dtype, perm.dtype} == {np.dtype(np.uint32)}  # (as the polish's)
+    arrays = (lp, li, lx, perm)
     for b in (rhs, np.random.default_rng(5).standard_normal(rhs.shape) * 1e3):
         x = np.array(b, order="C")
         kernels.ldl_solve(*arrays, x, np.zeros_like(x))
