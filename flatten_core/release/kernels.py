@@ -25,7 +25,8 @@ __all__ = ["metric_sums", "metric_sums_gradient", "trial_sums", "metric_gradient
            "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "lbfgs_pair",
            "ldl_solve", "polish_stage",
            "jacobians",
-           "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "warm"]
+           "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "spring_stage",
+           "warm"]
 
 
 #: Below this a rest length or area is not taken as normal: :func:`_far` and :func:`_clear`'s
@@ -1033,6 +1034,7 @@ def warm() -> None:
     jacobians(uv, faces, grads)
     symmetric_dirichlet_energy(uv, faces, grads, areas)
     spring_terms(uv, np.array([[0, 1]], dtype=np.int64), np.ones(1), np.ones(1))
+    spring_warm(uv, faces, guarded, edges, lp, li, lx, perm, kp, ki, kx)
     slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
                1e16)
     from flatten_core._assembly import (
@@ -1071,3 +1073,126 @@ def warm() -> None:
 
     multilevel.warm()
     _WARM = True
+
+
+#: :func:`spring_stage`'s outcomes beside ``RAN``: the stage ended on ``exact``,
+#: ``tolerance`` or ``flip_guard``, or a solve's residual asks for the Python loop's
+#: refinement (``REFINE``: the iteration not taken).
+SPRING_EXACT, SPRING_TOLERANCE, SPRING_FLIP_GUARD, SPRING_REFINE = range(1, 5)
+
+
+@njit(cache=True, fastmath=False)
+def _spring_residual(b, x, free, pin, kp, ki, kx):  # pragma: no cover
+    """``|b - K_ff x| / max(|b|, tiny)`` for ``b, x (f, 2)`` on the ``free`` rows of the
+    (n, n) CSR Laplacian ``kp, ki, kx`` with vertex ``pin`` held (the only one)."""
+    rr = 0.0
+    bb = 0.0
+    for k in range(free.shape[0]):
+        v = free[k]
+        r0, r1 = b[k, 0], b[k, 1]
+        for p in range(kp[v], kp[v + 1]):
+            j = ki[p]
+            if j == pin:
+                continue
+            c = j - 1 if j > pin else j
+            r0 -= kx[p] * x[c, 0]
+            r1 -= kx[p] * x[c, 1]
+        rr += r0 * r0 + r1 * r1
+        bb += b[k, 0] * b[k, 0] + b[k, 1] * b[k, 1]
+    scale = math.sqrt(bb)
+    if 2.2250738585072014e-308 > scale:
+        scale = 2.2250738585072014e-308
+    return math.sqrt(rr) / scale
+
+
+@njit(cache=True, fastmath=False)
+def spring_stage(uv, rhs, last, min_step, iterations, tolerance, floor, faces, guarded,
+                 edges, lengths, w, total, free, pin, k_fp, lp, li, lx, perm, kp, ki, kx,
+                 residual_limit, below, safety, energies):  # pragma: no cover
+    """Up to ``iterations`` flip-guarded spring iterations of :func:`.recipes.iterate`
+    from ``uv (n, 2)`` (``rhs (n, 2)`` and ``last``: its global step's right-hand side
+    and energy, :func:`spring_terms`'s), without an ``admissible`` or ``done`` test: the
+    global step solved with the spring factor (:func:`ldl_solve` on ``lp, li, lx,
+    perm``; ``free (f,)``, ``pin``, ``k_fp (f,)``: the free vertices, the held one and its
+    column), :func:`step_bound`, the halvings to :func:`all_positive`, the energy and
+    the stop rule, each as :meth:`.local_global.LocalGlobalRelease.step` and ``iterate``
+    do it and in their order. A solve whose relative residual (``b - K_ff x`` on the CSR
+    Laplacian ``kp, ki, kx``) is not below ``residual_limit`` ends the call before its
+    iteration (``SPRING_REFINE``: the Python loop then refines it or raises). Writes the
+    accepted iterates' energies to ``energies``; returns ``(uv, rhs, last, min_step,
+    done, kept, outcome)``: the map, its right-hand side and energy, the least step, the
+    iterations run (a rejected last one counted), the energies written and one of
+    ``RAN`` or ``SPRING_*``."""
+    n = uv.shape[0]
+    f = free.shape[0]
+    b = np.zeros((f, 2))
+    given = np.zeros((f, 2))
+    scratch = np.zeros((f, 2))
+    done = 0
+    kept = 0
+    while done < iterations:
+        p0, p1 = uv[pin, 0], uv[pin, 1]
+        for k in range(f):
+            v = free[k]
+            b[k, 0] = rhs[v, 0] - k_fp[k] * p0
+            b[k, 1] = rhs[v, 1] - k_fp[k] * p1
+            given[k, 0], given[k, 1] = b[k, 0], b[k, 1]
+        ldl_solve(lp, li, lx, perm, b, scratch)
+        if not _spring_residual(given, b, free, pin, kp, ki, kx) < residual_limit:
+            return uv, rhs, last, min_step, done, kept, SPRING_REFINE
+        d = np.zeros((n, 2))
+        new = np.zeros((n, 2))
+        for i in range(n):  # d = u_global - u (the held vertex: u - u), new = u + d
+            d[i, 0] = uv[i, 0] - uv[i, 0]
+            d[i, 1] = uv[i, 1] - uv[i, 1]
+        for k in range(f):
+            v = free[k]
+            d[v, 0] = b[k, 0] - uv[v, 0]
+            d[v, 1] = b[k, 1] - uv[v, 1]
+        for i in range(n):
+            new[i, 0] = uv[i, 0] + d[i, 0]
+            new[i, 1] = uv[i, 1] + d[i, 1]
+        t = safety * step_bound(uv, new, faces, guarded, below)
+        if not t < 1.0:
+            t = 1.0
+        found = False
+        for _ in range(30):
+            if t < 1.0:
+                for i in range(n):
+                    new[i, 0] = uv[i, 0] + t * d[i, 0]
+                    new[i, 1] = uv[i, 1] + t * d[i, 1]
+            if all_positive(new, faces, guarded):
+                found = True
+                break
+            t *= 0.5
+        done += 1
+        if not found:  # (the map's own energy: no progress)
+            return uv, rhs, last, min_step, done, kept, SPRING_FLIP_GUARD
+        s, new_rhs = spring_terms(new, edges, lengths, w)
+        e = s / total
+        if t == 0.0 or e > last:  # no progress (round-off only)
+            return (uv, rhs, last, min_step, done, kept,
+                    SPRING_FLIP_GUARD if t < 1.0 else SPRING_TOLERANCE)
+        if t < min_step:
+            min_step = t
+        floor_ = 2.2250738585072014e-308
+        change = (last - e) / (floor_ if floor_ > last else last)
+        uv, rhs, last = new, new_rhs, e
+        energies[kept] = e
+        kept += 1
+        if e <= floor:
+            return uv, rhs, last, min_step, done, kept, SPRING_EXACT
+        if change < tolerance:
+            return (uv, rhs, last, min_step, done, kept,
+                    SPRING_TOLERANCE if t == 1.0 else SPRING_FLIP_GUARD)
+    return uv, rhs, last, min_step, done, kept, RAN
+
+
+
+def spring_warm(uv, faces, guarded, edges, lp, li, lx, perm, kp, ki, kx) -> None:
+    """Compile :func:`spring_stage` for :meth:`.local_global.SpringRelease.stage`'s
+    argument types on :func:`warm`'s one-face map and path factor."""
+    lengths = np.ones(len(edges))
+    spring_stage(uv, np.zeros_like(uv), 1.0, 1.0, 1, 1e-6, 1e-15, faces, guarded, edges,
+                 lengths, lengths, 3.0, np.arange(1, 3), 0, np.zeros(2), lp, li, lx, perm,
+                 kp.astype(np.int64), ki.astype(np.int64), kx, 1e-10, 1.25, 0.8, np.zeros(1))

@@ -268,6 +268,9 @@ class SpringRelease(LocalGlobalRelease):
     def _setup(self) -> sp.csr_matrix:
         n = len(self.vertices)
         self._terms_of: tuple | None = None  # (map, its energy, its right-hand side)
+        self._arrays: tuple | bool | None = None  # :meth:`factor_arrays`' (False: none)
+        self._exact = False  # ... and whether they solve as CHOLMOD does to the bit
+        self._laplacian: tuple | None = None  # the matrix's CSR arrays, int64
         edges = self._given_edges
         self._given_edges = None
         self.edges = np.ascontiguousarray(edge_table(self.faces).edges if edges is None
@@ -298,3 +301,68 @@ class SpringRelease(LocalGlobalRelease):
 
     def _rhs(self, uv: np.ndarray) -> np.ndarray:
         return self._terms(uv)[1]
+
+    def factor_arrays(self, exact: bool = False) -> tuple | None:
+        """The spring factor as arrays for compiled solves, ``(lp, li, lx, perm)``
+        (:meth:`~flatten_core.solve.Factorization.simplicial_factor`), checked once
+        against CHOLMOD's own solve of a fixed right-hand side; None where the factor is
+        not simplicial or :func:`.kernels.ldl_solve` does not solve as CHOLMOD does (to
+        round-off; with ``exact``, to the bit). Taken once for the springs' compiled
+        stage and the polish's (CHOLMOD hands the arrays over: a second taking would
+        factorise again)."""
+        if self._arrays is None:
+            from . import kernels
+
+            self._arrays = False
+            factor = self.factor
+            rhs, solve = factor.in_place(2)
+            rhs[...] = b = np.cos(np.arange(2.0 * len(rhs))).reshape(-1, 2)
+            solve()
+            arrays = factor.simplicial_factor()
+            if arrays is not None:
+                kernels.ldl_solve(*arrays, b, np.zeros_like(b))
+                if np.abs(b - rhs).max() <= 1e-12 * np.abs(rhs).max():
+                    self._arrays = arrays
+                    self._exact = bool(np.array_equal(b, rhs))
+        if not self._arrays or (exact and not self._exact):
+            return None
+        return self._arrays
+
+    def stage(self, uv: np.ndarray, guarded: np.ndarray, iterations: int,
+              tolerance: float, floor: float, min_step: float
+              ) -> tuple[np.ndarray, list, float, int, str] | None:
+        """Up to ``iterations`` of :func:`.recipes.iterate`'s loop from ``uv`` without an
+        ``admissible`` or ``done`` test, as one compiled call (:func:`.kernels.spring_stage`:
+        every operation the loop's, in its order); None where the factor's arrays are not
+        CHOLMOD's to the bit (:meth:`factor_arrays`: then the loop runs in Python).
+
+        Returns ``(uv, energies, min_step, done, stop)``: the map, the accepted iterates'
+        energies, the least step, the iterations run and the stop (``""``: the
+        iterations all run, or a solve's residual left to the Python loop's refinement).
+        """
+        from flatten_core.constants import TOL
+
+        from . import kernels
+
+        arrays = self.factor_arrays(exact=True)
+        if arrays is None:
+            return None
+        if self._laplacian is None:
+            k = self.matrix
+            self._laplacian = (k.indptr.astype(np.int64), k.indices.astype(np.int64),
+                               np.ascontiguousarray(k.data, dtype=np.float64))
+        uv = np.ascontiguousarray(uv, dtype=np.float64)
+        last, rhs = self._terms(uv)
+        energies = np.zeros(max(int(iterations), 0))
+        # (a residual within half the solve's tolerance: the Python loop's check, made on
+        # its own product, then surely passes without a refinement)
+        uv, rhs, last, min_step, done, kept, outcome = kernels.spring_stage(
+            uv, rhs, float(last), float(min_step), int(iterations), float(tolerance),
+            float(floor), self._faces, np.ascontiguousarray(guarded, dtype=np.bool_),
+            self.edges, self.lengths, self.w, self.total, self.free, self.pin, self._k_fp,
+            *arrays, *self._laplacian, 0.5 * TOL.residual, 1.0 / STEP_SAFETY, STEP_SAFETY,
+            energies)
+        self._terms_of = (uv, float(last), rhs)
+        stop = {kernels.SPRING_EXACT: "exact", kernels.SPRING_TOLERANCE: "tolerance",
+                kernels.SPRING_FLIP_GUARD: "flip_guard"}.get(outcome, "")
+        return uv, energies[:kept].tolist(), float(min_step), int(done), stop

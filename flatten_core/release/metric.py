@@ -370,23 +370,18 @@ class MetricRelease:
         ``free`` uint64 (numba tests a signed index for a negative one at each use); None
         where the factor is not simplicial (from
         :data:`~flatten_core.solve.SIMPLICIAL_MAX_UNKNOWNS` unknowns, or another backend)
-        or does not solve as CHOLMOD does (checked once on a fixed right-hand side)."""
+        or does not solve as CHOLMOD does
+        (:meth:`.local_global.SpringRelease.factor_arrays`)."""
         if self._compiled is None:
             self._compiled = False
-            factor = self._spring.factor
-            rhs, solve = factor.in_place(2)  # (CHOLMOD's solution of a fixed test first)
-            rhs[...] = b = np.cos(np.arange(2.0 * len(rhs))).reshape(-1, 2)
-            solve()
-            arrays = factor.simplicial_factor()
+            arrays = self._spring.factor_arrays()  # (the springs' compiled stage's too)
             if arrays is not None:
-                self._kernels.ldl_solve(*arrays, b, np.zeros_like(b))
-                if np.abs(b - rhs).max() <= 1e-12 * np.abs(rhs).max():
-                    k = self._spring.matrix
-                    unsigned = (k.indptr, k.indices, self.faces, self.edges)
-                    kp, ki, faces, edges = (x.astype(np.uint64) for x in unsigned)
-                    self._compiled = (*arrays, np.ascontiguousarray(self._spring.free,
-                                                                    dtype=np.int64),
-                                      kp, ki, k.data, faces, edges)
+                k = self._spring.matrix
+                unsigned = (k.indptr, k.indices, self.faces, self.edges)
+                kp, ki, faces, edges = (x.astype(np.uint64) for x in unsigned)
+                self._compiled = (*arrays, np.ascontiguousarray(self._spring.free,
+                                                                dtype=np.int64),
+                                  kp, ki, k.data, faces, edges)
         return self._compiled or None
 
 

@@ -108,6 +108,10 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
     min_step = 1.0
     it = 0
     cap = budget.left() if cap is None else min(cap, budget.left())
+    # the springs without further tests: the iterations in compiled calls (one for all
+    # that the checks below let run, or one an iteration with a clock or progress)
+    compiled = isinstance(stepper, SpringRelease) and admissible is None and done is None
+    clocked = budget.time_limit is not None or budget.progress is not None
     while not stop:
         if it >= cap:
             stop = budget.exhausted() or "iterations"
@@ -118,6 +122,19 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
         if budget.fraction() >= share:
             stop = "iterations"
             break
+        if compiled:
+            ran = stepper.stage(uv, guarded, 1 if clocked else _room(budget, cap - it, share),
+                                tolerance, ENERGY_FLOOR, min_step)
+            compiled = ran is not None
+            if ran is not None:
+                uv, found, min_step, count, stop = ran
+                energies.extend(found)
+                it += count
+                if count:
+                    budget.spend(stepper.energy, count)
+                if count or stop:
+                    continue
+                compiled = False  # a solve to refine: this iteration in Python
         new, t = stepper.step(uv, guarded, admissible)
         e = stepper.energy_of(new)
         it += 1
@@ -137,6 +154,16 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
             stop = "tolerance"
     return uv, {"stop": stop, "iterations": it, "min_step": float(min_step),
                 "energies": tuple(energies)}
+
+
+def _room(budget: Budget, cap: int, share: float) -> int:
+    """Of the next ``cap`` iterations, how many :func:`iterate`'s checks let run one after
+    another on a budget without a clock (each spends one)."""
+    room, used = 0, budget.used
+    while room < cap and used + room < budget.cap and min(
+            1.0, (used + room) / budget.cap) < share:
+        room += 1
+    return room
 
 
 def open_enough(vertices: np.ndarray, faces: np.ndarray, share: float | None = None):

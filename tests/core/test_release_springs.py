@@ -1,0 +1,138 @@
+"""The springs' compiled stage (:meth:`.local_global.SpringRelease.stage`,
+:func:`.kernels.spring_stage`) against :func:`.recipes.iterate`'s Python loop, bit for bit."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from flatten_core import FlattenOptions, Mesh, flatten, shapes
+from flatten_core.release import kernels, recipes
+from flatten_core.release.budget import Budget
+from flatten_core.release.local_global import SpringRelease
+
+
+def _start(vertices, faces, squeeze=1.0):
+    """A mesh and its harmonic map, the map's y scaled by ``squeeze`` (a compressed start
+    whose springs push against the flip guard)."""
+    mesh = Mesh.from_arrays(vertices, faces)
+    uv = flatten(mesh, FlattenOptions(relax="none")).uv.copy()
+    uv[:, 1] *= squeeze
+    return mesh, uv
+
+
+STARTS = {
+    "sphere_cap": lambda: _start(*shapes.sphere_cap(n=14)),
+    "saddle": lambda: _start(*shapes.saddle(n=12, curvature=1.5)),
+    "squeezed": lambda: _start(*shapes.sphere_cap(n=12, half_angle=1.2), squeeze=0.2),
+}
+
+
+def _run(mesh, uv, budget, python, cap=None, share=1.0, tolerance=1e-9):
+    spring = SpringRelease(mesh.vertices, mesh.faces, edges=mesh.edges)
+    if python:  # the loop in Python, as where the factor is not simplicial
+        spring.stage = lambda *args: None
+    return recipes.iterate(spring, uv, budget, tolerance, cap, share=share)
+
+
+def _budgets(iterations, reported):
+    return (Budget(iterations), Budget(iterations, time_limit=1e9),
+            Budget(iterations, progress=lambda s, f, to=reported: to.append((s, f))))
+
+
+@pytest.mark.parametrize("name", sorted(STARTS))
+def test_compiled_springs_are_the_python_loop_to_the_bit(name):
+    """Every budget shape (the stage's cap, the share of a recipe, the budget's end, a
+    clock, progress to report) ends on the same map, iterations, least step, energies
+    and stop as the Python loop, and spends the same iterations."""
+    mesh, uv = STARTS[name]()
+    stops = set()
+    for iterations, cap, share, tolerance in (
+            (200, None, 1.0, 1e-9), (200, None, 1.0, 1e-2),
+            (200, recipes.SPRING_ITERATIONS, 0.5, 1e-9), (12, None, 0.5, 1e-9),
+            (7, None, 1.0, 1e-9)):
+        want_reported: list = []
+        want_budget = Budget(iterations, progress=lambda s, f, to=want_reported: to.append(
+            (s, f)))
+        want_uv, want = _run(mesh, uv, want_budget, True, cap, share, tolerance)
+        stops.add(want["stop"])
+        reported: list = []
+        for budget in _budgets(iterations, reported):
+            got_uv, got = _run(mesh, uv, budget, False, cap, share, tolerance)
+            assert np.array_equal(got_uv, want_uv)
+            assert got == want
+            assert budget.used == want_budget.used
+        assert reported == want_reported
+    assert {"iterations", "flip_guard"} <= stops
+
+
+def test_compiled_springs_meet_the_flip_guard_and_the_tolerance():
+    """The starts above reach the compiled stage's own stops: a step cut by the flip
+    guard (the least step below 1) and the tolerance."""
+    seen = []
+    for make in STARTS.values():
+        mesh, uv = make()
+        for tolerance in (1e-9, 1e-2):
+            spring = SpringRelease(mesh.vertices, mesh.faces)
+            guarded = np.ones(len(mesh.faces), dtype=bool)
+            _, energies, min_step, done, stop = spring.stage(uv, guarded, 500, tolerance,
+                                                             1e-15, 1.0)
+            assert done >= len(energies) >= 1
+            assert np.all(np.diff([spring.energy_of(uv), *energies]) <= 0)
+            seen.append((stop, min_step))
+    assert any(m < 1.0 for _, m in seen)
+    assert {s for s, _ in seen} == {"tolerance", "flip_guard"}
+
+
+def test_a_solve_to_refine_goes_to_the_python_loop(monkeypatch):
+    """A residual the compiled stage does not take as surely passing the Python loop's
+    check (here: any, with the limit at 0) leaves that iteration to the Python loop,
+    which refines it as before: the same result as the loop alone."""
+    from flatten_core import constants
+
+    mesh, uv = STARTS["sphere_cap"]()
+    want_uv, want = _run(mesh, uv, Budget(30), True)
+    spring = SpringRelease(mesh.vertices, mesh.faces)
+    guarded = np.ones(len(mesh.faces), dtype=bool)
+    monkeypatch.setattr(constants, "TOL", dataclasses.replace(constants.TOL, residual=0.0))
+    assert spring.stage(uv, guarded, 5, 1e-9, 1e-15, 1.0)[3:] == (0, "")
+    got_uv, got = _run(mesh, uv, Budget(30), False)
+    assert np.array_equal(got_uv, want_uv) and got == want
+
+
+def test_spring_stage_kernel_refuses_a_residual_above_its_limit():
+    """:func:`.kernels.spring_stage` runs no iteration whose solve's residual is not below
+    the limit it is given."""
+    mesh, uv = STARTS["saddle"]()
+    spring = SpringRelease(mesh.vertices, mesh.faces)
+    lp, li, lx, perm = spring.factor_arrays(exact=True)
+    k = spring.matrix
+    last, rhs = spring._terms(uv)
+    out = kernels.spring_stage(
+        uv, rhs, last, 1.0, 5, 1e-9, 1e-15, spring._faces,
+        np.ones(len(mesh.faces), dtype=bool), spring.edges, spring.lengths, spring.w,
+        spring.total, spring.free, spring.pin, spring._k_fp, lp, li, lx, perm,
+        k.indptr.astype(np.int64), k.indices.astype(np.int64), k.data, -1.0,
+        1.25, 0.8, np.zeros(5))
+    assert out[0] is uv and out[4:] == (0, 0, kernels.SPRING_REFINE)
+
+
+def test_compiled_springs_halve_a_step_past_the_bound_as_the_loop_does(monkeypatch):
+    """A step taken past the flip-free bound (a safety factor above 1, so that the
+    trials are halved until every guarded face is positive) is halved alike in both
+    loops."""
+    from flatten_core.release import flip_guard, local_global
+
+    for module in (flip_guard, local_global):
+        monkeypatch.setattr(module, "STEP_SAFETY", 3.0)
+    mesh, uv = STARTS["squeezed"]()
+    got_uv, got = _run(mesh, uv, Budget(100), False)
+    trials = []
+    positive = kernels.all_positive
+    monkeypatch.setattr(kernels, "all_positive",
+                        lambda *args: trials.append(1) or positive(*args))
+    want_uv, want = _run(mesh, uv, Budget(100), True)
+    assert len(trials) > want["iterations"] >= 3  # (some steps halved)
+    assert np.array_equal(got_uv, want_uv) and got == want
