@@ -7,7 +7,7 @@ option's name, allowed values and default; the CLI and the HTTP API reuse these 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -614,7 +614,8 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     v, f = mesh.vertices, mesh.faces
     loops = patch_loops(mesh, options.outline_loop)  # the outline, then the holes
     loop = loops[0]
-    used = asdict(options)
+    # (every field is immutable: a shallow dict is asdict's, without its deep copy)
+    used = {x.name: getattr(options, x.name) for x in fields(options)}
     warnings: list[str] = []
     augmented = augmented_uv = None
     auto_tried = measured = None
@@ -689,7 +690,8 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
                              tolerance=options.relax_tolerance, time_limit=limit,
                              loop=loops, start=start, progress=inner,
                              max_strain=options.max_strain, injective=injective,
-                             edges=mesh.edges,
+                             edges=mesh.edges, face_areas=mesh.face_areas,
+                             **mesh_edge_data(mesh),
                              solve_seconds=clock.times.get("solve", 0.0) / 1000.0 / map_solves)
         report = replace(report, stretch_solves=solves)
         if report.stop == "time_limit":

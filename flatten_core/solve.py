@@ -68,6 +68,7 @@ __all__ = [
     "nested_dissection",
     "solve_dirichlet",
     "split_free",
+    "split_pinned",
     "symmetric_csr",
     "trim_heap",
     "system_blas_optimised",
@@ -927,23 +928,19 @@ def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
                            -(l_ib @ fixed_values))
 
 
-def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
-               ) -> tuple[sp.csr_matrix, sp.csr_matrix]:
-    """Of an (n, n) sparse matrix: the (f, f) block of the rows and
-    columns not in ``fixed`` ((b,) distinct ids; f = n - b, in order; sorted) and the (f, b)
-    block of those rows and the ``fixed`` columns (in ``fixed``'s order), zeros kept;
-    in one pass over the entries (scipy's fancy indexing costs more than the
-    factorisation of a small patch's system)."""
+def _split_arrays(matrix: sp.spmatrix, fixed: np.ndarray) -> tuple[np.ndarray, ...]:
+    """:func:`split_free`'s blocks as arrays, ``(ii_data, ii_cols, ii_ptr, ib_data,
+    ib_cols, ib_ptr)`` (int32 indices below 2^31 - 1 rows)."""
     from ._assembly import split_free_arrays
 
-    matrix = sp.csr_matrix(matrix)  # (the same object's arrays when it is one)
+    if not sp.isspmatrix_csr(matrix):  # (a CSR matrix as it is: no new object)
+        matrix = sp.csr_matrix(matrix)
     if not matrix.has_sorted_indices:
         matrix = matrix.sorted_indices()
     n = matrix.shape[0]
     fixed = np.asarray(fixed, dtype=np.int64)
     is_free = np.ones(n, dtype=bool)
     is_free[fixed] = False
-    f = n - len(fixed)
     index = np.int32 if n < 2**31 - 1 else np.int64
     slot = np.cumsum(is_free) - 1  # each free id's place among them
     place = np.full(n, -1, dtype=np.int64)
@@ -952,11 +949,32 @@ def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
     # patch); (l_ib's columns follow ``fixed``'s order: not necessarily sorted in a row)
     ii_data, ii_cols, ii_ptr, ib_data, ib_cols, ib_ptr = split_free_arrays(
         matrix.indptr, matrix.indices, matrix.data, is_free, slot, place)
-    l_ii = sp.csr_matrix((ii_data, ii_cols.astype(index), ii_ptr.astype(index)),
-                         shape=(f, f))
-    l_ib = sp.csr_matrix((ib_data, ib_cols.astype(index), ib_ptr.astype(index)),
-                         shape=(f, len(fixed)))
-    return l_ii, l_ib
+    return (ii_data, ii_cols.astype(index), ii_ptr.astype(index), ib_data,
+            ib_cols.astype(index), ib_ptr.astype(index))
+
+
+def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
+               ) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """Of an (n, n) sparse matrix: the (f, f) block of the rows and
+    columns not in ``fixed`` ((b,) distinct ids; f = n - b, in order; sorted) and the (f, b)
+    block of those rows and the ``fixed`` columns (in ``fixed``'s order), zeros kept;
+    in one pass over the entries (scipy's fancy indexing costs more than the
+    factorisation of a small patch's system)."""
+    ii_data, ii_cols, ii_ptr, ib_data, ib_cols, ib_ptr = _split_arrays(matrix, fixed)
+    f, b = len(ii_ptr) - 1, len(np.atleast_1d(fixed))
+    return (sp.csr_matrix((ii_data, ii_cols, ii_ptr), shape=(f, f)),
+            sp.csr_matrix((ib_data, ib_cols, ib_ptr), shape=(f, b)))
+
+
+def split_pinned(matrix: sp.csr_matrix, pin: int) -> tuple[sp.csr_matrix, np.ndarray]:
+    """:func:`split_free` with one fixed id ``pin``, its (f, 1) block as the dense (f,)
+    column it is (the same numbers: each row holds the pin's entry at most once), with
+    no sparse matrix built for it."""
+    ii_data, ii_cols, ii_ptr, ib_data, _, ib_ptr = _split_arrays(matrix, np.array([pin]))
+    f = len(ii_ptr) - 1
+    column = np.zeros(f)
+    column[np.repeat(np.arange(f), np.diff(ib_ptr))] = ib_data
+    return sp.csr_matrix((ii_data, ii_cols, ii_ptr), shape=(f, f)), column
 
 
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from flatten_core.mesh.topology import edge_table
-from flatten_core.solve import Factorization, split_free, symmetric_csr
+from flatten_core.solve import Factorization, split_pinned, symmetric_csr
 
 from .flip_guard import STEP_SAFETY, edge_vectors, safe_step
 
@@ -85,8 +85,7 @@ class LocalGlobalRelease:
         free = np.ones(n, dtype=bool)
         free[self.pin] = False
         self.free = np.flatnonzero(free)
-        k_ff, k_fp = split_free(k, np.array([self.pin]))
-        self._k_fp = k_fp.toarray().reshape(-1)  # the pin's column, dense
+        k_ff, self._k_fp = split_pinned(k, self.pin)  # (the pin's column, dense)
         self._k_ff: sp.csr_matrix | None = k_ff
         self._factor: Factorization | None = None
 

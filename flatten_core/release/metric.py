@@ -100,6 +100,14 @@ class MetricRelease:
     barrier_ratio : float
         The area ratio ``r0`` below which the barrier acts (:data:`BARRIER_RATIO`;
         :data:`LIMIT_BARRIER_RATIO` under a strain limit).
+    edge_data : ((k, 2) int64, (k,) float64, (k,) int), optional
+        The unique edges in :func:`.mesh.topology.edge_table`'s order, their 3D lengths
+        and faces (``Mesh.edges``, ``edge_lengths``, ``edge_face_counts``), when the
+        caller has them (found anew otherwise: a length is the same sum of squares either
+        way, so the same bits).
+    face_areas : (m,) float64, optional
+        The faces' 3D areas (``Mesh.face_areas``, computed as here), when the caller has
+        them.
 
     Attributes
     ----------
@@ -129,25 +137,33 @@ class MetricRelease:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, pin: int = 0,
                  max_strain: float | None = None, area_weight: float = 1.0,
                  spring: SpringRelease | None = None,
-                 barrier_ratio: float = BARRIER_RATIO) -> None:
+                 barrier_ratio: float = BARRIER_RATIO, edge_data: tuple | None = None,
+                 face_areas: np.ndarray | None = None) -> None:
         self.max_strain = None if max_strain is None else float(max_strain)
         self.barrier_ratio = float(barrier_ratio)
         self.area_weight = float(area_weight)
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.array(faces, dtype=np.int64, order="C")  # writable: one numba type
         self.n = len(self.vertices)
-        self.areas = triangle_areas(self.vertices, self.faces)
+        self.areas = (triangle_areas(self.vertices, self.faces) if face_areas is None
+                      else np.array(face_areas, dtype=np.float64))  # (writable: one type)
         self.total_area = float(self.areas.sum())
         self.lengths = np.ascontiguousarray(  # (m, 3), edge k from corner k to k + 1
             _triangle_edge_lengths(self.vertices, self.faces))
         self.total_length = float(self.lengths.sum())
         # the unique edges, each with its rest length and the number of faces that have
         # it: E_C's terms are each face's edges, the same for the faces that share one
-        table = edge_table(self.faces)
-        self.edges = np.ascontiguousarray(table.edges, dtype=np.int64)
-        self.edge_rest = np.ascontiguousarray(
-            self.lengths.reshape(-1)[table.half_edges_by_edge[table.edge_start]])
-        self.edge_faces = table.face_count.astype(np.float64)
+        if edge_data is not None:  # the caller's: the same numbers (see the docstring)
+            edges, rest, counts = edge_data
+            self.edges = np.array(edges, dtype=np.int64, order="C")
+            self.edge_rest = np.array(rest, dtype=np.float64)
+            self.edge_faces = np.asarray(counts).astype(np.float64)
+        else:
+            table = edge_table(self.faces)
+            self.edges = np.ascontiguousarray(table.edges, dtype=np.int64)
+            self.edge_rest = np.ascontiguousarray(
+                self.lengths.reshape(-1)[table.half_edges_by_edge[table.edge_start]])
+            self.edge_faces = table.face_count.astype(np.float64)
         self._spring = spring if spring is not None else SpringRelease(self.vertices,
                                                                         self.faces, pin)
         self.bounds: tuple[float, float] | None = None

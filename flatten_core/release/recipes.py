@@ -166,12 +166,15 @@ def _room(budget: Budget, cap: int, share: float) -> int:
     return room
 
 
-def open_enough(vertices: np.ndarray, faces: np.ndarray, share: float | None = None):
+def open_enough(vertices: np.ndarray, faces: np.ndarray, share: float | None = None,
+                areas: np.ndarray | None = None):
     """The test that ends the ``metric`` opening early: ``done(uv)`` is True when the faces
     ``uv (n, 2)`` squeezes below :data:`.metric.BARRIER_RATIO` of their area (or inverts)
-    hold less than ``share`` of the surface's area (default :data:`OPEN_AREA_SHARE`)."""
+    hold less than ``share`` of the surface's area (default :data:`OPEN_AREA_SHARE`);
+    ``areas (m,)``: the faces' (``triangle_areas``'), when the caller has them."""
     share = OPEN_AREA_SHARE if share is None else share
-    rest = 2.0 * triangle_areas(vertices, faces)  # (m,) twice each face's area
+    rest = 2.0 * (triangle_areas(vertices, faces) if areas is None
+                  else np.asarray(areas, dtype=np.float64))  # (m,) twice each face's area
     limit = share * float(rest.sum())
 
     def done(uv: np.ndarray) -> bool:
@@ -187,7 +190,9 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             start: str = "given", progress: Progress | None = None,
             solve_seconds: float = 0.0, max_strain: float | None = None,
             injective: bool = False, cascade: bool = True,
-            edges: np.ndarray | None = None) -> tuple[np.ndarray, ReleaseReport]:
+            edges: np.ndarray | None = None, edge_lengths: np.ndarray | None = None,
+            edge_face_counts: np.ndarray | None = None,
+            face_areas: np.ndarray | None = None) -> tuple[np.ndarray, ReleaseReport]:
     """Release the strain of a planar map ``uv`` of ``(vertices, faces)`` without flips.
 
     Parameters
@@ -236,6 +241,11 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     edges : (k, 2) int64, optional
         The faces' unique edges (``Mesh.edges``: :func:`.mesh.topology.edge_table`'s),
         when the caller has them: the springs' (found anew otherwise).
+    edge_lengths, edge_face_counts : (k,) float64, (k,) int, optional
+        Those edges' 3D lengths and faces (``Mesh.edge_lengths``, ``Mesh.edge_face_counts``),
+        with ``edges``: the polish's (found anew otherwise).
+    face_areas : (m,) float64, optional
+        The faces' areas (``Mesh.face_areas``): the opening's test's and the polish's.
 
     Returns
     -------
@@ -294,7 +304,8 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         if time_limit is None or OPENING_STEP_SOLVES * solve_seconds <= share * time_limit:
             end = (INJECTIVE_OPENING_TOLERANCE if injective
                    else METRIC_OPENING_TOLERANCE if polished else WARM_START_TOLERANCE)
-            early = (open_enough(vertices, faces) if polished and not injective
+            early = (open_enough(vertices, faces, areas=face_areas) if polished
+                     and not injective
                      and max_strain is None and OPEN_AREA_SHARE > 0 else None)
             opened, first = iterate(opening(), uv, budget, max(tolerance, end),
                                     WARM_START_ITERATIONS, share=share, admissible=held,
@@ -313,7 +324,10 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
                                      SPRING_ITERATIONS, share=SPRING_SHARE, admissible=guard)
             warm = first["iterations"] + second["iterations"]
             objective = MetricRelease(vertices, faces, spring=spring, barrier_ratio=(
-                BARRIER_RATIO if max_strain is None else LIMIT_BARRIER_RATIO))
+                BARRIER_RATIO if max_strain is None else LIMIT_BARRIER_RATIO),
+                edge_data=None if edges is None or edge_lengths is None
+                or edge_face_counts is None else (edges, edge_lengths, edge_face_counts),
+                face_areas=face_areas)
             if injective:
                 objective.scaffold = Scaffold(loops, len(vertices))
             score: dict[int, float] = {}

@@ -402,8 +402,8 @@ def test_iterate_ends_when_done_holds_and_the_metric_opening_asks_it():
     asked = []
     real = recipes.open_enough
 
-    def spy(vertices, faces, share=None):
-        test = real(vertices, faces, share)
+    def spy(vertices, faces, share=None, areas=None):
+        test = real(vertices, faces, share, areas)
         return lambda uv: asked.append(test(uv)) or asked[-1]
 
     with pytest.MonkeyPatch.context() as mp:

@@ -136,3 +136,35 @@ def test_compiled_springs_halve_a_step_past_the_bound_as_the_loop_does(monkeypat
     want_uv, want = _run(mesh, uv, Budget(100), True)
     assert len(trials) > want["iterations"] >= 3  # (some steps halved)
     assert np.array_equal(got_uv, want_uv) and got == want
+
+
+def test_split_pinned_is_split_free_with_a_dense_column():
+    """:func:`.solve.split_pinned`: :func:`.solve.split_free`'s blocks for one fixed id,
+    the fixed column dense, the same numbers and pattern."""
+    from flatten_core.solve import split_free, split_pinned
+
+    mesh, _ = STARTS["saddle"]()
+    k = SpringRelease(mesh.vertices, mesh.faces).matrix
+    for pin in (0, 7, k.shape[0] - 1):
+        ff, column = split_pinned(k, pin)
+        want_ff, want_fp = split_free(k, np.array([pin]))
+        for a, b in ((ff.indptr, want_ff.indptr), (ff.indices, want_ff.indices),
+                     (ff.data, want_ff.data), (column, want_fp.toarray().reshape(-1))):
+            assert a.dtype == b.dtype and np.array_equal(a, b)
+        assert np.count_nonzero(column) == len(k[pin].indices) - 1
+
+
+def test_metric_release_takes_the_meshs_edges_and_areas_to_the_bit():
+    """The polish's edges, rest lengths, faces per edge and areas from the mesh
+    (``edge_data``, ``face_areas``) are the ones it finds itself, bit for bit."""
+    from flatten_core.release.metric import MetricRelease
+
+    for make in STARTS.values():
+        mesh, _ = make()
+        own = MetricRelease(mesh.vertices, mesh.faces)
+        given = MetricRelease(mesh.vertices, mesh.faces, face_areas=mesh.face_areas,
+                              edge_data=(mesh.edges, mesh.edge_lengths,
+                                         mesh.edge_face_counts))
+        for name in ("edges", "edge_rest", "edge_faces", "areas"):
+            a, b = getattr(given, name), getattr(own, name)
+            assert a.dtype == b.dtype and a.flags.writeable and np.array_equal(a, b), name
