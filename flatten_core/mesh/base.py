@@ -473,10 +473,12 @@ def _prefill(mesh: Mesh, edges: np.ndarray, face_count: np.ndarray,
     instance dict first, so these pre-fill its caches). ``edge_sq`` (squared lengths of
     ``edges``) is turned into the lengths in place; None recomputes them."""
     mesh.__dict__["edges"] = edges
-    if loops is not None:
+    if loops is not None and len(loops) > 1:
         lengths = [_loop_length(mesh.vertices, loop) for loop in loops]
         order = sorted(range(len(loops)), key=lambda i: -lengths[i])  # stable: ties keep
         mesh.__dict__["loops"] = tuple(loops[i] for i in order)
+    elif loops is not None:  # (one loop or none: no order to find)
+        mesh.__dict__["loops"] = tuple(loops)
     areas.setflags(write=False)
     mesh.__dict__["face_areas"] = areas
     # 3D edge lengths and faces per edge: what the weights and metrics need of the

@@ -10,6 +10,7 @@ parameterization with free boundaries", TOG 2015). Every release steps at most
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable
 
 import numpy as np
@@ -220,7 +221,13 @@ def boundary_self_overlaps(uv: np.ndarray, loop) -> bool:
         Boundary vertices in order; or every boundary loop of a patch (its outline and its
         holes), whose segments are then tested against each other's too.
     """
-    return _Segments(loop).cross(np.asarray(uv, dtype=np.float64))
+    segments = _Segments(loop)
+    uv = np.asarray(uv, dtype=np.float64)
+    kernels = sys.modules.get("flatten_core.release.kernels")  # (loaded by any release)
+    if kernels is None:
+        return segments.cross(uv)
+    return bool(kernels.boundary_crossing(np.ascontiguousarray(uv), segments.start,
+                                          segments.end))
 
 
 def overlap_guard(loops, uv: np.ndarray, disks: bool = False,

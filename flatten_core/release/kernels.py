@@ -26,7 +26,7 @@ __all__ = ["metric_sums", "metric_sums_gradient", "trial_sums", "metric_gradient
            "ldl_solve", "polish_stage",
            "jacobians",
            "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "spring_stage",
-           "warm"]
+           "boundary_crossing", "warm"]
 
 
 #: Below this a rest length or area is not taken as normal: :func:`_far` and :func:`_clear`'s
@@ -1035,6 +1035,7 @@ def warm() -> None:
     symmetric_dirichlet_energy(uv, faces, grads, areas)
     spring_terms(uv, np.array([[0, 1]], dtype=np.int64), np.ones(1), np.ones(1))
     spring_warm(uv, faces, guarded, edges, lp, li, lx, perm, kp, ki, kx)
+    boundary_crossing(uv, np.arange(3), np.array([1, 2, 0]))
     slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
                1e16)
     from flatten_core._assembly import (
@@ -1196,3 +1197,50 @@ def spring_warm(uv, faces, guarded, edges, lp, li, lx, perm, kp, ki, kx) -> None
     spring_stage(uv, np.zeros_like(uv), 1.0, 1.0, 1, 1e-6, 1e-15, faces, guarded, edges,
                  lengths, lengths, 3.0, np.arange(1, 3), 0, np.zeros(2), lp, li, lx, perm,
                  kp.astype(np.int64), ki.astype(np.int64), kx, 1e-10, 1.25, 0.8, np.zeros(1))
+
+
+@njit(cache=True, fastmath=False)
+def boundary_crossing(uv, start, end):  # pragma: no cover
+    """Whether two of the segments ``start[k] -> end[k]`` ((s,) vertex ids) that share no
+    vertex properly cross in ``uv (n, 2)``: the pairs whose boxes meet (closed, swept
+    along the wider axis) get :func:`.flip_guard._segments_cross`'s test, the same
+    products in the same order (:meth:`.flip_guard._Segments.cross` compiled, the same
+    answer)."""
+    s = start.shape[0]
+    if s < 4:
+        return False
+    lo = np.zeros((s, 2))
+    hi = np.zeros((s, 2))
+    for k in range(s):
+        for c in range(2):
+            a, b = uv[start[k], c], uv[end[k], c]
+            lo[k, c] = min(a, b)
+            hi[k, c] = max(a, b)
+    spread = np.zeros(2)
+    for c in range(2):
+        spread[c] = lo[:, c].max() - lo[:, c].min()
+    axis = 0 if spread[0] >= spread[1] else 1
+    other = 1 - axis
+    order = np.argsort(lo[:, axis])
+    for ii in range(s):
+        i = order[ii]
+        for jj in range(ii + 1, s):
+            j = order[jj]
+            if lo[j, axis] > hi[i, axis]:
+                break
+            if not (lo[j, other] <= hi[i, other] and lo[i, other] <= hi[j, other]):
+                continue
+            if (start[i] == start[j] or start[i] == end[j] or end[i] == start[j]
+                    or end[i] == end[j]):
+                continue
+            px, py = uv[start[i], 0], uv[start[i], 1]
+            qx, qy = uv[end[i], 0], uv[end[i], 1]
+            rx, ry = uv[start[j], 0], uv[start[j], 1]
+            sx, sy = uv[end[j], 0], uv[end[j], 1]
+            d1 = (qx - px) * (ry - py) - (qy - py) * (rx - px)
+            d2 = (qx - px) * (sy - py) - (qy - py) * (sx - px)
+            d3 = (sx - rx) * (py - ry) - (sy - ry) * (px - rx)
+            d4 = (sx - rx) * (qy - ry) - (sy - ry) * (qx - rx)
+            if d1 * d2 < 0 and d3 * d4 < 0:
+                return True
+    return False

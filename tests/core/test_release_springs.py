@@ -168,3 +168,39 @@ def test_metric_release_takes_the_meshs_edges_and_areas_to_the_bit():
         for name in ("edges", "edge_rest", "edge_faces", "areas"):
             a, b = getattr(given, name), getattr(own, name)
             assert a.dtype == b.dtype and a.flags.writeable and np.array_equal(a, b), name
+
+
+def test_compiled_boundary_crossing_answers_as_the_numpy_sweep():
+    """:func:`.kernels.boundary_crossing` (what :func:`.flip_guard.boundary_self_overlaps`
+    runs once the kernels are loaded) gives :meth:`.flip_guard._Segments.cross`'s answer:
+    random loops (most of them crossing), simple stars, and loops on an integer grid
+    whose segments touch, overlap and run collinear, one loop or several."""
+    from flatten_core.release.flip_guard import _Segments
+
+    rng = np.random.default_rng(5)
+    answers = []
+    for case in range(600):
+        count = int(rng.integers(1, 4))
+        sizes = rng.integers(3, 14, size=count)
+        kind = case % 3
+        uv = []
+        for b in sizes:
+            if kind == 0:
+                pts = rng.normal(size=(b, 2))
+            elif kind == 1:
+                angle = np.sort(rng.uniform(0, 2 * np.pi, b))
+                radius = rng.uniform(0.5, 1.0, b)
+                pts = np.stack([radius * np.cos(angle), radius * np.sin(angle)], 1)
+                pts += 3.0 * len(uv)
+            else:
+                pts = rng.integers(0, 4, size=(b, 2)).astype(float)
+            uv.append(pts)
+        offsets = np.cumsum([0, *sizes[:-1]])
+        loops = [np.arange(o, o + b) for o, b in zip(offsets, sizes, strict=True)]
+        uv = np.concatenate(uv)
+        segments = _Segments(loops if count > 1 else loops[0])
+        want = segments.cross(uv)
+        got = kernels.boundary_crossing(uv, segments.start, segments.end)
+        assert got == want, case
+        answers.append(want)
+    assert 100 < sum(answers) < 500
