@@ -85,9 +85,18 @@ class LocalGlobalRelease:
         free = np.ones(n, dtype=bool)
         free[self.pin] = False
         self.free = np.flatnonzero(free)
-        k_ff, self._k_fp = split_pinned(k, self.pin)  # (the pin's column, dense)
-        self._k_ff: sp.csr_matrix | None = k_ff
+        # the free block and the pin's column (dense), split on first use: a release whose
+        # start is already exact needs neither
+        self._k_ff: sp.csr_matrix | None = None
+        self._pin_column: np.ndarray | None = None
         self._factor: Factorization | None = None
+
+    @property
+    def _k_fp(self) -> np.ndarray:
+        """(f,) the global matrix's column of the pin on the free rows."""
+        if self._pin_column is None:
+            self._k_ff, self._pin_column = split_pinned(self.matrix, self.pin)
+        return self._pin_column
 
     @property
     def factor(self) -> Factorization:
@@ -96,6 +105,8 @@ class LocalGlobalRelease:
         positions as the initial maps are; it serves every iteration's solve (and the
         metric polish's preconditioner)."""
         if self._factor is None:
+            if self._k_ff is None:
+                self._k_ff, self._pin_column = split_pinned(self.matrix, self.pin)
             self._factor = Factorization(self._k_ff, symmetric=True,
                                          points=self.vertices[self.free], many_solves=True)
             self._k_ff = None
