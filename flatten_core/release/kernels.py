@@ -3,7 +3,8 @@ sums over the unique edges and the faces, a trial step with them, its gradient, 
 line search (trials, Armijo test and the accepted one's gradient), the flip-free step
 bound and the L-BFGS recursion's loops and memory update; for the symmetric Dirichlet
 release the Jacobians, the energy and SLIM's proxy; for the springs their energy and
-local step.
+local step, and their whole stage (:func:`spring_stage`); the boundary's self-crossing
+test (:func:`boundary_crossing`).
 
 Each replaces some twenty numpy passes over (m,) temporaries with one loop over the
 faces; the formulas are those of :meth:`.metric.MetricRelease.evaluate`,
@@ -1034,7 +1035,7 @@ def warm() -> None:
     jacobians(uv, faces, grads)
     symmetric_dirichlet_energy(uv, faces, grads, areas)
     spring_terms(uv, np.array([[0, 1]], dtype=np.int64), np.ones(1), np.ones(1))
-    spring_warm(uv, faces, guarded, edges, lp, li, lx, perm, kp, ki, kx)
+    _spring_warm(uv, faces, guarded, edges, lp, li, lx, perm, kp, ki, kx)
     boundary_crossing(uv, np.arange(3), np.array([1, 2, 0]))
     slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
                1e16)
@@ -1190,7 +1191,7 @@ def spring_stage(uv, rhs, last, min_step, iterations, tolerance, floor, faces, g
 
 
 
-def spring_warm(uv, faces, guarded, edges, lp, li, lx, perm, kp, ki, kx) -> None:
+def _spring_warm(uv, faces, guarded, edges, lp, li, lx, perm, kp, ki, kx) -> None:
     """Compile :func:`spring_stage` for :meth:`.local_global.SpringRelease.stage`'s
     argument types on :func:`warm`'s one-face map and path factor."""
     lengths = np.ones(len(edges))

@@ -77,7 +77,8 @@ class LocalGlobalRelease:
         n = len(self.vertices)
         self.pin = int(pin)
         self._corners = tuple(np.ascontiguousarray(self.faces[:, k]) for k in range(3))
-        self._faces = np.ascontiguousarray(self.faces)  # (the kernels' layout)
+        # (the kernels' layout, writable: one numba type whatever the caller's flags)
+        self._faces = np.array(self.faces, dtype=np.int64, order="C")
         k = self._setup()
         self.matrix = k
         # (map, its edges, ARAP's (rotations, energy) or None): the last map seen
