@@ -330,4 +330,9 @@ def extended_edges(faces: np.ndarray, n: int, edges: np.ndarray) -> np.ndarray:
     strip = f[np.maximum(np.maximum(f[:, 0], f[:, 1]), f[:, 2]) >= n]
     sides = np.stack([strip, np.roll(strip, -1, axis=1)], axis=2).reshape(-1, 2)
     sides = np.sort(sides[(sides >= n).any(axis=1)], axis=1)
-    return np.concatenate([np.asarray(edges, dtype=np.int64), np.unique(sides, axis=0)])
+    # the unique rows in np.unique(sides, axis=0)'s order, by one key per row (the rows
+    # are ascending pairs below ``size``, so the keys sort as the rows do)
+    size = int(sides.max(initial=0)) + 1
+    keys = np.unique(sides[:, 0] * size + sides[:, 1])
+    new = np.stack([keys // size, keys % size], axis=1)
+    return np.concatenate([np.asarray(edges, dtype=np.int64), new])

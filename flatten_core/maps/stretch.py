@@ -58,42 +58,53 @@ class _Blocks:
     each re-solve's values written into the first one's layout: the same matrices as
     ``split_free(laplacian(W), fixed)`` to the bit (the row sums by ``np.add.reduceat``, as
     scipy takes them), without their scipy temporaries, and the free block on one pattern
-    (its refactorisation finds its entries at once). A pattern with a stored diagonal,
-    an empty row or a weight that is not positive (whose zeros scipy would drop) takes
-    scipy's route."""
+    (its refactorisation finds its entries at once). ``D - W``'s pattern is ``W``'s with
+    each row's diagonal put in its place (no scipy sum or difference), and every call
+    writes its values into the same two matrices (no scipy construction per re-solve: a
+    caller keeps no earlier pair). A pattern with a stored diagonal, an empty row or a
+    weight that is not positive (whose zeros scipy would drop) takes scipy's route."""
 
     def __init__(self, w0: sp.csr_matrix, fixed: np.ndarray) -> None:
         self.w0, self.fixed = w0, fixed
         size = w0.shape[0]
-        rows = np.repeat(np.arange(size), np.diff(w0.indptr))
-        self.fast = bool(w0.has_canonical_format and np.all(np.diff(w0.indptr) > 0)
+        counts = np.diff(w0.indptr)
+        rows = np.repeat(np.arange(size), counts)
+        self.fast = bool(w0.has_canonical_format and np.all(counts > 0)
                          and not np.any(w0.indices == rows) and np.all(w0.data > 0))
         if not self.fast:
             return
-        lap = laplacian(w0)
-        on_diag = lap.indices == np.repeat(np.arange(size), np.diff(lap.indptr))
-        self.diag, self.off = np.flatnonzero(on_diag), np.flatnonzero(~on_diag)
+        # D - W's pattern (its entries all nonzero: positive weights, positive sums): each
+        # row's diagonal after its entries of lower columns
+        indptr = np.zeros(size + 1, dtype=w0.indptr.dtype)
+        np.cumsum(counts + 1, out=indptr[1:])
+        diag = indptr[:-1] + np.bincount(rows[w0.indices < rows], minlength=size)
+        self.nnz = int(indptr[-1])
+        on_diag = np.zeros(self.nnz, dtype=bool)
+        on_diag[diag] = True
+        self.diag, self.off = diag, np.flatnonzero(~on_diag)
+        indices = np.zeros(self.nnz, dtype=w0.indices.dtype)
+        indices[diag] = np.arange(size)
+        indices[self.off] = w0.indices
         self.starts = w0.indptr[:-1]
-        self.nnz = lap.nnz
         # each block entry's place in D - W's values: the blocks of a matrix of places
-        places = sp.csr_matrix((np.arange(lap.nnz, dtype=np.float64), lap.indices,
-                                lap.indptr), shape=lap.shape)
+        places = sp.csr_matrix((np.arange(self.nnz, dtype=np.float64), indices, indptr),
+                               shape=w0.shape)
         self.ii, self.ib = split_free(places, fixed)
         self.take_ii = self.ii.data.astype(np.int64)
         self.take_ib = self.ib.data.astype(np.int64)
 
     def __call__(self, data: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
-        """``(L_II, L_IB)`` for the weights ``data`` (w0's entries, in its order)."""
+        """``(L_II, L_IB)`` for the weights ``data`` (w0's entries, in its order); on the
+        fast route the same two matrices every call, their values overwritten."""
         if not self.fast:
             w = sp.csr_matrix((data, self.w0.indices, self.w0.indptr), shape=self.w0.shape)
             return split_free(laplacian(w), self.fixed)
         values = np.zeros(self.nnz)
         values[self.diag] = np.add.reduceat(data, self.starts)
         values[self.off] = -data
-        return (sp.csr_matrix((values[self.take_ii], self.ii.indices, self.ii.indptr),
-                              shape=self.ii.shape),
-                sp.csr_matrix((values[self.take_ib], self.ib.indices, self.ib.indptr),
-                              shape=self.ib.shape))
+        np.take(values, self.take_ii, out=self.ii.data)
+        np.take(values, self.take_ib, out=self.ib.data)
+        return self.ii, self.ib
 
 
 def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spmatrix,

@@ -32,8 +32,28 @@ WEIGHTS = ("inverse_distance", "uniform", "mean_value")
 
 
 def _symmetric(n: int, edges: np.ndarray, w: np.ndarray) -> sp.csr_matrix:
-    """``W`` with ``W_ij = W_ji = w_e`` for each undirected edge ``e = (i, j)``, ``i != j``."""
+    """``W`` with ``W_ij = W_ji = w_e`` for each undirected edge ``e = (i, j)``, ``i != j``.
+
+    Distinct edges of nonzero weight (the meshes' unique edges) are assembled in one
+    compiled pass (:func:`flatten_core._assembly.symmetric_csr_arrays`, its diagonal
+    left out): the very matrix scipy's ``U + U.T`` makes, without its temporaries.
+    Repeated edges, loops and zero weights (which scipy sums or drops) take scipy's route.
+    """
+    from flatten_core._assembly import symmetric_csr_arrays
+
     i, j = np.ascontiguousarray(edges.T)
+    w = np.ascontiguousarray(w, dtype=np.float64)
+    k = len(w)
+    if 0 < k and n + 2 * k < np.iinfo(np.int32).max and not np.any(i == j) \
+            and np.all(w != 0) and i.min() >= 0 and max(i.max(), j.max()) < n:
+        # (int32 ids: the kernel's one compiled signature, as the patch system has it)
+        data, indices, indptr = symmetric_csr_arrays(i.astype(np.int32),
+                                                     j.astype(np.int32), w, np.zeros(n))
+        if len(data) == n + 2 * k:  # (no pair repeated: none summed)
+            rows = np.repeat(np.arange(n, dtype=np.int32), np.diff(indptr))
+            off = indices != rows
+            return sp.csr_matrix((data[off], indices[off],
+                                  indptr - np.arange(n + 1, dtype=np.int32)), shape=(n, n))
     lo, hi = np.minimum(i, j), np.maximum(i, j)
     upper = sp.csr_matrix((w, (lo, hi)), shape=(n, n))
     return (upper + upper.T).tocsr()
