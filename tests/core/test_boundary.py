@@ -184,3 +184,20 @@ def test_the_shared_patch_system_solves_the_virtual_map_of_the_whole_laplacian(n
         _, whole = virtual_map(mesh, n_v, radius, frame, "inverse_distance", loops=loops)
         np.testing.assert_allclose(shared, whole, rtol=0, atol=1e-12 * radius)
         assert shared.shape == (len(aug.vertices), 2)
+
+
+def test_extended_edges_are_the_unique_sorted_sides_of_the_virtual_faces():
+    """``extended_edges`` appends the sides touching a virtual vertex, each once, ascending
+    and in lexicographic order (``np.unique(axis=0)``'s), to the patch's own edges."""
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        n, n_v = int(rng.integers(1, 30)), int(rng.integers(0, 20))
+        faces = rng.integers(0, n + n_v, (int(rng.integers(0, 40)), 3))
+        edges = rng.integers(0, n, (int(rng.integers(0, 5)), 2))
+        strip = faces[faces.max(axis=1) >= n]
+        sides = np.stack([strip, np.roll(strip, -1, axis=1)], axis=2).reshape(-1, 2)
+        sides = np.sort(sides[(sides >= n).any(axis=1)], axis=1)
+        want = np.concatenate([edges, np.unique(sides, axis=0)]).astype(np.int64)
+        got = boundary.extended_edges(faces, n, edges)
+        assert got.dtype == np.int64
+        np.testing.assert_array_equal(got, want)

@@ -73,3 +73,32 @@ def test_cotangent_pairs_are_half_the_cotangents_of_the_angles():
     np.testing.assert_array_equal(j, np.roll(f, 1, axis=1).reshape(-1))
     np.testing.assert_allclose(w, (0.5 * cos / sin).reshape(-1), rtol=1e-14, atol=0)
     assert i.dtype == f.dtype
+
+
+def test_the_weight_matrix_is_scipys_sum_of_its_triangles_to_the_bit():
+    """``_symmetric``'s compiled route gives scipy's ``U + U.T`` (dtypes, pattern, values,
+    canonical format) on distinct edges; repeated edges, loops and zero weights (which
+    scipy sums or drops) come out as scipy has them too."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(5)
+    for t in range(300):
+        n = int(rng.integers(2, 40))
+        e = rng.integers(0, n, (int(rng.integers(1, 3 * n)), 2))
+        if t % 3:
+            e = e[e[:, 0] != e[:, 1]]
+        if t % 2:  # distinct pairs
+            key = np.minimum(e[:, 0], e[:, 1]) * n + np.maximum(e[:, 0], e[:, 1])
+            e = e[np.sort(np.unique(key, return_index=True)[1])]
+        w = rng.uniform(0.1, 3.0, len(e))
+        if t % 7 == 0 and len(w):
+            w[0] = 0.0
+        got = weights._symmetric(n, e, w)
+        lo, hi = np.minimum(e[:, 0], e[:, 1]), np.maximum(e[:, 0], e[:, 1])
+        upper = sp.csr_matrix((w, (lo, hi)), shape=(n, n))
+        want = (upper + upper.T).tocsr()
+        for a, b in ((got.indptr, want.indptr), (got.indices, want.indices)):
+            assert a.dtype == b.dtype
+            np.testing.assert_array_equal(a, b)
+        assert got.data.tobytes() == want.data.tobytes()
+        assert got.has_canonical_format == want.has_canonical_format
