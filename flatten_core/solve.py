@@ -394,6 +394,16 @@ def _same_buffer(a: np.ndarray, b: np.ndarray) -> bool:
     return a.ctypes.data == b.ctypes.data and a.shape == b.shape and a.dtype == b.dtype
 
 
+def _on_buffers(matrix: sp.spmatrix, held: sp.csc_matrix) -> bool:
+    """Whether ``matrix`` is a real CSR matrix on ``held``'s very arrays (the CSC
+    transpose :func:`_csc` made of it, or of one on those arrays): then ``held`` is
+    ``matrix`` as :func:`_csc` would give it, its values the current ones."""
+    return (sp.issparse(matrix) and matrix.format == "csr" and matrix.shape == held.shape
+            and _same_buffer(matrix.data, held.data)
+            and _same_buffer(matrix.indices, held.indices)
+            and _same_buffer(matrix.indptr, held.indptr))
+
+
 class _CvxoptCholesky:
     """CHOLMOD through cvxopt, ordered by :func:`nested_dissection` of the unknowns'
     positions when they are given, by CHOLMOD's AMD otherwise.
@@ -726,7 +736,10 @@ class Factorization:
         """
         if self.backend == "cvxopt" and self._factor is not None:
             self.residual = float("nan")
-            m = _csc(matrix, True)
+            held = self._matrix
+            # a CSR matrix on the very buffers of the one held (its values rewritten in
+            # place, as the stretch re-solves and the patch's candidates do) is that one
+            m = held if held is not None and _on_buffers(matrix, held) else _csc(matrix, True)
             if self._matrix is not None:
                 self._matrix = m
             try:
@@ -772,10 +785,11 @@ class Factorization:
             return x
         scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
         r = self._residual(b, x)
-        if np.linalg.norm(r) / scale > TOL.residual:
+        rel = float(np.linalg.norm(r) / scale)
+        if rel > TOL.residual:
             x = x + self._solve(r)
             r = self._residual(b, x)
-        rel = float(np.linalg.norm(r) / scale)
+            rel = float(np.linalg.norm(r) / scale)
         if not np.isfinite(rel) or rel > TOL.residual:
             raise errors.SolverFailed(
                 f"The linear solve did not converge (relative residual {rel:.2e}).",

@@ -103,6 +103,7 @@ class PatchSystem:
         #: :func:`.maps.stretch.stretch_minimising`); None above, or before.
         self.kept: Factorization | None = None
         self._rims: dict[int, _Rim] = {}  # the annulus's rim of each n_v tried
+        self._candidate: sp.csr_matrix | None = None  # the candidates' matrix (virtual_map)
 
     def virtual_map(self, augmented: boundary.AugmentedMesh) -> np.ndarray:
         """The paper's map on ``augmented`` (this patch's :func:`boundary.virtual_boundary`):
@@ -118,12 +119,19 @@ class PatchSystem:
         rim_b, rim_v = rim.rim_b, rim.rim_v
         w = _edge_weights(self.kind, edge_lengths(augmented.vertices, rim.edges))
         size = len(self.points)
-        data = self.lap.data.copy()
+        # every candidate's values in one matrix on the patch's pattern, written in place
+        # (the factor refactorises it without a new CSC view or a search for its entries)
+        lap = self._candidate
+        if lap is None:
+            lap = self._candidate = sp.csr_matrix(
+                (self.lap.data.copy(), self.lap.indices, self.lap.indptr),
+                shape=self.lap.shape)
+        else:
+            lap.data[:] = self.lap.data
         # the rim rows' sums again, their rim weights after the patch's (their columns
         # come after its), by the same reduction (see __init__)
         rim.seq[rim.at_rim] = w
-        data[self._diagonal[rim.rows]] = np.add.reduceat(rim.seq, rim.seg)
-        lap = sp.csr_matrix((data, self.lap.indices, self.lap.indptr), shape=self.lap.shape)
+        lap.data[self._diagonal[rim.rows]] = np.add.reduceat(rim.seq, rim.seg)
         rhs = np.stack([np.bincount(rim_b, weights=w * augmented.virtual_uv[rim_v, c],
                                     minlength=size) for c in range(2)], axis=1)
         if self._factor is None:
@@ -140,6 +148,7 @@ class PatchSystem:
         if self._factor is not None and len(self.points) < SMALL_SYSTEM:
             self.kept = self._factor
         self._factor = None
+        self._candidate = None  # (the kept factor's matrix: a later candidate gets its own)
 
     def circle_map(self, outline: np.ndarray, fixed_uv: np.ndarray) -> np.ndarray:
         """(n + h, 2) the map with ``outline`` held at ``fixed_uv``."""

@@ -95,6 +95,33 @@ def test_factorization_refactorise_solves_the_new_values(backend):
     assert _rel_residual(a, x, rhs) > 1e-3  # it is the new matrix's solution
 
 
+@pytest.mark.skipif("cvxopt" not in SYMMETRIC, reason="cvxopt not installed")
+def test_refactorised_in_place_on_its_own_buffers_solves_as_a_fresh_factor():
+    """A CSR matrix whose values are rewritten in its own arrays and refactorised (the
+    stretch re-solves' and the patch candidates' route) is solved as a fresh factor of
+    those values solves it, to the bit, residual included; another matrix of the same
+    pattern after it is taken as itself."""
+    a, rhs = _spd()
+    a = sp.csr_matrix(a)
+    a.sort_indices()
+    fac = Factorization(a, symmetric=True, backend="cvxopt")
+    assert fac.matrix is not None and np.shares_memory(fac.matrix.data, a.data)
+    rng = np.random.default_rng(4)
+    original = a.data.copy()
+    for _ in range(3):
+        d = rng.uniform(1.0, 3.0, a.shape[0])
+        rows = np.repeat(np.arange(a.shape[0]), np.diff(a.indptr))
+        a.data[:] = original * d[rows] * d[a.indices]  # D A D in place: still SPD
+        fac.refactorise(a)
+        x = fac.solve(rhs)
+        fresh = Factorization(sp.csr_matrix(a.copy()), symmetric=True, backend="cvxopt")
+        assert x.tobytes() == fresh.solve(rhs).tobytes()
+        assert fac.residual == fresh.residual and _rel_residual(a, x, rhs) <= 1e-10
+    other = sp.csr_matrix((original.copy(), a.indices.copy(), a.indptr.copy()), shape=a.shape)
+    fac.refactorise(other)
+    assert fac.solve(rhs).tobytes() == Factorization(other, True, "cvxopt").solve(rhs).tobytes()
+
+
 @pytest.mark.parametrize("backend", SYMMETRIC)
 def test_factorization_reused_for_new_rhs(backend):
     a, rhs = _spd()
