@@ -35,11 +35,13 @@ __all__ = [
 
 
 def area_error(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
-               areas: np.ndarray | None = None) -> float:
+               areas: np.ndarray | None = None,
+               planar_areas: np.ndarray | None = None) -> float:
     """E_S = sum_t |A_t - A'_t| / sum_t A_t over the triangles (Eq. 10, A by Eq. 11);
-    ``areas`` (m,): the surface's A_t when the caller has them."""
+    ``areas`` (m,): the surface's A_t when the caller has them; ``planar_areas`` (m,):
+    the pattern's A'_t (:func:`triangle_areas` of ``uv``) when the caller has them."""
     a3 = triangle_areas(vertices, faces) if areas is None else areas
-    a2 = triangle_areas(uv, faces)
+    a2 = triangle_areas(uv, faces) if planar_areas is None else planar_areas
     return float(np.abs(a3 - a2).sum() / a3.sum())
 
 

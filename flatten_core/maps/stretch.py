@@ -35,18 +35,21 @@ ITERATIONS = 8
 
 
 def vertex_stretch(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
-                   areas: np.ndarray | None = None) -> np.ndarray:
+                   areas: np.ndarray | None = None,
+                   signed: np.ndarray | None = None) -> np.ndarray:
     """(n,) L2 stretch at each vertex: the root mean square, weighted by the faces' 3D
     areas, of Sander's L2 stretch ``sqrt((|S_s|^2 + |S_t|^2) / 2)`` of the map from the
     plane ``uv : (n, 2)`` onto the surface over the faces around it (1 where isometric).
-    ``areas``: the faces' 3D areas (:func:`triangle_areas`) when the caller has them.
+    ``areas``: the faces' 3D areas (:func:`triangle_areas`) when the caller has them;
+    ``signed``: the map's signed areas (:func:`signed_areas` of ``uv``) likewise.
     One compiled pass (:func:`flatten_core._assembly.vertex_stretch_arrays`).
     """
     from flatten_core._assembly import vertex_stretch_arrays
 
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
-    twice = 2.0 * np.maximum(signed_areas(uv, faces), np.finfo(float).tiny)
+    signed = signed_areas(uv, faces) if signed is None else signed
+    twice = 2.0 * np.maximum(signed, np.finfo(float).tiny)
     areas = triangle_areas(vertices, faces) if areas is None else areas
     return vertex_stretch_arrays(vertices, faces, np.ascontiguousarray(uv, dtype=np.float64),
                                  twice, np.ascontiguousarray(areas, dtype=np.float64))
@@ -162,14 +165,18 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     a3 = triangle_areas(vertices, faces)
     l3 = triangle_edge_lengths(vertices, faces)
 
-    def score(x: np.ndarray) -> float:
-        if np.any(signed_areas(x[:n], faces) <= 0):
-            return np.inf
-        return (area_error(vertices, faces, x[:n], a3)
-                + shape_error(vertices, faces, x[:n], l3))
+    def score(x: np.ndarray) -> tuple[float, np.ndarray]:
+        """E_S + E_C of ``x`` (inf where it flips a face) and its signed areas (the
+        next re-solve's stretch reads them too)."""
+        signed = signed_areas(x[:n], faces)
+        if np.any(signed <= 0):
+            return np.inf, signed
+        return (area_error(vertices, faces, x[:n], a3, planar_areas=np.abs(signed))
+                + shape_error(vertices, faces, x[:n], l3)), signed
 
     blocks = _Blocks(w0, fixed)
-    best, best_score = uv, score(uv)
+    best_score, signed = score(uv)
+    best = uv
     scale = np.ones(w0.shape[0])
     factor = None
     solves = 0
@@ -177,7 +184,7 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     for _ in range(iterations):
         if time_limit is not None and time.perf_counter() - t0 >= time_limit:
             break
-        scale[:n] /= vertex_stretch(vertices, faces, current[:n], a3)
+        scale[:n] /= vertex_stretch(vertices, faces, current[:n], a3, signed)
         scale /= scale[:n].max()  # only ratios matter; keeps the weights' magnitude
         l_ii, l_ib = blocks(w0.data * scale[rows] * scale[w0.indices])
         rhs = -(l_ib @ fixed_uv)
@@ -196,8 +203,8 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
         except errors.SolverFailed:
             break
         solves += 1
-        s = score(x)
+        s, signed_x = score(x)
         if not s < best_score:
             break
-        best, best_score, current = x, s, x
+        best, best_score, current, signed = x, s, x, signed_x
     return best, solves
