@@ -399,6 +399,7 @@ def _on_buffers(matrix: sp.spmatrix, held: sp.csc_matrix) -> bool:
     transpose :func:`_csc` made of it, or of one on those arrays): then ``held`` is
     ``matrix`` as :func:`_csc` would give it, its values the current ones."""
     return (sp.issparse(matrix) and matrix.format == "csr" and matrix.shape == held.shape
+            and not np.iscomplexobj(matrix.data)  # (a complex one's CSC is its conjugate)
             and _same_buffer(matrix.data, held.data)
             and _same_buffer(matrix.indices, held.indices)
             and _same_buffer(matrix.indptr, held.indptr))
