@@ -121,8 +121,13 @@ def signed_areas(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
         In the squared unit of ``uv``; <= 0 for a face flipped or collapsed.
     """
     p = np.asarray(uv, dtype=np.float64)
-    a, b, c = p[faces[:, 0]], p[faces[:, 1]], p[faces[:, 2]]
-    return 0.5 * cross2(b - a, c - a)
+    # coordinate by coordinate on contiguous columns (gathers of rows through a strided
+    # index column cost several times more); the products and differences of
+    # ``cross2(b - a, c - a)``, in its order
+    x, y = np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+    f0, f1, f2 = np.ascontiguousarray(np.asarray(faces).T)
+    ax, ay = x[f0], y[f0]
+    return 0.5 * ((x[f1] - ax) * (y[f2] - ay) - (y[f1] - ay) * (x[f2] - ax))
 
 
 def triangle_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -131,3 +131,27 @@ def test_metrics_are_frozen():
     v, f, uv = _random_map()
     with pytest.raises(dataclasses.FrozenInstanceError):
         measure(v, f, uv).area_error = 0.0
+
+
+def test_signed_areas_are_the_cross_products_of_the_face_edges_to_the_bit():
+    """``signed_areas`` (by coordinate columns) is half the cross product
+    ``(b - a) x (c - a)`` of each face's rows, the same sums to the bit (signed zeros
+    included), whatever the index dtype and memory layout; positive anticlockwise."""
+    from flatten_core.mesh.geometry import signed_areas
+
+    rng = np.random.default_rng(6)
+    for t in range(200):
+        n, m = int(rng.integers(3, 60)), int(rng.integers(0, 80))
+        uv = rng.standard_normal((n, 2)) * 10.0 ** rng.uniform(-6, 6)
+        uv[rng.integers(0, n, 3)] = 0.0
+        uv[rng.integers(0, n, 2)] *= -0.0
+        faces = rng.integers(0, n, (m, 3))
+        faces = faces.astype(np.int32) if t % 3 == 0 else faces
+        faces = np.asfortranarray(faces) if t % 4 == 0 else faces
+        a, b, c = uv[faces[:, 0]], uv[faces[:, 1]], uv[faces[:, 2]]
+        u, v = b - a, c - a
+        want = 0.5 * (u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0])
+        got = signed_areas(np.asfortranarray(uv) if t % 5 == 0 else uv, faces)
+        assert got.dtype == np.float64 and got.tobytes() == want.tobytes()
+    square = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 3.0]])
+    assert signed_areas(square, np.array([[0, 1, 2], [0, 2, 1]])).tolist() == [3.0, -3.0]
