@@ -711,7 +711,10 @@ class Factorization:
         pattern only), so refactorising it gives the bits a new factor would."""
         if self.backend != "cvxopt" or self._factor is None or self._matrix is None:
             return False
-        mine, other = self._matrix, _csc(matrix, True)
+        mine = self._matrix
+        # (a real CSR matrix with sorted indices is its CSC transpose: its arrays as they are)
+        other = (matrix if sp.issparse(matrix) and matrix.format == "csr"
+                 and matrix.has_sorted_indices else _csc(matrix, True))
         return (mine.shape == other.shape and not np.iscomplexobj(other.data)
                 and not self.is_complex and np.array_equal(mine.indptr, other.indptr)
                 and np.array_equal(mine.indices, other.indices))

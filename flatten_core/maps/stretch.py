@@ -153,7 +153,7 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     """
     t0 = time.perf_counter()
     n = len(vertices)
-    w0 = sp.csr_matrix(weights)
+    w0 = weights if sp.issparse(weights) and weights.format == "csr" else sp.csr_matrix(weights)
     rows = np.repeat(np.arange(w0.shape[0]), np.diff(w0.indptr))
     is_free = np.ones(w0.shape[0], dtype=bool)
     is_free[fixed] = False
