@@ -500,6 +500,8 @@ class _CvxoptCholesky:
         if len(keep) == len(self.lower) and np.array_equal(
                 np.bincount(cols, minlength=self._shape[1]), self._per_column):
             self.lower.V = self._cvxopt.matrix(matrix.data[keep])
+            if same is not None:  # the next matrix on these arrays skips the search
+                self._same = (matrix.indptr, matrix.indices, keep)
         else:
             del keep, cols
             self.lower = self._lower(matrix)

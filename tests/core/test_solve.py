@@ -100,7 +100,7 @@ def test_refactorised_in_place_on_its_own_buffers_solves_as_a_fresh_factor():
     """A CSR matrix whose values are rewritten in its own arrays and refactorised (the
     stretch re-solves' and the patch candidates' route) is solved as a fresh factor of
     those values solves it, to the bit, residual included; another matrix of the same
-    pattern after it is taken as itself."""
+    pattern after it is taken as itself, also when refactorised again on its arrays."""
     a, rhs = _spd()
     a = sp.csr_matrix(a)
     a.sort_indices()
@@ -118,8 +118,11 @@ def test_refactorised_in_place_on_its_own_buffers_solves_as_a_fresh_factor():
         assert x.tobytes() == fresh.solve(rhs).tobytes()
         assert fac.residual == fresh.residual and _rel_residual(a, x, rhs) <= 1e-10
     other = sp.csr_matrix((original.copy(), a.indices.copy(), a.indptr.copy()), shape=a.shape)
-    fac.refactorise(other)
-    assert fac.solve(rhs).tobytes() == Factorization(other, True, "cvxopt").solve(rhs).tobytes()
+    for step in range(2):  # the second on the arrays the first found its entries in
+        other.data *= 1.0 + step
+        fac.refactorise(other)
+        fresh = Factorization(sp.csr_matrix(other.copy()), True, "cvxopt")
+        assert fac.solve(rhs).tobytes() == fresh.solve(rhs).tobytes()
 
 
 @pytest.mark.parametrize("backend", SYMMETRIC)
