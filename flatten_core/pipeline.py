@@ -659,8 +659,11 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
     if best:
         circle = None if options.method == "fixed_circle" else circle_map(
             mesh, options.weights, loops, system=system)[0]
+        circled = None if system is None else system.circle_kept
         system = None  # before the LSCM candidate allocates (peak memory)
         uv, start = best_start(mesh, options, uv, loops, circle, injective, measured)
+    else:
+        circled = None if system is None else system.circle_kept
     system = None
     if progress is not None:
         progress("map", map_share)
@@ -680,8 +683,9 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
             uv, solves = stretch_opened(mesh, options, start, uv, augmented, augmented_uv,
                                         loops,
                                         None if limit is None else STRETCH_SHARE * limit,
-                                        analysed if start == "virtual_boundary" else None)
-        analysed = None
+                                        {"virtual_boundary": analysed,
+                                         "fixed_circle": circled}.get(start))
+        analysed = circled = None
         if limit is not None:
             limit = max(limit - (time.perf_counter() - t_open), 1e-6)
         map_solves = max(1, len(auto_tried or {}))  # the map's own solves, alike in cost

@@ -102,6 +102,10 @@ class PatchSystem:
         #: on the same pattern (the stretch re-solves of the virtual boundary's map,
         #: :func:`.maps.stretch.stretch_minimising`); None above, or before.
         self.kept: Factorization | None = None
+        #: The fixed circle's factor (:meth:`circle_map`), kept likewise below
+        #: :data:`.solve.SMALL_SYSTEM` unknowns: the stretch re-solves of the circle's map
+        #: refactorise it on their own pattern, the circle's; None above, or before.
+        self.circle_kept: Factorization | None = None
         self._rims: dict[int, _Rim] = {}  # the annulus's rim of each n_v tried
         self._candidate: sp.csr_matrix | None = None  # the candidates' matrix (virtual_map)
 
@@ -151,6 +155,10 @@ class PatchSystem:
         self._candidate = None  # (the kept factor's matrix: a later candidate gets its own)
 
     def circle_map(self, outline: np.ndarray, fixed_uv: np.ndarray) -> np.ndarray:
-        """(n + h, 2) the map with ``outline`` held at ``fixed_uv``."""
-        return dirichlet_system(self.lap, outline, fixed_uv).solve(
-            True, points=self.points)[0]
+        """(n + h, 2) the map with ``outline`` held at ``fixed_uv`` (its factor kept as
+        :attr:`circle_kept` on a small patch)."""
+        uv, factor = dirichlet_system(self.lap, outline, fixed_uv).solve(
+            True, points=self.points)
+        if factor is not None and len(self.points) < SMALL_SYSTEM:
+            self.circle_kept = factor
+        return uv

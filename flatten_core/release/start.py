@@ -39,9 +39,11 @@ def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarr
     the barycentric maps (the virtual boundary's, on its augmented mesh with any holes'
     fans, or the fixed circle's of a patch without holes); other starts come back as they
     are; at most :data:`METRIC_STRETCH_ITERATIONS` re-solves before ``relax="metric"``.
-    ``loops``: the outline, then the holes; ``analysed``: the virtual boundary's factor
-    (:attr:`.maps.patch_system.PatchSystem.kept`), whose analysis the re-solves of its
-    map reuse. Returns (uv (n, 2), re-solves)."""
+    ``loops``: the outline, then the holes; ``analysed``: the start's own factor, the
+    virtual boundary's (:attr:`.maps.patch_system.PatchSystem.kept`) or the fixed
+    circle's (:attr:`~.maps.patch_system.PatchSystem.circle_kept`), whose analysis the
+    re-solves of its map reuse where their pattern is its own. Returns (uv (n, 2),
+    re-solves)."""
     v, f = mesh.vertices, mesh.faces
     kind = options.weights
     if start == "virtual_boundary" and augmented is not None:
@@ -57,7 +59,6 @@ def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarr
         w = weights.edge_weight_matrix(v, f, kind, edges=mesh.edges, lengths=mesh.edge_lengths)
         r = float(np.sqrt(mesh.area / np.pi))
         system = (loops[0], boundary.circle_boundary(v, loops[0], r), uv, v)
-        analysed = None  # (a circle's system has another pattern)
     else:
         return uv, 0
     fixed, fixed_uv, uv0, points = system

@@ -120,3 +120,28 @@ def test_the_virtual_boundary_factor_serves_the_re_solves_to_the_bit():
                                                        "inverse_distance"))
     assert system.kept.same_pattern(lap)  # every vertex of the patch is free
     assert not system.kept.same_pattern(split_free(lap, loops[0])[0])  # the circle's
+
+
+def test_the_fixed_circle_factor_serves_its_re_solves_to_the_bit():
+    """The re-solves of the fixed circle's map on the circle's own factor (kept by the
+    patch system) give the bits of the ones with a factor of their own."""
+    from flatten_core.maps.initial import circle_map, patch_loops
+    from flatten_core.maps.patch_system import PatchSystem
+
+    mesh = Mesh.from_arrays(*shapes.sphere_cap(n=12, half_angle=1.2))
+    loops = patch_loops(mesh)
+    system = PatchSystem(mesh, "inverse_distance", loops)
+    uv, r = circle_map(mesh, "inverse_distance", loops, system=system)
+    assert system.circle_kept is not None
+    w = weights.edge_weight_matrix(mesh.vertices, mesh.faces, "inverse_distance",
+                                   edges=mesh.edges, lengths=mesh.edge_lengths)
+    args = (mesh.vertices, mesh.faces, w, loops[0],
+            boundary.circle_boundary(mesh.vertices, loops[0], r), uv)
+    alone, solves = stretch.stretch_minimising(*args, points=mesh.vertices, iterations=3)
+    circle_values = system.circle_kept.matrix.data.copy()
+    shared, again = stretch.stretch_minimising(*args, points=mesh.vertices, iterations=3,
+                                               analysed=system.circle_kept)
+    assert solves >= 1 and again == solves
+    assert alone.tobytes() == shared.tobytes()
+    # (taken: refactorised with a re-solve's weights, not left for a factor of their own)
+    assert not np.array_equal(system.circle_kept.matrix.data, circle_values)
