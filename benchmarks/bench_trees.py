@@ -90,14 +90,12 @@ def main() -> None:
     ap.add_argument("--old", type=Path, required=True, help="the first tree (e.g. main)")
     ap.add_argument("--new", type=Path, required=True, help="the second tree")
     ap.add_argument("--calls", type=int, default=21, help="timed calls of each side")
-    ap.add_argument("--only", nargs="*", help="mesh names (stems of the default ones, or any "
-                    "name bench_accuracy loads; 'sheet' for the sheet)")
+    ap.add_argument("--only", nargs="*", help="mesh names (stems; 'sheet' for the sheet; "
+                    "any other name bench_accuracy.load takes, such as surf1 or "
+                    "cylinder_strip)")
     args = ap.parse_args()
-    given = set(args.only or ())
-    names = [n for n in MESHES if not args.only or {n, Path(n).stem} & given]
-    # other names bench_accuracy knows (surf1, cylinder_strip, ...), as given
-    known = set(MESHES) | {Path(m).stem for m in MESHES}
-    names += [n for n in args.only or () if n not in known]
+    names = [n for n in MESHES if not args.only or Path(n).stem in args.only]
+    names += [n for n in args.only or () if n not in {Path(m).stem for m in MESHES}]
     old, new = _worker(args.old.resolve()), _worker(args.new.resolve())
     print("| mesh | faces | old ms | new ms | new / old | iterations | same uv |")
     print("|---|---:|---:|---:|---:|---:|---|")
