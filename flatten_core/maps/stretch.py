@@ -35,18 +35,21 @@ ITERATIONS = 8
 
 
 def vertex_stretch(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
-                   areas: np.ndarray | None = None) -> np.ndarray:
+                   areas: np.ndarray | None = None,
+                   signed: np.ndarray | None = None) -> np.ndarray:
     """(n,) L2 stretch at each vertex: the root mean square, weighted by the faces' 3D
     areas, of Sander's L2 stretch ``sqrt((|S_s|^2 + |S_t|^2) / 2)`` of the map from the
     plane ``uv : (n, 2)`` onto the surface over the faces around it (1 where isometric).
-    ``areas``: the faces' 3D areas (:func:`triangle_areas`) when the caller has them.
+    ``areas``: the faces' 3D areas (:func:`triangle_areas`) when the caller has them;
+    ``signed``: the map's signed areas (:func:`signed_areas` of ``uv``) likewise.
     One compiled pass (:func:`flatten_core._assembly.vertex_stretch_arrays`).
     """
     from flatten_core._assembly import vertex_stretch_arrays
 
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
-    twice = 2.0 * np.maximum(signed_areas(uv, faces), np.finfo(float).tiny)
+    signed = signed_areas(uv, faces) if signed is None else signed
+    twice = 2.0 * np.maximum(signed, np.finfo(float).tiny)
     areas = triangle_areas(vertices, faces) if areas is None else areas
     return vertex_stretch_arrays(vertices, faces, np.ascontiguousarray(uv, dtype=np.float64),
                                  twice, np.ascontiguousarray(areas, dtype=np.float64))
@@ -58,42 +61,53 @@ class _Blocks:
     each re-solve's values written into the first one's layout: the same matrices as
     ``split_free(laplacian(W), fixed)`` to the bit (the row sums by ``np.add.reduceat``, as
     scipy takes them), without their scipy temporaries, and the free block on one pattern
-    (its refactorisation finds its entries at once). A pattern with a stored diagonal,
-    an empty row or a weight that is not positive (whose zeros scipy would drop) takes
-    scipy's route."""
+    (its refactorisation finds its entries at once). ``D - W``'s pattern is ``W``'s with
+    each row's diagonal put in its place (no scipy sum or difference), and every call
+    writes its values into the same two matrices (no scipy construction per re-solve: a
+    caller keeps no earlier pair). A pattern with a stored diagonal, an empty row or a
+    weight that is not positive (whose zeros scipy would drop) takes scipy's route."""
 
     def __init__(self, w0: sp.csr_matrix, fixed: np.ndarray) -> None:
         self.w0, self.fixed = w0, fixed
         size = w0.shape[0]
-        rows = np.repeat(np.arange(size), np.diff(w0.indptr))
-        self.fast = bool(w0.has_canonical_format and np.all(np.diff(w0.indptr) > 0)
+        counts = np.diff(w0.indptr)
+        rows = np.repeat(np.arange(size), counts)
+        self.fast = bool(w0.has_canonical_format and np.all(counts > 0)
                          and not np.any(w0.indices == rows) and np.all(w0.data > 0))
         if not self.fast:
             return
-        lap = laplacian(w0)
-        on_diag = lap.indices == np.repeat(np.arange(size), np.diff(lap.indptr))
-        self.diag, self.off = np.flatnonzero(on_diag), np.flatnonzero(~on_diag)
+        # D - W's pattern (its entries all nonzero: positive weights, positive sums): each
+        # row's diagonal after its entries of lower columns
+        indptr = np.zeros(size + 1, dtype=w0.indptr.dtype)
+        np.cumsum(counts + 1, out=indptr[1:])
+        diag = indptr[:-1] + np.bincount(rows[w0.indices < rows], minlength=size)
+        self.nnz = int(indptr[-1])
+        on_diag = np.zeros(self.nnz, dtype=bool)
+        on_diag[diag] = True
+        self.diag, self.off = diag, np.flatnonzero(~on_diag)
+        indices = np.zeros(self.nnz, dtype=w0.indices.dtype)
+        indices[diag] = np.arange(size)
+        indices[self.off] = w0.indices
         self.starts = w0.indptr[:-1]
-        self.nnz = lap.nnz
         # each block entry's place in D - W's values: the blocks of a matrix of places
-        places = sp.csr_matrix((np.arange(lap.nnz, dtype=np.float64), lap.indices,
-                                lap.indptr), shape=lap.shape)
+        places = sp.csr_matrix((np.arange(self.nnz, dtype=np.float64), indices, indptr),
+                               shape=w0.shape)
         self.ii, self.ib = split_free(places, fixed)
         self.take_ii = self.ii.data.astype(np.int64)
         self.take_ib = self.ib.data.astype(np.int64)
 
     def __call__(self, data: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_matrix]:
-        """``(L_II, L_IB)`` for the weights ``data`` (w0's entries, in its order)."""
+        """``(L_II, L_IB)`` for the weights ``data`` (w0's entries, in its order); on the
+        fast route the same two matrices every call, their values overwritten."""
         if not self.fast:
             w = sp.csr_matrix((data, self.w0.indices, self.w0.indptr), shape=self.w0.shape)
             return split_free(laplacian(w), self.fixed)
         values = np.zeros(self.nnz)
         values[self.diag] = np.add.reduceat(data, self.starts)
         values[self.off] = -data
-        return (sp.csr_matrix((values[self.take_ii], self.ii.indices, self.ii.indptr),
-                              shape=self.ii.shape),
-                sp.csr_matrix((values[self.take_ib], self.ib.indices, self.ib.indptr),
-                              shape=self.ib.shape))
+        np.take(values, self.take_ii, out=self.ii.data)
+        np.take(values, self.take_ib, out=self.ib.data)
+        return self.ii, self.ib
 
 
 def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spmatrix,
@@ -139,7 +153,7 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     """
     t0 = time.perf_counter()
     n = len(vertices)
-    w0 = sp.csr_matrix(weights)
+    w0 = weights if sp.issparse(weights) and weights.format == "csr" else sp.csr_matrix(weights)
     rows = np.repeat(np.arange(w0.shape[0]), np.diff(w0.indptr))
     is_free = np.ones(w0.shape[0], dtype=bool)
     is_free[fixed] = False
@@ -151,14 +165,18 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     a3 = triangle_areas(vertices, faces)
     l3 = triangle_edge_lengths(vertices, faces)
 
-    def score(x: np.ndarray) -> float:
-        if np.any(signed_areas(x[:n], faces) <= 0):
-            return np.inf
-        return (area_error(vertices, faces, x[:n], a3)
-                + shape_error(vertices, faces, x[:n], l3))
+    def score(x: np.ndarray) -> tuple[float, np.ndarray]:
+        """E_S + E_C of ``x`` (inf where it flips a face) and its signed areas (the
+        next re-solve's stretch reads them too)."""
+        signed = signed_areas(x[:n], faces)
+        if np.any(signed <= 0):
+            return np.inf, signed
+        return (area_error(vertices, faces, x[:n], a3, planar_areas=np.abs(signed))
+                + shape_error(vertices, faces, x[:n], l3)), signed
 
     blocks = _Blocks(w0, fixed)
-    best, best_score = uv, score(uv)
+    best_score, signed = score(uv)
+    best = uv
     scale = np.ones(w0.shape[0])
     factor = None
     solves = 0
@@ -166,7 +184,7 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
     for _ in range(iterations):
         if time_limit is not None and time.perf_counter() - t0 >= time_limit:
             break
-        scale[:n] /= vertex_stretch(vertices, faces, current[:n], a3)
+        scale[:n] /= vertex_stretch(vertices, faces, current[:n], a3, signed)
         scale /= scale[:n].max()  # only ratios matter; keeps the weights' magnitude
         l_ii, l_ib = blocks(w0.data * scale[rows] * scale[w0.indices])
         rhs = -(l_ib @ fixed_uv)
@@ -185,8 +203,8 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
         except errors.SolverFailed:
             break
         solves += 1
-        s = score(x)
+        s, signed_x = score(x)
         if not s < best_score:
             break
-        best, best_score, current = x, s, x
+        best, best_score, current, signed = x, s, x, signed_x
     return best, solves
