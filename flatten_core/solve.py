@@ -544,20 +544,32 @@ class _CvxoptCholesky:
 
         return np.asarray(buffer), in_buffer
 
-    def simplicial_arrays(self) -> tuple[np.ndarray, ...] | None:
+    def _chose_simplicial(self) -> bool:
+        """Whether CHOLMOD made this numeric factor simplicial by its own choice (cvxopt's
+        ``diag`` takes a supernodal factor only)."""
+        try:
+            self._cholmod.diag(self._factor)
+        except ValueError:
+            return True
+        return False
+
+    def simplicial_arrays(self, chosen: bool = False) -> tuple[np.ndarray, ...] | None:
         """``(lp, li, lx, perm)``: a simplicial factor's ``L`` (packed CSC, uint64 column
         starts and rows, each column led by its diagonal, which holds ``D``) and the
         permutation ``perm`` (uint64, ``P b = b[perm]``), for
         :func:`.release.kernels.ldl_solve` (whose indices are unsigned: numba tests a
         signed index for a negative one at each use);
         None for a complex factor or one not made simplicial (``simplicial=False``: then
-        CHOLMOD's choice, supernodal from a few thousand unknowns). CHOLMOD hands its
-        arrays over and leaves the factor symbolic: the numeric factorisation runs again
-        before this object's next solve, if one comes."""
-        if self.is_complex or not self._simplicial:
+        CHOLMOD's choice, supernodal from a few thousand unknowns; ``chosen``: the arrays
+        also when that choice was a simplicial factor). CHOLMOD hands its arrays over and
+        leaves the factor symbolic: the numeric factorisation runs again before this
+        object's next solve, if one comes."""
+        if self.is_complex or not (self._simplicial or chosen):
             return None
         if self._handed_over:  # (handed over before: its values again first)
             self._numeric()
+        if not self._simplicial and not self._chose_simplicial():
+            return None
         n = self._shape[0]
         perm = self._cvxopt.matrix(np.arange(n, dtype=np.float64))
         self._cholmod.solve(self._factor, perm, sys=7)  # x = P b of b = 0, 1, ...
@@ -799,13 +811,15 @@ class Factorization:
 
         return rhs, solve
 
-    def simplicial_factor(self) -> tuple[np.ndarray, ...] | None:
+    def simplicial_factor(self, chosen: bool = False) -> tuple[np.ndarray, ...] | None:
         """The factor as arrays for a compiled solve, ``(lp, li, lx, perm)`` (see
         :meth:`_CvxoptCholesky.simplicial_arrays`); None where there is none such (another
-        backend, a supernodal or complex factor)."""
+        backend, a supernodal or complex factor). ``chosen``: also a factor not asked to be
+        simplicial (``many_solves=False``) that CHOLMOD made so, as it does on small
+        systems."""
         if self.backend != "cvxopt" or self._factor is None:
             return None
-        return self._factor.simplicial_arrays()
+        return self._factor.simplicial_arrays(chosen)
 
     def _residual(self, b: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``b - A x``, in the product's own buffer (one temporary fewer beside the

@@ -25,7 +25,8 @@ __all__ = ["metric_sums", "metric_sums_gradient", "trial_sums", "metric_gradient
            "all_positive", "lbfgs_first_loop", "lbfgs_second_loop", "lbfgs_pair",
            "ldl_solve", "polish_stage",
            "jacobians",
-           "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "warm"]
+           "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "warm",
+           "ldl_layout", "ldl_refactor", "ldl_solve1", "csr_residual"]
 
 
 #: Below this a rest length or area is not taken as normal: :func:`_far` and :func:`_clear`'s
@@ -1070,4 +1071,228 @@ def warm() -> None:
     from . import multilevel  # (the cascade's hierarchy)
 
     multilevel.warm()
+    # (the symmetric Dirichlet opening's factorisation, on K = [[2, -1], [-1, 2]] in its
+    # arrays' types: scipy's int32 pattern, int64 layout)
+    indptr, indices = np.array([0, 2, 4], dtype=np.int32), np.array([0, 1, 0, 1], np.int32)
+    take, two = np.arange(4, dtype=np.int64), np.arange(2, dtype=np.int64)
+    lp, li, vals = np.array([0, 2, 3], dtype=np.int64), np.array([0, 1, 1]), np.ones(4)
+    vals[1:3] = -0.5
+    sp, si, src, parent = ldl_layout(indptr, indices, take, two, lp, li)
+    lx, b = np.zeros(3), np.ones(2)
+    ldl_refactor(vals, src, sp, si, parent, lp, li, lx, np.zeros(2), two.copy(), two.copy(),
+                 two.copy())
+    ldl_solve1(lp, li, lx, two, b, np.zeros(2), np.zeros(2))
+    csr_residual(indptr, indices, vals, take, b, b, np.zeros(2))
     _WARM = True
+
+
+# --- the symmetric Dirichlet opening's own factorisation (small systems) -------------------
+# CHOLMOD factorises SLIM's proxy simplicially below a few thousand unknowns (its own choice:
+# few flops per entry). The kernels below redo that numeric factorisation on the analysis of
+# the first one, CHOLMOD's operations in its order (``cholmod_rowfac`` on ``triu(P K P')``),
+# and solve with it as ``cholmod_solve`` does with one right-hand side: the same bits,
+# without the matrix's conversions, CHOLMOD's transposes and a Python call per part.
+
+
+@njit(cache=True, fastmath=False)
+def ldl_layout(indptr, indices, take, perm, lp, li):  # pragma: no cover
+    """The analysis a compiled refactorisation of the symmetric ``K`` (``indptr, indices``:
+    its CSR pattern, sorted; ``take``: ``K.data = vals[take]``) needs, from CHOLMOD's
+    simplicial factor (``perm (N,)``: ``P``, ``lp, li``: the packed pattern of ``L``):
+    ``triu(P K P')`` column by column (``sp (N + 1,)``, ``si``) and the entry of ``vals``
+    each holds (``src``), built from K's lower triangle (the copy CHOLMOD keeps) as
+    ``cholmod_ptranspose`` builds it, so in its order (within a column not sorted: the
+    order the factorisation visits them in); and the elimination tree (``parent (N,)``,
+    -1 at a root)."""
+    n = indptr.shape[0] - 1
+    iperm = np.zeros(n, dtype=np.int64)
+    for k in range(n):
+        iperm[perm[k]] = k
+    sp = np.zeros(n + 1, dtype=np.int64)
+    for r in range(n):  # (CSC column r of the lower triangle: CSR row r from its diagonal)
+        for p in range(indptr[r], indptr[r + 1]):
+            if indices[p] >= r:
+                sp[max(iperm[r], iperm[indices[p]]) + 1] += 1
+    for k in range(n):
+        sp[k + 1] += sp[k]
+    si, src = np.zeros(sp[n], np.int64), np.zeros(sp[n], np.int64)
+    fill = sp[:n].copy()
+    for j in range(n):
+        old = perm[j]
+        for p in range(indptr[old], indptr[old + 1]):
+            if indices[p] >= old:
+                i = iperm[indices[p]]
+                col, row = (i, j) if i > j else (j, i)
+                si[fill[col]], src[fill[col]] = row, take[p]
+                fill[col] += 1
+    parent = np.full(n, -1, dtype=np.int64)
+    for j in range(n):
+        if lp[j + 1] - lp[j] > 1:
+            parent[j] = li[lp[j] + 1]
+    return sp, si, src, parent
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def ldl_refactor(vals, src, sp, si, parent, lp, li, lx, w, flag, stack, count):  # pragma: no cover
+    """CHOLMOD's simplicial LDL' numeric factorisation (``cholmod_rowfac``, row by row:
+    each row's pattern from the elimination tree, then its sparse triangular solve) of
+    ``triu(P K P')`` (:func:`ldl_layout`; its values ``vals[src]``) into ``lx`` on the
+    pattern ``lp, li``; ``w (N,)`` zero, ``flag, stack, count (N,)`` int64 scratch. False
+    where CHOLMOD's factorisation or its positive-definiteness check
+    (:meth:`~flatten_core.solve._CvxoptCholesky._numeric`: ``1 / D`` positive and finite)
+    would fail."""
+    n = sp.shape[0] - 1
+    for k in range(n):
+        flag[k] = -1
+        count[k] = 1
+    for k in range(n):
+        top = n
+        flag[k] = k
+        for p in range(sp[k], sp[k + 1]):
+            i = si[p]
+            w[i] = vals[src[p]]
+            length = 0
+            while i < k and i != -1 and flag[i] < k:
+                stack[length] = i
+                length += 1
+                flag[i] = k
+                i = parent[i]
+            while length > 0:
+                top -= 1
+                length -= 1
+                stack[top] = stack[length]
+        dk = w[k] + 0.0
+        w[k] = 0.0
+        for s in range(top, n):
+            i = stack[s]
+            y = w[i]
+            w[i] = 0.0
+            p = lp[i]
+            pend = p + count[i]
+            di = lx[p]
+            for q in range(p + 1, pend):
+                w[li[q]] -= lx[q] * y
+            lki = y / di
+            dk -= lki * y
+            lx[pend] = lki
+            count[i] += 1
+        lx[lp[k]] = dk
+        inv = 1.0 / dk
+        if not (inv > 0.0 and inv < math.inf):
+            for j in range(n):
+                w[j] = 0.0
+            return False
+    return True
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def ldl_solve1(lp, li, lx, perm, b, x, y):  # pragma: no cover
+    """``x (N,) = A^-1 b`` from CHOLMOD's simplicial LDL' factor (as :func:`ldl_solve`,
+    whose operations these are with one right-hand side: ``ldl_lsolve_1`` then
+    ``ldl_dltsolve_1``); ``y (N,)`` scratch."""
+    n = lp.shape[0] - 1
+    for k in range(n):
+        y[k] = b[perm[k]]
+    j = 0
+    while j < n:  # L y = P b
+        p = lp[j]
+        lnz = lp[j + 1] - p
+        pend = p + lnz
+        if lnz < 4 or lnz != lp[j + 2] - lp[j + 1] + 1 or li[p + 1] != j + 1:
+            y0 = y[j]
+            for q in range(p + 1, pend):
+                y[li[q]] -= lx[q] * y0
+            j += 1
+        elif lnz != lp[j + 3] - lp[j + 2] + 2 or li[p + 2] != j + 2:
+            q = lp[j + 1]
+            y0 = y[j]
+            y1 = y[j + 1] - lx[p + 1] * y0
+            y[j + 1] = y1
+            q += 1
+            for k in range(p + 2, pend):
+                y[li[k]] -= lx[k] * y0 + lx[q] * y1
+                q += 1
+            j += 2
+        else:
+            q, r = lp[j + 1], lp[j + 2]
+            y0 = y[j]
+            y1 = y[j + 1] - lx[p + 1] * y0
+            y2 = y[j + 2] - lx[p + 2] * y0 - lx[q + 1] * y1
+            y[j + 1] = y1
+            y[j + 2] = y2
+            q += 2
+            r += 1
+            for k in range(p + 3, pend):
+                y[li[k]] -= lx[k] * y0 + lx[q] * y1 + lx[r] * y2
+                q += 1
+                r += 1
+            j += 3
+    j = n
+    while j > 0:  # D L' z = y, from the last column (``j`` one past it)
+        c = j - 1
+        p = lp[c]
+        lnz = lp[j] - p
+        pend = p + lnz
+        if c < 4 or lnz != lp[c] - lp[c - 1] - 1 or li[lp[c - 1] + 1] != c:
+            d = lx[p]
+            y0 = y[c] / d
+            for q in range(p + 1, pend):
+                y0 -= lx[q] * y[li[q]]
+            y[c] = y0
+            j -= 1
+        elif lnz + 2 != lp[c - 1] - lp[c - 2] or li[lp[c - 2] + 2] != c:
+            q = lp[c - 1]
+            d0, d1 = lx[p], lx[q]
+            t = lx[q + 1]
+            y0 = y[c] / d0
+            y1 = y[c - 1] / d1
+            q += 2
+            for k in range(p + 1, pend):
+                i = li[k]
+                y0 -= lx[k] * y[i]
+                y1 -= lx[q] * y[i]
+                q += 1
+            y1 -= t * y0
+            y[c] = y0
+            y[c - 1] = y1
+            j -= 2
+        else:
+            q, r = lp[c - 1], lp[c - 2]
+            d0, d1, d2 = lx[p], lx[q], lx[r]
+            t0, t1, t2 = lx[q + 1], lx[r + 1], lx[r + 2]
+            y0 = y[c] / d0
+            y1 = y[c - 1] / d1
+            y2 = y[c - 2] / d2
+            q += 2
+            r += 3
+            for k in range(p + 1, pend):
+                i = li[k]
+                y0 -= lx[k] * y[i]
+                y1 -= lx[q] * y[i]
+                y2 -= lx[r] * y[i]
+                q += 1
+                r += 1
+            y1 -= t0 * y0
+            y2 -= t2 * y0 + t1 * y1
+            y[c] = y0
+            y[c - 1] = y1
+            y[c - 2] = y2
+            j -= 3
+    for k in range(n):
+        x[perm[k]] = y[k]
+
+
+@njit(cache=True, fastmath=False)
+def csr_residual(indptr, indices, vals, take, b, x, r):  # pragma: no cover
+    """``r = b - K x`` for the symmetric ``K`` of CSR pattern ``indptr, indices`` and values
+    ``vals[take]``, summed as scipy's product of its CSC reading (``csc_matvec``: column
+    by column), so that the residual check sees the bits it saw."""
+    n = indptr.shape[0] - 1
+    for i in range(n):
+        r[i] = 0.0
+    for j in range(n):
+        xj = x[j]
+        for p in range(indptr[j], indptr[j + 1]):
+            r[indices[p]] += vals[take[p]] * xj
+    for i in range(n):
+        r[i] = b[i] - r[i]

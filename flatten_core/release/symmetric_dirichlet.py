@@ -15,6 +15,7 @@ import scipy.sparse as sp
 
 from flatten_core import errors
 from flatten_core._assembly import corner_pattern, pinned_block_layout
+from flatten_core.constants import TOL
 from flatten_core.mesh import triangle_areas
 from flatten_core.solve import Factorization
 
@@ -79,6 +80,10 @@ class SymmetricDirichletRelease:
         self.free = np.flatnonzero(free)
         self._system: tuple | None = None  # :meth:`_layout`'s, made on first use
         self._factor: Factorization | None = None
+        # :meth:`_compiled_layout`'s: None before the first factorisation, False where the
+        # compiled refactorisation does not apply (a supernodal factor, a ridge, a failure)
+        self._ldl: tuple | bool | None = None
+        self._ridged = False  # the last :meth:`solve_proxy` needed a ridge
         self._last: tuple[np.ndarray, float] | None = None  # (map, its energy)
 
     def jacobians(self, uv: np.ndarray) -> np.ndarray:
@@ -109,26 +114,95 @@ class SymmetricDirichletRelease:
         (:func:`slim_terms`): its Hessian couples the coordinates through ``W_t^2``, so the
         system is the ``2n`` one built in ``__init__``, refactorised every iteration. The
         line search in :meth:`step` on the true energy makes it a descent method.
+
+        Where CHOLMOD made the first factor simplicial (small systems), the later ones are
+        compiled (:meth:`_compiled_solve`): the same operations, hence the same bits.
         """
+        if self._ldl:
+            out = self._compiled_solve(uv)
+            if out is not None:
+                return out
+            self._ldl = False  # CHOLMOD's own path from here, its ridge if need be
         k_ff, b = self.proxy(uv)
-        return self.solve_proxy(k_ff, b, uv, reuse=True)
+        out = self.solve_proxy(k_ff, b, uv, reuse=True)
+        if self._ldl is None:
+            self._ldl = self._compiled_layout()
+        return out
 
     def proxy(self, uv: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """SLIM's proxy at ``uv`` on the free unknowns (the pinned vertex removed): the
         ``2(n-1) x 2(n-1)`` matrix, ``[u, v]`` blocks, and its right-hand side (one
         compiled pass over the faces, :func:`.kernels.slim_proxy`)."""
+        vals, rhs = self._proxy_values(uv)
+        pattern, take = self._layout()[3:5]
+        k_ff = sp.csr_matrix((vals[take], pattern.indices, pattern.indptr),
+                             shape=pattern.shape)
+        return k_ff, rhs
+
+    def _proxy_values(self, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`proxy`'s values on the n x n pattern (``vals (3 nnz,)``, see
+        :meth:`_layout`) and its right-hand side ``(2(n-1),)``."""
         from . import kernels
 
-        gg, inv, nnz, pattern, take, fp_rows, fp_take = self._layout()
+        gg, inv, nnz, _, _, fp_rows, fp_take = self._layout()
         vals, full = kernels.slim_proxy(np.ascontiguousarray(uv, dtype=np.float64),
                                         self.faces, self.grads, self.areas, gg, inv, nnz,
                                         MAX_SLIM_WEIGHT)
-        k_ff = sp.csr_matrix((vals[take], pattern.indices, pattern.indptr),
-                             shape=pattern.shape)
         rhs = np.concatenate([full[self.free, 0], full[self.free, 1]])
         # the pinned vertex's pull: its two columns' entries, (u, v) of it
         rhs[fp_rows] -= vals[fp_take] @ uv[self.pin]  # (each row once)
-        return k_ff, rhs
+        return vals, rhs
+
+    def _compiled_layout(self) -> tuple | bool:
+        """What :meth:`_compiled_solve` needs, from the factor the first step made: its
+        pattern and ordering (:func:`.kernels.ldl_layout`) and scratch arrays; False
+        where the factor is not CHOLMOD's simplicial LDL' of the proxy itself (another
+        backend, a supernodal factor, a ridge)."""
+        from . import kernels
+
+        arrays = None if self._ridged or self._factor is None else (
+            self._factor.simplicial_factor(chosen=True))
+        if arrays is None:
+            return False
+        lp, li, perm = (a.astype(np.int64) for a in (arrays[0], arrays[1], arrays[3]))
+        pattern, take = self._layout()[3:5]
+        spans = kernels.ldl_layout(pattern.indptr, pattern.indices, take, perm, lp, li)
+        n = len(perm)
+        w, y, x = np.zeros(n), np.zeros(n), np.zeros(n)
+        flag, stack, count = (np.zeros(n, dtype=np.int64) for _ in range(3))
+        return (lp, li, np.zeros_like(arrays[2]), perm, *spans, w, flag, stack, count, y, x)
+
+    def _compiled_solve(self, uv: np.ndarray) -> np.ndarray | None:
+        """:meth:`solve_proxy`'s result with the factor refactorised and solved in compiled
+        code (:func:`.kernels.ldl_refactor`, :func:`.kernels.ldl_solve1`) and the residual
+        check of :meth:`~flatten_core.solve.Factorization.solve` (one refinement where it
+        is above the tolerance); None where CHOLMOD's would have failed (the caller then
+        takes its path, which fails the same way and adds the ridge)."""
+        from . import kernels
+
+        lp, li, lx, perm, sp_, si, src, parent, w, flag, stack, count, y, x = self._ldl
+        pattern, take = self._layout()[3:5]
+        vals, b = self._proxy_values(uv)
+        if not kernels.ldl_refactor(vals, src, sp_, si, parent, lp, li, lx, w, flag, stack,
+                                    count):
+            return None
+        kernels.ldl_solve1(lp, li, lx, perm, b, x, y)
+        r = np.zeros_like(b)
+        kernels.csr_residual(pattern.indptr, pattern.indices, vals, take, b, x, r)
+        scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
+        if np.linalg.norm(r) / scale > TOL.residual:
+            dx = np.zeros_like(b)
+            kernels.ldl_solve1(lp, li, lx, perm, r, dx, y)
+            x = x + dx
+            kernels.csr_residual(pattern.indptr, pattern.indices, vals, take, b, x, r)
+        rel = float(np.linalg.norm(r) / scale)
+        if not np.isfinite(rel) or rel > TOL.residual:
+            return None
+        out = np.array(uv, dtype=np.float64, copy=True)
+        nf = len(self.free)
+        out[self.free, 0] = x[:nf]
+        out[self.free, 1] = x[nf:]
+        return out
 
     def _layout(self) -> tuple:
         """The proxy's per-mesh layout, made on first use (a start that is already exact
@@ -151,6 +225,7 @@ class SymmetricDirichletRelease:
         out = np.array(uv, dtype=np.float64, copy=True)
         ridge = 0.0
         nf = len(self.free)
+        self._ridged = True  # (until a factorisation without one succeeds)
         for _ in range(4):
             try:
                 matrix = k_ff if ridge == 0.0 else k_ff + ridge * sp.identity(
@@ -160,6 +235,7 @@ class SymmetricDirichletRelease:
                 else:
                     self._factor = Factorization(matrix, symmetric=True)
                 x = self._factor.solve(b)
+                self._ridged = ridge != 0.0
                 out[self.free, 0] = x[:nf]
                 out[self.free, 1] = x[nf:]
                 return out
