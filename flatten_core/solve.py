@@ -494,6 +494,18 @@ class _CvxoptCholesky:
             self.lower = self._lower(matrix)
         self._numeric()
 
+    def lower_positions(self) -> np.ndarray | None:
+        """(k,) the positions in ``data`` of the lower triangle's entries, column by column,
+        of the matrices this factor refactorises on their very arrays (below
+        :data:`SMALL_SYSTEM` unknowns); None above."""
+        return None if self._same is None else self._same[2]
+
+    def refactorise_lower(self, values: np.ndarray) -> None:
+        """:meth:`refactorise` from the lower triangle's values alone, ``(k,)`` in the
+        order of :meth:`lower_positions`."""
+        self.lower.V = self._cvxopt.matrix(values)
+        self._numeric()
+
     def matvec(self, x: np.ndarray) -> np.ndarray:
         """``A x`` for ``x : (n,)`` or ``(n, k)``, from the lower triangle: cvxopt's
         symmetric product, or for a Hermitian matrix ``L x + L^H x - diag(A) x``."""
@@ -760,6 +772,33 @@ class Factorization:
                 raise errors.SolverFailed(
                     f"The linear system could not be factorised ({exc}).") from None
             raise
+
+    def lower_positions(self) -> np.ndarray | None:
+        """For a ``cvxopt`` factor below :data:`SMALL_SYSTEM` unknowns: the positions in
+        :attr:`matrix`'s ``data`` of its lower triangle's entries, column by column (what
+        CHOLMOD reads, and :meth:`refactorise_lower` takes); None otherwise."""
+        if self.backend != "cvxopt" or self._factor is None or self._matrix is None:
+            return None
+        return self._factor.lower_positions()
+
+    def refactorise_lower(self, values: np.ndarray) -> None:
+        """:meth:`refactorise` on this pattern from the lower triangle's values alone
+        (``(k,)`` float64, in the order of :meth:`lower_positions`): CHOLMOD's numeric
+        step without a scipy matrix. :attr:`matrix` is not updated, so the caller checks
+        its solutions itself (``solve(..., check=False)``) until the next
+        :meth:`refactorise`.
+
+        Raises
+        ------
+        SolverFailed
+            When the matrix is not positive definite (the factor is then unusable).
+        """
+        self.residual = float("nan")
+        try:
+            self._factor.refactorise_lower(values)
+        except ArithmeticError as exc:
+            raise errors.SolverFailed(
+                f"The linear system could not be factorised ({exc}).") from None
 
     def solve(self, rhs: np.ndarray, check: bool = True) -> np.ndarray:
         """Solve ``matrix @ x = rhs``; one refinement step if the residual is too large.

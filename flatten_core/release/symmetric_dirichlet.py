@@ -154,46 +154,68 @@ class SymmetricDirichletRelease:
         return vals, rhs
 
     def _compiled_layout(self) -> tuple | bool:
-        """What :meth:`_compiled_solve` needs, from the factor the first step made: its
-        pattern and ordering (:func:`.kernels.ldl_layout`) and scratch arrays; False
-        where the factor is not CHOLMOD's simplicial LDL' of the proxy itself (another
-        backend, a supernodal factor, a ridge)."""
+        """What :meth:`_compiled_solve` needs, from the factor the first step made: for a
+        simplicial one, its pattern and ordering (:func:`.kernels.ldl_layout`) and
+        scratch arrays; for a supernodal one, the place in the proxy's values of each
+        entry of the lower triangle CHOLMOD reads. False where the factor is not
+        CHOLMOD's of the proxy itself (another backend, a ridge) or does not refactorise
+        on its pattern's arrays (from :data:`~flatten_core.solve.SMALL_SYSTEM` unknowns)."""
         from . import kernels
 
-        arrays = None if self._ridged or self._factor is None else (
-            self._factor.simplicial_factor(chosen=True))
-        if arrays is None:
+        keep = None if self._ridged or self._factor is None else (
+            self._factor.lower_positions())
+        if keep is None:
             return False
-        lp, li, perm = (a.astype(np.int64) for a in (arrays[0], arrays[1], arrays[3]))
         pattern, take = self._layout()[3:5]
+        arrays = self._factor.simplicial_factor(chosen=True)
+        if arrays is None:
+            return ("cholmod", take[keep])
+        lp, li, perm = (a.astype(np.int64) for a in (arrays[0], arrays[1], arrays[3]))
         spans = kernels.ldl_layout(pattern.indptr, pattern.indices, take, perm, lp, li)
         n = len(perm)
         w, y, x = np.zeros(n), np.zeros(n), np.zeros(n)
         flag, stack, count = (np.zeros(n, dtype=np.int64) for _ in range(3))
-        return (lp, li, np.zeros_like(arrays[2]), perm, *spans, w, flag, stack, count, y, x)
+        return ("ldl", lp, li, np.zeros_like(arrays[2]), perm, *spans, w, flag, stack, count,
+                y, x)
 
     def _compiled_solve(self, uv: np.ndarray) -> np.ndarray | None:
-        """:meth:`solve_proxy`'s result with the factor refactorised and solved in compiled
-        code (:func:`.kernels.ldl_refactor`, :func:`.kernels.ldl_solve1`) and the residual
-        check of :meth:`~flatten_core.solve.Factorization.solve` (one refinement where it
-        is above the tolerance); None where CHOLMOD's would have failed (the caller then
-        takes its path, which fails the same way and adds the ridge)."""
+        """:meth:`solve_proxy`'s result without its scipy matrix: the factor refactorised
+        from the proxy's values, in compiled code where it is simplicial
+        (:func:`.kernels.ldl_refactor`, :func:`.kernels.ldl_solve1`), else by CHOLMOD from
+        its lower triangle alone (:meth:`~flatten_core.solve.Factorization.
+        refactorise_lower`); then the residual check of :meth:`~flatten_core.solve.
+        Factorization.solve` (one refinement where it is above the tolerance), its
+        product compiled (:func:`.kernels.csr_residual`). None where CHOLMOD's would have
+        failed (the caller then takes its path, which fails the same way and adds the
+        ridge)."""
         from . import kernels
 
-        lp, li, lx, perm, sp_, si, src, parent, w, flag, stack, count, y, x = self._ldl
         pattern, take = self._layout()[3:5]
         vals, b = self._proxy_values(uv)
-        if not kernels.ldl_refactor(vals, src, sp_, si, parent, lp, li, lx, w, flag, stack,
-                                    count):
-            return None
-        kernels.ldl_solve1(lp, li, lx, perm, b, x, y)
+        if self._ldl[0] == "ldl":
+            lp, li, lx, perm, sp_, si, src, parent, w, flag, stack, count, y, x = self._ldl[1:]
+            if not kernels.ldl_refactor(vals, src, sp_, si, parent, lp, li, lx, w, flag,
+                                        stack, count):
+                return None
+
+            def solve(rhs: np.ndarray) -> np.ndarray:
+                out = np.zeros_like(rhs)
+                kernels.ldl_solve1(lp, li, lx, perm, rhs, out, y)
+                return out
+        else:
+            try:
+                self._factor.refactorise_lower(vals[self._ldl[1]])
+            except errors.SolverFailed:
+                return None
+
+            def solve(rhs: np.ndarray) -> np.ndarray:
+                return self._factor.solve(rhs, check=False)
+        x = solve(b)
         r = np.zeros_like(b)
         kernels.csr_residual(pattern.indptr, pattern.indices, vals, take, b, x, r)
         scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
         if np.linalg.norm(r) / scale > TOL.residual:
-            dx = np.zeros_like(b)
-            kernels.ldl_solve1(lp, li, lx, perm, r, dx, y)
-            x = x + dx
+            x = x + solve(r)
             kernels.csr_residual(pattern.indptr, pattern.indices, vals, take, b, x, r)
         rel = float(np.linalg.norm(r) / scale)
         if not np.isfinite(rel) or rel > TOL.residual:
