@@ -192,6 +192,69 @@ def test_symmetric_dirichlet_global_step_minimises_slims_coupled_proxy():
     assert np.allclose(target[sd.pin], uv[sd.pin])  # the pinned vertex stays
 
 
+@pytest.mark.parametrize(("n", "kind"), [(12, "ldl"), (40, "cholmod")])
+def test_symmetric_dirichlet_steps_without_scipy_are_cholmods_to_the_bit(n, kind):
+    """After the first step's factor, the opening refactorises without a scipy matrix:
+    compiled where CHOLMOD made that factor simplicial (a small patch), from the lower
+    triangle's values where supernodal (a larger one). Either way every step is the
+    CHOLMOD path's to the bit, and a refactorisation that fails hands the step back to
+    that path."""
+    from flatten_core.release import kernels
+
+    mesh, uv0 = _initial(*shapes.height_field(n=n))
+    guarded = np.ones(len(mesh.faces), dtype=bool)
+    fast = SymmetricDirichletRelease(mesh.vertices, mesh.faces)
+    slow = SymmetricDirichletRelease(mesh.vertices, mesh.faces)
+    slow._ldl = False  # (CHOLMOD's own path every step)
+    a = b = uv0
+    for _ in range(4):
+        (a, ta), (b, tb) = fast.step(a, guarded), slow.step(b, guarded)
+        assert ta == tb > 0 and np.array_equal(a, b)
+    assert fast._ldl[0] == kind
+    target = slow.global_step(a)
+    if kind == "ldl":
+        real = kernels.ldl_refactor
+        kernels.ldl_refactor = lambda *args: False
+        try:
+            assert np.array_equal(fast.global_step(a), target)
+        finally:
+            kernels.ldl_refactor = real
+        assert fast._ldl is False  # (CHOLMOD's path from then on)
+    else:
+        assert np.array_equal(fast.global_step(a), target)
+
+
+def test_compiled_ldl_factor_is_cholmods_and_fails_where_it_fails():
+    """:func:`.kernels.ldl_refactor` on the first factor's analysis gives the numeric
+    factor CHOLMOD computes afresh at another map, entry for entry, and
+    :func:`.kernels.ldl_solve1` its solution; on an indefinite matrix it reports the
+    failure CHOLMOD's factorisation raises."""
+    from flatten_core import solve
+    from flatten_core.release import kernels
+
+    mesh, uv0 = _initial(*shapes.height_field(n=10))
+    sd = SymmetricDirichletRelease(mesh.vertices, mesh.faces)
+    uv, t = sd.step(uv0, np.ones(len(mesh.faces), dtype=bool))
+    assert t > 0 and sd._ldl[0] == "ldl"
+    lp, li, lx, perm, sp_, si, src, parent, w, flag, stack, count, y, x = sd._ldl[1:]
+    k, b = sd.proxy(uv)
+    fresh = solve.Factorization(k, symmetric=True)
+    want = fresh.solve(b, check=False).copy()
+    flp, fli, flx, fperm = fresh.simplicial_factor(chosen=True)
+    assert np.array_equal(flp, lp) and np.array_equal(fli, li) and np.array_equal(fperm, perm)
+    vals, rhs = sd._proxy_values(uv)
+    assert np.array_equal(rhs, b)
+    assert kernels.ldl_refactor(vals, src, sp_, si, parent, lp, li, lx, w, flag, stack, count)
+    assert np.array_equal(lx, flx)
+    kernels.ldl_solve1(lp, li, lx, perm, b, x, y)
+    assert np.array_equal(x, want)
+    assert not kernels.ldl_refactor(-vals, src, sp_, si, parent, lp, li, lx, w, flag, stack,
+                                    count)
+    assert not w.any()  # (its scratch left clean for the next one)
+    with pytest.raises(errors.SolverFailed):
+        solve.Factorization(-k, symmetric=True)
+
+
 def test_arap_energy_and_matrix_match_the_textbook_forms():
     """The complex local step and merged assembly agree with sum_t A_t |J_t - R_t|^2 from
     the SVD and with the stiffness sum_t A_t G_t G_t^T assembled as 9 entries per face."""

@@ -147,7 +147,10 @@ def test_simplicial_factor_solves_as_cholmod_does_to_the_bit():
         assert _rel_residual(a, x, b) <= 1e-10
     again = fac.simplicial_factor()  # (handed over twice: factorised again between)
     assert all(np.array_equal(x, y) for x, y in zip(again, (lp, li, lx, perm), strict=True))
-    assert Factorization(a, symmetric=True, backend="cvxopt").simplicial_factor() is None
+    default = Factorization(a, symmetric=True, backend="cvxopt")  # (CHOLMOD's choice)
+    assert default.simplicial_factor() is None
+    chosen = default.simplicial_factor(chosen=True)  # (small: CHOLMOD made it simplicial)
+    assert all(np.array_equal(x, y) for x, y in zip(chosen, (lp, li, lx, perm), strict=True))
 
 
 def test_factorization_nonsymmetric_superlu_residual_small():
