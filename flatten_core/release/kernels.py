@@ -1077,10 +1077,9 @@ def warm() -> None:
     take, two = np.arange(4, dtype=np.int64), np.arange(2, dtype=np.int64)
     lp, li, vals = np.array([0, 2, 3], dtype=np.int64), np.array([0, 1, 1]), np.ones(4)
     vals[1:3] = -0.5
-    sp, si, src, parent = ldl_layout(indptr, indices, take, two, lp, li)
+    layout = ldl_layout(indptr, indices, take, two, lp, li)
     lx, b = np.zeros(3), np.ones(2)
-    ldl_refactor(vals, src, sp, si, parent, lp, li, lx, np.zeros(2), two.copy(), two.copy(),
-                 two.copy())
+    ldl_refactor(vals, *layout, lp, li, lx, np.zeros(2))
     ldl_solve1(lp, li, lx, two, b, np.zeros(2), np.zeros(2))
     csr_residual(indptr, indices, vals, take, b, b, np.zeros(2))
     _WARM = True
@@ -1098,12 +1097,15 @@ def warm() -> None:
 def ldl_layout(indptr, indices, take, perm, lp, li):  # pragma: no cover
     """The analysis a compiled refactorisation of the symmetric ``K`` (``indptr, indices``:
     its CSR pattern, sorted; ``take``: ``K.data = vals[take]``) needs, from CHOLMOD's
-    simplicial factor (``perm (N,)``: ``P``, ``lp, li``: the packed pattern of ``L``):
-    ``triu(P K P')`` column by column (``sp (N + 1,)``, ``si``) and the entry of ``vals``
-    each holds (``src``), built from K's lower triangle (the copy CHOLMOD keeps) as
-    ``cholmod_ptranspose`` builds it, so in its order (within a column not sorted: the
-    order the factorisation visits them in); and the elimination tree (``parent (N,)``,
-    -1 at a root)."""
+    simplicial factor (``perm (N,)``: ``P``, ``lp, li``: the packed pattern of ``L``).
+
+    Returns ``triu(P K P')`` column by column (``sp (N + 1,)``, ``si``) with the entry of
+    ``vals`` each holds (``src``), built from K's lower triangle (the copy CHOLMOD keeps)
+    as ``cholmod_ptranspose`` builds it, so in its order (within a column not sorted);
+    and each row's pattern of ``L`` in the order ``cholmod_rowfac`` visits it (``rp (N +
+    1,)``, ``ri``: the columns ``i`` of row ``k``'s entries, found as it finds them, up
+    the elimination tree from each entry of that column in turn; ``rpos``: the place of
+    each entry in ``lx``): the same in every refactorisation, so found once, here."""
     n = indptr.shape[0] - 1
     iperm = np.zeros(n, dtype=np.int64)
     for k in range(n):
@@ -1125,32 +1127,22 @@ def ldl_layout(indptr, indices, take, perm, lp, li):  # pragma: no cover
                 col, row = (i, j) if i > j else (j, i)
                 si[fill[col]], src[fill[col]] = row, take[p]
                 fill[col] += 1
-    parent = np.full(n, -1, dtype=np.int64)
+    parent = np.full(n, -1, dtype=np.int64)  # (the first entry below each diagonal)
     for j in range(n):
         if lp[j + 1] - lp[j] > 1:
             parent[j] = li[lp[j] + 1]
-    return sp, si, src, parent
-
-
-@njit(cache=True, fastmath=False, error_model="numpy")
-def ldl_refactor(vals, src, sp, si, parent, lp, li, lx, w, flag, stack, count):  # pragma: no cover
-    """CHOLMOD's simplicial LDL' numeric factorisation (``cholmod_rowfac``, row by row:
-    each row's pattern from the elimination tree, then its sparse triangular solve) of
-    ``triu(P K P')`` (:func:`ldl_layout`; its values ``vals[src]``) into ``lx`` on the
-    pattern ``lp, li``; ``w (N,)`` zero, ``flag, stack, count (N,)`` int64 scratch. False
-    where CHOLMOD's factorisation or its positive-definiteness check
-    (:meth:`~flatten_core.solve._CvxoptCholesky._numeric`: ``1 / D`` positive and finite)
-    would fail."""
-    n = sp.shape[0] - 1
-    for k in range(n):
-        flag[k] = -1
-        count[k] = 1
+    # each row's subtree (cholmod_rowfac's SUBTREE: the path up the tree from each entry of
+    # the column, pushed below the ones found before)
+    rp = np.zeros(n + 1, dtype=np.int64)
+    ri, rpos = np.zeros(lp[n] - n, np.int64), np.zeros(lp[n] - n, np.int64)
+    flag = np.full(n, -1, dtype=np.int64)
+    stack = np.zeros(n, dtype=np.int64)
+    count = np.ones(n, dtype=np.int64)
     for k in range(n):
         top = n
         flag[k] = k
         for p in range(sp[k], sp[k + 1]):
             i = si[p]
-            w[i] = vals[src[p]]
             length = 0
             while i < k and i != -1 and flag[i] < k:
                 stack[length] = i
@@ -1161,21 +1153,43 @@ def ldl_refactor(vals, src, sp, si, parent, lp, li, lx, w, flag, stack, count): 
                 top -= 1
                 length -= 1
                 stack[top] = stack[length]
-        dk = w[k] + 0.0
-        w[k] = 0.0
+        q = rp[k]
         for s in range(top, n):
             i = stack[s]
+            ri[q], rpos[q] = i, lp[i] + count[i]
+            count[i] += 1
+            q += 1
+        rp[k + 1] = q
+    return sp, si, src, rp, ri, rpos
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def ldl_refactor(vals, sp, si, src, rp, ri, rpos, lp, li, lx, w):  # pragma: no cover
+    """CHOLMOD's simplicial LDL' numeric factorisation (``cholmod_rowfac``, row by row:
+    the row's sparse triangular solve, then its entry of D) of ``triu(P K P')``
+    (:func:`ldl_layout`'s; its values ``vals[src]``) into ``lx`` on the pattern ``lp,
+    li``, each row's pattern the layout's (``rp, ri, rpos``); ``w (N,)`` zero. False where
+    CHOLMOD's factorisation or its positive-definiteness check
+    (:meth:`~flatten_core.solve._CvxoptCholesky._numeric`: ``1 / D`` positive and finite)
+    would fail."""
+    n = sp.shape[0] - 1
+    for k in range(n):
+        for p in range(sp[k], sp[k + 1]):
+            w[si[p]] = vals[src[p]]
+        dk = w[k] + 0.0
+        w[k] = 0.0
+        for s in range(rp[k], rp[k + 1]):
+            i = ri[s]
+            pend = rpos[s]
             y = w[i]
             w[i] = 0.0
             p = lp[i]
-            pend = p + count[i]
             di = lx[p]
             for q in range(p + 1, pend):
                 w[li[q]] -= lx[q] * y
             lki = y / di
             dk -= lki * y
             lx[pend] = lki
-            count[i] += 1
         lx[lp[k]] = dk
         inv = 1.0 / dk
         if not (inv > 0.0 and inv < math.inf):

@@ -171,12 +171,10 @@ class SymmetricDirichletRelease:
         if arrays is None:
             return ("cholmod", take[keep])
         lp, li, perm = (a.astype(np.int64) for a in (arrays[0], arrays[1], arrays[3]))
-        spans = kernels.ldl_layout(pattern.indptr, pattern.indices, take, perm, lp, li)
+        layout = kernels.ldl_layout(pattern.indptr, pattern.indices, take, perm, lp, li)
         n = len(perm)
-        w, y, x = np.zeros(n), np.zeros(n), np.zeros(n)
-        flag, stack, count = (np.zeros(n, dtype=np.int64) for _ in range(3))
-        return ("ldl", lp, li, np.zeros_like(arrays[2]), perm, *spans, w, flag, stack, count,
-                y, x)
+        return ("ldl", lp, li, np.zeros_like(arrays[2]), perm, layout, np.zeros(n),
+                np.zeros(n))
 
     def _compiled_solve(self, uv: np.ndarray) -> np.ndarray | None:
         """:meth:`solve_proxy`'s result without its scipy matrix: the factor refactorised
@@ -193,9 +191,8 @@ class SymmetricDirichletRelease:
         pattern, take = self._layout()[3:5]
         vals, b = self._proxy_values(uv)
         if self._ldl[0] == "ldl":
-            lp, li, lx, perm, sp_, si, src, parent, w, flag, stack, count, y, x = self._ldl[1:]
-            if not kernels.ldl_refactor(vals, src, sp_, si, parent, lp, li, lx, w, flag,
-                                        stack, count):
+            lp, li, lx, perm, layout, w, y = self._ldl[1:]
+            if not kernels.ldl_refactor(vals, *layout, lp, li, lx, w):
                 return None
 
             def solve(rhs: np.ndarray) -> np.ndarray:

@@ -236,7 +236,8 @@ def test_compiled_ldl_factor_is_cholmods_and_fails_where_it_fails():
     sd = SymmetricDirichletRelease(mesh.vertices, mesh.faces)
     uv, t = sd.step(uv0, np.ones(len(mesh.faces), dtype=bool))
     assert t > 0 and sd._ldl[0] == "ldl"
-    lp, li, lx, perm, sp_, si, src, parent, w, flag, stack, count, y, x = sd._ldl[1:]
+    lp, li, lx, perm, layout, w, y = sd._ldl[1:]
+    x = np.zeros_like(y)
     k, b = sd.proxy(uv)
     fresh = solve.Factorization(k, symmetric=True)
     want = fresh.solve(b, check=False).copy()
@@ -244,12 +245,11 @@ def test_compiled_ldl_factor_is_cholmods_and_fails_where_it_fails():
     assert np.array_equal(flp, lp) and np.array_equal(fli, li) and np.array_equal(fperm, perm)
     vals, rhs = sd._proxy_values(uv)
     assert np.array_equal(rhs, b)
-    assert kernels.ldl_refactor(vals, src, sp_, si, parent, lp, li, lx, w, flag, stack, count)
+    assert kernels.ldl_refactor(vals, *layout, lp, li, lx, w)
     assert np.array_equal(lx, flx)
     kernels.ldl_solve1(lp, li, lx, perm, b, x, y)
     assert np.array_equal(x, want)
-    assert not kernels.ldl_refactor(-vals, src, sp_, si, parent, lp, li, lx, w, flag, stack,
-                                    count)
+    assert not kernels.ldl_refactor(-vals, *layout, lp, li, lx, w)
     assert not w.any()  # (its scratch left clean for the next one)
     with pytest.raises(errors.SolverFailed):
         solve.Factorization(-k, symmetric=True)
