@@ -1078,9 +1078,10 @@ def warm() -> None:
     lp, li, vals = np.array([0, 2, 3], dtype=np.int64), np.array([0, 1, 1]), np.ones(4)
     vals[1:3] = -0.5
     layout = ldl_layout(indptr, indices, take, two, lp, li)
+    unsigned = [a.astype(np.uint64) for a in (*layout, lp, li, two)]
     lx, b = np.zeros(3), np.ones(2)
-    ldl_refactor(vals, *layout, lp, li, lx, np.zeros(2))
-    ldl_solve1(lp, li, lx, two, b, np.zeros(2), np.zeros(2))
+    ldl_refactor(vals, *unsigned[:8], lx, np.zeros(2))
+    ldl_solve1(*unsigned[6:8], lx, unsigned[8], b, np.zeros(2), np.zeros(2))
     csr_residual(indptr, indices, vals, take, b, b, np.zeros(2))
     _WARM = True
 
@@ -1167,25 +1168,27 @@ def ldl_layout(indptr, indices, take, perm, lp, li):  # pragma: no cover
 def ldl_refactor(vals, sp, si, src, rp, ri, rpos, lp, li, lx, w):  # pragma: no cover
     """CHOLMOD's simplicial LDL' numeric factorisation (``cholmod_rowfac``, row by row:
     the row's sparse triangular solve, then its entry of D) of ``triu(P K P')``
-    (:func:`ldl_layout`'s; its values ``vals[src]``) into ``lx`` on the pattern ``lp,
-    li``, each row's pattern the layout's (``rp, ri, rpos``); ``w (N,)`` zero. False where
-    CHOLMOD's factorisation or its positive-definiteness check
-    (:meth:`~flatten_core.solve._CvxoptCholesky._numeric`: ``1 / D`` positive and finite)
-    would fail."""
-    n = sp.shape[0] - 1
-    for k in range(n):
-        for p in range(sp[k], sp[k + 1]):
+    (:func:`ldl_layout`'s, its values ``vals[src]``) into ``lx`` on the pattern ``lp,
+    li``, each row's pattern the layout's (``rp, ri, rpos``); every index array uint64
+    (as :func:`ldl_solve`'s), ``w (N,)`` zero. False where CHOLMOD's factorisation or its
+    positive-definiteness check (:meth:`~flatten_core.solve._CvxoptCholesky._numeric`:
+    ``1 / D`` positive and finite) would fail."""
+    one = np.uint64(1)
+    n = np.uint64(sp.shape[0] - 1)
+    k = np.uint64(0)
+    while k < n:
+        for p in range(sp[k], sp[k + one]):
             w[si[p]] = vals[src[p]]
         dk = w[k] + 0.0
         w[k] = 0.0
-        for s in range(rp[k], rp[k + 1]):
+        for s in range(rp[k], rp[k + one]):
             i = ri[s]
             pend = rpos[s]
             y = w[i]
             w[i] = 0.0
             p = lp[i]
             di = lx[p]
-            for q in range(p + 1, pend):
+            for q in range(p + one, pend):
                 w[li[q]] -= lx[q] * y
             lki = y / di
             dk -= lki * y
@@ -1196,6 +1199,7 @@ def ldl_refactor(vals, sp, si, src, rp, ri, rpos, lp, li, lx, w):  # pragma: no 
             for j in range(n):
                 w[j] = 0.0
             return False
+        k += one
     return True
 
 
@@ -1203,95 +1207,96 @@ def ldl_refactor(vals, sp, si, src, rp, ri, rpos, lp, li, lx, w):  # pragma: no 
 def ldl_solve1(lp, li, lx, perm, b, x, y):  # pragma: no cover
     """``x (N,) = A^-1 b`` from CHOLMOD's simplicial LDL' factor (as :func:`ldl_solve`,
     whose operations these are with one right-hand side: ``ldl_lsolve_1`` then
-    ``ldl_dltsolve_1``); ``y (N,)`` scratch."""
-    n = lp.shape[0] - 1
+    ``ldl_dltsolve_1``; its index arrays uint64 too); ``y (N,)`` scratch."""
+    one, two, three, four = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
+    n = np.uint64(lp.shape[0] - 1)
     for k in range(n):
         y[k] = b[perm[k]]
-    j = 0
+    j = np.uint64(0)
     while j < n:  # L y = P b
         p = lp[j]
-        lnz = lp[j + 1] - p
+        lnz = lp[j + one] - p
         pend = p + lnz
-        if lnz < 4 or lnz != lp[j + 2] - lp[j + 1] + 1 or li[p + 1] != j + 1:
+        if lnz < four or lnz != lp[j + two] - lp[j + one] + one or li[p + one] != j + one:
             y0 = y[j]
-            for q in range(p + 1, pend):
+            for q in range(p + one, pend):
                 y[li[q]] -= lx[q] * y0
-            j += 1
-        elif lnz != lp[j + 3] - lp[j + 2] + 2 or li[p + 2] != j + 2:
-            q = lp[j + 1]
+            j += one
+        elif lnz != lp[j + three] - lp[j + two] + two or li[p + two] != j + two:
+            q = lp[j + one]
             y0 = y[j]
-            y1 = y[j + 1] - lx[p + 1] * y0
-            y[j + 1] = y1
-            q += 1
-            for k in range(p + 2, pend):
+            y1 = y[j + one] - lx[p + one] * y0
+            y[j + one] = y1
+            q += one
+            for k in range(p + two, pend):
                 y[li[k]] -= lx[k] * y0 + lx[q] * y1
-                q += 1
-            j += 2
+                q += one
+            j += two
         else:
-            q, r = lp[j + 1], lp[j + 2]
+            q, r = lp[j + one], lp[j + two]
             y0 = y[j]
-            y1 = y[j + 1] - lx[p + 1] * y0
-            y2 = y[j + 2] - lx[p + 2] * y0 - lx[q + 1] * y1
-            y[j + 1] = y1
-            y[j + 2] = y2
-            q += 2
-            r += 1
-            for k in range(p + 3, pend):
+            y1 = y[j + one] - lx[p + one] * y0
+            y2 = y[j + two] - lx[p + two] * y0 - lx[q + one] * y1
+            y[j + one] = y1
+            y[j + two] = y2
+            q += two
+            r += one
+            for k in range(p + three, pend):
                 y[li[k]] -= lx[k] * y0 + lx[q] * y1 + lx[r] * y2
-                q += 1
-                r += 1
-            j += 3
+                q += one
+                r += one
+            j += three
     j = n
     while j > 0:  # D L' z = y, from the last column (``j`` one past it)
-        c = j - 1
+        c = j - one
         p = lp[c]
         lnz = lp[j] - p
         pend = p + lnz
-        if c < 4 or lnz != lp[c] - lp[c - 1] - 1 or li[lp[c - 1] + 1] != c:
+        if c < four or lnz != lp[c] - lp[c - one] - one or li[lp[c - one] + one] != c:
             d = lx[p]
             y0 = y[c] / d
-            for q in range(p + 1, pend):
+            for q in range(p + one, pend):
                 y0 -= lx[q] * y[li[q]]
             y[c] = y0
-            j -= 1
-        elif lnz + 2 != lp[c - 1] - lp[c - 2] or li[lp[c - 2] + 2] != c:
-            q = lp[c - 1]
+            j -= one
+        elif lnz + two != lp[c - one] - lp[c - two] or li[lp[c - two] + two] != c:
+            q = lp[c - one]
             d0, d1 = lx[p], lx[q]
-            t = lx[q + 1]
+            t = lx[q + one]
             y0 = y[c] / d0
-            y1 = y[c - 1] / d1
-            q += 2
-            for k in range(p + 1, pend):
+            y1 = y[c - one] / d1
+            q += two
+            for k in range(p + one, pend):
                 i = li[k]
                 y0 -= lx[k] * y[i]
                 y1 -= lx[q] * y[i]
-                q += 1
+                q += one
             y1 -= t * y0
             y[c] = y0
-            y[c - 1] = y1
-            j -= 2
+            y[c - one] = y1
+            j -= two
         else:
-            q, r = lp[c - 1], lp[c - 2]
+            q, r = lp[c - one], lp[c - two]
             d0, d1, d2 = lx[p], lx[q], lx[r]
-            t0, t1, t2 = lx[q + 1], lx[r + 1], lx[r + 2]
+            t0, t1, t2 = lx[q + one], lx[r + one], lx[r + two]
             y0 = y[c] / d0
-            y1 = y[c - 1] / d1
-            y2 = y[c - 2] / d2
-            q += 2
-            r += 3
-            for k in range(p + 1, pend):
+            y1 = y[c - one] / d1
+            y2 = y[c - two] / d2
+            q += two
+            r += three
+            for k in range(p + one, pend):
                 i = li[k]
                 y0 -= lx[k] * y[i]
                 y1 -= lx[q] * y[i]
                 y2 -= lx[r] * y[i]
-                q += 1
-                r += 1
+                q += one
+                r += one
             y1 -= t0 * y0
             y2 -= t2 * y0 + t1 * y1
             y[c] = y0
-            y[c - 1] = y1
-            y[c - 2] = y2
-            j -= 3
+            y[c - one] = y1
+            y[c - two] = y2
+            j -= three
     for k in range(n):
         x[perm[k]] = y[k]
 

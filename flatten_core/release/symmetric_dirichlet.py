@@ -172,9 +172,11 @@ class SymmetricDirichletRelease:
             return ("cholmod", take[keep])
         lp, li, perm = (a.astype(np.int64) for a in (arrays[0], arrays[1], arrays[3]))
         layout = kernels.ldl_layout(pattern.indptr, pattern.indices, take, perm, lp, li)
+        # (the compiled loops take unsigned indices, as kernels.ldl_solve does)
+        lp, li, perm = arrays[0], arrays[1], arrays[3]
         n = len(perm)
-        return ("ldl", lp, li, np.zeros_like(arrays[2]), perm, layout, np.zeros(n),
-                np.zeros(n))
+        return ("ldl", lp, li, np.zeros_like(arrays[2]), perm,
+                tuple(a.astype(np.uint64) for a in layout), np.zeros(n), np.zeros(n))
 
     def _compiled_solve(self, uv: np.ndarray) -> np.ndarray | None:
         """:meth:`solve_proxy`'s result without its scipy matrix: the factor refactorised
