@@ -2,8 +2,9 @@
 sums over the unique edges and the faces, a trial step with them, its gradient, the whole
 line search (trials, Armijo test and the accepted one's gradient), the flip-free step
 bound and the L-BFGS recursion's loops and memory update; for the symmetric Dirichlet
-release the Jacobians, the energy and SLIM's proxy; for the springs their energy and
-local step.
+release the Jacobians, the energy, SLIM's proxy and, on small patches, CHOLMOD's
+refactorisation and solve of its simplicial factor (to the bit); for the springs their
+energy and local step.
 
 Each replaces some twenty numpy passes over (m,) temporaries with one loop over the
 faces; the formulas are those of :meth:`.metric.MetricRelease.evaluate`,
