@@ -68,6 +68,7 @@ __all__ = [
     "nested_dissection",
     "solve_dirichlet",
     "split_free",
+    "split_pinned",
     "symmetric_csr",
     "trim_heap",
     "system_blas_optimised",
@@ -394,6 +395,17 @@ def _same_buffer(a: np.ndarray, b: np.ndarray) -> bool:
     return a.ctypes.data == b.ctypes.data and a.shape == b.shape and a.dtype == b.dtype
 
 
+def _on_buffers(matrix: sp.spmatrix, held: sp.csc_matrix) -> bool:
+    """Whether ``matrix`` is a real CSR matrix on ``held``'s very arrays (the CSC
+    transpose :func:`_csc` made of it, or of one on those arrays): then ``held`` is
+    ``matrix`` as :func:`_csc` would give it, its values the current ones."""
+    return (sp.issparse(matrix) and matrix.format == "csr" and matrix.shape == held.shape
+            and not np.iscomplexobj(matrix.data)  # (a complex one's CSC is its conjugate)
+            and _same_buffer(matrix.data, held.data)
+            and _same_buffer(matrix.indices, held.indices)
+            and _same_buffer(matrix.indptr, held.indptr))
+
+
 class _CvxoptCholesky:
     """CHOLMOD through cvxopt, ordered by :func:`nested_dissection` of the unknowns'
     positions when they are given, by CHOLMOD's AMD otherwise.
@@ -489,6 +501,8 @@ class _CvxoptCholesky:
         if len(keep) == len(self.lower) and np.array_equal(
                 np.bincount(cols, minlength=self._shape[1]), self._per_column):
             self.lower.V = self._cvxopt.matrix(matrix.data[keep])
+            if same is not None:  # the next matrix on these arrays skips the search
+                self._same = (matrix.indptr, matrix.indices, keep)
         else:
             del keep, cols
             self.lower = self._lower(matrix)
@@ -724,7 +738,10 @@ class Factorization:
         pattern only), so refactorising it gives the bits a new factor would."""
         if self.backend != "cvxopt" or self._factor is None or self._matrix is None:
             return False
-        mine, other = self._matrix, _csc(matrix, True)
+        mine = self._matrix
+        # (a real CSR matrix with sorted indices is its CSC transpose: its arrays as they are)
+        other = (matrix if sp.issparse(matrix) and matrix.format == "csr"
+                 and matrix.has_sorted_indices else _csc(matrix, True))
         return (mine.shape == other.shape and not np.iscomplexobj(other.data)
                 and not self.is_complex and np.array_equal(mine.indptr, other.indptr)
                 and np.array_equal(mine.indices, other.indices))
@@ -750,7 +767,10 @@ class Factorization:
         """
         if self.backend == "cvxopt" and self._factor is not None:
             self.residual = float("nan")
-            m = _csc(matrix, True)
+            held = self._matrix
+            # a CSR matrix on the very buffers of the one held (its values rewritten in
+            # place, as the stretch re-solves and the patch's candidates do) is that one
+            m = held if held is not None and _on_buffers(matrix, held) else _csc(matrix, True)
             if self._matrix is not None:
                 self._matrix = m
             try:
@@ -823,10 +843,11 @@ class Factorization:
             return x
         scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
         r = self._residual(b, x)
-        if np.linalg.norm(r) / scale > TOL.residual:
+        rel = float(np.linalg.norm(r) / scale)
+        if rel > TOL.residual:
             x = x + self._solve(r)
             r = self._residual(b, x)
-        rel = float(np.linalg.norm(r) / scale)
+            rel = float(np.linalg.norm(r) / scale)
         if not np.isfinite(rel) or rel > TOL.residual:
             raise errors.SolverFailed(
                 f"The linear solve did not converge (relative residual {rel:.2e}).",
@@ -980,23 +1001,19 @@ def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
                            -(l_ib @ fixed_values))
 
 
-def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
-               ) -> tuple[sp.csr_matrix, sp.csr_matrix]:
-    """Of an (n, n) sparse matrix: the (f, f) block of the rows and
-    columns not in ``fixed`` ((b,) distinct ids; f = n - b, in order; sorted) and the (f, b)
-    block of those rows and the ``fixed`` columns (in ``fixed``'s order), zeros kept;
-    in one pass over the entries (scipy's fancy indexing costs more than the
-    factorisation of a small patch's system)."""
+def _split_arrays(matrix: sp.spmatrix, fixed: np.ndarray) -> tuple[np.ndarray, ...]:
+    """:func:`split_free`'s blocks as arrays, ``(ii_data, ii_cols, ii_ptr, ib_data,
+    ib_cols, ib_ptr)`` (int32 indices below 2^31 - 1 rows)."""
     from ._assembly import split_free_arrays
 
-    matrix = sp.csr_matrix(matrix)  # (the same object's arrays when it is one)
+    if not sp.isspmatrix_csr(matrix):  # (a CSR matrix as it is: no new object)
+        matrix = sp.csr_matrix(matrix)
     if not matrix.has_sorted_indices:
         matrix = matrix.sorted_indices()
     n = matrix.shape[0]
     fixed = np.asarray(fixed, dtype=np.int64)
     is_free = np.ones(n, dtype=bool)
     is_free[fixed] = False
-    f = n - len(fixed)
     index = np.int32 if n < 2**31 - 1 else np.int64
     slot = np.cumsum(is_free) - 1  # each free id's place among them
     place = np.full(n, -1, dtype=np.int64)
@@ -1005,11 +1022,32 @@ def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
     # patch); (l_ib's columns follow ``fixed``'s order: not necessarily sorted in a row)
     ii_data, ii_cols, ii_ptr, ib_data, ib_cols, ib_ptr = split_free_arrays(
         matrix.indptr, matrix.indices, matrix.data, is_free, slot, place)
-    l_ii = sp.csr_matrix((ii_data, ii_cols.astype(index), ii_ptr.astype(index)),
-                         shape=(f, f))
-    l_ib = sp.csr_matrix((ib_data, ib_cols.astype(index), ib_ptr.astype(index)),
-                         shape=(f, len(fixed)))
-    return l_ii, l_ib
+    return (ii_data, ii_cols.astype(index), ii_ptr.astype(index), ib_data,
+            ib_cols.astype(index), ib_ptr.astype(index))
+
+
+def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
+               ) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """Of an (n, n) sparse matrix: the (f, f) block of the rows and
+    columns not in ``fixed`` ((b,) distinct ids; f = n - b, in order; sorted) and the (f, b)
+    block of those rows and the ``fixed`` columns (in ``fixed``'s order), zeros kept;
+    in one pass over the entries (scipy's fancy indexing costs more than the
+    factorisation of a small patch's system)."""
+    ii_data, ii_cols, ii_ptr, ib_data, ib_cols, ib_ptr = _split_arrays(matrix, fixed)
+    f, b = len(ii_ptr) - 1, len(np.atleast_1d(fixed))
+    return (sp.csr_matrix((ii_data, ii_cols, ii_ptr), shape=(f, f)),
+            sp.csr_matrix((ib_data, ib_cols, ib_ptr), shape=(f, b)))
+
+
+def split_pinned(matrix: sp.csr_matrix, pin: int) -> tuple[sp.csr_matrix, np.ndarray]:
+    """:func:`split_free` with one fixed id ``pin``, its (f, 1) block as the dense (f,)
+    column it is (the same numbers: each row holds the pin's entry at most once), with
+    no sparse matrix built for it."""
+    ii_data, ii_cols, ii_ptr, ib_data, _, ib_ptr = _split_arrays(matrix, np.array([pin]))
+    f = len(ii_ptr) - 1
+    column = np.zeros(f)
+    column[np.repeat(np.arange(f), np.diff(ib_ptr))] = ib_data
+    return sp.csr_matrix((ii_data, ii_cols, ii_ptr), shape=(f, f)), column
 
 
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,
