@@ -508,6 +508,18 @@ class _CvxoptCholesky:
             self.lower = self._lower(matrix)
         self._numeric()
 
+    def lower_positions(self) -> np.ndarray | None:
+        """(k,) the positions in ``data`` of the lower triangle's entries, column by column,
+        of the matrices this factor refactorises on their very arrays (below
+        :data:`SMALL_SYSTEM` unknowns); None above."""
+        return None if self._same is None else self._same[2]
+
+    def refactorise_lower(self, values: np.ndarray) -> None:
+        """:meth:`refactorise` from the lower triangle's values alone, ``(k,)`` in the
+        order of :meth:`lower_positions`."""
+        self.lower.V = self._cvxopt.matrix(values)
+        self._numeric()
+
     def matvec(self, x: np.ndarray) -> np.ndarray:
         """``A x`` for ``x : (n,)`` or ``(n, k)``, from the lower triangle: cvxopt's
         symmetric product, or for a Hermitian matrix ``L x + L^H x - diag(A) x``."""
@@ -558,7 +570,16 @@ class _CvxoptCholesky:
 
         return np.asarray(buffer), in_buffer
 
-    def simplicial_arrays(self) -> tuple[np.ndarray, ...] | None:
+    def _chose_simplicial(self) -> bool:
+        """Whether CHOLMOD made this numeric factor simplicial by its own choice (cvxopt's
+        ``diag`` takes a supernodal factor only)."""
+        try:
+            self._cholmod.diag(self._factor)
+        except ValueError:
+            return True
+        return False
+
+    def simplicial_arrays(self, chosen: bool = False) -> tuple[np.ndarray, ...] | None:
         """``(lp, li, lx, perm)``: a simplicial factor's ``L`` (packed CSC, uint32 column
         starts and rows, each column led by its diagonal, which holds ``D``) and the
         permutation ``perm`` (uint32, ``P b = b[perm]``), for
@@ -567,13 +588,16 @@ class _CvxoptCholesky:
         rows, and a factor below :data:`SIMPLICIAL_MAX_UNKNOWNS` unknowns has fewer than
         ``2**32`` entries);
         None for a complex factor or one not made simplicial (``simplicial=False``: then
-        CHOLMOD's choice, supernodal from a few thousand unknowns). CHOLMOD hands its
-        arrays over and leaves the factor symbolic: the numeric factorisation runs again
-        before this object's next solve, if one comes."""
-        if self.is_complex or not self._simplicial:
+        CHOLMOD's choice, supernodal from a few thousand unknowns; ``chosen``: the arrays
+        also when that choice was a simplicial factor). CHOLMOD hands its arrays over and
+        leaves the factor symbolic: the numeric factorisation runs again before this
+        object's next solve, if one comes."""
+        if self.is_complex or not (self._simplicial or chosen):
             return None
         if self._handed_over:  # (handed over before: its values again first)
             self._numeric()
+        if not self._simplicial and not self._chose_simplicial():
+            return None
         n = self._shape[0]
         perm = self._cvxopt.matrix(np.arange(n, dtype=np.float64))
         self._cholmod.solve(self._factor, perm, sys=7)  # x = P b of b = 0, 1, ...
@@ -771,6 +795,33 @@ class Factorization:
                     f"The linear system could not be factorised ({exc}).") from None
             raise
 
+    def lower_positions(self) -> np.ndarray | None:
+        """For a ``cvxopt`` factor below :data:`SMALL_SYSTEM` unknowns: the positions in
+        :attr:`matrix`'s ``data`` of its lower triangle's entries, column by column (what
+        CHOLMOD reads, and :meth:`refactorise_lower` takes); None otherwise."""
+        if self.backend != "cvxopt" or self._factor is None or self._matrix is None:
+            return None
+        return self._factor.lower_positions()
+
+    def refactorise_lower(self, values: np.ndarray) -> None:
+        """:meth:`refactorise` on this pattern from the lower triangle's values alone
+        (``(k,)`` float64, in the order of :meth:`lower_positions`): CHOLMOD's numeric
+        step without a scipy matrix. :attr:`matrix` is not updated, so the caller checks
+        its solutions itself (``solve(..., check=False)``) until the next
+        :meth:`refactorise`.
+
+        Raises
+        ------
+        SolverFailed
+            When the matrix is not positive definite (the factor is then unusable).
+        """
+        self.residual = float("nan")
+        try:
+            self._factor.refactorise_lower(values)
+        except ArithmeticError as exc:
+            raise errors.SolverFailed(
+                f"The linear system could not be factorised ({exc}).") from None
+
     def solve(self, rhs: np.ndarray, check: bool = True) -> np.ndarray:
         """Solve ``matrix @ x = rhs``; one refinement step if the residual is too large.
 
@@ -822,13 +873,15 @@ class Factorization:
 
         return rhs, solve
 
-    def simplicial_factor(self) -> tuple[np.ndarray, ...] | None:
+    def simplicial_factor(self, chosen: bool = False) -> tuple[np.ndarray, ...] | None:
         """The factor as arrays for a compiled solve, ``(lp, li, lx, perm)`` (see
         :meth:`_CvxoptCholesky.simplicial_arrays`); None where there is none such (another
-        backend, a supernodal or complex factor)."""
+        backend, a supernodal or complex factor). ``chosen``: also a factor not asked to be
+        simplicial (``many_solves=False``) that CHOLMOD made so, as it does on small
+        systems."""
         if self.backend != "cvxopt" or self._factor is None:
             return None
-        return self._factor.simplicial_arrays()
+        return self._factor.simplicial_arrays(chosen)
 
     def _residual(self, b: np.ndarray, x: np.ndarray) -> np.ndarray:
         """``b - A x``, in the product's own buffer (one temporary fewer beside the

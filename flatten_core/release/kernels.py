@@ -2,9 +2,10 @@
 sums over the unique edges and the faces, a trial step with them, its gradient, the whole
 line search (trials, Armijo test and the accepted one's gradient), the flip-free step
 bound and the L-BFGS recursion's loops and memory update; for the symmetric Dirichlet
-release the Jacobians, the energy and SLIM's proxy; for the springs their energy and
-local step, and their whole stage (:func:`spring_stage`); the boundary's self-crossing
-test (:func:`boundary_crossing`).
+release the Jacobians, the energy, SLIM's proxy and, on small patches, CHOLMOD's
+refactorisation and solve of its simplicial factor (to the bit); for the springs their
+energy and local step, and their whole stage (:func:`spring_stage`); the boundary's
+self-crossing test (:func:`boundary_crossing`).
 
 Each replaces some twenty numpy passes over (m,) temporaries with one loop over the
 faces; the formulas are those of :meth:`.metric.MetricRelease.evaluate`,
@@ -27,7 +28,8 @@ __all__ = ["metric_sums", "metric_sums_gradient", "trial_sums", "metric_gradient
            "ldl_solve", "polish_stage",
            "jacobians",
            "symmetric_dirichlet_energy", "slim_proxy", "spring_terms", "spring_stage",
-           "boundary_crossing", "warm"]
+           "boundary_crossing", "warm", "ldl_layout", "ldl_refactor", "ldl_solve1",
+           "csr_residual"]
 
 
 #: Below this a rest length or area is not taken as normal: :func:`_far` and :func:`_clear`'s
@@ -1075,7 +1077,252 @@ def warm() -> None:
     from . import multilevel  # (the cascade's hierarchy)
 
     multilevel.warm()
+    # (the symmetric Dirichlet opening's factorisation, on K = [[2, -1], [-1, 2]] in its
+    # arrays' types: scipy's int32 pattern, int64 layout)
+    indptr, indices = np.array([0, 2, 4], dtype=np.int32), np.array([0, 1, 0, 1], np.int32)
+    take, two = np.arange(4, dtype=np.int64), np.arange(2, dtype=np.int64)
+    lp, li, vals = np.array([0, 2, 3], dtype=np.int64), np.array([0, 1, 1]), np.ones(4)
+    vals[1:3] = -0.5
+    layout = ldl_layout(indptr, indices, take, two, lp, li)
+    # (the layout unsigned, the factor's arrays as simplicial_arrays hands them: uint32)
+    unsigned = [a.astype(np.uint64) for a in layout]
+    lp, li, two = (a.astype(np.uint32) for a in (lp, li, two))
+    lx, b = np.zeros(3), np.ones(2)
+    ldl_refactor(vals, *unsigned, lp, li, lx, np.zeros(2))
+    ldl_solve1(lp, li, lx, two, b, np.zeros(2), np.zeros(2))
+    csr_residual(indptr, indices, vals, take, b, b, np.zeros(2))
     _WARM = True
+
+
+# --- the symmetric Dirichlet opening's own factorisation (small systems) -------------------
+# CHOLMOD factorises SLIM's proxy simplicially below a few thousand unknowns (its own choice:
+# few flops per entry). The kernels below redo that numeric factorisation on the analysis of
+# the first one, CHOLMOD's operations in its order (``cholmod_rowfac`` on ``triu(P K P')``),
+# and solve with it as ``cholmod_solve`` does with one right-hand side: the same bits,
+# without the matrix's conversions, CHOLMOD's transposes and a Python call per part.
+
+
+@njit(cache=True, fastmath=False)
+def ldl_layout(indptr, indices, take, perm, lp, li):  # pragma: no cover
+    """The analysis a compiled refactorisation of the symmetric ``K`` (``indptr, indices``:
+    its CSR pattern, sorted; ``take``: ``K.data = vals[take]``) needs, from CHOLMOD's
+    simplicial factor (``perm (N,)``: ``P``, ``lp, li``: the packed pattern of ``L``).
+
+    Returns ``triu(P K P')`` column by column (``sp (N + 1,)``, ``si``) with the entry of
+    ``vals`` each holds (``src``), built from K's lower triangle (the copy CHOLMOD keeps)
+    as ``cholmod_ptranspose`` builds it, so in its order (within a column not sorted);
+    and each row's pattern of ``L`` in the order ``cholmod_rowfac`` visits it (``rp (N +
+    1,)``, ``ri``: the columns ``i`` of row ``k``'s entries, found as it finds them, up
+    the elimination tree from each entry of that column in turn; ``rpos``: the place of
+    each entry in ``lx``): the same in every refactorisation, so found once, here."""
+    n = indptr.shape[0] - 1
+    iperm = np.zeros(n, dtype=np.int64)
+    for k in range(n):
+        iperm[perm[k]] = k
+    sp = np.zeros(n + 1, dtype=np.int64)
+    for r in range(n):  # (CSC column r of the lower triangle: CSR row r from its diagonal)
+        for p in range(indptr[r], indptr[r + 1]):
+            if indices[p] >= r:
+                sp[max(iperm[r], iperm[indices[p]]) + 1] += 1
+    for k in range(n):
+        sp[k + 1] += sp[k]
+    si, src = np.zeros(sp[n], np.int64), np.zeros(sp[n], np.int64)
+    fill = sp[:n].copy()
+    for j in range(n):
+        old = perm[j]
+        for p in range(indptr[old], indptr[old + 1]):
+            if indices[p] >= old:
+                i = iperm[indices[p]]
+                col, row = (i, j) if i > j else (j, i)
+                si[fill[col]], src[fill[col]] = row, take[p]
+                fill[col] += 1
+    parent = np.full(n, -1, dtype=np.int64)  # (the first entry below each diagonal)
+    for j in range(n):
+        if lp[j + 1] - lp[j] > 1:
+            parent[j] = li[lp[j] + 1]
+    # each row's subtree (cholmod_rowfac's SUBTREE: the path up the tree from each entry of
+    # the column, pushed below the ones found before)
+    rp = np.zeros(n + 1, dtype=np.int64)
+    ri, rpos = np.zeros(lp[n] - n, np.int64), np.zeros(lp[n] - n, np.int64)
+    flag = np.full(n, -1, dtype=np.int64)
+    stack = np.zeros(n, dtype=np.int64)
+    count = np.ones(n, dtype=np.int64)
+    for k in range(n):
+        top = n
+        flag[k] = k
+        for p in range(sp[k], sp[k + 1]):
+            i = si[p]
+            length = 0
+            while i < k and i != -1 and flag[i] < k:
+                stack[length] = i
+                length += 1
+                flag[i] = k
+                i = parent[i]
+            while length > 0:
+                top -= 1
+                length -= 1
+                stack[top] = stack[length]
+        q = rp[k]
+        for s in range(top, n):
+            i = stack[s]
+            ri[q], rpos[q] = i, lp[i] + count[i]
+            count[i] += 1
+            q += 1
+        rp[k + 1] = q
+    return sp, si, src, rp, ri, rpos
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def ldl_refactor(vals, sp, si, src, rp, ri, rpos, lp, li, lx, w):  # pragma: no cover
+    """CHOLMOD's simplicial LDL' numeric factorisation (``cholmod_rowfac``, row by row:
+    the row's sparse triangular solve, then its entry of D) of ``triu(P K P')``
+    (:func:`ldl_layout`'s, its values ``vals[src]``) into ``lx`` on the pattern ``lp,
+    li``, each row's pattern the layout's (``rp, ri, rpos``); the layout's index arrays
+    uint64, ``lp, li`` uint32 (:func:`ldl_solve`'s), ``w (N,)`` zero. False where
+    CHOLMOD's factorisation or its positive-definiteness check (:meth:`~flatten_core.solve._CvxoptCholesky._numeric`:
+    ``1 / D`` positive and finite) would fail."""
+    one = np.uint64(1)
+    n = np.uint64(sp.shape[0] - 1)
+    k = np.uint64(0)
+    while k < n:
+        for p in range(sp[k], sp[k + one]):
+            w[si[p]] = vals[src[p]]
+        dk = w[k] + 0.0
+        w[k] = 0.0
+        for s in range(rp[k], rp[k + one]):
+            i = ri[s]
+            pend = rpos[s]
+            y = w[i]
+            w[i] = 0.0
+            p = lp[i]
+            di = lx[p]
+            for q in range(p + one, pend):
+                w[li[q]] -= lx[q] * y
+            lki = y / di
+            dk -= lki * y
+            lx[pend] = lki
+        lx[lp[k]] = dk
+        inv = 1.0 / dk
+        if not (inv > 0.0 and inv < math.inf):
+            for j in range(n):
+                w[j] = 0.0
+            return False
+        k += one
+    return True
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def ldl_solve1(lp, li, lx, perm, b, x, y):  # pragma: no cover
+    """``x (N,) = A^-1 b`` from CHOLMOD's simplicial LDL' factor (as :func:`ldl_solve`,
+    whose operations these are with one right-hand side: ``ldl_lsolve_1`` then
+    ``ldl_dltsolve_1``; its index arrays uint32 too); ``y (N,)`` scratch."""
+    one, two, three, four = np.uint64(1), np.uint64(2), np.uint64(3), np.uint64(4)
+    n = np.uint64(lp.shape[0] - 1)
+    for k in range(n):
+        y[k] = b[perm[k]]
+    j = np.uint64(0)
+    while j < n:  # L y = P b
+        p = lp[j]
+        lnz = lp[j + one] - p
+        pend = p + lnz
+        if lnz < four or lnz != lp[j + two] - lp[j + one] + one or li[p + one] != j + one:
+            y0 = y[j]
+            for q in range(p + one, pend):
+                y[li[q]] -= lx[q] * y0
+            j += one
+        elif lnz != lp[j + three] - lp[j + two] + two or li[p + two] != j + two:
+            q = lp[j + one]
+            y0 = y[j]
+            y1 = y[j + one] - lx[p + one] * y0
+            y[j + one] = y1
+            q += one
+            for k in range(p + two, pend):
+                y[li[k]] -= lx[k] * y0 + lx[q] * y1
+                q += one
+            j += two
+        else:
+            q, r = lp[j + one], lp[j + two]
+            y0 = y[j]
+            y1 = y[j + one] - lx[p + one] * y0
+            y2 = y[j + two] - lx[p + two] * y0 - lx[q + one] * y1
+            y[j + one] = y1
+            y[j + two] = y2
+            q += two
+            r += one
+            for k in range(p + three, pend):
+                y[li[k]] -= lx[k] * y0 + lx[q] * y1 + lx[r] * y2
+                q += one
+                r += one
+            j += three
+    j = n
+    while j > 0:  # D L' z = y, from the last column (``j`` one past it)
+        c = j - one
+        p = lp[c]
+        lnz = lp[j] - p
+        pend = p + lnz
+        if c < four or lnz != lp[c] - lp[c - one] - one or li[lp[c - one] + one] != c:
+            d = lx[p]
+            y0 = y[c] / d
+            for q in range(p + one, pend):
+                y0 -= lx[q] * y[li[q]]
+            y[c] = y0
+            j -= one
+        elif lnz + two != lp[c - one] - lp[c - two] or li[lp[c - two] + two] != c:
+            q = lp[c - one]
+            d0, d1 = lx[p], lx[q]
+            t = lx[q + one]
+            y0 = y[c] / d0
+            y1 = y[c - one] / d1
+            q += two
+            for k in range(p + one, pend):
+                i = li[k]
+                y0 -= lx[k] * y[i]
+                y1 -= lx[q] * y[i]
+                q += one
+            y1 -= t * y0
+            y[c] = y0
+            y[c - one] = y1
+            j -= two
+        else:
+            q, r = lp[c - one], lp[c - two]
+            d0, d1, d2 = lx[p], lx[q], lx[r]
+            t0, t1, t2 = lx[q + one], lx[r + one], lx[r + two]
+            y0 = y[c] / d0
+            y1 = y[c - one] / d1
+            y2 = y[c - two] / d2
+            q += two
+            r += three
+            for k in range(p + one, pend):
+                i = li[k]
+                y0 -= lx[k] * y[i]
+                y1 -= lx[q] * y[i]
+                y2 -= lx[r] * y[i]
+                q += one
+                r += one
+            y1 -= t0 * y0
+            y2 -= t2 * y0 + t1 * y1
+            y[c] = y0
+            y[c - one] = y1
+            y[c - two] = y2
+            j -= three
+    for k in range(n):
+        x[perm[k]] = y[k]
+
+
+@njit(cache=True, fastmath=False)
+def csr_residual(indptr, indices, vals, take, b, x, r):  # pragma: no cover
+    """``r = b - K x`` for the symmetric ``K`` of CSR pattern ``indptr, indices`` and values
+    ``vals[take]``, summed as scipy's product of its CSC reading (``csc_matvec``: column
+    by column), so that the residual check sees the bits it saw."""
+    n = indptr.shape[0] - 1
+    for i in range(n):
+        r[i] = 0.0
+    for j in range(n):
+        xj = x[j]
+        for p in range(indptr[j], indptr[j + 1]):
+            r[indices[p]] += vals[take[p]] * xj
+    for i in range(n):
+        r[i] = b[i] - r[i]
 
 
 #: :func:`spring_stage`'s outcomes beside ``RAN``: the stage ended on ``exact``,
