@@ -1179,8 +1179,9 @@ def ldl_refactor(vals, sp, si, src, rp, ri, rpos, lp, li, lx, w):  # pragma: no 
     (:func:`ldl_layout`'s, its values ``vals[src]``) into ``lx`` on the pattern ``lp,
     li``, each row's pattern the layout's (``rp, ri, rpos``); the layout's index arrays
     uint64, ``lp, li`` uint32 (:func:`ldl_solve`'s), ``w (N,)`` zero. False where
-    CHOLMOD's factorisation or its positive-definiteness check (:meth:`~flatten_core.solve._CvxoptCholesky._numeric`:
-    ``1 / D`` positive and finite) would fail."""
+    CHOLMOD's factorisation or its positive-definiteness check
+    (:meth:`~flatten_core.solve._CvxoptCholesky._numeric`: ``1 / D`` positive and finite)
+    would fail."""
     one = np.uint64(1)
     n = np.uint64(sp.shape[0] - 1)
     k = np.uint64(0)
