@@ -657,15 +657,12 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
     analysed = None if system is None else system.kept  # (a small patch's only)
+    circle = None if not best or options.method == "fixed_circle" else circle_map(
+        mesh, options.weights, loops, system=system)[0]
+    circled = None if system is None else system.circle_kept  # (the circle's, if made)
+    system = None  # before the LSCM candidate allocates (peak memory)
     if best:
-        circle = None if options.method == "fixed_circle" else circle_map(
-            mesh, options.weights, loops, system=system)[0]
-        circled = None if system is None else system.circle_kept
-        system = None  # before the LSCM candidate allocates (peak memory)
         uv, start = best_start(mesh, options, uv, loops, circle, injective, measured)
-    else:
-        circled = None if system is None else system.circle_kept
-    system = None
     if progress is not None:
         progress("map", map_share)
     if options.relax != "none":

@@ -45,6 +45,7 @@ import os
 import sys
 import threading
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -66,6 +67,7 @@ __all__ = [
     "cholmod_available",
     "dirichlet_system",
     "nested_dissection",
+    "refined_solve",
     "solve_dirichlet",
     "split_free",
     "split_pinned",
@@ -840,16 +842,9 @@ class Factorization:
         ``|b - A x| / |b|`` stays above ``TOL.residual``.
         """
         b = np.ascontiguousarray(rhs, dtype=np.complex128 if self.is_complex else np.float64)
-        x = self._solve(b)
         if not check:
-            return x
-        scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
-        r = self._residual(b, x)
-        rel = float(np.linalg.norm(r) / scale)
-        if rel > TOL.residual:
-            x = x + self._solve(r)
-            r = self._residual(b, x)
-            rel = float(np.linalg.norm(r) / scale)
+            return self._solve(b)
+        x, rel = refined_solve(self._solve, self._residual, b)
         if not np.isfinite(rel) or rel > TOL.residual:
             raise errors.SolverFailed(
                 f"The linear solve did not converge (relative residual {rel:.2e}).",
@@ -1001,6 +996,25 @@ def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
     l_ii, l_ib = split_free(lap, fixed)
     return DirichletSystem(n, fixed, fixed_values, np.flatnonzero(is_free), l_ii,
                            -(l_ib @ fixed_values))
+
+
+def refined_solve(solve: Callable[[np.ndarray], np.ndarray],
+                  residual: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                  b: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(x, rel)``: ``x = solve(b)`` and, where its relative residual ``|residual(b, x)| /
+    |b|`` (``residual``: ``b - A x``) is above ``TOL.residual``, one refinement step ``x +
+    solve(r)``; ``rel`` the final relative residual (not finite, or still above the
+    tolerance: the solve failed). :meth:`Factorization.solve`'s check, for a caller that
+    solves with its own factor."""
+    x = solve(b)
+    scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
+    r = residual(b, x)
+    rel = float(np.linalg.norm(r) / scale)
+    if rel > TOL.residual:
+        x = x + solve(r)
+        r = residual(b, x)
+        rel = float(np.linalg.norm(r) / scale)
+    return x, rel
 
 
 def _split_arrays(matrix: sp.spmatrix, fixed: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -66,6 +66,16 @@ class Budget:
             f = max(f, self.seconds / self.time_limit)
         return min(1.0, f)
 
+    def room(self, cap: int, share: float = 1.0) -> int:
+        """Of the next ``cap`` iterations, how many may run one after another, each
+        spending one, before :meth:`exhausted` or ``fraction() >= share`` stops them, on a
+        budget without a clock (a stage's compiled run of them)."""
+        room = 0
+        while (room < cap and self.used + room < self.cap
+               and min(1.0, (self.used + room) / self.cap) < share):
+            room += 1
+        return room
+
     def spend(self, stage: str, count: int = 1) -> None:
         """Count ``count`` iterations of ``stage`` (each one's length: the time since the
         stage's last spend over ``count``) and report progress."""

@@ -1446,7 +1446,7 @@ def _spring_warm(uv, faces, guarded, edges, lp, li, lx, perm, kp, ki, kx) -> Non
     lengths = np.ones(len(edges))
     spring_stage(uv, np.zeros_like(uv), 1.0, 1.0, 1, 1e-6, 1e-15, faces, guarded, edges,
                  lengths, lengths, 3.0, np.arange(1, 3), 0, np.zeros(2), lp, li, lx, perm,
-                 kp.astype(np.int64), ki.astype(np.int64), kx, 1e-10, 1.25, 0.8, np.zeros(1))
+                 kp, ki, kx, 1e-10, 1.25, 0.8, np.zeros(1))
 
 
 @njit(cache=True, fastmath=False)

@@ -92,11 +92,15 @@ class LocalGlobalRelease:
         self._pin_column: np.ndarray | None = None
         self._factor: Factorization | None = None
 
+    def _split(self) -> None:
+        """The free block and the pin's column, split once."""
+        if self._pin_column is None:
+            self._k_ff, self._pin_column = split_pinned(self.matrix, self.pin)
+
     @property
     def _k_fp(self) -> np.ndarray:
         """(f,) the global matrix's column of the pin on the free rows."""
-        if self._pin_column is None:
-            self._k_ff, self._pin_column = split_pinned(self.matrix, self.pin)
+        self._split()
         return self._pin_column
 
     @property
@@ -106,8 +110,7 @@ class LocalGlobalRelease:
         positions as the initial maps are; it serves every iteration's solve (and the
         metric polish's preconditioner)."""
         if self._factor is None:
-            if self._k_ff is None:
-                self._k_ff, self._pin_column = split_pinned(self.matrix, self.pin)
+            self._split()
             self._factor = Factorization(self._k_ff, symmetric=True,
                                          points=self.vertices[self.free], many_solves=True)
             self._k_ff = None
@@ -281,7 +284,7 @@ class SpringRelease(LocalGlobalRelease):
         self._terms_of: tuple | None = None  # (map, its energy, its right-hand side)
         self._arrays: tuple | bool | None = None  # :meth:`factor_arrays`' (False: none)
         self._exact = False  # ... and whether they solve as CHOLMOD does to the bit
-        self._laplacian: tuple | None = None  # the matrix's CSR arrays, int64
+        self._laplacian: tuple | None = None  # :meth:`laplacian_arrays`'
         edges = self._given_edges
         self._given_edges = None
         self.edges = np.ascontiguousarray(edge_table(self.faces).edges if edges is None
@@ -339,6 +342,17 @@ class SpringRelease(LocalGlobalRelease):
             return None
         return self._arrays
 
+    def laplacian_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The spring Laplacian's CSR arrays for the compiled stages (the springs' residual,
+        the polish's L-BFGS update), ``(indptr, indices, data)``: uint32 indices, as
+        :meth:`factor_arrays`' (they serve only below
+        :data:`~flatten_core.solve.SIMPLICIAL_MAX_UNKNOWNS` unknowns)."""
+        if self._laplacian is None:
+            k = self.matrix
+            self._laplacian = (k.indptr.astype(np.uint32), k.indices.astype(np.uint32),
+                               np.ascontiguousarray(k.data, dtype=np.float64))
+        return self._laplacian
+
     def stage(self, uv: np.ndarray, guarded: np.ndarray, iterations: int,
               tolerance: float, floor: float, min_step: float
               ) -> tuple[np.ndarray, list, float, int, str] | None:
@@ -358,10 +372,6 @@ class SpringRelease(LocalGlobalRelease):
         arrays = self.factor_arrays(exact=True)
         if arrays is None:
             return None
-        if self._laplacian is None:
-            k = self.matrix
-            self._laplacian = (k.indptr.astype(np.int64), k.indices.astype(np.int64),
-                               np.ascontiguousarray(k.data, dtype=np.float64))
         uv = np.ascontiguousarray(uv, dtype=np.float64)
         last, rhs = self._terms(uv)
         energies = np.zeros(max(int(iterations), 0))
@@ -371,7 +381,7 @@ class SpringRelease(LocalGlobalRelease):
             uv, rhs, float(last), float(min_step), int(iterations), float(tolerance),
             float(floor), self._faces, np.ascontiguousarray(guarded, dtype=np.bool_),
             self.edges, self.lengths, self.w, self.total, self.free, self.pin, self._k_fp,
-            *arrays, *self._laplacian, 0.5 * TOL.residual, 1.0 / STEP_SAFETY, STEP_SAFETY,
+            *arrays, *self.laplacian_arrays(), 0.5 * TOL.residual, 1.0 / STEP_SAFETY, STEP_SAFETY,
             energies)
         self._terms_of = (uv, float(last), rhs)
         stop = {kernels.SPRING_EXACT: "exact", kernels.SPRING_TOLERANCE: "tolerance",

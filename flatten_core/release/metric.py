@@ -394,12 +394,10 @@ class MetricRelease:
             self._compiled = False
             arrays = self._spring.factor_arrays()  # (the springs' compiled stage's too)
             if arrays is not None:
-                k = self._spring.matrix
-                unsigned = (k.indptr, k.indices, self.faces, self.edges)
-                kp, ki, faces, edges = (x.astype(np.uint32) for x in unsigned)
+                faces, edges = (x.astype(np.uint32) for x in (self.faces, self.edges))
                 self._compiled = (*arrays, np.ascontiguousarray(self._spring.free,
                                                                 dtype=np.int64),
-                                  kp, ki, k.data, faces, edges)
+                                  *self._spring.laplacian_arrays(), faces, edges)
         return self._compiled or None
 
 

@@ -123,7 +123,7 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
             stop = "iterations"
             break
         if compiled:
-            ran = stepper.stage(uv, guarded, 1 if clocked else _room(budget, cap - it, share),
+            ran = stepper.stage(uv, guarded, 1 if clocked else budget.room(cap - it, share),
                                 tolerance, ENERGY_FLOOR, min_step)
             compiled = ran is not None
             if ran is not None:
@@ -154,16 +154,6 @@ def iterate(stepper: Stepper, uv: np.ndarray, budget: Budget, tolerance: float,
             stop = "tolerance"
     return uv, {"stop": stop, "iterations": it, "min_step": float(min_step),
                 "energies": tuple(energies)}
-
-
-def _room(budget: Budget, cap: int, share: float) -> int:
-    """Of the next ``cap`` iterations, how many :func:`iterate`'s checks let run one after
-    another on a budget without a clock (each spends one)."""
-    room, used = 0, budget.used
-    while room < cap and used + room < budget.cap and min(
-            1.0, (used + room) / budget.cap) < share:
-        room += 1
-    return room
 
 
 def open_enough(vertices: np.ndarray, faces: np.ndarray, share: float | None = None,

@@ -17,7 +17,7 @@ from flatten_core import errors
 from flatten_core._assembly import corner_pattern, pinned_block_layout
 from flatten_core.constants import TOL
 from flatten_core.mesh import triangle_areas
-from flatten_core.solve import Factorization
+from flatten_core.solve import Factorization, refined_solve
 
 from .flip_guard import STEP_SAFETY, safe_step
 from .local_global import local_frames
@@ -184,7 +184,7 @@ class SymmetricDirichletRelease:
         (:func:`.kernels.ldl_refactor`, :func:`.kernels.ldl_solve1`), else by CHOLMOD from
         its lower triangle alone (:meth:`~flatten_core.solve.Factorization.
         refactorise_lower`); then the residual check of :meth:`~flatten_core.solve.
-        Factorization.solve` (one refinement where it is above the tolerance), its
+        Factorization.solve` (:func:`~flatten_core.solve.refined_solve`), its
         product compiled (:func:`.kernels.csr_residual`). None where CHOLMOD's would have
         failed (the caller then takes its path, which fails the same way and adds the
         ridge)."""
@@ -209,14 +209,13 @@ class SymmetricDirichletRelease:
 
             def solve(rhs: np.ndarray) -> np.ndarray:
                 return self._factor.solve(rhs, check=False)
-        x = solve(b)
-        r = np.zeros_like(b)
-        kernels.csr_residual(pattern.indptr, pattern.indices, vals, take, b, x, r)
-        scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
-        if np.linalg.norm(r) / scale > TOL.residual:
-            x = x + solve(r)
-            kernels.csr_residual(pattern.indptr, pattern.indices, vals, take, b, x, r)
-        rel = float(np.linalg.norm(r) / scale)
+
+        def residual(rhs: np.ndarray, x: np.ndarray) -> np.ndarray:
+            r = np.zeros_like(rhs)
+            kernels.csr_residual(pattern.indptr, pattern.indices, vals, take, rhs, x, r)
+            return r
+
+        x, rel = refined_solve(solve, residual, b)
         if not np.isfinite(rel) or rel > TOL.residual:
             return None
         out = np.array(uv, dtype=np.float64, copy=True)
