@@ -64,6 +64,8 @@ __all__ = [
     "Factorization",
     "auto_backend",
     "available_backends",
+    "canonical_csc",
+    "canonical_csr",
     "cholmod_available",
     "dirichlet_system",
     "nested_dissection",
@@ -317,6 +319,9 @@ COMPLEX_BACKENDS = ("cvxopt", "sksparse", "superlu")
 
 def _resolve(backend: str, symmetric: bool, n: int | None = None,
              is_complex: bool = False) -> str:
+    if (backend == "auto" and symmetric and n is not None and n < SMALL_SYSTEM
+            and _PRESENT[_WHEELS[0]]):  # (the common case, read off at once)
+        return _WHEELS[0]
     if is_complex and backend in ("auto", "cholmod"):
         present = available_backends()
         return next(b for b in COMPLEX_BACKENDS if b in present and (symmetric or b == "superlu"))
@@ -885,6 +890,43 @@ class Factorization:
         return np.subtract(b, r, out=r)
 
 
+def _canonical(cls: type, data: np.ndarray, indices: np.ndarray, indptr: np.ndarray,
+               shape: tuple[int, int]) -> sp.spmatrix:
+    """A ``cls`` (scipy's CSR or CSC matrix class) on these very arrays, built without
+    scipy's checks when they are what its constructor would keep as they are: 1-D
+    int32 indices and pointers, ``len(indptr)`` one past the compressed axis,
+    ``indptr[-1]`` the entries; otherwise by scipy's constructor (which then converts
+    or raises). scipy's checks of a small patch's matrix cost more than its use."""
+    if (indices.dtype == np.int32 and indptr.dtype == np.int32 and data.ndim == 1
+            and indices.ndim == 1 and indptr.ndim == 1
+            and len(indptr) == shape[cls is sp.csc_matrix] + 1
+            and len(data) == len(indices) == indptr[-1] and max(shape) < 2**31 - 1):
+        m = cls.__new__(cls)
+        m._shape, m.maxprint = (int(shape[0]), int(shape[1])), _MAXPRINT
+        m.data, m.indices, m.indptr = data, indices, indptr
+        return m
+    return cls((data, indices, indptr), shape=shape)
+
+
+#: scipy's default ``maxprint`` (what its constructor sets).
+_MAXPRINT = sp.csr_matrix((1, 1)).maxprint
+
+
+def canonical_csr(data: np.ndarray, indices: np.ndarray, indptr: np.ndarray,
+                  shape: tuple[int, int]) -> sp.csr_matrix:
+    """``sp.csr_matrix((data, indices, indptr), shape=shape)`` for arrays that make a
+    valid CSR matrix (indices in range, pointers non-decreasing from 0), the same matrix
+    on the same arrays, without the constructor's checks where it would keep them as
+    they are (int32 indices); see :func:`_canonical`."""
+    return _canonical(sp.csr_matrix, data, indices, indptr, shape)
+
+
+def canonical_csc(data: np.ndarray, indices: np.ndarray, indptr: np.ndarray,
+                  shape: tuple[int, int]) -> sp.csc_matrix:
+    """:func:`canonical_csr`'s CSC sibling (``indptr`` over the columns)."""
+    return _canonical(sp.csc_matrix, data, indices, indptr, shape)
+
+
 def symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
                    diag: np.ndarray) -> sp.csr_matrix:
     """The (n, n) CSR matrix ``sum_k w_k (E_ij + E_ji) + diag(diag)`` (``i != j``, (k,) int32;
@@ -900,7 +942,7 @@ def symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
     data, indices, indptr = symmetric_csr_arrays(
         np.ascontiguousarray(i), np.ascontiguousarray(j),
         np.ascontiguousarray(w, dtype=np.float64), np.ascontiguousarray(diag, dtype=np.float64))
-    return sp.csr_matrix((data, indices, indptr), shape=(n, n))
+    return canonical_csr(data, indices, indptr, (n, n))
 
 
 def _csc(matrix: sp.spmatrix, symmetric: bool) -> sp.csc_matrix:
@@ -909,7 +951,7 @@ def _csc(matrix: sp.spmatrix, symmetric: bool) -> sp.csc_matrix:
     if (symmetric and sp.issparse(matrix) and matrix.format == "csr"
             and not np.iscomplexobj(matrix.data)):
         m = matrix if matrix.has_sorted_indices else matrix.sorted_indices()
-        return sp.csc_matrix((m.data, m.indices, m.indptr), shape=m.shape)
+        return canonical_csc(m.data, m.indices, m.indptr, m.shape)
     m = sp.csc_matrix(matrix)
     return m if m.has_sorted_indices else m.sorted_indices()
 
@@ -1051,8 +1093,8 @@ def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
     factorisation of a small patch's system)."""
     ii_data, ii_cols, ii_ptr, ib_data, ib_cols, ib_ptr = _split_arrays(matrix, fixed)
     f, b = len(ii_ptr) - 1, len(np.atleast_1d(fixed))
-    return (sp.csr_matrix((ii_data, ii_cols, ii_ptr), shape=(f, f)),
-            sp.csr_matrix((ib_data, ib_cols, ib_ptr), shape=(f, b)))
+    return (canonical_csr(ii_data, ii_cols, ii_ptr, (f, f)),
+            canonical_csr(ib_data, ib_cols, ib_ptr, (f, b)))
 
 
 def split_pinned(matrix: sp.csr_matrix, pin: int) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -1063,7 +1105,7 @@ def split_pinned(matrix: sp.csr_matrix, pin: int) -> tuple[sp.csr_matrix, np.nda
     f = len(ii_ptr) - 1
     column = np.zeros(f)
     column[np.repeat(np.arange(f), np.diff(ib_ptr))] = ib_data
-    return sp.csr_matrix((ii_data, ii_cols, ii_ptr), shape=(f, f)), column
+    return canonical_csr(ii_data, ii_cols, ii_ptr, (f, f)), column
 
 
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,

@@ -14,11 +14,16 @@ boundary loop, each walked with its faces (a hole clockwise), which is the map's
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from flatten_core import errors
 from flatten_core.mesh.geometry import triangle_areas
-from flatten_core.solve import TRIM_MIN_UNKNOWNS, Factorization, symmetric_csr, trim_heap
+from flatten_core.solve import (
+    TRIM_MIN_UNKNOWNS,
+    Factorization,
+    canonical_csr,
+    symmetric_csr,
+    trim_heap,
+)
 
 from . import weights
 
@@ -113,7 +118,7 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
         on_p1 = (ra >= 0) & (b == p1)
         rhs[ra[on_p1]] -= dist * sign * 0.5j
     del keys
-    h_ff = sp.csr_matrix((h_data, k_ff.indices, k_ff.indptr), shape=(m, m))
+    h_ff = canonical_csr(h_data, k_ff.indices, k_ff.indptr, (m, m))
     del k_ff, h_data
     # ordered by a nested dissection of the vertices from ND_MIN_UNKNOWNS (at 1M faces it
     # fills less than CHOLMOD's AMD and factorises sooner)

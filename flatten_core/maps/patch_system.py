@@ -8,7 +8,13 @@ import scipy.sparse as sp
 
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.geometry import edge_lengths
-from flatten_core.solve import SMALL_SYSTEM, Factorization, dirichlet_system, symmetric_csr
+from flatten_core.solve import (
+    SMALL_SYSTEM,
+    Factorization,
+    canonical_csr,
+    dirichlet_system,
+    symmetric_csr,
+)
 
 from . import boundary
 
@@ -127,9 +133,8 @@ class PatchSystem:
         # (the factor refactorises it without a new CSC view or a search for its entries)
         lap = self._candidate
         if lap is None:
-            lap = self._candidate = sp.csr_matrix(
-                (self.lap.data.copy(), self.lap.indices, self.lap.indptr),
-                shape=self.lap.shape)
+            lap = self._candidate = canonical_csr(self.lap.data.copy(), self.lap.indices,
+                                                  self.lap.indptr, self.lap.shape)
         else:
             lap.data[:] = self.lap.data
         # the rim rows' sums again, their rim weights after the patch's (their columns

@@ -24,7 +24,7 @@ import scipy.sparse as sp
 from flatten_core import errors
 from flatten_core.mesh.geometry import signed_areas, triangle_areas, triangle_edge_lengths
 from flatten_core.metrics import area_error, shape_error
-from flatten_core.solve import Factorization, split_free
+from flatten_core.solve import Factorization, canonical_csr, split_free
 
 from .weights import laplacian
 
@@ -90,8 +90,8 @@ class _Blocks:
         indices[self.off] = w0.indices
         self.starts = w0.indptr[:-1]
         # each block entry's place in D - W's values: the blocks of a matrix of places
-        places = sp.csr_matrix((np.arange(self.nnz, dtype=np.float64), indices, indptr),
-                               shape=w0.shape)
+        places = canonical_csr(np.arange(self.nnz, dtype=np.float64), indices, indptr,
+                               w0.shape)
         self.ii, self.ib = split_free(places, fixed)
         self.take_ii = self.ii.data.astype(np.int64)
         self.take_ib = self.ib.data.astype(np.int64)

@@ -13,6 +13,7 @@ import scipy.sparse as sp
 
 from flatten_core.mesh.geometry import corner_angles, edge_lengths
 from flatten_core.mesh.topology import edge_table, half_edges
+from flatten_core.solve import canonical_csr
 
 __all__ = [
     "WEIGHTS",
@@ -52,8 +53,8 @@ def _symmetric(n: int, edges: np.ndarray, w: np.ndarray) -> sp.csr_matrix:
         if len(data) == n + 2 * k:  # (no pair repeated: none summed)
             rows = np.repeat(np.arange(n, dtype=np.int32), np.diff(indptr))
             off = indices != rows
-            return sp.csr_matrix((data[off], indices[off],
-                                  indptr - np.arange(n + 1, dtype=np.int32)), shape=(n, n))
+            return canonical_csr(data[off], indices[off],
+                                 indptr - np.arange(n + 1, dtype=np.int32), (n, n))
     lo, hi = np.minimum(i, j), np.maximum(i, j)
     upper = sp.csr_matrix((w, (lo, hi)), shape=(n, n))
     return (upper + upper.T).tocsr()

@@ -543,3 +543,35 @@ def test_symmetric_csr_sums_pairs_keeps_zeros_and_sorts():
     want = {(int(a), int(b)) for a, b in pairs} | {(int(b), int(a)) for a, b in pairs}
     assert stored == want | {(r, r) for r in range(n)}
     assert m.nnz == len(stored)  # no duplicate entries
+
+
+@pytest.mark.parametrize("fmt", ["csr", "csc"])
+def test_canonical_matrix_is_scipys_on_the_same_arrays(fmt):
+    """The unchecked constructor gives scipy's matrix (class, shape, dtypes, the very
+    arrays, flags, products), and hands arrays scipy would convert to scipy."""
+    from flatten_core.solve import canonical_csc, canonical_csr
+
+    make = canonical_csr if fmt == "csr" else canonical_csc
+    cls = sp.csr_matrix if fmt == "csr" else sp.csc_matrix
+    rng = np.random.default_rng(5)
+    a = sp.random(7, 5, density=0.4, format=fmt, random_state=rng, dtype=np.float64)
+    a.sort_indices()
+    ours = make(a.data, a.indices.astype(np.int32), a.indptr.astype(np.int32), a.shape)
+    want = cls((a.data, a.indices.astype(np.int32), a.indptr.astype(np.int32)),
+               shape=a.shape)
+    assert type(ours) is cls and ours.shape == want.shape == (7, 5)
+    assert ours.data is a.data  # no copy
+    for x in ("data", "indices", "indptr"):
+        assert getattr(ours, x).dtype == getattr(want, x).dtype
+        assert np.array_equal(getattr(ours, x), getattr(want, x))
+    assert ours.has_sorted_indices and ours.has_canonical_format
+    x = rng.normal(size=(5, 2))
+    assert np.array_equal(ours @ x, want @ x)
+    assert np.array_equal(ours.toarray(), want.toarray())
+    assert (ours - want).nnz == 0 and ours.maxprint == want.maxprint
+    # int64 indices (which scipy narrows) and a short pointer (which it rejects) go to scipy
+    wide = make(a.data, a.indices.astype(np.int64), a.indptr.astype(np.int64), a.shape)
+    assert wide.indices.dtype == cls((a.data, a.indices.astype(np.int64),
+                                      a.indptr.astype(np.int64)), shape=a.shape).indices.dtype
+    with pytest.raises(ValueError):
+        make(a.data, a.indices.astype(np.int32), a.indptr[:-1].astype(np.int32), a.shape)
