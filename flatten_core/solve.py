@@ -41,6 +41,7 @@ from __future__ import annotations
 import functools
 import importlib
 import importlib.util
+import math
 import os
 import sys
 import threading
@@ -71,6 +72,7 @@ __all__ = [
     "nested_dissection",
     "refined_solve",
     "solve_dirichlet",
+    "sparse_product",
     "split_free",
     "split_pinned",
     "symmetric_csr",
@@ -399,7 +401,8 @@ def trim_heap() -> None:
 def _same_buffer(a: np.ndarray, b: np.ndarray) -> bool:
     """Whether ``a`` and ``b`` are the same memory, dtype and length (a view that scipy's
     constructors take of an index array counts as that array)."""
-    return a.ctypes.data == b.ctypes.data and a.shape == b.shape and a.dtype == b.dtype
+    return a is b or (a.ctypes.data == b.ctypes.data and a.shape == b.shape
+                      and a.dtype == b.dtype)
 
 
 def _on_buffers(matrix: sp.spmatrix, held: sp.csc_matrix) -> bool:
@@ -465,7 +468,7 @@ class _CvxoptCholesky:
         d = self._cvxopt.matrix(1.0 + 0j if self.is_complex else 1.0, (self._shape[0], 1))
         self._cholmod.solve(self._factor, d, sys=6)
         d = np.asarray(d).reshape(-1).real
-        if not (d.min(initial=1.0) > 0.0 and np.isfinite(d).all()):
+        if not np.all((d > 0.0) & (d < np.inf)):  # (NaN fails both)
             raise ArithmeticError("the matrix is not positive definite")
         self._handed_over = False
 
@@ -737,7 +740,7 @@ class Factorization:
         lower triangle)."""
         if self._matrix is None and self.backend == "cvxopt":
             return self._factor.matvec(x)
-        return self._matrix @ x
+        return sparse_product(self._matrix, x)
 
     def same_pattern(self, matrix: sp.spmatrix) -> bool:
         """Whether ``matrix`` (symmetric, both triangles) has this factor's pattern, to
@@ -927,6 +930,31 @@ def canonical_csc(data: np.ndarray, indices: np.ndarray, indptr: np.ndarray,
     return _canonical(sp.csc_matrix, data, indices, indptr, shape)
 
 
+def sparse_product(matrix: sp.spmatrix, x: np.ndarray) -> np.ndarray:
+    """``matrix @ x`` for ``x : (n,)`` or ``(n, k)``: scipy's own product kernel
+    (``csr_matvec(s)``, ``csc_matvec(s)``: the same numbers) called at once for a
+    CSR or CSC matrix and a C-contiguous float64 or complex128 ``x`` of its dtype, without
+    scipy's dispatch; scipy's ``@`` otherwise."""
+    fmt = matrix.format if sp.issparse(matrix) else None
+    if (fmt in ("csr", "csc") and x.__class__ is np.ndarray and x.dtype == matrix.data.dtype
+            and x.dtype in (np.float64, np.complex128) and x.flags.c_contiguous
+            and x.ndim in (1, 2) and x.shape[0] == matrix.shape[1]):
+        from scipy.sparse import _sparsetools
+
+        rows, cols = matrix.shape
+        if x.ndim == 1 or x.shape[1] == 1:
+            out = np.zeros(rows, dtype=x.dtype)
+            getattr(_sparsetools, fmt + "_matvec")(rows, cols, matrix.indptr, matrix.indices,
+                                                   matrix.data, x.reshape(-1), out)
+            return out if x.ndim == 1 else out.reshape(rows, 1)
+        out = np.zeros((rows, x.shape[1]), dtype=x.dtype)
+        getattr(_sparsetools, fmt + "_matvecs")(rows, cols, x.shape[1], matrix.indptr,
+                                                matrix.indices, matrix.data, x.reshape(-1),
+                                                out.reshape(-1))
+        return out
+    return matrix @ x
+
+
 def symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
                    diag: np.ndarray) -> sp.csr_matrix:
     """The (n, n) CSR matrix ``sum_k w_k (E_ij + E_ji) + diag(diag)`` (``i != j``, (k,) int32;
@@ -952,6 +980,21 @@ def _csc(matrix: sp.spmatrix, symmetric: bool) -> sp.csc_matrix:
             and not np.iscomplexobj(matrix.data)):
         m = matrix if matrix.has_sorted_indices else matrix.sorted_indices()
         return canonical_csc(m.data, m.indices, m.indptr, m.shape)
+    if (sp.issparse(matrix) and matrix.format == "csr" and matrix.indices.dtype == np.int32
+            and matrix.indptr.dtype == np.int32 and max(matrix.shape) < 2**31 - 1
+            and matrix.data.dtype in (np.float64, np.complex128)):
+        # scipy's tocsc (its transpose kernel: sorted columns), without its checks
+        from scipy.sparse._sparsetools import csr_tocsc
+
+        rows, cols = matrix.shape
+        indptr = np.zeros(cols + 1, dtype=np.int32)
+        indices = np.zeros(matrix.nnz, dtype=np.int32)
+        data = np.zeros(matrix.nnz, dtype=matrix.data.dtype)
+        csr_tocsc(rows, cols, matrix.indptr, matrix.indices, matrix.data, indptr, indices,
+                  data)
+        m = canonical_csc(data, indices, indptr, matrix.shape)
+        m.has_sorted_indices = True
+        return m
     m = sp.csc_matrix(matrix)
     return m if m.has_sorted_indices else m.sorted_indices()
 
@@ -1020,7 +1063,7 @@ def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
     fixed_values : (b, 2) float
         Their planar positions.
     """
-    lap = sp.csr_matrix(lap)
+    lap = lap if sp.isspmatrix_csr(lap) else sp.csr_matrix(lap)
     n = lap.shape[0]
     fixed = np.asarray(fixed, dtype=np.int64)
     fixed_values = np.asarray(fixed_values, dtype=np.float64)
@@ -1037,7 +1080,7 @@ def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
                                lap[:n_free, :n_free], rhs)
     l_ii, l_ib = split_free(lap, fixed)
     return DirichletSystem(n, fixed, fixed_values, np.flatnonzero(is_free), l_ii,
-                           -(l_ib @ fixed_values))
+                           -sparse_product(l_ib, fixed_values))
 
 
 def refined_solve(solve: Callable[[np.ndarray], np.ndarray],
@@ -1049,14 +1092,26 @@ def refined_solve(solve: Callable[[np.ndarray], np.ndarray],
     tolerance: the solve failed). :meth:`Factorization.solve`'s check, for a caller that
     solves with its own factor."""
     x = solve(b)
-    scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
+    scale = max(_norm(b), _TINY)
     r = residual(b, x)
-    rel = float(np.linalg.norm(r) / scale)
+    rel = _norm(r) / scale
     if rel > TOL.residual:
         x = x + solve(r)
         r = residual(b, x)
-        rel = float(np.linalg.norm(r) / scale)
+        rel = _norm(r) / scale
     return x, rel
+
+
+_TINY = float(np.finfo(float).tiny)
+
+
+def _norm(x: np.ndarray) -> float:
+    """``float(np.linalg.norm(x))`` (the 2-norm of all entries, to the bit: numpy's own
+    steps, the entries' dot product and its square root), without its dispatch."""
+    x = x.ravel(order="K")
+    if np.iscomplexobj(x):
+        return math.sqrt(x.real.dot(x.real) + x.imag.dot(x.imag))
+    return math.sqrt(x.dot(x))
 
 
 def _split_arrays(matrix: sp.spmatrix, fixed: np.ndarray) -> tuple[np.ndarray, ...]:

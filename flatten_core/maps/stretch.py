@@ -24,7 +24,7 @@ import scipy.sparse as sp
 from flatten_core import errors
 from flatten_core.mesh.geometry import signed_areas, triangle_areas, triangle_edge_lengths
 from flatten_core.metrics import area_error, shape_error
-from flatten_core.solve import Factorization, canonical_csr, split_free
+from flatten_core.solve import Factorization, canonical_csr, sparse_product, split_free
 
 from .weights import laplacian
 
@@ -187,7 +187,7 @@ def stretch_minimising(vertices: np.ndarray, faces: np.ndarray, weights: sp.spma
         scale[:n] /= vertex_stretch(vertices, faces, current[:n], a3, signed)
         scale /= scale[:n].max()  # only ratios matter; keeps the weights' magnitude
         l_ii, l_ib = blocks(w0.data * scale[rows] * scale[w0.indices])
-        rhs = -(l_ib @ fixed_uv)
+        rhs = -sparse_product(l_ib, fixed_uv)
         del l_ib
         try:
             if factor is None and analysed is not None and analysed.same_pattern(l_ii):

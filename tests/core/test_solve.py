@@ -575,3 +575,23 @@ def test_canonical_matrix_is_scipys_on_the_same_arrays(fmt):
                                       a.indptr.astype(np.int64)), shape=a.shape).indices.dtype
     with pytest.raises(ValueError):
         make(a.data, a.indices.astype(np.int32), a.indptr[:-1].astype(np.int32), a.shape)
+
+
+@pytest.mark.parametrize("fmt", ["csr", "csc"])
+@pytest.mark.parametrize("dtype", [np.float64, np.complex128])
+def test_sparse_product_is_scipys_to_the_bit(fmt, dtype):
+    """scipy's product kernel called at once gives ``matrix @ x``'s bits, for a vector, a
+    column and several columns; other operands take scipy's ``@``."""
+    from flatten_core.solve import sparse_product
+
+    rng = np.random.default_rng(7)
+    a = sp.random(9, 6, density=0.5, format=fmt, random_state=rng).astype(dtype)
+    if dtype is np.complex128:
+        a.data = a.data + 1j * rng.normal(size=a.nnz)
+    for shape in ((6,), (6, 1), (6, 3)):
+        x = rng.normal(size=shape).astype(dtype)
+        got, want = sparse_product(a, x), a @ x
+        assert got.shape == want.shape and got.dtype == want.dtype
+        assert np.array_equal(got, want)
+    x = np.asfortranarray(rng.normal(size=(6, 2)).astype(dtype))  # (scipy's route)
+    assert np.array_equal(sparse_product(a, x), a @ x)
