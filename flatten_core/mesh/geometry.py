@@ -10,6 +10,8 @@ metrics use that form.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 __all__ = [
@@ -75,11 +77,24 @@ def squared_lengths(cols: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarra
     -------
     (k,) float64
     """
+    if _compiled(cols):
+        from ._geometry_kernels import squared_lengths_kernel
+
+        return squared_lengths_kernel(cols, np.ascontiguousarray(a, dtype=np.int64),
+                                      np.ascontiguousarray(b, dtype=np.int64))
     out = np.zeros(len(a))
     for c in cols:
         d = c[b] - c[a]
         out += d * d
     return out
+
+
+def _compiled(cols: np.ndarray) -> bool:
+    """Whether the lengths of these coordinate rows are the compiled kernels'
+    (:mod:`._geometry_kernels`: the same bits): once numba is loaded (a process that only
+    validates meshes does not load it for them), on C-contiguous float64 rows."""
+    return ("numba" in sys.modules and cols.dtype == np.float64 and cols.ndim == 2
+            and cols.flags.c_contiguous)
 
 
 def triangle_edge_lengths(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -96,6 +111,10 @@ def triangle_edge_lengths(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
         Column c is the edge from ``faces[:, c]`` to ``faces[:, (c + 1) % 3]``.
     """
     cols = np.ascontiguousarray(np.asarray(points, dtype=np.float64).T)
+    if _compiled(cols):
+        from ._geometry_kernels import triangle_edge_lengths_kernel
+
+        return triangle_edge_lengths_kernel(cols, np.ascontiguousarray(faces, dtype=np.int64))
     f = np.ascontiguousarray(np.asarray(faces).T)
     return np.stack([np.sqrt(squared_lengths(cols, f[c], f[(c + 1) % 3]))
                      for c in range(3)], axis=1)

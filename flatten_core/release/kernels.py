@@ -1054,9 +1054,16 @@ def warm() -> None:
         vertex_stretch_arrays,
     )
 
-    cotangent_pair_arrays(np.zeros((3, 3)) + np.eye(3), faces)
-    frames_and_gradients(np.zeros((3, 3)) + np.eye(3), faces)
-    vertex_stretch_arrays(np.eye(3), faces, uv, np.ones(1), areas)
+    # (the mesh's arrays writable, or read-only as a Mesh's)
+    shown = np.eye(3)
+    shown.setflags(write=False)
+    held = faces.copy()
+    held.setflags(write=False)
+    for points in (np.eye(3), shown):
+        for f in (faces, held):
+            cotangent_pair_arrays(points, f)
+            frames_and_gradients(points, f)
+            vertex_stretch_arrays(points, f, uv, np.ones(1), areas)
 
     symmetric_csr_arrays(np.array([0], dtype=np.int32), np.array([1], dtype=np.int32),
                          np.ones(1), np.ones(2))
@@ -1070,7 +1077,18 @@ def warm() -> None:
     # (a CSR matrix of symmetric_csr's: int32 indices)
     split_free_arrays(np.arange(4, dtype=np.int32), np.arange(3, dtype=np.int32), np.ones(3),
                       np.array([True, True, False]), np.arange(3), np.array([-1, -1, 0]))
+    from flatten_core.mesh._geometry_kernels import (
+        squared_lengths_kernel,
+        triangle_edge_lengths_kernel,
+    )
     from flatten_core.mesh._topology_kernels import manifold_topology
+
+    # (planar and 3D coordinate rows; the faces writable, or read-only as a Mesh's)
+    for points in (uv, np.eye(3)):
+        cols = np.ascontiguousarray(points.T)
+        squared_lengths_kernel(cols, edges[:, 0].copy(), edges[:, 1].copy())
+        for f in (faces, held):
+            triangle_edge_lengths_kernel(cols, f)
 
     one = np.zeros(3, dtype=np.int64)
     manifold_topology(faces, one + 1, np.arange(3), np.arange(3), 3)

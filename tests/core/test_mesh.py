@@ -358,3 +358,36 @@ def test_mesh_edge_data_from_validation_matches_recomputed():
     assert set(np.unique(mesh.edge_face_counts)) == {1, 2}
     boundary = mesh.edges[mesh.edge_face_counts == 1]
     assert len(boundary) == len(mesh.boundary_loop)
+
+
+def test_edge_lengths_compiled_are_numpys_to_the_bit():
+    """The compiled squared lengths and face edge lengths are the numpy route's bits
+    (planar and 3D, int32 or int64 ids, negative ids as numpy reads them), and an id out
+    of range raises as numpy's gather does."""
+    import flatten_core.mesh._geometry_kernels as kernels
+    from flatten_core.mesh import geometry
+
+    rng = np.random.default_rng(11)
+    for d in (2, 3):
+        points = rng.normal(size=(50, d)) * 10.0 ** rng.integers(-3, 4, size=(50, 1))
+        cols = np.ascontiguousarray(points.T)
+
+        def numpy_route(a, b, cols=cols):  # (the numpy route of squared_lengths)
+            out = np.zeros(len(a))
+            for c in cols:
+                diff = c[b] - c[a]
+                out += diff * diff
+            return out
+
+        a, b = rng.integers(-50, 50, size=(2, 200))
+        for ids in (np.int64, np.int32):
+            got = geometry.squared_lengths(cols, a.astype(ids), b.astype(ids))
+            assert np.array_equal(got, numpy_route(a, b))
+        faces = rng.integers(0, 50, size=(80, 3))
+        f = faces.T
+        want = np.stack([np.sqrt(numpy_route(f[c], f[(c + 1) % 3])) for c in range(3)],
+                        axis=1)
+        assert np.array_equal(geometry.triangle_edge_lengths(points, faces), want)
+        assert np.array_equal(kernels.triangle_edge_lengths_kernel(cols, faces), want)
+        with pytest.raises(IndexError):
+            kernels.squared_lengths_kernel(cols, np.array([0]), np.array([50]))
