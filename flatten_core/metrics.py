@@ -6,6 +6,7 @@ All functions compare the 3D triangles ``vertices[faces]`` with the planar ones
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,7 @@ __all__ = [
     "edge_strain",
     "accuracy",
     "measure",
+    "percentile",
 ]
 
 
@@ -208,6 +210,28 @@ def accuracy(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             int(np.count_nonzero(signed <= 0)))
 
 
+def percentile(values: np.ndarray, q: float) -> float:
+    """``float(np.percentile(values, q))`` of a non-empty (k,) float64 array, numpy's
+    ``linear`` method to the bit (its virtual index ``(k - 1) q / 100``, the two order
+    statistics around it, its interpolation from the nearer one), without its dispatch
+    (which costs more than the metrics of a small patch)."""
+    n = len(values)
+    if np.isnan(values).any():
+        return float("nan")
+    at = (n - 1) * (q / 100)
+    if at >= n - 1:  # numpy then takes the last order statistic, its weight from -1
+        lo = hi = n - 1
+        gamma = at + 1
+    else:
+        lo = math.floor(at)
+        hi = lo + 1
+        gamma = at - lo
+    part = np.partition(values, (lo, hi) if hi != lo else lo)
+    a, b = float(part[lo]), float(part[hi])
+    diff = b - a
+    return b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
+
+
 def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             edges: np.ndarray | None = None,
             face_areas: np.ndarray | None = None,
@@ -254,7 +278,7 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         area_ratio_min=float(ratio.min()),
         area_ratio_max=float(ratio.max()),
         strain_max=float(abs_strain.max()),
-        strain_p95=float(np.percentile(abs_strain, 95)),
+        strain_p95=percentile(abs_strain, 95),
         face_area_ratio=ratio,
         edges=edges,
         edge_strain=strain,

@@ -155,3 +155,21 @@ def test_signed_areas_are_the_cross_products_of_the_face_edges_to_the_bit():
         assert got.dtype == np.float64 and got.tobytes() == want.tobytes()
     square = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 3.0]])
     assert signed_areas(square, np.array([[0, 1, 2], [0, 2, 1]])).tolist() == [3.0, -3.0]
+
+
+def test_percentile_is_numpys_to_the_bit():
+    """The metrics' percentile is np.percentile's (linear method) to the bit: sizes from
+    one value up, ties, repeated values, a NaN."""
+    from flatten_core.metrics import percentile
+
+    rng = np.random.default_rng(0)
+    for n in [*range(1, 60), 257, 4097]:
+        for kind in range(3):
+            x = np.abs(rng.normal(size=n)) * 10.0 ** float(rng.integers(-6, 3))
+            if kind == 1:
+                x = np.round(x, 1)
+            elif kind == 2:
+                x[:] = x[0]
+            for q in (95, 50, 5, 100, 0, 99.9):
+                assert percentile(x, q) == float(np.percentile(x, q))
+    assert np.isnan(percentile(np.array([1.0, np.nan, 2.0]), 95))
