@@ -445,3 +445,72 @@ def split_free_arrays(indptr, indices, data, is_free, slot, place):  # pragma: n
         ii_indptr[row] = a
         ib_indptr[row] = b
     return ii_data, ii_indices, ii_indptr, ib_data, ib_indices, ib_indptr
+
+
+@njit(cache=True)
+def virtual_edge_pairs(faces, n):  # pragma: no cover - compiled
+    """(k_v, 2) int64 the distinct edges of ``faces`` (m, 3) int64 with a vertex at or above
+    ``n``, each ascending, in ascending order (as np.unique of their rows):
+    :func:`flatten_core.maps.boundary.extended_edges`'s new edges."""
+    m = faces.shape[0]
+    k = 0
+    size = 1
+    for t in range(m):  # (counted first: a mesh's faces have few such sides)
+        for c in range(3):
+            b = max(faces[t, c], faces[t, (c + 1) % 3])
+            if b >= n:
+                k += 1
+                size = max(size, b + 1)
+    keys = np.zeros(k, dtype=np.int64)
+    k = 0
+    for t in range(m):
+        for c in range(3):
+            a, b = faces[t, c], faces[t, (c + 1) % 3]
+            if a > b:
+                a, b = b, a
+            if b >= n:
+                keys[k] = a * size + b
+                k += 1
+    keys = np.sort(keys)
+    out = np.zeros((k, 2), dtype=np.int64)
+    u = 0
+    for p in range(k):
+        if p == 0 or keys[p] != keys[p - 1]:
+            out[u, 0] = keys[p] // size
+            out[u, 1] = keys[p] % size
+            u += 1
+    return out[:u]
+
+
+@njit(cache=True)
+def laplacian_layout(indptr, indices, out_indptr, out_indices, diag, off):  # pragma: no cover
+    """The pattern of ``D - W`` for a weight matrix ``W`` with sorted rows (int64 arrays):
+    each row's entries with its diagonal put in its place; fills ``out_indptr`` (size + 1),
+    ``out_indices`` (nnz + size), ``diag`` (size,: each diagonal's place) and ``off`` (nnz,:
+    the places of W's entries, in order). Returns False (the outputs unfinished) when a
+    row is empty or holds its own diagonal."""
+    size = indptr.shape[0] - 1
+    q = 0
+    for r in range(size):
+        lo, hi = indptr[r], indptr[r + 1]
+        if hi == lo:
+            return False
+        out_indptr[r] = lo + r
+        placed = False
+        for p in range(lo, hi):
+            c = indices[p]
+            if c == r:
+                return False
+            if c > r and not placed:
+                diag[r] = lo + r + (p - lo)
+                out_indices[diag[r]] = r
+                placed = True
+            at = p + r + (1 if placed else 0)
+            out_indices[at] = c
+            off[q] = at
+            q += 1
+        if not placed:
+            diag[r] = hi + r
+            out_indices[hi + r] = r
+    out_indptr[size] = indptr[size] + size
+    return True

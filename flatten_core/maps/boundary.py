@@ -325,14 +325,7 @@ def extended_edges(faces: np.ndarray, n: int, edges: np.ndarray) -> np.ndarray:
         ``edges``, then the new edges (those touching a virtual vertex: for the virtual
         boundary ``b + 2 n_v``, for each hole ``b_i``), each row ascending.
     """
-    f = np.asarray(faces, dtype=np.int64)
-    # column by column: a reduction along the short axis is slower
-    strip = f[np.maximum(np.maximum(f[:, 0], f[:, 1]), f[:, 2]) >= n]
-    sides = np.stack([strip, np.roll(strip, -1, axis=1)], axis=2).reshape(-1, 2)
-    sides = np.sort(sides[(sides >= n).any(axis=1)], axis=1)
-    # the unique rows in np.unique(sides, axis=0)'s order, by one key per row (the rows
-    # are ascending pairs below ``size``, so the keys sort as the rows do)
-    size = int(sides.max(initial=0)) + 1
-    keys = np.unique(sides[:, 0] * size + sides[:, 1])
-    new = np.stack([keys // size, keys % size], axis=1)
+    from flatten_core._assembly import virtual_edge_pairs
+
+    new = virtual_edge_pairs(np.ascontiguousarray(faces, dtype=np.int64), n)
     return np.concatenate([np.asarray(edges, dtype=np.int64), new])

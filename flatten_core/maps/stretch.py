@@ -68,30 +68,27 @@ class _Blocks:
     weight that is not positive (whose zeros scipy would drop) takes scipy's route."""
 
     def __init__(self, w0: sp.csr_matrix, fixed: np.ndarray) -> None:
+        from flatten_core._assembly import laplacian_layout
+
         self.w0, self.fixed = w0, fixed
-        size = w0.shape[0]
-        counts = np.diff(w0.indptr)
-        rows = np.repeat(np.arange(size), counts)
-        self.fast = bool(w0.has_canonical_format and np.all(counts > 0)
-                         and not np.any(w0.indices == rows) and np.all(w0.data > 0))
+        size, nnz = w0.shape[0], w0.nnz
+        # D - W's pattern (its entries all nonzero: positive weights, positive sums): each
+        # row's diagonal after its entries of lower columns (one compiled pass, which also
+        # finds an empty row or a stored diagonal)
+        indptr = np.zeros(size + 1, dtype=np.int64)
+        indices = np.zeros(nnz + size, dtype=np.int64)
+        self.diag, self.off = np.zeros(size, dtype=np.int64), np.zeros(nnz, dtype=np.int64)
+        self.fast = bool(w0.has_canonical_format and np.all(w0.data > 0) and laplacian_layout(
+            w0.indptr.astype(np.int64), w0.indices.astype(np.int64), indptr, indices,
+            self.diag, self.off))
         if not self.fast:
             return
-        # D - W's pattern (its entries all nonzero: positive weights, positive sums): each
-        # row's diagonal after its entries of lower columns
-        indptr = np.zeros(size + 1, dtype=w0.indptr.dtype)
-        np.cumsum(counts + 1, out=indptr[1:])
-        diag = indptr[:-1] + np.bincount(rows[w0.indices < rows], minlength=size)
-        self.nnz = int(indptr[-1])
-        on_diag = np.zeros(self.nnz, dtype=bool)
-        on_diag[diag] = True
-        self.diag, self.off = diag, np.flatnonzero(~on_diag)
-        indices = np.zeros(self.nnz, dtype=w0.indices.dtype)
-        indices[diag] = np.arange(size)
-        indices[self.off] = w0.indices
+        self.nnz = nnz + size
         self.starts = w0.indptr[:-1]
         # each block entry's place in D - W's values: the blocks of a matrix of places
-        places = canonical_csr(np.arange(self.nnz, dtype=np.float64), indices, indptr,
-                               w0.shape)
+        places = canonical_csr(np.arange(self.nnz, dtype=np.float64),
+                               indices.astype(w0.indices.dtype),
+                               indptr.astype(w0.indptr.dtype), w0.shape)
         self.ii, self.ib = split_free(places, fixed)
         self.take_ii = self.ii.data.astype(np.int64)
         self.take_ib = self.ib.data.astype(np.int64)

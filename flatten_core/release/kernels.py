@@ -1047,11 +1047,13 @@ def warm() -> None:
         corner_pattern,
         cotangent_pair_arrays,
         frames_and_gradients,
+        laplacian_layout,
         pinned_block_layout,
         rim_arrays,
         split_free_arrays,
         symmetric_csr_arrays,
         vertex_stretch_arrays,
+        virtual_edge_pairs,
     )
 
     # (the mesh's arrays writable, or read-only as a Mesh's)
@@ -1067,6 +1069,11 @@ def warm() -> None:
 
     symmetric_csr_arrays(np.array([0], dtype=np.int32), np.array([1], dtype=np.int32),
                          np.ones(1), np.ones(2))
+    for f in (faces, held):
+        virtual_edge_pairs(f, 2)
+    ptr, cols = np.array([0, 1, 2], dtype=np.int64), np.array([1, 0], dtype=np.int64)
+    laplacian_layout(ptr, cols, np.zeros(3, dtype=np.int64), np.zeros(4, dtype=np.int64),
+                     np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.int64))
     rows, cols, _ = corner_pattern(faces, 3)
     pinned_block_layout(rows, cols, 3, 0)
     # (the types of :class:`.maps.patch_system.PatchSystem`'s arrays)
