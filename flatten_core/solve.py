@@ -1019,8 +1019,8 @@ class DirichletSystem:
         Vertices, fixed ones included.
     fixed : (b,) int64
     fixed_values : (b, 2) float64
-    free : slice or (n - b,) int64
-        The free vertices: a slice when they are the first ones.
+    free : (n - b,) int64 or slice
+        The free vertices (an empty slice when there is none).
     l_ii : (n - b, n - b) csr_matrix or None
         None when no vertex is free.
     rhs : (n - b, 2) float64 or None
@@ -1072,12 +1072,8 @@ def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
     n_free = n - int(np.count_nonzero(~is_free))
     if n_free == 0:
         return DirichletSystem(n, fixed, fixed_values, slice(0, 0), None, None)
-    if len(fixed) == n - n_free and np.all(is_free[:n_free]):
-        # The fixed vertices are the last ones (the virtual boundary): slices, no gather.
-        values_by_index = fixed_values[np.argsort(fixed)]
-        rhs = -(lap[:n_free, n_free:] @ values_by_index)
-        return DirichletSystem(n, fixed, fixed_values, slice(0, n_free),
-                               lap[:n_free, :n_free], rhs)
+    # (fixed vertices that are the last ones give the blocks scipy's slices would, to the
+    # bit, in this one pass)
     l_ii, l_ib = split_free(lap, fixed)
     return DirichletSystem(n, fixed, fixed_values, np.flatnonzero(is_free), l_ii,
                            -sparse_product(l_ib, fixed_values))

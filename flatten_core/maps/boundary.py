@@ -54,7 +54,7 @@ def circle_boundary(vertices: np.ndarray, loop: np.ndarray, radius: float) -> np
     (b, 2) float64
         Anticlockwise positions, the first vertex at angle 0.
     """
-    seg = edge_lengths(vertices, np.stack([loop, np.roll(loop, -1)], axis=1))
+    seg = edge_lengths(vertices, np.stack([loop, np.concatenate([loop[1:], loop[:1]])], axis=1))
     t = np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / seg.sum()
     angle = 2.0 * np.pi * t
     return radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
@@ -85,7 +85,7 @@ class Frame:
 
 def _signed_area(p: np.ndarray) -> float:
     """Shoelace area of a closed 2D polygon (positive when anticlockwise)."""
-    q = np.roll(p, -1, axis=0)
+    q = np.concatenate([p[1:], p[:1]])  # (np.roll's rows, without its dispatch)
     return 0.5 * float(np.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]))
 
 
@@ -108,14 +108,15 @@ def fit_frame(vertices: np.ndarray, loop: np.ndarray, frame: str = "fitted") -> 
     """
     p = vertices[loop]
     origin = p.mean(axis=0)
+    centred = p - origin
     if frame == "fitted":
-        _, _, vt = np.linalg.svd(p - origin, full_matrices=False)
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
         axes = vt[:2].copy()
     elif frame == "xy":
         axes = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     else:
         raise errors.InvalidOption(f"frame must be 'fitted' or 'xy'; got {frame!r}.")
-    if _signed_area((p - origin) @ axes.T) < 0:
+    if _signed_area(centred @ axes.T) < 0:
         axes[1] = -axes[1]
     return Frame(origin, axes)
 

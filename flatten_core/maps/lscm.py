@@ -104,7 +104,7 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
     # + i B: on the boundary edges, already in K's pattern (rows sorted, columns sorted
     # within them: the entries' keys row * n + column increase)
     bi = np.concatenate(walked)
-    bj = np.concatenate([np.roll(ring, -1) for ring in walked])
+    bj = np.concatenate([np.concatenate([ring[1:], ring[:1]]) for ring in walked])
     m = n - 2
     h_data = k_ff.data.astype(np.complex128)
     rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(k_ff.indptr))
