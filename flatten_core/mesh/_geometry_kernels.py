@@ -50,3 +50,21 @@ def triangle_edge_lengths_kernel(cols, faces):  # pragma: no cover - compiled
                 s += d * d
             out[t, c] = np.sqrt(s)
     return out
+
+
+@njit(cache=True, nogil=True)
+def double_areas_kernel(cols, f0, f1, f2):  # pragma: no cover - compiled
+    """(m,) ``|(p1 - p0) x (p2 - p0)|`` of 3D triangles, :func:`.geometry.double_areas`'
+    products and sums in its order."""
+    n = cols.shape[1]
+    m = f0.shape[0]
+    out = np.zeros(m)
+    for t in range(m):
+        a, b, c = _index(f0[t], n), _index(f1[t], n), _index(f2[t], n)
+        u0, u1, u2 = cols[0, b] - cols[0, a], cols[1, b] - cols[1, a], cols[2, b] - cols[2, a]
+        w0, w1, w2 = cols[0, c] - cols[0, a], cols[1, c] - cols[1, a], cols[2, c] - cols[2, a]
+        cx = u1 * w2 - u2 * w1
+        cy = u2 * w0 - u0 * w2
+        cz = u0 * w1 - u1 * w0
+        out[t] = np.sqrt(cx * cx + cy * cy + cz * cz)
+    return out

@@ -90,7 +90,7 @@ def squared_lengths(cols: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarra
 
 
 def _compiled(cols: np.ndarray) -> bool:
-    """Whether the lengths of these coordinate rows are the compiled kernels'
+    """Whether the lengths (areas) of these coordinate rows are the compiled kernels'
     (:mod:`._geometry_kernels`: the same bits): once numba is loaded (a process that only
     validates meshes does not load it for them), on C-contiguous float64 rows."""
     return ("numba" in sys.modules and cols.dtype == np.float64 and cols.ndim == 2
@@ -186,6 +186,11 @@ def double_areas(cols: np.ndarray, f0: np.ndarray, f1: np.ndarray,
     (m,) float64
         ``|(p1 - p0) x (p2 - p0)|``.
     """
+    if _compiled(cols) and cols.shape[0] == 3:
+        from ._geometry_kernels import double_areas_kernel
+
+        return double_areas_kernel(cols, *(np.ascontiguousarray(f, dtype=np.int64)
+                                           for f in (f0, f1, f2)))
     base = [c[f0] for c in cols]  # gathered once per coordinate
     u = [c[f1] - b for c, b in zip(cols, base, strict=True)]
     w = [c[f2] - b for c, b in zip(cols, base, strict=True)]

@@ -1085,6 +1085,7 @@ def warm() -> None:
     split_free_arrays(np.arange(4, dtype=np.int32), np.arange(3, dtype=np.int32), np.ones(3),
                       np.array([True, True, False]), np.arange(3), np.array([-1, -1, 0]))
     from flatten_core.mesh._geometry_kernels import (
+        double_areas_kernel,
         squared_lengths_kernel,
         triangle_edge_lengths_kernel,
     )
@@ -1096,6 +1097,8 @@ def warm() -> None:
         squared_lengths_kernel(cols, edges[:, 0].copy(), edges[:, 1].copy())
         for f in (faces, held):
             triangle_edge_lengths_kernel(cols, f)
+    corners = [faces[:, c].copy() for c in range(3)]
+    double_areas_kernel(np.eye(3), *corners)
 
     one = np.zeros(3, dtype=np.int64)
     manifold_topology(faces, one + 1, np.arange(3), np.arange(3), 3)

@@ -391,3 +391,12 @@ def test_edge_lengths_compiled_are_numpys_to_the_bit():
         assert np.array_equal(kernels.triangle_edge_lengths_kernel(cols, faces), want)
         with pytest.raises(IndexError):
             kernels.squared_lengths_kernel(cols, np.array([0]), np.array([50]))
+        if d == 3:  # twice the areas: the numpy route's products and sums
+            f0, f1, f2 = (np.ascontiguousarray(x) for x in faces.T)
+            u = [c[f1] - c[f0] for c in cols]
+            w = [c[f2] - c[f0] for c in cols]
+            cx, cy = u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2]
+            cz = u[0] * w[1] - u[1] * w[0]
+            want = np.sqrt(cx * cx + cy * cy + cz * cz)
+            assert np.array_equal(geometry.double_areas(cols, f0, f1, f2), want)
+            assert np.array_equal(geometry.triangle_areas(points, faces), 0.5 * want)
