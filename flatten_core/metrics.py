@@ -170,19 +170,15 @@ def _compare(vertices, faces, uv, edges, face_areas, edge_lengths, edge_face_cou
             raise ValueError("edges must be edge_table(faces).edges when "
                              "edge_face_counts is not given")
         edges, edge_face_counts = table.edges, table.face_count
-    f0, f1, f2 = np.ascontiguousarray(faces.T)
     cols3 = vertices.T  # made contiguous only if something is computed from it
     if face_areas is None or edge_lengths is None:
         cols3 = np.ascontiguousarray(cols3)
     cols2 = np.ascontiguousarray(uv.T)
     if face_areas is None:
-        a3 = 0.5 * double_areas(cols3, f0, f1, f2)
+        a3 = 0.5 * double_areas(cols3, *np.ascontiguousarray(faces.T))
     else:
         a3 = np.asarray(face_areas, dtype=np.float64)
-    ux, uy = cols2[0][f1] - cols2[0][f0], cols2[1][f1] - cols2[1][f0]
-    wx, wy = cols2[0][f2] - cols2[0][f0], cols2[1][f2] - cols2[1][f0]
-    signed = 0.5 * (ux * wy - uy * wx)
-    del ux, uy, wx, wy
+    signed = signed_areas(uv, faces)
     a2 = np.abs(signed)
     i, j = np.ascontiguousarray(edges.T)
     if edge_lengths is None:

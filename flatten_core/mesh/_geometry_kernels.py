@@ -68,3 +68,17 @@ def double_areas_kernel(cols, f0, f1, f2):  # pragma: no cover - compiled
         cz = u0 * w1 - u1 * w0
         out[t] = np.sqrt(cx * cx + cy * cy + cz * cz)
     return out
+
+
+@njit(cache=True, nogil=True)
+def signed_areas_kernel(uv, faces):  # pragma: no cover - compiled
+    """(m,) signed planar areas of ``faces`` in ``uv`` (n, 2), :func:`.geometry.signed_areas`'
+    products and differences in its order."""
+    n = uv.shape[0]
+    m = faces.shape[0]
+    out = np.zeros(m)
+    for t in range(m):
+        a, b, c = _index(faces[t, 0], n), _index(faces[t, 1], n), _index(faces[t, 2], n)
+        ax, ay = uv[a, 0], uv[a, 1]
+        out[t] = 0.5 * ((uv[b, 0] - ax) * (uv[c, 1] - ay) - (uv[b, 1] - ay) * (uv[c, 0] - ax))
+    return out

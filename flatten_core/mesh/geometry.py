@@ -140,6 +140,11 @@ def signed_areas(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
         In the squared unit of ``uv``; <= 0 for a face flipped or collapsed.
     """
     p = np.asarray(uv, dtype=np.float64)
+    if "numba" in sys.modules and p.ndim == 2 and p.shape[1] == 2:  # (see _compiled)
+        from ._geometry_kernels import signed_areas_kernel
+
+        return signed_areas_kernel(np.ascontiguousarray(p),
+                                   np.ascontiguousarray(faces, dtype=np.int64))
     # coordinate by coordinate on contiguous columns (gathers of rows through a strided
     # index column cost several times more); the products and differences of
     # ``cross2(b - a, c - a)``, in its order

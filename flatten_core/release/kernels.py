@@ -1086,6 +1086,7 @@ def warm() -> None:
                       np.array([True, True, False]), np.arange(3), np.array([-1, -1, 0]))
     from flatten_core.mesh._geometry_kernels import (
         double_areas_kernel,
+        signed_areas_kernel,
         squared_lengths_kernel,
         triangle_edge_lengths_kernel,
     )
@@ -1099,6 +1100,11 @@ def warm() -> None:
             triangle_edge_lengths_kernel(cols, f)
     corners = [faces[:, c].copy() for c in range(3)]
     double_areas_kernel(np.eye(3), *corners)
+    kept = uv.copy()
+    kept.setflags(write=False)
+    for points in (uv, kept):
+        for f in (faces, held):
+            signed_areas_kernel(points, f)
 
     one = np.zeros(3, dtype=np.int64)
     manifold_topology(faces, one + 1, np.arange(3), np.arange(3), 3)

@@ -391,6 +391,11 @@ def test_edge_lengths_compiled_are_numpys_to_the_bit():
         assert np.array_equal(kernels.triangle_edge_lengths_kernel(cols, faces), want)
         with pytest.raises(IndexError):
             kernels.squared_lengths_kernel(cols, np.array([0]), np.array([50]))
+        if d == 2:  # signed areas: the numpy route's products and differences
+            x, y = cols
+            f0, f1, f2 = faces.T
+            want = 0.5 * ((x[f1] - x[f0]) * (y[f2] - y[f0]) - (y[f1] - y[f0]) * (x[f2] - x[f0]))
+            assert np.array_equal(geometry.signed_areas(points, faces), want)
         if d == 3:  # twice the areas: the numpy route's products and sums
             f0, f1, f2 = (np.ascontiguousarray(x) for x in faces.T)
             u = [c[f1] - c[f0] for c in cols]
