@@ -121,7 +121,8 @@ class PatchSystem:
         for the next candidate (:meth:`release_factor` lets it go)."""
         n, n_v = self.n, len(augmented.virtual_uv)
         strip = augmented.faces[self.n_faces:]
-        strip = strip[strip.max(axis=1) < n + n_v]  # the annulus, not the holes' fans
+        if len(self.points) > n:  # the annulus, not the holes' fans
+            strip = strip[strip.max(axis=1) < n + n_v]
         rim = self._rims.get(n_v)
         if rim is None or not np.array_equal(rim.strip, strip):
             rim = self._rims[n_v] = _Rim(strip, n, n_v, self.lap.indptr, self._weights,
