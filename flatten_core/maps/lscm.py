@@ -130,7 +130,7 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
     del factor
     if m >= TRIM_MIN_UNKNOWNS:  # its pages back to the system: what follows (the
         trim_heap()  # release's setup) would otherwise grow the heap past the factor's peak
-    uv = np.stack([z.real, z.imag], axis=1)
+    uv = z.view(np.float64).reshape(n, 2)  # (each row z's real and imaginary part)
     area2 = triangle_areas(uv, faces).sum()
     if not np.isfinite(area2) or area2 <= 0:
         raise errors.SolverFailed("The conformal map collapsed (zero planar area).")
