@@ -6,6 +6,7 @@ All functions compare the 3D triangles ``vertices[faces]`` with the planar ones
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,7 @@ __all__ = [
     "edge_strain",
     "accuracy",
     "measure",
+    "percentile",
 ]
 
 
@@ -168,19 +170,15 @@ def _compare(vertices, faces, uv, edges, face_areas, edge_lengths, edge_face_cou
             raise ValueError("edges must be edge_table(faces).edges when "
                              "edge_face_counts is not given")
         edges, edge_face_counts = table.edges, table.face_count
-    f0, f1, f2 = np.ascontiguousarray(faces.T)
     cols3 = vertices.T  # made contiguous only if something is computed from it
     if face_areas is None or edge_lengths is None:
         cols3 = np.ascontiguousarray(cols3)
     cols2 = np.ascontiguousarray(uv.T)
     if face_areas is None:
-        a3 = 0.5 * double_areas(cols3, f0, f1, f2)
+        a3 = 0.5 * double_areas(cols3, *np.ascontiguousarray(faces.T))
     else:
         a3 = np.asarray(face_areas, dtype=np.float64)
-    ux, uy = cols2[0][f1] - cols2[0][f0], cols2[1][f1] - cols2[1][f0]
-    wx, wy = cols2[0][f2] - cols2[0][f0], cols2[1][f2] - cols2[1][f0]
-    signed = 0.5 * (ux * wy - uy * wx)
-    del ux, uy, wx, wy
+    signed = signed_areas(uv, faces)
     a2 = np.abs(signed)
     i, j = np.ascontiguousarray(edges.T)
     if edge_lengths is None:
@@ -206,6 +204,28 @@ def accuracy(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     return (float(np.abs(a3 - a2).sum() / a3.sum()),
             float(np.dot(count, abs_dl)) / float(np.dot(count, l3e)),
             int(np.count_nonzero(signed <= 0)))
+
+
+def percentile(values: np.ndarray, q: float) -> float:
+    """``float(np.percentile(values, q))`` of a non-empty (k,) float64 array, numpy's
+    ``linear`` method to the bit (its virtual index ``(k - 1) q / 100``, the two order
+    statistics around it, its interpolation from the nearer one), without its dispatch
+    (which costs more than the metrics of a small patch)."""
+    n = len(values)
+    if np.isnan(values).any():
+        return float("nan")
+    at = (n - 1) * (q / 100)
+    if at >= n - 1:  # numpy then takes the last order statistic, its weight from -1
+        lo = hi = n - 1
+        gamma = at + 1
+    else:
+        lo = math.floor(at)
+        hi = lo + 1
+        gamma = at - lo
+    part = np.partition(values, (lo, hi) if hi != lo else lo)
+    a, b = float(part[lo]), float(part[hi])
+    diff = b - a
+    return b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
 
 
 def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
@@ -254,7 +274,7 @@ def measure(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         area_ratio_min=float(ratio.min()),
         area_ratio_max=float(ratio.max()),
         strain_max=float(abs_strain.max()),
-        strain_p95=float(np.percentile(abs_strain, 95)),
+        strain_p95=percentile(abs_strain, 95),
         face_area_ratio=ratio,
         edges=edges,
         edge_strain=strain,

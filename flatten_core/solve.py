@@ -41,6 +41,7 @@ from __future__ import annotations
 import functools
 import importlib
 import importlib.util
+import math
 import os
 import sys
 import threading
@@ -64,11 +65,14 @@ __all__ = [
     "Factorization",
     "auto_backend",
     "available_backends",
+    "canonical_csc",
+    "canonical_csr",
     "cholmod_available",
     "dirichlet_system",
     "nested_dissection",
     "refined_solve",
     "solve_dirichlet",
+    "sparse_product",
     "split_free",
     "split_pinned",
     "symmetric_csr",
@@ -317,6 +321,9 @@ COMPLEX_BACKENDS = ("cvxopt", "sksparse", "superlu")
 
 def _resolve(backend: str, symmetric: bool, n: int | None = None,
              is_complex: bool = False) -> str:
+    if (backend == "auto" and symmetric and n is not None and n < SMALL_SYSTEM
+            and _PRESENT[_WHEELS[0]]):  # (the common case, read off at once)
+        return _WHEELS[0]
     if is_complex and backend in ("auto", "cholmod"):
         present = available_backends()
         return next(b for b in COMPLEX_BACKENDS if b in present and (symmetric or b == "superlu"))
@@ -394,7 +401,8 @@ def trim_heap() -> None:
 def _same_buffer(a: np.ndarray, b: np.ndarray) -> bool:
     """Whether ``a`` and ``b`` are the same memory, dtype and length (a view that scipy's
     constructors take of an index array counts as that array)."""
-    return a.ctypes.data == b.ctypes.data and a.shape == b.shape and a.dtype == b.dtype
+    return a is b or (a.ctypes.data == b.ctypes.data and a.shape == b.shape
+                      and a.dtype == b.dtype)
 
 
 def _on_buffers(matrix: sp.spmatrix, held: sp.csc_matrix) -> bool:
@@ -460,7 +468,7 @@ class _CvxoptCholesky:
         d = self._cvxopt.matrix(1.0 + 0j if self.is_complex else 1.0, (self._shape[0], 1))
         self._cholmod.solve(self._factor, d, sys=6)
         d = np.asarray(d).reshape(-1).real
-        if not (d.min(initial=1.0) > 0.0 and np.isfinite(d).all()):
+        if not np.all((d > 0.0) & (d < np.inf)):  # (NaN fails both)
             raise ArithmeticError("the matrix is not positive definite")
         self._handed_over = False
 
@@ -732,7 +740,7 @@ class Factorization:
         lower triangle)."""
         if self._matrix is None and self.backend == "cvxopt":
             return self._factor.matvec(x)
-        return self._matrix @ x
+        return sparse_product(self._matrix, x)
 
     def same_pattern(self, matrix: sp.spmatrix) -> bool:
         """Whether ``matrix`` (symmetric, both triangles) has this factor's pattern, to
@@ -885,6 +893,68 @@ class Factorization:
         return np.subtract(b, r, out=r)
 
 
+def _canonical(cls: type, data: np.ndarray, indices: np.ndarray, indptr: np.ndarray,
+               shape: tuple[int, int]) -> sp.spmatrix:
+    """A ``cls`` (scipy's CSR or CSC matrix class) on these very arrays, built without
+    scipy's checks when they are what its constructor would keep as they are: 1-D
+    int32 indices and pointers, ``len(indptr)`` one past the compressed axis,
+    ``indptr[-1]`` the entries; otherwise by scipy's constructor (which then converts
+    or raises). scipy's checks of a small patch's matrix cost more than its use."""
+    if (indices.dtype == np.int32 and indptr.dtype == np.int32 and data.ndim == 1
+            and indices.ndim == 1 and indptr.ndim == 1
+            and len(indptr) == shape[cls is sp.csc_matrix] + 1
+            and len(data) == len(indices) == indptr[-1] and max(shape) < 2**31 - 1):
+        m = cls.__new__(cls)
+        m._shape, m.maxprint = (int(shape[0]), int(shape[1])), _MAXPRINT
+        m.data, m.indices, m.indptr = data, indices, indptr
+        return m
+    return cls((data, indices, indptr), shape=shape)
+
+
+#: scipy's default ``maxprint`` (what its constructor sets).
+_MAXPRINT = sp.csr_matrix((1, 1)).maxprint
+
+
+def canonical_csr(data: np.ndarray, indices: np.ndarray, indptr: np.ndarray,
+                  shape: tuple[int, int]) -> sp.csr_matrix:
+    """``sp.csr_matrix((data, indices, indptr), shape=shape)`` for arrays that make a
+    valid CSR matrix (indices in range, pointers non-decreasing from 0), the same matrix
+    on the same arrays, without the constructor's checks where it would keep them as
+    they are (int32 indices); see :func:`_canonical`."""
+    return _canonical(sp.csr_matrix, data, indices, indptr, shape)
+
+
+def canonical_csc(data: np.ndarray, indices: np.ndarray, indptr: np.ndarray,
+                  shape: tuple[int, int]) -> sp.csc_matrix:
+    """:func:`canonical_csr`'s CSC sibling (``indptr`` over the columns)."""
+    return _canonical(sp.csc_matrix, data, indices, indptr, shape)
+
+
+def sparse_product(matrix: sp.spmatrix, x: np.ndarray) -> np.ndarray:
+    """``matrix @ x`` for ``x : (n,)`` or ``(n, k)``: scipy's own product kernel
+    (``csr_matvec(s)``, ``csc_matvec(s)``: the same numbers) called at once for a
+    CSR or CSC matrix and a C-contiguous float64 or complex128 ``x`` of its dtype, without
+    scipy's dispatch; scipy's ``@`` otherwise."""
+    fmt = matrix.format if sp.issparse(matrix) else None
+    if (fmt in ("csr", "csc") and x.__class__ is np.ndarray and x.dtype == matrix.data.dtype
+            and x.dtype in (np.float64, np.complex128) and x.flags.c_contiguous
+            and x.ndim in (1, 2) and x.shape[0] == matrix.shape[1]):
+        from scipy.sparse import _sparsetools
+
+        rows, cols = matrix.shape
+        if x.ndim == 1 or x.shape[1] == 1:
+            out = np.zeros(rows, dtype=x.dtype)
+            getattr(_sparsetools, fmt + "_matvec")(rows, cols, matrix.indptr, matrix.indices,
+                                                   matrix.data, x.reshape(-1), out)
+            return out if x.ndim == 1 else out.reshape(rows, 1)
+        out = np.zeros((rows, x.shape[1]), dtype=x.dtype)
+        getattr(_sparsetools, fmt + "_matvecs")(rows, cols, x.shape[1], matrix.indptr,
+                                                matrix.indices, matrix.data, x.reshape(-1),
+                                                out.reshape(-1))
+        return out
+    return matrix @ x
+
+
 def symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
                    diag: np.ndarray) -> sp.csr_matrix:
     """The (n, n) CSR matrix ``sum_k w_k (E_ij + E_ji) + diag(diag)`` (``i != j``, (k,) int32;
@@ -900,7 +970,7 @@ def symmetric_csr(i: np.ndarray, j: np.ndarray, w: np.ndarray,
     data, indices, indptr = symmetric_csr_arrays(
         np.ascontiguousarray(i), np.ascontiguousarray(j),
         np.ascontiguousarray(w, dtype=np.float64), np.ascontiguousarray(diag, dtype=np.float64))
-    return sp.csr_matrix((data, indices, indptr), shape=(n, n))
+    return canonical_csr(data, indices, indptr, (n, n))
 
 
 def _csc(matrix: sp.spmatrix, symmetric: bool) -> sp.csc_matrix:
@@ -909,7 +979,22 @@ def _csc(matrix: sp.spmatrix, symmetric: bool) -> sp.csc_matrix:
     if (symmetric and sp.issparse(matrix) and matrix.format == "csr"
             and not np.iscomplexobj(matrix.data)):
         m = matrix if matrix.has_sorted_indices else matrix.sorted_indices()
-        return sp.csc_matrix((m.data, m.indices, m.indptr), shape=m.shape)
+        return canonical_csc(m.data, m.indices, m.indptr, m.shape)
+    if (sp.issparse(matrix) and matrix.format == "csr" and matrix.indices.dtype == np.int32
+            and matrix.indptr.dtype == np.int32 and max(matrix.shape) < 2**31 - 1
+            and matrix.data.dtype in (np.float64, np.complex128)):
+        # scipy's tocsc (its transpose kernel: sorted columns), without its checks
+        from scipy.sparse._sparsetools import csr_tocsc
+
+        rows, cols = matrix.shape
+        indptr = np.zeros(cols + 1, dtype=np.int32)
+        indices = np.zeros(matrix.nnz, dtype=np.int32)
+        data = np.zeros(matrix.nnz, dtype=matrix.data.dtype)
+        csr_tocsc(rows, cols, matrix.indptr, matrix.indices, matrix.data, indptr, indices,
+                  data)
+        m = canonical_csc(data, indices, indptr, matrix.shape)
+        m.has_sorted_indices = True
+        return m
     m = sp.csc_matrix(matrix)
     return m if m.has_sorted_indices else m.sorted_indices()
 
@@ -934,8 +1019,8 @@ class DirichletSystem:
         Vertices, fixed ones included.
     fixed : (b,) int64
     fixed_values : (b, 2) float64
-    free : slice or (n - b,) int64
-        The free vertices: a slice when they are the first ones.
+    free : (n - b,) int64 or slice
+        The free vertices (an empty slice when there is none).
     l_ii : (n - b, n - b) csr_matrix or None
         None when no vertex is free.
     rhs : (n - b, 2) float64 or None
@@ -978,7 +1063,7 @@ def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
     fixed_values : (b, 2) float
         Their planar positions.
     """
-    lap = sp.csr_matrix(lap)
+    lap = lap if sp.isspmatrix_csr(lap) else sp.csr_matrix(lap)
     n = lap.shape[0]
     fixed = np.asarray(fixed, dtype=np.int64)
     fixed_values = np.asarray(fixed_values, dtype=np.float64)
@@ -987,15 +1072,11 @@ def dirichlet_system(lap: sp.spmatrix, fixed: np.ndarray,
     n_free = n - int(np.count_nonzero(~is_free))
     if n_free == 0:
         return DirichletSystem(n, fixed, fixed_values, slice(0, 0), None, None)
-    if len(fixed) == n - n_free and np.all(is_free[:n_free]):
-        # The fixed vertices are the last ones (the virtual boundary): slices, no gather.
-        values_by_index = fixed_values[np.argsort(fixed)]
-        rhs = -(lap[:n_free, n_free:] @ values_by_index)
-        return DirichletSystem(n, fixed, fixed_values, slice(0, n_free),
-                               lap[:n_free, :n_free], rhs)
+    # (fixed vertices that are the last ones give the blocks scipy's slices would, to the
+    # bit, in this one pass)
     l_ii, l_ib = split_free(lap, fixed)
     return DirichletSystem(n, fixed, fixed_values, np.flatnonzero(is_free), l_ii,
-                           -(l_ib @ fixed_values))
+                           -sparse_product(l_ib, fixed_values))
 
 
 def refined_solve(solve: Callable[[np.ndarray], np.ndarray],
@@ -1007,14 +1088,26 @@ def refined_solve(solve: Callable[[np.ndarray], np.ndarray],
     tolerance: the solve failed). :meth:`Factorization.solve`'s check, for a caller that
     solves with its own factor."""
     x = solve(b)
-    scale = max(float(np.linalg.norm(b)), np.finfo(float).tiny)
+    scale = max(_norm(b), _TINY)
     r = residual(b, x)
-    rel = float(np.linalg.norm(r) / scale)
+    rel = _norm(r) / scale
     if rel > TOL.residual:
         x = x + solve(r)
         r = residual(b, x)
-        rel = float(np.linalg.norm(r) / scale)
+        rel = _norm(r) / scale
     return x, rel
+
+
+_TINY = float(np.finfo(float).tiny)
+
+
+def _norm(x: np.ndarray) -> float:
+    """``float(np.linalg.norm(x))`` (the 2-norm of all entries, to the bit: numpy's own
+    steps, the entries' dot product and its square root), without its dispatch."""
+    x = x.ravel(order="K")
+    if np.iscomplexobj(x):
+        return math.sqrt(x.real.dot(x.real) + x.imag.dot(x.imag))
+    return math.sqrt(x.dot(x))
 
 
 def _split_arrays(matrix: sp.spmatrix, fixed: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -1051,8 +1144,8 @@ def split_free(matrix: sp.csr_matrix, fixed: np.ndarray,
     factorisation of a small patch's system)."""
     ii_data, ii_cols, ii_ptr, ib_data, ib_cols, ib_ptr = _split_arrays(matrix, fixed)
     f, b = len(ii_ptr) - 1, len(np.atleast_1d(fixed))
-    return (sp.csr_matrix((ii_data, ii_cols, ii_ptr), shape=(f, f)),
-            sp.csr_matrix((ib_data, ib_cols, ib_ptr), shape=(f, b)))
+    return (canonical_csr(ii_data, ii_cols, ii_ptr, (f, f)),
+            canonical_csr(ib_data, ib_cols, ib_ptr, (f, b)))
 
 
 def split_pinned(matrix: sp.csr_matrix, pin: int) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -1063,7 +1156,7 @@ def split_pinned(matrix: sp.csr_matrix, pin: int) -> tuple[sp.csr_matrix, np.nda
     f = len(ii_ptr) - 1
     column = np.zeros(f)
     column[np.repeat(np.arange(f), np.diff(ib_ptr))] = ib_data
-    return sp.csr_matrix((ii_data, ii_cols, ii_ptr), shape=(f, f)), column
+    return canonical_csr(ii_data, ii_cols, ii_ptr, (f, f)), column
 
 
 def solve_dirichlet(lap: sp.spmatrix, fixed: np.ndarray, fixed_values: np.ndarray,

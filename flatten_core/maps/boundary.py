@@ -54,7 +54,7 @@ def circle_boundary(vertices: np.ndarray, loop: np.ndarray, radius: float) -> np
     (b, 2) float64
         Anticlockwise positions, the first vertex at angle 0.
     """
-    seg = edge_lengths(vertices, np.stack([loop, np.roll(loop, -1)], axis=1))
+    seg = edge_lengths(vertices, np.stack([loop, np.concatenate([loop[1:], loop[:1]])], axis=1))
     t = np.concatenate([[0.0], np.cumsum(seg)[:-1]]) / seg.sum()
     angle = 2.0 * np.pi * t
     return radius * np.stack([np.cos(angle), np.sin(angle)], axis=1)
@@ -85,7 +85,7 @@ class Frame:
 
 def _signed_area(p: np.ndarray) -> float:
     """Shoelace area of a closed 2D polygon (positive when anticlockwise)."""
-    q = np.roll(p, -1, axis=0)
+    q = np.concatenate([p[1:], p[:1]])  # (np.roll's rows, without its dispatch)
     return 0.5 * float(np.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]))
 
 
@@ -108,14 +108,15 @@ def fit_frame(vertices: np.ndarray, loop: np.ndarray, frame: str = "fitted") -> 
     """
     p = vertices[loop]
     origin = p.mean(axis=0)
+    centred = p - origin
     if frame == "fitted":
-        _, _, vt = np.linalg.svd(p - origin, full_matrices=False)
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
         axes = vt[:2].copy()
     elif frame == "xy":
         axes = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     else:
         raise errors.InvalidOption(f"frame must be 'fitted' or 'xy'; got {frame!r}.")
-    if _signed_area((p - origin) @ axes.T) < 0:
+    if _signed_area(centred @ axes.T) < 0:
         axes[1] = -axes[1]
     return Frame(origin, axes)
 
@@ -325,14 +326,7 @@ def extended_edges(faces: np.ndarray, n: int, edges: np.ndarray) -> np.ndarray:
         ``edges``, then the new edges (those touching a virtual vertex: for the virtual
         boundary ``b + 2 n_v``, for each hole ``b_i``), each row ascending.
     """
-    f = np.asarray(faces, dtype=np.int64)
-    # column by column: a reduction along the short axis is slower
-    strip = f[np.maximum(np.maximum(f[:, 0], f[:, 1]), f[:, 2]) >= n]
-    sides = np.stack([strip, np.roll(strip, -1, axis=1)], axis=2).reshape(-1, 2)
-    sides = np.sort(sides[(sides >= n).any(axis=1)], axis=1)
-    # the unique rows in np.unique(sides, axis=0)'s order, by one key per row (the rows
-    # are ascending pairs below ``size``, so the keys sort as the rows do)
-    size = int(sides.max(initial=0)) + 1
-    keys = np.unique(sides[:, 0] * size + sides[:, 1])
-    new = np.stack([keys // size, keys % size], axis=1)
+    from flatten_core._assembly import virtual_edge_pairs
+
+    new = virtual_edge_pairs(np.ascontiguousarray(faces, dtype=np.int64), n)
     return np.concatenate([np.asarray(edges, dtype=np.int64), new])

@@ -14,11 +14,16 @@ boundary loop, each walked with its faces (a hole clockwise), which is the map's
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from flatten_core import errors
 from flatten_core.mesh.geometry import triangle_areas
-from flatten_core.solve import TRIM_MIN_UNKNOWNS, Factorization, symmetric_csr, trim_heap
+from flatten_core.solve import (
+    TRIM_MIN_UNKNOWNS,
+    Factorization,
+    canonical_csr,
+    symmetric_csr,
+    trim_heap,
+)
 
 from . import weights
 
@@ -99,7 +104,7 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
     # + i B: on the boundary edges, already in K's pattern (rows sorted, columns sorted
     # within them: the entries' keys row * n + column increase)
     bi = np.concatenate(walked)
-    bj = np.concatenate([np.roll(ring, -1) for ring in walked])
+    bj = np.concatenate([np.concatenate([ring[1:], ring[:1]]) for ring in walked])
     m = n - 2
     h_data = k_ff.data.astype(np.complex128)
     rows = np.repeat(np.arange(m, dtype=np.int64), np.diff(k_ff.indptr))
@@ -113,7 +118,7 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
         on_p1 = (ra >= 0) & (b == p1)
         rhs[ra[on_p1]] -= dist * sign * 0.5j
     del keys
-    h_ff = sp.csr_matrix((h_data, k_ff.indices, k_ff.indptr), shape=(m, m))
+    h_ff = canonical_csr(h_data, k_ff.indices, k_ff.indptr, (m, m))
     del k_ff, h_data
     # ordered by a nested dissection of the vertices from ND_MIN_UNKNOWNS (at 1M faces it
     # fills less than CHOLMOD's AMD and factorises sooner)
@@ -125,7 +130,7 @@ def lscm(vertices: np.ndarray, faces: np.ndarray, loop: np.ndarray,
     del factor
     if m >= TRIM_MIN_UNKNOWNS:  # its pages back to the system: what follows (the
         trim_heap()  # release's setup) would otherwise grow the heap past the factor's peak
-    uv = np.stack([z.real, z.imag], axis=1)
+    uv = z.view(np.float64).reshape(n, 2)  # (each row z's real and imaginary part)
     area2 = triangle_areas(uv, faces).sum()
     if not np.isfinite(area2) or area2 <= 0:
         raise errors.SolverFailed("The conformal map collapsed (zero planar area).")

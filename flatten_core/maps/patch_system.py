@@ -8,7 +8,13 @@ import scipy.sparse as sp
 
 from flatten_core.mesh import Mesh
 from flatten_core.mesh.geometry import edge_lengths
-from flatten_core.solve import SMALL_SYSTEM, Factorization, dirichlet_system, symmetric_csr
+from flatten_core.solve import (
+    SMALL_SYSTEM,
+    Factorization,
+    canonical_csr,
+    dirichlet_system,
+    symmetric_csr,
+)
 
 from . import boundary
 
@@ -115,7 +121,8 @@ class PatchSystem:
         for the next candidate (:meth:`release_factor` lets it go)."""
         n, n_v = self.n, len(augmented.virtual_uv)
         strip = augmented.faces[self.n_faces:]
-        strip = strip[strip.max(axis=1) < n + n_v]  # the annulus, not the holes' fans
+        if len(self.points) > n:  # the annulus, not the holes' fans
+            strip = strip[strip.max(axis=1) < n + n_v]
         rim = self._rims.get(n_v)
         if rim is None or not np.array_equal(rim.strip, strip):
             rim = self._rims[n_v] = _Rim(strip, n, n_v, self.lap.indptr, self._weights,
@@ -127,9 +134,8 @@ class PatchSystem:
         # (the factor refactorises it without a new CSC view or a search for its entries)
         lap = self._candidate
         if lap is None:
-            lap = self._candidate = sp.csr_matrix(
-                (self.lap.data.copy(), self.lap.indices, self.lap.indptr),
-                shape=self.lap.shape)
+            lap = self._candidate = canonical_csr(self.lap.data.copy(), self.lap.indices,
+                                                  self.lap.indptr, self.lap.shape)
         else:
             lap.data[:] = self.lap.data
         # the rim rows' sums again, their rim weights after the patch's (their columns

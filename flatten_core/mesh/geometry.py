@@ -10,6 +10,8 @@ metrics use that form.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 __all__ = [
@@ -75,11 +77,24 @@ def squared_lengths(cols: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarra
     -------
     (k,) float64
     """
+    if _compiled(cols):
+        from ._geometry_kernels import squared_lengths_kernel
+
+        return squared_lengths_kernel(cols, np.ascontiguousarray(a, dtype=np.int64),
+                                      np.ascontiguousarray(b, dtype=np.int64))
     out = np.zeros(len(a))
     for c in cols:
         d = c[b] - c[a]
         out += d * d
     return out
+
+
+def _compiled(cols: np.ndarray) -> bool:
+    """Whether the lengths (areas) of these coordinate rows are the compiled kernels'
+    (:mod:`._geometry_kernels`: the same bits): once numba is loaded (a process that only
+    validates meshes does not load it for them), on C-contiguous float64 rows."""
+    return ("numba" in sys.modules and cols.dtype == np.float64 and cols.ndim == 2
+            and cols.flags.c_contiguous)
 
 
 def triangle_edge_lengths(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -96,6 +111,10 @@ def triangle_edge_lengths(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
         Column c is the edge from ``faces[:, c]`` to ``faces[:, (c + 1) % 3]``.
     """
     cols = np.ascontiguousarray(np.asarray(points, dtype=np.float64).T)
+    if _compiled(cols):
+        from ._geometry_kernels import triangle_edge_lengths_kernel
+
+        return triangle_edge_lengths_kernel(cols, np.ascontiguousarray(faces, dtype=np.int64))
     f = np.ascontiguousarray(np.asarray(faces).T)
     return np.stack([np.sqrt(squared_lengths(cols, f[c], f[(c + 1) % 3]))
                      for c in range(3)], axis=1)
@@ -121,6 +140,11 @@ def signed_areas(uv: np.ndarray, faces: np.ndarray) -> np.ndarray:
         In the squared unit of ``uv``; <= 0 for a face flipped or collapsed.
     """
     p = np.asarray(uv, dtype=np.float64)
+    if "numba" in sys.modules and p.ndim == 2 and p.shape[1] == 2:  # (see _compiled)
+        from ._geometry_kernels import signed_areas_kernel
+
+        return signed_areas_kernel(np.ascontiguousarray(p),
+                                   np.ascontiguousarray(faces, dtype=np.int64))
     # coordinate by coordinate on contiguous columns (gathers of rows through a strided
     # index column cost several times more); the products and differences of
     # ``cross2(b - a, c - a)``, in its order
@@ -167,6 +191,11 @@ def double_areas(cols: np.ndarray, f0: np.ndarray, f1: np.ndarray,
     (m,) float64
         ``|(p1 - p0) x (p2 - p0)|``.
     """
+    if _compiled(cols) and cols.shape[0] == 3:
+        from ._geometry_kernels import double_areas_kernel
+
+        return double_areas_kernel(cols, *(np.ascontiguousarray(f, dtype=np.int64)
+                                           for f in (f0, f1, f2)))
     base = [c[f0] for c in cols]  # gathered once per coordinate
     u = [c[f1] - b for c, b in zip(cols, base, strict=True)]
     w = [c[f2] - b for c, b in zip(cols, base, strict=True)]

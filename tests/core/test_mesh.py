@@ -358,3 +358,50 @@ def test_mesh_edge_data_from_validation_matches_recomputed():
     assert set(np.unique(mesh.edge_face_counts)) == {1, 2}
     boundary = mesh.edges[mesh.edge_face_counts == 1]
     assert len(boundary) == len(mesh.boundary_loop)
+
+
+def test_edge_lengths_compiled_are_numpys_to_the_bit():
+    """The compiled squared lengths and face edge lengths are the numpy route's bits
+    (planar and 3D, int32 or int64 ids, negative ids as numpy reads them), and an id out
+    of range raises as numpy's gather does."""
+    import flatten_core.mesh._geometry_kernels as kernels
+    from flatten_core.mesh import geometry
+
+    rng = np.random.default_rng(11)
+    for d in (2, 3):
+        points = rng.normal(size=(50, d)) * 10.0 ** rng.integers(-3, 4, size=(50, 1))
+        cols = np.ascontiguousarray(points.T)
+
+        def numpy_route(a, b, cols=cols):  # (the numpy route of squared_lengths)
+            out = np.zeros(len(a))
+            for c in cols:
+                diff = c[b] - c[a]
+                out += diff * diff
+            return out
+
+        a, b = rng.integers(-50, 50, size=(2, 200))
+        for ids in (np.int64, np.int32):
+            got = geometry.squared_lengths(cols, a.astype(ids), b.astype(ids))
+            assert np.array_equal(got, numpy_route(a, b))
+        faces = rng.integers(0, 50, size=(80, 3))
+        f = faces.T
+        want = np.stack([np.sqrt(numpy_route(f[c], f[(c + 1) % 3])) for c in range(3)],
+                        axis=1)
+        assert np.array_equal(geometry.triangle_edge_lengths(points, faces), want)
+        assert np.array_equal(kernels.triangle_edge_lengths_kernel(cols, faces), want)
+        with pytest.raises(IndexError):
+            kernels.squared_lengths_kernel(cols, np.array([0]), np.array([50]))
+        if d == 2:  # signed areas: the numpy route's products and differences
+            x, y = cols
+            f0, f1, f2 = faces.T
+            want = 0.5 * ((x[f1] - x[f0]) * (y[f2] - y[f0]) - (y[f1] - y[f0]) * (x[f2] - x[f0]))
+            assert np.array_equal(geometry.signed_areas(points, faces), want)
+        if d == 3:  # twice the areas: the numpy route's products and sums
+            f0, f1, f2 = (np.ascontiguousarray(x) for x in faces.T)
+            u = [c[f1] - c[f0] for c in cols]
+            w = [c[f2] - c[f0] for c in cols]
+            cx, cy = u[1] * w[2] - u[2] * w[1], u[2] * w[0] - u[0] * w[2]
+            cz = u[0] * w[1] - u[1] * w[0]
+            want = np.sqrt(cx * cx + cy * cy + cz * cz)
+            assert np.array_equal(geometry.double_areas(cols, f0, f1, f2), want)
+            assert np.array_equal(geometry.triangle_areas(points, faces), 0.5 * want)
