@@ -54,6 +54,11 @@ LIMIT_BARRIER_RATIO = 0.2
 MEMORY = 10
 #: Iterations over which the relative decrease is compared with the tolerance.
 WINDOW = 10
+#: The tolerance of every smoothing stage but the last, as a multiple of the polish's:
+#: the coarse stage's last iterations gain less than the fine stage's first (the fine
+#: smoothing lowers the exact errors faster), so it hands over sooner
+#: (docs/methods.md, "The opening's and the coarse polish's ends").
+COARSE_TOLERANCE = 2.0
 #: The strain cap, as a multiple of the start's largest edge strain (a cap at the start's
 #: own worst edge is a barrier the line search keeps hitting: many infinite evaluations
 #: and short steps).
@@ -646,7 +651,9 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
     stop = "exact" if energies[0] <= EXACT_ERRORS else "tolerance"
     start_uv = uv
     stiffness = objective._spring.matrix  # K, for the L-BFGS scaling (pin rows: s is 0)
-    for delta in smoothing if stop != "exact" else ():
+    for stage, delta in enumerate(smoothing if stop != "exact" else ()):
+        # the coarse stages end sooner: the fine one's first iterations gain more
+        end = tolerance * (COARSE_TOLERANCE if stage < len(smoothing) - 1 else 1.0)
         objective.bounds = None
         if keep == "dominant":  # hold both smoothed errors under the start's
             objective.evaluate(start_uv, delta, gradient=False)
@@ -662,7 +669,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                     objective.evaluate(uv, delta, gradient=False))
         if solver is not None:
             uv, best_uv, best_sum, min_step, done, stop = _compiled_stage(
-                objective, solver, uv, g, value, guarded, delta, budget, tolerance,
+                objective, solver, uv, g, value, guarded, delta, budget, end,
                 keep == "last", start_errors, best_uv, best_sum, min_step, energies)
             it += done
             if stop != "tolerance":
@@ -732,7 +739,7 @@ def polish(objective: MetricRelease, uv: np.ndarray, budget: Budget,
                 best_uv, best_sum = uv, es + ec
             if len(history) > WINDOW:
                 old = history[-1 - WINDOW]
-                if (old - value) / max(old, _TINY) < WINDOW * tolerance:
+                if (old - value) / max(old, _TINY) < WINDOW * end:
                     break
         if stop != "tolerance":
             break

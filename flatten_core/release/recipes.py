@@ -48,10 +48,11 @@ WARM_START_ITERATIONS = 100
 #: Relative energy change that ends the opening of ``spring`` (it only has to open the map
 #: up; the springs do the rest).
 WARM_START_TOLERANCE = 1e-2
-#: The same for ``metric``, looser: its polish takes the map from wherever the opening
-#: ends, and a late opening step (a 2n x 2n refactorisation) costs several polish
-#: iterations while saving fewer (docs/release_speed.md).
-METRIC_OPENING_TOLERANCE = 1e-1
+#: The same for ``metric``, far looser: its polish takes the map from wherever the
+#: opening ends, and a step (a 2n x 2n refactorisation) that lowers the energy by
+#: less than this share costs more than the polish iterations it saves; a compressed
+#: start (a fixed circle's) opens by far more a step and keeps going (docs/methods.md).
+METRIC_OPENING_TOLERANCE = 0.4
 #: The same for an injective release, whose one-to-one start (a circle's or the virtual
 #: boundary's, where the best start crossed itself) lies far from the pattern: the looser
 #: end left the darted patterns' worst strains far higher (docs/darts.md).

@@ -80,8 +80,9 @@ class SymmetricDirichletRelease:
         self.free = np.flatnonzero(free)
         self._system: tuple | None = None  # :meth:`_layout`'s, made on first use
         self._factor: Factorization | None = None
-        # :meth:`_compiled_layout`'s: None before the first factorisation, False where the
-        # compiled refactorisation does not apply (a supernodal factor, a ridge, a failure)
+        # :meth:`_compiled_layout`'s: None before the second step (made from the first
+        # one's factor), False where the compiled refactorisation does not apply (a
+        # supernodal factor, a ridge, a failure)
         self._ldl: tuple | bool | None = None
         self._ridged = False  # the last :meth:`solve_proxy` needed a ridge
         self._last: tuple[np.ndarray, float] | None = None  # (map, its energy)
@@ -118,16 +119,14 @@ class SymmetricDirichletRelease:
         Where CHOLMOD made the first factor simplicial (small systems), the later ones are
         compiled (:meth:`_compiled_solve`): the same operations, hence the same bits.
         """
+        if self._ldl is None and self._factor is not None:  # a second step: the layout
+            self._ldl = self._compiled_layout()  # (an opening of one step needs none)
         if self._ldl:
             out = self._compiled_solve(uv)
             if out is not None:
                 return out
             self._ldl = False  # CHOLMOD's own path from here, its ridge if need be
-        k_ff, b = self.proxy(uv)
-        out = self.solve_proxy(k_ff, b, uv, reuse=True)
-        if self._ldl is None:
-            self._ldl = self._compiled_layout()
-        return out
+        return self.solve_proxy(*self.proxy(uv), uv, reuse=True)
 
     def proxy(self, uv: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """SLIM's proxy at ``uv`` on the free unknowns (the pinned vertex removed): the

@@ -235,7 +235,9 @@ def test_compiled_ldl_factor_is_cholmods_and_fails_where_it_fails():
     mesh, uv0 = _initial(*shapes.height_field(n=10))
     sd = SymmetricDirichletRelease(mesh.vertices, mesh.faces)
     uv, t = sd.step(uv0, np.ones(len(mesh.faces), dtype=bool))
-    assert t > 0 and sd._ldl[0] == "ldl"
+    assert t > 0 and sd._ldl is None  # (the layout waits for a second step)
+    sd._ldl = sd._compiled_layout()
+    assert sd._ldl[0] == "ldl"
     lp, li, lx, perm, layout, w, y = sd._ldl[1:]
     x = np.zeros_like(y)
     k, b = sd.proxy(uv)
