@@ -102,64 +102,63 @@ def corner_pattern(faces, n):  # pragma: no cover - compiled
     ``(faces[t, k], faces[t, l])``, diagonal included, once, in row-major order, as
     ``(rows, cols)`` ((nnz,) int64 each), and ``inv`` ((9 m,) intp): the place of pair
     ``(faces[t, k], faces[t, l])`` at ``9 t + 3 k + l`` (``np.unique(rows * n + cols,
-    return_inverse=True)`` of the pairs in that order)."""
+    return_inverse=True)`` of the pairs in that order). Row by row: its corners' columns
+    gathered, made unique, sorted, and each corner's three places read off a column ->
+    place table."""
     m = faces.shape[0]
     start = np.zeros(n + 1, dtype=np.int64)
     for t in range(m):
         for k in range(3):
-            start[faces[t, k] + 1] += 3
+            start[faces[t, k] + 1] += 1
     for r in range(n):
         start[r + 1] += start[r]
     fill = start[:-1].copy()
-    col = np.zeros(9 * m, dtype=np.int64)
+    corner = np.zeros(3 * m, dtype=np.int64)  # each row's corners, 3 t + k
     for t in range(m):
         for k in range(3):
             r = faces[t, k]
-            p = fill[r]
-            for c in range(3):
-                col[p + c] = faces[t, c]
-            fill[r] = p + 3
-    # each row's columns sorted and made unique (compacted in place)
+            corner[fill[r]] = 3 * t + k
+            fill[r] += 1
+    col = np.zeros(9 * m, dtype=np.int64)
     row_start = np.zeros(n + 1, dtype=np.int64)
+    seen = np.full(n, -1, dtype=np.int64)  # the last row each column was seen in
+    place = np.zeros(n, dtype=np.int64)  # its place in that row
+    inv = np.zeros(9 * m, dtype=np.intp)
     u = 0
     for r in range(n):
-        lo, hi = start[r], start[r + 1]
-        if hi - lo > _INSERTION_ROW:
-            col[lo:hi] = np.sort(col[lo:hi])
+        lo = u
+        row_start[r] = lo
+        for s in range(start[r], start[r + 1]):
+            t = corner[s] // 3
+            for q in range(3):
+                c = faces[t, q]
+                if seen[c] != r:
+                    seen[c] = r
+                    col[u] = c
+                    u += 1
+        if u - lo > _INSERTION_ROW:
+            col[lo:u] = np.sort(col[lo:u])
         else:
-            for p in range(lo + 1, hi):
+            for p in range(lo + 1, u):
                 c = col[p]
                 q = p - 1
                 while q >= lo and col[q] > c:
                     col[q + 1] = col[q]
                     q -= 1
                 col[q + 1] = c
-        row_start[r] = u
-        for p in range(lo, hi):
-            if u == row_start[r] or col[u - 1] != col[p]:
-                col[u] = col[p]
-                u += 1
+        for p in range(lo, u):
+            place[col[p]] = p
+        for s in range(start[r], start[r + 1]):
+            tk = corner[s]
+            t = tk // 3
+            for q in range(3):
+                inv[3 * tk + q] = place[faces[t, q]]
     row_start[n] = u
     rows = np.zeros(u, dtype=np.int64)
     cols = col[:u].copy()
     for r in range(n):
         for p in range(row_start[r], row_start[r + 1]):
             rows[p] = r
-    inv = np.zeros(9 * m, dtype=np.intp)
-    for t in range(m):
-        for k in range(3):
-            r = faces[t, k]
-            lo, hi = row_start[r], row_start[r + 1]
-            for q in range(3):
-                c = faces[t, q]
-                a, b = lo, hi  # binary search of c in the row
-                while a < b:
-                    mid = (a + b) // 2
-                    if cols[mid] < c:
-                        a = mid + 1
-                    else:
-                        b = mid
-                inv[9 * t + 3 * k + q] = a
     return rows, cols, inv
 
 

@@ -882,6 +882,21 @@ def symmetric_dirichlet_energy(uv, faces, grads, areas):  # pragma: no cover
 
 
 @njit(cache=True, fastmath=False)
+def corner_products(grads):  # pragma: no cover
+    """``(m, 9)``: each face's ``g_k . g_l`` at ``3 k + l`` (``grads (m, 3, 2)``: the
+    hat-function gradients), as ``np.einsum("mid,mjd->mij")`` sums them (``x_0 y_0``,
+    then ``+ x_1 y_1``)."""
+    m = grads.shape[0]
+    out = np.zeros((m, 9))
+    for t in range(m):
+        for k in range(3):
+            for q in range(3):
+                out[t, 3 * k + q] = (grads[t, k, 0] * grads[t, q, 0]
+                                     + grads[t, k, 1] * grads[t, q, 1])
+    return out
+
+
+@njit(cache=True, fastmath=False)
 def slim_proxy(uv, faces, grads, areas, gg, inv, nnz, max_weight):  # pragma: no cover
     """SLIM's proxy at ``uv`` assembled in one pass over the faces (the formulas of
     :func:`.symmetric_dirichlet.slim_terms`): ``vals (3 nnz,)``, the uu, uv and vv blocks'
@@ -1042,6 +1057,7 @@ def warm() -> None:
     boundary_crossing(uv, np.arange(3), np.array([1, 2, 0]))
     slim_proxy(uv, faces, grads + 1.0, areas, np.ones((1, 9)), np.zeros(9, dtype=np.intp), 1,
                1e16)
+    corner_products(grads + 1.0)
     from flatten_core._assembly import (
         annulus_strip,
         corner_pattern,

@@ -230,8 +230,9 @@ class SymmetricDirichletRelease:
         pattern shared by the three blocks (uu, uv = vu, vv) with the place of each face's
         corner pair in it, and the free system's layout (:func:`_free_layout`)."""
         if self._system is None:
-            m = len(self.faces)
-            gg = np.einsum("mid,mjd->mij", self.grads, self.grads).reshape(m, 9)
+            from . import kernels
+
+            gg = kernels.corner_products(np.ascontiguousarray(self.grads))
             rows, cols, inv = corner_pattern(self.faces, self.n)
             self._system = (gg, inv, len(rows), *_free_layout(rows, cols, self.n, self.pin))
         return self._system

@@ -192,6 +192,33 @@ def test_symmetric_dirichlet_global_step_minimises_slims_coupled_proxy():
     assert np.allclose(target[sd.pin], uv[sd.pin])  # the pinned vertex stays
 
 
+@pytest.mark.parametrize("shuffle", [False, True])
+def test_opening_layout_is_numpys_unique_and_einsum(shuffle):
+    """The opening's layout, compiled: :func:`flatten_core._assembly.corner_pattern` is
+    ``np.unique`` of every face's corner pairs (sorted rows and columns, each pair's place)
+    and :func:`.kernels.corner_products` the einsum of the hat gradients, to the bit, in
+    a mesh's order and with its faces and vertices shuffled (no spatial order)."""
+    from flatten_core._assembly import corner_pattern
+    from flatten_core.release import kernels
+    from flatten_core.release.local_global import local_frames
+
+    v, f = shapes.sphere_cap(n=9, half_angle=1.0)
+    if shuffle:
+        rng = np.random.default_rng(5)
+        new = rng.permutation(len(v))
+        f = np.argsort(new)[f][rng.permutation(len(f))]
+        v = v[new]
+    f = np.ascontiguousarray(f, dtype=np.int64)
+    n = len(v)
+    rows, cols, inv = corner_pattern(f, n)
+    pairs = (f[:, :, None] * n + f[:, None, :]).reshape(-1)  # (9 m,) at 9 t + 3 k + l
+    keys, where = np.unique(pairs, return_inverse=True)
+    assert np.array_equal(rows * n + cols, keys) and np.array_equal(inv, where)
+    _, grads = local_frames(v, f)
+    want = np.einsum("mid,mjd->mij", grads, grads).reshape(len(f), 9)
+    assert kernels.corner_products(np.ascontiguousarray(grads)).tobytes() == want.tobytes()
+
+
 @pytest.mark.parametrize(("n", "kind"), [(12, "ldl"), (40, "cholmod")])
 def test_symmetric_dirichlet_steps_without_scipy_are_cholmods_to_the_bit(n, kind):
     """After the first step's factor, the opening refactorises without a scipy matrix:
