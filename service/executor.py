@@ -359,6 +359,11 @@ class _Worker:
 class LocalProcessExecutor(Executor):
     """A fixed number of local worker processes, each replaced when it dies or overruns.
 
+    The idle workers are a stack: a call goes to the worker that finished last, whose
+    caches still hold the library's code and data, so calls one after another (one client)
+    stay on one warm worker rather than going round the pool, each to a worker whose
+    caches the others' calls have since taken. Busy, every worker is used alike.
+
     Parameters
     ----------
     workers : int
@@ -419,7 +424,8 @@ class LocalProcessExecutor(Executor):
 
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
-        self._idle = asyncio.Queue()
+        # a stack: a call takes the worker that answered last (see the class docstring)
+        self._idle = asyncio.LifoQueue()
         self._main = asyncio.Semaphore(self.workers)
         self._threads = ThreadPoolExecutor(max_workers=self.size + 1,
                                            thread_name_prefix="flatten-pool")

@@ -68,6 +68,18 @@ def _hold_until(path: str, mb: int = 0, exit_code: int | None = None) -> tuple[i
     return os.getpid(), held
 
 
+async def _pids_of(pool, path: str, n: int) -> set[int]:
+    """The pids of ``n`` workers: ``n`` calls held at once (each on a worker of its own)
+    until the file ``path`` appears; the file is removed again."""
+    calls = [asyncio.ensure_future(pool.run(_hold_until, path, timeout=CALL_S))
+             for _ in range(n)]
+    await _until(lambda: pool.stats().running == n)
+    open(path, "w").close()
+    pids = {pid for pid, _ in await asyncio.gather(*calls)}
+    os.remove(path)
+    return pids
+
+
 def _run(coro_fn, workers: int = 1, max_jobs: int = 4, memory_mb: int | None = None):
     async def main():
         pool = LocalProcessExecutor(workers, max_jobs,
@@ -89,6 +101,16 @@ def test_executor_runs_in_other_processes():
         return pids
 
     assert 1 <= len(_run(body, workers=2)) <= 2
+
+
+def test_executor_calls_one_after_another_stay_on_the_worker_that_answered_last(tmp_path):
+    async def body(pool):
+        both = await _pids_of(pool, str(tmp_path / "go"), 2)
+        assert len(both) == 2  # two calls at once use both workers
+        pids = [await pool.run(os.getpid, timeout=CALL_S) for _ in range(6)]
+        assert len(set(pids)) == 1 and pids[0] in both  # one after another: one warm one
+
+    _run(body, workers=2)
 
 
 def test_executor_timeout_stops_work_and_replaces_worker():
@@ -310,7 +332,7 @@ def test_executor_memory_ceiling_stops_the_call_and_replaces_its_worker(tmp_path
     go = tmp_path / "go"
 
     async def body(pool):
-        pids = {await pool.run(os.getpid, timeout=CALL_S) for _ in range(4)}
+        pids = await _pids_of(pool, str(tmp_path / "both"), 2)
         assert len(pids) == 2
         # The other worker holds 100 MB meanwhile, under the ceiling: it is left alone.
         sleeper = asyncio.ensure_future(pool.run(_hold_until, str(go), 100, timeout=300))
@@ -323,7 +345,7 @@ def test_executor_memory_ceiling_stops_the_call_and_replaces_its_worker(tmp_path
         go.touch()
         pid_mb = await sleeper
         assert pid_mb[1] == 100 and pid_mb[0] in pids  # the other call finished normally
-        after = {await pool.run(os.getpid, timeout=CALL_S) for _ in range(4)}
+        after = await _pids_of(pool, str(tmp_path / "both"), 2)
         assert len(after) == 2 and len(after & pids) == 1  # the one that grew was replaced
         assert await pool.run(grow_memory, 20, 100, timeout=CALL_S) == 100  # under it: fine
         assert pool.stats().alive == 2
