@@ -7,7 +7,9 @@ Starts ``uvicorn --factory service.app:create_app`` on 127.0.0.1 (a free port), 
    server process, of its workers and of this client, against the core's own time for
    the same mesh in this process (issue 26's bar: one client's p99 at most 1.5x it +
    5 ms, 100 requests/s at 32 clients), and the library's own time for the call in the
-   workers (the answers' ``timings_ms.total``, median);
+   workers (the answers' ``timings_ms.total``, median); for one client also its p99, and
+   the median and p99 of each answer's latency less its own library time (the service's
+   share of that request), so a tail can be told apart: the library's or the service's;
 2. a 100k-face sheet uploaded end to end (JSON body, and an OBJ file) against the core's
    time for the same mesh (validate + flatten; for OBJ also reading the file): the HTTP
    overhead as a ratio;
@@ -184,9 +186,11 @@ async def post(reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
 async def load(url: str, body: bytes, clients: int, max_requests: int,
                budget_s: float) -> dict:
     """``clients`` closed-loop clients, each on its own keep-alive connection, until
-    ``max_requests`` are sent or ``budget_s`` seconds pass. ``library_ms`` is the median
-    of the answers' own ``timings_ms.total`` (the library's call as the workers timed
-    it; read after the clock stops).
+    ``max_requests`` are sent or ``budget_s`` seconds pass. ``library_ms`` and
+    ``library_p99_ms`` are the median and p99 of the answers' own ``timings_ms.total``
+    (the library's call as the workers timed it; read after the clock stops), ``rest_*``
+    those of each answer's latency less its own library time (HTTP both ways, the hand-off
+    to the worker and back, parsing and encoding, and any wait for a core in them).
 
     The load generator is a bare HTTP/1.1 exchange on asyncio streams, not httpx: it runs
     on the same cores as the server and its workers, and httpx's AsyncClient spent about
@@ -196,7 +200,7 @@ async def load(url: str, body: bytes, clients: int, max_requests: int,
     request = request_bytes(int(port), "/v1/flatten", body)
     latencies: list[float] = []
     statuses: dict[int, int] = {}
-    answers: list[bytes] = []
+    answers: list[tuple[float, bytes]] = []
     sent = 0
     connections = [await asyncio.open_connection(host, int(port)) for _ in range(clients)]
     for reader, writer in connections:  # warm-up: every connection once, not timed
@@ -208,10 +212,11 @@ async def load(url: str, body: bytes, clients: int, max_requests: int,
             sent += 1
             t = time.perf_counter()
             status, answer = await post(reader, writer, request)
-            latencies.append(time.perf_counter() - t)
+            latency = time.perf_counter() - t
+            latencies.append(latency)
             statuses[status] = statuses.get(status, 0) + 1
             if status == 200:
-                answers.append(answer)
+                answers.append((latency, answer))
 
     cpu0 = time.process_time()
     stop_at = time.monotonic() + budget_s
@@ -222,9 +227,12 @@ async def load(url: str, body: bytes, clients: int, max_requests: int,
     for _, writer in connections:
         writer.close()
     ok = statuses.get(200, 0)
-    library = [orjson.loads(a)["timings_ms"]["total"] for a in answers]
+    library = [orjson.loads(a)["timings_ms"]["total"] for _, a in answers]
+    rest = [1000 * latency - own for (latency, _), own in zip(answers, library, strict=True)]
     return {"clients": clients, "requests": len(latencies), "ok": ok, "wall_s": wall,
             "library_ms": statistics.median(library) if library else float("nan"),
+            "library_p99_ms": pct(library, 99), "rest_p50_ms": pct(rest, 50),
+            "rest_p99_ms": pct(rest, 99),
             "rps": ok / wall, "p50_ms": 1000 * pct(latencies, 50),
             "p99_ms": 1000 * pct(latencies, 99), "statuses": statuses,
             "client_cpu_ms": 1000 * cpu / max(len(latencies), 1)}
@@ -348,6 +356,10 @@ def main() -> int:
               f"{1.5 * bar_core + 5:.1f} ms (core {bar_core:.1f} ms in this process, timed "
               f"just before and after that level; the workers' own time for the call in "
               f"it: {one['library_ms']:.1f} ms)")
+        print(f"  one client, per answer: the library's own time median "
+              f"{one['library_ms']:.1f}, p99 {one['library_p99_ms']:.1f} ms; the rest of the "
+              f"request (its latency less its library time) median {one['rest_p50_ms']:.1f}, "
+              f"p99 {one['rest_p99_ms']:.1f} ms")
 
         bare_after = bare_pool_rps(workers, 300, small_options)
         print(f"  (bare processes again after the runs: {bare_after:.0f} meshes/s; the "
