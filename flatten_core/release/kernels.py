@@ -1031,7 +1031,13 @@ def warm() -> None:
     lbfgs_second_loop(x, free, 1.0, pairs, pairs, np.ones(2), alphas, order, uv)
     lbfgs_second_loop(np.zeros((2, 2)), free, 1.0, pairs, pairs, np.ones(2), alphas, order, uv)
     lbfgs_first_loop(uv, pairs, pairs, np.ones(2), order, free, np.zeros((2, 2)))
-    lbfgs_pair(uv, uv, uv, uv, pairs, pairs, 0, np.arange(4), np.arange(3), np.ones(3))
+    # (the Python polish's, taken with holes or a scaffold: its right-hand side a whole
+    # Fortran-ordered buffer when nothing is pinned, the Laplacian's indices scipy's int32)
+    whole = np.zeros((2, 2), order="F")
+    alphas = lbfgs_first_loop(uv, pairs, pairs, np.ones(2), order, free, whole)
+    lbfgs_second_loop(whole, free, 1.0, pairs, pairs, np.ones(2), alphas, order, uv)
+    lbfgs_pair(uv, uv, uv, uv, pairs, pairs, 0, np.arange(4, dtype=np.int32),
+               np.arange(3, dtype=np.int32), np.ones(3))
     # (the spring factor of a path 0 - 1 - 2 with vertex 0 held and its Laplacian, the
     # indices unsigned as :meth:`.metric.MetricRelease._compiled_solve` gives them)
     lp, li = np.array([0, 2, 3], dtype=np.uint32), np.array([0, 1, 1], dtype=np.uint32)

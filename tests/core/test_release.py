@@ -14,6 +14,7 @@ from flatten_core.release.budget import Budget
 from flatten_core.release.flip_guard import boundary_self_overlaps, max_flip_free_step
 from flatten_core.release.local_global import ArapRelease, SpringRelease
 from flatten_core.release.symmetric_dirichlet import SymmetricDirichletRelease
+from tests.conftest import DATA, ROOT
 
 STEPPERS = {"arap": ArapRelease, "spring": SpringRelease,
             "symmetric_dirichlet": SymmetricDirichletRelease}
@@ -508,3 +509,34 @@ def test_iterate_ends_when_done_holds_and_the_metric_opening_asks_it():
         release(mesh.vertices, mesh.faces, uv0, "metric", loop=mesh.boundary_loop,
                 cascade=False)
         assert not asked
+
+
+_WARM_COVERS = """
+import sys
+from flatten_core import FlattenOptions, flatten_arrays
+from flatten_core.mesh.io import load_mesh
+from flatten_core.release import kernels
+kernels.warm()
+def counts():
+    return {(m.__name__, k): len(o.signatures) for m in list(sys.modules.values())
+            if getattr(m, "__name__", "").startswith("flatten_core")
+            for k, o in vars(m).items() if hasattr(o, "signatures") and hasattr(o, "py_func")}
+before = counts()
+for name, repair in (("nefertiti.off", False), ("holes.off", True)):
+    mesh = load_mesh(sys.argv[1] + "/" + name, repair=repair)
+    flatten_arrays(mesh.vertices, mesh.faces, 0, FlattenOptions())
+after = counts()
+print(sorted(k[1] for k in after if after[k] != before.get(k)))
+"""
+
+
+def test_warm_compiles_every_signature_the_default_takes():
+    """After ``kernels.warm()`` a default call, on a disk or a patch with holes (whose
+    polish is the Python loop), compiles no numba signature of its own: a worker's first
+    request would otherwise pay the compilation (seconds without numba's disk cache)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _WARM_COVERS, str(DATA)], cwd=ROOT,
+                         capture_output=True, text=True, timeout=600, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout
