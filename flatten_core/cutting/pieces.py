@@ -39,7 +39,8 @@ from .seam_curves import (
 
 __all__ = ["DARTS_FIRST", "DARTS_FIRST_REACH", "SMOOTH_LEVELS", "halve", "split_mesh",
            "seam_edges", "submesh",
-           "pieces_until", "merge_pieces", "smooth_pieces", "smooth_until", "warm_start"]
+           "pieces_until", "merge_pieces", "smooth_pieces", "smooth_until", "warm_start",
+           "strain_start"]
 
 #: With darts, the most a patch gets in one piece before it is cut into pieces: a dart
 #: or two is a shorter seam than a cut across (nefertiti at 0.10: one dart, or 3 pieces).
@@ -71,6 +72,11 @@ SMOOTH_LEVELS = (("curve", PIN_DEFECTS[0], CURVE_ROUNDS), ("curve", PIN_DEFECTS[
 #: (every seam tries the first): a count, not a clock, so the pattern does not depend on
 #: the machine; the seams not yet on a curve when it is spent stay along their edges.
 SMOOTH_RELEASES = 2
+#: :func:`strain_start`: the power of its sums over the edges' strains and the faces' area
+#: changes (a smooth stand-in for their worst), the area change's scale over the limit
+#: (a folded face's area ratio is negative, far past it), its L-BFGS iterations at most
+#: (a count, not a clock) and the share of the limit its worst edge aims under.
+STRAIN_POWER, STRAIN_AREA, STRAIN_ITERATIONS, STRAIN_AIM = 8, 4.0, 3000, 0.9
 #: A piece smaller than this (faces) is not cut again, and no cut leaves one smaller: a
 #: coarse mesh's fingertip or horn, one vertex of large angle deficit in a few faces,
 #: meets a limit only once that vertex lies on a seam (docs/darts.md).
@@ -709,9 +715,13 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
     chosen: a level is kept when neither of the seam's two pieces that met the limit
     fails it. One seam at a time, so a piece that fails says which seam to move, and a
     seam a piece could not take smooth leaves the others smooth. A piece that fails
-    from its own start is released again from its pattern before the move
-    (:func:`warm_start`): whether a release meets a limit its piece only just meets turns
-    on where it starts (and then again from the least strained pattern so far). The
+    from its own start is released again from that pattern with its edges' strains
+    pulled in (:func:`strain_start`, in the first round too: a staircase of edges is
+    an accordion whose zigzags take up length, a curve is not, so the release starts
+    with the curve's edges far past the limit and its tightening stalls there), from its
+    pattern before the move (:func:`warm_start`) and from the least strained pattern so
+    far: whether a release meets a limit its piece only just meets turns on where it
+    starts. The
     levels after the first are tried while the releases spent on them are under
     :data:`SMOOTH_RELEASES` a piece; a seam left then stays along its edges.
 
@@ -769,9 +779,14 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
                                         and not made[after[k]].metrics.limit_met):
                 piece, ids = submesh(moved.mesh, np.flatnonzero(labels_now == k))
                 before = submesh(refined.mesh, np.flatnonzero(smooth == k))[1]
-                made[after[k]] = _released(piece, release,
-                                           retry and results[k].metrics.limit_met,
-                                           warm_start(piece, ids, out[k].uv, before))
+                # the first round tries the strain start only; a piece it made is
+                # not strain-started again
+                starts = ("warm", "best") if after[k] in made else (
+                    ("strain", "warm", "best") if retry else ("strain",))
+                made[after[k]] = _released(
+                    piece, release, results[k].metrics.limit_met,
+                    warm_start(piece, ids, out[k].uv, before) if retry else None,
+                    getattr(results[k].metrics, "max_strain", None), starts)
                 if retry:
                     retried.add(after[k])
             again[k] = made[after[k]]
@@ -813,17 +828,22 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
 
 
 def _released(piece: Mesh, flatten_piece: Callable[..., Any], needed: bool,
-              warm: np.ndarray | None) -> Any:
+              warm: np.ndarray | None, max_strain: float | None = None,
+              starts: tuple[str, ...] = ("strain", "warm", "best")) -> Any:
     """``piece``'s pattern by ``flatten_piece`` from its own start; when ``needed`` (it
-    must meet the limit) and it does not, again from ``warm`` (the pattern before the
-    seam moved, :func:`warm_start`; None: none), then from the least strained so far (a
-    one-to-one pattern itself): the first that meets the limit, else the least
-    strained."""
+    must meet the limit ``max_strain``) and it does not, again from each of ``starts`` in
+    turn: ``"strain"`` the own pattern with its edges' strains pulled in
+    (:func:`strain_start`), ``"warm"`` the pattern before the seam moved
+    (:func:`warm_start`; None: none), ``"best"`` the least strained so far (a one-to-one
+    pattern itself): the first that meets the limit, else the least strained."""
     best = flatten_piece(piece)
     if not needed or best.metrics.limit_met:
         return best
-    for again_from in ("warm", "best"):
-        uv = warm if again_from == "warm" else best.uv
+    for again_from in starts:
+        if again_from == "strain":
+            uv = None if max_strain is None else strain_start(piece, best.uv, max_strain)
+        else:
+            uv = warm if again_from == "warm" else best.uv
         if uv is None:
             continue
         again = flatten_piece(piece, start_uv=uv)
@@ -832,6 +852,69 @@ def _released(piece: Mesh, flatten_piece: Callable[..., Any], needed: bool,
         if best.metrics.limit_met:
             break
     return best
+
+
+def strain_start(piece: Mesh, uv: np.ndarray, max_strain: float) -> np.ndarray | None:
+    """(n, 2) float64 a one-to-one start for ``piece``'s release near ``uv`` (n, 2) (a
+    pattern of it past ``max_strain``) with its worst edges pulled in: L-BFGS on
+    ``sum ((l'/l - 1) / max_strain)^p`` over the edges plus
+    ``sum ((A'/A - 1) / (STRAIN_AREA max_strain))^p`` over the faces (p
+    :data:`STRAIN_POWER`; the second keeps faces from folding, which the edges alone
+    allow a sliver), stopped once the worst edge is under :data:`STRAIN_AIM` of the
+    limit. The release's own tightening caps each stage just above the worst edge, and
+    from a start whose new outline edges are far past it (a seam moved onto a curve)
+    stalls there (docs/darts.md). None when its worst edge is still past the limit (the
+    release would not bring it in), a face flips or an outline crosses itself.
+    """
+    from scipy.optimize import minimize
+
+    from flatten_core.mesh.geometry import signed_areas
+    from flatten_core.release.flip_guard import boundary_self_overlaps
+
+    n, p = piece.n_vertices, STRAIN_POWER
+    i, j = piece.edges[:, 0], piece.edges[:, 1]
+    length, f = piece.edge_lengths, piece.faces
+    area = np.maximum(piece.face_areas, np.finfo(float).tiny)
+    area_scale = STRAIN_AREA * max_strain
+    aim = STRAIN_AIM * max_strain
+
+    def worst(x: np.ndarray) -> float:
+        d = x[0::2][i] - x[0::2][j], x[1::2][i] - x[1::2][j]
+        return float(np.abs(np.hypot(*d) / length - 1.0).max())
+
+    def energy(x: np.ndarray) -> tuple[float, np.ndarray]:
+        u = x.reshape(n, 2)
+        d = u[i] - u[j]
+        now = np.maximum(np.hypot(d[:, 0], d[:, 1]), np.finfo(float).tiny)
+        s = (now / length - 1.0) / max_strain
+        along = (p * s ** (p - 1) / (length * max_strain * now))[:, None] * d
+        grad = np.stack([np.bincount(i, along[:, c], n) - np.bincount(j, along[:, c], n)
+                         for c in (0, 1)], axis=1)
+        a, b, c = u[f[:, 0]], u[f[:, 1]], u[f[:, 2]]
+        twice = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (
+            c[:, 0] - a[:, 0])
+        q = (0.5 * twice / area - 1.0) / area_scale
+        g = 0.5 * p * q ** (p - 1) / (area_scale * area)
+        for corner, (v1, v2) in enumerate(((b, c), (c, a), (a, b))):  # d twice / d corner
+            grad[:, 0] += np.bincount(f[:, corner], g * (v1[:, 1] - v2[:, 1]), n)
+            grad[:, 1] += np.bincount(f[:, corner], g * (v2[:, 0] - v1[:, 0]), n)
+        return float((s ** p).sum() + (q ** p).sum()), grad.reshape(-1)
+
+    def enough(intermediate_result) -> None:
+        if worst(intermediate_result.x) < aim:
+            raise StopIteration
+
+    x0 = np.asarray(uv, dtype=np.float64).reshape(-1)
+    if not np.all(np.isfinite(x0)):
+        return None
+    found = minimize(energy, x0, jac=True, method="L-BFGS-B", callback=enough,
+                     options={"maxiter": STRAIN_ITERATIONS, "maxcor": 30})
+    out = found.x.reshape(n, 2)
+    if (not np.all(np.isfinite(out)) or worst(found.x) > max_strain
+            or (signed_areas(out, f) <= 0).any()
+            or boundary_self_overlaps(out, list(piece.loops))):
+        return None
+    return out
 
 
 def warm_start(piece: Mesh, ids: np.ndarray, uv: np.ndarray,

@@ -328,6 +328,26 @@ def test_a_moved_seam_s_piece_starts_where_its_pattern_was():
     assert warm_start(piece, ids, np.zeros((1, 2)), np.array([10 ** 6])) is None
 
 
+def test_a_start_past_the_limit_has_its_edges_pulled_in_one_to_one():
+    """strain_start takes a pattern whose edges are past the limit (a cap's plan view,
+    its rim shrunk by the cosine) to one within it, every face turned as before and the
+    outline simple; the pattern's own worst edge was far past."""
+    from flatten_core.cutting.pieces import strain_start
+    from flatten_core.mesh.geometry import signed_areas
+    from flatten_core.metrics import edge_strain
+    from flatten_core.release.flip_guard import boundary_self_overlaps
+
+    cap = Mesh.from_arrays(*shapes.sphere_cap(n=16, half_angle=0.7))
+    plan = cap.vertices[:, :2].copy()
+    before = np.abs(edge_strain(cap.vertices, plan, cap.edges)).max()
+    assert before > 2 * LIMIT
+    start = strain_start(cap, plan, LIMIT)
+    assert start is not None
+    assert np.abs(edge_strain(cap.vertices, start, cap.edges)).max() < LIMIT
+    assert (signed_areas(start, cap.faces) > 0).all()
+    assert not boundary_self_overlaps(start, list(cap.loops))
+
+
 class _Limit:
     """A piece's metrics as smooth_until reads them: met or not."""
 
