@@ -348,6 +348,34 @@ def test_a_start_past_the_limit_has_its_edges_pulled_in_one_to_one():
     assert not boundary_self_overlaps(start, list(cap.loops))
 
 
+def test_a_piece_that_fails_from_its_own_start_is_released_again_from_the_strain_start():
+    """_released, asked for the limit, gives the release the strain start after its own
+    start fails: with a release that keeps its start, the answer meets the limit where
+    its own start (the plan view) did not, and without a limit to aim at nothing else
+    is tried."""
+    from flatten_core.cutting.pieces import _released
+    from flatten_core.metrics import edge_strain
+
+    cap = Mesh.from_arrays(*shapes.sphere_cap(n=16, half_angle=0.7))
+    starts = []
+
+    class _Kept:
+        def __init__(self, uv):
+            worst = float(np.abs(edge_strain(cap.vertices, uv, cap.edges)).max())
+            self.uv, self.metrics = uv, _Limit(worst <= LIMIT)
+            self.metrics.strain_max = worst
+
+    def release(piece, start_uv=None):
+        starts.append(start_uv is not None)
+        return _Kept(piece.vertices[:, :2].copy() if start_uv is None else start_uv)
+
+    out = _released(cap, release, True, None, LIMIT, ("strain",))
+    assert out.metrics.limit_met and starts == [False, True]
+    starts.clear()
+    assert not _released(cap, release, True, None, None, ("strain",)).metrics.limit_met
+    assert starts == [False]
+
+
 class _Limit:
     """A piece's metrics as smooth_until reads them: met or not."""
 
