@@ -179,7 +179,8 @@ class MetricRelease:
         self._solver = None  # :meth:`_preconditioner`'s, made on first use
         self._parts: np.ndarray | None = None  # the gradient kernel's (3, n, 2) scratch
         self._kept: tuple | None = None  # :meth:`_work`'s arrays
-        self._kept_at: np.ndarray | None = None  # the trial they are of
+        # the trial they are of and its smoothing delta (the roots depend on both)
+        self._kept_at: tuple[np.ndarray, float] | None = None
         self._params_for: dict = {}  # :meth:`_params`' last few, by their key
         self._compiled: tuple | bool | None = None  # :meth:`_compiled_solve`'s, or False
         self._kernels = _kernels()
@@ -245,7 +246,7 @@ class MetricRelease:
         if not positive:
             return new, False, None
         if sums[-1]:  # feasible: the square roots kept are all ``new``'s
-            self._kept_at = new
+            self._kept_at = (new, delta)
         return new, True, self._finish(new, sums)
 
     def line_search(self, uv: np.ndarray, d: np.ndarray, t: float, slope: float,
@@ -264,7 +265,7 @@ class MetricRelease:
             trials, self._scratch(), *self._work())
         if not found:
             return None
-        self._kept_at = new
+        self._kept_at = (new, delta)
         return new, t, self._finish(new, sums), grad
 
     def _finish(self, uv: np.ndarray, sums) -> float:
@@ -303,7 +304,8 @@ class MetricRelease:
         """The ``(n, 2)`` gradient at ``uv``, which the last :meth:`evaluate` (feasible)
         was of: its penalty weights are reused (a line search evaluates its trials' values
         and only the accepted one's gradient)."""
-        if uv is self._kept_at:  # the last trial's: its square roots are kept
+        kept = self._kept_at
+        if kept is not None and uv is kept[0] and delta == kept[1]:  # the last trial's roots
             return self._further(uv, self._kernels.metric_gradient_kept(
                 uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces,
                 self._params(delta, False, *self._weights), self._scratch(), *self._work()))
@@ -319,7 +321,7 @@ class MetricRelease:
             uv, self.faces, self.areas, self.edges, self.edge_rest, self.edge_faces,
             self._params(delta, sums, a, c), sums, self._scratch(), *self._work())
         if sums and out[6]:  # feasible: the kept arrays are all ``uv``'s
-            self._kept_at = uv
+            self._kept_at = (uv, delta)
         return out
 
     def _scratch(self) -> np.ndarray:

@@ -127,6 +127,25 @@ def test_trial_and_its_gradient_are_the_evaluations_to_the_bit(max_strain, bound
     assert fast.trial(uv, flip, 1.0, guarded, 1e-2)[1] is False
 
 
+def test_kept_roots_serve_only_their_own_smoothing():
+    """A trial's kept square roots are of its smoothing delta: the gradient at that very
+    point at another delta (the polish's next stage) is computed afresh, exactly
+    :meth:`evaluate`'s there. (They served it, 0.03 off, whenever the stage's first point
+    was the last trial's array object; ``np.ascontiguousarray(x, dtype=np.float64)``
+    returns ``x`` itself for a kernel's output when numba compiled the kernel in the
+    process, a new view when it loaded it from its disk cache (an equal dtype, not
+    numpy's own object): the Python polish's pattern hung on that.)"""
+    mesh, uv = _start(*shapes.sphere_cap(n=10))
+    guarded = signed_double_areas(uv, mesh.faces) > 0
+    fast, separate = (MetricRelease(mesh.vertices, mesh.faces) for _ in range(2))
+    d = 1e-3 * np.random.default_rng(7).normal(size=uv.shape)
+    new, positive, _ = fast.trial(uv, d, 0.5, guarded, 1e-2)
+    assert positive
+    _, expected = separate.evaluate(new.copy(), 1e-4)
+    assert np.array_equal(fast.gradient(new, 1e-4), expected)  # the same object
+    assert np.array_equal(fast.gradient(new, 1e-2), separate.evaluate(new.copy(), 1e-2)[1])
+
+
 @pytest.mark.parametrize("bounded", [False, True])
 def test_compiled_line_search_is_the_python_one_to_the_bit(bounded):
     """The polish's line search in one compiled call takes the same trial as the loop over
