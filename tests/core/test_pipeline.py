@@ -91,3 +91,33 @@ def test_timings_split_assembly_from_the_solve():
     assert one["total"] >= sum(v for k, v in one.items() if k != "total") - 1e-2
     auto = flatten(mesh, FlattenOptions(n_v="auto", radius="auto", relax="none")).timings_ms
     assert {"assemble", "solve", "score"} <= set(auto)
+
+
+def test_pattern_does_not_hang_on_whether_numpy_returns_an_array_itself(monkeypatch):
+    """Pieces (the Python polish, its stages and the limit's tightening) give the same bits
+    whether ``np.ascontiguousarray`` hands back a C-contiguous float64 array itself or a
+    new view of it: numpy does the first for a kernel's output when numba compiled the
+    kernel in the process, the second when numba loaded it from its disk cache (an equal
+    dtype, not numpy's own object), so a fresh host and a warm one must agree."""
+    from flatten_core.mesh.io import load_mesh
+    from tests.conftest import DATA
+
+    real = np.ascontiguousarray
+
+    def itself(a, dtype=None, **kw):
+        if (isinstance(a, np.ndarray) and a.ndim and a.flags.c_contiguous
+                and (dtype is None or a.dtype == np.dtype(dtype))):
+            return a
+        return real(a, dtype=dtype, **kw)
+
+    def view(a, dtype=None, **kw):
+        out = real(a, dtype=dtype, **kw)
+        return out.view() if out is a else out
+
+    mesh = load_mesh(DATA / "nefertiti.off")
+    uvs = []
+    for variant in (itself, view):
+        monkeypatch.setattr(np, "ascontiguousarray", variant)
+        uvs.append(flatten(mesh, FlattenOptions(max_strain=0.1, max_pieces=4)).uv)
+    monkeypatch.setattr(np, "ascontiguousarray", real)
+    assert uvs[0].tobytes() == uvs[1].tobytes()
