@@ -828,8 +828,8 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
 
 
 def _released(piece: Mesh, flatten_piece: Callable[..., Any], needed: bool,
-              warm: np.ndarray | None, max_strain: float | None = None,
-              starts: tuple[str, ...] = ("strain", "warm", "best")) -> Any:
+              warm: np.ndarray | None, max_strain: float | None,
+              starts: tuple[str, ...]) -> Any:
     """``piece``'s pattern by ``flatten_piece`` from its own start; when ``needed`` (it
     must meet the limit ``max_strain``) and it does not, again from each of ``starts`` in
     turn: ``"strain"`` the own pattern with its edges' strains pulled in
@@ -891,9 +891,7 @@ def strain_start(piece: Mesh, uv: np.ndarray, max_strain: float) -> np.ndarray |
         grad = np.stack([np.bincount(i, along[:, c], n) - np.bincount(j, along[:, c], n)
                          for c in (0, 1)], axis=1)
         a, b, c = u[f[:, 0]], u[f[:, 1]], u[f[:, 2]]
-        twice = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (
-            c[:, 0] - a[:, 0])
-        q = (0.5 * twice / area - 1.0) / area_scale
+        q = (signed_areas(u, f) / area - 1.0) / area_scale
         g = 0.5 * p * q ** (p - 1) / (area_scale * area)
         for corner, (v1, v2) in enumerate(((b, c), (c, a), (a, b))):  # d twice / d corner
             grad[:, 0] += np.bincount(f[:, corner], g * (v1[:, 1] - v2[:, 1]), n)

@@ -169,12 +169,11 @@ class SymmetricDirichletRelease:
         arrays = self._factor.simplicial_factor(chosen=True)
         if arrays is None:
             return ("cholmod", take[keep])
-        lp, li, perm = (a.astype(np.int64) for a in (arrays[0], arrays[1], arrays[3]))
-        layout = kernels.ldl_layout(pattern.indptr, pattern.indices, take, perm, lp, li)
-        # (the compiled loops take unsigned indices, as kernels.ldl_solve does)
-        lp, li, perm = arrays[0], arrays[1], arrays[3]
+        lp, li, lx, perm = arrays  # (unsigned, as the compiled loops take them)
+        layout = kernels.ldl_layout(pattern.indptr, pattern.indices, take,
+                                    *(a.astype(np.int64) for a in (perm, lp, li)))
         n = len(perm)
-        return ("ldl", lp, li, np.zeros_like(arrays[2]), perm,
+        return ("ldl", lp, li, np.zeros_like(lx), perm,
                 tuple(a.astype(np.uint64) for a in layout), np.zeros(n), np.zeros(n))
 
     def _compiled_solve(self, uv: np.ndarray) -> np.ndarray | None:
@@ -217,6 +216,11 @@ class SymmetricDirichletRelease:
         x, rel = refined_solve(solve, residual, b)
         if not np.isfinite(rel) or rel > TOL.residual:
             return None
+        return self._placed(uv, x)
+
+    def _placed(self, uv: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """A copy of ``uv (n, 2)`` with its free vertices at the proxy's solution ``x
+        (2(n-1),)`` (:meth:`proxy`'s ``[u, v]`` blocks)."""
         out = np.array(uv, dtype=np.float64, copy=True)
         nf = len(self.free)
         out[self.free, 0] = x[:nf]
@@ -242,9 +246,7 @@ class SymmetricDirichletRelease:
         """``uv`` with its free vertices set to the solution of ``k_ff x = b`` (the layout
         of :meth:`proxy`); ``reuse``: ``k_ff`` has the last factor's pattern, so only its
         numeric factorisation is redone."""
-        out = np.array(uv, dtype=np.float64, copy=True)
         ridge = 0.0
-        nf = len(self.free)
         self._ridged = True  # (until a factorisation without one succeeds)
         for _ in range(4):
             try:
@@ -256,9 +258,7 @@ class SymmetricDirichletRelease:
                     self._factor = Factorization(matrix, symmetric=True)
                 x = self._factor.solve(b)
                 self._ridged = ridge != 0.0
-                out[self.free, 0] = x[:nf]
-                out[self.free, 1] = x[nf:]
-                return out
+                return self._placed(uv, x)
             except (errors.SolverFailed, ValueError):
                 # round-off made the proxy indefinite: a relative ridge restores it (it
                 # only shortens the step; the line search still guarantees a decrease)
