@@ -41,8 +41,16 @@ from .options import (
 )
 from .release import release
 from .release.budget import Progress
-from .release.start import OPENED, STRETCH_SHARE, best_start, stretch_opened
+from .release.start import (
+    OPENED,
+    STRETCH_SHARE,
+    best_start,
+    rival_starts,
+    start_score,
+    stretch_opened,
+)
 from .result import FlattenResult
+from .solve import SMALL_SYSTEM
 
 __all__ = [
     "Method",
@@ -629,6 +637,20 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         options.n_v, options.radius))
     system = (PatchSystem(mesh, options.weights, loops)
               if options.weights in EDGE_WEIGHTS and several and not given else None)
+    # the best start's rivals, made early when the virtual boundary's search asks for
+    # them (a small patch's: their factors then live beside the candidates')
+    rivals: dict[str, np.ndarray] | None = None
+    rival_scores: dict[str, tuple[bool, float]] = {}
+
+    def rival() -> float:
+        nonlocal rivals
+        rivals = rival_starts(mesh, options, loops, circle_map(
+            mesh, options.weights, loops, system=system)[0])
+        for name, x in rivals.items():
+            rival_scores[name] = start_score(mesh, x, loops, injective)
+        clock.lap("score")
+        return min((x for bad, x in rival_scores.values() if not bad), default=np.inf)
+
     if given:
         uv = np.asarray(start_uv, dtype=np.float64)
         used.update(n_v=None, radius=None, frame=None)
@@ -636,7 +658,8 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         frame = boundary.fit_frame(v, loop, options.frame)
         clock.lap("boundary")
         n_v, r_v, augmented, augmented_uv, tried, measured = choose_virtual_boundary(
-            mesh, options, frame, clock, system)
+            mesh, options, frame, clock, system,
+            rival=rival if best and mesh.n_vertices < SMALL_SYSTEM else None)
         reach = float(np.linalg.norm(frame.to_plane(v[loop]), axis=1).max())
         if reach >= r_v:
             warnings.append(f"the virtual circle (radius {r_v:.6g}) does not enclose the "
@@ -644,7 +667,7 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
                             "annulus folds in 3D and the map distorts more")
         uv = augmented_uv[: augmented.n_original]
         used.update(n_v=n_v, radius=r_v)
-        if len(tried) > 1:
+        if tried:  # (what auto measured: one candidate when a rival won early)
             auto_tried = tried
     elif options.method == "fixed_circle":
         uv, r = circle_map(mesh, options.weights, loops, clock, system)
@@ -657,12 +680,13 @@ def _flatten_patch(mesh: Mesh, options: FlattenOptions,
         raise errors.SolverFailed("The solve produced non-finite coordinates.")
     report = None
     analysed = None if system is None else system.kept  # (a small patch's only)
-    circle = None if not best or options.method == "fixed_circle" else circle_map(
+    circle = None if not best or options.method == "fixed_circle" or rivals else circle_map(
         mesh, options.weights, loops, system=system)[0]
     circled = None if system is None else system.circle_kept  # (the circle's, if made)
     system = None  # before the LSCM candidate allocates (peak memory)
     if best:
-        uv, start = best_start(mesh, options, uv, loops, circle, injective, measured)
+        uv, start = best_start(mesh, options, uv, loops, circle, injective, measured,
+                               rivals, rival_scores)
     if progress is not None:
         progress("map", map_share)
     if options.relax != "none":

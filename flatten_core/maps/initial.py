@@ -8,6 +8,7 @@ lap adds the time since the previous one to that stage.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -22,12 +23,17 @@ from flatten_core.solve import dirichlet_system
 from . import boundary, weights
 from .patch_system import EDGE_WEIGHTS, PatchSystem
 
-__all__ = ["AUTO_RADIUS_FACTORS", "Clock", "virtual_map", "circle_map", "patch_loops",
-           "mesh_edge_data", "score_map", "choose_virtual_boundary"]
+__all__ = ["AUTO_RADIUS_FACTORS", "RIVAL_SHARE", "Clock", "virtual_map", "circle_map",
+           "patch_loops", "mesh_edge_data", "score_map", "choose_virtual_boundary"]
 
 #: Candidate radii of ``radius="auto"``, as multiples of sqrt(A / pi) (the radius of a
 #: circle of the patch's area): from barely enclosing to four times the area.
 AUTO_RADIUS_FACTORS = (1.2, 2.0 ** 0.5, 2.0)
+#: ``n_v="auto"`` skips its further node counts when another start (the release's best
+#: start: the fixed circle's or LSCM's map) already scores under this share of the first
+#: count's E_S + E_C: the node count moved a candidate's score by at most a third on the
+#: study meshes (docs/methods.md), so a candidate of another count could not win there.
+RIVAL_SHARE = 0.5
 
 
 class Clock(Protocol):
@@ -137,6 +143,7 @@ def score_map(mesh: Mesh, uv: np.ndarray) -> tuple[int, float]:
 
 def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary.Frame,
                             clock: Clock | None = None, system: PatchSystem | None = None,
+                            rival: Callable[[], float] | None = None,
                             ) -> tuple[int, float, boundary.AugmentedMesh, np.ndarray,
                                        dict[str, float], tuple[int, float] | None]:
     """Resolve ``n_v`` and ``radius`` (``auto`` by measurement) and solve the paper's map.
@@ -147,7 +154,10 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     least E_S + E_C (and no flipped face) wins, a few solves in all. ``clock`` (the
     pipeline's) gets the laps ``assemble``, ``solve`` and ``score``, summed over them.
     ``system``: the patch's :class:`PatchSystem`, which the candidates then share (made
-    here for an edge weighting when not given).
+    here for an edge weighting when not given). ``rival()``: the least E_S + E_C of the
+    other starts the map competes with (the release's best start), asked for once the
+    radius is chosen; when it is under :data:`RIVAL_SHARE` of the best candidate's, the
+    further ``n_v`` candidates are not tried (none of them would be the start).
 
     Returns
     -------
@@ -192,7 +202,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 
     for r in radii:
         attempt(n_v, r)
-    if options.n_v == "auto":
+    if options.n_v == "auto" and not (rival is not None and np.isfinite(best[0])
+                                      and rival() < RIVAL_SHARE * best[0]):
         r = best[2]
         for k in sorted({max(16, b // 2), 2 * base_n_v}):
             attempt(k, r)

@@ -17,7 +17,7 @@ from flatten_core.solve import Factorization
 from .flip_guard import boundary_self_overlaps
 
 __all__ = ["OPENED", "STRETCH_SHARE", "METRIC_STRETCH_ITERATIONS", "stretch_opened",
-           "best_start"]
+           "rival_starts", "start_score", "best_start"]
 
 #: Recipes whose start is first opened by :mod:`.maps.stretch` when it is a barycentric map
 #: (the pure ARAP and symmetric Dirichlet releases start from the map as it is).
@@ -70,35 +70,63 @@ def stretch_opened(mesh: Mesh, options: FlattenOptions, start: str, uv: np.ndarr
     return np.ascontiguousarray(out[: mesh.n_vertices]), solves
 
 
+def rival_starts(mesh: Mesh, options: FlattenOptions, loops: tuple[np.ndarray, ...],
+                 circle: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The maps the method's map competes with in :func:`best_start`, by name: the fixed
+    circle's (``circle`` when the caller has it) and LSCM's (where it solves), each (n, 2)
+    unless it is the method's own. ``loops``: the outline, then the holes."""
+    rivals = {}
+    if options.method != "fixed_circle":
+        rivals["fixed_circle"] = (circle_map(mesh, options.weights, loops)[0]
+                                  if circle is None else circle)
+    if options.method != "lscm":
+        try:
+            rivals["lscm"] = lscm.lscm(mesh.vertices, mesh.faces, loops[0], loops[1:],
+                                       mesh.area)
+        except errors.SolverFailed:
+            pass
+    return rivals
+
+
+def start_score(mesh: Mesh, uv: np.ndarray, loops: tuple[np.ndarray, ...],
+                injective: bool = False,
+                measured: tuple[int, float] | None = None) -> tuple[bool, float]:
+    """A start's key in :func:`best_start`: (whether it is unfit, E_S + E_C). Unfit: it
+    flips a face or, with holes or ``injective``, a loop crosses another or itself (the
+    release's guard holds only a start that has none; the barycentric maps never do).
+    ``measured``: its :func:`.maps.initial.score_map` when the caller has it."""
+    flipped, score = score_map(mesh, uv) if measured is None else measured
+    bad = flipped > 0 or ((len(loops) > 1 or injective)
+                          and bool(boundary_self_overlaps(uv, loops)))
+    return bad, score
+
+
 def best_start(mesh: Mesh, options: FlattenOptions, uv: np.ndarray,
                 loops: tuple[np.ndarray, ...], circle: np.ndarray | None = None,
                 injective: bool = False,
-                measured: tuple[int, float] | None = None) -> tuple[np.ndarray, str]:
+                measured: tuple[int, float] | None = None,
+                rivals: dict[str, np.ndarray] | None = None,
+                scores: dict[str, tuple[bool, float]] | None = None
+                ) -> tuple[np.ndarray, str]:
     """The initial map with the least E_S + E_C among the method's, fixed circle's and
     LSCM's; maps that flip faces (or, with holes or ``injective``, whose loops cross)
-    only when all do. Returns (uv, name of the winner). ``loops``: the outline, then the
-    holes; ``circle``: the fixed circle's map when the caller has it; ``measured``: the
-    method's map's :func:`.maps.initial.score_map` when the caller has it (the virtual
-    boundary's search scored its winner)."""
-    v, f = mesh.vertices, mesh.faces
+    only when all do (:func:`start_score`). Returns (uv, name of the winner). ``loops``:
+    the outline, then the holes; ``circle``: the fixed circle's map when the caller has
+    it; ``measured``: the method's map's :func:`.maps.initial.score_map` when the caller
+    has it (the virtual boundary's search scored its winner); ``rivals`` and ``scores``:
+    :func:`rival_starts` and their :func:`start_score` by name, when the caller has them
+    (the virtual boundary's search asked for them)."""
     candidates = {options.method: uv}
-    if options.method != "fixed_circle":
-        candidates["fixed_circle"] = (circle_map(mesh, options.weights, loops)[0]
-                                      if circle is None else circle)
-    if options.method != "lscm":
-        try:
-            candidates["lscm"] = lscm.lscm(v, f, loops[0], loops[1:], mesh.area)
-        except errors.SolverFailed:
-            pass
+    candidates.update(rival_starts(mesh, options, loops, circle) if rivals is None
+                      else rivals)
+    known = {} if scores is None else dict(scores)
 
-    def key(item: tuple[str, np.ndarray]) -> tuple[int, float]:
-        known = item[0] == options.method and measured is not None
-        flipped, score = measured if known else score_map(mesh, item[1])
-        # with holes, a start where one crosses the outline too (the release's guard
-        # holds only a start that has none; the barycentric maps never do)
-        bad = flipped > 0 or ((len(loops) > 1 or injective)
-                              and boundary_self_overlaps(item[1], loops))
-        return (bad, score)
+    def key(item: tuple[str, np.ndarray]) -> tuple[bool, float]:
+        name, x = item
+        if name not in known:
+            known[name] = start_score(mesh, x, loops, injective,
+                                      measured if name == options.method else None)
+        return known[name]
 
     name, best = min(candidates.items(), key=key)
     return best, name

@@ -121,3 +121,34 @@ def test_pattern_does_not_hang_on_whether_numpy_returns_an_array_itself(monkeypa
         uvs.append(flatten(mesh, FlattenOptions(max_strain=0.1, max_pieces=4)).uv)
     monkeypatch.setattr(np, "ascontiguousarray", real)
     assert uvs[0].tobytes() == uvs[1].tobytes()
+
+
+@pytest.mark.parametrize("which", ["strip", "surf1"])
+def test_auto_n_v_skips_counts_only_where_a_rival_start_has_won(which, surf1):
+    """The default's ``n_v="auto"`` stops after its first node count when the fixed
+    circle's or LSCM's map scores under RIVAL_SHARE of it (a developable strip: LSCM is
+    exact), and tries every count where the virtual boundary competes (Surf1, where it
+    wins); every count the full search would try scores above the winning rival."""
+    from flatten_core.maps import boundary
+    from flatten_core.maps.initial import RIVAL_SHARE, choose_virtual_boundary, patch_loops
+    from flatten_core.release.start import rival_starts, start_score
+
+    mesh = (Mesh.from_arrays(*shapes.cylinder_strip()) if which == "strip"
+            else Mesh.from_arrays(*surf1, index_base=1))
+    options = FlattenOptions()
+    result = flatten(mesh, options)
+    loops = patch_loops(mesh)
+    frame = boundary.fit_frame(mesh.vertices, loops[0], options.frame)
+    full = choose_virtual_boundary(mesh, options, frame)[4]
+    assert len(full) == 3
+    rivals = [start_score(mesh, x, loops)[1]
+              for x in rival_starts(mesh, options, loops).values()]
+    first = next(iter(full.values()))
+    if which == "strip":
+        assert min(rivals) < RIVAL_SHARE * first
+        assert list(result.auto_tried) == list(full)[:1]
+        assert result.relax.start == "lscm" and min(rivals) < min(full.values())
+    else:
+        assert min(rivals) >= RIVAL_SHARE * first
+        assert result.auto_tried == pytest.approx(full)
+        assert result.relax.start == "virtual_boundary"
