@@ -7,7 +7,8 @@ time) and report progress through it:
 * ``spring``: symmetric Dirichlet iterations open a compressed start up first (springs alone,
   like ARAP, stall against the flip guard on a deep patch; the symmetric Dirichlet energy,
   infinite at inversion, does not), then springs.
-* ``metric``: those two, then the polish of the paper's own errors E_S + E_C
+* ``metric``: those two (on a patch below :data:`OPENING_MIN_FACES` faces without a strain
+  limit, the springs alone), then the polish of the paper's own errors E_S + E_C
   (:mod:`.metric`) from whichever of the two maps has the lower E_S + E_C, strain capped.
   With a strain limit ``max_strain``, the polish starts from the best map within it (the
   cap then min(own cap, limit)); when none is, tightening stages first pull the worst
@@ -37,8 +38,8 @@ from .scaffold import Scaffold, ScaffoldRelease
 from .symmetric_dirichlet import SymmetricDirichletRelease
 
 __all__ = ["Energy", "ENERGIES", "release", "iterate", "WARM_START_ITERATIONS",
-           "WARM_START_TOLERANCE", "METRIC_OPENING_TOLERANCE", "SPRING_ITERATIONS",
-           "ENERGY_FLOOR"]
+           "WARM_START_TOLERANCE", "METRIC_OPENING_TOLERANCE", "OPENING_MIN_FACES",
+           "SPRING_ITERATIONS", "ENERGY_FLOOR"]
 
 Energy = Literal["arap", "spring", "symmetric_dirichlet", "metric"]
 ENERGIES: tuple[str, ...] = get_args(Energy)
@@ -64,6 +65,13 @@ INJECTIVE_OPENING_TOLERANCE = 1e-3
 #: costs several polish iterations). Deep patches keep far more area squeezed and end on
 #: the tolerance.
 OPEN_AREA_SHARE = 5e-3
+#: Faces from which the ``metric`` polish (without a strain limit or ``injective``) is
+#: opened first. On a smaller patch an opening step (CHOLMOD's analysis and factorisation
+#: of the 2n x 2n proxy) costs about 30 polish iterations, and the polish reaches the same
+#: errors from the stretch re-solves' or LSCM's start without it; from a few thousand
+#: faces a deep patch's polish crawls without it (docs/methods.md, "The opening below
+#: OPENING_MIN_FACES").
+OPENING_MIN_FACES = 4000
 #: Energy below which a map counts as exact (relative to the energy's unit scale).
 ENERGY_FLOOR = 1e-15
 #: Relative energy change that ends the springs of ``metric`` at the latest: they are cheap
@@ -292,7 +300,11 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
     else:
         polished = energy == "metric"
         share = OPENING_SHARE if polished else 1.0
-        if time_limit is None or OPENING_STEP_SOLVES * solve_seconds <= share * time_limit:
+        small = (polished and not injective and max_strain is None
+                 and len(faces) < OPENING_MIN_FACES)
+        if small:  # the polish opens it by itself
+            opened, first = uv, {"iterations": 0}
+        elif time_limit is None or OPENING_STEP_SOLVES * solve_seconds <= share * time_limit:
             end = (INJECTIVE_OPENING_TOLERANCE if injective
                    else METRIC_OPENING_TOLERANCE if polished else WARM_START_TOLERANCE)
             early = (open_enough(vertices, faces, areas=face_areas) if polished

@@ -13,6 +13,7 @@ from flatten_core.release import recipes, release
 from flatten_core.release.budget import Budget
 from flatten_core.release.flip_guard import boundary_self_overlaps, max_flip_free_step
 from flatten_core.release.local_global import ArapRelease, SpringRelease
+from flatten_core.release.metric import MetricRelease
 from flatten_core.release.symmetric_dirichlet import SymmetricDirichletRelease
 from tests.conftest import DATA, ROOT
 
@@ -354,8 +355,9 @@ def test_flatten_time_limit_warns_and_reports():
 def test_flatten_progress_grows_to_one_through_named_stages(relax_kind, monkeypatch):
     seen = []
     # every stage: the opening also runs on this start, which is open already
-    # (recipes.open_enough would skip it)
+    # (recipes.open_enough would skip it) on a patch this small (OPENING_MIN_FACES)
     monkeypatch.setattr(recipes, "OPEN_AREA_SHARE", 0.0)
+    monkeypatch.setattr(recipes, "OPENING_MIN_FACES", 0)
     mesh = Mesh.from_arrays(*shapes.sphere_cap(n=16))
     # the full release: under a time limit a stage may be skipped (the opening) or cut
     flatten(mesh, FlattenOptions(relax=relax_kind, relax_time_limit="none"),
@@ -501,6 +503,7 @@ def test_iterate_ends_when_done_holds_and_the_metric_opening_asks_it():
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(recipes, "open_enough", spy)
+        mp.setattr(recipes, "OPENING_MIN_FACES", 0)  # (this patch would skip the opening)
         release(mesh.vertices, mesh.faces, uv0, "metric", loop=mesh.boundary_loop,
                 cascade=False)
         assert asked and all(not a for a in asked[:-1])  # it ended on the first True, if any
@@ -509,6 +512,31 @@ def test_iterate_ends_when_done_holds_and_the_metric_opening_asks_it():
         release(mesh.vertices, mesh.faces, uv0, "metric", loop=mesh.boundary_loop,
                 cascade=False)
         assert not asked
+
+
+def test_metric_opens_the_start_only_from_opening_min_faces(monkeypatch):
+    """The ``metric`` release takes symmetric Dirichlet steps before its springs only on a
+    patch of at least OPENING_MIN_FACES faces (below, the polish opens the start itself),
+    and never under a strain limit's rule; either way every face stays positive and
+    both errors fall."""
+    mesh, uv0 = _initial(*shapes.sphere_cap(n=14, half_angle=1.2))
+    monkeypatch.setattr(recipes, "OPEN_AREA_SHARE", 0.0)  # (the start is open enough)
+    start = sum(MetricRelease.exact_errors(mesh.vertices, mesh.faces, uv0))
+    m = mesh.n_faces
+    for threshold, opened in ((m, True), (m + 1, False)):
+        monkeypatch.setattr(recipes, "OPENING_MIN_FACES", threshold)
+        stages = set()
+        uv, report = release(mesh.vertices, mesh.faces, uv0, "metric",
+                             loop=mesh.boundary_loop, cascade=False,
+                             progress=lambda stage, x, seen=stages: seen.add(stage))
+        assert ("symmetric_dirichlet" in stages) is opened
+        assert np.all(signed_areas(uv, mesh.faces) > 0)
+        assert report.final_energy < start
+    # a strain limit's release keeps its opening whatever the size
+    stages = set()
+    release(mesh.vertices, mesh.faces, uv0, "metric", loop=mesh.boundary_loop,
+            cascade=False, max_strain=0.5, progress=lambda stage, x: stages.add(stage))
+    assert "symmetric_dirichlet" in stages
 
 
 _WARM_COVERS = """
