@@ -60,9 +60,10 @@ class FlattenOptions:
     n_v : int from 3 to MAX_N_V, or "auto"
         Virtual nodes (virtual_boundary only). ``auto`` measures: it solves with
         ``n_v`` in {max(16, b/2), max(64, b), 2 max(64, b)} (b boundary vertices) and keeps
-        the one with the least E_S + E_C (see :func:`.maps.initial.choose_virtual_boundary`);
-        before a release from the best start, only max(64, b) where the fixed circle's or
-        LSCM's map already scores under half of it (that map is then the start).
+        the one with the least E_S + E_C (see :func:`.maps.initial.choose_virtual_boundary`),
+        the largest only where max(16, b/2) did not beat max(64, b); before a release from
+        the best start, only max(64, b) where the fixed circle's or LSCM's map already
+        scores under half of it (that map is then the start).
     radius : "default" | "eq8" | "auto" | float
         Radius of the virtual circle (see :func:`boundary.virtual_radius`), input units:
         ``default`` a circle of twice the patch's area A, sqrt(2 A / pi); ``eq8`` A / pi

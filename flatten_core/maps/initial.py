@@ -150,8 +150,11 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 
     ``radius="auto"`` first tries ``AUTO_RADIUS_FACTORS`` times sqrt(A / pi); then
     ``n_v="auto"`` tries ``max(16, b // 2)``, ``max(64, b)`` and twice that (b boundary
-    vertices) at the chosen radius. Each candidate is one sparse solve; the one with the
-    least E_S + E_C (and no flipped face) wins, a few solves in all. ``clock`` (the
+    vertices) at the chosen radius, the last only when the first did not beat
+    ``max(64, b)``: the errors fall and then rise again with the node count
+    (:func:`boundary.auto_n_v`), so where fewer nodes win, more do not. Each candidate is
+    one sparse solve; the one with the least E_S + E_C (and no flipped face) wins, a few
+    solves in all. ``clock`` (the
     pipeline's) gets the laps ``assemble``, ``solve`` and ``score``, summed over them.
     ``system``: the patch's :class:`PatchSystem`, which the candidates then share (made
     here for an edge weighting when not given). ``rival()``: the least E_S + E_C of the
@@ -206,6 +209,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
                                       and rival() < RIVAL_SHARE * best[0]):
         r = best[2]
         for k in sorted({max(16, b // 2), 2 * base_n_v}):
+            if k > n_v and best[1] < n_v:  # fewer nodes won: more would not (unimodal)
+                break
             attempt(k, r)
     if system is not None:  # its factor goes before the release allocates (peak memory)
         system.release_factor()

@@ -152,3 +152,17 @@ def test_auto_n_v_skips_counts_only_where_a_rival_start_has_won(which, surf1):
         assert min(rivals) >= RIVAL_SHARE * first
         assert result.auto_tried == pytest.approx(full)
         assert result.relax.start == "virtual_boundary"
+
+
+def test_auto_n_v_does_not_try_more_nodes_where_fewer_won():
+    """Where max(16, b/2) virtual nodes beat max(64, b), ``n_v="auto"`` does not try twice
+    max(64, b): the errors fall and rise again with the node count, and on a steep height
+    field (where b/2 wins) the larger count scores worse indeed."""
+    mesh = Mesh.from_arrays(*shapes.height_field(n=60))
+    result = flatten(mesh, FlattenOptions(relax="none"))
+    tried = result.auto_tried
+    b = len(mesh.boundary_loop)
+    assert len(tried) == 2 and result.options["n_v"] == max(16, b // 2)
+    more = flatten(mesh, FlattenOptions(relax="none", n_v=2 * max(64, b),
+                                        radius=result.options["radius"])).metrics
+    assert more.area_error + more.shape_error > min(tried.values())
