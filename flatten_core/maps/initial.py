@@ -154,8 +154,8 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
     ``max(64, b)``: the errors fall and then rise again with the node count
     (:func:`boundary.auto_n_v`), so where fewer nodes win, more do not. Each candidate is
     one sparse solve; the one with the least E_S + E_C (and no flipped face) wins, a few
-    solves in all. ``clock`` (the
-    pipeline's) gets the laps ``assemble``, ``solve`` and ``score``, summed over them.
+    solves in all. ``clock`` (the pipeline's) gets the laps ``assemble``, ``solve`` and
+    ``score``, summed over them.
     ``system``: the patch's :class:`PatchSystem`, which the candidates then share (made
     here for an edge weighting when not given). ``rival()``: the least E_S + E_C of the
     other starts the map competes with (the release's best start), asked for once the
@@ -205,12 +205,13 @@ def choose_virtual_boundary(mesh: Mesh, options: FlattenOptions, frame: boundary
 
     for r in radii:
         attempt(n_v, r)
-    if options.n_v == "auto" and not (rival is not None and np.isfinite(best[0])
-                                      and rival() < RIVAL_SHARE * best[0]):
+    first = best[0]  # (the first count's least score over the radii)
+    if options.n_v == "auto" and not (rival is not None and np.isfinite(first)
+                                      and rival() < RIVAL_SHARE * first):
         r = best[2]
         for k in sorted({max(16, b // 2), 2 * base_n_v}):
-            if k > n_v and best[1] < n_v:  # fewer nodes won: more would not (unimodal)
-                break
+            if k > n_v and best[1] < n_v and np.isfinite(first):
+                break  # fewer nodes beat the first count: more would not (unimodal)
             attempt(k, r)
     if system is not None:  # its factor goes before the release allocates (peak memory)
         system.release_factor()
