@@ -79,7 +79,8 @@ class FlattenOptions:
         ``arap`` as-rigid-as-possible (Liu et al. 2008); ``symmetric_dirichlet`` SLIM's
         energy (Rabinovich et al. 2017), which resists inversion; ``spring`` the
         edge-length energy behind E_C (Wang et al. 2002), warm-started by up to 100
-        symmetric Dirichlet iterations; ``metric`` (the default) those two, then the
+        symmetric Dirichlet iterations; ``metric`` (the default) those two (the springs
+        alone on a patch below 4000 faces without ``max_strain``), then the
         paper's own errors E_S + E_C minimised directly
         (:mod:`flatten_core.release.metric`), never raising either error nor the worst
         edge strain of the balanced map (lowest E_S and E_C measured, see
