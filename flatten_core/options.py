@@ -60,7 +60,10 @@ class FlattenOptions:
     n_v : int from 3 to MAX_N_V, or "auto"
         Virtual nodes (virtual_boundary only). ``auto`` measures: it solves with
         ``n_v`` in {max(16, b/2), max(64, b), 2 max(64, b)} (b boundary vertices) and keeps
-        the one with the least E_S + E_C (see :func:`.maps.initial.choose_virtual_boundary`).
+        the one with the least E_S + E_C (see :func:`.maps.initial.choose_virtual_boundary`),
+        the largest only where max(16, b/2) did not beat max(64, b); before a release from
+        the best start, only max(64, b) where the fixed circle's or LSCM's map already
+        scores under half of it (that map is then the start).
     radius : "default" | "eq8" | "auto" | float
         Radius of the virtual circle (see :func:`boundary.virtual_radius`), input units:
         ``default`` a circle of twice the patch's area A, sqrt(2 A / pi); ``eq8`` A / pi
@@ -76,7 +79,8 @@ class FlattenOptions:
         ``arap`` as-rigid-as-possible (Liu et al. 2008); ``symmetric_dirichlet`` SLIM's
         energy (Rabinovich et al. 2017), which resists inversion; ``spring`` the
         edge-length energy behind E_C (Wang et al. 2002), warm-started by up to 100
-        symmetric Dirichlet iterations; ``metric`` (the default) those two, then the
+        symmetric Dirichlet iterations; ``metric`` (the default) those two (the springs
+        alone on a patch below 4000 faces without ``max_strain``), then the
         paper's own errors E_S + E_C minimised directly
         (:mod:`flatten_core.release.metric`), never raising either error nor the worst
         edge strain of the balanced map (lowest E_S and E_C measured, see
