@@ -64,6 +64,20 @@ INJECTIVE_OPENING_TOLERANCE = 1e-3
 #: costs several polish iterations). Deep patches keep far more area squeezed and end on
 #: the tolerance.
 OPEN_AREA_SHARE = 5e-3
+#: The ``metric`` opening's start energy above which its first step is the isotropic one
+#: (:meth:`.symmetric_dirichlet.SymmetricDirichletRelease.isotropic_target`): faces
+#: squeezed on average to a few per cent of their area (a uniform scale of 0.14 gives
+#: 100), as a fixed circle leaves a deep patch. SLIM's first step on such a start runs
+#: into the flip bound; the isotropic one takes most of the squeeze out (docs/methods.md).
+ISOTROPIC_OPENING_ENERGY = 100.0
+#: ... on a patch of at least this many faces: below it a SLIM step costs a few
+#: milliseconds, and the isotropic step lets more of them run than it saves
+#: (hand_lowres: 1 step -> 4).
+ISOTROPIC_MIN_FACES = 4000
+#: After an isotropic step, :func:`open_enough` ends the opening only from this many
+#: steps on: that step spreads the squeeze over every face, so few faces are below the
+#: barrier's ratio while the map is still far from open.
+ISOTROPIC_OPEN_AFTER = 3
 #: Energy below which a map counts as exact (relative to the energy's unit scale).
 ENERGY_FLOOR = 1e-15
 #: Relative energy change that ends the springs of ``metric`` at the latest: they are cheap
@@ -265,9 +279,10 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
         (loop,) if isinstance(loop, np.ndarray) else tuple(loop))
     held = None if injective else guard  # the scaffolded stages need no guard
 
-    def opening() -> SymmetricDirichletRelease:
+    def opening(isotropic: bool = False) -> SymmetricDirichletRelease:
         return (ScaffoldRelease(vertices, faces, loops) if injective
-                else SymmetricDirichletRelease(vertices, faces))
+                else SymmetricDirichletRelease(vertices, faces, isotropic_above=(
+                    ISOTROPIC_OPENING_ENERGY if isotropic else None)))
 
     warm = 0
     multi = None
@@ -298,7 +313,15 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             early = (open_enough(vertices, faces, areas=face_areas) if polished
                      and not injective
                      and max_strain is None and OPEN_AREA_SHARE > 0 else None)
-            opened, first = iterate(opening(), uv, budget, max(tolerance, end),
+            stepper = opening(isotropic=early is not None
+                              and len(faces) >= ISOTROPIC_MIN_FACES)
+            if early is not None:  # (after an isotropic step, from its ISOTROPIC_OPEN_AFTER)
+                test = early
+
+                def early(x: np.ndarray) -> bool:
+                    return ((not stepper.isotropic or stepper.steps >= ISOTROPIC_OPEN_AFTER)
+                            and test(x))
+            opened, first = iterate(stepper, uv, budget, max(tolerance, end),
                                     WARM_START_ITERATIONS, share=share, admissible=held,
                                     done=early)
         else:  # one step would outlast the opening's share: the springs open it instead

@@ -62,11 +62,15 @@ class SymmetricDirichletRelease:
     faces : (m, 3) int64
     pin : int
         Vertex held in place (the energy is invariant under translation).
+    isotropic_above : float, optional
+        A start whose energy is above this takes one :meth:`isotropic_target` step first
+        (:attr:`isotropic` then True); None: SLIM's steps only.
     """
 
     energy = "symmetric_dirichlet"
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, pin: int = 0) -> None:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, pin: int = 0,
+                 isotropic_above: float | None = None) -> None:
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.array(faces, dtype=np.int64, order="C")  # writable: one numba type
         self.areas = triangle_areas(self.vertices, self.faces)
@@ -86,6 +90,9 @@ class SymmetricDirichletRelease:
         self._ldl: tuple | bool | None = None
         self._ridged = False  # the last :meth:`solve_proxy` needed a ridge
         self._last: tuple[np.ndarray, float] | None = None  # (map, its energy)
+        self.isotropic_above = isotropic_above
+        self.isotropic = False  # the first step was :meth:`isotropic_target`'s
+        self.steps = 0  # :meth:`step`s taken
 
     def jacobians(self, uv: np.ndarray) -> np.ndarray:
         """(m, 2, 2) Jacobians of the map on each face (compiled: :mod:`.kernels`)."""
@@ -127,6 +134,45 @@ class SymmetricDirichletRelease:
                 return out
             self._ldl = False  # CHOLMOD's own path from here, its ridge if need be
         return self.solve_proxy(*self.proxy(uv), uv, reuse=True)
+
+    def isotropic_target(self, uv: np.ndarray) -> np.ndarray:
+        """``uv`` moved by the proxy's residual ``b - K x`` at ``x = uv`` (SLIM's proxy
+        has the energy's gradient there, where its weights are not capped) preconditioned
+        by the proxy's isotropic part, ``(K_uu + K_vv) / 2`` for both coordinates: one
+        ``(n-1) x (n-1)`` factorisation (a new one: it is made once) instead of the
+        ``2(n-1)`` one, a descent direction whatever the weights. On a strongly
+        compressed start (a fixed circle's on a deep patch) it takes most of the
+        compression out in one step, where SLIM's own step runs into the flip bound
+        (docs/methods.md). Raises :class:`~flatten_core.errors.SolverFailed` where
+        round-off leaves that block indefinite (:meth:`step` then takes SLIM's)."""
+        from . import kernels
+
+        pattern, take = self._layout()[3:5]
+        vals, b = self._proxy_values(uv)
+        nf = len(self.free)
+        x = np.concatenate([uv[self.free, 0], uv[self.free, 1]])
+        r = np.zeros_like(b)
+        kernels.csr_residual(pattern.indptr, pattern.indices, vals, take, b, x, r)
+        indptr, indices, uu = self._isotropic_layout()
+        nnz = len(vals) // 3
+        block = sp.csr_matrix((0.5 * (vals[uu] + vals[uu + 2 * nnz]), indices, indptr),
+                              shape=(nf, nf))
+        d = Factorization(block, symmetric=True).solve(
+            np.ascontiguousarray(np.stack([r[:nf], r[nf:]], axis=1)))
+        return self._placed(uv, x + np.concatenate([d[:, 0], d[:, 1]]))
+
+    def _isotropic_layout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The ``uu`` block of :meth:`proxy`'s pattern (its first ``n-1`` rows and
+        columns: each row's entries there come first, its columns sorted): ``indptr,
+        indices`` and each entry's place in the uu block's values (``vals[:nnz]``; the
+        vv block's is that plus ``2 nnz``)."""
+        pattern, take = self._layout()[3:5]
+        nf = len(self.free)
+        rows = np.repeat(np.arange(2 * nf), np.diff(pattern.indptr))
+        keep = (rows < nf) & (pattern.indices < nf)
+        indptr = np.zeros(nf + 1, dtype=pattern.indptr.dtype)
+        np.cumsum(np.bincount(rows[keep], minlength=nf), out=indptr[1:])
+        return indptr, pattern.indices[keep], take[keep]
 
     def proxy(self, uv: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
         """SLIM's proxy at ``uv`` on the free unknowns (the pinned vertex removed): the
@@ -276,7 +322,17 @@ class SymmetricDirichletRelease:
         :func:`.kernels.all_positive`)."""
         from . import kernels
 
-        target = self.global_step(uv)
+        target = None
+        if (self.steps == 0 and self.isotropic_above is not None
+                and self.energy_of(uv) > self.isotropic_above):
+            try:
+                target = self.isotropic_target(uv)
+                self.isotropic = True
+            except errors.SolverFailed:  # round-off made it indefinite: SLIM's step
+                target = None
+        if target is None:
+            target = self.global_step(uv)
+        self.steps += 1
         d = target - uv
         guarded = np.ascontiguousarray(guarded, dtype=np.bool_)
         t = safe_step(kernels.flip_free_bound(uv, d, self.faces, guarded, 1.0 / STEP_SAFETY))

@@ -511,6 +511,98 @@ def test_iterate_ends_when_done_holds_and_the_metric_opening_asks_it():
         assert not asked
 
 
+
+def _compressed(n: int, power: float = 4.0):
+    """A flat ``n x n`` sheet and a map of it squeezed toward its centre (each vertex's
+    offset scaled by its max-norm radius to the power ``power - 1``): the boundary in
+    place, the middle faces squeezed to a tiny share of their area, as a fixed circle
+    squeezes a deep patch (symmetric Dirichlet energy far above 100)."""
+    v, f = shapes.height_field(n=n, amplitude=0.0)
+    c = v[:, :2] - v[:, :2].mean(axis=0)
+    r = np.abs(c).max(axis=1)
+    return v, f, np.ascontiguousarray(c * ((r / r.max()) ** (power - 1))[:, None])
+
+
+def test_isotropic_step_opens_a_compressed_start_then_slim_steps_follow():
+    """Above ``isotropic_above`` the first step is :meth:`isotropic_target`'s, flip-free
+    and a large decrease of the energy; later steps (and every step of a start below it,
+    or where its factorisation fails) are SLIM's, bit for bit."""
+    v, f, uv = _compressed(16)
+    guarded = np.ones(len(f), dtype=bool)
+    plain = SymmetricDirichletRelease(v, f)
+    iso = SymmetricDirichletRelease(v, f, isotropic_above=100.0)
+    e0 = plain.energy_of(uv)
+    assert e0 > 1e4
+    new, t = iso.step(uv, guarded)
+    assert iso.isotropic and iso.steps == 1 and 0 < t <= 1
+    assert np.all(signed_areas(new, f) > 0)
+    assert iso.energy_of(new) < 1e-3 * e0
+    # the second step is SLIM's: the same bits as a plain stepper's from there
+    again, _ = iso.step(new, guarded)
+    ref, _ = SymmetricDirichletRelease(v, f).step(new, guarded)
+    assert np.array_equal(again, ref)
+    # below the threshold, or where the isotropic factorisation fails: SLIM's first step
+    low = SymmetricDirichletRelease(v, f, isotropic_above=10 * e0)
+    first, _ = low.step(uv, guarded)
+    slim, _ = plain.step(uv, guarded)
+    assert not low.isotropic and np.array_equal(first, slim)
+    failing = SymmetricDirichletRelease(v, f, isotropic_above=100.0)
+
+    def fail(_uv):
+        raise errors.SolverFailed("indefinite")
+
+    failing.isotropic_target = fail
+    first, _ = failing.step(uv, guarded)
+    assert not failing.isotropic and np.array_equal(first, slim)
+
+
+def test_metric_opening_takes_the_isotropic_step_on_large_compressed_starts():
+    """The ``metric`` opening's first step is the isotropic one only on a patch of at least
+    :data:`.recipes.ISOTROPIC_MIN_FACES` faces whose start's energy is above
+    :data:`.recipes.ISOTROPIC_OPENING_ENERGY`; after it, :func:`.recipes.open_enough` is
+    asked only from :data:`.recipes.ISOTROPIC_OPEN_AFTER` steps on."""
+    calls, asked = [], []
+    real_target = SymmetricDirichletRelease.isotropic_target
+    real_open = recipes.open_enough
+
+    def target(self, uv):
+        calls.append(len(uv))
+        return real_target(self, uv)
+
+    def spy(vertices, faces, share=None, areas=None):
+        test = real_open(vertices, faces, share, areas)
+        return lambda uv: asked.append(test(uv)) or asked[-1]
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(SymmetricDirichletRelease, "isotropic_target", target)
+        mp.setattr(recipes, "open_enough", spy)
+        steps = []
+        real_step = SymmetricDirichletRelease.step
+        mp.setattr(SymmetricDirichletRelease, "step",
+                   lambda self, *a, **k: steps.append(1) or real_step(self, *a, **k))
+        v, f, uv = _compressed(50)  # 4802 faces
+        assert len(f) >= recipes.ISOTROPIC_MIN_FACES
+        out, report = release(v, f, uv, "metric", tolerance=5e-4,
+                              loop=Mesh.from_arrays(v, f).boundary_loop, cascade=False)
+        assert calls == [len(v)]
+        assert len(steps) >= recipes.ISOTROPIC_OPEN_AFTER
+        # asked at the start, then from the ISOTROPIC_OPEN_AFTER-th step on
+        assert len(asked) == 1 + len(steps) - recipes.ISOTROPIC_OPEN_AFTER + 1
+        assert np.all(signed_areas(out, f) > 0)
+        assert report.final_energy < 1e-6  # a flat sheet: exact again
+        calls.clear()
+        v, f, uv = _compressed(16)  # 450 faces: SLIM's steps only
+        release(v, f, uv, "metric", tolerance=5e-4,
+                loop=Mesh.from_arrays(v, f).boundary_loop, cascade=False)
+        assert not calls
+        v, f, uv = _compressed(50, power=1.3)  # a mild squeeze: below the threshold
+        sd = SymmetricDirichletRelease(v, f)
+        assert sd.energy_of(uv) < recipes.ISOTROPIC_OPENING_ENERGY
+        release(v, f, uv, "metric", tolerance=5e-4,
+                loop=Mesh.from_arrays(v, f).boundary_loop, cascade=False)
+        assert not calls
+
+
 _WARM_COVERS = """
 import sys
 from flatten_core import FlattenOptions, flatten_arrays
