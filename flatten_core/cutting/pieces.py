@@ -611,7 +611,9 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
     outline), gives the curve as its zero set; the
     faces it crosses are split (:func:`.seam_curves.split_along`; no edge of the two
     pieces' outline where another piece lies across is split), and each part goes to the
-    piece its side says (islands of a side in the other join it: :func:`_two_parts`).
+    piece its side says (islands of a side in the other join it: :func:`_two_parts`);
+    where every crossing of the curve moved onto a corner (on coarse faces it may run
+    through vertices only) the faces still go to the sides it leaves them on.
     A seam stays as it was where that leaves other than the two
     pieces, each a valid piece (:func:`_valid_piece`), where it would make a piece of
     :data:`SMALL_PIECE` of the area or more smaller than that, and where ``pins`` gives
@@ -666,7 +668,7 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
             phi = smooth_field(union, side_field(union, side), pinned=pinned,
                                rounds=rounds)
         split = split_along(union.vertices, union.faces, phi, _held_edges(whole, union, ids))
-        if not len(split.t):
+        if not len(split.t) and (split.side == side).all():  # nothing moves
             continue
         parts = Mesh(split.vertices(union.vertices), split.faces, mesh.repairs)
         own = _two_parts(face_neighbours(parts.faces), split.side)

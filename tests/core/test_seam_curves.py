@@ -222,6 +222,33 @@ def test_a_staircase_seam_becomes_a_curve_that_turns_little():
     assert moved.mean() < 0.05
 
 
+def test_a_seam_whose_curve_runs_through_vertices_only_still_moves():
+    """A coarse sheet whose seam detours from A over M to B about one face (A, B, M) of
+    the lower piece: the curve (the detour averaged away, its ends held) is the edge A-B
+    itself, so its field changes sign on no edge and the split adds no vertex; the face
+    still goes to the side the curve leaves it on, and both pieces' outlines turn as a
+    rectangle's does (on three_peaks such seams, on its coarse faces, had stayed on their
+    edges)."""
+    from flatten_core.cutting.pieces import seam_edges, smooth_pieces
+
+    v = np.array([[0, -1, 0], [1, -1, 0], [2, -1, 0], [0, 0, 0], [2, 0, 0], [1, 0.7, 0],
+                  [0, 2, 0], [1, 2, 0], [2, 2, 0], [0, -2, 0], [1, -2, 0], [2, -2, 0]],
+                 dtype=np.float64)
+    f = np.array([[9, 10, 0], [10, 1, 0], [10, 11, 1], [11, 2, 1],  # below
+                  [0, 1, 3], [1, 4, 3], [1, 2, 4], [3, 4, 5],  # ... and the tooth
+                  [3, 5, 6], [5, 7, 6], [5, 8, 7], [5, 4, 8]])
+    sheet = Mesh.from_arrays(v, f)
+    labels = np.array([0] * 8 + [1] * 4)
+    before = _surface_turning(sheet, labels)
+    refined, smooth = smooth_pieces(sheet, labels)
+    assert refined.n_added == 0
+    np.testing.assert_array_equal(smooth, [0] * 7 + [1] * 5)
+    np.testing.assert_array_equal(seam_edges(refined.mesh, smooth), [[3, 4]])
+    after = _surface_turning(refined.mesh, smooth)
+    assert before[1] > 1.2  # the upper piece bends in about the tooth
+    np.testing.assert_allclose(after, [1.0, 1.0])
+
+
 def test_islands_a_curve_leaves_join_the_side_about_them():
     from flatten_core.cutting.pieces import _two_parts
     from flatten_core.mesh.topology import face_neighbours
