@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import heapq
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -614,7 +615,9 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
     piece its side says (islands of a side in the other join it: :func:`_two_parts`);
     where every crossing of the curve moved onto a corner (on coarse faces it may run
     through vertices only) the faces still go to the sides it leaves them on.
-    A seam stays as it was where that leaves other than the two
+    Where two pieces meet along several chains and their curves together fail what
+    follows, each chain is tried alone, the others held on their edges (the first that
+    passes moves). A seam stays as it was where that leaves other than the two
     pieces, each a valid piece (:func:`_valid_piece`), where it would make a piece of
     :data:`SMALL_PIECE` of the area or more smaller than that, and where ``pins`` gives
     it None.
@@ -648,49 +651,27 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
     for a, b in pairs:
         whole = refined.mesh
         paths = [path for p, q, path in seam_chains(whole, labels) if (p, q) == (a, b)]
-        ends = [int(x) for path in paths if path[0] != path[-1] for x in (path[0], path[-1])]
         rows = np.flatnonzero((labels == a) | (labels == b))
         try:
             union, ids = submesh(whole, rows)
         except errors.MeshError:  # a and b also touch at a lone vertex
             continue
         side = (labels[rows] == a).astype(np.int64)
-        # the tips still on the seam (an earlier seam's move may have taken one off it:
-        # held at 0 off the curve, it would be a lone zero inside a piece)
-        on = np.concatenate(paths)
-        held = np.array(ends + [t for t in tips[a, b] if t in on], dtype=np.int64)
-        pinned = np.searchsorted(ids, np.unique(held))
-        how, _, rounds = pins.get((a, b), SMOOTH_LEVELS[0])
-        if how == "curve":
-            phi = curve_field(union, [np.searchsorted(ids, path) for path in paths], side,
-                              pinned, rounds=rounds)
-        else:
-            phi = smooth_field(union, side_field(union, side), pinned=pinned,
-                               rounds=rounds)
-        split = split_along(union.vertices, union.faces, phi, _held_edges(whole, union, ids))
-        if not len(split.t) and (split.side == side).all():  # nothing moves
+        level = pins.get((a, b), SMOOTH_LEVELS[0])
+        # all the seam's chains at once; where two pieces meet along several chains and
+        # their curves together leave other than two valid pieces (a strip of one piece
+        # between two chains cut through), each chain alone, the others held on their
+        # edges
+        choices = [list(range(len(paths)))] + (
+            [[k] for k in range(len(paths))] if len(paths) > 1 else [])
+        for chosen in choices:
+            moved = _seam_moved(whole, mesh, union, ids, side, paths, chosen, tips[a, b],
+                                level, total)
+            if moved is not None:
+                break
+        if moved is None:
             continue
-        parts = Mesh(split.vertices(union.vertices), split.faces, mesh.repairs)
-        own = _two_parts(face_neighbours(parts.faces), split.side)
-        if own is None or own.max() != 1 or not _all_valid(parts, own, len(mesh.loops)):
-            continue
-        # each part to the piece of its side (its faces' majority)
-        in_a = np.bincount(own, split.side, 2) > 0.5 * np.bincount(own, minlength=2)
-        if in_a[0] == in_a[1]:
-            continue
-        # each held vertex stays on the seam: faces of both parts about it
-        fan = np.zeros((union.n_vertices, 2), dtype=bool)
-        corners = split.faces.reshape(-1)
-        keep = corners < union.n_vertices
-        fan[corners[keep], np.repeat(own, 3)[keep]] = True
-        if not fan[pinned].all():
-            continue
-        # no piece of SMALL_PIECE or more of the area made smaller than that
-        before = np.bincount(side, union.face_areas, 2)[::-1]  # (a, b)
-        after = np.bincount(own, parts.face_areas, 2)[[int(not in_a[0]), int(in_a[0])]]
-        small = SMALL_PIECE * total
-        if ((before >= small) & (after < small)).any():
-            continue
+        split, own, in_a = moved
         m = whole.n_faces
         refined = refined.with_piece_split(rows, ids, split, mesh.faces)
         new = np.concatenate([labels, np.zeros(refined.mesh.n_faces - m, dtype=np.int64)])
@@ -698,6 +679,62 @@ def smooth_pieces(mesh: Mesh, labels: np.ndarray, pins: dict | None = None,
         new[every] = np.where(in_a[own], a, b)
         labels = new
     return refined, labels
+
+
+def _seam_moved(whole: Mesh, mesh: Mesh, union: Mesh, ids: np.ndarray, side: np.ndarray,
+                paths: list[np.ndarray], chosen: list[int], tips: list[int], level: tuple,
+                total: float) -> tuple[Any, np.ndarray, np.ndarray] | None:
+    """The faces of ``union`` (pieces a and b of ``whole``, its vertices ``ids``; ``side``
+    1 on a's faces) split along the curves of the seam's chains ``paths`` (ids of
+    ``whole``) numbered ``chosen``, the others held on their edges: ``(split, own,
+    in_a)``, the split, each part's number (0, 1) and whether each part goes to a; None
+    where that leaves other than two valid pieces, takes a held vertex off the seam,
+    moves nothing or makes a piece of :data:`SMALL_PIECE` of the ``total`` area or more
+    smaller than that. ``level`` as :data:`SMOOTH_LEVELS`' entries; ``tips`` the
+    seam's vertices (ids of ``whole``) past its defect."""
+    mine = [paths[k] for k in chosen]
+    ends = [int(x) for path in mine if path[0] != path[-1] for x in (path[0], path[-1])]
+    # the tips still on the seam (an earlier seam's move may have taken one off it:
+    # held at 0 off the curve, it would be a lone zero inside a piece)
+    on = np.concatenate(mine)
+    still = [int(x) for k, path in enumerate(paths) if k not in chosen for x in path]
+    held = np.array(ends + [t for t in tips if t in on] + still, dtype=np.int64)
+    pinned = np.searchsorted(ids, np.unique(held))
+    how, _, rounds = level
+    if how == "curve":
+        phi = curve_field(union, [np.searchsorted(ids, path) for path in mine], side,
+                          pinned, rounds=rounds)
+    else:
+        phi = smooth_field(union, side_field(union, side), pinned=pinned, rounds=rounds)
+    split = split_along(union.vertices, union.faces, phi, _held_edges(whole, union, ids))
+    if still:  # a face with its corners all on a held chain keeps its side
+        flat = (split.field[union.faces] == 0).all(axis=1)
+        split = replace(split, side=np.concatenate([
+            np.where(flat, side, split.side[:union.n_faces]), split.side[union.n_faces:]]))
+    if not len(split.t) and (split.side[:union.n_faces] == side).all():  # nothing moves
+        return None
+    parts = Mesh(split.vertices(union.vertices), split.faces, mesh.repairs)
+    own = _two_parts(face_neighbours(parts.faces), split.side)
+    if own is None or own.max() != 1 or not _all_valid(parts, own, len(mesh.loops)):
+        return None
+    # each part to the piece of its side (its faces' majority)
+    in_a = np.bincount(own, split.side, 2) > 0.5 * np.bincount(own, minlength=2)
+    if in_a[0] == in_a[1]:
+        return None
+    # each held vertex stays on the seam: faces of both parts about it
+    fan = np.zeros((union.n_vertices, 2), dtype=bool)
+    corners = split.faces.reshape(-1)
+    keep = corners < union.n_vertices
+    fan[corners[keep], np.repeat(own, 3)[keep]] = True
+    if not fan[pinned].all():
+        return None
+    # no piece of SMALL_PIECE or more of the area made smaller than that
+    before = np.bincount(side, union.face_areas, 2)[::-1]  # (a, b)
+    after = np.bincount(own, parts.face_areas, 2)[[int(not in_a[0]), int(in_a[0])]]
+    small = SMALL_PIECE * total
+    if ((before >= small) & (after < small)).any():
+        return None
+    return split, own, in_a
 
 
 def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],

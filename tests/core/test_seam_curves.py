@@ -249,6 +249,32 @@ def test_a_seam_whose_curve_runs_through_vertices_only_still_moves():
     np.testing.assert_allclose(after, [1.0, 1.0])
 
 
+def test_two_chains_whose_curves_together_fail_are_smoothed_one_at_a_time():
+    """hand_lowres's pieces as cut at 0.10 (tests/data/hand_lowres_pieces.txt): pieces 0
+    and 3 meet along two chains, and both curves at once cut a strip of piece 0 off (a
+    third part, a bow tie), so the seam had stayed on its edges. One chain alone, the
+    other held on its edges, leaves two valid pieces: that chain becomes a curve, the
+    other keeps its input vertices (but for a point or two of a neighbouring seam's
+    curve), and every piece is still one of its own."""
+    from flatten_core.cutting.pieces import _all_valid, smooth_pieces
+    from flatten_core.cutting.seams import seam_chains
+    from flatten_core.mesh.io import load_mesh
+    from tests.conftest import DATA
+
+    hand = load_mesh(DATA / "hand_lowres.obj")
+    text = (DATA / "hand_lowres_pieces.txt").read_text().split()
+    labels = np.array([int(c) for c in "".join(text)], dtype=np.int64)
+    assert [(a, b) for a, b, _ in seam_chains(hand, labels)].count((0, 3)) == 2
+    refined, smooth = smooth_pieces(hand, labels)
+    n = hand.n_vertices
+    chains = [path for a, b, path in seam_chains(refined.mesh, smooth) if (a, b) == (0, 3)]
+    assert len(chains) == 2
+    share = sorted(float(np.mean(path >= n)) for path in chains)  # points a curve added
+    assert share[1] > 0.5 and share[0] < 0.2  # (a neighbouring seam's curve may add one)
+    assert smooth.max() == labels.max()
+    assert _all_valid(refined.mesh, smooth, len(hand.loops))
+
+
 def test_islands_a_curve_leaves_join_the_side_about_them():
     from flatten_core.cutting.pieces import _two_parts
     from flatten_core.mesh.topology import face_neighbours
