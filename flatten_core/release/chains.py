@@ -5,7 +5,9 @@ side puckers. :func:`match_chains` makes the lengths equal inside the release: i
 polishes each piece's map again (:func:`.metric.polish`, the flip guard, the scaffold
 that keeps it one-to-one and a strain cap at the limit all kept) with one more term,
 :class:`ChainLengths`, ``w sum_i ((L_i - T_i) / T_i)^2`` over the piece's seam sides
-``L_i``, each ``T_i`` the mean of its seam's two sides. A piece's sides are independent
+``L_i``, each ``T_i`` the mean of its seam's two sides, and :class:`SideBends` holding
+each side's shape (without it the polish lengthens a side by bending it where short
+edges turn at no cost to the strain cap). A piece's sides are independent
 of the other pieces' once the targets are fixed, so each piece is polished on its own;
 the targets are refreshed and the weight ``w`` grown until every seam's sides differ by
 at most the tolerance (or the rounds run out: the caller reports the seams that do not).
@@ -25,8 +27,9 @@ from .local_global import SpringRelease
 from .metric import BARRIER_RATIO, LIMIT_BARRIER_RATIO, MetricRelease, polish, worst_strain
 from .scaffold import Scaffold
 
-__all__ = ["ChainLengths", "Part", "Side", "side_length", "mismatch", "match_chains",
-           "MATCH_WEIGHTS", "MATCH_ITERATIONS", "MATCH_TOLERANCE"]
+__all__ = ["ChainLengths", "SideBends", "Part", "Side", "side_length", "mismatch",
+           "match_chains", "MATCH_WEIGHTS", "MATCH_ITERATIONS", "MATCH_TOLERANCE",
+           "MATCH_BEND"]
 
 #: The penalty weights ``w`` tried in turn (each round refreshes the targets): a seam
 #: within a few per cent needs a weight near E_C's scale, the last tenths far more.
@@ -37,6 +40,10 @@ MATCH_ITERATIONS = 200
 MATCH_TOLERANCE = 1e-7
 #: Smoothing of the polish (the release's fine stage: the map is already released).
 MATCH_SMOOTHING = (1e-3,)
+#: :class:`SideBends`' weight over the length penalty's: the sides keep their shape, so
+#: a side is lengthened or shortened by its edges' strains, not by bending it where a
+#: split face's short edges turn at no cost to the strain cap (docs/darts.md).
+MATCH_BEND = 0.02
 #: A round aims each side at the middle, but counts the seam matched only when its
 #: sides are within this share of the tolerance (so round-off keeps it inside).
 TOLERANCE_MARGIN = 0.8
@@ -134,6 +141,70 @@ class ChainLengths:
         return grad
 
 
+class SideBends:
+    """``w sum_v (theta_v - theta0_v)^2`` over the seam sides' inner vertices: each one's
+    turn ``theta_v`` (radians, signed) between its two side edges held to its turn
+    ``theta0_v`` in the map the matching starts from. Only the bends: a side stretched or
+    shrunk along itself keeps its turns.
+
+    Parameters
+    ----------
+    triples : (t, 3) int64
+        ``(u, v, w)``: each inner vertex ``v`` of a side and its neighbours along it.
+    uv : (n, 2) float64
+        The map the turns are held to.
+    weight : float
+        ``w``.
+    """
+
+    def __init__(self, triples: np.ndarray, uv: np.ndarray, weight: float) -> None:
+        self.triples = np.asarray(triples, dtype=np.int64).reshape(-1, 3)
+        self.rest = self._turns(uv)
+        self.weight = float(weight)
+
+    def _turns(self, uv: np.ndarray) -> np.ndarray:
+        u, v, w = self.triples.T
+        a, b = uv[v] - uv[u], uv[w] - uv[v]
+        return np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], (a * b).sum(axis=1))
+
+    def _change(self, uv: np.ndarray) -> np.ndarray:
+        d = self._turns(uv) - self.rest
+        return (d + np.pi) % (2.0 * np.pi) - np.pi
+
+    def energy(self, uv: np.ndarray) -> float:
+        """The penalty at ``uv (n, 2)``."""
+        d = self._change(uv)
+        return self.weight * float(d @ d)
+
+    def gradient(self, uv: np.ndarray) -> np.ndarray:
+        """(n, 2) its gradient at ``uv``."""
+        u, v, w = self.triples.T
+        a, b = uv[v] - uv[u], uv[w] - uv[v]
+        tiny = np.finfo(float).tiny
+        # d(angle of x)/dx = (-x_y, x_x) / |x|^2; the turn is angle(b) - angle(a)
+        da = np.c_[-a[:, 1], a[:, 0]] / np.maximum((a * a).sum(axis=1), tiny)[:, None]
+        db = np.c_[-b[:, 1], b[:, 0]] / np.maximum((b * b).sum(axis=1), tiny)[:, None]
+        c = (2.0 * self.weight * self._change(uv))[:, None]
+        grad = np.zeros_like(uv)
+        np.add.at(grad, u, c * da)
+        np.add.at(grad, v, -c * (da + db))
+        np.add.at(grad, w, c * db)
+        return grad
+
+
+def side_triples(edges: np.ndarray) -> np.ndarray:
+    """(t, 3) int64 ``(u, v, w)`` for each two consecutive edges of a side ``edges (k, 2)``
+    (in order along it, either way round) that share a vertex ``v``."""
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    a, b = e[:-1], e[1:]
+    v = np.where((a[:, 1] == b[:, 0]) | (a[:, 1] == b[:, 1]), a[:, 1],
+                 np.where((a[:, 0] == b[:, 0]) | (a[:, 0] == b[:, 1]), a[:, 0], -1))
+    keep = v >= 0
+    u = np.where(a[:, 0] == v, a[:, 1], a[:, 0])
+    w = np.where(b[:, 0] == v, b[:, 1], b[:, 0])
+    return np.stack([u, v, w], axis=1)[keep]
+
+
 def match_chains(parts: Sequence[Part], pairs: Sequence[tuple[Side, Side]],
                  tolerance: float, max_strain: float | None,
                  scales: Sequence[float | None] | None = None,
@@ -181,6 +252,8 @@ def match_chains(parts: Sequence[Part], pairs: Sequence[tuple[Side, Side]],
     now = lengths()
     before = mismatches(now)
     objectives: dict[int, MetricRelease] = {}
+    bends: dict[int, np.ndarray] = {}  # each part's sides' inner vertices
+    rest: dict[int, np.ndarray] = {}  # ... and the map they keep their bends of
     rounds = iterations = 0
     weight = 0.0
     for weight in MATCH_WEIGHTS:
@@ -202,9 +275,16 @@ def match_chains(parts: Sequence[Part], pairs: Sequence[tuple[Side, Side]],
             objective = objectives.get(k)
             if objective is None:
                 objective = objectives[k] = _objective(parts[k], uvs[k], max_strain)
+                # the sides' shape as the matching found them (every side of the part)
+                triples = [side_triples(e) for i, pair in enumerate(sides)
+                           for part, e, _ in pair if part == k and whole[i]]
+                bends[k] = np.unique(np.concatenate(triples), axis=0) if triples else (
+                    np.zeros((0, 3), dtype=np.int64))
+                rest[k] = uvs[k]
             objective.terms = (ChainLengths(np.concatenate(edges), np.concatenate(chain),
                                             np.array(aims), weight,
-                                            np.concatenate(shares)),)
+                                            np.concatenate(shares)),
+                               SideBends(bends[k], rest[k], MATCH_BEND * weight))
             uvs[k], info = polish(objective, uvs[k], Budget(MATCH_ITERATIONS), MATCH_TOLERANCE,
                                   keep="last", smoothing=MATCH_SMOOTHING)
             objective.terms = ()

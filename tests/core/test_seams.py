@@ -13,7 +13,14 @@ from flatten_core import FlattenOptions, Mesh, document, errors, flatten, shapes
 from flatten_core.cutting.seam_curves import points_on_faces
 from flatten_core.cutting.seams import piece_letter, seam_chains, side_edges, stretches
 from flatten_core.mesh.geometry import signed_areas
-from flatten_core.release.chains import ChainLengths, Part, match_chains, mismatch, side_length
+from flatten_core.release.chains import (
+    ChainLengths,
+    Part,
+    SideBends,
+    match_chains,
+    mismatch,
+    side_length,
+)
 from flatten_core.release.flip_guard import boundary_self_overlaps
 
 LIMIT = 0.05
@@ -132,6 +139,48 @@ def test_chain_lengths_gradient_is_the_energy_s():
             e[i, k] = h
             assert grad[i, k] == pytest.approx(
                 (term.energy(uv + e) - term.energy(uv - e)) / (2 * h), rel=1e-5, abs=1e-7)
+
+
+def test_side_bends_gradient_is_the_energy_s():
+    rng = np.random.default_rng(5)
+    rest = rng.normal(size=(7, 2))
+    term = SideBends(np.array([[0, 1, 2], [1, 2, 3], [4, 5, 6]]), rest, 3.0)
+    assert term.energy(rest) == 0.0
+    uv = rest + 0.1 * rng.normal(size=rest.shape)
+    grad = term.gradient(uv)
+    h = 1e-6
+    for i in range(7):
+        for k in range(2):
+            e = np.zeros_like(uv)
+            e[i, k] = h
+            assert grad[i, k] == pytest.approx(
+                (term.energy(uv + e) - term.energy(uv - e)) / (2 * h), rel=1e-5, abs=1e-7)
+    # a side stretched along itself keeps its turns
+    assert term.energy(1.1 * rest) == pytest.approx(0.0, abs=1e-20)
+
+
+def test_the_matching_keeps_a_side_s_shape_where_its_edges_are_short():
+    """A flat patch whose side has every other vertex moved next to its neighbour (short
+    edges and thin faces, as a curve crossing near corners leaves them), matched with a
+    copy 15 % larger under a 0.05 cap: the sides meet the tolerance and stay straight
+    (without the bends held, the larger copy's side bent at its short edges)."""
+    n = 9
+    v, f = _grid(n)
+    step = 1.0 / (n - 1)
+    for i in range(1, n - 1, 2):  # the row y = 0 runs over ids 0 ... n - 1
+        v[i, 0] = v[i - 1, 0] + 0.03 * step
+    mesh = Mesh.from_arrays(v, f)
+    side = np.arange(n)
+    edges = np.stack([side[:-1], side[1:]], axis=1)
+    uv = np.array(v[:, :2])
+    parts = [Part(v, f, uv, tuple(mesh.loops)), Part(v, f, 1.15 * uv, tuple(mesh.loops))]
+    uvs, _ = match_chains(parts, [((0, edges), (1, edges))], 0.005, 0.05)
+    assert mismatch(side_length(uvs[0], edges), side_length(uvs[1], edges)) <= 0.005
+    for out in uvs:
+        p = out[side]
+        a, b = p[1:-1] - p[:-2], p[2:] - p[1:-1]
+        turns = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], (a * b).sum(axis=1))
+        assert np.abs(turns).sum() < 0.006
 
 
 def _on_side(uv, edges, point):
