@@ -222,6 +222,59 @@ def test_a_staircase_seam_becomes_a_curve_that_turns_little():
     assert moved.mean() < 0.05
 
 
+def test_a_seam_whose_curve_runs_through_vertices_only_still_moves():
+    """A coarse sheet whose seam detours from A over M to B about one face (A, B, M) of
+    the lower piece: the curve (the detour averaged away, its ends held) is the edge A-B
+    itself, so its field changes sign on no edge and the split adds no vertex; the face
+    still goes to the side the curve leaves it on, and both pieces' outlines turn as a
+    rectangle's does (on three_peaks such seams, on its coarse faces, had stayed on their
+    edges)."""
+    from flatten_core.cutting.pieces import seam_edges, smooth_pieces
+
+    v = np.array([[0, -1, 0], [1, -1, 0], [2, -1, 0], [0, 0, 0], [2, 0, 0], [1, 0.7, 0],
+                  [0, 2, 0], [1, 2, 0], [2, 2, 0], [0, -2, 0], [1, -2, 0], [2, -2, 0]],
+                 dtype=np.float64)
+    f = np.array([[9, 10, 0], [10, 1, 0], [10, 11, 1], [11, 2, 1],  # below
+                  [0, 1, 3], [1, 4, 3], [1, 2, 4], [3, 4, 5],  # ... and the tooth
+                  [3, 5, 6], [5, 7, 6], [5, 8, 7], [5, 4, 8]])
+    sheet = Mesh.from_arrays(v, f)
+    labels = np.array([0] * 8 + [1] * 4)
+    before = _surface_turning(sheet, labels)
+    refined, smooth = smooth_pieces(sheet, labels)
+    assert refined.n_added == 0
+    np.testing.assert_array_equal(smooth, [0] * 7 + [1] * 5)
+    np.testing.assert_array_equal(seam_edges(refined.mesh, smooth), [[3, 4]])
+    after = _surface_turning(refined.mesh, smooth)
+    assert before[1] > 1.2  # the upper piece bends in about the tooth
+    np.testing.assert_allclose(after, [1.0, 1.0])
+
+
+def test_two_chains_whose_curves_together_fail_are_smoothed_one_at_a_time():
+    """hand_lowres's pieces as cut at 0.10 (tests/data/hand_lowres_pieces.txt): pieces 0
+    and 3 meet along two chains, and both curves at once cut a strip of piece 0 off (a
+    third part, a bow tie), so the seam had stayed on its edges. One chain alone, the
+    other held on its edges, leaves two valid pieces: that chain becomes a curve, the
+    other keeps its input vertices (but for a point or two of a neighbouring seam's
+    curve), and every piece is still one of its own."""
+    from flatten_core.cutting.pieces import _all_valid, smooth_pieces
+    from flatten_core.cutting.seams import seam_chains
+    from flatten_core.mesh.io import load_mesh
+    from tests.conftest import DATA
+
+    hand = load_mesh(DATA / "hand_lowres.obj")
+    text = (DATA / "hand_lowres_pieces.txt").read_text().split()
+    labels = np.array([int(c) for c in "".join(text)], dtype=np.int64)
+    assert [(a, b) for a, b, _ in seam_chains(hand, labels)].count((0, 3)) == 2
+    refined, smooth = smooth_pieces(hand, labels)
+    n = hand.n_vertices
+    chains = [path for a, b, path in seam_chains(refined.mesh, smooth) if (a, b) == (0, 3)]
+    assert len(chains) == 2
+    share = sorted(float(np.mean(path >= n)) for path in chains)  # points a curve added
+    assert share[1] > 0.5 and share[0] < 0.2  # (a neighbouring seam's curve may add one)
+    assert smooth.max() == labels.max()
+    assert _all_valid(refined.mesh, smooth, len(hand.loops))
+
+
 def test_islands_a_curve_leaves_join_the_side_about_them():
     from flatten_core.cutting.pieces import _two_parts
     from flatten_core.mesh.topology import face_neighbours
