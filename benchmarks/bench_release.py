@@ -206,7 +206,10 @@ def stage_table() -> list[str]:
     lines = ["## Where the default's time goes", "",
              "CPU seconds of each stage of the default's whole call (`flatten_arrays`: "
              "validation to metrics; `other` is validation, the Laplacians and the "
-             "factorisations the stages share) on the study meshes, one thread, in this "
+             "factorisations the stages share; `maps` includes the best start's rival "
+             "maps, the fixed circle's and LSCM's, where the virtual boundary's search "
+             "makes them first, below 50 000 vertices, to skip the node counts that cannot "
+             "win) on the study meshes, one thread, in this "
              "process, beside libigl's harmonic map + 5 SLIM iterations timed the same "
              "way (the best of 3 of each on meshes under 20k faces). CPU time, not wall "
              "time: the machine is shared, and a process's own CPU seconds vary far less "
