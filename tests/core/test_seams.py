@@ -126,19 +126,23 @@ def _grid(n):
     return v, np.r_[np.c_[a, b, c], np.c_[a, c, d]]
 
 
-def test_chain_lengths_gradient_is_the_energy_s():
-    rng = np.random.default_rng(3)
-    uv = rng.normal(size=(6, 2))
-    term = ChainLengths(np.array([[0, 1], [1, 2], [3, 4], [4, 5]]), np.array([0, 0, 1, 1]),
-                        np.array([1.0, 2.0]), 7.0)
+def _assert_gradient(term, uv, h=1e-6):
+    """``term.gradient(uv)`` against central differences of ``term.energy``."""
     grad = term.gradient(uv)
-    h = 1e-6
-    for i in range(6):
+    for i in range(len(uv)):
         for k in range(2):
             e = np.zeros_like(uv)
             e[i, k] = h
             assert grad[i, k] == pytest.approx(
                 (term.energy(uv + e) - term.energy(uv - e)) / (2 * h), rel=1e-5, abs=1e-7)
+
+
+def test_chain_lengths_gradient_is_the_energy_s():
+    rng = np.random.default_rng(3)
+    uv = rng.normal(size=(6, 2))
+    term = ChainLengths(np.array([[0, 1], [1, 2], [3, 4], [4, 5]]), np.array([0, 0, 1, 1]),
+                        np.array([1.0, 2.0]), 7.0)
+    _assert_gradient(term, uv)
 
 
 def test_side_bends_gradient_is_the_energy_s():
@@ -147,14 +151,7 @@ def test_side_bends_gradient_is_the_energy_s():
     term = SideBends(np.array([[0, 1, 2], [1, 2, 3], [4, 5, 6]]), rest, 3.0)
     assert term.energy(rest) == 0.0
     uv = rest + 0.1 * rng.normal(size=rest.shape)
-    grad = term.gradient(uv)
-    h = 1e-6
-    for i in range(7):
-        for k in range(2):
-            e = np.zeros_like(uv)
-            e[i, k] = h
-            assert grad[i, k] == pytest.approx(
-                (term.energy(uv + e) - term.energy(uv - e)) / (2 * h), rel=1e-5, abs=1e-7)
+    _assert_gradient(term, uv)
     # a side stretched along itself keeps its turns
     assert term.energy(1.1 * rest) == pytest.approx(0.0, abs=1e-20)
 
