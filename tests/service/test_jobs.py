@@ -238,11 +238,16 @@ def test_job_replicas_share_one_store(tmp_path):
         assert _final(runner, quick)["status"] == "succeeded"
 
 
-def test_job_reports_growing_progress_and_its_stage(client):
+def test_job_reports_growing_progress_and_its_stage(client, monkeypatch):
     """A job long enough to be watched: while it runs its status shows a stage and a
-    fraction strictly between 0 and 1, the fractions never go down, and it ends at 1."""
+    fraction strictly between 0 and 1, the fractions never go down, and it ends at 1.
+    The runner reads the worker's progress every 50 ms here (the job takes under a second
+    on an idle machine: at the service's 0.5 s it could end between two reads)."""
     import time
 
+    from service import job_runner
+
+    monkeypatch.setattr(job_runner, "PROGRESS_POLL_S", 0.05)
     body = _body(60, relax="metric", relax_iterations=3000, relax_tolerance=1e-12,
                  relax_time_limit="none")  # the full release at 7k faces: long enough to watch
     job_id = _submit(client, body).json()["id"]
