@@ -825,7 +825,7 @@ def smooth_until(mesh: Mesh, labels: np.ndarray, results: list[Any],
                 made[after[k]] = _released(
                     piece, release, results[k].metrics.limit_met,
                     warm_start(piece, ids, out[k].uv, before) if retry else None,
-                    getattr(results[k].metrics, "max_strain", None), starts)
+                    results[k].metrics.max_strain, starts)
                 if retry:
                     retried.add(after[k])
             again[k] = made[after[k]]

@@ -324,17 +324,16 @@ def release(vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray,
             early = (open_enough(vertices, faces, areas=face_areas) if polished
                      and not injective
                      and max_strain is None and OPEN_AREA_SHARE > 0 else None)
-            stepper = opening(isotropic=early is not None
-                              and len(faces) >= OPENING_MIN_FACES)
+            # (the patch has OPENING_MIN_FACES faces or more wherever ``early`` is made)
+            stepper = opening(isotropic=early is not None)
+            done = early
             if early is not None:  # (after an isotropic step, from its ISOTROPIC_OPEN_AFTER)
-                test = early
-
-                def early(x: np.ndarray) -> bool:
+                def done(x: np.ndarray) -> bool:
                     return ((not stepper.isotropic or stepper.steps >= ISOTROPIC_OPEN_AFTER)
-                            and test(x))
+                            and early(x))
             opened, first = iterate(stepper, uv, budget, max(tolerance, end),
                                     WARM_START_ITERATIONS, share=share, admissible=held,
-                                    done=early)
+                                    done=done)
         else:  # one step would outlast the opening's share: the springs open it instead
             opened, first = uv, {"iterations": 0}
         # factorised once: springs and polish

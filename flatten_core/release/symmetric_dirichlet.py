@@ -329,7 +329,7 @@ class SymmetricDirichletRelease:
                 target = self.isotropic_target(uv)
                 self.isotropic = True
             except errors.SolverFailed:  # round-off made it indefinite: SLIM's step
-                target = None
+                pass
         if target is None:
             target = self.global_step(uv)
         self.steps += 1

@@ -430,10 +430,12 @@ def test_a_piece_that_fails_from_its_own_start_is_released_again_from_the_strain
 
 
 class _Limit:
-    """A piece's metrics as smooth_until reads them: met or not."""
+    """A piece's metrics as smooth_until reads them: met or not (no limit value: no
+    strain start)."""
 
     def __init__(self, met: bool) -> None:
         self.limit_met, self.strain_max = met, 0.0 if met else 1.0
+        self.max_strain = None
 
 
 class _Piece:
